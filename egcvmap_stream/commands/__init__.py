@@ -1,0 +1,1 @@
+"""Subcommands of the ``egcvmap`` CLI, one module each (see ``egcvmap_stream.cli``)."""

@@ -1,0 +1,47 @@
+"""One root error and narrow subclasses; the core raises, only the edge catches."""
+
+from __future__ import annotations
+
+
+class EgcvmapError(Exception):
+    """Root of every error this package raises on purpose."""
+
+
+class InvalidMessage(EgcvmapError, ValueError):
+    """Bad input off the wire or from a file.
+
+    ``field`` is the path of the offending field (``elements[3].points[7]``), ``reason``
+    a stable machine-readable code used in error reports (``invalid_message`` unless a
+    narrower one applies), and the message reads ``<field>: <detail>``.
+    """
+
+    def __init__(self, field: str, detail: str, reason: str = "invalid_message") -> None:
+        self.field = field
+        self.detail = detail
+        self.reason = reason
+        super().__init__(f"{field}: {detail}" if field else detail)
+
+
+class InvalidTile(InvalidMessage):
+    """A tile or region key that is not a valid quadkey of the expected level."""
+
+    def __init__(self, field: str, detail: str) -> None:
+        super().__init__(field, detail, reason="invalid_tile")
+
+
+class DatasetError(EgcvmapError, ValueError):
+    """A malformed dataset file; names the file and the 1-based line."""
+
+    def __init__(self, path: str, line: int, detail: str) -> None:
+        self.path = path
+        self.line = line
+        self.detail = detail
+        super().__init__(f"{path}:{line}: {detail}")
+
+
+class StateError(EgcvmapError):
+    """Persisted state that is missing, corrupt or inconsistent."""
+
+
+class ModelError(EgcvmapError):
+    """A checkpoint that cannot be loaded or does not match its configuration."""
