@@ -227,3 +227,26 @@ class Scene:
     name: str
     ground_truth: tuple[MapElement, ...]
     trips: tuple[LocalTrip, ...] = field(default_factory=tuple)
+
+
+@dataclass(frozen=True, slots=True)
+class TileExtent:
+    """The square area a fuser works on, in tile-local metres centred on the origin.
+
+    ``size_m`` is the tile's side (the fixed extent coordinates are normalised by);
+    ``margin_m`` the context beyond each edge that input batches may contain. Fused
+    output is clipped to the tile itself, ``bounds_m``.
+    """
+
+    size_m: float = 60.0
+    margin_m: float = 5.0
+
+    @property
+    def bounds_m(self) -> tuple[float, float, float, float]:
+        h = self.size_m / 2.0
+        return (-h, -h, h, h)
+
+    @property
+    def context_bounds_m(self) -> tuple[float, float, float, float]:
+        h = self.size_m / 2.0 + self.margin_m
+        return (-h, -h, h, h)

@@ -1,0 +1,199 @@
+"""Web-Mercator z19 tiles addressed by quadkey, regions (z12), and tile-local metres.
+
+Pure. A tile's local frame is east/north metres with the origin at the tile centre,
+computed on the WGS84 ellipsoid with the radii of curvature at the centre latitude: a
+linear map, so the lon/lat round trip is exact to rounding, and across a ~60 m tile its
+scale error against geodesic distance is far below 0.1 %.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from egcvmap_stream.domain import TileExtent
+from egcvmap_stream.errors import InvalidTile
+
+TILE_ZOOM = 19
+REGION_ZOOM = 12
+MAX_MERCATOR_LAT = 85.05112878
+
+_WGS84_A = 6378137.0
+_WGS84_F = 1 / 298.257223563
+_WGS84_E2 = _WGS84_F * (2 - _WGS84_F)
+
+_TILE_RE = re.compile(r"[0-3]{19}")
+_REGION_RE = re.compile(r"[0-3]{12}")
+
+
+def is_tile_key(value: object) -> bool:
+    return isinstance(value, str) and _TILE_RE.fullmatch(value) is not None
+
+
+def is_region_key(value: object) -> bool:
+    return isinstance(value, str) and _REGION_RE.fullmatch(value) is not None
+
+
+def validate_tile(value: object, field: str = "tile") -> str:
+    """Return ``value`` if it is a z19 quadkey (19 digits 0-3), else raise ``InvalidTile``."""
+    if not is_tile_key(value):
+        raise InvalidTile(field, f"not a z{TILE_ZOOM} quadkey (19 digits 0-3): {value!r:.40}")
+    assert isinstance(value, str)
+    return value
+
+
+def validate_region(value: object, field: str = "region") -> str:
+    if not is_region_key(value):
+        raise InvalidTile(field, f"not a z{REGION_ZOOM} quadkey (12 digits 0-3): {value!r:.40}")
+    assert isinstance(value, str)
+    return value
+
+
+def region_of(tile: str) -> str:
+    """The z12 ancestor (sharding unit) of a z19 tile."""
+    return validate_tile(tile)[:REGION_ZOOM]
+
+
+def tile_xy_to_quadkey(x: int, y: int, zoom: int = TILE_ZOOM) -> str:
+    digits = []
+    for i in range(zoom, 0, -1):
+        mask = 1 << (i - 1)
+        digits.append(str((1 if x & mask else 0) + (2 if y & mask else 0)))
+    return "".join(digits)
+
+
+def quadkey_to_tile_xy(quadkey: str) -> tuple[int, int, int]:
+    """``quadkey`` -> ``(x, y, zoom)``."""
+    x = y = 0
+    zoom = len(quadkey)
+    for i, ch in enumerate(quadkey):
+        mask = 1 << (zoom - i - 1)
+        d = ord(ch) - 48
+        if d & 1:
+            x |= mask
+        if d & 2:
+            y |= mask
+    return x, y, zoom
+
+
+def lonlat_to_tile_xy(lon: float, lat: float, zoom: int = TILE_ZOOM) -> tuple[int, int]:
+    lat = min(max(lat, -MAX_MERCATOR_LAT), MAX_MERCATOR_LAT)
+    n = 1 << zoom
+    fx = (lon + 180.0) / 360.0 * n
+    s = math.sin(math.radians(lat))
+    fy = (0.5 - math.log((1 + s) / (1 - s)) / (4 * math.pi)) * n
+    return min(max(int(math.floor(fx)), 0), n - 1), min(max(int(math.floor(fy)), 0), n - 1)
+
+
+def tile_of(lon: float, lat: float) -> str:
+    """The z19 tile containing ``(lon, lat)``."""
+    return tile_xy_to_quadkey(*lonlat_to_tile_xy(lon, lat))
+
+
+def _pixel_to_lonlat(fx: float, fy: float, zoom: int) -> tuple[float, float]:
+    n = 1 << zoom
+    lon = fx / n * 360.0 - 180.0
+    lat = math.degrees(math.atan(math.sinh(math.pi * (1 - 2 * fy / n))))
+    return lon, lat
+
+
+def tile_bounds_lonlat(quadkey: str) -> tuple[float, float, float, float]:
+    """``(west, south, east, north)`` in degrees."""
+    x, y, zoom = quadkey_to_tile_xy(quadkey)
+    west, north = _pixel_to_lonlat(x, y, zoom)
+    east, south = _pixel_to_lonlat(x + 1, y + 1, zoom)
+    return west, south, east, north
+
+
+def neighbours(quadkey: str) -> list[str]:
+    """The up to 8 tiles around ``quadkey`` at the same zoom."""
+    x, y, zoom = quadkey_to_tile_xy(quadkey)
+    n = 1 << zoom
+    out = []
+    for dy in (-1, 0, 1):
+        for dx in (-1, 0, 1):
+            if (dx or dy) and 0 <= y + dy < n:
+                out.append(tile_xy_to_quadkey((x + dx) % n, y + dy, zoom))
+    return out
+
+
+@dataclass(frozen=True, slots=True)
+class LocalFrame:
+    """East/north metres around an origin ``(lon0, lat0)`` (a local tangent plane)."""
+
+    lon0: float
+    lat0: float
+
+    @property
+    def _scale(self) -> tuple[float, float]:
+        phi = math.radians(self.lat0)
+        w = math.sqrt(1 - _WGS84_E2 * math.sin(phi) ** 2)
+        prime_vertical = _WGS84_A / w
+        meridian = _WGS84_A * (1 - _WGS84_E2) / w**3
+        return prime_vertical * math.cos(phi) * math.pi / 180.0, meridian * math.pi / 180.0
+
+    def to_local(self, lonlat: NDArray[np.float64]) -> NDArray[np.float64]:
+        """``(..., 2)`` lon/lat degrees -> east/north metres."""
+        sx, sy = self._scale
+        ll = np.asarray(lonlat, dtype=np.float64)
+        out = np.empty_like(ll)
+        out[..., 0] = (ll[..., 0] - self.lon0) * sx
+        out[..., 1] = (ll[..., 1] - self.lat0) * sy
+        return out
+
+    def to_lonlat(self, points_m: NDArray[np.float64]) -> NDArray[np.float64]:
+        """``(..., 2)`` east/north metres -> lon/lat degrees."""
+        sx, sy = self._scale
+        pm = np.asarray(points_m, dtype=np.float64)
+        out = np.empty_like(pm)
+        out[..., 0] = pm[..., 0] / sx + self.lon0
+        out[..., 1] = pm[..., 1] / sy + self.lat0
+        return out
+
+
+@dataclass(frozen=True, slots=True)
+class TileFrame:
+    """A z19 tile with its local metric frame (origin at the tile's centre)."""
+
+    quadkey: str
+
+    def __post_init__(self) -> None:
+        validate_tile(self.quadkey)
+
+    @property
+    def bounds_lonlat(self) -> tuple[float, float, float, float]:
+        return tile_bounds_lonlat(self.quadkey)
+
+    @property
+    def frame(self) -> LocalFrame:
+        west, south, east, north = self.bounds_lonlat
+        x, y, zoom = quadkey_to_tile_xy(self.quadkey)
+        # Centre in Mercator (the tile's own centre), not the lon/lat midpoint.
+        lon_c, lat_c = _pixel_to_lonlat(x + 0.5, y + 0.5, zoom)
+        return LocalFrame(lon_c, lat_c)
+
+    @property
+    def bounds_m(self) -> tuple[float, float, float, float]:
+        """The tile's corners in its local frame ``(xmin, ymin, xmax, ymax)``."""
+        west, south, east, north = self.bounds_lonlat
+        corners = self.frame.to_local(np.array([[west, south], [east, north]]))
+        return float(corners[0, 0]), float(corners[0, 1]), float(corners[1, 0]), float(corners[1, 1])
+
+    def extent(self, margin_m: float = 5.0) -> TileExtent:
+        """The square fusion extent: the tile's larger side, plus a context margin."""
+        xmin, ymin, xmax, ymax = self.bounds_m
+        return TileExtent(size_m=max(xmax - xmin, ymax - ymin), margin_m=margin_m)
+
+    def to_local(self, lonlat: NDArray[np.float64]) -> NDArray[np.float64]:
+        return self.frame.to_local(lonlat)
+
+    def to_lonlat(self, points_m: NDArray[np.float64]) -> NDArray[np.float64]:
+        return self.frame.to_lonlat(points_m)
+
+    @property
+    def region(self) -> str:
+        return self.quadkey[:REGION_ZOOM]
