@@ -1,0 +1,1 @@
+"""The zenoh edge: session configuration, reliable publishers, enqueueing subscribers, queries."""

@@ -1,0 +1,125 @@
+"""Subscribers whose callbacks only enqueue, and the bounded inbox they enqueue into.
+
+zenoh runs callbacks on its own threads and forbids blocking or calling zenoh inside
+them; exceptions there are printed and swallowed. So a callback here copies the sample
+into plain Python values and hands them to a ``BoundedInbox``, which the owner's single
+loop drains.
+
+Overflow policy of the inbox (never silent): a producer offering a *bounded* item waits
+up to ``block_timeout_s`` for room (back-pressure that BLOCK congestion control carries
+back to the sender), then the item is refused and the caller learns it (``False``) so it
+can count and report it. *Control* items (results the loop itself asked for) are never
+refused; their number is bounded by their producers (one pending fusion per tile).
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Generic, TypeVar
+
+import zenoh
+
+T = TypeVar("T")
+
+
+@dataclass(frozen=True, slots=True)
+class Received:
+    """One sample as plain values: its key, payload bytes, attachment, and receive time."""
+
+    key: str
+    payload: bytes
+    attachment: bytes | None
+    received_at_ns: int
+
+
+def received_from(sample: zenoh.Sample, received_at_ns: int) -> Received:
+    attachment = sample.attachment
+    return Received(
+        key=str(sample.key_expr),
+        payload=sample.payload.to_bytes(),
+        attachment=attachment.to_bytes() if attachment is not None else None,
+        received_at_ns=received_at_ns,
+    )
+
+
+class BoundedInbox(Generic[T]):
+    """A queue of ``bounded`` items (at most ``capacity``) plus an unbounded control lane."""
+
+    def __init__(self, capacity: int) -> None:
+        if capacity < 1:
+            raise ValueError("capacity must be at least 1")
+        self.capacity = capacity
+        self._items: deque[T] = deque()
+        self._control: deque[T] = deque()
+        self._cond = threading.Condition()
+        self._closed = False
+        self.high_water = 0
+
+    def offer(self, item: T, block_timeout_s: float) -> bool:
+        """Enqueue ``item``, waiting up to ``block_timeout_s`` for room; ``False`` if refused."""
+        deadline = time.monotonic() + block_timeout_s
+        with self._cond:
+            while len(self._items) >= self.capacity and not self._closed:
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    return False
+                self._cond.wait(remaining)
+            if self._closed:
+                return False
+            self._items.append(item)
+            self.high_water = max(self.high_water, len(self._items))
+            self._cond.notify_all()
+            return True
+
+    def put_control(self, item: T) -> None:
+        with self._cond:
+            self._control.append(item)
+            self._cond.notify_all()
+
+    def drain(self, timeout_s: float, max_items: int | None = None) -> tuple[list[T], list[T]]:
+        """Wait up to ``timeout_s`` for anything, then take ``(control, items)``."""
+        deadline = time.monotonic() + max(timeout_s, 0.0)
+        with self._cond:
+            while not self._items and not self._control and not self._closed:
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    break
+                self._cond.wait(remaining)
+            control = list(self._control)
+            self._control.clear()
+            n = len(self._items) if max_items is None else min(max_items, len(self._items))
+            items = [self._items.popleft() for _ in range(n)]
+            if items:
+                self._cond.notify_all()
+            return control, items
+
+    def depth(self) -> int:
+        with self._cond:
+            return len(self._items)
+
+    def close(self) -> None:
+        """Wake every waiter; later offers are refused."""
+        with self._cond:
+            self._closed = True
+            self._cond.notify_all()
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+
+def subscribe(session: zenoh.Session, key: str, on_received: Callable[[Received], None],
+              now_ns: Callable[[], int]) -> zenoh.Subscriber[None]:
+    """Declare a subscriber on ``key`` whose callback turns samples into ``Received`` values.
+
+    ``on_received`` runs on a zenoh thread: it must only enqueue.
+    """
+
+    def callback(sample: zenoh.Sample) -> None:
+        on_received(received_from(sample, now_ns()))
+
+    return session.declare_subscriber(key, callback)

@@ -1,0 +1,137 @@
+"""Session config, port discovery, reliable pub/sub, queries and liveliness on real loopback zenoh."""
+
+from __future__ import annotations
+
+import json
+import threading
+
+import pytest
+
+from egcvmap_stream.transport.publishers import KeyedPublisher, declare_reliable_publisher, wait_matching
+from egcvmap_stream.transport.queries import (
+    alive_keys,
+    declare_liveliness,
+    declare_queryable,
+    get_replies,
+    reply,
+    wait_queryable,
+)
+from egcvmap_stream.transport.session import (
+    ANY_LOOPBACK_PORT,
+    SessionConfig,
+    TransportError,
+    listen_endpoints,
+    listen_port,
+    loopback_endpoint,
+    open_session,
+)
+from egcvmap_stream.transport.subscribers import BoundedInbox, Received, subscribe
+
+
+def test_config_is_explicit_and_validated() -> None:
+    cfg = SessionConfig.router(listen=[ANY_LOOPBACK_PORT])
+    zcfg = json.loads(cfg.to_zenoh_config().get_json("listen/endpoints"))
+    assert zcfg == [ANY_LOOPBACK_PORT]
+    assert cfg.to_zenoh_config().get_json("scouting/multicast/enabled") == "false"
+    with pytest.raises(ValueError, match="connect endpoint"):
+        SessionConfig(mode="client")
+    with pytest.raises(ValueError, match="does not listen"):
+        SessionConfig(mode="client", connect=("tcp/127.0.0.1:1",), listen=(ANY_LOOPBACK_PORT,))
+    with pytest.raises(ValueError, match="endpoint"):
+        SessionConfig.router(listen=["127.0.0.1:7447"])
+
+
+def test_port_in_use_fails_at_once() -> None:
+    with open_session(SessionConfig.router(listen=[ANY_LOOPBACK_PORT])) as router:
+        taken = listen_endpoints(router)[0]
+        with pytest.raises(TransportError, match="router session"):
+            open_session(SessionConfig.router(listen=[taken]))
+
+
+@pytest.fixture()
+def router_endpoint():
+    with open_session(SessionConfig.router(listen=[ANY_LOOPBACK_PORT])) as router:
+        yield loopback_endpoint(listen_port(router))
+
+
+def test_clients_meet_through_router(router_endpoint: str) -> None:
+    got: list[Received] = []
+    done = threading.Event()
+    n = 500
+
+    def on_received(r: Received) -> None:
+        got.append(r)
+        if len(got) == n:
+            done.set()
+
+    with open_session(SessionConfig.client([router_endpoint])) as a, \
+            open_session(SessionConfig.client([router_endpoint])) as b:
+        sub = subscribe(b, "test/**", on_received, now_ns=lambda: 7)
+        pub = declare_reliable_publisher(a, "test/x")
+        assert wait_matching(pub, 5.0)
+        for i in range(n):
+            pub.put(i.to_bytes(4, "big"), attachment=b"k")
+        assert done.wait(10.0)
+        sub.undeclare()
+    assert [int.from_bytes(r.payload, "big") for r in got] == list(range(n))
+    assert got[0].key == "test/x" and got[0].attachment == b"k" and got[0].received_at_ns == 7
+
+
+def test_keyed_publisher_waits_for_subscribers_and_evicts(router_endpoint: str) -> None:
+    got: list[str] = []
+    done = threading.Event()
+    with open_session(SessionConfig.client([router_endpoint])) as a, \
+            open_session(SessionConfig.client([router_endpoint])) as b:
+        def on_sample(sample) -> None:
+            got.append(str(sample.key_expr))
+            if len(got) == 3:
+                done.set()
+
+        sub = b.declare_subscriber("k/*", on_sample)
+        keyed = KeyedPublisher(a, match_timeout_s=5.0, max_publishers=2)
+        for key in ("k/1", "k/2", "k/3"):
+            keyed.put(key, b"x")
+        assert done.wait(5.0)
+        assert keyed.unmatched == 0
+        keyed.close()
+        sub.undeclare()
+    assert sorted(got) == ["k/1", "k/2", "k/3"]
+
+
+def test_queries_return_all_replies_with_kinds_and_liveliness(router_endpoint: str) -> None:
+    with open_session(SessionConfig.client([router_endpoint])) as server, \
+            open_session(SessionConfig.client([router_endpoint])) as client:
+
+        def on_query(query) -> None:
+            since = query.parameters.get("since")
+            for i in range(3):
+                reply(query, "q/tile/state", f"{since}:{i}".encode(), kind="tile_diff")
+
+        queryable = declare_queryable(server, "q/*/state", on_query)
+        token = declare_liveliness(server, "live/w1")
+        assert wait_queryable(client, "q/tile/state", 5.0)
+        assert not wait_queryable(client, "q/other/nothing", 0.05)
+        result = get_replies(client, "q/tile/state?since=4", timeout_s=5.0)
+        assert [r.payload for r in result.replies] == [b"4:0", b"4:1", b"4:2"]
+        assert {r.kind for r in result.replies} == {"tile_diff"}
+        assert alive_keys(client, "live/*") == ["live/w1"]
+        token.undeclare()
+        queryable.undeclare()
+
+
+def test_bounded_inbox_refuses_when_full_and_never_refuses_control() -> None:
+    inbox: BoundedInbox[int] = BoundedInbox(capacity=2)
+    assert inbox.offer(1, 0.0) and inbox.offer(2, 0.0)
+    assert not inbox.offer(3, 0.01)
+    inbox.put_control(99)
+    control, items = inbox.drain(0.0)
+    assert control == [99] and items == [1, 2]
+    assert inbox.high_water == 2
+    # A waiting producer gets in as soon as the loop drains.
+    assert inbox.offer(4, 0.0) and inbox.offer(5, 0.0)
+    t = threading.Thread(target=lambda: inbox.drain(1.0))
+    t.start()
+    assert inbox.offer(6, 2.0)
+    t.join()
+    inbox.close()
+    assert not inbox.offer(7, 1.0)
