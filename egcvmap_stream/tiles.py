@@ -1,4 +1,4 @@
-"""Web-Mercator z19 tiles addressed by quadkey, regions (z12), and tile-local metres.
+"""Web-Mercator z19 tiles addressed by quadkey, regions (z12), tile-local metres, trip splitting.
 
 Pure. A tile's local frame is east/north metres with the origin at the tile centre,
 computed on the WGS84 ellipsoid with the radii of curvature at the centre latitude: a
@@ -13,10 +13,13 @@ import re
 from dataclasses import dataclass
 
 import numpy as np
+import shapely
 from numpy.typing import NDArray
+from shapely.geometry import LineString, Point, Polygon
 
-from egcvmap_stream.domain import TileExtent
+from egcvmap_stream.domain import FloatArray, MapElement, TileExtent, Trip, TripBatch
 from egcvmap_stream.errors import InvalidTile
+from egcvmap_stream.geometry import Box, clip_element, clip_polygon, dedupe_consecutive
 
 TILE_ZOOM = 19
 REGION_ZOOM = 12
@@ -86,7 +89,7 @@ def lonlat_to_tile_xy(lon: float, lat: float, zoom: int = TILE_ZOOM) -> tuple[in
     fx = (lon + 180.0) / 360.0 * n
     s = math.sin(math.radians(lat))
     fy = (0.5 - math.log((1 + s) / (1 - s)) / (4 * math.pi)) * n
-    return min(max(int(math.floor(fx)), 0), n - 1), min(max(int(math.floor(fy)), 0), n - 1)
+    return min(max(math.floor(fx), 0), n - 1), min(max(math.floor(fy), 0), n - 1)
 
 
 def tile_of(lon: float, lat: float) -> str:
@@ -170,7 +173,6 @@ class TileFrame:
 
     @property
     def frame(self) -> LocalFrame:
-        west, south, east, north = self.bounds_lonlat
         x, y, zoom = quadkey_to_tile_xy(self.quadkey)
         # Centre in Mercator (the tile's own centre), not the lon/lat midpoint.
         lon_c, lat_c = _pixel_to_lonlat(x + 0.5, y + 0.5, zoom)
@@ -182,6 +184,11 @@ class TileFrame:
         west, south, east, north = self.bounds_lonlat
         corners = self.frame.to_local(np.array([[west, south], [east, north]]))
         return float(corners[0, 0]), float(corners[0, 1]), float(corners[1, 0]), float(corners[1, 1])
+
+    def context_bounds_m(self, margin_m: float = 5.0) -> Box:
+        """The tile's box in its local frame, grown by ``margin_m`` on every side."""
+        xmin, ymin, xmax, ymax = self.bounds_m
+        return xmin - margin_m, ymin - margin_m, xmax + margin_m, ymax + margin_m
 
     def extent(self, margin_m: float = 5.0) -> TileExtent:
         """The square fusion extent: the tile's larger side, plus a context margin."""
@@ -197,3 +204,111 @@ class TileFrame:
     @property
     def region(self) -> str:
         return self.quadkey[:REGION_ZOOM]
+
+
+def tiles_in_box(west: float, south: float, east: float, north: float) -> list[str]:
+    """Every z19 tile meeting the lon/lat box, sorted by quadkey (no antimeridian wrap)."""
+    x0, y0 = lonlat_to_tile_xy(west, north)
+    x1, y1 = lonlat_to_tile_xy(east, south)
+    return sorted(
+        tile_xy_to_quadkey(x, y) for y in range(min(y0, y1), max(y0, y1) + 1) for x in range(x0, x1 + 1)
+    )
+
+
+def context_box_lonlat(quadkey: str, margin_m: float = 5.0) -> Box:
+    """The tile grown by ``margin_m`` (in its local frame) as a lon/lat box ``(w, s, e, n)``."""
+    frame = TileFrame(quadkey)
+    xmin, ymin, xmax, ymax = frame.context_bounds_m(margin_m)
+    corners = frame.to_lonlat(np.array([[xmin, ymin], [xmax, ymax]]))
+    return float(corners[0, 0]), float(corners[0, 1]), float(corners[1, 0]), float(corners[1, 1])
+
+
+def _lonlat_geometry(points_lonlat: FloatArray, closed: bool) -> shapely.Geometry:
+    pts = dedupe_consecutive(points_lonlat, closed)
+    if len(pts) == 1:
+        return Point(pts[0])
+    if closed and len(pts) >= 3:
+        poly = Polygon(pts)
+        return poly if poly.is_valid else shapely.make_valid(poly)
+    return LineString(pts)
+
+
+def _candidate_tiles(points_lonlat: FloatArray, closed: bool, margin_m: float) -> list[str]:
+    """Tiles whose context box (the tile grown by ``margin_m``) meets the element, sorted."""
+    west, south = points_lonlat.min(axis=0)
+    east, north = points_lonlat.max(axis=0)
+    # Degrees per metre are largest at the box's most poleward latitude; 1.1 x for safety.
+    far_lat = min(max(abs(south), abs(north)), MAX_MERCATOR_LAT)
+    sx, sy = LocalFrame(0.0, far_lat)._scale
+    dlon, dlat = 1.1 * margin_m / sx, 1.1 * margin_m / sy
+    tiles = tiles_in_box(
+        max(west - dlon, -180.0),
+        max(south - dlat, -MAX_MERCATOR_LAT),
+        min(east + dlon, 180.0),
+        min(north + dlat, MAX_MERCATOR_LAT),
+    )
+    if len(tiles) <= 4:
+        return tiles
+    boxes = np.array([context_box_lonlat(t, margin_m) for t in tiles]) + _BOX_SLACK_DEG
+    hits = shapely.intersects(_lonlat_geometry(points_lonlat, closed), shapely.box(*boxes.T))
+    return [t for t, hit in zip(tiles, hits, strict=True) if hit]
+
+
+#: Grows prefilter boxes by about 0.1 mm so rounding never drops a tile the clip would keep.
+_BOX_SLACK_DEG = np.array([-1e-9, -1e-9, 1e-9, 1e-9])
+
+
+def _largest_ring(rings: list[FloatArray]) -> FloatArray | None:
+    def area(ring: FloatArray) -> float:
+        x, y = ring[:, 0], ring[:, 1]
+        return abs(float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))) / 2.0
+
+    return max(rings, key=area) if rings else None
+
+
+def split_trip(trip: Trip, margin_m: float = 5.0) -> list[TripBatch]:
+    """Split a WGS84 trip into per-tile batches, sorted by tile quadkey.
+
+    Every element is clipped to every z19 tile it crosses, each tile grown by the context
+    margin ``margin_m`` (clipped in that tile's local metric frame, then converted back to
+    lon/lat); a polyline leaving and re-entering a tile gives several pieces. The trip's
+    coverage ring is clipped the same way (where the clip falls apart into several rings,
+    the largest is kept, so coverage is never over-claimed). A tile with coverage but no
+    elements still gets a batch: it is evidence that elements there are gone.
+    """
+    if margin_m < 0 or not math.isfinite(margin_m):
+        raise ValueError(f"margin_m must be finite and >= 0, got {margin_m}")
+    by_tile: dict[str, list[MapElement]] = {}
+    for element in trip.elements:
+        if len(element.points):
+            for tile in _candidate_tiles(element.points, element.cls.is_closed, margin_m):
+                by_tile.setdefault(tile, []).append(element)
+    coverage = trip.coverage if trip.coverage is not None and len(trip.coverage) >= 3 else None
+    candidates = set(by_tile)
+    if coverage is not None:
+        candidates.update(_candidate_tiles(coverage, True, margin_m))
+    batches = []
+    for tile in sorted(candidates):
+        frame = TileFrame(tile)
+        bounds = frame.context_bounds_m(margin_m)
+        pieces: list[MapElement] = []
+        for element in by_tile.get(tile, ()):
+            for piece in clip_element(frame.to_local(element.points), element.cls.is_closed, bounds):
+                pieces.append(element.with_points(frame.to_lonlat(piece)))
+        tile_coverage = None
+        if coverage is not None:
+            ring = _largest_ring(clip_polygon(frame.to_local(coverage), bounds))
+            tile_coverage = None if ring is None else frame.to_lonlat(ring)
+        if pieces or tile_coverage is not None:
+            batches.append(
+                TripBatch(
+                    vehicle_id=trip.vehicle_id,
+                    trip_id=trip.trip_id,
+                    tile=tile,
+                    captured_at_ns=trip.captured_at_ns,
+                    elements=tuple(pieces),
+                    condition=trip.condition,
+                    coverage=tile_coverage,
+                )
+            )
+    return batches
