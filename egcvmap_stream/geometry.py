@@ -150,12 +150,43 @@ def _rings_of(geom: shapely.Geometry) -> list[FloatArray]:
 
 
 def clip_polyline(points: FloatArray, bounds: Box, min_points: int = 2) -> list[FloatArray]:
-    """Clip a polyline to an axis-aligned box; returns the inside pieces (maybe several)."""
+    """Clip a polyline to an axis-aligned box; returns the inside pieces (maybe several).
+
+    Segment by segment (Liang-Barsky), so the pieces keep the polyline's order and
+    direction, a polyline inside the box comes back unchanged, and self-crossing or
+    backtracking polylines lose nothing (an overlay would node and dissolve them).
+    """
     pts = dedupe_consecutive(points)
     if len(pts) < 2:
         return []
-    clipped = shapely.intersection(LineString(pts), box(*bounds))
-    pieces = [dedupe_consecutive(p) for p in _lines_of(clipped)]
+    start, delta = pts[:-1], np.diff(pts, axis=0)
+    t_in = np.zeros(len(delta))
+    t_out = np.ones(len(delta))
+    visible = np.ones(len(delta), dtype=bool)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        for axis, lo, hi in ((0, bounds[0], bounds[2]), (1, bounds[1], bounds[3])):
+            # Inside means p * t <= q for both half-planes of this axis.
+            for p, q in ((-delta[:, axis], start[:, axis] - lo), (delta[:, axis], hi - start[:, axis])):
+                parallel = p == 0
+                visible &= ~(parallel & (q < 0))
+                ratio = q / p
+                t_in = np.where(~parallel & (p < 0), np.maximum(t_in, ratio), t_in)
+                t_out = np.where(~parallel & (p > 0), np.minimum(t_out, ratio), t_out)
+    visible &= t_in <= t_out
+    pieces: list[FloatArray] = []
+    current: list[FloatArray] = []
+    for i in np.flatnonzero(visible):
+        enter = pts[i] if t_in[i] == 0 else start[i] + t_in[i] * delta[i]
+        leave = pts[i + 1] if t_out[i] == 1 else start[i] + t_out[i] * delta[i]
+        if current and not (t_in[i] == 0 and visible[i - 1] and t_out[i - 1] == 1):
+            pieces.append(np.array(current))
+            current = []
+        if not current:
+            current.append(enter)
+        current.append(leave)
+    if current:
+        pieces.append(np.array(current))
+    pieces = [dedupe_consecutive(p) for p in pieces]
     return [_clamp(p, bounds) for p in pieces if len(p) >= min_points]
 
 
