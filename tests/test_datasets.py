@@ -72,7 +72,7 @@ def test_predictions_round_trip_scores(tmp_path: Path) -> None:
 
 
 def test_crosswalk_written_closed_and_read_without_closing_point(tmp_path: Path) -> None:
-    ring = MapElement(WALK, [[0, 0], [4, 0], [4, 3], [0, 3]])
+    ring = MapElement(WALK, np.array([[0, 0], [4, 0], [4, 3], [0, 3]], dtype=float))
     assert element_wkt(ring) == "POLYGON ((0.0 0.0, 4.0 0.0, 4.0 3.0, 0.0 3.0, 0.0 0.0))"
     write_element_file(tmp_path / "x.txt", [ring])
     (back,) = read_element_file(tmp_path / "x.txt")
@@ -207,8 +207,8 @@ def _update() -> TileUpdate:
         model_id="none",
         content_hash="abc",
         elements=(
-            MapElement(LANE, [[11.0, 48.0], [11.0001, 48.0001]], score=0.9, element_id="e1", support=2),
-            MapElement(WALK, [[11.0, 48.0], [11.0001, 48.0], [11.0001, 48.0001]], 0.5, "e2", 1),
+            MapElement(LANE, np.array([[11.0, 48.0], [11.0001, 48.0001]]), 0.9, "e1", 2),
+            MapElement(WALK, np.array([[11.0, 48.0], [11.0001, 48.0], [11.0001, 48.0001]]), 0.5, "e2", 1),
         ),
     )
 
@@ -232,7 +232,7 @@ def test_tile_update_geojson_structure(tmp_path: Path) -> None:
 
 
 def test_elements_geojson_local_and_wgs84() -> None:
-    elements = [MapElement(STOP, [[0.0, 0.0], [10.0, 0.0]])]
+    elements = [MapElement(STOP, np.array([[0.0, 0.0], [10.0, 0.0]]))]
     local = elements_geojson(elements, scene="s")
     assert local["properties"] == {"scene": "s", "crs": "local_m"}
     assert local["features"][0]["geometry"]["coordinates"] == [[0.0, 0.0], [10.0, 0.0]]
