@@ -1,0 +1,159 @@
+"""``egcvmap record``: record the live wire (``egcvmap/v1/**`` by default) to MCAP.
+
+A client session subscribes; its callbacks only copy each sample (key, payload, sender
+timestamp, receive time) into a bounded inbox; the main loop writes them. ``log_time`` is
+the receive time (wall clock, ns), ``publish_time`` the sender's zenoh timestamp when the
+sample has one, else the message's own ``sent_at_ns``/``created_at_ns``/``received_at_ns``,
+else the receive time. SIGINT, SIGTERM or ``--duration`` stop it cleanly: subscribers
+undeclared, session closed, queued samples written, the file finished.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+import time
+from dataclasses import dataclass
+
+logger = logging.getLogger(__name__)
+
+DEFAULT_KEYS = ("egcvmap/v1/**",)
+#: Samples the inbox holds before a callback waits; after ``_OFFER_TIMEOUT_S`` it gives up
+#: on the sample and counts it as dropped.
+_INBOX_CAPACITY = 100_000
+_OFFER_TIMEOUT_S = 1.0
+_DRAIN_TIMEOUT_S = 0.1
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    parser = subparsers.add_parser(
+        "record",
+        help="record live traffic to an MCAP file",
+        description="Subscribe to egcvmap key expressions through a zenoh router and write every "
+        "sample to MCAP (zstd chunks, flushed every second, summary on exit).",
+    )
+    parser.add_argument("--connect", action="append", required=True, metavar="EP",
+                        help="router endpoint to connect to as a client (repeatable)")
+    parser.add_argument("--out", required=True, metavar="FILE.mcap", help="recording file")
+    parser.add_argument("--keys", nargs="+", default=list(DEFAULT_KEYS), metavar="EXPR",
+                        help="key expressions to record (default: egcvmap/v1/**)")
+    parser.add_argument("--rotate-mb", type=float, default=None, metavar="N",
+                        help="start a new file <stem>-NNNN.mcap every N MB")
+    parser.add_argument("--rotate-minutes", type=float, default=None, metavar="M",
+                        help="start a new file <stem>-NNNN.mcap every M minutes")
+    parser.add_argument("--foxglove", action="store_true",
+                        help="also write a foxglove.GeoJSON channel per tile from tile updates")
+    parser.add_argument("--duration", type=float, default=None, metavar="S",
+                        help="stop after S seconds")
+    parser.add_argument("--compression", choices=("zstd", "lz4", "none"), default="zstd")
+    parser.add_argument("--stats-every", type=float, default=5.0, metavar="S",
+                        help="seconds between progress lines on stderr (0: none)")
+    parser.set_defaults(func=run)
+
+
+@dataclass(frozen=True, slots=True)
+class _Sample:
+    key: str
+    payload: bytes
+    sender_time_ns: int | None
+    received_at_ns: int
+
+
+def run(args: argparse.Namespace) -> int:
+    import zenoh
+
+    from egcvmap_stream.recording.channels import kind_of_topic, sender_time_ns
+    from egcvmap_stream.recording.writer import RecordingWriter
+    from egcvmap_stream.transport.lifecycle import stop_event_on_signals
+    from egcvmap_stream.transport.session import SessionConfig, TransportError, open_session
+    from egcvmap_stream.transport.subscribers import BoundedInbox
+
+    for key in args.keys:
+        try:
+            zenoh.KeyExpr(key)
+        except zenoh.ZError as error:
+            print(f"egcvmap record: invalid key expression {key!r}: {error}", file=sys.stderr)
+            return 2
+    inbox: BoundedInbox[_Sample] = BoundedInbox(_INBOX_CAPACITY)
+    dropped = 0
+
+    def on_sample(sample: zenoh.Sample) -> None:
+        nonlocal dropped
+        received_at_ns = time.time_ns()
+        stamp = sample.timestamp
+        item = _Sample(
+            key=str(sample.key_expr),
+            payload=sample.payload.to_bytes(),
+            sender_time_ns=stamp.get_time_as_ntp64().as_nanos() if stamp is not None else None,
+            received_at_ns=received_at_ns,
+        )
+        if not inbox.offer(item, _OFFER_TIMEOUT_S):
+            dropped += 1
+
+    def write(sample: _Sample) -> None:
+        publish_ns = sample.sender_time_ns
+        if publish_ns is None:
+            own = sender_time_ns(sample.payload) if kind_of_topic(sample.key) != "raw" else None
+            publish_ns = own if own is not None else sample.received_at_ns
+        writer.write(sample.key, sample.payload, sample.received_at_ns, publish_ns, now_ns=time.time_ns())
+
+    stop = stop_event_on_signals()
+    deadline = None if args.duration is None else time.monotonic() + args.duration
+    writer = RecordingWriter(
+        args.out,
+        metadata={"egcvmap.recorder": {"connect": " ".join(args.connect), "keys": " ".join(args.keys)}},
+        compression=args.compression,
+        rotate_bytes=None if args.rotate_mb is None else int(args.rotate_mb * 1_000_000),
+        rotate_ns=None if args.rotate_minutes is None else int(args.rotate_minutes * 60e9),
+        foxglove=args.foxglove,
+    )
+    try:
+        try:
+            session = open_session(SessionConfig.client(connect=args.connect))
+        except TransportError as error:
+            print(f"egcvmap record: {error}", file=sys.stderr)
+            return 1
+        try:
+            subscribers = [session.declare_subscriber(key, on_sample) for key in args.keys]
+            keys = " ".join(args.keys)
+            print(f"egcvmap record: recording {keys} to {args.out}", file=sys.stderr, flush=True)
+            last_stats = time.monotonic()
+            last_count = 0
+            while not stop.is_set() and (deadline is None or time.monotonic() < deadline):
+                _, items = inbox.drain(_DRAIN_TIMEOUT_S)
+                for item in items:
+                    write(item)
+                writer.poll(time.time_ns())
+                now = time.monotonic()
+                if args.stats_every > 0 and now - last_stats >= args.stats_every:
+                    stats = writer.stats
+                    rate = (stats.messages - last_count) / (now - last_stats)
+                    print(
+                        f"egcvmap record: {stats.messages} messages ({rate:.0f}/s), "
+                        f"{stats.bytes / 1e6:.2f} MB in {stats.files} file(s), "
+                        f"queue {inbox.depth()}, dropped {dropped}",
+                        file=sys.stderr,
+                        flush=True,
+                    )
+                    last_stats, last_count = now, stats.messages
+            for subscriber in subscribers:
+                subscriber.undeclare()
+        finally:
+            session.close()
+        inbox.close()
+        _, items = inbox.drain(0.0)
+        for item in items:
+            write(item)
+    finally:
+        writer.close()
+    stats = writer.stats
+    print(
+        f"egcvmap record: wrote {stats.messages} messages, {stats.bytes / 1e6:.2f} MB, "
+        f"{stats.files} file(s): {' '.join(str(p) for p in writer.paths)}; dropped {dropped}",
+        file=sys.stderr,
+        flush=True,
+    )
+    if dropped:
+        logger.warning("%d samples dropped: the recorder could not keep up", dropped)
+    return 0

@@ -1,0 +1,186 @@
+"""What a recorded topic carries: message kinds from key expressions, and their schema records.
+
+A recording has one MCAP channel per (message kind, key expression); the topic is the
+zenoh key expression the payload travelled on. The kind follows from the key:
+
+==============================================  ================
+``egcvmap/v1/trips/<region>/<tile>``            ``trip_batch``
+``egcvmap/v1/ingest/<region>/<tile>``           ``trip_batch``
+``egcvmap/v1/tiles/<region>/<tile>/update``     ``tile_update``
+``egcvmap/v1/tiles/<region>/<tile>/state``      ``tile_update``
+``egcvmap/v1/tiles/<region>/<tile>/diff``       ``tile_diff``
+``egcvmap/v1/errors/**``                        ``error_report``
+``egcvmap/v1/workers/<worker_id>/metrics``      ``metrics``
+anything else                                   ``raw``
+==============================================  ================
+
+Wire kinds get the JSON Schema file of their message (schema encoding ``jsonschema``,
+schema name the message's own schema id such as ``egcvmap.trip_batch/1``) and message
+encoding ``msgpack``. ``raw`` channels are schemaless (schema id 0) with an empty message
+encoding: the bytes are kept, their format is unknown.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import re
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Final
+
+import msgpack
+
+from egcvmap_stream.keyexpr import PREFIX
+
+#: Kinds whose schema is one of the wire message schemas in ``schemas/``.
+WIRE_KINDS: Final = ("trip_batch", "tile_update", "tile_diff", "error_report", "ingest_reply")
+METRICS: Final = "metrics"
+RAW: Final = "raw"
+#: Every kind a channel of a recording can have (besides visualization channels).
+KINDS: Final = (*WIRE_KINDS, METRICS, RAW)
+
+MSGPACK: Final = "msgpack"
+JSONSCHEMA: Final = "jsonschema"
+
+METRICS_SCHEMA_NAME: Final = "egcvmap.worker_metrics/1"
+_METRICS_SCHEMA: Final = {
+    "$schema": "https://json-schema.org/draft/2020-12/schema",
+    "title": METRICS_SCHEMA_NAME,
+    "description": (
+        "A tile worker's counters and latency summaries, as a msgpack map from metric name "
+        "to a number or a nested map of numbers."
+    ),
+    "type": "object",
+    "additionalProperties": {"type": ["number", "object", "string", "null"]},
+}
+
+
+@dataclass(frozen=True, slots=True)
+class SchemaRecord:
+    """An MCAP schema record's content: ``name`` (schema id), ``encoding`` and ``data``."""
+
+    name: str
+    encoding: str
+    data: bytes
+
+
+@dataclass(frozen=True, slots=True)
+class ChannelSpec:
+    """How one topic is written: its kind, message encoding and schema (None: schemaless)."""
+
+    topic: str
+    kind: str
+    message_encoding: str
+    schema: SchemaRecord | None
+
+
+def kind_of_topic(topic: str) -> str:
+    """The message kind a key expression carries, ``raw`` when it is none of ours."""
+    chunks = topic.split("/")
+    if len(chunks) < 3 or "/".join(chunks[:2]) != PREFIX:
+        return RAW
+    family, rest = chunks[2], chunks[3:]
+    if family in ("trips", "ingest") and len(rest) == 2:
+        return "trip_batch"
+    if family == "tiles" and len(rest) == 3:
+        return {"update": "tile_update", "state": "tile_update", "diff": "tile_diff"}.get(rest[2], RAW)
+    if family == "errors" and rest:
+        return "error_report"
+    if family == "workers" and len(rest) == 2 and rest[1] == "metrics":
+        return METRICS
+    return RAW
+
+
+def _wire_schema(kind: str) -> SchemaRecord:
+    from egcvmap_stream import codec
+
+    document = codec.schema_document(kind)
+    return SchemaRecord(name=schema_name(kind, document), encoding=JSONSCHEMA, data=document)
+
+
+def schema_name(kind: str, document: bytes) -> str:
+    """The schema id of a wire schema document: the constant of its ``schema`` field."""
+    parsed = json.loads(document)
+    field = parsed.get("properties", {}).get("schema", {})
+    name = field.get("const")
+    if isinstance(name, str) and name:
+        return name
+    raise ValueError(f"schema document for {kind} has no constant 'schema' field")
+
+
+@functools.cache
+def schema_for(kind: str) -> SchemaRecord | None:
+    """The schema record for ``kind``; None for ``raw`` (schemaless)."""
+    if kind in WIRE_KINDS:
+        return _wire_schema(kind)
+    if kind == METRICS:
+        data = json.dumps(_METRICS_SCHEMA, indent=2, sort_keys=True).encode()
+        return SchemaRecord(name=METRICS_SCHEMA_NAME, encoding=JSONSCHEMA, data=data)
+    if kind == RAW:
+        return None
+    raise ValueError(f"unknown message kind {kind!r}; expected one of {', '.join(KINDS)}")
+
+
+def channel_spec(topic: str, kind: str | None = None) -> ChannelSpec:
+    """The channel for ``topic``; ``kind`` overrides the kind derived from the key."""
+    resolved = kind_of_topic(topic) if kind is None else kind
+    schema = schema_for(resolved)
+    return ChannelSpec(
+        topic=topic,
+        kind=resolved,
+        message_encoding="" if resolved == RAW else MSGPACK,
+        schema=schema,
+    )
+
+
+def _chunk_matches(pattern: str, chunk: str) -> bool:
+    if pattern == "*":
+        return not chunk.startswith("@")
+    if "$*" not in pattern:
+        return pattern == chunk
+    if chunk.startswith("@") and not pattern.startswith("@"):
+        return False
+    regex = ".*".join(re.escape(part) for part in pattern.split("$*"))
+    return re.fullmatch(regex, chunk, flags=re.DOTALL) is not None
+
+
+def _chunks_match(pattern: Sequence[str], topic: Sequence[str]) -> bool:
+    if not pattern:
+        return not topic
+    head, rest = pattern[0], pattern[1:]
+    if head == "**":
+        return any(
+            _chunks_match(rest, topic[i:])
+            for i in range(len(topic) + 1)
+            if not any(chunk.startswith("@") for chunk in topic[:i])
+        )
+    return bool(topic) and _chunk_matches(head, topic[0]) and _chunks_match(rest, topic[1:])
+
+
+def topic_matches(pattern: str, topic: str) -> bool:
+    """Whether ``topic`` lies in the key expression ``pattern``.
+
+    Zenoh's wildcards: ``*`` one whole chunk, ``**`` any number of chunks (none included),
+    ``$*`` any text inside one chunk; chunks starting with ``@`` match only verbatim.
+    """
+    return _chunks_match(pattern.split("/"), topic.split("/"))
+
+
+#: Top-level fields of wire messages that carry the sender's time, in order of preference.
+_SENDER_TIME_FIELDS: Final = ("sent_at_ns", "created_at_ns", "received_at_ns")
+
+
+def sender_time_ns(payload: bytes) -> int | None:
+    """The sender's own time in a msgpack wire message, if it is a map that carries one."""
+    try:
+        message = msgpack.unpackb(payload, raw=False, strict_map_key=False)
+    except (ValueError, TypeError):  # not msgpack, trailing bytes, unhashable keys
+        return None
+    if not isinstance(message, dict):
+        return None
+    for name in _SENDER_TIME_FIELDS:
+        value = message.get(name)
+        if isinstance(value, int) and not isinstance(value, bool) and 0 <= value < 2**64:
+            return value
+    return None
