@@ -1,0 +1,613 @@
+"""Cross-trip clustering of map elements: which observations of different trips are one element.
+
+Pure and deterministic. Used by the classical fuser (which outputs each cluster's fused
+geometry) and by learned fusers that anchor their queries on clusters.
+
+Per class:
+
+* **Lines** (lane dividers, stop lines). Within each trip, collinear fragments of one line
+  (an occlusion or a worn stretch cut it) are first joined end to end. Two lines of
+  different trips *link* when they run along each other: enough of each lies within
+  ``link_radius`` of the other (point-to-segment distances, so lines of different extents
+  link by their overlap). Their distance is the mean offset over the overlap.
+* **Crosswalks** (rings) link by Chamfer distance of rings resampled evenly around.
+
+Links are taken shortest first and merge two clusters only if they share no trip (single
+linkage under a trip-exclusivity constraint), so a cluster holds at most one observation
+per trip. Candidate pairs are prefiltered by bounding boxes.
+
+A line cluster is fused by projecting every member onto a reference (the longest member,
+then the first fusion) to arc length and signed offset, taking per 1 m bin the trimmed mean
+of the per-trip offsets, and keeping the stretch that enough trips support: the fused line
+covers the union of the members' extents where they agree, not only the reference. A ring
+cluster is fused by the per-point median of its members aligned to the medoid (best start
+point and direction), outliers trimmed.
+
+*Coverage*: a trip that observed the area of a cluster but has no member in it is
+evidence against the cluster; ``observed_by`` counts those trips (members' trips
+included). A trip's coverage is its ``coverage_m`` ring when known, else estimated from
+where its own elements lie, dilated by ``coverage_dilate_m``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import shapely
+from numpy.typing import NDArray
+from scipy.ndimage import binary_dilation
+
+from egcvmap_stream.domain import ELEMENT_CLASSES, ElementClass, FloatArray, LocalTrip, TileExtent
+from egcvmap_stream.geometry import dedupe_consecutive, path_length, resample
+
+#: Points per line in the link computation (point-to-segment, so curves are approximated by
+#: chords of a few metres).
+_LINK_POINTS = 24
+#: How far line ends are extrapolated for projection, metres.
+_EXTEND_M = 500.0
+_CHUNK = 256
+
+
+@dataclass(frozen=True, slots=True)
+class ClusterConfig:
+    """Parameters of :func:`cluster_elements` (metres unless noted).
+
+    The defaults were chosen on validation scenes (simulator seeds 900000+, never the test
+    seeds); see docs/RESULTS.md.
+    """
+
+    num_points: int = 30  # points per member and fused element
+    lane_link_radius_m: float = 1.0  # a lane-divider point lies "on" another line within this
+    stop_link_radius_m: float = 1.0  # the same for stop lines
+    min_overlap_m: float = 3.0  # lines link if they overlap by this much ...
+    min_overlap_fraction: float = 0.6  # ... or by this share of the shorter line
+    crosswalk_link_m: float = 2.0  # Chamfer distance under which two crosswalks link
+    fragment_gap_m: float = 8.0  # join a trip's collinear fragments across gaps up to this
+    fragment_lateral_m: float = 0.7  # lateral misfit allowed when joining fragments
+    fragment_min_cos: float = 0.96  # direction agreement of joined fragments (cos ~16 deg)
+    lane_bin_m: float = 1.0  # arc-length bin of line fusion
+    stop_bin_m: float = 0.5
+    end_support: int = 2  # fused lines extend where at least this many members agree
+    trim_m: float = 0.6  # members further than this from the bin median are left out
+    crosswalk_trim_m: float = 1.0  # ring members further than this (mean) from the median
+    coverage_cell_m: float = 2.0  # raster cell of the coverage estimate
+    coverage_dilate_m: float = 6.0  # an estimated coverage reaches this far from the trip's elements
+    coverage_min_fraction: float = 0.5  # a trip observed a cluster if it covers this share of it
+
+
+@dataclass(frozen=True, slots=True)
+class Member:
+    """One trip's observation in a cluster: ``points`` ``(P, 2)``, resampled and oriented like
+    the cluster's ``fused_points`` (rings: same start point and direction)."""
+
+    trip_index: int
+    points: FloatArray
+
+
+@dataclass(frozen=True, slots=True)
+class Cluster:
+    """Observations of one element by different trips, in tile-local metres.
+
+    ``fused_points`` ``(P, 2)``: the robust fusion of the members (not clipped to the tile);
+    ``support`` the number of member trips; ``observed_by`` the trips whose coverage
+    contains the cluster (members' trips included), or all trips without coverage.
+    """
+
+    cls: ElementClass
+    members: tuple[Member, ...]
+    fused_points: FloatArray
+    support: int
+    observed_by: int
+
+
+def cluster_elements(
+    trips: Sequence[LocalTrip], extent: TileExtent, config: ClusterConfig = ClusterConfig()
+) -> list[Cluster]:
+    """Cluster the trips' elements per class; deterministic, ordered by class then position.
+
+    Elements beyond ``extent.context_bounds_m`` take part as given (they are not clipped).
+    """
+    lines: dict[ElementClass, _Observations] = {}
+    for cls in ELEMENT_CLASSES:
+        lines[cls] = _observations(trips, cls, config)
+    coverage = _Coverage.build(trips, list(lines.values()), extent, config)
+    clusters: list[Cluster] = []
+    for cls, obs in lines.items():
+        if not obs.polylines:
+            continue
+        if cls.is_closed:
+            groups = _link_clusters(obs, _ring_links(obs, config.crosswalk_link_m))
+            clusters.extend(_fuse_ring(cls, obs, g, coverage, config) for g in groups)
+        else:
+            radius = (
+                config.lane_link_radius_m if cls is ElementClass.LANE_DIVIDER else config.stop_link_radius_m
+            )
+            bin_m = config.lane_bin_m if cls is ElementClass.LANE_DIVIDER else config.stop_bin_m
+            groups = _link_clusters(obs, _line_links(obs, radius, config))
+            for g in groups:
+                fused = _fuse_line(cls, obs, g, coverage, bin_m, config)
+                if fused is not None:
+                    clusters.append(fused)
+    return clusters
+
+
+# ---------------------------------------------------------------------------- observations
+
+
+@dataclass(frozen=True, slots=True)
+class _Observations:
+    """One class's observations: polylines (fragments joined), trip of each, resampled stack."""
+
+    cls: ElementClass
+    polylines: list[FloatArray]
+    trip: NDArray[np.intp]
+    stack: FloatArray  # (E, L, 2): lines by arc length, rings evenly around
+    length: FloatArray  # (E,)
+
+
+def _observations(trips: Sequence[LocalTrip], cls: ElementClass, config: ClusterConfig) -> _Observations:
+    polylines: list[FloatArray] = []
+    trip_of: list[int] = []
+    for t, trip in enumerate(trips):
+        own = [dedupe_consecutive(e.points, cls.is_closed) for e in trip.elements if e.cls is cls]
+        own = [p for p in own if len(p) >= cls.min_points and path_length(p, cls.is_closed) > 0.2]
+        if cls is ElementClass.LANE_DIVIDER and len(own) > 1:
+            own = join_fragments(own, config)
+        polylines.extend(own)
+        trip_of.extend([t] * len(own))
+    n = config.num_points if cls.is_closed else _LINK_POINTS
+    stack, length = resample_batch(polylines, n, cls.is_closed)
+    return _Observations(cls, polylines, np.asarray(trip_of, dtype=np.intp), stack, length)
+
+
+def resample_batch(lines: Sequence[FloatArray], n: int, closed: bool) -> tuple[FloatArray, FloatArray]:
+    """Resample every line (or ring) uniformly by arc length to ``n`` points in one pass.
+
+    Returns ``(E, n, 2)`` and the lengths (perimeters) ``(E,)``; the same points as
+    :func:`geometry.resample` up to rounding. Lines must have at least two points.
+    """
+    if not lines:
+        return np.zeros((0, n, 2)), np.zeros(0)
+    parts = [np.vstack([ln, ln[:1]]) for ln in lines] if closed else list(lines)
+    pts = np.concatenate(parts)
+    sizes = np.array([len(q) for q in parts])
+    first = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+    step = np.sqrt((np.diff(pts, axis=0) ** 2).sum(axis=1))
+    step[first[1:] - 1] = 0.0  # no step between one line and the next
+    cum = np.concatenate([[0.0], np.cumsum(step)])
+    start = cum[first]
+    length = cum[first + sizes - 1] - start
+    # Each line gets its own stretch of the axis: shift line k by k (so the stretches never
+    # touch) and sample within it.
+    shift = np.repeat(np.arange(len(parts), dtype=np.float64), sizes)
+    axis = cum + shift
+    frac = np.arange(n) / n if closed else np.linspace(0.0, 1.0, n)
+    targets = (start + np.arange(len(parts)))[:, None] + length[:, None] * frac[None, :]
+    out = np.empty((len(parts), n, 2))
+    out[..., 0] = np.interp(targets, axis, pts[:, 0])
+    out[..., 1] = np.interp(targets, axis, pts[:, 1])
+    return out, length
+
+
+def _end_tangents(line: FloatArray, reach_m: float = 3.0) -> FloatArray:
+    """``(2, 2)``: unit directions pointing out of the line at its start and end."""
+    seg = np.sqrt((np.diff(line, axis=0) ** 2).sum(axis=1))
+    cum = np.concatenate([[0.0], np.cumsum(seg)])
+    reach = min(reach_m, cum[-1])
+    at = np.array([reach, cum[-1] - reach])
+    inner = np.stack([np.interp(at, cum, line[:, 0]), np.interp(at, cum, line[:, 1])], axis=1)
+    v = np.stack([line[0], line[-1]]) - inner
+    norm = np.sqrt((v**2).sum(axis=1, keepdims=True))
+    return np.where(norm > 1e-9, v / np.maximum(norm, 1e-9), 0.0)
+
+
+def join_fragments(lines: list[FloatArray], config: ClusterConfig) -> list[FloatArray]:
+    """Join one trip's collinear line fragments end to end (closest admissible pair first).
+
+    Two ends join when they are at most ``fragment_gap_m`` apart, the lines run on in the
+    same direction (``fragment_min_cos``) and the gap is along, not across, that direction
+    (``fragment_lateral_m``).
+    """
+    lines = list(lines)
+    tangents = [_end_tangents(ln) for ln in lines]
+    while len(lines) > 1:
+        n = len(lines)
+        p = np.array([[ln[0], ln[-1]] for ln in lines]).reshape(2 * n, 2)
+        t = np.array(tangents).reshape(2 * n, 2)
+        gap = p[None, :, :] - p[:, None, :]  # from end a to end b
+        dist = np.linalg.norm(gap, axis=2)
+        along = np.einsum("ak,abk->ab", t, gap)
+        lateral = np.abs(t[:, None, 0] * gap[:, :, 1] - t[:, None, 1] * gap[:, :, 0])
+        facing = -np.einsum("ak,bk->ab", t, t)  # b's outward tangent points back at a
+        owner = np.repeat(np.arange(n), 2)
+        ok = (
+            (owner[:, None] != owner[None, :])
+            & (dist <= config.fragment_gap_m)
+            & (facing >= config.fragment_min_cos)
+            & (along >= -0.5)
+            & (lateral <= config.fragment_lateral_m + 0.05 * dist)
+        )
+        if not ok.any():
+            break
+        a, b = np.unravel_index(np.argmin(np.where(ok, dist, np.inf)), dist.shape)
+        la, lb = lines[a // 2], lines[b // 2]
+        first = la if a % 2 == 1 else la[::-1]  # ends at end a
+        second = lb if b % 2 == 0 else lb[::-1]  # starts at end b
+        joined = dedupe_consecutive(np.vstack([first, second]))
+        keep = [k for k in range(n) if k not in (a // 2, b // 2)]
+        lines = [lines[k] for k in keep] + [joined]
+        tangents = [tangents[k] for k in keep] + [_end_tangents(joined)]
+    return lines
+
+
+# ---------------------------------------------------------------------------- links
+
+
+def _candidate_pairs(obs: _Observations, gap: float) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+    """Pairs ``i < j`` of different trips whose boxes are within ``gap``."""
+    lo = obs.stack.min(axis=1)
+    hi = obs.stack.max(axis=1)
+    sep = np.maximum(lo[:, None, :] - hi[None, :, :], lo[None, :, :] - hi[:, None, :]).max(axis=2)
+    ok = (sep <= gap) & (obs.trip[:, None] != obs.trip[None, :])
+    ii, jj = np.nonzero(np.triu(ok, 1))
+    return ii, jj
+
+
+def point_segment_distances(points: FloatArray, lines: FloatArray) -> FloatArray:
+    """``(K, L, 2)`` points to ``(K, M, 2)`` polylines (pairwise by ``K``) -> ``(K, L)`` distances."""
+    sx, sy = lines[:, :-1, 0], lines[:, :-1, 1]
+    vx, vy = lines[:, 1:, 0] - sx, lines[:, 1:, 1] - sy  # (K, S)
+    inv = 1.0 / np.maximum(vx * vx + vy * vy, 1e-12)
+    rx = points[:, :, None, 0] - sx[:, None, :]  # (K, L, S)
+    ry = points[:, :, None, 1] - sy[:, None, :]
+    t = np.clip((rx * vx[:, None] + ry * vy[:, None]) * inv[:, None], 0.0, 1.0)
+    dx = rx - t * vx[:, None]
+    dy = ry - t * vy[:, None]
+    return np.sqrt((dx * dx + dy * dy).min(axis=2))
+
+
+def _maybe_near(a: FloatArray, b: FloatArray, radius: float) -> NDArray[np.bool_]:
+    """Cheap necessary condition for a point of ``a[k]`` within ``radius`` of polyline ``b[k]``.
+
+    A point's distance to a segment is at least its distance to the nearer vertex minus
+    half the segment's length.
+    """
+    dx = a[:, :, None, 0] - b[:, None, :, 0]
+    dy = a[:, :, None, 1] - b[:, None, :, 1]
+    nearest = np.sqrt((dx * dx + dy * dy).min(axis=(1, 2)))
+    half_seg = 0.5 * np.sqrt((np.diff(b, axis=1) ** 2).sum(axis=2)).max(axis=1)
+    return nearest - half_seg <= radius
+
+
+def _line_links(
+    obs: _Observations, radius: float, config: ClusterConfig
+) -> tuple[FloatArray, NDArray[np.intp], NDArray[np.intp]]:
+    ii, jj = _candidate_pairs(obs, radius)
+    if len(ii):
+        close = _maybe_near(obs.stack[ii], obs.stack[jj], radius)
+        ii, jj = ii[close], jj[close]
+    keep_d: list[FloatArray] = []
+    keep_i: list[NDArray[np.intp]] = []
+    keep_j: list[NDArray[np.intp]] = []
+    for start in range(0, len(ii), _CHUNK):
+        i = ii[start : start + _CHUNK]
+        j = jj[start : start + _CHUNK]
+        a, b = obs.stack[i], obs.stack[j]
+        d_ab = point_segment_distances(a, b)
+        d_ba = point_segment_distances(b, a)
+        near_ab = d_ab <= radius
+        near_ba = d_ba <= radius
+        overlap = (near_ab.mean(axis=1) * obs.length[i] + near_ba.mean(axis=1) * obs.length[j]) / 2.0
+        shorter = np.minimum(obs.length[i], obs.length[j])
+        need = np.minimum(config.min_overlap_m, config.min_overlap_fraction * shorter)
+        ok = (overlap >= need) & near_ab.any(axis=1) & near_ba.any(axis=1)
+        mean_ab = np.where(near_ab, d_ab, 0.0).sum(axis=1) / np.maximum(near_ab.sum(axis=1), 1)
+        mean_ba = np.where(near_ba, d_ba, 0.0).sum(axis=1) / np.maximum(near_ba.sum(axis=1), 1)
+        dist = (mean_ab + mean_ba) / 2.0 + 0.01 * (1.0 - overlap / np.maximum(shorter, 1e-9))
+        keep_d.append(dist[ok])
+        keep_i.append(i[ok])
+        keep_j.append(j[ok])
+    return _concat_links(keep_d, keep_i, keep_j)
+
+
+def _ring_links(
+    obs: _Observations, threshold: float
+) -> tuple[FloatArray, NDArray[np.intp], NDArray[np.intp]]:
+    ii, jj = _candidate_pairs(obs, 2.0 * threshold)
+    keep_d: list[FloatArray] = []
+    keep_i: list[NDArray[np.intp]] = []
+    keep_j: list[NDArray[np.intp]] = []
+    for start in range(0, len(ii), _CHUNK):
+        i = ii[start : start + _CHUNK]
+        j = jj[start : start + _CHUNK]
+        dist = paired_chamfer(obs.stack[i], obs.stack[j])
+        ok = dist <= threshold
+        keep_d.append(dist[ok])
+        keep_i.append(i[ok])
+        keep_j.append(j[ok])
+    return _concat_links(keep_d, keep_i, keep_j)
+
+
+def _concat_links(
+    d: list[FloatArray], i: list[NDArray[np.intp]], j: list[NDArray[np.intp]]
+) -> tuple[FloatArray, NDArray[np.intp], NDArray[np.intp]]:
+    if not d:
+        return np.zeros(0), np.zeros(0, dtype=np.intp), np.zeros(0, dtype=np.intp)
+    return np.concatenate(d), np.concatenate(i), np.concatenate(j)
+
+
+def paired_chamfer(a: FloatArray, b: FloatArray) -> FloatArray:
+    """Chamfer distance of ``a[k]`` and ``b[k]``: ``(K, P, 2)``, ``(K, Q, 2)`` -> ``(K,)``."""
+    d = np.sqrt(((a[:, :, None, :] - b[:, None, :, :]) ** 2).sum(axis=3))
+    return (d.min(axis=2).mean(axis=1) + d.min(axis=1).mean(axis=1)) / 2.0
+
+
+def _link_clusters(
+    obs: _Observations, links: tuple[FloatArray, NDArray[np.intp], NDArray[np.intp]]
+) -> list[list[int]]:
+    """Single linkage, shortest link first, never two observations of one trip in a cluster."""
+    dist, ii, jj = links
+    n = len(obs.polylines)
+    parent = list(range(n))
+    trips = [1 << int(t) for t in obs.trip]
+
+    def root(x: int) -> int:
+        while parent[x] != x:
+            parent[x] = parent[parent[x]]
+            x = parent[x]
+        return x
+
+    for k in np.lexsort((jj, ii, dist)):
+        a, b = root(int(ii[k])), root(int(jj[k]))
+        if a == b or trips[a] & trips[b]:
+            continue
+        a, b = min(a, b), max(a, b)
+        parent[b] = a
+        trips[a] |= trips[b]
+    groups: dict[int, list[int]] = {}
+    for x in range(n):
+        groups.setdefault(root(x), []).append(x)
+    return [groups[r] for r in sorted(groups)]
+
+
+# ---------------------------------------------------------------------------- coverage
+
+
+@dataclass(frozen=True, slots=True)
+class _Coverage:
+    """Per trip, a boolean raster of the area it observed."""
+
+    grids: NDArray[np.bool_]  # (T, H, W)
+    origin: float
+    cell: float
+
+    @staticmethod
+    def build(
+        trips: Sequence[LocalTrip],
+        observations: list[_Observations],
+        extent: TileExtent,
+        config: ClusterConfig,
+    ) -> _Coverage:
+        cell = config.coverage_cell_m
+        half = extent.size_m / 2.0 + extent.margin_m + config.coverage_dilate_m
+        size = math.ceil(2.0 * half / cell)
+        origin = -half
+        grids = np.zeros((len(trips), size, size), dtype=bool)
+        centres = origin + (np.arange(size) + 0.5) * cell
+        xs, ys = np.meshgrid(centres, centres)  # grid[row=y, col=x]
+        estimated = np.zeros(len(trips), dtype=bool)
+        for t, trip in enumerate(trips):
+            if trip.coverage_m is not None and len(trip.coverage_m) >= 3:
+                ring = shapely.make_valid(shapely.Polygon(trip.coverage_m))
+                grids[t] = shapely.contains_xy(ring, xs, ys)
+            else:
+                estimated[t] = True
+        for obs in observations:
+            for t in np.unique(obs.trip):
+                if not estimated[t]:
+                    continue
+                pts = obs.stack[obs.trip == t].reshape(-1, 2)
+                col = np.clip(((pts[:, 0] - origin) / cell).astype(int), 0, size - 1)
+                row = np.clip(((pts[:, 1] - origin) / cell).astype(int), 0, size - 1)
+                grids[t, row, col] = True
+        if estimated.any():
+            r = round(config.coverage_dilate_m / cell)
+            yy, xx = np.mgrid[-r : r + 1, -r : r + 1]
+            disk = (xx**2 + yy**2) <= r * r
+            grids[estimated] = binary_dilation(grids[estimated], structure=disk[None])
+        return _Coverage(grids, origin, cell)
+
+    def covered(self, points: FloatArray) -> NDArray[np.bool_]:
+        """``(T, N)``: which trips cover each of ``points`` (``(N, 2)``)."""
+        size = self.grids.shape[1]
+        col = ((points[:, 0] - self.origin) / self.cell).astype(int)
+        row = ((points[:, 1] - self.origin) / self.cell).astype(int)
+        inside = (col >= 0) & (col < size) & (row >= 0) & (row < size)
+        out = np.zeros((len(self.grids), len(points)), dtype=bool)
+        out[:, inside] = self.grids[:, row[inside], col[inside]]
+        return out
+
+    def observers(self, points: FloatArray, min_fraction: float) -> NDArray[np.bool_]:
+        """``(T,)``: which trips cover at least ``min_fraction`` of ``points``."""
+        return self.covered(points).sum(axis=1) >= min_fraction * len(points)
+
+
+def _observed_by(
+    coverage: _Coverage, fused: FloatArray, member_trips: Sequence[int], config: ClusterConfig
+) -> int:
+    seen = coverage.observers(fused, config.coverage_min_fraction)
+    seen[list(member_trips)] = True
+    return int(seen.sum())
+
+
+# ---------------------------------------------------------------------------- fusion
+
+
+def _project(points: FloatArray, line: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Arc length along ``line`` (ends extrapolated) and signed left offset of each point."""
+    vx, vy = np.diff(line[:, 0]), np.diff(line[:, 1])
+    seg_len = np.sqrt(np.maximum(vx * vx + vy * vy, 1e-18))
+    cum = np.concatenate([[0.0], np.cumsum(seg_len)])
+    rx = points[:, None, 0] - line[None, :-1, 0]  # (N, S)
+    ry = points[:, None, 1] - line[None, :-1, 1]
+    t = (rx * vx + ry * vy) / (seg_len * seg_len)
+    lo = np.zeros(len(vx))
+    hi = np.ones(len(vx))
+    lo[0] = -np.inf  # extrapolate before the first and past the last segment
+    hi[-1] = np.inf
+    t = np.clip(t, lo, hi)
+    fx = rx - t * vx
+    fy = ry - t * vy
+    seg = (fx * fx + fy * fy).argmin(axis=1)
+    rows = np.arange(len(points))
+    s = cum[seg] + t[rows, seg] * seg_len[seg]
+    cross = vx[seg] * ry[rows, seg] - vy[seg] * rx[rows, seg]
+    return s, cross / seg_len[seg]
+
+
+def _point_at(line: FloatArray, s: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Points at arc lengths ``s`` along ``line`` (extrapolated beyond its ends) and left normals."""
+    vec = np.diff(line, axis=0)
+    seg_len = np.sqrt(np.maximum((vec**2).sum(axis=1), 1e-18))
+    cum = np.concatenate([[0.0], np.cumsum(seg_len)])
+    seg = np.clip(np.searchsorted(cum, s, side="right") - 1, 0, len(vec) - 1)
+    u = vec[seg] / seg_len[seg, None]
+    pts = line[seg] + u * (s - cum[seg])[:, None]
+    normal = np.stack([-u[:, 1], u[:, 0]], axis=1)
+    return pts, normal
+
+
+def _column_median(values: FloatArray) -> FloatArray:
+    """Median of each column ignoring NaN (NaN where a column has no value)."""
+    ordered = np.sort(values, axis=0)  # NaN last
+    count = np.isfinite(values).sum(axis=0)
+    cols = np.arange(values.shape[1])
+    lo = ordered[np.maximum((count - 1) // 2, 0), cols]
+    hi = ordered[np.minimum(count // 2, len(values) - 1), cols]
+    return np.where(count > 0, (lo + hi) / 2.0, np.nan)
+
+
+def _fuse_offsets(
+    member_pts: list[FloatArray],
+    trips: list[int],
+    reference: FloatArray,
+    coverage: _Coverage,
+    bin_m: float,
+    config: ClusterConfig,
+) -> tuple[FloatArray, list[bool]] | None:
+    """One fusion pass: per-bin trimmed mean of per-member offsets from ``reference``."""
+    counts = [len(p) for p in member_pts]
+    pts = np.concatenate(member_pts)
+    s, off = _project(pts, reference)
+    owner = np.repeat(np.arange(len(member_pts)), counts)
+    s0 = math.floor(s.min() / bin_m) * bin_m
+    nb = math.floor((s.max() - s0) / bin_m) + 1
+    b = np.minimum(((s - s0) / bin_m).astype(int), nb - 1)
+    m = len(member_pts)
+    flat = owner * nb + b
+    cnt = np.bincount(flat, minlength=m * nb).reshape(m, nb)
+    tot = np.bincount(flat, weights=off, minlength=m * nb).reshape(m, nb)
+    present = cnt > 0
+    values = np.where(present, tot / np.maximum(cnt, 1), np.nan)
+    support = present.sum(axis=0)
+    # A stretch only one trip saw is kept if no other trip covered it; where several trips
+    # looked, ``end_support`` of them must agree.
+    all_centres = s0 + (np.arange(nb) + 0.5) * bin_m
+    looked = coverage.covered(_point_at(reference, all_centres)[0])
+    looked[trips] |= present  # a member trip looked wherever it saw the element
+    need = np.minimum(min(config.end_support, m), np.maximum(looked.sum(axis=0), 1))
+    kept = np.nonzero((support > 0) & (support >= need))[0]
+    if len(kept) == 0:
+        return None
+    lo, hi = kept[0], kept[-1]
+    values = values[:, lo : hi + 1]
+    med = _column_median(values)
+    inlier = np.abs(values - med[None]) <= config.trim_m  # False where absent (NaN)
+    n_in = inlier.sum(axis=0)
+    fused = np.where(n_in > 0, np.where(inlier, values, 0.0).sum(axis=0) / np.maximum(n_in, 1), med)
+    idx = np.arange(len(fused))
+    good = np.isfinite(fused)
+    fused = np.interp(idx, idx[good], fused[good])  # bins inside the kept stretch nobody saw
+    if len(fused) >= 3:
+        fused = np.convolve(np.pad(fused, 1, mode="edge"), np.ones(3) / 3.0, mode="valid")
+    centres = s0 + (np.arange(lo, hi + 1) + 0.5) * bin_m
+    # The end points sit where the outermost supporting observations end, not at bin centres.
+    centres[0] = max(centres[0] - 0.5 * bin_m, float(s[b == lo].min()))
+    centres[-1] = min(centres[-1] + 0.5 * bin_m, float(s[b == hi].max()))
+    base, normal = _point_at(reference, centres)
+    line = base + normal * fused[:, None]
+    forward = []
+    for k in range(m):
+        mine = s[owner == k]
+        forward.append(bool(mine[-1] >= mine[0]))
+    return dedupe_consecutive(line), forward
+
+
+def _fuse_line(
+    cls: ElementClass,
+    obs: _Observations,
+    group: list[int],
+    coverage: _Coverage,
+    bin_m: float,
+    config: ClusterConfig,
+) -> Cluster | None:
+    group = sorted(group, key=lambda k: int(obs.trip[k]))
+    lines = [obs.polylines[k] for k in group]
+    # Every member sampled at least every ``bin_m`` (shorter ones denser; bins average per trip).
+    longest = max(float(obs.length[k]) for k in group)
+    dense = list(resample_batch(lines, max(2, math.ceil(longest / bin_m) + 1), False)[0])
+    reference = lines[int(np.argmax([obs.length[k] for k in group]))]
+    trips = [int(obs.trip[k]) for k in group]
+    result = None
+    for _ in range(2):
+        # A reference vertex every ~2 m is plenty for projecting; fewer segments, less work.
+        coarse = resample_batch([reference], max(2, math.ceil(path_length(reference) / 2.0) + 1), False)[0][0]
+        result = _fuse_offsets(dense, trips, coarse, coverage, bin_m, config)
+        if result is None or len(result[0]) < 2:
+            return None
+        reference = result[0]
+    assert result is not None
+    fused_line, forward = result
+    p = config.num_points
+    fused = resample(fused_line, p)
+    stack = resample_batch(lines, p, False)[0]
+    members = tuple(
+        Member(int(obs.trip[k]), pts if fwd else pts[::-1].copy())
+        for k, pts, fwd in zip(group, stack, forward, strict=True)
+    )
+    return Cluster(cls, members, fused, len(members), _observed_by(coverage, fused, trips, config))
+
+
+def align_ring(ring: FloatArray, reference: FloatArray) -> FloatArray:
+    """The start point and direction of ``ring`` (both ``(P, 2)``) closest to ``reference`` (L1)."""
+    p = len(ring)
+    idx = (np.arange(p)[None, :] + np.arange(p)[:, None]) % p
+    candidates = np.concatenate([ring[idx], ring[::-1][idx]])  # (2P, P, 2)
+    cost = np.abs(candidates - reference[None]).sum(axis=(1, 2))
+    return candidates[int(np.argmin(cost))]
+
+
+def _fuse_ring(
+    cls: ElementClass, obs: _Observations, group: list[int], coverage: _Coverage, config: ClusterConfig
+) -> Cluster:
+    group = sorted(group, key=lambda k: int(obs.trip[k]))
+    rings = obs.stack[group]
+    if len(group) > 2:
+        a = np.repeat(np.arange(len(group)), len(group))
+        b = np.tile(np.arange(len(group)), len(group))
+        pair = paired_chamfer(rings[a], rings[b]).reshape(len(group), len(group))
+        medoid = int(np.argmin(pair.sum(axis=1)))
+    else:
+        medoid = 0
+    aligned = np.stack([align_ring(r, rings[medoid]) for r in rings])
+    fused = np.median(aligned, axis=0)
+    if len(group) > 2:
+        spread = np.linalg.norm(aligned - fused[None], axis=2).mean(axis=1)
+        inlier = spread <= max(config.crosswalk_trim_m, 2.0 * float(np.median(spread)))
+        fused = np.median(aligned[inlier], axis=0)
+    members = tuple(Member(int(obs.trip[k]), pts) for k, pts in zip(group, aligned, strict=True))
+    trips = [mb.trip_index for mb in members]
+    return Cluster(cls, members, fused, len(members), _observed_by(coverage, fused, trips, config))
