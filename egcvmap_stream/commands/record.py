@@ -26,7 +26,7 @@ _OFFER_TIMEOUT_S = 1.0
 _DRAIN_TIMEOUT_S = 0.1
 
 
-def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
         "record",
         help="record live traffic to an MCAP file",
