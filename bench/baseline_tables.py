@@ -1,0 +1,92 @@
+"""Regenerate the baseline tables of docs/RESULTS.md: simulate -> fuse-dataset -> eval.
+
+For each condition and fleet mode it simulates a held-out scene set with ``egcvmap
+simulate``, fuses it with each fuser through ``egcvmap fuse-dataset``, evaluates with
+``egcvmap eval --json`` and prints one markdown table per setting, followed by the exact
+commands it ran. Data sets are kept under ``--work`` and reused when already there.
+
+    .venv/bin/python bench/baseline_tables.py [--scenes 200] [--seed 1000000] [--trips 10]
+        [--conditions normal,rain,night] [--fleets crowdsourced,ego]
+        [--fusers single-trip,classical] [--work runs/baselines]
+
+Test seeds start at 1,000,000 (training seeds must stay below it); validation seeds used
+to choose the classical parameters start at 900,000.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shlex
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+CLASSES = ("lane_divider", "stop_line", "crosswalk")
+
+
+def egcvmap(*args: str) -> list[str]:
+    return [str(Path(sys.executable).with_name("egcvmap")), *args]
+
+
+def run(cmd: list[str], log: list[str]) -> str:
+    log.append(shlex.join(["egcvmap", *cmd[1:]]))
+    done = subprocess.run(cmd, check=True, capture_output=True, text=True)
+    return done.stdout
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--scenes", type=int, default=200)
+    parser.add_argument("--seed", type=int, default=1_000_000)
+    parser.add_argument("--trips", type=int, default=10)
+    parser.add_argument("--conditions", default="normal,rain,night")
+    parser.add_argument("--fleets", default="crowdsourced,ego")
+    parser.add_argument("--fusers", default="single-trip,classical")
+    parser.add_argument("--max-trips", type=int, default=None)
+    parser.add_argument("--work", type=Path, default=Path("runs/baselines"))
+    args = parser.parse_args()
+
+    for fleet in args.fleets.split(","):
+        for condition in args.conditions.split(","):
+            log: list[str] = []
+            setting = f"{condition}-{fleet}-s{args.seed}-n{args.scenes}-t{args.trips}"
+            data = args.work / setting / "data"
+            simulate = egcvmap(
+                "simulate", "--out", str(data), "--scenes", str(args.scenes), "--trips", str(args.trips),
+                "--seed", str(args.seed), "--condition", condition, "--fleet", fleet,
+            )  # fmt: skip
+            if (data / "scenes.json").is_file():
+                log.append(shlex.join(["egcvmap", *simulate[1:]]))
+            else:
+                run(simulate, log)
+            rows = []
+            for fuser in args.fusers.split(","):
+                pred = args.work / setting / fuser
+                extra = ["--max-trips", str(args.max_trips)] if args.max_trips else []
+                start = time.perf_counter()
+                run(egcvmap("fuse-dataset", str(data), "--out", str(pred), "--fuser", fuser, *extra), log)
+                seconds = time.perf_counter() - start
+                result = json.loads(run(egcvmap("eval", str(data), str(pred), "--json"), log))
+                ap = result["AP"]
+                rows.append(
+                    f"| {fuser} | "
+                    + " | ".join(f"{ap[c]:.2f}" for c in CLASSES)
+                    + f" | {result['mAP']:.2f} |"
+                )
+                print(f"  ({fuser}: fuse-dataset took {seconds:.1f} s)", file=sys.stderr)
+            title = f"{condition}, {fleet} ({args.scenes} scenes, {args.trips} trips, seeds from {args.seed})"
+            print(f"### {title}\n")
+            print("| fuser | AP_lane | AP_stop | AP_cross | mAP |")
+            print("|---|---|---|---|---|")
+            print("\n".join(rows))
+            print("\n```")
+            print("\n".join(log))
+            print("```\n", flush=True)
+
+
+if __name__ == "__main__":
+    main()
