@@ -190,6 +190,8 @@ def test_topic_and_time_filters(tmp_path: Path) -> None:
     assert times(start_ns=3 * S) == [3, 4, 5, 6]
     assert times(end_ns=3 * S) == [0, 1, 2]
     assert times(topics=["nothing/**"]) == []
+    assert times(kinds=["tile_update", "metrics"]) == [1, 5, 6]
+    assert times(kinds="tile_diff", topics=["egcvmap/**"]) == [2]
 
 
 def test_rotation_by_size_gives_complete_files_with_the_same_metadata(tmp_path: Path) -> None:

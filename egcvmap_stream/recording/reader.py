@@ -82,12 +82,22 @@ def _kind(channel: Channel) -> str:
     return channel.metadata.get("kind") or kind_of_topic(channel.topic)
 
 
-def _wanted(topic: str, topics: Sequence[str] | None) -> bool:
-    return topics is None or any(topic_matches(pattern, topic) for pattern in topics)
+@dataclass(frozen=True, slots=True)
+class _Selection:
+    topics: tuple[str, ...] | None
+    kinds: frozenset[str] | None
+    start_ns: int | None
+    end_ns: int | None
 
+    def channel(self, channel: Channel) -> bool:
+        return (self.topics is None or any(topic_matches(p, channel.topic) for p in self.topics)) and (
+            self.kinds is None or _kind(channel) in self.kinds
+        )
 
-def _in_range(log_time: int, start_ns: int | None, end_ns: int | None) -> bool:
-    return (start_ns is None or log_time >= start_ns) and (end_ns is None or log_time < end_ns)
+    def time(self, log_time: int) -> bool:
+        return (self.start_ns is None or log_time >= self.start_ns) and (
+            self.end_ns is None or log_time < self.end_ns
+        )
 
 
 def _record(
@@ -128,52 +138,45 @@ def _scan(path: Path, recover: bool) -> ScannedFile:
     return scanned
 
 
-def _finished_messages(
-    path: Path, topics: Sequence[str] | None, start_ns: int | None, end_ns: int | None
-) -> Iterator[RecordedMessage]:
+def _finished_messages(path: Path, selection: _Selection) -> Iterator[RecordedMessage]:
     with open(path, "rb") as stream:
         reader = make_reader(stream)
         summary = reader.get_summary()
-        selected: list[str] | None = None
-        if topics is not None and summary is not None:
-            selected = sorted({c.topic for c in summary.channels.values() if _wanted(c.topic, topics)})
-            if not selected:
+        topics: list[str] | None = None
+        if summary is not None and (selection.topics is not None or selection.kinds is not None):
+            topics = sorted({c.topic for c in summary.channels.values() if selection.channel(c)})
+            if not topics:
                 return
         for schema, channel, message in reader.iter_messages(
-            topics=selected, log_time_order=True, starting_at=start_ns, ending_before=end_ns
+            topics=topics, log_time_order=True, starting_at=selection.start_ns, ending_before=selection.end_ns
         ):
-            if _wanted(channel.topic, topics):
+            if selection.channel(channel):
                 yield _record(path, schema, channel, message)
 
 
-def _scanned_messages(
-    scanned: ScannedFile, topics: Sequence[str] | None, start_ns: int | None, end_ns: int | None
-) -> Iterator[RecordedMessage]:
+def _scanned_messages(scanned: ScannedFile, selection: _Selection) -> Iterator[RecordedMessage]:
     chosen = []
     for message in scanned.messages:
         channel = scanned.channels.get(message.channel_id)
-        if channel is None or not _wanted(channel.topic, topics):
-            continue
-        if _in_range(message.log_time, start_ns, end_ns):
+        if channel is not None and selection.channel(channel) and selection.time(message.log_time):
             chosen.append((channel, message))
     chosen.sort(key=lambda pair: pair[1].log_time)  # stable: equal times keep write order
     for channel, message in chosen:
         yield _record(scanned.path, scanned.schemas.get(channel.schema_id), channel, message)
 
 
-def _file_messages(
-    path: Path, topics: Sequence[str] | None, start_ns: int | None, end_ns: int | None, recover: bool
-) -> Iterator[RecordedMessage]:
+def _file_messages(path: Path, selection: _Selection, recover: bool) -> Iterator[RecordedMessage]:
     if _is_finished(path):
-        yield from _finished_messages(path, topics, start_ns, end_ns)
+        yield from _finished_messages(path, selection)
     else:
-        yield from _scanned_messages(_scan(path, recover), topics, start_ns, end_ns)
+        yield from _scanned_messages(_scan(path, recover), selection)
 
 
 def read_messages(
     paths: Iterable[PathLike],
     *,
     topics: Sequence[str] | None = None,
+    kinds: Iterable[str] | None = None,
     start_ns: int | None = None,
     end_ns: int | None = None,
     recover: bool = True,
@@ -181,14 +184,19 @@ def read_messages(
     """Messages of all ``paths`` (see ``expand_paths``) merged in log-time order.
 
     ``topics``: key expressions (``egcvmap/v1/trips/**``, ``*`` one chunk, ``$*`` inside a
-    chunk; exact topics match themselves); a message is kept when any matches. Log times
-    kept: ``start_ns <= log_time_ns < end_ns``. ``recover``: read unfinished files as far
-    as they are whole (else ``RecordingError``).
+    chunk; exact topics match themselves); a message is kept when any matches. ``kinds``:
+    keep only channels of these kinds (``trip_batch``, ...). Log times kept:
+    ``start_ns <= log_time_ns < end_ns``. ``recover``: read unfinished files as far as they
+    are whole (else ``RecordingError``).
     """
-    if isinstance(topics, str):
-        topics = [topics]
+    selection = _Selection(
+        topics=None if topics is None else ((topics,) if isinstance(topics, str) else tuple(topics)),
+        kinds=None if kinds is None else frozenset([kinds] if isinstance(kinds, str) else kinds),
+        start_ns=start_ns,
+        end_ns=end_ns,
+    )
     files = expand_paths(paths)
-    streams = [_file_messages(path, topics, start_ns, end_ns, recover) for path in files]
+    streams = [_file_messages(path, selection, recover) for path in files]
     yield from heapq.merge(*streams, key=lambda m: m.log_time_ns)
 
 
@@ -244,7 +252,7 @@ def _finished_summary(path: Path, counts: Counter[tuple[str, str, str]]) -> File
         summary = make_reader(stream).get_summary()
     if summary is None or summary.statistics is None:  # written by another tool: count by reading
         times = []
-        for message in _finished_messages(path, None, None, None):
+        for message in _finished_messages(path, _Selection(None, None, None, None)):
             counts[(message.topic, message.kind, message.schema_name)] += 1
             times.append(message.log_time_ns)
         return FileSummary(path, True, len(times), min(times, default=None), max(times, default=None), None)
