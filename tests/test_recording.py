@@ -299,7 +299,26 @@ def test_periodic_flusher_flushes_an_idle_writer(tmp_path: Path) -> None:
     with writer, PeriodicFlusher(writer, SystemClock(), period_s=0.01):
         now = time.time_ns()
         writer.write(TRIPS, payload(0), now, now)
-        deadline = time.monotonic() + 30
-        while not scan_file(path).messages:
-            assert time.monotonic() < deadline, "never flushed"
-            time.sleep(0.01)
+        _wait_for_messages(path, 1)
+
+
+def _wait_for_messages(path: Path, n: int) -> None:
+    deadline = time.monotonic() + 30
+    while len(scan_file(path).messages) < n:
+        assert time.monotonic() < deadline, "never flushed"
+        time.sleep(0.01)
+
+
+def test_wire_recorder_port_with_its_own_flusher(tmp_path: Path) -> None:
+    path = tmp_path / "port.mcap"
+    with RecordingWriter(path, flush_interval_ns=50_000_000, flush_clock=SystemClock()) as writer:
+        now = time.time_ns()
+        writer.record(TRIPS, "trip_batch", msgpack.packb({"sent_at_ns": 42}), now, None)
+        writer.record(UPDATE, "tile_update", msgpack.packb({"created_at_ns": 43}), now + 1, now)
+        writer.record(TRIPS, "trip_batch", b"\xc1", now + 2, None)
+        _wait_for_messages(path, 3)
+    got = list(read_messages([path], recover=False))
+    assert [(m.kind, m.publish_time_ns) for m in got] == [
+        ("trip_batch", 42), ("tile_update", now), ("trip_batch", now + 2)
+    ]
+    assert [m.sequence for m in got] == [1, 1, 2]

@@ -63,7 +63,7 @@ class _Sample:
 def run(args: argparse.Namespace) -> int:
     import zenoh
 
-    from egcvmap_stream.recording.channels import kind_of_topic, sender_time_ns
+    from egcvmap_stream.recording.channels import kind_of_topic
     from egcvmap_stream.recording.writer import RecordingWriter
     from egcvmap_stream.transport.lifecycle import stop_event_on_signals
     from egcvmap_stream.transport.session import SessionConfig, TransportError, open_session
@@ -92,11 +92,8 @@ def run(args: argparse.Namespace) -> int:
             dropped += 1
 
     def write(sample: _Sample) -> None:
-        publish_ns = sample.sender_time_ns
-        if publish_ns is None:
-            own = sender_time_ns(sample.payload) if kind_of_topic(sample.key) != "raw" else None
-            publish_ns = own if own is not None else sample.received_at_ns
-        writer.write(sample.key, sample.payload, sample.received_at_ns, publish_ns, now_ns=time.time_ns())
+        kind = kind_of_topic(sample.key)
+        writer.record(sample.key, kind, sample.payload, sample.received_at_ns, sample.sender_time_ns)
 
     stop = stop_event_on_signals()
     deadline = None if args.duration is None else time.monotonic() + args.duration

@@ -95,18 +95,7 @@ def kind_of_topic(topic: str) -> str:
 def _wire_schema(kind: str) -> SchemaRecord:
     from egcvmap_stream import codec
 
-    document = codec.schema_document(kind)
-    return SchemaRecord(name=schema_name(kind, document), encoding=JSONSCHEMA, data=document)
-
-
-def schema_name(kind: str, document: bytes) -> str:
-    """The schema id of a wire schema document: the constant of its ``schema`` field."""
-    parsed = json.loads(document)
-    field = parsed.get("properties", {}).get("schema", {})
-    name = field.get("const")
-    if isinstance(name, str) and name:
-        return name
-    raise ValueError(f"schema document for {kind} has no constant 'schema' field")
+    return SchemaRecord(name=codec.SCHEMA_NAMES[kind], encoding=JSONSCHEMA, data=codec.schema_document(kind))
 
 
 @functools.cache

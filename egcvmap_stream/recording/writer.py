@@ -28,7 +28,7 @@ from mcap.writer import CompressionType, Writer
 
 from egcvmap_stream import __version__
 from egcvmap_stream.clock import Clock
-from egcvmap_stream.recording.channels import ChannelSpec, SchemaRecord, channel_spec
+from egcvmap_stream.recording.channels import ChannelSpec, SchemaRecord, channel_spec, sender_time_ns
 
 logger = logging.getLogger(__name__)
 
@@ -67,6 +67,11 @@ class RecordingWriter:
     exceed it by at most one chunk and the summary). ``rotate_ns``: start a new file once
     the current one spans this long by ``now_ns``. ``foxglove``: also write a GeoJSON
     channel per tile for every decodable ``tile_update`` (see ``foxglove``).
+    ``flush_clock``: run a ``PeriodicFlusher`` on this clock until ``close``, so an idle
+    writer still flushes within about ``flush_interval_ns``.
+
+    ``record(key, kind, payload, log_time_ns, publish_time_ns)`` and ``close()`` make it the
+    worker's ``WireRecorder``.
     """
 
     def __init__(
@@ -81,6 +86,7 @@ class RecordingWriter:
         rotate_ns: int | None = None,
         fsync: bool = True,
         foxglove: bool = False,
+        flush_clock: Clock | None = None,
     ) -> None:
         if compression not in _COMPRESSIONS:
             raise ValueError(f"compression must be one of {', '.join(_COMPRESSIONS)}, got {compression!r}")
@@ -115,6 +121,10 @@ class RecordingWriter:
         self._part_started_ns: int | None = None
         self._pending_since_ns: int | None = None
         self._open_part()
+        self._flusher: PeriodicFlusher | None = None
+        if flush_clock is not None:
+            period_s = min(0.25, flush_interval_ns / 4e9)
+            self._flusher = PeriodicFlusher(self, flush_clock, period_s).start()
 
     # -- public API -----------------------------------------------------------------
 
@@ -161,6 +171,16 @@ class RecordingWriter:
                 self._add_foxglove(payload, log_time_ns, publish_time_ns, now)
             self._flush_if_due(now)
 
+    def record(
+        self, key: str, kind: str, payload: bytes, log_time_ns: int, publish_time_ns: int | None = None
+    ) -> None:
+        """``write`` on the ``kind`` channel of ``key``; without ``publish_time_ns``, the
+        payload's own ``sent_at_ns``/``created_at_ns``/``received_at_ns``, else ``log_time_ns``."""
+        if publish_time_ns is None:
+            publish_time_ns = sender_time_ns(payload)
+        self.write(key, payload, log_time_ns, log_time_ns if publish_time_ns is None else publish_time_ns,
+                   kind=kind)
+
     def write_json(
         self,
         topic: str,
@@ -199,6 +219,8 @@ class RecordingWriter:
 
     def close(self) -> None:
         """Finish the file (summary, statistics, footer); idempotent."""
+        if self._flusher is not None:
+            self._flusher.stop()  # outside the lock: it polls under the lock
         with self._lock:
             if self._closed:
                 return
