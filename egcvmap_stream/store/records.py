@@ -1,0 +1,111 @@
+"""Byte forms of the updater values the tile store keeps besides wire payloads, and row checksums.
+
+Trip batches are stored as the payloads received (decoded again with the wire codec);
+what has no wire form is encoded here with msgpack: the latest published state in
+tile-local metres (points as raw little-endian float64, so a restore is bit-exact and the
+content hash still matches), the pending trigger state and the counters.
+
+Every row carries ``row_checksum(...)``: SHA-256 over the msgpack array of the row's
+other columns, so a flipped byte in a key column is caught as surely as one in a payload.
+Decoding problems raise ``StateError`` naming what could not be read.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import asdict, fields
+from typing import Any
+
+import msgpack
+import numpy as np
+
+from egcvmap_stream.domain import ElementClass, MapElement
+from egcvmap_stream.errors import StateError
+from egcvmap_stream.updater.state import PublishedState, UpdaterCounters
+from egcvmap_stream.updater.triggers import Pending
+
+_PENDING_FIELDS = tuple(f.name for f in fields(Pending))
+_COUNTER_FIELDS = frozenset(f.name for f in fields(UpdaterCounters))
+
+
+def row_checksum(*columns: object) -> bytes:
+    """SHA-256 of the msgpack array of ``columns`` (ints, strings, bytes, None)."""
+    return hashlib.sha256(msgpack.packb(list(columns), use_bin_type=True)).digest()
+
+
+def _pack(value: object) -> bytes:
+    return msgpack.packb(value, use_bin_type=True)
+
+
+def _unpack(blob: bytes, what: str) -> Any:
+    try:
+        return msgpack.unpackb(blob, raw=False, strict_map_key=True)
+    except Exception as exc:  # msgpack raises several unrelated types on bad bytes
+        raise StateError(f"{what}: unreadable record ({type(exc).__name__}: {exc})") from exc
+
+
+def encode_published(state: PublishedState) -> bytes:
+    elements = [
+        [e.cls.value, np.ascontiguousarray(e.points, dtype="<f8").tobytes(), e.score, e.element_id, e.support]
+        for e in state.elements_m
+    ]
+    return _pack({
+        "version": state.version,
+        "parent_version": state.parent_version,
+        "created_at_ns": state.created_at_ns,
+        "trip_ids": list(state.trip_ids),
+        "fuser": state.fuser,
+        "model_id": state.model_id,
+        "content_hash": state.content_hash,
+        "elements_m": elements,
+    })
+
+
+def decode_published(blob: bytes, what: str) -> PublishedState:
+    data = _unpack(blob, what)
+    try:
+        elements = tuple(
+            MapElement(ElementClass(cls), np.frombuffer(points, dtype="<f8").reshape(-1, 2), score,
+                       element_id, support)
+            for cls, points, score, element_id, support in data["elements_m"]
+        )
+        state = PublishedState(
+            version=int(data["version"]),
+            parent_version=data["parent_version"],
+            created_at_ns=int(data["created_at_ns"]),
+            trip_ids=tuple(str(t) for t in data["trip_ids"]),
+            fuser=str(data["fuser"]),
+            model_id=str(data["model_id"]),
+            content_hash=str(data["content_hash"]),
+            elements_m=elements,
+        )
+    except (KeyError, TypeError, ValueError) as exc:
+        raise StateError(f"{what}: malformed published state ({type(exc).__name__}: {exc})") from exc
+    return state
+
+
+def encode_pending(pending: Pending) -> bytes:
+    return _pack([getattr(pending, name) for name in _PENDING_FIELDS])
+
+
+def decode_pending(blob: bytes, what: str) -> Pending:
+    data = _unpack(blob, what)
+    if not isinstance(data, list) or len(data) != len(_PENDING_FIELDS):
+        raise StateError(f"{what}: malformed pending state")
+    try:
+        return Pending(**dict(zip(_PENDING_FIELDS, data, strict=True)))
+    except TypeError as exc:
+        raise StateError(f"{what}: malformed pending state ({exc})") from exc
+
+
+def encode_counters(counters: UpdaterCounters) -> bytes:
+    return _pack(asdict(counters))
+
+
+def decode_counters(blob: bytes, what: str) -> UpdaterCounters:
+    data = _unpack(blob, what)
+    if not isinstance(data, dict) or not set(data) <= _COUNTER_FIELDS:
+        raise StateError(f"{what}: malformed counters")
+    if not all(isinstance(v, int) and not isinstance(v, bool) for v in data.values()):
+        raise StateError(f"{what}: counters must be integers")
+    return UpdaterCounters(**data)

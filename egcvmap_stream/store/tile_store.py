@@ -1,0 +1,490 @@
+"""The durable per-tile state of a worker, in SQLite (see ``store.database`` for opening).
+
+Per tile it keeps:
+
+* ``trips``: the window, one row per trip batch with the payload exactly as received
+  (decoded again with the wire codec at restore, so the restored window is bit-exact),
+  its key fields, ``captured_at_ns`` and ``received_at_ns``;
+* ``seen``: the remembered accepted trip keys, with their age order, for idempotency
+  across restarts (at most ``seen_capacity`` per tile, oldest forgotten first: the
+  updater's rule);
+* ``publications``: the latest published version in tile-local metres (exact floats, so
+  the restored content hash matches) and, when given, its wire ``tile_update`` payload;
+* ``diffs``: the last ``max_diffs`` wire diffs leading to it, for ``state?since=`` resyncs;
+* ``tiles``: the pending trigger state, the next fusion request id, the counters.
+
+Every write is one transaction, committed (``synchronous=FULL``: fsynced) before the
+method returns; ``transaction()`` groups several writes into one commit. Every row has a
+checksum, verified for the whole database at open and for each row read, so damage is
+reported as ``StateError`` instead of becoming a silently wrong map.
+
+Versions are never reused: a worker saves a version here before it publishes it, and a
+restored updater continues from the stored latest version.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import sqlite3
+import threading
+from collections.abc import Iterable, Iterator, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from egcvmap_stream.domain import TripKey
+from egcvmap_stream.errors import InvalidMessage, StateError
+from egcvmap_stream.store import database
+from egcvmap_stream.store.records import (
+    decode_counters,
+    decode_pending,
+    decode_published,
+    encode_counters,
+    encode_pending,
+    encode_published,
+    row_checksum,
+)
+from egcvmap_stream.updater.state import PublishedState, UpdaterCounters, UpdaterState
+from egcvmap_stream.updater.triggers import Pending
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True, slots=True)
+class StoredTrip:
+    key: TripKey
+    payload: bytes
+    captured_at_ns: int
+    received_at_ns: int
+
+
+@dataclass(frozen=True, slots=True)
+class StoredDiff:
+    """A wire ``tile_diff`` payload from ``from_version`` to ``to_version``."""
+
+    from_version: int
+    to_version: int
+    payload: bytes
+
+
+@dataclass(frozen=True, slots=True)
+class StoredTile:
+    """Everything stored about one tile. ``trips`` in window order, ``seen``/``diffs`` oldest first."""
+
+    tile: str
+    trips: tuple[StoredTrip, ...] = ()
+    seen: tuple[TripKey, ...] = ()
+    latest: PublishedState | None = None
+    update_payload: bytes | None = None
+    diffs: tuple[StoredDiff, ...] = ()
+    pending: Pending = field(default_factory=Pending)
+    next_request_id: int = 1
+    counters: UpdaterCounters = field(default_factory=UpdaterCounters)
+    updated_at_ns: int = 0
+
+    @property
+    def version(self) -> int:
+        return 0 if self.latest is None else self.latest.version
+
+
+class TileStore:
+    """A worker's durable tile state. ``TileStore.open(path)``, or ``in_dir(state_dir)``.
+
+    Thread-safe (one lock around the connection). Also a ``worker.hooks.TileStateStore``:
+    ``load(tile)`` and ``save(tile, snapshot, now_ns)``.
+    """
+
+    def __init__(self, path: str | Path, reset: bool = False, seen_capacity: int = 4096,
+                 max_diffs: int = 32, lock_timeout_s: float = 0.0, full_check: bool = True) -> None:
+        if seen_capacity < 1 or max_diffs < 0:
+            raise ValueError("seen_capacity must be >= 1 and max_diffs >= 0")
+        self.path = Path(path)
+        self.seen_capacity = seen_capacity
+        self.max_diffs = max_diffs
+        self._lock = threading.RLock()
+        self._depth = 0
+        self._seen_cache: dict[str, dict[TripKey, int]] = {}
+        self._closed = False
+        opened = database.open_database(self.path, reset=reset, lock_timeout_s=lock_timeout_s,
+                                        full_check=full_check)
+        self._opened = opened
+        self._db = opened.connection
+        self.store_id = opened.store_id
+        self.created = opened.created
+        self.moved_aside = opened.moved_aside
+        try:
+            self.verify()
+        except StateError as error:
+            database.release(opened)
+            if not reset:
+                raise
+            self.moved_aside = database.move_aside(self.path, error)
+            opened = database.open_database(self.path, reset=False, lock_timeout_s=lock_timeout_s)
+            self._opened, self._db = opened, opened.connection
+            self.store_id, self.created = opened.store_id, True
+        log.info("tile state %s (store %s): %d tiles", self.path, self.store_id, len(self.tiles()))
+
+    @classmethod
+    def open(cls, path: str | Path, reset: bool = False, **kwargs: object) -> TileStore:
+        """Open (creating if missing) the state at ``path``; ``reset`` moves bad state aside."""
+        return cls(path, reset=reset, **kwargs)  # type: ignore[arg-type]
+
+    @classmethod
+    def in_dir(cls, state_dir: str | Path, reset: bool = False, **kwargs: object) -> TileStore:
+        """The state of a worker's ``--state-dir``: ``<state_dir>/state.sqlite3``."""
+        return cls.open(Path(state_dir) / database.STATE_FILE, reset=reset, **kwargs)
+
+    # -- transactions --------------------------------------------------------------------------
+
+    @contextlib.contextmanager
+    def transaction(self) -> Iterator[None]:
+        """Group writes into one commit; nested uses join the outermost one."""
+        with self._lock:
+            self._check_open()
+            outer = self._depth == 0
+            if outer:
+                self._db.execute("BEGIN IMMEDIATE")
+            self._depth += 1
+            try:
+                yield
+            except BaseException:
+                self._depth -= 1
+                if outer:
+                    self._db.execute("ROLLBACK")
+                    self._seen_cache.clear()
+                raise
+            self._depth -= 1
+            if outer:
+                try:
+                    self._db.execute("COMMIT")
+                except sqlite3.Error:
+                    self._seen_cache.clear()
+                    with contextlib.suppress(sqlite3.Error):
+                        self._db.execute("ROLLBACK")
+                    raise
+
+    # -- writes --------------------------------------------------------------------------------
+
+    def put_trip(self, tile: str, key: TripKey, payload: bytes, captured_at_ns: int,
+                 received_at_ns: int) -> bool:
+        """Store one accepted trip batch of the window; False (nothing written) if already known.
+
+        Known means in the window or among the remembered keys. Committed before returning.
+        """
+        if key.tile != tile:
+            raise ValueError(f"trip key of tile {key.tile} stored under tile {tile}")
+        with self.transaction():
+            seen = self._seen(tile)
+            if key in seen or self._has_trip(tile, key):
+                return False
+            self._ensure_tile(tile, received_at_ns)
+            self._insert_trip(tile, StoredTrip(key, payload, captured_at_ns, received_at_ns))
+            self._remember(tile, [key])
+            self._trim_seen(tile, self.seen_capacity)
+        return True
+
+    def evict_trips(self, tile: str, keys: Iterable[TripKey]) -> int:
+        """Remove trips from the window (they stay remembered as seen); returns how many."""
+        with self.transaction():
+            cursor = self._db.executemany(
+                "DELETE FROM trips WHERE tile = ? AND vehicle_id = ? AND trip_id = ?",
+                [(tile, k.vehicle_id, k.trip_id) for k in keys])
+            return cursor.rowcount
+
+    def save_publication(self, tile: str, published: PublishedState, update_payload: bytes | None = None,
+                         diff: StoredDiff | None = None, now_ns: int = 0) -> None:
+        """Store a new latest version (and the diff leading to it) in one commit.
+
+        Refuses a version not above the stored one: versions are never reused.
+        """
+        with self.transaction():
+            stored = self._stored_version(tile)
+            if published.version <= stored:
+                raise StateError(f"tile {tile}: version {published.version} is not above the stored "
+                                 f"version {stored}")
+            self._ensure_tile(tile, now_ns)
+            self._write_publication(tile, published, update_payload, diff)
+
+    def save(self, tile: str, snapshot: UpdaterState, now_ns: int,
+             payloads: Mapping[TripKey, tuple[bytes, int]] | None = None,
+             update_payload: bytes | None = None, diff: StoredDiff | None = None) -> None:
+        """Make the stored tile equal ``snapshot`` (``TileUpdater.snapshot()``), in one commit.
+
+        New window trips take their payload and receive time from ``payloads`` (the
+        original bytes, as received) or else are encoded again with the wire codec and
+        stamped ``now_ns``; trips gone from the window are deleted; the remembered keys,
+        pending state, request id and counters are replaced; a latest version above the
+        stored one is written with ``update_payload`` and ``diff``.
+        """
+        if snapshot.tile != tile:
+            raise ValueError(f"snapshot of tile {snapshot.tile} saved under tile {tile}")
+        payloads = payloads or {}
+        with self.transaction():
+            stored_keys = {t.key for t in self._trips(tile, with_payloads=False)}
+            window = {b.key: b for b in snapshot.window}
+            gone = [k for k in stored_keys if k not in window]
+            if gone:
+                self.evict_trips(tile, gone)
+            for key, batch in window.items():
+                if key in stored_keys:
+                    continue
+                if key in payloads:
+                    payload, received_at_ns = payloads[key]
+                else:
+                    from egcvmap_stream import codec
+
+                    payload, received_at_ns = codec.encode_trip_batch(batch), now_ns
+                self._insert_trip(tile, StoredTrip(key, payload, batch.captured_at_ns, received_at_ns))
+            self._sync_seen(tile, snapshot.seen)
+            self._write_tile(tile, snapshot.pending, snapshot.next_request_id, snapshot.counters, now_ns)
+            latest = snapshot.latest
+            stored_version = self._stored_version(tile)
+            if latest is not None and latest.version != stored_version:
+                if latest.version < stored_version:
+                    raise StateError(f"tile {tile}: snapshot at version {latest.version} would replace "
+                                     f"the stored version {stored_version}")
+                self._write_publication(tile, latest, update_payload, diff)
+
+    # -- reads ---------------------------------------------------------------------------------
+
+    def tiles(self) -> list[str]:
+        with self._lock:
+            self._check_open()
+            return [row[0] for row in self._db.execute("SELECT tile FROM tiles ORDER BY tile")]
+
+    def load_tile(self, tile: str) -> StoredTile | None:
+        """Everything stored about ``tile`` (checksums verified), or None if nothing is."""
+        with self._lock:
+            self._check_open()
+            row = self._db.execute(
+                "SELECT next_request_id, pending, counters, updated_at_ns, checksum FROM tiles "
+                "WHERE tile = ?", (tile,)).fetchone()
+            if row is None:
+                return None
+            next_request_id, pending, counters, updated_at_ns, checksum = row
+            self._verify(checksum, f"tiles row of {tile}", tile, next_request_id, pending, counters,
+                         updated_at_ns)
+            what = f"tile {tile}"
+            latest, update_payload = self._publication(tile)
+            return StoredTile(
+                tile=tile,
+                trips=tuple(self._trips(tile, with_payloads=True)),
+                seen=tuple(self._seen(tile)),
+                latest=latest,
+                update_payload=update_payload,
+                diffs=tuple(self._diffs(tile)),
+                pending=decode_pending(pending, f"{what} pending state"),
+                next_request_id=next_request_id,
+                counters=decode_counters(counters, f"{what} counters"),
+                updated_at_ns=updated_at_ns,
+            )
+
+    def load(self, tile: str) -> UpdaterState | None:
+        """The stored tile as an ``UpdaterState`` to resume a ``TileUpdater`` from."""
+        stored = self.load_tile(tile)
+        return None if stored is None else to_updater_state(stored)
+
+    def verify(self) -> None:
+        """Check every row's checksum; raises ``StateError`` naming the first bad row."""
+        with self._lock:
+            self._check_open()
+            try:
+                for tile, nri, pending, counters, updated, checksum in self._db.execute(
+                        "SELECT tile, next_request_id, pending, counters, updated_at_ns, checksum "
+                        "FROM tiles"):
+                    self._verify(checksum, f"tiles row of {tile}", tile, nri, pending, counters, updated)
+                for *cols, checksum in self._db.execute(
+                        "SELECT tile, vehicle_id, trip_id, captured_at_ns, received_at_ns, payload, checksum "
+                        "FROM trips"):
+                    self._verify(checksum, f"trip {cols[1]}/{cols[2]} of tile {cols[0]}", *cols)
+                for *cols, checksum in self._db.execute(
+                        "SELECT tile, vehicle_id, trip_id, seq, checksum FROM seen"):
+                    self._verify(checksum, f"seen key {cols[1]}/{cols[2]} of tile {cols[0]}", *cols)
+                for *cols, checksum in self._db.execute(
+                        "SELECT tile, version, state, update_payload, checksum FROM publications"):
+                    self._verify(checksum, f"publication of tile {cols[0]}", *cols)
+                    decode_published(cols[2], f"publication of tile {cols[0]}")
+                for *cols, checksum in self._db.execute(
+                        "SELECT tile, from_version, to_version, payload, checksum FROM diffs"):
+                    self._verify(checksum, f"diff {cols[1]}->{cols[2]} of tile {cols[0]}", *cols)
+            except sqlite3.DatabaseError as exc:
+                raise StateError(f"state file {self.path} is damaged: {exc}") from exc
+
+    def close(self) -> None:
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+            with contextlib.suppress(sqlite3.Error):
+                self._db.execute("PRAGMA wal_checkpoint(TRUNCATE)")
+            database.release(self._opened)
+
+    def __enter__(self) -> TileStore:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # -- internals (called under the lock, inside a transaction for writes) -------------------
+
+    def _check_open(self) -> None:
+        if self._closed:
+            raise StateError(f"tile state {self.path} is closed")
+
+    def _verify(self, checksum: bytes, what: str, *columns: object) -> None:
+        if row_checksum(*columns) != checksum:
+            raise StateError(f"state file {self.path}: checksum mismatch in {what} (corrupted)")
+
+    def _has_trip(self, tile: str, key: TripKey) -> bool:
+        return self._db.execute("SELECT 1 FROM trips WHERE tile = ? AND vehicle_id = ? AND trip_id = ?",
+                                (tile, key.vehicle_id, key.trip_id)).fetchone() is not None
+
+    def _ensure_tile(self, tile: str, now_ns: int) -> None:
+        exists = self._db.execute("SELECT 1 FROM tiles WHERE tile = ?", (tile,)).fetchone()
+        if exists is None:
+            self._write_tile(tile, Pending(), 1, UpdaterCounters(), now_ns)
+
+    def _write_tile(self, tile: str, pending: Pending, next_request_id: int, counters: UpdaterCounters,
+                    now_ns: int) -> None:
+        p, c = encode_pending(pending), encode_counters(counters)
+        self._db.execute(
+            "INSERT OR REPLACE INTO tiles "
+            "(tile, next_request_id, pending, counters, updated_at_ns, checksum) VALUES (?, ?, ?, ?, ?, ?)",
+            (tile, next_request_id, p, c, now_ns, row_checksum(tile, next_request_id, p, c, now_ns)))
+
+    def _insert_trip(self, tile: str, trip: StoredTrip) -> None:
+        k = trip.key
+        cols = (tile, k.vehicle_id, k.trip_id, trip.captured_at_ns, trip.received_at_ns, bytes(trip.payload))
+        self._db.execute(
+            "INSERT INTO trips "
+            "(tile, vehicle_id, trip_id, captured_at_ns, received_at_ns, payload, checksum) "
+            "VALUES (?, ?, ?, ?, ?, ?, ?)", (*cols, row_checksum(*cols)))
+
+    def _trips(self, tile: str, with_payloads: bool) -> Iterator[StoredTrip]:
+        rows = self._db.execute(
+            "SELECT vehicle_id, trip_id, captured_at_ns, received_at_ns, payload, checksum FROM trips "
+            "WHERE tile = ? ORDER BY captured_at_ns, vehicle_id, trip_id", (tile,)).fetchall()
+        for vehicle_id, trip_id, captured, received, payload, checksum in rows:
+            if with_payloads:
+                self._verify(checksum, f"trip {vehicle_id}/{trip_id} of tile {tile}", tile, vehicle_id,
+                             trip_id, captured, received, payload)
+            yield StoredTrip(TripKey(vehicle_id, trip_id, tile), payload if with_payloads else b"",
+                             captured, received)
+
+    def _seen(self, tile: str) -> dict[TripKey, int]:
+        """The remembered keys of ``tile`` -> their age (seq), oldest first (cached)."""
+        cached = self._seen_cache.get(tile)
+        if cached is None:
+            cached = {}
+            for vehicle_id, trip_id, seq, checksum in self._db.execute(
+                    "SELECT vehicle_id, trip_id, seq, checksum FROM seen WHERE tile = ? ORDER BY seq",
+                    (tile,)):
+                self._verify(checksum, f"seen key {vehicle_id}/{trip_id} of tile {tile}", tile, vehicle_id,
+                             trip_id, seq)
+                cached[TripKey(vehicle_id, trip_id, tile)] = seq
+            self._seen_cache[tile] = cached
+        return cached
+
+    def _remember(self, tile: str, keys: Iterable[TripKey]) -> None:
+        seen = self._seen(tile)
+        seq = max(seen.values(), default=0)
+        rows = []
+        for key in keys:
+            seq += 1
+            seen.pop(key, None)
+            seen[key] = seq
+            rows.append((tile, key.vehicle_id, key.trip_id, seq))
+        self._db.executemany(
+            "INSERT OR REPLACE INTO seen (tile, vehicle_id, trip_id, seq, checksum) VALUES (?, ?, ?, ?, ?)",
+            [(*row, row_checksum(*row)) for row in rows])
+
+    def _forget(self, tile: str, keys: list[TripKey]) -> None:
+        seen = self._seen(tile)
+        for key in keys:
+            seen.pop(key, None)
+        self._db.executemany("DELETE FROM seen WHERE tile = ? AND vehicle_id = ? AND trip_id = ?",
+                             [(tile, k.vehicle_id, k.trip_id) for k in keys])
+
+    def _trim_seen(self, tile: str, capacity: int) -> None:
+        seen = self._seen(tile)
+        excess = len(seen) - capacity
+        if excess > 0:
+            self._forget(tile, list(seen)[:excess])
+
+    def _sync_seen(self, tile: str, keys: tuple[TripKey, ...]) -> None:
+        seen = self._seen(tile)
+        wanted = set(keys)
+        stale = [k for k in seen if k not in wanted]
+        if stale:
+            self._forget(tile, stale)
+        fresh = [k for k in keys if k not in seen]
+        if fresh:
+            self._remember(tile, fresh)
+
+    def _stored_version(self, tile: str) -> int:
+        row = self._db.execute("SELECT version FROM publications WHERE tile = ?", (tile,)).fetchone()
+        return 0 if row is None else int(row[0])
+
+    def _write_publication(self, tile: str, published: PublishedState, update_payload: bytes | None,
+                           diff: StoredDiff | None) -> None:
+        state = encode_published(published)
+        cols = (tile, published.version, state, update_payload)
+        self._db.execute(
+            "INSERT OR REPLACE INTO publications (tile, version, state, update_payload, checksum) "
+            "VALUES (?, ?, ?, ?, ?)", (*cols, row_checksum(*cols)))
+        if diff is not None and self.max_diffs:
+            dcols = (tile, diff.from_version, diff.to_version, bytes(diff.payload))
+            self._db.execute(
+                "INSERT OR REPLACE INTO diffs (tile, from_version, to_version, payload, checksum) "
+                "VALUES (?, ?, ?, ?, ?)", (*dcols, row_checksum(*dcols)))
+            self._db.execute(
+                "DELETE FROM diffs WHERE tile = ? AND to_version NOT IN "
+                "(SELECT to_version FROM diffs WHERE tile = ? ORDER BY to_version DESC LIMIT ?)",
+                (tile, tile, self.max_diffs))
+
+    def _publication(self, tile: str) -> tuple[PublishedState | None, bytes | None]:
+        row = self._db.execute("SELECT version, state, update_payload, checksum FROM publications "
+                               "WHERE tile = ?", (tile,)).fetchone()
+        if row is None:
+            return None, None
+        version, state, update_payload, checksum = row
+        what = f"publication of tile {tile}"
+        self._verify(checksum, what, tile, version, state, update_payload)
+        published = decode_published(state, what)
+        if published.version != version:
+            raise StateError(f"state file {self.path}: {what} says version {published.version}, "
+                             f"its row {version}")
+        return published, update_payload
+
+    def _diffs(self, tile: str) -> Iterator[StoredDiff]:
+        for from_v, to_v, payload, checksum in self._db.execute(
+                "SELECT from_version, to_version, payload, checksum FROM diffs WHERE tile = ? "
+                "ORDER BY to_version", (tile,)).fetchall():
+            self._verify(checksum, f"diff {from_v}->{to_v} of tile {tile}", tile, from_v, to_v, payload)
+            yield StoredDiff(from_v, to_v, payload)
+
+
+def to_updater_state(stored: StoredTile) -> UpdaterState:
+    """Decode the stored payloads (wire codec) into the snapshot a ``TileUpdater`` resumes from."""
+    from egcvmap_stream import codec
+
+    batches = []
+    for trip in stored.trips:
+        try:
+            batch = codec.decode_trip_batch(trip.payload)
+        except InvalidMessage as exc:
+            raise StateError(f"tile {stored.tile}: stored trip {trip.key.vehicle_id}/{trip.key.trip_id} "
+                             f"does not decode: {exc}") from exc
+        if batch.key != trip.key:
+            raise StateError(f"tile {stored.tile}: stored trip row {trip.key} holds the payload "
+                             f"of {batch.key}")
+        batches.append(batch)
+    return UpdaterState(
+        tile=stored.tile,
+        window=tuple(batches),
+        seen=stored.seen,
+        latest=stored.latest,
+        pending=stored.pending,
+        next_request_id=stored.next_request_id,
+        counters=stored.counters,
+    )

@@ -1,0 +1,186 @@
+"""The SQLite tile store: round trips, idempotency, snapshots, restore of versions and stable ids."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+from updater_scenes import SECOND, MedianFuser, TripMaker, ground_truth, tile_at
+
+from egcvmap_stream import codec
+from egcvmap_stream.domain import TileExtent, TripKey
+from egcvmap_stream.errors import StateError
+from egcvmap_stream.store import StoredDiff, TileStore
+from egcvmap_stream.store.database import StateLocked
+from egcvmap_stream.updater import TileUpdater, TriggerConfig, UpdaterConfig, WindowConfig
+
+TILE = tile_at(48.137)
+T0 = 1_767_225_600 * SECOND
+CONFIG = UpdaterConfig(window=WindowConfig(max_trips=4, seen_capacity=8),
+                       triggers=TriggerConfig(debounce_ns=SECOND, max_pending_trips=100))
+
+
+def batches(n: int, seed: int = 0) -> list:
+    rng = np.random.default_rng(seed)
+    truth = ground_truth(TileExtent(), rng)
+    maker = TripMaker(TILE, rng)
+    return [maker.batch(truth, T0 + i * SECOND) for i in range(n)]
+
+
+def test_put_trip_round_trips_payloads_bit_exact_and_refuses_duplicates(tmp_path: Path) -> None:
+    batch = batches(1)[0]
+    payload = codec.encode_trip_batch(batch)
+    with TileStore.in_dir(tmp_path) as store:
+        assert store.created
+        assert store.put_trip(TILE, batch.key, payload, batch.captured_at_ns, T0 + 5)
+        assert not store.put_trip(TILE, batch.key, payload, batch.captured_at_ns, T0 + 6)
+        store_id = store.store_id
+    with TileStore.in_dir(tmp_path) as store:
+        assert not store.created and store.store_id == store_id
+        assert store.tiles() == [TILE]
+        stored = store.load_tile(TILE)
+        assert stored is not None
+        (trip,) = stored.trips
+        assert trip.payload == payload and trip.received_at_ns == T0 + 5
+        assert stored.seen == (batch.key,)
+        state = store.load(TILE)
+        assert state is not None and state.window[0].key == batch.key
+        assert codec.encode_trip_batch(state.window[0]) == payload
+        assert store.load_tile(tile_at(48.2)) is None
+
+
+def test_a_trip_evicted_from_the_window_stays_a_duplicate_until_forgotten(tmp_path: Path) -> None:
+    with TileStore.in_dir(tmp_path, seen_capacity=3) as store:
+        keys = [TripKey("v", f"t{i}", TILE) for i in range(4)]
+        for i, key in enumerate(keys[:2]):
+            assert store.put_trip(TILE, key, b"x", T0 + i, T0 + i)
+        assert store.evict_trips(TILE, [keys[0]]) == 1
+        assert not store.put_trip(TILE, keys[0], b"x", T0, T0)
+        for i, key in enumerate(keys[2:], start=2):
+            assert store.put_trip(TILE, key, b"x", T0 + i, T0 + i)
+        stored = store.load_tile(TILE)
+        assert stored is not None
+        assert stored.seen == tuple(keys[1:])  # capacity 3: the oldest is forgotten
+        assert [t.key for t in stored.trips] == keys[1:]
+        assert store.put_trip(TILE, keys[0], b"x", T0, T0)  # forgotten: new again
+
+
+def test_a_second_worker_on_the_same_state_is_refused(tmp_path: Path) -> None:
+    with TileStore.in_dir(tmp_path), pytest.raises(StateLocked, match="held by another process"):
+        TileStore.in_dir(tmp_path, lock_timeout_s=0.1)
+    with TileStore.in_dir(tmp_path):  # released at close
+        pass
+
+
+def _run(updater: TileUpdater, fuser: MedianFuser, store: TileStore, stream: list, start: int,
+         payloads: dict) -> list:
+    """Feed ``stream``, fuse when due, save before every publication; returns publications."""
+    published = []
+    for i, batch in enumerate(stream):
+        now = T0 + (start + i) * 2 * SECOND
+        outcome = updater.on_batch(batch, now)
+        if outcome.accepted:
+            store.save(TILE, updater.snapshot(), now, payloads={batch.key: (payloads[batch.key], now)})
+        request = updater.poll(now + SECOND)
+        if request is not None:
+            pub = updater.on_fused(request, fuser.fuse(request.trips, request.extent), now + SECOND,
+                                   fuser.name, fuser.model_id)
+            if pub is not None:
+                d = pub.diff
+                diff = StoredDiff(d.from_version, d.to_version, codec.encode_tile_diff(d))
+                store.save(TILE, updater.snapshot(), now + SECOND,
+                           update_payload=codec.encode_tile_update(pub.update), diff=diff)
+                published.append(pub)
+            else:
+                store.save(TILE, updater.snapshot(), now + SECOND)
+    return published
+
+
+def test_restore_continues_versions_ids_and_window_exactly(tmp_path: Path) -> None:
+    stream = batches(10, seed=4)
+    payloads = {b.key: codec.encode_trip_batch(b) for b in stream}
+    fuser = MedianFuser()
+    # Reference: one updater over the whole stream.
+    with TileStore.open(tmp_path / "ref.sqlite3") as ref_store:
+        reference = CONFIG.build(TILE)
+        ref_pubs = _run(reference, fuser, ref_store, stream, 0, payloads)
+    # Interrupted: the first half, close, restore from the store, the second half.
+    with TileStore.in_dir(tmp_path) as store:
+        first = CONFIG.build(TILE)
+        pubs = _run(first, fuser, store, stream[:5], 0, payloads)
+        before = first.snapshot()
+    with TileStore.in_dir(tmp_path) as store:
+        state = store.load(TILE)
+        assert state == before  # bit-exact: window, seen, latest (ids, hash), pending, counters
+        resumed = CONFIG.build(TILE, resume=state)
+        stored = store.load_tile(TILE)
+        assert stored is not None and stored.update_payload == codec.encode_tile_update(pubs[-1].update)
+        assert [(d.from_version, d.to_version) for d in stored.diffs] == [
+            (p.diff.from_version, p.diff.to_version) for p in pubs]
+        pubs += _run(resumed, fuser, store, stream[5:], 5, payloads)
+        final = store.load(TILE)
+    versions = [p.update.version for p in pubs]
+    assert len(pubs) >= 6 and any(p.update.version > 5 for p in pubs)
+    assert versions == sorted(set(versions)) and versions[0] == 1
+    assert [p.update for p in pubs] == [p.update for p in ref_pubs]
+    assert final == reference.snapshot()
+    # Stable ids survived the restart: elements kept their ids across it.
+    ids_before = {e.element_id for e in pubs[len(pubs) // 2 - 1].update.elements}
+    assert ids_before & {e.element_id for e in pubs[-1].update.elements}
+
+
+def test_versions_are_never_reused(tmp_path: Path) -> None:
+    stream = batches(6, seed=2)
+    payloads = {b.key: codec.encode_trip_batch(b) for b in stream}
+    with TileStore.in_dir(tmp_path) as store:
+        updater = CONFIG.build(TILE)
+        pubs = _run(updater, MedianFuser(), store, stream, 0, payloads)
+        assert pubs
+        latest = updater.snapshot().latest
+        assert latest is not None
+        with pytest.raises(StateError, match="not above the stored version"):
+            store.save_publication(TILE, latest)
+        stale = updater.snapshot()
+    with TileStore.in_dir(tmp_path) as store:
+        restored = CONFIG.build(TILE, resume=store.load(TILE))
+        assert restored.version == latest.version
+        older = replace(stale, latest=replace(latest, version=1))
+        with pytest.raises(StateError, match="would replace"):
+            store.save(TILE, older, T0)
+
+
+def test_snapshot_without_payloads_encodes_the_batches_again(tmp_path: Path) -> None:
+    updater = CONFIG.build(TILE)
+    for i, batch in enumerate(batches(6, seed=1)):
+        updater.on_batch(batch, T0 + i * SECOND)
+    snapshot = updater.snapshot()
+    assert len(snapshot.window) == 4 and len(snapshot.seen) == 6
+    with TileStore.in_dir(tmp_path) as store:
+        store.save(TILE, snapshot, T0 + 10 * SECOND)
+    with TileStore.in_dir(tmp_path) as store:
+        assert store.load(TILE) == snapshot
+
+
+def test_a_transaction_groups_writes_and_rolls_back_together(tmp_path: Path) -> None:
+    keys = [TripKey("v", f"t{i}", TILE) for i in range(3)]
+    with TileStore.in_dir(tmp_path) as store:
+        with pytest.raises(RuntimeError), store.transaction():
+            store.put_trip(TILE, keys[0], b"a", T0, T0)
+            raise RuntimeError("crash before commit")
+        assert store.load_tile(TILE) is None
+        with store.transaction():
+            for key in keys:
+                assert store.put_trip(TILE, key, b"a", T0, T0)
+            assert not store.put_trip(TILE, keys[0], b"a", T0, T0)
+        stored = store.load_tile(TILE)
+        assert stored is not None and len(stored.trips) == 3
+
+
+def test_a_closed_store_refuses_use(tmp_path: Path) -> None:
+    store = TileStore.in_dir(tmp_path)
+    store.close()
+    store.close()
+    with pytest.raises(StateError, match="closed"):
+        store.tiles()
