@@ -161,15 +161,24 @@ _SENDER_TIME_FIELDS: Final = ("sent_at_ns", "created_at_ns", "received_at_ns")
 
 
 def sender_time_ns(payload: bytes) -> int | None:
-    """The sender's own time in a msgpack wire message, if it is a map that carries one."""
+    """The sender's own time in a msgpack wire message, if it is a map that carries one.
+
+    Reads only the top-level keys, skipping values (elements) without building them.
+    """
+    unpacker = msgpack.Unpacker(raw=False)
+    found: dict[str, int] = {}
     try:
-        message = msgpack.unpackb(payload, raw=False, strict_map_key=False)
-    except (ValueError, TypeError):  # not msgpack, trailing bytes, unhashable keys
-        return None
-    if not isinstance(message, dict):
-        return None
-    for name in _SENDER_TIME_FIELDS:
-        value = message.get(name)
-        if isinstance(value, int) and not isinstance(value, bool) and 0 <= value < 2**64:
-            return value
-    return None
+        unpacker.feed(payload)
+        for _ in range(unpacker.read_map_header()):
+            key = unpacker.unpack()
+            if isinstance(key, str) and key in _SENDER_TIME_FIELDS:
+                value = unpacker.unpack()
+                if isinstance(value, int) and not isinstance(value, bool) and 0 <= value < 2**64:
+                    found[key] = value
+                    if key == _SENDER_TIME_FIELDS[0]:
+                        break
+            else:
+                unpacker.skip()
+    except (ValueError, TypeError, msgpack.UnpackException):  # not msgpack, not a map, cut short
+        pass
+    return next((found[name] for name in _SENDER_TIME_FIELDS if name in found), None)
