@@ -68,7 +68,8 @@ class RecordingWriter:
     the current one spans this long by ``now_ns``. ``foxglove``: also write a GeoJSON
     channel per tile for every decodable ``tile_update`` (see ``foxglove``).
     ``flush_clock``: run a ``PeriodicFlusher`` on this clock until ``close``, so an idle
-    writer still flushes within about ``flush_interval_ns``.
+    writer still flushes within about ``flush_interval_ns``; it must tell the same time as
+    the ``now_ns`` (by default the log times) of the writes.
 
     ``record(key, kind, payload, log_time_ns, publish_time_ns)`` and ``close()`` make it the
     worker's ``WireRecorder``.
