@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import threading
+from pathlib import Path
 
 import pytest
 
@@ -120,7 +121,7 @@ def test_queries_return_all_replies_with_kinds_and_liveliness(router_endpoint: s
 
 
 def test_bounded_inbox_refuses_when_full_and_never_refuses_control() -> None:
-    inbox: BoundedInbox[int] = BoundedInbox(capacity=2)
+    inbox: BoundedInbox[int, int] = BoundedInbox(capacity=2)
     assert inbox.offer(1, 0.0) and inbox.offer(2, 0.0)
     assert not inbox.offer(3, 0.01)
     inbox.put_control(99)
@@ -135,3 +136,17 @@ def test_bounded_inbox_refuses_when_full_and_never_refuses_control() -> None:
     t.join()
     inbox.close()
     assert not inbox.offer(7, 1.0)
+
+
+def test_documented_router_chain_configs_parse() -> None:
+    import zenoh
+
+    docs = Path(__file__).resolve().parents[1] / "docs" / "zenoh"
+    files = sorted(docs.glob("*.json5"))
+    assert {f.name for f in files} >= {"router-a.json5", "router-b.json5", "client.json5"}
+    for path in files:
+        config = zenoh.Config.from_file(str(path))
+        assert json.loads(config.get_json("scouting/multicast/enabled")) is False
+    chain = zenoh.Config.from_file(str(docs / "router-b.json5"))
+    assert json.loads(chain.get_json("connect/endpoints")) == json.loads(
+        zenoh.Config.from_file(str(docs / "router-a.json5")).get_json("listen/endpoints"))

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 
 
-def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
         "router",
         help="run a zenoh router that workers, vehicles and planners connect to",
@@ -17,6 +17,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
                         "port 0 picks a free one, printed at start)")
     parser.add_argument("--connect", action="append", default=[], metavar="EP",
                         help="another router to connect to (repeatable)")
+    parser.add_argument("--config", default=None, metavar="FILE.json5",
+                        help="a zenoh configuration file (docs/zenoh/); the other options are then ignored")
     parser.add_argument("--multicast", action="store_true", help="enable multicast scouting")
     parser.add_argument("--lease-ms", type=int, default=None,
                         help="link lease; a silent peer is declared gone after it")
@@ -30,6 +32,7 @@ def run(args: argparse.Namespace) -> int:
         SessionConfig,
         listen_endpoints,
         open_session,
+        open_session_from_file,
     )
 
     config = SessionConfig.router(
@@ -39,7 +42,7 @@ def run(args: argparse.Namespace) -> int:
         lease_ms=args.lease_ms,
     )
     stop = stop_event_on_signals()
-    with open_session(config) as session:
+    with (open_session_from_file(args.config) if args.config else open_session(config)) as session:
         endpoints = listen_endpoints(session)
         print(f"egcvmap router {session.zid()} listening on {' '.join(endpoints)}", flush=True)
         while not stop.wait(1.0):

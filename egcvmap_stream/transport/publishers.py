@@ -33,6 +33,11 @@ def declare_reliable_publisher(session: zenoh.Session, key: str,
     )
 
 
+def is_matching(status: object) -> bool:
+    """The ``matching`` flag of a zenoh matching status (typed ``bool`` in the stubs, an object)."""
+    return bool(getattr(status, "matching", status))
+
+
 def wait_matching(publisher: zenoh.Publisher, timeout_s: float) -> bool:
     """Wait until ``publisher`` has at least one matching subscriber; ``False`` on timeout.
 
@@ -40,7 +45,7 @@ def wait_matching(publisher: zenoh.Publisher, timeout_s: float) -> bool:
     """
     deadline = time.monotonic() + timeout_s
     while True:
-        if publisher.matching_status.matching:
+        if is_matching(publisher.matching_status):
             return True
         if time.monotonic() >= deadline:
             return False

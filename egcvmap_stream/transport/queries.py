@@ -15,6 +15,8 @@ from dataclasses import dataclass
 
 import zenoh
 
+from egcvmap_stream.transport.publishers import is_matching
+
 log = logging.getLogger(__name__)
 
 
@@ -65,7 +67,7 @@ def wait_queryable(session: zenoh.Session, key_expr: str, timeout_s: float) -> b
     querier = session.declare_querier(key_expr)
     try:
         deadline = time.monotonic() + timeout_s
-        while not querier.matching_status.matching:
+        while not is_matching(querier.matching_status):
             if time.monotonic() >= deadline:
                 return False
             time.sleep(0.005)

@@ -111,6 +111,18 @@ def open_session(config: SessionConfig) -> zenoh.Session:
     return session
 
 
+def open_session_from_file(path: str) -> zenoh.Session:
+    """Open a session from a zenoh JSON5 configuration file (see ``docs/zenoh/``)."""
+    try:
+        config = zenoh.Config.from_file(path)
+    except zenoh.ZError as exc:
+        raise TransportError(f"cannot read zenoh configuration {path}: {exc}") from exc
+    try:
+        return zenoh.open(config)
+    except zenoh.ZError as exc:
+        raise TransportError(f"cannot open a zenoh session from {path}: {exc}") from exc
+
+
 def listen_endpoints(session: zenoh.Session, timeout_s: float = 5.0) -> list[str]:
     """The endpoints ``session`` really listens on (ports resolved), from its admin space."""
     zid = session.zid()

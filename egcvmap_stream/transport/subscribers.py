@@ -24,6 +24,7 @@ from typing import Generic, TypeVar
 import zenoh
 
 T = TypeVar("T")
+C = TypeVar("C")
 
 
 @dataclass(frozen=True, slots=True)
@@ -46,15 +47,15 @@ def received_from(sample: zenoh.Sample, received_at_ns: int) -> Received:
     )
 
 
-class BoundedInbox(Generic[T]):
-    """A queue of ``bounded`` items (at most ``capacity``) plus an unbounded control lane."""
+class BoundedInbox(Generic[T, C]):
+    """A queue of bounded items ``T`` (at most ``capacity``) plus an unbounded control lane ``C``."""
 
     def __init__(self, capacity: int) -> None:
         if capacity < 1:
             raise ValueError("capacity must be at least 1")
         self.capacity = capacity
         self._items: deque[T] = deque()
-        self._control: deque[T] = deque()
+        self._control: deque[C] = deque()
         self._cond = threading.Condition()
         self._closed = False
         self.high_water = 0
@@ -75,12 +76,12 @@ class BoundedInbox(Generic[T]):
             self._cond.notify_all()
             return True
 
-    def put_control(self, item: T) -> None:
+    def put_control(self, item: C) -> None:
         with self._cond:
             self._control.append(item)
             self._cond.notify_all()
 
-    def drain(self, timeout_s: float, max_items: int | None = None) -> tuple[list[T], list[T]]:
+    def drain(self, timeout_s: float, max_items: int | None = None) -> tuple[list[C], list[T]]:
         """Wait up to ``timeout_s`` for anything, then take ``(control, items)``."""
         deadline = time.monotonic() + max(timeout_s, 0.0)
         with self._cond:
@@ -112,7 +113,7 @@ class BoundedInbox(Generic[T]):
         return self._closed
 
 
-def subscribe(session: zenoh.Session, key: str, on_received: Callable[[Received], None],
+def subscribe(session: zenoh.Session, key: str, on_received: Callable[[Received], object],
               now_ns: Callable[[], int]) -> zenoh.Subscriber[None]:
     """Declare a subscriber on ``key`` whose callback turns samples into ``Received`` values.
 

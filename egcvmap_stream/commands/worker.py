@@ -1,0 +1,108 @@
+"""``egcvmap worker``: serve tiles of some regions: fuse trips, publish versions and diffs.
+
+With no ``--connect`` the worker's own session is a zenoh router listening on ``--listen``
+(default ``tcp/127.0.0.1:7447``), so one command serves a machine; vehicles and planners
+connect to it. With ``--connect`` it is a client of that router (or, with ``--listen``
+too, a router of its own joined to the other).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import re
+import socket
+import sys
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "worker",
+        help="run a tile worker (hosts a zenoh router itself unless --connect is given)",
+        description="Serve z19 tiles of the given z12 regions: keep a sliding window of trips per "
+        "tile, fuse on triggers, publish versioned updates and diffs, answer state queries.",
+    )
+    parser.add_argument("--listen", action="append", metavar="EP",
+                        help="endpoint to listen on (router mode; default tcp/127.0.0.1:7447 "
+                        "when no --connect is given; port 0 picks a free one, printed at start)")
+    parser.add_argument("--connect", action="append", default=[], metavar="EP",
+                        help="router to connect to (repeatable)")
+    parser.add_argument("--region", action="append", default=[], metavar="QK12",
+                        help="z12 region to serve (repeatable; default every region)")
+    parser.add_argument("--fuser", choices=("learned", "classical", "single-trip"), default="classical")
+    parser.add_argument("--worker-id", default=None, help="liveliness/metrics id (default host-pid)")
+    parser.add_argument("--window-trips", type=int, default=10, help="trips per tile window")
+    parser.add_argument("--debounce-ms", type=float, default=500.0, help="quiet period before fusing")
+    parser.add_argument("--max-pending-trips", type=int, default=5, help="fuse at once after this many")
+    parser.add_argument("--queue-capacity", type=int, default=10_000, help="trip payloads queued at most")
+    parser.add_argument("--fusion-threads", type=int, default=1)
+    parser.add_argument("--metrics-interval", type=float, default=10.0, metavar="S",
+                        help="print a metrics line every S seconds (0: never)")
+    parser.add_argument("--state-dir", default=None, metavar="DIR", help="persist tile state under DIR")
+    parser.add_argument("--record", default=None, metavar="FILE.mcap",
+                        help="record the worker's inputs and outputs to MCAP")
+    parser.set_defaults(func=run)
+
+
+def default_worker_id() -> str:
+    host = re.sub(r"[^A-Za-z0-9_.-]", "-", socket.gethostname())[:40] or "host"
+    return f"{host}-{os.getpid()}"
+
+
+def run(args: argparse.Namespace) -> int:
+    import threading
+
+    from egcvmap_stream.errors import EgcvmapError
+    from egcvmap_stream.fusion.factory import make_fuser
+    from egcvmap_stream.transport.lifecycle import stop_event_on_signals
+    from egcvmap_stream.transport.session import (
+        DEFAULT_ROUTER_ENDPOINT,
+        SessionConfig,
+        listen_endpoints,
+        open_session,
+    )
+    from egcvmap_stream.updater.config import SECOND_NS, TriggerConfig, UpdaterConfig, WindowConfig
+    from egcvmap_stream.worker.config import WorkerConfig
+    from egcvmap_stream.worker.service import TileWorker
+
+    for option, value in (("--state-dir", args.state_dir), ("--record", args.record)):
+        if value is not None:
+            print(f"egcvmap worker: {option} is not available in this version of the worker",
+                  file=sys.stderr)
+            return 2
+    try:
+        config = WorkerConfig(
+            worker_id=args.worker_id or default_worker_id(),
+            regions=tuple(args.region),
+            queue_capacity=args.queue_capacity,
+            fusion_threads=args.fusion_threads,
+            metrics_interval_s=0.0,
+        )
+        updater_config = UpdaterConfig(
+            window=WindowConfig(max_trips=args.window_trips),
+            triggers=TriggerConfig(debounce_ns=int(args.debounce_ms * 1e6),
+                                   max_pending_trips=args.max_pending_trips,
+                                   max_staleness_ns=max(5 * SECOND_NS, int(args.debounce_ms * 1e6))),
+        )
+        fuser = make_fuser(args.fuser)
+    except (EgcvmapError, ValueError, ImportError) as exc:
+        print(f"egcvmap worker: {exc}", file=sys.stderr)
+        return 2
+    if args.connect and not args.listen:
+        session_config = SessionConfig.client(args.connect)
+    else:
+        session_config = SessionConfig.router(listen=args.listen or [DEFAULT_ROUTER_ENDPOINT],
+                                              connect=args.connect)
+    stop: threading.Event = stop_event_on_signals()
+    with open_session(session_config) as session, \
+            TileWorker(session, config, updater_config, fuser) as worker:
+        if session_config.mode == "router":
+            print(f"egcvmap worker router listening on {' '.join(listen_endpoints(session))}", flush=True)
+        regions = " ".join(config.regions) if config.regions else "every region"
+        print(f"egcvmap worker {config.worker_id} ({fuser.name}) serving {regions}", flush=True)
+        interval = args.metrics_interval if args.metrics_interval > 0 else None
+        while not stop.wait(interval if interval is not None else 1.0):
+            if interval is not None:
+                print(f"metrics {config.worker_id}: {worker.metrics.log_line()}", flush=True)
+        print(f"metrics {config.worker_id} final: {worker.metrics.log_line()}", flush=True)
+    return 0

@@ -1,0 +1,280 @@
+"""The planner client: a local replica of tile maps, kept current from diffs.
+
+``TileSubscriber(session, tiles=[...])`` or ``TileSubscriber(session, region="...")``:
+
+1. declares the diff subscriber first; its callback only enqueues (buffering);
+2. fetches ``.../state`` of the tiles (or every tile of the region);
+3. applies the buffered and later diffs with a higher version, in order.
+
+A diff that does not continue the replica's version (a gap: diffs were missed) makes it
+resync with ``.../state?since=<replica version>`` (the held diffs, or the full state).
+After each applied diff or received state it recomputes the content hash from the
+elements (``content_hash_of_update``); on a mismatch it resyncs instead of showing the
+state. So ``replica(tile)`` is always a version the worker published, exactly.
+
+``on_change`` runs on the subscriber's own thread with each ``TileChange``.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import zenoh
+
+from egcvmap_stream import codec
+from egcvmap_stream.clock import Clock, SystemClock
+from egcvmap_stream.domain import MapElement, TileDiff, TileUpdate
+from egcvmap_stream.errors import EgcvmapError
+from egcvmap_stream.keyexpr import (
+    KeyKind,
+    diff_key,
+    diffs_region_key,
+    parse_tile_from_key,
+    state_key,
+    state_region_key,
+)
+from egcvmap_stream.tiles import validate_region, validate_tile
+from egcvmap_stream.transport.queries import get_replies
+from egcvmap_stream.transport.subscribers import BoundedInbox, Received, subscribe
+from egcvmap_stream.updater.diff import apply_diff, diff_updates, empty_update
+from egcvmap_stream.updater.hashing import content_hash_of_update
+
+log = logging.getLogger(__name__)
+
+DIFF_KIND = "tile_diff"
+UPDATE_KIND = "tile_update"
+
+
+@dataclass(frozen=True, slots=True)
+class TileChange:
+    """The replica of ``tile`` moved from ``previous_version`` to ``version``.
+
+    ``added``/``modified`` carry the new elements (WGS84), ``removed`` the ids that left;
+    ``resynced`` when it came from a state query rather than a live diff. ``update.fuser``
+    and ``model_id`` are known once a full state was received (diffs do not carry them).
+    """
+
+    tile: str
+    version: int
+    previous_version: int
+    added: tuple[MapElement, ...]
+    removed: tuple[str, ...]
+    modified: tuple[MapElement, ...]
+    update: TileUpdate
+    resynced: bool
+
+
+class TileSubscriber:
+    """Replicates tiles; ``with TileSubscriber(...) as planner: planner.replica(tile)``."""
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        tiles: Sequence[str] = (),
+        region: str | None = None,
+        on_change: Callable[[TileChange], None] | None = None,
+        query_timeout_s: float = 5.0,
+        inbox_capacity: int = 10_000,
+        clock: Clock | None = None,
+    ) -> None:
+        if bool(tiles) == (region is not None):
+            raise ValueError("give either tiles or a region")
+        self._session = session
+        self._tiles = tuple(validate_tile(t, "tiles[]") for t in tiles)
+        self._region = validate_region(region) if region is not None else None
+        self._on_change = on_change
+        self._query_timeout_s = query_timeout_s
+        self._clock = clock or SystemClock()
+        self._inbox: BoundedInbox[Received, None] = BoundedInbox(inbox_capacity)
+        self._replicas: dict[str, TileUpdate] = {}
+        self._needs_resync: set[str] = set()
+        self._cond = threading.Condition()
+        self._stop = threading.Event()
+        self._paused = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="tile-subscriber", daemon=True)
+        self._subscribers: list[Any] = []
+        self.applied_diffs = 0
+        self.resyncs = 0
+        self.missed_diffs = 0
+        self.hash_mismatches = 0
+
+    # -- lifecycle -----------------------------------------------------------------------------
+
+    def start(self) -> TileSubscriber:
+        keys = [diff_key(t) for t in self._tiles] if self._tiles else [diffs_region_key(str(self._region))]
+        for key in keys:
+            self._subscribers.append(subscribe(self._session, key, self._on_diff_sample, self._clock.now_ns))
+        self._thread.start()
+        return self
+
+    def close(self) -> None:
+        self._stop.set()
+        self._inbox.close()
+        for subscriber in self._subscribers:
+            subscriber.undeclare()
+        self._subscribers.clear()
+        if self._thread.is_alive():
+            self._thread.join(timeout=30.0)
+
+    def __enter__(self) -> TileSubscriber:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def pause(self) -> None:
+        """Discard incoming diffs (counted in ``missed_diffs``) until ``resume``."""
+        self._paused.set()
+
+    def resume(self) -> None:
+        self._paused.clear()
+
+    # -- reading the replica (any thread) -------------------------------------------------------
+
+    def replica(self, tile: str) -> TileUpdate | None:
+        with self._cond:
+            return self._replicas.get(tile)
+
+    def versions(self) -> dict[str, int]:
+        with self._cond:
+            return {tile: u.version for tile, u in sorted(self._replicas.items())}
+
+    def wait_until(self, predicate: Callable[[TileSubscriber], bool], timeout_s: float) -> bool:
+        """Block until ``predicate(self)`` holds after some change, or ``timeout_s`` passed."""
+        with self._cond:
+            return self._cond.wait_for(lambda: predicate(self), timeout=timeout_s)
+
+    def wait_version(self, tile: str, version: int, timeout_s: float) -> bool:
+        return self.wait_until(lambda s: (s.versions().get(tile, -1) >= version), timeout_s)
+
+    # -- zenoh thread ----------------------------------------------------------------------------
+
+    def _on_diff_sample(self, received: Received) -> None:
+        if self._paused.is_set():
+            self.missed_diffs += 1
+            return
+        if not self._inbox.offer(received, 1.0):
+            self.missed_diffs += 1  # the gap is noticed at the next diff and resynced
+
+    # -- own thread ------------------------------------------------------------------------------
+
+    def _run(self) -> None:
+        self._initial_fetch()
+        while not self._stop.is_set():
+            _, items = self._inbox.drain(0.2)
+            for received in items:
+                self._handle_diff(received)
+            for tile in sorted(self._needs_resync):
+                self._resync(tile)
+
+    def _initial_fetch(self) -> None:
+        if self._tiles:
+            for tile in self._tiles:
+                self._resync(tile, initial=True)
+            return
+        result = get_replies(self._session, state_region_key(str(self._region)), self._query_timeout_s)
+        for message in result.replies:
+            if message.kind == UPDATE_KIND:
+                self._take_full_state(message.payload)
+
+    def _handle_diff(self, received: Received) -> None:
+        try:
+            tile = parse_tile_from_key(received.key, KeyKind.DIFF)
+            diff = codec.decode_tile_diff(received.payload)
+        except EgcvmapError as exc:
+            log.warning("ignoring a bad diff on %s: %s", received.key, exc)
+            return
+        if diff.tile != tile:
+            log.warning("ignoring a diff for tile %s on %s", diff.tile, received.key)
+            return
+        current = self.replica(tile)
+        if current is None:
+            # A tile seen for the first time: its full state carries what diffs do not
+            # (fuser, model id); the diff from version 0 is the fallback.
+            self._resync(tile, initial=True)
+            current = self.replica(tile)
+            if current is None and diff.from_version != 0:
+                return
+        base = current if current is not None else empty_update(tile)
+        if diff.to_version <= base.version:
+            return
+        if diff.from_version != base.version:
+            log.info("tile %s: gap (replica %d, diff %d->%d); resyncing", tile, base.version,
+                     diff.from_version, diff.to_version)
+            self._needs_resync.add(tile)
+            return
+        if self._apply(base, diff, resynced=False):
+            self.applied_diffs += 1
+
+    def _apply(self, base: TileUpdate, diff: TileDiff, resynced: bool) -> bool:
+        try:
+            new = apply_diff(base, diff)
+        except EgcvmapError as exc:
+            log.warning("tile %s: diff %d->%d does not apply (%s); resyncing", base.tile,
+                        diff.from_version, diff.to_version, exc)
+            self._needs_resync.add(base.tile)
+            return False
+        if content_hash_of_update(new) != diff.content_hash:
+            self.hash_mismatches += 1
+            log.warning("tile %s: version %d content hash mismatch after the diff; resyncing",
+                        base.tile, diff.to_version)
+            self._needs_resync.add(base.tile)
+            return False
+        self._show(base, new, diff.added, diff.removed, diff.modified, resynced)
+        return True
+
+    def _resync(self, tile: str, initial: bool = False) -> None:
+        self._needs_resync.discard(tile)
+        if not initial:
+            self.resyncs += 1
+        current = self.replica(tile)
+        selector = state_key(tile) if current is None else f"{state_key(tile)}?since={current.version}"
+        result = get_replies(self._session, selector, self._query_timeout_s)
+        diffs: list[TileDiff] = []
+        for message in result.replies:
+            if message.kind == UPDATE_KIND:
+                self._take_full_state(message.payload)
+            elif message.kind == DIFF_KIND:
+                try:
+                    diffs.append(codec.decode_tile_diff(message.payload))
+                except EgcvmapError as exc:
+                    log.warning("tile %s: bad diff in a state reply: %s", tile, exc)
+        for diff in sorted(diffs, key=lambda d: d.from_version):
+            base = self.replica(tile) or empty_update(tile)
+            if diff.to_version <= base.version or diff.from_version != base.version:
+                continue
+            if not self._apply(base, diff, resynced=True):
+                break
+
+    def _take_full_state(self, payload: bytes) -> None:
+        try:
+            update = codec.decode_tile_update(payload)
+        except EgcvmapError as exc:
+            log.warning("bad tile update in a state reply: %s", exc)
+            return
+        if content_hash_of_update(update) != update.content_hash:
+            self.hash_mismatches += 1
+            log.error("tile %s: full state version %d fails its content hash; not shown",
+                      update.tile, update.version)
+            return
+        base = self.replica(update.tile) or empty_update(update.tile)
+        if update.version <= base.version:
+            return
+        change = diff_updates(base, update)
+        self._show(base, update, change.added, change.removed, change.modified, resynced=True)
+
+    def _show(self, base: TileUpdate, new: TileUpdate, added: tuple[MapElement, ...],
+              removed: tuple[str, ...], modified: tuple[MapElement, ...], resynced: bool) -> None:
+        with self._cond:
+            self._replicas[new.tile] = new
+            self._cond.notify_all()
+        if self._on_change is not None:
+            change = TileChange(new.tile, new.version, base.version, added, removed, modified, new, resynced)
+            try:
+                self._on_change(change)
+            except Exception:  # the replica must keep going whatever a callback does
+                log.exception("on_change callback failed for tile %s version %d", new.tile, new.version)

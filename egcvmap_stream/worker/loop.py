@@ -1,0 +1,375 @@
+"""The worker loop: one thread owns every tile's updater; zenoh threads only enqueue.
+
+Flow per trip payload: zenoh callback -> ``offer`` (bounded inbox; overflow policy in
+``transport.subscribers``) -> loop: parse the key, check the region is served, decode,
+check the payload's tile is the key's tile, ``TileUpdater.on_batch``; every rejection is
+counted by reason, logged, and published as an ``error_report`` on the tile's errors key.
+When an updater's deadline comes, its ``FusionRequest`` goes to the fusion executor; the
+result comes back through the inbox's control lane, ``on_fused`` makes the publication,
+and the loop records it in the history (for the state queryable) and then puts the full
+update and the diff.
+
+No zenoh here: outputs go through an ``Outbox`` (the service's reliable publishers, or a
+list in tests), recording and persistence through the ``hooks`` ports.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import heapq
+import logging
+import threading
+import time
+from collections import deque
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass
+from typing import Protocol
+
+from egcvmap_stream import codec
+from egcvmap_stream.clock import Clock, SystemClock
+from egcvmap_stream.domain import ErrorReport, MapElement, TripBatch
+from egcvmap_stream.errors import InvalidMessage
+from egcvmap_stream.fusion.base import Fuser
+from egcvmap_stream.keyexpr import PREFIX, KeyKind, diff_key, errors_key, parse_tile_from_key, update_key
+from egcvmap_stream.tiles import is_tile_key
+from egcvmap_stream.transport.subscribers import BoundedInbox, Received
+from egcvmap_stream.updater.config import UpdaterConfig
+from egcvmap_stream.updater.tile_updater import BatchOutcome, FusionRequest, Publication, TileUpdater
+from egcvmap_stream.worker.config import WorkerConfig
+from egcvmap_stream.worker.history import DIFF_KIND, UPDATE_KIND, PublishedHistory
+from egcvmap_stream.worker.hooks import NullRecorder, TileStateStore, WireRecorder
+from egcvmap_stream.worker.metrics import WorkerMetrics
+
+log = logging.getLogger(__name__)
+
+TRIP_KIND = "trip_batch"
+ERROR_KIND = "error_report"
+#: Rejection reasons the loop itself decides (the updater and codec name theirs).
+NOT_SERVED = "not_served"
+WRONG_TILE = "wrong_tile"
+OVERLOADED = "overloaded"
+INTERNAL = "internal_error"
+#: Refused payloads remembered for error reports; beyond this they are only counted.
+_MAX_REFUSED_REPORTS = 1024
+#: Longest model id a tile update may carry (``schemas/tile_update.schema.json``).
+MAX_MODEL_ID_LENGTH = 128
+#: Most trip payloads handled per loop turn, so fusion results are not starved.
+_BATCH = 256
+
+
+class Outbox(Protocol):
+    """Where the loop's outputs go: ``kind`` is the message kind of ``payload``."""
+
+    def publish(self, key: str, payload: bytes, kind: str) -> None: ...
+
+
+def worker_errors_key(worker_id: str) -> str:
+    """Error reports about payloads whose key names no valid tile (no tile errors key exists)."""
+    return f"{PREFIX}/workers/{worker_id}/errors"
+
+
+@dataclass(frozen=True, slots=True)
+class _FusionDone:
+    tile: str
+    request: FusionRequest
+    elements_m: list[MapElement] | None
+    error: str | None
+    fusion_ms: float
+
+
+class WorkerLoop:
+    """Owns the tile updaters of one worker; drive it with ``run(stop)`` or ``step``.
+
+    ``fusion_threads == 0`` in the config's stead: pass ``inline_fusion=True`` to fuse on
+    the loop thread (deterministic order, for tests and benchmarks of the core).
+    """
+
+    def __init__(
+        self,
+        config: WorkerConfig,
+        updater_config: UpdaterConfig,
+        fuser: Fuser,
+        outbox: Outbox,
+        clock: Clock | None = None,
+        recorder: WireRecorder | None = None,
+        store: TileStateStore | None = None,
+        metrics: WorkerMetrics | None = None,
+        history: PublishedHistory | None = None,
+        inline_fusion: bool = False,
+    ) -> None:
+        self.config = config
+        self.updater_config = updater_config
+        self.fuser = fuser
+        self.metrics = metrics or WorkerMetrics()
+        self.history = history or PublishedHistory(config.history_diffs)
+        self.inbox: BoundedInbox[Received, _FusionDone] = BoundedInbox(config.queue_capacity)
+        self._outbox = outbox
+        self._clock = clock or SystemClock()
+        self._recorder = recorder or NullRecorder()
+        self._store = store
+        self._executor = None if inline_fusion else ThreadPoolExecutor(
+            config.fusion_threads, thread_name_prefix=f"fusion-{config.worker_id}")
+        self._updaters: dict[str, TileUpdater] = {}
+        self._heap: list[tuple[int, str]] = []
+        self._scheduled: dict[str, int] = {}
+        self._fusing: set[str] = set()
+        self._pending_since: dict[str, dict[tuple[str, str], int]] = {}
+        self._refused: deque[tuple[str, int]] = deque(maxlen=_MAX_REFUSED_REPORTS)
+        self._refused_lock = threading.Lock()
+        self._last_metrics_log = time.monotonic()
+        self.model_id = wire_model_id(fuser.model_id)
+        if self.model_id != fuser.model_id:
+            log.info("fuser model id %r published as %r", fuser.model_id, self.model_id)
+
+    # -- producers (any thread) ------------------------------------------------------------
+
+    def offer(self, received: Received) -> bool:
+        """Hand a trip payload to the loop (from zenoh's callback thread); never raises."""
+        self.metrics.count("received")
+        if self.inbox.offer(received, self.config.block_timeout_s):
+            return True
+        self.metrics.reject(OVERLOADED)
+        with self._refused_lock:
+            if len(self._refused) == self._refused.maxlen:
+                self.metrics.count("error_reports_dropped")
+            self._refused.append((received.key, received.received_at_ns))
+        return False
+
+    # -- the loop ----------------------------------------------------------------------------
+
+    def run(self, stop: threading.Event) -> None:
+        while not stop.is_set():
+            self.step(max_wait_s=0.2)
+
+    def step(self, max_wait_s: float = 0.0) -> None:
+        """One turn: wait (bounded) for input, handle it, start fusions that are due."""
+        wait_s = min(max_wait_s, self._seconds_to_next_deadline())
+        control, items = self.inbox.drain(wait_s, max_items=_BATCH)
+        for done in control:
+            try:
+                self._on_fusion_done(done)
+            except Exception:  # one tile's failure must not stop the others
+                self.metrics.count("publish_failed")
+                log.exception("tile %s: handling the fusion result failed", done.tile)
+        for received in items:
+            self._on_trip(received)
+        self._report_refused()
+        self._start_due_fusions(self._clock.now_ns())
+        self.metrics.gauge("queue_depth", self.inbox.depth())
+        self.metrics.gauge("tiles", len(self._updaters))
+        self.metrics.gauge("fusions_in_flight", len(self._fusing))
+        self._maybe_log_metrics()
+
+    def idle(self) -> bool:
+        """Nothing queued, fusing, or pending a deadline."""
+        return not self.inbox.depth() and not self._fusing and not self._scheduled
+
+    def close(self) -> None:
+        self.inbox.close()
+        if self._executor is not None:
+            self._executor.shutdown(wait=True, cancel_futures=True)
+
+    def tiles(self) -> list[str]:
+        return sorted(self._updaters)
+
+    # -- input -------------------------------------------------------------------------------
+
+    def _on_trip(self, received: Received) -> None:
+        now_ns = self._clock.now_ns()
+        self.metrics.observe("queue_wait_ms", (now_ns - received.received_at_ns) / 1e6)
+        self._recorder.record(received.key, TRIP_KIND, received.payload, received.received_at_ns, None)
+        try:
+            self._admit(received, now_ns)
+        except InvalidMessage as exc:
+            self._reject(received, exc.reason, str(exc), now_ns)
+        except Exception as exc:  # the edge keeps serving whatever one payload does
+            log.exception("unexpected failure on %s", received.key)
+            self._reject(received, INTERNAL, f"{type(exc).__name__}: {exc}", now_ns)
+
+    def _admit(self, received: Received, now_ns: int) -> None:
+        tile = parse_tile_from_key(received.key, KeyKind.TRIPS)
+        if not self.config.serves(tile):
+            raise InvalidMessage("key", f"tile {tile} is not in this worker's regions", reason=NOT_SERVED)
+        batch: TripBatch = codec.decode_trip_batch(received.payload)
+        if batch.tile != tile:
+            raise InvalidMessage("tile", f"payload names tile {batch.tile} but came on {received.key}",
+                                 reason=WRONG_TILE)
+        updater = self._updater(tile)
+        outcome: BatchOutcome = updater.on_batch(batch, now_ns)
+        if not outcome.accepted:
+            raise InvalidMessage("trip", outcome.detail, reason=outcome.reason or outcome.status)
+        self.metrics.count("accepted")
+        pending = self._pending_since.setdefault(tile, {})
+        pending[(batch.vehicle_id, batch.trip_id)] = received.received_at_ns
+        for evicted in outcome.evicted:
+            pending.pop((evicted.vehicle_id, evicted.trip_id), None)
+        if self._store is not None:
+            self._store.save(tile, updater.snapshot(), now_ns)
+        self._schedule(tile)
+
+    def _reject(self, received: Received, reason: str, detail: str, now_ns: int) -> None:
+        self.metrics.reject(reason)
+        vehicle_id, trip_id = _identity(received.payload)
+        log.warning("rejected %s (%s): %s [vehicle %s trip %s]", received.key, reason, detail,
+                    vehicle_id, trip_id)
+        report = ErrorReport(received.key, reason, detail[:500], received.received_at_ns, vehicle_id, trip_id)
+        self._emit(self._errors_key_for(received.key), codec.encode_error_report(report), ERROR_KIND, now_ns)
+        self.metrics.count("error_reports")
+
+    def _report_refused(self) -> None:
+        with self._refused_lock:
+            refused = list(self._refused)
+            self._refused.clear()
+        now_ns = self._clock.now_ns()
+        for key, received_at_ns in refused:
+            report = ErrorReport(key, OVERLOADED, "the worker's queue stayed full; payload not processed",
+                                 received_at_ns)
+            self._emit(self._errors_key_for(key), codec.encode_error_report(report), ERROR_KIND, now_ns)
+            self.metrics.count("error_reports")
+
+    def _errors_key_for(self, key: str) -> str:
+        chunks = key.split("/")
+        tile = chunks[-1] if chunks else ""
+        if is_tile_key(tile) and key.startswith(f"{PREFIX}/trips/"):
+            return errors_key(tile)
+        return worker_errors_key(self.config.worker_id)
+
+    def _updater(self, tile: str) -> TileUpdater:
+        updater = self._updaters.get(tile)
+        if updater is None:
+            resume = self._store.load(tile) if self._store is not None else None
+            updater = self.updater_config.build(tile, resume=resume)
+            self._updaters[tile] = updater
+        return updater
+
+    # -- deadlines and fusion ------------------------------------------------------------------
+
+    def _schedule(self, tile: str) -> None:
+        if tile in self._fusing:
+            return
+        deadline = self._updaters[tile].next_deadline_ns()
+        if deadline is None:
+            self._scheduled.pop(tile, None)
+            return
+        if self._scheduled.get(tile) != deadline:
+            self._scheduled[tile] = deadline
+            heapq.heappush(self._heap, (deadline, tile))
+
+    def _seconds_to_next_deadline(self) -> float:
+        while self._heap and self._scheduled.get(self._heap[0][1]) != self._heap[0][0]:
+            heapq.heappop(self._heap)
+        if not self._heap:
+            return float("inf")
+        return max(0.0, (self._heap[0][0] - self._clock.now_ns()) / 1e9)
+
+    def _start_due_fusions(self, now_ns: int) -> None:
+        while self._heap and self._heap[0][0] <= now_ns:
+            deadline, tile = heapq.heappop(self._heap)
+            if self._scheduled.get(tile) != deadline:
+                continue
+            del self._scheduled[tile]
+            request = self._updaters[tile].poll(now_ns)
+            if request is None:
+                self._schedule(tile)
+                continue
+            self._fusing.add(tile)
+            if self._executor is None:
+                self._on_fusion_done(self._fuse(tile, request))
+            else:
+                future = self._executor.submit(self._fuse, tile, request)
+                future.add_done_callback(self._fusion_finished)
+
+    def _fuse(self, tile: str, request: FusionRequest) -> _FusionDone:
+        started = time.perf_counter()
+        try:
+            elements = self.fuser.fuse(request.trips, request.extent)
+        except Exception as exc:  # a failed fusion is retried by the updater, not fatal
+            log.exception("fusion of tile %s failed", tile)
+            return _FusionDone(tile, request, None, f"{type(exc).__name__}: {exc}",
+                               (time.perf_counter() - started) * 1e3)
+        return _FusionDone(tile, request, list(elements), None, (time.perf_counter() - started) * 1e3)
+
+    def _fusion_finished(self, future: Future[_FusionDone]) -> None:
+        if not future.cancelled():
+            self.inbox.put_control(future.result())
+
+    def _on_fusion_done(self, done: _FusionDone) -> None:
+        tile = done.tile
+        self._fusing.discard(tile)
+        updater = self._updaters[tile]
+        now_ns = self._clock.now_ns()
+        self.metrics.observe("fusion_ms", done.fusion_ms)
+        if done.elements_m is None:
+            self.metrics.count("fusion_failed")
+            updater.on_fusion_failed(done.request, now_ns)
+        else:
+            self.metrics.count("fused")
+            publication = updater.on_fused(done.request, done.elements_m, now_ns, self.fuser.name,
+                                           self.model_id)
+            if publication is not None:
+                self._publish(tile, publication, done.request, now_ns)
+            if self._store is not None:
+                self._store.save(tile, updater.snapshot(), now_ns)
+        self._schedule(tile)
+
+    def _publish(self, tile: str, publication: Publication, request: FusionRequest, now_ns: int) -> None:
+        update, diff = publication.update, publication.diff
+        update_payload = codec.encode_tile_update(update)
+        diff_payload = codec.encode_tile_diff(diff)
+        # History first: a planner that sees the diff and queries the state gets at least it.
+        self.history.record(tile, update.version, update_payload,
+                            (diff.from_version, diff.to_version, diff_payload))
+        self._emit(update_key(tile), update_payload, UPDATE_KIND, now_ns)
+        self._emit(diff_key(tile), diff_payload, DIFF_KIND, now_ns)
+        self.metrics.count("published")
+        published_ns = self._clock.now_ns()
+        pending = self._pending_since.get(tile, {})
+        for trip in request.trips:
+            received_ns = pending.pop((trip.vehicle_id, trip.trip_id), None)
+            if received_ns is not None:
+                self.metrics.observe("trip_to_update_ms", (published_ns - received_ns) / 1e6)
+        log.info("tile %s version %d (parent %s): %d elements, +%d -%d ~%d, %d trips",
+                 tile, update.version, update.parent_version, len(update.elements), len(diff.added),
+                 len(diff.removed), len(diff.modified), len(update.trip_ids))
+
+    def _emit(self, key: str, payload: bytes, kind: str, now_ns: int) -> None:
+        self._recorder.record(key, kind, payload, now_ns, now_ns)
+        self._outbox.publish(key, payload, kind)
+
+    def _maybe_log_metrics(self) -> None:
+        interval = self.config.metrics_interval_s
+        if interval <= 0:
+            return
+        now = time.monotonic()
+        if now - self._last_metrics_log >= interval:
+            self._last_metrics_log = now
+            log.info("worker %s metrics: %s", self.config.worker_id, self.metrics.log_line())
+
+
+def wire_model_id(model_id: str) -> str:
+    """``model_id`` if it fits the wire's limit (printable ASCII, at most 128 characters), else
+    its name part and a SHA-256 digest of the whole (stable, so replay can still compare)."""
+    if len(model_id) <= MAX_MODEL_ID_LENGTH and model_id.isascii() and model_id.isprintable():
+        return model_id
+    digest = hashlib.sha256(model_id.encode("utf-8")).hexdigest()[:32]
+    head = "".join(c for c in model_id.split("(", 1)[0] if c.isascii() and c.isprintable())[:64]
+    return f"{head}#sha256:{digest}"
+
+
+def _identity(payload: bytes) -> tuple[str | None, str | None]:
+    try:
+        return codec.peek_identity(payload)
+    except Exception:  # identity is best effort on a payload already rejected
+        return None, None
+
+
+def list_outbox() -> tuple[Outbox, list[tuple[str, bytes, str]]]:
+    """An outbox that appends ``(key, payload, kind)`` to a list (core tests, benchmarks)."""
+    sent: list[tuple[str, bytes, str]] = []
+
+    class _ListOutbox:
+        def publish(self, key: str, payload: bytes, kind: str) -> None:
+            sent.append((key, payload, kind))
+
+    return _ListOutbox(), sent
+

@@ -1,0 +1,181 @@
+"""The tile worker on zenoh: subscriptions, queryables, liveliness, reliable outputs.
+
+Per served region (``--region``; every region when none is given) it subscribes to
+``egcvmap/v1/trips/<region>/*`` and answers ``egcvmap/v1/tiles/<region>/*/state``; it
+answers ``egcvmap/v1/workers/<id>/metrics`` (msgpack) and holds the liveliness token
+``egcvmap/v1/workers/<id>``. Every output (update, diff, error report) is put with BLOCK
+congestion control. The ``WorkerLoop`` does the work on its own thread.
+
+State queries: a concrete tile key answers that tile (``?since=<version>``: the held
+diffs since then, in order, else the full update; no state yet: an error reply naming
+``no_state``); a key with wildcards answers the latest update of every held tile it
+matches.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+from types import TracebackType
+from typing import Any
+
+import msgpack
+import zenoh
+
+from egcvmap_stream.clock import Clock, SystemClock
+from egcvmap_stream.errors import InvalidMessage
+from egcvmap_stream.fusion.base import Fuser
+from egcvmap_stream.keyexpr import (
+    REGION_ALL,
+    KeyKind,
+    metrics_key,
+    parse_tile_from_key,
+    state_key,
+    state_region_key,
+    trips_region_key,
+    worker_key,
+)
+from egcvmap_stream.transport.publishers import KeyedPublisher
+from egcvmap_stream.transport.queries import declare_liveliness, declare_queryable, reply
+from egcvmap_stream.transport.subscribers import subscribe
+from egcvmap_stream.updater.config import UpdaterConfig
+from egcvmap_stream.worker.config import WorkerConfig
+from egcvmap_stream.worker.history import UPDATE_KIND
+from egcvmap_stream.worker.hooks import TileStateStore, WireRecorder
+from egcvmap_stream.worker.loop import WorkerLoop
+
+log = logging.getLogger(__name__)
+
+METRICS_KIND = "worker_metrics"
+
+
+class ZenohOutbox:
+    """The loop's outputs as reliable (BLOCK) puts, the message kind in the attachment."""
+
+    def __init__(self, session: zenoh.Session, max_publishers: int = 4096) -> None:
+        self._publishers = KeyedPublisher(session, match_timeout_s=0.0, max_publishers=max_publishers)
+
+    def publish(self, key: str, payload: bytes, kind: str) -> None:
+        self._publishers.put(key, payload, attachment=kind.encode())
+
+    def close(self) -> None:
+        self._publishers.close()
+
+
+class TileWorker:
+    """A running worker on ``session``: ``with TileWorker(...) as worker: ...``.
+
+    The session stays the caller's (opened before, closed after the worker).
+    """
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        config: WorkerConfig,
+        updater_config: UpdaterConfig,
+        fuser: Fuser,
+        clock: Clock | None = None,
+        recorder: WireRecorder | None = None,
+        store: TileStateStore | None = None,
+    ) -> None:
+        self.session = session
+        self.config = config
+        self._clock = clock or SystemClock()
+        self._outbox = ZenohOutbox(session)
+        self.loop = WorkerLoop(config, updater_config, fuser, self._outbox, clock=self._clock,
+                               recorder=recorder, store=store)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self.loop.run, args=(self._stop,),
+                                        name=f"worker-{config.worker_id}", daemon=True)
+        self._declared: list[Any] = []
+        self._subscribers: list[Any] = []
+        self._started = False
+
+    @property
+    def metrics(self) -> Any:
+        return self.loop.metrics
+
+    def start(self) -> TileWorker:
+        regions = self.config.regions or (REGION_ALL,)
+        # Queryables and the token first, then the loop, then the subscribers (inputs last).
+        for region in regions:
+            self._declared.append(
+                declare_queryable(self.session, state_region_key(region), self._on_state_query))
+        self._declared.append(declare_queryable(self.session, metrics_key(self.config.worker_id),
+                                                self._on_metrics_query))
+        self._declared.append(declare_liveliness(self.session, worker_key(self.config.worker_id)))
+        self._thread.start()
+        for region in regions:
+            self._subscribers.append(subscribe(self.session, trips_region_key(region), self.loop.offer,
+                                               self._clock.now_ns))
+        self._started = True
+        log.info("worker %s serving %s", self.config.worker_id,
+                 ", ".join(self.config.regions) if self.config.regions else "every region")
+        return self
+
+    def close(self) -> None:
+        """Stop taking input, stop the loop, then withdraw queryables and the token."""
+        self._stop.set()
+        self.loop.inbox.close()
+        for subscriber in self._subscribers:
+            subscriber.undeclare()
+        self._subscribers.clear()
+        if self._started:
+            self._thread.join(timeout=30.0)
+        self.loop.close()
+        for entity in reversed(self._declared):
+            entity.undeclare()
+        self._declared.clear()
+        self._outbox.close()
+        self._started = False
+
+    def __enter__(self) -> TileWorker:
+        return self.start()
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.close()
+
+    def metrics_snapshot(self) -> dict[str, Any]:
+        snapshot = self.loop.metrics.snapshot()
+        snapshot["worker_id"] = self.config.worker_id
+        snapshot["regions"] = list(self.config.regions)
+        snapshot["tiles"] = self.loop.history.tiles()
+        return snapshot
+
+    # -- queryables (zenoh threads: answer from ready data only) -----------------------------
+
+    def _on_state_query(self, query: zenoh.Query) -> None:
+        key = str(query.key_expr)
+        try:
+            tile = parse_tile_from_key(key, KeyKind.STATE)
+        except InvalidMessage:
+            self._answer_wildcard(query)
+            return
+        since_text = query.parameters.get("since")
+        since: int | None = None
+        if since_text is not None:
+            if not since_text.isdigit():
+                query.reply_err(b"invalid_parameter: since must be a version number")
+                return
+            since = int(since_text)
+        answers = self.loop.history.answer(tile, since)
+        if not answers:
+            query.reply_err(f"no_state: tile {tile} has no published version".encode())
+            return
+        for kind, payload in answers:
+            reply(query, key, payload, kind)
+
+    def _answer_wildcard(self, query: zenoh.Query) -> None:
+        wanted = query.key_expr
+        for tile in self.loop.history.tiles():
+            concrete = state_key(tile)
+            if wanted.intersects(zenoh.KeyExpr(concrete)):
+                answers = self.loop.history.answer(tile, None)
+                for kind, payload in answers:
+                    if kind == UPDATE_KIND:
+                        reply(query, concrete, payload, kind)
+
+    def _on_metrics_query(self, query: zenoh.Query) -> None:
+        payload = msgpack.packb(self.metrics_snapshot(), use_bin_type=True)
+        reply(query, metrics_key(self.config.worker_id), payload, METRICS_KIND)

@@ -1,0 +1,213 @@
+"""The shipped TLS and access-control configs (docs/zenoh/) on loopback, with certificates made here."""
+
+from __future__ import annotations
+
+import datetime
+import ipaddress
+import json
+import queue
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+import zenoh
+
+pytestmark = pytest.mark.integration
+
+x509 = pytest.importorskip("cryptography.x509")
+from cryptography.hazmat.primitives import hashes, serialization  # noqa: E402
+from cryptography.hazmat.primitives.asymmetric import ec  # noqa: E402
+from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID  # noqa: E402
+
+DOCS = Path(__file__).resolve().parents[2] / "docs" / "zenoh"
+ROLES = ("egcvmap-worker", "egcvmap-vehicle", "egcvmap-planner")
+TRIPS_KEY = "egcvmap/v1/trips/120203233230/1202032332303131012"
+UPDATE_KEY = "egcvmap/v1/tiles/120203233230/1202032332303131012/update"
+STATE_KEY = "egcvmap/v1/tiles/120203233230/1202032332303131012/state"
+WAIT_S = 10.0
+
+
+def _name(cn: str):
+    return x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, cn)])
+
+
+def _write_pair(directory: Path, stem: str, cert, key) -> None:
+    (directory / f"{stem}.pem").write_bytes(cert.public_bytes(serialization.Encoding.PEM))
+    (directory / f"{stem}.key").write_bytes(key.private_bytes(
+        serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8, serialization.NoEncryption()))
+
+
+def make_pki(directory: Path, ca_cn: str = "egcvmap-test-ca") -> Path:
+    """A self-signed CA, a router certificate for 127.0.0.1, one client certificate per role."""
+    directory.mkdir(parents=True, exist_ok=True)
+    now = datetime.datetime.now(datetime.timezone.utc)
+    start, end = now - datetime.timedelta(minutes=5), now + datetime.timedelta(hours=1)
+    ca_key = ec.generate_private_key(ec.SECP256R1())
+    ca = (x509.CertificateBuilder().subject_name(_name(ca_cn)).issuer_name(_name(ca_cn))
+          .public_key(ca_key.public_key()).serial_number(x509.random_serial_number())
+          .not_valid_before(start).not_valid_after(end)
+          .add_extension(x509.BasicConstraints(ca=True, path_length=0), critical=True)
+          .add_extension(x509.KeyUsage(digital_signature=True, key_cert_sign=True, crl_sign=True,
+                                       content_commitment=False, key_encipherment=False,
+                                       data_encipherment=False, key_agreement=False, encipher_only=False,
+                                       decipher_only=False), critical=True)
+          .sign(ca_key, hashes.SHA256()))
+    (directory / "ca.pem").write_bytes(ca.public_bytes(serialization.Encoding.PEM))
+    for cn in ("router", *ROLES):
+        key = ec.generate_private_key(ec.SECP256R1())
+        cert = (x509.CertificateBuilder().subject_name(_name(cn)).issuer_name(ca.subject)
+                .public_key(key.public_key()).serial_number(x509.random_serial_number())
+                .not_valid_before(start).not_valid_after(end)
+                .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
+                .add_extension(x509.SubjectAlternativeName(
+                    [x509.DNSName("localhost"), x509.IPAddress(ipaddress.ip_address("127.0.0.1"))]),
+                    critical=False)
+                .add_extension(x509.ExtendedKeyUsage(
+                    [ExtendedKeyUsageOID.SERVER_AUTH, ExtendedKeyUsageOID.CLIENT_AUTH]), critical=False)
+                .sign(ca_key, hashes.SHA256()))
+        _write_pair(directory, cn, cert, key)
+    return directory
+
+
+def _set(config: zenoh.Config, key: str, value: object) -> None:
+    config.insert_json5(key, json.dumps(value))
+
+
+def router_config(pki: Path, acl: bool = False) -> zenoh.Config:
+    config = zenoh.Config.from_file(str(DOCS / "tls-router.json5"))
+    _set(config, "listen/endpoints", ["tls/127.0.0.1:0"])
+    _set(config, "transport/link/tls/root_ca_certificate", str(pki / "ca.pem"))
+    _set(config, "transport/link/tls/listen_private_key", str(pki / "router.key"))
+    _set(config, "transport/link/tls/listen_certificate", str(pki / "router.pem"))
+    if acl:
+        rules = zenoh.Config.from_file(str(DOCS / "acl-router.json5"))
+        config.insert_json5("access_control", rules.get_json("access_control"))
+    return config
+
+
+def client_config(pki: Path, endpoint: str, role: str | None, ca: Path | None = None) -> zenoh.Config:
+    config = zenoh.Config.from_file(str(DOCS / "tls-client.json5"))
+    _set(config, "connect/endpoints", [endpoint])
+    _set(config, "connect/timeout_ms", 2000)
+    _set(config, "transport/link/tls/root_ca_certificate", str(ca or pki / "ca.pem"))
+    if role is None:
+        _set(config, "transport/link/tls/enable_mtls", False)
+        _set(config, "transport/link/tls/connect_private_key", None)
+        _set(config, "transport/link/tls/connect_certificate", None)
+    else:
+        _set(config, "transport/link/tls/connect_private_key", str(pki / f"{role}.key"))
+        _set(config, "transport/link/tls/connect_certificate", str(pki / f"{role}.pem"))
+    return config
+
+
+def tls_endpoint(router: zenoh.Session) -> str:
+    for reply in router.get(f"@/{router.zid()}/router", timeout=5.0):
+        if reply.ok is not None:
+            locators = json.loads(reply.ok.payload.to_string())["locators"]
+            return next(loc for loc in locators if loc.startswith("tls/"))
+    raise AssertionError("the router reports no locators")
+
+
+@pytest.fixture()
+def opened() -> Iterator[list[zenoh.Session]]:
+    sessions: list[zenoh.Session] = []
+    yield sessions
+    for session in reversed(sessions):
+        session.close()
+
+
+def _open(sessions: list[zenoh.Session], config: zenoh.Config) -> zenoh.Session:
+    session = zenoh.open(config)
+    sessions.append(session)
+    return session
+
+
+def _wait_matching(entity, timeout_s: float = WAIT_S) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not entity.matching_status.matching:
+        assert time.monotonic() < deadline, "no match"
+        time.sleep(0.01)
+
+
+def test_the_tls_configs_connect_and_carry_a_message(tmp_path: Path, opened: list[zenoh.Session]) -> None:
+    pki = make_pki(tmp_path / "pki")
+    router = _open(opened, router_config(pki))
+    endpoint = tls_endpoint(router)
+    assert endpoint.startswith("tls/127.0.0.1:")
+    worker = _open(opened, client_config(pki, endpoint, "egcvmap-worker"))
+    vehicle = _open(opened, client_config(pki, endpoint, "egcvmap-vehicle"))
+    received: queue.Queue[bytes] = queue.Queue()
+    worker.declare_subscriber(TRIPS_KEY, lambda s: received.put(s.payload.to_bytes()))
+    publisher = vehicle.declare_publisher(TRIPS_KEY, congestion_control=zenoh.CongestionControl.BLOCK)
+    _wait_matching(publisher)
+    publisher.put(b"trip over tls")
+    assert received.get(timeout=WAIT_S) == b"trip over tls"
+
+
+def test_clients_without_a_certificate_or_trusting_another_ca_are_refused(
+        tmp_path: Path, opened: list[zenoh.Session]) -> None:
+    pki = make_pki(tmp_path / "pki")
+    stranger = make_pki(tmp_path / "other", ca_cn="another-ca")
+    router = _open(opened, router_config(pki))
+    endpoint = tls_endpoint(router)
+    with pytest.raises(zenoh.ZError):  # mutual TLS: no client certificate
+        _open(opened, client_config(pki, endpoint, None))
+    with pytest.raises(zenoh.ZError):  # the router's certificate is not from the trusted CA
+        _open(opened, client_config(pki, endpoint, "egcvmap-vehicle", ca=stranger / "ca.pem"))
+    with pytest.raises(zenoh.ZError):  # a certificate from another CA
+        _open(opened, client_config(stranger, endpoint, "egcvmap-vehicle", ca=pki / "ca.pem"))
+
+
+def test_the_access_control_config_confines_vehicles_and_planners(
+        tmp_path: Path, opened: list[zenoh.Session]) -> None:
+    pki = make_pki(tmp_path / "pki")
+    router = _open(opened, router_config(pki, acl=True))
+    endpoint = tls_endpoint(router)
+    worker = _open(opened, client_config(pki, endpoint, "egcvmap-worker"))
+    vehicle = _open(opened, client_config(pki, endpoint, "egcvmap-vehicle"))
+    planner = _open(opened, client_config(pki, endpoint, "egcvmap-planner"))
+
+    at_worker: queue.Queue[tuple[str, bytes]] = queue.Queue()
+    worker.declare_subscriber("egcvmap/v1/**", lambda s: at_worker.put((str(s.key_expr), s.payload.to_bytes())))
+    queries: queue.Queue[str] = queue.Queue()
+
+    def on_state(query: zenoh.Query) -> None:
+        queries.put(str(query.key_expr))
+        query.reply(STATE_KEY, b"state")
+
+    worker.declare_queryable(STATE_KEY, on_state, complete=True)
+    at_planner: queue.Queue[tuple[str, bytes]] = queue.Queue()
+    planner.declare_subscriber("egcvmap/v1/tiles/**",
+                               lambda s: at_planner.put((str(s.key_expr), s.payload.to_bytes())))
+    at_vehicle: queue.Queue[tuple[str, bytes]] = queue.Queue()
+    vehicle.declare_subscriber("egcvmap/v1/**", lambda s: at_vehicle.put((str(s.key_expr), s.payload.to_bytes())))
+
+    # A vehicle forging a tile update is dropped; its trip batch, sent after it, arrives alone.
+    trips = vehicle.declare_publisher(TRIPS_KEY, congestion_control=zenoh.CongestionControl.BLOCK)
+    _wait_matching(trips)
+    vehicle.put(UPDATE_KEY, b"forged update", congestion_control=zenoh.CongestionControl.BLOCK)
+    trips.put(b"trip")
+    assert at_worker.get(timeout=WAIT_S) == (TRIPS_KEY, b"trip")
+
+    # The worker's update reaches the planner, but not the vehicle that subscribed to everything.
+    updates = worker.declare_publisher(UPDATE_KEY, congestion_control=zenoh.CongestionControl.BLOCK)
+    _wait_matching(updates)
+    updates.put(b"update v1")
+    assert at_planner.get(timeout=WAIT_S) == (UPDATE_KEY, b"update v1")
+
+    # A planner may query the state; its forged trip batch, sent before the query, is dropped.
+    planner.put(TRIPS_KEY, b"forged trip", congestion_control=zenoh.CongestionControl.BLOCK)
+    replies = [r.ok.payload.to_bytes() for r in planner.get(STATE_KEY, timeout=WAIT_S) if r.ok is not None]
+    assert replies == [b"state"]
+    assert queries.get(timeout=WAIT_S) == STATE_KEY
+    # A vehicle may not query the state at all.
+    assert [r for r in vehicle.get(STATE_KEY, timeout=1.0) if r.ok is not None] == []
+    # Let the worker put a second trip-key message through a fresh vehicle publication: it
+    # arrives after anything the forgeries could have caused, and nothing else arrived.
+    trips.put(b"trip 2")
+    assert at_worker.get(timeout=WAIT_S) == (TRIPS_KEY, b"trip 2")
+    assert at_worker.empty(), list(at_worker.queue)
+    assert at_planner.empty(), list(at_planner.queue)
+    assert at_vehicle.empty(), list(at_vehicle.queue)
+    assert queries.empty()
