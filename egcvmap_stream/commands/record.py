@@ -13,8 +13,15 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
+import threading
 import time
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    import zenoh
+
+    from egcvmap_stream.recording.writer import RecordingWriter
 
 logger = logging.getLogger(__name__)
 
@@ -60,26 +67,17 @@ class _Sample:
     received_at_ns: int
 
 
-def run(args: argparse.Namespace) -> int:
-    import zenoh
+class _Intake:
+    """The subscribers' callback: copy the sample, stamp its receive time, enqueue; count drops."""
 
-    from egcvmap_stream.recording.channels import kind_of_topic
-    from egcvmap_stream.recording.writer import RecordingWriter
-    from egcvmap_stream.transport.lifecycle import stop_event_on_signals
-    from egcvmap_stream.transport.session import SessionConfig, TransportError, open_session
-    from egcvmap_stream.transport.subscribers import BoundedInbox
+    def __init__(self) -> None:
+        from egcvmap_stream.transport.subscribers import BoundedInbox
 
-    for key in args.keys:
-        try:
-            zenoh.KeyExpr(key)
-        except zenoh.ZError as error:
-            print(f"egcvmap record: invalid key expression {key!r}: {error}", file=sys.stderr)
-            return 2
-    inbox: BoundedInbox[_Sample] = BoundedInbox(_INBOX_CAPACITY)
-    dropped = 0
+        self.inbox: BoundedInbox[_Sample, None] = BoundedInbox(_INBOX_CAPACITY)
+        self._lock = threading.Lock()
+        self.dropped = 0
 
-    def on_sample(sample: zenoh.Sample) -> None:
-        nonlocal dropped
+    def on_sample(self, sample: zenoh.Sample) -> None:
         received_at_ns = time.time_ns()
         stamp = sample.timestamp
         item = _Sample(
@@ -88,69 +86,92 @@ def run(args: argparse.Namespace) -> int:
             sender_time_ns=stamp.get_time_as_ntp64().as_nanos() if stamp is not None else None,
             received_at_ns=received_at_ns,
         )
-        if not inbox.offer(item, _OFFER_TIMEOUT_S):
-            dropped += 1
+        if not self.inbox.offer(item, _OFFER_TIMEOUT_S):
+            with self._lock:
+                self.dropped += 1
 
-    def write(sample: _Sample) -> None:
-        kind = kind_of_topic(sample.key)
-        writer.record(sample.key, kind, sample.payload, sample.received_at_ns, sample.sender_time_ns)
 
-    stop = stop_event_on_signals()
-    deadline = None if args.duration is None else time.monotonic() + args.duration
-    writer = RecordingWriter(
-        args.out,
-        metadata={"egcvmap.recorder": {"connect": " ".join(args.connect), "keys": " ".join(args.keys)}},
-        compression=args.compression,
-        rotate_bytes=None if args.rotate_mb is None else int(args.rotate_mb * 1_000_000),
-        rotate_ns=None if args.rotate_minutes is None else int(args.rotate_minutes * 60e9),
-        foxglove=args.foxglove,
-    )
-    try:
-        try:
-            session = open_session(SessionConfig.client(connect=args.connect))
-        except TransportError as error:
-            print(f"egcvmap record: {error}", file=sys.stderr)
-            return 1
-        try:
-            subscribers = [session.declare_subscriber(key, on_sample) for key in args.keys]
-            keys = " ".join(args.keys)
-            print(f"egcvmap record: recording {keys} to {args.out}", file=sys.stderr, flush=True)
-            last_stats = time.monotonic()
-            last_count = 0
-            while not stop.is_set() and (deadline is None or time.monotonic() < deadline):
-                _, items = inbox.drain(_DRAIN_TIMEOUT_S)
-                for item in items:
-                    write(item)
-                writer.poll(time.time_ns())
-                now = time.monotonic()
-                if args.stats_every > 0 and now - last_stats >= args.stats_every:
-                    stats = writer.stats
-                    rate = (stats.messages - last_count) / (now - last_stats)
-                    print(
-                        f"egcvmap record: {stats.messages} messages ({rate:.0f}/s), "
-                        f"{stats.bytes / 1e6:.2f} MB in {stats.files} file(s), "
-                        f"queue {inbox.depth()}, dropped {dropped}",
-                        file=sys.stderr,
-                        flush=True,
-                    )
-                    last_stats, last_count = now, stats.messages
-            for subscriber in subscribers:
-                subscriber.undeclare()
-        finally:
-            session.close()
-        inbox.close()
-        _, items = inbox.drain(0.0)
-        for item in items:
-            write(item)
-    finally:
-        writer.close()
+def _write(writer: RecordingWriter, items: list[_Sample]) -> None:
+    from egcvmap_stream.recording.channels import kind_of_topic
+
+    for item in items:
+        kind = kind_of_topic(item.key)
+        writer.record(item.key, kind, item.payload, item.received_at_ns, item.sender_time_ns)
+
+
+def _progress(writer: RecordingWriter, intake: _Intake, rate: float) -> str:
     stats = writer.stats
+    return (
+        f"egcvmap record: {stats.messages} messages ({rate:.0f}/s), {stats.bytes / 1e6:.2f} MB in "
+        f"{stats.files} file(s), queue {intake.inbox.depth()}, dropped {intake.dropped}"
+    )
+
+
+def _record_until_stopped(
+    writer: RecordingWriter, intake: _Intake, stop: threading.Event, duration_s: float | None,
+    stats_every_s: float,
+) -> None:
+    deadline = None if duration_s is None else time.monotonic() + duration_s
+    last_at, last_count = time.monotonic(), 0
+    while not stop.is_set() and (deadline is None or time.monotonic() < deadline):
+        _, items = intake.inbox.drain(_DRAIN_TIMEOUT_S)
+        _write(writer, items)
+        writer.poll(time.time_ns())
+        now = time.monotonic()
+        if stats_every_s > 0 and now - last_at >= stats_every_s:
+            count = writer.stats.messages
+            line = _progress(writer, intake, (count - last_count) / (now - last_at))
+            print(line, file=sys.stderr, flush=True)
+            last_at, last_count = now, count
+
+
+def run(args: argparse.Namespace) -> int:
+    import zenoh
+
+    from egcvmap_stream.recording.writer import RecordingWriter
+    from egcvmap_stream.transport.lifecycle import stop_event_on_signals
+    from egcvmap_stream.transport.session import SessionConfig, TransportError, open_session
+
+    for key in args.keys:
+        try:
+            zenoh.KeyExpr(key)
+        except zenoh.ZError as error:
+            print(f"egcvmap record: invalid key expression {key!r}: {error}", file=sys.stderr)
+            return 2
+    stop = stop_event_on_signals()
+    try:
+        session = open_session(SessionConfig.client(connect=args.connect))
+    except TransportError as error:
+        print(f"egcvmap record: {error}", file=sys.stderr)
+        return 1
+    intake = _Intake()
+    writer: RecordingWriter | None = None
+    try:
+        writer = RecordingWriter(
+            args.out,
+            metadata={"egcvmap.recorder": {"connect": " ".join(args.connect), "keys": " ".join(args.keys)}},
+            compression=args.compression,
+            rotate_bytes=None if args.rotate_mb is None else int(args.rotate_mb * 1_000_000),
+            rotate_ns=None if args.rotate_minutes is None else int(args.rotate_minutes * 60e9),
+            foxglove=args.foxglove,
+        )
+        subscribers = [session.declare_subscriber(key, intake.on_sample) for key in args.keys]
+        print(f"egcvmap record: recording {' '.join(args.keys)} to {args.out}", file=sys.stderr, flush=True)
+        _record_until_stopped(writer, intake, stop, args.duration, args.stats_every)
+        for subscriber in subscribers:
+            subscriber.undeclare()
+    finally:
+        session.close()  # no more callbacks after this
+        if writer is not None:
+            intake.inbox.close()
+            _write(writer, intake.inbox.drain(0.0)[1])
+            writer.close()
     print(
-        f"egcvmap record: wrote {stats.messages} messages, {stats.bytes / 1e6:.2f} MB, "
-        f"{stats.files} file(s): {' '.join(str(p) for p in writer.paths)}; dropped {dropped}",
+        f"egcvmap record: wrote {writer.stats.messages} messages, {writer.stats.bytes / 1e6:.2f} MB, "
+        f"{writer.stats.files} file(s): {' '.join(str(p) for p in writer.paths)}; dropped {intake.dropped}",
         file=sys.stderr,
         flush=True,
     )
-    if dropped:
-        logger.warning("%d samples dropped: the recorder could not keep up", dropped)
+    if intake.dropped:
+        logger.warning("%d samples dropped: the recorder could not keep up", intake.dropped)
     return 0
