@@ -1,0 +1,170 @@
+"""Configuration of the tile updater: window, triggers, diffs. Frozen values, apart from state.
+
+Every field has a documented default; ``UpdaterConfig.to_dict()`` gives the plain form a
+recording stores as metadata and ``UpdaterConfig.from_dict()`` rebuilds it for replay.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field, fields
+from typing import TYPE_CHECKING, Any
+
+from egcvmap_stream.errors import InvalidMessage
+
+if TYPE_CHECKING:
+    from egcvmap_stream.updater.state import UpdaterState
+    from egcvmap_stream.updater.tile_updater import TileUpdater
+
+SECOND_NS = 1_000_000_000
+DAY_NS = 86_400 * SECOND_NS
+
+
+@dataclass(frozen=True, slots=True)
+class WindowConfig:
+    """The per-tile sliding window of trips.
+
+    ``max_trips``: the most recent trips kept, by ``captured_at_ns`` (ties broken by
+    ``(vehicle_id, trip_id)``). ``max_age_ns``: a trip leaves the window once
+    ``now_ns >= captured_at_ns + max_age_ns``. ``max_future_skew_ns``: a batch captured
+    more than this after ``now_ns`` is rejected as ``future_trip``. ``seen_capacity``: how
+    many accepted trip keys are remembered (oldest forgotten first), window or not, so a
+    retried trip that already left the window is still a duplicate. ``margin_m``: the
+    context margin around the tile; a batch with no element inside the tile plus this
+    margin is rejected as ``outside_tile``, and fusion requests carry it in their extent.
+    """
+
+    max_trips: int = 10
+    max_age_ns: int = 30 * DAY_NS
+    max_future_skew_ns: int = 60 * SECOND_NS
+    seen_capacity: int = 4096
+    margin_m: float = 5.0
+
+    def __post_init__(self) -> None:
+        _require(self.max_trips >= 1, "window.max_trips", "must be >= 1")
+        _require(self.max_age_ns > 0, "window.max_age_ns", "must be > 0")
+        _require(self.max_future_skew_ns >= 0, "window.max_future_skew_ns", "must be >= 0")
+        _require(self.seen_capacity >= self.max_trips, "window.seen_capacity", "must be >= max_trips")
+        _require(self.margin_m >= 0, "window.margin_m", "must be >= 0")
+
+
+@dataclass(frozen=True, slots=True)
+class TriggerConfig:
+    """When a changed window is fused.
+
+    ``debounce_ns``: fuse once no new trip arrived for this quiet period.
+    ``max_pending_trips``: fuse at once when this many new trips accumulated.
+    ``max_staleness_ns``: fuse at the latest this long after the first unfused change, even
+    while trips keep arriving. ``retry_backoff_ns``: after a failed fusion, wait this long
+    before asking again. Trips expiring by age trigger a fusion at once.
+    """
+
+    debounce_ns: int = SECOND_NS // 2
+    max_pending_trips: int = 5
+    max_staleness_ns: int = 5 * SECOND_NS
+    retry_backoff_ns: int = SECOND_NS
+
+    def __post_init__(self) -> None:
+        _require(self.debounce_ns >= 0, "triggers.debounce_ns", "must be >= 0")
+        _require(self.max_pending_trips >= 1, "triggers.max_pending_trips", "must be >= 1")
+        _require(self.max_staleness_ns >= 0, "triggers.max_staleness_ns", "must be >= 0")
+        _require(self.retry_backoff_ns >= 0, "triggers.retry_backoff_ns", "must be >= 0")
+
+
+@dataclass(frozen=True, slots=True)
+class DiffConfig:
+    """Stable ids, geometric and existence hysteresis.
+
+    Distances are the polyline Chamfer distance of ``identity.polyline_chamfer`` on
+    elements resampled to ``resample_points`` points.
+
+    ``match_distance_m``: a fused element keeps the id of a previous element of the same
+    class closer than this (one-to-one, minimum total distance). It is also the radius
+    within which a trip's element counts as an observation of a fused element.
+
+    Geometric hysteresis: a matched element is unchanged (keeps its previous geometry,
+    score and support verbatim) while it moved less than its tolerance
+    ``clip(tolerance_k * se, tolerance_floor_m, tolerance_cap_m)``, where ``se`` is its
+    standard error across the trips (``hysteresis.positional_tolerance``).
+
+    Existence hysteresis: a new element is added at ``score >= add_min_score``; a published
+    element is kept while ``score >= keep_min_score`` (``keep <= add``). A ``None`` score
+    counts as 1.
+    """
+
+    match_distance_m: float = 1.5
+    resample_points: int = 20
+    tolerance_floor_m: float = 0.15
+    tolerance_k: float = 3.0
+    tolerance_cap_m: float = 0.5
+    add_min_score: float = 0.5
+    keep_min_score: float = 0.35
+
+    def __post_init__(self) -> None:
+        _require(self.match_distance_m > 0, "diff.match_distance_m", "must be > 0")
+        _require(self.resample_points >= 2, "diff.resample_points", "must be >= 2")
+        _require(self.tolerance_floor_m > 0, "diff.tolerance_floor_m", "must be > 0")
+        _require(self.tolerance_k >= 0, "diff.tolerance_k", "must be >= 0")
+        _require(
+            self.tolerance_cap_m >= self.tolerance_floor_m, "diff.tolerance_cap_m", "must be >= floor"
+        )
+        _require(0 <= self.keep_min_score <= self.add_min_score <= 1, "diff.keep_min_score",
+                 "need 0 <= keep_min_score <= add_min_score <= 1")
+
+
+@dataclass(frozen=True, slots=True)
+class UpdaterConfig:
+    """The whole tile updater's configuration; ``build`` makes one tile's updater."""
+
+    window: WindowConfig = field(default_factory=WindowConfig)
+    triggers: TriggerConfig = field(default_factory=TriggerConfig)
+    diff: DiffConfig = field(default_factory=DiffConfig)
+
+    def build(self, tile: str, resume: UpdaterState | None = None) -> TileUpdater:
+        """A fresh updater for ``tile``, or one continuing from a snapshot (``resume``)."""
+        from egcvmap_stream.updater.tile_updater import TileUpdater
+
+        return TileUpdater(self, tile, resume)
+
+    def to_dict(self) -> dict[str, dict[str, Any]]:
+        """Plain JSON/msgpack-able form: ``{"window": {...}, "triggers": {...}, "diff": {...}}``."""
+        return {"window": asdict(self.window), "triggers": asdict(self.triggers), "diff": asdict(self.diff)}
+
+    @classmethod
+    def from_dict(cls, data: object) -> UpdaterConfig:
+        """Inverse of ``to_dict``; missing fields take defaults, unknown ones are refused."""
+        if not isinstance(data, dict):
+            raise InvalidMessage("config", "must be a map")
+        parts: dict[str, Any] = {}
+        for name, part_cls in (("window", WindowConfig), ("triggers", TriggerConfig), ("diff", DiffConfig)):
+            parts[name] = _part_from_dict(part_cls, data.get(name, {}), name)
+        unknown = set(data) - set(parts)
+        if unknown:
+            raise InvalidMessage(f"config.{sorted(map(str, unknown))[0]}", "unknown section")
+        return cls(**parts)
+
+
+def _part_from_dict(part_cls: Any, data: object, name: str) -> Any:
+    if not isinstance(data, dict):
+        raise InvalidMessage(name, "must be a map")
+    known = {f.name: f for f in fields(part_cls)}
+    kwargs: dict[str, Any] = {}
+    for key, value in data.items():
+        if key not in known:
+            raise InvalidMessage(f"{name}.{key}", "unknown field")
+        default = getattr(part_cls(), key)
+        if isinstance(default, bool) or isinstance(value, bool):
+            raise InvalidMessage(f"{name}.{key}", "must be a number")
+        if isinstance(default, int):
+            if not isinstance(value, int):
+                raise InvalidMessage(f"{name}.{key}", "must be an integer")
+        elif isinstance(default, float):
+            if not isinstance(value, (int, float)):
+                raise InvalidMessage(f"{name}.{key}", "must be a number")
+            value = float(value)
+        kwargs[key] = value
+    return part_cls(**kwargs)
+
+
+def _require(ok: bool, field_path: str, detail: str) -> None:
+    if not ok:
+        raise InvalidMessage(field_path, detail, reason="invalid_config")

@@ -1,0 +1,169 @@
+"""From a fused map and the previous version to the next version's elements, without churn.
+
+Steps, for a fused result (tile-local metres) against the previous version's elements:
+
+1. Quantise: points to whole millimetres, consecutive duplicates dropped (elements left
+   with fewer than their class's ``min_points`` are dropped), scores to 1e-4.
+2. Candidates: fused elements with ``score >= keep_min_score`` (a ``None`` score counts
+   as 1).
+3. Ids: candidates are matched one to one to previous elements of the same class at
+   polyline Chamfer distance ``< match_distance_m`` (``identity.match_one_to_one``).
+4. Existence hysteresis: a matched candidate stays (its score is at least the keep
+   threshold); an unmatched candidate is added only at ``score >= add_min_score`` and gets
+   a new id ``<tile>-<version>-<n>``, ``n`` counting new elements in fused order; an
+   unmatched previous element is removed.
+5. Geometric hysteresis: a matched candidate whose distance to its previous element is
+   below its positional tolerance is *unchanged* (the previous element is carried over
+   verbatim: geometry, score and support); otherwise it is *modified* (new geometry,
+   score and support, same id).
+
+Positional tolerance of a fused element ``f`` (``positional_tolerance``): each window
+trip's elements of ``f``'s class are clipped to the tile (``extent.bounds_m``) and
+resampled; the trip's offset ``d_i`` is the smallest, over its pieces, mean distance from
+the piece's resampled points to ``f``'s polyline; a trip observes ``f`` when
+``d_i < match_distance_m``. With ``m`` observing trips, ``sigma = sqrt(sum d_i^2 /
+max(m - 1, 1))`` (each ``d_i`` is one trip's deviation from the fused estimate) and
+``se = sigma / sqrt(n)``, ``n = clip(f.support, 1, m)`` (``m`` when the fuser gives no
+support); the tolerance is ``clip(tolerance_k * se, tolerance_floor_m, tolerance_cap_m)``,
+and the floor when ``m == 0``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from egcvmap_stream.domain import ElementClass, LocalTrip, MapElement, TileExtent
+from egcvmap_stream.geometry import clip_element, dedupe_consecutive, resample
+from egcvmap_stream.updater.config import DiffConfig
+from egcvmap_stream.updater.hashing import quantise_points_m, quantise_score
+from egcvmap_stream.updater.identity import (
+    match_one_to_one,
+    new_element_id,
+    point_to_polyline_mean,
+    resampled_stack,
+)
+
+Observations = dict[ElementClass, NDArray[np.float64]]  # class -> (M, n, 2) resampled pieces
+
+
+@dataclass(frozen=True, slots=True)
+class Reconciled:
+    """The next version's elements (sorted by id) and what happened to them."""
+
+    elements: tuple[MapElement, ...]
+    added: int
+    removed: int
+    modified: int
+    unchanged: int
+
+    @property
+    def changed(self) -> bool:
+        return bool(self.added or self.removed or self.modified)
+
+
+def trip_observations(trip: LocalTrip, extent: TileExtent, n: int) -> Observations:
+    """A trip's elements clipped to the tile and resampled, by class."""
+    pieces: dict[ElementClass, list[NDArray[np.float64]]] = {}
+    for e in trip.elements:
+        if len(e.points) < e.cls.min_points or not np.isfinite(e.points).all():
+            continue
+        for part in clip_element(e.points, e.cls.is_closed, extent.bounds_m):
+            pieces.setdefault(e.cls, []).append(resample(part, n, e.cls.is_closed))
+    return {cls: np.stack(parts) for cls, parts in pieces.items()}
+
+
+def quantise_fused(elements: Sequence[MapElement]) -> list[MapElement]:
+    """Step 1: millimetre points, 1e-4 scores; degenerate elements dropped. Ids cleared."""
+    out: list[MapElement] = []
+    for e in elements:
+        pts = np.asarray(e.points, dtype=np.float64)
+        if pts.ndim != 2 or pts.shape[1] != 2 or not np.isfinite(pts).all():
+            raise ValueError(f"fused {e.cls.value} has invalid points of shape {pts.shape}")
+        q = dedupe_consecutive(quantise_points_m(pts), e.cls.is_closed)
+        if len(q) < e.cls.min_points:
+            continue
+        out.append(MapElement(e.cls, q, quantise_score(e.score), None, e.support))
+    return out
+
+
+def positional_tolerance(
+    fused: MapElement, observations: Sequence[Observations], config: DiffConfig
+) -> float:
+    """The hysteresis tolerance of one fused element (module docstring, exact rule)."""
+    return tolerances([fused], observations, config)[0]
+
+
+def tolerances(
+    fused: Sequence[MapElement], observations: Sequence[Observations], config: DiffConfig
+) -> list[float]:
+    """``positional_tolerance`` of each fused element, batched by class."""
+    out = [config.tolerance_floor_m] * len(fused)
+    for cls in ElementClass:
+        idx = [i for i, e in enumerate(fused) if e.cls is cls]
+        if not idx:
+            continue
+        stack = resampled_stack([fused[i] for i in idx], config.resample_points)
+        per_trip = [obs[cls] for obs in observations if cls in obs]
+        if not per_trip:
+            continue
+        owner = np.repeat(np.arange(len(per_trip)), [len(p) for p in per_trip])
+        dist = point_to_polyline_mean(np.concatenate(per_trip), stack, cls.is_closed)  # (pieces, k)
+        d = np.full((len(per_trip), len(idx)), np.inf)
+        np.minimum.at(d, owner, dist)  # (trips, k): each trip's nearest piece
+        for col, i in enumerate(idx):
+            seen = d[:, col][d[:, col] < config.match_distance_m]
+            m = len(seen)
+            if m == 0:
+                continue
+            sigma = math.sqrt(float(np.sum(seen**2)) / max(m - 1, 1))
+            support = fused[i].support
+            n = m if support is None else min(max(support, 1), m)
+            se = sigma / math.sqrt(n)
+            spread = config.tolerance_k * math.sqrt(2.0) * se
+            out[i] = min(max(spread, config.tolerance_floor_m), config.tolerance_cap_m)
+    return out
+
+
+def reconcile(
+    previous: Sequence[MapElement],
+    fused: Sequence[MapElement],
+    observations: Sequence[Observations],
+    tile: str,
+    version: int,
+    config: DiffConfig,
+) -> Reconciled:
+    """Steps 2-5 for already quantised ``fused`` elements; ``version`` names new ids."""
+    candidates = [e for e in fused if _score(e) >= config.keep_min_score]
+    pairs = match_one_to_one(previous, candidates, config.match_distance_m, config.resample_points)
+    matched_prev = {i for i, _, _ in pairs}
+    matched_cur = {j: (i, dist) for i, j, dist in pairs}
+    tol = tolerances([candidates[j] for _, j, _ in pairs], observations, config)
+    tol_of = {j: t for (_, j, _), t in zip(pairs, tol, strict=True)}
+    result: list[MapElement] = []
+    added = modified = unchanged = 0
+    for j, cand in enumerate(candidates):
+        if j in matched_cur:
+            i, dist = matched_cur[j]
+            prev = previous[i]
+            if dist < tol_of[j]:
+                result.append(prev)
+                unchanged += 1
+            else:
+                result.append(MapElement(cand.cls, cand.points, cand.score, prev.element_id, cand.support))
+                modified += 1
+        elif _score(cand) >= config.add_min_score:
+            element_id = new_element_id(tile, version, added)
+            result.append(MapElement(cand.cls, cand.points, cand.score, element_id, cand.support))
+            added += 1
+    removed = len(previous) - len(matched_prev)
+    result.sort(key=lambda e: e.element_id or "")
+    return Reconciled(tuple(result), added, removed, modified, unchanged)
+
+
+def _score(element: MapElement) -> float:
+    return 1.0 if element.score is None else element.score

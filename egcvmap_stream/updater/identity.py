@@ -1,0 +1,106 @@
+"""Stable element ids across versions: polyline distances and one-to-one matching.
+
+Distances here are the *polyline* Chamfer distance: like the StreamMapNet Chamfer
+(``geometry.chamfer_distance``), the mean of nearest distances in both directions,
+averaged, but measured from each resampled point to the other element's polyline (its
+segments, the closing one included for rings) instead of to its resampled points. It
+does not depend on where the resampled points happen to fall along the line, so two
+resamplings of the same line are at distance 0 whatever their endpoints' spacing.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.optimize import linear_sum_assignment
+
+from egcvmap_stream.domain import MapElement
+from egcvmap_stream.geometry import resample
+
+_INFEASIBLE = 1e9
+
+
+def resampled_stack(elements: Sequence[MapElement], n: int) -> NDArray[np.float64]:
+    """``(E, n, 2)``: each element resampled by arc length (rings without the closing point)."""
+    if not elements:
+        return np.zeros((0, n, 2), dtype=np.float64)
+    return np.stack([resample(e.points, n, e.cls.is_closed) for e in elements])
+
+
+def point_to_polyline_mean(
+    points: NDArray[np.float64], polylines: NDArray[np.float64], closed: bool
+) -> NDArray[np.float64]:
+    """``(A, B)``: mean over ``points[a]``'s points of the distance to polyline ``polylines[b]``.
+
+    ``points``: ``(A, P, 2)``; ``polylines``: ``(B, Q, 2)`` with ``Q >= 2`` vertices, joined
+    back to the first vertex when ``closed``.
+    """
+    a = np.asarray(points, dtype=np.float64)
+    b = np.asarray(polylines, dtype=np.float64)
+    if len(a) == 0 or len(b) == 0:
+        return np.zeros((len(a), len(b)), dtype=np.float64)
+    ends = np.roll(b, -1, axis=1) if closed else b[:, 1:]
+    starts = b if closed else b[:, :-1]
+    sx, sy = starts[..., 0][None, :, None, :], starts[..., 1][None, :, None, :]  # (1, B, 1, S)
+    vx = ends[..., 0][None, :, None, :] - sx
+    vy = ends[..., 1][None, :, None, :] - sy
+    len2 = vx * vx + vy * vy
+    rx = a[..., 0][:, None, :, None] - sx  # (A, B, P, S)
+    ry = a[..., 1][:, None, :, None] - sy
+    t = np.clip((rx * vx + ry * vy) / np.where(len2 > 0, len2, 1.0), 0.0, 1.0)
+    ox = rx - t * vx
+    oy = ry - t * vy
+    dist = np.sqrt((ox * ox + oy * oy).min(axis=3))  # (A, B, P)
+    return dist.mean(axis=2)
+
+
+def polyline_chamfer_matrix(
+    a: NDArray[np.float64], b: NDArray[np.float64], closed: bool
+) -> NDArray[np.float64]:
+    """``(A, B)`` symmetric polyline Chamfer distances between two stacks of one class."""
+    return (point_to_polyline_mean(a, b, closed) + point_to_polyline_mean(b, a, closed).T) / 2.0
+
+
+def polyline_chamfer(a: MapElement, b: MapElement, n: int) -> float:
+    """Polyline Chamfer distance of two elements of the same class, resampled to ``n`` points."""
+    stack_a = resampled_stack([a], n)
+    stack_b = resampled_stack([b], n)
+    return float(polyline_chamfer_matrix(stack_a, stack_b, a.cls.is_closed)[0, 0])
+
+
+def match_one_to_one(
+    previous: Sequence[MapElement], current: Sequence[MapElement], max_distance_m: float, n: int
+) -> list[tuple[int, int, float]]:
+    """Pairs ``(i_previous, j_current, distance)`` of the same class under ``max_distance_m``.
+
+    One-to-one; among assignments it maximises the number of pairs, then minimises their
+    total distance (``scipy.optimize.linear_sum_assignment``, deterministic). Sorted by
+    ``j_current``.
+    """
+    pairs: list[tuple[int, int, float]] = []
+    classes = sorted({e.cls for e in previous} & {e.cls for e in current}, key=lambda c: c.value)
+    for cls in classes:
+        idx_prev = [i for i, e in enumerate(previous) if e.cls is cls]
+        idx_cur = [j for j, e in enumerate(current) if e.cls is cls]
+        dist = polyline_chamfer_matrix(
+            resampled_stack([previous[i] for i in idx_prev], n),
+            resampled_stack([current[j] for j in idx_cur], n),
+            cls.is_closed,
+        )
+        cost = np.where(dist < max_distance_m, dist, _INFEASIBLE)
+        rows, cols = linear_sum_assignment(cost)
+        for r, c in zip(rows.tolist(), cols.tolist(), strict=True):
+            if dist[r, c] < max_distance_m:
+                pairs.append((idx_prev[r], idx_cur[c], float(dist[r, c])))
+    pairs.sort(key=lambda p: p[1])
+    return pairs
+
+
+def new_element_id(tile: str, version: int, n: int) -> str:
+    """The id of the ``n``-th element born in ``version`` of ``tile``: ``<tile>-<version>-<n>``.
+
+    Unique for ever, because versions are never reused.
+    """
+    return f"{tile}-{version}-{n}"

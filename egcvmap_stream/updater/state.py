@@ -1,0 +1,81 @@
+"""Plain, frozen values a tile updater exposes: counters, its latest version, its snapshot.
+
+``UpdaterState`` is everything a restarted updater needs to continue exactly where the
+snapshot was taken: the same window, duplicates still recognised, the next version
+number, the same element ids and pending work. It holds domain values only (trip batches
+as received, local-metre elements), so a store encodes it with the wire codec.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+from egcvmap_stream.domain import MapElement, TripBatch, TripKey
+from egcvmap_stream.updater.triggers import Pending
+
+
+@dataclass(frozen=True, slots=True)
+class UpdaterCounters:
+    """Per-tile event counts since the tile was first created (kept across restores)."""
+
+    accepted: int = 0
+    duplicate_trip: int = 0
+    stale_trip: int = 0
+    outside_tile: int = 0
+    future_trip: int = 0
+    expired: int = 0
+    evicted: int = 0
+    fusions_requested: int = 0
+    fusions_completed: int = 0
+    fusions_failed: int = 0
+    published: int = 0
+    unchanged_fusions: int = 0
+    elements_added: int = 0
+    elements_removed: int = 0
+    elements_modified: int = 0
+
+    def as_dict(self) -> dict[str, int]:
+        return asdict(self)
+
+
+@dataclass(frozen=True, slots=True)
+class PublishedState:
+    """The latest published version of a tile in tile-local metres.
+
+    ``elements_m``: sorted by ``element_id``, points whole millimetres (as metres), scores
+    multiples of 1e-4: the exact values the content hash covers.
+    """
+
+    version: int
+    parent_version: int | None
+    created_at_ns: int
+    trip_ids: tuple[str, ...]
+    fuser: str
+    model_id: str
+    content_hash: str
+    elements_m: tuple[MapElement, ...]
+
+
+@dataclass(frozen=True, slots=True)
+class UpdaterState:
+    """A snapshot of one tile's updater (``TileUpdater.snapshot``).
+
+    ``window``: the admitted batches, oldest first, exactly as received (WGS84).
+    ``seen``: the remembered accepted trip keys, oldest first. ``latest``: the latest
+    published version, None before the first. ``pending``: unfused changes (a fusion in
+    flight when the snapshot was taken counts as unfused, so the restored updater asks for
+    it again). ``next_request_id``: the id the next fusion request gets.
+    """
+
+    tile: str
+    window: tuple[TripBatch, ...] = ()
+    seen: tuple[TripKey, ...] = ()
+    latest: PublishedState | None = None
+    pending: Pending = field(default_factory=Pending)
+    next_request_id: int = 1
+    counters: UpdaterCounters = field(default_factory=UpdaterCounters)
+
+    @property
+    def version(self) -> int:
+        """The latest published version, 0 before the first."""
+        return 0 if self.latest is None else self.latest.version

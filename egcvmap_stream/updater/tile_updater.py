@@ -1,0 +1,312 @@
+"""The per-tile state machine: window -> trigger -> fusion request -> version and diff.
+
+It never fuses, publishes or reads a clock itself. The owner (a worker loop, or replay with
+a virtual clock) drives it:
+
+* ``on_batch(batch, now_ns)`` for each received trip batch;
+* ``poll(now_ns)`` whenever ``now_ns >= next_deadline_ns()``; a returned ``FusionRequest``
+  is run by the owner (``fuser.fuse(request.trips, request.extent)``, off the receive
+  thread) and answered with ``on_fused`` (or ``on_fusion_failed``);
+* ``next_deadline_ns()`` after every call, to know when to poll next.
+
+At most one fusion is in flight per tile; changes meanwhile coalesce into the next one.
+
+Publishing rule: a fusion result becomes a new version when the elements changed (any
+element added, removed or modified after hysteresis), or the fused window's trip ids,
+fuser name or model id differ from the latest version's. A re-fusion of the same window
+that changes nothing publishes nothing. So in steady state every window change publishes
+a version whose diff is usually empty, and ``trip_ids`` always name the trips behind it.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections import Counter
+from collections.abc import Sequence
+from dataclasses import dataclass, fields, replace
+
+from egcvmap_stream.domain import LocalTrip, MapElement, TileDiff, TileExtent, TileUpdate, TripBatch, TripKey
+from egcvmap_stream.errors import StateError
+from egcvmap_stream.tiles import TileFrame
+from egcvmap_stream.updater.config import UpdaterConfig
+from egcvmap_stream.updater.diff import diff_updates, empty_update
+from egcvmap_stream.updater.hashing import content_hash_local
+from egcvmap_stream.updater.hysteresis import Observations, quantise_fused, reconcile, trip_observations
+from egcvmap_stream.updater.state import PublishedState, UpdaterCounters, UpdaterState
+from egcvmap_stream.updater.triggers import Pending
+from egcvmap_stream.updater.window import DUPLICATE, TripWindow
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True, slots=True)
+class BatchOutcome:
+    """What became of one offered batch.
+
+    ``status``: ``accepted``, ``duplicate`` or ``rejected`` (the ingest reply statuses);
+    ``reason``: None when accepted, else ``duplicate_trip``, ``stale_trip``,
+    ``outside_tile`` or ``future_trip``; ``evicted``: trips the admission pushed out.
+    """
+
+    key: TripKey
+    status: str
+    reason: str | None
+    detail: str
+    evicted: tuple[TripKey, ...] = ()
+
+    @property
+    def accepted(self) -> bool:
+        return self.status == "accepted"
+
+
+@dataclass(frozen=True, slots=True)
+class FusionRequest:
+    """One fusion to run: ``fuser.fuse(trips, extent)``, then ``TileUpdater.on_fused``.
+
+    ``trips``: the window in tile-local metres, oldest first (may be empty once every trip
+    expired; the result of fusing no trips is ``[]``). ``trigger``: ``debounce``, ``count``,
+    ``staleness``, ``expiry`` or ``retry``. ``base_version``: the latest version when asked.
+    """
+
+    request_id: int
+    tile: str
+    trips: tuple[LocalTrip, ...]
+    extent: TileExtent
+    trip_keys: tuple[TripKey, ...]
+    trip_ids: tuple[str, ...]
+    requested_at_ns: int
+    trigger: str
+    base_version: int
+
+
+@dataclass(frozen=True, slots=True)
+class Publication:
+    """A new version: the full state and the diff from the previous version (WGS84)."""
+
+    update: TileUpdate
+    diff: TileDiff
+
+
+class TileUpdater:
+    """One tile's window, triggers, versions and stable ids. Build with ``UpdaterConfig.build``."""
+
+    def __init__(self, config: UpdaterConfig, tile: str, resume: UpdaterState | None = None) -> None:
+        self._config = config
+        self._frame = TileFrame(tile)
+        self._extent = self._frame.extent(config.window.margin_m)
+        self._window = TripWindow(config.window, self._frame)
+        self._pending = Pending()
+        self._in_flight: tuple[FusionRequest, Pending] | None = None
+        self._next_request_id = 1
+        self._latest: PublishedState | None = None
+        self._latest_update: TileUpdate | None = None
+        self._counts: Counter[str] = Counter()
+        self._observations: dict[TripKey, Observations] = {}
+        if resume is not None:
+            self._restore(resume)
+
+    @property
+    def tile(self) -> str:
+        return self._frame.quadkey
+
+    @property
+    def config(self) -> UpdaterConfig:
+        return self._config
+
+    @property
+    def version(self) -> int:
+        """The latest published version, 0 before the first."""
+        return 0 if self._latest is None else self._latest.version
+
+    @property
+    def in_flight(self) -> FusionRequest | None:
+        return None if self._in_flight is None else self._in_flight[0]
+
+    @property
+    def window_keys(self) -> tuple[TripKey, ...]:
+        """The window's trips, oldest first."""
+        return tuple(e.batch.key for e in self._window.entries)
+
+    @property
+    def counters(self) -> UpdaterCounters:
+        return UpdaterCounters(**self._counts)
+
+    def latest_update(self) -> TileUpdate | None:
+        """The latest published version in WGS84 (what ``.../state`` answers), None before any."""
+        return self._latest_update
+
+    def on_batch(self, batch: TripBatch, now_ns: int) -> BatchOutcome:
+        """Offer a received batch; admitted trips mark the window changed."""
+        self._expire(now_ns)
+        verdict = self._window.offer(batch, now_ns)
+        if verdict.reason is not None:
+            self._counts[verdict.reason] += 1
+            status = "duplicate" if verdict.reason == DUPLICATE else "rejected"
+            log.debug("tile %s: %s %s/%s: %s", self.tile, verdict.reason, batch.vehicle_id,
+                      batch.trip_id, verdict.detail)
+            return BatchOutcome(batch.key, status, verdict.reason, verdict.detail)
+        self._counts["accepted"] += 1
+        self._counts["evicted"] += len(verdict.evicted)
+        self._pending = self._pending.with_arrival(now_ns)
+        return BatchOutcome(batch.key, "accepted", None, "", tuple(e.batch.key for e in verdict.evicted))
+
+    def next_deadline_ns(self) -> int | None:
+        """When ``poll`` has work next (may be in the past: poll now); None when idle."""
+        deadlines = [self._window.next_expiry_ns()]
+        if self._in_flight is None:
+            due = self._pending.due(self._config.triggers)
+            deadlines.append(None if due is None else due[0])
+        present = [d for d in deadlines if d is not None]
+        return min(present) if present else None
+
+    def poll(self, now_ns: int) -> FusionRequest | None:
+        """Expire old trips; return a fusion request when one is due and none is in flight."""
+        self._expire(now_ns)
+        if self._in_flight is not None:
+            return None
+        due = self._pending.due(self._config.triggers)
+        if due is None or due[0] > now_ns:
+            return None
+        entries = self._window.entries
+        if not entries and self._latest is None:
+            self._pending = Pending()  # nothing was ever published and nothing is left
+            return None
+        request = FusionRequest(
+            request_id=self._next_request_id,
+            tile=self.tile,
+            trips=tuple(e.local for e in entries),
+            extent=self._extent,
+            trip_keys=tuple(e.batch.key for e in entries),
+            trip_ids=tuple(e.batch.trip_id for e in entries),
+            requested_at_ns=now_ns,
+            trigger=due[1],
+            base_version=self.version,
+        )
+        self._next_request_id += 1
+        self._in_flight = (request, self._pending)
+        self._pending = Pending()
+        self._counts["fusions_requested"] += 1
+        return request
+
+    def on_fusion_failed(self, request: FusionRequest, now_ns: int) -> None:
+        """The fusion raised: its changes become pending again, retried after a backoff."""
+        pending = self._take_in_flight(request).merged(self._pending)
+        self._pending = replace(pending, not_before_ns=now_ns + self._config.triggers.retry_backoff_ns)
+        self._counts["fusions_failed"] += 1
+
+    def on_fused(
+        self,
+        request: FusionRequest,
+        elements_m: Sequence[MapElement],
+        now_ns: int,
+        fuser_name: str,
+        model_id: str,
+    ) -> Publication | None:
+        """Turn the fuser's result into the next version, or None when nothing changed."""
+        self._take_in_flight(request)
+        self._counts["fusions_completed"] += 1
+        cfg = self._config.diff
+        observations = [
+            self._observations_of(k, t) for k, t in zip(request.trip_keys, request.trips, strict=True)
+        ]
+        self._prune_observations()
+        previous = () if self._latest is None else self._latest.elements_m
+        version = self.version + 1
+        result = reconcile(previous, quantise_fused(elements_m), observations, self.tile, version, cfg)
+        latest = self._latest
+        if (
+            latest is not None
+            and not result.changed
+            and latest.trip_ids == request.trip_ids
+            and (latest.fuser, latest.model_id) == (fuser_name, model_id)
+        ):
+            self._counts["unchanged_fusions"] += 1
+            return None
+        published = PublishedState(
+            version=version,
+            parent_version=None if latest is None else latest.version,
+            created_at_ns=now_ns,
+            trip_ids=request.trip_ids,
+            fuser=fuser_name,
+            model_id=model_id,
+            content_hash=content_hash_local(result.elements),
+            elements_m=result.elements,
+        )
+        before = self._latest_update or empty_update(self.tile)
+        update = self._to_update(published)
+        self._latest, self._latest_update = published, update
+        self._counts["published"] += 1
+        self._counts["elements_added"] += result.added
+        self._counts["elements_removed"] += result.removed
+        self._counts["elements_modified"] += result.modified
+        log.debug("tile %s: version %d (+%d -%d ~%d) from %d trips", self.tile, version, result.added,
+                  result.removed, result.modified, len(request.trips))
+        return Publication(update, diff_updates(before, update))
+
+    def snapshot(self) -> UpdaterState:
+        pending = self._pending
+        if self._in_flight is not None:
+            pending = self._in_flight[1].merged(pending)
+        return UpdaterState(
+            tile=self.tile,
+            window=tuple(e.batch for e in self._window.entries),
+            seen=self._window.seen_keys,
+            latest=self._latest,
+            pending=pending,
+            next_request_id=self._next_request_id,
+            counters=self.counters,
+        )
+
+    def _restore(self, state: UpdaterState) -> None:
+        if state.tile != self.tile:
+            raise StateError(f"state of tile {state.tile} restored into tile {self.tile}")
+        self._window.restore(state.window, state.seen)
+        self._pending = state.pending
+        self._next_request_id = state.next_request_id
+        self._counts = Counter({f.name: getattr(state.counters, f.name) for f in fields(UpdaterCounters)})
+        if state.latest is not None:
+            self._latest = state.latest
+            self._latest_update = self._to_update(state.latest)
+
+    def _take_in_flight(self, request: FusionRequest) -> Pending:
+        if self._in_flight is None or self._in_flight[0].request_id != request.request_id:
+            raise StateError(f"tile {self.tile}: fusion request {request.request_id} is not in flight")
+        pending = self._in_flight[1]
+        self._in_flight = None
+        return pending
+
+    def _expire(self, now_ns: int) -> None:
+        expired = self._window.expire(now_ns)
+        if expired:
+            self._counts["expired"] += len(expired)
+            self._pending = self._pending.with_expiry(now_ns)
+
+    def _observations_of(self, key: TripKey, trip: LocalTrip) -> Observations:
+        obs = self._observations.get(key)
+        if obs is None:
+            obs = trip_observations(trip, self._extent, self._config.diff.resample_points)
+            self._observations[key] = obs
+        return obs
+
+    def _prune_observations(self) -> None:
+        keep = set(self.window_keys)
+        for key in [k for k in self._observations if k not in keep]:
+            del self._observations[key]
+
+    def _to_update(self, state: PublishedState) -> TileUpdate:
+        """WGS84 form of a version (a deterministic function of the local-metre state)."""
+        elements = tuple(
+            MapElement(e.cls, self._frame.to_lonlat(e.points), e.score, e.element_id, e.support)
+            for e in state.elements_m
+        )
+        return TileUpdate(
+            tile=self.tile,
+            version=state.version,
+            parent_version=state.parent_version,
+            created_at_ns=state.created_at_ns,
+            trip_ids=state.trip_ids,
+            fuser=state.fuser,
+            model_id=state.model_id,
+            content_hash=state.content_hash,
+            elements=elements,
+        )
