@@ -32,23 +32,28 @@ where its own elements lie, dilated by ``coverage_dilate_m``.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from functools import partial
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 import shapely
 from numpy.typing import NDArray
 from scipy.ndimage import binary_dilation
+from scipy.spatial import cKDTree
 
 from egcvmap_stream.domain import ELEMENT_CLASSES, ElementClass, FloatArray, LocalTrip, TileExtent
-from egcvmap_stream.geometry import dedupe_consecutive, path_length, resample
+from egcvmap_stream.geometry import dedupe_consecutive, path_length
 
 #: Points per line in the link computation (point-to-segment, so curves are approximated by
 #: chords of a few metres).
-_LINK_POINTS = 24
+_LINK_POINTS = 16
 #: How far line ends are extrapolated for projection, metres.
 _EXTEND_M = 500.0
 _CHUNK = 256
+#: A fused line this much longer than its reference was extrapolated; it is fused again
+#: with itself as the reference.
+_REFUSE_EXTENSION_M = 3.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -65,7 +70,8 @@ class ClusterConfig:
     min_overlap_m: float = 3.0  # lines link if they overlap by this much ...
     min_overlap_fraction: float = 0.6  # ... or by this share of the shorter line
     crosswalk_link_m: float = 2.0  # Chamfer distance under which two crosswalks link
-    fragment_gap_m: float = 8.0  # join a trip's collinear fragments across gaps up to this
+    fragment_gap_m: float = 8.0  # join a trip's collinear fragments across gaps up to this ...
+    fragment_free_gap_m: float = 1.0  # ... and beyond this only where another trip saw a line
     fragment_lateral_m: float = 0.7  # lateral misfit allowed when joining fragments
     fragment_min_cos: float = 0.96  # direction agreement of joined fragments (cos ~16 deg)
     lane_bin_m: float = 1.0  # arc-length bin of line fusion
@@ -149,18 +155,55 @@ class _Observations:
 
 
 def _observations(trips: Sequence[LocalTrip], cls: ElementClass, config: ClusterConfig) -> _Observations:
-    polylines: list[FloatArray] = []
-    trip_of: list[int] = []
-    for t, trip in enumerate(trips):
-        own = [dedupe_consecutive(e.points, cls.is_closed) for e in trip.elements if e.cls is cls]
-        own = [p for p in own if len(p) >= cls.min_points and path_length(p, cls.is_closed) > 0.2]
-        if cls is ElementClass.LANE_DIVIDER and len(own) > 1:
-            own = join_fragments(own, config)
-        polylines.extend(own)
-        trip_of.extend([t] * len(own))
+    per_trip: list[list[FloatArray]] = []
+    for trip in trips:
+        own = [e.points for e in trip.elements if e.cls is cls and len(e.points) >= cls.min_points]
+        if own:
+            lengths = _concat_axis(own, cls.is_closed)[3]
+            own = [p for p, n in zip(own, lengths, strict=True) if n > 0.2]
+        per_trip.append(own)
+    if cls is ElementClass.LANE_DIVIDER:
+        raw = [p for own in per_trip for p in own]
+        raw_trip = np.repeat(np.arange(len(per_trip)), [len(own) for own in per_trip])
+        raw_stack = resample_batch(raw, _LINK_POINTS, False)[0]
+        for t, own in enumerate(per_trip):
+            if len(own) > 1:
+                others = raw_stack[raw_trip != t]
+                seen = partial(_near_any, lines=others, radius=config.fragment_lateral_m)
+                per_trip[t] = join_fragments(own, config, seen)
+    polylines = [p for own in per_trip for p in own]
+    trip_of = [t for t, own in enumerate(per_trip) for _ in own]
     n = config.num_points if cls.is_closed else _LINK_POINTS
     stack, length = resample_batch(polylines, n, cls.is_closed)
     return _Observations(cls, polylines, np.asarray(trip_of, dtype=np.intp), stack, length)
+
+
+def _concat_axis(
+    lines: Sequence[FloatArray], closed: bool
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """All lines on one arc-length axis: ``(axis, points, start, length)``.
+
+    Line ``k`` occupies ``[start[k], start[k] + length[k]]`` of ``axis`` (shifted by ``k``
+    so that the stretches of consecutive lines never touch), so one ``np.interp`` samples
+    every line at once. Rings are closed by repeating their first point.
+    """
+    parts = [np.vstack([ln, ln[:1]]) for ln in lines] if closed else list(lines)
+    pts = np.concatenate(parts)
+    sizes = np.array([len(q) for q in parts])
+    first = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+    step = np.sqrt((np.diff(pts, axis=0) ** 2).sum(axis=1))
+    step[first[1:] - 1] = 0.0  # no step between one line and the next
+    cum = np.concatenate([[0.0], np.cumsum(step)])
+    length = cum[first + sizes - 1] - cum[first]
+    axis = cum + np.repeat(np.arange(len(parts), dtype=np.float64), sizes)
+    return axis, pts, axis[first], length
+
+
+def _sample(axis: FloatArray, pts: FloatArray, at: FloatArray) -> FloatArray:
+    out = np.empty((*at.shape, 2))
+    out[..., 0] = np.interp(at, axis, pts[:, 0])
+    out[..., 1] = np.interp(at, axis, pts[:, 1])
+    return out
 
 
 def resample_batch(lines: Sequence[FloatArray], n: int, closed: bool) -> tuple[FloatArray, FloatArray]:
@@ -171,76 +214,102 @@ def resample_batch(lines: Sequence[FloatArray], n: int, closed: bool) -> tuple[F
     """
     if not lines:
         return np.zeros((0, n, 2)), np.zeros(0)
-    parts = [np.vstack([ln, ln[:1]]) for ln in lines] if closed else list(lines)
-    pts = np.concatenate(parts)
-    sizes = np.array([len(q) for q in parts])
-    first = np.concatenate([[0], np.cumsum(sizes)[:-1]])
-    step = np.sqrt((np.diff(pts, axis=0) ** 2).sum(axis=1))
-    step[first[1:] - 1] = 0.0  # no step between one line and the next
-    cum = np.concatenate([[0.0], np.cumsum(step)])
-    start = cum[first]
-    length = cum[first + sizes - 1] - start
-    # Each line gets its own stretch of the axis: shift line k by k (so the stretches never
-    # touch) and sample within it.
-    shift = np.repeat(np.arange(len(parts), dtype=np.float64), sizes)
-    axis = cum + shift
+    axis, pts, start, length = _concat_axis(lines, closed)
     frac = np.arange(n) / n if closed else np.linspace(0.0, 1.0, n)
-    targets = (start + np.arange(len(parts)))[:, None] + length[:, None] * frac[None, :]
-    out = np.empty((len(parts), n, 2))
-    out[..., 0] = np.interp(targets, axis, pts[:, 0])
-    out[..., 1] = np.interp(targets, axis, pts[:, 1])
-    return out, length
+    return _sample(axis, pts, start[:, None] + length[:, None] * frac[None, :]), length
 
 
-def _end_tangents(line: FloatArray, reach_m: float = 3.0) -> FloatArray:
-    """``(2, 2)``: unit directions pointing out of the line at its start and end."""
-    seg = np.sqrt((np.diff(line, axis=0) ** 2).sum(axis=1))
-    cum = np.concatenate([[0.0], np.cumsum(seg)])
-    reach = min(reach_m, cum[-1])
-    at = np.array([reach, cum[-1] - reach])
-    inner = np.stack([np.interp(at, cum, line[:, 0]), np.interp(at, cum, line[:, 1])], axis=1)
-    v = np.stack([line[0], line[-1]]) - inner
-    norm = np.sqrt((v**2).sum(axis=1, keepdims=True))
+def _end_tangents(lines: Sequence[FloatArray], reach_m: float = 3.0) -> FloatArray:
+    """``(E, 2, 2)``: unit directions pointing out of each line at its start and its end,
+    averaged over the last ``reach_m``."""
+    axis, pts, start, length = _concat_axis(lines, False)
+    reach = np.minimum(reach_m, length)
+    inner = _sample(axis, pts, np.stack([start + reach, start + length - reach], axis=1))
+    ends = np.stack([np.stack([ln[0], ln[-1]]) for ln in lines])
+    v = ends - inner
+    norm = np.sqrt((v**2).sum(axis=2, keepdims=True))
     return np.where(norm > 1e-9, v / np.maximum(norm, 1e-9), 0.0)
 
 
-def join_fragments(lines: list[FloatArray], config: ClusterConfig) -> list[FloatArray]:
-    """Join one trip's collinear line fragments end to end (closest admissible pair first).
+def _near_any(points: FloatArray, lines: FloatArray, radius: float) -> NDArray[np.bool_]:
+    """``(K,)``: whether each point lies within ``radius`` of any of the ``(E, L, 2)`` lines."""
+    if len(lines) == 0 or len(points) == 0:
+        return np.zeros(len(points), dtype=bool)
+    pts = np.broadcast_to(points[None], (len(lines), len(points), 2))
+    return np.asarray((point_segment_distances(pts, lines) <= radius).any(axis=0))
+
+
+def join_fragments(
+    lines: list[FloatArray],
+    config: ClusterConfig,
+    gap_observed: Callable[[FloatArray], NDArray[np.bool_]] | None = None,
+) -> list[FloatArray]:
+    """Join one trip's collinear line fragments end to end (closest admissible pairs first).
 
     Two ends join when they are at most ``fragment_gap_m`` apart, the lines run on in the
     same direction (``fragment_min_cos``) and the gap is along, not across, that direction
-    (``fragment_lateral_m``).
+    (``fragment_lateral_m``), seen from either end. Gaps longer than
+    ``fragment_free_gap_m`` also need ``gap_observed`` (the gaps' midpoints ``(K, 2)`` ->
+    ``(K,)``) to say that other trips saw a line there: painted lines do have gaps (at
+    crosswalks, junction mouths). Each end joins at most once and no chain closes.
     """
-    lines = list(lines)
-    tangents = [_end_tangents(ln) for ln in lines]
-    while len(lines) > 1:
-        n = len(lines)
-        p = np.array([[ln[0], ln[-1]] for ln in lines]).reshape(2 * n, 2)
-        t = np.array(tangents).reshape(2 * n, 2)
-        gap = p[None, :, :] - p[:, None, :]  # from end a to end b
-        dist = np.linalg.norm(gap, axis=2)
-        along = np.einsum("ak,abk->ab", t, gap)
-        lateral = np.abs(t[:, None, 0] * gap[:, :, 1] - t[:, None, 1] * gap[:, :, 0])
-        facing = -np.einsum("ak,bk->ab", t, t)  # b's outward tangent points back at a
-        owner = np.repeat(np.arange(n), 2)
-        ok = (
-            (owner[:, None] != owner[None, :])
-            & (dist <= config.fragment_gap_m)
-            & (facing >= config.fragment_min_cos)
-            & (along >= -0.5)
-            & (lateral <= config.fragment_lateral_m + 0.05 * dist)
-        )
-        if not ok.any():
-            break
-        a, b = np.unravel_index(np.argmin(np.where(ok, dist, np.inf)), dist.shape)
-        la, lb = lines[a // 2], lines[b // 2]
-        first = la if a % 2 == 1 else la[::-1]  # ends at end a
-        second = lb if b % 2 == 0 else lb[::-1]  # starts at end b
-        joined = dedupe_consecutive(np.vstack([first, second]))
-        keep = [k for k in range(n) if k not in (a // 2, b // 2)]
-        lines = [lines[k] for k in keep] + [joined]
-        tangents = [tangents[k] for k in keep] + [_end_tangents(joined)]
-    return lines
+    n = len(lines)
+    if n < 2:
+        return list(lines)
+    t = _end_tangents(lines).reshape(2 * n, 2)  # end 2k is line k's start, 2k + 1 its end
+    p = np.array([[ln[0], ln[-1]] for ln in lines]).reshape(2 * n, 2)
+    gap = p[None, :, :] - p[:, None, :]  # from end a to end b
+    dist = np.sqrt((gap**2).sum(axis=2))
+    along = np.einsum("ak,abk->ab", t, gap)
+    lateral = np.abs(t[:, None, 0] * gap[:, :, 1] - t[:, None, 1] * gap[:, :, 0])
+    facing = -(t @ t.T)  # b's outward tangent points back at a
+    owner = np.repeat(np.arange(n), 2)
+    ok = (
+        (owner[:, None] != owner[None, :])
+        & (dist <= config.fragment_gap_m)
+        & (facing >= config.fragment_min_cos)
+        & (along >= -0.5)
+        & (lateral <= config.fragment_lateral_m + 0.05 * dist)
+    )
+    aa, bb = np.nonzero(np.triu(ok & ok.T, 1))
+    long_gap = dist[aa, bb] > config.fragment_free_gap_m
+    if gap_observed is not None and long_gap.any():
+        seen = np.ones(len(aa), dtype=bool)
+        seen[long_gap] = gap_observed((p[aa[long_gap]] + p[bb[long_gap]]) / 2.0)
+        aa, bb = aa[seen], bb[seen]
+    if len(aa) == 0:
+        return list(lines)
+    partner: dict[int, int] = {}
+    chain = list(range(n))
+
+    def root(x: int) -> int:
+        while chain[x] != x:
+            x = chain[x]
+        return x
+
+    for k in np.lexsort((bb, aa, dist[aa, bb])):
+        a, b = int(aa[k]), int(bb[k])
+        if a in partner or b in partner or root(a // 2) == root(b // 2):
+            continue
+        partner[a], partner[b] = b, a
+        chain[root(b // 2)] = root(a // 2)
+    out: list[FloatArray] = []
+    done = [False] * n
+    for k in range(n):
+        if done[k] or (2 * k in partner and 2 * k + 1 in partner):
+            continue  # not a chain's first line
+        entry = 2 * k + 1 if 2 * k in partner else 2 * k  # enter through the free end
+        pieces = []
+        while True:
+            line = entry // 2
+            done[line] = True
+            pieces.append(lines[line] if entry % 2 == 0 else lines[line][::-1])
+            exit_end = entry ^ 1
+            if exit_end not in partner:
+                break
+            entry = partner[exit_end]
+        out.append(dedupe_consecutive(np.vstack(pieces)) if len(pieces) > 1 else pieces[0])
+    return out
 
 
 # ---------------------------------------------------------------------------- links
@@ -258,6 +327,8 @@ def _candidate_pairs(obs: _Observations, gap: float) -> tuple[NDArray[np.intp], 
 
 def point_segment_distances(points: FloatArray, lines: FloatArray) -> FloatArray:
     """``(K, L, 2)`` points to ``(K, M, 2)`` polylines (pairwise by ``K``) -> ``(K, L)`` distances."""
+    points = points.astype(np.float32)  # half the memory traffic; centimetres are plenty
+    lines = lines.astype(np.float32)
     sx, sy = lines[:, :-1, 0], lines[:, :-1, 1]
     vx, vy = lines[:, 1:, 0] - sx, lines[:, 1:, 1] - sy  # (K, S)
     inv = 1.0 / np.maximum(vx * vx + vy * vy, 1e-12)
@@ -266,29 +337,30 @@ def point_segment_distances(points: FloatArray, lines: FloatArray) -> FloatArray
     t = np.clip((rx * vx[:, None] + ry * vy[:, None]) * inv[:, None], 0.0, 1.0)
     dx = rx - t * vx[:, None]
     dy = ry - t * vy[:, None]
-    return np.sqrt((dx * dx + dy * dy).min(axis=2))
+    return np.sqrt((dx * dx + dy * dy).min(axis=2)).astype(np.float64)
 
 
-def _maybe_near(a: FloatArray, b: FloatArray, radius: float) -> NDArray[np.bool_]:
-    """Cheap necessary condition for a point of ``a[k]`` within ``radius`` of polyline ``b[k]``.
+def _near_pairs(obs: _Observations, radius: float) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+    """Pairs ``i < j`` of different trips where a point of one may lie within ``radius`` of the other.
 
-    A point's distance to a segment is at least its distance to the nearer vertex minus
-    half the segment's length.
+    A point within ``radius`` of a segment is within ``radius`` plus half the segment's
+    length of one of its end vertices, so a k-d tree over all resampled vertices finds
+    every candidate (and few others).
     """
-    dx = a[:, :, None, 0] - b[:, None, :, 0]
-    dy = a[:, :, None, 1] - b[:, None, :, 1]
-    nearest = np.sqrt((dx * dx + dy * dy).min(axis=(1, 2)))
-    half_seg = 0.5 * np.sqrt((np.diff(b, axis=1) ** 2).sum(axis=2)).max(axis=1)
-    return nearest - half_seg <= radius
+    e, n = obs.stack.shape[:2]
+    half_seg = 0.5 * float(obs.length.max()) / (n - 1)
+    pairs = cKDTree(obs.stack.reshape(-1, 2)).query_pairs(radius + half_seg, output_type="ndarray")
+    a, b = pairs[:, 0] // n, pairs[:, 1] // n
+    keep = obs.trip[a] != obs.trip[b]
+    lo, hi = np.minimum(a[keep], b[keep]), np.maximum(a[keep], b[keep])
+    code = np.unique(lo * e + hi)
+    return code // e, code % e
 
 
 def _line_links(
     obs: _Observations, radius: float, config: ClusterConfig
 ) -> tuple[FloatArray, NDArray[np.intp], NDArray[np.intp]]:
-    ii, jj = _candidate_pairs(obs, radius)
-    if len(ii):
-        close = _maybe_near(obs.stack[ii], obs.stack[jj], radius)
-        ii, jj = ii[close], jj[close]
+    ii, jj = _near_pairs(obs, radius)
     keep_d: list[FloatArray] = []
     keep_i: list[NDArray[np.intp]] = []
     keep_j: list[NDArray[np.intp]] = []
@@ -491,22 +563,24 @@ def _column_median(values: FloatArray) -> FloatArray:
 
 
 def _fuse_offsets(
-    member_pts: list[FloatArray],
+    member_pts: FloatArray,
     trips: list[int],
     reference: FloatArray,
     coverage: _Coverage,
     bin_m: float,
     config: ClusterConfig,
 ) -> tuple[FloatArray, list[bool]] | None:
-    """One fusion pass: per-bin trimmed mean of per-member offsets from ``reference``."""
-    counts = [len(p) for p in member_pts]
-    pts = np.concatenate(member_pts)
-    s, off = _project(pts, reference)
-    owner = np.repeat(np.arange(len(member_pts)), counts)
+    """One fusion pass: per-bin trimmed mean of per-member offsets from ``reference``.
+
+    ``member_pts`` ``(m, n, 2)``: the members densely resampled. Returns the fused line and,
+    per member, whether it runs the same way as the reference.
+    """
+    m, n = member_pts.shape[:2]
+    s, off = _project(member_pts.reshape(-1, 2), reference)
+    owner = np.repeat(np.arange(m), n)
     s0 = math.floor(s.min() / bin_m) * bin_m
     nb = math.floor((s.max() - s0) / bin_m) + 1
     b = np.minimum(((s - s0) / bin_m).astype(int), nb - 1)
-    m = len(member_pts)
     flat = owner * nb + b
     cnt = np.bincount(flat, minlength=m * nb).reshape(m, nb)
     tot = np.bincount(flat, weights=off, minlength=m * nb).reshape(m, nb)
@@ -516,7 +590,8 @@ def _fuse_offsets(
     # A stretch only one trip saw is kept if no other trip covered it; where several trips
     # looked, ``end_support`` of them must agree.
     all_centres = s0 + (np.arange(nb) + 0.5) * bin_m
-    looked = coverage.covered(_point_at(reference, all_centres)[0])
+    base, normal = _point_at(reference, all_centres)
+    looked = coverage.covered(base)
     looked[trips] |= present  # a member trip looked wherever it saw the element
     need = np.minimum(min(config.end_support, m), np.maximum(looked.sum(axis=0), 1))
     kept = np.nonzero((support > 0) & (support >= need))[0]
@@ -533,17 +608,18 @@ def _fuse_offsets(
     fused = np.interp(idx, idx[good], fused[good])  # bins inside the kept stretch nobody saw
     if len(fused) >= 3:
         fused = np.convolve(np.pad(fused, 1, mode="edge"), np.ones(3) / 3.0, mode="valid")
-    centres = s0 + (np.arange(lo, hi + 1) + 0.5) * bin_m
+    line = base[lo : hi + 1] + normal[lo : hi + 1] * fused[:, None]
     # The end points sit where the outermost supporting observations end, not at bin centres.
-    centres[0] = max(centres[0] - 0.5 * bin_m, float(s[b == lo].min()))
-    centres[-1] = min(centres[-1] + 0.5 * bin_m, float(s[b == hi].max()))
-    base, normal = _point_at(reference, centres)
-    line = base + normal * fused[:, None]
-    forward = []
-    for k in range(m):
-        mine = s[owner == k]
-        forward.append(bool(mine[-1] >= mine[0]))
-    return dedupe_consecutive(line), forward
+    ends_s = np.array(
+        [
+            max(all_centres[lo] - 0.5 * bin_m, s[b == lo].min()),
+            min(all_centres[hi] + 0.5 * bin_m, s[b == hi].max()),
+        ]
+    )
+    ends, ends_normal = _point_at(reference, ends_s)
+    line[[0, -1]] = ends + ends_normal * fused[[0, -1], None]
+    per_member = s.reshape(m, n)
+    return dedupe_consecutive(line), list(per_member[:, -1] >= per_member[:, 0])
 
 
 def _fuse_line(
@@ -556,23 +632,30 @@ def _fuse_line(
 ) -> Cluster | None:
     group = sorted(group, key=lambda k: int(obs.trip[k]))
     lines = [obs.polylines[k] for k in group]
+    p = config.num_points
+    if len(group) == 1:  # nothing to fuse
+        fused = resample_batch(lines, p, False)[0][0]
+        trip = int(obs.trip[group[0]])
+        return Cluster(cls, (Member(trip, fused),), fused, 1, _observed_by(coverage, fused, [trip], config))
     # Every member sampled at least every ``bin_m`` (shorter ones denser; bins average per trip).
     longest = max(float(obs.length[k]) for k in group)
-    dense = list(resample_batch(lines, max(2, math.ceil(longest / bin_m) + 1), False)[0])
+    dense = resample_batch(lines, max(2, math.ceil(longest / bin_m) + 1), False)[0]
     reference = lines[int(np.argmax([obs.length[k] for k in group]))]
     trips = [int(obs.trip[k]) for k in group]
     result = None
     for _ in range(2):
         # A reference vertex every ~2 m is plenty for projecting; fewer segments, less work.
-        coarse = resample_batch([reference], max(2, math.ceil(path_length(reference) / 2.0) + 1), False)[0][0]
+        ref_length = path_length(reference)
+        coarse = resample_batch([reference], max(2, math.ceil(ref_length / 2.0) + 1), False)[0][0]
         result = _fuse_offsets(dense, trips, coarse, coverage, bin_m, config)
         if result is None or len(result[0]) < 2:
             return None
         reference = result[0]
+        if path_length(reference) < ref_length + _REFUSE_EXTENSION_M:
+            break  # the fusion stayed on the reference: projecting again changes little
     assert result is not None
     fused_line, forward = result
-    p = config.num_points
-    fused = resample(fused_line, p)
+    fused = resample_batch([fused_line], p, False)[0][0]
     stack = resample_batch(lines, p, False)[0]
     members = tuple(
         Member(int(obs.trip[k]), pts if fwd else pts[::-1].copy())
