@@ -32,9 +32,9 @@ where its own elements lie, dilated by ``coverage_dilate_m``.
 from __future__ import annotations
 
 import math
-from functools import partial
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from functools import partial
 
 import numpy as np
 import shapely
