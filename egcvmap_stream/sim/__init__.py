@@ -19,6 +19,7 @@ from egcvmap_stream.sim.config import (
     LayoutConfig,
     SimConfig,
 )
+from egcvmap_stream.sim.district import District, simulate_district
 from egcvmap_stream.sim.scene import SimScene, scene_name, simulate_scene, simulate_scenes
 
 __all__ = [
@@ -27,6 +28,7 @@ __all__ = [
     "ChangeConfig",
     "ConditionEffect",
     "ConditionEffects",
+    "District",
     "DistrictConfig",
     "ErrorConfig",
     "Fleet",
@@ -36,6 +38,7 @@ __all__ = [
     "SimConfig",
     "SimScene",
     "scene_name",
+    "simulate_district",
     "simulate_scene",
     "simulate_scenes",
 ]

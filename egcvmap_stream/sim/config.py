@@ -132,8 +132,8 @@ class ConditionEffects:
     """Per-condition effects; night is worst (short headlight range, glare, low contrast)."""
 
     normal: ConditionEffect = ConditionEffect()
-    rain: ConditionEffect = ConditionEffect(1.6, 0.85, 2.0, 0.85, 1.6)
-    night: ConditionEffect = ConditionEffect(2.0, 0.72, 2.6, 0.7, 2.0)
+    rain: ConditionEffect = ConditionEffect(1.4, 0.88, 1.8, 0.9, 1.5)
+    night: ConditionEffect = ConditionEffect(1.7, 0.8, 2.2, 0.8, 1.8)
 
     def of(self, condition: Condition) -> ConditionEffect:
         if condition is Condition.RAIN:

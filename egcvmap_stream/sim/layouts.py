@@ -34,7 +34,7 @@ class Layout:
     params: dict[str, Any]
 
 
-def _section(
+def draw_section(
     rng: np.random.Generator, cfg: LayoutConfig, max_lanes: int | None = None, one_way: bool = False
 ) -> CrossSection:
     lo, hi = cfg.lanes_per_direction
@@ -116,7 +116,7 @@ def _centred(path_of: Any, centre: tuple[float, float], heading: float) -> Path:
 
 def _straight(rng: np.random.Generator, cfg: LayoutConfig, c: tuple[float, float], h: float) -> Network:
     path = _centred(lambda hd: bent_path((0, 0), hd, [(2 * ARM_LENGTH_M, 0.0)]), c, h)
-    return _through_road(rng, cfg, path, _section(rng, cfg))
+    return _through_road(rng, cfg, path, draw_section(rng, cfg))
 
 
 def _curve(rng: np.random.Generator, cfg: LayoutConfig, c: tuple[float, float], h: float) -> Network:
@@ -126,7 +126,7 @@ def _curve(rng: np.random.Generator, cfg: LayoutConfig, c: tuple[float, float], 
     rest = (2 * ARM_LENGTH_M - arc) / 2.0
     pieces = [(rest, 0.0), (arc, side / radius), (rest, 0.0)]
     path = _centred(lambda hd: bent_path((0, 0), hd, pieces), c, h)
-    return _through_road(rng, cfg, path, _section(rng, cfg))
+    return _through_road(rng, cfg, path, draw_section(rng, cfg))
 
 
 def _jitter(rng: np.random.Generator, deg: float) -> float:
@@ -134,8 +134,8 @@ def _jitter(rng: np.random.Generator, deg: float) -> float:
 
 
 def _t_junction(rng: np.random.Generator, cfg: LayoutConfig, c: tuple[float, float], h: float) -> Network:
-    main = _section(rng, cfg)
-    stem = _section(
+    main = draw_section(rng, cfg)
+    stem = draw_section(
         rng, cfg, max_lanes=max(main.lanes_fwd, main.lanes_bwd), one_way=rng.random() < cfg.one_way_prob
     )
     side = float(rng.choice([-1.0, 1.0]))
@@ -144,8 +144,8 @@ def _t_junction(rng: np.random.Generator, cfg: LayoutConfig, c: tuple[float, flo
 
 
 def _crossroads(rng: np.random.Generator, cfg: LayoutConfig, c: tuple[float, float], h: float) -> Network:
-    main = _section(rng, cfg)
-    minor = _section(rng, cfg, max_lanes=max(main.lanes_fwd, main.lanes_bwd))
+    main = draw_section(rng, cfg)
+    minor = draw_section(rng, cfg, max_lanes=max(main.lanes_fwd, main.lanes_bwd))
     heads = [h + k * math.pi / 2 + _jitter(rng, 6) for k in range(4)]
     return _junction(rng, c, heads, [main, minor, _flipped(main), _flipped(minor)], curve_prob=0.15)
 
@@ -162,7 +162,7 @@ def _spread_headings(rng: np.random.Generator, n: int, min_gap_deg: float) -> li
 def _skewed(rng: np.random.Generator, cfg: LayoutConfig, c: tuple[float, float], h: float) -> Network:
     n = int(rng.choice([3, 4]))
     heads = [a + h for a in _spread_headings(rng, n, 50.0 if n == 3 else 45.0)]
-    secs = [_section(rng, cfg, max_lanes=3) for _ in range(n)]
+    secs = [draw_section(rng, cfg, max_lanes=3) for _ in range(n)]
     return _junction(rng, c, heads, secs, curve_prob=0.6)
 
 
@@ -176,8 +176,8 @@ def _roundabout(rng: np.random.Generator, cfg: LayoutConfig, c: tuple[float, flo
     roads = []
     for hd in heads:
         lo, hi = cfg.lanes_per_direction
-        n_l = int(rng.integers(lo, min(hi, 2) + 1))
-        median = float(rng.uniform(1.0, 3.0)) if rng.random() < 0.5 else 0.0
+        n_l = int(rng.integers(lo, max(lo, min(hi, 2 if radius >= 13.0 else 1)) + 1))
+        median = float(rng.uniform(1.0, 3.0)) if radius >= 12.0 and rng.random() < 0.5 else 0.0
         sec = CrossSection(n_l, n_l, float(rng.uniform(*cfg.lane_width_m)), median)
         nodes.append(Node((0, 0), "end"))
         roads.append(Road(bent_path(c, hd, [(ARM_LENGTH_M, 0.0)]), sec, 0, len(nodes) - 1))

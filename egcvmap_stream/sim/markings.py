@@ -30,6 +30,9 @@ from egcvmap_stream.sim.network import DENSE_STEP_M, ArmPlan, Network, Road, arm
 
 #: Vertices of ground-truth lines deviate at most this much from the true curve, metres.
 GT_SIMPLIFY_M = 0.02
+#: Clipping slivers below these sizes are dropped from ground truth (no one could perceive them).
+GT_MIN_LENGTH_M = 1.0
+GT_MIN_AREA_M2 = 1.0
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -236,13 +239,18 @@ def _candidate_crosswalks(
 
 
 def ground_truth(markings: Sequence[Marking], bounds: Box) -> tuple[MapElement, ...]:
-    """Markings clipped to ``bounds``, lines simplified to ``GT_SIMPLIFY_M``."""
+    """Markings clipped to ``bounds``, lines simplified to ``GT_SIMPLIFY_M``, slivers dropped."""
     out = []
     for m in markings:
         for piece in clip_element(m.points, m.cls.is_closed, bounds):
-            pts = piece
-            if not m.cls.is_closed and len(piece) > 2:
-                pts = np.asarray(shapely.simplify(shapely.linestrings(piece), GT_SIMPLIFY_M).coords)
-            if len(pts) >= m.cls.min_points:
-                out.append(MapElement(m.cls, pts))
+            if m.cls.is_closed:
+                if shapely.area(shapely.polygons(piece)) < GT_MIN_AREA_M2:
+                    continue
+                out.append(MapElement(m.cls, piece))
+                continue
+            line = shapely.linestrings(piece)
+            if shapely.length(line) < GT_MIN_LENGTH_M:
+                continue
+            pts = np.asarray(shapely.simplify(line, GT_SIMPLIFY_M).coords) if len(piece) > 2 else piece
+            out.append(MapElement(m.cls, pts))
     return tuple(out)

@@ -158,9 +158,12 @@ def _view(
 ) -> tuple[_View, tuple[float, float, float]]:
     ahead, behind, side = (r * effect.range_scale for r in (fov.ahead_m, fov.behind_m, fov.side_m))
     q = samples.points
-    inside = (q[:, 0] >= bounds[0]) & (q[:, 0] <= bounds[2]) & (q[:, 1] >= bounds[1]) & (q[:, 1] <= bounds[3])
-    idx = np.flatnonzero(inside)
     p, h = route.poses_m, route.headings
+    reach = max(ahead, behind, side)
+    lo = np.maximum(p.min(axis=0) - reach, bounds[:2]) if len(p) else np.asarray(bounds[:2])
+    hi = np.minimum(p.max(axis=0) + reach, bounds[2:]) if len(p) else np.asarray(bounds[:2])
+    inside = (q[:, 0] >= lo[0]) & (q[:, 0] <= hi[0]) & (q[:, 1] >= lo[1]) & (q[:, 1] <= hi[1])
+    idx = np.flatnonzero(inside)
     dx = q[idx, None, 0] - p[None, :, 0]
     dy = q[idx, None, 1] - p[None, :, 1]
     c, s = np.cos(h)[None, :], np.sin(h)[None, :]
@@ -256,16 +259,27 @@ def _crosswalk(
     rng: np.random.Generator,
     errors: ErrorConfig,
     ns: float,
-) -> FloatArray:
+    fov_area: shapely.Geometry,
+) -> FloatArray | None:
+    """The perceived (partial) crosswalk over samples ``[lo, hi)`` of its span, or ``None``.
+
+    The visible part of the span, cut to the field of view, then displaced as seen from
+    the pose nearest its middle, with depth error and corner jitter.
+    """
     c = m.points
     u0, u1 = lo / max(n - 1, 1), (hi - 1) / max(n - 1, 1)
     near = np.array([c[0] + (c[1] - c[0]) * u0, c[0] + (c[1] - c[0]) * u1])
     far = np.array([c[3] + (c[2] - c[3]) * u1, c[3] + (c[2] - c[3]) * u0])
     far = near[::-1] + (far - near[::-1]) * (1.0 + float(rng.normal(0.0, errors.crosswalk_depth_sigma * ns)))
-    poly = np.vstack([near, far])
-    t = np.full(4, view.best[idx0 + (lo + hi) // 2])
-    poly = _to_perceived(view, poly, t)
-    return poly + rng.normal(0.0, errors.crosswalk_corner_sigma_m * ns, size=poly.shape)
+    poly = _largest_ring(shapely.intersection(shapely.polygons(np.vstack([near, far])), fov_area))
+    if poly is None or shapely.area(shapely.polygons(poly)) < 1.0:
+        return None
+    poly = _to_perceived(view, poly, np.full(len(poly), view.best[idx0 + (lo + hi) // 2]))
+    poly = poly + rng.normal(0.0, errors.crosswalk_corner_sigma_m * ns, size=poly.shape)
+    shape = shapely.polygons(poly)
+    if not shapely.is_valid(shape):  # jitter folded a sliver: keep its convex outline
+        return _largest_ring(shapely.convex_hull(shape))
+    return poly
 
 
 def _false_positives(
@@ -345,7 +359,8 @@ def _straight_runs(poses: FloatArray, headings: FloatArray) -> list[tuple[int, i
     return runs
 
 
-def _coverage(view: _View, reach: tuple[float, float, float], bounds: Box) -> FloatArray:
+def _fov_area(view: _View, reach: tuple[float, float, float]) -> shapely.Geometry:
+    """Union of the field-of-view boxes of every pose (true world frame)."""
     ahead, behind, side = reach
     boxes = []
     for t0, t1, h in _straight_runs(view.poses, view.headings):
@@ -353,15 +368,21 @@ def _coverage(view: _View, reach: tuple[float, float, float], bounds: Box) -> Fl
         along = (view.poses[t1] - view.poses[t0]) @ np.array([c, s])
         local = np.array([[-behind, -side], [ahead + along, -side], [ahead + along, side], [-behind, side]])
         boxes.append(view.poses[t0] + local @ np.array([[c, s], [-s, c]]))
-    union = shapely.union_all(shapely.polygons(np.array(boxes)))
-    area = shapely.intersection(union, shapely.box(*bounds))
-    area = shapely.simplify(area, COVERAGE_SIMPLIFY_M)
-    parts = list(getattr(area, "geoms", [area]))
-    parts = [g for g in parts if g.geom_type == "Polygon" and not g.is_empty]
+    return shapely.union_all(shapely.polygons(np.array(boxes)))
+
+
+def _largest_ring(geom: shapely.Geometry) -> FloatArray | None:
+    parts = [g for g in getattr(geom, "geoms", [geom]) if g.geom_type == "Polygon" and not g.is_empty]
     if not parts:
-        return np.zeros((0, 2))
+        return None
     best = max(parts, key=lambda g: g.area)
     return np.asarray(best.exterior.coords, dtype=np.float64)[:-1]
+
+
+def _coverage(fov_area: shapely.Geometry, bounds: Box) -> FloatArray:
+    area = shapely.simplify(shapely.intersection(fov_area, shapely.box(*bounds)), COVERAGE_SIMPLIFY_M)
+    ring = _largest_ring(area)
+    return np.zeros((0, 2)) if ring is None else ring
 
 
 def perceive(
@@ -377,6 +398,7 @@ def perceive(
 ) -> Perception:
     """One trip's perception of ``samples`` along ``route``; output clipped to ``bounds``."""
     view, reach = _view(samples, route, calibration, pose_error, rng, fov, effect, bounds)
+    fov_area = _fov_area(view, reach) if len(view.poses) else shapely.Polygon()
     ns = effect.noise_scale
     spacing = float(rng.uniform(*errors.vertex_spacing_m))
     recall = {
@@ -396,7 +418,9 @@ def perceive(
             if m.cls.is_closed:
                 if (b - a) * DENSE_STEP_M < errors.min_piece_m * 1.5:
                     continue
-                poly = _crosswalk(view, m, a, b, hi - lo, lo, rng, errors, ns)
+                poly = _crosswalk(view, m, a, b, hi - lo, lo, rng, errors, ns, fov_area)
+                if poly is None:
+                    continue
                 if confused:
                     out.append(MapElement(ElementClass.STOP_LINE, poly[:2]))
                 else:
@@ -425,5 +449,5 @@ def perceive(
             continue
         clipped.extend(MapElement(el.cls, piece) for piece in clip_element(p, el.cls.is_closed, bounds))
     order = rng.permutation(len(clipped))
-    coverage = _coverage(view, reach, bounds) if len(view.poses) else np.zeros((0, 2))
+    coverage = _coverage(fov_area, bounds) if len(view.poses) else np.zeros((0, 2))
     return Perception(tuple(clipped[i] for i in order), coverage)

@@ -128,6 +128,7 @@ def simulate_scene(seed: int, config: SimConfig | None = None) -> SimScene:
     t_ns = config.start_ns + int(time_rng.integers(0, 60 * 24)) * _HOUR_NS // 24
     routes: list[Route] = []
     trips: list[LocalTrip] = []
+    calibrations: list[dict[str, float]] = []
     for k in range(config.n_trips):
         rng = np.random.default_rng([seed, _TRIP, k])
         if config.fleet is Fleet.EGO:
@@ -140,6 +141,7 @@ def simulate_scene(seed: int, config: SimConfig | None = None) -> SimScene:
         else:
             route = plan_route(layout.network, layout.plans, rng, config.fov.pose_step_m)
         routes.append(route)
+        calibrations.append(_calibration_params(cal))
         seen = route_near(route, area, config.fov, rng)
         samples = (
             samples_after if samples_after is not None and at is not None and k >= at else samples_before
@@ -169,8 +171,7 @@ def simulate_scene(seed: int, config: SimConfig | None = None) -> SimScene:
 
     params = dict(layout.params)
     params.update(condition=config.condition.value, fleet=config.fleet.value, n_trips=config.n_trips)
-    if config.fleet is Fleet.EGO:
-        params["ego_calibration"] = _calibration_params(ego_cal)
+    params["trip_calibrations"] = calibrations
     return SimScene(
         name=name,
         seed=seed,
