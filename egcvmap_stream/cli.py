@@ -16,7 +16,16 @@ from collections.abc import Sequence
 from egcvmap_stream import __version__
 
 #: Command modules, in the order ``--help`` lists them.
-COMMAND_MODULES: tuple[str, ...] = ("router", "record", "eval", "fuse_dataset", "worker", "fleet")
+COMMAND_MODULES: tuple[str, ...] = (
+    "router",
+    "record",
+    "eval",
+    "fuse_dataset",
+    "worker",
+    "fleet",
+    "simulate",
+    "plot_scene",
+)
 
 
 def build_parser() -> argparse.ArgumentParser:
