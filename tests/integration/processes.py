@@ -15,12 +15,12 @@ ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)
 
 
 class Service:
-    """A child ``python -m egcvmap_stream.cli ...`` whose stdout lines are collected."""
+    """A child ``python -m <module> ...`` (the CLI by default) whose output lines are collected."""
 
-    def __init__(self, args: Sequence[str]) -> None:
+    def __init__(self, args: Sequence[str], module: str = "egcvmap_stream.cli") -> None:
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "egcvmap_stream.cli", *args],
+            [sys.executable, "-m", module, *args],
             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=ROOT, env=env,
         )
         self.lines: list[str] = []

@@ -1,0 +1,1 @@
+"""Runnable services: thin wiring over the library and the ``egcvmap`` commands."""
