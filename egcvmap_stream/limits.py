@@ -1,11 +1,26 @@
-"""Documented maxima and formats of the wire messages, shared by the codec and ``schemas/``.
+"""The wire messages' documented maxima and formats, and the field checks that enforce them.
 
-Every number here also appears in the JSON Schema files (``maxItems``, ``maxLength``,
-``pattern``, ``minimum``/``maximum``); a test keeps the two in agreement.
+Every number here also appears in the JSON Schema files under ``schemas/`` (``maxItems``,
+``maxLength``, ``pattern``, ``minimum``/``maximum``); a test keeps the two in agreement.
+The checks work on values as the codec's msgpack unpacker returns them (arrays as
+tuples) and raise ``InvalidMessage`` naming the field path. Edge module, used by
+``egcvmap_stream.codec``.
 """
 
 from __future__ import annotations
 
+import functools
+import math
+import re
+import struct
+from collections.abc import Sequence
+from itertools import chain
+from typing import Any
+
+import numpy as np
+
+from egcvmap_stream.domain import ElementClass, FloatArray
+from egcvmap_stream.errors import InvalidMessage
 from egcvmap_stream.tiles import MAX_MERCATOR_LAT
 
 #: Largest accepted payload of any message, bytes (checked before decoding).
@@ -68,3 +83,218 @@ REASONS: tuple[str, ...] = (
     "overloaded",
     "internal_error",
 )
+
+ID_RE = re.compile(ID_PATTERN)
+ELEMENT_ID_RE = re.compile(ELEMENT_ID_PATTERN)
+CONTENT_HASH_RE = re.compile(CONTENT_HASH_PATTERN)
+FUSER_RE = re.compile(FUSER_PATTERN)
+MODEL_ID_RE = re.compile(MODEL_ID_PATTERN)
+CLASS_BY_NAME = {c.value: c for c in ElementClass}
+_COORD_LIMITS = np.array([MAX_ABS_LON, MAX_ABS_LAT])
+_COORD_LIMITS_COLUMN = _COORD_LIMITS[:, None].copy()
+#: Sentinel for a missing map key.
+MISSING: Any = object()
+
+
+# ---------------------------------------------------------------------------- scalars
+
+
+def kind_name(value: object) -> str:
+    """The JSON Schema type name of a decoded value, for error messages."""
+    if value is None:
+        return "null"
+    if isinstance(value, bool):
+        return "boolean"
+    if isinstance(value, int):
+        return "integer"
+    if isinstance(value, float):
+        return "number"
+    if isinstance(value, str):
+        return "string"
+    if isinstance(value, (tuple, list)):
+        return "array"
+    if isinstance(value, dict):
+        return "map"
+    if isinstance(value, (bytes, bytearray)):
+        return "binary"
+    return type(value).__name__
+
+
+def is_number(value: object) -> bool:
+    t = type(value)
+    return t is float or t is int
+
+
+def require(message: dict[str, Any], key: str, prefix: str = "") -> Any:
+    value = message.get(key, MISSING)
+    if value is MISSING:
+        raise InvalidMessage(prefix + key, "missing")
+    return value
+
+
+def check_string(value: object, path: str, pattern: re.Pattern[str], what: str) -> str:
+    if type(value) is not str:
+        raise InvalidMessage(path, f"expected a string ({what}), got {kind_name(value)}")
+    if pattern.fullmatch(value) is None:
+        raise InvalidMessage(path, f"{value!r:.80} is not {what} ({pattern.pattern})")
+    return value
+
+
+def check_text(value: object, path: str, max_length: int, min_length: int = 0) -> str:
+    if type(value) is not str:
+        raise InvalidMessage(path, f"expected a string, got {kind_name(value)}")
+    if not min_length <= len(value) <= max_length:
+        raise InvalidMessage(path, f"length {len(value)} outside [{min_length}, {max_length}]")
+    return value
+
+
+def check_counter(value: object, path: str) -> int:
+    """Times (ns), versions and supports: non-negative int64, never a float or boolean."""
+    if type(value) is not int:
+        raise InvalidMessage(path, f"expected an integer, got {kind_name(value)}")
+    if not 0 <= value <= MAX_INT64:
+        raise InvalidMessage(path, f"{value} outside [0, 2**63 - 1]")
+    return value
+
+
+def check_score(value: object, path: str) -> float:
+    if not is_number(value):
+        raise InvalidMessage(path, f"expected a number, got {kind_name(value)}")
+    score = float(value)  # type: ignore[arg-type]
+    if not MIN_SCORE <= score <= MAX_SCORE:
+        raise InvalidMessage(path, f"score {value!r} outside [0, 1]")
+    return score
+
+
+def check_array(value: object, path: str, max_items: int) -> tuple[Any, ...]:
+    if type(value) is not tuple:
+        raise InvalidMessage(path, f"expected an array, got {kind_name(value)}")
+    if len(value) > max_items:
+        raise InvalidMessage(path, f"{len(value)} items, at most {max_items}")
+    return value
+
+
+def check_class(value: object, path: str) -> ElementClass:
+    cls = CLASS_BY_NAME.get(value) if type(value) is str else None
+    if cls is None:
+        raise InvalidMessage(path, f"unknown element class {value!r:.40}, expected one of "
+                             f"{sorted(CLASS_BY_NAME)}")
+    return cls
+
+
+def check_id_list(
+    value: object, path: str, pattern: re.Pattern[str], max_items: int, what: str
+) -> tuple[str, ...]:
+    items = check_array(value, path, max_items)
+    try:
+        if None not in list(map(pattern.fullmatch, items)):
+            return items
+    except TypeError:  # an item that is not a string
+        pass
+    for i, item in enumerate(items):
+        check_string(item, f"{path}[{i}]", pattern, what)
+    return items
+
+
+# ---------------------------------------------------------------------------- points
+
+
+def first_bad_coordinate(arr: FloatArray, path: str) -> InvalidMessage | None:
+    ok = np.abs(arr) <= _COORD_LIMITS
+    if bool(ok.all()):
+        return None
+    j = int(np.argmin(ok.all(axis=1)))
+    lon, lat = float(arr[j, 0]), float(arr[j, 1])
+    if not math.isfinite(lon):
+        detail = f"longitude {lon!r} is not finite"
+    elif abs(lon) > MAX_ABS_LON:
+        detail = f"longitude {lon!r} out of range [-180, 180]"
+    elif not math.isfinite(lat):
+        detail = f"latitude {lat!r} is not finite"
+    else:
+        detail = f"latitude {lat!r} out of range [-{MAX_ABS_LAT}, {MAX_ABS_LAT}]"
+    return InvalidMessage(f"{path}[{j}]", detail)
+
+
+def has_three_distinct(points: Sequence[Sequence[float]], n: int) -> bool:
+    """Whether the first ``n`` points hold at least three distinct ones."""
+    if n >= 3 and points[0] != points[1] and points[2] != points[0] and points[2] != points[1]:
+        return True
+    first = points[0]
+    second = None
+    for p in points[:n]:
+        if p != first:
+            if second is None:
+                second = p
+            elif p != second:
+                return True
+    return False
+
+
+def point_count(points: Sequence[Sequence[float]], path: str, closed: bool) -> int:
+    """Point count after dropping a ring's repeated closing point; raises if too few."""
+    n = len(points)
+    if closed:
+        if n > 1 and points[-1] == points[0]:
+            n -= 1
+        if n < 3 or not has_three_distinct(points, n):
+            raise InvalidMessage(path, "a ring needs at least 3 distinct points")
+    elif n < 2:
+        raise InvalidMessage(path, f"{n} point(s), a polyline needs at least 2")
+    return n
+
+
+@functools.lru_cache(maxsize=64)
+def _doubles(n: int) -> struct.Struct:
+    return struct.Struct(f"={n}d")
+
+
+def coords_fast(point_lists: Sequence[Sequence[Any]]) -> FloatArray | None:
+    """All points of ``point_lists`` as one read-only ``(P, 2)`` array, if plainly valid.
+
+    None when anything is off (shape, type, range, or an integral coordinate, which
+    could be an integer or a boolean on the wire): the caller then walks the points.
+    Packing as C doubles rejects strings and None; booleans and integers pass it but
+    are integral, so the last test catches them.
+    """
+    pts = list(chain.from_iterable(point_lists))
+    try:
+        xs, ys = zip(*pts, strict=True)
+        rows = np.frombuffer(_doubles(2 * len(pts)).pack(*xs, *ys)).reshape(2, -1)
+    except (ValueError, TypeError, OverflowError, struct.error):
+        return None
+    if not (np.abs(rows) <= _COORD_LIMITS_COLUMN).all() or (np.trunc(rows) == rows).any():
+        return None
+    coords = rows.T.copy()
+    coords.flags.writeable = False
+    return coords
+
+
+def points_slow(value: object, path: str, closed: bool, max_points: int) -> FloatArray:
+    """Validate one point list walking it point by point; the reference for ``coords_fast``."""
+    points = check_array(value, path, max_points)
+    for j, p in enumerate(points):
+        if type(p) is not tuple or len(p) != 2:
+            raise InvalidMessage(f"{path}[{j}]", f"expected a [lon, lat] pair, got {kind_name(p)}"
+                                 + (f" of {len(p)}" if type(p) is tuple else ""))
+        if not is_number(p[0]):
+            raise InvalidMessage(f"{path}[{j}]", f"longitude must be a number, got {kind_name(p[0])}")
+        if not is_number(p[1]):
+            raise InvalidMessage(f"{path}[{j}]", f"latitude must be a number, got {kind_name(p[1])}")
+    arr = np.array(points, dtype=np.float64).reshape(-1, 2)
+    bad = first_bad_coordinate(arr, path)
+    if bad is not None:
+        raise bad
+    n = point_count(points, path, closed)
+    out = arr[:n]
+    out.flags.writeable = False
+    return out
+
+
+def check_points(value: object, path: str, closed: bool, max_points: int) -> FloatArray:
+    """One point list (a coverage ring): the fast path, else the exact walk."""
+    if type(value) is tuple and 2 <= len(value) <= max_points:
+        coords = coords_fast((value,))
+        if coords is not None:
+            return coords[: point_count(value, path, closed)]
+    return points_slow(value, path, closed, max_points)

@@ -1,0 +1,595 @@
+"""msgpack wire codec: domain values <-> bytes, validated like ``schemas/`` says.
+
+Edge module. Decoding checks everything the JSON Schemas say, with the same limits
+(``egcvmap_stream.limits``), plus rules a schema cannot express (distinct ring points,
+unique element ids, version order, integers for times); any bad input raises
+``InvalidMessage`` naming the field path and the reason, e.g.
+``elements[3].points[7]: latitude 91.2 out of range [-85.05112878, 85.05112878]``.
+Unknown fields are ignored (forward compatibility). Encoders check the domain values
+they are given, so they never emit a message that the decoders reject.
+
+Decoding is vectorised: all points of a message are converted and range-checked in one
+numpy pass; only when that pass finds anything unusual are the points walked one by one,
+which yields the exact error (or accepts, e.g. integer coordinates).
+"""
+
+from __future__ import annotations
+
+import enum
+import functools
+import numbers
+from collections.abc import Sequence
+from dataclasses import dataclass
+from itertools import accumulate, repeat
+from pathlib import Path
+from typing import Any
+
+import msgpack
+
+from egcvmap_stream.domain import (
+    Condition,
+    ElementClass,
+    ErrorReport,
+    FloatArray,
+    MapElement,
+    TileDiff,
+    TileUpdate,
+    TripBatch,
+)
+from egcvmap_stream.errors import InvalidMessage
+from egcvmap_stream.limits import (
+    CLASS_BY_NAME,
+    CONTENT_HASH_RE,
+    ELEMENT_ID_RE,
+    FUSER_RE,
+    ID_RE,
+    MAX_COVERAGE_POINTS,
+    MAX_DETAIL_LENGTH,
+    MAX_ELEMENTS,
+    MAX_INT64,
+    MAX_KEY_LENGTH,
+    MAX_PAYLOAD_BYTES,
+    MAX_POINTS,
+    MAX_TRIP_IDS,
+    MODEL_ID_RE,
+    REASONS,
+    UNPACK_MAX_ARRAY_LEN,
+    UNPACK_MAX_BIN_LEN,
+    UNPACK_MAX_EXT_LEN,
+    UNPACK_MAX_MAP_LEN,
+    UNPACK_MAX_STR_LEN,
+    check_array,
+    check_class,
+    check_counter,
+    check_id_list,
+    check_points,
+    check_score,
+    check_string,
+    check_text,
+    coords_fast,
+    first_bad_coordinate,
+    has_three_distinct,
+    kind_name,
+    point_count,
+    points_slow,
+    require,
+)
+from egcvmap_stream.tiles import validate_tile
+
+#: Message kind -> the ``schema`` constant its messages carry.
+SCHEMA_NAMES: dict[str, str] = {
+    "trip_batch": "egcvmap.trip_batch/1",
+    "tile_update": "egcvmap.tile_update/1",
+    "tile_diff": "egcvmap.tile_diff/1",
+    "error_report": "egcvmap.error_report/1",
+    "ingest_reply": "egcvmap.ingest_reply/1",
+}
+SCHEMA_DIR = Path(__file__).resolve().parent.parent / "schemas"
+
+
+class IngestStatus(enum.StrEnum):
+    ACCEPTED = "accepted"
+    DUPLICATE = "duplicate"
+    REJECTED = "rejected"
+
+
+@dataclass(frozen=True, slots=True)
+class IngestReply:
+    """Reply of the ingest queryable; ``reason`` is an error-report code, None when accepted."""
+
+    status: IngestStatus
+    reason: str | None
+    detail: str
+
+
+_CONDITION_BY_NAME = {c.value: c for c in Condition}
+_REASONS = frozenset(REASONS)
+_UNPACK_OPTIONS: dict[str, Any] = dict(
+    raw=False,
+    strict_map_key=True,
+    use_list=False,
+    max_str_len=UNPACK_MAX_STR_LEN,
+    max_bin_len=UNPACK_MAX_BIN_LEN,
+    max_array_len=UNPACK_MAX_ARRAY_LEN,
+    max_map_len=UNPACK_MAX_MAP_LEN,
+    max_ext_len=UNPACK_MAX_EXT_LEN,
+)
+_UNPACK_ERRORS = (ValueError, TypeError, msgpack.UnpackException)
+#: ``dict.get`` unbound: mapping it over decoded items raises TypeError on a non-map.
+_dict_get: Any = dict.get
+
+# Decoded elements skip MapElement.__post_init__'s copy (a third of the decode time):
+# their points are read-only (N, 2) float64 views made here. The slot descriptors set
+# the fields; a test checks that these are all of MapElement's fields.
+ELEMENT_FIELDS = ("cls", "points", "score", "element_id", "support")
+_new_object = object.__new__
+_set_cls, _set_points, _set_score, _set_id, _set_support = (
+    getattr(MapElement, name).__set__ for name in ELEMENT_FIELDS
+)
+
+
+def _element(
+    cls: ElementClass, points: FloatArray, score: float | None, element_id: str | None, support: int | None
+) -> MapElement:
+    e = _new_object(MapElement)
+    _set_cls(e, cls)
+    _set_points(e, points)
+    _set_score(e, score)
+    _set_id(e, element_id)
+    _set_support(e, support)
+    return e
+
+
+def _elements_of(
+    classes: list[ElementClass], points: list[FloatArray], scores: list[float | None],
+    ids: Any, supports: Any,
+) -> list[MapElement]:
+    """Many elements at once: ``_element`` field by field, each a loop in C."""
+    out = list(map(_new_object, repeat(MapElement, len(classes))))
+    any(map(_set_cls, out, classes))  # the setters return None: any() runs them all
+    any(map(_set_points, out, points))
+    any(map(_set_score, out, scores))
+    any(map(_set_id, out, ids))
+    any(map(_set_support, out, supports))
+    return out
+
+
+# ---------------------------------------------------------------------------- elements
+
+
+def _element_slow(item: object, path: str, map_element: bool) -> MapElement:
+    if type(item) is not dict:
+        raise InvalidMessage(path, f"expected a map, got {kind_name(item)}")
+    element_id = check_string(require(item, "id", path + "."), f"{path}.id", ELEMENT_ID_RE, "an element id") \
+        if map_element else None
+    cls = check_class(require(item, "cls", path + "."), f"{path}.cls")
+    points = points_slow(require(item, "points", path + "."), f"{path}.points", cls.is_closed, MAX_POINTS)
+    raw_score = require(item, "score", path + ".") if map_element else item.get("score")
+    score = None if raw_score is None and not map_element else check_score(raw_score, f"{path}.score")
+    support = check_counter(require(item, "support", path + "."), f"{path}.support") if map_element else None
+    return _element(cls, points, score, element_id, support)
+
+
+def _elements_fast(
+    items: tuple[Any, ...], map_element: bool, ring: object = None
+) -> tuple[list[MapElement], FloatArray | None] | None:
+    """All elements in one vectorised pass, or None when anything needs a closer look.
+
+    ``ring`` (a trip batch's coverage) rides along in the same coordinate pass when it is
+    a plausible point list; the second result is its checked coordinates, or None if it
+    was not taken.
+    """
+    try:
+        classes: list[Any] = list(map(CLASS_BY_NAME.get, map(_dict_get, items, repeat("cls"))))
+        point_lists = list(map(_dict_get, items, repeat("points")))
+        scores = list(map(_dict_get, items, repeat("score")))
+        if map_element:
+            ids: Any = list(map(_dict_get, items, repeat("id")))
+            supports: Any = list(map(_dict_get, items, repeat("support")))
+            if None in list(map(ELEMENT_ID_RE.fullmatch, ids)):
+                return None
+        else:
+            ids = supports = repeat(None)
+    except TypeError:  # an item that is not a map, an unhashable class, an id not a string
+        return None
+    if None in classes or set(map(type, point_lists)) != {tuple}:
+        return None
+    counts = list(map(len, point_lists))
+    if min(counts) < 2 or max(counts) > MAX_POINTS:
+        return None
+    if map_element:
+        if not set(map(type, scores)) <= {float, int} or set(map(type, supports)) != {int}:
+            return None
+        if min(supports) < 0 or max(supports) > MAX_INT64:
+            return None
+    elif not set(map(type, scores)) <= {float, int, type(None)}:
+        return None
+    if not all(0.0 <= s <= 1.0 for s in scores if s is not None):
+        return None
+    take_ring = isinstance(ring, tuple) and 3 <= len(ring) <= MAX_COVERAGE_POINTS
+    coords = coords_fast([*point_lists, ring] if isinstance(ring, tuple) and take_ring else point_lists)
+    if coords is None:
+        return None
+    ends = list(accumulate(counts))
+    starts = [0, *ends[:-1]]
+    for i in [i for i, cls in enumerate(classes) if cls is ElementClass.CROSSWALK]:
+        pts = point_lists[i]
+        if pts[-1] == pts[0]:
+            ends[i] -= 1
+        if not has_three_distinct(pts, ends[i] - starts[i]):
+            return None
+    views = list(map(coords.__getitem__, map(slice, starts, ends)))
+    floats: list[float | None] = (
+        list(map(float, scores)) if None not in scores else [None if s is None else float(s) for s in scores]
+    )
+    ring_coords = None
+    if isinstance(ring, tuple) and take_ring:
+        ring_coords = coords[ends[-1] : ends[-1] + point_count(ring, "coverage", closed=True)]
+    return _elements_of(classes, views, floats, ids, supports), ring_coords
+
+
+def _elements(message: dict[str, Any], key: str, map_element: bool) -> tuple[MapElement, ...]:
+    items = check_array(require(message, key), key, MAX_ELEMENTS)
+    if not items:
+        return ()
+    fast = _elements_fast(items, map_element)
+    if fast is not None:
+        return tuple(fast[0])
+    return tuple(_element_slow(item, f"{key}[{i}]", map_element) for i, item in enumerate(items))
+
+
+def _trip_elements(message: dict[str, Any]) -> tuple[tuple[MapElement, ...], FloatArray | None]:
+    """A trip batch's elements and coverage (None when absent)."""
+    items = check_array(require(message, "elements"), "elements", MAX_ELEMENTS)
+    raw_coverage = message.get("coverage")
+    elements: tuple[MapElement, ...] | None = None
+    coverage = None
+    if items:
+        fast = _elements_fast(items, False, raw_coverage)
+        if fast is None:
+            elements = tuple(_element_slow(item, f"elements[{i}]", False) for i, item in enumerate(items))
+        else:
+            elements, coverage = tuple(fast[0]), fast[1]
+    if coverage is None and raw_coverage is not None:
+        coverage = check_points(raw_coverage, "coverage", closed=True, max_points=MAX_COVERAGE_POINTS)
+    return elements or (), coverage
+
+
+def _ids_of(elements: Sequence[MapElement]) -> list[str]:
+    return [e.element_id for e in elements if e.element_id is not None]
+
+
+def _content_hash(value: object) -> str:
+    return check_string(value, "content_hash", CONTENT_HASH_RE, "a SHA-256 hex digest")
+
+
+def _unique_ids(groups: Sequence[tuple[str, Sequence[str]]]) -> None:
+    seen: set[str] = set()
+    for key, ids in groups:
+        for i, element_id in enumerate(ids):
+            if element_id in seen:
+                raise InvalidMessage(f"{key}[{i}].id" if key != "removed" else f"{key}[{i}]",
+                                     f"element id {element_id!r} appears more than once")
+            seen.add(element_id)
+
+
+# ---------------------------------------------------------------------------- decoding
+
+
+def _unpack(payload: bytes, kind: str) -> dict[str, Any]:
+    try:
+        size = memoryview(payload).nbytes
+    except TypeError:
+        raise InvalidMessage("payload", f"payload must be bytes, got {type(payload).__name__}") from None
+    if size > MAX_PAYLOAD_BYTES:
+        raise InvalidMessage("payload", f"{size} bytes exceeds {MAX_PAYLOAD_BYTES}",
+                             reason="payload_too_large")
+    try:
+        message = msgpack.unpackb(payload, **_UNPACK_OPTIONS)
+    except msgpack.ExtraData:
+        raise InvalidMessage("payload", "trailing bytes after the message") from None
+    except _UNPACK_ERRORS as exc:
+        raise InvalidMessage("payload", f"not a valid msgpack message ({type(exc).__name__}: {exc!s:.200})"
+                             ) from None
+    if type(message) is not dict:
+        raise InvalidMessage("payload", f"expected a map, got {kind_name(message)}")
+    schema = require(message, "schema")
+    if schema != SCHEMA_NAMES[kind]:
+        raise InvalidMessage("schema", f"expected {SCHEMA_NAMES[kind]!r}, got {schema!r:.80}")
+    return message
+
+
+def decode_trip_batch(payload: bytes) -> TripBatch:
+    m = _unpack(payload, "trip_batch")
+    vehicle_id = check_string(require(m, "vehicle_id"), "vehicle_id", ID_RE, "an id")
+    trip_id = check_string(require(m, "trip_id"), "trip_id", ID_RE, "an id")
+    tile = validate_tile(require(m, "tile"), "tile")
+    captured_at_ns = check_counter(require(m, "captured_at_ns"), "captured_at_ns")
+    elements, coverage = _trip_elements(m)
+    raw_condition = m.get("condition")
+    condition = Condition.UNKNOWN
+    if raw_condition is not None:
+        found = _CONDITION_BY_NAME.get(raw_condition) if type(raw_condition) is str else None
+        if found is None:
+            raise InvalidMessage("condition", f"unknown condition {raw_condition!r:.40}, expected one of "
+                                 f"{sorted(_CONDITION_BY_NAME)}")
+        condition = found
+    raw_sent = m.get("sent_at_ns")
+    sent_at_ns = None if raw_sent is None else check_counter(raw_sent, "sent_at_ns")
+    return TripBatch(vehicle_id, trip_id, tile, captured_at_ns, elements, condition, coverage, sent_at_ns)
+
+
+def decode_tile_update(payload: bytes) -> TileUpdate:
+    m = _unpack(payload, "tile_update")
+    tile = validate_tile(require(m, "tile"), "tile")
+    version = check_counter(require(m, "version"), "version")
+    raw_parent = require(m, "parent_version")
+    parent_version = None if raw_parent is None else check_counter(raw_parent, "parent_version")
+    if parent_version is not None and parent_version >= version:
+        raise InvalidMessage("parent_version", f"{parent_version} is not below version {version}")
+    created_at_ns = check_counter(require(m, "created_at_ns"), "created_at_ns")
+    trip_ids = check_id_list(require(m, "trip_ids"), "trip_ids", ID_RE, MAX_TRIP_IDS, "an id")
+    fuser = check_string(require(m, "fuser"), "fuser", FUSER_RE, "a fuser name")
+    model_id = check_string(require(m, "model_id"), "model_id", MODEL_ID_RE, "a model id")
+    content_hash = _content_hash(require(m, "content_hash"))
+    elements = _elements(m, "elements", map_element=True)
+    _unique_ids([("elements", _ids_of(elements))])
+    return TileUpdate(tile, version, parent_version, created_at_ns, trip_ids, fuser, model_id,
+                      content_hash, elements)
+
+
+def decode_tile_diff(payload: bytes) -> TileDiff:
+    m = _unpack(payload, "tile_diff")
+    tile = validate_tile(require(m, "tile"), "tile")
+    from_version = check_counter(require(m, "from_version"), "from_version")
+    to_version = check_counter(require(m, "to_version"), "to_version")
+    if to_version <= from_version:
+        raise InvalidMessage("to_version", f"{to_version} is not above from_version {from_version}")
+    created_at_ns = check_counter(require(m, "created_at_ns"), "created_at_ns")
+    added = _elements(m, "added", map_element=True)
+    removed = check_id_list(require(m, "removed"), "removed", ELEMENT_ID_RE, MAX_ELEMENTS,
+                            "an element id")
+    modified = _elements(m, "modified", map_element=True)
+    _unique_ids([("added", _ids_of(added)), ("modified", _ids_of(modified)), ("removed", removed)])
+    content_hash = _content_hash(require(m, "content_hash"))
+    trip_ids = check_id_list(require(m, "trip_ids"), "trip_ids", ID_RE, MAX_TRIP_IDS, "an id")
+    return TileDiff(tile, from_version, to_version, created_at_ns, added, removed, modified, content_hash,
+                    trip_ids)
+
+
+def _reason(value: object, path: str) -> str:
+    if type(value) is not str or value not in _REASONS:
+        raise InvalidMessage(path, f"unknown reason code {value!r:.40}"
+                             f", expected one of {list(REASONS)}")
+    return value
+
+
+def _optional_id(value: object, path: str) -> str | None:
+    return None if value is None else check_string(value, path, ID_RE, "an id")
+
+
+def decode_error_report(payload: bytes) -> ErrorReport:
+    m = _unpack(payload, "error_report")
+    return ErrorReport(
+        key=check_text(require(m, "key"), "key", MAX_KEY_LENGTH, min_length=1),
+        reason=_reason(require(m, "reason"), "reason"),
+        detail=check_text(require(m, "detail"), "detail", MAX_DETAIL_LENGTH),
+        received_at_ns=check_counter(require(m, "received_at_ns"), "received_at_ns"),
+        vehicle_id=_optional_id(m.get("vehicle_id"), "vehicle_id"),
+        trip_id=_optional_id(m.get("trip_id"), "trip_id"),
+    )
+
+
+def decode_ingest_reply(payload: bytes) -> IngestReply:
+    m = _unpack(payload, "ingest_reply")
+    raw_status = require(m, "status")
+    try:
+        status = IngestStatus(raw_status)
+    except (ValueError, TypeError):
+        raise InvalidMessage("status", f"unknown status {raw_status!r:.40}, expected one of "
+                             f"{[s.value for s in IngestStatus]}") from None
+    raw_reason = require(m, "reason")
+    if raw_reason is None and status is IngestStatus.REJECTED:
+        raise InvalidMessage("reason", "a rejected reply needs a reason code")
+    reason = None if raw_reason is None else _reason(raw_reason, "reason")
+    detail = check_text(require(m, "detail"), "detail", MAX_DETAIL_LENGTH)
+    return IngestReply(status, reason, detail)
+
+
+# ---------------------------------------------------------------------------- encoding
+
+
+def _int_out(value: object, path: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+        raise InvalidMessage(path, f"expected an integer, got {type(value).__name__}")
+    return check_counter(int(value), path)
+
+
+def _score_out(value: object, path: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise InvalidMessage(path, f"expected a number, got {type(value).__name__}")
+    return check_score(float(value), path)
+
+
+def _points_out(points: FloatArray, path: str, closed: bool, max_points: int) -> list[list[float]]:
+    if len(points) > max_points:
+        raise InvalidMessage(path, f"{len(points)} points, at most {max_points}")
+    bad = first_bad_coordinate(points, path)
+    if bad is not None:
+        raise bad
+    out: list[list[float]] = points.tolist()
+    point_count(out, path, closed)
+    return out
+
+
+def _elements_out(elements: Sequence[MapElement], key: str, map_element: bool) -> list[dict[str, Any]]:
+    if len(elements) > MAX_ELEMENTS:
+        raise InvalidMessage(key, f"{len(elements)} items, at most {MAX_ELEMENTS}")
+    out = []
+    for i, e in enumerate(elements):
+        path = f"{key}[{i}]"
+        if not isinstance(e, MapElement) or not isinstance(e.cls, ElementClass):
+            raise InvalidMessage(path, f"expected a MapElement with an ElementClass, got {type(e).__name__}")
+        item: dict[str, Any] = {"cls": e.cls.value}
+        if map_element:
+            item["id"] = check_string(e.element_id, f"{path}.id", ELEMENT_ID_RE, "an element id")
+            item["score"] = _score_out(e.score, f"{path}.score")
+            item["support"] = _int_out(e.support, f"{path}.support")
+        elif e.score is not None:
+            item["score"] = _score_out(e.score, f"{path}.score")
+        item["points"] = _points_out(e.points, f"{path}.points", e.cls.is_closed, MAX_POINTS)
+        out.append(item)
+    return out
+
+
+def _ids_out(ids: Sequence[str], path: str, pattern: Any, max_items: int, what: str) -> list[str]:
+    if len(ids) > max_items:
+        raise InvalidMessage(path, f"{len(ids)} items, at most {max_items}")
+    return [check_string(v, f"{path}[{i}]", pattern, what) for i, v in enumerate(ids)]
+
+
+def _text_out(value: object, path: str, max_length: int, min_length: int = 0) -> str:
+    if type(value) is not str:
+        raise InvalidMessage(path, f"expected a string, got {type(value).__name__}")
+    return check_text(value[:max_length], path, max_length, min_length)
+
+
+def _pack(message: dict[str, Any]) -> bytes:
+    payload: bytes = msgpack.packb(message, use_bin_type=True)
+    if len(payload) > MAX_PAYLOAD_BYTES:
+        raise InvalidMessage("payload", f"{len(payload)} bytes exceeds {MAX_PAYLOAD_BYTES}",
+                             reason="payload_too_large")
+    return payload
+
+
+def encode_trip_batch(batch: TripBatch) -> bytes:
+    if not isinstance(batch.condition, Condition):
+        raise InvalidMessage("condition", f"expected a Condition, got {type(batch.condition).__name__}")
+    message: dict[str, Any] = {
+        "schema": SCHEMA_NAMES["trip_batch"],
+        "vehicle_id": check_string(batch.vehicle_id, "vehicle_id", ID_RE, "an id"),
+        "trip_id": check_string(batch.trip_id, "trip_id", ID_RE, "an id"),
+        "tile": validate_tile(batch.tile, "tile"),
+        "captured_at_ns": _int_out(batch.captured_at_ns, "captured_at_ns"),
+        "condition": batch.condition.value,
+    }
+    if batch.sent_at_ns is not None:
+        message["sent_at_ns"] = _int_out(batch.sent_at_ns, "sent_at_ns")
+    if batch.coverage is not None:
+        message["coverage"] = _points_out(batch.coverage, "coverage", True, MAX_COVERAGE_POINTS)
+    message["elements"] = _elements_out(batch.elements, "elements", map_element=False)
+    return _pack(message)
+
+
+def _version_pair(lower: int, upper: int, lower_path: str, upper_path: str) -> None:
+    if lower >= upper:
+        raise InvalidMessage(upper_path, f"{upper} is not above {lower_path} {lower}")
+
+
+def encode_tile_update(update: TileUpdate) -> bytes:
+    version = _int_out(update.version, "version")
+    parent = None if update.parent_version is None else _int_out(update.parent_version, "parent_version")
+    if parent is not None:
+        _version_pair(parent, version, "parent_version", "version")
+    elements = _elements_out(update.elements, "elements", map_element=True)
+    _unique_ids([("elements", [e["id"] for e in elements])])
+    return _pack({
+        "schema": SCHEMA_NAMES["tile_update"],
+        "tile": validate_tile(update.tile, "tile"),
+        "version": version,
+        "parent_version": parent,
+        "created_at_ns": _int_out(update.created_at_ns, "created_at_ns"),
+        "trip_ids": _ids_out(update.trip_ids, "trip_ids", ID_RE, MAX_TRIP_IDS, "an id"),
+        "fuser": check_string(update.fuser, "fuser", FUSER_RE, "a fuser name"),
+        "model_id": check_string(update.model_id, "model_id", MODEL_ID_RE, "a model id"),
+        "content_hash": _content_hash(update.content_hash),
+        "elements": elements,
+    })
+
+
+def encode_tile_diff(diff: TileDiff) -> bytes:
+    from_version = _int_out(diff.from_version, "from_version")
+    to_version = _int_out(diff.to_version, "to_version")
+    _version_pair(from_version, to_version, "from_version", "to_version")
+    added = _elements_out(diff.added, "added", map_element=True)
+    modified = _elements_out(diff.modified, "modified", map_element=True)
+    removed = _ids_out(diff.removed, "removed", ELEMENT_ID_RE, MAX_ELEMENTS, "an element id")
+    _unique_ids([("added", [e["id"] for e in added]), ("modified", [e["id"] for e in modified]),
+                 ("removed", removed)])
+    return _pack({
+        "schema": SCHEMA_NAMES["tile_diff"],
+        "tile": validate_tile(diff.tile, "tile"),
+        "from_version": from_version,
+        "to_version": to_version,
+        "created_at_ns": _int_out(diff.created_at_ns, "created_at_ns"),
+        "added": added,
+        "removed": removed,
+        "modified": modified,
+        "content_hash": _content_hash(diff.content_hash),
+        "trip_ids": _ids_out(diff.trip_ids, "trip_ids", ID_RE, MAX_TRIP_IDS, "an id"),
+    })
+
+
+def encode_error_report(report: ErrorReport) -> bytes:
+    """Encode an error report; ``key`` and ``detail`` are cut to their maximum lengths."""
+    message: dict[str, Any] = {
+        "schema": SCHEMA_NAMES["error_report"],
+        "key": _text_out(report.key, "key", MAX_KEY_LENGTH, min_length=1),
+        "reason": _reason(report.reason, "reason"),
+        "detail": _text_out(report.detail, "detail", MAX_DETAIL_LENGTH),
+        "received_at_ns": _int_out(report.received_at_ns, "received_at_ns"),
+    }
+    if report.vehicle_id is not None:
+        message["vehicle_id"] = check_string(report.vehicle_id, "vehicle_id", ID_RE, "an id")
+    if report.trip_id is not None:
+        message["trip_id"] = check_string(report.trip_id, "trip_id", ID_RE, "an id")
+    return _pack(message)
+
+
+def encode_ingest_reply(status: IngestStatus | str, reason: str | None, detail: str) -> bytes:
+    """Encode an ingest reply; ``detail`` is cut to its maximum length."""
+    try:
+        checked = IngestStatus(status)
+    except ValueError:
+        raise InvalidMessage("status", f"unknown status {status!r:.40}") from None
+    if reason is None and checked is IngestStatus.REJECTED:
+        raise InvalidMessage("reason", "a rejected reply needs a reason code")
+    return _pack({
+        "schema": SCHEMA_NAMES["ingest_reply"],
+        "status": checked.value,
+        "reason": None if reason is None else _reason(reason, "reason"),
+        "detail": _text_out(detail, "detail", MAX_DETAIL_LENGTH),
+    })
+
+
+# ---------------------------------------------------------------------------- other
+
+
+def peek_identity(payload: bytes) -> tuple[str | None, str | None]:
+    """Best-effort ``(vehicle_id, trip_id)`` of a possibly bad payload; never raises.
+
+    Reads the top-level map key by key (so a truncated or partly invalid payload still
+    yields the fields before the damage); returns only values that are valid ids.
+    """
+    found: dict[str, str] = {}
+    try:
+        unpacker = msgpack.Unpacker(max_buffer_size=MAX_PAYLOAD_BYTES, **_UNPACK_OPTIONS)
+        unpacker.feed(bytes(memoryview(payload).cast("B")[:MAX_PAYLOAD_BYTES]))
+        for _ in range(unpacker.read_map_header()):
+            key = unpacker.unpack()
+            value = unpacker.unpack()
+            if key in ("vehicle_id", "trip_id") and type(value) is str and ID_RE.fullmatch(value):
+                found[key] = value
+                if len(found) == 2:
+                    break
+    except (ValueError, TypeError, BufferError, msgpack.UnpackException):
+        pass
+    return found.get("vehicle_id"), found.get("trip_id")
+
+
+@functools.cache
+def schema_document(kind: str) -> bytes:
+    """The JSON Schema file of message ``kind`` (a key of ``SCHEMA_NAMES``), as bytes."""
+    if kind not in SCHEMA_NAMES:
+        raise ValueError(f"unknown message kind {kind!r}, expected one of {sorted(SCHEMA_NAMES)}")
+    return (SCHEMA_DIR / f"{kind}.schema.json").read_bytes()
