@@ -4,7 +4,8 @@ Elements are identified by ``element_id``; a version's elements are held sorted 
 (the canonical order). ``apply_diff(a, diff_updates(a, b)) == b`` whenever ``b`` is the
 version after ``a`` (``b.parent_version == a.version``) with the same fuser and model id:
 a ``TileDiff`` does not carry those two, so they are taken over from ``a``.
-Version 0 is the empty map a tile has before its first version (``empty_update``).
+Version 0 is the empty map a tile has before its first version (``empty_update``); the
+first version's diff is from version 0, and its ``parent_version`` is None.
 """
 
 from __future__ import annotations
@@ -79,7 +80,7 @@ def apply_diff(state: TileUpdate, diff: TileDiff) -> TileUpdate:
     return TileUpdate(
         tile=state.tile,
         version=diff.to_version,
-        parent_version=diff.from_version,
+        parent_version=diff.from_version or None,  # version 1 has no parent
         created_at_ns=diff.created_at_ns,
         trip_ids=diff.trip_ids,
         fuser=state.fuser,
