@@ -28,7 +28,7 @@ class ClassicalConfig:
     """
 
     cluster: ClusterConfig = field(default_factory=ClusterConfig)
-    min_support: int = 2
+    min_support: int = 1
     score_prior: float = 1.0
 
 

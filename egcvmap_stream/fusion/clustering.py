@@ -66,18 +66,19 @@ class ClusterConfig:
 
     num_points: int = 30  # points per member and fused element
     lane_link_radius_m: float = 1.0  # a lane-divider point lies "on" another line within this
-    stop_link_radius_m: float = 1.0  # the same for stop lines
+    stop_link_radius_m: float = 1.5  # the same for stop lines
     min_overlap_m: float = 3.0  # lines link if they overlap by this much ...
     min_overlap_fraction: float = 0.6  # ... or by this share of the shorter line
-    crosswalk_link_m: float = 2.0  # Chamfer distance under which two crosswalks link
+    crosswalk_link_m: float = 1.5  # Chamfer distance under which two crosswalks link
     fragment_gap_m: float = 8.0  # join a trip's collinear fragments across gaps up to this ...
     fragment_free_gap_m: float = 1.0  # ... and beyond this only where another trip saw a line
     fragment_lateral_m: float = 0.7  # lateral misfit allowed when joining fragments
     fragment_min_cos: float = 0.96  # direction agreement of joined fragments (cos ~16 deg)
     lane_bin_m: float = 1.0  # arc-length bin of line fusion
     stop_bin_m: float = 0.5
-    end_support: int = 2  # fused lines extend where at least this many members agree
-    trim_m: float = 0.6  # members further than this from the bin median are left out
+    lane_end_support: int = 2  # fused lines extend where at least this many members agree
+    stop_end_support: int = 2
+    trim_m: float = 1.0  # members further than this from the bin median are left out
     crosswalk_trim_m: float = 1.0  # ring members further than this (mean) from the median
     coverage_cell_m: float = 2.0  # raster cell of the coverage estimate
     coverage_dilate_m: float = 6.0  # an estimated coverage reaches this far from the trip's elements
@@ -131,10 +132,12 @@ def cluster_elements(
             radius = (
                 config.lane_link_radius_m if cls is ElementClass.LANE_DIVIDER else config.stop_link_radius_m
             )
-            bin_m = config.lane_bin_m if cls is ElementClass.LANE_DIVIDER else config.stop_bin_m
+            lane = cls is ElementClass.LANE_DIVIDER
+            bin_m = config.lane_bin_m if lane else config.stop_bin_m
+            end_support = config.lane_end_support if lane else config.stop_end_support
             groups = _link_clusters(obs, _line_links(obs, radius, config))
             for g in groups:
-                fused = _fuse_line(cls, obs, g, coverage, bin_m, config)
+                fused = _fuse_line(cls, obs, g, coverage, bin_m, end_support, config)
                 if fused is not None:
                     clusters.append(fused)
     return clusters
@@ -568,6 +571,7 @@ def _fuse_offsets(
     reference: FloatArray,
     coverage: _Coverage,
     bin_m: float,
+    end_support: int,
     config: ClusterConfig,
 ) -> tuple[FloatArray, list[bool]] | None:
     """One fusion pass: per-bin trimmed mean of per-member offsets from ``reference``.
@@ -588,12 +592,12 @@ def _fuse_offsets(
     values = np.where(present, tot / np.maximum(cnt, 1), np.nan)
     support = present.sum(axis=0)
     # A stretch only one trip saw is kept if no other trip covered it; where several trips
-    # looked, ``end_support`` of them must agree.
+    # looked, ``end_support`` of them must agree (fewer if fewer members).
     all_centres = s0 + (np.arange(nb) + 0.5) * bin_m
     base, normal = _point_at(reference, all_centres)
     looked = coverage.covered(base)
     looked[trips] |= present  # a member trip looked wherever it saw the element
-    need = np.minimum(min(config.end_support, m), np.maximum(looked.sum(axis=0), 1))
+    need = np.minimum(min(end_support, m), np.maximum(looked.sum(axis=0), 1))
     kept = np.nonzero((support > 0) & (support >= need))[0]
     if len(kept) == 0:
         return None
@@ -628,6 +632,7 @@ def _fuse_line(
     group: list[int],
     coverage: _Coverage,
     bin_m: float,
+    end_support: int,
     config: ClusterConfig,
 ) -> Cluster | None:
     group = sorted(group, key=lambda k: int(obs.trip[k]))
@@ -647,7 +652,7 @@ def _fuse_line(
         # A reference vertex every ~2 m is plenty for projecting; fewer segments, less work.
         ref_length = path_length(reference)
         coarse = resample_batch([reference], max(2, math.ceil(ref_length / 2.0) + 1), False)[0][0]
-        result = _fuse_offsets(dense, trips, coarse, coverage, bin_m, config)
+        result = _fuse_offsets(dense, trips, coarse, coverage, bin_m, end_support, config)
         if result is None or len(result[0]) < 2:
             return None
         reference = result[0]

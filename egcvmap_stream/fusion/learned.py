@@ -1,0 +1,87 @@
+"""Learned fusion with the Trip-Aware Transformer (the ``learned`` fuser).
+
+Trips in tile-local metres in, scored elements out: features are resampled and normalised
+by the tile's extent; an anchored model first clusters the trips classically (every
+cluster becomes a query); predictions are denormalised, crosswalks emitted as closed rings,
+clipped to the tile. Weights load once, at construction.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from egcvmap_stream.domain import LocalTrip, MapElement, TileExtent
+from egcvmap_stream.fusion.clustering import ClusterConfig, cluster_elements
+from egcvmap_stream.model.checkpoint import model_from_payload, weights_hash
+from egcvmap_stream.model.features import collate, tile_features
+from egcvmap_stream.model.inference import decode_tile
+from egcvmap_stream.weights import read_checkpoint
+
+#: Defaults for evaluation: keep every scored element.
+EVAL_SCORE_THRESHOLD = 0.0
+#: A sensible threshold for publishing maps to planners (confident elements only).
+PUBLISH_SCORE_THRESHOLD = 0.3
+
+
+def cluster_config_from(payload: dict[str, Any]) -> ClusterConfig:
+    return ClusterConfig(**payload.get("cluster_config", {}))
+
+
+class LearnedFuser:
+    """``fuse(trips, extent)`` with a trained checkpoint (default: the shipped one).
+
+    ``score_threshold`` drops elements scored below it; ``top_k`` keeps the best ``k``
+    (``None``: all); ``num_threads`` sets torch's intra-op threads for this process.
+    """
+
+    def __init__(self, checkpoint_path: str | Path | None = None, score_threshold: float = EVAL_SCORE_THRESHOLD,
+                 top_k: int | None = None, num_threads: int | None = 1) -> None:
+        if num_threads is not None:
+            torch.set_num_threads(num_threads)
+        payload, source = read_checkpoint(checkpoint_path)
+        self.model = model_from_payload(payload)
+        self.config = self.model.config
+        self.card: dict[str, Any] = dict(payload.get("card", {}))
+        self.source = source
+        self.cluster_config = cluster_config_from(payload)
+        self.score_threshold = float(score_threshold)
+        self.top_k = top_k
+        self._variant = str(payload.get("name", self.config.query_mode))
+        self._hash = weights_hash(self.model)
+
+    @property
+    def name(self) -> str:
+        return "learned"
+
+    @property
+    def model_id(self) -> str:
+        top = "all" if self.top_k is None else str(self.top_k)
+        return f"learned/{self._variant}/{self._hash}(score>={self.score_threshold:g},top={top})"
+
+    def fuse(self, trips: Sequence[LocalTrip], extent: TileExtent) -> list[MapElement]:
+        return self.fuse_many([trips], extent)[0]
+
+    def fuse_many(self, tiles: Sequence[Sequence[LocalTrip]], extent: TileExtent) -> list[list[MapElement]]:
+        """Fuse several tiles in one batched forward pass (same results as one by one)."""
+        cfg = self.config
+        anchored = cfg.query_mode == "anchored"
+        kept = [list(trips)[-cfg.max_trips:] for trips in tiles]
+        features = []
+        for trips in kept:
+            clusters = cluster_elements(trips, extent, self.cluster_config) if anchored and trips else []
+            features.append(tile_features(trips, clusters, extent, cfg.n_points, cfg.max_trips,
+                                          cfg.max_elements, cfg.max_members))
+        out: list[list[MapElement]] = [[] for _ in tiles]
+        live = [i for i, f in enumerate(features)
+                if any(len(p) for p in f.trip_points) and (not anchored or len(f.anchor_classes))]
+        if not live:
+            return out
+        with torch.inference_mode():
+            preds = self.model(collate([features[i] for i in live], cfg.n_points, anchored))
+        for row, i in enumerate(live):
+            out[i] = decode_tile(preds, row, features[i], extent, self.score_threshold, self.top_k)
+        return out
