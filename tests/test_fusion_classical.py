@@ -73,9 +73,9 @@ def test_an_element_missing_inside_coverage_counts_against_it() -> None:
     trips = [trip(k, [lane(-20, 20, 0.0)] if k == 0 else [], everywhere) for k in range(4)]
     (cluster,) = cluster_elements(trips, EXTENT)
     assert (cluster.support, cluster.observed_by) == (1, 4)
-    assert ClassicalFuser().fuse(trips, EXTENT) == []  # support 1 < min(2, 4)
-    kept = ClassicalFuser(ClassicalConfig(min_support=1)).fuse(trips, EXTENT)
-    assert kept[0].score == pytest.approx(1 / 5)
+    assert ClassicalFuser(ClassicalConfig(min_support=2)).fuse(trips, EXTENT) == []  # 1 < min(2, 4)
+    (kept,) = ClassicalFuser().fuse(trips, EXTENT)
+    assert kept.score == pytest.approx(1 / 5)
 
 
 def test_clusters_hold_one_member_per_trip_aligned_like_the_fusion() -> None:
