@@ -31,7 +31,7 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
 
 def format_table(result: EvalResult) -> str:
     thresholds = sorted({t for by_t in result.ap_at.values() for t in by_t})
-    head = ["class", "gt", "pred", *[f"AP@{t:g}" for t in thresholds], "AP"]
+    head = ["class", "gt", "pred", *[f"AP@{t}" for t in thresholds], "AP"]
     rows = [
         [cls, str(result.num_gt.get(cls, 0)), str(result.num_pred.get(cls, 0))]
         + [f"{result.ap_at[cls][t]:.2f}" for t in thresholds]
