@@ -55,6 +55,9 @@ EXACT = ErrorConfig(
     confusion_prob=0.0,
     crosswalk_corner_sigma_m=0.0,
     crosswalk_depth_sigma=0.0,
+    site_gnss_sigma_m=0.0,
+    wear_beta=(0.0, 1.0),
+    clutter_per_scene=0.0,
 )
 
 
@@ -242,13 +245,15 @@ def _recall_and_noise(condition: Condition, seeds: range) -> tuple[float, float]
                 if len(pts):
                     recalls.append(np.mean([seen[cls].distance(Point(p)) < 1.0 for p in pts]))
             for e in trip.elements:
-                if e.cls is ElementClass.LANE_DIVIDER:
-                    errors.extend(gt[e.cls].distance(Point(p)) for p in e.points[::2])
-    return float(np.mean(recalls)), float(np.median(errors))
+                if e.cls is ElementClass.LANE_DIVIDER and len(e.points) >= 6:
+                    d = np.array([gt[e.cls].distance(Point(p)) for p in e.points])
+                    if d.max() < 1.5:  # a real line, not a false positive: its wobble about the truth
+                        errors.append(float(d.std()))
+    return float(np.mean(recalls)), float(np.mean(errors))
 
 
 def test_rain_and_night_lower_recall_and_raise_noise() -> None:
-    seeds = range(40, 46)
+    seeds = range(40, 50)
     normal, rain, night = (
         _recall_and_noise(c, seeds) for c in (Condition.NORMAL, Condition.RAIN, Condition.NIGHT)
     )
@@ -266,7 +271,10 @@ def test_map_change_is_seen_from_its_trip_on() -> None:
         "divider_removed",
     ):
         cfg = SimConfig(
-            n_trips=6, errors=EXACT, change=ChangeConfig(at_trip=at, kinds=(kind,)), families=("crossroads",)
+            n_trips=6,
+            errors=EXACT,
+            change=ChangeConfig(at_trip=at, kinds=(kind,), remnant_visibility=0.0),
+            families=("crossroads",),
         )
         scene = next(s for s in simulate_scenes(range(30), cfg) if s.change is not None)
         assert scene.change is not None and scene.change.kind == kind and scene.change.at_trip == at

@@ -16,7 +16,7 @@ import numpy as np
 from egcvmap_stream.domain import ElementClass, FloatArray, MapElement
 from egcvmap_stream.geometry import Box
 from egcvmap_stream.sim.config import ChangeConfig
-from egcvmap_stream.sim.markings import Marking, ground_truth
+from egcvmap_stream.sim.markings import Marking, ground_truth, offset_polyline
 
 #: A divider takes part in a change only with at least this much of it inside the focus, metres.
 MIN_INSIDE_M = 10.0
@@ -51,12 +51,6 @@ def _inside(points: FloatArray, focus: Box) -> np.ndarray:
         & (points[:, 1] >= focus[1])
         & (points[:, 1] <= focus[3])
     )
-
-
-def _offset(points: FloatArray, d: float) -> FloatArray:
-    tan = np.gradient(points, axis=0)
-    tan /= np.maximum(np.linalg.norm(tan, axis=1, keepdims=True), 1e-9)
-    return points + np.stack([-tan[:, 1], tan[:, 0]], axis=1) * d
 
 
 def apply_change(
@@ -103,7 +97,7 @@ def apply_change(
         old.append(m)
         if kind == "divider_shifted":
             d = float(rng.choice([-1.0, 1.0])) * cfg.shift_m
-            moved = Marking(m.cls, m.role, _offset(m.points, d), m.away)
+            moved = Marking(m.cls, m.role, offset_polyline(m.points, d), m.away)
             text = f"{m.role} divider shifted {abs(d):.2f} m to the {'left' if d > 0 else 'right'}"
         elif kind == "stop_line_moved":
             dist = float(rng.uniform(*cfg.stop_line_move_m))
@@ -118,5 +112,7 @@ def apply_change(
         else:
             world[pick] = moved
             new.append(moved)
+        if cfg.remnant_visibility > 0:  # the old paint is ground off, not gone
+            world.append(Marking(m.cls, "clutter", m.points, None, 1.0 - cfg.remnant_visibility))
     change = MapChange(kind, text, ground_truth(old, focus), ground_truth(new, focus))
     return AppliedChange(tuple(world), change)

@@ -114,6 +114,10 @@ class ErrorConfig:
     crosswalk_corner_sigma_m: float = 0.2  # corner jitter of perceived crosswalk polygons
     crosswalk_depth_sigma: float = 0.1  # relative error of a crosswalk's depth
     vertex_spacing_m: tuple[float, float] = (1.0, 3.0)  # per-trip spacing of output vertices
+    site_gnss_sigma_m: float = 0.15  # location-bound GNSS bias (urban canyon) shared by every trip
+    wear_beta: tuple[float, float] = (1.2, 8.0)  # Beta(a, b) paint wear per marking, mean ~0.13; a=0: none
+    clutter_per_scene: float = 1.5  # Poisson mean of persistent non-map paint (old lines, tar seams)
+    clutter_visibility: tuple[float, float] = (0.15, 0.5)  # chance a trip detects one such item
 
 
 @dataclass(frozen=True, slots=True)
@@ -151,6 +155,7 @@ class ChangeConfig:
     kinds: tuple[str, ...] = CHANGE_KINDS  # kinds drawn from (uniformly, among those possible)
     shift_m: float = 1.2  # lateral shift of a shifted divider
     stop_line_move_m: tuple[float, float] = (2.0, 5.0)  # how far a stop line moves back
+    remnant_visibility: float = 0.25  # removed or moved paint stays faintly visible; 0: erased cleanly
 
 
 @dataclass(frozen=True, slots=True)

@@ -24,12 +24,13 @@ from egcvmap_stream.domain import Condition, FloatArray, MapElement, Trip
 from egcvmap_stream.geometry import Box
 from egcvmap_stream.sim.changes import MapChange, apply_change
 from egcvmap_stream.sim.config import ChangeConfig, DistrictConfig
-from egcvmap_stream.sim.layouts import Layout, draw_section, layout_from_network
+from egcvmap_stream.sim.layouts import draw_section, layout_from_network
 from egcvmap_stream.sim.markings import Marking, ground_truth
 from egcvmap_stream.sim.network import CrossSection, Network, Node, Path, Road
 from egcvmap_stream.sim.perception import draw_calibration, draw_pose_error, perceive, sample_markings
 from egcvmap_stream.sim.routes import plan_route
 from egcvmap_stream.sim.scene import route_near
+from egcvmap_stream.sim.surface import weather_surface
 from egcvmap_stream.tiles import LocalFrame, TileFrame, lonlat_to_tile_xy, tile_xy_to_quadkey
 
 _HOUR_NS = 3_600_000_000_000
@@ -38,7 +39,7 @@ OVERHANG_M = 70.0
 #: Context beyond the district's edge that trips report, metres (as tile batches do).
 MARGIN_M = 5.0
 
-_LAYOUT, _CHANGE, _VEHICLE, _TRIP, _TIME = range(5)
+_LAYOUT, _CHANGE, _VEHICLE, _TRIP, _TIME, _SURFACE = range(6)
 _CONDITIONS = (Condition.NORMAL, Condition.RAIN, Condition.NIGHT)
 
 
@@ -156,14 +157,18 @@ def _to_lonlat(frame: LocalFrame, elements: Sequence[MapElement]) -> tuple[MapEl
 
 
 def _change(
-    seed: int, cfg: DistrictConfig, layout: Layout, tiles: list[str], frame: LocalFrame, at_ns: int
+    seed: int,
+    cfg: DistrictConfig,
+    world: Sequence[Marking],
+    candidates: Sequence[Marking],
+    tiles: list[str],
+    frame: LocalFrame,
+    at_ns: int,
 ) -> tuple[tuple[Marking, ...], MapChange] | None:
     rng = np.random.default_rng([seed, _CHANGE])
     for t_idx in rng.permutation(len(tiles)):
         focus = _tile_box(frame, tiles[t_idx])
-        applied = apply_change(
-            layout.markings, layout.candidates, rng, ChangeConfig(kinds=cfg.change_kinds), focus
-        )
+        applied = apply_change(world, candidates, rng, ChangeConfig(kinds=cfg.change_kinds), focus)
         if applied is None:
             continue
         ch = applied.change
@@ -204,16 +209,22 @@ def simulate_district(seed: int, config: DistrictConfig | None = None) -> Distri
     layout_rng = np.random.default_rng([seed, _LAYOUT])
     net = _street_grid(layout_rng, cfg, area)
     layout = layout_from_network("district", net, layout_rng, cfg.layout, {"family": "district"})
+    surface_rng = np.random.default_rng([seed, _SURFACE])
+    world = weather_surface(layout.markings, surface_rng, cfg.errors, context)
+    site_bias = (
+        float(surface_rng.normal(0.0, cfg.errors.site_gnss_sigma_m)),
+        float(surface_rng.normal(0.0, cfg.errors.site_gnss_sigma_m)),
+    )
 
     duration_ns = int(cfg.duration_h * _HOUR_NS)
     change: MapChange | None = None
-    after = layout.markings
+    after = world
     if cfg.change_at_fraction is not None:
         at_ns = cfg.start_ns + int(duration_ns * cfg.change_at_fraction)
-        found = _change(seed, cfg, layout, tiles, frame, at_ns)
+        found = _change(seed, cfg, world, layout.candidates, tiles, frame, at_ns)
         if found is not None:
             after, change = found
-    samples_before, samples_after = sample_markings(layout.markings), sample_markings(after)
+    samples_before, samples_after = sample_markings(world), sample_markings(after)
 
     time_rng = np.random.default_rng([seed, _TIME])
     times = np.sort(time_rng.integers(0, max(1, duration_ns), size=cfg.n_trips)) + cfg.start_ns
@@ -233,7 +244,7 @@ def simulate_district(seed: int, config: DistrictConfig | None = None) -> Distri
             samples_after if changed else samples_before,
             route,
             vehicles[v],
-            draw_pose_error(rng, cfg.errors),
+            draw_pose_error(rng, cfg.errors, site_bias),
             rng,
             cfg.fov,
             cfg.errors,
@@ -258,6 +269,6 @@ def simulate_district(seed: int, config: DistrictConfig | None = None) -> Distri
         bounds_m=area,
         trips=tuple(trips),
         change=change,
-        ground_truth_before_m=ground_truth(layout.markings, area),
+        ground_truth_before_m=ground_truth(world, area),
         ground_truth_after_m=ground_truth(after, area),
     )

@@ -42,14 +42,20 @@ class Marking:
     ``points`` are dense (about 1 m spacing) for lines and the corners for crosswalks
     (near-right, near-left, far-left, far-right: the long sides are edges 0-1 and 2-3).
     ``role`` is ``lane``, ``centre``, ``median``, ``edge``, ``kerb``, ``ring``, ``stop``
-    or ``crosswalk``; ``away`` is, for stop lines, the unit vector pointing away from
-    their junction along the road.
+    or ``crosswalk``, or ``clutter`` for paint that is not part of the map (old lines,
+    tar seams; never ground truth); ``away`` is, for stop lines, the unit vector pointing
+    away from their junction along the road. ``wear`` in [0, 1) lowers the chance that a
+    trip detects the marking (faded paint; for clutter, 1 - its visibility).
     """
 
     cls: ElementClass
     role: str
     points: FloatArray
     away: tuple[float, float] | None = None
+    wear: float = 0.0
+
+    def worn(self, wear: float) -> Marking:
+        return Marking(self.cls, self.role, self.points, self.away, wear)
 
 
 def _line_spans(road: Road, d: float, role: str, a: ArmPlan, b: ArmPlan) -> list[tuple[float, float]]:
@@ -101,6 +107,14 @@ def _crossing_poly(road: Road, depth: float) -> FloatArray:
         (depth / 2, -sec.right_m),
     ]
     return np.array([pos + tan * u + nor * d for u, d in corners])
+
+
+def offset_polyline(points: FloatArray, d: FloatArray | float) -> FloatArray:
+    """A dense polyline moved ``d`` metres to its left (``d`` scalar or one per point)."""
+    tan = np.gradient(points, axis=0)
+    tan /= np.maximum(np.linalg.norm(tan, axis=1, keepdims=True), 1e-9)
+    normal = np.stack([-tan[:, 1], tan[:, 0]], axis=1)
+    return points + normal * np.asarray(d, dtype=np.float64).reshape(-1, 1)
 
 
 def bezier_curve(p0: FloatArray, t0: FloatArray, p3: FloatArray, t3: FloatArray) -> FloatArray:
@@ -242,6 +256,8 @@ def ground_truth(markings: Sequence[Marking], bounds: Box) -> tuple[MapElement, 
     """Markings clipped to ``bounds``, lines simplified to ``GT_SIMPLIFY_M``, slivers dropped."""
     out = []
     for m in markings:
+        if m.role == "clutter":
+            continue
         for piece in clip_element(m.points, m.cls.is_closed, bounds):
             if m.cls.is_closed:
                 if shapely.area(shapely.polygons(piece)) < GT_MIN_AREA_M2:

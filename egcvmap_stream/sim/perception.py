@@ -71,9 +71,13 @@ class PoseError:
         return np.asarray(self.bias_m) + np.asarray(self.drift_m) * wave
 
 
-def draw_pose_error(rng: np.random.Generator, errors: ErrorConfig) -> PoseError:
+def draw_pose_error(
+    rng: np.random.Generator, errors: ErrorConfig, site_bias_m: tuple[float, float] = (0.0, 0.0)
+) -> PoseError:
+    """A trip's pose error; ``site_bias_m`` is the location's GNSS bias every trip there shares."""
+    sx, sy = site_bias_m
     return PoseError(
-        (float(rng.normal(0.0, errors.gnss_sigma_m)), float(rng.normal(0.0, errors.gnss_sigma_m))),
+        (sx + float(rng.normal(0.0, errors.gnss_sigma_m)), sy + float(rng.normal(0.0, errors.gnss_sigma_m))),
         math.radians(float(rng.normal(0.0, errors.heading_sigma_deg))),
         (float(rng.normal(0.0, errors.gnss_drift_m)), float(rng.normal(0.0, errors.gnss_drift_m))),
         (
@@ -411,7 +415,8 @@ def perceive(
     for e, m in enumerate(samples.markings):
         lo, hi = int(samples.starts[e]), int(samples.starts[e + 1])
         seen = view.seen[lo:hi]
-        if not seen.any() or rng.random() >= recall[m.cls] * effect.recall_scale:
+        detect = (1.0 if m.role == "clutter" else recall[m.cls]) * effect.recall_scale * (1.0 - m.wear)
+        if not seen.any() or rng.random() >= detect:
             continue
         confused = rng.random() < errors.confusion_prob
         for a, b in _runs(seen):
@@ -426,7 +431,7 @@ def perceive(
                 else:
                     out.append(MapElement(ElementClass.CROSSWALK, poly))
                 continue
-            rate = effect.fragment_scale * (1.5 if m.role == "lane" else 1.0)
+            rate = effect.fragment_scale * (1.5 if m.role == "lane" else 1.0) * (1.0 + 2.0 * m.wear)
             for c0, c1 in _cut(b - a, rng, errors, rate):
                 sl = slice(lo + a + c0, lo + a + c1)
                 pts = _noisy_line(view.perceived[sl], view.range_m[sl], rng, errors, ns, spacing)

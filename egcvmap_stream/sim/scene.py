@@ -30,11 +30,12 @@ from egcvmap_stream.sim.perception import (
     sample_markings,
 )
 from egcvmap_stream.sim.routes import Route, partial, plan_route
+from egcvmap_stream.sim.surface import weather_surface
 
 _HOUR_NS = 3_600_000_000_000
 
 # Random stream numbers (the second seed word); never renumber, or every scene changes.
-_FAMILY, _LAYOUT, _CHANGE, _VEHICLE, _TRIP, _TIME = range(6)
+_FAMILY, _LAYOUT, _CHANGE, _VEHICLE, _TRIP, _TIME, _SURFACE = range(7)
 
 
 def scene_name(seed: int) -> str:
@@ -106,15 +107,21 @@ def simulate_scene(seed: int, config: SimConfig | None = None) -> SimScene:
     tile, area = config.extent.bounds_m, config.extent.context_bounds_m
     name = scene_name(seed)
 
-    samples_before = sample_markings(layout.markings)
+    surface_rng = np.random.default_rng([seed, _SURFACE])
+    world = weather_surface(layout.markings, surface_rng, config.errors, area)
+    site_bias = (
+        float(surface_rng.normal(0.0, config.errors.site_gnss_sigma_m)),
+        float(surface_rng.normal(0.0, config.errors.site_gnss_sigma_m)),
+    )
+    samples_before = sample_markings(world)
     samples_after: MarkingSamples | None = None
     change: MapChange | None = None
-    gt_before = ground_truth(layout.markings, tile)
+    gt_before = ground_truth(world, tile)
     gt_after = gt_before
     at = config.change.at_trip
     if at is not None:
         applied = apply_change(
-            layout.markings, layout.candidates, np.random.default_rng([seed, _CHANGE]), config.change, tile
+            world, layout.candidates, np.random.default_rng([seed, _CHANGE]), config.change, tile
         )
         if applied is not None:
             ch = applied.change
@@ -150,7 +157,7 @@ def simulate_scene(seed: int, config: SimConfig | None = None) -> SimScene:
             samples,
             seen,
             cal,
-            draw_pose_error(rng, config.errors),
+            draw_pose_error(rng, config.errors, site_bias),
             rng,
             config.fov,
             config.errors,
