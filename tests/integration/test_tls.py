@@ -41,7 +41,7 @@ def _write_pair(directory: Path, stem: str, cert, key) -> None:
 def make_pki(directory: Path, ca_cn: str = "egcvmap-test-ca") -> Path:
     """A self-signed CA, a router certificate for 127.0.0.1, one client certificate per role."""
     directory.mkdir(parents=True, exist_ok=True)
-    now = datetime.datetime.now(datetime.timezone.utc)
+    now = datetime.datetime.now(datetime.UTC)
     start, end = now - datetime.timedelta(minutes=5), now + datetime.timedelta(hours=1)
     ca_key = ec.generate_private_key(ec.SECP256R1())
     ca = (x509.CertificateBuilder().subject_name(_name(ca_cn)).issuer_name(_name(ca_cn))
@@ -159,55 +159,66 @@ def test_clients_without_a_certificate_or_trusting_another_ca_are_refused(
         _open(opened, client_config(stranger, endpoint, "egcvmap-vehicle", ca=pki / "ca.pem"))
 
 
-def test_the_access_control_config_confines_vehicles_and_planners(
-        tmp_path: Path, opened: list[zenoh.Session]) -> None:
-    pki = make_pki(tmp_path / "pki")
-    router = _open(opened, router_config(pki, acl=True))
+def _exchange(pki: Path, opened: list[zenoh.Session], acl: bool) -> dict[str, list]:
+    """Legitimate traffic with forgeries in between; what each party received, in order."""
+    router = _open(opened, router_config(pki, acl=acl))
     endpoint = tls_endpoint(router)
     worker = _open(opened, client_config(pki, endpoint, "egcvmap-worker"))
     vehicle = _open(opened, client_config(pki, endpoint, "egcvmap-vehicle"))
     planner = _open(opened, client_config(pki, endpoint, "egcvmap-planner"))
+    inboxes: dict[str, queue.Queue[tuple[str, bytes]]] = {n: queue.Queue() for n in ROLES}
+    for session, key, name in ((worker, "egcvmap/v1/trips/**", "egcvmap-worker"),
+                               (worker, "egcvmap/v1/tiles/**", "egcvmap-worker"),
+                               (planner, "egcvmap/v1/tiles/**", "egcvmap-planner"),
+                               (vehicle, "egcvmap/v1/tiles/**", "egcvmap-vehicle")):
+        inbox = inboxes[name]
+        session.declare_subscriber(
+            key, lambda s, inbox=inbox: inbox.put((str(s.key_expr), s.payload.to_bytes())),
+            allowed_origin=zenoh.Locality.REMOTE)
+    worker.declare_queryable(STATE_KEY, lambda q: q.reply(STATE_KEY, b"state"), complete=True)
+    got: dict[str, list] = {n: [] for n in ROLES}
 
-    at_worker: queue.Queue[tuple[str, bytes]] = queue.Queue()
-    worker.declare_subscriber("egcvmap/v1/**", lambda s: at_worker.put((str(s.key_expr), s.payload.to_bytes())))
-    queries: queue.Queue[str] = queue.Queue()
+    def take(name: str) -> tuple[str, bytes]:
+        item = inboxes[name].get(timeout=WAIT_S)
+        got[name].append(item)
+        return item
 
-    def on_state(query: zenoh.Query) -> None:
-        queries.put(str(query.key_expr))
-        query.reply(STATE_KEY, b"state")
-
-    worker.declare_queryable(STATE_KEY, on_state, complete=True)
-    at_planner: queue.Queue[tuple[str, bytes]] = queue.Queue()
-    planner.declare_subscriber("egcvmap/v1/tiles/**",
-                               lambda s: at_planner.put((str(s.key_expr), s.payload.to_bytes())))
-    at_vehicle: queue.Queue[tuple[str, bytes]] = queue.Queue()
-    vehicle.declare_subscriber("egcvmap/v1/**", lambda s: at_vehicle.put((str(s.key_expr), s.payload.to_bytes())))
-
-    # A vehicle forging a tile update is dropped; its trip batch, sent after it, arrives alone.
     trips = vehicle.declare_publisher(TRIPS_KEY, congestion_control=zenoh.CongestionControl.BLOCK)
     _wait_matching(trips)
     vehicle.put(UPDATE_KEY, b"forged update", congestion_control=zenoh.CongestionControl.BLOCK)
     trips.put(b"trip")
-    assert at_worker.get(timeout=WAIT_S) == (TRIPS_KEY, b"trip")
-
-    # The worker's update reaches the planner, but not the vehicle that subscribed to everything.
+    while take("egcvmap-worker") != (TRIPS_KEY, b"trip"):
+        pass
     updates = worker.declare_publisher(UPDATE_KEY, congestion_control=zenoh.CongestionControl.BLOCK)
     _wait_matching(updates)
-    updates.put(b"update v1")
-    assert at_planner.get(timeout=WAIT_S) == (UPDATE_KEY, b"update v1")
-
-    # A planner may query the state; its forged trip batch, sent before the query, is dropped.
     planner.put(TRIPS_KEY, b"forged trip", congestion_control=zenoh.CongestionControl.BLOCK)
-    replies = [r.ok.payload.to_bytes() for r in planner.get(STATE_KEY, timeout=WAIT_S) if r.ok is not None]
-    assert replies == [b"state"]
-    assert queries.get(timeout=WAIT_S) == STATE_KEY
-    # A vehicle may not query the state at all.
-    assert [r for r in vehicle.get(STATE_KEY, timeout=1.0) if r.ok is not None] == []
-    # Let the worker put a second trip-key message through a fresh vehicle publication: it
-    # arrives after anything the forgeries could have caused, and nothing else arrived.
-    trips.put(b"trip 2")
-    assert at_worker.get(timeout=WAIT_S) == (TRIPS_KEY, b"trip 2")
-    assert at_worker.empty(), list(at_worker.queue)
-    assert at_planner.empty(), list(at_planner.queue)
-    assert at_vehicle.empty(), list(at_vehicle.queue)
-    assert queries.empty()
+    got["planner-state"] = [r.ok.payload.to_bytes() for r in planner.get(STATE_KEY, timeout=WAIT_S)
+                            if r.ok is not None]
+    got["vehicle-state"] = [r.ok.payload.to_bytes() for r in vehicle.get(STATE_KEY, timeout=1.0)
+                            if r.ok is not None]
+    updates.put(b"update")
+    while take("egcvmap-planner") != (UPDATE_KEY, b"update"):
+        pass
+    trips.put(b"last trip")  # arrives after anything the forgeries could have caused
+    while take("egcvmap-worker") != (TRIPS_KEY, b"last trip"):
+        pass
+    for name, inbox in inboxes.items():
+        got[name] += list(inbox.queue)
+    return got
+
+
+def test_without_access_control_forgeries_get_through(tmp_path: Path, opened: list[zenoh.Session]) -> None:
+    got = _exchange(make_pki(tmp_path / "pki"), opened, acl=False)
+    assert (UPDATE_KEY, b"forged update") in got["egcvmap-planner"]
+    assert (TRIPS_KEY, b"forged trip") in got["egcvmap-worker"]
+    assert got["vehicle-state"] == [b"state"]
+
+
+def test_the_access_control_config_confines_vehicles_and_planners(
+        tmp_path: Path, opened: list[zenoh.Session]) -> None:
+    got = _exchange(make_pki(tmp_path / "pki"), opened, acl=True)
+    assert got["egcvmap-worker"] == [(TRIPS_KEY, b"trip"), (TRIPS_KEY, b"last trip")]
+    assert got["egcvmap-planner"] == [(UPDATE_KEY, b"update")]
+    assert got["planner-state"] == [b"state"]
+    assert got["egcvmap-vehicle"] == []  # may not subscribe to tiles
+    assert got["vehicle-state"] == []  # may not query the state
