@@ -25,6 +25,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "fleet",
     "simulate",
     "plot_scene",
+    "train",
 )
 
 

@@ -38,8 +38,13 @@ class LearnedFuser:
     (``None``: all); ``num_threads`` sets torch's intra-op threads for this process.
     """
 
-    def __init__(self, checkpoint_path: str | Path | None = None, score_threshold: float = EVAL_SCORE_THRESHOLD,
-                 top_k: int | None = None, num_threads: int | None = 1) -> None:
+    def __init__(
+        self,
+        checkpoint_path: str | Path | None = None,
+        score_threshold: float = EVAL_SCORE_THRESHOLD,
+        top_k: int | None = None,
+        num_threads: int | None = 1,
+    ) -> None:
         if num_threads is not None:
             torch.set_num_threads(num_threads)
         payload, source = read_checkpoint(checkpoint_path)
@@ -69,15 +74,21 @@ class LearnedFuser:
         """Fuse several tiles in one batched forward pass (same results as one by one)."""
         cfg = self.config
         anchored = cfg.query_mode == "anchored"
-        kept = [list(trips)[-cfg.max_trips:] for trips in tiles]
+        kept = [list(trips)[-cfg.max_trips :] for trips in tiles]
         features = []
         for trips in kept:
             clusters = cluster_elements(trips, extent, self.cluster_config) if anchored and trips else []
-            features.append(tile_features(trips, clusters, extent, cfg.n_points, cfg.max_trips,
-                                          cfg.max_elements, cfg.max_members))
+            features.append(
+                tile_features(
+                    trips, clusters, extent, cfg.n_points, cfg.max_trips, cfg.max_elements, cfg.max_members
+                )
+            )
         out: list[list[MapElement]] = [[] for _ in tiles]
-        live = [i for i, f in enumerate(features)
-                if any(len(p) for p in f.trip_points) and (not anchored or len(f.anchor_classes))]
+        live = [
+            i
+            for i, f in enumerate(features)
+            if any(len(p) for p in f.trip_points) and (not anchored or len(f.anchor_classes))
+        ]
         if not live:
             return out
         with torch.inference_mode():

@@ -1,0 +1,247 @@
+"""``egcvmap train``: train the Trip-Aware Transformer on freshly simulated scenes.
+
+    egcvmap train --config anchored --out runs/anchored [--minutes M] [--steps N] [--seed S] [--resume]
+
+Scenes come from the simulator with every condition and fleet mode, 1-10 trips and
+occasional map changes, over all layout families but one (``HELD_OUT_FAMILY``, kept for
+testing). Scene seeds stay below ``VALIDATION_SEED`` (validation 800000+, evaluation sets
+900000+ and 1000000+ are never trained on). A pool of samples is refreshed with fresh
+scenes every step; batches are drawn from it with a random symmetry of the tile and a
+random trip order. Given the seed and ``--steps`` the run is deterministic; ``--minutes``
+only stops it early (and, without ``--steps``, sizes the schedule from the measured speed).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import shlex
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+log = logging.getLogger(__name__)
+
+HELD_OUT_FAMILY = "skewed_junction"
+VALIDATION_SEED = 800_000
+TRAIN_SEED_LIMIT = 800_000
+
+
+def _anchored_loss() -> Any:
+    from egcvmap_stream.model.config import LossConfig
+
+    # residual refinement: point terms weigh more than for learned queries, far pairs are background
+    return LossConfig(p2p=15.0, corner=5.0, match_gate_m=2.0)
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    p = subparsers.add_parser("train", help="train the Trip-Aware Transformer on simulated scenes")
+    p.add_argument("--config", choices=("paper", "anchored"), default="anchored")
+    p.add_argument("--out", type=Path, required=True, help="run directory (checkpoints, log)")
+    p.add_argument("--minutes", type=float, default=None, help="wall-clock budget")
+    p.add_argument("--steps", type=int, default=None, help="schedule length (default: from --minutes)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
+    p.add_argument("--batch-size", type=int, default=8)
+    p.add_argument("--lr", type=float, default=None)
+    p.add_argument("--pool", type=int, default=384, help="samples kept for batching")
+    p.add_argument("--fresh", type=int, default=2, help="fresh scenes simulated per step")
+    p.add_argument("--val-scenes", type=int, default=48)
+    p.add_argument("--val-every", type=int, default=150)
+    p.add_argument("--log-every", type=int, default=10)
+    p.add_argument("--max-trips", type=int, default=10, help="most trips per training scene")
+    p.add_argument("--no-trip-encoding", action="store_true", help="ablation: no trip-aware embeddings")
+    p.add_argument("--no-segmentation", action="store_true", help="ablation: no segmentation branch")
+    p.add_argument("--segmentation", action="store_true", help="add the segmentation branch (anchored)")
+    p.add_argument("--threads", type=int, default=1)
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    import numpy as np
+    import torch
+
+    from egcvmap_stream.commands.train_data import SampleSource, validation_set
+    from egcvmap_stream.evaluation import evaluate
+    from egcvmap_stream.model.checkpoint import make_payload, model_from_payload
+    from egcvmap_stream.model.config import LossConfig, ModelConfig, TrainConfig
+    from egcvmap_stream.model.inference import decode_batch
+    from egcvmap_stream.model.training import augment, build_model, make_batch, make_optimizer, train_step
+    from egcvmap_stream.weights import read_checkpoint, write_checkpoint
+
+    torch.set_num_threads(args.threads)
+    out: Path = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    command = (
+        shlex.join(["egcvmap", *sys.argv[1:]])
+        if sys.argv[0].endswith("egcvmap")
+        else shlex.join(["egcvmap", "train", *sys.argv[2:]])
+    )
+    state: dict[str, Any] | None = None
+    if args.resume and (out / "last.pt").is_file():
+        state, _ = read_checkpoint(out / "last.pt")
+        model_cfg = ModelConfig.from_dict(state["model_config"])
+        loss_cfg = LossConfig.from_dict(state["loss_config"])
+        train_cfg = TrainConfig.from_dict(state["train_config"])
+        run_args = state["run_args"]
+    else:
+        model_cfg = ModelConfig.anchored() if args.config == "anchored" else ModelConfig.paper()
+        if args.no_trip_encoding:
+            model_cfg = replace(model_cfg, trip_encoding=False)
+        if args.no_segmentation:
+            model_cfg = replace(model_cfg, segmentation=False)
+        if args.segmentation:
+            model_cfg = replace(model_cfg, segmentation=True)
+        loss_cfg = _anchored_loss() if model_cfg.query_mode == "anchored" else LossConfig()
+        lr = args.lr if args.lr is not None else 5e-4
+        train_cfg = TrainConfig(lr=lr, batch_size=args.batch_size, steps=args.steps or 0)
+        run_args = {
+            "config": args.config,
+            "seed": args.seed,
+            "pool": args.pool,
+            "fresh": args.fresh,
+            "max_trips": args.max_trips,
+            "val_scenes": args.val_scenes,
+            "command": command,
+            "held_out_family": HELD_OUT_FAMILY,
+        }
+    source = SampleSource(
+        seed=run_args["seed"],
+        model_config=model_cfg,
+        pool_size=run_args["pool"],
+        fresh_per_step=run_args["fresh"],
+        max_trips=run_args["max_trips"],
+        held_out_family=HELD_OUT_FAMILY,
+        seed_limit=TRAIN_SEED_LIMIT,
+    )
+    model = build_model(model_cfg, seed=run_args["seed"])
+    optimizer = make_optimizer(model, train_cfg)
+    step, best_map, history = 0, -1.0, []
+    if state is not None:
+        model = model_from_payload(state)
+        optimizer = make_optimizer(model, train_cfg)
+        optimizer.load_state_dict(state["optimizer"])
+        step, best_map, history = int(state["step"]), float(state["best_map"]), list(state["history"])
+    clock = time.monotonic
+    started = clock()
+    deadline = started + args.minutes * 60.0 if args.minutes else None
+    print(f"building the sample pool ({run_args['pool']} scenes) ...", file=sys.stderr, flush=True)
+    source.fill(until_step=step)
+    val = validation_set(VALIDATION_SEED, run_args["val_scenes"], model_cfg, HELD_OUT_FAMILY)
+    print(
+        f"pool ready in {clock() - started:.0f} s; validation classical mAP {val.classical_map:.2f}",
+        file=sys.stderr,
+        flush=True,
+    )
+
+    def validate() -> float:
+        model.eval()
+        with torch.inference_mode():
+            preds = [
+                decode_batch(
+                    model(make_batch(chunk, model_cfg).inputs), [s.features for s in chunk], val.extent
+                )
+                for chunk in (val.samples[i : i + 16] for i in range(0, len(val.samples), 16))
+            ]
+        flat = [m for chunk in preds for m in chunk]
+        return float(evaluate(val.ground_truths, flat).mean_ap)
+
+    def save(name: str) -> None:
+        card = {
+            "command": run_args["command"],
+            "seed": run_args["seed"],
+            "step": step,
+            "validation": history,
+            "held_out_family": HELD_OUT_FAMILY,
+            "train_seeds": f"< {TRAIN_SEED_LIMIT}",
+            "validation_seeds": f"{VALIDATION_SEED}+",
+        }
+        payload = make_payload(
+            model,
+            run_args["config"],
+            card,
+            {
+                "loss_config": loss_cfg.to_dict(),
+                "train_config": train_cfg.to_dict(),
+                "run_args": run_args,
+                "optimizer": optimizer.state_dict(),
+                "step": step,
+                "best_map": best_map,
+                "history": history,
+                "cluster_config": {},
+            },
+        )
+        write_checkpoint(payload, out / name)
+
+    if train_cfg.steps == 0:  # size the schedule from the measured speed
+        probe_start = clock()
+        for k in range(5):
+            batch = make_batch(
+                [augment(s, np.random.default_rng([run_args["seed"], 10**9 + k])) for s in source.draw(k)],
+                model_cfg,
+            )
+            train_step(model, optimizer, batch, loss_cfg, train_cfg, 0, 60.0)
+        per_step = (clock() - probe_start) / 5
+        remaining = (deadline - clock()) if deadline else 3600.0
+        total = max(int(0.92 * remaining / per_step), 50)
+        train_cfg = replace(train_cfg, steps=total)
+        model = build_model(model_cfg, seed=run_args["seed"])  # the probe's updates are discarded
+        optimizer = make_optimizer(model, train_cfg)
+        print(f"schedule: {total} steps at {per_step:.2f} s/step", file=sys.stderr, flush=True)
+    run_args["command"] = (
+        run_args["command"]
+        if "--steps" in run_args["command"]
+        else (f"{run_args['command']} --steps {train_cfg.steps}")
+    )
+    window_start, window_steps = clock(), 0
+    while step < train_cfg.steps:
+        rng = np.random.default_rng([run_args["seed"], step])
+        batch = make_batch([augment(s, rng) for s in source.draw(step)], model_cfg)
+        parts = train_step(model, optimizer, batch, loss_cfg, train_cfg, step, 60.0)
+        step += 1
+        window_steps += 1
+        source.refresh(step)
+        if step % args.log_every == 0 or step == train_cfg.steps:
+            rate = window_steps / max(clock() - window_start, 1e-9)
+            f = parts.as_floats()
+            print(
+                f"step {step}/{train_cfg.steps} loss {f['total']:.4f} cls {f['cls']:.4f} p2p {f['p2p']:.4f} "
+                f"dir {f['direction']:.4f} corner {f['corner']:.4f} seg {f['seg']:.4f} "
+                f"| {rate:.2f} steps/s {rate * train_cfg.batch_size:.1f} tiles/s "
+                f"| {(clock() - started) / 60:.1f} min",
+                file=sys.stderr,
+                flush=True,
+            )
+            window_start, window_steps = clock(), 0
+        last = step == train_cfg.steps or (deadline is not None and clock() > deadline)
+        if step % args.val_every == 0 or last:
+            m = validate()
+            history.append({"step": step, "val_map": m})
+            print(
+                f"validation mAP {m:.2f} at step {step} (classical {val.classical_map:.2f})",
+                file=sys.stderr,
+                flush=True,
+            )
+            if m > best_map:
+                best_map = m
+                save("best.pt")
+            save("last.pt")
+        if last:
+            break
+    (out / "summary.json").write_text(
+        json.dumps(
+            {
+                "steps": step,
+                "best_val_map": best_map,
+                "classical_val_map": val.classical_map,
+                "history": history,
+                "command": run_args["command"],
+            },
+            indent=2,
+        )
+    )
+    print(f"done: {step} steps, best validation mAP {best_map:.2f}", file=sys.stderr, flush=True)
+    return 0

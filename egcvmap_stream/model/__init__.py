@@ -1,0 +1,1 @@
+"""The Trip-Aware Transformer (pure torch): features, encoder, decoders, matching, losses, training."""

@@ -1,0 +1,217 @@
+"""The anchored decoder: instance queries initialised from classical clusters.
+
+One instance per cluster (every cluster, none dropped), its point queries at the cluster's
+fused points. Each cascaded layer: self-attention among instances, cross-attention of each
+instance to the encoded elements of all trips, cross-attention of every point query to the
+cluster's member elements' own points (with a learned distance bias per head, and the
+attention-weighted member offset fed back explicitly), intra-instance self-attention, a
+feed-forward block; then a shared head adds a residual to every point.
+
+Crosswalks are refined as four corners: their point queries sit N_p/4 per side of the
+classical quadrilateral, the residuals at the corner slots move the corners, and the
+quadrilateral is re-sampled, so corners stay sharp. Confidence is a learned logit added to
+a prior computed from cluster support (support / trips that could have seen it), not a
+replacement for it.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+from egcvmap_stream.model.blocks import MLP, Attention, FeedForward, sinusoidal
+from egcvmap_stream.model.config import ModelConfig
+from egcvmap_stream.model.decoder import LayerPrediction
+from egcvmap_stream.model.features import CROSSWALK_INDEX, AnchorTensors, ring_from_corners
+
+#: Normalised units per unit of residual-head output (6 m on a 60 m tile).
+OFFSET_SCALE = 0.1
+#: Logit given to classes other than the cluster's own.
+OTHER_CLASS_LOGIT = -20.0
+SUPPORT_FEATURES = 7
+
+
+def quad_samples(corners: torch.Tensor, n: int) -> torch.Tensor:
+    """(..., 4, 2) -> (..., n, 2): n/4 evenly spaced points per side, corner k at index k*n/4."""
+    per_side = n // 4
+    t = torch.arange(per_side, dtype=corners.dtype, device=corners.device) / per_side
+    nxt = torch.roll(corners, -1, dims=-2)
+    pts = corners.unsqueeze(-2) + t[:, None] * (nxt - corners).unsqueeze(-2)  # (..., 4, n/4, 2)
+    return pts.flatten(-3, -2)
+
+
+def support_features(anchors: AnchorTensors) -> torch.Tensor:
+    """(B, C, 7) cluster-support descriptors the confidence prior and the queries use."""
+    n = anchors.n_trips.clamp_min(1.0)[:, None].expand_as(anchors.support)
+    obs = anchors.observed.clamp_min(1.0)
+    ratio = (anchors.support / obs).clamp(0.0, 1.0)
+    classical = (anchors.support / (obs + 1.0)).clamp(0.02, 0.98)  # the classical fuser's score
+    return torch.stack(
+        [
+            torch.log(classical / (1.0 - classical)),
+            ratio,
+            anchors.support / n,
+            obs / n,
+            torch.log1p(anchors.support),
+            torch.log1p(n),
+            (anchors.support <= 1).to(ratio.dtype),
+        ],
+        dim=-1,
+    )
+
+
+class MemberAttention(nn.Module):
+    """Each point query attends to the points of its cluster's member elements."""
+
+    def __init__(self, config: ModelConfig) -> None:
+        super().__init__()
+        d, h = config.d_model, config.n_heads
+        self.h = h
+        self.norm = nn.LayerNorm(d)
+        self.q = nn.Linear(d, d)
+        self.k = nn.Linear(d, d)
+        self.v = nn.Linear(d, d)
+        # distance scales from 1 m to 4 m (normalised by the 60 m tile) across heads
+        self.log_sigma = nn.Parameter(torch.log(torch.linspace(1.0, 4.0, h) / 60.0))
+        self.out = nn.Linear(d + 2 * h, d)
+
+    def forward(
+        self,
+        q: torch.Tensor,
+        ref: torch.Tensor,
+        keys: torch.Tensor,
+        key_points: torch.Tensor,
+        key_mask: torch.Tensor,
+    ) -> torch.Tensor:
+        """``q`` (N, P, d), ``ref`` (N, P, 2), ``keys`` (N, S, d), ``key_points`` (N, S, 2),
+        ``key_mask`` (N, S) with at least one real key per row."""
+        n, p, d = q.shape
+        h, dh = self.h, d // self.h
+        s = keys.shape[1]
+        qh = self.q(self.norm(q)).view(n, p, h, dh).transpose(1, 2)
+        kh = self.k(keys).view(n, s, h, dh).transpose(1, 2)
+        vh = self.v(keys).view(n, s, h, dh).transpose(1, 2)
+        logits = qh @ kh.transpose(-1, -2) / math.sqrt(dh)  # (N, h, P, S)
+        dist2 = ((ref[:, :, None, :] - key_points[:, None, :, :]) ** 2).sum(-1)  # (N, P, S)
+        sigma2 = torch.exp(2.0 * self.log_sigma)[None, :, None, None]
+        logits = logits - dist2[:, None] / (2.0 * sigma2)
+        logits = logits.masked_fill(~key_mask[:, None, None, :], float("-inf"))
+        weights = logits.softmax(dim=-1)
+        values = (weights @ vh).transpose(1, 2).reshape(n, p, d)
+        pooled = weights @ key_points[:, None].expand(n, h, s, 2)  # (N, h, P, 2)
+        offsets = (pooled - ref[:, None]) / torch.exp(self.log_sigma)[None, :, None, None]
+        offsets = offsets.permute(0, 2, 1, 3).reshape(n, p, 2 * h)
+        return q + self.out(torch.cat([values, offsets], dim=-1))
+
+
+class AnchoredLayer(nn.Module):
+    def __init__(self, config: ModelConfig) -> None:
+        super().__init__()
+        d, h, p = config.d_model, config.n_heads, config.dropout
+        self.inter = Attention(d, h, p)
+        self.context = Attention(d, h, p)
+        self.members = MemberAttention(config)
+        self.intra = Attention(d, h, p)
+        self.ffn = FeedForward(d, config.ffn_dim, p)
+
+    def forward(
+        self,
+        q: torch.Tensor,
+        pos: torch.Tensor,
+        ref: torch.Tensor,
+        anchor_mask: torch.Tensor,
+        memory: torch.Tensor,
+        memory_mask: torch.Tensor,
+        keys: torch.Tensor,
+        key_points: torch.Tensor,
+        key_mask: torch.Tensor,
+    ) -> torch.Tensor:
+        b, c, p, d = q.shape
+        inst = q.mean(dim=2)
+        inst_pos = pos.mean(dim=2)
+        # at least one real key per row, so padded instances stay finite (and are ignored)
+        inst_mask = anchor_mask.clone()
+        inst_mask[:, 0] = True
+        delta = self.inter(inst, query_pos=inst_pos, key_pos=inst_pos, key_mask=inst_mask) - inst
+        delta = delta + self.context(inst, memory, memory_mask, query_pos=inst_pos) - inst
+        q = q + delta[:, :, None]
+        x = self.members((q + pos).reshape(b * c, p, d), ref.reshape(b * c, p, 2), keys, key_points, key_mask)
+        x = self.intra(x, query_pos=pos.reshape(b * c, p, d), key_pos=pos.reshape(b * c, p, d))
+        return self.ffn(x).reshape(b, c, p, d)
+
+
+class AnchoredDecoder(nn.Module):
+    def __init__(self, config: ModelConfig) -> None:
+        super().__init__()
+        if config.n_points % 4:
+            raise ValueError("anchored decoding needs n_points divisible by 4 (crosswalk sides)")
+        d, f = config.d_model, config.pe_frequencies
+        self.config = config
+        geo_in = config.n_points * 2 * 2 * f
+        self.instance = MLP([config.n_classes + SUPPORT_FEATURES + 1 + geo_in, d, d])
+        self.point_queries = nn.Parameter(torch.randn(config.n_classes, config.n_points, d) * 0.02)
+        self.point_pos = MLP([2 * 2 * f, d, d])
+        self.member_embed = MLP([2 * 2 * f, d, d])
+        self.member_trip = nn.Embedding(config.max_trips, d)
+        self.member_index = nn.Embedding(config.n_points, d)
+        self.layers = nn.ModuleList(AnchoredLayer(config) for _ in range(config.decoder_layers))
+        self.norm = nn.LayerNorm(d)
+        self.point_head = MLP([d, d, 2])
+        self.confidence_head = MLP([d, d, 1])
+        self.prior = nn.Linear(SUPPORT_FEATURES, config.n_classes)
+        for head in (self.point_head[-1], self.confidence_head[-1]):
+            nn.init.zeros_(head.weight)
+            nn.init.zeros_(head.bias)
+        with torch.no_grad():  # start from the classical score, support / (observed_by + 1)
+            self.prior.weight.zero_()
+            self.prior.weight[:, 0] = 1.0
+            self.prior.bias.zero_()
+
+    def forward(
+        self, anchors: AnchorTensors, memory: torch.Tensor, memory_mask: torch.Tensor
+    ) -> tuple[tuple[LayerPrediction, ...], torch.Tensor]:
+        """Returns per-layer predictions and the final crosswalk corners (B, C, 4, 2)."""
+        cfg = self.config
+        b, c, p, _ = anchors.points.shape
+        m = anchors.member_points.shape[2]
+        f = cfg.pe_frequencies
+        is_cw = (anchors.classes == CROSSWALK_INDEX)[..., None, None]
+        onehot = nn.functional.one_hot(anchors.classes, cfg.n_classes).to(anchors.points.dtype)
+        sup = support_features(anchors)
+        spread = (
+            (anchors.member_points - anchors.points[:, :, None]).abs().sum(-1).mean(-1) * anchors.member_mask
+        ).sum(-1) / anchors.member_mask.sum(-1).clamp_min(1)
+        geo = sinusoidal(anchors.points.reshape(b, c, p * 2), f)
+        inst = self.instance(torch.cat([onehot, sup, spread[..., None] * 60.0, geo], dim=-1))
+        q = inst[:, :, None] + self.point_queries[anchors.classes]
+        corners = anchors.corners
+        ref = torch.where(is_cw, quad_samples(corners, p), anchors.points)
+
+        member_tokens = (
+            self.member_embed(sinusoidal(anchors.member_points, f))
+            + self.member_trip(anchors.member_trips.clamp_max(cfg.max_trips - 1))[:, :, :, None]
+            + self.member_index.weight[None, None, None]
+        )
+        keys = member_tokens.reshape(b * c, m * p, -1)
+        key_points = anchors.member_points.reshape(b * c, m * p, 2)
+        member_mask = anchors.member_mask.clone()
+        member_mask[..., 0] = True
+        key_mask = member_mask[..., None].expand(b, c, m, p).reshape(b * c, m * p)
+
+        prior = self.prior(sup).gather(-1, anchors.classes[..., None]).squeeze(-1)
+        outputs = []
+        for layer in self.layers:
+            pos = self.point_pos(sinusoidal(ref.detach(), f))
+            q = layer(q, pos, ref.detach(), anchors.mask, memory, memory_mask, keys, key_points, key_mask)
+            qn = self.norm(q)
+            moved = ref + OFFSET_SCALE * self.point_head(qn)
+            corners = torch.where(is_cw, moved[:, :, :: p // 4], corners)
+            ref = torch.where(is_cw, quad_samples(corners, p), moved)
+            points = torch.where(is_cw, ring_from_corners(corners, p), ref)
+            score = prior + self.confidence_head(qn.mean(dim=2)).squeeze(-1)
+            logits = torch.full((b, c, cfg.n_classes), OTHER_CLASS_LOGIT, dtype=q.dtype, device=q.device)
+            logits = logits.scatter(-1, anchors.classes[..., None], score[..., None])
+            outputs.append(LayerPrediction(points, logits))
+        return tuple(outputs), corners

@@ -1,0 +1,69 @@
+"""The Trip-Aware encoder: one token per element of every trip, then self-attention.
+
+Each token concatenates a class MLP (semantics), a positional encoding of the element's
+resampled geometry, and (``trip_encoding``) explicit embeddings of the trip index and of
+the element's position inside its trip; an MLP projects the concatenation to ``d_model``.
+A learned null token is always present, so a tile without elements still has memory.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import torch
+from torch import nn
+
+from egcvmap_stream.model.blocks import MLP, Attention, FeedForward, sinusoidal
+from egcvmap_stream.model.config import ModelConfig
+from egcvmap_stream.model.features import TripTensors
+
+
+class EncodedElements(NamedTuple):
+    """``tokens`` (B, 1 + T*E, d) with the null token first; ``mask`` (B, 1 + T*E) real tokens."""
+
+    tokens: torch.Tensor
+    mask: torch.Tensor
+
+
+class TripAwareEncoder(nn.Module):
+    def __init__(self, config: ModelConfig) -> None:
+        super().__init__()
+        self.config = config
+        d = config.d_model
+        geo_in = config.n_points * 2 * 2 * config.pe_frequencies
+        self.semantics = MLP([config.n_classes, d // 2, d // 2])
+        self.geometry = MLP([geo_in, d, d])
+        parts = d // 2 + d
+        if config.trip_encoding:
+            self.trip_embedding = nn.Embedding(config.max_trips, d // 4)
+            self.element_embedding = nn.Embedding(config.max_elements, d // 4)
+            parts += d // 2
+        self.project = MLP([parts, d, d])
+        self.null = nn.Parameter(torch.zeros(1, 1, d))
+        self.layers = nn.ModuleList(
+            nn.ModuleList(
+                [Attention(d, config.n_heads, config.dropout), FeedForward(d, config.ffn_dim, config.dropout)]
+            )
+            for _ in range(config.encoder_layers)
+        )
+        self.norm = nn.LayerNorm(d)
+
+    def forward(self, trips: TripTensors) -> EncodedElements:
+        b, t, e, p, _ = trips.points.shape
+        onehot = nn.functional.one_hot(trips.classes, self.config.n_classes).to(trips.points.dtype)
+        geo = sinusoidal(trips.points.reshape(b, t, e, p * 2), self.config.pe_frequencies)
+        parts = [self.semantics(onehot), self.geometry(geo)]
+        if self.config.trip_encoding:
+            trip_idx = torch.arange(t, device=trips.points.device).clamp_max(self.config.max_trips - 1)
+            elem_idx = torch.arange(e, device=trips.points.device).clamp_max(self.config.max_elements - 1)
+            parts.append(self.trip_embedding(trip_idx)[None, :, None].expand(b, t, e, -1))
+            parts.append(self.element_embedding(elem_idx)[None, None, :].expand(b, t, e, -1))
+        x = self.project(torch.cat(parts, dim=-1)).reshape(b, t * e, -1)
+        x = torch.cat([self.null.expand(b, 1, -1), x], dim=1)
+        mask = torch.cat(
+            [torch.ones((b, 1), dtype=torch.bool, device=x.device), trips.element_mask.reshape(b, t * e)],
+            dim=1,
+        )
+        for attention, ffn in self.layers:
+            x = ffn(attention(x, key_mask=mask))
+        return EncodedElements(self.norm(x), mask)

@@ -1,0 +1,343 @@
+"""Feature extraction: domain objects -> padded, normalised tensors with masks.
+
+Every element is resampled uniformly by arc length to N_p points (rings evenly around the
+ring) and normalised by the tile's fixed extent to [0, 1] (context margin maps slightly
+outside). Per tile the features are numpy arrays (:class:`TileFeatures`); :func:`collate`
+pads a list of them into typed tensors whose masks mark real trips, elements, clusters and
+members (``True`` = real).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
+from typing import NamedTuple
+
+import numpy as np
+import torch
+from numpy.typing import NDArray
+
+from egcvmap_stream.domain import ELEMENT_CLASSES, ElementClass, LocalTrip, MapElement, TileExtent
+from egcvmap_stream.geometry import (
+    clip_polygon,
+    clip_polyline,
+    dedupe_consecutive,
+    normalise,
+    path_length,
+    resample,
+)
+from egcvmap_stream.model.anchor_geometry import AnchorCluster, ring_corners
+
+CLASS_INDEX: dict[ElementClass, int] = {c: i for i, c in enumerate(ELEMENT_CLASSES)}
+CROSSWALK_INDEX = CLASS_INDEX[ElementClass.CROSSWALK]
+F32 = NDArray[np.float32]
+#: Pieces of a clipped line anchor shorter than this (metres) are dropped.
+MIN_PIECE_M = 0.5
+
+
+class TripTensors(NamedTuple):
+    """The encoder's input. ``points`` (B, T, E, P, 2) normalised; ``classes`` (B, T, E) long;
+    ``element_mask`` (B, T, E) bool."""
+
+    points: torch.Tensor
+    classes: torch.Tensor
+    element_mask: torch.Tensor
+
+
+class AnchorTensors(NamedTuple):
+    """Classical clusters the anchored decoder refines (C clusters, M members each).
+
+    ``points`` (B, C, P, 2) fused points (crosswalks: the ring through ``corners``);
+    ``corners`` (B, C, 4, 2); ``classes`` (B, C) long; ``support`` / ``observed`` (B, C)
+    trips that saw / could have seen the cluster; ``n_trips`` (B,); ``mask`` (B, C);
+    ``member_points`` (B, C, M, P, 2); ``member_trips`` (B, C, M) long; ``member_mask`` (B, C, M).
+    """
+
+    points: torch.Tensor
+    corners: torch.Tensor
+    classes: torch.Tensor
+    support: torch.Tensor
+    observed: torch.Tensor
+    n_trips: torch.Tensor
+    mask: torch.Tensor
+    member_points: torch.Tensor
+    member_trips: torch.Tensor
+    member_mask: torch.Tensor
+
+
+class ModelInputs(NamedTuple):
+    trips: TripTensors
+    anchors: AnchorTensors | None
+
+
+class TargetTensors(NamedTuple):
+    """Ground truth. ``points`` (B, G, P, 2) normalised; ``classes`` (B, G); ``mask`` (B, G);
+    ``corners`` (B, G, 4, 2) for rings of exactly four vertices (``has_corners``);
+    ``seg`` (B, S, S) foreground mask (row = y, column = x)."""
+
+    points: torch.Tensor
+    classes: torch.Tensor
+    mask: torch.Tensor
+    corners: torch.Tensor
+    has_corners: torch.Tensor
+    seg: torch.Tensor
+
+
+@dataclass(frozen=True, slots=True)
+class TileFeatures:
+    """One tile's features as numpy arrays (normalised units)."""
+
+    trip_points: list[F32]  # per trip (E_t, P, 2)
+    trip_classes: list[NDArray[np.int64]]  # per trip (E_t,)
+    anchor_points: F32  # (C, P, 2)
+    anchor_corners: F32  # (C, 4, 2)
+    anchor_classes: NDArray[np.int64]  # (C,)
+    anchor_support: F32  # (C,)
+    anchor_observed: F32  # (C,)
+    member_points: list[F32]  # per cluster (M_c, P, 2)
+    member_trips: list[NDArray[np.int64]]  # per cluster (M_c,)
+
+
+@dataclass(frozen=True, slots=True)
+class TileTargets:
+    points: F32  # (G, P, 2)
+    classes: NDArray[np.int64]  # (G,)
+    corners: F32  # (G, 4, 2)
+    has_corners: NDArray[np.bool_]  # (G,)
+    seg: F32  # (S, S)
+
+
+def element_points(element: MapElement, n_points: int, extent: TileExtent) -> F32:
+    pts = resample(element.points, n_points, closed=element.cls.is_closed)
+    return normalise(pts, extent.size_m).astype(np.float32)
+
+
+def tile_features(
+    trips: Sequence[LocalTrip],
+    clusters: Sequence[AnchorCluster],
+    extent: TileExtent,
+    n_points: int,
+    max_trips: int,
+    max_elements: int,
+    max_members: int,
+) -> TileFeatures:
+    """Resample and normalise one tile's trips (the newest ``max_trips``) and clusters.
+
+    Line clusters become one anchor per piece inside the tile (the fused map is clipped to
+    it); crosswalk clusters one anchor of four corners if any part lies in the tile.
+    """
+    kept = list(trips)[-max_trips:]
+    offset = len(trips) - len(kept)
+    trip_points: list[F32] = []
+    trip_classes: list[NDArray[np.int64]] = []
+    for trip in kept:
+        elements = [e for e in trip.elements if len(dedupe_consecutive(e.points, e.cls.is_closed)) >= 2]
+        elements = elements[:max_elements]
+        pts = [element_points(e, n_points, extent) for e in elements]
+        trip_points.append(np.stack(pts) if pts else np.zeros((0, n_points, 2), np.float32))
+        trip_classes.append(np.array([CLASS_INDEX[e.cls] for e in elements], dtype=np.int64))
+    a_pts, a_corners, a_cls, a_sup, a_obs, m_pts, m_trips = [], [], [], [], [], [], []
+    for cluster in clusters:
+        members = [(m.trip_index - offset, m.points) for m in cluster.members if m.trip_index >= offset]
+        members = members[:max_members]
+        if not members:
+            continue
+        closed = cluster.cls.is_closed
+        fused_m = dedupe_consecutive(cluster.fused_points, closed=closed)
+        if closed:
+            if not clip_polygon(fused_m, extent.bounds_m):
+                continue
+            # corners from the full-resolution ring: resampling first would cut them
+            corners = ring_corners(fused_m)
+            anchors = [(ring_from_corners_np(corners, n_points), corners)]
+        else:
+            # one anchor per piece inside the tile, as the output is clipped to it
+            anchors = [
+                (resample(piece, n_points), np.zeros((4, 2)))
+                for piece in clip_polyline(fused_m, extent.bounds_m)
+                if path_length(piece) > MIN_PIECE_M
+            ]
+        member_pts = np.stack(
+            [normalise(resample(p, n_points, closed=closed), extent.size_m) for _, p in members]
+        ).astype(np.float32)
+        member_trips = np.array([t for t, _ in members], dtype=np.int64)
+        for fused, corners in anchors:
+            a_pts.append(normalise(fused, extent.size_m))
+            a_corners.append(normalise(corners, extent.size_m))
+            a_cls.append(CLASS_INDEX[cluster.cls])
+            a_sup.append(float(cluster.support))
+            a_obs.append(float(max(cluster.observed_by, cluster.support)))
+            m_pts.append(member_pts)
+            m_trips.append(member_trips)
+    c = len(a_pts)
+    return TileFeatures(
+        trip_points=trip_points,
+        trip_classes=trip_classes,
+        anchor_points=np.array(a_pts, np.float32).reshape(c, n_points, 2),
+        anchor_corners=np.array(a_corners, np.float32).reshape(c, 4, 2),
+        anchor_classes=np.array(a_cls, np.int64),
+        anchor_support=np.array(a_sup, np.float32),
+        anchor_observed=np.array(a_obs, np.float32),
+        member_points=m_pts,
+        member_trips=m_trips,
+    )
+
+
+def tile_targets(
+    ground_truth: Sequence[MapElement], extent: TileExtent, n_points: int, seg_cells: int, seg_radius_m: float
+) -> TileTargets:
+    """Resampled, normalised ground truth plus its rasterised foreground mask."""
+    gts = [g for g in ground_truth if len(dedupe_consecutive(g.points, g.cls.is_closed)) >= 2]
+    pts = np.array([element_points(g, n_points, extent) for g in gts], np.float32).reshape(-1, n_points, 2)
+    corners = np.zeros((len(gts), 4, 2), np.float32)
+    has = np.zeros(len(gts), bool)
+    for i, g in enumerate(gts):
+        ring = dedupe_consecutive(g.points, closed=True)
+        if g.cls.is_closed and len(ring) == 4:
+            corners[i] = normalise(ring, extent.size_m)
+            has[i] = True
+    seg = foreground_mask(
+        pts, np.array([g.cls.is_closed for g in gts], bool), seg_cells, seg_radius_m / extent.size_m
+    )
+    return TileTargets(pts, np.array([CLASS_INDEX[g.cls] for g in gts], np.int64), corners, has, seg)
+
+
+def foreground_mask(points: F32, closed: NDArray[np.bool_], cells: int, radius: float) -> F32:
+    """(S, S) mask of cells whose centre lies within ``radius`` (normalised) of an element."""
+    centres = (np.arange(cells, dtype=np.float32) + 0.5) / cells
+    grid = np.stack(np.meshgrid(centres, centres, indexing="xy"), axis=-1).reshape(-1, 2)  # row = y
+    if len(points) == 0:
+        return np.zeros((cells, cells), np.float32)
+    starts = [p for p in points]
+    ends = [np.roll(p, -1, axis=0) if c else p[1:] for p, c in zip(points, closed, strict=True)]
+    a = np.concatenate([s[: len(e)] for s, e in zip(starts, ends, strict=True)])
+    b = np.concatenate(ends)
+    ab = b - a
+    t = ((grid[:, None, :] - a[None]) * ab[None]).sum(-1) / np.maximum((ab * ab).sum(-1), 1e-12)[None]
+    proj = a[None] + np.clip(t, 0.0, 1.0)[..., None] * ab[None]
+    dist = np.linalg.norm(grid[:, None, :] - proj, axis=-1).min(axis=1)
+    return (dist <= radius).astype(np.float32).reshape(cells, cells)
+
+
+def ring_from_corners_np(corners: NDArray[np.float64], n: int) -> NDArray[np.float64]:
+    """The quadrilateral through ``corners`` (4, 2) resampled by arc length to ``n`` points."""
+    return ring_from_corners(torch.as_tensor(corners, dtype=torch.float64), n).numpy()
+
+
+def ring_from_corners(corners: torch.Tensor, n: int) -> torch.Tensor:
+    """(..., K, 2) polygon corners -> (..., n, 2) points evenly by arc length from corner 0.
+
+    Differentiable in the corners; the same rule :func:`geometry.resample` applies to rings.
+    """
+    nxt = torch.roll(corners, -1, dims=-2)
+    side = nxt - corners
+    length = side.norm(dim=-1).clamp_min(1e-9)  # (..., K)
+    ends = torch.cumsum(length, dim=-1)
+    starts = ends - length
+    total = ends[..., -1:]
+    s = torch.arange(n, dtype=corners.dtype, device=corners.device) / n * total  # (..., n)
+    idx = (s.unsqueeze(-1) >= starts.unsqueeze(-2)).sum(-1).clamp(1, corners.shape[-2]) - 1
+    t = (s - starts.gather(-1, idx)) / length.gather(-1, idx)
+    base = corners.gather(-2, idx.unsqueeze(-1).expand(*idx.shape, 2))
+    step = side.gather(-2, idx.unsqueeze(-1).expand(*idx.shape, 2))
+    return base + t.unsqueeze(-1) * step
+
+
+def dihedral(
+    features: TileFeatures, targets: TileTargets, k: int, flip: bool, trip_order: NDArray[np.int64]
+) -> tuple[TileFeatures, TileTargets]:
+    """Rotate by ``k`` quarter turns about the tile centre, optionally mirror x, and reorder trips.
+
+    The eight symmetries of the square map the tile (and its margin) onto itself exactly.
+    ``trip_order[i]`` is the old index of the trip placed at position ``i``.
+    """
+
+    def tf(p: NDArray[np.float32]) -> NDArray[np.float32]:
+        q = p - 0.5
+        if flip:
+            q = q * np.array([-1.0, 1.0], np.float32)
+        for _ in range(k % 4):
+            q = np.stack([-q[..., 1], q[..., 0]], axis=-1)
+        return (q + 0.5).astype(np.float32)
+
+    new_index = np.empty_like(trip_order)
+    new_index[trip_order] = np.arange(len(trip_order))
+    feats = replace(
+        features,
+        trip_points=[tf(features.trip_points[i]) for i in trip_order],
+        trip_classes=[features.trip_classes[i] for i in trip_order],
+        anchor_points=tf(features.anchor_points),
+        anchor_corners=tf(features.anchor_corners),
+        member_points=[tf(m) for m in features.member_points],
+        member_trips=[new_index[m] for m in features.member_trips],
+    )
+    seg = targets.seg
+    if flip:
+        seg = seg[:, ::-1]
+    seg = np.rot90(seg, k=k % 4, axes=(1, 0)) if k % 4 else seg
+    tgts = replace(
+        targets, points=tf(targets.points), corners=tf(targets.corners), seg=np.ascontiguousarray(seg)
+    )
+    return feats, tgts
+
+
+def _pad(arrays: Sequence[NDArray[np.generic]], shape: tuple[int, ...], dtype: torch.dtype) -> torch.Tensor:
+    out = torch.zeros((len(arrays), *shape), dtype=dtype)
+    for i, a in enumerate(arrays):
+        if a.size:
+            out[i][tuple(slice(0, s) for s in a.shape)] = torch.from_numpy(np.ascontiguousarray(a))
+    return out
+
+
+def collate(features: Sequence[TileFeatures], n_points: int, with_anchors: bool) -> ModelInputs:
+    """Pad tiles into batched tensors; padded entries are zero and masked out."""
+    b = len(features)
+    t_max = max([len(f.trip_points) for f in features] + [1])
+    e_max = max([len(p) for f in features for p in f.trip_points] + [1])
+    points = torch.zeros((b, t_max, e_max, n_points, 2))
+    classes = torch.zeros((b, t_max, e_max), dtype=torch.long)
+    emask = torch.zeros((b, t_max, e_max), dtype=torch.bool)
+    for i, f in enumerate(features):
+        for t, (p, c) in enumerate(zip(f.trip_points, f.trip_classes, strict=True)):
+            points[i, t, : len(p)] = torch.from_numpy(p)
+            classes[i, t, : len(c)] = torch.from_numpy(c)
+            emask[i, t, : len(c)] = True
+    trips = TripTensors(points, classes, emask)
+    if not with_anchors:
+        return ModelInputs(trips, None)
+    c_max = max([len(f.anchor_classes) for f in features] + [1])
+    m_max = max([len(m) for f in features for m in f.member_trips] + [1])
+    member_points = torch.zeros((b, c_max, m_max, n_points, 2))
+    member_trips = torch.zeros((b, c_max, m_max), dtype=torch.long)
+    member_mask = torch.zeros((b, c_max, m_max), dtype=torch.bool)
+    for i, f in enumerate(features):
+        for c, (mp, mt) in enumerate(zip(f.member_points, f.member_trips, strict=True)):
+            member_points[i, c, : len(mp)] = torch.from_numpy(mp)
+            member_trips[i, c, : len(mt)] = torch.from_numpy(mt)
+            member_mask[i, c, : len(mt)] = True
+    anchors = AnchorTensors(
+        points=_pad([f.anchor_points for f in features], (c_max, n_points, 2), torch.float32),
+        corners=_pad([f.anchor_corners for f in features], (c_max, 4, 2), torch.float32),
+        classes=_pad([f.anchor_classes for f in features], (c_max,), torch.long),
+        support=_pad([f.anchor_support for f in features], (c_max,), torch.float32),
+        observed=_pad([f.anchor_observed for f in features], (c_max,), torch.float32),
+        n_trips=torch.tensor([float(len(f.trip_points)) for f in features]),
+        mask=_pad([np.ones(len(f.anchor_classes), bool) for f in features], (c_max,), torch.bool),
+        member_points=member_points,
+        member_trips=member_trips,
+        member_mask=member_mask,
+    )
+    return ModelInputs(trips, anchors)
+
+
+def collate_targets(targets: Sequence[TileTargets], n_points: int) -> TargetTensors:
+    g_max = max([len(t.classes) for t in targets] + [1])
+    s = targets[0].seg.shape[0] if targets else 1
+    return TargetTensors(
+        points=_pad([t.points for t in targets], (g_max, n_points, 2), torch.float32),
+        classes=_pad([t.classes for t in targets], (g_max,), torch.long),
+        mask=_pad([np.ones(len(t.classes), bool) for t in targets], (g_max,), torch.bool),
+        corners=_pad([t.corners for t in targets], (g_max, 4, 2), torch.float32),
+        has_corners=_pad([t.has_corners for t in targets], (g_max,), torch.bool),
+        seg=_pad([t.seg for t in targets], (s, s), torch.float32),
+    )

@@ -1,0 +1,37 @@
+"""Shipped model weights and checkpoint files (the edge that reads and writes them)."""
+
+from __future__ import annotations
+
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from egcvmap_stream.errors import ModelError
+from egcvmap_stream.model.checkpoint import from_bytes, to_bytes
+
+#: The checkpoint ``LearnedFuser`` loads by default, inside this package.
+DEFAULT_CHECKPOINT = "trip_aware_anchored.pt"
+
+
+def read_checkpoint(path: str | Path | None = None) -> tuple[dict[str, Any], str]:
+    """The payload at ``path`` (default: the shipped checkpoint) and where it came from."""
+    if path is None:
+        ref = resources.files(__name__).joinpath(DEFAULT_CHECKPOINT)
+        if not ref.is_file():
+            raise ModelError(f"the shipped checkpoint {DEFAULT_CHECKPOINT} is missing from the package")
+        return from_bytes(ref.read_bytes()), f"package:{DEFAULT_CHECKPOINT}"
+    p = Path(path)
+    try:
+        data = p.read_bytes()
+    except OSError as exc:
+        raise ModelError(f"cannot read checkpoint {p}: {exc}") from exc
+    return from_bytes(data), str(p)
+
+
+def write_checkpoint(payload: dict[str, Any], path: str | Path) -> None:
+    """Write atomically (temporary file, then rename) so a crash never leaves half a file."""
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    tmp = p.with_suffix(p.suffix + ".tmp")
+    tmp.write_bytes(to_bytes(payload))
+    tmp.replace(p)

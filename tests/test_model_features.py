@@ -1,0 +1,79 @@
+"""Feature extraction: resampling, normalisation, corners, augmentation, padding."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from model_scenes import sample
+from numpy.testing import assert_allclose
+
+from egcvmap_stream.geometry import resample
+from egcvmap_stream.model.anchor_geometry import ring_corners
+from egcvmap_stream.model.config import ModelConfig
+from egcvmap_stream.model.features import collate, dihedral, foreground_mask, ring_from_corners_np
+from egcvmap_stream.model.training import augment
+
+
+def test_features_are_resampled_and_normalised_by_the_fixed_extent() -> None:
+    cfg = ModelConfig.anchored()
+    s = sample(cfg, seed=0, n_trips=3)
+    assert len(s.features.trip_points) == 3
+    assert s.features.trip_points[0].shape == (5, cfg.n_points, 2)
+    # the lane divider at y = -6 m spans the tile: x from 0 to 1, y = -6 / 60 + 0.5
+    lane = s.targets.points[0]
+    assert_allclose(lane[[0, -1], 0], [0.0, 1.0], atol=1e-6)
+    assert_allclose(lane[:, 1], -6.0 / 60.0 + 0.5, atol=1e-6)
+    assert s.targets.has_corners.tolist() == [False, False, False, False, True]
+    assert len(s.features.anchor_classes) == 5
+    assert s.features.anchor_support.tolist() == [3.0] * 5
+
+
+def test_ring_from_corners_matches_geometry_resample() -> None:
+    corners = np.array([[-6.0, 11.0], [6.0, 11.0], [6.0, 15.0], [-6.0, 15.0]])
+    assert_allclose(ring_from_corners_np(corners, 20), resample(corners, 20, closed=True), atol=1e-9)
+
+
+def test_ring_corners_recovers_the_corners_of_a_resampled_quadrilateral() -> None:
+    quad = np.array([[-6.0, 11.0], [6.5, 10.0], [7.0, 15.0], [-5.0, 15.5]])
+    ring = np.roll(resample(quad, 30, closed=True), 4, axis=0)
+    corners = ring_corners(ring)
+    d = np.linalg.norm(corners[:, None] - quad[None], axis=-1).min(axis=1)
+    assert d.max() < 0.05
+
+
+def test_foreground_mask_marks_cells_near_elements() -> None:
+    line = np.array([[[0.0, 0.5], [1.0, 0.5]]], np.float32)
+    mask = foreground_mask(line, np.array([False]), 8, 0.07)
+    assert mask[3:5].all() and not mask[:3].any() and not mask[5:].any()
+
+
+def test_dihedral_augmentation_keeps_inputs_and_targets_consistent() -> None:
+    cfg = ModelConfig.anchored()
+    s = sample(cfg, seed=1, n_trips=4)
+    rng = np.random.default_rng(3)
+    for _ in range(4):
+        a = augment(s, rng)
+        # anchors stay on their ground truth after the same transform: nearest target within 0.5 m
+        d = np.abs(a.features.anchor_points[:, None] - a.targets.points[None]).sum(-1).mean(-1).min(1)
+        assert d.max() * 60.0 < 1.0
+        # members still belong to the trips they came from, under the new order
+        for pts, trips in zip(a.features.member_points, a.features.member_trips, strict=True):
+            for p, t in zip(pts, trips, strict=True):
+                centroids = a.features.trip_points[t].mean(axis=1)
+                assert np.linalg.norm(centroids - p.mean(axis=0), axis=1).min() * 60.0 < 0.5
+    # the segmentation mask turns with the geometry
+    _, turned = dihedral(s.features, s.targets, 1, True, np.arange(4))
+    closed = np.array([False, False, False, False, True])
+    assert (foreground_mask(turned.points, closed, cfg.seg_cells, 1 / 60) == turned.seg).mean() > 0.97
+
+
+def test_collate_pads_with_masks() -> None:
+    cfg = ModelConfig.anchored()
+    a = sample(cfg, seed=0, n_trips=2)
+    b = sample(cfg, seed=1, n_trips=5)
+    inputs = collate([a.features, b.features], cfg.n_points, True)
+    assert inputs.trips.points.shape[:3] == (2, 5, 5)
+    assert inputs.trips.element_mask[0].sum() == 10 and inputs.trips.element_mask[1].sum() == 25
+    assert inputs.anchors is not None
+    assert inputs.anchors.member_mask[0].sum() == 10 and inputs.anchors.member_mask[1].sum() == 25
+    assert torch.equal(inputs.anchors.n_trips, torch.tensor([2.0, 5.0]))
