@@ -44,44 +44,49 @@ def _unpack(blob: bytes, what: str) -> Any:
         raise StateError(f"{what}: unreadable record ({type(exc).__name__}: {exc})") from exc
 
 
+_PUBLISHED_FIELDS = tuple(f.name for f in fields(PublishedState))
+
+
+def _plain(value: object) -> object:
+    return [_plain(v) for v in value] if isinstance(value, tuple) else value
+
+
+def _frozen(value: object) -> object:
+    return tuple(_frozen(v) for v in value) if isinstance(value, list) else value
+
+
 def encode_published(state: PublishedState) -> bytes:
-    elements = [
-        [e.cls.value, np.ascontiguousarray(e.points, dtype="<f8").tobytes(), e.score, e.element_id, e.support]
-        for e in state.elements_m
-    ]
-    return _pack({
-        "version": state.version,
-        "parent_version": state.parent_version,
-        "created_at_ns": state.created_at_ns,
-        "trip_ids": list(state.trip_ids),
-        "fuser": state.fuser,
-        "model_id": state.model_id,
-        "content_hash": state.content_hash,
-        "elements_m": elements,
-    })
+    """Every field of ``PublishedState``; elements with their points as raw float64 bytes."""
+    record: dict[str, object] = {}
+    for name in _PUBLISHED_FIELDS:
+        if name == "elements_m":
+            record[name] = [
+                [e.cls.value, np.ascontiguousarray(e.points, dtype="<f8").tobytes(), e.score, e.element_id,
+                 e.support]
+                for e in state.elements_m
+            ]
+        else:
+            record[name] = _plain(getattr(state, name))
+    return _pack(record)
 
 
 def decode_published(blob: bytes, what: str) -> PublishedState:
     data = _unpack(blob, what)
+    if not isinstance(data, dict):
+        raise StateError(f"{what}: malformed published state")
+    missing = [name for name in _PUBLISHED_FIELDS if name not in data]
+    if missing:
+        raise StateError(f"{what}: published state lacks {', '.join(missing)}")
     try:
-        elements = tuple(
+        kwargs = {name: _frozen(data[name]) for name in _PUBLISHED_FIELDS if name != "elements_m"}
+        kwargs["elements_m"] = tuple(
             MapElement(ElementClass(cls), np.frombuffer(points, dtype="<f8").reshape(-1, 2), score,
                        element_id, support)
             for cls, points, score, element_id, support in data["elements_m"]
         )
-        state = PublishedState(
-            version=int(data["version"]),
-            parent_version=data["parent_version"],
-            created_at_ns=int(data["created_at_ns"]),
-            trip_ids=tuple(str(t) for t in data["trip_ids"]),
-            fuser=str(data["fuser"]),
-            model_id=str(data["model_id"]),
-            content_hash=str(data["content_hash"]),
-            elements_m=elements,
-        )
+        return PublishedState(**kwargs)  # type: ignore[arg-type]
     except (KeyError, TypeError, ValueError) as exc:
         raise StateError(f"{what}: malformed published state ({type(exc).__name__}: {exc})") from exc
-    return state
 
 
 def encode_pending(pending: Pending) -> bytes:

@@ -31,6 +31,7 @@ import threading
 from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import NamedTuple
 
 from egcvmap_stream.domain import TripKey
 from egcvmap_stream.errors import InvalidMessage, StateError
@@ -58,9 +59,8 @@ class StoredTrip:
     received_at_ns: int
 
 
-@dataclass(frozen=True, slots=True)
-class StoredDiff:
-    """A wire ``tile_diff`` payload from ``from_version`` to ``to_version``."""
+class StoredDiff(NamedTuple):
+    """A wire ``tile_diff`` payload from ``from_version`` to ``to_version`` (a plain 3-tuple too)."""
 
     from_version: int
     to_version: int
@@ -192,7 +192,7 @@ class TileStore:
             return cursor.rowcount
 
     def save_publication(self, tile: str, published: PublishedState, update_payload: bytes | None = None,
-                         diff: StoredDiff | None = None, now_ns: int = 0) -> None:
+                         diff: tuple[int, int, bytes] | None = None, now_ns: int = 0) -> None:
         """Store a new latest version (and the diff leading to it) in one commit.
 
         Refuses a version not above the stored one: versions are never reused.
@@ -207,7 +207,7 @@ class TileStore:
 
     def save(self, tile: str, snapshot: UpdaterState, now_ns: int,
              payloads: Mapping[TripKey, tuple[bytes, int]] | None = None,
-             update_payload: bytes | None = None, diff: StoredDiff | None = None) -> None:
+             update_payload: bytes | None = None, diff: tuple[int, int, bytes] | None = None) -> None:
         """Make the stored tile equal ``snapshot`` (``TileUpdater.snapshot()``), in one commit.
 
         New window trips take their payload and receive time from ``payloads`` (the
@@ -426,14 +426,15 @@ class TileStore:
         return 0 if row is None else int(row[0])
 
     def _write_publication(self, tile: str, published: PublishedState, update_payload: bytes | None,
-                           diff: StoredDiff | None) -> None:
+                           diff: tuple[int, int, bytes] | None) -> None:
         state = encode_published(published)
         cols = (tile, published.version, state, update_payload)
         self._db.execute(
             "INSERT OR REPLACE INTO publications (tile, version, state, update_payload, checksum) "
             "VALUES (?, ?, ?, ?, ?)", (*cols, row_checksum(*cols)))
         if diff is not None and self.max_diffs:
-            dcols = (tile, diff.from_version, diff.to_version, bytes(diff.payload))
+            from_version, to_version, payload = diff
+            dcols = (tile, from_version, to_version, bytes(payload))
             self._db.execute(
                 "INSERT OR REPLACE INTO diffs (tile, from_version, to_version, payload, checksum) "
                 "VALUES (?, ?, ?, ?, ?)", (*dcols, row_checksum(*dcols)))
