@@ -33,6 +33,7 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         "--pred", default=None, metavar="PRED_DIR", help="directory of <scene>.txt predictions"
     )
     parser.add_argument("--extent", type=float, default=60.0, metavar="M", help="tile side in metres (60)")
+    parser.add_argument("--dpi", type=int, default=90, help="resolution of the PNG (90)")
     parser.set_defaults(func=run)
 
 
@@ -80,6 +81,7 @@ def run(args: argparse.Namespace) -> int:
     entry = _manifest_entry(data_dir, args.scene)
     title = args.scene if entry is None else f"{args.scene} ({entry.get('family', '?')})"
     extent = TileExtent(size_m=args.extent)
-    save_scene_png(Path(args.out), scene.ground_truth, _trips(scene.trips, entry), predictions, extent, title)
+    trips = _trips(scene.trips, entry)
+    save_scene_png(Path(args.out), scene.ground_truth, trips, predictions, extent, title, dpi=args.dpi)
     logger.info("wrote %s", args.out)
     return 0

@@ -24,6 +24,7 @@ LAYOUT_FAMILIES: tuple[str, ...] = (
     "skewed_junction",  # three or four arms at oblique angles (Y and X shapes), curved arms
     "roundabout",  # ring road around a central island with three or four arms
     "multi_road",  # a divided arterial with parallel service roads behind green belts
+    "staggered_junction",  # two T-junctions 32-45 m apart, stems on opposite sides
 )
 
 #: Kinds of map change a scene may undergo.

@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from egcvmap_stream.domain import FloatArray
 from egcvmap_stream.sim.config import LAYOUT_FAMILIES, LayoutConfig
 from egcvmap_stream.sim.markings import Marking, render
 from egcvmap_stream.sim.network import ArmPlan, CrossSection, Network, Node, Path, Road, bent_path, plan_arms
@@ -218,6 +219,31 @@ def _multi_road(rng: np.random.Generator, cfg: LayoutConfig, c: tuple[float, flo
     return _with_end_positions(Network(tuple(nodes), tuple(roads)))
 
 
+def _staggered(rng: np.random.Generator, cfg: LayoutConfig, c: tuple[float, float], h: float) -> Network:
+    """Two T-junctions on one through road, their stems on opposite sides, 32-45 m apart."""
+    main = draw_section(rng, cfg, max_lanes=3)
+    gap = float(rng.uniform(32.0, 45.0))
+    u = np.array([math.cos(h), math.sin(h)])
+    j1, j2 = np.asarray(c) - u * gap / 2, np.asarray(c) + u * gap / 2
+    nodes = [Node((float(j1[0]), float(j1[1])), "junction"), Node((float(j2[0]), float(j2[1])), "junction")]
+    nodes += [Node((0.0, 0.0), "end") for _ in range(4)]
+
+    def straight(a: FloatArray, b: FloatArray) -> Path:
+        return Path(a + (b - a) * np.linspace(0.0, 1.0, max(2, int(np.linalg.norm(b - a)) + 1))[:, None])
+
+    roads = [
+        Road(straight(j1 - u * ARM_LENGTH_M, j1), main, 2, 0),
+        Road(straight(j1, j2), main, 0, 1),
+        Road(straight(j2, j2 + u * ARM_LENGTH_M), main, 1, 3),
+    ]
+    side = float(rng.choice([-1.0, 1.0]))
+    for node, end, sgn in ((0, 4, side), (1, 5, -side)):
+        stem = draw_section(rng, cfg, max_lanes=2, one_way=bool(rng.random() < cfg.one_way_prob))
+        heading = h + sgn * math.pi / 2 + _jitter(rng, 8)
+        roads.append(Road(_arm_path(rng, nodes[node].xy, heading, 0.3), stem, node, end))
+    return _with_end_positions(Network(tuple(nodes), tuple(roads)))
+
+
 _GENERATORS = {
     "straight": _straight,
     "curve": _curve,
@@ -226,6 +252,7 @@ _GENERATORS = {
     "skewed_junction": _skewed,
     "roundabout": _roundabout,
     "multi_road": _multi_road,
+    "staggered_junction": _staggered,
 }
 assert tuple(_GENERATORS) == LAYOUT_FAMILIES
 

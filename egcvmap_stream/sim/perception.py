@@ -168,10 +168,12 @@ def _view(
     hi = np.minimum(p.max(axis=0) + reach, bounds[2:]) if len(p) else np.asarray(bounds[:2])
     inside = (q[:, 0] >= lo[0]) & (q[:, 0] <= hi[0]) & (q[:, 1] >= lo[1]) & (q[:, 1] <= hi[1])
     idx = np.flatnonzero(inside)
-    dx = q[idx, None, 0] - p[None, :, 0]
-    dy = q[idx, None, 1] - p[None, :, 1]
-    c, s = np.cos(h)[None, :], np.sin(h)[None, :]
-    xv, yv = dx * c + dy * s, -dx * s + dy * c
+    # Relative coordinates in float32: a few tens of metres, so micrometre precision suffices.
+    q32, p32 = q[idx].astype(np.float32), p.astype(np.float32)
+    dx = q32[:, None, 0] - p32[None, :, 0]
+    dy = q32[:, None, 1] - p32[None, :, 1]
+    c, s = np.cos(h).astype(np.float32)[None, :], np.sin(h).astype(np.float32)[None, :]
+    xv, yv = dx * c + dy * s, dy * c - dx * s
     vis = (xv <= ahead) & (xv >= -behind) & (np.abs(yv) <= side)
     n_poses = len(p)
     for _ in range(int(rng.poisson(fov.occlusions_per_trip))):
@@ -185,14 +187,16 @@ def _view(
             tan_half = math.tan(math.radians(fov.occlusion_ahead_half_angle_deg))
             hide = (xv[:, sl] > 4.0) & (np.abs(yv[:, sl]) < xv[:, sl] * tan_half)
         vis[:, sl] &= ~hide
-    dist2 = np.where(vis, dx * dx + dy * dy, np.inf)
+    dist2 = np.where(vis, xv * xv + yv * yv, np.float32(np.inf))
     best_local = dist2.argmin(axis=1) if n_poses else np.zeros(len(idx), dtype=np.int64)
     seen = np.zeros(len(q), dtype=bool)
     seen[idx] = vis.any(axis=1)
     best = np.zeros(len(q), dtype=np.int64)
     best[idx] = best_local
     range_m = np.zeros(len(q))
-    range_m[idx] = np.sqrt(np.where(vis.any(axis=1), dist2[np.arange(len(idx)), best_local], 0.0))
+    range_m[idx] = np.sqrt(
+        np.where(vis.any(axis=1), dist2[np.arange(len(idx)), best_local], 0.0).astype(np.float64)
+    )
     route_s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))])
     view = _View(p, h, seen, best, range_m, np.zeros_like(q), calibration, pose_error, route_s)
     perceived = np.zeros_like(q)
@@ -343,6 +347,41 @@ def _false_positives(
     return out
 
 
+def _exit_point(q: FloatArray, r: FloatArray, bounds: Box) -> FloatArray:
+    """Where the segment from ``q`` (inside ``bounds``) to ``r`` (outside) leaves the box."""
+    t = 1.0
+    for k, (lo, hi) in enumerate(((bounds[0], bounds[2]), (bounds[1], bounds[3]))):
+        d = r[k] - q[k]
+        if r[k] > hi:
+            t = min(t, (hi - q[k]) / d)
+        elif r[k] < lo:
+            t = min(t, (lo - q[k]) / d)
+    return q + (r - q) * t
+
+
+def _clip(points: FloatArray, closed: bool, bounds: Box) -> list[FloatArray]:
+    """Clip to ``bounds``; lines that leave the box only at their ends are cut without shapely."""
+    inside = (
+        (points[:, 0] >= bounds[0])
+        & (points[:, 0] <= bounds[2])
+        & (points[:, 1] >= bounds[1])
+        & (points[:, 1] <= bounds[3])
+    )
+    if inside.all():
+        return [points]
+    runs = _runs(inside)
+    if closed or len(runs) != 1:
+        return clip_element(points, closed, bounds)
+    a, b = runs[0]
+    parts = [points[a:b]]
+    if a > 0:
+        parts.insert(0, _exit_point(points[a], points[a - 1], bounds)[None, :])
+    if b < len(points):
+        parts.append(_exit_point(points[b - 1], points[b], bounds)[None, :])
+    line = np.vstack(parts)
+    return [line] if np.hypot(*(line[-1] - line[0])) > 1e-6 or len(line) > 2 else []
+
+
 def _straight_runs(poses: FloatArray, headings: FloatArray) -> list[tuple[int, int, float]]:
     """Split poses into runs along one heading: ``(first, last, heading)``.
 
@@ -443,16 +482,7 @@ def perceive(
         out.extend(_false_positives(view, lines, rng, errors, effect, reach))
     clipped: list[MapElement] = []
     for el in out:
-        p = el.points
-        if (
-            (p[:, 0] >= bounds[0]).all()
-            and (p[:, 0] <= bounds[2]).all()
-            and (p[:, 1] >= bounds[1]).all()
-            and (p[:, 1] <= bounds[3]).all()
-        ):
-            clipped.append(el)
-            continue
-        clipped.extend(MapElement(el.cls, piece) for piece in clip_element(p, el.cls.is_closed, bounds))
+        clipped.extend(MapElement(el.cls, piece) for piece in _clip(el.points, el.cls.is_closed, bounds))
     order = rng.permutation(len(clipped))
     coverage = _coverage(fov_area, bounds) if len(view.poses) else np.zeros((0, 2))
     return Perception(tuple(clipped[i] for i in order), coverage)
