@@ -55,6 +55,8 @@ class LayoutConfig:
     one_way_prob: float = 0.1  # chance a minor road is one-way
     crosswalk_prob: float = 0.85  # chance each junction approach has a crosswalk
     midblock_crosswalk_prob: float = 0.35  # chance a road without junctions has a crossing
+    lane_drop_prob: float = 0.3  # chance a road without junctions drops (or adds) an outer lane
+    taper_length_m: tuple[float, float] = (20.0, 40.0)  # length of the edge-line taper
     crosswalk_depth_m: tuple[float, float] = (3.0, 6.0)  # along the road
     split_crosswalk_prob: float = 0.5  # a crosswalk over a >= 2 m median is two polygons
     stop_line_gap_m: tuple[float, float] = (1.0, 3.0)  # stop line behind the crosswalk's edge
@@ -93,7 +95,10 @@ class ErrorConfig:
     calib_yaw_sigma_deg: float = 0.3  # camera yaw misalignment, 0.1-0.5 deg
     calib_outlier_prob: float = 0.08  # share of badly calibrated vehicles
     calib_outlier_scale: float = 3.0  # their error multiplier
+    vehicle_quality_sigma: float = 0.3  # lognormal spread of a vehicle's sensor quality (noise, FP, misses)
     gnss_sigma_m: float = 0.45  # constant GNSS bias per axis for one trip, 0.3-1 m
+    gross_pose_error_prob: float = 0.03  # share of trips with a wrong fix (multipath, wrong lane)
+    gross_pose_error_m: tuple[float, float] = (2.0, 5.0)  # its size
     gnss_drift_m: float = 0.2  # amplitude of slow bias drift along the route
     gnss_drift_wavelength_m: tuple[float, float] = (60.0, 200.0)  # drift wavelength range
     heading_sigma_deg: float = 0.35  # trip heading error, 0.2-0.5 deg

@@ -17,7 +17,17 @@ import numpy as np
 from egcvmap_stream.domain import FloatArray
 from egcvmap_stream.sim.config import LAYOUT_FAMILIES, LayoutConfig
 from egcvmap_stream.sim.markings import Marking, render
-from egcvmap_stream.sim.network import ArmPlan, CrossSection, Network, Node, Path, Road, bent_path, plan_arms
+from egcvmap_stream.sim.network import (
+    ArmPlan,
+    CrossSection,
+    LaneTaper,
+    Network,
+    Node,
+    Path,
+    Road,
+    bent_path,
+    plan_arms,
+)
 
 #: How far roads reach out from a layout's centre, metres.
 ARM_LENGTH_M = 80.0
@@ -94,10 +104,20 @@ def _with_end_positions(net: Network) -> Network:
 
 
 def _through_road(rng: np.random.Generator, cfg: LayoutConfig, path: Path, sec: CrossSection) -> Network:
-    """One road end to end, split by a mid-block crossing with ``midblock_crosswalk_prob``."""
+    """One road end to end, split by a mid-block crossing with ``midblock_crosswalk_prob``,
+    or else with a lane drop near the area's centre with ``lane_drop_prob``."""
     if rng.random() >= cfg.midblock_crosswalk_prob:
+        taper = None
+        forward = bool(rng.random() < 0.5)
+        lanes = sec.lanes_fwd if forward else sec.lanes_bwd
+        if lanes >= 2 and rng.random() < cfg.lane_drop_prob:
+            near = float(path.s[int(np.argmin(np.linalg.norm(path.points, axis=1)))])
+            s0 = near + float(rng.uniform(-15.0, 5.0))
+            taper = LaneTaper(
+                forward, s0, s0 + float(rng.uniform(*cfg.taper_length_m)), bool(rng.random() < 0.5)
+            )
         return _with_end_positions(
-            Network((Node((0, 0), "end"), Node((0, 0), "end")), (Road(path, sec, 0, 1),))
+            Network((Node((0, 0), "end"), Node((0, 0), "end")), (Road(path, sec, 0, 1, taper),))
         )
     s_cross = path.length / 2.0 + float(rng.uniform(-12.0, 12.0))
     first = Path(path.points[path.s <= s_cross])

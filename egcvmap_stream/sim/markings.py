@@ -83,6 +83,28 @@ def _line_spans(road: Road, d: float, role: str, a: ArmPlan, b: ArmPlan) -> list
     return [(s0, s1) for s0, s1 in spans if s1 - s0 >= 1.0]
 
 
+def _tapered_line(road: Road, d: float, role: str, s0: float, s1: float) -> list[FloatArray]:
+    """A longitudinal line, following the road's lane taper if it borders the tapered lane."""
+    t = road.taper
+    if t is None:
+        return [road.path.line(s0, s1, d)]
+    sec = road.section
+    sign = -1.0 if t.forward else 1.0
+    n = sec.lanes_fwd if t.forward else sec.lanes_bwd
+    inner = sign * (sec.median_m / 2.0 + (n - 1) * sec.lane_width_m)
+    outer = sign * (sec.median_m / 2.0 + n * sec.lane_width_m)
+    if role == "lane" and abs(d - inner) < 1e-9:  # the line between the tapered lane and the next
+        lo, hi = (s0, min(s1, t.s0)) if t.extra_before else (max(s0, t.s1), s1)
+        return [road.path.line(lo, hi, d)] if hi - lo >= 1.0 else []
+    if role == "edge" and abs(d - outer) < 1e-9:
+        s = np.linspace(s0, s1, max(2, math.ceil((s1 - s0) / DENSE_STEP_M) + 1))
+        u = np.clip((s - t.s0) / (t.s1 - t.s0), 0.0, 1.0)
+        u = u * u * (3.0 - 2.0 * u)
+        offset = outer + (inner - outer) * u if t.extra_before else inner + (outer - inner) * u
+        return [road.path.at(s, offset)]
+    return [road.path.line(s0, s1, d)]
+
+
 def _crosswalk_polys(road: Road, s0: float, s1: float, split: bool) -> list[FloatArray]:
     sec = road.section
     spans = [(-sec.right_m, sec.left_m)]
@@ -154,7 +176,8 @@ def render(
             if role == "edge" and not cfg.road_edges_as_dividers:
                 continue
             for s0, s1 in _line_spans(road, d, role, a, b):
-                out.append(Marking(ElementClass.LANE_DIVIDER, role, road.path.line(s0, s1, d)))
+                for pts in _tapered_line(road, d, role, s0, s1):
+                    out.append(Marking(ElementClass.LANE_DIVIDER, role, pts))
         for plan in (a, b):
             out.extend(_approach_markings(net, road, plan, rng, cfg))
     for n_idx, node in enumerate(net.nodes):
@@ -238,6 +261,8 @@ def _candidate_crosswalks(
     for i, road in enumerate(net.roads):
         a, b = plans[(i, True)], plans[(i, False)]
         depth = float(rng.uniform(*cfg.crosswalk_depth_m))
+        if road.taper is not None:  # its width changes along the road
+            continue
         lo = a.inbound_end_m + 8.0 if net.nodes[road.start].kind != "end" else 0.0
         hi = road.path.length - (b.inbound_end_m + 8.0 if net.nodes[road.end].kind != "end" else 0.0) - depth
         if hi <= lo:

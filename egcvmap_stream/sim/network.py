@@ -128,11 +128,31 @@ class CrossSection:
 
 
 @dataclass(frozen=True, slots=True)
+class LaneTaper:
+    """The outermost lane of one direction exists only on part of the road (a lane drop or add).
+
+    The lane exists for arc lengths below ``s0`` (``extra_before``) or above ``s1``; the edge
+    line tapers between ``s0`` and ``s1``.
+    """
+
+    forward: bool
+    s0: float
+    s1: float
+    extra_before: bool
+
+
+@dataclass(frozen=True, slots=True)
 class Road:
     path: Path
     section: CrossSection
     start: int  # node index
     end: int
+    taper: LaneTaper | None = None
+
+    def drivable_lanes(self, forward: bool) -> int:
+        """Lanes of a direction that run the whole road (a tapered lane is not driven)."""
+        n = self.section.lanes_fwd if forward else self.section.lanes_bwd
+        return n - 1 if self.taper is not None and self.taper.forward == forward else n
 
 
 @dataclass(frozen=True, slots=True)

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import shapely
@@ -38,19 +38,24 @@ COVERAGE_SIMPLIFY_M = 0.5
 
 @dataclass(frozen=True, slots=True)
 class Calibration:
-    """A vehicle's systematic perception offset in its own frame (x ahead, y left)."""
+    """A vehicle's systematic errors: perception offset in its own frame (x ahead, y left),
+    and its sensor quality ``noise_scale`` (multiplies its noise, false-positive rate and
+    miss rate; 1 is a typical vehicle)."""
 
     lateral_m: float
     longitudinal_m: float
     yaw_rad: float
+    noise_scale: float = 1.0
 
 
 def draw_calibration(rng: np.random.Generator, errors: ErrorConfig) -> Calibration:
     scale = errors.calib_outlier_scale if rng.random() < errors.calib_outlier_prob else 1.0
+    quality = float(np.clip(np.exp(rng.normal(0.0, errors.vehicle_quality_sigma)), 0.5, 2.5))
     return Calibration(
         float(rng.normal(0.0, errors.calib_lateral_sigma_m * scale)),
         float(rng.normal(0.0, errors.calib_longitudinal_sigma_m * scale)),
         math.radians(float(rng.normal(0.0, errors.calib_yaw_sigma_deg * scale))),
+        quality,
     )
 
 
@@ -76,6 +81,9 @@ def draw_pose_error(
 ) -> PoseError:
     """A trip's pose error; ``site_bias_m`` is the location's GNSS bias every trip there shares."""
     sx, sy = site_bias_m
+    if rng.random() < errors.gross_pose_error_prob:  # a wrong GNSS fix, e.g. one lane over
+        ang, size = float(rng.uniform(0, 2 * math.pi)), float(rng.uniform(*errors.gross_pose_error_m))
+        sx, sy = sx + size * math.cos(ang), sy + size * math.sin(ang)
     return PoseError(
         (sx + float(rng.normal(0.0, errors.gnss_sigma_m)), sy + float(rng.normal(0.0, errors.gnss_sigma_m))),
         math.radians(float(rng.normal(0.0, errors.heading_sigma_deg))),
@@ -442,7 +450,8 @@ def perceive(
     """One trip's perception of ``samples`` along ``route``; output clipped to ``bounds``."""
     view, reach = _view(samples, route, calibration, pose_error, rng, fov, effect, bounds)
     fov_area = _fov_area(view, reach) if len(view.poses) else shapely.Polygon()
-    ns = effect.noise_scale
+    ns = effect.noise_scale * calibration.noise_scale
+    effect = replace(effect, fp_scale=effect.fp_scale * calibration.noise_scale)
     spacing = float(rng.uniform(*errors.vertex_spacing_m))
     recall = {
         ElementClass.LANE_DIVIDER: errors.recall_lane_divider,
@@ -454,7 +463,8 @@ def perceive(
     for e, m in enumerate(samples.markings):
         lo, hi = int(samples.starts[e]), int(samples.starts[e + 1])
         seen = view.seen[lo:hi]
-        detect = (1.0 if m.role == "clutter" else recall[m.cls]) * effect.recall_scale * (1.0 - m.wear)
+        base = 1.0 if m.role == "clutter" else 1.0 - (1.0 - recall[m.cls]) * calibration.noise_scale
+        detect = max(base, 0.0) * effect.recall_scale * (1.0 - m.wear)
         if not seen.any() or rng.random() >= detect:
             continue
         confused = rng.random() < errors.confusion_prob

@@ -44,8 +44,7 @@ class _Leg:
 
 def _leaving_lanes(net: Network, road: int, at_start: bool) -> int:
     """Lanes that drive away from the node at this road end."""
-    sec = net.roads[road].section
-    return sec.lanes_fwd if at_start else sec.lanes_bwd
+    return net.roads[road].drivable_lanes(at_start)
 
 
 def _legs(net: Network, rng: np.random.Generator) -> list[_Leg]:
@@ -164,7 +163,7 @@ def plan_route(
     for i, leg in enumerate(legs):
         last = i == len(legs) - 1
         road = net.roads[leg.road]
-        lanes = road.section.lanes_fwd if leg.forward else road.section.lanes_bwd
+        lanes = road.drivable_lanes(leg.forward)
         lane_in = min(lane, lanes - 1)
         if last:
             lane_out = lane_in if rng.random() < 0.7 else int(rng.integers(lanes))

@@ -196,6 +196,7 @@ def _calibration_params(cal: Calibration) -> dict[str, float]:
         "lateral_m": round(cal.lateral_m, 4),
         "longitudinal_m": round(cal.longitudinal_m, 4),
         "yaw_deg": round(float(np.degrees(cal.yaw_rad)), 4),
+        "noise_scale": round(cal.noise_scale, 4),
     }
 
 
