@@ -363,3 +363,13 @@ def test_simulate_command_writes_a_readable_dataset(tmp_path: Path) -> None:
             assert [e.cls for e in got] == [e.cls for e in want.elements]
         assert len(record["trips"]) == 4 and record["trips"][0]["coverage_m"]
     assert cli.main(["simulate", "--out", str(out), "--families", "motorway"]) == 2
+
+
+def test_mixed_conditions_are_drawn_per_trip() -> None:
+    cfg = SimConfig(n_trips=10, condition_weights=(0.4, 0.3, 0.3))
+    conditions = [t.condition for s in simulate_scenes(range(3), cfg) for t in s.trips]
+    assert set(conditions) == {Condition.NORMAL, Condition.RAIN, Condition.NIGHT}
+    plain = simulate_scene(0, SimConfig(n_trips=10, condition=Condition.RAIN))
+    assert {t.condition for t in plain.trips} == {Condition.RAIN}
+    with pytest.raises(ValueError):
+        SimConfig(condition_weights=(0.0, 0.0, 0.0))

@@ -26,6 +26,8 @@ logger = logging.getLogger(__name__)
 
 MANIFEST_NAME = "scenes.json"
 MANIFEST_FORMAT = "egcvmap-sim/1"
+#: Condition weights (normal, rain, night) of ``--condition mixed``.
+MIXED_CONDITIONS = (0.7, 0.15, 0.15)
 
 
 def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -39,7 +41,12 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     parser.add_argument("--scenes", type=int, default=10, metavar="N", help="number of scenes (10)")
     parser.add_argument("--trips", type=int, default=10, metavar="K", help="trips per scene (10)")
     parser.add_argument("--seed", type=int, default=0, metavar="S", help="seed of the first scene (0)")
-    parser.add_argument("--condition", choices=("normal", "rain", "night"), default="normal")
+    parser.add_argument(
+        "--condition",
+        choices=("normal", "rain", "night", "mixed"),
+        default="normal",
+        help="each trip's perception condition; mixed draws it per trip (70%% normal, 15%% rain, 15%% night)",
+    )
     parser.add_argument("--fleet", choices=("crowdsourced", "ego"), default="crowdsourced")
     parser.add_argument(
         "--families", default=None, metavar="A,B", help="comma-separated layout families (default: all)"
@@ -112,9 +119,11 @@ def _config(args: argparse.Namespace) -> SimConfig:
         raise ValueError("--seed: must be >= 0")
     if args.change_at is not None and not 0 < args.change_at < args.trips:
         raise ValueError(f"--change-at: must lie in 1..{args.trips - 1}")
+    mixed = args.condition == "mixed"
     return SimConfig(
         n_trips=args.trips,
-        condition=Condition(args.condition),
+        condition=Condition.NORMAL if mixed else Condition(args.condition),
+        condition_weights=MIXED_CONDITIONS if mixed else None,
         fleet=Fleet(args.fleet),
         families=families,
         change=ChangeConfig(at_trip=args.change_at),

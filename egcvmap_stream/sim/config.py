@@ -172,7 +172,8 @@ class SimConfig:
     """
 
     n_trips: int = 10
-    condition: Condition = Condition.NORMAL
+    condition: Condition = Condition.NORMAL  # every trip's condition, unless condition_weights is set
+    condition_weights: tuple[float, float, float] | None = None  # (normal, rain, night): draw per trip
     fleet: Fleet = Fleet.CROWDSOURCED
     families: tuple[str, ...] = LAYOUT_FAMILIES
     layout: LayoutConfig = field(default_factory=LayoutConfig)
@@ -194,6 +195,12 @@ class SimConfig:
             raise ValueError(f"change kinds must be a non-empty subset of {CHANGE_KINDS}, got {bad}")
         if self.n_trips < 1:
             raise ValueError("n_trips must be >= 1")
+        if self.condition_weights is not None and (
+            len(self.condition_weights) != 3
+            or min(self.condition_weights) < 0
+            or sum(self.condition_weights) <= 0
+        ):
+            raise ValueError("condition_weights must be three non-negative weights, not all zero")
         if self.change.at_trip is not None and not 0 < self.change.at_trip < self.n_trips:
             raise ValueError("change.at_trip must lie in 1..n_trips-1")
 

@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from egcvmap_stream.domain import FloatArray, LocalTrip, MapElement, Scene
+from egcvmap_stream.domain import Condition, FloatArray, LocalTrip, MapElement, Scene
 from egcvmap_stream.geometry import Box
 from egcvmap_stream.sim.changes import MapChange, apply_change
 from egcvmap_stream.sim.config import LAYOUT_FAMILIES, Fleet, FovConfig, SimConfig
@@ -35,7 +35,8 @@ from egcvmap_stream.sim.surface import weather_surface
 _HOUR_NS = 3_600_000_000_000
 
 # Random stream numbers (the second seed word); never renumber, or every scene changes.
-_FAMILY, _LAYOUT, _CHANGE, _VEHICLE, _TRIP, _TIME, _SURFACE = range(7)
+_FAMILY, _LAYOUT, _CHANGE, _VEHICLE, _TRIP, _TIME, _SURFACE, _CONDITION = range(8)
+_CONDITIONS = (Condition.NORMAL, Condition.RAIN, Condition.NIGHT)
 
 
 def scene_name(seed: int) -> str:
@@ -130,7 +131,6 @@ def simulate_scene(seed: int, config: SimConfig | None = None) -> SimScene:
             gt_after = ground_truth(applied.markings, tile)
 
     ego_cal = draw_calibration(np.random.default_rng([seed, _VEHICLE]), config.errors)
-    effect = config.conditions.of(config.condition)
     time_rng = np.random.default_rng([seed, _TIME])
     t_ns = config.start_ns + int(time_rng.integers(0, 60 * 24)) * _HOUR_NS // 24
     routes: list[Route] = []
@@ -138,6 +138,11 @@ def simulate_scene(seed: int, config: SimConfig | None = None) -> SimScene:
     calibrations: list[dict[str, float]] = []
     for k in range(config.n_trips):
         rng = np.random.default_rng([seed, _TRIP, k])
+        condition = config.condition
+        if config.condition_weights is not None:
+            weights = np.asarray(config.condition_weights, dtype=np.float64)
+            pick = np.random.default_rng([seed, _CONDITION, k]).choice(3, p=weights / weights.sum())
+            condition = _CONDITIONS[int(pick)]
         if config.fleet is Fleet.EGO:
             vehicle, cal = f"{name}-ego", ego_cal
         else:
@@ -161,7 +166,7 @@ def simulate_scene(seed: int, config: SimConfig | None = None) -> SimScene:
             rng,
             config.fov,
             config.errors,
-            effect,
+            config.conditions.of(condition),
             area,
         )
         trips.append(
@@ -170,14 +175,19 @@ def simulate_scene(seed: int, config: SimConfig | None = None) -> SimScene:
                 f"{name}-t{k:02d}",
                 t_ns,
                 perception.elements,
-                config.condition,
+                condition,
                 perception.coverage_m,
             )
         )
         t_ns += int(float(time_rng.uniform(*config.trip_interval_h)) * _HOUR_NS)
 
     params = dict(layout.params)
-    params.update(condition=config.condition.value, fleet=config.fleet.value, n_trips=config.n_trips)
+    mixed = config.condition_weights is not None
+    params.update(
+        condition="mixed" if mixed else config.condition.value,
+        fleet=config.fleet.value,
+        n_trips=config.n_trips,
+    )
     params["trip_calibrations"] = calibrations
     return SimScene(
         name=name,
