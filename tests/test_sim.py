@@ -28,8 +28,9 @@ from egcvmap_stream.sim import (
 )
 from egcvmap_stream.sim.config import ConditionEffect, FovConfig, LayoutConfig
 from egcvmap_stream.sim.layouts import generate_layout
+from egcvmap_stream.sim.localisation import Calibration, PoseError
 from egcvmap_stream.sim.markings import ground_truth
-from egcvmap_stream.sim.perception import Calibration, PoseError, perceive, sample_markings
+from egcvmap_stream.sim.perception import perceive, sample_markings
 from egcvmap_stream.sim.routes import plan_route
 from egcvmap_stream.tiles import tile_of
 

@@ -25,9 +25,10 @@ from egcvmap_stream.geometry import Box
 from egcvmap_stream.sim.changes import MapChange, apply_change
 from egcvmap_stream.sim.config import ChangeConfig, DistrictConfig
 from egcvmap_stream.sim.layouts import draw_section, layout_from_network
+from egcvmap_stream.sim.localisation import draw_calibration, draw_pose_error
 from egcvmap_stream.sim.markings import Marking, ground_truth
 from egcvmap_stream.sim.network import CrossSection, Network, Node, Path, Road
-from egcvmap_stream.sim.perception import draw_calibration, draw_pose_error, perceive, sample_markings
+from egcvmap_stream.sim.perception import perceive, sample_markings
 from egcvmap_stream.sim.routes import plan_route
 from egcvmap_stream.sim.scene import route_near
 from egcvmap_stream.sim.surface import weather_surface

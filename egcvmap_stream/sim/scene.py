@@ -20,15 +20,9 @@ from egcvmap_stream.geometry import Box
 from egcvmap_stream.sim.changes import MapChange, apply_change
 from egcvmap_stream.sim.config import LAYOUT_FAMILIES, Fleet, FovConfig, SimConfig
 from egcvmap_stream.sim.layouts import generate_layout
+from egcvmap_stream.sim.localisation import Calibration, draw_calibration, draw_pose_error
 from egcvmap_stream.sim.markings import ground_truth
-from egcvmap_stream.sim.perception import (
-    Calibration,
-    MarkingSamples,
-    draw_calibration,
-    draw_pose_error,
-    perceive,
-    sample_markings,
-)
+from egcvmap_stream.sim.perception import MarkingSamples, perceive, sample_markings
 from egcvmap_stream.sim.routes import Route, partial, plan_route
 from egcvmap_stream.sim.surface import weather_surface
 

@@ -53,7 +53,7 @@ def weather_surface(
                 continue
             side = float(rng.choice([-1.0, 1.0]))
             if kind < 0.45:  # an old line of a former lane layout
-                d = side * float(rng.uniform(0.6, 1.8))
+                d = np.full(len(run), side * float(rng.uniform(0.6, 1.8)))
             else:  # a tar seam or crack drifting across the lane
                 d = side * (float(rng.uniform(0.8, 2.5)) + float(rng.normal(0.0, 0.04)) * np.arange(len(run)))
             clutter.append(Marking(ElementClass.LANE_DIVIDER, "clutter", offset_polyline(run, d), None, wear))
