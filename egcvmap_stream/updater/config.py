@@ -83,8 +83,11 @@ class DiffConfig:
 
     Geometric hysteresis: a matched element is unchanged (keeps its previous geometry,
     score and support verbatim) while it moved less than its tolerance
-    ``clip(tolerance_k * se, tolerance_floor_m, tolerance_cap_m)``, where ``se`` is its
-    standard error across the trips (``hysteresis.positional_tolerance``).
+    ``clip(tolerance_k * sqrt(se_prev^2 + se^2), tolerance_floor_m, tolerance_cap_m)``,
+    ``se`` its standard error across the window's trips and ``se_prev`` the one remembered
+    for the previous geometry (``hysteresis``, exact rule). ``refine_ratio``: an element
+    whose standard error fell to at most this fraction of the remembered one is updated
+    as soon as it moved ``tolerance_floor_m``.
 
     Existence hysteresis: a new element is added at ``score >= add_min_score``; a published
     element is kept while ``score >= keep_min_score`` (``keep <= add``). A ``None`` score
@@ -96,6 +99,7 @@ class DiffConfig:
     tolerance_floor_m: float = 0.15
     tolerance_k: float = 3.0
     tolerance_cap_m: float = 0.5
+    refine_ratio: float = 0.5
     add_min_score: float = 0.5
     keep_min_score: float = 0.35
 
@@ -107,6 +111,7 @@ class DiffConfig:
         _require(
             self.tolerance_cap_m >= self.tolerance_floor_m, "diff.tolerance_cap_m", "must be >= floor"
         )
+        _require(0 <= self.refine_ratio < 1, "diff.refine_ratio", "must be in [0, 1)")
         _require(0 <= self.keep_min_score <= self.add_min_score <= 1, "diff.keep_min_score",
                  "need 0 <= keep_min_score <= add_min_score <= 1")
 

@@ -13,19 +13,29 @@ Steps, for a fused result (tile-local metres) against the previous version's ele
    a new id ``<tile>-<version>-<n>``, ``n`` counting new elements in fused order; an
    unmatched previous element is removed.
 5. Geometric hysteresis: a matched candidate whose distance to its previous element is
-   below its positional tolerance is *unchanged* (the previous element is carried over
-   verbatim: geometry, score and support); otherwise it is *modified* (new geometry,
-   score and support, same id).
+   below its positional tolerance, and that is no refinement (below), is *unchanged* (the
+   previous element is carried over verbatim: geometry, score and support); otherwise it
+   is *modified* (new geometry, score and support, same id).
 
-Positional tolerance of a fused element ``f`` (``positional_tolerance``): each window
-trip's elements of ``f``'s class are clipped to the tile (``extent.bounds_m``) and
-resampled; the trip's offset ``d_i`` is the smallest, over its pieces, mean distance from
-the piece's resampled points to ``f``'s polyline; a trip observes ``f`` when
-``d_i < match_distance_m``. With ``m`` observing trips, ``sigma = sqrt(sum d_i^2 /
-max(m - 1, 1))`` (each ``d_i`` is one trip's deviation from the fused estimate) and
-``se = sigma / sqrt(n)``, ``n = clip(f.support, 1, m)`` (``m`` when the fuser gives no
-support); the tolerance is ``clip(tolerance_k * se, tolerance_floor_m, tolerance_cap_m)``,
-and the floor when ``m == 0``.
+Standard error of a fused element ``f`` (``standard_errors``): each window trip's
+elements of ``f``'s class are clipped to the tile (``extent.bounds_m``) and resampled; the
+trip's offset ``d_i`` is the smallest, over its pieces, mean distance from the piece's
+resampled points to ``f``'s polyline; a trip observes ``f`` when ``d_i <
+match_distance_m``. With ``m`` observing trips, ``sigma = sqrt(sum d_i^2 / max(m - 1, 1))``
+(each ``d_i`` is one trip's deviation from the fused estimate) and ``se = sigma /
+sqrt(n)``, ``n = clip(f.support, 1, m)`` (``m`` when the fuser gives no support);
+``se = tolerance_cap_m`` when ``m < 2`` (one trip says nothing about the spread). The
+``se`` of each published geometry is remembered with it.
+
+Tolerance of a matched pair (``tolerance``): ``clip(tolerance_k * sqrt(se_prev^2 + se^2),
+tolerance_floor_m, tolerance_cap_m)``, ``se_prev`` the one remembered for the previous
+geometry: ``tolerance_k`` standard deviations of the difference of two independent
+estimates. The cap bounds how far the published map may lag the fused one.
+
+Refinement: a matched element is also modified when its ``se <= refine_ratio * se_prev``
+and it moved at least ``tolerance_floor_m``: a geometry set from few or scattered trips is
+replaced once the evidence is markedly better (at most a few times while a window fills),
+instead of lingering anywhere within the tolerance.
 """
 
 from __future__ import annotations
@@ -56,6 +66,7 @@ class Reconciled:
     """The next version's elements (sorted by id) and what happened to them."""
 
     elements: tuple[MapElement, ...]
+    standard_errors_m: tuple[float, ...]
     added: int
     removed: int
     modified: int
@@ -91,26 +102,17 @@ def quantise_fused(elements: Sequence[MapElement]) -> list[MapElement]:
     return out
 
 
-def positional_tolerance(
-    fused: MapElement, observations: Sequence[Observations], config: DiffConfig
-) -> float:
-    """The hysteresis tolerance of one fused element (module docstring, exact rule)."""
-    return tolerances([fused], observations, config)[0]
-
-
-def tolerances(
+def standard_errors(
     fused: Sequence[MapElement], observations: Sequence[Observations], config: DiffConfig
 ) -> list[float]:
-    """``positional_tolerance`` of each fused element, batched by class."""
-    out = [config.tolerance_floor_m] * len(fused)
+    """Each fused element's positional standard error ``se`` (module docstring), by class."""
+    out = [config.tolerance_cap_m] * len(fused)
     for cls in ElementClass:
         idx = [i for i, e in enumerate(fused) if e.cls is cls]
-        if not idx:
+        per_trip = [obs[cls] for obs in observations if cls in obs]
+        if not idx or not per_trip:
             continue
         stack = resampled_stack([fused[i] for i in idx], config.resample_points)
-        per_trip = [obs[cls] for obs in observations if cls in obs]
-        if not per_trip:
-            continue
         owner = np.repeat(np.arange(len(per_trip)), [len(p) for p in per_trip])
         dist = point_to_polyline_mean(np.concatenate(per_trip), stack, cls.is_closed)  # (pieces, k)
         d = np.full((len(per_trip), len(idx)), np.inf)
@@ -118,51 +120,70 @@ def tolerances(
         for col, i in enumerate(idx):
             seen = d[:, col][d[:, col] < config.match_distance_m]
             m = len(seen)
-            if m == 0:
-                continue
+            if m < 2:
+                continue  # one observation tells nothing about the spread
             sigma = math.sqrt(float(np.sum(seen**2)) / max(m - 1, 1))
             support = fused[i].support
             n = m if support is None else min(max(support, 1), m)
-            se = sigma / math.sqrt(n)
-            spread = config.tolerance_k * math.sqrt(2.0) * se
-            out[i] = min(max(spread, config.tolerance_floor_m), config.tolerance_cap_m)
+            out[i] = sigma / math.sqrt(n)
     return out
+
+
+def tolerance(previous_se_m: float, se_m: float, config: DiffConfig) -> float:
+    """``clip(k * sqrt(se_prev^2 + se^2), floor, cap)``: k deviations of the estimates' difference."""
+    spread = config.tolerance_k * math.hypot(previous_se_m, se_m)
+    return min(max(spread, config.tolerance_floor_m), config.tolerance_cap_m)
+
+
+def positional_tolerance(
+    fused: MapElement, observations: Sequence[Observations], config: DiffConfig, previous_se_m: float
+) -> float:
+    """The hysteresis tolerance of one fused element against a previous one of ``previous_se_m``."""
+    return tolerance(previous_se_m, standard_errors([fused], observations, config)[0], config)
 
 
 def reconcile(
     previous: Sequence[MapElement],
+    previous_se_m: Sequence[float],
     fused: Sequence[MapElement],
     observations: Sequence[Observations],
     tile: str,
     version: int,
     config: DiffConfig,
 ) -> Reconciled:
-    """Steps 2-5 for already quantised ``fused`` elements; ``version`` names new ids."""
+    """Steps 2-5 for already quantised ``fused`` elements; ``version`` names new ids.
+
+    ``previous_se_m[i]`` is the standard error recorded when ``previous[i]``'s geometry was
+    set; the result records the same for its elements (carried over when unchanged).
+    """
     candidates = [e for e in fused if _score(e) >= config.keep_min_score]
     pairs = match_one_to_one(previous, candidates, config.match_distance_m, config.resample_points)
     matched_prev = {i for i, _, _ in pairs}
     matched_cur = {j: (i, dist) for i, j, dist in pairs}
-    tol = tolerances([candidates[j] for _, j, _ in pairs], observations, config)
-    tol_of = {j: t for (_, j, _), t in zip(pairs, tol, strict=True)}
-    result: list[MapElement] = []
+    se = standard_errors(candidates, observations, config)
+    result: list[tuple[MapElement, float]] = []
     added = modified = unchanged = 0
     for j, cand in enumerate(candidates):
         if j in matched_cur:
             i, dist = matched_cur[j]
             prev = previous[i]
-            if dist < tol_of[j]:
-                result.append(prev)
+            refined = se[j] <= config.refine_ratio * previous_se_m[i] and dist >= config.tolerance_floor_m
+            if dist < tolerance(previous_se_m[i], se[j], config) and not refined:
+                result.append((prev, previous_se_m[i]))
                 unchanged += 1
             else:
-                result.append(MapElement(cand.cls, cand.points, cand.score, prev.element_id, cand.support))
+                moved = MapElement(cand.cls, cand.points, cand.score, prev.element_id, cand.support)
+                result.append((moved, se[j]))
                 modified += 1
         elif _score(cand) >= config.add_min_score:
             element_id = new_element_id(tile, version, added)
-            result.append(MapElement(cand.cls, cand.points, cand.score, element_id, cand.support))
+            result.append((MapElement(cand.cls, cand.points, cand.score, element_id, cand.support), se[j]))
             added += 1
     removed = len(previous) - len(matched_prev)
-    result.sort(key=lambda e: e.element_id or "")
-    return Reconciled(tuple(result), added, removed, modified, unchanged)
+    result.sort(key=lambda r: r[0].element_id or "")
+    return Reconciled(
+        tuple(e for e, _ in result), tuple(s for _, s in result), added, removed, modified, unchanged
+    )
 
 
 def _score(element: MapElement) -> float:

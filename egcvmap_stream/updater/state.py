@@ -43,7 +43,9 @@ class PublishedState:
     """The latest published version of a tile in tile-local metres.
 
     ``elements_m``: sorted by ``element_id``, points whole millimetres (as metres), scores
-    multiples of 1e-4: the exact values the content hash covers.
+    multiples of 1e-4: the exact values the content hash covers. ``standard_errors_m``:
+    aligned with ``elements_m``, each geometry's positional standard error when it was set
+    (the hysteresis compares later fusions against it).
     """
 
     version: int
@@ -54,6 +56,11 @@ class PublishedState:
     model_id: str
     content_hash: str
     elements_m: tuple[MapElement, ...]
+    standard_errors_m: tuple[float, ...]
+
+    def __post_init__(self) -> None:
+        if len(self.standard_errors_m) != len(self.elements_m):
+            raise ValueError("standard_errors_m must align with elements_m")
 
 
 @dataclass(frozen=True, slots=True)

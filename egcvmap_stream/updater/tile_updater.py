@@ -211,8 +211,11 @@ class TileUpdater:
         ]
         self._prune_observations()
         previous = () if self._latest is None else self._latest.elements_m
+        previous_se = () if self._latest is None else self._latest.standard_errors_m
         version = self.version + 1
-        result = reconcile(previous, quantise_fused(elements_m), observations, self.tile, version, cfg)
+        result = reconcile(
+            previous, previous_se, quantise_fused(elements_m), observations, self.tile, version, cfg
+        )
         latest = self._latest
         if (
             latest is not None
@@ -231,6 +234,7 @@ class TileUpdater:
             model_id=model_id,
             content_hash=content_hash_local(result.elements),
             elements_m=result.elements,
+            standard_errors_m=result.standard_errors_m,
         )
         before = self._latest_update or empty_update(self.tile)
         update = self._to_update(published)

@@ -1,0 +1,169 @@
+"""Stable ids, geometric hysteresis (the tolerance rule) and existence hysteresis."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from updater_scenes import SECOND, tile_at, to_batch
+
+from egcvmap_stream.domain import ElementClass, LocalTrip, MapElement
+from egcvmap_stream.tiles import TileFrame
+from egcvmap_stream.updater import DiffConfig, Publication, TileUpdater, UpdaterConfig
+from egcvmap_stream.updater.hysteresis import (
+    positional_tolerance,
+    reconcile,
+    standard_errors,
+    trip_observations,
+)
+
+TILE = tile_at(40.4, -3.7)
+HALF = TileFrame(TILE).extent(5.0).size_m / 2
+T0 = 1_760_000_000 * SECOND
+DIV = ElementClass.LANE_DIVIDER
+
+
+def _line(y: float, cls: ElementClass = DIV, score: float = 0.9, support: int | None = 5,
+          x0: float = -HALF, x1: float = HALF) -> MapElement:
+    return MapElement(cls, [[x0, y], [0.5 * (x0 + x1), y], [x1, y]], score, None, support)
+
+
+class Driver:
+    """Feeds one observing trip per step and answers each fusion with a given result."""
+
+    def __init__(self, config: UpdaterConfig | None = None) -> None:
+        self.updater: TileUpdater = (config or UpdaterConfig()).build(TILE)
+        self.now = T0
+        self.step = 0
+
+    def refuse(self, fused: list[MapElement],
+               trip_elements: list[MapElement] | None = None) -> Publication | None:
+        self.step += 1
+        self.now += 10 * SECOND
+        trip = LocalTrip("veh", f"t{self.step:04d}", self.now, tuple(trip_elements or fused))
+        assert self.updater.on_batch(to_batch(TILE, trip), self.now).accepted
+        request = self.updater.poll(self.updater.next_deadline_ns() or self.now)
+        assert request is not None
+        self.now += SECOND
+        return self.updater.on_fused(request, fused, self.now, "test", "test-1")
+
+    def ids(self) -> dict[str, np.ndarray]:
+        update = self.updater.latest_update()
+        assert update is not None
+        frame = TileFrame(TILE)
+        return {e.element_id or "": frame.to_local(e.points) for e in update.elements}
+
+
+def test_new_ids_are_deterministic_and_never_reused() -> None:
+    d = Driver()
+    pub = d.refuse([_line(-5.0), _line(5.0)])
+    assert pub is not None
+    assert [e.element_id for e in pub.update.elements] == [f"{TILE}-1-0", f"{TILE}-1-1"]
+    pub = d.refuse([_line(-5.0), _line(15.0), _line(10.0)])  # one far away: removed + two added
+    assert pub is not None
+    assert sorted(e.element_id for e in pub.diff.added) == [f"{TILE}-2-0", f"{TILE}-2-1"]
+    assert pub.diff.removed == (f"{TILE}-1-1",)
+
+
+def test_ids_survive_small_and_moderate_moves() -> None:
+    d = Driver()
+    first = d.refuse([_line(-5.0), _line(0.0, ElementClass.STOP_LINE, x0=-3, x1=3)])
+    assert first is not None
+    before = d.ids()
+    # 0.1 m: below the 0.15 m floor -> unchanged, the previous geometry is kept verbatim.
+    pub = d.refuse([_line(-4.9), _line(0.1, ElementClass.STOP_LINE, x0=-3, x1=3)])
+    assert pub is not None and pub.diff.is_empty and d.ids().keys() == before.keys()
+    assert all(np.array_equal(d.ids()[k], before[k]) for k in before)
+    # 1.0 m: beyond any tolerance (cap 0.5 m), within the 1.5 m match distance -> modified.
+    pub = d.refuse([_line(-4.0), _line(1.0, ElementClass.STOP_LINE, x0=-3, x1=3)])
+    assert pub is not None and not pub.diff.added and not pub.diff.removed
+    assert {e.element_id for e in pub.diff.modified} == set(before)
+    assert np.allclose(d.ids()[f"{TILE}-1-0"][:, 1], -4.0, atol=1e-6)
+
+
+def test_matching_is_one_to_one_and_by_class() -> None:
+    d = Driver()
+    d.refuse([_line(-0.6), _line(0.6)])
+    pub = d.refuse([_line(0.0), _line(0.0, ElementClass.STOP_LINE)])
+    assert pub is not None
+    # One divider keeps an id (the nearer one; ties go to the first), the other is removed;
+    # the stop line at the same place does not take the divider's id.
+    assert len(pub.diff.removed) == 1 and len(pub.diff.added) == 1
+    assert pub.diff.added[0].cls is ElementClass.STOP_LINE
+
+
+def test_tolerance_follows_the_documented_rule() -> None:
+    cfg = DiffConfig()
+    extent = TileFrame(TILE).extent(5.0)
+    offsets = [0.12, -0.31, 0.05, 0.4, -0.2, 0.0, 0.27]
+    trips = [LocalTrip("v", f"t{i}", 0, (_line(y, x0=-HALF - 5, x1=HALF + 5),))
+             for i, y in enumerate(offsets)]
+    trips.append(LocalTrip("v", "far", 0, (_line(9.0),)))  # too far to observe it
+    obs = [trip_observations(t, extent, cfg.resample_points) for t in trips]
+    m = len(offsets)
+    sigma = math.sqrt(sum(o * o for o in offsets) / (m - 1))
+    for support, k, cap, se_prev in [(7, 3.0, 0.5, 0.1), (3, 3.0, 0.5, 0.0), (7, 1.0, 0.5, 0.05),
+                                     (None, 3.0, 2.0, 0.3)]:
+        config = DiffConfig(tolerance_k=k, tolerance_cap_m=cap)
+        fused = _line(0.0, support=support)
+        se = sigma / math.sqrt(support or m)
+        assert standard_errors([fused], obs, config) == [pytest.approx(se, abs=1e-12)]
+        expected = min(max(k * math.hypot(se_prev, se), config.tolerance_floor_m), cap)
+        assert positional_tolerance(fused, obs, config, se_prev) == pytest.approx(expected, abs=1e-12)
+    # Seen by fewer than two trips: the spread is unknown, se is the cap.
+    assert standard_errors([_line(20.0), _line(9.0)], obs, cfg) == [cfg.tolerance_cap_m] * 2
+
+
+def _reconcile_move(spread: float, previous_se_m: float, move_m: float = 0.3) -> str:
+    """What happens to an element at y = 0 when fused at ``move_m`` from trips scattered by ``spread``."""
+    cfg = DiffConfig()
+    extent = TileFrame(TILE).extent(5.0)
+    previous = MapElement(DIV, _line(0.0).points, 0.9, "kept", 6)
+    trips = [LocalTrip("v", f"t{i}", 0, (_line(move_m + s * spread),)) for i, s in enumerate([1, -1] * 3)]
+    obs = [trip_observations(t, extent, cfg.resample_points) for t in trips]
+    result = reconcile([previous], [previous_se_m], [_line(move_m, support=6)], obs, TILE, 2, cfg)
+    assert len(result.elements) == 1 and result.elements[0].element_id == "kept"
+    return "modified" if result.modified else "unchanged"
+
+
+def test_noisy_window_widens_the_tolerance() -> None:
+    """The same 0.3 m move is a change for a tightly observed element, noise for a scattered one."""
+    assert _reconcile_move(0.05, previous_se_m=0.05) == "modified"  # tolerance at the floor
+    assert _reconcile_move(0.5, previous_se_m=0.2) == "unchanged"  # tolerance at the cap
+    assert _reconcile_move(0.05, previous_se_m=0.05, move_m=0.1) == "unchanged"  # under the floor
+
+
+def test_markedly_better_evidence_refines_the_geometry() -> None:
+    # Set from one trip (se = the cap, 0.5 m): six tight trips refine it although 0.3 m < 0.5 m.
+    assert _reconcile_move(0.05, previous_se_m=0.5) == "modified"
+    # Scattered trips (se about 0.27 m) are better than one trip, but not by half of 0.5 m...
+    assert _reconcile_move(0.6, previous_se_m=0.5) == "unchanged"
+    # ...and moves under the floor are never refinements.
+    assert _reconcile_move(0.05, previous_se_m=0.5, move_m=0.1) == "unchanged"
+
+
+def _flicker_count(config: DiffConfig, scores: list[float]) -> int:
+    d = Driver(UpdaterConfig(diff=config))
+    events = 0
+    for s in scores:
+        pub = d.refuse([_line(-5.0), _line(5.0, score=s)])
+        assert pub is not None
+        events += len(pub.diff.added) + len(pub.diff.removed)
+    return events
+
+
+def test_existence_hysteresis_prevents_flicker() -> None:
+    rng = np.random.default_rng(7)
+    hovering = [float(s) for s in 0.5 + rng.uniform(-0.1, 0.1, 60)]  # never below keep (0.35)
+    assert _flicker_count(DiffConfig(), hovering) == 2  # both dividers added once, never removed
+    no_hysteresis = DiffConfig(add_min_score=0.5, keep_min_score=0.5)
+    assert _flicker_count(no_hysteresis, hovering) > 20
+
+
+def test_existence_thresholds() -> None:
+    d = Driver()
+    steps = [(0.45, 0), (0.5, 1), (0.36, 1), (0.34, 0), (0.45, 0), (0.5, 1)]
+    for score, present in steps:
+        d.refuse([_line(0.0, score=score)])
+        assert len(d.ids()) == present, (score, present)
