@@ -38,7 +38,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--fusion-threads", type=int, default=1)
     parser.add_argument("--metrics-interval", type=float, default=10.0, metavar="S",
                         help="print a metrics line every S seconds (0: never)")
-    parser.add_argument("--state-dir", default=None, metavar="DIR", help="persist tile state under DIR")
+    parser.add_argument("--state-dir", default=None, metavar="DIR",
+                        help="persist tile state in DIR/state.sqlite3: trips are stored before they are "
+                        "acknowledged, and a restart resumes from it (refused if the state is damaged)")
+    parser.add_argument("--reset-state", action="store_true",
+                        help="with --state-dir: move damaged state aside (state.sqlite3.corrupt-N) and "
+                        "start empty instead of refusing to start")
+    parser.add_argument("--rate-limit", type=int, default=60, metavar="N",
+                        help="trip batches per tile per hour per vehicle (0: no limit)")
+    parser.add_argument("--rate-burst", type=int, default=10, metavar="N",
+                        help="batches a vehicle may send to one tile at once before the rate applies")
     parser.add_argument("--record", default=None, metavar="FILE.mcap",
                         help="record the worker's inputs and outputs to MCAP")
     parser.set_defaults(func=run)
@@ -50,10 +59,13 @@ def default_worker_id() -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    import contextlib
     import threading
 
-    from egcvmap_stream.errors import EgcvmapError
+    from egcvmap_stream.errors import EgcvmapError, StateError
     from egcvmap_stream.fusion.factory import make_fuser
+    from egcvmap_stream.ratelimit import RateLimitConfig
+    from egcvmap_stream.store import TileStore
     from egcvmap_stream.transport.lifecycle import stop_event_on_signals
     from egcvmap_stream.transport.session import (
         DEFAULT_ROUTER_ENDPOINT,
@@ -65,7 +77,7 @@ def run(args: argparse.Namespace) -> int:
     from egcvmap_stream.worker.config import WorkerConfig
     from egcvmap_stream.worker.service import TileWorker
 
-    for option, value in (("--state-dir", args.state_dir), ("--record", args.record)):
+    for option, value in (("--record", args.record),):
         if value is not None:
             print(f"egcvmap worker: {option} is not available in this version of the worker",
                   file=sys.stderr)
@@ -85,8 +97,25 @@ def run(args: argparse.Namespace) -> int:
                                    max_staleness_ns=max(5 * SECOND_NS, int(args.debounce_ms * 1e6))),
         )
         fuser = make_fuser(args.fuser)
+        rate_limiter = (RateLimitConfig(args.rate_limit, args.rate_burst).build()
+                        if args.rate_limit > 0 else None)
     except (EgcvmapError, ValueError, ImportError) as exc:
         print(f"egcvmap worker: {exc}", file=sys.stderr)
+        return 2
+    store = None
+    if args.state_dir is not None:
+        try:
+            store = TileStore.in_dir(args.state_dir, reset=args.reset_state,
+                                     seen_capacity=updater_config.window.seen_capacity,
+                                     max_diffs=config.history_diffs)
+        except StateError as exc:
+            print(f"egcvmap worker: refusing to start on damaged state: {exc} "
+                  "(--reset-state moves it aside and starts empty)", file=sys.stderr)
+            return 3
+        if store.moved_aside is not None:
+            print(f"egcvmap worker: damaged state moved aside to {store.moved_aside}", file=sys.stderr)
+    elif args.reset_state:
+        print("egcvmap worker: --reset-state needs --state-dir", file=sys.stderr)
         return 2
     if args.connect and not args.listen:
         session_config = SessionConfig.client(args.connect)
@@ -94,8 +123,10 @@ def run(args: argparse.Namespace) -> int:
         session_config = SessionConfig.router(listen=args.listen or [DEFAULT_ROUTER_ENDPOINT],
                                               connect=args.connect)
     stop: threading.Event = stop_event_on_signals()
-    with open_session(session_config) as session, \
-            TileWorker(session, config, updater_config, fuser) as worker:
+    with contextlib.closing(store) if store is not None else contextlib.nullcontext(), \
+            open_session(session_config) as session, \
+            TileWorker(session, config, updater_config, fuser, store=store,
+                       rate_limiter=rate_limiter) as worker:
         if session_config.mode == "router":
             print(f"egcvmap worker router listening on {' '.join(listen_endpoints(session))}", flush=True)
         regions = " ".join(config.regions) if config.regions else "every region"

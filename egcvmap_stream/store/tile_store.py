@@ -279,6 +279,13 @@ class TileStore:
                 updated_at_ns=updated_at_ns,
             )
 
+    def published(self, tile: str) -> tuple[bytes | None, list[tuple[int, int, bytes]]]:
+        """The stored wire update of the latest version (None if not stored) and its diffs, oldest first."""
+        with self._lock:
+            self._check_open()
+            _, update_payload = self._publication(tile)
+            return update_payload, [tuple(d) for d in self._diffs(tile)]  # type: ignore[misc]
+
     def load(self, tile: str) -> UpdaterState | None:
         """The stored tile as an ``UpdaterState`` to resume a ``TileUpdater`` from."""
         stored = self.load_tile(tile)

@@ -6,8 +6,11 @@ is slow slows the worker (it may buffer). ``NullRecorder`` records nothing; no s
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+from contextlib import AbstractContextManager
 from typing import Protocol
 
+from egcvmap_stream.domain import TripKey
 from egcvmap_stream.updater.state import UpdaterState
 
 
@@ -24,14 +27,33 @@ class WireRecorder(Protocol):
 
 
 class TileStateStore(Protocol):
-    """Durable per-tile updater state: what a restarted worker resumes from."""
+    """Durable per-tile updater state: what a restarted worker resumes from (``store.TileStore``)."""
 
     def load(self, tile: str) -> UpdaterState | None:
         """The last saved snapshot of ``tile``'s updater, or ``None`` for a fresh tile."""
         ...
 
-    def save(self, tile: str, snapshot: UpdaterState, now_ns: int) -> None:
-        """Persist ``snapshot`` (from ``TileUpdater.snapshot()``) before the loop goes on."""
+    def save(self, tile: str, snapshot: UpdaterState, now_ns: int,
+             payloads: Mapping[TripKey, tuple[bytes, int]] | None = None,
+             update_payload: bytes | None = None, diff: tuple[int, int, bytes] | None = None) -> None:
+        """Persist ``snapshot`` (from ``TileUpdater.snapshot()``) before the loop goes on.
+
+        ``payloads``: new window trips as received, ``(payload, received_at_ns)``;
+        ``update_payload``/``diff``: the wire form of a new latest version, saved before it
+        is published.
+        """
+        ...
+
+    def tiles(self) -> list[str]:
+        """Every tile with saved state."""
+        ...
+
+    def published(self, tile: str) -> tuple[bytes | None, list[tuple[int, int, bytes]]]:
+        """The saved wire update of the latest version, and the diffs leading to it, oldest first."""
+        ...
+
+    def transaction(self) -> AbstractContextManager[None]:
+        """Group saves into one durable commit."""
         ...
 
     def close(self) -> None: ...

@@ -15,6 +15,7 @@ list in tests), recording and persistence through the ``hooks`` ports.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import heapq
 import logging
@@ -31,6 +32,7 @@ from egcvmap_stream.domain import ErrorReport, MapElement, TripBatch
 from egcvmap_stream.errors import InvalidMessage
 from egcvmap_stream.fusion.base import Fuser
 from egcvmap_stream.keyexpr import PREFIX, KeyKind, diff_key, errors_key, parse_tile_from_key, update_key
+from egcvmap_stream.ratelimit import RATE_LIMITED, RateLimiter
 from egcvmap_stream.tiles import is_tile_key
 from egcvmap_stream.transport.subscribers import BoundedInbox, Received
 from egcvmap_stream.updater.config import UpdaterConfig
@@ -38,6 +40,7 @@ from egcvmap_stream.updater.tile_updater import BatchOutcome, FusionRequest, Pub
 from egcvmap_stream.worker.config import WorkerConfig
 from egcvmap_stream.worker.history import DIFF_KIND, UPDATE_KIND, PublishedHistory
 from egcvmap_stream.worker.hooks import NullRecorder, TileStateStore, WireRecorder
+from egcvmap_stream.worker.ingest import IngestRequest, Verdict
 from egcvmap_stream.worker.metrics import WorkerMetrics
 
 log = logging.getLogger(__name__)
@@ -96,6 +99,7 @@ class WorkerLoop:
         metrics: WorkerMetrics | None = None,
         history: PublishedHistory | None = None,
         inline_fusion: bool = False,
+        rate_limiter: RateLimiter | None = None,
     ) -> None:
         self.config = config
         self.updater_config = updater_config
@@ -107,6 +111,8 @@ class WorkerLoop:
         self._clock = clock or SystemClock()
         self._recorder = recorder or NullRecorder()
         self._store = store
+        self._rate_limiter = rate_limiter
+        self._acks: list[tuple[IngestRequest, Verdict]] = []
         self._executor = None if inline_fusion else ThreadPoolExecutor(
             config.fusion_threads, thread_name_prefix=f"fusion-{config.worker_id}")
         self._updaters: dict[str, TileUpdater] = {}
@@ -151,8 +157,15 @@ class WorkerLoop:
             except Exception:  # one tile's failure must not stop the others
                 self.metrics.count("publish_failed")
                 log.exception("tile %s: handling the fusion result failed", done.tile)
-        for received in items:
-            self._on_trip(received)
+        committed = False
+        try:
+            # One commit for the whole turn; ingest replies only after it (durable before acked).
+            with self._store.transaction() if self._store is not None else contextlib.nullcontext():
+                for received in items:
+                    self._on_trip(received)
+            committed = True
+        finally:
+            self._answer_ingest(committed)
         self._report_refused()
         self._start_due_fusions(self._clock.now_ns())
         self.metrics.gauge("queue_depth", self.inbox.depth())
@@ -172,19 +185,60 @@ class WorkerLoop:
     def tiles(self) -> list[str]:
         return sorted(self._updaters)
 
+    def restore(self) -> int:
+        """Resume every served tile the store holds (call before any input); returns how many.
+
+        Each tile's updater continues from its stored snapshot (window, remembered trips,
+        latest version and ids, pending work, which is scheduled again), and the history
+        answers state queries with the stored latest update and diffs at once.
+        """
+        if self._store is None:
+            return 0
+        restored = 0
+        for tile in self._store.tiles():
+            if not self.config.serves(tile):
+                continue
+            updater = self._updater(tile)
+            update = updater.latest_update()
+            if update is not None:
+                payload, diffs = self._store.published(tile)
+                for stored_diff in diffs:
+                    self.history.record(tile, stored_diff[1], b"", stored_diff)
+                self.history.record(tile, update.version, payload or codec.encode_tile_update(update), None)
+            self._schedule(tile)
+            restored += 1
+            log.info("tile %s restored at version %d, %d trips in the window", tile, updater.version,
+                     len(updater.window_keys))
+        return restored
+
     # -- input -------------------------------------------------------------------------------
 
     def _on_trip(self, received: Received) -> None:
         now_ns = self._clock.now_ns()
         self.metrics.observe("queue_wait_ms", (now_ns - received.received_at_ns) / 1e6)
         self._recorder.record(received.key, TRIP_KIND, received.payload, received.received_at_ns, None)
+        verdict = Verdict.accepted()
         try:
             self._admit(received, now_ns)
         except InvalidMessage as exc:
             self._reject(received, exc.reason, str(exc), now_ns)
+            verdict = Verdict.refused(exc.reason, str(exc))
         except Exception as exc:  # the edge keeps serving whatever one payload does
             log.exception("unexpected failure on %s", received.key)
             self._reject(received, INTERNAL, f"{type(exc).__name__}: {exc}", now_ns)
+            verdict = Verdict.refused(INTERNAL, f"{type(exc).__name__}: {exc}")
+        if isinstance(received, IngestRequest):
+            self._acks.append((received, verdict))
+
+    def _answer_ingest(self, committed: bool) -> None:
+        acks, self._acks = self._acks, []
+        if not committed and acks:
+            log.critical("the state store failed to commit; %d ingest requests refused", len(acks))
+        for request, verdict in acks:
+            if not committed and verdict.status == "accepted":
+                verdict = Verdict.refused(INTERNAL, "the worker could not store the trip durably")
+            self.metrics.count(f"ingest_{verdict.status.value}")
+            request.respond(verdict)
 
     def _admit(self, received: Received, now_ns: int) -> None:
         tile = parse_tile_from_key(received.key, KeyKind.TRIPS)
@@ -195,16 +249,24 @@ class WorkerLoop:
             raise InvalidMessage("tile", f"payload names tile {batch.tile} but came on {received.key}",
                                  reason=WRONG_TILE)
         updater = self._updater(tile)
+        limiter = self._rate_limiter
+        if limiter is not None and limiter.wait_ns(batch.vehicle_id, tile, now_ns) > 0:
+            raise InvalidMessage("trip", f"vehicle {batch.vehicle_id} exceeds "
+                                 f"{limiter.config.max_trips_per_tile_per_hour_per_vehicle} trips per hour "
+                                 f"on tile {tile}", reason=RATE_LIMITED)
         outcome: BatchOutcome = updater.on_batch(batch, now_ns)
         if not outcome.accepted:
             raise InvalidMessage("trip", outcome.detail, reason=outcome.reason or outcome.status)
+        if limiter is not None:  # only admitted batches use up the vehicle's budget
+            limiter.allow(batch.vehicle_id, tile, now_ns)
         self.metrics.count("accepted")
         pending = self._pending_since.setdefault(tile, {})
         pending[(batch.vehicle_id, batch.trip_id)] = received.received_at_ns
         for evicted in outcome.evicted:
             pending.pop((evicted.vehicle_id, evicted.trip_id), None)
         if self._store is not None:
-            self._store.save(tile, updater.snapshot(), now_ns)
+            self._store.save(tile, updater.snapshot(), now_ns,
+                             payloads={batch.key: (received.payload, received.received_at_ns)})
         self._schedule(tile)
 
     def _reject(self, received: Received, reason: str, detail: str, now_ns: int) -> None:
@@ -308,7 +370,7 @@ class WorkerLoop:
                                            self.model_id)
             if publication is not None:
                 self._publish(tile, publication, done.request, now_ns)
-            if self._store is not None:
+            elif self._store is not None:
                 self._store.save(tile, updater.snapshot(), now_ns)
         self._schedule(tile)
 
@@ -316,6 +378,9 @@ class WorkerLoop:
         update, diff = publication.update, publication.diff
         update_payload = codec.encode_tile_update(update)
         diff_payload = codec.encode_tile_diff(diff)
+        if self._store is not None:  # stored before anyone sees it: a version is never reused
+            self._store.save(tile, self._updaters[tile].snapshot(), now_ns, update_payload=update_payload,
+                             diff=(diff.from_version, diff.to_version, diff_payload))
         # History first: a planner that sees the diff and queries the state gets at least it.
         self.history.record(tile, update.version, update_payload,
                             (diff.from_version, diff.to_version, diff_payload))

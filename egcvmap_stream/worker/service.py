@@ -1,7 +1,8 @@
 """The tile worker on zenoh: subscriptions, queryables, liveliness, reliable outputs.
 
 Per served region (``--region``; every region when none is given) it subscribes to
-``egcvmap/v1/trips/<region>/*`` and answers ``egcvmap/v1/tiles/<region>/*/state``; it
+``egcvmap/v1/trips/<region>/*`` and answers ``egcvmap/v1/tiles/<region>/*/state`` and the
+acknowledged ingestion ``egcvmap/v1/ingest/<region>/*`` (``worker.ingest``); it
 answers ``egcvmap/v1/workers/<id>/metrics`` (msgpack) and holds the liveliness token
 ``egcvmap/v1/workers/<id>``. Every output (update, diff, error report) is put with BLOCK
 congestion control. The ``WorkerLoop`` does the work on its own thread.
@@ -28,6 +29,7 @@ from egcvmap_stream.fusion.base import Fuser
 from egcvmap_stream.keyexpr import (
     REGION_ALL,
     KeyKind,
+    ingest_region_key,
     metrics_key,
     parse_tile_from_key,
     state_key,
@@ -35,6 +37,7 @@ from egcvmap_stream.keyexpr import (
     trips_region_key,
     worker_key,
 )
+from egcvmap_stream.ratelimit import RateLimiter
 from egcvmap_stream.transport.publishers import KeyedPublisher
 from egcvmap_stream.transport.queries import declare_liveliness, declare_queryable, reply
 from egcvmap_stream.transport.subscribers import subscribe
@@ -42,6 +45,7 @@ from egcvmap_stream.updater.config import UpdaterConfig
 from egcvmap_stream.worker.config import WorkerConfig
 from egcvmap_stream.worker.history import UPDATE_KIND
 from egcvmap_stream.worker.hooks import TileStateStore, WireRecorder
+from egcvmap_stream.worker.ingest import ingest_callback
 from egcvmap_stream.worker.loop import WorkerLoop
 
 log = logging.getLogger(__name__)
@@ -77,13 +81,14 @@ class TileWorker:
         clock: Clock | None = None,
         recorder: WireRecorder | None = None,
         store: TileStateStore | None = None,
+        rate_limiter: RateLimiter | None = None,
     ) -> None:
         self.session = session
         self.config = config
         self._clock = clock or SystemClock()
         self._outbox = ZenohOutbox(session)
         self.loop = WorkerLoop(config, updater_config, fuser, self._outbox, clock=self._clock,
-                               recorder=recorder, store=store)
+                               recorder=recorder, store=store, rate_limiter=rate_limiter)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self.loop.run, args=(self._stop,),
                                         name=f"worker-{config.worker_id}", daemon=True)
@@ -97,6 +102,7 @@ class TileWorker:
 
     def start(self) -> TileWorker:
         regions = self.config.regions or (REGION_ALL,)
+        self.loop.restore()  # stored tiles answer state queries from the first one
         # Queryables and the token first, then the loop, then the subscribers (inputs last).
         for region in regions:
             self._declared.append(
@@ -108,6 +114,8 @@ class TileWorker:
         for region in regions:
             self._subscribers.append(subscribe(self.session, trips_region_key(region), self.loop.offer,
                                                self._clock.now_ns))
+            self._subscribers.append(declare_queryable(self.session, ingest_region_key(region),
+                                                       ingest_callback(self.loop.offer, self._clock.now_ns)))
         self._started = True
         log.info("worker %s serving %s", self.config.worker_id,
                  ", ".join(self.config.regions) if self.config.regions else "every region")
