@@ -80,16 +80,22 @@ def _arm_path(
 
 def _junction(
     rng: np.random.Generator,
+    cfg: LayoutConfig,
     centre: tuple[float, float],
     headings: list[float],
     sections: list[CrossSection],
     curve_prob: float = 0.0,
 ) -> Network:
+    """Arms from one junction; an approach with >= 2 lanes may open a turn bay near the junction."""
     nodes = [Node(centre, "junction")]
     roads = []
     for h, sec in zip(headings, sections, strict=True):
         nodes.append(Node((0.0, 0.0), "end"))
-        roads.append(Road(_arm_path(rng, centre, h, curve_prob), sec, 0, len(nodes) - 1))
+        taper = None
+        if sec.lanes_bwd >= 2 and rng.random() < cfg.turn_bay_prob:  # inbound lanes are the backward ones
+            s0 = float(rng.uniform(38.0, 50.0))
+            taper = LaneTaper(False, s0, s0 + float(rng.uniform(12.0, 25.0)), True)
+        roads.append(Road(_arm_path(rng, centre, h, curve_prob), sec, 0, len(nodes) - 1, taper))
     return _with_end_positions(Network(tuple(nodes), tuple(roads)))
 
 
@@ -161,14 +167,14 @@ def _t_junction(rng: np.random.Generator, cfg: LayoutConfig, c: tuple[float, flo
     )
     side = float(rng.choice([-1.0, 1.0]))
     heads = [h + _jitter(rng, 3), h + math.pi + _jitter(rng, 3), h + side * math.pi / 2 + _jitter(rng, 6)]
-    return _junction(rng, c, heads, [main, _flipped(main), stem], curve_prob=0.2)
+    return _junction(rng, cfg, c, heads, [main, _flipped(main), stem], curve_prob=0.2)
 
 
 def _crossroads(rng: np.random.Generator, cfg: LayoutConfig, c: tuple[float, float], h: float) -> Network:
     main = draw_section(rng, cfg)
     minor = draw_section(rng, cfg, max_lanes=max(main.lanes_fwd, main.lanes_bwd))
     heads = [h + k * math.pi / 2 + _jitter(rng, 6) for k in range(4)]
-    return _junction(rng, c, heads, [main, minor, _flipped(main), _flipped(minor)], curve_prob=0.15)
+    return _junction(rng, cfg, c, heads, [main, minor, _flipped(main), _flipped(minor)], curve_prob=0.15)
 
 
 def _spread_headings(rng: np.random.Generator, n: int, min_gap_deg: float) -> list[float]:
@@ -184,7 +190,7 @@ def _skewed(rng: np.random.Generator, cfg: LayoutConfig, c: tuple[float, float],
     n = int(rng.choice([3, 4]))
     heads = [a + h for a in _spread_headings(rng, n, 50.0 if n == 3 else 45.0)]
     secs = [draw_section(rng, cfg, max_lanes=3) for _ in range(n)]
-    return _junction(rng, c, heads, secs, curve_prob=0.6)
+    return _junction(rng, cfg, c, heads, secs, curve_prob=0.6)
 
 
 def _roundabout(rng: np.random.Generator, cfg: LayoutConfig, c: tuple[float, float], h: float) -> Network:
