@@ -48,7 +48,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from egcvmap_stream.domain import ElementClass, LocalTrip, MapElement, TileExtent
-from egcvmap_stream.geometry import clip_element, dedupe_consecutive, resample
+from egcvmap_stream.geometry import bounding_boxes, boxes_within, clip_element, dedupe_consecutive, resample
 from egcvmap_stream.updater.config import DiffConfig
 from egcvmap_stream.updater.hashing import quantise_points_m, quantise_score
 from egcvmap_stream.updater.identity import (
@@ -113,12 +113,18 @@ def standard_errors(
         if not idx or not per_trip:
             continue
         stack = resampled_stack([fused[i] for i in idx], config.resample_points)
+        pieces = np.concatenate(per_trip)
         owner = np.repeat(np.arange(len(per_trip)), [len(p) for p in per_trip])
-        dist = point_to_polyline_mean(np.concatenate(per_trip), stack, cls.is_closed)  # (pieces, k)
-        d = np.full((len(per_trip), len(idx)), np.inf)
-        np.minimum.at(d, owner, dist)  # (trips, k): each trip's nearest piece
+        # A mean distance under r needs a point within r: only nearby boxes can observe.
+        near = boxes_within(bounding_boxes(pieces), bounding_boxes(stack), config.match_distance_m)
         for col, i in enumerate(idx):
-            seen = d[:, col][d[:, col] < config.match_distance_m]
+            rows = np.flatnonzero(near[:, col])
+            if len(rows) < 2:
+                continue
+            dist = point_to_polyline_mean(pieces[rows], stack[col : col + 1], cls.is_closed)[:, 0]
+            d = np.full(len(per_trip), np.inf)
+            np.minimum.at(d, owner[rows], dist)  # each trip's nearest piece
+            seen = d[d < config.match_distance_m]
             m = len(seen)
             if m < 2:
                 continue  # one observation tells nothing about the spread
