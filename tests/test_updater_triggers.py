@@ -9,7 +9,7 @@ import pytest
 from updater_scenes import SECOND, random_trip_batch, tile_at
 
 from egcvmap_stream.domain import ElementClass, MapElement, TripBatch
-from egcvmap_stream.errors import StateError
+from egcvmap_stream.errors import InvalidMessage, StateError
 from egcvmap_stream.testing import FakeClock
 from egcvmap_stream.updater import TileUpdater, TriggerConfig, UpdaterConfig, WindowConfig
 
@@ -159,3 +159,17 @@ def test_refusing_the_same_window_publishes_nothing_new() -> None:
     assert request is not None
     assert up.on_fused(request, FUSED, T0 + 3 * SECOND, "test", "test-1") is not None  # new trip ids
     assert again.version == 1 and up.version == 2
+
+
+def test_malformed_fusion_output_leaves_the_request_in_flight() -> None:
+    up = _updater()
+    up.on_batch(_batch("a"), T0)
+    request = up.poll(T0 + SECOND)
+    assert request is not None
+    bad = [MapElement(ElementClass.STOP_LINE, [[0.0, float("nan")], [1.0, 0.0]], 0.9)]
+    with pytest.raises(InvalidMessage) as info:
+        up.on_fused(request, bad, T0 + SECOND, "test", "test-1")
+    assert info.value.field == "elements_m[0].points" and info.value.reason == "invalid_fusion"
+    assert up.in_flight == request
+    up.on_fusion_failed(request, T0 + SECOND)
+    assert up.poll(T0 + 3 * SECOND) is not None

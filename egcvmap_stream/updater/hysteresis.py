@@ -48,6 +48,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from egcvmap_stream.domain import ElementClass, LocalTrip, MapElement, TileExtent
+from egcvmap_stream.errors import InvalidMessage
 from egcvmap_stream.geometry import bounding_boxes, boxes_within, clip_element, dedupe_consecutive, resample
 from egcvmap_stream.updater.config import DiffConfig
 from egcvmap_stream.updater.hashing import quantise_points_m, quantise_score
@@ -89,12 +90,22 @@ def trip_observations(trip: LocalTrip, extent: TileExtent, n: int) -> Observatio
 
 
 def quantise_fused(elements: Sequence[MapElement]) -> list[MapElement]:
-    """Step 1: millimetre points, 1e-4 scores; degenerate elements dropped. Ids cleared."""
+    """Step 1: millimetre points, 1e-4 scores; degenerate elements dropped. Ids cleared.
+
+    Raises ``InvalidMessage`` (reason ``invalid_fusion``) for anything but finite ``(N, 2)``
+    points of a known class with a score in [0, 1] or None.
+    """
     out: list[MapElement] = []
-    for e in elements:
+    for k, e in enumerate(elements):
         pts = np.asarray(e.points, dtype=np.float64)
+        if not isinstance(e.cls, ElementClass):
+            raise InvalidMessage(f"elements_m[{k}].cls", "not an element class", reason="invalid_fusion")
         if pts.ndim != 2 or pts.shape[1] != 2 or not np.isfinite(pts).all():
-            raise ValueError(f"fused {e.cls.value} has invalid points of shape {pts.shape}")
+            raise InvalidMessage(f"elements_m[{k}].points", f"not finite (N, 2) points: {pts.shape}",
+                                 reason="invalid_fusion")
+        if e.score is not None and not 0.0 <= e.score <= 1.0:
+            raise InvalidMessage(f"elements_m[{k}].score", f"{e.score!r} not in [0, 1]",
+                                 reason="invalid_fusion")
         q = dedupe_consecutive(quantise_points_m(pts), e.cls.is_closed)
         if len(q) < e.cls.min_points:
             continue

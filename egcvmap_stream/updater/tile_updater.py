@@ -202,7 +202,14 @@ class TileUpdater:
         fuser_name: str,
         model_id: str,
     ) -> Publication | None:
-        """Turn the fuser's result into the next version, or None when nothing changed."""
+        """Turn the fuser's result into the next version, or None when nothing changed.
+
+        ``elements_m``: the fuser's output for ``request`` (tile-local metres). Malformed
+        output raises ``InvalidMessage`` and leaves the request in flight, so the owner can
+        answer ``on_fusion_failed`` instead.
+        """
+        self._check_in_flight(request)
+        fused = quantise_fused(elements_m)
         self._take_in_flight(request)
         self._counts["fusions_completed"] += 1
         cfg = self._config.diff
@@ -214,7 +221,7 @@ class TileUpdater:
         previous_se = () if self._latest is None else self._latest.standard_errors_m
         version = self.version + 1
         result = reconcile(
-            previous, previous_se, quantise_fused(elements_m), observations, self.tile, version, cfg
+            previous, previous_se, fused, observations, self.tile, version, cfg
         )
         latest = self._latest
         if (
@@ -272,9 +279,13 @@ class TileUpdater:
             self._latest = state.latest
             self._latest_update = self._to_update(state.latest)
 
-    def _take_in_flight(self, request: FusionRequest) -> Pending:
+    def _check_in_flight(self, request: FusionRequest) -> None:
         if self._in_flight is None or self._in_flight[0].request_id != request.request_id:
             raise StateError(f"tile {self.tile}: fusion request {request.request_id} is not in flight")
+
+    def _take_in_flight(self, request: FusionRequest) -> Pending:
+        self._check_in_flight(request)
+        assert self._in_flight is not None
         pending = self._in_flight[1]
         self._in_flight = None
         return pending
