@@ -1,0 +1,80 @@
+"""Tile updater core: its own cost per trip and per fusion, and steady-state churn.
+
+Simulated single-tile scenes (no map change) are streamed trip by trip through one
+``TileUpdater`` (default configuration: 10-trip window) and fused with the classical fuser
+at every trigger. Prints, over all scenes, the share of published elements touched per
+version once the window is full (steady state), and the median/p99 wall time of
+``on_batch`` and of ``on_fused`` (the updater's work after the fuser: ids, hysteresis,
+quantisation, hash, diff), next to the fuser's own time.
+
+    .venv/bin/python bench/bench_updater.py [--scenes 8] [--trips 40] [--seed 1000000]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from egcvmap_stream.domain import MapElement, TripBatch
+from egcvmap_stream.fusion.classical import ClassicalFuser
+from egcvmap_stream.sim import SimConfig, simulate_scene
+from egcvmap_stream.tiles import TileFrame, tile_of
+from egcvmap_stream.updater import UpdaterConfig
+
+#: A tile whose side is close to the simulator's 60 m extent.
+TILE = tile_of(-122.42, 37.77)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--scenes", type=int, default=8)
+    parser.add_argument("--trips", type=int, default=40)
+    parser.add_argument("--seed", type=int, default=1_000_000)
+    args = parser.parse_args()
+    frame = TileFrame(TILE)
+    fuser = ClassicalFuser()
+    config = UpdaterConfig()
+    warm = 2 * config.window.max_trips
+    touched = held = versions = 0
+    batch_ms: list[float] = []
+    update_ms: list[float] = []
+    fuse_ms: list[float] = []
+    for seed in range(args.seed, args.seed + args.scenes):
+        scene = simulate_scene(seed, SimConfig(n_trips=args.trips))
+        updater = config.build(TILE)
+        for i, trip in enumerate(scene.trips):
+            batch = TripBatch(trip.vehicle_id, trip.trip_id, TILE, trip.captured_at_ns, tuple(
+                MapElement(e.cls, frame.to_lonlat(e.points), e.score) for e in trip.elements))
+            now = trip.captured_at_ns
+            t0 = time.perf_counter()
+            updater.on_batch(batch, now)
+            batch_ms.append((time.perf_counter() - t0) * 1e3)
+            deadline = updater.next_deadline_ns() or now
+            request = updater.poll(deadline)
+            if request is None:
+                continue
+            t1 = time.perf_counter()
+            fused = fuser.fuse(request.trips, request.extent)
+            t2 = time.perf_counter()
+            pub = updater.on_fused(request, fused, deadline, fuser.name, fuser.model_id)
+            t3 = time.perf_counter()
+            fuse_ms.append((t2 - t1) * 1e3)
+            update_ms.append((t3 - t2) * 1e3)
+            if pub is not None and i >= warm:
+                versions += 1
+                touched += len(pub.diff.added) + len(pub.diff.removed) + len(pub.diff.modified)
+                held += len(pub.update.elements)
+    last = args.seed + args.scenes - 1
+    print(f"scenes {args.scenes} (seeds {args.seed}..{last}), {args.trips} trips each, "
+          f"tile {TILE} ({frame.extent().size_m:.1f} m)")
+    print(f"steady state (after {warm} trips): {versions} versions, {touched} element changes over {held} "
+          f"element-versions = {100 * touched / max(held, 1):.2f} % per version")
+    for name, values in (("on_batch", batch_ms), ("on_fused", update_ms), ("classical fuse", fuse_ms)):
+        a = np.array(values)
+        print(f"{name:>15}: median {np.median(a):7.2f} ms  p99 {np.percentile(a, 99):7.2f} ms  (n={len(a)})")
+
+
+if __name__ == "__main__":
+    main()
