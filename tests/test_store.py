@@ -184,3 +184,22 @@ def test_a_closed_store_refuses_use(tmp_path: Path) -> None:
     store.close()
     with pytest.raises(StateError, match="closed"):
         store.tiles()
+
+
+def test_remembered_keys_follow_every_snapshot_exactly(tmp_path: Path) -> None:
+    config = UpdaterConfig(window=WindowConfig(max_trips=3, seen_capacity=5))
+    stream = batches(12, seed=9)
+    rng = np.random.default_rng(1)
+    updater = config.build(TILE)
+    with TileStore.in_dir(tmp_path) as store:
+        for step in range(40):
+            batch = stream[int(rng.integers(0, len(stream)))]  # repeats are duplicates
+            updater.on_batch(batch, T0 + step)
+            store.save(TILE, updater.snapshot(), T0 + step)
+            if step % 7 == 0:  # a put outside the snapshot path, then back to snapshots
+                store.put_trip(TILE, TripKey("other", f"x{step}", TILE), b"x", T0, T0)
+                store.save(TILE, updater.snapshot(), T0 + step)
+            stored = store.load_tile(TILE)
+            assert stored is not None and stored.seen == updater.snapshot().seen
+    with TileStore.in_dir(tmp_path) as store:
+        assert store.load(TILE) == updater.snapshot()

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import operator
 import sqlite3
 import threading
 from collections.abc import Iterable, Iterator, Mapping
@@ -104,6 +105,9 @@ class TileStore:
         self._lock = threading.RLock()
         self._depth = 0
         self._seen_cache: dict[str, dict[TripKey, int]] = {}
+        # The remembered keys as last synced from a snapshot (the updater's own objects), so
+        # the next sync finds what changed by identity instead of hashing thousands of keys.
+        self._seen_order: dict[str, tuple[TripKey, ...]] = {}
         self._closed = False
         opened = database.open_database(self.path, reset=reset, lock_timeout_s=lock_timeout_s,
                                         full_check=full_check)
@@ -152,6 +156,7 @@ class TileStore:
                 if outer:
                     self._db.execute("ROLLBACK")
                     self._seen_cache.clear()
+                    self._seen_order.clear()
                 raise
             self._depth -= 1
             if outer:
@@ -159,6 +164,7 @@ class TileStore:
                     self._db.execute("COMMIT")
                 except sqlite3.Error:
                     self._seen_cache.clear()
+                    self._seen_order.clear()
                     with contextlib.suppress(sqlite3.Error):
                         self._db.execute("ROLLBACK")
                     raise
@@ -394,7 +400,8 @@ class TileStore:
 
     def _remember(self, tile: str, keys: Iterable[TripKey]) -> None:
         seen = self._seen(tile)
-        seq = max(seen.values(), default=0)
+        self._seen_order.pop(tile, None)
+        seq = next(reversed(seen.values()), 0)  # insertion order is age order
         rows = []
         for key in keys:
             seq += 1
@@ -407,6 +414,7 @@ class TileStore:
 
     def _forget(self, tile: str, keys: list[TripKey]) -> None:
         seen = self._seen(tile)
+        self._seen_order.pop(tile, None)
         for key in keys:
             seen.pop(key, None)
         self._db.executemany("DELETE FROM seen WHERE tile = ? AND vehicle_id = ? AND trip_id = ?",
@@ -419,14 +427,28 @@ class TileStore:
             self._forget(tile, list(seen)[:excess])
 
     def _sync_seen(self, tile: str, keys: tuple[TripKey, ...]) -> None:
-        seen = self._seen(tile)
-        wanted = set(keys)
-        stale = [k for k in seen if k not in wanted]
+        stale, fresh = self._seen_changes(tile, keys)
         if stale:
             self._forget(tile, stale)
-        fresh = [k for k in keys if k not in seen]
         if fresh:
             self._remember(tile, fresh)
+        self._seen_order[tile] = keys
+
+    def _seen_changes(self, tile: str, keys: tuple[TripKey, ...]) -> tuple[list[TripKey], list[TripKey]]:
+        """``(forgotten, new)`` keys of ``keys`` against the stored ones, oldest first."""
+        old = self._seen_order.get(tile)
+        if old is not None and old and keys:
+            # The usual change: the oldest few dropped, the newest appended, the rest the
+            # very same objects in the same order.
+            first = keys[0]
+            dropped = next((i for i, k in enumerate(old) if k is first), None)
+            if dropped is not None:
+                kept = len(old) - dropped
+                if kept <= len(keys) and all(map(operator.is_, old[dropped:], keys[:kept])):
+                    return list(old[:dropped]), list(keys[kept:])
+        seen = self._seen(tile)
+        wanted = set(keys)
+        return [k for k in seen if k not in wanted], [k for k in keys if k not in seen]
 
     def _stored_version(self, tile: str) -> int:
         row = self._db.execute("SELECT version FROM publications WHERE tile = ?", (tile,)).fetchone()
