@@ -1,0 +1,89 @@
+"""The worker loop with a tile store, no zenoh: stored before published, restored with its history."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from updater_scenes import SECOND, MedianFuser, TripMaker, ground_truth, tile_at
+
+from egcvmap_stream import codec
+from egcvmap_stream.domain import TileExtent
+from egcvmap_stream.keyexpr import trips_key
+from egcvmap_stream.store import TileStore
+from egcvmap_stream.testing import FakeClock
+from egcvmap_stream.transport.subscribers import Received
+from egcvmap_stream.updater import TriggerConfig, UpdaterConfig, WindowConfig
+from egcvmap_stream.worker.config import WorkerConfig
+from egcvmap_stream.worker.history import DIFF_KIND, UPDATE_KIND
+from egcvmap_stream.worker.ingest import IngestRequest, Verdict
+from egcvmap_stream.worker.loop import WorkerLoop
+
+TILE = tile_at(48.137)
+T0 = 1_767_225_600 * SECOND
+CONFIG = UpdaterConfig(window=WindowConfig(max_trips=4),
+                       triggers=TriggerConfig(debounce_ns=0, max_pending_trips=1))
+
+
+class CheckingOutbox:
+    """Records outputs; at each update, checks the store already holds that version."""
+
+    def __init__(self, store: TileStore) -> None:
+        self.store = store
+        self.versions: list[int] = []
+
+    def publish(self, key: str, payload: bytes, kind: str) -> None:
+        if kind == UPDATE_KIND:
+            update = codec.decode_tile_update(payload)
+            stored = self.store.load_tile(update.tile)
+            assert stored is not None and stored.version == update.version
+            assert stored.update_payload == payload
+            self.versions.append(update.version)
+
+
+def _loop(store: TileStore, clock: FakeClock) -> tuple[WorkerLoop, CheckingOutbox]:
+    outbox = CheckingOutbox(store)
+    loop = WorkerLoop(WorkerConfig(worker_id="w"), CONFIG, MedianFuser(), outbox, clock=clock, store=store,
+                      inline_fusion=True)
+    return loop, outbox
+
+
+def test_versions_are_stored_before_they_are_published_and_restored_with_their_diffs(
+        tmp_path: Path) -> None:
+    rng = np.random.default_rng(3)
+    maker = TripMaker(TILE, rng)
+    truth = ground_truth(TileExtent(), rng)
+    batches = [maker.batch(truth, T0 + i * SECOND) for i in range(8)]
+    clock = FakeClock(T0 + 10 * SECOND)
+    answers: list[Verdict] = []
+    with TileStore.in_dir(tmp_path) as store:
+        loop, outbox = _loop(store, clock)
+        for batch in batches[:5]:
+            payload = codec.encode_trip_batch(batch)
+            loop.offer(IngestRequest(trips_key(TILE), payload, None, clock.now_ns(), answers.append))
+            loop.step()
+            clock.advance(SECOND)
+            loop.step()
+        loop.close()
+        assert outbox.versions == [1, 2, 3, 4, 5]
+        assert [v.status.value for v in answers] == ["accepted"] * 5
+        stored = store.load_tile(TILE)
+        assert stored is not None
+        assert [t.payload for t in stored.trips] == [codec.encode_trip_batch(b) for b in batches[1:5]]
+    with TileStore.in_dir(tmp_path) as store:
+        loop, outbox = _loop(store, clock)
+        assert loop.restore() == 1
+        kinds = [kind for kind, _ in loop.history.answer(TILE, since=2)]
+        assert kinds == [DIFF_KIND] * 3  # 2 -> 3 -> 4 -> 5 from the stored diffs
+        assert loop.history.latest_version(TILE) == 5
+        # A retried batch is still a duplicate; new ones continue at version 6.
+        loop.offer(IngestRequest(trips_key(TILE), codec.encode_trip_batch(batches[2]), None, clock.now_ns(),
+                                 answers.append))
+        for batch in batches[5:]:
+            loop.offer(Received(trips_key(TILE), codec.encode_trip_batch(batch), None, clock.now_ns()))
+        loop.step()
+        clock.advance(SECOND)
+        loop.step()
+        loop.close()
+        assert answers[-1].status.value == "duplicate"
+        assert outbox.versions and outbox.versions[0] == 6
