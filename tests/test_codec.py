@@ -515,7 +515,9 @@ def test_encoders_refuse_what_decoders_would_reject() -> None:
         codec.encode_trip_batch(TripBatch("a/b", "t", TILE, 0, ()))
     with pytest.raises(InvalidMessage, match=r"elements\[0\]\.points\[1\]: latitude"):
         codec.encode_trip_batch(
-            TripBatch("v", "t", TILE, 0, (MapElement(ElementClass.STOP_LINE, [[0, 0], [0, 89]]),))
+            TripBatch(
+                "v", "t", TILE, 0, (MapElement(ElementClass.STOP_LINE, np.array([[0.0, 0.0], [0.0, 89.0]])),)
+            )
         )
     with pytest.raises(InvalidMessage, match=r"elements\[0\]\.id"):
         codec.encode_tile_update(
