@@ -103,6 +103,11 @@ def _line_hits(p: FloatArray, u: FloatArray, q: FloatArray, v: FloatArray) -> tu
     return (w[0] * v[1] - w[1] * v[0]) / den, (w[0] * u[1] - w[1] * u[0]) / den
 
 
+def _segment(a: FloatArray, b: FloatArray) -> Path:
+    count = max(2, int(np.linalg.norm(b - a)) + 1)
+    return Path(a + (b - a) * np.linspace(0.0, 1.0, count)[:, None])
+
+
 def _street_grid(rng: np.random.Generator, cfg: DistrictConfig, area: Box) -> Network:
     w, h = area[2] - area[0], area[3] - area[1]
     centre = np.array([(area[0] + area[2]) / 2, (area[1] + area[3]) / 2])
@@ -130,6 +135,7 @@ def _street_grid(rng: np.random.Generator, cfg: DistrictConfig, area: Box) -> Ne
             junction_at[(i, j)] = junction_at[(j, i)] = len(nodes)
             nodes.append(Node((float(xy[0]), float(xy[1])), "junction"))
     roads: list[Road] = []
+    n_junctions = len(nodes)  # nodes so far are all junctions
     for i, (p, u, sec) in enumerate(lines):
         stops = sorted(
             (float(np.dot(np.asarray(nodes[n].xy) - p, u)), n) for (a, _), n in junction_at.items() if a == i
@@ -146,9 +152,14 @@ def _street_grid(rng: np.random.Generator, cfg: DistrictConfig, area: Box) -> Ne
                 xy = p + u * t
                 nodes.append(Node((float(xy[0]), float(xy[1])), "end"))
                 n = len(nodes) - 1
-            a, b = p + u * prev_t, p + u * t
-            count = max(2, int((t - prev_t) / 1.0) + 1)
-            roads.append(Road(Path(a + (b - a) * np.linspace(0, 1, count)[:, None]), sec, prev_node, n))
+            between = prev_node < n_junctions and n < n_junctions and t - prev_t > 75.0
+            if between and rng.random() < cfg.layout.midblock_crosswalk_prob:  # a crossing mid-block
+                mid = prev_t + (t - prev_t) * float(rng.uniform(0.4, 0.6))
+                xy = p + u * mid
+                nodes.append(Node((float(xy[0]), float(xy[1])), "crossing"))
+                roads.append(Road(_segment(p + u * prev_t, xy), sec, prev_node, len(nodes) - 1))
+                prev_t, prev_node = mid, len(nodes) - 1
+            roads.append(Road(_segment(p + u * prev_t, p + u * t), sec, prev_node, n))
             prev_t, prev_node = t, n
     return Network(tuple(nodes), tuple(roads))
 
