@@ -433,7 +433,13 @@ def perceive(
         out.extend(_false_positives(view, lines, rng, errors, effect, reach))
     clipped: list[MapElement] = []
     for el in out:
-        clipped.extend(MapElement(el.cls, piece) for piece in _clip(el.points, el.cls.is_closed, bounds))
+        for piece in _clip(el.points, el.cls.is_closed, bounds):
+            # Onboard maps report lines in no particular direction and rings from any corner.
+            if el.cls.is_closed:
+                piece = np.roll(piece, -int(rng.integers(len(piece))), axis=0)
+            if rng.random() < 0.5:
+                piece = piece[::-1]
+            clipped.append(MapElement(el.cls, piece))
     order = rng.permutation(len(clipped))
     coverage = _coverage(fov_area, bounds) if len(view.poses) else np.zeros((0, 2))
     return Perception(tuple(clipped[i] for i in order), coverage)
