@@ -76,8 +76,8 @@ class ClusterConfig:
     fragment_min_cos: float = 0.96  # direction agreement of joined fragments (cos ~16 deg)
     lane_bin_m: float = 1.0  # arc-length bin of line fusion
     stop_bin_m: float = 0.5
-    lane_end_support: int = 2  # fused lines extend where at least this many members agree
-    stop_end_support: int = 2
+    lane_end_support: int = 1  # fused lines extend where at least this many members agree
+    stop_end_support: int = 1
     trim_m: float = 1.0  # members further than this from the bin median are left out
     crosswalk_trim_m: float = 1.0  # ring members further than this (mean) from the median
     coverage_cell_m: float = 2.0  # raster cell of the coverage estimate
