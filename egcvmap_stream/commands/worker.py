@@ -44,6 +44,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--reset-state", action="store_true",
                         help="with --state-dir: move damaged state aside (state.sqlite3.corrupt-N) and "
                         "start empty instead of refusing to start")
+    parser.add_argument("--standby", action="store_true",
+                        help="with --state-dir: wait until the worker holding that state dies, then "
+                        "take over its tiles (failover on a shared state directory)")
     parser.add_argument("--rate-limit", type=int, default=60, metavar="N",
                         help="trip batches per tile per hour per vehicle (0: no limit)")
     parser.add_argument("--rate-burst", type=int, default=10, metavar="N",
@@ -104,18 +107,22 @@ def run(args: argparse.Namespace) -> int:
         return 2
     store = None
     if args.state_dir is not None:
+        if args.standby:
+            print(f"egcvmap worker {config.worker_id} standby: waiting for the state in {args.state_dir}",
+                  flush=True)
         try:
             store = TileStore.in_dir(args.state_dir, reset=args.reset_state,
                                      seen_capacity=updater_config.window.seen_capacity,
-                                     max_diffs=config.history_diffs)
+                                     max_diffs=config.history_diffs,
+                                     lock_timeout_s=float("inf") if args.standby else 0.0)
         except StateError as exc:
             print(f"egcvmap worker: refusing to start on damaged state: {exc} "
                   "(--reset-state moves it aside and starts empty)", file=sys.stderr)
             return 3
         if store.moved_aside is not None:
             print(f"egcvmap worker: damaged state moved aside to {store.moved_aside}", file=sys.stderr)
-    elif args.reset_state:
-        print("egcvmap worker: --reset-state needs --state-dir", file=sys.stderr)
+    elif args.reset_state or args.standby:
+        print("egcvmap worker: --reset-state and --standby need --state-dir", file=sys.stderr)
         return 2
     if args.connect and not args.listen:
         session_config = SessionConfig.client(args.connect)

@@ -1,0 +1,98 @@
+"""Failover on a shared state directory, and refusing damaged state, with real worker processes."""
+
+from __future__ import annotations
+
+import os
+import queue
+import signal
+from pathlib import Path
+
+import pytest
+
+from egcvmap_stream import codec
+from egcvmap_stream.codec import IngestStatus
+from egcvmap_stream.keyexpr import WORKERS_ALL_KEY, state_key
+from egcvmap_stream.planner import TileChange, TileSubscriber
+from egcvmap_stream.store import STATE_FILE
+from egcvmap_stream.tiles import split_trip
+from egcvmap_stream.transport.queries import get_replies
+from egcvmap_stream.vehicle import VehiclePublisher
+
+from .conftest import row_of_tiles, synthetic_trip, wait_for
+from .processes import Service
+
+pytestmark = [pytest.mark.integration, pytest.mark.slow]
+
+
+def _worker(endpoint: str, state_dir: Path, worker_id: str, *extra: str) -> Service:
+    return Service(["worker", "--connect", endpoint, "--state-dir", str(state_dir), "--worker-id", worker_id,
+                    "--fuser", "classical", "--window-trips", "6", "--debounce-ms", "20",
+                    "--max-pending-trips", "1", "--metrics-interval", "0", *extra])
+
+
+def _version(session, tile: str) -> int | None:
+    result = get_replies(session, state_key(tile), timeout_s=2.0)
+    updates = [codec.decode_tile_update(r.payload) for r in result.replies if r.kind == "tile_update"]
+    return updates[0].version if updates else None
+
+
+def test_a_standby_takes_over_when_the_worker_dies_without_version_regression(
+        router_endpoint: str, client_session, tmp_path: Path) -> None:
+    tile = row_of_tiles(1)[0]
+    batches = [next(b for b in split_trip(synthetic_trip([tile], i, seed=31)) if b.tile == tile)
+               for i in range(8)]
+    state_dir = tmp_path / "shared-state"
+    tokens: queue.Queue[tuple[str, str]] = queue.Queue()
+    watcher = client_session()
+    watcher.liveliness().declare_subscriber(
+        WORKERS_ALL_KEY, lambda s: tokens.put((str(s.kind), str(s.key_expr).rsplit("/", 1)[-1])))
+    changes: list[TileChange] = []
+    primary = _worker(router_endpoint, state_dir, "primary")
+    standby = None
+    try:
+        primary.wait_line(r"egcvmap worker primary .* serving", 60.0)
+        standby = _worker(router_endpoint, state_dir, "standby", "--standby")
+        standby.wait_line(r"standby: waiting for the state", 60.0)
+        checker = client_session()
+        with TileSubscriber(client_session(), tiles=[tile], on_change=changes.append), \
+                VehiclePublisher(client_session()) as vehicle:
+            for i, batch in enumerate(batches):
+                if i == 4:
+                    os.kill(primary.proc.pid, signal.SIGKILL)
+                    primary.proc.wait(timeout=30)
+                ack = vehicle.publish_batch_acked(batch, retries=30, timeout_s=1.0)
+                assert ack.status is IngestStatus.ACCEPTED, (i, ack)
+                assert wait_for(lambda i=i: _version(checker, tile) == i + 1, 60.0), \
+                    (i, _version(checker, tile), primary.lines[-5:])
+            assert "standby" in standby.wait_line(r"egcvmap worker (standby) .* serving", 5.0).group(1)
+            events = []
+            while not tokens.empty():
+                events.append(tokens.get())
+            assert ("SampleKind.DELETE", "primary") in events
+            assert ("SampleKind.PUT", "standby") in events
+            assert wait_for(lambda: changes and changes[-1].version == len(batches), 30.0)
+    finally:
+        primary.stop()
+        if standby is not None:
+            standby.stop()
+    versions = [c.version for c in changes]
+    assert versions == sorted(set(versions)), versions  # the planner never went back
+    assert all(c.version > c.previous_version for c in changes)
+
+
+def test_damaged_state_stops_the_worker_unless_reset(router_endpoint: str, tmp_path: Path) -> None:
+    state_dir = tmp_path / "state"
+    state_dir.mkdir()
+    (state_dir / STATE_FILE).write_bytes(b"not a database" * 100)
+    refused = _worker(router_endpoint, state_dir, "w1")
+    assert refused.proc.wait(timeout=60) == 3
+    refused.stop()
+    assert any("refusing to start on damaged state" in line and "not a readable SQLite database" in line
+               for line in refused.lines), refused.lines
+    reset = _worker(router_endpoint, state_dir, "w1", "--reset-state")
+    try:
+        reset.wait_line(r"damaged state moved aside to .*state\.sqlite3\.corrupt-1", 60.0)
+        reset.wait_line(r"egcvmap worker w1 .* serving", 60.0)
+    finally:
+        assert reset.stop() == 0
+    assert (state_dir / f"{STATE_FILE}.corrupt-1").read_bytes().startswith(b"not a database")
