@@ -23,6 +23,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "fuse_dataset",
     "worker",
     "fleet",
+    "replay",
     "simulate",
     "plot_scene",
     "train",

@@ -80,11 +80,6 @@ def run(args: argparse.Namespace) -> int:
     from egcvmap_stream.worker.config import WorkerConfig
     from egcvmap_stream.worker.service import TileWorker
 
-    for option, value in (("--record", args.record),):
-        if value is not None:
-            print(f"egcvmap worker: {option} is not available in this version of the worker",
-                  file=sys.stderr)
-            return 2
     try:
         config = WorkerConfig(
             worker_id=args.worker_id or default_worker_id(),
@@ -100,8 +95,8 @@ def run(args: argparse.Namespace) -> int:
                                    max_staleness_ns=max(5 * SECOND_NS, int(args.debounce_ms * 1e6))),
         )
         fuser = make_fuser(args.fuser)
-        rate_limiter = (RateLimitConfig(args.rate_limit, args.rate_burst).build()
-                        if args.rate_limit > 0 else None)
+        rate_limit = RateLimitConfig(args.rate_limit, args.rate_burst) if args.rate_limit > 0 else None
+        rate_limiter = rate_limit.build() if rate_limit is not None else None
     except (EgcvmapError, ValueError, ImportError) as exc:
         print(f"egcvmap worker: {exc}", file=sys.stderr)
         return 2
@@ -129,11 +124,29 @@ def run(args: argparse.Namespace) -> int:
     else:
         session_config = SessionConfig.router(listen=args.listen or [DEFAULT_ROUTER_ENDPOINT],
                                               connect=args.connect)
+    recording = None
+    if args.record is not None:
+        from egcvmap_stream.clock import SystemClock
+        from egcvmap_stream.recording import RecordingWriter
+        from egcvmap_stream.replay.recorder import WorkerRecording, run_metadata
+
+        metadata = run_metadata(config, updater_config, args.fuser, {}, fuser, rate_limit)
+        writer = RecordingWriter(args.record, metadata=metadata, flush_clock=SystemClock())
+        recording = WorkerRecording(writer)
     stop: threading.Event = stop_event_on_signals()
-    with contextlib.closing(store) if store is not None else contextlib.nullcontext(), \
+    with contextlib.closing(recording) if recording is not None else contextlib.nullcontext(), \
+            contextlib.closing(store) if store is not None else contextlib.nullcontext(), \
             open_session(session_config) as session, \
             TileWorker(session, config, updater_config, fuser, store=store,
-                       rate_limiter=rate_limiter) as worker:
+                       rate_limiter=rate_limiter, recorder=recording) as worker:
+        if recording is not None:
+            if worker.loop.tiles():  # resumed from stored state the recording does not hold
+                import json
+
+                from egcvmap_stream.replay.recorder import RESUMED
+
+                recording.writer.add_metadata(RESUMED, {"tiles": json.dumps(worker.loop.tiles())})
+            print(f"egcvmap worker recording to {args.record}", flush=True)
         if session_config.mode == "router":
             print(f"egcvmap worker router listening on {' '.join(listen_endpoints(session))}", flush=True)
         regions = " ".join(config.regions) if config.regions else "every region"

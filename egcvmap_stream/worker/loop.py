@@ -38,6 +38,7 @@ from egcvmap_stream.transport.subscribers import BoundedInbox, Received
 from egcvmap_stream.updater.config import UpdaterConfig
 from egcvmap_stream.updater.tile_updater import BatchOutcome, FusionRequest, Publication, TileUpdater
 from egcvmap_stream.worker.config import WorkerConfig
+from egcvmap_stream.worker.decisions import record_completion, record_poll
 from egcvmap_stream.worker.history import DIFF_KIND, UPDATE_KIND, PublishedHistory
 from egcvmap_stream.worker.hooks import NullRecorder, TileStateStore, WireRecorder
 from egcvmap_stream.worker.ingest import IngestRequest, Verdict
@@ -216,7 +217,8 @@ class WorkerLoop:
     def _on_trip(self, received: Received) -> None:
         now_ns = self._clock.now_ns()
         self.metrics.observe("queue_wait_ms", (now_ns - received.received_at_ns) / 1e6)
-        self._recorder.record(received.key, TRIP_KIND, received.payload, received.received_at_ns, None)
+        # Logged at the time the updater sees it: replay feeds it at exactly this time.
+        self._recorder.record(received.key, TRIP_KIND, received.payload, now_ns, None)
         verdict = Verdict.accepted()
         try:
             self._admit(received, now_ns)
@@ -331,6 +333,7 @@ class WorkerLoop:
                 continue
             del self._scheduled[tile]
             request = self._updaters[tile].poll(now_ns)
+            record_poll(self._recorder, self.config.worker_id, tile, now_ns, request)
             if request is None:
                 self._schedule(tile)
                 continue
@@ -364,10 +367,15 @@ class WorkerLoop:
         if done.elements_m is None:
             self.metrics.count("fusion_failed")
             updater.on_fusion_failed(done.request, now_ns)
+            record_completion(self._recorder, self.config.worker_id, tile, done.request.request_id, now_ns,
+                              None, done.error, done.fusion_ms)
         else:
             self.metrics.count("fused")
             publication = updater.on_fused(done.request, done.elements_m, now_ns, self.fuser.name,
                                            self.model_id)
+            record_completion(self._recorder, self.config.worker_id, tile, done.request.request_id, now_ns,
+                              None if publication is None else publication.update.version, None,
+                              done.fusion_ms)
             if publication is not None:
                 self._publish(tile, publication, done.request, now_ns)
             elif self._store is not None:

@@ -43,8 +43,9 @@ from egcvmap_stream.transport.queries import declare_liveliness, declare_queryab
 from egcvmap_stream.transport.subscribers import subscribe
 from egcvmap_stream.updater.config import UpdaterConfig
 from egcvmap_stream.worker.config import WorkerConfig
+from egcvmap_stream.worker.decisions import record_state_query
 from egcvmap_stream.worker.history import UPDATE_KIND
-from egcvmap_stream.worker.hooks import TileStateStore, WireRecorder
+from egcvmap_stream.worker.hooks import NullRecorder, TileStateStore, WireRecorder
 from egcvmap_stream.worker.ingest import ingest_callback
 from egcvmap_stream.worker.loop import WorkerLoop
 
@@ -86,6 +87,7 @@ class TileWorker:
         self.session = session
         self.config = config
         self._clock = clock or SystemClock()
+        self._recorder = recorder or NullRecorder()
         self._outbox = ZenohOutbox(session)
         self.loop = WorkerLoop(config, updater_config, fuser, self._outbox, clock=self._clock,
                                recorder=recorder, store=store, rate_limiter=rate_limiter)
@@ -169,13 +171,19 @@ class TileWorker:
             since = int(since_text)
         answers = self.loop.history.answer(tile, since)
         if not answers:
-            query.reply_err(f"no_state: tile {tile} has no published version".encode())
+            error = f"no_state: tile {tile} has no published version"
+            record_state_query(self._recorder, self.config.worker_id, key, str(query.parameters),
+                               self._clock.now_ns(), (), error)
+            query.reply_err(error.encode())
             return
         for kind, payload in answers:
             reply(query, key, payload, kind)
+        record_state_query(self._recorder, self.config.worker_id, key, str(query.parameters),
+                           self._clock.now_ns(), [(kind, key, payload) for kind, payload in answers])
 
     def _answer_wildcard(self, query: zenoh.Query) -> None:
         wanted = query.key_expr
+        sent: list[tuple[str, str, bytes]] = []
         for tile in self.loop.history.tiles():
             concrete = state_key(tile)
             if wanted.intersects(zenoh.KeyExpr(concrete)):
@@ -183,6 +191,9 @@ class TileWorker:
                 for kind, payload in answers:
                     if kind == UPDATE_KIND:
                         reply(query, concrete, payload, kind)
+                        sent.append((kind, concrete, payload))
+        record_state_query(self._recorder, self.config.worker_id, str(wanted), str(query.parameters),
+                           self._clock.now_ns(), sent)
 
     def _on_metrics_query(self, query: zenoh.Query) -> None:
         payload = msgpack.packb(self.metrics_snapshot(), use_bin_type=True)

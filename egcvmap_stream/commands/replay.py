@@ -1,0 +1,162 @@
+"""``egcvmap replay``: check, republish, report on or recover MCAP recordings.
+
+* ``--check``: replay a worker's recording offline through the updater core with a
+  virtual clock and the recorded fuser; exit 0 when every update, diff, error report and
+  state reply is reproduced exactly, else exit 1 with the first divergence.
+* ``--publish --connect EP``: put the recorded trip payloads again with their timing.
+* ``--report``: per-tile timeline (with ``--ground-truth``: mAP per version).
+* ``--recover``: write a finished copy of a cut recording.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from typing import Any
+
+
+def _override(text: str) -> tuple[str, Any]:
+    name, sep, value = text.partition("=")
+    if not sep or "." not in name:
+        raise argparse.ArgumentTypeError(f"expected SECTION.FIELD=VALUE (e.g. diff.tolerance_floor_m=0.3), "
+                                         f"got {text!r}")
+    try:
+        return name, json.loads(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{name}: value {value!r} is not a number") from None
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "replay",
+        help="check, republish, report on or recover MCAP recordings",
+        description="Read recordings (files, rotated parts or directories) in log-time order.",
+    )
+    parser.add_argument("files", nargs="+", metavar="FILE.mcap")
+    mode = parser.add_mutually_exclusive_group(required=True)
+    mode.add_argument("--check", action="store_true",
+                      help="replay offline and compare every output with the recorded one "
+                      "(exit 1 on a difference)")
+    mode.add_argument("--publish", action="store_true", help="republish the recorded trip payloads")
+    mode.add_argument("--report", action="store_true", help="per-tile timeline summary")
+    mode.add_argument("--recover", action="store_true",
+                      help="write a finished copy of a cut recording (--out)")
+    parser.add_argument("--topics", nargs="+", default=None, metavar="EXPR",
+                        help="key expressions to keep (with --check: select whole tiles)")
+    parser.add_argument("--start", type=int, default=None, metavar="NS", help="first log time kept (ns)")
+    parser.add_argument("--end", type=int, default=None, metavar="NS", help="log times kept are < NS")
+    parser.add_argument("--override", type=_override, action="append", default=[], metavar="SECTION.FIELD=V",
+                        help="with --check: replay with this configuration field changed (diverges)")
+    parser.add_argument("--threads", type=int, default=None, metavar="N",
+                        help="torch intra-op threads for a learned fuser")
+    parser.add_argument("--connect", action="append", default=[], metavar="EP", help="router (--publish)")
+    pace = parser.add_mutually_exclusive_group()
+    pace.add_argument("--speed", type=float, default=1.0, metavar="X", help="recorded seconds per second")
+    pace.add_argument("--fast", action="store_true", help="publish as fast as possible")
+    parser.add_argument("--match-timeout", type=float, default=5.0, metavar="S",
+                        help="wait this long for a subscriber on each new key (--publish)")
+    parser.add_argument("--ground-truth", default=None, metavar="PATH",
+                        help="WGS84 element file or directory of them (--report)")
+    parser.add_argument("--out", default=None, metavar="FILE.mcap", help="where --recover writes")
+    parser.add_argument("--no-progress", action="store_true", help="no progress counter on stderr")
+    parser.add_argument("--json", action="store_true", help="with --check: print the result as JSON")
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from egcvmap_stream.errors import EgcvmapError
+
+    try:
+        if args.check:
+            return _check(args)
+        if args.publish:
+            return _publish(args)
+        if args.report:
+            return _report(args)
+        return _recover(args)
+    except (EgcvmapError, OSError, ValueError) as exc:
+        print(f"egcvmap replay: {exc}", file=sys.stderr)
+        return 2
+
+
+def _check(args: argparse.Namespace) -> int:
+    from egcvmap_stream.replay.recorder import RecordedRun
+    from egcvmap_stream.replay.runner import build_fuser, check_recording
+
+    if args.start is not None:
+        print("egcvmap replay: --check replays from the start of the recording (no --start)", file=sys.stderr)
+        return 2
+
+    def make(run: RecordedRun) -> Any:
+        fuser = build_fuser(run)
+        if args.threads is not None and "torch" in sys.modules:
+            sys.modules["torch"].set_num_threads(args.threads)
+        return fuser
+
+    checked = check_recording(args.files, topics=args.topics, end_ns=args.end, overrides=dict(args.override),
+                              progress=None if args.no_progress else sys.stderr, make_fuser=make)
+    result = checked.result
+    if args.json:
+        body = {"identical": result.identical, "messages": result.messages, "inputs": result.inputs,
+                "polls": result.polls, "fusions": result.fusions, "updates": result.updates,
+                "diffs": result.diffs, "error_reports": result.error_reports,
+                "state_replies": result.state_replies, "recorded_s": result.span_s,
+                "wall_s": checked.wall_s,
+                "divergence": (None if result.divergence is None
+                               else result.divergence.describe(result.first_ns))}
+        print(json.dumps(body))
+    else:
+        speed = result.span_s / checked.wall_s if checked.wall_s > 0 else float("inf")
+        print(f"replayed {result.messages} messages ({result.span_s:.1f} s recorded) in "
+              f"{checked.wall_s:.2f} s ({speed:.1f}x): {result.inputs} trip payloads, {result.polls} polls, "
+              f"{result.fusions} fusions with {checked.run.fuser_name}; compared {result.updates} updates, "
+              f"{result.diffs} diffs, "
+              f"{result.error_reports} error reports, {result.state_replies} state replies")
+        if result.divergence is None:
+            print("identical")
+        else:
+            print(result.divergence.describe(result.first_ns))
+    return 0 if result.identical else 1
+
+
+def _publish(args: argparse.Namespace) -> int:
+    from egcvmap_stream.replay.runner import republish
+
+    if not args.connect:
+        print("egcvmap replay: --publish needs --connect ENDPOINT", file=sys.stderr)
+        return 2
+    if not args.fast and args.speed <= 0:
+        print("egcvmap replay: --speed must be > 0", file=sys.stderr)
+        return 2
+    sent = republish(args.files, args.connect, topics=args.topics, start_ns=args.start, end_ns=args.end,
+                     speed=None if args.fast else args.speed, match_timeout_s=args.match_timeout,
+                     progress=None if args.no_progress else sys.stderr)
+    print(f"republished {sent} trip payloads", flush=True)
+    return 0
+
+
+def _report(args: argparse.Namespace) -> int:
+    from egcvmap_stream.recording import read_messages
+    from egcvmap_stream.replay.report import build_timelines, format_timelines, read_ground_truth
+
+    truth = read_ground_truth(args.ground_truth) if args.ground_truth else None
+    messages = list(read_messages(args.files, topics=args.topics, start_ns=args.start, end_ns=args.end))
+    timelines = build_timelines(messages, truth)
+    print(format_timelines(timelines, messages[0].log_time_ns if messages else None))
+    return 0
+
+
+def _recover(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from egcvmap_stream.recording import recover_file
+
+    if len(args.files) != 1:
+        print("egcvmap replay: --recover takes one file", file=sys.stderr)
+        return 2
+    source = Path(args.files[0])
+    out = Path(args.out) if args.out else source.with_name(f"{source.stem}.recovered.mcap")
+    report = recover_file(source, out)
+    print(f"recovered into {out}: {report}")
+    return 0

@@ -1,0 +1,171 @@
+"""A worker's own recording: its wire traffic, its decisions, and the metadata replay needs.
+
+``WorkerRecording`` is the worker loop's ``WireRecorder`` over a ``RecordingWriter``: wire
+payloads go to their channels unchanged; decision events (``worker.decisions``) are JSON
+channels with their own JSON Schema. ``run_metadata`` describes the run (configuration,
+fuser, model id, weights hash, software, determinism settings) as MCAP metadata records, and
+``RecordedRun.from_metadata`` reads it back for replay.
+"""
+
+from __future__ import annotations
+
+import json
+import platform
+import sys
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass
+from typing import Any, Final
+
+from egcvmap_stream import __version__
+from egcvmap_stream.errors import InvalidMessage
+from egcvmap_stream.fusion.base import Fuser
+from egcvmap_stream.ratelimit import RateLimitConfig
+from egcvmap_stream.recording import RecordingWriter, SchemaRecord
+from egcvmap_stream.updater.config import UpdaterConfig
+from egcvmap_stream.worker.config import WorkerConfig
+from egcvmap_stream.worker.decisions import DECISIONS_FORMAT, EVENT_KINDS
+from egcvmap_stream.worker.loop import wire_model_id
+
+WORKER: Final = "egcvmap.worker"
+UPDATER: Final = "egcvmap.updater"
+FUSER: Final = "egcvmap.fuser"
+RATE_LIMIT: Final = "egcvmap.rate_limit"
+SOFTWARE: Final = "egcvmap.software"
+DETERMINISM: Final = "egcvmap.determinism"
+RESUMED: Final = "egcvmap.resumed"
+
+_EVENT_SCHEMA: Final = SchemaRecord(
+    name="egcvmap.worker_decision/1",
+    encoding="jsonschema",
+    data=json.dumps({
+        "$schema": "https://json-schema.org/draft/2020-12/schema",
+        "title": "egcvmap.worker_decision/1",
+        "description": "A tile worker's poll, fusion completion or answered state query "
+                       "(egcvmap_stream.worker.decisions).",
+        "type": "object",
+        "required": ["event", "now_ns"],
+        "properties": {"event": {"enum": ["poll", "fused", "failed", "state_query"]},
+                       "now_ns": {"type": "integer", "minimum": 0}},
+    }, indent=2, sort_keys=True).encode(),
+)
+
+
+class WorkerRecording:
+    """``WireRecorder`` writing wire kinds as msgpack channels and decision events as JSON."""
+
+    def __init__(self, writer: RecordingWriter) -> None:
+        self.writer = writer
+
+    def record(self, key: str, kind: str, payload: bytes, log_time_ns: int,
+               publish_time_ns: int | None = None) -> None:
+        if kind in EVENT_KINDS:
+            self.writer.write_json(key, _EVENT_SCHEMA, payload, log_time_ns,
+                                   log_time_ns if publish_time_ns is None else publish_time_ns, kind=kind)
+        else:
+            self.writer.record(key, kind, payload, log_time_ns, publish_time_ns)
+
+    def close(self) -> None:
+        self.writer.close()
+
+
+def _flat(section: Mapping[str, Mapping[str, Any]]) -> dict[str, str]:
+    return {f"{part}.{name}": json.dumps(value) for part, values in section.items()
+            for name, value in values.items()}
+
+
+def fuser_weights_hash(fuser: Fuser) -> str:
+    """SHA-256 of a learned fuser's weights; ``none`` for fusers without weights."""
+    model = getattr(fuser, "model", None)
+    if model is None:
+        return "none"
+    from egcvmap_stream.model.checkpoint import weights_hash
+
+    return str(weights_hash(model))
+
+
+def run_metadata(config: WorkerConfig, updater_config: UpdaterConfig, fuser_name: str,
+                 fuser_options: Mapping[str, Any], fuser: Fuser,
+                 rate_limit: RateLimitConfig | None) -> dict[str, dict[str, str]]:
+    """Every metadata record a worker's recording starts with."""
+    torch_threads = "not loaded"
+    torch_version = "not loaded"
+    if "torch" in sys.modules:
+        torch = sys.modules["torch"]
+        torch_threads, torch_version = str(torch.get_num_threads()), str(torch.__version__)
+    import numpy
+
+    return {
+        WORKER: {"worker_id": config.worker_id, "regions": json.dumps(list(config.regions)),
+                 "queue_capacity": str(config.queue_capacity), "fusion_threads": str(config.fusion_threads),
+                 "history_diffs": str(config.history_diffs), "decisions_format": DECISIONS_FORMAT},
+        UPDATER: _flat(updater_config.to_dict()),
+        FUSER: {"name": fuser_name, "options": json.dumps(dict(fuser_options), sort_keys=True),
+                "model_id": wire_model_id(fuser.model_id), "fuser_model_id": fuser.model_id,
+                "weights_sha256": fuser_weights_hash(fuser)},
+        RATE_LIMIT: ({"enabled": "false"} if rate_limit is None else
+                     {"enabled": "true", **{k: str(v) for k, v in asdict(rate_limit).items()}}),
+        SOFTWARE: {"egcvmap_stream": __version__, "python": platform.python_version(),
+                   "numpy": numpy.__version__, "torch": torch_version, "platform": platform.platform()},
+        DETERMINISM: {"clock": "system (wall clock, int ns)", "torch_num_threads": torch_threads,
+                      "quantisation": "fused points to 1 mm, scores to 1e-4 before hysteresis",
+                      "input_time": "log_time of a trip payload = when the loop handed it to the updater",
+                      "ordering": "log_time, then file order, then write order"},
+    }
+
+
+@dataclass(frozen=True, slots=True)
+class RecordedRun:
+    """What a worker recording says about its run: enough to build the same core again."""
+
+    worker: WorkerConfig
+    updater: UpdaterConfig
+    fuser_name: str
+    fuser_options: dict[str, Any]
+    model_id: str
+    weights_sha256: str
+    rate_limit: RateLimitConfig | None
+    software_version: str
+    resumed_tiles: tuple[str, ...]
+
+    @classmethod
+    def from_metadata(cls, metadata: Mapping[str, Mapping[str, str]],
+                      overrides: Mapping[str, Any] | None = None) -> RecordedRun:
+        """Parse the records ``run_metadata`` wrote; ``overrides``: ``{"diff.match_distance_m": 2.0}``."""
+        missing = [name for name in (WORKER, UPDATER, FUSER) if name not in metadata]
+        if missing:
+            raise InvalidMessage(f"metadata.{missing[0]}", "missing: not a recording made by "
+                                 "egcvmap worker --record")
+        worker = metadata[WORKER]
+        if worker.get("decisions_format") != DECISIONS_FORMAT:
+            raise InvalidMessage("metadata.egcvmap.worker.decisions_format",
+                                 f"{worker.get('decisions_format')!r}; this replay reads "
+                                 f"{DECISIONS_FORMAT!r}")
+        try:
+            worker_config = WorkerConfig(
+                worker_id=worker["worker_id"], regions=tuple(json.loads(worker["regions"])),
+                queue_capacity=int(worker["queue_capacity"]), fusion_threads=int(worker["fusion_threads"]),
+                history_diffs=int(worker["history_diffs"]), metrics_interval_s=0.0)
+            nested: dict[str, dict[str, Any]] = {}
+            for flat, text in metadata[UPDATER].items():
+                part, _, name = flat.partition(".")
+                nested.setdefault(part, {})[name] = json.loads(text)
+            for flat, value in (overrides or {}).items():
+                part, _, name = flat.partition(".")
+                if part not in nested or name not in nested[part]:
+                    raise InvalidMessage(f"override.{flat}", "no such configuration field")
+                nested[part][name] = value
+            updater = UpdaterConfig.from_dict(nested)
+            fuser = metadata[FUSER]
+            limit = metadata.get(RATE_LIMIT, {"enabled": "false"})
+            rate_limit = None
+            if limit.get("enabled") == "true":
+                rate_limit = RateLimitConfig(int(limit["max_trips_per_tile_per_hour_per_vehicle"]),
+                                             int(limit["burst"]), int(limit["max_keys"]))
+            resumed = tuple(json.loads(metadata.get(RESUMED, {}).get("tiles", "[]")))
+            return cls(worker_config, updater, fuser["name"], dict(json.loads(fuser["options"])),
+                       fuser["model_id"], fuser.get("weights_sha256", "none"), rate_limit,
+                       metadata.get(SOFTWARE, {}).get("egcvmap_stream", "unknown"), resumed)
+        except (KeyError, ValueError, TypeError) as exc:
+            if isinstance(exc, InvalidMessage):
+                raise
+            raise InvalidMessage("metadata", f"unreadable worker configuration: {exc!r}") from None

@@ -1,0 +1,156 @@
+"""Replay a recording: ``check_recording`` (offline, exact), ``republish`` (live, timed).
+
+Both read many files in log-time order with topic and time filters
+(``recording.read_messages``); a ``Progress`` prints a ``\\r`` counter to a stream.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import IO, Any
+
+from egcvmap_stream.fusion.base import Fuser
+from egcvmap_stream.recording import RecordedMessage, read_messages, read_metadata
+from egcvmap_stream.replay.check import CheckResult, Replayer
+from egcvmap_stream.replay.recorder import RecordedRun
+
+log = logging.getLogger(__name__)
+
+
+class Progress:
+    """``\\r<n> messages, <s> s recorded, <rate> msg/s`` on ``stream``, at most every ``every_s``."""
+
+    def __init__(self, stream: IO[str] | None, every_s: float = 0.5) -> None:
+        self._stream = stream
+        self._every_s = every_s
+        self._started = time.monotonic()
+        self._last = 0.0
+        self._count = 0
+        self._first_ns: int | None = None
+        self._last_ns: int | None = None
+
+    def wrap(self, messages: Iterable[RecordedMessage]) -> Iterator[RecordedMessage]:
+        for message in messages:
+            self._count += 1
+            self._first_ns = message.log_time_ns if self._first_ns is None else self._first_ns
+            self._last_ns = message.log_time_ns
+            now = time.monotonic()
+            if self._stream is not None and now - self._last >= self._every_s:
+                self._last = now
+                self._show(now)
+            yield message
+
+    @property
+    def recorded_s(self) -> float:
+        if self._first_ns is None or self._last_ns is None:
+            return 0.0
+        return (self._last_ns - self._first_ns) / 1e9
+
+    @property
+    def wall_s(self) -> float:
+        return time.monotonic() - self._started
+
+    def _show(self, now: float) -> None:
+        assert self._stream is not None
+        wall = max(now - self._started, 1e-9)
+        self._stream.write(f"\r{self._count} messages, {self.recorded_s:.1f} s recorded, "
+                           f"{self._count / wall:.0f} msg/s, {self.recorded_s / wall:.1f}x")
+        self._stream.flush()
+
+    def done(self) -> None:
+        if self._stream is not None:
+            self._show(time.monotonic())
+            self._stream.write("\n")
+            self._stream.flush()
+
+
+def build_fuser(run: RecordedRun) -> Fuser:
+    """The fuser the recording names, with its recorded options."""
+    from egcvmap_stream.fusion.factory import make_fuser
+
+    return make_fuser(run.fuser_name, **run.fuser_options)
+
+
+@dataclass(frozen=True, slots=True)
+class CheckRun:
+    result: CheckResult
+    run: RecordedRun
+    wall_s: float
+
+
+def check_recording(
+    paths: Sequence[str | Path],
+    *,
+    topics: Sequence[str] | None = None,
+    end_ns: int | None = None,
+    overrides: Mapping[str, Any] | None = None,
+    progress: IO[str] | None = None,
+    make_fuser: Callable[[RecordedRun], Fuser] = build_fuser,
+) -> CheckRun:
+    """Replay ``paths`` through the updater core and compare with what they recorded.
+
+    ``topics``: key expressions; select whole tiles (all of a tile's keys and its fusion
+    decisions), since tiles replay independently. ``end_ns``: stop before this log time.
+    ``overrides``: configuration fields to change (``{"diff.tolerance_floor_m": 0.3}``),
+    to see what a change would do to the recorded run (it diverges). Raises
+    ``InvalidMessage`` when the recording cannot be replayed here (no worker metadata, a
+    resumed worker, another model id).
+    """
+    run = RecordedRun.from_metadata(read_metadata(paths), overrides)
+    replayer = Replayer(run, make_fuser(run))
+    meter = Progress(progress)
+    started = time.perf_counter()
+    result = replayer.feed_all(meter.wrap(read_messages(paths, topics=topics, end_ns=end_ns)))
+    wall_s = time.perf_counter() - started
+    if progress is not None:
+        meter.done()
+    return CheckRun(result, run, wall_s)
+
+
+def republish(
+    paths: Sequence[str | Path],
+    connect: Sequence[str],
+    *,
+    topics: Sequence[str] | None = None,
+    start_ns: int | None = None,
+    end_ns: int | None = None,
+    speed: float | None = 1.0,
+    match_timeout_s: float = 5.0,
+    progress: IO[str] | None = None,
+) -> int:
+    """Put the recorded trip payloads again, on their keys, with their relative timing.
+
+    ``speed``: recorded seconds per wall second (``None``: as fast as possible). Each key's
+    publisher uses BLOCK congestion control and waits up to ``match_timeout_s`` for a
+    subscriber before its first put. Returns how many payloads were put.
+    """
+    from egcvmap_stream.transport.publishers import KeyedPublisher
+    from egcvmap_stream.transport.session import SessionConfig, open_session
+
+    messages = read_messages(paths, topics=topics, kinds=("trip_batch",), start_ns=start_ns, end_ns=end_ns)
+    meter = Progress(progress)
+    sent = 0
+    with open_session(SessionConfig.client(list(connect))) as session:
+        publisher = KeyedPublisher(session, match_timeout_s=match_timeout_s)
+        try:
+            first_ns: int | None = None
+            started = time.monotonic()
+            for message in meter.wrap(messages):
+                if "/trips/" not in message.topic:
+                    continue
+                first_ns = message.log_time_ns if first_ns is None else first_ns
+                if speed is not None:
+                    delay = started + (message.log_time_ns - first_ns) / 1e9 / speed - time.monotonic()
+                    if delay > 0:
+                        time.sleep(delay)
+                publisher.put(message.topic, message.payload, attachment=b"trip_batch")
+                sent += 1
+        finally:
+            publisher.close()
+    if progress is not None:
+        meter.done()
+    return sent
