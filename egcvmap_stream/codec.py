@@ -20,7 +20,8 @@ import functools
 import numbers
 from collections.abc import Sequence
 from dataclasses import dataclass
-from itertools import accumulate, repeat
+from itertools import accumulate, compress, count, repeat
+from operator import is_
 from pathlib import Path
 from typing import Any
 
@@ -212,11 +213,15 @@ def _elements_fast(
         return None
     ends = list(accumulate(counts))
     starts = [0, *ends[:-1]]
-    for i in [i for i, cls in enumerate(classes) if cls is ElementClass.CROSSWALK]:
+    for i in compress(count(), map(is_, classes, repeat(ElementClass.CROSSWALK))):
         pts = point_lists[i]
         if pts[-1] == pts[0]:
             ends[i] -= 1
-        if not has_three_distinct(pts, ends[i] - starts[i]):
+        n = ends[i] - starts[i]
+        if n < 3:
+            return None
+        p0, p1, p2 = pts[0], pts[1], pts[2]
+        if (p0 == p1 or p2 in (p0, p1)) and not has_three_distinct(pts, n):
             return None
     views = list(map(coords.__getitem__, map(slice, starts, ends)))
     floats: list[float | None] = (
@@ -224,7 +229,8 @@ def _elements_fast(
     )
     ring_coords = None
     if isinstance(ring, tuple) and take_ring:
-        ring_coords = coords[ends[-1] : ends[-1] + point_count(ring, "coverage", closed=True)]
+        ring_start = len(coords) - len(ring)
+        ring_coords = coords[ring_start : ring_start + point_count(ring, "coverage", closed=True)]
     return _elements_of(classes, views, floats, ids, supports), ring_coords
 
 
@@ -430,9 +436,11 @@ def _elements_out(elements: Sequence[MapElement], key: str, map_element: bool) -
         path = f"{key}[{i}]"
         if not isinstance(e, MapElement) or not isinstance(e.cls, ElementClass):
             raise InvalidMessage(path, f"expected a MapElement with an ElementClass, got {type(e).__name__}")
-        item: dict[str, Any] = {"cls": e.cls.value}
+        item: dict[str, Any] = {}
         if map_element:
             item["id"] = check_string(e.element_id, f"{path}.id", ELEMENT_ID_RE, "an element id")
+        item["cls"] = e.cls.value
+        if map_element:
             item["score"] = _score_out(e.score, f"{path}.score")
             item["support"] = _int_out(e.support, f"{path}.support")
         elif e.score is not None:

@@ -257,10 +257,9 @@ def coords_fast(point_lists: Sequence[Sequence[Any]]) -> FloatArray | None:
     Packing as C doubles rejects strings and None; booleans and integers pass it but
     are integral, so the last test catches them.
     """
-    pts = list(chain.from_iterable(point_lists))
     try:
-        xs, ys = zip(*pts, strict=True)
-        rows = np.frombuffer(_doubles(2 * len(pts)).pack(*xs, *ys)).reshape(2, -1)
+        xs, ys = zip(*chain.from_iterable(point_lists), strict=True)
+        rows = np.frombuffer(_doubles(2 * len(xs)).pack(*xs, *ys)).reshape(2, -1)
     except (ValueError, TypeError, OverflowError, struct.error):
         return None
     if not (np.abs(rows) <= _COORD_LIMITS_COLUMN).all() or (np.trunc(rows) == rows).any():
