@@ -118,3 +118,34 @@ def test_no_worker_means_no_acknowledgement_after_the_retries(client_session) ->
         acks = vehicle.publish_trip(synthetic_trip(tiles, 0), ack=True, retries=1, timeout_s=0.2)
     assert acks and all(a.status is None and a.reason == "no_reply" and a.attempts == 2 for a in acks)
     assert not any(a.delivered for a in acks)
+
+
+def test_hostile_payloads_through_the_ingest_queryable_are_each_answered_rejected(client_session) -> None:
+    import numpy as np
+
+    from egcvmap_stream.limits import REASONS
+
+    tiles = row_of_tiles(1)
+    tile = tiles[0]
+    rng = np.random.default_rng(17)
+    good = codec.encode_trip_batch(next(b for b in split_trip(synthetic_trip(tiles, 0, seed=2))
+                                        if b.tile == tile))
+    payloads = [bytes(rng.integers(0, 256, int(rng.integers(0, 3000)), dtype=np.uint8)) for _ in range(200)]
+    payloads += [good[: int(rng.integers(0, len(good)))] for _ in range(100)]  # truncated
+    flipped = []
+    for _ in range(100):
+        data = bytearray(good)
+        data[int(rng.integers(0, len(data)))] ^= 1 << int(rng.integers(0, 8))
+        flipped.append(bytes(data))
+    with _worker(client_session(), None) as worker:
+        session = client_session()
+        assert wait_queryable(session, ingest_key(tile), 5.0)
+        for payload in payloads:
+            reply = _ingest_raw(session, ingest_key(tile), payload)
+            assert reply.status is IngestStatus.REJECTED and reply.reason in REASONS, reply
+        for payload in flipped:  # a flipped bit may still be a valid batch
+            reply = _ingest_raw(session, ingest_key(tile), payload)
+            assert reply.reason is None or reply.reason in REASONS, reply
+        assert _ingest_raw(session, ingest_key(tile), good).status in (IngestStatus.ACCEPTED,
+                                                                       IngestStatus.DUPLICATE)
+        assert worker.metrics.counter("ingest_rejected") >= len(payloads)
