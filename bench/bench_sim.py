@@ -42,7 +42,7 @@ def main() -> None:
     )
     for family, ms in sorted(per_family.items()):
         print(
-            f"  {family:16s} n={len(ms):3d}  median {statistics.median(ms):6.1f} ms CPU  max {max(ms):6.1f}"
+            f"  {family:18s} n={len(ms):3d}  median {statistics.median(ms):6.1f} ms CPU  max {max(ms):6.1f}"
         )
 
     dconf = DistrictConfig(n_trips=args.district_trips)

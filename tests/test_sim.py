@@ -374,3 +374,15 @@ def test_mixed_conditions_are_drawn_per_trip() -> None:
     assert {t.condition for t in plain.trips} == {Condition.RAIN}
     with pytest.raises(ValueError):
         SimConfig(condition_weights=(0.0, 0.0, 0.0))
+
+
+def test_road_edges_count_as_dividers_only_when_configured() -> None:
+    for family in ("crossroads", "roundabout", "straight"):
+        with_edges = simulate_scene(2, SimConfig(n_trips=1, families=(family,)))
+        without = simulate_scene(
+            2, SimConfig(n_trips=1, families=(family,), layout=LayoutConfig(road_edges_as_dividers=False))
+        )
+        count = [
+            sum(e.cls is ElementClass.LANE_DIVIDER for e in s.ground_truth) for s in (with_edges, without)
+        ]
+        assert count[1] < count[0], family

@@ -233,11 +233,12 @@ def _through_kerbs(net: Network, plans: dict[tuple[int, bool], ArmPlan], node: i
 def _ring_markings(net: Network, node_idx: int, cfg: LayoutConfig) -> list[Marking]:
     node = net.nodes[node_idx]
     centre = np.asarray(node.xy, dtype=np.float64)
-    out = [Marking(ElementClass.LANE_DIVIDER, "ring", ccw_arc(centre, node.ring_inner_m, 0.0, 0.0))]
-    if node.ring_lanes > 1:
+    out = []
+    if node.ring_lanes > 1:  # the line between the ring's two lanes
         out.append(Marking(ElementClass.LANE_DIVIDER, "ring", ccw_arc(centre, node.ring_radius_m, 0.0, 0.0)))
     if not cfg.road_edges_as_dividers:
         return out
+    out.append(Marking(ElementClass.LANE_DIVIDER, "ring", ccw_arc(centre, node.ring_inner_m, 0.0, 0.0)))
     r_out = node.ring_outer_m
     spans = []
     for road, at_start in net.arms(node_idx):

@@ -268,24 +268,26 @@ def plan_arms(net: Network, rng: np.random.Generator, cfg: LayoutConfig) -> dict
             for (r, s), (h, _, _) in zip(arms, geo, strict=True):
                 plans[(r, s)] = ArmPlan(r, s, n_idx, h, 0.0, (0.0, half), half + gap, half + gap, half + 0.3)
             continue
-        if node.kind == "roundabout":
-            need = [node.ring_outer_m] * len(arms)
-        else:
-            need = _mouths([g[0] for g in geo], [g[1] for g in geo], [g[2] for g in geo])
+        ring = node.kind == "roundabout"
+        need = (
+            [0.0] * len(arms)
+            if ring
+            else _mouths([g[0] for g in geo], [g[1] for g in geo], [g[2] for g in geo])
+        )
         clearance = float(rng.uniform(*cfg.corner_clearance_m))
         for (r, s), (h, _, _), base in zip(arms, geo, need, strict=True):
-            mouth = max(base, 3.0) + clearance * float(rng.uniform(0.8, 1.2))
             has_cw = bool(rng.random() < cfg.crosswalk_prob)
             gap = float(rng.uniform(*cfg.stop_line_gap_m))
             road = net.roads[r]
             inbound = road.section.lanes_bwd if s else road.section.lanes_fwd
-            if node.kind == "roundabout":
-                # Yield line at the ring; the crosswalk sits one car length back.
+            if ring:  # yield line at the ring; the crosswalk sits one car length back
                 mouth = node.ring_outer_m + float(rng.uniform(0.5, 2.0))
                 cw = (mouth + 5.0, mouth + 5.0 + depth) if has_cw else None
-                stop = mouth if inbound else None
-                plans[(r, s)] = ArmPlan(r, s, n_idx, h, mouth, cw, stop, mouth, mouth + 0.3)
+                plans[(r, s)] = ArmPlan(
+                    r, s, n_idx, h, mouth, cw, mouth if inbound else None, mouth, mouth + 0.3
+                )
                 continue
+            mouth = max(base, 3.0) + clearance * float(rng.uniform(0.8, 1.2))
             cw = (mouth, mouth + depth) if has_cw else None
             far = cw[1] if cw else mouth
             stop = far + gap if inbound else None
