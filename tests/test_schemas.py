@@ -5,11 +5,13 @@ from __future__ import annotations
 import json
 from typing import Any
 
+import msgpack
 import pytest
 from jsonschema import Draft202012Validator
 
 from egcvmap_stream import codec, limits
 from egcvmap_stream.domain import Condition, ElementClass
+from egcvmap_stream.updater.hashing import content_hash_of_update
 
 
 def schema(kind: str) -> dict[str, Any]:
@@ -136,3 +138,19 @@ def test_the_unpacker_limits_admit_every_legal_list() -> None:
         limits.MAX_ELEMENTS, limits.MAX_POINTS, limits.MAX_COVERAGE_POINTS, limits.MAX_TRIP_IDS
     ) <= limits.UNPACK_MAX_ARRAY_LEN
     assert limits.UNPACK_MAX_STR_LEN >= 4 * limits.MAX_DETAIL_LENGTH  # UTF-8: up to 4 bytes a character
+
+
+def test_the_documented_examples_validate_and_decode() -> None:
+    text = (codec.SCHEMA_DIR / "README.md").read_text(encoding="utf-8")
+    blocks = [b.split("```", 1)[0] for b in text.split("```json\n")[1:]]
+    kinds = {name: kind for kind, name in codec.SCHEMA_NAMES.items()}
+    seen = set()
+    for block in blocks:
+        message = json.loads(block)
+        kind = kinds[message["schema"]]
+        Draft202012Validator(schema(kind)).validate(message)
+        decoded = getattr(codec, f"decode_{kind}")(msgpack.packb(message))
+        if kind == "tile_update":
+            assert content_hash_of_update(decoded) == message["content_hash"]
+        seen.add(kind)
+    assert seen == set(codec.SCHEMA_NAMES)
