@@ -58,6 +58,7 @@ class LayoutConfig:
     lane_drop_prob: float = 0.3  # chance a road without junctions drops (or adds) an outer lane
     taper_length_m: tuple[float, float] = (20.0, 40.0)  # length of the edge-line taper
     turn_bay_prob: float = 0.3  # chance a junction approach widens by one (turn) lane before the stop line
+    guide_line_prob: float = 0.2  # chance an approach with >= 2 lanes has left-turn guide lines
     crosswalk_depth_m: tuple[float, float] = (3.0, 6.0)  # along the road
     split_crosswalk_prob: float = 0.5  # a crosswalk over a >= 2 m median is two polygons
     stop_line_gap_m: tuple[float, float] = (1.0, 3.0)  # stop line behind the crosswalk's edge

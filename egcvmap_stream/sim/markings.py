@@ -5,7 +5,7 @@ lanes of one direction, the centre line between directions (or both edges of a r
 median), and, when ``LayoutConfig.road_edges_as_dividers`` is set (the default, as in the
 reference dataset where kerb-side edge lines are lane markings), the road edge lines,
 including the far kerb running through a T-junction and the edges of roundabout rings
-and islands. Lines stop at junction mouths: inbound lines at the stop line, outbound
+and islands; and left-turn guide lines across large junctions. Lines stop at junction mouths: inbound lines at the stop line, outbound
 lines behind the crosswalk. ``stop_line``: one line across all inbound lanes of an
 approach (a yield line at roundabouts). ``crosswalk``: a four-corner polygon spanning the
 road kerb to kerb (two polygons over a wide median when split).
@@ -41,8 +41,8 @@ class Marking:
 
     ``points`` are dense (about 1 m spacing) for lines and the corners for crosswalks
     (near-right, near-left, far-left, far-right: the long sides are edges 0-1 and 2-3).
-    ``role`` is ``lane``, ``centre``, ``median``, ``edge``, ``kerb``, ``ring``, ``stop``
-    or ``crosswalk``, or ``clutter`` for paint that is not part of the map (old lines,
+    ``role`` is ``lane``, ``centre``, ``median``, ``edge``, ``kerb``, ``ring``, ``guide``,
+    ``stop`` or ``crosswalk``, or ``clutter`` for paint that is not part of the map (old lines,
     tar seams; never ground truth); ``away`` is, for stop lines, the unit vector pointing
     away from their junction along the road. ``wear`` in [0, 1) lowers the chance that a
     trip detects the marking (faded paint; for clutter, 1 - its visibility).
@@ -183,6 +183,8 @@ def render(
     for n_idx, node in enumerate(net.nodes):
         if node.kind == "junction" and cfg.road_edges_as_dividers:
             out.extend(_through_kerbs(net, plans, n_idx))
+        if node.kind == "junction":
+            out.extend(_guide_lines(net, plans, n_idx, rng, cfg))
         if node.kind == "roundabout":
             out.extend(_ring_markings(net, n_idx, cfg))
     return out, _candidate_crosswalks(net, plans, rng, cfg)
@@ -227,6 +229,49 @@ def _through_kerbs(net: Network, plans: dict[tuple[int, bool], ArmPlan], node: i
         ta = -np.array([math.cos(ha), math.sin(ha)])
         tb = np.array([math.cos(hb), math.sin(hb)])
         out.append(Marking(ElementClass.LANE_DIVIDER, "kerb", bezier_curve(pa, ta, pb, tb)))
+    return out
+
+
+def _guide_lines(
+    net: Network,
+    plans: dict[tuple[int, bool], ArmPlan],
+    node: int,
+    rng: np.random.Generator,
+    cfg: LayoutConfig,
+) -> list[Marking]:
+    """Left-turn guide lines across a large junction: both sides of the innermost turning lane,
+    from the approach's mouth to the mouth of the arm it turns into."""
+    out = []
+    arms = net.arms(node)
+    for ra, sa in arms:
+        road_a = net.roads[ra]
+        inbound = road_a.section.lanes_bwd if sa else road_a.section.lanes_fwd
+        if inbound < 2 or rng.random() >= cfg.guide_line_prob:
+            continue
+        h_in = arm_geometry(road_a, sa)[0] + math.pi  # heading of traffic arriving from this arm
+        lefts = [
+            (rb, sb)
+            for rb, sb in arms
+            if (rb, sb) != (ra, sa) and math.sin(arm_geometry(net.roads[rb], sb)[0] - h_in) > 0.5
+        ]
+        if not lefts:
+            continue
+        rb, sb = lefts[0]
+        road_b = net.roads[rb]
+        if (road_b.section.lanes_fwd if sb else road_b.section.lanes_bwd) < 1:
+            continue
+        pa_plan, pb_plan = plans[(ra, sa)], plans[(rb, sb)]
+        ha, hb = arm_geometry(road_a, sa)[0], arm_geometry(road_b, sb)[0]
+        t_in = -np.array([math.cos(ha), math.sin(ha)])
+        t_out = np.array([math.cos(hb), math.sin(hb)])
+        side_a = 1.0 if sa else -1.0  # inbound lanes lie left of the centreline when the road starts here
+        side_b = -1.0 if sb else 1.0  # outbound lanes lie right of it
+        for k in (0, 1):  # the inner and outer boundary of the turning lane
+            da = side_a * (road_a.section.median_m / 2.0 + k * road_a.section.lane_width_m)
+            db = side_b * (road_b.section.median_m / 2.0 + k * road_b.section.lane_width_m)
+            pa = road_a.path.at(np.array(pa_plan.s_of(road_a, pa_plan.mouth_m)), da)
+            pb = road_b.path.at(np.array(pb_plan.s_of(road_b, pb_plan.mouth_m)), db)
+            out.append(Marking(ElementClass.LANE_DIVIDER, "guide", bezier_curve(pa, t_in, pb, t_out)))
     return out
 
 
