@@ -1,0 +1,107 @@
+"""Codec throughput on a realistic trip batch (30 elements x 20 points, with coverage).
+
+Prints messages/s, best of several interleaved repeats, for:
+
+* msgpack's bare ``unpackb`` of the same bytes (the floor), with default options and with
+  the codec's options (arrays as tuples, size limits);
+* ``decode_trip_batch`` (decode + full validation into domain values);
+* ``encode_trip_batch`` (validation + packing);
+
+and the ratio of decode time to the floor's. Run: ``.venv/bin/python bench/bench_codec.py``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from collections.abc import Callable
+
+import msgpack
+import numpy as np
+
+from egcvmap_stream import codec
+from egcvmap_stream.domain import Condition, ElementClass, MapElement, TripBatch
+from egcvmap_stream.tiles import TileFrame, tile_of
+
+#: A z19 tile in central Munich.
+TILE = tile_of(11.5755, 48.1372)
+
+
+def realistic_batch(seed: int = 0, n_elements: int = 30, n_points: int = 20) -> TripBatch:
+    """Dividers, stop lines and crosswalks inside one tile, built in local metres, WGS84 out."""
+    rng = np.random.default_rng(seed)
+    frame = TileFrame(TILE)
+    classes = (ElementClass.LANE_DIVIDER, ElementClass.STOP_LINE, ElementClass.CROSSWALK)
+    elements = []
+    for i in range(n_elements):
+        cls = classes[i % 3]
+        t = np.linspace(0.0, 1.0, n_points)
+        if cls is ElementClass.CROSSWALK:
+            centre = rng.uniform(-20.0, 20.0, 2)
+            angle = np.linspace(0.0, 2 * np.pi, n_points, endpoint=False)
+            pts_m = centre + np.column_stack([4.0 * np.cos(angle), 1.5 * np.sin(angle)])
+        else:
+            start = rng.uniform(-32.0, 32.0, 2)
+            heading = rng.uniform(0, 2 * np.pi)
+            length = 60.0 if cls is ElementClass.LANE_DIVIDER else 6.0
+            direction = np.array([np.cos(heading), np.sin(heading)])
+            pts_m = start + np.outer(t * length, direction) + rng.normal(0.0, 0.05, (n_points, 2))
+        elements.append(MapElement(cls, frame.to_lonlat(pts_m), float(rng.uniform(0.3, 1.0))))
+    angle = np.linspace(0.0, 2 * np.pi, 16, endpoint=False)
+    coverage_m = np.column_stack([30.0 * np.cos(angle), 30.0 * np.sin(angle)])
+    return TripBatch(
+        vehicle_id="veh-00042",
+        trip_id="trip-2026-12-12-0007",
+        tile=TILE,
+        captured_at_ns=1_765_522_800_000_000_000,
+        elements=tuple(elements),
+        condition=Condition.NORMAL,
+        coverage=frame.to_lonlat(coverage_m),
+        sent_at_ns=1_765_522_801_000_000_000,
+    )
+
+
+def best_rates(cases: dict[str, Callable[[], object]], number: int, repeats: int) -> dict[str, float]:
+    """Best seconds per call of each case; repeats interleave the cases so load hits all alike."""
+    best = {name: float("inf") for name in cases}
+    for _ in range(repeats):
+        for name, fn in cases.items():
+            start = time.perf_counter()
+            for _ in range(number):
+                fn()
+            best[name] = min(best[name], (time.perf_counter() - start) / number)
+    return best
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--number", type=int, default=500, help="calls per timing")
+    parser.add_argument("--repeats", type=int, default=15, help="timings per case; the best is kept")
+    args = parser.parse_args()
+
+    batch = realistic_batch()
+    payload = codec.encode_trip_batch(batch)
+    options = codec._UNPACK_OPTIONS
+    cases: dict[str, Callable[[], object]] = {
+        "msgpack.unpackb (floor)": lambda: msgpack.unpackb(payload),
+        "msgpack.unpackb, codec options": lambda: msgpack.unpackb(payload, **options),
+        "decode_trip_batch": lambda: codec.decode_trip_batch(payload),
+        "encode_trip_batch": lambda: codec.encode_trip_batch(batch),
+    }
+    seconds = best_rates(cases, args.number, args.repeats)
+    n_points = sum(len(e.points) for e in batch.elements)
+    print(f"trip batch: {len(batch.elements)} elements, {n_points} points, "
+          f"{len(batch.coverage) if batch.coverage is not None else 0} coverage points, {len(payload)} bytes")
+    print(f"best of {args.repeats} x {args.number} calls")
+    for name, s in seconds.items():
+        print(f"  {name:32s} {1.0 / s:10,.0f} msg/s  {s * 1e6:8.1f} us")
+    floor = seconds["msgpack.unpackb (floor)"]
+    floor_options = seconds["msgpack.unpackb, codec options"]
+    decode = seconds["decode_trip_batch"]
+    print(f"decode / floor: {decode / floor:.2f}x  (vs unpackb with the codec's options: "
+          f"{decode / floor_options:.2f}x)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
