@@ -46,9 +46,11 @@ def noisy_trips(
     return tuple(trips)
 
 
-def sample(config: ModelConfig, seed: int, n_trips: int = 4, shift: float = 0.0) -> Sample:
+def sample(
+    config: ModelConfig, seed: int, n_trips: int = 4, shift: float = 0.0, sigma: float = 0.15
+) -> Sample:
     gt = ground_truth(shift)
-    trips = noisy_trips(gt, n_trips, seed)
+    trips = noisy_trips(gt, n_trips, seed, sigma)
     clusters = cluster_elements(trips, EXTENT)
     features = tile_features(
         trips, clusters, EXTENT, config.n_points, config.max_trips, config.max_elements, config.max_members

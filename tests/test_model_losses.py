@@ -46,9 +46,9 @@ def test_perfect_prediction_has_zero_loss_and_perturbations_do_not() -> None:
     targets = collate_targets(
         [sample(cfg, seed=0).targets, sample(cfg, seed=1, shift=2.0).targets], cfg.n_points
     )
-    for with_corners in (False, True):
+    for with_corners, config in ((False, LossConfig()), (True, LossConfig(quality_thresholds_m=(0.5, 1.0)))):
         preds = _perfect(targets, 8, with_corners)
-        parts = compute_losses(preds, targets, LossConfig())
+        parts = compute_losses(preds, targets, config)
         for name, value in parts.as_floats().items():
             assert abs(value) < 1e-4, name
         layer = preds.final
@@ -59,7 +59,7 @@ def test_perfect_prediction_has_zero_loss_and_perturbations_do_not() -> None:
         )
         assert bad.p2p > 0 and bad.direction > 0
         wrong = compute_losses(
-            preds._replace(layers=(LayerPrediction(layer.points, -layer.logits),)), targets, LossConfig()
+            preds._replace(layers=(LayerPrediction(layer.points, -layer.logits),)), targets, config
         )
         assert wrong.cls > 0
         if with_corners:
@@ -78,3 +78,18 @@ def test_individual_losses() -> None:
     mask = torch.tensor([[[1.0, 0.0], [0.0, 1.0]]])
     assert float(segmentation_loss(torch.where(mask > 0, 40.0, -40.0), mask, 1.0)) < 1e-6
     assert float(segmentation_loss(torch.zeros((1, 2, 2)), mask, 1.0)) > 0.5
+
+
+def test_localisation_quality_counts_the_thresholds_met() -> None:
+    from egcvmap_stream.model.losses import localisation_quality
+
+    line = torch.stack([torch.linspace(0.2, 0.8, 10), torch.full((10,), 0.5)], dim=-1)[None]
+    shifted = line + torch.tensor([0.0, 0.7 / 60.0])
+    q = localisation_quality(
+        torch.cat([line, shifted]),
+        torch.cat([line, line]),
+        torch.tensor([False, False]),
+        (0.5, 1.0, 1.5),
+        60.0,
+    )
+    torch.testing.assert_close(q, torch.tensor([1.0, 2.0 / 3.0]))

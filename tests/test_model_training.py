@@ -20,8 +20,8 @@ CASES = {
     ),
     "anchored": (
         tiny(ModelConfig.anchored()),
-        TrainConfig(lr=2e-3, steps=60, warmup_steps=5),
-        LossConfig(match_gate_m=3.0),
+        TrainConfig(lr=4e-3, steps=80, warmup_steps=5),
+        LossConfig(p2p=15.0, corner=5.0, match_gate_m=3.0),
     ),
 }
 
@@ -30,7 +30,8 @@ CASES = {
 def test_tiny_model_overfits_a_few_scenes(name: str) -> None:
     cfg, train_cfg, loss_cfg = CASES[name]
     shifts = [0.0, 1.5, -2.0]
-    samples = [sample(cfg, seed=i, n_trips=4, shift=s) for i, s in enumerate(shifts)]
+    sigma = 0.4 if cfg.query_mode == "anchored" else 0.15  # anchors start close: give them room
+    samples = [sample(cfg, seed=i, n_trips=4, shift=s, sigma=sigma) for i, s in enumerate(shifts)]
     batch = make_batch(samples, cfg)
     model = build_model(cfg, seed=0)
     optimizer = make_optimizer(model, train_cfg)

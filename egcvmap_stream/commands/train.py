@@ -19,7 +19,7 @@ import logging
 import shlex
 import sys
 import time
-from dataclasses import replace
+from dataclasses import asdict, replace
 from pathlib import Path
 from typing import Any
 
@@ -33,11 +33,12 @@ TRAIN_SEED_LIMIT = 800_000
 def _anchored_loss() -> Any:
     from egcvmap_stream.model.config import LossConfig
 
-    # residual refinement: point terms weigh more than for learned queries, far pairs are background
-    return LossConfig(p2p=15.0, corner=5.0, match_gate_m=2.0)
+    # residual refinement: point terms weigh more than for learned queries, far pairs are
+    # background, and scores learn localisation quality (what AP ranks by)
+    return LossConfig(p2p=15.0, corner=5.0, match_gate_m=2.0, quality_thresholds_m=(0.5, 1.0, 1.5))
 
 
-def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("train", help="train the Trip-Aware Transformer on simulated scenes")
     p.add_argument("--config", choices=("paper", "anchored"), default="anchored")
     p.add_argument("--out", type=Path, required=True, help="run directory (checkpoints, log)")
@@ -66,6 +67,7 @@ def run(args: argparse.Namespace) -> int:
 
     from egcvmap_stream.commands.train_data import SampleSource, validation_set
     from egcvmap_stream.evaluation import evaluate
+    from egcvmap_stream.fusion.clustering import ClusterConfig
     from egcvmap_stream.model.checkpoint import make_payload, model_from_payload
     from egcvmap_stream.model.config import LossConfig, ModelConfig, TrainConfig
     from egcvmap_stream.model.inference import decode_batch
@@ -120,11 +122,13 @@ def run(args: argparse.Namespace) -> int:
     model = build_model(model_cfg, seed=run_args["seed"])
     optimizer = make_optimizer(model, train_cfg)
     step, best_map, history = 0, -1.0, []
+    minutes_before = 0.0
     if state is not None:
         model = model_from_payload(state)
         optimizer = make_optimizer(model, train_cfg)
         optimizer.load_state_dict(state["optimizer"])
         step, best_map, history = int(state["step"]), float(state["best_map"]), list(state["history"])
+        minutes_before = float(state["card"].get("minutes", 0.0))
     clock = time.monotonic
     started = clock()
     deadline = started + args.minutes * 60.0 if args.minutes else None
@@ -158,6 +162,13 @@ def run(args: argparse.Namespace) -> int:
             "held_out_family": HELD_OUT_FAMILY,
             "train_seeds": f"< {TRAIN_SEED_LIMIT}",
             "validation_seeds": f"{VALIDATION_SEED}+",
+            "minutes": round(minutes_before + (clock() - started) / 60.0, 1),
+            "classical_val_map": val.classical_map,
+            "training_data": (
+                f"simulated scenes (seeds < {TRAIN_SEED_LIMIT}), every family but {HELD_OUT_FAMILY}, "
+                "normal/rain/night, crowdsourced and ego fleets, 1-10 trips, 15 % with a map change; "
+                "dihedral augmentation and shuffled trip order"
+            ),
         }
         payload = make_payload(
             model,
@@ -171,7 +182,7 @@ def run(args: argparse.Namespace) -> int:
                 "step": step,
                 "best_map": best_map,
                 "history": history,
-                "cluster_config": {},
+                "cluster_config": asdict(ClusterConfig()),
             },
         )
         write_checkpoint(payload, out / name)

@@ -9,6 +9,7 @@ clipped to the tile. Weights load once, at construction.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import fields
 from pathlib import Path
 from typing import Any
 
@@ -28,7 +29,10 @@ PUBLISH_SCORE_THRESHOLD = 0.3
 
 
 def cluster_config_from(payload: dict[str, Any]) -> ClusterConfig:
-    return ClusterConfig(**payload.get("cluster_config", {}))
+    """The clustering the model was trained with (parameters it does not name: defaults)."""
+    known = {f.name for f in fields(ClusterConfig)}
+    stored = payload.get("cluster_config", {})
+    return ClusterConfig(**{k: v for k, v in stored.items() if k in known})
 
 
 class LearnedFuser:

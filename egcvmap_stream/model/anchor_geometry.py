@@ -98,7 +98,7 @@ def ring_corners(ring: FloatArray) -> FloatArray:
             continue
         t = np.linalg.solve(m, p2 - p1)
         candidate = p1 + t[0] * d1
-        scale = max(np.linalg.norm(ring.max(0) - ring.min(0)), 1e-9)
+        scale = max(float(np.linalg.norm(ring.max(0) - ring.min(0))), 1e-9)
         if np.linalg.norm(candidate - corners[k]) <= 0.25 * scale:
             corners[k] = candidate
     return corners

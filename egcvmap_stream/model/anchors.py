@@ -17,6 +17,7 @@ replacement for it.
 from __future__ import annotations
 
 import math
+from typing import cast
 
 import torch
 from torch import nn
@@ -31,6 +32,7 @@ OFFSET_SCALE = 0.1
 #: Logit given to classes other than the cluster's own.
 OTHER_CLASS_LOGIT = -20.0
 SUPPORT_FEATURES = 7
+SHAPE_FEATURES = 4
 
 
 def quad_samples(corners: torch.Tensor, n: int) -> torch.Tensor:
@@ -60,6 +62,24 @@ def support_features(anchors: AnchorTensors) -> torch.Tensor:
         ],
         dim=-1,
     )
+
+
+def shape_features(anchors: AnchorTensors) -> torch.Tensor:
+    """(B, C, 4): member spread (m), anchor length, member length relative to it, share of the
+    anchor's points near the tile edge; scalars a short phantom or a cut line stands out by."""
+    real = anchors.member_mask.to(anchors.points.dtype)
+    n_real = real.sum(-1).clamp_min(1)
+    spread = ((anchors.member_points - anchors.points[:, :, None]).abs().sum(-1).mean(-1) * real).sum(
+        -1
+    ) / n_real
+    length = (anchors.points[:, :, 1:] - anchors.points[:, :, :-1]).norm(dim=-1).sum(-1)
+    member_len = (
+        (anchors.member_points[:, :, :, 1:] - anchors.member_points[:, :, :, :-1]).norm(dim=-1).sum(-1)
+    )
+    relative = (member_len * real).sum(-1) / n_real / length.clamp_min(1e-3)
+    edge = torch.minimum(anchors.points, 1.0 - anchors.points).min(dim=-1).values
+    near_edge = (edge < 1.0 / 60.0).to(anchors.points.dtype).mean(-1)
+    return torch.stack([spread * 60.0, length * 2.0, relative.clamp_max(3.0), near_edge], dim=-1)
 
 
 class MemberAttention(nn.Module):
@@ -150,18 +170,18 @@ class AnchoredDecoder(nn.Module):
         d, f = config.d_model, config.pe_frequencies
         self.config = config
         geo_in = config.n_points * 2 * 2 * f
-        self.instance = MLP([config.n_classes + SUPPORT_FEATURES + 1 + geo_in, d, d])
+        self.instance = MLP([config.n_classes + SUPPORT_FEATURES + SHAPE_FEATURES + geo_in, d, d])
         self.point_queries = nn.Parameter(torch.randn(config.n_classes, config.n_points, d) * 0.02)
         self.point_pos = MLP([2 * 2 * f, d, d])
         self.member_embed = MLP([2 * 2 * f, d, d])
-        self.member_trip = nn.Embedding(config.max_trips, d)
+        self.member_trip = nn.Embedding(config.max_trips, d) if config.trip_encoding else None
         self.member_index = nn.Embedding(config.n_points, d)
         self.layers = nn.ModuleList(AnchoredLayer(config) for _ in range(config.decoder_layers))
         self.norm = nn.LayerNorm(d)
         self.point_head = MLP([d, d, 2])
         self.confidence_head = MLP([d, d, 1])
         self.prior = nn.Linear(SUPPORT_FEATURES, config.n_classes)
-        for head in (self.point_head[-1], self.confidence_head[-1]):
+        for head in (cast(nn.Linear, self.point_head[-1]), cast(nn.Linear, self.confidence_head[-1])):
             nn.init.zeros_(head.weight)
             nn.init.zeros_(head.bias)
         with torch.no_grad():  # start from the classical score, support / (observed_by + 1)
@@ -180,25 +200,27 @@ class AnchoredDecoder(nn.Module):
         is_cw = (anchors.classes == CROSSWALK_INDEX)[..., None, None]
         onehot = nn.functional.one_hot(anchors.classes, cfg.n_classes).to(anchors.points.dtype)
         sup = support_features(anchors)
-        spread = (
-            (anchors.member_points - anchors.points[:, :, None]).abs().sum(-1).mean(-1) * anchors.member_mask
-        ).sum(-1) / anchors.member_mask.sum(-1).clamp_min(1)
         geo = sinusoidal(anchors.points.reshape(b, c, p * 2), f)
-        inst = self.instance(torch.cat([onehot, sup, spread[..., None] * 60.0, geo], dim=-1))
+        inst = self.instance(torch.cat([onehot, sup, shape_features(anchors), geo], dim=-1))
         q = inst[:, :, None] + self.point_queries[anchors.classes]
         corners = anchors.corners
         ref = torch.where(is_cw, quad_samples(corners, p), anchors.points)
 
+        stride = cfg.member_stride
+        member_points = anchors.member_points[:, :, :, ::stride]
+        k = member_points.shape[3]
         member_tokens = (
-            self.member_embed(sinusoidal(anchors.member_points, f))
-            + self.member_trip(anchors.member_trips.clamp_max(cfg.max_trips - 1))[:, :, :, None]
-            + self.member_index.weight[None, None, None]
+            self.member_embed(sinusoidal(member_points, f))
+            + self.member_index.weight[::stride][None, None, None]
         )
-        keys = member_tokens.reshape(b * c, m * p, -1)
-        key_points = anchors.member_points.reshape(b * c, m * p, 2)
+        if self.member_trip is not None:  # which trip each member came from (trip-aware encoding)
+            trips = anchors.member_trips.clamp_max(cfg.max_trips - 1)
+            member_tokens = member_tokens + self.member_trip(trips)[:, :, :, None]
+        keys = member_tokens.reshape(b * c, m * k, -1)
+        key_points = member_points.reshape(b * c, m * k, 2)
         member_mask = anchors.member_mask.clone()
         member_mask[..., 0] = True
-        key_mask = member_mask[..., None].expand(b, c, m, p).reshape(b * c, m * p)
+        key_mask = member_mask[..., None].expand(b, c, m, k).reshape(b * c, m * k)
 
         prior = self.prior(sup).gather(-1, anchors.classes[..., None]).squeeze(-1)
         outputs = []

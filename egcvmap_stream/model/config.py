@@ -29,7 +29,8 @@ class ModelConfig:
     ``trip_encoding``: the explicit trip-index and element-position embeddings.
     ``segmentation``: foreground queries and the BEV segmentation branch
     (``seg_grid`` queries per side, each predicting ``seg_upsample``^2 cells).
-    ``max_members``: member elements per cluster an anchored query attends to.
+    ``max_members``: member elements per cluster an anchored query attends to, through
+    every ``member_stride``-th of each member's points.
     """
 
     query_mode: QueryMode = "learned"
@@ -49,6 +50,7 @@ class ModelConfig:
     seg_upsample: int = 2
     seg_decoder_layers: int = 1
     max_members: int = 12
+    member_stride: int = 2
     dropout: float = 0.0
 
     @property
@@ -87,6 +89,10 @@ class LossConfig:
     ``L = cls * L_focal + p2p * L_p2p + direction * L_dir + corner * L_corner + seg * L_seg``.
     ``match_gate_m``: matched pairs farther apart than this (mean point L1 distance in metres)
     count as unmatched; ``None`` keeps every Hungarian pair (the paper's rule).
+    ``quality_thresholds_m``: if set, a matched query's classification target is its
+    localisation quality, the share of these Chamfer thresholds it meets (quality focal
+    loss), so scores rank elements the way the AP metric does; ``None``: binary targets.
+    ``extent_m``: the tile side that normalised units refer to.
     """
 
     cls: float = 2.0
@@ -101,6 +107,8 @@ class LossConfig:
     match_position: float = 5.0
     match_gate_m: float | None = None
     seg_radius_m: float = 1.0
+    quality_thresholds_m: tuple[float, ...] | None = None
+    extent_m: float = 60.0
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -108,7 +116,10 @@ class LossConfig:
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> LossConfig:
         known = {f.name for f in fields(cls)}
-        return cls(**{k: v for k, v in data.items() if k in known})
+        values = {k: v for k, v in data.items() if k in known}
+        if values.get("quality_thresholds_m") is not None:
+            values["quality_thresholds_m"] = tuple(values["quality_thresholds_m"])
+        return cls(**values)
 
 
 @dataclass(frozen=True, slots=True)

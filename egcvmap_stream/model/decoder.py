@@ -12,7 +12,7 @@ the instance queries attend to.
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import NamedTuple, cast
 
 import torch
 from torch import nn
@@ -61,6 +61,7 @@ class SegmentationBranch(nn.Module):
         self.queries = nn.Parameter(torch.randn(g * g, d) * 0.02)
         centres = (torch.arange(g, dtype=torch.float32) + 0.5) / g
         gy, gx = torch.meshgrid(centres, centres, indexing="ij")
+        self.cells: torch.Tensor
         self.register_buffer("cells", torch.stack([gx, gy], dim=-1).reshape(g * g, 2), persistent=False)
         self.cell_pos = MLP([2 * 2 * config.pe_frequencies, d, d])
         self.frequencies = config.pe_frequencies
@@ -81,7 +82,9 @@ class SegmentationBranch(nn.Module):
         b = memory.tokens.shape[0]
         pos = self.cell_pos(sinusoidal(self.cells, self.frequencies))[None].expand(b, -1, -1)
         x = self.queries[None].expand(b, -1, -1)
-        for self_attention, cross_attention, ffn in self.layers:
+        for layer in cast(list[nn.ModuleList], self.layers):
+            self_attention, cross_attention = cast(Attention, layer[0]), cast(Attention, layer[1])
+            ffn = cast(FeedForward, layer[2])
             x = self_attention(x, query_pos=pos, key_pos=pos)
             x = ffn(cross_attention(x, memory.tokens, memory.mask, query_pos=pos))
         x = self.norm(x)
@@ -129,9 +132,10 @@ class HierarchicalDecoder(nn.Module):
         self.norm = nn.LayerNorm(d)
         self.class_head = MLP([d, d, config.n_classes])
         self.point_head = MLP([d, d, 2])
-        nn.init.zeros_(self.point_head[-1].weight)
-        nn.init.zeros_(self.point_head[-1].bias)
-        nn.init.constant_(self.class_head[-1].bias, -2.0)
+        last = cast(nn.Linear, self.point_head[-1])
+        nn.init.zeros_(last.weight)
+        nn.init.zeros_(last.bias)
+        nn.init.constant_(cast(nn.Linear, self.class_head[-1]).bias, -2.0)
 
     def forward(self, memory: torch.Tensor, memory_mask: torch.Tensor) -> tuple[LayerPrediction, ...]:
         b = memory.shape[0]

@@ -8,7 +8,7 @@ A learned null token is always present, so a tile without elements still has mem
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import NamedTuple, cast
 
 import torch
 from torch import nn
@@ -64,6 +64,7 @@ class TripAwareEncoder(nn.Module):
             [torch.ones((b, 1), dtype=torch.bool, device=x.device), trips.element_mask.reshape(b, t * e)],
             dim=1,
         )
-        for attention, ffn in self.layers:
+        for layer in cast(list[nn.ModuleList], self.layers):
+            attention, ffn = cast(Attention, layer[0]), cast(FeedForward, layer[1])
             x = ffn(attention(x, key_mask=mask))
         return EncodedElements(self.norm(x), mask)

@@ -306,15 +306,15 @@ def collate(features: Sequence[TileFeatures], n_points: int, with_anchors: bool)
     if not with_anchors:
         return ModelInputs(trips, None)
     c_max = max([len(f.anchor_classes) for f in features] + [1])
-    m_max = max([len(m) for f in features for m in f.member_trips] + [1])
+    m_max = max([len(mt) for f in features for mt in f.member_trips] + [1])
     member_points = torch.zeros((b, c_max, m_max, n_points, 2))
     member_trips = torch.zeros((b, c_max, m_max), dtype=torch.long)
     member_mask = torch.zeros((b, c_max, m_max), dtype=torch.bool)
     for i, f in enumerate(features):
-        for c, (mp, mt) in enumerate(zip(f.member_points, f.member_trips, strict=True)):
-            member_points[i, c, : len(mp)] = torch.from_numpy(mp)
-            member_trips[i, c, : len(mt)] = torch.from_numpy(mt)
-            member_mask[i, c, : len(mt)] = True
+        for k, (mp, mt) in enumerate(zip(f.member_points, f.member_trips, strict=True)):
+            member_points[i, k, : len(mp)] = torch.from_numpy(mp)
+            member_trips[i, k, : len(mt)] = torch.from_numpy(mt)
+            member_mask[i, k, : len(mt)] = True
     anchors = AnchorTensors(
         points=_pad([f.anchor_points for f in features], (c_max, n_points, 2), torch.float32),
         corners=_pad([f.anchor_corners for f in features], (c_max, 4, 2), torch.float32),

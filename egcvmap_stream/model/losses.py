@@ -41,6 +41,42 @@ def focal_loss(
     return (weight * ce * mask[..., None]).sum()
 
 
+def quality_focal_loss(
+    logits: torch.Tensor, targets: torch.Tensor, mask: torch.Tensor, beta: float
+) -> torch.Tensor:
+    """Quality focal loss (soft targets in [0, 1]) summed over entries of real queries."""
+    prob = logits.sigmoid()
+    ce = nn.functional.binary_cross_entropy_with_logits(logits, targets, reduction="none")
+    return ((targets - prob).abs().pow(beta) * ce * mask[..., None]).sum()
+
+
+def densify(points: torch.Tensor, closed: torch.Tensor, factor: int = 4) -> torch.Tensor:
+    """(K, P, 2) -> (K, factor * P, 2): points interpolated along each edge (rings closed)."""
+    nxt = torch.where(
+        closed[:, None, None], points.roll(-1, dims=1), torch.cat([points[:, 1:], points[:, -1:]], 1)
+    )
+    t = torch.arange(factor, dtype=points.dtype) / factor
+    return (points[:, :, None] + t[None, None, :, None] * (nxt - points)[:, :, None]).flatten(1, 2)
+
+
+def localisation_quality(
+    pred: torch.Tensor,
+    target: torch.Tensor,
+    closed: torch.Tensor,
+    thresholds_m: tuple[float, ...],
+    extent_m: float,
+) -> torch.Tensor:
+    """(K,) share of the thresholds the Chamfer distance of each pair (in metres) meets."""
+    if len(pred) == 0:
+        return pred.new_zeros(0)
+    with torch.no_grad():
+        a, b = densify(pred, closed) * extent_m, densify(target, closed) * extent_m
+        d = torch.cdist(a, b)
+        chamfer = (d.min(dim=2).values.mean(-1) + d.min(dim=1).values.mean(-1)) / 2
+        th = torch.tensor(thresholds_m, dtype=pred.dtype)
+        return (chamfer[:, None] <= th[None]).to(pred.dtype).mean(-1)
+
+
 def edge_direction_loss(pred: torch.Tensor, target: torch.Tensor, closed: torch.Tensor) -> torch.Tensor:
     """Sum over pairs of the mean ``1 - cos`` between predicted and target edges (K, P, 2)."""
     if len(pred) == 0:
@@ -118,6 +154,15 @@ def layer_losses(
             target[use] = ring_from_corners(gc, target.shape[1])
     p2p = (pred - target).abs().sum(-1).mean(-1).sum() / n_gt
     closed = targets.classes[a.batch, a.gt] == CROSSWALK_INDEX
+    cls_target = torch.zeros_like(layer.logits)
+    qmask = query_mask.to(layer.logits.dtype)
+    if config.quality_thresholds_m is None:
+        cls_target[a.batch, a.pred, targets.classes[a.batch, a.gt]] = 1.0
+        cls = focal_loss(layer.logits, cls_target, qmask, config.focal_alpha, config.focal_gamma) / n_gt
+    else:
+        quality = localisation_quality(pred, target, closed, config.quality_thresholds_m, config.extent_m)
+        cls_target[a.batch, a.pred, targets.classes[a.batch, a.gt]] = quality
+        cls = quality_focal_loss(layer.logits, cls_target, qmask, config.focal_gamma) / n_gt
     direction = edge_direction_loss(pred, target, closed) / n_gt
     return cls, p2p, direction, corner, a
 

@@ -77,7 +77,8 @@ def learning_rate(step: int, config: TrainConfig) -> float:
 
 
 def make_optimizer(model: torch.nn.Module, config: TrainConfig) -> torch.optim.AdamW:
-    decay, plain = [], []
+    decay: list[torch.nn.Parameter] = []
+    plain: list[torch.nn.Parameter] = []
     for name, param in model.named_parameters():
         (plain if param.ndim < 2 or "embedding" in name or "queries" in name else decay).append(param)
     return torch.optim.AdamW(

@@ -1,0 +1,48 @@
+"""Turn a training checkpoint into the shipped weights: drop optimiser state, write the model card.
+
+    .venv/bin/python bench/ship_checkpoint.py runs/anchored/best.pt \
+        [--out egcvmap_stream/weights/trip_aware_anchored.pt] [--metrics runs/experiments/card.json] \
+        [--note "..."]
+
+``--metrics`` is a JSON object of measured test figures (from bench/experiments.py) that the
+card carries verbatim; the card also keeps the training command, seed, steps and minutes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from egcvmap_stream.model.checkpoint import make_payload, model_from_payload, weights_hash
+from egcvmap_stream.weights import read_checkpoint, write_checkpoint
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("checkpoint", type=Path)
+    parser.add_argument("--out", type=Path, default=Path("egcvmap_stream/weights/trip_aware_anchored.pt"))
+    parser.add_argument("--metrics", type=Path, default=None)
+    parser.add_argument("--note", default="")
+    args = parser.parse_args()
+    state, _ = read_checkpoint(args.checkpoint)
+    model = model_from_payload(state)
+    card = dict(state["card"])
+    card["loss_config"] = state.get("loss_config", {})
+    card["train_config"] = state.get("train_config", {})
+    if args.metrics is not None:
+        card["metrics"] = json.loads(args.metrics.read_text())
+    if args.note:
+        card["note"] = args.note
+    card["weights_hash"] = weights_hash(model)
+    payload = make_payload(
+        model, str(state.get("name", "anchored")), card, {"cluster_config": state.get("cluster_config", {})}
+    )
+    write_checkpoint(payload, args.out)
+    print(f"wrote {args.out} ({args.out.stat().st_size / 1e6:.2f} MB), weights {card['weights_hash']}")
+
+
+if __name__ == "__main__":
+    main()
