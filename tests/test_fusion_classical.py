@@ -35,7 +35,7 @@ def test_identical_trips_fuse_to_the_same_map_with_full_support() -> None:
     same = [trip(k, list(gt)) for k in range(4)]
     out = ClassicalFuser().fuse(same, EXTENT)
     assert len(out) == len(gt) and all(e.support == 4 for e in out)
-    assert all(e.score == pytest.approx(4 / 5) for e in out)
+    assert all(e.score == pytest.approx(4 / 5 * (1 - 0.5**4)) for e in out)
     assert evaluate([gt], [out]).mean_ap == pytest.approx(100.0)
 
 
@@ -64,8 +64,13 @@ def test_a_stretch_others_looked_at_needs_their_support() -> None:
     # Both trips covered the whole tile; only one saw the line beyond x = 0.
     everywhere = [[-35, -35], [35, -35], [35, 35], [-35, 35]]
     trips = [trip(0, [lane(-30, 30, 0.0)], everywhere), trip(1, [lane(-30, 0, 0.0)], everywhere)]
-    (cluster,) = cluster_elements(trips, EXTENT)
+    config = ClusterConfig(lane_end_support=2)
+    (cluster,) = cluster_elements(trips, EXTENT, config)
     assert cluster.fused_points[:, 0].max() == pytest.approx(0.0, abs=1.0)
+    # By default a line extends as far as any member saw it (observations are cut short far
+    # more often than they overshoot).
+    (cluster,) = cluster_elements(trips, EXTENT)
+    assert cluster.fused_points[:, 0].max() == pytest.approx(30.0, abs=0.5)
 
 
 def test_an_element_missing_inside_coverage_counts_against_it() -> None:
@@ -75,7 +80,7 @@ def test_an_element_missing_inside_coverage_counts_against_it() -> None:
     assert (cluster.support, cluster.observed_by) == (1, 4)
     assert ClassicalFuser(ClassicalConfig(min_support=2)).fuse(trips, EXTENT) == []  # 1 < min(2, 4)
     (kept,) = ClassicalFuser().fuse(trips, EXTENT)
-    assert kept.score == pytest.approx(1 / 5)
+    assert kept.score == pytest.approx(1 / 5 * 0.5)
 
 
 def test_clusters_hold_one_member_per_trip_aligned_like_the_fusion() -> None:

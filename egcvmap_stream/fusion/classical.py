@@ -21,19 +21,23 @@ from egcvmap_stream.geometry import Box, clip_element
 class ClassicalConfig:
     """Which clusters are kept and how they are scored.
 
-    A cluster is kept when ``support >= min(min_support, observed_by)``: an element seen by
-    every trip that passed there is kept even if only one did. Its score is
-    ``support / (observed_by + score_prior)``: the share of the trips that observed the area
-    and saw the element, shrunk towards 0 when few trips did.
+    A cluster is kept when ``support >= min(min_support, observed_by)``. Its score is
+    ``support / (observed_by + score_prior) * (1 - few_trips_discount ** support)``: the
+    share of the trips that observed the area and saw the element, shrunk when few trips
+    looked, and discounted when few saw it (an element seen once scores at most half).
+    ``min_support = 1`` keeps every cluster, leaving the cut to the score: chosen on
+    validation scenes, as were the other defaults (docs/RESULTS.md).
     """
 
     cluster: ClusterConfig = field(default_factory=ClusterConfig)
     min_support: int = 1
     score_prior: float = 1.0
+    few_trips_discount: float = 0.5
 
 
 def cluster_score(cluster: Cluster, config: ClassicalConfig) -> float:
-    return min(1.0, cluster.support / (cluster.observed_by + config.score_prior))
+    share = cluster.support / (cluster.observed_by + config.score_prior)
+    return min(1.0, share * (1.0 - config.few_trips_discount**cluster.support))
 
 
 class ClassicalFuser:
