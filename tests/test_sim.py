@@ -307,6 +307,9 @@ def test_district_trips_cross_tiles_in_time_order() -> None:
     assert len(district.tiles) == 9 and len(set(district.tiles)) == 9
     times = [t.captured_at_ns for t in district.trips]
     assert times == sorted(times)
+    for trip in district.trips:  # night is by local solar time
+        hour = (trip.captured_at_ns / 3.6e12 + 121.47 / 15.0) % 24
+        assert (trip.condition is Condition.NIGHT) == (hour >= 19 or hour < 6)
     multi = 0
     for trip in district.trips:
         tiles = {tile_of(float(x), float(y)) for e in trip.elements for x, y in e.points}

@@ -218,7 +218,7 @@ class DistrictConfig:
     n_trips: int = 150
     n_vehicles: int = 40  # fleet size; each trip draws a vehicle
     duration_h: float = 72.0  # the timeline's span
-    condition_weights: tuple[float, float, float] = (0.7, 0.15, 0.15)  # normal, rain, night
+    condition_weights: tuple[float, float, float] = (0.7, 0.15, 0.15)  # trip shares: normal, rain, night
     change_at_fraction: float | None = 0.5  # map change after this share of the timeline; None: none
     change_kinds: tuple[str, ...] = CHANGE_KINDS
     layout: LayoutConfig = field(default_factory=LayoutConfig)
@@ -230,6 +230,14 @@ class DistrictConfig:
     def __post_init__(self) -> None:
         if self.tiles_x < 1 or self.tiles_y < 1 or self.n_trips < 1 or self.n_vehicles < 1:
             raise ValueError("tiles_x, tiles_y, n_trips and n_vehicles must be >= 1")
+        if (
+            len(self.condition_weights) != 3
+            or min(self.condition_weights) < 0
+            or sum(self.condition_weights) <= 0
+        ):
+            raise ValueError("condition_weights must be three non-negative weights, not all zero")
+        if self.duration_h <= 0:
+            raise ValueError("duration_h must be > 0")
         bad = [k for k in self.change_kinds if k not in CHANGE_KINDS]
         if bad or not self.change_kinds:
             raise ValueError(f"change kinds must be a non-empty subset of {CHANGE_KINDS}, got {bad}")

@@ -41,7 +41,6 @@ OVERHANG_M = 70.0
 MARGIN_M = 5.0
 
 _LAYOUT, _CHANGE, _VEHICLE, _TRIP, _TIME, _SURFACE = range(6)
-_CONDITIONS = (Condition.NORMAL, Condition.RAIN, Condition.NIGHT)
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -203,6 +202,56 @@ def _change(
     return None
 
 
+#: Local solar hours counted as night: [19, 24) and [0, 6).
+_NIGHT_START_H, _NIGHT_END_H = 19.0, 6.0
+#: Mean length of a rain episode, hours.
+_RAIN_EPISODE_H = 3.0
+
+
+def _is_night(t_ns: int, lon: float) -> bool:
+    hour = (t_ns / _HOUR_NS + lon / 15.0) % 24.0
+    return hour >= _NIGHT_START_H or hour < _NIGHT_END_H
+
+
+def _timeline(rng: np.random.Generator, cfg: DistrictConfig) -> list[tuple[int, Condition]]:
+    """Capture times and conditions: night trips fall in local night hours, rain comes in episodes.
+
+    Times are drawn so that about ``condition_weights[2]`` of the trips are at night; rain
+    episodes (about 3 h each) cover about the share ``condition_weights[1]`` of the
+    remaining trips' daytime.
+    """
+    w_normal, w_rain, w_night = (float(w) for w in cfg.condition_weights)
+    total = w_normal + w_rain + w_night
+    duration_ns = max(1, int(cfg.duration_h * _HOUR_NS))
+    night_time = (24.0 - _NIGHT_START_H + _NIGHT_END_H) / 24.0
+    accept_night, accept_day = w_night / total / night_time, (1.0 - w_night / total) / (1.0 - night_time)
+    top = max(accept_night, accept_day)
+    times: list[int] = []
+    while len(times) < cfg.n_trips:
+        t = cfg.start_ns + int(rng.integers(0, duration_ns))
+        if rng.random() < (accept_night if _is_night(t, cfg.centre_lon) else accept_day) / top:
+            times.append(t)
+    times.sort()
+    wet_share = w_rain / max(w_normal + w_rain, 1e-9)
+    episodes: list[tuple[int, int]] = []
+    t = cfg.start_ns
+    while t < cfg.start_ns + duration_ns and 0.0 < wet_share < 1.0:
+        dry = rng.exponential(_RAIN_EPISODE_H * (1.0 - wet_share) / wet_share)
+        wet = rng.exponential(_RAIN_EPISODE_H)
+        start = t + int(dry * _HOUR_NS)
+        episodes.append((start, start + int(wet * _HOUR_NS)))
+        t = episodes[-1][1]
+    out = []
+    for t in times:
+        if _is_night(t, cfg.centre_lon):
+            out.append((t, Condition.NIGHT))
+        elif wet_share >= 1.0 or any(a <= t < b for a, b in episodes):
+            out.append((t, Condition.RAIN))
+        else:
+            out.append((t, Condition.NORMAL))
+    return out
+
+
 def simulate_district(seed: int, config: DistrictConfig | None = None) -> District:
     """Simulate a district: its street grid, ground truth over time, and the fleet's trips."""
     if seed < 0:
@@ -238,18 +287,15 @@ def simulate_district(seed: int, config: DistrictConfig | None = None) -> Distri
             after, change = found
     samples_before, samples_after = sample_markings(world), sample_markings(after)
 
-    time_rng = np.random.default_rng([seed, _TIME])
-    times = np.sort(time_rng.integers(0, max(1, duration_ns), size=cfg.n_trips)) + cfg.start_ns
-    weights = np.asarray(cfg.condition_weights, dtype=np.float64)
+    timeline = _timeline(np.random.default_rng([seed, _TIME]), cfg)
     vehicles = [
         draw_calibration(np.random.default_rng([seed, _VEHICLE, v]), cfg.errors)
         for v in range(cfg.n_vehicles)
     ]
     trips = []
-    for k, t_ns in enumerate(times.tolist()):
+    for k, (t_ns, condition) in enumerate(timeline):
         rng = np.random.default_rng([seed, _TRIP, k])
         v = int(rng.integers(cfg.n_vehicles))
-        condition = _CONDITIONS[int(rng.choice(3, p=weights / weights.sum()))]
         route = route_near(plan_route(net, layout.plans, rng, cfg.fov.pose_step_m), context, cfg.fov, rng)
         changed = change is not None and change.at_ns is not None and t_ns >= change.at_ns
         perception = perceive(

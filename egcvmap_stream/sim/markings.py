@@ -5,10 +5,11 @@ lanes of one direction, the centre line between directions (or both edges of a r
 median), and, when ``LayoutConfig.road_edges_as_dividers`` is set (the default, as in the
 reference dataset where kerb-side edge lines are lane markings), the road edge lines,
 including the far kerb running through a T-junction and the edges of roundabout rings
-and islands; and left-turn guide lines across large junctions. Lines stop at junction mouths: inbound lines at the stop line, outbound
-lines behind the crosswalk. ``stop_line``: one line across all inbound lanes of an
-approach (a yield line at roundabouts). ``crosswalk``: a four-corner polygon spanning the
-road kerb to kerb (two polygons over a wide median when split).
+and islands; and left-turn guide lines across large junctions. Lines stop at junction
+mouths: inbound lines at the stop line, outbound lines behind the crosswalk.
+``stop_line``: one line across all inbound lanes of an approach (a yield line at
+roundabouts). ``crosswalk``: a four-corner polygon spanning the road kerb to kerb (two
+polygons over a wide median when split).
 
 Markings are rendered in the world frame, unclipped (perception sees the real world);
 :func:`ground_truth` clips them to a tile.
