@@ -8,11 +8,13 @@ version once the window is full (steady state), and the median/p99 wall time of
 quantisation, hash, diff), next to the fuser's own time.
 
     .venv/bin/python bench/bench_updater.py [--scenes 8] [--trips 40] [--seed 1000000]
+        [--set diff.tolerance_cap_m=1.0 ...]
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import time
 
 import numpy as np
@@ -32,12 +34,19 @@ def main() -> None:
     parser.add_argument("--scenes", type=int, default=8)
     parser.add_argument("--trips", type=int, default=40)
     parser.add_argument("--seed", type=int, default=1_000_000)
+    parser.add_argument("--set", action="append", default=[], metavar="PART.FIELD=VALUE",
+                        help="override an updater setting, e.g. diff.tolerance_cap_m=1.0")
     args = parser.parse_args()
     frame = TileFrame(TILE)
     fuser = ClassicalFuser()
-    config = UpdaterConfig()
+    settings = UpdaterConfig().to_dict()
+    for item in args.set:
+        key, _, value = item.partition("=")
+        part, _, name = key.partition(".")
+        settings[part][name] = json.loads(value)
+    config = UpdaterConfig.from_dict(settings)
     warm = 2 * config.window.max_trips
-    touched = held = versions = 0
+    touched = held = versions = added = removed = modified = 0
     batch_ms: list[float] = []
     update_ms: list[float] = []
     fuse_ms: list[float] = []
@@ -64,13 +73,18 @@ def main() -> None:
             update_ms.append((t3 - t2) * 1e3)
             if pub is not None and i >= warm:
                 versions += 1
+                added += len(pub.diff.added)
+                removed += len(pub.diff.removed)
+                modified += len(pub.diff.modified)
                 touched += len(pub.diff.added) + len(pub.diff.removed) + len(pub.diff.modified)
                 held += len(pub.update.elements)
     last = args.seed + args.scenes - 1
+    print(f"settings: {' '.join(args.set) or 'defaults'}")
     print(f"scenes {args.scenes} (seeds {args.seed}..{last}), {args.trips} trips each, "
           f"tile {TILE} ({frame.extent().size_m:.1f} m)")
     print(f"steady state (after {warm} trips): {versions} versions, {touched} element changes over {held} "
-          f"element-versions = {100 * touched / max(held, 1):.2f} % per version")
+          f"element-versions = {100 * touched / max(held, 1):.2f} % per version "
+          f"(added {added}, removed {removed}, modified {modified})")
     for name, values in (("on_batch", batch_ms), ("on_fused", update_ms), ("classical fuse", fuse_ms)):
         a = np.array(values)
         print(f"{name:>15}: median {np.median(a):7.2f} ms  p99 {np.percentile(a, 99):7.2f} ms  (n={len(a)})")

@@ -17,6 +17,7 @@ from egcvmap_stream.updater.hysteresis import (
     standard_errors,
     trip_observations,
 )
+from egcvmap_stream.updater.identity import polyline_chamfer
 
 TILE = tile_at(40.4, -3.7)
 HALF = TileFrame(TILE).extent(5.0).size_m / 2
@@ -167,3 +168,18 @@ def test_existence_thresholds() -> None:
     for score, present in steps:
         d.refuse([_line(0.0, score=score)])
         assert len(d.ids()) == present, (score, present)
+
+
+def test_polyline_chamfer_ignores_resampling_and_direction() -> None:
+    a = MapElement(DIV, [[0.0, 0.0], [10.0, 0.0]])
+    b = MapElement(DIV, [[10.0, 0.3], [4.0, 0.3], [0.0, 0.3]])
+    assert polyline_chamfer(a, b, 7) == pytest.approx(0.3, abs=1e-12)
+    assert polyline_chamfer(a, b, 20) == pytest.approx(polyline_chamfer(b, a, 5), abs=1e-12)
+
+
+def test_a_line_that_grew_keeps_its_id() -> None:
+    d = Driver()
+    d.refuse([_line(0.0, x0=-10.0, x1=5.0)])
+    pub = d.refuse([_line(0.0, x0=-10.0, x1=HALF)])  # seen further: Chamfer >> 1.5 m, on the line
+    assert pub is not None and not pub.diff.added and not pub.diff.removed
+    assert [e.element_id for e in pub.diff.modified] == [f"{TILE}-1-0"]

@@ -74,12 +74,13 @@ class TriggerConfig:
 class DiffConfig:
     """Stable ids, geometric and existence hysteresis.
 
-    Distances are the polyline Chamfer distance of ``identity.polyline_chamfer`` on
-    elements resampled to ``resample_points`` points.
+    Distances are measured from points to polylines (``identity``) on elements resampled
+    to ``resample_points`` points.
 
     ``match_distance_m``: a fused element keeps the id of a previous element of the same
-    class closer than this (one-to-one, minimum total distance). It is also the radius
-    within which a trip's element counts as an observation of a fused element.
+    class when one lies along the other closer than this (the smaller one-sided mean
+    distance; one-to-one, minimum total Chamfer distance). It is also the radius within
+    which a trip's element counts as an observation of a fused element.
 
     Geometric hysteresis: a matched element is unchanged (keeps its previous geometry,
     score and support verbatim) while it moved less than its tolerance

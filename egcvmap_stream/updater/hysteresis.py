@@ -6,8 +6,9 @@ Steps, for a fused result (tile-local metres) against the previous version's ele
    with fewer than their class's ``min_points`` are dropped), scores to 1e-4.
 2. Candidates: fused elements with ``score >= keep_min_score`` (a ``None`` score counts
    as 1).
-3. Ids: candidates are matched one to one to previous elements of the same class at
-   polyline Chamfer distance ``< match_distance_m`` (``identity.match_one_to_one``).
+3. Ids: candidates are matched one to one to previous elements of the same class when
+   one lies along the other within ``match_distance_m`` (``identity.match_one_to_one``);
+   a pair's *distance* is their symmetric polyline Chamfer distance.
 4. Existence hysteresis: a matched candidate stays (its score is at least the keep
    threshold); an unmatched candidate is added only at ``score >= add_min_score`` and gets
    a new id ``<tile>-<version>-<n>``, ``n`` counting new elements in fused order; an

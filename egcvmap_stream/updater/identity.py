@@ -56,44 +56,42 @@ def point_to_polyline_mean(
     return dist.mean(axis=2)
 
 
-def polyline_chamfer_matrix(
-    a: NDArray[np.float64], b: NDArray[np.float64], closed: bool
-) -> NDArray[np.float64]:
-    """``(A, B)`` symmetric polyline Chamfer distances between two stacks of one class."""
-    return (point_to_polyline_mean(a, b, closed) + point_to_polyline_mean(b, a, closed).T) / 2.0
-
-
 def polyline_chamfer(a: MapElement, b: MapElement, n: int) -> float:
-    """Polyline Chamfer distance of two elements of the same class, resampled to ``n`` points."""
-    stack_a = resampled_stack([a], n)
-    stack_b = resampled_stack([b], n)
-    return float(polyline_chamfer_matrix(stack_a, stack_b, a.cls.is_closed)[0, 0])
+    """Symmetric polyline Chamfer distance of two elements of one class, resampled to ``n`` points."""
+    stack_a, stack_b = resampled_stack([a], n), resampled_stack([b], n)
+    closed = a.cls.is_closed
+    a_to_b = point_to_polyline_mean(stack_a, stack_b, closed)[0, 0]
+    b_to_a = point_to_polyline_mean(stack_b, stack_a, closed)[0, 0]
+    return float((a_to_b + b_to_a) / 2.0)
 
 
 def match_one_to_one(
     previous: Sequence[MapElement], current: Sequence[MapElement], max_distance_m: float, n: int
 ) -> list[tuple[int, int, float]]:
-    """Pairs ``(i_previous, j_current, distance)`` of the same class under ``max_distance_m``.
+    """Pairs ``(i_previous, j_current, chamfer_m)`` of elements that are the same one.
 
-    One-to-one; among assignments it maximises the number of pairs, then minimises their
-    total distance (``scipy.optimize.linear_sum_assignment``, deterministic). Sorted by
-    ``j_current``.
+    Two elements of the same class may pair when one lies along the other: the smaller of
+    the two one-sided mean distances (point to polyline) is under ``max_distance_m``, so a
+    line that grew, shrank or was seen in part keeps its id. Among such pairs the
+    assignment is one to one, maximises the number of pairs, then minimises their total
+    symmetric polyline Chamfer distance (``scipy.optimize.linear_sum_assignment``,
+    deterministic). ``chamfer_m`` is that symmetric distance. Sorted by ``j_current``.
     """
     pairs: list[tuple[int, int, float]] = []
     classes = sorted({e.cls for e in previous} & {e.cls for e in current}, key=lambda c: c.value)
     for cls in classes:
         idx_prev = [i for i, e in enumerate(previous) if e.cls is cls]
         idx_cur = [j for j, e in enumerate(current) if e.cls is cls]
-        dist = polyline_chamfer_matrix(
-            resampled_stack([previous[i] for i in idx_prev], n),
-            resampled_stack([current[j] for j in idx_cur], n),
-            cls.is_closed,
-        )
-        cost = np.where(dist < max_distance_m, dist, _INFEASIBLE)
-        rows, cols = linear_sum_assignment(cost)
+        a = resampled_stack([previous[i] for i in idx_prev], n)
+        b = resampled_stack([current[j] for j in idx_cur], n)
+        a_to_b = point_to_polyline_mean(a, b, cls.is_closed)
+        b_to_a = point_to_polyline_mean(b, a, cls.is_closed).T
+        chamfer = (a_to_b + b_to_a) / 2.0
+        feasible = np.minimum(a_to_b, b_to_a) < max_distance_m
+        rows, cols = linear_sum_assignment(np.where(feasible, chamfer, _INFEASIBLE))
         for r, c in zip(rows.tolist(), cols.tolist(), strict=True):
-            if dist[r, c] < max_distance_m:
-                pairs.append((idx_prev[r], idx_cur[c], float(dist[r, c])))
+            if feasible[r, c]:
+                pairs.append((idx_prev[r], idx_cur[c], float(chamfer[r, c])))
     pairs.sort(key=lambda p: p[1])
     return pairs
 
