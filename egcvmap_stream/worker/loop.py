@@ -161,7 +161,7 @@ class WorkerLoop:
         committed = False
         try:
             # One commit for the whole turn; ingest replies only after it (durable before acked).
-            with self._store.transaction() if self._store is not None else contextlib.nullcontext():
+            with self._store.transaction() if self._store is not None and items else contextlib.nullcontext():
                 for received in items:
                     self._on_trip(received)
             committed = True
