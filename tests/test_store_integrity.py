@@ -173,3 +173,13 @@ def test_every_acknowledged_trip_survives_sigkill(tmp_path: Path) -> None:
             assert set(acknowledged) <= present
             assert all(t.payload == payload(int(t.key.trip_id[1:])) for t in stored.trips)
             start = max(present) + 1
+
+
+def test_a_worker_state_whose_trips_do_not_decode_is_refused(tmp_path: Path) -> None:
+    filled_state(tmp_path, n=2)  # checksums fine, payloads are not trip batches
+    with TileStore.in_dir(tmp_path) as store:
+        assert store.tiles() == [TILE]
+    with pytest.raises(StateError, match=r"stored trip veh/t0 does not decode"):
+        TileStore.in_dir(tmp_path, restorable=True)
+    with TileStore.in_dir(tmp_path, restorable=True, reset=True) as store:
+        assert store.tiles() == [] and store.moved_aside is not None

@@ -108,7 +108,7 @@ def run(args: argparse.Namespace) -> int:
         try:
             store = TileStore.in_dir(args.state_dir, reset=args.reset_state,
                                      seen_capacity=updater_config.window.seen_capacity,
-                                     max_diffs=config.history_diffs,
+                                     max_diffs=config.history_diffs, restorable=True,
                                      lock_timeout_s=float("inf") if args.standby else 0.0)
         except StateError as exc:
             print(f"egcvmap worker: refusing to start on damaged state: {exc} "

@@ -96,12 +96,14 @@ class TileStore:
     """
 
     def __init__(self, path: str | Path, reset: bool = False, seen_capacity: int = 4096,
-                 max_diffs: int = 32, lock_timeout_s: float = 0.0, full_check: bool = True) -> None:
+                 max_diffs: int = 32, lock_timeout_s: float = 0.0, full_check: bool = True,
+                 restorable: bool = False) -> None:
         if seen_capacity < 1 or max_diffs < 0:
             raise ValueError("seen_capacity must be >= 1 and max_diffs >= 0")
         self.path = Path(path)
         self.seen_capacity = seen_capacity
         self.max_diffs = max_diffs
+        self.restorable = restorable
         self._lock = threading.RLock()
         self._depth = 0
         self._seen_cache: dict[str, dict[TripKey, int]] = {}
@@ -298,7 +300,12 @@ class TileStore:
         return None if stored is None else to_updater_state(stored)
 
     def verify(self) -> None:
-        """Check every row's checksum; raises ``StateError`` naming the first bad row."""
+        """Check every row's checksum; raises ``StateError`` naming the first bad row.
+
+        With ``restorable`` (a worker's state), every tile must also decode into an
+        ``UpdaterState`` (payloads through the wire codec, keys matching), so that a restore
+        cannot fail later.
+        """
         with self._lock:
             self._check_open()
             try:
@@ -320,6 +327,11 @@ class TileStore:
                 for *cols, checksum in self._db.execute(
                         "SELECT tile, from_version, to_version, payload, checksum FROM diffs"):
                     self._verify(checksum, f"diff {cols[1]}->{cols[2]} of tile {cols[0]}", *cols)
+                if self.restorable:
+                    for tile in self.tiles():
+                        stored = self.load_tile(tile)
+                        assert stored is not None
+                        to_updater_state(stored)
             except sqlite3.DatabaseError as exc:
                 raise StateError(f"state file {self.path} is damaged: {exc}") from exc
 
