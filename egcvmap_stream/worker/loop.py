@@ -120,6 +120,7 @@ class WorkerLoop:
         self._heap: list[tuple[int, str]] = []
         self._scheduled: dict[str, int] = {}
         self._fusing: set[str] = set()
+        self._dirty: set[str] = set()  # tiles with accepted trips not yet handed to a fusion
         self._pending_since: dict[str, dict[tuple[str, str], int]] = {}
         self._refused: deque[tuple[str, int]] = deque(maxlen=_MAX_REFUSED_REPORTS)
         self._refused_lock = threading.Lock()
@@ -172,11 +173,12 @@ class WorkerLoop:
         self.metrics.gauge("queue_depth", self.inbox.depth())
         self.metrics.gauge("tiles", len(self._updaters))
         self.metrics.gauge("fusions_in_flight", len(self._fusing))
+        self.metrics.gauge("pending_tiles", len(self._dirty))
         self._maybe_log_metrics()
 
     def idle(self) -> bool:
-        """Nothing queued, fusing, or pending a deadline."""
-        return not self.inbox.depth() and not self._fusing and not self._scheduled
+        """Nothing queued, fusing, or waiting for a fusion (far window-expiry deadlines aside)."""
+        return not self.inbox.depth() and not self._fusing and not self._dirty
 
     def close(self) -> None:
         self.inbox.close()
@@ -262,6 +264,7 @@ class WorkerLoop:
         if limiter is not None:  # only admitted batches use up the vehicle's budget
             limiter.allow(batch.vehicle_id, tile, now_ns)
         self.metrics.count("accepted")
+        self._dirty.add(tile)
         pending = self._pending_since.setdefault(tile, {})
         pending[(batch.vehicle_id, batch.trip_id)] = received.received_at_ns
         for evicted in outcome.evicted:
@@ -338,6 +341,7 @@ class WorkerLoop:
                 self._schedule(tile)
                 continue
             self._fusing.add(tile)
+            self._dirty.discard(tile)
             if self._executor is None:
                 self._on_fusion_done(self._fuse(tile, request))
             else:
@@ -369,6 +373,7 @@ class WorkerLoop:
             updater.on_fusion_failed(done.request, now_ns)
             record_completion(self._recorder, self.config.worker_id, tile, done.request.request_id, now_ns,
                               None, done.error, done.fusion_ms)
+            self._dirty.add(tile)
         else:
             self.metrics.count("fused")
             publication = updater.on_fused(done.request, done.elements_m, now_ns, self.fuser.name,
@@ -396,6 +401,7 @@ class WorkerLoop:
         self._emit(diff_key(tile), diff_payload, DIFF_KIND, now_ns)
         self.metrics.count("published")
         published_ns = self._clock.now_ns()
+        self.metrics.gauge("last_publish_ns", published_ns)
         pending = self._pending_since.get(tile, {})
         for trip in request.trips:
             received_ns = pending.pop((trip.vehicle_id, trip.trip_id), None)

@@ -61,7 +61,8 @@ class WorkerMetrics:
     """What a worker counts and times.
 
     Counters: ``received``, ``accepted``, ``rejected.<reason>``, ``fused``, ``published``,
-    ``fusion_failed``, ``error_reports``. Gauges: ``queue_depth``, ``tiles``.
+    ``fusion_failed``, ``error_reports``. Gauges: ``queue_depth``, ``tiles``,
+    ``fusions_in_flight``, ``pending_tiles`` (accepted trips not yet fused), ``last_publish_ns``.
     Histograms: ``fusion_ms``, ``trip_to_update_ms`` (receive -> publish of the first
     version containing the trip), ``queue_wait_ms``.
     """
