@@ -1,8 +1,10 @@
 """Classical fusion time per scene.
 
 Simulates scenes (not timed), then times ``ClassicalFuser.fuse`` on each scene's trips on
-one core and prints the median, p90 and max milliseconds per scene, with the single-trip
-fuser alongside for scale. Numpy's thread pools are pinned to one thread.
+one core and prints the median, p90 and max milliseconds per scene (best of ``--repeat``
+runs), as wall-clock time and as the thread's CPU time (steadier on a shared machine),
+with the single-trip fuser alongside for scale. Numpy's thread pools are pinned to one
+thread. Trips carry no coverage ring, as in the data set files.
 
     .venv/bin/python bench/bench_classical.py [--scenes 50] [--trips 10] [--seed 1000000]
         [--condition normal] [--fleet crowdsourced] [--repeat 3]
@@ -17,6 +19,7 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import argparse  # noqa: E402
 import time  # noqa: E402
+from dataclasses import replace  # noqa: E402
 
 import numpy as np  # noqa: E402
 
@@ -42,28 +45,35 @@ def main() -> None:
     args = parser.parse_args()
 
     config = SimConfig(n_trips=args.trips, condition=Condition(args.condition), fleet=Fleet(args.fleet))
+    # Without coverage, as ``fuse-dataset`` sees the data set files.
     scenes = [simulate_scene(args.seed + k, config) for k in range(args.scenes)]
+    scenes = [replace(s, trips=tuple(replace(t, coverage_m=None) for t in s.trips)) for s in scenes]
     extent = TileExtent()
     for fuser in (SingleTripFuser(), ClassicalFuser()):
-        times_ms = []
+        wall_ms, cpu_ms = [], []
         n_elements = 0
         for scene in scenes:
             fuser.fuse(scene.trips, extent)  # warm caches
-            best = float("inf")
+            best_wall = best_cpu = float("inf")
             for _ in range(args.repeat):
-                start = time.perf_counter()
+                wall, cpu = time.perf_counter(), time.thread_time()
                 out = fuser.fuse(scene.trips, extent)
-                best = min(best, time.perf_counter() - start)
-            times_ms.append(1000.0 * best)
+                best_cpu = min(best_cpu, time.thread_time() - cpu)
+                best_wall = min(best_wall, time.perf_counter() - wall)
+            wall_ms.append(1000.0 * best_wall)
+            cpu_ms.append(1000.0 * best_cpu)
             n_elements += len(out)
-        t = np.asarray(times_ms)
         n_in = sum(len(trip.elements) for scene in scenes for trip in scene.trips)
         print(
-            f"{fuser.name:12s} {len(scenes)} scenes x {args.trips} trips ({args.condition}, {args.fleet}): "
-            f"median {np.median(t):.1f} ms, p90 {np.percentile(t, 90):.1f} ms, "
-            f"max {t.max():.1f} ms per scene; "
-            f"{n_in / len(scenes):.0f} input -> {n_elements / len(scenes):.0f} output elements per scene"
+            f"{fuser.name} ({len(scenes)} scenes x {args.trips} trips, {args.condition}, {args.fleet}; "
+            f"{n_in / len(scenes):.0f} input -> {n_elements / len(scenes):.0f} output elements per scene)"
         )
+        for label, values in (("wall", wall_ms), ("cpu", cpu_ms)):
+            t = np.asarray(values)
+            print(
+                f"  {label:4s} ms per scene: median {np.median(t):.1f}, p90 {np.percentile(t, 90):.1f}, "
+                f"max {t.max():.1f}"
+            )
 
 
 if __name__ == "__main__":

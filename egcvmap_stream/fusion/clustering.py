@@ -398,7 +398,7 @@ def _ring_links(
     for start in range(0, len(ii), _CHUNK):
         i = ii[start : start + _CHUNK]
         j = jj[start : start + _CHUNK]
-        dist = paired_chamfer(obs.stack[i], obs.stack[j])
+        dist = paired_chamfer(obs.stack[i, ::2], obs.stack[j, ::2])  # half the points suffice to link
         ok = dist <= threshold
         keep_d.append(dist[ok])
         keep_i.append(i[ok])
@@ -591,14 +591,16 @@ def _fuse_offsets(
     present = cnt > 0
     values = np.where(present, tot / np.maximum(cnt, 1), np.nan)
     support = present.sum(axis=0)
-    # A stretch only one trip saw is kept if no other trip covered it; where several trips
-    # looked, ``end_support`` of them must agree (fewer if fewer members).
     all_centres = s0 + (np.arange(nb) + 0.5) * bin_m
-    base, normal = _point_at(reference, all_centres)
-    looked = coverage.covered(base)
-    looked[trips] |= present  # a member trip looked wherever it saw the element
-    need = np.minimum(min(end_support, m), np.maximum(looked.sum(axis=0), 1))
-    kept = np.nonzero((support > 0) & (support >= need))[0]
+    if min(end_support, m) > 1:
+        # A stretch only one trip saw is kept if no other trip covered it; where several
+        # trips looked, ``end_support`` of them must agree (fewer if fewer members).
+        looked = coverage.covered(_point_at(reference, all_centres)[0])
+        looked[trips] |= present  # a member trip looked wherever it saw the element
+        need = np.minimum(min(end_support, m), np.maximum(looked.sum(axis=0), 1))
+        kept = np.nonzero((support > 0) & (support >= need))[0]
+    else:
+        kept = np.nonzero(support > 0)[0]
     if len(kept) == 0:
         return None
     lo, hi = kept[0], kept[-1]
@@ -612,16 +614,12 @@ def _fuse_offsets(
     fused = np.interp(idx, idx[good], fused[good])  # bins inside the kept stretch nobody saw
     if len(fused) >= 3:
         fused = np.convolve(np.pad(fused, 1, mode="edge"), np.ones(3) / 3.0, mode="valid")
-    line = base[lo : hi + 1] + normal[lo : hi + 1] * fused[:, None]
     # The end points sit where the outermost supporting observations end, not at bin centres.
-    ends_s = np.array(
-        [
-            max(all_centres[lo] - 0.5 * bin_m, s[b == lo].min()),
-            min(all_centres[hi] + 0.5 * bin_m, s[b == hi].max()),
-        ]
-    )
-    ends, ends_normal = _point_at(reference, ends_s)
-    line[[0, -1]] = ends + ends_normal * fused[[0, -1], None]
+    at = all_centres[lo : hi + 1].copy()
+    at[0] = max(at[0] - 0.5 * bin_m, s[b == lo].min())
+    at[-1] = min(at[-1] + 0.5 * bin_m, s[b == hi].max())
+    base, normal = _point_at(reference, at)
+    line = base + normal * fused[:, None]
     per_member = s.reshape(m, n)
     return dedupe_consecutive(line), list(per_member[:, -1] >= per_member[:, 0])
 
@@ -643,30 +641,41 @@ def _fuse_line(
         trip = int(obs.trip[group[0]])
         return Cluster(cls, (Member(trip, fused),), fused, 1, _observed_by(coverage, fused, [trip], config))
     # Every member sampled at least every ``bin_m`` (shorter ones denser; bins average per trip).
-    longest = max(float(obs.length[k]) for k in group)
-    dense = resample_batch(lines, max(2, math.ceil(longest / bin_m) + 1), False)[0]
-    reference = lines[int(np.argmax([obs.length[k] for k in group]))]
+    lengths = obs.length[group]
+    n = max(3, math.ceil(float(lengths.max()) / bin_m) + 1)
+    dense = resample_batch(lines, n, False)[0]
+    # The longest member is the first reference; a vertex every ~2 m is plenty to project on.
+    reference = _every_other(dense[int(np.argmax(lengths))])
     trips = [int(obs.trip[k]) for k in group]
     result = None
     for _ in range(2):
-        # A reference vertex every ~2 m is plenty for projecting; fewer segments, less work.
         ref_length = path_length(reference)
-        coarse = resample_batch([reference], max(2, math.ceil(ref_length / 2.0) + 1), False)[0][0]
-        result = _fuse_offsets(dense, trips, coarse, coverage, bin_m, end_support, config)
+        result = _fuse_offsets(dense, trips, reference, coverage, bin_m, end_support, config)
         if result is None or len(result[0]) < 2:
             return None
-        reference = result[0]
-        if path_length(reference) < ref_length + _REFUSE_EXTENSION_M:
+        if path_length(result[0]) < ref_length + _REFUSE_EXTENSION_M:
             break  # the fusion stayed on the reference: projecting again changes little
+        reference = _every_other(result[0])
     assert result is not None
     fused_line, forward = result
     fused = resample_batch([fused_line], p, False)[0][0]
-    stack = resample_batch(lines, p, False)[0]
+    # ``dense`` is uniform by arc length already: resampling it is interpolation by index.
+    where = np.linspace(0.0, n - 1.0, p)
+    left = np.minimum(where.astype(int), n - 2)
+    frac = (where - left)[None, :, None]
+    stack = dense[:, left] * (1.0 - frac) + dense[:, left + 1] * frac
     members = tuple(
         Member(int(obs.trip[k]), pts if fwd else pts[::-1].copy())
         for k, pts, fwd in zip(group, stack, forward, strict=True)
     )
     return Cluster(cls, members, fused, len(members), _observed_by(coverage, fused, trips, config))
+
+
+def _every_other(line: FloatArray) -> FloatArray:
+    """Every other vertex, always keeping the last."""
+    if len(line) <= 3:
+        return line
+    return np.vstack([line[:-1:2], line[-1:]])
 
 
 def align_ring(ring: FloatArray, reference: FloatArray) -> FloatArray:
