@@ -118,6 +118,8 @@ _UNPACK_OPTIONS: dict[str, Any] = dict(
 _UNPACK_ERRORS = (ValueError, TypeError, msgpack.UnpackException)
 #: ``dict.get`` unbound: mapping it over decoded items raises TypeError on a non-map.
 _dict_get: Any = dict.get
+#: Class by wire name; raises KeyError (unknown) or TypeError (unhashable).
+_class_of: Any = CLASS_BY_NAME.__getitem__
 
 # Decoded elements skip MapElement.__post_init__'s copy (a third of the decode time):
 # their points are read-only (N, 2) float64 views made here. The slot descriptors set
@@ -181,7 +183,7 @@ def _elements_fast(
     was not taken.
     """
     try:
-        classes: list[Any] = list(map(CLASS_BY_NAME.get, map(_dict_get, items, repeat("cls"))))
+        classes: list[Any] = list(map(_class_of, map(_dict_get, items, repeat("cls"))))
         point_lists = list(map(_dict_get, items, repeat("points")))
         scores = list(map(_dict_get, items, repeat("score")))
         if map_element:
@@ -191,19 +193,20 @@ def _elements_fast(
                 return None
         else:
             ids = supports = repeat(None)
-    except TypeError:  # an item that is not a map, an unhashable class, an id not a string
+    except (TypeError, KeyError):  # an item not a map, an unknown class, an id not a string
         return None
-    if None in classes or set(map(type, point_lists)) != {tuple}:
+    if set(map(type, point_lists)) != {tuple}:
         return None
     counts = list(map(len, point_lists))
     if min(counts) < 2 or max(counts) > MAX_POINTS:
         return None
+    score_types = set(map(type, scores))
     if map_element:
-        if not set(map(type, scores)) <= {float, int} or set(map(type, supports)) != {int}:
+        if not score_types <= {float, int} or set(map(type, supports)) != {int}:
             return None
         if min(supports) < 0 or max(supports) > MAX_INT64:
             return None
-    elif not set(map(type, scores)) <= {float, int, type(None)}:
+    elif not score_types <= {float, int, type(None)}:
         return None
     if not all(0.0 <= s <= 1.0 for s in scores if s is not None):
         return None
@@ -224,9 +227,10 @@ def _elements_fast(
         if (p0 == p1 or p2 in (p0, p1)) and not has_three_distinct(pts, n):
             return None
     views = list(map(coords.__getitem__, map(slice, starts, ends)))
-    floats: list[float | None] = (
-        list(map(float, scores)) if None not in scores else [None if s is None else float(s) for s in scores]
-    )
+    if type(None) in score_types:
+        floats: list[float | None] = [None if s is None else float(s) for s in scores]
+    else:
+        floats = list(map(float, scores))
     ring_coords = None
     if isinstance(ring, tuple) and take_ring:
         ring_start = len(coords) - len(ring)
