@@ -31,7 +31,7 @@ def test_router_and_worker_processes() -> None:
 
 
 def test_worker_refuses_options_it_cannot_honour() -> None:
-    worker = Service(["worker", "--listen", "tcp/127.0.0.1:0", "--state-dir", "/tmp/nowhere"])
+    worker = Service(["worker", "--listen", "tcp/127.0.0.1:0", "--reset-state"])
     assert worker.proc.wait(timeout=30) == 2
     worker.stop()
-    assert any("--state-dir" in line for line in worker.lines)
+    assert any("need --state-dir" in line for line in worker.lines)
