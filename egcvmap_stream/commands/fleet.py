@@ -47,6 +47,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="a point in the district's centre tile (default: the simulator's)")
     parser.add_argument("--no-change", action="store_true", help="no map change in the timeline")
     parser.add_argument("--keep-times", action="store_true", help="keep the simulated capture times")
+    parser.add_argument("--ack", action="store_true",
+                        help="send each batch through the acknowledged ingest queryable (retried until "
+                        "a worker answers) instead of a fire-and-forget put")
     parser.add_argument("--match-timeout", type=float, default=2.0, metavar="S",
                         help="wait this long for a worker on each new tile before putting")
     parser.set_defaults(func=run)
@@ -79,6 +82,7 @@ def run(args: argparse.Namespace) -> int:
           f"{len(district.trips)} trips", flush=True)
     stop = stop_event_on_signals()
     per_tile: Counter[str] = Counter()
+    acks: Counter[str] = Counter()
     sent_trips = 0
     started = time.monotonic()
     with open_session(SessionConfig.client(args.connect)) as session, \
@@ -92,11 +96,18 @@ def run(args: argparse.Namespace) -> int:
                     break
             if not args.keep_times:
                 trip = dataclasses.replace(trip, captured_at_ns=time.time_ns())
-            for batch in vehicle.publish_trip(trip):
-                per_tile[batch.tile] += 1
+            if args.ack:
+                for ack in vehicle.publish_trip(trip, ack=True):
+                    per_tile[ack.batch.tile] += 1
+                    acks[ack.status.value if ack.status is not None else ack.reason or "no_reply"] += 1
+            else:
+                for batch in vehicle.publish_trip(trip):
+                    per_tile[batch.tile] += 1
             sent_trips += 1
         elapsed = time.monotonic() - started
         summary = {"trips": sent_trips, "batches": sum(per_tile.values()), "seconds": round(elapsed, 3),
                    "unmatched_tiles": vehicle.unmatched, "tiles": dict(sorted(per_tile.items()))}
+        if args.ack:
+            summary["acks"] = dict(sorted(acks.items()))
     print(f"fleet summary {json.dumps(summary)}", flush=True)
     return 0
