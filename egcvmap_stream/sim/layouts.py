@@ -223,8 +223,7 @@ def _multi_road(rng: np.random.Generator, cfg: LayoutConfig, c: tuple[float, flo
         pieces = [(2 * ARM_LENGTH_M, 0.0)]
     main_path = _centred(lambda hd: bent_path((0, 0), hd, pieces), c, h)
     sides = [1.0, -1.0] if rng.random() < 0.5 else [float(rng.choice([-1.0, 1.0]))]
-    nodes = [Node((0, 0), "end"), Node((0, 0), "end")]
-    roads = [Road(main_path, main, 0, 1)]
+    carriageways: list[tuple[FloatArray, CrossSection, bool]] = [(main_path.points, main, False)]
     for side in sides:
         two_way = rng.random() < 0.3
         svc_lanes = int(rng.integers(1, 3))
@@ -236,12 +235,26 @@ def _multi_road(rng: np.random.Generator, cfg: LayoutConfig, c: tuple[float, flo
         belt = float(rng.uniform(2.0, 8.0))
         if side > 0:  # left of the main road: its traffic runs the backward way
             off = main.left_m + belt + svc.right_m
-            pts = (main_path.points + main_path.normals * off)[::-1]
+            carriageways.append(((main_path.points + main_path.normals * off)[::-1], svc, True))
         else:
             off = main.right_m + belt + svc.left_m
-            pts = main_path.points - main_path.normals * off
-        nodes += [Node((0, 0), "end"), Node((0, 0), "end")]
-        roads.append(Road(Path(pts), svc, len(nodes) - 2, len(nodes) - 1))
+            carriageways.append((main_path.points - main_path.normals * off, svc, False))
+    # A pedestrian crossing over every carriageway at one station, or none.
+    cut = None
+    if rng.random() < cfg.midblock_crosswalk_prob:
+        cut = int(np.argmin(np.linalg.norm(main_path.points, axis=1))) + int(rng.integers(-10, 11))
+        cut = min(max(cut, 20), len(main_path.points) - 21)
+    nodes: list[Node] = []
+    roads: list[Road] = []
+    for pts, sec, reverse in carriageways:
+        nodes.append(Node((0, 0), "end"))
+        if cut is not None:
+            i = len(pts) - 1 - cut if reverse else cut
+            nodes.append(Node((float(pts[i, 0]), float(pts[i, 1])), "crossing"))
+            roads.append(Road(Path(pts[: i + 1]), sec, len(nodes) - 2, len(nodes) - 1))
+            pts = pts[i:]
+        nodes.append(Node((0, 0), "end"))
+        roads.append(Road(Path(pts), sec, len(nodes) - 2, len(nodes) - 1))
     return _with_end_positions(Network(tuple(nodes), tuple(roads)))
 
 
