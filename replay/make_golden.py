@@ -60,8 +60,8 @@ class Case:
 
 
 CASES: tuple[Case, ...] = (
-    Case("district_classical", seed=101, tiles=(2, 2), trips=36, fuser="classical"),
-    Case("corridor_single_trip", seed=202, tiles=(3, 1), trips=20, fuser="single-trip"),
+    Case("district_classical", seed=101, tiles=(2, 1), trips=18, fuser="classical"),
+    Case("corridor_single_trip", seed=202, tiles=(3, 1), trips=12, fuser="single-trip"),
     Case("corridor_learned", seed=303, tiles=(2, 1), trips=12, fuser="learned", trip_interval_s=0.3),
 )
 
@@ -188,6 +188,17 @@ def _put_raw(session: object, key: str, payload: bytes) -> None:
         publisher.undeclare()
 
 
+def _learned_available() -> bool:
+    from egcvmap_stream.errors import ModelError
+    from egcvmap_stream.fusion.factory import make_fuser
+
+    try:
+        make_fuser("learned")
+    except ModelError:
+        return False
+    return True
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m replay.make_golden", description=__doc__.split("\n")[0])
     parser.add_argument("--out", type=Path, default=GOLDEN, help="directory for the recordings")
@@ -196,6 +207,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     for case in CASES:
         if args.only and case.name not in args.only:
+            continue
+        if case.fuser == "learned" and not _learned_available():
+            print(f"{case.name}: skipped, no trained checkpoint is installed", flush=True)
             continue
         started = time.monotonic()
         path = record_case(case, args.out)

@@ -101,7 +101,7 @@ def _check(args: argparse.Namespace) -> int:
         body = {"identical": result.identical, "messages": result.messages, "inputs": result.inputs,
                 "polls": result.polls, "fusions": result.fusions, "updates": result.updates,
                 "diffs": result.diffs, "error_reports": result.error_reports,
-                "state_replies": result.state_replies, "recorded_s": result.span_s,
+                "state_replies": result.state_replies, "cut_off": result.cut_off, "recorded_s": result.span_s,
                 "wall_s": checked.wall_s,
                 "divergence": (None if result.divergence is None
                                else result.divergence.describe(result.first_ns))}
@@ -112,7 +112,8 @@ def _check(args: argparse.Namespace) -> int:
               f"{checked.wall_s:.2f} s ({speed:.1f}x): {result.inputs} trip payloads, {result.polls} polls, "
               f"{result.fusions} fusions with {checked.run.fuser_name}; compared {result.updates} updates, "
               f"{result.diffs} diffs, "
-              f"{result.error_reports} error reports, {result.state_replies} state replies")
+              f"{result.error_reports} error reports, {result.state_replies} state replies"
+              + (f"; {result.cut_off} outputs cut off at the end" if result.cut_off else ""))
         if result.divergence is None:
             print("identical")
         else:

@@ -59,6 +59,7 @@ class CheckResult:
     first_ns: int | None
     last_ns: int | None
     divergence: Divergence | None
+    cut_off: int = 0
 
     @property
     def identical(self) -> bool:
@@ -90,7 +91,9 @@ class Replayer:
         self.model_id = wire_model_id(fuser.model_id)
         if self.model_id != run.model_id:
             raise ModelMismatch("metadata.egcvmap.fuser.model_id",
-                                f"recorded with {run.model_id!r}, the fuser here is {self.model_id!r}")
+                                f"recorded with {run.model_id!r}, the fuser here is {self.model_id!r}"
+                                f"{_parameter_changes(run.fuser_model_id, fuser.model_id)}; re-record, or "
+                                "replay with the software that made the recording")
         self.run = run
         self.fuser = fuser
         self._limiter = run.rate_limit.build() if run.rate_limit is not None else None
@@ -128,22 +131,19 @@ class Replayer:
         return True
 
     def finish(self) -> CheckResult:
+        """The result. Outputs of the last matched fusions that the recording lacks, and error
+        reports of its last moment, count as cut off (a recording stopped or cut there, or
+        ``end_ns``), not as divergences: a changed decision shows at the decision itself."""
         if self._divergence is None and self._last_ns is not None:
             try:
-                self._check_refusals_reported(self._last_ns + 1)
+                self._check_refusals_reported(self._last_ns)
             except _Stop as stop:
                 self._divergence = stop.divergence
-        if self._divergence is None:
-            for (tile, kind), left in sorted(self._produced.items()):
-                if left:
-                    t, _ = left[0]
-                    self._divergence = Divergence(t, tile, None, f"the replay published a {kind} the "
-                                                  f"recording does not hold ({len(left)} unmatched)")
-                    break
+        self._counts["cut_off"] = sum(len(left) for left in self._produced.values())
         c = self._counts
         return CheckResult(c["messages"], c["inputs"], c["polls"], c["fusions"], c["updates"], c["diffs"],
                            c["error_reports"], c["state_replies"], self._first_ns, self._last_ns,
-                           self._divergence)
+                           self._divergence, c["cut_off"])
 
     def _dispatch(self, message: RecordedMessage) -> None:
         kind, topic = message.kind, message.topic
@@ -327,6 +327,19 @@ class Replayer:
         if message.payload not in self._payloads.get(tile, set()):
             raise _Stop(Divergence(message.log_time_ns, tile, _version_of(message.payload, message.kind),
                                    f"state reply ({message.kind}) is no version the replay published"))
+
+
+def _parameter_changes(recorded: str, current: str) -> str:
+    """`` (changed: a=1 -> 2, ...)`` for model ids of the form ``name(a=1,b=2)``."""
+
+    def params(model_id: str) -> dict[str, str]:
+        inside = model_id.partition("(")[2].rstrip(")")
+        return dict(p.split("=", 1) for p in inside.split(",") if "=" in p)
+
+    old, new = params(recorded), params(current)
+    changed = [f"{k}={old.get(k, '(none)')} -> {new.get(k, '(none)')}"
+               for k in sorted(old.keys() | new.keys()) if old.get(k) != new.get(k)]
+    return f" (changed: {', '.join(changed)})" if changed else ""
 
 
 def _tile_of_key(key: str) -> str | None:

@@ -122,6 +122,7 @@ class RecordedRun:
     fuser_name: str
     fuser_options: dict[str, Any]
     model_id: str
+    fuser_model_id: str
     weights_sha256: str
     rate_limit: RateLimitConfig | None
     software_version: str
@@ -163,7 +164,8 @@ class RecordedRun:
                                              int(limit["burst"]), int(limit["max_keys"]))
             resumed = tuple(json.loads(metadata.get(RESUMED, {}).get("tiles", "[]")))
             return cls(worker_config, updater, fuser["name"], dict(json.loads(fuser["options"])),
-                       fuser["model_id"], fuser.get("weights_sha256", "none"), rate_limit,
+                       fuser["model_id"], fuser.get("fuser_model_id", fuser["model_id"]),
+                       fuser.get("weights_sha256", "none"), rate_limit,
                        metadata.get(SOFTWARE, {}).get("egcvmap_stream", "unknown"), resumed)
         except (KeyError, ValueError, TypeError) as exc:
             if isinstance(exc, InvalidMessage):

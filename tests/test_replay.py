@@ -1,0 +1,161 @@
+"""Offline replay: a worker loop's recording replays exactly; a changed core diverges readably."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from road_trips import EPOCH_NS, SECOND_NS, RoadTruth, road_batch
+
+from egcvmap_stream import codec
+from egcvmap_stream.cli import main
+from egcvmap_stream.domain import LocalTrip, MapElement, TileExtent
+from egcvmap_stream.errors import InvalidMessage
+from egcvmap_stream.fusion.classical import ClassicalFuser
+from egcvmap_stream.fusion.single_trip import SingleTripFuser
+from egcvmap_stream.keyexpr import trips_key
+from egcvmap_stream.recording import read_messages, read_metadata
+from egcvmap_stream.replay.check import ModelMismatch
+from egcvmap_stream.replay.recorder import FUSER, UPDATER, RecordedRun
+from egcvmap_stream.replay.runner import check_recording
+from egcvmap_stream.replay.virtual import record_virtual_run
+from egcvmap_stream.tiles import tile_of
+from egcvmap_stream.updater.config import TriggerConfig, UpdaterConfig, WindowConfig
+from egcvmap_stream.worker.decisions import FUSION_KIND, CompletionEvent, PollEvent, decode_event
+from egcvmap_stream.worker.loop import wire_model_id
+
+TILE = tile_of(11.575, 48.137)
+MOVED = RoadTruth(dividers_y_m=(-3.5, 1.0, 3.5), crosswalks_x_m=(-12.0,))
+CONFIG = UpdaterConfig(window=WindowConfig(max_trips=6, max_future_skew_ns=10**18),
+                       triggers=TriggerConfig(debounce_ns=300_000_000, max_pending_trips=3,
+                                              max_staleness_ns=2 * SECOND_NS))
+#: Hysteresis off: every re-fusion's millimetre moves become modifications (a deliberate change).
+STRICT = {"diff.tolerance_floor_m": 0.01, "diff.tolerance_cap_m": 0.01, "diff.tolerance_k": 0.0}
+
+
+def _inputs(n: int = 14, gap_ns: int = 200_000_000) -> list[tuple[int, str, bytes]]:
+    """Trips on one tile (the road changes halfway), one duplicate, one malformed payload."""
+    out = []
+    t = EPOCH_NS + 100 * SECOND_NS
+    for i in range(n):
+        truth = RoadTruth() if i < n // 2 else MOVED
+        batch = road_batch(TILE, truth, i, seed=3)
+        out.append((t, trips_key(TILE), codec.encode_trip_batch(batch)))
+        if i == 4:
+            out.append((t + 1, trips_key(TILE), codec.encode_trip_batch(batch)))  # duplicate
+            out.append((t + 2, trips_key(TILE), b"\x92\x01\x02"))  # malformed
+        t += gap_ns * (1 if i % 4 else 6)  # bursts and quiet gaps
+    return out
+
+
+@pytest.fixture(scope="module")
+def recording(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    path = tmp_path_factory.mktemp("replay") / "virtual.mcap"
+    published = record_virtual_run(path, _inputs(), updater_config=CONFIG, fuser=ClassicalFuser(),
+                                   fuser_name="classical")
+    assert published >= 3
+    return path
+
+
+def test_recording_holds_inputs_decisions_outputs_and_metadata(recording: Path) -> None:
+    kinds = [m.kind for m in read_messages([recording])]
+    assert kinds.count("trip_batch") == 16
+    assert kinds.count("error_report") == 2
+    events = [decode_event(m.payload) for m in read_messages([recording], kinds=[FUSION_KIND])]
+    polls = [e for e in events if isinstance(e, PollEvent)]
+    done = [e for e in events if isinstance(e, CompletionEvent)]
+    assert len(polls) == len(done) == kinds.count("tile_update") + sum(e.version is None for e in done)
+    assert all(p.request_id == d.request_id for p, d in zip(polls, done, strict=True))
+    run = RecordedRun.from_metadata(read_metadata([recording]))
+    assert run.updater == CONFIG
+    assert run.fuser_name == "classical" and run.model_id == wire_model_id(ClassicalFuser().model_id)
+    assert read_metadata([recording])[FUSER]["weights_sha256"] == "none"
+
+
+def test_replay_reproduces_every_output(recording: Path) -> None:
+    result = check_recording([recording]).result
+    assert result.identical, result.divergence
+    assert result.updates == result.diffs >= 3
+    assert result.error_reports == 2
+    assert result.inputs == 16
+
+
+def test_a_changed_tolerance_diverges_with_a_readable_report(recording: Path) -> None:
+    result = check_recording([recording], overrides=STRICT).result
+    assert result.divergence is not None
+    text = result.divergence.describe(result.first_ns)
+    assert f"tile {TILE}" in text and "version" in text
+    assert "content_hash: recorded" in text
+    assert "max point displacement" in text and " m" in text
+
+
+def test_a_changed_trigger_diverges_at_the_poll(recording: Path) -> None:
+    result = check_recording([recording], overrides={"triggers.max_pending_trips": 10}).result
+    assert result.divergence is not None
+    assert "none due" in result.divergence.what or "request differs" in result.divergence.what
+
+
+def test_unknown_override_and_other_model_are_refused(recording: Path) -> None:
+    with pytest.raises(InvalidMessage, match="no such configuration field"):
+        check_recording([recording], overrides={"diff.no_such_field": 1})
+    with pytest.raises(ModelMismatch, match="recorded with"):
+        check_recording([recording], make_fuser=lambda run: SingleTripFuser())
+
+
+def test_cli_check_exit_codes_and_divergence_text(recording: Path,
+                                                  capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["replay", "--check", str(recording), "--no-progress"]) == 0
+    assert "identical" in capsys.readouterr().out
+    strict = [arg for name, value in STRICT.items() for arg in ("--override", f"{name}={value}")]
+    assert main(["replay", "--check", str(recording), "--no-progress", *strict]) == 1
+    out = capsys.readouterr().out
+    assert "first divergence at t=" in out and "content_hash" in out
+    unknown = ["--override", "diff.no_such_field=1"]
+    assert main(["replay", "--check", str(recording), "--no-progress", *unknown]) == 2
+
+
+class _FailingOnce:
+    """The classical fuser, except that its second call raises (a fusion failure to replay)."""
+
+    def __init__(self) -> None:
+        self._inner = ClassicalFuser()
+        self.calls = 0
+
+    @property
+    def name(self) -> str:
+        return self._inner.name
+
+    @property
+    def model_id(self) -> str:
+        return self._inner.model_id
+
+    def fuse(self, trips: list[LocalTrip], extent: TileExtent) -> list[MapElement]:
+        self.calls += 1
+        if self.calls == 2:
+            raise RuntimeError("fusion failed")
+        return self._inner.fuse(trips, extent)
+
+
+def test_failed_fusions_replay_as_recorded(tmp_path: Path) -> None:
+    path = tmp_path / "failing.mcap"
+    record_virtual_run(path, _inputs(8), updater_config=CONFIG, fuser=_FailingOnce(), fuser_name="classical")
+    events = [decode_event(m.payload) for m in read_messages([path], kinds=[FUSION_KIND])]
+    assert any(isinstance(e, CompletionEvent) and e.failed for e in events)
+    result = check_recording([path]).result
+    assert result.identical, result.divergence
+
+
+def test_topic_filter_replays_whole_tiles_and_report_runs(recording: Path,
+                                                          capsys: pytest.CaptureFixture[str]) -> None:
+    result = check_recording([recording], topics=[f"**/{TILE}", f"**/{TILE}/*"]).result
+    assert result.identical and result.updates >= 3
+    assert main(["replay", "--report", str(recording)]) == 0
+    out = capsys.readouterr().out
+    assert f"tile {TILE}: 16 trip payloads" in out and "invalid_message 1" in out
+
+
+def test_metadata_without_worker_records_is_refused(tmp_path: Path, recording: Path) -> None:
+    metadata = dict(read_metadata([recording]))
+    del metadata[UPDATER]
+    with pytest.raises(InvalidMessage, match="egcvmap worker --record"):
+        RecordedRun.from_metadata(metadata)
