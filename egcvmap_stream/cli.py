@@ -17,6 +17,7 @@ from egcvmap_stream import __version__
 
 #: Command modules, in the order ``--help`` lists them.
 COMMAND_MODULES: tuple[str, ...] = (
+    "demo",
     "router",
     "record",
     "eval",

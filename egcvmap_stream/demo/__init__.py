@@ -1,0 +1,1 @@
+"""The embedded end-to-end demo (``egcvmap demo``): router, workers, fleet, planner, recording."""

@@ -1,0 +1,72 @@
+"""Child processes of the ``egcvmap`` CLI whose output lines can be awaited (edge).
+
+Used by the demo to run tile workers as real, separate processes. Children are started
+with ``subprocess`` (never ``fork`` after a zenoh session exists) and stopped with SIGTERM,
+which the CLI services handle by closing their sessions and finishing their recordings.
+"""
+
+from __future__ import annotations
+
+import os
+import queue
+import re
+import signal
+import subprocess
+import sys
+import threading
+from collections.abc import Sequence
+from pathlib import Path
+
+
+class ChildService:
+    """``python -m egcvmap_stream.cli ARGS``, its stdout and stderr collected line by line."""
+
+    def __init__(self, args: Sequence[str], cwd: Path | None = None,
+                 env: dict[str, str] | None = None) -> None:
+        child_env = dict(os.environ if env is None else env, PYTHONUNBUFFERED="1")
+        self.args = list(args)
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "egcvmap_stream.cli", *args],
+            stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+            cwd=cwd, env=child_env,
+        )
+        self.lines: list[str] = []
+        self._queue: queue.Queue[str | None] = queue.Queue()
+        self._reader = threading.Thread(target=self._read, name="child-output", daemon=True)
+        self._reader.start()
+
+    def _read(self) -> None:
+        assert self.proc.stdout is not None
+        for line in self.proc.stdout:
+            self.lines.append(line.rstrip("\n"))
+            self._queue.put(line.rstrip("\n"))
+        self._queue.put(None)
+
+    def wait_line(self, pattern: str, timeout_s: float) -> re.Match[str]:
+        """The first output line matching ``pattern``; raises on timeout or if the child exits."""
+        regex = re.compile(pattern)
+        for line in list(self.lines):
+            if (m := regex.search(line)) is not None:
+                return m
+        while True:
+            try:
+                item = self._queue.get(timeout=timeout_s)
+            except queue.Empty:
+                raise TimeoutError(f"no line matching {pattern!r}; last output: {self.lines[-10:]}") from None
+            if item is None:
+                code = self.proc.wait()
+                raise RuntimeError(f"exited with {code} before {pattern!r}; last output: {self.lines[-10:]}")
+            if (m := regex.search(item)) is not None:
+                return m
+
+    def stop(self, timeout_s: float = 20.0) -> int:
+        """SIGTERM, wait, SIGKILL if it does not end in time; returns the exit code."""
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+        try:
+            code = self.proc.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            code = self.proc.wait()
+        self._reader.join(timeout=5.0)
+        return code
