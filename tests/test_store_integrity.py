@@ -183,3 +183,10 @@ def test_a_worker_state_whose_trips_do_not_decode_is_refused(tmp_path: Path) -> 
         TileStore.in_dir(tmp_path, restorable=True)
     with TileStore.in_dir(tmp_path, restorable=True, reset=True) as store:
         assert store.tiles() == [] and store.moved_aside is not None
+
+
+def test_an_unusable_state_directory_is_a_state_error(tmp_path: Path) -> None:
+    blocker = tmp_path / "file"
+    blocker.write_bytes(b"")
+    with pytest.raises(StateError, match="cannot use the state directory"):
+        TileStore.in_dir(blocker / "state")

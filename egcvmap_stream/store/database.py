@@ -114,8 +114,11 @@ def open_database(path: Path, reset: bool = False, lock_timeout_s: float = 0.0,
                   full_check: bool = True) -> OpenedDatabase:
     """Lock, create or check ``path``; see the module docstring."""
     check = "integrity_check" if full_check else "quick_check"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    lock_fd = _lock(path.with_name(path.name + ".lock"), lock_timeout_s)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        lock_fd = _lock(path.with_name(path.name + ".lock"), lock_timeout_s)
+    except OSError as exc:
+        raise StateError(f"cannot use the state directory {path.parent}: {exc}") from exc
     try:
         moved: Path | None = None
         created = False
