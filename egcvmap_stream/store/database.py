@@ -141,6 +141,9 @@ def open_database(path: Path, reset: bool = False, lock_timeout_s: float = 0.0,
             created = True
             connection, store_id = _connect_checked(path, check)
         return OpenedDatabase(connection, lock_fd, store_id, created, moved)
+    except OSError as exc:
+        os.close(lock_fd)
+        raise StateError(f"cannot use the state file {path}: {exc}") from exc
     except BaseException:
         os.close(lock_fd)
         raise
