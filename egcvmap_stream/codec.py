@@ -26,6 +26,7 @@ from pathlib import Path
 from typing import Any
 
 import msgpack
+import numpy as np
 
 from egcvmap_stream.domain import (
     Condition,
@@ -421,10 +422,13 @@ def _score_out(value: object, path: str) -> float:
     return check_score(float(value), path)
 
 
-def _points_out(points: FloatArray, path: str, closed: bool, max_points: int) -> list[list[float]]:
+def _points_out(
+    points: FloatArray, path: str, closed: bool, max_points: int, in_range: bool = False
+) -> list[list[float]]:
+    """``points`` as lists for packing, checked; ``in_range``: coordinates already checked."""
     if len(points) > max_points:
         raise InvalidMessage(path, f"{len(points)} points, at most {max_points}")
-    bad = first_bad_coordinate(points, path)
+    bad = None if in_range else first_bad_coordinate(points, path)
     if bad is not None:
         raise bad
     out: list[list[float]] = points.tolist()
@@ -435,11 +439,15 @@ def _points_out(points: FloatArray, path: str, closed: bool, max_points: int) ->
 def _elements_out(elements: Sequence[MapElement], key: str, map_element: bool) -> list[dict[str, Any]]:
     if len(elements) > MAX_ELEMENTS:
         raise InvalidMessage(key, f"{len(elements)} items, at most {MAX_ELEMENTS}")
+    for i, e in enumerate(elements):
+        if not isinstance(e, MapElement) or not isinstance(e.cls, ElementClass):
+            raise InvalidMessage(f"{key}[{i}]", f"expected a MapElement with an ElementClass, got "
+                                 f"{type(e).__name__}")
+    # One range check over all points; only a failure is looked for element by element.
+    in_range = not elements or first_bad_coordinate(np.concatenate([e.points for e in elements]), key) is None
     out = []
     for i, e in enumerate(elements):
         path = f"{key}[{i}]"
-        if not isinstance(e, MapElement) or not isinstance(e.cls, ElementClass):
-            raise InvalidMessage(path, f"expected a MapElement with an ElementClass, got {type(e).__name__}")
         item: dict[str, Any] = {}
         if map_element:
             item["id"] = check_string(e.element_id, f"{path}.id", ELEMENT_ID_RE, "an element id")
@@ -449,7 +457,7 @@ def _elements_out(elements: Sequence[MapElement], key: str, map_element: bool) -
             item["support"] = _int_out(e.support, f"{path}.support")
         elif e.score is not None:
             item["score"] = _score_out(e.score, f"{path}.score")
-        item["points"] = _points_out(e.points, f"{path}.points", e.cls.is_closed, MAX_POINTS)
+        item["points"] = _points_out(e.points, f"{path}.points", e.cls.is_closed, MAX_POINTS, in_range)
         out.append(item)
     return out
 
