@@ -96,3 +96,34 @@ def test_damaged_state_stops_the_worker_unless_reset(router_endpoint: str, tmp_p
     finally:
         assert reset.stop() == 0
     assert (state_dir / f"{STATE_FILE}.corrupt-1").read_bytes().startswith(b"not a database")
+
+
+def test_acknowledged_ingestion_survives_a_router_restart(tmp_path: Path) -> None:
+    from egcvmap_stream.transport.session import SessionConfig, open_session
+
+    from .processes import endpoint_from
+
+    tile = row_of_tiles(1)[0]
+    batches = [next(b for b in split_trip(synthetic_trip([tile], i, seed=41)) if b.tile == tile)
+               for i in range(3)]
+    router = Service(["router", "--listen", "tcp/127.0.0.1:0"])
+    worker = None
+    try:
+        endpoint = endpoint_from(router.wait_line(r"listening on (.*)", 60.0))
+        worker = _worker(endpoint, tmp_path / "state", "w1")
+        worker.wait_line(r"egcvmap worker w1 .* serving", 60.0)
+        with open_session(SessionConfig.client([endpoint])) as session, VehiclePublisher(session) as vehicle:
+            assert vehicle.publish_batch_acked(batches[0], retries=10, timeout_s=1.0).status \
+                is IngestStatus.ACCEPTED
+            os.kill(router.proc.pid, signal.SIGKILL)  # the link drops for worker and vehicle alike
+            router.proc.wait(timeout=30)
+            router = Service(["router", "--listen", endpoint])
+            router.wait_line(r"listening on", 60.0)
+            for batch in batches[1:]:  # both clients reconnect; retries cover the gap
+                ack = vehicle.publish_batch_acked(batch, retries=30, timeout_s=1.0)
+                assert ack.status is IngestStatus.ACCEPTED, ack
+            assert wait_for(lambda: _version(session, tile) == len(batches), 60.0)
+    finally:
+        if worker is not None:
+            worker.stop()
+        router.stop()
