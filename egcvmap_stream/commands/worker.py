@@ -27,6 +27,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         "when no --connect is given; port 0 picks a free one, printed at start)")
     parser.add_argument("--connect", action="append", default=[], metavar="EP",
                         help="router to connect to (repeatable)")
+    parser.add_argument("--zenoh-config", default=None, metavar="FILE.json5",
+                        help="open the worker's zenoh session from this file instead (TLS, access control: "
+                        "docs/zenoh/tls-client.json5); --listen and --connect are then ignored")
     parser.add_argument("--region", action="append", default=[], metavar="QK12",
                         help="z12 region to serve (repeatable; default every region)")
     parser.add_argument("--fuser", choices=("learned", "classical", "single-trip"), default="classical")
@@ -75,6 +78,7 @@ def run(args: argparse.Namespace) -> int:
         SessionConfig,
         listen_endpoints,
         open_session,
+        open_session_from_file,
     )
     from egcvmap_stream.updater.config import SECOND_NS, TriggerConfig, UpdaterConfig, WindowConfig
     from egcvmap_stream.worker.config import WorkerConfig
@@ -136,7 +140,8 @@ def run(args: argparse.Namespace) -> int:
     stop: threading.Event = stop_event_on_signals()
     with contextlib.closing(recording) if recording is not None else contextlib.nullcontext(), \
             contextlib.closing(store) if store is not None else contextlib.nullcontext(), \
-            open_session(session_config) as session, \
+            (open_session_from_file(args.zenoh_config) if args.zenoh_config
+             else open_session(session_config)) as session, \
             TileWorker(session, config, updater_config, fuser, store=store,
                        rate_limiter=rate_limiter, recorder=recording) as worker:
         if recording is not None:
@@ -147,7 +152,7 @@ def run(args: argparse.Namespace) -> int:
 
                 recording.writer.add_metadata(RESUMED, {"tiles": json.dumps(worker.loop.tiles())})
             print(f"egcvmap worker recording to {args.record}", flush=True)
-        if session_config.mode == "router":
+        if session_config.mode == "router" and args.zenoh_config is None:
             print(f"egcvmap worker router listening on {' '.join(listen_endpoints(session))}", flush=True)
         regions = " ".join(config.regions) if config.regions else "every region"
         print(f"egcvmap worker {config.worker_id} ({fuser.name}) serving {regions}", flush=True)

@@ -222,3 +222,54 @@ def test_the_access_control_config_confines_vehicles_and_planners(
     assert got["planner-state"] == [b"state"]
     assert got["egcvmap-vehicle"] == []  # may not subscribe to tiles
     assert got["vehicle-state"] == []  # may not query the state
+
+
+def _client_file(pki: Path, endpoint: str, role: str, path: Path) -> Path:
+    """The shipped ``tls-client.json5`` with this test's endpoint and certificates."""
+    text = (DOCS / "tls-client.json5").read_text()
+    for example, actual in (("tls/router.example.net:7447", endpoint),
+                            ("/etc/egcvmap/tls/ca.pem", str(pki / "ca.pem")),
+                            ("/etc/egcvmap/tls/vehicle.key", str(pki / f"{role}.key")),
+                            ("/etc/egcvmap/tls/vehicle.pem", str(pki / f"{role}.pem"))):
+        assert example in text
+        text = text.replace(example, actual)
+    path.write_text(text)
+    return path
+
+
+@pytest.mark.slow
+def test_a_worker_process_serves_vehicles_and_planners_over_tls_with_access_control(
+        tmp_path: Path, opened: list[zenoh.Session]) -> None:
+    from egcvmap_stream.codec import IngestStatus, decode_tile_update
+    from egcvmap_stream.tiles import split_trip
+    from egcvmap_stream.vehicle import VehiclePublisher
+
+    from .conftest import row_of_tiles, synthetic_trip, wait_for
+    from .processes import Service
+
+    pki = make_pki(tmp_path / "pki")
+    router = _open(opened, router_config(pki, acl=True))
+    endpoint = tls_endpoint(router)
+    config = _client_file(pki, endpoint, "egcvmap-worker", tmp_path / "worker.json5")
+    worker = Service(["worker", "--zenoh-config", str(config), "--state-dir", str(tmp_path / "state"),
+                      "--worker-id", "tls-worker", "--debounce-ms", "20", "--max-pending-trips", "1",
+                      "--metrics-interval", "0"])
+    try:
+        worker.wait_line(r"egcvmap worker tls-worker .* serving", 60.0)
+        tile = row_of_tiles(1)[0]
+        batch = next(b for b in split_trip(synthetic_trip([tile], 0, seed=51)) if b.tile == tile)
+        vehicle_session = _open(opened, client_config(pki, endpoint, "egcvmap-vehicle"))
+        planner = _open(opened, client_config(pki, endpoint, "egcvmap-planner"))
+        with VehiclePublisher(vehicle_session) as vehicle:
+            ack = vehicle.publish_batch_acked(batch, retries=20, timeout_s=1.0)
+        assert ack.status is IngestStatus.ACCEPTED, ack
+        state_key = f"egcvmap/v1/tiles/{tile[:12]}/{tile}/state"
+
+        def state_from(session: zenoh.Session) -> list:
+            return [decode_tile_update(r.ok.payload.to_bytes()) for r in session.get(state_key, timeout=2.0)
+                    if r.ok is not None]
+
+        assert wait_for(lambda: [u.trip_ids for u in state_from(planner)] == [(batch.trip_id,)], 30.0)
+        assert state_from(vehicle_session) == []  # vehicles may not read the map
+    finally:
+        worker.stop()
