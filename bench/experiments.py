@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import pickle
 import statistics
 import sys
 from collections.abc import Callable, Sequence
@@ -78,7 +79,12 @@ class Runner:
         out = []
         for k in range(self.repeats):
             if (kind, k) not in self.scenes:
-                self.scenes[(kind, k)] = test_set(kind, k, self.n)
+                path = self.cache_dir / f"scenes-{kind}-{k}-n{self.n}.pkl"
+                if path.is_file():
+                    self.scenes[(kind, k)] = pickle.loads(path.read_bytes())
+                else:
+                    self.scenes[(kind, k)] = test_set(kind, k, self.n)
+                    path.write_bytes(pickle.dumps(self.scenes[(kind, k)]))
             out.append(self.scenes[(kind, k)])
         return out
 
@@ -104,6 +110,23 @@ def mean_sd(rows: list[dict[str, float]], field: str) -> str:
 
 def key_of(fuser: LearnedFuser) -> str:
     return fuser.model_id.split("(")[0]
+
+
+def summary(r: Runner, learned: LearnedFuser) -> dict[str, object]:
+    """The main table as plain numbers (for the model card)."""
+    classical = ClassicalFuser()
+    out: dict[str, object] = {
+        "test_sets": f"{r.repeats} x {r.n} ten-trip scenes per row, seeds 1000000 + 10000 k"
+    }
+    for kind in [c.value for c in CONDITIONS] + ["unseen"]:
+        rc = r.result("classical", classical.fuse, kind)
+        rl = r.result(key_of(learned), learned.fuse, kind)
+        name = f"{HELD_OUT_FAMILY} (held out)" if kind == "unseen" else kind
+        out[name] = {
+            "learned_mAP": [round(x["mAP"], 2) for x in rl],
+            "classical_mAP": [round(x["mAP"], 2) for x in rc],
+        }
+    return out
 
 
 def table_main(r: Runner, learned: LearnedFuser) -> list[str]:
@@ -173,10 +196,12 @@ def table_ablation(r: Runner, checkpoints: dict[str, str]) -> list[str]:
         "|---|---|---|---|---|---|---|",
     ]
     for row, label in ABLATION_ROWS.items():
-        if row not in checkpoints:
+        # row A is row B's model fed only the newest three trips of each tile
+        path = checkpoints.get(row, checkpoints.get("B") if row == "A" else None)
+        if path is None:
             lines.append(f"| {row} | {label} | not trained | | | | |")
             continue
-        fuser = LearnedFuser(checkpoints[row])
+        fuser = LearnedFuser(path)
         rows = r.result(key_of(fuser), fuser.fuse, "normal", max_trips=3 if row == "A" else None)
         lines.append(
             f"| {row} | {label} | {key_of(fuser)} | "
@@ -210,6 +235,7 @@ def main() -> None:
     parser.add_argument("--ablation", default="", help="A=PATH,B=PATH,... (rows of the ablation table)")
     parser.add_argument("--tables", default="main,fleet,conditions,ablation,variants")
     parser.add_argument("--cache", type=Path, default=Path("runs/experiments"))
+    parser.add_argument("--card-json", type=Path, default=None, help="write the main figures here (JSON)")
     args = parser.parse_args()
     runner = Runner(args)
     learned = LearnedFuser(args.anchored)
@@ -229,6 +255,8 @@ def main() -> None:
         if args.paper:
             variants["paper"] = LearnedFuser(args.paper)
         out += ["### paper vs anchored under the same budget", "", *table_variants(runner, variants), ""]
+    if args.card_json is not None:
+        args.card_json.write_text(json.dumps(summary(runner, learned), indent=1))
     print("\n".join(out))
     print(f"(command: {' '.join(['.venv/bin/python', 'bench/experiments.py', *sys.argv[1:]])})")
 

@@ -14,8 +14,16 @@ import argparse
 import json
 from pathlib import Path
 
+from egcvmap_stream.domain import TileExtent
+from egcvmap_stream.evaluation import evaluate
+from egcvmap_stream.fusion.classical import ClassicalFuser
+from egcvmap_stream.fusion.learned import LearnedFuser
 from egcvmap_stream.model.checkpoint import make_payload, model_from_payload, weights_hash
+from egcvmap_stream.sim import SimConfig, simulate_scene
 from egcvmap_stream.weights import read_checkpoint, write_checkpoint
+
+#: Scenes of the CI check (test range, ten trips, normal condition, crowdsourced).
+CI_SEEDS = tuple(range(1_500_000, 1_500_020))
 
 
 def main() -> None:
@@ -41,6 +49,26 @@ def main() -> None:
         model, str(state.get("name", "anchored")), card, {"cluster_config": state.get("cluster_config", {})}
     )
     write_checkpoint(payload, args.out)
+    # the figure the CI test checks: mAP on a small fixed simulated set, through the real fuser
+    scenes = [simulate_scene(seed, SimConfig(n_trips=10)) for seed in CI_SEEDS]
+    fuser = LearnedFuser(args.out)
+    extent = TileExtent()
+    result = evaluate([s.ground_truth for s in scenes], [fuser.fuse(s.trips, extent) for s in scenes])
+    classical = ClassicalFuser()
+    baseline = evaluate([s.ground_truth for s in scenes], [classical.fuse(s.trips, extent) for s in scenes])
+    card["ci_check"] = {"seeds": list(CI_SEEDS), "mAP": result.mean_ap, "classical_mAP": baseline.mean_ap}
+    write_checkpoint(
+        make_payload(
+            model,
+            str(state.get("name", "anchored")),
+            card,
+            {"cluster_config": state.get("cluster_config", {})},
+        ),
+        args.out,
+    )
+    print(
+        f"CI check on {len(CI_SEEDS)} scenes: learned {result.mean_ap:.2f}, classical {baseline.mean_ap:.2f}"
+    )
     print(f"wrote {args.out} ({args.out.stat().st_size / 1e6:.2f} MB), weights {card['weights_hash']}")
 
 
