@@ -8,9 +8,9 @@ unique element ids, version order, integers for times); any bad input raises
 Unknown fields are ignored (forward compatibility). Encoders check the domain values
 they are given, so they never emit a message that the decoders reject.
 
-Decoding is vectorised: all points of a message are converted and range-checked in one
-numpy pass; only when that pass finds anything unusual are the points walked one by one,
-which yields the exact error (or accepts, e.g. integer coordinates).
+Decoding is vectorised (``limits.elements_fast``): all points of a message are converted
+and range-checked in one numpy pass; only when that pass finds anything unusual are the
+points walked one by one, which yields the exact error (or accepts, e.g. integers).
 """
 
 from __future__ import annotations
@@ -20,8 +20,6 @@ import functools
 import numbers
 from collections.abc import Sequence
 from dataclasses import dataclass
-from itertools import accumulate, compress, count, repeat
-from operator import is_
 from pathlib import Path
 from typing import Any
 
@@ -40,7 +38,6 @@ from egcvmap_stream.domain import (
 )
 from egcvmap_stream.errors import InvalidMessage
 from egcvmap_stream.limits import (
-    CLASS_BY_NAME,
     CONTENT_HASH_RE,
     ELEMENT_ID_RE,
     FUSER_RE,
@@ -48,7 +45,6 @@ from egcvmap_stream.limits import (
     MAX_COVERAGE_POINTS,
     MAX_DETAIL_LENGTH,
     MAX_ELEMENTS,
-    MAX_INT64,
     MAX_KEY_LENGTH,
     MAX_PAYLOAD_BYTES,
     MAX_POINTS,
@@ -60,20 +56,18 @@ from egcvmap_stream.limits import (
     UNPACK_MAX_EXT_LEN,
     UNPACK_MAX_MAP_LEN,
     UNPACK_MAX_STR_LEN,
-    check_array,
-    check_class,
     check_counter,
+    check_elements,
     check_id_list,
-    check_points,
     check_score,
     check_string,
     check_text,
-    coords_fast,
+    check_trip_elements,
+    check_unique_ids,
     first_bad_coordinate,
-    has_three_distinct,
+    ids_of,
     kind_name,
     point_count,
-    points_slow,
     require,
 )
 from egcvmap_stream.tiles import validate_tile
@@ -117,171 +111,10 @@ _UNPACK_OPTIONS: dict[str, Any] = dict(
     max_ext_len=UNPACK_MAX_EXT_LEN,
 )
 _UNPACK_ERRORS = (ValueError, TypeError, msgpack.UnpackException)
-#: ``dict.get`` unbound: mapping it over decoded items raises TypeError on a non-map.
-_dict_get: Any = dict.get
-#: Class by wire name; raises KeyError (unknown) or TypeError (unhashable).
-_class_of: Any = CLASS_BY_NAME.__getitem__
-
-# Decoded elements skip MapElement.__post_init__'s copy (a third of the decode time):
-# their points are read-only (N, 2) float64 views made here. The slot descriptors set
-# the fields; a test checks that these are all of MapElement's fields.
-ELEMENT_FIELDS = ("cls", "points", "score", "element_id", "support")
-_new_object = object.__new__
-_set_cls, _set_points, _set_score, _set_id, _set_support = (
-    getattr(MapElement, name).__set__ for name in ELEMENT_FIELDS
-)
-
-
-def _element(
-    cls: ElementClass, points: FloatArray, score: float | None, element_id: str | None, support: int | None
-) -> MapElement:
-    e = _new_object(MapElement)
-    _set_cls(e, cls)
-    _set_points(e, points)
-    _set_score(e, score)
-    _set_id(e, element_id)
-    _set_support(e, support)
-    return e
-
-
-def _elements_of(
-    classes: list[ElementClass], points: list[FloatArray], scores: list[float | None],
-    ids: Any, supports: Any,
-) -> list[MapElement]:
-    """Many elements at once: ``_element`` field by field, each a loop in C."""
-    out = list(map(_new_object, repeat(MapElement, len(classes))))
-    any(map(_set_cls, out, classes))  # the setters return None: any() runs them all
-    any(map(_set_points, out, points))
-    any(map(_set_score, out, scores))
-    any(map(_set_id, out, ids))
-    any(map(_set_support, out, supports))
-    return out
-
-
-# ---------------------------------------------------------------------------- elements
-
-
-def _element_slow(item: object, path: str, map_element: bool) -> MapElement:
-    if type(item) is not dict:
-        raise InvalidMessage(path, f"expected a map, got {kind_name(item)}")
-    element_id = check_string(require(item, "id", path + "."), f"{path}.id", ELEMENT_ID_RE, "an element id") \
-        if map_element else None
-    cls = check_class(require(item, "cls", path + "."), f"{path}.cls")
-    points = points_slow(require(item, "points", path + "."), f"{path}.points", cls.is_closed, MAX_POINTS)
-    raw_score = require(item, "score", path + ".") if map_element else item.get("score")
-    score = None if raw_score is None and not map_element else check_score(raw_score, f"{path}.score")
-    support = check_counter(require(item, "support", path + "."), f"{path}.support") if map_element else None
-    return _element(cls, points, score, element_id, support)
-
-
-def _elements_fast(
-    items: tuple[Any, ...], map_element: bool, ring: object = None
-) -> tuple[list[MapElement], FloatArray | None] | None:
-    """All elements in one vectorised pass, or None when anything needs a closer look.
-
-    ``ring`` (a trip batch's coverage) rides along in the same coordinate pass when it is
-    a plausible point list; the second result is its checked coordinates, or None if it
-    was not taken.
-    """
-    try:
-        classes: list[Any] = list(map(_class_of, map(_dict_get, items, repeat("cls"))))
-        point_lists = list(map(_dict_get, items, repeat("points")))
-        scores = list(map(_dict_get, items, repeat("score")))
-        if map_element:
-            ids: Any = list(map(_dict_get, items, repeat("id")))
-            supports: Any = list(map(_dict_get, items, repeat("support")))
-            if None in list(map(ELEMENT_ID_RE.fullmatch, ids)):
-                return None
-        else:
-            ids = supports = repeat(None)
-    except (TypeError, KeyError):  # an item not a map, an unknown class, an id not a string
-        return None
-    if set(map(type, point_lists)) != {tuple}:
-        return None
-    counts = list(map(len, point_lists))
-    if min(counts) < 2 or max(counts) > MAX_POINTS:
-        return None
-    score_types = set(map(type, scores))
-    if map_element:
-        if not score_types <= {float, int} or set(map(type, supports)) != {int}:
-            return None
-        if min(supports) < 0 or max(supports) > MAX_INT64:
-            return None
-    elif not score_types <= {float, int, type(None)}:
-        return None
-    if not all(0.0 <= s <= 1.0 for s in scores if s is not None):
-        return None
-    take_ring = isinstance(ring, tuple) and 3 <= len(ring) <= MAX_COVERAGE_POINTS
-    coords = coords_fast([*point_lists, ring] if isinstance(ring, tuple) and take_ring else point_lists)
-    if coords is None:
-        return None
-    ends = list(accumulate(counts))
-    starts = [0, *ends[:-1]]
-    for i in compress(count(), map(is_, classes, repeat(ElementClass.CROSSWALK))):
-        pts = point_lists[i]
-        if pts[-1] == pts[0]:
-            ends[i] -= 1
-        n = ends[i] - starts[i]
-        if n < 3:
-            return None
-        p0, p1, p2 = pts[0], pts[1], pts[2]
-        if (p0 == p1 or p2 in (p0, p1)) and not has_three_distinct(pts, n):
-            return None
-    views = list(map(coords.__getitem__, map(slice, starts, ends)))
-    if type(None) in score_types:
-        floats: list[float | None] = [None if s is None else float(s) for s in scores]
-    else:
-        floats = list(map(float, scores))
-    ring_coords = None
-    if isinstance(ring, tuple) and take_ring:
-        ring_start = len(coords) - len(ring)
-        ring_coords = coords[ring_start : ring_start + point_count(ring, "coverage", closed=True)]
-    return _elements_of(classes, views, floats, ids, supports), ring_coords
-
-
-def _elements(message: dict[str, Any], key: str, map_element: bool) -> tuple[MapElement, ...]:
-    items = check_array(require(message, key), key, MAX_ELEMENTS)
-    if not items:
-        return ()
-    fast = _elements_fast(items, map_element)
-    if fast is not None:
-        return tuple(fast[0])
-    return tuple(_element_slow(item, f"{key}[{i}]", map_element) for i, item in enumerate(items))
-
-
-def _trip_elements(message: dict[str, Any]) -> tuple[tuple[MapElement, ...], FloatArray | None]:
-    """A trip batch's elements and coverage (None when absent)."""
-    items = check_array(require(message, "elements"), "elements", MAX_ELEMENTS)
-    raw_coverage = message.get("coverage")
-    elements: tuple[MapElement, ...] | None = None
-    coverage = None
-    if items:
-        fast = _elements_fast(items, False, raw_coverage)
-        if fast is None:
-            elements = tuple(_element_slow(item, f"elements[{i}]", False) for i, item in enumerate(items))
-        else:
-            elements, coverage = tuple(fast[0]), fast[1]
-    if coverage is None and raw_coverage is not None:
-        coverage = check_points(raw_coverage, "coverage", closed=True, max_points=MAX_COVERAGE_POINTS)
-    return elements or (), coverage
-
-
-def _ids_of(elements: Sequence[MapElement]) -> list[str]:
-    return [e.element_id for e in elements if e.element_id is not None]
 
 
 def _content_hash(value: object) -> str:
     return check_string(value, "content_hash", CONTENT_HASH_RE, "a SHA-256 hex digest")
-
-
-def _unique_ids(groups: Sequence[tuple[str, Sequence[str]]]) -> None:
-    seen: set[str] = set()
-    for key, ids in groups:
-        for i, element_id in enumerate(ids):
-            if element_id in seen:
-                raise InvalidMessage(f"{key}[{i}].id" if key != "removed" else f"{key}[{i}]",
-                                     f"element id {element_id!r} appears more than once")
-            seen.add(element_id)
 
 
 # ---------------------------------------------------------------------------- decoding
@@ -316,7 +149,7 @@ def decode_trip_batch(payload: bytes) -> TripBatch:
     trip_id = check_string(require(m, "trip_id"), "trip_id", ID_RE, "an id")
     tile = validate_tile(require(m, "tile"), "tile")
     captured_at_ns = check_counter(require(m, "captured_at_ns"), "captured_at_ns")
-    elements, coverage = _trip_elements(m)
+    elements, coverage = check_trip_elements(m)
     raw_condition = m.get("condition")
     condition = Condition.UNKNOWN
     if raw_condition is not None:
@@ -343,8 +176,8 @@ def decode_tile_update(payload: bytes) -> TileUpdate:
     fuser = check_string(require(m, "fuser"), "fuser", FUSER_RE, "a fuser name")
     model_id = check_string(require(m, "model_id"), "model_id", MODEL_ID_RE, "a model id")
     content_hash = _content_hash(require(m, "content_hash"))
-    elements = _elements(m, "elements", map_element=True)
-    _unique_ids([("elements", _ids_of(elements))])
+    elements = check_elements(m, "elements", map_element=True)
+    check_unique_ids([("elements", ids_of(elements))])
     return TileUpdate(tile, version, parent_version, created_at_ns, trip_ids, fuser, model_id,
                       content_hash, elements)
 
@@ -357,11 +190,11 @@ def decode_tile_diff(payload: bytes) -> TileDiff:
     if to_version <= from_version:
         raise InvalidMessage("to_version", f"{to_version} is not above from_version {from_version}")
     created_at_ns = check_counter(require(m, "created_at_ns"), "created_at_ns")
-    added = _elements(m, "added", map_element=True)
+    added = check_elements(m, "added", map_element=True)
     removed = check_id_list(require(m, "removed"), "removed", ELEMENT_ID_RE, MAX_ELEMENTS,
                             "an element id")
-    modified = _elements(m, "modified", map_element=True)
-    _unique_ids([("added", _ids_of(added)), ("modified", _ids_of(modified)), ("removed", removed)])
+    modified = check_elements(m, "modified", map_element=True)
+    check_unique_ids([("added", ids_of(added)), ("modified", ids_of(modified)), ("removed", removed)])
     content_hash = _content_hash(require(m, "content_hash"))
     trip_ids = check_id_list(require(m, "trip_ids"), "trip_ids", ID_RE, MAX_TRIP_IDS, "an id")
     return TileDiff(tile, from_version, to_version, created_at_ns, added, removed, modified, content_hash,
@@ -512,7 +345,7 @@ def encode_tile_update(update: TileUpdate) -> bytes:
     if parent is not None:
         _version_pair(parent, version, "parent_version", "version")
     elements = _elements_out(update.elements, "elements", map_element=True)
-    _unique_ids([("elements", [e["id"] for e in elements])])
+    check_unique_ids([("elements", [e["id"] for e in elements])])
     return _pack({
         "schema": SCHEMA_NAMES["tile_update"],
         "tile": validate_tile(update.tile, "tile"),
@@ -534,7 +367,7 @@ def encode_tile_diff(diff: TileDiff) -> bytes:
     added = _elements_out(diff.added, "added", map_element=True)
     modified = _elements_out(diff.modified, "modified", map_element=True)
     removed = _ids_out(diff.removed, "removed", ELEMENT_ID_RE, MAX_ELEMENTS, "an element id")
-    _unique_ids([("added", [e["id"] for e in added]), ("modified", [e["id"] for e in modified]),
+    check_unique_ids([("added", [e["id"] for e in added]), ("modified", [e["id"] for e in modified]),
                  ("removed", removed)])
     return _pack({
         "schema": SCHEMA_NAMES["tile_diff"],

@@ -1,10 +1,16 @@
-"""The wire messages' documented maxima and formats, and the field checks that enforce them.
+"""The wire messages' documented maxima and formats, and the checks that enforce them.
 
 Every number here also appears in the JSON Schema files under ``schemas/`` (``maxItems``,
 ``maxLength``, ``pattern``, ``minimum``/``maximum``); a test keeps the two in agreement.
 The checks work on values as the codec's msgpack unpacker returns them (arrays as
-tuples) and raise ``InvalidMessage`` naming the field path. Edge module, used by
-``egcvmap_stream.codec``.
+tuples) and raise ``InvalidMessage`` naming the field path; element lists come out as
+domain ``MapElement`` values. Edge module, used by ``egcvmap_stream.codec``.
+
+Element lists are checked twice over when needed: ``elements_fast`` takes all elements
+of a message in a few C-level passes and one numpy pass over every coordinate, and
+gives up (None) at anything unusual; ``element_slow`` then walks each element and
+produces the exact error, or accepts what the fast pass could not (integer
+coordinates, say). The slow path is the reference; tests check the two agree.
 """
 
 from __future__ import annotations
@@ -14,12 +20,13 @@ import math
 import re
 import struct
 from collections.abc import Sequence
-from itertools import chain
+from itertools import accumulate, chain, compress, count, repeat
+from operator import is_
 from typing import Any
 
 import numpy as np
 
-from egcvmap_stream.domain import ElementClass, FloatArray
+from egcvmap_stream.domain import ElementClass, FloatArray, MapElement
 from egcvmap_stream.errors import InvalidMessage
 from egcvmap_stream.tiles import MAX_MERCATOR_LAT
 
@@ -297,3 +304,167 @@ def check_points(value: object, path: str, closed: bool, max_points: int) -> Flo
         if coords is not None:
             return coords[: point_count(value, path, closed)]
     return points_slow(value, path, closed, max_points)
+
+
+# ---------------------------------------------------------------------------- elements
+
+#: ``dict.get`` unbound: mapping it over decoded items raises TypeError on a non-map.
+_dict_get: Any = dict.get
+#: Class by wire name; raises KeyError (unknown) or TypeError (unhashable).
+_class_of: Any = CLASS_BY_NAME.__getitem__
+
+# Decoded elements skip MapElement.__post_init__'s copy (a third of the decode time):
+# their points are read-only (N, 2) float64 views made here. The slot descriptors set
+# the fields; a test checks that these are all of MapElement's fields.
+ELEMENT_FIELDS = ("cls", "points", "score", "element_id", "support")
+_new_object = object.__new__
+_set_cls, _set_points, _set_score, _set_id, _set_support = (
+    getattr(MapElement, name).__set__ for name in ELEMENT_FIELDS
+)
+
+
+def new_element(
+    cls: ElementClass, points: FloatArray, score: float | None, element_id: str | None, support: int | None
+) -> MapElement:
+    e = _new_object(MapElement)
+    _set_cls(e, cls)
+    _set_points(e, points)
+    _set_score(e, score)
+    _set_id(e, element_id)
+    _set_support(e, support)
+    return e
+
+
+def new_elements(
+    classes: list[ElementClass], points: list[FloatArray], scores: list[float | None],
+    ids: Any, supports: Any,
+) -> list[MapElement]:
+    """Many elements at once: ``_element`` field by field, each a loop in C."""
+    out = list(map(_new_object, repeat(MapElement, len(classes))))
+    any(map(_set_cls, out, classes))  # the setters return None: any() runs them all
+    any(map(_set_points, out, points))
+    any(map(_set_score, out, scores))
+    any(map(_set_id, out, ids))
+    any(map(_set_support, out, supports))
+    return out
+
+
+
+
+def element_slow(item: object, path: str, map_element: bool) -> MapElement:
+    if type(item) is not dict:
+        raise InvalidMessage(path, f"expected a map, got {kind_name(item)}")
+    element_id = check_string(require(item, "id", path + "."), f"{path}.id", ELEMENT_ID_RE, "an element id") \
+        if map_element else None
+    cls = check_class(require(item, "cls", path + "."), f"{path}.cls")
+    points = points_slow(require(item, "points", path + "."), f"{path}.points", cls.is_closed, MAX_POINTS)
+    raw_score = require(item, "score", path + ".") if map_element else item.get("score")
+    score = None if raw_score is None and not map_element else check_score(raw_score, f"{path}.score")
+    support = check_counter(require(item, "support", path + "."), f"{path}.support") if map_element else None
+    return new_element(cls, points, score, element_id, support)
+
+
+def elements_fast(
+    items: tuple[Any, ...], map_element: bool, ring: object = None
+) -> tuple[list[MapElement], FloatArray | None] | None:
+    """All elements in one vectorised pass, or None when anything needs a closer look.
+
+    ``ring`` (a trip batch's coverage) rides along in the same coordinate pass when it is
+    a plausible point list; the second result is its checked coordinates, or None if it
+    was not taken.
+    """
+    try:
+        classes: list[Any] = list(map(_class_of, map(_dict_get, items, repeat("cls"))))
+        point_lists = list(map(_dict_get, items, repeat("points")))
+        scores = list(map(_dict_get, items, repeat("score")))
+        if map_element:
+            ids: Any = list(map(_dict_get, items, repeat("id")))
+            supports: Any = list(map(_dict_get, items, repeat("support")))
+            if None in list(map(ELEMENT_ID_RE.fullmatch, ids)):
+                return None
+        else:
+            ids = supports = repeat(None)
+    except (TypeError, KeyError):  # an item not a map, an unknown class, an id not a string
+        return None
+    if set(map(type, point_lists)) != {tuple}:
+        return None
+    counts = list(map(len, point_lists))
+    if min(counts) < 2 or max(counts) > MAX_POINTS:
+        return None
+    score_types = set(map(type, scores))
+    if map_element:
+        if not score_types <= {float, int} or set(map(type, supports)) != {int}:
+            return None
+        if min(supports) < 0 or max(supports) > MAX_INT64:
+            return None
+    elif not score_types <= {float, int, type(None)}:
+        return None
+    if not all(0.0 <= s <= 1.0 for s in scores if s is not None):
+        return None
+    take_ring = isinstance(ring, tuple) and 3 <= len(ring) <= MAX_COVERAGE_POINTS
+    coords = coords_fast([*point_lists, ring] if isinstance(ring, tuple) and take_ring else point_lists)
+    if coords is None:
+        return None
+    ends = list(accumulate(counts))
+    starts = [0, *ends[:-1]]
+    for i in compress(count(), map(is_, classes, repeat(ElementClass.CROSSWALK))):
+        pts = point_lists[i]
+        if pts[-1] == pts[0]:
+            ends[i] -= 1
+        n = ends[i] - starts[i]
+        if n < 3:
+            return None
+        p0, p1, p2 = pts[0], pts[1], pts[2]
+        if (p0 == p1 or p2 in (p0, p1)) and not has_three_distinct(pts, n):
+            return None
+    views = list(map(coords.__getitem__, map(slice, starts, ends)))
+    if type(None) in score_types:
+        floats: list[float | None] = [None if s is None else float(s) for s in scores]
+    else:
+        floats = list(map(float, scores))
+    ring_coords = None
+    if isinstance(ring, tuple) and take_ring:
+        ring_start = len(coords) - len(ring)
+        ring_coords = coords[ring_start : ring_start + point_count(ring, "coverage", closed=True)]
+    return new_elements(classes, views, floats, ids, supports), ring_coords
+
+
+def check_elements(message: dict[str, Any], key: str, map_element: bool) -> tuple[MapElement, ...]:
+    items = check_array(require(message, key), key, MAX_ELEMENTS)
+    if not items:
+        return ()
+    fast = elements_fast(items, map_element)
+    if fast is not None:
+        return tuple(fast[0])
+    return tuple(element_slow(item, f"{key}[{i}]", map_element) for i, item in enumerate(items))
+
+
+def check_trip_elements(message: dict[str, Any]) -> tuple[tuple[MapElement, ...], FloatArray | None]:
+    """A trip batch's elements and coverage (None when absent)."""
+    items = check_array(require(message, "elements"), "elements", MAX_ELEMENTS)
+    raw_coverage = message.get("coverage")
+    elements: tuple[MapElement, ...] | None = None
+    coverage = None
+    if items:
+        fast = elements_fast(items, False, raw_coverage)
+        if fast is None:
+            elements = tuple(element_slow(item, f"elements[{i}]", False) for i, item in enumerate(items))
+        else:
+            elements, coverage = tuple(fast[0]), fast[1]
+    if coverage is None and raw_coverage is not None:
+        coverage = check_points(raw_coverage, "coverage", closed=True, max_points=MAX_COVERAGE_POINTS)
+    return elements or (), coverage
+
+
+def ids_of(elements: Sequence[MapElement]) -> list[str]:
+    return [e.element_id for e in elements if e.element_id is not None]
+
+
+def check_unique_ids(groups: Sequence[tuple[str, Sequence[str]]]) -> None:
+    seen: set[str] = set()
+    for key, ids in groups:
+        for i, element_id in enumerate(ids):
+            if element_id in seen:
+                raise InvalidMessage(f"{key}[{i}].id" if key != "removed" else f"{key}[{i}]",
+                                     f"element id {element_id!r} appears more than once")
+            seen.add(element_id)

@@ -227,7 +227,7 @@ def test_decoded_points_are_read_only_float64_pairs(batch: TripBatch) -> None:
 
 
 def test_element_construction_sets_every_field() -> None:
-    assert tuple(f.name for f in dataclasses.fields(MapElement)) == codec.ELEMENT_FIELDS
+    assert tuple(f.name for f in dataclasses.fields(MapElement)) == limits.ELEMENT_FIELDS
 
 
 def test_integer_coordinates_and_scores_are_numbers() -> None:
@@ -392,9 +392,9 @@ def test_fast_and_exact_element_paths_agree(els: list[MapElement], data: st.Data
         )
     )
     items = msgpack.unpackb(msgpack.packb(doc), use_list=False)
-    fast = codec._elements_fast(items, False)
+    fast = limits.elements_fast(items, False)
     try:
-        exact = [codec._element_slow(item, f"elements[{k}]", False) for k, item in enumerate(items)]
+        exact = [limits.element_slow(item, f"elements[{k}]", False) for k, item in enumerate(items)]
     except InvalidMessage:
         assert fast is None
         return
