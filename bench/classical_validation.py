@@ -28,6 +28,7 @@ VARIANTS: dict[str, ClassicalConfig] = {
     "ends need 2 members": replace(BASE, cluster=replace(C, lane_end_support=2, stop_end_support=2)),
     "min_support 2": replace(BASE, min_support=2),
     "score = plain share": replace(BASE, few_trips_discount=0.0),
+    "keep duplicates": replace(BASE, drop_duplicates=False),
     "no fragment joining": replace(BASE, cluster=replace(C, fragment_gap_m=0.0)),
     "join gaps without evidence": replace(BASE, cluster=replace(C, fragment_free_gap_m=float("inf"))),
     "lane link radius 0.7 m": replace(BASE, cluster=replace(C, lane_link_radius_m=0.7)),

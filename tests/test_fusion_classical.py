@@ -152,3 +152,14 @@ def test_factory_passes_the_config() -> None:
     assert fuser.name == "classical" and "min_support=3" in fuser.model_id
     with pytest.raises(ValueError, match="unknown fuser"):
         make_fuser("nope")
+
+
+def test_a_leftover_piece_lying_on_a_fused_line_is_dropped() -> None:
+    # Trip 0 reported the line twice, in overlapping pieces (not joinable end to end): one
+    # piece cannot join the cluster (one member per trip) and would be a duplicate.
+    trips = [trip(0, [lane(-30, 5, 0.0), lane(-5, 30, 0.2)])] + [
+        trip(k, [lane(-30, 30, 0.0)]) for k in (1, 2)
+    ]
+    out = ClassicalFuser().fuse(trips, EXTENT)
+    assert len(out) == 1 and out[0].support == 3
+    assert len(ClassicalFuser(ClassicalConfig(drop_duplicates=False)).fuse(trips, EXTENT)) == 2

@@ -12,8 +12,8 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from egcvmap_stream.domain import FloatArray, LocalTrip, MapElement, TileExtent
-from egcvmap_stream.fusion.clustering import Cluster, ClusterConfig, cluster_elements
+from egcvmap_stream.domain import ElementClass, FloatArray, LocalTrip, MapElement, TileExtent
+from egcvmap_stream.fusion.clustering import Cluster, ClusterConfig, cluster_elements, point_segment_distances
 from egcvmap_stream.geometry import Box, clip_element
 
 
@@ -33,6 +33,9 @@ class ClassicalConfig:
     min_support: int = 1
     score_prior: float = 1.0
     few_trips_discount: float = 0.5
+    drop_duplicates: bool = True
+    duplicate_radius_m: float = 1.0
+    duplicate_overlap: float = 0.8
 
 
 def cluster_score(cluster: Cluster, config: ClassicalConfig) -> float:
@@ -56,14 +59,50 @@ class ClassicalFuser:
         return f"classical/1({params})"
 
     def fuse(self, trips: Sequence[LocalTrip], extent: TileExtent) -> list[MapElement]:
+        clusters = [
+            c
+            for c in cluster_elements(trips, extent, self.config.cluster)
+            if c.support >= min(self.config.min_support, c.observed_by)
+        ]
+        scores = [cluster_score(c, self.config) for c in clusters]
+        keep = lying_on_others(clusters, scores, self.config) if self.config.drop_duplicates else None
         out: list[MapElement] = []
-        for cluster in cluster_elements(trips, extent, self.config.cluster):
-            if cluster.support < min(self.config.min_support, cluster.observed_by):
+        for k, (cluster, score) in enumerate(zip(clusters, scores, strict=True)):
+            if keep is not None and not keep[k]:
                 continue
-            score = cluster_score(cluster, self.config)
             for piece in clip_to_box(cluster.fused_points, cluster.cls.is_closed, extent.bounds_m):
                 out.append(MapElement(cluster.cls, piece, score=score, support=cluster.support))
         return out
+
+
+def lying_on_others(
+    clusters: Sequence[Cluster], scores: Sequence[float], config: ClassicalConfig
+) -> list[bool]:
+    """Which clusters to keep: a cluster lying along a better-scored one of its class (at
+    least ``duplicate_overlap`` of its points within ``duplicate_radius_m`` of it) is a
+    leftover piece of the same element (a fragment the trip-exclusive clustering could not
+    place) and is dropped."""
+    keep = [True] * len(clusters)
+    accepted: dict[ElementClass, list[FloatArray]] = {}
+    for k in sorted(range(len(clusters)), key=lambda i: -scores[i]):
+        c = clusters[k]
+        outline = np.vstack([c.fused_points, c.fused_points[:1]]) if c.cls.is_closed else c.fused_points
+        mine = accepted.setdefault(c.cls, [])
+        if mine:
+            others = np.stack(mine)
+            lo, hi = outline.min(axis=0), outline.max(axis=0)
+            near_box = (others.min(axis=1) <= hi + config.duplicate_radius_m).all(axis=1) & (
+                others.max(axis=1) >= lo - config.duplicate_radius_m
+            ).all(axis=1)
+            if near_box.any():
+                candidates = others[near_box]
+                pts = np.broadcast_to(outline[None], (len(candidates), *outline.shape))
+                near = point_segment_distances(pts, candidates) <= config.duplicate_radius_m
+                if (near.mean(axis=1) >= config.duplicate_overlap).any():
+                    keep[k] = False
+                    continue
+        mine.append(outline)
+    return keep
 
 
 def clip_to_box(points: FloatArray, closed: bool, box: Box) -> list[FloatArray]:
