@@ -10,20 +10,14 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import pytest
-from road_trips import SECOND_NS, RoadTruth, nearest_offset_m, road_batch
+from road_trips import AFTER, BEFORE, SECOND_NS, TILE, RoadTruth, reflects, road_batch
 
 from egcvmap_stream.domain import MapElement, TileUpdate
 from egcvmap_stream.fusion.classical import ClassicalFuser
-from egcvmap_stream.tiles import TileFrame, tile_of
+from egcvmap_stream.tiles import TileFrame
 from egcvmap_stream.updater.config import TriggerConfig, UpdaterConfig, WindowConfig
 from egcvmap_stream.updater.diff import apply_diff, empty_update
 
-TILE = tile_of(11.575, 48.137)
-DIVIDERS = (-9.0, -5.5, -2.0, 1.5, 5.0, 8.5)
-BEFORE = RoadTruth(dividers_y_m=DIVIDERS, crosswalks_x_m=(-20.0, 10.0))
-#: Divider 3 repainted 1.2 m north, the crosswalk at x=10 removed, one at x=-5 added.
-AFTER = RoadTruth(dividers_y_m=(*DIVIDERS[:3], DIVIDERS[3] + 1.2, *DIVIDERS[4:]),
-                  crosswalks_x_m=(-20.0, -5.0))
 WINDOW = 10
 STEADY_TRIPS = 60
 
@@ -60,19 +54,6 @@ class Run:
     def local_elements(self) -> list[MapElement]:
         frame = TileFrame(TILE)
         return [e.with_points(frame.to_local(e.points)) for e in self.replica.elements]
-
-
-def reflects(elements: list[MapElement], truth: RoadTruth, other: RoadTruth) -> dict[str, bool]:
-    """Whether the map shows ``truth``'s version of the three changed elements."""
-    n = len(DIVIDERS)
-    shifted_new, shifted_old = truth.elements()[3], other.elements()[3]
-    cw_new, cw_old = truth.elements()[n + 1], other.elements()[n + 1]
-    return {
-        "divider_shifted": nearest_offset_m(elements, shifted_new) < 0.4
-        and nearest_offset_m(elements, shifted_old) > 0.8,
-        "crosswalk_added": nearest_offset_m(elements, cw_new) < 0.5,
-        "crosswalk_removed": nearest_offset_m(elements, cw_old) > 1.5,
-    }
 
 
 @dataclass(frozen=True)
