@@ -67,6 +67,12 @@ class WorkerRecording:
     def close(self) -> None:
         self.writer.close()
 
+    def __enter__(self) -> WorkerRecording:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
 
 def _flat(section: Mapping[str, Mapping[str, Any]]) -> dict[str, str]:
     return {f"{part}.{name}": json.dumps(value) for part, values in section.items()

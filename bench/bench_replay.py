@@ -1,0 +1,89 @@
+"""Offline replay speed: recorded seconds per wall second of ``egcvmap replay --check``.
+
+A district's trips (``sim.simulate_district``) are split per tile and fed at a fleet's rate
+(``--batches-per-s``; 100 vehicles over 100 tiles, 4 trips per vehicle and hour, each
+crossing 10 tiles, make 4,000 batches per hour, 1.1 per second) into a real worker loop on a
+virtual clock, which records like a live worker (``replay.virtual``). The check of that
+recording is timed: wall time, recorded span, fusions per second. Then the golden
+recordings are checked as they are (bursty: much denser than a fleet).
+
+    .venv/bin/python bench/bench_replay.py [--trips N] [--batches-per-s R] [--fusers classical ...]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import tempfile
+import time
+from pathlib import Path
+
+from egcvmap_stream import codec
+from egcvmap_stream.errors import ModelError
+from egcvmap_stream.fusion.factory import make_fuser
+from egcvmap_stream.keyexpr import trips_key
+from egcvmap_stream.replay.runner import check_recording
+from egcvmap_stream.replay.virtual import record_virtual_run
+from egcvmap_stream.sim import DistrictConfig, simulate_district
+from egcvmap_stream.tiles import split_trip
+from egcvmap_stream.updater.config import UpdaterConfig, WindowConfig
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def fleet_inputs(trips: int, batches_per_s: float, seed: int) -> list[tuple[int, str, bytes]]:
+    district = simulate_district(seed, DistrictConfig(tiles_x=3, tiles_y=3, n_trips=trips, n_vehicles=40))
+    out: list[tuple[int, str, bytes]] = []
+    t = district.trips[0].captured_at_ns
+    gap_ns = int(1e9 / batches_per_s)
+    for trip in district.trips:
+        trip = dataclasses.replace(trip, captured_at_ns=t)
+        for batch in split_trip(trip, 5.0):
+            out.append((t, trips_key(batch.tile), codec.encode_trip_batch(batch)))
+            t += gap_ns
+    return out
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--trips", type=int, default=120)
+    parser.add_argument("--batches-per-s", type=float, default=1.1)
+    parser.add_argument("--seed", type=int, default=7)
+    parser.add_argument("--fusers", nargs="+", default=["single-trip", "classical", "learned"])
+    args = parser.parse_args()
+    inputs = fleet_inputs(args.trips, args.batches_per_s, args.seed)
+    span_s = (inputs[-1][0] - inputs[0][0]) / 1e9
+    print(f"fleet-rate input: {len(inputs)} trip batches over {span_s:.0f} s of virtual time "
+          f"({args.batches_per_s} batches/s)")
+    config = UpdaterConfig(window=WindowConfig(max_trips=10, max_future_skew_ns=10**18))
+    with tempfile.TemporaryDirectory() as tmp:
+        for name in args.fusers:
+            try:
+                fuser = make_fuser(name)
+            except ModelError as exc:
+                print(f"{name}: skipped ({exc})")
+                continue
+            path = Path(tmp) / f"{name}.mcap"
+            started = time.perf_counter()
+            versions = record_virtual_run(path, inputs, updater_config=config, fuser=fuser, fuser_name=name)
+            record_s = time.perf_counter() - started
+            checked = check_recording([path])
+            result = checked.result
+            assert result.identical, result.divergence
+            print(f"{name}: {versions} versions from {result.fusions} fusions; recording {record_s:.1f} s; "
+                  f"replay --check {checked.wall_s:.2f} s wall for {result.span_s:.0f} s recorded = "
+                  f"{result.span_s / checked.wall_s:,.0f} recorded s per wall s "
+                  f"({result.fusions / checked.wall_s:.1f} fusions/s, "
+                  f"{result.messages / checked.wall_s:,.0f} messages/s)")
+    for path in sorted((ROOT / "replay" / "golden").glob("*.mcap")):
+        checked = check_recording([path])
+        result = checked.result
+        print(f"golden {path.name}: {result.messages} messages, {result.fusions} fusions, "
+              f"{result.span_s:.1f} s recorded, {checked.wall_s:.2f} s wall = "
+              f"{result.span_s / checked.wall_s:.1f} recorded s per wall s "
+              f"({result.fusions / checked.wall_s:.1f} fusions/s); identical: {result.identical}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
