@@ -75,14 +75,12 @@ def _set(config: zenoh.Config, key: str, value: object) -> None:
 
 
 def router_config(pki: Path, acl: bool = False) -> zenoh.Config:
-    config = zenoh.Config.from_file(str(DOCS / "tls-router.json5"))
+    config = zenoh.Config.from_file(str(DOCS / ("acl-router.json5" if acl else "tls-router.json5")))
     _set(config, "listen/endpoints", ["tls/127.0.0.1:0"])
     _set(config, "transport/link/tls/root_ca_certificate", str(pki / "ca.pem"))
     _set(config, "transport/link/tls/listen_private_key", str(pki / "router.key"))
     _set(config, "transport/link/tls/listen_certificate", str(pki / "router.pem"))
-    if acl:
-        rules = zenoh.Config.from_file(str(DOCS / "acl-router.json5"))
-        config.insert_json5("access_control", rules.get_json("access_control"))
+    assert json.loads(config.get_json("access_control/enabled")) is acl
     return config
 
 
