@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import json
 import threading
 from pathlib import Path
 
@@ -10,8 +11,8 @@ import pytest
 
 from egcvmap_stream.fusion.classical import ClassicalFuser
 from egcvmap_stream.planner import TileSubscriber
-from egcvmap_stream.recording import RecordingWriter, read_messages
-from egcvmap_stream.replay.recorder import WorkerRecording, run_metadata
+from egcvmap_stream.recording import RecordingWriter, read_messages, read_metadata
+from egcvmap_stream.replay.recorder import FUSER, UPDATER, WORKER, WorkerRecording, run_metadata
 from egcvmap_stream.replay.runner import check_recording, republish
 from egcvmap_stream.transport.session import SessionConfig, open_session
 from egcvmap_stream.vehicle import VehiclePublisher
@@ -19,6 +20,7 @@ from egcvmap_stream.worker.config import WorkerConfig
 from egcvmap_stream.worker.service import TileWorker
 
 from .conftest import fast_updater_config, row_of_tiles, synthetic_trip, wait_for
+from .processes import Service, endpoint_from
 
 pytestmark = pytest.mark.integration
 
@@ -69,3 +71,40 @@ def test_republish_puts_every_recorded_trip_payload(router_endpoint: str) -> Non
             subscriber.undeclare()
     assert sent == len(expected)
     assert received == expected  # same bytes, same order
+
+
+def test_worker_process_records_and_replay_publishes_through_the_cli(tmp_path: Path) -> None:
+    """``egcvmap worker --record`` as a process; its recording replays exactly, and
+    ``egcvmap replay --publish`` feeds it to a second worker process."""
+    first, second = tmp_path / "first.mcap", tmp_path / "second.mcap"
+    worker = Service(["worker", "--listen", "tcp/127.0.0.1:0", "--worker-id", "rec-w1", "--metrics-interval",
+                      "0", "--debounce-ms", "50", "--record", str(first)])
+    try:
+        endpoint = endpoint_from(worker.wait_line(r"listening on (tcp/\S+)", 30.0))
+        worker.wait_line("serving", 30.0)
+        tiles = row_of_tiles(2)
+        with open_session(SessionConfig.client([endpoint])) as session, VehiclePublisher(session) as vehicle:
+            sent = sum(len(vehicle.publish_trip(synthetic_trip(tiles, i, seed=8))) for i in range(4))
+            with TileSubscriber(session, tiles=tiles) as planner:
+                assert planner.wait_until(lambda p: all(p.replica(t) is not None for t in tiles), 20.0)
+    finally:
+        assert worker.stop() == 0
+    metadata = read_metadata([first])
+    assert metadata[WORKER]["worker_id"] == "rec-w1" and metadata[FUSER]["name"] == "classical"
+    assert json.loads(metadata[UPDATER]["triggers.debounce_ns"]) == 50_000_000
+    result = check_recording([first]).result
+    assert result.identical and result.inputs == sent and result.updates >= 2
+
+    replayer = Service(["worker", "--listen", "tcp/127.0.0.1:0", "--worker-id", "rec-w2",
+                        "--metrics-interval", "0", "--record", str(second)])
+    try:
+        endpoint = endpoint_from(replayer.wait_line(r"listening on (tcp/\S+)", 30.0))
+        replayer.wait_line("serving", 30.0)
+        publish = Service(["replay", "--publish", str(first), "--connect", endpoint, "--fast",
+                           "--no-progress"])
+        publish.wait_line(rf"republished {sent} trip payloads", 30.0)
+        assert publish.proc.wait(timeout=30) == 0
+    finally:
+        assert replayer.stop() == 0
+    again = check_recording([second]).result
+    assert again.identical and again.inputs == sent
