@@ -10,10 +10,11 @@ A vehicle sends a trip batch as a query's payload; the worker answers with an
 * ``rejected``: any other reason code (``invalid_message``, ``rate_limited``,
   ``overloaded``...); retrying the same payload will not help.
 
-The zenoh callback only validates the key and enqueues an ``IngestRequest`` into the
-worker loop's inbox, in the same lane and order as the subscribed trip batches. The loop
-handles it like any trip batch, then answers (after the commit that made it durable) and
-finalises the query; a full inbox answers ``rejected``/``overloaded`` at once.
+The zenoh callback only enqueues an ``IngestRequest`` into the worker loop's inbox, in
+the same lane and order as the subscribed trip batches. The loop handles it like any
+trip batch (a refusal is also an error report), then answers (after the commit that made
+it durable) and finalises the query; a full inbox answers ``rejected``/``overloaded`` at
+once.
 """
 
 from __future__ import annotations
@@ -97,14 +98,15 @@ def ingest_callback(offer: Callable[[Received], bool], now_ns: Callable[[], int]
         key = str(query.key_expr)
         respond = responder(query, key)
         try:
-            tile = parse_tile_from_key(key, KeyKind.INGEST)
-        except InvalidMessage as exc:
-            respond(Verdict.refused(exc.reason, str(exc)))
-            return
+            # The loop sees the tile's trips key, as for a subscribed batch (and a recording
+            # of it replays the same way); a bad key goes as it is, to be refused and reported.
+            loop_key = trips_key(parse_tile_from_key(key, KeyKind.INGEST))
+        except InvalidMessage:
+            loop_key = key
         payload = query.payload
         attachment = query.attachment
         request = IngestRequest(
-            key=trips_key(tile),
+            key=loop_key,
             payload=payload.to_bytes() if payload is not None else b"",
             attachment=attachment.to_bytes() if attachment is not None else None,
             received_at_ns=now_ns(),

@@ -78,6 +78,8 @@ def test_acknowledged_ingestion_is_durable_idempotent_and_survives_a_restart(
             assert (wrong.status, wrong.reason) == (IngestStatus.REJECTED, "wrong_tile")
             bad_key = _ingest_raw(session, f"{PREFIX}/ingest/{tile[:12]}/{tile[:12]}0", b"")
             assert (bad_key.status, bad_key.reason) == (IngestStatus.REJECTED, "invalid_key")
+            # Every refusal is also an error report (the duplicate, garbage, wrong tile, bad key).
+            assert worker.metrics.counter("error_reports") >= 4
 
             assert wait_for(lambda: trips[3].trip_id in _latest_trip_ids(worker, tile), 30.0)
             version_before = worker.loop.history.latest_version(tile)
