@@ -159,3 +159,30 @@ def test_metadata_without_worker_records_is_refused(tmp_path: Path, recording: P
     del metadata[UPDATER]
     with pytest.raises(InvalidMessage, match="egcvmap worker --record"):
         RecordedRun.from_metadata(metadata)
+
+
+def test_learned_replay_is_identical_across_thread_counts_and_processes(tmp_path: Path) -> None:
+    """Recorded with torch on 2 threads; replayed in fresh processes on 1 and on 2 threads."""
+    import json
+    import subprocess
+    import sys
+
+    from egcvmap_stream.errors import ModelError
+    from egcvmap_stream.fusion.factory import make_fuser
+
+    try:
+        fuser = make_fuser("learned", num_threads=2)
+    except ModelError as exc:
+        pytest.skip(f"no trained checkpoint: {exc}")
+    path = tmp_path / "learned.mcap"
+    record_virtual_run(path, _inputs(8), updater_config=CONFIG, fuser=fuser, fuser_name="learned")
+    bodies = []
+    for threads in (1, 2):
+        command = [sys.executable, "-m", "egcvmap_stream.cli", "replay", "--check", str(path), "--json",
+                   "--no-progress", "--threads", str(threads)]
+        proc = subprocess.run(command, capture_output=True, text=True, timeout=300)
+        assert proc.returncode == 0, proc.stdout + proc.stderr
+        body = json.loads(proc.stdout.strip().splitlines()[-1])
+        body.pop("wall_s")
+        bodies.append(body)
+    assert bodies[0] == bodies[1] and bodies[0]["identical"] is True and bodies[0]["fusions"] > 0

@@ -95,4 +95,5 @@ def test_report_with_ground_truth(capsys: pytest.CaptureFixture[str]) -> None:
     out = capsys.readouterr().out
     assert "versions, refused:" in out and "mAP" in out
     rows = [line.split() for line in out.splitlines() if line.startswith("  ") and line.split()[0].isdigit()]
-    assert rows and all(0.0 <= float(r[-1]) <= 100.0 for r in rows)
+    scored = [float(r[11]) for r in rows if len(r) == 12]  # tiles holding ground truth
+    assert scored and all(0.0 <= v <= 100.0 for v in scored) and max(scored) > 20.0

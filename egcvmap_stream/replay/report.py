@@ -33,7 +33,7 @@ class VersionRow:
     trigger: str | None = None
     fusion_latency_ms: float | None = None  # request (poll) to result handed back
     fusion_ms: float | None = None  # the fuser's own time
-    map_percent: float | None = None
+    map_percent: float | None = None  # None: no ground truth given, or none in the tile
 
 
 @dataclass(slots=True)
@@ -96,13 +96,15 @@ def build_timelines(messages: Iterable[RecordedMessage],
     return dict(sorted(timelines.items()))
 
 
-def _map_of(tile: str, elements: Sequence[MapElement], truth_lonlat: Sequence[MapElement]) -> float:
+def _map_of(tile: str, elements: Sequence[MapElement], truth_lonlat: Sequence[MapElement]) -> float | None:
+    """Chamfer mAP (percent) in the tile's frame; None where the tile holds no ground truth."""
     from egcvmap_stream.evaluation import evaluate
 
     frame = TileFrame(tile)
     truth = [e.with_points(frame.to_local(e.points)) for e in truth_lonlat]
     predicted = [e.with_points(frame.to_local(e.points)) for e in elements]
-    return evaluate([truth], [predicted]).mean_ap
+    result = evaluate([truth], [predicted])
+    return result.mean_ap if sum(result.num_gt.values()) else None
 
 
 def read_ground_truth(path: str | Path) -> list[MapElement]:
