@@ -2,11 +2,15 @@
 
 from __future__ import annotations
 
-from dataclasses import replace
+import contextlib
+from dataclasses import fields, replace
 from pathlib import Path
 
+import msgpack
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 from updater_scenes import SECOND, MedianFuser, TripMaker, ground_truth, tile_at
 
 from egcvmap_stream import codec
@@ -14,7 +18,8 @@ from egcvmap_stream.domain import TileExtent, TripKey
 from egcvmap_stream.errors import StateError
 from egcvmap_stream.store import StoredDiff, TileStore
 from egcvmap_stream.store.database import StateLocked
-from egcvmap_stream.updater import TileUpdater, TriggerConfig, UpdaterConfig, WindowConfig
+from egcvmap_stream.store.records import decode_counters, decode_pending, decode_published
+from egcvmap_stream.updater import PublishedState, TileUpdater, TriggerConfig, UpdaterConfig, WindowConfig
 
 TILE = tile_at(48.137)
 T0 = 1_767_225_600 * SECOND
@@ -203,3 +208,24 @@ def test_remembered_keys_follow_every_snapshot_exactly(tmp_path: Path) -> None:
             assert stored is not None and stored.seen == updater.snapshot().seen
     with TileStore.in_dir(tmp_path) as store:
         assert store.load(TILE) == updater.snapshot()
+
+
+@given(st.binary(max_size=400))
+def test_damaged_records_raise_only_state_errors(blob: bytes) -> None:
+    for decode in (decode_published, decode_pending, decode_counters):
+        with contextlib.suppress(StateError):
+            decode(blob, "record")
+
+
+_LEAVES = (st.none() | st.booleans() | st.integers(-(2**63), 2**64 - 1) | st.floats()
+           | st.text(max_size=8) | st.binary(max_size=40))
+_KEYS = st.sampled_from([*(f.name for f in fields(PublishedState)), "other"]) | st.text(max_size=8)
+
+
+@given(st.recursive(_LEAVES, lambda inner: st.lists(inner, max_size=6)
+                    | st.dictionaries(_KEYS, inner, max_size=10), max_leaves=30))
+def test_well_formed_msgpack_of_the_wrong_shape_raises_only_state_errors(value: object) -> None:
+    blob = msgpack.packb(value, use_bin_type=True)
+    for decode in (decode_published, decode_pending, decode_counters):
+        with contextlib.suppress(StateError):
+            decode(blob, "record")
