@@ -213,6 +213,8 @@ class Replayer:
                                    f"recorded error report ({report.reason}) on {report.key}, but the "
                                    "replay accepted that payload", (f"detail: {report.detail}",)))
         t, reason = expected.popleft()
+        if not expected:
+            del self._refusals[report.key]
         if reason != report.reason:
             raise _Stop(Divergence(t, tile, None, f"payload on {report.key} refused as {report.reason!r} "
                                    f"live, as {reason!r} in the replay", (f"detail: {report.detail}",)))
