@@ -5,9 +5,10 @@
 Per case: a zenoh router on loopback (this process), a worker child process connected to
 it and recording to ``<out>/<name>.mcap``, simulated vehicles putting a district's trips
 (capture times moved to the present), then the worker is stopped (SIGTERM finishes the
-file). Every case also sends one trip twice (a duplicate), one malformed payload and one
-payload whose key names another tile, and starts a second planner halfway through (a late
-planner: its state query and the replies are in the recording). The district's final
+file). Every case also sends one trip twice (a duplicate), one malformed payload, one
+payload whose key names another tile, one trip by acknowledged ingestion and one ingest
+query on a key naming no tile, and starts a second planner halfway through (a late planner:
+its state query and the replies are in the recording). The district's final
 ground truth goes to ``<name>.truth.tsv`` (for ``egcvmap replay --report --ground-truth``).
 """
 
@@ -31,6 +32,7 @@ from egcvmap_stream.keyexpr import trips_key
 from egcvmap_stream.planner import TileSubscriber
 from egcvmap_stream.sim import DistrictConfig, simulate_district
 from egcvmap_stream.transport.publishers import declare_reliable_publisher
+from egcvmap_stream.transport.queries import get_replies
 from egcvmap_stream.transport.session import (
     ANY_LOOPBACK_PORT,
     SessionConfig,
@@ -155,7 +157,14 @@ def _drive(case: Case, district: object, endpoint: str) -> None:
         try:
             for k, trip in enumerate(trips):
                 trip = dataclasses.replace(trip, captured_at_ns=time.time_ns())
-                batches = vehicles.publish_trip(trip)
+                if k == 5:  # acknowledged ingestion, and a query on an ingest key naming no tile
+                    acks = vehicles.publish_trip(trip, ack=True)
+                    batches = [ack.batch for ack in acks]
+                    region = batches[0].tile[:12] if batches else tiles[0][:12]
+                    get_replies(vehicles_session, f"egcvmap/v1/ingest/{region}/not-a-tile", 5.0,
+                                payload=b"\x80")
+                else:
+                    batches = vehicles.publish_trip(trip)
                 sent.append((trip, batches))
                 if k == 2:
                     vehicles.publish_trip(trip)  # the same trip again: a duplicate

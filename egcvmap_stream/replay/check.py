@@ -147,7 +147,7 @@ class Replayer:
 
     def _dispatch(self, message: RecordedMessage) -> None:
         kind, topic = message.kind, message.topic
-        if kind == "trip_batch" and topic.split("/")[2:3] == ["trips"]:
+        if kind == "trip_batch":  # the loop records only its inputs with this kind (any key)
             self._on_input(message)
         elif kind == FUSION_KIND:
             event = decode_event(message.payload)

@@ -16,7 +16,7 @@ from egcvmap_stream import codec
 from egcvmap_stream.domain import MapElement
 from egcvmap_stream.errors import InvalidMessage
 from egcvmap_stream.recording import RecordedMessage
-from egcvmap_stream.tiles import TileFrame
+from egcvmap_stream.tiles import TileFrame, is_tile_key
 from egcvmap_stream.worker.decisions import FUSION_KIND, CompletionEvent, PollEvent, decode_event
 
 
@@ -57,8 +57,10 @@ def build_timelines(messages: Iterable[RecordedMessage],
 
     for message in messages:
         kind, topic = message.kind, message.topic
-        if kind == "trip_batch" and "/trips/" in topic:
-            timeline(topic.rsplit("/", 1)[-1]).inputs += 1
+        if kind == "trip_batch":
+            tile = topic.rsplit("/", 1)[-1]
+            if is_tile_key(tile):  # payloads on keys naming no tile show as refused only
+                timeline(tile).inputs += 1
         elif kind == FUSION_KIND:
             event = decode_event(message.payload)
             if isinstance(event, PollEvent) and event.request_id is not None:
@@ -70,7 +72,8 @@ def build_timelines(messages: Iterable[RecordedMessage],
                 report = codec.decode_error_report(message.payload)
             except InvalidMessage:
                 continue
-            timeline(report.key.rsplit("/", 1)[-1]).refused[report.reason] += 1
+            tile = report.key.rsplit("/", 1)[-1]
+            timeline(tile if is_tile_key(tile) else "(no tile)").refused[report.reason] += 1
         elif kind == "tile_update" and topic.endswith("/update"):
             update = codec.decode_tile_update(message.payload)
             trips = set(update.trip_ids)
