@@ -79,7 +79,7 @@ def test_fleet_two_workers_and_a_planner_in_separate_processes(tmp_path) -> None
                          "--rate", "0", "--no-change", "--centre", f"{CENTRE.lon0},{CENTRE.lat0}"])
         services.append(fleet)
         summary = json.loads(fleet.wait_line(r"fleet summary (\{.*\})", 120.0).group(1))
-        assert fleet.stop() == 0
+        assert fleet.proc.wait(timeout=60) == 0
         assert summary["trips"] == TRIPS
         assert set(summary["tiles"]) == set(expected)
 
