@@ -186,3 +186,21 @@ def test_learned_replay_is_identical_across_thread_counts_and_processes(tmp_path
         body.pop("wall_s")
         bodies.append(body)
     assert bodies[0] == bodies[1] and bodies[0]["identical"] is True and bodies[0]["fusions"] > 0
+
+
+def test_recordings_of_two_workers_replay_together(tmp_path: Path, recording: Path) -> None:
+    other_tile = tile_of(11.62, 48.15)
+    batches = [road_batch(other_tile, RoadTruth(), i, seed=4) for i in range(6)]
+    inputs = [(EPOCH_NS + (100 + i) * SECOND_NS, trips_key(other_tile), codec.encode_trip_batch(b))
+              for i, b in enumerate(batches)]
+    second = tmp_path / "second.mcap"
+    record_virtual_run(second, inputs, updater_config=CONFIG, fuser=ClassicalFuser(), fuser_name="classical",
+                       worker_id="second")
+    both = check_recording([recording, second]).result
+    alone = check_recording([recording]).result
+    assert both.identical and both.updates > alone.updates
+    different = tmp_path / "different.mcap"
+    record_virtual_run(different, inputs, updater_config=UpdaterConfig(), fuser=ClassicalFuser(),
+                       fuser_name="classical")
+    with pytest.raises(InvalidMessage, match="different configurations"):
+        check_recording([recording, different])

@@ -12,8 +12,8 @@ from __future__ import annotations
 import json
 import platform
 import sys
-from collections.abc import Mapping
-from dataclasses import asdict, dataclass
+from collections.abc import Mapping, Sequence
+from dataclasses import asdict, dataclass, replace
 from typing import Any, Final
 
 from egcvmap_stream import __version__
@@ -133,6 +133,24 @@ class RecordedRun:
     rate_limit: RateLimitConfig | None
     software_version: str
     resumed_tiles: tuple[str, ...]
+
+    @classmethod
+    def combined(cls, runs: Sequence[RecordedRun]) -> RecordedRun:
+        """One run from the recordings of several workers (or parts of one): they must share
+        the configuration, fuser and rate limit; their regions are joined (tiles replay
+        independently, so workers on disjoint regions replay as one serving them all)."""
+        first = runs[0]
+        for other in runs[1:]:
+            for name in ("updater", "fuser_name", "fuser_options", "model_id", "rate_limit"):
+                if getattr(other, name) != getattr(first, name):
+                    raise InvalidMessage(f"metadata.{name}", "the recordings come from workers with "
+                                         "different configurations; check them one by one")
+        regions: tuple[str, ...] = ()
+        if all(run.worker.regions for run in runs):  # no regions: that worker served every one
+            regions = tuple(sorted({r for run in runs for r in run.worker.regions}))
+        worker = replace(first.worker, regions=regions)
+        resumed = tuple(sorted({t for run in runs for t in run.resumed_tiles}))
+        return replace(first, worker=worker, resumed_tiles=resumed)
 
     @classmethod
     def from_metadata(cls, metadata: Mapping[str, Mapping[str, str]],

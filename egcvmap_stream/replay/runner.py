@@ -13,8 +13,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
 
+from egcvmap_stream.errors import InvalidMessage
 from egcvmap_stream.fusion.base import Fuser
-from egcvmap_stream.recording import RecordedMessage, read_messages, read_metadata
+from egcvmap_stream.recording import RecordedMessage, expand_paths, read_messages, read_metadata
 from egcvmap_stream.replay.check import CheckResult, Replayer
 from egcvmap_stream.replay.recorder import RecordedRun
 
@@ -95,12 +96,16 @@ def check_recording(
 
     ``topics``: key expressions; select whole tiles (all of a tile's keys and its fusion
     decisions), since tiles replay independently. ``end_ns``: stop before this log time.
+    Several workers' recordings (disjoint regions, one configuration) replay together.
     ``overrides``: configuration fields to change (``{"diff.tolerance_floor_m": 0.3}``),
     to see what a change would do to the recorded run (it diverges). Raises
     ``InvalidMessage`` when the recording cannot be replayed here (no worker metadata, a
     resumed worker, another model id).
     """
-    run = RecordedRun.from_metadata(read_metadata(paths), overrides)
+    files = expand_paths(paths)
+    if not files:
+        raise InvalidMessage("files", "no recording given")
+    run = RecordedRun.combined([RecordedRun.from_metadata(read_metadata([f]), overrides) for f in files])
     replayer = Replayer(run, make_fuser(run))
     meter = Progress(progress)
     started = time.perf_counter()
