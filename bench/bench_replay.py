@@ -3,9 +3,10 @@
 A district's trips (``sim.simulate_district``) are split per tile and fed at a fleet's rate
 (``--batches-per-s``; 100 vehicles over 100 tiles, 4 trips per vehicle and hour, each
 crossing 10 tiles, make 4,000 batches per hour, 1.1 per second) into a real worker loop on a
-virtual clock, which records like a live worker (``replay.virtual``). The check of that
-recording is timed: wall time, recorded span, fusions per second. Then the golden
-recordings are checked as they are (bursty: much denser than a fleet).
+virtual clock, which records like a live worker (``replay.virtual``). Printed: the size of
+that recording (inputs, decisions, outputs) per batch and per fleet hour, and the timed
+check of it (wall time, recorded span, fusions per second). Then the golden recordings
+are checked as they are (bursty: much denser than a fleet).
 
     .venv/bin/python bench/bench_replay.py [--trips N] [--batches-per-s R] [--fusers classical ...]
 """
@@ -16,12 +17,14 @@ import argparse
 import dataclasses
 import tempfile
 import time
+from collections import Counter
 from pathlib import Path
 
 from egcvmap_stream import codec
 from egcvmap_stream.errors import ModelError
 from egcvmap_stream.fusion.factory import make_fuser
 from egcvmap_stream.keyexpr import trips_key
+from egcvmap_stream.recording import read_messages
 from egcvmap_stream.replay.runner import check_recording
 from egcvmap_stream.replay.virtual import record_virtual_run
 from egcvmap_stream.sim import DistrictConfig, simulate_district
@@ -29,6 +32,8 @@ from egcvmap_stream.tiles import split_trip
 from egcvmap_stream.updater.config import UpdaterConfig, WindowConfig
 
 ROOT = Path(__file__).resolve().parent.parent
+#: 100 vehicles x 4 trips per hour x 10 tiles per trip (docs/RECORDING.md, fleet figure).
+FLEET_BATCHES_PER_HOUR = 4_000
 
 
 def fleet_inputs(trips: int, batches_per_s: float, seed: int) -> list[tuple[int, str, bytes]]:
@@ -42,6 +47,21 @@ def fleet_inputs(trips: int, batches_per_s: float, seed: int) -> list[tuple[int,
             out.append((t, trips_key(batch.tile), codec.encode_trip_batch(batch)))
             t += gap_ns
     return out
+
+
+def _print_size(name: str, path: Path, batches: int) -> None:
+    """On-disk size of the worker's own recording, split by kind, and per fleet hour."""
+    raw: Counter[str] = Counter()
+    count: Counter[str] = Counter()
+    for message in read_messages([path]):
+        raw[message.kind] += len(message.payload)
+        count[message.kind] += 1
+    size = path.stat().st_size
+    parts = ", ".join(f"{kind} {count[kind]} x {raw[kind] / count[kind]:,.0f} B" for kind in sorted(raw))
+    print(f"{name}: recording {size / 1e6:.2f} MB on disk for {batches} batches = "
+          f"{size / batches:,.0f} B per batch (zstd; payloads before compression: {parts}); "
+          f"at {FLEET_BATCHES_PER_HOUR} batches per hour: "
+          f"{size / batches * FLEET_BATCHES_PER_HOUR / 1e6:.1f} MB per hour")
 
 
 def main() -> int:
@@ -67,6 +87,7 @@ def main() -> int:
             started = time.perf_counter()
             versions = record_virtual_run(path, inputs, updater_config=config, fuser=fuser, fuser_name=name)
             record_s = time.perf_counter() - started
+            _print_size(name, path, len(inputs))
             checked = check_recording([path])
             result = checked.result
             assert result.identical, result.divergence
