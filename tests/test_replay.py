@@ -5,6 +5,8 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from road_trips import EPOCH_NS, SECOND_NS, RoadTruth, road_batch
 
 from egcvmap_stream import codec
@@ -204,3 +206,26 @@ def test_recordings_of_two_workers_replay_together(tmp_path: Path, recording: Pa
                        fuser_name="classical")
     with pytest.raises(InvalidMessage, match="different configurations"):
         check_recording([recording, different])
+
+
+@settings(max_examples=8, deadline=None)
+@given(gaps_ms=st.lists(st.integers(0, 1500), min_size=4, max_size=12), seed=st.integers(0, 1000),
+       debounce_ms=st.sampled_from([0, 100, 400]), pending=st.integers(1, 4))
+def test_any_timing_replays_exactly(tmp_path_factory: pytest.TempPathFactory, gaps_ms: list[int], seed: int,
+                                    debounce_ms: int, pending: int) -> None:
+    """Bursts, quiet gaps, equal times, duplicates: the recording replays exactly whatever the timing."""
+    config = UpdaterConfig(window=WindowConfig(max_trips=4, max_future_skew_ns=10**18),
+                           triggers=TriggerConfig(debounce_ns=debounce_ms * 1_000_000,
+                                                  max_pending_trips=pending, max_staleness_ns=SECOND_NS))
+    t = EPOCH_NS + 100 * SECOND_NS
+    inputs = []
+    for i, gap in enumerate(gaps_ms):
+        t += gap * 1_000_000
+        batch = road_batch(TILE, RoadTruth() if i % 5 else MOVED, seed % 3 + i % 4, seed=seed)  # repeats
+        inputs.append((t, trips_key(TILE), codec.encode_trip_batch(batch)))
+    path = tmp_path_factory.mktemp("timing") / "run.mcap"
+    record_virtual_run(path, inputs, updater_config=config, fuser=SingleTripFuser(), fuser_name="single-trip",
+                       tick_ns=20_000_000)
+    result = check_recording([path]).result
+    assert result.identical, result.divergence
+    assert result.inputs == len(inputs)
