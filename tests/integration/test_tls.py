@@ -84,10 +84,11 @@ def router_config(pki: Path, acl: bool = False) -> zenoh.Config:
     return config
 
 
-def client_config(pki: Path, endpoint: str, role: str | None, ca: Path | None = None) -> zenoh.Config:
+def client_config(pki: Path, endpoint: str, role: str | None, ca: Path | None = None,
+                  timeout_ms: int = 5000) -> zenoh.Config:
     config = zenoh.Config.from_file(str(DOCS / "tls-client.json5"))
     _set(config, "connect/endpoints", [endpoint])
-    _set(config, "connect/timeout_ms", 2000)
+    _set(config, "connect/timeout_ms", timeout_ms)
     _set(config, "transport/link/tls/root_ca_certificate", str(ca or pki / "ca.pem"))
     if role is None:
         _set(config, "transport/link/tls/enable_mtls", False)
@@ -150,11 +151,11 @@ def test_clients_without_a_certificate_or_trusting_another_ca_are_refused(
     router = _open(opened, router_config(pki))
     endpoint = tls_endpoint(router)
     with pytest.raises(zenoh.ZError):  # mutual TLS: no client certificate
-        _open(opened, client_config(pki, endpoint, None))
+        _open(opened, client_config(pki, endpoint, None, timeout_ms=500))
     with pytest.raises(zenoh.ZError):  # the router's certificate is not from the trusted CA
-        _open(opened, client_config(pki, endpoint, "egcvmap-vehicle", ca=stranger / "ca.pem"))
+        _open(opened, client_config(pki, endpoint, "egcvmap-vehicle", ca=stranger / "ca.pem", timeout_ms=500))
     with pytest.raises(zenoh.ZError):  # a certificate from another CA
-        _open(opened, client_config(stranger, endpoint, "egcvmap-vehicle", ca=pki / "ca.pem"))
+        _open(opened, client_config(stranger, endpoint, "egcvmap-vehicle", ca=pki / "ca.pem", timeout_ms=500))
 
 
 def _exchange(pki: Path, opened: list[zenoh.Session], acl: bool) -> dict[str, list]:
