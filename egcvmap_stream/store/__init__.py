@@ -6,7 +6,8 @@ gives the ``UpdaterState`` a restarted ``TileUpdater`` resumes from.
 """
 
 from egcvmap_stream.store.database import SCHEMA_VERSION, STATE_FILE, StateLocked
-from egcvmap_stream.store.tile_store import StoredDiff, StoredTile, StoredTrip, TileStore, to_updater_state
+from egcvmap_stream.store.tile_store import TileStore
+from egcvmap_stream.store.values import StoredDiff, StoredTile, StoredTrip, to_updater_state
 
 __all__ = [
     "SCHEMA_VERSION",
