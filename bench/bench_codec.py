@@ -4,7 +4,8 @@ Prints messages/s, best of several interleaved repeats, for:
 
 * msgpack's bare ``unpackb`` of the same bytes (the floor), with default options and with
   the codec's options (arrays as tuples, size limits);
-* ``decode_trip_batch`` (decode + full validation into domain values);
+* ``decode_trip_batch`` (decode + full validation into domain values), and its general
+  path alone (what payloads the byte-level fast path steps aside for cost);
 * ``encode_trip_batch`` (validation + packing);
 
 and the ratio of decode time to the floor's. Run: ``.venv/bin/python bench/bench_codec.py``.
@@ -75,8 +76,8 @@ def best_rates(cases: dict[str, Callable[[], object]], number: int, repeats: int
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--number", type=int, default=500, help="calls per timing")
-    parser.add_argument("--repeats", type=int, default=15, help="timings per case; the best is kept")
+    parser.add_argument("--number", type=int, default=50, help="calls per timing")
+    parser.add_argument("--repeats", type=int, default=200, help="timings per case; the best is kept")
     args = parser.parse_args()
 
     batch = realistic_batch()
@@ -86,6 +87,7 @@ def main() -> int:
         "msgpack.unpackb (floor)": lambda: msgpack.unpackb(payload),
         "msgpack.unpackb, codec options": lambda: msgpack.unpackb(payload, **options),
         "decode_trip_batch": lambda: codec.decode_trip_batch(payload),
+        "decode, general path only": lambda: codec._decode_trip_batch(payload),
         "encode_trip_batch": lambda: codec.encode_trip_batch(batch),
     }
     seconds = best_rates(cases, args.number, args.repeats)
@@ -98,8 +100,9 @@ def main() -> int:
     floor = seconds["msgpack.unpackb (floor)"]
     floor_options = seconds["msgpack.unpackb, codec options"]
     decode = seconds["decode_trip_batch"]
+    general = seconds["decode, general path only"]
     print(f"decode / floor: {decode / floor:.2f}x  (vs unpackb with the codec's options: "
-          f"{decode / floor_options:.2f}x)")
+          f"{decode / floor_options:.2f}x); general path / floor: {general / floor:.2f}x")
     return 0
 
 

@@ -11,6 +11,8 @@ they are given, so they never emit a message that the decoders reject.
 Decoding is vectorised (``limits.elements_fast``): all points of a message are converted
 and range-checked in one numpy pass; only when that pass finds anything unusual are the
 points walked one by one, which yields the exact error (or accepts, e.g. integers).
+Trip batches, decoded for every trip a worker receives, first try ``trip_scan``, which
+reads plainly valid ones straight from the bytes.
 """
 
 from __future__ import annotations
@@ -71,6 +73,7 @@ from egcvmap_stream.limits import (
     require,
 )
 from egcvmap_stream.tiles import validate_tile
+from egcvmap_stream.trip_scan import scan_trip_batch
 
 #: Message kind -> the ``schema`` constant its messages carry.
 SCHEMA_NAMES: dict[str, str] = {
@@ -144,6 +147,12 @@ def _unpack(payload: bytes, kind: str) -> dict[str, Any]:
 
 
 def decode_trip_batch(payload: bytes) -> TripBatch:
+    """A trip batch: the byte-level fast path when it applies, else the general decoder."""
+    batch = scan_trip_batch(payload)
+    return batch if batch is not None else _decode_trip_batch(payload)
+
+
+def _decode_trip_batch(payload: bytes) -> TripBatch:
     m = _unpack(payload, "trip_batch")
     vehicle_id = check_string(require(m, "vehicle_id"), "vehicle_id", ID_RE, "an id")
     trip_id = check_string(require(m, "trip_id"), "trip_id", ID_RE, "an id")
