@@ -5,9 +5,12 @@ from __future__ import annotations
 import pytest
 
 from egcvmap_stream.keyexpr import WORKERS_ALL_KEY
+from egcvmap_stream.planner import TileSubscriber
 from egcvmap_stream.transport.queries import alive_keys
 from egcvmap_stream.transport.session import SessionConfig, open_session
+from egcvmap_stream.vehicle import VehiclePublisher
 
+from .conftest import row_of_tiles, synthetic_trip
 from .processes import Service, endpoint_from
 
 pytestmark = pytest.mark.integration
@@ -35,3 +38,21 @@ def test_worker_refuses_options_it_cannot_honour() -> None:
     assert worker.proc.wait(timeout=30) == 2
     worker.stop()
     assert any("need --state-dir" in line for line in worker.lines)
+
+
+def test_worker_without_connect_hosts_the_router() -> None:
+    worker = Service(["worker", "--listen", "tcp/127.0.0.1:0", "--worker-id", "embedded-1",
+                      "--debounce-ms", "50", "--metrics-interval", "0"])
+    try:
+        endpoint = endpoint_from(worker.wait_line(r"router listening on (tcp/\S+)", 30.0))
+        worker.wait_line(r"embedded-1 .* serving every region", 30.0)
+        tiles = row_of_tiles(1)
+        with open_session(SessionConfig.client([endpoint])) as vehicle_session, \
+                open_session(SessionConfig.client([endpoint])) as planner_session, \
+                TileSubscriber(planner_session, tiles=tiles) as planner, \
+                VehiclePublisher(vehicle_session, match_timeout_s=5.0) as vehicle:
+            vehicle.publish_trip(synthetic_trip(tiles, 0, seed=9))
+            assert vehicle.unmatched == 0
+            assert planner.wait_version(tiles[0], 1, 20.0)
+    finally:
+        assert worker.stop() == 0
