@@ -248,6 +248,11 @@ class TileSubscriber:
             if diff.to_version <= base.version or diff.from_version != base.version:
                 continue
             if not self._apply(base, diff, resynced=True):
+                # The held diffs do not lead to a state we can verify: take the full state.
+                self._needs_resync.discard(tile)
+                for message in get_replies(self._session, state_key(tile), self._query_timeout_s).replies:
+                    if message.kind == UPDATE_KIND:
+                        self._take_full_state(message.payload)
                 break
 
     def _take_full_state(self, payload: bytes) -> None:
