@@ -1,0 +1,83 @@
+"""The worker loop and its history without zenoh: outputs, overflow policy, state answers."""
+
+from __future__ import annotations
+
+from road_trips import BEFORE, SECOND_NS, TILE, road_batch
+
+from egcvmap_stream import codec
+from egcvmap_stream.fusion.classical import ClassicalFuser
+from egcvmap_stream.keyexpr import diff_key, errors_key, trips_key, update_key
+from egcvmap_stream.testing import FakeClock
+from egcvmap_stream.transport.subscribers import Received
+from egcvmap_stream.updater.config import TriggerConfig, UpdaterConfig, WindowConfig
+from egcvmap_stream.updater.diff import apply_diff, empty_update
+from egcvmap_stream.worker.config import WorkerConfig
+from egcvmap_stream.worker.history import DIFF_KIND, UPDATE_KIND, PublishedHistory
+from egcvmap_stream.worker.loop import WorkerLoop, list_outbox, wire_model_id
+
+
+def _loop(clock: FakeClock, capacity: int = 100) -> tuple[WorkerLoop, list[tuple[str, bytes, str]]]:
+    outbox, sent = list_outbox()
+    config = UpdaterConfig(window=WindowConfig(max_trips=10, max_age_ns=10**18, max_future_skew_ns=10**18),
+                           triggers=TriggerConfig(debounce_ns=0, max_pending_trips=1))
+    worker = WorkerConfig("core-1", queue_capacity=capacity, block_timeout_s=0.0, metrics_interval_s=0)
+    loop = WorkerLoop(worker, config, ClassicalFuser(), outbox, clock=clock, inline_fusion=True)
+    return loop, sent
+
+
+def _received(index: int, clock: FakeClock) -> Received:
+    payload = codec.encode_trip_batch(road_batch(TILE, BEFORE, index))
+    return Received(trips_key(TILE), payload, None, clock.now_ns())
+
+
+def test_each_trip_gives_an_update_and_a_diff_that_chain() -> None:
+    clock = FakeClock(road_batch(TILE, BEFORE, 0).captured_at_ns)
+    loop, sent = _loop(clock)
+    for i in range(4):
+        clock.advance(SECOND_NS)
+        assert loop.offer(_received(i, clock))
+        loop.step()
+    assert loop.idle()
+    kinds = [(key, kind) for key, _, kind in sent]
+    assert kinds == [(update_key(TILE), UPDATE_KIND), (diff_key(TILE), DIFF_KIND)] * 4
+    replica = empty_update(TILE)
+    for _, payload, kind in sent:
+        if kind == DIFF_KIND:
+            replica = apply_diff(replica, codec.decode_tile_diff(payload))
+    latest = codec.decode_tile_update(sent[-2][1])
+    assert latest.version == 4
+    assert (replica.version, replica.content_hash) == (latest.version, latest.content_hash)
+    assert loop.metrics.counter("published") == 4
+    assert loop.metrics.snapshot()["histograms"]["trip_to_update_ms"]["count"] == 4
+
+
+def test_a_full_queue_rejects_with_overloaded_reports() -> None:
+    clock = FakeClock(road_batch(TILE, BEFORE, 0).captured_at_ns)
+    loop, sent = _loop(clock, capacity=2)
+    results = [loop.offer(_received(i, clock)) for i in range(5)]
+    assert results == [True, True, False, False, False]
+    loop.step()
+    reports = [codec.decode_error_report(p) for key, p, kind in sent if kind == "error_report"]
+    assert [r.reason for r in reports] == ["overloaded"] * 3
+    assert {key for key, _, kind in sent if kind == "error_report"} == {errors_key(TILE)}
+    assert loop.metrics.counter("rejected.overloaded") == 3
+    assert loop.metrics.counter("accepted") == 2
+
+
+def test_history_answers_with_the_diff_chain_or_the_full_state() -> None:
+    history = PublishedHistory(max_diffs=2)
+    assert history.answer(TILE, None) == []
+    for v in (1, 2, 3):
+        history.record(TILE, v, f"u{v}".encode(), (v - 1, v, f"d{v}".encode()))
+    assert history.answer(TILE, None) == [(UPDATE_KIND, b"u3")]
+    assert history.answer(TILE, 1) == [(DIFF_KIND, b"d2"), (DIFF_KIND, b"d3")]
+    assert history.answer(TILE, 0) == [(UPDATE_KIND, b"u3")]  # d1 no longer held
+    assert history.answer(TILE, 3) == [(UPDATE_KIND, b"u3")]
+    assert history.answer(TILE, 9) == [(UPDATE_KIND, b"u3")]
+
+
+def test_long_model_ids_become_wire_safe_digests() -> None:
+    assert wire_model_id("classical/1(k=1)") == "classical/1(k=1)"
+    long_id = "classical/1(" + "x=1," * 60 + ")"
+    safe = wire_model_id(long_id)
+    assert len(safe) <= 128 and safe.startswith("classical/1#sha256:") and safe == wire_model_id(long_id)
