@@ -65,7 +65,7 @@ def main() -> None:
                 run(simulate, log)
             rows = []
             for fuser in args.fusers.split(","):
-                pred = args.work / setting / fuser
+                pred = args.work / setting / (f"{fuser}-max{args.max_trips}" if args.max_trips else fuser)
                 extra = ["--max-trips", str(args.max_trips)] if args.max_trips else []
                 start = time.perf_counter()
                 run(egcvmap("fuse-dataset", str(data), "--out", str(pred), "--fuser", fuser, *extra), log)
@@ -78,7 +78,8 @@ def main() -> None:
                     + f" | {result['mAP']:.2f} |"
                 )
                 print(f"  ({fuser}: fuse-dataset took {seconds:.1f} s)", file=sys.stderr)
-            title = f"{condition}, {fleet} ({args.scenes} scenes, {args.trips} trips, seeds from {args.seed})"
+            trips = f"{args.trips} trips" + (f", fusing the last {args.max_trips}" if args.max_trips else "")
+            title = f"{condition}, {fleet} ({args.scenes} scenes, {trips}, seeds from {args.seed})"
             print(f"### {title}\n")
             print("| fuser | AP_lane | AP_stop | AP_cross | mAP |")
             print("|---|---|---|---|---|")
