@@ -22,6 +22,7 @@ import functools
 import numbers
 from collections.abc import Sequence
 from dataclasses import dataclass
+from itertools import accumulate
 from pathlib import Path
 from typing import Any
 
@@ -47,6 +48,7 @@ from egcvmap_stream.limits import (
     MAX_COVERAGE_POINTS,
     MAX_DETAIL_LENGTH,
     MAX_ELEMENTS,
+    MAX_INT64,
     MAX_KEY_LENGTH,
     MAX_PAYLOAD_BYTES,
     MAX_POINTS,
@@ -285,23 +287,52 @@ def _elements_out(elements: Sequence[MapElement], key: str, map_element: bool) -
         if not isinstance(e, MapElement) or not isinstance(e.cls, ElementClass):
             raise InvalidMessage(f"{key}[{i}]", f"expected a MapElement with an ElementClass, got "
                                  f"{type(e).__name__}")
-    # One range check over all points; only a failure is looked for element by element.
-    in_range = not elements or first_bad_coordinate(np.concatenate([e.points for e in elements]), key) is None
-    out = []
-    for i, e in enumerate(elements):
+    if not elements:
+        return []
+    # One range check and one conversion to lists over all points; a failure is looked
+    # for element by element.
+    everything = np.concatenate([e.points for e in elements])
+    in_range = first_bad_coordinate(everything, key) is None
+    lists = everything.tolist()
+    ends = list(accumulate(len(e.points) for e in elements))
+    return [
+        _element_out(e, lists[end - len(e.points) : end], key, i, map_element, in_range)
+        for i, (e, end) in enumerate(zip(elements, ends, strict=True))
+    ]
+
+
+def _element_out(
+    e: MapElement, points: list[list[float]], key: str, i: int, map_element: bool, in_range: bool
+) -> dict[str, Any]:
+    """One element for packing (``points``: its points as lists): plain values pass a quick
+    test, others the checks with paths."""
+    score, element_id, support = e.score, e.element_id, e.support
+    if not (
+        in_range
+        and (2 if not e.cls.is_closed else 3) <= len(points) <= MAX_POINTS
+        and (not e.cls.is_closed or _plain_ring(points))
+        and ((type(score) is float and 0.0 <= score <= 1.0) or (score is None and not map_element))
+        and (not map_element or (type(element_id) is str and ELEMENT_ID_RE.fullmatch(element_id) is not None
+                                 and type(support) is int and 0 <= support <= MAX_INT64))
+    ):
         path = f"{key}[{i}]"
-        item: dict[str, Any] = {}
+        points = _points_out(e.points, f"{path}.points", e.cls.is_closed, MAX_POINTS, in_range)
         if map_element:
-            item["id"] = check_string(e.element_id, f"{path}.id", ELEMENT_ID_RE, "an element id")
-        item["cls"] = e.cls.value
-        if map_element:
-            item["score"] = _score_out(e.score, f"{path}.score")
-            item["support"] = _int_out(e.support, f"{path}.support")
-        elif e.score is not None:
-            item["score"] = _score_out(e.score, f"{path}.score")
-        item["points"] = _points_out(e.points, f"{path}.points", e.cls.is_closed, MAX_POINTS, in_range)
-        out.append(item)
-    return out
+            element_id = check_string(element_id, f"{path}.id", ELEMENT_ID_RE, "an element id")
+            support = _int_out(support, f"{path}.support")
+        if map_element or score is not None:
+            score = _score_out(score, f"{path}.score")
+    if map_element:
+        return {"id": element_id, "cls": e.cls.value, "score": score, "support": support, "points": points}
+    if score is None:
+        return {"cls": e.cls.value, "points": points}
+    return {"cls": e.cls.value, "score": score, "points": points}
+
+
+def _plain_ring(points: list[list[float]]) -> bool:
+    """Three distinct leading points and no repeated closing point (else: the full check)."""
+    p0, p1, p2 = points[0], points[1], points[2]
+    return p0 != p1 and p2 != p0 and p2 != p1 and points[-1] != p0
 
 
 def _ids_out(ids: Sequence[str], path: str, pattern: Any, max_items: int, what: str) -> list[str]:
