@@ -26,7 +26,8 @@ point and direction), outliers trimmed.
 *Coverage*: a trip that observed the area of a cluster but has no member in it is
 evidence against the cluster; ``observed_by`` counts those trips (members' trips
 included). A trip's coverage is its ``coverage_m`` ring when known, else estimated from
-where its own elements lie, dilated by ``coverage_dilate_m``.
+where its own elements lie, dilated by ``coverage_dilate_m`` (:mod:`.coverage`). The batched
+array work lives in :mod:`.polylines`.
 """
 
 from __future__ import annotations
@@ -37,12 +38,23 @@ from dataclasses import dataclass
 from functools import partial
 
 import numpy as np
-import shapely
 from numpy.typing import NDArray
-from scipy.ndimage import binary_dilation
 from scipy.spatial import cKDTree
 
 from egcvmap_stream.domain import ELEMENT_CLASSES, ElementClass, FloatArray, LocalTrip, TileExtent
+from egcvmap_stream.fusion.coverage import Coverage
+from egcvmap_stream.fusion.polylines import (
+    align_ring,
+    column_median,
+    concat_axis,
+    end_tangents,
+    every_other,
+    paired_chamfer,
+    point_at,
+    point_segment_distances,
+    project_onto,
+    resample_batch,
+)
 from egcvmap_stream.geometry import dedupe_consecutive, path_length
 
 #: Points per line in the link computation (point-to-segment, so curves are approximated by
@@ -120,7 +132,8 @@ def cluster_elements(
     lines: dict[ElementClass, _Observations] = {}
     for cls in ELEMENT_CLASSES:
         lines[cls] = _observations(trips, cls, config)
-    coverage = _Coverage.build(trips, list(lines.values()), extent, config)
+    samples = [(obs.trip, obs.stack) for obs in lines.values()]
+    coverage = Coverage.build(trips, samples, extent, config.coverage_cell_m, config.coverage_dilate_m)
     clusters: list[Cluster] = []
     for cls, obs in lines.items():
         if not obs.polylines:
@@ -162,7 +175,7 @@ def _observations(trips: Sequence[LocalTrip], cls: ElementClass, config: Cluster
     for trip in trips:
         own = [e.points for e in trip.elements if e.cls is cls and len(e.points) >= cls.min_points]
         if own:
-            lengths = _concat_axis(own, cls.is_closed)[3]
+            lengths = concat_axis(own, cls.is_closed)[3]
             own = [p for p, n in zip(own, lengths, strict=True) if n > 0.2]
         per_trip.append(own)
     if cls is ElementClass.LANE_DIVIDER:
@@ -179,59 +192,6 @@ def _observations(trips: Sequence[LocalTrip], cls: ElementClass, config: Cluster
     n = config.num_points if cls.is_closed else _LINK_POINTS
     stack, length = resample_batch(polylines, n, cls.is_closed)
     return _Observations(cls, polylines, np.asarray(trip_of, dtype=np.intp), stack, length)
-
-
-def _concat_axis(
-    lines: Sequence[FloatArray], closed: bool
-) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
-    """All lines on one arc-length axis: ``(axis, points, start, length)``.
-
-    Line ``k`` occupies ``[start[k], start[k] + length[k]]`` of ``axis`` (shifted by ``k``
-    so that the stretches of consecutive lines never touch), so one ``np.interp`` samples
-    every line at once. Rings are closed by repeating their first point.
-    """
-    parts = [np.vstack([ln, ln[:1]]) for ln in lines] if closed else list(lines)
-    pts = np.concatenate(parts)
-    sizes = np.array([len(q) for q in parts])
-    first = np.concatenate([[0], np.cumsum(sizes)[:-1]])
-    step = np.sqrt((np.diff(pts, axis=0) ** 2).sum(axis=1))
-    step[first[1:] - 1] = 0.0  # no step between one line and the next
-    cum = np.concatenate([[0.0], np.cumsum(step)])
-    length = cum[first + sizes - 1] - cum[first]
-    axis = cum + np.repeat(np.arange(len(parts), dtype=np.float64), sizes)
-    return axis, pts, axis[first], length
-
-
-def _sample(axis: FloatArray, pts: FloatArray, at: FloatArray) -> FloatArray:
-    out = np.empty((*at.shape, 2))
-    out[..., 0] = np.interp(at, axis, pts[:, 0])
-    out[..., 1] = np.interp(at, axis, pts[:, 1])
-    return out
-
-
-def resample_batch(lines: Sequence[FloatArray], n: int, closed: bool) -> tuple[FloatArray, FloatArray]:
-    """Resample every line (or ring) uniformly by arc length to ``n`` points in one pass.
-
-    Returns ``(E, n, 2)`` and the lengths (perimeters) ``(E,)``; the same points as
-    :func:`geometry.resample` up to rounding. Lines must have at least two points.
-    """
-    if not lines:
-        return np.zeros((0, n, 2)), np.zeros(0)
-    axis, pts, start, length = _concat_axis(lines, closed)
-    frac = np.arange(n) / n if closed else np.linspace(0.0, 1.0, n)
-    return _sample(axis, pts, start[:, None] + length[:, None] * frac[None, :]), length
-
-
-def _end_tangents(lines: Sequence[FloatArray], reach_m: float = 3.0) -> FloatArray:
-    """``(E, 2, 2)``: unit directions pointing out of each line at its start and its end,
-    averaged over the last ``reach_m``."""
-    axis, pts, start, length = _concat_axis(lines, False)
-    reach = np.minimum(reach_m, length)
-    inner = _sample(axis, pts, np.stack([start + reach, start + length - reach], axis=1))
-    ends = np.stack([np.stack([ln[0], ln[-1]]) for ln in lines])
-    v = ends - inner
-    norm = np.sqrt((v**2).sum(axis=2, keepdims=True))
-    return np.where(norm > 1e-9, v / np.maximum(norm, 1e-9), 0.0)
 
 
 def _near_any(points: FloatArray, lines: FloatArray, radius: float) -> NDArray[np.bool_]:
@@ -259,7 +219,7 @@ def join_fragments(
     n = len(lines)
     if n < 2:
         return list(lines)
-    t = _end_tangents(lines).reshape(2 * n, 2)  # end 2k is line k's start, 2k + 1 its end
+    t = end_tangents(lines).reshape(2 * n, 2)  # end 2k is line k's start, 2k + 1 its end
     p = np.array([[ln[0], ln[-1]] for ln in lines]).reshape(2 * n, 2)
     gap = p[None, :, :] - p[:, None, :]  # from end a to end b
     dist = np.sqrt((gap**2).sum(axis=2))
@@ -326,21 +286,6 @@ def _candidate_pairs(obs: _Observations, gap: float) -> tuple[NDArray[np.intp], 
     ok = (sep <= gap) & (obs.trip[:, None] != obs.trip[None, :])
     ii, jj = np.nonzero(np.triu(ok, 1))
     return ii, jj
-
-
-def point_segment_distances(points: FloatArray, lines: FloatArray) -> FloatArray:
-    """``(K, L, 2)`` points to ``(K, M, 2)`` polylines (pairwise by ``K``) -> ``(K, L)`` distances."""
-    points = points.astype(np.float32)  # half the memory traffic; centimetres are plenty
-    lines = lines.astype(np.float32)
-    sx, sy = lines[:, :-1, 0], lines[:, :-1, 1]
-    vx, vy = lines[:, 1:, 0] - sx, lines[:, 1:, 1] - sy  # (K, S)
-    inv = 1.0 / np.maximum(vx * vx + vy * vy, 1e-12)
-    rx = points[:, :, None, 0] - sx[:, None, :]  # (K, L, S)
-    ry = points[:, :, None, 1] - sy[:, None, :]
-    t = np.clip((rx * vx[:, None] + ry * vy[:, None]) * inv[:, None], 0.0, 1.0)
-    dx = rx - t * vx[:, None]
-    dy = ry - t * vy[:, None]
-    return np.sqrt((dx * dx + dy * dy).min(axis=2)).astype(np.float64)
 
 
 def _near_pairs(obs: _Observations, radius: float) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
@@ -414,12 +359,6 @@ def _concat_links(
     return np.concatenate(d), np.concatenate(i), np.concatenate(j)
 
 
-def paired_chamfer(a: FloatArray, b: FloatArray) -> FloatArray:
-    """Chamfer distance of ``a[k]`` and ``b[k]``: ``(K, P, 2)``, ``(K, Q, 2)`` -> ``(K,)``."""
-    d = np.sqrt(((a[:, :, None, :] - b[:, None, :, :]) ** 2).sum(axis=3))
-    return (d.min(axis=2).mean(axis=1) + d.min(axis=1).mean(axis=1)) / 2.0
-
-
 def _link_clusters(
     obs: _Observations, links: tuple[FloatArray, NDArray[np.intp], NDArray[np.intp]]
 ) -> list[list[int]]:
@@ -448,70 +387,8 @@ def _link_clusters(
     return [groups[r] for r in sorted(groups)]
 
 
-# ---------------------------------------------------------------------------- coverage
-
-
-@dataclass(frozen=True, slots=True)
-class _Coverage:
-    """Per trip, a boolean raster of the area it observed."""
-
-    grids: NDArray[np.bool_]  # (T, H, W)
-    origin: float
-    cell: float
-
-    @staticmethod
-    def build(
-        trips: Sequence[LocalTrip],
-        observations: list[_Observations],
-        extent: TileExtent,
-        config: ClusterConfig,
-    ) -> _Coverage:
-        cell = config.coverage_cell_m
-        half = extent.size_m / 2.0 + extent.margin_m + config.coverage_dilate_m
-        size = math.ceil(2.0 * half / cell)
-        origin = -half
-        grids = np.zeros((len(trips), size, size), dtype=bool)
-        centres = origin + (np.arange(size) + 0.5) * cell
-        xs, ys = np.meshgrid(centres, centres)  # grid[row=y, col=x]
-        estimated = np.zeros(len(trips), dtype=bool)
-        for t, trip in enumerate(trips):
-            if trip.coverage_m is not None and len(trip.coverage_m) >= 3:
-                ring = shapely.make_valid(shapely.Polygon(trip.coverage_m))
-                grids[t] = shapely.contains_xy(ring, xs, ys)
-            else:
-                estimated[t] = True
-        for obs in observations:
-            for t in np.unique(obs.trip):
-                if not estimated[t]:
-                    continue
-                pts = obs.stack[obs.trip == t].reshape(-1, 2)
-                col = np.clip(((pts[:, 0] - origin) / cell).astype(int), 0, size - 1)
-                row = np.clip(((pts[:, 1] - origin) / cell).astype(int), 0, size - 1)
-                grids[t, row, col] = True
-        if estimated.any():
-            r = round(config.coverage_dilate_m / cell)
-            yy, xx = np.mgrid[-r : r + 1, -r : r + 1]
-            disk = (xx**2 + yy**2) <= r * r
-            grids[estimated] = binary_dilation(grids[estimated], structure=disk[None])
-        return _Coverage(grids, origin, cell)
-
-    def covered(self, points: FloatArray) -> NDArray[np.bool_]:
-        """``(T, N)``: which trips cover each of ``points`` (``(N, 2)``)."""
-        size = self.grids.shape[1]
-        col = ((points[:, 0] - self.origin) / self.cell).astype(int)
-        row = ((points[:, 1] - self.origin) / self.cell).astype(int)
-        inside = (col >= 0) & (col < size) & (row >= 0) & (row < size)
-        out = np.zeros((len(self.grids), len(points)), dtype=bool)
-        out[:, inside] = self.grids[:, row[inside], col[inside]]
-        return out
-
-    def observers(self, points: FloatArray, min_fraction: float) -> NDArray[np.bool_]:
-        """``(T,)``: which trips cover at least ``min_fraction`` of ``points``."""
-        return self.covered(points).sum(axis=1) >= min_fraction * len(points)
-
-
 def _observed_by(
-    coverage: _Coverage, fused: FloatArray, member_trips: Sequence[int], config: ClusterConfig
+    coverage: Coverage, fused: FloatArray, member_trips: Sequence[int], config: ClusterConfig
 ) -> int:
     seen = coverage.observers(fused, config.coverage_min_fraction)
     seen[list(member_trips)] = True
@@ -521,55 +398,11 @@ def _observed_by(
 # ---------------------------------------------------------------------------- fusion
 
 
-def _project(points: FloatArray, line: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """Arc length along ``line`` (ends extrapolated) and signed left offset of each point."""
-    vx, vy = np.diff(line[:, 0]), np.diff(line[:, 1])
-    seg_len = np.sqrt(np.maximum(vx * vx + vy * vy, 1e-18))
-    cum = np.concatenate([[0.0], np.cumsum(seg_len)])
-    rx = points[:, None, 0] - line[None, :-1, 0]  # (N, S)
-    ry = points[:, None, 1] - line[None, :-1, 1]
-    t = (rx * vx + ry * vy) / (seg_len * seg_len)
-    lo = np.zeros(len(vx))
-    hi = np.ones(len(vx))
-    lo[0] = -np.inf  # extrapolate before the first and past the last segment
-    hi[-1] = np.inf
-    t = np.clip(t, lo, hi)
-    fx = rx - t * vx
-    fy = ry - t * vy
-    seg = (fx * fx + fy * fy).argmin(axis=1)
-    rows = np.arange(len(points))
-    s = cum[seg] + t[rows, seg] * seg_len[seg]
-    cross = vx[seg] * ry[rows, seg] - vy[seg] * rx[rows, seg]
-    return s, cross / seg_len[seg]
-
-
-def _point_at(line: FloatArray, s: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """Points at arc lengths ``s`` along ``line`` (extrapolated beyond its ends) and left normals."""
-    vec = np.diff(line, axis=0)
-    seg_len = np.sqrt(np.maximum((vec**2).sum(axis=1), 1e-18))
-    cum = np.concatenate([[0.0], np.cumsum(seg_len)])
-    seg = np.clip(np.searchsorted(cum, s, side="right") - 1, 0, len(vec) - 1)
-    u = vec[seg] / seg_len[seg, None]
-    pts = line[seg] + u * (s - cum[seg])[:, None]
-    normal = np.stack([-u[:, 1], u[:, 0]], axis=1)
-    return pts, normal
-
-
-def _column_median(values: FloatArray) -> FloatArray:
-    """Median of each column ignoring NaN (NaN where a column has no value)."""
-    ordered = np.sort(values, axis=0)  # NaN last
-    count = np.isfinite(values).sum(axis=0)
-    cols = np.arange(values.shape[1])
-    lo = ordered[np.maximum((count - 1) // 2, 0), cols]
-    hi = ordered[np.minimum(count // 2, len(values) - 1), cols]
-    return np.where(count > 0, (lo + hi) / 2.0, np.nan)
-
-
 def _fuse_offsets(
     member_pts: FloatArray,
     trips: list[int],
     reference: FloatArray,
-    coverage: _Coverage,
+    coverage: Coverage,
     bin_m: float,
     end_support: int,
     config: ClusterConfig,
@@ -580,7 +413,7 @@ def _fuse_offsets(
     per member, whether it runs the same way as the reference.
     """
     m, n = member_pts.shape[:2]
-    s, off = _project(member_pts.reshape(-1, 2), reference)
+    s, off = project_onto(member_pts.reshape(-1, 2), reference)
     owner = np.repeat(np.arange(m), n)
     s0 = math.floor(s.min() / bin_m) * bin_m
     nb = math.floor((s.max() - s0) / bin_m) + 1
@@ -595,7 +428,7 @@ def _fuse_offsets(
     if min(end_support, m) > 1:
         # A stretch only one trip saw is kept if no other trip covered it; where several
         # trips looked, ``end_support`` of them must agree (fewer if fewer members).
-        looked = coverage.covered(_point_at(reference, all_centres)[0])
+        looked = coverage.covered(point_at(reference, all_centres)[0])
         looked[trips] |= present  # a member trip looked wherever it saw the element
         need = np.minimum(min(end_support, m), np.maximum(looked.sum(axis=0), 1))
         kept = np.nonzero((support > 0) & (support >= need))[0]
@@ -605,7 +438,7 @@ def _fuse_offsets(
         return None
     lo, hi = kept[0], kept[-1]
     values = values[:, lo : hi + 1]
-    med = _column_median(values)
+    med = column_median(values)
     inlier = np.abs(values - med[None]) <= config.trim_m  # False where absent (NaN)
     n_in = inlier.sum(axis=0)
     fused = np.where(n_in > 0, np.where(inlier, values, 0.0).sum(axis=0) / np.maximum(n_in, 1), med)
@@ -618,7 +451,7 @@ def _fuse_offsets(
     at = all_centres[lo : hi + 1].copy()
     at[0] = max(at[0] - 0.5 * bin_m, s[b == lo].min())
     at[-1] = min(at[-1] + 0.5 * bin_m, s[b == hi].max())
-    base, normal = _point_at(reference, at)
+    base, normal = point_at(reference, at)
     line = base + normal * fused[:, None]
     per_member = s.reshape(m, n)
     return dedupe_consecutive(line), list(per_member[:, -1] >= per_member[:, 0])
@@ -628,7 +461,7 @@ def _fuse_line(
     cls: ElementClass,
     obs: _Observations,
     group: list[int],
-    coverage: _Coverage,
+    coverage: Coverage,
     bin_m: float,
     end_support: int,
     config: ClusterConfig,
@@ -645,7 +478,7 @@ def _fuse_line(
     n = max(3, math.ceil(float(lengths.max()) / bin_m) + 1)
     dense = resample_batch(lines, n, False)[0]
     # The longest member is the first reference; a vertex every ~2 m is plenty to project on.
-    reference = _every_other(dense[int(np.argmax(lengths))])
+    reference = every_other(dense[int(np.argmax(lengths))])
     trips = [int(obs.trip[k]) for k in group]
     result = None
     for _ in range(2):
@@ -655,7 +488,7 @@ def _fuse_line(
             return None
         if path_length(result[0]) < ref_length + _REFUSE_EXTENSION_M:
             break  # the fusion stayed on the reference: projecting again changes little
-        reference = _every_other(result[0])
+        reference = every_other(result[0])
     assert result is not None
     fused_line, forward = result
     fused = resample_batch([fused_line], p, False)[0][0]
@@ -671,24 +504,8 @@ def _fuse_line(
     return Cluster(cls, members, fused, len(members), _observed_by(coverage, fused, trips, config))
 
 
-def _every_other(line: FloatArray) -> FloatArray:
-    """Every other vertex, always keeping the last."""
-    if len(line) <= 3:
-        return line
-    return np.vstack([line[:-1:2], line[-1:]])
-
-
-def align_ring(ring: FloatArray, reference: FloatArray) -> FloatArray:
-    """The start point and direction of ``ring`` (both ``(P, 2)``) closest to ``reference`` (L1)."""
-    p = len(ring)
-    idx = (np.arange(p)[None, :] + np.arange(p)[:, None]) % p
-    candidates = np.concatenate([ring[idx], ring[::-1][idx]])  # (2P, P, 2)
-    cost = np.abs(candidates - reference[None]).sum(axis=(1, 2))
-    return candidates[int(np.argmin(cost))]
-
-
 def _fuse_ring(
-    cls: ElementClass, obs: _Observations, group: list[int], coverage: _Coverage, config: ClusterConfig
+    cls: ElementClass, obs: _Observations, group: list[int], coverage: Coverage, config: ClusterConfig
 ) -> Cluster:
     group = sorted(group, key=lambda k: int(obs.trip[k]))
     rings = obs.stack[group]
