@@ -135,7 +135,11 @@ def run(args: argparse.Namespace) -> int:
         from egcvmap_stream.replay.recorder import WorkerRecording, run_metadata
 
         metadata = run_metadata(config, updater_config, args.fuser, {}, fuser, rate_limit)
-        writer = RecordingWriter(args.record, metadata=metadata, flush_clock=SystemClock())
+        try:
+            writer = RecordingWriter(args.record, metadata=metadata, flush_clock=SystemClock())
+        except OSError as exc:
+            print(f"egcvmap worker: cannot record to {args.record}: {exc}", file=sys.stderr)
+            return 2
         recording = WorkerRecording(writer)
     stop: threading.Event = stop_event_on_signals()
     with contextlib.closing(recording) if recording is not None else contextlib.nullcontext(), \
