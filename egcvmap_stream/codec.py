@@ -89,6 +89,8 @@ SCHEMA_DIR = Path(__file__).resolve().parent.parent / "schemas"
 
 
 class IngestStatus(enum.StrEnum):
+    """Outcome of an acknowledged ingest (``schemas/README.md``, Ingest reply)."""
+
     ACCEPTED = "accepted"
     DUPLICATE = "duplicate"
     REJECTED = "rejected"
