@@ -46,6 +46,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.spatial import cKDTree
 
 from egcvmap_stream.domain import ELEMENT_CLASSES, ElementClass, FloatArray, MapElement
 from egcvmap_stream.geometry import Box, clip_element, resample
@@ -55,8 +56,6 @@ EVAL_POINTS = 200
 #: StreamMapNet's thresholds for a 60 m range, metres.
 EVAL_THRESHOLDS_M: tuple[float, ...] = (0.5, 1.0, 1.5)
 _EPS = float(np.finfo(np.float32).eps)
-#: Candidate pairs whose exact Chamfer distances are computed at once (bounds memory).
-_PAIR_CHUNK = 64
 
 
 @dataclass(frozen=True, slots=True)
@@ -181,14 +180,21 @@ def nearest_chamfer(
         lo_g, hi_g = gt.min(axis=1), gt.max(axis=1)
         gap = np.maximum(lo_p[:, None, :] - hi_g[None, :, :], lo_g[None, :, :] - hi_p[:, None, :]).max(axis=2)
         ii, jj = np.nonzero(gap <= 2.0 * max_distance)
-        for start in range(0, len(ii), _PAIR_CHUNK):
-            i = ii[start : start + _PAIR_CHUNK]
-            j = jj[start : start + _PAIR_CHUNK]
-            a = pred[i]  # (K, P, 2)
-            b = gt[j]  # (K, Q, 2)
-            d2 = (a[:, :, None, 0] - b[:, None, :, 0]) ** 2 + (a[:, :, None, 1] - b[:, None, :, 1]) ** 2
-            d = np.sqrt(d2)
-            dist[i, j] = (d.min(axis=2).mean(axis=1) + d.min(axis=1).mean(axis=1)) / 2.0
+        if len(ii):
+            # Exact nearest-point distances from k-d trees, one per element, each queried
+            # with all its candidate partners' points at once.
+            p = pred.shape[1]
+            to_gt = np.empty(len(ii))
+            for g in np.unique(jj):
+                sel = np.nonzero(jj == g)[0]
+                near, _ = cKDTree(gt[g]).query(pred[ii[sel]].reshape(-1, 2))
+                to_gt[sel] = near.reshape(len(sel), p).mean(axis=1)
+            to_pred = np.empty(len(ii))
+            for q in np.unique(ii):
+                sel = np.nonzero(ii == q)[0]
+                near, _ = cKDTree(pred[q]).query(gt[jj[sel]].reshape(-1, 2))
+                to_pred[sel] = near.reshape(len(sel), gt.shape[1]).mean(axis=1)
+            dist[ii, jj] = (to_gt + to_pred) / 2.0
     if n == 0:
         return np.full(m, np.inf), np.zeros(m, dtype=np.intp)
     nearest = np.argmin(dist, axis=1)
