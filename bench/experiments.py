@@ -233,11 +233,20 @@ def main() -> None:
     parser.add_argument("--anchored", default=None, help="anchored checkpoint (default: the shipped one)")
     parser.add_argument("--paper", default=None, help="paper-configuration checkpoint")
     parser.add_argument("--ablation", default="", help="A=PATH,B=PATH,... (rows of the ablation table)")
+    parser.add_argument("--variants", default="", help="NAME=PATH,... more rows of the variants table")
+    parser.add_argument("--ablation-title", default="equal training budget")
     parser.add_argument("--tables", default="main,fleet,conditions,ablation,variants")
     parser.add_argument("--cache", type=Path, default=Path("runs/experiments"))
+    parser.add_argument("--baselines-only", action="store_true", help="only simulate and score the baselines")
     parser.add_argument("--card-json", type=Path, default=None, help="write the main figures here (JSON)")
     args = parser.parse_args()
     runner = Runner(args)
+    if args.baselines_only:  # warm the cache while a model is still training
+        for kind in [c.value for c in CONDITIONS] + ["unseen", "ego-normal"]:
+            runner.result("classical", ClassicalFuser().fuse, kind)
+            if kind != "unseen":
+                runner.result("single-trip", SingleTripFuser().fuse, kind)
+        return
     learned = LearnedFuser(args.anchored)
     tables = args.tables.split(",")
     out: list[str] = []
@@ -249,11 +258,14 @@ def main() -> None:
         out += ["### Conditions: single trip vs fused", "", *table_conditions(runner, learned), ""]
     if "ablation" in tables:
         ckpts = dict(item.split("=", 1) for item in args.ablation.split(",") if item)
-        out += ["### Ablation A-E", "", *table_ablation(runner, ckpts), ""]
+        out += [f"### Ablation A-E ({args.ablation_title})", "", *table_ablation(runner, ckpts), ""]
     if "variants" in tables:
-        variants = {"anchored": learned}
+        variants = {"anchored (shipped)": learned}
         if args.paper:
             variants["paper"] = LearnedFuser(args.paper)
+        for item in filter(None, args.variants.split(",")):
+            name, path = item.split("=", 1)
+            variants[name] = LearnedFuser(path)
         out += ["### paper vs anchored under the same budget", "", *table_variants(runner, variants), ""]
     if args.card_json is not None:
         args.card_json.write_text(json.dumps(summary(runner, learned), indent=1))
