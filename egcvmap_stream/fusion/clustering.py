@@ -140,20 +140,56 @@ def cluster_elements(
             continue
         if cls.is_closed:
             groups = _link_clusters(obs, _ring_links(obs, config.crosswalk_link_m))
-            clusters.extend(_fuse_ring(cls, obs, g, coverage, config) for g in groups)
-        else:
-            radius = (
-                config.lane_link_radius_m if cls is ElementClass.LANE_DIVIDER else config.stop_link_radius_m
+            rings = [_fuse_ring(obs, g, config) for g in groups]
+            clusters.extend(
+                _with_observers(cls, [f for f, _ in rings], [m for _, m in rings], coverage, config)
             )
+        else:
             lane = cls is ElementClass.LANE_DIVIDER
+            radius = config.lane_link_radius_m if lane else config.stop_link_radius_m
             bin_m = config.lane_bin_m if lane else config.stop_bin_m
             end_support = config.lane_end_support if lane else config.stop_end_support
             groups = _link_clusters(obs, _line_links(obs, radius, config))
+            fused_lines: list[FloatArray] = []
+            members: list[tuple[Member, ...]] = []
             for g in groups:
-                fused = _fuse_line(cls, obs, g, coverage, bin_m, end_support, config)
-                if fused is not None:
-                    clusters.append(fused)
+                if len(g) == 1:  # nothing to fuse
+                    fused_lines.append(obs.polylines[g[0]])
+                    members.append((Member(int(obs.trip[g[0]]), np.zeros((0, 2))),))
+                    continue
+                result = _fuse_line(obs, g, coverage, bin_m, end_support, config)
+                if result is not None:
+                    fused_lines.append(result[0])
+                    members.append(result[1])
+            fused = resample_batch(fused_lines, config.num_points, False)[0]
+            members = [
+                (Member(ms[0].trip_index, f),) if len(ms[0].points) == 0 else ms
+                for f, ms in zip(fused, members, strict=True)
+            ]
+            clusters.extend(_with_observers(cls, list(fused), members, coverage, config))
     return clusters
+
+
+def _with_observers(
+    cls: ElementClass,
+    fused: list[FloatArray],
+    members: list[tuple[Member, ...]],
+    coverage: Coverage,
+    config: ClusterConfig,
+) -> list[Cluster]:
+    """Clusters with their ``observed_by``: trips covering ``coverage_min_fraction`` of the
+    fused element, and every member's trip; one raster lookup for all of a class."""
+    if not fused:
+        return []
+    stack = np.stack(fused)
+    c, p = stack.shape[:2]
+    seen = (
+        coverage.covered(stack.reshape(-1, 2)).reshape(-1, c, p).mean(axis=2) >= config.coverage_min_fraction
+    )
+    for k, ms in enumerate(members):
+        seen[[m.trip_index for m in ms], k] = True
+    observed = seen.sum(axis=0)
+    return [Cluster(cls, ms, f, len(ms), int(o)) for f, ms, o in zip(stack, members, observed, strict=True)]
 
 
 # ---------------------------------------------------------------------------- observations
@@ -387,14 +423,6 @@ def _link_clusters(
     return [groups[r] for r in sorted(groups)]
 
 
-def _observed_by(
-    coverage: Coverage, fused: FloatArray, member_trips: Sequence[int], config: ClusterConfig
-) -> int:
-    seen = coverage.observers(fused, config.coverage_min_fraction)
-    seen[list(member_trips)] = True
-    return int(seen.sum())
-
-
 # ---------------------------------------------------------------------------- fusion
 
 
@@ -458,21 +486,17 @@ def _fuse_offsets(
 
 
 def _fuse_line(
-    cls: ElementClass,
     obs: _Observations,
     group: list[int],
     coverage: Coverage,
     bin_m: float,
     end_support: int,
     config: ClusterConfig,
-) -> Cluster | None:
+) -> tuple[FloatArray, tuple[Member, ...]] | None:
+    """Fuse a line cluster of two or more members: the fused polyline and the members."""
     group = sorted(group, key=lambda k: int(obs.trip[k]))
     lines = [obs.polylines[k] for k in group]
     p = config.num_points
-    if len(group) == 1:  # nothing to fuse
-        fused = resample_batch(lines, p, False)[0][0]
-        trip = int(obs.trip[group[0]])
-        return Cluster(cls, (Member(trip, fused),), fused, 1, _observed_by(coverage, fused, [trip], config))
     # Every member sampled at least every ``bin_m`` (shorter ones denser; bins average per trip).
     lengths = obs.length[group]
     n = max(3, math.ceil(float(lengths.max()) / bin_m) + 1)
@@ -491,7 +515,6 @@ def _fuse_line(
         reference = every_other(result[0])
     assert result is not None
     fused_line, forward = result
-    fused = resample_batch([fused_line], p, False)[0][0]
     # ``dense`` is uniform by arc length already: resampling it is interpolation by index.
     where = np.linspace(0.0, n - 1.0, p)
     left = np.minimum(where.astype(int), n - 2)
@@ -501,12 +524,13 @@ def _fuse_line(
         Member(int(obs.trip[k]), pts if fwd else pts[::-1].copy())
         for k, pts, fwd in zip(group, stack, forward, strict=True)
     )
-    return Cluster(cls, members, fused, len(members), _observed_by(coverage, fused, trips, config))
+    return fused_line, members
 
 
 def _fuse_ring(
-    cls: ElementClass, obs: _Observations, group: list[int], coverage: Coverage, config: ClusterConfig
-) -> Cluster:
+    obs: _Observations, group: list[int], config: ClusterConfig
+) -> tuple[FloatArray, tuple[Member, ...]]:
+    """Fuse a ring cluster: the fused ring ``(P, 2)`` and the members aligned to it."""
     group = sorted(group, key=lambda k: int(obs.trip[k]))
     rings = obs.stack[group]
     if len(group) > 2:
@@ -522,6 +546,4 @@ def _fuse_ring(
         spread = np.linalg.norm(aligned - fused[None], axis=2).mean(axis=1)
         inlier = spread <= max(config.crosswalk_trim_m, 2.0 * float(np.median(spread)))
         fused = np.median(aligned[inlier], axis=0)
-    members = tuple(Member(int(obs.trip[k]), pts) for k, pts in zip(group, aligned, strict=True))
-    trips = [mb.trip_index for mb in members]
-    return Cluster(cls, members, fused, len(members), _observed_by(coverage, fused, trips, config))
+    return fused, tuple(Member(int(obs.trip[k]), pts) for k, pts in zip(group, aligned, strict=True))
