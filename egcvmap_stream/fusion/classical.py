@@ -83,26 +83,34 @@ def lying_on_others(
     least ``duplicate_overlap`` of its points within ``duplicate_radius_m`` of it) is a
     leftover piece of the same element (a fragment the trip-exclusive clustering could not
     place) and is dropped."""
-    keep = [True] * len(clusters)
-    accepted: dict[ElementClass, list[FloatArray]] = {}
-    for k in sorted(range(len(clusters)), key=lambda i: -scores[i]):
-        c = clusters[k]
-        outline = np.vstack([c.fused_points, c.fused_points[:1]]) if c.cls.is_closed else c.fused_points
-        mine = accepted.setdefault(c.cls, [])
-        if mine:
-            others = np.stack(mine)
-            lo, hi = outline.min(axis=0), outline.max(axis=0)
-            near_box = (others.min(axis=1) <= hi + config.duplicate_radius_m).all(axis=1) & (
-                others.max(axis=1) >= lo - config.duplicate_radius_m
-            ).all(axis=1)
-            if near_box.any():
-                candidates = others[near_box]
-                pts = np.broadcast_to(outline[None], (len(candidates), *outline.shape))
-                near = point_segment_distances(pts, candidates) <= config.duplicate_radius_m
-                if (near.mean(axis=1) >= config.duplicate_overlap).any():
-                    keep[k] = False
-                    continue
-        mine.append(outline)
+    n = len(clusters)
+    keep = [True] * n
+    if n < 2:
+        return keep
+    outlines = [
+        np.vstack([c.fused_points, c.fused_points[:1]]) if c.cls.is_closed else c.fused_points
+        for c in clusters
+    ]
+    r = config.duplicate_radius_m
+    lo = np.stack([o.min(axis=0) for o in outlines])
+    hi = np.stack([o.max(axis=0) for o in outlines])
+    cls = np.array([list(ElementClass).index(c.cls) for c in clusters])
+    # Which pairs could lie along each other at all: same class, boxes within the radius.
+    near = (
+        (cls[:, None] == cls[None, :])
+        & (lo[None, :, :] <= hi[:, None, :] + r).all(axis=2)
+        & (hi[None, :, :] >= lo[:, None, :] - r).all(axis=2)
+    )
+    accepted = np.zeros(n, dtype=bool)
+    for k in sorted(range(n), key=lambda i: -scores[i]):
+        others = np.nonzero(near[k] & accepted)[0]
+        if len(others):
+            lines = np.stack([outlines[o] for o in others])
+            pts = np.broadcast_to(outlines[k][None], (len(others), *outlines[k].shape))
+            if ((point_segment_distances(pts, lines) <= r).mean(axis=1) >= config.duplicate_overlap).any():
+                keep[k] = False
+                continue
+        accepted[k] = True
     return keep
 
 
