@@ -79,3 +79,20 @@ def test_wgs84_files_round_trip_through_the_origin(tmp_path: Path, capsys) -> No
         main(["fuse-dataset", str(data), "--out", str(pred), "--fuser", "bogus"])
     assert main(["fuse-dataset", str(data), "--out", str(pred), "--crs", "wgs84"]) == 2
     assert "--origin" in capsys.readouterr().err
+
+
+def test_checkpoint_is_for_the_learned_fuser_only(tmp_path: Path, capsys) -> None:
+    data = tmp_path / "data"
+    write_dataset(data, n=1)
+    args = [
+        "fuse-dataset",
+        str(data),
+        "--out",
+        str(tmp_path / "p"),
+        "--fuser",
+        "classical",
+        "--checkpoint",
+        "x.pt",
+    ]
+    assert main(args) == 2
+    assert "--checkpoint" in capsys.readouterr().err

@@ -46,6 +46,9 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         "--crs", choices=("local", "wgs84"), default="local", help="coordinates of the files (local metres)"
     )
     parser.add_argument("--origin", default=None, metavar="LON,LAT", help="tile centre for --crs wgs84")
+    parser.add_argument(
+        "--checkpoint", default=None, metavar="FILE.pt", help="weights for --fuser learned (default: shipped)"
+    )
     parser.set_defaults(func=run)
 
 
@@ -89,11 +92,14 @@ def run(args: argparse.Namespace) -> int:
             raise ValueError("--extent must be positive")
         if args.max_trips is not None and args.max_trips < 1:
             raise ValueError("--max-trips must be at least 1")
+        if args.checkpoint is not None and args.fuser != "learned":
+            raise ValueError("--checkpoint applies to --fuser learned only")
         scenes = list_scenes(Path(args.data_dir))
     except (ValueError, DatasetError) as exc:
         print(f"egcvmap fuse-dataset: {exc}", file=sys.stderr)
         return 2
-    fuser = make_fuser(args.fuser)
+    options = {"checkpoint_path": args.checkpoint} if args.checkpoint is not None else {}
+    fuser = make_fuser(args.fuser, **options)
     extent = TileExtent(size_m=float(args.extent))
     out_dir = Path(args.out)
     out_dir.mkdir(parents=True, exist_ok=True)
