@@ -158,3 +158,13 @@ def test_a_leftover_piece_lying_on_a_fused_line_is_dropped() -> None:
     out = ClassicalFuser().fuse(trips, EXTENT)
     assert len(out) == 1 and out[0].support == 3
     assert len(ClassicalFuser(ClassicalConfig(drop_duplicates=False)).fuse(trips, EXTENT)) == 2
+
+
+def test_fragments_join_across_a_gap_only_where_another_trip_saw_the_same_line() -> None:
+    pieces = [lane(-30, -3, 0.0), lane(2, 30, 0.0)]  # a 5 m gap at x in (-3, 2)
+    along = trip(1, [lane(-30, 30, 0.1)])
+    crossing = trip(1, [MapElement(LANE, [[0.0, -20.0], [0.0, 20.0]])])
+    joined = cluster_elements([trip(0, pieces), along], EXTENT)
+    assert [c.support for c in joined] == [2]
+    apart = cluster_elements([trip(0, pieces), crossing], EXTENT)
+    assert sum(1 for c in apart for m in c.members if m.trip_index == 0) == 2

@@ -63,6 +63,8 @@ _LINK_POINTS = 16
 #: How far line ends are extrapolated for projection, metres.
 _EXTEND_M = 500.0
 _CHUNK = 256
+#: How far inside each fragment the evidence for joining it across a gap is probed, metres.
+_FRAGMENT_PROBE_M = 3.0
 #: A fused line this much longer than its reference was extrapolated; it is fused again
 #: with itself as the reference.
 _REFUSE_EXTENSION_M = 3.0
@@ -221,7 +223,12 @@ def _observations(trips: Sequence[LocalTrip], cls: ElementClass, config: Cluster
         for t, own in enumerate(per_trip):
             if len(own) > 1:
                 others = raw_stack[raw_trip != t]
-                seen = partial(_near_any, lines=others, radius=config.fragment_lateral_m)
+                seen = partial(
+                    _runs_along,
+                    lines=others,
+                    radius=config.fragment_lateral_m,
+                    min_cos=config.fragment_min_cos,
+                )
                 per_trip[t] = join_fragments(own, config, seen)
     polylines = [p for own in per_trip for p in own]
     trip_of = [t for t, own in enumerate(per_trip) for _ in own]
@@ -230,26 +237,47 @@ def _observations(trips: Sequence[LocalTrip], cls: ElementClass, config: Cluster
     return _Observations(cls, polylines, np.asarray(trip_of, dtype=np.intp), stack, length)
 
 
-def _near_any(points: FloatArray, lines: FloatArray, radius: float) -> NDArray[np.bool_]:
-    """``(K,)``: whether each point lies within ``radius`` of any of the ``(E, L, 2)`` lines."""
-    if len(lines) == 0 or len(points) == 0:
-        return np.zeros(len(points), dtype=bool)
-    pts = np.broadcast_to(points[None], (len(lines), len(points), 2))
-    return np.asarray((point_segment_distances(pts, lines) <= radius).any(axis=0))
+def _runs_along(
+    probes: FloatArray, directions: FloatArray, lines: FloatArray, radius: float, min_cos: float
+) -> NDArray[np.bool_]:
+    """``(K,)``: whether one of the ``(E, L, 2)`` lines passes within ``radius`` of all of a
+    gap's ``probes`` (``(K, 3, 2)``: inside the first fragment, the gap's middle, inside the
+    second), running along the gap's unit direction (``|cos| >= min_cos``) at its middle.
+
+    A line crossing the gap, or one passing it that is not the same line on both sides (a
+    ring road beside an entry's kerb), is no evidence that the gap is painted.
+    """
+    if len(lines) == 0 or len(probes) == 0:
+        return np.zeros(len(probes), dtype=bool)
+    k = len(probes)
+    pts = probes.reshape(-1, 2)
+    sx, sy = lines[:, None, :-1, 0], lines[:, None, :-1, 1]  # (E, 1, S)
+    vx, vy = lines[:, None, 1:, 0] - sx, lines[:, None, 1:, 1] - sy
+    len2 = np.maximum(vx * vx + vy * vy, 1e-12)
+    rx = pts[None, :, None, 0] - sx  # (E, 3K, S)
+    ry = pts[None, :, None, 1] - sy
+    t = np.clip((rx * vx + ry * vy) / len2, 0.0, 1.0)
+    near = (rx - t * vx) ** 2 + (ry - t * vy) ** 2 <= radius * radius
+    dirs = np.repeat(directions, 3, axis=0)
+    along = np.abs(vx * dirs[None, :, None, 0] + vy * dirs[None, :, None, 1]) / np.sqrt(len2) >= min_cos
+    middle = np.tile([False, True, False], k)
+    ok = (near & (along | ~middle[None, :, None])).any(axis=2)  # (E, 3K)
+    return np.asarray(ok.reshape(len(lines), k, 3).all(axis=2).any(axis=0))
 
 
 def join_fragments(
     lines: list[FloatArray],
     config: ClusterConfig,
-    gap_observed: Callable[[FloatArray], NDArray[np.bool_]] | None = None,
+    gap_observed: Callable[[FloatArray, FloatArray], NDArray[np.bool_]] | None = None,
 ) -> list[FloatArray]:
     """Join one trip's collinear line fragments end to end (closest admissible pairs first).
 
     Two ends join when they are at most ``fragment_gap_m`` apart, the lines run on in the
     same direction (``fragment_min_cos``) and the gap is along, not across, that direction
     (``fragment_lateral_m``), seen from either end. Gaps longer than
-    ``fragment_free_gap_m`` also need ``gap_observed`` (the gaps' midpoints ``(K, 2)`` ->
-    ``(K,)``) to say that other trips saw a line there: painted lines do have gaps (at
+    ``fragment_free_gap_m`` also need ``gap_observed`` (probes ``(K, 3, 2)`` inside the two
+    fragments and in the gap, and the gaps' unit directions ``(K, 2)`` -> ``(K,)``) to say
+    that another trip saw one line running through them: painted lines do have gaps (at
     crosswalks, junction mouths). Each end joins at most once and no chain closes.
     """
     n = len(lines)
@@ -274,7 +302,11 @@ def join_fragments(
     long_gap = dist[aa, bb] > config.fragment_free_gap_m
     if gap_observed is not None and long_gap.any():
         seen = np.ones(len(aa), dtype=bool)
-        seen[long_gap] = gap_observed((p[aa[long_gap]] + p[bb[long_gap]]) / 2.0)
+        ea, eb = aa[long_gap], bb[long_gap]
+        a, b = p[ea], p[eb]
+        inside = _FRAGMENT_PROBE_M
+        probes = np.stack([a - inside * t[ea], (a + b) / 2.0, b - inside * t[eb]], axis=1)
+        seen[long_gap] = gap_observed(probes, (b - a) / dist[ea, eb, None])
         aa, bb = aa[seen], bb[seen]
     if len(aa) == 0:
         return list(lines)
