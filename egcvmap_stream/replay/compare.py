@@ -46,7 +46,14 @@ def _displacement_m(a: np.ndarray, b: np.ndarray) -> float:
 
 def element_differences(tile: str, recorded: Sequence[MapElement],
                         replayed: Sequence[MapElement]) -> list[str]:
-    """Ids only in one of the two, and for common ids what changed (class, points in metres, score)."""
+    """What differs between two element sets, by id and by geometry.
+
+    By id: ids only on one side; for common ids the class, the largest point displacement
+    (metres, tile frame), score and support. An id whose elements lie more than
+    ``SAME_ELEMENT_M`` apart names two different elements (new ids are handed out in
+    order), so these are listed apart. By geometry: how many elements of each side have no
+    element of the same class on the other within ``SAME_ELEMENT_M``, and the farthest.
+    """
     frame = TileFrame(tile)
     rec = {e.element_id: e for e in recorded}
     rep = {e.element_id: e for e in replayed}
@@ -54,25 +61,63 @@ def element_differences(tile: str, recorded: Sequence[MapElement],
     only_replayed = sorted(str(k) for k in rep.keys() - rec.keys())
     only_recorded = sorted(str(k) for k in rec.keys() - rep.keys())
     if only_replayed:
-        lines.append(f"elements only in the replay (added): {', '.join(only_replayed)}")
+        lines.append(f"ids only in the replay (added): {', '.join(only_replayed)}")
     if only_recorded:
-        lines.append(f"elements only in the recording (removed): {', '.join(only_recorded)}")
+        lines.append(f"ids only in the recording (removed): {', '.join(only_recorded)}")
     moved: list[tuple[float, str]] = []
+    renamed: list[str] = []
     for key in sorted(rec.keys() & rep.keys(), key=str):
         a, b = rec[key], rep[key]
         if a.cls is not b.cls:
-            lines.append(f"element {key}: class {a.cls.value} recorded, {b.cls.value} replayed")
+            renamed.append(f"{key} ({a.cls.value} recorded, {b.cls.value} replayed)")
             continue
         shift = _displacement_m(frame.to_local(a.points), frame.to_local(b.points))
+        if shift > SAME_ELEMENT_M:
+            renamed.append(f"{key} ({shift:.1f} m apart)")
+            continue
         score_change = abs((a.score or 0.0) - (b.score or 0.0))
         if shift > 0 or score_change > 0 or a.support != b.support:
             moved.append((shift, f"{key} ({a.cls.value}): {shift:.3f} m, score {a.score} -> {b.score}, "
                                  f"support {a.support} -> {b.support}"))
     if moved:
         moved.sort(key=lambda m: -m[0])
-        lines.append(f"{len(moved)} common elements differ; max point displacement {moved[0][0]:.3f} m")
+        lines.append(f"{len(moved)} elements with the same id differ; max point displacement "
+                     f"{moved[0][0]:.3f} m")
         lines.extend(f"  {text}" for _, text in moved[:5])
+    if renamed:
+        lines.append(f"{len(renamed)} ids name different elements: {', '.join(renamed[:8])}"
+                     + (" ..." if len(renamed) > 8 else ""))
+    extra = _unmatched(frame, replayed, recorded)
+    missing = _unmatched(frame, recorded, replayed)
+    if extra or missing:
+        lines.append(f"by geometry: {len(extra)} replayed elements have no recorded one within "
+                     f"{SAME_ELEMENT_M:g} m{_farthest(extra)}, {len(missing)} recorded elements no replayed "
+                     f"one{_farthest(missing)}")
     return lines
+
+
+#: Elements of one class farther apart than this are different elements, not a moved one.
+SAME_ELEMENT_M = 5.0
+
+
+def _unmatched(frame: TileFrame, elements: Sequence[MapElement],
+               others: Sequence[MapElement]) -> list[tuple[float, str]]:
+    """``(distance to the nearest same-class element of others, description)`` beyond ``SAME_ELEMENT_M``."""
+    out = []
+    for e in elements:
+        points = frame.to_local(e.points)
+        candidates = [_displacement_m(points, frame.to_local(o.points)) for o in others if o.cls is e.cls]
+        nearest = min(candidates, default=float("inf"))
+        if nearest > SAME_ELEMENT_M:
+            out.append((nearest, f"{e.element_id} ({e.cls.value})"))
+    return out
+
+
+def _farthest(unmatched: list[tuple[float, str]]) -> str:
+    if not unmatched:
+        return ""
+    distance, what = max(unmatched)
+    return f" (farthest {what}: {'none of its class' if distance == float('inf') else f'{distance:.1f} m'})"
 
 
 def update_differences(recorded: TileUpdate, replayed: TileUpdate) -> list[str]:
