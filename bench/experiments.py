@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import pickle
 import statistics
 import sys
@@ -88,6 +89,15 @@ class Runner:
             out.append(self.scenes[(kind, k)])
         return out
 
+    def _write(self) -> None:
+        """Merge with what other runs wrote meanwhile, then replace the file atomically."""
+        merged = json.loads(self.cache_file.read_text()) if self.cache_file.is_file() else {}
+        merged.update(self.cache)
+        self.cache = merged
+        tmp = self.cache_file.with_suffix(f".{os.getpid()}.tmp")
+        tmp.write_text(json.dumps(merged, indent=1, sort_keys=True))
+        tmp.replace(self.cache_file)
+
     def result(
         self, fuser_key: str, fuse: Fuse, kind: str, max_trips: int | None = None
     ) -> list[dict[str, float]]:
@@ -96,7 +106,7 @@ class Runner:
             key = f"{fuser_key}|{kind}|{k}|{max_trips}"
             if key not in self.cache:
                 self.cache[key] = score(self.sets(kind)[k], fuse, max_trips)
-                self.cache_file.write_text(json.dumps(self.cache, indent=1, sort_keys=True))
+                self._write()
                 print(f"  {key}: mAP {self.cache[key]['mAP']:.2f}", file=sys.stderr, flush=True)
             rows.append(self.cache[key])
         return rows
@@ -213,14 +223,18 @@ def table_ablation(r: Runner, checkpoints: dict[str, str]) -> list[str]:
 
 def table_variants(r: Runner, variants: dict[str, LearnedFuser]) -> list[str]:
     lines = [
-        "| configuration | checkpoint | training (card) | mAP normal | mAP rain | mAP night |",
-        "|---|---|---|---|---|---|",
+        "| configuration | checkpoint | training (card) | AP_lane | AP_stop | AP_cross | mAP (normal) |",
+        "|---|---|---|---|---|---|---|",
     ]
     for name, fuser in variants.items():
         card = fuser.card
-        budget = f"{card.get('step', '?')} steps, {card.get('minutes', '?')} min"
-        cells = [mean_sd(r.result(key_of(fuser), fuser.fuse, c.value), "mAP") for c in CONDITIONS]
-        lines.append(f"| {name} | {key_of(fuser)} | {budget} | " + " | ".join(cells) + " |")
+        budget = f"{card.get('step', '?')} steps x 8 tiles, {card.get('minutes', '?')} min"
+        rows = r.result(key_of(fuser), fuser.fuse, "normal")
+        lines.append(
+            f"| {name} | {key_of(fuser)} | {budget} | "
+            + " | ".join(mean_sd(rows, c) for c in CLASSES)
+            + f" | {mean_sd(rows, 'mAP')} |"
+        )
     return lines
 
 
