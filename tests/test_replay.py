@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -229,3 +230,25 @@ def test_any_timing_replays_exactly(tmp_path_factory: pytest.TempPathFactory, ga
     result = check_recording([path]).result
     assert result.identical, result.divergence
     assert result.inputs == len(inputs)
+
+
+def test_element_differences_tell_moved_from_renamed_elements() -> None:
+    from egcvmap_stream.domain import ElementClass
+    from egcvmap_stream.replay.compare import element_differences
+    from egcvmap_stream.tiles import TileFrame
+
+    frame = TileFrame(TILE)
+
+    def line(y_m: float, element_id: str) -> MapElement:
+        xs = [-20.0, 0.0, 20.0]
+        return MapElement(ElementClass.LANE_DIVIDER, frame.to_lonlat(np.array([[x, y_m] for x in xs])),
+                          0.9, element_id, 3)
+
+    recorded = [line(0.0, "a"), line(10.0, "b"), line(-5.0, "c")]
+    replayed = [line(0.3, "a"), line(-20.0, "b"), line(4.0, "d")]
+    lines = element_differences(TILE, recorded, replayed)
+    text = "\n".join(lines)
+    assert "ids only in the replay (added): d" in text and "ids only in the recording (removed): c" in text
+    assert "1 elements with the same id differ; max point displacement 0.300 m" in text
+    assert "1 ids name different elements: b (30.0 m apart)" in text
+    assert "by geometry: 1 replayed elements" in text
