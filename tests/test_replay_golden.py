@@ -16,11 +16,13 @@ import pytest
 
 from egcvmap_stream.cli import main
 from egcvmap_stream.recording import read_messages, read_metadata
+from egcvmap_stream.replay.check import ModelMismatch
 from egcvmap_stream.replay.recorder import DETERMINISM, SOFTWARE, RecordedRun
 from egcvmap_stream.replay.runner import check_recording
 
 ROOT = Path(__file__).resolve().parent.parent
 GOLDEN = sorted((ROOT / "replay" / "golden").glob("*.mcap"))
+RERECORD = "re-record the golden files with `python -m replay.make_golden` (replay/README.md)"
 #: Hysteresis off: every re-fusion's millimetre moves become modifications (a deliberate change).
 STRICT = {"diff.tolerance_floor_m": 0.01, "diff.tolerance_cap_m": 0.01, "diff.tolerance_k": 0.0}
 
@@ -32,9 +34,13 @@ def test_golden_recordings_are_there_and_small() -> None:
 
 @pytest.mark.parametrize("path", GOLDEN, ids=lambda p: p.stem)
 def test_golden_recording_replays_identically(path: Path) -> None:
-    checked = check_recording([path])
+    try:
+        checked = check_recording([path])
+    except ModelMismatch as exc:
+        pytest.fail(f"{exc}\nthe fuser changed: if that was meant, {RERECORD}")
     result = checked.result
-    assert result.identical, result.divergence.describe(result.first_ns) if result.divergence else ""
+    if result.divergence is not None:
+        pytest.fail(f"{result.divergence.describe(result.first_ns)}\nif this change was meant, {RERECORD}")
     tiles = {m.topic.rsplit("/", 2)[-2] for m in read_messages([path], kinds=["tile_update"])}
     assert len(tiles) >= 2  # several tiles
     assert result.updates == result.diffs > len(tiles)
