@@ -78,12 +78,14 @@ def encoded_batches(trips: list[Trip]) -> list[tuple[str, bytes, TripBatch]]:
 
 class WorkerProcess:
     def __init__(self, endpoint: str, worker_id: str, regions: list[str], fuser: str, debounce_ms: float,
-                 max_pending: int) -> None:
+                 max_pending: int, checkpoint: str | None = None) -> None:
         args = [sys.executable, "-m", "egcvmap_stream.cli", "worker", "--connect", endpoint, "--worker-id",
                 worker_id, "--fuser", fuser, "--debounce-ms", str(debounce_ms), "--max-pending-trips",
                 str(max_pending), "--metrics-interval", "0", "--queue-capacity", "100000"]
         for r in regions:
             args += ["--region", r]
+        if checkpoint is not None:
+            args += ["--checkpoint", checkpoint]
         self.worker_id = worker_id
         self.proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                                      cwd=ROOT)
@@ -130,7 +132,7 @@ def wait_done(session, processes: list[WorkerProcess], expected: int, timeout_s:
     raise TimeoutError(f"workers did not finish: {ms}")
 
 
-def bench_latency(endpoint: str, session, fusers: list[str], n_measured: int) -> None:
+def bench_latency(endpoint: str, session, fusers: list[str], n_measured: int, checkpoint: str | None) -> None:
     trips = districts(1, 1, 10 + n_measured, seed0=7)[0]
     per_tile: dict[str, list[TripBatch]] = defaultdict(list)
     for t in trips:
@@ -138,18 +140,20 @@ def bench_latency(endpoint: str, session, fusers: list[str], n_measured: int) ->
             per_tile[b.tile].append(b)
     tile = max(per_tile, key=lambda q: (len(per_tile[q]), q))
     for fuser in fusers:
+        weights = checkpoint if fuser == "learned" else None
         try:
-            make_fuser(fuser)
+            make_fuser(fuser, **({} if weights is None else {"checkpoint_path": weights}))
         except (ImportError, EgcvmapError) as exc:
             print(f"latency [{fuser}]: not available ({exc})")
             continue
-        latency_for(endpoint, session, fuser, tile, per_tile[tile])
+        latency_for(endpoint, session, fuser, tile, per_tile[tile], weights)
 
 
-def latency_for(endpoint: str, session, fuser: str, tile: str, batches: list[TripBatch]) -> None:
+def latency_for(endpoint: str, session, fuser: str, tile: str, batches: list[TripBatch],
+                checkpoint: str | None) -> None:
     """Put batches one at a time; time each until the update naming its trip arrives."""
     worker = WorkerProcess(endpoint, f"lat-{fuser}", [region_of(tile)], fuser, debounce_ms=0,
-                           max_pending=1)
+                           max_pending=1, checkpoint=checkpoint)
     arrived: dict[str, float] = {}
     cond = threading.Condition()
 
@@ -256,6 +260,7 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--only", choices=("latency", "throughput", "memory", "scaleout"), default=None)
     parser.add_argument("--fusers", default="classical,learned")
+    parser.add_argument("--checkpoint", default=None, help="weights for the learned fuser (default: shipped)")
     parser.add_argument("--latency-trips", type=int, default=40)
     parser.add_argument("--districts", type=int, default=8, help="3x3 districts in the throughput streams")
     parser.add_argument("--trips", type=int, default=40, help="trips per district")
@@ -265,7 +270,7 @@ def main() -> int:
         endpoint = loopback_endpoint(listen_port(router))
         with open_session(SessionConfig.client([endpoint])) as session:
             if "latency" in wanted:
-                bench_latency(endpoint, session, args.fusers.split(","), args.latency_trips)
+                bench_latency(endpoint, session, args.fusers.split(","), args.latency_trips, args.checkpoint)
             if {"throughput", "memory", "scaleout"} & set(wanted):
                 groups = districts(args.districts, 4, args.trips)
                 regions = sorted({region_of(b.tile) for t in interleave(groups) for b in split_trip(t)})

@@ -33,6 +33,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--region", action="append", default=[], metavar="QK12",
                         help="z12 region to serve (repeatable; default every region)")
     parser.add_argument("--fuser", choices=("learned", "classical", "single-trip"), default="classical")
+    parser.add_argument("--checkpoint", default=None, metavar="FILE.pt",
+                        help="weights for --fuser learned (default: the shipped checkpoint)")
     parser.add_argument("--worker-id", default=None, help="liveliness/metrics id (default host-pid)")
     parser.add_argument("--window-trips", type=int, default=10, help="trips per tile window")
     parser.add_argument("--debounce-ms", type=float, default=500.0, help="quiet period before fusing")
@@ -98,7 +100,12 @@ def run(args: argparse.Namespace) -> int:
                                    max_pending_trips=args.max_pending_trips,
                                    max_staleness_ns=max(5 * SECOND_NS, int(args.debounce_ms * 1e6))),
         )
-        fuser = make_fuser(args.fuser)
+        if args.checkpoint is not None and args.fuser != "learned":
+            raise ValueError("--checkpoint is for --fuser learned")
+        fuser_options: dict[str, object] = {}
+        if args.checkpoint is not None:
+            fuser_options["checkpoint_path"] = args.checkpoint
+        fuser = make_fuser(args.fuser, **fuser_options)
         rate_limit = RateLimitConfig(args.rate_limit, args.rate_burst) if args.rate_limit > 0 else None
         rate_limiter = rate_limit.build() if rate_limit is not None else None
     except (EgcvmapError, ValueError, ImportError) as exc:
@@ -134,7 +141,7 @@ def run(args: argparse.Namespace) -> int:
         from egcvmap_stream.recording import RecordingWriter
         from egcvmap_stream.replay.recorder import WorkerRecording, run_metadata
 
-        metadata = run_metadata(config, updater_config, args.fuser, {}, fuser, rate_limit)
+        metadata = run_metadata(config, updater_config, args.fuser, fuser_options, fuser, rate_limit)
         try:
             writer = RecordingWriter(args.record, metadata=metadata, flush_clock=SystemClock())
         except OSError as exc:
