@@ -191,10 +191,12 @@ def latency_for(endpoint: str, session, fuser: str, tile: str, batches: list[Tri
 
 
 def run_stream(endpoint: str, session, n_workers: int, regions: list[str],
-               stream: list[tuple[str, bytes, TripBatch]], label: str) -> float:
+               stream: list[tuple[str, bytes, TripBatch]], label: str, fuser: str = "classical",
+               checkpoint: str | None = None) -> float:
     assignment = {r: i % n_workers for i, r in enumerate(regions)}
     workers = [WorkerProcess(endpoint, f"{label}-{i}", [r for r, w in assignment.items() if w == i],
-                             "classical", debounce_ms=50, max_pending=5) for i in range(n_workers)]
+                             fuser, debounce_ms=50, max_pending=5, checkpoint=checkpoint)
+               for i in range(n_workers)]
     pub = KeyedPublisher(session, match_timeout_s=5.0)
     for key in sorted({k for k, _, _ in stream}):
         pub.publisher(key)  # declared and matched up front: the timed part is the stream
@@ -212,8 +214,8 @@ def run_stream(endpoint: str, session, n_workers: int, regions: list[str],
         w.stop()
     trips = len({b.trip_id for _, _, b in stream})
     tiles = len({b.tile for _, _, b in stream})
-    print(f"{label} [{n_workers} worker(s)]: {len(stream)} batches ({trips} trips, {tiles} tiles) put in "
-          f"{put_s:.2f} s, last update after {seconds:.2f} s: "
+    print(f"{label} [{n_workers} worker(s), {fuser}]: {len(stream)} batches ({trips} trips, {tiles} tiles) "
+          f"put in {put_s:.2f} s, last update after {seconds:.2f} s: "
           f"{len(stream) / seconds:.0f} batches/s = {trips / seconds:.1f} trips/s; {fused} fusions "
           f"({len(stream) / max(fused, 1):.1f} batches each); trip-to-update p50 "
           f"{max(h['p50_ms'] for h in t2u):.0f} ms p99 {max(h['p99_ms'] for h in t2u):.0f} ms")
@@ -261,6 +263,7 @@ def main() -> int:
     parser.add_argument("--only", choices=("latency", "throughput", "memory", "scaleout"), default=None)
     parser.add_argument("--fusers", default="classical,learned")
     parser.add_argument("--checkpoint", default=None, help="weights for the learned fuser (default: shipped)")
+    parser.add_argument("--stream-fuser", default="classical", help="fuser of the throughput/scale-out runs")
     parser.add_argument("--latency-trips", type=int, default=40)
     parser.add_argument("--districts", type=int, default=8, help="3x3 districts in the throughput streams")
     parser.add_argument("--trips", type=int, default=40, help="trips per district")
@@ -280,7 +283,9 @@ def main() -> int:
                 stream = encoded_batches(interleave(groups))
                 rates = {}
                 for n in ([1] if "scaleout" not in wanted else [1, 2, 4]):
-                    rates[n] = run_stream(endpoint, session, n, regions, stream, f"stream-{n}")
+                    weights = args.checkpoint if args.stream_fuser == "learned" else None
+                    rates[n] = run_stream(endpoint, session, n, regions, stream, f"stream-{n}",
+                                          args.stream_fuser, weights)
                 if len(rates) > 1:
                     print("scale-out throughput ratio vs 1 worker: "
                           + ", ".join(f"{n} workers {r / rates[1]:.2f}x" for n, r in rates.items()))
