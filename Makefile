@@ -24,6 +24,7 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
 	$(BIN)/lint-imports
+	$(BIN)/ruff check egcvmap_stream workers replay tests bench
 
 lint: $(STAMP)
 	$(BIN)/ruff check egcvmap_stream workers replay tests bench

@@ -19,14 +19,14 @@ from pathlib import Path
 
 
 class ChildService:
-    """``python -m egcvmap_stream.cli ARGS``, its stdout and stderr collected line by line."""
+    """``python -m MODULE ARGS`` (the CLI by default), its stdout and stderr collected line by line."""
 
-    def __init__(self, args: Sequence[str], cwd: Path | None = None,
+    def __init__(self, args: Sequence[str], module: str = "egcvmap_stream.cli", cwd: Path | None = None,
                  env: dict[str, str] | None = None) -> None:
         child_env = dict(os.environ if env is None else env, PYTHONUNBUFFERED="1")
         self.args = list(args)
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "egcvmap_stream.cli", *args],
+            [sys.executable, "-m", module, *args],
             stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
             cwd=cwd, env=child_env,
         )
