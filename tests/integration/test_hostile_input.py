@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import threading
 
 import msgpack
@@ -86,3 +87,68 @@ def test_bad_payloads_get_error_reports_and_the_worker_keeps_serving(client_sess
             assert key == f"{PREFIX}/workers/hostile-1/errors"
         else:
             assert key.startswith(f"{PREFIX}/errors/")
+
+
+def _rss_bytes() -> int:
+    with open("/proc/self/statm", encoding="ascii") as f:
+        return int(f.read().split()[1]) * 4096
+
+
+@pytest.mark.slow
+def test_a_fuzz_corpus_of_ten_thousand_payloads_is_answered_without_crash(client_session, caplog) -> None:
+    """Random bytes, random msgpack and damaged valid batches: each accepted or reported, none crashes."""
+    # Keep pytest from holding 10,000 warning records, which would dwarf the worker's own memory.
+    caplog.set_level(logging.ERROR, logger="egcvmap_stream.worker.loop")
+    (tile,) = row_of_tiles(1)
+    good = codec.encode_trip_batch(next(b for b in split_trip(synthetic_trip([tile], 0, seed=5))
+                                        if b.tile == tile))
+    rng = np.random.default_rng(20261212)
+    corpus: list[bytes] = []
+    for k in range(10_000):
+        form = k % 4
+        if form == 0:  # random bytes of random length
+            corpus.append(bytes(rng.integers(0, 256, int(rng.integers(0, 3000)), dtype=np.uint8)))
+        elif form == 1:  # a truncated valid batch
+            corpus.append(good[: int(rng.integers(0, len(good)))])
+        elif form == 2:  # a valid batch with a few bytes flipped
+            damaged = bytearray(good)
+            for at in rng.integers(0, len(good), int(rng.integers(1, 6))):
+                damaged[at] = int(rng.integers(0, 256))
+            corpus.append(bytes(damaged))
+        else:  # well-formed msgpack of the wrong shape
+            junk = [[float(x)] for x in rng.normal(size=int(rng.integers(0, 20)))]
+            corpus.append(msgpack.packb({"schema": "egcvmap.trip_batch/1", "tile": tile, "elements": junk,
+                                         "vehicle_id": int(rng.integers(0, 9))}))
+    reports = 0
+    lock = threading.Lock()
+
+    def on_report(_sample) -> None:
+        nonlocal reports
+        with lock:
+            reports += 1
+
+    with TileWorker(client_session(), WorkerConfig("fuzz-1", metrics_interval_s=0.0),
+                    fast_updater_config(), ClassicalFuser()) as worker:
+        observer = client_session()
+        sub = observer.declare_subscriber(f"{PREFIX}/errors/**", on_report)
+        attacker = client_session()
+        pub = declare_reliable_publisher(attacker, trips_key(tile))
+        assert wait_matching(pub, 5.0)
+        rss_before = _rss_bytes()
+        for start in range(0, len(corpus), 500):
+            for payload in corpus[start:start + 500]:
+                pub.put(payload)
+            # Let the error reports keep pace, so none is only counted for lack of room.
+            handled = start + len(corpus[start:start + 500])
+            assert wait_for(lambda n=handled: worker.metrics.counter("accepted")
+                            + worker.metrics.rejected_total() >= n, 30.0)
+            assert wait_for(lambda: reports >= worker.metrics.rejected_total(), 30.0)
+        rss_growth = _rss_bytes() - rss_before
+        pub.undeclare()
+        sub.undeclare()
+        accepted = worker.metrics.counter("accepted")
+        rejected = worker.metrics.rejected_total()
+        assert accepted + rejected == len(corpus)
+        assert worker.metrics.counter("rejected.internal_error") == 0
+        assert reports == rejected
+        assert rss_growth < 64 * 2**20, f"resident memory grew {rss_growth / 2**20:.0f} MiB"
