@@ -274,7 +274,7 @@ def main() -> None:
         ckpts = dict(item.split("=", 1) for item in args.ablation.split(",") if item)
         out += [f"### Ablation A-E ({args.ablation_title})", "", *table_ablation(runner, ckpts), ""]
     if "variants" in tables:
-        variants = {"anchored (shipped)": learned}
+        variants = {"anchored (shipped)" if args.anchored is None else f"anchored ({args.anchored})": learned}
         if args.paper:
             variants["paper"] = LearnedFuser(args.paper)
         for item in filter(None, args.variants.split(",")):
