@@ -9,6 +9,7 @@ check of it (wall time, recorded span, fusions per second). Then the golden reco
 are checked as they are (bursty: much denser than a fleet).
 
     .venv/bin/python bench/bench_replay.py [--trips N] [--batches-per-s R] [--fusers classical ...]
+                                           [--checkpoint PATH]
 """
 
 from __future__ import annotations
@@ -70,6 +71,8 @@ def main() -> int:
     parser.add_argument("--batches-per-s", type=float, default=1.1)
     parser.add_argument("--seed", type=int, default=7)
     parser.add_argument("--fusers", nargs="+", default=["single-trip", "classical", "learned"])
+    parser.add_argument("--checkpoint", default=None, metavar="PATH",
+                        help="learned fuser checkpoint (default: the shipped one)")
     args = parser.parse_args()
     inputs = fleet_inputs(args.trips, args.batches_per_s, args.seed)
     span_s = (inputs[-1][0] - inputs[0][0]) / 1e9
@@ -78,14 +81,16 @@ def main() -> int:
     config = UpdaterConfig(window=WindowConfig(max_trips=10, max_future_skew_ns=10**18))
     with tempfile.TemporaryDirectory() as tmp:
         for name in args.fusers:
+            options = {"checkpoint_path": args.checkpoint} if name == "learned" and args.checkpoint else {}
             try:
-                fuser = make_fuser(name)
+                fuser = make_fuser(name, **options)
             except ModelError as exc:
                 print(f"{name}: skipped ({exc})")
                 continue
             path = Path(tmp) / f"{name}.mcap"
             started = time.perf_counter()
-            versions = record_virtual_run(path, inputs, updater_config=config, fuser=fuser, fuser_name=name)
+            versions = record_virtual_run(path, inputs, updater_config=config, fuser=fuser, fuser_name=name,
+                                          fuser_options=options)
             record_s = time.perf_counter() - started
             _print_size(name, path, len(inputs))
             checked = check_recording([path])
