@@ -46,6 +46,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--steps", type=int, default=None, help="schedule length (default: from --minutes)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
+    p.add_argument(
+        "--reset-best",
+        action="store_true",
+        help="on resume, forget the best validation mAP so far (after the anchors' code changed)",
+    )
     p.add_argument("--batch-size", type=int, default=8)
     p.add_argument("--lr", type=float, default=None)
     p.add_argument("--pool", type=int, default=384, help="samples kept for batching")
@@ -129,6 +134,8 @@ def run(args: argparse.Namespace) -> int:
         optimizer.load_state_dict(state["optimizer"])
         step, best_map, history = int(state["step"]), float(state["best_map"]), list(state["history"])
         minutes_before = float(state["card"].get("minutes", 0.0))
+        if args.reset_best:
+            best_map = -1.0
     clock = time.monotonic
     started = clock()
     deadline = started + args.minutes * 60.0 if args.minutes else None
