@@ -32,8 +32,8 @@ MOVED = RoadTruth(dividers_y_m=(-3.5, 1.0, 3.5), crosswalks_x_m=(-12.0,))
 CONFIG = UpdaterConfig(window=WindowConfig(max_trips=6, max_future_skew_ns=10**18),
                        triggers=TriggerConfig(debounce_ns=300_000_000, max_pending_trips=3,
                                               max_staleness_ns=2 * SECOND_NS))
-#: Hysteresis off: every re-fusion's millimetre moves become modifications (a deliberate change).
-STRICT = {"diff.tolerance_floor_m": 0.01, "diff.tolerance_cap_m": 0.01, "diff.tolerance_k": 0.0}
+#: A deliberate change: fused elements keep their ids only within 0.3 m (1.5 m recorded).
+STRICT = {"diff.match_distance_m": 0.3}
 
 
 def _inputs(n: int = 14, gap_ns: int = 200_000_000) -> list[tuple[int, str, bytes]]:
@@ -89,7 +89,7 @@ def test_a_changed_tolerance_diverges_with_a_readable_report(recording: Path) ->
     text = result.divergence.describe(result.first_ns)
     assert f"tile {TILE}" in text and "version" in text
     assert "content_hash: recorded" in text
-    assert "max point displacement" in text and " m" in text
+    assert "ids only in the" in text or "max point displacement" in text
 
 
 def test_a_changed_trigger_diverges_at_the_poll(recording: Path) -> None:

@@ -23,8 +23,8 @@ from egcvmap_stream.replay.runner import check_recording
 ROOT = Path(__file__).resolve().parent.parent
 GOLDEN = sorted((ROOT / "replay" / "golden").glob("*.mcap"))
 RERECORD = "re-record the golden files with `python -m replay.make_golden` (replay/README.md)"
-#: Hysteresis off: every re-fusion's millimetre moves become modifications (a deliberate change).
-STRICT = {"diff.tolerance_floor_m": 0.01, "diff.tolerance_cap_m": 0.01, "diff.tolerance_k": 0.0}
+#: A deliberate change: fused elements keep their ids only within 0.3 m (1.5 m recorded).
+STRICT = {"diff.match_distance_m": 0.3}
 
 
 def test_golden_recordings_are_there_and_small() -> None:

@@ -119,6 +119,13 @@ def run_metadata(config: WorkerConfig, updater_config: UpdaterConfig, fuser_name
     }
 
 
+def _tuples(value: Any) -> Any:
+    """JSON arrays back to the tuples configuration values are."""
+    if isinstance(value, list):
+        return tuple(_tuples(v) for v in value)
+    return value
+
+
 @dataclass(frozen=True, slots=True)
 class RecordedRun:
     """What a worker recording says about its run: enough to build the same core again."""
@@ -173,12 +180,12 @@ class RecordedRun:
             nested: dict[str, dict[str, Any]] = {}
             for flat, text in metadata[UPDATER].items():
                 part, _, name = flat.partition(".")
-                nested.setdefault(part, {})[name] = json.loads(text)
+                nested.setdefault(part, {})[name] = _tuples(json.loads(text))
             for flat, value in (overrides or {}).items():
                 part, _, name = flat.partition(".")
                 if part not in nested or name not in nested[part]:
                     raise InvalidMessage(f"override.{flat}", "no such configuration field")
-                nested[part][name] = value
+                nested[part][name] = _tuples(value)
             updater = UpdaterConfig.from_dict(nested)
             fuser = metadata[FUSER]
             limit = metadata.get(RATE_LIMIT, {"enabled": "false"})
