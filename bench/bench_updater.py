@@ -54,8 +54,10 @@ def main() -> None:
         scene = simulate_scene(seed, SimConfig(n_trips=args.trips))
         updater = config.build(TILE)
         for i, trip in enumerate(scene.trips):
+            coverage = None if trip.coverage_m is None else frame.to_lonlat(trip.coverage_m)
             batch = TripBatch(trip.vehicle_id, trip.trip_id, TILE, trip.captured_at_ns, tuple(
-                MapElement(e.cls, frame.to_lonlat(e.points), e.score) for e in trip.elements))
+                MapElement(e.cls, frame.to_lonlat(e.points), e.score) for e in trip.elements),
+                condition=trip.condition, coverage=coverage)
             now = trip.captured_at_ns
             t0 = time.perf_counter()
             updater.on_batch(batch, now)

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
-from updater_scenes import SECOND, random_trip_batch, tile_at
+from updater_scenes import SECOND, random_trip_batch, tile_at, to_batch
 
-from egcvmap_stream.domain import ElementClass, MapElement, TileUpdate
+from egcvmap_stream.domain import ElementClass, LocalTrip, MapElement, TileUpdate
 from egcvmap_stream.tiles import TileFrame
 from egcvmap_stream.updater import (
     DiffMismatch,
@@ -104,7 +104,8 @@ def test_the_diff_chain_reproduces_every_version(seed: int) -> None:
             world.extend(_random_map(rng, half, 1))
         world = [MapElement(e.cls, e.points, float(np.clip(e.score + rng.normal(0, 0.1), 0, 1)), None,
                             e.support) for e in world]
-        assert updater.on_batch(random_trip_batch(TILE, rng, "v", f"t{step}", now), now).accepted
+        trip = LocalTrip("v", f"t{step}", now, tuple(world))  # trips see what the fuser gives
+        assert updater.on_batch(to_batch(TILE, trip), now).accepted
         request = updater.poll(updater.next_deadline_ns() or now)
         assert request is not None
         publication = updater.on_fused(request, world, now + SECOND, "chain", "chain-1")

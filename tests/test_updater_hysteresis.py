@@ -11,6 +11,7 @@ from updater_scenes import SECOND, tile_at, to_batch
 from egcvmap_stream.domain import ElementClass, LocalTrip, MapElement
 from egcvmap_stream.tiles import TileFrame
 from egcvmap_stream.updater import DiffConfig, Publication, TileUpdater, UpdaterConfig
+from egcvmap_stream.updater.evidence import TripEvidence
 from egcvmap_stream.updater.hysteresis import (
     positional_tolerance,
     reconcile,
@@ -68,7 +69,7 @@ def test_new_ids_are_deterministic_and_never_reused() -> None:
 
 
 def test_ids_survive_small_and_moderate_moves() -> None:
-    d = Driver()
+    d = Driver(UpdaterConfig(diff=DiffConfig(align_min_points=10**6)))  # a trip's offset is not undone
     first = d.refuse([_line(-5.0), _line(0.0, ElementClass.STOP_LINE, x0=-3, x1=3)])
     assert first is not None
     before = d.ids()
@@ -76,10 +77,14 @@ def test_ids_survive_small_and_moderate_moves() -> None:
     pub = d.refuse([_line(-4.9), _line(0.1, ElementClass.STOP_LINE, x0=-3, x1=3)])
     assert pub is not None and pub.diff.is_empty and d.ids().keys() == before.keys()
     assert all(np.array_equal(d.ids()[k], before[k]) for k in before)
-    # 1.0 m: beyond any tolerance (cap 0.5 m), within the 1.5 m match distance -> modified.
-    pub = d.refuse([_line(-4.0), _line(1.0, ElementClass.STOP_LINE, x0=-3, x1=3)])
-    assert pub is not None and not pub.diff.added and not pub.diff.removed
-    assert {e.element_id for e in pub.diff.modified} == set(before)
+    # 1.0 m: beyond any tolerance (cap 0.5 m), within the 1.5 m match distance -> modified
+    # once the recent trips see the new place more often than the old one.
+    modified: set[str] = set()
+    for _ in range(DiffConfig().evidence_trips):
+        pub = d.refuse([_line(-4.0), _line(1.0, ElementClass.STOP_LINE, x0=-3, x1=3)])
+        assert pub is not None and not pub.diff.added and not pub.diff.removed
+        modified |= {e.element_id or "" for e in pub.diff.modified}
+    assert modified == set(before)
     assert np.allclose(d.ids()[f"{TILE}-1-0"][:, 1], -4.0, atol=1e-6)
 
 
@@ -117,12 +122,16 @@ def test_tolerance_follows_the_documented_rule() -> None:
 
 
 def _reconcile_move(spread: float, previous_se_m: float, move_m: float = 0.3) -> str:
-    """What happens to an element at y = 0 when fused at ``move_m`` from trips scattered by ``spread``."""
-    cfg = DiffConfig()
+    """What happens to an element at y = 0 when fused at ``move_m`` from trips scattered by ``spread``.
+
+    Observations count within 0.1 m and trip offsets are not undone, so the tolerance rule
+    decides whenever the trips see the fused place more often than the published one.
+    """
+    cfg = DiffConfig(move_distance_m=0.1, align_min_points=10**6)
     extent = TileFrame(TILE).extent(5.0)
     previous = MapElement(DIV, _line(0.0).points, 0.9, "kept", 6)
     trips = [LocalTrip("v", f"t{i}", 0, (_line(move_m + s * spread),)) for i, s in enumerate([1, -1] * 3)]
-    obs = [trip_observations(t, extent, cfg.resample_points) for t in trips]
+    obs = [TripEvidence.of(trip_observations(t, extent, cfg.resample_points), None) for t in trips]
     result = reconcile([previous], [previous_se_m], [_line(move_m, support=6)], obs, TILE, 2, cfg)
     assert len(result.elements) == 1 and result.elements[0].element_id == "kept"
     return "modified" if result.modified else "unchanged"
@@ -158,16 +167,30 @@ def test_existence_hysteresis_prevents_flicker() -> None:
     rng = np.random.default_rng(7)
     hovering = [float(s) for s in 0.5 + rng.uniform(-0.1, 0.1, 60)]  # never below keep (0.35)
     assert _flicker_count(DiffConfig(), hovering) == 2  # both dividers added once, never removed
+    # Trips that keep observing an element keep it whatever its score does.
     no_hysteresis = DiffConfig(add_min_score=0.5, keep_min_score=0.5)
-    assert _flicker_count(no_hysteresis, hovering) > 20
+    assert _flicker_count(no_hysteresis, hovering) == 2
 
 
-def test_existence_thresholds() -> None:
+def test_existence_thresholds_and_evidence() -> None:
     d = Driver()
-    steps = [(0.45, 0), (0.5, 1), (0.36, 1), (0.34, 0), (0.45, 0), (0.5, 1)]
-    for score, present in steps:
+    m = DiffConfig().evidence_trips
+    # Fewer than evidence_trips covering trips: the scores decide.
+    for score, present in [(0.45, 0), (0.5, 1), (0.36, 1)]:
         d.refuse([_line(0.0, score=score)])
         assert len(d.ids()) == present, (score, present)
+    # Enough trips observing it: kept whatever the score.
+    for _ in range(m):
+        d.refuse([_line(0.0, score=0.21)])
+        assert len(d.ids()) == 1
+    # Trips that cover the tile and miss it, evidence_trips of them in a row: removed then.
+    for k in range(m):
+        d.refuse([_line(0.0, score=0.9)], trip_elements=[_line(8.0)])
+        assert len(d.ids()) == (1 if k < m - 1 else 0), k
+    # Observed again by evidence_trips trips in a row: added again, even at a low score.
+    for k in range(m):
+        d.refuse([_line(0.0, score=0.25)])
+        assert len(d.ids()) == (0 if k < m - 1 else 1), k
 
 
 def test_polyline_chamfer_ignores_resampling_and_direction() -> None:

@@ -71,7 +71,7 @@ def test_map_changes_come_through() -> None:
     dividers = sorted((e for e in stream.truth if e.cls is ElementClass.LANE_DIVIDER), key=_mid_y)
     target = dividers[2]
     crosswalks = [e for e in stream.truth if e.cls is ElementClass.CROSSWALK]
-    gone, new_cw = crosswalks[0], crosswalks[0].with_points(crosswalks[0].points + np.array([0.0, 14.0]))
+    gone, new_cw = crosswalks[0], crosswalks[0].with_points(crosswalks[0].points + np.array([8.0, 0.0]))
     truth = [e for e in stream.truth if e is not target and e is not gone]
     stream.truth = [*truth, target.with_points(target.points + np.array([0.0, 1.2])), new_cw]
     before = {e.element_id: e for e in stream.published_local()}
@@ -91,9 +91,8 @@ def test_map_changes_come_through() -> None:
                                  np.abs(e.points.mean(axis=0) - new_cw.points.mean(axis=0)).max() < 1.0
                                  for e in now.values()):
             added = n
-    # The divider keeps its id while it moves, in steps as the median follows the window
-    # (and it may lag the fused map by up to the 0.5 m tolerance cap); an element scored by
-    # its share of trips is added at 5 of 10 (score 0.5) and kept until fewer than 3.5 of
-    # 10 see it (score < 0.35), so a removal takes 7.
-    assert shifted is not None and shifted <= 6, shifted
-    assert (added, removed) == (5, 7)
+    # Existence and moves follow the evidence of the most recent covering trips: the
+    # divider keeps its id and moves, the old crosswalk goes and the new one comes once
+    # evidence_trips new trips in a row saw the change.
+    m = UpdaterConfig().diff.evidence_trips
+    assert (shifted, added, removed) == (m, m, m)

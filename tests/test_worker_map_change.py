@@ -105,8 +105,5 @@ def test_map_change_is_reflected_within_the_window_and_stays(outcome: Outcome) -
     assert max(outcome.reflected_after.values()) <= WINDOW
 
 
-@pytest.mark.xfail(reason="the classical fuser scores by support share of the window, so an added or "
-                   "removed element needs about half the window of new trips; a recency-aware fuser "
-                   "is needed for 5", strict=False)
 def test_map_change_is_reflected_within_five_new_trips(outcome: Outcome) -> None:
     assert max(outcome.reflected_after.values()) <= 5, outcome.reflected_after

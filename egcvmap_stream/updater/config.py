@@ -90,9 +90,21 @@ class DiffConfig:
     whose standard error fell to at most this fraction of the remembered one is updated
     as soon as it moved ``tolerance_floor_m``.
 
-    Existence hysteresis: a new element is added at ``score >= add_min_score``; a published
-    element is kept while ``score >= keep_min_score`` (``keep <= add``). A ``None`` score
-    counts as 1.
+    The distance of a matched pair is the *lateral offset on the overlap*: the smaller of
+    the two one-sided mean point-to-polyline distances (``identity``), so a line whose
+    ends grew or shrank has not moved. For open lines the *extent change* is the largest
+    distance of an end of either line to the other line; a change under
+    ``extent_tolerance_m`` alone is no modification.
+
+    Existence by evidence (``evidence``, ``hysteresis``): a trip covers an element when at
+    least ``cover_share`` of its points lie in the trip's coverage, and observes it when at
+    least ``observe_share`` of the covered points lie within ``observe_distance_m`` of the
+    trip's same-class pieces. A published element is removed when the most recent
+    ``evidence_trips`` covering trips all missed it; an unmatched fused element with
+    ``score >= evidence_min_score`` is added when the most recent ``evidence_trips``
+    covering trips all observed it. Without that many covering trips the scores decide:
+    added at ``score >= add_min_score``, kept while matched by one with ``score >=
+    keep_min_score`` (``keep <= add``). A ``None`` score counts as 1.
     """
 
     match_distance_m: float = 1.5
@@ -103,6 +115,15 @@ class DiffConfig:
     refine_ratio: float = 0.5
     add_min_score: float = 0.5
     keep_min_score: float = 0.35
+    extent_tolerance_m: float = 3.0
+    evidence_trips: int = 4
+    cover_share: float = 0.5
+    observe_distance_m: float = 1.0
+    observe_share: float = 0.3
+    move_distance_m: float = 0.5
+    evidence_min_score: float = 0.2
+    align_radius_m: float = 1.5
+    align_min_points: int = 20
 
     def __post_init__(self) -> None:
         _require(self.match_distance_m > 0, "diff.match_distance_m", "must be > 0")
@@ -115,6 +136,12 @@ class DiffConfig:
         _require(0 <= self.refine_ratio < 1, "diff.refine_ratio", "must be in [0, 1)")
         _require(0 <= self.keep_min_score <= self.add_min_score <= 1, "diff.keep_min_score",
                  "need 0 <= keep_min_score <= add_min_score <= 1")
+        _require(self.extent_tolerance_m >= 0, "diff.extent_tolerance_m", "must be >= 0")
+        _require(self.evidence_trips >= 1, "diff.evidence_trips", "must be >= 1")
+        _require(0 < self.cover_share <= 1, "diff.cover_share", "must be in (0, 1]")
+        _require(self.observe_distance_m > 0, "diff.observe_distance_m", "must be > 0")
+        _require(0 < self.observe_share <= 1, "diff.observe_share", "must be in (0, 1]")
+        _require(0 <= self.evidence_min_score <= 1, "diff.evidence_min_score", "must be in [0, 1]")
 
 
 @dataclass(frozen=True, slots=True)

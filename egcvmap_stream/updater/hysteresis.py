@@ -52,6 +52,18 @@ from egcvmap_stream.domain import ElementClass, LocalTrip, MapElement, TileExten
 from egcvmap_stream.errors import InvalidMessage
 from egcvmap_stream.geometry import bounding_boxes, boxes_within, clip_element, dedupe_consecutive, resample
 from egcvmap_stream.updater.config import DiffConfig
+from egcvmap_stream.updater.evidence import (
+    OBSERVED,
+    MISSED,
+    Observations,
+    TripEvidence,
+    evidence_matrix,
+    explained_share,
+    point_to_polylines_min,
+    recent_evidence,
+    recent_shift,
+    trip_offset,
+)
 from egcvmap_stream.updater.hashing import quantise_points_m, quantise_score
 from egcvmap_stream.updater.identity import (
     match_one_to_one,
@@ -59,8 +71,6 @@ from egcvmap_stream.updater.identity import (
     point_to_polyline_mean,
     resampled_stack,
 )
-
-Observations = dict[ElementClass, NDArray[np.float64]]  # class -> (M, n, 2) resampled pieces
 
 
 @dataclass(frozen=True, slots=True)
@@ -164,44 +174,149 @@ def reconcile(
     previous: Sequence[MapElement],
     previous_se_m: Sequence[float],
     fused: Sequence[MapElement],
-    observations: Sequence[Observations],
+    trips: Sequence[TripEvidence],
     tile: str,
     version: int,
     config: DiffConfig,
 ) -> Reconciled:
     """Steps 2-5 for already quantised ``fused`` elements; ``version`` names new ids.
 
-    ``previous_se_m[i]`` is the standard error recorded when ``previous[i]``'s geometry was
-    set; the result records the same for its elements (carried over when unchanged).
+    ``trips``: the fused window's trips as evidence, oldest first. ``previous_se_m[i]`` is
+    the standard error recorded when ``previous[i]``'s geometry was set; the result records
+    the same for its elements (carried over when unchanged).
     """
-    candidates = [e for e in fused if _score(e) >= config.keep_min_score]
+    if not trips:
+        return Reconciled((), (), 0, len(previous), 0, 0)  # an empty window supports nothing
+    floor = min(config.evidence_min_score, config.keep_min_score)
+    candidates = [e for e in fused if _score(e) >= floor]
     pairs = match_one_to_one(previous, candidates, config.match_distance_m, config.resample_points)
-    matched_prev = {i for i, _, _ in pairs}
-    matched_cur = {j: (i, dist) for i, j, dist in pairs}
-    se = standard_errors(candidates, observations, config)
+    matched_prev = {i: j for i, j, _ in pairs}
+    matched_cur = {j for _, j, _ in pairs}
+    se = standard_errors(candidates, [t.observations for t in trips], config)
+    offsets = [trip_offset(t.observations, previous, config) for t in trips]
+    evidence_prev = evidence_matrix(previous, trips, offsets, config)
+    evidence_cur = evidence_matrix(candidates, trips, offsets, config)
+    close_prev = evidence_matrix(previous, trips, offsets, config, config.move_distance_m)
+    close_cur = evidence_matrix(candidates, trips, offsets, config, config.move_distance_m)
     result: list[tuple[MapElement, float]] = []
+    lost: list[int] = []  # unmatched, but still observed where trips look
     added = modified = unchanged = 0
+    for i, prev in enumerate(previous):
+        seen = _verdict(evidence_prev[i], config)
+        j = matched_prev.get(i)
+        if j is None:
+            if seen in (OBSERVED_ALL, MIXED):
+                lost.append(i)
+            continue
+        cand = candidates[j]
+        if _verdict(close_prev[i], config) == MISSED_ALL and _verdict(close_cur[j], config) != OBSERVED_ALL:
+            shift = recent_shift(prev, close_prev[i], trips, offsets, config)
+            if shift is not None and float(np.hypot(*shift)) >= config.move_distance_m:
+                points = quantise_points_m(prev.points + shift)
+                result.append((MapElement(prev.cls, points, prev.score, prev.element_id, prev.support),
+                               previous_se_m[i]))
+                modified += 1
+                continue  # the recent trips all see it moved by the same amount
+        if seen == MISSED_ALL and _verdict(close_cur[j], config) != OBSERVED_ALL:
+            continue  # gone, and the fused element near it is not what trips see now
+        if seen == UNKNOWN and _score(cand) < config.keep_min_score:
+            continue  # too few covering trips: the score decides
+        better = _observed_recently(close_cur[j], config) > _observed_recently(close_prev[i], config)
+        if seen != MISSED_ALL and not _moved(prev, cand, previous_se_m[i], se[j], not better, config):
+            result.append((prev, previous_se_m[i]))
+            unchanged += 1
+        else:
+            moved = MapElement(cand.cls, cand.points, cand.score, prev.element_id, cand.support)
+            result.append((moved, se[j]))
+            modified += 1
+    for i in lost:  # kept unless it lies along an element kept or moved there (a merged fragment)
+        if explained_share(previous[i], [e for e, _ in result], config) < config.observe_share:
+            result.append((previous[i], previous_se_m[i]))
+            unchanged += 1
     for j, cand in enumerate(candidates):
         if j in matched_cur:
-            i, dist = matched_cur[j]
-            prev = previous[i]
-            refined = se[j] <= config.refine_ratio * previous_se_m[i] and dist >= config.tolerance_floor_m
-            if dist < tolerance(previous_se_m[i], se[j], config) and not refined:
-                result.append((prev, previous_se_m[i]))
-                unchanged += 1
-            else:
-                moved = MapElement(cand.cls, cand.points, cand.score, prev.element_id, cand.support)
-                result.append((moved, se[j]))
-                modified += 1
-        elif _score(cand) >= config.add_min_score:
-            element_id = new_element_id(tile, version, added)
-            result.append((MapElement(cand.cls, cand.points, cand.score, element_id, cand.support), se[j]))
-            added += 1
-    removed = len(previous) - len(matched_prev)
+            continue
+        seen = _verdict(evidence_cur[j], config)
+        if not (seen == OBSERVED_ALL or (seen == UNKNOWN and _score(cand) >= config.add_min_score)):
+            continue
+        if explained_share(cand, [e for e, _ in result], config) >= config.observe_share:
+            continue  # a piece of an element already in the map (a fragment, a longer cut)
+        element_id = new_element_id(tile, version, added)
+        result.append((MapElement(cand.cls, cand.points, cand.score, element_id, cand.support), se[j]))
+        added += 1
+    previous_ids = {p.element_id for p in previous}
+    removed = len(previous) - sum(1 for e, _ in result if e.element_id in previous_ids)
     result.sort(key=lambda r: r[0].element_id or "")
     return Reconciled(
         tuple(e for e, _ in result), tuple(s for _, s in result), added, removed, modified, unchanged
     )
+
+
+OBSERVED_ALL = "observed"
+MISSED_ALL = "missed"
+MIXED = "mixed"
+UNKNOWN = "unknown"
+
+
+def _verdict(row: NDArray[np.int8], config: DiffConfig) -> str:
+    """What the most recent ``evidence_trips`` covering trips say about an element.
+
+    ``observed`` (all observed it), ``missed`` (all missed it), ``mixed``, or ``unknown``
+    while fewer than ``evidence_trips`` trips covered it.
+    """
+    recent = recent_evidence(row, config)
+    if len(recent) < config.evidence_trips:
+        return UNKNOWN
+    if (recent == OBSERVED).all():
+        return OBSERVED_ALL
+    if (recent == MISSED).all():
+        return MISSED_ALL
+    return MIXED
+
+
+def _observed_recently(row: NDArray[np.int8], config: DiffConfig) -> int:
+    """How many of the most recent ``evidence_trips`` covering trips observed the element."""
+    return int((recent_evidence(row, config) == OBSERVED).sum())
+
+
+def _moved(
+    prev: MapElement, cand: MapElement, previous_se_m: float, se_m: float, confirmed: bool, config: DiffConfig
+) -> bool:
+    """Whether a matched element's new geometry replaces the published one (module docstring).
+
+    ``confirmed``: the recent covering trips observed the fused geometry no more often than
+    the published one, so neither a lateral jitter nor a shorter fused line (a fragment)
+    replaces it.
+    """
+    offset, grown, shrunk = displacement(prev, cand, config.resample_points)
+    if grown >= config.extent_tolerance_m:
+        return True
+    if confirmed:
+        return False  # the recent trips all see the published geometry where it is
+    if shrunk >= config.extent_tolerance_m:
+        return True
+    refined = se_m <= config.refine_ratio * previous_se_m and offset >= config.tolerance_floor_m
+    return refined or offset >= tolerance(previous_se_m, se_m, config)
+
+
+def displacement(a: MapElement, b: MapElement, n: int) -> tuple[float, float, float]:
+    """``(offset, grown, shrunk)`` from element ``a`` to ``b`` of the same class, metres.
+
+    ``offset``: the lateral offset on the overlap, the smaller one-sided mean
+    point-to-polyline distance of the two resampled elements (for rings the symmetric
+    mean: their outline is all overlap). For open lines, ``grown`` is the largest distance
+    of an end of ``b`` to ``a`` (how far ``b`` extends beyond ``a``), ``shrunk`` the same
+    from ``a``'s ends to ``b``; both 0 for rings.
+    """
+    stack_a, stack_b = resampled_stack([a], n), resampled_stack([b], n)
+    closed = a.cls.is_closed
+    a_to_b = float(point_to_polyline_mean(stack_a, stack_b, closed)[0, 0])
+    b_to_a = float(point_to_polyline_mean(stack_b, stack_a, closed)[0, 0])
+    if closed:
+        return (a_to_b + b_to_a) / 2.0, 0.0, 0.0
+    grown = float(point_to_polylines_min(stack_b[0, [0, -1]], stack_a, False).max())
+    shrunk = float(point_to_polylines_min(stack_a[0, [0, -1]], stack_b, False).max())
+    return min(a_to_b, b_to_a), grown, shrunk
 
 
 def _score(element: MapElement) -> float:

@@ -31,7 +31,8 @@ from egcvmap_stream.tiles import TileFrame
 from egcvmap_stream.updater.config import UpdaterConfig
 from egcvmap_stream.updater.diff import diff_updates, empty_update
 from egcvmap_stream.updater.hashing import content_hash_local
-from egcvmap_stream.updater.hysteresis import Observations, quantise_fused, reconcile, trip_observations
+from egcvmap_stream.updater.evidence import TripEvidence
+from egcvmap_stream.updater.hysteresis import quantise_fused, reconcile, trip_observations
 from egcvmap_stream.updater.state import PublishedState, UpdaterCounters, UpdaterState
 from egcvmap_stream.updater.triggers import Pending
 from egcvmap_stream.updater.window import DUPLICATE, TripWindow
@@ -101,7 +102,7 @@ class TileUpdater:
         self._latest: PublishedState | None = None
         self._latest_update: TileUpdate | None = None
         self._counts: Counter[str] = Counter()
-        self._observations: dict[TripKey, Observations] = {}
+        self._observations: dict[TripKey, TripEvidence] = {}
         if resume is not None:
             self._restore(resume)
 
@@ -296,10 +297,11 @@ class TileUpdater:
             self._counts["expired"] += len(expired)
             self._pending = self._pending.with_expiry(now_ns)
 
-    def _observations_of(self, key: TripKey, trip: LocalTrip) -> Observations:
+    def _observations_of(self, key: TripKey, trip: LocalTrip) -> TripEvidence:
         obs = self._observations.get(key)
         if obs is None:
-            obs = trip_observations(trip, self._extent, self._config.diff.resample_points)
+            pieces = trip_observations(trip, self._extent, self._config.diff.resample_points)
+            obs = TripEvidence.of(pieces, trip.coverage_m)
             self._observations[key] = obs
         return obs
 
