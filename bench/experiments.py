@@ -17,6 +17,7 @@ table can be regenerated without re-fusing.
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import os
 import pickle
@@ -25,6 +26,7 @@ import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
+import egcvmap_stream.fusion
 from egcvmap_stream.domain import Condition, LocalTrip, MapElement, TileExtent
 from egcvmap_stream.evaluation import evaluate
 from egcvmap_stream.fusion.classical import ClassicalFuser
@@ -104,12 +106,24 @@ class Runner:
         rows = []
         for k in range(self.repeats):
             key = f"{fuser_key}|{kind}|{k}|{max_trips}"
+            if key not in self.cache and self.cache_file.is_file():  # another run may have it
+                self.cache.update(json.loads(self.cache_file.read_text()))
             if key not in self.cache:
                 self.cache[key] = score(self.sets(kind)[k], fuse, max_trips)
                 self._write()
                 print(f"  {key}: mAP {self.cache[key]['mAP']:.2f}", file=sys.stderr, flush=True)
             rows.append(self.cache[key])
         return rows
+
+
+def classical_key() -> str:
+    """Classical results are keyed by the fusion code they came from (it changes more often)."""
+    digest = hashlib.sha256()
+    fusion = Path(egcvmap_stream.fusion.__file__).parent
+    for path in [*sorted(fusion.glob("*.py")), fusion.parent / "geometry.py"]:
+        if path.name != "learned.py":
+            digest.update(path.read_bytes())
+    return f"classical/{digest.hexdigest()[:10]}"
 
 
 def mean_sd(rows: list[dict[str, float]], field: str) -> str:
@@ -129,7 +143,7 @@ def summary(r: Runner, learned: LearnedFuser) -> dict[str, object]:
         "test_sets": f"{r.repeats} x {r.n} ten-trip scenes per row, seeds 1000000 + 10000 k"
     }
     for kind in [c.value for c in CONDITIONS] + ["unseen"]:
-        rc = r.result("classical", classical.fuse, kind)
+        rc = r.result(classical_key(), classical.fuse, kind)
         rl = r.result(key_of(learned), learned.fuse, kind)
         name = f"{HELD_OUT_FAMILY} (held out)" if kind == "unseen" else kind
         out[name] = {
@@ -146,7 +160,7 @@ def table_main(r: Runner, learned: LearnedFuser) -> list[str]:
         "|---|---|---|---|---|---|---|",
     ]
     for kind in [c.value for c in CONDITIONS] + ["unseen"]:
-        rc = r.result("classical", classical.fuse, kind)
+        rc = r.result(classical_key(), classical.fuse, kind)
         rl = r.result(key_of(learned), learned.fuse, kind)
         deltas = [b["mAP"] - a["mAP"] for a, b in zip(rc, rl, strict=True)]
         label = f"{HELD_OUT_FAMILY} (held-out family)" if kind == "unseen" else kind
@@ -166,7 +180,7 @@ def table_fleet(r: Runner, learned: LearnedFuser) -> list[str]:
     for kind, label in (("ego-normal", "ego (one vehicle, repeated trips)"), ("normal", "crowdsourced")):
         row = [
             mean_sd(r.result("single-trip", SingleTripFuser().fuse, kind), "mAP"),
-            mean_sd(r.result("classical", classical.fuse, kind), "mAP"),
+            mean_sd(r.result(classical_key(), classical.fuse, kind), "mAP"),
             mean_sd(r.result(key_of(learned), learned.fuse, kind), "mAP"),
         ]
         lines.append(f"| {label} | " + " | ".join(row) + " |")
@@ -185,7 +199,7 @@ def table_conditions(r: Runner, learned: LearnedFuser) -> list[str]:
         gain = statistics.mean(b["mAP"] - a["mAP"] for a, b in zip(single, fused, strict=True))
         lines.append(
             f"| {c.value} | {mean_sd(single, 'mAP')} | "
-            f"{mean_sd(r.result('classical', classical.fuse, c.value), 'mAP')} | "
+            f"{mean_sd(r.result(classical_key(), classical.fuse, c.value), 'mAP')} | "
             f"{mean_sd(fused, 'mAP')} | {gain:+.2f} |"
         )
     return lines
@@ -256,8 +270,8 @@ def main() -> None:
     args = parser.parse_args()
     runner = Runner(args)
     if args.baselines_only:  # warm the cache while a model is still training
-        for kind in [c.value for c in CONDITIONS] + ["unseen", "ego-normal"]:
-            runner.result("classical", ClassicalFuser().fuse, kind)
+        for kind in ["ego-normal", "unseen", *[c.value for c in reversed(CONDITIONS)]]:
+            runner.result(classical_key(), ClassicalFuser().fuse, kind)
             if kind != "unseen":
                 runner.result("single-trip", SingleTripFuser().fuse, kind)
         return
