@@ -164,6 +164,7 @@ def test_metadata_without_worker_records_is_refused(tmp_path: Path, recording: P
         RecordedRun.from_metadata(metadata)
 
 
+@pytest.mark.slow
 def test_learned_replay_is_identical_across_thread_counts_and_processes(tmp_path: Path) -> None:
     """Recorded with torch on 2 threads; replayed in fresh processes on 1 and on 2 threads."""
     import json
