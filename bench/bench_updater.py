@@ -1,4 +1,4 @@
-"""Tile updater core: its own cost per trip and per fusion, and steady-state churn.
+"""Tile updater core: its own cost per trip and per fusion, steady-state churn, map-change delay.
 
 Simulated single-tile scenes (no map change) are streamed trip by trip through one
 ``TileUpdater`` (default configuration: 10-trip window) and fused with the classical fuser
@@ -7,8 +7,15 @@ version once the window is full (steady state), and the median/p99 wall time of
 ``on_batch`` and of ``on_fused`` (the updater's work after the fuser: ids, hysteresis,
 quantisation, hash, diff), next to the fuser's own time.
 
+Map change: for each change kind (a divider shifted 1.2 m, a crosswalk removed, a
+crosswalk added) and each seed, a scene whose map changes at trip ``--change-at`` (the
+window full and settled) is streamed the same way; prints after how many new trips the
+published map shows the new truth for good (``bench_map_change.matched_share``: every
+added element 80 % matched within 0.5 m, every removed one at most 20 %), mean and max.
+Seeds from 1,000,000 are held out (the updater's defaults were chosen on 900,000+).
+
     .venv/bin/python bench/bench_updater.py [--scenes 8] [--trips 40] [--seed 1000000]
-        [--set diff.tolerance_cap_m=1.0 ...]
+        [--change-at 25] [--set diff.tolerance_cap_m=1.0 ...]
 """
 
 from __future__ import annotations
@@ -18,10 +25,11 @@ import json
 import time
 
 import numpy as np
+from bench_map_change import GONE, SHOWN, matched_share
 
-from egcvmap_stream.domain import MapElement, TripBatch
+from egcvmap_stream.domain import LocalTrip, MapElement, TripBatch
 from egcvmap_stream.fusion.classical import ClassicalFuser
-from egcvmap_stream.sim import SimConfig, simulate_scene
+from egcvmap_stream.sim import ChangeConfig, SimConfig, simulate_scene
 from egcvmap_stream.tiles import TileFrame, tile_of
 from egcvmap_stream.updater import UpdaterConfig
 
@@ -34,6 +42,7 @@ def main() -> None:
     parser.add_argument("--scenes", type=int, default=8)
     parser.add_argument("--trips", type=int, default=40)
     parser.add_argument("--seed", type=int, default=1_000_000)
+    parser.add_argument("--change-at", type=int, default=25, help="trip index of the map change")
     parser.add_argument("--set", action="append", default=[], metavar="PART.FIELD=VALUE",
                         help="override an updater setting, e.g. diff.tolerance_cap_m=1.0")
     args = parser.parse_args()
@@ -54,10 +63,7 @@ def main() -> None:
         scene = simulate_scene(seed, SimConfig(n_trips=args.trips))
         updater = config.build(TILE)
         for i, trip in enumerate(scene.trips):
-            coverage = None if trip.coverage_m is None else frame.to_lonlat(trip.coverage_m)
-            batch = TripBatch(trip.vehicle_id, trip.trip_id, TILE, trip.captured_at_ns, tuple(
-                MapElement(e.cls, frame.to_lonlat(e.points), e.score) for e in trip.elements),
-                condition=trip.condition, coverage=coverage)
+            batch = to_batch(trip, frame)
             now = trip.captured_at_ns
             t0 = time.perf_counter()
             updater.on_batch(batch, now)
@@ -90,6 +96,53 @@ def main() -> None:
     for name, values in (("on_batch", batch_ms), ("on_fused", update_ms), ("classical fuse", fuse_ms)):
         a = np.array(values)
         print(f"{name:>15}: median {np.median(a):7.2f} ms  p99 {np.percentile(a, 99):7.2f} ms  (n={len(a)})")
+    for kind in KINDS:
+        delays = [map_change_delay(config, kind, seed, args.trips, args.change_at)
+                  for seed in range(args.seed, args.seed + args.scenes)]
+        shown = [d for d in delays if d is not None]
+        summary = f"mean {np.mean(shown):.2f}, max {max(shown)}" if shown else "-"
+        print(f"{kind}: shown in {len(shown)}/{len(delays)} scenes after {summary} new trips "
+              f"(each: {['never' if d is None else d for d in delays]})")
+
+
+KINDS = ("divider_shifted", "crosswalk_removed", "crosswalk_added")
+
+
+def to_batch(trip: LocalTrip, frame: TileFrame) -> TripBatch:
+    coverage = None if trip.coverage_m is None else frame.to_lonlat(trip.coverage_m)
+    return TripBatch(trip.vehicle_id, trip.trip_id, TILE, trip.captured_at_ns, tuple(
+        MapElement(e.cls, frame.to_lonlat(e.points), e.score) for e in trip.elements),
+        condition=trip.condition, coverage=coverage)
+
+
+def map_change_delay(config: UpdaterConfig, kind: str, seed: int, trips: int, at: int) -> int | None:
+    """New trips from the change until the published map shows it for good (None: not in the run)."""
+    scene = simulate_scene(seed, SimConfig(n_trips=trips, change=ChangeConfig(at_trip=at, kinds=(kind,))))
+    change = scene.change
+    if change is None:
+        return None
+    frame = TileFrame(TILE)
+    updater, fuser = config.build(TILE), ClassicalFuser()
+    shown_at: int | None = None
+    for i, trip in enumerate(scene.trips):
+        now = trip.captured_at_ns
+        updater.on_batch(to_batch(trip, frame), now)
+        deadline = updater.next_deadline_ns() or now
+        request = updater.poll(deadline)
+        if request is not None:
+            updater.on_fused(request, fuser.fuse(request.trips, request.extent), deadline, fuser.name,
+                             fuser.model_id)
+        if i < at:
+            continue
+        latest = updater.latest_update()
+        shown = [e.with_points(frame.to_local(e.points)) for e in (latest.elements if latest else ())]
+        ok = all(matched_share(shown, e) >= SHOWN for e in change.added) and all(
+            matched_share(shown, e) <= GONE for e in change.removed)
+        if ok and shown_at is None:
+            shown_at = i - at + 1
+        elif not ok:
+            shown_at = None
+    return shown_at
 
 
 if __name__ == "__main__":

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
-from updater_scenes import SECOND, random_trip_batch, tile_at, to_batch
+from updater_scenes import SECOND, tile_at, to_batch
 
 from egcvmap_stream.domain import ElementClass, LocalTrip, MapElement, TileUpdate
 from egcvmap_stream.tiles import TileFrame

@@ -124,10 +124,11 @@ def test_tolerance_follows_the_documented_rule() -> None:
 def _reconcile_move(spread: float, previous_se_m: float, move_m: float = 0.3) -> str:
     """What happens to an element at y = 0 when fused at ``move_m`` from trips scattered by ``spread``.
 
-    Observations count within 0.1 m and trip offsets are not undone, so the tolerance rule
+    Observations count within 0.1 m, trip offsets are not undone and six trips are too few
+    for an evidence verdict (``evidence_trips`` 7), so the tolerance rule
     decides whenever the trips see the fused place more often than the published one.
     """
-    cfg = DiffConfig(move_distance_m=0.1, align_min_points=10**6)
+    cfg = DiffConfig(move_distance_m=0.1, align_min_points=10**6, evidence_trips=7)
     extent = TileFrame(TILE).extent(5.0)
     previous = MapElement(DIV, _line(0.0).points, 0.9, "kept", 6)
     trips = [LocalTrip("v", f"t{i}", 0, (_line(move_m + s * spread),)) for i, s in enumerate([1, -1] * 3)]

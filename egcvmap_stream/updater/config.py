@@ -102,9 +102,18 @@ class DiffConfig:
     trip's same-class pieces. A published element is removed when the most recent
     ``evidence_trips`` covering trips all missed it; an unmatched fused element with
     ``score >= evidence_min_score`` is added when the most recent ``evidence_trips``
-    covering trips all observed it. Without that many covering trips the scores decide:
-    added at ``score >= add_min_score``, kept while matched by one with ``score >=
-    keep_min_score`` (``keep <= add``). A ``None`` score counts as 1.
+    covering trips all observed it; with mixed evidence nothing changes. Without that many
+    covering trips the scores decide: added at ``score >= add_min_score``, kept while
+    matched by one with ``score >= keep_min_score`` (``keep <= add``). A ``None`` score
+    counts as 1. A matched element's geometry is replaced (tolerance rule above) only when
+    more of the recent covering trips observe the fused geometry than the published one
+    within ``move_distance_m``; a published element all of them miss there, but that they
+    all see displaced alike, moves by the median displacement. An unmatched fused element
+    with ``observe_share`` of its points within ``explain_distance_m`` of a published one
+    is a piece of it, not a new element. Trips are laid onto the published map first
+    (``evidence.trip_offset``: closest points within ``align_radius_m``, then half and a
+    quarter of it; not with fewer than ``align_min_points`` points). The evidence defaults
+    were chosen on simulator validation seeds (900,000+), classical fuser.
     """
 
     match_distance_m: float = 1.5
@@ -115,12 +124,13 @@ class DiffConfig:
     refine_ratio: float = 0.5
     add_min_score: float = 0.5
     keep_min_score: float = 0.35
-    extent_tolerance_m: float = 3.0
+    extent_tolerance_m: float = 5.0
     evidence_trips: int = 4
     cover_share: float = 0.5
     observe_distance_m: float = 1.0
     observe_share: float = 0.3
     move_distance_m: float = 0.5
+    explain_distance_m: float = 1.0
     evidence_min_score: float = 0.2
     align_radius_m: float = 1.5
     align_min_points: int = 20

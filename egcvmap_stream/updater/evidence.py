@@ -170,13 +170,13 @@ def recent_evidence(row: NDArray[np.int8], config: DiffConfig) -> NDArray[np.int
 def explained_share(
     element: MapElement, others: Sequence[MapElement], config: DiffConfig
 ) -> float:
-    """Share of ``element``'s resampled points within ``observe_distance_m`` of a same-class one of ``others``."""
+    """Share of ``element``'s points within ``explain_distance_m`` of a same-class one of ``others``."""
     same = [o for o in others if o.cls is element.cls]
     if not same:
         return 0.0
     pts = resampled_stack([element], config.resample_points)[0]
     lines = resampled_stack(same, config.resample_points)
-    near = point_to_polylines_min(pts, lines, element.cls.is_closed) < config.observe_distance_m
+    near = point_to_polylines_min(pts, lines, element.cls.is_closed) < config.explain_distance_m
     return float(near.mean())
 
 

@@ -4,19 +4,31 @@ Steps, for a fused result (tile-local metres) against the previous version's ele
 
 1. Quantise: points to whole millimetres, consecutive duplicates dropped (elements left
    with fewer than their class's ``min_points`` are dropped), scores to 1e-4.
-2. Candidates: fused elements with ``score >= keep_min_score`` (a ``None`` score counts
-   as 1).
+2. Candidates: fused elements with ``score >= min(evidence_min_score, keep_min_score)``
+   (a ``None`` score counts as 1).
 3. Ids: candidates are matched one to one to previous elements of the same class when
-   one lies along the other within ``match_distance_m`` (``identity.match_one_to_one``);
-   a pair's *distance* is their symmetric polyline Chamfer distance.
-4. Existence hysteresis: a matched candidate stays (its score is at least the keep
-   threshold); an unmatched candidate is added only at ``score >= add_min_score`` and gets
-   a new id ``<tile>-<version>-<n>``, ``n`` counting new elements in fused order; an
-   unmatched previous element is removed.
-5. Geometric hysteresis: a matched candidate whose distance to its previous element is
-   below its positional tolerance, and that is no refinement (below), is *unchanged* (the
-   previous element is carried over verbatim: geometry, score and support); otherwise it
-   is *modified* (new geometry, score and support, same id).
+   one lies along the other within ``match_distance_m`` (``identity.match_one_to_one``).
+4. Existence by evidence (``evidence``): each window trip is laid onto the previous map
+   (``trip_offset``) and says, per element, observed / missed / not covered; the verdict
+   of the most recent ``evidence_trips`` covering trips is *observed* (all observed),
+   *missed* (all missed), *mixed*, or *unknown* (fewer covering trips). A previous element
+   *missed* within ``move_distance_m`` that those trips all see displaced alike moves by
+   the median displacement (modified). Otherwise: *missed* (``observe_distance_m``) ->
+   removed, unless its matched candidate is *observed* within ``move_distance_m`` (then
+   modified to it); *observed* or *mixed* -> kept, matched or not (an unmatched one lying
+   along another kept element, a merged fragment, is removed); *unknown* -> kept only
+   when matched by a candidate with ``score >= keep_min_score``. An unmatched candidate
+   is added when *observed*, or *unknown* with ``score >= add_min_score``, and not lying
+   along a kept element (``explained_share``); it gets a new id ``<tile>-<version>-<n>``,
+   ``n`` counting new elements in fused order.
+5. Geometric hysteresis: a kept matched element keeps its previous geometry (score and
+   support verbatim) unless (a) the candidate's line extends beyond it by
+   ``extent_tolerance_m``, or (b) more of the recent covering trips observe the
+   candidate than the previous geometry within ``move_distance_m`` and it shrank by
+   ``extent_tolerance_m``, moved its lateral offset on the overlap (``displacement``) by
+   at least its positional tolerance, or is a refinement (below); then it is *modified*
+   (new geometry, score and support, same id). An empty window supports nothing: every
+   element is removed.
 
 Standard error of a fused element ``f`` (``standard_errors``): each window trip's
 elements of ``f``'s class are clipped to the tile (``extent.bounds_m``) and resampled; the
@@ -53,8 +65,8 @@ from egcvmap_stream.errors import InvalidMessage
 from egcvmap_stream.geometry import bounding_boxes, boxes_within, clip_element, dedupe_consecutive, resample
 from egcvmap_stream.updater.config import DiffConfig
 from egcvmap_stream.updater.evidence import (
-    OBSERVED,
     MISSED,
+    OBSERVED,
     Observations,
     TripEvidence,
     evidence_matrix,
