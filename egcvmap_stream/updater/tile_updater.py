@@ -30,8 +30,8 @@ from egcvmap_stream.errors import StateError
 from egcvmap_stream.tiles import TileFrame
 from egcvmap_stream.updater.config import UpdaterConfig
 from egcvmap_stream.updater.diff import diff_updates, empty_update
-from egcvmap_stream.updater.hashing import content_hash_local
 from egcvmap_stream.updater.evidence import TripEvidence
+from egcvmap_stream.updater.hashing import content_hash_local
 from egcvmap_stream.updater.hysteresis import quantise_fused, reconcile, trip_observations
 from egcvmap_stream.updater.state import PublishedState, UpdaterCounters, UpdaterState
 from egcvmap_stream.updater.triggers import Pending
