@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import zenoh
 
 from egcvmap_stream import codec
-from egcvmap_stream.codec import IngestStatus
+from egcvmap_stream.codec import IngestReply, IngestStatus
 from egcvmap_stream.errors import InvalidMessage
 from egcvmap_stream.keyexpr import KeyKind, parse_tile_from_key, trips_key
 from egcvmap_stream.transport.subscribers import Received
@@ -39,25 +39,17 @@ INGEST_REPLY_KIND = "ingest_reply"
 OVERLOADED = "overloaded"
 
 
-@dataclass(frozen=True, slots=True)
-class Verdict:
-    """What the loop decided about one batch, as an ingest reply says it."""
+#: What the loop decided about one batch: exactly the ingest reply it sends.
+Verdict = IngestReply
 
-    status: IngestStatus
-    reason: str | None
-    detail: str
 
-    @classmethod
-    def accepted(cls) -> Verdict:
-        return cls(IngestStatus.ACCEPTED, None, "")
+def accepted_verdict() -> Verdict:
+    return IngestReply(IngestStatus.ACCEPTED, None, "")
 
-    @classmethod
-    def refused(cls, reason: str, detail: str) -> Verdict:
-        status = IngestStatus.DUPLICATE if reason == DUPLICATE else IngestStatus.REJECTED
-        return cls(status, reason, detail)
 
-    def encode(self) -> bytes:
-        return codec.encode_ingest_reply(self.status, self.reason, self.detail)
+def refused_verdict(reason: str, detail: str) -> Verdict:
+    status = IngestStatus.DUPLICATE if reason == DUPLICATE else IngestStatus.REJECTED
+    return IngestReply(status, reason, detail)
 
 
 @dataclass(frozen=True, slots=True)
@@ -81,7 +73,8 @@ def responder(query: zenoh.Query, reply_key: str) -> Callable[[Verdict], None]:
                 return
             q = pending.pop()
         try:
-            q.reply(reply_key, verdict.encode(), attachment=INGEST_REPLY_KIND.encode())
+            payload = codec.encode_ingest_reply(verdict.status, verdict.reason, verdict.detail)
+            q.reply(reply_key, payload, attachment=INGEST_REPLY_KIND.encode())
         except zenoh.ZError as exc:  # the querier is gone; nothing to tell it
             log.debug("ingest reply on %s not sent: %s", reply_key, exc)
         finally:
@@ -113,6 +106,6 @@ def ingest_callback(offer: Callable[[Received], bool], now_ns: Callable[[], int]
             respond=respond,
         )
         if not offer(request):
-            respond(Verdict.refused(OVERLOADED, "the worker's queue stayed full; retry later"))
+            respond(refused_verdict(OVERLOADED, "the worker's queue stayed full; retry later"))
 
     return on_query

@@ -41,7 +41,7 @@ from egcvmap_stream.worker.config import WorkerConfig
 from egcvmap_stream.worker.decisions import record_completion, record_poll
 from egcvmap_stream.worker.history import DIFF_KIND, UPDATE_KIND, PublishedHistory
 from egcvmap_stream.worker.hooks import NullRecorder, TileStateStore, WireRecorder
-from egcvmap_stream.worker.ingest import IngestRequest, Verdict
+from egcvmap_stream.worker.ingest import IngestRequest, Verdict, accepted_verdict, refused_verdict
 from egcvmap_stream.worker.metrics import WorkerMetrics
 
 log = logging.getLogger(__name__)
@@ -221,16 +221,16 @@ class WorkerLoop:
         self.metrics.observe("queue_wait_ms", (now_ns - received.received_at_ns) / 1e6)
         # Logged at the time the updater sees it: replay feeds it at exactly this time.
         self._recorder.record(received.key, TRIP_KIND, received.payload, now_ns, None)
-        verdict = Verdict.accepted()
+        verdict = accepted_verdict()
         try:
             self._admit(received, now_ns)
         except InvalidMessage as exc:
             self._reject(received, exc.reason, str(exc), now_ns)
-            verdict = Verdict.refused(exc.reason, str(exc))
+            verdict = refused_verdict(exc.reason, str(exc))
         except Exception as exc:  # the edge keeps serving whatever one payload does
             log.exception("unexpected failure on %s", received.key)
             self._reject(received, INTERNAL, f"{type(exc).__name__}: {exc}", now_ns)
-            verdict = Verdict.refused(INTERNAL, f"{type(exc).__name__}: {exc}")
+            verdict = refused_verdict(INTERNAL, f"{type(exc).__name__}: {exc}")
         if isinstance(received, IngestRequest):
             self._acks.append((received, verdict))
 
@@ -240,7 +240,7 @@ class WorkerLoop:
             log.critical("the state store failed to commit; %d ingest requests refused", len(acks))
         for request, verdict in acks:
             if not committed and verdict.status == "accepted":
-                verdict = Verdict.refused(INTERNAL, "the worker could not store the trip durably")
+                verdict = refused_verdict(INTERNAL, "the worker could not store the trip durably")
             self.metrics.count(f"ingest_{verdict.status.value}")
             request.respond(verdict)
 
