@@ -1,4 +1,4 @@
-"""``egcvmap replay``: check, republish, report on or recover MCAP recordings.
+"""``egcvmap replay``: check, republish, report on, recover or convert MCAP recordings.
 
 * ``--check``: replay a worker's recording offline through the updater core with a
   virtual clock and the recorded fuser; exit 0 when every update, diff, error report and
@@ -6,6 +6,8 @@
 * ``--publish --connect EP``: put the recorded trip payloads again with their timing.
 * ``--report``: per-tile timeline (with ``--ground-truth``: mAP per version).
 * ``--recover``: write a finished copy of a cut recording.
+* ``--rerun OUT.rrd``: write the tile updates, diffs and trip batches into a Rerun
+  recording at their log times (``--frame region|tile``; needs the ``rerun`` extra).
 """
 
 from __future__ import annotations
@@ -30,7 +32,7 @@ def _override(text: str) -> tuple[str, Any]:
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
         "replay",
-        help="check, republish, report on or recover MCAP recordings",
+        help="check, republish, report on, recover or convert MCAP recordings",
         description="Read recordings (files, rotated parts or directories) in log-time order.",
     )
     parser.add_argument("files", nargs="+", metavar="FILE.mcap")
@@ -42,6 +44,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     mode.add_argument("--report", action="store_true", help="per-tile timeline summary")
     mode.add_argument("--recover", action="store_true",
                       help="write a finished copy of a cut recording (--out)")
+    mode.add_argument("--rerun", default=None, metavar="OUT.rrd",
+                      help="write updates, diffs and trip batches into a Rerun recording")
     parser.add_argument("--topics", nargs="+", default=None, metavar="EXPR",
                         help="key expressions to keep (with --check: select whole tiles)")
     parser.add_argument("--start", type=int, default=None, metavar="NS", help="first log time kept (ns)")
@@ -58,6 +62,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="wait this long for a subscriber on each new key (--publish)")
     parser.add_argument("--ground-truth", default=None, metavar="PATH",
                         help="WGS84 element file or directory of them (--report)")
+    parser.add_argument("--frame", choices=("region", "tile"), default="region",
+                        help="with --rerun: metres from each region's south-west corner (neighbouring "
+                        "tiles line up) or each tile's own metres")
     parser.add_argument("--out", default=None, metavar="FILE.mcap", help="where --recover writes")
     parser.add_argument("--no-progress", action="store_true", help="no progress counter on stderr")
     parser.add_argument("--json", action="store_true", help="with --check: print the result as JSON")
@@ -74,6 +81,8 @@ def run(args: argparse.Namespace) -> int:
             return _publish(args)
         if args.report:
             return _report(args)
+        if args.rerun is not None:
+            return _rerun(args)
         return _recover(args)
     except (EgcvmapError, OSError, ValueError) as exc:
         print(f"egcvmap replay: {exc}", file=sys.stderr)
@@ -145,6 +154,24 @@ def _report(args: argparse.Namespace) -> int:
     messages = list(read_messages(args.files, topics=args.topics, start_ns=args.start, end_ns=args.end))
     timelines = build_timelines(messages, truth)
     print(format_timelines(timelines, messages[0].log_time_ns if messages else None))
+    return 0
+
+
+def _rerun(args: argparse.Namespace) -> int:
+    try:
+        from egcvmap_stream.replay.to_rerun import convert_to_rerun
+    except ModuleNotFoundError as exc:
+        if exc.name is None or exc.name.split(".")[0] not in ("rerun", "pyarrow"):
+            raise
+        print("egcvmap replay: --rerun needs rerun-sdk: pip install 'egcvmap-stream[rerun]'", file=sys.stderr)
+        return 2
+
+    done = convert_to_rerun(args.files, args.rerun, frame=args.frame, topics=args.topics, start_ns=args.start,
+                            end_ns=args.end, progress=None if args.no_progress else sys.stderr)
+    print(f"wrote {done.out}: {done.updates} updates, {done.diffs} diffs, {done.trip_batches} trip batches "
+          f"({done.recorded_s:.1f} s recorded, frame {args.frame}) in {done.wall_s:.2f} s, "
+          f"{done.messages_per_s:.0f} messages/s"
+          + (f"; {done.undecodable} undecodable payloads left out" if done.undecodable else ""))
     return 0
 
 
