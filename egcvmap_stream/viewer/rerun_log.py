@@ -7,7 +7,8 @@ nothing touches Rerun's global recording or starts a viewer.
 
 Timelines
     ``log_time``: a timestamp timeline, the log time (ns) each message is logged at (the
-    MCAP log time in ``egcvmap replay --rerun``). ``version``: a sequence timeline set on
+    MCAP log time in ``egcvmap replay --rerun``; Rerun's own wall-clock ``log_time`` and
+    ``log_tick`` are turned off). ``version``: a sequence timeline set on
     the map and diff entities only, the tile version an update has or a diff leads to.
 
 Frames (``frame=``)
@@ -199,6 +200,9 @@ class RerunMapLogger:
         self._versions: dict[str, OrderedDict[int, dict[str, MapElement]]] = {}
         self._closed = False
         self._rec = rr.RecordingStream(application_id, recording_id=recording_id or str(uuid.uuid4()))
+        # Rerun's own wall-clock "log_time" would overwrite ours (same name); its tick is noise.
+        self._rec.set_log_time_enabled(False)
+        self._rec.set_log_tick_enabled(False)
         if recording_name is not None:
             self._rec.send_recording_name(recording_name)
         self._rec.save(self.path, default_blueprint=_default_blueprint())
