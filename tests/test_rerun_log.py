@@ -322,3 +322,17 @@ def test_replay_rerun_is_its_own_mode(tmp_path: Path) -> None:
     with pytest.raises(SystemExit) as exc:
         main(["replay", str(GOLDEN), "--rerun", str(tmp_path / "x.rrd"), "--report"])
     assert exc.value.code == 2
+
+
+def test_replay_rerun_without_the_extra_says_what_to_install(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import sys
+
+    for name in ("egcvmap_stream.replay.to_rerun", "egcvmap_stream.viewer.rerun_log"):
+        monkeypatch.delitem(sys.modules, name, raising=False)
+    monkeypatch.setitem(sys.modules, "rerun", None)  # as if rerun-sdk were not installed
+    out = tmp_path / "none.rrd"
+    assert main(["replay", str(GOLDEN), "--rerun", str(out)]) == 2
+    assert "pip install 'egcvmap-stream[rerun]'" in capsys.readouterr().err
+    assert not out.exists()
