@@ -28,6 +28,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "simulate",
     "plot_scene",
     "train",
+    "view",
 )
 
 

@@ -1,0 +1,103 @@
+"""``egcvmap view``: a live web map of the subscribed tiles, served on a local port.
+
+Replicates tiles with ``TileSubscriber`` (late join, gap resync, content-hash checks) and
+serves one self-contained page (no internet needed): the fused map in one metric frame,
+tile outlines with version and age, diffs flashing as they arrive (Server-Sent Events),
+pan and zoom, element details on hover, each tile's version history on click, and an
+optional ground-truth overlay. ``--rerun FILE.rrd`` also logs every change to a Rerun
+recording.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser("view", help="serve a live web map of the tiles (browser view)",
+                                   description=__doc__.splitlines()[0])
+    parser.add_argument("--connect", action="append", default=[], metavar="EP",
+                        help="router endpoint (repeatable; default tcp/127.0.0.1:7447)")
+    parser.add_argument("--region", action="append", default=[], metavar="QK12",
+                        help="replicate every tile of this z12 region (repeatable)")
+    parser.add_argument("--tile", action="append", default=[], metavar="QK19",
+                        help="replicate this z19 tile (repeatable); with neither --region nor --tile, "
+                        "every region that publishes is discovered")
+    parser.add_argument("--host", default="127.0.0.1", help="address to serve on (127.0.0.1)")
+    parser.add_argument("--port", type=int, default=8765, help="port to serve on (8765; 0 picks a free one)")
+    parser.add_argument("--truth", type=Path, default=None, metavar="DIR",
+                        help="ground truth to overlay: a data directory (label/<scene>.txt) or GeoJSON")
+    parser.add_argument("--rerun", type=Path, default=None, metavar="FILE.rrd",
+                        help="also log every tile change to this Rerun recording")
+    parser.add_argument("--history", type=int, default=64, metavar="N", help="versions kept per tile (64)")
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    import threading
+    import time
+
+    from egcvmap_stream.errors import DatasetError, EgcvmapError
+    from egcvmap_stream.planner import TileChange
+    from egcvmap_stream.transport.lifecycle import stop_event_on_signals
+    from egcvmap_stream.transport.session import DEFAULT_ROUTER_ENDPOINT, SessionConfig, open_session
+    from egcvmap_stream.viewer.live import LiveSource
+    from egcvmap_stream.viewer.model import ViewModel
+    from egcvmap_stream.viewer.server import ViewServer
+    from egcvmap_stream.viewer.truth import load_truth
+
+    model = ViewModel(history=max(1, args.history))
+    if args.truth is not None:
+        try:
+            model.set_truth(load_truth(args.truth, args.tile))
+        except DatasetError as exc:
+            print(f"egcvmap view: --truth: {exc}", file=sys.stderr)
+            return 2
+    recorder = None
+    lock = threading.Lock()
+    if args.rerun is not None:
+        # Imported only when asked for: the Rerun SDK is heavy and optional.
+        from egcvmap_stream.viewer.rerun_log import RerunMapLogger
+
+        recorder = RerunMapLogger(args.rerun, frame="region")
+
+    def record(change: TileChange) -> None:
+        if recorder is None:
+            return
+        from egcvmap_stream.domain import TileDiff
+
+        now = time.time_ns()
+        with lock:
+            if change.resynced or change.previous_version == 0:
+                recorder.log_update(change.update, now)
+            else:
+                recorder.log_diff(TileDiff(change.tile, change.previous_version, change.version,
+                                           change.update.created_at_ns, change.added, change.removed,
+                                           change.modified, change.update.content_hash,
+                                           change.update.trip_ids), now)
+
+    stop = stop_event_on_signals()
+    try:
+        server = ViewServer(model, host=args.host, port=args.port)
+    except OSError as exc:
+        print(f"egcvmap view: cannot serve on {args.host}:{args.port}: {exc}", file=sys.stderr)
+        return 2
+    try:
+        with open_session(SessionConfig.client(args.connect or [DEFAULT_ROUTER_ENDPOINT])) as session, \
+                LiveSource(session, model, tiles=args.tile, regions=args.region, on_change=record) as source:
+            server.start()
+            what = ("discovering regions" if source.discovering else
+                    f"{len(args.region)} region(s), {len(args.tile)} tile(s)")
+            print(f"egcvmap view: serving {server.url} ({what})", flush=True)
+            while not stop.wait(1.0):
+                pass
+    except EgcvmapError as exc:
+        print(f"egcvmap view: {exc}", file=sys.stderr)
+        return 2
+    finally:
+        server.close()
+        if recorder is not None:
+            recorder.close()
+    return 0
