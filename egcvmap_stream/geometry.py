@@ -74,6 +74,95 @@ def resample(points: FloatArray, n: int, closed: bool = False) -> FloatArray:
     return out
 
 
+def resample_stack(lines: Sequence[FloatArray], n: int, closed: bool) -> FloatArray:
+    """:func:`resample` of every line (or ring) at once: ``(E, n, 2)``, bit for bit the same.
+
+    The lines are padded into one ``(E, L, 2)`` array so that deduplication, arc lengths
+    and interpolation each run as one numpy call; every float operation is the one
+    :func:`resample` (and ``np.interp``) performs per line, in the same order, so the
+    results are identical, not merely close. Empty lines raise ``ValueError``.
+    """
+    return resample_stack_counted(lines, n, closed)[0]
+
+
+def resample_stack_counted(
+    lines: Sequence[FloatArray], n: int, closed: bool
+) -> tuple[FloatArray, NDArray[np.int64]]:
+    """:func:`resample_stack` and each line's number of distinct points
+    (``len(dedupe_consecutive(line, closed))``)."""
+    if n < 1:
+        raise ValueError("n must be >= 1")
+    count = len(lines)
+    if count == 0:
+        return np.zeros((0, n, 2), dtype=np.float64), np.zeros(0, dtype=np.int64)
+    sizes = np.fromiter((len(p) for p in lines), dtype=np.int64, count=count)
+    if sizes.min() == 0:
+        raise ValueError("cannot resample an empty point set")
+    width = int(sizes.max()) + 1  # room for a ring's closing point
+    col = np.arange(width)
+    real = col[None, :] < sizes[:, None]
+    padded = np.zeros((count, width, 2), dtype=np.float64)
+    padded[real] = np.concatenate([np.asarray(p, dtype=np.float64).reshape(-1, 2) for p in lines])
+
+    # dedupe_consecutive: drop points within DUPLICATE_EPS of their predecessor ...
+    step = np.linalg.norm(np.diff(padded, axis=1), axis=2)
+    keep = real.copy()
+    keep[:, 1:] &= step > DUPLICATE_EPS
+    kept = keep.sum(axis=1)
+    order = np.argsort(~keep, axis=1, kind="stable")  # kept points first, in order
+    pts = np.take_along_axis(padded, order[..., None], axis=1)
+    if closed:
+        # ... and, for rings, the trailing run of points equal to the first one.
+        near_first = np.linalg.norm(pts - pts[:, :1], axis=2) <= DUPLICATE_EPS
+        index = np.where(col[None, :] < kept[:, None], col[None, :], -1)
+        last_far = np.where(near_first, -1, index).max(axis=1)
+        kept = np.maximum(last_far + 1, np.minimum(kept, 1))
+    distinct = kept.astype(np.int64)
+    out = np.empty((count, n, 2), dtype=np.float64)
+    single = kept == 1
+    out[single] = pts[single, :1]
+    many = np.flatnonzero(~single)
+    if len(many) == 0:
+        return out, distinct
+    pts, kept = pts[many], kept[many]
+    rows = np.arange(len(many))
+    if closed:
+        pts[rows, kept] = pts[:, 0]
+        kept = kept + 1
+    inside = col[None, :] < kept[:, None]
+    seg = np.linalg.norm(np.diff(pts, axis=1), axis=2)
+    seg[~inside[:, 1:]] = 0.0
+    cum = np.concatenate([np.zeros((len(many), 1)), np.cumsum(seg, axis=1)], axis=1)
+    total = cum[rows, kept - 1]
+    if closed:
+        targets = np.arange(n, dtype=np.float64)[None, :] * (total / n)[:, None]
+    elif n > 1:
+        targets = np.arange(n, dtype=np.float64)[None, :] * (total / (n - 1))[:, None]
+        targets[:, -1] = total
+    else:
+        targets = np.zeros((len(many), 1))
+    # np.interp, row by row: the segment j with cum[j] <= t, then slope * (t - cum[j]) + y[j].
+    knots = np.where(inside, cum, np.inf)
+    j = (knots[:, None, :] <= targets[:, :, None]).sum(axis=2) - 1
+    at_end = j >= (kept - 1)[:, None]
+    j = np.minimum(j, (kept - 2)[:, None])
+    x0 = np.take_along_axis(cum, j, axis=1)
+    x1 = np.take_along_axis(cum, j + 1, axis=1)
+    result = np.empty((len(many), n, 2), dtype=np.float64)
+    for axis in (0, 1):
+        fp = pts[..., axis]
+        y0 = np.take_along_axis(fp, j, axis=1)
+        y1 = np.take_along_axis(fp, j + 1, axis=1)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            value = (y1 - y0) / (x1 - x0) * (targets - x0) + y0
+        value = np.where(targets == x0, y0, value)
+        result[..., axis] = np.where(at_end, fp[rows, kept - 1][:, None], value)
+    if not closed and n > 1:
+        result[:, -1] = pts[rows, kept - 1]
+    out[many] = result
+    return out, distinct
+
+
 def resample_many(elements: Sequence[FloatArray], closed: Sequence[bool], n: int) -> FloatArray:
     """Resample each element to ``n`` points; returns ``(E, n, 2)``."""
     if not elements:
@@ -156,10 +245,25 @@ def clip_polyline(points: FloatArray, bounds: Box, min_points: int = 2) -> list[
     direction, a polyline inside the box comes back unchanged, and self-crossing or
     backtracking polylines lose nothing (an overlay would node and dissolve them).
     """
-    pts = dedupe_consecutive(points)
-    if len(pts) < 2:
-        return []
-    start, delta = pts[:-1], np.diff(pts, axis=0)
+    return clip_polylines([points], bounds, min_points)[0]
+
+
+def clip_polylines(lines: Sequence[FloatArray], bounds: Box, min_points: int = 2) -> list[list[FloatArray]]:
+    """:func:`clip_polyline` of many polylines, their segments clipped in one pass."""
+    deduped = [dedupe_consecutive(p) for p in lines]
+    out: list[list[FloatArray]] = [[] for _ in lines]
+    usable = [k for k, p in enumerate(deduped) if len(p) >= 2]
+    if not usable:
+        return out
+    pts = np.concatenate([deduped[k] for k in usable])
+    sizes = np.array([len(deduped[k]) for k in usable])
+    first_point = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+    # segment i joins pts[i] and pts[i + 1]; the joins between two lines are not segments
+    seg_start = np.ones(len(pts) - 1, dtype=bool)
+    seg_start[(first_point + sizes - 1)[:-1]] = False
+    seg = np.flatnonzero(seg_start)
+    line_of = np.repeat(np.arange(len(usable)), sizes - 1)
+    start, delta = pts[seg], pts[seg + 1] - pts[seg]
     t_in = np.zeros(len(delta))
     t_out = np.ones(len(delta))
     visible = np.ones(len(delta), dtype=bool)
@@ -173,21 +277,24 @@ def clip_polyline(points: FloatArray, bounds: Box, min_points: int = 2) -> list[
                 t_in = np.where(~parallel & (p < 0), np.maximum(t_in, ratio), t_in)
                 t_out = np.where(~parallel & (p > 0), np.minimum(t_out, ratio), t_out)
     visible &= t_in <= t_out
-    pieces: list[FloatArray] = []
-    current: list[FloatArray] = []
-    for i in np.flatnonzero(visible):
-        enter = pts[i] if t_in[i] == 0 else start[i] + t_in[i] * delta[i]
-        leave = pts[i + 1] if t_out[i] == 1 else start[i] + t_out[i] * delta[i]
-        if current and not (t_in[i] == 0 and visible[i - 1] and t_out[i - 1] == 1):
-            pieces.append(np.array(current))
-            current = []
-        if not current:
-            current.append(enter)
-        current.append(leave)
-    if current:
-        pieces.append(np.array(current))
-    pieces = [dedupe_consecutive(p) for p in pieces]
-    return [_clamp(p, bounds) for p in pieces if len(p) >= min_points]
+    shown = np.flatnonzero(visible)
+    if len(shown) == 0:
+        return out
+    t0, t1 = t_in[shown], t_out[shown]
+    enter = np.where((t0 == 0)[:, None], start[shown], start[shown] + t0[:, None] * delta[shown])
+    leave = np.where((t1 == 1)[:, None], pts[seg[shown] + 1], start[shown] + t1[:, None] * delta[shown])
+    # A visible segment continues the current piece when it starts where the previous
+    # segment of the same line left the box unclipped; otherwise it opens a new piece.
+    before = shown - 1
+    continues = (t0 == 0) & visible[before] & (t_out[before] == 1) & (line_of[before] == line_of[shown])
+    continues[0] = False
+    firsts = np.flatnonzero(~continues)
+    lasts = np.append(firsts[1:], len(shown))
+    for a, b in zip(firsts, lasts, strict=True):
+        piece = dedupe_consecutive(np.concatenate([enter[a : a + 1], leave[a:b]]))
+        if len(piece) >= min_points:
+            out[usable[line_of[shown[a]]]].append(_clamp(piece, bounds))
+    return out
 
 
 def clip_polygon(ring: FloatArray, bounds: Box) -> list[FloatArray]:

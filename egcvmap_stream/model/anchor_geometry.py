@@ -59,12 +59,31 @@ def _triangle_areas(ring: FloatArray) -> NDArray[np.float64]:
 
 
 def significant_vertices(ring: FloatArray, keep: int = 4) -> NDArray[np.int64]:
-    """Indices (in ring order) of the ``keep`` vertices Visvalingam's reduction retains."""
-    idx = np.arange(len(ring))
+    """Indices (in ring order) of the ``keep`` vertices Visvalingam's reduction retains.
+
+    Removing a vertex changes only its two neighbours' triangles, so only those are
+    recomputed (with the same arithmetic as :func:`_triangle_areas`, hence the same ties).
+    """
+    idx = list(range(len(ring)))
+    if len(idx) <= keep:
+        return np.asarray(idx, dtype=np.int64)
+    xs = [float(v) for v in ring[:, 0]]
+    ys = [float(v) for v in ring[:, 1]]
+
+    def area(k: int) -> float:
+        n = len(idx)
+        p, c, q = idx[k - 1], idx[k], idx[(k + 1) % n]
+        return 0.5 * abs((xs[p] - xs[c]) * (ys[q] - ys[c]) - (xs[q] - xs[c]) * (ys[p] - ys[c]))
+
+    areas = [float(a) for a in _triangle_areas(ring)]
     while len(idx) > keep:
-        areas = _triangle_areas(ring[idx])
-        idx = np.delete(idx, int(np.argmin(areas)))
-    return idx
+        k = min(range(len(areas)), key=areas.__getitem__)  # the first smallest, as argmin
+        del idx[k]
+        del areas[k]
+        n = len(idx)
+        areas[(k - 1) % n] = area((k - 1) % n)
+        areas[k % n] = area(k % n)
+    return np.asarray(idx, dtype=np.int64)
 
 
 def _fit_line(points: FloatArray) -> tuple[FloatArray, FloatArray]:

@@ -17,14 +17,16 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
-from egcvmap_stream.domain import ELEMENT_CLASSES, ElementClass, LocalTrip, MapElement, TileExtent
+from egcvmap_stream.domain import ELEMENT_CLASSES, ElementClass, FloatArray, LocalTrip, MapElement, TileExtent
 from egcvmap_stream.geometry import (
     clip_polygon,
-    clip_polyline,
+    clip_polylines,
     dedupe_consecutive,
     normalise,
     path_length,
     resample,
+    resample_stack,
+    resample_stack_counted,
 )
 from egcvmap_stream.model.anchor_geometry import AnchorCluster, ring_corners
 
@@ -107,6 +109,20 @@ class TileTargets:
     seg: F32  # (S, S)
 
 
+def resample_mixed(
+    lines: Sequence[FloatArray], closed: Sequence[bool], n_points: int
+) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
+    """Resample lines and rings together (``resample_stack_counted`` per kind, in order)."""
+    flags = np.asarray(closed, dtype=bool)
+    out = np.zeros((len(lines), n_points, 2))
+    distinct = np.zeros(len(lines), dtype=np.int64)
+    for kind in (False, True):
+        rows = np.flatnonzero(flags == kind)
+        if len(rows):
+            out[rows], distinct[rows] = resample_stack_counted([lines[r] for r in rows], n_points, kind)
+    return out, distinct
+
+
 def element_points(element: MapElement, n_points: int, extent: TileExtent) -> F32:
     pts = resample(element.points, n_points, closed=element.cls.is_closed)
     return normalise(pts, extent.size_m).astype(np.float32)
@@ -128,47 +144,73 @@ def tile_features(
     """
     kept = list(trips)[-max_trips:]
     offset = len(trips) - len(kept)
+    size = extent.size_m
+    # Every trip's elements resampled in one batch; degenerate ones (under two distinct
+    # points) are dropped before the per-trip cap, as one by one.
+    elements = [e for trip in kept for e in trip.elements]
+    stack, distinct = resample_mixed(
+        [e.points for e in elements], [e.cls.is_closed for e in elements], n_points
+    )
     trip_points: list[F32] = []
     trip_classes: list[NDArray[np.int64]] = []
+    start = 0
     for trip in kept:
-        elements = [e for e in trip.elements if len(dedupe_consecutive(e.points, e.cls.is_closed)) >= 2]
-        elements = elements[:max_elements]
-        pts = [element_points(e, n_points, extent) for e in elements]
-        trip_points.append(np.stack(pts) if pts else np.zeros((0, n_points, 2), np.float32))
-        trip_classes.append(np.array([CLASS_INDEX[e.cls] for e in elements], dtype=np.int64))
-    a_pts, a_corners, a_cls, a_sup, a_obs, m_pts, m_trips = [], [], [], [], [], [], []
+        end = start + len(trip.elements)
+        rows = start + np.flatnonzero(distinct[start:end] >= 2)[:max_elements]
+        trip_points.append(normalise(stack[rows], size).astype(np.float32))
+        trip_classes.append(np.array([CLASS_INDEX[elements[r].cls] for r in rows], dtype=np.int64))
+        start = end
+
+    # Which clusters make anchors, and from which geometry; resampling follows in batches.
+    chosen: list[tuple[AnchorCluster, list[tuple[int, FloatArray]]]] = []
+    anchor_specs: list[tuple[int, FloatArray | None, FloatArray]] = []  # cluster, piece, corners
+    candidates = []
     for cluster in clusters:
         members = [(m.trip_index - offset, m.points) for m in cluster.members if m.trip_index >= offset]
-        members = members[:max_members]
-        if not members:
-            continue
-        closed = cluster.cls.is_closed
-        fused_m = dedupe_consecutive(cluster.fused_points, closed=closed)
-        if closed:
+        if members:
+            fused_m = dedupe_consecutive(cluster.fused_points, closed=cluster.cls.is_closed)
+            candidates.append((cluster, members[:max_members], fused_m))
+    open_lines = [fused for cluster, _, fused in candidates if not cluster.cls.is_closed]
+    clipped = iter(clip_polylines(open_lines, extent.bounds_m))
+    for cluster, members, fused_m in candidates:
+        if cluster.cls.is_closed:
             if not clip_polygon(fused_m, extent.bounds_m):
                 continue
             # corners from the full-resolution ring: resampling first would cut them
-            corners = ring_corners(fused_m)
-            anchors = [(ring_from_corners_np(corners, n_points), corners)]
+            specs = [(len(chosen), None, ring_corners(fused_m))]
         else:
             # one anchor per piece inside the tile, as the output is clipped to it
-            anchors = [
-                (resample(piece, n_points), np.zeros((4, 2)))
-                for piece in clip_polyline(fused_m, extent.bounds_m)
+            specs = [
+                (len(chosen), piece, np.zeros((4, 2)))
+                for piece in next(clipped)
                 if path_length(piece) > MIN_PIECE_M
             ]
-        member_pts = np.stack(
-            [normalise(resample(p, n_points, closed=closed), extent.size_m) for _, p in members]
-        ).astype(np.float32)
-        member_trips = np.array([t for t, _ in members], dtype=np.int64)
-        for fused, corners in anchors:
-            a_pts.append(normalise(fused, extent.size_m))
-            a_corners.append(normalise(corners, extent.size_m))
-            a_cls.append(CLASS_INDEX[cluster.cls])
-            a_sup.append(float(cluster.support))
-            a_obs.append(float(max(cluster.observed_by, cluster.support)))
-            m_pts.append(member_pts)
-            m_trips.append(member_trips)
+        if specs:
+            anchor_specs.extend(specs)
+            chosen.append((cluster, members))
+    member_lines = [p for _, members in chosen for _, p in members]
+    member_closed = [cluster.cls.is_closed for cluster, members in chosen for _ in members]
+    member_stack = normalise(resample_mixed(member_lines, member_closed, n_points)[0], size)
+    member_stack = member_stack.astype(np.float32)
+    pieces = [piece for _, piece, _ in anchor_specs if piece is not None]
+    piece_stack = resample_stack(pieces, n_points, closed=False)
+    member_start = np.concatenate([[0], np.cumsum([len(m) for _, m in chosen])]).astype(np.int64)
+    a_pts, a_corners, a_cls, a_sup, a_obs, m_pts, m_trips = [], [], [], [], [], [], []
+    next_piece = 0
+    for k, piece, corners in anchor_specs:
+        cluster, members = chosen[k]
+        if piece is None:
+            fused = ring_from_corners_np(corners, n_points)
+        else:
+            fused = piece_stack[next_piece]
+            next_piece += 1
+        a_pts.append(normalise(fused, size))
+        a_corners.append(normalise(corners, size))
+        a_cls.append(CLASS_INDEX[cluster.cls])
+        a_sup.append(float(cluster.support))
+        a_obs.append(float(max(cluster.observed_by, cluster.support)))
+        m_pts.append(member_stack[member_start[k] : member_start[k + 1]])
+        m_trips.append(np.array([t for t, _ in members], dtype=np.int64))
     c = len(a_pts)
     return TileFeatures(
         trip_points=trip_points,
