@@ -8,7 +8,7 @@ import numpy as np
 import torch
 
 from egcvmap_stream.domain import ELEMENT_CLASSES, MapElement, TileExtent
-from egcvmap_stream.geometry import chamfer_matrix, clip_element, denormalise
+from egcvmap_stream.geometry import chamfer_matrix, clip_polygon, clip_polylines, denormalise
 from egcvmap_stream.model.decoder import Predictions
 from egcvmap_stream.model.features import CROSSWALK_INDEX, TileFeatures
 
@@ -51,12 +51,18 @@ def decode_tile(
     trip_support = (
         None if support is not None else _trip_support(points[order], classes[order], features, extent)
     )
+    element_classes = [ELEMENT_CLASSES[int(classes[q])] for q in order]
+    lines = [points[q] for q, cls in zip(order, element_classes, strict=True) if not cls.is_closed]
+    clipped_lines = iter(clip_polylines(lines, extent.bounds_m))  # one batch, same pieces
     out: list[MapElement] = []
-    for rank, q in enumerate(order):
-        cls = ELEMENT_CLASSES[int(classes[q])]
-        geom = corners[q] if corners is not None and classes[q] == CROSSWALK_INDEX else points[q]
+    for rank, (q, cls) in enumerate(zip(order, element_classes, strict=True)):
         sup = int(support[q]) if support is not None else int(trip_support[rank])  # type: ignore[index]
-        for piece in clip_element(geom, cls.is_closed, extent.bounds_m):
+        if cls.is_closed:
+            ring = corners[q] if corners is not None and classes[q] == CROSSWALK_INDEX else points[q]
+            pieces = clip_polygon(ring, extent.bounds_m)
+        else:
+            pieces = next(clipped_lines)
+        for piece in pieces:
             out.append(MapElement(cls, piece, score=float(scores[q]), support=sup))
     return out
 
