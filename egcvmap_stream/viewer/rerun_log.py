@@ -14,7 +14,8 @@ Timelines
 Frames (``frame=``)
     ``"region"`` (default): metres east/north of the south-west corner of the tile's z12
     region, one linear map per region (scale at the region's centre), so neighbouring
-    tiles line up. ``"tile"``: each tile in its own tile-local metres (origin at the tile
+    tiles line up; each region has its own origin, so view one region at a time
+    (``map/<region>``). ``"tile"``: each tile in its own tile-local metres (origin at the tile
     centre, ``tiles.TileFrame``); tiles then overlap, view one at a time.
 
 Entity paths (``<region>``: z12 quadkey; ``<tile>``: z19 quadkey; ``<class>``: one of
