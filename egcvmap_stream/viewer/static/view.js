@@ -627,6 +627,7 @@
       return { seq: S.seq, connected: S.connected, snapshots: S.snapshots, tiles,
         selected: S.selected, pinned: S.pinned ? { tile: S.pinned.tile, version: S.pinned.version } : null,
         truth: { visible: S.showTruth, count: S.truth.length }, firstDrawAt: S.firstDrawAt,
+        flashes: S.flashes.length, panelOpen: !$('panel').hidden,
         view: { cx: view.cx, cy: view.cy, scale: view.scale } };
     },
     changes: () => S.changeLog.slice(),
