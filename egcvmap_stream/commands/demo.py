@@ -24,6 +24,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--fuser", choices=("learned", "classical", "single-trip"), default="classical")
     parser.add_argument("--rate", type=float, default=2.5, metavar="TRIPS/S", help="fleet rate")
     parser.add_argument("--seed", type=int, default=7, help="district seed")
+    parser.add_argument("--view", action="store_true",
+                        help="serve the live web map of the demo (egcvmap view) while it runs, and "
+                        "after it until Ctrl-C")
+    parser.add_argument("--view-port", type=int, default=8765, metavar="PORT",
+                        help="port of --view (8765; 0 picks a free one)")
+    parser.add_argument("--view-host", default="127.0.0.1", metavar="HOST", help="address of --view")
     parser.set_defaults(func=run)
 
 
@@ -32,6 +38,29 @@ def run(args: argparse.Namespace) -> int:
 
     config = DemoConfig(out_dir=args.out, tiles=args.tiles, trips=args.trips, vehicles=args.vehicles,
                         workers=args.workers, fuser=args.fuser, rate_trips_per_s=args.rate, seed=args.seed)
-    summary = run_demo(config)
-    print_headline(summary, args.out)
+    if not args.view:
+        summary = run_demo(config)
+        print_headline(summary, args.out)
+        return 0
+    import sys
+
+    from egcvmap_stream.transport.lifecycle import stop_event_on_signals
+    from egcvmap_stream.viewer.model import ViewModel
+    from egcvmap_stream.viewer.server import ViewServer
+
+    model = ViewModel()
+    try:
+        server = ViewServer(model, host=args.view_host, port=args.view_port)
+    except OSError as exc:
+        print(f"egcvmap demo: --view cannot serve on {args.view_host}:{args.view_port}: {exc}",
+              file=sys.stderr)
+        return 2
+    with server:
+        print(f"demo: live map at {server.url}", file=sys.stderr, flush=True)
+        summary = run_demo(config, view=model)
+        print_headline(summary, args.out)
+        stop = stop_event_on_signals()
+        print(f"demo: the live map stays at {server.url} until Ctrl-C", file=sys.stderr, flush=True)
+        while not stop.wait(1.0):
+            pass
     return 0

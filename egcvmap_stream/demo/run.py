@@ -31,6 +31,8 @@ from egcvmap_stream.tiles import lonlat_to_tile_xy, region_of, tile_bounds_lonla
 if TYPE_CHECKING:
     import zenoh
 
+    from egcvmap_stream.viewer.model import ViewModel
+
 log = logging.getLogger(__name__)
 
 #: z19 tiles per z12 region along each axis.
@@ -84,8 +86,12 @@ class _Progress:
             print(line(), file=sys.stderr, flush=True)
 
 
-def run_demo(config: DemoConfig) -> dict[str, object]:
-    """Run the demo; returns the summary (also written to ``summary.json``)."""
+def run_demo(config: DemoConfig, view: ViewModel | None = None) -> dict[str, object]:
+    """Run the demo; returns the summary (also written to ``summary.json``).
+
+    ``view``: a live web map's model, fed the planner's changes and the district's final
+    ground truth (``egcvmap demo --view``).
+    """
     from egcvmap_stream.demo import report
     from egcvmap_stream.planner import TileChange, TileSubscriber
     from egcvmap_stream.services import ChildService
@@ -107,8 +113,12 @@ def run_demo(config: DemoConfig) -> dict[str, object]:
     demo_log = DemoLog()
     lock = threading.Lock()
     replicas: dict[str, TileUpdate] = {}
+    if view is not None:
+        view.set_truth(district.ground_truth_lonlat())
 
     def on_change(change: TileChange) -> None:
+        if view is not None:
+            view.apply_change(change)
         with lock:
             replicas[change.tile] = change.update
             demo_log.planner.append(PlannerEvent(

@@ -62,10 +62,12 @@
     S.snapshots += 1;
     S.flashes = [];
     if (S.pinned && !S.tiles.has(S.pinned.tile)) S.pinned = null;
+    mapChanged();
     if (S.showTruth) loadTruth();
     if (!view.userMoved) fit();
     updateCounts();
     if (S.selected) loadHistory(S.selected);
+    mapChanged();
     requestDraw();
   }
 
@@ -94,6 +96,7 @@
     if (isNew && !view.userMoved) fit();
     updateCounts();
     if (S.selected === ev.tile) addHistoryRow(ev.record, ev.version);
+    if (isNew || (S.pinned && S.pinned.tile === ev.tile)) mapChanged(); else dirtyTiles.add(ev.tile);
     requestDraw();
   }
 
@@ -130,6 +133,7 @@
   async function loadTruth() {
     const t = await getJson('/api/truth');
     S.truth = t.elements.map(prep);
+    mapChanged();
     requestDraw();
   }
 
@@ -155,20 +159,31 @@
     }
     if (!isFinite(x0)) return;
     view.cx = (x0 + x1) / 2; view.cy = (y0 + y1) / 2;
-    const pad = 40, panel = S.selected ? 350 : 0;
-    view.scale = Math.max(1e-3, Math.min((view.w - 2 * pad - panel) / (x1 - x0 || 1), (view.h - 2 * pad) / (y1 - y0 || 1)));
-    if (panel) view.cx += panel / 2 / view.scale;
+    // Keep the tiles clear of the header, the legend and the open panel.
+    const pad = 16, top = 56, bottom = $('legend').offsetHeight + 24, panel = S.selected ? 350 : 0;
+    const availW = Math.max(50, view.w - 2 * pad - panel), availH = Math.max(50, view.h - top - bottom);
+    view.scale = Math.max(1e-3, Math.min(availW / (x1 - x0 || 1), availH / (y1 - y0 || 1)));
+    view.cx += (panel / 2) / view.scale;
+    view.cy += ((top - bottom) / 2) / view.scale;
     view.fitted = true;
+    hideTip();
     requestDraw();
   }
 
   function zoomAt(px, py, factor) {
+    lastMove = performance.now();
     const x = wx(px), y = wy(py);
     view.scale = Math.min(400, Math.max(0.01, view.scale * factor));
     view.cx = x - (px - view.w / 2) / view.scale;
     view.cy = y + (py - view.h / 2) / view.scale;
     view.userMoved = true;
+    hideTip();
     requestDraw();
+  }
+
+  function hideTip() {
+    $('tip').hidden = true;
+    S.hover = null;
   }
 
   // ---- drawing -----------------------------------------------------------------------------------
@@ -196,9 +211,15 @@
   }
 
   function tracePath(path, el) {
-    const p = el.pts;
-    path.moveTo(sx(p[0][0]), sy(p[0][1]));
-    for (let i = 1; i < p.length; i++) path.lineTo(sx(p[i][0]), sy(p[i][1]));
+    // Vertices within a pixel or two of the last one drawn are skipped (zoomed-out views).
+    const p = el.pts, n = p.length;
+    let lx = sx(p[0][0]), ly = sy(p[0][1]);
+    path.moveTo(lx, ly);
+    for (let i = 1; i < n; i++) {
+      const x = sx(p[i][0]), y = sy(p[i][1]);
+      if (i < n - 1 && Math.abs(x - lx) + Math.abs(y - ly) < 1.5) continue;
+      path.lineTo(x, y); lx = x; ly = y;
+    }
     if (el.cls === 'crosswalk') path.closePath();
   }
 
@@ -207,35 +228,56 @@
     return Math.min(8, Math.max(cls === 'stop_line' ? 2.2 : 1.4, m * view.scale));
   }
 
-  function draw() {
-    const t0 = performance.now();
-    ctx.setTransform(view.dpr, 0, 0, view.dpr, 0, 0);
-    ctx.fillStyle = '#f4f2ed';
-    ctx.fillRect(0, 0, view.w, view.h);
-    const vis = visibleBox();
-    const tiles = [];
-    for (const [qk, t] of S.tiles) if (meets(t.meta.outline, vis)) tiles.push([qk, t]);
+  // The map (tiles, truth, elements) is drawn into a cached layer, redrawn only when it or
+  // the view changes; flashes, hover, labels and the scale go on top on every frame.
+  const base = document.createElement('canvas');
+  const bctx = base.getContext('2d');
+  let baseKey = null, baseMap = -1, baseView = null, settleTimer = 0;
+  let lastMove = -Infinity;  // performance.now() of the last pan or zoom step
+  const SETTLE_MS = 120;
+  let mapVersion = 0;
+  const dirtyTiles = new Set();
+  function mapChanged() { mapVersion += 1; }
 
-    // tile squares
-    ctx.lineWidth = 1;
+  function redrawTile(qk) {
+    // One tile changed: redraw the map layer inside its square (plus the widest line's
+    // reach), with every element of the tiles there, instead of the whole map.
+    const t = S.tiles.get(qk);
+    if (!t) return;
+    const [a, b, c, d] = t.meta.outline;
+    const m = 6 / view.scale;
+    const box = [a - m, b - m, c + m, d + m];
+    const near = [];
+    for (const [k, u] of S.tiles) if (meets(u.meta.outline, box)) near.push([k, u]);
+    bctx.save();
+    bctx.setTransform(view.dpr, 0, 0, view.dpr, 0, 0);
+    bctx.beginPath();
+    bctx.rect(sx(box[0]), sy(box[3]), (box[2] - box[0]) * view.scale, (box[3] - box[1]) * view.scale);
+    bctx.clip();
+    drawBase(bctx, box, near);
+    bctx.restore();
+  }
+
+  function drawBase(g, vis, tiles) {
+    g.setTransform(view.dpr, 0, 0, view.dpr, 0, 0);
+    g.fillStyle = '#f4f2ed';
+    g.fillRect(0, 0, view.w, view.h);
+    g.lineWidth = 1;
     for (const [qk, t] of tiles) {
       const [a, b, c, d] = t.meta.outline;
-      ctx.fillStyle = '#fbfaf7';
-      ctx.fillRect(sx(a), sy(d), (c - a) * view.scale, (d - b) * view.scale);
-      ctx.strokeStyle = qk === S.selected ? '#333' : '#c9c5bb';
-      ctx.lineWidth = qk === S.selected ? 2 : 1;
-      ctx.strokeRect(sx(a) + 0.5, sy(d) + 0.5, (c - a) * view.scale, (d - b) * view.scale);
+      g.fillStyle = '#fbfaf7';
+      g.fillRect(sx(a), sy(d), (c - a) * view.scale, (d - b) * view.scale);
+      g.strokeStyle = qk === S.selected ? '#333' : '#c9c5bb';
+      g.lineWidth = qk === S.selected ? 2 : 1;
+      g.strokeRect(sx(a) + 0.5, sy(d) + 0.5, (c - a) * view.scale, (d - b) * view.scale);
     }
-
     if (S.showTruth && S.truth.length) {
-      ctx.strokeStyle = 'rgba(90, 90, 90, 0.75)';
-      ctx.lineWidth = 1;
-      ctx.setLineDash([]);
+      g.strokeStyle = 'rgba(90, 90, 90, 0.75)';
+      g.lineWidth = 1;
       const path = new Path2D();
       for (const el of S.truth) if (meets(el.bbox, vis)) tracePath(path, el);
-      ctx.stroke(path);
+      g.stroke(path);
     }
-
     // elements, batched into one path per class and opacity bucket
     for (const cls of CLASSES) {
       const buckets = Array.from({ length: ALPHA_LEVELS }, () => null);
@@ -247,18 +289,55 @@
           tracePath(buckets[k] || (buckets[k] = new Path2D()), el);
         }
       }
-      ctx.strokeStyle = COLORS[cls];
-      ctx.fillStyle = COLORS[cls];
-      ctx.lineWidth = widthOf(cls);
-      ctx.lineCap = 'round'; ctx.lineJoin = 'round';
+      g.strokeStyle = COLORS[cls];
+      g.fillStyle = COLORS[cls];
+      g.lineWidth = widthOf(cls);
+      // Round caps and joins only where lines are wide enough to show them (they cost).
+      const round = g.lineWidth > 2.5;
+      g.lineCap = round ? 'round' : 'butt'; g.lineJoin = round ? 'round' : 'miter';
       buckets.forEach((path, k) => {
         if (!path) return;
         const alpha = 0.25 + 0.75 * ((k + 1) / ALPHA_LEVELS);
-        if (cls === 'crosswalk') { ctx.globalAlpha = alpha * 0.22; ctx.fill(path); }
-        ctx.globalAlpha = alpha;
-        ctx.stroke(path);
+        if (cls === 'crosswalk') { g.globalAlpha = alpha * 0.22; g.fill(path); }
+        g.globalAlpha = alpha;
+        g.stroke(path);
       });
-      ctx.globalAlpha = 1;
+      g.globalAlpha = 1;
+    }
+  }
+
+  function draw(force) {
+    const t0 = performance.now();
+    const vis = visibleBox();
+    const tiles = [];
+    for (const [qk, t] of S.tiles) if (meets(t.meta.outline, vis)) tiles.push([qk, t]);
+    const viewKey = [view.cx, view.cy, view.scale, view.w, view.h, view.dpr].join();
+    const sized = base.width === canvas.width && base.height === canvas.height;
+    const moving = performance.now() - lastMove < SETTLE_MS;
+    const stale = viewKey !== baseKey || baseMap !== mapVersion;
+    if (force === true || !sized || (stale && !moving)) {
+      if (!sized) { base.width = canvas.width; base.height = canvas.height; }
+      drawBase(bctx, vis, tiles);
+      baseKey = viewKey; baseMap = mapVersion; dirtyTiles.clear();
+      baseView = { cx: view.cx, cy: view.cy, scale: view.scale };
+    } else if (!stale && dirtyTiles.size) {
+      for (const qk of dirtyTiles) redrawTile(qk);
+      dirtyTiles.clear();
+    }
+    ctx.setTransform(view.dpr, 0, 0, view.dpr, 0, 0);
+    if (viewKey === baseKey) {
+      ctx.drawImage(base, 0, 0, view.w, view.h);
+    } else {
+      // While panning or zooming, move the last map layer; redraw it once the view settles.
+      ctx.fillStyle = '#f4f2ed';
+      ctx.fillRect(0, 0, view.w, view.h);
+      const k = view.scale / baseView.scale;
+      ctx.translate(view.w / 2 + (baseView.cx - view.cx) * view.scale, view.h / 2 + (view.cy - baseView.cy) * view.scale);
+      ctx.scale(k, k);
+      ctx.drawImage(base, -view.w / 2, -view.h / 2, view.w, view.h);
+      ctx.setTransform(view.dpr, 0, 0, view.dpr, 0, 0);
+      clearTimeout(settleTimer);
+      settleTimer = setTimeout(requestDraw, SETTLE_MS);
     }
 
     drawFlashes();
@@ -431,7 +510,7 @@
   }
 
   canvas.addEventListener('pointerdown', (e) => {
-    canvas.setPointerCapture(e.pointerId);
+    try { canvas.setPointerCapture(e.pointerId); } catch (err) { /* a synthetic pointer */ }
     pointers.set(e.pointerId, { x: e.offsetX, y: e.offsetY });
     if (pointers.size === 1) drag = { x: e.offsetX, y: e.offsetY, sx: e.offsetX, sy: e.offsetY, moved: false };
     if (pointers.size === 2) { pinch = pinchState(); drag = null; }
@@ -452,6 +531,7 @@
       if (Math.hypot(e.offsetX - drag.sx, e.offsetY - drag.sy) > 4) { drag.moved = true; canvas.classList.add('dragging'); }
       if (drag.moved) {
         view.cx -= dx / view.scale; view.cy += dy / view.scale; view.userMoved = true;
+        lastMove = performance.now();
         drag.x = e.offsetX; drag.y = e.offsetY;
         $('tip').hidden = true;
         requestDraw();
@@ -491,6 +571,7 @@
     document.body.classList.add('panel-open');
     $('panel-title').textContent = qk;
     if (!view.userMoved) fit();
+    mapChanged();
     requestDraw();
     await loadHistory(qk);
   }
@@ -502,6 +583,7 @@
     $('panel').hidden = true;
     document.body.classList.remove('panel-open');
     if (!view.userMoved) fit();
+    mapChanged();
     requestDraw();
   }
 
@@ -562,11 +644,12 @@
     for (const el of v.elements) elements.set(el.id, prep(el));
     S.pinned = { tile: qk, version, elements, meta: v };
     renderPanel();
+    mapChanged();
     requestDraw();
     return v.elements.length;
   }
 
-  function unpin() { S.pinned = null; renderPanel(); requestDraw(); }
+  function unpin() { S.pinned = null; renderPanel(); mapChanged(); requestDraw(); }
 
   // ---- controls and counts ------------------------------------------------------------------------------
 
@@ -591,19 +674,24 @@
   async function setTruthVisible(on) {
     S.showTruth = !!on;
     $('truth-toggle').checked = S.showTruth;
-    if (S.showTruth) await loadTruth(); else requestDraw();
+    if (S.showTruth) await loadTruth(); else { mapChanged(); requestDraw(); }
     return S.truth.length;
   }
 
   // ---- what tests and benches read ------------------------------------------------------------------------
 
-  function measureFrames(n) {
+  function measureFrames(n, mode = 'full') {
     // Redraw on every animation frame for n frames; intervals between frames and draw times.
+    // 'full': the whole map each frame; 'diff': one tile's square each frame (a diff);
+    // 'pan': the view moves 2 px a frame (the map layer is moved, then redrawn once
+    // still); 'cached': the map layer as it is, overlays on top (while diffs flash).
     return new Promise((resolve) => {
       const intervals = [], draws = [];
       let last = null;
       function step(ts) {
-        draw();
+        if (mode === 'pan') { view.cx += 2 / view.scale; lastMove = performance.now(); }
+        if (mode === 'diff') { const qks = [...S.tiles.keys()]; dirtyTiles.add(qks[draws.length % qks.length]); }
+        draw(mode === 'full');
         draws.push(lastDrawMs);
         if (last !== null) intervals.push(ts - last);
         last = ts;
