@@ -1,10 +1,10 @@
 """Latency and throughput of the learned fuser, with the classical fuser in the same run.
 
     .venv/bin/python bench/bench_learned.py [--tiles 60] [--seed 1000000] [--trips 10]
-        [--checkpoint PATH] [--batch 16]
+        [--checkpoint PATH] [--batch 16] [--clock wall|cpu]
 
 Single-tile fusion on one CPU thread, end to end (clustering, features, network,
-decoding): median and p99 over the tiles; batched throughput (tiles/s) with
+decoding) and each part alone: median and p99 over the tiles; batched throughput (tiles/s) with
 ``LearnedFuser.fuse_many``; the network's FLOPs per tile (``FlopCounterMode``) and the
 fraction of this machine's measured single-thread matmul GFLOP/s the network reaches.
 """
@@ -24,7 +24,13 @@ from egcvmap_stream.fusion.classical import ClassicalFuser
 from egcvmap_stream.fusion.clustering import cluster_elements
 from egcvmap_stream.fusion.learned import LearnedFuser
 from egcvmap_stream.model.features import collate, tile_features
+from egcvmap_stream.model.inference import decode_tile
 from egcvmap_stream.sim import SimConfig, simulate_scene
+
+#: The clock every figure is read from: wall time by default; ``--clock cpu`` reads this
+#: thread's CPU time instead, which a machine shared with other jobs disturbs far less
+#: (the work is single-threaded, so on an idle machine the two agree).
+now = time.perf_counter
 
 
 def percentile(values: list[float], q: float) -> float:
@@ -36,9 +42,9 @@ def time_fuser(fuse, tiles, extent, repeats: int = 1) -> list[float]:  # type: i
     for trips in tiles:
         best = float("inf")
         for _ in range(repeats):
-            start = time.perf_counter()
+            start = now()
             fuse(trips, extent)
-            best = min(best, time.perf_counter() - start)
+            best = min(best, now() - start)
         out.append(best * 1e3)
     return out
 
@@ -47,10 +53,10 @@ def matmul_gflops(n: int = 512, repeats: int = 20) -> float:
     a = torch.randn(n, n)
     b = torch.randn(n, n)
     torch.mm(a, b)
-    start = time.perf_counter()
+    start = now()
     for _ in range(repeats):
         torch.mm(a, b)
-    return 2 * n**3 * repeats / (time.perf_counter() - start) / 1e9
+    return 2 * n**3 * repeats / (now() - start) / 1e9
 
 
 def main() -> None:
@@ -62,7 +68,11 @@ def main() -> None:
     parser.add_argument("--trips", type=int, default=10)
     parser.add_argument("--checkpoint", default=None)
     parser.add_argument("--batch", type=int, default=16)
+    parser.add_argument("--clock", choices=("wall", "cpu"), default="wall",
+                        help="wall time, or this thread's CPU time (steadier on a shared machine)")
     args = parser.parse_args()
+    global now
+    now = time.thread_time if args.clock == "cpu" else time.perf_counter
     torch.set_num_threads(1)
     extent = TileExtent()
     scenes = [simulate_scene(args.seed + i, SimConfig(n_trips=args.trips)) for i in range(args.tiles)]
@@ -77,40 +87,47 @@ def main() -> None:
         lambda trips, ext: cluster_elements(trips, ext, learned.cluster_config), tiles, extent
     )
 
-    start = time.perf_counter()
+    start = now()
     for i in range(0, len(tiles), args.batch):
         learned.fuse_many(tiles[i : i + args.batch], extent)
-    batched = len(tiles) / (time.perf_counter() - start)
+    batched = len(tiles) / (now() - start)
 
     cfg = learned.config
     anchored = cfg.query_mode == "anchored"
-    flops, net_ms = [], []
+    flops, net_ms, feature_ms, decode_ms = [], [], [], []
     for trips in tiles:
         clusters = cluster_elements(trips, extent, learned.cluster_config) if anchored else []
+        start = now()
         f = tile_features(
             trips, clusters, extent, cfg.n_points, cfg.max_trips, cfg.max_elements, cfg.max_members
         )
         inputs = collate([f], cfg.n_points, anchored)
+        feature_ms.append((now() - start) * 1e3)
         with torch.inference_mode():
             counter = FlopCounterMode(display=False)
             with counter:
                 learned.model(inputs)
             flops.append(counter.get_total_flops())
-            start = time.perf_counter()
-            learned.model(inputs)
-            net_ms.append((time.perf_counter() - start) * 1e3)
+            start = now()
+            preds = learned.model(inputs)
+            net_ms.append((now() - start) * 1e3)
+        start = now()
+        decode_tile(preds, 0, f, extent, learned.score_threshold, learned.top_k)
+        decode_ms.append((now() - start) * 1e3)
     gflops = matmul_gflops()
     achieved = sum(flops) / (sum(net_ms) / 1e3) / 1e9
 
     print(f"## Learned fusion latency ({args.tiles} tiles, {args.trips} trips, 1 thread, seed {args.seed})\n")
-    print(f"model: {learned.model_id}\n")
+    print(f"model: {learned.model_id}; clock: {args.clock}\n")
     print("| fuser | median ms | p99 ms | mean ms |")
     print("|---|---|---|---|")
     for name, t in (
         ("classical", t_classical),
         ("learned (end to end)", t_learned),
         ("  of which clustering", t_cluster),
+        ("  of which features and collation", feature_ms),
         ("  of which network forward", net_ms),
+        ("  of which decoding", decode_ms),
     ):
         print(f"| {name} | {statistics.median(t):.1f} | {percentile(t, 99):.1f} | {statistics.mean(t):.1f} |")
     print(f"\nbatched learned throughput: {batched:.1f} tiles/s (batches of {args.batch}, 1 thread)")
