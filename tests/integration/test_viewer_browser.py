@@ -238,3 +238,67 @@ def test_view_command_serves_a_live_worker(client_session, router_endpoint: str)
                             interval_s=0.2), tiles_served()
         finally:
             assert view.stop() == 0, view.lines[-10:]
+
+
+@needs_chromium
+def test_pan_zoom_pinch_and_a_page_that_falls_behind_converges() -> None:
+    from playwright.sync_api import sync_playwright
+
+    from egcvmap_stream.viewer.synthetic import synthetic_update, tile_grid
+
+    tiles = tile_grid(9)
+    model = ViewModel(history=4, subscriber_capacity=2)
+    for tile in tiles:
+        model.apply_update(synthetic_update(tile, 20))
+    with ViewServer(model, port=0) as server, sync_playwright() as playwright:
+        browser = launch(playwright, CHROMIUM)
+        try:
+            page = browser.new_page(viewport={"width": 1000, "height": 700})
+            page.goto(server.url)
+            page.wait_for_function("window.egcvmapView && window.egcvmapView.state().firstDrawAt !== null",
+                                   timeout=15_000)
+            view = page.evaluate("window.egcvmapView.state().view")
+
+            page.mouse.move(500, 350)
+            page.mouse.wheel(0, -400)
+            page.wait_for_function(f"window.egcvmapView.state().view.scale > {view['scale'] * 1.2}",
+                                   timeout=5_000)
+            zoomed = page.evaluate("window.egcvmapView.state().view")
+
+            page.mouse.move(500, 350)
+            page.mouse.down()
+            page.mouse.move(600, 400, steps=5)
+            page.mouse.up()
+            panned = page.evaluate("window.egcvmapView.state().view")
+            assert panned["cx"] == pytest.approx(zoomed["cx"] - 100 / zoomed["scale"], rel=1e-6, abs=0.5)
+            assert panned["cy"] == pytest.approx(zoomed["cy"] + 50 / zoomed["scale"], rel=1e-6, abs=0.5)
+
+            # Two touch pointers moving apart: the scale follows their distance.
+            page.evaluate("""() => {
+                const c = document.getElementById('map');
+                const ev = (type, id, x) => c.dispatchEvent(new PointerEvent(type, {pointerId: id,
+                    pointerType: 'touch', clientX: x, clientY: 350, bubbles: true, isPrimary: id === 1}));
+                ev('pointerdown', 1, 460); ev('pointerdown', 2, 540);
+                ev('pointermove', 1, 420); ev('pointermove', 2, 580);
+                ev('pointerup', 1, 420); ev('pointerup', 2, 580);
+            }""")
+            pinched = page.evaluate("window.egcvmapView.state().view")
+            assert pinched["scale"] == pytest.approx(panned["scale"] * 2, rel=1e-6)
+
+            # A burst larger than the page's event queue: it catches up by snapshot if it must.
+            for version in range(2, 5):
+                for k, tile in enumerate(tiles):
+                    model.apply_update(synthetic_update(tile, 18 + k % 5, version=version, seed=version))
+            want = model.versions()
+            assert set(want.values()) == {4}
+            page.wait_for_function("want => Object.entries(want).every(([t, v]) =>"
+                                   " window.egcvmapView.state().tiles[t].version === v)",
+                                   arg=want, timeout=10_000)
+            state = page.evaluate("window.egcvmapView.state()")
+            for tile in tiles:
+                latest = model.latest(tile)
+                assert latest is not None
+                drawn = sorted(e["id"] for e in state["tiles"][tile]["elements"])
+                assert drawn == sorted(str(e.element_id) for e in latest.elements)
+        finally:
+            browser.close()
