@@ -302,3 +302,19 @@ def test_pan_zoom_pinch_and_a_page_that_falls_behind_converges() -> None:
                 assert drawn == sorted(str(e.element_id) for e in latest.elements)
         finally:
             browser.close()
+
+
+@pytest.mark.slow
+def test_demo_feeds_the_view_its_planner_changes_and_ground_truth(tmp_path: Path) -> None:
+    from egcvmap_stream.demo.run import DemoConfig, run_demo
+
+    model = ViewModel()
+    summary = run_demo(DemoConfig(out_dir=tmp_path / "demo", trips=16, rate_trips_per_s=8.0, vehicles=8),
+                       view=model)
+    tiles = summary["tiles"]
+    assert isinstance(tiles, dict)
+    final = {t: info["final_version"] for t, info in tiles.items() if info["final_version"] is not None}
+    assert final
+    versions = model.versions()
+    assert {t: versions.get(t) for t in final} == final
+    assert model.truth_json()["elements"]
