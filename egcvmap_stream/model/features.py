@@ -119,7 +119,7 @@ def resample_mixed(
     for kind in (False, True):
         rows = np.flatnonzero(flags == kind)
         if len(rows):
-            out[rows], distinct[rows] = resample_stack_counted([lines[r] for r in rows], n_points, kind)
+            out[rows], distinct[rows] = resample_stack_counted([lines[int(r)] for r in rows], n_points, kind)
     return out, distinct
 
 
@@ -163,7 +163,8 @@ def tile_features(
 
     # Which clusters make anchors, and from which geometry; resampling follows in batches.
     chosen: list[tuple[AnchorCluster, list[tuple[int, FloatArray]]]] = []
-    anchor_specs: list[tuple[int, FloatArray | None, FloatArray]] = []  # cluster, piece, corners
+    # (cluster, line piece or None for a ring, corners)
+    anchor_specs: list[tuple[int, FloatArray | None, FloatArray]] = []
     candidates = []
     for cluster in clusters:
         members = [(m.trip_index - offset, m.points) for m in cluster.members if m.trip_index >= offset]
@@ -173,6 +174,7 @@ def tile_features(
     open_lines = [fused for cluster, _, fused in candidates if not cluster.cls.is_closed]
     clipped = iter(clip_polylines(open_lines, extent.bounds_m))
     for cluster, members, fused_m in candidates:
+        specs: list[tuple[int, FloatArray | None, FloatArray]]
         if cluster.cls.is_closed:
             if not clip_polygon(fused_m, extent.bounds_m):
                 continue
@@ -190,8 +192,9 @@ def tile_features(
             chosen.append((cluster, members))
     member_lines = [p for _, members in chosen for _, p in members]
     member_closed = [cluster.cls.is_closed for cluster, members in chosen for _ in members]
-    member_stack = normalise(resample_mixed(member_lines, member_closed, n_points)[0], size)
-    member_stack = member_stack.astype(np.float32)
+    member_stack = normalise(resample_mixed(member_lines, member_closed, n_points)[0], size).astype(
+        np.float32
+    )
     pieces = [piece for _, piece, _ in anchor_specs if piece is not None]
     piece_stack = resample_stack(pieces, n_points, closed=False)
     member_start = np.concatenate([[0], np.cumsum([len(m) for _, m in chosen])]).astype(np.int64)
