@@ -12,7 +12,13 @@ from __future__ import annotations
 
 import argparse
 import sys
+from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from egcvmap_stream.planner import TileChange
+    from egcvmap_stream.viewer.rerun_log import RerunMapLogger
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -35,12 +41,34 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.set_defaults(func=run)
 
 
-def run(args: argparse.Namespace) -> int:
+def rerun_callback(logger: RerunMapLogger) -> Callable[[TileChange], None]:
+    """An ``on_change`` that logs each change: a whole state after a resync, else the diff.
+
+    Subscribers of several regions call it from their own threads, so calls are serialised.
+    """
     import threading
     import time
 
+    from egcvmap_stream.domain import TileDiff
+
+    lock = threading.Lock()
+
+    def record(change: TileChange) -> None:
+        now = time.time_ns()
+        with lock:
+            if change.resynced or change.previous_version == 0:
+                logger.log_update(change.update, now)
+            else:
+                logger.log_diff(TileDiff(change.tile, change.previous_version, change.version,
+                                         change.update.created_at_ns, change.added, change.removed,
+                                         change.modified, change.update.content_hash,
+                                         change.update.trip_ids), now)
+
+    return record
+
+
+def run(args: argparse.Namespace) -> int:
     from egcvmap_stream.errors import DatasetError, EgcvmapError
-    from egcvmap_stream.planner import TileChange
     from egcvmap_stream.transport.lifecycle import stop_event_on_signals
     from egcvmap_stream.transport.session import DEFAULT_ROUTER_ENDPOINT, SessionConfig, open_session
     from egcvmap_stream.viewer.live import LiveSource
@@ -55,35 +83,26 @@ def run(args: argparse.Namespace) -> int:
         except DatasetError as exc:
             print(f"egcvmap view: --truth: {exc}", file=sys.stderr)
             return 2
-    recorder = None
-    lock = threading.Lock()
-    if args.rerun is not None:
-        # Imported only when asked for: the Rerun SDK is heavy and optional.
-        from egcvmap_stream.viewer.rerun_log import RerunMapLogger
-
-        recorder = RerunMapLogger(args.rerun, frame="region")
-
-    def record(change: TileChange) -> None:
-        if recorder is None:
-            return
-        from egcvmap_stream.domain import TileDiff
-
-        now = time.time_ns()
-        with lock:
-            if change.resynced or change.previous_version == 0:
-                recorder.log_update(change.update, now)
-            else:
-                recorder.log_diff(TileDiff(change.tile, change.previous_version, change.version,
-                                           change.update.created_at_ns, change.added, change.removed,
-                                           change.modified, change.update.content_hash,
-                                           change.update.trip_ids), now)
-
     stop = stop_event_on_signals()
     try:
         server = ViewServer(model, host=args.host, port=args.port)
     except OSError as exc:
         print(f"egcvmap view: cannot serve on {args.host}:{args.port}: {exc}", file=sys.stderr)
         return 2
+    recorder = None
+    if args.rerun is not None:
+        # Imported only when asked for: the Rerun SDK is heavy and optional.
+        try:
+            from egcvmap_stream.viewer.rerun_log import RerunMapLogger
+        except ImportError as exc:
+            server.close()
+            if exc.name is None or exc.name.split(".")[0] not in ("rerun", "pyarrow"):
+                raise
+            print("egcvmap view: --rerun needs rerun-sdk: pip install 'egcvmap-stream[rerun]'",
+                  file=sys.stderr)
+            return 2
+        recorder = RerunMapLogger(args.rerun, frame="region")
+    record = rerun_callback(recorder) if recorder is not None else None
     try:
         with open_session(SessionConfig.client(args.connect or [DEFAULT_ROUTER_ENDPOINT])) as session, \
                 LiveSource(session, model, tiles=args.tile, regions=args.region, on_change=record) as source:

@@ -212,7 +212,7 @@ def test_page_draws_the_workers_tiles_and_follows_new_versions(client_session, t
                 browser.close()
 
 
-def test_view_command_serves_a_live_worker(client_session, router_endpoint: str) -> None:
+def test_view_command_serves_a_live_worker(client_session, router_endpoint: str, tmp_path: Path) -> None:
     tiles = row_of_tiles(1)
     config = WorkerConfig(worker_id="view-w2", metrics_interval_s=0.0)
     with TileWorker(client_session(), config, fast_updater_config(), ClassicalFuser()) as worker, \
@@ -220,7 +220,8 @@ def test_view_command_serves_a_live_worker(client_session, router_endpoint: str)
         for i in range(4):
             vehicle.publish_trip(road_trip(tiles, i, seed=2))
         assert wait_for(lambda: (worker.loop.history.latest_version(tiles[0]) or 0) > 0, 30.0)
-        view = ChildService(["view", "--connect", router_endpoint, "--port", "0"])
+        rrd = tmp_path / "view.rrd"
+        view = ChildService(["view", "--connect", router_endpoint, "--port", "0", "--rerun", str(rrd)])
         try:
             url = view.wait_line(r"serving (http://\S+)", timeout_s=60.0).group(1)
             host, port = url.removeprefix("http://").rstrip("/").rsplit(":", 1)
@@ -238,6 +239,11 @@ def test_view_command_serves_a_live_worker(client_session, router_endpoint: str)
                             interval_s=0.2), tiles_served()
         finally:
             assert view.stop() == 0, view.lines[-10:]
+        # Every change was also logged to the Rerun file.
+        import rerun.chunk
+
+        entities = {chunk.entity_path for chunk in rerun.chunk.RrdReader(rrd).stream()}
+        assert f"/map/{tiles[0][:12]}/{tiles[0]}/outline" in entities, sorted(entities)[:20]
 
 
 @needs_chromium
