@@ -31,7 +31,7 @@ from numpy.typing import NDArray
 
 from egcvmap_stream.domain import ElementClass, MapElement
 from egcvmap_stream.updater.config import DiffConfig
-from egcvmap_stream.updater.identity import resampled_stack
+from egcvmap_stream.updater.identity import ResampleCache, resampled_stack
 
 Observations = dict[ElementClass, NDArray[np.float64]]  # class -> (M, n, 2) resampled pieces
 
@@ -88,6 +88,81 @@ def point_to_polylines_min(
     return np.hypot(*nearest_vectors(points, polylines, closed).T)
 
 
+@dataclass(frozen=True, slots=True)
+class _Segments:
+    """Polylines ``(B, Q, 2)`` as segments ``(B, S)``: starts, directions, ``|v|^2`` (1 if 0), boxes.
+
+    The arrays hold the very values ``nearest_vectors`` computes, so distances measured
+    on a subset of them are bit for bit the ones it measures.
+    """
+
+    sx: NDArray[np.float64]
+    sy: NDArray[np.float64]
+    vx: NDArray[np.float64]
+    vy: NDArray[np.float64]
+    den: NDArray[np.float64]
+    boxes: NDArray[np.float64]  # (B, 4) [xmin, ymin, xmax, ymax] of each polyline's vertices
+
+    @classmethod
+    def of(cls, polylines: NDArray[np.float64], closed: bool) -> _Segments:
+        ends = np.roll(polylines, -1, axis=1) if closed else polylines[:, 1:]
+        starts = polylines if closed else polylines[:, :-1]
+        v = ends - starts
+        len2 = (v * v).sum(axis=2)
+        boxes = np.concatenate([polylines.min(axis=1), polylines.max(axis=1)], axis=1)
+        return cls(starts[..., 0], starts[..., 1], v[..., 0], v[..., 1],
+                   np.where(len2 > 0, len2, 1.0), boxes)
+
+
+def _within(boxes_a: NDArray[np.float64], boxes_b: NDArray[np.float64], radius: float) -> NDArray[np.bool_]:
+    """``(A, B)``: box pairs that may hold points closer than ``radius`` (a superset: rounding slack)."""
+    gap = radius * (1.0 + 1e-9) + 1e-9
+    sep_x = np.maximum(boxes_a[:, None, 0] - boxes_b[None, :, 2], boxes_b[None, :, 0] - boxes_a[:, None, 2])
+    sep_y = np.maximum(boxes_a[:, None, 1] - boxes_b[None, :, 3], boxes_b[None, :, 1] - boxes_a[:, None, 3])
+    return (sep_x <= gap) & (sep_y <= gap)
+
+
+def _nearest_among(
+    points: NDArray[np.float64], near: NDArray[np.bool_], seg: _Segments
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:
+    """``nearest_vectors`` restricted to candidate polylines: ``(ox, oy)`` ``(G, m)``, ``(G,)`` any.
+
+    ``points``: ``(G, m, 2)``, groups of points sharing the candidates ``near[g]`` (a
+    ``(G, B)`` mask over ``seg``'s polylines). Among equally near segments the first in
+    ``seg``'s order wins, as in ``nearest_vectors``: where the nearest of all segments is
+    a candidate, the vector is the same, bit for bit. Groups without a candidate get
+    zeros (and ``False``).
+    """
+    g, m = points.shape[:2]
+    ox, oy, some = np.zeros((g, m)), np.zeros((g, m)), np.zeros(g, dtype=bool)
+    gi, bi = np.nonzero(near)  # by group, then polyline: the segments' order within a group
+    if len(gi) == 0:
+        return ox, oy, some
+    pts = points[gi]
+    vx, vy = seg.vx[bi][:, None, :], seg.vy[bi][:, None, :]
+    rx = pts[..., 0][..., None] - seg.sx[bi][:, None, :]  # (pairs, m, S)
+    ry = pts[..., 1][..., None] - seg.sy[bi][:, None, :]
+    t = np.clip((rx * vx + ry * vy) / seg.den[bi][:, None, :], 0.0, 1.0)
+    px = t * vx - rx
+    py = t * vy - ry
+    d2 = px * px + py * py
+    arg = d2.argmin(axis=2)[..., None]  # each pair's first nearest segment
+    best = np.take_along_axis(d2, arg, axis=2)[..., 0]
+    starts = np.flatnonzero(np.r_[True, gi[1:] != gi[:-1]])
+    counts = np.diff(np.r_[starts, len(gi)])
+    low = np.minimum.reduceat(best, starts, axis=0)
+    pair = np.arange(len(gi))[:, None]
+    # The group's first pair holding its nearest segment, per point.
+    holds = best == np.repeat(low, counts, axis=0)
+    first = np.minimum.reduceat(np.where(holds, pair, len(gi)), starts, axis=0)
+    cols = np.arange(m)[None, :]
+    groups = gi[starts]
+    ox[groups] = np.take_along_axis(px, arg, axis=2)[..., 0][first, cols]
+    oy[groups] = np.take_along_axis(py, arg, axis=2)[..., 0][first, cols]
+    some[groups] = True
+    return ox, oy, some
+
+
 def trip_offset(
     observations: Observations, reference: Sequence[MapElement], config: DiffConfig
 ) -> NDArray[np.float64]:
@@ -102,27 +177,54 @@ def trip_offset(
     lines is measured, along a line it stays 0). Zero with fewer than ``align_min_points``
     such points, or without a published map.
     """
-    offset = np.zeros(2)
+    return trip_offsets([observations], reference, config)[0]
+
+
+def trip_offsets(
+    observations: Sequence[Observations],
+    reference: Sequence[MapElement],
+    config: DiffConfig,
+    cache: ResampleCache | None = None,
+) -> list[NDArray[np.float64]]:
+    """``trip_offset`` of each trip, all trips' points measured together in each round."""
+    offsets = [np.zeros(2) for _ in observations]
     if not reference:
-        return offset
-    by_cls = {cls: resampled_stack([e for e in reference if e.cls is cls], config.resample_points)
-              for cls in {e.cls for e in reference}}
+        return offsets
+    lines = {cls: _Segments.of(resampled_stack([e for e in reference if e.cls is cls], config.resample_points,
+                                               cache), cls.is_closed)
+             for cls in {e.cls for e in reference}}
+    active = list(range(len(observations)))
     for radius in (config.align_radius_m, config.align_radius_m / 2, config.align_radius_m / 4):
-        vectors = []
-        for cls, pieces in observations.items():
-            lines = by_cls.get(cls)
-            if lines is None:
+        pulls: list[dict[ElementClass, NDArray[np.float64]]] = [{} for _ in observations]
+        for cls, seg in lines.items():
+            members = [i for i in active if cls in observations[i]]
+            if not members:
                 continue
-            vec = nearest_vectors(pieces.reshape(-1, 2) + offset, lines, cls.is_closed)
-            vectors.append(vec[np.hypot(*vec.T) < radius])
-        v = np.concatenate(vectors) if vectors else np.zeros((0, 2))
-        if len(v) < config.align_min_points:
-            return np.zeros(2)
-        norm = np.hypot(*v.T)
-        n = v / np.where(norm > 0, norm, 1.0)[:, None]
-        normal = n.T @ n + 1e-3 * len(v) * np.eye(2)
-        offset = offset + np.linalg.solve(normal, v.sum(axis=0))
-    return offset
+            parts = [observations[i][cls].reshape(-1, 2) + offsets[i] for i in members]
+            pts = np.concatenate(parts)
+            # A point's nearest segment closer than the radius lies on a line whose box is
+            # that close; points without such a line pull nothing.
+            near = _within(np.concatenate([pts, pts], axis=1), seg.boxes, radius)
+            ox, oy, some = _nearest_among(pts[:, None, :], near, seg)
+            vec = np.stack([ox[:, 0], oy[:, 0]], axis=1)
+            keep = some & (np.hypot(*vec.T) < radius)
+            bounds = np.cumsum([0] + [len(p) for p in parts])
+            for i, a, b in zip(members, bounds[:-1], bounds[1:], strict=True):
+                pulls[i][cls] = vec[a:b][keep[a:b]]
+        still = []
+        for i in active:
+            vectors = [pulls[i][cls] for cls in observations[i] if cls in lines]
+            v = np.concatenate(vectors) if vectors else np.zeros((0, 2))
+            if len(v) < config.align_min_points:
+                offsets[i] = np.zeros(2)
+                continue
+            norm = np.hypot(*v.T)
+            n = v / np.where(norm > 0, norm, 1.0)[:, None]
+            normal = n.T @ n + 1e-3 * len(v) * np.eye(2)
+            offsets[i] = offsets[i] + np.linalg.solve(normal, v.sum(axis=0))
+            still.append(i)
+        active = still
+    return offsets
 
 
 def evidence_matrix(
@@ -139,25 +241,56 @@ def evidence_matrix(
     ``offsets[t]``: trip ``t``'s translation onto the published map (``trip_offset``),
     added to its pieces and coverage before reading them.
     """
-    out = np.full((len(elements), len(trips)), UNCOVERED, dtype=np.int8)
-    if not elements or not trips:
-        return out
     radius = config.observe_distance_m if distance_m is None else distance_m
-    stack = resampled_stack(elements, config.resample_points)
+    return evidence_matrices(elements, trips, offsets, config, (radius,))[0]
+
+
+def evidence_matrices(
+    elements: Sequence[MapElement],
+    trips: Sequence[TripEvidence],
+    offsets: Sequence[NDArray[np.float64]],
+    config: DiffConfig,
+    radii: Sequence[float],
+    cache: ResampleCache | None = None,
+) -> list[NDArray[np.int8]]:
+    """``evidence_matrix`` for each radius of ``radii``: all elements and trips measured at once."""
+    out = [np.full((len(elements), len(trips)), UNCOVERED, dtype=np.int8) for _ in radii]
+    if not elements or not trips or not radii:
+        return out
+    reach = max(radii)
+    stack = resampled_stack(elements, config.resample_points, cache)
+    pts = stack[None] - np.asarray(offsets, dtype=np.float64)[:, None, None, :]  # (T, E, n, 2): trip frames
+    inside = np.ones(pts.shape[:3], dtype=bool)
     for t, trip in enumerate(trips):
-        for e, element in enumerate(elements):
-            pts = stack[e] - offsets[t]  # the element in the trip's own frame
-            if trip.coverage is not None:
-                inside = shapely.contains_xy(trip.coverage, pts[:, 0], pts[:, 1])
-                if inside.mean() < config.cover_share:
-                    continue
-                pts = pts[inside]
-            pieces = trip.observations.get(element.cls)
-            if pieces is None:
-                out[e, t] = MISSED
-                continue
-            near = point_to_polylines_min(pts, pieces, element.cls.is_closed) < radius
-            out[e, t] = OBSERVED if near.mean() >= config.observe_share else MISSED
+        if trip.coverage is not None:
+            inside[t] = shapely.contains_xy(trip.coverage, pts[t, ..., 0], pts[t, ..., 1])
+    covered = ~(inside.mean(axis=2) < config.cover_share)  # (T, E); all without a ring
+    classes = [e.cls for e in elements]
+    for cls in set(classes):
+        of_cls = np.array([c is cls for c in classes])
+        tt, ee = np.nonzero(covered & of_cls[None, :])
+        if len(tt) == 0:
+            continue
+        have = [t for t, trip in enumerate(trips) if cls in trip.observations]
+        has = np.zeros(len(trips), dtype=bool)
+        has[have] = True
+        for o in out:
+            o[ee[~has[tt]], tt[~has[tt]]] = MISSED  # the trip reported nothing of the class
+        tt, ee = tt[has[tt]], ee[has[tt]]
+        if len(tt) == 0:
+            continue
+        pieces = [trips[t].observations[cls] for t in have]
+        owner = np.repeat(np.array(have), [len(p) for p in pieces])
+        seg = _Segments.of(np.concatenate(pieces), cls.is_closed)
+        sub = pts[tt, ee]
+        boxes = np.concatenate([sub.min(axis=1), sub.max(axis=1)], axis=1)
+        near = _within(boxes, seg.boxes, reach) & (owner[None, :] == tt[:, None])
+        ox, oy, some = _nearest_among(sub, near, seg)
+        dist = np.where(some[:, None], np.hypot(ox, oy), np.inf)
+        ins = inside[tt, ee]
+        for o, radius in zip(out, radii, strict=True):
+            share = (ins & (dist < radius)).sum(axis=1) / ins.sum(axis=1)
+            o[ee, tt] = np.where(share >= config.observe_share, OBSERVED, MISSED)
     return out
 
 
@@ -168,14 +301,14 @@ def recent_evidence(row: NDArray[np.int8], config: DiffConfig) -> NDArray[np.int
 
 
 def explained_share(
-    element: MapElement, others: Sequence[MapElement], config: DiffConfig
+    element: MapElement, others: Sequence[MapElement], config: DiffConfig, cache: ResampleCache | None = None
 ) -> float:
     """Share of ``element``'s points within ``explain_distance_m`` of a same-class one of ``others``."""
     same = [o for o in others if o.cls is element.cls]
     if not same:
         return 0.0
-    pts = resampled_stack([element], config.resample_points)[0]
-    lines = resampled_stack(same, config.resample_points)
+    pts = resampled_stack([element], config.resample_points, cache)[0]
+    lines = resampled_stack(same, config.resample_points, cache)
     near = point_to_polylines_min(pts, lines, element.cls.is_closed) < config.explain_distance_m
     return float(near.mean())
 
@@ -186,6 +319,7 @@ def recent_shift(
     trips: Sequence[TripEvidence],
     offsets: Sequence[NDArray[np.float64]],
     config: DiffConfig,
+    cache: ResampleCache | None = None,
 ) -> NDArray[np.float64] | None:
     """Where the recent trips see ``element`` now: a translation, or None if they disagree.
 
@@ -198,7 +332,7 @@ def recent_shift(
     covering = np.flatnonzero(row != UNCOVERED)[-config.evidence_trips :]
     if len(covering) < config.evidence_trips:
         return None
-    pts = resampled_stack([element], config.resample_points)[0]
+    pts = resampled_stack([element], config.resample_points, cache)[0]
     shifts = []
     for t in covering.tolist():
         pieces = trips[t].observations.get(element.cls)

@@ -69,15 +69,16 @@ from egcvmap_stream.updater.evidence import (
     OBSERVED,
     Observations,
     TripEvidence,
-    evidence_matrix,
+    evidence_matrices,
     explained_share,
     point_to_polylines_min,
     recent_evidence,
     recent_shift,
-    trip_offset,
+    trip_offsets,
 )
 from egcvmap_stream.updater.hashing import quantise_points_m, quantise_score
 from egcvmap_stream.updater.identity import (
+    ResampleCache,
     match_one_to_one,
     new_element_id,
     point_to_polyline_mean,
@@ -137,7 +138,10 @@ def quantise_fused(elements: Sequence[MapElement]) -> list[MapElement]:
 
 
 def standard_errors(
-    fused: Sequence[MapElement], observations: Sequence[Observations], config: DiffConfig
+    fused: Sequence[MapElement],
+    observations: Sequence[Observations],
+    config: DiffConfig,
+    cache: ResampleCache | None = None,
 ) -> list[float]:
     """Each fused element's positional standard error ``se`` (module docstring), by class."""
     out = [config.tolerance_cap_m] * len(fused)
@@ -146,7 +150,7 @@ def standard_errors(
         per_trip = [obs[cls] for obs in observations if cls in obs]
         if not idx or not per_trip:
             continue
-        stack = resampled_stack([fused[i] for i in idx], config.resample_points)
+        stack = resampled_stack([fused[i] for i in idx], config.resample_points, cache)
         pieces = np.concatenate(per_trip)
         owner = np.repeat(np.arange(len(per_trip)), [len(p) for p in per_trip])
         # A mean distance under r needs a point within r: only nearby boxes can observe.
@@ -201,15 +205,16 @@ def reconcile(
         return Reconciled((), (), 0, len(previous), 0, 0)  # an empty window supports nothing
     floor = min(config.evidence_min_score, config.keep_min_score)
     candidates = [e for e in fused if _score(e) >= floor]
-    pairs = match_one_to_one(previous, candidates, config.match_distance_m, config.resample_points)
+    cache = ResampleCache()  # every element is resampled once
+    pairs = match_one_to_one(previous, candidates, config.match_distance_m, config.resample_points, cache)
     matched_prev = {i: j for i, j, _ in pairs}
     matched_cur = {j for _, j, _ in pairs}
-    se = standard_errors(candidates, [t.observations for t in trips], config)
-    offsets = [trip_offset(t.observations, previous, config) for t in trips]
-    evidence_prev = evidence_matrix(previous, trips, offsets, config)
-    evidence_cur = evidence_matrix(candidates, trips, offsets, config)
-    close_prev = evidence_matrix(previous, trips, offsets, config, config.move_distance_m)
-    close_cur = evidence_matrix(candidates, trips, offsets, config, config.move_distance_m)
+    se = standard_errors(candidates, [t.observations for t in trips], config, cache)
+    offsets = trip_offsets([t.observations for t in trips], previous, config, cache)
+    radii = (config.observe_distance_m, config.move_distance_m)
+    evidence, close = evidence_matrices([*previous, *candidates], trips, offsets, config, radii, cache)
+    evidence_prev, evidence_cur = evidence[: len(previous)], evidence[len(previous) :]
+    close_prev, close_cur = close[: len(previous)], close[len(previous) :]
     result: list[tuple[MapElement, float]] = []
     lost: list[int] = []  # unmatched, but still observed where trips look
     added = modified = unchanged = 0
@@ -222,7 +227,7 @@ def reconcile(
             continue
         cand = candidates[j]
         if _verdict(close_prev[i], config) == MISSED_ALL and _verdict(close_cur[j], config) != OBSERVED_ALL:
-            shift = recent_shift(prev, close_prev[i], trips, offsets, config)
+            shift = recent_shift(prev, close_prev[i], trips, offsets, config, cache)
             if shift is not None and float(np.hypot(*shift)) >= config.move_distance_m:
                 points = quantise_points_m(prev.points + shift)
                 result.append((MapElement(prev.cls, points, prev.score, prev.element_id, prev.support),
@@ -234,7 +239,7 @@ def reconcile(
         if seen == UNKNOWN and _score(cand) < config.keep_min_score:
             continue  # too few covering trips: the score decides
         better = _observed_recently(close_cur[j], config) > _observed_recently(close_prev[i], config)
-        if seen != MISSED_ALL and not _moved(prev, cand, previous_se_m[i], se[j], not better, config):
+        if seen != MISSED_ALL and not _moved(prev, cand, previous_se_m[i], se[j], not better, config, cache):
             result.append((prev, previous_se_m[i]))
             unchanged += 1
         else:
@@ -242,7 +247,7 @@ def reconcile(
             result.append((moved, se[j]))
             modified += 1
     for i in lost:  # kept unless it lies along an element kept or moved there (a merged fragment)
-        if explained_share(previous[i], [e for e, _ in result], config) < config.observe_share:
+        if explained_share(previous[i], [e for e, _ in result], config, cache) < config.observe_share:
             result.append((previous[i], previous_se_m[i]))
             unchanged += 1
     for j, cand in enumerate(candidates):
@@ -251,7 +256,7 @@ def reconcile(
         seen = _verdict(evidence_cur[j], config)
         if not (seen == OBSERVED_ALL or (seen == UNKNOWN and _score(cand) >= config.add_min_score)):
             continue
-        if explained_share(cand, [e for e, _ in result], config) >= config.observe_share:
+        if explained_share(cand, [e for e, _ in result], config, cache) >= config.observe_share:
             continue  # a piece of an element already in the map (a fragment, a longer cut)
         element_id = new_element_id(tile, version, added)
         result.append((MapElement(cand.cls, cand.points, cand.score, element_id, cand.support), se[j]))
@@ -292,7 +297,13 @@ def _observed_recently(row: NDArray[np.int8], config: DiffConfig) -> int:
 
 
 def _moved(
-    prev: MapElement, cand: MapElement, previous_se_m: float, se_m: float, confirmed: bool, config: DiffConfig
+    prev: MapElement,
+    cand: MapElement,
+    previous_se_m: float,
+    se_m: float,
+    confirmed: bool,
+    config: DiffConfig,
+    cache: ResampleCache | None = None,
 ) -> bool:
     """Whether a matched element's new geometry replaces the published one (module docstring).
 
@@ -300,7 +311,7 @@ def _moved(
     the published one, so neither a lateral jitter nor a shorter fused line (a fragment)
     replaces it.
     """
-    offset, grown, shrunk = displacement(prev, cand, config.resample_points)
+    offset, grown, shrunk = displacement(prev, cand, config.resample_points, cache)
     if grown >= config.extent_tolerance_m:
         return True
     if confirmed:
@@ -311,7 +322,9 @@ def _moved(
     return refined or offset >= tolerance(previous_se_m, se_m, config)
 
 
-def displacement(a: MapElement, b: MapElement, n: int) -> tuple[float, float, float]:
+def displacement(
+    a: MapElement, b: MapElement, n: int, cache: ResampleCache | None = None
+) -> tuple[float, float, float]:
     """``(offset, grown, shrunk)`` from element ``a`` to ``b`` of the same class, metres.
 
     ``offset``: the lateral offset on the overlap, the smaller one-sided mean
@@ -320,7 +333,7 @@ def displacement(a: MapElement, b: MapElement, n: int) -> tuple[float, float, fl
     of an end of ``b`` to ``a`` (how far ``b`` extends beyond ``a``), ``shrunk`` the same
     from ``a``'s ends to ``b``; both 0 for rings.
     """
-    stack_a, stack_b = resampled_stack([a], n), resampled_stack([b], n)
+    stack_a, stack_b = resampled_stack([a], n, cache), resampled_stack([b], n, cache)
     closed = a.cls.is_closed
     a_to_b = float(point_to_polyline_mean(stack_a, stack_b, closed)[0, 0])
     b_to_a = float(point_to_polyline_mean(stack_b, stack_a, closed)[0, 0])

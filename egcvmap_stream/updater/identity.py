@@ -17,16 +17,48 @@ from numpy.typing import NDArray
 from scipy.optimize import linear_sum_assignment
 
 from egcvmap_stream.domain import MapElement
-from egcvmap_stream.geometry import resample
+from egcvmap_stream.geometry import bounding_boxes, boxes_within, resample_stack
 
 _INFEASIBLE = 1e9
 
 
-def resampled_stack(elements: Sequence[MapElement], n: int) -> NDArray[np.float64]:
+class ResampleCache:
+    """Elements resampled once while the cache lives (one reconciliation), by identity.
+
+    The elements are held, so an id is never reused for another element meanwhile.
+    """
+
+    __slots__ = ("_rows",)
+
+    def __init__(self) -> None:
+        self._rows: dict[tuple[int, int], tuple[MapElement, NDArray[np.float64]]] = {}
+
+    def stack(self, elements: Sequence[MapElement], n: int) -> NDArray[np.float64]:
+        missing = {id(e): e for e in elements if (id(e), n) not in self._rows}
+        if missing:
+            fresh = list(missing.values())
+            for e, row in zip(fresh, _resample_all(fresh, n), strict=True):
+                self._rows[(id(e), n)] = (e, row)
+        return np.stack([self._rows[(id(e), n)][1] for e in elements])
+
+
+def resampled_stack(
+    elements: Sequence[MapElement], n: int, cache: ResampleCache | None = None
+) -> NDArray[np.float64]:
     """``(E, n, 2)``: each element resampled by arc length (rings without the closing point)."""
     if not elements:
         return np.zeros((0, n, 2), dtype=np.float64)
-    return np.stack([resample(e.points, n, e.cls.is_closed) for e in elements])
+    return _resample_all(elements, n) if cache is None else cache.stack(elements, n)
+
+
+def _resample_all(elements: Sequence[MapElement], n: int) -> NDArray[np.float64]:
+    # resample_stack is bit for bit resample, one numpy pass per kind of line.
+    out = np.empty((len(elements), n, 2), dtype=np.float64)
+    for closed in (False, True):
+        idx = [i for i, e in enumerate(elements) if e.cls.is_closed is closed]
+        if idx:
+            out[idx] = resample_stack([elements[i].points for i in idx], n, closed)
+    return out
 
 
 def point_to_polyline_mean(
@@ -56,6 +88,27 @@ def point_to_polyline_mean(
     return dist.mean(axis=2)
 
 
+def _pairwise_mean(
+    points: NDArray[np.float64], polylines: NDArray[np.float64], closed: bool
+) -> NDArray[np.float64]:
+    """``(K,)``: ``point_to_polyline_mean`` of ``points[k]`` to ``polylines[k]`` only, bit for bit."""
+    if len(points) == 0:
+        return np.zeros(0, dtype=np.float64)
+    ends = np.roll(polylines, -1, axis=1) if closed else polylines[:, 1:]
+    starts = polylines if closed else polylines[:, :-1]
+    sx, sy = starts[..., 0][:, None, :], starts[..., 1][:, None, :]  # (K, 1, S)
+    vx = ends[..., 0][:, None, :] - sx
+    vy = ends[..., 1][:, None, :] - sy
+    len2 = vx * vx + vy * vy
+    rx = points[..., 0][:, :, None] - sx  # (K, P, S)
+    ry = points[..., 1][:, :, None] - sy
+    t = np.clip((rx * vx + ry * vy) / np.where(len2 > 0, len2, 1.0), 0.0, 1.0)
+    ox = rx - t * vx
+    oy = ry - t * vy
+    dist = np.sqrt((ox * ox + oy * oy).min(axis=2))  # (K, P)
+    return dist.mean(axis=1)
+
+
 def polyline_chamfer(a: MapElement, b: MapElement, n: int) -> float:
     """Symmetric polyline Chamfer distance of two elements of one class, resampled to ``n`` points."""
     stack_a, stack_b = resampled_stack([a], n), resampled_stack([b], n)
@@ -66,7 +119,11 @@ def polyline_chamfer(a: MapElement, b: MapElement, n: int) -> float:
 
 
 def match_one_to_one(
-    previous: Sequence[MapElement], current: Sequence[MapElement], max_distance_m: float, n: int
+    previous: Sequence[MapElement],
+    current: Sequence[MapElement],
+    max_distance_m: float,
+    n: int,
+    cache: ResampleCache | None = None,
 ) -> list[tuple[int, int, float]]:
     """Pairs ``(i_previous, j_current, chamfer_m)`` of elements that are the same one.
 
@@ -82,10 +139,16 @@ def match_one_to_one(
     for cls in classes:
         idx_prev = [i for i, e in enumerate(previous) if e.cls is cls]
         idx_cur = [j for j, e in enumerate(current) if e.cls is cls]
-        a = resampled_stack([previous[i] for i in idx_prev], n)
-        b = resampled_stack([current[j] for j in idx_cur], n)
-        a_to_b = point_to_polyline_mean(a, b, cls.is_closed)
-        b_to_a = point_to_polyline_mean(b, a, cls.is_closed).T
+        a = resampled_stack([previous[i] for i in idx_prev], n, cache)
+        b = resampled_stack([current[j] for j in idx_cur], n, cache)
+        # A one-sided mean under the limit needs a point that close, so only pairs whose
+        # boxes are that close can pair; the others stay inf (infeasible).
+        ia, ib = np.nonzero(boxes_within(bounding_boxes(a), bounding_boxes(b),
+                                         max_distance_m * (1.0 + 1e-9) + 1e-9))
+        a_to_b = np.full((len(a), len(b)), np.inf)
+        b_to_a = np.full((len(a), len(b)), np.inf)
+        a_to_b[ia, ib] = _pairwise_mean(a[ia], b[ib], cls.is_closed)
+        b_to_a[ia, ib] = _pairwise_mean(b[ib], a[ia], cls.is_closed)
         chamfer = (a_to_b + b_to_a) / 2.0
         feasible = np.minimum(a_to_b, b_to_a) < max_distance_m
         rows, cols = linear_sum_assignment(np.where(feasible, chamfer, _INFEASIBLE))

@@ -1,0 +1,99 @@
+"""The evidence rule written out plainly, element by element and trip by trip.
+
+The reference ``updater.evidence`` must match bit for bit: its vectorised
+``evidence_matrices`` and ``trip_offsets`` only skip work that cannot change a result.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import shapely
+from numpy.typing import NDArray
+
+from egcvmap_stream.domain import MapElement
+from egcvmap_stream.updater.config import DiffConfig
+from egcvmap_stream.updater.evidence import (
+    MISSED,
+    OBSERVED,
+    UNCOVERED,
+    Observations,
+    TripEvidence,
+    nearest_vectors,
+    point_to_polylines_min,
+)
+from egcvmap_stream.updater.identity import resampled_stack
+
+
+def trip_offset(
+    observations: Observations, reference: Sequence[MapElement], config: DiffConfig
+) -> NDArray[np.float64]:
+    """``evidence.trip_offset``: every piece point against every published segment."""
+    offset = np.zeros(2)
+    if not reference:
+        return offset
+    by_cls = {cls: resampled_stack([e for e in reference if e.cls is cls], config.resample_points)
+              for cls in {e.cls for e in reference}}
+    for radius in (config.align_radius_m, config.align_radius_m / 2, config.align_radius_m / 4):
+        vectors = []
+        for cls, pieces in observations.items():
+            lines = by_cls.get(cls)
+            if lines is None:
+                continue
+            vec = nearest_vectors(pieces.reshape(-1, 2) + offset, lines, cls.is_closed)
+            vectors.append(vec[np.hypot(*vec.T) < radius])
+        v = np.concatenate(vectors) if vectors else np.zeros((0, 2))
+        if len(v) < config.align_min_points:
+            return np.zeros(2)
+        norm = np.hypot(*v.T)
+        n = v / np.where(norm > 0, norm, 1.0)[:, None]
+        normal = n.T @ n + 1e-3 * len(v) * np.eye(2)
+        offset = offset + np.linalg.solve(normal, v.sum(axis=0))
+    return offset
+
+
+def trip_offsets(
+    observations: Sequence[Observations], reference: Sequence[MapElement], config: DiffConfig
+) -> list[NDArray[np.float64]]:
+    return [trip_offset(o, reference, config) for o in observations]
+
+
+def evidence_matrix(
+    elements: Sequence[MapElement],
+    trips: Sequence[TripEvidence],
+    offsets: Sequence[NDArray[np.float64]],
+    config: DiffConfig,
+    distance_m: float | None = None,
+) -> NDArray[np.int8]:
+    """``evidence.evidence_matrix``: each element against each trip, every segment."""
+    out = np.full((len(elements), len(trips)), UNCOVERED, dtype=np.int8)
+    if not elements or not trips:
+        return out
+    radius = config.observe_distance_m if distance_m is None else distance_m
+    stack = resampled_stack(elements, config.resample_points)
+    for t, trip in enumerate(trips):
+        for e, element in enumerate(elements):
+            pts = stack[e] - offsets[t]  # the element in the trip's own frame
+            if trip.coverage is not None:
+                inside = shapely.contains_xy(trip.coverage, pts[:, 0], pts[:, 1])
+                if inside.mean() < config.cover_share:
+                    continue
+                pts = pts[inside]
+            pieces = trip.observations.get(element.cls)
+            if pieces is None:
+                out[e, t] = MISSED
+                continue
+            near = point_to_polylines_min(pts, pieces, element.cls.is_closed) < radius
+            out[e, t] = OBSERVED if near.mean() >= config.observe_share else MISSED
+    return out
+
+
+def evidence_matrices(
+    elements: Sequence[MapElement],
+    trips: Sequence[TripEvidence],
+    offsets: Sequence[NDArray[np.float64]],
+    config: DiffConfig,
+    radii: Sequence[float],
+) -> list[NDArray[np.int8]]:
+    return [evidence_matrix(elements, trips, offsets, config, r) for r in radii]
