@@ -69,6 +69,7 @@ def rerun_callback(logger: RerunMapLogger) -> Callable[[TileChange], None]:
 
 def run(args: argparse.Namespace) -> int:
     from egcvmap_stream.errors import DatasetError, EgcvmapError
+    from egcvmap_stream.tiles import validate_region, validate_tile
     from egcvmap_stream.transport.lifecycle import stop_event_on_signals
     from egcvmap_stream.transport.session import DEFAULT_ROUTER_ENDPOINT, SessionConfig, open_session
     from egcvmap_stream.viewer.live import LiveSource
@@ -76,6 +77,14 @@ def run(args: argparse.Namespace) -> int:
     from egcvmap_stream.viewer.server import ViewServer
     from egcvmap_stream.viewer.truth import load_truth
 
+    try:
+        for tile in args.tile:
+            validate_tile(tile, "--tile")
+        for region in args.region:
+            validate_region(region, "--region")
+    except EgcvmapError as exc:
+        print(f"egcvmap view: {exc}", file=sys.stderr)
+        return 2
     model = ViewModel(history=max(1, args.history))
     if args.truth is not None:
         try:

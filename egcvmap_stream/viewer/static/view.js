@@ -118,6 +118,7 @@
   }
 
   function setConn(on) {
+    if (S.connected !== on) requestDraw();
     S.connected = on;
     const el = $('conn');
     el.className = 'conn ' + (on ? 'on' : 'off');
@@ -348,6 +349,14 @@
       ctx.stroke(path); ctx.globalAlpha = 1;
     }
     if (S.showLabels) drawLabels(tiles);
+    if (!S.tiles.size) {
+      ctx.font = '14px system-ui, sans-serif';
+      ctx.fillStyle = '#777';
+      ctx.textAlign = 'center';
+      ctx.fillText(S.connected ? 'waiting for tiles: no worker has published one yet' : 'connecting…',
+        view.w / 2, view.h / 2);
+      ctx.textAlign = 'start';
+    }
     drawScale();
 
     const done = epochMs();
