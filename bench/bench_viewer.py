@@ -12,8 +12,9 @@ Sections (``--only NAME`` runs one):
   cached map layer with the overlays on top (a frame while diffs flash).
   Frame interval (between ``requestAnimationFrame`` callbacks; the canvas is rasterised in
   software, ``--disable-gpu``) and the draw call's own time, median and p95.
-* ``live``: a tile worker (classical fuser) and a router on loopback, the view server
-  replicating with ``TileSubscriber``, a simulated 3 x 3 district streamed trip by trip.
+* ``live``: a router on loopback, a tile worker process (classical fuser), the view
+  server replicating with ``TileSubscriber``, a simulated 3 x 3 district streamed trip by
+  trip from this process.
   Per new version: from the worker creating it (``created_at_ns``, just before the put) to
   the view server's model, and to the page's redraw that shows it.
 
@@ -82,7 +83,7 @@ def bench_synthetic(browser, cases: Sequence[tuple[int, int]], loads: int, frame
 
 
 def bench_live(browser, trips: int, rate: float) -> None:
-    from egcvmap_stream.fusion.classical import ClassicalFuser
+    from egcvmap_stream.services import ChildService
     from egcvmap_stream.sim import DistrictConfig, simulate_district
     from egcvmap_stream.transport.session import (
         ANY_LOOPBACK_PORT,
@@ -91,17 +92,10 @@ def bench_live(browser, trips: int, rate: float) -> None:
         loopback_endpoint,
         open_session,
     )
-    from egcvmap_stream.updater.config import TriggerConfig, UpdaterConfig, WindowConfig
     from egcvmap_stream.vehicle import VehiclePublisher
     from egcvmap_stream.viewer.live import LiveSource
-    from egcvmap_stream.worker.config import WorkerConfig
-    from egcvmap_stream.worker.service import TileWorker
 
     district = simulate_district(11, DistrictConfig(tiles_x=3, tiles_y=3, n_trips=trips, n_vehicles=20))
-    updater = UpdaterConfig(
-        window=WindowConfig(max_trips=10, max_future_skew_ns=365 * 86_400 * 10**9),
-        triggers=TriggerConfig(debounce_ns=50_000_000, max_pending_trips=1, max_staleness_ns=200_000_000),
-    )
     model = ViewModel(history=16)
     server_ms: dict[tuple[str, int], float] = {}
 
@@ -114,13 +108,16 @@ def bench_live(browser, trips: int, rate: float) -> None:
     model.add_listener(on_event)
     with open_session(SessionConfig.router(listen=[ANY_LOOPBACK_PORT])) as router:
         endpoint = loopback_endpoint(listen_port(router))
-        sessions = [open_session(SessionConfig.client([endpoint])) for _ in range(3)]
+        worker = ChildService(["worker", "--connect", endpoint, "--worker-id", "bench-view",
+                               "--fuser", "classical", "--window-trips", "10", "--debounce-ms", "50",
+                               "--max-pending-trips", "1", "--metrics-interval", "0"])
+        sessions: list = []
         try:
-            config = WorkerConfig(worker_id="bench-view", metrics_interval_s=0.0)
-            with TileWorker(sessions[0], config, updater, ClassicalFuser()), \
-                    LiveSource(sessions[1], model, tiles=district.tiles), \
+            worker.wait_line(r"serving", timeout_s=120.0)
+            sessions = [open_session(SessionConfig.client([endpoint])) for _ in range(2)]
+            with LiveSource(sessions[0], model, tiles=district.tiles), \
                     ViewServer(model, port=0) as server, \
-                    VehiclePublisher(sessions[2], match_timeout_s=5.0) as vehicle:
+                    VehiclePublisher(sessions[1], match_timeout_s=5.0) as vehicle:
                 page = browser.new_page(viewport=VIEWPORT)
                 page.goto(server.url)
                 page.wait_for_function("window.egcvmapView && window.egcvmapView.state().connected",
@@ -137,6 +134,7 @@ def bench_live(browser, trips: int, rate: float) -> None:
         finally:
             for session in reversed(sessions):
                 session.close()
+            worker.stop()
     live = [c for c in changes if c["drawnMs"] is not None and c["created_at_ns"]]
     # The first version of each tile arrives with the page's snapshot or a state query: skip those.
     drawn = [c["drawnMs"] - c["created_at_ns"] / 1e6 for c in live if c["version"] > 1]
