@@ -6,10 +6,11 @@ Sections (``--only NAME`` runs one):
   server's model; a fresh page is opened ``--loads`` times and the time from navigation
   start to the first draw with tiles in it is read from the page (``firstDrawAt``).
 * ``frames``: the same states, fitted in a 1280 x 800 viewport; the page redraws on every
-  animation frame for ``--frames`` frames: the whole map each frame (a snapshot, a new
-  tile, a zoom that settled), one tile's square each frame (what a diff costs), panning
-  2 px a frame (the map layer is moved and redrawn once the view is still), and the
-  cached map layer with the overlays on top (a frame while diffs flash).
+  animation frame for ``--frames`` frames: every tile rasterised again (a snapshot, a
+  zoom that settled), the map layer recomposed from the tiles' cached images (a pan that
+  stopped), one tile's square (what a diff costs), panning 2 px a frame (the map layer is
+  moved and redrawn once the view is still), and the cached map layer with the overlays on
+  top (a frame while diffs flash).
   Frame interval (between ``requestAnimationFrame`` callbacks; the canvas is rasterised in
   software, ``--disable-gpu``) and the draw call's own time, median and p95.
 * ``live``: a router on loopback, a tile worker process (classical fuser), the view
@@ -71,8 +72,8 @@ def bench_synthetic(browser, cases: Sequence[tuple[int, int]], loads: int, frame
                       f" {statistics.median(load_ms):7.1f} ms  (min {min(load_ms):.1f},"
                       f" max {max(load_ms):.1f}, {loads} loads)", flush=True)
             if "frames" in sections:
-                for mode, name in (("full", "whole map"), ("diff", "one tile"), ("pan", "panning"),
-                                   ("cached", "diffs flash")):
+                for mode, name in (("full", "whole map"), ("settled", "pan stopped"), ("diff", "one tile"),
+                                   ("pan", "panning"), ("cached", "diffs flash")):
                     result = page.evaluate(f"window.egcvmapView.measureFrames({frames}, '{mode}')")
                     intervals, draws = result["intervals"], result["draws"]
                     print(f"frames  {label}, {name:11s}: frame interval median"

@@ -92,11 +92,17 @@ def drawn_matches(page_state: dict, published: dict[str, TileUpdate]) -> None:
         assert drawn["trips"] == len(update.trip_ids)
 
 
-def colour_pixels(png: bytes) -> dict[str, int]:
-    """Pixels close in hue to each class colour (blended with the page's light background)."""
+def colour_pixels(png: bytes, masks: list[dict[str, float]]) -> dict[str, int]:
+    """Pixels close in hue to each class colour (blended with the page's light background).
+
+    ``masks``: page boxes (the legend, the header) left out, so only the map counts.
+    """
     from PIL import Image
 
     image = np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(np.int32)
+    for box in masks:
+        x0, y0 = int(box["x"]), int(box["y"])
+        image[y0:y0 + int(box["height"]) + 2, x0:x0 + int(box["width"]) + 2] = 255
     r, g, b = image[..., 0], image[..., 1], image[..., 2]
     return {
         "lane_divider": int(((b > 150) & (b - r > 60) & (b - g > 40)).sum()),
@@ -204,7 +210,8 @@ def test_page_draws_the_workers_tiles_and_follows_new_versions(client_session, t
                 page.wait_for_function("window.egcvmapView.state().flashes === 0", timeout=10_000)
                 png = page.screenshot()
                 (tmp_path / "viewer.png").write_bytes(png)
-                pixels = colour_pixels(png)
+                overlays = [page.locator(sel).bounding_box() for sel in ("#legend", "#bar", "#scale")]
+                pixels = colour_pixels(png, [box for box in overlays if box is not None])
                 assert pixels["distinct"] > 50, pixels
                 assert all(pixels[c] > 40 for c in CLASS_RGB), pixels
                 assert errors == []

@@ -47,10 +47,11 @@
     return el;
   }
 
+  let revs = 0;  // content stamp of a tile (cached raster layers are keyed on it)
   function makeTile(meta, elements) {
     const map = new Map();
     for (const el of elements || []) map.set(el.id, prep(el));
-    return { meta, elements: map };
+    return { meta, elements: map, rev: ++revs };
   }
 
   function applySnapshot(snap) {
@@ -62,7 +63,6 @@
     S.snapshots += 1;
     S.flashes = [];
     if (S.pinned && !S.tiles.has(S.pinned.tile)) S.pinned = null;
-    mapChanged();
     if (S.showTruth) loadTruth();
     if (!view.userMoved) fit();
     updateCounts();
@@ -78,6 +78,7 @@
     const isNew = !tile;
     if (isNew) { tile = makeTile(ev.meta, []); S.tiles.set(ev.tile, tile); }
     tile.meta = ev.meta;
+    tile.rev = ++revs;
     const now = performance.now();
     for (const el of ev.removed) {
       tile.elements.delete(el.id);
@@ -211,13 +212,14 @@
     return S.pinned && S.pinned.tile === qk ? S.pinned.elements : tile.elements;
   }
 
-  function tracePath(path, el) {
+  function tracePath(path, el, ox = view.cx - view.w / 2 / view.scale, oy = view.cy + view.h / 2 / view.scale) {
+    // Screen = (x - ox, oy - y) * scale: the window by default, a tile's layer otherwise.
     // Vertices within a pixel or two of the last one drawn are skipped (zoomed-out views).
-    const p = el.pts, n = p.length;
-    let lx = sx(p[0][0]), ly = sy(p[0][1]);
+    const p = el.pts, n = p.length, k = view.scale;
+    let lx = (p[0][0] - ox) * k, ly = (oy - p[0][1]) * k;
     path.moveTo(lx, ly);
     for (let i = 1; i < n; i++) {
-      const x = sx(p[i][0]), y = sy(p[i][1]);
+      const x = (p[i][0] - ox) * k, y = (oy - p[i][1]) * k;
       if (i < n - 1 && Math.abs(x - lx) + Math.abs(y - ly) < 1.5) continue;
       path.lineTo(x, y); lx = x; ly = y;
     }
@@ -259,36 +261,22 @@
     bctx.restore();
   }
 
-  function drawBase(g, vis, tiles) {
-    g.setTransform(view.dpr, 0, 0, view.dpr, 0, 0);
-    g.fillStyle = '#f4f2ed';
-    g.fillRect(0, 0, view.w, view.h);
-    g.lineWidth = 1;
-    for (const [qk, t] of tiles) {
-      const [a, b, c, d] = t.meta.outline;
-      g.fillStyle = '#fbfaf7';
-      g.fillRect(sx(a), sy(d), (c - a) * view.scale, (d - b) * view.scale);
-      g.strokeStyle = qk === S.selected ? '#333' : '#c9c5bb';
-      g.lineWidth = qk === S.selected ? 2 : 1;
-      g.strokeRect(sx(a) + 0.5, sy(d) + 0.5, (c - a) * view.scale, (d - b) * view.scale);
-    }
-    if (S.showTruth && S.truth.length) {
-      g.strokeStyle = 'rgba(90, 90, 90, 0.75)';
-      g.lineWidth = 1;
-      const path = new Path2D();
-      for (const el of S.truth) if (meets(el.bbox, vis)) tracePath(path, el);
-      g.stroke(path);
-    }
-    // elements, batched into one path per class and opacity bucket
+  // Each tile's elements are rasterised into a small canvas of its own, once per content
+  // and scale; the map layer is then tile squares, truth, and one image per tile.
+  const tileLayers = new Map();  // qk -> {canvas, key, w, h}
+  const LAYER_MARGIN = 6;        // CSS px around a tile for line widths and caps
+  const MAX_LAYER_PX = 2048;     // larger (zoomed far in): draw straight into the map layer
+
+  function drawElements(g, elements, vis, ox, oy) {
+    // One path per class and opacity bucket.
+    const list = Array.isArray(elements) ? elements : [...elements];
     for (const cls of CLASSES) {
       const buckets = Array.from({ length: ALPHA_LEVELS }, () => null);
-      for (const [qk, t] of tiles) {
-        for (const el of shownElements(qk, t).values()) {
-          if (el.cls !== cls || !meets(el.bbox, vis)) continue;
-          const s = el.score == null ? 1 : Math.max(0, Math.min(1, el.score));
-          const k = Math.min(ALPHA_LEVELS - 1, Math.floor(s * ALPHA_LEVELS));
-          tracePath(buckets[k] || (buckets[k] = new Path2D()), el);
-        }
+      for (const el of list) {
+        if (el.cls !== cls || (vis && !meets(el.bbox, vis))) continue;
+        const s = el.score == null ? 1 : Math.max(0, Math.min(1, el.score));
+        const k = Math.min(ALPHA_LEVELS - 1, Math.floor(s * ALPHA_LEVELS));
+        tracePath(buckets[k] || (buckets[k] = new Path2D()), el, ox, oy);
       }
       g.strokeStyle = COLORS[cls];
       g.fillStyle = COLORS[cls];
@@ -307,6 +295,62 @@
     }
   }
 
+  function tileLayer(qk, t) {
+    const [a, b, c, d] = t.meta.outline;
+    const M = LAYER_MARGIN, w = (c - a) * view.scale + 2 * M, h = (d - b) * view.scale + 2 * M;
+    const W = Math.ceil(w * view.dpr), H = Math.ceil(h * view.dpr);
+    if (W > MAX_LAYER_PX || H > MAX_LAYER_PX) return null;
+    const pinned = S.pinned && S.pinned.tile === qk ? S.pinned.version : 0;
+    const key = [t.rev, pinned, view.scale, view.dpr].join();
+    let layer = tileLayers.get(qk);
+    if (layer && layer.key === key) return layer;
+    if (!layer) { layer = { canvas: document.createElement('canvas'), key: null, w: 0, h: 0 }; tileLayers.set(qk, layer); }
+    if (layer.canvas.width !== W || layer.canvas.height !== H) { layer.canvas.width = W; layer.canvas.height = H; }
+    const g = layer.canvas.getContext('2d');
+    g.setTransform(1, 0, 0, 1, 0, 0);
+    g.clearRect(0, 0, W, H);
+    g.setTransform(view.dpr, 0, 0, view.dpr, 0, 0);
+    drawElements(g, shownElements(qk, t).values(), null, a - M / view.scale, d + M / view.scale);
+    Object.assign(layer, { key, w, h });
+    return layer;
+  }
+
+  function drawBase(g, vis, tiles, whole) {
+    g.setTransform(view.dpr, 0, 0, view.dpr, 0, 0);
+    g.fillStyle = '#f4f2ed';
+    g.fillRect(0, 0, view.w, view.h);
+    g.lineWidth = 1;
+    for (const [qk, t] of tiles) {
+      const [a, b, c, d] = t.meta.outline;
+      g.fillStyle = '#fbfaf7';
+      g.fillRect(sx(a), sy(d), (c - a) * view.scale, (d - b) * view.scale);
+      g.strokeStyle = qk === S.selected ? '#333' : '#c9c5bb';
+      g.lineWidth = qk === S.selected ? 2 : 1;
+      g.strokeRect(sx(a) + 0.5, sy(d) + 0.5, (c - a) * view.scale, (d - b) * view.scale);
+    }
+    if (S.showTruth && S.truth.length) {
+      g.strokeStyle = 'rgba(90, 90, 90, 0.75)';
+      g.lineWidth = 1;
+      g.lineCap = 'butt'; g.lineJoin = 'miter';
+      const path = new Path2D();
+      for (const el of S.truth) if (meets(el.bbox, vis)) tracePath(path, el);
+      g.stroke(path);
+    }
+    const used = new Set();
+    for (const [qk, t] of tiles) {
+      const layer = tileLayer(qk, t);
+      if (layer) {
+        used.add(qk);
+        const [a, , , d] = t.meta.outline;
+        // Whole CSS pixels: the image is not resampled (elements move by under half a pixel).
+        g.drawImage(layer.canvas, Math.round(sx(a) - LAYER_MARGIN), Math.round(sy(d) - LAYER_MARGIN), layer.w, layer.h);
+      } else {
+        drawElements(g, shownElements(qk, t).values(), vis);
+      }
+    }
+    if (whole) for (const qk of tileLayers.keys()) if (!used.has(qk)) tileLayers.delete(qk);
+  }
+
   function draw(force) {
     const t0 = performance.now();
     const vis = visibleBox();
@@ -318,7 +362,7 @@
     const stale = viewKey !== baseKey || baseMap !== mapVersion;
     if (force === true || !sized || (stale && !moving)) {
       if (!sized) { base.width = canvas.width; base.height = canvas.height; }
-      drawBase(bctx, vis, tiles);
+      drawBase(bctx, vis, tiles, true);
       baseKey = viewKey; baseMap = mapVersion; dirtyTiles.clear();
       baseView = { cx: view.cx, cy: view.cy, scale: view.scale };
     } else if (!stale && dirtyTiles.size) {
@@ -691,16 +735,19 @@
 
   function measureFrames(n, mode = 'full') {
     // Redraw on every animation frame for n frames; intervals between frames and draw times.
-    // 'full': the whole map each frame; 'diff': one tile's square each frame (a diff);
-    // 'pan': the view moves 2 px a frame (the map layer is moved, then redrawn once
-    // still); 'cached': the map layer as it is, overlays on top (while diffs flash).
+    // 'full': every tile rasterised again each frame (a zoom, a snapshot); 'settled': the
+    // map layer redrawn from the tiles' cached images (a pan that stopped); 'diff': one
+    // tile's square each frame (a diff); 'pan': the view moves 2 px a frame (the map layer
+    // is moved, redrawn once still); 'cached': the map layer as is, overlays on top.
     return new Promise((resolve) => {
       const intervals = [], draws = [];
       let last = null;
       function step(ts) {
+        if (mode === 'full') tileLayers.clear();
         if (mode === 'pan') { view.cx += 2 / view.scale; lastMove = performance.now(); }
+        if (mode === 'settled') view.cx += 2 / view.scale;
         if (mode === 'diff') { const qks = [...S.tiles.keys()]; dirtyTiles.add(qks[draws.length % qks.length]); }
-        draw(mode === 'full');
+        draw(mode === 'full' || mode === 'settled');
         draws.push(lastDrawMs);
         if (last !== null) intervals.push(ts - last);
         last = ts;
