@@ -114,7 +114,9 @@ def test_history_is_bounded_and_old_versions_can_be_shown() -> None:
 def test_snapshot_then_events_reproduce_the_state_and_slow_clients_resync() -> None:
     model = ViewModel(subscriber_capacity=2)
     model.apply_update(synthetic_update(TILE, 5))
-    subscription, snapshot = model.subscribe()
+    subscription, text = model.subscribe()
+    snapshot = json.loads(text)
+    assert {**snapshot, "now_ns": 0} == {**json.loads(json.dumps(model.snapshot())), "now_ns": 0}
     assert set(snapshot["tiles"]) == {TILE} and len(snapshot["tiles"][TILE]["elements"]) == 5
     model.apply_update(synthetic_update(TILE, 6, version=2))
     item = subscription.get(1.0)

@@ -78,7 +78,7 @@ def element_json(element: MapElement, frame: ViewFrame, changed_in: int | None) 
 
 
 class _Tile:
-    __slots__ = ("changed_in", "elements_json", "first_previous", "first_version", "history",
+    __slots__ = ("changed_in", "elements_json", "first_previous", "first_version", "fragment", "history",
                  "outline", "received_at_ns", "states", "update")
 
     def __init__(self, update: TileUpdate, previous_version: int, outline: tuple[float, ...],
@@ -92,6 +92,7 @@ class _Tile:
         self.history: deque[VersionRecord] = deque(maxlen=history)
         self.states: OrderedDict[int, TileUpdate] = OrderedDict()
         self.received_at_ns = 0
+        self.fragment: str | None = None  # the tile's snapshot JSON, until it changes
 
 
 class Subscription:
@@ -195,6 +196,7 @@ class ViewModel:
             tile = _Tile(update, previous_version, frame.tile_outline(update.tile), self.history)
             self._tiles[update.tile] = tile
         tile.update = update
+        tile.fragment = None
         tile.received_at_ns = self._clock_ns() if received_at_ns is None else received_at_ns
         removed_ids = {e.element_id for e in removed}
         for element_id in removed_ids:
@@ -267,12 +269,12 @@ class ViewModel:
 
     # -- reading -------------------------------------------------------------------------------
 
-    def subscribe(self) -> tuple[Subscription, JsonDict]:
-        """A new event queue and the snapshot it continues from (taken atomically)."""
+    def subscribe(self) -> tuple[Subscription, str]:
+        """A new event queue and the serialised snapshot it continues from (taken atomically)."""
         with self._lock:
             subscription = Subscription(self._capacity)
             self._subscriptions.append(subscription)
-            return subscription, self.snapshot()
+            return subscription, self.snapshot_text()
 
     def unsubscribe(self, subscription: Subscription) -> None:
         with self._lock:
@@ -305,6 +307,31 @@ class ViewModel:
     def snapshot(self) -> JsonDict:
         """Every tile with its elements, the frame's origin and the event sequence number."""
         with self._lock:
+            return {
+                **self.snapshot_head(),
+                "tiles": {qk: {**self._tile_meta(t), "elements": list(t.elements_json.values())}
+                          for qk, t in sorted(self._tiles.items())},
+            }
+
+    def snapshot_text(self) -> str:
+        """``snapshot()`` serialised, from per-tile JSON kept until the tile changes.
+
+        Serialising tens of thousands of elements takes a large part of a second; with the
+        fragments cached, a page that connects pays only for the tiles changed since.
+        """
+        with self._lock:
+            head = self.snapshot_head()
+            parts = []
+            for qk, tile in sorted(self._tiles.items()):
+                if tile.fragment is None:
+                    tile.fragment = json.dumps({**self._tile_meta(tile),
+                                                "elements": list(tile.elements_json.values())},
+                                               separators=(",", ":"), allow_nan=False)
+                parts.append(f"{json.dumps(qk)}:{tile.fragment}")
+            return json.dumps(head, separators=(",", ":"))[:-1] + ',"tiles":{' + ",".join(parts) + "}}"
+
+    def snapshot_head(self) -> JsonDict:
+        with self._lock:
             frame = self._frame
             return {
                 "type": "snapshot",
@@ -313,8 +340,6 @@ class ViewModel:
                 "origin": None if frame is None else [frame.lon0, frame.lat0],
                 "history": self.history,
                 "truth": len(self._truth),
-                "tiles": {qk: {**self._tile_meta(t), "elements": list(t.elements_json.values())}
-                          for qk, t in sorted(self._tiles.items())},
             }
 
     def tiles(self) -> JsonDict:

@@ -131,7 +131,7 @@ class ViewServer:
             self._send_json(request, HTTPStatus.OK, {"tiles": self.model.tiles()})
             return
         if path == "/api/snapshot":
-            self._send_json(request, HTTPStatus.OK, self.model.snapshot())
+            self._send(request, HTTPStatus.OK, self.model.snapshot_text().encode("utf-8"), "application/json")
             return
         if path == "/api/truth":
             self._send_json(request, HTTPStatus.OK, self.model.truth_json())
@@ -178,7 +178,7 @@ class ViewServer:
             request.send_header("X-Accel-Buffering", "no")
             request.end_headers()
             request.close_connection = True
-            self._write_event(request, "snapshot", json.dumps(snapshot, separators=(",", ":")))
+            self._write_event(request, "snapshot", snapshot)
             while not self._stop.is_set():
                 item = subscription.get(self.heartbeat_s)
                 if item is None:
@@ -189,7 +189,7 @@ class ViewServer:
                 if kind == CLOSED:
                     break
                 if kind == RESYNC:
-                    text, kind = json.dumps(self.model.snapshot(), separators=(",", ":")), "snapshot"
+                    text, kind = self.model.snapshot_text(), "snapshot"
                 self._write_event(request, kind, text)
         except (BrokenPipeError, ConnectionResetError, TimeoutError):
             pass
