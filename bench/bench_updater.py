@@ -14,24 +14,33 @@ published map shows the new truth for good (``bench_map_change.matched_share``: 
 added element 80 % matched within 0.5 m, every removed one at most 20 %), mean and max.
 Seeds from 1,000,000 are held out (the updater's defaults were chosen on 900,000+).
 
+``--compare``: each scene is also streamed, before the timed run, through the plain
+element-by-trip evidence rule (``tests/evidence_reference.py``, what the updater ran
+before it was vectorised); prints its ``on_fused`` figures too and checks that both
+publish exactly the same versions (content hashes and diffs).
+
     .venv/bin/python bench/bench_updater.py [--scenes 8] [--trips 40] [--seed 1000000]
-        [--change-at 25] [--set diff.tolerance_cap_m=1.0 ...]
+        [--change-at 25] [--set diff.tolerance_cap_m=1.0 ...] [--compare]
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import sys
 import time
+from collections.abc import Iterator
+from pathlib import Path
 
 import numpy as np
 from bench_map_change import GONE, SHOWN, matched_share
 
 from egcvmap_stream.domain import LocalTrip, MapElement, TripBatch
 from egcvmap_stream.fusion.classical import ClassicalFuser
-from egcvmap_stream.sim import ChangeConfig, SimConfig, simulate_scene
+from egcvmap_stream.sim import ChangeConfig, SimConfig, SimScene, simulate_scene
 from egcvmap_stream.tiles import TileFrame, tile_of
-from egcvmap_stream.updater import UpdaterConfig
+from egcvmap_stream.updater import Publication, UpdaterConfig, hysteresis
 
 #: A tile whose side is close to the simulator's 60 m extent.
 TILE = tile_of(-122.42, 37.77)
@@ -45,6 +54,8 @@ def main() -> None:
     parser.add_argument("--change-at", type=int, default=25, help="trip index of the map change")
     parser.add_argument("--set", action="append", default=[], metavar="PART.FIELD=VALUE",
                         help="override an updater setting, e.g. diff.tolerance_cap_m=1.0")
+    parser.add_argument("--compare", action="store_true",
+                        help="also time the plain element-by-trip evidence rule, and check equality")
     args = parser.parse_args()
     frame = TileFrame(TILE)
     fuser = ClassicalFuser()
@@ -59,26 +70,21 @@ def main() -> None:
     batch_ms: list[float] = []
     update_ms: list[float] = []
     fuse_ms: list[float] = []
+    reference_ms: list[float | None] = []
+    mismatches = 0
     for seed in range(args.seed, args.seed + args.scenes):
         scene = simulate_scene(seed, SimConfig(n_trips=args.trips))
-        updater = config.build(TILE)
-        for i, trip in enumerate(scene.trips):
-            batch = to_batch(trip, frame)
-            now = trip.captured_at_ns
-            t0 = time.perf_counter()
-            updater.on_batch(batch, now)
-            batch_ms.append((time.perf_counter() - t0) * 1e3)
-            deadline = updater.next_deadline_ns() or now
-            request = updater.poll(deadline)
-            if request is None:
+        if args.compare:
+            with plain_evidence():
+                expected = [(p, ms) for p, ms, _ in stream(config, scene, frame, fuser)]
+            reference_ms.extend(ms for _, ms in expected)
+        published = []
+        for i, (pub, ms, batch_times) in enumerate(stream(config, scene, frame, fuser, fuse_ms)):
+            batch_ms.extend(batch_times)
+            if ms is None:
                 continue
-            t1 = time.perf_counter()
-            fused = fuser.fuse(request.trips, request.extent)
-            t2 = time.perf_counter()
-            pub = updater.on_fused(request, fused, deadline, fuser.name, fuser.model_id)
-            t3 = time.perf_counter()
-            fuse_ms.append((t2 - t1) * 1e3)
-            update_ms.append((t3 - t2) * 1e3)
+            update_ms.append(ms)
+            published.append(pub)
             if pub is not None and i >= warm:
                 versions += 1
                 added += len(pub.diff.added)
@@ -86,6 +92,10 @@ def main() -> None:
                 modified += len(pub.diff.modified)
                 touched += len(pub.diff.added) + len(pub.diff.removed) + len(pub.diff.modified)
                 held += len(pub.update.elements)
+        if args.compare:
+            fused_expected = [p for p, ms in expected if ms is not None]
+            mismatches += sum(publication_key(a) != publication_key(b)
+                              for a, b in zip(fused_expected, published, strict=True))
     last = args.seed + args.scenes - 1
     print(f"settings: {' '.join(args.set) or 'defaults'}")
     print(f"scenes {args.scenes} (seeds {args.seed}..{last}), {args.trips} trips each, "
@@ -93,9 +103,14 @@ def main() -> None:
     print(f"steady state (after {warm} trips): {versions} versions, {touched} element changes over {held} "
           f"element-versions = {100 * touched / max(held, 1):.2f} % per version "
           f"(added {added}, removed {removed}, modified {modified})")
-    for name, values in (("on_batch", batch_ms), ("on_fused", update_ms), ("classical fuse", fuse_ms)):
+    timings = [("on_batch", batch_ms), ("on_fused", update_ms), ("classical fuse", fuse_ms)]
+    if args.compare:
+        timings.insert(1, ("on_fused, plain", [ms for ms in reference_ms if ms is not None]))
+    for name, values in timings:
         a = np.array(values)
         print(f"{name:>15}: median {np.median(a):7.2f} ms  p99 {np.percentile(a, 99):7.2f} ms  (n={len(a)})")
+    if args.compare:
+        print(f"plain vs vectorised evidence: {mismatches} of {len(update_ms)} fusions published differently")
     for kind in KINDS:
         delays = [map_change_delay(config, kind, seed, args.trips, args.change_at)
                   for seed in range(args.seed, args.seed + args.scenes)]
@@ -106,6 +121,57 @@ def main() -> None:
 
 
 KINDS = ("divider_shifted", "crosswalk_removed", "crosswalk_added")
+
+
+Streamed = tuple[Publication | None, float | None, list[float]]
+
+
+def stream(config: UpdaterConfig, scene: SimScene, frame: TileFrame, fuser: ClassicalFuser,
+           fuse_ms: list[float] | None = None) -> Iterator[Streamed]:
+    """Per trip: the publication (if fused), ``on_fused`` ms (None: no fusion), ``on_batch`` ms."""
+    updater = config.build(TILE)
+    for trip in scene.trips:
+        batch = to_batch(trip, frame)
+        now = trip.captured_at_ns
+        t0 = time.perf_counter()
+        updater.on_batch(batch, now)
+        batch_ms = [(time.perf_counter() - t0) * 1e3]
+        deadline = updater.next_deadline_ns() or now
+        request = updater.poll(deadline)
+        if request is None:
+            yield None, None, batch_ms
+            continue
+        t1 = time.perf_counter()
+        fused = fuser.fuse(request.trips, request.extent)
+        t2 = time.perf_counter()
+        pub = updater.on_fused(request, fused, deadline, fuser.name, fuser.model_id)
+        t3 = time.perf_counter()
+        if fuse_ms is not None:
+            fuse_ms.append((t2 - t1) * 1e3)
+        yield pub, (t3 - t2) * 1e3, batch_ms
+
+
+@contextlib.contextmanager
+def plain_evidence() -> Iterator[None]:
+    """The updater with the plain element-by-trip evidence rule of ``tests/evidence_reference.py``."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+    import evidence_reference
+
+    saved = hysteresis.trip_offsets, hysteresis.evidence_matrices
+    hysteresis.trip_offsets = evidence_reference.trip_offsets
+    hysteresis.evidence_matrices = evidence_reference.evidence_matrices
+    try:
+        yield
+    finally:
+        hysteresis.trip_offsets, hysteresis.evidence_matrices = saved
+
+
+def publication_key(pub: Publication | None) -> object:
+    if pub is None:
+        return None
+    diff = pub.diff
+    return (pub.update.version, pub.update.content_hash, pub.update.trip_ids,
+            len(diff.added), len(diff.removed), len(diff.modified))
 
 
 def to_batch(trip: LocalTrip, frame: TileFrame) -> TripBatch:

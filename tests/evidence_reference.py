@@ -54,8 +54,12 @@ def trip_offset(
 
 
 def trip_offsets(
-    observations: Sequence[Observations], reference: Sequence[MapElement], config: DiffConfig
+    observations: Sequence[Observations],
+    reference: Sequence[MapElement],
+    config: DiffConfig,
+    cache: object = None,
 ) -> list[NDArray[np.float64]]:
+    """``evidence.trip_offsets`` (``cache`` ignored), one trip after another."""
     return [trip_offset(o, reference, config) for o in observations]
 
 
@@ -95,5 +99,34 @@ def evidence_matrices(
     offsets: Sequence[NDArray[np.float64]],
     config: DiffConfig,
     radii: Sequence[float],
+    cache: object = None,
 ) -> list[NDArray[np.int8]]:
+    """``evidence.evidence_matrices`` (``cache`` ignored), one radius after another."""
     return [evidence_matrix(elements, trips, offsets, config, r) for r in radii]
+
+
+def match_one_to_one(
+    previous: Sequence[MapElement], current: Sequence[MapElement], max_distance_m: float, n: int
+) -> list[tuple[int, int, float]]:
+    """``identity.match_one_to_one`` with every pair's distances measured."""
+    from scipy.optimize import linear_sum_assignment
+
+    from egcvmap_stream.updater.identity import point_to_polyline_mean
+
+    pairs: list[tuple[int, int, float]] = []
+    classes = sorted({e.cls for e in previous} & {e.cls for e in current}, key=lambda c: c.value)
+    for cls in classes:
+        idx_prev = [i for i, e in enumerate(previous) if e.cls is cls]
+        idx_cur = [j for j, e in enumerate(current) if e.cls is cls]
+        a = resampled_stack([previous[i] for i in idx_prev], n)
+        b = resampled_stack([current[j] for j in idx_cur], n)
+        a_to_b = point_to_polyline_mean(a, b, cls.is_closed)
+        b_to_a = point_to_polyline_mean(b, a, cls.is_closed).T
+        chamfer = (a_to_b + b_to_a) / 2.0
+        feasible = np.minimum(a_to_b, b_to_a) < max_distance_m
+        rows, cols = linear_sum_assignment(np.where(feasible, chamfer, 1e9))
+        for r, c in zip(rows.tolist(), cols.tolist(), strict=True):
+            if feasible[r, c]:
+                pairs.append((idx_prev[r], idx_cur[c], float(chamfer[r, c])))
+    pairs.sort(key=lambda p: p[1])
+    return pairs

@@ -1,10 +1,11 @@
-"""The vectorised evidence rule gives exactly what the plain element-by-trip loop gives."""
+"""The vectorised evidence rule (and id matching) gives exactly what the plain loops give."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 from evidence_reference import evidence_matrix as reference_matrix
+from evidence_reference import match_one_to_one as reference_match
 from evidence_reference import trip_offset as reference_offset
 
 from egcvmap_stream.domain import ElementClass, MapElement
@@ -21,6 +22,7 @@ from egcvmap_stream.updater.evidence import (
     trip_offset,
     trip_offsets,
 )
+from egcvmap_stream.updater.identity import ResampleCache, match_one_to_one, resampled_stack
 
 CONFIG = DiffConfig()
 N = CONFIG.resample_points
@@ -121,3 +123,23 @@ def test_no_elements_or_no_trips() -> None:
     assert (evidence_matrix(elements, [empty], [np.zeros(2)], CONFIG) == MISSED).all()
     assert trip_offsets([{}], published, CONFIG)[0].tolist() == [0.0, 0.0]
     assert all(o.tolist() == [0.0, 0.0] for o in trip_offsets([t.observations for t in trips], [], CONFIG))
+
+
+@pytest.mark.parametrize("seed", range(30))
+def test_matching_measures_only_nearby_pairs_and_matches_the_same(seed: int) -> None:
+    rng = np.random.default_rng(1000 + seed)
+    truth, _, published = _case(seed)
+    moved = [MapElement(e.cls, e.points + rng.normal(0.0, rng.choice([0.1, 1.0, 3.0]), 2), e.score)
+             for e in truth if rng.random() < 0.9]
+    got = match_one_to_one(published, moved, CONFIG.match_distance_m, N, ResampleCache())
+    assert got == reference_match(published, moved, CONFIG.match_distance_m, N)
+    assert got == match_one_to_one(published, moved, CONFIG.match_distance_m, N)
+
+
+def test_resampling_in_bulk_is_resampling_one_by_one() -> None:
+    elements, _, _ = _case(7)
+    cache = ResampleCache()
+    stack = resampled_stack(elements, N, cache)
+    for e, row in zip(elements, stack, strict=True):
+        assert row.tobytes() == resample(e.points, N, e.cls.is_closed).tobytes()
+    assert resampled_stack(elements[::-1], N, cache).tobytes() == stack[::-1].tobytes()

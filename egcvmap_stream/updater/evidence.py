@@ -88,12 +88,19 @@ def point_to_polylines_min(
     return np.hypot(*nearest_vectors(points, polylines, closed).T)
 
 
+_CHUNK = 5  # segments per unit: a unit's box prunes most of a long line's segments
+
+
 @dataclass(frozen=True, slots=True)
 class _Segments:
-    """Polylines ``(B, Q, 2)`` as segments ``(B, S)``: starts, directions, ``|v|^2`` (1 if 0), boxes.
+    """Polylines ``(B, Q, 2)`` as units of ``_CHUNK`` consecutive segments, in order.
 
-    The arrays hold the very values ``nearest_vectors`` computes, so distances measured
-    on a subset of them are bit for bit the ones it measures.
+    Per unit ``(U, C)``: starts, directions, ``|v|^2`` (1 if 0), and ``(U, 4)`` boxes
+    ``[xmin, ymin, xmax, ymax]``; ``boxes`` the same per polyline, ``units`` per polyline.
+    The arrays hold the very values ``nearest_vectors`` computes, and the units keep its
+    order of segments (unit ``u`` of polyline ``b`` is ``b * units + u``; a last short unit
+    repeats its last segment, which measures the same), so distances measured on a subset
+    of them are bit for bit the ones it measures.
     """
 
     sx: NDArray[np.float64]
@@ -101,7 +108,9 @@ class _Segments:
     vx: NDArray[np.float64]
     vy: NDArray[np.float64]
     den: NDArray[np.float64]
-    boxes: NDArray[np.float64]  # (B, 4) [xmin, ymin, xmax, ymax] of each polyline's vertices
+    unit_boxes: NDArray[np.float64]
+    boxes: NDArray[np.float64]
+    units: int
 
     @classmethod
     def of(cls, polylines: NDArray[np.float64], closed: bool) -> _Segments:
@@ -109,58 +118,90 @@ class _Segments:
         starts = polylines if closed else polylines[:, :-1]
         v = ends - starts
         len2 = (v * v).sum(axis=2)
+        den = np.where(len2 > 0, len2, 1.0)
+        b, s = len2.shape
+        units = -(-s // _CHUNK)
+        pad = np.minimum(np.arange(units * _CHUNK), s - 1)
+
+        def unit(a: NDArray[np.float64]) -> NDArray[np.float64]:
+            return a[:, pad].reshape(b * units, _CHUNK, *a.shape[2:])
+
+        us, ue = unit(starts), unit(ends)
+        unit_boxes = np.concatenate([np.minimum(us, ue).min(axis=1), np.maximum(us, ue).max(axis=1)], axis=1)
         boxes = np.concatenate([polylines.min(axis=1), polylines.max(axis=1)], axis=1)
-        return cls(starts[..., 0], starts[..., 1], v[..., 0], v[..., 1],
-                   np.where(len2 > 0, len2, 1.0), boxes)
+        return cls(us[..., 0], us[..., 1], unit(v[..., 0]), unit(v[..., 1]), unit(den),
+                   unit_boxes, boxes, units)
+
+    def near_units(
+        self, x: NDArray[np.float64], y: NDArray[np.float64], point: NDArray[np.intp], line: NDArray[np.intp],
+        radius: float,
+    ) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+        """The pairs ``(point, unit)`` of the units of polylines ``line[k]`` near ``point[k]``."""
+        unit = (line[:, None] * self.units + np.arange(self.units)[None, :]).ravel()
+        point = np.repeat(point, self.units)
+        near = _near_boxes(x[point], y[point], self.unit_boxes[unit], radius)
+        return point[near], unit[near]
+
+
+def _gap(radius: float) -> float:
+    """A box separation no point closer than ``radius`` exceeds, with slack for rounding."""
+    return radius * (1.0 + 1e-9) + 1e-9
 
 
 def _within(boxes_a: NDArray[np.float64], boxes_b: NDArray[np.float64], radius: float) -> NDArray[np.bool_]:
-    """``(A, B)``: box pairs that may hold points closer than ``radius`` (a superset: rounding slack)."""
-    gap = radius * (1.0 + 1e-9) + 1e-9
+    """``(A, B)``: box pairs that may hold points closer than ``radius`` (a superset)."""
+    gap = _gap(radius)
     sep_x = np.maximum(boxes_a[:, None, 0] - boxes_b[None, :, 2], boxes_b[None, :, 0] - boxes_a[:, None, 2])
     sep_y = np.maximum(boxes_a[:, None, 1] - boxes_b[None, :, 3], boxes_b[None, :, 1] - boxes_a[:, None, 3])
     return (sep_x <= gap) & (sep_y <= gap)
 
 
-def _nearest_among(
-    points: NDArray[np.float64], near: NDArray[np.bool_], seg: _Segments
-) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:
-    """``nearest_vectors`` restricted to candidate polylines: ``(ox, oy)`` ``(G, m)``, ``(G,)`` any.
+def _near_boxes(
+    x: NDArray[np.float64], y: NDArray[np.float64], boxes: NDArray[np.float64], radius: float
+) -> NDArray[np.bool_]:
+    """Whether each point ``(x, y)`` lies within ``radius`` of its box (a superset, as ``_within``)."""
+    gap = _gap(radius)
+    return ((x >= boxes[..., 0] - gap) & (x <= boxes[..., 2] + gap)
+            & (y >= boxes[..., 1] - gap) & (y <= boxes[..., 3] + gap))
 
-    ``points``: ``(G, m, 2)``, groups of points sharing the candidates ``near[g]`` (a
-    ``(G, B)`` mask over ``seg``'s polylines). Among equally near segments the first in
-    ``seg``'s order wins, as in ``nearest_vectors``: where the nearest of all segments is
-    a candidate, the vector is the same, bit for bit. Groups without a candidate get
-    zeros (and ``False``).
+
+def _nearest_among(
+    x: NDArray[np.float64],
+    y: NDArray[np.float64],
+    point: NDArray[np.intp],
+    line: NDArray[np.intp],
+    seg: _Segments,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:
+    """``nearest_vectors`` for points ``(x, y)`` among candidates: ``(ox, oy, found)`` per point.
+
+    Point ``point[k]`` is measured against every segment of unit ``line[k]`` (pairs
+    unique, in any order). Among equally near segments the first in ``seg``'s order wins,
+    as in ``nearest_vectors``: where a point's nearest segment lies in a candidate, its
+    vector is the same, bit for bit. Points without a candidate: ``found`` False, 0.
     """
-    g, m = points.shape[:2]
-    ox, oy, some = np.zeros((g, m)), np.zeros((g, m)), np.zeros(g, dtype=bool)
-    gi, bi = np.nonzero(near)  # by group, then polyline: the segments' order within a group
-    if len(gi) == 0:
-        return ox, oy, some
-    pts = points[gi]
-    vx, vy = seg.vx[bi][:, None, :], seg.vy[bi][:, None, :]
-    rx = pts[..., 0][..., None] - seg.sx[bi][:, None, :]  # (pairs, m, S)
-    ry = pts[..., 1][..., None] - seg.sy[bi][:, None, :]
-    t = np.clip((rx * vx + ry * vy) / seg.den[bi][:, None, :], 0.0, 1.0)
-    px = t * vx - rx
-    py = t * vy - ry
-    d2 = px * px + py * py
-    arg = d2.argmin(axis=2)[..., None]  # each pair's first nearest segment
-    best = np.take_along_axis(d2, arg, axis=2)[..., 0]
-    starts = np.flatnonzero(np.r_[True, gi[1:] != gi[:-1]])
-    counts = np.diff(np.r_[starts, len(gi)])
-    low = np.minimum.reduceat(best, starts, axis=0)
-    pair = np.arange(len(gi))[:, None]
-    # The group's first pair holding its nearest segment, per point.
-    holds = best == np.repeat(low, counts, axis=0)
-    first = np.minimum.reduceat(np.where(holds, pair, len(gi)), starts, axis=0)
-    cols = np.arange(m)[None, :]
-    groups = gi[starts]
-    ox[groups] = np.take_along_axis(px, arg, axis=2)[..., 0][first, cols]
-    oy[groups] = np.take_along_axis(py, arg, axis=2)[..., 0][first, cols]
-    some[groups] = True
-    return ox, oy, some
+    n = len(x)
+    ox, oy, found = np.zeros(n), np.zeros(n), np.zeros(n, dtype=bool)
+    if len(point) == 0:
+        return ox, oy, found
+    vx, vy = seg.vx[line], seg.vy[line]  # (K, S)
+    rx = x[point][:, None] - seg.sx[line]
+    ry = y[point][:, None] - seg.sy[line]
+    t = np.clip((rx * vx + ry * vy) / seg.den[line], 0.0, 1.0)
+    dx = t * vx - rx
+    dy = t * vy - ry
+    d2 = dx * dx + dy * dy
+    pair = np.arange(len(point))
+    arg = d2.argmin(axis=1)  # each pair's first nearest segment
+    best = d2[pair, arg]
+    low = np.full(n, np.inf)
+    np.minimum.at(low, point, best)
+    tied = best == low[point]
+    first = np.full(n, np.iinfo(np.intp).max)
+    np.minimum.at(first, point[tied], line[tied])  # of equally near units, the first
+    pick = pair[tied & (line == first[point])]
+    chosen = point[pick]
+    ox[chosen], oy[chosen], found[chosen] = dx[pick, arg[pick]], dy[pick, arg[pick]], True
+    return ox, oy, found
 
 
 def trip_offset(
@@ -204,10 +245,11 @@ def trip_offsets(
             pts = np.concatenate(parts)
             # A point's nearest segment closer than the radius lies on a line whose box is
             # that close; points without such a line pull nothing.
-            near = _within(np.concatenate([pts, pts], axis=1), seg.boxes, radius)
-            ox, oy, some = _nearest_among(pts[:, None, :], near, seg)
-            vec = np.stack([ox[:, 0], oy[:, 0]], axis=1)
-            keep = some & (np.hypot(*vec.T) < radius)
+            x, y = pts[:, 0], pts[:, 1]
+            point, line = np.nonzero(_near_boxes(x[:, None], y[:, None], seg.boxes[None], radius))
+            ox, oy, found = _nearest_among(x, y, *seg.near_units(x, y, point, line, radius), seg)
+            vec = np.stack([ox, oy], axis=1)
+            keep = found & (np.hypot(*vec.T) < radius)
             bounds = np.cumsum([0] + [len(p) for p in parts])
             for i, a, b in zip(members, bounds[:-1], bounds[1:], strict=True):
                 pulls[i][cls] = vec[a:b][keep[a:b]]
@@ -282,11 +324,16 @@ def evidence_matrices(
         pieces = [trips[t].observations[cls] for t in have]
         owner = np.repeat(np.array(have), [len(p) for p in pieces])
         seg = _Segments.of(np.concatenate(pieces), cls.is_closed)
-        sub = pts[tt, ee]
+        sub = pts[tt, ee]  # (G, n, 2)
         boxes = np.concatenate([sub.min(axis=1), sub.max(axis=1)], axis=1)
-        near = _within(boxes, seg.boxes, reach) & (owner[None, :] == tt[:, None])
-        ox, oy, some = _nearest_among(sub, near, seg)
-        dist = np.where(some[:, None], np.hypot(ox, oy), np.inf)
+        group, piece = np.nonzero(_within(boxes, seg.boxes, reach) & (owner[None, :] == tt[:, None]))
+        m = sub.shape[1]
+        x, y = sub[..., 0].ravel(), sub[..., 1].ravel()
+        point = (group[:, None] * m + np.arange(m)[None, :]).ravel()  # each point of each pair
+        piece = np.repeat(piece, m)
+        near = _near_boxes(x[point], y[point], seg.boxes[piece], reach)
+        ox, oy, found = _nearest_among(x, y, *seg.near_units(x, y, point[near], piece[near], reach), seg)
+        dist = np.where(found, np.hypot(ox, oy), np.inf).reshape(sub.shape[:2])
         ins = inside[tt, ee]
         for o, radius in zip(out, radii, strict=True):
             share = (ins & (dist < radius)).sum(axis=1) / ins.sum(axis=1)
