@@ -84,6 +84,8 @@ def bench_synthetic(browser, cases: Sequence[tuple[int, int]], loads: int, frame
 
 
 def bench_live(browser, trips: int, rate: float) -> None:
+    from egcvmap_stream import codec
+    from egcvmap_stream.keyexpr import REGION_ALL, diffs_region_key
     from egcvmap_stream.services import ChildService
     from egcvmap_stream.sim import DistrictConfig, simulate_district
     from egcvmap_stream.transport.session import (
@@ -93,6 +95,7 @@ def bench_live(browser, trips: int, rate: float) -> None:
         loopback_endpoint,
         open_session,
     )
+    from egcvmap_stream.transport.subscribers import Received, subscribe
     from egcvmap_stream.vehicle import VehiclePublisher
     from egcvmap_stream.viewer.live import LiveSource
 
@@ -115,7 +118,10 @@ def bench_live(browser, trips: int, rate: float) -> None:
         sessions: list = []
         try:
             worker.wait_line(r"serving", timeout_s=120.0)
-            sessions = [open_session(SessionConfig.client([endpoint])) for _ in range(2)]
+            sessions = [open_session(SessionConfig.client([endpoint])) for _ in range(3)]
+            # A bare subscriber on every diff: when each reaches this process off the wire.
+            wire: list[Received] = []
+            probe = subscribe(sessions[2], diffs_region_key(REGION_ALL), wire.append, time.time_ns)
             with LiveSource(sessions[0], model, tiles=district.tiles), \
                     ViewServer(model, port=0) as server, \
                     VehiclePublisher(sessions[1], match_timeout_s=5.0) as vehicle:
@@ -132,22 +138,34 @@ def bench_live(browser, trips: int, rate: float) -> None:
                 time.sleep(2.0)
                 changes = page.evaluate("window.egcvmapView.changes()")
                 page.close()
+            probe.undeclare()
         finally:
             for session in reversed(sessions):
                 session.close()
             worker.stop()
+    arrived: dict[tuple[str, int], float] = {}
+    for received in wire:
+        diff = codec.decode_tile_diff(received.payload)
+        arrived[(diff.tile, diff.to_version)] = (received.received_at_ns - diff.created_at_ns) / 1e6
     live = [c for c in changes if c["drawnMs"] is not None and c["created_at_ns"]]
     # The first version of each tile arrives with the page's snapshot or a state query: skip those.
     drawn = [c["drawnMs"] - c["created_at_ns"] / 1e6 for c in live if c["version"] > 1]
     to_server = [server_ms[(c["tile"], c["version"])] for c in live
                  if c["version"] > 1 and (c["tile"], c["version"]) in server_ms]
+    on_wire = [arrived[(c["tile"], c["version"])] for c in live
+               if c["version"] > 1 and (c["tile"], c["version"]) in arrived]
+    in_page = [c["drawnMs"] - c["receivedMs"] for c in live if c["version"] > 1]
     if not drawn:
         print("live: no versions reached the page", flush=True)
         return
-    print(f"live    {len(drawn)} versions over {len(district.tiles)} tiles, {trips} trips at {rate:g}/s:"
-          f" worker version created -> view server median {statistics.median(to_server):6.1f} ms"
-          f" p95 {pct(to_server, 0.95):6.1f} ms; -> page redrawn median {statistics.median(drawn):6.1f} ms"
-          f" p95 {pct(drawn, 0.95):6.1f} ms", flush=True)
+    print(f"live    {len(drawn)} versions over {len(district.tiles)} tiles, {trips} trips at {rate:g}/s,"
+          " from the worker stamping a version:", flush=True)
+    for name, values in (("diff off the wire (bare subscriber)", on_wire),
+                         ("view server's model (TileSubscriber)", to_server),
+                         ("page redrawn", drawn),
+                         ("page only: event received -> redrawn", in_page)):
+        print(f"live      {name:38s} median {statistics.median(values):6.1f} ms"
+              f"  p95 {pct(values, 0.95):6.1f} ms  ({len(values)} versions)", flush=True)
 
 
 def main() -> int:
