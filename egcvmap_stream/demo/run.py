@@ -89,8 +89,8 @@ class _Progress:
 def run_demo(config: DemoConfig, view: ViewModel | None = None) -> dict[str, object]:
     """Run the demo; returns the summary (also written to ``summary.json``).
 
-    ``view``: a live web map's model, fed the planner's changes and the district's final
-    ground truth (``egcvmap demo --view``).
+    ``view``: a live web map's model, fed the planner's changes and the district's ground
+    truth as the fleet sees it (before the map change, then after; ``egcvmap demo --view``).
     """
     from egcvmap_stream.demo import report
     from egcvmap_stream.planner import TileChange, TileSubscriber
@@ -114,7 +114,8 @@ def run_demo(config: DemoConfig, view: ViewModel | None = None) -> dict[str, obj
     lock = threading.Lock()
     replicas: dict[str, TileUpdate] = {}
     if view is not None:
-        view.set_truth(district.ground_truth_lonlat())
+        first_ns = district.trips[0].captured_at_ns if district.trips else None
+        view.set_truth(district.ground_truth_lonlat(first_ns))
 
     def on_change(change: TileChange) -> None:
         if view is not None:
@@ -149,7 +150,7 @@ def run_demo(config: DemoConfig, view: ViewModel | None = None) -> dict[str, obj
                 planners = [TileSubscriber(session, region=r, on_change=on_change).start()
                             for regions in region_sets for r in regions]
                 try:
-                    _stream(config, district, session, demo_log, replicas, lock)
+                    _stream(config, district, session, demo_log, replicas, lock, view)
                     _settle(config, demo_log, replicas, lock)
                 finally:
                     for planner in planners:
@@ -167,17 +168,21 @@ def run_demo(config: DemoConfig, view: ViewModel | None = None) -> dict[str, obj
 
 
 def _stream(config: DemoConfig, district: District, session: zenoh.Session, demo_log: DemoLog,
-            replicas: dict[str, TileUpdate], lock: threading.Lock) -> None:
+            replicas: dict[str, TileUpdate], lock: threading.Lock, view: ViewModel | None = None) -> None:
     from egcvmap_stream.vehicle import VehiclePublisher
 
     progress = _Progress(len(district.trips))
     latest_single: dict[str, list[MapElement]] = {}
     start = time.monotonic()
+    changed_at = district.change.at_ns if district.change is not None else None
     with VehiclePublisher(session, match_timeout_s=5.0) as vehicle:
         for k, trip in enumerate(district.trips):
             delay = start + k / config.rate_trips_per_s - time.monotonic()
             if delay > 0:
                 time.sleep(delay)
+            if view is not None and changed_at is not None and trip.captured_at_ns >= changed_at:
+                view.set_truth(district.ground_truth_lonlat(trip.captured_at_ns))  # the change, from now on
+                changed_at = None
             live = dataclasses.replace(trip, captured_at_ns=time.time_ns())
             for batch in vehicle.publish_trip(live):
                 sent_ns = batch.sent_at_ns or time.time_ns()
