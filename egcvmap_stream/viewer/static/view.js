@@ -60,6 +60,7 @@
     S.seq = snap.seq;
     S.skewMs = snap.now_ns / 1e6 - Date.now();
     S.truthCount = snap.truth;
+    S.historyLimit = snap.history;
     S.snapshots += 1;
     S.flashes = [];
     if (S.pinned && !S.tiles.has(S.pinned.tile)) S.pinned = null;
@@ -651,6 +652,7 @@
     if (!history || history.tile !== S.selected) return;
     if (history.versions.length && history.versions[0].version >= version) return;
     history.versions.unshift({ ...record, available: true });
+    history.versions.length = Math.min(history.versions.length, S.historyLimit || 64);  // as the server keeps
     history.latest = version;
     renderPanel();
   }
