@@ -180,8 +180,9 @@ def test_page_draws_the_workers_tiles_and_follows_new_versions(client_session, t
                 assert changed and max(changed) <= published[tiles[0]].version
 
                 # Hover an element: the tooltip names it.
-                element = published[tiles[0]].elements[0]
-                x, y = model.frame.project(element.points)[0]  # type: ignore[union-attr]
+                element = next(e for e in published[tiles[0]].elements if e.cls is ElementClass.LANE_DIVIDER)
+                middle = element.points[len(element.points) // 2: len(element.points) // 2 + 1]
+                x, y = model.frame.project(middle)[0]  # type: ignore[union-attr]
                 px, py = page.evaluate("([x, y]) => window.egcvmapView.screenOf(x, y)", [float(x), float(y)])
                 page.mouse.move(px, py)
                 page.wait_for_selector("#tip:not([hidden])", timeout=5_000)
