@@ -62,7 +62,13 @@ from numpy.typing import NDArray
 
 from egcvmap_stream.domain import ElementClass, LocalTrip, MapElement, TileExtent
 from egcvmap_stream.errors import InvalidMessage
-from egcvmap_stream.geometry import bounding_boxes, boxes_within, clip_element, dedupe_consecutive, resample
+from egcvmap_stream.geometry import (
+    bounding_boxes,
+    boxes_within,
+    clip_element,
+    dedupe_consecutive,
+    resample_stack,
+)
 from egcvmap_stream.updater.config import DiffConfig
 from egcvmap_stream.updater.evidence import (
     MISSED,
@@ -108,9 +114,11 @@ def trip_observations(trip: LocalTrip, extent: TileExtent, n: int) -> Observatio
     for e in trip.elements:
         if len(e.points) < e.cls.min_points or not np.isfinite(e.points).all():
             continue
-        for part in clip_element(e.points, e.cls.is_closed, extent.bounds_m):
-            pieces.setdefault(e.cls, []).append(resample(part, n, e.cls.is_closed))
-    return {cls: np.stack(parts) for cls, parts in pieces.items()}
+        parts = clip_element(e.points, e.cls.is_closed, extent.bounds_m)
+        if parts:  # a class enters when first seen in the tile: the order evidence reads them in
+            pieces.setdefault(e.cls, []).extend(parts)
+    # resample_stack is resample bit for bit, one pass per class
+    return {cls: resample_stack(parts, n, cls.is_closed) for cls, parts in pieces.items()}
 
 
 def quantise_fused(elements: Sequence[MapElement]) -> list[MapElement]:
