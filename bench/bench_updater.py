@@ -11,8 +11,12 @@ Map change: for each change kind (a divider shifted 1.2 m, a crosswalk removed, 
 crosswalk added) and each seed, a scene whose map changes at trip ``--change-at`` (the
 window full and settled) is streamed the same way; prints after how many new trips the
 published map shows the new truth for good (``bench_map_change.matched_share``: every
-added element 80 % matched within 0.5 m, every removed one at most 20 %), mean and max.
-Seeds from 1,000,000 are held out (the updater's defaults were chosen on 900,000+).
+added element 80 % matched within 0.5 m, every removed one at most 20 %), mean and max,
+and the same for the fuser's own output (the fused map handed to ``on_fused``), so the
+updater's own lag (published minus fused) shows. A scene whose layout allows no change
+of that kind (no crosswalk to remove, no room for one) is counted apart (``n/a``), not as
+never shown. Seeds from 1,000,000 are held out (the updater's defaults were chosen on
+900,000+).
 
 ``--compare``: each scene is also streamed, before the timed run, through the plain
 element-by-trip evidence rule (``tests/evidence_reference.py``, what the updater ran
@@ -112,12 +116,16 @@ def main() -> None:
     if args.compare:
         print(f"plain vs vectorised evidence: {mismatches} of {len(update_ms)} fusions published differently")
     for kind in KINDS:
-        delays = [map_change_delay(config, kind, seed, args.trips, args.change_at)
-                  for seed in range(args.seed, args.seed + args.scenes)]
-        shown = [d for d in delays if d is not None]
-        summary = f"mean {np.mean(shown):.2f}, max {max(shown)}" if shown else "-"
-        print(f"{kind}: shown in {len(shown)}/{len(delays)} scenes after {summary} new trips "
-              f"(each: {['never' if d is None else d for d in delays]})")
+        runs = [map_change_delay(config, kind, seed, args.trips, args.change_at)
+                for seed in range(args.seed, args.seed + args.scenes)]
+        for side, name in ((0, "published"), (1, "fused")):
+            delays = [r[side] for r in runs if r is not None]
+            shown = [d for d in delays if d is not None]
+            summary = f"mean {np.mean(shown):.2f}, max {max(shown)}" if shown else "-"
+            within = sum(1 for d in shown if d <= 5)
+            each = ["n/a" if r is None else "never" if r[side] is None else r[side] for r in runs]
+            print(f"{kind} {name:>9}: shown in {len(shown)}/{len(delays)} scenes with the change "
+                  f"({within} within 5 trips) after {summary} new trips (each: {each})")
 
 
 KINDS = ("divider_shifted", "crosswalk_removed", "crosswalk_added")
@@ -181,34 +189,48 @@ def to_batch(trip: LocalTrip, frame: TileFrame) -> TripBatch:
         condition=trip.condition, coverage=coverage)
 
 
-def map_change_delay(config: UpdaterConfig, kind: str, seed: int, trips: int, at: int) -> int | None:
-    """New trips from the change until the published map shows it for good (None: not in the run)."""
+def map_change_delay(
+    config: UpdaterConfig, kind: str, seed: int, trips: int, at: int
+) -> tuple[int | None, int | None] | None:
+    """New trips from the change until the published map, and the fused map, show it for good.
+
+    None: the scene has no change of that kind; a delay None: not shown for good in the run.
+    """
     scene = simulate_scene(seed, SimConfig(n_trips=trips, change=ChangeConfig(at_trip=at, kinds=(kind,))))
     change = scene.change
     if change is None:
         return None
     frame = TileFrame(TILE)
     updater, fuser = config.build(TILE), ClassicalFuser()
-    shown_at: int | None = None
+
+    def reflects(elements: list[MapElement]) -> bool:
+        return all(matched_share(elements, e) >= SHOWN for e in change.added) and all(
+            matched_share(elements, e) <= GONE for e in change.removed)
+
+    published_at: int | None = None
+    fused_at: int | None = None
+    fused: list[MapElement] = []
     for i, trip in enumerate(scene.trips):
         now = trip.captured_at_ns
         updater.on_batch(to_batch(trip, frame), now)
         deadline = updater.next_deadline_ns() or now
         request = updater.poll(deadline)
         if request is not None:
-            updater.on_fused(request, fuser.fuse(request.trips, request.extent), deadline, fuser.name,
-                             fuser.model_id)
+            fused = list(fuser.fuse(request.trips, request.extent))  # tile-local, as on_fused reads it
+            updater.on_fused(request, fused, deadline, fuser.name, fuser.model_id)
         if i < at:
             continue
         latest = updater.latest_update()
         shown = [e.with_points(frame.to_local(e.points)) for e in (latest.elements if latest else ())]
-        ok = all(matched_share(shown, e) >= SHOWN for e in change.added) and all(
-            matched_share(shown, e) <= GONE for e in change.removed)
-        if ok and shown_at is None:
-            shown_at = i - at + 1
-        elif not ok:
-            shown_at = None
-    return shown_at
+        if not reflects(shown):
+            published_at = None
+        elif published_at is None:
+            published_at = i - at + 1
+        if not reflects(fused):
+            fused_at = None
+        elif fused_at is None:
+            fused_at = i - at + 1
+    return published_at, fused_at
 
 
 if __name__ == "__main__":

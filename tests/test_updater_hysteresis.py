@@ -77,7 +77,7 @@ def test_ids_survive_small_and_moderate_moves() -> None:
     pub = d.refuse([_line(-4.9), _line(0.1, ElementClass.STOP_LINE, x0=-3, x1=3)])
     assert pub is not None and pub.diff.is_empty and d.ids().keys() == before.keys()
     assert all(np.array_equal(d.ids()[k], before[k]) for k in before)
-    # 1.0 m: beyond any tolerance (cap 0.5 m), within the 1.5 m match distance -> modified
+    # 1.0 m: beyond any tolerance (cap 0.7 m), within the 1.5 m match distance -> modified
     # once the recent trips see the new place more often than the old one.
     modified: set[str] = set()
     for _ in range(DiffConfig().evidence_trips):
@@ -146,7 +146,7 @@ def test_noisy_window_widens_the_tolerance() -> None:
 
 
 def test_markedly_better_evidence_refines_the_geometry() -> None:
-    # Set from one trip (se = the cap, 0.5 m): six tight trips refine it although 0.3 m < 0.5 m.
+    # Set from few trips (se 0.5 m): six tight trips refine it although 0.3 m < 0.5 m.
     assert _reconcile_move(0.05, previous_se_m=0.5) == "modified"
     # Scattered trips (se about 0.27 m) are better than one trip, but not by half of 0.5 m...
     assert _reconcile_move(0.6, previous_se_m=0.5) == "unchanged"
@@ -207,3 +207,17 @@ def test_a_line_that_grew_keeps_its_id() -> None:
     pub = d.refuse([_line(0.0, x0=-10.0, x1=HALF)])  # seen further: Chamfer >> 1.5 m, on the line
     assert pub is not None and not pub.diff.added and not pub.diff.removed
     assert [e.element_id for e in pub.diff.modified] == [f"{TILE}-1-0"]
+
+
+def test_few_trips_that_all_saw_an_element_keep_it_when_the_fuser_drops_it() -> None:
+    """Fewer than evidence_trips covering trips: the trips' verdict outweighs the fuser's."""
+    d = Driver()
+    d.refuse([_line(0.0)])
+    for _ in range(DiffConfig().evidence_trips - 2):  # the fuser drops it, the trips still see it
+        d.refuse([_line(8.0)], trip_elements=[_line(0.0), _line(8.0)])
+        assert len(d.ids()) == 2
+    # A trip that missed it for one that saw it: no majority, the (missing) candidate decides.
+    d = Driver()
+    d.refuse([_line(0.0)])
+    d.refuse([_line(8.0)])
+    assert len(d.ids()) == 1

@@ -106,7 +106,8 @@ def test_config_round_trips_through_plain_data() -> None:
     config = UpdaterConfig(WindowConfig(max_trips=7), TriggerConfig(debounce_ns=10),
                            DiffConfig(tolerance_k=2.5))
     data = config.to_dict()
-    assert data["window"]["max_trips"] == 7 and data["diff"]["tolerance_cap_m"] == 0.5
+    assert data["window"]["max_trips"] == 7
+    assert data["diff"]["tolerance_cap_m"] == DiffConfig().tolerance_cap_m
     assert UpdaterConfig.from_dict(data) == config
     assert UpdaterConfig.from_dict({}) == UpdaterConfig()
 

@@ -104,7 +104,9 @@ class DiffConfig:
     ``score >= evidence_min_score`` is added when the most recent ``evidence_trips``
     covering trips all observed it; with mixed evidence nothing changes. Without that many
     covering trips the scores decide: added at ``score >= add_min_score``, kept while
-    matched by one with ``score >= keep_min_score`` (``keep <= add``). A ``None`` score
+    matched by one with ``score >= keep_min_score`` (``keep <= add``), unless the covering
+    trips observed a published element more often than they missed it: then it is kept,
+    matched or not (a fuser dropping a line its few trips all saw is no removal). A ``None`` score
     counts as 1. A matched element's geometry is replaced (tolerance rule above) only when
     more of the recent covering trips observe the fused geometry than the published one
     within ``move_distance_m``; a published element all of them miss there, but that they
@@ -120,11 +122,11 @@ class DiffConfig:
     resample_points: int = 20
     tolerance_floor_m: float = 0.15
     tolerance_k: float = 3.0
-    tolerance_cap_m: float = 0.5
+    tolerance_cap_m: float = 0.7
     refine_ratio: float = 0.5
     add_min_score: float = 0.5
     keep_min_score: float = 0.35
-    extent_tolerance_m: float = 5.0
+    extent_tolerance_m: float = 10.0
     evidence_trips: int = 4
     cover_share: float = 0.5
     observe_distance_m: float = 1.0

@@ -11,7 +11,9 @@ Steps, for a fused result (tile-local metres) against the previous version's ele
 4. Existence by evidence (``evidence``): each window trip is laid onto the previous map
    (``trip_offset``) and says, per element, observed / missed / not covered; the verdict
    of the most recent ``evidence_trips`` covering trips is *observed* (all observed),
-   *missed* (all missed), *mixed*, or *unknown* (fewer covering trips). A previous element
+   *missed* (all missed), *mixed*, or *unknown* (fewer covering trips); a previous
+   element *unknown* whose covering trips (the most recent ``evidence_trips``) observed it
+   more often than they missed it counts as *mixed*. A previous element
    *missed* within ``move_distance_m`` that those trips all see displaced alike moves by
    the median displacement (modified). Otherwise: *missed* (``observe_distance_m``) ->
    removed, unless its matched candidate is *observed* within ``move_distance_m`` (then
@@ -228,6 +230,8 @@ def reconcile(
     added = modified = unchanged = 0
     for i, prev in enumerate(previous):
         seen = _verdict(evidence_prev[i], config)
+        if seen == UNKNOWN and _leaning_observed(evidence_prev[i], config):
+            seen = MIXED  # few covering trips, most of them saw it: no evidence it is gone
         j = matched_prev.get(i)
         if j is None:
             if seen in (OBSERVED_ALL, MIXED):
@@ -297,6 +301,12 @@ def _verdict(row: NDArray[np.int8], config: DiffConfig) -> str:
     if (recent == MISSED).all():
         return MISSED_ALL
     return MIXED
+
+
+def _leaning_observed(row: NDArray[np.int8], config: DiffConfig) -> bool:
+    """Whether the most recent covering trips observed the element more often than they missed it."""
+    recent = recent_evidence(row, config)
+    return int((recent == OBSERVED).sum()) > int((recent == MISSED).sum())
 
 
 def _observed_recently(row: NDArray[np.int8], config: DiffConfig) -> int:
