@@ -13,7 +13,9 @@ window full and settled) is streamed the same way; prints after how many new tri
 published map shows the new truth for good (``bench_map_change.matched_share``: every
 added element 80 % matched within 0.5 m, every removed one at most 20 %), mean and max,
 and the same for the fuser's own output (the fused map handed to ``on_fused``), so the
-updater's own lag (published minus fused) shows. A scene whose layout allows no change
+updater's own lag (published minus fused) shows, and the published delay counted in
+trips whose coverage holds the changed elements (``covering``: a trip that did not drive
+past the change cannot show it, whatever the updater does). A scene whose layout allows no change
 of that kind (no crosswalk to remove, no room for one) is counted apart (``n/a``), not as
 never shown. Seeds from 1,000,000 are held out (the updater's defaults were chosen on
 900,000+).
@@ -38,7 +40,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
-from bench_map_change import GONE, SHOWN, matched_share
+from bench_map_change import GONE, SHOWN, matched_share, observes
 
 from egcvmap_stream.domain import LocalTrip, MapElement, TripBatch
 from egcvmap_stream.fusion.classical import ClassicalFuser
@@ -118,14 +120,15 @@ def main() -> None:
     for kind in KINDS:
         runs = [map_change_delay(config, kind, seed, args.trips, args.change_at)
                 for seed in range(args.seed, args.seed + args.scenes)]
-        for side, name in ((0, "published"), (1, "fused")):
+        for side, name in ((0, "published"), (1, "fused"), (2, "covering")):
             delays = [r[side] for r in runs if r is not None]
             shown = [d for d in delays if d is not None]
             summary = f"mean {np.mean(shown):.2f}, max {max(shown)}" if shown else "-"
             within = sum(1 for d in shown if d <= 5)
+            unit = "trips covering the change" if side == 2 else "new trips"
             each = ["n/a" if r is None else "never" if r[side] is None else r[side] for r in runs]
             print(f"{kind} {name:>9}: shown in {len(shown)}/{len(delays)} scenes with the change "
-                  f"({within} within 5 trips) after {summary} new trips (each: {each})")
+                  f"({within} within 5) after {summary} {unit} (each: {each})")
 
 
 KINDS = ("divider_shifted", "crosswalk_removed", "crosswalk_added")
@@ -191,10 +194,11 @@ def to_batch(trip: LocalTrip, frame: TileFrame) -> TripBatch:
 
 def map_change_delay(
     config: UpdaterConfig, kind: str, seed: int, trips: int, at: int
-) -> tuple[int | None, int | None] | None:
+) -> tuple[int | None, int | None, int | None] | None:
     """New trips from the change until the published map, and the fused map, show it for good.
 
-    None: the scene has no change of that kind; a delay None: not shown for good in the run.
+    Third: the published delay counted in trips covering the changed elements only. None:
+    the scene has no change of that kind; a delay None: not shown for good in the run.
     """
     scene = simulate_scene(seed, SimConfig(n_trips=trips, change=ChangeConfig(at_trip=at, kinds=(kind,))))
     change = scene.change
@@ -208,7 +212,9 @@ def map_change_delay(
             matched_share(elements, e) <= GONE for e in change.removed)
 
     published_at: int | None = None
+    covering_at: int | None = None
     fused_at: int | None = None
+    covering = 0
     fused: list[MapElement] = []
     for i, trip in enumerate(scene.trips):
         now = trip.captured_at_ns
@@ -220,17 +226,18 @@ def map_change_delay(
             updater.on_fused(request, fused, deadline, fuser.name, fuser.model_id)
         if i < at:
             continue
+        covering += observes(trip.coverage_m, [*change.added, *change.removed])
         latest = updater.latest_update()
         shown = [e.with_points(frame.to_local(e.points)) for e in (latest.elements if latest else ())]
         if not reflects(shown):
-            published_at = None
+            published_at = covering_at = None
         elif published_at is None:
-            published_at = i - at + 1
+            published_at, covering_at = i - at + 1, covering
         if not reflects(fused):
             fused_at = None
         elif fused_at is None:
             fused_at = i - at + 1
-    return published_at, fused_at
+    return published_at, fused_at, covering_at
 
 
 if __name__ == "__main__":
