@@ -21,7 +21,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--trips", type=int, default=150, help="trips the fleet drives")
     parser.add_argument("--vehicles", type=int, default=40, help="fleet size")
     parser.add_argument("--workers", type=int, default=2, help="tile worker processes (disjoint regions)")
-    parser.add_argument("--fuser", choices=("learned", "classical", "single-trip"), default="classical")
+    parser.add_argument("--fuser", choices=("learned", "classical", "single-trip"), default="learned")
     parser.add_argument("--rate", type=float, default=2.5, metavar="TRIPS/S", help="fleet rate")
     parser.add_argument("--seed", type=int, default=7, help="district seed")
     parser.add_argument("--view", action="store_true",

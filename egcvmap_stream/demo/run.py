@@ -46,7 +46,7 @@ class DemoConfig:
     trips: int = 150
     vehicles: int = 40
     workers: int = 2
-    fuser: str = "classical"
+    fuser: str = "learned"  # the shipped Trip-Aware Transformer
     seed: int = 7
     rate_trips_per_s: float = 2.5
     window_trips: int = 10
