@@ -221,3 +221,39 @@ def test_few_trips_that_all_saw_an_element_keep_it_when_the_fuser_drops_it() -> 
     d.refuse([_line(0.0)])
     d.refuse([_line(8.0)])
     assert len(d.ids()) == 1
+
+
+def test_a_repainted_line_follows_the_recent_trips_despite_faint_old_paint() -> None:
+    """The fuser still gives the old line; trips see it 1.2 m aside, one also the old paint."""
+    d = Driver()
+    lanes = [_line(-8.0), _line(0.0), _line(8.0)]
+    for _ in range(DiffConfig().evidence_trips):
+        d.refuse(lanes)
+    (moving,) = [i for i, pts in d.ids().items() if abs(pts[:, 1].mean()) < 0.01]
+    before = set(d.ids())
+    # One trip sees it displaced, the others where it is: nothing moves.
+    d.refuse(lanes, trip_elements=[_line(-8.0), _line(1.2), _line(8.0)])
+    assert abs(d.ids()[moving][:, 1].mean()) < 0.01
+    for k in range(DiffConfig().shift_trips):
+        seen = [_line(-8.0), _line(1.2), _line(8.0)] + ([_line(0.0)] if k == 0 else [])
+        d.refuse(lanes, trip_elements=seen)
+    ids = d.ids()
+    assert set(ids) == before  # the same element, moved: no id churn
+    assert ids[moving][:, 1].mean() == pytest.approx(1.2, abs=0.05)
+    # The next trips see it where it now is: it stays there though the fuser lags.
+    d.refuse(lanes, trip_elements=[_line(-8.0), _line(1.2), _line(8.0)])
+    assert d.ids()[moving][:, 1].mean() == pytest.approx(1.2, abs=0.05)
+
+
+def test_a_line_is_not_shifted_onto_another_published_line() -> None:
+    d = Driver()
+    lanes = [_line(0.0), _line(1.5), _line(8.0)]
+    for _ in range(DiffConfig().evidence_trips):
+        d.refuse(lanes)
+    before = d.ids()
+    for _ in range(DiffConfig().evidence_trips):  # trips see only the line at 1.5 m
+        d.refuse(lanes, trip_elements=[_line(1.5), _line(8.0)])
+    after = d.ids()
+    for i, pts in after.items():
+        if i in before:
+            assert np.abs(pts - before[i]).max() < 1e-9, i

@@ -92,7 +92,8 @@ def test_map_changes_come_through() -> None:
                                  for e in now.values()):
             added = n
     # Existence and moves follow the evidence of the most recent covering trips: the
-    # divider keeps its id and moves, the old crosswalk goes and the new one comes once
-    # evidence_trips new trips in a row saw the change.
-    m = UpdaterConfig().diff.evidence_trips
-    assert (shifted, added, removed) == (m, m, m)
+    # divider keeps its id and moves once shift_trips new trips saw it displaced, the old
+    # crosswalk goes and the new one comes once evidence_trips new trips in a row saw the change.
+    diff = UpdaterConfig().diff
+    m = diff.evidence_trips
+    assert (shifted, added, removed) == (diff.shift_trips, m, m)

@@ -109,8 +109,12 @@ class DiffConfig:
     matched or not (a fuser dropping a line its few trips all saw is no removal). A ``None`` score
     counts as 1. A matched element's geometry is replaced (tolerance rule above) only when
     more of the recent covering trips observe the fused geometry than the published one
-    within ``move_distance_m``; a published element all of them miss there, but that they
-    all see displaced alike, moves by the median displacement. An unmatched fused element
+    within ``move_distance_m``. A matched published element that not all of them observe
+    there (nor its fused element), but that at least ``shift_trips`` of them see displaced
+    alike, by ``shift_distance_m`` or more (pieces across it between ``move_distance_m``
+    and ``shift_reach_m``, more of its points displaced than in place:
+    ``evidence.recent_shift``), moves by the median displacement; faint old paint seen by
+    a few trips does not hold a repainted line back. An unmatched fused element
     with ``observe_share`` of its points within ``explain_distance_m`` of a published one
     is a piece of it, not a new element. Trips are laid onto the published map first
     (``evidence.trip_offset``: closest points within ``align_radius_m``, then half and a
@@ -136,6 +140,9 @@ class DiffConfig:
     evidence_min_score: float = 0.2
     align_radius_m: float = 1.5
     align_min_points: int = 20
+    shift_trips: int = 3
+    shift_distance_m: float = 0.8
+    shift_reach_m: float = 2.0
 
     def __post_init__(self) -> None:
         _require(self.match_distance_m > 0, "diff.match_distance_m", "must be > 0")
@@ -154,6 +161,10 @@ class DiffConfig:
         _require(self.observe_distance_m > 0, "diff.observe_distance_m", "must be > 0")
         _require(0 < self.observe_share <= 1, "diff.observe_share", "must be in (0, 1]")
         _require(0 <= self.evidence_min_score <= 1, "diff.evidence_min_score", "must be in [0, 1]")
+        _require(1 <= self.shift_trips <= self.evidence_trips, "diff.shift_trips",
+                 "must be in [1, evidence_trips]")
+        _require(self.shift_distance_m > 0, "diff.shift_distance_m", "must be > 0")
+        _require(self.shift_reach_m > self.move_distance_m, "diff.shift_reach_m", "must be > move_distance_m")
 
 
 @dataclass(frozen=True, slots=True)

@@ -360,6 +360,21 @@ def explained_share(
     return float(near.mean())
 
 
+def nearest_vectors_each(
+    points: NDArray[np.float64], polylines: NDArray[np.float64], closed: bool
+) -> NDArray[np.float64]:
+    """``(P, B, 2)``: from each point to its nearest point on each of ``polylines`` ``(B, Q, 2)``."""
+    ends = np.roll(polylines, -1, axis=1) if closed else polylines[:, 1:]
+    starts = polylines if closed else polylines[:, :-1]
+    v = ends - starts  # (B, S, 2)
+    len2 = (v * v).sum(axis=2)
+    r = points[:, None, None, :] - starts[None]  # (P, B, S, 2)
+    t = np.clip((r * v[None]).sum(axis=3) / np.where(len2 > 0, len2, 1.0)[None], 0.0, 1.0)
+    off = t[..., None] * v[None] - r
+    best = (off * off).sum(axis=3).argmin(axis=2)  # (P, B): each polyline's nearest segment
+    return np.take_along_axis(off, best[..., None, None], axis=2)[:, :, 0, :]
+
+
 def recent_shift(
     element: MapElement,
     row: NDArray[np.int8],
@@ -368,30 +383,51 @@ def recent_shift(
     config: DiffConfig,
     cache: ResampleCache | None = None,
 ) -> NDArray[np.float64] | None:
-    """Where the recent trips see ``element`` now: a translation, or None if they disagree.
+    """Where the recent trips see ``element`` now: a translation, or None if they do not agree.
 
-    For each of the most recent ``evidence_trips`` covering trips (``row``), the median
-    nearest-point vector from the element's points to the trip's same-class pieces (after
-    the trip's offset), over the points with a piece within twice ``match_distance_m``. When
-    every such trip has one and they all lie within ``observe_distance_m`` of their
-    median, the median is returned: the paint moved by that much.
+    Each of the most recent ``evidence_trips`` covering trips (``row``) is read point by
+    point on the element's resampled points (after the trip's offset): a point sees the
+    element *in place* when a same-class piece lies across from it (nearest vector along
+    the element's direction under ``move_distance_m``) closer than ``move_distance_m``,
+    *displaced* when the nearest such piece lies between ``move_distance_m`` and
+    ``shift_reach_m``. A trip sees the element displaced when at least ``observe_share``
+    of the points are displaced and no more are in place; its displacement is the median
+    nearest-point vector of the displaced points. Old paint still faintly seen where the
+    element was leaves its in-place points to a few trips, which then still count, so a
+    repainted line is followed without all trips missing the old one. When at least
+    ``shift_trips`` trips see it displaced within ``observe_distance_m`` of their median,
+    the median of those is returned.
     """
     covering = np.flatnonzero(row != UNCOVERED)[-config.evidence_trips :]
     if len(covering) < config.evidence_trips:
         return None
     pts = resampled_stack([element], config.resample_points, cache)[0]
+    closed = element.cls.is_closed
+    tangent = np.roll(pts, -1, axis=0) - np.roll(pts, 1, axis=0) if closed else np.gradient(pts, axis=0)
+    tangent = tangent / np.maximum(np.hypot(*tangent.T), 1e-12)[:, None]
+    need = max(2, int(np.ceil(config.observe_share * len(pts))))
+    rows = np.arange(len(pts))
     shifts = []
     for t in covering.tolist():
         pieces = trips[t].observations.get(element.cls)
         if pieces is None:
-            return None
-        vec = nearest_vectors(pts - offsets[t], pieces, element.cls.is_closed)
-        vec = vec[np.hypot(*vec.T) < 2 * config.match_distance_m]
-        if len(vec) < max(2, int(config.observe_share * len(pts))):
-            return None
-        shifts.append(np.median(vec, axis=0))
+            continue
+        vec = nearest_vectors_each(pts - offsets[t], pieces, closed)  # (P, B, 2)
+        dist = np.hypot(vec[..., 0], vec[..., 1])
+        # Across, not along: a dash ending near a point's gap is not a displaced line.
+        across = np.abs((vec * tangent[:, None, :]).sum(axis=2)) < config.move_distance_m
+        in_place = (across & (dist < config.move_distance_m)).any(axis=1)
+        candidate = across & (dist >= config.move_distance_m) & (dist < config.shift_reach_m)
+        nearest = np.where(candidate, dist, np.inf).argmin(axis=1)
+        displaced = candidate[rows, nearest]
+        if displaced.sum() < need or in_place.sum() > displaced.sum():
+            continue
+        shifts.append(np.median(vec[rows[displaced], nearest[displaced]], axis=0))
+    if len(shifts) < config.shift_trips:
+        return None
     stacked = np.stack(shifts)
     middle = np.median(stacked, axis=0)
-    if np.hypot(*(stacked - middle).T).max() >= config.observe_distance_m:
+    agree = np.hypot(*(stacked - middle).T) < config.observe_distance_m
+    if agree.sum() < config.shift_trips:
         return None
-    return middle
+    return np.median(stacked[agree], axis=0)

@@ -13,9 +13,12 @@ Steps, for a fused result (tile-local metres) against the previous version's ele
    of the most recent ``evidence_trips`` covering trips is *observed* (all observed),
    *missed* (all missed), *mixed*, or *unknown* (fewer covering trips); a previous
    element *unknown* whose covering trips (the most recent ``evidence_trips``) observed it
-   more often than they missed it counts as *mixed*. A previous element
-   *missed* within ``move_distance_m`` that those trips all see displaced alike moves by
-   the median displacement (modified). Otherwise: *missed* (``observe_distance_m``) ->
+   more often than they missed it counts as *mixed*. A matched previous element that
+   not all those trips observe within ``move_distance_m`` (nor its candidate), but that at
+   least ``shift_trips`` of them see displaced alike by ``shift_distance_m`` or more
+   (``recent_shift``: faint old paint seen by a few trips does not hold it back), moves by
+   the median displacement (modified) unless it would then lie along another previous
+   element (``explained_share``). Otherwise: *missed* (``observe_distance_m``) ->
    removed, unless its matched candidate is *observed* within ``move_distance_m`` (then
    modified to it); *observed* or *mixed* -> kept, matched or not (an unmatched one lying
    along another kept element, a merged fragment, is removed); *unknown* -> kept only
@@ -238,14 +241,16 @@ def reconcile(
                 lost.append(i)
             continue
         cand = candidates[j]
-        if _verdict(close_prev[i], config) == MISSED_ALL and _verdict(close_cur[j], config) != OBSERVED_ALL:
+        if _verdict(close_prev[i], config) != OBSERVED_ALL and _verdict(close_cur[j], config) != OBSERVED_ALL:
             shift = recent_shift(prev, close_prev[i], trips, offsets, config, cache)
-            if shift is not None and float(np.hypot(*shift)) >= config.move_distance_m:
+            if shift is not None and float(np.hypot(*shift)) >= config.shift_distance_m:
                 points = quantise_points_m(prev.points + shift)
-                result.append((MapElement(prev.cls, points, prev.score, prev.element_id, prev.support),
-                               previous_se_m[i]))
-                modified += 1
-                continue  # the recent trips all see it moved by the same amount
+                shifted = MapElement(prev.cls, points, prev.score, prev.element_id, prev.support)
+                others = [e for k, e in enumerate(previous) if k != i]
+                if explained_share(shifted, others, config, cache) < config.observe_share:
+                    result.append((shifted, previous_se_m[i]))
+                    modified += 1
+                    continue  # the recent trips see it moved alike, not onto another element
         if seen == MISSED_ALL and _verdict(close_cur[j], config) != OBSERVED_ALL:
             continue  # gone, and the fused element near it is not what trips see now
         if seen == UNKNOWN and _score(cand) < config.keep_min_score:
