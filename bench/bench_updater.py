@@ -2,10 +2,11 @@
 
 Simulated single-tile scenes (no map change) are streamed trip by trip through one
 ``TileUpdater`` (default configuration: 10-trip window) and fused with the classical fuser
-at every trigger. Prints, over all scenes, the share of published elements touched per
-version once the window is full (steady state), and the median/p99 wall time of
-``on_batch`` and of ``on_fused`` (the updater's work after the fuser: ids, hysteresis,
-quantisation, hash, diff), next to the fuser's own time.
+(``--fuser learned``: the shipped Trip-Aware Transformer) at every trigger. Prints, over
+all scenes, the share of published elements touched per version once the window is full
+(steady state), and the median/p99 wall time of ``on_batch`` and of ``on_fused`` (the
+updater's work after the fuser: ids, hysteresis, quantisation, hash, diff), next to the
+fuser's own time.
 
 Map change: for each change kind (a divider shifted 1.2 m, a crosswalk removed, a
 crosswalk added) and each seed, a scene whose map changes at trip ``--change-at`` (the
@@ -26,7 +27,7 @@ before it was vectorised); prints its ``on_fused`` figures too and checks that b
 publish exactly the same versions (content hashes and diffs).
 
     .venv/bin/python bench/bench_updater.py [--scenes 8] [--trips 40] [--seed 1000000]
-        [--change-at 25] [--set diff.tolerance_cap_m=1.0 ...] [--compare]
+        [--change-at 25] [--set diff.tolerance_cap_m=1.0 ...] [--compare] [--fuser classical|learned]
 """
 
 from __future__ import annotations
@@ -43,7 +44,8 @@ import numpy as np
 from bench_map_change import GONE, SHOWN, matched_share, observes
 
 from egcvmap_stream.domain import LocalTrip, MapElement, TripBatch
-from egcvmap_stream.fusion.classical import ClassicalFuser
+from egcvmap_stream.fusion.base import Fuser
+from egcvmap_stream.fusion.factory import make_fuser
 from egcvmap_stream.sim import ChangeConfig, SimConfig, SimScene, simulate_scene
 from egcvmap_stream.tiles import TileFrame, tile_of
 from egcvmap_stream.updater import Publication, UpdaterConfig, hysteresis
@@ -60,11 +62,13 @@ def main() -> None:
     parser.add_argument("--change-at", type=int, default=25, help="trip index of the map change")
     parser.add_argument("--set", action="append", default=[], metavar="PART.FIELD=VALUE",
                         help="override an updater setting, e.g. diff.tolerance_cap_m=1.0")
+    parser.add_argument("--fuser", choices=("classical", "learned"), default="classical",
+                        help="the fuser feeding the updater (learned: the shipped checkpoint)")
     parser.add_argument("--compare", action="store_true",
                         help="also time the plain element-by-trip evidence rule, and check equality")
     args = parser.parse_args()
     frame = TileFrame(TILE)
-    fuser = ClassicalFuser()
+    fuser = make_fuser(args.fuser)
     settings = UpdaterConfig().to_dict()
     for item in args.set:
         key, _, value = item.partition("=")
@@ -109,7 +113,7 @@ def main() -> None:
     print(f"steady state (after {warm} trips): {versions} versions, {touched} element changes over {held} "
           f"element-versions = {100 * touched / max(held, 1):.2f} % per version "
           f"(added {added}, removed {removed}, modified {modified})")
-    timings = [("on_batch", batch_ms), ("on_fused", update_ms), ("classical fuse", fuse_ms)]
+    timings = [("on_batch", batch_ms), ("on_fused", update_ms), (f"{fuser.name} fuse", fuse_ms)]
     if args.compare:
         timings.insert(1, ("on_fused, plain", [ms for ms in reference_ms if ms is not None]))
     for name, values in timings:
@@ -118,7 +122,7 @@ def main() -> None:
     if args.compare:
         print(f"plain vs vectorised evidence: {mismatches} of {len(update_ms)} fusions published differently")
     for kind in KINDS:
-        runs = [map_change_delay(config, kind, seed, args.trips, args.change_at)
+        runs = [map_change_delay(config, kind, seed, args.trips, args.change_at, fuser)
                 for seed in range(args.seed, args.seed + args.scenes)]
         for side, name in ((0, "published"), (1, "fused"), (2, "covering")):
             delays = [r[side] for r in runs if r is not None]
@@ -137,7 +141,7 @@ KINDS = ("divider_shifted", "crosswalk_removed", "crosswalk_added")
 Streamed = tuple[Publication | None, float | None, list[float]]
 
 
-def stream(config: UpdaterConfig, scene: SimScene, frame: TileFrame, fuser: ClassicalFuser,
+def stream(config: UpdaterConfig, scene: SimScene, frame: TileFrame, fuser: Fuser,
            fuse_ms: list[float] | None = None) -> Iterator[Streamed]:
     """Per trip: the publication (if fused), ``on_fused`` ms (None: no fusion), ``on_batch`` ms."""
     updater = config.build(TILE)
@@ -193,7 +197,7 @@ def to_batch(trip: LocalTrip, frame: TileFrame) -> TripBatch:
 
 
 def map_change_delay(
-    config: UpdaterConfig, kind: str, seed: int, trips: int, at: int
+    config: UpdaterConfig, kind: str, seed: int, trips: int, at: int, fuser: Fuser
 ) -> tuple[int | None, int | None, int | None] | None:
     """New trips from the change until the published map, and the fused map, show it for good.
 
@@ -205,7 +209,7 @@ def map_change_delay(
     if change is None:
         return None
     frame = TileFrame(TILE)
-    updater, fuser = config.build(TILE), ClassicalFuser()
+    updater = config.build(TILE)
 
     def reflects(elements: list[MapElement]) -> bool:
         return all(matched_share(elements, e) >= SHOWN for e in change.added) and all(
