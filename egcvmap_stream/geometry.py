@@ -163,11 +163,19 @@ def resample_stack_counted(
     return out, distinct
 
 
-def resample_many(elements: Sequence[FloatArray], closed: Sequence[bool], n: int) -> FloatArray:
-    """Resample each element to ``n`` points; returns ``(E, n, 2)``."""
-    if not elements:
-        return np.zeros((0, n, 2), dtype=np.float64)
-    return np.stack([resample(p, n, c) for p, c in zip(elements, closed, strict=True)])
+def resample_many(
+    elements: Sequence[FloatArray], closed: Sequence[bool], n: int
+) -> tuple[FloatArray, NDArray[np.int64]]:
+    """Lines and rings together: ``(E, n, 2)`` as :func:`resample` of each (bit for bit; one
+    :func:`resample_stack_counted` pass per kind) and each one's number of distinct points."""
+    flags = np.asarray(closed, dtype=bool)
+    out = np.zeros((len(elements), n, 2), dtype=np.float64)
+    distinct = np.zeros(len(elements), dtype=np.int64)
+    for kind in (False, True):
+        rows = np.flatnonzero(flags == kind)
+        if len(rows):
+            out[rows], distinct[rows] = resample_stack_counted([elements[int(r)] for r in rows], n, kind)
+    return out, distinct
 
 
 def chamfer_distance(a: FloatArray, b: FloatArray) -> float:

@@ -16,6 +16,7 @@ from egcvmap_stream.geometry import (
     clip_polylines,
     dedupe_consecutive,
     resample,
+    resample_many,
     resample_stack,
     resample_stack_counted,
 )
@@ -51,6 +52,18 @@ def test_resample_stack_equals_resample_bit_for_bit(closed: bool, n: int) -> Non
         reference = np.stack([resample(p, n, closed) for p in lines])
         assert np.array_equal(stack, reference)
         assert distinct.tolist() == [len(dedupe_consecutive(p, closed)) for p in lines]
+
+
+def test_resample_many_mixes_lines_and_rings_in_order() -> None:
+    rng = np.random.default_rng(11)
+    for _ in range(200):
+        lines = _random_lines(rng, int(rng.integers(1, 8)))
+        closed = [bool(c) for c in rng.integers(0, 2, len(lines))]
+        stack, distinct = resample_many(lines, closed, 7)
+        pairs = list(zip(lines, closed, strict=True))
+        assert np.array_equal(stack, np.stack([resample(p, 7, c) for p, c in pairs]))
+        assert distinct.tolist() == [len(dedupe_consecutive(p, c)) for p, c in pairs]
+    assert resample_many([], [], 7)[0].shape == (0, 7, 2)
 
 
 def test_resample_stack_edge_cases() -> None:

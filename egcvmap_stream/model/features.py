@@ -25,8 +25,8 @@ from egcvmap_stream.geometry import (
     normalise,
     path_length,
     resample,
+    resample_many,
     resample_stack,
-    resample_stack_counted,
 )
 from egcvmap_stream.model.anchor_geometry import AnchorCluster, ring_corners
 
@@ -109,20 +109,6 @@ class TileTargets:
     seg: F32  # (S, S)
 
 
-def resample_mixed(
-    lines: Sequence[FloatArray], closed: Sequence[bool], n_points: int
-) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
-    """Resample lines and rings together (``resample_stack_counted`` per kind, in order)."""
-    flags = np.asarray(closed, dtype=bool)
-    out = np.zeros((len(lines), n_points, 2))
-    distinct = np.zeros(len(lines), dtype=np.int64)
-    for kind in (False, True):
-        rows = np.flatnonzero(flags == kind)
-        if len(rows):
-            out[rows], distinct[rows] = resample_stack_counted([lines[int(r)] for r in rows], n_points, kind)
-    return out, distinct
-
-
 def element_points(element: MapElement, n_points: int, extent: TileExtent) -> F32:
     pts = resample(element.points, n_points, closed=element.cls.is_closed)
     return normalise(pts, extent.size_m).astype(np.float32)
@@ -148,7 +134,7 @@ def tile_features(
     # Every trip's elements resampled in one batch; degenerate ones (under two distinct
     # points) are dropped before the per-trip cap, as one by one.
     elements = [e for trip in kept for e in trip.elements]
-    stack, distinct = resample_mixed(
+    stack, distinct = resample_many(
         [e.points for e in elements], [e.cls.is_closed for e in elements], n_points
     )
     trip_points: list[F32] = []
@@ -192,7 +178,7 @@ def tile_features(
             chosen.append((cluster, members))
     member_lines = [p for _, members in chosen for _, p in members]
     member_closed = [cluster.cls.is_closed for cluster, members in chosen for _ in members]
-    member_stack = normalise(resample_mixed(member_lines, member_closed, n_points)[0], size).astype(
+    member_stack = normalise(resample_many(member_lines, member_closed, n_points)[0], size).astype(
         np.float32
     )
     pieces = [piece for _, piece, _ in anchor_specs if piece is not None]

@@ -17,7 +17,7 @@ from numpy.typing import NDArray
 from scipy.optimize import linear_sum_assignment
 
 from egcvmap_stream.domain import MapElement
-from egcvmap_stream.geometry import bounding_boxes, boxes_within, resample_stack
+from egcvmap_stream.geometry import bounding_boxes, boxes_within, resample_many
 
 _INFEASIBLE = 1e9
 
@@ -52,13 +52,7 @@ def resampled_stack(
 
 
 def _resample_all(elements: Sequence[MapElement], n: int) -> NDArray[np.float64]:
-    # resample_stack is bit for bit resample, one numpy pass per kind of line.
-    out = np.empty((len(elements), n, 2), dtype=np.float64)
-    for closed in (False, True):
-        idx = [i for i, e in enumerate(elements) if e.cls.is_closed is closed]
-        if idx:
-            out[idx] = resample_stack([elements[i].points for i in idx], n, closed)
-    return out
+    return resample_many([e.points for e in elements], [e.cls.is_closed for e in elements], n)[0]
 
 
 def point_to_polyline_mean(
