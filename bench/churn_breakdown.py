@@ -1,0 +1,185 @@
+"""What the steady-state changes of the tile updater are: real elements flickering, spurious
+ones, extents and moves.
+
+Streams the same single-tile scenes as ``bench_updater.py`` (no map change, every trip fused
+at once, 10-trip window) and sorts every change a version's diff makes once the window is
+full and renewed (the churn ``bench_updater.py`` reports) by what it is, against the
+simulator's ground truth:
+
+* **added / removed, real or spurious**: the element lies along a same-class truth element
+  (``REAL_SHARE`` of its points within ``REAL_M``) or not;
+* **re-added**: an addition lying along an element removed earlier in the run (the same
+  marking back under a new id), so a removal and its re-addition count as one flicker;
+* **removed, window record**: how the removed element's covering window trips saw it
+  (observed / covering, the most recent covering trips last), from the updater's own
+  evidence rule (``updater.evidence``), so a worn marking that most trips see but four in
+  a row missed shows as such;
+* **modified**: the extent grew or shrank by ``extent_tolerance_m`` or more, or the line
+  moved (``hysteresis.displacement``).
+
+Defaults run the updater's validation seeds (900,000+), where its rules were chosen:
+
+    .venv/bin/python bench/churn_breakdown.py [--scenes 8] [--trips 40] [--seed 900000]
+        [--fuser classical|learned] [--verbose]
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+from collections.abc import Sequence
+
+import numpy as np
+import shapely
+from bench_updater import TILE, to_batch
+
+from egcvmap_stream.domain import LocalTrip, MapElement, TileExtent
+from egcvmap_stream.fusion.factory import make_fuser
+from egcvmap_stream.sim import SimConfig, simulate_scene
+from egcvmap_stream.tiles import TileFrame
+from egcvmap_stream.updater import DiffConfig, UpdaterConfig
+from egcvmap_stream.updater.evidence import MISSED, OBSERVED, TripEvidence, evidence_matrices, trip_offsets
+from egcvmap_stream.updater.hysteresis import displacement, trip_observations
+from egcvmap_stream.updater.identity import ResampleCache
+
+REAL_M = 1.0  # a point of an element lies along a truth element within this
+REAL_SHARE = 0.8  # an element is real when this share of its points lies along truth
+REPEAT_SHARE = 0.5  # an addition is a re-addition when this share lies along a removed element
+
+
+GROUPS = ("real marking removed", "removed marking re-added", "real marking added",
+          "spurious element added or removed", "moved", "extent grew or shrank")
+
+
+def group_of(kind: str, what: str) -> str:
+    if kind == "re-added":
+        return GROUPS[1]
+    if kind in ("added", "removed"):
+        return GROUPS[3] if what == "spurious" else GROUPS[0] if kind == "removed" else GROUPS[2]
+    return GROUPS[4] if what == "moved" else GROUPS[5]
+
+
+def along_share(element: MapElement, others: Sequence[MapElement], radius: float = REAL_M) -> float:
+    """Share of ``element``'s points (every 0.5 m) within ``radius`` of a same-class one of ``others``."""
+    same = [o for o in others if o.cls is element.cls]
+    outline = np.vstack([element.points, element.points[:1]]) if element.cls.is_closed else element.points
+    line = shapely.linestrings(outline)
+    probes = shapely.line_interpolate_point(line, np.arange(0.0, shapely.length(line) + 1e-9, 0.5))
+    if not same or len(probes) == 0:
+        return 0.0
+    near = np.zeros(len(probes), dtype=bool)
+    for o in same:
+        ring = np.vstack([o.points, o.points[:1]]) if o.cls.is_closed else o.points
+        near |= shapely.distance(probes, shapely.linestrings(ring)) < radius
+    return float(near.mean())
+
+
+def window_record(element: MapElement, trips: Sequence[LocalTrip], previous: Sequence[MapElement],
+                  extent: TileExtent, config: DiffConfig) -> str:
+    """How the window's trips saw ``element``, oldest first: ``o`` observed, ``x`` missed,
+    ``.`` not covering (the updater's evidence rule, trips laid onto ``previous`` first)."""
+    cache = ResampleCache()
+    evidence = [TripEvidence.of(trip_observations(t, extent, config.resample_points), t.coverage_m)
+                for t in trips]
+    offsets = trip_offsets([e.observations for e in evidence], previous, config, cache)
+    row = evidence_matrices([element], evidence, offsets, config, (config.observe_distance_m,), cache)[0][0]
+    return "".join("o" if v == OBSERVED else "x" if v == MISSED else "." for v in row)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--scenes", type=int, default=8)
+    parser.add_argument("--trips", type=int, default=40)
+    parser.add_argument("--seed", type=int, default=900_000)
+    parser.add_argument("--fuser", choices=("classical", "learned"), default="classical")
+    parser.add_argument("--verbose", action="store_true", help="print every change")
+    args = parser.parse_args()
+    frame = TileFrame(TILE)
+    fuser = make_fuser(args.fuser)
+    config = UpdaterConfig()
+    diff_config = config.diff
+    warm = 2 * config.window.max_trips
+    counts: collections.Counter[tuple[str, str, str]] = collections.Counter()
+    records: list[str] = []
+    held = versions = 0
+    for seed in range(args.seed, args.seed + args.scenes):
+        scene = simulate_scene(seed, SimConfig(n_trips=args.trips))
+        truth = scene.ground_truth
+        updater = config.build(TILE)
+        removed_before: list[MapElement] = []
+        previous: dict[str, MapElement] = {}
+        for i, trip in enumerate(scene.trips):
+            now = trip.captured_at_ns
+            updater.on_batch(to_batch(trip, frame), now)
+            deadline = updater.next_deadline_ns() or now
+            request = updater.poll(deadline)
+            if request is None:
+                continue
+            pub = updater.on_fused(request, fuser.fuse(request.trips, request.extent), deadline,
+                                   fuser.name, fuser.model_id)
+            if pub is None:
+                continue
+            local = {e.element_id or "": e.with_points(frame.to_local(e.points)) for e in pub.update.elements}
+            steady = i >= warm
+            if steady:
+                versions += 1
+                held += len(local)
+            for e in pub.diff.added:
+                el = local[e.element_id or ""]
+                again = along_share(el, removed_before) >= REPEAT_SHARE
+                kind = "re-added" if again else "added"
+                real = "real" if along_share(el, truth) >= REAL_SHARE else "spurious"
+                if steady:
+                    counts[(kind, el.cls.value, real)] += 1
+                    if args.verbose:
+                        print(f"{seed} trip {i}: {kind} {real} {el.cls.value} {e.element_id}")
+            for element_id in pub.diff.removed:
+                el = previous[element_id]
+                removed_before.append(el)
+                if steady:
+                    real = "real" if along_share(el, truth) >= REAL_SHARE else "spurious"
+                    counts[("removed", el.cls.value, real)] += 1
+                    record = window_record(el, request.trips, list(previous.values()), request.extent,
+                                           diff_config)
+                    if real == "real":
+                        records.append(record)
+                    if args.verbose:
+                        print(f"{seed} trip {i}: removed {real} {el.cls.value} {element_id} window {record}")
+            for e in pub.diff.modified:
+                el, old = local[e.element_id or ""], previous[e.element_id or ""]
+                _, grown, shrunk = displacement(old, el, diff_config.resample_points)
+                why = ("extent grew" if grown >= diff_config.extent_tolerance_m
+                       else "extent shrank" if shrunk >= diff_config.extent_tolerance_m else "moved")
+                if steady:
+                    counts[("modified", el.cls.value, why)] += 1
+            previous = local
+    touched = sum(counts.values())
+    print(f"fuser {args.fuser}; scenes {args.scenes} (seeds {args.seed}..{args.seed + args.scenes - 1}), "
+          f"{args.trips} trips each; steady state after {warm} trips")
+    print(f"{versions} versions, {touched} element changes over {held} element-versions "
+          f"= {100 * touched / max(held, 1):.2f} % per version\n")
+    print("| change | class | what | count | share of changes |")
+    print("|---|---|---|---|---|")
+    for (kind, cls, what), n in sorted(counts.items(), key=lambda kv: (-kv[1], kv[0])):
+        print(f"| {kind} | {cls} | {what} | {n} | {100 * n / max(touched, 1):.0f} % |")
+    groups: collections.Counter[str] = collections.Counter()
+    for (kind, _, what), n in counts.items():
+        groups[group_of(kind, what)] += n
+    print("\n| kind of change | changes | per element-version |")
+    print("|---|---|---|")
+    for name in GROUPS:
+        print(f"| {name} | {groups[name]} | {100 * groups[name] / max(held, 1):.2f} % |")
+    flicker = sum(n for (kind, _, what), n in counts.items()
+                  if (kind == "re-added") or (kind == "removed" and what == "real"))
+    print(f"\nreal elements removed, and elements re-added: {flicker} of {touched} changes "
+          f"({100 * flicker / max(touched, 1):.0f} %)")
+    if records:
+        seen = [r.count("o") / max(r.count("o") + r.count("x"), 1) for r in records]
+        tail = sum(r.replace(".", "").endswith("x" * diff_config.evidence_trips) for r in records)
+        print(f"real elements removed: their window trips observed them in {100 * np.mean(seen):.0f} % of "
+              f"covering passes (median {100 * np.median(seen):.0f} %); {tail} of {len(records)} after "
+              f"{diff_config.evidence_trips} covering misses in a row")
+
+
+if __name__ == "__main__":
+    main()
