@@ -19,7 +19,7 @@ from egcvmap_stream.domain import LocalTrip, MapElement, TileExtent
 from egcvmap_stream.fusion.clustering import ClusterConfig, cluster_elements
 from egcvmap_stream.model.checkpoint import model_from_payload, weights_hash
 from egcvmap_stream.model.features import collate, tile_features
-from egcvmap_stream.model.inference import decode_tile
+from egcvmap_stream.model.inference import DUPLICATE_FACTOR, DUPLICATE_RADIUS_M, decode_tile
 from egcvmap_stream.weights import read_checkpoint
 
 #: Defaults for evaluation: keep every scored element.
@@ -39,7 +39,9 @@ class LearnedFuser:
     """``fuse(trips, extent)`` with a trained checkpoint (default: the shipped one).
 
     ``score_threshold`` drops elements scored below it; ``top_k`` keeps the best ``k``
-    (``None``: all); ``num_threads`` sets torch's intra-op threads for this process.
+    (``None``: all); ``num_threads`` sets torch's intra-op threads for this process;
+    ``duplicate_factor`` multiplies the score of a duplicate line (``model.inference.
+    suppress_duplicates``; 1 leaves duplicates as the network scores them).
     """
 
     def __init__(
@@ -48,6 +50,7 @@ class LearnedFuser:
         score_threshold: float = EVAL_SCORE_THRESHOLD,
         top_k: int | None = None,
         num_threads: int | None = 1,
+        duplicate_factor: float = DUPLICATE_FACTOR,
     ) -> None:
         if num_threads is not None:
             torch.set_num_threads(num_threads)
@@ -59,6 +62,9 @@ class LearnedFuser:
         self.cluster_config = cluster_config_from(payload)
         self.score_threshold = float(score_threshold)
         self.top_k = top_k
+        if not 0.0 <= duplicate_factor <= 1.0:
+            raise ValueError(f"duplicate_factor must be in [0, 1], got {duplicate_factor}")
+        self.duplicate_factor = float(duplicate_factor)
         self._variant = str(payload.get("name", self.config.query_mode))
         self._hash = weights_hash(self.model)
 
@@ -69,7 +75,10 @@ class LearnedFuser:
     @property
     def model_id(self) -> str:
         top = "all" if self.top_k is None else str(self.top_k)
-        return f"learned/{self._variant}/{self._hash}(score>={self.score_threshold:g},top={top})"
+        # the decoding's duplicate suppression is part of what the model publishes
+        factor = self.duplicate_factor
+        dedup = "" if factor == 1.0 else f"+dup{DUPLICATE_RADIUS_M:g}x{factor:g}"
+        return f"learned/{self._variant}/{self._hash}{dedup}(score>={self.score_threshold:g},top={top})"
 
     def fuse(self, trips: Sequence[LocalTrip], extent: TileExtent) -> list[MapElement]:
         return self.fuse_many([trips], extent)[0]
@@ -98,5 +107,7 @@ class LearnedFuser:
         with torch.inference_mode():
             preds = self.model(collate([features[i] for i in live], cfg.n_points, anchored))
         for row, i in enumerate(live):
-            out[i] = decode_tile(preds, row, features[i], extent, self.score_threshold, self.top_k)
+            out[i] = decode_tile(
+                preds, row, features[i], extent, self.score_threshold, self.top_k, self.duplicate_factor
+            )
         return out

@@ -8,12 +8,19 @@ import numpy as np
 import torch
 
 from egcvmap_stream.domain import ELEMENT_CLASSES, MapElement, TileExtent
-from egcvmap_stream.geometry import chamfer_matrix, clip_polygon, clip_polylines, denormalise
+from egcvmap_stream.geometry import chamfer_matrix, clip_polygon, clip_polylines, denormalise, resample_many
 from egcvmap_stream.model.decoder import Predictions
 from egcvmap_stream.model.features import CROSSWALK_INDEX, TileFeatures
 
 #: A trip supports a predicted element if it has an element of that class this close (Chamfer, m).
 SUPPORT_RADIUS_M = 1.5
+#: A predicted line lying along a better scored one of its class (the mean distance of its
+#: points to the other's within this, metres) is a duplicate: anchored queries come from
+#: every cluster, and two clusters of one marking can refine onto it alike.
+DUPLICATE_RADIUS_M = 1.5
+#: A duplicate's score is multiplied by this: it stays, ranked below the elements it copies.
+DUPLICATE_FACTOR = 0.3
+_DUPLICATE_POINTS = 20
 
 
 def decode_tile(
@@ -23,13 +30,16 @@ def decode_tile(
     extent: TileExtent,
     score_threshold: float,
     top_k: int | None,
+    duplicate_factor: float = DUPLICATE_FACTOR,
 ) -> list[MapElement]:
     """Elements of sample ``index``: scored, highest first, clipped to ``extent.bounds_m``.
 
     Crosswalks come out as closed rings: the refined four corners where the model predicts
     corners, else the predicted ring. ``support`` is the cluster's where the model is
     anchored, else the number of trips with a same-class element within
-    ``SUPPORT_RADIUS_M`` of the prediction.
+    ``SUPPORT_RADIUS_M`` of the prediction. Duplicate lines are down-scored by
+    ``duplicate_factor`` (``suppress_duplicates``; 1 leaves them) before ``score_threshold``
+    and ``top_k`` (elements) apply.
     """
     final = preds.final
     with torch.no_grad():
@@ -42,11 +52,7 @@ def decode_tile(
     corners = None
     if preds.corners is not None:
         corners = denormalise(preds.corners[index].detach().numpy().astype(np.float64), extent.size_m)
-    order = [
-        q for q in np.lexsort((np.arange(len(scores)), -scores)) if mask[q] and scores[q] >= score_threshold
-    ]
-    if top_k is not None:
-        order = order[:top_k]
+    order = [q for q in np.lexsort((np.arange(len(scores)), -scores)) if mask[q]]
     support = None if preds.support is None else preds.support[index].numpy()
     trip_support = (
         None if support is not None else _trip_support(points[order], classes[order], features, extent)
@@ -64,7 +70,44 @@ def decode_tile(
             pieces = next(clipped_lines)
         for piece in pieces:
             out.append(MapElement(cls, piece, score=float(scores[q]), support=sup))
+    if duplicate_factor != 1.0:
+        out = suppress_duplicates(out, factor=duplicate_factor)
+    kept = [e for e in out if (e.score or 0.0) >= score_threshold]
+    kept.sort(key=lambda e: -(e.score or 0.0))  # stable: equal scores keep the query order
+    return kept if top_k is None else kept[:top_k]
+
+
+def suppress_duplicates(
+    elements: Sequence[MapElement], radius_m: float = DUPLICATE_RADIUS_M, factor: float = DUPLICATE_FACTOR
+) -> list[MapElement]:
+    """``elements`` with each duplicate line's score multiplied by ``factor`` (soft NMS).
+
+    Per open-line class, from the best score down (ties in the given order): a line whose
+    points (resampled to 20) lie on average within ``radius_m`` of the points of a kept
+    line is a duplicate; the others are kept. A piece lying along a longer line is a
+    duplicate of it; the longer line is not one of the piece. Crosswalks are left alone.
+    """
+    out = list(elements)
+    for cls in ELEMENT_CLASSES:
+        rows = [i for i, e in enumerate(out) if e.cls is cls]
+        if cls.is_closed or len(rows) < 2:
+            continue
+        rows.sort(key=lambda i: -_score(out[i]))
+        pts = resample_many([out[i].points for i in rows], [False] * len(rows), _DUPLICATE_POINTS)[0]
+        gap = pts[:, None, :, None, :] - pts[None, :, None, :, :]  # (A, B, P, Q, 2)
+        along = np.sqrt(np.einsum("abpqk,abpqk->abpq", gap, gap)).min(axis=3).mean(axis=2)  # A onto B
+        kept: list[int] = []
+        for a, i in enumerate(rows):
+            if kept and float(along[a, kept].min()) <= radius_m:
+                e = out[i]
+                out[i] = MapElement(e.cls, e.points, _score(e) * factor, e.element_id, e.support)
+            else:
+                kept.append(a)
     return out
+
+
+def _score(element: MapElement) -> float:
+    return 1.0 if element.score is None else element.score
 
 
 def _trip_support(
@@ -89,5 +132,9 @@ def decode_batch(
     extent: TileExtent,
     score_threshold: float = 0.0,
     top_k: int | None = None,
+    duplicate_factor: float = DUPLICATE_FACTOR,
 ) -> list[list[MapElement]]:
-    return [decode_tile(preds, i, f, extent, score_threshold, top_k) for i, f in enumerate(features)]
+    return [
+        decode_tile(preds, i, f, extent, score_threshold, top_k, duplicate_factor)
+        for i, f in enumerate(features)
+    ]
