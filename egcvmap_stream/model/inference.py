@@ -8,7 +8,15 @@ import numpy as np
 import torch
 
 from egcvmap_stream.domain import ELEMENT_CLASSES, MapElement, TileExtent
-from egcvmap_stream.geometry import chamfer_matrix, clip_polygon, clip_polylines, denormalise, resample_many
+from egcvmap_stream.geometry import (
+    bounding_boxes,
+    boxes_within,
+    chamfer_matrix,
+    clip_polygon,
+    clip_polylines,
+    denormalise,
+    resample_many,
+)
 from egcvmap_stream.model.decoder import Predictions
 from egcvmap_stream.model.features import CROSSWALK_INDEX, TileFeatures
 
@@ -94,11 +102,16 @@ def suppress_duplicates(
             continue
         rows.sort(key=lambda i: -_score(out[i]))
         pts = resample_many([out[i].points for i in rows], [False] * len(rows), _DUPLICATE_POINTS)[0]
-        gap = pts[:, None, :, None, :] - pts[None, :, None, :, :]  # (A, B, P, Q, 2)
-        along = np.sqrt(np.einsum("abpqk,abpqk->abpq", gap, gap)).min(axis=3).mean(axis=2)  # A onto B
+        # A mean distance within the radius needs a point within it: only nearby boxes qualify.
+        near = boxes_within(bounding_boxes(pts), bounding_boxes(pts), radius_m)
+        np.fill_diagonal(near, False)
+        aa, bb = np.nonzero(near)
+        gap = pts[aa][:, :, None, :] - pts[bb][:, None, :, :]  # (K, P, Q, 2)
+        along = np.sqrt(np.einsum("kpqc,kpqc->kpq", gap, gap)).min(axis=2).mean(axis=1)  # a onto b
+        copies = {(int(a), int(b)) for a, b, d in zip(aa, bb, along, strict=True) if d <= radius_m}
         kept: list[int] = []
         for a, i in enumerate(rows):
-            if kept and float(along[a, kept].min()) <= radius_m:
+            if any((a, b) in copies for b in kept):
                 e = out[i]
                 out[i] = MapElement(e.cls, e.points, _score(e) * factor, e.element_id, e.support)
             else:
