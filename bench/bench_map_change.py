@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import statistics
 import sys
+from collections.abc import Sequence
 
 import numpy as np
 import shapely
@@ -33,8 +34,8 @@ SHOWN = 0.8  # an element of the new truth is shown: this share of its points ma
 GONE = 0.2  # an element of the old truth is gone: at most this share of its points matched
 
 
-def matched_share(elements: list[MapElement], target: MapElement) -> float:
-    """Share of ``target``'s points (resampled every 0.5 m) within NEAR_M of a same-class element."""
+def matched_share(elements: Sequence[MapElement], target: MapElement, near_m: float = NEAR_M) -> float:
+    """Share of ``target``'s points (resampled every 0.5 m) within ``near_m`` of a same-class element."""
     ring = np.vstack([target.points, target.points[:1]]) if target.cls.is_closed else target.points
     line = shapely.linestrings(ring)
     probes = shapely.line_interpolate_point(line, np.arange(0.0, shapely.length(line) + 1e-9, 0.5))
@@ -42,7 +43,7 @@ def matched_share(elements: list[MapElement], target: MapElement) -> float:
     for e in elements:
         if e.cls is target.cls:
             outline = np.vstack([e.points, e.points[:1]]) if e.cls.is_closed else e.points
-            near |= shapely.distance(probes, shapely.linestrings(outline)) < NEAR_M
+            near |= shapely.distance(probes, shapely.linestrings(outline)) < near_m
     return float(near.mean()) if len(near) else 0.0
 
 

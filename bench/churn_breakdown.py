@@ -30,7 +30,7 @@ import collections
 from collections.abc import Sequence
 
 import numpy as np
-import shapely
+from bench_map_change import matched_share
 from bench_updater import TILE, to_batch
 
 from egcvmap_stream.domain import LocalTrip, MapElement, TileExtent
@@ -61,17 +61,7 @@ def group_of(kind: str, what: str) -> str:
 
 def along_share(element: MapElement, others: Sequence[MapElement], radius: float = REAL_M) -> float:
     """Share of ``element``'s points (every 0.5 m) within ``radius`` of a same-class one of ``others``."""
-    same = [o for o in others if o.cls is element.cls]
-    outline = np.vstack([element.points, element.points[:1]]) if element.cls.is_closed else element.points
-    line = shapely.linestrings(outline)
-    probes = shapely.line_interpolate_point(line, np.arange(0.0, shapely.length(line) + 1e-9, 0.5))
-    if not same or len(probes) == 0:
-        return 0.0
-    near = np.zeros(len(probes), dtype=bool)
-    for o in same:
-        ring = np.vstack([o.points, o.points[:1]]) if o.cls.is_closed else o.points
-        near |= shapely.distance(probes, shapely.linestrings(ring)) < radius
-    return float(near.mean())
+    return matched_share(others, element, radius)
 
 
 def window_record(element: MapElement, trips: Sequence[LocalTrip], previous: Sequence[MapElement],
