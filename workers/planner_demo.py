@@ -10,17 +10,24 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import threading
 from contextlib import ExitStack
 
 from egcvmap_stream.planner import TileChange, TileSubscriber
 from egcvmap_stream.transport.lifecycle import stop_event_on_signals
 from egcvmap_stream.transport.session import SessionConfig, open_session
 
+#: Each region's subscriber calls back on a thread of its own, and ``print`` writes the text
+#: and the newline separately: unguarded, two changes can land on one line.
+_print_lock = threading.Lock()
+
 
 def _print_change(change: TileChange) -> None:
     how = " (resync)" if change.resynced else ""
-    print(f"tile {change.tile} v{change.previous_version}->v{change.version} +{len(change.added)} "
-          f"-{len(change.removed)} ~{len(change.modified)}{how}", flush=True)
+    line = (f"tile {change.tile} v{change.previous_version}->v{change.version} +{len(change.added)} "
+            f"-{len(change.removed)} ~{len(change.modified)}{how}")
+    with _print_lock:
+        print(line, flush=True)
 
 
 def main(argv: list[str] | None = None) -> int:

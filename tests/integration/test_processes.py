@@ -106,15 +106,20 @@ def test_fleet_two_workers_and_a_planner_in_separate_processes(tmp_path) -> None
                 assert {region_of(t) for t in tiles} == {workers[worker_id]}
             finals = {tile: _state(session, tile) for tile in expected}
 
-        def planner_caught_up() -> bool:
+        def shown() -> dict[str, int]:
             latest: dict[str, int] = {}
             for line in planner.lines:
                 parts = line.split()
                 if len(parts) >= 3 and parts[0] == "tile":
                     latest[parts[1]] = int(parts[2].split("->v")[1])
-            return all(latest.get(t) == u.version for t, u in finals.items() if u is not None)
+            return latest
 
-        assert wait_for(planner_caught_up, 30.0, interval_s=0.1)
+        def behind() -> dict[str, tuple[int | None, int]]:
+            latest = shown()
+            return {t: (latest.get(t), u.version) for t, u in finals.items()
+                    if u is not None and latest.get(t) != u.version}
+
+        assert wait_for(lambda: not behind(), 30.0, interval_s=0.1), (behind(), planner.lines[-20:])
         assert planner.stop() == 0
         replicas = json.loads(out.read_text())
         assert replicas["hash_mismatches"] == 0
