@@ -8,6 +8,10 @@
 
 A diff that does not continue the replica's version (a gap: diffs were missed) makes it
 resync with ``.../state?since=<replica version>`` (the held diffs, or the full state).
+A resync that does not reach the newest version a diff announced (its query timed out, or
+found no worker yet) is tried again every ``retry_s``, so the last diffs of a burst are not
+lost with no later diff to reveal the gap; a tile whose diffs were dropped (the inbox full,
+or paused) is resynced once the subscriber takes diffs again.
 After each applied diff or received state it recomputes the content hash from the
 elements (``content_hash_of_update``); on a mismatch it resyncs instead of showing the
 state. So ``replica(tile)`` is always a version the worker published, exactly.
@@ -47,6 +51,7 @@ log = logging.getLogger(__name__)
 
 DIFF_KIND = "tile_diff"
 UPDATE_KIND = "tile_update"
+RETRY_S = 1.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -80,6 +85,7 @@ class TileSubscriber:
         query_timeout_s: float = 5.0,
         inbox_capacity: int = 10_000,
         clock: Clock | None = None,
+        retry_s: float = RETRY_S,
     ) -> None:
         if bool(tiles) == (region is not None):
             raise ValueError("give either tiles or a region")
@@ -92,6 +98,11 @@ class TileSubscriber:
         self._inbox: BoundedInbox[Received, None] = BoundedInbox(inbox_capacity)
         self._replicas: dict[str, TileUpdate] = {}
         self._needs_resync: set[str] = set()
+        self._retry_ns = int(retry_s * 1e9)
+        self._announced: dict[str, int] = {}  # tile -> the newest version a diff named
+        self._last_try_ns: dict[str, int] = {}
+        self._dropped: set[str] = set()  # tiles whose diffs the zenoh thread dropped
+        self._dropped_lock = threading.Lock()
         self._cond = threading.Condition()
         self._stop = threading.Event()
         self._paused = threading.Event()
@@ -154,11 +165,14 @@ class TileSubscriber:
     # -- zenoh thread ----------------------------------------------------------------------------
 
     def _on_diff_sample(self, received: Received) -> None:
-        if self._paused.is_set():
+        if self._paused.is_set() or not self._inbox.offer(received, 1.0):
             self.missed_diffs += 1
-            return
-        if not self._inbox.offer(received, 1.0):
-            self.missed_diffs += 1  # the gap is noticed at the next diff and resynced
+            try:
+                tile = parse_tile_from_key(received.key, KeyKind.DIFF)
+            except EgcvmapError:
+                return
+            with self._dropped_lock:
+                self._dropped.add(tile)  # resynced once diffs are taken again
 
     # -- own thread ------------------------------------------------------------------------------
 
@@ -168,8 +182,24 @@ class TileSubscriber:
             _, items = self._inbox.drain(0.2)
             for received in items:
                 self._handle_diff(received)
+            self._schedule_retries()
             for tile in sorted(self._needs_resync):
                 self._resync(tile)
+
+    def _schedule_retries(self) -> None:
+        """Tiles whose diffs were dropped, and tiles behind a version a diff announced
+        (their last resync at least ``retry_s`` ago), are resynced."""
+        if not self._paused.is_set():
+            with self._dropped_lock:
+                dropped, self._dropped = self._dropped, set()
+            self._needs_resync |= dropped
+        now = self._clock.now_ns()
+        for tile, version in self._announced.items():
+            current = self.replica(tile)
+            if current is not None and current.version >= version:
+                continue
+            if now - self._last_try_ns.get(tile, now - self._retry_ns) >= self._retry_ns:
+                self._needs_resync.add(tile)
 
     def _initial_fetch(self) -> None:
         if self._tiles:
@@ -191,6 +221,7 @@ class TileSubscriber:
         if diff.tile != tile:
             log.warning("ignoring a diff for tile %s on %s", diff.tile, received.key)
             return
+        self._announced[tile] = max(self._announced.get(tile, 0), diff.to_version)
         current = self.replica(tile)
         if current is None:
             # A tile seen for the first time: its full state carries what diffs do not
@@ -229,6 +260,7 @@ class TileSubscriber:
 
     def _resync(self, tile: str, initial: bool = False) -> None:
         self._needs_resync.discard(tile)
+        self._last_try_ns[tile] = self._clock.now_ns()
         if not initial:
             self.resyncs += 1
         current = self.replica(tile)

@@ -2,13 +2,18 @@
 
 from __future__ import annotations
 
+import time
+
 import pytest
 
 from egcvmap_stream import codec
+from egcvmap_stream.domain import TileDiff, TileUpdate
 from egcvmap_stream.fusion.classical import ClassicalFuser
-from egcvmap_stream.keyexpr import state_key
+from egcvmap_stream.keyexpr import diff_key, state_key
 from egcvmap_stream.planner import TileChange, TileSubscriber
-from egcvmap_stream.transport.queries import get_replies
+from egcvmap_stream.transport.publishers import declare_reliable_publisher, is_matching
+from egcvmap_stream.transport.queries import declare_queryable, get_replies, reply
+from egcvmap_stream.updater.diff import EMPTY_CONTENT_HASH
 from egcvmap_stream.updater.hashing import content_hash_of_update
 from egcvmap_stream.vehicle import VehiclePublisher
 from egcvmap_stream.worker.config import WorkerConfig
@@ -112,3 +117,57 @@ def test_late_planner_converges_and_paused_planner_resyncs(client_session) -> No
             assert late.hash_mismatches == early.hash_mismatches == 0
         assert early.missed_diffs > 0
         assert early.resyncs >= 1
+
+
+def test_a_planner_that_missed_the_last_diffs_catches_up_without_another_one(client_session) -> None:
+    """No later diff reveals the gap: the dropped diffs themselves make it resync."""
+    tiles = row_of_tiles(1)
+    tile = tiles[0]
+    trips: list[str] = []
+    with _worker(client_session()) as worker, VehiclePublisher(client_session()) as vehicle, \
+            TileSubscriber(client_session(), tiles=tiles) as planner:
+
+        def send(i: int) -> None:
+            """One trip, fused into a version of its own."""
+            version = worker.loop.history.latest_version(tile) or 0
+            trip = synthetic_trip(tiles, i, seed=2)
+            vehicle.publish_trip(trip)
+            trips.append(trip.trip_id)
+            assert wait_for(lambda: (worker.loop.history.latest_version(tile) or 0) > version, 10.0)
+
+        for i in range(4):
+            send(i)
+        assert wait_for(lambda: _settled(worker, planner, tiles, trips), 20.0)
+        planner.pause()  # the last two versions' diffs are dropped
+        send(4)
+        send(5)
+        assert wait_for(lambda: planner.missed_diffs >= 2, 10.0), planner.missed_diffs
+        planner.resume()  # and no trip follows
+        assert wait_for(lambda: _settled(worker, planner, tiles, trips), 10.0), planner.versions()
+        assert planner.replica(tile) == _latest_state(client_session(), tile)
+
+
+def test_a_tile_first_seen_before_its_state_can_be_fetched_is_fetched_again(client_session) -> None:
+    """A diff names version 2 of a tile nobody answers for yet; once its state is served, the
+    planner takes it by itself (retrying every ``retry_s``), with no further diff."""
+    tile = row_of_tiles(1)[0]
+    update = TileUpdate(tile, 2, 1, 2, ("t",), "test", "test-1", EMPTY_CONTENT_HASH, ())
+    diff = TileDiff(tile, 1, 2, 2, (), (), (), EMPTY_CONTENT_HASH, ("t",))
+    server = client_session()
+    with TileSubscriber(client_session(), tiles=[tile], query_timeout_s=0.5, retry_s=0.3) as planner:
+        publisher = declare_reliable_publisher(server, diff_key(tile))
+        try:
+            assert wait_for(lambda: is_matching(publisher.matching_status), 10.0)
+            publisher.put(codec.encode_tile_diff(diff), attachment=b"tile_diff")
+            time.sleep(1.0)  # the diff arrived; its state query found no one
+            assert planner.replica(tile) is None
+            payload = codec.encode_tile_update(update)
+            queryable = declare_queryable(server, state_key(tile),
+                                          lambda q: reply(q, state_key(tile), payload, "tile_update"))
+            try:
+                assert planner.wait_version(tile, 2, 10.0), planner.versions()
+            finally:
+                queryable.undeclare()
+        finally:
+            publisher.undeclare()
+    assert planner.replica(tile) == update
