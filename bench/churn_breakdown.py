@@ -14,8 +14,10 @@ simulator's ground truth:
   (observed / covering, the most recent covering trips last), from the updater's own
   evidence rule (``updater.evidence``), so a worn marking that most trips see but four in
   a row missed shows as such;
-* **modified**: the extent grew or shrank by ``extent_tolerance_m`` or more, or the line
-  moved (``hysteresis.displacement``).
+* **modified**: the extent grew or shrank by ``extent_tolerance_m`` or more
+  (``hysteresis.displacement``), the published geometry was translated as a whole (the
+  shift rule: the recent trips see it displaced alike), or it moved to the fused geometry
+  (the tolerance or refinement rule).
 
 Defaults run the updater's validation seeds (900,000+), where its rules were chosen:
 
@@ -48,7 +50,8 @@ REPEAT_SHARE = 0.5  # an addition is a re-addition when this share lies along a 
 
 
 GROUPS = ("real marking removed", "removed marking re-added", "real marking added",
-          "spurious element added or removed", "moved", "extent grew or shrank")
+          "spurious element added or removed", "moved to the fused line", "shifted with the trips",
+          "extent grew or shrank")
 
 
 def group_of(kind: str, what: str) -> str:
@@ -56,7 +59,15 @@ def group_of(kind: str, what: str) -> str:
         return GROUPS[1]
     if kind in ("added", "removed"):
         return GROUPS[3] if what == "spurious" else GROUPS[0] if kind == "removed" else GROUPS[2]
-    return GROUPS[4] if what == "moved" else GROUPS[5]
+    return {"moved": GROUPS[4], "shifted": GROUPS[5]}.get(what, GROUPS[6])
+
+
+def shifted(old: MapElement, new: MapElement) -> bool:
+    """Whether ``new`` is ``old`` translated (the updater's shift rule keeps the shape)."""
+    if old.points.shape != new.points.shape:
+        return False
+    delta = new.points - old.points
+    return bool(np.abs(delta - delta.mean(axis=0)).max() < 0.005)
 
 
 def along_share(element: MapElement, others: Sequence[MapElement], radius: float = REAL_M) -> float:
@@ -139,7 +150,8 @@ def main() -> None:
                 el, old = local[e.element_id or ""], previous[e.element_id or ""]
                 _, grown, shrunk = displacement(old, el, diff_config.resample_points)
                 why = ("extent grew" if grown >= diff_config.extent_tolerance_m
-                       else "extent shrank" if shrunk >= diff_config.extent_tolerance_m else "moved")
+                       else "extent shrank" if shrunk >= diff_config.extent_tolerance_m
+                       else "shifted" if shifted(old, el) else "moved")
                 if steady:
                     counts[("modified", el.cls.value, why)] += 1
             previous = local
