@@ -48,6 +48,17 @@ def _settled(worker: TileWorker, planner: TileSubscriber, tiles: list[str], trip
     return True
 
 
+def _send_one_by_one(worker: TileWorker, vehicle: VehiclePublisher, tile: str, trips: list[str],
+                     indices: range, seed: int) -> None:
+    """One trip at a time, each fused into a version of ``tile`` of its own."""
+    for i in indices:
+        version = worker.loop.history.latest_version(tile) or 0
+        trip = synthetic_trip([tile], i, seed=seed)
+        vehicle.publish_trip(trip)
+        trips.append(trip.trip_id)
+        assert wait_for(lambda v=version: (worker.loop.history.latest_version(tile) or 0) > v, 10.0)
+
+
 def test_vehicle_to_worker_to_planner(client_session) -> None:
     tiles = row_of_tiles(2)
     changes: list[TileChange] = []
@@ -92,13 +103,7 @@ def test_late_planner_converges_and_paused_planner_resyncs(client_session) -> No
             TileSubscriber(client_session(), tiles=tiles) as early:
 
         def send(indices: range) -> None:
-            """One trip at a time, each fused into its own version."""
-            for i in indices:
-                published = worker.metrics.counter("published")
-                trip = synthetic_trip(tiles, i, seed=1)
-                vehicle.publish_trip(trip)
-                trips.append(trip.trip_id)
-                assert wait_for(lambda p=published: worker.metrics.counter("published") > p, 10.0)
+            _send_one_by_one(worker, vehicle, tile, trips, indices, seed=1)
 
         send(range(6))
         assert wait_for(lambda: _settled(worker, early, tiles, trips), 20.0)
@@ -126,21 +131,10 @@ def test_a_planner_that_missed_the_last_diffs_catches_up_without_another_one(cli
     trips: list[str] = []
     with _worker(client_session()) as worker, VehiclePublisher(client_session()) as vehicle, \
             TileSubscriber(client_session(), tiles=tiles) as planner:
-
-        def send(i: int) -> None:
-            """One trip, fused into a version of its own."""
-            version = worker.loop.history.latest_version(tile) or 0
-            trip = synthetic_trip(tiles, i, seed=2)
-            vehicle.publish_trip(trip)
-            trips.append(trip.trip_id)
-            assert wait_for(lambda: (worker.loop.history.latest_version(tile) or 0) > version, 10.0)
-
-        for i in range(4):
-            send(i)
+        _send_one_by_one(worker, vehicle, tile, trips, range(4), seed=2)
         assert wait_for(lambda: _settled(worker, planner, tiles, trips), 20.0)
         planner.pause()  # the last two versions' diffs are dropped
-        send(4)
-        send(5)
+        _send_one_by_one(worker, vehicle, tile, trips, range(4, 6), seed=2)
         assert wait_for(lambda: planner.missed_diffs >= 2, 10.0), planner.missed_diffs
         planner.resume()  # and no trip follows
         assert wait_for(lambda: _settled(worker, planner, tiles, trips), 10.0), planner.versions()
