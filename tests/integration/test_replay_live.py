@@ -14,6 +14,7 @@ from egcvmap_stream.planner import TileSubscriber
 from egcvmap_stream.recording import RecordingWriter, read_messages, read_metadata
 from egcvmap_stream.replay.recorder import FUSER, UPDATER, WORKER, WorkerRecording, run_metadata
 from egcvmap_stream.replay.runner import check_recording, republish
+from egcvmap_stream.transport.publishers import declare_reliable_publisher
 from egcvmap_stream.transport.session import SessionConfig, open_session
 from egcvmap_stream.vehicle import VehiclePublisher
 from egcvmap_stream.worker.config import WorkerConfig
@@ -51,13 +52,33 @@ def test_live_worker_recording_replays_exactly(client_session, tmp_path: Path) -
     assert result.inputs == sent and result.updates >= 3 and result.state_replies >= 1
 
 
+#: Not a trip key the recording uses: probes it until the router routes trips to the subscriber.
+PROBE_KEY = "egcvmap/v1/trips/probe"
+
+
+def _routed_to(subscribed: threading.Event, router_endpoint: str) -> bool:
+    """Put probes from another session until ``subscribed`` is set (the router knows the
+    subscriber). A publisher's matching status alone does not tell: a subscriber of an
+    earlier test on the same router may still match while this one is being declared."""
+    with open_session(SessionConfig.client([router_endpoint])) as session:
+        probe = declare_reliable_publisher(session, PROBE_KEY)
+        try:
+            return wait_for(lambda: probe.put(b"probe") is None and subscribed.wait(0.05), 10.0)
+        finally:
+            probe.undeclare()
+
+
 def test_republish_puts_every_recorded_trip_payload(router_endpoint: str) -> None:
     path = GOLDEN[0]
     expected = [m.payload for m in read_messages([path], kinds=["trip_batch"]) if "/trips/" in m.topic]
     received: list[bytes] = []
     done = threading.Event()
+    subscribed = threading.Event()
 
     def on_sample(sample: object) -> None:
+        if str(sample.key_expr) == PROBE_KEY:  # type: ignore[attr-defined]
+            subscribed.set()
+            return
         received.append(sample.payload.to_bytes())  # type: ignore[attr-defined]
         if len(received) == len(expected):
             done.set()
@@ -65,6 +86,7 @@ def test_republish_puts_every_recorded_trip_payload(router_endpoint: str) -> Non
     with open_session(SessionConfig.client([router_endpoint])) as session:
         subscriber = session.declare_subscriber("egcvmap/v1/trips/**", on_sample)
         try:
+            assert _routed_to(subscribed, router_endpoint)
             sent = republish([path], [router_endpoint], speed=None, match_timeout_s=5.0)
             assert done.wait(20.0), (len(received), len(expected))
         finally:
