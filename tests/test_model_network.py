@@ -9,6 +9,7 @@ import pytest
 import torch
 from model_scenes import sample, tiny
 
+from egcvmap_stream.model.anchors import MEMBER_BUCKETS, MemberAttention, MemberKeys, member_groups
 from egcvmap_stream.model.config import ModelConfig
 from egcvmap_stream.model.features import collate
 from egcvmap_stream.model.training import build_model
@@ -77,3 +78,30 @@ def test_same_seed_same_weights_and_global_rng_untouched() -> None:
     assert torch.equal(torch.random.get_rng_state(), state)
     for pa, pb in zip(a.parameters(), b.parameters(), strict=True):
         assert torch.equal(pa, pb)
+
+
+def test_member_buckets_match_one_padded_bucket() -> None:
+    """Member attention per member-count bucket equals attention over every cluster padded
+    to the largest (one bucket), outputs and gradients, whatever the member counts."""
+    cfg = CONFIGS["anchored"]
+    torch.manual_seed(0)
+    attention = MemberAttention(cfg)
+    n, m, k, p, d = 9, 7, 3, cfg.n_points, cfg.d_model
+    counts = torch.tensor([1, 7, 2, 0, 5, 3, 6, 1, 4])  # 0: a padded cluster
+    mask = torch.arange(m)[None, :] < counts[:, None]
+    points = torch.rand(n, m, k, 2)
+    q = torch.randn(n, p, d)
+    ref = torch.rand(n, p, 2)
+    outputs, grads = [], []
+    for bounds in (MEMBER_BUCKETS, ()):
+        real, groups = member_groups(points, mask, bounds)
+        tokens = torch.randn(int(real.sum()) * k, d, generator=torch.Generator().manual_seed(1))
+        tokens.requires_grad_(True)
+        out = attention(q, ref, MemberKeys(tokens, groups))
+        out.sum().backward()
+        assert tokens.grad is not None
+        outputs.append(out.detach())
+        grads.append(tokens.grad)
+    assert len(member_groups(points, mask)[1]) == 3
+    torch.testing.assert_close(outputs[0], outputs[1], atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(grads[0], grads[1], atol=1e-5, rtol=1e-5)

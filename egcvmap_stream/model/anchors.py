@@ -17,7 +17,7 @@ replacement for it.
 from __future__ import annotations
 
 import math
-from typing import cast
+from typing import NamedTuple, cast
 
 import torch
 from torch import nn
@@ -33,6 +33,66 @@ OFFSET_SCALE = 0.1
 OTHER_CLASS_LOGIT = -20.0
 SUPPORT_FEATURES = 7
 SHAPE_FEATURES = 4
+#: Member attention runs per bucket of clusters by member count (up to 2, up to 5, more),
+#: each padded to its own largest cluster only: padding every cluster to the tile's largest
+#: would make most keys padding (a tile's clusters hold 1 to 10 members).
+MEMBER_BUCKETS = (2, 5)
+
+
+class MemberGroup(NamedTuple):
+    """Clusters of one member-count bucket: ``rows`` (G,) into the flattened (B*C) clusters;
+    ``key_index`` (G, S) into the packed member tokens; ``mask`` (G, S) real keys (at least one
+    per row); ``points`` (G, S, 2) the keys' points."""
+
+    rows: torch.Tensor
+    key_index: torch.Tensor
+    mask: torch.Tensor
+    points: torch.Tensor
+
+
+class MemberKeys(NamedTuple):
+    """The member points every point query attends to: ``tokens`` (R, d), one per sampled
+    point of every real member (padding members get none), and the buckets that gather them."""
+
+    tokens: torch.Tensor
+    groups: tuple[MemberGroup, ...]
+
+
+def member_groups(
+    member_points: torch.Tensor, member_mask: torch.Tensor, bounds: tuple[int, ...] = MEMBER_BUCKETS
+) -> tuple[torch.Tensor, tuple[MemberGroup, ...]]:
+    """Bucket clusters by member count. ``member_points`` (N, M, K, 2), ``member_mask`` (N, M)
+    with real members first. Returns the real-member mask used (every row keeps slot 0, so a
+    padded cluster still has a key and stays finite) and the groups, keys in (member, point)
+    order as in the padded layout."""
+    n, m, k, _ = member_points.shape
+    real = member_mask.clone()
+    real[:, 0] = True
+    counts = real.sum(-1)
+    packed = (torch.cumsum(real.reshape(-1), 0) - 1).reshape(n, m)  # member's index among real ones
+    point = torch.arange(k, device=member_points.device)
+    groups = []
+    lower = 0
+    for upper in (*bounds, m):
+        rows = torch.nonzero((counts > lower) & (counts <= upper)).squeeze(-1)
+        lower = upper
+        if rows.numel() == 0:
+            continue
+        width = int(counts[rows].max())
+        mask = real[rows, :width]
+        index = (packed[rows, :width].clamp_min(0) * k)[..., None] + point
+        index = torch.where(mask[..., None], index, 0)
+        groups.append(
+            MemberGroup(
+                rows,
+                index.reshape(len(rows), width * k),
+                mask[..., None].expand(len(rows), width, k).reshape(len(rows), width * k),
+                member_points[rows, :width].reshape(len(rows), width * k, 2),
+            )
+        )
+        if upper >= m:
+            break
+    return real, tuple(groups)
 
 
 def quad_samples(corners: torch.Tensor, n: int) -> torch.Tensor:
@@ -97,33 +157,34 @@ class MemberAttention(nn.Module):
         self.log_sigma = nn.Parameter(torch.log(torch.linspace(1.0, 4.0, h) / 60.0))
         self.out = nn.Linear(d + 2 * h, d)
 
-    def forward(
-        self,
-        q: torch.Tensor,
-        ref: torch.Tensor,
-        keys: torch.Tensor,
-        key_points: torch.Tensor,
-        key_mask: torch.Tensor,
-    ) -> torch.Tensor:
-        """``q`` (N, P, d), ``ref`` (N, P, 2), ``keys`` (N, S, d), ``key_points`` (N, S, 2),
-        ``key_mask`` (N, S) with at least one real key per row."""
+    def forward(self, q: torch.Tensor, ref: torch.Tensor, keys: MemberKeys) -> torch.Tensor:
+        """``q`` (N, P, d), ``ref`` (N, P, 2); each row attends to its cluster's keys only."""
         n, p, d = q.shape
         h, dh = self.h, d // self.h
-        s = keys.shape[1]
-        qh = self.q(self.norm(q)).view(n, p, h, dh).transpose(1, 2)
-        kh = self.k(keys).view(n, s, h, dh).transpose(1, 2)
-        vh = self.v(keys).view(n, s, h, dh).transpose(1, 2)
-        logits = qh @ kh.transpose(-1, -2) / math.sqrt(dh)  # (N, h, P, S)
-        dist2 = ((ref[:, :, None, :] - key_points[:, None, :, :]) ** 2).sum(-1)  # (N, P, S)
+        queries = self.q(self.norm(q))
+        k_all = self.k(keys.tokens)
+        v_all = self.v(keys.tokens)
+        sigma = torch.exp(self.log_sigma)[None, :, None, None]
         sigma2 = torch.exp(2.0 * self.log_sigma)[None, :, None, None]
-        logits = logits - dist2[:, None] / (2.0 * sigma2)
-        logits = logits.masked_fill(~key_mask[:, None, None, :], float("-inf"))
-        weights = logits.softmax(dim=-1)
-        values = (weights @ vh).transpose(1, 2).reshape(n, p, d)
-        pooled = weights @ key_points[:, None].expand(n, h, s, 2)  # (N, h, P, 2)
-        offsets = (pooled - ref[:, None]) / torch.exp(self.log_sigma)[None, :, None, None]
-        offsets = offsets.permute(0, 2, 1, 3).reshape(n, p, 2 * h)
-        return q + self.out(torch.cat([values, offsets], dim=-1))
+        parts = []
+        for group in keys.groups:
+            g, s = group.key_index.shape
+            qh = queries[group.rows].view(g, p, h, dh).transpose(1, 2)
+            kh = k_all[group.key_index].view(g, s, h, dh).transpose(1, 2)
+            vh = v_all[group.key_index].view(g, s, h, dh).transpose(1, 2)
+            r = ref[group.rows]
+            logits = qh @ kh.transpose(-1, -2) / math.sqrt(dh)  # (G, h, P, S)
+            dist2 = ((r[:, :, None, :] - group.points[:, None, :, :]) ** 2).sum(-1)  # (G, P, S)
+            logits = logits - dist2[:, None] / (2.0 * sigma2)
+            logits = logits.masked_fill(~group.mask[:, None, None, :], float("-inf"))
+            weights = logits.softmax(dim=-1)
+            values = (weights @ vh).transpose(1, 2).reshape(g, p, d)
+            pooled = weights @ group.points[:, None].expand(g, h, s, 2)  # (G, h, P, 2)
+            offsets = ((pooled - r[:, None]) / sigma).permute(0, 2, 1, 3).reshape(g, p, 2 * h)
+            parts.append(torch.cat([values, offsets], dim=-1))
+        rows = torch.cat([group.rows for group in keys.groups])
+        stacked = torch.cat(parts)
+        return q + self.out(stacked.new_zeros((n, p, d + 2 * h)).index_copy(0, rows, stacked))
 
 
 class AnchoredLayer(nn.Module):
@@ -144,9 +205,7 @@ class AnchoredLayer(nn.Module):
         anchor_mask: torch.Tensor,
         memory: torch.Tensor,
         memory_mask: torch.Tensor,
-        keys: torch.Tensor,
-        key_points: torch.Tensor,
-        key_mask: torch.Tensor,
+        keys: MemberKeys,
     ) -> torch.Tensor:
         b, c, p, d = q.shape
         inst = q.mean(dim=2)
@@ -157,7 +216,7 @@ class AnchoredLayer(nn.Module):
         delta = self.inter(inst, query_pos=inst_pos, key_pos=inst_pos, key_mask=inst_mask) - inst
         delta = delta + self.context(inst, memory, memory_mask, query_pos=inst_pos) - inst
         q = q + delta[:, :, None]
-        x = self.members((q + pos).reshape(b * c, p, d), ref.reshape(b * c, p, 2), keys, key_points, key_mask)
+        x = self.members((q + pos).reshape(b * c, p, d), ref.reshape(b * c, p, 2), keys)
         x = self.intra(x, query_pos=pos.reshape(b * c, p, d), key_pos=pos.reshape(b * c, p, d))
         return self.ffn(x).reshape(b, c, p, d)
 
@@ -209,24 +268,22 @@ class AnchoredDecoder(nn.Module):
         stride = cfg.member_stride
         member_points = anchors.member_points[:, :, :, ::stride]
         k = member_points.shape[3]
-        member_tokens = (
-            self.member_embed(sinusoidal(member_points, f))
-            + self.member_index.weight[::stride][None, None, None]
+        real, groups = member_groups(
+            member_points.reshape(b * c, m, k, 2), anchors.member_mask.reshape(b * c, m)
         )
+        # tokens for the real members' points only; padding members are never attended to
+        real_points = member_points.reshape(b * c, m, k, 2)[real]  # (R, K, 2)
+        tokens = self.member_embed(sinusoidal(real_points, f)) + self.member_index.weight[::stride][None]
         if self.member_trip is not None:  # which trip each member came from (trip-aware encoding)
-            trips = anchors.member_trips.clamp_max(cfg.max_trips - 1)
-            member_tokens = member_tokens + self.member_trip(trips)[:, :, :, None]
-        keys = member_tokens.reshape(b * c, m * k, -1)
-        key_points = member_points.reshape(b * c, m * k, 2)
-        member_mask = anchors.member_mask.clone()
-        member_mask[..., 0] = True
-        key_mask = member_mask[..., None].expand(b, c, m, k).reshape(b * c, m * k)
+            trips = anchors.member_trips.reshape(b * c, m)[real].clamp_max(cfg.max_trips - 1)
+            tokens = tokens + self.member_trip(trips)[:, None]
+        keys = MemberKeys(tokens.reshape(-1, tokens.shape[-1]), groups)
 
         prior = self.prior(sup).gather(-1, anchors.classes[..., None]).squeeze(-1)
         outputs = []
         for layer in self.layers:
             pos = self.point_pos(sinusoidal(ref.detach(), f))
-            q = layer(q, pos, ref.detach(), anchors.mask, memory, memory_mask, keys, key_points, key_mask)
+            q = layer(q, pos, ref.detach(), anchors.mask, memory, memory_mask, keys)
             qn = self.norm(q)
             moved = ref + OFFSET_SCALE * self.point_head(qn)
             corners = torch.where(is_cw, moved[:, :, :: p // 4], corners)

@@ -19,7 +19,8 @@ from egcvmap_stream.model.features import TripTensors
 
 
 class EncodedElements(NamedTuple):
-    """``tokens`` (B, 1 + T*E, d) with the null token first; ``mask`` (B, 1 + T*E) real tokens."""
+    """``tokens`` (B, 1 + L, d): the null token, then the tile's real elements (trip by trip),
+    padded to the most real elements of a tile in the batch; ``mask`` (B, 1 + L) real tokens."""
 
     tokens: torch.Tensor
     mask: torch.Tensor
@@ -50,20 +51,26 @@ class TripAwareEncoder(nn.Module):
 
     def forward(self, trips: TripTensors) -> EncodedElements:
         b, t, e, p, _ = trips.points.shape
-        onehot = nn.functional.one_hot(trips.classes, self.config.n_classes).to(trips.points.dtype)
-        geo = sinusoidal(trips.points.reshape(b, t, e, p * 2), self.config.pe_frequencies)
+        # Only real elements become tokens (trips are padded to the tile's busiest one):
+        # per tile the real ones first, in trip then element order, padded to the most real.
+        real = trips.element_mask.reshape(b, t * e)
+        width = max(int(real.sum(dim=1).max()), 1) if b else 1
+        order = torch.argsort((~real).to(torch.int8), dim=1, stable=True)[:, :width]  # (B, L)
+        mask = torch.gather(real, 1, order)
+        flat = trips.points.reshape(b, t * e, p * 2)
+        points = torch.gather(flat, 1, order[..., None].expand(b, width, p * 2))
+        classes = torch.gather(trips.classes.reshape(b, t * e), 1, order)
+        onehot = nn.functional.one_hot(classes, self.config.n_classes).to(points.dtype)
+        geo = sinusoidal(points, self.config.pe_frequencies)
         parts = [self.semantics(onehot), self.geometry(geo)]
         if self.config.trip_encoding:
-            trip_idx = torch.arange(t, device=trips.points.device).clamp_max(self.config.max_trips - 1)
-            elem_idx = torch.arange(e, device=trips.points.device).clamp_max(self.config.max_elements - 1)
-            parts.append(self.trip_embedding(trip_idx)[None, :, None].expand(b, t, e, -1))
-            parts.append(self.element_embedding(elem_idx)[None, None, :].expand(b, t, e, -1))
-        x = self.project(torch.cat(parts, dim=-1)).reshape(b, t * e, -1)
+            trip_idx = torch.div(order, e, rounding_mode="floor").clamp_max(self.config.max_trips - 1)
+            elem_idx = (order % e).clamp_max(self.config.max_elements - 1)
+            parts.append(self.trip_embedding(trip_idx))
+            parts.append(self.element_embedding(elem_idx))
+        x = self.project(torch.cat(parts, dim=-1))
         x = torch.cat([self.null.expand(b, 1, -1), x], dim=1)
-        mask = torch.cat(
-            [torch.ones((b, 1), dtype=torch.bool, device=x.device), trips.element_mask.reshape(b, t * e)],
-            dim=1,
-        )
+        mask = torch.cat([torch.ones((b, 1), dtype=torch.bool, device=x.device), mask], dim=1)
         for layer in cast(list[nn.ModuleList], self.layers):
             attention, ffn = cast(Attention, layer[0]), cast(FeedForward, layer[1])
             x = ffn(attention(x, key_mask=mask))
