@@ -11,6 +11,8 @@ import itertools
 import numpy as np
 import pytest
 
+from egcvmap_stream.fusion.clustering import _runs_along
+from egcvmap_stream.fusion.polylines import align_rings
 from egcvmap_stream.geometry import (
     _clamp,
     clip_polylines,
@@ -142,3 +144,58 @@ def test_significant_vertices_equals_full_recomputation() -> None:
         if rng.random() < 0.3:
             ring = np.round(ring)  # equal areas: the first smallest must go, as argmin
         assert np.array_equal(significant_vertices(ring), _reference_significant_vertices(ring))
+
+
+def _align_one_reference(ring: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    p = len(ring)
+    idx = (np.arange(p)[None, :] + np.arange(p)[:, None]) % p
+    candidates = np.concatenate([ring[idx], ring[::-1][idx]])
+    cost = np.abs(candidates - reference[None]).sum(axis=(1, 2))
+    return candidates[int(np.argmin(cost))]
+
+
+def test_align_rings_equals_one_ring_at_a_time() -> None:
+    """Near-ties between start points (rectangles, rounded corners) pick the same candidate."""
+    rng = np.random.default_rng(7)
+    square = resample(np.array([[0.0, 0.0], [4.0, 0.0], [4.0, 3.0], [0.0, 3.0]]), 30, closed=True)
+    for _ in range(200):
+        rings = square[None] + rng.normal(size=(6, 30, 2)) * rng.choice([1e-9, 0.05, 0.5])
+        rings = np.round(rings, int(rng.integers(1, 4))) if rng.random() < 0.5 else rings
+        rings = np.roll(rings, int(rng.integers(30)), axis=1)
+        reference = rings[int(rng.integers(6))]
+        expected = np.stack([_align_one_reference(r, reference) for r in rings])
+        assert np.array_equal(align_rings(rings, reference), expected)
+
+
+def _runs_along_unfiltered(probes, directions, lines, radius, min_cos):  # type: ignore[no-untyped-def]
+    k = len(probes)
+    pts = probes.reshape(-1, 2)
+    sx, sy = lines[:, None, :-1, 0], lines[:, None, :-1, 1]
+    vx, vy = lines[:, None, 1:, 0] - sx, lines[:, None, 1:, 1] - sy
+    len2 = np.maximum(vx * vx + vy * vy, 1e-12)
+    rx, ry = pts[None, :, None, 0] - sx, pts[None, :, None, 1] - sy
+    t = np.clip((rx * vx + ry * vy) / len2, 0.0, 1.0)
+    near = (rx - t * vx) ** 2 + (ry - t * vy) ** 2 <= radius * radius
+    dirs = np.repeat(directions, 3, axis=0)
+    along = np.abs(vx * dirs[None, :, None, 0] + vy * dirs[None, :, None, 1]) / np.sqrt(len2) >= min_cos
+    middle = np.tile([False, True, False], k)
+    ok = (near & (along | ~middle[None, :, None])).any(axis=2)
+    return ok.reshape(len(lines), k, 3).all(axis=2).any(axis=0)
+
+
+def test_gap_evidence_box_prefilter_changes_nothing() -> None:
+    rng = np.random.default_rng(3)
+    seen = 0
+    for _ in range(300):
+        lines = np.cumsum(rng.normal(size=(25, 16, 2)), axis=1) + rng.uniform(-15, 15, size=(25, 1, 2))
+        start = rng.uniform(-15, 15, size=(10, 1, 2))
+        direction = rng.normal(size=(10, 2))
+        direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+        probes = start + direction[:, None] * np.array([0.0, 3.0, 6.0])[None, :, None]
+        probes[:5] = lines[:5, 3:6]  # probes on a line, along it: those gaps are observed
+        along = lines[:5, 5] - lines[:5, 3]
+        direction[:5] = along / np.linalg.norm(along, axis=1, keepdims=True)
+        expected = _runs_along_unfiltered(probes, direction, lines, 0.7, 0.9)
+        seen += int(expected.sum())
+        assert np.array_equal(_runs_along(probes, direction, lines, 0.7, 0.9), expected)
+    assert seen > 100  # the comparison covers observed gaps, not only unobserved ones

@@ -44,7 +44,7 @@ from scipy.spatial import cKDTree
 from egcvmap_stream.domain import ELEMENT_CLASSES, ElementClass, FloatArray, LocalTrip, TileExtent
 from egcvmap_stream.fusion.coverage import Coverage
 from egcvmap_stream.fusion.polylines import (
-    align_ring,
+    align_rings,
     column_median,
     concat_axis,
     end_tangents,
@@ -68,6 +68,8 @@ _FRAGMENT_PROBE_M = 3.0
 #: A fused line this much longer than its reference was extrapolated; it is fused again
 #: with itself as the reference.
 _REFUSE_EXTENSION_M = 3.0
+#: The fused offsets are smoothed by a moving mean over three bins.
+_SMOOTH = np.ones(3) / 3.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -248,6 +250,15 @@ def _runs_along(
     ring road beside an entry's kerb), is no evidence that the gap is painted.
     """
     if len(lines) == 0 or len(probes) == 0:
+        return np.zeros(len(probes), dtype=bool)
+    # Only a line whose box, widened by the radius, holds a gap's middle probe can pass
+    # near it; the others are dropped before the exact test (a hair of slack for rounding).
+    reach = radius + 1e-6
+    middle_probe = probes[:, 1]
+    lo, hi = lines.min(axis=1) - reach, lines.max(axis=1) + reach
+    holds = ((middle_probe[None] >= lo[:, None]) & (middle_probe[None] <= hi[:, None])).all(axis=2)
+    lines = lines[holds.any(axis=1)]
+    if len(lines) == 0:
         return np.zeros(len(probes), dtype=bool)
     k = len(probes)
     pts = probes.reshape(-1, 2)
@@ -506,7 +517,7 @@ def _fuse_offsets(
     good = np.isfinite(fused)
     fused = np.interp(idx, idx[good], fused[good])  # bins inside the kept stretch nobody saw
     if len(fused) >= 3:
-        fused = np.convolve(np.pad(fused, 1, mode="edge"), np.ones(3) / 3.0, mode="valid")
+        fused = np.convolve(np.concatenate([fused[:1], fused, fused[-1:]]), _SMOOTH, mode="valid")
     # The end points sit where the outermost supporting observations end, not at bin centres.
     at = all_centres[lo : hi + 1].copy()
     at[0] = max(at[0] - 0.5 * bin_m, s[b == lo].min())
@@ -566,13 +577,15 @@ def _fuse_ring(
     group = sorted(group, key=lambda k: int(obs.trip[k]))
     rings = obs.stack[group]
     if len(group) > 2:
-        a = np.repeat(np.arange(len(group)), len(group))
-        b = np.tile(np.arange(len(group)), len(group))
-        pair = paired_chamfer(rings[a], rings[b]).reshape(len(group), len(group))
+        # Chamfer distance is symmetric (bit for bit), so each pair is measured once.
+        a, b = np.triu_indices(len(group), 1)
+        pair = np.zeros((len(group), len(group)))
+        pair[a, b] = paired_chamfer(rings[a], rings[b])
+        pair[b, a] = pair[a, b]
         medoid = int(np.argmin(pair.sum(axis=1)))
     else:
         medoid = 0
-    aligned = np.stack([align_ring(r, rings[medoid]) for r in rings])
+    aligned = align_rings(rings, rings[medoid])
     fused = np.median(aligned, axis=0)
     if len(group) > 2:
         spread = np.linalg.norm(aligned - fused[None], axis=2).mean(axis=1)

@@ -90,17 +90,16 @@ def paired_chamfer(a: FloatArray, b: FloatArray) -> FloatArray:
 
 def project_onto(points: FloatArray, line: FloatArray) -> tuple[FloatArray, FloatArray]:
     """Arc length along ``line`` (ends extrapolated) and signed left offset of each point."""
-    vx, vy = np.diff(line[:, 0]), np.diff(line[:, 1])
+    vx = line[1:, 0] - line[:-1, 0]
+    vy = line[1:, 1] - line[:-1, 1]
     seg_len = np.sqrt(np.maximum(vx * vx + vy * vy, 1e-18))
     cum = np.concatenate([[0.0], np.cumsum(seg_len)])
     rx = points[:, None, 0] - line[None, :-1, 0]  # (N, S)
     ry = points[:, None, 1] - line[None, :-1, 1]
     t = (rx * vx + ry * vy) / (seg_len * seg_len)
-    lo = np.zeros(len(vx))
-    hi = np.ones(len(vx))
-    lo[0] = -np.inf  # extrapolate before the first and past the last segment
-    hi[-1] = np.inf
-    t = np.clip(t, lo, hi)
+    # clipped to each segment, extrapolated before the first and past the last one
+    np.maximum(t[:, 1:], 0.0, out=t[:, 1:])
+    np.minimum(t[:, :-1], 1.0, out=t[:, :-1])
     fx = rx - t * vx
     fy = ry - t * vy
     seg = (fx * fx + fy * fy).argmin(axis=1)
@@ -112,13 +111,15 @@ def project_onto(points: FloatArray, line: FloatArray) -> tuple[FloatArray, Floa
 
 def point_at(line: FloatArray, s: FloatArray) -> tuple[FloatArray, FloatArray]:
     """Points at arc lengths ``s`` along ``line`` (extrapolated beyond its ends) and left normals."""
-    vec = np.diff(line, axis=0)
+    vec = line[1:] - line[:-1]
     seg_len = np.sqrt(np.maximum((vec**2).sum(axis=1), 1e-18))
     cum = np.concatenate([[0.0], np.cumsum(seg_len)])
-    seg = np.clip(np.searchsorted(cum, s, side="right") - 1, 0, len(vec) - 1)
+    seg = np.minimum(np.maximum(np.searchsorted(cum, s, side="right") - 1, 0), len(vec) - 1)
     u = vec[seg] / seg_len[seg, None]
     pts = line[seg] + u * (s - cum[seg])[:, None]
-    normal = np.stack([-u[:, 1], u[:, 0]], axis=1)
+    normal = np.empty_like(u)
+    normal[:, 0] = -u[:, 1]
+    normal[:, 1] = u[:, 0]
     return pts, normal
 
 
@@ -141,8 +142,14 @@ def every_other(line: FloatArray) -> FloatArray:
 
 def align_ring(ring: FloatArray, reference: FloatArray) -> FloatArray:
     """The start point and direction of ``ring`` (both ``(P, 2)``) closest to ``reference`` (L1)."""
-    p = len(ring)
+    return align_rings(ring[None], reference)[0]
+
+
+def align_rings(rings: FloatArray, reference: FloatArray) -> FloatArray:
+    """:func:`align_ring` of each of ``rings`` ``(R, P, 2)`` to one ``reference`` ``(P, 2)``."""
+    r, p = rings.shape[:2]
     idx = (np.arange(p)[None, :] + np.arange(p)[:, None]) % p
-    candidates = np.concatenate([ring[idx], ring[::-1][idx]])  # (2P, P, 2)
-    cost = np.abs(candidates - reference[None]).sum(axis=(1, 2))
-    return candidates[int(np.argmin(cost))]
+    candidates = np.concatenate([rings[:, idx], rings[:, ::-1][:, idx]], axis=1)  # (R, 2P, P, 2)
+    # summed over each candidate's flattened points, the order one ring alone is summed in
+    cost = np.abs(candidates - reference[None, None]).reshape(r, 2 * p, p * 2).sum(axis=2)
+    return candidates[np.arange(r), np.argmin(cost, axis=1)]
