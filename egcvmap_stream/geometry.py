@@ -33,6 +33,23 @@ def dedupe_consecutive(points: FloatArray, closed: bool = False) -> FloatArray:
     return out
 
 
+def dedupe_consecutive_many(lines: Sequence[FloatArray]) -> list[FloatArray]:
+    """:func:`dedupe_consecutive` of many open polylines (bit for bit), in one pass."""
+    if not lines:
+        return []
+    arrays = [np.asarray(p, dtype=np.float64).reshape(-1, 2) for p in lines]
+    sizes = np.fromiter((len(p) for p in arrays), dtype=np.int64, count=len(arrays))
+    pts = np.concatenate(arrays)
+    keep = np.ones(len(pts), dtype=bool)
+    if len(pts) > 1:
+        keep[1:] = np.linalg.norm(pts[1:] - pts[:-1], axis=1) > DUPLICATE_EPS
+    ends = np.cumsum(sizes)
+    keep[(ends - sizes)[sizes > 0]] = True  # every line keeps its first point
+    line_of = np.repeat(np.arange(len(arrays)), sizes)
+    kept = np.bincount(line_of[keep], minlength=len(arrays))
+    return np.split(pts[keep], np.cumsum(kept)[:-1])
+
+
 def path_length(points: FloatArray, closed: bool = False) -> float:
     """Length of a polyline, or perimeter of a ring when ``closed``."""
     pts = np.asarray(points, dtype=np.float64)
@@ -258,7 +275,7 @@ def clip_polyline(points: FloatArray, bounds: Box, min_points: int = 2) -> list[
 
 def clip_polylines(lines: Sequence[FloatArray], bounds: Box, min_points: int = 2) -> list[list[FloatArray]]:
     """:func:`clip_polyline` of many polylines, their segments clipped in one pass."""
-    deduped = [dedupe_consecutive(p) for p in lines]
+    deduped = dedupe_consecutive_many(lines)
     out: list[list[FloatArray]] = [[] for _ in lines]
     usable = [k for k, p in enumerate(deduped) if len(p) >= 2]
     if not usable:
@@ -297,9 +314,15 @@ def clip_polylines(lines: Sequence[FloatArray], bounds: Box, min_points: int = 2
     continues = (t0 == 0) & visible[before] & (t_out[before] == 1) & (line_of[before] == line_of[shown])
     continues[0] = False
     firsts = np.flatnonzero(~continues)
-    lasts = np.append(firsts[1:], len(shown))
-    for a, b in zip(firsts, lasts, strict=True):
-        piece = dedupe_consecutive(np.concatenate([enter[a : a + 1], leave[a:b]]))
+    # Piece k is enter[firsts[k]] then leave[firsts[k]:firsts[k + 1]]: all of them in one array.
+    rows = np.empty((len(shown) + len(firsts), 2))
+    at_enter = firsts + np.arange(len(firsts))
+    is_enter = np.zeros(len(rows), dtype=bool)
+    is_enter[at_enter] = True
+    rows[is_enter] = enter[firsts]
+    rows[~is_enter] = leave
+    pieces = dedupe_consecutive_many(np.split(rows, at_enter[1:]))
+    for a, piece in zip(firsts, pieces, strict=True):
         if len(piece) >= min_points:
             out[usable[line_of[shown[a]]]].append(_clamp(piece, bounds))
     return out

@@ -17,6 +17,7 @@ from egcvmap_stream.geometry import (
     _clamp,
     clip_polylines,
     dedupe_consecutive,
+    dedupe_consecutive_many,
     resample,
     resample_many,
     resample_stack,
@@ -199,3 +200,15 @@ def test_gap_evidence_box_prefilter_changes_nothing() -> None:
         seen += int(expected.sum())
         assert np.array_equal(_runs_along(probes, direction, lines, 0.7, 0.9), expected)
     assert seen > 100  # the comparison covers observed gaps, not only unobserved ones
+
+
+def test_dedupe_consecutive_many_equals_one_by_one() -> None:
+    rng = np.random.default_rng(11)
+    for _ in range(300):
+        lines = _random_lines(rng, int(rng.integers(1, 8)))
+        lines.insert(int(rng.integers(len(lines) + 1)), np.zeros((0, 2)))
+        got = dedupe_consecutive_many(lines)
+        assert len(got) == len(lines)
+        for line, out in zip(lines, got, strict=True):
+            assert np.array_equal(out, dedupe_consecutive(line))
+    assert dedupe_consecutive_many([]) == []
