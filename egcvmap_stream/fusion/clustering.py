@@ -379,9 +379,10 @@ def _near_pairs(obs: _Observations, radius: float) -> tuple[NDArray[np.intp], ND
     pairs = cKDTree(obs.stack.reshape(-1, 2)).query_pairs(radius + half_seg, output_type="ndarray")
     a, b = pairs[:, 0] // n, pairs[:, 1] // n
     keep = obs.trip[a] != obs.trip[b]
-    lo, hi = np.minimum(a[keep], b[keep]), np.maximum(a[keep], b[keep])
-    code = np.unique(lo * e + hi)
-    return code // e, code % e
+    near = np.zeros((e, e), dtype=bool)  # each pair once, in row-major (i, j) order
+    near[np.minimum(a[keep], b[keep]), np.maximum(a[keep], b[keep])] = True
+    ii, jj = np.nonzero(near)
+    return ii.astype(np.intp), jj.astype(np.intp)
 
 
 def _line_links(
