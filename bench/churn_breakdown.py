@@ -17,7 +17,9 @@ simulator's ground truth:
 * **modified**: the extent grew or shrank by ``extent_tolerance_m`` or more
   (``hysteresis.displacement``), the published geometry was translated as a whole (the
   shift rule: the recent trips see it displaced alike), or it moved to the fused geometry
-  (the tolerance or refinement rule).
+  (the tolerance or refinement rule); for the moves, whether they brought the element
+  closer to the truth (its lateral offset from the nearest truth element of its class,
+  before and after).
 
 Defaults run the updater's validation seeds (900,000+), where its rules were chosen:
 
@@ -75,6 +77,12 @@ def along_share(element: MapElement, others: Sequence[MapElement], radius: float
     return matched_share(others, element, radius)
 
 
+def truth_offset(element: MapElement, truth: Sequence[MapElement], config: DiffConfig) -> float:
+    """The lateral offset of ``element`` from the nearest same-class truth element (metres)."""
+    same = [t for t in truth if t.cls is element.cls]
+    return min((displacement(t, element, config.resample_points)[0] for t in same), default=float("nan"))
+
+
 def window_record(element: MapElement, trips: Sequence[LocalTrip], previous: Sequence[MapElement],
                   extent: TileExtent, config: DiffConfig) -> str:
     """How the window's trips saw ``element``, oldest first: ``o`` observed, ``x`` missed,
@@ -102,6 +110,7 @@ def main() -> None:
     warm = 2 * config.window.max_trips
     counts: collections.Counter[tuple[str, str, str]] = collections.Counter()
     records: list[str] = []
+    moves: list[tuple[float, float]] = []  # offset from the nearest truth element before and after
     held = versions = 0
     for seed in range(args.seed, args.seed + args.scenes):
         scene = simulate_scene(seed, SimConfig(n_trips=args.trips))
@@ -148,12 +157,21 @@ def main() -> None:
                         print(f"{seed} trip {i}: removed {real} {el.cls.value} {element_id} window {record}")
             for e in pub.diff.modified:
                 el, old = local[e.element_id or ""], previous[e.element_id or ""]
-                _, grown, shrunk = displacement(old, el, diff_config.resample_points)
+                offset, grown, shrunk = displacement(old, el, diff_config.resample_points)
                 why = ("extent grew" if grown >= diff_config.extent_tolerance_m
                        else "extent shrank" if shrunk >= diff_config.extent_tolerance_m
                        else "shifted" if shifted(old, el) else "moved")
                 if steady:
                     counts[("modified", el.cls.value, why)] += 1
+                    if why == "moved" or args.verbose:
+                        before = truth_offset(old, truth, diff_config)
+                        after = truth_offset(el, truth, diff_config)
+                    if why == "moved":
+                        moves.append((before, after))
+                    if args.verbose:
+                        print(f"{seed} trip {i}: modified {why} {el.cls.value} {e.element_id} "
+                              f"offset {offset:.2f} m, grown {grown:.2f} m, shrunk {shrunk:.2f} m; "
+                              f"from the nearest truth {before:.2f} m -> {after:.2f} m")
             previous = local
     touched = sum(counts.values())
     print(f"fuser {args.fuser}; scenes {args.scenes} (seeds {args.seed}..{args.seed + args.scenes - 1}), "
@@ -181,6 +199,12 @@ def main() -> None:
         print(f"real elements removed: their window trips observed them in {100 * np.mean(seen):.0f} % of "
               f"covering passes (median {100 * np.median(seen):.0f} %); {tail} of {len(records)} after "
               f"{diff_config.evidence_trips} covering misses in a row")
+    if moves:
+        before, after = np.array(moves).T
+        print(f"moves to the fused line: {int((after < before).sum())} of {len(moves)} brought the element "
+              f"closer to the truth (offset from the nearest truth element: mean {before.mean():.2f} m "
+              f"before, {after.mean():.2f} m after; {int((after > before + 0.1).sum())} moved away by "
+              f"more than 0.1 m)")
 
 
 if __name__ == "__main__":
