@@ -126,12 +126,16 @@ def republish(
     speed: float | None = 1.0,
     match_timeout_s: float = 5.0,
     progress: IO[str] | None = None,
+    linger_s: float = 1.0,
 ) -> int:
     """Put the recorded trip payloads again, on their keys, with their relative timing.
 
     ``speed``: recorded seconds per wall second (``None``: as fast as possible). Each key's
     publisher uses BLOCK congestion control and waits up to ``match_timeout_s`` for a
-    subscriber before its first put. Returns how many payloads were put.
+    subscriber before its first put. The session stays open ``linger_s`` after the last
+    put: a put returns once zenoh has queued the payload, and closing the session at once
+    may lose what is still queued (a fast replay on a loaded machine occasionally arrived
+    12 payloads short). Returns how many payloads were put.
     """
     from egcvmap_stream.transport.publishers import KeyedPublisher
     from egcvmap_stream.transport.session import SessionConfig, open_session
@@ -154,6 +158,8 @@ def republish(
                         time.sleep(delay)
                 publisher.put(message.topic, message.payload, attachment=b"trip_batch")
                 sent += 1
+            if sent and linger_s > 0:
+                time.sleep(linger_s)
         finally:
             publisher.close()
     if progress is not None:

@@ -88,7 +88,9 @@ def test_republish_puts_every_recorded_trip_payload(router_endpoint: str) -> Non
         try:
             assert _routed_to(subscribed, router_endpoint)
             sent = republish([path], [router_endpoint], speed=None, match_timeout_s=5.0)
-            assert done.wait(20.0), (len(received), len(expected))
+            if not done.wait(20.0):
+                missing = [i for i, payload in enumerate(expected) if payload not in received]
+                raise AssertionError(f"{len(received)} of {len(expected)} received; missing {missing}")
         finally:
             subscriber.undeclare()
     assert sent == len(expected)
