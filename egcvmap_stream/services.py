@@ -7,6 +7,7 @@ which the CLI services handle by closing their sessions and finishing their reco
 
 from __future__ import annotations
 
+import contextlib
 import os
 import queue
 import re
@@ -31,6 +32,7 @@ class ChildService:
             cwd=cwd, env=child_env,
         )
         self.lines: list[str] = []
+        self.killed = False
         self._queue: queue.Queue[str | None] = queue.Queue()
         self._reader = threading.Thread(target=self._read, name="child-output", daemon=True)
         self._reader.start()
@@ -60,12 +62,20 @@ class ChildService:
                 return m
 
     def stop(self, timeout_s: float = 20.0) -> int:
-        """SIGTERM, wait, SIGKILL if it does not end in time; returns the exit code."""
+        """SIGTERM, wait, SIGKILL if it does not end in time; returns the exit code.
+
+        Before a kill, SIGUSR1 has the CLI print every thread's stack into :attr:`lines`
+        (where it hung), and :attr:`killed` is set."""
         if self.proc.poll() is None:
             self.proc.send_signal(signal.SIGTERM)
         try:
             code = self.proc.wait(timeout=timeout_s)
         except subprocess.TimeoutExpired:
+            if hasattr(signal, "SIGUSR1"):
+                self.proc.send_signal(signal.SIGUSR1)
+                with contextlib.suppress(subprocess.TimeoutExpired):  # still hung: the stacks are out
+                    self.proc.wait(timeout=2.0)
+            self.killed = True
             self.proc.kill()
             code = self.proc.wait()
         self._reader.join(timeout=5.0)

@@ -27,10 +27,10 @@ def test_router_and_worker_processes() -> None:
             with open_session(SessionConfig.client([endpoint])) as session:
                 assert alive_keys(session, WORKERS_ALL_KEY) == ["egcvmap/v1/workers/cli-w1"]
         finally:
-            assert worker.stop() == 0
+            assert worker.stop() == 0, worker.lines[-40:]
         assert any("final" in line for line in worker.lines)
     finally:
-        assert router.stop() == 0
+        assert router.stop() == 0, router.lines[-40:]  # on a hang: the stacks it was killed in
 
 
 def test_worker_refuses_options_it_cannot_honour() -> None:
@@ -56,3 +56,11 @@ def test_worker_without_connect_hosts_the_router() -> None:
             assert planner.wait_version(tiles[0], 1, 20.0)
     finally:
         assert worker.stop() == 0
+
+
+def test_a_service_that_hangs_at_shutdown_is_killed_with_its_stacks_printed() -> None:
+    child = Service([], module="tests.integration.hang_child")
+    child.wait_line("hanging", 30.0)
+    assert child.stop(timeout_s=1.0) == -9 and child.killed
+    assert any("most recent call first" in line for line in child.lines)
+    assert any("_hang" in line for line in child.lines)
