@@ -8,8 +8,10 @@ each command so ``egcvmap --help`` is fast.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import faulthandler
 import importlib
+import io
 import logging
 import signal
 import sys
@@ -48,11 +50,21 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _stacks_on_sigusr1() -> None:
+    """SIGUSR1 prints every thread's stack to the process's standard error: what a hung
+    service waits on (``ChildService.stop`` sends it before a kill)."""
+    stream = sys.__stderr__
+    if not hasattr(signal, "SIGUSR1") or stream is None:
+        return
+    # without a real file descriptor to write to (a captured stream), there is nothing to do
+    with contextlib.suppress(OSError, ValueError, io.UnsupportedOperation):
+        faulthandler.register(signal.SIGUSR1, file=stream, all_threads=True)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    if hasattr(signal, "SIGUSR1"):  # SIGUSR1 prints every thread's stack: what a hung service waits on
-        faulthandler.register(signal.SIGUSR1, all_threads=True)
+    _stacks_on_sigusr1()
     level = logging.WARNING - 10 * min(args.verbose, 2)
     logging.basicConfig(level=level, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     if not getattr(args, "func", None):
