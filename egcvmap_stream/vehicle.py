@@ -36,15 +36,19 @@ TRIP_KIND = b"trip_batch"
 
 
 class VehiclePublisher:
-    """Publishes trips of one or more vehicles over ``session`` (the caller closes it)."""
+    """Publishes trips of one or more vehicles over ``session`` (the caller closes it).
+
+    ``close`` (or leaving the ``with`` block) waits until ``linger_s`` has passed since the
+    last put, so batches zenoh still holds queued are sent before the session closes.
+    """
 
     def __init__(self, session: zenoh.Session, margin_m: float = 5.0, match_timeout_s: float = 1.0,
-                 clock: Clock | None = None, max_publishers: int = 1024) -> None:
+                 clock: Clock | None = None, max_publishers: int = 1024, linger_s: float = 1.0) -> None:
         self.margin_m = margin_m
         self._clock = clock or SystemClock()
         self._session = session
         self._publishers = KeyedPublisher(session, match_timeout_s=match_timeout_s,
-                                          max_publishers=max_publishers)
+                                          max_publishers=max_publishers, linger_s=linger_s)
         self.batches_sent = 0
 
     @property

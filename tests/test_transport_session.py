@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import threading
+import time
 from pathlib import Path
 
 import pytest
@@ -97,6 +98,32 @@ def test_keyed_publisher_waits_for_subscribers_and_evicts(router_endpoint: str) 
         keyed.close()
         sub.undeclare()
     assert sorted(got) == ["k/1", "k/2", "k/3"]
+
+
+def test_keyed_publisher_lingers_after_its_last_put_so_a_burst_closed_at_once_arrives(
+        router_endpoint: str) -> None:
+    n = 3000
+    got: list[int] = []
+    with open_session(SessionConfig.client([router_endpoint])) as b:
+        sub = b.declare_subscriber("burst/*", lambda sample: got.append(1))
+        with open_session(SessionConfig.client([router_endpoint])) as a:
+            idle = KeyedPublisher(a, linger_s=5.0)
+            started = time.monotonic()
+            idle.close()  # nothing put: nothing to wait for
+            assert time.monotonic() - started < 1.0
+            keyed = KeyedPublisher(a, match_timeout_s=5.0, linger_s=0.5)
+            for i in range(n):
+                keyed.put(f"burst/{i % 7}", bytes(2000))
+            last_put = time.monotonic()
+            keyed.close()
+            assert time.monotonic() - last_put >= 0.45  # lingered (a lower bound, not a speed)
+        deadline = time.monotonic() + 10.0
+        while len(got) < n and time.monotonic() < deadline:
+            time.sleep(0.01)
+        sub.undeclare()
+    assert len(got) == n
+    with pytest.raises(ValueError, match="linger_s"):
+        KeyedPublisher(None, linger_s=-1.0)  # type: ignore[arg-type]
 
 
 def test_queries_return_all_replies_with_kinds_and_liveliness(router_endpoint: str) -> None:

@@ -133,9 +133,8 @@ def republish(
     ``speed``: recorded seconds per wall second (``None``: as fast as possible). Each key's
     publisher uses BLOCK congestion control and waits up to ``match_timeout_s`` for a
     subscriber before its first put. The session stays open ``linger_s`` after the last
-    put: a put returns once zenoh has queued the payload, and closing the session at once
-    may lose what is still queued (a fast replay on a loaded machine occasionally arrived
-    12 payloads short). Returns how many payloads were put.
+    put (``KeyedPublisher``: closing at once may lose what zenoh still holds queued).
+    Returns how many payloads were put.
     """
     from egcvmap_stream.transport.publishers import KeyedPublisher
     from egcvmap_stream.transport.session import SessionConfig, open_session
@@ -144,7 +143,7 @@ def republish(
     meter = Progress(progress)
     sent = 0
     with open_session(SessionConfig.client(list(connect))) as session:
-        publisher = KeyedPublisher(session, match_timeout_s=match_timeout_s)
+        publisher = KeyedPublisher(session, match_timeout_s=match_timeout_s, linger_s=linger_s)
         try:
             first_ns: int | None = None
             started = time.monotonic()
@@ -158,8 +157,6 @@ def republish(
                         time.sleep(delay)
                 publisher.put(message.topic, message.payload, attachment=b"trip_batch")
                 sent += 1
-            if sent and linger_s > 0:
-                time.sleep(linger_s)
         finally:
             publisher.close()
     if progress is not None:

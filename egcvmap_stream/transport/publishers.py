@@ -58,15 +58,24 @@ class KeyedPublisher:
     Each new key's publisher waits up to ``match_timeout_s`` for a subscriber before its
     first put (0 skips the wait: for outputs nobody may be listening to yet). Safe to call
     from several threads. ``unmatched`` counts first puts that found no subscriber.
+
+    ``linger_s``: ``close`` first waits until this long has passed since the last put. A
+    put returns once zenoh has queued the payload; a session closed right after a burst
+    may lose what is still queued (a fast replay on a loaded machine once arrived 12
+    payloads short), so a sender that closes once done lingers.
     """
 
     def __init__(self, session: zenoh.Session, match_timeout_s: float = 0.0,
-                 max_publishers: int = 4096) -> None:
+                 max_publishers: int = 4096, linger_s: float = 0.0) -> None:
         if max_publishers < 1:
             raise ValueError("max_publishers must be at least 1")
+        if linger_s < 0:
+            raise ValueError("linger_s must be >= 0")
         self._session = session
         self._match_timeout_s = match_timeout_s
         self._max = max_publishers
+        self._linger_s = linger_s
+        self._last_put: float | None = None
         self._publishers: OrderedDict[str, zenoh.Publisher] = OrderedDict()
         self._lock = threading.Lock()
         self.unmatched = 0
@@ -97,8 +106,14 @@ class KeyedPublisher:
 
     def put(self, key: str, payload: bytes, attachment: bytes | None = None) -> None:
         self.publisher(key).put(payload, attachment=attachment)
+        self._last_put = time.monotonic()
 
     def close(self) -> None:
+        """Linger (``linger_s`` after the last put), then undeclare every publisher."""
+        if self._last_put is not None:
+            remaining = self._last_put + self._linger_s - time.monotonic()
+            if remaining > 0:
+                time.sleep(remaining)
         with self._lock:
             publishers = list(self._publishers.values())
             self._publishers.clear()
