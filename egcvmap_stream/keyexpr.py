@@ -12,7 +12,10 @@ Pure string logic. ``<region>`` is the 12-digit z12 prefix of the 19-digit z19 `
     egcvmap/v1/workers/<worker_id>/metrics      a worker's metrics
 
 Region-wide subscriptions put ``*`` in the tile chunk; :data:`REGION_ALL` as the region
-puts ``*`` in the region chunk too (every region).
+puts ``*`` in the region chunk too (every region). A *shard* finer than a region (a
+13-18 digit quadkey prefix, ``tiles``) puts the prefix and ``$*`` in the tile chunk
+(``egcvmap/v1/trips/<region>/<shard>$*``: every tile whose quadkey starts with it); a
+19-digit shard is one tile's key.
 """
 
 from __future__ import annotations
@@ -21,7 +24,14 @@ import enum
 import re
 
 from egcvmap_stream.errors import InvalidMessage
-from egcvmap_stream.tiles import REGION_ZOOM, is_region_key, is_tile_key, region_of, validate_region
+from egcvmap_stream.tiles import (
+    REGION_ZOOM,
+    TILE_ZOOM,
+    is_region_key,
+    is_tile_key,
+    region_of,
+    validate_shard,
+)
 
 PREFIX = "egcvmap/v1"
 #: Pass as ``region`` to a region-wide builder to subscribe to every region.
@@ -81,10 +91,19 @@ def errors_key(tile: str) -> str:
 
 
 def region_key(region: str, kind: KeyKind) -> str:
-    """Every tile of ``region`` (a z12 quadkey, or :data:`REGION_ALL`) on the ``kind`` channel."""
-    if region != REGION_ALL:
-        validate_region(region)
-    return _layout(KeyKind(kind), region, "*")
+    """Every tile of ``region`` on the ``kind`` channel.
+
+    ``region``: a z12 quadkey, :data:`REGION_ALL`, or a finer shard (a 13-19 digit quadkey
+    prefix: the tiles inside it).
+    """
+    if region == REGION_ALL:
+        return _layout(KeyKind(kind), region, "*")
+    shard = validate_shard(region, "region")
+    if len(shard) == REGION_ZOOM:
+        return _layout(KeyKind(kind), shard, "*")
+    if len(shard) == TILE_ZOOM:
+        return _layout(KeyKind(kind), shard[:REGION_ZOOM], shard)
+    return _layout(KeyKind(kind), shard[:REGION_ZOOM], f"{shard}$*")
 
 
 def trips_region_key(region: str) -> str:

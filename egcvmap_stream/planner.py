@@ -1,6 +1,7 @@
 """The planner client: a local replica of tile maps, kept current from diffs.
 
-``TileSubscriber(session, tiles=[...])`` or ``TileSubscriber(session, region="...")``:
+``TileSubscriber(session, tiles=[...])`` or ``TileSubscriber(session, region="...")`` (a z12
+region, or a finer shard: a quadkey prefix of up to 19 digits):
 
 1. declares the diff subscriber first; its callback only enqueues (buffering);
 2. fetches ``.../state`` of the tiles (or every tile of the region);
@@ -41,7 +42,7 @@ from egcvmap_stream.keyexpr import (
     state_key,
     state_region_key,
 )
-from egcvmap_stream.tiles import validate_region, validate_tile
+from egcvmap_stream.tiles import validate_shard, validate_tile
 from egcvmap_stream.transport.queries import get_replies
 from egcvmap_stream.transport.subscribers import BoundedInbox, Received, subscribe
 from egcvmap_stream.updater.diff import apply_diff, diff_updates, empty_update
@@ -91,7 +92,7 @@ class TileSubscriber:
             raise ValueError("give either tiles or a region")
         self._session = session
         self._tiles = tuple(validate_tile(t, "tiles[]") for t in tiles)
-        self._region = validate_region(region) if region is not None else None
+        self._region = validate_shard(region, "region") if region is not None else None
         self._on_change = on_change
         self._query_timeout_s = query_timeout_s
         self._clock = clock or SystemClock()

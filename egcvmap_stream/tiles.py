@@ -1,4 +1,7 @@
-"""Web-Mercator z19 tiles addressed by quadkey, regions (z12), tile-local metres, trip splitting.
+"""Web-Mercator z19 tiles addressed by quadkey, regions (z12), shards, tile-local metres, trip splitting.
+
+A *shard* is what one worker may serve: a quadkey prefix of 12 to 19 digits, i.e. a z12
+region or any smaller square inside one (down to a single z19 tile).
 
 Pure. A tile's local frame is east/north metres with the origin at the tile centre,
 computed on the WGS84 ellipsoid with the radii of curvature at the centre latitude: a
@@ -31,6 +34,7 @@ _WGS84_E2 = _WGS84_F * (2 - _WGS84_F)
 
 _TILE_RE = re.compile(r"[0-3]{19}")
 _REGION_RE = re.compile(r"[0-3]{12}")
+_SHARD_RE = re.compile(r"[0-3]{12,19}")
 
 
 def is_tile_key(value: object) -> bool:
@@ -54,6 +58,24 @@ def validate_region(value: object, field: str = "region") -> str:
         raise InvalidTile(field, f"not a z{REGION_ZOOM} quadkey (12 digits 0-3): {value!r:.40}")
     assert isinstance(value, str)
     return value
+
+
+def is_shard_key(value: object) -> bool:
+    return isinstance(value, str) and _SHARD_RE.fullmatch(value) is not None
+
+
+def validate_shard(value: object, field: str = "shard") -> str:
+    """Return ``value`` if it is a quadkey prefix of 12 to 19 digits 0-3 (a shard), else raise."""
+    if not is_shard_key(value):
+        raise InvalidTile(field, f"not a z{REGION_ZOOM}-z{TILE_ZOOM} quadkey prefix (12 to 19 digits 0-3): "
+                                 f"{value!r:.40}")
+    assert isinstance(value, str)
+    return value
+
+
+def in_shard(tile: str, shard: str) -> bool:
+    """Whether z19 ``tile`` lies in ``shard`` (its quadkey starts with the shard's)."""
+    return tile.startswith(shard)
 
 
 def region_of(tile: str) -> str:

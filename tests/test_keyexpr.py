@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import pytest
+import zenoh
 from hypothesis import given
 from hypothesis import strategies as st
 
@@ -34,6 +35,19 @@ def test_region_builders() -> None:
     assert kx.errors_region_key(REGION) == f"egcvmap/v1/errors/{REGION}/*"
     assert kx.trips_region_key(kx.REGION_ALL) == "egcvmap/v1/trips/*/*"
     assert kx.updates_region_key(kx.REGION_ALL) == "egcvmap/v1/tiles/*/*/update"
+
+
+def test_shard_builders_match_exactly_the_tiles_inside() -> None:
+    shard = TILE[:13]
+    assert kx.trips_region_key(shard) == f"egcvmap/v1/trips/{REGION}/{shard}$*"
+    assert kx.state_region_key(shard) == f"egcvmap/v1/tiles/{REGION}/{shard}$*/state"
+    assert kx.ingest_region_key(TILE) == kx.ingest_key(TILE)  # a 19-digit shard is one tile
+    inside, outside = TILE, TILE[:12] + ("1" if TILE[12] != "1" else "2") + TILE[13:]
+    for kind in (KeyKind.TRIPS, KeyKind.STATE, KeyKind.INGEST, KeyKind.DIFF):
+        key = zenoh.KeyExpr(kx.region_key(shard, kind))
+        assert key.intersects(zenoh.KeyExpr(kx.tile_key(inside, kind)))
+        assert not key.intersects(zenoh.KeyExpr(kx.tile_key(outside, kind)))
+        assert zenoh.KeyExpr(kx.region_key(REGION, kind)).includes(key)
 
 
 @pytest.mark.parametrize("bad", ["", "123", TILE + "0", "120210233224", "**", "1202/0233222", None])

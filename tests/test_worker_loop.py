@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import pytest
 from road_trips import BEFORE, SECOND_NS, TILE, road_batch
 
 from egcvmap_stream import codec
+from egcvmap_stream.errors import InvalidMessage
 from egcvmap_stream.fusion.classical import ClassicalFuser
 from egcvmap_stream.keyexpr import diff_key, errors_key, trips_key, update_key
 from egcvmap_stream.testing import FakeClock
@@ -81,3 +83,16 @@ def test_long_model_ids_become_wire_safe_digests() -> None:
     long_id = "classical/1(" + "x=1," * 60 + ")"
     safe = wire_model_id(long_id)
     assert len(safe) <= 128 and safe.startswith("classical/1#sha256:") and safe == wire_model_id(long_id)
+
+
+def test_a_worker_serves_the_tiles_of_its_shards_only() -> None:
+    region, tile = "120210233222", "1202102332221212121"
+    assert WorkerConfig("w").serves(tile)  # no shards: every region
+    assert WorkerConfig("w", regions=(region,)).serves(tile)
+    assert WorkerConfig("w", regions=("0" * 12, tile[:15])).serves(tile)
+    assert WorkerConfig("w", regions=(tile,)).serves(tile)
+    assert not WorkerConfig("w", regions=(tile[:14] + "3" * 5,)).serves(tile)
+    assert not WorkerConfig("w", regions=(tile[:15] + "3",)).serves(tile)
+    for bad in ("12021023322", tile + "0", "12021023322x", "*"):
+        with pytest.raises(InvalidMessage, match="regions"):
+            WorkerConfig("w", regions=(bad,))

@@ -31,7 +31,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="open the worker's zenoh session from this file instead (TLS, access control: "
                         "docs/zenoh/tls-client.json5); --listen and --connect are then ignored")
     parser.add_argument("--region", action="append", default=[], metavar="QK12",
-                        help="z12 region to serve (repeatable; default every region)")
+                        help="z12 region to serve, or a finer shard of one: a quadkey prefix of 13-19 "
+                             "digits (repeatable; default every region)")
     parser.add_argument("--fuser", choices=("learned", "classical", "single-trip"), default="classical")
     parser.add_argument("--checkpoint", default=None, metavar="FILE.pt",
                         help="weights for --fuser learned (default: the shipped checkpoint)")

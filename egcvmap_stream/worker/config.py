@@ -5,14 +5,16 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from egcvmap_stream.keyexpr import validate_worker_id
-from egcvmap_stream.tiles import validate_region
+from egcvmap_stream.tiles import in_shard, validate_shard
 
 
 @dataclass(frozen=True, slots=True)
 class WorkerConfig:
     """How one worker serves its tiles.
 
-    ``regions``: the z12 regions served (empty: every region). ``queue_capacity``: trip
+    ``regions``: the shards served: z12 regions, or finer quadkey prefixes of up to 19
+    digits (``tiles``: a shard), so one busy region can be split among workers (empty:
+    every region). ``queue_capacity``: trip
     payloads waiting for the loop; when full, zenoh's receiving thread waits up to
     ``block_timeout_s`` (back-pressure to the senders through BLOCK congestion control),
     then the payload is rejected with reason ``overloaded`` (counted, error-reported).
@@ -32,7 +34,7 @@ class WorkerConfig:
     def __post_init__(self) -> None:
         validate_worker_id(self.worker_id)
         for region in self.regions:
-            validate_region(region, "regions[]")
+            validate_shard(region, "regions[]")
         if self.queue_capacity < 1:
             raise ValueError("queue_capacity must be >= 1")
         if self.block_timeout_s < 0:
@@ -43,4 +45,4 @@ class WorkerConfig:
             raise ValueError("history_diffs must be >= 0")
 
     def serves(self, tile: str) -> bool:
-        return not self.regions or tile[:12] in self.regions
+        return not self.regions or any(in_shard(tile, shard) for shard in self.regions)

@@ -2,7 +2,8 @@
 
 Per served region (``--region``; every region when none is given) it subscribes to
 ``egcvmap/v1/trips/<region>/*`` and answers ``egcvmap/v1/tiles/<region>/*/state`` and the
-acknowledged ingestion ``egcvmap/v1/ingest/<region>/*`` (``worker.ingest``); it
+acknowledged ingestion ``egcvmap/v1/ingest/<region>/*`` (``worker.ingest``); a finer
+shard (a 13-19 digit quadkey prefix) puts ``<shard>$*`` in the tile chunk instead; it
 answers ``egcvmap/v1/workers/<id>/metrics`` (msgpack) and holds the liveliness token
 ``egcvmap/v1/workers/<id>``. Every output (update, diff, error report) is put with BLOCK
 congestion control. The ``WorkerLoop`` does the work on its own thread.

@@ -11,6 +11,7 @@ from egcvmap_stream.domain import TileDiff, TileUpdate
 from egcvmap_stream.fusion.classical import ClassicalFuser
 from egcvmap_stream.keyexpr import diff_key, state_key
 from egcvmap_stream.planner import TileChange, TileSubscriber
+from egcvmap_stream.tiles import tile_xy_to_quadkey
 from egcvmap_stream.transport.publishers import declare_reliable_publisher, is_matching
 from egcvmap_stream.transport.queries import declare_queryable, get_replies, reply
 from egcvmap_stream.updater.diff import EMPTY_CONTENT_HASH
@@ -165,3 +166,32 @@ def test_a_tile_first_seen_before_its_state_can_be_fetched_is_fetched_again(clie
         finally:
             publisher.undeclare()
     assert planner.replica(tile) == update
+
+
+def test_two_workers_split_one_region_by_shard(client_session) -> None:
+    """A busy region served by two workers, each a finer shard (quadkey prefix) of it: every
+    batch reaches the one worker whose shard holds its tile, and a planner of the whole
+    region sees both workers' tiles."""
+    tiles = row_of_tiles(4, start=tile_xy_to_quadkey(278_912 + 4, 181_600))
+    shards = (tiles[0][:18], tiles[2][:18])
+    assert len({t[:12] for t in tiles}) == 1 and shards[0] != shards[1]
+    assert [t[:18] for t in tiles] == [shards[0], shards[0], shards[1], shards[1]]
+    sent: dict[str, int] = dict.fromkeys(tiles, 0)
+    trips: list[str] = []
+    with _worker(client_session(), "shard-a", (shards[0],)) as worker_a, \
+            _worker(client_session(), "shard-b", (shards[1],)) as worker_b, \
+            TileSubscriber(client_session(), region=tiles[0][:12]) as planner, \
+            VehiclePublisher(client_session()) as vehicle:
+        for i in range(12):
+            trip = synthetic_trip(tiles, i, seed=4)
+            for batch in vehicle.publish_trip(trip):
+                if batch.tile in sent:
+                    sent[batch.tile] += 1
+            trips.append(trip.trip_id)
+        assert all(sent.values())
+        for worker, mine in ((worker_a, tiles[:2]), (worker_b, tiles[2:])):
+            expected = sum(sent[t] for t in mine)
+            assert wait_for(lambda w=worker, n=expected: w.metrics.counter("accepted") == n, 20.0)
+            assert worker.metrics.rejected_total() == 0  # no batch of the other shard reached it
+            assert sorted(worker.loop.history.tiles()) == sorted(mine)
+            assert wait_for(lambda w=worker, m=mine: _settled(w, planner, m, trips), 30.0), planner.versions()
