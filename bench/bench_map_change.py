@@ -7,7 +7,9 @@ updater with the classical fuser (10-trip window, each trip fused at once, as a 
 with debounce 0). Prints after how many trips of that tile, counted from the change, the
 published map shows the new truth for good (``never`` within the run), also counting only
 the trips whose coverage holds the changed elements, and the share of
-elements a version's diff touches before the change once the window is full.
+elements a version's diff touches before the change once the window is full, with what
+those changes are (added, removed, modified; how many of the added and removed elements
+are real markings).
 
 Run: ``.venv/bin/python bench/bench_map_change.py [--seeds 0-5]``.
 """
@@ -17,6 +19,7 @@ from __future__ import annotations
 import argparse
 import statistics
 import sys
+from collections import Counter
 from collections.abc import Sequence
 
 import numpy as np
@@ -55,13 +58,18 @@ def observes(batch_coverage_m: np.ndarray | None, targets: list[MapElement]) -> 
     return all(shapely.contains_xy(area, t.points[:, 0], t.points[:, 1]).mean() >= 0.8 for t in targets)
 
 
-def run(kind: str, seed: int, trips: int) -> tuple[int | None, int | None, int, float]:
+def run(kind: str, seed: int, trips: int,
+        breakdown: Counter[str] | None = None) -> tuple[int | None, int | None, int, float]:
+    """``breakdown``: counts, before the change, of the steady-state changes by kind (``added``,
+    ``removed``, ``modified``) and of the added and removed elements that are real markings
+    (``..._real``: 80 % of the element within 1 m of a same-class truth element)."""
     district = simulate_district(seed, DistrictConfig(n_trips=trips, change_kinds=(kind,)))
     change = district.change
     if change is None or change.at_ns is None or not change.tiles:
         return None, None, 0, float("nan")
     tile = change.tiles[0]
     frame = TileFrame(tile)
+    truth = district.ground_truth_tile(tile, change.at_ns - 1)
 
     def local(elements: tuple[MapElement, ...]) -> list[MapElement]:
         return [e.with_points(frame.to_local(district.frame.to_lonlat(e.points))) for e in elements]
@@ -80,6 +88,7 @@ def run(kind: str, seed: int, trips: int) -> tuple[int | None, int | None, int, 
             if batch.tile != tile:
                 continue
             now = batch.captured_at_ns
+            before = updater.latest_update()
             if not updater.on_batch(batch, now).accepted:
                 continue
             accepted += 1
@@ -95,6 +104,14 @@ def run(kind: str, seed: int, trips: int) -> tuple[int | None, int | None, int, 
                     d = publication.diff
                     touched += len(d.added) + len(d.removed) + len(d.modified)
                     held += len(publication.update.elements)
+                    if breakdown is not None:
+                        gone = {e.element_id: e for e in (before.elements if before else ())}
+                        breakdown["modified"] += len(d.modified)
+                        for name, elements in (("added", d.added), ("removed", [gone[i] for i in d.removed])):
+                            for e in elements:
+                                breakdown[name] += 1
+                                local_e = e.with_points(frame.to_local(e.points))
+                                breakdown[f"{name}_real"] += matched_share(truth, local_e, 1.0) >= SHOWN
                 continue
             after += 1
             coverage = None if batch.coverage is None else frame.to_local(batch.coverage)
@@ -115,10 +132,11 @@ def main() -> int:
     args = parser.parse_args()
     lo, hi = (int(v) for v in args.seeds.split("-"))
     churn = []
+    breakdown: Counter[str] = Counter()
     for kind in KINDS:
         found = []
         for seed in range(lo, hi + 1):
-            at, seen, after, share = run(kind, seed, args.trips)
+            at, seen, after, share = run(kind, seed, args.trips, breakdown)
             churn.append(share)
             found.append(seen)
             when = "never" if at is None else f"{at} new trips of the tile ({seen} observing the change)"
@@ -131,6 +149,9 @@ def main() -> int:
     valid = [c for c in churn if c == c]
     print(f"steady-state churn: mean {100 * statistics.mean(valid):.2f} % of elements per version "
           f"(max run {100 * max(valid):.2f} %)")
+    b = breakdown
+    print(f"steady-state changes, all runs: {b['added']} added ({b['added_real']} real markings), "
+          f"{b['removed']} removed ({b['removed_real']} real), {b['modified']} modified")
     return 0
 
 
