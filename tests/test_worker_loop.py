@@ -96,3 +96,6 @@ def test_a_worker_serves_the_tiles_of_its_shards_only() -> None:
     for bad in ("12021023322", tile + "0", "12021023322x", "*"):
         with pytest.raises(InvalidMessage, match="regions"):
             WorkerConfig("w", regions=(bad,))
+    for nested in ((region, tile[:14]), (tile[:14], tile), (region, region)):
+        with pytest.raises(InvalidMessage, match="disjoint"):  # it would receive every batch twice
+            WorkerConfig("w", regions=nested)

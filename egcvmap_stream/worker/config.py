@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from egcvmap_stream.errors import InvalidMessage
 from egcvmap_stream.keyexpr import validate_worker_id
 from egcvmap_stream.tiles import in_shard, validate_shard
 
@@ -14,7 +15,7 @@ class WorkerConfig:
 
     ``regions``: the shards served: z12 regions, or finer quadkey prefixes of up to 19
     digits (``tiles``: a shard), so one busy region can be split among workers (empty:
-    every region). ``queue_capacity``: trip
+    every region); they must be disjoint (none inside another). ``queue_capacity``: trip
     payloads waiting for the loop; when full, zenoh's receiving thread waits up to
     ``block_timeout_s`` (back-pressure to the senders through BLOCK congestion control),
     then the payload is rejected with reason ``overloaded`` (counted, error-reported).
@@ -35,6 +36,12 @@ class WorkerConfig:
         validate_worker_id(self.worker_id)
         for region in self.regions:
             validate_shard(region, "regions[]")
+        for k, region in enumerate(self.regions):
+            # nested or repeated shards would subscribe twice: every batch would arrive twice
+            inner = [other for j, other in enumerate(self.regions) if j != k and other.startswith(region)]
+            if inner:
+                raise InvalidMessage("regions[]", f"{inner[0]} lies inside {region}: give disjoint shards",
+                                     reason="invalid_config")
         if self.queue_capacity < 1:
             raise ValueError("queue_capacity must be >= 1")
         if self.block_timeout_s < 0:
