@@ -23,8 +23,9 @@ never shown. Seeds from 1,000,000 are held out (the updater's defaults were chos
 
 ``--compare``: each scene is also streamed, before the timed run, through the plain
 element-by-trip evidence rule (``tests/evidence_reference.py``, what the updater ran
-before it was vectorised); prints its ``on_fused`` figures too and checks that both
-publish exactly the same versions (content hashes and diffs).
+before it was vectorised, and the shift rule measuring every piece of a trip); prints its
+``on_fused`` figures too and checks that both publish exactly the same versions (content
+hashes and diffs).
 
     .venv/bin/python bench/bench_updater.py [--scenes 8] [--trips 40] [--seed 1000000]
         [--change-at 25] [--set diff.tolerance_cap_m=1.0 ...] [--compare] [--fuser classical|learned]
@@ -172,13 +173,14 @@ def plain_evidence() -> Iterator[None]:
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
     import evidence_reference
 
-    saved = hysteresis.trip_offsets, hysteresis.evidence_matrices
+    saved = hysteresis.trip_offsets, hysteresis.evidence_matrices, hysteresis.recent_shift
     hysteresis.trip_offsets = evidence_reference.trip_offsets
     hysteresis.evidence_matrices = evidence_reference.evidence_matrices
+    hysteresis.recent_shift = evidence_reference.recent_shift
     try:
         yield
     finally:
-        hysteresis.trip_offsets, hysteresis.evidence_matrices = saved
+        hysteresis.trip_offsets, hysteresis.evidence_matrices, hysteresis.recent_shift = saved
 
 
 def publication_key(pub: Publication | None) -> object:

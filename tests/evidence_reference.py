@@ -1,7 +1,8 @@
 """The evidence rule written out plainly, element by element and trip by trip.
 
 The reference ``updater.evidence`` must match bit for bit: its vectorised
-``evidence_matrices`` and ``trip_offsets`` only skip work that cannot change a result.
+``evidence_matrices`` and ``trip_offsets``, and ``recent_shift``, only skip work that cannot
+change a result.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ from egcvmap_stream.updater.evidence import (
     Observations,
     TripEvidence,
     nearest_vectors,
+    nearest_vectors_each,
     point_to_polylines_min,
 )
 from egcvmap_stream.updater.identity import resampled_stack
@@ -130,3 +132,46 @@ def match_one_to_one(
                 pairs.append((idx_prev[r], idx_cur[c], float(chamfer[r, c])))
     pairs.sort(key=lambda p: p[1])
     return pairs
+
+
+def recent_shift(
+    element: MapElement,
+    row: NDArray[np.int8],
+    trips: Sequence[TripEvidence],
+    offsets: Sequence[NDArray[np.float64]],
+    config: DiffConfig,
+    cache: object = None,
+) -> NDArray[np.float64] | None:
+    """``evidence.recent_shift`` measuring every piece of each trip, near or not (``cache`` ignored)."""
+    covering = np.flatnonzero(row != UNCOVERED)[-config.evidence_trips :]
+    if len(covering) < config.evidence_trips:
+        return None
+    pts = resampled_stack([element], config.resample_points)[0]
+    closed = element.cls.is_closed
+    tangent = np.roll(pts, -1, axis=0) - np.roll(pts, 1, axis=0) if closed else np.gradient(pts, axis=0)
+    tangent = tangent / np.maximum(np.hypot(*tangent.T), 1e-12)[:, None]
+    need = max(2, int(np.ceil(config.observe_share * len(pts))))
+    rows = np.arange(len(pts))
+    shifts = []
+    for t in covering.tolist():
+        pieces = trips[t].observations.get(element.cls)
+        if pieces is None:
+            continue
+        vec = nearest_vectors_each(pts - offsets[t], pieces, closed)
+        dist = np.hypot(vec[..., 0], vec[..., 1])
+        across = np.abs((vec * tangent[:, None, :]).sum(axis=2)) < config.move_distance_m
+        in_place = (across & (dist < config.move_distance_m)).any(axis=1)
+        candidate = across & (dist >= config.move_distance_m) & (dist < config.shift_reach_m)
+        nearest = np.where(candidate, dist, np.inf).argmin(axis=1)
+        displaced = candidate[rows, nearest]
+        if displaced.sum() < need or in_place.sum() > displaced.sum():
+            continue
+        shifts.append(np.median(vec[rows[displaced], nearest[displaced]], axis=0))
+    if len(shifts) < config.shift_trips:
+        return None
+    stacked = np.stack(shifts)
+    middle = np.median(stacked, axis=0)
+    agree = np.hypot(*(stacked - middle).T) < config.observe_distance_m
+    if agree.sum() < config.shift_trips:
+        return None
+    return np.median(stacked[agree], axis=0)

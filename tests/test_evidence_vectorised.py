@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from evidence_reference import evidence_matrix as reference_matrix
 from evidence_reference import match_one_to_one as reference_match
+from evidence_reference import recent_shift as reference_shift
 from evidence_reference import trip_offset as reference_offset
 
 from egcvmap_stream.domain import ElementClass, MapElement
@@ -19,6 +20,7 @@ from egcvmap_stream.updater.evidence import (
     TripEvidence,
     evidence_matrices,
     evidence_matrix,
+    recent_shift,
     trip_offset,
     trip_offsets,
 )
@@ -143,3 +145,41 @@ def test_resampling_in_bulk_is_resampling_one_by_one() -> None:
     for e, row in zip(elements, stack, strict=True):
         assert row.tobytes() == resample(e.points, N, e.cls.is_closed).tobytes()
     assert resampled_stack(elements[::-1], N, cache).tobytes() == stack[::-1].tobytes()
+
+
+def _shift_case(seed: int) -> tuple[list[TripEvidence], list[MapElement], list[np.ndarray]]:
+    """Trips that see most published lines moved alike by about 1.2 m, some still in place."""
+    rng = np.random.default_rng(seed)
+    published = [_element(rng, ElementClass.LANE_DIVIDER) for _ in range(int(rng.integers(1, 12)))]
+    move = rng.normal(0.0, 1.0, 2)
+    move *= rng.uniform(0.9, 1.6) / np.hypot(*move)
+    trips = []
+    for _ in range(int(rng.integers(3, 7))):
+        pieces = []
+        for e in published:
+            pts = resample(e.points, N)
+            if rng.random() < 0.8:
+                pieces.append(pts + move + rng.normal(0.0, 0.1, (N, 2)))
+            if rng.random() < 0.25:
+                pieces.append(pts + rng.normal(0.0, 0.1, (N, 2)))  # the old paint, faintly
+        pieces += [resample(_element(rng, ElementClass.LANE_DIVIDER).points, N) for _ in range(3)]
+        trips.append(TripEvidence.of({ElementClass.LANE_DIVIDER: np.stack(pieces)}, None))
+    return trips, published, [np.zeros(2)] * len(trips)
+
+
+def test_recent_shift_measures_only_pieces_within_reach_and_matches_measuring_all() -> None:
+    """Pieces beyond ``shift_reach_m`` are skipped; the shift is the same, bit for bit."""
+    found = 0
+    cases = [(*_case(seed)[1:], None) for seed in range(60)] + [_shift_case(seed) for seed in range(60)]
+    for config in (CONFIG, DiffConfig(evidence_trips=2, shift_trips=1)):
+        for trips, published, given in cases:
+            offsets = given or trip_offsets([t.observations for t in trips], published, config)
+            rows = evidence_matrix(published, trips, offsets, config)
+            for element, row in zip(published, rows, strict=True):
+                got = recent_shift(element, row, trips, offsets, config)
+                expected = reference_shift(element, row, trips, offsets, config)
+                assert (got is None) == (expected is None)
+                if got is not None and expected is not None:
+                    assert got.tobytes() == expected.tobytes()
+                    found += 1
+    assert found >= 300, found  # the cases do reach a shift, not only None

@@ -412,7 +412,15 @@ def recent_shift(
         pieces = trips[t].observations.get(element.cls)
         if pieces is None:
             continue
-        vec = nearest_vectors_each(pts - offsets[t], pieces, closed)  # (P, B, 2)
+        local = pts - offsets[t]
+        # Only pieces within shift_reach_m can be in place or displaced; the others change
+        # nothing (each piece is measured on its own, in order), so they are not measured.
+        box = np.concatenate([local.min(axis=0), local.max(axis=0)])[None]
+        near = _within(box, np.concatenate([pieces.min(axis=1), pieces.max(axis=1)], axis=1),
+                       config.shift_reach_m)[0]
+        if not near.any():
+            continue  # nothing within reach: not seen displaced
+        vec = nearest_vectors_each(local, pieces[near], closed)  # (P, B, 2)
         dist = np.hypot(vec[..., 0], vec[..., 1])
         # Across, not along: a dash ending near a point's gap is not a displaced line.
         across = np.abs((vec * tangent[:, None, :]).sum(axis=2)) < config.move_distance_m
