@@ -74,7 +74,7 @@ def validate_shard(value: object, field: str = "shard") -> str:
 
 
 def in_shard(tile: str, shard: str) -> bool:
-    """Whether z19 ``tile`` lies in ``shard`` (its quadkey starts with the shard's)."""
+    """Whether ``tile`` (a z19 tile, or a shard) lies in ``shard``: its quadkey starts with the shard's."""
     return tile.startswith(shard)
 
 

@@ -38,7 +38,7 @@ class WorkerConfig:
             validate_shard(region, "regions[]")
         for k, region in enumerate(self.regions):
             # nested or repeated shards would subscribe twice: every batch would arrive twice
-            inner = [other for j, other in enumerate(self.regions) if j != k and other.startswith(region)]
+            inner = [other for j, other in enumerate(self.regions) if j != k and in_shard(other, region)]
             if inner:
                 raise InvalidMessage("regions[]", f"{inner[0]} lies inside {region}: give disjoint shards",
                                      reason="invalid_config")
