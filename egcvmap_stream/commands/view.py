@@ -27,7 +27,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--connect", action="append", default=[], metavar="EP",
                         help="router endpoint (repeatable; default tcp/127.0.0.1:7447)")
     parser.add_argument("--region", action="append", default=[], metavar="QK12",
-                        help="replicate every tile of this z12 region (repeatable)")
+                        help="replicate every tile of this z12 region, or of a finer shard of one: a "
+                             "quadkey prefix of 13-19 digits (repeatable)")
     parser.add_argument("--tile", action="append", default=[], metavar="QK19",
                         help="replicate this z19 tile (repeatable); with neither --region nor --tile, "
                         "every region that publishes is discovered")
@@ -69,7 +70,7 @@ def rerun_callback(logger: RerunMapLogger) -> Callable[[TileChange], None]:
 
 def run(args: argparse.Namespace) -> int:
     from egcvmap_stream.errors import DatasetError, EgcvmapError
-    from egcvmap_stream.tiles import validate_region, validate_tile
+    from egcvmap_stream.tiles import validate_shard, validate_tile
     from egcvmap_stream.transport.lifecycle import stop_event_on_signals
     from egcvmap_stream.transport.session import DEFAULT_ROUTER_ENDPOINT, SessionConfig, open_session
     from egcvmap_stream.viewer.live import LiveSource
@@ -81,7 +82,7 @@ def run(args: argparse.Namespace) -> int:
         for tile in args.tile:
             validate_tile(tile, "--tile")
         for region in args.region:
-            validate_region(region, "--region")
+            validate_shard(region, "--region")
     except EgcvmapError as exc:
         print(f"egcvmap view: {exc}", file=sys.stderr)
         return 2

@@ -23,7 +23,7 @@ import zenoh
 from egcvmap_stream.errors import EgcvmapError
 from egcvmap_stream.keyexpr import REGION_ALL, KeyKind, parse_tile_from_key, region_key
 from egcvmap_stream.planner import TileChange, TileSubscriber
-from egcvmap_stream.tiles import region_of, validate_region, validate_tile
+from egcvmap_stream.tiles import in_shard, region_of, validate_shard, validate_tile
 from egcvmap_stream.transport.queries import get_replies
 from egcvmap_stream.transport.subscribers import Received, subscribe
 from egcvmap_stream.viewer.model import ViewModel
@@ -40,7 +40,7 @@ class LiveSource:
         self._session = session
         self._model = model
         self._tiles = tuple(validate_tile(t, "--tile") for t in tiles)
-        self._regions = tuple(validate_region(r, "--region") for r in regions)
+        self._regions = tuple(validate_shard(r, "--region") for r in regions)
         self._extra = on_change
         self._query_timeout_s = query_timeout_s
         self._lock = threading.Lock()
@@ -65,9 +65,8 @@ class LiveSource:
 
     def start(self) -> LiveSource:
         if self._tiles:
-            # Tiles of a region a --region also names are served by that region's subscriber.
-            wanted = set(self._regions)
-            tiles = [t for t in self._tiles if region_of(t) not in wanted]
+            # Tiles inside a region (or shard) a --region also names are served by its subscriber.
+            tiles = [t for t in self._tiles if not any(in_shard(t, r) for r in self._regions)]
             if tiles:
                 self._add("tiles", TileSubscriber(self._session, tiles=tiles, on_change=self.on_change,
                                                   query_timeout_s=self._query_timeout_s))

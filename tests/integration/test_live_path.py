@@ -17,6 +17,8 @@ from egcvmap_stream.transport.queries import declare_queryable, get_replies, rep
 from egcvmap_stream.updater.diff import EMPTY_CONTENT_HASH
 from egcvmap_stream.updater.hashing import content_hash_of_update
 from egcvmap_stream.vehicle import VehiclePublisher
+from egcvmap_stream.viewer.live import LiveSource
+from egcvmap_stream.viewer.model import ViewModel
 from egcvmap_stream.worker.config import WorkerConfig
 from egcvmap_stream.worker.service import TileWorker
 
@@ -178,9 +180,11 @@ def test_two_workers_split_one_region_by_shard(client_session) -> None:
     assert [t[:18] for t in tiles] == [shards[0], shards[0], shards[1], shards[1]]
     sent: dict[str, int] = dict.fromkeys(tiles, 0)
     trips: list[str] = []
+    view = ViewModel()
     with _worker(client_session(), "shard-a", (shards[0],)) as worker_a, \
             _worker(client_session(), "shard-b", (shards[1],)) as worker_b, \
             TileSubscriber(client_session(), region=tiles[0][:12]) as planner, \
+            LiveSource(client_session(), view, regions=(shards[1],)), \
             VehiclePublisher(client_session()) as vehicle:
         for i in range(12):
             trip = synthetic_trip(tiles, i, seed=4)
@@ -195,3 +199,6 @@ def test_two_workers_split_one_region_by_shard(client_session) -> None:
             assert worker.metrics.rejected_total() == 0  # no batch of the other shard reached it
             assert sorted(worker.loop.history.tiles()) == sorted(mine)
             assert wait_for(lambda w=worker, m=mine: _settled(w, planner, m, trips), 30.0), planner.versions()
+        # a view of one shard replicates that shard's tiles only, at the planner's versions
+        expected_view = {t: planner.versions()[t] for t in tiles[2:]}
+        assert wait_for(lambda: view.versions() == expected_view, 20.0), view.versions()
