@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 import re
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -76,6 +77,12 @@ def validate_shard(value: object, field: str = "shard") -> str:
 def in_shard(tile: str, shard: str) -> bool:
     """Whether ``tile`` (a z19 tile, or a shard) lies in ``shard``: its quadkey starts with the shard's."""
     return tile.startswith(shard)
+
+
+def outermost_shards(shards: Sequence[str]) -> tuple[str, ...]:
+    """``shards`` without repeats and without those inside another one, in their given order."""
+    unique = tuple(dict.fromkeys(shards))
+    return tuple(s for s in unique if not any(o != s and in_shard(s, o) for o in unique))
 
 
 def region_of(tile: str) -> str:

@@ -17,6 +17,7 @@ from egcvmap_stream.tiles import (
     context_box_lonlat,
     lonlat_to_tile_xy,
     neighbours,
+    outermost_shards,
     quadkey_to_tile_xy,
     region_of,
     split_trip,
@@ -238,3 +239,11 @@ def test_split_loses_nothing_and_stays_inside(points: list, lat: float, margin_m
 def test_tile_of_clamps_polar_latitudes() -> None:
     assert lonlat_to_tile_xy(0.0, 89.9)[1] == 0
     assert lonlat_to_tile_xy(0.0, -89.9)[1] == (1 << 19) - 1
+
+
+def test_outermost_shards_drops_repeats_and_nested_ones() -> None:
+    region = "132121102130"
+    assert outermost_shards([region + "1", region, region + "12", region]) == (region,)
+    assert outermost_shards([region + "1", region + "2", region + "1"]) == (region + "1", region + "2")
+    assert outermost_shards([region + "10", region + "1"]) == (region + "1",)
+    assert outermost_shards([]) == ()

@@ -23,7 +23,7 @@ import zenoh
 from egcvmap_stream.errors import EgcvmapError
 from egcvmap_stream.keyexpr import REGION_ALL, KeyKind, parse_tile_from_key, region_key
 from egcvmap_stream.planner import TileChange, TileSubscriber
-from egcvmap_stream.tiles import in_shard, region_of, validate_shard, validate_tile
+from egcvmap_stream.tiles import in_shard, outermost_shards, region_of, validate_shard, validate_tile
 from egcvmap_stream.transport.queries import get_replies
 from egcvmap_stream.transport.subscribers import Received, subscribe
 from egcvmap_stream.viewer.model import ViewModel
@@ -40,7 +40,8 @@ class LiveSource:
         self._session = session
         self._model = model
         self._tiles = tuple(validate_tile(t, "--tile") for t in tiles)
-        self._regions = tuple(validate_shard(r, "--region") for r in regions)
+        # a shard inside another one named is already replicated by that one's subscriber
+        self._regions = outermost_shards([validate_shard(r, "--region") for r in regions])
         self._extra = on_change
         self._query_timeout_s = query_timeout_s
         self._lock = threading.Lock()

@@ -185,6 +185,7 @@ def test_two_workers_split_one_region_by_shard(client_session) -> None:
             _worker(client_session(), "shard-b", (shards[1],)) as worker_b, \
             TileSubscriber(client_session(), region=tiles[0][:12]) as planner, \
             LiveSource(client_session(), view, regions=(shards[1],)), \
+            LiveSource(client_session(), ViewModel(), regions=(shards[1], tiles[0][:12])) as whole, \
             VehiclePublisher(client_session()) as vehicle:
         for i in range(12):
             trip = synthetic_trip(tiles, i, seed=4)
@@ -202,3 +203,4 @@ def test_two_workers_split_one_region_by_shard(client_session) -> None:
         # a view of one shard replicates that shard's tiles only, at the planner's versions
         expected_view = {t: planner.versions()[t] for t in tiles[2:]}
         assert wait_for(lambda: view.versions() == expected_view, 20.0), view.versions()
+        assert whole.regions() == [tiles[0][:12]]  # the shard inside the region is not replicated twice
