@@ -20,9 +20,9 @@ import torch
 from torch.utils.flop_counter import FlopCounterMode
 
 from egcvmap_stream.domain import TileExtent
+from egcvmap_stream.fusers import load_learned_fuser
 from egcvmap_stream.fusion.classical import ClassicalFuser
 from egcvmap_stream.fusion.clustering import cluster_elements
-from egcvmap_stream.fusion.learned import LearnedFuser
 from egcvmap_stream.model.features import collate, tile_features
 from egcvmap_stream.model.inference import decode_tile
 from egcvmap_stream.sim import SimConfig, simulate_scene
@@ -77,7 +77,7 @@ def main() -> None:
     extent = TileExtent()
     scenes = [simulate_scene(args.seed + i, SimConfig(n_trips=args.trips)) for i in range(args.tiles)]
     tiles = [s.trips for s in scenes]
-    learned = LearnedFuser(args.checkpoint, num_threads=1)
+    learned = load_learned_fuser(args.checkpoint, num_threads=1)
     classical = ClassicalFuser()
     for trips in tiles[:3]:  # warm-up
         learned.fuse(trips, extent)

@@ -26,7 +26,7 @@ import numpy as np
 import shapely
 
 from egcvmap_stream.domain import MapElement
-from egcvmap_stream.fusion.factory import make_fuser
+from egcvmap_stream.fusers import make_fuser
 from egcvmap_stream.sim import DistrictConfig, simulate_district
 from egcvmap_stream.tiles import TileFrame, split_trip
 from egcvmap_stream.updater.config import TriggerConfig, UpdaterConfig, WindowConfig

@@ -23,7 +23,7 @@ from pathlib import Path
 
 from egcvmap_stream import codec
 from egcvmap_stream.errors import ModelError
-from egcvmap_stream.fusion.factory import make_fuser
+from egcvmap_stream.fusers import make_fuser
 from egcvmap_stream.keyexpr import trips_key
 from egcvmap_stream.recording import read_messages
 from egcvmap_stream.replay.runner import check_recording

@@ -45,8 +45,8 @@ import numpy as np
 from bench_map_change import GONE, SHOWN, matched_share, observes
 
 from egcvmap_stream.domain import LocalTrip, MapElement, TripBatch
+from egcvmap_stream.fusers import make_fuser
 from egcvmap_stream.fusion.base import Fuser
-from egcvmap_stream.fusion.factory import make_fuser
 from egcvmap_stream.sim import ChangeConfig, SimConfig, SimScene, simulate_scene
 from egcvmap_stream.tiles import TileFrame, tile_of
 from egcvmap_stream.updater import Publication, UpdaterConfig, hysteresis

@@ -33,7 +33,7 @@ import msgpack
 from egcvmap_stream import codec
 from egcvmap_stream.domain import Trip, TripBatch
 from egcvmap_stream.errors import EgcvmapError
-from egcvmap_stream.fusion.factory import make_fuser
+from egcvmap_stream.fusers import make_fuser
 from egcvmap_stream.keyexpr import metrics_key, trips_key, update_key
 from egcvmap_stream.sim import DistrictConfig, simulate_district
 from egcvmap_stream.tiles import TileFrame, region_of, split_trip, tile_xy_to_quadkey

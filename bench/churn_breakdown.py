@@ -38,7 +38,7 @@ from bench_map_change import matched_share
 from bench_updater import TILE, to_batch
 
 from egcvmap_stream.domain import LocalTrip, MapElement, TileExtent
-from egcvmap_stream.fusion.factory import make_fuser
+from egcvmap_stream.fusers import make_fuser
 from egcvmap_stream.sim import SimConfig, simulate_scene
 from egcvmap_stream.tiles import TileFrame
 from egcvmap_stream.updater import DiffConfig, UpdaterConfig

@@ -30,8 +30,8 @@ import numpy as np
 from egcvmap_stream.commands.train_data import training_families
 from egcvmap_stream.domain import Condition, ElementClass, MapElement, TileExtent
 from egcvmap_stream.evaluation import EvalConfig, _prepare, evaluate, nearest_chamfer
+from egcvmap_stream.fusers import load_learned_fuser
 from egcvmap_stream.fusion.classical import ClassicalFuser
-from egcvmap_stream.fusion.learned import LearnedFuser
 from egcvmap_stream.model.inference import suppress_duplicates
 from egcvmap_stream.sim import Fleet, SimConfig, SimScene, simulate_scene
 
@@ -102,7 +102,7 @@ def main() -> None:
     gts = [s.ground_truth for s in scenes]
     outputs = {
         "classical": [ClassicalFuser().fuse(s.trips, extent) for s in scenes],
-        "learned": [LearnedFuser(duplicate_factor=1.0).fuse(s.trips, extent) for s in scenes],
+        "learned": [load_learned_fuser(duplicate_factor=1.0).fuse(s.trips, extent) for s in scenes],
     }
     settings = [tuple(float(x) for x in item.split(":")) for item in args.settings.split(",")]
     print(f"{args.scenes} scenes from seed {args.set}\n")

@@ -28,9 +28,9 @@ import numpy as np
 import shapely
 
 from egcvmap_stream.domain import ELEMENT_CLASSES, ElementClass, MapElement, TileExtent
+from egcvmap_stream.fusers import load_learned_fuser
 from egcvmap_stream.fusion.base import Fuser
 from egcvmap_stream.fusion.classical import ClassicalFuser
-from egcvmap_stream.fusion.learned import LearnedFuser
 from egcvmap_stream.sim import SimConfig, simulate_scene
 
 PAIR_M = 1.5  # a prediction farther than this from a truth element is not its estimate
@@ -83,7 +83,7 @@ def main() -> None:
     extent = TileExtent()
     half = extent.size_m / 2.0
     box = shapely.box(-half, -half, half, half)
-    fusers: dict[str, Fuser] = {"classical": ClassicalFuser(), "learned": LearnedFuser()}
+    fusers: dict[str, Fuser] = {"classical": ClassicalFuser(), "learned": load_learned_fuser()}
     rows: dict[tuple[str, ElementClass], list[tuple[float, float]]] = {}
     observing: dict[ElementClass, list[int]] = {c: [] for c in ELEMENT_CLASSES}
     for k in range(args.scenes):

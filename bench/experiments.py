@@ -29,6 +29,7 @@ from pathlib import Path
 import egcvmap_stream.fusion
 from egcvmap_stream.domain import Condition, LocalTrip, MapElement, TileExtent
 from egcvmap_stream.evaluation import evaluate
+from egcvmap_stream.fusers import load_learned_fuser
 from egcvmap_stream.fusion.classical import ClassicalFuser
 from egcvmap_stream.fusion.learned import LearnedFuser
 from egcvmap_stream.fusion.single_trip import SingleTripFuser
@@ -225,7 +226,7 @@ def table_ablation(r: Runner, checkpoints: dict[str, str]) -> list[str]:
         if path is None:
             lines.append(f"| {row} | {label} | not trained | | | | |")
             continue
-        fuser = LearnedFuser(path)
+        fuser = load_learned_fuser(path)
         rows = r.result(key_of(fuser), fuser.fuse, "normal", max_trips=3 if row == "A" else None)
         lines.append(
             f"| {row} | {label} | {key_of(fuser)} | "
@@ -275,7 +276,7 @@ def main() -> None:
             if kind != "unseen":
                 runner.result("single-trip", SingleTripFuser().fuse, kind)
         return
-    learned = LearnedFuser(args.anchored)
+    learned = load_learned_fuser(args.anchored)
     tables = args.tables.split(",")
     out: list[str] = []
     if "main" in tables:
@@ -290,10 +291,10 @@ def main() -> None:
     if "variants" in tables:
         variants = {"anchored (shipped)" if args.anchored is None else f"anchored ({args.anchored})": learned}
         if args.paper:
-            variants["paper"] = LearnedFuser(args.paper)
+            variants["paper"] = load_learned_fuser(args.paper)
         for item in filter(None, args.variants.split(",")):
             name, path = item.split("=", 1)
-            variants[name] = LearnedFuser(path)
+            variants[name] = load_learned_fuser(path)
         out += ["### paper vs anchored under the same budget", "", *table_variants(runner, variants), ""]
     if args.card_json is not None:
         args.card_json.write_text(json.dumps(summary(runner, learned), indent=1))

@@ -16,8 +16,8 @@ from pathlib import Path
 
 from egcvmap_stream.domain import TileExtent
 from egcvmap_stream.evaluation import evaluate
+from egcvmap_stream.fusers import load_learned_fuser
 from egcvmap_stream.fusion.classical import ClassicalFuser
-from egcvmap_stream.fusion.learned import LearnedFuser
 from egcvmap_stream.model.checkpoint import make_payload, model_from_payload, weights_hash
 from egcvmap_stream.sim import SimConfig, simulate_scene
 from egcvmap_stream.weights import read_checkpoint, write_checkpoint
@@ -51,7 +51,7 @@ def main() -> None:
     write_checkpoint(payload, args.out)
     # the figure the CI test checks: mAP on a small fixed simulated set, through the real fuser
     scenes = [simulate_scene(seed, SimConfig(n_trips=10)) for seed in CI_SEEDS]
-    fuser = LearnedFuser(args.out)
+    fuser = load_learned_fuser(args.out)
     extent = TileExtent()
     result = evaluate([s.ground_truth for s in scenes], [fuser.fuse(s.trips, extent) for s in scenes])
     classical = ClassicalFuser()

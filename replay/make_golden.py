@@ -199,7 +199,7 @@ def _put_raw(session: object, key: str, payload: bytes) -> None:
 
 def _learned_available() -> bool:
     from egcvmap_stream.errors import ModelError
-    from egcvmap_stream.fusion.factory import make_fuser
+    from egcvmap_stream.fusers import make_fuser
 
     try:
         make_fuser("learned")

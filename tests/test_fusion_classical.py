@@ -8,9 +8,9 @@ from baseline_scenes import CROSS, EXTENT, LANE, STOP, road_scene
 
 from egcvmap_stream.domain import LocalTrip, MapElement
 from egcvmap_stream.evaluation import evaluate
+from egcvmap_stream.fusers import make_fuser
 from egcvmap_stream.fusion.classical import ClassicalConfig, ClassicalFuser
 from egcvmap_stream.fusion.clustering import ClusterConfig, cluster_elements, join_fragments
-from egcvmap_stream.fusion.factory import make_fuser
 from egcvmap_stream.fusion.polylines import align_ring, resample_batch
 from egcvmap_stream.fusion.single_trip import SingleTripFuser
 from egcvmap_stream.geometry import resample

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from egcvmap_stream.domain import ElementClass, LocalTrip, MapElement, TileExtent
-from egcvmap_stream.fusion.factory import make_fuser
+from egcvmap_stream.fusers import make_fuser
 from egcvmap_stream.fusion.single_trip import SingleTripFuser
 
 LANE = ElementClass.LANE_DIVIDER

@@ -11,7 +11,7 @@ from model_scenes import EXTENT, ground_truth, noisy_trips, tiny
 
 from egcvmap_stream.domain import ElementClass
 from egcvmap_stream.errors import ModelError
-from egcvmap_stream.fusion.learned import LearnedFuser
+from egcvmap_stream.fusers import load_learned_fuser
 from egcvmap_stream.model.checkpoint import (
     from_bytes,
     make_payload,
@@ -45,7 +45,7 @@ def test_payload_round_trips_with_weights_only(checkpoint: Path) -> None:
 
 
 def test_learned_fuser_follows_the_fuser_contract(checkpoint: Path) -> None:
-    fuser = LearnedFuser(checkpoint, num_threads=1)
+    fuser = load_learned_fuser(checkpoint, num_threads=1)
     assert fuser.name == "learned"
     assert weights_hash(fuser.model) in fuser.model_id
     trips = noisy_trips(ground_truth(), 5, seed=4)
@@ -60,7 +60,7 @@ def test_learned_fuser_follows_the_fuser_contract(checkpoint: Path) -> None:
         if e.cls.is_closed:
             assert len(e.points) == 4 and not np.allclose(e.points[0], e.points[-1])
     assert fuser.fuse([], EXTENT) == []
-    confident = LearnedFuser(checkpoint, score_threshold=0.99, top_k=2)
+    confident = load_learned_fuser(checkpoint, score_threshold=0.99, top_k=2)
     assert len(confident.fuse(trips, EXTENT)) <= 2
     batched = fuser.fuse_many([trips, trips[:2]], EXTENT)
     assert len(batched[0]) == len(out)
@@ -70,4 +70,4 @@ def test_learned_fuser_follows_the_fuser_contract(checkpoint: Path) -> None:
 
 def test_missing_checkpoint_is_a_model_error(tmp_path: Path) -> None:
     with pytest.raises(ModelError):
-        LearnedFuser(tmp_path / "absent.pt")
+        load_learned_fuser(tmp_path / "absent.pt")

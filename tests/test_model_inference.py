@@ -52,10 +52,10 @@ def test_a_copy_does_not_suppress_further_copies_a_kept_line_does() -> None:
 
 def test_the_learned_fuser_down_scores_duplicates_and_names_it_in_its_model_id() -> None:
     from egcvmap_stream.domain import TileExtent
-    from egcvmap_stream.fusion.learned import LearnedFuser
+    from egcvmap_stream.fusers import load_learned_fuser
     from egcvmap_stream.sim import SimConfig, simulate_scene
 
-    plain, deduped = LearnedFuser(duplicate_factor=1.0), LearnedFuser()
+    plain, deduped = load_learned_fuser(duplicate_factor=1.0), load_learned_fuser()
     assert "+dup" not in plain.model_id
     assert f"+dup{DUPLICATE_RADIUS_M:g}x{DUPLICATE_FACTOR:g}(" in deduped.model_id
     extent = TileExtent()
@@ -70,4 +70,4 @@ def test_the_learned_fuser_down_scores_duplicates_and_names_it_in_its_model_id()
             lowered += y.score < x.score - 1e-12
     assert lowered > 0
     with pytest.raises(ValueError, match="duplicate_factor"):
-        LearnedFuser(duplicate_factor=1.5)
+        load_learned_fuser(duplicate_factor=1.5)

@@ -9,7 +9,7 @@ import torch
 
 from egcvmap_stream.domain import TileExtent
 from egcvmap_stream.evaluation import evaluate
-from egcvmap_stream.fusion.factory import make_fuser
+from egcvmap_stream.fusers import make_fuser
 from egcvmap_stream.sim import SimConfig, simulate_scene
 from egcvmap_stream.weights import DEFAULT_CHECKPOINT
 

@@ -172,7 +172,7 @@ def test_learned_replay_is_identical_across_thread_counts_and_processes(tmp_path
     import sys
 
     from egcvmap_stream.errors import ModelError
-    from egcvmap_stream.fusion.factory import make_fuser
+    from egcvmap_stream.fusers import make_fuser
 
     try:
         fuser = make_fuser("learned", num_threads=2)

@@ -84,7 +84,7 @@ def run(args: argparse.Namespace) -> int:
     from egcvmap_stream.datasets import list_scenes, read_scene, write_predictions
     from egcvmap_stream.domain import TileExtent
     from egcvmap_stream.errors import DatasetError
-    from egcvmap_stream.fusion.factory import make_fuser
+    from egcvmap_stream.fusers import make_fuser
 
     try:
         frame = parse_origin(args.origin) if args.crs == "wgs84" else None

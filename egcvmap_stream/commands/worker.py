@@ -72,7 +72,7 @@ def run(args: argparse.Namespace) -> int:
     import threading
 
     from egcvmap_stream.errors import EgcvmapError, StateError
-    from egcvmap_stream.fusion.factory import make_fuser
+    from egcvmap_stream.fusers import make_fuser
     from egcvmap_stream.ratelimit import RateLimitConfig
     from egcvmap_stream.store import TileStore
     from egcvmap_stream.transport.lifecycle import stop_event_on_signals

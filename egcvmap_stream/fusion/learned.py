@@ -3,14 +3,14 @@
 Trips in tile-local metres in, scored elements out: features are resampled and normalised
 by the tile's extent; an anchored model first clusters the trips classically (every
 cluster becomes a query); predictions are denormalised, crosswalks emitted as closed rings,
-clipped to the tile. Weights load once, at construction.
+clipped to the tile. The fuser takes a loaded checkpoint payload: reading the file and
+setting torch's process-wide threads are the edge's job (``egcvmap_stream.fusers``).
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import fields
-from pathlib import Path
 from typing import Any
 
 import torch
@@ -20,7 +20,6 @@ from egcvmap_stream.fusion.clustering import ClusterConfig, cluster_elements
 from egcvmap_stream.model.checkpoint import model_from_payload, weights_hash
 from egcvmap_stream.model.features import collate, tile_features
 from egcvmap_stream.model.inference import DUPLICATE_FACTOR, DUPLICATE_RADIUS_M, decode_tile
-from egcvmap_stream.weights import read_checkpoint
 
 #: Defaults for evaluation: keep every scored element.
 EVAL_SCORE_THRESHOLD = 0.0
@@ -36,29 +35,23 @@ def cluster_config_from(payload: dict[str, Any]) -> ClusterConfig:
 
 
 class LearnedFuser:
-    """``fuse(trips, extent)`` with a trained checkpoint (default: the shipped one).
+    """``fuse(trips, extent)`` with a trained checkpoint's payload (``model.checkpoint``).
 
     ``score_threshold`` drops elements scored below it; ``top_k`` keeps the best ``k``
-    (``None``: all); ``num_threads`` sets torch's intra-op threads for this process;
-    ``duplicate_factor`` multiplies the score of a duplicate line (``model.inference.
-    suppress_duplicates``; 1 leaves duplicates as the network scores them).
+    (``None``: all); ``duplicate_factor`` multiplies the score of a duplicate line
+    (``model.inference.suppress_duplicates``; 1 leaves duplicates as the network scores them).
     """
 
     def __init__(
         self,
-        checkpoint_path: str | Path | None = None,
+        payload: dict[str, Any],
         score_threshold: float = EVAL_SCORE_THRESHOLD,
         top_k: int | None = None,
-        num_threads: int | None = 1,
         duplicate_factor: float = DUPLICATE_FACTOR,
     ) -> None:
-        if num_threads is not None:
-            torch.set_num_threads(num_threads)
-        payload, source = read_checkpoint(checkpoint_path)
         self.model = model_from_payload(payload)
         self.config = self.model.config
         self.card: dict[str, Any] = dict(payload.get("card", {}))
-        self.source = source
         self.cluster_config = cluster_config_from(payload)
         self.score_threshold = float(score_threshold)
         self.top_k = top_k

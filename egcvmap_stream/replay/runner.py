@@ -71,7 +71,7 @@ class Progress:
 
 def build_fuser(run: RecordedRun) -> Fuser:
     """The fuser the recording names, with its recorded options."""
-    from egcvmap_stream.fusion.factory import make_fuser
+    from egcvmap_stream.fusers import make_fuser
 
     return make_fuser(run.fuser_name, **run.fuser_options)
 
