@@ -83,7 +83,8 @@ def run(args: argparse.Namespace) -> int:
         open_session,
         open_session_from_file,
     )
-    from egcvmap_stream.updater.config import SECOND_NS, TriggerConfig, UpdaterConfig, WindowConfig
+    from egcvmap_stream.updater.config import SECOND_NS, TriggerConfig, WindowConfig
+    from egcvmap_stream.updater.tile_updater import UpdaterConfig
     from egcvmap_stream.worker.config import WorkerConfig
     from egcvmap_stream.worker.service import TileWorker
 

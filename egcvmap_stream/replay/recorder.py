@@ -21,7 +21,7 @@ from egcvmap_stream.errors import InvalidMessage
 from egcvmap_stream.fusion.base import Fuser
 from egcvmap_stream.ratelimit import RateLimitConfig
 from egcvmap_stream.recording import RecordingWriter, SchemaRecord
-from egcvmap_stream.updater.config import UpdaterConfig
+from egcvmap_stream.updater.tile_updater import UpdaterConfig
 from egcvmap_stream.worker.config import WorkerConfig
 from egcvmap_stream.worker.decisions import DECISIONS_FORMAT, EVENT_KINDS
 from egcvmap_stream.worker.loop import wire_model_id

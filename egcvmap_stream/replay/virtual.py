@@ -19,7 +19,7 @@ from egcvmap_stream.recording import RecordingWriter
 from egcvmap_stream.replay.recorder import WorkerRecording, run_metadata
 from egcvmap_stream.testing import FakeClock
 from egcvmap_stream.transport.subscribers import Received
-from egcvmap_stream.updater.config import UpdaterConfig
+from egcvmap_stream.updater.tile_updater import UpdaterConfig
 from egcvmap_stream.worker.config import WorkerConfig
 from egcvmap_stream.worker.loop import WorkerLoop, list_outbox
 

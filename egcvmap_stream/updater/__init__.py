@@ -4,11 +4,17 @@ Pure and clock-injected: every method takes ``now_ns``; nothing here fuses, publ
 reads a clock. ``UpdaterConfig(...).build(tile)`` makes one tile's ``TileUpdater``.
 """
 
-from egcvmap_stream.updater.config import DiffConfig, TriggerConfig, UpdaterConfig, WindowConfig
+from egcvmap_stream.updater.config import DiffConfig, TriggerConfig, WindowConfig
 from egcvmap_stream.updater.diff import DiffMismatch, apply_diff, diff_updates, empty_update
 from egcvmap_stream.updater.hashing import content_hash_local, content_hash_of_update
 from egcvmap_stream.updater.state import PublishedState, UpdaterCounters, UpdaterState
-from egcvmap_stream.updater.tile_updater import BatchOutcome, FusionRequest, Publication, TileUpdater
+from egcvmap_stream.updater.tile_updater import (
+    BatchOutcome,
+    FusionRequest,
+    Publication,
+    TileUpdater,
+    UpdaterConfig,
+)
 from egcvmap_stream.updater.triggers import Pending
 
 __all__ = [

@@ -1,19 +1,15 @@
-"""Configuration of the tile updater: window, triggers, diffs. Frozen values, apart from state.
+"""Configuration of the tile updater's parts: window, triggers, diffs. Frozen values, apart from state.
 
-Every field has a documented default; ``UpdaterConfig.to_dict()`` gives the plain form a
-recording stores as metadata and ``UpdaterConfig.from_dict()`` rebuilds it for replay.
+Every field has a documented default. ``tile_updater.UpdaterConfig`` holds the three parts
+and builds a tile's updater, beside the updater itself, so this module imports no part of
+the updater.
 """
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field, fields
-from typing import TYPE_CHECKING, Any
+from dataclasses import dataclass
 
 from egcvmap_stream.errors import InvalidMessage
-
-if TYPE_CHECKING:
-    from egcvmap_stream.updater.state import UpdaterState
-    from egcvmap_stream.updater.tile_updater import TileUpdater
 
 SECOND_NS = 1_000_000_000
 DAY_NS = 86_400 * SECOND_NS
@@ -165,60 +161,6 @@ class DiffConfig:
                  "must be in [1, evidence_trips]")
         _require(self.shift_distance_m > 0, "diff.shift_distance_m", "must be > 0")
         _require(self.shift_reach_m > self.move_distance_m, "diff.shift_reach_m", "must be > move_distance_m")
-
-
-@dataclass(frozen=True, slots=True)
-class UpdaterConfig:
-    """The whole tile updater's configuration; ``build`` makes one tile's updater."""
-
-    window: WindowConfig = field(default_factory=WindowConfig)
-    triggers: TriggerConfig = field(default_factory=TriggerConfig)
-    diff: DiffConfig = field(default_factory=DiffConfig)
-
-    def build(self, tile: str, resume: UpdaterState | None = None) -> TileUpdater:
-        """A fresh updater for ``tile``, or one continuing from a snapshot (``resume``)."""
-        from egcvmap_stream.updater.tile_updater import TileUpdater
-
-        return TileUpdater(self, tile, resume)
-
-    def to_dict(self) -> dict[str, dict[str, Any]]:
-        """Plain JSON/msgpack-able form: ``{"window": {...}, "triggers": {...}, "diff": {...}}``."""
-        return {"window": asdict(self.window), "triggers": asdict(self.triggers), "diff": asdict(self.diff)}
-
-    @classmethod
-    def from_dict(cls, data: object) -> UpdaterConfig:
-        """Inverse of ``to_dict``; missing fields take defaults, unknown ones are refused."""
-        if not isinstance(data, dict):
-            raise InvalidMessage("config", "must be a map")
-        parts: dict[str, Any] = {}
-        for name, part_cls in (("window", WindowConfig), ("triggers", TriggerConfig), ("diff", DiffConfig)):
-            parts[name] = _part_from_dict(part_cls, data.get(name, {}), name)
-        unknown = set(data) - set(parts)
-        if unknown:
-            raise InvalidMessage(f"config.{sorted(map(str, unknown))[0]}", "unknown section")
-        return cls(**parts)
-
-
-def _part_from_dict(part_cls: Any, data: object, name: str) -> Any:
-    if not isinstance(data, dict):
-        raise InvalidMessage(name, "must be a map")
-    known = {f.name: f for f in fields(part_cls)}
-    kwargs: dict[str, Any] = {}
-    for key, value in data.items():
-        if key not in known:
-            raise InvalidMessage(f"{name}.{key}", "unknown field")
-        default = getattr(part_cls(), key)
-        if isinstance(default, bool) or isinstance(value, bool):
-            raise InvalidMessage(f"{name}.{key}", "must be a number")
-        if isinstance(default, int):
-            if not isinstance(value, int):
-                raise InvalidMessage(f"{name}.{key}", "must be an integer")
-        elif isinstance(default, float):
-            if not isinstance(value, (int, float)):
-                raise InvalidMessage(f"{name}.{key}", "must be a number")
-            value = float(value)
-        kwargs[key] = value
-    return part_cls(**kwargs)
 
 
 def _require(ok: bool, field_path: str, detail: str) -> None:

@@ -23,12 +23,13 @@ from __future__ import annotations
 import logging
 from collections import Counter
 from collections.abc import Sequence
-from dataclasses import dataclass, fields, replace
+from dataclasses import asdict, dataclass, field, fields, replace
+from typing import Any
 
 from egcvmap_stream.domain import LocalTrip, MapElement, TileDiff, TileExtent, TileUpdate, TripBatch, TripKey
-from egcvmap_stream.errors import StateError
+from egcvmap_stream.errors import InvalidMessage, StateError
 from egcvmap_stream.tiles import TileFrame
-from egcvmap_stream.updater.config import UpdaterConfig
+from egcvmap_stream.updater.config import DiffConfig, TriggerConfig, WindowConfig
 from egcvmap_stream.updater.diff import diff_updates, empty_update
 from egcvmap_stream.updater.evidence import TripEvidence
 from egcvmap_stream.updater.hashing import content_hash_local
@@ -86,6 +87,63 @@ class Publication:
 
     update: TileUpdate
     diff: TileDiff
+
+
+@dataclass(frozen=True, slots=True)
+class UpdaterConfig:
+    """The whole tile updater's configuration; ``build`` makes one tile's updater.
+
+    ``to_dict()`` gives the plain form a recording stores as metadata and ``from_dict()``
+    rebuilds it for replay.
+    """
+
+    window: WindowConfig = field(default_factory=WindowConfig)
+    triggers: TriggerConfig = field(default_factory=TriggerConfig)
+    diff: DiffConfig = field(default_factory=DiffConfig)
+
+    def build(self, tile: str, resume: UpdaterState | None = None) -> TileUpdater:
+        """A fresh updater for ``tile``, or one continuing from a snapshot (``resume``)."""
+        return TileUpdater(self, tile, resume)
+
+    def to_dict(self) -> dict[str, dict[str, Any]]:
+        """Plain JSON/msgpack-able form: ``{"window": {...}, "triggers": {...}, "diff": {...}}``."""
+        return {"window": asdict(self.window), "triggers": asdict(self.triggers), "diff": asdict(self.diff)}
+
+    @classmethod
+    def from_dict(cls, data: object) -> UpdaterConfig:
+        """Inverse of ``to_dict``; missing fields take defaults, unknown ones are refused."""
+        if not isinstance(data, dict):
+            raise InvalidMessage("config", "must be a map")
+        parts: dict[str, Any] = {}
+        for name, part_cls in (("window", WindowConfig), ("triggers", TriggerConfig), ("diff", DiffConfig)):
+            parts[name] = _part_from_dict(part_cls, data.get(name, {}), name)
+        unknown = set(data) - set(parts)
+        if unknown:
+            raise InvalidMessage(f"config.{sorted(map(str, unknown))[0]}", "unknown section")
+        return cls(**parts)
+
+
+def _part_from_dict(part_cls: Any, data: object, name: str) -> Any:
+    if not isinstance(data, dict):
+        raise InvalidMessage(name, "must be a map")
+    known = {f.name: f for f in fields(part_cls)}
+    kwargs: dict[str, Any] = {}
+    for key, value in data.items():
+        if key not in known:
+            raise InvalidMessage(f"{name}.{key}", "unknown field")
+        default = getattr(part_cls(), key)
+        if isinstance(default, bool) or isinstance(value, bool):
+            raise InvalidMessage(f"{name}.{key}", "must be a number")
+        if isinstance(default, int):
+            if not isinstance(value, int):
+                raise InvalidMessage(f"{name}.{key}", "must be an integer")
+        elif isinstance(default, float):
+            if not isinstance(value, (int, float)):
+                raise InvalidMessage(f"{name}.{key}", "must be a number")
+            value = float(value)
+        kwargs[key] = value
+    return part_cls(**kwargs)
+
 
 
 class TileUpdater:

@@ -35,7 +35,7 @@ from egcvmap_stream.keyexpr import PREFIX, KeyKind, diff_key, errors_key, parse_
 from egcvmap_stream.ratelimit import RATE_LIMITED, RateLimiter
 from egcvmap_stream.tiles import is_tile_key
 from egcvmap_stream.transport.subscribers import BoundedInbox, Received
-from egcvmap_stream.updater.config import UpdaterConfig
+from egcvmap_stream.updater import UpdaterConfig
 from egcvmap_stream.updater.tile_updater import BatchOutcome, FusionRequest, Publication, TileUpdater
 from egcvmap_stream.worker.config import WorkerConfig
 from egcvmap_stream.worker.decisions import record_completion, record_poll

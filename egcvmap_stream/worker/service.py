@@ -42,7 +42,7 @@ from egcvmap_stream.ratelimit import RateLimiter
 from egcvmap_stream.transport.publishers import KeyedPublisher
 from egcvmap_stream.transport.queries import declare_liveliness, declare_queryable, reply
 from egcvmap_stream.transport.subscribers import subscribe
-from egcvmap_stream.updater.config import UpdaterConfig
+from egcvmap_stream.updater.tile_updater import UpdaterConfig
 from egcvmap_stream.worker.config import WorkerConfig
 from egcvmap_stream.worker.decisions import record_state_query
 from egcvmap_stream.worker.history import UPDATE_KIND

@@ -17,7 +17,8 @@ from egcvmap_stream.transport.session import (
     loopback_endpoint,
     open_session,
 )
-from egcvmap_stream.updater.config import TriggerConfig, UpdaterConfig, WindowConfig
+from egcvmap_stream.updater.config import TriggerConfig, WindowConfig
+from egcvmap_stream.updater.tile_updater import UpdaterConfig
 
 #: A z19 tile in Munich; ``row_of_tiles`` walks east from it.
 BASE_TILE = tile_xy_to_quadkey(278_912 + 127, 181_600)

@@ -23,7 +23,8 @@ from egcvmap_stream.store import TileStore
 from egcvmap_stream.tiles import split_trip
 from egcvmap_stream.transport.ingest import IngestAck
 from egcvmap_stream.transport.queries import get_replies
-from egcvmap_stream.updater.config import SECOND_NS, TriggerConfig, UpdaterConfig, WindowConfig
+from egcvmap_stream.updater.config import SECOND_NS, TriggerConfig, WindowConfig
+from egcvmap_stream.updater.tile_updater import UpdaterConfig
 from egcvmap_stream.vehicle import VehiclePublisher
 
 from .conftest import row_of_tiles, synthetic_trip, wait_for
