@@ -25,6 +25,7 @@ test: $(STAMP)
 	$(BIN)/python -m pytest -q
 	$(BIN)/lint-imports
 	$(BIN)/ruff check egcvmap_stream workers replay tests bench
+	$(BIN)/mypy egcvmap_stream
 
 lint: $(STAMP)
 	$(BIN)/ruff check egcvmap_stream workers replay tests bench
