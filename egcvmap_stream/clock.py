@@ -17,10 +17,3 @@ class SystemClock:
 
     def now_ns(self) -> int:
         return time.time_ns()
-
-
-class MonotonicClock:
-    """Monotonic nanoseconds, for measuring durations at the edge."""
-
-    def now_ns(self) -> int:
-        return time.monotonic_ns()

@@ -54,13 +54,6 @@ def validate_tile(value: object, field: str = "tile") -> str:
     return value
 
 
-def validate_region(value: object, field: str = "region") -> str:
-    if not is_region_key(value):
-        raise InvalidTile(field, f"not a z{REGION_ZOOM} quadkey (12 digits 0-3): {value!r:.40}")
-    assert isinstance(value, str)
-    return value
-
-
 def is_shard_key(value: object) -> bool:
     return isinstance(value, str) and _SHARD_RE.fullmatch(value) is not None
 

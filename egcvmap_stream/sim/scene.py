@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from egcvmap_stream.domain import Condition, FloatArray, LocalTrip, MapElement, Scene
+from egcvmap_stream.domain import Condition, FloatArray, LocalTrip, MapElement
 from egcvmap_stream.geometry import Box
 from egcvmap_stream.sim.changes import MapChange, apply_change
 from egcvmap_stream.sim.config import LAYOUT_FAMILIES, Fleet, FovConfig, SimConfig
@@ -64,9 +64,6 @@ class SimScene:
             if trip_index < self.change.at_trip:
                 return self.ground_truth_before
         return self.ground_truth
-
-    def to_scene(self) -> Scene:
-        return Scene(self.name, self.ground_truth, self.trips)
 
 
 def _expand(bounds: Box, by: float) -> Box:

@@ -95,10 +95,6 @@ def declare_queryable(session: zenoh.Session, key: str,
     return session.declare_queryable(key, callback, complete=True)
 
 
-def selector_parameter(query: zenoh.Query, name: str) -> str | None:
-    return query.parameters.get(name)
-
-
 def declare_liveliness(session: zenoh.Session, key: str) -> zenoh.LivelinessToken:
     """Announce ``key`` as alive until the token is undeclared or the session ends."""
     return session.liveliness().declare_token(key)

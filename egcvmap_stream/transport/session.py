@@ -15,7 +15,7 @@ from __future__ import annotations
 import json
 import logging
 from collections.abc import Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import Literal
 
 import zenoh
@@ -78,9 +78,6 @@ class SessionConfig:
     @classmethod
     def client(cls, connect: Sequence[str], **kwargs: object) -> SessionConfig:
         return cls(mode="client", connect=tuple(connect), **kwargs)  # type: ignore[arg-type]
-
-    def with_connect(self, *endpoints: str) -> SessionConfig:
-        return replace(self, connect=tuple(endpoints))
 
     def to_zenoh_config(self) -> zenoh.Config:
         config = zenoh.Config()

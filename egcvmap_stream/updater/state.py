@@ -8,7 +8,7 @@ as received, local-metre elements), so a store encodes it with the wire codec.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 
 from egcvmap_stream.domain import MapElement, TripBatch, TripKey
 from egcvmap_stream.updater.triggers import Pending
@@ -33,9 +33,6 @@ class UpdaterCounters:
     elements_added: int = 0
     elements_removed: int = 0
     elements_modified: int = 0
-
-    def as_dict(self) -> dict[str, int]:
-        return asdict(self)
 
 
 @dataclass(frozen=True, slots=True)
