@@ -12,6 +12,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from egcvmap_stream.commands.session_flags import add_session_flags, open_flagged_session
+
 
 def _grid(text: str) -> tuple[int, int]:
     try:
@@ -37,7 +39,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="stream a simulated fleet's trips over a district to the workers",
         description="Simulate a district (seeded) and publish its trips, split per z19 tile.",
     )
-    parser.add_argument("--connect", action="append", required=True, metavar="EP", help="router endpoint")
+    add_session_flags(parser, connect_help="router endpoint (repeatable)", required=True)
     parser.add_argument("--seed", type=int, required=True, help="district seed")
     parser.add_argument("--rate", type=float, default=10.0, help="trips per second (0: as fast as possible)")
     parser.add_argument("--tiles", type=_grid, default=(3, 3), metavar="WxH", help="district size in tiles")
@@ -63,7 +65,7 @@ def run(args: argparse.Namespace) -> int:
 
     from egcvmap_stream.sim import DistrictConfig, simulate_district
     from egcvmap_stream.transport.lifecycle import stop_event_on_signals
-    from egcvmap_stream.transport.session import SessionConfig, open_session
+    from egcvmap_stream.transport.session import SessionConfig
     from egcvmap_stream.vehicle import VehiclePublisher
 
     tiles_x, tiles_y = args.tiles
@@ -85,7 +87,7 @@ def run(args: argparse.Namespace) -> int:
     acks: Counter[str] = Counter()
     sent_trips = 0
     started = time.monotonic()
-    with open_session(SessionConfig.client(args.connect)) as session, \
+    with open_flagged_session(args, lambda: SessionConfig.client(args.connect)) as session, \
             VehiclePublisher(session, match_timeout_s=args.match_timeout) as vehicle:
         for k, trip in enumerate(district.trips):
             if stop.is_set():

@@ -18,6 +18,8 @@ import time
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
+from egcvmap_stream.commands.session_flags import add_session_flags, open_flagged_session
+
 if TYPE_CHECKING:
     import zenoh
 
@@ -40,8 +42,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description="Subscribe to egcvmap key expressions through a zenoh router and write every "
         "sample to MCAP (zstd chunks, flushed every second, summary on exit).",
     )
-    parser.add_argument("--connect", action="append", required=True, metavar="EP",
-                        help="router endpoint to connect to as a client (repeatable)")
+    add_session_flags(parser, connect_help="router endpoint to connect to as a client (repeatable)",
+                      required=True)
     parser.add_argument("--out", required=True, metavar="FILE.mcap", help="recording file")
     parser.add_argument("--keys", nargs="+", default=list(DEFAULT_KEYS), metavar="EXPR",
                         help="key expressions to record (default: egcvmap/v1/**)")
@@ -130,7 +132,7 @@ def run(args: argparse.Namespace) -> int:
 
     from egcvmap_stream.recording.writer import RecordingWriter
     from egcvmap_stream.transport.lifecycle import stop_event_on_signals
-    from egcvmap_stream.transport.session import SessionConfig, TransportError, open_session
+    from egcvmap_stream.transport.session import SessionConfig, TransportError
 
     for key in args.keys:
         try:
@@ -140,7 +142,7 @@ def run(args: argparse.Namespace) -> int:
             return 2
     stop = stop_event_on_signals()
     try:
-        session = open_session(SessionConfig.client(connect=args.connect))
+        session = open_flagged_session(args, lambda: SessionConfig.client(connect=args.connect))
     except TransportError as error:
         print(f"egcvmap record: {error}", file=sys.stderr)
         return 1

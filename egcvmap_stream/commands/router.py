@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from egcvmap_stream.commands.session_flags import add_session_flags, open_flagged_session
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
@@ -12,13 +14,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description="Run a zenoh router. Routers on several machines are chained with --connect; "
         "multicast scouting stays off unless --multicast is given.",
     )
-    parser.add_argument("--listen", action="append", metavar="EP",
-                        help="endpoint to listen on (repeatable; default tcp/127.0.0.1:7447; "
-                        "port 0 picks a free one, printed at start)")
-    parser.add_argument("--connect", action="append", default=[], metavar="EP",
-                        help="another router to connect to (repeatable)")
-    parser.add_argument("--config", default=None, metavar="FILE.json5",
-                        help="a zenoh configuration file (docs/zenoh/); the other options are then ignored")
+    add_session_flags(parser, connect_help="another router to connect to (repeatable)",
+                      listen_help="endpoint to listen on (repeatable; default tcp/127.0.0.1:7447; "
+                      "port 0 picks a free one, printed at start)",
+                      config_aliases=("--config",))
     parser.add_argument("--multicast", action="store_true", help="enable multicast scouting")
     parser.add_argument("--lease-ms", type=int, default=None,
                         help="link lease; a silent peer is declared gone after it")
@@ -31,8 +30,6 @@ def run(args: argparse.Namespace) -> int:
         DEFAULT_ROUTER_ENDPOINT,
         SessionConfig,
         listen_endpoints,
-        open_session,
-        open_session_from_file,
     )
 
     config = SessionConfig.router(
@@ -42,7 +39,7 @@ def run(args: argparse.Namespace) -> int:
         lease_ms=args.lease_ms,
     )
     stop = stop_event_on_signals()
-    with (open_session_from_file(args.config) if args.config else open_session(config)) as session:
+    with open_flagged_session(args, lambda: config) as session:
         endpoints = listen_endpoints(session)
         print(f"egcvmap router {session.zid()} listening on {' '.join(endpoints)}", flush=True)
         while not stop.wait(1.0):

@@ -16,6 +16,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from egcvmap_stream.commands.session_flags import add_session_flags, open_flagged_session
+
 if TYPE_CHECKING:
     from egcvmap_stream.planner import TileChange
     from egcvmap_stream.viewer.rerun_log import RerunMapLogger
@@ -24,8 +26,7 @@ if TYPE_CHECKING:
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser("view", help="serve a live web map of the tiles (browser view)",
                                    description=__doc__.splitlines()[0])
-    parser.add_argument("--connect", action="append", default=[], metavar="EP",
-                        help="router endpoint (repeatable; default tcp/127.0.0.1:7447)")
+    add_session_flags(parser, connect_help="router endpoint (repeatable; default tcp/127.0.0.1:7447)")
     parser.add_argument("--region", action="append", default=[], metavar="QK12",
                         help="replicate every tile of this z12 region, or of a finer shard of one: a "
                              "quadkey prefix of 13-19 digits (repeatable)")
@@ -72,7 +73,7 @@ def run(args: argparse.Namespace) -> int:
     from egcvmap_stream.errors import DatasetError, EgcvmapError
     from egcvmap_stream.tiles import validate_shard, validate_tile
     from egcvmap_stream.transport.lifecycle import stop_event_on_signals
-    from egcvmap_stream.transport.session import DEFAULT_ROUTER_ENDPOINT, SessionConfig, open_session
+    from egcvmap_stream.transport.session import DEFAULT_ROUTER_ENDPOINT, SessionConfig
     from egcvmap_stream.viewer.live import LiveSource
     from egcvmap_stream.viewer.model import ViewModel
     from egcvmap_stream.viewer.server import ViewServer
@@ -114,7 +115,8 @@ def run(args: argparse.Namespace) -> int:
         recorder = RerunMapLogger(args.rerun, frame="region")
     record = rerun_callback(recorder) if recorder is not None else None
     try:
-        with open_session(SessionConfig.client(args.connect or [DEFAULT_ROUTER_ENDPOINT])) as session, \
+        with open_flagged_session(
+                args, lambda: SessionConfig.client(args.connect or [DEFAULT_ROUTER_ENDPOINT])) as session, \
                 LiveSource(session, model, tiles=args.tile, regions=args.region, on_change=record) as source:
             server.start()
             what = ("discovering regions" if source.discovering else

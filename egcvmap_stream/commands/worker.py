@@ -14,6 +14,8 @@ import re
 import socket
 import sys
 
+from egcvmap_stream.commands.session_flags import add_session_flags, open_flagged_session
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
@@ -22,14 +24,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description="Serve z19 tiles of the given z12 regions: keep a sliding window of trips per "
         "tile, fuse on triggers, publish versioned updates and diffs, answer state queries.",
     )
-    parser.add_argument("--listen", action="append", metavar="EP",
-                        help="endpoint to listen on (router mode; default tcp/127.0.0.1:7447 "
-                        "when no --connect is given; port 0 picks a free one, printed at start)")
-    parser.add_argument("--connect", action="append", default=[], metavar="EP",
-                        help="router to connect to (repeatable)")
-    parser.add_argument("--zenoh-config", default=None, metavar="FILE.json5",
-                        help="open the worker's zenoh session from this file instead (TLS, access control: "
-                        "docs/zenoh/tls-client.json5); --listen and --connect are then ignored")
+    add_session_flags(parser, connect_help="router to connect to (repeatable)",
+                      listen_help="endpoint to listen on (router mode; default tcp/127.0.0.1:7447 "
+                      "when no --connect is given; port 0 picks a free one, printed at start)")
     parser.add_argument("--region", action="append", default=[], metavar="QK12",
                         help="z12 region to serve, or a finer shard of one: a quadkey prefix of 13-19 "
                              "digits (repeatable; default every region)")
@@ -80,8 +77,6 @@ def run(args: argparse.Namespace) -> int:
         DEFAULT_ROUTER_ENDPOINT,
         SessionConfig,
         listen_endpoints,
-        open_session,
-        open_session_from_file,
     )
     from egcvmap_stream.updater.config import SECOND_NS, TriggerConfig, WindowConfig
     from egcvmap_stream.updater.tile_updater import UpdaterConfig
@@ -153,8 +148,7 @@ def run(args: argparse.Namespace) -> int:
     stop: threading.Event = stop_event_on_signals()
     with contextlib.closing(recording) if recording is not None else contextlib.nullcontext(), \
             contextlib.closing(store) if store is not None else contextlib.nullcontext(), \
-            (open_session_from_file(args.zenoh_config) if args.zenoh_config
-             else open_session(session_config)) as session, \
+            open_flagged_session(args, lambda: session_config) as session, \
             TileWorker(session, config, updater_config, fuser, store=store,
                        rate_limiter=rate_limiter, recorder=recording) as worker:
         if recording is not None:
