@@ -152,8 +152,14 @@ def _unpack(payload: bytes, kind: str) -> dict[str, Any]:
 
 def decode_trip_batch(payload: bytes) -> TripBatch:
     """A trip batch: the byte-level fast path when it applies, else the general decoder."""
+    return decode_trip_batch_plain(payload)[0]
+
+
+def decode_trip_batch_plain(payload: bytes) -> tuple[TripBatch, bool]:
+    """A trip batch, and whether its payload is *plain*: the fast path read it, so it holds
+    the contract's fields only, each once, in the codec's encodings (nothing a sender added)."""
     batch = scan_trip_batch(payload)
-    return batch if batch is not None else _decode_trip_batch(payload)
+    return (batch, True) if batch is not None else (_decode_trip_batch(payload), False)
 
 
 def _decode_trip_batch(payload: bytes) -> TripBatch:

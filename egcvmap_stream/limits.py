@@ -89,6 +89,7 @@ REASONS: tuple[str, ...] = (
     "payload_too_large",
     "overloaded",
     "internal_error",
+    "unfusable_trip",
 )
 
 ID_RE = re.compile(ID_PATTERN)

@@ -2,18 +2,23 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
+import shapely
 from updater_scenes import SECOND, MedianFuser, TripMaker, ground_truth, tile_at
 
 from egcvmap_stream import codec
-from egcvmap_stream.domain import TileExtent
+from egcvmap_stream.domain import TileExtent, TripBatch
+from egcvmap_stream.geometry import clip_element
 from egcvmap_stream.keyexpr import trips_key
 from egcvmap_stream.store import TileStore
 from egcvmap_stream.testing import FakeClock
+from egcvmap_stream.tiles import TileFrame
 from egcvmap_stream.transport.subscribers import Received
 from egcvmap_stream.updater import TriggerConfig, UpdaterConfig, WindowConfig
+from egcvmap_stream.worker.admission import CUT_SLACK_M
 from egcvmap_stream.worker.config import WorkerConfig
 from egcvmap_stream.worker.history import DIFF_KIND, UPDATE_KIND
 from egcvmap_stream.worker.ingest import IngestRequest, Verdict
@@ -39,6 +44,20 @@ class CheckingOutbox:
             assert stored is not None and stored.version == update.version
             assert stored.update_payload == payload
             self.versions.append(update.version)
+
+
+def _cut(batch: TripBatch) -> TripBatch:
+    frame = TileFrame(batch.tile)
+    bounds = frame.context_bounds_m(CONFIG.window.margin_m + CUT_SLACK_M)
+    pieces = []
+    for e in batch.elements:
+        local = frame.to_local(e.points)
+        if shapely.contains_xy(shapely.box(*bounds), local[:, 0], local[:, 1]).all():
+            pieces.append(e)  # inside: kept exactly as sent
+        else:
+            clipped = clip_element(local, e.cls.is_closed, bounds)
+            pieces.extend(e.with_points(frame.to_lonlat(p)) for p in clipped)
+    return dataclasses.replace(batch, elements=tuple(pieces))
 
 
 def _loop(store: TileStore, clock: FakeClock) -> tuple[WorkerLoop, CheckingOutbox]:
@@ -69,7 +88,8 @@ def test_versions_are_stored_before_they_are_published_and_restored_with_their_d
         assert [v.status.value for v in answers] == ["accepted"] * 5
         stored = store.load_tile(TILE)
         assert stored is not None
-        assert [t.payload for t in stored.trips] == [codec.encode_trip_batch(b) for b in batches[1:5]]
+        # Stored as admitted: each element cut to the tile and its margin, in the codec's form.
+        assert [t.payload for t in stored.trips] == [codec.encode_trip_batch(_cut(b)) for b in batches[1:5]]
     with TileStore.in_dir(tmp_path) as store:
         loop, outbox = _loop(store, clock)
         assert loop.restore() == 1

@@ -70,6 +70,10 @@ _FRAGMENT_PROBE_M = 3.0
 _REFUSE_EXTENSION_M = 3.0
 #: The fused offsets are smoothed by a moving mean over three bins.
 _SMOOTH = np.ones(3) / 3.0
+#: Most points a line cluster's members are densified to. A line longer than this many
+#: bins (hundreds of metres; no honest element inside a tile is) is binned coarser, so one
+#: hostile element cannot make a fusion's arrays grow with its length.
+MAX_DENSE_POINTS = 1024
 
 
 @dataclass(frozen=True, slots=True)
@@ -543,7 +547,8 @@ def _fuse_line(
     p = config.num_points
     # Every member sampled at least every ``bin_m`` (shorter ones denser; bins average per trip).
     lengths = obs.length[group]
-    n = max(3, math.ceil(float(lengths.max()) / bin_m) + 1)
+    bin_m = max(bin_m, float(lengths.max()) / (MAX_DENSE_POINTS - 1))
+    n = min(MAX_DENSE_POINTS, max(3, math.ceil(float(lengths.max()) / bin_m) + 1))
     dense = resample_batch(lines, n, False)[0]
     # The longest member is the first reference; a vertex every ~2 m is plenty to project on.
     reference = every_other(dense[int(np.argmax(lengths))])

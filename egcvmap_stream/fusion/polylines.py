@@ -88,8 +88,21 @@ def paired_chamfer(a: FloatArray, b: FloatArray) -> FloatArray:
     return (d.min(axis=2).mean(axis=1) + d.min(axis=1).mean(axis=1)) / 2.0
 
 
+#: Point-segment pairs ``project_onto`` holds at once (a few 2 MiB arrays), however many
+#: points and segments it is given: the rows are independent, so chunks give the same result.
+PROJECTION_CELLS = 1 << 18
+
+
 def project_onto(points: FloatArray, line: FloatArray) -> tuple[FloatArray, FloatArray]:
     """Arc length along ``line`` (ends extrapolated) and signed left offset of each point."""
+    rows = max(1, PROJECTION_CELLS // max(len(line) - 1, 1))
+    if len(points) <= rows:
+        return _project_chunk(points, line)
+    parts = [_project_chunk(points[i : i + rows], line) for i in range(0, len(points), rows)]
+    return np.concatenate([s for s, _ in parts]), np.concatenate([o for _, o in parts])
+
+
+def _project_chunk(points: FloatArray, line: FloatArray) -> tuple[FloatArray, FloatArray]:
     vx = line[1:, 0] - line[:-1, 0]
     vy = line[1:, 1] - line[:-1, 1]
     seg_len = np.sqrt(np.maximum(vx * vx + vy * vy, 1e-18))

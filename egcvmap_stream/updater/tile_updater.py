@@ -151,6 +151,10 @@ class TileUpdater:
         self._pending = self._pending.with_arrival(now_ns)
         return BatchOutcome(batch.key, "accepted", None, "", tuple(e.batch.key for e in verdict.evicted))
 
+    def quarantine(self, keys: Sequence[TripKey]) -> None:
+        """Drop trips the fuser cannot take from the window (they stay known: a resend is a duplicate)."""
+        self._window.discard(keys)
+
     def next_deadline_ns(self) -> int | None:
         """When ``poll`` has work next (may be in the past: poll now); None when idle."""
         deadlines = [self._window.next_expiry_ns()]

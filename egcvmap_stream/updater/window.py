@@ -132,6 +132,12 @@ class TripWindow:
             out.append(self._pop_oldest())
         return out
 
+    def discard(self, keys: Iterable[TripKey]) -> None:
+        """Take trips out of the window; they stay among the remembered keys."""
+        gone = set(keys) & self._keys
+        self._entries = [e for e in self._entries if e.batch.key not in gone]
+        self._keys -= gone
+
     def next_expiry_ns(self) -> int | None:
         """When the oldest trip expires (``captured_at_ns + max_age_ns``); None when empty."""
         if not self._entries:

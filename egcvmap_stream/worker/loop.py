@@ -23,26 +23,36 @@ import threading
 import time
 from collections import deque
 from concurrent.futures import Future, ThreadPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Protocol
 
 from egcvmap_stream import codec
 from egcvmap_stream.clock import Clock, SystemClock
-from egcvmap_stream.domain import ErrorReport, MapElement, TripBatch
+from egcvmap_stream.domain import ErrorReport, MapElement
 from egcvmap_stream.errors import InvalidMessage
 from egcvmap_stream.fusion.base import Fuser
-from egcvmap_stream.keyexpr import PREFIX, KeyKind, diff_key, errors_key, parse_tile_from_key, update_key
+from egcvmap_stream.keyexpr import (
+    PREFIX,
+    KeyKind,
+    diff_key,
+    errors_key,
+    parse_tile_from_key,
+    trips_key,
+    update_key,
+)
 from egcvmap_stream.ratelimit import RATE_LIMITED, RateLimiter
 from egcvmap_stream.tiles import is_tile_key
 from egcvmap_stream.transport.subscribers import BoundedInbox, Received
 from egcvmap_stream.updater.config import UpdaterConfig
 from egcvmap_stream.updater.tile_updater import BatchOutcome, FusionRequest, Publication, TileUpdater
+from egcvmap_stream.worker.admission import cut_to_tile
 from egcvmap_stream.worker.config import WorkerConfig
 from egcvmap_stream.worker.decisions import record_completion, record_poll
 from egcvmap_stream.worker.history import DIFF_KIND, UPDATE_KIND, PublishedHistory
 from egcvmap_stream.worker.hooks import NullRecorder, TileStateStore, WireRecorder
 from egcvmap_stream.worker.ingest import IngestRequest, Verdict, accepted_verdict, refused_verdict
 from egcvmap_stream.worker.metrics import WorkerMetrics
+from egcvmap_stream.worker.quarantine import fuse_or_quarantine
 
 log = logging.getLogger(__name__)
 
@@ -53,6 +63,7 @@ NOT_SERVED = "not_served"
 WRONG_TILE = "wrong_tile"
 OVERLOADED = "overloaded"
 INTERNAL = "internal_error"
+UNFUSABLE = "unfusable_trip"
 #: Refused payloads remembered for error reports; beyond this they are only counted.
 _MAX_REFUSED_REPORTS = 1024
 #: Longest model id a tile update may carry (``schemas/tile_update.schema.json``).
@@ -79,6 +90,7 @@ class _FusionDone:
     elements_m: list[MapElement] | None
     error: str | None
     fusion_ms: float
+    quarantined: tuple[int, ...] = ()  # window indices of the trips left out of the fusion
 
 
 class WorkerLoop:
@@ -248,10 +260,14 @@ class WorkerLoop:
         tile = parse_tile_from_key(received.key, KeyKind.TRIPS)
         if not self.config.serves(tile):
             raise InvalidMessage("key", f"tile {tile} is not in this worker's regions", reason=NOT_SERVED)
-        batch: TripBatch = codec.decode_trip_batch(received.payload)
-        if batch.tile != tile:
-            raise InvalidMessage("tile", f"payload names tile {batch.tile} but came on {received.key}",
+        decoded, plain = codec.decode_trip_batch_plain(received.payload)
+        if decoded.tile != tile:
+            raise InvalidMessage("tile", f"payload names tile {decoded.tile} but came on {received.key}",
                                  reason=WRONG_TILE)
+        batch = cut_to_tile(decoded, self.updater_config.window.margin_m)
+        # What is stored is what was admitted, in the codec's own form: a sender's padding
+        # (unknown fields) or cut-off geometry never reaches the disk or a restart.
+        stored = received.payload if plain and batch is decoded else codec.encode_trip_batch(batch)
         updater = self._updater(tile)
         limiter = self._rate_limiter
         if limiter is not None and limiter.wait_ns(batch.vehicle_id, tile, now_ns) > 0:
@@ -271,7 +287,7 @@ class WorkerLoop:
             pending.pop((evicted.vehicle_id, evicted.trip_id), None)
         if self._store is not None:
             self._store.save(tile, updater.snapshot(), now_ns,
-                             payloads={batch.key: (received.payload, received.received_at_ns)})
+                             payloads={batch.key: (stored, received.received_at_ns)})
         self._schedule(tile)
 
     def _reject(self, received: Received, reason: str, detail: str, now_ns: int) -> None:
@@ -350,13 +366,13 @@ class WorkerLoop:
 
     def _fuse(self, tile: str, request: FusionRequest) -> _FusionDone:
         started = time.perf_counter()
-        try:
-            elements = self.fuser.fuse(request.trips, request.extent)
-        except Exception as exc:  # a failed fusion is retried by the updater, not fatal
-            log.exception("fusion of tile %s failed", tile)
-            return _FusionDone(tile, request, None, f"{type(exc).__name__}: {exc}",
-                               (time.perf_counter() - started) * 1e3)
-        return _FusionDone(tile, request, list(elements), None, (time.perf_counter() - started) * 1e3)
+        fused = fuse_or_quarantine(self.fuser, request.trips, request.extent)
+        if fused.error is not None:  # without a fusing subset, retried after the updater's backoff
+            log.error("fusion of tile %s failed: %s; %s", tile, fused.error,
+                      "no trips could be left out" if fused.elements_m is None
+                      else f"{len(fused.quarantined)} trip(s) left out")
+        fusion_ms = (time.perf_counter() - started) * 1e3
+        return _FusionDone(tile, request, fused.elements_m, fused.error, fusion_ms, fused.quarantined)
 
     def _fusion_finished(self, future: Future[_FusionDone]) -> None:
         if not future.cancelled():
@@ -376,16 +392,37 @@ class WorkerLoop:
             self._dirty.add(tile)
         else:
             self.metrics.count("fused")
-            publication = updater.on_fused(done.request, done.elements_m, now_ns, self.fuser.name,
-                                           self.model_id)
+            request = self._quarantine(tile, done, now_ns) if done.quarantined else done.request
+            publication = updater.on_fused(request, done.elements_m, now_ns, self.fuser.name, self.model_id)
             record_completion(self._recorder, self.config.worker_id, tile, done.request.request_id, now_ns,
                               None if publication is None else publication.update.version, None,
                               done.fusion_ms)
             if publication is not None:
-                self._publish(tile, publication, done.request, now_ns)
+                self._publish(tile, publication, request, now_ns)
             elif self._store is not None:
                 self._store.save(tile, updater.snapshot(), now_ns)
         self._schedule(tile)
+
+    def _quarantine(self, tile: str, done: _FusionDone, now_ns: int) -> FusionRequest:
+        """Drop the trips the fusion could not take from the tile's window, report each, and
+        return the request as it was fused (without them)."""
+        request, left_out = done.request, set(done.quarantined)
+        keys = [request.trip_keys[i] for i in sorted(left_out)]
+        self._updaters[tile].quarantine(keys)
+        pending = self._pending_since.get(tile, {})
+        for key in keys:
+            pending.pop((key.vehicle_id, key.trip_id), None)
+            self.metrics.reject(UNFUSABLE)
+            log.warning("tile %s: trip %s of vehicle %s quarantined, the fusion failed with it", tile,
+                        key.trip_id, key.vehicle_id)
+            report = ErrorReport(trips_key(tile), UNFUSABLE, "the tile's fusion fails with this trip; it was "
+                                 "dropped from the window", now_ns, key.vehicle_id, key.trip_id)
+            self._emit(errors_key(tile), codec.encode_error_report(report), ERROR_KIND, now_ns)
+            self.metrics.count("error_reports")
+        kept = [i for i in range(len(request.trips)) if i not in left_out]
+        return replace(request, trips=tuple(request.trips[i] for i in kept),
+                       trip_keys=tuple(request.trip_keys[i] for i in kept),
+                       trip_ids=tuple(request.trip_ids[i] for i in kept))
 
     def _publish(self, tile: str, publication: Publication, request: FusionRequest, now_ns: int) -> None:
         update, diff = publication.update, publication.diff
