@@ -107,6 +107,27 @@ class IngestReply:
 
 _CONDITION_BY_NAME = {c.value: c for c in Condition}
 _REASONS = frozenset(REASONS)
+
+
+class _Forbidden(ValueError):
+    """A msgpack construct the contract forbids anywhere, unknown fields included."""
+
+
+def _no_extension(code: int, data: bytes) -> object:
+    raise _Forbidden(f"msgpack extension type {code} ({len(data)} bytes) is not allowed")
+
+
+def _unique_keys(pairs: Sequence[tuple[Any, Any]]) -> dict[Any, Any]:
+    out = dict(pairs)
+    if len(out) != len(pairs):  # which value would win is not for the receiver to guess
+        seen: set[Any] = set()
+        for key, _ in pairs:
+            if key in seen:
+                raise _Forbidden(f"map key {key!r:.40} appears more than once")
+            seen.add(key)
+    return out
+
+
 _UNPACK_OPTIONS: dict[str, Any] = dict(
     raw=False,
     strict_map_key=True,
@@ -116,6 +137,8 @@ _UNPACK_OPTIONS: dict[str, Any] = dict(
     max_array_len=UNPACK_MAX_ARRAY_LEN,
     max_map_len=UNPACK_MAX_MAP_LEN,
     max_ext_len=UNPACK_MAX_EXT_LEN,
+    ext_hook=_no_extension,
+    object_pairs_hook=_unique_keys,
 )
 _UNPACK_ERRORS = (ValueError, TypeError, msgpack.UnpackException)
 
@@ -139,6 +162,8 @@ def _unpack(payload: bytes, kind: str) -> dict[str, Any]:
         message = msgpack.unpackb(payload, **_UNPACK_OPTIONS)
     except msgpack.ExtraData:
         raise InvalidMessage("payload", "trailing bytes after the message") from None
+    except _Forbidden as exc:
+        raise InvalidMessage("payload", str(exc)) from None
     except _UNPACK_ERRORS as exc:
         raise InvalidMessage("payload", f"not a valid msgpack message ({type(exc).__name__}: {exc!s:.200})"
                              ) from None

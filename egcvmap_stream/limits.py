@@ -156,6 +156,28 @@ def check_text(value: object, path: str, max_length: int, min_length: int = 0) -
     return value
 
 
+#: A version number in a selector parameter (``state?since=``): ASCII digits of an int64.
+_VERSION_TEXT_RE = re.compile(r"[0-9]{1,19}")
+
+
+def parse_version_text(text: str, path: str) -> int:
+    """A selector's version number: ASCII digits only (``str.isdigit`` also takes '²' and '٣'),
+    at most 19 of them, within int64."""
+    if _VERSION_TEXT_RE.fullmatch(text) is None or int(text) > MAX_INT64:
+        raise InvalidMessage(path, f"{printable(text, 40)} is not a version number (1-19 ASCII digits)")
+    return int(text)
+
+
+def printable(value: object, max_length: int = 300) -> str:
+    """``value`` as text fit for one log line: what came off the wire, control characters
+    (newlines, ANSI escapes) escaped, cut to ``max_length`` characters."""
+    text = value if type(value) is str else repr(value)
+    if text.isprintable() and len(text) <= max_length:
+        return text
+    escaped = text[:max_length].encode("unicode_escape").decode("ascii")
+    return escaped[:max_length] + ("..." if len(text) > max_length or len(escaped) > max_length else "")
+
+
 def check_counter(value: object, path: str) -> int:
     """Times (ns), versions and supports: non-negative int64, never a float or boolean."""
     if type(value) is not int:

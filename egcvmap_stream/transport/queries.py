@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import zenoh
 
+from egcvmap_stream.limits import printable
 from egcvmap_stream.transport.publishers import is_matching
 
 log = logging.getLogger(__name__)
@@ -89,7 +90,7 @@ def declare_queryable(session: zenoh.Session, key: str,
         try:
             on_query(query)
         except Exception:  # a zenoh thread swallows exceptions; log ours with the selector
-            log.exception("queryable %s failed on %s", key, query.selector)
+            log.exception("queryable %s failed on %s", key, printable(str(query.selector)))
             query.reply_err(b"internal error")
 
     return session.declare_queryable(key, callback, complete=True)

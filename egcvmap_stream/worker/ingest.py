@@ -30,6 +30,7 @@ from egcvmap_stream import codec
 from egcvmap_stream.codec import IngestReply, IngestStatus
 from egcvmap_stream.errors import InvalidMessage
 from egcvmap_stream.keyexpr import KeyKind, parse_tile_from_key, trips_key
+from egcvmap_stream.limits import printable
 from egcvmap_stream.transport.subscribers import Received
 from egcvmap_stream.updater.window import DUPLICATE
 
@@ -76,7 +77,7 @@ def responder(query: zenoh.Query, reply_key: str) -> Callable[[Verdict], None]:
             payload = codec.encode_ingest_reply(verdict.status, verdict.reason, verdict.detail)
             q.reply(reply_key, payload, attachment=INGEST_REPLY_KIND.encode())
         except zenoh.ZError as exc:  # the querier is gone; nothing to tell it
-            log.debug("ingest reply on %s not sent: %s", reply_key, exc)
+            log.debug("ingest reply on %s not sent: %s", printable(reply_key), exc)
         finally:
             q.drop()
 

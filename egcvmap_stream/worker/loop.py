@@ -40,6 +40,7 @@ from egcvmap_stream.keyexpr import (
     trips_key,
     update_key,
 )
+from egcvmap_stream.limits import printable
 from egcvmap_stream.ratelimit import RATE_LIMITED, RateLimiter
 from egcvmap_stream.tiles import is_tile_key
 from egcvmap_stream.transport.subscribers import BoundedInbox, Received
@@ -240,7 +241,7 @@ class WorkerLoop:
             self._reject(received, exc.reason, str(exc), now_ns)
             verdict = refused_verdict(exc.reason, str(exc))
         except Exception as exc:  # the edge keeps serving whatever one payload does
-            log.exception("unexpected failure on %s", received.key)
+            log.exception("unexpected failure on %s", printable(received.key))
             self._reject(received, INTERNAL, f"{type(exc).__name__}: {exc}", now_ns)
             verdict = refused_verdict(INTERNAL, f"{type(exc).__name__}: {exc}")
         if isinstance(received, IngestRequest):
@@ -293,8 +294,8 @@ class WorkerLoop:
     def _reject(self, received: Received, reason: str, detail: str, now_ns: int) -> None:
         self.metrics.reject(reason)
         vehicle_id, trip_id = _identity(received.payload)
-        log.warning("rejected %s (%s): %s [vehicle %s trip %s]", received.key, reason, detail,
-                    vehicle_id, trip_id)
+        log.warning("rejected %s (%s): %s [vehicle %s trip %s]", printable(received.key), reason,
+                    printable(detail, 500), vehicle_id, trip_id)
         report = ErrorReport(received.key, reason, detail[:500], received.received_at_ns, vehicle_id, trip_id)
         self._emit(self._errors_key_for(received.key), codec.encode_error_report(report), ERROR_KIND, now_ns)
         self.metrics.count("error_reports")

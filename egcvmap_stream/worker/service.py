@@ -38,6 +38,7 @@ from egcvmap_stream.keyexpr import (
     trips_region_key,
     worker_key,
 )
+from egcvmap_stream.limits import parse_version_text
 from egcvmap_stream.ratelimit import RateLimiter
 from egcvmap_stream.transport.publishers import KeyedPublisher
 from egcvmap_stream.transport.queries import declare_liveliness, declare_queryable, reply
@@ -166,10 +167,11 @@ class TileWorker:
         since_text = query.parameters.get("since")
         since: int | None = None
         if since_text is not None:
-            if not since_text.isdigit():
-                query.reply_err(b"invalid_parameter: since must be a version number")
+            try:
+                since = parse_version_text(since_text, "since")
+            except InvalidMessage as exc:
+                query.reply_err(f"invalid_parameter: {exc}".encode())
                 return
-            since = int(since_text)
         answers = self.loop.history.answer(tile, since)
         if not answers:
             error = f"no_state: tile {tile} has no published version"
