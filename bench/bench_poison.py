@@ -98,13 +98,16 @@ def _measure(fuser_name: str, case: str, trips: int, seed: int, out: multiproces
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--fuser", choices=("classical", "learned"), default="classical")
     parser.add_argument("--trips", type=int, default=10)
     parser.add_argument("--seed", type=int, default=1_000_000)
     args = parser.parse_args()
     ctx = multiprocessing.get_context("spawn")
-    print(f"{args.fuser} fuser, one tile, {args.trips} trips (simulator seed {args.seed}), the case in 2 of them")
+    print(f"{args.fuser} fuser, one tile, {args.trips} trips (simulator seed {args.seed}), "
+          "the case in 2 of them")
     print(f"  {'case':20s} {'points in':>9s} {'out':>4s} {'traced MiB':>10s} {'RSS +MiB':>9s} {'s':>6s}")
     for case in CASES:
         out: multiprocessing.Queue = ctx.Queue()  # type: ignore[type-arg]

@@ -73,7 +73,11 @@ _SMOOTH = np.ones(3) / 3.0
 #: Most points a line cluster's members are densified to. A line longer than this many
 #: bins (hundreds of metres; no honest element inside a tile is) is binned coarser, so one
 #: hostile element cannot make a fusion's arrays grow with its length.
-MAX_DENSE_POINTS = 1024
+MAX_DENSE_POINTS = 512
+#: Half a segment of a line resampled for linking beyond which the line is linked by brute
+#: force (every other line a candidate) rather than through the k-d tree: 10 m is a line
+#: of 300 m.
+_LONG_HALF_SEGMENT_M = 10.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -379,10 +383,20 @@ def _near_pairs(obs: _Observations, radius: float) -> tuple[NDArray[np.intp], ND
     every candidate (and few others).
     """
     e, n = obs.stack.shape[:2]
-    half_seg = 0.5 * float(obs.length.max()) / (n - 1)
-    pairs = cKDTree(obs.stack.reshape(-1, 2)).query_pairs(radius + half_seg, output_type="ndarray")
-    a, b = pairs[:, 0] // n, pairs[:, 1] // n
-    keep = obs.trip[a] != obs.trip[b]
+    # A line with segments over ``_LONG_HALF_SEGMENT_M`` (no honest line in a tile) would widen
+    # the search for every vertex to all others: it is paired with every line instead.
+    half_segs = 0.5 * obs.length / (n - 1)
+    long_lines = np.flatnonzero(half_segs > _LONG_HALF_SEGMENT_M)
+    short = np.ones(e, dtype=bool)
+    short[long_lines] = False
+    vertex_line = np.repeat(np.arange(e), n)[np.repeat(short, n)]
+    half_seg = float(half_segs[short].max()) if short.any() else 0.0
+    pairs = cKDTree(obs.stack[short].reshape(-1, 2)).query_pairs(radius + half_seg, output_type="ndarray")
+    a, b = vertex_line[pairs[:, 0]], vertex_line[pairs[:, 1]]
+    if len(long_lines):
+        a = np.concatenate([a, np.repeat(long_lines, e)])
+        b = np.concatenate([b, np.tile(np.arange(e), len(long_lines))])
+    keep = (obs.trip[a] != obs.trip[b]) & (a != b)
     near = np.zeros((e, e), dtype=bool)  # each pair once, in row-major (i, j) order
     near[np.minimum(a[keep], b[keep]), np.maximum(a[keep], b[keep])] = True
     ii, jj = np.nonzero(near)
