@@ -513,6 +513,21 @@ def peek_identity(payload: bytes) -> tuple[str | None, str | None]:
     return found.get("vehicle_id"), found.get("trip_id")
 
 
+def peek_tile(payload: bytes) -> str | None:
+    """The ``tile`` field of a message, read without decoding the rest; None if absent or bad."""
+    try:
+        unpacker = msgpack.Unpacker(max_buffer_size=MAX_PAYLOAD_BYTES, **_UNPACK_OPTIONS)
+        unpacker.feed(payload)
+        for _ in range(unpacker.read_map_header()):
+            key = unpacker.unpack()
+            value = unpacker.unpack()
+            if key == "tile":
+                return value if type(value) is str else None
+    except (ValueError, TypeError, BufferError, msgpack.UnpackException):
+        pass
+    return None
+
+
 @functools.cache
 def schema_document(kind: str) -> bytes:
     """The JSON Schema file of message ``kind`` (a key of ``SCHEMA_NAMES``), as bytes."""

@@ -166,7 +166,7 @@ class TileSubscriber:
     # -- zenoh thread ----------------------------------------------------------------------------
 
     def _on_diff_sample(self, received: Received) -> None:
-        if self._paused.is_set() or not self._inbox.offer(received, 1.0):
+        if self._paused.is_set() or not self._inbox.offer(received, wait_s=1.0):
             self.missed_diffs += 1
             try:
                 tile = parse_tile_from_key(received.key, KeyKind.DIFF)

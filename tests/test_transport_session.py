@@ -149,20 +149,32 @@ def test_queries_return_all_replies_with_kinds_and_liveliness(router_endpoint: s
 
 def test_bounded_inbox_refuses_when_full_and_never_refuses_control() -> None:
     inbox: BoundedInbox[int, int] = BoundedInbox(capacity=2)
-    assert inbox.offer(1, 0.0) and inbox.offer(2, 0.0)
-    assert not inbox.offer(3, 0.01)
+    assert inbox.offer(1) and inbox.offer(2)
+    assert not inbox.offer(3, wait_s=0.01)
     inbox.put_control(99)
     control, items = inbox.drain(0.0)
     assert control == [99] and items == [1, 2]
     assert inbox.high_water == 2
     # A waiting producer gets in as soon as the loop drains.
-    assert inbox.offer(4, 0.0) and inbox.offer(5, 0.0)
+    assert inbox.offer(4) and inbox.offer(5)
     t = threading.Thread(target=lambda: inbox.drain(1.0))
     t.start()
-    assert inbox.offer(6, 2.0)
+    assert inbox.offer(6, wait_s=2.0)
     t.join()
     inbox.close()
-    assert not inbox.offer(7, 1.0)
+    assert not inbox.offer(7, wait_s=1.0)
+
+
+def test_bounded_inbox_refuses_at_once_beyond_its_bytes() -> None:
+    inbox: BoundedInbox[str, int] = BoundedInbox(capacity=100, max_bytes=1000)
+    assert inbox.offer("a", 600) and inbox.offer("b", 400)
+    assert inbox.queued_bytes == 1000
+    assert not inbox.offer("c", 1)  # no wait: refused at once
+    assert inbox.offer("empty", 0)
+    assert inbox.drain(0.0, max_items=1)[1] == ["a"]
+    assert inbox.queued_bytes == 400
+    assert inbox.offer("c", 600) and not inbox.offer("d", 1)
+    assert inbox.drain(0.0)[1] == ["b", "empty", "c"] and inbox.queued_bytes == 0
 
 
 def test_documented_router_chain_configs_parse() -> None:

@@ -22,7 +22,7 @@ def _loop(clock: FakeClock, capacity: int = 100) -> tuple[WorkerLoop, list[tuple
     outbox, sent = list_outbox()
     config = UpdaterConfig(window=WindowConfig(max_trips=10, max_age_ns=10**18, max_future_skew_ns=10**18),
                            triggers=TriggerConfig(debounce_ns=0, max_pending_trips=1))
-    worker = WorkerConfig("core-1", queue_capacity=capacity, block_timeout_s=0.0, metrics_interval_s=0)
+    worker = WorkerConfig("core-1", queue_capacity=capacity, metrics_interval_s=0)
     loop = WorkerLoop(worker, config, ClassicalFuser(), outbox, clock=clock, inline_fusion=True)
     return loop, sent
 

@@ -44,7 +44,7 @@ def _antimeridian_batch(index: int) -> TripBatch:
 def _loop(clock: FakeClock, store: TileStore | None = None, fuser: object = None
           ) -> tuple[WorkerLoop, list[tuple[str, bytes, str]]]:
     outbox, sent = list_outbox()
-    worker = WorkerConfig("poison-1", queue_capacity=100, block_timeout_s=0.0, metrics_interval_s=0)
+    worker = WorkerConfig("poison-1", queue_capacity=100, metrics_interval_s=0)
     loop = WorkerLoop(worker, CONFIG, fuser or ClassicalFuser(), outbox, clock=clock, store=store,  # type: ignore[arg-type]
                       inline_fusion=True)
     return loop, sent

@@ -86,7 +86,7 @@ class _Intake:
             sender_time_ns=stamp.get_time_as_ntp64().as_nanos() if stamp is not None else None,
             received_at_ns=received_at_ns,
         )
-        if not self.inbox.offer(item, _OFFER_TIMEOUT_S):
+        if not self.inbox.offer(item, wait_s=_OFFER_TIMEOUT_S):
             with self._lock:
                 self.dropped += 1
 

@@ -5,11 +5,13 @@ them; exceptions there are printed and swallowed. So a callback here copies the 
 into plain Python values and hands them to a ``BoundedInbox``, which the owner's single
 loop drains.
 
-Overflow policy of the inbox (never silent): a producer offering a *bounded* item waits
-up to ``block_timeout_s`` for room (back-pressure that BLOCK congestion control carries
-back to the sender), then the item is refused and the caller learns it (``False``) so it
-can count and report it. *Control* items (results the loop itself asked for) are never
-refused; their number is bounded by their producers (one pending fusion per tile).
+Overflow policy of the inbox (never silent, never waiting): a *bounded* item is refused
+at once when ``capacity`` items or ``max_bytes`` bytes are queued, and the caller learns it
+(``False``) so it can count and report it. A zenoh callback must not block: a receiving
+thread that waits stalls the whole transport, and zenoh then closes the senders'
+transports (their later puts vanish). *Control* items (results the loop itself asked
+for) are never refused; their number is bounded by their producers (one pending fusion
+per tile).
 """
 
 from __future__ import annotations
@@ -48,30 +50,38 @@ def received_from(sample: zenoh.Sample, received_at_ns: int) -> Received:
 
 
 class BoundedInbox(Generic[T, C]):
-    """A queue of bounded items ``T`` (at most ``capacity``) plus an unbounded control lane ``C``."""
+    """A queue of bounded items ``T`` (at most ``capacity`` of them and ``max_bytes`` bytes, each
+    item's size given when offered) plus an unbounded control lane ``C``."""
 
-    def __init__(self, capacity: int) -> None:
-        if capacity < 1:
-            raise ValueError("capacity must be at least 1")
+    def __init__(self, capacity: int, max_bytes: int = 1 << 62) -> None:
+        if capacity < 1 or max_bytes < 1:
+            raise ValueError("capacity and max_bytes must be at least 1")
         self.capacity = capacity
-        self._items: deque[T] = deque()
+        self.max_bytes = max_bytes
+        self.queued_bytes = 0
+        self._items: deque[tuple[T, int]] = deque()
         self._control: deque[C] = deque()
         self._cond = threading.Condition()
         self._closed = False
         self.high_water = 0
 
-    def offer(self, item: T, block_timeout_s: float) -> bool:
-        """Enqueue ``item``, waiting up to ``block_timeout_s`` for room; ``False`` if refused."""
-        deadline = time.monotonic() + block_timeout_s
+    def offer(self, item: T, size: int = 0, wait_s: float = 0.0) -> bool:
+        """Enqueue ``item`` of ``size`` bytes if there is room; ``False`` if refused.
+
+        ``wait_s``: how long to wait for room first; the worker passes 0 (its zenoh callbacks
+        never wait), the planner and the recorder wait briefly for their own consumers.
+        """
+        deadline = time.monotonic() + wait_s
         with self._cond:
-            while len(self._items) >= self.capacity and not self._closed:
+            while len(self._items) >= self.capacity or self.queued_bytes + size > self.max_bytes:
                 remaining = deadline - time.monotonic()
-                if remaining <= 0:
+                if remaining <= 0 or self._closed:
                     return False
                 self._cond.wait(remaining)
             if self._closed:
                 return False
-            self._items.append(item)
+            self._items.append((item, size))
+            self.queued_bytes += size
             self.high_water = max(self.high_water, len(self._items))
             self._cond.notify_all()
             return True
@@ -93,10 +103,11 @@ class BoundedInbox(Generic[T, C]):
             control = list(self._control)
             self._control.clear()
             n = len(self._items) if max_items is None else min(max_items, len(self._items))
-            items = [self._items.popleft() for _ in range(n)]
-            if items:
+            taken = [self._items.popleft() for _ in range(n)]
+            if taken:
+                self.queued_bytes -= sum(size for _, size in taken)
                 self._cond.notify_all()
-            return control, items
+            return control, [item for item, _ in taken]
 
     def depth(self) -> int:
         with self._cond:

@@ -15,10 +15,16 @@ class WorkerConfig:
 
     ``regions``: the shards served: z12 regions, or finer quadkey prefixes of up to 19
     digits (``tiles``: a shard), so one busy region can be split among workers (empty:
-    every region); they must be disjoint (none inside another). ``queue_capacity``: trip
-    payloads waiting for the loop; when full, zenoh's receiving thread waits up to
-    ``block_timeout_s`` (back-pressure to the senders through BLOCK congestion control),
-    then the payload is rejected with reason ``overloaded`` (counted, error-reported).
+    every region); they must be disjoint (none inside another). ``queue_capacity`` and
+    ``queue_max_bytes``: trip payloads (and their bytes) waiting for the loop; beyond either,
+    a payload is refused at once with reason ``overloaded`` (counted, and error-reported up to
+    ``max_refusal_reports`` waiting reports): zenoh's receiving thread never waits, since a
+    blocked callback makes zenoh close the senders' transports.
+    ``max_tiles``: tiles held at most (a batch for another tile is ``overloaded``);
+    ``max_stored_batch_bytes``: the stored (canonical) encoding of one admitted batch, its
+    unknown fields left out (``payload_too_large`` beyond); ``max_held_bytes``: stored bytes
+    of every window's trips together (``overloaded`` beyond). The defaults keep one worker
+    under 1 GiB resident whatever senders send (docs/SECURITY.md).
     ``fusion_threads``: fusions run on this many executor threads, never on zenoh's.
     ``history_diffs``: diffs held per tile for ``state?since=`` resyncs.
     ``metrics_interval_s``: how often the metrics line is logged (0: never).
@@ -27,7 +33,11 @@ class WorkerConfig:
     worker_id: str
     regions: tuple[str, ...] = ()
     queue_capacity: int = 10_000
-    block_timeout_s: float = 1.0
+    queue_max_bytes: int = 64 << 20
+    max_refusal_reports: int = 100_000
+    max_tiles: int = 10_000
+    max_stored_batch_bytes: int = 256 << 10
+    max_held_bytes: int = 128 << 20
     fusion_threads: int = 1
     history_diffs: int = 32
     metrics_interval_s: float = 10.0
@@ -44,8 +54,10 @@ class WorkerConfig:
                                      reason="invalid_config")
         if self.queue_capacity < 1:
             raise ValueError("queue_capacity must be >= 1")
-        if self.block_timeout_s < 0:
-            raise ValueError("block_timeout_s must be >= 0")
+        for name in ("queue_max_bytes", "max_refusal_reports", "max_tiles", "max_stored_batch_bytes",
+                     "max_held_bytes"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1")
         if self.fusion_threads < 1:
             raise ValueError("fusion_threads must be >= 1")
         if self.history_diffs < 0:

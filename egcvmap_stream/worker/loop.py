@@ -21,7 +21,6 @@ import heapq
 import logging
 import threading
 import time
-from collections import deque
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, replace
 from typing import Protocol
@@ -29,7 +28,7 @@ from typing import Protocol
 from egcvmap_stream import codec
 from egcvmap_stream.clock import Clock, SystemClock
 from egcvmap_stream.domain import ErrorReport, MapElement
-from egcvmap_stream.errors import InvalidMessage
+from egcvmap_stream.errors import InvalidMessage, StateError
 from egcvmap_stream.fusion.base import Fuser
 from egcvmap_stream.keyexpr import (
     PREFIX,
@@ -47,6 +46,7 @@ from egcvmap_stream.transport.subscribers import BoundedInbox, Received
 from egcvmap_stream.updater.config import UpdaterConfig
 from egcvmap_stream.updater.tile_updater import BatchOutcome, FusionRequest, Publication, TileUpdater
 from egcvmap_stream.worker.admission import cut_to_tile
+from egcvmap_stream.worker.bounds import HeldTrips, Refusals
 from egcvmap_stream.worker.config import WorkerConfig
 from egcvmap_stream.worker.decisions import record_completion, record_poll
 from egcvmap_stream.worker.history import DIFF_KIND, UPDATE_KIND, PublishedHistory
@@ -65,8 +65,6 @@ WRONG_TILE = "wrong_tile"
 OVERLOADED = "overloaded"
 INTERNAL = "internal_error"
 UNFUSABLE = "unfusable_trip"
-#: Refused payloads remembered for error reports; beyond this they are only counted.
-_MAX_REFUSED_REPORTS = 1024
 #: Longest model id a tile update may carry (``schemas/tile_update.schema.json``).
 MAX_MODEL_ID_LENGTH = 128
 #: Most trip payloads handled per loop turn, so fusion results are not starved.
@@ -120,7 +118,8 @@ class WorkerLoop:
         self.fuser = fuser
         self.metrics = metrics or WorkerMetrics()
         self.history = history or PublishedHistory(config.history_diffs)
-        self.inbox: BoundedInbox[Received, _FusionDone] = BoundedInbox(config.queue_capacity)
+        self.inbox: BoundedInbox[Received, _FusionDone] = BoundedInbox(config.queue_capacity,
+                                                                       config.queue_max_bytes)
         self._outbox = outbox
         self._clock = clock or SystemClock()
         self._recorder = recorder or NullRecorder()
@@ -135,8 +134,8 @@ class WorkerLoop:
         self._fusing: set[str] = set()
         self._dirty: set[str] = set()  # tiles with accepted trips not yet handed to a fusion
         self._pending_since: dict[str, dict[tuple[str, str], int]] = {}
-        self._refused: deque[tuple[str, int]] = deque(maxlen=_MAX_REFUSED_REPORTS)
-        self._refused_lock = threading.Lock()
+        self._refused = Refusals(config.max_refusal_reports)
+        self._held = HeldTrips(config)
         self._last_metrics_log = time.monotonic()
         self.model_id = wire_model_id(fuser.model_id)
         if self.model_id != fuser.model_id:
@@ -145,15 +144,12 @@ class WorkerLoop:
     # -- producers (any thread) ------------------------------------------------------------
 
     def offer(self, received: Received) -> bool:
-        """Hand a trip payload to the loop (from zenoh's callback thread); never raises."""
+        """Hand a trip payload to the loop (from zenoh's callback thread); never raises or waits."""
         self.metrics.count("received")
-        if self.inbox.offer(received, self.config.block_timeout_s):
+        if self.inbox.offer(received, len(received.payload)):
             return True
         self.metrics.reject(OVERLOADED)
-        with self._refused_lock:
-            if len(self._refused) == self._refused.maxlen:
-                self.metrics.count("error_reports_dropped")
-            self._refused.append((received.key, received.received_at_ns))
+        self._refused.add(received.key, received.payload, received.received_at_ns)
         return False
 
     # -- the loop ----------------------------------------------------------------------------
@@ -184,6 +180,8 @@ class WorkerLoop:
         self._report_refused()
         self._start_due_fusions(self._clock.now_ns())
         self.metrics.gauge("queue_depth", self.inbox.depth())
+        self.metrics.gauge("queue_bytes", self.inbox.queued_bytes)
+        self.metrics.gauge("held_trip_bytes", self._held.total_bytes)
         self.metrics.gauge("tiles", len(self._updaters))
         self.metrics.gauge("fusions_in_flight", len(self._fusing))
         self.metrics.gauge("pending_tiles", len(self._dirty))
@@ -221,6 +219,8 @@ class WorkerLoop:
                 for stored_diff in diffs:
                     self.history.record(tile, stored_diff[1], b"", stored_diff)
                 self.history.record(tile, update.version, payload or codec.encode_tile_update(update), None)
+            self._held.sync(tile, updater.window_keys,
+                            {b.key: len(codec.encode_trip_batch(b)) for b in updater.snapshot().window})
             self._schedule(tile)
             restored += 1
             log.info("tile %s restored at version %d, %d trips in the window", tile, updater.version,
@@ -269,6 +269,7 @@ class WorkerLoop:
         # What is stored is what was admitted, in the codec's own form: a sender's padding
         # (unknown fields) or cut-off geometry never reaches the disk or a restart.
         stored = received.payload if plain and batch is decoded else codec.encode_trip_batch(batch)
+        self._held.check(tile, len(self._updaters), tile not in self._updaters, len(stored))
         updater = self._updater(tile)
         limiter = self._rate_limiter
         if limiter is not None and limiter.wait_ns(batch.vehicle_id, tile, now_ns) > 0:
@@ -286,6 +287,7 @@ class WorkerLoop:
         pending[(batch.vehicle_id, batch.trip_id)] = received.received_at_ns
         for evicted in outcome.evicted:
             pending.pop((evicted.vehicle_id, evicted.trip_id), None)
+        self._held.sync(tile, updater.window_keys, {batch.key: len(stored)})
         if self._store is not None:
             self._store.save(tile, updater.snapshot(), now_ns,
                              payloads={batch.key: (stored, received.received_at_ns)})
@@ -301,15 +303,13 @@ class WorkerLoop:
         self.metrics.count("error_reports")
 
     def _report_refused(self) -> None:
-        with self._refused_lock:
-            refused = list(self._refused)
-            self._refused.clear()
         now_ns = self._clock.now_ns()
-        for key, received_at_ns in refused:
-            report = ErrorReport(key, OVERLOADED, "the worker's queue stayed full; payload not processed",
-                                 received_at_ns)
-            self._emit(self._errors_key_for(key), codec.encode_error_report(report), ERROR_KIND, now_ns)
+        for r in self._refused.take():
+            report = ErrorReport(r.key, OVERLOADED, "the worker's queue was full; payload not processed",
+                                 r.received_at_ns, r.vehicle_id, r.trip_id)
+            self._emit(self._errors_key_for(r.key), codec.encode_error_report(report), ERROR_KIND, now_ns)
             self.metrics.count("error_reports")
+        self.metrics.gauge("error_reports_dropped", self._refused.dropped)
 
     def _errors_key_for(self, key: str) -> str:
         chunks = key.split("/")
@@ -410,6 +410,7 @@ class WorkerLoop:
         request, left_out = done.request, set(done.quarantined)
         keys = [request.trip_keys[i] for i in sorted(left_out)]
         self._updaters[tile].quarantine(keys)
+        self._held.sync(tile, self._updaters[tile].window_keys)
         pending = self._pending_since.get(tile, {})
         for key in keys:
             pending.pop((key.vehicle_id, key.trip_id), None)
@@ -427,6 +428,8 @@ class WorkerLoop:
 
     def _publish(self, tile: str, publication: Publication, request: FusionRequest, now_ns: int) -> None:
         update, diff = publication.update, publication.diff
+        if not update.tile == diff.tile == tile:  # never a version on another tile's keys
+            raise StateError(f"tile {tile}: a publication of tile {update.tile}/{diff.tile} refused")
         update_payload = codec.encode_tile_update(update)
         diff_payload = codec.encode_tile_diff(diff)
         if self._store is not None:  # stored before anyone sees it: a version is never reused
@@ -450,6 +453,7 @@ class WorkerLoop:
                  len(diff.removed), len(diff.modified), len(update.trip_ids))
 
     def _emit(self, key: str, payload: bytes, kind: str, now_ns: int) -> None:
+        check_own_tile(key, payload, kind)
         self._recorder.record(key, kind, payload, now_ns, now_ns)
         self._outbox.publish(key, payload, kind)
 
@@ -471,6 +475,20 @@ def wire_model_id(model_id: str) -> str:
     digest = hashlib.sha256(model_id.encode("utf-8")).hexdigest()[:32]
     head = "".join(c for c in model_id.split("(", 1)[0] if c.isascii() and c.isprintable())[:64]
     return f"{head}#sha256:{digest}"
+
+
+def check_own_tile(key: str, payload: bytes, kind: str) -> None:
+    """Raise ``StateError`` unless an update or diff ``payload`` names the tile of ``key``: a
+    worker never publishes a version on another tile's keys, whatever mixed them up."""
+    if kind not in (UPDATE_KIND, DIFF_KIND):
+        return
+    try:
+        tile = parse_tile_from_key(key, KeyKind.UPDATE if kind == UPDATE_KIND else KeyKind.DIFF)
+    except InvalidMessage as exc:
+        raise StateError(f"a {kind} refused on {printable(key)}: {exc}") from None
+    named = codec.peek_tile(payload)
+    if named != tile:
+        raise StateError(f"a {kind} of tile {named} refused on the keys of tile {tile}")
 
 
 def _identity(payload: bytes) -> tuple[str | None, str | None]:

@@ -1,0 +1,95 @@
+"""What a worker holds on behalf of senders, bounded whatever they send.
+
+* ``HeldTrips``: the trips in every tile's window, as bytes of their stored (canonical)
+  encoding, and the number of tiles; a batch that would pass ``WorkerConfig.max_tiles``,
+  ``max_stored_batch_bytes`` or ``max_held_bytes`` is refused before the updater sees it.
+* ``Refusals``: payloads the inbox refused (``overloaded``) wait here, as a few small values
+  each (never the payload), for the loop to report them one by one; at most
+  ``max_refusal_reports`` of them, beyond which they are only counted.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections import deque
+from collections.abc import Iterable
+from dataclasses import dataclass
+
+from egcvmap_stream import codec
+from egcvmap_stream.domain import TripKey
+from egcvmap_stream.errors import InvalidMessage
+from egcvmap_stream.worker.config import WorkerConfig
+
+OVERLOADED = "overloaded"
+TOO_LARGE = "payload_too_large"
+#: Bytes of a refused payload read for its vehicle and trip ids (they come first in a batch
+#: the codec writes; a padded payload is not read further).
+_IDENTITY_PREFIX_BYTES = 4096
+
+
+class HeldTrips:
+    """Stored bytes of every window trip, per tile; owned by the loop thread."""
+
+    def __init__(self, config: WorkerConfig) -> None:
+        self._config = config
+        self._sizes: dict[str, dict[TripKey, int]] = {}
+        self.total_bytes = 0
+
+    def check(self, tile: str, tiles_held: int, is_new_tile: bool, stored_bytes: int) -> None:
+        """Raise ``InvalidMessage`` if a batch of ``stored_bytes`` for ``tile`` would pass a bound."""
+        cfg = self._config
+        if stored_bytes > cfg.max_stored_batch_bytes:
+            raise InvalidMessage("payload", f"the batch takes {stored_bytes} bytes stored, at most "
+                                 f"{cfg.max_stored_batch_bytes}", reason=TOO_LARGE)
+        if is_new_tile and tiles_held >= cfg.max_tiles:
+            raise InvalidMessage("tile", f"the worker holds its maximum of {cfg.max_tiles} tiles; "
+                                 f"{tile} is not taken", reason=OVERLOADED)
+        if self.total_bytes + stored_bytes > cfg.max_held_bytes:
+            raise InvalidMessage("trip", f"the worker holds its maximum of {cfg.max_held_bytes} bytes "
+                                 "of trips; retry later", reason=OVERLOADED)
+
+    def sync(self, tile: str, window: Iterable[TripKey], added: dict[TripKey, int] | None = None) -> None:
+        """Make ``tile``'s entry the trips in ``window`` (``added``: sizes of new ones)."""
+        old = self._sizes.get(tile, {})
+        sizes = {**old, **(added or {})}
+        kept = {key: sizes[key] for key in window if key in sizes}
+        self.total_bytes += sum(kept.values()) - sum(old.values())
+        self._sizes[tile] = kept
+
+
+@dataclass(frozen=True, slots=True)
+class Refusal:
+    """One payload the inbox refused: its key, receive time and (best effort) identity."""
+
+    key: str
+    received_at_ns: int
+    vehicle_id: str | None
+    trip_id: str | None
+
+
+class Refusals:
+    """Refused payloads waiting to be reported; filled from zenoh's threads, drained by the loop."""
+
+    def __init__(self, capacity: int) -> None:
+        self._items: deque[Refusal] = deque()
+        self._capacity = capacity
+        self._lock = threading.Lock()
+        self.dropped = 0
+
+    def add(self, key: str, payload: bytes, received_at_ns: int) -> None:
+        """Remember one refusal (never raises, never waits beyond a lock)."""
+        try:
+            vehicle_id, trip_id = codec.peek_identity(payload[:_IDENTITY_PREFIX_BYTES])
+        except Exception:  # identity is best effort on a payload not even decoded
+            vehicle_id = trip_id = None
+        with self._lock:
+            if len(self._items) >= self._capacity:
+                self.dropped += 1
+                return
+            self._items.append(Refusal(key, received_at_ns, vehicle_id, trip_id))
+
+    def take(self) -> list[Refusal]:
+        with self._lock:
+            items = list(self._items)
+            self._items.clear()
+        return items

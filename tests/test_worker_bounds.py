@@ -1,0 +1,125 @@
+"""What a worker holds for senders is bounded: tiles, stored bytes per batch and in all, queued
+bytes, waiting refusal reports; and it never publishes a version on another tile's keys."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import msgpack
+import pytest
+from road_trips import BEFORE, SECOND_NS, TILE, road_batch
+
+from egcvmap_stream import codec
+from egcvmap_stream.errors import StateError
+from egcvmap_stream.fusion.classical import ClassicalFuser
+from egcvmap_stream.keyexpr import diff_key, errors_key, trips_key, update_key
+from egcvmap_stream.testing import FakeClock
+from egcvmap_stream.tiles import TileFrame
+from egcvmap_stream.transport.subscribers import Received
+from egcvmap_stream.updater.config import TriggerConfig, UpdaterConfig, WindowConfig
+from egcvmap_stream.worker.admission import cut_to_tile
+from egcvmap_stream.worker.config import WorkerConfig
+from egcvmap_stream.worker.history import DIFF_KIND, UPDATE_KIND
+from egcvmap_stream.worker.loop import WorkerLoop, check_own_tile, list_outbox
+
+CONFIG = UpdaterConfig(window=WindowConfig(max_trips=2, max_age_ns=10**18, max_future_skew_ns=10**18),
+                       triggers=TriggerConfig(debounce_ns=0, max_pending_trips=1))
+NEIGHBOUR = TileFrame(TILE).quadkey[:-1] + str((int(TILE[-1]) + 1) % 4)
+
+
+def _loop(**bounds: int) -> tuple[WorkerLoop, list[tuple[str, bytes, str]], FakeClock]:
+    outbox, sent = list_outbox()
+    clock = FakeClock(road_batch(TILE, BEFORE, 0).captured_at_ns)
+    worker = WorkerConfig("bounds-1", metrics_interval_s=0, **bounds)  # type: ignore[arg-type]
+    return WorkerLoop(worker, CONFIG, ClassicalFuser(), outbox, clock=clock, inline_fusion=True), sent, clock
+
+
+def _offer(loop: WorkerLoop, clock: FakeClock, payload: bytes, tile: str = TILE) -> bool:
+    clock.advance(SECOND_NS)
+    return loop.offer(Received(trips_key(tile), payload, None, clock.now_ns()))
+
+
+def _reports(sent: list[tuple[str, bytes, str]]) -> list[tuple[str, str | None, str]]:
+    return [(r.reason, r.trip_id, r.detail) for r in
+            (codec.decode_error_report(p) for _, p, kind in sent if kind == "error_report")]
+
+
+def _tile_batch(tile: str, index: int):  # type: ignore[no-untyped-def]
+    return road_batch(tile, BEFORE, index)
+
+
+def test_a_batch_for_a_tile_beyond_max_tiles_is_refused_and_held_tiles_go_on() -> None:
+    loop, sent, clock = _loop(max_tiles=1)
+    assert _offer(loop, clock, codec.encode_trip_batch(_tile_batch(TILE, 0)))
+    assert _offer(loop, clock, codec.encode_trip_batch(_tile_batch(NEIGHBOUR, 1)), NEIGHBOUR)
+    assert _offer(loop, clock, codec.encode_trip_batch(_tile_batch(TILE, 2)))
+    loop.step()
+    assert loop.tiles() == [TILE]
+    assert [(reason, trip) for reason, trip, _ in _reports(sent)] == [("overloaded", "t0-1")]
+    assert "maximum of 1 tiles" in _reports(sent)[0][2]
+    assert loop.metrics.counter("accepted") == 2
+
+
+def test_padding_is_not_stored_and_a_batch_too_large_to_store_is_refused() -> None:
+    batch = cut_to_tile(road_batch(TILE, BEFORE, 0), CONFIG.window.margin_m)
+    canonical = codec.encode_trip_batch(batch)
+    padded = msgpack.unpackb(canonical)
+    padded["padding"] = "x" * 60_000
+    padded_payload = msgpack.packb(padded)
+    loop, sent, clock = _loop(max_stored_batch_bytes=len(canonical))
+    assert _offer(loop, clock, padded_payload)
+    loop.step()
+    assert loop.metrics.counter("accepted") == 1
+    assert loop.metrics.snapshot()["gauges"]["held_trip_bytes"] == len(canonical)  # not len(padded_payload)
+    bigger = dataclasses.replace(batch, trip_id="big", elements=batch.elements * 2)
+    assert _offer(loop, clock, codec.encode_trip_batch(bigger))
+    loop.step()
+    assert [(reason, trip) for reason, trip, _ in _reports(sent)] == [("payload_too_large", "big")]
+
+
+def test_held_bytes_follow_the_windows_and_refuse_beyond_their_bound() -> None:
+    batches = [cut_to_tile(road_batch(TILE, BEFORE, i), CONFIG.window.margin_m) for i in range(4)]
+    sizes = [len(codec.encode_trip_batch(b)) for b in batches]
+    loop, sent, clock = _loop(max_held_bytes=sizes[0] + sizes[1] + sizes[2] - 1)
+    for b in batches[:2]:
+        assert _offer(loop, clock, codec.encode_trip_batch(b))
+        loop.step()
+    assert loop.metrics.snapshot()["gauges"]["held_trip_bytes"] == sizes[0] + sizes[1]
+    assert _offer(loop, clock, codec.encode_trip_batch(batches[2]))  # would evict, but is counted first
+    loop.step()
+    assert [(reason, trip) for reason, trip, _ in _reports(sent)] == [("overloaded", "t0-2")]
+    assert loop.metrics.snapshot()["gauges"]["held_trip_bytes"] == sizes[0] + sizes[1]
+
+
+def test_refused_payloads_are_reported_one_by_one_with_their_trips_up_to_a_bound() -> None:
+    loop, sent, clock = _loop(queue_capacity=1, max_refusal_reports=2)
+    offered = [_offer(loop, clock, codec.encode_trip_batch(road_batch(TILE, BEFORE, i))) for i in range(5)]
+    assert offered == [True, False, False, False, False]
+    loop.step()
+    assert [(reason, trip) for reason, trip, _ in _reports(sent)] == [("overloaded", "t0-1"),
+                                                                     ("overloaded", "t0-2")]
+    assert loop.metrics.counter("rejected.overloaded") == 4
+    assert loop.metrics.snapshot()["gauges"]["error_reports_dropped"] == 2
+
+
+def test_the_inbox_refuses_beyond_its_queued_bytes() -> None:
+    payload = codec.encode_trip_batch(road_batch(TILE, BEFORE, 0))
+    loop, _, clock = _loop(queue_max_bytes=2 * len(payload))
+    assert [_offer(loop, clock, payload) for _ in range(3)] == [True, True, False]
+
+
+def test_a_version_is_never_published_on_another_tiles_keys() -> None:
+    loop, sent, clock = _loop()
+    assert _offer(loop, clock, codec.encode_trip_batch(road_batch(TILE, BEFORE, 0)))
+    loop.step()
+    update = next(p for _, p, kind in sent if kind == UPDATE_KIND)
+    diff = next(p for _, p, kind in sent if kind == DIFF_KIND)
+    check_own_tile(update_key(TILE), update, UPDATE_KIND)
+    check_own_tile(diff_key(TILE), diff, DIFF_KIND)
+    check_own_tile(errors_key(NEIGHBOUR), update, "error_report")  # other kinds are not versions
+    with pytest.raises(StateError, match=f"tile {TILE} refused on the keys of tile {NEIGHBOUR}"):
+        check_own_tile(update_key(NEIGHBOUR), update, UPDATE_KIND)
+    with pytest.raises(StateError, match="refused"):
+        check_own_tile(diff_key(NEIGHBOUR), diff, DIFF_KIND)
+    with pytest.raises(StateError, match="refused"):
+        check_own_tile(update_key(TILE), diff, DIFF_KIND)  # a diff on an update key
