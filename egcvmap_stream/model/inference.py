@@ -7,7 +7,7 @@ from collections.abc import Sequence
 import numpy as np
 import torch
 
-from egcvmap_stream.domain import ELEMENT_CLASSES, MapElement, TileExtent
+from egcvmap_stream.domain import ELEMENT_CLASSES, FloatArray, MapElement, TileExtent
 from egcvmap_stream.geometry import (
     bounding_boxes,
     boxes_within,
@@ -85,6 +85,16 @@ def decode_tile(
     return kept if top_k is None else kept[:top_k]
 
 
+#: Line pairs compared at once (a few MiB), however many overlapping lines a tile has.
+_PAIRS = 1024
+
+
+def _along(a: FloatArray, b: FloatArray) -> FloatArray:
+    """Mean distance of the points of each line in ``a`` to the nearest point of its ``b``."""
+    gap = a[:, :, None, :] - b[:, None, :, :]  # (K, P, Q, 2)
+    return np.sqrt(np.einsum("kpqc,kpqc->kpq", gap, gap)).min(axis=2).mean(axis=1)
+
+
 def suppress_duplicates(
     elements: Sequence[MapElement], radius_m: float = DUPLICATE_RADIUS_M, factor: float = DUPLICATE_FACTOR
 ) -> list[MapElement]:
@@ -106,8 +116,8 @@ def suppress_duplicates(
         near = boxes_within(bounding_boxes(pts), bounding_boxes(pts), radius_m)
         np.fill_diagonal(near, False)
         aa, bb = np.nonzero(near)
-        gap = pts[aa][:, :, None, :] - pts[bb][:, None, :, :]  # (K, P, Q, 2)
-        along = np.sqrt(np.einsum("kpqc,kpqc->kpq", gap, gap)).min(axis=2).mean(axis=1)  # a onto b
+        along = np.concatenate([np.zeros(0)] + [_along(pts[aa[k : k + _PAIRS]], pts[bb[k : k + _PAIRS]])
+                                                for k in range(0, len(aa), _PAIRS)])
         copies = {(int(a), int(b)) for a, b, d in zip(aa, bb, along, strict=True) if d <= radius_m}
         kept: list[int] = []
         for a, i in enumerate(rows):
