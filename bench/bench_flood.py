@@ -77,7 +77,7 @@ def publish(endpoint: str, index: int, tiles: list[str], seconds: float, start_a
             payload = templates[k].replace(b"t0000000", f"t{sent:07d}".encode(), 1)
             pubs[k].put(payload, attachment=b"trip_batch")
             sent += 1
-        time.sleep(1.0)  # let zenoh flush what is queued before the session closes
+        time.sleep(3.0)  # let zenoh flush what is queued before the session closes
         for p in pubs:
             p.undeclare()
     out.put(sent)
@@ -157,7 +157,7 @@ def main() -> None:
                 acker.join()
                 print(f"flood over: {sent} sent; waiting for the worker to drain", flush=True)
                 final: dict = {}  # type: ignore[type-arg]
-                give_up = time.monotonic() + 120.0
+                give_up = time.monotonic() + 240.0
                 while time.monotonic() < give_up:  # drained: nothing queued, every refusal reported
                     m = metrics(observer, timeout_s=10.0) or {}
                     c, g = m.get("counters", {}), m.get("gauges", {})
@@ -195,6 +195,8 @@ def main() -> None:
                   f"worker peak RSS {status_kb(worker.proc.pid, 'VmHWM') / 1024:.0f} MiB")
         finally:
             worker.stop()
+        closing = [line for line in worker.lines if "Closing transport" in line or "Unable to push" in line]
+        print(f"  worker log lines about closed transports: {len(closing)}")
 
 
 if __name__ == "__main__":

@@ -10,6 +10,7 @@
 
 from __future__ import annotations
 
+import sys
 import threading
 from collections import deque
 from collections.abc import Iterable
@@ -86,7 +87,7 @@ class Refusals:
             if len(self._items) >= self._capacity:
                 self.dropped += 1
                 return
-            self._items.append(Refusal(key, received_at_ns, vehicle_id, trip_id))
+            self._items.append(Refusal(sys.intern(key), received_at_ns, vehicle_id, trip_id))
 
     def take(self) -> list[Refusal]:
         with self._lock:

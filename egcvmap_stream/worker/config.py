@@ -34,7 +34,7 @@ class WorkerConfig:
     regions: tuple[str, ...] = ()
     queue_capacity: int = 10_000
     queue_max_bytes: int = 64 << 20
-    max_refusal_reports: int = 100_000
+    max_refusal_reports: int = 1_000_000
     max_tiles: int = 10_000
     max_stored_batch_bytes: int = 256 << 10
     max_held_bytes: int = 128 << 20
