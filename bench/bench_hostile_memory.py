@@ -1,7 +1,7 @@
 """Resident memory of a worker loop fed hostile payloads: does the second half grow it?
 
-The real ``WorkerLoop`` (classical fuser, inline, worker defaults but ``--max-tiles``) is
-fed ``2 x --payloads`` hostile payloads in a fixed cycle of kinds, and its process's
+The real ``WorkerLoop`` (the single-trip fuser, cheap to run, inline; worker defaults but
+``--max-tiles``) is fed ``2 x --payloads`` hostile payloads in a fixed cycle of kinds, and its process's
 resident memory (``VmRSS``) is read before, after the first half and after the second. The
 outbox only counts what it is given. Kinds:
 
@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import logging
 import time
 
 import msgpack
@@ -25,7 +26,7 @@ import numpy as np
 
 from egcvmap_stream import codec
 from egcvmap_stream.domain import ElementClass, MapElement, TripBatch
-from egcvmap_stream.fusion.classical import ClassicalFuser
+from egcvmap_stream.fusion.single_trip import SingleTripFuser
 from egcvmap_stream.keyexpr import trips_key
 from egcvmap_stream.testing import FakeClock
 from egcvmap_stream.tiles import TileFrame, quadkey_to_tile_xy, tile_of, tile_xy_to_quadkey
@@ -76,8 +77,8 @@ def hostile(kind: str, i: int, now_ns: int, rng: np.random.Generator) -> tuple[s
     message = msgpack.unpackb(codec.encode_trip_batch(b))
     if kind == "ext":
         message["x"] = msgpack.ExtType(1, b"")
-    elif kind == "padded":
-        message["padding"] = "p" * 900_000
+    elif kind == "padded":  # 15 unknown fields of 60 KB (a string may hold 64 KiB)
+        message.update({f"padding{k}": "p" * 60_000 for k in range(15)})
     elif kind == "oversized":
         message["padding"] = "p" * 60_000
         return trips_key(tile), msgpack.packb(message) * 18
@@ -93,13 +94,14 @@ def main() -> None:
     parser.add_argument("--payloads", type=int, default=10_000, help="payloads per half")
     parser.add_argument("--max-tiles", type=int, default=1000)
     args = parser.parse_args()
+    logging.disable(logging.WARNING)  # one line per refusal otherwise
     rng = np.random.default_rng(0)
     now_ns = time.time_ns()
     clock = FakeClock(now_ns)
     outbox = CountingOutbox()
     config = WorkerConfig("hostile", metrics_interval_s=0.0, max_tiles=args.max_tiles)
     loop = WorkerLoop(config, UpdaterConfig(triggers=TriggerConfig(debounce_ns=0, max_pending_trips=50)),
-                      ClassicalFuser(), outbox, clock=clock, inline_fusion=True)
+                      SingleTripFuser(), outbox, clock=clock, inline_fusion=True)
     marks = [rss_mib()]
     for half in range(2):
         for j in range(args.payloads):
