@@ -176,7 +176,7 @@ def test_a_trip_the_fusion_fails_with_is_quarantined_reported_and_the_rest_is_fu
     reports = [codec.decode_error_report(p) for key, p, kind in sent if kind == "error_report"]
     assert [(r.reason, r.trip_id, r.key) for r in reports] == [("unfusable_trip", "t0-1", trips_key(TILE))]
     assert {key for key, _, kind in sent if kind == "error_report"} == {errors_key(TILE)}
-    assert loop.metrics.counter("fusion_failed") == 0
+    assert loop.metrics.counter("fusion_failed") == 1  # retried as it was once, then isolated
     # Resent, the quarantined trip is a duplicate: it is not fused again.
     _send(loop, clock, road_batch(TILE, BEFORE, 1))
     assert loop.metrics.counter("rejected.duplicate_trip") == 1

@@ -6,8 +6,9 @@ them. The virtual clock is the recorded ``log_time``; messages are taken in log-
 (equal times: file order, then write order), and for each:
 
 * a trip payload (``trip_batch``) goes through the loop's admission at its log time: key,
-  served region, decoding, tile, rate limit, then ``TileUpdater.on_batch``; a refusal must
-  match the next recorded error report of that key (same reason);
+  served region, decoding, tile, the cut to the tile, rate limit, then
+  ``TileUpdater.on_batch``; a refusal must match the next recorded error report of that
+  key (same reason);
 * a ``poll`` event calls ``TileUpdater.poll`` at its time; the request it returns (or
   None) must match the recorded one: request id, trigger, base version, trips;
 * a ``fused`` event runs the fuser on that request and calls ``on_fused`` at the event's
@@ -38,6 +39,7 @@ from egcvmap_stream.replay.compare import Divergence, diff_differences, update_d
 from egcvmap_stream.replay.recorder import RecordedRun
 from egcvmap_stream.tiles import is_tile_key
 from egcvmap_stream.updater.tile_updater import FusionRequest, TileUpdater
+from egcvmap_stream.worker.admission import cut_to_tile
 from egcvmap_stream.worker.decisions import FUSION_KIND, QUERY_KIND, CompletionEvent, PollEvent, decode_event
 from egcvmap_stream.worker.loop import INTERNAL, NOT_SERVED, OVERLOADED, WRONG_TILE, wire_model_id
 
@@ -185,6 +187,7 @@ class Replayer:
         batch = codec.decode_trip_batch(payload)
         if batch.tile != tile:
             raise InvalidMessage("tile", f"payload names tile {batch.tile}", reason=WRONG_TILE)
+        batch = cut_to_tile(batch, self.run.updater.window.margin_m)  # as the loop admits it
         updater = self._updater(tile)
         limiter = self._limiter
         if limiter is not None and limiter.wait_ns(batch.vehicle_id, tile, now_ns) > 0:

@@ -132,6 +132,7 @@ class WorkerLoop:
         self._heap: list[tuple[int, str]] = []
         self._scheduled: dict[str, int] = {}
         self._fusing: set[str] = set()
+        self._failed: set[str] = set()  # tiles whose last fusion failed
         self._dirty: set[str] = set()  # tiles with accepted trips not yet handed to a fusion
         self._pending_since: dict[str, dict[tuple[str, str], int]] = {}
         self._refused = Refusals(config.max_refusal_reports)
@@ -360,14 +361,16 @@ class WorkerLoop:
             self._fusing.add(tile)
             self._dirty.discard(tile)
             if self._executor is None:
-                self._on_fusion_done(self._fuse(tile, request))
+                self._on_fusion_done(self._fuse(tile, request, tile in self._failed))
             else:
-                future = self._executor.submit(self._fuse, tile, request)
+                future = self._executor.submit(self._fuse, tile, request, tile in self._failed)
                 future.add_done_callback(self._fusion_finished)
 
-    def _fuse(self, tile: str, request: FusionRequest) -> _FusionDone:
+    def _fuse(self, tile: str, request: FusionRequest, isolate: bool) -> _FusionDone:
+        """Fuse the request; ``isolate`` (the tile's last fusion failed too): on failure, look
+        for the trips it fails with (a single failure may be transient: it is only retried)."""
         started = time.perf_counter()
-        fused = fuse_or_quarantine(self.fuser, request.trips, request.extent)
+        fused = fuse_or_quarantine(self.fuser, request.trips, request.extent, isolate)
         if fused.error is not None:  # without a fusing subset, retried after the updater's backoff
             log.error("fusion of tile %s failed: %s; %s", tile, fused.error,
                       "no trips could be left out" if fused.elements_m is None
@@ -387,12 +390,14 @@ class WorkerLoop:
         self.metrics.observe("fusion_ms", done.fusion_ms)
         if done.elements_m is None:
             self.metrics.count("fusion_failed")
+            self._failed.add(tile)
             updater.on_fusion_failed(done.request, now_ns)
             record_completion(self._recorder, self.config.worker_id, tile, done.request.request_id, now_ns,
                               None, done.error, done.fusion_ms)
             self._dirty.add(tile)
         else:
             self.metrics.count("fused")
+            self._failed.discard(tile)
             request = self._quarantine(tile, done, now_ns) if done.quarantined else done.request
             publication = updater.on_fused(request, done.elements_m, now_ns, self.fuser.name, self.model_id)
             record_completion(self._recorder, self.config.worker_id, tile, done.request.request_id, now_ns,

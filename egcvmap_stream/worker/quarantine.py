@@ -2,7 +2,8 @@
 
 A fusion that raises would otherwise be retried on the same window for as long as the
 guilty trip stays in it (up to the window's maximum age): the tile would freeze. So a
-failed fusion is tried again without one trip at a time, newest first (the newest trip is
+fusion that fails again (the owner retries a first failure as it is: it may be transient)
+is tried again without one trip at a time, newest first (the newest trip is
 the likeliest cause: the window fused before it came); failing that, each trip alone, and
 the rest without every trip that fails alone. The trips left out are *quarantined*: the
 owner drops them from the window and reports them. At most ``2 W + 1`` further fusions for
@@ -38,11 +39,15 @@ def _attempt(fuser: Fuser, trips: Sequence[LocalTrip], extent: TileExtent) -> li
         return f"{type(exc).__name__}: {exc!s:.300}"
 
 
-def fuse_or_quarantine(fuser: Fuser, trips: Sequence[LocalTrip], extent: TileExtent) -> Fused:
-    """Fuse ``trips``; on failure, the fusion of the most of them that fuses (see module doc)."""
+def fuse_or_quarantine(fuser: Fuser, trips: Sequence[LocalTrip], extent: TileExtent,
+                       isolate: bool = True) -> Fused:
+    """Fuse ``trips``; on failure and with ``isolate``, the fusion of the most of them that
+    fuses (see module doc)."""
     first = _attempt(fuser, trips, extent)
     if not isinstance(first, str):
         return Fused(first, None)
+    if not isolate:
+        return Fused(None, first)
     if len(trips) < 2:
         return Fused(None, first) if not trips else _without(fuser, trips, extent, (0,), first)
     for i in reversed(range(len(trips))):
