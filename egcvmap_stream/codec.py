@@ -107,6 +107,27 @@ class IngestReply:
 
 _CONDITION_BY_NAME = {c.value: c for c in Condition}
 _REASONS = frozenset(REASONS)
+
+
+class _Forbidden(ValueError):
+    """A msgpack construct the contract forbids anywhere, unknown fields included."""
+
+
+def _no_extension(code: int, data: bytes) -> object:
+    raise _Forbidden(f"msgpack extension type {code} ({len(data)} bytes) is not allowed")
+
+
+def _unique_keys(pairs: Sequence[tuple[Any, Any]]) -> dict[Any, Any]:
+    out = dict(pairs)
+    if len(out) != len(pairs):  # which value would win is not for the receiver to guess
+        seen: set[Any] = set()
+        for key, _ in pairs:
+            if key in seen:
+                raise _Forbidden(f"map key {key!r:.40} appears more than once")
+            seen.add(key)
+    return out
+
+
 _UNPACK_OPTIONS: dict[str, Any] = dict(
     raw=False,
     strict_map_key=True,
@@ -116,6 +137,8 @@ _UNPACK_OPTIONS: dict[str, Any] = dict(
     max_array_len=UNPACK_MAX_ARRAY_LEN,
     max_map_len=UNPACK_MAX_MAP_LEN,
     max_ext_len=UNPACK_MAX_EXT_LEN,
+    ext_hook=_no_extension,
+    object_pairs_hook=_unique_keys,
 )
 _UNPACK_ERRORS = (ValueError, TypeError, msgpack.UnpackException)
 
@@ -139,6 +162,8 @@ def _unpack(payload: bytes, kind: str) -> dict[str, Any]:
         message = msgpack.unpackb(payload, **_UNPACK_OPTIONS)
     except msgpack.ExtraData:
         raise InvalidMessage("payload", "trailing bytes after the message") from None
+    except _Forbidden as exc:
+        raise InvalidMessage("payload", str(exc)) from None
     except _UNPACK_ERRORS as exc:
         raise InvalidMessage("payload", f"not a valid msgpack message ({type(exc).__name__}: {exc!s:.200})"
                              ) from None
@@ -152,8 +177,14 @@ def _unpack(payload: bytes, kind: str) -> dict[str, Any]:
 
 def decode_trip_batch(payload: bytes) -> TripBatch:
     """A trip batch: the byte-level fast path when it applies, else the general decoder."""
+    return decode_trip_batch_plain(payload)[0]
+
+
+def decode_trip_batch_plain(payload: bytes) -> tuple[TripBatch, bool]:
+    """A trip batch, and whether its payload is *plain*: the fast path read it, so it holds
+    the contract's fields only, each once, in the codec's encodings (nothing a sender added)."""
     batch = scan_trip_batch(payload)
-    return batch if batch is not None else _decode_trip_batch(payload)
+    return (batch, True) if batch is not None else (_decode_trip_batch(payload), False)
 
 
 def _decode_trip_batch(payload: bytes) -> TripBatch:
@@ -480,6 +511,21 @@ def peek_identity(payload: bytes) -> tuple[str | None, str | None]:
     except (ValueError, TypeError, BufferError, msgpack.UnpackException):
         pass
     return found.get("vehicle_id"), found.get("trip_id")
+
+
+def peek_tile(payload: bytes) -> str | None:
+    """The ``tile`` field of a message, read without decoding the rest; None if absent or bad."""
+    try:
+        unpacker = msgpack.Unpacker(max_buffer_size=MAX_PAYLOAD_BYTES, **_UNPACK_OPTIONS)
+        unpacker.feed(payload)
+        for _ in range(unpacker.read_map_header()):
+            key = unpacker.unpack()
+            value = unpacker.unpack()
+            if key == "tile":
+                return value if type(value) is str else None
+    except (ValueError, TypeError, BufferError, msgpack.UnpackException):
+        pass
+    return None
 
 
 @functools.cache

@@ -21,28 +21,39 @@ import heapq
 import logging
 import threading
 import time
-from collections import deque
 from concurrent.futures import Future, ThreadPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Protocol
 
 from egcvmap_stream import codec
 from egcvmap_stream.clock import Clock, SystemClock
-from egcvmap_stream.domain import ErrorReport, MapElement, TripBatch
-from egcvmap_stream.errors import InvalidMessage
+from egcvmap_stream.domain import ErrorReport, MapElement
+from egcvmap_stream.errors import InvalidMessage, StateError
 from egcvmap_stream.fusion.base import Fuser
-from egcvmap_stream.keyexpr import PREFIX, KeyKind, diff_key, errors_key, parse_tile_from_key, update_key
+from egcvmap_stream.keyexpr import (
+    PREFIX,
+    KeyKind,
+    diff_key,
+    errors_key,
+    parse_tile_from_key,
+    trips_key,
+    update_key,
+)
+from egcvmap_stream.limits import printable
 from egcvmap_stream.ratelimit import RATE_LIMITED, RateLimiter
 from egcvmap_stream.tiles import is_tile_key
 from egcvmap_stream.transport.subscribers import BoundedInbox, Received
 from egcvmap_stream.updater import UpdaterConfig
 from egcvmap_stream.updater.tile_updater import BatchOutcome, FusionRequest, Publication, TileUpdater
+from egcvmap_stream.worker.admission import cut_to_tile
+from egcvmap_stream.worker.bounds import HeldTrips, Refusals
 from egcvmap_stream.worker.config import WorkerConfig
 from egcvmap_stream.worker.decisions import record_completion, record_poll
 from egcvmap_stream.worker.history import DIFF_KIND, UPDATE_KIND, PublishedHistory
 from egcvmap_stream.worker.hooks import NullRecorder, TileStateStore, WireRecorder
 from egcvmap_stream.worker.ingest import IngestRequest, Verdict, accepted_verdict, refused_verdict
 from egcvmap_stream.worker.metrics import WorkerMetrics
+from egcvmap_stream.worker.quarantine import fuse_or_quarantine
 
 log = logging.getLogger(__name__)
 
@@ -53,8 +64,7 @@ NOT_SERVED = "not_served"
 WRONG_TILE = "wrong_tile"
 OVERLOADED = "overloaded"
 INTERNAL = "internal_error"
-#: Refused payloads remembered for error reports; beyond this they are only counted.
-_MAX_REFUSED_REPORTS = 1024
+UNFUSABLE = "unfusable_trip"
 #: Longest model id a tile update may carry (``schemas/tile_update.schema.json``).
 MAX_MODEL_ID_LENGTH = 128
 #: Most trip payloads handled per loop turn, so fusion results are not starved.
@@ -79,6 +89,7 @@ class _FusionDone:
     elements_m: list[MapElement] | None
     error: str | None
     fusion_ms: float
+    quarantined: tuple[int, ...] = ()  # window indices of the trips left out of the fusion
 
 
 class WorkerLoop:
@@ -107,7 +118,8 @@ class WorkerLoop:
         self.fuser = fuser
         self.metrics = metrics or WorkerMetrics()
         self.history = history or PublishedHistory(config.history_diffs)
-        self.inbox: BoundedInbox[Received, _FusionDone] = BoundedInbox(config.queue_capacity)
+        self.inbox: BoundedInbox[Received, _FusionDone] = BoundedInbox(config.queue_capacity,
+                                                                       config.queue_max_bytes)
         self._outbox = outbox
         self._clock = clock or SystemClock()
         self._recorder = recorder or NullRecorder()
@@ -120,10 +132,11 @@ class WorkerLoop:
         self._heap: list[tuple[int, str]] = []
         self._scheduled: dict[str, int] = {}
         self._fusing: set[str] = set()
+        self._failed: set[str] = set()  # tiles whose last fusion failed
         self._dirty: set[str] = set()  # tiles with accepted trips not yet handed to a fusion
         self._pending_since: dict[str, dict[tuple[str, str], int]] = {}
-        self._refused: deque[tuple[str, int]] = deque(maxlen=_MAX_REFUSED_REPORTS)
-        self._refused_lock = threading.Lock()
+        self._refused = Refusals(config.max_refusal_reports)
+        self._held = HeldTrips(config)
         self._last_metrics_log = time.monotonic()
         self.model_id = wire_model_id(fuser.model_id)
         if self.model_id != fuser.model_id:
@@ -132,15 +145,12 @@ class WorkerLoop:
     # -- producers (any thread) ------------------------------------------------------------
 
     def offer(self, received: Received) -> bool:
-        """Hand a trip payload to the loop (from zenoh's callback thread); never raises."""
+        """Hand a trip payload to the loop (from zenoh's callback thread); never raises or waits."""
         self.metrics.count("received")
-        if self.inbox.offer(received, self.config.block_timeout_s):
+        if self.inbox.offer(received, len(received.payload)):
             return True
         self.metrics.reject(OVERLOADED)
-        with self._refused_lock:
-            if len(self._refused) == self._refused.maxlen:
-                self.metrics.count("error_reports_dropped")
-            self._refused.append((received.key, received.received_at_ns))
+        self._refused.add(received.key, received.payload, received.received_at_ns)
         return False
 
     # -- the loop ----------------------------------------------------------------------------
@@ -171,6 +181,8 @@ class WorkerLoop:
         self._report_refused()
         self._start_due_fusions(self._clock.now_ns())
         self.metrics.gauge("queue_depth", self.inbox.depth())
+        self.metrics.gauge("queue_bytes", self.inbox.queued_bytes)
+        self.metrics.gauge("held_trip_bytes", self._held.total_bytes)
         self.metrics.gauge("tiles", len(self._updaters))
         self.metrics.gauge("fusions_in_flight", len(self._fusing))
         self.metrics.gauge("pending_tiles", len(self._dirty))
@@ -208,6 +220,8 @@ class WorkerLoop:
                 for stored_diff in diffs:
                     self.history.record(tile, stored_diff[1], b"", stored_diff)
                 self.history.record(tile, update.version, payload or codec.encode_tile_update(update), None)
+            self._held.sync(tile, updater.window_keys,
+                            {b.key: len(codec.encode_trip_batch(b)) for b in updater.snapshot().window})
             self._schedule(tile)
             restored += 1
             log.info("tile %s restored at version %d, %d trips in the window", tile, updater.version,
@@ -228,7 +242,7 @@ class WorkerLoop:
             self._reject(received, exc.reason, str(exc), now_ns)
             verdict = refused_verdict(exc.reason, str(exc))
         except Exception as exc:  # the edge keeps serving whatever one payload does
-            log.exception("unexpected failure on %s", received.key)
+            log.exception("unexpected failure on %s", printable(received.key))
             self._reject(received, INTERNAL, f"{type(exc).__name__}: {exc}", now_ns)
             verdict = refused_verdict(INTERNAL, f"{type(exc).__name__}: {exc}")
         if isinstance(received, IngestRequest):
@@ -248,10 +262,15 @@ class WorkerLoop:
         tile = parse_tile_from_key(received.key, KeyKind.TRIPS)
         if not self.config.serves(tile):
             raise InvalidMessage("key", f"tile {tile} is not in this worker's regions", reason=NOT_SERVED)
-        batch: TripBatch = codec.decode_trip_batch(received.payload)
-        if batch.tile != tile:
-            raise InvalidMessage("tile", f"payload names tile {batch.tile} but came on {received.key}",
+        decoded, plain = codec.decode_trip_batch_plain(received.payload)
+        if decoded.tile != tile:
+            raise InvalidMessage("tile", f"payload names tile {decoded.tile} but came on {received.key}",
                                  reason=WRONG_TILE)
+        batch = cut_to_tile(decoded, self.updater_config.window.margin_m)
+        # What is stored is what was admitted, in the codec's own form: a sender's padding
+        # (unknown fields) or cut-off geometry never reaches the disk or a restart.
+        stored = received.payload if plain and batch is decoded else codec.encode_trip_batch(batch)
+        self._held.check(tile, len(self._updaters), tile not in self._updaters, len(stored))
         updater = self._updater(tile)
         limiter = self._rate_limiter
         if limiter is not None and limiter.wait_ns(batch.vehicle_id, tile, now_ns) > 0:
@@ -269,30 +288,29 @@ class WorkerLoop:
         pending[(batch.vehicle_id, batch.trip_id)] = received.received_at_ns
         for evicted in outcome.evicted:
             pending.pop((evicted.vehicle_id, evicted.trip_id), None)
+        self._held.sync(tile, updater.window_keys, {batch.key: len(stored)})
         if self._store is not None:
             self._store.save(tile, updater.snapshot(), now_ns,
-                             payloads={batch.key: (received.payload, received.received_at_ns)})
+                             payloads={batch.key: (stored, received.received_at_ns)})
         self._schedule(tile)
 
     def _reject(self, received: Received, reason: str, detail: str, now_ns: int) -> None:
         self.metrics.reject(reason)
         vehicle_id, trip_id = _identity(received.payload)
-        log.warning("rejected %s (%s): %s [vehicle %s trip %s]", received.key, reason, detail,
-                    vehicle_id, trip_id)
+        log.warning("rejected %s (%s): %s [vehicle %s trip %s]", printable(received.key), reason,
+                    printable(detail, 500), vehicle_id, trip_id)
         report = ErrorReport(received.key, reason, detail[:500], received.received_at_ns, vehicle_id, trip_id)
         self._emit(self._errors_key_for(received.key), codec.encode_error_report(report), ERROR_KIND, now_ns)
         self.metrics.count("error_reports")
 
     def _report_refused(self) -> None:
-        with self._refused_lock:
-            refused = list(self._refused)
-            self._refused.clear()
         now_ns = self._clock.now_ns()
-        for key, received_at_ns in refused:
-            report = ErrorReport(key, OVERLOADED, "the worker's queue stayed full; payload not processed",
-                                 received_at_ns)
-            self._emit(self._errors_key_for(key), codec.encode_error_report(report), ERROR_KIND, now_ns)
+        for r in self._refused.take():
+            report = ErrorReport(r.key, OVERLOADED, "the worker's queue was full; payload not processed",
+                                 r.received_at_ns, r.vehicle_id, r.trip_id)
+            self._emit(self._errors_key_for(r.key), codec.encode_error_report(report), ERROR_KIND, now_ns)
             self.metrics.count("error_reports")
+        self.metrics.gauge("error_reports_dropped", self._refused.dropped)
 
     def _errors_key_for(self, key: str) -> str:
         chunks = key.split("/")
@@ -343,20 +361,22 @@ class WorkerLoop:
             self._fusing.add(tile)
             self._dirty.discard(tile)
             if self._executor is None:
-                self._on_fusion_done(self._fuse(tile, request))
+                self._on_fusion_done(self._fuse(tile, request, tile in self._failed))
             else:
-                future = self._executor.submit(self._fuse, tile, request)
+                future = self._executor.submit(self._fuse, tile, request, tile in self._failed)
                 future.add_done_callback(self._fusion_finished)
 
-    def _fuse(self, tile: str, request: FusionRequest) -> _FusionDone:
+    def _fuse(self, tile: str, request: FusionRequest, isolate: bool) -> _FusionDone:
+        """Fuse the request; ``isolate`` (the tile's last fusion failed too): on failure, look
+        for the trips it fails with (a single failure may be transient: it is only retried)."""
         started = time.perf_counter()
-        try:
-            elements = self.fuser.fuse(request.trips, request.extent)
-        except Exception as exc:  # a failed fusion is retried by the updater, not fatal
-            log.exception("fusion of tile %s failed", tile)
-            return _FusionDone(tile, request, None, f"{type(exc).__name__}: {exc}",
-                               (time.perf_counter() - started) * 1e3)
-        return _FusionDone(tile, request, list(elements), None, (time.perf_counter() - started) * 1e3)
+        fused = fuse_or_quarantine(self.fuser, request.trips, request.extent, isolate)
+        if fused.error is not None:  # without a fusing subset, retried after the updater's backoff
+            log.error("fusion of tile %s failed: %s; %s", tile, fused.error,
+                      "no trips could be left out" if fused.elements_m is None
+                      else f"{len(fused.quarantined)} trip(s) left out")
+        fusion_ms = (time.perf_counter() - started) * 1e3
+        return _FusionDone(tile, request, fused.elements_m, fused.error, fusion_ms, fused.quarantined)
 
     def _fusion_finished(self, future: Future[_FusionDone]) -> None:
         if not future.cancelled():
@@ -370,25 +390,51 @@ class WorkerLoop:
         self.metrics.observe("fusion_ms", done.fusion_ms)
         if done.elements_m is None:
             self.metrics.count("fusion_failed")
+            self._failed.add(tile)
             updater.on_fusion_failed(done.request, now_ns)
             record_completion(self._recorder, self.config.worker_id, tile, done.request.request_id, now_ns,
                               None, done.error, done.fusion_ms)
             self._dirty.add(tile)
         else:
             self.metrics.count("fused")
-            publication = updater.on_fused(done.request, done.elements_m, now_ns, self.fuser.name,
-                                           self.model_id)
+            self._failed.discard(tile)
+            request = self._quarantine(tile, done, now_ns) if done.quarantined else done.request
+            publication = updater.on_fused(request, done.elements_m, now_ns, self.fuser.name, self.model_id)
             record_completion(self._recorder, self.config.worker_id, tile, done.request.request_id, now_ns,
                               None if publication is None else publication.update.version, None,
                               done.fusion_ms)
             if publication is not None:
-                self._publish(tile, publication, done.request, now_ns)
+                self._publish(tile, publication, request, now_ns)
             elif self._store is not None:
                 self._store.save(tile, updater.snapshot(), now_ns)
         self._schedule(tile)
 
+    def _quarantine(self, tile: str, done: _FusionDone, now_ns: int) -> FusionRequest:
+        """Drop the trips the fusion could not take from the tile's window, report each, and
+        return the request as it was fused (without them)."""
+        request, left_out = done.request, set(done.quarantined)
+        keys = [request.trip_keys[i] for i in sorted(left_out)]
+        self._updaters[tile].quarantine(keys)
+        self._held.sync(tile, self._updaters[tile].window_keys)
+        pending = self._pending_since.get(tile, {})
+        for key in keys:
+            pending.pop((key.vehicle_id, key.trip_id), None)
+            self.metrics.reject(UNFUSABLE)
+            log.warning("tile %s: trip %s of vehicle %s quarantined, the fusion failed with it", tile,
+                        key.trip_id, key.vehicle_id)
+            report = ErrorReport(trips_key(tile), UNFUSABLE, "the tile's fusion fails with this trip; it was "
+                                 "dropped from the window", now_ns, key.vehicle_id, key.trip_id)
+            self._emit(errors_key(tile), codec.encode_error_report(report), ERROR_KIND, now_ns)
+            self.metrics.count("error_reports")
+        kept = [i for i in range(len(request.trips)) if i not in left_out]
+        return replace(request, trips=tuple(request.trips[i] for i in kept),
+                       trip_keys=tuple(request.trip_keys[i] for i in kept),
+                       trip_ids=tuple(request.trip_ids[i] for i in kept))
+
     def _publish(self, tile: str, publication: Publication, request: FusionRequest, now_ns: int) -> None:
         update, diff = publication.update, publication.diff
+        if not update.tile == diff.tile == tile:  # never a version on another tile's keys
+            raise StateError(f"tile {tile}: a publication of tile {update.tile}/{diff.tile} refused")
         update_payload = codec.encode_tile_update(update)
         diff_payload = codec.encode_tile_diff(diff)
         if self._store is not None:  # stored before anyone sees it: a version is never reused
@@ -412,6 +458,7 @@ class WorkerLoop:
                  len(diff.removed), len(diff.modified), len(update.trip_ids))
 
     def _emit(self, key: str, payload: bytes, kind: str, now_ns: int) -> None:
+        check_own_tile(key, payload, kind)
         self._recorder.record(key, kind, payload, now_ns, now_ns)
         self._outbox.publish(key, payload, kind)
 
@@ -433,6 +480,20 @@ def wire_model_id(model_id: str) -> str:
     digest = hashlib.sha256(model_id.encode("utf-8")).hexdigest()[:32]
     head = "".join(c for c in model_id.split("(", 1)[0] if c.isascii() and c.isprintable())[:64]
     return f"{head}#sha256:{digest}"
+
+
+def check_own_tile(key: str, payload: bytes, kind: str) -> None:
+    """Raise ``StateError`` unless an update or diff ``payload`` names the tile of ``key``: a
+    worker never publishes a version on another tile's keys, whatever mixed them up."""
+    if kind not in (UPDATE_KIND, DIFF_KIND):
+        return
+    try:
+        tile = parse_tile_from_key(key, KeyKind.UPDATE if kind == UPDATE_KIND else KeyKind.DIFF)
+    except InvalidMessage as exc:
+        raise StateError(f"a {kind} refused on {printable(key)}: {exc}") from None
+    named = codec.peek_tile(payload)
+    if named != tile:
+        raise StateError(f"a {kind} of tile {named} refused on the keys of tile {tile}")
 
 
 def _identity(payload: bytes) -> tuple[str | None, str | None]:
