@@ -33,9 +33,9 @@ import time  # noqa: E402
 import tracemalloc  # noqa: E402
 
 import numpy as np  # noqa: E402
+from egcvmap_stream.fusion.factory import make_fuser  # noqa: E402
 
 from egcvmap_stream.domain import ElementClass, LocalTrip, MapElement, TripBatch  # noqa: E402
-from egcvmap_stream.fusion.factory import make_fuser  # noqa: E402
 from egcvmap_stream.sim.config import SimConfig  # noqa: E402
 from egcvmap_stream.sim.scene import simulate_scene  # noqa: E402
 from egcvmap_stream.tiles import TileFrame  # noqa: E402
