@@ -6,11 +6,13 @@ same local metric frame, centred on the scene.
 Conventions, each with where it comes from (StreamMapNet, ``plugin/datasets/evaluation/``
 ``vector_eval.py`` and ``AP.py``; the paper evaluates with that protocol):
 
-* **Range.** Ground truth and predictions are clipped to x, y in [-30, 30] m around the
-  scene centre (StreamMapNet's 60 m ROI; the paper uses a square one). A piece of an
-  element inside the box stays, an element wholly outside is dropped; an element the box
-  cuts into several pieces contributes each piece. Predictions are clipped the same way
-  as ground truth so a fuser is not punished for geometry beyond the evaluated area.
+* **Range.** Ground truth is clipped to x, y in [-30, 30] m around the scene centre
+  (StreamMapNet's 60 m ROI, applied when its dataset builds the local map; the paper
+  uses a square one). A piece of an element inside the box stays, an element wholly
+  outside is dropped; an element the box cuts into several pieces contributes each
+  piece. Predictions are scored as given, unclipped (``vector_eval.py`` resamples them
+  directly): geometry a method draws beyond the area counts against it, so a fuser clips
+  its own output to its tile.
 * **Resampling.** Every element is resampled uniformly by arc length to 200 points,
   both ends included (``INTERP_NUM = 200``, ``interp_fixed_num``). Crosswalk rings are
   resampled as their closed outline, first point repeated at the end, as StreamMapNet
@@ -115,8 +117,8 @@ def evaluate(
         scores: list[FloatArray] = []
         n_gt = 0
         for gt_scene, pred_scene in zip(ground_truths, predictions, strict=True):
-            gt_lines, _ = _prepare(gt_scene, cls, config)
-            pred_lines, pred_scores = _prepare(pred_scene, cls, config)
+            gt_lines, _ = _prepare(gt_scene, cls, config, clip=True)
+            pred_lines, pred_scores = _prepare(pred_scene, cls, config, clip=False)
             n_gt += len(gt_lines)
             scores.append(pred_scores)
             for k, tp in enumerate(match_scene(pred_lines, pred_scores, gt_lines, config.thresholds_m)):
@@ -137,9 +139,10 @@ def evaluate(
 
 
 def _prepare(
-    elements: Sequence[MapElement], cls: ElementClass, config: EvalConfig
+    elements: Sequence[MapElement], cls: ElementClass, config: EvalConfig, clip: bool
 ) -> tuple[FloatArray, FloatArray]:
-    """Clip one scene's elements of ``cls`` to the box and resample: ``(E, P, 2)``, scores ``(E,)``."""
+    """One scene's elements of ``cls``, clipped to the box if ``clip``, resampled:
+    ``(E, P, 2)``, scores ``(E,)``."""
     box = config.box
     lines: list[FloatArray] = []
     scores: list[float] = []
@@ -147,12 +150,15 @@ def _prepare(
         if element.cls is not cls or len(element.points) == 0:
             continue
         pts = element.points
-        lo = pts.min(axis=0)
-        hi = pts.max(axis=0)
-        if hi[0] < box[0] or hi[1] < box[1] or lo[0] > box[2] or lo[1] > box[3]:
-            continue
-        inside = lo[0] >= box[0] and lo[1] >= box[1] and hi[0] <= box[2] and hi[1] <= box[3]
-        pieces = [pts] if inside else clip_element(pts, cls.is_closed, box)
+        pieces = [pts]
+        if clip:
+            lo = pts.min(axis=0)
+            hi = pts.max(axis=0)
+            if hi[0] < box[0] or hi[1] < box[1] or lo[0] > box[2] or lo[1] > box[3]:
+                continue
+            inside = lo[0] >= box[0] and lo[1] >= box[1] and hi[0] <= box[2] and hi[1] <= box[3]
+            if not inside:
+                pieces = clip_element(pts, cls.is_closed, box)
         score = 1.0 if element.score is None else float(element.score)
         for piece in pieces:
             outline = np.vstack([piece, piece[:1]]) if cls.is_closed else piece

@@ -114,14 +114,39 @@ def test_prediction_only_tries_its_nearest_ground_truth() -> None:
     assert tp.tolist() == [True, False]
 
 
-def test_clipping_to_the_range() -> None:
+def test_ground_truth_is_clipped_to_the_range() -> None:
     # A ground truth reaching beyond the box is evaluated on its inside part only, so a
-    # prediction covering just that part is perfect; one wholly outside is dropped.
+    # prediction covering just that part is perfect; one wholly outside the box is
+    # still a prediction (a false positive, here scored below the true one).
     gt = [[lane(0.0, x0=-20.0, x1=50.0)]]
-    pred = [[lane(0.0, x0=-20.0, x1=30.0), lane(10.0, x0=31.0, x1=40.0)]]
+    pred = [[lane(0.0, x0=-20.0, x1=30.0, score=0.9), lane(10.0, x0=31.0, x1=40.0, score=0.5)]]
     result = evaluate(gt, pred, EvalConfig(classes=(LANE,)))
     assert result.ap["lane_divider"] == pytest.approx(100.0)
-    assert result.num_pred["lane_divider"] == 1
+    assert result.num_pred["lane_divider"] == 2
+    assert result.num_gt["lane_divider"] == 1
+
+
+def test_a_prediction_crossing_the_range_is_scored_as_given() -> None:
+    # Ground truth y = 0 from x = 0 to 40 is clipped to x <= 30. The prediction draws all
+    # 40 m: a quarter of its points lie beyond the clipped truth, on average 5 m past its
+    # end, so prediction->truth averages 1.25 m and truth->prediction 0; Chamfer ~0.625 m.
+    # A true positive at 1.0 and 1.5 m, a false positive at 0.5 m: AP = (0+100+100)/3.
+    gt = [[lane(0.0, x0=0.0, x1=40.0)]]
+    pred = [[lane(0.0, x0=0.0, x1=40.0)]]
+    result = evaluate(gt, pred, EvalConfig(classes=(LANE,)))
+    assert result.ap_at["lane_divider"] == pytest.approx({0.5: 0.0, 1.0: 100.0, 1.5: 100.0})
+    assert result.ap["lane_divider"] == pytest.approx(200.0 / 3.0)
+    # Clipped to the range itself, the same prediction is perfect.
+    clipped = [[lane(0.0, x0=0.0, x1=30.0)]]
+    assert evaluate(gt, clipped, EvalConfig(classes=(LANE,))).ap["lane_divider"] == pytest.approx(100.0)
+
+
+def test_a_prediction_wholly_outside_the_range_is_a_false_positive() -> None:
+    # Ranked first with no truth near it: PR points (recall 0, precision 0) then (1, 1/2),
+    # so AP = 1 * 1/2.
+    gt = [[lane(0.0)]]
+    pred = [[lane(0.0, score=0.5), lane(0.0, x0=40.0, x1=60.0, score=0.9)]]
+    assert evaluate(gt, pred, EvalConfig(classes=(LANE,))).ap["lane_divider"] == pytest.approx(50.0)
 
 
 def test_shifted_crosswalk_matches_its_chamfer_distance() -> None:
