@@ -7,7 +7,7 @@ commands it ran. Data sets are kept under ``--work`` and reused when already the
 
     .venv/bin/python bench/baseline_tables.py [--scenes 200] [--seed 1000000] [--trips 10]
         [--conditions normal,rain,night] [--fleets crowdsourced,ego]
-        [--fusers single-trip,classical] [--work runs/baselines]
+        [--fusers single-trip,baseline,classical] [--work runs/baselines]
 
 Test seeds start at 1,000,000 (training seeds must stay below it); validation seeds used
 to choose the classical parameters start at 900,000.
@@ -45,7 +45,7 @@ def main() -> None:
     parser.add_argument("--trips", type=int, default=10)
     parser.add_argument("--conditions", default="normal,rain,night")
     parser.add_argument("--fleets", default="crowdsourced,ego")
-    parser.add_argument("--fusers", default="single-trip,classical")
+    parser.add_argument("--fusers", default="single-trip,baseline,classical")
     parser.add_argument("--max-trips", type=int, default=None)
     parser.add_argument("--work", type=Path, default=Path("runs/baselines"))
     args = parser.parse_args()

@@ -7,11 +7,12 @@ from typing import Any
 from egcvmap_stream.fusion.base import Fuser
 
 #: The names :func:`make_fuser` accepts.
-FUSER_NAMES: tuple[str, ...] = ("single-trip", "classical", "learned")
+FUSER_NAMES: tuple[str, ...] = ("single-trip", "baseline", "classical", "learned")
 
 
 def make_fuser(name: str, **options: Any) -> Fuser:
-    """``single-trip``, ``classical`` (``config=ClassicalConfig``) or ``learned`` (its options).
+    """``single-trip``, ``baseline`` (``config=BaselineConfig``), ``classical``
+    (``config=ClassicalConfig``) or ``learned`` (its options).
 
     The learned fuser is imported only when asked for, so the baselines never load torch.
     """
@@ -21,6 +22,10 @@ def make_fuser(name: str, **options: Any) -> Fuser:
         from egcvmap_stream.fusion.single_trip import SingleTripFuser
 
         return SingleTripFuser()
+    if name == "baseline":
+        from egcvmap_stream.fusion.baseline import BaselineFuser
+
+        return BaselineFuser(**options)
     if name == "classical":
         from egcvmap_stream.fusion.classical import ClassicalFuser
 
