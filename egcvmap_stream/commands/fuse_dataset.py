@@ -32,7 +32,10 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     parser.add_argument("data_dir", metavar="DATA_DIR", help="directory holding vec/")
     parser.add_argument("--out", required=True, metavar="PRED_DIR", help="where <scene>.txt predictions go")
     parser.add_argument(
-        "--fuser", choices=("single-trip", "baseline", "classical", "learned"), default="classical", help="which fuser"
+        "--fuser",
+        choices=("single-trip", "baseline", "classical", "learned"),
+        default="classical",
+        help="which fuser",
     )
     parser.add_argument(
         "--max-trips",

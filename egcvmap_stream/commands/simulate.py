@@ -49,6 +49,12 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     )
     parser.add_argument("--fleet", choices=("crowdsourced", "ego"), default="crowdsourced")
     parser.add_argument(
+        "--noise",
+        choices=("standard", "whole-line", "fragmented", "few-vehicles", "mixture"),
+        default="standard",
+        help="perception-noise model (docs/SIMULATOR.md); mixture draws a training model per scene",
+    )
+    parser.add_argument(
         "--families", default=None, metavar="A,B", help="comma-separated layout families (default: all)"
     )
     parser.add_argument(
@@ -104,6 +110,7 @@ def scene_record(scene: SimScene) -> dict[str, Any]:
 def _config(args: argparse.Namespace) -> SimConfig:
     from egcvmap_stream.domain import Condition
     from egcvmap_stream.sim import LAYOUT_FAMILIES, ChangeConfig, Fleet, SimConfig
+    from egcvmap_stream.sim.noise import with_noise
 
     families = LAYOUT_FAMILIES
     if args.families:
@@ -120,7 +127,7 @@ def _config(args: argparse.Namespace) -> SimConfig:
     if args.change_at is not None and not 0 < args.change_at < args.trips:
         raise ValueError(f"--change-at: must lie in 1..{args.trips - 1}")
     mixed = args.condition == "mixed"
-    return SimConfig(
+    config = SimConfig(
         n_trips=args.trips,
         condition=Condition.NORMAL if mixed else Condition(args.condition),
         condition_weights=MIXED_CONDITIONS if mixed else None,
@@ -128,6 +135,7 @@ def _config(args: argparse.Namespace) -> SimConfig:
         families=families,
         change=ChangeConfig(at_trip=args.change_at),
     )
+    return with_noise(config, args.noise)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -171,6 +179,7 @@ def run(args: argparse.Namespace) -> int:
             "fleet": args.fleet,
             "families": list(config.families),
             "change_at": args.change_at,
+            "noise": args.noise,
         },
         "config": _jsonable(config),
         "scenes": records,

@@ -63,6 +63,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--no-segmentation", action="store_true", help="ablation: no segmentation branch")
     p.add_argument("--segmentation", action="store_true", help="add the segmentation branch (anchored)")
     p.add_argument("--threads", type=int, default=1)
+    p.add_argument(
+        "--noise",
+        choices=("standard", "whole-line", "fragmented", "mixture"),
+        default="standard",
+        help="perception-noise model of the training and validation scenes (the held-out one is not offered)",
+    )
     p.set_defaults(func=run)
 
 
@@ -114,7 +120,9 @@ def run(args: argparse.Namespace) -> int:
             "val_scenes": args.val_scenes,
             "command": command,
             "held_out_family": HELD_OUT_FAMILY,
+            "noise": args.noise,
         }
+    noise = str(run_args.get("noise", "standard"))
     source = SampleSource(
         seed=run_args["seed"],
         model_config=model_cfg,
@@ -123,6 +131,7 @@ def run(args: argparse.Namespace) -> int:
         max_trips=run_args["max_trips"],
         held_out_family=HELD_OUT_FAMILY,
         seed_limit=TRAIN_SEED_LIMIT,
+        noise=noise,
     )
     model = build_model(model_cfg, seed=run_args["seed"])
     optimizer = make_optimizer(model, train_cfg)
@@ -141,7 +150,7 @@ def run(args: argparse.Namespace) -> int:
     deadline = started + args.minutes * 60.0 if args.minutes else None
     print(f"building the sample pool ({run_args['pool']} scenes) ...", file=sys.stderr, flush=True)
     source.fill(until_step=step)
-    val = validation_set(VALIDATION_SEED, run_args["val_scenes"], model_cfg, HELD_OUT_FAMILY)
+    val = validation_set(VALIDATION_SEED, run_args["val_scenes"], model_cfg, HELD_OUT_FAMILY, noise=noise)
     print(
         f"pool ready in {clock() - started:.0f} s; validation classical mAP {val.classical_map:.2f}",
         file=sys.stderr,
@@ -167,6 +176,7 @@ def run(args: argparse.Namespace) -> int:
             "step": step,
             "validation": history,
             "held_out_family": HELD_OUT_FAMILY,
+            "noise": noise,
             "train_seeds": f"< {TRAIN_SEED_LIMIT}",
             "validation_seeds": f"{VALIDATION_SEED}+",
             "minutes": round(minutes_before + (clock() - started) / 60.0, 1),

@@ -19,6 +19,7 @@ from egcvmap_stream.model.config import ModelConfig
 from egcvmap_stream.model.features import tile_features, tile_targets
 from egcvmap_stream.model.training import Sample
 from egcvmap_stream.sim import LAYOUT_FAMILIES, ChangeConfig, Fleet, SimConfig, SimScene, simulate_scene
+from egcvmap_stream.sim.noise import HELD_OUT_NOISE, NOISE_CHOICES, STANDARD, with_noise
 
 CONDITIONS = (Condition.NORMAL, Condition.RAIN, Condition.NIGHT)
 SEG_RADIUS_M = 1.0
@@ -28,19 +29,32 @@ def training_families(held_out: str) -> tuple[str, ...]:
     return tuple(f for f in LAYOUT_FAMILIES if f != held_out)
 
 
-def scene_config(rng: np.random.Generator, families: tuple[str, ...], max_trips: int) -> SimConfig:
-    """A random setting: condition, fleet, 1..max_trips trips (half the time the most), change."""
+def training_noise(noise: str) -> str:
+    """``noise`` if training may use it: the held-out noise model never enters training."""
+    if noise not in NOISE_CHOICES:
+        raise ValueError(f"noise: unknown model {noise!r}; choose one of {', '.join(NOISE_CHOICES)}")
+    if noise == HELD_OUT_NOISE:
+        raise ValueError(f"noise: {HELD_OUT_NOISE} is held out of training and validation")
+    return noise
+
+
+def scene_config(
+    rng: np.random.Generator, families: tuple[str, ...], max_trips: int, noise: str = STANDARD
+) -> SimConfig:
+    """A random setting: condition, fleet, 1..max_trips trips (half the time the most), change;
+    perception by noise model ``noise`` (``mixture``: one drawn per scene)."""
     n_trips = max_trips if rng.random() < 0.5 else int(rng.integers(1, max_trips + 1))
     change = ChangeConfig()
     if n_trips >= 3 and rng.random() < 0.15:
         change = ChangeConfig(at_trip=int(rng.integers(1, n_trips)))
-    return SimConfig(
+    config = SimConfig(
         n_trips=n_trips,
         condition=CONDITIONS[int(rng.integers(3))],
         fleet=Fleet.EGO if rng.random() < 0.35 else Fleet.CROWDSOURCED,
         families=families,
         change=change,
     )
+    return with_noise(config, noise)
 
 
 def make_sample(
@@ -68,6 +82,7 @@ class SampleSource:
         seed_limit: int,
         batch_size: int = 8,
         cluster_config: ClusterConfig | None = None,
+        noise: str = STANDARD,
     ) -> None:
         self.seed = seed
         self.model_config = model_config
@@ -78,13 +93,14 @@ class SampleSource:
         self.seed_limit = seed_limit
         self.batch_size = batch_size
         self.cluster_config = cluster_config or ClusterConfig()
+        self.noise = training_noise(noise)
         self.extent = TileExtent()
         self.pool: list[Sample | None] = [None] * pool_size
 
     def scene(self, n: int) -> SimScene:
         rng = np.random.default_rng([self.seed, n, 7])
         sim_seed = int(rng.integers(self.seed_limit))
-        return simulate_scene(sim_seed, scene_config(rng, self.families, self.max_trips))
+        return simulate_scene(sim_seed, scene_config(rng, self.families, self.max_trips, self.noise))
 
     def _put(self, n: int) -> None:
         self.pool[n % self.pool_size] = make_sample(
@@ -124,19 +140,25 @@ def validation_set(
     model_config: ModelConfig,
     held_out_family: str,
     cluster_config: ClusterConfig | None = None,
+    noise: str = STANDARD,
 ) -> ValidationSet:
-    """Ten-trip scenes of the training families, conditions and fleets in turn."""
+    """Ten-trip scenes of the training families, conditions and fleets in turn, perceived
+    by noise model ``noise``."""
     from egcvmap_stream.evaluation import evaluate
 
     extent = TileExtent()
     families = training_families(held_out_family)
+    noise = training_noise(noise)
     scenes = [
         simulate_scene(
             first_seed + i,
-            SimConfig(
-                condition=CONDITIONS[i % 3],
-                fleet=Fleet.EGO if (i // 3) % 3 == 2 else Fleet.CROWDSOURCED,
-                families=families,
+            with_noise(
+                SimConfig(
+                    condition=CONDITIONS[i % 3],
+                    fleet=Fleet.EGO if (i // 3) % 3 == 2 else Fleet.CROWDSOURCED,
+                    families=families,
+                ),
+                noise,
             ),
         )
         for i in range(n_scenes)

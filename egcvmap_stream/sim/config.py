@@ -117,11 +117,16 @@ class ErrorConfig:
     fragments_per_100m: float = 1.2  # Poisson rate of gaps cut into long lines
     fragment_gap_m: tuple[float, float] = (1.0, 6.0)  # length of each gap
     truncation_max_m: float = 3.0  # each observed end trimmed by up to this much
+    truncation_min_m: float = 0.0  # ... and by at least this much (paint fading towards its ends)
     min_piece_m: float = 2.0  # shorter observed pieces are discarded
     confusion_prob: float = 0.02  # class confusion (crosswalk edge as stop line, stop line as divider)
     crosswalk_corner_sigma_m: float = 0.2  # corner jitter of perceived crosswalk polygons
     crosswalk_depth_sigma: float = 0.1  # relative error of a crosswalk's depth
     vertex_spacing_m: tuple[float, float] = (1.0, 3.0)  # per-trip spacing of output vertices
+    vertex_spacing_jitter: float = 0.0  # each vertex step varies by up to this share of the spacing
+    range_scale_sigma: float = 0.0  # per-trip scale error of perceived distances (lane spacing), 0.01-0.02
+    fp_parallel_per_trip: float = 0.0  # Poisson mean: false lines along a divider (kerbs, seams)
+    fp_parallel_offset_m: tuple[float, float] = (3.0, 4.0)  # their lateral distance from that divider
     site_gnss_sigma_m: float = 0.15  # location-bound GNSS bias (urban canyon) shared by every trip
     wear_beta: tuple[float, float] = (1.2, 8.0)  # Beta(a, b) paint wear per marking, mean ~0.13; a=0: none
     clutter_per_scene: float = 1.5  # Poisson mean of persistent non-map paint (old lines, tar seams)
@@ -187,6 +192,8 @@ class SimConfig:
     ego_route_repeat_prob: float = 0.6  # an ego vehicle re-drives one of its earlier routes
     start_ns: int = 1_735_689_600_000_000_000  # 2025-01-01T00:00Z, first possible capture time
     trip_interval_h: tuple[float, float] = (2.0, 30.0)  # time between consecutive trips
+    noise: str = "standard"  # the perception-noise model these errors came from (sim.noise)
+    n_vehicles: int | None = None  # crowdsourced trips drawn from this many vehicles; None: one each
 
     def __post_init__(self) -> None:
         unknown = [f for f in self.families if f not in LAYOUT_FAMILIES]
@@ -205,6 +212,8 @@ class SimConfig:
             raise ValueError("condition_weights must be three non-negative weights, not all zero")
         if self.change.at_trip is not None and not 0 < self.change.at_trip < self.n_trips:
             raise ValueError("change.at_trip must lie in 1..n_trips-1")
+        if self.n_vehicles is not None and self.n_vehicles < 1:
+            raise ValueError("n_vehicles must be >= 1")
 
 
 @dataclass(frozen=True, slots=True)

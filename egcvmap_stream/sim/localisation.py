@@ -10,7 +10,7 @@ by every trip there.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -43,13 +43,15 @@ def draw_calibration(rng: np.random.Generator, errors: ErrorConfig) -> Calibrati
 
 @dataclass(frozen=True, slots=True)
 class PoseError:
-    """One trip's localisation error: GNSS bias drifting slowly along the route, and heading."""
+    """One trip's localisation error: GNSS bias drifting slowly along the route, heading, and
+    the scale of its perceived distances."""
 
     bias_m: tuple[float, float]
     heading_rad: float
     drift_m: tuple[float, float]
     wavelength_m: tuple[float, float]
     phase: tuple[float, float]
+    range_scale: float = 1.0  # multiplies every perceived distance from the vehicle
 
     def offset_at(self, s_m: FloatArray) -> FloatArray:
         """``(N, 2)`` translation error at route arc lengths ``s_m``."""
@@ -66,7 +68,7 @@ def draw_pose_error(
     if rng.random() < errors.gross_pose_error_prob:  # a wrong GNSS fix, e.g. one lane over
         ang, size = float(rng.uniform(0, 2 * math.pi)), float(rng.uniform(*errors.gross_pose_error_m))
         sx, sy = sx + size * math.cos(ang), sy + size * math.sin(ang)
-    return PoseError(
+    error = PoseError(
         (sx + float(rng.normal(0.0, errors.gnss_sigma_m)), sy + float(rng.normal(0.0, errors.gnss_sigma_m))),
         math.radians(float(rng.normal(0.0, errors.heading_sigma_deg))),
         (float(rng.normal(0.0, errors.gnss_drift_m)), float(rng.normal(0.0, errors.gnss_drift_m))),
@@ -76,3 +78,6 @@ def draw_pose_error(
         ),
         (float(rng.uniform(0, 2 * math.pi)), float(rng.uniform(0, 2 * math.pi))),
     )
+    if errors.range_scale_sigma > 0.0:  # drawn last, so models without it keep their draws
+        error = replace(error, range_scale=1.0 + float(rng.normal(0.0, errors.range_scale_sigma)))
+    return error

@@ -89,7 +89,8 @@ def _to_perceived(view: _View, points: FloatArray, t_idx: np.ndarray) -> FloatAr
     p, h = view.poses[t_idx], view.headings[t_idx]
     c, s = np.cos(h), np.sin(h)
     dx, dy = points[:, 0] - p[:, 0], points[:, 1] - p[:, 1]
-    xv, yv = dx * c + dy * s, -dx * s + dy * c
+    scale = view.pose_error.range_scale
+    xv, yv = (dx * c + dy * s) * scale, (-dx * s + dy * c) * scale
     cal = view.calibration
     yaw = cal.yaw_rad + view.pose_error.heading_rad
     cy, sy = math.cos(yaw), math.sin(yaw)
@@ -187,6 +188,11 @@ def _noisy_line(
     out = pts + np.stack([-tan[:, 1] * wobble, tan[:, 0] * wobble], axis=1) + white
     n_out = max(2, math.ceil(s[-1] / spacing) + 1)
     targets = np.linspace(0.0, s[-1], n_out)  # true arc length: vertices at the trip's spacing
+    if errors.vertex_spacing_jitter > 0.0:  # irregular steps around the trip's spacing
+        j = errors.vertex_spacing_jitter
+        steps = spacing * (1.0 + j * rng.uniform(-1.0, 1.0, size=n_out))
+        inner = np.cumsum(steps)
+        targets = np.concatenate([[0.0], inner[inner < s[-1] - 0.2 * spacing], [s[-1]]])
     return np.stack([np.interp(targets, s, out[:, 0]), np.interp(targets, s, out[:, 1])], axis=1)
 
 
@@ -196,8 +202,9 @@ def _cut(
     """Truncate both ends and cut gaps into a run of ``length`` samples (1 m apart)."""
     keep = np.ones(length, dtype=bool)
     trunc = errors.truncation_max_m / DENSE_STEP_M
-    keep[: int(rng.uniform(0, trunc))] = False
-    keep[length - int(rng.uniform(0, trunc)) :] = False
+    fade = errors.truncation_min_m / DENSE_STEP_M
+    keep[: int(rng.uniform(fade, trunc))] = False
+    keep[length - int(rng.uniform(fade, trunc)) :] = False
     for _ in range(int(rng.poisson(errors.fragments_per_100m * rate_scale * length * DENSE_STEP_M / 100.0))):
         centre = float(rng.uniform(0, length))
         half = float(rng.uniform(*errors.fragment_gap_m)) / 2.0 / DENSE_STEP_M
@@ -293,6 +300,31 @@ def _false_positives(
         xs = np.array([x0, x0, x0 + dep, x0 + dep])
         ys = np.array([y0 - half, y0 + half, y0 + half, y0 - half])
         out.append(MapElement(ElementClass.CROSSWALK, at_pose(xs, ys)))
+    if errors.fp_parallel_per_trip > 0.0:
+        out.extend(_parallel_lines(lines, rng, errors, effect))
+    return out
+
+
+def _parallel_lines(
+    lines: list[FloatArray], rng: np.random.Generator, errors: ErrorConfig, effect: ConditionEffect
+) -> list[MapElement]:
+    """False lines running along a stretch of a perceived divider, a few metres to one side
+    (kerbs, surface seams, tyre marks)."""
+    out: list[MapElement] = []
+    long_lines = [ln for ln in lines if len(ln) >= 3]
+    if not long_lines:
+        return out
+    for _ in range(int(rng.poisson(errors.fp_parallel_per_trip * effect.fp_scale))):
+        src = long_lines[int(rng.integers(len(long_lines)))]
+        a = int(rng.integers(len(src) - 2))
+        part = src[a : a + int(rng.integers(3, 12))]
+        d = np.diff(part, axis=0)
+        tan = np.vstack([d[:1], d[:-1] + d[1:], d[-1:]])
+        tan /= np.maximum(np.hypot(tan[:, 0], tan[:, 1]), 1e-9)[:, None]
+        offset = float(rng.choice([-1.0, 1.0])) * float(rng.uniform(*errors.fp_parallel_offset_m))
+        out.append(
+            MapElement(ElementClass.LANE_DIVIDER, part + np.stack([-tan[:, 1], tan[:, 0]], axis=1) * offset)
+        )
     return out
 
 

@@ -22,6 +22,7 @@ from egcvmap_stream.sim.config import LAYOUT_FAMILIES, Fleet, FovConfig, SimConf
 from egcvmap_stream.sim.layouts import generate_layout
 from egcvmap_stream.sim.localisation import Calibration, draw_calibration, draw_pose_error
 from egcvmap_stream.sim.markings import ground_truth
+from egcvmap_stream.sim.noise import resolve_mixture
 from egcvmap_stream.sim.perception import MarkingSamples, perceive, sample_markings
 from egcvmap_stream.sim.routes import Route, partial, plan_route
 from egcvmap_stream.sim.surface import weather_surface
@@ -29,7 +30,7 @@ from egcvmap_stream.sim.surface import weather_surface
 _HOUR_NS = 3_600_000_000_000
 
 # Random stream numbers (the second seed word); never renumber, or every scene changes.
-_FAMILY, _LAYOUT, _CHANGE, _VEHICLE, _TRIP, _TIME, _SURFACE, _CONDITION = range(8)
+_FAMILY, _LAYOUT, _CHANGE, _VEHICLE, _TRIP, _TIME, _SURFACE, _CONDITION, _NOISE, _FLEET = range(10)
 _CONDITIONS = (Condition.NORMAL, Condition.RAIN, Condition.NIGHT)
 
 
@@ -94,7 +95,7 @@ def simulate_scene(seed: int, config: SimConfig | None = None) -> SimScene:
     """Simulate one scene; the same ``seed`` and ``config`` always give the same scene."""
     if seed < 0:
         raise ValueError("seed must be >= 0")
-    config = config or SimConfig()
+    config = resolve_mixture(config or SimConfig(), np.random.default_rng([seed, _NOISE]))
     fam_rng = np.random.default_rng([seed, _FAMILY])
     family = config.families[int(fam_rng.integers(len(config.families)))]
     layout_rng = np.random.default_rng([seed, _LAYOUT, LAYOUT_FAMILIES.index(family)])
@@ -139,6 +140,10 @@ def simulate_scene(seed: int, config: SimConfig | None = None) -> SimScene:
             condition = _CONDITIONS[int(pick)]
         if config.fleet is Fleet.EGO:
             vehicle, cal = f"{name}-ego", ego_cal
+        elif config.n_vehicles is not None:  # a small fleet: trips share vehicles
+            v = int(np.random.default_rng([seed, _FLEET, k]).integers(config.n_vehicles))
+            vehicle = f"{name}-v{v:02d}"
+            cal = draw_calibration(np.random.default_rng([seed, _VEHICLE, v]), config.errors)
         else:
             vehicle = f"{name}-v{k:02d}"
             cal = draw_calibration(np.random.default_rng([seed, _VEHICLE, k]), config.errors)
@@ -181,6 +186,7 @@ def simulate_scene(seed: int, config: SimConfig | None = None) -> SimScene:
         condition="mixed" if mixed else config.condition.value,
         fleet=config.fleet.value,
         n_trips=config.n_trips,
+        noise=config.noise,
     )
     params["trip_calibrations"] = calibrations
     return SimScene(
