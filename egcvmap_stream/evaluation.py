@@ -48,10 +48,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.spatial import cKDTree
 
 from egcvmap_stream.domain import ELEMENT_CLASSES, ElementClass, FloatArray, MapElement
-from egcvmap_stream.geometry import Box, clip_element, resample
+from egcvmap_stream.geometry import Box, chamfer_pairs, clip_element, resample
 
 #: StreamMapNet's ``INTERP_NUM``.
 EVAL_POINTS = 200
@@ -187,20 +186,7 @@ def nearest_chamfer(
         gap = np.maximum(lo_p[:, None, :] - hi_g[None, :, :], lo_g[None, :, :] - hi_p[:, None, :]).max(axis=2)
         ii, jj = np.nonzero(gap <= 2.0 * max_distance)
         if len(ii):
-            # Exact nearest-point distances from k-d trees, one per element, each queried
-            # with all its candidate partners' points at once.
-            p = pred.shape[1]
-            to_gt = np.empty(len(ii))
-            for g in np.unique(jj):
-                sel = np.nonzero(jj == g)[0]
-                near, _ = cKDTree(gt[g]).query(pred[ii[sel]].reshape(-1, 2))
-                to_gt[sel] = near.reshape(len(sel), p).mean(axis=1)
-            to_pred = np.empty(len(ii))
-            for q in np.unique(ii):
-                sel = np.nonzero(ii == q)[0]
-                near, _ = cKDTree(pred[q]).query(gt[jj[sel]].reshape(-1, 2))
-                to_pred[sel] = near.reshape(len(sel), gt.shape[1]).mean(axis=1)
-            dist[ii, jj] = (to_gt + to_pred) / 2.0
+            dist[ii, jj] = chamfer_pairs(pred, gt, ii, jj)
     if n == 0:
         return np.full(m, np.inf), np.zeros(m, dtype=np.intp)
     nearest = np.argmin(dist, axis=1)

@@ -11,6 +11,7 @@ from collections.abc import Sequence
 import numpy as np
 import shapely
 from numpy.typing import NDArray
+from scipy.spatial import cKDTree
 from shapely.geometry import LineString, Polygon, box
 
 from egcvmap_stream.domain import FloatArray
@@ -219,6 +220,28 @@ def chamfer_matrix(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np
     diff = a[:, None, :, None, :] - b[None, :, None, :, :]  # (A, B, P, Q, 2)
     d = np.sqrt(np.einsum("abpqk,abpqk->abpq", diff, diff))
     return (d.min(axis=3).mean(axis=2) + d.min(axis=2).mean(axis=2)) / 2.0
+
+
+def chamfer_pairs(
+    a: NDArray[np.float64], b: NDArray[np.float64], ii: NDArray[np.intp], jj: NDArray[np.intp]
+) -> NDArray[np.float64]:
+    """Chamfer distances of the pairs ``(a[ii[k]], b[jj[k]])``: ``(K,)``, as :func:`chamfer_matrix`.
+
+    ``a`` ``(A, P, 2)``, ``b`` ``(B, Q, 2)``. Exact nearest-point distances from k-d trees,
+    one per element, each queried with all its candidate partners' points at once: for a
+    few candidate pairs among many elements, far cheaper than the full matrix.
+    """
+    to_b = np.empty(len(ii))
+    for g in np.unique(jj):
+        sel = np.nonzero(jj == g)[0]
+        near, _ = cKDTree(b[g]).query(a[ii[sel]].reshape(-1, 2))
+        to_b[sel] = near.reshape(len(sel), a.shape[1]).mean(axis=1)
+    to_a = np.empty(len(ii))
+    for q in np.unique(ii):
+        sel = np.nonzero(ii == q)[0]
+        near, _ = cKDTree(a[q]).query(b[jj[sel]].reshape(-1, 2))
+        to_a[sel] = near.reshape(len(sel), b.shape[1]).mean(axis=1)
+    return (to_b + to_a) / 2.0
 
 
 def bounding_boxes(stack: NDArray[np.float64]) -> NDArray[np.float64]:

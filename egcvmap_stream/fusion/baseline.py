@@ -22,7 +22,7 @@ from egcvmap_stream.domain import ELEMENT_CLASSES, FloatArray, LocalTrip, MapEle
 from egcvmap_stream.geometry import (
     bounding_boxes,
     boxes_within,
-    chamfer_matrix,
+    chamfer_pairs,
     clip_element,
     orient_like,
     resample_stack,
@@ -79,10 +79,11 @@ def neighbours_within(stack: FloatArray, radius_m: float) -> NDArray[np.bool_]:
     not measured (a Chamfer distance under ``d`` implies boxes within ``2 d``)."""
     n = len(stack)
     near = np.zeros((n, n), dtype=bool)
-    candidates = boxes_within(bounding_boxes(stack), bounding_boxes(stack), 2.0 * radius_m)
-    for i in range(n):
-        js = np.nonzero(candidates[i])[0]
-        near[i, js] = chamfer_matrix(stack[i : i + 1], stack[js])[0] <= radius_m
+    boxes = bounding_boxes(stack)
+    ii, jj = np.nonzero(np.triu(boxes_within(boxes, boxes, 2.0 * radius_m)))
+    close = chamfer_pairs(stack, stack, ii, jj) <= radius_m
+    near[ii[close], jj[close]] = True
+    near[jj[close], ii[close]] = True
     return near
 
 
