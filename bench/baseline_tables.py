@@ -7,7 +7,10 @@ commands it ran. Data sets are kept under ``--work`` and reused when already the
 
     .venv/bin/python bench/baseline_tables.py [--scenes 200] [--seed 1000000] [--trips 10]
         [--conditions normal,rain,night] [--fleets crowdsourced,ego]
-        [--fusers single-trip,baseline,classical] [--work runs/baselines]
+        [--fusers single-trip,baseline,classical] [--noise standard,whole-line] [--work runs/baselines]
+
+``--noise`` lists perception-noise models (docs/SIMULATOR.md); the standard model keeps
+the setting names of earlier runs, so their data sets are reused.
 
 Test seeds start at 1,000,000 (training seeds must stay below it); validation seeds used
 to choose the classical parameters start at 900,000.
@@ -47,46 +50,54 @@ def main() -> None:
     parser.add_argument("--fleets", default="crowdsourced,ego")
     parser.add_argument("--fusers", default="single-trip,baseline,classical")
     parser.add_argument("--max-trips", type=int, default=None)
+    parser.add_argument("--noise", default="standard")
     parser.add_argument("--work", type=Path, default=Path("runs/baselines"))
     args = parser.parse_args()
 
-    for fleet in args.fleets.split(","):
-        for condition in args.conditions.split(","):
-            log: list[str] = []
-            setting = f"{condition}-{fleet}-s{args.seed}-n{args.scenes}-t{args.trips}"
-            data = args.work / setting / "data"
-            simulate = egcvmap(
-                "simulate", "--out", str(data), "--scenes", str(args.scenes), "--trips", str(args.trips),
-                "--seed", str(args.seed), "--condition", condition, "--fleet", fleet,
-            )  # fmt: skip
-            if (data / "scenes.json").is_file():
-                log.append(shlex.join(["egcvmap", *simulate[1:]]))
-            else:
-                run(simulate, log)
-            rows = []
-            for fuser in args.fusers.split(","):
-                pred = args.work / setting / (f"{fuser}-max{args.max_trips}" if args.max_trips else fuser)
-                extra = ["--max-trips", str(args.max_trips)] if args.max_trips else []
-                start = time.perf_counter()
-                run(egcvmap("fuse-dataset", str(data), "--out", str(pred), "--fuser", fuser, *extra), log)
-                seconds = time.perf_counter() - start
-                result = json.loads(run(egcvmap("eval", str(data), str(pred), "--json"), log))
-                ap = result["AP"]
-                rows.append(
-                    f"| {fuser} | "
-                    + " | ".join(f"{ap[c]:.2f}" for c in CLASSES)
-                    + f" | {result['mAP']:.2f} |"
-                )
-                print(f"  ({fuser}: fuse-dataset took {seconds:.1f} s)", file=sys.stderr)
-            trips = f"{args.trips} trips" + (f", fusing the last {args.max_trips}" if args.max_trips else "")
-            title = f"{condition}, {fleet} ({args.scenes} scenes, {trips}, seeds from {args.seed})"
-            print(f"### {title}\n")
-            print("| fuser | AP_lane | AP_stop | AP_cross | mAP |")
-            print("|---|---|---|---|---|")
-            print("\n".join(rows))
-            print("\n```")
-            print("\n".join(log))
-            print("```\n", flush=True)
+    settings = [
+        (noise, fleet, condition)
+        for noise in args.noise.split(",")
+        for fleet in args.fleets.split(",")
+        for condition in args.conditions.split(",")
+    ]
+    for noise, fleet, condition in settings:
+        log: list[str] = []
+        model = "" if noise == "standard" else f"{noise}-"
+        setting = f"{model}{condition}-{fleet}-s{args.seed}-n{args.scenes}-t{args.trips}"
+        data = args.work / setting / "data"
+        simulate = egcvmap(
+            "simulate", "--out", str(data), "--scenes", str(args.scenes), "--trips", str(args.trips),
+            "--seed", str(args.seed), "--condition", condition, "--fleet", fleet,
+            *(["--noise", noise] if noise != "standard" else []),
+        )  # fmt: skip
+        if (data / "scenes.json").is_file():
+            log.append(shlex.join(["egcvmap", *simulate[1:]]))
+        else:
+            run(simulate, log)
+        rows = []
+        for fuser in args.fusers.split(","):
+            pred = args.work / setting / (f"{fuser}-max{args.max_trips}" if args.max_trips else fuser)
+            extra = ["--max-trips", str(args.max_trips)] if args.max_trips else []
+            start = time.perf_counter()
+            run(egcvmap("fuse-dataset", str(data), "--out", str(pred), "--fuser", fuser, *extra), log)
+            seconds = time.perf_counter() - start
+            result = json.loads(run(egcvmap("eval", str(data), str(pred), "--json"), log))
+            ap = result["AP"]
+            rows.append(
+                f"| {fuser} | "
+                + " | ".join(f"{ap[c]:.2f}" for c in CLASSES)
+                + f" | {result['mAP']:.2f} |"
+            )
+            print(f"  ({fuser}: fuse-dataset took {seconds:.1f} s)", file=sys.stderr)
+        trips = f"{args.trips} trips" + (f", fusing the last {args.max_trips}" if args.max_trips else "")
+        title = f"{model}{condition}, {fleet} ({args.scenes} scenes, {trips}, seeds from {args.seed})"
+        print(f"### {title}\n")
+        print("| fuser | AP_lane | AP_stop | AP_cross | mAP |")
+        print("|---|---|---|---|---|")
+        print("\n".join(rows))
+        print("\n```")
+        print("\n".join(log))
+        print("```\n", flush=True)
 
 
 if __name__ == "__main__":
