@@ -109,15 +109,15 @@ def scene_record(scene: SimScene) -> dict[str, Any]:
 
 def _config(args: argparse.Namespace) -> SimConfig:
     from egcvmap_stream.domain import Condition
-    from egcvmap_stream.sim import LAYOUT_FAMILIES, ChangeConfig, Fleet, SimConfig
+    from egcvmap_stream.sim import ALL_FAMILIES, LAYOUT_FAMILIES, ChangeConfig, Fleet, SimConfig
     from egcvmap_stream.sim.noise import with_noise
 
     families = LAYOUT_FAMILIES
     if args.families:
         families = tuple(f.strip() for f in args.families.split(",") if f.strip())
-        unknown = [f for f in families if f not in LAYOUT_FAMILIES]
+        unknown = [f for f in families if f not in ALL_FAMILIES]
         if unknown or not families:
-            raise ValueError(f"--families: unknown {', '.join(unknown)}; known: {', '.join(LAYOUT_FAMILIES)}")
+            raise ValueError(f"--families: unknown {', '.join(unknown)}; known: {', '.join(ALL_FAMILIES)}")
     if args.scenes < 0:
         raise ValueError("--scenes: must be >= 0")
     if args.trips < 1:

@@ -7,6 +7,7 @@ districts (``simulate_district``) are geo-referenced multi-tile areas with a tim
 
 from egcvmap_stream.sim.changes import MapChange
 from egcvmap_stream.sim.config import (
+    ALL_FAMILIES,
     CHANGE_KINDS,
     LAYOUT_FAMILIES,
     ChangeConfig,
@@ -23,6 +24,7 @@ from egcvmap_stream.sim.district import District, simulate_district
 from egcvmap_stream.sim.scene import SimScene, scene_name, simulate_scene, simulate_scenes
 
 __all__ = [
+    "ALL_FAMILIES",
     "CHANGE_KINDS",
     "LAYOUT_FAMILIES",
     "ChangeConfig",

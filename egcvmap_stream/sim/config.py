@@ -26,6 +26,13 @@ LAYOUT_FAMILIES: tuple[str, ...] = (
     "multi_road",  # a divided arterial with parallel service roads behind green belts
     "staggered_junction",  # two T-junctions 32-45 m apart, stems on opposite sides
 )
+#: Families drawn only when named (``--families``): adding one to the default set would
+#: change the family of every existing scene.
+OPT_IN_FAMILIES: tuple[str, ...] = (
+    "arterial",  # a long curved multi-lane road (4-7 dividers), medians, lane drops, a junction it crosses
+)
+#: Every family a scene may be drawn from.
+ALL_FAMILIES: tuple[str, ...] = LAYOUT_FAMILIES + OPT_IN_FAMILIES
 
 #: Kinds of map change a scene may undergo.
 CHANGE_KINDS: tuple[str, ...] = (
@@ -196,9 +203,9 @@ class SimConfig:
     n_vehicles: int | None = None  # crowdsourced trips drawn from this many vehicles; None: one each
 
     def __post_init__(self) -> None:
-        unknown = [f for f in self.families if f not in LAYOUT_FAMILIES]
+        unknown = [f for f in self.families if f not in ALL_FAMILIES]
         if unknown or not self.families:
-            raise ValueError(f"families must be a non-empty subset of {LAYOUT_FAMILIES}, got {unknown}")
+            raise ValueError(f"families must be a non-empty subset of {ALL_FAMILIES}, got {unknown}")
         bad = [k for k in self.change.kinds if k not in CHANGE_KINDS]
         if bad or not self.change.kinds:
             raise ValueError(f"change kinds must be a non-empty subset of {CHANGE_KINDS}, got {bad}")

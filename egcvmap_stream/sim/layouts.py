@@ -1,4 +1,4 @@
-"""Procedural road layouts of one tile, one generator per family in ``LAYOUT_FAMILIES``.
+"""Procedural road layouts of one tile, one generator per family in ``ALL_FAMILIES``.
 
 Each generator draws a :class:`Network` around a centre offset from the tile's centre by
 up to ``LayoutConfig.max_centre_offset_m`` and rotated arbitrarily; roads run about 80 m
@@ -9,13 +9,13 @@ out from the centre so they leave the tile and its context margin on every side.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
 
 from egcvmap_stream.domain import FloatArray
-from egcvmap_stream.sim.config import LAYOUT_FAMILIES, LayoutConfig
+from egcvmap_stream.sim.config import ALL_FAMILIES, LayoutConfig
 from egcvmap_stream.sim.markings import Marking, render
 from egcvmap_stream.sim.network import (
     ArmPlan,
@@ -283,6 +283,38 @@ def _staggered(rng: np.random.Generator, cfg: LayoutConfig, c: tuple[float, floa
     return _with_end_positions(Network(tuple(nodes), tuple(roads)))
 
 
+def _arterial_section(rng: np.random.Generator) -> CrossSection:
+    """Two or three lanes each way (one fewer one way at times), often a raised median."""
+    n = int(rng.integers(2, 4))
+    n_bwd = n - 1 if rng.random() < 0.25 else n
+    median = float(rng.uniform(1.0, 6.0)) if rng.random() < 0.6 else 0.0
+    return CrossSection(n, n_bwd, float(rng.uniform(3.0, 3.6)), median)
+
+
+def _arterial(rng: np.random.Generator, cfg: LayoutConfig, c: tuple[float, float], h: float) -> Network:
+    """A city arterial: half the time a long gentle S- or C-curve through the tile, with a
+    lane drop or a mid-block crossing more often than on minor roads; else the arterial
+    crossing a side road at a junction, its dividers ending at the junction and resuming
+    beyond it, its arms curving away."""
+    main = _arterial_section(rng)
+    if rng.random() < 0.5:
+        r1, r2 = (float(rng.uniform(80.0, 300.0)) for _ in range(2))
+        a1, a2 = float(rng.uniform(30.0, 60.0)), float(rng.uniform(0.0, 50.0))
+        k1 = float(rng.choice([-1.0, 1.0])) / r1
+        k2 = -k1 * r1 / r2 if rng.random() < 0.5 else 0.0  # S-curve or single curve
+        rest = (2 * ARM_LENGTH_M - a1 - a2) / 2.0
+        pieces = [(rest, 0.0), (a1, k1), (a2, k2), (rest, 0.0)]
+        path = _centred(lambda hd: bent_path((0, 0), hd, pieces), c, h)
+        busy = replace(cfg, lane_drop_prob=0.6, midblock_crosswalk_prob=0.3)
+        return _through_road(rng, busy, path, main)
+    minor = draw_section(rng, cfg, max_lanes=2)
+    heads = [h + k * math.pi / 2 + _jitter(rng, 10) for k in range(4)]
+    secs = [main, minor, _flipped(main), _flipped(minor)]
+    if rng.random() < 0.4:  # a T: the side road on one side only
+        heads, secs = heads[:3], secs[:3]
+    return _junction(rng, cfg, c, heads, secs, curve_prob=0.7)
+
+
 _GENERATORS = {
     "straight": _straight,
     "curve": _curve,
@@ -292,8 +324,9 @@ _GENERATORS = {
     "roundabout": _roundabout,
     "multi_road": _multi_road,
     "staggered_junction": _staggered,
+    "arterial": _arterial,
 }
-assert tuple(_GENERATORS) == LAYOUT_FAMILIES
+assert tuple(_GENERATORS) == ALL_FAMILIES
 
 
 def _params(family: str, net: Network, centre: tuple[float, float], heading: float) -> dict[str, Any]:
@@ -331,7 +364,7 @@ def layout_from_network(
 def generate_layout(family: str, rng: np.random.Generator, cfg: LayoutConfig) -> Layout:
     """Draw one layout of ``family``."""
     if family not in _GENERATORS:
-        raise ValueError(f"unknown layout family {family!r}; known: {', '.join(LAYOUT_FAMILIES)}")
+        raise ValueError(f"unknown layout family {family!r}; known: {', '.join(ALL_FAMILIES)}")
     off = cfg.max_centre_offset_m
     centre = (float(rng.uniform(-off, off)), float(rng.uniform(-off, off)))
     heading = float(rng.uniform(0.0, 2 * math.pi))

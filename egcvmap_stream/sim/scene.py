@@ -18,7 +18,7 @@ import numpy as np
 from egcvmap_stream.domain import Condition, FloatArray, LocalTrip, MapElement, Scene
 from egcvmap_stream.geometry import Box
 from egcvmap_stream.sim.changes import MapChange, apply_change
-from egcvmap_stream.sim.config import LAYOUT_FAMILIES, Fleet, FovConfig, SimConfig
+from egcvmap_stream.sim.config import ALL_FAMILIES, Fleet, FovConfig, SimConfig
 from egcvmap_stream.sim.layouts import generate_layout
 from egcvmap_stream.sim.localisation import Calibration, draw_calibration, draw_pose_error
 from egcvmap_stream.sim.markings import ground_truth
@@ -98,7 +98,7 @@ def simulate_scene(seed: int, config: SimConfig | None = None) -> SimScene:
     config = resolve_mixture(config or SimConfig(), np.random.default_rng([seed, _NOISE]))
     fam_rng = np.random.default_rng([seed, _FAMILY])
     family = config.families[int(fam_rng.integers(len(config.families)))]
-    layout_rng = np.random.default_rng([seed, _LAYOUT, LAYOUT_FAMILIES.index(family)])
+    layout_rng = np.random.default_rng([seed, _LAYOUT, ALL_FAMILIES.index(family)])
     layout = generate_layout(family, layout_rng, config.layout)
     tile, area = config.extent.bounds_m, config.extent.context_bounds_m
     name = scene_name(seed)
