@@ -51,6 +51,7 @@ def main() -> None:
     parser.add_argument("--fusers", default="single-trip,baseline,classical")
     parser.add_argument("--max-trips", type=int, default=None)
     parser.add_argument("--noise", default="standard")
+    parser.add_argument("--families", default=None, help="layout families (default: the default set)")
     parser.add_argument("--work", type=Path, default=Path("runs/baselines"))
     args = parser.parse_args()
 
@@ -62,13 +63,14 @@ def main() -> None:
     ]
     for noise, fleet, condition in settings:
         log: list[str] = []
-        model = "" if noise == "standard" else f"{noise}-"
+        model = ("" if noise == "standard" else f"{noise}-") + (f"{args.families}-" if args.families else "")
         setting = f"{model}{condition}-{fleet}-s{args.seed}-n{args.scenes}-t{args.trips}"
         data = args.work / setting / "data"
         simulate = egcvmap(
             "simulate", "--out", str(data), "--scenes", str(args.scenes), "--trips", str(args.trips),
             "--seed", str(args.seed), "--condition", condition, "--fleet", fleet,
             *(["--noise", noise] if noise != "standard" else []),
+            *(["--families", args.families] if args.families else []),
         )  # fmt: skip
         if (data / "scenes.json").is_file():
             log.append(shlex.join(["egcvmap", *simulate[1:]]))
