@@ -6,11 +6,13 @@ same local metric frame, centred on the scene.
 Conventions, each with where it comes from (StreamMapNet, ``plugin/datasets/evaluation/``
 ``vector_eval.py`` and ``AP.py``; the paper evaluates with that protocol):
 
-* **Range.** Ground truth and predictions are clipped to x, y in [-30, 30] m around the
-  scene centre (StreamMapNet's 60 m ROI; the paper uses a square one). A piece of an
-  element inside the box stays, an element wholly outside is dropped; an element the box
-  cuts into several pieces contributes each piece. Predictions are clipped the same way
-  as ground truth so a fuser is not punished for geometry beyond the evaluated area.
+* **Range.** Ground truth is clipped to x, y in [-30, 30] m around the scene centre
+  (StreamMapNet's 60 m ROI, applied when its dataset builds the local map; the paper
+  uses a square one). A piece of an element inside the box stays, an element wholly
+  outside is dropped; an element the box cuts into several pieces contributes each
+  piece. Predictions are scored as given, unclipped (``vector_eval.py`` resamples them
+  directly): geometry a method draws beyond the area counts against it, so a fuser clips
+  its own output to its tile.
 * **Resampling.** Every element is resampled uniformly by arc length to 200 points,
   both ends included (``INTERP_NUM = 200``, ``interp_fixed_num``). Crosswalk rings are
   resampled as their closed outline, first point repeated at the end, as StreamMapNet
@@ -46,10 +48,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.spatial import cKDTree
 
 from egcvmap_stream.domain import ELEMENT_CLASSES, ElementClass, FloatArray, MapElement
-from egcvmap_stream.geometry import Box, clip_element, resample
+from egcvmap_stream.geometry import Box, chamfer_pairs, clip_element, resample
 
 #: StreamMapNet's ``INTERP_NUM``.
 EVAL_POINTS = 200
@@ -115,8 +116,8 @@ def evaluate(
         scores: list[FloatArray] = []
         n_gt = 0
         for gt_scene, pred_scene in zip(ground_truths, predictions, strict=True):
-            gt_lines, _ = _prepare(gt_scene, cls, config)
-            pred_lines, pred_scores = _prepare(pred_scene, cls, config)
+            gt_lines, _ = _prepare(gt_scene, cls, config, clip=True)
+            pred_lines, pred_scores = _prepare(pred_scene, cls, config, clip=False)
             n_gt += len(gt_lines)
             scores.append(pred_scores)
             for k, tp in enumerate(match_scene(pred_lines, pred_scores, gt_lines, config.thresholds_m)):
@@ -137,9 +138,10 @@ def evaluate(
 
 
 def _prepare(
-    elements: Sequence[MapElement], cls: ElementClass, config: EvalConfig
+    elements: Sequence[MapElement], cls: ElementClass, config: EvalConfig, clip: bool
 ) -> tuple[FloatArray, FloatArray]:
-    """Clip one scene's elements of ``cls`` to the box and resample: ``(E, P, 2)``, scores ``(E,)``."""
+    """One scene's elements of ``cls``, clipped to the box if ``clip``, resampled:
+    ``(E, P, 2)``, scores ``(E,)``."""
     box = config.box
     lines: list[FloatArray] = []
     scores: list[float] = []
@@ -147,12 +149,15 @@ def _prepare(
         if element.cls is not cls or len(element.points) == 0:
             continue
         pts = element.points
-        lo = pts.min(axis=0)
-        hi = pts.max(axis=0)
-        if hi[0] < box[0] or hi[1] < box[1] or lo[0] > box[2] or lo[1] > box[3]:
-            continue
-        inside = lo[0] >= box[0] and lo[1] >= box[1] and hi[0] <= box[2] and hi[1] <= box[3]
-        pieces = [pts] if inside else clip_element(pts, cls.is_closed, box)
+        pieces = [pts]
+        if clip:
+            lo = pts.min(axis=0)
+            hi = pts.max(axis=0)
+            if hi[0] < box[0] or hi[1] < box[1] or lo[0] > box[2] or lo[1] > box[3]:
+                continue
+            inside = lo[0] >= box[0] and lo[1] >= box[1] and hi[0] <= box[2] and hi[1] <= box[3]
+            if not inside:
+                pieces = clip_element(pts, cls.is_closed, box)
         score = 1.0 if element.score is None else float(element.score)
         for piece in pieces:
             outline = np.vstack([piece, piece[:1]]) if cls.is_closed else piece
@@ -181,20 +186,7 @@ def nearest_chamfer(
         gap = np.maximum(lo_p[:, None, :] - hi_g[None, :, :], lo_g[None, :, :] - hi_p[:, None, :]).max(axis=2)
         ii, jj = np.nonzero(gap <= 2.0 * max_distance)
         if len(ii):
-            # Exact nearest-point distances from k-d trees, one per element, each queried
-            # with all its candidate partners' points at once.
-            p = pred.shape[1]
-            to_gt = np.empty(len(ii))
-            for g in np.unique(jj):
-                sel = np.nonzero(jj == g)[0]
-                near, _ = cKDTree(gt[g]).query(pred[ii[sel]].reshape(-1, 2))
-                to_gt[sel] = near.reshape(len(sel), p).mean(axis=1)
-            to_pred = np.empty(len(ii))
-            for q in np.unique(ii):
-                sel = np.nonzero(ii == q)[0]
-                near, _ = cKDTree(pred[q]).query(gt[jj[sel]].reshape(-1, 2))
-                to_pred[sel] = near.reshape(len(sel), gt.shape[1]).mean(axis=1)
-            dist[ii, jj] = (to_gt + to_pred) / 2.0
+            dist[ii, jj] = chamfer_pairs(pred, gt, ii, jj)
     if n == 0:
         return np.full(m, np.inf), np.zeros(m, dtype=np.intp)
     nearest = np.argmin(dist, axis=1)

@@ -15,7 +15,7 @@ if TYPE_CHECKING:
     from egcvmap_stream.fusion.learned import LearnedFuser
 
 #: The names :func:`make_fuser` accepts.
-FUSER_NAMES: tuple[str, ...] = ("single-trip", "classical", "learned")
+FUSER_NAMES: tuple[str, ...] = ("single-trip", "baseline", "classical", "learned")
 
 
 def load_learned_fuser(
@@ -38,8 +38,8 @@ def load_learned_fuser(
 
 
 def make_fuser(name: str, **options: Any) -> Fuser:
-    """``single-trip``, ``classical`` (``config=ClassicalConfig``) or ``learned``
-    (:func:`load_learned_fuser`'s options).
+    """``single-trip``, ``baseline`` (``config=BaselineConfig``), ``classical``
+    (``config=ClassicalConfig``) or ``learned`` (:func:`load_learned_fuser`'s options).
 
     The learned fuser is imported only when asked for, so the baselines never load torch.
     """
@@ -49,6 +49,10 @@ def make_fuser(name: str, **options: Any) -> Fuser:
         from egcvmap_stream.fusion.single_trip import SingleTripFuser
 
         return SingleTripFuser()
+    if name == "baseline":
+        from egcvmap_stream.fusion.baseline import BaselineFuser
+
+        return BaselineFuser(**options)
     if name == "classical":
         from egcvmap_stream.fusion.classical import ClassicalFuser
 
