@@ -31,7 +31,7 @@ from egcvmap_stream.keyexpr import trips_key
 from egcvmap_stream.testing import FakeClock
 from egcvmap_stream.tiles import TileFrame, quadkey_to_tile_xy, tile_of, tile_xy_to_quadkey
 from egcvmap_stream.transport.subscribers import Received
-from egcvmap_stream.updater.config import TriggerConfig, UpdaterConfig
+from egcvmap_stream.updater import TriggerConfig, UpdaterConfig
 from egcvmap_stream.worker.config import WorkerConfig
 from egcvmap_stream.worker.loop import WorkerLoop
 

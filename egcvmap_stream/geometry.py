@@ -388,3 +388,13 @@ def normalise(points_m: NDArray[np.float64], extent_m: float) -> NDArray[np.floa
 def denormalise(points_unit: NDArray[np.float64], extent_m: float) -> NDArray[np.float64]:
     """Inverse of :func:`normalise`."""
     return (np.asarray(points_unit, dtype=np.float64) - 0.5) * extent_m
+
+
+def orient_like(points: FloatArray, reference: FloatArray) -> FloatArray:
+    """Return ``points`` or its reverse, whichever runs the same way as ``reference``.
+
+    Both must have the same number of points (resample first).
+    """
+    forward = np.abs(points - reference).sum()
+    backward = np.abs(points[::-1] - reference).sum()
+    return points if forward <= backward else points[::-1].copy()

@@ -16,7 +16,7 @@ from egcvmap_stream.keyexpr import trips_key
 from egcvmap_stream.limits import MAX_INT64, parse_version_text, printable
 from egcvmap_stream.testing import FakeClock
 from egcvmap_stream.transport.subscribers import Received
-from egcvmap_stream.updater.config import UpdaterConfig
+from egcvmap_stream.updater import UpdaterConfig
 from egcvmap_stream.worker.config import WorkerConfig
 from egcvmap_stream.worker.loop import WorkerLoop, list_outbox
 

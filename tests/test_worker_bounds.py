@@ -16,7 +16,7 @@ from egcvmap_stream.keyexpr import diff_key, errors_key, trips_key, update_key
 from egcvmap_stream.testing import FakeClock
 from egcvmap_stream.tiles import TileFrame
 from egcvmap_stream.transport.subscribers import Received
-from egcvmap_stream.updater.config import TriggerConfig, UpdaterConfig, WindowConfig
+from egcvmap_stream.updater import TriggerConfig, UpdaterConfig, WindowConfig
 from egcvmap_stream.worker.admission import cut_to_tile
 from egcvmap_stream.worker.config import WorkerConfig
 from egcvmap_stream.worker.history import DIFF_KIND, UPDATE_KIND

@@ -21,7 +21,7 @@ from egcvmap_stream.store import TileStore
 from egcvmap_stream.testing import FakeClock
 from egcvmap_stream.tiles import TileFrame
 from egcvmap_stream.transport.subscribers import Received
-from egcvmap_stream.updater.config import TriggerConfig, UpdaterConfig, WindowConfig
+from egcvmap_stream.updater import TriggerConfig, UpdaterConfig, WindowConfig
 from egcvmap_stream.worker.admission import CUT_SLACK_M, cut_to_tile
 from egcvmap_stream.worker.config import WorkerConfig
 from egcvmap_stream.worker.history import UPDATE_KIND
