@@ -271,6 +271,15 @@ def test_pan_zoom_pinch_and_a_page_that_falls_behind_converges() -> None:
             page.goto(server.url)
             page.wait_for_function("window.egcvmapView && window.egcvmapView.state().firstDrawAt !== null",
                                    timeout=15_000)
+            # A tile unchanged since the page loaded (known from the snapshot alone): its panel
+            # counts the tile's elements.
+            outline = model.tiles()[tiles[0]]["outline"]
+            cx, cy = (outline[0] + outline[2]) / 2, outline[1] + 1.0
+            px, py = page.evaluate("([x, y]) => window.egcvmapView.screenOf(x, y)", [cx, cy])
+            page.mouse.click(px, py)
+            page.wait_for_function("document.getElementById('panel-meta').textContent !== ''", timeout=5_000)
+            assert page.inner_text("#panel-meta") == "v1 · 20 elements · 10 trips in window · synthetic"
+            page.click("#panel-close")
             view = page.evaluate("window.egcvmapView.state().view")
 
             page.mouse.move(500, 350)

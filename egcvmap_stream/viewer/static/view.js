@@ -56,7 +56,11 @@
 
   function applySnapshot(snap) {
     S.tiles = new Map();
-    for (const [qk, t] of Object.entries(snap.tiles)) S.tiles.set(qk, makeTile(t, t.elements));
+    for (const [qk, t] of Object.entries(snap.tiles)) {
+      // a snapshot's tile carries its element list where a change's meta carries the count
+      const { elements, ...meta } = t;
+      S.tiles.set(qk, makeTile({ ...meta, elements: elements.length }, elements));
+    }
     S.seq = snap.seq;
     S.skewMs = snap.now_ns / 1e6 - Date.now();
     S.truthCount = snap.truth;
