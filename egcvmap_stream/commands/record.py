@@ -4,7 +4,8 @@ A client session subscribes; its callbacks only copy each sample (key, payload, 
 timestamp, receive time) into a bounded inbox; the main loop writes them. ``log_time`` is
 the receive time (wall clock, ns), ``publish_time`` the sender's zenoh timestamp when the
 sample has one, else the message's own ``sent_at_ns``/``created_at_ns``/``received_at_ns``,
-else the receive time. SIGINT, SIGTERM or ``--duration`` stop it cleanly: subscribers
+else the receive time. Acknowledged batches (queries to ingest keys) are taken in by a
+queryable that never answers and recorded as ``trip_batch`` on their ingest key. SIGINT, SIGTERM or ``--duration`` stop it cleanly: subscribers
 undeclared, session closed, queued samples written, the file finished.
 """
 
@@ -26,6 +27,8 @@ if TYPE_CHECKING:
 logger = logging.getLogger(__name__)
 
 DEFAULT_KEYS = ("egcvmap/v1/**",)
+#: Every tile's acknowledged-ingest key.
+INGEST_ALL = "egcvmap/v1/ingest/**"
 #: Samples the inbox holds before a callback waits; after ``_OFFER_TIMEOUT_S`` it gives up
 #: on the sample and counts it as dropped.
 _INBOX_CAPACITY = 100_000
@@ -76,6 +79,8 @@ class _Intake:
         self.inbox: BoundedInbox[_Sample, None] = BoundedInbox(_INBOX_CAPACITY)
         self._lock = threading.Lock()
         self.dropped = 0
+        #: The recorded key expressions that take in ingest queries.
+        self.ingest_keys: list[zenoh.KeyExpr] = []
 
     def on_sample(self, sample: zenoh.Sample) -> None:
         received_at_ns = time.time_ns()
@@ -86,6 +91,22 @@ class _Intake:
             sender_time_ns=stamp.get_time_as_ntp64().as_nanos() if stamp is not None else None,
             received_at_ns=received_at_ns,
         )
+        self._enqueue(item)
+
+    def on_ingest_query(self, query: zenoh.Query) -> None:
+        """An acknowledged batch (a query to a tile's ingest key): its payload is the trip
+        batch. The recorder never answers; dropping the query at once tells the querier so."""
+        received_at_ns = time.time_ns()
+        try:
+            key = str(query.key_expr)
+            if any(recorded.intersects(query.key_expr) for recorded in self.ingest_keys):
+                payload = query.payload
+                self._enqueue(_Sample(key=key, payload=payload.to_bytes() if payload is not None else b"",
+                                      sender_time_ns=None, received_at_ns=received_at_ns))
+        finally:
+            query.drop()
+
+    def _enqueue(self, item: _Sample) -> None:
         if not self.inbox.offer(item, _OFFER_TIMEOUT_S):
             with self._lock:
                 self.dropped += 1
@@ -155,7 +176,14 @@ def run(args: argparse.Namespace) -> int:
             rotate_ns=None if args.rotate_minutes is None else int(args.rotate_minutes * 60e9),
             foxglove=args.foxglove,
         )
-        subscribers = [session.declare_subscriber(key, intake.on_sample) for key in args.keys]
+        subscribers: list[zenoh.Subscriber[None] | zenoh.Queryable[None]] = [
+            session.declare_subscriber(key, intake.on_sample) for key in args.keys]
+        # Acknowledged batches travel as queries, which no subscriber sees: a queryable that
+        # never answers (not complete, so queriers still wait for the workers') records them.
+        recorded = [zenoh.KeyExpr(key) for key in args.keys]
+        intake.ingest_keys = [key for key in recorded if key.intersects(INGEST_ALL)]
+        if intake.ingest_keys:
+            subscribers.append(session.declare_queryable(INGEST_ALL, intake.on_ingest_query, complete=False))
         print(f"egcvmap record: recording {' '.join(args.keys)} to {args.out}", file=sys.stderr, flush=True)
         _record_until_stopped(writer, intake, stop, args.duration, args.stats_every)
         for subscriber in subscribers:

@@ -142,6 +142,10 @@ def _publish(args: argparse.Namespace) -> int:
     sent = republish(args.files, args.connect, topics=args.topics, start_ns=args.start, end_ns=args.end,
                      speed=None if args.fast else args.speed, match_timeout_s=args.match_timeout,
                      progress=None if args.no_progress else sys.stderr)
+    if sent == 0:
+        print(f"egcvmap replay: --publish: no trip batches in {' '.join(args.files)} (within --topics, "
+              "--start, --end): nothing to republish", file=sys.stderr)
+        return 1
     print(f"republished {sent} trip payloads", flush=True)
     return 0
 

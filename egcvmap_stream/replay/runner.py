@@ -116,6 +116,19 @@ def check_recording(
     return CheckRun(result, run, wall_s)
 
 
+def _trips_key_of(topic: str) -> str | None:
+    """The trips key a recorded batch is put on again: its own, or for an acknowledged batch
+    (recorded on its tile's ingest key) that tile's trips key; None for any other topic."""
+    from egcvmap_stream.keyexpr import KeyKind, parse_tile_from_key, trips_key
+
+    if "/trips/" in topic:
+        return topic
+    try:
+        return trips_key(parse_tile_from_key(topic, KeyKind.INGEST))
+    except InvalidMessage:
+        return None
+
+
 def republish(
     paths: Sequence[str | Path],
     connect: Sequence[str],
@@ -128,7 +141,7 @@ def republish(
     progress: IO[str] | None = None,
     linger_s: float = 1.0,
 ) -> int:
-    """Put the recorded trip payloads again, on their keys, with their relative timing.
+    """Put the recorded trip payloads again, on their trips keys, with their relative timing.
 
     ``speed``: recorded seconds per wall second (``None``: as fast as possible). Each key's
     publisher uses BLOCK congestion control and waits up to ``match_timeout_s`` for a
@@ -148,14 +161,15 @@ def republish(
             first_ns: int | None = None
             started = time.monotonic()
             for message in meter.wrap(messages):
-                if "/trips/" not in message.topic:
+                key = _trips_key_of(message.topic)
+                if key is None:
                     continue
                 first_ns = message.log_time_ns if first_ns is None else first_ns
                 if speed is not None:
                     delay = started + (message.log_time_ns - first_ns) / 1e9 / speed - time.monotonic()
                     if delay > 0:
                         time.sleep(delay)
-                publisher.put(message.topic, message.payload, attachment=b"trip_batch")
+                publisher.put(key, message.payload, attachment=b"trip_batch")
                 sent += 1
         finally:
             publisher.close()

@@ -9,12 +9,17 @@ from pathlib import Path
 
 import pytest
 
+from egcvmap_stream import codec
+from egcvmap_stream.codec import IngestStatus
 from egcvmap_stream.fusion.classical import ClassicalFuser
+from egcvmap_stream.keyexpr import KeyKind, ingest_key, tile_key, trips_key
 from egcvmap_stream.planner import TileSubscriber
 from egcvmap_stream.recording import RecordingWriter, read_messages, read_metadata
+from egcvmap_stream.recording.recovery import scan_file
 from egcvmap_stream.replay.recorder import FUSER, UPDATER, WORKER, WorkerRecording, run_metadata
 from egcvmap_stream.replay.runner import check_recording, republish
 from egcvmap_stream.transport.publishers import declare_reliable_publisher
+from egcvmap_stream.transport.queries import wait_queryable
 from egcvmap_stream.transport.session import SessionConfig, open_session
 from egcvmap_stream.vehicle import VehiclePublisher
 from egcvmap_stream.worker.config import WorkerConfig
@@ -25,6 +30,7 @@ from .processes import Service, endpoint_from
 
 pytestmark = pytest.mark.integration
 
+UPDATE_KEY = tile_key(row_of_tiles(1)[0], KeyKind.UPDATE)
 GOLDEN = sorted((Path(__file__).resolve().parents[2] / "replay" / "golden").glob("*.mcap"))
 
 
@@ -132,3 +138,65 @@ def test_worker_process_records_and_replay_publishes_through_the_cli(tmp_path: P
         assert replayer.stop() == 0
     again = check_recording([second]).result
     assert again.identical and again.inputs == sent
+
+
+def ingest_messages(path: Path) -> int:
+    """Messages on ingest keys flushed to the (unfinished) recording so far."""
+    scanned = scan_file(path)
+    return sum("/ingest/" in scanned.channels[m.channel_id].topic for m in scanned.messages)
+
+
+def test_record_keeps_acknowledged_batches_and_replay_publishes_them(client_session, router_endpoint: str,
+                                                                     tmp_path: Path) -> None:
+    """Acknowledged batches travel as ingest queries: ``egcvmap record`` keeps each one's
+    payload as a ``trip_batch`` on the tile's ingest key; ``replay --publish`` puts them again
+    on the trips keys."""
+    tiles = row_of_tiles(2)
+    out = tmp_path / "wire.mcap"
+    recorder = Service(["record", "--connect", router_endpoint, "--out", str(out), "--stats-every", "0"])
+    sent: list[bytes] = []
+    try:
+        recorder.wait_line("recording egcvmap/v1/", 30.0)
+        vehicle_session = client_session()
+        assert wait_for(lambda: wait_queryable(vehicle_session, ingest_key(tiles[0]), 0.1), 20.0)
+        config = WorkerConfig(worker_id="acked", metrics_interval_s=0.0)
+        with TileWorker(client_session(), config, fast_updater_config(), ClassicalFuser()) as worker, \
+                VehiclePublisher(vehicle_session) as vehicle:
+            for i in range(3):
+                acks = vehicle.publish_trip(synthetic_trip(tiles, i, seed=4), ack=True)
+                assert all(ack.status is IngestStatus.ACCEPTED for ack in acks), acks
+                sent.extend(f"{ack.batch.trip_id}@{ack.batch.tile}".encode() for ack in acks)
+            assert wait_for(lambda: worker.metrics.counter("accepted") == len(sent), 20.0)
+        assert wait_for(lambda: ingest_messages(out) >= len(sent), 20.0)
+    finally:
+        assert recorder.stop() == 0, recorder.lines[-10:]
+    recorded = [m for m in read_messages([out]) if "/ingest/" in m.topic]
+    assert all(m.kind == "trip_batch" for m in recorded)
+    batches = [codec.decode_trip_batch(m.payload) for m in recorded]
+    assert sorted(f"{b.trip_id}@{b.tile}".encode() for b in batches) == sorted(sent)
+    assert all(m.topic == ingest_key(b.tile) for m, b in zip(recorded, batches, strict=True))
+
+    received: list[str] = []
+    with open_session(SessionConfig.client([router_endpoint])) as session:
+        subscriber = session.declare_subscriber(
+            "egcvmap/v1/trips/**", lambda sample: received.append(str(sample.key_expr)))
+        try:
+            publish = Service(["replay", "--publish", str(out), "--connect", router_endpoint, "--fast",
+                               "--no-progress"])
+            publish.wait_line(rf"republished {len(sent)} trip payloads", 30.0)
+            assert publish.proc.wait(timeout=30) == 0
+            assert wait_for(lambda: len(received) >= len(sent), 10.0)
+        finally:
+            subscriber.undeclare()
+    assert sorted(received) == sorted(trips_key(b.tile) for b in batches)
+
+
+def test_publishing_a_recording_without_trips_is_an_error(router_endpoint: str, tmp_path: Path) -> None:
+    path = tmp_path / "no-trips.mcap"
+    with RecordingWriter(path, fsync=False) as writer:
+        writer.record(UPDATE_KEY, "tile_update", b"\x80", 1_000, None)
+    publish = Service(["replay", "--publish", str(path), "--connect", router_endpoint, "--fast",
+                       "--no-progress"])
+    assert publish.proc.wait(timeout=60) == 1
+    publish.stop()
+    assert len(publish.lines) == 1 and "no trip batches" in publish.lines[0], publish.lines
