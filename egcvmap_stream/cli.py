@@ -2,7 +2,9 @@
 
 Each command module exposes ``register(subparsers)``, which adds its parser and sets
 ``func`` (taking the parsed namespace, returning an exit code). Imports stay lazy inside
-each command so ``egcvmap --help`` is fast.
+each command so ``egcvmap --help`` is fast. Errors a user causes while a command runs (a
+session that cannot open, Ctrl-C) end it with one line (``commands.options.failure_line``),
+not a traceback: exit 1, or 130 for Ctrl-C.
 """
 
 from __future__ import annotations
@@ -70,7 +72,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
-    return int(args.func(args) or 0)
+    from egcvmap_stream.commands.options import INTERRUPTED_EXIT, failure_line
+
+    try:
+        return int(args.func(args) or 0)
+    except (KeyboardInterrupt, Exception) as exc:
+        line = failure_line(exc, args)
+        if line is None:
+            raise
+        print(f"egcvmap {args.command}: {line}", file=sys.stderr, flush=True)
+        return INTERRUPTED_EXIT if isinstance(exc, KeyboardInterrupt) else 1
 
 
 if __name__ == "__main__":

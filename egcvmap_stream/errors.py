@@ -30,13 +30,14 @@ class InvalidTile(InvalidMessage):
 
 
 class DatasetError(EgcvmapError, ValueError):
-    """A malformed dataset file; names the file and the 1-based line."""
+    """A malformed dataset file; names the file and the 1-based line (0: the file as a
+    whole, e.g. one that is missing, which the message then names without a line)."""
 
     def __init__(self, path: str, line: int, detail: str) -> None:
         self.path = path
         self.line = line
         self.detail = detail
-        super().__init__(f"{path}:{line}: {detail}")
+        super().__init__(f"{path}:{line}: {detail}" if line > 0 else f"{path}: {detail}")
 
 
 class StateError(EgcvmapError):

@@ -12,17 +12,24 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from egcvmap_stream.commands.options import positive_float, positive_int, tile_grid
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser("demo", help="run a live city block end to end (router, workers, "
                                    "fleet, planner, recording)", description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=Path("demo-out"), help="output directory")
-    parser.add_argument("--tiles", type=int, default=3, help="the district is N x N z19 tiles")
-    parser.add_argument("--trips", type=int, default=150, help="trips the fleet drives")
-    parser.add_argument("--vehicles", type=int, default=40, help="fleet size")
-    parser.add_argument("--workers", type=int, default=2, help="tile worker processes (disjoint regions)")
-    parser.add_argument("--fuser", choices=("learned", "classical", "single-trip"), default="learned")
-    parser.add_argument("--rate", type=float, default=2.5, metavar="TRIPS/S", help="fleet rate")
+    parser.add_argument("--tiles", type=tile_grid, default=(3, 3), metavar="N|WxH",
+                        help="district size in z19 tiles: N (N x N) or WxH, as egcvmap fleet takes it")
+    parser.add_argument("--trips", type=positive_int, default=150, help="trips the fleet drives")
+    parser.add_argument("--vehicles", type=positive_int, default=40, help="fleet size")
+    parser.add_argument("--workers", type=positive_int, default=2,
+                        help="tile worker processes, each serving its own z12 regions (at most one per "
+                        "region the district touches)")
+    parser.add_argument("--fuser", choices=("learned", "classical", "single-trip"), default="learned",
+                        help="the workers' fuser (egcvmap worker defaults to classical; the demo shows "
+                        "the shipped learned one)")
+    parser.add_argument("--rate", type=positive_float, default=2.5, metavar="TRIPS/S", help="fleet rate")
     parser.add_argument("--seed", type=int, default=7, help="district seed")
     parser.add_argument("--view", action="store_true",
                         help="serve the live web map of the demo (egcvmap view) while it runs, and "

@@ -62,17 +62,27 @@ def run(args: argparse.Namespace) -> int:
         return 2
     ground_truths = []
     predictions = []
+    found = 0
     try:
-        for name in list_scenes(data_dir):
+        scenes = list_scenes(data_dir)
+        for name in scenes:
             label = data_dir / "label" / f"{name}.txt"
             if not label.is_file():
                 raise DatasetError(str(label), 0, f"scene {name} has no ground truth")
             ground_truths.append(read_element_file(label))
             pred = pred_dir / f"{name}.txt"
+            found += pred.is_file()
             predictions.append(read_element_file(pred) if pred.is_file() else [])
     except DatasetError as exc:
         print(f"egcvmap eval: {exc}", file=sys.stderr)
         return 1
+    if scenes and not found:
+        print(f"egcvmap eval: {pred_dir}: no prediction file for any of the {len(scenes)} scenes of "
+              f"{data_dir / 'vec'} (expected PRED_DIR/<scene>.txt, e.g. {scenes[0]}.txt)", file=sys.stderr)
+        return 1
+    if found < len(scenes):
+        print(f"egcvmap eval: {len(scenes) - found} of {len(scenes)} scenes have no prediction file in "
+              f"{pred_dir}: they count as predicting nothing", file=sys.stderr)
     result = evaluate(ground_truths, predictions)
     print(json.dumps(result.to_json(), indent=2) if args.json else format_table(result))
     return 0

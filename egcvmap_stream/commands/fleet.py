@@ -12,15 +12,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-
-def _grid(text: str) -> tuple[int, int]:
-    try:
-        x, y = (int(v) for v in text.lower().split("x"))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected WxH (e.g. 3x3), got {text!r}") from None
-    if x < 1 or y < 1:
-        raise argparse.ArgumentTypeError("tile counts must be >= 1")
-    return x, y
+from egcvmap_stream.commands.options import endpoint, non_negative_float, positive_int, tile_grid
 
 
 def _lonlat(text: str) -> tuple[float, float]:
@@ -37,12 +29,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="stream a simulated fleet's trips over a district to the workers",
         description="Simulate a district (seeded) and publish its trips, split per z19 tile.",
     )
-    parser.add_argument("--connect", action="append", required=True, metavar="EP", help="router endpoint")
+    parser.add_argument("--connect", action="append", type=endpoint, required=True, metavar="EP",
+                        help="router endpoint (repeatable)")
     parser.add_argument("--seed", type=int, required=True, help="district seed")
-    parser.add_argument("--rate", type=float, default=10.0, help="trips per second (0: as fast as possible)")
-    parser.add_argument("--tiles", type=_grid, default=(3, 3), metavar="WxH", help="district size in tiles")
-    parser.add_argument("--trips", type=int, default=150, help="number of trips")
-    parser.add_argument("--vehicles", type=int, default=40, help="fleet size")
+    parser.add_argument("--rate", type=non_negative_float, default=10.0,
+                        help="trips per second (0: as fast as possible)")
+    parser.add_argument("--tiles", type=tile_grid, default=(3, 3), metavar="N|WxH",
+                        help="district size in z19 tiles: N (N x N) or WxH, as egcvmap demo takes it")
+    parser.add_argument("--trips", type=positive_int, default=150, help="number of trips")
+    parser.add_argument("--vehicles", type=positive_int, default=40, help="fleet size")
     parser.add_argument("--centre", type=_lonlat, default=None, metavar="LON,LAT",
                         help="a point in the district's centre tile (default: the simulator's)")
     parser.add_argument("--no-change", action="store_true", help="no map change in the timeline")

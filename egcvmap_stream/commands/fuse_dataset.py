@@ -83,7 +83,7 @@ def run(args: argparse.Namespace) -> int:
 
     from egcvmap_stream.datasets import list_scenes, read_scene, write_predictions
     from egcvmap_stream.domain import TileExtent
-    from egcvmap_stream.errors import DatasetError
+    from egcvmap_stream.errors import DatasetError, EgcvmapError
     from egcvmap_stream.fusion.factory import make_fuser
 
     try:
@@ -99,7 +99,12 @@ def run(args: argparse.Namespace) -> int:
         print(f"egcvmap fuse-dataset: {exc}", file=sys.stderr)
         return 2
     options = {"checkpoint_path": args.checkpoint} if args.checkpoint is not None else {}
-    fuser = make_fuser(args.fuser, **options)
+    try:
+        fuser = make_fuser(args.fuser, **options)
+    except EgcvmapError as exc:
+        where = f"--checkpoint {args.checkpoint}: " if args.checkpoint is not None else ""
+        print(f"egcvmap fuse-dataset: {where}{exc}", file=sys.stderr)
+        return 2
     extent = TileExtent(size_m=float(args.extent))
     out_dir = Path(args.out)
     out_dir.mkdir(parents=True, exist_ok=True)

@@ -5,8 +5,9 @@ timestamp, receive time) into a bounded inbox; the main loop writes them. ``log_
 the receive time (wall clock, ns), ``publish_time`` the sender's zenoh timestamp when the
 sample has one, else the message's own ``sent_at_ns``/``created_at_ns``/``received_at_ns``,
 else the receive time. Acknowledged batches (queries to ingest keys) are taken in by a
-queryable that never answers and recorded as ``trip_batch`` on their ingest key. SIGINT, SIGTERM or ``--duration`` stop it cleanly: subscribers
-undeclared, session closed, queued samples written, the file finished.
+queryable that never answers and recorded as ``trip_batch`` on their ingest key. SIGINT,
+SIGTERM or ``--duration`` stop it cleanly: subscribers undeclared, session closed, queued
+samples written, the file finished.
 """
 
 from __future__ import annotations
@@ -18,6 +19,8 @@ import threading
 import time
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
+
+from egcvmap_stream.commands.options import endpoint
 
 if TYPE_CHECKING:
     import zenoh
@@ -43,7 +46,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description="Subscribe to egcvmap key expressions through a zenoh router and write every "
         "sample to MCAP (zstd chunks, flushed every second, summary on exit).",
     )
-    parser.add_argument("--connect", action="append", required=True, metavar="EP",
+    parser.add_argument("--connect", action="append", type=endpoint, required=True, metavar="EP",
                         help="router endpoint to connect to as a client (repeatable)")
     parser.add_argument("--out", required=True, metavar="FILE.mcap", help="recording file")
     parser.add_argument("--keys", nargs="+", default=list(DEFAULT_KEYS), metavar="EXPR",

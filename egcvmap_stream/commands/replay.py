@@ -17,6 +17,8 @@ import json
 import sys
 from typing import Any
 
+from egcvmap_stream.commands.options import endpoint
+
 
 def _override(text: str) -> tuple[str, Any]:
     name, sep, value = text.partition("=")
@@ -54,7 +56,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="with --check: replay with this configuration field changed (diverges)")
     parser.add_argument("--threads", type=int, default=None, metavar="N",
                         help="torch intra-op threads for a learned fuser")
-    parser.add_argument("--connect", action="append", default=[], metavar="EP", help="router (--publish)")
+    parser.add_argument("--connect", action="append", type=endpoint, default=[], metavar="EP",
+                        help="router (--publish)")
     pace = parser.add_mutually_exclusive_group()
     pace.add_argument("--speed", type=float, default=1.0, metavar="X", help="recorded seconds per second")
     pace.add_argument("--fast", action="store_true", help="publish as fast as possible")

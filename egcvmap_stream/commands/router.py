@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from egcvmap_stream.commands.options import endpoint
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
@@ -12,10 +14,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description="Run a zenoh router. Routers on several machines are chained with --connect; "
         "multicast scouting stays off unless --multicast is given.",
     )
-    parser.add_argument("--listen", action="append", metavar="EP",
+    parser.add_argument("--listen", action="append", type=endpoint, metavar="EP",
                         help="endpoint to listen on (repeatable; default tcp/127.0.0.1:7447; "
                         "port 0 picks a free one, printed at start)")
-    parser.add_argument("--connect", action="append", default=[], metavar="EP",
+    parser.add_argument("--connect", action="append", type=endpoint, default=[], metavar="EP",
                         help="another router to connect to (repeatable)")
     parser.add_argument("--config", default=None, metavar="FILE.json5",
                         help="a zenoh configuration file (docs/zenoh/); the other options are then ignored")

@@ -52,7 +52,8 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         "--families", default=None, metavar="A,B", help="comma-separated layout families (default: all)"
     )
     parser.add_argument(
-        "--change-at", type=int, default=None, metavar="K", help="the map changes from trip K on (1..K-1)"
+        "--change-at", type=int, default=None, metavar="K",
+        help="the map changes from trip K on (0-based; 1 <= K < --trips; default: no change)"
     )
     parser.set_defaults(func=run)
 

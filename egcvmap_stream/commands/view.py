@@ -16,6 +16,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from egcvmap_stream.commands.options import endpoint
+
 if TYPE_CHECKING:
     from egcvmap_stream.planner import TileChange
     from egcvmap_stream.viewer.rerun_log import RerunMapLogger
@@ -24,7 +26,7 @@ if TYPE_CHECKING:
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser("view", help="serve a live web map of the tiles (browser view)",
                                    description=__doc__.splitlines()[0])
-    parser.add_argument("--connect", action="append", default=[], metavar="EP",
+    parser.add_argument("--connect", action="append", type=endpoint, default=[], metavar="EP",
                         help="router endpoint (repeatable; default tcp/127.0.0.1:7447)")
     parser.add_argument("--region", action="append", default=[], metavar="QK12",
                         help="replicate every tile of this z12 region, or of a finer shard of one: a "

@@ -14,6 +14,8 @@ import re
 import socket
 import sys
 
+from egcvmap_stream.commands.options import endpoint
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
@@ -22,10 +24,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description="Serve z19 tiles of the given z12 regions: keep a sliding window of trips per "
         "tile, fuse on triggers, publish versioned updates and diffs, answer state queries.",
     )
-    parser.add_argument("--listen", action="append", metavar="EP",
+    parser.add_argument("--listen", action="append", type=endpoint, metavar="EP",
                         help="endpoint to listen on (router mode; default tcp/127.0.0.1:7447 "
                         "when no --connect is given; port 0 picks a free one, printed at start)")
-    parser.add_argument("--connect", action="append", default=[], metavar="EP",
+    parser.add_argument("--connect", action="append", type=endpoint, default=[], metavar="EP",
                         help="router to connect to (repeatable)")
     parser.add_argument("--zenoh-config", default=None, metavar="FILE.json5",
                         help="open the worker's zenoh session from this file instead (TLS, access control: "
@@ -67,14 +69,27 @@ def default_worker_id() -> str:
     return f"{host}-{os.getpid()}"
 
 
+#: Configuration fields as the worker's options name them.
+_OPTION_OF_FIELD = {"regions[]": "--region", "worker_id": "--worker-id"}
+
+
+def _option_message(exc: BaseException) -> str:
+    from egcvmap_stream.errors import InvalidMessage
+
+    if isinstance(exc, InvalidMessage) and exc.field in _OPTION_OF_FIELD:
+        return f"{_OPTION_OF_FIELD[exc.field]}: {exc.detail}"
+    return str(exc)
+
+
 def run(args: argparse.Namespace) -> int:
     import contextlib
     import threading
 
-    from egcvmap_stream.errors import EgcvmapError, StateError
+    from egcvmap_stream.errors import EgcvmapError, ModelError, StateError
     from egcvmap_stream.fusion.factory import make_fuser
     from egcvmap_stream.ratelimit import RateLimitConfig
     from egcvmap_stream.store import TileStore
+    from egcvmap_stream.store.database import StateLocked
     from egcvmap_stream.transport.lifecycle import stop_event_on_signals
     from egcvmap_stream.transport.session import (
         DEFAULT_ROUTER_ENDPOINT,
@@ -106,11 +121,15 @@ def run(args: argparse.Namespace) -> int:
         fuser_options: dict[str, object] = {}
         if args.checkpoint is not None:
             fuser_options["checkpoint_path"] = args.checkpoint
-        fuser = make_fuser(args.fuser, **fuser_options)
+        try:
+            fuser = make_fuser(args.fuser, **fuser_options)
+        except ModelError as exc:
+            where = f"--checkpoint {args.checkpoint}" if args.checkpoint else f"--fuser {args.fuser}"
+            raise ModelError(f"{where}: {exc}") from exc
         rate_limit = RateLimitConfig(args.rate_limit, args.rate_burst) if args.rate_limit > 0 else None
         rate_limiter = rate_limit.build() if rate_limit is not None else None
     except (EgcvmapError, ValueError, ImportError) as exc:
-        print(f"egcvmap worker: {exc}", file=sys.stderr)
+        print(f"egcvmap worker: {_option_message(exc)}", file=sys.stderr)
         return 2
     store = None
     if args.state_dir is not None:
@@ -122,6 +141,11 @@ def run(args: argparse.Namespace) -> int:
                                      seen_capacity=updater_config.window.seen_capacity,
                                      max_diffs=config.history_diffs, restorable=True,
                                      lock_timeout_s=float("inf") if args.standby else 0.0)
+        except StateLocked as exc:
+            print(f"egcvmap worker: --state-dir {args.state_dir}: {exc} (locked, not damaged: stop that "
+                  "worker first, or start this one with --standby to take over when it ends)",
+                  file=sys.stderr)
+            return 3
         except StateError as exc:
             print(f"egcvmap worker: refusing to start on damaged state: {exc} "
                   "(--reset-state moves it aside and starts empty)", file=sys.stderr)

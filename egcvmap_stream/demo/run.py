@@ -42,7 +42,7 @@ _TILES_PER_REGION = 1 << (19 - 12)
 @dataclass(frozen=True, slots=True)
 class DemoConfig:
     out_dir: Path = Path("demo-out")
-    tiles: int = 3  # the district is tiles x tiles z19 tiles
+    tiles: tuple[int, int] = (3, 3)  # the district is W x H z19 tiles
     trips: int = 150
     vehicles: int = 40
     workers: int = 2
@@ -98,12 +98,12 @@ def run_demo(config: DemoConfig, view: ViewModel | None = None) -> dict[str, obj
     from egcvmap_stream.transport.session import SessionConfig, listen_endpoints, open_session
 
     out = config.out_dir
-    (out / "recordings").mkdir(parents=True, exist_ok=True)
     started = time.monotonic()
     lon, lat = region_corner_centre(config.centre_lon, config.centre_lat)
     district = simulate_district(config.seed, DistrictConfig(
-        centre_lon=lon, centre_lat=lat, tiles_x=config.tiles, tiles_y=config.tiles,
+        centre_lon=lon, centre_lat=lat, tiles_x=config.tiles[0], tiles_y=config.tiles[1],
         n_trips=config.trips, n_vehicles=config.vehicles))
+    (out / "recordings").mkdir(parents=True, exist_ok=True)  # only once the district is valid
     change_tiles = district.change.tiles if district.change else ()
     what = district.change.description if district.change else "none"
     print(f"demo: district of {len(district.tiles)} tiles, {len(district.trips)} trips from "
@@ -127,6 +127,9 @@ def run_demo(config: DemoConfig, view: ViewModel | None = None) -> dict[str, obj
                 len(change.modified), change.resynced, change.update))
 
     region_sets = assign_regions(district.tiles, config.workers)
+    if len(region_sets) < config.workers:
+        print(f"demo: the district touches {len(region_sets)} z12 region(s), so {len(region_sets)} "
+              f"worker(s) serve it, not {config.workers}", file=sys.stderr, flush=True)
     workers: list[ChildService] = []
     worker_files: list[Path] = []
     with open_session(SessionConfig.router(listen=("tcp/127.0.0.1:0",))) as router:

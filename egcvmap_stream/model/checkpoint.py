@@ -69,7 +69,7 @@ def from_bytes(data: bytes) -> dict[str, Any]:
     try:
         payload = torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
     except Exception as exc:  # torch raises several unrelated types for a corrupt file
-        raise ModelError(f"cannot read checkpoint: {exc}") from exc
+        raise ModelError(f"not a checkpoint file (torch cannot load it: {exc})") from exc
     if not isinstance(payload, dict):
         raise ModelError("checkpoint is not a dict payload")
     return payload

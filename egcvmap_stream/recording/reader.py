@@ -125,7 +125,15 @@ def _is_finished(path: Path) -> bool:
     return True
 
 
+#: The first bytes of every MCAP file (the format's magic, version 0).
+_MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+
 def _scan(path: Path, recover: bool) -> ScannedFile:
+    with path.open("rb") as file:
+        head = file.read(len(_MCAP_MAGIC))
+    if not _MCAP_MAGIC.startswith(head):  # a cut recording starts with the magic, or a part of it
+        raise RecordingError(f"{path}: not an MCAP file (it does not start with the MCAP magic bytes)")
     if not recover:
         raise RecordingError(f"{path}: unfinished or truncated recording (read it with recovery)")
     scanned = scan_file(path)
