@@ -20,6 +20,7 @@ import sys
 from collections.abc import Sequence
 
 from egcvmap_stream import __version__
+from egcvmap_stream.commands.options import DefaultsHelpFormatter
 
 #: Command modules, in the order ``--help`` lists them.
 COMMAND_MODULES: tuple[str, ...] = (
@@ -49,6 +50,8 @@ def build_parser() -> argparse.ArgumentParser:
     for name in COMMAND_MODULES:
         module = importlib.import_module(f"egcvmap_stream.commands.{name}")
         module.register(subparsers)
+    for command in subparsers.choices.values():
+        command.formatter_class = DefaultsHelpFormatter
     return parser
 
 

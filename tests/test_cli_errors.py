@@ -153,3 +153,33 @@ def test_worker_names_the_region_option(capsys) -> None:
                  "012301230123"]) == 2
     line = capsys.readouterr().err.strip()
     assert line.startswith("egcvmap worker: --region: ") and "inside" in line, line
+
+
+def subcommands() -> dict[str, argparse.ArgumentParser]:
+    parser = build_parser()
+    action = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    return dict(action.choices)
+
+
+def test_help_describes_every_command_and_option_and_states_defaults() -> None:
+    for name, parser in subcommands().items():
+        text = parser.format_help()
+        assert parser.description, name
+        assert "``" not in text, name
+        for action in parser._actions:
+            if not action.option_strings or action.dest == "help":
+                continue
+            assert action.help, (name, action.option_strings)
+            default = action.default
+            if default is None or default is False or default == [] or action.required:
+                continue
+            if "(default" in action.help or "default:" in action.help:
+                continue  # the help names its default in words
+            shown = "x".join(map(str, default)) if isinstance(default, tuple) else str(default)
+            assert f"(default: {shown})" in " ".join(text.split()), (name, action.option_strings, shown)
+
+
+def test_help_states_the_fusers_each_command_defaults_to() -> None:
+    commands = subcommands()
+    assert "(default: classical)" in " ".join(commands["worker"].format_help().split())
+    assert "(default: learned)" in " ".join(commands["demo"].format_help().split())

@@ -16,8 +16,11 @@ from egcvmap_stream.commands.options import positive_float, positive_int, tile_g
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    parser = subparsers.add_parser("demo", help="run a live city block end to end (router, workers, "
-                                   "fleet, planner, recording)", description=__doc__.splitlines()[0])
+    parser = subparsers.add_parser(
+        "demo", help="run a live city block end to end (router, workers, fleet, planner, recording)",
+        description="A live city block end to end on this machine: a zenoh router, tile worker processes, "
+        "a simulated fleet with a real map change, a planner replicating every tile, all recorded; then "
+        "pictures and a summary in --out.")
     parser.add_argument("--out", type=Path, default=Path("demo-out"), help="output directory")
     parser.add_argument("--tiles", type=tile_grid, default=(3, 3), metavar="N|WxH",
                         help="district size in z19 tiles: N (N x N) or WxH, as egcvmap fleet takes it")
@@ -35,7 +38,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="serve the live web map of the demo (egcvmap view) while it runs, and "
                         "after it until Ctrl-C")
     parser.add_argument("--view-port", type=int, default=8765, metavar="PORT",
-                        help="port of --view (8765; 0 picks a free one)")
+                        help="port of --view (0 picks a free one)")
     parser.add_argument("--view-host", default="127.0.0.1", metavar="HOST", help="address of --view")
     parser.set_defaults(func=run)
 

@@ -41,7 +41,7 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         metavar="N",
         help="fuse only the N most recent trips (last files)",
     )
-    parser.add_argument("--extent", type=float, default=60.0, metavar="M", help="tile side in metres (60)")
+    parser.add_argument("--extent", type=float, default=60.0, metavar="M", help="tile side in metres")
     parser.add_argument(
         "--crs", choices=("local", "wgs84"), default="local", help="coordinates of the files (local metres)"
     )

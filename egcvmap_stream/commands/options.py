@@ -91,6 +91,21 @@ def tile_grid(text: str) -> tuple[int, int]:
     return width, height
 
 
+class DefaultsHelpFormatter(argparse.HelpFormatter):
+    """Help that states each option's default, unless its help already names it or there is
+    none to state (a flag, a required option, an unset one)."""
+
+    def _get_help_string(self, action: argparse.Action) -> str | None:
+        text = action.help or ""
+        default = action.default
+        if ("(default" in text or "default:" in text or "%(default)" in text or not action.option_strings
+                or action.required
+                or default is None or default is False or default is argparse.SUPPRESS or default == []):
+            return text
+        shown = "x".join(map(str, default)) if isinstance(default, tuple) else str(default)
+        return f"{text} (default: {shown.replace('%', '%%')})".lstrip()
+
+
 def failure_line(exc: BaseException, args: argparse.Namespace) -> str | None:
     """One line for an error a command met while running, naming the option at fault; None
     for an error that is not a user's (a bug: its traceback is what helps)."""

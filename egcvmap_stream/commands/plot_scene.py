@@ -32,8 +32,8 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     parser.add_argument(
         "--pred", default=None, metavar="PRED_DIR", help="directory of <scene>.txt predictions"
     )
-    parser.add_argument("--extent", type=float, default=60.0, metavar="M", help="tile side in metres (60)")
-    parser.add_argument("--dpi", type=int, default=90, help="resolution of the PNG (90)")
+    parser.add_argument("--extent", type=float, default=60.0, metavar="M", help="tile side in metres")
+    parser.add_argument("--dpi", type=int, default=90, help="resolution of the PNG (dots per inch)")
     parser.set_defaults(func=run)
 
 

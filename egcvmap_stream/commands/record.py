@@ -59,7 +59,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="also write a foxglove.GeoJSON channel per tile from tile updates")
     parser.add_argument("--duration", type=float, default=None, metavar="S",
                         help="stop after S seconds")
-    parser.add_argument("--compression", choices=("zstd", "lz4", "none"), default="zstd")
+    parser.add_argument("--compression", choices=("zstd", "lz4", "none"), default="zstd",
+                        help="chunk compression")
     parser.add_argument("--stats-every", type=float, default=5.0, metavar="S",
                         help="seconds between progress lines on stderr (0: none)")
     parser.set_defaults(func=run)

@@ -38,16 +38,18 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         "and trips; scene i uses seed S + i.",
     )
     parser.add_argument("--out", required=True, metavar="DIR", help="data directory to write")
-    parser.add_argument("--scenes", type=int, default=10, metavar="N", help="number of scenes (10)")
-    parser.add_argument("--trips", type=int, default=10, metavar="K", help="trips per scene (10)")
-    parser.add_argument("--seed", type=int, default=0, metavar="S", help="seed of the first scene (0)")
+    parser.add_argument("--scenes", type=int, default=10, metavar="N", help="number of scenes")
+    parser.add_argument("--trips", type=int, default=10, metavar="K", help="trips per scene")
+    parser.add_argument("--seed", type=int, default=0, metavar="S", help="seed of the first scene")
     parser.add_argument(
         "--condition",
         choices=("normal", "rain", "night", "mixed"),
         default="normal",
         help="each trip's perception condition; mixed draws it per trip (70%% normal, 15%% rain, 15%% night)",
     )
-    parser.add_argument("--fleet", choices=("crowdsourced", "ego"), default="crowdsourced")
+    parser.add_argument("--fleet", choices=("crowdsourced", "ego"), default="crowdsourced",
+                        help="each trip a different vehicle (its own calibration error), or one vehicle "
+                        "driving every trip")
     parser.add_argument(
         "--families", default=None, metavar="A,B", help="comma-separated layout families (default: all)"
     )

@@ -39,30 +39,37 @@ def _anchored_loss() -> Any:
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    p = subparsers.add_parser("train", help="train the Trip-Aware Transformer on simulated scenes")
-    p.add_argument("--config", choices=("paper", "anchored"), default="anchored")
+    p = subparsers.add_parser(
+        "train", help="train the Trip-Aware Transformer on simulated scenes",
+        description="Train the Trip-Aware Transformer on freshly simulated scenes (every condition and "
+        f"fleet mode, 1 to --max-trips trips, occasional map changes; the {HELD_OUT_FAMILY} family and "
+        f"seeds from {VALIDATION_SEED} on are never trained on). Writes OUT/last.pt, OUT/best.pt (best "
+        "validation mAP) and a log. Deterministic given --seed and --steps.")
+    p.add_argument("--config", choices=("paper", "anchored"), default="anchored",
+                   help="model: the paper's learned queries, or anchored residual refinement (shipped)")
     p.add_argument("--out", type=Path, required=True, help="run directory (checkpoints, log)")
     p.add_argument("--minutes", type=float, default=None, help="wall-clock budget")
     p.add_argument("--steps", type=int, default=None, help="schedule length (default: from --minutes)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="seed of the scene stream and the initial weights")
     p.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
     p.add_argument(
         "--reset-best",
         action="store_true",
         help="on resume, forget the best validation mAP so far (after the anchors' code changed)",
     )
-    p.add_argument("--batch-size", type=int, default=8)
-    p.add_argument("--lr", type=float, default=None)
+    p.add_argument("--batch-size", type=int, default=8, help="samples per optimiser step")
+    p.add_argument("--lr", type=float, default=None, help="peak learning rate (default: 5e-4)")
     p.add_argument("--pool", type=int, default=384, help="samples kept for batching")
     p.add_argument("--fresh", type=int, default=2, help="fresh scenes simulated per step")
-    p.add_argument("--val-scenes", type=int, default=48)
-    p.add_argument("--val-every", type=int, default=150)
-    p.add_argument("--log-every", type=int, default=10)
+    p.add_argument("--val-scenes", type=int, default=48, help="validation scenes (seeds from "
+                   f"{VALIDATION_SEED})")
+    p.add_argument("--val-every", type=int, default=150, metavar="STEPS", help="validate every STEPS steps")
+    p.add_argument("--log-every", type=int, default=10, metavar="STEPS", help="log a line every STEPS steps")
     p.add_argument("--max-trips", type=int, default=10, help="most trips per training scene")
     p.add_argument("--no-trip-encoding", action="store_true", help="ablation: no trip-aware embeddings")
     p.add_argument("--no-segmentation", action="store_true", help="ablation: no segmentation branch")
     p.add_argument("--segmentation", action="store_true", help="add the segmentation branch (anchored)")
-    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
     p.set_defaults(func=run)
 
 

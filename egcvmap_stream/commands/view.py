@@ -24,8 +24,10 @@ if TYPE_CHECKING:
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    parser = subparsers.add_parser("view", help="serve a live web map of the tiles (browser view)",
-                                   description=__doc__.splitlines()[0])
+    parser = subparsers.add_parser(
+        "view", help="serve a live web map of the tiles (browser view)",
+        description="A live web map of the subscribed tiles, served on a local port: versions, diffs as "
+        "they arrive, each tile's history, element details and an optional ground-truth overlay.")
     parser.add_argument("--connect", action="append", type=endpoint, default=[], metavar="EP",
                         help="router endpoint (repeatable; default tcp/127.0.0.1:7447)")
     parser.add_argument("--region", action="append", default=[], metavar="QK12",
@@ -34,13 +36,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--tile", action="append", default=[], metavar="QK19",
                         help="replicate this z19 tile (repeatable); with neither --region nor --tile, "
                         "every region that publishes is discovered")
-    parser.add_argument("--host", default="127.0.0.1", help="address to serve on (127.0.0.1)")
-    parser.add_argument("--port", type=int, default=8765, help="port to serve on (8765; 0 picks a free one)")
+    parser.add_argument("--host", default="127.0.0.1", help="address to serve on")
+    parser.add_argument("--port", type=int, default=8765, help="port to serve on (0 picks a free one)")
     parser.add_argument("--truth", type=Path, default=None, metavar="DIR",
                         help="ground truth to overlay: a data directory (label/<scene>.txt) or GeoJSON")
     parser.add_argument("--rerun", type=Path, default=None, metavar="FILE.rrd",
                         help="also log every tile change to this Rerun recording")
-    parser.add_argument("--history", type=int, default=64, metavar="N", help="versions kept per tile (64)")
+    parser.add_argument("--history", type=int, default=64, metavar="N", help="versions kept per tile")
     parser.set_defaults(func=run)
 
 

@@ -35,7 +35,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--region", action="append", default=[], metavar="QK12",
                         help="z12 region to serve, or a finer shard of one: a quadkey prefix of 13-19 "
                              "digits (repeatable; default every region)")
-    parser.add_argument("--fuser", choices=("learned", "classical", "single-trip"), default="classical")
+    parser.add_argument("--fuser", choices=("learned", "classical", "single-trip"), default="classical",
+                        help="how a tile's window is fused (egcvmap demo runs its workers with learned)")
     parser.add_argument("--checkpoint", default=None, metavar="FILE.pt",
                         help="weights for --fuser learned (default: the shipped checkpoint)")
     parser.add_argument("--worker-id", default=None, help="liveliness/metrics id (default host-pid)")
@@ -43,9 +44,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--debounce-ms", type=float, default=500.0, help="quiet period before fusing")
     parser.add_argument("--max-pending-trips", type=int, default=5, help="fuse at once after this many")
     parser.add_argument("--queue-capacity", type=int, default=10_000, help="trip payloads queued at most")
-    parser.add_argument("--fusion-threads", type=int, default=1)
+    parser.add_argument("--fusion-threads", type=int, default=1, help="tiles fused at once")
     parser.add_argument("--metrics-interval", type=float, default=10.0, metavar="S",
-                        help="print a metrics line every S seconds (0: never)")
+                        help="print a metrics line every S seconds when the figures changed (0: never)")
     parser.add_argument("--state-dir", default=None, metavar="DIR",
                         help="persist tile state in DIR/state.sqlite3: trips are stored before they are "
                         "acknowledged, and a restart resumes from it (refused if the state is damaged)")
@@ -193,8 +194,11 @@ def run(args: argparse.Namespace) -> int:
         regions = " ".join(config.regions) if config.regions else "every region"
         print(f"egcvmap worker {config.worker_id} ({fuser.name}) serving {regions}", flush=True)
         interval = args.metrics_interval if args.metrics_interval > 0 else None
+        last_line = None
         while not stop.wait(interval if interval is not None else 1.0):
-            if interval is not None:
-                print(f"metrics {config.worker_id}: {worker.metrics.log_line()}", flush=True)
+            line = worker.metrics.log_line()
+            if interval is not None and line != last_line:  # an idle worker says it once
+                print(f"metrics {config.worker_id}: {line}", flush=True)
+                last_line = line
         print(f"metrics {config.worker_id} final: {worker.metrics.log_line()}", flush=True)
     return 0
