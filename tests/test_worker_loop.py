@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import logging
+
 import pytest
 from road_trips import BEFORE, SECOND_NS, TILE, road_batch
 
@@ -99,3 +101,31 @@ def test_a_worker_serves_the_tiles_of_its_shards_only() -> None:
     for nested in ((region, tile[:14]), (tile[:14], tile), (region, region)):
         with pytest.raises(InvalidMessage, match="disjoint"):  # it would receive every batch twice
             WorkerConfig("w", regions=nested)
+
+
+def test_re_sent_trips_are_logged_once_per_interval_with_a_count(caplog: pytest.LogCaptureFixture) -> None:
+    clock = FakeClock(road_batch(TILE, BEFORE, 0).captured_at_ns)
+    loop, sent = _loop(clock)
+    assert loop.offer(_received(0, clock))
+    loop.step()
+    with caplog.at_level(logging.WARNING, logger="egcvmap_stream.worker"):
+        for _ in range(4):
+            clock.advance(SECOND_NS)
+            assert loop.offer(_received(0, clock))  # the same trip again
+            loop.step()
+        assert [r for r in caplog.records if r.levelno >= logging.WARNING] == []
+        clock.advance(10 * SECOND_NS)
+        loop.step()
+        warnings = [r.getMessage() for r in caplog.records if r.levelno >= logging.WARNING]
+        assert len(warnings) == 1, warnings
+        assert warnings[0].startswith("refused 4 re-sent trip batch(es) as duplicates"), warnings
+        assert f"vehicle {road_batch(TILE, BEFORE, 0).vehicle_id}" in warnings[0]
+        clock.advance(SECOND_NS)
+        assert loop.offer(_received(0, clock))
+        loop.step()
+        loop.close()  # what is still counted is logged on the way out
+        warnings = [r.getMessage() for r in caplog.records if r.levelno >= logging.WARNING]
+    assert len(warnings) == 2 and warnings[1].startswith("refused 1 re-sent"), warnings
+    # every duplicate still gets its error report: that is how the vehicle learns of it
+    reports = [codec.decode_error_report(p) for _, p, kind in sent if kind == "error_report"]
+    assert [r.reason for r in reports] == ["duplicate_trip"] * 5

@@ -37,8 +37,10 @@ from egcvmap_stream.tiles import is_tile_key
 from egcvmap_stream.transport.subscribers import BoundedInbox, Received
 from egcvmap_stream.updater.config import UpdaterConfig
 from egcvmap_stream.updater.tile_updater import BatchOutcome, FusionRequest, Publication, TileUpdater
+from egcvmap_stream.updater.window import DUPLICATE
 from egcvmap_stream.worker.config import WorkerConfig
 from egcvmap_stream.worker.decisions import record_completion, record_poll
+from egcvmap_stream.worker.duplicates import DuplicateDigest
 from egcvmap_stream.worker.history import DIFF_KIND, UPDATE_KIND, PublishedHistory
 from egcvmap_stream.worker.hooks import NullRecorder, TileStateStore, WireRecorder
 from egcvmap_stream.worker.ingest import IngestRequest, Verdict, accepted_verdict, refused_verdict
@@ -125,6 +127,7 @@ class WorkerLoop:
         self._refused: deque[tuple[str, int]] = deque(maxlen=_MAX_REFUSED_REPORTS)
         self._refused_lock = threading.Lock()
         self._last_metrics_log = time.monotonic()
+        self._duplicates = DuplicateDigest()
         self.model_id = wire_model_id(fuser.model_id)
         if self.model_id != fuser.model_id:
             log.info("fuser model id %r published as %r", fuser.model_id, self.model_id)
@@ -174,6 +177,7 @@ class WorkerLoop:
         self.metrics.gauge("tiles", len(self._updaters))
         self.metrics.gauge("fusions_in_flight", len(self._fusing))
         self.metrics.gauge("pending_tiles", len(self._dirty))
+        self._duplicates.flush(self._clock.now_ns())
         self._maybe_log_metrics()
 
     def idle(self) -> bool:
@@ -181,6 +185,7 @@ class WorkerLoop:
         return not self.inbox.depth() and not self._fusing and not self._dirty
 
     def close(self) -> None:
+        self._duplicates.flush(self._clock.now_ns(), force=True)
         self.inbox.close()
         if self._executor is not None:
             self._executor.shutdown(wait=True, cancel_futures=True)
@@ -277,8 +282,11 @@ class WorkerLoop:
     def _reject(self, received: Received, reason: str, detail: str, now_ns: int) -> None:
         self.metrics.reject(reason)
         vehicle_id, trip_id = _identity(received.payload)
-        log.warning("rejected %s (%s): %s [vehicle %s trip %s]", received.key, reason, detail,
-                    vehicle_id, trip_id)
+        if reason == DUPLICATE:
+            self._duplicates.note(received.key, vehicle_id, trip_id, now_ns)
+        else:
+            log.warning("rejected %s (%s): %s [vehicle %s trip %s]", received.key, reason, detail,
+                        vehicle_id, trip_id)
         report = ErrorReport(received.key, reason, detail[:500], received.received_at_ns, vehicle_id, trip_id)
         self._emit(self._errors_key_for(received.key), codec.encode_error_report(report), ERROR_KIND, now_ns)
         self.metrics.count("error_reports")

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import itertools
+
 import pytest
 
 from egcvmap_stream.keyexpr import WORKERS_ALL_KEY
@@ -64,3 +66,22 @@ def test_a_service_that_hangs_at_shutdown_is_killed_with_its_stacks_printed() ->
     assert child.stop(timeout_s=1.0) == -9 and child.killed
     assert any("most recent call first" in line for line in child.lines)
     assert any("_hang" in line for line in child.lines)
+
+
+def test_an_idle_worker_prints_its_metrics_line_once() -> None:
+    worker = Service(["worker", "--listen", "tcp/127.0.0.1:0", "--worker-id", "quiet-1",
+                      "--debounce-ms", "50", "--metrics-interval", "0.05"])
+    try:
+        endpoint = endpoint_from(worker.wait_line(r"router listening on (tcp/\S+)", 30.0))
+        worker.wait_line(r"quiet-1 .* serving every region", 30.0)
+        tiles = row_of_tiles(1)
+        with open_session(SessionConfig.client([endpoint])) as session, \
+                VehiclePublisher(session, match_timeout_s=5.0) as vehicle:
+            vehicle.publish_trip(synthetic_trip(tiles, 0, seed=3))
+            worker.wait_line(r"metrics quiet-1: .*published=1 ", 30.0)
+    finally:
+        assert worker.stop() == 0
+    lines = [line for line in worker.lines if line.startswith("metrics quiet-1: ")]
+    assert lines[0].startswith("metrics quiet-1: received=0 ")  # idle at first: said once
+    assert all(a != b for a, b in itertools.pairwise(lines)), lines
+    assert any(line.startswith("metrics quiet-1 final: ") for line in worker.lines)
