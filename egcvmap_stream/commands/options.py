@@ -132,4 +132,4 @@ def _transport_line(exc: BaseException, args: argparse.Namespace) -> str:
         return f"--listen {listen}: cannot listen there: {detail}"
     if connect and not listen:
         return f"--connect {connect}: {detail}"
-    return str(exc)
+    return _SOURCE_LOCATION.sub("", str(exc))

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 import re
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -122,14 +122,41 @@ def _config_dict(config: DemoConfig) -> dict[str, object]:
     return {k: str(v) if isinstance(v, Path) else v for k, v in asdict(config).items()}
 
 
+#: The ground truth files the demo writes (WGS84 element files, ``replay --report --ground-truth``).
+GROUND_TRUTH_FILE = "ground_truth.tsv"
+GROUND_TRUTH_BEFORE_FILE = "ground_truth_before.tsv"
+
+
+def write_ground_truth(district: District, out: Path) -> list[Path]:
+    """The district's ground truth as the last trip saw it (after the map change), and with
+    a change, as the first trip saw it too."""
+    from egcvmap_stream.datasets import write_element_file
+
+    final_ns = district.trips[-1].captured_at_ns if district.trips else None
+    written = [out / GROUND_TRUTH_FILE]
+    write_element_file(written[0], district.ground_truth_lonlat(final_ns))
+    if district.change is not None and district.trips:
+        written.append(out / GROUND_TRUTH_BEFORE_FILE)
+        write_element_file(written[1], district.ground_truth_lonlat(district.trips[0].captured_at_ns))
+    else:
+        (out / GROUND_TRUTH_BEFORE_FILE).unlink(missing_ok=True)
+    return written
+
+
 def write_outputs(config: DemoConfig, district: District, demo_log: DemoLog,
                   replicas: dict[str, TileUpdate], out: Path, elapsed_s: float,
-                  worker_lines: Sequence[Sequence[str]]) -> dict[str, object]:
+                  worker_lines: Sequence[Sequence[str]],
+                  say: Callable[[str], None] = lambda line: None) -> dict[str, object]:
+    """Write every output; ``say`` gets one line before each step (some take a while)."""
     from egcvmap_stream.datasets import tile_update_geojson, write_geojson
     from egcvmap_stream.demo.pictures import save_area_png, save_tile_pngs
 
+    say(f"computing the summary: mAP of {len(demo_log.planner)} versions and {len(demo_log.sent)} "
+        "single-trip batches, latency, churn")
     summary = build_summary(config, district, demo_log, replicas, elapsed_s, worker_lines)
     (out / "summary.json").write_text(json.dumps(summary, indent=1, sort_keys=False) + "\n", encoding="utf-8")
+    write_ground_truth(district, out)
+    say("writing map.geojson and map.png")
     features: list[object] = []
     for tile in sorted(replicas):
         collection = tile_update_geojson(replicas[tile])
@@ -140,5 +167,6 @@ def write_outputs(config: DemoConfig, district: District, demo_log: DemoLog,
     write_geojson(out / "map.geojson", {"type": "FeatureCollection", "features": features,
                                         "properties": {"tiles": sorted(replicas)}})
     save_area_png(out / "map.png", district, replicas)
+    say(f"drawing {len(district.tiles)} tile pictures into tiles/")
     save_tile_pngs(out / "tiles", district, demo_log, replicas)
     return summary

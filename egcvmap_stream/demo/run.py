@@ -162,11 +162,20 @@ def run_demo(config: DemoConfig, view: ViewModel | None = None) -> dict[str, obj
             codes = [w.stop() for w in workers]
     if any(codes):
         log.warning("worker exit codes %s", codes)
-    print("demo: merging the workers' recordings into demo.mcap", file=sys.stderr, flush=True)
+    # the replicas are final now (planners closed): the summary's final figures are these
+    final_ns = district.trips[-1].captured_at_ns if district.trips else None
+    print(f"demo: settled  versions {len(demo_log.planner)}  mAP fused "
+          f"{area_map(district, final_ns, {t: to_local(t, u.elements) for t, u in replicas.items()}):5.1f}  "
+          f"(the summary's final_mAP_fused)", file=sys.stderr, flush=True)
+
+    def say(line: str) -> None:
+        print(f"demo: {line}", file=sys.stderr, flush=True)
+
+    say("merging the workers' recordings into demo.mcap")
     report.merge_recordings(worker_files, out / "demo.mcap", region_sets)
     summary = report.write_outputs(config, district, demo_log, replicas, out,
                                    elapsed_s=time.monotonic() - started,
-                                   worker_lines=[w.lines for w in workers])
+                                   worker_lines=[w.lines for w in workers], say=say)
     return summary
 
 
@@ -224,8 +233,15 @@ def _settle(config: DemoConfig, demo_log: DemoLog, replicas: dict[str, TileUpdat
 
 
 def print_headline(summary: dict[str, object], out: Path) -> None:
+    from egcvmap_stream.demo.analysis import REFLECT_TOLERANCE_M
+    from egcvmap_stream.demo.report import GROUND_TRUTH_FILE
+
     head = summary["headline"]
     assert isinstance(head, dict)
     print(json.dumps(head, indent=1))
+    reflect = head.get("trips_to_reflect_change") or {}
+    if any(n is None for n in reflect.values()):
+        print(f"trips_to_reflect_change null: no version of that tile showed the change (every added "
+              f"element, none removed, within {REFLECT_TOLERANCE_M} m) by the end of the run")
     print(f"files: {out / 'demo.mcap'}  {out / 'summary.json'}  {out / 'map.png'}  {out / 'map.geojson'}  "
-          f"{out / 'tiles'}/")
+          f"{out / GROUND_TRUTH_FILE}  {out / 'tiles'}/")
