@@ -20,7 +20,7 @@ import sys
 from collections.abc import Sequence
 
 from egcvmap_stream import __version__
-from egcvmap_stream.commands.options import DefaultsHelpFormatter
+from egcvmap_stream.commands.options import INTERRUPTED_EXIT, DefaultsHelpFormatter, failure_line
 
 #: Command modules, in the order ``--help`` lists them.
 COMMAND_MODULES: tuple[str, ...] = (
@@ -75,8 +75,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
-    from egcvmap_stream.commands.options import INTERRUPTED_EXIT, failure_line
-
     try:
         return int(args.func(args) or 0)
     except (KeyboardInterrupt, Exception) as exc:
