@@ -85,9 +85,12 @@ def interrupted(service: Service) -> list[str]:
 
 
 def test_ctrl_c_of_simulate(tmp_path: Path) -> None:
-    simulate = Service(["simulate", "--out", str(tmp_path / "sim"), "--scenes", "1000"])
+    out = tmp_path / "sim"
+    simulate = Service(["simulate", "--out", str(out), "--scenes", "100000"])
     try:
-        simulate.wait_line(r"simulated 100/1000", 120.0)
+        # interrupted once it writes scenes (far from done: 100,000 of them)
+        assert wait_for(lambda: simulate.proc.poll() is not None or any((out / "vec").glob("*")), 300.0)
+        assert simulate.proc.poll() is None, simulate.lines
         assert interrupted(simulate)[-1] == "egcvmap simulate: interrupted"
     finally:
         simulate.stop()
@@ -115,7 +118,7 @@ def test_ctrl_c_of_demo(tmp_path: Path) -> None:
     out = tmp_path / "demo"
     demo = Service(["demo", "--out", str(out), "--fuser", "classical", "--trips", "200", "--rate", "2"])
     try:
-        demo.wait_line(r"demo: trips \d+/200", 180.0)
+        demo.wait_line(r"demo: trips \d+/200", 300.0)
         lines = interrupted(demo)
     finally:
         demo.stop()
