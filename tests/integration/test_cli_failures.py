@@ -3,6 +3,7 @@ Ctrl-C: each ends with one line naming what is wrong, never a Python traceback."
 
 from __future__ import annotations
 
+import contextlib
 import signal
 import socket
 from collections.abc import Iterator
@@ -77,6 +78,18 @@ def test_a_state_dir_held_by_a_live_worker_is_locked_not_damaged(tmp_path: Path)
     assert "--standby" in lines[0] and "damaged state" not in lines[0].split("(")[0]
 
 
+@contextlib.contextmanager
+def ctrl_c_deliverable() -> Iterator[None]:
+    """Children started inside take SIGINT as a terminal's Ctrl-C would reach them, even when
+    this process ignores it (started in the background, where shells set SIGINT ignored and
+    an ignored signal stays ignored across exec)."""
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
 def interrupted(service: Service) -> list[str]:
     service.proc.send_signal(signal.SIGINT)
     code, lines = ended(service)
@@ -86,7 +99,8 @@ def interrupted(service: Service) -> list[str]:
 
 def test_ctrl_c_of_simulate(tmp_path: Path) -> None:
     out = tmp_path / "sim"
-    simulate = Service(["simulate", "--out", str(out), "--scenes", "100000"])
+    with ctrl_c_deliverable():
+        simulate = Service(["simulate", "--out", str(out), "--scenes", "100000"])
     try:
         # interrupted once it writes scenes (far from done: 100,000 of them)
         assert wait_for(lambda: simulate.proc.poll() is not None or any((out / "vec").glob("*")), 300.0)
@@ -97,7 +111,8 @@ def test_ctrl_c_of_simulate(tmp_path: Path) -> None:
 
 
 def test_ctrl_c_of_replay_check() -> None:
-    replay = Service(["replay", str(GOLDEN / "corridor_learned.mcap"), "--check", "--no-progress"])
+    with ctrl_c_deliverable():
+        replay = Service(["replay", str(GOLDEN / "corridor_learned.mcap"), "--check", "--no-progress"])
     try:
         # the learned fuser takes seconds to load and replay: interrupt it once it runs
         assert wait_for(lambda: replay.proc.poll() is not None or _has_loaded_torch(replay.proc.pid), 60.0)
@@ -116,7 +131,8 @@ def _has_loaded_torch(pid: int) -> bool:
 
 def test_ctrl_c_of_demo(tmp_path: Path) -> None:
     out = tmp_path / "demo"
-    demo = Service(["demo", "--out", str(out), "--fuser", "classical", "--trips", "200", "--rate", "2"])
+    with ctrl_c_deliverable():
+        demo = Service(["demo", "--out", str(out), "--fuser", "classical", "--trips", "200", "--rate", "2"])
     try:
         demo.wait_line(r"demo: trips \d+/200", 300.0)
         lines = interrupted(demo)
