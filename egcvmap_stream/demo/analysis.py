@@ -9,7 +9,7 @@ trip-to-planner latency, and diff churn.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -163,11 +163,17 @@ def percentile(values: Sequence[float], q: float) -> float:
     return float(np.percentile(np.asarray(values), q)) if values else float("nan")
 
 
-def tile_timelines(district: District, log: DemoLog) -> dict[str, dict[str, object]]:
-    """Per tile: versions, and mAP over time for the fused replica and for single trips."""
+def tile_timelines(district: District, log: DemoLog,
+                   on_tile: Callable[[int, int], None] = lambda done, total: None
+                   ) -> dict[str, dict[str, object]]:
+    """Per tile: versions, and mAP over time for the fused replica and for single trips.
+
+    ``on_tile(done, total)`` is called after each tile (the slow part of the summary)."""
     out: dict[str, dict[str, object]] = {}
     sim_time_of = {s.batch.trip_id: s.sim_time_ns for s in log.sent}
-    for tile in district.tiles:
+    for index, tile in enumerate(district.tiles):
+        if index:
+            on_tile(index, len(district.tiles))
         fused: list[dict[str, object]] = []
         for event in (e for e in log.planner if e.tile == tile):
             newest = max((sim_time_of.get(t, 0) for t in event.update.trip_ids), default=0)

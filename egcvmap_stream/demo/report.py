@@ -69,7 +69,8 @@ def _worker_metrics(worker_lines: Sequence[Sequence[str]]) -> dict[str, str]:
 
 def build_summary(config: DemoConfig, district: District, demo_log: DemoLog,
                   replicas: dict[str, TileUpdate], elapsed_s: float,
-                  worker_lines: Sequence[Sequence[str]]) -> dict[str, object]:
+                  worker_lines: Sequence[Sequence[str]],
+                  say: Callable[[str], None] = lambda line: None) -> dict[str, object]:
     change = district.change
     change_tiles = change.tiles if change else ()
     reflect = trips_to_reflect(district, demo_log)
@@ -112,7 +113,8 @@ def build_summary(config: DemoConfig, district: District, demo_log: DemoLog,
         "diff_churn": {"steady_state_mean_pct": headline["steady_state_diff_churn_pct"],
                        "versions": churn_versions},
         "worker_metrics": _worker_metrics(worker_lines),
-        "tiles": tile_timelines(district, demo_log),
+        "tiles": tile_timelines(district, demo_log,
+                                lambda done, total: say(f"summary: mAP per version of {done}/{total} tiles")),
     }
 
 
@@ -153,7 +155,7 @@ def write_outputs(config: DemoConfig, district: District, demo_log: DemoLog,
 
     say(f"computing the summary: mAP of {len(demo_log.planner)} versions and {len(demo_log.sent)} "
         "single-trip batches, latency, churn")
-    summary = build_summary(config, district, demo_log, replicas, elapsed_s, worker_lines)
+    summary = build_summary(config, district, demo_log, replicas, elapsed_s, worker_lines, say)
     (out / "summary.json").write_text(json.dumps(summary, indent=1, sort_keys=False) + "\n", encoding="utf-8")
     write_ground_truth(district, out)
     say("writing map.geojson and map.png")
