@@ -4,8 +4,10 @@ A client session subscribes; its callbacks only copy each sample (key, payload, 
 timestamp, receive time) into a bounded inbox; the main loop writes them. ``log_time`` is
 the receive time (wall clock, ns), ``publish_time`` the sender's zenoh timestamp when the
 sample has one, else the message's own ``sent_at_ns``/``created_at_ns``/``received_at_ns``,
-else the receive time. SIGINT, SIGTERM or ``--duration`` stop it cleanly: subscribers
-undeclared, session closed, queued samples written, the file finished.
+else the receive time. Acknowledged batches (queries to ingest keys) are taken in by a
+queryable that never answers and recorded as ``trip_batch`` on their ingest key. SIGINT,
+SIGTERM or ``--duration`` stop it cleanly: subscribers undeclared, session closed, queued
+samples written, the file finished.
 """
 
 from __future__ import annotations
@@ -28,6 +30,8 @@ if TYPE_CHECKING:
 logger = logging.getLogger(__name__)
 
 DEFAULT_KEYS = ("egcvmap/v1/**",)
+#: Every tile's acknowledged-ingest key.
+INGEST_ALL = "egcvmap/v1/ingest/**"
 #: Samples the inbox holds before a callback waits; after ``_OFFER_TIMEOUT_S`` it gives up
 #: on the sample and counts it as dropped.
 _INBOX_CAPACITY = 100_000
@@ -55,7 +59,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="also write a foxglove.GeoJSON channel per tile from tile updates")
     parser.add_argument("--duration", type=float, default=None, metavar="S",
                         help="stop after S seconds")
-    parser.add_argument("--compression", choices=("zstd", "lz4", "none"), default="zstd")
+    parser.add_argument("--compression", choices=("zstd", "lz4", "none"), default="zstd",
+                        help="chunk compression")
     parser.add_argument("--stats-every", type=float, default=5.0, metavar="S",
                         help="seconds between progress lines on stderr (0: none)")
     parser.set_defaults(func=run)
@@ -78,6 +83,8 @@ class _Intake:
         self.inbox: BoundedInbox[_Sample, None] = BoundedInbox(_INBOX_CAPACITY)
         self._lock = threading.Lock()
         self.dropped = 0
+        #: The recorded key expressions that take in ingest queries.
+        self.ingest_keys: list[zenoh.KeyExpr] = []
 
     def on_sample(self, sample: zenoh.Sample) -> None:
         received_at_ns = time.time_ns()
@@ -88,6 +95,22 @@ class _Intake:
             sender_time_ns=stamp.get_time_as_ntp64().as_nanos() if stamp is not None else None,
             received_at_ns=received_at_ns,
         )
+        self._enqueue(item)
+
+    def on_ingest_query(self, query: zenoh.Query) -> None:
+        """An acknowledged batch (a query to a tile's ingest key): its payload is the trip
+        batch. The recorder never answers; dropping the query at once tells the querier so."""
+        received_at_ns = time.time_ns()
+        try:
+            key = str(query.key_expr)
+            if any(recorded.intersects(query.key_expr) for recorded in self.ingest_keys):
+                payload = query.payload
+                self._enqueue(_Sample(key=key, payload=payload.to_bytes() if payload is not None else b"",
+                                      sender_time_ns=None, received_at_ns=received_at_ns))
+        finally:
+            query.drop()
+
+    def _enqueue(self, item: _Sample) -> None:
         if not self.inbox.offer(item, wait_s=_OFFER_TIMEOUT_S):
             with self._lock:
                 self.dropped += 1
@@ -157,7 +180,14 @@ def run(args: argparse.Namespace) -> int:
             rotate_ns=None if args.rotate_minutes is None else int(args.rotate_minutes * 60e9),
             foxglove=args.foxglove,
         )
-        subscribers = [session.declare_subscriber(key, intake.on_sample) for key in args.keys]
+        subscribers: list[zenoh.Subscriber[None] | zenoh.Queryable[None]] = [
+            session.declare_subscriber(key, intake.on_sample) for key in args.keys]
+        # Acknowledged batches travel as queries, which no subscriber sees: a queryable that
+        # never answers (not complete, so queriers still wait for the workers') records them.
+        recorded = [zenoh.KeyExpr(key) for key in args.keys]
+        intake.ingest_keys = [key for key in recorded if key.intersects(INGEST_ALL)]
+        if intake.ingest_keys:
+            subscribers.append(session.declare_queryable(INGEST_ALL, intake.on_ingest_query, complete=False))
         print(f"egcvmap record: recording {' '.join(args.keys)} to {args.out}", file=sys.stderr, flush=True)
         _record_until_stopped(writer, intake, stop, args.duration, args.stats_every)
         for subscriber in subscribers:

@@ -17,6 +17,8 @@ import json
 import sys
 from typing import Any
 
+from egcvmap_stream.commands.options import endpoint
+
 
 def _override(text: str) -> tuple[str, Any]:
     name, sep, value = text.partition("=")
@@ -54,7 +56,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="with --check: replay with this configuration field changed (diverges)")
     parser.add_argument("--threads", type=int, default=None, metavar="N",
                         help="torch intra-op threads for a learned fuser")
-    parser.add_argument("--connect", action="append", default=[], metavar="EP", help="router (--publish)")
+    parser.add_argument("--connect", action="append", type=endpoint, default=[], metavar="EP",
+                        help="router (--publish)")
     pace = parser.add_mutually_exclusive_group()
     pace.add_argument("--speed", type=float, default=1.0, metavar="X", help="recorded seconds per second")
     pace.add_argument("--fast", action="store_true", help="publish as fast as possible")
@@ -142,6 +145,10 @@ def _publish(args: argparse.Namespace) -> int:
     sent = republish(args.files, args.connect, topics=args.topics, start_ns=args.start, end_ns=args.end,
                      speed=None if args.fast else args.speed, match_timeout_s=args.match_timeout,
                      progress=None if args.no_progress else sys.stderr)
+    if sent == 0:
+        print(f"egcvmap replay: --publish: no trip batches in {' '.join(args.files)} (within --topics, "
+              "--start, --end): nothing to republish", file=sys.stderr)
+        return 1
     print(f"republished {sent} trip payloads", flush=True)
     return 0
 

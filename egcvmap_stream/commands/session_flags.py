@@ -11,6 +11,8 @@ import argparse
 from collections.abc import Callable
 from typing import TYPE_CHECKING
 
+from egcvmap_stream.commands.options import endpoint
+
 if TYPE_CHECKING:
     import zenoh
 
@@ -29,9 +31,10 @@ def add_session_flags(
     ``--listen`` when ``listen_help`` is given; ``config_aliases``: older names of
     ``--zenoh-config`` that keep working."""
     if listen_help is not None:
-        parser.add_argument("--listen", action="append", metavar="EP", help=listen_help)
+        parser.add_argument("--listen", action="append", type=endpoint, metavar="EP", help=listen_help)
     where = parser.add_mutually_exclusive_group(required=required)
-    where.add_argument("--connect", action="append", default=[], metavar="EP", help=connect_help)
+    where.add_argument("--connect", action="append", type=endpoint, default=[], metavar="EP",
+                       help=connect_help)
     replaced = "--connect and --listen" if listen_help is not None else "--connect"
     where.add_argument("--zenoh-config", *config_aliases, dest="zenoh_config", default=None,
                        metavar="FILE.json5",

@@ -30,7 +30,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--region", action="append", default=[], metavar="QK12",
                         help="z12 region to serve, or a finer shard of one: a quadkey prefix of 13-19 "
                              "digits (repeatable; default every region)")
-    parser.add_argument("--fuser", choices=("learned", "classical", "single-trip"), default="classical")
+    parser.add_argument("--fuser", choices=("learned", "classical", "single-trip"), default="classical",
+                        help="how a tile's window is fused (egcvmap demo runs its workers with learned)")
     parser.add_argument("--checkpoint", default=None, metavar="FILE.pt",
                         help="weights for --fuser learned (default: the shipped checkpoint)")
     parser.add_argument("--worker-id", default=None, help="liveliness/metrics id (default host-pid)")
@@ -38,9 +39,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--debounce-ms", type=float, default=500.0, help="quiet period before fusing")
     parser.add_argument("--max-pending-trips", type=int, default=5, help="fuse at once after this many")
     parser.add_argument("--queue-capacity", type=int, default=10_000, help="trip payloads queued at most")
-    parser.add_argument("--fusion-threads", type=int, default=1)
+    parser.add_argument("--fusion-threads", type=int, default=1, help="tiles fused at once")
     parser.add_argument("--metrics-interval", type=float, default=10.0, metavar="S",
-                        help="print a metrics line every S seconds (0: never)")
+                        help="print a metrics line every S seconds when the figures changed (0: never)")
     parser.add_argument("--state-dir", default=None, metavar="DIR",
                         help="persist tile state in DIR/state.sqlite3: trips are stored before they are "
                         "acknowledged, and a restart resumes from it (refused if the state is damaged)")
@@ -64,14 +65,27 @@ def default_worker_id() -> str:
     return f"{host}-{os.getpid()}"
 
 
+#: Configuration fields as the worker's options name them.
+_OPTION_OF_FIELD = {"regions[]": "--region", "worker_id": "--worker-id"}
+
+
+def _option_message(exc: BaseException) -> str:
+    from egcvmap_stream.errors import InvalidMessage
+
+    if isinstance(exc, InvalidMessage) and exc.field in _OPTION_OF_FIELD:
+        return f"{_OPTION_OF_FIELD[exc.field]}: {exc.detail}"
+    return str(exc)
+
+
 def run(args: argparse.Namespace) -> int:
     import contextlib
     import threading
 
-    from egcvmap_stream.errors import EgcvmapError, StateError
+    from egcvmap_stream.errors import EgcvmapError, ModelError, StateError
     from egcvmap_stream.fusers import make_fuser
     from egcvmap_stream.ratelimit import RateLimitConfig
     from egcvmap_stream.store import TileStore
+    from egcvmap_stream.store.database import StateLocked
     from egcvmap_stream.transport.lifecycle import stop_event_on_signals
     from egcvmap_stream.transport.session import (
         DEFAULT_ROUTER_ENDPOINT,
@@ -102,11 +116,15 @@ def run(args: argparse.Namespace) -> int:
         fuser_options: dict[str, object] = {}
         if args.checkpoint is not None:
             fuser_options["checkpoint_path"] = args.checkpoint
-        fuser = make_fuser(args.fuser, **fuser_options)
+        try:
+            fuser = make_fuser(args.fuser, **fuser_options)
+        except ModelError as exc:
+            where = f"--checkpoint {args.checkpoint}" if args.checkpoint else f"--fuser {args.fuser}"
+            raise ModelError(f"{where}: {exc}") from exc
         rate_limit = RateLimitConfig(args.rate_limit, args.rate_burst) if args.rate_limit > 0 else None
         rate_limiter = rate_limit.build() if rate_limit is not None else None
     except (EgcvmapError, ValueError, ImportError) as exc:
-        print(f"egcvmap worker: {exc}", file=sys.stderr)
+        print(f"egcvmap worker: {_option_message(exc)}", file=sys.stderr)
         return 2
     store = None
     if args.state_dir is not None:
@@ -118,6 +136,11 @@ def run(args: argparse.Namespace) -> int:
                                      seen_capacity=updater_config.window.seen_capacity,
                                      max_diffs=config.history_diffs, restorable=True,
                                      lock_timeout_s=float("inf") if args.standby else 0.0)
+        except StateLocked as exc:
+            print(f"egcvmap worker: --state-dir {args.state_dir}: {exc} (locked, not damaged: stop that "
+                  "worker first, or start this one with --standby to take over when it ends)",
+                  file=sys.stderr)
+            return 3
         except StateError as exc:
             print(f"egcvmap worker: refusing to start on damaged state: {exc} "
                   "(--reset-state moves it aside and starts empty)", file=sys.stderr)
@@ -164,8 +187,11 @@ def run(args: argparse.Namespace) -> int:
         regions = " ".join(config.regions) if config.regions else "every region"
         print(f"egcvmap worker {config.worker_id} ({fuser.name}) serving {regions}", flush=True)
         interval = args.metrics_interval if args.metrics_interval > 0 else None
+        last_line = None
         while not stop.wait(interval if interval is not None else 1.0):
-            if interval is not None:
-                print(f"metrics {config.worker_id}: {worker.metrics.log_line()}", flush=True)
+            line = worker.metrics.log_line()
+            if interval is not None and line != last_line:  # an idle worker says it once
+                print(f"metrics {config.worker_id}: {line}", flush=True)
+                last_line = line
         print(f"metrics {config.worker_id} final: {worker.metrics.log_line()}", flush=True)
     return 0

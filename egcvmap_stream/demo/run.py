@@ -42,7 +42,7 @@ _TILES_PER_REGION = 1 << (19 - 12)
 @dataclass(frozen=True, slots=True)
 class DemoConfig:
     out_dir: Path = Path("demo-out")
-    tiles: int = 3  # the district is tiles x tiles z19 tiles
+    tiles: tuple[int, int] = (3, 3)  # the district is W x H z19 tiles
     trips: int = 150
     vehicles: int = 40
     workers: int = 2
@@ -98,12 +98,12 @@ def run_demo(config: DemoConfig, view: ViewModel | None = None) -> dict[str, obj
     from egcvmap_stream.transport.session import SessionConfig, listen_endpoints, open_session
 
     out = config.out_dir
-    (out / "recordings").mkdir(parents=True, exist_ok=True)
     started = time.monotonic()
     lon, lat = region_corner_centre(config.centre_lon, config.centre_lat)
     district = simulate_district(config.seed, DistrictConfig(
-        centre_lon=lon, centre_lat=lat, tiles_x=config.tiles, tiles_y=config.tiles,
+        centre_lon=lon, centre_lat=lat, tiles_x=config.tiles[0], tiles_y=config.tiles[1],
         n_trips=config.trips, n_vehicles=config.vehicles))
+    (out / "recordings").mkdir(parents=True, exist_ok=True)  # only once the district is valid
     change_tiles = district.change.tiles if district.change else ()
     what = district.change.description if district.change else "none"
     print(f"demo: district of {len(district.tiles)} tiles, {len(district.trips)} trips from "
@@ -127,6 +127,9 @@ def run_demo(config: DemoConfig, view: ViewModel | None = None) -> dict[str, obj
                 len(change.modified), change.resynced, change.update))
 
     region_sets = assign_regions(district.tiles, config.workers)
+    if len(region_sets) < config.workers:
+        print(f"demo: the district touches {len(region_sets)} z12 region(s), so {len(region_sets)} "
+              f"worker(s) serve it, not {config.workers}", file=sys.stderr, flush=True)
     workers: list[ChildService] = []
     worker_files: list[Path] = []
     with open_session(SessionConfig.router(listen=("tcp/127.0.0.1:0",))) as router:
@@ -159,11 +162,20 @@ def run_demo(config: DemoConfig, view: ViewModel | None = None) -> dict[str, obj
             codes = [w.stop() for w in workers]
     if any(codes):
         log.warning("worker exit codes %s", codes)
-    print("demo: merging the workers' recordings into demo.mcap", file=sys.stderr, flush=True)
+    # the replicas are final now (planners closed): the summary's final figures are these
+    final_ns = district.trips[-1].captured_at_ns if district.trips else None
+    print(f"demo: settled  versions {len(demo_log.planner)}  mAP fused "
+          f"{area_map(district, final_ns, {t: to_local(t, u.elements) for t, u in replicas.items()}):5.1f}  "
+          f"(the summary's final_mAP_fused)", file=sys.stderr, flush=True)
+
+    def say(line: str) -> None:
+        print(f"demo: {line}", file=sys.stderr, flush=True)
+
+    say("merging the workers' recordings into demo.mcap")
     report.merge_recordings(worker_files, out / "demo.mcap", region_sets)
     summary = report.write_outputs(config, district, demo_log, replicas, out,
                                    elapsed_s=time.monotonic() - started,
-                                   worker_lines=[w.lines for w in workers])
+                                   worker_lines=[w.lines for w in workers], say=say)
     return summary
 
 
@@ -221,8 +233,15 @@ def _settle(config: DemoConfig, demo_log: DemoLog, replicas: dict[str, TileUpdat
 
 
 def print_headline(summary: dict[str, object], out: Path) -> None:
+    from egcvmap_stream.demo.analysis import REFLECT_TOLERANCE_M
+    from egcvmap_stream.demo.report import GROUND_TRUTH_FILE
+
     head = summary["headline"]
     assert isinstance(head, dict)
     print(json.dumps(head, indent=1))
+    reflect = head.get("trips_to_reflect_change") or {}
+    if any(n is None for n in reflect.values()):
+        print(f"trips_to_reflect_change null: no version of that tile showed the change (every added "
+              f"element, none removed, within {REFLECT_TOLERANCE_M} m) by the end of the run")
     print(f"files: {out / 'demo.mcap'}  {out / 'summary.json'}  {out / 'map.png'}  {out / 'map.geojson'}  "
-          f"{out / 'tiles'}/")
+          f"{out / GROUND_TRUTH_FILE}  {out / 'tiles'}/")
