@@ -50,6 +50,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--reset-state", action="store_true",
                         help="with --state-dir: move damaged state aside (state.sqlite3.corrupt-N) and "
                         "start empty instead of refusing to start")
+    parser.add_argument("--accept-state-rollback", action="store_true",
+                        help="with --state-dir: start on a state that lost acknowledged commits (its "
+                        "write-ahead log damaged or deleted, an older copy of the file) instead of "
+                        "refusing; those trips are lost and their tiles' versions may be published "
+                        "again with other content")
     parser.add_argument("--standby", action="store_true",
                         help="with --state-dir: wait until the worker holding that state dies, then "
                         "take over its tiles (failover on a shared state directory)")
@@ -74,7 +79,7 @@ def run(args: argparse.Namespace) -> int:
     from egcvmap_stream.errors import EgcvmapError, StateError
     from egcvmap_stream.fusion.factory import make_fuser
     from egcvmap_stream.ratelimit import RateLimitConfig
-    from egcvmap_stream.store import TileStore
+    from egcvmap_stream.store import StateRolledBack, TileStore
     from egcvmap_stream.transport.lifecycle import stop_event_on_signals
     from egcvmap_stream.transport.session import (
         DEFAULT_ROUTER_ENDPOINT,
@@ -119,17 +124,24 @@ def run(args: argparse.Namespace) -> int:
                   flush=True)
         try:
             store = TileStore.in_dir(args.state_dir, reset=args.reset_state,
+                                     accept_rollback=args.accept_state_rollback,
                                      seen_capacity=updater_config.window.seen_capacity,
                                      max_diffs=config.history_diffs, restorable=True,
                                      lock_timeout_s=float("inf") if args.standby else 0.0)
+        except StateRolledBack as exc:
+            print(f"egcvmap worker: refusing to start on state that lost acknowledged commits: {exc} "
+                  "(--accept-state-rollback starts on it anyway, --reset-state moves it aside and "
+                  "starts empty)", file=sys.stderr)
+            return 3
         except StateError as exc:
             print(f"egcvmap worker: refusing to start on damaged state: {exc} "
                   "(--reset-state moves it aside and starts empty)", file=sys.stderr)
             return 3
         if store.moved_aside is not None:
             print(f"egcvmap worker: damaged state moved aside to {store.moved_aside}", file=sys.stderr)
-    elif args.reset_state or args.standby:
-        print("egcvmap worker: --reset-state and --standby need --state-dir", file=sys.stderr)
+    elif args.reset_state or args.standby or args.accept_state_rollback:
+        print("egcvmap worker: --reset-state, --accept-state-rollback and --standby need --state-dir",
+              file=sys.stderr)
         return 2
     if args.connect and not args.listen:
         session_config = SessionConfig.client(args.connect)

@@ -6,6 +6,7 @@ gives the ``UpdaterState`` a restarted ``TileUpdater`` resumes from.
 """
 
 from egcvmap_stream.store.database import SCHEMA_VERSION, STATE_FILE, StateLocked
+from egcvmap_stream.store.high_water import StateRolledBack
 from egcvmap_stream.store.tile_store import TileStore
 from egcvmap_stream.store.values import StoredDiff, StoredTile, StoredTrip, to_updater_state
 
@@ -13,6 +14,7 @@ __all__ = [
     "SCHEMA_VERSION",
     "STATE_FILE",
     "StateLocked",
+    "StateRolledBack",
     "StoredDiff",
     "StoredTile",
     "StoredTrip",

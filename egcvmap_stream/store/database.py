@@ -20,7 +20,12 @@ Opening (``open_database``):
    names this product and ``SCHEMA_VERSION``. Any failure is a ``StateError`` saying
    which file and what is wrong, unless ``reset`` is given: then the file (and its
    ``-wal``/``-shm``) are moved aside to ``state.sqlite3.corrupt-<n>`` (the smallest
-   unused ``n``), the move is logged, and a fresh database is created.
+   unused ``n``), the move is logged, and a fresh database is created;
+4. holds it against its high-water mark (``store.high_water``): a database behind the
+   last commit the mark recorded (a damaged or deleted write-ahead log, an older copy of
+   the file), of another store, or whose mark is missing, has lost acknowledged commits
+   and is refused, unless ``reset`` (moved aside as above) or ``accept_rollback`` (the
+   operator takes the older state: logged, and the mark follows the database).
 
 The caller (``TileStore``) then verifies every row's checksum, which catches damage
 inside records that SQLite's page-level check cannot see.
@@ -39,6 +44,15 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from egcvmap_stream.errors import StateError
+from egcvmap_stream.store.high_water import (
+    Mark,
+    MarkWriter,
+    StateRolledBack,
+    check_against_mark,
+    create_mark,
+    mark_path,
+    read_mark,
+)
 
 log = logging.getLogger(__name__)
 
@@ -104,6 +118,7 @@ class OpenedDatabase:
     store_id: str
     created: bool
     moved_aside: Path | None
+    mark: MarkWriter
 
 
 def sidecars(path: Path) -> tuple[Path, Path]:
@@ -111,7 +126,7 @@ def sidecars(path: Path) -> tuple[Path, Path]:
 
 
 def open_database(path: Path, reset: bool = False, lock_timeout_s: float = 0.0,
-                  full_check: bool = True) -> OpenedDatabase:
+                  full_check: bool = True, accept_rollback: bool = False) -> OpenedDatabase:
     """Lock, create or check ``path``; see the module docstring."""
     check = "integrity_check" if full_check else "quick_check"
     try:
@@ -123,24 +138,26 @@ def open_database(path: Path, reset: bool = False, lock_timeout_s: float = 0.0,
         moved: Path | None = None
         created = False
         if not path.exists():
-            wal, _ = sidecars(path)
-            if wal.exists() and wal.stat().st_size > 0:
-                error = StateError(f"state file {path} is missing but its write-ahead log {wal} exists")
-                if not reset:
+            error = _missing_database(path)
+            if error is not None:
+                if reset:
+                    moved = move_aside(path, error)
+                elif accept_rollback:
+                    log.warning("state rollback accepted: %s; starting empty", error)
+                else:
                     raise error
-                moved = move_aside(path, error)
             _create(path)
             created = True
         try:
-            connection, store_id = _connect_checked(path, check)
+            connection, store_id, mark = _open_checked(path, check, accept_rollback)
         except StateError as error:
             if not reset:
                 raise
             moved = move_aside(path, error)
             _create(path)
             created = True
-            connection, store_id = _connect_checked(path, check)
-        return OpenedDatabase(connection, lock_fd, store_id, created, moved)
+            connection, store_id, mark = _open_checked(path, check, accept_rollback)
+        return OpenedDatabase(connection, lock_fd, store_id, created, moved, mark)
     except OSError as exc:
         os.close(lock_fd)
         raise StateError(f"cannot use the state file {path}: {exc}") from exc
@@ -149,9 +166,63 @@ def open_database(path: Path, reset: bool = False, lock_timeout_s: float = 0.0,
         raise
 
 
+def _missing_database(path: Path) -> StateError | None:
+    """Why starting empty in place of the missing ``path`` would lose something, if it would."""
+    wal, _ = sidecars(path)
+    if wal.exists() and wal.stat().st_size > 0:
+        return StateError(f"state file {path} is missing but its write-ahead log {wal} exists")
+    try:
+        mark = read_mark(mark_path(path))
+    except StateError as error:
+        return error
+    if mark is not None and mark.commit_seq > 0:
+        return StateRolledBack(f"state file {path} is missing but its high-water mark {mark_path(path)} "
+                               f"records {mark.commit_seq} commits of store {mark.store_id}")
+    return None
+
+
+def _open_checked(path: Path, check: str,
+                  accept_rollback: bool) -> tuple[sqlite3.Connection, str, MarkWriter]:
+    connection, store_id = _connect_checked(path, check)
+    try:
+        mark = _hold_to_mark(path, connection, store_id, accept_rollback)
+    except BaseException:
+        connection.close()
+        raise
+    return connection, store_id, mark
+
+
+def _hold_to_mark(path: Path, connection: sqlite3.Connection, store_id: str,
+                  accept_rollback: bool) -> MarkWriter:
+    where = mark_path(path)
+    row = connection.execute("SELECT value FROM meta WHERE key = 'commit_seq'").fetchone()
+    if row is None:  # written before commits were counted: start counting, trusting the file
+        connection.execute("INSERT INTO meta (key, value) VALUES ('commit_seq', '0')")
+        commit_seq, mark = 0, None
+        log.info("state file %s: counting commits from now on, in %s", path, where)
+    else:
+        commit_seq = int(row[0])
+        try:
+            mark = read_mark(where)
+            reason = check_against_mark(path, store_id, commit_seq, mark)
+        except StateError as error:
+            mark, reason = None, str(error)
+        if reason is not None:
+            if not accept_rollback:
+                raise StateRolledBack(reason)
+            log.warning("state rollback accepted: %s; serving the older state, and the versions after "
+                        "it may be published again with other content", reason)
+            mark = None
+    current = Mark(store_id, commit_seq)
+    if mark != current:
+        create_mark(where, current)
+    return MarkWriter(where, current)
+
+
 def release(opened: OpenedDatabase) -> None:
     with contextlib.suppress(sqlite3.Error):
         opened.connection.close()
+    opened.mark.close()
     os.close(opened.lock_fd)
 
 
@@ -224,6 +295,7 @@ def _create(path: Path) -> None:
     tmp = path.with_name(f"{path.name}.init-{os.getpid()}")
     for leftover in (tmp, *sidecars(tmp)):
         leftover.unlink(missing_ok=True)
+    store_id = uuid.uuid4().hex
     connection = _connect(tmp)
     try:
         connection.executescript("BEGIN;" + _SCHEMA + "COMMIT;")
@@ -231,8 +303,9 @@ def _create(path: Path) -> None:
             connection.executemany("INSERT INTO meta (key, value) VALUES (?, ?)", [
                 ("product", PRODUCT),
                 ("schema_version", str(SCHEMA_VERSION)),
-                ("store_id", uuid.uuid4().hex),
+                ("store_id", store_id),
                 ("created_at_ns", str(time.time_ns())),
+                ("commit_seq", "0"),
             ])
         connection.execute("PRAGMA wal_checkpoint(TRUNCATE)")
     finally:
@@ -244,6 +317,9 @@ def _create(path: Path) -> None:
         os.fsync(fd)
     finally:
         os.close(fd)
+    # The mark first: a database never exists without one (a crash in between leaves a mark
+    # of zero commits, which lets the next start create the database again).
+    create_mark(mark_path(path), Mark(store_id, 0))
     os.replace(tmp, path)
     _fsync_dir(path.parent)
     log.info("created tile state %s", path)
@@ -258,7 +334,7 @@ def move_aside(path: Path, error: StateError) -> Path:
         os.replace(path, target)
     else:
         target.touch()
-    for side, suffix in zip(sidecars(path), ("-wal", "-shm"), strict=True):
+    for side, suffix in zip((*sidecars(path), mark_path(path)), ("-wal", "-shm", ".hwm"), strict=True):
         if side.exists():
             os.replace(side, target.with_name(target.name + suffix))
     _fsync_dir(path.parent)

@@ -14,7 +14,10 @@ Per tile it keeps:
 * ``tiles``: the pending trigger state, the next fusion request id, the counters.
 
 Every write is one transaction, committed (``synchronous=FULL``: fsynced) before the
-method returns; ``transaction()`` groups several writes into one commit. Every row has a
+method returns; ``transaction()`` groups several writes into one commit. Each commit
+counts itself (``meta.commit_seq``) and is recorded in the high-water mark beside the
+database before the method returns, so a later start can tell a database that lost
+commits (``store.high_water``). Every row has a
 checksum, verified for the whole database at open and for each row read, so damage is
 reported as ``StateError`` instead of becoming a silently wrong map.
 
@@ -60,7 +63,7 @@ class TileStore:
 
     def __init__(self, path: str | Path, reset: bool = False, seen_capacity: int = 4096,
                  max_diffs: int = 32, lock_timeout_s: float = 0.0, full_check: bool = True,
-                 restorable: bool = False) -> None:
+                 restorable: bool = False, accept_rollback: bool = False) -> None:
         if seen_capacity < 1 or max_diffs < 0:
             raise ValueError("seen_capacity must be >= 1 and max_diffs >= 0")
         self.path = Path(path)
@@ -75,7 +78,7 @@ class TileStore:
         self._seen_order: dict[str, tuple[TripKey, ...]] = {}
         self._closed = False
         opened = database.open_database(self.path, reset=reset, lock_timeout_s=lock_timeout_s,
-                                        full_check=full_check)
+                                        full_check=full_check, accept_rollback=accept_rollback)
         self._opened = opened
         self._db = opened.connection
         self.store_id = opened.store_id
@@ -125,7 +128,10 @@ class TileStore:
                 raise
             self._depth -= 1
             if outer:
+                mark = self._opened.mark
+                commit_seq = mark.commit_seq + 1
                 try:
+                    self._db.execute("UPDATE meta SET value = ? WHERE key = 'commit_seq'", (str(commit_seq),))
                     self._db.execute("COMMIT")
                 except sqlite3.Error:
                     self._seen_cache.clear()
@@ -133,6 +139,11 @@ class TileStore:
                     with contextlib.suppress(sqlite3.Error):
                         self._db.execute("ROLLBACK")
                     raise
+                try:
+                    mark.record(commit_seq)
+                except OSError as exc:  # committed, but not to be acknowledged unrecorded
+                    raise StateError(f"cannot record commit {commit_seq} in the high-water mark "
+                                     f"{mark.path}: {exc}") from exc
 
     # -- writes --------------------------------------------------------------------------------
 
