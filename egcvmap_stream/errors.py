@@ -43,5 +43,9 @@ class StateError(EgcvmapError):
     """Persisted state that is missing, corrupt or inconsistent."""
 
 
+class StorageFull(StateError):
+    """A write the state's file system had no room for (rolled back; may succeed later)."""
+
+
 class ModelError(EgcvmapError):
     """A checkpoint that cannot be loaded or does not match its configuration."""

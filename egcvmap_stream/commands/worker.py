@@ -167,7 +167,7 @@ def run(args: argparse.Namespace) -> int:
             (open_session_from_file(args.zenoh_config) if args.zenoh_config
              else open_session(session_config)) as session, \
             TileWorker(session, config, updater_config, fuser, store=store,
-                       rate_limiter=rate_limiter, recorder=recording) as worker:
+                       rate_limiter=rate_limiter, recorder=recording, on_death=stop.set) as worker:
         if recording is not None:
             if worker.loop.tiles():  # resumed from stored state the recording does not hold
                 import json
@@ -185,4 +185,7 @@ def run(args: argparse.Namespace) -> int:
             if interval is not None:
                 print(f"metrics {config.worker_id}: {worker.metrics.log_line()}", flush=True)
         print(f"metrics {config.worker_id} final: {worker.metrics.log_line()}", flush=True)
+    if worker.failure is not None:
+        print(f"egcvmap worker: stopped because the worker loop failed: {worker.failure}", file=sys.stderr)
+        return 4
     return 0

@@ -36,7 +36,7 @@ from collections.abc import Iterable, Iterator, Mapping
 from pathlib import Path
 
 from egcvmap_stream.domain import TripKey
-from egcvmap_stream.errors import StateError
+from egcvmap_stream.errors import StateError, StorageFull
 from egcvmap_stream.store import database
 from egcvmap_stream.store.records import (
     decode_counters,
@@ -52,6 +52,9 @@ from egcvmap_stream.updater.state import PublishedState, UpdaterCounters, Update
 from egcvmap_stream.updater.triggers import Pending
 
 log = logging.getLogger(__name__)
+
+#: SQLite's primary result code for a full disk.
+_SQLITE_FULL = 13
 
 
 class TileStore:
@@ -119,12 +122,12 @@ class TileStore:
             self._depth += 1
             try:
                 yield
-            except BaseException:
+            except BaseException as exc:
                 self._depth -= 1
                 if outer:
-                    self._db.execute("ROLLBACK")
-                    self._seen_cache.clear()
-                    self._seen_order.clear()
+                    self._rollback()
+                    if isinstance(exc, sqlite3.Error):
+                        raise self._write_failed(exc) from exc
                 raise
             self._depth -= 1
             if outer:
@@ -133,17 +136,28 @@ class TileStore:
                 try:
                     self._db.execute("UPDATE meta SET value = ? WHERE key = 'commit_seq'", (str(commit_seq),))
                     self._db.execute("COMMIT")
-                except sqlite3.Error:
-                    self._seen_cache.clear()
-                    self._seen_order.clear()
-                    with contextlib.suppress(sqlite3.Error):
-                        self._db.execute("ROLLBACK")
-                    raise
+                except sqlite3.Error as exc:
+                    self._rollback()
+                    raise self._write_failed(exc) from exc
                 try:
                     mark.record(commit_seq)
                 except OSError as exc:  # committed, but not to be acknowledged unrecorded
                     raise StateError(f"cannot record commit {commit_seq} in the high-water mark "
                                      f"{mark.path}: {exc}") from exc
+
+    def _rollback(self) -> None:
+        self._seen_cache.clear()
+        self._seen_order.clear()
+        # SQLite may have rolled back by itself already (a full disk, an I/O error).
+        with contextlib.suppress(sqlite3.Error):
+            self._db.execute("ROLLBACK")
+
+    def _write_failed(self, exc: sqlite3.Error) -> StateError:
+        """``StorageFull`` for a full file system (``SQLITE_FULL``), else a ``StateError``."""
+        if (getattr(exc, "sqlite_errorcode", 0) & 0xFF) == _SQLITE_FULL:
+            return StorageFull(f"tile state {self.path}: no room left on its file system; "
+                               "the transaction was rolled back")
+        return StateError(f"tile state {self.path}: a write failed: {exc}")
 
     # -- writes --------------------------------------------------------------------------------
 

@@ -29,7 +29,7 @@ from typing import Protocol
 from egcvmap_stream import codec
 from egcvmap_stream.clock import Clock, SystemClock
 from egcvmap_stream.domain import ErrorReport, MapElement, TripBatch
-from egcvmap_stream.errors import InvalidMessage
+from egcvmap_stream.errors import InvalidMessage, StateError, StorageFull
 from egcvmap_stream.fusion.base import Fuser
 from egcvmap_stream.keyexpr import PREFIX, KeyKind, diff_key, errors_key, parse_tile_from_key, update_key
 from egcvmap_stream.ratelimit import RATE_LIMITED, RateLimiter
@@ -53,6 +53,8 @@ NOT_SERVED = "not_served"
 WRONG_TILE = "wrong_tile"
 OVERLOADED = "overloaded"
 INTERNAL = "internal_error"
+#: Why a trip is refused while the state store's disk is full (``OVERLOADED``: transient).
+STORAGE_FULL_DETAIL = "the worker's storage is full; the trip was not stored, send it again later"
 #: Refused payloads remembered for error reports; beyond this they are only counted.
 _MAX_REFUSED_REPORTS = 1024
 #: Longest model id a tile update may carry (``schemas/tile_update.schema.json``).
@@ -121,6 +123,8 @@ class WorkerLoop:
         self._scheduled: dict[str, int] = {}
         self._fusing: set[str] = set()
         self._dirty: set[str] = set()  # tiles with accepted trips not yet handed to a fusion
+        self._stale_fusions: set[str] = set()  # fusing tiles whose updater was dropped
+        self._storage_full = False
         self._pending_since: dict[str, dict[tuple[str, str], int]] = {}
         self._refused: deque[tuple[str, int]] = deque(maxlen=_MAX_REFUSED_REPORTS)
         self._refused_lock = threading.Lock()
@@ -159,15 +163,7 @@ class WorkerLoop:
             except Exception:  # one tile's failure must not stop the others
                 self.metrics.count("publish_failed")
                 log.exception("tile %s: handling the fusion result failed", done.tile)
-        committed = False
-        try:
-            # One commit for the whole turn; ingest replies only after it (durable before acked).
-            with self._store.transaction() if self._store is not None and items else contextlib.nullcontext():
-                for received in items:
-                    self._on_trip(received)
-            committed = True
-        finally:
-            self._answer_ingest(committed)
+        self._handle_trips(items)
         self._report_refused()
         self._start_due_fusions(self._clock.now_ns())
         self.metrics.gauge("queue_depth", self.inbox.depth())
@@ -175,6 +171,42 @@ class WorkerLoop:
         self.metrics.gauge("fusions_in_flight", len(self._fusing))
         self.metrics.gauge("pending_tiles", len(self._dirty))
         self._maybe_log_metrics()
+
+    def _handle_trips(self, items: list[Received]) -> None:
+        if self._storage_full and items and not self._storage_has_room(items):
+            return
+        committed = False
+        handled = 0
+        try:
+            # One commit for the whole turn; ingest replies only after it (durable before acked).
+            with self._store.transaction() if self._store is not None and items else contextlib.nullcontext():
+                for received in items:
+                    self._on_trip(received)
+                    handled += 1
+            committed = True
+            if self._storage_full:
+                self._storage_full = False
+                log.warning("worker %s: the state store takes writes again", self.config.worker_id)
+        except StorageFull as exc:
+            # Not fatal: the turn was rolled back; its trips are refused as transient (sent
+            # again later, they are taken once there is room) and its tiles restart from the store.
+            self._on_storage_full(exc, items, handled)
+            for tile in {t for t in map(_tile_of_key, items) if t in self._updaters}:
+                self._reload(tile)
+        finally:
+            self._answer_ingest(committed)
+
+    def _storage_has_room(self, items: list[Received]) -> bool:
+        """While the disk was full: an empty commit first; refuse the turn at once if it fails."""
+        assert self._store is not None
+        try:
+            with self._store.transaction():
+                pass
+        except StorageFull as exc:
+            self._on_storage_full(exc, items, 0)
+            self._answer_ingest(False)
+            return False
+        return True
 
     def idle(self) -> bool:
         """Nothing queued, fusing, or waiting for a fusion (far window-expiry deadlines aside)."""
@@ -227,6 +259,8 @@ class WorkerLoop:
         except InvalidMessage as exc:
             self._reject(received, exc.reason, str(exc), now_ns)
             verdict = refused_verdict(exc.reason, str(exc))
+        except StateError:  # the store failed: the whole turn is rolled back (``step``)
+            raise
         except Exception as exc:  # the edge keeps serving whatever one payload does
             log.exception("unexpected failure on %s", received.key)
             self._reject(received, INTERNAL, f"{type(exc).__name__}: {exc}", now_ns)
@@ -234,9 +268,36 @@ class WorkerLoop:
         if isinstance(received, IngestRequest):
             self._acks.append((received, verdict))
 
+    def _on_storage_full(self, error: StorageFull, items: list[Received], handled: int) -> None:
+        self.metrics.count("storage_full")
+        if not self._storage_full:
+            self._storage_full = True
+            log.critical("worker %s: %s; trips are refused until there is room", self.config.worker_id, error)
+        now_ns = self._clock.now_ns()
+        for received in items:
+            if not isinstance(received, IngestRequest):  # not acknowledged: reported instead
+                self._reject(received, OVERLOADED, STORAGE_FULL_DETAIL, now_ns)
+        for received in items[handled:]:  # never reached this turn: answered all the same
+            if isinstance(received, IngestRequest):
+                self._acks.append((received, refused_verdict(OVERLOADED, STORAGE_FULL_DETAIL)))
+        self._acks = [(request, refused_verdict(OVERLOADED, STORAGE_FULL_DETAIL)
+                       if verdict.status == "accepted" else verdict) for request, verdict in self._acks]
+
+    def _reload(self, tile: str) -> None:
+        """Drop the tile's in-memory updater: the next use restores it from the store."""
+        del self._updaters[tile]
+        self._scheduled.pop(tile, None)
+        self._dirty.discard(tile)
+        self._pending_since.pop(tile, None)
+        if tile in self._fusing:
+            self._stale_fusions.add(tile)  # its result belongs to the dropped updater
+        elif self._store is not None and self._store.load(tile) is not None:
+            self._updater(tile)
+            self._schedule(tile)
+
     def _answer_ingest(self, committed: bool) -> None:
         acks, self._acks = self._acks, []
-        if not committed and acks:
+        if not committed and not self._storage_full and acks:
             log.critical("the state store failed to commit; %d ingest requests refused", len(acks))
         for request, verdict in acks:
             if not committed and verdict.status == "accepted":
@@ -365,6 +426,12 @@ class WorkerLoop:
     def _on_fusion_done(self, done: _FusionDone) -> None:
         tile = done.tile
         self._fusing.discard(tile)
+        if tile in self._stale_fusions:  # its updater was dropped meanwhile: start from the store
+            self._stale_fusions.discard(tile)
+            if self._store is not None and self._store.load(tile) is not None:
+                self._updater(tile)
+                self._schedule(tile)
+            return
         updater = self._updaters[tile]
         now_ns = self._clock.now_ns()
         self.metrics.observe("fusion_ms", done.fusion_ms)
@@ -433,6 +500,10 @@ def wire_model_id(model_id: str) -> str:
     digest = hashlib.sha256(model_id.encode("utf-8")).hexdigest()[:32]
     head = "".join(c for c in model_id.split("(", 1)[0] if c.isascii() and c.isprintable())[:64]
     return f"{head}#sha256:{digest}"
+
+
+def _tile_of_key(received: Received) -> str:
+    return received.key.rsplit("/", 1)[-1]
 
 
 def _identity(payload: bytes) -> tuple[str | None, str | None]:

@@ -6,7 +6,10 @@ acknowledged ingestion ``egcvmap/v1/ingest/<region>/*`` (``worker.ingest``); a f
 shard (a 13-19 digit quadkey prefix) puts ``<shard>$*`` in the tile chunk instead; it
 answers ``egcvmap/v1/workers/<id>/metrics`` (msgpack) and holds the liveliness token
 ``egcvmap/v1/workers/<id>``. Every output (update, diff, error report) is put with BLOCK
-congestion control. The ``WorkerLoop`` does the work on its own thread.
+congestion control. The ``WorkerLoop`` does the work on its own thread; should that
+thread end with an error, the worker withdraws its liveliness token at once (a supervisor
+watching it sees the worker gone), stops taking input, sets ``dead`` and calls
+``on_death`` (the CLI then exits non-zero): a worker that cannot work does not look alive.
 
 State queries: a concrete tile key answers that tile (``?since=<version>``: the held
 diffs since then, in order, else the full update; no state yet: an error reply naming
@@ -18,6 +21,7 @@ from __future__ import annotations
 
 import logging
 import threading
+from collections.abc import Callable
 from types import TracebackType
 from typing import Any
 
@@ -84,6 +88,7 @@ class TileWorker:
         recorder: WireRecorder | None = None,
         store: TileStateStore | None = None,
         rate_limiter: RateLimiter | None = None,
+        on_death: Callable[[], None] | None = None,
     ) -> None:
         self.session = session
         self.config = config
@@ -93,8 +98,13 @@ class TileWorker:
         self.loop = WorkerLoop(config, updater_config, fuser, self._outbox, clock=self._clock,
                                recorder=recorder, store=store, rate_limiter=rate_limiter)
         self._stop = threading.Event()
-        self._thread = threading.Thread(target=self.loop.run, args=(self._stop,),
-                                        name=f"worker-{config.worker_id}", daemon=True)
+        self._thread = threading.Thread(target=self._run_loop, name=f"worker-{config.worker_id}", daemon=True)
+        #: Set when the loop thread ended with an error; ``failure`` says which.
+        self.dead = threading.Event()
+        self.failure: str | None = None
+        self._on_death = on_death
+        self._token: Any = None
+        self._token_lock = threading.Lock()
         self._declared: list[Any] = []
         self._subscribers: list[Any] = []
         self._started = False
@@ -112,7 +122,7 @@ class TileWorker:
                 declare_queryable(self.session, state_region_key(region), self._on_state_query))
         self._declared.append(declare_queryable(self.session, metrics_key(self.config.worker_id),
                                                 self._on_metrics_query))
-        self._declared.append(declare_liveliness(self.session, worker_key(self.config.worker_id)))
+        self._token = declare_liveliness(self.session, worker_key(self.config.worker_id))
         self._thread.start()
         for region in regions:
             self._subscribers.append(subscribe(self.session, trips_region_key(region), self.loop.offer,
@@ -134,11 +144,31 @@ class TileWorker:
         if self._started:
             self._thread.join(timeout=30.0)
         self.loop.close()
+        self._withdraw_token()
         for entity in reversed(self._declared):
             entity.undeclare()
         self._declared.clear()
         self._outbox.close()
         self._started = False
+
+    def _run_loop(self) -> None:
+        try:
+            self.loop.run(self._stop)
+        except BaseException as exc:
+            self.failure = f"{type(exc).__name__}: {exc}"
+            log.critical("worker %s: the worker loop stopped (%s); withdrawing its liveliness token",
+                         self.config.worker_id, self.failure, exc_info=exc)
+            self._withdraw_token()
+            self.loop.inbox.close()  # what still arrives is refused at once, not left to time out
+            self.dead.set()
+            if self._on_death is not None:
+                self._on_death()
+
+    def _withdraw_token(self) -> None:
+        with self._token_lock:
+            token, self._token = self._token, None
+        if token is not None:
+            token.undeclare()
 
     def __enter__(self) -> TileWorker:
         return self.start()
