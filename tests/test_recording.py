@@ -208,7 +208,9 @@ def test_rotation_by_size_gives_complete_files_with_the_same_metadata(tmp_path: 
         with open(path, "rb") as stream:
             reader = make_reader(stream)
             assert reader.get_summary() is not None
-            assert {m.name: dict(m.metadata) for m in reader.iter_metadata()} == meta
+            records = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+            assert records.pop("egcvmap.counts")["part"] == str(paths.index(path) + 1)
+            assert records == meta
     assert expand_paths([base]) == paths
     got = list(read_messages([base]))
     assert [msgpack.unpackb(m.payload)["i"] for m in got] == list(range(300))

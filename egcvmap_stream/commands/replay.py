@@ -1,11 +1,15 @@
 """``egcvmap replay``: check, republish, report on, recover or convert MCAP recordings.
 
 * ``--check``: replay a worker's recording offline through the updater core with a
-  virtual clock and the recorded fuser; exit 0 when every update, diff, error report and
-  state reply is reproduced exactly, else exit 1 with the first divergence.
+  virtual clock and the recorded fuser. Exit status: 0 ``identical`` (the recording is
+  complete, and every update, diff, error report and state reply was reproduced
+  exactly), 1 a divergence (the first one printed), 3 ``incomplete`` (cut, not closed,
+  messages missing against the file's counts, a rotated part missing, no messages, or
+  recorded before files were counted: ``--allow-uncounted``), 4 ``corrupt`` (a damaged
+  record; not replayed), 2 bad usage or an unreadable file.
 * ``--publish --connect EP``: put the recorded trip payloads again with their timing.
 * ``--report``: per-tile timeline (with ``--ground-truth``: mAP per version).
-* ``--recover``: write a finished copy of a cut recording.
+* ``--recover``: write a finished copy of a cut recording (exit 3 when nothing was recovered).
 * ``--rerun OUT.rrd``: write the tile updates, diffs and trip batches into a Rerun
   recording at their log times (``--frame region|tile``; needs the ``rerun`` extra).
 """
@@ -16,6 +20,10 @@ import argparse
 import json
 import sys
 from typing import Any
+
+#: ``--check`` exit status of an incomplete and of a corrupt recording (1: a divergence).
+INCOMPLETE_EXIT = 3
+CORRUPT_EXIT = 4
 
 
 def _override(text: str) -> tuple[str, Any]:
@@ -34,6 +42,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "replay",
         help="check, republish, report on, recover or convert MCAP recordings",
         description="Read recordings (files, rotated parts or directories) in log-time order.",
+        epilog="--check exit status: 0 identical (a complete recording, every recorded output "
+        "reproduced), 1 diverged, 3 incomplete (cut, unclosed, messages or parts missing against the "
+        "files' counts, empty, or made before recordings were counted: see --allow-uncounted), "
+        "4 corrupt (a damaged record), 2 bad usage or unreadable. --recover: 3 when nothing was "
+        "recovered.",
     )
     parser.add_argument("files", nargs="+", metavar="FILE.mcap")
     mode = parser.add_mutually_exclusive_group(required=True)
@@ -68,6 +81,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--out", default=None, metavar="FILE.mcap", help="where --recover writes")
     parser.add_argument("--no-progress", action="store_true", help="no progress counter on stderr")
     parser.add_argument("--json", action="store_true", help="with --check: print the result as JSON")
+    parser.add_argument("--allow-uncounted", action="store_true",
+                        help="with --check: judge files without a counts record (recorded by an older "
+                        "version or another tool) by what they hold instead of calling them incomplete")
     parser.set_defaults(func=run)
 
 
@@ -91,7 +107,7 @@ def run(args: argparse.Namespace) -> int:
 
 def _check(args: argparse.Namespace) -> int:
     from egcvmap_stream.replay.recorder import RecordedRun
-    from egcvmap_stream.replay.runner import build_fuser, check_recording
+    from egcvmap_stream.replay.runner import NotReplayable, build_fuser, check_recording
 
     if args.start is not None:
         print("egcvmap replay: --check replays from the start of the recording (no --start)", file=sys.stderr)
@@ -103,11 +119,24 @@ def _check(args: argparse.Namespace) -> int:
             sys.modules["torch"].set_num_threads(args.threads)
         return fuser
 
-    checked = check_recording(args.files, topics=args.topics, end_ns=args.end, overrides=dict(args.override),
-                              progress=None if args.no_progress else sys.stderr, make_fuser=make)
-    result = checked.result
+    try:
+        checked = check_recording(args.files, topics=args.topics, end_ns=args.end,
+                                  overrides=dict(args.override),
+                                  progress=None if args.no_progress else sys.stderr,
+                                  make_fuser=make, allow_uncounted=args.allow_uncounted)
+    except NotReplayable as exc:
+        status, problems = exc.completeness.status, exc.completeness.problems
+        if args.json:
+            print(json.dumps({"status": status, "identical": False, "problems": list(problems)}))
+        else:
+            print(f"{status}: " + "\n  ".join(problems))
+        return CORRUPT_EXIT if status == "corrupt" else INCOMPLETE_EXIT
+    result, completeness = checked.result, checked.completeness
+    status = ("diverged" if result.divergence is not None
+              else "identical" if completeness.complete else "incomplete")
     if args.json:
-        body = {"identical": result.identical, "messages": result.messages, "inputs": result.inputs,
+        body = {"status": status, "identical": status == "identical", "problems": list(completeness.problems),
+                "messages": result.messages, "inputs": result.inputs,
                 "polls": result.polls, "fusions": result.fusions, "updates": result.updates,
                 "diffs": result.diffs, "error_reports": result.error_reports,
                 "state_replies": result.state_replies, "cut_off": result.cut_off, "recorded_s": result.span_s,
@@ -123,11 +152,14 @@ def _check(args: argparse.Namespace) -> int:
               f"{result.diffs} diffs, "
               f"{result.error_reports} error reports, {result.state_replies} state replies"
               + (f"; {result.cut_off} outputs cut off at the end" if result.cut_off else ""))
-        if result.divergence is None:
-            print("identical")
-        else:
+        if result.divergence is not None:
             print(result.divergence.describe(result.first_ns))
-    return 0 if result.identical else 1
+        elif not completeness.complete:
+            print("incomplete: " + "\n  ".join(completeness.problems))
+        else:
+            print("identical" + (" (files without counts judged by what they hold)"
+                                 if completeness.uncounted else ""))
+    return {"identical": 0, "diverged": 1, "incomplete": INCOMPLETE_EXIT}[status]
 
 
 def _publish(args: argparse.Namespace) -> int:
@@ -186,5 +218,11 @@ def _recover(args: argparse.Namespace) -> int:
     source = Path(args.files[0])
     out = Path(args.out) if args.out else source.with_name(f"{source.stem}.recovered.mcap")
     report = recover_file(source, out)
-    print(f"recovered into {out}: {report}")
+    state = ("it was finished" if report.source_finished and report.error is None
+             else f"reading stopped at {report.error}" if report.error else "it had no footer (cut)")
+    print(f"recovered {report.messages} messages on {report.channels} channels and {report.metadata} "
+          f"metadata records from {source} into {out} ({state})")
+    if report.messages == 0:
+        print(f"egcvmap replay: nothing recovered from {source}", file=sys.stderr)
+        return INCOMPLETE_EXIT
     return 0

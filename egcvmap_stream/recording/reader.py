@@ -26,6 +26,7 @@ from mcap.records import Channel, Message, Metadata, Schema
 
 from egcvmap_stream.errors import EgcvmapError
 from egcvmap_stream.recording.channels import kind_of_topic, topic_matches
+from egcvmap_stream.recording.counts import COUNTS
 from egcvmap_stream.recording.recovery import ScannedFile, scan_file
 
 logger = logging.getLogger(__name__)
@@ -147,9 +148,19 @@ def _finished_messages(path: Path, selection: _Selection) -> Iterator[RecordedMe
             topics = sorted({c.topic for c in summary.channels.values() if selection.channel(c)})
             if not topics:
                 return
-        for schema, channel, message in reader.iter_messages(
+        messages = reader.iter_messages(
             topics=topics, log_time_order=True, starting_at=selection.start_ns, ending_before=selection.end_ns
-        ):
+        )
+        while True:
+            try:
+                schema, channel, message = next(messages)
+            except StopIteration:
+                return
+            # A damaged chunk can fail anywhere in the MCAP reader (a bad channel id, CRC,
+            # zstd): one readable error instead of whatever the parser raised.
+            except Exception as error:
+                what = f"{type(error).__name__}: {error}"
+                raise RecordingError(f"{path}: damaged recording ({what})") from error
             if selection.channel(channel):
                 yield _record(path, schema, channel, message)
 
@@ -201,7 +212,11 @@ def read_messages(
 
 
 def read_metadata(paths: Iterable[PathLike], *, recover: bool = True) -> dict[str, dict[str, str]]:
-    """Metadata records of all files by name; a later file's record of a name replaces an earlier."""
+    """Metadata records of all files by name; a later file's record of a name replaces an earlier.
+
+    The per-file counts record (``recording.counts``) is left out: ``recording.completeness``
+    reads it.
+    """
     merged: dict[str, dict[str, str]] = {}
     for path in expand_paths(paths):
         records: Iterable[Metadata]
@@ -211,6 +226,8 @@ def read_metadata(paths: Iterable[PathLike], *, recover: bool = True) -> dict[st
         else:
             records = _scan(path, recover).metadata
         for record in records:
+            if record.name == COUNTS:  # what one file holds, not the recording's metadata
+                continue
             data = dict(record.metadata)
             if record.name in merged and merged[record.name] != data:
                 logger.warning("%s: metadata %r differs from an earlier file's", path, record.name)

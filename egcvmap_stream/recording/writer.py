@@ -7,6 +7,11 @@ recording's metadata in every file. Times are explicit ``int`` nanoseconds: ``lo
 and ``now_ns`` (the writer's own clock for flush and rotation decisions; defaults to
 ``log_time_ns``).
 
+Completeness: every file it finishes ends with a counts record (``recording.counts``):
+the recording's id, the part number, whether it is the last part, and per channel how
+many messages the file holds with their first and last sequence number. A cut file lacks
+it; a file whose messages were removed afterwards no longer matches it.
+
 Crash safety: a chunk that reached the file survives a SIGKILL of the writer. The writer
 closes its chunk and flushes (and by default fsyncs) the file once the oldest unflushed
 message is ``flush_interval_ns`` old, on the next ``write`` or ``poll``; call ``poll``
@@ -18,6 +23,7 @@ from __future__ import annotations
 import logging
 import os
 import threading
+import uuid
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -29,6 +35,7 @@ from mcap.writer import CompressionType, Writer
 from egcvmap_stream import __version__
 from egcvmap_stream.clock import Clock
 from egcvmap_stream.recording.channels import ChannelSpec, SchemaRecord, channel_spec, sender_time_ns
+from egcvmap_stream.recording.counts import COUNTS, ChannelCount, FileCounts, encode_counts
 
 logger = logging.getLogger(__name__)
 
@@ -119,6 +126,8 @@ class RecordingWriter:
         self._writer: Writer
         self._schema_ids: dict[str, int] = {}
         self._channel_ids: dict[tuple[str, str], int] = {}
+        self._recording_id = uuid.uuid4().hex
+        self._part_counts: dict[tuple[str, str], list[int]] = {}  # [messages, first, last sequence]
         self._part_started_ns: int | None = None
         self._pending_since_ns: int | None = None
         self._open_part()
@@ -225,7 +234,7 @@ class RecordingWriter:
         with self._lock:
             if self._closed:
                 return
-            self._finish_part()
+            self._finish_part(last=True)
             self._closed = True
             logger.info("recording closed: %d messages in %d file(s)", self._messages, len(self._paths))
 
@@ -258,12 +267,18 @@ class RecordingWriter:
         self._paths.append(path)
         self._schema_ids = {}
         self._channel_ids = {}
+        self._part_counts = {}
         self._part_started_ns = None
         self._pending_since_ns = None
         self._sync()
         logger.info("recording to %s", path)
 
-    def _finish_part(self) -> None:
+    def _finish_part(self, last: bool) -> None:
+        counts = FileCounts(self._recording_id, len(self._paths), last, tuple(
+            ChannelCount(kind, topic, n, first, final)
+            for (kind, topic), (n, first, final) in self._part_counts.items()))
+        self._writer.flush()  # the last chunk first: the counts come after every message
+        self._writer.add_metadata(COUNTS, encode_counts(counts))
         self._writer.finish()
         self._sync()
         self._closed_bytes += self._file.tell()
@@ -312,6 +327,12 @@ class RecordingWriter:
             publish_time=publish_time_ns,
             sequence=sequence & _UINT32,
         )
+        counted = self._part_counts.get(key)
+        if counted is None:
+            self._part_counts[key] = [1, sequence & _UINT32, sequence & _UINT32]
+        else:
+            counted[0] += 1
+            counted[2] = sequence & _UINT32
         self._messages += 1
         if self._part_started_ns is None:
             self._part_started_ns = now
@@ -351,7 +372,7 @@ class RecordingWriter:
         by_size = self._rotate_bytes is not None and self._file.tell() >= self._rotate_bytes
         by_time = self._rotate_ns is not None and now - self._part_started_ns >= self._rotate_ns
         if by_size or by_time:
-            self._finish_part()
+            self._finish_part(last=False)
             self._open_part()
 
 

@@ -15,7 +15,14 @@ from typing import IO, Any
 
 from egcvmap_stream.errors import InvalidMessage
 from egcvmap_stream.fusion.base import Fuser
-from egcvmap_stream.recording import RecordedMessage, expand_paths, read_messages, read_metadata
+from egcvmap_stream.recording import (
+    RecordedMessage,
+    RecordingError,
+    expand_paths,
+    read_messages,
+    read_metadata,
+)
+from egcvmap_stream.recording.completeness import CORRUPT, Completeness, assess
 from egcvmap_stream.replay.check import CheckResult, Replayer
 from egcvmap_stream.replay.recorder import RecordedRun
 
@@ -81,6 +88,15 @@ class CheckRun:
     result: CheckResult
     run: RecordedRun
     wall_s: float
+    completeness: Completeness
+
+
+class NotReplayable(RecordingError):
+    """A recording with a damaged record, or none at all: not replayed (``completeness`` says why)."""
+
+    def __init__(self, completeness: Completeness) -> None:
+        super().__init__("; ".join(completeness.problems))
+        self.completeness = completeness
 
 
 def check_recording(
@@ -91,6 +107,7 @@ def check_recording(
     overrides: Mapping[str, Any] | None = None,
     progress: IO[str] | None = None,
     make_fuser: Callable[[RecordedRun], Fuser] = build_fuser,
+    allow_uncounted: bool = False,
 ) -> CheckRun:
     """Replay ``paths`` through the updater core and compare with what they recorded.
 
@@ -100,11 +117,17 @@ def check_recording(
     ``overrides``: configuration fields to change (``{"diff.tolerance_floor_m": 0.3}``),
     to see what a change would do to the recorded run (it diverges). Raises
     ``InvalidMessage`` when the recording cannot be replayed here (no worker metadata, a
-    resumed worker, another model id).
+    resumed worker, another model id). First the files are held against their counts
+    (``recording.completeness``; ``allow_uncounted`` for recordings made before files were
+    counted): a damaged one, or one without any message, raises ``NotReplayable``; an
+    incomplete one is replayed as far as it goes, and ``completeness`` says what is missing.
     """
     files = expand_paths(paths)
     if not files:
         raise InvalidMessage("files", "no recording given")
+    completeness = assess(files, allow_uncounted=allow_uncounted)
+    if completeness.status == CORRUPT or completeness.messages == 0:
+        raise NotReplayable(completeness)
     run = RecordedRun.combined([RecordedRun.from_metadata(read_metadata([f]), overrides) for f in files])
     replayer = Replayer(run, make_fuser(run))
     meter = Progress(progress)
@@ -113,7 +136,7 @@ def check_recording(
     wall_s = time.perf_counter() - started
     if progress is not None:
         meter.done()
-    return CheckRun(result, run, wall_s)
+    return CheckRun(result, run, wall_s, completeness)
 
 
 def republish(
