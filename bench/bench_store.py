@@ -3,6 +3,8 @@
 Prints, on a temporary directory of the disk given (default: the system's temp dir):
 
 * ``put_trip`` latency (one durable commit per trip, as an unbatched acknowledgement), p50/p90/max;
+* the high-water mark's share of it: recording one commit in ``state.sqlite3.hwm``
+  (``pwrite`` + ``fdatasync``) alone, p50/p90/max;
 * ``save(snapshot)`` latency per accepted trip (window of 10, 4096 remembered keys);
 * trips per second when ``transaction()`` groups 1, 16 and 256 writes per commit;
 * open time (lock, ``integrity_check``, every row's checksum) of a store holding ``--tiles``
@@ -67,6 +69,14 @@ def main() -> None:
                 store.put_trip(TILE, key, payload, T0 + i, T0 + i)
                 samples.append(time.perf_counter() - start)
             print(f"put_trip, one commit each (synchronous=FULL): {quantiles_ms(samples)}")
+        with TileStore.in_dir(root / "mark") as store:
+            mark = store._opened.mark
+            samples = []
+            for _ in payloads:
+                start = time.perf_counter()
+                mark.record(mark.commit_seq + 1)
+                samples.append(time.perf_counter() - start)
+            print(f"high-water mark record alone (pwrite + fdatasync): {quantiles_ms(samples)}")
 
         config = UpdaterConfig(window=WindowConfig(max_trips=10, seen_capacity=4096))
         updater = config.build(TILE)
