@@ -40,7 +40,8 @@ def _args(endpoint: str, state_dir: Path, worker_id: str) -> list[str]:
 
 
 def _batches(tile: str, n: int) -> list[TripBatch]:
-    return [next(b for b in split_trip(synthetic_trip([tile], i, seed=23)) if b.tile == tile) for i in range(n)]
+    return [next(b for b in split_trip(synthetic_trip([tile], i, seed=23)) if b.tile == tile)
+            for i in range(n)]
 
 
 def _alive(session, worker_id: str) -> bool:
