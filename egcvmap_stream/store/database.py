@@ -214,9 +214,12 @@ def _hold_to_mark(path: Path, connection: sqlite3.Connection, store_id: str,
                         "it may be published again with other content", reason)
             mark = None
     current = Mark(store_id, commit_seq)
-    if mark != current:
+    if mark is None or mark.store_id != store_id:
         create_mark(where, current)
-    return MarkWriter(where, current)
+    writer = MarkWriter(where, current)
+    if mark is not None and mark.commit_seq != commit_seq:
+        writer.record(commit_seq)  # in place: needs no free space (a restart on a full disk)
+    return writer
 
 
 def release(opened: OpenedDatabase) -> None:
