@@ -41,6 +41,7 @@ def test_golden_recording_replays_identically(path: Path) -> None:
     result = checked.result
     if result.divergence is not None:
         pytest.fail(f"{result.divergence.describe(result.first_ns)}\nif this change was meant, {RERECORD}")
+    assert checked.completeness.complete, checked.completeness.problems  # ends with its own counts
     tiles = {m.topic.rsplit("/", 2)[-2] for m in read_messages([path], kinds=["tile_update"])}
     assert len(tiles) >= 2  # several tiles
     assert result.updates == result.diffs > len(tiles)
