@@ -48,6 +48,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--reset-state", action="store_true",
                         help="with --state-dir: move damaged state aside (state.sqlite3.corrupt-N) and "
                         "start empty instead of refusing to start")
+    parser.add_argument("--accept-state-rollback", action="store_true",
+                        help="with --state-dir: start on a state that lost acknowledged commits (its "
+                        "write-ahead log damaged or deleted, an older copy of the file) instead of "
+                        "refusing; those trips are lost and their tiles' versions may be published "
+                        "again with other content")
     parser.add_argument("--standby", action="store_true",
                         help="with --state-dir: wait until the worker holding that state dies, then "
                         "take over its tiles (failover on a shared state directory)")
@@ -84,7 +89,7 @@ def run(args: argparse.Namespace) -> int:
     from egcvmap_stream.errors import EgcvmapError, ModelError, StateError
     from egcvmap_stream.fusers import make_fuser
     from egcvmap_stream.ratelimit import RateLimitConfig
-    from egcvmap_stream.store import TileStore
+    from egcvmap_stream.store import StateRolledBack, TileStore
     from egcvmap_stream.store.database import StateLocked
     from egcvmap_stream.transport.lifecycle import stop_event_on_signals
     from egcvmap_stream.transport.session import (
@@ -133,6 +138,7 @@ def run(args: argparse.Namespace) -> int:
                   flush=True)
         try:
             store = TileStore.in_dir(args.state_dir, reset=args.reset_state,
+                                     accept_rollback=args.accept_state_rollback,
                                      seen_capacity=updater_config.window.seen_capacity,
                                      max_diffs=config.history_diffs, restorable=True,
                                      lock_timeout_s=float("inf") if args.standby else 0.0)
@@ -141,14 +147,20 @@ def run(args: argparse.Namespace) -> int:
                   "worker first, or start this one with --standby to take over when it ends)",
                   file=sys.stderr)
             return 3
+        except StateRolledBack as exc:
+            print(f"egcvmap worker: refusing to start on state that lost acknowledged commits: {exc} "
+                  "(--accept-state-rollback starts on it anyway, --reset-state moves it aside and "
+                  "starts empty)", file=sys.stderr)
+            return 3
         except StateError as exc:
             print(f"egcvmap worker: refusing to start on damaged state: {exc} "
                   "(--reset-state moves it aside and starts empty)", file=sys.stderr)
             return 3
         if store.moved_aside is not None:
             print(f"egcvmap worker: damaged state moved aside to {store.moved_aside}", file=sys.stderr)
-    elif args.reset_state or args.standby:
-        print("egcvmap worker: --reset-state and --standby need --state-dir", file=sys.stderr)
+    elif args.reset_state or args.standby or args.accept_state_rollback:
+        print("egcvmap worker: --reset-state, --accept-state-rollback and --standby need --state-dir",
+              file=sys.stderr)
         return 2
     if args.connect and not args.listen:
         session_config = SessionConfig.client(args.connect)
@@ -173,7 +185,7 @@ def run(args: argparse.Namespace) -> int:
             contextlib.closing(store) if store is not None else contextlib.nullcontext(), \
             open_flagged_session(args, lambda: session_config) as session, \
             TileWorker(session, config, updater_config, fuser, store=store,
-                       rate_limiter=rate_limiter, recorder=recording) as worker:
+                       rate_limiter=rate_limiter, recorder=recording, on_death=stop.set) as worker:
         if recording is not None:
             if worker.loop.tiles():  # resumed from stored state the recording does not hold
                 import json
@@ -194,4 +206,7 @@ def run(args: argparse.Namespace) -> int:
                 print(f"metrics {config.worker_id}: {line}", flush=True)
                 last_line = line
         print(f"metrics {config.worker_id} final: {worker.metrics.log_line()}", flush=True)
+    if worker.failure is not None:
+        print(f"egcvmap worker: stopped because the worker loop failed: {worker.failure}", file=sys.stderr)
+        return 4
     return 0

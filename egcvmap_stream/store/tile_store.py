@@ -14,7 +14,10 @@ Per tile it keeps:
 * ``tiles``: the pending trigger state, the next fusion request id, the counters.
 
 Every write is one transaction, committed (``synchronous=FULL``: fsynced) before the
-method returns; ``transaction()`` groups several writes into one commit. Every row has a
+method returns; ``transaction()`` groups several writes into one commit. Each commit
+counts itself (``meta.commit_seq``) and is recorded in the high-water mark beside the
+database before the method returns, so a later start can tell a database that lost
+commits (``store.high_water``). Every row has a
 checksum, verified for the whole database at open and for each row read, so damage is
 reported as ``StateError`` instead of becoming a silently wrong map.
 
@@ -33,7 +36,7 @@ from collections.abc import Iterable, Iterator, Mapping
 from pathlib import Path
 
 from egcvmap_stream.domain import TripKey
-from egcvmap_stream.errors import StateError
+from egcvmap_stream.errors import StateError, StorageFull
 from egcvmap_stream.store import database
 from egcvmap_stream.store.records import (
     decode_counters,
@@ -50,6 +53,9 @@ from egcvmap_stream.updater.triggers import Pending
 
 log = logging.getLogger(__name__)
 
+#: SQLite's primary result code for a full disk.
+_SQLITE_FULL = 13
+
 
 class TileStore:
     """A worker's durable tile state. ``TileStore.open(path)``, or ``in_dir(state_dir)``.
@@ -60,7 +66,7 @@ class TileStore:
 
     def __init__(self, path: str | Path, reset: bool = False, seen_capacity: int = 4096,
                  max_diffs: int = 32, lock_timeout_s: float = 0.0, full_check: bool = True,
-                 restorable: bool = False) -> None:
+                 restorable: bool = False, accept_rollback: bool = False) -> None:
         if seen_capacity < 1 or max_diffs < 0:
             raise ValueError("seen_capacity must be >= 1 and max_diffs >= 0")
         self.path = Path(path)
@@ -75,7 +81,7 @@ class TileStore:
         self._seen_order: dict[str, tuple[TripKey, ...]] = {}
         self._closed = False
         opened = database.open_database(self.path, reset=reset, lock_timeout_s=lock_timeout_s,
-                                        full_check=full_check)
+                                        full_check=full_check, accept_rollback=accept_rollback)
         self._opened = opened
         self._db = opened.connection
         self.store_id = opened.store_id
@@ -116,23 +122,42 @@ class TileStore:
             self._depth += 1
             try:
                 yield
-            except BaseException:
+            except BaseException as exc:
                 self._depth -= 1
                 if outer:
-                    self._db.execute("ROLLBACK")
-                    self._seen_cache.clear()
-                    self._seen_order.clear()
+                    self._rollback()
+                    if isinstance(exc, sqlite3.Error):
+                        raise self._write_failed(exc) from exc
                 raise
             self._depth -= 1
             if outer:
+                mark = self._opened.mark
+                commit_seq = mark.commit_seq + 1
                 try:
+                    self._db.execute("UPDATE meta SET value = ? WHERE key = 'commit_seq'", (str(commit_seq),))
                     self._db.execute("COMMIT")
-                except sqlite3.Error:
-                    self._seen_cache.clear()
-                    self._seen_order.clear()
-                    with contextlib.suppress(sqlite3.Error):
-                        self._db.execute("ROLLBACK")
-                    raise
+                except sqlite3.Error as exc:
+                    self._rollback()
+                    raise self._write_failed(exc) from exc
+                try:
+                    mark.record(commit_seq)
+                except OSError as exc:  # committed, but not to be acknowledged unrecorded
+                    raise StateError(f"cannot record commit {commit_seq} in the high-water mark "
+                                     f"{mark.path}: {exc}") from exc
+
+    def _rollback(self) -> None:
+        self._seen_cache.clear()
+        self._seen_order.clear()
+        # SQLite may have rolled back by itself already (a full disk, an I/O error).
+        with contextlib.suppress(sqlite3.Error):
+            self._db.execute("ROLLBACK")
+
+    def _write_failed(self, exc: sqlite3.Error) -> StateError:
+        """``StorageFull`` for a full file system (``SQLITE_FULL``), else a ``StateError``."""
+        if (getattr(exc, "sqlite_errorcode", 0) & 0xFF) == _SQLITE_FULL:
+            return StorageFull(f"tile state {self.path}: no room left on its file system; "
+                               "the transaction was rolled back")
+        return StateError(f"tile state {self.path}: a write failed: {exc}")
 
     # -- writes --------------------------------------------------------------------------------
 
