@@ -10,7 +10,6 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
-import shapely
 from numpy.typing import NDArray
 
 from egcvmap_stream.domain import MapElement
@@ -81,11 +80,13 @@ def evidence_matrix(
     for t, trip in enumerate(trips):
         for e, element in enumerate(elements):
             pts = stack[e] - offsets[t]  # the element in the trip's own frame
-            if trip.coverage is not None:
-                inside = shapely.contains_xy(trip.coverage, pts[:, 0], pts[:, 1])
-                if inside.mean() < config.cover_share:
-                    continue
-                pts = pts[inside]
+            inside = trip.covers(pts)
+            closed = element.cls.is_closed
+            ring = np.vstack([stack[e], stack[e][:1]]) if closed else stack[e]
+            length = float(np.hypot(*np.diff(ring, axis=0).T).sum())
+            if inside.mean() * length < min(config.sight_length_m, config.cover_share * length) - 1e-9:
+                continue  # too little of it looked at to have been seen
+            pts = pts[inside]
             pieces = trip.observations.get(element.cls)
             if pieces is None:
                 out[e, t] = MISSED

@@ -1,4 +1,4 @@
-"""Stable ids, geometric hysteresis (the tolerance rule) and existence hysteresis."""
+"""Stable ids, geometric hysteresis (the tolerance rule), and existence as the updater applies it."""
 
 from __future__ import annotations
 
@@ -12,6 +12,7 @@ from egcvmap_stream.domain import ElementClass, LocalTrip, MapElement
 from egcvmap_stream.tiles import TileFrame
 from egcvmap_stream.updater import DiffConfig, Publication, TileUpdater, UpdaterConfig
 from egcvmap_stream.updater.evidence import TripEvidence
+from egcvmap_stream.updater.existence import ACCEPTED, Existence, thresholds
 from egcvmap_stream.updater.hysteresis import (
     positional_tolerance,
     reconcile,
@@ -62,10 +63,16 @@ def test_new_ids_are_deterministic_and_never_reused() -> None:
     pub = d.refuse([_line(-5.0), _line(5.0)])
     assert pub is not None
     assert [e.element_id for e in pub.update.elements] == [f"{TILE}-1-0", f"{TILE}-1-1"]
-    pub = d.refuse([_line(-5.0), _line(15.0), _line(10.0)])  # one far away: removed + two added
+    pub = d.refuse([_line(-5.0), _line(15.0), _line(10.0)])  # two added, the line at 5 m missed once
     assert pub is not None
     assert sorted(e.element_id for e in pub.diff.added) == [f"{TILE}-2-0", f"{TILE}-2-1"]
-    assert pub.diff.removed == (f"{TILE}-1-1",)
+    removed: tuple[str, ...] = ()
+    while not removed:  # trips that cover it and miss it: removed once its test rejects it
+        pub = d.refuse([_line(-5.0), _line(15.0), _line(10.0)])
+        assert pub is not None and not pub.diff.added
+        removed = pub.diff.removed
+    assert removed == (f"{TILE}-1-1",)
+    assert f"{TILE}-1-1" not in d.ids()
 
 
 def test_ids_survive_small_and_moderate_moves() -> None:
@@ -93,9 +100,10 @@ def test_matching_is_one_to_one_and_by_class() -> None:
     d.refuse([_line(-0.6), _line(0.6)])
     pub = d.refuse([_line(0.0), _line(0.0, ElementClass.STOP_LINE)])
     assert pub is not None
-    # One divider keeps an id (the nearer one; ties go to the first), the other is removed;
-    # the stop line at the same place does not take the divider's id.
-    assert len(pub.diff.removed) == 1 and len(pub.diff.added) == 1
+    # One divider keeps an id (the nearer one; ties go to the first), the other is kept
+    # unmatched (one miss is no rejection); the stop line at the same place does not take
+    # the divider's id.
+    assert not pub.diff.removed and len(pub.diff.added) == 1
     assert pub.diff.added[0].cls is ElementClass.STOP_LINE
 
 
@@ -133,7 +141,9 @@ def _reconcile_move(spread: float, previous_se_m: float, move_m: float = 0.3) ->
     previous = MapElement(DIV, _line(0.0).points, 0.9, "kept", 6)
     trips = [LocalTrip("v", f"t{i}", 0, (_line(move_m + s * spread),)) for i, s in enumerate([1, -1] * 3)]
     obs = [TripEvidence.of(trip_observations(t, extent, cfg.resample_points), None) for t in trips]
-    result = reconcile([previous], [previous_se_m], [_line(move_m, support=6)], obs, TILE, 2, cfg)
+    accepted = Existence(llr=thresholds(cfg)[1], decision=ACCEPTED)
+    result = reconcile([previous], [previous_se_m], [accepted], [_line(move_m, support=6)], obs, [True] * 6,
+                       TILE, 2, cfg)
     assert len(result.elements) == 1 and result.elements[0].element_id == "kept"
     return "modified" if result.modified else "unchanged"
 
@@ -154,44 +164,15 @@ def test_markedly_better_evidence_refines_the_geometry() -> None:
     assert _reconcile_move(0.05, previous_se_m=0.5, move_m=0.1) == "unchanged"
 
 
-def _flicker_count(config: DiffConfig, scores: list[float]) -> int:
-    d = Driver(UpdaterConfig(diff=config))
+def test_an_element_its_trips_keep_seeing_stays_whatever_its_score() -> None:
+    rng = np.random.default_rng(7)
+    d = Driver()
     events = 0
-    for s in scores:
-        pub = d.refuse([_line(-5.0), _line(5.0, score=s)])
+    for s in rng.uniform(0.0, 1.0, 30):
+        pub = d.refuse([_line(-5.0), _line(5.0, score=float(s))])
         assert pub is not None
         events += len(pub.diff.added) + len(pub.diff.removed)
-    return events
-
-
-def test_existence_hysteresis_prevents_flicker() -> None:
-    rng = np.random.default_rng(7)
-    hovering = [float(s) for s in 0.5 + rng.uniform(-0.1, 0.1, 60)]  # never below keep (0.35)
-    assert _flicker_count(DiffConfig(), hovering) == 2  # both dividers added once, never removed
-    # Trips that keep observing an element keep it whatever its score does.
-    no_hysteresis = DiffConfig(add_min_score=0.5, keep_min_score=0.5)
-    assert _flicker_count(no_hysteresis, hovering) == 2
-
-
-def test_existence_thresholds_and_evidence() -> None:
-    d = Driver()
-    m = DiffConfig().evidence_trips
-    # Fewer than evidence_trips covering trips: the scores decide.
-    for score, present in [(0.45, 0), (0.5, 1), (0.36, 1)]:
-        d.refuse([_line(0.0, score=score)])
-        assert len(d.ids()) == present, (score, present)
-    # Enough trips observing it: kept whatever the score.
-    for _ in range(m):
-        d.refuse([_line(0.0, score=0.21)])
-        assert len(d.ids()) == 1
-    # Trips that cover the tile and miss it, evidence_trips of them in a row: removed then.
-    for k in range(m):
-        d.refuse([_line(0.0, score=0.9)], trip_elements=[_line(8.0)])
-        assert len(d.ids()) == (1 if k < m - 1 else 0), k
-    # Observed again by evidence_trips trips in a row: added again, even at a low score.
-    for k in range(m):
-        d.refuse([_line(0.0, score=0.25)])
-        assert len(d.ids()) == (0 if k < m - 1 else 1), k
+    assert events == 2  # both dividers added once, never removed
 
 
 def test_polyline_chamfer_ignores_resampling_and_direction() -> None:
@@ -209,18 +190,18 @@ def test_a_line_that_grew_keeps_its_id() -> None:
     assert [e.element_id for e in pub.diff.modified] == [f"{TILE}-1-0"]
 
 
-def test_few_trips_that_all_saw_an_element_keep_it_when_the_fuser_drops_it() -> None:
-    """Fewer than evidence_trips covering trips: the trips' verdict outweighs the fuser's."""
+def test_trips_that_saw_an_element_keep_it_when_the_fuser_drops_it() -> None:
     d = Driver()
     d.refuse([_line(0.0)])
-    for _ in range(DiffConfig().evidence_trips - 2):  # the fuser drops it, the trips still see it
+    for _ in range(6):  # the fuser drops it, the trips still see it
         d.refuse([_line(8.0)], trip_elements=[_line(0.0), _line(8.0)])
         assert len(d.ids()) == 2
-    # A trip that missed it for one that saw it: no majority, the (missing) candidate decides.
+    # A trip that saw only a line 8 m away did not look there (its estimated coverage
+    # reaches coverage_dilate_m): no evidence, the line stays.
     d = Driver()
     d.refuse([_line(0.0)])
     d.refuse([_line(8.0)])
-    assert len(d.ids()) == 1
+    assert len(d.ids()) == 2
 
 
 def test_a_repainted_line_follows_the_recent_trips_despite_faint_old_paint() -> None:

@@ -91,9 +91,9 @@ def test_map_changes_come_through() -> None:
                                  np.abs(e.points.mean(axis=0) - new_cw.points.mean(axis=0)).max() < 1.0
                                  for e in now.values()):
             added = n
-    # Existence and moves follow the evidence of the most recent covering trips: the
-    # divider keeps its id and moves once shift_trips new trips saw it displaced, the old
-    # crosswalk goes and the new one comes once evidence_trips new trips in a row saw the change.
+    # Moves follow the most recent covering trips: the divider keeps its id and moves once
+    # shift_trips new trips saw it displaced. Existence follows each element's sequential
+    # test: markings seen on 95 % of passes (p1 >= 0.8) go and come within 5 new trips.
     diff = UpdaterConfig().diff
-    m = diff.evidence_trips
-    assert (shifted, added, removed) == (diff.shift_trips, m, m)
+    assert shifted == diff.shift_trips
+    assert removed is not None and added is not None and removed <= 5 and added <= 5, (removed, added)

@@ -3,7 +3,8 @@
 Trip batches are stored as the payloads received (decoded again with the wire codec);
 what has no wire form is encoded here with msgpack: the latest published state in
 tile-local metres (points as raw little-endian float64, so a restore is bit-exact and the
-content hash still matches), the pending trigger state and the counters.
+content hash still matches; with each element's existence test and the trips it took in,
+absent from records written before them), the pending trigger state and the counters.
 
 Every row carries ``row_checksum(...)``: SHA-256 over the msgpack array of the row's
 other columns, so a flipped byte in a key column is caught as surely as one in a payload.
@@ -19,8 +20,9 @@ from typing import Any
 import msgpack
 import numpy as np
 
-from egcvmap_stream.domain import ElementClass, MapElement
+from egcvmap_stream.domain import ElementClass, MapElement, TripKey
 from egcvmap_stream.errors import StateError
+from egcvmap_stream.updater.existence import Existence
 from egcvmap_stream.updater.state import PublishedState, UpdaterCounters
 from egcvmap_stream.updater.triggers import Pending
 
@@ -45,6 +47,8 @@ def _unpack(blob: bytes, what: str) -> Any:
 
 
 _PUBLISHED_FIELDS = tuple(f.name for f in fields(PublishedState))
+# Fields later versions added; a record written before them restores with their defaults.
+_ADDED_FIELDS = ("existence", "tested_trips")
 
 
 def _plain(value: object) -> object:
@@ -65,6 +69,10 @@ def encode_published(state: PublishedState) -> bytes:
                  e.support]
                 for e in state.elements_m
             ]
+        elif name == "existence":
+            record[name] = [[x.llr, x.passes, x.seen, x.decision] for x in state.existence]
+        elif name == "tested_trips":
+            record[name] = [[k.vehicle_id, k.trip_id, k.tile] for k in state.tested_trips]
         else:
             record[name] = _plain(getattr(state, name))
     return _pack(record)
@@ -74,11 +82,15 @@ def decode_published(blob: bytes, what: str) -> PublishedState:
     data = _unpack(blob, what)
     if not isinstance(data, dict):
         raise StateError(f"{what}: malformed published state")
-    missing = [name for name in _PUBLISHED_FIELDS if name not in data]
+    missing = [name for name in _PUBLISHED_FIELDS if name not in data and name not in _ADDED_FIELDS]
     if missing:
         raise StateError(f"{what}: published state lacks {', '.join(missing)}")
     try:
-        kwargs = {name: _frozen(data[name]) for name in _PUBLISHED_FIELDS if name != "elements_m"}
+        kwargs = {name: _frozen(data[name]) for name in _PUBLISHED_FIELDS
+                  if name not in ("elements_m", *_ADDED_FIELDS)}
+        kwargs["existence"] = tuple(Existence(float(llr), float(passes), float(seen), int(decision))
+                                    for llr, passes, seen, decision in data.get("existence", ()))
+        kwargs["tested_trips"] = tuple(TripKey(str(v), str(t), str(q)) for v, t, q in data.get("tested_trips", ()))
         kwargs["elements_m"] = tuple(
             MapElement(ElementClass(cls), np.frombuffer(points, dtype="<f8").reshape(-1, 2), score,
                        element_id, support)

@@ -96,18 +96,20 @@ class DiffConfig:
     distance of an end of either line to the other line; a change under
     ``extent_tolerance_m`` alone is no modification.
 
-    Existence by evidence (``evidence``, ``hysteresis``): a trip covers an element when at
-    least ``cover_share`` of its points lie in the trip's coverage, and observes it when at
-    least ``observe_share`` of the covered points lie within ``observe_distance_m`` of the
-    trip's same-class pieces. A published element is removed when the most recent
-    ``evidence_trips`` covering trips all missed it; an unmatched fused element with
-    ``score >= evidence_min_score`` is added when the most recent ``evidence_trips``
-    covering trips all observed it; with mixed evidence nothing changes. Without that many
-    covering trips the scores decide: added at ``score >= add_min_score``, kept while
-    matched by one with ``score >= keep_min_score`` (``keep <= add``), unless the covering
-    trips observed a published element more often than they missed it: then it is kept,
-    matched or not (a fuser dropping a line its few trips all saw is no removal). A ``None`` score
-    counts as 1. A matched element's geometry is replaced (tolerance rule above) only when
+    Existence by a sequential test per element (``existence``, ``evidence``): a trip's
+    pass *covers* an element when the part of it inside the trip's coverage (its ring, or,
+    without one, estimated from where its own elements lie as the classical fuser does:
+    ``coverage_cell_m`` cells, dilated by ``coverage_dilate_m``) is at least
+    ``min(sight_length_m, cover_share * length)`` long; its weight is the covered share of
+    the element. It *observes* the element when at least ``observe_share`` of the covered
+    points lie within ``observe_distance_m`` of the trip's same-class pieces. Wald's test at
+    ``existence_alpha``, ``existence_beta`` weighs each pass: detection rate ``p1`` (the
+    element's own, shrunk towards ``prior_detection_<class>`` with ``prior_weight`` passes,
+    within ``[min_detection_rate, max_detection_rate]``) against ``removal_rate`` (remnants,
+    false positives). A published element is removed when its test accepts *absent*; a fused
+    element is added when its test over the window's trips accepts *exists*; the fuser's
+    score plays no part. The geometry rules below read the most recent ``evidence_trips``
+    covering trips. A matched element's geometry is replaced (tolerance rule above) only when
     more of the recent covering trips observe the fused geometry than the published one
     within ``move_distance_m``. A matched published element that not all of them observe
     there (nor its fused element), but that at least ``shift_trips`` of them see displaced
@@ -128,8 +130,6 @@ class DiffConfig:
     tolerance_k: float = 3.0
     tolerance_cap_m: float = 0.7
     refine_ratio: float = 0.5
-    add_min_score: float = 0.5
-    keep_min_score: float = 0.35
     extent_tolerance_m: float = 10.0
     evidence_trips: int = 4
     cover_share: float = 0.5
@@ -137,7 +137,18 @@ class DiffConfig:
     observe_share: float = 0.3
     move_distance_m: float = 0.5
     explain_distance_m: float = 1.0
-    evidence_min_score: float = 0.2
+    existence_alpha: float = 0.02
+    existence_beta: float = 0.02
+    removal_rate: float = 0.1
+    prior_detection_lane_divider: float = 0.85
+    prior_detection_stop_line: float = 0.85
+    prior_detection_crosswalk: float = 0.85
+    prior_weight: float = 4.0
+    min_detection_rate: float = 0.3
+    max_detection_rate: float = 0.95
+    sight_length_m: float = 5.0
+    coverage_cell_m: float = 2.0
+    coverage_dilate_m: float = 6.0
     align_radius_m: float = 1.5
     align_min_points: int = 20
     shift_trips: int = 3
@@ -153,14 +164,24 @@ class DiffConfig:
             self.tolerance_cap_m >= self.tolerance_floor_m, "diff.tolerance_cap_m", "must be >= floor"
         )
         _require(0 <= self.refine_ratio < 1, "diff.refine_ratio", "must be in [0, 1)")
-        _require(0 <= self.keep_min_score <= self.add_min_score <= 1, "diff.keep_min_score",
-                 "need 0 <= keep_min_score <= add_min_score <= 1")
         _require(self.extent_tolerance_m >= 0, "diff.extent_tolerance_m", "must be >= 0")
         _require(self.evidence_trips >= 1, "diff.evidence_trips", "must be >= 1")
         _require(0 < self.cover_share <= 1, "diff.cover_share", "must be in (0, 1]")
         _require(self.observe_distance_m > 0, "diff.observe_distance_m", "must be > 0")
         _require(0 < self.observe_share <= 1, "diff.observe_share", "must be in (0, 1]")
-        _require(0 <= self.evidence_min_score <= 1, "diff.evidence_min_score", "must be in [0, 1]")
+        _require(0 < self.existence_alpha < 0.5, "diff.existence_alpha", "must be in (0, 0.5)")
+        _require(0 < self.existence_beta < 0.5, "diff.existence_beta", "must be in (0, 0.5)")
+        _require(0 < self.removal_rate < self.min_detection_rate, "diff.removal_rate",
+                 "must be in (0, min_detection_rate)")
+        _require(self.min_detection_rate <= self.max_detection_rate < 1, "diff.max_detection_rate",
+                 "must be in [min_detection_rate, 1)")
+        for cls in ("lane_divider", "stop_line", "crosswalk"):
+            _require(0 < getattr(self, f"prior_detection_{cls}") < 1, f"diff.prior_detection_{cls}",
+                     "must be in (0, 1)")
+        _require(self.prior_weight > 0, "diff.prior_weight", "must be > 0")
+        _require(self.sight_length_m > 0, "diff.sight_length_m", "must be > 0")
+        _require(self.coverage_cell_m > 0, "diff.coverage_cell_m", "must be > 0")
+        _require(self.coverage_dilate_m >= 0, "diff.coverage_dilate_m", "must be >= 0")
         _require(1 <= self.shift_trips <= self.evidence_trips, "diff.shift_trips",
                  "must be in [1, evidence_trips]")
         _require(self.shift_distance_m > 0, "diff.shift_distance_m", "must be > 0")

@@ -4,11 +4,13 @@ The fuser's score says how much of the *window* supports an element; a map chang
 the *recent* trips to be heard. Evidence is taken from the window's trips themselves, so
 it is the same whatever fuser produced the geometry:
 
-* A trip *covers* an element when at least ``cover_share`` of the element's resampled
-  points lie inside the trip's coverage ring (``LocalTrip.coverage_m``). A trip without a
-  coverage ring covers every element (it claims to have looked everywhere). An element
-  missing inside a trip's coverage is evidence that it is gone; outside it is no evidence
-  at all.
+* A trip *covers* an element when the part of the element inside the trip's coverage
+  (``LocalTrip.coverage_m``; without a ring, estimated from where the trip's own pieces
+  lie, as the classical fuser estimates it: ``fusion.coverage.Coverage``) is at least
+  ``min(sight_length_m, cover_share * length)`` long; ``pass_weights`` gives the covered
+  share, the weight of the pass in the existence test (``existence``): a trip that looked
+  at a part of an element says little about the rest of it. An element missing inside a
+  trip's coverage is evidence that it is gone; outside it is no evidence at all.
 * A covering trip *observes* an element when at least ``observe_share`` of the element's
   covered points lie within ``observe_distance_m`` of a piece of the same class reported
   by the trip (clipped to the tile, resampled like the element). Measuring point by point
@@ -29,7 +31,8 @@ import numpy as np
 import shapely
 from numpy.typing import NDArray
 
-from egcvmap_stream.domain import ElementClass, MapElement
+from egcvmap_stream.domain import ElementClass, LocalTrip, MapElement, TileExtent
+from egcvmap_stream.fusion.coverage import Coverage
 from egcvmap_stream.updater.config import DiffConfig
 from egcvmap_stream.updater.identity import ResampleCache, resampled_stack
 
@@ -42,20 +45,46 @@ UNCOVERED = -1
 
 @dataclass(frozen=True, slots=True)
 class TripEvidence:
-    """One window trip as evidence: its resampled pieces by class, its coverage polygon."""
+    """One window trip as evidence: its resampled pieces by class, where it looked.
+
+    ``coverage``: the trip's coverage polygon, its estimated coverage raster, or None for
+    evidence built by hand that looked everywhere.
+    """
 
     observations: Observations
-    coverage: shapely.Polygon | None
+    coverage: shapely.Polygon | Coverage | None
 
     @classmethod
     def of(cls, observations: Observations, coverage_m: NDArray[np.float64] | None) -> TripEvidence:
-        """``coverage_m``: the trip's coverage ring in tile-local metres (None: unknown)."""
+        """``coverage_m``: the trip's coverage ring in tile-local metres (None: everywhere)."""
         area = None
         if coverage_m is not None and len(coverage_m) >= 3:
             polygon = shapely.make_valid(shapely.polygons(np.vstack([coverage_m, coverage_m[:1]])))
             shapely.prepare(polygon)
             area = polygon
         return cls(observations, area)
+
+    @classmethod
+    def of_trip(
+        cls, observations: Observations, coverage_m: NDArray[np.float64] | None, extent: TileExtent,
+        config: DiffConfig,
+    ) -> TripEvidence:
+        """The trip's ring when it sent one, else its coverage estimated from its own pieces."""
+        if coverage_m is not None and len(coverage_m) >= 3:
+            return cls.of(observations, coverage_m)
+        stacks = [p for p in observations.values() if len(p)]
+        samples = [(np.zeros(len(p), dtype=np.intp), p) for p in stacks]
+        trip = LocalTrip("", "", 0, ())  # Coverage.build reads only its coverage_m (none)
+        raster = Coverage.build([trip], samples, extent, config.coverage_cell_m, config.coverage_dilate_m)
+        return cls(observations, raster)
+
+    def covers(self, points: NDArray[np.float64]) -> NDArray[np.bool_]:
+        """Whether each of ``points`` ``(..., 2)`` lies where the trip looked."""
+        if self.coverage is None:
+            return np.ones(points.shape[:-1], dtype=bool)
+        if isinstance(self.coverage, Coverage):
+            return self.coverage.covered(points.reshape(-1, 2))[0].reshape(points.shape[:-1])
+        return shapely.contains_xy(self.coverage, points[..., 0], points[..., 1])
 
 
 def nearest_vectors(
@@ -302,11 +331,8 @@ def evidence_matrices(
     reach = max(radii)
     stack = resampled_stack(elements, config.resample_points, cache)
     pts = stack[None] - np.asarray(offsets, dtype=np.float64)[:, None, None, :]  # (T, E, n, 2): trip frames
-    inside = np.ones(pts.shape[:3], dtype=bool)
-    for t, trip in enumerate(trips):
-        if trip.coverage is not None:
-            inside[t] = shapely.contains_xy(trip.coverage, pts[t, ..., 0], pts[t, ..., 1])
-    covered = ~(inside.mean(axis=2) < config.cover_share)  # (T, E); all without a ring
+    inside = _inside(pts, trips)
+    covered = _covering(inside, stack, elements, config)  # (T, E)
     classes = [e.cls for e in elements]
     for cls in set(classes):
         of_cls = np.array([c is cls for c in classes])
@@ -336,9 +362,44 @@ def evidence_matrices(
         dist = np.where(found, np.hypot(ox, oy), np.inf).reshape(sub.shape[:2])
         ins = inside[tt, ee]
         for o, radius in zip(out, radii, strict=True):
-            share = (ins & (dist < radius)).sum(axis=1) / ins.sum(axis=1)
+            share = (ins & (dist < radius)).sum(axis=1) / np.maximum(ins.sum(axis=1), 1)
             o[ee, tt] = np.where(share >= config.observe_share, OBSERVED, MISSED)
     return out
+
+
+def pass_weights(
+    elements: Sequence[MapElement],
+    trips: Sequence[TripEvidence],
+    offsets: Sequence[NDArray[np.float64]],
+    config: DiffConfig,
+    cache: ResampleCache | None = None,
+) -> NDArray[np.float64]:
+    """``(E, T)``: each covering pass's weight, the covered share of the element; 0 if not covering."""
+    out = np.zeros((len(elements), len(trips)))
+    if not elements or not trips:
+        return out
+    stack = resampled_stack(elements, config.resample_points, cache)
+    pts = stack[None] - np.asarray(offsets, dtype=np.float64)[:, None, None, :]
+    inside = _inside(pts, trips)
+    return np.where(_covering(inside, stack, elements, config), inside.mean(axis=2), 0.0).T
+
+
+def _inside(pts: NDArray[np.float64], trips: Sequence[TripEvidence]) -> NDArray[np.bool_]:
+    """``(T, E, n)``: which of each element's points (in each trip's frame) the trip looked at."""
+    return np.stack([trip.covers(pts[t]) for t, trip in enumerate(trips)])
+
+
+def _covering(
+    inside: NDArray[np.bool_], stack: NDArray[np.float64], elements: Sequence[MapElement], config: DiffConfig
+) -> NDArray[np.bool_]:
+    """``(T, E)``: passes whose covered part is at least ``min(sight_length_m, cover_share * length)``."""
+    closed = np.array([e.cls.is_closed for e in elements])
+    seg = np.hypot(*np.moveaxis(np.diff(stack, axis=1), 2, 0)).sum(axis=1)
+    wrap = np.hypot(*(stack[:, 0] - stack[:, -1]).T)
+    length = seg + np.where(closed, wrap, 0.0)  # (E,)
+    share = inside.mean(axis=2)
+    need = np.minimum(config.sight_length_m, config.cover_share * length)
+    return share * length >= need[None, :] - 1e-9
 
 
 def recent_evidence(row: NDArray[np.int8], config: DiffConfig) -> NDArray[np.int8]:

@@ -4,28 +4,28 @@ Steps, for a fused result (tile-local metres) against the previous version's ele
 
 1. Quantise: points to whole millimetres, consecutive duplicates dropped (elements left
    with fewer than their class's ``min_points`` are dropped), scores to 1e-4.
-2. Candidates: fused elements with ``score >= min(evidence_min_score, keep_min_score)``
-   (a ``None`` score counts as 1).
+2. Candidates: every fused element (its score plays no part: a planner filters by score).
 3. Ids: candidates are matched one to one to previous elements of the same class when
    one lies along the other within ``match_distance_m`` (``identity.match_one_to_one``).
-4. Existence by evidence (``evidence``): each window trip is laid onto the previous map
-   (``trip_offset``) and says, per element, observed / missed / not covered; the verdict
-   of the most recent ``evidence_trips`` covering trips is *observed* (all observed),
-   *missed* (all missed), *mixed*, or *unknown* (fewer covering trips); a previous
-   element *unknown* whose covering trips (the most recent ``evidence_trips``) observed it
-   more often than they missed it counts as *mixed*. A matched previous element that
-   not all those trips observe within ``move_distance_m`` (nor its candidate), but that at
-   least ``shift_trips`` of them see displaced alike by ``shift_distance_m`` or more
+4. Existence by a sequential test (``existence``): each window trip is laid onto the
+   previous map (``trip_offset``) and says, per element, observed / missed / not covered,
+   with a weight (``evidence.pass_weights``). A previous element's test (kept with the
+   version, across every trip the tile received) advances by the trips new since the
+   previous version; a candidate's test runs over the whole window from ``llr = 0``. A
+   matched previous element that not all of the most recent ``evidence_trips`` covering
+   trips observe within ``move_distance_m`` (nor its candidate), but that at least
+   ``shift_trips`` of them see displaced alike by ``shift_distance_m`` or more
    (``recent_shift``: faint old paint seen by a few trips does not hold it back), moves by
-   the median displacement (modified) unless it would then lie along another previous
-   element (``explained_share``). Otherwise: *missed* (``observe_distance_m``) ->
-   removed, unless its matched candidate is *observed* within ``move_distance_m`` (then
-   modified to it); *observed* or *mixed* -> kept, matched or not (an unmatched one lying
-   along another kept element, a merged fragment, is removed); *unknown* -> kept only
-   when matched by a candidate with ``score >= keep_min_score``. An unmatched candidate
-   is added when *observed*, or *unknown* with ``score >= add_min_score``, and not lying
-   along a kept element (``explained_share``); it gets a new id ``<tile>-<version>-<n>``,
-   ``n`` counting new elements in fused order.
+   the median displacement (modified, its test as before: it was seen displaced, not
+   missing) unless it would then lie along another previous element
+   (``explained_share``). Otherwise a previous element whose test rejects it is removed,
+   unless its matched candidate's test does not and the most recent ``evidence_trips``
+   covering trips all observe the candidate within ``move_distance_m`` (then modified to
+   it); any other is kept, matched or not (an unmatched one lying along another kept
+   element, a merged fragment, is removed). An unmatched candidate is added unless its
+   test over the window rejects it (``Existence.published``) or it lies along a kept
+   element (``explained_share``); it gets a new id ``<tile>-<version>-<n>``, ``n``
+   counting new elements in fused order.
 5. Geometric hysteresis: a kept matched element keeps its previous geometry (score and
    support verbatim) unless (a) the candidate's line extends beyond it by
    ``extent_tolerance_m``, or (b) more of the recent covering trips observe the
@@ -82,11 +82,13 @@ from egcvmap_stream.updater.evidence import (
     TripEvidence,
     evidence_matrices,
     explained_share,
+    pass_weights,
     point_to_polylines_min,
     recent_evidence,
     recent_shift,
     trip_offsets,
 )
+from egcvmap_stream.updater.existence import Existence, advance
 from egcvmap_stream.updater.hashing import quantise_points_m, quantise_score
 from egcvmap_stream.updater.identity import (
     ResampleCache,
@@ -103,6 +105,7 @@ class Reconciled:
 
     elements: tuple[MapElement, ...]
     standard_errors_m: tuple[float, ...]
+    existence: tuple[Existence, ...]
     added: int
     removed: int
     modified: int
@@ -202,22 +205,25 @@ def positional_tolerance(
 def reconcile(
     previous: Sequence[MapElement],
     previous_se_m: Sequence[float],
+    previous_existence: Sequence[Existence],
     fused: Sequence[MapElement],
     trips: Sequence[TripEvidence],
+    fresh: Sequence[bool],
     tile: str,
     version: int,
     config: DiffConfig,
 ) -> Reconciled:
     """Steps 2-5 for already quantised ``fused`` elements; ``version`` names new ids.
 
-    ``trips``: the fused window's trips as evidence, oldest first. ``previous_se_m[i]`` is
-    the standard error recorded when ``previous[i]``'s geometry was set; the result records
-    the same for its elements (carried over when unchanged).
+    ``trips``: the fused window's trips as evidence, oldest first; ``fresh[t]``: whether
+    trip ``t`` is new since the previous version (only new trips advance a published
+    element's test). ``previous_se_m[i]`` and ``previous_existence[i]`` are the standard
+    error recorded when ``previous[i]``'s geometry was set and its existence test; the
+    result records the same for its elements.
     """
     if not trips:
-        return Reconciled((), (), 0, len(previous), 0, 0)  # an empty window supports nothing
-    floor = min(config.evidence_min_score, config.keep_min_score)
-    candidates = [e for e in fused if _score(e) >= floor]
+        return Reconciled((), (), (), 0, len(previous), 0, 0)  # an empty window supports nothing
+    candidates = list(fused)
     cache = ResampleCache()  # every element is resampled once
     pairs = match_one_to_one(previous, candidates, config.match_distance_m, config.resample_points, cache)
     matched_prev = {i: j for i, j, _ in pairs}
@@ -225,19 +231,24 @@ def reconcile(
     se = standard_errors(candidates, [t.observations for t in trips], config, cache)
     offsets = trip_offsets([t.observations for t in trips], previous, config, cache)
     radii = (config.observe_distance_m, config.move_distance_m)
-    evidence, close = evidence_matrices([*previous, *candidates], trips, offsets, config, radii, cache)
-    evidence_prev, evidence_cur = evidence[: len(previous)], evidence[len(previous) :]
-    close_prev, close_cur = close[: len(previous)], close[len(previous) :]
-    result: list[tuple[MapElement, float]] = []
-    lost: list[int] = []  # unmatched, but still observed where trips look
+    everything = [*previous, *candidates]
+    evidence, close = evidence_matrices(everything, trips, offsets, config, radii, cache)
+    weights = pass_weights(everything, trips, offsets, config, cache)
+    new = np.asarray(fresh, dtype=bool)
+    tested = [advance(previous_existence[i], e.cls, (evidence[i, new] == OBSERVED).tolist(),
+                      weights[i, new].tolist(), config) for i, e in enumerate(previous)]
+    k = len(previous)
+    proposed = [advance(Existence(), e.cls, (evidence[k + j] == OBSERVED).tolist(), weights[k + j].tolist(),
+                        config) for j, e in enumerate(candidates)]
+    close_prev, close_cur = close[:k], close[k:]
+    result: list[tuple[MapElement, float, Existence]] = []
+    lost: list[int] = []  # unmatched, but its test still says it exists
     added = modified = unchanged = 0
     for i, prev in enumerate(previous):
-        seen = _verdict(evidence_prev[i], config)
-        if seen == UNKNOWN and _leaning_observed(evidence_prev[i], config):
-            seen = MIXED  # few covering trips, most of them saw it: no evidence it is gone
+        exists = tested[i].published
         j = matched_prev.get(i)
         if j is None:
-            if seen in (OBSERVED_ALL, MIXED):
+            if exists:
                 lost.append(i)
             continue
         cand = candidates[j]
@@ -246,43 +257,46 @@ def reconcile(
             if shift is not None and float(np.hypot(*shift)) >= config.shift_distance_m:
                 points = quantise_points_m(prev.points + shift)
                 shifted = MapElement(prev.cls, points, prev.score, prev.element_id, prev.support)
-                others = [e for k, e in enumerate(previous) if k != i]
+                others = [e for n, e in enumerate(previous) if n != i]
                 if explained_share(shifted, others, config, cache) < config.observe_share:
-                    result.append((shifted, previous_se_m[i]))
+                    # Seen displaced, not missing: its test goes on where it now is.
+                    result.append((shifted, previous_se_m[i], previous_existence[i]))
                     modified += 1
                     continue  # the recent trips see it moved alike, not onto another element
-        if seen == MISSED_ALL and _verdict(close_cur[j], config) != OBSERVED_ALL:
-            continue  # gone, and the fused element near it is not what trips see now
-        if seen == UNKNOWN and _score(cand) < config.keep_min_score:
-            continue  # too few covering trips: the score decides
+        if not exists:
+            if not proposed[j].published or _verdict(close_cur[j], config) != OBSERVED_ALL:
+                continue  # gone, and the fused element near it is not what trips see now
+            moved = MapElement(cand.cls, cand.points, cand.score, prev.element_id, cand.support)
+            result.append((moved, se[j], proposed[j]))  # gone from there, but seen where fused
+            modified += 1
+            continue
         better = _observed_recently(close_cur[j], config) > _observed_recently(close_prev[i], config)
-        if seen != MISSED_ALL and not _moved(prev, cand, previous_se_m[i], se[j], not better, config, cache):
-            result.append((prev, previous_se_m[i]))
+        if not _moved(prev, cand, previous_se_m[i], se[j], not better, config, cache):
+            result.append((prev, previous_se_m[i], tested[i]))
             unchanged += 1
         else:
             moved = MapElement(cand.cls, cand.points, cand.score, prev.element_id, cand.support)
-            result.append((moved, se[j]))
+            result.append((moved, se[j], tested[i]))
             modified += 1
     for i in lost:  # kept unless it lies along an element kept or moved there (a merged fragment)
-        if explained_share(previous[i], [e for e, _ in result], config, cache) < config.observe_share:
-            result.append((previous[i], previous_se_m[i]))
+        if explained_share(previous[i], [e for e, _, _ in result], config, cache) < config.observe_share:
+            result.append((previous[i], previous_se_m[i], tested[i]))
             unchanged += 1
     for j, cand in enumerate(candidates):
-        if j in matched_cur:
+        if j in matched_cur or not proposed[j].published:
             continue
-        seen = _verdict(evidence_cur[j], config)
-        if not (seen == OBSERVED_ALL or (seen == UNKNOWN and _score(cand) >= config.add_min_score)):
-            continue
-        if explained_share(cand, [e for e, _ in result], config, cache) >= config.observe_share:
+        if explained_share(cand, [e for e, _, _ in result], config, cache) >= config.observe_share:
             continue  # a piece of an element already in the map (a fragment, a longer cut)
         element_id = new_element_id(tile, version, added)
-        result.append((MapElement(cand.cls, cand.points, cand.score, element_id, cand.support), se[j]))
+        result.append((MapElement(cand.cls, cand.points, cand.score, element_id, cand.support), se[j],
+                       proposed[j]))
         added += 1
     previous_ids = {p.element_id for p in previous}
-    removed = len(previous) - sum(1 for e, _ in result if e.element_id in previous_ids)
+    removed = len(previous) - sum(1 for e, _, _ in result if e.element_id in previous_ids)
     result.sort(key=lambda r: r[0].element_id or "")
     return Reconciled(
-        tuple(e for e, _ in result), tuple(s for _, s in result), added, removed, modified, unchanged
+        tuple(e for e, _, _ in result), tuple(s for _, s, _ in result), tuple(x for _, _, x in result),
+        added, removed, modified, unchanged,
     )
 
 
@@ -306,12 +320,6 @@ def _verdict(row: NDArray[np.int8], config: DiffConfig) -> str:
     if (recent == MISSED).all():
         return MISSED_ALL
     return MIXED
-
-
-def _leaning_observed(row: NDArray[np.int8], config: DiffConfig) -> bool:
-    """Whether the most recent covering trips observed the element more often than they missed it."""
-    recent = recent_evidence(row, config)
-    return int((recent == OBSERVED).sum()) > int((recent == MISSED).sum())
 
 
 def _observed_recently(row: NDArray[np.int8], config: DiffConfig) -> int:
@@ -365,7 +373,3 @@ def displacement(
     grown = float(point_to_polylines_min(stack_b[0, [0, -1]], stack_a, False).max())
     shrunk = float(point_to_polylines_min(stack_a[0, [0, -1]], stack_b, False).max())
     return min(a_to_b, b_to_a), grown, shrunk
-
-
-def _score(element: MapElement) -> float:
-    return 1.0 if element.score is None else element.score

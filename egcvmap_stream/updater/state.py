@@ -11,6 +11,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field
 
 from egcvmap_stream.domain import MapElement, TripBatch, TripKey
+from egcvmap_stream.updater.existence import Existence
 from egcvmap_stream.updater.triggers import Pending
 
 
@@ -45,7 +46,11 @@ class PublishedState:
     ``elements_m``: sorted by ``element_id``, points whole millimetres (as metres), scores
     multiples of 1e-4: the exact values the content hash covers. ``standard_errors_m``:
     aligned with ``elements_m``, each geometry's positional standard error when it was set
-    (the hysteresis compares later fusions against it).
+    (the hysteresis compares later fusions against it). ``existence``: aligned with
+    ``elements_m``, each element's existence test after every trip the tile received
+    (empty in states stored before the test was kept: each element then counts as
+    accepted). ``tested_trips``: the trips of the fused window behind this version, which
+    the tests have taken in (a later fusion advances them by the others only).
     """
 
     version: int
@@ -57,10 +62,14 @@ class PublishedState:
     content_hash: str
     elements_m: tuple[MapElement, ...]
     standard_errors_m: tuple[float, ...]
+    existence: tuple[Existence, ...] = ()
+    tested_trips: tuple[TripKey, ...] = ()
 
     def __post_init__(self) -> None:
         if len(self.standard_errors_m) != len(self.elements_m):
             raise ValueError("standard_errors_m must align with elements_m")
+        if self.existence and len(self.existence) != len(self.elements_m):
+            raise ValueError("existence must align with elements_m")
 
 
 @dataclass(frozen=True, slots=True)

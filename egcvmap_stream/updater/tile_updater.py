@@ -31,6 +31,7 @@ from egcvmap_stream.tiles import TileFrame
 from egcvmap_stream.updater.config import UpdaterConfig
 from egcvmap_stream.updater.diff import diff_updates, empty_update
 from egcvmap_stream.updater.evidence import TripEvidence
+from egcvmap_stream.updater.existence import ACCEPTED, Existence, thresholds
 from egcvmap_stream.updater.hashing import content_hash_local
 from egcvmap_stream.updater.hysteresis import quantise_fused, reconcile, trip_observations
 from egcvmap_stream.updater.state import PublishedState, UpdaterCounters, UpdaterState
@@ -220,9 +221,12 @@ class TileUpdater:
         self._prune_observations()
         previous = () if self._latest is None else self._latest.elements_m
         previous_se = () if self._latest is None else self._latest.standard_errors_m
+        tested = set() if self._latest is None else set(self._latest.tested_trips)
+        fresh = [k not in tested for k in request.trip_keys]
         version = self.version + 1
         result = reconcile(
-            previous, previous_se, fused, observations, self.tile, version, cfg
+            previous, previous_se, self._existence_of_latest(), fused, observations, fresh, self.tile,
+            version, cfg,
         )
         latest = self._latest
         if (
@@ -243,6 +247,8 @@ class TileUpdater:
             content_hash=content_hash_local(result.elements),
             elements_m=result.elements,
             standard_errors_m=result.standard_errors_m,
+            existence=result.existence,
+            tested_trips=request.trip_keys,
         )
         before = self._latest_update or empty_update(self.tile)
         update = self._to_update(published)
@@ -297,11 +303,21 @@ class TileUpdater:
             self._counts["expired"] += len(expired)
             self._pending = self._pending.with_expiry(now_ns)
 
+    def _existence_of_latest(self) -> tuple[Existence, ...]:
+        """The latest version's tests; a state stored without them counts each element accepted."""
+        if self._latest is None:
+            return ()
+        if self._latest.existence or not self._latest.elements_m:
+            return self._latest.existence
+        accepted = Existence(llr=thresholds(self._config.diff)[1], decision=ACCEPTED)
+        return (accepted,) * len(self._latest.elements_m)
+
     def _observations_of(self, key: TripKey, trip: LocalTrip) -> TripEvidence:
         obs = self._observations.get(key)
         if obs is None:
-            pieces = trip_observations(trip, self._extent, self._config.diff.resample_points)
-            obs = TripEvidence.of(pieces, trip.coverage_m)
+            cfg = self._config.diff
+            pieces = trip_observations(trip, self._extent, cfg.resample_points)
+            obs = TripEvidence.of_trip(pieces, trip.coverage_m, self._extent, cfg)
             self._observations[key] = obs
         return obs
 

@@ -1,0 +1,120 @@
+"""Whether an element exists: Wald's sequential probability ratio test, one per element.
+
+Each pass that covers an element (``evidence``) is one Bernoulli observation: seen or not.
+Two hypotheses: *exists* (a real marking, seen on a share ``p1`` of the passes that cover
+it) against *absent* (removed, or a false positive of the fuser, still "seen" on a share
+``p0 = removal_rate`` through remnants and perception errors). The log-likelihood ratio
+``llr = sum w_i * l_i``, ``l_i = ln(p1 / p0)`` for a seen pass and ``ln((1 - p1) / (1 - p0))``
+for a missed one, ``w_i`` the pass's weight (the covered share of the element: a pass that
+looked at part of it is weak evidence). Wald's thresholds for error rates ``alpha``,
+``beta``: ``upper = ln((1 - beta) / alpha)`` accepts *exists*, ``lower = ln(beta / (1 - alpha))``
+accepts *absent*; between them the test goes on and nothing changes.
+
+``p1`` is the element's own detection rate, estimated from its history with a per-class
+prior worth ``prior_weight`` passes: ``(seen + prior_weight * prior) / (passes +
+prior_weight)``, kept within ``[min_detection_rate, max_detection_rate]`` (above ``p0``).
+Before each pass, ``p1`` is estimated from the passes before it, so the ratio depends on
+the order of passes only through that estimate.
+
+The test is never closed: the ratio is kept within ``[lower, upper]`` and ``decision``
+remembers the last threshold reached (``ACCEPTED``, ``REJECTED``, or ``UNDECIDED`` before
+either), so a change is decided by the evidence since the last decision, never by a long
+history on one side. An element is published unless its last decision is ``REJECTED``: an
+element never decided follows the fuser that proposed it (the published map is never
+worse than the fuser's for lack of trips), and one rejected comes back only once the test
+accepts it again (a remnant seen now and then does not flicker in and out). A published
+element keeps its test across every trip the tile received (persisted with the version);
+an element the fuser proposes is tested from ``llr = 0`` over the window's trips, oldest
+first.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from egcvmap_stream.domain import ElementClass
+from egcvmap_stream.updater.config import DiffConfig
+
+
+UNDECIDED = 0
+ACCEPTED = 1
+REJECTED = -1
+
+
+@dataclass(frozen=True, slots=True)
+class Existence:
+    """One element's test: its log-likelihood ratio, weighted pass counts, last decision.
+
+    ``passes``: the summed weights of the passes that covered it; ``seen``: of those that
+    also observed it (``seen <= passes``); ``decision``: ``ACCEPTED``, ``REJECTED`` or
+    ``UNDECIDED``.
+    """
+
+    llr: float = 0.0
+    passes: float = 0.0
+    seen: float = 0.0
+    decision: int = UNDECIDED
+
+    @property
+    def published(self) -> bool:
+        """Whether the element belongs in the published map: not rejected since last accepted."""
+        return self.decision != REJECTED
+
+
+def thresholds(config: DiffConfig) -> tuple[float, float]:
+    """``(lower, upper)``: Wald's ``ln(beta / (1 - alpha))`` and ``ln((1 - beta) / alpha)``."""
+    a, b = config.existence_alpha, config.existence_beta
+    return math.log(b / (1.0 - a)), math.log((1.0 - b) / a)
+
+
+def prior_detection_rate(cls: ElementClass, config: DiffConfig) -> float:
+    """The per-class detection rate a new element is credited with."""
+    return {
+        ElementClass.LANE_DIVIDER: config.prior_detection_lane_divider,
+        ElementClass.STOP_LINE: config.prior_detection_stop_line,
+        ElementClass.CROSSWALK: config.prior_detection_crosswalk,
+    }[cls]
+
+
+def detection_rate(state: Existence, cls: ElementClass, config: DiffConfig) -> float:
+    """``p1``: the element's detection rate, its history shrunk towards the class prior."""
+    w = config.prior_weight
+    p1 = (state.seen + w * prior_detection_rate(cls, config)) / (state.passes + w)
+    return min(max(p1, config.min_detection_rate), config.max_detection_rate)
+
+
+def advance(
+    state: Existence,
+    cls: ElementClass,
+    observed: Sequence[bool],
+    weights: Sequence[float],
+    config: DiffConfig,
+) -> Existence:
+    """The test after the passes ``observed[i]`` of weight ``weights[i]`` (zero weights skipped)."""
+    lower, upper = thresholds(config)
+    p0 = config.removal_rate
+    llr, passes, seen, decision = state.llr, state.passes, state.seen, state.decision
+    for hit, w in zip(observed, weights, strict=True):
+        if w <= 0.0:
+            continue
+        p1 = detection_rate(Existence(llr, passes, seen), cls, config)
+        step = math.log(p1 / p0) if hit else math.log((1.0 - p1) / (1.0 - p0))
+        llr = min(max(llr + w * step, lower), upper)
+        passes += w
+        seen += w if hit else 0.0
+        if llr >= upper:
+            decision = ACCEPTED
+        elif llr <= lower:
+            decision = REJECTED
+    return Existence(llr, passes, seen, decision)
+
+
+def expected_passes_to_removal(p1: float, p0: float, alpha: float, beta: float) -> float:
+    """Wald's expected number of passes to accept *absent* from ``llr = 0`` when the truth is ``p0``.
+
+    ``[(1 - beta) ln((1 - beta) / alpha) + beta ln(beta / (1 - alpha))] / KL(p0 || p1)``.
+    """
+    kl = p0 * math.log(p0 / p1) + (1.0 - p0) * math.log((1.0 - p0) / (1.0 - p1))
+    return ((1.0 - beta) * math.log((1.0 - beta) / alpha) + beta * math.log(beta / (1.0 - alpha))) / kl
