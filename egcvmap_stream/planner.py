@@ -18,6 +18,12 @@ elements (``content_hash_of_update``); on a mismatch it resyncs instead of showi
 state. So ``replica(tile)`` is always a version the worker published, exactly.
 
 ``on_change`` runs on the subscriber's own thread with each ``TileChange``.
+
+The worker publishes every element its existence test accepts, with its score and support;
+what score is good enough is the planner's choice: ``min_score`` (default 0, everything)
+filters what ``elements(tile)`` returns and what a ``TileChange`` reports (an element whose
+score falls below it is reported removed, one that rises to it added; a ``None`` score
+counts as 1). ``replica(tile)`` stays the published version, unfiltered.
 """
 
 from __future__ import annotations
@@ -25,7 +31,7 @@ from __future__ import annotations
 import logging
 import threading
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import zenoh
@@ -87,9 +93,13 @@ class TileSubscriber:
         inbox_capacity: int = 10_000,
         clock: Clock | None = None,
         retry_s: float = RETRY_S,
+        min_score: float = 0.0,
     ) -> None:
         if bool(tiles) == (region is not None):
             raise ValueError("give either tiles or a region")
+        if not 0.0 <= min_score <= 1.0:
+            raise ValueError(f"min_score: {min_score!r} not in [0, 1]")
+        self._min_score = min_score
         self._session = session
         self._tiles = tuple(validate_tile(t, "tiles[]") for t in tiles)
         self._region = validate_shard(region, "region") if region is not None else None
@@ -150,6 +160,11 @@ class TileSubscriber:
     def replica(self, tile: str) -> TileUpdate | None:
         with self._cond:
             return self._replicas.get(tile)
+
+    def elements(self, tile: str) -> tuple[MapElement, ...]:
+        """The replica's elements with ``score >= min_score`` (WGS84); empty before any version."""
+        current = self.replica(tile)
+        return () if current is None else self._filtered(current).elements
 
     def versions(self) -> dict[str, int]:
         with self._cond:
@@ -311,8 +326,18 @@ class TileSubscriber:
             self._replicas[new.tile] = new
             self._cond.notify_all()
         if self._on_change is not None:
+            if self._min_score > 0.0:  # the change as the planner sees it, through its cut
+                seen = diff_updates(self._filtered(base), self._filtered(new))
+                added, removed, modified = seen.added, seen.removed, seen.modified
             change = TileChange(new.tile, new.version, base.version, added, removed, modified, new, resynced)
             try:
                 self._on_change(change)
             except Exception:  # the replica must keep going whatever a callback does
                 log.exception("on_change callback failed for tile %s version %d", new.tile, new.version)
+
+    def _filtered(self, update: TileUpdate) -> TileUpdate:
+        """``update`` with only the elements scored at least ``min_score`` (its hash not theirs)."""
+        if self._min_score <= 0.0:
+            return update
+        kept = tuple(e for e in update.elements if (1.0 if e.score is None else e.score) >= self._min_score)
+        return replace(update, elements=kept)

@@ -118,7 +118,7 @@ def test_config_round_trips_through_plain_data() -> None:
     {"window": {"bogus": 1}},
     {"triggers": []},
     {"extra": {}},
-    {"diff": {"add_min_score": 0.3, "keep_min_score": 0.4}},
+    {"diff": {"removal_rate": 0.5, "min_detection_rate": 0.4}},
     {"diff": {"tolerance_floor_m": True}},
     [],
 ])

@@ -1,0 +1,239 @@
+"""The published map against the fuser's own: quality, churn, flicker, false removals, change latency.
+
+Streams tiles trip by trip through ``TileUpdater`` (default configuration, 10-trip window,
+each trip fused at once) with the classical fuser, in three settings:
+
+* ``contract``: simulator single-tile scenes sent as a client written from the contract
+  alone would send them: no coverage, no scores, no condition;
+* ``scenes``: the same scenes with the simulator's coverage rings, scores and conditions;
+* ``districts``: every tile of simulated 3x3-tile districts (``split_trip``), with coverage.
+
+Per setting it prints the mAP (``evaluation.evaluate``, each tile's box) of the final
+published maps and of the offline fusion of exactly the trips of each tile's final window
+(``fuser.fuse(trips, extent)``, what ``egcvmap fuse-dataset`` runs), the steady-state churn
+(elements added, removed or modified per element-version once the window is full), the
+flicker (an element removed and a same-class one re-added where it was within 20 versions,
+or added and removed again within 20 versions; per element-version) and the false removals
+(published elements matching the truth, 80 % of their points within 1 m, that were
+removed at some point although the truth never changed; share of such elements).
+
+Map change (``--changes``): single-tile scenes whose map changes at trip ``--change-at``
+(a crosswalk removed; a crosswalk added) give the latency in trips whose coverage holds
+the change until the published map shows it for good, next to Wald's expected sample size
+for the element's measured detection rate ``p1`` (its test's seen / passes before the
+change) and ``p0`` (the share of covering trips after the change that still reported it:
+remnants, false positives), floored at 0.02.
+
+    .venv/bin/python bench/bench_publication.py [--scenes 4] [--trips 40] [--seed 900000]
+        [--districts 1] [--district-trips 80] [--changes 4]
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from bench_map_change import GONE, SHOWN, matched_share, observes
+from bench_updater import TILE, to_batch
+
+from egcvmap_stream.domain import Condition, MapElement, TripBatch
+from egcvmap_stream.evaluation import EvalConfig, evaluate
+from egcvmap_stream.fusion.factory import make_fuser
+from egcvmap_stream.sim import ChangeConfig, DistrictConfig, SimConfig, simulate_district, simulate_scene
+from egcvmap_stream.tiles import TileFrame, split_trip
+from egcvmap_stream.updater import UpdaterConfig
+from egcvmap_stream.updater.config import TriggerConfig, WindowConfig
+from egcvmap_stream.updater.existence import expected_passes_to_removal
+
+FLICKER_VERSIONS = 20
+CONFIG = UpdaterConfig(window=WindowConfig(max_age_ns=10**18, max_future_skew_ns=10**18),
+                       triggers=TriggerConfig(debounce_ns=0, max_pending_trips=1))
+
+
+@dataclass
+class Tally:
+    """Figures of one setting, summed over its tiles."""
+
+    truths: list[list[MapElement]] = field(default_factory=list)
+    published: list[list[MapElement]] = field(default_factory=list)
+    offline: list[list[MapElement]] = field(default_factory=list)
+    touched: int = 0
+    held: int = 0
+    flicker: int = 0
+    real: int = 0
+    falsely_removed: int = 0
+
+
+def contract_only(batch: TripBatch) -> TripBatch:
+    """What a client from the contract alone sends: elements without scores, nothing optional."""
+    return TripBatch(batch.vehicle_id, batch.trip_id, batch.tile, batch.captured_at_ns,
+                     tuple(MapElement(e.cls, e.points) for e in batch.elements), Condition.UNKNOWN, None)
+
+
+def run_tile(tile: str, batches: Iterable[TripBatch], truth: Sequence[MapElement], tally: Tally) -> None:
+    """Stream ``batches`` (capture order) through one updater; add the tile's figures to ``tally``."""
+    frame = TileFrame(tile)
+    updater, fuser = CONFIG.build(tile), make_fuser("classical")
+    fused: list[MapElement] = []
+    history: list[tuple[list[MapElement], list[MapElement]]] = []  # per version: added, removed
+    real_ids: set[str] = set()
+    removed_real: set[str] = set()
+    accepted = 0
+    for batch in batches:
+        before = {e.element_id: e for e in (updater.latest_update().elements if updater.latest_update() else ())}
+        if not updater.on_batch(batch, batch.captured_at_ns).accepted:
+            continue
+        accepted += 1
+        request = updater.poll(batch.captured_at_ns)
+        if request is None:
+            continue
+        fused = list(fuser.fuse(request.trips, request.extent))
+        pub = updater.on_fused(request, fused, batch.captured_at_ns, fuser.name, fuser.model_id)
+        if pub is None:
+            continue
+        local = lambda e: e.with_points(frame.to_local(e.points))  # noqa: E731
+        added = [local(e) for e in pub.diff.added]
+        gone = [local(before[i]) for i in pub.diff.removed]
+        for e in pub.diff.added:
+            if matched_share(truth, local(e), 1.0) >= SHOWN:
+                real_ids.add(e.element_id or "")
+        removed_real |= set(pub.diff.removed) & real_ids
+        if accepted > CONFIG.window.max_trips:
+            d = pub.diff
+            tally.touched += len(d.added) + len(d.removed) + len(d.modified)
+            tally.held += len(pub.update.elements)
+            tally.flicker += flickers(history[-FLICKER_VERSIONS:], added, gone)
+        history.append((added, gone))
+    latest = updater.latest_update()
+    if latest is None:
+        return
+    tally.truths.append(list(truth))
+    tally.published.append([e.with_points(frame.to_local(e.points)) for e in latest.elements])
+    tally.offline.append(fused)
+    tally.real += len(real_ids)
+    tally.falsely_removed += len(removed_real)
+
+
+def flickers(recent: Sequence[tuple[list[MapElement], list[MapElement]]], added: Sequence[MapElement],
+             removed: Sequence[MapElement]) -> int:
+    """Elements of this version's diff that undo a change of the last versions at the same place."""
+    def same(a: MapElement, b: MapElement) -> bool:
+        return a.cls is b.cls and matched_share([b], a, 1.0) >= SHOWN
+
+    count = sum(any(same(e, r) for _, rs in recent for r in rs) for e in added)
+    return count + sum(any(same(e, a) for ads, _ in recent for a in ads) for e in removed)
+
+
+def report(name: str, tally: Tally, frame_size_m: float) -> None:
+    cfg = EvalConfig(half_range_m=frame_size_m / 2)
+    published = evaluate(tally.truths, tally.published, cfg).mean_ap
+    offline = evaluate(tally.truths, tally.offline, cfg).mean_ap
+    versions = max(tally.held, 1)
+    print(f"{name:>9}: {len(tally.truths)} tiles; final published {published:.1f} mAP, offline fusion of the "
+          f"final windows {offline:.1f} mAP ({published - offline:+.1f}); churn "
+          f"{100 * tally.touched / versions:.2f} %, flicker {100 * tally.flicker / versions:.3f} % per "
+          f"element-version; false removals {tally.falsely_removed}/{tally.real} real elements "
+          f"({100 * tally.falsely_removed / max(tally.real, 1):.1f} %)")
+
+
+def change_latency(seed: int, kind: str, trips: int, at: int) -> tuple[int, float, float, float] | None:
+    """``(covering trips until shown, p1, p0, Wald's expected passes)``; None: no such change."""
+    scene = simulate_scene(seed, SimConfig(n_trips=trips, change=ChangeConfig(at_trip=at, kinds=(kind,))))
+    change = scene.change
+    if change is None or len(change.added) + len(change.removed) != 1:
+        return None
+    target = (change.removed or change.added)[0]
+    frame = TileFrame(TILE)
+    updater, fuser = CONFIG.build(TILE), make_fuser("classical")
+    shown_at: int | None = None
+    covering = seen_before = passes_before = seen_after = passes_after = 0
+    for i, trip in enumerate(scene.trips):
+        batch = to_batch(trip, frame)
+        updater.on_batch(batch, trip.captured_at_ns)
+        request = updater.poll(trip.captured_at_ns)
+        if request is not None:
+            updater.on_fused(request, fuser.fuse(request.trips, request.extent), trip.captured_at_ns,
+                             fuser.name, fuser.model_id)
+        looked = observes(trip.coverage_m, [target])
+        reported = matched_share(trip.elements, target, 1.0) >= 0.3
+        if i < at:
+            passes_before += looked
+            seen_before += looked and reported
+            continue
+        passes_after += looked
+        seen_after += looked and reported
+        covering += looked
+        latest = updater.latest_update()
+        shown = [e.with_points(frame.to_local(e.points)) for e in (latest.elements if latest else ())]
+        ok = matched_share(shown, target) >= SHOWN if change.added else matched_share(shown, target) <= GONE
+        if not ok:
+            shown_at = None
+        elif shown_at is None:
+            shown_at = covering
+    if shown_at is None:
+        return -1, 0.0, 0.0, float("nan")
+    if change.removed:
+        p1, p0 = seen_before / max(passes_before, 1), seen_after / max(passes_after, 1)
+    else:  # an added marking: seen at p1 after the change, at p0 (false positives) before it
+        p1, p0 = seen_after / max(passes_after, 1), seen_before / max(passes_before, 1)
+    p1, p0 = min(p1, 0.98), max(p0, 0.02)
+    ess = expected_passes_to_removal(p1, p0, 0.02, 0.02) if p1 > p0 else math.inf
+    return shown_at, p1, p0, ess
+
+
+def passes_from_decided(p1: float, p0: float) -> float:
+    """Expected passes from one of Wald's thresholds (2%) to the other: ``2 ln 49 / KL(p0 || p1)``."""
+    kl = p0 * math.log(p0 / p1) + (1 - p0) * math.log((1 - p0) / (1 - p1))
+    return 2 * math.log(49.0) / kl
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--scenes", type=int, default=4)
+    parser.add_argument("--trips", type=int, default=40)
+    parser.add_argument("--seed", type=int, default=900_000)
+    parser.add_argument("--districts", type=int, default=1)
+    parser.add_argument("--district-trips", type=int, default=80)
+    parser.add_argument("--changes", type=int, default=4, help="scenes per change kind")
+    parser.add_argument("--change-at", type=int, default=20)
+    args = parser.parse_args()
+    frame = TileFrame(TILE)
+    seeds = range(args.seed, args.seed + args.scenes)
+    print(f"seeds {args.seed}..{args.seed + args.scenes - 1}, {args.trips} trips per scene, "
+          f"{args.districts} districts of {args.district_trips} trips")
+    for name, strip in (("contract", True), ("scenes", False)):
+        tally = Tally()
+        for seed in seeds:
+            scene = simulate_scene(seed, SimConfig(n_trips=args.trips))
+            batches = [to_batch(t, frame) for t in scene.trips]
+            run_tile(TILE, [contract_only(b) if strip else b for b in batches], scene.ground_truth, tally)
+        report(name, tally, frame.extent().size_m)
+    tally = Tally()
+    for seed in range(args.seed, args.seed + args.districts):
+        district = simulate_district(seed, DistrictConfig(n_trips=args.district_trips, change_at_fraction=None))
+        by_tile: dict[str, list[TripBatch]] = {}
+        for trip in district.trips:
+            for batch in split_trip(trip):
+                by_tile.setdefault(batch.tile, []).append(batch)
+        for tile in district.tiles:
+            if len(by_tile.get(tile, ())) >= CONFIG.window.max_trips:
+                run_tile(tile, by_tile[tile], district.ground_truth_tile(tile), tally)
+    report("districts", tally, TileFrame(district.tiles[0]).extent().size_m)
+    for kind in ("crosswalk_removed", "crosswalk_added"):
+        for seed in seeds[: args.changes]:
+            got = change_latency(seed, kind, args.trips, args.change_at)
+            if got is None:
+                print(f"{kind} seed {seed}: n/a")
+                continue
+            at, p1, p0, ess = got
+            when = "never" if at < 0 else f"{at} covering trips"
+            print(f"{kind} seed {seed}: shown after {when}; p1 {p1:.2f}, p0 {p0:.2f}: Wald's expected "
+                  f"{ess:.1f} from llr 0, {passes_from_decided(p1, p0):.1f} from the opposite threshold; "
+                  f"ratio to Wald {at / ess if at > 0 else float('nan'):.2f}")
+
+
+if __name__ == "__main__":
+    main()
