@@ -35,7 +35,6 @@ import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 
-import numpy as np
 from bench_map_change import GONE, SHOWN, matched_share, observes
 from bench_updater import TILE, to_batch
 
@@ -83,7 +82,8 @@ def run_tile(tile: str, batches: Iterable[TripBatch], truth: Sequence[MapElement
     removed_real: set[str] = set()
     accepted = 0
     for batch in batches:
-        before = {e.element_id: e for e in (updater.latest_update().elements if updater.latest_update() else ())}
+        latest = updater.latest_update()
+        before = {e.element_id: e for e in (latest.elements if latest else ())}
         if not updater.on_batch(batch, batch.captured_at_ns).accepted:
             continue
         accepted += 1
@@ -213,7 +213,8 @@ def main() -> None:
         report(name, tally, frame.extent().size_m)
     tally = Tally()
     for seed in range(args.seed, args.seed + args.districts):
-        district = simulate_district(seed, DistrictConfig(n_trips=args.district_trips, change_at_fraction=None))
+        config = DistrictConfig(n_trips=args.district_trips, change_at_fraction=None)
+        district = simulate_district(seed, config)
         by_tile: dict[str, list[TripBatch]] = {}
         for trip in district.trips:
             for batch in split_trip(trip):

@@ -37,7 +37,6 @@ from dataclasses import dataclass
 from egcvmap_stream.domain import ElementClass
 from egcvmap_stream.updater.config import DiffConfig
 
-
 UNDECIDED = 0
 ACCEPTED = 1
 REJECTED = -1

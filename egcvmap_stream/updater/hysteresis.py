@@ -106,6 +106,7 @@ class Reconciled:
     elements: tuple[MapElement, ...]
     standard_errors_m: tuple[float, ...]
     existence: tuple[Existence, ...]
+    retired: tuple[tuple[MapElement, Existence], ...]
     added: int
     removed: int
     modified: int
@@ -212,6 +213,7 @@ def reconcile(
     tile: str,
     version: int,
     config: DiffConfig,
+    retired: Sequence[tuple[MapElement, Existence]] = (),
 ) -> Reconciled:
     """Steps 2-5 for already quantised ``fused`` elements; ``version`` names new ids.
 
@@ -219,10 +221,11 @@ def reconcile(
     trip ``t`` is new since the previous version (only new trips advance a published
     element's test). ``previous_se_m[i]`` and ``previous_existence[i]`` are the standard
     error recorded when ``previous[i]``'s geometry was set and its existence test; the
-    result records the same for its elements.
+    result records the same for its elements. ``retired``: elements removed because their
+    test rejected them, with that test, while the fuser still proposes them.
     """
     if not trips:
-        return Reconciled((), (), (), 0, len(previous), 0, 0)  # an empty window supports nothing
+        return Reconciled((), (), (), (), 0, len(previous), 0, 0)  # an empty window supports nothing
     candidates = list(fused)
     cache = ResampleCache()  # every element is resampled once
     pairs = match_one_to_one(previous, candidates, config.match_distance_m, config.resample_points, cache)
@@ -231,15 +234,29 @@ def reconcile(
     se = standard_errors(candidates, [t.observations for t in trips], config, cache)
     offsets = trip_offsets([t.observations for t in trips], previous, config, cache)
     radii = (config.observe_distance_m, config.move_distance_m)
-    everything = [*previous, *candidates]
+    everything = [*previous, *candidates, *(e for e, _ in retired)]
     evidence, close = evidence_matrices(everything, trips, offsets, config, radii, cache)
     weights = pass_weights(everything, trips, offsets, config, cache)
     new = np.asarray(fresh, dtype=bool)
-    tested = [advance(previous_existence[i], e.cls, (evidence[i, new] == OBSERVED).tolist(),
-                      weights[i, new].tolist(), config) for i, e in enumerate(previous)]
-    k = len(previous)
-    proposed = [advance(Existence(), e.cls, (evidence[k + j] == OBSERVED).tolist(), weights[k + j].tolist(),
-                        config) for j, e in enumerate(candidates)]
+    k, r0 = len(previous), len(previous) + len(candidates)
+
+    def test(row: int, state: Existence, trips_taken: NDArray[np.bool_]) -> Existence:
+        seen = (evidence[row, trips_taken] == OBSERVED).tolist()
+        return advance(state, everything[row].cls, seen, weights[row, trips_taken].tolist(), config)
+
+    every = np.ones(len(trips), dtype=bool)
+    tested = [test(i, previous_existence[i], new) for i in range(k)]
+    proposed = [test(k + j, Existence(), every) for j in range(len(candidates))]
+    retired_tests = [test(r0 + r, x, new) for r, (_, x) in enumerate(retired)]
+    unmatched = [j for j in range(len(candidates)) if j not in matched_cur]
+    # A fused element where a rejected one was continues that test: it comes back only
+    # once the test accepts it again, not because the window still holds trips that saw it.
+    retired_at = {unmatched[jj]: r for r, jj, _ in match_one_to_one(
+        [e for e, _ in retired], [candidates[j] for j in unmatched], config.match_distance_m,
+        config.resample_points, cache)}
+    for at, r in retired_at.items():
+        proposed[at] = retired_tests[r]
+    still_retired: list[tuple[MapElement, Existence]] = []
     close_prev, close_cur = close[:k], close[k:]
     result: list[tuple[MapElement, float, Existence]] = []
     lost: list[int] = []  # unmatched, but its test still says it exists
@@ -250,7 +267,7 @@ def reconcile(
         if j is None:
             if exists:
                 lost.append(i)
-            continue
+            continue  # rejected, and nothing fused there: nothing to remember it against
         cand = candidates[j]
         if _verdict(close_prev[i], config) != OBSERVED_ALL and _verdict(close_cur[j], config) != OBSERVED_ALL:
             shift = recent_shift(prev, close_prev[i], trips, offsets, config, cache)
@@ -265,6 +282,7 @@ def reconcile(
                     continue  # the recent trips see it moved alike, not onto another element
         if not exists:
             if not proposed[j].published or _verdict(close_cur[j], config) != OBSERVED_ALL:
+                still_retired.append((prev, tested[i]))
                 continue  # gone, and the fused element near it is not what trips see now
             moved = MapElement(cand.cls, cand.points, cand.score, prev.element_id, cand.support)
             result.append((moved, se[j], proposed[j]))  # gone from there, but seen where fused
@@ -283,7 +301,11 @@ def reconcile(
             result.append((previous[i], previous_se_m[i], tested[i]))
             unchanged += 1
     for j, cand in enumerate(candidates):
-        if j in matched_cur or not proposed[j].published:
+        if j in matched_cur:
+            continue
+        if not proposed[j].published:
+            if j in retired_at:
+                still_retired.append((retired[retired_at[j]][0], proposed[j]))
             continue
         if explained_share(cand, [e for e, _, _ in result], config, cache) >= config.observe_share:
             continue  # a piece of an element already in the map (a fragment, a longer cut)
@@ -296,7 +318,7 @@ def reconcile(
     result.sort(key=lambda r: r[0].element_id or "")
     return Reconciled(
         tuple(e for e, _, _ in result), tuple(s for _, s, _ in result), tuple(x for _, _, x in result),
-        added, removed, modified, unchanged,
+        tuple(still_retired), added, removed, modified, unchanged,
     )
 
 

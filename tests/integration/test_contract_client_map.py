@@ -54,7 +54,7 @@ def test_a_contract_only_client_gets_the_offline_fusion_of_its_window(client_ses
     with TileWorker(client_session(), WorkerConfig("contract-1", metrics_interval_s=0.0), CONFIG,
                     ClassicalFuser()) as worker, \
             TileSubscriber(client_session(), tiles=list(district.tiles), min_score=0.5,
-                           on_change=lambda c: seen_scores.extend(e.score or 1.0 for e in c.added)) as planner:
+                           on_change=lambda c: seen_scores.extend(e.score or 1 for e in c.added)) as planner:
         session = client_session()
         for trip in district.trips:
             for batch in split_trip(trip):
