@@ -15,7 +15,8 @@ published maps and of the offline fusion of exactly the trips of each tile's fin
 flicker (an element removed and a same-class one re-added where it was within 20 versions,
 or added and removed again within 20 versions; per element-version) and the false removals
 (published elements matching the truth, 80 % of their points within 1 m, that were
-removed at some point although the truth never changed; share of such elements).
+removed at some point, with no published element covering them after, although the truth
+never changed; share of such elements).
 
 Map change (``--changes``): single-tile scenes whose map changes at trip ``--change-at``
 (a crosswalk removed; a crosswalk added) give the latency in trips whose coverage holds
@@ -100,7 +101,11 @@ def run_tile(tile: str, batches: Iterable[TripBatch], truth: Sequence[MapElement
         for e in pub.diff.added:
             if matched_share(truth, local(e), 1.0) >= SHOWN:
                 real_ids.add(e.element_id or "")
-        removed_real |= set(pub.diff.removed) & real_ids
+        shown = [local(e) for e in pub.update.elements]
+        # A real element is falsely removed when nothing published covers it afterwards (a
+        # fragment merged into a longer line is not).
+        removed_real |= {i for i in set(pub.diff.removed) & real_ids
+                         if matched_share(shown, local(before[i]), 1.0) < SHOWN}
         if accepted > CONFIG.window.max_trips:
             d = pub.diff
             tally.touched += len(d.added) + len(d.removed) + len(d.modified)
@@ -222,7 +227,8 @@ def main() -> None:
         for tile in district.tiles:
             if len(by_tile.get(tile, ())) >= CONFIG.window.max_trips:
                 run_tile(tile, by_tile[tile], district.ground_truth_tile(tile), tally)
-    report("districts", tally, TileFrame(district.tiles[0]).extent().size_m)
+    if tally.truths:
+        report("districts", tally, TileFrame(district.tiles[0]).extent().size_m)
     for kind in ("crosswalk_removed", "crosswalk_added"):
         for seed in seeds[: args.changes]:
             got = change_latency(seed, kind, args.trips, args.change_at)

@@ -112,8 +112,8 @@ class Driver:
 
 def test_the_updater_removes_after_the_hand_computed_number_of_covering_misses() -> None:
     d = Driver(PINNED)
-    # One sighting: undecided, published as the fuser proposes it; a second accepts it.
-    assert d.trip([_line(0.0), _line(3.0)], [_line(0.0), _line(3.0)]) == {0.0, 3.0}
+    # One sighting: ln 9 < ln 49, undecided, not yet published; a second accepts it.
+    assert d.trip([_line(0.0), _line(3.0)], [_line(0.0), _line(3.0)]) == set()
     assert d.trip([_line(0.0), _line(3.0)], [_line(0.0), _line(3.0)]) == {0.0, 3.0}
     # The fuser still proposes the line at 0; trips see only the one 3 m away, so their
     # estimated coverage (6 m around what they saw) covers it: four misses reject it.
@@ -131,15 +131,18 @@ def test_a_candidate_the_window_rejects_is_not_added_and_scores_play_no_part() -
     d = Driver(PINNED)
     for _ in range(3):
         d.trip([_line(3.0)], [_line(3.0)])
-    # Proposed at score 0.01, seen by the one trip that looked there: published with that
-    # score (a planner filters by score, the worker does not).
+    # Proposed at score 0.01 and seen by the two trips that looked there: accepted and
+    # published with that score (a planner filters by score, the worker does not).
     faint = MapElement(DIV, _line(20.0).points, 0.01, None, 1)
+    assert d.trip([_line(3.0), faint], [_line(20.0), _line(3.0)]) == {3.0}
     assert d.trip([_line(3.0), faint], [_line(20.0), _line(3.0)]) == {3.0, 20.0}
     update = d.updater.latest_update()
     assert update is not None and 0.01 in {e.score for e in update.elements}
-    # A fused line the window's trips covered and missed (three misses, then one sighting:
-    # -ln 49 reached, + ln 9 is not acceptance) is never published.
+    # A fused line the window's trips covered and missed three times, then saw: -ln 49
+    # reached, then -ln 49 + k ln 9 accepts only at k = 4 (k ln 9 >= 2 ln 49: k >= 3.54).
     d = Driver(PINNED)
     for _ in range(3):
         d.trip([_line(3.0)], [_line(3.0)])
-    assert d.trip([_line(3.0), _line(-1.0)], [_line(3.0), _line(-1.0)]) == {3.0}
+    for k in range(1, 5):
+        shown = d.trip([_line(3.0), _line(-1.0)], [_line(3.0), _line(-1.0)])
+        assert shown == ({3.0, -1.0} if k == 4 else {3.0}), k

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -32,11 +33,17 @@ def _line(y: float, cls: ElementClass = DIV, score: float = 0.9, support: int | 
     return MapElement(cls, [[x0, y], [0.5 * (x0 + x1), y], [x1, y]], score, None, support)
 
 
+#: Existence decided on one sighting (ln(0.85 / 0.05) = 2.83 >= ln(0.98 / 0.1) = 2.28), so
+#: these tests of ids and geometry publish from the first trip; the test itself is in
+#: test_updater_existence.
+ONE_SIGHTING = DiffConfig(existence_alpha=0.1, removal_rate=0.05)
+
+
 class Driver:
     """Feeds one observing trip per step and answers each fusion with a given result."""
 
     def __init__(self, config: UpdaterConfig | None = None) -> None:
-        self.updater: TileUpdater = (config or UpdaterConfig()).build(TILE)
+        self.updater: TileUpdater = (config or UpdaterConfig(diff=ONE_SIGHTING)).build(TILE)
         self.now = T0
         self.step = 0
 
@@ -63,20 +70,24 @@ def test_new_ids_are_deterministic_and_never_reused() -> None:
     pub = d.refuse([_line(-5.0), _line(5.0)])
     assert pub is not None
     assert [e.element_id for e in pub.update.elements] == [f"{TILE}-1-0", f"{TILE}-1-1"]
-    pub = d.refuse([_line(-5.0), _line(15.0), _line(10.0)])  # two added, the line at 5 m missed once
-    assert pub is not None
-    assert sorted(e.element_id for e in pub.diff.added) == [f"{TILE}-2-0", f"{TILE}-2-1"]
-    removed: tuple[str, ...] = ()
-    while not removed:  # trips that cover it and miss it: removed once its test rejects it
-        pub = d.refuse([_line(-5.0), _line(15.0), _line(10.0)])
-        assert pub is not None and not pub.diff.added
-        removed = pub.diff.removed
-    assert removed == (f"{TILE}-1-1",)
+    # The line at 25 m is added at once (no trip looked there before); the one at 9 m once
+    # its test accepts it (the first trip covered it and missed it). The line at 5 m is
+    # covered (within coverage_dilate_m of the line at 9 m) and missed: removed once its
+    # test rejects it.
+    added: list[str] = []
+    removed: list[str] = []
+    for _ in range(8):
+        pub = d.refuse([_line(-5.0), _line(25.0), _line(9.0)])
+        assert pub is not None
+        added += [e.element_id or "" for e in pub.diff.added]
+        removed += pub.diff.removed
+    assert added == [f"{TILE}-2-0", f"{TILE}-3-0"]
+    assert removed == [f"{TILE}-1-1"]
     assert f"{TILE}-1-1" not in d.ids()
 
 
 def test_ids_survive_small_and_moderate_moves() -> None:
-    d = Driver(UpdaterConfig(diff=DiffConfig(align_min_points=10**6)))  # a trip's offset is not undone
+    d = Driver(UpdaterConfig(diff=replace(ONE_SIGHTING, align_min_points=10**6)))  # offsets not undone
     first = d.refuse([_line(-5.0), _line(0.0, ElementClass.STOP_LINE, x0=-3, x1=3)])
     assert first is not None
     before = d.ids()
@@ -98,13 +109,16 @@ def test_ids_survive_small_and_moderate_moves() -> None:
 def test_matching_is_one_to_one_and_by_class() -> None:
     d = Driver()
     d.refuse([_line(-0.6), _line(0.6)])
-    pub = d.refuse([_line(0.0), _line(0.0, ElementClass.STOP_LINE)])
-    assert pub is not None
+    added: list[MapElement] = []
+    for _ in range(2):  # the first trip missed the stop line: two sightings accept it
+        pub = d.refuse([_line(0.0), _line(0.0, ElementClass.STOP_LINE)])
+        assert pub is not None and not pub.diff.removed
+        added += pub.diff.added
     # One divider keeps an id (the nearer one; ties go to the first), the other is kept
-    # unmatched (one miss is no rejection); the stop line at the same place does not take
-    # the divider's id.
-    assert not pub.diff.removed and len(pub.diff.added) == 1
-    assert pub.diff.added[0].cls is ElementClass.STOP_LINE
+    # unmatched (a miss or two is no rejection); the stop line at the same place does not
+    # take the divider's id.
+    assert [e.cls for e in added] == [ElementClass.STOP_LINE]
+    assert len(d.ids()) == 3
 
 
 def test_tolerance_follows_the_documented_rule() -> None:

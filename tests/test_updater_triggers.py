@@ -11,6 +11,7 @@ from updater_scenes import SECOND, random_trip_batch, tile_at
 from egcvmap_stream.domain import ElementClass, MapElement, TripBatch
 from egcvmap_stream.errors import InvalidMessage, StateError
 from egcvmap_stream.testing import FakeClock
+from egcvmap_stream.tiles import TileFrame
 from egcvmap_stream.updater import TileUpdater, TriggerConfig, UpdaterConfig, WindowConfig
 
 TILE = tile_at(-33.9, 151.2)
@@ -89,12 +90,15 @@ def test_expiry_triggers_a_fusion_at_once() -> None:
 
 def test_every_trip_expired_fuses_an_empty_window() -> None:
     up = UpdaterConfig(window=WindowConfig(max_age_ns=DAY)).build(TILE)
-    up.on_batch(_batch("only"), T0)
-    request = up.poll(up.next_deadline_ns() or 0)
-    assert request is not None
-    publication = up.on_fused(request, FUSED, T0 + SECOND, "test", "test-1")
+    frame = TileFrame(TILE)
+    for n, name in enumerate(("first", "second")):  # two trips that saw it accept the element
+        seen = tuple(MapElement(e.cls, frame.to_lonlat(e.points)) for e in FUSED)
+        up.on_batch(TripBatch("veh", name, TILE, T0 + n, seen), T0 + n)
+        request = up.poll(up.next_deadline_ns() or 0)
+        assert request is not None
+        publication = up.on_fused(request, FUSED, T0 + SECOND + n, "test", "test-1")
     assert publication is not None and len(publication.update.elements) == 1
-    request = up.poll(T0 + DAY)
+    request = up.poll(T0 + 1 + DAY)
     assert request is not None and request.trips == ()
     publication = up.on_fused(request, [], T0 + DAY, "test", "test-1")
     assert publication is not None and publication.update.elements == ()

@@ -48,7 +48,7 @@ def _unpack(blob: bytes, what: str) -> Any:
 
 _PUBLISHED_FIELDS = tuple(f.name for f in fields(PublishedState))
 # Fields later versions added; a record written before them restores with their defaults.
-_ADDED_FIELDS = ("existence", "tested_trips", "retired_m", "retired_existence")
+_ADDED_FIELDS = ("existence", "tested_trips", "held_m", "held_existence")
 
 
 def _plain(value: object) -> object:
@@ -63,13 +63,13 @@ def encode_published(state: PublishedState) -> bytes:
     """Every field of ``PublishedState``; elements with their points as raw float64 bytes."""
     record: dict[str, object] = {}
     for name in _PUBLISHED_FIELDS:
-        if name in ("elements_m", "retired_m"):
+        if name in ("elements_m", "held_m"):
             record[name] = [
                 [e.cls.value, np.ascontiguousarray(e.points, dtype="<f8").tobytes(), e.score, e.element_id,
                  e.support]
                 for e in getattr(state, name)
             ]
-        elif name in ("existence", "retired_existence"):
+        elif name in ("existence", "held_existence"):
             record[name] = [[x.llr, x.passes, x.seen, x.decision] for x in getattr(state, name)]
         elif name == "tested_trips":
             record[name] = [[k.vehicle_id, k.trip_id, k.tile] for k in state.tested_trips]
@@ -88,12 +88,12 @@ def decode_published(blob: bytes, what: str) -> PublishedState:
     try:
         kwargs = {name: _frozen(data[name]) for name in _PUBLISHED_FIELDS
                   if name not in ("elements_m", *_ADDED_FIELDS)}
-        for name in ("existence", "retired_existence"):
+        for name in ("existence", "held_existence"):
             kwargs[name] = tuple(Existence(float(llr), float(passes), float(seen), int(decision))
                                  for llr, passes, seen, decision in data.get(name, ()))
         kwargs["tested_trips"] = tuple(TripKey(str(v), str(t), str(q))
                                        for v, t, q in data.get("tested_trips", ()))
-        for name in ("elements_m", "retired_m"):
+        for name in ("elements_m", "held_m"):
             kwargs[name] = tuple(
                 MapElement(ElementClass(cls), np.frombuffer(points, dtype="<f8").reshape(-1, 2), score,
                            element_id, support)

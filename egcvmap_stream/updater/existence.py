@@ -19,13 +19,12 @@ the order of passes only through that estimate.
 The test is never closed: the ratio is kept within ``[lower, upper]`` and ``decision``
 remembers the last threshold reached (``ACCEPTED``, ``REJECTED``, or ``UNDECIDED`` before
 either), so a change is decided by the evidence since the last decision, never by a long
-history on one side. An element is published unless its last decision is ``REJECTED``: an
-element never decided follows the fuser that proposed it (the published map is never
-worse than the fuser's for lack of trips), and one rejected comes back only once the test
-accepts it again (a remnant seen now and then does not flicker in and out). A published
-element keeps its test across every trip the tile received (persisted with the version);
-an element the fuser proposes is tested from ``llr = 0`` over the window's trips, oldest
-first.
+history on one side. A fused element is added once its test accepts it (a marking seen
+on two passes at the prior rates); a published element stays until its test rejects it
+(``Existence.published``): an undecided test delays a change, it never removes what is
+there. A published element keeps its test across every trip the tile received (persisted
+with the version); an element the fuser proposes is tested from ``llr = 0`` over the
+window's trips, oldest first, or continues the test of a rejected element where it lies.
 """
 
 from __future__ import annotations

@@ -19,13 +19,16 @@ Steps, for a fused result (tile-local metres) against the previous version's ele
    the median displacement (modified, its test as before: it was seen displaced, not
    missing) unless it would then lie along another previous element
    (``explained_share``). Otherwise a previous element whose test rejects it is removed,
-   unless its matched candidate's test does not and the most recent ``evidence_trips``
+   unless its matched candidate's test accepts it and the most recent ``evidence_trips``
    covering trips all observe the candidate within ``move_distance_m`` (then modified to
    it); any other is kept, matched or not (an unmatched one lying along another kept
-   element, a merged fragment, is removed). An unmatched candidate is added unless its
-   test over the window rejects it (``Existence.published``) or it lies along a kept
-   element (``explained_share``); it gets a new id ``<tile>-<version>-<n>``, ``n``
-   counting new elements in fused order.
+   element, a merged fragment, is removed). An unmatched candidate is added when its test
+   accepts it and it does not lie along a kept element (``explained_share``). A candidate
+   not accepted is *held* with its test while the fuser keeps proposing it; a candidate
+   matched to a held element (or to one removed because its test rejected it) continues
+   that test with the new trips instead of starting one, so evidence outlives the window,
+   and old trips in the window that saw a removed element do not bring it back. A new
+   element gets the id ``<tile>-<version>-<n>``, ``n`` counting new elements in fused order.
 5. Geometric hysteresis: a kept matched element keeps its previous geometry (score and
    support verbatim) unless (a) the candidate's line extends beyond it by
    ``extent_tolerance_m``, or (b) more of the recent covering trips observe the
@@ -88,7 +91,7 @@ from egcvmap_stream.updater.evidence import (
     recent_shift,
     trip_offsets,
 )
-from egcvmap_stream.updater.existence import Existence, advance
+from egcvmap_stream.updater.existence import ACCEPTED, Existence, advance
 from egcvmap_stream.updater.hashing import quantise_points_m, quantise_score
 from egcvmap_stream.updater.identity import (
     ResampleCache,
@@ -106,7 +109,7 @@ class Reconciled:
     elements: tuple[MapElement, ...]
     standard_errors_m: tuple[float, ...]
     existence: tuple[Existence, ...]
-    retired: tuple[tuple[MapElement, Existence], ...]
+    held: tuple[tuple[MapElement, Existence], ...]
     added: int
     removed: int
     modified: int
@@ -213,7 +216,7 @@ def reconcile(
     tile: str,
     version: int,
     config: DiffConfig,
-    retired: Sequence[tuple[MapElement, Existence]] = (),
+    held: Sequence[tuple[MapElement, Existence]] = (),
 ) -> Reconciled:
     """Steps 2-5 for already quantised ``fused`` elements; ``version`` names new ids.
 
@@ -221,8 +224,9 @@ def reconcile(
     trip ``t`` is new since the previous version (only new trips advance a published
     element's test). ``previous_se_m[i]`` and ``previous_existence[i]`` are the standard
     error recorded when ``previous[i]``'s geometry was set and its existence test; the
-    result records the same for its elements. ``retired``: elements removed because their
-    test rejected them, with that test, while the fuser still proposes them.
+    result records the same for its elements. ``held``: fused elements under test but not
+    published (not yet accepted, or rejected), with their tests, from the previous version;
+    the result holds those the fuser still proposes.
     """
     if not trips:
         return Reconciled((), (), (), (), 0, len(previous), 0, 0)  # an empty window supports nothing
@@ -234,7 +238,7 @@ def reconcile(
     se = standard_errors(candidates, [t.observations for t in trips], config, cache)
     offsets = trip_offsets([t.observations for t in trips], previous, config, cache)
     radii = (config.observe_distance_m, config.move_distance_m)
-    everything = [*previous, *candidates, *(e for e, _ in retired)]
+    everything = [*previous, *candidates, *(e for e, _ in held)]
     evidence, close = evidence_matrices(everything, trips, offsets, config, radii, cache)
     weights = pass_weights(everything, trips, offsets, config, cache)
     new = np.asarray(fresh, dtype=bool)
@@ -247,16 +251,17 @@ def reconcile(
     every = np.ones(len(trips), dtype=bool)
     tested = [test(i, previous_existence[i], new) for i in range(k)]
     proposed = [test(k + j, Existence(), every) for j in range(len(candidates))]
-    retired_tests = [test(r0 + r, x, new) for r, (_, x) in enumerate(retired)]
+    held_tests = [test(r0 + r, x, new) for r, (_, x) in enumerate(held)]
     unmatched = [j for j in range(len(candidates)) if j not in matched_cur]
-    # A fused element where a rejected one was continues that test: it comes back only
-    # once the test accepts it again, not because the window still holds trips that saw it.
-    retired_at = {unmatched[jj]: r for r, jj, _ in match_one_to_one(
-        [e for e, _ in retired], [candidates[j] for j in unmatched], config.match_distance_m,
+    # A fused element where one under test lies continues that test with the new trips:
+    # evidence outlives the window, and a rejected element comes back only once the test
+    # accepts it again, not because the window still holds trips that saw it.
+    held_at = {unmatched[jj]: r for r, jj, _ in match_one_to_one(
+        [e for e, _ in held], [candidates[j] for j in unmatched], config.match_distance_m,
         config.resample_points, cache)}
-    for at, r in retired_at.items():
-        proposed[at] = retired_tests[r]
-    still_retired: list[tuple[MapElement, Existence]] = []
+    for at, r in held_at.items():
+        proposed[at] = held_tests[r]
+    still_held: list[tuple[MapElement, Existence]] = []
     close_prev, close_cur = close[:k], close[k:]
     result: list[tuple[MapElement, float, Existence]] = []
     lost: list[int] = []  # unmatched, but its test still says it exists
@@ -281,8 +286,8 @@ def reconcile(
                     modified += 1
                     continue  # the recent trips see it moved alike, not onto another element
         if not exists:
-            if not proposed[j].published or _verdict(close_cur[j], config) != OBSERVED_ALL:
-                still_retired.append((prev, tested[i]))
+            if proposed[j].decision != ACCEPTED or _verdict(close_cur[j], config) != OBSERVED_ALL:
+                still_held.append((prev, tested[i]))
                 continue  # gone, and the fused element near it is not what trips see now
             moved = MapElement(cand.cls, cand.points, cand.score, prev.element_id, cand.support)
             result.append((moved, se[j], proposed[j]))  # gone from there, but seen where fused
@@ -303,12 +308,11 @@ def reconcile(
     for j, cand in enumerate(candidates):
         if j in matched_cur:
             continue
-        if not proposed[j].published:
-            if j in retired_at:
-                still_retired.append((retired[retired_at[j]][0], proposed[j]))
-            continue
         if explained_share(cand, [e for e, _, _ in result], config, cache) >= config.observe_share:
             continue  # a piece of an element already in the map (a fragment, a longer cut)
+        if proposed[j].decision != ACCEPTED:
+            still_held.append((cand, proposed[j]))  # its test goes on with the next trips
+            continue
         element_id = new_element_id(tile, version, added)
         result.append((MapElement(cand.cls, cand.points, cand.score, element_id, cand.support), se[j],
                        proposed[j]))
@@ -318,7 +322,7 @@ def reconcile(
     result.sort(key=lambda r: r[0].element_id or "")
     return Reconciled(
         tuple(e for e, _, _ in result), tuple(s for _, s, _ in result), tuple(x for _, _, x in result),
-        tuple(still_retired), added, removed, modified, unchanged,
+        tuple(still_held), added, removed, modified, unchanged,
     )
 
 

@@ -51,9 +51,9 @@ class PublishedState:
     (empty in states stored before the test was kept: each element then counts as
     accepted). ``tested_trips``: the trips of the fused window behind this version, which
     the tests have taken in (a later fusion advances them by the others only).
-    ``retired_m``, ``retired_existence``: elements removed because their test rejected them,
-    with that test, kept while the fuser still proposes them, so they return only once the
-    test accepts them again. None of these are published; the content hash omits them.
+    ``held_m``, ``held_existence``: fused elements under test but not published (not yet
+    accepted, or removed because their test rejected them), with their tests, kept while
+    the fuser still proposes them. They are not published; the content hash omits them.
     """
 
     version: int
@@ -67,16 +67,16 @@ class PublishedState:
     standard_errors_m: tuple[float, ...]
     existence: tuple[Existence, ...] = ()
     tested_trips: tuple[TripKey, ...] = ()
-    retired_m: tuple[MapElement, ...] = ()
-    retired_existence: tuple[Existence, ...] = ()
+    held_m: tuple[MapElement, ...] = ()
+    held_existence: tuple[Existence, ...] = ()
 
     def __post_init__(self) -> None:
         if len(self.standard_errors_m) != len(self.elements_m):
             raise ValueError("standard_errors_m must align with elements_m")
         if self.existence and len(self.existence) != len(self.elements_m):
             raise ValueError("existence must align with elements_m")
-        if len(self.retired_existence) != len(self.retired_m):
-            raise ValueError("retired_existence must align with retired_m")
+        if len(self.held_existence) != len(self.held_m):
+            raise ValueError("held_existence must align with held_m")
 
 
 @dataclass(frozen=True, slots=True)

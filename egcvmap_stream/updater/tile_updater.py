@@ -224,11 +224,11 @@ class TileUpdater:
         tested = set() if self._latest is None else set(self._latest.tested_trips)
         fresh = [k not in tested for k in request.trip_keys]
         version = self.version + 1
-        retired = () if self._latest is None else tuple(
-            zip(self._latest.retired_m, self._latest.retired_existence, strict=True))
+        held = () if self._latest is None else tuple(
+            zip(self._latest.held_m, self._latest.held_existence, strict=True))
         result = reconcile(
             previous, previous_se, self._existence_of_latest(), fused, observations, fresh, self.tile,
-            version, cfg, retired,
+            version, cfg, held,
         )
         latest = self._latest
         if (
@@ -251,8 +251,8 @@ class TileUpdater:
             standard_errors_m=result.standard_errors_m,
             existence=result.existence,
             tested_trips=request.trip_keys,
-            retired_m=tuple(e for e, _ in result.retired),
-            retired_existence=tuple(x for _, x in result.retired),
+            held_m=tuple(e for e, _ in result.held),
+            held_existence=tuple(x for _, x in result.held),
         )
         before = self._latest_update or empty_update(self.tile)
         update = self._to_update(published)
