@@ -18,7 +18,7 @@ from egcvmap_stream.domain import TileExtent, TripKey
 from egcvmap_stream.errors import StateError
 from egcvmap_stream.store import StoredDiff, TileStore
 from egcvmap_stream.store.database import StateLocked
-from egcvmap_stream.store.records import decode_counters, decode_pending, decode_published
+from egcvmap_stream.store.records import decode_counters, decode_pending, decode_published, encode_published
 from egcvmap_stream.updater import PublishedState, TileUpdater, TriggerConfig, UpdaterConfig, WindowConfig
 
 TILE = tile_at(48.137)
@@ -119,6 +119,13 @@ def test_restore_continues_versions_ids_and_window_exactly(tmp_path: Path) -> No
     with TileStore.in_dir(tmp_path) as store:
         state = store.load(TILE)
         assert state == before  # bit-exact: window, seen, latest (ids, hash), pending, counters
+        assert state.latest is not None and before.latest is not None
+        # Each element's existence test, the trips it took in, and the held elements too.
+        assert state.latest.existence == before.latest.existence
+        assert any(x.passes > 0 for x in state.latest.existence)
+        assert state.latest.tested_trips == before.latest.tested_trips
+        assert len(state.latest.held_m) == len(before.latest.held_m)
+        assert state.latest.held_existence == before.latest.held_existence
         resumed = CONFIG.build(TILE, resume=state)
         stored = store.load_tile(TILE)
         assert stored is not None and stored.update_payload == codec.encode_tile_update(pubs[-1].update)
@@ -134,6 +141,28 @@ def test_restore_continues_versions_ids_and_window_exactly(tmp_path: Path) -> No
     # Stable ids survived the restart: elements kept their ids across it.
     ids_before = {e.element_id for e in pubs[len(pubs) // 2 - 1].update.elements}
     assert ids_before & {e.element_id for e in pubs[-1].update.elements}
+
+
+def test_a_published_state_stored_before_the_existence_tests_restores_accepted() -> None:
+    stream = batches(4, seed=3)
+    updater = CONFIG.build(TILE)
+    fuser = MedianFuser()
+    for batch in stream:
+        now = batch.captured_at_ns + SECOND
+        updater.on_batch(batch, now)
+        request = updater.poll(now + 10 * SECOND)
+        if request is not None:
+            updater.on_fused(request, fuser.fuse(request.trips, request.extent), now, fuser.name, "")
+    latest = updater.snapshot().latest
+    assert latest is not None and latest.elements_m
+    record = msgpack.unpackb(encode_published(latest), raw=False)
+    for name in ("existence", "tested_trips", "held_m", "held_existence"):
+        del record[name]  # the record as written before these fields existed
+    old = decode_published(msgpack.packb(record, use_bin_type=True), "old")
+    assert (old.existence, old.tested_trips, old.held_m) == ((), (), ())
+    assert old.content_hash == latest.content_hash
+    resumed = CONFIG.build(TILE, resume=replace(updater.snapshot(), latest=old))
+    assert resumed.latest_update() == updater.latest_update()
 
 
 def test_versions_are_never_reused(tmp_path: Path) -> None:
