@@ -33,10 +33,11 @@ def _line(y: float, cls: ElementClass = DIV, score: float = 0.9, support: int | 
     return MapElement(cls, [[x0, y], [0.5 * (x0 + x1), y], [x1, y]], score, None, support)
 
 
-#: Existence decided on one sighting (ln(0.85 / 0.05) = 2.83 >= ln(0.98 / 0.1) = 2.28), so
-#: these tests of ids and geometry publish from the first trip; the test itself is in
-#: test_updater_existence.
-ONE_SIGHTING = DiffConfig(existence_alpha=0.1, removal_rate=0.05)
+#: Existence decided on one sighting (ln(0.85 / 0.05) = 2.83 >= ln(0.98 / 0.1) = 2.28; four
+#: misses in a row reject), so these tests of ids and geometry publish from the first trip;
+#: the test itself is in test_updater_existence.
+ONE_SIGHTING = DiffConfig(existence_alpha=0.1, removal_rate=0.05, min_detection_rate=0.85,
+                          max_detection_rate=0.85)
 
 
 class Driver:

@@ -121,7 +121,9 @@ class DiffConfig:
     is a piece of it, not a new element. Trips are laid onto the published map first
     (``evidence.trip_offset``: closest points within ``align_radius_m``, then half and a
     quarter of it; not with fewer than ``align_min_points`` points). The evidence defaults
-    were chosen on simulator validation seeds (900,000+), classical fuser.
+    were chosen on simulator validation seeds (900,000+), classical fuser; the class priors
+    are the shares of covering passes that observed the truth's elements there (seeds
+    900,000-900,003, 20 trips each: dividers and crosswalks 0.7, stop lines 0.27).
     """
 
     match_distance_m: float = 1.5
@@ -140,11 +142,11 @@ class DiffConfig:
     existence_alpha: float = 0.02
     existence_beta: float = 0.02
     removal_rate: float = 0.1
-    prior_detection_lane_divider: float = 0.85
-    prior_detection_stop_line: float = 0.85
-    prior_detection_crosswalk: float = 0.85
+    prior_detection_lane_divider: float = 0.7
+    prior_detection_stop_line: float = 0.3
+    prior_detection_crosswalk: float = 0.7
     prior_weight: float = 4.0
-    min_detection_rate: float = 0.3
+    min_detection_rate: float = 0.2
     max_detection_rate: float = 0.95
     sight_length_m: float = 5.0
     coverage_cell_m: float = 2.0
