@@ -112,8 +112,9 @@ class Driver:
 
 def test_the_updater_removes_after_the_hand_computed_number_of_covering_misses() -> None:
     d = Driver(PINNED)
-    # One sighting: ln 9 < ln 49, undecided, not yet published; a second accepts it.
-    assert d.trip([_line(0.0), _line(3.0)], [_line(0.0), _line(3.0)]) == set()
+    # One sighting: 0 < ln 9 < ln 49, undecided but leaning to exists: published as the
+    # fuser proposes it; a second accepts it.
+    assert d.trip([_line(0.0), _line(3.0)], [_line(0.0), _line(3.0)]) == {0.0, 3.0}
     assert d.trip([_line(0.0), _line(3.0)], [_line(0.0), _line(3.0)]) == {0.0, 3.0}
     # The fuser still proposes the line at 0; trips see only the one 3 m away, so their
     # estimated coverage (6 m around what they saw) covers it: four misses reject it.
@@ -128,18 +129,23 @@ def test_the_updater_removes_after_the_hand_computed_number_of_covering_misses()
 
 
 def test_a_candidate_the_window_rejects_is_not_added_and_scores_play_no_part() -> None:
+    # Covered and missed once, then seen once: -ln 9 + ln 9 = 0 is no lean to exists.
+    d = Driver(PINNED)
+    d.trip([_line(3.0)], [_line(3.0)])
+    assert d.trip([_line(3.0), _line(0.0)], [_line(3.0), _line(0.0)]) == {3.0}
+    assert d.trip([_line(3.0), _line(0.0)], [_line(3.0), _line(0.0)]) == {3.0, 0.0}
     d = Driver(PINNED)
     for _ in range(3):
         d.trip([_line(3.0)], [_line(3.0)])
-    # Proposed at score 0.01 and seen by the two trips that looked there: accepted and
-    # published with that score (a planner filters by score, the worker does not).
+    # Proposed at score 0.01 and seen by the one trip that looked there: published with
+    # that score (a planner filters by score, the worker does not).
     faint = MapElement(DIV, _line(20.0).points, 0.01, None, 1)
-    assert d.trip([_line(3.0), faint], [_line(20.0), _line(3.0)]) == {3.0}
     assert d.trip([_line(3.0), faint], [_line(20.0), _line(3.0)]) == {3.0, 20.0}
     update = d.updater.latest_update()
     assert update is not None and 0.01 in {e.score for e in update.elements}
     # A fused line the window's trips covered and missed three times, then saw: -ln 49
-    # reached, then -ln 49 + k ln 9 accepts only at k = 4 (k ln 9 >= 2 ln 49: k >= 3.54).
+    # reached (rejected), so it needs acceptance: -ln 49 + k ln 9 >= ln 49 only at k = 4,
+    # although the ratio is positive from k = 2 on.
     d = Driver(PINNED)
     for _ in range(3):
         d.trip([_line(3.0)], [_line(3.0)])

@@ -71,8 +71,9 @@ def test_new_ids_are_deterministic_and_never_reused() -> None:
     pub = d.refuse([_line(-5.0), _line(5.0)])
     assert pub is not None
     assert [e.element_id for e in pub.update.elements] == [f"{TILE}-1-0", f"{TILE}-1-1"]
-    # The line at 25 m is added at once (no trip looked there before); the one at 9 m once
-    # its test accepts it (the first trip covered it and missed it). The line at 5 m is
+    # The line at 25 m is added at once (no trip looked there before), the one at 9 m too
+    # (the first trip covered it and missed it, -1.85, the second saw it, +2.83: it leans
+    # to exists). The line at 5 m is
     # covered (within coverage_dilate_m of the line at 9 m) and missed: removed once its
     # test rejects it.
     added: list[str] = []
@@ -82,7 +83,7 @@ def test_new_ids_are_deterministic_and_never_reused() -> None:
         assert pub is not None
         added += [e.element_id or "" for e in pub.diff.added]
         removed += pub.diff.removed
-    assert added == [f"{TILE}-2-0", f"{TILE}-3-0"]
+    assert added == [f"{TILE}-2-0", f"{TILE}-2-1"]
     assert removed == [f"{TILE}-1-1"]
     assert f"{TILE}-1-1" not in d.ids()
 

@@ -19,8 +19,11 @@ the order of passes only through that estimate.
 The test is never closed: the ratio is kept within ``[lower, upper]`` and ``decision``
 remembers the last threshold reached (``ACCEPTED``, ``REJECTED``, or ``UNDECIDED`` before
 either), so a change is decided by the evidence since the last decision, never by a long
-history on one side. A fused element is added once its test accepts it (a marking seen
-on two passes at the prior rates); a published element stays until its test rejects it
+history on one side. A fused element is added once its test accepts it, or while its
+test is undecided but leans to *exists* (``llr > 0``: what the fuser proposes is published
+unless the trips' evidence is against it; a worn marking seen on a third of its passes
+may need twenty passes to be decided); one rejected comes back only once its test accepts
+it (``Existence.addable``). A published element stays until its test rejects it
 (``Existence.published``): an undecided test delays a change, it never removes what is
 there. A published element keeps its test across every trip the tile received (persisted
 with the version); an element the fuser proposes is tested from ``llr = 0`` over the
@@ -57,8 +60,13 @@ class Existence:
 
     @property
     def published(self) -> bool:
-        """Whether the element belongs in the published map: not rejected since last accepted."""
+        """Whether a published element stays: not rejected since last accepted."""
         return self.decision != REJECTED
+
+    @property
+    def addable(self) -> bool:
+        """Whether a proposed element is added: accepted, or undecided and more likely there."""
+        return self.decision == ACCEPTED or (self.decision == UNDECIDED and self.llr > 0.0)
 
 
 def thresholds(config: DiffConfig) -> tuple[float, float]:

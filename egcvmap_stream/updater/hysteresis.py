@@ -19,12 +19,12 @@ Steps, for a fused result (tile-local metres) against the previous version's ele
    the median displacement (modified, its test as before: it was seen displaced, not
    missing) unless it would then lie along another previous element
    (``explained_share``). Otherwise a previous element whose test rejects it is removed,
-   unless its matched candidate's test accepts it and the most recent ``evidence_trips``
+   unless its matched candidate's test would add it and the most recent ``evidence_trips``
    covering trips all observe the candidate within ``move_distance_m`` (then modified to
    it); any other is kept, matched or not (an unmatched one lying along another kept
    element, a merged fragment, is removed). An unmatched candidate is added when its test
-   accepts it and it does not lie along a kept element (``explained_share``). A candidate
-   not accepted is *held* with its test while the fuser keeps proposing it; a candidate
+   accepts it or, undecided, leans to *exists* (``Existence.addable``), and it does not lie
+   along a kept element (``explained_share``). A candidate not added is *held* with its test while the fuser keeps proposing it; a candidate
    matched to a held element (or to one removed because its test rejected it) continues
    that test with the new trips instead of starting one, so evidence outlives the window,
    and old trips in the window that saw a removed element do not bring it back. A new
@@ -91,7 +91,7 @@ from egcvmap_stream.updater.evidence import (
     recent_shift,
     trip_offsets,
 )
-from egcvmap_stream.updater.existence import ACCEPTED, Existence, advance
+from egcvmap_stream.updater.existence import Existence, advance
 from egcvmap_stream.updater.hashing import quantise_points_m, quantise_score
 from egcvmap_stream.updater.identity import (
     ResampleCache,
@@ -286,7 +286,7 @@ def reconcile(
                     modified += 1
                     continue  # the recent trips see it moved alike, not onto another element
         if not exists:
-            if proposed[j].decision != ACCEPTED or _verdict(close_cur[j], config) != OBSERVED_ALL:
+            if not proposed[j].addable or _verdict(close_cur[j], config) != OBSERVED_ALL:
                 still_held.append((prev, tested[i]))
                 continue  # gone, and the fused element near it is not what trips see now
             moved = MapElement(cand.cls, cand.points, cand.score, prev.element_id, cand.support)
@@ -310,7 +310,7 @@ def reconcile(
             continue
         if explained_share(cand, [e for e, _, _ in result], config, cache) >= config.observe_share:
             continue  # a piece of an element already in the map (a fragment, a longer cut)
-        if proposed[j].decision != ACCEPTED:
+        if not proposed[j].addable:
             still_held.append((cand, proposed[j]))  # its test goes on with the next trips
             continue
         element_id = new_element_id(tile, version, added)
