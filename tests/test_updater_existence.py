@@ -143,12 +143,13 @@ def test_a_candidate_the_window_rejects_is_not_added_and_scores_play_no_part() -
     assert d.trip([_line(3.0), faint], [_line(20.0), _line(3.0)]) == {3.0, 20.0}
     update = d.updater.latest_update()
     assert update is not None and 0.01 in {e.score for e in update.elements}
-    # A fused line the window's trips covered and missed three times, then saw: -ln 49
-    # reached (rejected), so it needs acceptance: -ln 49 + k ln 9 >= ln 49 only at k = 4,
-    # although the ratio is positive from k = 2 on.
+    # A fused line the window's trips covered and missed three times, then saw. Read newest
+    # first: ln 9 - 3 ln 9 reaches -ln 49 (rejected, held), so it needs acceptance: the next
+    # sightings give -ln 49 + (k - 1) ln 9 >= ln 49 only at k = 5 (k - 1 >= 3.54), although
+    # the ratio is positive from k = 3 on.
     d = Driver(PINNED)
     for _ in range(3):
         d.trip([_line(3.0)], [_line(3.0)])
-    for k in range(1, 5):
+    for k in range(1, 6):
         shown = d.trip([_line(3.0), _line(-1.0)], [_line(3.0), _line(-1.0)])
-        assert shown == ({3.0, -1.0} if k == 4 else {3.0}), k
+        assert shown == ({3.0, -1.0} if k == 5 else {3.0}), k

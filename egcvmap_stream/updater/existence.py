@@ -27,7 +27,8 @@ it (``Existence.addable``). A published element stays until its test rejects it
 (``Existence.published``): an undecided test delays a change, it never removes what is
 there. A published element keeps its test across every trip the tile received (persisted
 with the version); an element the fuser proposes is tested from ``llr = 0`` over the
-window's trips, oldest first, or continues the test of a rejected element where it lies.
+window's trips, newest first (the latest trips decide first), or continues the test of an
+element held under test where it lies.
 """
 
 from __future__ import annotations

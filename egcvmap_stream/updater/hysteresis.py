@@ -11,24 +11,25 @@ Steps, for a fused result (tile-local metres) against the previous version's ele
    previous map (``trip_offset``) and says, per element, observed / missed / not covered,
    with a weight (``evidence.pass_weights``). A previous element's test (kept with the
    version, across every trip the tile received) advances by the trips new since the
-   previous version; a candidate's test runs over the whole window from ``llr = 0``. A
-   matched previous element that not all of the most recent ``evidence_trips`` covering
-   trips observe within ``move_distance_m`` (nor its candidate), but that at least
-   ``shift_trips`` of them see displaced alike by ``shift_distance_m`` or more
-   (``recent_shift``: faint old paint seen by a few trips does not hold it back), moves by
-   the median displacement (modified, its test as before: it was seen displaced, not
-   missing) unless it would then lie along another previous element
-   (``explained_share``). Otherwise a previous element whose test rejects it is removed,
-   unless its matched candidate's test would add it and the most recent ``evidence_trips``
-   covering trips all observe the candidate within ``move_distance_m`` (then modified to
-   it); any other is kept, matched or not (an unmatched one lying along another kept
-   element, a merged fragment, is removed). An unmatched candidate is added when its test
-   accepts it or, undecided, leans to *exists* (``Existence.addable``), and it does not lie
-   along a kept element (``explained_share``). A candidate not added is *held* with its test while the fuser keeps proposing it; a candidate
-   matched to a held element (or to one removed because its test rejected it) continues
-   that test with the new trips instead of starting one, so evidence outlives the window,
-   and old trips in the window that saw a removed element do not bring it back. A new
-   element gets the id ``<tile>-<version>-<n>``, ``n`` counting new elements in fused order.
+   previous version; a candidate's test runs over the whole window from ``llr = 0``,
+   newest trip first. A matched previous element that not all of the most recent
+   ``evidence_trips`` covering trips observe within ``move_distance_m`` (nor its
+   candidate), but that at least ``shift_trips`` of them see displaced alike by
+   ``shift_distance_m`` or more (``recent_shift``: faint old paint seen by a few trips does
+   not hold it back), moves by the median displacement (modified, its test as before: it
+   was seen displaced, not missing) unless it would then lie along another previous
+   element (``explained_share``). Otherwise a previous element whose test rejects it is
+   removed, unless its matched candidate's test would add it and the most recent
+   ``evidence_trips`` covering trips all observe the candidate within ``move_distance_m``
+   (then modified to it); any other is kept, matched or not (an unmatched one lying along
+   another kept element, a merged fragment, is removed). An unmatched candidate is added
+   when its test accepts it or, undecided, leans to *exists* (``Existence.addable``), and
+   it does not lie along a kept element (``explained_share``). A candidate not added is
+   *held* with its test while the fuser keeps proposing it; a candidate matched to a held
+   element (or to one removed because its test rejected it) continues that test with the
+   new trips instead of starting one, so evidence outlives the window, and old trips in
+   the window that saw a removed element do not bring it back. A new element gets the id
+   ``<tile>-<version>-<n>``, ``n`` counting new elements in fused order.
 5. Geometric hysteresis: a kept matched element keeps its previous geometry (score and
    support verbatim) unless (a) the candidate's line extends beyond it by
    ``extent_tolerance_m``, or (b) more of the recent covering trips observe the
@@ -244,13 +245,18 @@ def reconcile(
     new = np.asarray(fresh, dtype=bool)
     k, r0 = len(previous), len(previous) + len(candidates)
 
-    def test(row: int, state: Existence, trips_taken: NDArray[np.bool_]) -> Existence:
-        seen = (evidence[row, trips_taken] == OBSERVED).tolist()
-        return advance(state, everything[row].cls, seen, weights[row, trips_taken].tolist(), config)
+    def test(row: int, state: Existence, taken: NDArray[np.bool_], newest_first: bool = False) -> Existence:
+        seen = (evidence[row, taken] == OBSERVED).tolist()
+        weight = weights[row, taken].tolist()
+        if newest_first:
+            seen, weight = seen[::-1], weight[::-1]
+        return advance(state, everything[row].cls, seen, weight, config)
 
     every = np.ones(len(trips), dtype=bool)
     tested = [test(i, previous_existence[i], new) for i in range(k)]
-    proposed = [test(k + j, Existence(), every) for j in range(len(candidates))]
+    # A new candidate reads the window newest first: what the latest trips see decides first,
+    # so a marking painted since the oldest trips is not held back by their misses.
+    proposed = [test(k + j, Existence(), every, newest_first=True) for j in range(len(candidates))]
     held_tests = [test(r0 + r, x, new) for r, (_, x) in enumerate(held)]
     unmatched = [j for j in range(len(candidates)) if j not in matched_cur]
     # A fused element where one under test lies continues that test with the new trips:
