@@ -1,8 +1,9 @@
-"""Stable ids, geometric hysteresis (the tolerance rule) and existence hysteresis."""
+"""Stable ids, geometric hysteresis (the tolerance rule), and existence as the updater applies it."""
 
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -12,6 +13,7 @@ from egcvmap_stream.domain import ElementClass, LocalTrip, MapElement
 from egcvmap_stream.tiles import TileFrame
 from egcvmap_stream.updater import DiffConfig, Publication, TileUpdater, UpdaterConfig
 from egcvmap_stream.updater.evidence import TripEvidence
+from egcvmap_stream.updater.existence import ACCEPTED, Existence, thresholds
 from egcvmap_stream.updater.hysteresis import (
     positional_tolerance,
     reconcile,
@@ -31,11 +33,18 @@ def _line(y: float, cls: ElementClass = DIV, score: float = 0.9, support: int | 
     return MapElement(cls, [[x0, y], [0.5 * (x0 + x1), y], [x1, y]], score, None, support)
 
 
+#: Existence decided on one sighting (ln(0.85 / 0.05) = 2.83 >= ln(0.98 / 0.1) = 2.28; four
+#: misses in a row reject), so these tests of ids and geometry publish from the first trip;
+#: the test itself is in test_updater_existence.
+ONE_SIGHTING = DiffConfig(existence_alpha=0.1, removal_rate=0.05, min_detection_rate=0.85,
+                          max_detection_rate=0.85)
+
+
 class Driver:
     """Feeds one observing trip per step and answers each fusion with a given result."""
 
     def __init__(self, config: UpdaterConfig | None = None) -> None:
-        self.updater: TileUpdater = (config or UpdaterConfig()).build(TILE)
+        self.updater: TileUpdater = (config or UpdaterConfig(diff=ONE_SIGHTING)).build(TILE)
         self.now = T0
         self.step = 0
 
@@ -62,14 +71,25 @@ def test_new_ids_are_deterministic_and_never_reused() -> None:
     pub = d.refuse([_line(-5.0), _line(5.0)])
     assert pub is not None
     assert [e.element_id for e in pub.update.elements] == [f"{TILE}-1-0", f"{TILE}-1-1"]
-    pub = d.refuse([_line(-5.0), _line(15.0), _line(10.0)])  # one far away: removed + two added
-    assert pub is not None
-    assert sorted(e.element_id for e in pub.diff.added) == [f"{TILE}-2-0", f"{TILE}-2-1"]
-    assert pub.diff.removed == (f"{TILE}-1-1",)
+    # The line at 25 m is added at once (no trip looked there before), the one at 9 m too
+    # (the first trip covered it and missed it, -1.85, the second saw it, +2.83: it leans
+    # to exists). The line at 5 m is
+    # covered (within coverage_dilate_m of the line at 9 m) and missed: removed once its
+    # test rejects it.
+    added: list[str] = []
+    removed: list[str] = []
+    for _ in range(8):
+        pub = d.refuse([_line(-5.0), _line(25.0), _line(9.0)])
+        assert pub is not None
+        added += [e.element_id or "" for e in pub.diff.added]
+        removed += pub.diff.removed
+    assert added == [f"{TILE}-2-0", f"{TILE}-2-1"]
+    assert removed == [f"{TILE}-1-1"]
+    assert f"{TILE}-1-1" not in d.ids()
 
 
 def test_ids_survive_small_and_moderate_moves() -> None:
-    d = Driver(UpdaterConfig(diff=DiffConfig(align_min_points=10**6)))  # a trip's offset is not undone
+    d = Driver(UpdaterConfig(diff=replace(ONE_SIGHTING, align_min_points=10**6)))  # offsets not undone
     first = d.refuse([_line(-5.0), _line(0.0, ElementClass.STOP_LINE, x0=-3, x1=3)])
     assert first is not None
     before = d.ids()
@@ -91,12 +111,16 @@ def test_ids_survive_small_and_moderate_moves() -> None:
 def test_matching_is_one_to_one_and_by_class() -> None:
     d = Driver()
     d.refuse([_line(-0.6), _line(0.6)])
-    pub = d.refuse([_line(0.0), _line(0.0, ElementClass.STOP_LINE)])
-    assert pub is not None
-    # One divider keeps an id (the nearer one; ties go to the first), the other is removed;
-    # the stop line at the same place does not take the divider's id.
-    assert len(pub.diff.removed) == 1 and len(pub.diff.added) == 1
-    assert pub.diff.added[0].cls is ElementClass.STOP_LINE
+    added: list[MapElement] = []
+    for _ in range(2):  # the first trip missed the stop line: two sightings accept it
+        pub = d.refuse([_line(0.0), _line(0.0, ElementClass.STOP_LINE)])
+        assert pub is not None and not pub.diff.removed
+        added += pub.diff.added
+    # One divider keeps an id (the nearer one; ties go to the first), the other is kept
+    # unmatched (a miss or two is no rejection); the stop line at the same place does not
+    # take the divider's id.
+    assert [e.cls for e in added] == [ElementClass.STOP_LINE]
+    assert len(d.ids()) == 3
 
 
 def test_tolerance_follows_the_documented_rule() -> None:
@@ -133,7 +157,9 @@ def _reconcile_move(spread: float, previous_se_m: float, move_m: float = 0.3) ->
     previous = MapElement(DIV, _line(0.0).points, 0.9, "kept", 6)
     trips = [LocalTrip("v", f"t{i}", 0, (_line(move_m + s * spread),)) for i, s in enumerate([1, -1] * 3)]
     obs = [TripEvidence.of(trip_observations(t, extent, cfg.resample_points), None) for t in trips]
-    result = reconcile([previous], [previous_se_m], [_line(move_m, support=6)], obs, TILE, 2, cfg)
+    accepted = Existence(llr=thresholds(cfg)[1], decision=ACCEPTED)
+    result = reconcile([previous], [previous_se_m], [accepted], [_line(move_m, support=6)], obs, [True] * 6,
+                       TILE, 2, cfg)
     assert len(result.elements) == 1 and result.elements[0].element_id == "kept"
     return "modified" if result.modified else "unchanged"
 
@@ -154,44 +180,15 @@ def test_markedly_better_evidence_refines_the_geometry() -> None:
     assert _reconcile_move(0.05, previous_se_m=0.5, move_m=0.1) == "unchanged"
 
 
-def _flicker_count(config: DiffConfig, scores: list[float]) -> int:
-    d = Driver(UpdaterConfig(diff=config))
+def test_an_element_its_trips_keep_seeing_stays_whatever_its_score() -> None:
+    rng = np.random.default_rng(7)
+    d = Driver()
     events = 0
-    for s in scores:
-        pub = d.refuse([_line(-5.0), _line(5.0, score=s)])
+    for s in rng.uniform(0.0, 1.0, 30):
+        pub = d.refuse([_line(-5.0), _line(5.0, score=float(s))])
         assert pub is not None
         events += len(pub.diff.added) + len(pub.diff.removed)
-    return events
-
-
-def test_existence_hysteresis_prevents_flicker() -> None:
-    rng = np.random.default_rng(7)
-    hovering = [float(s) for s in 0.5 + rng.uniform(-0.1, 0.1, 60)]  # never below keep (0.35)
-    assert _flicker_count(DiffConfig(), hovering) == 2  # both dividers added once, never removed
-    # Trips that keep observing an element keep it whatever its score does.
-    no_hysteresis = DiffConfig(add_min_score=0.5, keep_min_score=0.5)
-    assert _flicker_count(no_hysteresis, hovering) == 2
-
-
-def test_existence_thresholds_and_evidence() -> None:
-    d = Driver()
-    m = DiffConfig().evidence_trips
-    # Fewer than evidence_trips covering trips: the scores decide.
-    for score, present in [(0.45, 0), (0.5, 1), (0.36, 1)]:
-        d.refuse([_line(0.0, score=score)])
-        assert len(d.ids()) == present, (score, present)
-    # Enough trips observing it: kept whatever the score.
-    for _ in range(m):
-        d.refuse([_line(0.0, score=0.21)])
-        assert len(d.ids()) == 1
-    # Trips that cover the tile and miss it, evidence_trips of them in a row: removed then.
-    for k in range(m):
-        d.refuse([_line(0.0, score=0.9)], trip_elements=[_line(8.0)])
-        assert len(d.ids()) == (1 if k < m - 1 else 0), k
-    # Observed again by evidence_trips trips in a row: added again, even at a low score.
-    for k in range(m):
-        d.refuse([_line(0.0, score=0.25)])
-        assert len(d.ids()) == (0 if k < m - 1 else 1), k
+    assert events == 2  # both dividers added once, never removed
 
 
 def test_polyline_chamfer_ignores_resampling_and_direction() -> None:
@@ -209,18 +206,18 @@ def test_a_line_that_grew_keeps_its_id() -> None:
     assert [e.element_id for e in pub.diff.modified] == [f"{TILE}-1-0"]
 
 
-def test_few_trips_that_all_saw_an_element_keep_it_when_the_fuser_drops_it() -> None:
-    """Fewer than evidence_trips covering trips: the trips' verdict outweighs the fuser's."""
+def test_trips_that_saw_an_element_keep_it_when_the_fuser_drops_it() -> None:
     d = Driver()
     d.refuse([_line(0.0)])
-    for _ in range(DiffConfig().evidence_trips - 2):  # the fuser drops it, the trips still see it
+    for _ in range(6):  # the fuser drops it, the trips still see it
         d.refuse([_line(8.0)], trip_elements=[_line(0.0), _line(8.0)])
         assert len(d.ids()) == 2
-    # A trip that missed it for one that saw it: no majority, the (missing) candidate decides.
+    # A trip that saw only a line 8 m away did not look there (its estimated coverage
+    # reaches coverage_dilate_m): no evidence, the line stays.
     d = Driver()
     d.refuse([_line(0.0)])
     d.refuse([_line(8.0)])
-    assert len(d.ids()) == 1
+    assert len(d.ids()) == 2
 
 
 def test_a_repainted_line_follows_the_recent_trips_despite_faint_old_paint() -> None:

@@ -11,6 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from egcvmap_stream.domain import MapElement, TripBatch, TripKey
+from egcvmap_stream.updater.existence import Existence
 from egcvmap_stream.updater.triggers import Pending
 
 
@@ -42,7 +43,14 @@ class PublishedState:
     ``elements_m``: sorted by ``element_id``, points whole millimetres (as metres), scores
     multiples of 1e-4: the exact values the content hash covers. ``standard_errors_m``:
     aligned with ``elements_m``, each geometry's positional standard error when it was set
-    (the hysteresis compares later fusions against it).
+    (the hysteresis compares later fusions against it). ``existence``: aligned with
+    ``elements_m``, each element's existence test after every trip the tile received
+    (empty in states stored before the test was kept: each element then counts as
+    accepted). ``tested_trips``: the trips of the fused window behind this version, which
+    the tests have taken in (a later fusion advances them by the others only).
+    ``held_m``, ``held_existence``: fused elements under test but not published (not yet
+    accepted, or removed because their test rejected them), with their tests, kept while
+    the fuser still proposes them. They are not published; the content hash omits them.
     """
 
     version: int
@@ -54,10 +62,18 @@ class PublishedState:
     content_hash: str
     elements_m: tuple[MapElement, ...]
     standard_errors_m: tuple[float, ...]
+    existence: tuple[Existence, ...] = ()
+    tested_trips: tuple[TripKey, ...] = ()
+    held_m: tuple[MapElement, ...] = ()
+    held_existence: tuple[Existence, ...] = ()
 
     def __post_init__(self) -> None:
         if len(self.standard_errors_m) != len(self.elements_m):
             raise ValueError("standard_errors_m must align with elements_m")
+        if self.existence and len(self.existence) != len(self.elements_m):
+            raise ValueError("existence must align with elements_m")
+        if len(self.held_existence) != len(self.held_m):
+            raise ValueError("held_existence must align with held_m")
 
 
 @dataclass(frozen=True, slots=True)
