@@ -38,10 +38,10 @@ from dataclasses import dataclass, field
 
 from bench_map_change import GONE, SHOWN, matched_share, observes
 from bench_updater import TILE, to_batch
-from egcvmap_stream.fusion.factory import make_fuser
 
 from egcvmap_stream.domain import Condition, MapElement, TripBatch
 from egcvmap_stream.evaluation import EvalConfig, evaluate
+from egcvmap_stream.fusers import make_fuser
 from egcvmap_stream.sim import ChangeConfig, DistrictConfig, SimConfig, simulate_district, simulate_scene
 from egcvmap_stream.tiles import TileFrame, split_trip
 from egcvmap_stream.updater import UpdaterConfig

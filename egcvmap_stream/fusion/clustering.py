@@ -42,7 +42,7 @@ from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
 from egcvmap_stream.domain import ELEMENT_CLASSES, ElementClass, FloatArray, LocalTrip, TileExtent
-from egcvmap_stream.fusion.coverage import Coverage
+from egcvmap_stream.coverage import Coverage
 from egcvmap_stream.fusion.polylines import (
     align_rings,
     column_median,

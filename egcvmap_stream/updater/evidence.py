@@ -6,7 +6,7 @@ it is the same whatever fuser produced the geometry:
 
 * A trip *covers* an element when the part of the element inside the trip's coverage
   (``LocalTrip.coverage_m``; without a ring, estimated from where the trip's own pieces
-  lie, as the classical fuser estimates it: ``fusion.coverage.Coverage``) is at least
+  lie, as the classical fuser estimates it: ``coverage.Coverage``) is at least
   ``min(sight_length_m, cover_share * length)`` long; ``pass_weights`` gives the covered
   share, the weight of the pass in the existence test (``existence``): a trip that looked
   at a part of an element says little about the rest of it. An element missing inside a
@@ -32,7 +32,7 @@ import shapely
 from numpy.typing import NDArray
 
 from egcvmap_stream.domain import ElementClass, LocalTrip, MapElement, TileExtent
-from egcvmap_stream.fusion.coverage import Coverage
+from egcvmap_stream.coverage import Coverage
 from egcvmap_stream.updater.config import DiffConfig
 from egcvmap_stream.updater.identity import ResampleCache, resampled_stack
 

@@ -20,7 +20,7 @@ from egcvmap_stream.keyexpr import trips_key
 from egcvmap_stream.planner import TileSubscriber
 from egcvmap_stream.sim import DistrictConfig, simulate_district
 from egcvmap_stream.tiles import TileFrame, split_trip
-from egcvmap_stream.updater.config import TriggerConfig, UpdaterConfig, WindowConfig
+from egcvmap_stream.updater import TriggerConfig, UpdaterConfig, WindowConfig
 from egcvmap_stream.worker.config import WorkerConfig
 from egcvmap_stream.worker.service import TileWorker
 
