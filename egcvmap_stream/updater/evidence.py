@@ -31,8 +31,8 @@ import numpy as np
 import shapely
 from numpy.typing import NDArray
 
-from egcvmap_stream.domain import ElementClass, LocalTrip, MapElement, TileExtent
 from egcvmap_stream.coverage import Coverage
+from egcvmap_stream.domain import ElementClass, LocalTrip, MapElement, TileExtent
 from egcvmap_stream.updater.config import DiffConfig
 from egcvmap_stream.updater.identity import ResampleCache, resampled_stack
 
