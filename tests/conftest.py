@@ -6,6 +6,9 @@ import os
 
 from hypothesis import HealthCheck, settings
 
+# The scratch PostgreSQL server and the store-parametrised fixtures, for every test module.
+pytest_plugins = ("postgres_cluster",)
+
 # The test command runs the same property examples every time, so a run's verdict is
 # reproducible; HYPOTHESIS_PROFILE=explore draws fresh, more numerous examples.
 settings.register_profile(

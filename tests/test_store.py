@@ -1,4 +1,5 @@
-"""The SQLite tile store: round trips, idempotency, snapshots, restore of versions and stable ids."""
+"""The tile stores, each test on SQLite and on PostgreSQL: round trips, idempotency, snapshots,
+restore of versions and stable ids."""
 
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ import numpy as np
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
+from postgres_cluster import StoreOpener
 from updater_scenes import SECOND, MedianFuser, TripMaker, ground_truth, tile_at
 
 from egcvmap_stream import codec
@@ -34,15 +36,15 @@ def batches(n: int, seed: int = 0) -> list:
     return [maker.batch(truth, T0 + i * SECOND) for i in range(n)]
 
 
-def test_put_trip_round_trips_payloads_bit_exact_and_refuses_duplicates(tmp_path: Path) -> None:
+def test_put_trip_round_trips_payloads_bit_exact_and_refuses_duplicates(open_store: StoreOpener) -> None:
     batch = batches(1)[0]
     payload = codec.encode_trip_batch(batch)
-    with TileStore.in_dir(tmp_path) as store:
+    with open_store() as store:
         assert store.created
         assert store.put_trip(TILE, batch.key, payload, batch.captured_at_ns, T0 + 5)
         assert not store.put_trip(TILE, batch.key, payload, batch.captured_at_ns, T0 + 6)
         store_id = store.store_id
-    with TileStore.in_dir(tmp_path) as store:
+    with open_store() as store:
         assert not store.created and store.store_id == store_id
         assert store.tiles() == [TILE]
         stored = store.load_tile(TILE)
@@ -56,8 +58,8 @@ def test_put_trip_round_trips_payloads_bit_exact_and_refuses_duplicates(tmp_path
         assert store.load_tile(tile_at(48.2)) is None
 
 
-def test_a_trip_evicted_from_the_window_stays_a_duplicate_until_forgotten(tmp_path: Path) -> None:
-    with TileStore.in_dir(tmp_path, seen_capacity=3) as store:
+def test_a_trip_evicted_from_the_window_stays_a_duplicate_until_forgotten(open_store: StoreOpener) -> None:
+    with open_store(seen_capacity=3) as store:
         keys = [TripKey("v", f"t{i}", TILE) for i in range(4)]
         for i, key in enumerate(keys[:2]):
             assert store.put_trip(TILE, key, b"x", T0 + i, T0 + i)
@@ -103,20 +105,20 @@ def _run(updater: TileUpdater, fuser: MedianFuser, store: TileStore, stream: lis
     return published
 
 
-def test_restore_continues_versions_ids_and_window_exactly(tmp_path: Path) -> None:
+def test_restore_continues_versions_ids_and_window_exactly(open_store: StoreOpener) -> None:
     stream = batches(10, seed=4)
     payloads = {b.key: codec.encode_trip_batch(b) for b in stream}
     fuser = MedianFuser()
     # Reference: one updater over the whole stream.
-    with TileStore.open(tmp_path / "ref.sqlite3") as ref_store:
+    with open_store("ref") as ref_store:
         reference = CONFIG.build(TILE)
         ref_pubs = _run(reference, fuser, ref_store, stream, 0, payloads)
     # Interrupted: the first half, close, restore from the store, the second half.
-    with TileStore.in_dir(tmp_path) as store:
+    with open_store() as store:
         first = CONFIG.build(TILE)
         pubs = _run(first, fuser, store, stream[:5], 0, payloads)
         before = first.snapshot()
-    with TileStore.in_dir(tmp_path) as store:
+    with open_store() as store:
         state = store.load(TILE)
         assert state == before  # bit-exact: window, seen, latest (ids, hash), pending, counters
         resumed = CONFIG.build(TILE, resume=state)
@@ -136,10 +138,10 @@ def test_restore_continues_versions_ids_and_window_exactly(tmp_path: Path) -> No
     assert ids_before & {e.element_id for e in pubs[-1].update.elements}
 
 
-def test_versions_are_never_reused(tmp_path: Path) -> None:
+def test_versions_are_never_reused(open_store: StoreOpener) -> None:
     stream = batches(6, seed=2)
     payloads = {b.key: codec.encode_trip_batch(b) for b in stream}
-    with TileStore.in_dir(tmp_path) as store:
+    with open_store() as store:
         updater = CONFIG.build(TILE)
         pubs = _run(updater, MedianFuser(), store, stream, 0, payloads)
         assert pubs
@@ -148,7 +150,7 @@ def test_versions_are_never_reused(tmp_path: Path) -> None:
         with pytest.raises(StateError, match="not above the stored version"):
             store.save_publication(TILE, latest)
         stale = updater.snapshot()
-    with TileStore.in_dir(tmp_path) as store:
+    with open_store() as store:
         restored = CONFIG.build(TILE, resume=store.load(TILE))
         assert restored.version == latest.version
         older = replace(stale, latest=replace(latest, version=1))
@@ -156,21 +158,21 @@ def test_versions_are_never_reused(tmp_path: Path) -> None:
             store.save(TILE, older, T0)
 
 
-def test_snapshot_without_payloads_encodes_the_batches_again(tmp_path: Path) -> None:
+def test_snapshot_without_payloads_encodes_the_batches_again(open_store: StoreOpener) -> None:
     updater = CONFIG.build(TILE)
     for i, batch in enumerate(batches(6, seed=1)):
         updater.on_batch(batch, T0 + i * SECOND)
     snapshot = updater.snapshot()
     assert len(snapshot.window) == 4 and len(snapshot.seen) == 6
-    with TileStore.in_dir(tmp_path) as store:
+    with open_store() as store:
         store.save(TILE, snapshot, T0 + 10 * SECOND)
-    with TileStore.in_dir(tmp_path) as store:
+    with open_store() as store:
         assert store.load(TILE) == snapshot
 
 
-def test_a_transaction_groups_writes_and_rolls_back_together(tmp_path: Path) -> None:
+def test_a_transaction_groups_writes_and_rolls_back_together(open_store: StoreOpener) -> None:
     keys = [TripKey("v", f"t{i}", TILE) for i in range(3)]
-    with TileStore.in_dir(tmp_path) as store:
+    with open_store() as store:
         with pytest.raises(RuntimeError), store.transaction():
             store.put_trip(TILE, keys[0], b"a", T0, T0)
             raise RuntimeError("crash before commit")
@@ -183,20 +185,20 @@ def test_a_transaction_groups_writes_and_rolls_back_together(tmp_path: Path) -> 
         assert stored is not None and len(stored.trips) == 3
 
 
-def test_a_closed_store_refuses_use(tmp_path: Path) -> None:
-    store = TileStore.in_dir(tmp_path)
+def test_a_closed_store_refuses_use(open_store: StoreOpener) -> None:
+    store = open_store()
     store.close()
     store.close()
     with pytest.raises(StateError, match="closed"):
         store.tiles()
 
 
-def test_remembered_keys_follow_every_snapshot_exactly(tmp_path: Path) -> None:
+def test_remembered_keys_follow_every_snapshot_exactly(open_store: StoreOpener) -> None:
     config = UpdaterConfig(window=WindowConfig(max_trips=3, seen_capacity=5))
     stream = batches(12, seed=9)
     rng = np.random.default_rng(1)
     updater = config.build(TILE)
-    with TileStore.in_dir(tmp_path) as store:
+    with open_store() as store:
         for step in range(40):
             batch = stream[int(rng.integers(0, len(stream)))]  # repeats are duplicates
             updater.on_batch(batch, T0 + step)
@@ -206,7 +208,7 @@ def test_remembered_keys_follow_every_snapshot_exactly(tmp_path: Path) -> None:
                 store.save(TILE, updater.snapshot(), T0 + step)
             stored = store.load_tile(TILE)
             assert stored is not None and stored.seen == updater.snapshot().seen
-    with TileStore.in_dir(tmp_path) as store:
+    with open_store() as store:
         assert store.load(TILE) == updater.snapshot()
 
 

@@ -1,10 +1,9 @@
-"""The worker loop with a tile store, no zenoh: stored before published, restored with its history."""
+"""The worker loop with a tile store of each kind, no zenoh: stored before published, restored with its history."""
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
+from postgres_cluster import StoreOpener
 from updater_scenes import SECOND, MedianFuser, TripMaker, ground_truth, tile_at
 
 from egcvmap_stream import codec
@@ -49,14 +48,14 @@ def _loop(store: TileStore, clock: FakeClock) -> tuple[WorkerLoop, CheckingOutbo
 
 
 def test_versions_are_stored_before_they_are_published_and_restored_with_their_diffs(
-        tmp_path: Path) -> None:
+        open_store: StoreOpener) -> None:
     rng = np.random.default_rng(3)
     maker = TripMaker(TILE, rng)
     truth = ground_truth(TileExtent(), rng)
     batches = [maker.batch(truth, T0 + i * SECOND) for i in range(8)]
     clock = FakeClock(T0 + 10 * SECOND)
     answers: list[Verdict] = []
-    with TileStore.in_dir(tmp_path) as store:
+    with open_store() as store:
         loop, outbox = _loop(store, clock)
         for batch in batches[:5]:
             payload = codec.encode_trip_batch(batch)
@@ -70,7 +69,7 @@ def test_versions_are_stored_before_they_are_published_and_restored_with_their_d
         stored = store.load_tile(TILE)
         assert stored is not None
         assert [t.payload for t in stored.trips] == [codec.encode_trip_batch(b) for b in batches[1:5]]
-    with TileStore.in_dir(tmp_path) as store:
+    with open_store() as store:
         loop, outbox = _loop(store, clock)
         assert loop.restore() == 1
         kinds = [kind for kind, _ in loop.history.answer(TILE, since=2)]

@@ -1,0 +1,230 @@
+"""Shard ownership by lease, with fencing, in the PostgreSQL state store.
+
+One row of ``leases`` per shard (a z12 region or a finer quadkey prefix; ``*`` for a
+worker serving every region): ``epoch``, ``holder``, ``expires_at``. Expiry is judged by
+the database server's clock only, so the machines' clocks need not agree.
+
+* **Acquire**: one statement, ``INSERT ... ON CONFLICT DO UPDATE ... WHERE expires_at <=
+  clock_timestamp()``, sets a new epoch (the old one plus one) and holder on a free or
+  expired row. The row lock makes it atomic: of several standbys exactly one gets the
+  row back; the others see a live lease and keep waiting.
+* **Renew**: a thread extends ``expires_at`` every ``timeout_s / 4`` while the epoch is
+  still the holder's. A renewal that finds another epoch, or none that succeeds before
+  the local deadline, marks the lease lost (``lost``, an event).
+* **Local validity**: ``valid()`` is true until ``timeout_s`` after the *start* of the last
+  successful renewal, measured on the local monotonic clock, which keeps running through
+  SIGSTOP and GC pauses. The server extended the lease from a later instant, so the
+  local deadline always falls before the server's: a holder that stalls past it knows
+  before anyone can have taken over, and publishes nothing (``worker.fencing``).
+* **Fence**: every commit of the store checks the claimed epochs in its own transaction
+  (``PostgresTileStore``), so a holder that has not noticed yet still writes nothing.
+* **Release** on a clean stop expires the row at once: a standby takes over without
+  waiting out the timeout.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import threading
+import time
+import uuid
+from collections.abc import Callable, Sequence
+
+import psycopg
+
+from egcvmap_stream.errors import StateError
+from egcvmap_stream.store import postgres_database
+
+log = logging.getLogger(__name__)
+
+#: A lease unrenewed this long is free to take (the default of ``egcvmap worker --lease-timeout``).
+DEFAULT_TIMEOUT_S = 5.0
+ALL_REGIONS = "*"
+
+
+class LeaseLost(StateError):
+    """This worker's lease on a shard is gone (expired, or taken at a newer epoch)."""
+
+
+class LeaseHeld(StateError):
+    """Another live worker holds the lease on a shard."""
+
+
+class ShardLeases:
+    """The leases of one worker on ``shards``, on a connection of their own.
+
+    ``acquire(wait_s)`` takes every lease (waiting for live holders up to ``wait_s``), then
+    a thread renews them until ``release()``; ``claims()``/``fenced()`` make it the store's
+    ``Fence``; ``valid()`` is the publication guard.
+    """
+
+    def __init__(self, dsn: str, shards: Sequence[str], holder: str, timeout_s: float = DEFAULT_TIMEOUT_S,
+                 monotonic: Callable[[], float] = time.monotonic) -> None:
+        if timeout_s <= 0:
+            raise ValueError("lease timeout must be > 0")
+        self.dsn = dsn
+        self.shards = tuple(shards) or (ALL_REGIONS,)
+        self.holder = f"{holder}/{uuid.uuid4().hex[:8]}"
+        self.timeout_s = timeout_s
+        self.lost = threading.Event()
+        self.lost_reason = ""
+        self._monotonic = monotonic
+        self._epochs: dict[str, int] = {}
+        self._valid_until = float("-inf")
+        self._state = threading.Lock()
+        self._stop = threading.Event()
+        self._renewer: threading.Thread | None = None
+        postgres_database.ensure_schema(dsn)
+        self._db = postgres_database.connect(dsn, "lease store")
+
+    # -- acquiring -----------------------------------------------------------------------------
+
+    def acquire(self, wait_s: float, poll_s: float | None = None,
+                stop: threading.Event | None = None) -> dict[str, int]:
+        """Take every shard's lease; returns shard -> epoch.
+
+        Waits (polling every ``poll_s``, default a tenth of the timeout) while a live worker
+        holds one; raises ``LeaseHeld`` after ``wait_s``, or ``LeaseLost`` if ``stop`` is set.
+        """
+        poll = poll_s if poll_s is not None else min(0.25, self.timeout_s / 10)
+        deadline = self._monotonic() + wait_s
+        if self._renewer is None:  # renews the leases already taken while waiting for the others
+            self._renewer = threading.Thread(target=self._renew_loop, name="lease-renewal", daemon=True)
+            self._renewer.start()
+        for shard in self.shards:
+            while True:
+                started = self._monotonic()
+                epoch = self._try_take(shard)
+                if epoch is not None:
+                    with self._state:
+                        until = started + self.timeout_s
+                        self._valid_until = min(self._valid_until, until) if self._epochs else until
+                        self._epochs[shard] = epoch
+                    log.info("lease on shard %s taken at epoch %d by %s", shard, epoch, self.holder)
+                    break
+                if self._monotonic() >= deadline:
+                    raise LeaseHeld(f"shard {shard} is held by {self.current(shard)}; "
+                                    "start with --standby to wait for it")
+                if stop is not None and stop.wait(poll):
+                    raise LeaseLost(f"stopped while waiting for the lease on shard {shard}")
+                if stop is None:
+                    time.sleep(poll)
+        return self.epochs()
+
+    def _try_take(self, shard: str) -> int | None:
+        try:
+            row = self._db.execute(
+                "INSERT INTO leases (shard, epoch, holder, expires_at) "
+                "VALUES (%s, 1, %s, clock_timestamp() + %s * interval '1 second') "
+                "ON CONFLICT (shard) DO UPDATE SET epoch = leases.epoch + 1, holder = EXCLUDED.holder, "
+                "expires_at = EXCLUDED.expires_at WHERE leases.expires_at <= clock_timestamp() "
+                "RETURNING epoch", (shard, self.holder, self.timeout_s)).fetchone()
+        except psycopg.Error as exc:
+            log.warning("lease on shard %s: %s", shard, exc)
+            self._reconnect()
+            return None
+        return None if row is None else int(row[0])
+
+    def current(self, shard: str) -> str:
+        """Who holds ``shard`` now, in words (for messages)."""
+        with contextlib.suppress(psycopg.Error):
+            row = self._db.execute(
+                "SELECT holder, epoch, expires_at - clock_timestamp() FROM leases WHERE shard = %s",
+                (shard,)).fetchone()
+            if row is not None:
+                return f"{row[0]} (epoch {row[1]}, expires in {row[2].total_seconds():.1f} s)"
+        return "nobody"
+
+    # -- holding -------------------------------------------------------------------------------
+
+    def claims(self) -> list[tuple[str, int]]:
+        if self.lost.is_set():
+            raise LeaseLost(self.lost_reason or "the lease is lost")
+        with self._state:
+            return list(self._epochs.items())
+
+    def fenced(self, reason: str) -> None:
+        self._lose(reason)
+
+    def valid(self) -> bool:
+        """Still certainly held: not lost, and the local deadline not passed."""
+        if self.lost.is_set():
+            return False
+        with self._state:
+            held = bool(self._epochs) and self._monotonic() < self._valid_until
+        if not held and self._epochs:
+            self._lose(f"lease not renewed within {self.timeout_s:g} s")
+        return held
+
+    def epochs(self) -> dict[str, int]:
+        with self._state:
+            return dict(self._epochs)
+
+    def _lose(self, reason: str) -> None:
+        if not self.lost.is_set():
+            self.lost_reason = reason
+            log.error("lease lost: %s", reason)
+            self.lost.set()
+
+    def _renew_loop(self) -> None:
+        interval = self.timeout_s / 4
+        while not self._stop.wait(interval):
+            if self.lost.is_set():
+                return
+            self.renew()
+
+    def renew(self) -> bool:
+        """Extend every lease once; False (and ``lost`` set where it is gone) if any was not extended."""
+        started = self._monotonic()
+        if not self.epochs():
+            return True
+        if not self.valid():
+            return False
+        extended = 0
+        for shard, epoch in self.epochs().items():
+            try:
+                row = self._db.execute(
+                    "UPDATE leases SET expires_at = clock_timestamp() + %s * interval '1 second' "
+                    "WHERE shard = %s AND epoch = %s AND holder = %s RETURNING epoch",
+                    (self.timeout_s, shard, epoch, self.holder)).fetchone()
+            except psycopg.Error as exc:
+                log.warning("lease renewal on shard %s failed: %s", shard, exc)
+                self._reconnect()
+                continue  # retried next round; valid() ends the lease at the local deadline
+            if row is None:
+                self._lose(f"shard {shard}: lease epoch {epoch} taken over by {self.current(shard)}")
+                return False
+            extended += 1
+        if extended < len(self._epochs):
+            return False
+        with self._state:
+            self._valid_until = started + self.timeout_s
+        return True
+
+    def _reconnect(self) -> None:
+        if self._db.closed or self._db.broken:
+            with contextlib.suppress(StateError):
+                self._db = postgres_database.connect(self.dsn, "lease store")
+
+    # -- letting go ----------------------------------------------------------------------------
+
+    def release(self) -> None:
+        """Stop renewing and, if still held, expire the leases now (a standby takes over at once)."""
+        self._stop.set()
+        if self._renewer is not None:
+            self._renewer.join(timeout=10.0)
+            self._renewer = None
+        if not self.lost.is_set():
+            for shard, epoch in self.epochs().items():
+                with contextlib.suppress(psycopg.Error):
+                    self._db.execute("UPDATE leases SET expires_at = '-infinity' "
+                                     "WHERE shard = %s AND epoch = %s AND holder = %s",
+                                     (shard, epoch, self.holder))
+        with self._state:
+            self._epochs.clear()
+
+    def close(self) -> None:
+        self.release()
+        with contextlib.suppress(psycopg.Error):
+            self._db.close()

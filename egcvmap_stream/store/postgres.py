@@ -1,0 +1,392 @@
+"""The durable per-tile state of a worker in PostgreSQL, fenced by shard leases.
+
+The same store as ``TileStore`` (the same tables, row checksums, rules and methods: the
+worker loop cannot tell them apart) on a PostgreSQL server that every machine of a
+deployment reaches, so a standby anywhere can take a shard over. What differs:
+
+* the SQL dialect, and connections: one per store, autocommit, transactions explicit
+  (``transaction()`` groups a loop turn's writes into one commit, as with SQLite); a
+  connection that broke is replaced at the next transaction;
+* scope: a store opened for ``shards`` lists, verifies and restores only their tiles
+  (many workers share one database);
+* fencing: a store opened with a ``fence`` (the worker's ``lease.ShardLeases``) checks,
+  inside every transaction just before ``COMMIT``, that each lease it claims still has the
+  claimed epoch, and takes a share lock on those lease rows (``FOR SHARE``) so a takeover
+  cannot slip in between the check and the commit. A commit from a superseded epoch is
+  rolled back and raises ``LeaseLost``; nothing a fenced worker writes reaches the store.
+
+Durable before acknowledged: ``COMMIT`` returns once the server flushed its WAL
+(``synchronous_commit=on``); see ``postgres_database``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+from collections.abc import Iterable, Iterator, Sequence
+from typing import Any, Protocol
+
+import psycopg
+
+from egcvmap_stream.domain import TripKey
+from egcvmap_stream.errors import StateError
+from egcvmap_stream.store import postgres_database
+from egcvmap_stream.store.lease import LeaseLost
+from egcvmap_stream.store.records import decode_published, encode_counters, encode_pending, encode_published
+from egcvmap_stream.store.records import row_checksum as checksum_of
+from egcvmap_stream.store.tile_store import TileStore
+from egcvmap_stream.store.values import StoredDiff, StoredTile, StoredTrip, to_updater_state
+from egcvmap_stream.updater.state import PublishedState, UpdaterCounters
+from egcvmap_stream.updater.triggers import Pending
+
+log = logging.getLogger(__name__)
+
+
+class Fence(Protocol):
+    """The leases a store's commits must still hold (``lease.ShardLeases``)."""
+
+    def claims(self) -> Sequence[tuple[str, int]]:
+        """``(shard, epoch)`` of every lease held; raises ``LeaseLost`` once one is known lost."""
+        ...
+
+    def fenced(self, reason: str) -> None:
+        """The store refused a commit: the lease is gone (``reason`` says how)."""
+        ...
+
+
+class PostgresTileStore(TileStore):
+    """A worker's durable tile state on a PostgreSQL server: ``PostgresTileStore(dsn, shards, fence)``."""
+
+    def __init__(self, dsn: str, shards: Sequence[str] = (), fence: Fence | None = None,
+                 seen_capacity: int = 4096, max_diffs: int = 32, restorable: bool = False) -> None:
+        # Deliberately not TileStore.__init__: that one opens a SQLite file.
+        if seen_capacity < 1 or max_diffs < 0:
+            raise ValueError("seen_capacity must be >= 1 and max_diffs >= 0")
+        import threading
+
+        self.dsn = dsn
+        self.where = postgres_database.display_dsn(dsn)
+        self.shards = tuple(shards)
+        self.seen_capacity = seen_capacity
+        self.max_diffs = max_diffs
+        self.restorable = restorable
+        self.moved_aside = None
+        self._fence = fence
+        self._lock = threading.RLock()
+        self._depth = 0
+        self._seen_cache: dict[str, dict[TripKey, int]] = {}
+        self._seen_order: dict[str, tuple[TripKey, ...]] = {}
+        self._closed = False
+        opened = postgres_database.open_database(dsn)
+        self._db = opened.connection  # type: ignore[assignment]
+        self.store_id = opened.store_id
+        self.created = opened.created
+        try:
+            self.verify()
+        except BaseException:
+            self._db.close()
+            raise
+        log.info("tile state %s (store %s): %d tiles", self.where, self.store_id, len(self.tiles()))
+
+    @property
+    def _pg(self) -> psycopg.Connection:
+        return self._db  # type: ignore[return-value]
+
+    # -- transactions --------------------------------------------------------------------------
+
+    @contextlib.contextmanager
+    def transaction(self) -> Iterator[None]:
+        """Group writes into one commit (fenced, see the module docstring); nested uses join it."""
+        with self._lock:
+            self._check_open()
+            outer = self._depth == 0
+            if outer:
+                self._begin()
+            self._depth += 1
+            try:
+                yield
+            except BaseException:
+                self._depth -= 1
+                if outer:
+                    self._rollback()
+                raise
+            self._depth -= 1
+            if outer:
+                self._commit()
+
+    def _begin(self) -> None:
+        if self._pg.closed or self._pg.broken:
+            log.warning("state store %s: connection lost, reconnecting", self.where)
+            self._forget_caches()
+            self._db = postgres_database.connect(self.dsn)  # type: ignore[assignment]
+        try:
+            self._pg.execute("BEGIN")
+        except psycopg.Error as exc:
+            raise StateError(f"state store {self.where}: cannot begin a transaction: {exc}") from exc
+
+    def _commit(self) -> None:
+        try:
+            self._check_fence()
+            self._pg.execute("COMMIT")
+        except LeaseLost as lost:
+            self._rollback()
+            if self._fence is not None:
+                self._fence.fenced(str(lost))
+            raise
+        except psycopg.Error as exc:
+            self._rollback()
+            raise StateError(f"state store {self.where}: commit failed: {exc}") from exc
+
+    def _rollback(self) -> None:
+        self._forget_caches()
+        with contextlib.suppress(psycopg.Error):
+            self._pg.execute("ROLLBACK")
+
+    def _forget_caches(self) -> None:
+        self._seen_cache.clear()
+        self._seen_order.clear()
+
+    def _check_fence(self) -> None:
+        if self._fence is None:
+            return
+        claims = dict(self._fence.claims())
+        rows = self._pg.execute("SELECT shard, epoch, holder FROM leases WHERE shard = ANY(%s) FOR SHARE",
+                                (list(claims),)).fetchall()
+        current = {shard: (epoch, holder) for shard, epoch, holder in rows}
+        for shard, epoch in claims.items():
+            now = current.get(shard)
+            if now is None or now[0] != epoch:
+                held = "no lease" if now is None else f"epoch {now[0]} held by {now[1]}"
+                raise LeaseLost(f"shard {shard}: this worker's lease epoch {epoch} is superseded ({held}); "
+                                "commit refused")
+
+    # -- writes and reads (the SQL; the rules are TileStore's) --------------------------------
+
+    def evict_trips(self, tile: str, keys: Iterable[TripKey]) -> int:
+        with self.transaction(), self._pg.cursor() as cursor:
+            rows = [(tile, k.vehicle_id, k.trip_id) for k in keys]
+            if not rows:
+                return 0
+            cursor.executemany("DELETE FROM trips WHERE tile = %s AND vehicle_id = %s AND trip_id = %s", rows)
+            return cursor.rowcount
+
+    def tiles(self) -> list[str]:
+        with self._lock:
+            self._check_open()
+            return [row[0] for row in self._read(
+                f"SELECT tile FROM tiles {self._scope()} ORDER BY tile", self._scope_params())]
+
+    def load_tile(self, tile: str) -> StoredTile | None:
+        with self._lock:
+            self._check_open()
+            rows = self._read("SELECT next_request_id, pending, counters, updated_at_ns, checksum FROM tiles "
+                              "WHERE tile = %s", (tile,))
+            if not rows:
+                return None
+            next_request_id, pending, counters, updated_at_ns, checksum = rows[0]
+            self._verify(checksum, f"tiles row of {tile}", tile, next_request_id, pending, counters,
+                         updated_at_ns)
+            latest, update_payload = self._publication(tile)
+            from egcvmap_stream.store.records import decode_counters, decode_pending
+
+            return StoredTile(
+                tile=tile,
+                trips=tuple(self._trips(tile, with_payloads=True)),
+                seen=tuple(self._seen(tile)),
+                latest=latest,
+                update_payload=update_payload,
+                diffs=tuple(self._diffs(tile)),
+                pending=decode_pending(pending, f"tile {tile} pending state"),
+                next_request_id=next_request_id,
+                counters=decode_counters(counters, f"tile {tile} counters"),
+                updated_at_ns=updated_at_ns,
+            )
+
+    def verify(self) -> None:
+        """Every row's checksum (of the served shards' tiles); with ``restorable`` every tile decodes."""
+        with self._lock:
+            self._check_open()
+            scope, params = self._scope(), self._scope_params()
+            checks = (
+                ("tiles", "tile, next_request_id, pending, counters, updated_at_ns",
+                 lambda c: f"tiles row of {c[0]}"),
+                ("trips", "tile, vehicle_id, trip_id, captured_at_ns, received_at_ns, payload",
+                 lambda c: f"trip {c[1]}/{c[2]} of tile {c[0]}"),
+                ("seen", "tile, vehicle_id, trip_id, seq",
+                 lambda c: f"seen key {c[1]}/{c[2]} of tile {c[0]}"),
+                ("publications", "tile, version, state, update_payload",
+                 lambda c: f"publication of tile {c[0]}"),
+                ("diffs", "tile, from_version, to_version, payload",
+                 lambda c: f"diff {c[1]}->{c[2]} of tile {c[0]}"),
+            )
+            for table, columns, what in checks:
+                for *cols, checksum in self._read(f"SELECT {columns}, checksum FROM {table} {scope}", params):
+                    self._verify(checksum, what(cols), *cols)
+                    if table == "publications":
+                        decode_published(cols[2], what(cols))
+            if self.restorable:
+                for tile in self.tiles():
+                    stored = self.load_tile(tile)
+                    assert stored is not None
+                    to_updater_state(stored)
+
+    def close(self) -> None:
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+            with contextlib.suppress(psycopg.Error):
+                self._pg.close()
+
+    def __enter__(self) -> PostgresTileStore:
+        return self
+
+    # -- internals -----------------------------------------------------------------------------
+
+    def _check_open(self) -> None:
+        if self._closed:
+            raise StateError(f"tile state {self.where} is closed")
+
+    def _verify(self, checksum: bytes, what: str, *columns: object) -> None:
+        if checksum_of(*columns) != checksum:
+            raise StateError(f"state store {self.where}: checksum mismatch in {what} (corrupted)")
+
+    def _scope(self) -> str:
+        return "WHERE tile LIKE ANY(%s)" if self.shards else ""
+
+    def _scope_params(self) -> tuple[object, ...]:
+        return ([f"{shard}%" for shard in self.shards],) if self.shards else ()
+
+    def _read(self, sql: str, params: Sequence[object] = ()) -> list[tuple[Any, ...]]:
+        try:
+            return self._pg.execute(sql, params).fetchall()
+        except psycopg.Error as exc:
+            raise StateError(f"state store {self.where}: {exc}") from exc
+
+    def _write(self, sql: str, params: Sequence[object]) -> None:
+        self._pg.execute(sql, params)
+
+    def _write_many(self, sql: str, rows: list[tuple[object, ...]]) -> None:
+        if rows:
+            with self._pg.cursor() as cursor:
+                cursor.executemany(sql, rows)
+
+    def _has_trip(self, tile: str, key: TripKey) -> bool:
+        return bool(self._read("SELECT 1 FROM trips WHERE tile = %s AND vehicle_id = %s AND trip_id = %s",
+                               (tile, key.vehicle_id, key.trip_id)))
+
+    def _ensure_tile(self, tile: str, now_ns: int) -> None:
+        if not self._read("SELECT 1 FROM tiles WHERE tile = %s", (tile,)):
+            self._write_tile(tile, Pending(), 1, UpdaterCounters(), now_ns)
+
+    def _write_tile(self, tile: str, pending: Pending, next_request_id: int, counters: UpdaterCounters,
+                    now_ns: int) -> None:
+        p, c = encode_pending(pending), encode_counters(counters)
+        self._write(
+            "INSERT INTO tiles (tile, next_request_id, pending, counters, updated_at_ns, checksum) "
+            "VALUES (%s, %s, %s, %s, %s, %s) ON CONFLICT (tile) DO UPDATE SET "
+            "next_request_id = EXCLUDED.next_request_id, pending = EXCLUDED.pending, "
+            "counters = EXCLUDED.counters, updated_at_ns = EXCLUDED.updated_at_ns, "
+            "checksum = EXCLUDED.checksum",
+            (tile, next_request_id, p, c, now_ns, checksum_of(tile, next_request_id, p, c, now_ns)))
+
+    def _insert_trip(self, tile: str, trip: StoredTrip) -> None:
+        k = trip.key
+        cols = (tile, k.vehicle_id, k.trip_id, trip.captured_at_ns, trip.received_at_ns, bytes(trip.payload))
+        self._write("INSERT INTO trips (tile, vehicle_id, trip_id, captured_at_ns, received_at_ns, payload, "
+                    "checksum) VALUES (%s, %s, %s, %s, %s, %s, %s)", (*cols, checksum_of(*cols)))
+
+    def _trips(self, tile: str, with_payloads: bool) -> Iterator[StoredTrip]:
+        payload_column = "payload" if with_payloads else "''::bytea"
+        rows = self._read(
+            f"SELECT vehicle_id, trip_id, captured_at_ns, received_at_ns, {payload_column}, checksum "
+            "FROM trips WHERE tile = %s ORDER BY captured_at_ns, vehicle_id, trip_id", (tile,))
+        for vehicle_id, trip_id, captured, received, payload, checksum in rows:
+            if with_payloads:
+                self._verify(checksum, f"trip {vehicle_id}/{trip_id} of tile {tile}", tile, vehicle_id,
+                             trip_id, captured, received, payload)
+            yield StoredTrip(TripKey(vehicle_id, trip_id, tile), bytes(payload), captured, received)
+
+    def _seen(self, tile: str) -> dict[TripKey, int]:
+        cached = self._seen_cache.get(tile)
+        if cached is None:
+            cached = {}
+            for vehicle_id, trip_id, seq, checksum in self._read(
+                    "SELECT vehicle_id, trip_id, seq, checksum FROM seen WHERE tile = %s ORDER BY seq",
+                    (tile,)):
+                self._verify(checksum, f"seen key {vehicle_id}/{trip_id} of tile {tile}", tile, vehicle_id,
+                             trip_id, seq)
+                cached[TripKey(vehicle_id, trip_id, tile)] = seq
+            self._seen_cache[tile] = cached
+        return cached
+
+    def _remember(self, tile: str, keys: Iterable[TripKey]) -> None:
+        seen = self._seen(tile)
+        self._seen_order.pop(tile, None)
+        seq = next(reversed(seen.values()), 0)  # insertion order is age order
+        rows = []
+        for key in keys:
+            seq += 1
+            seen.pop(key, None)
+            seen[key] = seq
+            rows.append((tile, key.vehicle_id, key.trip_id, seq))
+        self._write_many(
+            "INSERT INTO seen (tile, vehicle_id, trip_id, seq, checksum) VALUES (%s, %s, %s, %s, %s) "
+            "ON CONFLICT (tile, vehicle_id, trip_id) DO UPDATE SET seq = EXCLUDED.seq, "
+            "checksum = EXCLUDED.checksum", [(*row, checksum_of(*row)) for row in rows])
+
+    def _forget(self, tile: str, keys: list[TripKey]) -> None:
+        seen = self._seen(tile)
+        self._seen_order.pop(tile, None)
+        for key in keys:
+            seen.pop(key, None)
+        self._write_many("DELETE FROM seen WHERE tile = %s AND vehicle_id = %s AND trip_id = %s",
+                         [(tile, k.vehicle_id, k.trip_id) for k in keys])
+
+    def _stored_version(self, tile: str) -> int:
+        rows = self._read("SELECT version FROM publications WHERE tile = %s", (tile,))
+        return int(rows[0][0]) if rows else 0
+
+    def _write_publication(self, tile: str, published: PublishedState, update_payload: bytes | None,
+                           diff: tuple[int, int, bytes] | None) -> None:
+        state = encode_published(published)
+        cols = (tile, published.version, state, update_payload)
+        self._write(
+            "INSERT INTO publications (tile, version, state, update_payload, checksum) "
+            "VALUES (%s, %s, %s, %s, %s) ON CONFLICT (tile) DO UPDATE SET version = EXCLUDED.version, "
+            "state = EXCLUDED.state, update_payload = EXCLUDED.update_payload, checksum = EXCLUDED.checksum",
+            (*cols, checksum_of(*cols)))
+        if diff is not None and self.max_diffs:
+            from_version, to_version, payload = diff
+            dcols = (tile, from_version, to_version, bytes(payload))
+            self._write(
+                "INSERT INTO diffs (tile, from_version, to_version, payload, checksum) "
+                "VALUES (%s, %s, %s, %s, %s) ON CONFLICT (tile, to_version) DO UPDATE SET "
+                "from_version = EXCLUDED.from_version, payload = EXCLUDED.payload, "
+                "checksum = EXCLUDED.checksum",
+                (*dcols, checksum_of(*dcols)))
+            self._write(
+                "DELETE FROM diffs WHERE tile = %s AND to_version NOT IN "
+                "(SELECT to_version FROM diffs WHERE tile = %s ORDER BY to_version DESC LIMIT %s)",
+                (tile, tile, self.max_diffs))
+
+    def _publication(self, tile: str) -> tuple[PublishedState | None, bytes | None]:
+        rows = self._read("SELECT version, state, update_payload, checksum FROM publications WHERE tile = %s",
+                          (tile,))
+        if not rows:
+            return None, None
+        version, state, update_payload, checksum = rows[0]
+        what = f"publication of tile {tile}"
+        self._verify(checksum, what, tile, version, state, update_payload)
+        published = decode_published(state, what)
+        if published.version != version:
+            raise StateError(f"state store {self.where}: {what} says version {published.version}, "
+                             f"its row {version}")
+        return published, update_payload
+
+    def _diffs(self, tile: str) -> Iterator[StoredDiff]:
+        for from_v, to_v, payload, checksum in self._read(
+                "SELECT from_version, to_version, payload, checksum FROM diffs WHERE tile = %s "
+                "ORDER BY to_version", (tile,)):
+            self._verify(checksum, f"diff {from_v}->{to_v} of tile {tile}", tile, from_v, to_v, payload)
+            yield StoredDiff(from_v, to_v, payload)
