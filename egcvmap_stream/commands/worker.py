@@ -13,6 +13,15 @@ import os
 import re
 import socket
 import sys
+import threading
+import time
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from egcvmap_stream.store import TileStore
+    from egcvmap_stream.store.lease import ShardLeases
+    from egcvmap_stream.updater.config import UpdaterConfig
+    from egcvmap_stream.worker.config import WorkerConfig
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -50,9 +59,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--reset-state", action="store_true",
                         help="with --state-dir: move damaged state aside (state.sqlite3.corrupt-N) and "
                         "start empty instead of refusing to start")
+    parser.add_argument("--store", default=None, metavar="postgresql://...",
+                        help="persist tile state in this PostgreSQL database instead of --state-dir, "
+                        "holding a lease per --region with fencing (docs/DURABILITY.md)")
+    parser.add_argument("--lease-timeout", type=float, default=5.0, metavar="S",
+                        help="with --store: a shard lease unrenewed this long is free for a standby")
     parser.add_argument("--standby", action="store_true",
                         help="with --state-dir: wait until the worker holding that state dies, then "
-                        "take over its tiles (failover on a shared state directory)")
+                        "take over its tiles (failover on a shared state directory); with --store: wait "
+                        "for the leases of the regions, from any machine")
     parser.add_argument("--rate-limit", type=int, default=60, metavar="N",
                         help="trip batches per tile per hour per vehicle (0: no limit)")
     parser.add_argument("--rate-burst", type=int, default=10, metavar="N",
@@ -69,7 +84,6 @@ def default_worker_id() -> str:
 
 def run(args: argparse.Namespace) -> int:
     import contextlib
-    import threading
 
     from egcvmap_stream.errors import EgcvmapError, StateError
     from egcvmap_stream.fusion.factory import make_fuser
@@ -112,8 +126,15 @@ def run(args: argparse.Namespace) -> int:
     except (EgcvmapError, ValueError, ImportError) as exc:
         print(f"egcvmap worker: {exc}", file=sys.stderr)
         return 2
-    store = None
-    if args.state_dir is not None:
+    stop: threading.Event = stop_event_on_signals()
+    store: TileStore | None = None
+    leases = None
+    if args.store is not None:
+        opened = _open_postgres(args, config, updater_config, stop)
+        if isinstance(opened, int):
+            return opened
+        store, leases = opened
+    elif args.state_dir is not None:
         if args.standby:
             print(f"egcvmap worker {config.worker_id} standby: waiting for the state in {args.state_dir}",
                   flush=True)
@@ -149,13 +170,13 @@ def run(args: argparse.Namespace) -> int:
             print(f"egcvmap worker: cannot record to {args.record}: {exc}", file=sys.stderr)
             return 2
         recording = WorkerRecording(writer)
-    stop: threading.Event = stop_event_on_signals()
-    with contextlib.closing(recording) if recording is not None else contextlib.nullcontext(), \
+    with contextlib.closing(leases) if leases is not None else contextlib.nullcontext(), \
+            contextlib.closing(recording) if recording is not None else contextlib.nullcontext(), \
             contextlib.closing(store) if store is not None else contextlib.nullcontext(), \
             (open_session_from_file(args.zenoh_config) if args.zenoh_config
              else open_session(session_config)) as session, \
-            TileWorker(session, config, updater_config, fuser, store=store,
-                       rate_limiter=rate_limiter, recorder=recording) as worker:
+            TileWorker(session, config, updater_config, fuser, store=store, rate_limiter=rate_limiter,
+                       recorder=recording, publish_guard=None if leases is None else leases.valid) as worker:
         if recording is not None:
             if worker.loop.tiles():  # resumed from stored state the recording does not hold
                 import json
@@ -169,8 +190,58 @@ def run(args: argparse.Namespace) -> int:
         regions = " ".join(config.regions) if config.regions else "every region"
         print(f"egcvmap worker {config.worker_id} ({fuser.name}) serving {regions}", flush=True)
         interval = args.metrics_interval if args.metrics_interval > 0 else None
-        while not stop.wait(interval if interval is not None else 1.0):
-            if interval is not None:
+        next_metrics = time.monotonic() + (interval or 0.0)
+        # With leases, look often: a lost lease stops the worker within one look.
+        while not stop.wait(0.05 if leases is not None else interval or 1.0):
+            if leases is not None and not leases.valid():
+                break
+            if interval is not None and time.monotonic() >= next_metrics:
+                next_metrics += interval
                 print(f"metrics {config.worker_id}: {worker.metrics.log_line()}", flush=True)
         print(f"metrics {config.worker_id} final: {worker.metrics.log_line()}", flush=True)
+    if leases is not None and leases.lost.is_set():
+        print(f"egcvmap worker {config.worker_id}: lost the lease: {leases.lost_reason}; stopped serving "
+              "(restart it with --standby to wait for the shard again)", file=sys.stderr, flush=True)
+        return 4
     return 0
+
+
+def _open_postgres(args: argparse.Namespace, config: WorkerConfig, updater_config: UpdaterConfig,
+                   stop: threading.Event) -> tuple[TileStore, ShardLeases] | int:
+    """The leases of the served regions (waited for with --standby), then the store they fence."""
+    from egcvmap_stream.errors import StateError
+    from egcvmap_stream.store.lease import ShardLeases
+    from egcvmap_stream.store.postgres import PostgresTileStore
+    from egcvmap_stream.store.postgres_database import display_dsn, is_dsn
+
+    if args.state_dir is not None or args.reset_state:
+        print("egcvmap worker: --store replaces --state-dir and --reset-state", file=sys.stderr)
+        return 2
+    if not is_dsn(args.store):
+        print("egcvmap worker: --store must be a postgresql:// connection URI", file=sys.stderr)
+        return 2
+    if not args.lease_timeout > 0:
+        print("egcvmap worker: --lease-timeout must be > 0", file=sys.stderr)
+        return 2
+    where = display_dsn(args.store)
+    leases = None
+    try:
+        leases = ShardLeases(args.store, config.regions, config.worker_id, timeout_s=args.lease_timeout)
+        if args.standby:
+            print(f"egcvmap worker {config.worker_id} standby: waiting for the state in {where} "
+                  f"(shards {' '.join(leases.shards)})", flush=True)
+        # Without --standby, wait out one lease: the holder may be this worker's own dead predecessor.
+        epochs = leases.acquire(float("inf") if args.standby else 2 * args.lease_timeout, stop=stop)
+        store = PostgresTileStore(args.store, shards=config.regions, fence=leases,
+                                  seen_capacity=updater_config.window.seen_capacity,
+                                  max_diffs=config.history_diffs, restorable=True)
+    except StateError as exc:
+        if leases is not None:
+            leases.close()
+        if stop.is_set():
+            return 0
+        print(f"egcvmap worker: cannot serve from {where}: {exc}", file=sys.stderr)
+        return 3
+    print(f"egcvmap worker {config.worker_id} holds "
+          + ", ".join(f"{shard} at epoch {epoch}" for shard, epoch in epochs.items()), flush=True)
+    return store, leases

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import logging
 import threading
+from collections.abc import Callable
 from types import TracebackType
 from typing import Any
 
@@ -45,10 +46,11 @@ from egcvmap_stream.transport.subscribers import subscribe
 from egcvmap_stream.updater.config import UpdaterConfig
 from egcvmap_stream.worker.config import WorkerConfig
 from egcvmap_stream.worker.decisions import record_state_query
+from egcvmap_stream.worker.fencing import FencedOutbox
 from egcvmap_stream.worker.history import UPDATE_KIND
 from egcvmap_stream.worker.hooks import NullRecorder, TileStateStore, WireRecorder
 from egcvmap_stream.worker.ingest import ingest_callback
-from egcvmap_stream.worker.loop import WorkerLoop
+from egcvmap_stream.worker.loop import Outbox, WorkerLoop
 
 log = logging.getLogger(__name__)
 
@@ -84,13 +86,16 @@ class TileWorker:
         recorder: WireRecorder | None = None,
         store: TileStateStore | None = None,
         rate_limiter: RateLimiter | None = None,
+        publish_guard: Callable[[], bool] | None = None,
     ) -> None:
+        """``publish_guard``: outputs go out only while it is true (a shard lease, ``worker.fencing``)."""
         self.session = session
         self.config = config
         self._clock = clock or SystemClock()
         self._recorder = recorder or NullRecorder()
         self._outbox = ZenohOutbox(session)
-        self.loop = WorkerLoop(config, updater_config, fuser, self._outbox, clock=self._clock,
+        outbox: Outbox = self._outbox if publish_guard is None else FencedOutbox(self._outbox, publish_guard)
+        self.loop = WorkerLoop(config, updater_config, fuser, outbox, clock=self._clock,
                                recorder=recorder, store=store, rate_limiter=rate_limiter)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self.loop.run, args=(self._stop,),

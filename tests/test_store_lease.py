@@ -1,0 +1,103 @@
+"""Shard leases and fenced commits on a real PostgreSQL server (the scratch cluster)."""
+
+from __future__ import annotations
+
+import threading
+
+import psycopg
+import pytest
+
+from egcvmap_stream.domain import TripKey
+from egcvmap_stream.store.lease import LeaseHeld, LeaseLost, ShardLeases
+from egcvmap_stream.store.postgres import PostgresTileStore
+
+SHARD = "120210233"
+TILE = SHARD + "0123012301"
+T0 = 1_767_225_600 * 1_000_000_000
+
+
+def _expire(dsn: str, shard: str) -> None:
+    """What the server sees when a holder stops renewing: its row's time runs out."""
+    with psycopg.connect(dsn, autocommit=True) as connection:
+        connection.execute("UPDATE leases SET expires_at = '-infinity' WHERE shard = %s", (shard,))
+
+
+def test_a_held_lease_is_refused_and_a_released_one_is_taken_at_a_newer_epoch(postgres_dsn: str) -> None:
+    first = ShardLeases(postgres_dsn, [SHARD], "first", timeout_s=5.0)
+    second = ShardLeases(postgres_dsn, [SHARD], "second", timeout_s=5.0)
+    try:
+        assert first.acquire(wait_s=0.0) == {SHARD: 1}
+        assert first.valid() and first.renew()
+        with pytest.raises(LeaseHeld, match=r"held by first/"):
+            second.acquire(wait_s=0.3, poll_s=0.05)
+        first.release()
+        assert second.acquire(wait_s=0.0) == {SHARD: 2}
+    finally:
+        first.close()
+        second.close()
+
+
+def test_a_commit_from_a_superseded_epoch_is_refused_and_writes_nothing(postgres_dsn: str) -> None:
+    old = ShardLeases(postgres_dsn, [SHARD], "old", timeout_s=5.0)
+    new = ShardLeases(postgres_dsn, [SHARD], "new", timeout_s=5.0)
+    old.acquire(wait_s=0.0)
+    stale = PostgresTileStore(postgres_dsn, shards=[SHARD], fence=old)
+    try:
+        assert stale.put_trip(TILE, TripKey("v", "before", TILE), b"a", T0, T0)
+        _expire(postgres_dsn, SHARD)
+        assert new.acquire(wait_s=1.0, poll_s=0.05) == {SHARD: 2}
+        with pytest.raises(LeaseLost, match="epoch 1 is superseded"):
+            stale.put_trip(TILE, TripKey("v", "after", TILE), b"b", T0, T0)
+        assert old.lost.is_set() and not old.valid()
+        with pytest.raises(LeaseLost):  # known lost: refused before reaching the server
+            stale.put_trip(TILE, TripKey("v", "later", TILE), b"c", T0, T0)
+        with PostgresTileStore(postgres_dsn, shards=[SHARD], fence=new) as current:
+            stored = current.load_tile(TILE)
+            assert stored is not None and [t.key.trip_id for t in stored.trips] == ["before"]
+            assert current.put_trip(TILE, TripKey("v", "after", TILE), b"b", T0, T0)
+        assert not old.renew()  # the renewal finds the newer epoch too
+    finally:
+        stale.close()
+        old.close()
+        new.close()
+
+
+def test_a_lease_not_renewed_in_time_is_no_longer_valid_locally(postgres_dsn: str) -> None:
+    now = [100.0]
+    leases = ShardLeases(postgres_dsn, [SHARD], "paused", timeout_s=5.0, monotonic=lambda: now[0])
+    try:
+        leases.acquire(wait_s=0.0)
+        now[0] += 4.9
+        assert leases.valid()
+        now[0] += 0.2  # a pause (SIGSTOP, GC) past the lease: the local deadline has passed
+        assert not leases.valid() and leases.lost.is_set()
+        assert "not renewed within 5 s" in leases.lost_reason
+    finally:
+        leases.close()
+
+
+def test_of_many_contenders_for_a_free_shard_exactly_one_wins(postgres_dsn: str) -> None:
+    contenders = [ShardLeases(postgres_dsn, [SHARD], f"c{i}", timeout_s=5.0) for i in range(6)]
+    start = threading.Barrier(len(contenders))
+    won: list[str] = []
+
+    def contend(leases: ShardLeases) -> None:
+        start.wait()
+        try:
+            leases.acquire(wait_s=0.0)
+            won.append(leases.holder)
+        except LeaseHeld:
+            pass
+
+    threads = [threading.Thread(target=contend, args=(c,)) for c in contenders]
+    try:
+        for thread in threads:
+            thread.start()
+        for thread in threads:
+            thread.join(timeout=30)
+        assert len(won) == 1
+        with psycopg.connect(postgres_dsn) as connection:
+            assert connection.execute("SELECT holder, epoch FROM leases").fetchall() == [(won[0], 1)]
+    finally:
+        for leases in contenders:
+            leases.close()
