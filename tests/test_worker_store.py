@@ -1,4 +1,5 @@
-"""The worker loop with a tile store of each kind, no zenoh: stored before published, restored with its history."""
+"""The worker loop with a tile store of each kind, no zenoh: stored before published, restored
+with its history."""
 
 from __future__ import annotations
 

@@ -99,3 +99,6 @@ def client_session(router_endpoint: str):
     yield make
     for session in reversed(opened):
         session.close()
+
+
+from .worker_stores import worker_store  # noqa: E402, F401 (a fixture for the store-parametrised tests)

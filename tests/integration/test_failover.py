@@ -1,4 +1,8 @@
-"""Failover on a shared state directory, and refusing damaged state, with real worker processes."""
+"""Failover with real worker processes: on a shared state directory (SQLite, ``flock``) and across
+machines on PostgreSQL (leases with fencing); refusing damaged state.
+
+The PostgreSQL workers run in working directories of their own and share only the store
+and the router (``worker_stores``); the fencing tests are in ``test_failover_leases``."""
 
 from __future__ import annotations
 
@@ -14,12 +18,13 @@ from egcvmap_stream.codec import IngestStatus
 from egcvmap_stream.keyexpr import WORKERS_ALL_KEY, state_key
 from egcvmap_stream.planner import TileChange, TileSubscriber
 from egcvmap_stream.store import STATE_FILE
-from egcvmap_stream.tiles import split_trip
+from egcvmap_stream.tiles import region_of, split_trip
 from egcvmap_stream.transport.queries import get_replies
 from egcvmap_stream.vehicle import VehiclePublisher
 
 from .conftest import row_of_tiles, synthetic_trip, wait_for
 from .processes import Service
+from .worker_stores import WorkerStore, stored_worker
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
@@ -37,21 +42,22 @@ def _version(session, tile: str) -> int | None:
 
 
 def test_a_standby_takes_over_when_the_worker_dies_without_version_regression(
-        router_endpoint: str, client_session, tmp_path: Path) -> None:
+        router_endpoint: str, client_session, worker_store: WorkerStore) -> None:
     tile = row_of_tiles(1)[0]
+    region = region_of(tile)
     batches = [next(b for b in split_trip(synthetic_trip([tile], i, seed=31)) if b.tile == tile)
                for i in range(8)]
-    state_dir = tmp_path / "shared-state"
     tokens: queue.Queue[tuple[str, str]] = queue.Queue()
     watcher = client_session()
     watcher.liveliness().declare_subscriber(
         WORKERS_ALL_KEY, lambda s: tokens.put((str(s.kind), str(s.key_expr).rsplit("/", 1)[-1])))
     changes: list[TileChange] = []
-    primary = _worker(router_endpoint, state_dir, "primary")
+    acknowledged = []
+    primary = stored_worker(worker_store, router_endpoint, "primary", region)
     standby = None
     try:
         primary.wait_line(r"egcvmap worker primary .* serving", 60.0)
-        standby = _worker(router_endpoint, state_dir, "standby", "--standby")
+        standby = stored_worker(worker_store, router_endpoint, "standby", region, "--standby")
         standby.wait_line(r"standby: waiting for the state", 60.0)
         checker = client_session()
         with TileSubscriber(client_session(), tiles=[tile], on_change=changes.append), \
@@ -62,6 +68,7 @@ def test_a_standby_takes_over_when_the_worker_dies_without_version_regression(
                     primary.proc.wait(timeout=30)
                 ack = vehicle.publish_batch_acked(batch, retries=30, timeout_s=1.0)
                 assert ack.status is IngestStatus.ACCEPTED, (i, ack)
+                acknowledged.append(batch.key)
                 assert wait_for(lambda i=i: _version(checker, tile) == i + 1, 60.0), \
                     (i, _version(checker, tile), primary.lines[-5:])
             assert "standby" in standby.wait_line(r"egcvmap worker (standby) .* serving", 5.0).group(1)
@@ -78,6 +85,10 @@ def test_a_standby_takes_over_when_the_worker_dies_without_version_regression(
     versions = [c.version for c in changes]
     assert versions == sorted(set(versions)), versions  # the planner never went back
     assert all(c.version > c.previous_version for c in changes)
+    with worker_store.open() as store:  # every acknowledged trip is remembered by the store
+        stored = store.load_tile(tile)
+    assert stored is not None and stored.version == len(batches)
+    assert set(acknowledged) <= set(stored.seen)
 
 
 def test_damaged_state_stops_the_worker_unless_reset(router_endpoint: str, tmp_path: Path) -> None:
