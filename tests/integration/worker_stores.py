@@ -44,7 +44,8 @@ class WorkerStore:
             cwd.mkdir(exist_ok=True)
         env = dict(os.environ, PYTHONPATH=os.pathsep.join(
             p for p in (ROOT, os.environ.get("PYTHONPATH", "")) if p))
-        return ChildService(["worker", *args, "--worker-id", worker_id, *self.options(region)], cwd=cwd,
+        # The store's options first: a repeated option in ``args`` overrides them.
+        return ChildService(["worker", *self.options(region), "--worker-id", worker_id, *args], cwd=cwd,
                             env=env)
 
     def open(self) -> TileStore:
