@@ -1,4 +1,5 @@
-"""kill -9 a worker process at several points of a stream, restart it on the same state directory.
+"""kill -9 a worker process at several points of a stream, restart it on the same state (a SQLite
+state directory, or a PostgreSQL store where the restart first waits out the dead one's lease).
 
 No acknowledged trip is lost, versions stay strictly increasing and are never reused, and
 every version (window, stable ids, content hash) equals the one an uncrashed updater makes
@@ -10,7 +11,6 @@ from __future__ import annotations
 import os
 import signal
 import threading
-from pathlib import Path
 
 import pytest
 
@@ -19,15 +19,15 @@ from egcvmap_stream.codec import IngestStatus
 from egcvmap_stream.domain import TileUpdate, TripBatch
 from egcvmap_stream.fusion.classical import ClassicalFuser
 from egcvmap_stream.keyexpr import state_key
-from egcvmap_stream.store import TileStore
-from egcvmap_stream.tiles import split_trip
+from egcvmap_stream.services import ChildService
+from egcvmap_stream.tiles import region_of, split_trip
 from egcvmap_stream.transport.ingest import IngestAck
 from egcvmap_stream.transport.queries import get_replies
 from egcvmap_stream.updater.config import SECOND_NS, TriggerConfig, UpdaterConfig, WindowConfig
 from egcvmap_stream.vehicle import VehiclePublisher
 
 from .conftest import row_of_tiles, synthetic_trip, wait_for
-from .processes import Service
+from .worker_stores import WorkerStore
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
@@ -40,10 +40,9 @@ TRIPS = 12
 KILLS = {2: "acked", 5: "published", 8: "in_flight"}
 
 
-def _worker_args(endpoint: str, state_dir: Path) -> list[str]:
-    return ["worker", "--connect", endpoint, "--state-dir", str(state_dir), "--worker-id", "crashy",
-            "--fuser", "classical", "--window-trips", str(WINDOW), "--debounce-ms", str(DEBOUNCE_MS),
-            "--max-pending-trips", "1", "--metrics-interval", "0"]
+def _worker_args(endpoint: str) -> list[str]:
+    return ["--connect", endpoint, "--fuser", "classical", "--window-trips", str(WINDOW),
+            "--debounce-ms", str(DEBOUNCE_MS), "--max-pending-trips", "1", "--metrics-interval", "0"]
 
 
 def _reference_config() -> UpdaterConfig:
@@ -78,27 +77,27 @@ def _state(session, tile: str) -> TileUpdate | None:
     return updates[0] if updates else None
 
 
-def _start(endpoint: str, state_dir: Path) -> Service:
-    worker = Service(_worker_args(endpoint, state_dir))
+def _start(endpoint: str, store: WorkerStore, region: str) -> ChildService:
+    worker = store.start("crashy", region, _worker_args(endpoint))
     worker.wait_line(r"egcvmap worker crashy .* serving", 60.0)
     return worker
 
 
-def _kill(worker: Service) -> None:
+def _kill(worker: ChildService) -> None:
     os.kill(worker.proc.pid, signal.SIGKILL)
     worker.proc.wait(timeout=30)
 
 
 def test_kill_9_at_several_points_loses_nothing_and_changes_nothing(
-        router_endpoint: str, client_session, tmp_path: Path) -> None:
+        router_endpoint: str, client_session, worker_store: WorkerStore) -> None:
     tile = row_of_tiles(1)[0]
     batches = [next(b for b in split_trip(synthetic_trip([tile], i, seed=21)) if b.tile == tile)
                for i in range(TRIPS)]
-    state_dir = tmp_path / "state"
+    region = region_of(tile)
     checker = client_session()
     seen: list[TileUpdate] = []  # every version observed on the state queryable, in order
     acknowledged: list[IngestAck] = []
-    worker = _start(router_endpoint, state_dir)
+    worker = _start(router_endpoint, worker_store, region)
     try:
         with VehiclePublisher(client_session()) as vehicle:
             for i, batch in enumerate(batches):
@@ -109,7 +108,7 @@ def test_kill_9_at_several_points_loses_nothing_and_changes_nothing(
                         vehicle.publish_batch_acked(b, retries=20, timeout_s=1.0)))
                     sender.start()
                     _kill(worker)
-                    worker = _start(router_endpoint, state_dir)
+                    worker = _start(router_endpoint, worker_store, region)
                     sender.join(timeout=120)
                     ack = result[0]
                     assert ack.status in (IngestStatus.ACCEPTED, IngestStatus.DUPLICATE), ack
@@ -119,7 +118,7 @@ def test_kill_9_at_several_points_loses_nothing_and_changes_nothing(
                 acknowledged.append(ack)
                 if KILLS.get(i) == "acked":
                     _kill(worker)
-                    worker = _start(router_endpoint, state_dir)
+                    worker = _start(router_endpoint, worker_store, region)
 
                 def fused(trip_id: str = batch.trip_id) -> bool:
                     latest = _state(checker, tile)
@@ -130,7 +129,7 @@ def test_kill_9_at_several_points_loses_nothing_and_changes_nothing(
                 assert wait_for(fused, 60.0), (i, [u.version for u in seen])
                 if KILLS.get(i) == "published":
                     _kill(worker)
-                    worker = _start(router_endpoint, state_dir)
+                    worker = _start(router_endpoint, worker_store, region)
     finally:
         worker.stop()
 
@@ -146,7 +145,7 @@ def test_kill_9_at_several_points_loses_nothing_and_changes_nothing(
     assert final.version == TRIPS  # one version per trip: no version lost, reused or added
     assert final.trip_ids == tuple(b.trip_id for b in batches[-WINDOW:])
     # Nothing acknowledged was lost: every trip is remembered by the stored state.
-    with TileStore.in_dir(state_dir) as store:
+    with worker_store.open() as store:
         stored = store.load_tile(tile)
     assert stored is not None and stored.version == TRIPS
     assert {a.batch.key for a in acknowledged} <= set(stored.seen)
