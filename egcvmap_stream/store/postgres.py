@@ -76,6 +76,12 @@ class PostgresTileStore(TileStore):
         self._depth = 0
         self._seen_cache: dict[str, dict[TripKey, int]] = {}
         self._seen_order: dict[str, tuple[TripKey, ...]] = {}
+        # What this store last wrote or read per tile (window keys, version, row exists), so a
+        # save needs no reads: it is the only writer of its tiles (the lease makes it so).
+        self._window: dict[str, set[TripKey]] = {}
+        self._versions: dict[str, int] = {}
+        self._known_tiles: set[str] = set()
+        self._pipeline: contextlib.ExitStack | None = None
         self._closed = False
         opened = postgres_database.open_database(dsn)
         self._db = opened.connection  # type: ignore[assignment]
@@ -120,14 +126,25 @@ class PostgresTileStore(TileStore):
             self._forget_caches()
             self._db = postgres_database.connect(self.dsn)  # type: ignore[assignment]
         try:
+            # Pipelined: writes go out without waiting for their results, which the COMMIT's
+            # sync then collects (an error in any of them fails the commit).
+            self._pipeline = contextlib.ExitStack()
+            self._pipeline.enter_context(self._pg.pipeline())
             self._pg.execute("BEGIN")
         except psycopg.Error as exc:
+            self._rollback()
             raise StateError(f"state store {self.where}: cannot begin a transaction: {exc}") from exc
+
+    def _end_pipeline(self) -> None:
+        pipeline, self._pipeline = self._pipeline, None
+        if pipeline is not None:
+            pipeline.close()
 
     def _commit(self) -> None:
         try:
             self._check_fence()
             self._pg.execute("COMMIT")
+            self._end_pipeline()
         except LeaseLost as lost:
             self._rollback()
             if self._fence is not None:
@@ -140,11 +157,16 @@ class PostgresTileStore(TileStore):
     def _rollback(self) -> None:
         self._forget_caches()
         with contextlib.suppress(psycopg.Error):
+            self._end_pipeline()
+        with contextlib.suppress(psycopg.Error):
             self._pg.execute("ROLLBACK")
 
     def _forget_caches(self) -> None:
         self._seen_cache.clear()
         self._seen_order.clear()
+        self._window.clear()
+        self._versions.clear()
+        self._known_tiles.clear()
 
     def _check_fence(self) -> None:
         if self._fence is None:
@@ -163,12 +185,13 @@ class PostgresTileStore(TileStore):
     # -- writes and reads (the SQL; the rules are TileStore's) --------------------------------
 
     def evict_trips(self, tile: str, keys: Iterable[TripKey]) -> int:
-        with self.transaction(), self._pg.cursor() as cursor:
-            rows = [(tile, k.vehicle_id, k.trip_id) for k in keys]
-            if not rows:
-                return 0
-            cursor.executemany("DELETE FROM trips WHERE tile = %s AND vehicle_id = %s AND trip_id = %s", rows)
-            return cursor.rowcount
+        with self.transaction():
+            window = self._window_keys(tile)
+            gone = [k for k in keys if k in window]
+            window.difference_update(gone)
+            self._write_many("DELETE FROM trips WHERE tile = %s AND vehicle_id = %s AND trip_id = %s",
+                             [(tile, k.vehicle_id, k.trip_id) for k in gone])
+            return len(gone)
 
     def tiles(self) -> list[str]:
         with self._lock:
@@ -272,12 +295,21 @@ class PostgresTileStore(TileStore):
                 cursor.executemany(sql, rows)
 
     def _has_trip(self, tile: str, key: TripKey) -> bool:
-        return bool(self._read("SELECT 1 FROM trips WHERE tile = %s AND vehicle_id = %s AND trip_id = %s",
-                               (tile, key.vehicle_id, key.trip_id)))
+        return key in self._window_keys(tile)
+
+    def _window_keys(self, tile: str) -> set[TripKey]:
+        keys = self._window.get(tile)
+        if keys is None:
+            keys = {TripKey(vehicle_id, trip_id, tile) for vehicle_id, trip_id in self._read(
+                "SELECT vehicle_id, trip_id FROM trips WHERE tile = %s", (tile,))}
+            self._window[tile] = keys
+        return keys
 
     def _ensure_tile(self, tile: str, now_ns: int) -> None:
-        if not self._read("SELECT 1 FROM tiles WHERE tile = %s", (tile,)):
-            self._write_tile(tile, Pending(), 1, UpdaterCounters(), now_ns)
+        if tile not in self._known_tiles:
+            if not self._read("SELECT 1 FROM tiles WHERE tile = %s", (tile,)):
+                self._write_tile(tile, Pending(), 1, UpdaterCounters(), now_ns)
+            self._known_tiles.add(tile)
 
     def _write_tile(self, tile: str, pending: Pending, next_request_id: int, counters: UpdaterCounters,
                     now_ns: int) -> None:
@@ -289,22 +321,26 @@ class PostgresTileStore(TileStore):
             "counters = EXCLUDED.counters, updated_at_ns = EXCLUDED.updated_at_ns, "
             "checksum = EXCLUDED.checksum",
             (tile, next_request_id, p, c, now_ns, checksum_of(tile, next_request_id, p, c, now_ns)))
+        self._known_tiles.add(tile)
 
     def _insert_trip(self, tile: str, trip: StoredTrip) -> None:
         k = trip.key
         cols = (tile, k.vehicle_id, k.trip_id, trip.captured_at_ns, trip.received_at_ns, bytes(trip.payload))
         self._write("INSERT INTO trips (tile, vehicle_id, trip_id, captured_at_ns, received_at_ns, payload, "
                     "checksum) VALUES (%s, %s, %s, %s, %s, %s, %s)", (*cols, checksum_of(*cols)))
+        self._window_keys(tile).add(k)
 
     def _trips(self, tile: str, with_payloads: bool) -> Iterator[StoredTrip]:
-        payload_column = "payload" if with_payloads else "''::bytea"
+        if not with_payloads:  # the keys only (``save`` compares windows): from what this store knows
+            for key in self._window_keys(tile):
+                yield StoredTrip(key, b"", 0, 0)
+            return
         rows = self._read(
-            f"SELECT vehicle_id, trip_id, captured_at_ns, received_at_ns, {payload_column}, checksum "
+            "SELECT vehicle_id, trip_id, captured_at_ns, received_at_ns, payload, checksum "
             "FROM trips WHERE tile = %s ORDER BY captured_at_ns, vehicle_id, trip_id", (tile,))
         for vehicle_id, trip_id, captured, received, payload, checksum in rows:
-            if with_payloads:
-                self._verify(checksum, f"trip {vehicle_id}/{trip_id} of tile {tile}", tile, vehicle_id,
-                             trip_id, captured, received, payload)
+            self._verify(checksum, f"trip {vehicle_id}/{trip_id} of tile {tile}", tile, vehicle_id,
+                         trip_id, captured, received, payload)
             yield StoredTrip(TripKey(vehicle_id, trip_id, tile), bytes(payload), captured, received)
 
     def _seen(self, tile: str) -> dict[TripKey, int]:
@@ -344,8 +380,11 @@ class PostgresTileStore(TileStore):
                          [(tile, k.vehicle_id, k.trip_id) for k in keys])
 
     def _stored_version(self, tile: str) -> int:
-        rows = self._read("SELECT version FROM publications WHERE tile = %s", (tile,))
-        return int(rows[0][0]) if rows else 0
+        version = self._versions.get(tile)
+        if version is None:
+            rows = self._read("SELECT version FROM publications WHERE tile = %s", (tile,))
+            version = self._versions[tile] = int(rows[0][0]) if rows else 0
+        return version
 
     def _write_publication(self, tile: str, published: PublishedState, update_payload: bytes | None,
                            diff: tuple[int, int, bytes] | None) -> None:
@@ -356,6 +395,7 @@ class PostgresTileStore(TileStore):
             "VALUES (%s, %s, %s, %s, %s) ON CONFLICT (tile) DO UPDATE SET version = EXCLUDED.version, "
             "state = EXCLUDED.state, update_payload = EXCLUDED.update_payload, checksum = EXCLUDED.checksum",
             (*cols, checksum_of(*cols)))
+        self._versions[tile] = published.version
         if diff is not None and self.max_diffs:
             from_version, to_version, payload = diff
             dcols = (tile, from_version, to_version, bytes(payload))
