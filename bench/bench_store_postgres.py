@@ -62,8 +62,11 @@ def ingest(store: TileStore, tiles: list[str], trips: int, turn: int, seed: int)
     templates = {tile: batch(tile, 0, rng) for tile in tiles}
 
     def trip(tile: str, i: int) -> TripBatch:  # distinct keys and times; content is the template's
-        return replace(templates[tile], vehicle_id=f"v{i % 40}", trip_id=f"t{i:08d}",
-                       captured_at_ns=T0 + i * 1_000_000)
+        template = templates[tile]
+        # Batches before the measurement only leave their keys behind: one element keeps them cheap.
+        elements = template.elements if i >= 0 else template.elements[:1]
+        return replace(template, vehicle_id=f"v{i % 40}", trip_id=f"t{i:08d}",
+                       captured_at_ns=T0 + i * 1_000_000, elements=elements)
 
     with store.transaction():
         for tile, updater in updaters.items():

@@ -32,6 +32,7 @@ from egcvmap_stream.domain import TripKey
 from egcvmap_stream.errors import StateError
 from egcvmap_stream.store import postgres_database
 from egcvmap_stream.store.lease import LeaseLost
+from egcvmap_stream.store.postgres_writes import StagedWrites
 from egcvmap_stream.store.records import decode_published, encode_counters, encode_pending, encode_published
 from egcvmap_stream.store.records import row_checksum as checksum_of
 from egcvmap_stream.store.tile_store import TileStore
@@ -82,6 +83,7 @@ class PostgresTileStore(TileStore):
         self._versions: dict[str, int] = {}
         self._known_tiles: set[str] = set()
         self._pipeline: contextlib.ExitStack | None = None
+        self._staged = StagedWrites()
         self._closed = False
         opened = postgres_database.open_database(dsn)
         self._db = opened.connection  # type: ignore[assignment]
@@ -142,6 +144,7 @@ class PostgresTileStore(TileStore):
 
     def _commit(self) -> None:
         try:
+            self._staged.flush(self._pg)
             self._check_fence()
             self._pg.execute("COMMIT")
             self._end_pipeline()
@@ -162,6 +165,7 @@ class PostgresTileStore(TileStore):
             self._pg.execute("ROLLBACK")
 
     def _forget_caches(self) -> None:
+        self._staged.clear()
         self._seen_cache.clear()
         self._seen_order.clear()
         self._window.clear()
@@ -189,8 +193,8 @@ class PostgresTileStore(TileStore):
             window = self._window_keys(tile)
             gone = [k for k in keys if k in window]
             window.difference_update(gone)
-            self._write_many("DELETE FROM trips WHERE tile = %s AND vehicle_id = %s AND trip_id = %s",
-                             [(tile, k.vehicle_id, k.trip_id) for k in gone])
+            for key in gone:
+                self._staged.delete_trip(tile, key)
             return len(gone)
 
     def tiles(self) -> list[str]:
@@ -282,17 +286,11 @@ class PostgresTileStore(TileStore):
 
     def _read(self, sql: str, params: Sequence[object] = ()) -> list[tuple[Any, ...]]:
         try:
+            if self._staged:  # read this transaction's own writes
+                self._staged.flush(self._pg)
             return self._pg.execute(sql, params).fetchall()
         except psycopg.Error as exc:
             raise StateError(f"state store {self.where}: {exc}") from exc
-
-    def _write(self, sql: str, params: Sequence[object]) -> None:
-        self._pg.execute(sql, params)
-
-    def _write_many(self, sql: str, rows: list[tuple[object, ...]]) -> None:
-        if rows:
-            with self._pg.cursor() as cursor:
-                cursor.executemany(sql, rows)
 
     def _has_trip(self, tile: str, key: TripKey) -> bool:
         return key in self._window_keys(tile)
@@ -314,21 +312,15 @@ class PostgresTileStore(TileStore):
     def _write_tile(self, tile: str, pending: Pending, next_request_id: int, counters: UpdaterCounters,
                     now_ns: int) -> None:
         p, c = encode_pending(pending), encode_counters(counters)
-        self._write(
-            "INSERT INTO tiles (tile, next_request_id, pending, counters, updated_at_ns, checksum) "
-            "VALUES (%s, %s, %s, %s, %s, %s) ON CONFLICT (tile) DO UPDATE SET "
-            "next_request_id = EXCLUDED.next_request_id, pending = EXCLUDED.pending, "
-            "counters = EXCLUDED.counters, updated_at_ns = EXCLUDED.updated_at_ns, "
-            "checksum = EXCLUDED.checksum",
-            (tile, next_request_id, p, c, now_ns, checksum_of(tile, next_request_id, p, c, now_ns)))
+        self._staged.upsert_tile(tile, (tile, next_request_id, p, c, now_ns,
+                                        checksum_of(tile, next_request_id, p, c, now_ns)))
         self._known_tiles.add(tile)
 
     def _insert_trip(self, tile: str, trip: StoredTrip) -> None:
         k = trip.key
         cols = (tile, k.vehicle_id, k.trip_id, trip.captured_at_ns, trip.received_at_ns, bytes(trip.payload))
-        self._write("INSERT INTO trips (tile, vehicle_id, trip_id, captured_at_ns, received_at_ns, payload, "
-                    "checksum) VALUES (%s, %s, %s, %s, %s, %s, %s)", (*cols, checksum_of(*cols)))
         self._window_keys(tile).add(k)
+        self._staged.insert_trip(tile, k, (*cols, checksum_of(*cols)))
 
     def _trips(self, tile: str, with_payloads: bool) -> Iterator[StoredTrip]:
         if not with_payloads:  # the keys only (``save`` compares windows): from what this store knows
@@ -360,24 +352,19 @@ class PostgresTileStore(TileStore):
         seen = self._seen(tile)
         self._seen_order.pop(tile, None)
         seq = next(reversed(seen.values()), 0)  # insertion order is age order
-        rows = []
         for key in keys:
             seq += 1
-            seen.pop(key, None)
+            new = seen.pop(key, None) is None
             seen[key] = seq
-            rows.append((tile, key.vehicle_id, key.trip_id, seq))
-        self._write_many(
-            "INSERT INTO seen (tile, vehicle_id, trip_id, seq, checksum) VALUES (%s, %s, %s, %s, %s) "
-            "ON CONFLICT (tile, vehicle_id, trip_id) DO UPDATE SET seq = EXCLUDED.seq, "
-            "checksum = EXCLUDED.checksum", [(*row, checksum_of(*row)) for row in rows])
+            row = (tile, key.vehicle_id, key.trip_id, seq)
+            self._staged.upsert_seen(tile, key, (*row, checksum_of(*row)), new)
 
     def _forget(self, tile: str, keys: list[TripKey]) -> None:
         seen = self._seen(tile)
         self._seen_order.pop(tile, None)
         for key in keys:
             seen.pop(key, None)
-        self._write_many("DELETE FROM seen WHERE tile = %s AND vehicle_id = %s AND trip_id = %s",
-                         [(tile, k.vehicle_id, k.trip_id) for k in keys])
+            self._staged.delete_seen(tile, key)
 
     def _stored_version(self, tile: str) -> int:
         version = self._versions.get(tile)
@@ -390,25 +377,13 @@ class PostgresTileStore(TileStore):
                            diff: tuple[int, int, bytes] | None) -> None:
         state = encode_published(published)
         cols = (tile, published.version, state, update_payload)
-        self._write(
-            "INSERT INTO publications (tile, version, state, update_payload, checksum) "
-            "VALUES (%s, %s, %s, %s, %s) ON CONFLICT (tile) DO UPDATE SET version = EXCLUDED.version, "
-            "state = EXCLUDED.state, update_payload = EXCLUDED.update_payload, checksum = EXCLUDED.checksum",
-            (*cols, checksum_of(*cols)))
-        self._versions[tile] = published.version
+        diff_row = None
         if diff is not None and self.max_diffs:
             from_version, to_version, payload = diff
             dcols = (tile, from_version, to_version, bytes(payload))
-            self._write(
-                "INSERT INTO diffs (tile, from_version, to_version, payload, checksum) "
-                "VALUES (%s, %s, %s, %s, %s) ON CONFLICT (tile, to_version) DO UPDATE SET "
-                "from_version = EXCLUDED.from_version, payload = EXCLUDED.payload, "
-                "checksum = EXCLUDED.checksum",
-                (*dcols, checksum_of(*dcols)))
-            self._write(
-                "DELETE FROM diffs WHERE tile = %s AND to_version NOT IN "
-                "(SELECT to_version FROM diffs WHERE tile = %s ORDER BY to_version DESC LIMIT %s)",
-                (tile, tile, self.max_diffs))
+            diff_row = (*dcols, checksum_of(*dcols))
+        self._staged.upsert_publication(tile, (*cols, checksum_of(*cols)), diff_row, self.max_diffs)
+        self._versions[tile] = published.version
 
     def _publication(self, tile: str) -> tuple[PublishedState | None, bytes | None]:
         rows = self._read("SELECT version, state, update_payload, checksum FROM publications WHERE tile = %s",
