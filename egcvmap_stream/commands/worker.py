@@ -210,9 +210,15 @@ def _open_postgres(args: argparse.Namespace, config: WorkerConfig, updater_confi
                    stop: threading.Event) -> tuple[TileStore, ShardLeases] | int:
     """The leases of the served regions (waited for with --standby), then the store they fence."""
     from egcvmap_stream.errors import StateError
-    from egcvmap_stream.store.lease import ShardLeases
-    from egcvmap_stream.store.postgres import PostgresTileStore
-    from egcvmap_stream.store.postgres_database import display_dsn, is_dsn
+
+    try:
+        from egcvmap_stream.store.lease import ShardLeases
+        from egcvmap_stream.store.postgres import PostgresTileStore
+        from egcvmap_stream.store.postgres_database import display_dsn, is_dsn
+    except ImportError as exc:
+        print(f"egcvmap worker: --store needs the PostgreSQL driver (pip install "
+              f"'egcvmap-stream[postgresql]'): {exc}", file=sys.stderr)
+        return 2
 
     if args.state_dir is not None or args.reset_state:
         print("egcvmap worker: --store replaces --state-dir and --reset-state", file=sys.stderr)
