@@ -101,3 +101,22 @@ def test_of_many_contenders_for_a_free_shard_exactly_one_wins(postgres_dsn: str)
     finally:
         for leases in contenders:
             leases.close()
+
+
+def test_a_shard_overlapping_a_held_one_is_not_taken(postgres_dsn: str) -> None:
+    region = ShardLeases(postgres_dsn, [SHARD], "region", timeout_s=5.0)
+    inner = ShardLeases(postgres_dsn, [SHARD + "01"], "inner", timeout_s=5.0)
+    everything = ShardLeases(postgres_dsn, [], "everything", timeout_s=5.0)
+    disjoint = ShardLeases(postgres_dsn, ["120210232"], "disjoint", timeout_s=5.0)
+    try:
+        region.acquire(wait_s=0.0)
+        with pytest.raises(LeaseHeld, match=rf"held by region/\w+ \(on the overlapping shard {SHARD}\)"):
+            inner.acquire(wait_s=0.0)
+        with pytest.raises(LeaseHeld, match="overlapping shard"):
+            everything.acquire(wait_s=0.0)
+        assert disjoint.acquire(wait_s=0.0) == {"120210232": 1}
+        region.release()
+        assert inner.acquire(wait_s=0.0) == {SHARD + "01": 1}
+    finally:
+        for leases in (region, inner, everything, disjoint):
+            leases.close()

@@ -4,10 +4,12 @@ One row of ``leases`` per shard (a z12 region or a finer quadkey prefix; ``*`` f
 worker serving every region): ``epoch``, ``holder``, ``expires_at``. Expiry is judged by
 the database server's clock only, so the machines' clocks need not agree.
 
-* **Acquire**: one statement, ``INSERT ... ON CONFLICT DO UPDATE ... WHERE expires_at <=
-  clock_timestamp()``, sets a new epoch (the old one plus one) and holder on a free or
-  expired row. The row lock makes it atomic: of several standbys exactly one gets the
-  row back; the others see a live lease and keep waiting.
+* **Acquire**: ``INSERT ... ON CONFLICT DO UPDATE ... WHERE expires_at <=
+  clock_timestamp()`` sets a new epoch (the old one plus one) and holder on a free or
+  expired row, unless a live lease of another worker covers an overlapping shard (a
+  region and a prefix inside it, or ``*``). Takes queue on one advisory lock, so of
+  several standbys exactly one gets the row back; the others see a live lease and keep
+  waiting.
 * **Renew**: a thread extends ``expires_at`` every ``timeout_s / 4`` while the epoch is
   still the holder's. A renewal that finds another epoch, or none that succeeds before
   the local deadline, marks the lease lost (``lost``, an event).
@@ -41,6 +43,8 @@ log = logging.getLogger(__name__)
 #: A lease unrenewed this long is free to take (the default of ``egcvmap worker --lease-timeout``).
 DEFAULT_TIMEOUT_S = 5.0
 ALL_REGIONS = "*"
+#: Any constant: the advisory lock that serialises takes.
+_TAKE_LOCK = 0x6567_6376_6C65_6173
 
 
 class LeaseLost(StateError):
@@ -75,6 +79,7 @@ class ShardLeases:
         self._state = threading.Lock()
         self._stop = threading.Event()
         self._renewer: threading.Thread | None = None
+        self._blocker = "nobody"  # who kept the last take from succeeding, in words
         postgres_database.ensure_schema(dsn)
         self._db = postgres_database.connect(dsn, "lease store")
 
@@ -104,7 +109,7 @@ class ShardLeases:
                     log.info("lease on shard %s taken at epoch %d by %s", shard, epoch, self.holder)
                     break
                 if self._monotonic() >= deadline:
-                    raise LeaseHeld(f"shard {shard} is held by {self.current(shard)}; "
+                    raise LeaseHeld(f"shard {shard} is held by {self._blocker}; "
                                     "start with --standby to wait for it")
                 if stop is not None and stop.wait(poll):
                     raise LeaseLost(f"stopped while waiting for the lease on shard {shard}")
@@ -114,17 +119,32 @@ class ShardLeases:
 
     def _try_take(self, shard: str) -> int | None:
         try:
-            row = self._db.execute(
-                "INSERT INTO leases (shard, epoch, holder, expires_at) "
-                "VALUES (%s, 1, %s, clock_timestamp() + %s * interval '1 second') "
-                "ON CONFLICT (shard) DO UPDATE SET epoch = leases.epoch + 1, holder = EXCLUDED.holder, "
-                "expires_at = EXCLUDED.expires_at WHERE leases.expires_at <= clock_timestamp() "
-                "RETURNING epoch", (shard, self.holder, self.timeout_s)).fetchone()
+            with self._db.transaction():
+                # Takers queue on one lock, so two overlapping shards (a region and a prefix
+                # inside it) cannot both be taken by racing standbys.
+                self._db.execute("SELECT pg_advisory_xact_lock(%s)", (_TAKE_LOCK,))
+                overlapping = self._db.execute(
+                    "SELECT shard, holder FROM leases WHERE shard <> %s AND holder <> %s "
+                    "AND expires_at > clock_timestamp() AND (shard = %s OR %s = %s "
+                    "OR starts_with(%s, shard) OR starts_with(shard, %s)) LIMIT 1",
+                    (shard, self.holder, ALL_REGIONS, shard, ALL_REGIONS, shard, shard)).fetchone()
+                if overlapping is not None:
+                    self._blocker = f"{overlapping[1]} (on the overlapping shard {overlapping[0]})"
+                    return None
+                row = self._db.execute(
+                    "INSERT INTO leases (shard, epoch, holder, expires_at) "
+                    "VALUES (%s, 1, %s, clock_timestamp() + %s * interval '1 second') "
+                    "ON CONFLICT (shard) DO UPDATE SET epoch = leases.epoch + 1, holder = EXCLUDED.holder, "
+                    "expires_at = EXCLUDED.expires_at WHERE leases.expires_at <= clock_timestamp() "
+                    "RETURNING epoch", (shard, self.holder, self.timeout_s)).fetchone()
         except psycopg.Error as exc:
             log.warning("lease on shard %s: %s", shard, exc)
             self._reconnect()
             return None
-        return None if row is None else int(row[0])
+        if row is None:
+            self._blocker = self.current(shard)
+            return None
+        return int(row[0])
 
     def current(self, shard: str) -> str:
         """Who holds ``shard`` now, in words (for messages)."""
