@@ -176,3 +176,28 @@ def test_a_worker_stopped_cleanly_hands_its_lease_over_at_once(
         holder.stop()
         if standby is not None:
             standby.stop()
+
+
+def test_bad_store_options_and_a_held_shard_are_refused_in_one_line(pg_store: WorkerStore) -> None:
+    from egcvmap_stream.store.lease import ShardLeases
+
+    region = region_of(row_of_tiles(1)[0])
+    held = ShardLeases(pg_store.dsn, [region], "other-machine", timeout_s=30.0)
+    held.acquire(wait_s=0.0)
+    cases = [
+        (["--store", "mysql://db/tiles"], 2, "--store must be a postgresql:// connection URI"),
+        (["--store", pg_store.dsn, "--state-dir", "elsewhere"], 2, "--store replaces --state-dir"),
+        (["--store", pg_store.dsn, "--lease-timeout", "0"], 2, "--lease-timeout must be > 0"),
+        (["--store", "postgresql://worker:s3cret@127.0.0.1:1/tiles"], 3, "cannot connect to the state store"),
+        (["--store", pg_store.dsn, "--region", region, "--lease-timeout", "0.5"], 3,
+         f"shard {region} is held by other-machine/"),
+    ]
+    try:
+        for args, code, message in cases:
+            child = ChildService(["worker", "--listen", "tcp/127.0.0.1:0", "--worker-id", "refused", *args])
+            assert child.proc.wait(timeout=120) == code, (args, child.lines)
+            child.stop()
+            assert any(message in line for line in child.lines), (args, child.lines)
+            assert not any("Traceback" in line or "s3cret" in line for line in child.lines), child.lines
+    finally:
+        held.close()
