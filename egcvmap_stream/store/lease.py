@@ -80,6 +80,9 @@ class ShardLeases:
         self._stop = threading.Event()
         self._renewer: threading.Thread | None = None
         self._blocker = "nobody"  # who kept the last take from succeeding, in words
+        # One connection for takes, renewals and release, used by one thread at a time (a
+        # renewal must not land inside a take's transaction).
+        self._db_lock = threading.RLock()
         postgres_database.ensure_schema(dsn)
         self._db = postgres_database.connect(dsn, "lease store")
 
@@ -119,7 +122,7 @@ class ShardLeases:
 
     def _try_take(self, shard: str) -> int | None:
         try:
-            with self._db.transaction():
+            with self._db_lock, self._db.transaction():
                 # Takers queue on one lock, so two overlapping shards (a region and a prefix
                 # inside it) cannot both be taken by racing standbys.
                 self._db.execute("SELECT pg_advisory_xact_lock(%s)", (_TAKE_LOCK,))
@@ -148,7 +151,7 @@ class ShardLeases:
 
     def current(self, shard: str) -> str:
         """Who holds ``shard`` now, in words (for messages)."""
-        with contextlib.suppress(psycopg.Error):
+        with self._db_lock, contextlib.suppress(psycopg.Error):
             row = self._db.execute(
                 "SELECT holder, epoch, expires_at - clock_timestamp() FROM leases WHERE shard = %s",
                 (shard,)).fetchone()
@@ -204,10 +207,11 @@ class ShardLeases:
         extended = 0
         for shard, epoch in self.epochs().items():
             try:
-                row = self._db.execute(
-                    "UPDATE leases SET expires_at = clock_timestamp() + %s * interval '1 second' "
-                    "WHERE shard = %s AND epoch = %s AND holder = %s RETURNING epoch",
-                    (self.timeout_s, shard, epoch, self.holder)).fetchone()
+                with self._db_lock:
+                    row = self._db.execute(
+                        "UPDATE leases SET expires_at = clock_timestamp() + %s * interval '1 second' "
+                        "WHERE shard = %s AND epoch = %s AND holder = %s RETURNING epoch",
+                        (self.timeout_s, shard, epoch, self.holder)).fetchone()
             except psycopg.Error as exc:
                 log.warning("lease renewal on shard %s failed: %s", shard, exc)
                 self._reconnect()
@@ -223,9 +227,10 @@ class ShardLeases:
         return True
 
     def _reconnect(self) -> None:
-        if self._db.closed or self._db.broken:
-            with contextlib.suppress(StateError):
-                self._db = postgres_database.connect(self.dsn, "lease store")
+        with self._db_lock:
+            if self._db.closed or self._db.broken:
+                with contextlib.suppress(StateError):
+                    self._db = postgres_database.connect(self.dsn, "lease store")
 
     # -- letting go ----------------------------------------------------------------------------
 
@@ -237,7 +242,7 @@ class ShardLeases:
             self._renewer = None
         if not self.lost.is_set():
             for shard, epoch in self.epochs().items():
-                with contextlib.suppress(psycopg.Error):
+                with self._db_lock, contextlib.suppress(psycopg.Error):
                     self._db.execute("UPDATE leases SET expires_at = '-infinity' "
                                      "WHERE shard = %s AND epoch = %s AND holder = %s",
                                      (shard, epoch, self.holder))
@@ -246,5 +251,5 @@ class ShardLeases:
 
     def close(self) -> None:
         self.release()
-        with contextlib.suppress(psycopg.Error):
+        with self._db_lock, contextlib.suppress(psycopg.Error):
             self._db.close()
