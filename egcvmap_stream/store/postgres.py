@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import threading
 from collections.abc import Iterable, Iterator, Sequence
 from typing import Any, Protocol
 
@@ -33,7 +34,14 @@ from egcvmap_stream.errors import StateError
 from egcvmap_stream.store import postgres_database
 from egcvmap_stream.store.lease import LeaseLost
 from egcvmap_stream.store.postgres_writes import StagedWrites
-from egcvmap_stream.store.records import decode_published, encode_counters, encode_pending, encode_published
+from egcvmap_stream.store.records import (
+    decode_counters,
+    decode_pending,
+    decode_published,
+    encode_counters,
+    encode_pending,
+    encode_published,
+)
 from egcvmap_stream.store.records import row_checksum as checksum_of
 from egcvmap_stream.store.tile_store import TileStore
 from egcvmap_stream.store.values import StoredDiff, StoredTile, StoredTrip, to_updater_state
@@ -63,8 +71,6 @@ class PostgresTileStore(TileStore):
         # Deliberately not TileStore.__init__: that one opens a SQLite file.
         if seen_capacity < 1 or max_diffs < 0:
             raise ValueError("seen_capacity must be >= 1 and max_diffs >= 0")
-        import threading
-
         self.dsn = dsn
         self.where = postgres_database.display_dsn(dsn)
         self.shards = tuple(shards)
@@ -214,8 +220,6 @@ class PostgresTileStore(TileStore):
             self._verify(checksum, f"tiles row of {tile}", tile, next_request_id, pending, counters,
                          updated_at_ns)
             latest, update_payload = self._publication(tile)
-            from egcvmap_stream.store.records import decode_counters, decode_pending
-
             return StoredTile(
                 tile=tile,
                 trips=tuple(self._trips(tile, with_payloads=True)),
