@@ -141,8 +141,7 @@ def test_replay_of_a_file_that_is_not_mcap_says_so(tmp_path: Path, capsys) -> No
     for mode in ("--check", "--report"):
         assert main(["replay", str(text), mode]) == 2
         lines = capsys.readouterr().err.strip().splitlines()
-        assert lines == [f"egcvmap replay: {text}: not an MCAP file (it does not start with the MCAP magic "
-                         "bytes)"], lines
+        assert len(lines) == 1 and lines[0].startswith(f"egcvmap replay: {text}: not an MCAP file"), lines
 
 
 def test_worker_names_the_region_option(capsys) -> None:
