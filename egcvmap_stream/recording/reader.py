@@ -149,7 +149,7 @@ def _scan(path: Path, recover: bool) -> ScannedFile:
 
 def _finished_messages(path: Path, selection: _Selection) -> Iterator[RecordedMessage]:
     with open(path, "rb") as stream:
-        reader = make_reader(stream)
+        reader = make_reader(stream, validate_crcs=True)  # a damaged chunk is an error, not data
         summary = reader.get_summary()
         topics: list[str] | None = None
         if summary is not None and (selection.topics is not None or selection.kinds is not None):

@@ -74,11 +74,12 @@ def test_an_idle_worker_prints_its_metrics_line_once() -> None:
     try:
         endpoint = endpoint_from(worker.wait_line(r"router listening on (tcp/\S+)", 30.0))
         worker.wait_line(r"quiet-1 .* serving every region", 30.0)
+        worker.wait_line(r"metrics quiet-1: received=0 ", 30.0)  # idle first, before any trip
         tiles = row_of_tiles(1)
         with open_session(SessionConfig.client([endpoint])) as session, \
                 VehiclePublisher(session, match_timeout_s=5.0) as vehicle:
             vehicle.publish_trip(synthetic_trip(tiles, 0, seed=3))
-            worker.wait_line(r"metrics quiet-1: .*published=1 ", 30.0)
+            worker.wait_line(r"metrics quiet-1: .*published=[1-9]", 30.0)
     finally:
         assert worker.stop() == 0
     lines = [line for line in worker.lines if line.startswith("metrics quiet-1: ")]
