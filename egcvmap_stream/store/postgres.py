@@ -35,8 +35,6 @@ from egcvmap_stream.store import postgres_database
 from egcvmap_stream.store.lease import LeaseLost
 from egcvmap_stream.store.postgres_writes import StagedWrites
 from egcvmap_stream.store.records import (
-    decode_counters,
-    decode_pending,
     decode_published,
     encode_counters,
     encode_pending,
@@ -44,7 +42,7 @@ from egcvmap_stream.store.records import (
 )
 from egcvmap_stream.store.records import row_checksum as checksum_of
 from egcvmap_stream.store.tile_store import TileStore
-from egcvmap_stream.store.values import StoredDiff, StoredTile, StoredTrip, to_updater_state
+from egcvmap_stream.store.values import StoredDiff, StoredTrip, to_updater_state
 from egcvmap_stream.updater.state import PublishedState, UpdaterCounters
 from egcvmap_stream.updater.triggers import Pending
 
@@ -209,29 +207,10 @@ class PostgresTileStore(TileStore):
             return [row[0] for row in self._read(
                 f"SELECT tile FROM tiles {self._scope()} ORDER BY tile", self._scope_params())]
 
-    def load_tile(self, tile: str) -> StoredTile | None:
-        with self._lock:
-            self._check_open()
-            rows = self._read("SELECT next_request_id, pending, counters, updated_at_ns, checksum FROM tiles "
-                              "WHERE tile = %s", (tile,))
-            if not rows:
-                return None
-            next_request_id, pending, counters, updated_at_ns, checksum = rows[0]
-            self._verify(checksum, f"tiles row of {tile}", tile, next_request_id, pending, counters,
-                         updated_at_ns)
-            latest, update_payload = self._publication(tile)
-            return StoredTile(
-                tile=tile,
-                trips=tuple(self._trips(tile, with_payloads=True)),
-                seen=tuple(self._seen(tile)),
-                latest=latest,
-                update_payload=update_payload,
-                diffs=tuple(self._diffs(tile)),
-                pending=decode_pending(pending, f"tile {tile} pending state"),
-                next_request_id=next_request_id,
-                counters=decode_counters(counters, f"tile {tile} counters"),
-                updated_at_ns=updated_at_ns,
-            )
+    def _tile_row(self, tile: str) -> tuple[Any, ...] | None:
+        rows = self._read("SELECT next_request_id, pending, counters, updated_at_ns, checksum FROM tiles "
+                          "WHERE tile = %s", (tile,))
+        return rows[0] if rows else None
 
     def verify(self) -> None:
         """Every row's checksum (of the served shards' tiles); with ``restorable`` every tile decodes."""

@@ -34,6 +34,7 @@ import sqlite3
 import threading
 from collections.abc import Iterable, Iterator, Mapping
 from pathlib import Path
+from typing import Any
 
 from egcvmap_stream.domain import TripKey
 from egcvmap_stream.errors import StateError, StorageFull
@@ -252,9 +253,7 @@ class TileStore:
         """Everything stored about ``tile`` (checksums verified), or None if nothing is."""
         with self._lock:
             self._check_open()
-            row = self._db.execute(
-                "SELECT next_request_id, pending, counters, updated_at_ns, checksum FROM tiles "
-                "WHERE tile = ?", (tile,)).fetchone()
+            row = self._tile_row(tile)
             if row is None:
                 return None
             next_request_id, pending, counters, updated_at_ns, checksum = row
@@ -274,6 +273,13 @@ class TileStore:
                 counters=decode_counters(counters, f"{what} counters"),
                 updated_at_ns=updated_at_ns,
             )
+
+    def _tile_row(self, tile: str) -> tuple[Any, ...] | None:
+        """``tile``'s row of ``tiles``: next_request_id, pending, counters, updated_at_ns, checksum."""
+        row: tuple[Any, ...] | None = self._db.execute(
+            "SELECT next_request_id, pending, counters, updated_at_ns, checksum FROM tiles "
+            "WHERE tile = ?", (tile,)).fetchone()
+        return row
 
     def published(self, tile: str) -> tuple[bytes | None, list[tuple[int, int, bytes]]]:
         """The stored wire update of the latest version (None if not stored) and its diffs, oldest first."""
