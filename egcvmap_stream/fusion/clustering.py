@@ -32,7 +32,6 @@ array work lives in :mod:`.polylines`.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from functools import partial
@@ -43,19 +42,15 @@ from scipy.spatial import cKDTree
 
 from egcvmap_stream.coverage import Coverage
 from egcvmap_stream.domain import ELEMENT_CLASSES, ElementClass, FloatArray, LocalTrip, TileExtent
+from egcvmap_stream.fusion.cluster_fusion import Member, fuse_line, fuse_ring
 from egcvmap_stream.fusion.polylines import (
-    align_rings,
-    column_median,
     concat_axis,
     end_tangents,
-    every_other,
     paired_chamfer,
-    point_at,
     point_segment_distances,
-    project_onto,
     resample_batch,
 )
-from egcvmap_stream.geometry import dedupe_consecutive, path_length
+from egcvmap_stream.geometry import dedupe_consecutive
 
 #: Points per line in the link computation (point-to-segment, so curves are approximated by
 #: chords of a few metres).
@@ -65,15 +60,6 @@ _EXTEND_M = 500.0
 _CHUNK = 256
 #: How far inside each fragment the evidence for joining it across a gap is probed, metres.
 _FRAGMENT_PROBE_M = 3.0
-#: A fused line this much longer than its reference was extrapolated; it is fused again
-#: with itself as the reference.
-_REFUSE_EXTENSION_M = 3.0
-#: The fused offsets are smoothed by a moving mean over three bins.
-_SMOOTH = np.ones(3) / 3.0
-#: Most points a line cluster's members are densified to. A line longer than this many
-#: bins (hundreds of metres; no honest element inside a tile is) is binned coarser, so one
-#: hostile element cannot make a fusion's arrays grow with its length.
-MAX_DENSE_POINTS = 512
 #: Half a segment of a line resampled for linking beyond which the line is linked by brute
 #: force (every other line a candidate) rather than through the k-d tree: 10 m is a line
 #: of 300 m.
@@ -110,15 +96,6 @@ class ClusterConfig:
 
 
 @dataclass(frozen=True, slots=True)
-class Member:
-    """One trip's observation in a cluster: ``points`` ``(P, 2)``, resampled and oriented like
-    the cluster's ``fused_points`` (rings: same start point and direction)."""
-
-    trip_index: int
-    points: FloatArray
-
-
-@dataclass(frozen=True, slots=True)
 class Cluster:
     """Observations of one element by different trips, in tile-local metres.
 
@@ -152,7 +129,7 @@ def cluster_elements(
             continue
         if cls.is_closed:
             groups = _link_clusters(obs, _ring_links(obs, config.crosswalk_link_m))
-            rings = [_fuse_ring(obs, g, config) for g in groups]
+            rings = [fuse_ring(obs, g, config) for g in groups]
             clusters.extend(
                 _with_observers(cls, [f for f, _ in rings], [m for _, m in rings], coverage, config)
             )
@@ -169,7 +146,7 @@ def cluster_elements(
                     fused_lines.append(obs.polylines[g[0]])
                     members.append((Member(int(obs.trip[g[0]]), np.zeros((0, 2))),))
                     continue
-                result = _fuse_line(obs, g, coverage, bin_m, end_support, config)
+                result = fuse_line(obs, g, coverage, bin_m, end_support, config)
                 if result is not None:
                     fused_lines.append(result[0])
                     members.append(result[1])
@@ -484,131 +461,3 @@ def _link_clusters(
         groups.setdefault(root(x), []).append(x)
     return [groups[r] for r in sorted(groups)]
 
-
-# ---------------------------------------------------------------------------- fusion
-
-
-def _fuse_offsets(
-    member_pts: FloatArray,
-    trips: list[int],
-    reference: FloatArray,
-    coverage: Coverage,
-    bin_m: float,
-    end_support: int,
-    config: ClusterConfig,
-) -> tuple[FloatArray, list[bool]] | None:
-    """One fusion pass: per-bin trimmed mean of per-member offsets from ``reference``.
-
-    ``member_pts`` ``(m, n, 2)``: the members densely resampled. Returns the fused line and,
-    per member, whether it runs the same way as the reference.
-    """
-    m, n = member_pts.shape[:2]
-    s, off = project_onto(member_pts.reshape(-1, 2), reference)
-    owner = np.repeat(np.arange(m), n)
-    s0 = math.floor(s.min() / bin_m) * bin_m
-    nb = math.floor((s.max() - s0) / bin_m) + 1
-    b = np.minimum(((s - s0) / bin_m).astype(int), nb - 1)
-    flat = owner * nb + b
-    cnt = np.bincount(flat, minlength=m * nb).reshape(m, nb)
-    tot = np.bincount(flat, weights=off, minlength=m * nb).reshape(m, nb)
-    present = cnt > 0
-    values = np.where(present, tot / np.maximum(cnt, 1), np.nan)
-    support = present.sum(axis=0)
-    all_centres = s0 + (np.arange(nb) + 0.5) * bin_m
-    if min(end_support, m) > 1:
-        # A stretch only one trip saw is kept if no other trip covered it; where several
-        # trips looked, ``end_support`` of them must agree (fewer if fewer members).
-        looked = coverage.covered(point_at(reference, all_centres)[0])
-        looked[trips] |= present  # a member trip looked wherever it saw the element
-        need = np.minimum(min(end_support, m), np.maximum(looked.sum(axis=0), 1))
-        kept = np.nonzero((support > 0) & (support >= need))[0]
-    else:
-        kept = np.nonzero(support > 0)[0]
-    if len(kept) == 0:
-        return None
-    lo, hi = kept[0], kept[-1]
-    values = values[:, lo : hi + 1]
-    med = column_median(values)
-    inlier = np.abs(values - med[None]) <= config.trim_m  # False where absent (NaN)
-    n_in = inlier.sum(axis=0)
-    fused = np.where(n_in > 0, np.where(inlier, values, 0.0).sum(axis=0) / np.maximum(n_in, 1), med)
-    idx = np.arange(len(fused))
-    good = np.isfinite(fused)
-    fused = np.interp(idx, idx[good], fused[good])  # bins inside the kept stretch nobody saw
-    if len(fused) >= 3:
-        fused = np.convolve(np.concatenate([fused[:1], fused, fused[-1:]]), _SMOOTH, mode="valid")
-    # The end points sit where the outermost supporting observations end, not at bin centres.
-    at = all_centres[lo : hi + 1].copy()
-    at[0] = max(at[0] - 0.5 * bin_m, s[b == lo].min())
-    at[-1] = min(at[-1] + 0.5 * bin_m, s[b == hi].max())
-    base, normal = point_at(reference, at)
-    line = base + normal * fused[:, None]
-    per_member = s.reshape(m, n)
-    return dedupe_consecutive(line), list(per_member[:, -1] >= per_member[:, 0])
-
-
-def _fuse_line(
-    obs: _Observations,
-    group: list[int],
-    coverage: Coverage,
-    bin_m: float,
-    end_support: int,
-    config: ClusterConfig,
-) -> tuple[FloatArray, tuple[Member, ...]] | None:
-    """Fuse a line cluster of two or more members: the fused polyline and the members."""
-    group = sorted(group, key=lambda k: int(obs.trip[k]))
-    lines = [obs.polylines[k] for k in group]
-    p = config.num_points
-    # Every member sampled at least every ``bin_m`` (shorter ones denser; bins average per trip).
-    lengths = obs.length[group]
-    bin_m = max(bin_m, float(lengths.max()) / (MAX_DENSE_POINTS - 1))
-    n = min(MAX_DENSE_POINTS, max(3, math.ceil(float(lengths.max()) / bin_m) + 1))
-    dense = resample_batch(lines, n, False)[0]
-    # The longest member is the first reference; a vertex every ~2 m is plenty to project on.
-    reference = every_other(dense[int(np.argmax(lengths))])
-    trips = [int(obs.trip[k]) for k in group]
-    result = None
-    for _ in range(2):
-        ref_length = path_length(reference)
-        result = _fuse_offsets(dense, trips, reference, coverage, bin_m, end_support, config)
-        if result is None or len(result[0]) < 2:
-            return None
-        if path_length(result[0]) < ref_length + _REFUSE_EXTENSION_M:
-            break  # the fusion stayed on the reference: projecting again changes little
-        reference = every_other(result[0])
-    assert result is not None
-    fused_line, forward = result
-    # ``dense`` is uniform by arc length already: resampling it is interpolation by index.
-    where = np.linspace(0.0, n - 1.0, p)
-    left = np.minimum(where.astype(int), n - 2)
-    frac = (where - left)[None, :, None]
-    stack = dense[:, left] * (1.0 - frac) + dense[:, left + 1] * frac
-    members = tuple(
-        Member(int(obs.trip[k]), pts if fwd else pts[::-1].copy())
-        for k, pts, fwd in zip(group, stack, forward, strict=True)
-    )
-    return fused_line, members
-
-
-def _fuse_ring(
-    obs: _Observations, group: list[int], config: ClusterConfig
-) -> tuple[FloatArray, tuple[Member, ...]]:
-    """Fuse a ring cluster: the fused ring ``(P, 2)`` and the members aligned to it."""
-    group = sorted(group, key=lambda k: int(obs.trip[k]))
-    rings = obs.stack[group]
-    if len(group) > 2:
-        # Chamfer distance is symmetric (bit for bit), so each pair is measured once.
-        a, b = np.triu_indices(len(group), 1)
-        pair = np.zeros((len(group), len(group)))
-        pair[a, b] = paired_chamfer(rings[a], rings[b])
-        pair[b, a] = pair[a, b]
-        medoid = int(np.argmin(pair.sum(axis=1)))
-    else:
-        medoid = 0
-    aligned = align_rings(rings, rings[medoid])
-    fused = np.median(aligned, axis=0)
-    if len(group) > 2:
-        spread = np.linalg.norm(aligned - fused[None], axis=2).mean(axis=1)
-        inlier = spread <= max(config.crosswalk_trim_m, 2.0 * float(np.median(spread)))
-        fused = np.median(aligned[inlier], axis=0)
-    return fused, tuple(Member(int(obs.trip[k]), pts) for k, pts in zip(group, aligned, strict=True))
