@@ -34,16 +34,11 @@ from egcvmap_stream.errors import StateError
 from egcvmap_stream.store import postgres_database
 from egcvmap_stream.store.lease import LeaseLost
 from egcvmap_stream.store.postgres_writes import StagedWrites
-from egcvmap_stream.store.records import (
-    decode_published,
-    encode_counters,
-    encode_pending,
-    encode_published,
-)
+from egcvmap_stream.store.records import encode_counters, encode_pending, encode_published
 from egcvmap_stream.store.records import row_checksum as checksum_of
 from egcvmap_stream.store.tile_store import TileStore
-from egcvmap_stream.store.values import StoredDiff, StoredTrip, to_updater_state
-from egcvmap_stream.updater.state import PublishedState, UpdaterCounters
+from egcvmap_stream.store.values import StoredTile, StoredTrip
+from egcvmap_stream.updater.state import PublishedState, UpdaterCounters, UpdaterState
 from egcvmap_stream.updater.triggers import Pending
 
 log = logging.getLogger(__name__)
@@ -86,6 +81,7 @@ class PostgresTileStore(TileStore):
         self._window: dict[str, set[TripKey]] = {}
         self._versions: dict[str, int] = {}
         self._known_tiles: set[str] = set()
+        self._restored: dict[str, tuple[StoredTile, UpdaterState]] = {}
         self._pipeline: contextlib.ExitStack | None = None
         self._staged = StagedWrites()
         self._closed = False
@@ -127,6 +123,7 @@ class PostgresTileStore(TileStore):
                 self._commit()
 
     def _begin(self) -> None:
+        self._restored.clear()  # what verify decoded may be written over from now on
         if self._pg.closed or self._pg.broken:
             log.warning("state store %s: connection lost, reconnecting", self.where)
             self._forget_caches()
@@ -169,6 +166,7 @@ class PostgresTileStore(TileStore):
             self._pg.execute("ROLLBACK")
 
     def _forget_caches(self) -> None:
+        self._restored.clear()
         self._staged.clear()
         self._seen_cache.clear()
         self._seen_order.clear()
@@ -207,39 +205,6 @@ class PostgresTileStore(TileStore):
             return [row[0] for row in self._read(
                 f"SELECT tile FROM tiles {self._scope()} ORDER BY tile", self._scope_params())]
 
-    def _tile_row(self, tile: str) -> tuple[Any, ...] | None:
-        rows = self._read("SELECT next_request_id, pending, counters, updated_at_ns, checksum FROM tiles "
-                          "WHERE tile = %s", (tile,))
-        return rows[0] if rows else None
-
-    def verify(self) -> None:
-        """Every row's checksum (of the served shards' tiles); with ``restorable`` every tile decodes."""
-        with self._lock:
-            self._check_open()
-            scope, params = self._scope(), self._scope_params()
-            checks = (
-                ("tiles", "tile, next_request_id, pending, counters, updated_at_ns",
-                 lambda c: f"tiles row of {c[0]}"),
-                ("trips", "tile, vehicle_id, trip_id, captured_at_ns, received_at_ns, payload",
-                 lambda c: f"trip {c[1]}/{c[2]} of tile {c[0]}"),
-                ("seen", "tile, vehicle_id, trip_id, seq",
-                 lambda c: f"seen key {c[1]}/{c[2]} of tile {c[0]}"),
-                ("publications", "tile, version, state, update_payload",
-                 lambda c: f"publication of tile {c[0]}"),
-                ("diffs", "tile, from_version, to_version, payload",
-                 lambda c: f"diff {c[1]}->{c[2]} of tile {c[0]}"),
-            )
-            for table, columns, what in checks:
-                for *cols, checksum in self._read(f"SELECT {columns}, checksum FROM {table} {scope}", params):
-                    self._verify(checksum, what(cols), *cols)
-                    if table == "publications":
-                        decode_published(cols[2], what(cols))
-            if self.restorable:
-                for tile in self.tiles():
-                    stored = self.load_tile(tile)
-                    assert stored is not None
-                    to_updater_state(stored)
-
     def close(self) -> None:
         with self._lock:
             if self._closed:
@@ -257,21 +222,22 @@ class PostgresTileStore(TileStore):
         if self._closed:
             raise StateError(f"tile state {self.where} is closed")
 
-    def _verify(self, checksum: bytes, what: str, *columns: object) -> None:
-        if checksum_of(*columns) != checksum:
-            raise StateError(f"state store {self.where}: checksum mismatch in {what} (corrupted)")
-
     def _scope(self) -> str:
         return "WHERE tile LIKE ANY(%s)" if self.shards else ""
 
     def _scope_params(self) -> tuple[object, ...]:
         return ([f"{shard}%" for shard in self.shards],) if self.shards else ()
 
+    @property
+    def _label(self) -> str:
+        return f"state store {self.where}"
+
     def _read(self, sql: str, params: Sequence[object] = ()) -> list[tuple[Any, ...]]:
+        """Rows of ``sql`` (placeholders ``?`` as in ``store.rows``, or ``%s``)."""
         try:
             if self._staged:  # read this transaction's own writes
                 self._staged.flush(self._pg)
-            return self._pg.execute(sql, params).fetchall()
+            return self._pg.execute(sql.replace("?", "%s"), params).fetchall()
         except psycopg.Error as exc:
             raise StateError(f"state store {self.where}: {exc}") from exc
 
@@ -310,26 +276,7 @@ class PostgresTileStore(TileStore):
             for key in self._window_keys(tile):
                 yield StoredTrip(key, b"", 0, 0)
             return
-        rows = self._read(
-            "SELECT vehicle_id, trip_id, captured_at_ns, received_at_ns, payload, checksum "
-            "FROM trips WHERE tile = %s ORDER BY captured_at_ns, vehicle_id, trip_id", (tile,))
-        for vehicle_id, trip_id, captured, received, payload, checksum in rows:
-            self._verify(checksum, f"trip {vehicle_id}/{trip_id} of tile {tile}", tile, vehicle_id,
-                         trip_id, captured, received, payload)
-            yield StoredTrip(TripKey(vehicle_id, trip_id, tile), bytes(payload), captured, received)
-
-    def _seen(self, tile: str) -> dict[TripKey, int]:
-        cached = self._seen_cache.get(tile)
-        if cached is None:
-            cached = {}
-            for vehicle_id, trip_id, seq, checksum in self._read(
-                    "SELECT vehicle_id, trip_id, seq, checksum FROM seen WHERE tile = %s ORDER BY seq",
-                    (tile,)):
-                self._verify(checksum, f"seen key {vehicle_id}/{trip_id} of tile {tile}", tile, vehicle_id,
-                             trip_id, seq)
-                cached[TripKey(vehicle_id, trip_id, tile)] = seq
-            self._seen_cache[tile] = cached
-        return cached
+        yield from super()._trips(tile, with_payloads)
 
     def _remember(self, tile: str, keys: Iterable[TripKey]) -> None:
         seen = self._seen(tile)
@@ -368,23 +315,3 @@ class PostgresTileStore(TileStore):
         self._staged.upsert_publication(tile, (*cols, checksum_of(*cols)), diff_row, self.max_diffs)
         self._versions[tile] = published.version
 
-    def _publication(self, tile: str) -> tuple[PublishedState | None, bytes | None]:
-        rows = self._read("SELECT version, state, update_payload, checksum FROM publications WHERE tile = %s",
-                          (tile,))
-        if not rows:
-            return None, None
-        version, state, update_payload, checksum = rows[0]
-        what = f"publication of tile {tile}"
-        self._verify(checksum, what, tile, version, state, update_payload)
-        published = decode_published(state, what)
-        if published.version != version:
-            raise StateError(f"state store {self.where}: {what} says version {published.version}, "
-                             f"its row {version}")
-        return published, update_payload
-
-    def _diffs(self, tile: str) -> Iterator[StoredDiff]:
-        for from_v, to_v, payload, checksum in self._read(
-                "SELECT from_version, to_version, payload, checksum FROM diffs WHERE tile = %s "
-                "ORDER BY to_version", (tile,)):
-            self._verify(checksum, f"diff {from_v}->{to_v} of tile {tile}", tile, from_v, to_v, payload)
-            yield StoredDiff(from_v, to_v, payload)

@@ -32,23 +32,15 @@ import logging
 import operator
 import sqlite3
 import threading
-from collections.abc import Iterable, Iterator, Mapping
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from pathlib import Path
-from typing import Any
 
 from egcvmap_stream.domain import TripKey
 from egcvmap_stream.errors import StateError, StorageFull
 from egcvmap_stream.store import database
-from egcvmap_stream.store.records import (
-    decode_counters,
-    decode_pending,
-    decode_published,
-    encode_counters,
-    encode_pending,
-    encode_published,
-    row_checksum,
-)
-from egcvmap_stream.store.values import StoredDiff, StoredTile, StoredTrip, to_updater_state
+from egcvmap_stream.store.records import encode_counters, encode_pending, encode_published, row_checksum
+from egcvmap_stream.store.rows import Row, StoredRows
+from egcvmap_stream.store.values import StoredTile, StoredTrip, to_updater_state
 from egcvmap_stream.updater.state import PublishedState, UpdaterCounters, UpdaterState
 from egcvmap_stream.updater.triggers import Pending
 
@@ -58,7 +50,7 @@ log = logging.getLogger(__name__)
 _SQLITE_FULL = 13
 
 
-class TileStore:
+class TileStore(StoredRows):
     """A worker's durable tile state. ``TileStore.open(path)``, or ``in_dir(state_dir)``.
 
     Thread-safe (one lock around the connection). Also a ``worker.hooks.TileStateStore``:
@@ -80,6 +72,7 @@ class TileStore:
         # The remembered keys as last synced from a snapshot (the updater's own objects), so
         # the next sync finds what changed by identity instead of hashing thousands of keys.
         self._seen_order: dict[str, tuple[TripKey, ...]] = {}
+        self._restored: dict[str, tuple[StoredTile, UpdaterState]] = {}
         self._closed = False
         opened = database.open_database(self.path, reset=reset, lock_timeout_s=lock_timeout_s,
                                         full_check=full_check, accept_rollback=accept_rollback)
@@ -119,6 +112,7 @@ class TileStore:
             self._check_open()
             outer = self._depth == 0
             if outer:
+                self._restored.clear()  # what verify decoded may be written over from now on
                 self._db.execute("BEGIN IMMEDIATE")
             self._depth += 1
             try:
@@ -253,81 +247,40 @@ class TileStore:
         """Everything stored about ``tile`` (checksums verified), or None if nothing is."""
         with self._lock:
             self._check_open()
-            row = self._tile_row(tile)
-            if row is None:
-                return None
-            next_request_id, pending, counters, updated_at_ns, checksum = row
-            self._verify(checksum, f"tiles row of {tile}", tile, next_request_id, pending, counters,
-                         updated_at_ns)
-            what = f"tile {tile}"
-            latest, update_payload = self._publication(tile)
-            return StoredTile(
-                tile=tile,
-                trips=tuple(self._trips(tile, with_payloads=True)),
-                seen=tuple(self._seen(tile)),
-                latest=latest,
-                update_payload=update_payload,
-                diffs=tuple(self._diffs(tile)),
-                pending=decode_pending(pending, f"{what} pending state"),
-                next_request_id=next_request_id,
-                counters=decode_counters(counters, f"{what} counters"),
-                updated_at_ns=updated_at_ns,
-            )
-
-    def _tile_row(self, tile: str) -> tuple[Any, ...] | None:
-        """``tile``'s row of ``tiles``: next_request_id, pending, counters, updated_at_ns, checksum."""
-        row: tuple[Any, ...] | None = self._db.execute(
-            "SELECT next_request_id, pending, counters, updated_at_ns, checksum FROM tiles "
-            "WHERE tile = ?", (tile,)).fetchone()
-        return row
+            restored = self._restored.get(tile)
+            if restored is not None:
+                return restored[0]
+            rows = self._tile_rows(tile)
+            return None if rows is None else self._stored_tile(rows)
 
     def published(self, tile: str) -> tuple[bytes | None, list[tuple[int, int, bytes]]]:
         """The stored wire update of the latest version (None if not stored) and its diffs, oldest first."""
         with self._lock:
             self._check_open()
+            restored = self._restored.get(tile)
+            if restored is not None:
+                return restored[0].update_payload, [tuple(d) for d in restored[0].diffs]  # type: ignore[misc]
             _, update_payload = self._publication(tile)
             return update_payload, [tuple(d) for d in self._diffs(tile)]  # type: ignore[misc]
 
-    def load(self, tile: str) -> UpdaterState | None:
-        """The stored tile as an ``UpdaterState`` to resume a ``TileUpdater`` from."""
-        stored = self.load_tile(tile)
-        return None if stored is None else to_updater_state(stored)
-
-    def verify(self) -> None:
-        """Check every row's checksum; raises ``StateError`` naming the first bad row.
-
-        With ``restorable`` (a worker's state), every tile must also decode into an
-        ``UpdaterState`` (payloads through the wire codec, keys matching), so that a restore
-        cannot fail later.
-        """
+    def trip_sizes(self, tile: str) -> dict[TripKey, int]:
+        """The stored payload size of each trip in ``tile``'s window (what the worker holds)."""
         with self._lock:
             self._check_open()
-            try:
-                for tile, nri, pending, counters, updated, checksum in self._db.execute(
-                        "SELECT tile, next_request_id, pending, counters, updated_at_ns, checksum "
-                        "FROM tiles"):
-                    self._verify(checksum, f"tiles row of {tile}", tile, nri, pending, counters, updated)
-                for *cols, checksum in self._db.execute(
-                        "SELECT tile, vehicle_id, trip_id, captured_at_ns, received_at_ns, payload, checksum "
-                        "FROM trips"):
-                    self._verify(checksum, f"trip {cols[1]}/{cols[2]} of tile {cols[0]}", *cols)
-                for *cols, checksum in self._db.execute(
-                        "SELECT tile, vehicle_id, trip_id, seq, checksum FROM seen"):
-                    self._verify(checksum, f"seen key {cols[1]}/{cols[2]} of tile {cols[0]}", *cols)
-                for *cols, checksum in self._db.execute(
-                        "SELECT tile, version, state, update_payload, checksum FROM publications"):
-                    self._verify(checksum, f"publication of tile {cols[0]}", *cols)
-                    decode_published(cols[2], f"publication of tile {cols[0]}")
-                for *cols, checksum in self._db.execute(
-                        "SELECT tile, from_version, to_version, payload, checksum FROM diffs"):
-                    self._verify(checksum, f"diff {cols[1]}->{cols[2]} of tile {cols[0]}", *cols)
-                if self.restorable:
-                    for tile in self.tiles():
-                        stored = self.load_tile(tile)
-                        assert stored is not None
-                        to_updater_state(stored)
-            except sqlite3.DatabaseError as exc:
-                raise StateError(f"state file {self.path} is damaged: {exc}") from exc
+            restored = self._restored.get(tile)
+            if restored is not None:
+                return {trip.key: len(trip.payload) for trip in restored[0].trips}
+            return {TripKey(vehicle_id, trip_id, tile): int(size) for vehicle_id, trip_id, size in self._read(
+                "SELECT vehicle_id, trip_id, length(payload) FROM trips WHERE tile = ?", (tile,))}
+
+    def load(self, tile: str) -> UpdaterState | None:
+        """The stored tile as an ``UpdaterState`` to resume a ``TileUpdater`` from."""
+        with self._lock:
+            restored = self._restored.get(tile)
+            if restored is not None:
+                return restored[1]
+        stored = self.load_tile(tile)
+        return None if stored is None else to_updater_state(stored)
 
     def close(self) -> None:
         with self._lock:
@@ -350,9 +303,15 @@ class TileStore:
         if self._closed:
             raise StateError(f"tile state {self.path} is closed")
 
-    def _verify(self, checksum: bytes, what: str, *columns: object) -> None:
-        if row_checksum(*columns) != checksum:
-            raise StateError(f"state file {self.path}: checksum mismatch in {what} (corrupted)")
+    @property
+    def _label(self) -> str:
+        return f"state file {self.path}"
+
+    def _read(self, sql: str, params: Sequence[object] = ()) -> list[Row]:
+        try:
+            return self._db.execute(sql, params).fetchall()
+        except sqlite3.DatabaseError as exc:
+            raise StateError(f"state file {self.path} is damaged: {exc}") from exc
 
     def _has_trip(self, tile: str, key: TripKey) -> bool:
         return self._db.execute("SELECT 1 FROM trips WHERE tile = ? AND vehicle_id = ? AND trip_id = ?",
@@ -378,31 +337,6 @@ class TileStore:
             "INSERT INTO trips "
             "(tile, vehicle_id, trip_id, captured_at_ns, received_at_ns, payload, checksum) "
             "VALUES (?, ?, ?, ?, ?, ?, ?)", (*cols, row_checksum(*cols)))
-
-    def _trips(self, tile: str, with_payloads: bool) -> Iterator[StoredTrip]:
-        rows = self._db.execute(
-            "SELECT vehicle_id, trip_id, captured_at_ns, received_at_ns, payload, checksum FROM trips "
-            "WHERE tile = ? ORDER BY captured_at_ns, vehicle_id, trip_id", (tile,)).fetchall()
-        for vehicle_id, trip_id, captured, received, payload, checksum in rows:
-            if with_payloads:
-                self._verify(checksum, f"trip {vehicle_id}/{trip_id} of tile {tile}", tile, vehicle_id,
-                             trip_id, captured, received, payload)
-            yield StoredTrip(TripKey(vehicle_id, trip_id, tile), payload if with_payloads else b"",
-                             captured, received)
-
-    def _seen(self, tile: str) -> dict[TripKey, int]:
-        """The remembered keys of ``tile`` -> their age (seq), oldest first (cached)."""
-        cached = self._seen_cache.get(tile)
-        if cached is None:
-            cached = {}
-            for vehicle_id, trip_id, seq, checksum in self._db.execute(
-                    "SELECT vehicle_id, trip_id, seq, checksum FROM seen WHERE tile = ? ORDER BY seq",
-                    (tile,)):
-                self._verify(checksum, f"seen key {vehicle_id}/{trip_id} of tile {tile}", tile, vehicle_id,
-                             trip_id, seq)
-                cached[TripKey(vehicle_id, trip_id, tile)] = seq
-            self._seen_cache[tile] = cached
-        return cached
 
     def _remember(self, tile: str, keys: Iterable[TripKey]) -> None:
         seen = self._seen(tile)
@@ -478,23 +412,3 @@ class TileStore:
                 "(SELECT to_version FROM diffs WHERE tile = ? ORDER BY to_version DESC LIMIT ?)",
                 (tile, tile, self.max_diffs))
 
-    def _publication(self, tile: str) -> tuple[PublishedState | None, bytes | None]:
-        row = self._db.execute("SELECT version, state, update_payload, checksum FROM publications "
-                               "WHERE tile = ?", (tile,)).fetchone()
-        if row is None:
-            return None, None
-        version, state, update_payload, checksum = row
-        what = f"publication of tile {tile}"
-        self._verify(checksum, what, tile, version, state, update_payload)
-        published = decode_published(state, what)
-        if published.version != version:
-            raise StateError(f"state file {self.path}: {what} says version {published.version}, "
-                             f"its row {version}")
-        return published, update_payload
-
-    def _diffs(self, tile: str) -> Iterator[StoredDiff]:
-        for from_v, to_v, payload, checksum in self._db.execute(
-                "SELECT from_version, to_version, payload, checksum FROM diffs WHERE tile = ? "
-                "ORDER BY to_version", (tile,)).fetchall():
-            self._verify(checksum, f"diff {from_v}->{to_v} of tile {tile}", tile, from_v, to_v, payload)
-            yield StoredDiff(from_v, to_v, payload)

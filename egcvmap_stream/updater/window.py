@@ -65,10 +65,18 @@ def order_key(batch: TripBatch) -> OrderKey:
 
 def to_local_trip(batch: TripBatch, frame: TileFrame) -> LocalTrip:
     """A batch in the tile's local metres (element ids, scores and support kept)."""
+    local = frame.frame  # computed from the quadkey on each access: once per batch
+    # One conversion of every vertex at once (element-wise, so the same numbers as one by one).
+    points = [e.points for e in batch.elements]
+    if batch.coverage is not None:
+        points.append(batch.coverage)
+    converted = np.split(local.to_local(np.concatenate(points)), np.cumsum([len(p) for p in points[:-1]])) \
+        if points else []
     elements = tuple(
-        MapElement(e.cls, frame.to_local(e.points), e.score, e.element_id, e.support) for e in batch.elements
+        MapElement(e.cls, m, e.score, e.element_id, e.support)
+        for e, m in zip(batch.elements, converted, strict=False)  # the coverage, if any, is last
     )
-    coverage = None if batch.coverage is None else frame.to_local(batch.coverage)
+    coverage = None if batch.coverage is None else converted[-1]
     return LocalTrip(
         batch.vehicle_id, batch.trip_id, batch.captured_at_ns, elements, batch.condition, coverage
     )

@@ -52,6 +52,10 @@ class TileStateStore(Protocol):
         """The saved wire update of the latest version, and the diffs leading to it, oldest first."""
         ...
 
+    def trip_sizes(self, tile: str) -> dict[TripKey, int]:
+        """The saved payload size of each trip in the window (what the worker holds of it)."""
+        ...
+
     def transaction(self) -> AbstractContextManager[None]:
         """Group saves into one durable commit."""
         ...

@@ -257,8 +257,7 @@ class WorkerLoop:
                 for stored_diff in diffs:
                     self.history.record(tile, stored_diff[1], b"", stored_diff)
                 self.history.record(tile, update.version, payload or codec.encode_tile_update(update), None)
-            self._held.sync(tile, updater.window_keys,
-                            {b.key: len(codec.encode_trip_batch(b)) for b in updater.snapshot().window})
+            self._held.sync(tile, updater.window_keys, self._store.trip_sizes(tile))
             self._schedule(tile)
             restored += 1
             log.info("tile %s restored at version %d, %d trips in the window", tile, updater.version,
