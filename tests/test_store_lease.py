@@ -2,7 +2,13 @@
 
 from __future__ import annotations
 
+import os
+import signal
+import subprocess
+import sys
 import threading
+from collections.abc import Iterator
+from contextlib import contextmanager
 
 import psycopg
 import pytest
@@ -114,9 +120,59 @@ def test_a_shard_overlapping_a_held_one_is_not_taken(postgres_dsn: str) -> None:
             inner.acquire(wait_s=0.0)
         with pytest.raises(LeaseHeld, match="overlapping shard"):
             everything.acquire(wait_s=0.0)
-        assert disjoint.acquire(wait_s=0.0) == {"120210232": 1}
+        assert disjoint.acquire(wait_s=0.0) == {"120210232": 2}  # epochs count takes on every shard
         region.release()
-        assert inner.acquire(wait_s=0.0) == {SHARD + "01": 1}
+        assert inner.acquire(wait_s=0.0) == {SHARD + "01": 3}
     finally:
         for leases in (region, inner, everything, disjoint):
             leases.close()
+
+
+_HOLDER = """
+import sys, threading
+from egcvmap_stream.store.lease import ShardLeases
+leases = ShardLeases(sys.argv[1], [sys.argv[2]], "child", timeout_s=60.0)
+print(leases.acquire(wait_s=0.0)[sys.argv[2]], flush=True)
+threading.Event().wait()
+"""
+
+
+@contextmanager
+def _holder_process(dsn: str) -> Iterator[subprocess.Popen[str]]:
+    """Another process holding ``SHARD`` with a 60 s lease; it prints its epoch once it holds it."""
+    child = subprocess.Popen([sys.executable, "-c", _HOLDER, dsn, SHARD], stdout=subprocess.PIPE, text=True,
+                             env=dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path)))
+    try:
+        assert child.stdout is not None
+        assert child.stdout.readline().strip() == "1"
+        yield child
+    finally:
+        child.kill()
+        child.wait(timeout=30)
+
+
+def test_a_killed_holder_is_taken_over_at_once_not_after_its_lease(postgres_dsn: str) -> None:
+    standby = ShardLeases(postgres_dsn, [SHARD], "standby", timeout_s=60.0)
+    try:
+        with _holder_process(postgres_dsn) as child:
+            with pytest.raises(LeaseHeld, match="held by child/"):
+                standby.acquire(wait_s=0.5, poll_s=0.05)
+            child.kill()  # its kernel closes the lease connection: the server drops the holder's lock
+            child.wait(timeout=30)
+            # Well inside the dead holder's 60 s lease.
+            assert standby.acquire(wait_s=20.0, poll_s=0.05) == {SHARD: 2}
+    finally:
+        standby.close()
+
+
+def test_a_paused_holder_keeps_its_lease_until_it_runs_out(postgres_dsn: str) -> None:
+    standby = ShardLeases(postgres_dsn, [SHARD], "standby", timeout_s=60.0)
+    try:
+        with _holder_process(postgres_dsn) as child:
+            os.kill(child.pid, signal.SIGSTOP)  # silent, as a machine cut off: its connection stays open
+            with pytest.raises(LeaseHeld, match="held by child/"):
+                standby.acquire(wait_s=1.0, poll_s=0.05)
+            _expire(postgres_dsn, SHARD)
+            assert standby.acquire(wait_s=5.0, poll_s=0.05) == {SHARD: 2}
+    finally:
+        standby.close()

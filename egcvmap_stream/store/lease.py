@@ -4,12 +4,24 @@ One row of ``leases`` per shard (a z12 region or a finer quadkey prefix; ``*`` f
 worker serving every region): ``epoch``, ``holder``, ``expires_at``. Expiry is judged by
 the database server's clock only, so the machines' clocks need not agree.
 
-* **Acquire**: ``INSERT ... ON CONFLICT DO UPDATE ... WHERE expires_at <=
-  clock_timestamp()`` sets a new epoch (the old one plus one) and holder on a free or
-  expired row, unless a live lease of another worker covers an overlapping shard (a
-  region and a prefix inside it, or ``*``). Takes queue on one advisory lock, so of
-  several standbys exactly one gets the row back; the others see a live lease and keep
-  waiting.
+* **Epochs** come from one count for the whole database (the highest epoch of any shard,
+  plus one), so a later take always has a higher epoch than every earlier one, on any
+  shard: a planner that saw epoch E for a tile may ignore anything older, even across a
+  change of sharding (a region split into finer prefixes).
+* **Acquire**: ``INSERT ... ON CONFLICT DO UPDATE ... WHERE`` the row is free or *dead*
+  sets a new epoch and holder, unless a live lease of another worker covers an
+  overlapping shard (a region and a prefix inside it, or ``*``). Takes queue on one
+  advisory lock, so of several standbys exactly one gets the row back; the others see a
+  live lease and keep waiting.
+* **Dead**: expired (``expires_at <= clock_timestamp()``), or its holder's session gone.
+  A holder keeps a session-level advisory lock on its epoch on the lease connection; the
+  server drops it the moment that connection ends, which a crashed or killed process's
+  kernel tells it at once. A standby that can take the lock knows the holder is gone and
+  takes over without waiting out the lease. A machine that goes silent (power, network,
+  SIGSTOP) keeps its connection open as far as the server knows: then the lease runs out.
+  A holder whose lease connection broke while it lives is taken over the same way; its
+  commits are refused by the fence from then on, and its next renewal finds the newer
+  epoch (at most ``timeout_s / 4`` later).
 * **Renew**: a thread extends ``expires_at`` every ``timeout_s / 4`` while the epoch is
   still the holder's. A renewal that finds another epoch, or none that succeeds before
   the local deadline, marks the lease lost (``lost``, an event).
@@ -45,6 +57,17 @@ DEFAULT_TIMEOUT_S = 5.0
 ALL_REGIONS = "*"
 #: Any constant: the advisory lock that serialises takes.
 _TAKE_LOCK = 0x6567_6376_6C65_6173
+#: Any constant: the first key of the holders' session locks (the second is the epoch's low 31 bits;
+#: two-key locks never meet one-key ones such as the take lock).
+_HOLDER_LOCKS = 0x6567_6376
+_EPOCH_KEY = "(%s::bigint & 2147483647)::int4"
+
+
+def _dead(row: str) -> str:
+    """SQL: the lease ``row`` may be taken: expired, or nobody holds its holder lock (the test
+    keeps the lock until the end of the taker's transaction)."""
+    return (f"({row}.expires_at <= clock_timestamp() "
+            f"OR pg_try_advisory_xact_lock({_HOLDER_LOCKS}, ({row}.epoch & 2147483647)::int4))")
 
 
 class LeaseLost(StateError):
@@ -75,6 +98,7 @@ class ShardLeases:
         self.lost_reason = ""
         self._monotonic = monotonic
         self._epochs: dict[str, int] = {}
+        self._session_locked: set[int] = set()  # epochs whose holder lock this connection has
         self._valid_until = float("-inf")
         self._state = threading.Lock()
         self._stop = threading.Event()
@@ -128,18 +152,24 @@ class ShardLeases:
                 self._db.execute("SELECT pg_advisory_xact_lock(%s)", (_TAKE_LOCK,))
                 overlapping = self._db.execute(
                     "SELECT shard, holder FROM leases WHERE shard <> %s AND holder <> %s "
-                    "AND expires_at > clock_timestamp() AND (shard = %s OR %s = %s "
+                    f"AND NOT {_dead('leases')} AND (shard = %s OR %s = %s "
                     "OR starts_with(%s, shard) OR starts_with(shard, %s)) LIMIT 1",
                     (shard, self.holder, ALL_REGIONS, shard, ALL_REGIONS, shard, shard)).fetchone()
                 if overlapping is not None:
                     self._blocker = f"{overlapping[1]} (on the overlapping shard {overlapping[0]})"
                     return None
+                before = self._db.execute(
+                    "SELECT holder, expires_at <= clock_timestamp() FROM leases WHERE shard = %s",
+                    (shard,)).fetchone()
                 row = self._db.execute(
                     "INSERT INTO leases (shard, epoch, holder, expires_at) "
-                    "VALUES (%s, 1, %s, clock_timestamp() + %s * interval '1 second') "
-                    "ON CONFLICT (shard) DO UPDATE SET epoch = leases.epoch + 1, holder = EXCLUDED.holder, "
-                    "expires_at = EXCLUDED.expires_at WHERE leases.expires_at <= clock_timestamp() "
+                    "VALUES (%s, (SELECT COALESCE(MAX(epoch), 0) + 1 FROM leases), %s, "
+                    "clock_timestamp() + %s * interval '1 second') "
+                    "ON CONFLICT (shard) DO UPDATE SET epoch = EXCLUDED.epoch, holder = EXCLUDED.holder, "
+                    f"expires_at = EXCLUDED.expires_at WHERE {_dead('leases')} "
                     "RETURNING epoch", (shard, self.holder, self.timeout_s)).fetchone()
+                if row is not None:
+                    self._lock_holder(int(row[0]))
         except psycopg.Error as exc:
             log.warning("lease on shard %s: %s", shard, exc)
             self._reconnect()
@@ -147,7 +177,17 @@ class ShardLeases:
         if row is None:
             self._blocker = self.current(shard)
             return None
+        if before is not None:
+            log.info("shard %s taken over from %s (%s)", shard, before[0],
+                     "its lease expired" if before[1] else "its session with the store ended")
         return int(row[0])
+
+    def _lock_holder(self, epoch: int) -> None:
+        """Hold the session lock that tells standbys this holder of ``epoch`` is alive."""
+        locked = self._db.execute(f"SELECT pg_try_advisory_lock(%s, {_EPOCH_KEY})",
+                                  (_HOLDER_LOCKS, epoch)).fetchone()
+        if locked is not None and locked[0]:
+            self._session_locked.add(epoch)
 
     def current(self, shard: str) -> str:
         """Who holds ``shard`` now, in words (for messages)."""
@@ -219,6 +259,9 @@ class ShardLeases:
             if row is None:
                 self._lose(f"shard {shard}: lease epoch {epoch} taken over by {self.current(shard)}")
                 return False
+            if epoch not in self._session_locked:  # a new connection: its lock went with the old one
+                with self._db_lock, contextlib.suppress(psycopg.Error):
+                    self._lock_holder(epoch)
             extended += 1
         if extended < len(self._epochs):
             return False
@@ -229,6 +272,7 @@ class ShardLeases:
     def _reconnect(self) -> None:
         with self._db_lock:
             if self._db.closed or self._db.broken:
+                self._session_locked.clear()
                 with contextlib.suppress(StateError):
                     self._db = postgres_database.connect(self.dsn, "lease store")
 
@@ -246,6 +290,10 @@ class ShardLeases:
                     self._db.execute("UPDATE leases SET expires_at = '-infinity' "
                                      "WHERE shard = %s AND epoch = %s AND holder = %s",
                                      (shard, epoch, self.holder))
+        with self._db_lock, contextlib.suppress(psycopg.Error):
+            for epoch in self._session_locked:
+                self._db.execute(f"SELECT pg_advisory_unlock(%s, {_EPOCH_KEY})", (_HOLDER_LOCKS, epoch))
+        self._session_locked.clear()
         with self._state:
             self._epochs.clear()
 
