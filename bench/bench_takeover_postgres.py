@@ -1,16 +1,26 @@
-"""Takeover time on the PostgreSQL store: SIGKILL the lease holder, time a standby elsewhere.
+"""Takeover time on the PostgreSQL store: stop the lease holder, time a standby elsewhere.
 
 For an empty store and for ``--tiles`` tiles with full windows (10 realistic batches
 each, saved through the updater), starts ``egcvmap worker --store ... --region R`` and a
-standby (``--standby``) in another working directory behind an in-process router, kills
-the holder with SIGKILL and prints the seconds until the standby prints that it serves:
-the rest of the dead holder's lease (``--lease-timeout``, default the worker's 5 s), the
-standby's next poll, and the restore of every tile from the store. Best, median and worst
-of ``--repeats``.
+standby (``--standby``) in another working directory behind an in-process router, stops
+the holder and prints the seconds until the standby prints that it serves. Two ways to
+stop it:
+
+* ``kill``: SIGKILL, a crashed process. Its kernel closes its connections, the server
+  drops the holder's session lock, and the standby takes over at its next poll.
+* ``pause``: SIGSTOP, standing for a machine that went silent (power, network): its
+  connection stays open as far as the server knows, so the standby waits for the rest of
+  the lease (``--lease-timeout``, default the worker's 5 s).
+
+Then the standby restores every tile from the store. Best, median and worst of ``--repeats``.
+Before the takeovers, the restore on its own, in this process (best of ``--repeats``): the
+store's open (every row read and its checksum verified, every tile decoded) and the worker
+loop's restore (updaters rebuilt from the decoded tiles, history, held sizes).
 
 The server is ``--dsn`` or a scratch cluster started for the run (``tests/postgres_cluster.py``).
 
-Run: ``.venv/bin/python bench/bench_takeover_postgres.py [--tiles 50] [--repeats 3] [--lease-timeout 5]``.
+Run: ``.venv/bin/python bench/bench_takeover_postgres.py [--tiles 50] [--repeats 3] [--lease-timeout 5]
+[--stop kill|pause]``.
 """
 
 from __future__ import annotations
@@ -26,6 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
+from egcvmap_stream.fusers import make_fuser
 from egcvmap_stream.services import ChildService
 from egcvmap_stream.store.postgres import PostgresTileStore
 from egcvmap_stream.tiles import quadkey_to_tile_xy, region_of, tile_xy_to_quadkey
@@ -37,6 +48,8 @@ from egcvmap_stream.transport.session import (
     open_session,
 )
 from egcvmap_stream.updater import UpdaterConfig, WindowConfig
+from egcvmap_stream.worker.config import WorkerConfig
+from egcvmap_stream.worker.loop import WorkerLoop, list_outbox
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
@@ -63,7 +76,22 @@ def fill(dsn: str, tiles: list[str]) -> None:
             store.save(tile, updater.snapshot(), 0)
 
 
-def takeover_s(endpoint: str, dsn: str, regions: list[str], lease_timeout_s: float, work: Path) -> float:
+def restore_s(dsn: str, regions: list[str]) -> tuple[float, float]:
+    """Seconds to open the store for ``regions`` (verify, decode) and to restore a worker loop from it."""
+    start = time.perf_counter()
+    with PostgresTileStore(dsn, shards=regions, restorable=True) as store:
+        opened = time.perf_counter()
+        loop = WorkerLoop(WorkerConfig(worker_id="restore", regions=tuple(regions)),
+                          UpdaterConfig(window=WindowConfig(max_trips=10)), make_fuser("classical"),
+                          list_outbox()[0], store=store, inline_fusion=True)
+        loop.restore()
+        restored = time.perf_counter()
+        loop.close()
+    return opened - start, restored - opened
+
+
+def takeover_s(endpoint: str, dsn: str, regions: list[str], lease_timeout_s: float, work: Path,
+               stop_signal: signal.Signals) -> float:
     paths = (str(ROOT), os.environ.get("PYTHONPATH", ""))
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(p for p in paths if p))
 
@@ -83,10 +111,11 @@ def takeover_s(endpoint: str, dsn: str, regions: list[str], lease_timeout_s: flo
         standby.wait_line(r"standby: waiting", 120.0)
         time.sleep(lease_timeout_s / 2)  # a random point of the holder's renewal cycle
         start_s = time.monotonic()
-        os.kill(holder.proc.pid, signal.SIGKILL)
+        os.kill(holder.proc.pid, stop_signal)
         standby.wait_line(r"egcvmap worker standby .* serving", 120.0)
         return time.monotonic() - start_s
     finally:
+        holder.proc.kill()
         holder.stop()
         if standby is not None:
             standby.stop()
@@ -97,6 +126,8 @@ def main() -> None:
     parser.add_argument("--tiles", type=int, default=50)
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--lease-timeout", type=float, default=5.0)
+    parser.add_argument("--stop", choices=("kill", "pause"), action="append", default=None,
+                        help="how the holder stops (repeatable; default both)")
     parser.add_argument("--dsn", default=None,
                         help="a PostgreSQL server's database (default: a scratch cluster)")
     args = parser.parse_args()
@@ -105,20 +136,32 @@ def main() -> None:
         with open_session(SessionConfig.router(listen=[ANY_LOOPBACK_PORT])) as router, \
                 tempfile.TemporaryDirectory() as tmp:
             endpoint = loopback_endpoint(listen_port(router))
-            for n_tiles in (0, args.tiles):
-                tiles = tiles_of(max(n_tiles, 1))
-                regions = sorted({region_of(t) for t in tiles})
-                times = []
-                for repeat in range(args.repeats):
-                    dsn = args.dsn if cluster is None else cluster.create_database()
-                    if n_tiles:
-                        fill(dsn, tiles)
-                    work = Path(tmp) / f"{n_tiles}-{repeat}"
-                    work.mkdir()
-                    times.append(takeover_s(endpoint, dsn, regions, args.lease_timeout, work))
-                print(f"{n_tiles:4d} stored tiles, lease timeout {args.lease_timeout:g} s: "
-                      f"SIGKILL -> standby serving in best {min(times):.2f} s, "
-                      f"median {statistics.median(times):.2f} s, worst {max(times):.2f} s (n={len(times)})")
+            if args.tiles:
+                tiles = tiles_of(args.tiles)
+                dsn = args.dsn if cluster is None else cluster.create_database()
+                fill(dsn, tiles)
+                opens, restores = zip(*(restore_s(dsn, sorted({region_of(t) for t in tiles}))
+                                        for _ in range(args.repeats)), strict=True)
+                print(f"{args.tiles:4d} stored tiles, in process: open (read, verify, decode) "
+                      f"{min(opens):.2f} s, worker loop restore {min(restores):.2f} s", flush=True)
+            for stop in args.stop or ["kill", "pause"]:
+                stop_signal = signal.SIGKILL if stop == "kill" else signal.SIGSTOP
+                for n_tiles in (0, args.tiles):
+                    tiles = tiles_of(max(n_tiles, 1))
+                    regions = sorted({region_of(t) for t in tiles})
+                    times = []
+                    for repeat in range(args.repeats):
+                        dsn = args.dsn if cluster is None else cluster.create_database()
+                        if n_tiles:
+                            fill(dsn, tiles)
+                        work = Path(tmp) / f"{stop}-{n_tiles}-{repeat}"
+                        work.mkdir()
+                        times.append(takeover_s(endpoint, dsn, regions, args.lease_timeout, work,
+                                                stop_signal))
+                    print(f"{n_tiles:4d} stored tiles, lease timeout {args.lease_timeout:g} s: "
+                          f"{stop_signal.name} -> standby serving in best {min(times):.2f} s, "
+                          f"median {statistics.median(times):.2f} s, worst {max(times):.2f} s "
+                          f"(n={len(times)})", flush=True)
     finally:
         if cluster is not None:
             cluster.stop()

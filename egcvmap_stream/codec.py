@@ -223,7 +223,7 @@ def decode_tile_update(payload: bytes) -> TileUpdate:
     elements = check_elements(m, "elements", map_element=True)
     check_unique_ids([("elements", ids_of(elements))])
     return TileUpdate(tile, version, parent_version, created_at_ns, trip_ids, fuser, model_id,
-                      content_hash, elements)
+                      content_hash, elements, _lease_epoch(m))
 
 
 def decode_tile_diff(payload: bytes) -> TileDiff:
@@ -242,7 +242,12 @@ def decode_tile_diff(payload: bytes) -> TileDiff:
     content_hash = _content_hash(require(m, "content_hash"))
     trip_ids = check_id_list(require(m, "trip_ids"), "trip_ids", ID_RE, MAX_TRIP_IDS, "an id")
     return TileDiff(tile, from_version, to_version, created_at_ns, added, removed, modified, content_hash,
-                    trip_ids)
+                    trip_ids, _lease_epoch(m))
+
+
+def _lease_epoch(m: dict[str, Any]) -> int | None:
+    raw = m.get("lease_epoch")
+    return None if raw is None else check_counter(raw, "lease_epoch")
 
 
 def _reason(value: object, path: str) -> str:
@@ -419,7 +424,7 @@ def encode_tile_update(update: TileUpdate) -> bytes:
         _version_pair(parent, version, "parent_version", "version")
     elements = _elements_out(update.elements, "elements", map_element=True)
     check_unique_ids([("elements", [e["id"] for e in elements])])
-    return _pack({
+    return _pack(_with_lease_epoch({
         "schema": SCHEMA_NAMES["tile_update"],
         "tile": validate_tile(update.tile, "tile"),
         "version": version,
@@ -430,7 +435,7 @@ def encode_tile_update(update: TileUpdate) -> bytes:
         "model_id": check_string(update.model_id, "model_id", MODEL_ID_RE, "a model id"),
         "content_hash": _content_hash(update.content_hash),
         "elements": elements,
-    })
+    }, update.lease_epoch))
 
 
 def encode_tile_diff(diff: TileDiff) -> bytes:
@@ -442,7 +447,7 @@ def encode_tile_diff(diff: TileDiff) -> bytes:
     removed = _ids_out(diff.removed, "removed", ELEMENT_ID_RE, MAX_ELEMENTS, "an element id")
     check_unique_ids([("added", [e["id"] for e in added]), ("modified", [e["id"] for e in modified]),
                  ("removed", removed)])
-    return _pack({
+    return _pack(_with_lease_epoch({
         "schema": SCHEMA_NAMES["tile_diff"],
         "tile": validate_tile(diff.tile, "tile"),
         "from_version": from_version,
@@ -453,7 +458,14 @@ def encode_tile_diff(diff: TileDiff) -> bytes:
         "modified": modified,
         "content_hash": _content_hash(diff.content_hash),
         "trip_ids": _ids_out(diff.trip_ids, "trip_ids", ID_RE, MAX_TRIP_IDS, "an id"),
-    })
+    }, diff.lease_epoch))
+
+
+def _with_lease_epoch(message: dict[str, Any], lease_epoch: int | None) -> dict[str, Any]:
+    """``message`` with the optional ``lease_epoch`` last, omitted (the bytes as before) when None."""
+    if lease_epoch is not None:
+        message["lease_epoch"] = _int_out(lease_epoch, "lease_epoch")
+    return message
 
 
 def encode_error_report(report: ErrorReport) -> bytes:

@@ -184,6 +184,8 @@ class TileUpdate:
     model_id: str
     content_hash: str
     elements: tuple[MapElement, ...]
+    #: The epoch of the shard lease it was published under; None from a worker without a lease.
+    lease_epoch: int | None = None
 
     def element_by_id(self) -> dict[str, MapElement]:
         return {e.element_id: e for e in self.elements if e.element_id is not None}
@@ -202,6 +204,8 @@ class TileDiff:
     modified: tuple[MapElement, ...]
     content_hash: str
     trip_ids: tuple[str, ...] = ()
+    #: The epoch of the shard lease it was published under; None from a worker without a lease.
+    lease_epoch: int | None = None
 
     @property
     def is_empty(self) -> bool:

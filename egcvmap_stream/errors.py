@@ -48,5 +48,9 @@ class StorageFull(StateError):
     """A write the state's file system had no room for (rolled back; may succeed later)."""
 
 
+class LeaseLost(StateError):
+    """This worker's lease on a shard is gone (expired, or taken at a newer epoch): it must stop serving."""
+
+
 class ModelError(EgcvmapError):
     """A checkpoint that cannot be loaded or does not match its configuration."""

@@ -13,6 +13,10 @@ A resync that does not reach the newest version a diff announced (its query time
 found no worker yet) is tried again every ``retry_s``, so the last diffs of a burst are not
 lost with no later diff to reveal the gap; a tile whose diffs were dropped (the inbox full,
 or paused) is resynced once the subscriber takes diffs again.
+A live diff whose ``lease_epoch`` is below the highest one seen for its tile (in a diff
+or a state reply) is dropped (``stale_epoch_diffs``): it comes from a worker that lost
+the shard's lease to a standby and sent it before noticing (schemas/README.md, Lease
+epochs). Publications without an epoch (workers without a lease) are applied as ever.
 After each applied diff or received state it recomputes the content hash from the
 elements (``content_hash_of_update``); on a mismatch it resyncs instead of showing the
 state. So ``replica(tile)`` is always a version the worker published, exactly.
@@ -111,6 +115,7 @@ class TileSubscriber:
         self._needs_resync: set[str] = set()
         self._retry_ns = int(retry_s * 1e9)
         self._announced: dict[str, int] = {}  # tile -> the newest version a diff named
+        self._epochs: dict[str, int] = {}  # tile -> the highest lease epoch seen
         self._last_try_ns: dict[str, int] = {}
         self._dropped: set[str] = set()  # tiles whose diffs the zenoh thread dropped
         self._dropped_lock = threading.Lock()
@@ -123,6 +128,7 @@ class TileSubscriber:
         self.resyncs = 0
         self.missed_diffs = 0
         self.hash_mismatches = 0
+        self.stale_epoch_diffs = 0
 
     # -- lifecycle -----------------------------------------------------------------------------
 
@@ -237,6 +243,12 @@ class TileSubscriber:
         if diff.tile != tile:
             log.warning("ignoring a diff for tile %s on %s", diff.tile, received.key)
             return
+        if not self._current_epoch(tile, diff.lease_epoch):
+            self.stale_epoch_diffs += 1
+            log.warning("tile %s: ignoring diff %d->%d of lease epoch %d (epoch %d seen): from a worker "
+                        "that lost the shard", tile, diff.from_version, diff.to_version, diff.lease_epoch,
+                        self._epochs[tile])
+            return
         self._announced[tile] = max(self._announced.get(tile, 0), diff.to_version)
         current = self.replica(tile)
         if current is None:
@@ -256,6 +268,15 @@ class TileSubscriber:
             return
         if self._apply(base, diff, resynced=False):
             self.applied_diffs += 1
+
+    def _current_epoch(self, tile: str, epoch: int | None) -> bool:
+        """False for an epoch below the highest seen for ``tile``; else remember it."""
+        if epoch is None:
+            return True
+        if epoch < self._epochs.get(tile, 0):
+            return False
+        self._epochs[tile] = epoch
+        return True
 
     def _apply(self, base: TileUpdate, diff: TileDiff, resynced: bool) -> bool:
         try:
@@ -309,6 +330,7 @@ class TileSubscriber:
         except EgcvmapError as exc:
             log.warning("bad tile update in a state reply: %s", exc)
             return
+        self._current_epoch(update.tile, update.lease_epoch)  # replies are not filtered, only noted
         if content_hash_of_update(update) != update.content_hash:
             self.hash_mismatches += 1
             log.error("tile %s: full state version %d fails its content hash; not shown",

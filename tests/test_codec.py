@@ -103,6 +103,7 @@ def tile_updates(draw: st.DrawFn) -> TileUpdate:
         model_id=draw(st.from_regex(limits.MODEL_ID_PATTERN, fullmatch=True)),
         content_hash=draw(hashes),
         elements=_with_ids(els, unique),
+        lease_epoch=draw(st.none() | st.integers(1, limits.MAX_INT64)),
     )
 
 
@@ -130,6 +131,7 @@ def tile_diffs(draw: st.DrawFn) -> TileDiff:
         modified=_with_ids(modified, unique[len(added) : len(added) + len(modified)]),
         content_hash=draw(hashes),
         trip_ids=tuple(draw(st.lists(ids, max_size=5))),
+        lease_epoch=draw(st.none() | st.integers(1, limits.MAX_INT64)),
     )
 
 
@@ -639,3 +641,14 @@ def test_schema_documents() -> None:
         assert "schema" in document["required"]
     with pytest.raises(ValueError, match="unknown message kind"):
         codec.schema_document("tile_state")
+
+
+@given(tile_updates(), tile_diffs())
+@settings(max_examples=30, deadline=None)
+def test_a_publication_without_a_lease_epoch_has_no_such_field(update: TileUpdate, diff: TileDiff) -> None:
+    """Workers without a lease send exactly the bytes they sent before the field existed."""
+    for kind, value in (("tile_update", update), ("tile_diff", diff)):
+        plain = msgpack.unpackb(encode(kind, dataclasses.replace(value, lease_epoch=None)))
+        assert "lease_epoch" not in plain
+        stamped = msgpack.unpackb(encode(kind, dataclasses.replace(value, lease_epoch=5)))
+        assert stamped.pop("lease_epoch") == 5 and stamped == plain

@@ -18,10 +18,15 @@ import time
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
+    from egcvmap_stream.fusion.base import Fuser
+    from egcvmap_stream.ratelimit import RateLimiter
+    from egcvmap_stream.replay.recorder import WorkerRecording
     from egcvmap_stream.store import TileStore
     from egcvmap_stream.store.lease import ShardLeases
+    from egcvmap_stream.transport.session import SessionConfig
     from egcvmap_stream.updater import UpdaterConfig
     from egcvmap_stream.worker.config import WorkerConfig
+    from egcvmap_stream.worker.service import TileWorker
 
 from egcvmap_stream.commands.session_flags import add_session_flags, open_flagged_session
 
@@ -109,12 +114,10 @@ def run(args: argparse.Namespace) -> int:
     from egcvmap_stream.transport.session import (
         DEFAULT_ROUTER_ENDPOINT,
         SessionConfig,
-        listen_endpoints,
     )
     from egcvmap_stream.updater.config import SECOND_NS, TriggerConfig, WindowConfig
     from egcvmap_stream.updater.tile_updater import UpdaterConfig
     from egcvmap_stream.worker.config import WorkerConfig
-    from egcvmap_stream.worker.service import TileWorker
 
     try:
         config = WorkerConfig(
@@ -201,13 +204,45 @@ def run(args: argparse.Namespace) -> int:
             print(f"egcvmap worker: cannot record to {args.record}: {exc}", file=sys.stderr)
             return 2
         recording = WorkerRecording(writer)
+    with contextlib.closing(recording) if recording is not None else contextlib.nullcontext():
+        while True:
+            worker = _serve(args, config, updater_config, fuser, session_config, store, leases,
+                            rate_limiter, recording, stop)
+            if leases is None or not leases.lost.is_set() or stop.is_set():
+                break
+            said = f"egcvmap worker {config.worker_id}: lost the lease: {leases.lost_reason}; stopped serving"
+            if recording is not None:  # a recording holds one tenure of the shard
+                print(f"{said} (restart it with --standby to wait for the shard again)", file=sys.stderr,
+                      flush=True)
+                return 4
+            print(f"{said}, waiting for it again as a standby", file=sys.stderr, flush=True)
+            opened = _open_postgres(args, config, updater_config, stop, standby=True)
+            if isinstance(opened, int):
+                return opened
+            store, leases = opened
+    if worker.failure is not None:
+        print(f"egcvmap worker: stopped because the worker loop failed: {worker.failure}", file=sys.stderr)
+        return 4
+    return 0
+
+
+def _serve(args: argparse.Namespace, config: WorkerConfig, updater_config: UpdaterConfig, fuser: Fuser,
+           session_config: SessionConfig, store: TileStore | None, leases: ShardLeases | None,
+           rate_limiter: RateLimiter | None, recording: WorkerRecording | None,
+           stop: threading.Event) -> TileWorker:
+    """Serve until ``stop``, the worker's death or the loss of its lease; returns the stopped worker."""
+    import contextlib
+
+    from egcvmap_stream.transport.session import listen_endpoints
+    from egcvmap_stream.worker.service import TileWorker
+
     with contextlib.closing(leases) if leases is not None else contextlib.nullcontext(), \
-            contextlib.closing(recording) if recording is not None else contextlib.nullcontext(), \
             contextlib.closing(store) if store is not None else contextlib.nullcontext(), \
             open_flagged_session(args, lambda: session_config) as session, \
             TileWorker(session, config, updater_config, fuser, store=store, rate_limiter=rate_limiter,
                        recorder=recording, on_death=stop.set,
-                       publish_guard=None if leases is None else leases.valid) as worker:
+                       publish_guard=None if leases is None else leases.valid,
+                       lease_epoch=None if leases is None else leases.epoch_of) as worker:
         if recording is not None:
             if worker.loop.tiles():  # resumed from stored state the recording does not hold
                 import json
@@ -234,19 +269,13 @@ def run(args: argparse.Namespace) -> int:
                     print(f"metrics {config.worker_id}: {line}", flush=True)
                     last_line = line
         print(f"metrics {config.worker_id} final: {worker.metrics.log_line()}", flush=True)
-    if leases is not None and leases.lost.is_set():
-        print(f"egcvmap worker {config.worker_id}: lost the lease: {leases.lost_reason}; stopped serving "
-              "(restart it with --standby to wait for the shard again)", file=sys.stderr, flush=True)
-        return 4
-    if worker.failure is not None:
-        print(f"egcvmap worker: stopped because the worker loop failed: {worker.failure}", file=sys.stderr)
-        return 4
-    return 0
+    return worker
 
 
 def _open_postgres(args: argparse.Namespace, config: WorkerConfig, updater_config: UpdaterConfig,
-                   stop: threading.Event) -> tuple[TileStore, ShardLeases] | int:
-    """The leases of the served regions (waited for with --standby), then the store they fence."""
+                   stop: threading.Event, standby: bool = False) -> tuple[TileStore, ShardLeases] | int:
+    """The leases of the served regions (waited for with --standby or ``standby``), then the store
+    they fence."""
     from egcvmap_stream.errors import StateError
 
     try:
@@ -271,11 +300,12 @@ def _open_postgres(args: argparse.Namespace, config: WorkerConfig, updater_confi
     leases = None
     try:
         leases = ShardLeases(args.store, config.regions, config.worker_id, timeout_s=args.lease_timeout)
-        if args.standby:
+        standby = standby or args.standby
+        if standby:
             print(f"egcvmap worker {config.worker_id} standby: waiting for the state in {where} "
                   f"(shards {' '.join(leases.shards)})", flush=True)
         # Without --standby, wait out one lease: the holder may be this worker's own dead predecessor.
-        epochs = leases.acquire(float("inf") if args.standby else 2 * args.lease_timeout, stop=stop)
+        epochs = leases.acquire(float("inf") if standby else 2 * args.lease_timeout, stop=stop)
         store = PostgresTileStore(args.store, shards=config.regions, fence=leases,
                                   seen_capacity=updater_config.window.seen_capacity,
                                   max_diffs=config.history_diffs, restorable=True)

@@ -47,7 +47,7 @@ from collections.abc import Callable, Sequence
 
 import psycopg
 
-from egcvmap_stream.errors import StateError
+from egcvmap_stream.errors import LeaseLost, StateError
 from egcvmap_stream.store import postgres_database
 
 log = logging.getLogger(__name__)
@@ -55,6 +55,7 @@ log = logging.getLogger(__name__)
 #: A lease unrenewed this long is free to take (the default of ``egcvmap worker --lease-timeout``).
 DEFAULT_TIMEOUT_S = 5.0
 ALL_REGIONS = "*"
+__all__ = ["ALL_REGIONS", "DEFAULT_TIMEOUT_S", "LeaseHeld", "LeaseLost", "ShardLeases"]
 #: Any constant: the advisory lock that serialises takes.
 _TAKE_LOCK = 0x6567_6376_6C65_6173
 #: Any constant: the first key of the holders' session locks (the second is the epoch's low 31 bits;
@@ -68,10 +69,6 @@ def _dead(row: str) -> str:
     keeps the lock until the end of the taker's transaction)."""
     return (f"({row}.expires_at <= clock_timestamp() "
             f"OR pg_try_advisory_xact_lock({_HOLDER_LOCKS}, ({row}.epoch & 2147483647)::int4))")
-
-
-class LeaseLost(StateError):
-    """This worker's lease on a shard is gone (expired, or taken at a newer epoch)."""
 
 
 class LeaseHeld(StateError):
@@ -224,10 +221,16 @@ class ShardLeases:
         with self._state:
             return dict(self._epochs)
 
+    def epoch_of(self, tile: str) -> int | None:
+        """The epoch of the held lease whose shard covers ``tile`` (None: none does)."""
+        with self._state:
+            return next((epoch for shard, epoch in self._epochs.items()
+                         if shard == ALL_REGIONS or tile.startswith(shard)), None)
+
     def _lose(self, reason: str) -> None:
         if not self.lost.is_set():
             self.lost_reason = reason
-            log.error("lease lost: %s", reason)
+            log.info("lease lost: %s", reason)  # the worker says so, and what it does next
             self.lost.set()
 
     def _renew_loop(self) -> None:

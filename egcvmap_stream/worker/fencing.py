@@ -28,7 +28,8 @@ class FencedOutbox:
     def publish(self, key: str, payload: bytes, kind: str) -> None:
         if not self._guard():
             self.dropped += 1
-            log.warning("fenced: the shard lease is lost; dropped %s on %s (%d dropped)", kind, key,
-                        self.dropped)
+            if self.dropped == 1:  # said once; the worker is stopping
+                log.info("fenced: the shard lease is lost; dropped %s on %s and everything after it",
+                            kind, key)
             return
         self._outbox.publish(key, payload, kind)

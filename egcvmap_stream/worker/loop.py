@@ -21,6 +21,7 @@ import heapq
 import logging
 import threading
 import time
+from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, replace
 from typing import Protocol
@@ -28,7 +29,7 @@ from typing import Protocol
 from egcvmap_stream import codec
 from egcvmap_stream.clock import Clock, SystemClock
 from egcvmap_stream.domain import ErrorReport, MapElement
-from egcvmap_stream.errors import InvalidMessage, StateError, StorageFull
+from egcvmap_stream.errors import InvalidMessage, LeaseLost, StateError, StorageFull
 from egcvmap_stream.fusion.base import Fuser
 from egcvmap_stream.keyexpr import (
     PREFIX,
@@ -116,7 +117,9 @@ class WorkerLoop:
         history: PublishedHistory | None = None,
         inline_fusion: bool = False,
         rate_limiter: RateLimiter | None = None,
+        lease_epoch: Callable[[str], int | None] | None = None,
     ) -> None:
+        """``lease_epoch``: a tile's shard lease epoch, stamped on its updates and diffs."""
         self.config = config
         self.updater_config = updater_config
         self.fuser = fuser
@@ -129,6 +132,7 @@ class WorkerLoop:
         self._recorder = recorder or NullRecorder()
         self._store = store
         self._rate_limiter = rate_limiter
+        self._lease_epoch = lease_epoch
         self._acks: list[tuple[IngestRequest, Verdict]] = []
         self._executor = None if inline_fusion else ThreadPoolExecutor(
             config.fusion_threads, thread_name_prefix=f"fusion-{config.worker_id}")
@@ -173,6 +177,8 @@ class WorkerLoop:
         for done in control:
             try:
                 self._on_fusion_done(done)
+            except LeaseLost:  # not this tile's failure: the worker must stop serving every tile
+                raise
             except Exception:  # one tile's failure must not stop the others
                 self.metrics.count("publish_failed")
                 log.exception("tile %s: handling the fusion result failed", done.tile)
@@ -509,6 +515,9 @@ class WorkerLoop:
         update, diff = publication.update, publication.diff
         if not update.tile == diff.tile == tile:  # never a version on another tile's keys
             raise StateError(f"tile {tile}: a publication of tile {update.tile}/{diff.tile} refused")
+        if self._lease_epoch is not None:
+            epoch = self._lease_epoch(tile)
+            update, diff = replace(update, lease_epoch=epoch), replace(diff, lease_epoch=epoch)
         update_payload = codec.encode_tile_update(update)
         diff_payload = codec.encode_tile_diff(diff)
         if self._store is not None:  # stored before anyone sees it: a version is never reused

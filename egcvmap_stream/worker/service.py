@@ -29,7 +29,7 @@ import msgpack
 import zenoh
 
 from egcvmap_stream.clock import Clock, SystemClock
-from egcvmap_stream.errors import InvalidMessage
+from egcvmap_stream.errors import InvalidMessage, LeaseLost
 from egcvmap_stream.fusion.base import Fuser
 from egcvmap_stream.keyexpr import (
     REGION_ALL,
@@ -92,8 +92,10 @@ class TileWorker:
         rate_limiter: RateLimiter | None = None,
         on_death: Callable[[], None] | None = None,
         publish_guard: Callable[[], bool] | None = None,
+        lease_epoch: Callable[[str], int | None] | None = None,
     ) -> None:
-        """``publish_guard``: outputs go out only while it is true (a shard lease, ``worker.fencing``)."""
+        """``publish_guard``: outputs go out only while it is true (a shard lease, ``worker.fencing``);
+        ``lease_epoch``: a tile's lease epoch, carried by its updates and diffs."""
         self.session = session
         self.config = config
         self._clock = clock or SystemClock()
@@ -101,12 +103,15 @@ class TileWorker:
         self._outbox = ZenohOutbox(session)
         outbox: Outbox = self._outbox if publish_guard is None else FencedOutbox(self._outbox, publish_guard)
         self.loop = WorkerLoop(config, updater_config, fuser, outbox, clock=self._clock,
-                               recorder=recorder, store=store, rate_limiter=rate_limiter)
+                               recorder=recorder, store=store, rate_limiter=rate_limiter,
+                               lease_epoch=lease_epoch)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run_loop, name=f"worker-{config.worker_id}", daemon=True)
         #: Set when the loop thread ended with an error; ``failure`` says which.
         self.dead = threading.Event()
         self.failure: str | None = None
+        #: Set (why, in words) when a commit found the shard lease lost; the loop stopped.
+        self.lease_lost: str | None = None
         self._on_death = on_death
         self._token: Any = None
         self._token_lock = threading.Lock()
@@ -159,6 +164,12 @@ class TileWorker:
     def _run_loop(self) -> None:
         try:
             self.loop.run(self._stop)
+        except LeaseLost as exc:  # expected of a worker that stalled: said in one line, no traceback
+            self.lease_lost = str(exc)
+            log.info("worker %s: %s; withdrawing its liveliness token", self.config.worker_id, exc)
+            # Not a death: whoever holds the lease (the CLI) sees it lost and decides what follows.
+            self._withdraw_token()
+            self.loop.inbox.close()
         except BaseException as exc:
             self.failure = f"{type(exc).__name__}: {exc}"
             log.critical("worker %s: the worker loop stopped (%s); withdrawing its liveliness token",

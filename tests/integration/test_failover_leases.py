@@ -93,7 +93,10 @@ def test_a_holder_paused_past_its_lease_publishes_and_commits_nothing_after_the_
                 ack = vehicle.publish_batch_acked(batch, retries=10, timeout_s=2.0)
                 assert ack.status is IngestStatus.ACCEPTED, ack
             os.kill(holder.proc.pid, signal.SIGCONT)
-            assert holder.proc.wait(timeout=60) == 4, holder.lines[-10:]
+            # It notices, says so in one line, and waits for the shard again as a standby.
+            holder.wait_line(r"lost the lease: .*; stopped serving, waiting for it again as a standby", 60.0)
+            holder.wait_line(r"egcvmap worker holder standby: waiting for the state", 60.0)
+            assert holder.proc.poll() is None
             ack = vehicle.publish_batch_acked(batches[6], retries=10, timeout_s=2.0)
             assert ack.status is IngestStatus.ACCEPTED, ack
             assert wait_for(lambda: 7 in updates.snapshot(), 60.0), updates.snapshot()
@@ -103,7 +106,8 @@ def test_a_holder_paused_past_its_lease_publishes_and_commits_nothing_after_the_
         holder.stop()
         if standby is not None:
             standby.stop()
-    assert any("lost the lease" in line for line in holder.lines), holder.lines[-10:]
+    assert sum("lost the lease" in line for line in holder.lines) == 1, holder.lines[-10:]
+    assert not any("Traceback" in line for line in holder.lines), holder.lines
     assert updates.snapshot() == list(range(1, 8))  # one sequence: nothing repeated, nothing stale
     assert _holder(pg_store.dsn, region)[1] == 2
     print(f"takeover after SIGSTOP: {takeover_s:.2f} s (lease timeout {TEST_LEASE_TIMEOUT_S} s)")
