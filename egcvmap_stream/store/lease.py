@@ -29,7 +29,8 @@ the database server's clock only, so the machines' clocks need not agree.
   successful renewal, measured on the local monotonic clock, which keeps running through
   SIGSTOP and GC pauses. The server extended the lease from a later instant, so the
   local deadline always falls before the server's: a holder that stalls past it knows
-  before anyone can have taken over, and publishes nothing (``worker.fencing``).
+  before anyone can have taken over by expiry, and publishes nothing (``worker.fencing``).
+  (A takeover because its session ended may come sooner: see *Dead* above.)
 * **Fence**: every commit of the store checks the claimed epochs in its own transaction
   (``PostgresTileStore``), so a holder that has not noticed yet still writes nothing.
 * **Release** on a clean stop expires the row at once: a standby takes over without

@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import contextlib
 import logging
-import threading
 from collections.abc import Iterable, Iterator, Sequence
 from typing import Any, Protocol
 
@@ -37,8 +36,8 @@ from egcvmap_stream.store.postgres_writes import StagedWrites
 from egcvmap_stream.store.records import encode_counters, encode_pending, encode_published
 from egcvmap_stream.store.records import row_checksum as checksum_of
 from egcvmap_stream.store.tile_store import TileStore
-from egcvmap_stream.store.values import StoredTile, StoredTrip
-from egcvmap_stream.updater.state import PublishedState, UpdaterCounters, UpdaterState
+from egcvmap_stream.store.values import StoredTrip
+from egcvmap_stream.updater.state import PublishedState, UpdaterCounters
 from egcvmap_stream.updater.triggers import Pending
 
 log = logging.getLogger(__name__)
@@ -62,29 +61,19 @@ class PostgresTileStore(TileStore):
     def __init__(self, dsn: str, shards: Sequence[str] = (), fence: Fence | None = None,
                  seen_capacity: int = 4096, max_diffs: int = 32, restorable: bool = False) -> None:
         # Deliberately not TileStore.__init__: that one opens a SQLite file.
-        if seen_capacity < 1 or max_diffs < 0:
-            raise ValueError("seen_capacity must be >= 1 and max_diffs >= 0")
+        self._init_state(seen_capacity, max_diffs, restorable)
         self.dsn = dsn
         self.where = postgres_database.display_dsn(dsn)
         self.shards = tuple(shards)
-        self.seen_capacity = seen_capacity
-        self.max_diffs = max_diffs
-        self.restorable = restorable
         self.moved_aside = None
         self._fence = fence
-        self._lock = threading.RLock()
-        self._depth = 0
-        self._seen_cache: dict[str, dict[TripKey, int]] = {}
-        self._seen_order: dict[str, tuple[TripKey, ...]] = {}
         # What this store last wrote or read per tile (window keys, version, row exists), so a
         # save needs no reads: it is the only writer of its tiles (the lease makes it so).
         self._window: dict[str, set[TripKey]] = {}
         self._versions: dict[str, int] = {}
         self._known_tiles: set[str] = set()
-        self._restored: dict[str, tuple[StoredTile, UpdaterState]] = {}
         self._pipeline: contextlib.ExitStack | None = None
         self._staged = StagedWrites()
-        self._closed = False
         opened = postgres_database.open_database(dsn)
         self._db = opened.connection  # type: ignore[assignment]
         self.store_id = opened.store_id

@@ -60,20 +60,8 @@ class TileStore(StoredRows):
     def __init__(self, path: str | Path, reset: bool = False, seen_capacity: int = 4096,
                  max_diffs: int = 32, lock_timeout_s: float = 0.0, full_check: bool = True,
                  restorable: bool = False, accept_rollback: bool = False) -> None:
-        if seen_capacity < 1 or max_diffs < 0:
-            raise ValueError("seen_capacity must be >= 1 and max_diffs >= 0")
+        self._init_state(seen_capacity, max_diffs, restorable)
         self.path = Path(path)
-        self.seen_capacity = seen_capacity
-        self.max_diffs = max_diffs
-        self.restorable = restorable
-        self._lock = threading.RLock()
-        self._depth = 0
-        self._seen_cache: dict[str, dict[TripKey, int]] = {}
-        # The remembered keys as last synced from a snapshot (the updater's own objects), so
-        # the next sync finds what changed by identity instead of hashing thousands of keys.
-        self._seen_order: dict[str, tuple[TripKey, ...]] = {}
-        self._restored: dict[str, tuple[StoredTile, UpdaterState]] = {}
-        self._closed = False
         opened = database.open_database(self.path, reset=reset, lock_timeout_s=lock_timeout_s,
                                         full_check=full_check, accept_rollback=accept_rollback)
         self._opened = opened
@@ -92,6 +80,22 @@ class TileStore(StoredRows):
             self._opened, self._db = opened, opened.connection
             self.store_id, self.created = opened.store_id, True
         log.info("tile state %s (store %s): %d tiles", self.path, self.store_id, len(self.tiles()))
+
+    def _init_state(self, seen_capacity: int, max_diffs: int, restorable: bool) -> None:
+        """The options and in-memory state of either store, before its database is opened."""
+        if seen_capacity < 1 or max_diffs < 0:
+            raise ValueError("seen_capacity must be >= 1 and max_diffs >= 0")
+        self.seen_capacity = seen_capacity
+        self.max_diffs = max_diffs
+        self.restorable = restorable
+        self._lock = threading.RLock()
+        self._depth = 0
+        self._seen_cache: dict[str, dict[TripKey, int]] = {}
+        # The remembered keys as last synced from a snapshot (the updater's own objects), so
+        # the next sync finds what changed by identity instead of hashing thousands of keys.
+        self._seen_order: dict[str, tuple[TripKey, ...]] = {}
+        self._restored: dict[str, tuple[StoredTile, UpdaterState]] = {}
+        self._closed = False
 
     @classmethod
     def open(cls, path: str | Path, reset: bool = False, **kwargs: object) -> TileStore:
