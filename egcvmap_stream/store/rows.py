@@ -6,9 +6,12 @@ it serves, or nothing) and ``_label`` (how its messages name it). Every row is r
 its checksum and verified before anything uses it.
 
 ``verify()`` reads each table once, in bulk. With ``restorable`` it also decodes every
-tile into the ``UpdaterState`` a worker resumes from, and keeps them until the store's
-next transaction: a worker that starts (or takes a shard over) restores from that
-instead of reading every tile again, one query per table and tile.
+tile into the ``UpdaterState`` a worker resumes from, and keeps it (``RestoredTile``)
+until the store's next transaction: a worker that starts (or takes a shard over)
+restores from that instead of reading every tile again, one query per table and tile.
+``load`` hands a tile's state over (the store keeps no second copy of the window);
+what stays until then is the stored wire update and diffs (the very bytes the worker's
+history keeps) and the payload sizes.
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ from __future__ import annotations
 import threading
 from collections import defaultdict
 from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass
 from typing import Any, NamedTuple
 
 from egcvmap_stream.domain import TripKey
@@ -48,6 +52,16 @@ _TABLES = {
 }
 
 
+@dataclass(slots=True)
+class RestoredTile:
+    """What ``verify`` decoded of one tile for the worker's restore; ``state`` None once loaded."""
+
+    state: UpdaterState | None
+    update_payload: bytes | None
+    diffs: list[tuple[int, int, bytes]]
+    trip_sizes: dict[TripKey, int]
+
+
 class TileRows(NamedTuple):
     """One tile's verified rows (each with its tile column first), in their table's order."""
 
@@ -65,7 +79,7 @@ class StoredRows:
     _lock: threading.RLock
     _seen_cache: dict[str, dict[TripKey, int]]
     #: tile -> what ``verify`` decoded, until the next transaction (see the module docstring).
-    _restored: dict[str, tuple[StoredTile, UpdaterState]]
+    _restored: dict[str, RestoredTile]
 
     @property
     def _label(self) -> str:
@@ -192,7 +206,9 @@ class StoredRows:
             publications = of_tile["publications"]
             stored = self._stored_tile(TileRows(tile_row, of_tile["trips"], of_tile["seen"],
                                                 publications[0] if publications else None, of_tile["diffs"]))
-            restored[stored.tile] = (stored, to_updater_state(stored))
+            restored[stored.tile] = RestoredTile(
+                to_updater_state(stored), stored.update_payload, [tuple(d) for d in stored.diffs],  # type: ignore[misc]
+                {trip.key: len(trip.payload) for trip in stored.trips})
         self._restored = restored
 
 

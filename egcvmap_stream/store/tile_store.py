@@ -39,7 +39,7 @@ from egcvmap_stream.domain import TripKey
 from egcvmap_stream.errors import StateError, StorageFull
 from egcvmap_stream.store import database
 from egcvmap_stream.store.records import encode_counters, encode_pending, encode_published, row_checksum
-from egcvmap_stream.store.rows import Row, StoredRows
+from egcvmap_stream.store.rows import RestoredTile, Row, StoredRows
 from egcvmap_stream.store.values import StoredTile, StoredTrip, to_updater_state
 from egcvmap_stream.updater.state import PublishedState, UpdaterCounters, UpdaterState
 from egcvmap_stream.updater.triggers import Pending
@@ -94,7 +94,7 @@ class TileStore(StoredRows):
         # The remembered keys as last synced from a snapshot (the updater's own objects), so
         # the next sync finds what changed by identity instead of hashing thousands of keys.
         self._seen_order: dict[str, tuple[TripKey, ...]] = {}
-        self._restored: dict[str, tuple[StoredTile, UpdaterState]] = {}
+        self._restored: dict[str, RestoredTile] = {}
         self._closed = False
 
     @classmethod
@@ -251,9 +251,6 @@ class TileStore(StoredRows):
         """Everything stored about ``tile`` (checksums verified), or None if nothing is."""
         with self._lock:
             self._check_open()
-            restored = self._restored.get(tile)
-            if restored is not None:
-                return restored[0]
             rows = self._tile_rows(tile)
             return None if rows is None else self._stored_tile(rows)
 
@@ -263,7 +260,7 @@ class TileStore(StoredRows):
             self._check_open()
             restored = self._restored.get(tile)
             if restored is not None:
-                return restored[0].update_payload, [tuple(d) for d in restored[0].diffs]  # type: ignore[misc]
+                return restored.update_payload, list(restored.diffs)
             _, update_payload = self._publication(tile)
             return update_payload, [tuple(d) for d in self._diffs(tile)]  # type: ignore[misc]
 
@@ -273,7 +270,7 @@ class TileStore(StoredRows):
             self._check_open()
             restored = self._restored.get(tile)
             if restored is not None:
-                return {trip.key: len(trip.payload) for trip in restored[0].trips}
+                return dict(restored.trip_sizes)
             return {TripKey(vehicle_id, trip_id, tile): int(size) for vehicle_id, trip_id, size in self._read(
                 "SELECT vehicle_id, trip_id, length(payload) FROM trips WHERE tile = ?", (tile,))}
 
@@ -281,8 +278,9 @@ class TileStore(StoredRows):
         """The stored tile as an ``UpdaterState`` to resume a ``TileUpdater`` from."""
         with self._lock:
             restored = self._restored.get(tile)
-            if restored is not None:
-                return restored[1]
+            if restored is not None and restored.state is not None:
+                state, restored.state = restored.state, None
+                return state
         stored = self.load_tile(tile)
         return None if stored is None else to_updater_state(stored)
 

@@ -39,13 +39,15 @@ class UpdateLog:
 
     def __init__(self, session, tile: str) -> None:
         self.versions: list[int] = []
+        self.epochs: list[int | None] = []
         self._lock = threading.Lock()
         self._subscriber = session.declare_subscriber(update_key(tile), self._on_sample)
 
     def _on_sample(self, sample) -> None:
-        version = codec.decode_tile_update(sample.payload.to_bytes()).version
+        update = codec.decode_tile_update(sample.payload.to_bytes())
         with self._lock:
-            self.versions.append(version)
+            self.versions.append(update.version)
+            self.epochs.append(update.lease_epoch)
 
     def snapshot(self) -> list[int]:
         with self._lock:
@@ -109,6 +111,7 @@ def test_a_holder_paused_past_its_lease_publishes_and_commits_nothing_after_the_
     assert sum("lost the lease" in line for line in holder.lines) == 1, holder.lines[-10:]
     assert not any("Traceback" in line for line in holder.lines), holder.lines
     assert updates.snapshot() == list(range(1, 8))  # one sequence: nothing repeated, nothing stale
+    assert updates.epochs == [1, 1, 1, 2, 2, 2, 2]  # each version carries its holder's lease epoch
     assert _holder(pg_store.dsn, region)[1] == 2
     print(f"takeover after SIGSTOP: {takeover_s:.2f} s (lease timeout {TEST_LEASE_TIMEOUT_S} s)")
     with pg_store.open() as store:
