@@ -191,9 +191,14 @@ class StoredRows:
 
     def _check_all(self) -> None:
         self._restored = {}
-        tables = {table: self._checked(table, self._scope(), self._scope_params()) for table in _TABLES}
-        for row in tables["publications"]:
-            self._decode_publication(row)
+        tables: dict[str, list[Row]] = {}
+        for table in _TABLES:
+            rows = self._checked(table, self._scope(), self._scope_params())
+            if table == "publications":
+                for row in rows:
+                    self._decode_publication(row)
+            if self.restorable:  # kept to decode the tiles below; else one table at a time
+                tables[table] = rows
         if not self.restorable:
             return
         grouped: dict[str, dict[str, list[Row]]] = defaultdict(lambda: defaultdict(list))
