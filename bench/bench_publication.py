@@ -18,35 +18,38 @@ or added and removed again within 20 versions; per element-version) and the fals
 removed at some point, with no published element covering them after, although the truth
 never changed; share of such elements).
 
-Map change (``--changes``): single-tile scenes whose map changes at trip ``--change-at``
-(a crosswalk removed; a crosswalk added) give the latency in trips whose coverage holds
-the change until the published map shows it for good, next to Wald's expected sample size
-for the element's measured detection rate ``p1`` (its test's seen / passes before the
-change) and ``p0`` (the share of covering trips after the change that still reported it:
-remnants, false positives), floored at 0.02.
+Map change (``--changes`` scenes per kind, every change kind of the simulator, contract
+and scenes settings): single-tile scenes whose map changes at trip ``--change-at`` give,
+per changed element, the latency in trips whose coverage holds it until the published map
+shows the change for good, next to Wald's expected sample size for the element's measured
+detection rate ``p1`` and removal rate ``p0`` (``change_latency.py``).
+
+``--noise`` picks the simulator's perception-noise model (``sim/noise.py``) for every
+setting; ``--only publication|changes`` runs one part.
 
     .venv/bin/python bench/bench_publication.py [--scenes 4] [--trips 40] [--seed 900000]
-        [--districts 1] [--district-trips 80] [--changes 4]
+        [--districts 1] [--district-trips 80] [--changes 4] [--noise standard] [--only changes]
 """
 
 from __future__ import annotations
 
 import argparse
-import math
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
-from bench_map_change import GONE, SHOWN, matched_share, observes
+import numpy as np
+from bench_map_change import SHOWN, matched_share
 from bench_updater import TILE, to_batch
+from change_latency import ElementLatency, contract_only, describe, measure_change, summarise
 
-from egcvmap_stream.domain import Condition, MapElement, TripBatch
+from egcvmap_stream.domain import MapElement, TripBatch
 from egcvmap_stream.evaluation import EvalConfig, evaluate
 from egcvmap_stream.fusers import make_fuser
-from egcvmap_stream.sim import ChangeConfig, DistrictConfig, SimConfig, simulate_district, simulate_scene
+from egcvmap_stream.sim import CHANGE_KINDS, DistrictConfig, SimConfig, simulate_district, simulate_scene
+from egcvmap_stream.sim.noise import MIXTURE, NOISE_CHOICES, NOISE_MODELS, TRAINING_NOISE, with_noise
 from egcvmap_stream.tiles import TileFrame, split_trip
 from egcvmap_stream.updater import UpdaterConfig
 from egcvmap_stream.updater.config import TriggerConfig, WindowConfig
-from egcvmap_stream.updater.existence import expected_passes_to_removal
 
 FLICKER_VERSIONS = 20
 CONFIG = UpdaterConfig(window=WindowConfig(max_age_ns=10**18, max_future_skew_ns=10**18),
@@ -65,12 +68,6 @@ class Tally:
     flicker: int = 0
     real: int = 0
     falsely_removed: int = 0
-
-
-def contract_only(batch: TripBatch) -> TripBatch:
-    """What a client from the contract alone sends: elements without scores, nothing optional."""
-    return TripBatch(batch.vehicle_id, batch.trip_id, batch.tile, batch.captured_at_ns,
-                     tuple(MapElement(e.cls, e.points) for e in batch.elements), Condition.UNKNOWN, None)
 
 
 def run_tile(tile: str, batches: Iterable[TripBatch], truth: Sequence[MapElement], tally: Tally) -> None:
@@ -144,55 +141,54 @@ def report(name: str, tally: Tally, frame_size_m: float) -> None:
           f"({100 * tally.falsely_removed / max(tally.real, 1):.1f} %)")
 
 
-def change_latency(seed: int, kind: str, trips: int, at: int) -> tuple[int, float, float, float] | None:
-    """``(covering trips until shown, p1, p0, Wald's expected passes)``; None: no such change."""
-    scene = simulate_scene(seed, SimConfig(n_trips=trips, change=ChangeConfig(at_trip=at, kinds=(kind,))))
-    change = scene.change
-    if change is None or len(change.added) + len(change.removed) != 1:
-        return None
-    target = (change.removed or change.added)[0]
+def district_config(seed: int, trips: int, noise: str) -> DistrictConfig:
+    """A change-free district under noise model ``noise`` (``mixture``: one training model per seed)."""
+    if noise == MIXTURE:
+        noise = TRAINING_NOISE[int(np.random.default_rng([seed, 7]).integers(len(TRAINING_NOISE)))]
+    model = NOISE_MODELS[noise]
+    return DistrictConfig(
+        n_trips=trips, change_at_fraction=None,
+        errors=replace(DistrictConfig().errors, **dict(model.errors)),  # type: ignore[arg-type]
+        fov=replace(DistrictConfig().fov, **dict(model.fov)),  # type: ignore[arg-type]
+        n_vehicles=model.n_vehicles or DistrictConfig().n_vehicles)
+
+
+def publication(args: argparse.Namespace) -> None:
+    """Final mAP against the offline fusion, churn, flicker, false removals per setting."""
     frame = TileFrame(TILE)
-    updater, fuser = CONFIG.build(TILE), make_fuser("classical")
-    shown_at: int | None = None
-    covering = seen_before = passes_before = seen_after = passes_after = 0
-    for i, trip in enumerate(scene.trips):
-        batch = to_batch(trip, frame)
-        updater.on_batch(batch, trip.captured_at_ns)
-        request = updater.poll(trip.captured_at_ns)
-        if request is not None:
-            updater.on_fused(request, fuser.fuse(request.trips, request.extent), trip.captured_at_ns,
-                             fuser.name, fuser.model_id)
-        looked = observes(trip.coverage_m, [target])
-        reported = matched_share(trip.elements, target, 1.0) >= 0.3
-        if i < at:
-            passes_before += looked
-            seen_before += looked and reported
-            continue
-        passes_after += looked
-        seen_after += looked and reported
-        covering += looked
-        latest = updater.latest_update()
-        shown = [e.with_points(frame.to_local(e.points)) for e in (latest.elements if latest else ())]
-        ok = matched_share(shown, target) >= SHOWN if change.added else matched_share(shown, target) <= GONE
-        if not ok:
-            shown_at = None
-        elif shown_at is None:
-            shown_at = covering
-    if shown_at is None:
-        return -1, 0.0, 0.0, float("nan")
-    if change.removed:
-        p1, p0 = seen_before / max(passes_before, 1), seen_after / max(passes_after, 1)
-    else:  # an added marking: seen at p1 after the change, at p0 (false positives) before it
-        p1, p0 = seen_after / max(passes_after, 1), seen_before / max(passes_before, 1)
-    p1, p0 = min(p1, 0.98), max(p0, 0.02)
-    ess = expected_passes_to_removal(p1, p0, 0.02, 0.02) if p1 > p0 else math.inf
-    return shown_at, p1, p0, ess
+    seeds = range(args.seed, args.seed + args.scenes)
+    for name, strip in (("contract", True), ("scenes", False)):
+        tally = Tally()
+        for seed in seeds:
+            scene = simulate_scene(seed, with_noise(SimConfig(n_trips=args.trips), args.noise))
+            batches = [to_batch(t, frame) for t in scene.trips]
+            run_tile(TILE, [contract_only(b) if strip else b for b in batches], scene.ground_truth, tally)
+        report(name, tally, frame.extent().size_m)
+    tally = Tally()
+    for seed in range(args.seed, args.seed + args.districts):
+        district = simulate_district(seed, district_config(seed, args.district_trips, args.noise))
+        by_tile: dict[str, list[TripBatch]] = {}
+        for trip in district.trips:
+            for batch in split_trip(trip):
+                by_tile.setdefault(batch.tile, []).append(batch)
+        for tile in district.tiles:
+            if len(by_tile.get(tile, ())) >= CONFIG.window.max_trips:
+                run_tile(tile, by_tile[tile], district.ground_truth_tile(tile), tally)
+    if tally.truths:
+        report("districts", tally, TileFrame(district.tiles[0]).extent().size_m)
 
 
-def passes_from_decided(p1: float, p0: float) -> float:
-    """Expected passes from one of Wald's thresholds (2%) to the other: ``2 ln 49 / KL(p0 || p1)``."""
-    kl = p0 * math.log(p0 / p1) + (1 - p0) * math.log((1 - p0) / (1 - p1))
-    return 2 * math.log(49.0) / kl
+def changes(args: argparse.Namespace) -> None:
+    """Change latency per changed element, every change kind, beside Wald's expected sample size."""
+    for name, strip in (("contract", True), ("scenes", False)):
+        rows: list[ElementLatency] = []
+        for kind in CHANGE_KINDS:
+            for seed in range(args.seed, args.seed + args.changes):
+                got = measure_change(seed, kind, args.trips, args.change_at, CONFIG, args.noise, strip)
+                for r in got:
+                    print(f"{name} {describe(r)}")
+                rows += got
+        print(summarise(f"{name} change latency", rows))
 
 
 def main() -> None:
@@ -204,42 +200,15 @@ def main() -> None:
     parser.add_argument("--district-trips", type=int, default=80)
     parser.add_argument("--changes", type=int, default=4, help="scenes per change kind")
     parser.add_argument("--change-at", type=int, default=20)
+    parser.add_argument("--noise", choices=NOISE_CHOICES, default="standard", help="perception-noise model")
+    parser.add_argument("--only", choices=("publication", "changes"), help="run one part only")
     args = parser.parse_args()
-    frame = TileFrame(TILE)
-    seeds = range(args.seed, args.seed + args.scenes)
-    print(f"seeds {args.seed}..{args.seed + args.scenes - 1}, {args.trips} trips per scene, "
-          f"{args.districts} districts of {args.district_trips} trips")
-    for name, strip in (("contract", True), ("scenes", False)):
-        tally = Tally()
-        for seed in seeds:
-            scene = simulate_scene(seed, SimConfig(n_trips=args.trips))
-            batches = [to_batch(t, frame) for t in scene.trips]
-            run_tile(TILE, [contract_only(b) if strip else b for b in batches], scene.ground_truth, tally)
-        report(name, tally, frame.extent().size_m)
-    tally = Tally()
-    for seed in range(args.seed, args.seed + args.districts):
-        config = DistrictConfig(n_trips=args.district_trips, change_at_fraction=None)
-        district = simulate_district(seed, config)
-        by_tile: dict[str, list[TripBatch]] = {}
-        for trip in district.trips:
-            for batch in split_trip(trip):
-                by_tile.setdefault(batch.tile, []).append(batch)
-        for tile in district.tiles:
-            if len(by_tile.get(tile, ())) >= CONFIG.window.max_trips:
-                run_tile(tile, by_tile[tile], district.ground_truth_tile(tile), tally)
-    if tally.truths:
-        report("districts", tally, TileFrame(district.tiles[0]).extent().size_m)
-    for kind in ("crosswalk_removed", "crosswalk_added"):
-        for seed in seeds[: args.changes]:
-            got = change_latency(seed, kind, args.trips, args.change_at)
-            if got is None:
-                print(f"{kind} seed {seed}: n/a")
-                continue
-            at, p1, p0, ess = got
-            when = "never" if at < 0 else f"{at} covering trips"
-            print(f"{kind} seed {seed}: shown after {when}; p1 {p1:.2f}, p0 {p0:.2f}: Wald's expected "
-                  f"{ess:.1f} from llr 0, {passes_from_decided(p1, p0):.1f} from the opposite threshold; "
-                  f"ratio to Wald {at / ess if at > 0 else float('nan'):.2f}")
+    print(f"seeds {args.seed}.., noise {args.noise}: {args.scenes} scenes of {args.trips} trips, "
+          f"{args.districts} districts of {args.district_trips} trips, {args.changes} scenes per change kind")
+    if args.only != "changes":
+        publication(args)
+    if args.only != "publication":
+        changes(args)
 
 
 if __name__ == "__main__":
