@@ -188,7 +188,8 @@ def changes(args: argparse.Namespace) -> None:
                 for r in got:
                     print(f"{name} {describe(r)}")
                 rows += got
-        print(summarise(f"{name} change latency", rows))
+        for line in summarise(f"{name} change latency", rows):
+            print(line)
 
 
 def main() -> None:

@@ -16,6 +16,9 @@ line are one of each) is followed on its own:
 * **latency**: covering trips (and all new trips) from the change until the published map
   shows it for good: an added element has 80 % of its points within 0.5 m of a published
   same-class element, a removed one at most 20 % (``bench_map_change``'s criteria);
+* **groups**: a removed divider, a removed or added crosswalk are existence decisions (the
+  test); a shifted divider and a moved stop line are moves (the shift and tolerance rules,
+  old and new line one element), reported without a Wald ratio;
 * **Wald**: the expected number of passes for the decision at ``alpha = beta = 0.02`` from
   ``llr = 0`` (``[(1 - a) ln((1 - b) / a) + a ln(b / (1 - a))] / KL``, the KL of the truth
   after the change against the other rate), and from the opposite threshold (a published
@@ -45,6 +48,8 @@ from egcvmap_stream.updater.existence import prior_detection_rate, thresholds
 REPORTED_M = 0.6
 REPORTED_SHARE = 0.3
 ALPHA = BETA = 0.02
+EXISTENCE_KINDS = ("divider_removed", "crosswalk_added", "crosswalk_removed")
+MOVE_KINDS = ("divider_shifted", "stop_line_moved")
 RATE_FLOOR = 0.02  # measured rates are kept within [floor, 1 - floor] (a rate of 0 has no KL)
 
 
@@ -169,17 +174,29 @@ def describe(r: ElementLatency) -> str:
             f"{r.wald_from_threshold:.1f} (ratio {ratio:.2f}); the configured test {r.configured:.1f}")
 
 
-def summarise(name: str, rows: list[ElementLatency]) -> str:
-    """One line: shown, median latency, ratio to Wald, the 5-trip target where p1 >= 0.8."""
-    shown = [r for r in rows if r.covering is not None]
-    ratios = sorted(r.covering / r.wald_from_threshold for r in shown
-                    if r.covering and math.isfinite(r.wald_from_threshold))
-    within = [r for r in shown if r.covering and math.isfinite(r.wald_from_threshold)
-              and r.covering <= 1.25 * r.wald_from_threshold]
-    strong = [r for r in rows if r.p1 >= 0.8]
-    fast = [r for r in strong if r.new_trips is not None and r.new_trips <= 5]
-    median = sorted(r.covering or 0 for r in shown)[len(shown) // 2] if shown else "-"
-    mid = f"{ratios[len(ratios) // 2]:.2f}" if ratios else "-"
-    return (f"{name}: {len(shown)}/{len(rows)} changed elements shown; median {median} covering trips; "
-            f"ratio to Wald (from the published start) median {mid}, {len(within)} within 1.25x; "
-            f"p1 >= 0.8: {len(fast)}/{len(strong)} within 5 new trips")
+def summarise(name: str, rows: list[ElementLatency]) -> list[str]:
+    """Per group (existence changes by the test; moves, by the shift rule): shown, latency, ratio to
+    Wald (existence only: a move is not an existence decision), the 5-trip target where p1 >= 0.8."""
+    lines = []
+    for group, kinds in (("existence", EXISTENCE_KINDS), ("moves", MOVE_KINDS)):
+        mine = [r for r in rows if r.kind in kinds]
+        for role in ("removed", "added"):
+            part = [r for r in mine if r.role == role]
+            if not part:
+                continue
+            shown = sorted(r.covering for r in part if r.covering is not None)
+            text = (f"{name} {group} {role}: {len(shown)}/{len(part)} shown; covering trips median "
+                    f"{shown[len(shown) // 2] if shown else '-'}, max {shown[-1] if shown else '-'}")
+            if group == "existence":
+                pairs = [(r.covering, r.wald_from_threshold) for r in part
+                         if r.covering is not None and math.isfinite(r.wald_from_threshold)]
+                ratios = sorted(c / w for c, w in pairs)
+                mid = ratios[len(ratios) // 2] if ratios else math.nan
+                within = sum(c <= 1.25 * w for c, w in pairs)
+                text += f"; ratio to Wald (from the published start) median {mid:.2f}, {within} within 1.25x"
+            strong = [r for r in part if r.p1 >= 0.8]
+            new5 = sum(r.new_trips is not None and r.new_trips <= 5 for r in strong)
+            cov5 = sum(r.covering is not None and r.covering <= 5 for r in strong)
+            lines.append(f"{text}; p1 >= 0.8: {len(strong)}, shown within 5 new trips {new5}, "
+                         f"within 5 covering {cov5}")
+    return lines

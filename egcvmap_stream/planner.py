@@ -336,8 +336,13 @@ class TileSubscriber:
                 log.exception("on_change callback failed for tile %s version %d", new.tile, new.version)
 
     def _filtered(self, update: TileUpdate) -> TileUpdate:
-        """``update`` with only the elements scored at least ``min_score`` (its hash not theirs)."""
-        if self._min_score <= 0.0:
-            return update
-        kept = tuple(e for e in update.elements if (1.0 if e.score is None else e.score) >= self._min_score)
-        return replace(update, elements=kept)
+        return scored_at_least(update, self._min_score)
+
+
+def scored_at_least(update: TileUpdate, min_score: float) -> TileUpdate:
+    """``update`` with only the elements scored at least ``min_score`` (a ``None`` score counts as 1;
+    its hash stays the published one's, not theirs)."""
+    if min_score <= 0.0:
+        return update
+    kept = tuple(e for e in update.elements if (1.0 if e.score is None else e.score) >= min_score)
+    return replace(update, elements=kept)

@@ -49,6 +49,13 @@ def test_a_malformed_endpoint_names_its_option(argv: list[str], option: str, cap
     assert f"argument {option}:" in line and "endpoint" in line, line
 
 
+@pytest.mark.parametrize("value", ["1.5", "-0.1", "nan", "high"])
+def test_view_refuses_a_min_score_outside_0_to_1(value: str, capsys) -> None:
+    line = refused(["view", "--min-score", value], capsys)
+    assert "argument --min-score:" in line, line
+    assert build_parser().parse_args(["view", "--min-score", "0.4"]).min_score == 0.4
+
+
 def test_tile_grids_take_n_or_w_by_h() -> None:
     assert tile_grid("3") == (3, 3)
     assert tile_grid("4x2") == (4, 2)

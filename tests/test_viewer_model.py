@@ -96,6 +96,38 @@ def test_live_changes_from_the_planner_are_applied_like_diffs() -> None:
     assert [(v["version"], v["resynced"]) for v in history["versions"]] == [(2, False), (1, True)]
 
 
+@pytest.mark.parametrize("feed", ["states", "live changes"])
+def test_min_score_shows_only_elements_scored_at_least_it(feed: str) -> None:
+    """The viewer's cut is the planner's: an element below it is not shown, one falling below
+    it leaves the view (reported removed), one rising to it enters (reported added); an
+    unscored element counts as 1."""
+    model = ViewModel(min_score=0.5)
+    events: list[dict] = []
+    model.add_listener(events.append)
+    v1 = _update(1, [_line("a", 0.0, score=0.9), _line("b", 3.5, score=0.3), _line("c", 7.0, score=0.6),
+                     MapElement(ElementClass.STOP_LINE, _line("d", -3.5).points, element_id="d")])
+    v2 = _update(2, [_line("a", 0.0, score=0.9), _line("b", 3.5, score=0.5), _line("c", 7.0, score=0.4),
+                     MapElement(ElementClass.STOP_LINE, _line("d", -3.5).points, element_id="d")])
+    if feed == "states":
+        model.apply_update(v1)
+        model.apply_update(v2)
+    else:  # the subscriber's change lists are the published diff: the model applies its own cut
+        model.apply_change(TileChange(TILE, 1, 0, v1.elements, (), (), v1, resynced=True))
+        diff = diff_updates(v1, v2)
+        model.apply_change(TileChange(TILE, 2, 1, diff.added, diff.removed, diff.modified, v2,
+                                      resynced=False))
+    assert [sorted(e["id"] for e in ev["added"]) for ev in events] == [["a", "c", "d"], ["b"]]
+    assert [e["id"] for e in events[1]["removed"]] == ["c"]
+    assert events[1]["modified"] == []
+    tile = model.tile_json(TILE)
+    assert tile is not None
+    assert sorted(e["id"] for e in tile["elements"]) == ["a", "b", "d"]
+    latest = model.latest(TILE)
+    assert latest is not None and sorted(str(e.element_id) for e in latest.elements) == ["a", "b", "d"]
+    with pytest.raises(ValueError, match="min_score"):
+        ViewModel(min_score=1.5)
+
+
 def test_history_is_bounded_and_old_versions_can_be_shown() -> None:
     model = ViewModel(history=3)
     for version in range(1, 6):

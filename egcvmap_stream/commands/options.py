@@ -79,6 +79,14 @@ def non_negative_float(text: str) -> float:
     return value
 
 
+def unit_interval(text: str) -> float:
+    """A number in [0, 1] (a score or a share)."""
+    value = float(_number(text, float))
+    if not 0.0 <= value <= 1.0:  # also refuses nan
+        raise argparse.ArgumentTypeError(f"must be between 0 and 1, got {text}")
+    return value
+
+
 def tile_grid(text: str) -> tuple[int, int]:
     """A district size in z19 tiles: ``N`` (N x N) or ``WxH``."""
     parts = text.lower().split("x")

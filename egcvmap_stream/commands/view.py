@@ -5,7 +5,9 @@ serves one self-contained page (no internet needed): the fused map in one metric
 tile outlines with version and age, diffs flashing as they arrive (Server-Sent Events),
 pan and zoom, element details on hover, each tile's version history on click, and an
 optional ground-truth overlay. ``--rerun FILE.rrd`` also logs every change to a Rerun
-recording.
+recording. ``--min-score S`` shows only the elements scored at least ``S``, the cut a
+planner makes with ``TileSubscriber(min_score=...)``; the worker publishes every element
+its existence test accepts.
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from egcvmap_stream.commands.options import unit_interval
 from egcvmap_stream.commands.session_flags import add_session_flags, open_flagged_session
 
 if TYPE_CHECKING:
@@ -42,11 +45,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--rerun", type=Path, default=None, metavar="FILE.rrd",
                         help="also log every tile change to this Rerun recording")
     parser.add_argument("--history", type=int, default=64, metavar="N", help="versions kept per tile")
+    parser.add_argument("--min-score", type=unit_interval, default=0.0, metavar="S",
+                        help="show only elements scored at least S, 0-1 (a planner's cut; 0: everything "
+                        "published)")
     parser.set_defaults(func=run)
 
 
-def rerun_callback(logger: RerunMapLogger) -> Callable[[TileChange], None]:
-    """An ``on_change`` that logs each change: a whole state after a resync, else the diff.
+def rerun_callback(logger: RerunMapLogger, min_score: float = 0.0) -> Callable[[TileChange], None]:
+    """An ``on_change`` that logs each change: a whole state after a resync, else the diff
+    (the subscriber's, through its ``min_score``; a whole state is cut the same way here).
 
     Subscribers of several regions call it from their own threads, so calls are serialised.
     """
@@ -54,6 +61,7 @@ def rerun_callback(logger: RerunMapLogger) -> Callable[[TileChange], None]:
     import time
 
     from egcvmap_stream.domain import TileDiff
+    from egcvmap_stream.planner import scored_at_least
 
     lock = threading.Lock()
 
@@ -61,7 +69,7 @@ def rerun_callback(logger: RerunMapLogger) -> Callable[[TileChange], None]:
         now = time.time_ns()
         with lock:
             if change.resynced or change.previous_version == 0:
-                logger.log_update(change.update, now)
+                logger.log_update(scored_at_least(change.update, min_score), now)
             else:
                 logger.log_diff(TileDiff(change.tile, change.previous_version, change.version,
                                          change.update.created_at_ns, change.added, change.removed,
@@ -89,7 +97,7 @@ def run(args: argparse.Namespace) -> int:
     except EgcvmapError as exc:
         print(f"egcvmap view: {exc}", file=sys.stderr)
         return 2
-    model = ViewModel(history=max(1, args.history))
+    model = ViewModel(history=max(1, args.history), min_score=args.min_score)
     if args.truth is not None:
         try:
             model.set_truth(load_truth(args.truth, args.tile))
@@ -115,11 +123,12 @@ def run(args: argparse.Namespace) -> int:
                   file=sys.stderr)
             return 2
         recorder = RerunMapLogger(args.rerun, frame="region")
-    record = rerun_callback(recorder) if recorder is not None else None
+    record = rerun_callback(recorder, args.min_score) if recorder is not None else None
     try:
         with open_flagged_session(
                 args, lambda: SessionConfig.client(args.connect or [DEFAULT_ROUTER_ENDPOINT])) as session, \
-                LiveSource(session, model, tiles=args.tile, regions=args.region, on_change=record) as source:
+                LiveSource(session, model, tiles=args.tile, regions=args.region, on_change=record,
+                           min_score=args.min_score) as source:
             server.start()
             what = ("discovering regions" if source.discovering else
                     f"{len(args.region)} region(s), {len(args.tile)} tile(s)")

@@ -6,6 +6,7 @@ gets its own ``TileSubscriber`` (which does the late join, gap resync and hash c
 Subscribers are started from this module's own thread, never from a zenoh callback.
 
 ``on_change`` (optional) is called after the model with each change, e.g. a recorder.
+``min_score`` is every subscriber's (the changes it reports are through that cut).
 """
 
 from __future__ import annotations
@@ -36,8 +37,9 @@ class LiveSource:
 
     def __init__(self, session: zenoh.Session, model: ViewModel, tiles: Sequence[str] = (),
                  regions: Sequence[str] = (), on_change: Callable[[TileChange], None] | None = None,
-                 query_timeout_s: float = 5.0) -> None:
+                 query_timeout_s: float = 5.0, min_score: float = 0.0) -> None:
         self._session = session
+        self._min_score = min_score
         self._model = model
         self._tiles = tuple(validate_tile(t, "--tile") for t in tiles)
         # a shard inside another one named is already replicated by that one's subscriber
@@ -70,7 +72,8 @@ class LiveSource:
             tiles = [t for t in self._tiles if not any(in_shard(t, r) for r in self._regions)]
             if tiles:
                 self._add("tiles", TileSubscriber(self._session, tiles=tiles, on_change=self.on_change,
-                                                  query_timeout_s=self._query_timeout_s))
+                                                  query_timeout_s=self._query_timeout_s,
+                                                  min_score=self._min_score))
         for region in self._regions:
             self._add_region(region)
         if self.discovering:
@@ -113,7 +116,7 @@ class LiveSource:
                 return
         log.info("view: replicating region %s", region)
         self._add(region, TileSubscriber(self._session, region=region, on_change=self.on_change,
-                                         query_timeout_s=self._query_timeout_s))
+                                         query_timeout_s=self._query_timeout_s, min_score=self._min_score))
 
     def _on_diff_key(self, received: Received) -> None:
         # zenoh thread: only enqueue the region.

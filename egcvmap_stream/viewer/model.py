@@ -11,6 +11,11 @@ bounded queue of serialised events plus a snapshot taken under the same lock, so
 that applies the snapshot and then every event with a higher ``seq`` holds exactly the
 model's state. A subscriber that falls too far behind gets a resync marker instead of an
 unbounded queue: it then asks for a fresh snapshot.
+
+``min_score`` is the viewer's cut, the planner's (``TileSubscriber(min_score=...)``): the
+model holds and shows only the elements scored at least that (a ``None`` score counts as
+1), so an element whose score falls below it leaves the view and one that rises to it
+enters it; 0 shows everything published.
 """
 
 from __future__ import annotations
@@ -27,9 +32,9 @@ from typing import Any
 import numpy as np
 
 from egcvmap_stream.domain import MapElement, TileUpdate
-from egcvmap_stream.planner import TileChange
+from egcvmap_stream.planner import TileChange, scored_at_least
 from egcvmap_stream.tiles import tile_of
-from egcvmap_stream.updater.diff import diff_updates
+from egcvmap_stream.updater.diff import diff_updates, empty_update
 from egcvmap_stream.viewer.projection import ViewFrame
 
 JsonDict = dict[str, Any]
@@ -131,10 +136,14 @@ class ViewModel:
     """Thread-safe state of the view; ``history`` versions are kept per tile."""
 
     def __init__(self, history: int = 64, frame: ViewFrame | None = None,
-                 clock_ns: Callable[[], int] = time.time_ns, subscriber_capacity: int = 2048) -> None:
+                 clock_ns: Callable[[], int] = time.time_ns, subscriber_capacity: int = 2048,
+                 min_score: float = 0.0) -> None:
         if history < 1:
             raise ValueError("history must be at least 1")
+        if not 0.0 <= min_score <= 1.0:
+            raise ValueError(f"min_score: {min_score!r} not in [0, 1]")
         self.history = history
+        self.min_score = min_score
         self._frame = frame
         self._clock_ns = clock_ns
         self._capacity = subscriber_capacity
@@ -167,6 +176,13 @@ class ViewModel:
             base = tile.update if tile is not None else None
             if base is not None and change.version <= base.version:
                 return
+            if self.min_score > 0.0:  # the change through the cut, against what the view holds
+                shown = scored_at_least(change.update, self.min_score)
+                diff = diff_updates(base or empty_update(change.tile), shown)
+                old = base.element_by_id() if base is not None else {}
+                self._record(shown, change.previous_version, diff.added, diff.modified,
+                             [old[i] for i in diff.removed], change.resynced, received_at_ns)
+                return
             removed = [base.element_by_id().get(i) for i in change.removed] if base is not None else []
             self._record(change.update, change.previous_version, change.added, change.modified,
                          [e for e in removed if e is not None], change.resynced, received_at_ns)
@@ -174,6 +190,7 @@ class ViewModel:
     def apply_update(self, update: TileUpdate, received_at_ns: int | None = None,
                      resynced: bool = True) -> None:
         """Record a whole state (synthetic or replayed); older or equal versions are ignored."""
+        update = scored_at_least(update, self.min_score)
         with self._lock:
             tile = self._tiles.get(update.tile)
             if tile is None:
