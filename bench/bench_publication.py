@@ -25,7 +25,8 @@ shows the change for good, next to Wald's expected sample size for the element's
 detection rate ``p1`` and removal rate ``p0`` (``change_latency.py``).
 
 ``--noise`` picks the simulator's perception-noise model (``sim/noise.py``) for every
-setting; ``--only publication|changes`` runs one part.
+setting; ``--only publication|changes`` runs one part, ``--settings`` and ``--kinds`` some
+settings and change kinds (to run them side by side as separate processes).
 
     .venv/bin/python bench/bench_publication.py [--scenes 4] [--trips 40] [--seed 900000]
         [--districts 1] [--district-trips 80] [--changes 4] [--noise standard] [--only changes]
@@ -52,6 +53,7 @@ from egcvmap_stream.updater import UpdaterConfig
 from egcvmap_stream.updater.config import TriggerConfig, WindowConfig
 
 FLICKER_VERSIONS = 20
+SETTINGS = ("contract", "scenes", "districts")
 CONFIG = UpdaterConfig(window=WindowConfig(max_age_ns=10**18, max_future_skew_ns=10**18),
                        triggers=TriggerConfig(debounce_ns=0, max_pending_trips=1))
 
@@ -158,6 +160,8 @@ def publication(args: argparse.Namespace) -> None:
     frame = TileFrame(TILE)
     seeds = range(args.seed, args.seed + args.scenes)
     for name, strip in (("contract", True), ("scenes", False)):
+        if name not in args.settings:
+            continue
         tally = Tally()
         for seed in seeds:
             scene = simulate_scene(seed, with_noise(SimConfig(n_trips=args.trips), args.noise))
@@ -165,7 +169,7 @@ def publication(args: argparse.Namespace) -> None:
             run_tile(TILE, [contract_only(b) if strip else b for b in batches], scene.ground_truth, tally)
         report(name, tally, frame.extent().size_m)
     tally = Tally()
-    for seed in range(args.seed, args.seed + args.districts):
+    for seed in range(args.seed, args.seed + (args.districts if "districts" in args.settings else 0)):
         district = simulate_district(seed, district_config(seed, args.district_trips, args.noise))
         by_tile: dict[str, list[TripBatch]] = {}
         for trip in district.trips:
@@ -181,8 +185,10 @@ def publication(args: argparse.Namespace) -> None:
 def changes(args: argparse.Namespace) -> None:
     """Change latency per changed element, every change kind, beside Wald's expected sample size."""
     for name, strip in (("contract", True), ("scenes", False)):
+        if name not in args.settings:
+            continue
         rows: list[ElementLatency] = []
-        for kind in CHANGE_KINDS:
+        for kind in args.kinds:
             for seed in range(args.seed, args.seed + args.changes):
                 got = measure_change(seed, kind, args.trips, args.change_at, CONFIG, args.noise, strip)
                 for r in got:
@@ -203,7 +209,14 @@ def main() -> None:
     parser.add_argument("--change-at", type=int, default=20)
     parser.add_argument("--noise", choices=NOISE_CHOICES, default="standard", help="perception-noise model")
     parser.add_argument("--only", choices=("publication", "changes"), help="run one part only")
+    parser.add_argument("--settings", type=lambda t: t.split(","), default=list(SETTINGS),
+                        help=f"comma-separated, of {','.join(SETTINGS)} (changes: the first two)")
+    parser.add_argument("--kinds", type=lambda t: t.split(","), default=list(CHANGE_KINDS),
+                        help=f"change kinds, comma-separated, of {','.join(CHANGE_KINDS)}")
     args = parser.parse_args()
+    unknown = [*(s for s in args.settings if s not in SETTINGS), *(k for k in args.kinds if k not in CHANGE_KINDS)]
+    if unknown:
+        parser.error(f"--settings/--kinds: unknown {', '.join(unknown)}")
     print(f"seeds {args.seed}.., noise {args.noise}: {args.scenes} scenes of {args.trips} trips, "
           f"{args.districts} districts of {args.district_trips} trips, {args.changes} scenes per change kind")
     if args.only != "changes":
