@@ -214,7 +214,7 @@ def main() -> None:
     parser.add_argument("--kinds", type=lambda t: t.split(","), default=list(CHANGE_KINDS),
                         help=f"change kinds, comma-separated, of {','.join(CHANGE_KINDS)}")
     args = parser.parse_args()
-    unknown = [s for s in args.settings if s not in SETTINGS] + [k for k in args.kinds if k not in CHANGE_KINDS]
+    unknown = [v for v in (*args.settings, *args.kinds) if v not in (*SETTINGS, *CHANGE_KINDS)]
     if unknown:
         parser.error(f"--settings/--kinds: unknown {', '.join(unknown)}")
     print(f"seeds {args.seed}.., noise {args.noise}: {args.scenes} scenes of {args.trips} trips, "
