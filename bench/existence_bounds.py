@@ -91,8 +91,9 @@ def main() -> None:
     cls = ElementClass.LANE_DIVIDER
     print(f"{cls.value} (prior {config.prior_detection_lane_divider}), removal rate {config.removal_rate}, "
           f"alpha = beta = {config.existence_alpha}; {args.runs} runs each")
-    cells = " | ".join(f"p0 {p0}: test's mean passes to removal, Wald from 0, from the threshold" for p0 in REMNANT)
-    print(f"| p1 | falsely removed within {args.passes} passes | rejections per element-pass | {cells} |")
+    cells = " | ".join(f"p0 {p0}: the test's mean passes to removal, Wald from 0, from the published start"
+                       for p0 in REMNANT)
+    print(f"| p1 | falsely removed within {args.passes} passes | rejections per element and pass | {cells} |")
     print("|---|---|---|" + "---|" * len(REMNANT))
     for p1 in DETECTION:
         share, rate = false_removal(p1, args.passes, args.runs, cls, config, rng)
