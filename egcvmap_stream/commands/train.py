@@ -53,6 +53,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed of the scene stream and the initial weights")
     p.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
     p.add_argument(
+        "--init-from",
+        type=Path,
+        default=None,
+        metavar="CHECKPOINT",
+        help="start from this checkpoint's weights and configuration (fine-tuning; a fresh optimiser "
+        "and schedule); 'shipped' names the shipped checkpoint",
+    )
+    p.add_argument(
         "--reset-best",
         action="store_true",
         help="on resume, forget the best validation mAP so far (after the anchors' code changed)",
@@ -86,7 +94,7 @@ def run(args: argparse.Namespace) -> int:
     from egcvmap_stream.commands.train_data import SampleSource, validation_set
     from egcvmap_stream.evaluation import evaluate
     from egcvmap_stream.fusion.clustering import ClusterConfig
-    from egcvmap_stream.model.checkpoint import make_payload, model_from_payload
+    from egcvmap_stream.model.checkpoint import make_payload, model_from_payload, weights_hash
     from egcvmap_stream.model.config import LossConfig, ModelConfig, TrainConfig
     from egcvmap_stream.model.inference import decode_batch
     from egcvmap_stream.model.training import augment, build_model, make_batch, make_optimizer, train_step
@@ -101,6 +109,11 @@ def run(args: argparse.Namespace) -> int:
         else shlex.join(["egcvmap", "train", *sys.argv[2:]])
     )
     state: dict[str, Any] | None = None
+    initial: dict[str, Any] | None = None
+    if args.init_from is not None and args.resume and (out / "last.pt").is_file():
+        pass  # the run's own state already holds the fine-tuned weights
+    elif args.init_from is not None:
+        initial, _ = read_checkpoint(None if str(args.init_from) == "shipped" else args.init_from)
     if args.resume and (out / "last.pt").is_file():
         state, _ = read_checkpoint(out / "last.pt")
         model_cfg = ModelConfig.from_dict(state["model_config"])
@@ -108,7 +121,10 @@ def run(args: argparse.Namespace) -> int:
         train_cfg = TrainConfig.from_dict(state["train_config"])
         run_args = state["run_args"]
     else:
-        model_cfg = ModelConfig.anchored() if args.config == "anchored" else ModelConfig.paper()
+        if initial is not None:
+            model_cfg = ModelConfig.from_dict(initial["model_config"])
+        else:
+            model_cfg = ModelConfig.anchored() if args.config == "anchored" else ModelConfig.paper()
         if args.no_trip_encoding:
             model_cfg = replace(model_cfg, trip_encoding=False)
         if args.no_segmentation:
@@ -129,6 +145,13 @@ def run(args: argparse.Namespace) -> int:
             "held_out_family": HELD_OUT_FAMILY,
             "noise": args.noise,
         }
+        if initial is not None:
+            init_model = model_from_payload(initial)
+            run_args["init_from"] = {
+                "path": str(args.init_from),
+                "weights_hash": weights_hash(init_model),
+                "step": int(initial.get("card", {}).get("step", 0)),
+            }
     noise = str(run_args.get("noise", "standard"))
     source = SampleSource(
         seed=run_args["seed"],
@@ -140,7 +163,12 @@ def run(args: argparse.Namespace) -> int:
         seed_limit=TRAIN_SEED_LIMIT,
         noise=noise,
     )
-    model = build_model(model_cfg, seed=run_args["seed"])
+    def fresh_model() -> Any:
+        if initial is None:
+            return build_model(model_cfg, seed=run_args["seed"])
+        return model_from_payload(initial).train()
+
+    model = fresh_model()
     optimizer = make_optimizer(model, train_cfg)
     step, best_map, history = 0, -1.0, []
     minutes_before = 0.0
@@ -188,6 +216,7 @@ def run(args: argparse.Namespace) -> int:
             "validation_seeds": f"{VALIDATION_SEED}+",
             "minutes": round(minutes_before + (clock() - started) / 60.0, 1),
             "classical_val_map": val.classical_map,
+            "init_from": run_args.get("init_from"),
             "training_data": (
                 f"simulated scenes (seeds < {TRAIN_SEED_LIMIT}), every family but {HELD_OUT_FAMILY}, "
                 "normal/rain/night, crowdsourced and ego fleets, 1-10 trips, 15 % with a map change; "
@@ -223,7 +252,7 @@ def run(args: argparse.Namespace) -> int:
         remaining = (deadline - clock()) if deadline else 3600.0
         total = max(int(0.92 * remaining / per_step), 50)
         train_cfg = replace(train_cfg, steps=total)
-        model = build_model(model_cfg, seed=run_args["seed"])  # the probe's updates are discarded
+        model = fresh_model()  # the probe's updates are discarded
         optimizer = make_optimizer(model, train_cfg)
         print(f"schedule: {total} steps at {per_step:.2f} s/step", file=sys.stderr, flush=True)
     run_args["command"] = (
@@ -231,6 +260,13 @@ def run(args: argparse.Namespace) -> int:
         if "--steps" in run_args["command"]
         else (f"{run_args['command']} --steps {train_cfg.steps}")
     )
+    if initial is not None and step == 0:  # the starting point is the score to beat
+        m = validate()
+        history.append({"step": 0, "val_map": m})
+        print(f"validation mAP {m:.2f} of the initial weights (classical {val.classical_map:.2f})",
+              file=sys.stderr, flush=True)
+        best_map = m
+        save("best.pt")
     window_start, window_steps = clock(), 0
     while step < train_cfg.steps:
         rng = np.random.default_rng([run_args["seed"], step])
