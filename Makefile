@@ -24,11 +24,11 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
 	$(BIN)/lint-imports
-	$(BIN)/ruff check egcvmap_stream workers replay tests bench
+	$(BIN)/ruff check egcvmap_stream workers replay tests bench experiments tools
 	$(BIN)/mypy egcvmap_stream
 
 lint: $(STAMP)
-	$(BIN)/ruff check egcvmap_stream workers replay tests bench
+	$(BIN)/ruff check egcvmap_stream workers replay tests bench experiments tools
 	$(BIN)/mypy egcvmap_stream
 
 clean:

@@ -19,6 +19,7 @@ from collections.abc import Callable
 
 import msgpack
 import numpy as np
+from smoke import add_smoke_flag, parse_args
 
 from egcvmap_stream import codec
 from egcvmap_stream.domain import Condition, ElementClass, MapElement, TripBatch
@@ -78,7 +79,8 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--number", type=int, default=50, help="calls per timing")
     parser.add_argument("--repeats", type=int, default=200, help="timings per case; the best is kept")
-    args = parser.parse_args()
+    add_smoke_flag(parser, number=2, repeats=2)
+    args = parse_args(parser)
 
     batch = realistic_batch()
     payload = codec.encode_trip_batch(batch)

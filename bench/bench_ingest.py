@@ -19,6 +19,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from smoke import add_smoke_flag, parse_args
 
 from egcvmap_stream.domain import ElementClass, MapElement, TripBatch
 from egcvmap_stream.fusion.classical import ClassicalFuser
@@ -101,7 +102,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--batches", type=int, default=200)
     parser.add_argument("--vehicles", type=int, default=8)
-    args = parser.parse_args()
+    add_smoke_flag(parser, batches=10, vehicles=2)
+    args = parse_args(parser)
     with open_session(SessionConfig.router(listen=[ANY_LOOPBACK_PORT])) as router:
         endpoint = loopback_endpoint(listen_port(router))
         with tempfile.TemporaryDirectory() as tmp, TileStore.in_dir(Path(tmp)) as store:

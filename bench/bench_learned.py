@@ -17,6 +17,7 @@ import time
 
 import numpy as np
 import torch
+from smoke import add_smoke_flag, parse_args
 from torch.utils.flop_counter import FlopCounterMode
 
 from egcvmap_stream.domain import TileExtent
@@ -70,7 +71,8 @@ def main() -> None:
     parser.add_argument("--batch", type=int, default=16)
     parser.add_argument("--clock", choices=("wall", "cpu"), default="wall",
                         help="wall time, or this thread's CPU time (steadier on a shared machine)")
-    args = parser.parse_args()
+    add_smoke_flag(parser, tiles=2, trips=3, batch=2)
+    args = parse_args(parser)
     global now
     now = time.thread_time if args.clock == "cpu" else time.perf_counter
     torch.set_num_threads(1)

@@ -23,6 +23,8 @@ from __future__ import annotations
 
 import os
 
+from smoke import add_smoke_flag, parse_args
+
 for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
@@ -104,12 +106,16 @@ def main() -> None:
     parser.add_argument("--fuser", choices=("classical", "learned"), default="classical")
     parser.add_argument("--trips", type=int, default=10)
     parser.add_argument("--seed", type=int, default=1_000_000)
-    args = parser.parse_args()
+    parser.add_argument("--cases", default=",".join(CASES), help="comma-separated cases to measure")
+    add_smoke_flag(parser, trips=2, cases="honest,antimeridian")
+    args = parse_args(parser)
     ctx = multiprocessing.get_context("spawn")
     print(f"{args.fuser} fuser, one tile, {args.trips} trips (simulator seed {args.seed}), "
           "the case in 2 of them")
     print(f"  {'case':20s} {'points in':>9s} {'out':>4s} {'traced MiB':>10s} {'RSS +MiB':>9s} {'s':>6s}")
-    for case in CASES:
+    for case in args.cases.split(","):
+        if case not in CASES:
+            parser.error(f"--cases: unknown case {case!r} (known: {', '.join(CASES)})")
         out: multiprocessing.Queue = ctx.Queue()  # type: ignore[type-arg]
         child = ctx.Process(target=_measure, args=(args.fuser, case, args.trips, args.seed, out))
         child.start()

@@ -26,6 +26,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
+from smoke import add_smoke_flag, parse_args
 
 from egcvmap_stream import codec
 from egcvmap_stream.domain import Condition, ElementClass, MapElement, TileDiff, TileUpdate, TripBatch
@@ -192,7 +193,8 @@ def main() -> int:
     parser.add_argument("--messages", type=int, default=20_000, help="trip batches through the writer")
     parser.add_argument("--live-seconds", type=float, default=10.0, help="live recorder run (0: skip)")
     parser.add_argument("--rate", type=float, default=1000.0, help="live publish rate, msgs/s")
-    args = parser.parse_args()
+    add_smoke_flag(parser, messages=200, live_seconds=1.0, rate=100.0)
+    args = parse_args(parser)
     with tempfile.TemporaryDirectory() as tmp:
         workdir = Path(tmp)
         n = args.messages

@@ -21,6 +21,8 @@ import time
 from collections import Counter
 from pathlib import Path
 
+from smoke import add_smoke_flag, parse_args
+
 from egcvmap_stream import codec
 from egcvmap_stream.errors import ModelError
 from egcvmap_stream.fusers import make_fuser
@@ -74,7 +76,8 @@ def main() -> int:
     parser.add_argument("--fusers", nargs="+", default=["single-trip", "classical", "learned"])
     parser.add_argument("--checkpoint", default=None, metavar="PATH",
                         help="learned fuser checkpoint (default: the shipped one)")
-    args = parser.parse_args()
+    add_smoke_flag(parser, trips=3, fusers=["single-trip", "classical"])
+    args = parse_args(parser)
     inputs = fleet_inputs(args.trips, args.batches_per_s, args.seed)
     span_s = (inputs[-1][0] - inputs[0][0]) / 1e9
     print(f"fleet-rate input: {len(inputs)} trip batches over {span_s:.0f} s of virtual time "

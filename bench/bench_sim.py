@@ -13,6 +13,8 @@ import statistics
 import time
 from collections import defaultdict
 
+from smoke import add_smoke_flag, parse_args
+
 from egcvmap_stream.sim import DistrictConfig, SimConfig, simulate_district, simulate_scene
 
 
@@ -24,7 +26,8 @@ def main() -> None:
     parser.add_argument("--trips", type=int, default=10)
     parser.add_argument("--seed", type=int, default=500_000)
     parser.add_argument("--district-trips", type=int, default=150)
-    args = parser.parse_args()
+    add_smoke_flag(parser, scenes=2, trips=2, district_trips=3)
+    args = parse_args(parser)
 
     config = SimConfig(n_trips=args.trips)
     simulate_scene(args.seed - 1, config)

@@ -22,6 +22,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from smoke import add_smoke_flag, parse_args
 
 from egcvmap_stream import codec
 from egcvmap_stream.domain import ElementClass, MapElement, TripBatch, TripKey
@@ -55,7 +56,9 @@ def main() -> None:
     parser.add_argument("--dir", default=None, help="where the temporary stores go")
     parser.add_argument("--tiles", type=int, default=200, help="tiles in the open-time store")
     parser.add_argument("--n", type=int, default=300, help="writes per measurement")
-    args = parser.parse_args()
+    parser.add_argument("--remembered", type=int, default=4096, help="trip keys the saved tile remembers")
+    add_smoke_flag(parser, tiles=3, n=10, remembered=64)
+    args = parse_args(parser)
     rng = np.random.default_rng(0)
     payloads = [codec.encode_trip_batch(batch(TILE, i, rng)) for i in range(args.n)]
     with tempfile.TemporaryDirectory(dir=args.dir) as tmp:
@@ -78,9 +81,9 @@ def main() -> None:
                 samples.append(time.perf_counter() - start)
             print(f"high-water mark record alone (pwrite + fdatasync): {quantiles_ms(samples)}")
 
-        config = UpdaterConfig(window=WindowConfig(max_trips=10, seen_capacity=4096))
+        config = UpdaterConfig(window=WindowConfig(max_trips=10, seen_capacity=args.remembered))
         updater = config.build(TILE)
-        prefill = [batch(TILE, i, rng) for i in range(4096)]
+        prefill = [batch(TILE, i, rng) for i in range(args.remembered)]
         for b in prefill:
             updater.on_batch(b, b.captured_at_ns + 1)
         with TileStore.in_dir(root / "save") as store:
@@ -93,7 +96,8 @@ def main() -> None:
                 start = time.perf_counter()
                 store.save(TILE, updater.snapshot(), b.captured_at_ns + 1, payloads={b.key: (payload, T0)})
                 samples.append(time.perf_counter() - start)
-            print(f"save(snapshot) per accepted trip, 4096 remembered keys: {quantiles_ms(samples)}")
+            print(f"save(snapshot) per accepted trip, {args.remembered} remembered keys: "
+                  f"{quantiles_ms(samples)}")
 
         for group in (1, 16, 256):
             with TileStore.in_dir(root / f"group{group}") as store:

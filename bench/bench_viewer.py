@@ -30,6 +30,8 @@ import statistics
 import time
 from collections.abc import Sequence
 
+from smoke import add_smoke_flag, parse_args
+
 from egcvmap_stream.viewer.browser import find_chromium, launch
 from egcvmap_stream.viewer.model import ViewModel
 from egcvmap_stream.viewer.server import ViewServer
@@ -177,7 +179,8 @@ def main() -> int:
     parser.add_argument("--frames", type=int, default=120)
     parser.add_argument("--trips", type=int, default=60)
     parser.add_argument("--rate", type=float, default=4.0, metavar="TRIPS/S")
-    args = parser.parse_args()
+    add_smoke_flag(parser, cases="4x5", loads=1, frames=2, trips=3)
+    args = parse_args(parser)
     sections = set(args.only or ("load", "frames", "live"))
     cases = [tuple(int(v) for v in c.split("x")) for c in args.cases.split(",") if c]
     chromium = find_chromium()

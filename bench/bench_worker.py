@@ -29,6 +29,7 @@ import time
 from collections import defaultdict
 
 import msgpack
+from smoke import add_smoke_flag, parse_args
 
 from egcvmap_stream import codec
 from egcvmap_stream.domain import Trip, TripBatch
@@ -268,7 +269,8 @@ def main() -> int:
     parser.add_argument("--latency-trips", type=int, default=40)
     parser.add_argument("--districts", type=int, default=8, help="3x3 districts in the throughput streams")
     parser.add_argument("--trips", type=int, default=40, help="trips per district")
-    args = parser.parse_args()
+    add_smoke_flag(parser, fusers="classical", latency_trips=3, districts=1, trips=3)
+    args = parse_args(parser)
     wanted = [args.only] if args.only else ["latency", "throughput", "memory", "scaleout"]
     with open_session(SessionConfig.router(listen=[ANY_LOOPBACK_PORT])) as router:
         endpoint = loopback_endpoint(listen_port(router))

@@ -1,6 +1,6 @@
 """The learned-fusion tables of docs/RESULTS.md, from held-out simulated test sets.
 
-    .venv/bin/python bench/experiments.py [--scenes 200] [--repeats 3] [--anchored PATH]
+    .venv/bin/python experiments/experiments.py [--scenes 200] [--repeats 3] [--anchored PATH]
         [--paper PATH] [--ablation A=PATH,B=PATH,...] [--tables main,fleet,conditions,ablation,variants]
         [--cache runs/experiments]
 
@@ -25,6 +25,9 @@ import statistics
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
+from smoke import SCRATCH, add_smoke_flag, parse_args
 
 import egcvmap_stream.fusion
 from egcvmap_stream.domain import Condition, LocalTrip, MapElement, TileExtent
@@ -268,7 +271,8 @@ def main() -> None:
     parser.add_argument("--cache", type=Path, default=Path("runs/experiments"))
     parser.add_argument("--baselines-only", action="store_true", help="only simulate and score the baselines")
     parser.add_argument("--card-json", type=Path, default=None, help="write the main figures here (JSON)")
-    args = parser.parse_args()
+    add_smoke_flag(parser, scenes=2, repeats=1, tables="main", cache=SCRATCH)
+    args = parse_args(parser)
     runner = Runner(args)
     if args.baselines_only:  # warm the cache while a model is still training
         for kind in ["ego-normal", "unseen", *[c.value for c in reversed(CONDITIONS)]]:
@@ -299,7 +303,7 @@ def main() -> None:
     if args.card_json is not None:
         args.card_json.write_text(json.dumps(summary(runner, learned), indent=1))
     print("\n".join(out))
-    print(f"(command: {' '.join(['.venv/bin/python', 'bench/experiments.py', *sys.argv[1:]])})")
+    print(f"(command: {' '.join(['.venv/bin/python', 'experiments/experiments.py', *sys.argv[1:]])})")
 
 
 if __name__ == "__main__":

@@ -6,14 +6,19 @@ each variant of ``ClassicalConfig`` (trips without coverage rings, as ``fuse-dat
 sees the data set files) and prints a markdown table of AP per class and mAP per
 condition. The defaults are the variant named ``default``.
 
-    .venv/bin/python bench/classical_validation.py [--scenes 100] [--seed 900000]
+    .venv/bin/python experiments/classical_validation.py [--scenes 100] [--seed 900000]
         [--conditions normal,night]
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
 from dataclasses import replace
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
+from smoke import add_smoke_flag, parse_args
 
 from egcvmap_stream.domain import Condition, TileExtent
 from egcvmap_stream.evaluation import evaluate
@@ -46,7 +51,8 @@ def main() -> None:
     parser.add_argument("--scenes", type=int, default=100)
     parser.add_argument("--seed", type=int, default=900_000)
     parser.add_argument("--conditions", default="normal,night")
-    args = parser.parse_args()
+    add_smoke_flag(parser, scenes=2, conditions="normal")
+    args = parse_args(parser)
     extent = TileExtent()
     conditions = args.conditions.split(",")
     data = {}

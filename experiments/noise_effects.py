@@ -1,6 +1,6 @@
 """Which perception effect hurts which fuser: validation scenes, one effect at a time.
 
-    .venv/bin/python bench/noise_effects.py [--scenes 30] [--seed 900000] [--model whole-line]
+    .venv/bin/python experiments/noise_effects.py [--scenes 30] [--seed 900000] [--model whole-line]
         [--effects all] [--fusers baseline,classical] [--condition normal] [--families arterial]
         [--only alone|without|both|none]
 
@@ -15,11 +15,16 @@ of fused divider length farther than 1 m from every true divider. Validation see
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from dataclasses import replace
+from pathlib import Path
 
 import shapely
 from shapely.geometry import LineString
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
+from smoke import add_smoke_flag, parse_args
 
 from egcvmap_stream.domain import Condition, ElementClass, MapElement, TileExtent
 from egcvmap_stream.evaluation import evaluate
@@ -103,7 +108,8 @@ def main() -> None:
     parser.add_argument("--condition", default="normal")
     parser.add_argument("--only", choices=("alone", "without", "both", "none"), default="both")
     parser.add_argument("--families", default=None, help="comma-separated layout families (default: all)")
-    args = parser.parse_args()
+    add_smoke_flag(parser, scenes=1, effects="pose", only="alone")
+    args = parse_args(parser)
     global FAMILIES
     if args.families:
         FAMILIES = tuple(args.families.split(","))

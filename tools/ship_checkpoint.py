@@ -1,10 +1,10 @@
 """Turn a training checkpoint into the shipped weights: drop optimiser state, write the model card.
 
-    .venv/bin/python bench/ship_checkpoint.py runs/anchored/best.pt \
+    .venv/bin/python tools/ship_checkpoint.py runs/anchored/best.pt \
         [--out egcvmap_stream/weights/trip_aware_anchored.pt] [--metrics runs/experiments/card.json] \
         [--note "..."]
 
-``--metrics`` is a JSON object of measured test figures (from bench/experiments.py) that the
+``--metrics`` is a JSON object of measured test figures (from experiments/experiments.py) that the
 card carries verbatim; the card also keeps the training command, seed, steps and minutes.
 """
 
@@ -12,8 +12,13 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
+from smoke import SCRATCH, add_smoke_flag, parse_args
+
+from egcvmap_stream import weights
 from egcvmap_stream.domain import TileExtent
 from egcvmap_stream.evaluation import evaluate
 from egcvmap_stream.fusers import load_learned_fuser
@@ -22,6 +27,7 @@ from egcvmap_stream.model.checkpoint import make_payload, model_from_payload, we
 from egcvmap_stream.sim import SimConfig, simulate_scene
 from egcvmap_stream.weights import read_checkpoint, write_checkpoint
 
+SHIPPED = Path(weights.__file__).parent / "trip_aware_anchored.pt"
 #: Scenes of the CI check (test range, ten trips, normal condition, crowdsourced).
 CI_SEEDS = tuple(range(1_500_000, 1_500_020))
 
@@ -30,11 +36,16 @@ def main() -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    parser.add_argument("checkpoint", type=Path)
+    parser.add_argument("checkpoint", type=Path, nargs="?", default=None, help="a training run's best.pt")
     parser.add_argument("--out", type=Path, default=Path("egcvmap_stream/weights/trip_aware_anchored.pt"))
     parser.add_argument("--metrics", type=Path, default=None)
     parser.add_argument("--note", default="")
-    args = parser.parse_args()
+    add_smoke_flag(parser, checkpoint=SHIPPED, out=SCRATCH)
+    args = parse_args(parser)
+    if args.checkpoint is None:
+        parser.error("the checkpoint to ship is required")
+    if args.out.is_dir():
+        args.out = args.out / SHIPPED.name
     state, _ = read_checkpoint(args.checkpoint)
     model = model_from_payload(state)
     card = dict(state["card"])

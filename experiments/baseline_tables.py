@@ -5,7 +5,7 @@ simulate``, fuses it with each fuser through ``egcvmap fuse-dataset``, evaluates
 ``egcvmap eval --json`` and prints one markdown table per setting, followed by the exact
 commands it ran. Data sets are kept under ``--work`` and reused when already there.
 
-    .venv/bin/python bench/baseline_tables.py [--scenes 200] [--seed 1000000] [--trips 10]
+    .venv/bin/python experiments/baseline_tables.py [--scenes 200] [--seed 1000000] [--trips 10]
         [--conditions normal,rain,night] [--fleets crowdsourced,ego]
         [--fusers single-trip,baseline,classical] [--noise standard,whole-line] [--work runs/baselines]
 
@@ -25,6 +25,9 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
+from smoke import SCRATCH, add_smoke_flag, parse_args
 
 CLASSES = ("lane_divider", "stop_line", "crosswalk")
 
@@ -53,7 +56,11 @@ def main() -> None:
     parser.add_argument("--noise", default="standard")
     parser.add_argument("--families", default=None, help="layout families (default: the default set)")
     parser.add_argument("--work", type=Path, default=Path("runs/baselines"))
-    args = parser.parse_args()
+    add_smoke_flag(
+        parser, scenes=2, trips=3, conditions="normal", fleets="crowdsourced",
+        fusers="single-trip,baseline,classical", work=SCRATCH,
+    )
+    args = parse_args(parser)
 
     settings = [
         (noise, fleet, condition)

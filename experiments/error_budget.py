@@ -15,17 +15,22 @@ it prints, for single trips, classical and learned fusion:
   of its elements alike), so no fuser of these trips alone can beat the position of that
   average.
 
-    .venv/bin/python bench/error_budget.py [--scenes 60] [--seed 850000]
+    .venv/bin/python experiments/error_budget.py [--scenes 60] [--seed 850000]
 """
 
 from __future__ import annotations
 
 import argparse
 import math
+import sys
 from collections.abc import Sequence
+from pathlib import Path
 
 import numpy as np
 import shapely
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
+from smoke import add_smoke_flag, parse_args
 
 from egcvmap_stream.domain import ELEMENT_CLASSES, ElementClass, MapElement, TileExtent
 from egcvmap_stream.fusers import load_learned_fuser
@@ -79,7 +84,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scenes", type=int, default=60)
     parser.add_argument("--seed", type=int, default=850_000)
-    args = parser.parse_args()
+    add_smoke_flag(parser, scenes=2)
+    args = parse_args(parser)
     extent = TileExtent()
     half = extent.size_m / 2.0
     box = shapely.box(-half, -half, half, half)

@@ -11,7 +11,7 @@ multiplied by the factor):
   *far* (no truth element within 1.5 m);
 * mAP on the same scenes for each setting of ``--settings RADIUS:FACTOR,...``.
 
-    .venv/bin/python bench/duplicate_suppression.py [--set 850000|800000] [--scenes 90]
+    .venv/bin/python experiments/duplicate_suppression.py [--set 850000|800000] [--scenes 90]
         [--settings 1.5:0.3,1.0:0.3,...]
 
 ``--set 850000``: normal, rain and night in turn, crowdsourced, every layout family;
@@ -23,9 +23,14 @@ from __future__ import annotations
 
 import argparse
 import collections
+import sys
 from collections.abc import Sequence
+from pathlib import Path
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
+from smoke import add_smoke_flag, parse_args
 
 from egcvmap_stream.commands.train_data import training_families
 from egcvmap_stream.domain import Condition, ElementClass, MapElement, TileExtent
@@ -61,8 +66,8 @@ def false_positive_kinds(
     config = EvalConfig()
     rows: list[tuple[float, str]] = []
     for scene, pred in zip(scenes, preds, strict=True):
-        gt, _ = _prepare(scene.ground_truth, cls, config)
-        q, scores = _prepare(pred, cls, config)
+        gt, _ = _prepare(scene.ground_truth, cls, config, clip=True)
+        q, scores = _prepare(pred, cls, config, clip=False)
         if len(q) == 0:
             continue
         if len(gt) == 0:
@@ -96,7 +101,8 @@ def main() -> None:
     parser.add_argument("--set", type=int, choices=(850_000, 800_000), default=850_000)
     parser.add_argument("--scenes", type=int, default=90)
     parser.add_argument("--settings", default="1.5:0.3,1.0:0.3,2.0:0.3,1.5:0.1,1.0:0.0,0.5:0.0")
-    args = parser.parse_args()
+    add_smoke_flag(parser, scenes=2, settings="1.5:0.3")
+    args = parse_args(parser)
     extent = TileExtent()
     scenes = scenes_of(args.set, args.scenes)
     gts = [s.ground_truth for s in scenes]
