@@ -56,6 +56,8 @@ def main() -> None:
     parser.add_argument("--noise", default="standard")
     parser.add_argument("--families", default=None, help="layout families (default: the default set)")
     parser.add_argument("--work", type=Path, default=Path("runs/baselines"))
+    parser.add_argument("--checkpoint", type=Path, default=None,
+                        help="weights of the learned fuser (default: the shipped ones)")
     add_smoke_flag(
         parser, scenes=2, trips=3, conditions="normal", fleets="crowdsourced",
         fusers="single-trip,baseline,classical", work=SCRATCH,
@@ -85,8 +87,12 @@ def main() -> None:
             run(simulate, log)
         rows = []
         for fuser in args.fusers.split(","):
-            pred = args.work / setting / (f"{fuser}-max{args.max_trips}" if args.max_trips else fuser)
+            other_weights = fuser == "learned" and args.checkpoint is not None
+            name = f"{fuser}-{args.checkpoint.parent.name}" if other_weights else fuser
+            pred = args.work / setting / (f"{name}-max{args.max_trips}" if args.max_trips else name)
             extra = ["--max-trips", str(args.max_trips)] if args.max_trips else []
+            if other_weights:
+                extra += ["--checkpoint", str(args.checkpoint)]
             start = time.perf_counter()
             run(egcvmap("fuse-dataset", str(data), "--out", str(pred), "--fuser", fuser, *extra), log)
             seconds = time.perf_counter() - start
