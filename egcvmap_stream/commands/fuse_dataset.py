@@ -50,7 +50,11 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     )
     parser.add_argument("--origin", default=None, metavar="LON,LAT", help="tile centre for --crs wgs84")
     parser.add_argument(
-        "--checkpoint", default=None, metavar="FILE.pt", help="weights for --fuser learned (default: shipped)"
+        "--checkpoint",
+        default=None,
+        metavar="FILE.pt",
+        help="weights for --fuser learned: a file, or package:NAME for a shipped one "
+        "(default: package:trip_aware_anchored.pt)",
     )
     parser.set_defaults(func=run)
 

@@ -42,7 +42,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--fuser", choices=("learned", "classical", "single-trip"), default="classical",
                         help="how a tile's window is fused (egcvmap demo runs its workers with learned)")
     parser.add_argument("--checkpoint", default=None, metavar="FILE.pt",
-                        help="weights for --fuser learned (default: the shipped checkpoint)")
+                        help="weights for --fuser learned: a file, or package:NAME for a shipped one "
+                             "(default: package:trip_aware_anchored.pt)")
     parser.add_argument("--worker-id", default=None, help="liveliness/metrics id (default host-pid)")
     parser.add_argument("--window-trips", type=int, default=10, help="trips per tile window")
     parser.add_argument("--debounce-ms", type=float, default=500.0, help="quiet period before fusing")

@@ -11,15 +11,24 @@ from egcvmap_stream.model.checkpoint import from_bytes, to_bytes
 
 #: The checkpoint ``LearnedFuser`` loads by default, inside this package.
 DEFAULT_CHECKPOINT = "trip_aware_anchored.pt"
+#: Every checkpoint shipped inside this package; ``package:NAME`` names one as a path.
+SHIPPED_CHECKPOINTS = (DEFAULT_CHECKPOINT, "trip_aware_anchored_mixture.pt")
+PACKAGE_PREFIX = "package:"
 
 
 def read_checkpoint(path: str | Path | None = None) -> tuple[dict[str, Any], str]:
-    """The payload at ``path`` (default: the shipped checkpoint) and where it came from."""
-    if path is None:
-        ref = resources.files(__name__).joinpath(DEFAULT_CHECKPOINT)
+    """The payload at ``path`` (default: the shipped checkpoint; ``package:NAME`` another
+    shipped one) and where it came from."""
+    if path is None or str(path).startswith(PACKAGE_PREFIX):
+        name = DEFAULT_CHECKPOINT if path is None else str(path)[len(PACKAGE_PREFIX) :]
+        if name not in SHIPPED_CHECKPOINTS:
+            raise ModelError(
+                f"checkpoint: no shipped checkpoint {name!r} (shipped: {', '.join(SHIPPED_CHECKPOINTS)})"
+            )
+        ref = resources.files(__name__).joinpath(name)
         if not ref.is_file():
-            raise ModelError(f"the shipped checkpoint {DEFAULT_CHECKPOINT} is missing from the package")
-        return from_bytes(ref.read_bytes()), f"package:{DEFAULT_CHECKPOINT}"
+            raise ModelError(f"the shipped checkpoint {name} is missing from the package")
+        return from_bytes(ref.read_bytes()), f"{PACKAGE_PREFIX}{name}"
     p = Path(path)
     try:
         data = p.read_bytes()
