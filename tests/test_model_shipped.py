@@ -1,4 +1,4 @@
-"""The shipped checkpoint loads weights-only, carries its card, and reaches its documented mAP."""
+"""Every shipped checkpoint loads weights-only, carries its card, and reaches its documented mAP."""
 
 from __future__ import annotations
 
@@ -8,14 +8,16 @@ import pytest
 import torch
 
 from egcvmap_stream.domain import TileExtent
+from egcvmap_stream.errors import ModelError
 from egcvmap_stream.evaluation import evaluate
-from egcvmap_stream.fusers import make_fuser
+from egcvmap_stream.fusers import load_learned_fuser, make_fuser
 from egcvmap_stream.sim import SimConfig, simulate_scene
-from egcvmap_stream.weights import DEFAULT_CHECKPOINT
+from egcvmap_stream.weights import DEFAULT_CHECKPOINT, PACKAGE_PREFIX, SHIPPED_CHECKPOINTS, read_checkpoint
 
 
-def test_shipped_checkpoint_loads_with_weights_only() -> None:
-    ref = resources.files("egcvmap_stream.weights").joinpath(DEFAULT_CHECKPOINT)
+@pytest.mark.parametrize("name", SHIPPED_CHECKPOINTS)
+def test_shipped_checkpoint_loads_with_weights_only(name: str) -> None:
+    ref = resources.files("egcvmap_stream.weights").joinpath(name)
     with resources.as_file(ref) as path:
         payload = torch.load(path, weights_only=True)
         assert path.stat().st_size < 8_000_000
@@ -25,10 +27,16 @@ def test_shipped_checkpoint_loads_with_weights_only() -> None:
     assert payload["model_config"]["query_mode"] == "anchored"
 
 
-def test_shipped_model_reaches_its_documented_map_on_a_small_fixed_set() -> None:
-    fuser = make_fuser("learned")
+@pytest.mark.parametrize("name", SHIPPED_CHECKPOINTS)
+def test_shipped_model_reaches_its_documented_map_on_a_small_fixed_set(name: str) -> None:
+    fuser = make_fuser("learned") if name == DEFAULT_CHECKPOINT else load_learned_fuser(PACKAGE_PREFIX + name)
     check = fuser.card["ci_check"]  # type: ignore[attr-defined]
     scenes = [simulate_scene(seed, SimConfig(n_trips=10)) for seed in check["seeds"]]
     extent = TileExtent()
     result = evaluate([s.ground_truth for s in scenes], [fuser.fuse(s.trips, extent) for s in scenes])
     assert result.mean_ap == pytest.approx(check["mAP"], abs=0.5)
+
+
+def test_an_unknown_shipped_name_is_refused_naming_the_shipped_ones() -> None:
+    with pytest.raises(ModelError, match=r"no shipped checkpoint 'nope\.pt'.*trip_aware_anchored\.pt"):
+        read_checkpoint(PACKAGE_PREFIX + "nope.pt")
