@@ -21,6 +21,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from smoke import add_smoke_flag, parse_args
 
 from egcvmap_stream.store import TileStore
 from egcvmap_stream.tiles import quadkey_to_tile_xy, tile_xy_to_quadkey
@@ -79,7 +80,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--tiles", type=int, default=50)
     parser.add_argument("--repeats", type=int, default=3)
-    args = parser.parse_args()
+    add_smoke_flag(parser, tiles=2, repeats=1)
+    args = parse_args(parser)
     with open_session(SessionConfig.router(listen=[ANY_LOOPBACK_PORT])) as router:
         endpoint = loopback_endpoint(listen_port(router))
         for n_tiles in (0, args.tiles):

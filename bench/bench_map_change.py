@@ -24,6 +24,7 @@ from collections.abc import Sequence
 
 import numpy as np
 import shapely
+from smoke import add_smoke_flag, parse_args
 
 from egcvmap_stream.domain import MapElement
 from egcvmap_stream.fusers import make_fuser
@@ -130,7 +131,8 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", default="0-5", help="inclusive range A-B")
     parser.add_argument("--trips", type=int, default=160, help="trips per district")
-    args = parser.parse_args()
+    add_smoke_flag(parser, seeds="0-0", trips=8)
+    args = parse_args(parser)
     lo, hi = (int(v) for v in args.seeds.split("-"))
     churn = []
     breakdown: Counter[str] = Counter()

@@ -42,6 +42,7 @@ import numpy as np
 from bench_map_change import SHOWN, matched_share
 from bench_updater import TILE, to_batch
 from change_latency import ElementLatency, contract_only, describe, measure_change, summarise
+from smoke import add_smoke_flag, parse_args
 
 from egcvmap_stream.domain import MapElement, TripBatch
 from egcvmap_stream.evaluation import EvalConfig, evaluate
@@ -213,7 +214,8 @@ def main() -> None:
                         help=f"comma-separated, of {','.join(SETTINGS)} (changes: the first two)")
     parser.add_argument("--kinds", type=lambda t: t.split(","), default=list(CHANGE_KINDS),
                         help=f"change kinds, comma-separated, of {','.join(CHANGE_KINDS)}")
-    args = parser.parse_args()
+    add_smoke_flag(parser, scenes=1, trips=6, districts=1, district_trips=6, changes=1, change_at=3)
+    args = parse_args(parser)
     unknown = [v for v in (*args.settings, *args.kinds) if v not in (*SETTINGS, *CHANGE_KINDS)]
     if unknown:
         parser.error(f"--settings/--kinds: unknown {', '.join(unknown)}")

@@ -31,6 +31,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+from smoke import add_smoke_flag, parse_args
 
 from egcvmap_stream import codec
 from egcvmap_stream.domain import TripBatch
@@ -108,7 +109,8 @@ def main() -> None:
     parser.add_argument("--trips", type=int, default=512, help="trips per measurement (whole turns)")
     parser.add_argument("--dsn", default=None,
                         help="a PostgreSQL database to use (default: a scratch cluster)")
-    args = parser.parse_args()
+    add_smoke_flag(parser, tiles=2, trips=16)
+    args = parse_args(parser)
     tiles = tiles_of(args.tiles)
     regions = sorted({region_of(t) for t in tiles})
     print(f"{args.tiles} tiles in {len(regions)} region(s), {args.trips} trips per turn size, "

@@ -35,6 +35,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from smoke import add_smoke_flag, parse_args
 
 from egcvmap_stream.fusers import make_fuser
 from egcvmap_stream.services import ChildService
@@ -130,7 +131,8 @@ def main() -> None:
                         help="how the holder stops (repeatable; default both)")
     parser.add_argument("--dsn", default=None,
                         help="a PostgreSQL server's database (default: a scratch cluster)")
-    args = parser.parse_args()
+    add_smoke_flag(parser, tiles=2, repeats=1, stop=["kill"])
+    args = parse_args(parser)
     cluster = None if args.dsn is not None else ScratchCluster.start()
     try:
         with open_session(SessionConfig.router(listen=[ANY_LOOPBACK_PORT])) as router, \

@@ -16,7 +16,9 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 FOLDERS = ("bench", "experiments", "tools")
-SCRIPTS = sorted(p for f in FOLDERS for p in (ROOT / f).glob("*.py") if p.name != "smoke.py")
+SCRIPTS = sorted(
+    p for f in FOLDERS for p in (ROOT / f).glob("*.py") if "__main__" in p.read_text()  # not the helpers
+)
 
 
 def test_the_folder_holds_scripts() -> None:

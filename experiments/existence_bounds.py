@@ -18,15 +18,20 @@ Independent passes are the best case: real passes are correlated (weather, occlu
 the coverage estimate), so measured false removals above these floors are not the test's
 statistical limit.
 
-    .venv/bin/python bench/existence_bounds.py [--runs 4000] [--passes 40] [--history 20]
+    .venv/bin/python experiments/existence_bounds.py [--runs 4000] [--passes 40] [--history 20]
 """
 
 from __future__ import annotations
 
 import argparse
 import math
+import sys
+from pathlib import Path
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
+from smoke import add_smoke_flag, parse_args
 
 from egcvmap_stream.domain import ElementClass
 from egcvmap_stream.updater.config import DiffConfig
@@ -85,7 +90,8 @@ def main() -> None:
     parser.add_argument("--passes", type=int, default=40)
     parser.add_argument("--history", type=int, default=20)
     parser.add_argument("--seed", type=int, default=0)
-    args = parser.parse_args()
+    add_smoke_flag(parser, runs=20, passes=10, history=5)
+    args = parse_args(parser)
     config = DiffConfig()
     rng = np.random.default_rng(args.seed)
     cls = ElementClass.LANE_DIVIDER

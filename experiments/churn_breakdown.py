@@ -23,7 +23,7 @@ simulator's ground truth:
 
 Defaults run the updater's validation seeds (900,000+), where its rules were chosen:
 
-    .venv/bin/python bench/churn_breakdown.py [--scenes 8] [--trips 40] [--seed 900000]
+    .venv/bin/python experiments/churn_breakdown.py [--scenes 8] [--trips 40] [--seed 900000]
         [--fuser classical|learned] [--verbose]
 """
 
@@ -31,11 +31,16 @@ from __future__ import annotations
 
 import argparse
 import collections
+import sys
 from collections.abc import Sequence
+from pathlib import Path
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
 from bench_map_change import matched_share
 from bench_updater import TILE, to_batch
+from smoke import add_smoke_flag, parse_args
 
 from egcvmap_stream.domain import LocalTrip, MapElement, TileExtent
 from egcvmap_stream.fusers import make_fuser
@@ -102,7 +107,8 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=900_000)
     parser.add_argument("--fuser", choices=("classical", "learned"), default="classical")
     parser.add_argument("--verbose", action="store_true", help="print every change")
-    args = parser.parse_args()
+    add_smoke_flag(parser, scenes=1, trips=6)
+    args = parse_args(parser)
     frame = TileFrame(TILE)
     fuser = make_fuser(args.fuser)
     config = UpdaterConfig()
