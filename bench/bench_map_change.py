@@ -150,8 +150,11 @@ def main() -> int:
         print(f"{kind}: shown in {len(shown)}/{len(found)} runs; median {median}, "
               f"max {max(shown) if shown else '-'} new trips observing the change")
     valid = [c for c in churn if c == c]
-    print(f"steady-state churn: mean {100 * statistics.mean(valid):.2f} % of elements per version "
-          f"(max run {100 * max(valid):.2f} %)")
+    if valid:
+        print(f"steady-state churn: mean {100 * statistics.mean(valid):.2f} % of elements per version "
+              f"(max run {100 * max(valid):.2f} %)")
+    else:
+        print("steady-state churn: no run reached a full window (more --trips)")
     b = breakdown
     print(f"steady-state changes, all runs: {b['added']} added ({b['added_real']} real markings), "
           f"{b['removed']} removed ({b['removed_real']} real), {b['modified']} modified")
