@@ -265,7 +265,15 @@ def decode_error_report(payload: bytes) -> ErrorReport:
         received_at_ns=check_counter(require(m, "received_at_ns"), "received_at_ns"),
         vehicle_id=_optional_id(m.get("vehicle_id"), "vehicle_id"),
         trip_id=_optional_id(m.get("trip_id"), "trip_id"),
+        count=_report_count(m.get("count", 1)),
     )
+
+
+def _report_count(value: object) -> int:
+    count = check_counter(value, "count")
+    if count < 1:
+        raise InvalidMessage("count", "a report stands for at least 1 payload")
+    return count
 
 
 def decode_ingest_reply(payload: bytes) -> IngestReply:
@@ -469,6 +477,8 @@ def encode_error_report(report: ErrorReport) -> bytes:
         message["vehicle_id"] = check_string(report.vehicle_id, "vehicle_id", ID_RE, "an id")
     if report.trip_id is not None:
         message["trip_id"] = check_string(report.trip_id, "trip_id", ID_RE, "an id")
+    if report.count != 1:  # absent means one payload, as every report written before the field
+        message["count"] = _report_count(report.count)
     return _pack(message)
 
 

@@ -210,7 +210,11 @@ class TileDiff:
 
 @dataclass(frozen=True, slots=True)
 class ErrorReport:
-    """Why a payload was rejected; published on the error channel."""
+    """Why a payload was rejected; published on the error channel.
+
+    ``count``: how many payloads the report stands for (refusals of one sender on one key
+    are reported together); ``received_at_ns`` and ``trip_id`` are then the first one's.
+    """
 
     key: str
     reason: str
@@ -218,6 +222,7 @@ class ErrorReport:
     received_at_ns: int
     vehicle_id: str | None = None
     trip_id: str | None = None
+    count: int = 1
 
 
 @dataclass(frozen=True, slots=True)

@@ -20,7 +20,8 @@ from egcvmap_stream.updater import TriggerConfig, UpdaterConfig, WindowConfig
 from egcvmap_stream.worker.admission import cut_to_tile
 from egcvmap_stream.worker.config import WorkerConfig
 from egcvmap_stream.worker.history import DIFF_KIND, UPDATE_KIND
-from egcvmap_stream.worker.loop import WorkerLoop, check_own_tile, list_outbox
+from egcvmap_stream.worker.bounds import OVERFLOW_KEY
+from egcvmap_stream.worker.loop import WorkerLoop, check_own_tile, list_outbox, worker_errors_key
 
 CONFIG = UpdaterConfig(window=WindowConfig(max_trips=2, max_age_ns=10**18, max_future_skew_ns=10**18),
                        triggers=TriggerConfig(debounce_ns=0, max_pending_trips=1))
@@ -91,21 +92,55 @@ def test_held_bytes_follow_the_windows_and_refuse_beyond_their_bound() -> None:
     assert loop.metrics.snapshot()["gauges"]["held_trip_bytes"] == sizes[0] + sizes[1]
 
 
-def test_refused_payloads_are_reported_one_by_one_with_their_trips_up_to_a_bound() -> None:
-    loop, sent, clock = _loop(queue_capacity=1, max_refusal_reports=2)
-    offered = [_offer(loop, clock, codec.encode_trip_batch(road_batch(TILE, BEFORE, i))) for i in range(5)]
-    assert offered == [True, False, False, False, False]
+def _refusal_reports(sent: list[tuple[str, bytes, str]]) -> list[tuple[str, str, str | None, str | None, int]]:
+    return [(key, r.key, r.vehicle_id, r.trip_id, r.count) for key, r in
+            ((key, codec.decode_error_report(p)) for key, p, kind in sent if kind == "error_report")]
+
+
+def test_refusals_are_reported_once_per_key_and_sender_with_their_count() -> None:
+    loop, sent, clock = _loop(queue_capacity=1)
+
+    def batch(index: int, tile: str = TILE, vehicle: str = "veh0"):  # type: ignore[no-untyped-def]
+        return dataclasses.replace(road_batch(TILE, BEFORE, index), tile=tile, vehicle_id=vehicle)
+
+    payloads = [(TILE, batch(i)) for i in range(5)] + [(NEIGHBOUR, batch(i, NEIGHBOUR)) for i in range(2)] + \
+        [(TILE, batch(9, vehicle="other"))]
+    offered = [_offer(loop, clock, codec.encode_trip_batch(b), tile) for tile, b in payloads]
+    assert offered == [True] + [False] * 7
     loop.step()
-    assert [(reason, trip) for reason, trip, _ in _reports(sent)] == [("overloaded", "t0-1"),
-                                                                     ("overloaded", "t0-2")]
-    assert loop.metrics.counter("rejected.overloaded") == 4
-    assert loop.metrics.snapshot()["gauges"]["error_reports_dropped"] == 2
+    vehicle = "veh0"
+    assert sorted(_refusal_reports(sent)) == sorted([
+        (errors_key(TILE), trips_key(TILE), vehicle, "t0-1", 4),  # the first refused, and how many
+        (errors_key(NEIGHBOUR), trips_key(NEIGHBOUR), vehicle, "t0-0", 2),
+        (errors_key(TILE), trips_key(TILE), "other", "t0-9", 1)])
+    assert loop.metrics.counter("rejected.overloaded") == 7
+    sent.clear()
+    assert _offer(loop, clock, codec.encode_trip_batch(batch(20)))
+    assert not _offer(loop, clock, codec.encode_trip_batch(payloads[1][1]))
+    loop.step()  # a later turn reports what came since the last one
+    assert _refusal_reports(sent) == [(errors_key(TILE), trips_key(TILE), vehicle, "t0-1", 1)]
+
+
+def test_refusals_beyond_max_refusal_reports_keys_are_counted_on_one_report() -> None:
+    loop, sent, clock = _loop(queue_capacity=1, max_refusal_reports=2)
+    assert _offer(loop, clock, codec.encode_trip_batch(road_batch(TILE, BEFORE, 0)))
+    senders = [dataclasses.replace(road_batch(TILE, BEFORE, 1 + i), vehicle_id=f"v{i}") for i in range(5)]
+    for b in senders * 2:
+        assert not _offer(loop, clock, codec.encode_trip_batch(b))
+    loop.step()
+    reports = _refusal_reports(sent)
+    assert sorted(reports) == sorted([
+        (errors_key(TILE), trips_key(TILE), "v0", senders[0].trip_id, 2),
+        (errors_key(TILE), trips_key(TILE), "v1", senders[1].trip_id, 2),
+        (worker_errors_key("bounds-1"), OVERFLOW_KEY, None, None, 6)])  # v2..v4, twice each
+    assert sum(count for *_, count in reports) == loop.metrics.counter("rejected.overloaded") == 10
 
 
 def test_the_inbox_refuses_beyond_its_queued_bytes() -> None:
     payload = codec.encode_trip_batch(road_batch(TILE, BEFORE, 0))
     loop, _, clock = _loop(queue_max_bytes=2 * len(payload))
-    assert [_offer(loop, clock, payload) for _ in range(3)] == [True, True, False]
+    tiles = [TILE, NEIGHBOUR, NEIGHBOUR[:-1] + str((int(NEIGHBOUR[-1]) + 1) % 4)]  # each within its share
+    assert [_offer(loop, clock, payload, tile) for tile in tiles] == [True, True, False]
 
 
 def test_a_version_is_never_published_on_another_tiles_keys() -> None:

@@ -58,12 +58,14 @@ def test_each_trip_gives_an_update_and_a_diff_that_chain() -> None:
 
 def test_a_full_queue_rejects_with_overloaded_reports() -> None:
     clock = FakeClock(road_batch(TILE, BEFORE, 0).captured_at_ns)
-    loop, sent = _loop(clock, capacity=2)
+    loop, sent = _loop(clock, capacity=4)  # one tile's fair share of it: 4 // (1 + 1)
     results = [loop.offer(_received(i, clock)) for i in range(5)]
     assert results == [True, True, False, False, False]
     loop.step()
     reports = [codec.decode_error_report(p) for key, p, kind in sent if kind == "error_report"]
-    assert [r.reason for r in reports] == ["overloaded"] * 3
+    # three senders (veh2, veh3, veh4): one report each, each for one payload
+    assert [(r.reason, r.vehicle_id, r.trip_id, r.count) for r in reports] == [
+        ("overloaded", f"veh{i}", f"t0-{i}", 1) for i in (2, 3, 4)]
     assert {key for key, _, kind in sent if kind == "error_report"} == {errors_key(TILE)}
     assert loop.metrics.counter("rejected.overloaded") == 3
     assert loop.metrics.counter("accepted") == 2

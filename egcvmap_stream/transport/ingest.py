@@ -3,7 +3,9 @@
 At-least-once delivery: the batch (the same bytes every time) is sent as a query's
 payload; without an answer in ``timeout_s`` (no worker yet, a worker restarting, a lost
 reply), or with a transient refusal (``overloaded``, ``internal_error``), it is sent again
-after a growing pause, up to ``retries`` more times. The worker remembers every trip it
+after a growing pause, up to ``retries`` more times. The query goes at zenoh priority
+``URGENT``, ahead of the unacknowledged trip batches on the same links, and the worker
+queues it in its own lane (``worker.ingest``). The worker remembers every trip it
 accepted, so a repeat is answered ``duplicate``: the effect is exactly once.
 """
 
@@ -20,7 +22,7 @@ from egcvmap_stream.codec import IngestStatus
 from egcvmap_stream.domain import TripBatch
 from egcvmap_stream.errors import InvalidMessage
 from egcvmap_stream.keyexpr import ingest_key
-from egcvmap_stream.transport.queries import get_replies
+from egcvmap_stream.transport.queries import URGENT, get_replies
 
 log = logging.getLogger(__name__)
 
@@ -60,7 +62,7 @@ def ingest_batch(session: zenoh.Session, batch: TripBatch, payload: bytes, retri
     status: IngestStatus | None = None
     pause = backoff_s
     for attempt in range(1, retries + 2):
-        result = get_replies(session, key, timeout_s, payload=payload)
+        result = get_replies(session, key, timeout_s, payload=payload, priority=URGENT)
         status, reason, detail = None, NO_REPLY, "; ".join(result.errors) or "no worker answered"
         for reply in result.replies:
             try:

@@ -36,9 +36,16 @@ class QueryResult:
     errors: tuple[str, ...]
 
 
+#: The priority of queries that must get through while data floods the same links
+#: (acknowledged ingestion, worker metrics): zenoh sends higher priorities first on every
+#: hop, and a reply travels at its query's priority.
+URGENT = zenoh.Priority.DATA_HIGH
+
+
 def get_replies(session: zenoh.Session, selector: str, timeout_s: float,
-                payload: bytes | None = None) -> QueryResult:
-    """Query ``selector`` and collect every reply until all answered or ``timeout_s``."""
+                payload: bytes | None = None, priority: zenoh.Priority | None = None) -> QueryResult:
+    """Query ``selector`` and collect every reply until all answered or ``timeout_s``
+    (``priority``: zenoh's, ``zenoh.Priority.DATA`` by default)."""
     replies: list[ReplyMessage] = []
     errors: list[str] = []
     handler = session.get(
@@ -48,6 +55,7 @@ def get_replies(session: zenoh.Session, selector: str, timeout_s: float,
         target=zenoh.QueryTarget.ALL,
         congestion_control=zenoh.CongestionControl.BLOCK,
         payload=payload,
+        priority=priority if priority is not None else zenoh.Priority.DATA,
     )
     for reply in handler:
         if reply.ok is not None:

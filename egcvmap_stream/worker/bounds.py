@@ -3,22 +3,23 @@
 * ``HeldTrips``: the trips in every tile's window, as bytes of their stored (canonical)
   encoding, and the number of tiles; a batch that would pass ``WorkerConfig.max_tiles``,
   ``max_stored_batch_bytes`` or ``max_held_bytes`` is refused before the updater sees it.
-* ``Refusals``: payloads the inbox refused (``overloaded``) wait here, as a few small values
-  each (never the payload), for the loop to report them one by one; at most
-  ``max_refusal_reports`` of them, beyond which they are only counted.
+* ``Refusals``: payloads the inbox refused (``overloaded``) are counted here per key and
+  sender (never the payload kept) until the loop reports them, one report per key and
+  sender with its count; at most ``max_refusal_reports`` entries, beyond which one entry
+  counts the rest.
 """
 
 from __future__ import annotations
 
 import sys
 import threading
-from collections import deque
 from collections.abc import Iterable
 from dataclasses import dataclass
 
 from egcvmap_stream import codec
 from egcvmap_stream.domain import TripKey
 from egcvmap_stream.errors import InvalidMessage
+from egcvmap_stream.keyexpr import PREFIX
 from egcvmap_stream.worker.config import WorkerConfig
 
 OVERLOADED = "overloaded"
@@ -26,6 +27,8 @@ TOO_LARGE = "payload_too_large"
 #: Bytes of a refused payload read for its vehicle and trip ids (they come first in a batch
 #: the codec writes; a padded payload is not read further).
 _IDENTITY_PREFIX_BYTES = 4096
+#: The key of the report counting refusals beyond ``max_refusal_reports`` keys and senders.
+OVERFLOW_KEY = f"{PREFIX}/trips/**"
 
 
 class HeldTrips:
@@ -58,39 +61,56 @@ class HeldTrips:
         self._sizes[tile] = kept
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class Refusal:
-    """One payload the inbox refused: its key, receive time and (best effort) identity."""
+    """Payloads the inbox refused on one key from one sender since the last report: the first
+    one's receive time and trip, and how many."""
 
     key: str
-    received_at_ns: int
     vehicle_id: str | None
+    received_at_ns: int
     trip_id: str | None
+    count: int = 0
 
 
 class Refusals:
-    """Refused payloads waiting to be reported; filled from zenoh's threads, drained by the loop."""
+    """Refused payloads waiting to be reported, one entry per key and sender; filled from
+    zenoh's threads, drained by the loop (one report per entry and turn, with its count).
+
+    Memory is bounded whatever the flood: at most ``capacity`` entries; refusals for further
+    keys or senders are counted on one entry for every trip key (``OVERFLOW_KEY``), so each
+    refused payload is still counted in some report.
+    """
 
     def __init__(self, capacity: int) -> None:
-        self._items: deque[Refusal] = deque()
+        self._entries: dict[tuple[str, str | None], Refusal] = {}
+        self._overflow: Refusal | None = None
         self._capacity = capacity
         self._lock = threading.Lock()
-        self.dropped = 0
 
     def add(self, key: str, payload: bytes, received_at_ns: int) -> None:
-        """Remember one refusal (never raises, never waits beyond a lock)."""
+        """Count one refusal (never raises, never waits beyond a lock)."""
         try:
             vehicle_id, trip_id = codec.peek_identity(payload[:_IDENTITY_PREFIX_BYTES])
         except Exception:  # identity is best effort on a payload not even decoded
             vehicle_id = trip_id = None
         with self._lock:
-            if len(self._items) >= self._capacity:
-                self.dropped += 1
-                return
-            self._items.append(Refusal(sys.intern(key), received_at_ns, vehicle_id, trip_id))
+            entry = self._entries.get((key, vehicle_id))
+            if entry is None:
+                if len(self._entries) < self._capacity:
+                    entry = Refusal(sys.intern(key), vehicle_id, received_at_ns, trip_id)
+                    self._entries[(entry.key, vehicle_id)] = entry
+                else:
+                    if self._overflow is None:
+                        self._overflow = Refusal(OVERFLOW_KEY, None, received_at_ns, None)
+                    entry = self._overflow
+            entry.count += 1
 
     def take(self) -> list[Refusal]:
         with self._lock:
-            items = list(self._items)
-            self._items.clear()
+            items = list(self._entries.values())
+            if self._overflow is not None:
+                items.append(self._overflow)
+            self._entries = {}
+            self._overflow = None
         return items

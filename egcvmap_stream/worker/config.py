@@ -17,9 +17,13 @@ class WorkerConfig:
     digits (``tiles``: a shard), so one busy region can be split among workers (empty:
     every region); they must be disjoint (none inside another). ``queue_capacity`` and
     ``queue_max_bytes``: trip payloads (and their bytes) waiting for the loop; beyond either,
-    a payload is refused at once with reason ``overloaded`` (counted, and error-reported up to
-    ``max_refusal_reports`` waiting reports): zenoh's receiving thread never waits, since a
-    blocked callback makes zenoh close the senders' transports.
+    or beyond its tile's fair share of them, a payload is refused at once with reason
+    ``overloaded`` (counted and error-reported, one report per key and sender and loop turn
+    with a count, for up to ``max_refusal_reports`` keys and senders at once, the rest on one
+    report): zenoh's receiving thread never waits, since a blocked callback makes zenoh close
+    the senders' transports. ``ingest_queue_capacity`` and ``ingest_queue_max_bytes``: the
+    same for acknowledged batches, in a lane of their own that the loop takes first, so a
+    flood of unacknowledged puts does not shut acknowledged vehicles out.
     ``max_tiles``: tiles held at most (a batch for another tile is ``overloaded``);
     ``max_stored_batch_bytes``: the stored (canonical) encoding of one admitted batch, its
     unknown fields left out (``payload_too_large`` beyond); ``max_held_bytes``: stored bytes
@@ -34,7 +38,9 @@ class WorkerConfig:
     regions: tuple[str, ...] = ()
     queue_capacity: int = 10_000
     queue_max_bytes: int = 64 << 20
-    max_refusal_reports: int = 1_000_000
+    ingest_queue_capacity: int = 1_000
+    ingest_queue_max_bytes: int = 16 << 20
+    max_refusal_reports: int = 100_000
     max_tiles: int = 10_000
     max_stored_batch_bytes: int = 256 << 10
     max_held_bytes: int = 128 << 20
@@ -54,8 +60,8 @@ class WorkerConfig:
                                      reason="invalid_config")
         if self.queue_capacity < 1:
             raise ValueError("queue_capacity must be >= 1")
-        for name in ("queue_max_bytes", "max_refusal_reports", "max_tiles", "max_stored_batch_bytes",
-                     "max_held_bytes"):
+        for name in ("queue_max_bytes", "ingest_queue_capacity", "ingest_queue_max_bytes", "max_refusal_reports",
+                     "max_tiles", "max_stored_batch_bytes", "max_held_bytes"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1")
         if self.fusion_threads < 1:

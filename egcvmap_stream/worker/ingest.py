@@ -10,11 +10,12 @@ A vehicle sends a trip batch as a query's payload; the worker answers with an
 * ``rejected``: any other reason code (``invalid_message``, ``rate_limited``,
   ``overloaded``...); retrying the same payload will not help.
 
-The zenoh callback only enqueues an ``IngestRequest`` into the worker loop's inbox, in
-the same lane and order as the subscribed trip batches. The loop handles it like any
-trip batch (a refusal is also an error report), then answers (after the commit that made
-it durable) and finalises the query; a full inbox answers ``rejected``/``overloaded`` at
-once.
+The zenoh callback only enqueues an ``IngestRequest`` into the worker loop's inbox, in a
+lane of its own (``WorkerConfig.ingest_queue_capacity``) that the loop takes before the
+subscribed trip batches: a flood of unacknowledged puts does not shut acknowledged
+vehicles out. The loop handles it like any trip batch (a refusal is also an error
+report), then answers (after the commit that made it durable) and finalises the query; a
+full lane answers ``rejected``/``overloaded`` at once.
 """
 
 from __future__ import annotations

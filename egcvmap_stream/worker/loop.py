@@ -122,8 +122,9 @@ class WorkerLoop:
         self.fuser = fuser
         self.metrics = metrics or WorkerMetrics()
         self.history = history or PublishedHistory(config.history_diffs)
-        self.inbox: BoundedInbox[Received, _FusionDone] = BoundedInbox(config.queue_capacity,
-                                                                       config.queue_max_bytes)
+        self.inbox: BoundedInbox[Received, _FusionDone] = BoundedInbox(
+            config.queue_capacity, config.queue_max_bytes, config.ingest_queue_capacity,
+            config.ingest_queue_max_bytes)
         self._outbox = outbox
         self._clock = clock or SystemClock()
         self._recorder = recorder or NullRecorder()
@@ -154,7 +155,9 @@ class WorkerLoop:
     def offer(self, received: Received) -> bool:
         """Hand a trip payload to the loop (from zenoh's callback thread); never raises or waits."""
         self.metrics.count("received")
-        if self.inbox.offer(received, len(received.payload)):
+        # Each tile key gets its fair share of the inbox; acknowledged batches their own lane.
+        if self.inbox.offer(received, len(received.payload), key=received.key,
+                            priority=isinstance(received, IngestRequest)):
             return True
         self.metrics.reject(OVERLOADED)
         self._refused.add(received.key, received.payload, received.received_at_ns)
@@ -375,11 +378,11 @@ class WorkerLoop:
     def _report_refused(self) -> None:
         now_ns = self._clock.now_ns()
         for r in self._refused.take():
-            report = ErrorReport(r.key, OVERLOADED, "the worker's queue was full; payload not processed",
-                                 r.received_at_ns, r.vehicle_id, r.trip_id)
+            detail = ("the worker's queue was full; payload not processed" if r.count == 1 else
+                      f"the worker's queue was full; {r.count} payloads not processed (the first: trip {r.trip_id})")
+            report = ErrorReport(r.key, OVERLOADED, detail, r.received_at_ns, r.vehicle_id, r.trip_id, r.count)
             self._emit(self._errors_key_for(r.key), codec.encode_error_report(report), ERROR_KIND, now_ns)
             self.metrics.count("error_reports")
-        self.metrics.gauge("error_reports_dropped", self._refused.dropped)
 
     def _errors_key_for(self, key: str) -> str:
         chunks = key.split("/")
