@@ -7,8 +7,9 @@ in this process sends acknowledged batches to its own tile, one after another. A
 here counts the error reports on every error key by reason, with the trips they name.
 Once the worker has drained, prints:
 
-* sent (all publishers), received and accepted (worker metrics), reported (distinct trips
-  named by error reports, by reason), and ``sent - accepted - reported`` (0: nothing lost);
+* sent (all publishers), received and accepted (worker metrics), reported (payloads counted
+  by error reports, by reason: an ``overloaded`` report counts the refusals of one sender on
+  one key in one worker turn), and ``sent - accepted - reported`` (0: nothing lost);
 * acknowledged batches: delivered / tried, and the reasons of the others;
 * whether a metrics query was answered during the flood, and the worker's peak RSS.
 
@@ -33,7 +34,7 @@ from egcvmap_stream.domain import ElementClass, MapElement, TripBatch
 from egcvmap_stream.keyexpr import PREFIX, ingest_key, metrics_key, trips_key
 from egcvmap_stream.tiles import TileFrame, quadkey_to_tile_xy, tile_of, tile_xy_to_quadkey
 from egcvmap_stream.transport.publishers import declare_reliable_publisher, wait_matching
-from egcvmap_stream.transport.queries import get_replies, wait_queryable
+from egcvmap_stream.transport.queries import URGENT, get_replies, wait_queryable
 from egcvmap_stream.transport.session import (
     ANY_LOOPBACK_PORT,
     SessionConfig,
@@ -84,7 +85,7 @@ def publish(endpoint: str, index: int, tiles: list[str], seconds: float, start_a
 
 
 def metrics(session, timeout_s: float = 5.0) -> dict | None:  # type: ignore[no-untyped-def,type-arg]
-    replies = get_replies(session, metrics_key(WORKER), timeout_s=timeout_s).replies
+    replies = get_replies(session, metrics_key(WORKER), timeout_s=timeout_s, priority=URGENT).replies
     return msgpack.unpackb(replies[0].payload) if replies else None
 
 
@@ -105,13 +106,15 @@ def main() -> None:
     x, y, _ = quadkey_to_tile_xy(BASE)
     tiles = [tile_xy_to_quadkey(x + i, y) for i in range(args.tiles)]
     ack_tile = tile_xy_to_quadkey(x, y + 1)
-    by_reason: dict[str, set[tuple[str | None, str | None]]] = {}
+    by_reason: dict[str, Counter[bool]] = {}  # reason -> payloads counted, flood's (True) or not
     lock = threading.Lock()
+    reports_seen = [0]
 
     def on_report(sample) -> None:  # type: ignore[no-untyped-def]
         r = codec.decode_error_report(sample.payload.to_bytes())
         with lock:
-            by_reason.setdefault(r.reason, set()).add((r.vehicle_id, r.trip_id))
+            reports_seen[0] += 1
+            by_reason.setdefault(r.reason, Counter())[(r.vehicle_id or "").startswith("pub")] += r.count
 
     ctx = multiprocessing.get_context("spawn")
     with open_session(SessionConfig.router(listen=[ANY_LOOPBACK_PORT])) as router:
@@ -162,7 +165,7 @@ def main() -> None:
                     m = metrics(observer, timeout_s=10.0) or {}
                     c, g = m.get("counters", {}), m.get("gauges", {})
                     with lock:
-                        reported = sum(len(v) for v in by_reason.values())
+                        reported = sum(sum(v.values()) for v in by_reason.values())
                         print(f"  received {c.get('received')}, accepted {c.get('accepted')}, "
                           f"reported {reported}, queued {g.get('queue_depth')}", flush=True)
                     if m:
@@ -179,15 +182,14 @@ def main() -> None:
             acked_tries = len(acks)
             ack_accepted = c.get("ingest_accepted", 0)
             with lock:  # the flood's trips only (the acknowledged vehicle's are answered, too)
-                reasons = Counter({k: sum(1 for vehicle, _ in v if (vehicle or "").startswith("pub"))
-                                   for k, v in by_reason.items()})
+                reasons = Counter({k: v[True] for k, v in by_reason.items()})
             flood_reported = sum(reasons.values())
             flood_accepted = c.get("accepted", 0) - ack_accepted
             print(f"{args.publishers} publishers x {args.seconds:.0f} s on {args.tiles} tiles (BLOCK puts)")
             print(f"  sent {sent}, worker received {c.get('received', 0) - acked_tries}, "
                   f"accepted {flood_accepted}, reported {flood_reported} ({dict(reasons)})")
             print(f"  sent - accepted - reported = {sent - flood_accepted - flood_reported}; "
-                  f"error reports dropped: {final['gauges'].get('error_reports_dropped', 0)}")
+                  f"error reports received {reports_seen[0]}")
             failed = Counter(str(reason) for ok, reason in acks if not ok)
             print(f"  acknowledged: {acked_ok}/{acked_tries} delivered; "
                   f"not delivered: {dict(failed) or 'none'}")
