@@ -10,7 +10,7 @@ import pytest
 from baseline_scenes import road_scene
 
 from egcvmap_stream.cli import build_parser, main
-from egcvmap_stream.commands.options import endpoint, tile_grid
+from egcvmap_stream.commands.options import byte_size, endpoint, tile_grid
 from egcvmap_stream.datasets import write_scene
 
 
@@ -152,6 +152,39 @@ def test_worker_names_the_region_option(capsys) -> None:
                  "012301230123"]) == 2
     line = capsys.readouterr().err.strip()
     assert line.startswith("egcvmap worker: --region: ") and "inside" in line, line
+
+
+#: The worker's bound options and the ``WorkerConfig`` field each sets.
+BOUND_OPTIONS = {
+    "--queue-capacity": "queue_capacity", "--queue-max-bytes": "queue_max_bytes",
+    "--ingest-queue-capacity": "ingest_queue_capacity", "--ingest-queue-max-bytes": "ingest_queue_max_bytes",
+    "--max-tiles": "max_tiles", "--max-stored-batch-bytes": "max_stored_batch_bytes",
+    "--max-held-bytes": "max_held_bytes", "--max-refusal-reports": "max_refusal_reports",
+}
+
+
+@pytest.mark.parametrize("option", sorted(BOUND_OPTIONS))
+@pytest.mark.parametrize(("value", "reason"), [("0", "at least 1"), ("-5", "at least 1"), ("lots", "expected"),
+                                               ("1.5", "expected"), ("", "expected")])
+def test_a_bad_worker_bound_names_its_option(option: str, value: str, reason: str, capsys) -> None:
+    line = refused(["worker", "--listen", "tcp/127.0.0.1:0", option, value], capsys)
+    assert f"argument {option}:" in line and reason in line, line
+
+
+def test_worker_bounds_default_to_the_configuration_and_take_byte_units() -> None:
+    from egcvmap_stream.worker.config import WorkerConfig
+
+    worker = subcommands()["worker"]
+    defaults = vars(worker.parse_args([]))
+    fields = WorkerConfig.__dataclass_fields__
+    for option, field in BOUND_OPTIONS.items():
+        assert defaults[option[2:].replace("-", "_")] == fields[field].default, option
+    given = vars(worker.parse_args(["--queue-max-bytes", "3MiB", "--max-held-bytes", "2G",
+                                    "--max-stored-batch-bytes", "512k", "--ingest-queue-max-bytes", "4096"]))
+    assert (given["queue_max_bytes"], given["max_held_bytes"], given["max_stored_batch_bytes"],
+            given["ingest_queue_max_bytes"]) == (3 << 20, 2 << 30, 512 << 10, 4096)
+    with pytest.raises(argparse.ArgumentTypeError, match="byte count"):
+        byte_size("3 parsecs")
 
 
 def subcommands() -> dict[str, argparse.ArgumentParser]:

@@ -141,6 +141,7 @@ error_reports = st.builds(
     received_at_ns=times,
     vehicle_id=st.none() | ids,
     trip_id=st.none() | ids,
+    count=st.integers(1, limits.MAX_INT64),
 )
 
 
@@ -541,6 +542,20 @@ def test_encoders_refuse_what_decoders_would_reject() -> None:
     report = ErrorReport("k" * 1000, "invalid_message", "d" * 10_000, 5)
     decoded = codec.decode_error_report(codec.encode_error_report(report))
     assert len(decoded.key) == limits.MAX_KEY_LENGTH and len(decoded.detail) == limits.MAX_DETAIL_LENGTH
+
+
+def test_an_error_report_counts_one_payload_unless_it_says_more() -> None:
+    one = ErrorReport("k", "overloaded", "d", 5)
+    assert b"count" not in codec.encode_error_report(one)  # as written before the field existed
+    assert codec.decode_error_report(codec.encode_error_report(one)).count == 1
+    many = codec.encode_error_report(ErrorReport("k", "overloaded", "d", 5, count=7))
+    assert codec.decode_error_report(many).count == 7
+    for bad in (0, -1, 1.5, True, "3"):
+        fields = {**msgpack.unpackb(many), "count": bad}
+        with pytest.raises(InvalidMessage, match="count"):
+            codec.decode_error_report(msgpack.packb(fields))
+    with pytest.raises(InvalidMessage, match="count"):
+        codec.encode_error_report(ErrorReport("k", "overloaded", "d", 5, count=0))
 
 
 # ---------------------------------------------------------------------------- hostile bytes

@@ -177,6 +177,35 @@ def test_bounded_inbox_refuses_at_once_beyond_its_bytes() -> None:
     assert inbox.drain(0.0)[1] == ["b", "empty", "c"] and inbox.queued_bytes == 0
 
 
+def test_a_key_holds_at_most_its_fair_share_and_a_new_key_always_finds_room() -> None:
+    inbox: BoundedInbox[str, int] = BoundedInbox(capacity=12, max_bytes=1 << 20)
+    flooded = [inbox.offer(f"f{i}", 1, key="flood") for i in range(12)]
+    assert flooded == [True] * 6 + [False] * 6  # one key alone: 12 // (1 + 1)
+    assert inbox.offer("h0", 1, key="honest")  # nothing queued for it: taken
+    assert not inbox.offer("f12", 1, key="flood")  # two keys now: 12 // 3 = 4, it holds 6
+    assert [inbox.offer(f"h{i}", 1, key="honest") for i in range(1, 5)] == [True, True, True, False]
+    assert inbox.drain(0.0)[1] == [f"f{i}" for i in range(6)] + [f"h{i}" for i in range(4)]
+    # Bytes too: one key holds at most max_bytes // (keys + 1).
+    by_bytes: BoundedInbox[str, int] = BoundedInbox(capacity=100, max_bytes=900)
+    assert [by_bytes.offer(f"b{i}", 200, key="big") for i in range(3)] == [True, True, False]
+    assert by_bytes.offer("s", 300, key="small") and not by_bytes.offer("b3", 1, key="big")
+    assert by_bytes.offer("unkeyed", 200)  # no key: only the bounds apply (900 bytes now)
+    assert not by_bytes.offer("unkeyed2", 1)
+
+
+def test_the_priority_lane_has_its_own_room_and_is_drained_first() -> None:
+    inbox: BoundedInbox[str, int] = BoundedInbox(capacity=2, max_bytes=100, priority_capacity=2,
+                                                 priority_max_bytes=100)
+    assert inbox.offer("a", 10) and inbox.offer("b", 10) and not inbox.offer("c", 10)
+    assert inbox.offer("p1", 60, priority=True) and not inbox.offer("p2", 60, priority=True)
+    assert inbox.offer("p2", 40, priority=True) and not inbox.offer("p3", 0, priority=True)
+    assert inbox.depth() == 4 and inbox.queued_bytes == 120
+    assert inbox.drain(0.0, max_items=3)[1] == ["p1", "p2", "a"]
+    assert inbox.drain(0.0)[1] == ["b"] and inbox.queued_bytes == 0
+    plain: BoundedInbox[str, int] = BoundedInbox(capacity=1)  # no priority lane: one queue
+    assert plain.offer("x", priority=True) and not plain.offer("y")
+
+
 def test_documented_router_chain_configs_parse() -> None:
     import zenoh
 

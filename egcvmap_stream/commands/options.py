@@ -79,6 +79,23 @@ def non_negative_float(text: str) -> float:
     return value
 
 
+_BYTE_UNITS = {"": 1, "k": 1 << 10, "kib": 1 << 10, "m": 1 << 20, "mib": 1 << 20, "g": 1 << 30, "gib": 1 << 30}
+_BYTE_SIZE = re.compile(r"([+-]?[0-9]+)\s*([A-Za-z]*)")
+
+
+def byte_size(text: str) -> int:
+    """A positive number of bytes: ``N``, or ``N`` with ``K``/``KiB``, ``M``/``MiB``, ``G``/``GiB``
+    (powers of 1024)."""
+    match = _BYTE_SIZE.fullmatch(text.strip())
+    unit = _BYTE_UNITS.get(match[2].lower()) if match else None
+    if match is None or unit is None:
+        raise argparse.ArgumentTypeError(f"expected a byte count such as 65536, 256KiB or 64MiB, got {text!r}")
+    value = int(match[1]) * unit
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1 byte, got {text!r}")
+    return value
+
+
 def tile_grid(text: str) -> tuple[int, int]:
     """A district size in z19 tiles: ``N`` (N x N) or ``WxH``."""
     parts = text.lower().split("x")

@@ -23,6 +23,7 @@ if TYPE_CHECKING:
     from egcvmap_stream.updater import UpdaterConfig
     from egcvmap_stream.worker.config import WorkerConfig
 
+from egcvmap_stream.commands.options import byte_size, positive_int
 from egcvmap_stream.commands.session_flags import add_session_flags, open_flagged_session
 
 
@@ -47,8 +48,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--window-trips", type=int, default=10, help="trips per tile window")
     parser.add_argument("--debounce-ms", type=float, default=500.0, help="quiet period before fusing")
     parser.add_argument("--max-pending-trips", type=int, default=5, help="fuse at once after this many")
-    parser.add_argument("--queue-capacity", type=int, default=10_000, help="trip payloads queued at most")
-    parser.add_argument("--fusion-threads", type=int, default=1, help="tiles fused at once")
+    add_bound_flags(parser)
+    parser.add_argument("--fusion-threads", type=positive_int, default=1, help="tiles fused at once")
     parser.add_argument("--metrics-interval", type=float, default=10.0, metavar="S",
                         help="print a metrics line every S seconds when the figures changed (0: never)")
     parser.add_argument("--state-dir", default=None, metavar="DIR",
@@ -78,6 +79,29 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--record", default=None, metavar="FILE.mcap",
                         help="record the worker's inputs and outputs to MCAP")
     parser.set_defaults(func=run)
+
+
+def add_bound_flags(parser: argparse.ArgumentParser) -> None:
+    """What the worker holds for senders at most (``WorkerConfig``; docs/SECURITY.md): the
+    defaults keep one worker under 1 GiB resident whatever senders send."""
+    bounds = parser.add_argument_group("bounds (beyond one: refused as overloaded or payload_too_large)")
+    bounds.add_argument("--queue-capacity", type=positive_int, default=10_000, metavar="N",
+                        help="unacknowledged trip payloads queued at most (a tile at most its fair share)")
+    bounds.add_argument("--queue-max-bytes", type=byte_size, default=64 << 20, metavar="BYTES",
+                        help="bytes of those payloads queued at most (e.g. 64MiB)")
+    bounds.add_argument("--ingest-queue-capacity", type=positive_int, default=1_000, metavar="N",
+                        help="acknowledged batches queued at most (their own lane, taken first)")
+    bounds.add_argument("--ingest-queue-max-bytes", type=byte_size, default=16 << 20, metavar="BYTES",
+                        help="bytes of acknowledged batches queued at most")
+    bounds.add_argument("--max-tiles", type=positive_int, default=10_000, metavar="N",
+                        help="tiles held at most (a batch for one more is refused)")
+    bounds.add_argument("--max-stored-batch-bytes", type=byte_size, default=256 << 10, metavar="BYTES",
+                        help="one batch's stored (canonical) encoding at most, unknown fields left out")
+    bounds.add_argument("--max-held-bytes", type=byte_size, default=128 << 20, metavar="BYTES",
+                        help="stored bytes of every window's trips together at most")
+    bounds.add_argument("--max-refusal-reports", type=positive_int, default=100_000, metavar="N",
+                        help="keys and senders whose overload refusals are reported each apart per "
+                        "worker turn (the rest: on one report)")
 
 
 def default_worker_id() -> str:
@@ -121,6 +145,13 @@ def run(args: argparse.Namespace) -> int:
             worker_id=args.worker_id or default_worker_id(),
             regions=tuple(args.region),
             queue_capacity=args.queue_capacity,
+            queue_max_bytes=args.queue_max_bytes,
+            ingest_queue_capacity=args.ingest_queue_capacity,
+            ingest_queue_max_bytes=args.ingest_queue_max_bytes,
+            max_tiles=args.max_tiles,
+            max_stored_batch_bytes=args.max_stored_batch_bytes,
+            max_held_bytes=args.max_held_bytes,
+            max_refusal_reports=args.max_refusal_reports,
             fusion_threads=args.fusion_threads,
             metrics_interval_s=0.0,
         )
