@@ -13,7 +13,7 @@ Once the worker has drained, prints:
 * acknowledged batches: delivered / tried, and the reasons of the others;
 * whether a metrics query was answered during the flood, and the worker's peak RSS.
 
-    .venv/bin/python bench/bench_flood.py [--seconds 20] [--publishers 3] [--tiles 20]
+    .venv/bin/python bench/bench_flood.py [--seconds 20] [--publishers 3] [--tiles 20] [--drain-s 600]
 """
 
 from __future__ import annotations
@@ -102,6 +102,7 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=20.0)
     parser.add_argument("--publishers", type=int, default=3)
     parser.add_argument("--tiles", type=int, default=20)
+    parser.add_argument("--drain-s", type=float, default=600.0, help="longest wait for the worker to drain")
     args = parser.parse_args()
     x, y, _ = quadkey_to_tile_xy(BASE)
     tiles = [tile_xy_to_quadkey(x + i, y) for i in range(args.tiles)]
@@ -160,7 +161,7 @@ def main() -> None:
                 acker.join()
                 print(f"flood over: {sent} sent; waiting for the worker to drain", flush=True)
                 final: dict = {}  # type: ignore[type-arg]
-                give_up = time.monotonic() + 240.0
+                give_up = time.monotonic() + args.drain_s
                 while time.monotonic() < give_up:  # drained: nothing queued, every refusal reported
                     m = metrics(observer, timeout_s=10.0) or {}
                     c, g = m.get("counters", {}), m.get("gauges", {})

@@ -12,6 +12,13 @@ outbox only counts what it is given. Kinds:
 * ``long-line``: a valid batch plus a lane divider from lon -179.9 to 179.9.
 
     .venv/bin/python bench/bench_hostile_memory.py [--payloads 10000] [--max-tiles 1000]
+
+``--worst``: first the worst a sender can make the worker hold under the default bounds:
+one small valid batch on each of ``max_tiles`` tiles, then valid batches of about
+``max_stored_batch_bytes`` stored (500 elements) on those tiles until ``max_held_bytes`` refuses,
+then the inbox filled (unacknowledged lane and acknowledged lane, payloads just under
+1 MiB) and ``max_refusal_reports`` distinct senders refused at once; then the hostile cycle.
+Prints the process's peak resident memory (``VmHWM``) after each phase.
 """
 
 from __future__ import annotations
@@ -33,18 +40,114 @@ from egcvmap_stream.tiles import TileFrame, quadkey_to_tile_xy, tile_of, tile_xy
 from egcvmap_stream.transport.subscribers import Received
 from egcvmap_stream.updater import TriggerConfig, UpdaterConfig
 from egcvmap_stream.worker.config import WorkerConfig
+from egcvmap_stream.worker.ingest import IngestRequest
 from egcvmap_stream.worker.loop import WorkerLoop
 
 BASE = tile_of(11.5755, 48.1372)
 KINDS = ("garbage", "ext", "padded", "oversized", "new-tile", "long-line")
 
 
-def rss_mib() -> float:
+def rss_mib(field: str = "VmRSS") -> float:
     with open("/proc/self/status") as f:
         for line in f:
-            if line.startswith("VmRSS:"):
+            if line.startswith(field + ":"):
                 return int(line.split()[1]) / 1024
-    raise KeyError("VmRSS")
+    raise KeyError(field)
+
+
+def largest_batch(tile: str, vehicle: str, trip: str, captured_ns: int, stored_max: int) -> TripBatch:
+    """A valid batch of 500 lane dividers inside ``tile`` whose encoding is at most
+    ``stored_max`` bytes, with as many points per element as fit."""
+    frame = TileFrame(tile)
+    rng = np.random.default_rng(len(trip))
+
+    def make(points: int) -> TripBatch:
+        xs = np.linspace(-20.0, 20.0, points)
+        elements = tuple(MapElement(ElementClass.LANE_DIVIDER, frame.to_lonlat(
+            np.column_stack([xs, np.full(points, -20.0 + 40.0 * k / 500)])
+            + rng.normal(0, 0.01, (points, 2))))
+            for k in range(500))
+        return TripBatch(vehicle, trip, tile, captured_ns, elements)
+
+    low, high = 2, 1000
+    while low < high:  # the most points per element whose batch still fits
+        mid = (low + high + 1) // 2
+        if len(codec.encode_trip_batch(make(mid))) <= stored_max:
+            low = mid
+        else:
+            high = mid - 1
+    return make(low)
+
+
+def worst_sender(loop: WorkerLoop, clock: FakeClock, now_ns: int, rng: np.random.Generator) -> list[str]:
+    """Fill every bound of ``loop``'s configuration as a sender can; returns a line per phase."""
+    config = loop.config
+    x, y, _ = quadkey_to_tile_xy(BASE)
+    tiles = [tile_xy_to_quadkey(x + i % 100, y + 10 + i // 100) for i in range(config.max_tiles)]
+    lines = []
+
+    def drain() -> None:
+        while not loop.idle():
+            clock.advance(1_000_000_000)
+            loop.step()
+
+    def phase(name: str) -> None:
+        c = loop.metrics.snapshot()["counters"]
+        g = loop.metrics.snapshot()["gauges"]
+        lines.append(f"  {name}: RSS {rss_mib():.0f} MiB, peak {rss_mib('VmHWM'):.0f} MiB; tiles "
+                     f"{len(loop.tiles())}, held trip bytes {g.get('held_trip_bytes', 0) / 2**20:.1f} MiB, "
+                     f"accepted {c.get('accepted', 0)}, overloaded {c.get('rejected.overloaded', 0)}")
+
+    for i, tile in enumerate(tiles):
+        clock.advance(1_000_000)
+        loop.offer(Received(trips_key(tile), codec.encode_trip_batch(batch(tile, f"w{i}", "s0", now_ns, rng)),
+                            None, clock.now_ns()))
+        if i % 64 == 63:
+            loop.step()
+    drain()
+    phase(f"one small batch on each of {len(tiles)} tiles")
+    template = largest_batch(tiles[0], "big", "b0", now_ns, config.max_stored_batch_bytes)
+    big = len(codec.encode_trip_batch(template))
+    refused_before = loop.metrics.counter("rejected.overloaded")
+    k = 0
+    while loop.metrics.counter("rejected.overloaded") - refused_before < 20:
+        tile = tiles[k % len(tiles)]
+        b = dataclasses.replace(template, tile=tile, trip_id=f"b{k}", elements=tuple(
+            e.with_points(TileFrame(tile).to_lonlat(TileFrame(tiles[0]).to_local(e.points)))
+            for e in template.elements))
+        clock.advance(1_000_000)
+        loop.offer(Received(trips_key(tile), codec.encode_trip_batch(b), None, clock.now_ns()))
+        k += 1
+        if k % 8 == 0:
+            drain()
+    drain()
+    phase(f"{k} batches of {big / 1024:.0f} KiB stored until max_held_bytes refused")
+    message = msgpack.unpackb(codec.encode_trip_batch(template))
+    message["padding"] = "p" * 60_000
+    padded = msgpack.packb(message)
+    filler = padded + b"\0" * (codec.MAX_PAYLOAD_BYTES - 1 - len(padded))  # refused when read: it waits
+    queued = acked = 0
+    for tile in tiles:
+        if loop.offer(Received(trips_key(tile), filler, None, clock.now_ns())):
+            queued += 1
+        elif loop.inbox.queued_bytes + len(filler) > config.queue_max_bytes:
+            break
+    for tile in tiles:
+        if loop.offer(IngestRequest(trips_key(tile), filler, None, clock.now_ns())):
+            acked += 1
+        else:
+            break
+    small = batch(tiles[0], "x", "r0", now_ns, rng)
+    for i in range(config.max_refusal_reports + 1000):  # each sender one refusal entry, the rest pooled
+        payload = codec.encode_trip_batch(dataclasses.replace(small, vehicle_id=f"r{i}"))
+        loop.offer(Received(trips_key(tiles[0]), payload, None, clock.now_ns()))
+    phase(f"inbox full ({queued} + {acked} acknowledged payloads of 1 MiB, "
+          f"{loop.inbox.queued_bytes / 2**20:.0f} MiB) and {config.max_refusal_reports + 1000} "
+          "senders refused")
+    loop.step()
+    drain()
+    phase("after the loop took them")
+    return lines
 
 
 class CountingOutbox:
@@ -93,15 +196,19 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--payloads", type=int, default=10_000, help="payloads per half")
     parser.add_argument("--max-tiles", type=int, default=1000)
+    parser.add_argument("--worst", action="store_true", help="fill every default bound first (see above)")
     args = parser.parse_args()
     logging.disable(logging.WARNING)  # one line per refusal otherwise
     rng = np.random.default_rng(0)
     now_ns = time.time_ns()
     clock = FakeClock(now_ns)
     outbox = CountingOutbox()
-    config = WorkerConfig("hostile", metrics_interval_s=0.0, max_tiles=args.max_tiles)
+    config = WorkerConfig("hostile", metrics_interval_s=0.0,
+                          **({} if args.worst else {"max_tiles": args.max_tiles}))  # type: ignore[arg-type]
     loop = WorkerLoop(config, UpdaterConfig(triggers=TriggerConfig(debounce_ns=0, max_pending_trips=50)),
                       SingleTripFuser(), outbox, clock=clock, inline_fusion=True)
+    start = rss_mib()
+    filled = worst_sender(loop, clock, now_ns, rng) if args.worst else []
     marks = [rss_mib()]
     for half in range(2):
         for j in range(args.payloads):
@@ -118,11 +225,14 @@ def main() -> None:
     c = loop.metrics.snapshot()["counters"]
     g = loop.metrics.snapshot()["gauges"]
     rejected = {k.removeprefix("rejected."): v for k, v in c.items() if k.startswith("rejected.")}
-    print(f"{2 * args.payloads} hostile payloads ({', '.join(KINDS)} in turn), max_tiles {args.max_tiles}")
+    if args.worst:
+        print(f"worst sender under the default bounds (start: RSS {start:.0f} MiB)", *filled, sep="\n")
+    print(f"{2 * args.payloads} hostile payloads ({', '.join(KINDS)} in turn), max_tiles {config.max_tiles}")
     print(f"  RSS MiB: start {marks[0]:.0f}, after the first {args.payloads} {marks[1]:.0f}, after the "
           f"next {args.payloads} {marks[2]:.0f} (second half {marks[2] - marks[1]:+.0f} MiB)")
     print(f"  accepted {c.get('accepted', 0)}, rejected {rejected}; tiles {len(loop.tiles())}, "
           f"held trip bytes {g.get('held_trip_bytes', 0) / 2**20:.1f} MiB, outputs {outbox.sent}")
+    print(f"  peak RSS (VmHWM) {rss_mib('VmHWM'):.0f} MiB")
 
 
 if __name__ == "__main__":

@@ -164,8 +164,8 @@ BOUND_OPTIONS = {
 
 
 @pytest.mark.parametrize("option", sorted(BOUND_OPTIONS))
-@pytest.mark.parametrize(("value", "reason"), [("0", "at least 1"), ("-5", "at least 1"), ("lots", "expected"),
-                                               ("1.5", "expected"), ("", "expected")])
+@pytest.mark.parametrize(("value", "reason"), [("0", "at least 1"), ("-5", "at least 1"),
+                                               ("lots", "expected"), ("1.5", "expected"), ("", "expected")])
 def test_a_bad_worker_bound_names_its_option(option: str, value: str, reason: str, capsys) -> None:
     line = refused(["worker", "--listen", "tcp/127.0.0.1:0", option, value], capsys)
     assert f"argument {option}:" in line and reason in line, line

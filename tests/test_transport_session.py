@@ -202,8 +202,10 @@ def test_the_priority_lane_has_its_own_room_and_is_drained_first() -> None:
     assert inbox.depth() == 4 and inbox.queued_bytes == 120
     assert inbox.drain(0.0, max_items=3)[1] == ["p1", "p2", "a"]
     assert inbox.drain(0.0)[1] == ["b"] and inbox.queued_bytes == 0
+    assert inbox.offer("c", 10) and inbox.offer("p3", 10, priority=True)
+    assert inbox.take_priority() == ["p3"] and inbox.take_priority() == [] and inbox.depth() == 1
     plain: BoundedInbox[str, int] = BoundedInbox(capacity=1)  # no priority lane: one queue
-    assert plain.offer("x", priority=True) and not plain.offer("y")
+    assert plain.offer("x", priority=True) and not plain.offer("y") and plain.take_priority() == []
 
 
 def test_documented_router_chain_configs_parse() -> None:

@@ -18,9 +18,9 @@ from egcvmap_stream.tiles import TileFrame
 from egcvmap_stream.transport.subscribers import Received
 from egcvmap_stream.updater import TriggerConfig, UpdaterConfig, WindowConfig
 from egcvmap_stream.worker.admission import cut_to_tile
+from egcvmap_stream.worker.bounds import OVERFLOW_KEY
 from egcvmap_stream.worker.config import WorkerConfig
 from egcvmap_stream.worker.history import DIFF_KIND, UPDATE_KIND
-from egcvmap_stream.worker.bounds import OVERFLOW_KEY
 from egcvmap_stream.worker.loop import WorkerLoop, check_own_tile, list_outbox, worker_errors_key
 
 CONFIG = UpdaterConfig(window=WindowConfig(max_trips=2, max_age_ns=10**18, max_future_skew_ns=10**18),
@@ -92,7 +92,8 @@ def test_held_bytes_follow_the_windows_and_refuse_beyond_their_bound() -> None:
     assert loop.metrics.snapshot()["gauges"]["held_trip_bytes"] == sizes[0] + sizes[1]
 
 
-def _refusal_reports(sent: list[tuple[str, bytes, str]]) -> list[tuple[str, str, str | None, str | None, int]]:
+def _refusal_reports(sent: list[tuple[str, bytes, str]]
+                     ) -> list[tuple[str, str, str | None, str | None, int]]:
     return [(key, r.key, r.vehicle_id, r.trip_id, r.count) for key, r in
             ((key, codec.decode_error_report(p)) for key, p, kind in sent if kind == "error_report")]
 

@@ -79,7 +79,8 @@ def non_negative_float(text: str) -> float:
     return value
 
 
-_BYTE_UNITS = {"": 1, "k": 1 << 10, "kib": 1 << 10, "m": 1 << 20, "mib": 1 << 20, "g": 1 << 30, "gib": 1 << 30}
+_BYTE_UNITS = {"": 1, "k": 1 << 10, "kib": 1 << 10, "m": 1 << 20, "mib": 1 << 20, "g": 1 << 30,
+               "gib": 1 << 30}
 _BYTE_SIZE = re.compile(r"([+-]?[0-9]+)\s*([A-Za-z]*)")
 
 
@@ -89,7 +90,8 @@ def byte_size(text: str) -> int:
     match = _BYTE_SIZE.fullmatch(text.strip())
     unit = _BYTE_UNITS.get(match[2].lower()) if match else None
     if match is None or unit is None:
-        raise argparse.ArgumentTypeError(f"expected a byte count such as 65536, 256KiB or 64MiB, got {text!r}")
+        raise argparse.ArgumentTypeError(f"expected a byte count such as 65536, 256KiB or 64MiB, "
+                                         f"got {text!r}")
     value = int(match[1]) * unit
     if value < 1:
         raise argparse.ArgumentTypeError(f"must be at least 1 byte, got {text!r}")

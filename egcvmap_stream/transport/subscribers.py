@@ -7,9 +7,9 @@ loop drains.
 
 Overflow policy of the inbox (never silent, never waiting): a *bounded* item is refused
 at once when ``capacity`` items or ``max_bytes`` bytes are queued, or when its key already
-holds its fair share, and the caller learns it (``False``) so it can count and report it. A zenoh callback must not block: a receiving
-thread that waits stalls the whole transport, and zenoh then closes the senders'
-transports (their later puts vanish). *Control* items (results the loop itself asked
+holds its fair share, and the caller learns it (``False``) so it can count and report it.
+A zenoh callback must not block: a receiving thread that waits stalls the whole
+transport, and zenoh then closes the senders' transports (their later puts vanish). *Control* items (results the loop itself asked
 for) are never refused; their number is bounded by their producers (one pending fusion
 per tile).
 """
@@ -168,6 +168,16 @@ class BoundedInbox(Generic[T, C]):
             if taken:
                 self._cond.notify_all()
             return control, taken
+
+    def take_priority(self) -> list[T]:
+        """The priority lane's items now (none without a lane); never waits."""
+        if self._priority is None:
+            return []
+        with self._cond:
+            taken = self._priority.take(len(self._priority.items))
+            if taken:
+                self._cond.notify_all()
+            return taken
 
     def _depth(self) -> int:
         return len(self._lane.items) + (len(self._priority.items) if self._priority else 0)

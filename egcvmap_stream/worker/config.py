@@ -60,8 +60,8 @@ class WorkerConfig:
                                      reason="invalid_config")
         if self.queue_capacity < 1:
             raise ValueError("queue_capacity must be >= 1")
-        for name in ("queue_max_bytes", "ingest_queue_capacity", "ingest_queue_max_bytes", "max_refusal_reports",
-                     "max_tiles", "max_stored_batch_bytes", "max_held_bytes"):
+        for name in ("queue_max_bytes", "ingest_queue_capacity", "ingest_queue_max_bytes",
+                     "max_refusal_reports", "max_tiles", "max_stored_batch_bytes", "max_held_bytes"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1")
         if self.fusion_threads < 1:

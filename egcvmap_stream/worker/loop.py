@@ -73,9 +73,9 @@ STORAGE_FULL_DETAIL = "the worker's storage is full; the trip was not stored, se
 MAX_MODEL_ID_LENGTH = 128
 #: Most trip payloads handled per loop turn, so fusion results are not starved.
 _BATCH = 256
-#: What one turn should take on a live worker (its trips are drawn to fit, from the time a
-#: trip took lately): an acknowledged batch waits for the turn in progress, then its own.
-_TURN_S = 0.1
+#: Trip payloads handled per commit within a turn; between two such chunks the loop takes
+#: the acknowledged batches that came meanwhile, so one waits for a chunk, not a turn.
+_CHUNK = 32
 
 
 class Outbox(Protocol):
@@ -148,8 +148,6 @@ class WorkerLoop:
         self._refused = Refusals(config.max_refusal_reports)
         self._held = HeldTrips(config)
         self._last_metrics_log = time.monotonic()
-        self._trip_s = 0.0  # handling time of one trip lately (live workers only)
-        self._turn_items = _BATCH
         self._duplicates = DuplicateDigest()
         self.model_id = wire_model_id(fuser.model_id)
         if self.model_id != fuser.model_id:
@@ -177,17 +175,17 @@ class WorkerLoop:
     def step(self, max_wait_s: float = 0.0) -> None:
         """One turn: wait (bounded) for input, handle it, start fusions that are due."""
         wait_s = min(max_wait_s, self._seconds_to_next_deadline())
-        control, items = self.inbox.drain(wait_s, max_items=self._turn_items)
+        control, items = self.inbox.drain(wait_s, max_items=_BATCH)
         for done in control:
             try:
                 self._on_fusion_done(done)
             except Exception:  # one tile's failure must not stop the others
                 self.metrics.count("publish_failed")
                 log.exception("tile %s: handling the fusion result failed", done.tile)
-        started = time.perf_counter()
-        self._handle_trips(items)
-        if items and self._executor is not None:  # inline (replay, core tests): turns stay as offered
-            self._pace(len(items), time.perf_counter() - started)
+        for start in range(0, len(items), _CHUNK):
+            if start:
+                self._handle_trips(self.inbox.take_priority())
+            self._handle_trips(items[start:start + _CHUNK])
         self._report_refused()
         self._start_due_fusions(self._clock.now_ns())
         self.metrics.gauge("queue_depth", self.inbox.depth())
@@ -222,11 +220,6 @@ class WorkerLoop:
                 self._reload(tile)
         finally:
             self._answer_ingest(committed)
-
-    def _pace(self, trips: int, seconds: float) -> None:
-        """Size the next turn to take about ``_TURN_S`` (a moving average of the time per trip)."""
-        self._trip_s = 0.8 * self._trip_s + 0.2 * seconds / trips if self._trip_s else seconds / trips
-        self._turn_items = max(1, min(_BATCH, int(_TURN_S / max(self._trip_s, 1e-9))))
 
     def _storage_has_room(self, items: list[Received]) -> bool:
         """While the disk was full: an empty commit first; refuse the turn at once if it fails."""
@@ -392,8 +385,10 @@ class WorkerLoop:
         now_ns = self._clock.now_ns()
         for r in self._refused.take():
             detail = ("the worker's queue was full; payload not processed" if r.count == 1 else
-                      f"the worker's queue was full; {r.count} payloads not processed (the first: trip {r.trip_id})")
-            report = ErrorReport(r.key, OVERLOADED, detail, r.received_at_ns, r.vehicle_id, r.trip_id, r.count)
+                      f"the worker's queue was full; {r.count} payloads not processed "
+                      f"(the first: trip {r.trip_id})")
+            report = ErrorReport(r.key, OVERLOADED, detail, r.received_at_ns, r.vehicle_id, r.trip_id,
+                                 r.count)
             self._emit(self._errors_key_for(r.key), codec.encode_error_report(report), ERROR_KIND, now_ns)
             self.metrics.count("error_reports")
 

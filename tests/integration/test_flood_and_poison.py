@@ -54,7 +54,8 @@ class Reports:
 
     def of_vehicle(self, vehicle_id: str) -> set[tuple[str, str | None]]:
         with self.lock:
-            return {(reason, trip) for reason, trips in self.trips.items() for v, trip in trips if v == vehicle_id}
+            return {(reason, trip) for reason, trips in self.trips.items()
+                    for vehicle, trip in trips if vehicle == vehicle_id}
 
 
 class Flood:
@@ -74,7 +75,8 @@ class Flood:
     def _run(self) -> None:
         while not self._stop.is_set():
             b = self.base[self.sent % len(self.base)]
-            self.publishers[b.tile].put(codec.encode_trip_batch(dataclasses.replace(b, trip_id=f"f{self.sent}")))
+            payload = codec.encode_trip_batch(dataclasses.replace(b, trip_id=f"f{self.sent}"))
+            self.publishers[b.tile].put(payload)
             self.sent += 1
 
     def __enter__(self) -> Flood:
