@@ -9,9 +9,9 @@ Overflow policy of the inbox (never silent, never waiting): a *bounded* item is 
 at once when ``capacity`` items or ``max_bytes`` bytes are queued, or when its key already
 holds its fair share, and the caller learns it (``False``) so it can count and report it.
 A zenoh callback must not block: a receiving thread that waits stalls the whole
-transport, and zenoh then closes the senders' transports (their later puts vanish). *Control* items (results the loop itself asked
-for) are never refused; their number is bounded by their producers (one pending fusion
-per tile).
+transport, and zenoh then closes the senders' transports (their later puts vanish).
+*Control* items (results the loop itself asked for) are never refused; their number is
+bounded by their producers (one pending fusion per tile).
 """
 
 from __future__ import annotations
