@@ -33,6 +33,7 @@ import numpy as np
 
 from egcvmap_stream import codec
 from egcvmap_stream.domain import ElementClass, MapElement, TripBatch
+from egcvmap_stream.errors import InvalidMessage
 from egcvmap_stream.fusion.single_trip import SingleTripFuser
 from egcvmap_stream.keyexpr import trips_key
 from egcvmap_stream.testing import FakeClock
@@ -72,11 +73,18 @@ def largest_batch(tile: str, vehicle: str, trip: str, captured_ns: int, stored_m
     low, high = 2, 1000
     while low < high:  # the most points per element whose batch still fits
         mid = (low + high + 1) // 2
-        if len(codec.encode_trip_batch(make(mid))) <= stored_max:
+        if fits(make(mid), stored_max):
             low = mid
         else:
             high = mid - 1
     return make(low)
+
+
+def fits(b: TripBatch, stored_max: int) -> bool:
+    try:
+        return len(codec.encode_trip_batch(b)) <= stored_max
+    except InvalidMessage:  # over the payload limit
+        return False
 
 
 def worst_sender(loop: WorkerLoop, clock: FakeClock, now_ns: int, rng: np.random.Generator) -> list[str]:
@@ -85,6 +93,7 @@ def worst_sender(loop: WorkerLoop, clock: FakeClock, now_ns: int, rng: np.random
     x, y, _ = quadkey_to_tile_xy(BASE)
     tiles = [tile_xy_to_quadkey(x + i % 100, y + 10 + i // 100) for i in range(config.max_tiles)]
     lines = []
+    started = time.perf_counter()
 
     def drain() -> None:
         while not loop.idle():
@@ -94,13 +103,16 @@ def worst_sender(loop: WorkerLoop, clock: FakeClock, now_ns: int, rng: np.random
     def phase(name: str) -> None:
         c = loop.metrics.snapshot()["counters"]
         g = loop.metrics.snapshot()["gauges"]
-        lines.append(f"  {name}: RSS {rss_mib():.0f} MiB, peak {rss_mib('VmHWM'):.0f} MiB; tiles "
+        lines.append(line := f"  {name}: RSS {rss_mib():.0f} MiB, peak {rss_mib('VmHWM'):.0f} MiB; tiles "
                      f"{len(loop.tiles())}, held trip bytes {g.get('held_trip_bytes', 0) / 2**20:.1f} MiB, "
-                     f"accepted {c.get('accepted', 0)}, overloaded {c.get('rejected.overloaded', 0)}")
+                     f"accepted {c.get('accepted', 0)}, overloaded {c.get('rejected.overloaded', 0)} "
+                     f"({time.perf_counter() - started:.0f} s)")
+        print(line, flush=True)
 
-    for i, tile in enumerate(tiles):
+    for i, tile in enumerate(tiles):  # the smallest valid batch: one line of two points
+        line = MapElement(ElementClass.LANE_DIVIDER, TileFrame(tile).to_lonlat(np.array([[-5.0, 0.0], [5.0, 0.0]])))
         clock.advance(1_000_000)
-        loop.offer(Received(trips_key(tile), codec.encode_trip_batch(batch(tile, f"w{i}", "s0", now_ns, rng)),
+        loop.offer(Received(trips_key(tile), codec.encode_trip_batch(TripBatch(f"w{i}", "s0", tile, now_ns, (line,))),
                             None, clock.now_ns()))
         if i % 64 == 63:
             loop.step()
@@ -127,13 +139,13 @@ def worst_sender(loop: WorkerLoop, clock: FakeClock, now_ns: int, rng: np.random
     padded = msgpack.packb(message)
     filler = padded + b"\0" * (codec.MAX_PAYLOAD_BYTES - 1 - len(padded))  # refused when read: it waits
     queued = acked = 0
-    for tile in tiles:
-        if loop.offer(Received(trips_key(tile), filler, None, clock.now_ns())):
+    for i, tile in enumerate(tiles):  # each payload its own bytes, as received
+        if loop.offer(Received(trips_key(tile), filler[:-4] + i.to_bytes(4), None, clock.now_ns())):
             queued += 1
         elif loop.inbox.queued_bytes + len(filler) > config.queue_max_bytes:
             break
-    for tile in tiles:
-        if loop.offer(IngestRequest(trips_key(tile), filler, None, clock.now_ns())):
+    for i, tile in enumerate(tiles):
+        if loop.offer(IngestRequest(trips_key(tile), filler[:-4] + i.to_bytes(4), None, clock.now_ns())):
             acked += 1
         else:
             break
