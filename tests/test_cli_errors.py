@@ -160,6 +160,7 @@ BOUND_OPTIONS = {
     "--ingest-queue-capacity": "ingest_queue_capacity", "--ingest-queue-max-bytes": "ingest_queue_max_bytes",
     "--max-tiles": "max_tiles", "--max-stored-batch-bytes": "max_stored_batch_bytes",
     "--max-held-bytes": "max_held_bytes", "--max-refusal-reports": "max_refusal_reports",
+    "--max-history-bytes": "max_history_bytes",
 }
 
 

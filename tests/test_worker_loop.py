@@ -71,6 +71,30 @@ def test_a_full_queue_rejects_with_overloaded_reports() -> None:
     assert loop.metrics.counter("accepted") == 2
 
 
+def test_history_holds_at_most_its_bytes_of_diffs_the_oldest_going_first() -> None:
+    other = TILE[:-1] + str((int(TILE[-1]) + 1) % 4)
+    history = PublishedHistory(max_diffs=3, max_diff_bytes=10)
+    for v in (1, 2):
+        history.record(TILE, v, b"u", (v - 1, v, b"aaaa"))  # 4 bytes each
+    history.record(other, 1, b"o", (0, 1, b"bbbb"))  # 12 bytes: TILE's 0->1 goes
+    assert history.diff_bytes == 8
+    assert history.answer(TILE, 0) == [(UPDATE_KIND, b"u")]
+    assert history.answer(TILE, 1) == [(DIFF_KIND, b"aaaa")]
+    assert history.answer(other, 0) == [(DIFF_KIND, b"bbbb")]
+    for v in range(3, 200):  # one tile churning: its own oldest go, memory stays bounded
+        history.record(TILE, v, b"u", (v - 1, v, b"cc"))
+        assert history.diff_bytes <= 10
+    assert history.answer(TILE, 196) == [(DIFF_KIND, b"cc")] * 3  # max_diffs: the last 3 held
+    assert history.answer(other, 0) == [(DIFF_KIND, b"bbbb")] and history.diff_bytes == 10
+    assert len(history._order) <= 2 * 4 + 64  # what max_diffs dropped is forgotten too
+    history.record(TILE, 200, b"u", (199, 200, b"eeeeee"))  # 14 bytes: the oldest held, other's, goes
+    assert history.answer(other, 0) == [(UPDATE_KIND, b"o")]
+    assert history.answer(TILE, 198) == [(DIFF_KIND, b"cc"), (DIFF_KIND, b"eeeeee")]
+    assert history.diff_bytes == 10
+    history.record(TILE, 300, b"u", (250, 300, b"dd"))  # a broken chain: only the new diff is held
+    assert history.answer(TILE, 199) == [(UPDATE_KIND, b"u")] and history.diff_bytes == 2
+
+
 def test_history_answers_with_the_diff_chain_or_the_full_state() -> None:
     history = PublishedHistory(max_diffs=2)
     assert history.answer(TILE, None) == []

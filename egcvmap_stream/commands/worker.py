@@ -99,6 +99,9 @@ def add_bound_flags(parser: argparse.ArgumentParser) -> None:
                         help="one batch's stored (canonical) encoding at most, unknown fields left out")
     bounds.add_argument("--max-held-bytes", type=byte_size, default=128 << 20, metavar="BYTES",
                         help="stored bytes of every window's trips together at most")
+    bounds.add_argument("--max-history-bytes", type=byte_size, default=64 << 20, metavar="BYTES",
+                        help="diffs held for planners' resyncs, all tiles together, at most (the "
+                        "oldest go first)")
     bounds.add_argument("--max-refusal-reports", type=positive_int, default=100_000, metavar="N",
                         help="keys and senders whose overload refusals are reported each apart per "
                         "worker turn (the rest: on one report)")
@@ -151,6 +154,7 @@ def run(args: argparse.Namespace) -> int:
             max_tiles=args.max_tiles,
             max_stored_batch_bytes=args.max_stored_batch_bytes,
             max_held_bytes=args.max_held_bytes,
+            max_history_bytes=args.max_history_bytes,
             max_refusal_reports=args.max_refusal_reports,
             fusion_threads=args.fusion_threads,
             metrics_interval_s=0.0,

@@ -30,7 +30,9 @@ class WorkerConfig:
     of every window's trips together (``overloaded`` beyond). The defaults keep one worker
     under 1 GiB resident whatever senders send (docs/SECURITY.md).
     ``fusion_threads``: fusions run on this many executor threads, never on zenoh's.
-    ``history_diffs``: diffs held per tile for ``state?since=`` resyncs.
+    ``history_diffs``: diffs held per tile for ``state?since=`` resyncs, and
+    ``max_history_bytes`` of diffs in all tiles (the oldest go first; a resync beyond them
+    gets the full update).
     ``metrics_interval_s``: how often the metrics line is logged (0: never).
     """
 
@@ -46,6 +48,7 @@ class WorkerConfig:
     max_held_bytes: int = 128 << 20
     fusion_threads: int = 1
     history_diffs: int = 32
+    max_history_bytes: int = 64 << 20
     metrics_interval_s: float = 10.0
 
     def __post_init__(self) -> None:
@@ -61,7 +64,8 @@ class WorkerConfig:
         if self.queue_capacity < 1:
             raise ValueError("queue_capacity must be >= 1")
         for name in ("queue_max_bytes", "ingest_queue_capacity", "ingest_queue_max_bytes",
-                     "max_refusal_reports", "max_tiles", "max_stored_batch_bytes", "max_held_bytes"):
+                     "max_refusal_reports", "max_tiles", "max_stored_batch_bytes", "max_held_bytes",
+                     "max_history_bytes"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1")
         if self.fusion_threads < 1:

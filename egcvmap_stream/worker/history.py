@@ -1,7 +1,9 @@
 """What a worker has published, per tile, for the state queryable to answer from.
 
 Holds the encoded latest ``tile_update`` and the last ``max_diffs`` encoded diffs of each
-tile. Written by the worker loop after each publication, read by zenoh's queryable
+tile, and at most ``max_diff_bytes`` of diffs in all (the oldest held go first, whichever
+tile they belong to): what a resync needs is bounded whatever senders make the tiles
+publish, and a planner whose diffs are gone gets the full update. Written by the worker loop after each publication, read by zenoh's queryable
 threads; a lock keeps each tile's entry consistent (a reader never sees an update
 without the diffs leading to it).
 """
@@ -26,12 +28,16 @@ class _TileHistory:
 class PublishedHistory:
     """Latest state and a bounded chain of diffs per tile."""
 
-    def __init__(self, max_diffs: int = 32) -> None:
-        if max_diffs < 0:
-            raise ValueError("max_diffs must be >= 0")
+    def __init__(self, max_diffs: int = 32, max_diff_bytes: int = 1 << 62) -> None:
+        if max_diffs < 0 or max_diff_bytes < 0:
+            raise ValueError("max_diffs and max_diff_bytes must be >= 0")
         self._max_diffs = max_diffs
+        self._max_diff_bytes = max_diff_bytes
         self._tiles: dict[str, _TileHistory] = {}
         self._lock = threading.Lock()
+        self.diff_bytes = 0
+        self._diff_count = 0
+        self._order: deque[tuple[str, int]] = deque()  # (tile, to_version) of diffs, oldest first
 
     def record(self, tile: str, version: int, update_payload: bytes,
                diff: tuple[int, int, bytes] | None) -> None:
@@ -39,14 +45,35 @@ class PublishedHistory:
         with self._lock:
             entry = self._tiles.get(tile)
             if entry is None:
-                entry = _TileHistory(version, update_payload, deque(maxlen=self._max_diffs))
+                entry = _TileHistory(version, update_payload)
                 self._tiles[tile] = entry
             entry.version = version
             entry.update_payload = update_payload
             if diff is not None and self._max_diffs:
                 if entry.diffs and entry.diffs[-1][1] != diff[0]:
-                    entry.diffs.clear()  # a broken chain is useless to a resyncing planner
+                    self._drop_oldest(entry, len(entry.diffs))  # a broken chain is useless to a resync
+                if len(entry.diffs) >= self._max_diffs:
+                    self._drop_oldest(entry, 1)
                 entry.diffs.append(diff)
+                self.diff_bytes += len(diff[2])
+                self._diff_count += 1
+                self._order.append((tile, diff[1]))
+                self._keep_within_bytes()
+
+    def _drop_oldest(self, entry: _TileHistory, n: int) -> None:
+        for _ in range(n):
+            self.diff_bytes -= len(entry.diffs.popleft()[2])
+            self._diff_count -= 1
+
+    def _keep_within_bytes(self) -> None:
+        while self.diff_bytes > self._max_diff_bytes and self._order:
+            tile, to_version = self._order.popleft()
+            entry = self._tiles[tile]
+            if entry.diffs and entry.diffs[0][1] == to_version:  # else dropped already
+                self._drop_oldest(entry, 1)
+        if len(self._order) > 2 * self._diff_count + 64:  # forget what was dropped per tile
+            self._order = deque((t, v) for t, v in self._order
+                                if any(d[1] == v for d in self._tiles[t].diffs))
 
     def latest_version(self, tile: str) -> int | None:
         with self._lock:

@@ -124,7 +124,7 @@ class WorkerLoop:
         self.updater_config = updater_config
         self.fuser = fuser
         self.metrics = metrics or WorkerMetrics()
-        self.history = history or PublishedHistory(config.history_diffs)
+        self.history = history or PublishedHistory(config.history_diffs, config.max_history_bytes)
         self.inbox: BoundedInbox[Received, _FusionDone] = BoundedInbox(
             config.queue_capacity, config.queue_max_bytes, config.ingest_queue_capacity,
             config.ingest_queue_max_bytes)
