@@ -110,10 +110,10 @@ def worst_sender(loop: WorkerLoop, clock: FakeClock, now_ns: int, rng: np.random
         print(line, flush=True)
 
     for i, tile in enumerate(tiles):  # the smallest valid batch: one line of two points
-        line = MapElement(ElementClass.LANE_DIVIDER, TileFrame(tile).to_lonlat(np.array([[-5.0, 0.0], [5.0, 0.0]])))
+        points = TileFrame(tile).to_lonlat(np.array([[-5.0, 0.0], [5.0, 0.0]]))
+        smallest = TripBatch(f"w{i}", "s0", tile, now_ns, (MapElement(ElementClass.LANE_DIVIDER, points),))
         clock.advance(1_000_000)
-        loop.offer(Received(trips_key(tile), codec.encode_trip_batch(TripBatch(f"w{i}", "s0", tile, now_ns, (line,))),
-                            None, clock.now_ns()))
+        loop.offer(Received(trips_key(tile), codec.encode_trip_batch(smallest), None, clock.now_ns()))
         if i % 64 == 63:
             loop.step()
     drain()

@@ -3,9 +3,9 @@
 Holds the encoded latest ``tile_update`` and the last ``max_diffs`` encoded diffs of each
 tile, and at most ``max_diff_bytes`` of diffs in all (the oldest held go first, whichever
 tile they belong to): what a resync needs is bounded whatever senders make the tiles
-publish, and a planner whose diffs are gone gets the full update. Written by the worker loop after each publication, read by zenoh's queryable
-threads; a lock keeps each tile's entry consistent (a reader never sees an update
-without the diffs leading to it).
+publish, and a planner whose diffs are gone gets the full update. Written by the worker
+loop after each publication, read by zenoh's queryable threads; a lock keeps each tile's
+entry consistent (a reader never sees an update without the diffs leading to it).
 """
 
 from __future__ import annotations
