@@ -12,8 +12,13 @@ from egcvmap_stream import codec
 from egcvmap_stream.fusion.classical import ClassicalFuser
 from egcvmap_stream.keyexpr import PREFIX, KeyKind, parse_tile_from_key
 from egcvmap_stream.tiles import split_trip
-from egcvmap_stream.transport.session import ANY_LOOPBACK_PORT, SessionConfig, listen_port, loopback_endpoint, \
-    open_session
+from egcvmap_stream.transport.session import (
+    ANY_LOOPBACK_PORT,
+    SessionConfig,
+    listen_port,
+    loopback_endpoint,
+    open_session,
+)
 from egcvmap_stream.vehicle import VehiclePublisher
 from egcvmap_stream.worker.config import WorkerConfig
 from egcvmap_stream.worker.service import TileWorker
