@@ -384,9 +384,9 @@ class WorkerLoop:
     def _report_refused(self) -> None:
         now_ns = self._clock.now_ns()
         for r in self._refused.take():
-            detail = ("the worker's queue was full; payload not processed" if r.count == 1 else
-                      f"the worker's queue was full; {r.count} payloads not processed "
-                      f"(the first: trip {r.trip_id})")
+            detail = "the worker's queue was full; " + (
+                "payload not processed" if r.count == 1 else f"{r.count} payloads not processed"
+                + (f" (the first: trip {r.trip_id})" if r.trip_id else ""))
             report = ErrorReport(r.key, OVERLOADED, detail, r.received_at_ns, r.vehicle_id, r.trip_id,
                                  r.count)
             self._emit(self._errors_key_for(r.key), codec.encode_error_report(report), ERROR_KIND, now_ns)
