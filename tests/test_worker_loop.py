@@ -58,15 +58,41 @@ def test_each_trip_gives_an_update_and_a_diff_that_chain() -> None:
 
 def test_a_full_queue_rejects_with_overloaded_reports() -> None:
     clock = FakeClock(road_batch(TILE, BEFORE, 0).captured_at_ns)
-    loop, sent = _loop(clock, capacity=2)
+    loop, sent = _loop(clock, capacity=4)  # one tile's fair share of it: 4 // (1 + 1)
     results = [loop.offer(_received(i, clock)) for i in range(5)]
     assert results == [True, True, False, False, False]
     loop.step()
     reports = [codec.decode_error_report(p) for key, p, kind in sent if kind == "error_report"]
-    assert [r.reason for r in reports] == ["overloaded"] * 3
+    # three senders (veh2, veh3, veh4): one report each, each for one payload
+    assert [(r.reason, r.vehicle_id, r.trip_id, r.count) for r in reports] == [
+        ("overloaded", f"veh{i}", f"t0-{i}", 1) for i in (2, 3, 4)]
     assert {key for key, _, kind in sent if kind == "error_report"} == {errors_key(TILE)}
     assert loop.metrics.counter("rejected.overloaded") == 3
     assert loop.metrics.counter("accepted") == 2
+
+
+def test_history_holds_at_most_its_bytes_of_diffs_the_oldest_going_first() -> None:
+    other = TILE[:-1] + str((int(TILE[-1]) + 1) % 4)
+    history = PublishedHistory(max_diffs=3, max_diff_bytes=10)
+    for v in (1, 2):
+        history.record(TILE, v, b"u", (v - 1, v, b"aaaa"))  # 4 bytes each
+    history.record(other, 1, b"o", (0, 1, b"bbbb"))  # 12 bytes: TILE's 0->1 goes
+    assert history.diff_bytes == 8
+    assert history.answer(TILE, 0) == [(UPDATE_KIND, b"u")]
+    assert history.answer(TILE, 1) == [(DIFF_KIND, b"aaaa")]
+    assert history.answer(other, 0) == [(DIFF_KIND, b"bbbb")]
+    for v in range(3, 200):  # one tile churning: its own oldest go, memory stays bounded
+        history.record(TILE, v, b"u", (v - 1, v, b"cc"))
+        assert history.diff_bytes <= 10
+    assert history.answer(TILE, 196) == [(DIFF_KIND, b"cc")] * 3  # max_diffs: the last 3 held
+    assert history.answer(other, 0) == [(DIFF_KIND, b"bbbb")] and history.diff_bytes == 10
+    assert len(history._order) <= 2 * 4 + 64  # what max_diffs dropped is forgotten too
+    history.record(TILE, 200, b"u", (199, 200, b"eeeeee"))  # 14 bytes: the oldest held, other's, goes
+    assert history.answer(other, 0) == [(UPDATE_KIND, b"o")]
+    assert history.answer(TILE, 198) == [(DIFF_KIND, b"cc"), (DIFF_KIND, b"eeeeee")]
+    assert history.diff_bytes == 10
+    history.record(TILE, 300, b"u", (250, 300, b"dd"))  # a broken chain: only the new diff is held
+    assert history.answer(TILE, 199) == [(UPDATE_KIND, b"u")] and history.diff_bytes == 2
 
 
 def test_history_answers_with_the_diff_chain_or_the_full_state() -> None:

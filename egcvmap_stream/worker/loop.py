@@ -74,6 +74,9 @@ STORAGE_FULL_DETAIL = "the worker's storage is full; the trip was not stored, se
 MAX_MODEL_ID_LENGTH = 128
 #: Most trip payloads handled per loop turn, so fusion results are not starved.
 _BATCH = 256
+#: Trip payloads handled per commit within a turn; between two such chunks the loop takes
+#: the acknowledged batches that came meanwhile, so one waits for a chunk, not a turn.
+_CHUNK = 32
 
 
 class Outbox(Protocol):
@@ -124,9 +127,10 @@ class WorkerLoop:
         self.updater_config = updater_config
         self.fuser = fuser
         self.metrics = metrics or WorkerMetrics()
-        self.history = history or PublishedHistory(config.history_diffs)
-        self.inbox: BoundedInbox[Received, _FusionDone] = BoundedInbox(config.queue_capacity,
-                                                                       config.queue_max_bytes)
+        self.history = history or PublishedHistory(config.history_diffs, config.max_history_bytes)
+        self.inbox: BoundedInbox[Received, _FusionDone] = BoundedInbox(
+            config.queue_capacity, config.queue_max_bytes, config.ingest_queue_capacity,
+            config.ingest_queue_max_bytes)
         self._outbox = outbox
         self._clock = clock or SystemClock()
         self._recorder = recorder or NullRecorder()
@@ -158,7 +162,9 @@ class WorkerLoop:
     def offer(self, received: Received) -> bool:
         """Hand a trip payload to the loop (from zenoh's callback thread); never raises or waits."""
         self.metrics.count("received")
-        if self.inbox.offer(received, len(received.payload)):
+        # Each tile key gets its fair share of the inbox; acknowledged batches their own lane.
+        if self.inbox.offer(received, len(received.payload), key=received.key,
+                            priority=isinstance(received, IngestRequest)):
             return True
         self.metrics.reject(OVERLOADED)
         self._refused.add(received.key, received.payload, received.received_at_ns)
@@ -182,7 +188,10 @@ class WorkerLoop:
             except Exception:  # one tile's failure must not stop the others
                 self.metrics.count("publish_failed")
                 log.exception("tile %s: handling the fusion result failed", done.tile)
-        self._handle_trips(items)
+        for start in range(0, len(items), _CHUNK):
+            if start:
+                self._handle_trips(self.inbox.take_priority())
+            self._handle_trips(items[start:start + _CHUNK])
         self._report_refused()
         self._start_due_fusions(self._clock.now_ns())
         self.metrics.gauge("queue_depth", self.inbox.depth())
@@ -380,11 +389,13 @@ class WorkerLoop:
     def _report_refused(self) -> None:
         now_ns = self._clock.now_ns()
         for r in self._refused.take():
-            report = ErrorReport(r.key, OVERLOADED, "the worker's queue was full; payload not processed",
-                                 r.received_at_ns, r.vehicle_id, r.trip_id)
+            detail = "the worker's queue was full; " + (
+                "payload not processed" if r.count == 1 else f"{r.count} payloads not processed"
+                + (f" (the first: trip {r.trip_id})" if r.trip_id else ""))
+            report = ErrorReport(r.key, OVERLOADED, detail, r.received_at_ns, r.vehicle_id, r.trip_id,
+                                 r.count)
             self._emit(self._errors_key_for(r.key), codec.encode_error_report(report), ERROR_KIND, now_ns)
             self.metrics.count("error_reports")
-        self.metrics.gauge("error_reports_dropped", self._refused.dropped)
 
     def _errors_key_for(self, key: str) -> str:
         chunks = key.split("/")
