@@ -30,6 +30,7 @@ import time
 
 import msgpack
 import numpy as np
+from smoke import add_smoke_flag, parse_args
 
 from egcvmap_stream import codec
 from egcvmap_stream.domain import ElementClass, MapElement, TripBatch
@@ -209,7 +210,8 @@ def main() -> None:
     parser.add_argument("--payloads", type=int, default=10_000, help="payloads per half")
     parser.add_argument("--max-tiles", type=int, default=1000)
     parser.add_argument("--worst", action="store_true", help="fill every default bound first (see above)")
-    args = parser.parse_args()
+    add_smoke_flag(parser, payloads=50, max_tiles=20)
+    args = parse_args(parser)
     logging.disable(logging.WARNING)  # one line per refusal otherwise
     rng = np.random.default_rng(0)
     now_ns = time.time_ns()

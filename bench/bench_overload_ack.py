@@ -27,6 +27,7 @@ from pathlib import Path
 
 import msgpack
 import numpy as np
+from smoke import add_smoke_flag, parse_args
 
 from egcvmap_stream import codec
 from egcvmap_stream.domain import ElementClass, MapElement, TripBatch
@@ -87,7 +88,8 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=5.0)
     parser.add_argument("--factor", type=float, default=10.0)
     parser.add_argument("--tiles", type=int, default=20)
-    args = parser.parse_args()
+    add_smoke_flag(parser, seconds=1.0, tiles=2)
+    args = parse_args(parser)
     x, y, _ = quadkey_to_tile_xy(BASE)
     tiles = [tile_xy_to_quadkey(x + i, y) for i in range(args.tiles)]
     ack_tile = tile_xy_to_quadkey(x, y + 1)
