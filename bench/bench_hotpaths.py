@@ -1,0 +1,178 @@
+"""The classical fuse and the updater's ``on_fused``, two checkouts side by side.
+
+Each checkout (``--base``: a directory holding another commit of the package, e.g.
+``git worktree add /tmp/base 8620cca``; and this one) is imported in its own subprocess
+(``PYTHONPATH`` set to it, numpy's thread pools pinned to one thread) and streams the same
+simulated single-tile scenes trip by trip through a ``TileUpdater`` (default configuration,
+10-trip window) fused by the classical fuser. Once the window is full, every fusion's thread
+CPU time is taken for ``ClassicalFuser.fuse`` and for ``on_fused``; then one more streaming
+pass runs under ``cProfile`` to count the function calls of fuse and ``on_fused`` per fusion
+with the window full (all calls, and those of
+Python functions). The two subprocesses run alternately ``--rounds`` times (medians over all
+rounds). Prints per checkout the medians and call counts, the ratios base / current, and
+whether both published the same versions (content hashes, diffs) fusion by fusion.
+
+    .venv/bin/python bench/bench_hotpaths.py --base /tmp/base [--scenes 4] [--trips 24]
+        [--seed 1000000] [--rounds 2]
+"""
+
+from __future__ import annotations
+
+import os
+
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import argparse  # noqa: E402
+import cProfile  # noqa: E402
+import json  # noqa: E402
+import pstats  # noqa: E402
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+from typing import Any  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+HERE = Path(__file__).resolve().parents[1]
+
+
+def measure(scenes: int, trips: int, seed: int) -> dict[str, Any]:
+    """One checkout's figures (the package on ``sys.path``): CPU ms, call counts, publications."""
+    from egcvmap_stream.domain import MapElement, TripBatch
+    from egcvmap_stream.fusers import make_fuser
+    from egcvmap_stream.sim import SimConfig, simulate_scene
+    from egcvmap_stream.tiles import TileFrame, tile_of
+    from egcvmap_stream.updater import UpdaterConfig
+
+    with_warm_up = _warm_up()
+    tile = tile_of(-122.42, 37.77)
+    frame = TileFrame(tile)
+    config = UpdaterConfig()
+    fuser = make_fuser("classical")
+    full = config.window.max_trips
+    worlds = [simulate_scene(s, SimConfig(n_trips=trips)) for s in range(seed, seed + scenes)]
+    batches = [
+        [TripBatch(t.vehicle_id, t.trip_id, tile, t.captured_at_ns,
+                   tuple(MapElement(e.cls, frame.to_lonlat(e.points), e.score) for e in t.elements),
+                   condition=t.condition,
+                   coverage=None if t.coverage_m is None else frame.to_lonlat(t.coverage_m))
+         for t in w.trips]
+        for w in worlds
+    ]
+
+    def stream(timed: bool, profile: cProfile.Profile | None = None
+               ) -> tuple[list[float], list[float], list[Any], int]:
+        fuse_ms: list[float] = []
+        fused_ms: list[float] = []
+        keys: list[Any] = []
+        counted = 0
+        for scene in batches:
+            updater = config.build(tile)
+            for i, batch in enumerate(scene):
+                now = batch.captured_at_ns
+                updater.on_batch(batch, now)
+                deadline = updater.next_deadline_ns() or now
+                request = updater.poll(deadline)
+                if request is None:
+                    continue
+                profiled = profile is not None and i >= full
+                if profiled:
+                    profile.enable()
+                t0 = time.thread_time()
+                fused = fuser.fuse(request.trips, request.extent)
+                t1 = time.thread_time()
+                pub = updater.on_fused(request, fused, deadline, fuser.name, fuser.model_id)
+                t2 = time.thread_time()
+                if profiled:
+                    profile.disable()
+                keys.append(None if pub is None else [
+                    pub.update.version, pub.update.content_hash, list(pub.update.trip_ids),
+                    len(pub.diff.added), len(pub.diff.removed), len(pub.diff.modified)])
+                if timed and i >= full:
+                    fuse_ms.append((t1 - t0) * 1e3)
+                    fused_ms.append((t2 - t1) * 1e3)
+                counted += i >= full
+        return fuse_ms, fused_ms, keys, counted
+
+    stream(False)  # warm: imports, caches, compiled kernels
+    fuse_ms, fused_ms, keys, _ = stream(True)
+    profile = cProfile.Profile()
+    _, _, _, counted = stream(False, profile)
+    stats = pstats.Stats(profile)
+    calls = sum(v[1] for v in stats.stats.values())  # type: ignore[attr-defined]
+    python_calls = sum(v[1] for k, v in stats.stats.items() if k[0] != "~")  # type: ignore[attr-defined]
+    return {"fuse_ms": fuse_ms, "on_fused_ms": fused_ms, "keys": keys, "fusions": len(keys),
+            "full_fusions": counted, "calls": calls / counted, "python_calls": python_calls / counted,
+            "warm_up": with_warm_up}
+
+
+def _warm_up() -> bool:
+    """Compile the package's kernels first where it has them (not timed)."""
+    try:
+        from egcvmap_stream.geometry.kernels import warm_up
+    except ImportError:
+        return False
+    warm_up()
+    return True
+
+
+def run_tree(tree: Path, args: argparse.Namespace) -> dict[str, Any]:
+    env = dict(os.environ, PYTHONPATH=str(tree))
+    cmd = [sys.executable, str(Path(__file__).resolve()), "--measure",
+           "--scenes", str(args.scenes), "--trips", str(args.trips), "--seed", str(args.seed)]
+    out = subprocess.run(cmd, env=env, capture_output=True, text=True, check=False)
+    if out.returncode != 0:
+        raise SystemExit(f"error: measuring {tree} failed:\n{out.stderr.strip()}")
+    result: dict[str, Any] = json.loads(out.stdout.strip().splitlines()[-1])
+    return result
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--base", type=Path, help="a checkout of the commit to compare with")
+    parser.add_argument("--scenes", type=int, default=4)
+    parser.add_argument("--trips", type=int, default=24)
+    parser.add_argument("--seed", type=int, default=1_000_000)
+    parser.add_argument("--rounds", type=int, default=2, help="alternating runs of each checkout")
+    parser.add_argument("--measure", action="store_true", help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.measure:
+        print(json.dumps(measure(args.scenes, args.trips, args.seed)))
+        return
+    if args.base is None or not (args.base / "egcvmap_stream").is_dir():
+        raise SystemExit("error: --base: a checkout holding egcvmap_stream/ is required")
+    trees = {"base": args.base.resolve(), "current": HERE}
+    runs: dict[str, list[dict[str, Any]]] = {name: [] for name in trees}
+    for _ in range(args.rounds):
+        for name, tree in trees.items():
+            runs[name].append(run_tree(tree, args))
+    last = args.seed + args.scenes - 1
+    print(f"scenes {args.scenes} (seeds {args.seed}..{last}), {args.trips} trips each, "
+          f"{runs['current'][0]['full_fusions']} fusions with the window full per round, "
+          f"{args.rounds} rounds; thread CPU ms")
+    medians: dict[str, dict[str, float]] = {}
+    for name, tree in trees.items():
+        rs = runs[name]
+        fuse = float(np.median([x for r in rs for x in r["fuse_ms"]]))
+        fused = float(np.median([x for r in rs for x in r["on_fused_ms"]]))
+        p99 = float(np.percentile([x for r in rs for x in r["on_fused_ms"]], 99))
+        medians[name] = {"fuse": fuse, "on_fused": fused, "calls": rs[0]["calls"],
+                         "python_calls": rs[0]["python_calls"]}
+        print(f"{name:>8} ({tree}): classical fuse {fuse:6.2f} ms, on_fused {fused:6.2f} ms "
+              f"(p99 {p99:6.2f}), calls per fusion {rs[0]['calls']:8.0f} "
+              f"({rs[0]['python_calls']:7.0f} Python){', kernels warmed first' if rs[0]['warm_up'] else ''}")
+    b, c = medians["base"], medians["current"]
+    both = (b["fuse"] + b["on_fused"]) / (c["fuse"] + c["on_fused"])
+    print(f"   ratio base/current: classical fuse {b['fuse'] / c['fuse']:.2f}x, on_fused "
+          f"{b['on_fused'] / c['on_fused']:.2f}x, fuse + on_fused {both:.2f}x, "
+          f"calls {b['calls'] / c['calls']:.2f}x ({b['python_calls'] / c['python_calls']:.2f}x Python)")
+    same = runs["base"][0]["keys"] == runs["current"][0]["keys"]
+    print(f"publications identical (versions, content hashes, diffs) over {runs['base'][0]['fusions']} "
+          f"fusions: {'yes' if same else 'NO'}")
+
+
+if __name__ == "__main__":
+    main()
