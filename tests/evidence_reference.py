@@ -13,6 +13,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from egcvmap_stream.domain import MapElement
+from egcvmap_stream.geometry.segments import nearest_vectors, nearest_vectors_each, point_to_polylines_min
 from egcvmap_stream.updater.config import DiffConfig
 from egcvmap_stream.updater.evidence import (
     MISSED,
@@ -20,9 +21,6 @@ from egcvmap_stream.updater.evidence import (
     UNCOVERED,
     Observations,
     TripEvidence,
-    nearest_vectors,
-    nearest_vectors_each,
-    point_to_polylines_min,
 )
 from egcvmap_stream.updater.identity import resampled_stack
 
@@ -114,7 +112,7 @@ def match_one_to_one(
     """``identity.match_one_to_one`` with every pair's distances measured."""
     from scipy.optimize import linear_sum_assignment
 
-    from egcvmap_stream.updater.identity import point_to_polyline_mean
+    from egcvmap_stream.geometry.segments import point_to_polyline_mean
 
     pairs: list[tuple[int, int, float]] = []
     classes = sorted({e.cls for e in previous} & {e.cls for e in current}, key=lambda c: c.value)

@@ -11,9 +11,9 @@ from egcvmap_stream.evaluation import evaluate
 from egcvmap_stream.fusers import make_fuser
 from egcvmap_stream.fusion.classical import ClassicalConfig, ClassicalFuser
 from egcvmap_stream.fusion.clustering import ClusterConfig, cluster_elements, join_fragments
-from egcvmap_stream.fusion.polylines import align_ring, resample_batch
+from egcvmap_stream.fusion.polylines import align_ring
 from egcvmap_stream.fusion.single_trip import SingleTripFuser
-from egcvmap_stream.geometry import resample
+from egcvmap_stream.geometry import resample, resample_batch
 
 
 def trip(k: int, elements: list[MapElement], coverage: list[list[float]] | None = None) -> LocalTrip:

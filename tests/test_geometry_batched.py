@@ -14,7 +14,6 @@ import pytest
 from egcvmap_stream.fusion.clustering import _runs_along
 from egcvmap_stream.fusion.polylines import align_rings
 from egcvmap_stream.geometry import (
-    _clamp,
     clip_polylines,
     dedupe_consecutive,
     dedupe_consecutive_many,
@@ -23,6 +22,7 @@ from egcvmap_stream.geometry import (
     resample_stack,
     resample_stack_counted,
 )
+from egcvmap_stream.geometry.clipping import _clamp
 from egcvmap_stream.model.anchor_geometry import _triangle_areas, significant_vertices
 
 BOX = (-10.0, -10.0, 10.0, 10.0)

@@ -63,7 +63,8 @@ def test_the_unmodified_package_keeps_both_contracts(tmp_path: Path) -> None:
         # the standard library's clock and environment: forbidden to the core
         ("updater/diff.py", "import time", {PURE_CORE}, ["egcvmap_stream.updater.diff -> time"]),
         ("updater/diff.py", "import os", {PURE_CORE}, ["egcvmap_stream.updater.diff -> os"]),
-        ("geometry.py", "from pathlib import Path", {PURE_CORE}, ["egcvmap_stream.geometry -> pathlib"]),
+        ("geometry/points.py", "from pathlib import Path", {PURE_CORE},
+         ["egcvmap_stream.geometry.points -> pathlib"]),
         # an edge module: above the updater, and zenoh through it (an indirect import)
         ("updater/diff.py", "import egcvmap_stream.worker.service", {LAYERS, PURE_CORE},
          ["egcvmap_stream.updater is not allowed to import egcvmap_stream.worker",

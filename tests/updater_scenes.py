@@ -9,10 +9,10 @@ import numpy as np
 
 from egcvmap_stream.domain import ElementClass, LocalTrip, MapElement, TileExtent, TripBatch
 from egcvmap_stream.geometry import clip_element, resample
+from egcvmap_stream.geometry.segments import point_to_polyline_mean
 from egcvmap_stream.testing import FakeClock
 from egcvmap_stream.tiles import TileFrame, tile_of
 from egcvmap_stream.updater import Publication, TileUpdater
-from egcvmap_stream.updater.identity import point_to_polyline_mean
 
 SECOND = 1_000_000_000
 N_POINTS = 20

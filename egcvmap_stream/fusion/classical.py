@@ -14,8 +14,8 @@ import numpy as np
 
 from egcvmap_stream.domain import ElementClass, FloatArray, LocalTrip, MapElement, TileExtent
 from egcvmap_stream.fusion.clustering import Cluster, ClusterConfig, cluster_elements
-from egcvmap_stream.fusion.polylines import point_segment_distances
 from egcvmap_stream.geometry import Box, clip_element
+from egcvmap_stream.geometry.segments import point_segment_distances
 
 
 @dataclass(frozen=True, slots=True)

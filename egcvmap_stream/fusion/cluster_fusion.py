@@ -11,16 +11,10 @@ import numpy as np
 
 from egcvmap_stream.coverage import Coverage
 from egcvmap_stream.domain import FloatArray
-from egcvmap_stream.fusion.polylines import (
-    align_rings,
-    column_median,
-    every_other,
-    paired_chamfer,
-    point_at,
-    project_onto,
-    resample_batch,
-)
-from egcvmap_stream.geometry import dedupe_consecutive, path_length
+from egcvmap_stream.fusion.polylines import align_rings, column_median, every_other
+from egcvmap_stream.geometry import dedupe_consecutive, path_length, resample_batch
+from egcvmap_stream.geometry.chamfer import paired_chamfer
+from egcvmap_stream.geometry.projection import point_at, project_onto
 
 if TYPE_CHECKING:
     from egcvmap_stream.fusion.clustering import ClusterConfig, _Observations

@@ -43,14 +43,11 @@ from scipy.spatial import cKDTree
 from egcvmap_stream.coverage import Coverage
 from egcvmap_stream.domain import ELEMENT_CLASSES, ElementClass, FloatArray, LocalTrip, TileExtent
 from egcvmap_stream.fusion.cluster_fusion import Member, fuse_line, fuse_ring
-from egcvmap_stream.fusion.polylines import (
-    concat_axis,
-    end_tangents,
-    paired_chamfer,
-    point_segment_distances,
-    resample_batch,
-)
+from egcvmap_stream.fusion.polylines import end_tangents
 from egcvmap_stream.geometry import dedupe_consecutive
+from egcvmap_stream.geometry.chamfer import paired_chamfer
+from egcvmap_stream.geometry.resampling import concat_axis, resample_batch
+from egcvmap_stream.geometry.segments import point_segment_distances
 
 #: Points per line in the link computation (point-to-segment, so curves are approximated by
 #: chords of a few metres).

@@ -33,6 +33,13 @@ from numpy.typing import NDArray
 
 from egcvmap_stream.coverage import Coverage
 from egcvmap_stream.domain import ElementClass, LocalTrip, MapElement, TileExtent
+from egcvmap_stream.geometry.boxes import boxes_near, points_near_boxes
+from egcvmap_stream.geometry.segments import (
+    SegmentIndex,
+    nearest_among,
+    nearest_vectors_each,
+    point_to_polylines_min,
+)
 from egcvmap_stream.updater.config import DiffConfig
 from egcvmap_stream.updater.identity import ResampleCache, resampled_stack
 
@@ -87,152 +94,6 @@ class TripEvidence:
         return shapely.contains_xy(self.coverage, points[..., 0], points[..., 1])
 
 
-def nearest_vectors(
-    points: NDArray[np.float64], polylines: NDArray[np.float64], closed: bool
-) -> NDArray[np.float64]:
-    """``(P, 2)``: from each point to its nearest point on any of ``polylines`` ``(B, Q, 2)``.
-
-    Rows are inf when there is no polyline.
-    """
-    if len(polylines) == 0:
-        return np.full((len(points), 2), np.inf)
-    ends = np.roll(polylines, -1, axis=1) if closed else polylines[:, 1:]
-    starts = polylines if closed else polylines[:, :-1]
-    s = starts.reshape(-1, 2)
-    v = ends.reshape(-1, 2) - s
-    len2 = (v * v).sum(axis=1)
-    r = points[:, None, :] - s[None]  # (P, S, 2)
-    t = np.clip((r * v[None]).sum(axis=2) / np.where(len2 > 0, len2, 1.0)[None], 0.0, 1.0)
-    off = t[..., None] * v[None] - r
-    best = (off * off).sum(axis=2).argmin(axis=1)
-    return off[np.arange(len(points)), best]
-
-
-def point_to_polylines_min(
-    points: NDArray[np.float64], polylines: NDArray[np.float64], closed: bool
-) -> NDArray[np.float64]:
-    """``(P,)``: each point's distance to the nearest of ``polylines`` ``(B, Q, 2)`` (inf if none)."""
-    if len(polylines) == 0:
-        return np.full(len(points), np.inf)
-    return np.hypot(*nearest_vectors(points, polylines, closed).T)
-
-
-_CHUNK = 5  # segments per unit: a unit's box prunes most of a long line's segments
-
-
-@dataclass(frozen=True, slots=True)
-class _Segments:
-    """Polylines ``(B, Q, 2)`` as units of ``_CHUNK`` consecutive segments, in order.
-
-    Per unit ``(U, C)``: starts, directions, ``|v|^2`` (1 if 0), and ``(U, 4)`` boxes
-    ``[xmin, ymin, xmax, ymax]``; ``boxes`` the same per polyline, ``units`` per polyline.
-    The arrays hold the very values ``nearest_vectors`` computes, and the units keep its
-    order of segments (unit ``u`` of polyline ``b`` is ``b * units + u``; a last short unit
-    repeats its last segment, which measures the same), so distances measured on a subset
-    of them are bit for bit the ones it measures.
-    """
-
-    sx: NDArray[np.float64]
-    sy: NDArray[np.float64]
-    vx: NDArray[np.float64]
-    vy: NDArray[np.float64]
-    den: NDArray[np.float64]
-    unit_boxes: NDArray[np.float64]
-    boxes: NDArray[np.float64]
-    units: int
-
-    @classmethod
-    def of(cls, polylines: NDArray[np.float64], closed: bool) -> _Segments:
-        ends = np.roll(polylines, -1, axis=1) if closed else polylines[:, 1:]
-        starts = polylines if closed else polylines[:, :-1]
-        v = ends - starts
-        len2 = (v * v).sum(axis=2)
-        den = np.where(len2 > 0, len2, 1.0)
-        b, s = len2.shape
-        units = -(-s // _CHUNK)
-        pad = np.minimum(np.arange(units * _CHUNK), s - 1)
-
-        def unit(a: NDArray[np.float64]) -> NDArray[np.float64]:
-            return a[:, pad].reshape(b * units, _CHUNK, *a.shape[2:])
-
-        us, ue = unit(starts), unit(ends)
-        unit_boxes = np.concatenate([np.minimum(us, ue).min(axis=1), np.maximum(us, ue).max(axis=1)], axis=1)
-        boxes = np.concatenate([polylines.min(axis=1), polylines.max(axis=1)], axis=1)
-        return cls(us[..., 0], us[..., 1], unit(v[..., 0]), unit(v[..., 1]), unit(den),
-                   unit_boxes, boxes, units)
-
-    def near_units(
-        self, x: NDArray[np.float64], y: NDArray[np.float64], point: NDArray[np.intp], line: NDArray[np.intp],
-        radius: float,
-    ) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
-        """The pairs ``(point, unit)`` of the units of polylines ``line[k]`` near ``point[k]``."""
-        unit = (line[:, None] * self.units + np.arange(self.units)[None, :]).ravel()
-        point = np.repeat(point, self.units)
-        near = _near_boxes(x[point], y[point], self.unit_boxes[unit], radius)
-        return point[near], unit[near]
-
-
-def _gap(radius: float) -> float:
-    """A box separation no point closer than ``radius`` exceeds, with slack for rounding."""
-    return radius * (1.0 + 1e-9) + 1e-9
-
-
-def _within(boxes_a: NDArray[np.float64], boxes_b: NDArray[np.float64], radius: float) -> NDArray[np.bool_]:
-    """``(A, B)``: box pairs that may hold points closer than ``radius`` (a superset)."""
-    gap = _gap(radius)
-    sep_x = np.maximum(boxes_a[:, None, 0] - boxes_b[None, :, 2], boxes_b[None, :, 0] - boxes_a[:, None, 2])
-    sep_y = np.maximum(boxes_a[:, None, 1] - boxes_b[None, :, 3], boxes_b[None, :, 1] - boxes_a[:, None, 3])
-    return (sep_x <= gap) & (sep_y <= gap)
-
-
-def _near_boxes(
-    x: NDArray[np.float64], y: NDArray[np.float64], boxes: NDArray[np.float64], radius: float
-) -> NDArray[np.bool_]:
-    """Whether each point ``(x, y)`` lies within ``radius`` of its box (a superset, as ``_within``)."""
-    gap = _gap(radius)
-    return ((x >= boxes[..., 0] - gap) & (x <= boxes[..., 2] + gap)
-            & (y >= boxes[..., 1] - gap) & (y <= boxes[..., 3] + gap))
-
-
-def _nearest_among(
-    x: NDArray[np.float64],
-    y: NDArray[np.float64],
-    point: NDArray[np.intp],
-    line: NDArray[np.intp],
-    seg: _Segments,
-) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:
-    """``nearest_vectors`` for points ``(x, y)`` among candidates: ``(ox, oy, found)`` per point.
-
-    Point ``point[k]`` is measured against every segment of unit ``line[k]`` (pairs
-    unique, in any order). Among equally near segments the first in ``seg``'s order wins,
-    as in ``nearest_vectors``: where a point's nearest segment lies in a candidate, its
-    vector is the same, bit for bit. Points without a candidate: ``found`` False, 0.
-    """
-    n = len(x)
-    ox, oy, found = np.zeros(n), np.zeros(n), np.zeros(n, dtype=bool)
-    if len(point) == 0:
-        return ox, oy, found
-    vx, vy = seg.vx[line], seg.vy[line]  # (K, S)
-    rx = x[point][:, None] - seg.sx[line]
-    ry = y[point][:, None] - seg.sy[line]
-    t = np.clip((rx * vx + ry * vy) / seg.den[line], 0.0, 1.0)
-    dx = t * vx - rx
-    dy = t * vy - ry
-    d2 = dx * dx + dy * dy
-    pair = np.arange(len(point))
-    arg = d2.argmin(axis=1)  # each pair's first nearest segment
-    best = d2[pair, arg]
-    low = np.full(n, np.inf)
-    np.minimum.at(low, point, best)
-    tied = best == low[point]
-    first = np.full(n, np.iinfo(np.intp).max)
-    np.minimum.at(first, point[tied], line[tied])  # of equally near units, the first
-    pick = pair[tied & (line == first[point])]
-    chosen = point[pick]
-    ox[chosen], oy[chosen], found[chosen] = dx[pick, arg[pick]], dy[pick, arg[pick]], True
-    return ox, oy, found
-
-
 def trip_offset(
     observations: Observations, reference: Sequence[MapElement], config: DiffConfig
 ) -> NDArray[np.float64]:
@@ -260,8 +121,8 @@ def trip_offsets(
     offsets = [np.zeros(2) for _ in observations]
     if not reference:
         return offsets
-    lines = {cls: _Segments.of(resampled_stack([e for e in reference if e.cls is cls], config.resample_points,
-                                               cache), cls.is_closed)
+    lines = {cls: SegmentIndex.of(resampled_stack([e for e in reference if e.cls is cls],
+                                                  config.resample_points, cache), cls.is_closed)
              for cls in {e.cls for e in reference}}
     active = list(range(len(observations)))
     for radius in (config.align_radius_m, config.align_radius_m / 2, config.align_radius_m / 4):
@@ -275,8 +136,8 @@ def trip_offsets(
             # A point's nearest segment closer than the radius lies on a line whose box is
             # that close; points without such a line pull nothing.
             x, y = pts[:, 0], pts[:, 1]
-            point, line = np.nonzero(_near_boxes(x[:, None], y[:, None], seg.boxes[None], radius))
-            ox, oy, found = _nearest_among(x, y, *seg.near_units(x, y, point, line, radius), seg)
+            point, line = np.nonzero(points_near_boxes(x[:, None], y[:, None], seg.boxes[None], radius))
+            ox, oy, found = nearest_among(x, y, *seg.near_units(x, y, point, line, radius), seg)
             vec = np.stack([ox, oy], axis=1)
             keep = found & (np.hypot(*vec.T) < radius)
             bounds = np.cumsum([0] + [len(p) for p in parts])
@@ -349,16 +210,16 @@ def evidence_matrices(
             continue
         pieces = [trips[t].observations[cls] for t in have]
         owner = np.repeat(np.array(have), [len(p) for p in pieces])
-        seg = _Segments.of(np.concatenate(pieces), cls.is_closed)
+        seg = SegmentIndex.of(np.concatenate(pieces), cls.is_closed)
         sub = pts[tt, ee]  # (G, n, 2)
         boxes = np.concatenate([sub.min(axis=1), sub.max(axis=1)], axis=1)
-        group, piece = np.nonzero(_within(boxes, seg.boxes, reach) & (owner[None, :] == tt[:, None]))
+        group, piece = np.nonzero(boxes_near(boxes, seg.boxes, reach) & (owner[None, :] == tt[:, None]))
         m = sub.shape[1]
         x, y = sub[..., 0].ravel(), sub[..., 1].ravel()
         point = (group[:, None] * m + np.arange(m)[None, :]).ravel()  # each point of each pair
         piece = np.repeat(piece, m)
-        near = _near_boxes(x[point], y[point], seg.boxes[piece], reach)
-        ox, oy, found = _nearest_among(x, y, *seg.near_units(x, y, point[near], piece[near], reach), seg)
+        near = points_near_boxes(x[point], y[point], seg.boxes[piece], reach)
+        ox, oy, found = nearest_among(x, y, *seg.near_units(x, y, point[near], piece[near], reach), seg)
         dist = np.where(found, np.hypot(ox, oy), np.inf).reshape(sub.shape[:2])
         ins = inside[tt, ee]
         for o, radius in zip(out, radii, strict=True):
@@ -421,21 +282,6 @@ def explained_share(
     return float(near.mean())
 
 
-def nearest_vectors_each(
-    points: NDArray[np.float64], polylines: NDArray[np.float64], closed: bool
-) -> NDArray[np.float64]:
-    """``(P, B, 2)``: from each point to its nearest point on each of ``polylines`` ``(B, Q, 2)``."""
-    ends = np.roll(polylines, -1, axis=1) if closed else polylines[:, 1:]
-    starts = polylines if closed else polylines[:, :-1]
-    v = ends - starts  # (B, S, 2)
-    len2 = (v * v).sum(axis=2)
-    r = points[:, None, None, :] - starts[None]  # (P, B, S, 2)
-    t = np.clip((r * v[None]).sum(axis=3) / np.where(len2 > 0, len2, 1.0)[None], 0.0, 1.0)
-    off = t[..., None] * v[None] - r
-    best = (off * off).sum(axis=3).argmin(axis=2)  # (P, B): each polyline's nearest segment
-    return np.take_along_axis(off, best[..., None, None], axis=2)[:, :, 0, :]
-
-
 def recent_shift(
     element: MapElement,
     row: NDArray[np.int8],
@@ -477,7 +323,7 @@ def recent_shift(
         # Only pieces within shift_reach_m can be in place or displaced; the others change
         # nothing (each piece is measured on its own, in order), so they are not measured.
         box = np.concatenate([local.min(axis=0), local.max(axis=0)])[None]
-        near = _within(box, np.concatenate([pieces.min(axis=1), pieces.max(axis=1)], axis=1),
+        near = boxes_near(box, np.concatenate([pieces.min(axis=1), pieces.max(axis=1)], axis=1),
                        config.shift_reach_m)[0]
         if not near.any():
             continue  # nothing within reach: not seen displaced

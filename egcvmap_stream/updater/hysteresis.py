@@ -74,9 +74,15 @@ from egcvmap_stream.errors import InvalidMessage
 from egcvmap_stream.geometry import (
     bounding_boxes,
     boxes_within,
-    clip_element,
+    clip_polygon,
+    clip_polylines,
     dedupe_consecutive,
     resample_stack,
+)
+from egcvmap_stream.geometry.segments import (
+    indexed_polyline_mean,
+    point_to_polyline_mean,
+    point_to_polylines_min,
 )
 from egcvmap_stream.updater.config import DiffConfig
 from egcvmap_stream.updater.evidence import (
@@ -87,7 +93,6 @@ from egcvmap_stream.updater.evidence import (
     evidence_matrices,
     explained_share,
     pass_weights,
-    point_to_polylines_min,
     recent_evidence,
     recent_shift,
     trip_offsets,
@@ -98,7 +103,6 @@ from egcvmap_stream.updater.identity import (
     ResampleCache,
     match_one_to_one,
     new_element_id,
-    point_to_polyline_mean,
     resampled_stack,
 )
 
@@ -123,11 +127,14 @@ class Reconciled:
 
 def trip_observations(trip: LocalTrip, extent: TileExtent, n: int) -> Observations:
     """A trip's elements clipped to the tile and resampled, by class."""
+    usable = [e for e in trip.elements if len(e.points) >= e.cls.min_points and np.isfinite(e.points).all()]
+    lines = [e for e in usable if not e.cls.is_closed]
+    # all of the trip's lines clipped in one pass (each as clip_polyline clips it alone)
+    clips = clip_polylines([e.points for e in lines], extent.bounds_m)
+    clipped = dict(zip(map(id, lines), clips, strict=True))
     pieces: dict[ElementClass, list[NDArray[np.float64]]] = {}
-    for e in trip.elements:
-        if len(e.points) < e.cls.min_points or not np.isfinite(e.points).all():
-            continue
-        parts = clip_element(e.points, e.cls.is_closed, extent.bounds_m)
+    for e in usable:
+        parts = clip_polygon(e.points, extent.bounds_m) if e.cls.is_closed else clipped[id(e)]
         if parts:  # a class enters when first seen in the tile: the order evidence reads them in
             pieces.setdefault(e.cls, []).extend(parts)
     # resample_stack is resample bit for bit, one pass per class
@@ -176,13 +183,12 @@ def standard_errors(
         owner = np.repeat(np.arange(len(per_trip)), [len(p) for p in per_trip])
         # A mean distance under r needs a point within r: only nearby boxes can observe.
         near = boxes_within(bounding_boxes(pieces), bounding_boxes(stack), config.match_distance_m)
+        cols, rows = np.nonzero(near.T)  # every (element, piece) pair measured in one pass
+        dist = indexed_polyline_mean(pieces, stack, cls.is_closed, rows, cols)
+        nearest = np.full((len(idx), len(per_trip)), np.inf)
+        np.minimum.at(nearest, (cols, owner[rows]), dist)  # each trip's nearest piece
         for col, i in enumerate(idx):
-            rows = np.flatnonzero(near[:, col])
-            if len(rows) < 2:
-                continue
-            dist = point_to_polyline_mean(pieces[rows], stack[col : col + 1], cls.is_closed)[:, 0]
-            d = np.full(len(per_trip), np.inf)
-            np.minimum.at(d, owner[rows], dist)  # each trip's nearest piece
+            d = nearest[col]
             seen = d[d < config.match_distance_m]
             m = len(seen)
             if m < 2:

@@ -17,7 +17,8 @@ from numpy.typing import NDArray
 from scipy.optimize import linear_sum_assignment
 
 from egcvmap_stream.domain import MapElement
-from egcvmap_stream.geometry import bounding_boxes, boxes_within, resample_many
+from egcvmap_stream.geometry import bounding_boxes, boxes_near, resample_many
+from egcvmap_stream.geometry.segments import pairwise_polyline_mean, point_to_polyline_mean
 
 _INFEASIBLE = 1e9
 
@@ -55,54 +56,6 @@ def _resample_all(elements: Sequence[MapElement], n: int) -> NDArray[np.float64]
     return resample_many([e.points for e in elements], [e.cls.is_closed for e in elements], n)[0]
 
 
-def point_to_polyline_mean(
-    points: NDArray[np.float64], polylines: NDArray[np.float64], closed: bool
-) -> NDArray[np.float64]:
-    """``(A, B)``: mean over ``points[a]``'s points of the distance to polyline ``polylines[b]``.
-
-    ``points``: ``(A, P, 2)``; ``polylines``: ``(B, Q, 2)`` with ``Q >= 2`` vertices, joined
-    back to the first vertex when ``closed``.
-    """
-    a = np.asarray(points, dtype=np.float64)
-    b = np.asarray(polylines, dtype=np.float64)
-    if len(a) == 0 or len(b) == 0:
-        return np.zeros((len(a), len(b)), dtype=np.float64)
-    ends = np.roll(b, -1, axis=1) if closed else b[:, 1:]
-    starts = b if closed else b[:, :-1]
-    sx, sy = starts[..., 0][None, :, None, :], starts[..., 1][None, :, None, :]  # (1, B, 1, S)
-    vx = ends[..., 0][None, :, None, :] - sx
-    vy = ends[..., 1][None, :, None, :] - sy
-    len2 = vx * vx + vy * vy
-    rx = a[..., 0][:, None, :, None] - sx  # (A, B, P, S)
-    ry = a[..., 1][:, None, :, None] - sy
-    t = np.clip((rx * vx + ry * vy) / np.where(len2 > 0, len2, 1.0), 0.0, 1.0)
-    ox = rx - t * vx
-    oy = ry - t * vy
-    dist = np.sqrt((ox * ox + oy * oy).min(axis=3))  # (A, B, P)
-    return dist.mean(axis=2)
-
-
-def _pairwise_mean(
-    points: NDArray[np.float64], polylines: NDArray[np.float64], closed: bool
-) -> NDArray[np.float64]:
-    """``(K,)``: ``point_to_polyline_mean`` of ``points[k]`` to ``polylines[k]`` only, bit for bit."""
-    if len(points) == 0:
-        return np.zeros(0, dtype=np.float64)
-    ends = np.roll(polylines, -1, axis=1) if closed else polylines[:, 1:]
-    starts = polylines if closed else polylines[:, :-1]
-    sx, sy = starts[..., 0][:, None, :], starts[..., 1][:, None, :]  # (K, 1, S)
-    vx = ends[..., 0][:, None, :] - sx
-    vy = ends[..., 1][:, None, :] - sy
-    len2 = vx * vx + vy * vy
-    rx = points[..., 0][:, :, None] - sx  # (K, P, S)
-    ry = points[..., 1][:, :, None] - sy
-    t = np.clip((rx * vx + ry * vy) / np.where(len2 > 0, len2, 1.0), 0.0, 1.0)
-    ox = rx - t * vx
-    oy = ry - t * vy
-    dist = np.sqrt((ox * ox + oy * oy).min(axis=2))  # (K, P)
-    return dist.mean(axis=1)
-
-
 def polyline_chamfer(a: MapElement, b: MapElement, n: int) -> float:
     """Symmetric polyline Chamfer distance of two elements of one class, resampled to ``n`` points."""
     stack_a, stack_b = resampled_stack([a], n), resampled_stack([b], n)
@@ -137,12 +90,11 @@ def match_one_to_one(
         b = resampled_stack([current[j] for j in idx_cur], n, cache)
         # A one-sided mean under the limit needs a point that close, so only pairs whose
         # boxes are that close can pair; the others stay inf (infeasible).
-        ia, ib = np.nonzero(boxes_within(bounding_boxes(a), bounding_boxes(b),
-                                         max_distance_m * (1.0 + 1e-9) + 1e-9))
+        ia, ib = np.nonzero(boxes_near(bounding_boxes(a), bounding_boxes(b), max_distance_m))
         a_to_b = np.full((len(a), len(b)), np.inf)
         b_to_a = np.full((len(a), len(b)), np.inf)
-        a_to_b[ia, ib] = _pairwise_mean(a[ia], b[ib], cls.is_closed)
-        b_to_a[ia, ib] = _pairwise_mean(b[ib], a[ia], cls.is_closed)
+        a_to_b[ia, ib] = pairwise_polyline_mean(a[ia], b[ib], cls.is_closed)
+        b_to_a[ia, ib] = pairwise_polyline_mean(b[ib], a[ia], cls.is_closed)
         chamfer = (a_to_b + b_to_a) / 2.0
         feasible = np.minimum(a_to_b, b_to_a) < max_distance_m
         rows, cols = linear_sum_assignment(np.where(feasible, chamfer, _INFEASIBLE))

@@ -31,6 +31,7 @@ import zenoh
 from egcvmap_stream.clock import Clock, SystemClock
 from egcvmap_stream.errors import InvalidMessage
 from egcvmap_stream.fusion.base import Fuser
+from egcvmap_stream.geometry.kernels import warm_up
 from egcvmap_stream.keyexpr import (
     REGION_ALL,
     KeyKind,
@@ -120,6 +121,7 @@ class TileWorker:
 
     def start(self) -> TileWorker:
         regions = self.config.regions or (REGION_ALL,)
+        warm_up()  # compiled geometry kernels ready before the first tile is fused
         self.loop.restore()  # stored tiles answer state queries from the first one
         # Queryables and the token first, then the loop, then the subscribers (inputs last).
         for region in regions:

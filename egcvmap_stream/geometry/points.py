@@ -1,0 +1,82 @@
+"""Points and polylines as ``(N, 2)`` float64 arrays: duplicates, lengths, normalisation.
+
+Closed rings (crosswalks) are stored without repeating the first point at the end; every
+function that takes ``closed=True`` treats the last point as connected to the first.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+from numpy.typing import NDArray
+
+from egcvmap_stream.domain import FloatArray
+
+#: Consecutive points closer than this (metres, or normalised units) count as duplicates.
+DUPLICATE_EPS = 1e-9
+
+
+def dedupe_consecutive(points: FloatArray, closed: bool = False) -> FloatArray:
+    """Drop consecutive (and, for rings, wrap-around) duplicate points."""
+    pts = np.asarray(points, dtype=np.float64)
+    if len(pts) < 2:
+        return pts.copy()
+    step = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+    keep = np.concatenate([[True], step > DUPLICATE_EPS])
+    out = pts[keep]
+    if closed:
+        while len(out) > 1 and np.linalg.norm(out[-1] - out[0]) <= DUPLICATE_EPS:
+            out = out[:-1]
+    return out
+
+
+def dedupe_consecutive_many(lines: Sequence[FloatArray]) -> list[FloatArray]:
+    """:func:`dedupe_consecutive` of many open polylines (bit for bit), in one pass."""
+    if not lines:
+        return []
+    arrays = [np.asarray(p, dtype=np.float64).reshape(-1, 2) for p in lines]
+    sizes = np.fromiter((len(p) for p in arrays), dtype=np.int64, count=len(arrays))
+    pts = np.concatenate(arrays)
+    keep = np.ones(len(pts), dtype=bool)
+    if len(pts) > 1:
+        keep[1:] = np.linalg.norm(pts[1:] - pts[:-1], axis=1) > DUPLICATE_EPS
+    ends = np.cumsum(sizes)
+    keep[(ends - sizes)[sizes > 0]] = True  # every line keeps its first point
+    line_of = np.repeat(np.arange(len(arrays)), sizes)
+    kept = np.bincount(line_of[keep], minlength=len(arrays))
+    return np.split(pts[keep], np.cumsum(kept)[:-1])
+
+
+def path_length(points: FloatArray, closed: bool = False) -> float:
+    """Length of a polyline, or perimeter of a ring when ``closed``."""
+    pts = np.asarray(points, dtype=np.float64)
+    if len(pts) < 2:
+        return 0.0
+    if closed:
+        pts = np.vstack([pts, pts[:1]])
+    return float(np.linalg.norm(np.diff(pts, axis=0), axis=1).sum())
+
+
+def normalise(points_m: NDArray[np.float64], extent_m: float) -> NDArray[np.float64]:
+    """Tile-local metres (origin at the tile centre) -> [0, 1] by the tile's fixed extent.
+
+    ``extent_m`` is the tile's side length; points inside the tile map into [0, 1].
+    Works on any array whose last axis is (x, y).
+    """
+    return np.asarray(points_m, dtype=np.float64) / extent_m + 0.5
+
+
+def denormalise(points_unit: NDArray[np.float64], extent_m: float) -> NDArray[np.float64]:
+    """Inverse of :func:`normalise`."""
+    return (np.asarray(points_unit, dtype=np.float64) - 0.5) * extent_m
+
+
+def orient_like(points: FloatArray, reference: FloatArray) -> FloatArray:
+    """Return ``points`` or its reverse, whichever runs the same way as ``reference``.
+
+    Both must have the same number of points (resample first).
+    """
+    forward = np.abs(points - reference).sum()
+    backward = np.abs(points[::-1] - reference).sum()
+    return points if forward <= backward else points[::-1].copy()

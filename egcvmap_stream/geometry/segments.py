@@ -1,0 +1,206 @@
+"""Points to segments: nearest distances, nearest vectors and one box-pruned segment index.
+
+Polylines are ``(B, Q, 2)`` stacks (resampled elements or pieces); a closed one (a ring) is
+joined back to its first vertex. Every function measures a point against each segment
+``s + t v`` with ``t = clip(((p - s) . v) / |v|^2, 0, 1)`` (``|v|^2`` taken as 1 for a
+zero-length segment), the same float operations in the same order everywhere, so that a
+pruned measurement (``SegmentIndex``) gives bit for bit what the full one gives.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from egcvmap_stream.domain import FloatArray
+from egcvmap_stream.geometry.boxes import points_near_boxes
+from egcvmap_stream.geometry.kernels import (
+    min_distances_compiled,
+    min_distances_f32_compiled,
+    nearest_among_compiled,
+    nearest_each_compiled,
+)
+
+
+def point_segment_distances(points: FloatArray, lines: FloatArray) -> FloatArray:
+    """``(K, L, 2)`` points to ``(K, M, 2)`` polylines (pairwise by ``K``) -> ``(K, L)`` distances."""
+    points = points.astype(np.float32)  # half the memory traffic; centimetres are plenty
+    lines = lines.astype(np.float32)
+    sx, sy = lines[:, :-1, 0], lines[:, :-1, 1]
+    vx, vy = lines[:, 1:, 0] - sx, lines[:, 1:, 1] - sy  # (K, S)
+    inv = 1.0 / np.maximum(vx * vx + vy * vy, 1e-12)
+    c = np.ascontiguousarray
+    out = min_distances_f32_compiled(c(points[..., 0]), c(points[..., 1]), c(sx), c(sy), c(vx), c(vy),
+                                     np.asarray(inv, dtype=np.float32))  # float32 already: no copy
+    return out.astype(np.float64)
+
+
+Segments = tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64],
+                 NDArray[np.float64]]
+
+
+def _segments_of(polylines: NDArray[np.float64], closed: bool) -> Segments:
+    """``(sx, sy, vx, vy, den)``, each ``(B, S)``: starts, directions, ``|v|^2`` (1 where 0)."""
+    ends = np.roll(polylines, -1, axis=1) if closed else polylines[:, 1:]
+    starts = polylines if closed else polylines[:, :-1]
+    vx = ends[..., 0] - starts[..., 0]
+    vy = ends[..., 1] - starts[..., 1]
+    len2 = vx * vx + vy * vy
+    sx, sy = _xy(starts)
+    return sx, sy, np.ascontiguousarray(vx), np.ascontiguousarray(vy), np.where(len2 > 0, len2, 1.0)
+
+
+def _xy(points: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The x and y of points ``(..., 2)`` as two contiguous arrays, as the kernels take them."""
+    return np.ascontiguousarray(points[..., 0]), np.ascontiguousarray(points[..., 1])
+
+
+def point_to_polyline_mean(
+    points: NDArray[np.float64], polylines: NDArray[np.float64], closed: bool
+) -> NDArray[np.float64]:
+    """``(A, B)``: mean over ``points[a]``'s points of the distance to polyline ``polylines[b]``.
+
+    ``points``: ``(A, P, 2)``; ``polylines``: ``(B, Q, 2)`` with ``Q >= 2`` vertices, joined
+    back to the first vertex when ``closed``.
+    """
+    a = np.asarray(points, dtype=np.float64)
+    b = np.asarray(polylines, dtype=np.float64)
+    if len(a) == 0 or len(b) == 0:
+        return np.zeros((len(a), len(b)), dtype=np.float64)
+    rows = np.repeat(np.arange(len(a)), len(b))
+    lines = np.tile(np.arange(len(b)), len(a))
+    dist = min_distances_compiled(*_xy(a[rows]), *_segments_of(b, closed), lines)
+    return dist.reshape(len(a), len(b), -1).mean(axis=2)
+
+
+def pairwise_polyline_mean(
+    points: NDArray[np.float64], polylines: NDArray[np.float64], closed: bool
+) -> NDArray[np.float64]:
+    """``(K,)``: ``point_to_polyline_mean`` of ``points[k]`` to ``polylines[k]`` only, bit for bit."""
+    rows = np.arange(len(points))
+    return indexed_polyline_mean(points, polylines, closed, rows, rows)
+
+
+def indexed_polyline_mean(
+    points: NDArray[np.float64], polylines: NDArray[np.float64], closed: bool,
+    point_rows: NDArray[np.intp], line_rows: NDArray[np.intp],
+) -> NDArray[np.float64]:
+    """``(K,)``: ``point_to_polyline_mean`` of ``points[point_rows[k]]`` to ``polylines[line_rows[k]]``
+    (bit for bit), the polylines' segments set up once however many pairs use them."""
+    if len(point_rows) == 0:
+        return np.zeros(0, dtype=np.float64)
+    pts = np.asarray(points, dtype=np.float64)[point_rows]
+    dist = min_distances_compiled(*_xy(pts), *_segments_of(polylines, closed),
+                                  np.asarray(line_rows, dtype=np.intp))
+    return dist.mean(axis=1)
+
+
+def nearest_vectors(
+    points: NDArray[np.float64], polylines: NDArray[np.float64], closed: bool
+) -> NDArray[np.float64]:
+    """``(P, 2)``: from each point to its nearest point on any of ``polylines`` ``(B, Q, 2)``.
+
+    Of equally near segments the first (polyline by polyline, segment by segment) wins. Rows
+    are inf when there is no polyline.
+    """
+    if len(polylines) == 0:
+        return np.full((len(points), 2), np.inf)
+    each = nearest_vectors_each(points, polylines, closed)  # (P, B, 2)
+    best = (each[..., 0] * each[..., 0] + each[..., 1] * each[..., 1]).argmin(axis=1)
+    return each[np.arange(len(points)), best]
+
+
+def point_to_polylines_min(
+    points: NDArray[np.float64], polylines: NDArray[np.float64], closed: bool
+) -> NDArray[np.float64]:
+    """``(P,)``: each point's distance to the nearest of ``polylines`` ``(B, Q, 2)`` (inf if none)."""
+    if len(polylines) == 0:
+        return np.full(len(points), np.inf)
+    return np.hypot(*nearest_vectors(points, polylines, closed).T)
+
+
+def nearest_vectors_each(
+    points: NDArray[np.float64], polylines: NDArray[np.float64], closed: bool
+) -> NDArray[np.float64]:
+    """``(P, B, 2)``: from each point to its nearest point on each of ``polylines`` ``(B, Q, 2)``."""
+    pts = np.asarray(points, dtype=np.float64)
+    return nearest_each_compiled(*_xy(pts), *_segments_of(polylines, closed))
+
+
+#: Segments per unit of a ``SegmentIndex``: a unit's box prunes most of a long line's segments.
+SEGMENTS_PER_UNIT = 5
+
+
+@dataclass(frozen=True, slots=True)
+class SegmentIndex:
+    """Polylines ``(B, Q, 2)`` as units of ``SEGMENTS_PER_UNIT`` consecutive segments, in order.
+
+    Per unit ``(U, C)``: starts, directions, ``|v|^2`` (1 if 0), and ``(U, 4)`` boxes
+    ``[xmin, ymin, xmax, ymax]``; ``boxes`` the same per polyline, ``units`` per polyline.
+    The arrays hold the very values ``nearest_vectors`` computes, and the units keep its
+    order of segments (unit ``u`` of polyline ``b`` is ``b * units + u``; a last short unit
+    repeats its last segment, which measures the same), so distances measured on a subset
+    of them are bit for bit the ones it measures.
+    """
+
+    sx: NDArray[np.float64]
+    sy: NDArray[np.float64]
+    vx: NDArray[np.float64]
+    vy: NDArray[np.float64]
+    den: NDArray[np.float64]
+    unit_boxes: NDArray[np.float64]
+    boxes: NDArray[np.float64]
+    units: int
+
+    @classmethod
+    def of(cls, polylines: NDArray[np.float64], closed: bool) -> SegmentIndex:
+        ends = np.roll(polylines, -1, axis=1) if closed else polylines[:, 1:]
+        starts = polylines if closed else polylines[:, :-1]
+        v = ends - starts
+        len2 = (v * v).sum(axis=2)
+        den = np.where(len2 > 0, len2, 1.0)
+        b, s = len2.shape
+        units = -(-s // SEGMENTS_PER_UNIT)
+        pad = np.minimum(np.arange(units * SEGMENTS_PER_UNIT), s - 1)
+
+        def unit(a: NDArray[np.float64]) -> NDArray[np.float64]:
+            return a[:, pad].reshape(b * units, SEGMENTS_PER_UNIT, *a.shape[2:])
+
+        us, ue = unit(starts), unit(ends)
+        unit_boxes = np.concatenate([np.minimum(us, ue).min(axis=1), np.maximum(us, ue).max(axis=1)], axis=1)
+        boxes = np.concatenate([polylines.min(axis=1), polylines.max(axis=1)], axis=1)
+        c = np.ascontiguousarray  # the layout the compiled kernels are built for
+        return cls(c(us[..., 0]), c(us[..., 1]), c(unit(v[..., 0])), c(unit(v[..., 1])), c(unit(den)),
+                   unit_boxes, boxes, units)
+
+    def near_units(
+        self, x: NDArray[np.float64], y: NDArray[np.float64], point: NDArray[np.intp], line: NDArray[np.intp],
+        radius: float,
+    ) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+        """The pairs ``(point, unit)`` of the units of polylines ``line[k]`` near ``point[k]``."""
+        unit = (line[:, None] * self.units + np.arange(self.units)[None, :]).ravel()
+        point = np.repeat(point, self.units)
+        near = points_near_boxes(x[point], y[point], self.unit_boxes[unit], radius)
+        return point[near], unit[near]
+
+
+def nearest_among(
+    x: NDArray[np.float64],
+    y: NDArray[np.float64],
+    point: NDArray[np.intp],
+    line: NDArray[np.intp],
+    seg: SegmentIndex,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:
+    """``nearest_vectors`` for points ``(x, y)`` among candidates: ``(ox, oy, found)`` per point.
+
+    Point ``point[k]`` is measured against every segment of unit ``line[k]`` (pairs
+    unique, in any order). Among equally near segments the first in ``seg``'s order wins,
+    as in ``nearest_vectors``: where a point's nearest segment lies in a candidate, its
+    vector is the same, bit for bit. Points without a candidate: ``found`` False, 0.
+    """
+    c = np.ascontiguousarray
+    ox, oy, found = nearest_among_compiled(c(x), c(y), c(point, dtype=np.intp), c(line, dtype=np.intp),
+                                           seg.sx, seg.sy, seg.vx, seg.vy, seg.den)
+    return ox, oy, found
