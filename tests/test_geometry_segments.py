@@ -12,19 +12,22 @@ from hypothesis.extra.numpy import arrays
 
 from egcvmap_stream.geometry.boxes import boxes_near, points_near_boxes
 from egcvmap_stream.geometry.kernels import (
+    displaced_compiled,
+    displaced_reference,
     min_distances_compiled,
     min_distances_f32_compiled,
     min_distances_f32_reference,
     min_distances_reference,
-    nearest_among_compiled,
-    nearest_among_reference,
     nearest_each_compiled,
     nearest_each_reference,
+    nearest_in_units_compiled,
+    project_compiled,
+    project_reference,
     warm_up,
 )
+from egcvmap_stream.geometry.projection import point_at, project_onto
 from egcvmap_stream.geometry.segments import (
     SegmentIndex,
-    nearest_among,
     nearest_vectors,
     nearest_vectors_each,
     pairwise_polyline_mean,
@@ -75,7 +78,7 @@ def _segment_arrays(lines: np.ndarray, closed: bool) -> tuple[np.ndarray, ...]:
 def test_warm_up_compiles_every_kernel() -> None:
     warm_up()
     for kernel in (nearest_each_compiled, min_distances_compiled, min_distances_f32_compiled,
-                   nearest_among_compiled):
+                   nearest_in_units_compiled, project_compiled, displaced_compiled):
         assert kernel.signatures, kernel
 
 
@@ -112,18 +115,58 @@ def test_float32_kernel_is_its_reference_bit_for_bit(points: np.ndarray, lines: 
 
 
 @settings(max_examples=150, deadline=None)
-@given(stacks((1, 1), (1, 10)), stacks((1, 4), (2, 13)), st.booleans(), st.data())
-def test_nearest_among_kernel_is_its_reference_bit_for_bit(points: np.ndarray, lines: np.ndarray,
-                                                           closed: bool, data: st.DataObject) -> None:
+@given(stacks((1, 1), (1, 10)), stacks((1, 4), (2, 13)), st.booleans(), st.floats(0.1, 30.0), st.data())
+def test_the_index_kernel_is_its_reference_bit_for_bit(points: np.ndarray, lines: np.ndarray, closed: bool,
+                                                       radius: float, data: st.DataObject) -> None:
     pts = points[0]
     index = SegmentIndex.of(lines, closed)
-    pairs = [(p, u) for p in range(len(pts)) for u in range(len(index.sx))]
-    chosen = data.draw(st.lists(st.sampled_from(pairs), unique=True, max_size=len(pairs)))
+    pairs = [(p, b) for p in range(len(pts)) for b in range(len(lines))]
+    shuffled = data.draw(st.permutations(pairs))
+    chosen = shuffled[: data.draw(st.integers(0, len(shuffled)))]
     point = np.array([p for p, _ in chosen], dtype=np.intp)
-    unit = np.array([u for _, u in chosen], dtype=np.intp)
-    args = (pts[:, 0].copy(), pts[:, 1].copy(), point, unit,
-            index.sx, index.sy, index.vx, index.vy, index.den)
-    for got, want in zip(nearest_among_compiled(*args), nearest_among_reference(*args), strict=True):
+    line = np.array([b for _, b in chosen], dtype=np.intp)
+    x, y = pts[:, 0].copy(), pts[:, 1].copy()
+    got = index.nearest(x, y, point, line, radius)
+    for a, b in zip(got, index.nearest_reference(x, y, point, line, radius), strict=True):
+        np.testing.assert_array_equal(a, b, strict=True)
+
+
+@settings(max_examples=150, deadline=None)
+@given(stacks((1, 1), (1, 10)), stacks((1, 1), (2, 9)))
+def test_projection_kernel_is_its_reference_bit_for_bit(points: np.ndarray, lines: np.ndarray) -> None:
+    pts, line = points[0], lines[0]
+    vx, vy = np.diff(line[:, 0]), np.diff(line[:, 1])
+    seg_len = np.sqrt(np.maximum(vx * vx + vy * vy, 1e-18))
+    cum = np.concatenate([[0.0], np.cumsum(seg_len)])
+    args = (pts[:, 0].copy(), pts[:, 1].copy(), line[:-1, 0].copy(), line[:-1, 1].copy(),
+            vx, vy, seg_len, cum)
+    for got, want in zip(project_compiled(*args), project_reference(*args), strict=True):
+        np.testing.assert_array_equal(got, want, strict=True)
+
+
+def test_projection_of_hand_placed_points() -> None:
+    line = np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 10.0]])
+    s, off = project_onto(np.array([[3.0, 2.0], [12.0, 5.0], [-4.0, -1.0], [11.0, 14.0]]), line)
+    # along the first leg (left of it), along the second (right of it), before the start
+    # (extrapolated backwards), past the end (extrapolated upwards)
+    np.testing.assert_allclose(s, [3.0, 15.0, -4.0, 24.0])
+    np.testing.assert_allclose(off, [2.0, -2.0, -1.0, -1.0])
+    back, normal = point_at(line, s)
+    np.testing.assert_allclose(back + normal * off[:, None], [[3.0, 2.0], [12.0, 5.0], [-4.0, -1.0],
+                                                              [11.0, 14.0]], atol=1e-12)
+
+
+@settings(max_examples=150, deadline=None)
+@given(stacks((1, 1), (2, 10)), stacks((1, 5), (2, 7)), st.booleans(), st.floats(0.1, 5.0),
+       st.floats(1.0, 4.0))
+def test_displacement_kernel_is_its_reference_bit_for_bit(points: np.ndarray, lines: np.ndarray, closed: bool,
+                                                          near: float, factor: float) -> None:
+    pts = points[0]
+    tangent = np.gradient(pts, axis=0)
+    tangent = tangent / np.maximum(np.hypot(*tangent.T), 1e-12)[:, None]
+    args = (pts[:, 0].copy(), pts[:, 1].copy(), tangent[:, 0].copy(), tangent[:, 1].copy(),
+            *_segment_arrays(lines, closed), near, near * factor)
+    for got, want in zip(displaced_compiled(*args), displaced_reference(*args), strict=True):
         np.testing.assert_array_equal(got, want, strict=True)
 
 
@@ -211,7 +254,7 @@ def test_the_pruned_index_finds_what_measuring_every_segment_finds(points: np.nd
     index = SegmentIndex.of(lines, closed)
     x, y = pts[:, 0].copy(), pts[:, 1].copy()
     point, line = np.nonzero(points_near_boxes(x[:, None], y[:, None], index.boxes[None], radius))
-    ox, oy, found = nearest_among(x, y, *index.near_units(x, y, point, line, radius), index)
+    ox, oy, found = index.nearest(x, y, point, line, radius)
     full = nearest_vectors(pts, lines, closed)
     close = np.hypot(*full.T) < radius
     # every point with a segment within the radius is found, with the very same vector

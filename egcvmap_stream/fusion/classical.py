@@ -12,9 +12,9 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from egcvmap_stream.domain import ElementClass, FloatArray, LocalTrip, MapElement, TileExtent
+from egcvmap_stream.domain import ElementClass, LocalTrip, MapElement, TileExtent
 from egcvmap_stream.fusion.clustering import Cluster, ClusterConfig, cluster_elements
-from egcvmap_stream.geometry import Box, clip_element
+from egcvmap_stream.geometry import clip_elements
 from egcvmap_stream.geometry.segments import point_segment_distances
 
 
@@ -67,13 +67,12 @@ class ClassicalFuser:
         ]
         scores = [cluster_score(c, self.config) for c in clusters]
         keep = lying_on_others(clusters, scores, self.config) if self.config.drop_duplicates else None
-        out: list[MapElement] = []
-        for k, (cluster, score) in enumerate(zip(clusters, scores, strict=True)):
-            if keep is not None and not keep[k]:
-                continue
-            for piece in clip_to_box(cluster.fused_points, cluster.cls.is_closed, extent.bounds_m):
-                out.append(MapElement(cluster.cls, piece, score=score, support=cluster.support))
-        return out
+        kept = [(c, s) for k, (c, s) in enumerate(zip(clusters, scores, strict=True))
+                if keep is None or keep[k]]
+        pieces = clip_elements([c.fused_points for c, _ in kept], [c.cls.is_closed for c, _ in kept],
+                               extent.bounds_m)
+        return [MapElement(cluster.cls, piece, score=score, support=cluster.support)
+                for (cluster, score), parts in zip(kept, pieces, strict=True) for piece in parts]
 
 
 def lying_on_others(
@@ -112,40 +111,6 @@ def lying_on_others(
                 continue
         accepted[k] = True
     return keep
-
-
-def clip_to_box(points: FloatArray, closed: bool, box: Box) -> list[FloatArray]:
-    """Clip to an axis-aligned box; lines in numpy (Liang-Barsky per segment), rings by shapely."""
-    inside = (
-        (points[:, 0] >= box[0])
-        & (points[:, 0] <= box[2])
-        & (points[:, 1] >= box[1])
-        & (points[:, 1] <= box[3])
-    )
-    if inside.all():
-        return [points]
-    if closed:
-        return clip_element(points, True, box)
-    p0, d = points[:-1], np.diff(points, axis=0)
-    t0 = np.zeros(len(d))
-    t1 = np.ones(len(d))
-    for axis, lo, hi in ((0, box[0], box[2]), (1, box[1], box[3])):
-        with np.errstate(divide="ignore", invalid="ignore"):
-            ta = (lo - p0[:, axis]) / d[:, axis]
-            tb = (hi - p0[:, axis]) / d[:, axis]
-        parallel = d[:, axis] == 0
-        outside = parallel & ((p0[:, axis] < lo) | (p0[:, axis] > hi))
-        t0 = np.where(parallel, t0, np.maximum(t0, np.minimum(ta, tb)))
-        t1 = np.where(parallel, t1, np.minimum(t1, np.maximum(ta, tb)))
-        t1 = np.where(outside, -1.0, t1)
-    pieces: list[list[FloatArray]] = []
-    previous = -2  # the last kept segment, if the line is still inside after it
-    for k in np.nonzero(t0 < t1)[0]:
-        if previous != k - 1 or t0[k] > 0.0:
-            pieces.append([p0[k] + t0[k] * d[k]])  # (re-)entering the box
-        pieces[-1].append(p0[k] + t1[k] * d[k])
-        previous = int(k) if t1[k] >= 1.0 else -2
-    return [np.clip(np.array(q), [box[0], box[1]], [box[2], box[3]]) for q in pieces]
 
 
 def _flat(d: dict[str, object], prefix: str = "") -> dict[str, object]:

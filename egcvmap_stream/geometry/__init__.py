@@ -15,7 +15,13 @@ function that takes ``closed=True`` treats the last point as connected to the fi
 
 from egcvmap_stream.geometry.boxes import Box, bounding_boxes, boxes_near, boxes_within, points_near_boxes
 from egcvmap_stream.geometry.chamfer import chamfer_distance, chamfer_matrix, chamfer_pairs
-from egcvmap_stream.geometry.clipping import clip_element, clip_polygon, clip_polyline, clip_polylines
+from egcvmap_stream.geometry.clipping import (
+    clip_element,
+    clip_elements,
+    clip_polygon,
+    clip_polyline,
+    clip_polylines,
+)
 from egcvmap_stream.geometry.points import (
     DUPLICATE_EPS,
     dedupe_consecutive,
@@ -43,6 +49,7 @@ __all__ = [
     "chamfer_matrix",
     "chamfer_pairs",
     "clip_element",
+    "clip_elements",
     "clip_polygon",
     "clip_polyline",
     "clip_polylines",

@@ -118,6 +118,23 @@ def clip_element(points: FloatArray, closed: bool, bounds: Box) -> list[FloatArr
     return clip_polygon(points, bounds) if closed else clip_polyline(points, bounds)
 
 
+def clip_elements(
+    elements: Sequence[FloatArray], closed: Sequence[bool], bounds: Box
+) -> list[list[FloatArray]]:
+    """:func:`clip_element` of many lines and rings: the lines in one :func:`clip_polylines` pass;
+    a ring inside the box comes back as it is (not re-noded), the others by :func:`clip_polygon`."""
+    lines = [k for k, c in enumerate(closed) if not c]
+    out: list[list[FloatArray]] = [[] for _ in elements]
+    for k, pieces in zip(lines, clip_polylines([elements[k] for k in lines], bounds), strict=True):
+        out[k] = pieces
+    for k in (k for k, c in enumerate(closed) if c):
+        ring = np.asarray(elements[k], dtype=np.float64)
+        inside = ((ring[:, 0] >= bounds[0]) & (ring[:, 0] <= bounds[2])
+                  & (ring[:, 1] >= bounds[1]) & (ring[:, 1] <= bounds[3]))
+        out[k] = [ring] if inside.all() else clip_polygon(ring, bounds)
+    return out
+
+
 def _clamp(points: FloatArray, bounds: Box) -> FloatArray:
     # shapely's intersection can land a hair outside the box through rounding.
     out = np.asarray(points, dtype=np.float64).copy()

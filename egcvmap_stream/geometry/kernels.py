@@ -138,37 +138,47 @@ def min_distances_f32_reference(px: F32, py: F32, sx: F32, sy: F32, vx: F32, vy:
 
 
 @numba.njit(cache=True, nogil=True)
-def nearest_among_compiled(x: F64, y: F64, point: NDArray[np.intp], unit: NDArray[np.intp], sx: F64, sy: F64,
-                           vx: F64, vy: F64, den: F64) -> tuple[F64, F64, NDArray[np.bool_]]:
-    """Per point ``(x, y)``: the vector to its nearest segment among the units ``(U, C)`` paired
-    with it (``point[k]``, ``unit[k]``), and whether it had any. Of equally near segments the
-    first of the first unit wins."""
+def nearest_in_units_compiled(x: F64, y: F64, point: NDArray[np.intp], line: NDArray[np.intp], boxes: F64,
+                              units: int, unit_boxes: F64, gap: float, sx: F64, sy: F64, vx: F64, vy: F64,
+                              den: F64) -> tuple[F64, F64, NDArray[np.bool_]]:
+    """Per point ``(x, y)``: the vector to its nearest segment among the units ``(U, C)`` of the
+    polylines paired with it (``point[k]``, ``line[k]``; polyline ``b`` holds units
+    ``b * units ...``) whose box and the unit's, widened by ``gap``, hold the point; and whether
+    it had any. Of equally near segments the first of the first unit wins."""
     n = len(x)
     ox, oy = np.zeros(n), np.zeros(n)
     found = np.zeros(n, dtype=np.bool_)
     low = np.full(n, np.inf)
     first = np.full(n, np.iinfo(np.intp).max)
     for k in range(len(point)):
-        p, u = point[k], unit[k]
-        best, bx, by = np.inf, 0.0, 0.0
-        for s in range(sx.shape[1]):
-            rx = x[p] - sx[u, s]
-            ry = y[p] - sy[u, s]
-            t = _clip_unit((rx * vx[u, s] + ry * vy[u, s]) / den[u, s])
-            dx = t * vx[u, s] - rx
-            dy = t * vy[u, s] - ry
-            d2 = dx * dx + dy * dy
-            if d2 < best:
-                best, bx, by = d2, dx, dy
-        if best < low[p] or (best == low[p] and u < first[p]):
-            low[p], first[p] = best, u
-            ox[p], oy[p], found[p] = bx, by, True
+        p, b = point[k], line[k]
+        if not (x[p] >= boxes[b, 0] - gap and x[p] <= boxes[b, 2] + gap
+                and y[p] >= boxes[b, 1] - gap and y[p] <= boxes[b, 3] + gap):
+            continue
+        for u in range(b * units, b * units + units):
+            if not (x[p] >= unit_boxes[u, 0] - gap and x[p] <= unit_boxes[u, 2] + gap
+                    and y[p] >= unit_boxes[u, 1] - gap and y[p] <= unit_boxes[u, 3] + gap):
+                continue
+            best, bx, by = np.inf, 0.0, 0.0
+            for s in range(sx.shape[1]):
+                rx = x[p] - sx[u, s]
+                ry = y[p] - sy[u, s]
+                t = _clip_unit((rx * vx[u, s] + ry * vy[u, s]) / den[u, s])
+                dx = t * vx[u, s] - rx
+                dy = t * vy[u, s] - ry
+                d2 = dx * dx + dy * dy
+                if d2 < best:
+                    best, bx, by = d2, dx, dy
+            if best < low[p] or (best == low[p] and u < first[p]):
+                low[p], first[p] = best, u
+                ox[p], oy[p], found[p] = bx, by, True
     return ox, oy, found
 
 
 def nearest_among_reference(x: F64, y: F64, point: NDArray[np.intp], unit: NDArray[np.intp], sx: F64, sy: F64,
                             vx: F64, vy: F64, den: F64) -> tuple[F64, F64, NDArray[np.bool_]]:
-    """:func:`nearest_among_compiled` in numpy."""
+    """:func:`nearest_in_units_compiled` in numpy, given the pairs ``(point, unit)`` whose unit
+    box holds the point (``SegmentIndex.near_units``); pairs unique, in any order."""
     n = len(x)
     ox, oy, found = np.zeros(n), np.zeros(n), np.zeros(n, dtype=bool)
     if len(point) == 0:
@@ -194,6 +204,106 @@ def nearest_among_reference(x: F64, y: F64, point: NDArray[np.intp], unit: NDArr
     return ox, oy, found
 
 
+@numba.njit(cache=True, nogil=True)
+def project_compiled(px: F64, py: F64, sx: F64, sy: F64, vx: F64, vy: F64, seg_len: F64,
+                     cum: F64) -> tuple[F64, F64]:
+    """Per point: arc length along one polyline of segments ``(S,)`` and signed left offset, at
+    its nearest segment (the first of equally near ones); ``t`` clipped to each segment, but
+    not below 0 on the first nor above 1 on the last (the ends extrapolated)."""
+    n, n_segments = len(px), len(sx)
+    along, offset = np.empty(n), np.empty(n)
+    for p in range(n):
+        best, bs, bt, brx, bry = np.inf, 0, 0.0, 0.0, 0.0
+        for s in range(n_segments):
+            rx = px[p] - sx[s]
+            ry = py[p] - sy[s]
+            t = (rx * vx[s] + ry * vy[s]) / (seg_len[s] * seg_len[s])
+            if s > 0:
+                t = t if t >= 0.0 else 0.0  # np.maximum's choice: t itself when equal
+            if s < n_segments - 1:
+                t = t if t <= 1.0 else 1.0
+            fx = rx - t * vx[s]
+            fy = ry - t * vy[s]
+            d2 = fx * fx + fy * fy
+            if d2 < best:
+                best, bs, bt, brx, bry = d2, s, t, rx, ry
+        along[p] = cum[bs] + bt * seg_len[bs]
+        offset[p] = (vx[bs] * bry - vy[bs] * brx) / seg_len[bs]
+    return along, offset
+
+
+def project_reference(px: F64, py: F64, sx: F64, sy: F64, vx: F64, vy: F64, seg_len: F64,
+                      cum: F64) -> tuple[F64, F64]:
+    """:func:`project_compiled` in numpy."""
+    rx = px[:, None] - sx[None, :]  # (N, S)
+    ry = py[:, None] - sy[None, :]
+    t = (rx * vx + ry * vy) / (seg_len * seg_len)
+    np.maximum(t[:, 1:], 0.0, out=t[:, 1:])
+    np.minimum(t[:, :-1], 1.0, out=t[:, :-1])
+    fx = rx - t * vx
+    fy = ry - t * vy
+    seg = (fx * fx + fy * fy).argmin(axis=1)
+    rows = np.arange(len(px))
+    s = cum[seg] + t[rows, seg] * seg_len[seg]
+    cross = vx[seg] * ry[rows, seg] - vy[seg] * rx[rows, seg]
+    return s, cross / seg_len[seg]
+
+
+@numba.njit(cache=True, nogil=True)
+def displaced_compiled(px: F64, py: F64, tx: F64, ty: F64, sx: F64, sy: F64, vx: F64, vy: F64, den: F64,
+                       near_m: float, reach_m: float) -> tuple[NDArray[np.bool_], NDArray[np.bool_], F64]:
+    """Per point with unit tangent ``(tx, ty)``, against each polyline of segments ``(B, S)``:
+    the nearest vector ``v`` (as :func:`nearest_each_compiled`), *across* when
+    ``|v . tangent| < near_m``. Returns whether an across vector is shorter than ``near_m``
+    (in place), whether one lies in ``[near_m, reach_m)`` (displaced), and the shortest such
+    (the first of equally short ones; 0 if none)."""
+    n_points, n_lines, n_segments = len(px), sx.shape[0], sx.shape[1]
+    in_place = np.zeros(n_points, dtype=np.bool_)
+    displaced = np.zeros(n_points, dtype=np.bool_)
+    out = np.zeros((n_points, 2))
+    for p in range(n_points):
+        x, y = px[p], py[p]
+        shortest = np.inf
+        for b in range(n_lines):
+            best, bx, by = np.inf, 0.0, 0.0
+            for s in range(n_segments):
+                rx = x - sx[b, s]
+                ry = y - sy[b, s]
+                t = _clip_unit((rx * vx[b, s] + ry * vy[b, s]) / den[b, s])
+                ox = t * vx[b, s] - rx
+                oy = t * vy[b, s] - ry
+                d2 = ox * ox + oy * oy
+                if d2 < best:
+                    best, bx, by = d2, ox, oy
+            dist = np.hypot(bx, by)
+            if not abs(bx * tx[p] + by * ty[p]) < near_m:
+                continue
+            if dist < near_m:
+                in_place[p] = True
+            elif dist < reach_m and dist < shortest:
+                shortest = dist
+                displaced[p] = True
+                out[p, 0] = bx
+                out[p, 1] = by
+    return in_place, displaced, out
+
+
+def displaced_reference(px: F64, py: F64, tx: F64, ty: F64, sx: F64, sy: F64, vx: F64, vy: F64, den: F64,
+                        near_m: float, reach_m: float) -> tuple[NDArray[np.bool_], NDArray[np.bool_], F64]:
+    """:func:`displaced_compiled` in numpy."""
+    vec = nearest_each_reference(px, py, sx, sy, vx, vy, den)  # (P, B, 2)
+    tangent = np.stack([tx, ty], axis=1)
+    dist = np.hypot(vec[..., 0], vec[..., 1])
+    across = np.abs((vec * tangent[:, None, :]).sum(axis=2)) < near_m
+    in_place = (across & (dist < near_m)).any(axis=1)
+    candidate = across & (dist >= near_m) & (dist < reach_m)
+    nearest = np.where(candidate, dist, np.inf).argmin(axis=1)
+    rows = np.arange(len(px))
+    displaced = candidate[rows, nearest]
+    out = np.where(displaced[:, None], vec[rows, nearest], 0.0)
+    return in_place, displaced, out
+
+
 def warm_up() -> None:
     """Compile (or load from the cache) every kernel, so the first tile pays nothing."""
     one = np.zeros((1, 1))
@@ -201,6 +311,9 @@ def warm_up() -> None:
     nearest_each_compiled(row, row, one, one, one, one, np.ones((1, 1)))
     min_distances_compiled(one, one, one, one, one, one, np.ones((1, 1)), np.zeros(1, dtype=np.intp))
     index = np.zeros(1, dtype=np.intp)
-    nearest_among_compiled(row, row, index, index, one, one, one, one, np.ones((1, 1)))
+    nearest_in_units_compiled(row, row, index, index, np.zeros((1, 4)), 1, np.zeros((1, 4)), 0.0,
+                              one, one, one, one, np.ones((1, 1)))
+    project_compiled(row, row, row, row, row, row, np.ones(1), np.zeros(2))
+    displaced_compiled(row, row, row, row, one, one, one, one, np.ones((1, 1)), 1.0, 2.0)
     small = np.zeros((1, 1), dtype=np.float32)
     min_distances_f32_compiled(small, small, small, small, small, small, np.ones((1, 1), dtype=np.float32))

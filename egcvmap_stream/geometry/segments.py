@@ -15,12 +15,14 @@ import numpy as np
 from numpy.typing import NDArray
 
 from egcvmap_stream.domain import FloatArray
-from egcvmap_stream.geometry.boxes import points_near_boxes
+from egcvmap_stream.geometry.boxes import points_near_boxes, radius_gap
 from egcvmap_stream.geometry.kernels import (
+    displaced_compiled,
     min_distances_compiled,
     min_distances_f32_compiled,
-    nearest_among_compiled,
+    nearest_among_reference,
     nearest_each_compiled,
+    nearest_in_units_compiled,
 )
 
 
@@ -129,6 +131,23 @@ def nearest_vectors_each(
     return nearest_each_compiled(*_xy(pts), *_segments_of(polylines, closed))
 
 
+def displaced_points(
+    points: NDArray[np.float64], tangents: NDArray[np.float64], polylines: NDArray[np.float64], closed: bool,
+    near_m: float, reach_m: float,
+) -> tuple[NDArray[np.bool_], NDArray[np.bool_], NDArray[np.float64]]:
+    """Per point ``(P, 2)`` with unit tangent ``(P, 2)``: ``(in_place, displaced, vector)``.
+
+    Of the nearest vectors to each of ``polylines`` (``nearest_vectors_each``), those *across*
+    the point's direction (``|v . tangent| < near_m``) count: ``in_place`` when one is shorter
+    than ``near_m``, ``displaced`` when one lies in ``[near_m, reach_m)``, ``vector`` the
+    shortest of those (the first of equally short ones; 0 where none). Compiled
+    (``kernels.displaced_compiled``, beside its numpy reference).
+    """
+    pts = np.asarray(points, dtype=np.float64)
+    return displaced_compiled(*_xy(pts), *_xy(np.asarray(tangents, dtype=np.float64)),
+                              *_segments_of(polylines, closed), near_m, reach_m)
+
+
 #: Segments per unit of a ``SegmentIndex``: a unit's box prunes most of a long line's segments.
 SEGMENTS_PER_UNIT = 5
 
@@ -175,6 +194,34 @@ class SegmentIndex:
         return cls(c(us[..., 0]), c(us[..., 1]), c(unit(v[..., 0])), c(unit(v[..., 1])), c(unit(den)),
                    unit_boxes, boxes, units)
 
+    def nearest(
+        self, x: NDArray[np.float64], y: NDArray[np.float64], point: NDArray[np.intp], line: NDArray[np.intp],
+        radius: float,
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:
+        """``nearest_vectors`` for points ``(x, y)`` among candidates: ``(ox, oy, found)`` per point.
+
+        Point ``point[k]`` is measured against the segments of polyline ``line[k]`` (pairs
+        unique, in any order) when the polyline's box lies within ``radius`` of it, in the
+        units whose box does too. Among
+        equally near segments the first in the index's order wins, as in ``nearest_vectors``:
+        where a point's nearest segment lies within ``radius``, its vector is the same, bit for
+        bit. Points without a candidate: ``found`` False, 0. Compiled
+        (``kernels.nearest_in_units_compiled``); :meth:`nearest_reference` is the same in numpy.
+        """
+        c = np.ascontiguousarray
+        return nearest_in_units_compiled(c(x), c(y), c(point, dtype=np.intp), c(line, dtype=np.intp),
+                                         self.boxes, self.units, self.unit_boxes, radius_gap(radius),
+                                         self.sx, self.sy, self.vx, self.vy, self.den)
+
+    def nearest_reference(
+        self, x: NDArray[np.float64], y: NDArray[np.float64], point: NDArray[np.intp], line: NDArray[np.intp],
+        radius: float,
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:
+        """:meth:`nearest` in numpy."""
+        near = points_near_boxes(x[point], y[point], self.boxes[line], radius)
+        near_point, unit = self.near_units(x, y, point[near], line[near], radius)
+        return nearest_among_reference(x, y, near_point, unit, self.sx, self.sy, self.vx, self.vy, self.den)
+
     def near_units(
         self, x: NDArray[np.float64], y: NDArray[np.float64], point: NDArray[np.intp], line: NDArray[np.intp],
         radius: float,
@@ -184,23 +231,3 @@ class SegmentIndex:
         point = np.repeat(point, self.units)
         near = points_near_boxes(x[point], y[point], self.unit_boxes[unit], radius)
         return point[near], unit[near]
-
-
-def nearest_among(
-    x: NDArray[np.float64],
-    y: NDArray[np.float64],
-    point: NDArray[np.intp],
-    line: NDArray[np.intp],
-    seg: SegmentIndex,
-) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:
-    """``nearest_vectors`` for points ``(x, y)`` among candidates: ``(ox, oy, found)`` per point.
-
-    Point ``point[k]`` is measured against every segment of unit ``line[k]`` (pairs
-    unique, in any order). Among equally near segments the first in ``seg``'s order wins,
-    as in ``nearest_vectors``: where a point's nearest segment lies in a candidate, its
-    vector is the same, bit for bit. Points without a candidate: ``found`` False, 0.
-    """
-    c = np.ascontiguousarray
-    ox, oy, found = nearest_among_compiled(c(x), c(y), c(point, dtype=np.intp), c(line, dtype=np.intp),
-                                           seg.sx, seg.sy, seg.vx, seg.vy, seg.den)
-    return ox, oy, found

@@ -33,11 +33,10 @@ from numpy.typing import NDArray
 
 from egcvmap_stream.coverage import Coverage
 from egcvmap_stream.domain import ElementClass, LocalTrip, MapElement, TileExtent
-from egcvmap_stream.geometry.boxes import boxes_near, points_near_boxes
+from egcvmap_stream.geometry.boxes import boxes_near
 from egcvmap_stream.geometry.segments import (
     SegmentIndex,
-    nearest_among,
-    nearest_vectors_each,
+    displaced_points,
     point_to_polylines_min,
 )
 from egcvmap_stream.updater.config import DiffConfig
@@ -133,11 +132,12 @@ def trip_offsets(
                 continue
             parts = [observations[i][cls].reshape(-1, 2) + offsets[i] for i in members]
             pts = np.concatenate(parts)
-            # A point's nearest segment closer than the radius lies on a line whose box is
-            # that close; points without such a line pull nothing.
+            # A point's nearest segment closer than the radius lies on a line (and in a unit)
+            # whose box is that close: the index measures only those; points without pull nothing.
             x, y = pts[:, 0], pts[:, 1]
-            point, line = np.nonzero(points_near_boxes(x[:, None], y[:, None], seg.boxes[None], radius))
-            ox, oy, found = nearest_among(x, y, *seg.near_units(x, y, point, line, radius), seg)
+            point = np.repeat(np.arange(len(x)), len(seg.boxes))
+            line = np.tile(np.arange(len(seg.boxes)), len(x))
+            ox, oy, found = seg.nearest(x, y, point, line, radius)
             vec = np.stack([ox, oy], axis=1)
             keep = found & (np.hypot(*vec.T) < radius)
             bounds = np.cumsum([0] + [len(p) for p in parts])
@@ -218,8 +218,7 @@ def evidence_matrices(
         x, y = sub[..., 0].ravel(), sub[..., 1].ravel()
         point = (group[:, None] * m + np.arange(m)[None, :]).ravel()  # each point of each pair
         piece = np.repeat(piece, m)
-        near = points_near_boxes(x[point], y[point], seg.boxes[piece], reach)
-        ox, oy, found = nearest_among(x, y, *seg.near_units(x, y, point[near], piece[near], reach), seg)
+        ox, oy, found = seg.nearest(x, y, point, piece, reach)
         dist = np.where(found, np.hypot(ox, oy), np.inf).reshape(sub.shape[:2])
         ins = inside[tt, ee]
         for o, radius in zip(out, radii, strict=True):
@@ -313,7 +312,6 @@ def recent_shift(
     tangent = np.roll(pts, -1, axis=0) - np.roll(pts, 1, axis=0) if closed else np.gradient(pts, axis=0)
     tangent = tangent / np.maximum(np.hypot(*tangent.T), 1e-12)[:, None]
     need = max(2, int(np.ceil(config.observe_share * len(pts))))
-    rows = np.arange(len(pts))
     shifts = []
     for t in covering.tolist():
         pieces = trips[t].observations.get(element.cls)
@@ -327,17 +325,12 @@ def recent_shift(
                        config.shift_reach_m)[0]
         if not near.any():
             continue  # nothing within reach: not seen displaced
-        vec = nearest_vectors_each(local, pieces[near], closed)  # (P, B, 2)
-        dist = np.hypot(vec[..., 0], vec[..., 1])
         # Across, not along: a dash ending near a point's gap is not a displaced line.
-        across = np.abs((vec * tangent[:, None, :]).sum(axis=2)) < config.move_distance_m
-        in_place = (across & (dist < config.move_distance_m)).any(axis=1)
-        candidate = across & (dist >= config.move_distance_m) & (dist < config.shift_reach_m)
-        nearest = np.where(candidate, dist, np.inf).argmin(axis=1)
-        displaced = candidate[rows, nearest]
+        in_place, displaced, vec = displaced_points(local, tangent, pieces[near], closed,
+                                                    config.move_distance_m, config.shift_reach_m)
         if displaced.sum() < need or in_place.sum() > displaced.sum():
             continue
-        shifts.append(np.median(vec[rows[displaced], nearest[displaced]], axis=0))
+        shifts.append(np.median(vec[displaced], axis=0))
     if len(shifts) < config.shift_trips:
         return None
     stacked = np.stack(shifts)
