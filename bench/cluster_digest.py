@@ -5,7 +5,10 @@ and after (e.g. in a separate worktree, ``PYTHONPATH=TREE``); equal digests mean
 cluster of every scene, its fused points, members, support and observers, is bit for bit
 the same, with the classical fuser's cluster configuration and the shipped learned model's.
 
-    .venv/bin/python bench/cluster_digest.py [--seed 1200000] [--scenes 150]
+    .venv/bin/python bench/cluster_digest.py [--seed 1200000] [--scenes 150] [--fused]
+
+``--fused``: a second digest of what ``ClassicalFuser.fuse`` returns for each scene (classes,
+points after clipping, scores, supports), for refactoring the fuser's steps after clustering.
 
 Scenes vary the number of trips (1-10), the condition and the fleet.
 """
@@ -15,7 +18,10 @@ from __future__ import annotations
 import argparse
 import hashlib
 
+import numpy as np
+
 from egcvmap_stream.domain import Condition, TileExtent
+from egcvmap_stream.fusion.classical import ClassicalFuser
 from egcvmap_stream.fusion.clustering import ClusterConfig, cluster_elements
 from egcvmap_stream.fusion.learned import cluster_config_from
 from egcvmap_stream.sim import Fleet, SimConfig, simulate_scene
@@ -30,11 +36,15 @@ def main() -> None:
     )
     parser.add_argument("--seed", type=int, default=1_200_000)
     parser.add_argument("--scenes", type=int, default=150)
+    parser.add_argument("--fused", action="store_true", help="also digest the classical fuser's output")
     args = parser.parse_args()
     extent = TileExtent()
     configs = (ClusterConfig(), cluster_config_from(read_checkpoint(None)[0]))
     digest = hashlib.sha256()
     clusters = 0
+    fuser = ClassicalFuser()
+    fused = hashlib.sha256()
+    elements = 0
     for i in range(args.scenes):
         scene = simulate_scene(args.seed + i, SimConfig(
             n_trips=1 + i % 10, condition=CONDITIONS[i % 3],
@@ -48,7 +58,15 @@ def main() -> None:
                 for m in c.members:
                     digest.update(m.points.tobytes())
                     digest.update(bytes([m.trip_index]))
+        if args.fused:
+            for e in fuser.fuse(scene.trips, extent):
+                elements += 1
+                fused.update(e.cls.value.encode())
+                fused.update(np.ascontiguousarray(e.points, dtype=np.float64).tobytes())
+                fused.update(repr((e.score, e.support)).encode())
     print(f"{clusters} clusters of {args.scenes} scenes (seeds {args.seed}+): {digest.hexdigest()}")
+    if args.fused:
+        print(f"{elements} fused elements of the classical fuser: {fused.hexdigest()}")
 
 
 if __name__ == "__main__":

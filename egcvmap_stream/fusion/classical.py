@@ -100,15 +100,24 @@ def lying_on_others(
         & (lo[None, :, :] <= hi[:, None, :] + r).all(axis=2)
         & (hi[None, :, :] >= lo[:, None, :] - r).all(axis=2)
     )
+    np.fill_diagonal(near, False)
+    # Whether cluster k lies along cluster o, for every candidate pair at once (one
+    # point-to-segment pass per pair of outline lengths); which of them count depends on the
+    # order clusters are accepted in, below.
+    along = np.zeros((n, n), dtype=bool)
+    ii, jj = np.nonzero(near)
+    sizes = np.array([len(o) for o in outlines])
+    for size_k, size_o in {(int(sizes[i]), int(sizes[j])) for i, j in zip(ii, jj, strict=True)}:
+        sel = (sizes[ii] == size_k) & (sizes[jj] == size_o)
+        pts = np.stack([outlines[i] for i in ii[sel]])
+        lines = np.stack([outlines[j] for j in jj[sel]])
+        share = (point_segment_distances(pts, lines) <= r).mean(axis=1)
+        along[ii[sel], jj[sel]] = share >= config.duplicate_overlap
     accepted = np.zeros(n, dtype=bool)
     for k in sorted(range(n), key=lambda i: -scores[i]):
-        others = np.nonzero(near[k] & accepted)[0]
-        if len(others):
-            lines = np.stack([outlines[o] for o in others])
-            pts = np.broadcast_to(outlines[k][None], (len(others), *outlines[k].shape))
-            if ((point_segment_distances(pts, lines) <= r).mean(axis=1) >= config.duplicate_overlap).any():
-                keep[k] = False
-                continue
+        if (along[k] & accepted).any():
+            keep[k] = False
+            continue
         accepted[k] = True
     return keep
 

@@ -1,0 +1,42 @@
+"""``clip_elements``, the fuser's one clipping pass: each line as ``clip_polyline`` clips it alone,
+each ring as ``clip_polygon`` does unless it lies inside the box (then it comes back as it is)."""
+
+from __future__ import annotations
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
+
+from egcvmap_stream.geometry import clip_elements, clip_polygon, clip_polyline
+
+BOX = (-10.0, -10.0, 10.0, 10.0)
+coords = st.floats(-25.0, 25.0, allow_nan=False, allow_infinity=False)
+element = st.integers(2, 9).flatmap(lambda n: arrays(np.float64, (n, 2), elements=coords))
+
+
+@settings(max_examples=80, deadline=None)
+@given(st.lists(st.tuples(element, st.booleans()), max_size=6))
+def test_one_pass_clips_each_element_as_alone(elements: list[tuple[np.ndarray, bool]]) -> None:
+    points = [p if not closed or len(p) >= 3 else np.vstack([p, p[:1] + 1.0]) for p, closed in elements]
+    closed = [c for _, c in elements]
+    got = clip_elements(points, closed, BOX)
+    assert len(got) == len(points)
+    for pieces, p, c in zip(got, points, closed, strict=True):
+        inside = ((p >= [BOX[0], BOX[1]]) & (p <= [BOX[2], BOX[3]])).all()
+        want = ([p] if inside else clip_polygon(p, BOX)) if c else clip_polyline(p, BOX)
+        assert len(pieces) == len(want)
+        for a, b in zip(pieces, want, strict=True):
+            np.testing.assert_array_equal(a, b)
+
+
+def test_hand_clipped_line_and_rings() -> None:
+    line = np.array([[-20.0, 0.0], [0.0, 0.0], [0.0, 20.0]])
+    ring_inside = np.array([[1.0, 1.0], [2.0, 1.0], [2.0, 2.0]])
+    ring_across = np.array([[5.0, 5.0], [15.0, 5.0], [15.0, 8.0], [5.0, 8.0]])
+    line_pieces, inside, across = clip_elements([line, ring_inside, ring_across], [False, True, True], BOX)
+    np.testing.assert_array_equal(line_pieces[0], [[-10.0, 0.0], [0.0, 0.0], [0.0, 10.0]])
+    assert inside[0] is ring_inside or np.array_equal(inside[0], ring_inside)
+    (ring,) = across
+    assert np.isclose(ring[:, 0].max(), 10.0) and np.isclose(ring[:, 0].min(), 5.0)
+    assert len(ring) == 4
