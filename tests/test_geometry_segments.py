@@ -18,6 +18,8 @@ from egcvmap_stream.geometry.kernels import (
     min_distances_f32_compiled,
     min_distances_f32_reference,
     min_distances_reference,
+    near_along_compiled,
+    near_along_reference,
     nearest_each_compiled,
     nearest_each_reference,
     nearest_in_units_compiled,
@@ -78,7 +80,7 @@ def _segment_arrays(lines: np.ndarray, closed: bool) -> tuple[np.ndarray, ...]:
 def test_warm_up_compiles_every_kernel() -> None:
     warm_up()
     for kernel in (nearest_each_compiled, min_distances_compiled, min_distances_f32_compiled,
-                   nearest_in_units_compiled, project_compiled, displaced_compiled):
+                   nearest_in_units_compiled, project_compiled, displaced_compiled, near_along_compiled):
         assert kernel.signatures, kernel
 
 
@@ -167,6 +169,20 @@ def test_displacement_kernel_is_its_reference_bit_for_bit(points: np.ndarray, li
     args = (pts[:, 0].copy(), pts[:, 1].copy(), tangent[:, 0].copy(), tangent[:, 1].copy(),
             *_segment_arrays(lines, closed), near, near * factor)
     for got, want in zip(displaced_compiled(*args), displaced_reference(*args), strict=True):
+        np.testing.assert_array_equal(got, want, strict=True)
+
+
+@settings(max_examples=150, deadline=None)
+@given(stacks((1, 1), (1, 9)), stacks((1, 5), (2, 7)), st.floats(0.1, 10.0), st.floats(0.0, 1.0))
+def test_near_along_kernel_is_its_reference_bit_for_bit(points: np.ndarray, lines: np.ndarray, radius: float,
+                                                        min_cos: float) -> None:
+    pts = points[0]
+    angle = np.arange(len(pts), dtype=np.float64)
+    sx, sy = lines[:, :-1, 0].copy(), lines[:, :-1, 1].copy()
+    vx, vy = lines[:, 1:, 0] - sx, lines[:, 1:, 1] - sy
+    args = (pts[:, 0].copy(), pts[:, 1].copy(), np.cos(angle), np.sin(angle), sx, sy, vx, vy,
+            np.maximum(vx * vx + vy * vy, 1e-12), radius, min_cos)
+    for got, want in zip(near_along_compiled(*args), near_along_reference(*args), strict=True):
         np.testing.assert_array_equal(got, want, strict=True)
 
 

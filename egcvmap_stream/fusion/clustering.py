@@ -47,7 +47,7 @@ from egcvmap_stream.fusion.polylines import end_tangents
 from egcvmap_stream.geometry import dedupe_consecutive
 from egcvmap_stream.geometry.chamfer import paired_chamfer
 from egcvmap_stream.geometry.resampling import concat_axis, resample_batch
-from egcvmap_stream.geometry.segments import point_segment_distances
+from egcvmap_stream.geometry.segments import near_and_along, point_segment_distances
 
 #: Points per line in the link computation (point-to-segment, so curves are approximated by
 #: chords of a few metres).
@@ -243,18 +243,10 @@ def _runs_along(
     if len(lines) == 0:
         return np.zeros(len(probes), dtype=bool)
     k = len(probes)
-    pts = probes.reshape(-1, 2)
-    sx, sy = lines[:, None, :-1, 0], lines[:, None, :-1, 1]  # (E, 1, S)
-    vx, vy = lines[:, None, 1:, 0] - sx, lines[:, None, 1:, 1] - sy
-    len2 = np.maximum(vx * vx + vy * vy, 1e-12)
-    rx = pts[None, :, None, 0] - sx  # (E, 3K, S)
-    ry = pts[None, :, None, 1] - sy
-    t = np.clip((rx * vx + ry * vy) / len2, 0.0, 1.0)
-    near = (rx - t * vx) ** 2 + (ry - t * vy) ** 2 <= radius * radius
-    dirs = np.repeat(directions, 3, axis=0)
-    along = np.abs(vx * dirs[None, :, None, 0] + vy * dirs[None, :, None, 1]) / np.sqrt(len2) >= min_cos
+    near, along = near_and_along(probes.reshape(-1, 2), np.repeat(directions, 3, axis=0), lines, radius,
+                                 min_cos)  # (E, 3K)
     middle = np.tile([False, True, False], k)
-    ok = (near & (along | ~middle[None, :, None])).any(axis=2)  # (E, 3K)
+    ok = np.where(middle[None, :], along, near)
     return np.asarray(ok.reshape(len(lines), k, 3).all(axis=2).any(axis=0))
 
 

@@ -304,6 +304,44 @@ def displaced_reference(px: F64, py: F64, tx: F64, ty: F64, sx: F64, sy: F64, vx
     return in_place, displaced, out
 
 
+@numba.njit(cache=True, nogil=True)
+def near_along_compiled(px: F64, py: F64, dx: F64, dy: F64, sx: F64, sy: F64, vx: F64, vy: F64, len2: F64,
+                        radius: float, min_cos: float) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
+    """``(E, P)`` twice: whether a segment of line ``e`` (``(E, S)``; ``len2``: ``max(|v|^2, 1e-12)``)
+    passes within ``radius`` of point ``p``, and whether one does running along the point's unit
+    direction ``(dx, dy)`` (``|cos| >= min_cos``)."""
+    n_lines, n_segments, n_points = sx.shape[0], sx.shape[1], len(px)
+    near = np.zeros((n_lines, n_points), dtype=np.bool_)
+    along = np.zeros((n_lines, n_points), dtype=np.bool_)
+    r2 = radius * radius
+    for e in range(n_lines):
+        for p in range(n_points):
+            for s in range(n_segments):
+                rx = px[p] - sx[e, s]
+                ry = py[p] - sy[e, s]
+                t = _clip_unit((rx * vx[e, s] + ry * vy[e, s]) / len2[e, s])
+                ox = rx - t * vx[e, s]
+                oy = ry - t * vy[e, s]
+                if ox * ox + oy * oy <= r2:
+                    near[e, p] = True
+                    if abs(vx[e, s] * dx[p] + vy[e, s] * dy[p]) / np.sqrt(len2[e, s]) >= min_cos:
+                        along[e, p] = True
+                        break
+    return near, along
+
+
+def near_along_reference(px: F64, py: F64, dx: F64, dy: F64, sx: F64, sy: F64, vx: F64, vy: F64, len2: F64,
+                         radius: float, min_cos: float) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
+    """:func:`near_along_compiled` in numpy."""
+    sx, sy, vx, vy, len2 = (a[:, None, :] for a in (sx, sy, vx, vy, len2))  # (E, 1, S)
+    rx = px[None, :, None] - sx  # (E, P, S)
+    ry = py[None, :, None] - sy
+    t = np.clip((rx * vx + ry * vy) / len2, 0.0, 1.0)
+    near = (rx - t * vx) ** 2 + (ry - t * vy) ** 2 <= radius * radius
+    along = np.abs(vx * dx[None, :, None] + vy * dy[None, :, None]) / np.sqrt(len2) >= min_cos
+    return np.asarray(near.any(axis=2)), np.asarray((near & along).any(axis=2))
+
+
 def warm_up() -> None:
     """Compile (or load from the cache) every kernel, so the first tile pays nothing."""
     one = np.zeros((1, 1))
@@ -315,5 +353,6 @@ def warm_up() -> None:
                               one, one, one, one, np.ones((1, 1)))
     project_compiled(row, row, row, row, row, row, np.ones(1), np.zeros(2))
     displaced_compiled(row, row, row, row, one, one, one, one, np.ones((1, 1)), 1.0, 2.0)
+    near_along_compiled(row, row, row, row, one, one, one, one, np.ones((1, 1)), 1.0, 0.5)
     small = np.zeros((1, 1), dtype=np.float32)
     min_distances_f32_compiled(small, small, small, small, small, small, np.ones((1, 1), dtype=np.float32))

@@ -20,6 +20,7 @@ from egcvmap_stream.geometry.kernels import (
     displaced_compiled,
     min_distances_compiled,
     min_distances_f32_compiled,
+    near_along_compiled,
     nearest_among_reference,
     nearest_each_compiled,
     nearest_in_units_compiled,
@@ -146,6 +147,21 @@ def displaced_points(
     pts = np.asarray(points, dtype=np.float64)
     return displaced_compiled(*_xy(pts), *_xy(np.asarray(tangents, dtype=np.float64)),
                               *_segments_of(polylines, closed), near_m, reach_m)
+
+
+def near_and_along(
+    points: NDArray[np.float64], directions: NDArray[np.float64], lines: NDArray[np.float64], radius: float,
+    min_cos: float,
+) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
+    """``(E, P)`` twice, for open ``lines`` ``(E, L, 2)`` and ``points`` ``(P, 2)``: whether a
+    segment of line ``e`` passes within ``radius`` of point ``p``, and whether one does running
+    along the point's unit direction (``|cos| >= min_cos``). Compiled
+    (``kernels.near_along_compiled``, beside its numpy reference)."""
+    sx, sy = _xy(lines[:, :-1])
+    vx = np.ascontiguousarray(lines[:, 1:, 0] - sx)
+    vy = np.ascontiguousarray(lines[:, 1:, 1] - sy)
+    len2 = np.maximum(vx * vx + vy * vy, 1e-12)
+    return near_along_compiled(*_xy(points), *_xy(directions), sx, sy, vx, vy, len2, radius, min_cos)
 
 
 #: Segments per unit of a ``SegmentIndex``: a unit's box prunes most of a long line's segments.
