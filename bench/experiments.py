@@ -121,7 +121,7 @@ def classical_key() -> str:
     """Classical results are keyed by the fusion code they came from (it changes more often)."""
     digest = hashlib.sha256()
     fusion = Path(egcvmap_stream.fusion.__file__).parent
-    for path in [*sorted(fusion.glob("*.py")), fusion.parent / "geometry.py"]:
+    for path in [*sorted(fusion.glob("*.py")), *sorted((fusion.parent / "geometry").glob("*.py"))]:
         if path.name != "learned.py":
             digest.update(path.read_bytes())
     return f"classical/{digest.hexdigest()[:10]}"
