@@ -44,7 +44,7 @@ from egcvmap_stream.coverage import Coverage
 from egcvmap_stream.domain import ELEMENT_CLASSES, ElementClass, FloatArray, LocalTrip, TileExtent
 from egcvmap_stream.fusion.cluster_fusion import Member, fuse_line, fuse_ring
 from egcvmap_stream.fusion.polylines import end_tangents
-from egcvmap_stream.geometry import dedupe_consecutive
+from egcvmap_stream.geometry import bounding_boxes, boxes_within, dedupe_consecutive
 from egcvmap_stream.geometry.chamfer import paired_chamfer
 from egcvmap_stream.geometry.resampling import concat_axis, resample_batch
 from egcvmap_stream.geometry.segments import near_and_along, point_segment_distances
@@ -333,10 +333,8 @@ def join_fragments(
 
 def _candidate_pairs(obs: _Observations, gap: float) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
     """Pairs ``i < j`` of different trips whose boxes are within ``gap``."""
-    lo = obs.stack.min(axis=1)
-    hi = obs.stack.max(axis=1)
-    sep = np.maximum(lo[:, None, :] - hi[None, :, :], lo[None, :, :] - hi[:, None, :]).max(axis=2)
-    ok = (sep <= gap) & (obs.trip[:, None] != obs.trip[None, :])
+    boxes = bounding_boxes(obs.stack)
+    ok = boxes_within(boxes, boxes, gap) & (obs.trip[:, None] != obs.trip[None, :])
     ii, jj = np.nonzero(np.triu(ok, 1))
     return ii, jj
 
