@@ -6,7 +6,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
-from egcvmap_stream.domain import FloatArray
+from egcvmap_stream.geometry.points import FloatArray
 
 
 def chamfer_distance(a: FloatArray, b: FloatArray) -> float:

@@ -8,9 +8,8 @@ import numpy as np
 import shapely
 from shapely.geometry import LineString, Polygon, box
 
-from egcvmap_stream.domain import FloatArray
 from egcvmap_stream.geometry.boxes import Box
-from egcvmap_stream.geometry.points import dedupe_consecutive, dedupe_consecutive_many
+from egcvmap_stream.geometry.points import FloatArray, dedupe_consecutive, dedupe_consecutive_many
 
 
 def _lines_of(geom: shapely.Geometry) -> list[FloatArray]:

@@ -11,7 +11,9 @@ from collections.abc import Sequence
 import numpy as np
 from numpy.typing import NDArray
 
-from egcvmap_stream.domain import FloatArray
+#: Points, lines and stacks of them: float64 arrays whose last axis is (x, y). The same alias
+#: as ``domain.FloatArray``; geometry sits below the domain and imports nothing of the package.
+FloatArray = NDArray[np.float64]
 
 #: Consecutive points closer than this (metres, or normalised units) count as duplicates.
 DUPLICATE_EPS = 1e-9

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from egcvmap_stream.domain import FloatArray
 from egcvmap_stream.geometry.kernels import project_compiled
+from egcvmap_stream.geometry.points import FloatArray
 
 
 def project_onto(points: FloatArray, line: FloatArray) -> tuple[FloatArray, FloatArray]:

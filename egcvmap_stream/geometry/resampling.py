@@ -12,8 +12,7 @@ from collections.abc import Sequence
 import numpy as np
 from numpy.typing import NDArray
 
-from egcvmap_stream.domain import FloatArray
-from egcvmap_stream.geometry.points import DUPLICATE_EPS, dedupe_consecutive
+from egcvmap_stream.geometry.points import DUPLICATE_EPS, FloatArray, dedupe_consecutive
 
 
 def resample(points: FloatArray, n: int, closed: bool = False) -> FloatArray:

@@ -14,7 +14,6 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from egcvmap_stream.domain import FloatArray
 from egcvmap_stream.geometry.boxes import points_near_boxes, radius_gap
 from egcvmap_stream.geometry.kernels import (
     displaced_compiled,
@@ -25,6 +24,7 @@ from egcvmap_stream.geometry.kernels import (
     nearest_each_compiled,
     nearest_in_units_compiled,
 )
+from egcvmap_stream.geometry.points import FloatArray
 
 
 def point_segment_distances(points: FloatArray, lines: FloatArray) -> FloatArray:
