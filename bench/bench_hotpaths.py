@@ -161,7 +161,8 @@ def main() -> None:
         p99 = float(np.percentile([x for r in rs for x in r["on_fused_ms"]], 99))
         medians[name] = {"fuse": fuse, "on_fused": fused, "calls": rs[0]["calls"],
                          "python_calls": rs[0]["python_calls"]}
-        print(f"{name:>8} ({tree}): classical fuse {fuse:6.2f} ms, on_fused {fused:6.2f} ms "
+        where = "this checkout" if tree == HERE else str(tree)
+        print(f"{name:>8} ({where}): classical fuse {fuse:6.2f} ms, on_fused {fused:6.2f} ms "
               f"(p99 {p99:6.2f}), calls per fusion {rs[0]['calls']:8.0f} "
               f"({rs[0]['python_calls']:7.0f} Python){', kernels warmed first' if rs[0]['warm_up'] else ''}")
     b, c = medians["base"], medians["current"]
