@@ -43,14 +43,11 @@ from scipy.spatial import cKDTree
 from egcvmap_stream.coverage import Coverage
 from egcvmap_stream.domain import ELEMENT_CLASSES, ElementClass, FloatArray, LocalTrip, TileExtent
 from egcvmap_stream.fusion.cluster_fusion import Member, fuse_line, fuse_ring
-from egcvmap_stream.fusion.polylines import (
-    concat_axis,
-    end_tangents,
-    paired_chamfer,
-    point_segment_distances,
-    resample_batch,
-)
-from egcvmap_stream.geometry import dedupe_consecutive
+from egcvmap_stream.fusion.polylines import end_tangents
+from egcvmap_stream.geometry import bounding_boxes, boxes_within, dedupe_consecutive
+from egcvmap_stream.geometry.chamfer import paired_chamfer
+from egcvmap_stream.geometry.resampling import concat_axis, resample_batch
+from egcvmap_stream.geometry.segments import near_and_along, point_segment_distances
 
 #: Points per line in the link computation (point-to-segment, so curves are approximated by
 #: chords of a few metres).
@@ -246,18 +243,10 @@ def _runs_along(
     if len(lines) == 0:
         return np.zeros(len(probes), dtype=bool)
     k = len(probes)
-    pts = probes.reshape(-1, 2)
-    sx, sy = lines[:, None, :-1, 0], lines[:, None, :-1, 1]  # (E, 1, S)
-    vx, vy = lines[:, None, 1:, 0] - sx, lines[:, None, 1:, 1] - sy
-    len2 = np.maximum(vx * vx + vy * vy, 1e-12)
-    rx = pts[None, :, None, 0] - sx  # (E, 3K, S)
-    ry = pts[None, :, None, 1] - sy
-    t = np.clip((rx * vx + ry * vy) / len2, 0.0, 1.0)
-    near = (rx - t * vx) ** 2 + (ry - t * vy) ** 2 <= radius * radius
-    dirs = np.repeat(directions, 3, axis=0)
-    along = np.abs(vx * dirs[None, :, None, 0] + vy * dirs[None, :, None, 1]) / np.sqrt(len2) >= min_cos
+    near, along = near_and_along(probes.reshape(-1, 2), np.repeat(directions, 3, axis=0), lines, radius,
+                                 min_cos)  # (E, 3K)
     middle = np.tile([False, True, False], k)
-    ok = (near & (along | ~middle[None, :, None])).any(axis=2)  # (E, 3K)
+    ok = np.where(middle[None, :], along, near)
     return np.asarray(ok.reshape(len(lines), k, 3).all(axis=2).any(axis=0))
 
 
@@ -344,10 +333,8 @@ def join_fragments(
 
 def _candidate_pairs(obs: _Observations, gap: float) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
     """Pairs ``i < j`` of different trips whose boxes are within ``gap``."""
-    lo = obs.stack.min(axis=1)
-    hi = obs.stack.max(axis=1)
-    sep = np.maximum(lo[:, None, :] - hi[None, :, :], lo[None, :, :] - hi[:, None, :]).max(axis=2)
-    ok = (sep <= gap) & (obs.trip[:, None] != obs.trip[None, :])
+    boxes = bounding_boxes(obs.stack)
+    ok = boxes_within(boxes, boxes, gap) & (obs.trip[:, None] != obs.trip[None, :])
     ii, jj = np.nonzero(np.triu(ok, 1))
     return ii, jj
 

@@ -1,0 +1,358 @@
+"""The loop-shaped point-to-segment kernels, compiled with numba, each beside its numpy reference.
+
+Numpy measures every point against every segment of a polyline through ``(points, segments)``
+temporaries, a dozen array calls per measurement; the loops below keep one point and one
+segment in registers. Each compiled kernel performs, per point and segment, exactly the float
+operations of its ``*_reference`` (no fast-math, no fused multiply-add, ties to the first
+segment), so the two agree bit for bit; the reductions numpy does well (means, medians) stay
+in numpy, in the order the callers always used. Compiled code is cached on disk
+(``cache=True``); :func:`warm_up` compiles (or loads) every kernel before a service starts.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+from numpy.typing import NDArray
+
+F64 = NDArray[np.float64]
+F32 = NDArray[np.float32]
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _clip_unit(t: float) -> float:
+    # np.clip's order of comparisons: max first, then min; -0.0 becomes 0.0 as there
+    low = t if t > 0.0 else 0.0
+    return low if low < 1.0 else 1.0
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _clip_unit_f32(t: np.float32) -> np.float32:
+    low = t if t > np.float32(0.0) else np.float32(0.0)
+    return low if low < np.float32(1.0) else np.float32(1.0)
+
+
+@numba.njit(cache=True, nogil=True)
+def nearest_each_compiled(px: F64, py: F64, sx: F64, sy: F64, vx: F64, vy: F64, den: F64) -> F64:
+    """``(P, B, 2)``: from point ``p`` to its nearest point on polyline ``b`` of segments ``(B, S)``."""
+    n_points, n_lines, n_segments = len(px), sx.shape[0], sx.shape[1]
+    out = np.empty((n_points, n_lines, 2))
+    for p in range(n_points):
+        x, y = px[p], py[p]
+        for b in range(n_lines):
+            best, bx, by = np.inf, 0.0, 0.0
+            for s in range(n_segments):
+                rx = x - sx[b, s]
+                ry = y - sy[b, s]
+                t = _clip_unit((rx * vx[b, s] + ry * vy[b, s]) / den[b, s])
+                ox = t * vx[b, s] - rx
+                oy = t * vy[b, s] - ry
+                d2 = ox * ox + oy * oy
+                if d2 < best:
+                    best, bx, by = d2, ox, oy
+            out[p, b, 0] = bx
+            out[p, b, 1] = by
+    return out
+
+
+def nearest_each_reference(px: F64, py: F64, sx: F64, sy: F64, vx: F64, vy: F64, den: F64) -> F64:
+    """:func:`nearest_each_compiled` in numpy."""
+    rx = px[:, None, None] - sx[None]  # (P, B, S)
+    ry = py[:, None, None] - sy[None]
+    t = np.clip((rx * vx[None] + ry * vy[None]) / den[None], 0.0, 1.0)
+    ox = t * vx[None] - rx
+    oy = t * vy[None] - ry
+    best = (ox * ox + oy * oy).argmin(axis=2)[..., None]
+    return np.stack([np.take_along_axis(ox, best, axis=2)[..., 0],
+                     np.take_along_axis(oy, best, axis=2)[..., 0]], axis=2)
+
+
+@numba.njit(cache=True, nogil=True)
+def min_distances_compiled(px: F64, py: F64, sx: F64, sy: F64, vx: F64, vy: F64, den: F64,
+                           line_of: NDArray[np.intp]) -> F64:
+    """``(K, P)``: distance of point ``p`` of row ``k`` (``px[k, p]``) to polyline ``line_of[k]``."""
+    n_rows, n_points, n_segments = px.shape[0], px.shape[1], sx.shape[1]
+    out = np.empty((n_rows, n_points))
+    for k in range(n_rows):
+        b = line_of[k]
+        for p in range(n_points):
+            x, y = px[k, p], py[k, p]
+            best = np.inf
+            for s in range(n_segments):
+                rx = x - sx[b, s]
+                ry = y - sy[b, s]
+                t = _clip_unit((rx * vx[b, s] + ry * vy[b, s]) / den[b, s])
+                ox = rx - t * vx[b, s]
+                oy = ry - t * vy[b, s]
+                d2 = ox * ox + oy * oy
+                if d2 < best:
+                    best = d2
+            out[k, p] = np.sqrt(best)
+    return out
+
+
+def min_distances_reference(px: F64, py: F64, sx: F64, sy: F64, vx: F64, vy: F64, den: F64,
+                            line_of: NDArray[np.intp]) -> F64:
+    """:func:`min_distances_compiled` in numpy."""
+    sx, sy, vx, vy, den = (a[line_of][:, None, :] for a in (sx, sy, vx, vy, den))  # (K, 1, S)
+    rx = px[:, :, None] - sx  # (K, P, S)
+    ry = py[:, :, None] - sy
+    t = np.clip((rx * vx + ry * vy) / den, 0.0, 1.0)
+    ox = rx - t * vx
+    oy = ry - t * vy
+    return np.sqrt((ox * ox + oy * oy).min(axis=2))
+
+
+@numba.njit(cache=True, nogil=True)
+def min_distances_f32_compiled(px: F32, py: F32, sx: F32, sy: F32, vx: F32, vy: F32, inv: F32) -> F32:
+    """``(K, L)`` in float32: point ``l`` of row ``k`` to the segments ``(K, S)`` of row ``k``
+    (``inv``: ``1 / max(|v|^2, 1e-12)``)."""
+    n_rows, n_points, n_segments = px.shape[0], px.shape[1], sx.shape[1]
+    out = np.empty((n_rows, n_points), dtype=np.float32)
+    for k in range(n_rows):
+        for p in range(n_points):
+            x, y = px[k, p], py[k, p]
+            best = np.float32(np.inf)
+            for s in range(n_segments):
+                rx = x - sx[k, s]
+                ry = y - sy[k, s]
+                t = _clip_unit_f32((rx * vx[k, s] + ry * vy[k, s]) * inv[k, s])
+                dx = rx - t * vx[k, s]
+                dy = ry - t * vy[k, s]
+                d2 = dx * dx + dy * dy
+                if d2 < best:
+                    best = d2
+            out[k, p] = np.sqrt(best)
+    return out
+
+
+def min_distances_f32_reference(px: F32, py: F32, sx: F32, sy: F32, vx: F32, vy: F32, inv: F32) -> F32:
+    """:func:`min_distances_f32_compiled` in numpy."""
+    rx = px[:, :, None] - sx[:, None, :]  # (K, L, S)
+    ry = py[:, :, None] - sy[:, None, :]
+    t = np.clip((rx * vx[:, None] + ry * vy[:, None]) * inv[:, None], 0.0, 1.0)
+    dx = rx - t * vx[:, None]
+    dy = ry - t * vy[:, None]
+    out: F32 = np.sqrt((dx * dx + dy * dy).min(axis=2))
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def nearest_in_units_compiled(x: F64, y: F64, point: NDArray[np.intp], line: NDArray[np.intp], boxes: F64,
+                              units: int, unit_boxes: F64, gap: float, sx: F64, sy: F64, vx: F64, vy: F64,
+                              den: F64) -> tuple[F64, F64, NDArray[np.bool_]]:
+    """Per point ``(x, y)``: the vector to its nearest segment among the units ``(U, C)`` of the
+    polylines paired with it (``point[k]``, ``line[k]``; polyline ``b`` holds units
+    ``b * units ...``) whose box and the unit's, widened by ``gap``, hold the point; and whether
+    it had any. Of equally near segments the first of the first unit wins."""
+    n = len(x)
+    ox, oy = np.zeros(n), np.zeros(n)
+    found = np.zeros(n, dtype=np.bool_)
+    low = np.full(n, np.inf)
+    first = np.full(n, np.iinfo(np.intp).max)
+    for k in range(len(point)):
+        p, b = point[k], line[k]
+        if not (x[p] >= boxes[b, 0] - gap and x[p] <= boxes[b, 2] + gap
+                and y[p] >= boxes[b, 1] - gap and y[p] <= boxes[b, 3] + gap):
+            continue
+        for u in range(b * units, b * units + units):
+            if not (x[p] >= unit_boxes[u, 0] - gap and x[p] <= unit_boxes[u, 2] + gap
+                    and y[p] >= unit_boxes[u, 1] - gap and y[p] <= unit_boxes[u, 3] + gap):
+                continue
+            best, bx, by = np.inf, 0.0, 0.0
+            for s in range(sx.shape[1]):
+                rx = x[p] - sx[u, s]
+                ry = y[p] - sy[u, s]
+                t = _clip_unit((rx * vx[u, s] + ry * vy[u, s]) / den[u, s])
+                dx = t * vx[u, s] - rx
+                dy = t * vy[u, s] - ry
+                d2 = dx * dx + dy * dy
+                if d2 < best:
+                    best, bx, by = d2, dx, dy
+            if best < low[p] or (best == low[p] and u < first[p]):
+                low[p], first[p] = best, u
+                ox[p], oy[p], found[p] = bx, by, True
+    return ox, oy, found
+
+
+def nearest_among_reference(x: F64, y: F64, point: NDArray[np.intp], unit: NDArray[np.intp], sx: F64, sy: F64,
+                            vx: F64, vy: F64, den: F64) -> tuple[F64, F64, NDArray[np.bool_]]:
+    """:func:`nearest_in_units_compiled` in numpy, given the pairs ``(point, unit)`` whose unit
+    box holds the point (``SegmentIndex.near_units``); pairs unique, in any order."""
+    n = len(x)
+    ox, oy, found = np.zeros(n), np.zeros(n), np.zeros(n, dtype=bool)
+    if len(point) == 0:
+        return ox, oy, found
+    ux, uy = vx[unit], vy[unit]  # (K, C)
+    rx = x[point][:, None] - sx[unit]
+    ry = y[point][:, None] - sy[unit]
+    t = np.clip((rx * ux + ry * uy) / den[unit], 0.0, 1.0)
+    dx = t * ux - rx
+    dy = t * uy - ry
+    d2 = dx * dx + dy * dy
+    pair = np.arange(len(point))
+    arg = d2.argmin(axis=1)  # each pair's first nearest segment
+    best = d2[pair, arg]
+    low = np.full(n, np.inf)
+    np.minimum.at(low, point, best)
+    tied = best == low[point]
+    first = np.full(n, np.iinfo(np.intp).max)
+    np.minimum.at(first, point[tied], unit[tied])  # of equally near units, the first
+    pick = pair[tied & (unit == first[point])]
+    chosen = point[pick]
+    ox[chosen], oy[chosen], found[chosen] = dx[pick, arg[pick]], dy[pick, arg[pick]], True
+    return ox, oy, found
+
+
+@numba.njit(cache=True, nogil=True)
+def project_compiled(px: F64, py: F64, sx: F64, sy: F64, vx: F64, vy: F64, seg_len: F64,
+                     cum: F64) -> tuple[F64, F64]:
+    """Per point: arc length along one polyline of segments ``(S,)`` and signed left offset, at
+    its nearest segment (the first of equally near ones); ``t`` clipped to each segment, but
+    not below 0 on the first nor above 1 on the last (the ends extrapolated)."""
+    n, n_segments = len(px), len(sx)
+    along, offset = np.empty(n), np.empty(n)
+    for p in range(n):
+        best, bs, bt, brx, bry = np.inf, 0, 0.0, 0.0, 0.0
+        for s in range(n_segments):
+            rx = px[p] - sx[s]
+            ry = py[p] - sy[s]
+            t = (rx * vx[s] + ry * vy[s]) / (seg_len[s] * seg_len[s])
+            if s > 0:
+                t = t if t >= 0.0 else 0.0  # np.maximum's choice: t itself when equal
+            if s < n_segments - 1:
+                t = t if t <= 1.0 else 1.0
+            fx = rx - t * vx[s]
+            fy = ry - t * vy[s]
+            d2 = fx * fx + fy * fy
+            if d2 < best:
+                best, bs, bt, brx, bry = d2, s, t, rx, ry
+        along[p] = cum[bs] + bt * seg_len[bs]
+        offset[p] = (vx[bs] * bry - vy[bs] * brx) / seg_len[bs]
+    return along, offset
+
+
+def project_reference(px: F64, py: F64, sx: F64, sy: F64, vx: F64, vy: F64, seg_len: F64,
+                      cum: F64) -> tuple[F64, F64]:
+    """:func:`project_compiled` in numpy."""
+    rx = px[:, None] - sx[None, :]  # (N, S)
+    ry = py[:, None] - sy[None, :]
+    t = (rx * vx + ry * vy) / (seg_len * seg_len)
+    np.maximum(t[:, 1:], 0.0, out=t[:, 1:])
+    np.minimum(t[:, :-1], 1.0, out=t[:, :-1])
+    fx = rx - t * vx
+    fy = ry - t * vy
+    seg = (fx * fx + fy * fy).argmin(axis=1)
+    rows = np.arange(len(px))
+    s = cum[seg] + t[rows, seg] * seg_len[seg]
+    cross = vx[seg] * ry[rows, seg] - vy[seg] * rx[rows, seg]
+    return s, cross / seg_len[seg]
+
+
+@numba.njit(cache=True, nogil=True)
+def displaced_compiled(px: F64, py: F64, tx: F64, ty: F64, sx: F64, sy: F64, vx: F64, vy: F64, den: F64,
+                       near_m: float, reach_m: float) -> tuple[NDArray[np.bool_], NDArray[np.bool_], F64]:
+    """Per point with unit tangent ``(tx, ty)``, against each polyline of segments ``(B, S)``:
+    the nearest vector ``v`` (as :func:`nearest_each_compiled`), *across* when
+    ``|v . tangent| < near_m``. Returns whether an across vector is shorter than ``near_m``
+    (in place), whether one lies in ``[near_m, reach_m)`` (displaced), and the shortest such
+    (the first of equally short ones; 0 if none)."""
+    n_points, n_lines, n_segments = len(px), sx.shape[0], sx.shape[1]
+    in_place = np.zeros(n_points, dtype=np.bool_)
+    displaced = np.zeros(n_points, dtype=np.bool_)
+    out = np.zeros((n_points, 2))
+    for p in range(n_points):
+        x, y = px[p], py[p]
+        shortest = np.inf
+        for b in range(n_lines):
+            best, bx, by = np.inf, 0.0, 0.0
+            for s in range(n_segments):
+                rx = x - sx[b, s]
+                ry = y - sy[b, s]
+                t = _clip_unit((rx * vx[b, s] + ry * vy[b, s]) / den[b, s])
+                ox = t * vx[b, s] - rx
+                oy = t * vy[b, s] - ry
+                d2 = ox * ox + oy * oy
+                if d2 < best:
+                    best, bx, by = d2, ox, oy
+            dist = np.hypot(bx, by)
+            if not abs(bx * tx[p] + by * ty[p]) < near_m:
+                continue
+            if dist < near_m:
+                in_place[p] = True
+            elif dist < reach_m and dist < shortest:
+                shortest = dist
+                displaced[p] = True
+                out[p, 0] = bx
+                out[p, 1] = by
+    return in_place, displaced, out
+
+
+def displaced_reference(px: F64, py: F64, tx: F64, ty: F64, sx: F64, sy: F64, vx: F64, vy: F64, den: F64,
+                        near_m: float, reach_m: float) -> tuple[NDArray[np.bool_], NDArray[np.bool_], F64]:
+    """:func:`displaced_compiled` in numpy."""
+    vec = nearest_each_reference(px, py, sx, sy, vx, vy, den)  # (P, B, 2)
+    tangent = np.stack([tx, ty], axis=1)
+    dist = np.hypot(vec[..., 0], vec[..., 1])
+    across = np.abs((vec * tangent[:, None, :]).sum(axis=2)) < near_m
+    in_place = (across & (dist < near_m)).any(axis=1)
+    candidate = across & (dist >= near_m) & (dist < reach_m)
+    nearest = np.where(candidate, dist, np.inf).argmin(axis=1)
+    rows = np.arange(len(px))
+    displaced = candidate[rows, nearest]
+    out = np.where(displaced[:, None], vec[rows, nearest], 0.0)
+    return in_place, displaced, out
+
+
+@numba.njit(cache=True, nogil=True)
+def near_along_compiled(px: F64, py: F64, dx: F64, dy: F64, sx: F64, sy: F64, vx: F64, vy: F64, len2: F64,
+                        radius: float, min_cos: float) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
+    """``(E, P)`` twice: whether a segment of line ``e`` (``(E, S)``; ``len2``: ``max(|v|^2, 1e-12)``)
+    passes within ``radius`` of point ``p``, and whether one does running along the point's unit
+    direction ``(dx, dy)`` (``|cos| >= min_cos``)."""
+    n_lines, n_segments, n_points = sx.shape[0], sx.shape[1], len(px)
+    near = np.zeros((n_lines, n_points), dtype=np.bool_)
+    along = np.zeros((n_lines, n_points), dtype=np.bool_)
+    r2 = radius * radius
+    for e in range(n_lines):
+        for p in range(n_points):
+            for s in range(n_segments):
+                rx = px[p] - sx[e, s]
+                ry = py[p] - sy[e, s]
+                t = _clip_unit((rx * vx[e, s] + ry * vy[e, s]) / len2[e, s])
+                ox = rx - t * vx[e, s]
+                oy = ry - t * vy[e, s]
+                if ox * ox + oy * oy <= r2:
+                    near[e, p] = True
+                    if abs(vx[e, s] * dx[p] + vy[e, s] * dy[p]) / np.sqrt(len2[e, s]) >= min_cos:
+                        along[e, p] = True
+                        break
+    return near, along
+
+
+def near_along_reference(px: F64, py: F64, dx: F64, dy: F64, sx: F64, sy: F64, vx: F64, vy: F64, len2: F64,
+                         radius: float, min_cos: float) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
+    """:func:`near_along_compiled` in numpy."""
+    sx, sy, vx, vy, len2 = (a[:, None, :] for a in (sx, sy, vx, vy, len2))  # (E, 1, S)
+    rx = px[None, :, None] - sx  # (E, P, S)
+    ry = py[None, :, None] - sy
+    t = np.clip((rx * vx + ry * vy) / len2, 0.0, 1.0)
+    near = (rx - t * vx) ** 2 + (ry - t * vy) ** 2 <= radius * radius
+    along = np.abs(vx * dx[None, :, None] + vy * dy[None, :, None]) / np.sqrt(len2) >= min_cos
+    return np.asarray(near.any(axis=2)), np.asarray((near & along).any(axis=2))
+
+
+def warm_up() -> None:
+    """Compile (or load from the cache) every kernel, so the first tile pays nothing."""
+    one = np.zeros((1, 1))
+    row = np.zeros(1)
+    nearest_each_compiled(row, row, one, one, one, one, np.ones((1, 1)))
+    min_distances_compiled(one, one, one, one, one, one, np.ones((1, 1)), np.zeros(1, dtype=np.intp))
+    index = np.zeros(1, dtype=np.intp)
+    nearest_in_units_compiled(row, row, index, index, np.zeros((1, 4)), 1, np.zeros((1, 4)), 0.0,
+                              one, one, one, one, np.ones((1, 1)))
+    project_compiled(row, row, row, row, row, row, np.ones(1), np.zeros(2))
+    displaced_compiled(row, row, row, row, one, one, one, one, np.ones((1, 1)), 1.0, 2.0)
+    near_along_compiled(row, row, row, row, one, one, one, one, np.ones((1, 1)), 1.0, 0.5)
+    small = np.zeros((1, 1), dtype=np.float32)
+    min_distances_f32_compiled(small, small, small, small, small, small, np.ones((1, 1), dtype=np.float32))
