@@ -14,6 +14,8 @@ from __future__ import annotations
 
 import os
 
+from smoke import add_smoke_flag, parse_args
+
 for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
@@ -42,7 +44,8 @@ def main() -> None:
     )
     parser.add_argument("--fleet", choices=[f.value for f in Fleet], default="crowdsourced")
     parser.add_argument("--repeat", type=int, default=3, help="timed runs per scene (the fastest counts)")
-    args = parser.parse_args()
+    add_smoke_flag(parser, scenes=2, trips=3, repeat=1)
+    args = parse_args(parser)
 
     config = SimConfig(n_trips=args.trips, condition=Condition(args.condition), fleet=Fleet(args.fleet))
     # Without coverage, as ``fuse-dataset`` sees the data set files.

@@ -20,6 +20,8 @@ from __future__ import annotations
 
 import os
 
+from smoke import add_smoke_flag, parse_args
+
 for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
@@ -138,7 +140,8 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=1_000_000)
     parser.add_argument("--rounds", type=int, default=2, help="alternating runs of each checkout")
     parser.add_argument("--measure", action="store_true", help=argparse.SUPPRESS)
-    args = parser.parse_args()
+    add_smoke_flag(parser, base=Path(__file__).resolve().parents[1], scenes=1, trips=12, rounds=1)
+    args = parse_args(parser)
     if args.measure:
         print(json.dumps(measure(args.scenes, args.trips, args.seed)))
         return

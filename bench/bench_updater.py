@@ -43,6 +43,7 @@ from pathlib import Path
 
 import numpy as np
 from bench_map_change import GONE, SHOWN, matched_share, observes
+from smoke import add_smoke_flag, parse_args
 
 from egcvmap_stream.domain import LocalTrip, MapElement, TripBatch
 from egcvmap_stream.fusers import make_fuser
@@ -67,7 +68,8 @@ def main() -> None:
                         help="the fuser feeding the updater (learned: the shipped checkpoint)")
     parser.add_argument("--compare", action="store_true",
                         help="also time the plain element-by-trip evidence rule, and check equality")
-    args = parser.parse_args()
+    add_smoke_flag(parser, scenes=1, trips=12, change_at=6)
+    args = parse_args(parser)
     frame = TileFrame(TILE)
     fuser = make_fuser(args.fuser)
     settings = UpdaterConfig().to_dict()

@@ -19,6 +19,7 @@ import argparse
 import hashlib
 
 import numpy as np
+from smoke import add_smoke_flag, parse_args
 
 from egcvmap_stream.domain import Condition, TileExtent
 from egcvmap_stream.fusion.classical import ClassicalFuser
@@ -37,7 +38,8 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=1_200_000)
     parser.add_argument("--scenes", type=int, default=150)
     parser.add_argument("--fused", action="store_true", help="also digest the classical fuser's output")
-    args = parser.parse_args()
+    add_smoke_flag(parser, scenes=2)
+    args = parse_args(parser)
     extent = TileExtent()
     configs = (ClusterConfig(), cluster_config_from(read_checkpoint(None)[0]))
     digest = hashlib.sha256()
