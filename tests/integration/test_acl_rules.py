@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import queue
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -81,10 +82,16 @@ class Inbox:
         return list(self.items.queue)
 
     def wait_for(self, item: tuple[str, bytes]) -> None:
-        deadline = time.monotonic() + WAIT_S
+        assert self.arrived(item, WAIT_S), f"{item} never arrived"
+
+    def arrived(self, item: tuple[str, bytes], wait_s: float) -> bool:
+        """Whether ``item`` is here, waiting up to ``wait_s`` for it."""
+        deadline = time.monotonic() + wait_s
         while item not in self.seen():
-            assert time.monotonic() < deadline, f"{item} never arrived"
+            if time.monotonic() >= deadline:
+                return False
             time.sleep(0.01)
+        return True
 
 
 def _observed(pki: Path, sessions: list[zenoh.Session], role: str) -> dict[str, bool]:
@@ -122,21 +129,47 @@ def _observed(pki: Path, sessions: list[zenoh.Session], role: str) -> dict[str, 
     _sync(reference, "worker")  # ... and forwarded what it let through to the reference
     _sync(actor, role)  # ... and to the actor
     ref_tokens.wait_for((REAL_WORKER, b""))
+
+    def delivered(access: str, inbox: Inbox, item: tuple[str, bytes]) -> bool:
+        # A granted message may still be in flight behind the round trips (a link's priority
+        # lanes do not order data against query replies), so it gets time to arrive; a denied
+        # one has had the round trips to show up, and must not have.
+        return inbox.arrived(item, WAIT_S if role in ALLOWED[access] else 0.0)
+
+    def answered(access: str, ask: Callable[[], bool]) -> bool:
+        # Likewise a granted query is asked again until the declarations it needs have
+        # reached the router; a denied one is asked once (it waits out its timeout).
+        deadline = time.monotonic() + (WAIT_S if role in ALLOWED[access] else 0.0)
+        while not (got := ask()) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        return got
+
+    def liveliness_replies() -> bool:
+        replies = actor.liveliness().get(WORKERS, timeout=QUERY_TIMEOUT_S)
+        return REAL_WORKER in [str(r.ok.key_expr) for r in replies if r.ok is not None]
+
     observed = {
-        "put trips": (TRIPS, f"trip from {role}".encode()) in ref_trips.seen(),
-        "put a tile update": (UPDATE, f"update from {role}".encode()) in ref_tiles.seen(),
-        "receive trips": (TRIPS, b"reference trip") in act_trips.seen(),
-        "receive tile updates": (UPDATE, b"reference update") in act_tiles.seen(),
-        "query ingest": _replies(actor, INGEST) == [b"echo"],
-        "query state": _replies(actor, STATE) == [b"echo"],
-        "serve state": _replies(reference, SERVED_STATE) == [role.encode()],
-        "serve ingest": _replies(reference, SERVED_INGEST) == [role.encode()],
-        "query worker metrics": _replies(actor, METRICS) == [b"echo"],
-        "declare a worker liveliness token": any(k.endswith(f"fake-{role}") for k, _ in ref_tokens.seen()),
-        "watch worker liveliness": (REAL_WORKER, b"") in act_tokens.seen(),
-        "query worker liveliness": REAL_WORKER in [
-            str(r.ok.key_expr) for r in actor.liveliness().get(WORKERS, timeout=QUERY_TIMEOUT_S)
-            if r.ok is not None],
+        "put trips": delivered("put trips", ref_trips, (TRIPS, f"trip from {role}".encode())),
+        "put a tile update": delivered(
+            "put a tile update", ref_tiles, (UPDATE, f"update from {role}".encode())
+        ),
+        "receive trips": delivered("receive trips", act_trips, (TRIPS, b"reference trip")),
+        "receive tile updates": delivered("receive tile updates", act_tiles, (UPDATE, b"reference update")),
+        "query ingest": answered("query ingest", lambda: _replies(actor, INGEST) == [b"echo"]),
+        "query state": answered("query state", lambda: _replies(actor, STATE) == [b"echo"]),
+        "serve state": answered("serve state", lambda: _replies(reference, SERVED_STATE) == [role.encode()]),
+        "serve ingest": answered(
+            "serve ingest", lambda: _replies(reference, SERVED_INGEST) == [role.encode()]
+        ),
+        "query worker metrics": answered(
+            "query worker metrics", lambda: _replies(actor, METRICS) == [b"echo"]
+        ),
+        "declare a worker liveliness token": answered(
+            "declare a worker liveliness token",
+            lambda: any(k.endswith(f"fake-{role}") for k, _ in ref_tokens.seen()),
+        ),
+        "watch worker liveliness": delivered("watch worker liveliness", act_tokens, (REAL_WORKER, b"")),
+        "query worker liveliness": answered("query worker liveliness", liveliness_replies),
     }
     forged_token.undeclare()
     real_token.undeclare()
