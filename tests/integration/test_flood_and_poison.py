@@ -133,9 +133,11 @@ def test_acknowledged_batches_and_the_metrics_query_get_through_a_flood(client_s
     with TileWorker(client_session(), config, fast_updater_config(), ClassicalFuser()) as worker, \
             VehiclePublisher(client_session()) as vehicle, Flood(client_session(), flood_tiles) as flood:
         assert wait_for(lambda: worker.metrics.counter("rejected.overloaded") > 0, 30.0)
-        acks = [vehicle.publish_batch_acked(b, retries=3, timeout_s=5.0) for b in acked]
+        # generous timeouts for a loaded machine: what this tests is that the answer is an
+        # acceptance (before the ingest lane every try was refused "overloaded"), not its speed
+        acks = [vehicle.publish_batch_acked(b, retries=3, timeout_s=15.0) for b in acked]
         started = time.monotonic()
-        answer = get_replies(client_session(), metrics_key("flood-ack"), 5.0, priority=URGENT)
+        answer = get_replies(client_session(), metrics_key("flood-ack"), 15.0, priority=URGENT)
         metrics_s = time.monotonic() - started
         refused_meanwhile = worker.metrics.counter("rejected.overloaded")
         sent_meanwhile = flood.sent
