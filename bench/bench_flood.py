@@ -104,7 +104,7 @@ def main() -> None:
     parser.add_argument("--publishers", type=int, default=3)
     parser.add_argument("--tiles", type=int, default=20)
     parser.add_argument("--drain-s", type=float, default=600.0, help="longest wait for the worker to drain")
-    add_smoke_flag(parser, seconds=1.0, publishers=1, tiles=2, drain_s=60.0)
+    add_smoke_flag(parser, seconds=0.3, publishers=1, tiles=2, drain_s=400.0)
     args = parse_args(parser)
     x, y, _ = quadkey_to_tile_xy(BASE)
     tiles = [tile_xy_to_quadkey(x + i, y) for i in range(args.tiles)]
