@@ -30,9 +30,9 @@ import numpy as np
 from smoke import add_smoke_flag, parse_args
 
 from egcvmap_stream import codec
-from egcvmap_stream.domain import ElementClass, MapElement, TripBatch
+from egcvmap_stream.domain import TripBatch
 from egcvmap_stream.keyexpr import ingest_key, metrics_key, trips_key
-from egcvmap_stream.tiles import TileFrame, quadkey_to_tile_xy, tile_of, tile_xy_to_quadkey
+from egcvmap_stream.tiles import quadkey_to_tile_xy, tile_xy_to_quadkey
 from egcvmap_stream.transport.publishers import KeyedPublisher
 from egcvmap_stream.transport.queries import get_replies, wait_queryable
 from egcvmap_stream.transport.session import (
@@ -45,19 +45,15 @@ from egcvmap_stream.transport.session import (
 from egcvmap_stream.vehicle import VehiclePublisher
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+from bench_flood import BASE
+from bench_flood import batch as flood_batch
 from integration.processes import Service
 
-BASE = tile_of(11.5755, 48.1372)
 WORKER = "overload"
 
 
 def batch(tile: str, vehicle: str, i: int, rng: np.random.Generator) -> TripBatch:
-    frame = TileFrame(tile)
-    elements = []
-    for y in (-7.0, -3.5, 0.0, 3.5, 7.0):
-        pts = np.column_stack([np.linspace(-28, 28, 20), np.full(20, y)]) + rng.normal(0, 0.05, (20, 2))
-        elements.append(MapElement(ElementClass.LANE_DIVIDER, frame.to_lonlat(pts), 0.9))
-    return TripBatch(vehicle, f"t{i:07d}", tile, time.time_ns() - 3_600_000_000_000, tuple(elements))
+    return flood_batch(tile, vehicle, f"t{i:07d}", rng)
 
 
 def metrics(session) -> dict:

@@ -50,7 +50,8 @@ from egcvmap_stream.transport.session import (
 )
 from egcvmap_stream.updater import UpdaterConfig, WindowConfig
 from egcvmap_stream.worker.config import WorkerConfig
-from egcvmap_stream.worker.loop import WorkerLoop, list_outbox
+from egcvmap_stream.worker.loop import WorkerLoop
+from egcvmap_stream.worker.outbox import list_outbox
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))

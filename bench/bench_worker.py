@@ -50,7 +50,8 @@ from egcvmap_stream.transport.session import (
 from egcvmap_stream.updater.config import TriggerConfig, WindowConfig
 from egcvmap_stream.updater.tile_updater import UpdaterConfig
 from egcvmap_stream.worker.config import WorkerConfig
-from egcvmap_stream.worker.loop import WorkerLoop, list_outbox
+from egcvmap_stream.worker.loop import WorkerLoop
+from egcvmap_stream.worker.outbox import list_outbox
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 #: Tile column 64 of a z12 region; region j is 128 tiles further east.

@@ -26,7 +26,7 @@ from egcvmap_stream.tiles import tile_of
 from egcvmap_stream.updater.config import TriggerConfig, WindowConfig
 from egcvmap_stream.updater.tile_updater import UpdaterConfig
 from egcvmap_stream.worker.decisions import FUSION_KIND, CompletionEvent, PollEvent, decode_event
-from egcvmap_stream.worker.loop import wire_model_id
+from egcvmap_stream.worker.outbox import wire_model_id
 
 TILE = tile_of(11.575, 48.137)
 MOVED = RoadTruth(dividers_y_m=(-3.5, 1.0, 3.5), crosswalks_x_m=(-12.0,))

@@ -18,7 +18,8 @@ from egcvmap_stream.testing import FakeClock
 from egcvmap_stream.transport.subscribers import Received
 from egcvmap_stream.updater import UpdaterConfig
 from egcvmap_stream.worker.config import WorkerConfig
-from egcvmap_stream.worker.loop import WorkerLoop, list_outbox
+from egcvmap_stream.worker.loop import WorkerLoop
+from egcvmap_stream.worker.outbox import list_outbox
 
 BATCH = road_batch(TILE, BEFORE, 0)
 

@@ -21,7 +21,8 @@ from egcvmap_stream.worker.admission import cut_to_tile
 from egcvmap_stream.worker.bounds import OVERFLOW_KEY
 from egcvmap_stream.worker.config import WorkerConfig
 from egcvmap_stream.worker.history import DIFF_KIND, UPDATE_KIND
-from egcvmap_stream.worker.loop import WorkerLoop, check_own_tile, list_outbox, worker_errors_key
+from egcvmap_stream.worker.loop import WorkerLoop
+from egcvmap_stream.worker.outbox import check_own_tile, list_outbox, worker_errors_key
 
 CONFIG = UpdaterConfig(window=WindowConfig(max_trips=2, max_age_ns=10**18, max_future_skew_ns=10**18),
                        triggers=TriggerConfig(debounce_ns=0, max_pending_trips=1))

@@ -18,7 +18,8 @@ from egcvmap_stream.updater.diff import apply_diff, empty_update
 from egcvmap_stream.updater.tile_updater import UpdaterConfig
 from egcvmap_stream.worker.config import WorkerConfig
 from egcvmap_stream.worker.history import DIFF_KIND, UPDATE_KIND, PublishedHistory
-from egcvmap_stream.worker.loop import WorkerLoop, list_outbox, wire_model_id
+from egcvmap_stream.worker.loop import WorkerLoop
+from egcvmap_stream.worker.outbox import list_outbox, wire_model_id
 
 
 def _loop(clock: FakeClock, capacity: int = 100) -> tuple[WorkerLoop, list[tuple[str, bytes, str]]]:

@@ -25,7 +25,8 @@ from egcvmap_stream.updater import TriggerConfig, UpdaterConfig, WindowConfig
 from egcvmap_stream.worker.admission import CUT_SLACK_M, cut_to_tile
 from egcvmap_stream.worker.config import WorkerConfig
 from egcvmap_stream.worker.history import UPDATE_KIND
-from egcvmap_stream.worker.loop import WorkerLoop, list_outbox
+from egcvmap_stream.worker.loop import WorkerLoop
+from egcvmap_stream.worker.outbox import list_outbox
 
 MARGIN_M = 5.0
 CONFIG = UpdaterConfig(window=WindowConfig(max_trips=10, max_age_ns=10**18, max_future_skew_ns=10**18,

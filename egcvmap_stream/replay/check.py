@@ -41,7 +41,8 @@ from egcvmap_stream.tiles import is_tile_key
 from egcvmap_stream.updater.tile_updater import FusionRequest, TileUpdater
 from egcvmap_stream.worker.admission import cut_to_tile
 from egcvmap_stream.worker.decisions import FUSION_KIND, QUERY_KIND, CompletionEvent, PollEvent, decode_event
-from egcvmap_stream.worker.loop import INTERNAL, NOT_SERVED, OVERLOADED, WRONG_TILE, wire_model_id
+from egcvmap_stream.worker.loop import INTERNAL, NOT_SERVED, OVERLOADED, WRONG_TILE
+from egcvmap_stream.worker.outbox import wire_model_id
 
 log = logging.getLogger(__name__)
 

@@ -24,7 +24,7 @@ from egcvmap_stream.recording import RecordingWriter, SchemaRecord
 from egcvmap_stream.updater.tile_updater import UpdaterConfig
 from egcvmap_stream.worker.config import WorkerConfig
 from egcvmap_stream.worker.decisions import DECISIONS_FORMAT, EVENT_KINDS
-from egcvmap_stream.worker.loop import wire_model_id
+from egcvmap_stream.worker.outbox import wire_model_id
 
 WORKER: Final = "egcvmap.worker"
 UPDATER: Final = "egcvmap.updater"

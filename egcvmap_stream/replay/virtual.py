@@ -21,7 +21,8 @@ from egcvmap_stream.testing import FakeClock
 from egcvmap_stream.transport.subscribers import Received
 from egcvmap_stream.updater.tile_updater import UpdaterConfig
 from egcvmap_stream.worker.config import WorkerConfig
-from egcvmap_stream.worker.loop import WorkerLoop, list_outbox
+from egcvmap_stream.worker.loop import WorkerLoop
+from egcvmap_stream.worker.outbox import list_outbox
 
 
 def record_virtual_run(

@@ -12,7 +12,7 @@ from __future__ import annotations
 import logging
 from collections.abc import Callable
 
-from egcvmap_stream.worker.loop import Outbox
+from egcvmap_stream.worker.outbox import Outbox
 
 log = logging.getLogger(__name__)
 

@@ -16,7 +16,6 @@ list in tests), recording and persistence through the ``hooks`` ports.
 from __future__ import annotations
 
 import contextlib
-import hashlib
 import heapq
 import logging
 import threading
@@ -24,7 +23,6 @@ import time
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, replace
-from typing import Protocol
 
 from egcvmap_stream import codec
 from egcvmap_stream.clock import Clock, SystemClock
@@ -56,6 +54,7 @@ from egcvmap_stream.worker.history import DIFF_KIND, UPDATE_KIND, PublishedHisto
 from egcvmap_stream.worker.hooks import NullRecorder, TileStateStore, WireRecorder
 from egcvmap_stream.worker.ingest import IngestRequest, Verdict, accepted_verdict, refused_verdict
 from egcvmap_stream.worker.metrics import WorkerMetrics
+from egcvmap_stream.worker.outbox import Outbox, check_own_tile, wire_model_id, worker_errors_key
 from egcvmap_stream.worker.quarantine import fuse_or_quarantine
 
 log = logging.getLogger(__name__)
@@ -70,24 +69,11 @@ INTERNAL = "internal_error"
 UNFUSABLE = "unfusable_trip"
 #: Why a trip is refused while the state store's disk is full (``OVERLOADED``: transient).
 STORAGE_FULL_DETAIL = "the worker's storage is full; the trip was not stored, send it again later"
-#: Longest model id a tile update may carry (``schemas/tile_update.schema.json``).
-MAX_MODEL_ID_LENGTH = 128
 #: Most trip payloads handled per loop turn, so fusion results are not starved.
 _BATCH = 256
 #: Trip payloads handled per commit within a turn; between two such chunks the loop takes
 #: the acknowledged batches that came meanwhile, so one waits for a chunk, not a turn.
 _CHUNK = 32
-
-
-class Outbox(Protocol):
-    """Where the loop's outputs go: ``kind`` is the message kind of ``payload``."""
-
-    def publish(self, key: str, payload: bytes, kind: str) -> None: ...
-
-
-def worker_errors_key(worker_id: str) -> str:
-    """Error reports about payloads whose key names no valid tile (no tile errors key exists)."""
-    return f"{PREFIX}/workers/{worker_id}/errors"
 
 
 @dataclass(frozen=True, slots=True)
@@ -566,30 +552,6 @@ class WorkerLoop:
             log.info("worker %s metrics: %s", self.config.worker_id, self.metrics.log_line())
 
 
-def wire_model_id(model_id: str) -> str:
-    """``model_id`` if it fits the wire's limit (printable ASCII, at most 128 characters), else
-    its name part and a SHA-256 digest of the whole (stable, so replay can still compare)."""
-    if len(model_id) <= MAX_MODEL_ID_LENGTH and model_id.isascii() and model_id.isprintable():
-        return model_id
-    digest = hashlib.sha256(model_id.encode("utf-8")).hexdigest()[:32]
-    head = "".join(c for c in model_id.split("(", 1)[0] if c.isascii() and c.isprintable())[:64]
-    return f"{head}#sha256:{digest}"
-
-
-def check_own_tile(key: str, payload: bytes, kind: str) -> None:
-    """Raise ``StateError`` unless an update or diff ``payload`` names the tile of ``key``: a
-    worker never publishes a version on another tile's keys, whatever mixed them up."""
-    if kind not in (UPDATE_KIND, DIFF_KIND):
-        return
-    try:
-        tile = parse_tile_from_key(key, KeyKind.UPDATE if kind == UPDATE_KIND else KeyKind.DIFF)
-    except InvalidMessage as exc:
-        raise StateError(f"a {kind} refused on {printable(key)}: {exc}") from None
-    named = codec.peek_tile(payload)
-    if named != tile:
-        raise StateError(f"a {kind} of tile {named} refused on the keys of tile {tile}")
-
-
 def _tile_of_key(received: Received) -> str:
     return received.key.rsplit("/", 1)[-1]
 
@@ -599,15 +561,3 @@ def _identity(payload: bytes) -> tuple[str | None, str | None]:
         return codec.peek_identity(payload)
     except Exception:  # identity is best effort on a payload already rejected
         return None, None
-
-
-def list_outbox() -> tuple[Outbox, list[tuple[str, bytes, str]]]:
-    """An outbox that appends ``(key, payload, kind)`` to a list (core tests, benchmarks)."""
-    sent: list[tuple[str, bytes, str]] = []
-
-    class _ListOutbox:
-        def publish(self, key: str, payload: bytes, kind: str) -> None:
-            sent.append((key, payload, kind))
-
-    return _ListOutbox(), sent
-

@@ -55,7 +55,8 @@ from egcvmap_stream.worker.fencing import FencedOutbox
 from egcvmap_stream.worker.history import UPDATE_KIND
 from egcvmap_stream.worker.hooks import NullRecorder, TileStateStore, WireRecorder
 from egcvmap_stream.worker.ingest import ingest_callback
-from egcvmap_stream.worker.loop import Outbox, WorkerLoop
+from egcvmap_stream.worker.loop import WorkerLoop
+from egcvmap_stream.worker.outbox import Outbox
 
 log = logging.getLogger(__name__)
 

@@ -1,0 +1,64 @@
+"""Where the worker loop's outputs go, and what every output must be before it goes.
+
+The loop publishes through an ``Outbox`` (the service's reliable publishers, or a list in
+core tests and benchmarks); ``check_own_tile`` keeps a version on its own tile's keys, and
+``wire_model_id`` keeps a fuser's model id within the wire's limit.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from typing import Protocol
+
+from egcvmap_stream import codec
+from egcvmap_stream.errors import InvalidMessage, StateError
+from egcvmap_stream.keyexpr import PREFIX, KeyKind, parse_tile_from_key
+from egcvmap_stream.limits import MAX_MODEL_ID_LENGTH, printable
+from egcvmap_stream.worker.history import DIFF_KIND, UPDATE_KIND
+
+
+class Outbox(Protocol):
+    """Where the loop's outputs go: ``kind`` is the message kind of ``payload``."""
+
+    def publish(self, key: str, payload: bytes, kind: str) -> None: ...
+
+
+def worker_errors_key(worker_id: str) -> str:
+    """Error reports about payloads whose key names no valid tile (no tile errors key exists)."""
+    return f"{PREFIX}/workers/{worker_id}/errors"
+
+
+def wire_model_id(model_id: str) -> str:
+    """``model_id`` if it fits the wire's limit (printable ASCII, at most 128 characters), else
+    its name part and a SHA-256 digest of the whole (stable, so replay can still compare)."""
+    if len(model_id) <= MAX_MODEL_ID_LENGTH and model_id.isascii() and model_id.isprintable():
+        return model_id
+    digest = hashlib.sha256(model_id.encode("utf-8")).hexdigest()[:32]
+    head = "".join(c for c in model_id.split("(", 1)[0] if c.isascii() and c.isprintable())[:64]
+    return f"{head}#sha256:{digest}"
+
+
+def check_own_tile(key: str, payload: bytes, kind: str) -> None:
+    """Raise ``StateError`` unless an update or diff ``payload`` names the tile of ``key``: a
+    worker never publishes a version on another tile's keys, whatever mixed them up."""
+    if kind not in (UPDATE_KIND, DIFF_KIND):
+        return
+    try:
+        tile = parse_tile_from_key(key, KeyKind.UPDATE if kind == UPDATE_KIND else KeyKind.DIFF)
+    except InvalidMessage as exc:
+        raise StateError(f"a {kind} refused on {printable(key)}: {exc}") from None
+    named = codec.peek_tile(payload)
+    if named != tile:
+        raise StateError(f"a {kind} of tile {named} refused on the keys of tile {tile}")
+
+
+def list_outbox() -> tuple[Outbox, list[tuple[str, bytes, str]]]:
+    """An outbox that appends ``(key, payload, kind)`` to a list (core tests, benchmarks)."""
+    sent: list[tuple[str, bytes, str]] = []
+
+    class _ListOutbox:
+        def publish(self, key: str, payload: bytes, kind: str) -> None:
+            sent.append((key, payload, kind))
+
+    return _ListOutbox(), sent
+
