@@ -75,7 +75,7 @@ class Flood:
     def _run(self) -> None:
         while not self._stop.is_set():
             b = self.base[self.sent % len(self.base)]
-            payload = codec.encode_trip_batch(dataclasses.replace(b, trip_id=f"f{self.sent}"))
+            payload = codec.encode_trip_batch(dataclasses.replace(b, trip_id=f"f{self.sent:09d}"))
             self.publishers[b.tile].put(payload)
             self.sent += 1
 
@@ -93,7 +93,7 @@ class Flood:
 def test_every_batch_of_a_flood_is_accepted_or_reported_as_overloaded(client_session) -> None:
     tiles = row_of_tiles(4)
     base = [b for b in split_trip(synthetic_trip(tiles, 0)) if b.tile in tiles]
-    payloads = [(trips_key(b.tile), codec.encode_trip_batch(dataclasses.replace(b, trip_id=f"f{i}-{k}")))
+    payloads = [(trips_key(b.tile), codec.encode_trip_batch(dataclasses.replace(b, trip_id=f"f{i:04d}-{k}")))
                 for i in range(150) for k, b in enumerate(base)]
     reports = Reports()
     config = WorkerConfig("flood-1", queue_capacity=20, metrics_interval_s=0.0)
