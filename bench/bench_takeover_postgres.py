@@ -10,9 +10,12 @@ stop it:
   drops the holder's session lock, and the standby takes over at its next poll.
 * ``pause``: SIGSTOP, standing for a machine that went silent (power, network): its
   connection stays open as far as the server knows, so the standby waits for the rest of
-  the lease (``--lease-timeout``, default the worker's 5 s).
+  the lease row (``--lease-timeout`` less its takeover share, default 5 s less 1 s).
 
-Then the standby restores every tile from the store. Best, median and worst of ``--repeats``.
+The holder is stopped at a random point of its renewal cycle (seeded). The standby kept
+the shard's tiles decoded while it waited (a warm standby), so after taking the lease it
+reads only what changed since its last look, then restores the worker loop. Best, median
+and worst of ``--repeats``.
 Before the takeovers, the restore on its own, in this process (best of ``--repeats``): the
 store's open (every row read and its checksum verified, every tile decoded) and the worker
 loop's restore (updaters rebuilt from the decoded tiles, history, held sizes).
@@ -39,6 +42,7 @@ from smoke import add_smoke_flag, parse_args
 
 from egcvmap_stream.fusers import make_fuser
 from egcvmap_stream.services import ChildService
+from egcvmap_stream.store.lease import TAKEOVER_SHARE
 from egcvmap_stream.store.postgres import PostgresTileStore
 from egcvmap_stream.tiles import quadkey_to_tile_xy, region_of, tile_xy_to_quadkey
 from egcvmap_stream.transport.session import (
@@ -93,7 +97,8 @@ def restore_s(dsn: str, regions: list[str]) -> tuple[float, float]:
 
 
 def takeover_s(endpoint: str, dsn: str, regions: list[str], lease_timeout_s: float, work: Path,
-               stop_signal: signal.Signals) -> float:
+               stop_signal: signal.Signals, phase_s: float) -> tuple[float, float]:
+    """Seconds from stopping the holder until the standby holds the lease, and until it serves."""
     paths = (str(ROOT), os.environ.get("PYTHONPATH", ""))
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(p for p in paths if p))
 
@@ -111,11 +116,13 @@ def takeover_s(endpoint: str, dsn: str, regions: list[str], lease_timeout_s: flo
         holder.wait_line(r"egcvmap worker holder .* serving", 120.0)
         standby = start("standby", "--standby")
         standby.wait_line(r"standby: waiting", 120.0)
-        time.sleep(lease_timeout_s / 2)  # a random point of the holder's renewal cycle
+        time.sleep(lease_timeout_s / 2 + phase_s)  # the caller's point of the renewal cycle
         start_s = time.monotonic()
         os.kill(holder.proc.pid, stop_signal)
+        standby.wait_line(r"egcvmap worker standby holds ", 120.0)
+        taken_s = time.monotonic() - start_s
         standby.wait_line(r"egcvmap worker standby .* serving", 120.0)
-        return time.monotonic() - start_s
+        return taken_s, time.monotonic() - start_s
     finally:
         holder.proc.kill()
         holder.stop()
@@ -135,6 +142,8 @@ def main() -> None:
     add_smoke_flag(parser, tiles=2, repeats=1, stop=["kill"])
     args = parse_args(parser)
     cluster = None if args.dsn is not None else ScratchCluster.start()
+    renewal_s = args.lease_timeout * (1 - TAKEOVER_SHARE) / 4
+    rng = np.random.default_rng(0)
     try:
         with open_session(SessionConfig.router(listen=[ANY_LOOPBACK_PORT])) as router, \
                 tempfile.TemporaryDirectory() as tmp:
@@ -152,19 +161,23 @@ def main() -> None:
                 for n_tiles in (0, args.tiles):
                     tiles = tiles_of(max(n_tiles, 1))
                     regions = sorted({region_of(t) for t in tiles})
-                    times = []
+                    times, after_taken = [], []
                     for repeat in range(args.repeats):
                         dsn = args.dsn if cluster is None else cluster.create_database()
                         if n_tiles:
                             fill(dsn, tiles)
                         work = Path(tmp) / f"{stop}-{n_tiles}-{repeat}"
                         work.mkdir()
-                        times.append(takeover_s(endpoint, dsn, regions, args.lease_timeout, work,
-                                                stop_signal))
+                        taken, serving = takeover_s(endpoint, dsn, regions, args.lease_timeout, work,
+                                                    stop_signal, float(rng.uniform(0, renewal_s)))
+                        times.append(serving)
+                        after_taken.append(serving - taken)
                     print(f"{n_tiles:4d} stored tiles, lease timeout {args.lease_timeout:g} s: "
                           f"{stop_signal.name} -> standby serving in best {min(times):.2f} s, "
                           f"median {statistics.median(times):.2f} s, worst {max(times):.2f} s "
-                          f"(n={len(times)})", flush=True)
+                          f"(n={len(times)}); of which after taking the lease: median "
+                          f"{statistics.median(after_taken):.2f} s, worst {max(after_taken):.2f} s",
+                          flush=True)
     finally:
         if cluster is not None:
             cluster.stop()

@@ -73,11 +73,12 @@ def test_a_lease_not_renewed_in_time_is_no_longer_valid_locally(postgres_dsn: st
     leases = ShardLeases(postgres_dsn, [SHARD], "paused", timeout_s=5.0, monotonic=lambda: now[0])
     try:
         leases.acquire(wait_s=0.0)
-        now[0] += 4.9
+        assert leases.expiry_s == 4.0  # the timeout less the standby's fifth to take over
+        now[0] += 3.9
         assert leases.valid()
-        now[0] += 0.2  # a pause (SIGSTOP, GC) past the lease: the local deadline has passed
+        now[0] += 0.2  # a pause (SIGSTOP, GC) past the lease row's life: the local deadline has passed
         assert not leases.valid() and leases.lost.is_set()
-        assert "not renewed within 5 s" in leases.lost_reason
+        assert "not renewed within 4 s" in leases.lost_reason
     finally:
         leases.close()
 

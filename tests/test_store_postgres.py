@@ -12,13 +12,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from updater_scenes import SECOND, tile_at
+from updater_scenes import SECOND, TripMaker, ground_truth, tile_at
 
-from egcvmap_stream.domain import TripKey
+from egcvmap_stream.domain import TileExtent, TripKey
 from egcvmap_stream.errors import StateError
 from egcvmap_stream.store import TileStore
 from egcvmap_stream.store.postgres import PostgresTileStore
 from egcvmap_stream.store.postgres_database import display_dsn
+from egcvmap_stream.updater import UpdaterConfig, WindowConfig
 
 TILES = (tile_at(48.137), tile_at(48.138))
 T0 = 1_767_225_600 * SECOND
@@ -88,3 +89,43 @@ def test_the_password_never_appears_in_messages() -> None:
     with pytest.raises(StateError) as refused:
         PostgresTileStore("postgresql://worker:s3cret@127.0.0.1:1/tiles")
     assert "s3cret" not in str(refused.value) and "cannot connect" in str(refused.value)
+
+
+def _restored(store: PostgresTileStore) -> dict[str, object]:
+    """Everything a worker restores from ``store``, per tile (handing the states over)."""
+    return {tile: (store.load(tile), store.published(tile), store.trip_sizes(tile)) for tile in store.tiles()}
+
+
+@pytest.mark.parametrize("seed", range(2))
+def test_a_warm_standby_reads_again_exactly_the_tiles_written_and_ends_as_a_fresh_open(
+        postgres_dsn: str, seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    config = UpdaterConfig(window=WindowConfig(max_trips=3, seen_capacity=5))
+    tiles = (*TILES, tile_at(48.139))
+    makers = {tile: TripMaker(tile, rng) for tile in tiles}
+    truths = {tile: ground_truth(TileExtent(), rng) for tile in tiles}
+    updaters = {tile: config.build(tile) for tile in tiles}
+    with PostgresTileStore(postgres_dsn, seen_capacity=5) as holder, \
+            PostgresTileStore(postgres_dsn, seen_capacity=5, restorable=True) as standby:
+        assert standby.refresh() == []
+        for step in range(12):
+            written = sorted({tiles[int(i)] for i in rng.integers(0, len(tiles), int(rng.integers(0, 3)))})
+            with holder.transaction():
+                for tile in written:
+                    updaters[tile].on_batch(makers[tile].batch(truths[tile], T0 + step * SECOND), T0 + step * SECOND)
+                    holder.save(tile, updaters[tile].snapshot(), T0 + step * SECOND)
+            assert standby.refresh() == written, step  # no more, no less: windows evict, keys expire
+            assert standby.refresh() == []
+        with PostgresTileStore(postgres_dsn, seen_capacity=5, restorable=True) as fresh:
+            expected = _restored(fresh)
+        assert _restored(standby) == expected
+        assert {tile: state for tile, (state, _, _) in expected.items()} == \
+            {tile: updater.snapshot() for tile, updater in updaters.items() if tile in expected}
+
+
+def test_a_warm_standby_follows_a_rolled_back_transaction_by_reading_nothing(postgres_dsn: str) -> None:
+    with PostgresTileStore(postgres_dsn) as holder, PostgresTileStore(postgres_dsn, restorable=True) as standby:
+        with pytest.raises(Aborted), holder.transaction():
+            holder.put_trip(TILES[0], TripKey("v", "t", TILES[0]), b"x", T0, T0)
+            raise Aborted
+        assert standby.refresh() == [] and standby.tiles() == []

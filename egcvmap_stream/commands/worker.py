@@ -15,6 +15,7 @@ import socket
 import sys
 import threading
 import time
+from collections.abc import Callable
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
@@ -23,6 +24,7 @@ if TYPE_CHECKING:
     from egcvmap_stream.replay.recorder import WorkerRecording
     from egcvmap_stream.store import TileStore
     from egcvmap_stream.store.lease import ShardLeases
+    from egcvmap_stream.store.postgres import PostgresTileStore
     from egcvmap_stream.transport.session import SessionConfig
     from egcvmap_stream.updater import UpdaterConfig
     from egcvmap_stream.worker.config import WorkerConfig
@@ -308,6 +310,33 @@ def _serve(args: argparse.Namespace, config: WorkerConfig, updater_config: Updat
     return worker
 
 
+def _ready_to_serve() -> None:
+    """Load what serving needs (the worker's modules, the compiled kernels) before a standby
+    waits, so that a takeover does not wait for it (seconds on a loaded machine)."""
+    import egcvmap_stream.worker.service  # noqa: F401  (imported for its loading time)
+    from egcvmap_stream.geometry.kernels import warm_up
+
+    warm_up()
+
+
+def _keep_warm(store: PostgresTileStore, every_s: float) -> Callable[[], None]:
+    """A standby's look at the store, at most every ``every_s`` (a failed look is tried again)."""
+    from egcvmap_stream.errors import StateError
+
+    due = [time.monotonic() + every_s]
+
+    def look() -> None:
+        if time.monotonic() < due[0]:
+            return
+        due[0] = time.monotonic() + every_s
+        try:
+            store.refresh()
+        except StateError as exc:
+            print(f"egcvmap worker standby: {exc}", file=sys.stderr, flush=True)
+
+    return look
+
+
 def _open_postgres(args: argparse.Namespace, config: WorkerConfig, updater_config: UpdaterConfig,
                    stop: threading.Event, standby: bool = False) -> tuple[TileStore, ShardLeases] | int:
     """The leases of the served regions (waited for with --standby or ``standby``), then the store
@@ -333,19 +362,36 @@ def _open_postgres(args: argparse.Namespace, config: WorkerConfig, updater_confi
         print("egcvmap worker: --lease-timeout must be > 0", file=sys.stderr)
         return 2
     where = display_dsn(args.store)
-    leases = None
+    leases = store = None
     try:
         leases = ShardLeases(args.store, config.regions, config.worker_id, timeout_s=args.lease_timeout)
         standby = standby or args.standby
+
+        def open_store() -> PostgresTileStore:
+            return PostgresTileStore(args.store, shards=config.regions, fence=leases,
+                                     seen_capacity=updater_config.window.seen_capacity,
+                                     max_diffs=config.history_diffs, restorable=True)
+
         if standby:
+            _ready_to_serve()
+            # Warm: decode the shard now and follow the holder's commits while waiting, so the
+            # takeover reads only what changed since the last look.
+            store = open_store()
             print(f"egcvmap worker {config.worker_id} standby: waiting for the state in {where} "
-                  f"(shards {' '.join(leases.shards)})", flush=True)
-        # Without --standby, wait out one lease: the holder may be this worker's own dead predecessor.
-        epochs = leases.acquire(float("inf") if standby else 2 * args.lease_timeout, stop=stop)
-        store = PostgresTileStore(args.store, shards=config.regions, fence=leases,
-                                  seen_capacity=updater_config.window.seen_capacity,
-                                  max_diffs=config.history_diffs, restorable=True)
+                  f"(shards {' '.join(leases.shards)}, {len(store.tiles())} tiles kept warm)", flush=True)
+            keep_warm = _keep_warm(store, leases.expiry_s / 4)
+            epochs = leases.acquire(float("inf"), stop=stop, while_waiting=keep_warm)
+            started = time.monotonic()
+            caught_up = store.refresh()
+            print(f"egcvmap worker {config.worker_id} caught up with {len(caught_up)} tiles written "
+                  f"since its last look in {time.monotonic() - started:.3f} s", flush=True)
+        else:
+            # Wait out one lease: the holder may be this worker's own dead predecessor.
+            epochs = leases.acquire(2 * args.lease_timeout, stop=stop)
+            store = open_store()
     except StateError as exc:
+        if store is not None:
+            store.close()
         if leases is not None:
             leases.close()
         if stop.is_set():

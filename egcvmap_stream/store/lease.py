@@ -21,11 +21,14 @@ the database server's clock only, so the machines' clocks need not agree.
   SIGSTOP) keeps its connection open as far as the server knows: then the lease runs out.
   A holder whose lease connection broke while it lives is taken over the same way; its
   commits are refused by the fence from then on, and its next renewal finds the newer
-  epoch (at most ``timeout_s / 4`` later).
-* **Renew**: a thread extends ``expires_at`` every ``timeout_s / 4`` while the epoch is
+  epoch (at most ``expiry_s / 4`` later).
+* **Deadline**: ``timeout_s`` is the promise to the shard's users: a holder silent that
+  long has been replaced. So the row lives ``expiry_s`` (``timeout_s`` less a fifth, the
+  share left to a warm standby to take over and serve) past each renewal.
+* **Renew**: a thread extends ``expires_at`` every ``expiry_s / 4`` while the epoch is
   still the holder's. A renewal that finds another epoch, or none that succeeds before
   the local deadline, marks the lease lost (``lost``, an event).
-* **Local validity**: ``valid()`` is true until ``timeout_s`` after the *start* of the last
+* **Local validity**: ``valid()`` is true until ``expiry_s`` after the *start* of the last
   successful renewal, measured on the local monotonic clock, which keeps running through
   SIGSTOP and GC pauses. The server extended the lease from a later instant, so the
   local deadline always falls before the server's: a holder that stalls past it knows
@@ -53,8 +56,12 @@ from egcvmap_stream.store import postgres_database
 
 log = logging.getLogger(__name__)
 
-#: A lease unrenewed this long is free to take (the default of ``egcvmap worker --lease-timeout``).
+#: A shard whose holder went silent this long is served again (the default of ``egcvmap worker
+#: --lease-timeout``).
 DEFAULT_TIMEOUT_S = 5.0
+#: The share of the timeout left to a standby between the lease's expiry and serving (taking
+#: the lease, catching up with the store, restoring, declaring): measured in docs/RESULTS.md.
+TAKEOVER_SHARE = 0.2
 ALL_REGIONS = "*"
 __all__ = ["ALL_REGIONS", "DEFAULT_TIMEOUT_S", "LeaseHeld", "LeaseLost", "ShardLeases"]
 #: Any constant: the advisory lock that serialises takes.
@@ -92,6 +99,7 @@ class ShardLeases:
         self.shards = tuple(shards) or (ALL_REGIONS,)
         self.holder = f"{holder}/{uuid.uuid4().hex[:8]}"
         self.timeout_s = timeout_s
+        self.expiry_s = timeout_s * (1.0 - TAKEOVER_SHARE)
         self.lost = threading.Event()
         self.lost_reason = ""
         self._monotonic = monotonic
@@ -110,14 +118,15 @@ class ShardLeases:
 
     # -- acquiring -----------------------------------------------------------------------------
 
-    def acquire(self, wait_s: float, poll_s: float | None = None,
-                stop: threading.Event | None = None) -> dict[str, int]:
+    def acquire(self, wait_s: float, poll_s: float | None = None, stop: threading.Event | None = None,
+                while_waiting: Callable[[], None] | None = None) -> dict[str, int]:
         """Take every shard's lease; returns shard -> epoch.
 
-        Waits (polling every ``poll_s``, default a tenth of the timeout) while a live worker
-        holds one; raises ``LeaseHeld`` after ``wait_s``, or ``LeaseLost`` if ``stop`` is set.
+        Waits (polling every ``poll_s``, default a fortieth of the timeout, at most 0.1 s)
+        while a live worker holds one, calling ``while_waiting`` between polls; raises
+        ``LeaseHeld`` after ``wait_s``, or ``LeaseLost`` if ``stop`` is set.
         """
-        poll = poll_s if poll_s is not None else min(0.25, self.timeout_s / 10)
+        poll = poll_s if poll_s is not None else min(0.1, self.timeout_s / 40)
         deadline = self._monotonic() + wait_s
         if self._renewer is None:  # renews the leases already taken while waiting for the others
             self._renewer = threading.Thread(target=self._renew_loop, name="lease-renewal", daemon=True)
@@ -128,7 +137,7 @@ class ShardLeases:
                 epoch = self._try_take(shard)
                 if epoch is not None:
                     with self._state:
-                        until = started + self.timeout_s
+                        until = started + self.expiry_s
                         self._valid_until = min(self._valid_until, until) if self._epochs else until
                         self._epochs[shard] = epoch
                     log.info("lease on shard %s taken at epoch %d by %s", shard, epoch, self.holder)
@@ -136,6 +145,8 @@ class ShardLeases:
                 if self._monotonic() >= deadline:
                     raise LeaseHeld(f"shard {shard} is held by {self._blocker}; "
                                     "start with --standby to wait for it")
+                if while_waiting is not None:
+                    while_waiting()
                 if stop is not None and stop.wait(poll):
                     raise LeaseLost(f"stopped while waiting for the lease on shard {shard}")
                 if stop is None:
@@ -165,7 +176,7 @@ class ShardLeases:
                     "clock_timestamp() + %s * interval '1 second') "
                     "ON CONFLICT (shard) DO UPDATE SET epoch = EXCLUDED.epoch, holder = EXCLUDED.holder, "
                     f"expires_at = EXCLUDED.expires_at WHERE {_dead('leases')} "
-                    "RETURNING epoch", (shard, self.holder, self.timeout_s)).fetchone()
+                    "RETURNING epoch", (shard, self.holder, self.expiry_s)).fetchone()
                 if row is not None:
                     self._lock_holder(int(row[0]))
         except psycopg.Error as exc:
@@ -215,7 +226,7 @@ class ShardLeases:
         with self._state:
             held = bool(self._epochs) and self._monotonic() < self._valid_until
         if not held and self._epochs:
-            self._lose(f"lease not renewed within {self.timeout_s:g} s")
+            self._lose(f"lease not renewed within {self.expiry_s:g} s")
         return held
 
     def epochs(self) -> dict[str, int]:
@@ -235,7 +246,7 @@ class ShardLeases:
             self.lost.set()
 
     def _renew_loop(self) -> None:
-        interval = self.timeout_s / 4
+        interval = self.expiry_s / 4
         while not self._stop.wait(interval):
             if self.lost.is_set():
                 return
@@ -255,7 +266,7 @@ class ShardLeases:
                     row = self._db.execute(
                         "UPDATE leases SET expires_at = clock_timestamp() + %s * interval '1 second' "
                         "WHERE shard = %s AND epoch = %s AND holder = %s RETURNING epoch",
-                        (self.timeout_s, shard, epoch, self.holder)).fetchone()
+                        (self.expiry_s, shard, epoch, self.holder)).fetchone()
             except psycopg.Error as exc:
                 log.warning("lease renewal on shard %s failed: %s", shard, exc)
                 self._reconnect()
@@ -270,7 +281,7 @@ class ShardLeases:
         if extended < len(self._epochs):
             return False
         with self._state:
-            self._valid_until = started + self.timeout_s
+            self._valid_until = started + self.expiry_s
         return True
 
     def _reconnect(self) -> None:

@@ -35,6 +35,7 @@ from egcvmap_stream.store.lease import LeaseLost
 from egcvmap_stream.store.postgres_writes import StagedWrites
 from egcvmap_stream.store.records import encode_counters, encode_pending, encode_published
 from egcvmap_stream.store.records import row_checksum as checksum_of
+from egcvmap_stream.store.rows import TILE_TABLES
 from egcvmap_stream.store.tile_store import TileStore
 from egcvmap_stream.store.values import StoredTrip
 from egcvmap_stream.updater.state import PublishedState, UpdaterCounters
@@ -74,6 +75,8 @@ class PostgresTileStore(TileStore):
         self._known_tiles: set[str] = set()
         self._pipeline: contextlib.ExitStack | None = None
         self._staged = StagedWrites()
+        #: tile -> a digest of its rows' versions when last decoded (``refresh``).
+        self._fingerprints: dict[str, str] = {}
         opened = postgres_database.open_database(dsn)
         self._db = opened.connection  # type: ignore[assignment]
         self.store_id = opened.store_id
@@ -113,6 +116,7 @@ class PostgresTileStore(TileStore):
 
     def _begin(self) -> None:
         self._restored.clear()  # what verify decoded may be written over from now on
+        self._fingerprints.clear()
         if self._pg.closed or self._pg.broken:
             log.warning("state store %s: connection lost, reconnecting", self.where)
             self._forget_caches()
@@ -156,7 +160,68 @@ class PostgresTileStore(TileStore):
 
     def _forget_caches(self) -> None:
         self._restored.clear()
+        self._fingerprints.clear()
         self._staged.clear()
+        self._forget_written()
+
+    # -- a standby's warm copy ----------------------------------------------------------------
+
+    def refresh(self) -> list[str]:
+        """Bring what ``verify`` decoded up to date; returns the tiles read again.
+
+        A standby calls this while it waits for the lease, and once more after taking it, so
+        the takeover reads only the tiles written since the last call. Which tiles changed
+        comes from the row versions (PostgreSQL's ``xmin`` and ``ctid``: every insert,
+        update and delete changes a tile's set of them), digested per tile on the server,
+        without sending the rows; the digests and the rows read again come from one
+        snapshot, so what is decoded is one committed state of the store.
+        """
+        with self._lock:
+            self._check_open()
+            if not self.restorable:
+                raise StateError(f"{self._label}: refresh needs a restorable store")
+            try:
+                self._pg.execute("BEGIN ISOLATION LEVEL REPEATABLE READ READ ONLY")
+                try:
+                    changed = self._refresh_in_snapshot()
+                finally:
+                    self._pg.execute("ROLLBACK")
+            except psycopg.Error as exc:
+                self._fingerprints.clear()  # read everything again next time
+                if self._pg.closed or self._pg.broken:
+                    self._db = postgres_database.connect(self.dsn)  # type: ignore[assignment]
+                raise StateError(f"{self._label}: refresh failed: {exc}") from exc
+            return changed
+
+    def _refresh_in_snapshot(self) -> list[str]:
+        scope = self._scope()
+        rows_of = " UNION ALL ".join(
+            f"SELECT tile, '{table}' || xmin::text || ctid::text AS v FROM {table} {scope}"
+            for table in TILE_TABLES)
+        fingerprints: dict[str, str] = dict(self._read(
+            f"SELECT tile, md5(string_agg(v, ',' ORDER BY v)) FROM ({rows_of}) AS r GROUP BY tile",
+            self._scope_params() * len(TILE_TABLES)))
+        changed = sorted(tile for tile, digest in fingerprints.items()
+                         if self._fingerprints.get(tile) != digest)
+        fresh = self._checked_tiles("WHERE tile = ANY(%s)", (changed,)) if changed else {}
+        for tile in set(self._fingerprints) - set(fingerprints):
+            self._restored.pop(tile, None)
+        for tile in changed:
+            self._restored.pop(tile, None)
+        self._restored.update(fresh)
+        self._forget_written()
+        self._fingerprints = fingerprints
+        return changed
+
+    def _check_all(self) -> None:
+        if not self.restorable:
+            super()._check_all()
+            return
+        self._restored, self._fingerprints = {}, {}
+        self.refresh()
+
+    def _forget_written(self) -> None:
+        """Drop what this store remembered of its own writes (another holder wrote since)."""
         self._seen_cache.clear()
         self._seen_order.clear()
         self._window.clear()

@@ -51,6 +51,9 @@ _TABLES = {
                     lambda c: f"diff {c[1]}->{c[2]} of tile {c[0]}"),
 }
 
+#: The tables holding rows of a tile (each keyed by its ``tile`` column first).
+TILE_TABLES = tuple(_TABLES)
+
 
 @dataclass(slots=True)
 class RestoredTile:
@@ -191,16 +194,20 @@ class StoredRows:
 
     def _check_all(self) -> None:
         self._restored = {}
+        self._restored = self._checked_tiles(self._scope(), self._scope_params())
+
+    def _checked_tiles(self, where: str, params: Sequence[object]) -> dict[str, RestoredTile]:
+        """Check every row of the tiles ``where`` selects; with ``restorable``, decode those tiles."""
         tables: dict[str, list[Row]] = {}
         for table in _TABLES:
-            rows = self._checked(table, self._scope(), self._scope_params())
+            rows = self._checked(table, where, params)
             if table == "publications":
                 for row in rows:
                     self._decode_publication(row)
             if self.restorable:  # kept to decode the tiles below; else one table at a time
                 tables[table] = rows
         if not self.restorable:
-            return
+            return {}
         grouped: dict[str, dict[str, list[Row]]] = defaultdict(lambda: defaultdict(list))
         for table, rows in tables.items():
             for row in rows:
@@ -214,8 +221,7 @@ class StoredRows:
             restored[stored.tile] = RestoredTile(
                 to_updater_state(stored), stored.update_payload, [tuple(d) for d in stored.diffs],  # type: ignore[misc]
                 {trip.key: len(trip.payload) for trip in stored.trips})
-        self._restored = restored
-
+        return restored
 
 def _trip(row: Row) -> StoredTrip:
     tile, vehicle_id, trip_id, captured, received, payload = row
