@@ -111,9 +111,10 @@ def test_a_warm_standby_reads_again_exactly_the_tiles_written_and_ends_as_a_fres
         for step in range(12):
             written = sorted({tiles[int(i)] for i in rng.integers(0, len(tiles), int(rng.integers(0, 3)))})
             with holder.transaction():
+                now = T0 + step * SECOND
                 for tile in written:
-                    updaters[tile].on_batch(makers[tile].batch(truths[tile], T0 + step * SECOND), T0 + step * SECOND)
-                    holder.save(tile, updaters[tile].snapshot(), T0 + step * SECOND)
+                    updaters[tile].on_batch(makers[tile].batch(truths[tile], now), now)
+                    holder.save(tile, updaters[tile].snapshot(), now)
             assert standby.refresh() == written, step  # no more, no less: windows evict, keys expire
             assert standby.refresh() == []
         with PostgresTileStore(postgres_dsn, seen_capacity=5, restorable=True) as fresh:
@@ -124,7 +125,8 @@ def test_a_warm_standby_reads_again_exactly_the_tiles_written_and_ends_as_a_fres
 
 
 def test_a_warm_standby_follows_a_rolled_back_transaction_by_reading_nothing(postgres_dsn: str) -> None:
-    with PostgresTileStore(postgres_dsn) as holder, PostgresTileStore(postgres_dsn, restorable=True) as standby:
+    with PostgresTileStore(postgres_dsn) as holder, \
+            PostgresTileStore(postgres_dsn, restorable=True) as standby:
         with pytest.raises(Aborted), holder.transaction():
             holder.put_trip(TILES[0], TripKey("v", "t", TILES[0]), b"x", T0, T0)
             raise Aborted

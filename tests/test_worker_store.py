@@ -7,7 +7,7 @@ import dataclasses
 
 import numpy as np
 import shapely
-from postgres_cluster import StoreOpener
+from postgres_cluster import ScratchCluster, StoreOpener
 from updater_scenes import SECOND, MedianFuser, TripMaker, ground_truth, tile_at
 
 from egcvmap_stream import codec
@@ -108,3 +108,75 @@ def test_versions_are_stored_before_they_are_published_and_restored_with_their_d
         loop.close()
         assert answers[-1].status.value == "duplicate"
         assert outbox.versions and outbox.versions[0] == 6
+
+
+class RecordingOutbox:
+    def __init__(self) -> None:
+        self.published: list[tuple[str, bytes, str]] = []
+
+    def publish(self, key: str, payload: bytes, kind: str) -> None:
+        self.published.append((key, payload, kind))
+
+
+def test_a_warm_standby_that_followed_the_holder_serves_on_as_a_cold_restore_would(
+        postgres_server: ScratchCluster) -> None:
+    """Two identical runs: in one a standby follows the holder's writes tile by tile
+    (``refresh``, ``restore(tiles)``), in the other a worker restores cold at the end; both
+    then take the same next trips: the same publications, byte for byte, and the same history."""
+    from egcvmap_stream.store.postgres import PostgresTileStore
+
+    tiles = (TILE, tile_at(48.138), tile_at(48.139))
+    rng = np.random.default_rng(5)
+    makers = {tile: TripMaker(tile, rng) for tile in tiles}
+    truths = {tile: ground_truth(TileExtent(), rng) for tile in tiles}
+    stream = [makers[tile].batch(truths[tile], T0 + i * SECOND)
+              for i in range(14) for tile in [tiles[int(rng.integers(0, len(tiles)))]]]
+    config = WorkerConfig(worker_id="w")
+
+    def loop_on(store: PostgresTileStore, clock: FakeClock, outbox: RecordingOutbox) -> WorkerLoop:
+        return WorkerLoop(config, CONFIG, MedianFuser(), outbox, clock=clock, store=store, inline_fusion=True)
+
+    def feed(loop: WorkerLoop, clock: FakeClock, batches: list[TripBatch]) -> None:
+        for batch in batches:
+            loop.offer(Received(trips_key(batch.tile), codec.encode_trip_batch(batch), None, clock.now_ns()))
+            loop.step()
+            clock.advance(SECOND)
+            loop.step()
+
+    outcomes = []
+    for warm in (True, False):
+        dsn = postgres_server.create_database()
+        clock = FakeClock(T0 + 20 * SECOND)
+        with PostgresTileStore(dsn) as holder_store:
+            holder = loop_on(holder_store, clock, RecordingOutbox())
+            standby_store = PostgresTileStore(dsn, restorable=True)
+            standby_outbox = RecordingOutbox()
+            standby = loop_on(standby_store, clock, standby_outbox)
+            standby.restore()
+            followed = set()
+            for start in range(0, 10, 3):  # the holder's turns, the standby looking in between
+                feed(holder, clock, stream[start:start + 3])
+                if warm:
+                    written = standby_store.refresh()
+                    followed.update(written)
+                    standby.restore(written)
+            holder.close()
+        if warm:
+            assert followed == {b.tile for b in stream[:12]}
+            standby.restore(standby_store.refresh())
+            taker, store, outbox = standby, standby_store, standby_outbox
+        else:
+            standby.close()
+            standby_store.close()
+            store, outbox = PostgresTileStore(dsn, restorable=True), RecordingOutbox()
+            taker = loop_on(store, clock, outbox)
+            taker.restore()
+        assert outbox.published == []  # restoring publishes nothing
+        assert taker.tiles() == sorted({b.tile for b in stream[:12]})
+        answers = {(tile, since): taker.history.answer(tile, since) for tile in tiles for since in range(8)}
+        feed(taker, clock, stream[12:])
+        taker.close()
+        store.close()
+        outcomes.append((answers, outbox.published))
+    assert outcomes[0][1], "the next trips published nothing: the comparison would be empty"
+    assert outcomes[0] == outcomes[1]

@@ -15,8 +15,7 @@ import socket
 import sys
 import threading
 import time
-from collections.abc import Callable
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, cast
 
 if TYPE_CHECKING:
     from egcvmap_stream.fusion.base import Fuser
@@ -189,11 +188,12 @@ def run(args: argparse.Namespace) -> int:
     stop: threading.Event = stop_event_on_signals()
     store: TileStore | None = None
     leases = None
+    take_over = False  # a warm standby: the leases are taken once it is ready to serve
     if args.store is not None:
         opened = _open_postgres(args, config, updater_config, stop)
         if isinstance(opened, int):
             return opened
-        store, leases = opened
+        store, leases, take_over = opened
     elif args.state_dir is not None:
         if args.standby:
             print(f"egcvmap worker {config.worker_id} standby: waiting for the state in {args.state_dir}",
@@ -245,7 +245,9 @@ def run(args: argparse.Namespace) -> int:
     with contextlib.closing(recording) if recording is not None else contextlib.nullcontext():
         while True:
             worker = _serve(args, config, updater_config, fuser, session_config, store, leases,
-                            rate_limiter, recording, stop)
+                            rate_limiter, recording, stop, take_over)
+            if isinstance(worker, int):
+                return worker
             if leases is None or not leases.lost.is_set() or stop.is_set():
                 break
             said = f"egcvmap worker {config.worker_id}: lost the lease: {leases.lost_reason}; stopped serving"
@@ -257,7 +259,7 @@ def run(args: argparse.Namespace) -> int:
             opened = _open_postgres(args, config, updater_config, stop, standby=True)
             if isinstance(opened, int):
                 return opened
-            store, leases = opened
+            store, leases, take_over = opened
     if worker.failure is not None:
         print(f"egcvmap worker: stopped because the worker loop failed: {worker.failure}", file=sys.stderr)
         return 4
@@ -267,8 +269,10 @@ def run(args: argparse.Namespace) -> int:
 def _serve(args: argparse.Namespace, config: WorkerConfig, updater_config: UpdaterConfig, fuser: Fuser,
            session_config: SessionConfig, store: TileStore | None, leases: ShardLeases | None,
            rate_limiter: RateLimiter | None, recording: WorkerRecording | None,
-           stop: threading.Event) -> TileWorker:
-    """Serve until ``stop``, the worker's death or the loss of its lease; returns the stopped worker."""
+           stop: threading.Event, take_over: bool = False) -> TileWorker | int:
+    """Serve until ``stop``, the worker's death or the loss of its lease; returns the stopped worker
+    (or the exit status of a standby that could not take over). ``take_over``: take the leases
+    first, keeping the prepared worker up to date with the store while waiting."""
     import contextlib
 
     from egcvmap_stream.transport.session import listen_endpoints
@@ -277,10 +281,16 @@ def _serve(args: argparse.Namespace, config: WorkerConfig, updater_config: Updat
     with contextlib.closing(leases) if leases is not None else contextlib.nullcontext(), \
             contextlib.closing(store) if store is not None else contextlib.nullcontext(), \
             open_flagged_session(args, lambda: session_config) as session, \
-            TileWorker(session, config, updater_config, fuser, store=store, rate_limiter=rate_limiter,
-                       recorder=recording, on_death=stop.set,
-                       publish_guard=None if leases is None else leases.valid,
-                       lease_epoch=None if leases is None else leases.epoch_of) as worker:
+            contextlib.closing(TileWorker(session, config, updater_config, fuser, store=store,
+                                          rate_limiter=rate_limiter, recorder=recording, on_death=stop.set,
+                                          publish_guard=None if leases is None else leases.valid,
+                                          lease_epoch=None if leases is None else leases.epoch_of)) as worker:
+        if take_over:
+            assert leases is not None
+            status = _take_over(config, worker, cast("PostgresTileStore", store), leases, stop)
+            if status is not None:
+                return status if not stop.is_set() else worker
+        worker.start()
         if recording is not None:
             if worker.loop.tiles():  # resumed from stored state the recording does not hold
                 import json
@@ -310,6 +320,40 @@ def _serve(args: argparse.Namespace, config: WorkerConfig, updater_config: Updat
     return worker
 
 
+def _take_over(config: WorkerConfig, worker: TileWorker, store: PostgresTileStore, leases: ShardLeases,
+               stop: threading.Event) -> int | None:
+    """A warm standby: prepare ``worker``, take the leases while following the holder's writes,
+    then catch up with the last of them; None when it holds them, else the exit status."""
+    from egcvmap_stream.errors import StateError
+
+    worker.prepare()
+    due = [time.monotonic()]
+
+    def follow() -> None:
+        """At most every quarter of the lease's life: the tiles written since, restored anew."""
+        if time.monotonic() < due[0]:
+            return
+        due[0] = time.monotonic() + leases.expiry_s / 4
+        try:
+            worker.catch_up(store.refresh())
+        except StateError as exc:  # the store may come back before the lease is free
+            print(f"egcvmap worker {config.worker_id} standby: {exc}", file=sys.stderr, flush=True)
+
+    try:
+        epochs = leases.acquire(float("inf"), stop=stop, while_waiting=follow)
+        started = time.monotonic()
+        written = store.refresh()
+        worker.catch_up(written)
+    except StateError as exc:
+        if not stop.is_set():
+            print(f"egcvmap worker: cannot serve from {store.where}: {exc}", file=sys.stderr)
+        return 3
+    print(f"egcvmap worker {config.worker_id} caught up with {len(written)} tiles written since its "
+          f"last look in {time.monotonic() - started:.3f} s", flush=True)
+    _say_held(config, epochs)
+    return None
+
+
 def _ready_to_serve() -> None:
     """Load what serving needs (the worker's modules, the compiled kernels) before a standby
     waits, so that a takeover does not wait for it (seconds on a loaded machine)."""
@@ -319,28 +363,12 @@ def _ready_to_serve() -> None:
     warm_up()
 
 
-def _keep_warm(store: PostgresTileStore, every_s: float) -> Callable[[], None]:
-    """A standby's look at the store, at most every ``every_s`` (a failed look is tried again)."""
-    from egcvmap_stream.errors import StateError
-
-    due = [time.monotonic() + every_s]
-
-    def look() -> None:
-        if time.monotonic() < due[0]:
-            return
-        due[0] = time.monotonic() + every_s
-        try:
-            store.refresh()
-        except StateError as exc:
-            print(f"egcvmap worker standby: {exc}", file=sys.stderr, flush=True)
-
-    return look
-
-
 def _open_postgres(args: argparse.Namespace, config: WorkerConfig, updater_config: UpdaterConfig,
-                   stop: threading.Event, standby: bool = False) -> tuple[TileStore, ShardLeases] | int:
-    """The leases of the served regions (waited for with --standby or ``standby``), then the store
-    they fence."""
+                   stop: threading.Event, standby: bool = False
+                   ) -> tuple[PostgresTileStore, ShardLeases, bool] | int:
+    """The store and the leases of the served regions, and whether they are still to be taken:
+    without --standby (or ``standby``) they are taken first; a standby opens the store warm
+    and takes them in ``_serve``."""
     from egcvmap_stream.errors import StateError
 
     try:
@@ -374,21 +402,14 @@ def _open_postgres(args: argparse.Namespace, config: WorkerConfig, updater_confi
 
         if standby:
             _ready_to_serve()
-            # Warm: decode the shard now and follow the holder's commits while waiting, so the
-            # takeover reads only what changed since the last look.
+            # Warm: decode the shard now, acquire in ``_serve`` (following the holder's writes).
             store = open_store()
             print(f"egcvmap worker {config.worker_id} standby: waiting for the state in {where} "
                   f"(shards {' '.join(leases.shards)}, {len(store.tiles())} tiles kept warm)", flush=True)
-            keep_warm = _keep_warm(store, leases.expiry_s / 4)
-            epochs = leases.acquire(float("inf"), stop=stop, while_waiting=keep_warm)
-            started = time.monotonic()
-            caught_up = store.refresh()
-            print(f"egcvmap worker {config.worker_id} caught up with {len(caught_up)} tiles written "
-                  f"since its last look in {time.monotonic() - started:.3f} s", flush=True)
-        else:
-            # Wait out one lease: the holder may be this worker's own dead predecessor.
-            epochs = leases.acquire(2 * args.lease_timeout, stop=stop)
-            store = open_store()
+            return store, leases, True
+        # Wait out one lease: the holder may be this worker's own dead predecessor.
+        epochs = leases.acquire(2 * args.lease_timeout, stop=stop)
+        store = open_store()
     except StateError as exc:
         if store is not None:
             store.close()
@@ -398,6 +419,10 @@ def _open_postgres(args: argparse.Namespace, config: WorkerConfig, updater_confi
             return 0
         print(f"egcvmap worker: cannot serve from {where}: {exc}", file=sys.stderr)
         return 3
+    _say_held(config, epochs)
+    return store, leases, False
+
+
+def _say_held(config: WorkerConfig, epochs: dict[str, int]) -> None:
     print(f"egcvmap worker {config.worker_id} holds "
           + ", ".join(f"{shard} at epoch {epoch}" for shard, epoch in epochs.items()), flush=True)
-    return store, leases

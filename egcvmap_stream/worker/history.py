@@ -75,6 +75,14 @@ class PublishedHistory:
             self._order = deque((t, v) for t, v in self._order
                                 if any(d[1] == v for d in self._tiles[t].diffs))
 
+    def forget(self, tile: str) -> None:
+        """Drop ``tile``'s state and diffs (it is about to be recorded anew)."""
+        with self._lock:
+            entry = self._tiles.pop(tile, None)
+            if entry is not None:
+                self._drop_oldest(entry, len(entry.diffs))
+                self._order = deque((t, v) for t, v in self._order if t != tile)
+
     def latest_version(self, tile: str) -> int | None:
         with self._lock:
             entry = self._tiles.get(tile)

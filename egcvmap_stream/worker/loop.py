@@ -20,7 +20,7 @@ import heapq
 import logging
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, replace
 
@@ -238,19 +238,24 @@ class WorkerLoop:
     def tiles(self) -> list[str]:
         return sorted(self._updaters)
 
-    def restore(self) -> int:
+    def restore(self, tiles: Iterable[str] | None = None) -> int:
         """Resume every served tile the store holds (call before any input); returns how many.
 
         Each tile's updater continues from its stored snapshot (window, remembered trips,
         latest version and ids, pending work, which is scheduled again), and the history
-        answers state queries with the stored latest update and diffs at once.
+        answers state queries with the stored latest update and diffs at once. With
+        ``tiles``, only those, restored anew (a warm standby following the holder's writes).
         """
         if self._store is None:
             return 0
         restored = 0
-        for tile in self._store.tiles():
+        for tile in self._store.tiles() if tiles is None else tiles:
             if not self.config.serves(tile):
                 continue
+            if tile in self._updaters:
+                del self._updaters[tile]
+                self._scheduled.pop(tile, None)
+                self.history.forget(tile)
             updater = self._updater(tile)
             update = updater.latest_update()
             if update is not None:

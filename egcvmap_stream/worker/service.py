@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import logging
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from types import TracebackType
 from typing import Any
 
@@ -120,15 +120,31 @@ class TileWorker:
         self._declared: list[Any] = []
         self._subscribers: list[Any] = []
         self._started = False
+        self._prepared = False
 
     @property
     def metrics(self) -> Any:
         return self.loop.metrics
 
+    def prepare(self) -> TileWorker:
+        """What ``start`` does before it declares anything: load the compiled kernels and
+        restore the stored tiles. A warm standby prepares before it holds the shard's lease,
+        then ``catch_up``s with what the holder writes."""
+        if not self._prepared:
+            warm_up()  # compiled geometry kernels ready before the first tile is fused
+            self.loop.restore()  # stored tiles answer state queries from the first one
+            self._prepared = True
+        return self
+
+    def catch_up(self, tiles: Sequence[str]) -> None:
+        """Restore ``tiles`` anew from the store (written since ``prepare``); before ``start`` only."""
+        if self._started:
+            raise RuntimeError("catch_up after start: the loop owns the tiles")
+        self.loop.restore(tiles)
+
     def start(self) -> TileWorker:
         regions = self.config.regions or (REGION_ALL,)
-        warm_up()  # compiled geometry kernels ready before the first tile is fused
-        self.loop.restore()  # stored tiles answer state queries from the first one
+        self.prepare()
         # Queryables and the token first, then the loop, then the subscribers (inputs last).
         for region in regions:
             self._declared.append(
