@@ -74,7 +74,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="persist tile state in this PostgreSQL database instead of --state-dir, "
                         "holding a lease per --region with fencing (docs/DURABILITY.md)")
     parser.add_argument("--lease-timeout", type=float, default=5.0, metavar="S",
-                        help="with --store: a shard lease unrenewed this long is free for a standby")
+                        help="with --store: a holder silent this long has been replaced by a standby (its "
+                        "lease row expires after four fifths of it, the rest is the standby's to serve)")
     parser.add_argument("--standby", action="store_true",
                         help="with --state-dir: wait until the worker holding that state dies, then "
                         "take over its tiles (failover on a shared state directory); with --store: wait "
