@@ -21,7 +21,7 @@ from egcvmap_stream.store import TileStore
 from .processes import ROOT
 
 #: Short leases keep the tests short; the default (5 s) is what the benchmarks measure.
-TEST_LEASE_TIMEOUT_S = 1.5
+TEST_LEASE_TIMEOUT_S = 2.0  # lease rows live 1.6 s: a loaded machine still renews in time
 
 
 @dataclass(frozen=True)
