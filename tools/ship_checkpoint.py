@@ -1,11 +1,12 @@
 """Turn a training checkpoint into the shipped weights: drop optimiser state, write the model card.
 
-    .venv/bin/python tools/ship_checkpoint.py runs/anchored/best.pt \
-        [--out egcvmap_stream/weights/trip_aware_anchored.pt] [--metrics runs/experiments/card.json] \
+    .venv/bin/python tools/ship_checkpoint.py runs/mixture_ft/best.pt \
+        [--out egcvmap_stream/weights/trip_aware_anchored_mixture.pt] [--metrics CARD.json] \
         [--note "..."]
 
-``--metrics`` is a JSON object of measured test figures (from experiments/experiments.py) that the
-card carries verbatim; the card also keeps the training command, seed, steps and minutes.
+``--metrics`` is a JSON object of measured test figures (from experiments/experiments.py, or
+experiments/baseline_tables.py for the mixture one) that the card carries verbatim; the card
+also keeps the training command, seed, steps and minutes.
 """
 
 from __future__ import annotations
@@ -27,7 +28,8 @@ from egcvmap_stream.model.checkpoint import make_payload, model_from_payload, we
 from egcvmap_stream.sim import SimConfig, simulate_scene
 from egcvmap_stream.weights import read_checkpoint, write_checkpoint
 
-SHIPPED = Path(weights.__file__).parent / "trip_aware_anchored.pt"
+#: The default shipped checkpoint (``--out`` names another, e.g. ``trip_aware_anchored.pt``).
+SHIPPED = Path(weights.__file__).parent / weights.DEFAULT_CHECKPOINT
 #: Scenes of the CI check (test range, ten trips, normal condition, crowdsourced).
 CI_SEEDS = tuple(range(1_500_000, 1_500_020))
 
@@ -37,7 +39,7 @@ def main() -> None:
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument("checkpoint", type=Path, nargs="?", default=None, help="a training run's best.pt")
-    parser.add_argument("--out", type=Path, default=Path("egcvmap_stream/weights/trip_aware_anchored.pt"))
+    parser.add_argument("--out", type=Path, default=Path("egcvmap_stream", "weights", SHIPPED.name))
     parser.add_argument("--metrics", type=Path, default=None)
     parser.add_argument("--note", default="")
     add_smoke_flag(parser, checkpoint=SHIPPED, out=SCRATCH)

@@ -10,6 +10,7 @@ half way) and replicates every tile in a planner; records everything to MCAP. Wr
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 from egcvmap_stream.commands.options import positive_float, positive_int, tile_grid
@@ -32,6 +33,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--fuser", choices=("learned", "classical", "single-trip"), default="learned",
                         help="the workers' fuser (egcvmap worker defaults to classical; the demo shows "
                         "the shipped learned one)")
+    parser.add_argument("--checkpoint", default=None, metavar="FILE.pt",
+                        help="weights for --fuser learned, as egcvmap worker takes them (default: the "
+                        "default shipped ones)")
     parser.add_argument("--rate", type=positive_float, default=2.5, metavar="TRIPS/S", help="fleet rate")
     parser.add_argument("--seed", type=int, default=7, help="district seed")
     parser.add_argument("--view", action="store_true",
@@ -46,14 +50,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from egcvmap_stream.demo.run import DemoConfig, print_headline, run_demo
 
+    if args.checkpoint is not None and args.fuser != "learned":
+        print("egcvmap demo: --checkpoint is for --fuser learned", file=sys.stderr)
+        return 2
     config = DemoConfig(out_dir=args.out, tiles=args.tiles, trips=args.trips, vehicles=args.vehicles,
-                        workers=args.workers, fuser=args.fuser, rate_trips_per_s=args.rate, seed=args.seed)
+                        workers=args.workers, fuser=args.fuser, checkpoint=args.checkpoint,
+                        rate_trips_per_s=args.rate, seed=args.seed)
     if not args.view:
         summary = run_demo(config)
         print_headline(summary, args.out)
         return 0
-    import sys
-
     from egcvmap_stream.transport.lifecycle import stop_event_on_signals
     from egcvmap_stream.viewer.model import ViewModel
     from egcvmap_stream.viewer.server import ViewServer

@@ -15,6 +15,8 @@ import sys
 from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
+from egcvmap_stream.weights import DEFAULT_CHECKPOINT, PACKAGE_PREFIX, SIMULATOR_NOISE_CHECKPOINT
+
 if TYPE_CHECKING:
     from egcvmap_stream.domain import LocalTrip, MapElement
     from egcvmap_stream.tiles import LocalFrame
@@ -54,7 +56,8 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         default=None,
         metavar="FILE.pt",
         help="weights for --fuser learned: a file, or package:NAME for a shipped one "
-        "(default: package:trip_aware_anchored.pt)",
+        f"(default: {PACKAGE_PREFIX}{DEFAULT_CHECKPOINT}, trained on the mixture of noise models; "
+        f"{PACKAGE_PREFIX}{SIMULATOR_NOISE_CHECKPOINT}: the standard model only)",
     )
     parser.set_defaults(func=run)
 

@@ -58,7 +58,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         default=None,
         metavar="CHECKPOINT",
         help="start from this checkpoint's weights and configuration (fine-tuning; a fresh optimiser "
-        "and schedule); 'shipped' names the shipped checkpoint",
+        "and schedule); 'shipped' names the default shipped checkpoint, package:NAME another shipped one",
     )
     p.add_argument(
         "--reset-best",

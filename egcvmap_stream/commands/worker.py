@@ -31,6 +31,7 @@ if TYPE_CHECKING:
 
 from egcvmap_stream.commands.options import byte_size, positive_int
 from egcvmap_stream.commands.session_flags import add_session_flags, open_flagged_session
+from egcvmap_stream.weights import DEFAULT_CHECKPOINT, PACKAGE_PREFIX, SIMULATOR_NOISE_CHECKPOINT
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -50,7 +51,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="how a tile's window is fused (egcvmap demo runs its workers with learned)")
     parser.add_argument("--checkpoint", default=None, metavar="FILE.pt",
                         help="weights for --fuser learned: a file, or package:NAME for a shipped one "
-                             "(default: package:trip_aware_anchored.pt)")
+                             f"(default: {PACKAGE_PREFIX}{DEFAULT_CHECKPOINT}, trained on the mixture of "
+                             f"noise models; {PACKAGE_PREFIX}{SIMULATOR_NOISE_CHECKPOINT}: the standard "
+                             "model only)")
     parser.add_argument("--worker-id", default=None, help="liveliness/metrics id (default host-pid)")
     parser.add_argument("--window-trips", type=int, default=10, help="trips per tile window")
     parser.add_argument("--debounce-ms", type=float, default=500.0, help="quiet period before fusing")
@@ -173,8 +176,8 @@ def run(args: argparse.Namespace) -> int:
         if args.checkpoint is not None and args.fuser != "learned":
             raise ValueError("--checkpoint is for --fuser learned")
         fuser_options: dict[str, object] = {}
-        if args.checkpoint is not None:
-            fuser_options["checkpoint_path"] = args.checkpoint
+        if args.fuser == "learned":  # named even when defaulted, so a recording names its weights
+            fuser_options["checkpoint_path"] = args.checkpoint or PACKAGE_PREFIX + DEFAULT_CHECKPOINT
         try:
             fuser = make_fuser(args.fuser, **fuser_options)
         except ModelError as exc:

@@ -47,6 +47,7 @@ class DemoConfig:
     vehicles: int = 40
     workers: int = 2
     fuser: str = "learned"  # the shipped Trip-Aware Transformer
+    checkpoint: str | None = None  # the learned fuser's weights (None: the default shipped ones)
     seed: int = 7
     rate_trips_per_s: float = 2.5
     window_trips: int = 10
@@ -142,6 +143,8 @@ def run_demo(config: DemoConfig, view: ViewModel | None = None) -> dict[str, obj
                 args = ["worker", "--connect", endpoint, "--worker-id", f"demo-{k}", "--fuser", config.fuser,
                         "--window-trips", str(config.window_trips), "--debounce-ms", str(config.debounce_ms),
                         "--record", str(path), "--metrics-interval", "30"]
+                if config.checkpoint is not None:
+                    args += ["--checkpoint", config.checkpoint]
                 for region in regions:
                     args += ["--region", region]
                 workers.append(ChildService(args))

@@ -77,10 +77,21 @@ class Progress:
 
 
 def build_fuser(run: RecordedRun) -> Fuser:
-    """The fuser the recording names, with its recorded options."""
+    """The fuser the recording names, with its recorded options.
+
+    A learned run recorded without a checkpoint ran the default of its day: the shipped
+    checkpoint with the recorded weights is the one it ran, whichever is the default now.
+    """
     from egcvmap_stream.fusers import make_fuser
 
-    return make_fuser(run.fuser_name, **run.fuser_options)
+    options = dict(run.fuser_options)
+    if run.fuser_name == "learned" and "checkpoint_path" not in options:
+        from egcvmap_stream.weights import shipped_checkpoint_with_weights
+
+        shipped = shipped_checkpoint_with_weights(run.weights_sha256)
+        if shipped is not None:
+            options["checkpoint_path"] = shipped
+    return make_fuser(run.fuser_name, **options)
 
 
 @dataclass(frozen=True, slots=True)
