@@ -16,7 +16,8 @@ Each case runs in a fresh process: the peak of Python-tracked allocations during
 memory over its resident memory before the fusion (``ru_maxrss``; torch included), and the
 fusion's wall time.
 
-    .venv/bin/python bench/bench_poison.py [--fuser classical|learned] [--trips 10] [--seed 1000000]
+    .venv/bin/python bench/bench_poison.py [--fuser classical|learned] [--checkpoint PATH] [--trips 10] \
+        [--seed 1000000]
 """
 
 from __future__ import annotations
@@ -82,8 +83,9 @@ def _window(case: str, trips: int, seed: int) -> list[LocalTrip]:
     return window
 
 
-def _measure(fuser_name: str, case: str, trips: int, seed: int, out: multiprocessing.Queue) -> None:  # type: ignore[type-arg]
-    fuser = make_fuser(fuser_name)
+def _measure(fuser_name: str, checkpoint: str | None, case: str, trips: int, seed: int,
+             out: multiprocessing.Queue) -> None:  # type: ignore[type-arg]
+    fuser = make_fuser(fuser_name, **({} if checkpoint is None else {"checkpoint_path": checkpoint}))
     window = _window(case, trips, seed)
     extent = TileFrame(TILE).extent(MARGIN_M)
     fuser.fuse(window[2:], extent)  # warm up on the honest trips (weights, caches)
@@ -107,8 +109,13 @@ def main() -> None:
     parser.add_argument("--trips", type=int, default=10)
     parser.add_argument("--seed", type=int, default=1_000_000)
     parser.add_argument("--cases", default=",".join(CASES), help="comma-separated cases to measure")
+    parser.add_argument("--checkpoint", default=None,
+                        help="weights of the learned fuser: a file or package:NAME (default: the default "
+                        "shipped ones)")
     add_smoke_flag(parser, trips=2, cases="honest,antimeridian")
     args = parse_args(parser)
+    if args.checkpoint is not None and args.fuser != "learned":
+        parser.error("--checkpoint is for --fuser learned")
     ctx = multiprocessing.get_context("spawn")
     print(f"{args.fuser} fuser, one tile, {args.trips} trips (simulator seed {args.seed}), "
           "the case in 2 of them")
@@ -117,7 +124,8 @@ def main() -> None:
         if case not in CASES:
             parser.error(f"--cases: unknown case {case!r} (known: {', '.join(CASES)})")
         out: multiprocessing.Queue = ctx.Queue()  # type: ignore[type-arg]
-        child = ctx.Process(target=_measure, args=(args.fuser, case, args.trips, args.seed, out))
+        child = ctx.Process(target=_measure,
+                            args=(args.fuser, args.checkpoint, case, args.trips, args.seed, out))
         child.start()
         result = out.get()
         child.join()

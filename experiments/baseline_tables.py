@@ -8,6 +8,7 @@ commands it ran. Data sets are kept under ``--work`` and reused when already the
     .venv/bin/python experiments/baseline_tables.py [--scenes 200] [--seed 1000000] [--trips 10]
         [--conditions normal,rain,night] [--fleets crowdsourced,ego]
         [--fusers single-trip,baseline,classical] [--noise standard,whole-line] [--work runs/baselines]
+        [--checkpoint package:NAME|FILE.pt]
 
 ``--noise`` lists perception-noise models (docs/SIMULATOR.md); the standard model keeps
 the setting names of earlier runs, so their data sets are reused.
@@ -29,6 +30,8 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
 from smoke import SCRATCH, add_smoke_flag, parse_args
 
+from egcvmap_stream.weights import PACKAGE_PREFIX
+
 CLASSES = ("lane_divider", "stop_line", "crosswalk")
 
 
@@ -40,6 +43,14 @@ def run(cmd: list[str], log: list[str]) -> str:
     log.append(shlex.join(["egcvmap", *cmd[1:]]))
     done = subprocess.run(cmd, check=True, capture_output=True, text=True)
     return done.stdout
+
+
+def weights_label(checkpoint: str) -> str:
+    """A folder name for predictions made with ``checkpoint``: a shipped one's name, or a
+    training run's directory."""
+    if checkpoint.startswith(PACKAGE_PREFIX):
+        return Path(checkpoint[len(PACKAGE_PREFIX):]).stem
+    return Path(checkpoint).parent.name
 
 
 def main() -> None:
@@ -56,8 +67,9 @@ def main() -> None:
     parser.add_argument("--noise", default="standard")
     parser.add_argument("--families", default=None, help="layout families (default: the default set)")
     parser.add_argument("--work", type=Path, default=Path("runs/baselines"))
-    parser.add_argument("--checkpoint", type=Path, default=None,
-                        help="weights of the learned fuser (default: the shipped ones)")
+    parser.add_argument("--checkpoint", default=None,
+                        help="weights of the learned fuser: a file or package:NAME (default: the default "
+                        "shipped ones)")
     add_smoke_flag(
         parser, scenes=2, trips=3, conditions="normal", fleets="crowdsourced",
         fusers="single-trip,baseline,classical", work=SCRATCH,
@@ -88,11 +100,11 @@ def main() -> None:
         rows = []
         for fuser in args.fusers.split(","):
             other_weights = fuser == "learned" and args.checkpoint is not None
-            name = f"{fuser}-{args.checkpoint.parent.name}" if other_weights else fuser
+            name = f"{fuser}-{weights_label(args.checkpoint)}" if other_weights else fuser
             pred = args.work / setting / (f"{name}-max{args.max_trips}" if args.max_trips else name)
             extra = ["--max-trips", str(args.max_trips)] if args.max_trips else []
             if other_weights:
-                extra += ["--checkpoint", str(args.checkpoint)]
+                extra += ["--checkpoint", args.checkpoint]
             start = time.perf_counter()
             run(egcvmap("fuse-dataset", str(data), "--out", str(pred), "--fuser", fuser, *extra), log)
             seconds = time.perf_counter() - start

@@ -12,7 +12,7 @@ multiplied by the factor):
 * mAP on the same scenes for each setting of ``--settings RADIUS:FACTOR,...``.
 
     .venv/bin/python experiments/duplicate_suppression.py [--set 850000|800000] [--scenes 90]
-        [--settings 1.5:0.3,1.0:0.3,...]
+        [--settings 1.5:0.3,1.0:0.3,...] [--checkpoint PATH]
 
 ``--set 850000``: normal, rain and night in turn, crowdsourced, every layout family;
 ``--set 800000``: the training's validation scenes (conditions and fleets in turn, the
@@ -101,14 +101,18 @@ def main() -> None:
     parser.add_argument("--set", type=int, choices=(850_000, 800_000), default=850_000)
     parser.add_argument("--scenes", type=int, default=90)
     parser.add_argument("--settings", default="1.5:0.3,1.0:0.3,2.0:0.3,1.5:0.1,1.0:0.0,0.5:0.0")
+    parser.add_argument("--checkpoint", default=None,
+                        help="weights of the learned fuser: a file or package:NAME (default: the default "
+                        "shipped ones)")
     add_smoke_flag(parser, scenes=2, settings="1.5:0.3")
     args = parse_args(parser)
     extent = TileExtent()
     scenes = scenes_of(args.set, args.scenes)
     gts = [s.ground_truth for s in scenes]
+    learned = load_learned_fuser(args.checkpoint, duplicate_factor=1.0)
     outputs = {
         "classical": [ClassicalFuser().fuse(s.trips, extent) for s in scenes],
-        "learned": [load_learned_fuser(duplicate_factor=1.0).fuse(s.trips, extent) for s in scenes],
+        "learned": [learned.fuse(s.trips, extent) for s in scenes],
     }
     settings = [tuple(float(x) for x in item.split(":")) for item in args.settings.split(",")]
     print(f"{args.scenes} scenes from seed {args.set}\n")

@@ -15,7 +15,7 @@ it prints, for single trips, classical and learned fusion:
   of its elements alike), so no fuser of these trips alone can beat the position of that
   average.
 
-    .venv/bin/python experiments/error_budget.py [--scenes 60] [--seed 850000]
+    .venv/bin/python experiments/error_budget.py [--scenes 60] [--seed 850000] [--checkpoint PATH]
 """
 
 from __future__ import annotations
@@ -84,12 +84,15 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scenes", type=int, default=60)
     parser.add_argument("--seed", type=int, default=850_000)
+    parser.add_argument("--checkpoint", default=None,
+                        help="weights of the learned fuser: a file or package:NAME (default: the default "
+                        "shipped ones)")
     add_smoke_flag(parser, scenes=2)
     args = parse_args(parser)
     extent = TileExtent()
     half = extent.size_m / 2.0
     box = shapely.box(-half, -half, half, half)
-    fusers: dict[str, Fuser] = {"classical": ClassicalFuser(), "learned": load_learned_fuser()}
+    fusers: dict[str, Fuser] = {"classical": ClassicalFuser(), "learned": load_learned_fuser(args.checkpoint)}
     rows: dict[tuple[str, ElementClass], list[tuple[float, float]]] = {}
     observing: dict[ElementClass, list[int]] = {c: [] for c in ELEMENT_CLASSES}
     for k in range(args.scenes):

@@ -11,8 +11,16 @@ from egcvmap_stream.domain import TileExtent
 from egcvmap_stream.errors import ModelError
 from egcvmap_stream.evaluation import evaluate
 from egcvmap_stream.fusers import load_learned_fuser, make_fuser
+from egcvmap_stream.model.checkpoint import model_from_payload, weights_hash
 from egcvmap_stream.sim import SimConfig, simulate_scene
-from egcvmap_stream.weights import DEFAULT_CHECKPOINT, PACKAGE_PREFIX, SHIPPED_CHECKPOINTS, read_checkpoint
+from egcvmap_stream.weights import (
+    DEFAULT_CHECKPOINT,
+    PACKAGE_PREFIX,
+    SHIPPED_CHECKPOINTS,
+    SIMULATOR_NOISE_CHECKPOINT,
+    read_checkpoint,
+    shipped_checkpoint_with_weights,
+)
 
 
 @pytest.mark.parametrize("name", SHIPPED_CHECKPOINTS)
@@ -40,3 +48,28 @@ def test_shipped_model_reaches_its_documented_map_on_a_small_fixed_set(name: str
 def test_an_unknown_shipped_name_is_refused_naming_the_shipped_ones() -> None:
     with pytest.raises(ModelError, match=r"no shipped checkpoint 'nope\.pt'.*trip_aware_anchored\.pt"):
         read_checkpoint(PACKAGE_PREFIX + "nope.pt")
+
+
+def test_the_default_is_the_checkpoint_fine_tuned_on_the_noise_mixture() -> None:
+    default, where = read_checkpoint(None)
+    assert where == PACKAGE_PREFIX + DEFAULT_CHECKPOINT
+    card = default["card"]
+    assert card["noise"] == "mixture" and "few-vehicles held out" in card["note"]
+    simulator_noise, _ = read_checkpoint(PACKAGE_PREFIX + SIMULATOR_NOISE_CHECKPOINT)
+    assert "noise" not in simulator_noise["card"]  # trained on the standard model alone
+    # fine-tuned from the other shipped checkpoint, whose weights the card names
+    assert card["init_from"]["weights_hash"] == simulator_noise["card"]["weights_hash"]
+    assert make_fuser("learned").model_id.startswith(f"learned/anchored/{card['weights_hash']}+")
+
+
+@pytest.mark.parametrize("name", SHIPPED_CHECKPOINTS)
+def test_a_shipped_checkpoint_is_found_by_the_weights_its_card_names(name: str) -> None:
+    payload, _ = read_checkpoint(PACKAGE_PREFIX + name)
+    recorded = weights_hash(model_from_payload(payload))  # what a recording stores
+    assert payload["card"]["weights_hash"] == recorded
+    assert shipped_checkpoint_with_weights(recorded) == PACKAGE_PREFIX + name
+
+
+def test_weights_no_shipped_checkpoint_holds_are_not_found() -> None:
+    assert shipped_checkpoint_with_weights("000000000000") is None
+    assert shipped_checkpoint_with_weights("none") is None

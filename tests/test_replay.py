@@ -193,6 +193,23 @@ def test_learned_replay_is_identical_across_thread_counts_and_processes(tmp_path
     assert bodies[0] == bodies[1] and bodies[0]["identical"] is True and bodies[0]["fusions"] > 0
 
 
+def test_a_learned_recording_naming_no_checkpoint_replays_with_the_shipped_weights_it_ran(
+        tmp_path: Path) -> None:
+    """As a worker recorded when the standard-trained checkpoint was the default: its options
+    name no checkpoint, only its recorded weights say which shipped one ran."""
+    from egcvmap_stream.fusers import load_learned_fuser
+    from egcvmap_stream.weights import PACKAGE_PREFIX, SIMULATOR_NOISE_CHECKPOINT, read_checkpoint
+
+    fuser = load_learned_fuser(PACKAGE_PREFIX + SIMULATOR_NOISE_CHECKPOINT)
+    path = tmp_path / "earlier-default.mcap"
+    record_virtual_run(path, _inputs(6), updater_config=CONFIG, fuser=fuser, fuser_name="learned")
+    run = RecordedRun.from_metadata(read_metadata([path]))
+    default_weights = read_checkpoint(None)[0]["card"]["weights_hash"]
+    assert run.fuser_options == {} and run.weights_sha256 not in ("none", default_weights)
+    checked = check_recording([path])
+    assert checked.result.identical and checked.result.fusions > 0 and checked.run.model_id == run.model_id
+
+
 def test_recordings_of_two_workers_replay_together(tmp_path: Path, recording: Path) -> None:
     other_tile = tile_of(11.62, 48.15)
     batches = [road_batch(other_tile, RoadTruth(), i, seed=4) for i in range(6)]

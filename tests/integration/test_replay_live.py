@@ -140,6 +140,32 @@ def test_worker_process_records_and_replay_publishes_through_the_cli(tmp_path: P
     assert again.identical and again.inputs == sent
 
 
+def test_a_learned_worker_records_the_checkpoint_it_runs_even_by_default(tmp_path: Path) -> None:
+    """``--fuser learned`` without ``--checkpoint``: the recording names the default shipped
+    checkpoint, so it replays with those weights whatever the default is later."""
+    from egcvmap_stream.weights import DEFAULT_CHECKPOINT, PACKAGE_PREFIX, read_checkpoint
+
+    path = tmp_path / "learned.mcap"
+    worker = Service(["worker", "--listen", "tcp/127.0.0.1:0", "--worker-id", "rec-learned", "--fuser",
+                      "learned", "--metrics-interval", "0", "--debounce-ms", "50", "--record", str(path)])
+    try:
+        endpoint = endpoint_from(worker.wait_line(r"listening on (tcp/\S+)", 60.0))
+        worker.wait_line("serving", 120.0)
+        tiles = row_of_tiles(1)
+        with open_session(SessionConfig.client([endpoint])) as session, VehiclePublisher(session) as vehicle:
+            for i in range(3):
+                vehicle.publish_trip(synthetic_trip(tiles, i, seed=9))
+            with TileSubscriber(session, tiles=tiles) as planner:
+                assert planner.wait_until(lambda p: all(p.replica(t) is not None for t in tiles), 60.0)
+    finally:
+        assert worker.stop() == 0
+    fuser = read_metadata([path])[FUSER]
+    assert json.loads(fuser["options"]) == {"checkpoint_path": PACKAGE_PREFIX + DEFAULT_CHECKPOINT}
+    assert fuser["weights_sha256"] == read_checkpoint(None)[0]["card"]["weights_hash"]
+    result = check_recording([path]).result
+    assert result.identical and result.fusions > 0
+
+
 def ingest_messages(path: Path) -> int:
     """Messages on ingest keys flushed to the (unfinished) recording so far."""
     scanned = scan_file(path)
