@@ -21,7 +21,7 @@ FUSER_NAMES: tuple[str, ...] = ("single-trip", "baseline", "classical", "learned
 def load_learned_fuser(
     checkpoint_path: str | Path | None = None, num_threads: int | None = 1, **options: Any
 ) -> LearnedFuser:
-    """The learned fuser with the checkpoint at ``checkpoint_path`` (default: the shipped one).
+    """The learned fuser with the checkpoint at ``checkpoint_path`` (default: ``weights.DEFAULT_CHECKPOINT``).
 
     ``num_threads`` sets torch's intra-op threads for this process (``None``: leave them);
     ``options`` go to :class:`~egcvmap_stream.fusion.learned.LearnedFuser`.
