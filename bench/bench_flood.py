@@ -33,6 +33,7 @@ from smoke import add_smoke_flag, parse_args
 from egcvmap_stream import codec
 from egcvmap_stream.domain import ElementClass, MapElement, TripBatch
 from egcvmap_stream.keyexpr import PREFIX, ingest_key, metrics_key, trips_key
+from egcvmap_stream.protocol import MessageKind
 from egcvmap_stream.tiles import TileFrame, quadkey_to_tile_xy, tile_of, tile_xy_to_quadkey
 from egcvmap_stream.transport.publishers import declare_reliable_publisher, wait_matching
 from egcvmap_stream.transport.queries import URGENT, get_replies, wait_queryable
@@ -77,7 +78,7 @@ def publish(endpoint: str, index: int, tiles: list[str], seconds: float, start_a
             k = sent % len(tiles)
             # the trip id is a fixed-width field of the template: replace it in the bytes
             payload = templates[k].replace(b"t0000000", f"t{sent:07d}".encode(), 1)
-            pubs[k].put(payload, attachment=b"trip_batch")
+            pubs[k].put(payload, attachment=MessageKind.TRIP_BATCH.encode())
             sent += 1
         time.sleep(3.0)  # let zenoh flush what is queued before the session closes
         for p in pubs:

@@ -32,6 +32,7 @@ from smoke import add_smoke_flag, parse_args
 from egcvmap_stream import codec
 from egcvmap_stream.domain import TripBatch
 from egcvmap_stream.keyexpr import ingest_key, metrics_key, trips_key
+from egcvmap_stream.protocol import MessageKind
 from egcvmap_stream.tiles import quadkey_to_tile_xy, tile_xy_to_quadkey
 from egcvmap_stream.transport.publishers import KeyedPublisher
 from egcvmap_stream.transport.queries import get_replies, wait_queryable
@@ -111,7 +112,8 @@ def main() -> None:
                     for _ in range(12):
                         b = batch(tile, "calib", n, rng)
                         n += 1
-                        publisher.put(trips_key(b.tile), codec.encode_trip_batch(b), attachment=b"trip_batch")
+                        publisher.put(trips_key(b.tile), codec.encode_trip_batch(b),
+                                      attachment=MessageKind.TRIP_BATCH.encode())
                         time.sleep(0.1)
                 m = wait_metrics(probe)
                 fusion_ms = m["histograms"]["fusion_ms"]["p50_ms"]
@@ -148,7 +150,7 @@ def main() -> None:
                     delay = started + i / rate - time.perf_counter()
                     if delay > 0:
                         time.sleep(delay)
-                    publisher.put(key, payload, attachment=b"trip_batch")
+                    publisher.put(key, payload, attachment=MessageKind.TRIP_BATCH.encode())
                 flood_s = time.perf_counter() - started
                 stop.set()
                 acker.join()

@@ -31,6 +31,7 @@ from smoke import add_smoke_flag, parse_args
 from egcvmap_stream import codec
 from egcvmap_stream.domain import Condition, ElementClass, MapElement, TileDiff, TileUpdate, TripBatch
 from egcvmap_stream.keyexpr import diff_key, trips_key, update_key
+from egcvmap_stream.protocol import MessageKind
 from egcvmap_stream.recording import RecordingWriter, read_messages
 from egcvmap_stream.tiles import TileFrame, quadkey_to_tile_xy, tile_of, tile_xy_to_quadkey
 
@@ -198,13 +199,14 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as tmp:
         workdir = Path(tmp)
         n = args.messages
-        cpu, trip_bytes, trip_raw = measure_writer("trip_batch", trip_batch, trips_key, n, workdir)
+        cpu, trip_bytes, trip_raw = measure_writer(MessageKind.TRIP_BATCH, trip_batch, trips_key, n, workdir)
         print(f"writer: {args.messages} trip batches, payload {trip_raw:.0f} B each")
         print(f"  CPU {cpu * 1e6:.1f} us/msg -> {cpu * 1000 * 100:.1f} % of one core at 1,000 msgs/s")
         print(f"  on disk {trip_bytes:.0f} B/msg (zstd chunks, {trip_bytes / trip_raw:.2f} of payload)")
         n_small = max(args.messages // 10, 500)
-        _, update_bytes, update_raw = measure_writer("tile_update", tile_update, update_key, n_small, workdir)
-        _, diff_bytes, diff_raw = measure_writer("tile_diff", tile_diff, diff_key, n_small, workdir)
+        _, update_bytes, update_raw = measure_writer(MessageKind.TILE_UPDATE, tile_update, update_key,
+                                                     n_small, workdir)
+        _, diff_bytes, diff_raw = measure_writer(MessageKind.TILE_DIFF, tile_diff, diff_key, n_small, workdir)
         print(f"  tile updates: payload {update_raw:.0f} B, on disk {update_bytes:.0f} B/msg")
         print(f"  tile diffs:   payload {diff_raw:.0f} B, on disk {diff_bytes:.0f} B/msg")
 

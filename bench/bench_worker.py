@@ -36,6 +36,7 @@ from egcvmap_stream.domain import Trip, TripBatch
 from egcvmap_stream.errors import EgcvmapError
 from egcvmap_stream.fusers import make_fuser
 from egcvmap_stream.keyexpr import metrics_key, trips_key, update_key
+from egcvmap_stream.protocol import MessageKind
 from egcvmap_stream.sim import DistrictConfig, simulate_district
 from egcvmap_stream.tiles import TileFrame, region_of, split_trip, tile_xy_to_quadkey
 from egcvmap_stream.transport.publishers import KeyedPublisher
@@ -247,7 +248,7 @@ def bench_memory(groups: list[list[Trip]]) -> None:
     held = _rss_bytes() - before
     tiles = len(loop.tiles())
     states = [len(loop.history.answer(t, None)[0][1]) for t in loop.tiles()]
-    diffs = [len(p) for _, p, kind in sent if kind == "tile_diff"]
+    diffs = [len(p) for _, p, kind in sent if kind == MessageKind.TILE_DIFF]
     per_tile = held / tiles
     print(f"memory: {tiles} tiles held ({n} batches, 10-trip windows): +{held / 2**20:.1f} MiB resident = "
           f"{per_tile / 2**10:.0f} KiB per tile -> {per_tile * 10_000 / 2**30:.2f} GiB for 10,000 tiles; "

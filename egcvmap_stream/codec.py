@@ -17,7 +17,6 @@ reads plainly valid ones straight from the bytes.
 
 from __future__ import annotations
 
-import enum
 import functools
 import numbers
 from collections.abc import Sequence
@@ -54,7 +53,6 @@ from egcvmap_stream.limits import (
     MAX_POINTS,
     MAX_TRIP_IDS,
     MODEL_ID_RE,
-    REASONS,
     UNPACK_MAX_ARRAY_LEN,
     UNPACK_MAX_BIN_LEN,
     UNPACK_MAX_EXT_LEN,
@@ -74,26 +72,19 @@ from egcvmap_stream.limits import (
     point_count,
     require,
 )
+from egcvmap_stream.protocol import IngestStatus, MessageKind, Reason
 from egcvmap_stream.tiles import validate_tile
 from egcvmap_stream.trip_scan import scan_trip_batch
 
 #: Message kind -> the ``schema`` constant its messages carry.
-SCHEMA_NAMES: dict[str, str] = {
-    "trip_batch": "egcvmap.trip_batch/1",
-    "tile_update": "egcvmap.tile_update/1",
-    "tile_diff": "egcvmap.tile_diff/1",
-    "error_report": "egcvmap.error_report/1",
-    "ingest_reply": "egcvmap.ingest_reply/1",
+SCHEMA_NAMES: dict[MessageKind, str] = {
+    MessageKind.TRIP_BATCH: "egcvmap.trip_batch/1",
+    MessageKind.TILE_UPDATE: "egcvmap.tile_update/1",
+    MessageKind.TILE_DIFF: "egcvmap.tile_diff/1",
+    MessageKind.ERROR_REPORT: "egcvmap.error_report/1",
+    MessageKind.INGEST_REPLY: "egcvmap.ingest_reply/1",
 }
 SCHEMA_DIR = Path(__file__).resolve().parent.parent / "schemas"
-
-
-class IngestStatus(enum.StrEnum):
-    """Outcome of an acknowledged ingest (``schemas/README.md``, Ingest reply)."""
-
-    ACCEPTED = "accepted"
-    DUPLICATE = "duplicate"
-    REJECTED = "rejected"
 
 
 @dataclass(frozen=True, slots=True)
@@ -106,7 +97,8 @@ class IngestReply:
 
 
 _CONDITION_BY_NAME = {c.value: c for c in Condition}
-_REASONS = frozenset(REASONS)
+_REASONS = frozenset(Reason)
+_REASON_NAMES = [r.value for r in Reason]
 
 
 class _Forbidden(ValueError):
@@ -150,14 +142,14 @@ def _content_hash(value: object) -> str:
 # ---------------------------------------------------------------------------- decoding
 
 
-def _unpack(payload: bytes, kind: str) -> dict[str, Any]:
+def _unpack(payload: bytes, kind: MessageKind) -> dict[str, Any]:
     try:
         size = memoryview(payload).nbytes
     except TypeError:
         raise InvalidMessage("payload", f"payload must be bytes, got {type(payload).__name__}") from None
     if size > MAX_PAYLOAD_BYTES:
         raise InvalidMessage("payload", f"{size} bytes exceeds {MAX_PAYLOAD_BYTES}",
-                             reason="payload_too_large")
+                             reason=Reason.PAYLOAD_TOO_LARGE)
     try:
         message = msgpack.unpackb(payload, **_UNPACK_OPTIONS)
     except msgpack.ExtraData:
@@ -188,7 +180,7 @@ def decode_trip_batch_plain(payload: bytes) -> tuple[TripBatch, bool]:
 
 
 def _decode_trip_batch(payload: bytes) -> TripBatch:
-    m = _unpack(payload, "trip_batch")
+    m = _unpack(payload, MessageKind.TRIP_BATCH)
     vehicle_id = check_string(require(m, "vehicle_id"), "vehicle_id", ID_RE, "an id")
     trip_id = check_string(require(m, "trip_id"), "trip_id", ID_RE, "an id")
     tile = validate_tile(require(m, "tile"), "tile")
@@ -208,7 +200,7 @@ def _decode_trip_batch(payload: bytes) -> TripBatch:
 
 
 def decode_tile_update(payload: bytes) -> TileUpdate:
-    m = _unpack(payload, "tile_update")
+    m = _unpack(payload, MessageKind.TILE_UPDATE)
     tile = validate_tile(require(m, "tile"), "tile")
     version = check_counter(require(m, "version"), "version")
     raw_parent = require(m, "parent_version")
@@ -227,7 +219,7 @@ def decode_tile_update(payload: bytes) -> TileUpdate:
 
 
 def decode_tile_diff(payload: bytes) -> TileDiff:
-    m = _unpack(payload, "tile_diff")
+    m = _unpack(payload, MessageKind.TILE_DIFF)
     tile = validate_tile(require(m, "tile"), "tile")
     from_version = check_counter(require(m, "from_version"), "from_version")
     to_version = check_counter(require(m, "to_version"), "to_version")
@@ -250,11 +242,11 @@ def _lease_epoch(m: dict[str, Any]) -> int | None:
     return None if raw is None else check_counter(raw, "lease_epoch")
 
 
-def _reason(value: object, path: str) -> str:
-    if type(value) is not str or value not in _REASONS:
+def _reason(value: object, path: str) -> Reason:
+    if not isinstance(value, str) or value not in _REASONS:
         raise InvalidMessage(path, f"unknown reason code {value!r:.40}"
-                             f", expected one of {list(REASONS)}")
-    return value
+                             f", expected one of {_REASON_NAMES}")
+    return Reason(value)
 
 
 def _optional_id(value: object, path: str) -> str | None:
@@ -262,7 +254,7 @@ def _optional_id(value: object, path: str) -> str | None:
 
 
 def decode_error_report(payload: bytes) -> ErrorReport:
-    m = _unpack(payload, "error_report")
+    m = _unpack(payload, MessageKind.ERROR_REPORT)
     return ErrorReport(
         key=check_text(require(m, "key"), "key", MAX_KEY_LENGTH, min_length=1),
         reason=_reason(require(m, "reason"), "reason"),
@@ -282,7 +274,7 @@ def _report_count(value: object) -> int:
 
 
 def decode_ingest_reply(payload: bytes) -> IngestReply:
-    m = _unpack(payload, "ingest_reply")
+    m = _unpack(payload, MessageKind.INGEST_REPLY)
     raw_status = require(m, "status")
     try:
         status = IngestStatus(raw_status)
@@ -397,7 +389,7 @@ def _pack(message: dict[str, Any]) -> bytes:
     payload: bytes = msgpack.packb(message, use_bin_type=True)
     if len(payload) > MAX_PAYLOAD_BYTES:
         raise InvalidMessage("payload", f"{len(payload)} bytes exceeds {MAX_PAYLOAD_BYTES}",
-                             reason="payload_too_large")
+                             reason=Reason.PAYLOAD_TOO_LARGE)
     return payload
 
 
@@ -405,7 +397,7 @@ def encode_trip_batch(batch: TripBatch) -> bytes:
     if not isinstance(batch.condition, Condition):
         raise InvalidMessage("condition", f"expected a Condition, got {type(batch.condition).__name__}")
     message: dict[str, Any] = {
-        "schema": SCHEMA_NAMES["trip_batch"],
+        "schema": SCHEMA_NAMES[MessageKind.TRIP_BATCH],
         "vehicle_id": check_string(batch.vehicle_id, "vehicle_id", ID_RE, "an id"),
         "trip_id": check_string(batch.trip_id, "trip_id", ID_RE, "an id"),
         "tile": validate_tile(batch.tile, "tile"),
@@ -433,7 +425,7 @@ def encode_tile_update(update: TileUpdate) -> bytes:
     elements = _elements_out(update.elements, "elements", map_element=True)
     check_unique_ids([("elements", [e["id"] for e in elements])])
     return _pack(_with_lease_epoch({
-        "schema": SCHEMA_NAMES["tile_update"],
+        "schema": SCHEMA_NAMES[MessageKind.TILE_UPDATE],
         "tile": validate_tile(update.tile, "tile"),
         "version": version,
         "parent_version": parent,
@@ -456,7 +448,7 @@ def encode_tile_diff(diff: TileDiff) -> bytes:
     check_unique_ids([("added", [e["id"] for e in added]), ("modified", [e["id"] for e in modified]),
                  ("removed", removed)])
     return _pack(_with_lease_epoch({
-        "schema": SCHEMA_NAMES["tile_diff"],
+        "schema": SCHEMA_NAMES[MessageKind.TILE_DIFF],
         "tile": validate_tile(diff.tile, "tile"),
         "from_version": from_version,
         "to_version": to_version,
@@ -479,7 +471,7 @@ def _with_lease_epoch(message: dict[str, Any], lease_epoch: int | None) -> dict[
 def encode_error_report(report: ErrorReport) -> bytes:
     """Encode an error report; ``key`` and ``detail`` are cut to their maximum lengths."""
     message: dict[str, Any] = {
-        "schema": SCHEMA_NAMES["error_report"],
+        "schema": SCHEMA_NAMES[MessageKind.ERROR_REPORT],
         "key": _text_out(report.key, "key", MAX_KEY_LENGTH, min_length=1),
         "reason": _reason(report.reason, "reason"),
         "detail": _text_out(report.detail, "detail", MAX_DETAIL_LENGTH),
@@ -494,7 +486,7 @@ def encode_error_report(report: ErrorReport) -> bytes:
     return _pack(message)
 
 
-def encode_ingest_reply(status: IngestStatus | str, reason: str | None, detail: str) -> bytes:
+def encode_ingest_reply(status: IngestStatus | str, reason: Reason | str | None, detail: str) -> bytes:
     """Encode an ingest reply; ``detail`` is cut to its maximum length."""
     try:
         checked = IngestStatus(status)
@@ -503,7 +495,7 @@ def encode_ingest_reply(status: IngestStatus | str, reason: str | None, detail: 
     if reason is None and checked is IngestStatus.REJECTED:
         raise InvalidMessage("reason", "a rejected reply needs a reason code")
     return _pack({
-        "schema": SCHEMA_NAMES["ingest_reply"],
+        "schema": SCHEMA_NAMES[MessageKind.INGEST_REPLY],
         "status": checked.value,
         "reason": None if reason is None else _reason(reason, "reason"),
         "detail": _text_out(detail, "detail", MAX_DETAIL_LENGTH),
@@ -551,8 +543,9 @@ def peek_tile(payload: bytes) -> str | None:
 
 
 @functools.cache
-def schema_document(kind: str) -> bytes:
+def schema_document(kind: MessageKind) -> bytes:
     """The JSON Schema file of message ``kind`` (a key of ``SCHEMA_NAMES``), as bytes."""
     if kind not in SCHEMA_NAMES:
-        raise ValueError(f"unknown message kind {kind!r}, expected one of {sorted(SCHEMA_NAMES)}")
+        names = sorted(k.value for k in SCHEMA_NAMES)
+        raise ValueError(f"unknown message kind {kind!r}, expected one of {names}")
     return (SCHEMA_DIR / f"{kind}.schema.json").read_bytes()

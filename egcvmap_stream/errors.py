@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from egcvmap_stream.protocol import Reason
+
 
 class EgcvmapError(Exception):
     """Root of every error this package raises on purpose."""
@@ -11,11 +13,12 @@ class InvalidMessage(EgcvmapError, ValueError):
     """Bad input off the wire or from a file.
 
     ``field`` is the path of the offending field (``elements[3].points[7]``), ``reason``
-    a stable machine-readable code used in error reports (``invalid_message`` unless a
-    narrower one applies), and the message reads ``<field>: <detail>``.
+    a stable machine-readable code: a ``Reason`` of the error reports for input off the
+    wire (``invalid_message`` unless a narrower one applies), a code of its own for a bad
+    configuration or fusion result; the message reads ``<field>: <detail>``.
     """
 
-    def __init__(self, field: str, detail: str, reason: str = "invalid_message") -> None:
+    def __init__(self, field: str, detail: str, reason: str = Reason.INVALID_MESSAGE) -> None:
         self.field = field
         self.detail = detail
         self.reason = reason
@@ -26,7 +29,7 @@ class InvalidTile(InvalidMessage):
     """A tile or region key that is not a valid quadkey of the expected level."""
 
     def __init__(self, field: str, detail: str) -> None:
-        super().__init__(field, detail, reason="invalid_tile")
+        super().__init__(field, detail, reason=Reason.INVALID_TILE)
 
 
 class DatasetError(EgcvmapError, ValueError):

@@ -24,6 +24,7 @@ import enum
 import re
 
 from egcvmap_stream.errors import InvalidMessage
+from egcvmap_stream.protocol import Reason
 from egcvmap_stream.tiles import (
     REGION_ZOOM,
     TILE_ZOOM,
@@ -153,7 +154,7 @@ METRICS_ALL_KEY = f"{PREFIX}/workers/*/metrics"
 
 
 def _bad_key(key: object, detail: str) -> InvalidMessage:
-    return InvalidMessage("key", f"{detail}: {key!r:.120}", reason="invalid_key")
+    return InvalidMessage("key", f"{detail}: {key!r:.120}", reason=Reason.INVALID_KEY)
 
 
 def parse_tile_from_key(key: str, kind: KeyKind) -> str:

@@ -48,9 +48,9 @@ ELEMENT_ID_PATTERN = r"^[A-Za-z0-9_.:-]{1,64}$"
 CONTENT_HASH_PATTERN = r"^[0-9a-f]{64}$"
 #: ``fuser`` names and ``model_id`` values: printable ASCII.
 MAX_FUSER_LENGTH = 64
-FUSER_PATTERN = r"^[ -~]{1,64}$"
+FUSER_PATTERN = rf"^[ -~]{{1,{MAX_FUSER_LENGTH}}}$"
 MAX_MODEL_ID_LENGTH = 128
-MODEL_ID_PATTERN = r"^[ -~]{0,128}$"
+MODEL_ID_PATTERN = rf"^[ -~]{{0,{MAX_MODEL_ID_LENGTH}}}$"
 #: The key expression an error report is about (characters).
 MAX_KEY_LENGTH = 256
 #: Human-readable ``detail`` of error reports and ingest replies (characters).
@@ -73,24 +73,6 @@ UNPACK_MAX_MAP_LEN = 256
 UNPACK_MAX_STR_LEN = 1 << 16
 UNPACK_MAX_BIN_LEN = 1 << 16
 UNPACK_MAX_EXT_LEN = 0
-
-#: Stable rejection codes of error reports and ingest replies.
-REASONS: tuple[str, ...] = (
-    "invalid_message",
-    "invalid_tile",
-    "invalid_key",
-    "wrong_tile",
-    "not_served",
-    "duplicate_trip",
-    "stale_trip",
-    "outside_tile",
-    "future_trip",
-    "rate_limited",
-    "payload_too_large",
-    "overloaded",
-    "internal_error",
-    "unfusable_trip",
-)
 
 ID_RE = re.compile(ID_PATTERN)
 ELEMENT_ID_RE = re.compile(ELEMENT_ID_PATTERN)

@@ -52,6 +52,7 @@ from egcvmap_stream.keyexpr import (
     state_key,
     state_region_key,
 )
+from egcvmap_stream.protocol import MessageKind
 from egcvmap_stream.tiles import validate_shard, validate_tile
 from egcvmap_stream.transport.queries import get_replies
 from egcvmap_stream.transport.subscribers import BoundedInbox, Received, subscribe
@@ -60,8 +61,6 @@ from egcvmap_stream.updater.hashing import content_hash_of_update
 
 log = logging.getLogger(__name__)
 
-DIFF_KIND = "tile_diff"
-UPDATE_KIND = "tile_update"
 RETRY_S = 1.0
 
 
@@ -230,7 +229,7 @@ class TileSubscriber:
             return
         result = get_replies(self._session, state_region_key(str(self._region)), self._query_timeout_s)
         for message in result.replies:
-            if message.kind == UPDATE_KIND:
+            if message.kind == MessageKind.TILE_UPDATE:
                 self._take_full_state(message.payload)
 
     def _handle_diff(self, received: Received) -> None:
@@ -305,9 +304,9 @@ class TileSubscriber:
         result = get_replies(self._session, selector, self._query_timeout_s)
         diffs: list[TileDiff] = []
         for message in result.replies:
-            if message.kind == UPDATE_KIND:
+            if message.kind == MessageKind.TILE_UPDATE:
                 self._take_full_state(message.payload)
-            elif message.kind == DIFF_KIND:
+            elif message.kind == MessageKind.TILE_DIFF:
                 try:
                     diffs.append(codec.decode_tile_diff(message.payload))
                 except EgcvmapError as exc:
@@ -320,7 +319,7 @@ class TileSubscriber:
                 # The held diffs do not lead to a state we can verify: take the full state.
                 self._needs_resync.discard(tile)
                 for message in get_replies(self._session, state_key(tile), self._query_timeout_s).replies:
-                    if message.kind == UPDATE_KIND:
+                    if message.kind == MessageKind.TILE_UPDATE:
                         self._take_full_state(message.payload)
                 break
 

@@ -26,10 +26,6 @@ from dataclasses import dataclass
 
 HOUR_NS = 3_600 * 1_000_000_000
 
-#: Reason code of a batch refused by the limiter (error reports, ingest replies).
-RATE_LIMITED = "rate_limited"
-
-
 @dataclass(frozen=True, slots=True)
 class RateLimitConfig:
     """Rate limit of trip batches per ``(vehicle_id, tile)``.

@@ -26,13 +26,13 @@ from egcvmap_stream import codec
 from egcvmap_stream.clock import Clock, SystemClock
 from egcvmap_stream.domain import Trip, TripBatch
 from egcvmap_stream.keyexpr import trips_key
+from egcvmap_stream.protocol import MessageKind
 from egcvmap_stream.tiles import split_trip
 from egcvmap_stream.transport.ingest import IngestAck, ingest_batch
 from egcvmap_stream.transport.publishers import KeyedPublisher
 
 log = logging.getLogger(__name__)
 
-TRIP_KIND = b"trip_batch"
 
 
 class VehiclePublisher:
@@ -92,7 +92,8 @@ class VehiclePublisher:
     def publish_batch(self, batch: TripBatch) -> TripBatch:
         """Put one already-split batch (stamped with ``sent_at_ns``) on its tile's key."""
         stamped = dataclasses.replace(batch, sent_at_ns=self._clock.now_ns())
-        self._publishers.put(trips_key(stamped.tile), codec.encode_trip_batch(stamped), attachment=TRIP_KIND)
+        self._publishers.put(trips_key(stamped.tile), codec.encode_trip_batch(stamped),
+                             attachment=MessageKind.TRIP_BATCH.encode())
         self.batches_sent += 1
         return stamped
 

@@ -30,6 +30,7 @@ from egcvmap_stream import codec
 from egcvmap_stream.datasets import write_element_file
 from egcvmap_stream.keyexpr import trips_key
 from egcvmap_stream.planner import TileSubscriber
+from egcvmap_stream.protocol import MessageKind
 from egcvmap_stream.sim import DistrictConfig, simulate_district
 from egcvmap_stream.transport.publishers import declare_reliable_publisher
 from egcvmap_stream.transport.queries import get_replies
@@ -192,7 +193,7 @@ def _put_raw(session: object, key: str, payload: bytes) -> None:
         from egcvmap_stream.transport.publishers import wait_matching
 
         wait_matching(publisher, 5.0)
-        publisher.put(payload, attachment=b"trip_batch")
+        publisher.put(payload, attachment=MessageKind.TRIP_BATCH.encode())
     finally:
         publisher.undeclare()
 

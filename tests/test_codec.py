@@ -26,16 +26,17 @@ from egcvmap_stream.domain import (
     TripBatch,
 )
 from egcvmap_stream.errors import InvalidMessage, InvalidTile
+from egcvmap_stream.protocol import IngestStatus, MessageKind, Reason
 from egcvmap_stream.tiles import tile_bounds_lonlat
 
 KINDS = tuple(codec.SCHEMA_NAMES)
 VALIDATORS = {kind: Draft202012Validator(json.loads(codec.schema_document(kind))) for kind in KINDS}
 DECODERS = {
-    "trip_batch": codec.decode_trip_batch,
-    "tile_update": codec.decode_tile_update,
-    "tile_diff": codec.decode_tile_diff,
-    "error_report": codec.decode_error_report,
-    "ingest_reply": codec.decode_ingest_reply,
+    MessageKind.TRIP_BATCH: codec.decode_trip_batch,
+    MessageKind.TILE_UPDATE: codec.decode_tile_update,
+    MessageKind.TILE_DIFF: codec.decode_tile_diff,
+    MessageKind.ERROR_REPORT: codec.decode_error_report,
+    MessageKind.INGEST_REPLY: codec.decode_ingest_reply,
 }
 TILE = "1202021302031123012"
 HASH = "ab" * 32
@@ -138,7 +139,7 @@ def tile_diffs(draw: st.DrawFn) -> TileDiff:
 error_reports = st.builds(
     ErrorReport,
     key=st.text(min_size=1, max_size=limits.MAX_KEY_LENGTH),
-    reason=st.sampled_from(limits.REASONS),
+    reason=st.sampled_from(list(Reason)),
     detail=st.text(max_size=200),
     received_at_ns=times,
     vehicle_id=st.none() | ids,
@@ -149,24 +150,24 @@ error_reports = st.builds(
 
 @st.composite
 def ingest_replies(draw: st.DrawFn) -> codec.IngestReply:
-    status = draw(st.sampled_from(list(codec.IngestStatus)))
-    reason_choice = st.sampled_from(limits.REASONS)
-    reason = draw(reason_choice if status is codec.IngestStatus.REJECTED else st.none() | reason_choice)
+    status = draw(st.sampled_from(list(IngestStatus)))
+    reason_choice = st.sampled_from(list(Reason))
+    reason = draw(reason_choice if status is IngestStatus.REJECTED else st.none() | reason_choice)
     return codec.IngestReply(status, reason, draw(st.text(max_size=100)))
 
 
 def encode(kind: str, value: Any) -> bytes:
-    if kind == "ingest_reply":
+    if kind == MessageKind.INGEST_REPLY:
         return codec.encode_ingest_reply(value.status, value.reason, value.detail)
     return getattr(codec, f"encode_{kind}")(value)
 
 
 messages = st.one_of(
-    trip_batches().map(lambda v: ("trip_batch", v)),
-    tile_updates().map(lambda v: ("tile_update", v)),
-    tile_diffs().map(lambda v: ("tile_diff", v)),
-    error_reports.map(lambda v: ("error_report", v)),
-    ingest_replies().map(lambda v: ("ingest_reply", v)),
+    trip_batches().map(lambda v: (MessageKind.TRIP_BATCH, v)),
+    tile_updates().map(lambda v: (MessageKind.TILE_UPDATE, v)),
+    tile_diffs().map(lambda v: (MessageKind.TILE_DIFF, v)),
+    error_reports.map(lambda v: (MessageKind.ERROR_REPORT, v)),
+    ingest_replies().map(lambda v: (MessageKind.INGEST_REPLY, v)),
 )
 
 
@@ -235,14 +236,14 @@ def test_element_construction_sets_every_field() -> None:
 
 def test_integer_coordinates_and_scores_are_numbers() -> None:
     message = {
-        "schema": codec.SCHEMA_NAMES["trip_batch"],
+        "schema": codec.SCHEMA_NAMES[MessageKind.TRIP_BATCH],
         "vehicle_id": "v",
         "trip_id": "t",
         "tile": TILE,
         "captured_at_ns": 5,
         "elements": [{"cls": "stop_line", "points": [[11, 48], [11.5, 48]], "score": 1}],
     }
-    VALIDATORS["trip_batch"].validate(message)
+    VALIDATORS[MessageKind.TRIP_BATCH].validate(message)
     batch = codec.decode_trip_batch(msgpack.packb(message))
     assert batch.elements[0].points.tolist() == [[11.0, 48.0], [11.5, 48.0]]
     assert batch.elements[0].score == 1.0 and type(batch.elements[0].score) is float
@@ -252,7 +253,7 @@ def test_integer_coordinates_and_scores_are_numbers() -> None:
 def test_a_repeated_closing_point_of_a_ring_is_dropped() -> None:
     ring = [[11.0001, 48.0001], [11.0002, 48.0001], [11.0002, 48.0002]]
     message = {
-        "schema": codec.SCHEMA_NAMES["trip_batch"],
+        "schema": codec.SCHEMA_NAMES[MessageKind.TRIP_BATCH],
         "vehicle_id": "v",
         "trip_id": "t",
         "tile": TILE,
@@ -662,7 +663,7 @@ def test_schema_documents() -> None:
 @settings(max_examples=30, deadline=None)
 def test_a_publication_without_a_lease_epoch_has_no_such_field(update: TileUpdate, diff: TileDiff) -> None:
     """Workers without a lease send exactly the bytes they sent before the field existed."""
-    for kind, value in (("tile_update", update), ("tile_diff", diff)):
+    for kind, value in ((MessageKind.TILE_UPDATE, update), (MessageKind.TILE_DIFF, diff)):
         plain = msgpack.unpackb(encode(kind, dataclasses.replace(value, lease_epoch=None)))
         assert "lease_epoch" not in plain
         stamped = msgpack.unpackb(encode(kind, dataclasses.replace(value, lease_epoch=5)))

@@ -14,6 +14,7 @@ import pytest
 from mcap.reader import make_reader
 
 from egcvmap_stream.clock import SystemClock
+from egcvmap_stream.protocol import MessageKind
 from egcvmap_stream.recording import (
     PeriodicFlusher,
     RecordingError,
@@ -46,12 +47,12 @@ def payload(i: int, size: int = 64) -> bytes:
 
 
 def test_kind_of_topic() -> None:
-    assert kind_of_topic(TRIPS) == "trip_batch"
-    assert kind_of_topic(f"egcvmap/v1/ingest/{REGION}/{TILE}") == "trip_batch"
-    assert kind_of_topic(UPDATE) == "tile_update"
-    assert kind_of_topic(f"egcvmap/v1/tiles/{REGION}/{TILE}/state") == "tile_update"
-    assert kind_of_topic(DIFF) == "tile_diff"
-    assert kind_of_topic(ERRORS) == "error_report"
+    assert kind_of_topic(TRIPS) == MessageKind.TRIP_BATCH
+    assert kind_of_topic(f"egcvmap/v1/ingest/{REGION}/{TILE}") == MessageKind.TRIP_BATCH
+    assert kind_of_topic(UPDATE) == MessageKind.TILE_UPDATE
+    assert kind_of_topic(f"egcvmap/v1/tiles/{REGION}/{TILE}/state") == MessageKind.TILE_UPDATE
+    assert kind_of_topic(DIFF) == MessageKind.TILE_DIFF
+    assert kind_of_topic(ERRORS) == MessageKind.ERROR_REPORT
     assert kind_of_topic(METRICS) == "metrics"
     for other in (LIVELINESS, "egcvmap/v2/trips/a/b", "other/topic", f"egcvmap/v1/tiles/{REGION}/{TILE}/x"):
         assert kind_of_topic(other) == "raw"
@@ -103,7 +104,8 @@ def test_round_trip_keeps_bytes_times_sequences_channels_schemas_metadata(tmp_pa
     assert [m.sequence for m in got if m.topic == TRIPS] == [1, 2, 3]
     assert all(m.sequence == 1 for m in got if m.topic != TRIPS)
     assert [m.kind for m in got] == [
-        "trip_batch", "trip_batch", "tile_update", "tile_diff", "error_report", "metrics", "raw", "trip_batch"
+        MessageKind.TRIP_BATCH, MessageKind.TRIP_BATCH, MessageKind.TILE_UPDATE, MessageKind.TILE_DIFF,
+        MessageKind.ERROR_REPORT, "metrics", "raw", MessageKind.TRIP_BATCH
     ]
     assert {m.file for m in got} == {path}
     assert read_metadata([path]) == {**meta, "egcvmap.software": {"version": "0.1.0"}}
@@ -115,8 +117,8 @@ def test_round_trip_keeps_bytes_times_sequences_channels_schemas_metadata(tmp_pa
     assert all(c.compression == "zstd" for c in summary.chunk_indexes)
     channels = {c.topic: c for c in summary.channels.values()}
     assert len(channels) == 6
-    for kind, topic in [("trip_batch", TRIPS), ("tile_update", UPDATE), ("tile_diff", DIFF),
-                        ("error_report", ERRORS)]:
+    for kind, topic in [(MessageKind.TRIP_BATCH, TRIPS), (MessageKind.TILE_UPDATE, UPDATE),
+                        (MessageKind.TILE_DIFF, DIFF), (MessageKind.ERROR_REPORT, ERRORS)]:
         channel = channels[topic]
         schema = summary.schemas[channel.schema_id]
         assert channel.message_encoding == "msgpack"
@@ -134,12 +136,12 @@ def test_explicit_kind_makes_its_own_channel(tmp_path: Path) -> None:
     key = f"egcvmap/v1/ingest/{REGION}/{TILE}"
     with RecordingWriter(tmp_path / "k.mcap") as writer:
         writer.write(key, payload(0), 1, 1)
-        writer.write(key, payload(1), 2, 2, kind="ingest_reply")
-        writer.write(key, payload(2), 3, 3, kind="ingest_reply")
+        writer.write(key, payload(1), 2, 2, kind=MessageKind.INGEST_REPLY)
+        writer.write(key, payload(2), 3, 3, kind=MessageKind.INGEST_REPLY)
         with pytest.raises(ValueError, match="unknown message kind"):
             writer.write(key, payload(3), 4, 4, kind="nonsense")
     got = list(read_messages([tmp_path / "k.mcap"]))
-    expected = [("trip_batch", 1), ("ingest_reply", 1), ("ingest_reply", 2)]
+    expected = [(MessageKind.TRIP_BATCH, 1), (MessageKind.INGEST_REPLY, 1), (MessageKind.INGEST_REPLY, 2)]
     assert [(m.kind, m.sequence) for m in got] == expected
 
 
@@ -191,7 +193,7 @@ def test_topic_and_time_filters(tmp_path: Path) -> None:
     assert times(end_ns=3 * S) == [0, 1, 2]
     assert times(topics=["nothing/**"]) == []
     assert times(kinds=["tile_update", "metrics"]) == [1, 5, 6]
-    assert times(kinds="tile_diff", topics=["egcvmap/**"]) == [2]
+    assert times(kinds=MessageKind.TILE_DIFF, topics=["egcvmap/**"]) == [2]
 
 
 def test_rotation_by_size_gives_complete_files_with_the_same_metadata(tmp_path: Path) -> None:
@@ -315,12 +317,12 @@ def test_wire_recorder_port_with_its_own_flusher(tmp_path: Path) -> None:
     path = tmp_path / "port.mcap"
     with RecordingWriter(path, flush_interval_ns=50_000_000, flush_clock=SystemClock()) as writer:
         now = time.time_ns()
-        writer.record(TRIPS, "trip_batch", msgpack.packb({"sent_at_ns": 42}), now, None)
-        writer.record(UPDATE, "tile_update", msgpack.packb({"created_at_ns": 43}), now + 1, now)
-        writer.record(TRIPS, "trip_batch", b"\xc1", now + 2, None)
+        writer.record(TRIPS, MessageKind.TRIP_BATCH, msgpack.packb({"sent_at_ns": 42}), now, None)
+        writer.record(UPDATE, MessageKind.TILE_UPDATE, msgpack.packb({"created_at_ns": 43}), now + 1, now)
+        writer.record(TRIPS, MessageKind.TRIP_BATCH, b"\xc1", now + 2, None)
         _wait_for_messages(path, 3)
     got = list(read_messages([path], recover=False))
     assert [(m.kind, m.publish_time_ns) for m in got] == [
-        ("trip_batch", 42), ("tile_update", now), ("trip_batch", now + 2)
+        (MessageKind.TRIP_BATCH, 42), (MessageKind.TILE_UPDATE, now), (MessageKind.TRIP_BATCH, now + 2)
     ]
     assert [m.sequence for m in got] == [1, 1, 2]

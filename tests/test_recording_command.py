@@ -13,6 +13,7 @@ from pathlib import Path
 import msgpack
 import pytest
 
+from egcvmap_stream.protocol import MessageKind
 from egcvmap_stream.recording import read_messages, read_metadata
 from egcvmap_stream.recording.recovery import scan_file
 from egcvmap_stream.transport.publishers import declare_reliable_publisher, wait_matching
@@ -115,7 +116,7 @@ def test_record_until_sigint(router_endpoint: str, tmp_path: Path) -> None:
     updates_got = [m for m in got if m.topic == UPDATE]
     assert [msgpack.unpackb(m.payload)["i"] for m in trips_got] == list(range(50))
     assert [m.sequence for m in trips_got] == list(range(1, 51))
-    assert all(m.kind == "trip_batch" for m in trips_got)
+    assert all(m.kind == MessageKind.TRIP_BATCH for m in trips_got)
     # the vehicle's session stamps samples: publish time is the zenoh timestamp, not sent_at_ns
     assert all(sent_before - 1_000_000_000 < m.publish_time_ns <= m.log_time_ns for m in trips_got)
     # no zenoh timestamp: publish time is the message's own created_at_ns

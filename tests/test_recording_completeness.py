@@ -18,6 +18,7 @@ from test_replay import CONFIG, _inputs
 
 from egcvmap_stream.cli import main
 from egcvmap_stream.fusion.classical import ClassicalFuser
+from egcvmap_stream.protocol import MessageKind
 from egcvmap_stream.recording import RecordingWriter, read_messages
 from egcvmap_stream.recording.completeness import COMPLETE, CORRUPT, INCOMPLETE, assess
 from egcvmap_stream.recording.counts import COUNTS
@@ -86,7 +87,8 @@ def test_the_last_updates_and_diffs_removed_is_incomplete(recording: Path, tmp_p
                                                           capsys: pytest.CaptureFixture[str]) -> None:
     scanned = scan_file(recording)
     outputs = [i for i, m in enumerate(scanned.messages)
-               if scanned.channels[m.channel_id].metadata["kind"] in ("tile_update", "tile_diff")]
+               if scanned.channels[m.channel_id].metadata["kind"]
+               in (MessageKind.TILE_UPDATE, MessageKind.TILE_DIFF)]
     last_two = set(outputs[-2:])
     gutted = rewritten(recording, tmp_path / "gutted.mcap", lambda kind, m, i: i not in last_two)
     completeness = assess([gutted])
@@ -101,7 +103,7 @@ def test_a_dropped_message_mid_file_is_incomplete(tmp_path: Path) -> None:
     path = tmp_path / "replies.mcap"
     with RecordingWriter(path, fsync=False) as writer:
         for i in range(5):
-            writer.write(STATE, f"reply {i}".encode(), 1_000 + i, 1_000 + i, kind="tile_update")
+            writer.write(STATE, f"reply {i}".encode(), 1_000 + i, 1_000 + i, kind=MessageKind.TILE_UPDATE)
     assert assess([path]).status == COMPLETE
     dropped = rewritten(path, tmp_path / "dropped.mcap", lambda kind, m, i: m.sequence != 3)
     completeness = assess([dropped])
@@ -142,7 +144,7 @@ def test_rotated_parts_must_all_be_there(tmp_path: Path) -> None:
     base = tmp_path / "rotated.mcap"
     with RecordingWriter(base, rotate_ns=10, fsync=False) as writer:
         for i in range(9):
-            writer.write(STATE, b"x", 100 * i, 100 * i, kind="tile_update")
+            writer.write(STATE, b"x", 100 * i, 100 * i, kind=MessageKind.TILE_UPDATE)
     parts = writer.paths
     assert len(parts) >= 3 and assess(parts).status == COMPLETE
     middle = assess([parts[0], *parts[2:]])
@@ -164,7 +166,7 @@ def test_an_uncounted_recording_is_incomplete_unless_allowed(recording: Path, tm
 def test_extra_messages_against_the_counts_are_corrupt(tmp_path: Path) -> None:
     path = tmp_path / "one.mcap"
     with RecordingWriter(path, fsync=False) as writer:
-        writer.write(STATE, b"x", 1, 1, kind="tile_update")
+        writer.write(STATE, b"x", 1, 1, kind=MessageKind.TILE_UPDATE)
     doubled = rewritten(path, tmp_path / "doubled.mcap", lambda kind, m, i: 2)
     completeness = assess([doubled])
     assert completeness.status == CORRUPT

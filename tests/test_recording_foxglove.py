@@ -11,6 +11,7 @@ from mcap.reader import make_reader
 from egcvmap_stream import codec
 from egcvmap_stream.domain import ElementClass, MapElement, TileUpdate
 from egcvmap_stream.keyexpr import update_key
+from egcvmap_stream.protocol import MessageKind
 from egcvmap_stream.recording import RecordingWriter, read_messages
 from egcvmap_stream.recording.foxglove import GEOJSON_SCHEMA_NAME, foxglove_message_for_update
 from egcvmap_stream.tiles import TileFrame
@@ -68,8 +69,8 @@ def test_writer_mirrors_tile_updates_on_a_json_channel(tmp_path: Path) -> None:
         writer.write(update_key(TILE), encoded, 10, 9)
         writer.write(update_key(TILE), b"\xc1 malformed", 11, 11)  # recorded, not drawn
     got = list(read_messages([path]))
-    assert [(m.kind, m.log_time_ns) for m in got] == [("tile_update", 10), ("foxglove_geojson", 10),
-                                                      ("tile_update", 11)]
+    assert [(m.kind, m.log_time_ns) for m in got] == [(MessageKind.TILE_UPDATE, 10), ("foxglove_geojson", 10),
+                                                      (MessageKind.TILE_UPDATE, 11)]
     assert got[1].payload == foxglove_message_for_update(codec.decode_tile_update(encoded)).data
     assert got[1].schema_name == GEOJSON_SCHEMA_NAME
     with open(path, "rb") as stream:

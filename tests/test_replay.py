@@ -17,6 +17,7 @@ from egcvmap_stream.errors import InvalidMessage
 from egcvmap_stream.fusion.classical import ClassicalFuser
 from egcvmap_stream.fusion.single_trip import SingleTripFuser
 from egcvmap_stream.keyexpr import trips_key
+from egcvmap_stream.protocol import MessageKind
 from egcvmap_stream.recording import read_messages, read_metadata
 from egcvmap_stream.replay.check import ModelMismatch
 from egcvmap_stream.replay.recorder import FUSER, UPDATER, RecordedRun
@@ -63,12 +64,13 @@ def recording(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 def test_recording_holds_inputs_decisions_outputs_and_metadata(recording: Path) -> None:
     kinds = [m.kind for m in read_messages([recording])]
-    assert kinds.count("trip_batch") == 16
-    assert kinds.count("error_report") == 2
+    assert kinds.count(MessageKind.TRIP_BATCH) == 16
+    assert kinds.count(MessageKind.ERROR_REPORT) == 2
     events = [decode_event(m.payload) for m in read_messages([recording], kinds=[FUSION_KIND])]
     polls = [e for e in events if isinstance(e, PollEvent)]
     done = [e for e in events if isinstance(e, CompletionEvent)]
-    assert len(polls) == len(done) == kinds.count("tile_update") + sum(e.version is None for e in done)
+    updates = kinds.count(MessageKind.TILE_UPDATE)
+    assert len(polls) == len(done) == updates + sum(e.version is None for e in done)
     assert all(p.request_id == d.request_id for p, d in zip(polls, done, strict=True))
     run = RecordedRun.from_metadata(read_metadata([recording]))
     assert run.updater == CONFIG

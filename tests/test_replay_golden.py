@@ -15,6 +15,7 @@ from pathlib import Path
 import pytest
 
 from egcvmap_stream.cli import main
+from egcvmap_stream.protocol import MessageKind
 from egcvmap_stream.recording import read_messages, read_metadata
 from egcvmap_stream.replay.check import ModelMismatch
 from egcvmap_stream.replay.recorder import DETERMINISM, SOFTWARE, RecordedRun
@@ -42,7 +43,7 @@ def test_golden_recording_replays_identically(path: Path) -> None:
     if result.divergence is not None:
         pytest.fail(f"{result.divergence.describe(result.first_ns)}\nif this change was meant, {RERECORD}")
     assert checked.completeness.complete, checked.completeness.problems  # ends with its own counts
-    tiles = {m.topic.rsplit("/", 2)[-2] for m in read_messages([path], kinds=["tile_update"])}
+    tiles = {m.topic.rsplit("/", 2)[-2] for m in read_messages([path], kinds=[MessageKind.TILE_UPDATE])}
     assert len(tiles) >= 2  # several tiles
     assert result.updates == result.diffs > len(tiles)
     assert result.error_reports >= 3  # a duplicate, a malformed payload, a payload on the wrong tile

@@ -31,6 +31,7 @@ from egcvmap_stream.domain import (
     TripBatch,
 )
 from egcvmap_stream.errors import InvalidMessage
+from egcvmap_stream.protocol import MessageKind
 from egcvmap_stream.recording import read_messages
 from egcvmap_stream.replay.to_rerun import convert_to_rerun
 from egcvmap_stream.tiles import TileFrame, quadkey_to_tile_xy, tile_xy_to_quadkey
@@ -243,13 +244,13 @@ def expected_from(path: Path) -> Expected:
     out = Expected(defaultdict(list), defaultdict(list), defaultdict(list), 0)
     for m in read_messages([path]):
         try:
-            if m.kind == "tile_update" and m.topic.endswith("/update"):
+            if m.kind == MessageKind.TILE_UPDATE and m.topic.endswith("/update"):
                 u = codec.decode_tile_update(m.payload)
                 out.updates[u.tile].append((m.log_time_ns, u))
-            elif m.kind == "tile_diff":
+            elif m.kind == MessageKind.TILE_DIFF:
                 d = codec.decode_tile_diff(m.payload)
                 out.diffs[d.tile].append((m.log_time_ns, d))
-            elif m.kind == "trip_batch":
+            elif m.kind == MessageKind.TRIP_BATCH:
                 b = codec.decode_trip_batch(m.payload)
                 out.trips[trip_entity(b.tile, b.vehicle_id, b.trip_id)].append((m.log_time_ns, b))
         except InvalidMessage:

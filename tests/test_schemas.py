@@ -11,6 +11,7 @@ from jsonschema import Draft202012Validator
 
 from egcvmap_stream import codec, limits
 from egcvmap_stream.domain import Condition, ElementClass
+from egcvmap_stream.protocol import IngestStatus, MessageKind, Reason
 from egcvmap_stream.updater.hashing import content_hash_of_update
 
 
@@ -54,26 +55,26 @@ def test_documents_are_valid_2020_12_with_a_schema_constant(kind: str) -> None:
 
 
 def test_ids_tiles_and_times_match_the_codec() -> None:
-    batch = schema("trip_batch")
+    batch = schema(MessageKind.TRIP_BATCH)
     for name in ("vehicle_id", "trip_id"):
         assert prop(batch, name)["pattern"] == limits.ID_PATTERN
     assert prop(batch, "tile")["pattern"] == "^[0-3]{19}$"
     for kind, fields in {
-        "trip_batch": ["captured_at_ns", "sent_at_ns"],
-        "tile_update": ["version", "parent_version", "created_at_ns"],
-        "tile_diff": ["from_version", "to_version", "created_at_ns"],
-        "error_report": ["received_at_ns"],
+        MessageKind.TRIP_BATCH: ["captured_at_ns", "sent_at_ns"],
+        MessageKind.TILE_UPDATE: ["version", "parent_version", "created_at_ns"],
+        MessageKind.TILE_DIFF: ["from_version", "to_version", "created_at_ns"],
+        MessageKind.ERROR_REPORT: ["received_at_ns"],
     }.items():
         for name in fields:
             node = prop(schema(kind), name)
             assert node["type"] == "integer" and node["minimum"] == 0 and node["maximum"] == limits.MAX_INT64
-    for kind in ("tile_update", "tile_diff"):
+    for kind in (MessageKind.TILE_UPDATE, MessageKind.TILE_DIFF):
         document = schema(kind)
         assert prop(document, "content_hash")["pattern"] == limits.CONTENT_HASH_PATTERN
         assert prop(document, "trip_ids")["maxItems"] == limits.MAX_TRIP_IDS
         assert prop(document, "trip_ids", "[]")["pattern"] == limits.ID_PATTERN
         assert prop(document, "tile")["pattern"] == "^[0-3]{19}$"
-    update = schema("tile_update")
+    update = schema(MessageKind.TILE_UPDATE)
     assert prop(update, "fuser")["pattern"] == limits.FUSER_PATTERN
     assert prop(update, "fuser")["maxLength"] == limits.MAX_FUSER_LENGTH
     assert prop(update, "model_id")["pattern"] == limits.MODEL_ID_PATTERN
@@ -83,10 +84,10 @@ def test_ids_tiles_and_times_match_the_codec() -> None:
 @pytest.mark.parametrize(
     ("kind", "path"),
     [
-        ("trip_batch", ("elements",)),
-        ("tile_update", ("elements",)),
-        ("tile_diff", ("added",)),
-        ("tile_diff", ("modified",)),
+        (MessageKind.TRIP_BATCH, ("elements",)),
+        (MessageKind.TILE_UPDATE, ("elements",)),
+        (MessageKind.TILE_DIFF, ("added",)),
+        (MessageKind.TILE_DIFF, ("modified",)),
     ],
 )
 def test_element_limits_match_the_codec(kind: str, path: tuple[str, ...]) -> None:
@@ -106,30 +107,30 @@ def test_element_limits_match_the_codec(kind: str, path: tuple[str, ...]) -> Non
     assert (lat["minimum"], lat["maximum"]) == (-limits.MAX_ABS_LAT, limits.MAX_ABS_LAT)
     score = prop(document, *path, "[]", "score")
     assert (score["minimum"], score["maximum"]) == (limits.MIN_SCORE, limits.MAX_SCORE)
-    if kind != "trip_batch":
+    if kind != MessageKind.TRIP_BATCH:
         assert prop(document, *path, "[]", "id")["pattern"] == limits.ELEMENT_ID_PATTERN
         assert set(element["required"]) == {"id", "cls", "points", "score", "support"}
 
 
 def test_trip_batch_extras_match_the_codec() -> None:
-    batch = schema("trip_batch")
+    batch = schema(MessageKind.TRIP_BATCH)
     assert prop(batch, "coverage")["maxItems"] == limits.MAX_COVERAGE_POINTS
     assert prop(batch, "coverage")["minItems"] == 3
     assert prop(batch, "condition")["enum"] == [*(c.value for c in Condition), None]
-    diff = schema("tile_diff")
+    diff = schema(MessageKind.TILE_DIFF)
     assert prop(diff, "removed")["maxItems"] == limits.MAX_ELEMENTS
     assert prop(diff, "removed", "[]")["pattern"] == limits.ELEMENT_ID_PATTERN
 
 
 def test_error_codes_and_text_limits_match_the_codec() -> None:
-    report = schema("error_report")
-    assert prop(report, "reason")["enum"] == list(limits.REASONS)
+    report = schema(MessageKind.ERROR_REPORT)
+    assert prop(report, "reason")["enum"] == list(list(Reason))
     assert prop(report, "key")["maxLength"] == limits.MAX_KEY_LENGTH
     assert prop(report, "detail")["maxLength"] == limits.MAX_DETAIL_LENGTH
     assert prop(report, "vehicle_id")["pattern"] == limits.ID_PATTERN
-    reply = schema("ingest_reply")
-    assert prop(reply, "reason")["enum"] == list(limits.REASONS)
-    assert prop(reply, "status")["enum"] == [s.value for s in codec.IngestStatus]
+    reply = schema(MessageKind.INGEST_REPLY)
+    assert prop(reply, "reason")["enum"] == list(list(Reason))
+    assert prop(reply, "status")["enum"] == [s.value for s in IngestStatus]
     assert prop(reply, "detail")["maxLength"] == limits.MAX_DETAIL_LENGTH
 
 
@@ -150,7 +151,7 @@ def test_the_documented_examples_validate_and_decode() -> None:
         kind = kinds[message["schema"]]
         Draft202012Validator(schema(kind)).validate(message)
         decoded = getattr(codec, f"decode_{kind}")(msgpack.packb(message))
-        if kind == "tile_update":
+        if kind == MessageKind.TILE_UPDATE:
             assert content_hash_of_update(decoded) == message["content_hash"]
         seen.add(kind)
     assert seen == set(codec.SCHEMA_NAMES)

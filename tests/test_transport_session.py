@@ -9,6 +9,7 @@ from pathlib import Path
 
 import pytest
 
+from egcvmap_stream.protocol import MessageKind
 from egcvmap_stream.transport.publishers import KeyedPublisher, declare_reliable_publisher, wait_matching
 from egcvmap_stream.transport.queries import (
     alive_keys,
@@ -133,7 +134,7 @@ def test_queries_return_all_replies_with_kinds_and_liveliness(router_endpoint: s
         def on_query(query) -> None:
             since = query.parameters.get("since")
             for i in range(3):
-                reply(query, "q/tile/state", f"{since}:{i}".encode(), kind="tile_diff")
+                reply(query, "q/tile/state", f"{since}:{i}".encode(), kind=MessageKind.TILE_DIFF)
 
         queryable = declare_queryable(server, "q/*/state", on_query)
         token = declare_liveliness(server, "live/w1")
@@ -141,7 +142,7 @@ def test_queries_return_all_replies_with_kinds_and_liveliness(router_endpoint: s
         assert not wait_queryable(client, "q/other/nothing", 0.05)
         result = get_replies(client, "q/tile/state?since=4", timeout_s=5.0)
         assert [r.payload for r in result.replies] == [b"4:0", b"4:1", b"4:2"]
-        assert {r.kind for r in result.replies} == {"tile_diff"}
+        assert {r.kind for r in result.replies} == {MessageKind.TILE_DIFF}
         assert alive_keys(client, "live/*") == ["live/w1"]
         token.undeclare()
         queryable.undeclare()

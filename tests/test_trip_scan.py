@@ -11,6 +11,7 @@ from test_codec import assert_same, mutated, sample_batch, trip_batches
 from egcvmap_stream import codec
 from egcvmap_stream.domain import Condition, ElementClass, MapElement, TripBatch
 from egcvmap_stream.errors import InvalidMessage
+from egcvmap_stream.protocol import MessageKind
 from egcvmap_stream.trip_scan import scan_trip_batch
 
 
@@ -82,7 +83,7 @@ def test_encoded_truncated_and_flipped_batches(batch: TripBatch, data: st.DataOb
 @given(mutated())
 def test_schema_guided_mutations(case: tuple[str, object]) -> None:
     kind, doc = case
-    if kind == "trip_batch":
+    if kind == MessageKind.TRIP_BATCH:
         agree(msgpack.packb(doc, use_bin_type=True))
 
 

@@ -14,6 +14,7 @@ from egcvmap_stream.errors import InvalidMessage
 from egcvmap_stream.fusion.classical import ClassicalFuser
 from egcvmap_stream.keyexpr import trips_key
 from egcvmap_stream.limits import MAX_INT64, parse_version_text, printable
+from egcvmap_stream.protocol import MessageKind
 from egcvmap_stream.testing import FakeClock
 from egcvmap_stream.transport.subscribers import Received
 from egcvmap_stream.updater import UpdaterConfig
@@ -107,4 +108,4 @@ def test_a_key_with_a_newline_and_ansi_escapes_is_logged_on_one_escaped_line(cap
     messages = [r.getMessage() for r in caplog.records]
     assert messages and all("\n" not in m and "\x1b" not in m for m in messages)
     assert any("\\nCRITICAL root: forged\\x1b[2J" in m for m in messages)
-    assert [kind for _, _, kind in sent] == ["error_report"]
+    assert [kind for _, _, kind in sent] == [MessageKind.ERROR_REPORT]

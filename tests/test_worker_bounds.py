@@ -13,6 +13,7 @@ from egcvmap_stream import codec
 from egcvmap_stream.errors import StateError
 from egcvmap_stream.fusion.classical import ClassicalFuser
 from egcvmap_stream.keyexpr import diff_key, errors_key, trips_key, update_key
+from egcvmap_stream.protocol import MessageKind
 from egcvmap_stream.testing import FakeClock
 from egcvmap_stream.tiles import TileFrame
 from egcvmap_stream.transport.subscribers import Received
@@ -20,7 +21,6 @@ from egcvmap_stream.updater import TriggerConfig, UpdaterConfig, WindowConfig
 from egcvmap_stream.worker.admission import cut_to_tile
 from egcvmap_stream.worker.bounds import OVERFLOW_KEY
 from egcvmap_stream.worker.config import WorkerConfig
-from egcvmap_stream.worker.history import DIFF_KIND, UPDATE_KIND
 from egcvmap_stream.worker.loop import WorkerLoop
 from egcvmap_stream.worker.outbox import check_own_tile, list_outbox, worker_errors_key
 
@@ -43,7 +43,7 @@ def _offer(loop: WorkerLoop, clock: FakeClock, payload: bytes, tile: str = TILE)
 
 def _reports(sent: list[tuple[str, bytes, str]]) -> list[tuple[str, str | None, str]]:
     return [(r.reason, r.trip_id, r.detail) for r in
-            (codec.decode_error_report(p) for _, p, kind in sent if kind == "error_report")]
+            (codec.decode_error_report(p) for _, p, kind in sent if kind == MessageKind.ERROR_REPORT)]
 
 
 def _tile_batch(tile: str, index: int):  # type: ignore[no-untyped-def]
@@ -96,7 +96,8 @@ def test_held_bytes_follow_the_windows_and_refuse_beyond_their_bound() -> None:
 def _refusal_reports(sent: list[tuple[str, bytes, str]]
                      ) -> list[tuple[str, str, str | None, str | None, int]]:
     return [(key, r.key, r.vehicle_id, r.trip_id, r.count) for key, r in
-            ((key, codec.decode_error_report(p)) for key, p, kind in sent if kind == "error_report")]
+            ((key, codec.decode_error_report(p)) for key, p, kind in sent
+             if kind == MessageKind.ERROR_REPORT)]
 
 
 def test_refusals_are_reported_once_per_key_and_sender_with_their_count() -> None:
@@ -149,14 +150,14 @@ def test_a_version_is_never_published_on_another_tiles_keys() -> None:
     loop, sent, clock = _loop()
     assert _offer(loop, clock, codec.encode_trip_batch(road_batch(TILE, BEFORE, 0)))
     loop.step()
-    update = next(p for _, p, kind in sent if kind == UPDATE_KIND)
-    diff = next(p for _, p, kind in sent if kind == DIFF_KIND)
-    check_own_tile(update_key(TILE), update, UPDATE_KIND)
-    check_own_tile(diff_key(TILE), diff, DIFF_KIND)
-    check_own_tile(errors_key(NEIGHBOUR), update, "error_report")  # other kinds are not versions
+    update = next(p for _, p, kind in sent if kind == MessageKind.TILE_UPDATE)
+    diff = next(p for _, p, kind in sent if kind == MessageKind.TILE_DIFF)
+    check_own_tile(update_key(TILE), update, MessageKind.TILE_UPDATE)
+    check_own_tile(diff_key(TILE), diff, MessageKind.TILE_DIFF)
+    check_own_tile(errors_key(NEIGHBOUR), update, MessageKind.ERROR_REPORT)  # other kinds are not versions
     with pytest.raises(StateError, match=f"tile {TILE} refused on the keys of tile {NEIGHBOUR}"):
-        check_own_tile(update_key(NEIGHBOUR), update, UPDATE_KIND)
+        check_own_tile(update_key(NEIGHBOUR), update, MessageKind.TILE_UPDATE)
     with pytest.raises(StateError, match="refused"):
-        check_own_tile(diff_key(NEIGHBOUR), diff, DIFF_KIND)
+        check_own_tile(diff_key(NEIGHBOUR), diff, MessageKind.TILE_DIFF)
     with pytest.raises(StateError, match="refused"):
-        check_own_tile(update_key(TILE), diff, DIFF_KIND)  # a diff on an update key
+        check_own_tile(update_key(TILE), diff, MessageKind.TILE_DIFF)  # a diff on an update key

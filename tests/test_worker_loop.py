@@ -11,13 +11,14 @@ from egcvmap_stream import codec
 from egcvmap_stream.errors import InvalidMessage
 from egcvmap_stream.fusion.classical import ClassicalFuser
 from egcvmap_stream.keyexpr import diff_key, errors_key, trips_key, update_key
+from egcvmap_stream.protocol import MessageKind
 from egcvmap_stream.testing import FakeClock
 from egcvmap_stream.transport.subscribers import Received
 from egcvmap_stream.updater.config import TriggerConfig, WindowConfig
 from egcvmap_stream.updater.diff import apply_diff, empty_update
 from egcvmap_stream.updater.tile_updater import UpdaterConfig
 from egcvmap_stream.worker.config import WorkerConfig
-from egcvmap_stream.worker.history import DIFF_KIND, UPDATE_KIND, PublishedHistory
+from egcvmap_stream.worker.history import PublishedHistory
 from egcvmap_stream.worker.loop import WorkerLoop
 from egcvmap_stream.worker.outbox import list_outbox, wire_model_id
 
@@ -45,10 +46,10 @@ def test_each_trip_gives_an_update_and_a_diff_that_chain() -> None:
         loop.step()
     assert loop.idle()
     kinds = [(key, kind) for key, _, kind in sent]
-    assert kinds == [(update_key(TILE), UPDATE_KIND), (diff_key(TILE), DIFF_KIND)] * 4
+    assert kinds == [(update_key(TILE), MessageKind.TILE_UPDATE), (diff_key(TILE), MessageKind.TILE_DIFF)] * 4
     replica = empty_update(TILE)
     for _, payload, kind in sent:
-        if kind == DIFF_KIND:
+        if kind == MessageKind.TILE_DIFF:
             replica = apply_diff(replica, codec.decode_tile_diff(payload))
     latest = codec.decode_tile_update(sent[-2][1])
     assert latest.version == 4
@@ -63,11 +64,11 @@ def test_a_full_queue_rejects_with_overloaded_reports() -> None:
     results = [loop.offer(_received(i, clock)) for i in range(5)]
     assert results == [True, True, False, False, False]
     loop.step()
-    reports = [codec.decode_error_report(p) for key, p, kind in sent if kind == "error_report"]
+    reports = [codec.decode_error_report(p) for key, p, kind in sent if kind == MessageKind.ERROR_REPORT]
     # three senders (veh2, veh3, veh4): one report each, each for one payload
     assert [(r.reason, r.vehicle_id, r.trip_id, r.count) for r in reports] == [
         ("overloaded", f"veh{i}", f"t0-{i}", 1) for i in (2, 3, 4)]
-    assert {key for key, _, kind in sent if kind == "error_report"} == {errors_key(TILE)}
+    assert {key for key, _, kind in sent if kind == MessageKind.ERROR_REPORT} == {errors_key(TILE)}
     assert loop.metrics.counter("rejected.overloaded") == 3
     assert loop.metrics.counter("accepted") == 2
 
@@ -79,21 +80,21 @@ def test_history_holds_at_most_its_bytes_of_diffs_the_oldest_going_first() -> No
         history.record(TILE, v, b"u", (v - 1, v, b"aaaa"))  # 4 bytes each
     history.record(other, 1, b"o", (0, 1, b"bbbb"))  # 12 bytes: TILE's 0->1 goes
     assert history.diff_bytes == 8
-    assert history.answer(TILE, 0) == [(UPDATE_KIND, b"u")]
-    assert history.answer(TILE, 1) == [(DIFF_KIND, b"aaaa")]
-    assert history.answer(other, 0) == [(DIFF_KIND, b"bbbb")]
+    assert history.answer(TILE, 0) == [(MessageKind.TILE_UPDATE, b"u")]
+    assert history.answer(TILE, 1) == [(MessageKind.TILE_DIFF, b"aaaa")]
+    assert history.answer(other, 0) == [(MessageKind.TILE_DIFF, b"bbbb")]
     for v in range(3, 200):  # one tile churning: its own oldest go, memory stays bounded
         history.record(TILE, v, b"u", (v - 1, v, b"cc"))
         assert history.diff_bytes <= 10
-    assert history.answer(TILE, 196) == [(DIFF_KIND, b"cc")] * 3  # max_diffs: the last 3 held
-    assert history.answer(other, 0) == [(DIFF_KIND, b"bbbb")] and history.diff_bytes == 10
+    assert history.answer(TILE, 196) == [(MessageKind.TILE_DIFF, b"cc")] * 3  # max_diffs: the last 3 held
+    assert history.answer(other, 0) == [(MessageKind.TILE_DIFF, b"bbbb")] and history.diff_bytes == 10
     assert len(history._order) <= 2 * 4 + 64  # what max_diffs dropped is forgotten too
     history.record(TILE, 200, b"u", (199, 200, b"eeeeee"))  # 14 bytes: the oldest held, other's, goes
-    assert history.answer(other, 0) == [(UPDATE_KIND, b"o")]
-    assert history.answer(TILE, 198) == [(DIFF_KIND, b"cc"), (DIFF_KIND, b"eeeeee")]
+    assert history.answer(other, 0) == [(MessageKind.TILE_UPDATE, b"o")]
+    assert history.answer(TILE, 198) == [(MessageKind.TILE_DIFF, b"cc"), (MessageKind.TILE_DIFF, b"eeeeee")]
     assert history.diff_bytes == 10
     history.record(TILE, 300, b"u", (250, 300, b"dd"))  # a broken chain: only the new diff is held
-    assert history.answer(TILE, 199) == [(UPDATE_KIND, b"u")] and history.diff_bytes == 2
+    assert history.answer(TILE, 199) == [(MessageKind.TILE_UPDATE, b"u")] and history.diff_bytes == 2
 
 
 def test_history_answers_with_the_diff_chain_or_the_full_state() -> None:
@@ -101,11 +102,11 @@ def test_history_answers_with_the_diff_chain_or_the_full_state() -> None:
     assert history.answer(TILE, None) == []
     for v in (1, 2, 3):
         history.record(TILE, v, f"u{v}".encode(), (v - 1, v, f"d{v}".encode()))
-    assert history.answer(TILE, None) == [(UPDATE_KIND, b"u3")]
-    assert history.answer(TILE, 1) == [(DIFF_KIND, b"d2"), (DIFF_KIND, b"d3")]
-    assert history.answer(TILE, 0) == [(UPDATE_KIND, b"u3")]  # d1 no longer held
-    assert history.answer(TILE, 3) == [(UPDATE_KIND, b"u3")]
-    assert history.answer(TILE, 9) == [(UPDATE_KIND, b"u3")]
+    assert history.answer(TILE, None) == [(MessageKind.TILE_UPDATE, b"u3")]
+    assert history.answer(TILE, 1) == [(MessageKind.TILE_DIFF, b"d2"), (MessageKind.TILE_DIFF, b"d3")]
+    assert history.answer(TILE, 0) == [(MessageKind.TILE_UPDATE, b"u3")]  # d1 no longer held
+    assert history.answer(TILE, 3) == [(MessageKind.TILE_UPDATE, b"u3")]
+    assert history.answer(TILE, 9) == [(MessageKind.TILE_UPDATE, b"u3")]
 
 
 def test_long_model_ids_become_wire_safe_digests() -> None:
@@ -155,5 +156,5 @@ def test_re_sent_trips_are_logged_once_per_interval_with_a_count(caplog: pytest.
         warnings = [r.getMessage() for r in caplog.records if r.levelno >= logging.WARNING]
     assert len(warnings) == 2 and warnings[1].startswith("refused 1 re-sent"), warnings
     # every duplicate still gets its error report: that is how the vehicle learns of it
-    reports = [codec.decode_error_report(p) for _, p, kind in sent if kind == "error_report"]
+    reports = [codec.decode_error_report(p) for _, p, kind in sent if kind == MessageKind.ERROR_REPORT]
     assert [r.reason for r in reports] == ["duplicate_trip"] * 5

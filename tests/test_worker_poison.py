@@ -17,6 +17,7 @@ from egcvmap_stream.errors import InvalidMessage
 from egcvmap_stream.fusion.classical import ClassicalFuser
 from egcvmap_stream.fusion.clustering import cluster_elements
 from egcvmap_stream.keyexpr import errors_key, trips_key
+from egcvmap_stream.protocol import MessageKind
 from egcvmap_stream.store import TileStore
 from egcvmap_stream.testing import FakeClock
 from egcvmap_stream.tiles import TileFrame
@@ -24,7 +25,6 @@ from egcvmap_stream.transport.subscribers import Received
 from egcvmap_stream.updater import TriggerConfig, UpdaterConfig, WindowConfig
 from egcvmap_stream.worker.admission import CUT_SLACK_M, cut_to_tile
 from egcvmap_stream.worker.config import WorkerConfig
-from egcvmap_stream.worker.history import UPDATE_KIND
 from egcvmap_stream.worker.loop import WorkerLoop
 from egcvmap_stream.worker.outbox import list_outbox
 
@@ -58,7 +58,7 @@ def _send(loop: WorkerLoop, clock: FakeClock, batch: TripBatch) -> None:
 
 
 def _versions(sent: Sequence[tuple[str, bytes, str]]) -> list[int]:
-    return [codec.decode_tile_update(p).version for _, p, kind in sent if kind == UPDATE_KIND]
+    return [codec.decode_tile_update(p).version for _, p, kind in sent if kind == MessageKind.TILE_UPDATE]
 
 
 def test_lines_across_the_globe_are_cut_and_honest_batches_keep_producing_versions() -> None:
@@ -170,13 +170,13 @@ def test_a_trip_the_fusion_fails_with_is_quarantined_reported_and_the_rest_is_fu
     loop, sent = _loop(clock, fuser=FailingWith("t0-1"))
     for i in range(4):
         _send(loop, clock, road_batch(TILE, BEFORE, i))
-    updates = [codec.decode_tile_update(p) for _, p, kind in sent if kind == UPDATE_KIND]
+    updates = [codec.decode_tile_update(p) for _, p, kind in sent if kind == MessageKind.TILE_UPDATE]
     # The window without the poisoned trip is version 1's: nothing new to publish for it.
     assert [u.trip_ids for u in updates] == [("t0-0",), ("t0-0", "t0-2"), ("t0-0", "t0-2", "t0-3")]
     assert loop.tiles() == [TILE] and loop.metrics.counter("published") == 3
-    reports = [codec.decode_error_report(p) for key, p, kind in sent if kind == "error_report"]
+    reports = [codec.decode_error_report(p) for key, p, kind in sent if kind == MessageKind.ERROR_REPORT]
     assert [(r.reason, r.trip_id, r.key) for r in reports] == [("unfusable_trip", "t0-1", trips_key(TILE))]
-    assert {key for key, _, kind in sent if kind == "error_report"} == {errors_key(TILE)}
+    assert {key for key, _, kind in sent if kind == MessageKind.ERROR_REPORT} == {errors_key(TILE)}
     assert loop.metrics.counter("fusion_failed") == 1  # retried as it was once, then isolated
     # Resent, the quarantined trip is a duplicate: it is not fused again.
     _send(loop, clock, road_batch(TILE, BEFORE, 1))

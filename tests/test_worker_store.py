@@ -14,6 +14,7 @@ from egcvmap_stream import codec
 from egcvmap_stream.domain import TileExtent, TripBatch
 from egcvmap_stream.geometry import clip_element
 from egcvmap_stream.keyexpr import trips_key
+from egcvmap_stream.protocol import MessageKind
 from egcvmap_stream.store import TileStore
 from egcvmap_stream.testing import FakeClock
 from egcvmap_stream.tiles import TileFrame
@@ -21,7 +22,6 @@ from egcvmap_stream.transport.subscribers import Received
 from egcvmap_stream.updater import TriggerConfig, UpdaterConfig, WindowConfig
 from egcvmap_stream.worker.admission import CUT_SLACK_M
 from egcvmap_stream.worker.config import WorkerConfig
-from egcvmap_stream.worker.history import DIFF_KIND, UPDATE_KIND
 from egcvmap_stream.worker.ingest import IngestRequest, Verdict
 from egcvmap_stream.worker.loop import WorkerLoop
 
@@ -39,7 +39,7 @@ class CheckingOutbox:
         self.versions: list[int] = []
 
     def publish(self, key: str, payload: bytes, kind: str) -> None:
-        if kind == UPDATE_KIND:
+        if kind == MessageKind.TILE_UPDATE:
             update = codec.decode_tile_update(payload)
             stored = self.store.load_tile(update.tile)
             assert stored is not None and stored.version == update.version
@@ -95,7 +95,7 @@ def test_versions_are_stored_before_they_are_published_and_restored_with_their_d
         loop, outbox = _loop(store, clock)
         assert loop.restore() == 1
         kinds = [kind for kind, _ in loop.history.answer(TILE, since=2)]
-        assert kinds == [DIFF_KIND] * 3  # 2 -> 3 -> 4 -> 5 from the stored diffs
+        assert kinds == [MessageKind.TILE_DIFF] * 3  # 2 -> 3 -> 4 -> 5 from the stored diffs
         assert loop.history.latest_version(TILE) == 5
         # A retried batch is still a duplicate; new ones continue at version 6.
         loop.offer(IngestRequest(trips_key(TILE), codec.encode_trip_batch(batches[2]), None, clock.now_ns(),

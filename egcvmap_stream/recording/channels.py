@@ -32,13 +32,19 @@ from typing import Final
 import msgpack
 
 from egcvmap_stream.keyexpr import PREFIX
+from egcvmap_stream.protocol import MessageKind
 
 #: Kinds whose schema is one of the wire message schemas in ``schemas/``.
-WIRE_KINDS: Final = ("trip_batch", "tile_update", "tile_diff", "error_report", "ingest_reply")
+WIRE_KINDS: Final = (MessageKind.TRIP_BATCH, MessageKind.TILE_UPDATE, MessageKind.TILE_DIFF,
+                     MessageKind.ERROR_REPORT, MessageKind.INGEST_REPLY)
 METRICS: Final = "metrics"
 RAW: Final = "raw"
 #: Every kind a channel of a recording can have (besides visualization channels).
 KINDS: Final = (*WIRE_KINDS, METRICS, RAW)
+
+#: The kind of a ``tiles/<region>/<tile>/<last chunk>`` topic.
+_TILE_KINDS: Final = {"update": MessageKind.TILE_UPDATE, "state": MessageKind.TILE_UPDATE,
+                      "diff": MessageKind.TILE_DIFF}
 
 MSGPACK: Final = "msgpack"
 JSONSCHEMA: Final = "jsonschema"
@@ -82,17 +88,17 @@ def kind_of_topic(topic: str) -> str:
         return RAW
     family, rest = chunks[2], chunks[3:]
     if family in ("trips", "ingest") and len(rest) == 2:
-        return "trip_batch"
+        return MessageKind.TRIP_BATCH
     if family == "tiles" and len(rest) == 3:
-        return {"update": "tile_update", "state": "tile_update", "diff": "tile_diff"}.get(rest[2], RAW)
+        return _TILE_KINDS.get(rest[2], RAW)
     if family == "errors" and rest:
-        return "error_report"
+        return MessageKind.ERROR_REPORT
     if family == "workers" and len(rest) == 2 and rest[1] == "metrics":
         return METRICS
     return RAW
 
 
-def _wire_schema(kind: str) -> SchemaRecord:
+def _wire_schema(kind: MessageKind) -> SchemaRecord:
     from egcvmap_stream import codec
 
     return SchemaRecord(name=codec.SCHEMA_NAMES[kind], encoding=JSONSCHEMA, data=codec.schema_document(kind))
@@ -102,7 +108,7 @@ def _wire_schema(kind: str) -> SchemaRecord:
 def schema_for(kind: str) -> SchemaRecord | None:
     """The schema record for ``kind``; None for ``raw`` (schemaless)."""
     if kind in WIRE_KINDS:
-        return _wire_schema(kind)
+        return _wire_schema(MessageKind(kind))
     if kind == METRICS:
         data = json.dumps(_METRICS_SCHEMA, indent=2, sort_keys=True).encode()
         return SchemaRecord(name=METRICS_SCHEMA_NAME, encoding=JSONSCHEMA, data=data)

@@ -34,6 +34,7 @@ from mcap.writer import CompressionType, Writer
 
 from egcvmap_stream import __version__
 from egcvmap_stream.clock import Clock
+from egcvmap_stream.protocol import MessageKind
 from egcvmap_stream.recording.channels import ChannelSpec, SchemaRecord, channel_spec, sender_time_ns
 from egcvmap_stream.recording.counts import COUNTS, ChannelCount, FileCounts, encode_counts
 
@@ -177,7 +178,7 @@ class RecordingWriter:
             self._rotate_if_due(now)
             spec = self._spec(topic, kind)
             self._add(spec, bytes(payload), log_time_ns, publish_time_ns, now)
-            if self._foxglove and spec.kind == "tile_update":
+            if self._foxglove and spec.kind == MessageKind.TILE_UPDATE:
                 self._add_foxglove(payload, log_time_ns, publish_time_ns, now)
             self._flush_if_due(now)
 

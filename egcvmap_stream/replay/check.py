@@ -33,7 +33,7 @@ from egcvmap_stream import codec
 from egcvmap_stream.errors import InvalidMessage
 from egcvmap_stream.fusion.base import Fuser
 from egcvmap_stream.keyexpr import KeyKind, parse_tile_from_key
-from egcvmap_stream.ratelimit import RATE_LIMITED
+from egcvmap_stream.protocol import MessageKind, Reason
 from egcvmap_stream.recording import RecordedMessage
 from egcvmap_stream.replay.compare import Divergence, diff_differences, update_differences
 from egcvmap_stream.replay.recorder import RecordedRun
@@ -41,7 +41,6 @@ from egcvmap_stream.tiles import is_tile_key
 from egcvmap_stream.updater.tile_updater import FusionRequest, TileUpdater
 from egcvmap_stream.worker.admission import cut_to_tile
 from egcvmap_stream.worker.decisions import FUSION_KIND, QUERY_KIND, CompletionEvent, PollEvent, decode_event
-from egcvmap_stream.worker.loop import INTERNAL, NOT_SERVED, OVERLOADED, WRONG_TILE
 from egcvmap_stream.worker.outbox import wire_model_id
 
 log = logging.getLogger(__name__)
@@ -150,7 +149,7 @@ class Replayer:
 
     def _dispatch(self, message: RecordedMessage) -> None:
         kind, topic = message.kind, message.topic
-        if kind == "trip_batch":  # the loop records only its inputs with this kind (any key)
+        if kind == MessageKind.TRIP_BATCH:  # the loop records only its inputs with this kind (any key)
             self._on_input(message)
         elif kind == FUSION_KIND:
             event = decode_event(message.payload)
@@ -158,12 +157,12 @@ class Replayer:
                 self._on_poll(event, message.log_time_ns)
             elif isinstance(event, CompletionEvent):
                 self._on_completion(event, message.log_time_ns)
-        elif kind in ("tile_update", "tile_diff"):
+        elif kind in (MessageKind.TILE_UPDATE, MessageKind.TILE_DIFF):
             if topic.endswith("/state"):
                 self._on_state_reply(message)
             else:
                 self._on_output(message)
-        elif kind == "error_report":
+        elif kind == MessageKind.ERROR_REPORT:
             self._on_error_report(message)
         elif kind == QUERY_KIND:
             self._counts["state_queries"] += 1
@@ -179,23 +178,23 @@ class Replayer:
             self._refusals[message.topic].append((t, exc.reason))
         except Exception as exc:  # the live loop reports these as internal errors too
             log.debug("internal error replaying %s: %s", message.topic, exc)
-            self._refusals[message.topic].append((t, INTERNAL))
+            self._refusals[message.topic].append((t, Reason.INTERNAL_ERROR))
 
     def _admit(self, key: str, payload: bytes, now_ns: int) -> None:
         tile = parse_tile_from_key(key, KeyKind.TRIPS)
         if not self.run.worker.serves(tile):
-            raise InvalidMessage("key", f"tile {tile} is not served", reason=NOT_SERVED)
+            raise InvalidMessage("key", f"tile {tile} is not served", reason=Reason.NOT_SERVED)
         batch = codec.decode_trip_batch(payload)
         if batch.tile != tile:
-            raise InvalidMessage("tile", f"payload names tile {batch.tile}", reason=WRONG_TILE)
+            raise InvalidMessage("tile", f"payload names tile {batch.tile}", reason=Reason.WRONG_TILE)
         batch = cut_to_tile(batch, self.run.updater.window.margin_m)  # as the loop admits it
         updater = self._updater(tile)
         limiter = self._limiter
         if limiter is not None and limiter.wait_ns(batch.vehicle_id, tile, now_ns) > 0:
-            raise InvalidMessage("trip", "rate limited", reason=RATE_LIMITED)
+            raise InvalidMessage("trip", "rate limited", reason=Reason.RATE_LIMITED)
         outcome = updater.on_batch(batch, now_ns)
-        if not outcome.accepted:
-            raise InvalidMessage("trip", outcome.detail, reason=outcome.reason or outcome.status)
+        if outcome.reason is not None:  # refused (None only when accepted)
+            raise InvalidMessage("trip", outcome.detail, reason=outcome.reason)
         if limiter is not None:
             limiter.allow(batch.vehicle_id, tile, now_ns)
 
@@ -207,7 +206,7 @@ class Replayer:
 
     def _on_error_report(self, message: RecordedMessage) -> None:
         report = codec.decode_error_report(message.payload)
-        if report.reason == OVERLOADED:  # the payload never reached the loop: not an input
+        if report.reason is Reason.OVERLOADED:  # the payload never reached the loop: not an input
             return
         self._counts["error_reports"] += 1
         expected = self._refusals.get(report.key)
@@ -220,8 +219,8 @@ class Replayer:
         if not expected:
             del self._refusals[report.key]
         if reason != report.reason:
-            raise _Stop(Divergence(t, tile, None, f"payload on {report.key} refused as {report.reason!r} "
-                                   f"live, as {reason!r} in the replay", (f"detail: {report.detail}",)))
+            raise _Stop(Divergence(t, tile, None, f"payload on {report.key} refused as '{report.reason}' "
+                                   f"live, as '{reason}' in the replay", (f"detail: {report.detail}",)))
 
     # -- decisions -------------------------------------------------------------------
 
@@ -290,8 +289,8 @@ class Replayer:
         if publication is not None:
             update_payload = codec.encode_tile_update(publication.update)
             diff_payload = codec.encode_tile_diff(publication.diff)
-            self._produced[(event.tile, "tile_update")].append((t, update_payload))
-            self._produced[(event.tile, "tile_diff")].append((t, diff_payload))
+            self._produced[(event.tile, MessageKind.TILE_UPDATE)].append((t, update_payload))
+            self._produced[(event.tile, MessageKind.TILE_DIFF)].append((t, diff_payload))
             self._payloads[event.tile].update((update_payload, diff_payload))
 
     def _check_refusals_reported(self, t: int) -> None:
@@ -307,7 +306,7 @@ class Replayer:
     def _on_output(self, message: RecordedMessage) -> None:
         kind = message.kind
         tile = _tile_of_key(message.topic) or ""
-        self._counts["updates" if kind == "tile_update" else "diffs"] += 1
+        self._counts["updates" if kind == MessageKind.TILE_UPDATE else "diffs"] += 1
         queue = self._produced.get((tile, kind))
         if not queue:
             version = _version_of(message.payload, kind)
@@ -316,7 +315,7 @@ class Replayer:
         _, payload = queue.popleft()
         if payload == message.payload:
             return
-        if kind == "tile_update":
+        if kind == MessageKind.TILE_UPDATE:
             recorded, replayed = codec.decode_tile_update(message.payload), codec.decode_tile_update(payload)
             lines = update_differences(recorded, replayed)
             version = recorded.version
@@ -357,7 +356,7 @@ def _tile_of_key(key: str) -> str | None:
 
 def _version_of(payload: bytes, kind: str) -> int | None:
     try:
-        if kind == "tile_update":
+        if kind == MessageKind.TILE_UPDATE:
             return codec.decode_tile_update(payload).version
         return codec.decode_tile_diff(payload).to_version
     except InvalidMessage:

@@ -15,6 +15,7 @@ from pathlib import Path
 from egcvmap_stream import codec
 from egcvmap_stream.domain import MapElement
 from egcvmap_stream.errors import InvalidMessage
+from egcvmap_stream.protocol import MessageKind
 from egcvmap_stream.recording import RecordedMessage
 from egcvmap_stream.tiles import TileFrame, is_tile_key
 from egcvmap_stream.worker.decisions import FUSION_KIND, CompletionEvent, PollEvent, decode_event
@@ -57,7 +58,7 @@ def build_timelines(messages: Iterable[RecordedMessage],
 
     for message in messages:
         kind, topic = message.kind, message.topic
-        if kind == "trip_batch":
+        if kind == MessageKind.TRIP_BATCH:
             tile = topic.rsplit("/", 1)[-1]
             if is_tile_key(tile):  # payloads on keys naming no tile show as refused only
                 timeline(tile).inputs += 1
@@ -67,14 +68,14 @@ def build_timelines(messages: Iterable[RecordedMessage],
                 polls[(event.tile, event.request_id)] = event
             elif isinstance(event, CompletionEvent) and event.version is not None:
                 completions[(event.tile, event.version)] = (event, polls.get((event.tile, event.request_id)))
-        elif kind == "error_report":
+        elif kind == MessageKind.ERROR_REPORT:
             try:
                 report = codec.decode_error_report(message.payload)
             except InvalidMessage:
                 continue
             tile = report.key.rsplit("/", 1)[-1]
             timeline(tile if is_tile_key(tile) else "(no tile)").refused[report.reason] += 1
-        elif kind == "tile_update" and topic.endswith("/update"):
+        elif kind == MessageKind.TILE_UPDATE and topic.endswith("/update"):
             update = codec.decode_tile_update(message.payload)
             trips = set(update.trip_ids)
             row = VersionRow(update.version, update.created_at_ns, len(trips),
@@ -90,7 +91,7 @@ def build_timelines(messages: Iterable[RecordedMessage],
             if ground_truth_lonlat is not None:
                 row.map_percent = _map_of(update.tile, update.elements, ground_truth_lonlat)
             timeline(update.tile).versions.append(row)
-        elif kind == "tile_diff" and topic.endswith("/diff"):
+        elif kind == MessageKind.TILE_DIFF and topic.endswith("/diff"):
             diff = codec.decode_tile_diff(message.payload)
             rows = timeline(diff.tile).versions
             if rows and rows[-1].version == diff.to_version:

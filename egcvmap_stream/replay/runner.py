@@ -15,6 +15,7 @@ from typing import IO, Any
 
 from egcvmap_stream.errors import InvalidMessage
 from egcvmap_stream.fusion.base import Fuser
+from egcvmap_stream.protocol import MessageKind
 from egcvmap_stream.recording import (
     RecordedMessage,
     RecordingError,
@@ -175,7 +176,8 @@ def republish(
     from egcvmap_stream.transport.publishers import KeyedPublisher
     from egcvmap_stream.transport.session import SessionConfig, open_session
 
-    messages = read_messages(paths, topics=topics, kinds=("trip_batch",), start_ns=start_ns, end_ns=end_ns)
+    messages = read_messages(paths, topics=topics, kinds=(MessageKind.TRIP_BATCH,), start_ns=start_ns,
+                             end_ns=end_ns)
     meter = Progress(progress)
     sent = 0
     with open_session(SessionConfig.client(list(connect))) as session:
@@ -192,7 +194,7 @@ def republish(
                     delay = started + (message.log_time_ns - first_ns) / 1e9 / speed - time.monotonic()
                     if delay > 0:
                         time.sleep(delay)
-                publisher.put(key, message.payload, attachment=b"trip_batch")
+                publisher.put(key, message.payload, attachment=MessageKind.TRIP_BATCH.encode())
                 sent += 1
         finally:
             publisher.close()

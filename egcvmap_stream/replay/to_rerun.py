@@ -19,11 +19,12 @@ from typing import IO
 
 from egcvmap_stream import codec
 from egcvmap_stream.errors import InvalidMessage
+from egcvmap_stream.protocol import MessageKind
 from egcvmap_stream.recording import read_messages
 from egcvmap_stream.replay.runner import Progress
 from egcvmap_stream.viewer.rerun_log import Frame, RerunMapLogger
 
-_KINDS = ("trip_batch", "tile_update", "tile_diff")
+_KINDS = (MessageKind.TRIP_BATCH, MessageKind.TILE_UPDATE, MessageKind.TILE_DIFF)
 
 
 @dataclass(frozen=True, slots=True)
@@ -67,10 +68,10 @@ def convert_to_rerun(
         messages = read_messages(paths, topics=topics, kinds=_KINDS, start_ns=start_ns, end_ns=end_ns)
         for message in meter.wrap(messages):
             try:
-                if message.kind == "tile_update":
+                if message.kind == MessageKind.TILE_UPDATE:
                     if message.topic.endswith("/update"):
                         logger.log_update(codec.decode_tile_update(message.payload), message.log_time_ns)
-                elif message.kind == "tile_diff":
+                elif message.kind == MessageKind.TILE_DIFF:
                     logger.log_diff(codec.decode_tile_diff(message.payload), message.log_time_ns)
                 else:
                     logger.log_trip_batch(codec.decode_trip_batch(message.payload), message.log_time_ns)

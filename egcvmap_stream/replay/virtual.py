@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from egcvmap_stream.fusion.base import Fuser
+from egcvmap_stream.protocol import MessageKind
 from egcvmap_stream.ratelimit import RateLimitConfig
 from egcvmap_stream.recording import RecordingWriter
 from egcvmap_stream.replay.recorder import WorkerRecording, run_metadata
@@ -67,4 +68,4 @@ def record_virtual_run(
                 clock.advance(tick_ns)
                 loop.step()
             loop.close()
-    return sum(1 for _, _, kind in sent if kind == "tile_update")
+    return sum(1 for _, _, kind in sent if kind == MessageKind.TILE_UPDATE)

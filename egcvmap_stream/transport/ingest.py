@@ -18,16 +18,15 @@ from dataclasses import dataclass
 import zenoh
 
 from egcvmap_stream import codec
-from egcvmap_stream.codec import IngestStatus
 from egcvmap_stream.domain import TripBatch
 from egcvmap_stream.errors import InvalidMessage
 from egcvmap_stream.keyexpr import ingest_key
+from egcvmap_stream.protocol import TRANSIENT_REASONS, IngestStatus
 from egcvmap_stream.transport.queries import URGENT, get_replies
 
 log = logging.getLogger(__name__)
 
 #: Refusals worth retrying: the worker may take the batch later.
-TRANSIENT_REASONS = frozenset({"overloaded", "internal_error"})
 NO_REPLY = "no_reply"
 
 

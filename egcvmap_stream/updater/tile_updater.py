@@ -28,6 +28,7 @@ from typing import Any
 
 from egcvmap_stream.domain import LocalTrip, MapElement, TileDiff, TileExtent, TileUpdate, TripBatch, TripKey
 from egcvmap_stream.errors import InvalidMessage, StateError
+from egcvmap_stream.protocol import IngestStatus, Reason
 from egcvmap_stream.tiles import TileFrame
 from egcvmap_stream.updater.config import DiffConfig, TriggerConfig, WindowConfig
 from egcvmap_stream.updater.diff import diff_updates, empty_update
@@ -37,7 +38,7 @@ from egcvmap_stream.updater.hashing import content_hash_local
 from egcvmap_stream.updater.hysteresis import quantise_fused, reconcile, trip_observations
 from egcvmap_stream.updater.state import PublishedState, UpdaterCounters, UpdaterState
 from egcvmap_stream.updater.triggers import Pending
-from egcvmap_stream.updater.window import DUPLICATE, TripWindow
+from egcvmap_stream.updater.window import TripWindow
 
 log = logging.getLogger(__name__)
 
@@ -46,20 +47,20 @@ log = logging.getLogger(__name__)
 class BatchOutcome:
     """What became of one offered batch.
 
-    ``status``: ``accepted``, ``duplicate`` or ``rejected`` (the ingest reply statuses);
-    ``reason``: None when accepted, else ``duplicate_trip``, ``stale_trip``,
-    ``outside_tile`` or ``future_trip``; ``evicted``: trips the admission pushed out.
+    ``status``: the ingest reply's status; ``reason``: None when accepted, else
+    ``duplicate_trip``, ``stale_trip``, ``outside_tile`` or ``future_trip``; ``evicted``:
+    trips the admission pushed out.
     """
 
     key: TripKey
-    status: str
-    reason: str | None
+    status: IngestStatus
+    reason: Reason | None
     detail: str
     evicted: tuple[TripKey, ...] = ()
 
     @property
     def accepted(self) -> bool:
-        return self.status == "accepted"
+        return self.status is IngestStatus.ACCEPTED
 
 
 @dataclass(frozen=True, slots=True)
@@ -201,14 +202,16 @@ class TileUpdater:
         verdict = self._window.offer(batch, now_ns)
         if verdict.reason is not None:
             self._counts[verdict.reason] += 1
-            status = "duplicate" if verdict.reason == DUPLICATE else "rejected"
+            duplicate = verdict.reason is Reason.DUPLICATE_TRIP
+            status = IngestStatus.DUPLICATE if duplicate else IngestStatus.REJECTED
             log.debug("tile %s: %s %s/%s: %s", self.tile, verdict.reason, batch.vehicle_id,
                       batch.trip_id, verdict.detail)
             return BatchOutcome(batch.key, status, verdict.reason, verdict.detail)
         self._counts["accepted"] += 1
         self._counts["evicted"] += len(verdict.evicted)
         self._pending = self._pending.with_arrival(now_ns)
-        return BatchOutcome(batch.key, "accepted", None, "", tuple(e.batch.key for e in verdict.evicted))
+        evicted = tuple(e.batch.key for e in verdict.evicted)
+        return BatchOutcome(batch.key, IngestStatus.ACCEPTED, None, "", evicted)
 
     def quarantine(self, keys: Sequence[TripKey]) -> None:
         """Drop trips the fuser cannot take from the window (they stay known: a resend is a duplicate)."""

@@ -27,13 +27,9 @@ import numpy as np
 import shapely
 
 from egcvmap_stream.domain import LocalTrip, MapElement, TripBatch, TripKey
+from egcvmap_stream.protocol import Reason
 from egcvmap_stream.tiles import TileFrame
 from egcvmap_stream.updater.config import WindowConfig
-
-DUPLICATE = "duplicate_trip"
-STALE = "stale_trip"
-OUTSIDE = "outside_tile"
-FUTURE = "future_trip"
 
 OrderKey = tuple[int, str, str]
 
@@ -54,7 +50,7 @@ class WindowEntry:
 class Admission:
     """What ``TripWindow.offer`` decided: ``reason`` is None when admitted."""
 
-    reason: str | None
+    reason: Reason | None
     detail: str
     evicted: tuple[WindowEntry, ...] = ()
 
@@ -112,20 +108,22 @@ class TripWindow:
     def offer(self, batch: TripBatch, now_ns: int) -> Admission:
         cfg = self._config
         if batch.tile != self._frame.quadkey:
-            return Admission(OUTSIDE, f"batch for tile {batch.tile} offered to tile {self._frame.quadkey}")
+            return Admission(Reason.OUTSIDE_TILE,
+                             f"batch for tile {batch.tile} offered to tile {self._frame.quadkey}")
         key = batch.key
         if key in self._keys or key in self._seen:
-            return Admission(DUPLICATE, f"trip {batch.vehicle_id}/{batch.trip_id} already received")
+            return Admission(Reason.DUPLICATE_TRIP,
+                             f"trip {batch.vehicle_id}/{batch.trip_id} already received")
         if batch.captured_at_ns > now_ns + cfg.max_future_skew_ns:
             ahead_s = (batch.captured_at_ns - now_ns) / 1e9
-            return Admission(FUTURE, f"captured {ahead_s:.3f} s in the future")
+            return Admission(Reason.FUTURE_TRIP, f"captured {ahead_s:.3f} s in the future")
         if now_ns >= batch.captured_at_ns + cfg.max_age_ns:
-            return Admission(STALE, "older than the window's maximum age")
+            return Admission(Reason.STALE_TRIP, "older than the window's maximum age")
         if len(self._entries) >= cfg.max_trips and order_key(batch) < self._entries[0].order_key:
-            return Admission(STALE, "older than every trip in the full window")
+            return Admission(Reason.STALE_TRIP, "older than every trip in the full window")
         local = to_local_trip(batch, self._frame)
         if local.elements and not any(self._touches(e) for e in local.elements):
-            return Admission(OUTSIDE, "no element inside the tile and its margin")
+            return Admission(Reason.OUTSIDE_TILE, "no element inside the tile and its margin")
         self._insert(WindowEntry(batch, local))
         self._remember(key)
         evicted: list[WindowEntry] = []

@@ -20,8 +20,8 @@ from egcvmap_stream.domain import FloatArray, MapElement, TripBatch
 from egcvmap_stream.errors import InvalidMessage
 from egcvmap_stream.geometry import Box, clip_element
 from egcvmap_stream.limits import MAX_ELEMENTS
+from egcvmap_stream.protocol import Reason
 from egcvmap_stream.tiles import TileFrame
-from egcvmap_stream.updater.window import OUTSIDE
 
 #: Slack beyond the margin before an element is cut, metres: a vehicle's own cut, converted
 #: to lon/lat and back, lands a hair outside the box, and must not be cut again.
@@ -55,11 +55,11 @@ def cut_to_tile(batch: TripBatch, margin_m: float) -> TripBatch:
             out.extend(element.with_points(frame.to_lonlat(piece)) for piece in pieces)
             if len(out) > MAX_ELEMENTS:
                 raise InvalidMessage("elements", f"cut to tile {batch.tile} and its {margin_m:g} m margin "
-                                     f"they give more than {MAX_ELEMENTS} pieces", reason=OUTSIDE)
+                                     f"they give more than {MAX_ELEMENTS} pieces", reason=Reason.OUTSIDE_TILE)
         start = end
     if not out:
         raise InvalidMessage("elements", f"no element inside tile {batch.tile} and its {margin_m:g} m margin",
-                             reason=OUTSIDE)
+                             reason=Reason.OUTSIDE_TILE)
     return TripBatch(batch.vehicle_id, batch.trip_id, batch.tile, batch.captured_at_ns, tuple(out),
                      batch.condition, batch.coverage, batch.sent_at_ns)
 

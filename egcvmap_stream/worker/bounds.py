@@ -20,10 +20,9 @@ from egcvmap_stream import codec
 from egcvmap_stream.domain import TripKey
 from egcvmap_stream.errors import InvalidMessage
 from egcvmap_stream.keyexpr import PREFIX
+from egcvmap_stream.protocol import Reason
 from egcvmap_stream.worker.config import WorkerConfig
 
-OVERLOADED = "overloaded"
-TOO_LARGE = "payload_too_large"
 #: Bytes of a refused payload read for its vehicle and trip ids (they come first in a batch
 #: the codec writes; a padded payload is not read further).
 _IDENTITY_PREFIX_BYTES = 4096
@@ -44,13 +43,13 @@ class HeldTrips:
         cfg = self._config
         if stored_bytes > cfg.max_stored_batch_bytes:
             raise InvalidMessage("payload", f"the batch takes {stored_bytes} bytes stored, at most "
-                                 f"{cfg.max_stored_batch_bytes}", reason=TOO_LARGE)
+                                 f"{cfg.max_stored_batch_bytes}", reason=Reason.PAYLOAD_TOO_LARGE)
         if is_new_tile and tiles_held >= cfg.max_tiles:
             raise InvalidMessage("tile", f"the worker holds its maximum of {cfg.max_tiles} tiles; "
-                                 f"{tile} is not taken", reason=OVERLOADED)
+                                 f"{tile} is not taken", reason=Reason.OVERLOADED)
         if self.total_bytes + stored_bytes > cfg.max_held_bytes:
             raise InvalidMessage("trip", f"the worker holds its maximum of {cfg.max_held_bytes} bytes "
-                                 "of trips; retry later", reason=OVERLOADED)
+                                 "of trips; retry later", reason=Reason.OVERLOADED)
 
     def sync(self, tile: str, window: Iterable[TripKey], added: dict[TripKey, int] | None = None) -> None:
         """Make ``tile``'s entry the trips in ``window`` (``added``: sizes of new ones)."""

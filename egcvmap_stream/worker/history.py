@@ -14,8 +14,7 @@ import threading
 from collections import deque
 from dataclasses import dataclass, field
 
-UPDATE_KIND = "tile_update"
-DIFF_KIND = "tile_diff"
+from egcvmap_stream.protocol import MessageKind
 
 
 @dataclass(slots=True)
@@ -94,8 +93,8 @@ class PublishedHistory:
             if since is not None and since < entry.version:
                 chain = [d for d in entry.diffs if d[0] >= since]
                 if chain and chain[0][0] == since and chain[-1][1] == entry.version:
-                    return [(DIFF_KIND, payload) for _, _, payload in chain]
-            return [(UPDATE_KIND, entry.update_payload)]
+                    return [(MessageKind.TILE_DIFF, payload) for _, _, payload in chain]
+            return [(MessageKind.TILE_UPDATE, entry.update_payload)]
 
     def tiles(self) -> list[str]:
         with self._lock:

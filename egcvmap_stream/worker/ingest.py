@@ -28,17 +28,14 @@ from dataclasses import dataclass
 import zenoh
 
 from egcvmap_stream import codec
-from egcvmap_stream.codec import IngestReply, IngestStatus
+from egcvmap_stream.codec import IngestReply
 from egcvmap_stream.errors import InvalidMessage
 from egcvmap_stream.keyexpr import KeyKind, parse_tile_from_key, trips_key
 from egcvmap_stream.limits import printable
+from egcvmap_stream.protocol import IngestStatus, MessageKind, Reason
 from egcvmap_stream.transport.subscribers import Received
-from egcvmap_stream.updater.window import DUPLICATE
 
 log = logging.getLogger(__name__)
-
-INGEST_REPLY_KIND = "ingest_reply"
-OVERLOADED = "overloaded"
 
 
 #: What the loop decided about one batch: exactly the ingest reply it sends.
@@ -50,7 +47,7 @@ def accepted_verdict() -> Verdict:
 
 
 def refused_verdict(reason: str, detail: str) -> Verdict:
-    status = IngestStatus.DUPLICATE if reason == DUPLICATE else IngestStatus.REJECTED
+    status = IngestStatus.DUPLICATE if reason == Reason.DUPLICATE_TRIP else IngestStatus.REJECTED
     return IngestReply(status, reason, detail)
 
 
@@ -76,7 +73,7 @@ def responder(query: zenoh.Query, reply_key: str) -> Callable[[Verdict], None]:
             q = pending.pop()
         try:
             payload = codec.encode_ingest_reply(verdict.status, verdict.reason, verdict.detail)
-            q.reply(reply_key, payload, attachment=INGEST_REPLY_KIND.encode())
+            q.reply(reply_key, payload, attachment=MessageKind.INGEST_REPLY.encode())
         except zenoh.ZError as exc:  # the querier is gone; nothing to tell it
             log.debug("ingest reply on %s not sent: %s", printable(reply_key), exc)
         finally:
@@ -108,6 +105,6 @@ def ingest_callback(offer: Callable[[Received], bool], now_ns: Callable[[], int]
             respond=respond,
         )
         if not offer(request):
-            respond(refused_verdict(OVERLOADED, "the worker's queue stayed full; retry later"))
+            respond(refused_verdict(Reason.OVERLOADED, "the worker's queue stayed full; retry later"))
 
     return on_query

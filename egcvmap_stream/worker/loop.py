@@ -39,18 +39,18 @@ from egcvmap_stream.keyexpr import (
     update_key,
 )
 from egcvmap_stream.limits import printable
-from egcvmap_stream.ratelimit import RATE_LIMITED, RateLimiter
+from egcvmap_stream.protocol import IngestStatus, MessageKind, Reason
+from egcvmap_stream.ratelimit import RateLimiter
 from egcvmap_stream.tiles import is_tile_key
 from egcvmap_stream.transport.subscribers import BoundedInbox, Received
 from egcvmap_stream.updater import UpdaterConfig
 from egcvmap_stream.updater.tile_updater import BatchOutcome, FusionRequest, Publication, TileUpdater
-from egcvmap_stream.updater.window import DUPLICATE
 from egcvmap_stream.worker.admission import cut_to_tile
 from egcvmap_stream.worker.bounds import HeldTrips, Refusals
 from egcvmap_stream.worker.config import WorkerConfig
 from egcvmap_stream.worker.decisions import record_completion, record_poll
 from egcvmap_stream.worker.duplicates import DuplicateDigest
-from egcvmap_stream.worker.history import DIFF_KIND, UPDATE_KIND, PublishedHistory
+from egcvmap_stream.worker.history import PublishedHistory
 from egcvmap_stream.worker.hooks import NullRecorder, TileStateStore, WireRecorder
 from egcvmap_stream.worker.ingest import IngestRequest, Verdict, accepted_verdict, refused_verdict
 from egcvmap_stream.worker.metrics import WorkerMetrics
@@ -59,15 +59,7 @@ from egcvmap_stream.worker.quarantine import fuse_or_quarantine
 
 log = logging.getLogger(__name__)
 
-TRIP_KIND = "trip_batch"
-ERROR_KIND = "error_report"
-#: Rejection reasons the loop itself decides (the updater and codec name theirs).
-NOT_SERVED = "not_served"
-WRONG_TILE = "wrong_tile"
-OVERLOADED = "overloaded"
-INTERNAL = "internal_error"
-UNFUSABLE = "unfusable_trip"
-#: Why a trip is refused while the state store's disk is full (``OVERLOADED``: transient).
+#: Why a trip is refused while the state store's disk is full (``overloaded``: transient).
 STORAGE_FULL_DETAIL = "the worker's storage is full; the trip was not stored, send it again later"
 #: Most trip payloads handled per loop turn, so fusion results are not starved.
 _BATCH = 256
@@ -152,7 +144,7 @@ class WorkerLoop:
         if self.inbox.offer(received, len(received.payload), key=received.key,
                             priority=isinstance(received, IngestRequest)):
             return True
-        self.metrics.reject(OVERLOADED)
+        self.metrics.reject(Reason.OVERLOADED)
         self._refused.add(received.key, received.payload, received.received_at_ns)
         return False
 
@@ -271,7 +263,7 @@ class WorkerLoop:
         now_ns = self._clock.now_ns()
         self.metrics.observe("queue_wait_ms", (now_ns - received.received_at_ns) / 1e6)
         # Logged at the time the updater sees it: replay feeds it at exactly this time.
-        self._recorder.record(received.key, TRIP_KIND, received.payload, now_ns, None)
+        self._recorder.record(received.key, MessageKind.TRIP_BATCH, received.payload, now_ns, None)
         verdict = accepted_verdict()
         try:
             self._admit(received, now_ns)
@@ -282,8 +274,8 @@ class WorkerLoop:
             raise
         except Exception as exc:  # the edge keeps serving whatever one payload does
             log.exception("unexpected failure on %s", printable(received.key))
-            self._reject(received, INTERNAL, f"{type(exc).__name__}: {exc}", now_ns)
-            verdict = refused_verdict(INTERNAL, f"{type(exc).__name__}: {exc}")
+            self._reject(received, Reason.INTERNAL_ERROR, f"{type(exc).__name__}: {exc}", now_ns)
+            verdict = refused_verdict(Reason.INTERNAL_ERROR, f"{type(exc).__name__}: {exc}")
         if isinstance(received, IngestRequest):
             self._acks.append((received, verdict))
 
@@ -295,12 +287,13 @@ class WorkerLoop:
         now_ns = self._clock.now_ns()
         for received in items:
             if not isinstance(received, IngestRequest):  # not acknowledged: reported instead
-                self._reject(received, OVERLOADED, STORAGE_FULL_DETAIL, now_ns)
+                self._reject(received, Reason.OVERLOADED, STORAGE_FULL_DETAIL, now_ns)
         for received in items[handled:]:  # never reached this turn: answered all the same
             if isinstance(received, IngestRequest):
-                self._acks.append((received, refused_verdict(OVERLOADED, STORAGE_FULL_DETAIL)))
-        self._acks = [(request, refused_verdict(OVERLOADED, STORAGE_FULL_DETAIL)
-                       if verdict.status == "accepted" else verdict) for request, verdict in self._acks]
+                self._acks.append((received, refused_verdict(Reason.OVERLOADED, STORAGE_FULL_DETAIL)))
+        self._acks = [(request, refused_verdict(Reason.OVERLOADED, STORAGE_FULL_DETAIL)
+                       if verdict.status is IngestStatus.ACCEPTED else verdict)
+                      for request, verdict in self._acks]
 
     def _reload(self, tile: str) -> None:
         """Drop the tile's in-memory updater: the next use restores it from the store."""
@@ -319,19 +312,21 @@ class WorkerLoop:
         if not committed and not self._storage_full and acks:
             log.critical("the state store failed to commit; %d ingest requests refused", len(acks))
         for request, verdict in acks:
-            if not committed and verdict.status == "accepted":
-                verdict = refused_verdict(INTERNAL, "the worker could not store the trip durably")
+            if not committed and verdict.status is IngestStatus.ACCEPTED:
+                verdict = refused_verdict(Reason.INTERNAL_ERROR,
+                                          "the worker could not store the trip durably")
             self.metrics.count(f"ingest_{verdict.status.value}")
             request.respond(verdict)
 
     def _admit(self, received: Received, now_ns: int) -> None:
         tile = parse_tile_from_key(received.key, KeyKind.TRIPS)
         if not self.config.serves(tile):
-            raise InvalidMessage("key", f"tile {tile} is not in this worker's regions", reason=NOT_SERVED)
+            raise InvalidMessage("key", f"tile {tile} is not in this worker's regions",
+                                 reason=Reason.NOT_SERVED)
         decoded, plain = codec.decode_trip_batch_plain(received.payload)
         if decoded.tile != tile:
             raise InvalidMessage("tile", f"payload names tile {decoded.tile} but came on {received.key}",
-                                 reason=WRONG_TILE)
+                                 reason=Reason.WRONG_TILE)
         batch = cut_to_tile(decoded, self.updater_config.window.margin_m)
         # What is stored is what was admitted, in the codec's own form: a sender's padding
         # (unknown fields) or cut-off geometry never reaches the disk or a restart.
@@ -342,10 +337,10 @@ class WorkerLoop:
         if limiter is not None and limiter.wait_ns(batch.vehicle_id, tile, now_ns) > 0:
             raise InvalidMessage("trip", f"vehicle {batch.vehicle_id} exceeds "
                                  f"{limiter.config.max_trips_per_tile_per_hour_per_vehicle} trips per hour "
-                                 f"on tile {tile}", reason=RATE_LIMITED)
+                                 f"on tile {tile}", reason=Reason.RATE_LIMITED)
         outcome: BatchOutcome = updater.on_batch(batch, now_ns)
-        if not outcome.accepted:
-            raise InvalidMessage("trip", outcome.detail, reason=outcome.reason or outcome.status)
+        if outcome.reason is not None:  # refused (None only when accepted)
+            raise InvalidMessage("trip", outcome.detail, reason=outcome.reason)
         if limiter is not None:  # only admitted batches use up the vehicle's budget
             limiter.allow(batch.vehicle_id, tile, now_ns)
         self.metrics.count("accepted")
@@ -363,13 +358,14 @@ class WorkerLoop:
     def _reject(self, received: Received, reason: str, detail: str, now_ns: int) -> None:
         self.metrics.reject(reason)
         vehicle_id, trip_id = _identity(received.payload)
-        if reason == DUPLICATE:
+        if reason == Reason.DUPLICATE_TRIP:
             self._duplicates.note(received.key, vehicle_id, trip_id, now_ns)
         else:
             log.warning("rejected %s (%s): %s [vehicle %s trip %s]", printable(received.key), reason,
                         printable(detail, 500), vehicle_id, trip_id)
         report = ErrorReport(received.key, reason, detail[:500], received.received_at_ns, vehicle_id, trip_id)
-        self._emit(self._errors_key_for(received.key), codec.encode_error_report(report), ERROR_KIND, now_ns)
+        self._emit(self._errors_key_for(received.key), codec.encode_error_report(report),
+                   MessageKind.ERROR_REPORT, now_ns)
         self.metrics.count("error_reports")
 
     def _report_refused(self) -> None:
@@ -378,9 +374,10 @@ class WorkerLoop:
             detail = "the worker's queue was full; " + (
                 "payload not processed" if r.count == 1 else f"{r.count} payloads not processed"
                 + (f" (the first: trip {r.trip_id})" if r.trip_id else ""))
-            report = ErrorReport(r.key, OVERLOADED, detail, r.received_at_ns, r.vehicle_id, r.trip_id,
+            report = ErrorReport(r.key, Reason.OVERLOADED, detail, r.received_at_ns, r.vehicle_id, r.trip_id,
                                  r.count)
-            self._emit(self._errors_key_for(r.key), codec.encode_error_report(report), ERROR_KIND, now_ns)
+            self._emit(self._errors_key_for(r.key), codec.encode_error_report(report),
+                       MessageKind.ERROR_REPORT, now_ns)
             self.metrics.count("error_reports")
 
     def _errors_key_for(self, key: str) -> str:
@@ -496,12 +493,12 @@ class WorkerLoop:
         pending = self._pending_since.get(tile, {})
         for key in keys:
             pending.pop((key.vehicle_id, key.trip_id), None)
-            self.metrics.reject(UNFUSABLE)
+            self.metrics.reject(Reason.UNFUSABLE_TRIP)
             log.warning("tile %s: trip %s of vehicle %s quarantined, the fusion failed with it", tile,
                         key.trip_id, key.vehicle_id)
-            report = ErrorReport(trips_key(tile), UNFUSABLE, "the tile's fusion fails with this trip; it was "
-                                 "dropped from the window", now_ns, key.vehicle_id, key.trip_id)
-            self._emit(errors_key(tile), codec.encode_error_report(report), ERROR_KIND, now_ns)
+            report = ErrorReport(trips_key(tile), Reason.UNFUSABLE_TRIP, "the tile's fusion fails with this "
+                                 "trip; it was dropped from the window", now_ns, key.vehicle_id, key.trip_id)
+            self._emit(errors_key(tile), codec.encode_error_report(report), MessageKind.ERROR_REPORT, now_ns)
             self.metrics.count("error_reports")
         kept = [i for i in range(len(request.trips)) if i not in left_out]
         return replace(request, trips=tuple(request.trips[i] for i in kept),
@@ -523,8 +520,8 @@ class WorkerLoop:
         # History first: a planner that sees the diff and queries the state gets at least it.
         self.history.record(tile, update.version, update_payload,
                             (diff.from_version, diff.to_version, diff_payload))
-        self._emit(update_key(tile), update_payload, UPDATE_KIND, now_ns)
-        self._emit(diff_key(tile), diff_payload, DIFF_KIND, now_ns)
+        self._emit(update_key(tile), update_payload, MessageKind.TILE_UPDATE, now_ns)
+        self._emit(diff_key(tile), diff_payload, MessageKind.TILE_DIFF, now_ns)
         self.metrics.count("published")
         published_ns = self._clock.now_ns()
         self.metrics.gauge("last_publish_ns", published_ns)

@@ -14,7 +14,7 @@ from egcvmap_stream import codec
 from egcvmap_stream.errors import InvalidMessage, StateError
 from egcvmap_stream.keyexpr import PREFIX, KeyKind, parse_tile_from_key
 from egcvmap_stream.limits import MAX_MODEL_ID_LENGTH, printable
-from egcvmap_stream.worker.history import DIFF_KIND, UPDATE_KIND
+from egcvmap_stream.protocol import MessageKind
 
 
 class Outbox(Protocol):
@@ -41,10 +41,10 @@ def wire_model_id(model_id: str) -> str:
 def check_own_tile(key: str, payload: bytes, kind: str) -> None:
     """Raise ``StateError`` unless an update or diff ``payload`` names the tile of ``key``: a
     worker never publishes a version on another tile's keys, whatever mixed them up."""
-    if kind not in (UPDATE_KIND, DIFF_KIND):
+    if kind not in (MessageKind.TILE_UPDATE, MessageKind.TILE_DIFF):
         return
     try:
-        tile = parse_tile_from_key(key, KeyKind.UPDATE if kind == UPDATE_KIND else KeyKind.DIFF)
+        tile = parse_tile_from_key(key, KeyKind.UPDATE if kind == MessageKind.TILE_UPDATE else KeyKind.DIFF)
     except InvalidMessage as exc:
         raise StateError(f"a {kind} refused on {printable(key)}: {exc}") from None
     named = codec.peek_tile(payload)

@@ -44,6 +44,7 @@ from egcvmap_stream.keyexpr import (
     worker_key,
 )
 from egcvmap_stream.limits import parse_version_text
+from egcvmap_stream.protocol import MessageKind
 from egcvmap_stream.ratelimit import RateLimiter
 from egcvmap_stream.transport.publishers import KeyedPublisher
 from egcvmap_stream.transport.queries import declare_liveliness, declare_queryable, reply
@@ -52,15 +53,12 @@ from egcvmap_stream.updater.tile_updater import UpdaterConfig
 from egcvmap_stream.worker.config import WorkerConfig
 from egcvmap_stream.worker.decisions import record_state_query
 from egcvmap_stream.worker.fencing import FencedOutbox
-from egcvmap_stream.worker.history import UPDATE_KIND
 from egcvmap_stream.worker.hooks import NullRecorder, TileStateStore, WireRecorder
 from egcvmap_stream.worker.ingest import ingest_callback
 from egcvmap_stream.worker.loop import WorkerLoop
 from egcvmap_stream.worker.outbox import Outbox
 
 log = logging.getLogger(__name__)
-
-METRICS_KIND = "worker_metrics"
 
 
 class ZenohOutbox:
@@ -240,7 +238,7 @@ class TileWorker:
             if wanted.intersects(zenoh.KeyExpr(concrete)):
                 answers = self.loop.history.answer(tile, None)
                 for kind, payload in answers:
-                    if kind == UPDATE_KIND:
+                    if kind == MessageKind.TILE_UPDATE:
                         reply(query, concrete, payload, kind)
                         sent.append((kind, concrete, payload))
         record_state_query(self._recorder, self.config.worker_id, str(wanted), str(query.parameters),
@@ -248,4 +246,4 @@ class TileWorker:
 
     def _on_metrics_query(self, query: zenoh.Query) -> None:
         payload = msgpack.packb(self.metrics_snapshot(), use_bin_type=True)
-        reply(query, metrics_key(self.config.worker_id), payload, METRICS_KIND)
+        reply(query, metrics_key(self.config.worker_id), payload, MessageKind.WORKER_METRICS)

@@ -15,10 +15,10 @@ import threading
 import pytest
 
 from egcvmap_stream import codec
-from egcvmap_stream.codec import IngestStatus
 from egcvmap_stream.domain import TileUpdate, TripBatch
 from egcvmap_stream.fusion.classical import ClassicalFuser
 from egcvmap_stream.keyexpr import state_key
+from egcvmap_stream.protocol import IngestStatus, MessageKind
 from egcvmap_stream.services import ChildService
 from egcvmap_stream.tiles import region_of, split_trip
 from egcvmap_stream.transport.ingest import IngestAck
@@ -74,7 +74,8 @@ def _reference_versions(batches: list[TripBatch]) -> list[TileUpdate]:
 
 def _state(session, tile: str) -> TileUpdate | None:
     result = get_replies(session, state_key(tile), timeout_s=2.0)
-    updates = [codec.decode_tile_update(r.payload) for r in result.replies if r.kind == "tile_update"]
+    updates = [codec.decode_tile_update(r.payload) for r in result.replies
+               if r.kind == MessageKind.TILE_UPDATE]
     return updates[0] if updates else None
 
 

@@ -14,9 +14,9 @@ from pathlib import Path
 import pytest
 
 from egcvmap_stream import codec
-from egcvmap_stream.codec import IngestStatus
 from egcvmap_stream.keyexpr import WORKERS_ALL_KEY, state_key
 from egcvmap_stream.planner import TileChange, TileSubscriber
+from egcvmap_stream.protocol import IngestStatus, MessageKind
 from egcvmap_stream.store import STATE_FILE
 from egcvmap_stream.tiles import region_of, split_trip
 from egcvmap_stream.transport.queries import get_replies
@@ -37,7 +37,8 @@ def _worker(endpoint: str, state_dir: Path, worker_id: str, *extra: str) -> Serv
 
 def _version(session, tile: str) -> int | None:
     result = get_replies(session, state_key(tile), timeout_s=2.0)
-    updates = [codec.decode_tile_update(r.payload) for r in result.replies if r.kind == "tile_update"]
+    updates = [codec.decode_tile_update(r.payload) for r in result.replies
+               if r.kind == MessageKind.TILE_UPDATE]
     return updates[0].version if updates else None
 
 

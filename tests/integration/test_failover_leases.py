@@ -17,8 +17,8 @@ import psycopg
 import pytest
 
 from egcvmap_stream import codec
-from egcvmap_stream.codec import IngestStatus
 from egcvmap_stream.keyexpr import update_key
+from egcvmap_stream.protocol import IngestStatus
 from egcvmap_stream.services import ChildService
 from egcvmap_stream.tiles import region_of, split_trip
 from egcvmap_stream.vehicle import VehiclePublisher

@@ -12,11 +12,11 @@ import numpy as np
 import pytest
 
 from egcvmap_stream import codec
-from egcvmap_stream.codec import IngestStatus
 from egcvmap_stream.domain import ElementClass, MapElement
 from egcvmap_stream.fusion.classical import ClassicalFuser
 from egcvmap_stream.keyexpr import PREFIX, metrics_key, trips_key
 from egcvmap_stream.planner import TileSubscriber
+from egcvmap_stream.protocol import IngestStatus
 from egcvmap_stream.tiles import split_trip
 from egcvmap_stream.transport.publishers import declare_reliable_publisher, wait_matching
 from egcvmap_stream.transport.queries import URGENT, get_replies

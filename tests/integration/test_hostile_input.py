@@ -13,6 +13,7 @@ from egcvmap_stream import codec
 from egcvmap_stream.fusion.classical import ClassicalFuser
 from egcvmap_stream.keyexpr import PREFIX, trips_key
 from egcvmap_stream.planner import TileSubscriber
+from egcvmap_stream.protocol import MessageKind
 from egcvmap_stream.tiles import split_trip
 from egcvmap_stream.transport.publishers import declare_reliable_publisher, wait_matching
 from egcvmap_stream.vehicle import VehiclePublisher
@@ -38,7 +39,7 @@ def test_bad_payloads_get_error_reports_and_the_worker_keeps_serving(client_sess
         (trips_key(tile), b""),
         (trips_key(tile), b"\xc1\xc1\xc1"),
         (trips_key(tile), msgpack.packb([1, 2, 3])),
-        (trips_key(tile), msgpack.packb({"kind": "trip_batch"})),
+        (trips_key(tile), msgpack.packb({"kind": MessageKind.TRIP_BATCH})),
         (trips_key(tile), msgpack.packb({"vehicle_id": "x" * 10_000, "tile": tile})),
         (trips_key(tile), good_payload[: len(good_payload) // 2]),
         (trips_key(other), good_payload),  # payload names another tile than its key

@@ -8,9 +8,9 @@ from pathlib import Path
 import pytest
 
 from egcvmap_stream import codec
-from egcvmap_stream.codec import IngestStatus
 from egcvmap_stream.fusion.classical import ClassicalFuser
 from egcvmap_stream.keyexpr import PREFIX, ingest_key, state_key
+from egcvmap_stream.protocol import IngestStatus, MessageKind, Reason
 from egcvmap_stream.ratelimit import RateLimitConfig
 from egcvmap_stream.store import TileStore
 from egcvmap_stream.tiles import split_trip
@@ -32,7 +32,7 @@ def _worker(session, store: TileStore | None, **kwargs) -> TileWorker:
 def _ingest_raw(session, key: str, payload: bytes) -> codec.IngestReply:
     result = get_replies(session, key, timeout_s=5.0, payload=payload)
     assert len(result.replies) == 1, result
-    assert result.replies[0].kind == "ingest_reply"
+    assert result.replies[0].kind == MessageKind.INGEST_REPLY
     return codec.decode_ingest_reply(result.replies[0].payload)
 
 
@@ -43,7 +43,8 @@ def _latest_trip_ids(worker: TileWorker, tile: str) -> tuple[str, ...]:
 
 def _state_version(session, tile: str) -> int | None:
     result = get_replies(session, state_key(tile), timeout_s=5.0)
-    updates = [codec.decode_tile_update(r.payload) for r in result.replies if r.kind == "tile_update"]
+    updates = [codec.decode_tile_update(r.payload) for r in result.replies
+               if r.kind == MessageKind.TILE_UPDATE]
     return updates[0].version if updates else None
 
 
@@ -125,7 +126,6 @@ def test_no_worker_means_no_acknowledgement_after_the_retries(client_session) ->
 def test_hostile_payloads_through_the_ingest_queryable_are_each_answered_rejected(client_session) -> None:
     import numpy as np
 
-    from egcvmap_stream.limits import REASONS
 
     tiles = row_of_tiles(1)
     tile = tiles[0]
@@ -144,10 +144,10 @@ def test_hostile_payloads_through_the_ingest_queryable_are_each_answered_rejecte
         assert wait_queryable(session, ingest_key(tile), 5.0)
         for payload in payloads:
             reply = _ingest_raw(session, ingest_key(tile), payload)
-            assert reply.status is IngestStatus.REJECTED and reply.reason in REASONS, reply
+            assert reply.status is IngestStatus.REJECTED and reply.reason in list(Reason), reply
         for payload in flipped:  # a flipped bit may still be a valid batch
             reply = _ingest_raw(session, ingest_key(tile), payload)
-            assert reply.reason is None or reply.reason in REASONS, reply
+            assert reply.reason is None or reply.reason in list(Reason), reply
         assert _ingest_raw(session, ingest_key(tile), good).status in (IngestStatus.ACCEPTED,
                                                                        IngestStatus.DUPLICATE)
         assert worker.metrics.counter("ingest_rejected") >= len(payloads)

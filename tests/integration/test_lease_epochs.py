@@ -16,7 +16,8 @@ import pytest
 from egcvmap_stream import codec
 from egcvmap_stream.domain import ElementClass, MapElement, TileDiff, TileUpdate
 from egcvmap_stream.keyexpr import diff_key
-from egcvmap_stream.planner import DIFF_KIND, TileSubscriber
+from egcvmap_stream.planner import TileSubscriber
+from egcvmap_stream.protocol import MessageKind
 from egcvmap_stream.tiles import TileFrame
 from egcvmap_stream.updater.diff import diff_updates, empty_update
 from egcvmap_stream.updater.hashing import content_hash_of_update
@@ -44,7 +45,7 @@ def test_a_diff_of_an_older_lease_epoch_is_not_applied(client_session) -> None:
     publisher = client_session()
 
     def put(diff: TileDiff) -> None:
-        publisher.put(diff_key(tile), codec.encode_tile_diff(diff), attachment=DIFF_KIND.encode())
+        publisher.put(diff_key(tile), codec.encode_tile_diff(diff), attachment=MessageKind.TILE_DIFF.encode())
 
     with TileSubscriber(client_session(), tiles=[tile], query_timeout_s=0.2) as planner:
         # Put until it arrives (the subscription reaches the router asynchronously); repeats are old news.

@@ -11,6 +11,7 @@ from egcvmap_stream.domain import TileDiff, TileUpdate
 from egcvmap_stream.fusion.classical import ClassicalFuser
 from egcvmap_stream.keyexpr import diff_key, state_key
 from egcvmap_stream.planner import TileChange, TileSubscriber
+from egcvmap_stream.protocol import MessageKind
 from egcvmap_stream.tiles import tile_xy_to_quadkey
 from egcvmap_stream.transport.publishers import declare_reliable_publisher, is_matching
 from egcvmap_stream.transport.queries import declare_queryable, get_replies, reply
@@ -34,7 +35,8 @@ def _worker(session, worker_id: str = "w1", regions: tuple[str, ...] = ()) -> Ti
 
 def _latest_state(session, tile: str):
     result = get_replies(session, state_key(tile), timeout_s=5.0)
-    updates = [codec.decode_tile_update(r.payload) for r in result.replies if r.kind == "tile_update"]
+    updates = [codec.decode_tile_update(r.payload) for r in result.replies
+               if r.kind == MessageKind.TILE_UPDATE]
     assert len(updates) == 1, (result.errors, len(result.replies))
     return updates[0]
 
@@ -155,12 +157,13 @@ def test_a_tile_first_seen_before_its_state_can_be_fetched_is_fetched_again(clie
         publisher = declare_reliable_publisher(server, diff_key(tile))
         try:
             assert wait_for(lambda: is_matching(publisher.matching_status), 10.0)
-            publisher.put(codec.encode_tile_diff(diff), attachment=b"tile_diff")
+            publisher.put(codec.encode_tile_diff(diff), attachment=MessageKind.TILE_DIFF.encode())
             time.sleep(1.0)  # the diff arrived; its state query found no one
             assert planner.replica(tile) is None
             payload = codec.encode_tile_update(update)
             queryable = declare_queryable(server, state_key(tile),
-                                          lambda q: reply(q, state_key(tile), payload, "tile_update"))
+                                          lambda q: reply(q, state_key(tile), payload,
+                                                          MessageKind.TILE_UPDATE))
             try:
                 assert planner.wait_version(tile, 2, 10.0), planner.versions()
             finally:

@@ -10,6 +10,7 @@ import pytest
 
 from egcvmap_stream import codec
 from egcvmap_stream.keyexpr import metrics_key, state_key
+from egcvmap_stream.protocol import MessageKind
 from egcvmap_stream.sim import DistrictConfig, simulate_district
 from egcvmap_stream.tiles import TileFrame, region_of, split_trip, tile_xy_to_quadkey
 from egcvmap_stream.transport.queries import get_replies
@@ -47,7 +48,8 @@ def _metrics(session, worker_id: str) -> dict:
 
 def _state(session, tile: str):
     result = get_replies(session, state_key(tile), timeout_s=5.0)
-    updates = [codec.decode_tile_update(r.payload) for r in result.replies if r.kind == "tile_update"]
+    updates = [codec.decode_tile_update(r.payload) for r in result.replies
+               if r.kind == MessageKind.TILE_UPDATE]
     return updates[0] if len(updates) == 1 else None
 
 

@@ -10,10 +10,10 @@ from pathlib import Path
 import pytest
 
 from egcvmap_stream import codec
-from egcvmap_stream.codec import IngestStatus
 from egcvmap_stream.fusion.classical import ClassicalFuser
 from egcvmap_stream.keyexpr import KeyKind, ingest_key, tile_key, trips_key
 from egcvmap_stream.planner import TileSubscriber
+from egcvmap_stream.protocol import IngestStatus, MessageKind
 from egcvmap_stream.recording import RecordingWriter, read_messages, read_metadata
 from egcvmap_stream.recording.recovery import scan_file
 from egcvmap_stream.replay.recorder import FUSER, UPDATER, WORKER, WorkerRecording, run_metadata
@@ -76,7 +76,8 @@ def _routed_to(subscribed: threading.Event, router_endpoint: str) -> bool:
 
 def test_republish_puts_every_recorded_trip_payload(router_endpoint: str) -> None:
     path = GOLDEN[0]
-    expected = [m.payload for m in read_messages([path], kinds=["trip_batch"]) if "/trips/" in m.topic]
+    expected = [m.payload for m in read_messages([path], kinds=[MessageKind.TRIP_BATCH])
+                if "/trips/" in m.topic]
     received: list[bytes] = []
     done = threading.Event()
     subscribed = threading.Event()
@@ -171,7 +172,7 @@ def test_record_keeps_acknowledged_batches_and_replay_publishes_them(client_sess
     finally:
         assert recorder.stop() == 0, recorder.lines[-10:]
     recorded = [m for m in read_messages([out]) if "/ingest/" in m.topic]
-    assert all(m.kind == "trip_batch" for m in recorded)
+    assert all(m.kind == MessageKind.TRIP_BATCH for m in recorded)
     batches = [codec.decode_trip_batch(m.payload) for m in recorded]
     assert sorted(f"{b.trip_id}@{b.tile}".encode() for b in batches) == sorted(sent)
     assert all(m.topic == ingest_key(b.tile) for m, b in zip(recorded, batches, strict=True))
@@ -194,7 +195,7 @@ def test_record_keeps_acknowledged_batches_and_replay_publishes_them(client_sess
 def test_publishing_a_recording_without_trips_is_an_error(router_endpoint: str, tmp_path: Path) -> None:
     path = tmp_path / "no-trips.mcap"
     with RecordingWriter(path, fsync=False) as writer:
-        writer.record(UPDATE_KEY, "tile_update", b"\x80", 1_000, None)
+        writer.record(UPDATE_KEY, MessageKind.TILE_UPDATE, b"\x80", 1_000, None)
     publish = Service(["replay", "--publish", str(path), "--connect", router_endpoint, "--fast",
                        "--no-progress"])
     assert publish.proc.wait(timeout=60) == 1

@@ -20,9 +20,9 @@ from pathlib import Path
 import pytest
 
 from egcvmap_stream import codec
-from egcvmap_stream.codec import IngestStatus
 from egcvmap_stream.domain import TileUpdate
 from egcvmap_stream.keyexpr import state_key
+from egcvmap_stream.protocol import IngestStatus, MessageKind
 from egcvmap_stream.store import STATE_FILE
 from egcvmap_stream.tiles import split_trip
 from egcvmap_stream.transport.queries import get_replies
@@ -45,7 +45,8 @@ def _args(endpoint: str, state_dir: Path, *extra: str) -> list[str]:
 
 def _state(session, tile: str) -> TileUpdate | None:
     result = get_replies(session, state_key(tile), timeout_s=2.0)
-    updates = [codec.decode_tile_update(r.payload) for r in result.replies if r.kind == "tile_update"]
+    updates = [codec.decode_tile_update(r.payload) for r in result.replies
+               if r.kind == MessageKind.TILE_UPDATE]
     return updates[0] if updates else None
 
 

@@ -239,7 +239,8 @@ def _client_file(pki: Path, endpoint: str, role: str, path: Path) -> Path:
 @pytest.mark.slow
 def test_a_worker_process_serves_vehicles_and_planners_over_tls_with_access_control(
         tmp_path: Path, opened: list[zenoh.Session]) -> None:
-    from egcvmap_stream.codec import IngestStatus, decode_tile_update
+    from egcvmap_stream.codec import decode_tile_update
+    from egcvmap_stream.protocol import IngestStatus
     from egcvmap_stream.tiles import split_trip
     from egcvmap_stream.vehicle import VehiclePublisher
 

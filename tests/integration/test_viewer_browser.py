@@ -24,6 +24,7 @@ from egcvmap_stream.datasets import write_scene
 from egcvmap_stream.domain import ElementClass, MapElement, TileUpdate, Trip
 from egcvmap_stream.fusion.classical import ClassicalFuser
 from egcvmap_stream.keyexpr import state_key
+from egcvmap_stream.protocol import MessageKind
 from egcvmap_stream.services import ChildService
 from egcvmap_stream.tiles import TileFrame
 from egcvmap_stream.transport.queries import get_replies
@@ -77,7 +78,8 @@ def road_truth(tiles: list[str]) -> list[MapElement]:
 
 def latest_state(session, tile: str) -> TileUpdate:
     result = get_replies(session, state_key(tile), timeout_s=5.0)
-    updates = [codec.decode_tile_update(r.payload) for r in result.replies if r.kind == "tile_update"]
+    updates = [codec.decode_tile_update(r.payload) for r in result.replies
+               if r.kind == MessageKind.TILE_UPDATE]
     assert len(updates) == 1, (result.errors, len(result.replies))
     return updates[0]
 
