@@ -20,7 +20,7 @@ def test_message_kinds_are_the_wire_strings() -> None:
 
 def test_statuses_and_transient_reasons() -> None:
     assert [s.value for s in IngestStatus] == ["accepted", "duplicate", "rejected"]
-    assert TRANSIENT_REASONS == {"overloaded", "internal_error"}
+    assert {"overloaded", "internal_error"} == TRANSIENT_REASONS
 
 
 def test_an_enum_member_encodes_as_its_plain_string() -> None:
