@@ -2,7 +2,7 @@
 
 Prints, on a temporary directory of the disk given (default: the system's temp dir):
 
-* ``put_trip`` latency (one durable commit per trip, as an unbatched acknowledgement), p50/p90/max;
+* ``save`` of one new trip per commit (a window of 10, as an unbatched acknowledgement), p50/p90/max;
 * the high-water mark's share of it: recording one commit in ``state.sqlite3.hwm``
   (``pwrite`` + ``fdatasync``) alone, p50/p90/max;
 * ``save(snapshot)`` latency per accepted trip (window of 10, 4096 remembered keys);
@@ -29,6 +29,7 @@ from egcvmap_stream.domain import ElementClass, MapElement, TripBatch, TripKey
 from egcvmap_stream.store import TileStore
 from egcvmap_stream.tiles import TileFrame, quadkey_to_tile_xy, tile_of, tile_xy_to_quadkey
 from egcvmap_stream.updater import UpdaterConfig, WindowConfig
+from egcvmap_stream.updater.state import UpdaterState
 
 TILE = tile_of(11.5755, 48.1372)
 T0 = 1_767_225_600 * 1_000_000_000
@@ -43,6 +44,16 @@ def batch(tile: str, i: int, rng: np.random.Generator) -> TripBatch:
         pts = np.column_stack([np.linspace(-28, 28, 20), np.full(20, y)]) + rng.normal(0, 0.05, (20, 2))
         elements.append(MapElement(ElementClass.LANE_DIVIDER, frame.to_lonlat(pts), 0.9))
     return TripBatch(f"v{i % 40}", f"t{i:07d}", tile, T0 + i * 1_000_000_000, tuple(elements))
+
+
+def save_trip(store: TileStore, tile: str, window: list[TripBatch], seen: list[TripKey], new: TripBatch,
+              payload: bytes, now_ns: int) -> None:
+    """Admit ``new`` to a window of at most 10 trips (all remembered) and save the tile."""
+    window.append(new)
+    del window[:-10]
+    seen.append(new.key)
+    store.save(tile, UpdaterState(tile, tuple(window), tuple(seen)), now_ns,
+               payloads={new.key: (payload, now_ns)})
 
 
 def quantiles_ms(samples: list[float]) -> str:
@@ -60,18 +71,20 @@ def main() -> None:
     add_smoke_flag(parser, tiles=3, n=10, remembered=64)
     args = parse_args(parser)
     rng = np.random.default_rng(0)
-    payloads = [codec.encode_trip_batch(batch(TILE, i, rng)) for i in range(args.n)]
+    batches = [batch(TILE, i, rng) for i in range(args.n)]
+    payloads = [codec.encode_trip_batch(b) for b in batches]
     with tempfile.TemporaryDirectory(dir=args.dir) as tmp:
         root = Path(tmp)
         print(f"payload {len(payloads[0])} bytes; stores under {root}")
         with TileStore.in_dir(root / "put") as store:
             samples = []
+            window: list[TripBatch] = []
+            seen: list[TripKey] = []
             for i, payload in enumerate(payloads):
-                key = TripKey(f"v{i % 40}", f"t{i:07d}", TILE)
                 start = time.perf_counter()
-                store.put_trip(TILE, key, payload, T0 + i, T0 + i)
+                save_trip(store, TILE, window, seen, batches[i], payload, T0 + i)
                 samples.append(time.perf_counter() - start)
-            print(f"put_trip, one commit each (synchronous=FULL): {quantiles_ms(samples)}")
+            print(f"save of one new trip, one commit each (synchronous=FULL): {quantiles_ms(samples)}")
         with TileStore.in_dir(root / "mark") as store:
             mark = store._opened.mark
             samples = []
@@ -101,11 +114,12 @@ def main() -> None:
 
         for group in (1, 16, 256):
             with TileStore.in_dir(root / f"group{group}") as store:
+                window, seen = [], []
                 start = time.perf_counter()
                 for first in range(0, args.n, group):
                     with store.transaction():
                         for i in range(first, min(first + group, args.n)):
-                            store.put_trip(TILE, TripKey("v", f"t{i}", TILE), payloads[i], T0 + i, T0 + i)
+                            save_trip(store, TILE, window, seen, batches[i], payloads[i], T0 + i)
                 elapsed = time.perf_counter() - start
             print(f"group commit of {group:3d}: {args.n / elapsed:8.0f} trips/s")
 
@@ -113,11 +127,10 @@ def main() -> None:
         with TileStore.in_dir(root / "big") as store, store.transaction():
             for t in range(args.tiles):
                 tile = tile_xy_to_quadkey(x + t, y)
-                for i in range(10):
-                    store.put_trip(tile, TripKey("v", f"w{i}", tile), payloads[i], T0 + i, T0 + i)
-                for i in range(1000):
-                    store.put_trip(tile, TripKey("v", f"s{i}", tile), b"", T0, T0)
-                store.evict_trips(tile, [TripKey("v", f"s{i}", tile) for i in range(1000)])
+                trips = tuple(TripBatch("v", f"w{i}", tile, T0 + i, ()) for i in range(10))
+                seen = (*(TripKey("v", f"s{i}", tile) for i in range(1000)), *(b.key for b in trips))
+                store.save(tile, UpdaterState(tile, trips, seen), T0,
+                           payloads={b.key: (payloads[i], T0 + i) for i, b in enumerate(trips)})
         size_mb = (root / "big" / "state.sqlite3").stat().st_size / 1e6
         for full in (True, False):
             start = time.perf_counter()

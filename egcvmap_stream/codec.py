@@ -8,12 +8,12 @@ unique element ids, version order, integers for times); any bad input raises
 Unknown fields are ignored (forward compatibility). Encoders check the domain values
 they are given, so they never emit a message that the decoders reject.
 
-Each message has one fast path and one general path. Trip batches, decoded for every
-trip a worker receives, first try ``trip_scan``, which reads plainly valid ones straight
-from the bytes; tile updates and diffs are vectorised (``limits.elements_fast``: all
-points of a message converted and range-checked in one numpy pass, after unpacking).
-When the fast path finds anything unusual, the unpacked message is walked value by
-value, which yields the exact error (or accepts, e.g. integers).
+General decoding unpacks the message and checks it field by field, its element lists
+vectorised (``limits.elements_fast``: all points converted and range-checked in one
+numpy pass; only when that pass finds anything unusual are the points walked one by
+one, which yields the exact error or accepts, e.g. integers). Trip batches, decoded for
+every trip a worker receives, have one fast path before it: ``trip_scan`` reads plainly
+valid ones straight from the bytes.
 """
 
 from __future__ import annotations
@@ -60,8 +60,8 @@ from egcvmap_stream.limits import (
     UNPACK_MAX_MAP_LEN,
     UNPACK_MAX_STR_LEN,
     check_counter,
+    check_elements,
     check_id_list,
-    check_map_elements,
     check_score,
     check_string,
     check_text,
@@ -213,7 +213,7 @@ def decode_tile_update(payload: bytes) -> TileUpdate:
     fuser = check_string(require(m, "fuser"), "fuser", FUSER_RE, "a fuser name")
     model_id = check_string(require(m, "model_id"), "model_id", MODEL_ID_RE, "a model id")
     content_hash = _content_hash(require(m, "content_hash"))
-    elements = check_map_elements(m, "elements")
+    elements = check_elements(m, "elements", map_element=True)
     check_unique_ids([("elements", ids_of(elements))])
     return TileUpdate(tile, version, parent_version, created_at_ns, trip_ids, fuser, model_id,
                       content_hash, elements, _lease_epoch(m))
@@ -227,10 +227,10 @@ def decode_tile_diff(payload: bytes) -> TileDiff:
     if to_version <= from_version:
         raise InvalidMessage("to_version", f"{to_version} is not above from_version {from_version}")
     created_at_ns = check_counter(require(m, "created_at_ns"), "created_at_ns")
-    added = check_map_elements(m, "added")
+    added = check_elements(m, "added", map_element=True)
     removed = check_id_list(require(m, "removed"), "removed", ELEMENT_ID_RE, MAX_ELEMENTS,
                             "an element id")
-    modified = check_map_elements(m, "modified")
+    modified = check_elements(m, "modified", map_element=True)
     check_unique_ids([("added", ids_of(added)), ("modified", ids_of(modified)), ("removed", removed)])
     content_hash = _content_hash(require(m, "content_hash"))
     trip_ids = check_id_list(require(m, "trip_ids"), "trip_ids", ID_RE, MAX_TRIP_IDS, "an id")

@@ -6,13 +6,13 @@ The checks work on values as the codec's msgpack unpacker returns them (arrays a
 tuples) and raise ``InvalidMessage`` naming the field path; element lists come out as
 domain ``MapElement`` values. Edge module, used by ``egcvmap_stream.codec``.
 
-Element lists of tile updates and diffs are checked twice over when needed:
-``elements_fast`` takes all elements of a message in a few C-level passes and one numpy
-pass over every coordinate, and gives up (None) at anything unusual; ``element_slow``
-then walks each element and produces the exact error, or accepts what the fast pass
-could not (integer coordinates, say). The slow path is the reference; tests check the
-two agree. Trip batches have their own fast path (``trip_scan``, on the bytes); what it
-does not take is walked here.
+Element lists are checked twice over when needed: ``elements_fast`` takes all elements
+of a message in a few C-level passes and one numpy pass over every coordinate, and
+gives up (None) at anything unusual; ``element_slow`` then walks each element and
+produces the exact error, or accepts what the fast pass could not (integer
+coordinates, say). The slow path is the reference; tests check the two agree. This is
+the general decoder of every message, trip batches included (what ``trip_scan`` does
+not take from the bytes).
 """
 
 from __future__ import annotations
@@ -371,17 +371,19 @@ def element_slow(item: object, path: str, map_element: bool) -> MapElement:
     return new_element(cls, points, score, element_id, support)
 
 
-def elements_fast(items: tuple[Any, ...]) -> list[MapElement] | None:
-    """All map elements (of a tile update or diff) in one vectorised pass, or None when
-    anything needs a closer look."""
+def elements_fast(items: tuple[Any, ...], map_element: bool) -> list[MapElement] | None:
+    """All elements in one vectorised pass, or None when anything needs a closer look."""
     try:
         classes: list[Any] = list(map(_class_of, map(_dict_get, items, repeat("cls"))))
         point_lists = list(map(_dict_get, items, repeat("points")))
         scores = list(map(_dict_get, items, repeat("score")))
-        ids = list(map(_dict_get, items, repeat("id")))
-        supports = list(map(_dict_get, items, repeat("support")))
-        if None in list(map(ELEMENT_ID_RE.fullmatch, ids)):
-            return None
+        if map_element:
+            ids: Any = list(map(_dict_get, items, repeat("id")))
+            supports: Any = list(map(_dict_get, items, repeat("support")))
+            if None in list(map(ELEMENT_ID_RE.fullmatch, ids)):
+                return None
+        else:
+            ids = supports = repeat(None)
     except (TypeError, KeyError):  # an item not a map, an unknown class, an id not a string
         return None
     if set(map(type, point_lists)) != {tuple}:
@@ -389,11 +391,15 @@ def elements_fast(items: tuple[Any, ...]) -> list[MapElement] | None:
     counts = list(map(len, point_lists))
     if min(counts) < 2 or max(counts) > MAX_POINTS:
         return None
-    if not set(map(type, scores)) <= {float, int} or set(map(type, supports)) != {int}:
+    score_types = set(map(type, scores))
+    if map_element:
+        if not score_types <= {float, int} or set(map(type, supports)) != {int}:
+            return None
+        if min(supports) < 0 or max(supports) > MAX_INT64:
+            return None
+    elif not score_types <= {float, int, type(None)}:
         return None
-    if min(supports) < 0 or max(supports) > MAX_INT64:
-        return None
-    if not all(0.0 <= s <= 1.0 for s in scores):
+    if not all(0.0 <= s <= 1.0 for s in scores if s is not None):
         return None
     coords = coords_fast(point_lists)
     if coords is None:
@@ -411,25 +417,27 @@ def elements_fast(items: tuple[Any, ...]) -> list[MapElement] | None:
         if (p0 == p1 or p2 in (p0, p1)) and not has_three_distinct(pts, n):
             return None
     views = list(map(coords.__getitem__, map(slice, starts, ends)))
-    return new_elements(classes, views, list(map(float, scores)), ids, supports)
+    if type(None) in score_types:
+        floats: list[float | None] = [None if s is None else float(s) for s in scores]
+    else:
+        floats = list(map(float, scores))
+    return new_elements(classes, views, floats, ids, supports)
 
 
-def check_map_elements(message: dict[str, Any], key: str) -> tuple[MapElement, ...]:
-    """The map elements under ``key`` of a tile update or diff: the vectorised pass, else the walk."""
+def check_elements(message: dict[str, Any], key: str, map_element: bool) -> tuple[MapElement, ...]:
+    """The element list under ``key`` of any message: the vectorised pass, else the walk."""
     items = check_array(require(message, key), key, MAX_ELEMENTS)
     if not items:
         return ()
-    fast = elements_fast(items)
+    fast = elements_fast(items, map_element)
     if fast is not None:
         return tuple(fast)
-    return tuple(element_slow(item, f"{key}[{i}]", True) for i, item in enumerate(items))
+    return tuple(element_slow(item, f"{key}[{i}]", map_element) for i, item in enumerate(items))
 
 
 def check_trip_elements(message: dict[str, Any]) -> tuple[tuple[MapElement, ...], FloatArray | None]:
-    """A trip batch's elements and coverage (None when absent), walked one by one: the
-    general path behind ``trip_scan``, which takes every plainly valid batch itself."""
-    items = check_array(require(message, "elements"), "elements", MAX_ELEMENTS)
-    elements = tuple(element_slow(item, f"elements[{i}]", False) for i, item in enumerate(items))
+    """A trip batch's elements and coverage (None when absent), as every message's elements."""
+    elements = check_elements(message, "elements", map_element=False)
     raw_coverage = message.get("coverage")
     coverage = None if raw_coverage is None else check_points(
         raw_coverage, "coverage", closed=True, max_points=MAX_COVERAGE_POINTS)

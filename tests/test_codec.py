@@ -372,10 +372,9 @@ def test_whatever_the_schema_rejects_the_codec_rejects(case: tuple[str, Any]) ->
 
 
 @settings(max_examples=200)
-@given(st.lists(elements(True), min_size=1, max_size=5), st.data())
+@given(st.lists(elements(False), min_size=1, max_size=5), st.data())
 def test_fast_and_exact_element_paths_agree(els: list[MapElement], data: st.DataObject) -> None:
-    doc = [{"id": e.element_id, "cls": e.cls.value, "points": e.points.tolist(), "score": e.score,
-            "support": e.support} for e in els]
+    doc = msgpack.unpackb(codec.encode_trip_batch(TripBatch("v", "t", TILE, 0, tuple(els))))["elements"]
     i = data.draw(st.integers(0, len(doc) - 1))
     j = data.draw(st.integers(0, len(doc[i]["points"]) - 1))
     doc[i]["points"][j] = data.draw(
@@ -397,9 +396,9 @@ def test_fast_and_exact_element_paths_agree(els: list[MapElement], data: st.Data
         )
     )
     items = msgpack.unpackb(msgpack.packb(doc), use_list=False)
-    fast = limits.elements_fast(items)
+    fast = limits.elements_fast(items, False)
     try:
-        exact = [limits.element_slow(item, f"elements[{k}]", True) for k, item in enumerate(items)]
+        exact = [limits.element_slow(item, f"elements[{k}]", False) for k, item in enumerate(items)]
     except InvalidMessage:
         assert fast is None
         return

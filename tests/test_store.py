@@ -13,6 +13,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 from postgres_cluster import StoreOpener
+from store_writes import TileWindow
 from updater_scenes import SECOND, MedianFuser, TripMaker, ground_truth, tile_at
 
 from egcvmap_stream import codec
@@ -36,13 +37,17 @@ def batches(n: int, seed: int = 0) -> list:
     return [maker.batch(truth, T0 + i * SECOND) for i in range(n)]
 
 
-def test_put_trip_round_trips_payloads_bit_exact_and_refuses_duplicates(open_store: StoreOpener) -> None:
+def test_saved_payloads_round_trip_bit_exact_and_are_written_once(open_store: StoreOpener) -> None:
     batch = batches(1)[0]
     payload = codec.encode_trip_batch(batch)
+    updater = CONFIG.build(TILE)
     with open_store() as store:
         assert store.created
-        assert store.put_trip(TILE, batch.key, payload, batch.captured_at_ns, T0 + 5)
-        assert not store.put_trip(TILE, batch.key, payload, batch.captured_at_ns, T0 + 6)
+        assert updater.on_batch(batch, T0 + 5).accepted
+        store.save(TILE, updater.snapshot(), T0 + 5, payloads={batch.key: (payload, T0 + 5)})
+        assert not updater.on_batch(batch, T0 + 6).accepted  # a resend
+        # A trip already stored keeps the bytes and receive time it was first saved with.
+        store.save(TILE, updater.snapshot(), T0 + 6, payloads={batch.key: (b"resent", T0 + 6)})
         store_id = store.store_id
     with open_store() as store:
         assert not store.created and store.store_id == store_id
@@ -59,19 +64,23 @@ def test_put_trip_round_trips_payloads_bit_exact_and_refuses_duplicates(open_sto
 
 
 def test_a_trip_evicted_from_the_window_stays_a_duplicate_until_forgotten(open_store: StoreOpener) -> None:
-    with open_store(seen_capacity=3) as store:
-        keys = [TripKey("v", f"t{i}", TILE) for i in range(4)]
-        for i, key in enumerate(keys[:2]):
-            assert store.put_trip(TILE, key, b"x", T0 + i, T0 + i)
-        assert store.evict_trips(TILE, [keys[0]]) == 1
-        assert not store.put_trip(TILE, keys[0], b"x", T0, T0)
-        for i, key in enumerate(keys[2:], start=2):
-            assert store.put_trip(TILE, key, b"x", T0 + i, T0 + i)
+    config = UpdaterConfig(window=WindowConfig(max_trips=2, seen_capacity=3))
+    stream = batches(4, seed=5)
+    keys = [b.key for b in stream]
+    now = T0 + 10 * SECOND
+    updater = config.build(TILE)
+    with open_store() as store:
+        for batch in stream:
+            assert updater.on_batch(batch, now).accepted
+            store.save(TILE, updater.snapshot(), now)
         stored = store.load_tile(TILE)
         assert stored is not None
-        assert stored.seen == tuple(keys[1:])  # capacity 3: the oldest is forgotten
-        assert [t.key for t in stored.trips] == keys[1:]
-        assert store.put_trip(TILE, keys[0], b"x", T0, T0)  # forgotten: new again
+        assert stored.seen == tuple(keys[1:])  # the window's seen_capacity 3: the oldest is forgotten
+        assert [t.key for t in stored.trips] == keys[2:]  # max_trips 2: the oldest two evicted
+    with open_store() as store:
+        resumed = config.build(TILE, resume=store.load(TILE))
+        assert resumed.on_batch(stream[1], now).reason == "duplicate_trip"  # evicted, still remembered
+        assert resumed.on_batch(stream[0], now).reason == "stale_trip"  # forgotten: judged anew
 
 
 def test_a_second_worker_on_the_same_state_is_refused(tmp_path: Path) -> None:
@@ -176,8 +185,6 @@ def test_versions_are_never_reused(open_store: StoreOpener) -> None:
         assert pubs
         latest = updater.snapshot().latest
         assert latest is not None
-        with pytest.raises(StateError, match="not above the stored version"):
-            store.save_publication(TILE, latest)
         stale = updater.snapshot()
     with open_store() as store:
         restored = CONFIG.build(TILE, resume=store.load(TILE))
@@ -203,15 +210,15 @@ def test_a_transaction_groups_writes_and_rolls_back_together(open_store: StoreOp
     keys = [TripKey("v", f"t{i}", TILE) for i in range(3)]
     with open_store() as store:
         with pytest.raises(RuntimeError), store.transaction():
-            store.put_trip(TILE, keys[0], b"a", T0, T0)
+            TileWindow(TILE).add(store, keys[0], b"a", T0, T0)
             raise RuntimeError("crash before commit")
         assert store.load_tile(TILE) is None
+        window = TileWindow(TILE)
         with store.transaction():
-            for key in keys:
-                assert store.put_trip(TILE, key, b"a", T0, T0)
-            assert not store.put_trip(TILE, keys[0], b"a", T0, T0)
+            for i, key in enumerate(keys):
+                window.add(store, key, b"a", T0 + i, T0 + i)
         stored = store.load_tile(TILE)
-        assert stored is not None and len(stored.trips) == 3
+        assert stored is not None and [t.key for t in stored.trips] == keys and stored.seen == tuple(keys)
 
 
 def test_a_closed_store_refuses_use(open_store: StoreOpener) -> None:
@@ -232,8 +239,10 @@ def test_remembered_keys_follow_every_snapshot_exactly(open_store: StoreOpener) 
             batch = stream[int(rng.integers(0, len(stream)))]  # repeats are duplicates
             updater.on_batch(batch, T0 + step)
             store.save(TILE, updater.snapshot(), T0 + step)
-            if step % 7 == 0:  # a put outside the snapshot path, then back to snapshots
-                store.put_trip(TILE, TripKey("other", f"x{step}", TILE), b"x", T0, T0)
+            if step % 7 == 0:  # another snapshot saved and rolled back, then the updater's again
+                with pytest.raises(RuntimeError), store.transaction():
+                    store.save(TILE, replace(updater.snapshot(), seen=()), T0 + step)
+                    raise RuntimeError("crash before commit")
                 store.save(TILE, updater.snapshot(), T0 + step)
             stored = store.load_tile(TILE)
             assert stored is not None and stored.seen == updater.snapshot().seen

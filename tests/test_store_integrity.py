@@ -11,6 +11,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from store_writes import TileWindow
 
 from egcvmap_stream.domain import TripKey
 from egcvmap_stream.errors import StateError
@@ -25,9 +26,10 @@ def payload(i: int) -> bytes:
 
 
 def filled_state(state_dir: Path, n: int = 40) -> Path:
+    window = TileWindow(TILE)
     with TileStore.in_dir(state_dir) as store, store.transaction():
         for i in range(n):
-            store.put_trip(TILE, TripKey("veh", f"t{i}", TILE), payload(i), i, i)
+            window.add(store, TripKey("veh", f"t{i}", TILE), payload(i), i, i)
     path = state_dir / STATE_FILE
     assert not path.with_name(STATE_FILE + "-wal").exists() or \
         path.with_name(STATE_FILE + "-wal").stat().st_size == 0
@@ -139,12 +141,14 @@ import sys
 from egcvmap_stream.domain import TripKey
 from egcvmap_stream.store import TileStore
 sys.path.insert(0, sys.argv[3])
+from store_writes import TileWindow
 from test_store_integrity import TILE, payload
 store = TileStore.open(sys.argv[1])
+window = TileWindow.loaded(store, TILE)
 i = int(sys.argv[2])
 while True:
-    if store.put_trip(TILE, TripKey("veh", f"t{i}", TILE), payload(i), i, i):
-        print(i, flush=True)
+    window.add(store, TripKey("veh", f"t{i}", TILE), payload(i), i, i)
+    print(i, flush=True)
     i += 1
 """
 

@@ -12,6 +12,7 @@ from contextlib import contextmanager
 
 import psycopg
 import pytest
+from store_writes import TileWindow
 
 from egcvmap_stream.domain import TripKey
 from egcvmap_stream.store.lease import LeaseHeld, LeaseLost, ShardLeases
@@ -49,18 +50,21 @@ def test_a_commit_from_a_superseded_epoch_is_refused_and_writes_nothing(postgres
     old.acquire(wait_s=0.0)
     stale = PostgresTileStore(postgres_dsn, shards=[SHARD], fence=old)
     try:
-        assert stale.put_trip(TILE, TripKey("v", "before", TILE), b"a", T0, T0)
+        window = TileWindow(TILE)
+        window.add(stale, TripKey("v", "before", TILE), b"a", T0, T0)
         _expire(postgres_dsn, SHARD)
         assert new.acquire(wait_s=1.0, poll_s=0.05) == {SHARD: 2}
         with pytest.raises(LeaseLost, match="epoch 1 is superseded"):
-            stale.put_trip(TILE, TripKey("v", "after", TILE), b"b", T0, T0)
+            window.add(stale, TripKey("v", "after", TILE), b"b", T0, T0)
         assert old.lost.is_set() and not old.valid()
         with pytest.raises(LeaseLost):  # known lost: refused before reaching the server
-            stale.put_trip(TILE, TripKey("v", "later", TILE), b"c", T0, T0)
+            window.add(stale, TripKey("v", "later", TILE), b"c", T0, T0)
         with PostgresTileStore(postgres_dsn, shards=[SHARD], fence=new) as current:
             stored = current.load_tile(TILE)
             assert stored is not None and [t.key.trip_id for t in stored.trips] == ["before"]
-            assert current.put_trip(TILE, TripKey("v", "after", TILE), b"b", T0, T0)
+            TileWindow.loaded(current, TILE).add(current, TripKey("v", "after", TILE), b"b", T0, T0)
+            stored = current.load_tile(TILE)
+            assert stored is not None and sorted(t.key.trip_id for t in stored.trips) == ["after", "before"]
         assert not old.renew()  # the renewal finds the newer epoch too
     finally:
         stale.close()

@@ -1,9 +1,10 @@
 """The PostgreSQL store against the SQLite store as oracle: the same writes leave the same tiles.
 
 The PostgreSQL store stages a transaction's writes and sends their net effect (the last
-row per key, inserts that a later delete cancels dropped); random sequences of every
-write, grouped into random transactions, some rolled back, must leave exactly what the
-SQLite store (which writes each statement as it comes) holds.
+row per key, inserts that a later delete cancels dropped); random sequences of saves
+(trips admitted, evicted, forgotten), grouped into random transactions, some rolled back,
+must leave exactly what the SQLite store (which writes each statement as it comes) holds,
+and what the writes meant to leave.
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from store_writes import TileWindow
 from updater_scenes import SECOND, tile_at
 
 from egcvmap_stream.domain import TripKey
@@ -28,41 +30,60 @@ class Aborted(Exception):
     pass
 
 
-def _apply(store: TileStore, rng: np.random.Generator, steps: int) -> None:
-    """``steps`` random writes in random transactions; the same ``rng`` seed gives the same writes."""
+#: Remembered keys per tile: beyond it, the oldest is forgotten (as an updater's window does).
+_SEEN = 9
+
+
+def _apply(store: TileStore, rng: np.random.Generator, steps: int) -> dict[str, TileWindow]:
+    """``steps`` random saves in random transactions; the same ``rng`` seed gives the same saves.
+
+    Returns each tile's committed window and remembered keys.
+    """
+    committed = {tile: TileWindow(tile) for tile in TILES}
     step = 0
     while step < steps:
         size = int(rng.integers(1, 12))
         abort = rng.random() < 0.2
+        windows = {tile: TileWindow(tile, list(w.window), list(w.seen)) for tile, w in committed.items()}
         try:
             with store.transaction():
                 for _ in range(size):
-                    tile = TILES[int(rng.integers(0, len(TILES)))]
-                    key = TripKey(f"v{int(rng.integers(0, 3))}", f"t{int(rng.integers(0, 25))}", tile)
-                    if rng.random() < 0.7:
-                        store.put_trip(tile, key, bytes(rng.integers(0, 256, 8, dtype=np.uint8)), T0 + step,
-                                       T0 + step)
+                    window = windows[TILES[int(rng.integers(0, len(TILES)))]]
+                    key = TripKey(f"v{int(rng.integers(0, 3))}", f"t{int(rng.integers(0, 25))}", window.tile)
+                    known = key in window.seen or any(b.key == key for b in window.window)
+                    if rng.random() < 0.7 and not known:
+                        window.add(store, key, bytes(rng.integers(0, 256, 8, dtype=np.uint8)), T0 + step,
+                                   T0 + step)
+                    elif len(window.seen) > _SEEN:
+                        del window.seen[0]
+                        store.save(window.tile, window.snapshot(), T0 + step)
                     else:
-                        store.evict_trips(tile, [key])
+                        window.evict(store, key, T0 + step)
                     step += 1
                 if abort:
                     raise Aborted
+            committed = windows
         except Aborted:
             pass
+    return committed
 
 
 @pytest.mark.parametrize("seed", range(4))
 def test_random_writes_leave_the_same_tiles_as_in_sqlite(postgres_dsn: str, tmp_path: Path,
                                                          seed: int) -> None:
-    with TileStore.in_dir(tmp_path, seen_capacity=9) as oracle, \
-            PostgresTileStore(postgres_dsn, seen_capacity=9) as store:
-        _apply(oracle, np.random.default_rng(seed), 160)
+    with TileStore.in_dir(tmp_path) as oracle, PostgresTileStore(postgres_dsn) as store:
+        meant = _apply(oracle, np.random.default_rng(seed), 160)
         _apply(store, np.random.default_rng(seed), 160)
         assert store.tiles() == oracle.tiles() == sorted(TILES)
         expected = {tile: oracle.load_tile(tile) for tile in TILES}
         for tile in TILES:
             assert store.load_tile(tile) == expected[tile], tile
-    with PostgresTileStore(postgres_dsn, seen_capacity=9) as reopened:  # committed, not only cached
+    for tile in TILES:
+        stored = expected[tile]
+        assert stored is not None
+        assert {t.key for t in stored.trips} == {b.key for b in meant[tile].window}
+        assert stored.seen == tuple(meant[tile].seen)
+    with PostgresTileStore(postgres_dsn) as reopened:  # committed, not only cached
         for tile in TILES:
             assert reopened.load_tile(tile) == expected[tile], tile
 
@@ -71,7 +92,7 @@ def test_a_damaged_row_or_a_foreign_database_is_refused(postgres_dsn: str) -> No
     import psycopg
 
     with PostgresTileStore(postgres_dsn) as store:
-        store.put_trip(TILES[0], TripKey("v", "t", TILES[0]), b"payload", T0, T0)
+        TileWindow(TILES[0]).add(store, TripKey("v", "t", TILES[0]), b"payload", T0, T0)
     with psycopg.connect(postgres_dsn, autocommit=True) as connection:
         connection.execute("UPDATE trips SET payload = 'payloaD'::bytea")
     with pytest.raises(StateError, match=r"checksum mismatch in trip v/t of tile"):

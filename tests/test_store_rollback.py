@@ -21,6 +21,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import pytest
+from store_writes import TileWindow
 
 from egcvmap_stream.domain import TripKey
 from egcvmap_stream.errors import StateError
@@ -37,19 +38,22 @@ _WRITER = """
 import sys
 from egcvmap_stream.domain import TripKey
 from egcvmap_stream.store import TileStore
+sys.path.insert(0, sys.argv[4])
+from store_writes import TileWindow
 store = TileStore.open(sys.argv[1])
+window = TileWindow.loaded(store, sys.argv[3])
 i = int(sys.argv[2])
 while True:
-    if store.put_trip(sys.argv[3], TripKey("veh", f"t{i}", sys.argv[3]), bytes([i % 251]) * 3000, i, i):
-        print(i, flush=True)
+    window.add(store, TripKey("veh", f"t{i}", sys.argv[3]), bytes([i % 251]) * 3000, i, i)
+    print(i, flush=True)
     i += 1
 """
 
 
 def killed_writer(state_dir: Path, start: int, acknowledged: int) -> list[int]:
     """Run a writer until ``acknowledged`` trips are committed, SIGKILL it; the trips' numbers."""
-    child = subprocess.Popen([sys.executable, "-c", _WRITER, str(state_dir / STATE_FILE), str(start), TILE],
-                             stdout=subprocess.PIPE, text=True)
+    child = subprocess.Popen([sys.executable, "-c", _WRITER, str(state_dir / STATE_FILE), str(start), TILE,
+                              str(Path(__file__).parent)], stdout=subprocess.PIPE, text=True)
     assert child.stdout is not None
     got: list[int] = []
     while len(got) < acknowledged:
@@ -128,7 +132,7 @@ def _another_store(state: Path, older: Path) -> None:
     _database_deleted(state, older)
     other = state.parent / "other"
     with TileStore.in_dir(other) as store:
-        store.put_trip(TILE, TripKey("veh", "x", TILE), b"x", 0, 0)
+        TileWindow(TILE).add(store, TripKey("veh", "x", TILE), b"x", 0, 0)
     shutil.copy(other / STATE_FILE, state / STATE_FILE)
 
 
@@ -195,19 +199,20 @@ def test_reset_moves_the_mark_aside_with_the_state(crashed: Crashed, tmp_path: P
 
 
 def test_every_commit_is_counted_in_the_mark(tmp_path: Path) -> None:
+    window = TileWindow(TILE)
     with TileStore.in_dir(tmp_path) as store:
         for i in range(5):
-            store.put_trip(TILE, TripKey("veh", f"t{i}", TILE), b"p", i, i)
+            window.add(store, TripKey("veh", f"t{i}", TILE), b"p", i, i)
         with store.transaction():  # a group commit is one commit
             for i in range(5, 9):
-                store.put_trip(TILE, TripKey("veh", f"t{i}", TILE), b"p", i, i)
+                window.add(store, TripKey("veh", f"t{i}", TILE), b"p", i, i)
         mark = read_mark(mark_path(tmp_path / STATE_FILE))
         assert mark is not None and mark.commit_seq == 6 and mark.store_id == store.store_id
 
 
 def test_a_state_written_before_commits_were_counted_opens_and_starts_counting(tmp_path: Path) -> None:
     with TileStore.in_dir(tmp_path) as store:
-        store.put_trip(TILE, TripKey("veh", "t0", TILE), b"p", 0, 0)
+        TileWindow(TILE).add(store, TripKey("veh", "t0", TILE), b"p", 0, 0)
     with sqlite3.connect(tmp_path / STATE_FILE) as db:
         db.execute("DELETE FROM meta WHERE key = 'commit_seq'")
     mark_path(tmp_path / STATE_FILE).unlink()

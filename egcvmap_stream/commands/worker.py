@@ -199,7 +199,6 @@ def run(args: argparse.Namespace) -> int:
         try:
             store = TileStore.in_dir(args.state_dir, reset=args.reset_state,
                                      accept_rollback=args.accept_state_rollback,
-                                     seen_capacity=updater_config.window.seen_capacity,
                                      max_diffs=config.history_diffs, restorable=True,
                                      lock_timeout_s=float("inf") if args.standby else 0.0)
         except StateLocked as exc:
@@ -343,7 +342,6 @@ def _open_postgres(args: argparse.Namespace, config: WorkerConfig, updater_confi
         # Without --standby, wait out one lease: the holder may be this worker's own dead predecessor.
         epochs = leases.acquire(float("inf") if standby else 2 * args.lease_timeout, stop=stop)
         store = PostgresTileStore(args.store, shards=config.regions, fence=leases,
-                                  seen_capacity=updater_config.window.seen_capacity,
                                   max_diffs=config.history_diffs, restorable=True)
     except StateError as exc:
         if leases is not None:

@@ -1,7 +1,7 @@
 """Durable worker state: one SQLite database per state directory (edge).
 
 ``TileStore.in_dir(state_dir, reset=False)`` opens ``<state_dir>/state.sqlite3``;
-``store.put_trip``/``store.save`` persist what a worker acknowledges, ``store.load(tile)``
+``store.save(tile, snapshot, now_ns)`` persists what a worker acknowledges, ``store.load(tile)``
 gives the ``UpdaterState`` a restarted ``TileUpdater`` resumes from.
 """
 

@@ -59,9 +59,9 @@ class PostgresTileStore(TileStore):
     """A worker's durable tile state on a PostgreSQL server: ``PostgresTileStore(dsn, shards, fence)``."""
 
     def __init__(self, dsn: str, shards: Sequence[str] = (), fence: Fence | None = None,
-                 seen_capacity: int = 4096, max_diffs: int = 32, restorable: bool = False) -> None:
+                 max_diffs: int = 32, restorable: bool = False) -> None:
         # Deliberately not TileStore.__init__: that one opens a SQLite file.
-        self._init_state(seen_capacity, max_diffs, restorable)
+        self._init_state(max_diffs, restorable)
         self.dsn = dsn
         self.where = postgres_database.display_dsn(dsn)
         self.shards = tuple(shards)
@@ -71,7 +71,6 @@ class PostgresTileStore(TileStore):
         # save needs no reads: it is the only writer of its tiles (the lease makes it so).
         self._window: dict[str, set[TripKey]] = {}
         self._versions: dict[str, int] = {}
-        self._known_tiles: set[str] = set()
         self._pipeline: contextlib.ExitStack | None = None
         self._staged = StagedWrites()
         opened = postgres_database.open_database(dsn)
@@ -161,7 +160,6 @@ class PostgresTileStore(TileStore):
         self._seen_order.clear()
         self._window.clear()
         self._versions.clear()
-        self._known_tiles.clear()
 
     def _check_fence(self) -> None:
         if self._fence is None:
@@ -179,14 +177,12 @@ class PostgresTileStore(TileStore):
 
     # -- writes and reads (the SQL; the rules are TileStore's) --------------------------------
 
-    def evict_trips(self, tile: str, keys: Iterable[TripKey]) -> int:
-        with self.transaction():
-            window = self._window_keys(tile)
-            gone = [k for k in keys if k in window]
-            window.difference_update(gone)
-            for key in gone:
-                self._staged.delete_trip(tile, key)
-            return len(gone)
+    def _evict_trips(self, tile: str, keys: Iterable[TripKey]) -> None:
+        window = self._window_keys(tile)
+        gone = [k for k in keys if k in window]
+        window.difference_update(gone)
+        for key in gone:
+            self._staged.delete_trip(tile, key)
 
     def tiles(self) -> list[str]:
         with self._lock:
@@ -230,9 +226,6 @@ class PostgresTileStore(TileStore):
         except psycopg.Error as exc:
             raise StateError(f"state store {self.where}: {exc}") from exc
 
-    def _has_trip(self, tile: str, key: TripKey) -> bool:
-        return key in self._window_keys(tile)
-
     def _window_keys(self, tile: str) -> set[TripKey]:
         keys = self._window.get(tile)
         if keys is None:
@@ -241,18 +234,11 @@ class PostgresTileStore(TileStore):
             self._window[tile] = keys
         return keys
 
-    def _ensure_tile(self, tile: str, now_ns: int) -> None:
-        if tile not in self._known_tiles:
-            if not self._read("SELECT 1 FROM tiles WHERE tile = %s", (tile,)):
-                self._write_tile(tile, Pending(), 1, UpdaterCounters(), now_ns)
-            self._known_tiles.add(tile)
-
     def _write_tile(self, tile: str, pending: Pending, next_request_id: int, counters: UpdaterCounters,
                     now_ns: int) -> None:
         p, c = encode_pending(pending), encode_counters(counters)
         self._staged.upsert_tile(tile, (tile, next_request_id, p, c, now_ns,
                                         checksum_of(tile, next_request_id, p, c, now_ns)))
-        self._known_tiles.add(tile)
 
     def _insert_trip(self, tile: str, trip: StoredTrip) -> None:
         k = trip.key

@@ -6,15 +6,15 @@ Per tile it keeps:
   (decoded again with the wire codec at restore, so the restored window is bit-exact),
   its key fields, ``captured_at_ns`` and ``received_at_ns``;
 * ``seen``: the remembered accepted trip keys, with their age order, for idempotency
-  across restarts (at most ``seen_capacity`` per tile, oldest forgotten first: the
-  updater's rule);
+  across restarts: exactly the updater's (its ``WindowConfig.seen_capacity`` bounds them);
 * ``publications``: the latest published version in tile-local metres (exact floats, so
   the restored content hash matches) and, when given, its wire ``tile_update`` payload;
 * ``diffs``: the last ``max_diffs`` wire diffs leading to it, for ``state?since=`` resyncs;
 * ``tiles``: the pending trigger state, the next fusion request id, the counters.
 
-Every write is one transaction, committed (``synchronous=FULL``: fsynced) before the
-method returns; ``transaction()`` groups several writes into one commit. Each commit
+There is one write, ``save(tile, snapshot, now_ns)``: the stored tile becomes the
+updater's snapshot. Every write is one transaction, committed (``synchronous=FULL``:
+fsynced) before the method returns; ``transaction()`` groups several into one commit. Each commit
 counts itself (``meta.commit_seq``) and is recorded in the high-water mark beside the
 database before the method returns, so a later start can tell a database that lost
 commits (``store.high_water``). Every row has a
@@ -57,10 +57,10 @@ class TileStore(StoredRows):
     ``load(tile)`` and ``save(tile, snapshot, now_ns)``.
     """
 
-    def __init__(self, path: str | Path, reset: bool = False, seen_capacity: int = 4096,
-                 max_diffs: int = 32, lock_timeout_s: float = 0.0, full_check: bool = True,
-                 restorable: bool = False, accept_rollback: bool = False) -> None:
-        self._init_state(seen_capacity, max_diffs, restorable)
+    def __init__(self, path: str | Path, reset: bool = False, max_diffs: int = 32,
+                 lock_timeout_s: float = 0.0, full_check: bool = True, restorable: bool = False,
+                 accept_rollback: bool = False) -> None:
+        self._init_state(max_diffs, restorable)
         self.path = Path(path)
         opened = database.open_database(self.path, reset=reset, lock_timeout_s=lock_timeout_s,
                                         full_check=full_check, accept_rollback=accept_rollback)
@@ -81,11 +81,10 @@ class TileStore(StoredRows):
             self.store_id, self.created = opened.store_id, True
         log.info("tile state %s (store %s): %d tiles", self.path, self.store_id, len(self.tiles()))
 
-    def _init_state(self, seen_capacity: int, max_diffs: int, restorable: bool) -> None:
+    def _init_state(self, max_diffs: int, restorable: bool) -> None:
         """The options and in-memory state of either store, before its database is opened."""
-        if seen_capacity < 1 or max_diffs < 0:
-            raise ValueError("seen_capacity must be >= 1 and max_diffs >= 0")
-        self.seen_capacity = seen_capacity
+        if max_diffs < 0:
+            raise ValueError("max_diffs must be >= 0")
         self.max_diffs = max_diffs
         self.restorable = restorable
         self._lock = threading.RLock()
@@ -160,46 +159,6 @@ class TileStore(StoredRows):
 
     # -- writes --------------------------------------------------------------------------------
 
-    def put_trip(self, tile: str, key: TripKey, payload: bytes, captured_at_ns: int,
-                 received_at_ns: int) -> bool:
-        """Store one accepted trip batch of the window; False (nothing written) if already known.
-
-        Known means in the window or among the remembered keys. Committed before returning.
-        """
-        if key.tile != tile:
-            raise ValueError(f"trip key of tile {key.tile} stored under tile {tile}")
-        with self.transaction():
-            seen = self._seen(tile)
-            if key in seen or self._has_trip(tile, key):
-                return False
-            self._ensure_tile(tile, received_at_ns)
-            self._insert_trip(tile, StoredTrip(key, payload, captured_at_ns, received_at_ns))
-            self._remember(tile, [key])
-            self._trim_seen(tile, self.seen_capacity)
-        return True
-
-    def evict_trips(self, tile: str, keys: Iterable[TripKey]) -> int:
-        """Remove trips from the window (they stay remembered as seen); returns how many."""
-        with self.transaction():
-            cursor = self._db.executemany(
-                "DELETE FROM trips WHERE tile = ? AND vehicle_id = ? AND trip_id = ?",
-                [(tile, k.vehicle_id, k.trip_id) for k in keys])
-            return cursor.rowcount
-
-    def save_publication(self, tile: str, published: PublishedState, update_payload: bytes | None = None,
-                         diff: tuple[int, int, bytes] | None = None, now_ns: int = 0) -> None:
-        """Store a new latest version (and the diff leading to it) in one commit.
-
-        Refuses a version not above the stored one: versions are never reused.
-        """
-        with self.transaction():
-            stored = self._stored_version(tile)
-            if published.version <= stored:
-                raise StateError(f"tile {tile}: version {published.version} is not above the stored "
-                                 f"version {stored}")
-            self._ensure_tile(tile, now_ns)
-            self._write_publication(tile, published, update_payload, diff)
-
     def save(self, tile: str, snapshot: UpdaterState, now_ns: int,
              payloads: Mapping[TripKey, tuple[bytes, int]] | None = None,
              update_payload: bytes | None = None, diff: tuple[int, int, bytes] | None = None) -> None:
@@ -219,7 +178,7 @@ class TileStore(StoredRows):
             window = {b.key: b for b in snapshot.window}
             gone = [k for k in stored_keys if k not in window]
             if gone:
-                self.evict_trips(tile, gone)
+                self._evict_trips(tile, gone)
             for key, batch in window.items():
                 if key in stored_keys:
                     continue
@@ -315,15 +274,6 @@ class TileStore(StoredRows):
         except sqlite3.DatabaseError as exc:
             raise StateError(f"state file {self.path} is damaged: {exc}") from exc
 
-    def _has_trip(self, tile: str, key: TripKey) -> bool:
-        return self._db.execute("SELECT 1 FROM trips WHERE tile = ? AND vehicle_id = ? AND trip_id = ?",
-                                (tile, key.vehicle_id, key.trip_id)).fetchone() is not None
-
-    def _ensure_tile(self, tile: str, now_ns: int) -> None:
-        exists = self._db.execute("SELECT 1 FROM tiles WHERE tile = ?", (tile,)).fetchone()
-        if exists is None:
-            self._write_tile(tile, Pending(), 1, UpdaterCounters(), now_ns)
-
     def _write_tile(self, tile: str, pending: Pending, next_request_id: int, counters: UpdaterCounters,
                     now_ns: int) -> None:
         p, c = encode_pending(pending), encode_counters(counters)
@@ -331,6 +281,11 @@ class TileStore(StoredRows):
             "INSERT OR REPLACE INTO tiles "
             "(tile, next_request_id, pending, counters, updated_at_ns, checksum) VALUES (?, ?, ?, ?, ?, ?)",
             (tile, next_request_id, p, c, now_ns, row_checksum(tile, next_request_id, p, c, now_ns)))
+
+    def _evict_trips(self, tile: str, keys: Iterable[TripKey]) -> None:
+        """Remove trips from the window (they stay remembered while the snapshot's seen keeps them)."""
+        self._db.executemany("DELETE FROM trips WHERE tile = ? AND vehicle_id = ? AND trip_id = ?",
+                             [(tile, k.vehicle_id, k.trip_id) for k in keys])
 
     def _insert_trip(self, tile: str, trip: StoredTrip) -> None:
         k = trip.key
@@ -361,12 +316,6 @@ class TileStore(StoredRows):
             seen.pop(key, None)
         self._db.executemany("DELETE FROM seen WHERE tile = ? AND vehicle_id = ? AND trip_id = ?",
                              [(tile, k.vehicle_id, k.trip_id) for k in keys])
-
-    def _trim_seen(self, tile: str, capacity: int) -> None:
-        seen = self._seen(tile)
-        excess = len(seen) - capacity
-        if excess > 0:
-            self._forget(tile, list(seen)[:excess])
 
     def _sync_seen(self, tile: str, keys: tuple[TripKey, ...]) -> None:
         stale, fresh = self._seen_changes(tile, keys)
