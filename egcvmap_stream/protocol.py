@@ -12,9 +12,11 @@ from typing import Final
 
 
 class MessageKind(enum.StrEnum):
-    """What a payload is: the attachment of a put or reply, the kind of a recorded channel.
+    """What a payload is: the attachment of a put or reply.
 
-    The first five have a JSON Schema in ``schemas/`` (``codec.SCHEMA_NAMES``).
+    The first five have a JSON Schema in ``schemas/`` (``codec.SCHEMA_NAMES``) and name the
+    recorded channels of those messages (``recording.channels``; a recording calls the
+    metrics channel ``metrics`` instead).
     """
 
     TRIP_BATCH = "trip_batch"
