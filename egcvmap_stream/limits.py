@@ -10,7 +10,9 @@ Element lists are checked twice over when needed: ``elements_fast`` takes all el
 of a message in a few C-level passes and one numpy pass over every coordinate, and
 gives up (None) at anything unusual; ``element_slow`` then walks each element and
 produces the exact error, or accepts what the fast pass could not (integer
-coordinates, say). The slow path is the reference; tests check the two agree.
+coordinates, say). The slow path is the reference; tests check the two agree. This is
+the general decoder of every message, trip batches included (what ``trip_scan`` does
+not take from the bytes).
 """
 
 from __future__ import annotations
@@ -48,9 +50,9 @@ ELEMENT_ID_PATTERN = r"^[A-Za-z0-9_.:-]{1,64}$"
 CONTENT_HASH_PATTERN = r"^[0-9a-f]{64}$"
 #: ``fuser`` names and ``model_id`` values: printable ASCII.
 MAX_FUSER_LENGTH = 64
-FUSER_PATTERN = r"^[ -~]{1,64}$"
+FUSER_PATTERN = rf"^[ -~]{{1,{MAX_FUSER_LENGTH}}}$"
 MAX_MODEL_ID_LENGTH = 128
-MODEL_ID_PATTERN = r"^[ -~]{0,128}$"
+MODEL_ID_PATTERN = rf"^[ -~]{{0,{MAX_MODEL_ID_LENGTH}}}$"
 #: The key expression an error report is about (characters).
 MAX_KEY_LENGTH = 256
 #: Human-readable ``detail`` of error reports and ingest replies (characters).
@@ -73,24 +75,6 @@ UNPACK_MAX_MAP_LEN = 256
 UNPACK_MAX_STR_LEN = 1 << 16
 UNPACK_MAX_BIN_LEN = 1 << 16
 UNPACK_MAX_EXT_LEN = 0
-
-#: Stable rejection codes of error reports and ingest replies.
-REASONS: tuple[str, ...] = (
-    "invalid_message",
-    "invalid_tile",
-    "invalid_key",
-    "wrong_tile",
-    "not_served",
-    "duplicate_trip",
-    "stale_trip",
-    "outside_tile",
-    "future_trip",
-    "rate_limited",
-    "payload_too_large",
-    "overloaded",
-    "internal_error",
-    "unfusable_trip",
-)
 
 ID_RE = re.compile(ID_PATTERN)
 ELEMENT_ID_RE = re.compile(ELEMENT_ID_PATTERN)
@@ -387,15 +371,8 @@ def element_slow(item: object, path: str, map_element: bool) -> MapElement:
     return new_element(cls, points, score, element_id, support)
 
 
-def elements_fast(
-    items: tuple[Any, ...], map_element: bool, ring: object = None
-) -> tuple[list[MapElement], FloatArray | None] | None:
-    """All elements in one vectorised pass, or None when anything needs a closer look.
-
-    ``ring`` (a trip batch's coverage) rides along in the same coordinate pass when it is
-    a plausible point list; the second result is its checked coordinates, or None if it
-    was not taken.
-    """
+def elements_fast(items: tuple[Any, ...], map_element: bool) -> list[MapElement] | None:
+    """All elements in one vectorised pass, or None when anything needs a closer look."""
     try:
         classes: list[Any] = list(map(_class_of, map(_dict_get, items, repeat("cls"))))
         point_lists = list(map(_dict_get, items, repeat("points")))
@@ -424,8 +401,7 @@ def elements_fast(
         return None
     if not all(0.0 <= s <= 1.0 for s in scores if s is not None):
         return None
-    take_ring = isinstance(ring, tuple) and 3 <= len(ring) <= MAX_COVERAGE_POINTS
-    coords = coords_fast([*point_lists, ring] if isinstance(ring, tuple) and take_ring else point_lists)
+    coords = coords_fast(point_lists)
     if coords is None:
         return None
     ends = list(accumulate(counts))
@@ -445,38 +421,27 @@ def elements_fast(
         floats: list[float | None] = [None if s is None else float(s) for s in scores]
     else:
         floats = list(map(float, scores))
-    ring_coords = None
-    if isinstance(ring, tuple) and take_ring:
-        ring_start = len(coords) - len(ring)
-        ring_coords = coords[ring_start : ring_start + point_count(ring, "coverage", closed=True)]
-    return new_elements(classes, views, floats, ids, supports), ring_coords
+    return new_elements(classes, views, floats, ids, supports)
 
 
 def check_elements(message: dict[str, Any], key: str, map_element: bool) -> tuple[MapElement, ...]:
+    """The element list under ``key`` of any message: the vectorised pass, else the walk."""
     items = check_array(require(message, key), key, MAX_ELEMENTS)
     if not items:
         return ()
     fast = elements_fast(items, map_element)
     if fast is not None:
-        return tuple(fast[0])
+        return tuple(fast)
     return tuple(element_slow(item, f"{key}[{i}]", map_element) for i, item in enumerate(items))
 
 
 def check_trip_elements(message: dict[str, Any]) -> tuple[tuple[MapElement, ...], FloatArray | None]:
-    """A trip batch's elements and coverage (None when absent)."""
-    items = check_array(require(message, "elements"), "elements", MAX_ELEMENTS)
+    """A trip batch's elements and coverage (None when absent), as every message's elements."""
+    elements = check_elements(message, "elements", map_element=False)
     raw_coverage = message.get("coverage")
-    elements: tuple[MapElement, ...] | None = None
-    coverage = None
-    if items:
-        fast = elements_fast(items, False, raw_coverage)
-        if fast is None:
-            elements = tuple(element_slow(item, f"elements[{i}]", False) for i, item in enumerate(items))
-        else:
-            elements, coverage = tuple(fast[0]), fast[1]
-    if coverage is None and raw_coverage is not None:
-        coverage = check_points(raw_coverage, "coverage", closed=True, max_points=MAX_COVERAGE_POINTS)
-    return elements or (), coverage
+    coverage = None if raw_coverage is None else check_points(
+        raw_coverage, "coverage", closed=True, max_points=MAX_COVERAGE_POINTS)
+    return elements, coverage
 
 
 def ids_of(elements: Sequence[MapElement]) -> list[str]:

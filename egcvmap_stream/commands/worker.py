@@ -205,7 +205,6 @@ def run(args: argparse.Namespace) -> int:
         try:
             store = TileStore.in_dir(args.state_dir, reset=args.reset_state,
                                      accept_rollback=args.accept_state_rollback,
-                                     seen_capacity=updater_config.window.seen_capacity,
                                      max_diffs=config.history_diffs, restorable=True,
                                      lock_timeout_s=float("inf") if args.standby else 0.0)
         except StateLocked as exc:
@@ -401,7 +400,6 @@ def _open_postgres(args: argparse.Namespace, config: WorkerConfig, updater_confi
 
         def open_store() -> PostgresTileStore:
             return PostgresTileStore(args.store, shards=config.regions, fence=leases,
-                                     seen_capacity=updater_config.window.seen_capacity,
                                      max_diffs=config.history_diffs, restorable=True)
 
         if standby:
