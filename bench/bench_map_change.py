@@ -30,7 +30,7 @@ from egcvmap_stream.domain import MapElement
 from egcvmap_stream.fusers import make_fuser
 from egcvmap_stream.sim import DistrictConfig, simulate_district
 from egcvmap_stream.tiles import TileFrame, split_trip
-from egcvmap_stream.updater.config import TriggerConfig, WindowConfig
+from egcvmap_stream.updater import TriggerConfig, WindowConfig
 from egcvmap_stream.updater.tile_updater import UpdaterConfig
 
 KINDS = ("divider_shifted", "crosswalk_removed", "crosswalk_added")

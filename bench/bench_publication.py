@@ -50,8 +50,7 @@ from egcvmap_stream.fusers import make_fuser
 from egcvmap_stream.sim import CHANGE_KINDS, DistrictConfig, SimConfig, simulate_district, simulate_scene
 from egcvmap_stream.sim.noise import MIXTURE, NOISE_CHOICES, NOISE_MODELS, TRAINING_NOISE, with_noise
 from egcvmap_stream.tiles import TileFrame, split_trip
-from egcvmap_stream.updater import UpdaterConfig
-from egcvmap_stream.updater.config import TriggerConfig, WindowConfig
+from egcvmap_stream.updater import TriggerConfig, UpdaterConfig, WindowConfig
 
 FLICKER_VERSIONS = 20
 SETTINGS = ("contract", "scenes", "districts")

@@ -32,7 +32,7 @@ from egcvmap_stream.replay.runner import check_recording
 from egcvmap_stream.replay.virtual import record_virtual_run
 from egcvmap_stream.sim import DistrictConfig, simulate_district
 from egcvmap_stream.tiles import split_trip
-from egcvmap_stream.updater.config import WindowConfig
+from egcvmap_stream.updater import WindowConfig
 from egcvmap_stream.updater.tile_updater import UpdaterConfig
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -47,7 +47,7 @@ from egcvmap_stream.transport.session import (
     loopback_endpoint,
     open_session,
 )
-from egcvmap_stream.updater.config import TriggerConfig, WindowConfig
+from egcvmap_stream.updater import TriggerConfig, WindowConfig
 from egcvmap_stream.updater.tile_updater import UpdaterConfig
 from egcvmap_stream.worker.config import WorkerConfig
 from egcvmap_stream.worker.loop import WorkerLoop

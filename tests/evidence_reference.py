@@ -1,6 +1,6 @@
 """The evidence rule written out plainly, element by element and trip by trip.
 
-The reference ``updater.evidence`` must match bit for bit: its vectorised
+``updater.evidence`` and ``updater.publication`` must match them bit for bit: their vectorised
 ``evidence_matrices`` and ``trip_offsets``, and ``recent_shift``, only skip work that cannot
 change a result.
 """
@@ -14,25 +14,26 @@ from numpy.typing import NDArray
 
 from egcvmap_stream.domain import MapElement
 from egcvmap_stream.geometry.segments import nearest_vectors, nearest_vectors_each, point_to_polylines_min
-from egcvmap_stream.updater.config import DiffConfig
 from egcvmap_stream.updater.evidence import (
     MISSED,
     OBSERVED,
     UNCOVERED,
+    EvidenceConfig,
     Observations,
     TripEvidence,
 )
 from egcvmap_stream.updater.identity import resampled_stack
+from egcvmap_stream.updater.publication import PublicationConfig
 
 
 def trip_offset(
-    observations: Observations, reference: Sequence[MapElement], config: DiffConfig
+    observations: Observations, reference: Sequence[MapElement], config: EvidenceConfig, n: int
 ) -> NDArray[np.float64]:
     """``evidence.trip_offset``: every piece point against every published segment."""
     offset = np.zeros(2)
     if not reference:
         return offset
-    by_cls = {cls: resampled_stack([e for e in reference if e.cls is cls], config.resample_points)
+    by_cls = {cls: resampled_stack([e for e in reference if e.cls is cls], n)
               for cls in {e.cls for e in reference}}
     for radius in (config.align_radius_m, config.align_radius_m / 2, config.align_radius_m / 4):
         vectors = []
@@ -46,8 +47,8 @@ def trip_offset(
         if len(v) < config.align_min_points:
             return np.zeros(2)
         norm = np.hypot(*v.T)
-        n = v / np.where(norm > 0, norm, 1.0)[:, None]
-        normal = n.T @ n + 1e-3 * len(v) * np.eye(2)
+        unit = v / np.where(norm > 0, norm, 1.0)[:, None]
+        normal = unit.T @ unit + 1e-3 * len(v) * np.eye(2)
         offset = offset + np.linalg.solve(normal, v.sum(axis=0))
     return offset
 
@@ -55,18 +56,20 @@ def trip_offset(
 def trip_offsets(
     observations: Sequence[Observations],
     reference: Sequence[MapElement],
-    config: DiffConfig,
+    config: EvidenceConfig,
+    n: int,
     cache: object = None,
 ) -> list[NDArray[np.float64]]:
     """``evidence.trip_offsets`` (``cache`` ignored), one trip after another."""
-    return [trip_offset(o, reference, config) for o in observations]
+    return [trip_offset(o, reference, config, n) for o in observations]
 
 
 def evidence_matrix(
     elements: Sequence[MapElement],
     trips: Sequence[TripEvidence],
     offsets: Sequence[NDArray[np.float64]],
-    config: DiffConfig,
+    config: EvidenceConfig,
+    n: int,
     distance_m: float | None = None,
 ) -> NDArray[np.int8]:
     """``evidence.evidence_matrix``: each element against each trip, every segment."""
@@ -74,7 +77,7 @@ def evidence_matrix(
     if not elements or not trips:
         return out
     radius = config.observe_distance_m if distance_m is None else distance_m
-    stack = resampled_stack(elements, config.resample_points)
+    stack = resampled_stack(elements, n)
     for t, trip in enumerate(trips):
         for e, element in enumerate(elements):
             pts = stack[e] - offsets[t]  # the element in the trip's own frame
@@ -98,12 +101,13 @@ def evidence_matrices(
     elements: Sequence[MapElement],
     trips: Sequence[TripEvidence],
     offsets: Sequence[NDArray[np.float64]],
-    config: DiffConfig,
+    config: EvidenceConfig,
+    n: int,
     radii: Sequence[float],
     cache: object = None,
 ) -> list[NDArray[np.int8]]:
     """``evidence.evidence_matrices`` (``cache`` ignored), one radius after another."""
-    return [evidence_matrix(elements, trips, offsets, config, r) for r in radii]
+    return [evidence_matrix(elements, trips, offsets, config, n, r) for r in radii]
 
 
 def match_one_to_one(
@@ -138,18 +142,19 @@ def recent_shift(
     row: NDArray[np.int8],
     trips: Sequence[TripEvidence],
     offsets: Sequence[NDArray[np.float64]],
-    config: DiffConfig,
+    config: PublicationConfig,
+    n: int,
     cache: object = None,
 ) -> NDArray[np.float64] | None:
-    """``evidence.recent_shift`` measuring every piece of each trip, near or not (``cache`` ignored)."""
+    """``publication.recent_shift`` measuring every piece of each trip, near or not (``cache`` ignored)."""
     covering = np.flatnonzero(row != UNCOVERED)[-config.evidence_trips :]
     if len(covering) < config.evidence_trips:
         return None
-    pts = resampled_stack([element], config.resample_points)[0]
+    pts = resampled_stack([element], n)[0]
     closed = element.cls.is_closed
     tangent = np.roll(pts, -1, axis=0) - np.roll(pts, 1, axis=0) if closed else np.gradient(pts, axis=0)
     tangent = tangent / np.maximum(np.hypot(*tangent.T), 1e-12)[:, None]
-    need = max(2, int(np.ceil(config.observe_share * len(pts))))
+    need = max(2, int(np.ceil(config.shift_share * len(pts))))
     rows = np.arange(len(pts))
     shifts = []
     for t in covering.tolist():
@@ -170,7 +175,7 @@ def recent_shift(
         return None
     stacked = np.stack(shifts)
     middle = np.median(stacked, axis=0)
-    agree = np.hypot(*(stacked - middle).T) < config.observe_distance_m
+    agree = np.hypot(*(stacked - middle).T) < config.shift_agree_m
     if agree.sum() < config.shift_trips:
         return None
     return np.median(stacked[agree], axis=0)

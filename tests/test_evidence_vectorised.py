@@ -11,7 +11,7 @@ from evidence_reference import trip_offset as reference_offset
 
 from egcvmap_stream.domain import ElementClass, MapElement
 from egcvmap_stream.geometry import resample
-from egcvmap_stream.updater import DiffConfig
+from egcvmap_stream.updater import EvidenceConfig, IdentityConfig, PublicationConfig
 from egcvmap_stream.updater.evidence import (
     MISSED,
     OBSERVED,
@@ -20,14 +20,16 @@ from egcvmap_stream.updater.evidence import (
     TripEvidence,
     evidence_matrices,
     evidence_matrix,
-    recent_shift,
     trip_offset,
     trip_offsets,
 )
 from egcvmap_stream.updater.identity import ResampleCache, match_one_to_one, resampled_stack
+from egcvmap_stream.updater.publication import recent_shift
 
-CONFIG = DiffConfig()
-N = CONFIG.resample_points
+CONFIG = EvidenceConfig()
+PUBLICATION = PublicationConfig()
+N = IdentityConfig().resample_points
+MATCH_M = IdentityConfig().match_distance_m
 CLASSES = tuple(ElementClass)
 
 
@@ -94,37 +96,37 @@ def _case(seed: int) -> tuple[list[MapElement], list[TripEvidence], list[MapElem
 @pytest.mark.parametrize("seed", range(60))
 def test_offsets_and_matrices_match_the_plain_loop(seed: int) -> None:
     elements, trips, published = _case(seed)
-    offsets = trip_offsets([t.observations for t in trips], published, CONFIG)
+    offsets = trip_offsets([t.observations for t in trips], published, CONFIG, N)
     for trip, offset in zip(trips, offsets, strict=True):
-        expected = reference_offset(trip.observations, published, CONFIG)
+        expected = reference_offset(trip.observations, published, CONFIG, N)
         assert offset.tobytes() == expected.tobytes()
-        assert trip_offset(trip.observations, published, CONFIG).tobytes() == expected.tobytes()
-    radii = (CONFIG.observe_distance_m, CONFIG.move_distance_m, 0.05, 3.0)
-    for radius, got in zip(radii, evidence_matrices(elements, trips, offsets, CONFIG, radii), strict=True):
-        want = reference_matrix(elements, trips, offsets, CONFIG, radius)
+        assert trip_offset(trip.observations, published, CONFIG, N).tobytes() == expected.tobytes()
+    radii = (CONFIG.observe_distance_m, PUBLICATION.move_distance_m, 0.05, 3.0)
+    for radius, got in zip(radii, evidence_matrices(elements, trips, offsets, CONFIG, N, radii), strict=True):
+        want = reference_matrix(elements, trips, offsets, CONFIG, N, radius)
         assert got.dtype == want.dtype and got.shape == want.shape
         np.testing.assert_array_equal(got, want)
-    np.testing.assert_array_equal(evidence_matrix(elements, trips, offsets, CONFIG),
-                                  reference_matrix(elements, trips, offsets, CONFIG))
+    np.testing.assert_array_equal(evidence_matrix(elements, trips, offsets, CONFIG, N),
+                                  reference_matrix(elements, trips, offsets, CONFIG, N))
 
 
 def test_the_random_cases_reach_every_outcome() -> None:
     seen: set[int] = set()
     for seed in range(60):
         elements, trips, published = _case(seed)
-        offsets = trip_offsets([t.observations for t in trips], published, CONFIG)
-        seen |= set(evidence_matrix(elements, trips, offsets, CONFIG).ravel().tolist())
+        offsets = trip_offsets([t.observations for t in trips], published, CONFIG, N)
+        seen |= set(evidence_matrix(elements, trips, offsets, CONFIG, N).ravel().tolist())
     assert seen == {OBSERVED, MISSED, UNCOVERED}
 
 
 def test_no_elements_or_no_trips() -> None:
     elements, trips, published = _case(3)
-    assert evidence_matrix([], trips, [np.zeros(2)] * len(trips), CONFIG).shape == (0, len(trips))
-    assert evidence_matrix(elements, [], [], CONFIG).shape == (len(elements), 0)
+    assert evidence_matrix([], trips, [np.zeros(2)] * len(trips), CONFIG, N).shape == (0, len(trips))
+    assert evidence_matrix(elements, [], [], CONFIG, N).shape == (len(elements), 0)
     empty = TripEvidence.of({}, None)
-    assert (evidence_matrix(elements, [empty], [np.zeros(2)], CONFIG) == MISSED).all()
-    assert trip_offsets([{}], published, CONFIG)[0].tolist() == [0.0, 0.0]
-    assert all(o.tolist() == [0.0, 0.0] for o in trip_offsets([t.observations for t in trips], [], CONFIG))
+    assert (evidence_matrix(elements, [empty], [np.zeros(2)], CONFIG, N) == MISSED).all()
+    assert trip_offsets([{}], published, CONFIG, N)[0].tolist() == [0.0, 0.0]
+    assert all(o.tolist() == [0.0, 0.0] for o in trip_offsets([t.observations for t in trips], [], CONFIG, N))
 
 
 @pytest.mark.parametrize("seed", range(30))
@@ -133,9 +135,9 @@ def test_matching_measures_only_nearby_pairs_and_matches_the_same(seed: int) -> 
     truth, _, published = _case(seed)
     moved = [MapElement(e.cls, e.points + rng.normal(0.0, rng.choice([0.1, 1.0, 3.0]), 2), e.score)
              for e in truth if rng.random() < 0.9]
-    got = match_one_to_one(published, moved, CONFIG.match_distance_m, N, ResampleCache())
-    assert got == reference_match(published, moved, CONFIG.match_distance_m, N)
-    assert got == match_one_to_one(published, moved, CONFIG.match_distance_m, N)
+    got = match_one_to_one(published, moved, MATCH_M, N, ResampleCache())
+    assert got == reference_match(published, moved, MATCH_M, N)
+    assert got == match_one_to_one(published, moved, MATCH_M, N)
 
 
 def test_resampling_in_bulk_is_resampling_one_by_one() -> None:
@@ -171,13 +173,13 @@ def test_recent_shift_measures_only_pieces_within_reach_and_matches_measuring_al
     """Pieces beyond ``shift_reach_m`` are skipped; the shift is the same, bit for bit."""
     found = 0
     cases = [(*_case(seed)[1:], None) for seed in range(60)] + [_shift_case(seed) for seed in range(60)]
-    for config in (CONFIG, DiffConfig(evidence_trips=2, shift_trips=1)):
+    for config in (PUBLICATION, PublicationConfig(evidence_trips=2, shift_trips=1)):
         for trips, published, given in cases:
-            offsets = given or trip_offsets([t.observations for t in trips], published, config)
-            rows = evidence_matrix(published, trips, offsets, config)
+            offsets = given or trip_offsets([t.observations for t in trips], published, CONFIG, N)
+            rows = evidence_matrix(published, trips, offsets, CONFIG, N)
             for element, row in zip(published, rows, strict=True):
-                got = recent_shift(element, row, trips, offsets, config)
-                expected = reference_shift(element, row, trips, offsets, config)
+                got = recent_shift(element, row, trips, offsets, config, N)
+                expected = reference_shift(element, row, trips, offsets, config, N)
                 assert (got is None) == (expected is None)
                 if got is not None and expected is not None:
                     assert got.tobytes() == expected.tobytes()

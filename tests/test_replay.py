@@ -23,7 +23,7 @@ from egcvmap_stream.replay.recorder import FUSER, UPDATER, RecordedRun
 from egcvmap_stream.replay.runner import check_recording
 from egcvmap_stream.replay.virtual import record_virtual_run
 from egcvmap_stream.tiles import tile_of
-from egcvmap_stream.updater.config import TriggerConfig, WindowConfig
+from egcvmap_stream.updater import TriggerConfig, WindowConfig
 from egcvmap_stream.updater.tile_updater import UpdaterConfig
 from egcvmap_stream.worker.decisions import FUSION_KIND, CompletionEvent, PollEvent, decode_event
 from egcvmap_stream.worker.outbox import wire_model_id

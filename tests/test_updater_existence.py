@@ -10,7 +10,7 @@ from updater_scenes import SECOND, tile_at, to_batch
 
 from egcvmap_stream.domain import ElementClass, LocalTrip, MapElement
 from egcvmap_stream.tiles import TileFrame
-from egcvmap_stream.updater import DiffConfig, TileUpdater, UpdaterConfig
+from egcvmap_stream.updater import ExistenceConfig, TileUpdater, UpdaterConfig
 from egcvmap_stream.updater.existence import (
     ACCEPTED,
     REJECTED,
@@ -24,13 +24,13 @@ from egcvmap_stream.updater.existence import (
 
 DIV = ElementClass.LANE_DIVIDER
 # p1 pinned at 0.9 (min = max detection rate), p0 = 0.1: every pass moves the ratio by ln 9.
-PINNED = DiffConfig(min_detection_rate=0.9, max_detection_rate=0.9, removal_rate=0.1)
+PINNED = ExistenceConfig(min_detection_rate=0.9, max_detection_rate=0.9, removal_rate=0.1)
 LN9 = math.log(9.0)
 LN49 = math.log(49.0)  # Wald's thresholds at alpha = beta = 0.02: +-ln(0.98 / 0.02)
 
 
 def test_thresholds_are_walds_at_two_percent() -> None:
-    assert thresholds(DiffConfig()) == (pytest.approx(-LN49, abs=1e-12), pytest.approx(LN49, abs=1e-12))
+    assert thresholds(ExistenceConfig()) == (pytest.approx(-LN49, abs=1e-12), pytest.approx(LN49, abs=1e-12))
 
 
 def test_a_fixed_sequence_gives_the_hand_computed_ratio_and_decisions() -> None:
@@ -60,7 +60,7 @@ def test_partial_passes_weigh_their_covered_share_and_uncovered_ones_nothing() -
 
 
 def test_the_detection_rate_is_the_history_shrunk_to_the_class_prior() -> None:
-    config = DiffConfig(prior_detection_stop_line=0.8, prior_weight=4.0, removal_rate=0.1)
+    config = ExistenceConfig(prior_detection_stop_line=0.8, prior_weight=4.0, removal_rate=0.1)
     assert detection_rate(Existence(passes=4.0, seen=3.0), ElementClass.STOP_LINE, config) == \
         pytest.approx((3.0 + 4 * 0.8) / (4.0 + 4.0), abs=1e-12)
     assert detection_rate(Existence(passes=100.0, seen=0.0), DIV, config) == config.min_detection_rate
@@ -91,8 +91,8 @@ def _line(y: float) -> MapElement:
 class Driver:
     """One trip per step (no coverage: estimated from its own pieces), fused as given."""
 
-    def __init__(self, diff: DiffConfig) -> None:
-        self.updater: TileUpdater = UpdaterConfig(diff=diff).build(TILE)
+    def __init__(self, existence: ExistenceConfig) -> None:
+        self.updater: TileUpdater = UpdaterConfig(existence=existence).build(TILE)
         self.now = 1_760_000_000 * SECOND
         self.step = 0
 

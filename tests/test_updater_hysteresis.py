@@ -11,16 +11,20 @@ from updater_scenes import SECOND, tile_at, to_batch
 
 from egcvmap_stream.domain import ElementClass, LocalTrip, MapElement
 from egcvmap_stream.tiles import TileFrame
-from egcvmap_stream.updater import DiffConfig, Publication, TileUpdater, UpdaterConfig
+from egcvmap_stream.updater import (
+    EvidenceConfig,
+    ExistenceConfig,
+    Publication,
+    PublicationConfig,
+    TileUpdater,
+    ToleranceConfig,
+    UpdaterConfig,
+)
 from egcvmap_stream.updater.evidence import TripEvidence
 from egcvmap_stream.updater.existence import ACCEPTED, Existence, thresholds
-from egcvmap_stream.updater.hysteresis import (
-    positional_tolerance,
-    reconcile,
-    standard_errors,
-    trip_observations,
-)
+from egcvmap_stream.updater.hysteresis import reconcile, trip_observations
 from egcvmap_stream.updater.identity import polyline_chamfer
+from egcvmap_stream.updater.tolerance import positional_tolerance, standard_errors
 
 TILE = tile_at(40.4, -3.7)
 HALF = TileFrame(TILE).extent(5.0).size_m / 2
@@ -36,15 +40,15 @@ def _line(y: float, cls: ElementClass = DIV, score: float = 0.9, support: int | 
 #: Existence decided on one sighting (ln(0.85 / 0.05) = 2.83 >= ln(0.98 / 0.1) = 2.28; four
 #: misses in a row reject), so these tests of ids and geometry publish from the first trip;
 #: the test itself is in test_updater_existence.
-ONE_SIGHTING = DiffConfig(existence_alpha=0.1, removal_rate=0.05, min_detection_rate=0.85,
-                          max_detection_rate=0.85)
+ONE_SIGHTING = UpdaterConfig(existence=ExistenceConfig(existence_alpha=0.1, removal_rate=0.05,
+                                                     min_detection_rate=0.85, max_detection_rate=0.85))
 
 
 class Driver:
     """Feeds one observing trip per step and answers each fusion with a given result."""
 
     def __init__(self, config: UpdaterConfig | None = None) -> None:
-        self.updater: TileUpdater = (config or UpdaterConfig(diff=ONE_SIGHTING)).build(TILE)
+        self.updater: TileUpdater = (config or ONE_SIGHTING).build(TILE)
         self.now = T0
         self.step = 0
 
@@ -89,7 +93,7 @@ def test_new_ids_are_deterministic_and_never_reused() -> None:
 
 
 def test_ids_survive_small_and_moderate_moves() -> None:
-    d = Driver(UpdaterConfig(diff=replace(ONE_SIGHTING, align_min_points=10**6)))  # offsets not undone
+    d = Driver(replace(ONE_SIGHTING, evidence=EvidenceConfig(align_min_points=10**6)))  # offsets not undone
     first = d.refuse([_line(-5.0), _line(0.0, ElementClass.STOP_LINE, x0=-3, x1=3)])
     assert first is not None
     before = d.ids()
@@ -100,7 +104,7 @@ def test_ids_survive_small_and_moderate_moves() -> None:
     # 1.0 m: beyond any tolerance (cap 0.7 m), within the 1.5 m match distance -> modified
     # once the recent trips see the new place more often than the old one.
     modified: set[str] = set()
-    for _ in range(DiffConfig().evidence_trips):
+    for _ in range(PublicationConfig().evidence_trips):
         pub = d.refuse([_line(-4.0), _line(1.0, ElementClass.STOP_LINE, x0=-3, x1=3)])
         assert pub is not None and not pub.diff.added and not pub.diff.removed
         modified |= {e.element_id or "" for e in pub.diff.modified}
@@ -124,25 +128,26 @@ def test_matching_is_one_to_one_and_by_class() -> None:
 
 
 def test_tolerance_follows_the_documented_rule() -> None:
-    cfg = DiffConfig()
+    cfg = ToleranceConfig()
+    n = UpdaterConfig().identity.resample_points
     extent = TileFrame(TILE).extent(5.0)
     offsets = [0.12, -0.31, 0.05, 0.4, -0.2, 0.0, 0.27]
     trips = [LocalTrip("v", f"t{i}", 0, (_line(y, x0=-HALF - 5, x1=HALF + 5),))
              for i, y in enumerate(offsets)]
     trips.append(LocalTrip("v", "far", 0, (_line(9.0),)))  # too far to observe it
-    obs = [trip_observations(t, extent, cfg.resample_points) for t in trips]
+    obs = [trip_observations(t, extent, n) for t in trips]
     m = len(offsets)
     sigma = math.sqrt(sum(o * o for o in offsets) / (m - 1))
     for support, k, cap, se_prev in [(7, 3.0, 0.5, 0.1), (3, 3.0, 0.5, 0.0), (7, 1.0, 0.5, 0.05),
                                      (None, 3.0, 2.0, 0.3)]:
-        config = DiffConfig(tolerance_k=k, tolerance_cap_m=cap)
+        config = ToleranceConfig(tolerance_k=k, tolerance_cap_m=cap)
         fused = _line(0.0, support=support)
         se = sigma / math.sqrt(support or m)
-        assert standard_errors([fused], obs, config) == [pytest.approx(se, abs=1e-12)]
+        assert standard_errors([fused], obs, config, n) == [pytest.approx(se, abs=1e-12)]
         expected = min(max(k * math.hypot(se_prev, se), config.tolerance_floor_m), cap)
-        assert positional_tolerance(fused, obs, config, se_prev) == pytest.approx(expected, abs=1e-12)
+        assert positional_tolerance(fused, obs, config, n, se_prev) == pytest.approx(expected, abs=1e-12)
     # Seen by fewer than two trips: the spread is unknown, se is the cap.
-    assert standard_errors([_line(20.0), _line(9.0)], obs, cfg) == [cfg.tolerance_cap_m] * 2
+    assert standard_errors([_line(20.0), _line(9.0)], obs, cfg, n) == [cfg.tolerance_cap_m] * 2
 
 
 def _reconcile_move(spread: float, previous_se_m: float, move_m: float = 0.3) -> str:
@@ -152,12 +157,13 @@ def _reconcile_move(spread: float, previous_se_m: float, move_m: float = 0.3) ->
     for an evidence verdict (``evidence_trips`` 7), so the tolerance rule
     decides whenever the trips see the fused place more often than the published one.
     """
-    cfg = DiffConfig(move_distance_m=0.1, align_min_points=10**6, evidence_trips=7)
+    cfg = UpdaterConfig(evidence=EvidenceConfig(align_min_points=10**6),
+                        publication=PublicationConfig(move_distance_m=0.1, evidence_trips=7))
     extent = TileFrame(TILE).extent(5.0)
     previous = MapElement(DIV, _line(0.0).points, 0.9, "kept", 6)
     trips = [LocalTrip("v", f"t{i}", 0, (_line(move_m + s * spread),)) for i, s in enumerate([1, -1] * 3)]
-    obs = [TripEvidence.of(trip_observations(t, extent, cfg.resample_points), None) for t in trips]
-    accepted = Existence(llr=thresholds(cfg)[1], decision=ACCEPTED)
+    obs = [TripEvidence.of(trip_observations(t, extent, cfg.identity.resample_points), None) for t in trips]
+    accepted = Existence(llr=thresholds(cfg.existence)[1], decision=ACCEPTED)
     result = reconcile([previous], [previous_se_m], [accepted], [_line(move_m, support=6)], obs, [True] * 6,
                        TILE, 2, cfg)
     assert len(result.elements) == 1 and result.elements[0].element_id == "kept"
@@ -224,14 +230,14 @@ def test_a_repainted_line_follows_the_recent_trips_despite_faint_old_paint() -> 
     """The fuser still gives the old line; trips see it 1.2 m aside, one also the old paint."""
     d = Driver()
     lanes = [_line(-8.0), _line(0.0), _line(8.0)]
-    for _ in range(DiffConfig().evidence_trips):
+    for _ in range(PublicationConfig().evidence_trips):
         d.refuse(lanes)
     (moving,) = [i for i, pts in d.ids().items() if abs(pts[:, 1].mean()) < 0.01]
     before = set(d.ids())
     # One trip sees it displaced, the others where it is: nothing moves.
     d.refuse(lanes, trip_elements=[_line(-8.0), _line(1.2), _line(8.0)])
     assert abs(d.ids()[moving][:, 1].mean()) < 0.01
-    for k in range(DiffConfig().shift_trips):
+    for k in range(PublicationConfig().shift_trips):
         seen = [_line(-8.0), _line(1.2), _line(8.0)] + ([_line(0.0)] if k == 0 else [])
         d.refuse(lanes, trip_elements=seen)
     ids = d.ids()
@@ -245,10 +251,10 @@ def test_a_repainted_line_follows_the_recent_trips_despite_faint_old_paint() -> 
 def test_a_line_is_not_shifted_onto_another_published_line() -> None:
     d = Driver()
     lanes = [_line(0.0), _line(1.5), _line(8.0)]
-    for _ in range(DiffConfig().evidence_trips):
+    for _ in range(PublicationConfig().evidence_trips):
         d.refuse(lanes)
     before = d.ids()
-    for _ in range(DiffConfig().evidence_trips):  # trips see only the line at 1.5 m
+    for _ in range(PublicationConfig().evidence_trips):  # trips see only the line at 1.5 m
         d.refuse(lanes, trip_elements=[_line(1.5), _line(8.0)])
     after = d.ids()
     for i, pts in after.items():

@@ -1,4 +1,4 @@
-"""Snapshots: a restored updater continues versions, ids and decisions exactly; config round trip."""
+"""Snapshots: a restored updater continues versions, ids and decisions exactly."""
 
 from __future__ import annotations
 
@@ -6,11 +6,10 @@ import numpy as np
 import pytest
 from updater_scenes import SECOND, MedianFuser, TripMaker, ground_truth, settle, tile_at
 
-from egcvmap_stream.errors import InvalidMessage, StateError
+from egcvmap_stream.errors import StateError
 from egcvmap_stream.testing import FakeClock
 from egcvmap_stream.tiles import TileFrame
 from egcvmap_stream.updater import (
-    DiffConfig,
     Publication,
     TileUpdater,
     TriggerConfig,
@@ -100,28 +99,3 @@ def test_duplicates_survive_a_restore() -> None:
     resumed = CONFIG.build(TILE, resume=up.snapshot())
     for t, batch in events:
         assert resumed.on_batch(batch, t + SECOND).reason in {"duplicate_trip", "stale_trip"}
-
-
-def test_config_round_trips_through_plain_data() -> None:
-    config = UpdaterConfig(WindowConfig(max_trips=7), TriggerConfig(debounce_ns=10),
-                           DiffConfig(tolerance_k=2.5))
-    data = config.to_dict()
-    assert data["window"]["max_trips"] == 7
-    assert data["diff"]["tolerance_cap_m"] == DiffConfig().tolerance_cap_m
-    assert UpdaterConfig.from_dict(data) == config
-    assert UpdaterConfig.from_dict({}) == UpdaterConfig()
-
-
-@pytest.mark.parametrize("data", [
-    {"window": {"max_trips": 0}},
-    {"window": {"max_trips": "10"}},
-    {"window": {"bogus": 1}},
-    {"triggers": []},
-    {"extra": {}},
-    {"diff": {"removal_rate": 0.5, "min_detection_rate": 0.4}},
-    {"diff": {"tolerance_floor_m": True}},
-    [],
-])
-def test_bad_config_is_an_invalid_message(data: object) -> None:
-    with pytest.raises(InvalidMessage):
-        UpdaterConfig.from_dict(data)

@@ -94,6 +94,5 @@ def test_map_changes_come_through() -> None:
     # Moves follow the most recent covering trips: the divider keeps its id and moves once
     # shift_trips new trips saw it displaced. Existence follows each element's sequential
     # test: markings seen on 95 % of passes (p1 >= 0.8) go and come within 5 new trips.
-    diff = UpdaterConfig().diff
-    assert shifted == diff.shift_trips
+    assert shifted == UpdaterConfig().publication.shift_trips
     assert removed is not None and added is not None and removed <= 5 and added <= 5, (removed, added)

@@ -12,7 +12,7 @@ from egcvmap_stream.domain import ElementClass, MapElement, TripBatch
 from egcvmap_stream.errors import InvalidMessage, StateError
 from egcvmap_stream.testing import FakeClock
 from egcvmap_stream.tiles import TileFrame
-from egcvmap_stream.updater import DiffConfig, TileUpdater, TriggerConfig, UpdaterConfig, WindowConfig
+from egcvmap_stream.updater import ExistenceConfig, TileUpdater, TriggerConfig, UpdaterConfig, WindowConfig
 
 TILE = tile_at(-33.9, 151.2)
 T0 = 1_750_000_000 * SECOND
@@ -89,8 +89,8 @@ def test_expiry_triggers_a_fusion_at_once() -> None:
 
 
 def test_every_trip_expired_fuses_an_empty_window() -> None:
-    pinned = DiffConfig(min_detection_rate=0.9, max_detection_rate=0.9)  # each sighting: ln 9
-    up = UpdaterConfig(window=WindowConfig(max_age_ns=DAY), diff=pinned).build(TILE)
+    pinned = ExistenceConfig(min_detection_rate=0.9, max_detection_rate=0.9)  # each sighting: ln 9
+    up = UpdaterConfig(window=WindowConfig(max_age_ns=DAY), existence=pinned).build(TILE)
     frame = TileFrame(TILE)
     for n, name in enumerate(("first", "second")):  # two trips that saw it accept the element
         seen = tuple(MapElement(e.cls, frame.to_lonlat(e.points)) for e in FUSED)

@@ -13,7 +13,7 @@ from egcvmap_stream.fusion.classical import ClassicalFuser
 from egcvmap_stream.keyexpr import diff_key, errors_key, trips_key, update_key
 from egcvmap_stream.testing import FakeClock
 from egcvmap_stream.transport.subscribers import Received
-from egcvmap_stream.updater.config import TriggerConfig, WindowConfig
+from egcvmap_stream.updater import TriggerConfig, WindowConfig
 from egcvmap_stream.updater.diff import apply_diff, empty_update
 from egcvmap_stream.updater.tile_updater import UpdaterConfig
 from egcvmap_stream.worker.config import WorkerConfig

@@ -15,7 +15,7 @@ from road_trips import AFTER, BEFORE, SECOND_NS, TILE, RoadTruth, reflects, road
 from egcvmap_stream.domain import MapElement, TileUpdate
 from egcvmap_stream.fusion.classical import ClassicalFuser
 from egcvmap_stream.tiles import TileFrame
-from egcvmap_stream.updater.config import TriggerConfig, WindowConfig
+from egcvmap_stream.updater import TriggerConfig, WindowConfig
 from egcvmap_stream.updater.diff import apply_diff, empty_update
 from egcvmap_stream.updater.tile_updater import UpdaterConfig
 

@@ -143,7 +143,8 @@ def run(args: argparse.Namespace) -> int:
         DEFAULT_ROUTER_ENDPOINT,
         SessionConfig,
     )
-    from egcvmap_stream.updater.config import SECOND_NS, TriggerConfig, WindowConfig
+    from egcvmap_stream.updater import TriggerConfig, WindowConfig
+    from egcvmap_stream.updater.config import SECOND_NS
     from egcvmap_stream.updater.tile_updater import UpdaterConfig
     from egcvmap_stream.worker.config import WorkerConfig
 

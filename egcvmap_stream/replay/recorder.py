@@ -21,7 +21,7 @@ from egcvmap_stream.errors import InvalidMessage
 from egcvmap_stream.fusion.base import Fuser
 from egcvmap_stream.ratelimit import RateLimitConfig
 from egcvmap_stream.recording import RecordingWriter, SchemaRecord
-from egcvmap_stream.updater.tile_updater import UpdaterConfig
+from egcvmap_stream.updater.tile_updater import LEGACY_DIFF_FIELDS, UpdaterConfig
 from egcvmap_stream.worker.config import WorkerConfig
 from egcvmap_stream.worker.decisions import DECISIONS_FORMAT, EVENT_KINDS
 from egcvmap_stream.worker.outbox import wire_model_id
@@ -162,7 +162,8 @@ class RecordedRun:
     @classmethod
     def from_metadata(cls, metadata: Mapping[str, Mapping[str, str]],
                       overrides: Mapping[str, Any] | None = None) -> RecordedRun:
-        """Parse the records ``run_metadata`` wrote; ``overrides``: ``{"diff.match_distance_m": 2.0}``."""
+        """Parse the records ``run_metadata`` wrote; ``overrides``: ``{"identity.match_distance_m": 2.0}``
+        (a field of an earlier recording's ``diff`` part sets every field it became)."""
         missing = [name for name in (WORKER, UPDATER, FUSER) if name not in metadata]
         if missing:
             raise InvalidMessage(f"metadata.{missing[0]}", "missing: not a recording made by "
@@ -177,15 +178,20 @@ class RecordedRun:
                 worker_id=worker["worker_id"], regions=tuple(json.loads(worker["regions"])),
                 queue_capacity=int(worker["queue_capacity"]), fusion_threads=int(worker["fusion_threads"]),
                 history_diffs=int(worker["history_diffs"]), metrics_interval_s=0.0)
-            nested: dict[str, dict[str, Any]] = {}
+            recorded: dict[str, dict[str, Any]] = {}
             for flat, text in metadata[UPDATER].items():
                 part, _, name = flat.partition(".")
-                nested.setdefault(part, {})[name] = _tuples(json.loads(text))
+                recorded.setdefault(part, {})[name] = _tuples(json.loads(text))
+            # in today's parts (a recording made before they were split has one "diff" part)
+            nested = UpdaterConfig.from_dict(recorded).to_dict()
             for flat, value in (overrides or {}).items():
-                part, _, name = flat.partition(".")
-                if part not in nested or name not in nested[part]:
-                    raise InvalidMessage(f"override.{flat}", "no such configuration field")
-                nested[part][name] = _tuples(value)
+                section, _, name = flat.partition(".")
+                targets = LEGACY_DIFF_FIELDS.get(name, (flat,)) if section == "diff" else (flat,)
+                for target in targets:
+                    part, _, field_name = target.partition(".")
+                    if part not in nested or field_name not in nested[part]:
+                        raise InvalidMessage(f"override.{flat}", "no such configuration field")
+                    nested[part][field_name] = _tuples(value)
             updater = UpdaterConfig.from_dict(nested)
             fuser = metadata[FUSER]
             limit = metadata.get(RATE_LIMIT, {"enabled": "false"})

@@ -114,7 +114,7 @@ def check_recording(
     ``topics``: key expressions; select whole tiles (all of a tile's keys and its fusion
     decisions), since tiles replay independently. ``end_ns``: stop before this log time.
     Several workers' recordings (disjoint regions, one configuration) replay together.
-    ``overrides``: configuration fields to change (``{"diff.tolerance_floor_m": 0.3}``),
+    ``overrides``: configuration fields to change (``{"tolerance.tolerance_floor_m": 0.3}``),
     to see what a change would do to the recorded run (it diverges). Raises
     ``InvalidMessage`` when the recording cannot be replayed here (no worker metadata, a
     resumed worker, another model id). First the files are held against their counts

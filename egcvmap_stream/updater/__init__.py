@@ -4,9 +4,12 @@ Pure and clock-injected: every method takes ``now_ns``; nothing here fuses, publ
 reads a clock. ``UpdaterConfig(...).build(tile)`` makes one tile's ``TileUpdater``.
 """
 
-from egcvmap_stream.updater.config import DiffConfig, TriggerConfig, WindowConfig
 from egcvmap_stream.updater.diff import DiffMismatch, apply_diff, diff_updates, empty_update
+from egcvmap_stream.updater.evidence import EvidenceConfig
+from egcvmap_stream.updater.existence import ExistenceConfig
 from egcvmap_stream.updater.hashing import content_hash_local, content_hash_of_update
+from egcvmap_stream.updater.identity import IdentityConfig
+from egcvmap_stream.updater.publication import PublicationConfig
 from egcvmap_stream.updater.state import PublishedState, UpdaterCounters, UpdaterState
 from egcvmap_stream.updater.tile_updater import (
     BatchOutcome,
@@ -15,17 +18,23 @@ from egcvmap_stream.updater.tile_updater import (
     TileUpdater,
     UpdaterConfig,
 )
-from egcvmap_stream.updater.triggers import Pending
+from egcvmap_stream.updater.tolerance import ToleranceConfig
+from egcvmap_stream.updater.triggers import Pending, TriggerConfig
+from egcvmap_stream.updater.window import WindowConfig
 
 __all__ = [
     "BatchOutcome",
-    "DiffConfig",
     "DiffMismatch",
+    "EvidenceConfig",
+    "ExistenceConfig",
     "FusionRequest",
+    "IdentityConfig",
     "Pending",
     "Publication",
+    "PublicationConfig",
     "PublishedState",
     "TileUpdater",
+    "ToleranceConfig",
     "TriggerConfig",
     "UpdaterConfig",
     "UpdaterCounters",

@@ -17,9 +17,12 @@ it is the same whatever fuser produced the geometry:
   on the covered part makes a trip that saw the element in fragments, or shorter, still an
   observation, while a line 1.2 m away is not.
 
+* Before either is read, each trip is laid onto the published map (``trip_offset``).
+
 ``evidence_matrix`` gives, per element and trip (oldest first), ``OBSERVED``, ``MISSED``
-or ``UNCOVERED``; ``recent_evidence`` the flags of the most recent ``evidence_trips``
-covering trips, newest last. The existence rules built on them are in ``hysteresis``.
+or ``UNCOVERED``. The rules built on them are in ``hysteresis`` (module docstring), the
+reading of the most recent covering trips in ``publication``. Elements are resampled to
+``n`` points (``IdentityConfig.resample_points``).
 """
 
 from __future__ import annotations
@@ -34,12 +37,8 @@ from numpy.typing import NDArray
 from egcvmap_stream.coverage import Coverage
 from egcvmap_stream.domain import ElementClass, LocalTrip, MapElement, TileExtent
 from egcvmap_stream.geometry.boxes import boxes_near
-from egcvmap_stream.geometry.segments import (
-    SegmentIndex,
-    displaced_points,
-    point_to_polylines_min,
-)
-from egcvmap_stream.updater.config import DiffConfig
+from egcvmap_stream.geometry.segments import SegmentIndex
+from egcvmap_stream.updater.config import require
 from egcvmap_stream.updater.identity import ResampleCache, resampled_stack
 
 Observations = dict[ElementClass, NDArray[np.float64]]  # class -> (M, n, 2) resampled pieces
@@ -47,6 +46,40 @@ Observations = dict[ElementClass, NDArray[np.float64]]  # class -> (M, n, 2) res
 OBSERVED = 1
 MISSED = 0
 UNCOVERED = -1
+
+
+@dataclass(frozen=True, slots=True)
+class EvidenceConfig:
+    """What counts as a trip covering and observing an element (module docstring).
+
+    ``cover_share``, ``sight_length_m``: a trip covers an element when it looked at
+    ``min(sight_length_m, cover_share * length)`` of it. ``coverage_cell_m``,
+    ``coverage_dilate_m``: the raster of a trip's estimated coverage when it sent no ring.
+    ``observe_share``, ``observe_distance_m``: a covering trip observes an element when
+    that share of its covered points lies that close to the trip's same-class pieces.
+    ``align_radius_m``, ``align_min_points``: how a trip is laid onto the published map
+    (``trip_offset``). Chosen on simulator validation seeds (900,000+), classical fuser.
+    """
+
+    cover_share: float = 0.5
+    sight_length_m: float = 5.0
+    coverage_cell_m: float = 2.0
+    coverage_dilate_m: float = 6.0
+    observe_share: float = 0.3
+    observe_distance_m: float = 1.0
+    align_radius_m: float = 1.5
+    align_min_points: int = 20
+
+    def __post_init__(self) -> None:
+        section = "evidence"
+        require(self, section, "cover_share", 0 < self.cover_share <= 1, "must be in (0, 1]")
+        require(self, section, "sight_length_m", self.sight_length_m > 0, "must be > 0")
+        require(self, section, "coverage_cell_m", self.coverage_cell_m > 0, "must be > 0")
+        require(self, section, "coverage_dilate_m", self.coverage_dilate_m >= 0, "must be >= 0")
+        require(self, section, "observe_share", 0 < self.observe_share <= 1, "must be in (0, 1]")
+        require(self, section, "observe_distance_m", self.observe_distance_m > 0, "must be > 0")
+        require(self, section, "align_radius_m", self.align_radius_m > 0, "must be > 0")
+        require(self, section, "align_min_points", self.align_min_points >= 1, "must be >= 1")
 
 
 @dataclass(frozen=True, slots=True)
@@ -73,7 +106,7 @@ class TripEvidence:
     @classmethod
     def of_trip(
         cls, observations: Observations, coverage_m: NDArray[np.float64] | None, extent: TileExtent,
-        config: DiffConfig,
+        config: EvidenceConfig,
     ) -> TripEvidence:
         """The trip's ring when it sent one, else its coverage estimated from its own pieces."""
         if coverage_m is not None and len(coverage_m) >= 3:
@@ -94,7 +127,7 @@ class TripEvidence:
 
 
 def trip_offset(
-    observations: Observations, reference: Sequence[MapElement], config: DiffConfig
+    observations: Observations, reference: Sequence[MapElement], config: EvidenceConfig, n: int
 ) -> NDArray[np.float64]:
     """The translation that best lays a trip's pieces onto the published map, metres.
 
@@ -103,17 +136,18 @@ def trip_offset(
     it. Three rounds of closest points, within ``align_radius_m``, half and a quarter of it:
     each piece point that close to a
     published same-class element pulls along its nearest-point vector ``v``; the step
-    ``t`` solves ``(sum n n^T + eps I) t = sum v`` (``n = v / |v|``: only the offset across
+    ``t`` solves ``(sum u u^T + eps I) t = sum v`` (``u = v / |v|``: only the offset across
     lines is measured, along a line it stays 0). Zero with fewer than ``align_min_points``
     such points, or without a published map.
     """
-    return trip_offsets([observations], reference, config)[0]
+    return trip_offsets([observations], reference, config, n)[0]
 
 
 def trip_offsets(
     observations: Sequence[Observations],
     reference: Sequence[MapElement],
-    config: DiffConfig,
+    config: EvidenceConfig,
+    n: int,
     cache: ResampleCache | None = None,
 ) -> list[NDArray[np.float64]]:
     """``trip_offset`` of each trip, all trips' points measured together in each round."""
@@ -121,7 +155,7 @@ def trip_offsets(
     if not reference:
         return offsets
     lines = {cls: SegmentIndex.of(resampled_stack([e for e in reference if e.cls is cls],
-                                                  config.resample_points, cache), cls.is_closed)
+                                                  n, cache), cls.is_closed)
              for cls in {e.cls for e in reference}}
     active = list(range(len(observations)))
     for radius in (config.align_radius_m, config.align_radius_m / 2, config.align_radius_m / 4):
@@ -151,8 +185,8 @@ def trip_offsets(
                 offsets[i] = np.zeros(2)
                 continue
             norm = np.hypot(*v.T)
-            n = v / np.where(norm > 0, norm, 1.0)[:, None]
-            normal = n.T @ n + 1e-3 * len(v) * np.eye(2)
+            unit = v / np.where(norm > 0, norm, 1.0)[:, None]
+            normal = unit.T @ unit + 1e-3 * len(v) * np.eye(2)
             offsets[i] = offsets[i] + np.linalg.solve(normal, v.sum(axis=0))
             still.append(i)
         active = still
@@ -163,7 +197,8 @@ def evidence_matrix(
     elements: Sequence[MapElement],
     trips: Sequence[TripEvidence],
     offsets: Sequence[NDArray[np.float64]],
-    config: DiffConfig,
+    config: EvidenceConfig,
+    n: int,
     distance_m: float | None = None,
 ) -> NDArray[np.int8]:
     """``(E, T)``: ``OBSERVED``, ``MISSED`` or ``UNCOVERED`` for each element and trip.
@@ -174,14 +209,15 @@ def evidence_matrix(
     added to its pieces and coverage before reading them.
     """
     radius = config.observe_distance_m if distance_m is None else distance_m
-    return evidence_matrices(elements, trips, offsets, config, (radius,))[0]
+    return evidence_matrices(elements, trips, offsets, config, n, (radius,))[0]
 
 
 def evidence_matrices(
     elements: Sequence[MapElement],
     trips: Sequence[TripEvidence],
     offsets: Sequence[NDArray[np.float64]],
-    config: DiffConfig,
+    config: EvidenceConfig,
+    n: int,
     radii: Sequence[float],
     cache: ResampleCache | None = None,
 ) -> list[NDArray[np.int8]]:
@@ -190,7 +226,7 @@ def evidence_matrices(
     if not elements or not trips or not radii:
         return out
     reach = max(radii)
-    stack = resampled_stack(elements, config.resample_points, cache)
+    stack = resampled_stack(elements, n, cache)
     pts = stack[None] - np.asarray(offsets, dtype=np.float64)[:, None, None, :]  # (T, E, n, 2): trip frames
     inside = _inside(pts, trips)
     covered = _covering(inside, stack, elements, config)  # (T, E)
@@ -231,14 +267,15 @@ def pass_weights(
     elements: Sequence[MapElement],
     trips: Sequence[TripEvidence],
     offsets: Sequence[NDArray[np.float64]],
-    config: DiffConfig,
+    config: EvidenceConfig,
+    n: int,
     cache: ResampleCache | None = None,
 ) -> NDArray[np.float64]:
     """``(E, T)``: each covering pass's weight, the covered share of the element; 0 if not covering."""
     out = np.zeros((len(elements), len(trips)))
     if not elements or not trips:
         return out
-    stack = resampled_stack(elements, config.resample_points, cache)
+    stack = resampled_stack(elements, n, cache)
     pts = stack[None] - np.asarray(offsets, dtype=np.float64)[:, None, None, :]
     inside = _inside(pts, trips)
     return np.where(_covering(inside, stack, elements, config), inside.mean(axis=2), 0.0).T
@@ -250,7 +287,8 @@ def _inside(pts: NDArray[np.float64], trips: Sequence[TripEvidence]) -> NDArray[
 
 
 def _covering(
-    inside: NDArray[np.bool_], stack: NDArray[np.float64], elements: Sequence[MapElement], config: DiffConfig
+    inside: NDArray[np.bool_], stack: NDArray[np.float64], elements: Sequence[MapElement],
+    config: EvidenceConfig,
 ) -> NDArray[np.bool_]:
     """``(T, E)``: passes whose covered part is at least ``min(sight_length_m, cover_share * length)``."""
     closed = np.array([e.cls.is_closed for e in elements])
@@ -260,82 +298,3 @@ def _covering(
     share = inside.mean(axis=2)
     need = np.minimum(config.sight_length_m, config.cover_share * length)
     return share * length >= need[None, :] - 1e-9
-
-
-def recent_evidence(row: NDArray[np.int8], config: DiffConfig) -> NDArray[np.int8]:
-    """The flags of the most recent ``evidence_trips`` trips that covered the element."""
-    covered = row[row != UNCOVERED]
-    return covered[-config.evidence_trips :]
-
-
-def explained_share(
-    element: MapElement, others: Sequence[MapElement], config: DiffConfig, cache: ResampleCache | None = None
-) -> float:
-    """Share of ``element``'s points within ``explain_distance_m`` of a same-class one of ``others``."""
-    same = [o for o in others if o.cls is element.cls]
-    if not same:
-        return 0.0
-    pts = resampled_stack([element], config.resample_points, cache)[0]
-    lines = resampled_stack(same, config.resample_points, cache)
-    near = point_to_polylines_min(pts, lines, element.cls.is_closed) < config.explain_distance_m
-    return float(near.mean())
-
-
-def recent_shift(
-    element: MapElement,
-    row: NDArray[np.int8],
-    trips: Sequence[TripEvidence],
-    offsets: Sequence[NDArray[np.float64]],
-    config: DiffConfig,
-    cache: ResampleCache | None = None,
-) -> NDArray[np.float64] | None:
-    """Where the recent trips see ``element`` now: a translation, or None if they do not agree.
-
-    Each of the most recent ``evidence_trips`` covering trips (``row``) is read point by
-    point on the element's resampled points (after the trip's offset): a point sees the
-    element *in place* when a same-class piece lies across from it (nearest vector along
-    the element's direction under ``move_distance_m``) closer than ``move_distance_m``,
-    *displaced* when the nearest such piece lies between ``move_distance_m`` and
-    ``shift_reach_m``. A trip sees the element displaced when at least ``observe_share``
-    of the points are displaced and no more are in place; its displacement is the median
-    nearest-point vector of the displaced points. Old paint still faintly seen where the
-    element was leaves its in-place points to a few trips, which then still count, so a
-    repainted line is followed without all trips missing the old one. When at least
-    ``shift_trips`` trips see it displaced within ``observe_distance_m`` of their median,
-    the median of those is returned.
-    """
-    covering = np.flatnonzero(row != UNCOVERED)[-config.evidence_trips :]
-    if len(covering) < config.evidence_trips:
-        return None
-    pts = resampled_stack([element], config.resample_points, cache)[0]
-    closed = element.cls.is_closed
-    tangent = np.roll(pts, -1, axis=0) - np.roll(pts, 1, axis=0) if closed else np.gradient(pts, axis=0)
-    tangent = tangent / np.maximum(np.hypot(*tangent.T), 1e-12)[:, None]
-    need = max(2, int(np.ceil(config.observe_share * len(pts))))
-    shifts = []
-    for t in covering.tolist():
-        pieces = trips[t].observations.get(element.cls)
-        if pieces is None:
-            continue
-        local = pts - offsets[t]
-        # Only pieces within shift_reach_m can be in place or displaced; the others change
-        # nothing (each piece is measured on its own, in order), so they are not measured.
-        box = np.concatenate([local.min(axis=0), local.max(axis=0)])[None]
-        near = boxes_near(box, np.concatenate([pieces.min(axis=1), pieces.max(axis=1)], axis=1),
-                       config.shift_reach_m)[0]
-        if not near.any():
-            continue  # nothing within reach: not seen displaced
-        # Across, not along: a dash ending near a point's gap is not a displaced line.
-        in_place, displaced, vec = displaced_points(local, tangent, pieces[near], closed,
-                                                    config.move_distance_m, config.shift_reach_m)
-        if displaced.sum() < need or in_place.sum() > displaced.sum():
-            continue
-        shifts.append(np.median(vec[displaced], axis=0))
-    if len(shifts) < config.shift_trips:
-        return None
-    stacked = np.stack(shifts)
-    middle = np.median(stacked, axis=0)
-    agree = np.hypot(*(stacked - middle).T) < config.observe_distance_m
-    if agree.sum() < config.shift_trips:
-        return None
-    return np.median(stacked[agree], axis=0)

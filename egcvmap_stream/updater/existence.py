@@ -38,11 +38,49 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 from egcvmap_stream.domain import ElementClass
-from egcvmap_stream.updater.config import DiffConfig
+from egcvmap_stream.updater.config import require
 
 UNDECIDED = 0
 ACCEPTED = 1
 REJECTED = -1
+
+
+@dataclass(frozen=True, slots=True)
+class ExistenceConfig:
+    """The sequential test of each element (the rules: module docstring).
+
+    ``existence_alpha``, ``existence_beta``: Wald's error rates. ``removal_rate``: ``p0``,
+    how often an absent element is still "seen". ``prior_detection_<class>``: the detection
+    rate a new element of that class is credited with, worth ``prior_weight`` passes;
+    ``p1`` stays within ``[min_detection_rate, max_detection_rate]``. Chosen on simulator
+    validation seeds (900,000+), classical fuser: the class priors are the shares of
+    covering passes that observed the truth's elements there (seeds 900,000-900,003, 20
+    trips each: dividers and crosswalks 0.7, stop lines 0.27).
+    """
+
+    existence_alpha: float = 0.02
+    existence_beta: float = 0.02
+    removal_rate: float = 0.1
+    prior_detection_lane_divider: float = 0.7
+    prior_detection_stop_line: float = 0.3
+    prior_detection_crosswalk: float = 0.7
+    prior_weight: float = 4.0
+    min_detection_rate: float = 0.2
+    max_detection_rate: float = 0.95
+
+    def __post_init__(self) -> None:
+        section = "existence"
+        require(self, section, "existence_alpha", 0 < self.existence_alpha < 0.5, "must be in (0, 0.5)")
+        require(self, section, "existence_beta", 0 < self.existence_beta < 0.5, "must be in (0, 0.5)")
+        require(self, section, "min_detection_rate", 0 < self.min_detection_rate < 1, "must be in (0, 1)")
+        require(self, section, "removal_rate", 0 < self.removal_rate < self.min_detection_rate,
+                "must be in (0, min_detection_rate)")
+        require(self, section, "max_detection_rate", self.min_detection_rate <= self.max_detection_rate < 1,
+                "must be in [min_detection_rate, 1)")
+        for name in ("prior_detection_lane_divider", "prior_detection_stop_line",
+                     "prior_detection_crosswalk"):
+            require(self, section, name, 0 < getattr(self, name) < 1, "must be in (0, 1)")
+        require(self, section, "prior_weight", self.prior_weight > 0, "must be > 0")
 
 
 @dataclass(frozen=True, slots=True)
@@ -70,13 +108,13 @@ class Existence:
         return self.decision == ACCEPTED or (self.decision == UNDECIDED and self.llr > 0.0)
 
 
-def thresholds(config: DiffConfig) -> tuple[float, float]:
+def thresholds(config: ExistenceConfig) -> tuple[float, float]:
     """``(lower, upper)``: Wald's ``ln(beta / (1 - alpha))`` and ``ln((1 - beta) / alpha)``."""
     a, b = config.existence_alpha, config.existence_beta
     return math.log(b / (1.0 - a)), math.log((1.0 - b) / a)
 
 
-def prior_detection_rate(cls: ElementClass, config: DiffConfig) -> float:
+def prior_detection_rate(cls: ElementClass, config: ExistenceConfig) -> float:
     """The per-class detection rate a new element is credited with."""
     return {
         ElementClass.LANE_DIVIDER: config.prior_detection_lane_divider,
@@ -85,7 +123,7 @@ def prior_detection_rate(cls: ElementClass, config: DiffConfig) -> float:
     }[cls]
 
 
-def detection_rate(state: Existence, cls: ElementClass, config: DiffConfig) -> float:
+def detection_rate(state: Existence, cls: ElementClass, config: ExistenceConfig) -> float:
     """``p1``: the element's detection rate, its history shrunk towards the class prior."""
     w = config.prior_weight
     p1 = (state.seen + w * prior_detection_rate(cls, config)) / (state.passes + w)
@@ -97,7 +135,7 @@ def advance(
     cls: ElementClass,
     observed: Sequence[bool],
     weights: Sequence[float],
-    config: DiffConfig,
+    config: ExistenceConfig,
 ) -> Existence:
     """The test after the passes ``observed[i]`` of weight ``weights[i]`` (zero weights skipped)."""
     lower, upper = thresholds(config)

@@ -1,110 +1,138 @@
 """From a fused map and the previous version to the next version's elements, without churn.
 
-Steps, for a fused result (tile-local metres) against the previous version's elements:
+This docstring is the updater's rule specification; each configuration field is named as
+``<part>.<field>`` of ``UpdaterConfig``. Steps, for a fused result (tile-local metres)
+against the previous version's elements:
 
-1. Quantise: points to whole millimetres, consecutive duplicates dropped (elements left
-   with fewer than their class's ``min_points`` are dropped), scores to 1e-4.
-2. Candidates: every fused element (its score plays no part: a planner filters by score).
-3. Ids: candidates are matched one to one to previous elements of the same class when
-   one lies along the other within ``match_distance_m`` (``identity.match_one_to_one``).
-4. Existence by a sequential test (``existence``): each window trip is laid onto the
-   previous map (``trip_offset``) and says, per element, observed / missed / not covered,
-   with a weight (``evidence.pass_weights``). A previous element's test (kept with the
+1. Quantise (``quantise_fused``): points to whole millimetres, consecutive duplicates
+   dropped (elements left with fewer than their class's ``min_points`` are dropped),
+   scores to 1e-4.
+2. Measure (``_measure``): every fused element is a candidate (its score plays no part:
+   a planner filters by score). Candidates are matched one to one to previous elements
+   of the same class when one lies along the other within ``identity.match_distance_m``
+   (``identity.match_one_to_one``). Each window trip is laid onto the previous map
+   (``evidence.trip_offset``) and says, per element, observed / missed / not covered
+   (``evidence``, at ``evidence.observe_distance_m`` and at ``publication.move_distance_m``),
+   with a weight (``evidence.pass_weights``); each candidate gets its standard error
+   (``tolerance``).
+3. Test (``_existence_tests``, ``existence``): a previous element's test (kept with the
    version, across every trip the tile received) advances by the trips new since the
    previous version; a candidate's test runs over the whole window from ``llr = 0``,
-   newest trip first. A matched previous element that not all of the most recent
-   ``evidence_trips`` covering trips observe within ``move_distance_m`` (nor its
-   candidate), but that at least ``shift_trips`` of them see displaced alike by
-   ``shift_distance_m`` or more (``recent_shift``: faint old paint seen by a few trips does
-   not hold it back), moves by the median displacement (modified, its test as before: it
-   was seen displaced, not missing) unless it would then lie along another previous
-   element (``explained_share``). Otherwise a previous element whose test rejects it is
-   removed, unless its matched candidate's test would add it and the most recent
-   ``evidence_trips`` covering trips all observe the candidate within ``move_distance_m``
-   (then modified to it); any other is kept, matched or not (an unmatched one lying along
-   another kept element, a merged fragment, is removed). An unmatched candidate is added
-   when its test accepts it or, undecided, leans to *exists* (``Existence.addable``), and
-   it does not lie along a kept element (``explained_share``). A candidate not added is
-   *held* with its test while the fuser keeps proposing it; a candidate matched to a held
-   element (or to one removed because its test rejected it) continues that test with the
-   new trips instead of starting one, so evidence outlives the window, and old trips in
-   the window that saw a removed element do not bring it back. A new element gets the id
-   ``<tile>-<version>-<n>``, ``n`` counting new elements in fused order.
-5. Geometric hysteresis: a kept matched element keeps its previous geometry (score and
-   support verbatim) unless (a) the candidate's line extends beyond it by
-   ``extent_tolerance_m``, or (b) more of the recent covering trips observe the
-   candidate than the previous geometry within ``move_distance_m`` and it shrank by
-   ``extent_tolerance_m``, moved its lateral offset on the overlap (``displacement``) by
-   at least its positional tolerance, or is a refinement (below); then it is *modified*
-   (new geometry, score and support, same id). An empty window supports nothing: every
-   element is removed.
+   newest trip first, unless it lies where a held element (below) is: then it continues
+   that element's test with the new trips, so evidence outlives the window, and old
+   trips in the window that saw a removed element do not bring it back.
+4. Decide (``Outcome``), reading the most recent ``publication.evidence_trips`` covering
+   trips (``publication.Recent``):
 
-Standard error of a fused element ``f`` (``standard_errors``): each window trip's
-elements of ``f``'s class are clipped to the tile (``extent.bounds_m``) and resampled; the
-trip's offset ``d_i`` is the smallest, over its pieces, mean distance from the piece's
-resampled points to ``f``'s polyline; a trip observes ``f`` when ``d_i <
-match_distance_m``. With ``m`` observing trips, ``sigma = sqrt(sum d_i^2 / max(m - 1, 1))``
-(each ``d_i`` is one trip's deviation from the fused estimate) and ``se = sigma /
-sqrt(n)``, ``n = clip(f.support, 1, m)`` (``m`` when the fuser gives no support);
-``se = tolerance_cap_m`` when ``m < 2`` (one trip says nothing about the spread). The
-``se`` of each published geometry is remembered with it.
+   a. A matched previous element that not all of them observe within
+      ``publication.move_distance_m`` (nor its candidate), but that at least
+      ``publication.shift_trips`` of them see displaced alike by
+      ``publication.shift_distance_m`` or more (``publication.recent_shift``: faint old
+      paint seen by a few trips does not hold it back), is ``SHIFTED`` by the median
+      displacement (its test as before: it was seen displaced, not missing) unless it
+      would then lie along another previous element (``publication.explained``).
+   b. Otherwise a matched previous element whose test rejects it is ``HELD`` (not
+      published), unless its candidate's test would add it and all of those trips observe
+      the candidate within ``publication.move_distance_m``: then it is ``MODIFIED`` to it.
+   c. Any other matched previous element is ``UNCHANGED`` or ``MODIFIED`` by the geometric
+      hysteresis: it keeps its previous geometry (score and support verbatim) unless (i)
+      the candidate's line extends beyond it by ``tolerance.extent_tolerance_m``, or (ii)
+      more of those trips observe the candidate than the previous geometry within
+      ``publication.move_distance_m`` and it shrank by ``tolerance.extent_tolerance_m``,
+      moved its lateral offset on the overlap by at least its positional tolerance, or is
+      a refinement (``tolerance``, module docstring); modified: new geometry, score and
+      support, same id.
+   d. An unmatched previous element whose test still accepts it is ``UNCHANGED``, unless
+      it lies along an element kept so far (a ``MERGED`` fragment); one rejected is
+      ``REMOVED``.
+   e. An unmatched candidate lying along an element kept so far is a ``FRAGMENT`` of it;
+      otherwise it is ``ADDED`` when its test accepts it or, undecided, leans to
+      *exists* (``Existence.addable``), and ``HELD`` with its test while the fuser keeps
+      proposing it. A new element gets the id ``<tile>-<version>-<n>``, ``n`` counting new
+      elements in fused order.
 
-Tolerance of a matched pair (``tolerance``): ``clip(tolerance_k * sqrt(se_prev^2 + se^2),
-tolerance_floor_m, tolerance_cap_m)``, ``se_prev`` the one remembered for the previous
-geometry: ``tolerance_k`` standard deviations of the difference of two independent
-estimates. The cap bounds how far the published map may lag the fused one.
-
-Refinement: a matched element is also modified when its ``se <= refine_ratio * se_prev``
-and it moved at least ``tolerance_floor_m``: a geometry set from few or scattered trips is
-replaced once the evidence is markedly better (at most a few times while a window fills),
-instead of lingering anywhere within the tolerance.
+An empty window supports nothing: every element is removed.
 """
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from enum import Enum
+from typing import Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 
 from egcvmap_stream.domain import ElementClass, LocalTrip, MapElement, TileExtent
 from egcvmap_stream.errors import InvalidMessage
-from egcvmap_stream.geometry import (
-    bounding_boxes,
-    boxes_within,
-    clip_polygon,
-    clip_polylines,
-    dedupe_consecutive,
-    resample_stack,
-)
-from egcvmap_stream.geometry.segments import (
-    indexed_polyline_mean,
-    point_to_polyline_mean,
-    point_to_polylines_min,
-)
-from egcvmap_stream.updater.config import DiffConfig
+from egcvmap_stream.geometry import clip_polygon, clip_polylines, dedupe_consecutive, resample_stack
 from egcvmap_stream.updater.evidence import (
-    MISSED,
     OBSERVED,
+    EvidenceConfig,
     Observations,
     TripEvidence,
     evidence_matrices,
-    explained_share,
     pass_weights,
-    recent_evidence,
-    recent_shift,
     trip_offsets,
 )
-from egcvmap_stream.updater.existence import Existence, advance
+from egcvmap_stream.updater.existence import Existence, ExistenceConfig, advance
 from egcvmap_stream.updater.hashing import quantise_points_m, quantise_score
-from egcvmap_stream.updater.identity import (
-    ResampleCache,
-    match_one_to_one,
-    new_element_id,
-    resampled_stack,
+from egcvmap_stream.updater.identity import IdentityConfig, ResampleCache, match_one_to_one, new_element_id
+from egcvmap_stream.updater.publication import (
+    PublicationConfig,
+    Recent,
+    explained,
+    observed_recently,
+    recent_shift,
+    recent_verdict,
 )
+from egcvmap_stream.updater.tolerance import ToleranceConfig, moved, standard_errors
+
+
+class Rules(Protocol):
+    """The parts of the updater's configuration reconciliation reads (``UpdaterConfig`` has them)."""
+
+    @property
+    def identity(self) -> IdentityConfig: ...
+
+    @property
+    def tolerance(self) -> ToleranceConfig: ...
+
+    @property
+    def evidence(self) -> EvidenceConfig: ...
+
+    @property
+    def existence(self) -> ExistenceConfig: ...
+
+    @property
+    def publication(self) -> PublicationConfig: ...
+
+
+class Outcome(Enum):
+    """What step 4 (module docstring) decided for one previous or fused element."""
+
+    UNCHANGED = "unchanged"  # a previous element published as it was
+    MODIFIED = "modified"  # a previous element's id on its candidate's geometry
+    SHIFTED = "shifted"  # a previous element moved by what the recent trips see
+    ADDED = "added"  # a candidate published under a new id
+    HELD = "held"  # under test, not published: its test goes on with the next trips
+    REMOVED = "removed"  # a previous element rejected, nothing fused there
+    MERGED = "merged"  # a previous element lying along a kept one
+    FRAGMENT = "fragment"  # a candidate lying along a kept element
+
+
+PUBLISHED = frozenset({Outcome.UNCHANGED, Outcome.MODIFIED, Outcome.SHIFTED, Outcome.ADDED})
+
+
+@dataclass(frozen=True, slots=True)
+class Fate:
+    """One element's ``outcome`` and, unless it is dropped, what the next version keeps of it."""
+
+    outcome: Outcome
+    element: MapElement | None = None
+    se_m: float = 0.0
+    existence: Existence | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -165,54 +193,6 @@ def quantise_fused(elements: Sequence[MapElement]) -> list[MapElement]:
     return out
 
 
-def standard_errors(
-    fused: Sequence[MapElement],
-    observations: Sequence[Observations],
-    config: DiffConfig,
-    cache: ResampleCache | None = None,
-) -> list[float]:
-    """Each fused element's positional standard error ``se`` (module docstring), by class."""
-    out = [config.tolerance_cap_m] * len(fused)
-    for cls in ElementClass:
-        idx = [i for i, e in enumerate(fused) if e.cls is cls]
-        per_trip = [obs[cls] for obs in observations if cls in obs]
-        if not idx or not per_trip:
-            continue
-        stack = resampled_stack([fused[i] for i in idx], config.resample_points, cache)
-        pieces = np.concatenate(per_trip)
-        owner = np.repeat(np.arange(len(per_trip)), [len(p) for p in per_trip])
-        # A mean distance under r needs a point within r: only nearby boxes can observe.
-        near = boxes_within(bounding_boxes(pieces), bounding_boxes(stack), config.match_distance_m)
-        cols, rows = np.nonzero(near.T)  # every (element, piece) pair measured in one pass
-        dist = indexed_polyline_mean(pieces, stack, cls.is_closed, rows, cols)
-        nearest = np.full((len(idx), len(per_trip)), np.inf)
-        np.minimum.at(nearest, (cols, owner[rows]), dist)  # each trip's nearest piece
-        for col, i in enumerate(idx):
-            d = nearest[col]
-            seen = d[d < config.match_distance_m]
-            m = len(seen)
-            if m < 2:
-                continue  # one observation tells nothing about the spread
-            sigma = math.sqrt(float(np.sum(seen**2)) / max(m - 1, 1))
-            support = fused[i].support
-            n = m if support is None else min(max(support, 1), m)
-            out[i] = sigma / math.sqrt(n)
-    return out
-
-
-def tolerance(previous_se_m: float, se_m: float, config: DiffConfig) -> float:
-    """``clip(k * sqrt(se_prev^2 + se^2), floor, cap)``: k deviations of the estimates' difference."""
-    spread = config.tolerance_k * math.hypot(previous_se_m, se_m)
-    return min(max(spread, config.tolerance_floor_m), config.tolerance_cap_m)
-
-
-def positional_tolerance(
-    fused: MapElement, observations: Sequence[Observations], config: DiffConfig, previous_se_m: float
-) -> float:
-    """The hysteresis tolerance of one fused element against a previous one of ``previous_se_m``."""
-    return tolerance(previous_se_m, standard_errors([fused], observations, config)[0], config)
-
-
 def reconcile(
     previous: Sequence[MapElement],
     previous_se_m: Sequence[float],
@@ -222,10 +202,10 @@ def reconcile(
     fresh: Sequence[bool],
     tile: str,
     version: int,
-    config: DiffConfig,
+    rules: Rules,
     held: Sequence[tuple[MapElement, Existence]] = (),
 ) -> Reconciled:
-    """Steps 2-5 for already quantised ``fused`` elements; ``version`` names new ids.
+    """Steps 2-4 for already quantised ``fused`` elements; ``version`` names new ids.
 
     ``trips``: the fused window's trips as evidence, oldest first; ``fresh[t]``: whether
     trip ``t`` is new since the previous version (only new trips advance a published
@@ -237,177 +217,175 @@ def reconcile(
     """
     if not trips:
         return Reconciled((), (), (), (), 0, len(previous), 0, 0)  # an empty window supports nothing
+    m = _measure(previous, fused, held, trips, rules)
+    tested, proposed = _existence_tests(m, previous, previous_existence, held, fresh, rules)
+    n = rules.identity.resample_points
+    fates: list[Fate] = []
+
+    def kept() -> list[MapElement]:
+        return [f.element for f in fates if f.outcome in PUBLISHED and f.element is not None]
+
+    for i, prev in enumerate(previous):  # 4a-4c, in previous order
+        j = m.matched_prev.get(i)
+        if j is not None:
+            fates.append(_matched(prev, previous_se_m[i], previous_existence[i], tested[i], previous, i,
+                                  m.candidates[j], m.se_m[j], proposed[j], m, j, trips, rules))
+    for i, prev in enumerate(previous):  # 4d, in order, each against what was kept before it
+        if i in m.matched_prev:
+            continue
+        if not tested[i].published:
+            fates.append(Fate(Outcome.REMOVED))  # nothing fused there: nothing to remember it against
+        elif explained(prev, kept(), rules.publication, n, m.cache):
+            fates.append(Fate(Outcome.MERGED))
+        else:
+            fates.append(Fate(Outcome.UNCHANGED, prev, previous_se_m[i], tested[i]))
+    added = 0
+    for j, cand in enumerate(m.candidates):  # 4e, in fused order
+        if j in m.matched_cur:
+            continue
+        if explained(cand, kept(), rules.publication, n, m.cache):
+            fates.append(Fate(Outcome.FRAGMENT))  # a piece of an element in the map (a longer cut)
+        elif not proposed[j].addable:
+            fates.append(Fate(Outcome.HELD, cand, m.se_m[j], proposed[j]))
+        else:
+            born = MapElement(cand.cls, cand.points, cand.score, new_element_id(tile, version, added),
+                              cand.support)
+            fates.append(Fate(Outcome.ADDED, born, m.se_m[j], proposed[j]))
+            added += 1
+    return _assemble(fates, previous)
+
+
+@dataclass(frozen=True, slots=True)
+class _Measured:
+    """Step 2: the matching and what the evidence says, measured once.
+
+    Evidence rows (``classes``) are the previous elements, then the candidates, then the
+    held elements.
+    """
+
+    candidates: list[MapElement]
+    classes: list[ElementClass]
+    matched_prev: dict[int, int]  # previous index -> candidate index
+    matched_cur: frozenset[int]
+    held_at: dict[int, int]  # unmatched candidate index -> held index
+    se_m: list[float]  # each candidate's standard error
+    offsets: list[NDArray[np.float64]]
+    observed: NDArray[np.int8]  # (E, T) at evidence.observe_distance_m
+    close: NDArray[np.int8]  # (E, T) at publication.move_distance_m
+    weights: NDArray[np.float64]  # (E, T)
+    cache: ResampleCache  # every element is resampled once
+
+
+def _measure(
+    previous: Sequence[MapElement],
+    fused: Sequence[MapElement],
+    held: Sequence[tuple[MapElement, Existence]],
+    trips: Sequence[TripEvidence],
+    rules: Rules,
+) -> _Measured:
     candidates = list(fused)
-    cache = ResampleCache()  # every element is resampled once
-    pairs = match_one_to_one(previous, candidates, config.match_distance_m, config.resample_points, cache)
+    cache = ResampleCache()
+    n, match_m = rules.identity.resample_points, rules.identity.match_distance_m
+    pairs = match_one_to_one(previous, candidates, match_m, n, cache)
     matched_prev = {i: j for i, j, _ in pairs}
-    matched_cur = {j for _, j, _ in pairs}
-    se = standard_errors(candidates, [t.observations for t in trips], config, cache)
-    offsets = trip_offsets([t.observations for t in trips], previous, config, cache)
-    radii = (config.observe_distance_m, config.move_distance_m)
+    matched_cur = frozenset(j for _, j, _ in pairs)
+    observations = [t.observations for t in trips]
+    se = standard_errors(candidates, observations, rules.tolerance, n, cache)
+    offsets = trip_offsets(observations, previous, rules.evidence, n, cache)
+    radii = (rules.evidence.observe_distance_m, rules.publication.move_distance_m)
     everything = [*previous, *candidates, *(e for e, _ in held)]
-    evidence, close = evidence_matrices(everything, trips, offsets, config, radii, cache)
-    weights = pass_weights(everything, trips, offsets, config, cache)
+    observed, close = evidence_matrices(everything, trips, offsets, rules.evidence, n, radii, cache)
+    weights = pass_weights(everything, trips, offsets, rules.evidence, n, cache)
+    # A candidate where a held element lies continues that element's test (step 3).
+    unmatched = [j for j in range(len(candidates)) if j not in matched_cur]
+    held_at = {unmatched[jj]: r for r, jj, _ in match_one_to_one(
+        [e for e, _ in held], [candidates[j] for j in unmatched], match_m, n, cache)}
+    return _Measured(candidates, [e.cls for e in everything], matched_prev, matched_cur, held_at, se, offsets,
+                     observed, close, weights, cache)
+
+
+def _existence_tests(
+    m: _Measured,
+    previous: Sequence[MapElement],
+    previous_existence: Sequence[Existence],
+    held: Sequence[tuple[MapElement, Existence]],
+    fresh: Sequence[bool],
+    rules: Rules,
+) -> tuple[list[Existence], list[Existence]]:
+    """Step 3: ``(tested, proposed)``, the previous elements' and the candidates' tests."""
+    k, r0 = len(previous), len(previous) + len(m.candidates)
     new = np.asarray(fresh, dtype=bool)
-    k, r0 = len(previous), len(previous) + len(candidates)
+    every = np.ones(len(new), dtype=bool)
 
     def test(row: int, state: Existence, taken: NDArray[np.bool_], newest_first: bool = False) -> Existence:
-        seen = (evidence[row, taken] == OBSERVED).tolist()
-        weight = weights[row, taken].tolist()
+        seen = (m.observed[row, taken] == OBSERVED).tolist()
+        weight = m.weights[row, taken].tolist()
         if newest_first:
             seen, weight = seen[::-1], weight[::-1]
-        return advance(state, everything[row].cls, seen, weight, config)
+        return advance(state, m.classes[row], seen, weight, rules.existence)
 
-    every = np.ones(len(trips), dtype=bool)
     tested = [test(i, previous_existence[i], new) for i in range(k)]
     # A new candidate reads the window newest first: what the latest trips see decides first,
     # so a marking painted since the oldest trips is not held back by their misses.
-    proposed = [test(k + j, Existence(), every, newest_first=True) for j in range(len(candidates))]
-    held_tests = [test(r0 + r, x, new) for r, (_, x) in enumerate(held)]
-    unmatched = [j for j in range(len(candidates)) if j not in matched_cur]
-    # A fused element where one under test lies continues that test with the new trips:
-    # evidence outlives the window, and a rejected element comes back only once the test
-    # accepts it again, not because the window still holds trips that saw it.
-    held_at = {unmatched[jj]: r for r, jj, _ in match_one_to_one(
-        [e for e, _ in held], [candidates[j] for j in unmatched], config.match_distance_m,
-        config.resample_points, cache)}
-    for at, r in held_at.items():
-        proposed[at] = held_tests[r]
-    still_held: list[tuple[MapElement, Existence]] = []
-    close_prev, close_cur = close[:k], close[k:]
-    result: list[tuple[MapElement, float, Existence]] = []
-    lost: list[int] = []  # unmatched, but its test still says it exists
-    added = modified = unchanged = 0
-    for i, prev in enumerate(previous):
-        exists = tested[i].published
-        j = matched_prev.get(i)
-        if j is None:
-            if exists:
-                lost.append(i)
-            continue  # rejected, and nothing fused there: nothing to remember it against
-        cand = candidates[j]
-        if _verdict(close_prev[i], config) != OBSERVED_ALL and _verdict(close_cur[j], config) != OBSERVED_ALL:
-            shift = recent_shift(prev, close_prev[i], trips, offsets, config, cache)
-            if shift is not None and float(np.hypot(*shift)) >= config.shift_distance_m:
-                points = quantise_points_m(prev.points + shift)
-                shifted = MapElement(prev.cls, points, prev.score, prev.element_id, prev.support)
-                others = [e for n, e in enumerate(previous) if n != i]
-                if explained_share(shifted, others, config, cache) < config.observe_share:
-                    # Seen displaced, not missing: its test goes on where it now is.
-                    result.append((shifted, previous_se_m[i], previous_existence[i]))
-                    modified += 1
-                    continue  # the recent trips see it moved alike, not onto another element
-        if not exists:
-            if not proposed[j].addable or _verdict(close_cur[j], config) != OBSERVED_ALL:
-                still_held.append((prev, tested[i]))
-                continue  # gone, and the fused element near it is not what trips see now
-            moved = MapElement(cand.cls, cand.points, cand.score, prev.element_id, cand.support)
-            result.append((moved, se[j], proposed[j]))  # gone from there, but seen where fused
-            modified += 1
-            continue
-        better = _observed_recently(close_cur[j], config) > _observed_recently(close_prev[i], config)
-        if not _moved(prev, cand, previous_se_m[i], se[j], not better, config, cache):
-            result.append((prev, previous_se_m[i], tested[i]))
-            unchanged += 1
-        else:
-            moved = MapElement(cand.cls, cand.points, cand.score, prev.element_id, cand.support)
-            result.append((moved, se[j], tested[i]))
-            modified += 1
-    for i in lost:  # kept unless it lies along an element kept or moved there (a merged fragment)
-        if explained_share(previous[i], [e for e, _, _ in result], config, cache) < config.observe_share:
-            result.append((previous[i], previous_se_m[i], tested[i]))
-            unchanged += 1
-    for j, cand in enumerate(candidates):
-        if j in matched_cur:
-            continue
-        if explained_share(cand, [e for e, _, _ in result], config, cache) >= config.observe_share:
-            continue  # a piece of an element already in the map (a fragment, a longer cut)
-        if not proposed[j].addable:
-            still_held.append((cand, proposed[j]))  # its test goes on with the next trips
-            continue
-        element_id = new_element_id(tile, version, added)
-        result.append((MapElement(cand.cls, cand.points, cand.score, element_id, cand.support), se[j],
-                       proposed[j]))
-        added += 1
-    previous_ids = {p.element_id for p in previous}
-    removed = len(previous) - sum(1 for e, _, _ in result if e.element_id in previous_ids)
-    result.sort(key=lambda r: r[0].element_id or "")
-    return Reconciled(
-        tuple(e for e, _, _ in result), tuple(s for _, s, _ in result), tuple(x for _, _, x in result),
-        tuple(still_held), added, removed, modified, unchanged,
-    )
+    proposed = [test(k + j, Existence(), every, newest_first=True) for j in range(len(m.candidates))]
+    # Evidence outlives the window: a rejected element comes back only once its test accepts
+    # it again, not because the window still holds trips that saw it.
+    for j, r in m.held_at.items():
+        proposed[j] = test(r0 + r, held[r][1], new)
+    return tested, proposed
 
 
-OBSERVED_ALL = "observed"
-MISSED_ALL = "missed"
-MIXED = "mixed"
-UNKNOWN = "unknown"
-
-
-def _verdict(row: NDArray[np.int8], config: DiffConfig) -> str:
-    """What the most recent ``evidence_trips`` covering trips say about an element.
-
-    ``observed`` (all observed it), ``missed`` (all missed it), ``mixed``, or ``unknown``
-    while fewer than ``evidence_trips`` trips covered it.
-    """
-    recent = recent_evidence(row, config)
-    if len(recent) < config.evidence_trips:
-        return UNKNOWN
-    if (recent == OBSERVED).all():
-        return OBSERVED_ALL
-    if (recent == MISSED).all():
-        return MISSED_ALL
-    return MIXED
-
-
-def _observed_recently(row: NDArray[np.int8], config: DiffConfig) -> int:
-    """How many of the most recent ``evidence_trips`` covering trips observed the element."""
-    return int((recent_evidence(row, config) == OBSERVED).sum())
-
-
-def _moved(
+def _matched(
     prev: MapElement,
+    prev_se_m: float,
+    prev_existence: Existence,
+    prev_tested: Existence,
+    previous: Sequence[MapElement],
+    i: int,
     cand: MapElement,
-    previous_se_m: float,
-    se_m: float,
-    confirmed: bool,
-    config: DiffConfig,
-    cache: ResampleCache | None = None,
-) -> bool:
-    """Whether a matched element's new geometry replaces the published one (module docstring).
+    cand_se_m: float,
+    cand_test: Existence,
+    m: _Measured,
+    j: int,
+    trips: Sequence[TripEvidence],
+    rules: Rules,
+) -> Fate:
+    """Steps 4a-4c: previous element ``i`` matched to candidate ``j``."""
+    pub, n = rules.publication, rules.identity.resample_points
+    close_prev, close_cur = m.close[i], m.close[len(previous) + j]
+    if recent_verdict(close_prev, pub) is not Recent.OBSERVED_ALL and \
+            recent_verdict(close_cur, pub) is not Recent.OBSERVED_ALL:
+        shift = recent_shift(prev, close_prev, trips, m.offsets, pub, n, m.cache)
+        if shift is not None and float(np.hypot(*shift)) >= pub.shift_distance_m:
+            points = quantise_points_m(prev.points + shift)
+            shifted = MapElement(prev.cls, points, prev.score, prev.element_id, prev.support)
+            others = [e for k, e in enumerate(previous) if k != i]
+            if not explained(shifted, others, pub, n, m.cache):
+                # Seen displaced, not missing: its test goes on where it now is.
+                return Fate(Outcome.SHIFTED, shifted, prev_se_m, prev_existence)
+    renamed = MapElement(cand.cls, cand.points, cand.score, prev.element_id, cand.support)
+    if not prev_tested.published:
+        if cand_test.addable and recent_verdict(close_cur, pub) is Recent.OBSERVED_ALL:
+            return Fate(Outcome.MODIFIED, renamed, cand_se_m, cand_test)  # gone from there, seen where fused
+        return Fate(Outcome.HELD, prev, prev_se_m, prev_tested)  # the fused element is not what trips see now
+    better = observed_recently(close_cur, pub) > observed_recently(close_prev, pub)
+    if moved(prev, cand, prev_se_m, cand_se_m, not better, rules.tolerance, n, m.cache):
+        return Fate(Outcome.MODIFIED, renamed, cand_se_m, prev_tested)
+    return Fate(Outcome.UNCHANGED, prev, prev_se_m, prev_tested)
 
-    ``confirmed``: the recent covering trips observed the fused geometry no more often than
-    the published one, so neither a lateral jitter nor a shorter fused line (a fragment)
-    replaces it.
-    """
-    offset, grown, shrunk = displacement(prev, cand, config.resample_points, cache)
-    if grown >= config.extent_tolerance_m:
-        return True
-    if confirmed:
-        return False  # the recent trips all see the published geometry where it is
-    if shrunk >= config.extent_tolerance_m:
-        return True
-    refined = se_m <= config.refine_ratio * previous_se_m and offset >= config.tolerance_floor_m
-    return refined or offset >= tolerance(previous_se_m, se_m, config)
 
-
-def displacement(
-    a: MapElement, b: MapElement, n: int, cache: ResampleCache | None = None
-) -> tuple[float, float, float]:
-    """``(offset, grown, shrunk)`` from element ``a`` to ``b`` of the same class, metres.
-
-    ``offset``: the lateral offset on the overlap, the smaller one-sided mean
-    point-to-polyline distance of the two resampled elements (for rings the symmetric
-    mean: their outline is all overlap). For open lines, ``grown`` is the largest distance
-    of an end of ``b`` to ``a`` (how far ``b`` extends beyond ``a``), ``shrunk`` the same
-    from ``a``'s ends to ``b``; both 0 for rings.
-    """
-    stack_a, stack_b = resampled_stack([a], n, cache), resampled_stack([b], n, cache)
-    closed = a.cls.is_closed
-    a_to_b = float(point_to_polyline_mean(stack_a, stack_b, closed)[0, 0])
-    b_to_a = float(point_to_polyline_mean(stack_b, stack_a, closed)[0, 0])
-    if closed:
-        return (a_to_b + b_to_a) / 2.0, 0.0, 0.0
-    grown = float(point_to_polylines_min(stack_b[0, [0, -1]], stack_a, False).max())
-    shrunk = float(point_to_polylines_min(stack_a[0, [0, -1]], stack_b, False).max())
-    return min(a_to_b, b_to_a), grown, shrunk
+def _assemble(fates: Sequence[Fate], previous: Sequence[MapElement]) -> Reconciled:
+    """The next version from the decisions, in the order they were taken (held ones too)."""
+    published = sorted((f for f in fates if f.outcome in PUBLISHED),
+                       key=lambda f: (f.element.element_id if f.element is not None else None) or "")
+    still_held = tuple((f.element, f.existence) for f in fates
+                       if f.outcome is Outcome.HELD and f.element is not None and f.existence is not None)
+    previous_ids = {p.element_id for p in previous}
+    elements = tuple(f.element for f in published if f.element is not None)
+    existence = tuple(f.existence for f in published if f.existence is not None)
+    assert len(elements) == len(existence) == len(published), "every published fate keeps its element"
+    count = {o: sum(1 for f in fates if f.outcome is o) for o in Outcome}
+    removed = len(previous) - sum(1 for e in elements if e.element_id in previous_ids)
+    return Reconciled(elements, tuple(f.se_m for f in published), existence, still_held,
+                      count[Outcome.ADDED], removed, count[Outcome.MODIFIED] + count[Outcome.SHIFTED],
+                      count[Outcome.UNCHANGED])

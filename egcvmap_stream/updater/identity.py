@@ -11,6 +11,7 @@ resamplings of the same line are at distance 0 whatever their endpoints' spacing
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
@@ -19,8 +20,27 @@ from scipy.optimize import linear_sum_assignment
 from egcvmap_stream.domain import MapElement
 from egcvmap_stream.geometry import bounding_boxes, boxes_near, resample_many
 from egcvmap_stream.geometry.segments import pairwise_polyline_mean, point_to_polyline_mean
+from egcvmap_stream.updater.config import require
 
 _INFEASIBLE = 1e9
+
+
+@dataclass(frozen=True, slots=True)
+class IdentityConfig:
+    """Which fused element is which published one, and how elements are measured.
+
+    ``match_distance_m``: a fused element keeps the id of a previous element of the same
+    class when one lies along the other closer than this (``match_one_to_one``).
+    ``resample_points``: every element is resampled to this many points before it is
+    measured, here and by the evidence and tolerance rules.
+    """
+
+    match_distance_m: float = 1.5
+    resample_points: int = 20
+
+    def __post_init__(self) -> None:
+        require(self, "identity", "match_distance_m", self.match_distance_m > 0, "must be > 0")
+        require(self, "identity", "resample_points", self.resample_points >= 2, "must be >= 2")
 
 
 class ResampleCache:

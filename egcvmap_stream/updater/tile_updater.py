@@ -29,15 +29,18 @@ from typing import Any
 from egcvmap_stream.domain import LocalTrip, MapElement, TileDiff, TileExtent, TileUpdate, TripBatch, TripKey
 from egcvmap_stream.errors import InvalidMessage, StateError
 from egcvmap_stream.tiles import TileFrame
-from egcvmap_stream.updater.config import DiffConfig, TriggerConfig, WindowConfig
+from egcvmap_stream.updater.config import part_from_dict
 from egcvmap_stream.updater.diff import diff_updates, empty_update
-from egcvmap_stream.updater.evidence import TripEvidence
-from egcvmap_stream.updater.existence import ACCEPTED, Existence, thresholds
+from egcvmap_stream.updater.evidence import EvidenceConfig, TripEvidence
+from egcvmap_stream.updater.existence import ACCEPTED, Existence, ExistenceConfig, thresholds
 from egcvmap_stream.updater.hashing import content_hash_local
 from egcvmap_stream.updater.hysteresis import quantise_fused, reconcile, trip_observations
+from egcvmap_stream.updater.identity import IdentityConfig
+from egcvmap_stream.updater.publication import PublicationConfig
 from egcvmap_stream.updater.state import PublishedState, UpdaterCounters, UpdaterState
-from egcvmap_stream.updater.triggers import Pending
-from egcvmap_stream.updater.window import DUPLICATE, TripWindow
+from egcvmap_stream.updater.tolerance import ToleranceConfig
+from egcvmap_stream.updater.triggers import Pending, TriggerConfig
+from egcvmap_stream.updater.window import DUPLICATE, TripWindow, WindowConfig
 
 log = logging.getLogger(__name__)
 
@@ -92,59 +95,93 @@ class Publication:
 
 @dataclass(frozen=True, slots=True)
 class UpdaterConfig:
-    """The whole tile updater's configuration; ``build`` makes one tile's updater.
+    """The whole tile updater's configuration, one part per concern; ``build`` makes one tile's updater.
 
+    ``window``: which trips a tile keeps (``window``); ``triggers``: when it fuses
+    (``triggers``); ``identity``: which fused element is which published one
+    (``identity``); ``tolerance``: how far a geometry may move unpublished
+    (``tolerance``); ``evidence``: what a trip covers and observes (``evidence``);
+    ``existence``: the test of whether an element exists (``existence``); ``publication``:
+    what the recent trips must show before a published element changes
+    (``publication``). How they combine is the ``hysteresis`` module docstring.
     ``to_dict()`` gives the plain form a recording stores as metadata and ``from_dict()``
     rebuilds it for replay.
     """
 
     window: WindowConfig = field(default_factory=WindowConfig)
     triggers: TriggerConfig = field(default_factory=TriggerConfig)
-    diff: DiffConfig = field(default_factory=DiffConfig)
+    identity: IdentityConfig = field(default_factory=IdentityConfig)
+    tolerance: ToleranceConfig = field(default_factory=ToleranceConfig)
+    evidence: EvidenceConfig = field(default_factory=EvidenceConfig)
+    existence: ExistenceConfig = field(default_factory=ExistenceConfig)
+    publication: PublicationConfig = field(default_factory=PublicationConfig)
 
     def build(self, tile: str, resume: UpdaterState | None = None) -> TileUpdater:
         """A fresh updater for ``tile``, or one continuing from a snapshot (``resume``)."""
         return TileUpdater(self, tile, resume)
 
     def to_dict(self) -> dict[str, dict[str, Any]]:
-        """Plain JSON/msgpack-able form: ``{"window": {...}, "triggers": {...}, "diff": {...}}``."""
-        return {"window": asdict(self.window), "triggers": asdict(self.triggers), "diff": asdict(self.diff)}
+        """Plain JSON/msgpack-able form: ``{"window": {...}, "triggers": {...}, ...}``, one map per part."""
+        return {f.name: asdict(getattr(self, f.name)) for f in fields(self)}
 
     @classmethod
     def from_dict(cls, data: object) -> UpdaterConfig:
-        """Inverse of ``to_dict``; missing fields take defaults, unknown ones are refused."""
+        """Inverse of ``to_dict``; missing fields take defaults, unknown ones are refused.
+
+        Also reads the form of earlier recordings, whose one ``diff`` section held what
+        ``identity`` to ``publication`` hold now (``LEGACY_DIFF_FIELDS``).
+        """
         if not isinstance(data, dict):
             raise InvalidMessage("config", "must be a map")
+        sections = {name: dict(part) if isinstance(part, dict) else part for name, part in data.items()}
+        if "diff" in sections:
+            _merge_legacy_diff(sections)
+        defaults = cls()
         parts: dict[str, Any] = {}
-        for name, part_cls in (("window", WindowConfig), ("triggers", TriggerConfig), ("diff", DiffConfig)):
-            parts[name] = _part_from_dict(part_cls, data.get(name, {}), name)
-        unknown = set(data) - set(parts)
+        for f in fields(cls):
+            parts[f.name] = part_from_dict(type(getattr(defaults, f.name)), sections.get(f.name, {}), f.name)
+        unknown = set(sections) - set(parts)
         if unknown:
             raise InvalidMessage(f"config.{sorted(map(str, unknown))[0]}", "unknown section")
         return cls(**parts)
 
 
-def _part_from_dict(part_cls: Any, data: object, name: str) -> Any:
-    if not isinstance(data, dict):
-        raise InvalidMessage(name, "must be a map")
-    known = {f.name: f for f in fields(part_cls)}
-    kwargs: dict[str, Any] = {}
-    for key, value in data.items():
-        if key not in known:
-            raise InvalidMessage(f"{name}.{key}", "unknown field")
-        default = getattr(part_cls(), key)
-        if isinstance(default, bool) or isinstance(value, bool):
-            raise InvalidMessage(f"{name}.{key}", "must be a number")
-        if isinstance(default, int):
-            if not isinstance(value, int):
-                raise InvalidMessage(f"{name}.{key}", "must be an integer")
-        elif isinstance(default, float):
-            if not isinstance(value, (int, float)):
-                raise InvalidMessage(f"{name}.{key}", "must be a number")
-            value = float(value)
-        kwargs[key] = value
-    return part_cls(**kwargs)
+# Each field of the one ``diff`` section of earlier recordings, and where it is now. A
+# field that meant several things is now several fields of the same default value.
+LEGACY_DIFF_FIELDS: dict[str, tuple[str, ...]] = {
+    "match_distance_m": ("identity.match_distance_m", "tolerance.measure_distance_m"),
+    "resample_points": ("identity.resample_points",),
+    **{name: (f"tolerance.{name}",) for name in (
+        "tolerance_floor_m", "tolerance_k", "tolerance_cap_m", "refine_ratio", "extent_tolerance_m")},
+    **{name: (f"evidence.{name}",) for name in (
+        "cover_share", "sight_length_m", "coverage_cell_m", "coverage_dilate_m", "align_radius_m",
+        "align_min_points")},
+    "observe_distance_m": ("evidence.observe_distance_m", "publication.shift_agree_m"),
+    "observe_share": ("evidence.observe_share", "publication.explain_share", "publication.shift_share"),
+    **{name: (f"existence.{name}",) for name in (
+        "existence_alpha", "existence_beta", "removal_rate", "prior_detection_lane_divider",
+        "prior_detection_stop_line", "prior_detection_crosswalk", "prior_weight", "min_detection_rate",
+        "max_detection_rate")},
+    **{name: (f"publication.{name}",) for name in (
+        "evidence_trips", "move_distance_m", "shift_trips", "shift_distance_m", "shift_reach_m",
+        "explain_distance_m")},
+}
 
+
+def _merge_legacy_diff(sections: dict[str, Any]) -> None:
+    """Spread an earlier recording's ``diff`` section over the parts that hold its fields now."""
+    legacy = sections.pop("diff")
+    if not isinstance(legacy, dict):
+        raise InvalidMessage("diff", "must be a map")
+    for name, value in legacy.items():
+        if name not in LEGACY_DIFF_FIELDS:
+            raise InvalidMessage(f"diff.{name}", "unknown field")
+        for target in LEGACY_DIFF_FIELDS[name]:
+            part, _, field_name = target.partition(".")
+            section = sections.setdefault(part, {})
+            if not isinstance(section, dict):
+                raise InvalidMessage(part, "must be a map")
+            section.setdefault(field_name, value)
 
 
 class TileUpdater:
@@ -276,7 +313,6 @@ class TileUpdater:
         fused = quantise_fused(elements_m)
         self._take_in_flight(request)
         self._counts["fusions_completed"] += 1
-        cfg = self._config.diff
         observations = [
             self._observations_of(k, t) for k, t in zip(request.trip_keys, request.trips, strict=True)
         ]
@@ -290,7 +326,7 @@ class TileUpdater:
             zip(self._latest.held_m, self._latest.held_existence, strict=True))
         result = reconcile(
             previous, previous_se, self._existence_of_latest(), fused, observations, fresh, self.tile,
-            version, cfg, held,
+            version, self._config, held,
         )
         latest = self._latest
         if (
@@ -375,15 +411,14 @@ class TileUpdater:
             return ()
         if self._latest.existence or not self._latest.elements_m:
             return self._latest.existence
-        accepted = Existence(llr=thresholds(self._config.diff)[1], decision=ACCEPTED)
+        accepted = Existence(llr=thresholds(self._config.existence)[1], decision=ACCEPTED)
         return (accepted,) * len(self._latest.elements_m)
 
     def _observations_of(self, key: TripKey, trip: LocalTrip) -> TripEvidence:
         obs = self._observations.get(key)
         if obs is None:
-            cfg = self._config.diff
-            pieces = trip_observations(trip, self._extent, cfg.resample_points)
-            obs = TripEvidence.of_trip(pieces, trip.coverage_m, self._extent, cfg)
+            pieces = trip_observations(trip, self._extent, self._config.identity.resample_points)
+            obs = TripEvidence.of_trip(pieces, trip.coverage_m, self._extent, self._config.evidence)
             self._observations[key] = obs
         return obs
 

@@ -15,7 +15,28 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 
-from egcvmap_stream.updater.config import TriggerConfig
+from egcvmap_stream.updater.config import SECOND_NS, require
+
+
+@dataclass(frozen=True, slots=True)
+class TriggerConfig:
+    """When a changed window is fused (the rules: module docstring).
+
+    ``debounce_ns``: the quiet period after the last new trip. ``max_pending_trips``: fuse
+    at once when this many new trips accumulated. ``max_staleness_ns``: the longest the
+    first unfused change waits. ``retry_backoff_ns``: the wait after a failed fusion.
+    """
+
+    debounce_ns: int = SECOND_NS // 2
+    max_pending_trips: int = 5
+    max_staleness_ns: int = 5 * SECOND_NS
+    retry_backoff_ns: int = SECOND_NS
+
+    def __post_init__(self) -> None:
+        require(self, "triggers", "debounce_ns", self.debounce_ns >= 0, "must be >= 0")
+        require(self, "triggers", "max_pending_trips", self.max_pending_trips >= 1, "must be >= 1")
+        require(self, "triggers", "max_staleness_ns", self.max_staleness_ns >= 0, "must be >= 0")
+        require(self, "triggers", "retry_backoff_ns", self.retry_backoff_ns >= 0, "must be >= 0")
 
 
 @dataclass(frozen=True, slots=True)

@@ -28,7 +28,7 @@ import shapely
 
 from egcvmap_stream.domain import LocalTrip, MapElement, TripBatch, TripKey
 from egcvmap_stream.tiles import TileFrame
-from egcvmap_stream.updater.config import WindowConfig
+from egcvmap_stream.updater.config import DAY_NS, SECOND_NS, require
 
 DUPLICATE = "duplicate_trip"
 STALE = "stale_trip"
@@ -36,6 +36,32 @@ OUTSIDE = "outside_tile"
 FUTURE = "future_trip"
 
 OrderKey = tuple[int, str, str]
+
+
+@dataclass(frozen=True, slots=True)
+class WindowConfig:
+    """The per-tile sliding window of trips (the rules: module docstring).
+
+    ``max_trips``: the most recent trips kept. ``max_age_ns``: a trip leaves the window once
+    ``now_ns >= captured_at_ns + max_age_ns``. ``max_future_skew_ns``: how far ahead of
+    ``now_ns`` a batch may be captured. ``seen_capacity``: how many accepted trip keys are
+    remembered (oldest forgotten first), window or not, so a retried trip that already left
+    the window is still a duplicate. ``margin_m``: the context margin around the tile
+    (admission, and the extent fusion requests carry).
+    """
+
+    max_trips: int = 10
+    max_age_ns: int = 30 * DAY_NS
+    max_future_skew_ns: int = 60 * SECOND_NS
+    seen_capacity: int = 4096
+    margin_m: float = 5.0
+
+    def __post_init__(self) -> None:
+        require(self, "window", "max_trips", self.max_trips >= 1, "must be >= 1")
+        require(self, "window", "max_age_ns", self.max_age_ns > 0, "must be > 0")
+        require(self, "window", "max_future_skew_ns", self.max_future_skew_ns >= 0, "must be >= 0")
+        require(self, "window", "seen_capacity", self.seen_capacity >= self.max_trips, "must be >= max_trips")
+        require(self, "window", "margin_m", self.margin_m >= 0, "must be >= 0")
 
 
 @dataclass(frozen=True, slots=True)

@@ -17,7 +17,7 @@ from egcvmap_stream.transport.session import (
     loopback_endpoint,
     open_session,
 )
-from egcvmap_stream.updater.config import TriggerConfig, WindowConfig
+from egcvmap_stream.updater import TriggerConfig, WindowConfig
 from egcvmap_stream.updater.tile_updater import UpdaterConfig
 
 #: A z19 tile in Munich; ``row_of_tiles`` walks east from it.

@@ -23,7 +23,8 @@ from egcvmap_stream.services import ChildService
 from egcvmap_stream.tiles import region_of, split_trip
 from egcvmap_stream.transport.ingest import IngestAck
 from egcvmap_stream.transport.queries import get_replies
-from egcvmap_stream.updater.config import SECOND_NS, TriggerConfig, WindowConfig
+from egcvmap_stream.updater import TriggerConfig, WindowConfig
+from egcvmap_stream.updater.config import SECOND_NS
 from egcvmap_stream.updater.tile_updater import UpdaterConfig
 from egcvmap_stream.vehicle import VehiclePublisher
 

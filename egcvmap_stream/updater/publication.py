@@ -1,0 +1,180 @@
+"""When a published element changes: what the most recent covering trips say about it.
+
+The existence test (``existence``) weighs every pass; the geometry rules read only the
+most recent ``evidence_trips`` trips that covered an element (``recent_evidence``, newest
+last), at two radii (``EvidenceConfig.observe_distance_m`` and ``move_distance_m``), and
+whether they see it displaced alike (``recent_shift``) or lying along another element
+(``explained_share``). How ``hysteresis.reconcile`` combines them is its module docstring.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from enum import Enum
+
+import numpy as np
+from numpy.typing import NDArray
+
+from egcvmap_stream.domain import MapElement
+from egcvmap_stream.geometry.boxes import boxes_near
+from egcvmap_stream.geometry.segments import displaced_points, point_to_polylines_min
+from egcvmap_stream.updater.config import require
+from egcvmap_stream.updater.evidence import MISSED, OBSERVED, UNCOVERED, TripEvidence
+from egcvmap_stream.updater.identity import ResampleCache, resampled_stack
+
+
+@dataclass(frozen=True, slots=True)
+class PublicationConfig:
+    """What the recent covering trips must show before a published element changes.
+
+    ``evidence_trips``: how many of the most recent covering trips are read.
+    ``move_distance_m``: within it a trip sees an element where it is (a new geometry
+    replaces the published one only when more recent trips see it there). ``shift_trips``,
+    ``shift_distance_m``, ``shift_reach_m``, ``shift_share``, ``shift_agree_m``: a published
+    element moves when at least ``shift_trips`` trips see ``shift_share`` of its points
+    displaced alike, by ``shift_distance_m`` or more, within ``shift_reach_m``, their
+    displacements within ``shift_agree_m`` of each other (``recent_shift``).
+    ``explain_distance_m``, ``explain_share``: an element with that share of its points
+    that close to another is a piece of it (``explained_share``). Chosen on simulator
+    validation seeds (900,000+), classical fuser.
+    """
+
+    evidence_trips: int = 4
+    move_distance_m: float = 0.5
+    shift_trips: int = 3
+    shift_distance_m: float = 0.8
+    shift_reach_m: float = 2.0
+    shift_share: float = 0.3
+    shift_agree_m: float = 1.0
+    explain_distance_m: float = 1.0
+    explain_share: float = 0.3
+
+    def __post_init__(self) -> None:
+        section = "publication"
+        require(self, section, "evidence_trips", self.evidence_trips >= 1, "must be >= 1")
+        require(self, section, "move_distance_m", self.move_distance_m > 0, "must be > 0")
+        require(self, section, "shift_trips", 1 <= self.shift_trips <= self.evidence_trips,
+                "must be in [1, evidence_trips]")
+        require(self, section, "shift_distance_m", self.shift_distance_m > 0, "must be > 0")
+        require(self, section, "shift_reach_m", self.shift_reach_m > self.move_distance_m,
+                "must be > move_distance_m")
+        require(self, section, "shift_share", 0 < self.shift_share <= 1, "must be in (0, 1]")
+        require(self, section, "shift_agree_m", self.shift_agree_m > 0, "must be > 0")
+        require(self, section, "explain_distance_m", self.explain_distance_m > 0, "must be > 0")
+        require(self, section, "explain_share", 0 < self.explain_share <= 1, "must be in (0, 1]")
+
+
+class Recent(Enum):
+    """What the most recent ``evidence_trips`` covering trips say about an element."""
+
+    OBSERVED_ALL = "observed"  # every one observed it
+    MISSED_ALL = "missed"  # every one missed it
+    MIXED = "mixed"  # some did, some did not
+    UNKNOWN = "unknown"  # fewer than evidence_trips trips covered it
+
+
+def recent_evidence(row: NDArray[np.int8], config: PublicationConfig) -> NDArray[np.int8]:
+    """The flags of the most recent ``evidence_trips`` trips that covered the element, newest last."""
+    covered = row[row != UNCOVERED]
+    return covered[-config.evidence_trips :]
+
+
+def recent_verdict(row: NDArray[np.int8], config: PublicationConfig) -> Recent:
+    """``Recent`` of one element's evidence row (``evidence.evidence_matrix``)."""
+    recent = recent_evidence(row, config)
+    if len(recent) < config.evidence_trips:
+        return Recent.UNKNOWN
+    if (recent == OBSERVED).all():
+        return Recent.OBSERVED_ALL
+    if (recent == MISSED).all():
+        return Recent.MISSED_ALL
+    return Recent.MIXED
+
+
+def observed_recently(row: NDArray[np.int8], config: PublicationConfig) -> int:
+    """How many of the most recent ``evidence_trips`` covering trips observed the element."""
+    return int((recent_evidence(row, config) == OBSERVED).sum())
+
+
+def explained_share(
+    element: MapElement, others: Sequence[MapElement], config: PublicationConfig, n: int,
+    cache: ResampleCache | None = None,
+) -> float:
+    """Share of ``element``'s points within ``explain_distance_m`` of a same-class one of ``others``."""
+    same = [o for o in others if o.cls is element.cls]
+    if not same:
+        return 0.0
+    pts = resampled_stack([element], n, cache)[0]
+    lines = resampled_stack(same, n, cache)
+    near = point_to_polylines_min(pts, lines, element.cls.is_closed) < config.explain_distance_m
+    return float(near.mean())
+
+
+def explained(
+    element: MapElement, others: Sequence[MapElement], config: PublicationConfig, n: int,
+    cache: ResampleCache | None = None,
+) -> bool:
+    """Whether ``element`` lies along one of ``others`` (a piece of it): ``explain_share`` of it does."""
+    return explained_share(element, others, config, n, cache) >= config.explain_share
+
+
+def recent_shift(
+    element: MapElement,
+    row: NDArray[np.int8],
+    trips: Sequence[TripEvidence],
+    offsets: Sequence[NDArray[np.float64]],
+    config: PublicationConfig,
+    n: int,
+    cache: ResampleCache | None = None,
+) -> NDArray[np.float64] | None:
+    """Where the recent trips see ``element`` now: a translation, or None if they do not agree.
+
+    Each of the most recent ``evidence_trips`` covering trips (``row``) is read point by
+    point on the element's resampled points (after the trip's offset): a point sees the
+    element *in place* when a same-class piece lies across from it (nearest vector along
+    the element's direction under ``move_distance_m``) closer than ``move_distance_m``,
+    *displaced* when the nearest such piece lies between ``move_distance_m`` and
+    ``shift_reach_m``. A trip sees the element displaced when at least ``shift_share``
+    of the points are displaced and no more are in place; its displacement is the median
+    nearest-point vector of the displaced points. Old paint still faintly seen where the
+    element was leaves its in-place points to a few trips, which then still count, so a
+    repainted line is followed without all trips missing the old one. When at least
+    ``shift_trips`` trips see it displaced within ``shift_agree_m`` of their median,
+    the median of those is returned.
+    """
+    covering = np.flatnonzero(row != UNCOVERED)[-config.evidence_trips :]
+    if len(covering) < config.evidence_trips:
+        return None
+    pts = resampled_stack([element], n, cache)[0]
+    closed = element.cls.is_closed
+    tangent = np.roll(pts, -1, axis=0) - np.roll(pts, 1, axis=0) if closed else np.gradient(pts, axis=0)
+    tangent = tangent / np.maximum(np.hypot(*tangent.T), 1e-12)[:, None]
+    need = max(2, int(np.ceil(config.shift_share * len(pts))))
+    shifts = []
+    for t in covering.tolist():
+        pieces = trips[t].observations.get(element.cls)
+        if pieces is None:
+            continue
+        local = pts - offsets[t]
+        # Only pieces within shift_reach_m can be in place or displaced; the others change
+        # nothing (each piece is measured on its own, in order), so they are not measured.
+        box = np.concatenate([local.min(axis=0), local.max(axis=0)])[None]
+        near = boxes_near(box, np.concatenate([pieces.min(axis=1), pieces.max(axis=1)], axis=1),
+                       config.shift_reach_m)[0]
+        if not near.any():
+            continue  # nothing within reach: not seen displaced
+        # Across, not along: a dash ending near a point's gap is not a displaced line.
+        in_place, displaced, vec = displaced_points(local, tangent, pieces[near], closed,
+                                                    config.move_distance_m, config.shift_reach_m)
+        if displaced.sum() < need or in_place.sum() > displaced.sum():
+            continue
+        shifts.append(np.median(vec[displaced], axis=0))
+    if len(shifts) < config.shift_trips:
+        return None
+    stacked = np.stack(shifts)
+    middle = np.median(stacked, axis=0)
+    agree = np.hypot(*(stacked - middle).T) < config.shift_agree_m
+    if agree.sum() < config.shift_trips:
+        return None
+    return np.median(stacked[agree], axis=0)

@@ -1,0 +1,177 @@
+"""Geometric hysteresis: how far a matched element must move before its geometry is replaced.
+
+Standard error of a fused element ``f`` (``standard_errors``): each window trip's
+elements of ``f``'s class are clipped to the tile (``extent.bounds_m``) and resampled; the
+trip's offset ``d_i`` is the smallest, over its pieces, mean distance from the piece's
+resampled points to ``f``'s polyline; a trip measures ``f`` when ``d_i <
+measure_distance_m``. With ``m`` measuring trips, ``sigma = sqrt(sum d_i^2 / max(m - 1, 1))``
+(each ``d_i`` is one trip's deviation from the fused estimate) and ``se = sigma /
+sqrt(s)``, ``s = clip(f.support, 1, m)`` (``m`` when the fuser gives no support);
+``se = tolerance_cap_m`` when ``m < 2`` (one trip says nothing about the spread). The
+``se`` of each published geometry is remembered with it.
+
+Tolerance of a matched pair (``tolerance``): ``clip(tolerance_k * sqrt(se_prev^2 + se^2),
+tolerance_floor_m, tolerance_cap_m)``, ``se_prev`` the one remembered for the previous
+geometry: ``tolerance_k`` standard deviations of the difference of two independent
+estimates. The cap bounds how far the published map may lag the fused one.
+
+Refinement: a matched element is also modified when its ``se <= refine_ratio * se_prev``
+and it moved at least ``tolerance_floor_m``: a geometry set from few or scattered trips is
+replaced once the evidence is markedly better (at most a few times while a window fills),
+instead of lingering anywhere within the tolerance.
+
+The distance of a matched pair (``displacement``) is the *lateral offset on the overlap*:
+the smaller of the two one-sided mean point-to-polyline distances, so a line whose ends
+grew or shrank has not moved. For open lines the *extent change* is the largest distance
+of an end of either line to the other; one under ``extent_tolerance_m`` alone is no
+modification. Which of these replace a geometry, and when the recent trips must confirm
+it, is step 5 of ``hysteresis``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from egcvmap_stream.domain import ElementClass, MapElement
+from egcvmap_stream.geometry import bounding_boxes, boxes_within
+from egcvmap_stream.geometry.segments import (
+    indexed_polyline_mean,
+    point_to_polyline_mean,
+    point_to_polylines_min,
+)
+from egcvmap_stream.updater.config import require
+from egcvmap_stream.updater.evidence import Observations
+from egcvmap_stream.updater.identity import ResampleCache, resampled_stack
+
+
+@dataclass(frozen=True, slots=True)
+class ToleranceConfig:
+    """How far a matched element may move and still keep its published geometry (module docstring).
+
+    ``measure_distance_m``: a trip's piece closer than this (mean distance) measures a fused
+    element's position (its standard error). ``tolerance_k``, ``tolerance_floor_m``,
+    ``tolerance_cap_m``: the positional tolerance ``clip(k * sqrt(se_prev^2 + se^2), floor,
+    cap)``. ``refine_ratio``: a standard error fallen to this share of the remembered one
+    replaces a geometry that moved ``tolerance_floor_m``. ``extent_tolerance_m``: a line
+    that grew or shrank by less is no modification.
+    """
+
+    measure_distance_m: float = 1.5
+    tolerance_floor_m: float = 0.15
+    tolerance_k: float = 3.0
+    tolerance_cap_m: float = 0.7
+    refine_ratio: float = 0.5
+    extent_tolerance_m: float = 10.0
+
+    def __post_init__(self) -> None:
+        section = "tolerance"
+        require(self, section, "measure_distance_m", self.measure_distance_m > 0, "must be > 0")
+        require(self, section, "tolerance_floor_m", self.tolerance_floor_m > 0, "must be > 0")
+        require(self, section, "tolerance_k", self.tolerance_k >= 0, "must be >= 0")
+        require(self, section, "tolerance_cap_m", self.tolerance_cap_m >= self.tolerance_floor_m,
+                "must be >= tolerance_floor_m")
+        require(self, section, "refine_ratio", 0 <= self.refine_ratio < 1, "must be in [0, 1)")
+        require(self, section, "extent_tolerance_m", self.extent_tolerance_m >= 0, "must be >= 0")
+
+
+def standard_errors(
+    fused: Sequence[MapElement],
+    observations: Sequence[Observations],
+    config: ToleranceConfig,
+    n: int,
+    cache: ResampleCache | None = None,
+) -> list[float]:
+    """Each fused element's positional standard error ``se`` (module docstring), by class."""
+    out = [config.tolerance_cap_m] * len(fused)
+    for cls in ElementClass:
+        idx = [i for i, e in enumerate(fused) if e.cls is cls]
+        per_trip = [obs[cls] for obs in observations if cls in obs]
+        if not idx or not per_trip:
+            continue
+        stack = resampled_stack([fused[i] for i in idx], n, cache)
+        pieces = np.concatenate(per_trip)
+        owner = np.repeat(np.arange(len(per_trip)), [len(p) for p in per_trip])
+        # A mean distance under r needs a point within r: only nearby boxes can observe.
+        near = boxes_within(bounding_boxes(pieces), bounding_boxes(stack), config.measure_distance_m)
+        cols, rows = np.nonzero(near.T)  # every (element, piece) pair measured in one pass
+        dist = indexed_polyline_mean(pieces, stack, cls.is_closed, rows, cols)
+        nearest = np.full((len(idx), len(per_trip)), np.inf)
+        np.minimum.at(nearest, (cols, owner[rows]), dist)  # each trip's nearest piece
+        for col, i in enumerate(idx):
+            d = nearest[col]
+            seen = d[d < config.measure_distance_m]
+            m = len(seen)
+            if m < 2:
+                continue  # one observation tells nothing about the spread
+            sigma = math.sqrt(float(np.sum(seen**2)) / max(m - 1, 1))
+            support = fused[i].support
+            supporting = m if support is None else min(max(support, 1), m)
+            out[i] = sigma / math.sqrt(supporting)
+    return out
+
+
+def tolerance(previous_se_m: float, se_m: float, config: ToleranceConfig) -> float:
+    """``clip(k * sqrt(se_prev^2 + se^2), floor, cap)``: k deviations of the estimates' difference."""
+    spread = config.tolerance_k * math.hypot(previous_se_m, se_m)
+    return min(max(spread, config.tolerance_floor_m), config.tolerance_cap_m)
+
+
+def positional_tolerance(
+    fused: MapElement, observations: Sequence[Observations], config: ToleranceConfig, n: int,
+    previous_se_m: float,
+) -> float:
+    """The hysteresis tolerance of one fused element against a previous one of ``previous_se_m``."""
+    return tolerance(previous_se_m, standard_errors([fused], observations, config, n)[0], config)
+
+
+def moved(
+    prev: MapElement,
+    cand: MapElement,
+    previous_se_m: float,
+    se_m: float,
+    confirmed: bool,
+    config: ToleranceConfig,
+    n: int,
+    cache: ResampleCache | None = None,
+) -> bool:
+    """Whether a matched element's new geometry replaces the published one (``hysteresis``, step 5).
+
+    ``confirmed``: the recent covering trips observed the fused geometry no more often than
+    the published one, so neither a lateral jitter nor a shorter fused line (a fragment)
+    replaces it.
+    """
+    offset, grown, shrunk = displacement(prev, cand, n, cache)
+    if grown >= config.extent_tolerance_m:
+        return True
+    if confirmed:
+        return False  # the recent trips all see the published geometry where it is
+    if shrunk >= config.extent_tolerance_m:
+        return True
+    refined = se_m <= config.refine_ratio * previous_se_m and offset >= config.tolerance_floor_m
+    return refined or offset >= tolerance(previous_se_m, se_m, config)
+
+
+def displacement(
+    a: MapElement, b: MapElement, n: int, cache: ResampleCache | None = None
+) -> tuple[float, float, float]:
+    """``(offset, grown, shrunk)`` from element ``a`` to ``b`` of the same class, metres.
+
+    ``offset``: the lateral offset on the overlap, the smaller one-sided mean
+    point-to-polyline distance of the two resampled elements (for rings the symmetric
+    mean: their outline is all overlap). For open lines, ``grown`` is the largest distance
+    of an end of ``b`` to ``a`` (how far ``b`` extends beyond ``a``), ``shrunk`` the same
+    from ``a``'s ends to ``b``; both 0 for rings.
+    """
+    stack_a, stack_b = resampled_stack([a], n, cache), resampled_stack([b], n, cache)
+    closed = a.cls.is_closed
+    a_to_b = float(point_to_polyline_mean(stack_a, stack_b, closed)[0, 0])
+    b_to_a = float(point_to_polyline_mean(stack_b, stack_a, closed)[0, 0])
+    if closed:
+        return (a_to_b + b_to_a) / 2.0, 0.0, 0.0
+    grown = float(point_to_polylines_min(stack_b[0, [0, -1]], stack_a, False).max())
+    shrunk = float(point_to_polylines_min(stack_a[0, [0, -1]], stack_b, False).max())
+    return min(a_to_b, b_to_a), grown, shrunk
