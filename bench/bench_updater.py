@@ -28,7 +28,7 @@ before it was vectorised, and the shift rule measuring every piece of a trip); p
 hashes and diffs).
 
     .venv/bin/python bench/bench_updater.py [--scenes 8] [--trips 40] [--seed 1000000]
-        [--change-at 25] [--set diff.tolerance_cap_m=1.0 ...] [--compare] [--fuser classical|learned]
+        [--change-at 25] [--set tolerance.tolerance_cap_m=1.0 ...] [--compare] [--fuser classical|learned]
 """
 
 from __future__ import annotations
@@ -63,7 +63,7 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=1_000_000)
     parser.add_argument("--change-at", type=int, default=25, help="trip index of the map change")
     parser.add_argument("--set", action="append", default=[], metavar="PART.FIELD=VALUE",
-                        help="override an updater setting, e.g. diff.tolerance_cap_m=1.0")
+                        help="override an updater setting, e.g. tolerance.tolerance_cap_m=1.0")
     parser.add_argument("--fuser", choices=("classical", "learned"), default="classical",
                         help="the fuser feeding the updater (learned: the shipped checkpoint)")
     parser.add_argument("--compare", action="store_true",
@@ -76,7 +76,7 @@ def main() -> None:
     for item in args.set:
         key, _, value = item.partition("=")
         part, _, name = key.partition(".")
-        settings[part][name] = json.loads(value)
+        settings.setdefault(part, {})[name] = json.loads(value)
     config = UpdaterConfig.from_dict(settings)
     warm = 2 * config.window.max_trips
     touched = held = versions = added = removed = modified = 0

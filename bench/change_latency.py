@@ -94,8 +94,8 @@ def configured_passes(config: UpdaterConfig, target: MapElement, role: str, trut
     0 to above 0 (published while undecided but leaning to *exists*), one pass if its mean
     step is positive.
     """
-    lower, upper = thresholds(config.diff)
-    p1c, p0c = prior_detection_rate(target.cls, config.diff), config.diff.removal_rate
+    lower, upper = thresholds(config.existence)
+    p1c, p0c = prior_detection_rate(target.cls, config.existence), config.existence.removal_rate
     step = truth * math.log(p1c / p0c) + (1.0 - truth) * math.log((1.0 - p1c) / (1.0 - p0c))
     if role == "removed":
         return (upper - lower) / -step if step < 0 else math.inf

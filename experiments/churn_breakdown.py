@@ -15,7 +15,7 @@ simulator's ground truth:
   evidence rule (``updater.evidence``), so a worn marking that most trips see but four in
   a row missed shows as such;
 * **modified**: the extent grew or shrank by ``extent_tolerance_m`` or more
-  (``hysteresis.displacement``), the published geometry was translated as a whole (the
+  (``tolerance.displacement``), the published geometry was translated as a whole (the
   shift rule: the recent trips see it displaced alike), or it moved to the fused geometry
   (the tolerance or refinement rule); for the moves, whether they brought the element
   closer to the truth (its lateral offset from the nearest truth element of its class,
@@ -46,10 +46,11 @@ from egcvmap_stream.domain import LocalTrip, MapElement, TileExtent
 from egcvmap_stream.fusers import make_fuser
 from egcvmap_stream.sim import SimConfig, simulate_scene
 from egcvmap_stream.tiles import TileFrame
-from egcvmap_stream.updater import DiffConfig, UpdaterConfig
+from egcvmap_stream.updater import UpdaterConfig
 from egcvmap_stream.updater.evidence import MISSED, OBSERVED, TripEvidence, evidence_matrices, trip_offsets
-from egcvmap_stream.updater.hysteresis import displacement, trip_observations
+from egcvmap_stream.updater.hysteresis import trip_observations
 from egcvmap_stream.updater.identity import ResampleCache
+from egcvmap_stream.updater.tolerance import displacement
 
 REAL_M = 1.0  # a point of an element lies along a truth element within this
 REAL_SHARE = 0.8  # an element is real when this share of its points lies along truth
@@ -82,21 +83,24 @@ def along_share(element: MapElement, others: Sequence[MapElement], radius: float
     return matched_share(others, element, radius)
 
 
-def truth_offset(element: MapElement, truth: Sequence[MapElement], config: DiffConfig) -> float:
+def truth_offset(element: MapElement, truth: Sequence[MapElement], config: UpdaterConfig) -> float:
     """The lateral offset of ``element`` from the nearest same-class truth element (metres)."""
     same = [t for t in truth if t.cls is element.cls]
-    return min((displacement(t, element, config.resample_points)[0] for t in same), default=float("nan"))
+    n = config.identity.resample_points
+    return min((displacement(t, element, n)[0] for t in same), default=float("nan"))
 
 
 def window_record(element: MapElement, trips: Sequence[LocalTrip], previous: Sequence[MapElement],
-                  extent: TileExtent, config: DiffConfig) -> str:
+                  extent: TileExtent, config: UpdaterConfig) -> str:
     """How the window's trips saw ``element``, oldest first: ``o`` observed, ``x`` missed,
     ``.`` not covering (the updater's evidence rule, trips laid onto ``previous`` first)."""
     cache = ResampleCache()
-    evidence = [TripEvidence.of(trip_observations(t, extent, config.resample_points), t.coverage_m)
+    evidence = [TripEvidence.of(trip_observations(t, extent, config.identity.resample_points), t.coverage_m)
                 for t in trips]
-    offsets = trip_offsets([e.observations for e in evidence], previous, config, cache)
-    row = evidence_matrices([element], evidence, offsets, config, (config.observe_distance_m,), cache)[0][0]
+    n = config.identity.resample_points
+    offsets = trip_offsets([e.observations for e in evidence], previous, config.evidence, n, cache)
+    radii = (config.evidence.observe_distance_m,)
+    row = evidence_matrices([element], evidence, offsets, config.evidence, n, radii, cache)[0][0]
     return "".join("o" if v == OBSERVED else "x" if v == MISSED else "." for v in row)
 
 
@@ -112,7 +116,6 @@ def main() -> None:
     frame = TileFrame(TILE)
     fuser = make_fuser(args.fuser)
     config = UpdaterConfig()
-    diff_config = config.diff
     warm = 2 * config.window.max_trips
     counts: collections.Counter[tuple[str, str, str]] = collections.Counter()
     records: list[str] = []
@@ -156,22 +159,22 @@ def main() -> None:
                     real = "real" if along_share(el, truth) >= REAL_SHARE else "spurious"
                     counts[("removed", el.cls.value, real)] += 1
                     record = window_record(el, request.trips, list(previous.values()), request.extent,
-                                           diff_config)
+                                           config)
                     if real == "real":
                         records.append(record)
                     if args.verbose:
                         print(f"{seed} trip {i}: removed {real} {el.cls.value} {element_id} window {record}")
             for e in pub.diff.modified:
                 el, old = local[e.element_id or ""], previous[e.element_id or ""]
-                offset, grown, shrunk = displacement(old, el, diff_config.resample_points)
-                why = ("extent grew" if grown >= diff_config.extent_tolerance_m
-                       else "extent shrank" if shrunk >= diff_config.extent_tolerance_m
+                offset, grown, shrunk = displacement(old, el, config.identity.resample_points)
+                why = ("extent grew" if grown >= config.tolerance.extent_tolerance_m
+                       else "extent shrank" if shrunk >= config.tolerance.extent_tolerance_m
                        else "shifted" if shifted(old, el) else "moved")
                 if steady:
                     counts[("modified", el.cls.value, why)] += 1
                     if why == "moved" or args.verbose:
-                        before = truth_offset(old, truth, diff_config)
-                        after = truth_offset(el, truth, diff_config)
+                        before = truth_offset(old, truth, config)
+                        after = truth_offset(el, truth, config)
                     if why == "moved":
                         moves.append((before, after))
                     if args.verbose:
@@ -201,10 +204,10 @@ def main() -> None:
           f"({100 * flicker / max(touched, 1):.0f} %)")
     if records:
         seen = [r.count("o") / max(r.count("o") + r.count("x"), 1) for r in records]
-        tail = sum(r.replace(".", "").endswith("x" * diff_config.evidence_trips) for r in records)
+        tail = sum(r.replace(".", "").endswith("x" * config.publication.evidence_trips) for r in records)
         print(f"real elements removed: their window trips observed them in {100 * np.mean(seen):.0f} % of "
               f"covering passes (median {100 * np.median(seen):.0f} %); {tail} of {len(records)} after "
-              f"{diff_config.evidence_trips} covering misses in a row")
+              f"{config.publication.evidence_trips} covering misses in a row")
     if moves:
         before, after = np.array(moves).T
         print(f"moves to the fused line: {int((after < before).sum())} of {len(moves)} brought the element "

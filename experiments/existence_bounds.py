@@ -1,6 +1,6 @@
 """What the existence test can do at best on independent passes: false removals and removal latency.
 
-The updater's own test (``updater.existence.advance``, default ``DiffConfig``: alpha = beta =
+The updater's own test (``updater.existence.advance``, default ``ExistenceConfig``: alpha = beta =
 0.02, removal rate 0.1, the class prior shrunk with the element's history) is run on
 simulated sequences of independent covering passes, seeded:
 
@@ -34,8 +34,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
 from smoke import add_smoke_flag, parse_args
 
 from egcvmap_stream.domain import ElementClass
-from egcvmap_stream.updater.config import DiffConfig
-from egcvmap_stream.updater.existence import REJECTED, Existence, advance
+from egcvmap_stream.updater.existence import REJECTED, Existence, ExistenceConfig, advance
 
 DETECTION = (0.3, 0.35, 0.5, 0.7, 0.8, 0.9)
 REMNANT = (0.1, 0.25)
@@ -51,7 +50,7 @@ def wald(truth: float, other: float, alpha: float = 0.02, beta: float = 0.02) ->
     return numerator / kl(truth, other)
 
 
-def false_removal(p1: float, passes: int, runs: int, cls: ElementClass, config: DiffConfig,
+def false_removal(p1: float, passes: int, runs: int, cls: ElementClass, config: ExistenceConfig,
                   rng: np.random.Generator) -> tuple[float, float]:
     """``(share of markings falsely removed within passes, rejections per element-pass)``."""
     removed = rejections = 0
@@ -70,7 +69,7 @@ def false_removal(p1: float, passes: int, runs: int, cls: ElementClass, config: 
     return removed / runs, rejections / (runs * passes)
 
 
-def removal_latency(p1: float, p0: float, history: int, runs: int, cls: ElementClass, config: DiffConfig,
+def removal_latency(p1: float, p0: float, history: int, runs: int, cls: ElementClass, config: ExistenceConfig,
                     rng: np.random.Generator, limit: int = 400) -> float:
     """Mean passes after a removal until the test rejects (``limit`` when it never did)."""
     total = 0
@@ -92,7 +91,7 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     add_smoke_flag(parser, runs=20, passes=10, history=5)
     args = parse_args(parser)
-    config = DiffConfig()
+    config = ExistenceConfig()
     rng = np.random.default_rng(args.seed)
     cls = ElementClass.LANE_DIVIDER
     print(f"{cls.value} (prior {config.prior_detection_lane_divider}), removal rate {config.removal_rate}, "

@@ -18,6 +18,7 @@ ROOT = Path(__file__).resolve().parent.parent
 PACKAGE = ROOT / "egcvmap_stream"
 LAYERS = "Layers: the edge over the codec over the pure core"
 PURE_CORE = "The pure core does no I/O"
+UPDATER = "Updater: state machine over rules over parts"
 
 pytestmark = pytest.mark.integration  # spawns lint-imports
 
@@ -47,14 +48,14 @@ def append_line(path: Path, line: str) -> None:
 
 def broken_contracts(result: subprocess.CompletedProcess[str]) -> set[str]:
     """The contracts the summary reports BROKEN."""
-    return {name for name in (LAYERS, PURE_CORE) for line in result.stdout.splitlines()
+    return {name for name in (LAYERS, PURE_CORE, UPDATER) for line in result.stdout.splitlines()
             if line.startswith(name) and line.endswith(" BROKEN")}
 
 
-def test_the_unmodified_package_keeps_both_contracts(tmp_path: Path) -> None:
+def test_the_unmodified_package_keeps_every_contract(tmp_path: Path) -> None:
     result = lint_imports(copy_package(tmp_path))
     assert result.returncode == 0, result.stdout + result.stderr
-    assert "Contracts: 2 kept, 0 broken." in result.stdout
+    assert "Contracts: 3 kept, 0 broken." in result.stdout
 
 
 @pytest.mark.parametrize(
@@ -65,17 +66,22 @@ def test_the_unmodified_package_keeps_both_contracts(tmp_path: Path) -> None:
         ("updater/diff.py", "import os", {PURE_CORE}, ["egcvmap_stream.updater.diff -> os"]),
         ("geometry/points.py", "from pathlib import Path", {PURE_CORE},
          ["egcvmap_stream.geometry.points -> pathlib"]),
-        # an edge module: above the updater, and zenoh through it (an indirect import)
-        ("updater/diff.py", "import egcvmap_stream.worker.service", {LAYERS, PURE_CORE},
+        # an edge module: above the updater, and zenoh through it (an indirect import); the
+        # worker uses the updater's state machine, so this also reaches up inside the updater
+        ("updater/diff.py", "import egcvmap_stream.worker.service", {LAYERS, PURE_CORE, UPDATER},
          ["egcvmap_stream.updater is not allowed to import egcvmap_stream.worker",
           "egcvmap_stream.updater is not allowed to import zenoh",
           "egcvmap_stream.worker.service -> zenoh"]),
-        # a lower layer reaching up inside the core, with no I/O involved
-        ("tiles.py", "import egcvmap_stream.updater.diff", {LAYERS},
+        # a lower layer reaching up inside the core, with no I/O involved (and a cycle through
+        # the updater's parts that use tiles)
+        ("tiles.py", "import egcvmap_stream.updater.diff", {LAYERS, UPDATER},
      ["egcvmap_stream.tiles is not allowed to import egcvmap_stream.updater"]),
         # two modules of one layer are independent
         ("sim/scene.py", "import egcvmap_stream.evaluation", {LAYERS},
      ["egcvmap_stream.sim is not allowed to import egcvmap_stream.evaluation"]),
+        # the updater's shared configuration helpers import none of its parts back
+        ("updater/config.py", "import egcvmap_stream.updater.state", {UPDATER},
+         ["egcvmap_stream.updater.config is not allowed to import egcvmap_stream.updater.state"]),
     ],
 )
 def test_a_forbidden_import_breaks_its_contract(

@@ -34,7 +34,7 @@ CONFIG = UpdaterConfig(window=WindowConfig(max_trips=6, max_future_skew_ns=10**1
                        triggers=TriggerConfig(debounce_ns=300_000_000, max_pending_trips=3,
                                               max_staleness_ns=2 * SECOND_NS))
 #: A deliberate change: fused elements keep their ids only within 0.3 m (1.5 m recorded).
-STRICT = {"diff.match_distance_m": 0.3}
+STRICT = {"identity.match_distance_m": 0.3}
 
 
 def _inputs(n: int = 14, gap_ns: int = 200_000_000) -> list[tuple[int, str, bytes]]:
@@ -114,7 +114,7 @@ def test_cli_check_exit_codes_and_divergence_text(recording: Path,
     assert main(["replay", "--check", str(recording), "--no-progress", *strict]) == 1
     out = capsys.readouterr().out
     assert "first divergence at t=" in out and "content_hash" in out
-    unknown = ["--override", "diff.no_such_field=1"]
+    unknown = ["--override", "identity.no_such_field=1"]
     assert main(["replay", "--check", str(recording), "--no-progress", *unknown]) == 2
 
 

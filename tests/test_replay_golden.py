@@ -24,7 +24,7 @@ ROOT = Path(__file__).resolve().parent.parent
 GOLDEN = sorted((ROOT / "replay" / "golden").glob("*.mcap"))
 RERECORD = "re-record the golden files with `python -m replay.make_golden` (replay/README.md)"
 #: A deliberate change: fused elements keep their ids only within 0.3 m (1.5 m recorded).
-STRICT = {"diff.match_distance_m": 0.3}
+STRICT = {"identity.match_distance_m": 0.3}
 
 
 def test_golden_recordings_are_there_and_small() -> None:

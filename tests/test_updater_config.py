@@ -94,7 +94,8 @@ def test_every_field_has_a_case() -> None:
 @pytest.mark.parametrize("path", _every_field())
 def test_each_field_refuses_an_invalid_value_by_name_and_takes_a_valid_one(path: str) -> None:
     invalid, valid = CASES[path]
-    with pytest.raises(ValueError, match=rf"^{re.escape(path)}: must .*, got {re.escape(repr(invalid))}$") as exc:
+    message = rf"^{re.escape(path)}: must .*, got {re.escape(repr(invalid))}$"
+    with pytest.raises(ValueError, match=message) as exc:
         _with(path, invalid)
     assert isinstance(exc.value, InvalidMessage) and exc.value.reason == "invalid_config"
     assert "\n" not in str(exc.value)
@@ -174,7 +175,7 @@ def test_an_earlier_recording_reads_as_todays_defaults(path: Path) -> None:
             legacy.publication.shift_share) == (0.4, 0.4, 0.4)
     today = RecordedRun.from_metadata(metadata, {"evidence.observe_share": 0.4}).updater
     assert (today.evidence.observe_share, today.publication.explain_share) == (0.4, 0.3)
-    with pytest.raises(InvalidMessage, match="override.diff.bogus"):
+    with pytest.raises(InvalidMessage, match=r"override\.diff\.bogus"):
         RecordedRun.from_metadata(metadata, {"diff.bogus": 1.0})
-    with pytest.raises(InvalidMessage, match="override.evidence.bogus"):
+    with pytest.raises(InvalidMessage, match=r"override\.evidence\.bogus"):
         RecordedRun.from_metadata(metadata, {"evidence.bogus": 1.0})

@@ -31,8 +31,8 @@ CORRUPT_EXIT = 4
 def _override(text: str) -> tuple[str, Any]:
     name, sep, value = text.partition("=")
     if not sep or "." not in name:
-        raise argparse.ArgumentTypeError(f"expected SECTION.FIELD=VALUE (e.g. tolerance.tolerance_floor_m=0.3), "
-                                         f"got {text!r}")
+        raise argparse.ArgumentTypeError("expected SECTION.FIELD=VALUE "
+                                         f"(e.g. tolerance.tolerance_floor_m=0.3), got {text!r}")
     try:
         return name, json.loads(value)
     except ValueError:
