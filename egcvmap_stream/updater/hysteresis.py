@@ -217,19 +217,20 @@ def reconcile(
     """
     if not trips:
         return Reconciled((), (), (), (), 0, len(previous), 0, 0)  # an empty window supports nothing
+    before = _Previous(previous, previous_se_m, previous_existence)
     m = _measure(previous, fused, held, trips, rules)
-    tested, proposed = _existence_tests(m, previous, previous_existence, held, fresh, rules)
+    tests = _existence_tests(m, before, held, fresh, rules)
+    tested, proposed = tests.tested, tests.proposed
     n = rules.identity.resample_points
     fates: list[Fate] = []
 
     def kept() -> list[MapElement]:
         return [f.element for f in fates if f.outcome in PUBLISHED and f.element is not None]
 
-    for i, prev in enumerate(previous):  # 4a-4c, in previous order
+    for i in range(len(previous)):  # 4a-4c, in previous order
         j = m.matched_prev.get(i)
         if j is not None:
-            fates.append(_matched(prev, previous_se_m[i], previous_existence[i], tested[i], previous, i,
-                                  m.candidates[j], m.se_m[j], proposed[j], m, j, trips, rules))
+            fates.append(_matched(i, j, before, m, tests, trips, rules))
     for i, prev in enumerate(previous):  # 4d, in order, each against what was kept before it
         if i in m.matched_prev:
             continue
@@ -253,6 +254,23 @@ def reconcile(
             fates.append(Fate(Outcome.ADDED, born, m.se_m[j], proposed[j]))
             added += 1
     return _assemble(fates, previous)
+
+
+@dataclass(frozen=True, slots=True)
+class _Previous:
+    """The previous version: its elements, the standard error of each geometry, their tests."""
+
+    elements: Sequence[MapElement]
+    se_m: Sequence[float]
+    existence: Sequence[Existence]
+
+
+@dataclass(frozen=True, slots=True)
+class _Tests:
+    """Step 3: the previous elements' tests advanced by the new trips, the candidates' tests."""
+
+    tested: list[Existence]
+    proposed: list[Existence]
 
 
 @dataclass(frozen=True, slots=True)
@@ -306,14 +324,13 @@ def _measure(
 
 def _existence_tests(
     m: _Measured,
-    previous: Sequence[MapElement],
-    previous_existence: Sequence[Existence],
+    before: _Previous,
     held: Sequence[tuple[MapElement, Existence]],
     fresh: Sequence[bool],
     rules: Rules,
-) -> tuple[list[Existence], list[Existence]]:
-    """Step 3: ``(tested, proposed)``, the previous elements' and the candidates' tests."""
-    k, r0 = len(previous), len(previous) + len(m.candidates)
+) -> _Tests:
+    k = len(before.elements)
+    r0 = k + len(m.candidates)
     new = np.asarray(fresh, dtype=bool)
     every = np.ones(len(new), dtype=bool)
 
@@ -324,7 +341,7 @@ def _existence_tests(
             seen, weight = seen[::-1], weight[::-1]
         return advance(state, m.classes[row], seen, weight, rules.existence)
 
-    tested = [test(i, previous_existence[i], new) for i in range(k)]
+    tested = [test(i, before.existence[i], new) for i in range(k)]
     # A new candidate reads the window newest first: what the latest trips see decides first,
     # so a marking painted since the oldest trips is not held back by their misses.
     proposed = [test(k + j, Existence(), every, newest_first=True) for j in range(len(m.candidates))]
@@ -332,37 +349,28 @@ def _existence_tests(
     # it again, not because the window still holds trips that saw it.
     for j, r in m.held_at.items():
         proposed[j] = test(r0 + r, held[r][1], new)
-    return tested, proposed
+    return _Tests(tested, proposed)
 
 
 def _matched(
-    prev: MapElement,
-    prev_se_m: float,
-    prev_existence: Existence,
-    prev_tested: Existence,
-    previous: Sequence[MapElement],
-    i: int,
-    cand: MapElement,
-    cand_se_m: float,
-    cand_test: Existence,
-    m: _Measured,
-    j: int,
-    trips: Sequence[TripEvidence],
+    i: int, j: int, before: _Previous, m: _Measured, tests: _Tests, trips: Sequence[TripEvidence],
     rules: Rules,
 ) -> Fate:
     """Steps 4a-4c: previous element ``i`` matched to candidate ``j``."""
     pub, n = rules.publication, rules.identity.resample_points
-    close_prev, close_cur = m.close[i], m.close[len(previous) + j]
+    prev, prev_se_m, prev_tested = before.elements[i], before.se_m[i], tests.tested[i]
+    cand, cand_se_m, cand_test = m.candidates[j], m.se_m[j], tests.proposed[j]
+    close_prev, close_cur = m.close[i], m.close[len(before.elements) + j]
     if recent_verdict(close_prev, pub) is not Recent.OBSERVED_ALL and \
             recent_verdict(close_cur, pub) is not Recent.OBSERVED_ALL:
         shift = recent_shift(prev, close_prev, trips, m.offsets, pub, n, m.cache)
         if shift is not None and float(np.hypot(*shift)) >= pub.shift_distance_m:
             points = quantise_points_m(prev.points + shift)
             shifted = MapElement(prev.cls, points, prev.score, prev.element_id, prev.support)
-            others = [e for k, e in enumerate(previous) if k != i]
+            others = [e for k, e in enumerate(before.elements) if k != i]
             if not explained(shifted, others, pub, n, m.cache):
                 # Seen displaced, not missing: its test goes on where it now is.
-                return Fate(Outcome.SHIFTED, shifted, prev_se_m, prev_existence)
+                return Fate(Outcome.SHIFTED, shifted, prev_se_m, before.existence[i])
     renamed = MapElement(cand.cls, cand.points, cand.score, prev.element_id, cand.support)
     if not prev_tested.published:
         if cand_test.addable and recent_verdict(close_cur, pub) is Recent.OBSERVED_ALL:
