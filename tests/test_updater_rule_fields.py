@@ -1,0 +1,61 @@
+"""Fields of the updater's rules that no other test moves: each changes its rule as documented.
+
+Hand-computed cases on parallel straight lines, where every distance is exact.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from egcvmap_stream.domain import ElementClass, MapElement
+from egcvmap_stream.updater import EvidenceConfig, IdentityConfig, PublicationConfig, ToleranceConfig
+from egcvmap_stream.updater.evidence import trip_offset
+from egcvmap_stream.updater.identity import resampled_stack
+from egcvmap_stream.updater.publication import explained, explained_share
+from egcvmap_stream.updater.tolerance import moved
+
+DIV = ElementClass.LANE_DIVIDER
+N = IdentityConfig().resample_points  # 20
+
+
+def _line(y: float, x0: float = -10.0, x1: float = 10.0) -> MapElement:
+    return MapElement(DIV, [[x0, y], [x1, y]], 0.9, "e", 3)
+
+
+def test_refine_ratio_replaces_a_geometry_whose_standard_error_fell_that_far() -> None:
+    prev, cand = _line(0.0), _line(0.2)  # 0.2 m apart, same extent
+    # tolerance: clip(3 * hypot(0.2, 0.09), 0.15, 0.7) = 0.658 > 0.2: not moved by it; but
+    # se 0.09 <= 0.5 * 0.2 and the move 0.2 >= the floor 0.15: a refinement.
+    assert moved(prev, cand, 0.2, 0.09, False, ToleranceConfig(), N)
+    assert not moved(prev, cand, 0.2, 0.09, False, ToleranceConfig(refine_ratio=0.4), N)  # 0.09 > 0.08
+    assert not moved(prev, cand, 0.2, 0.09, True, ToleranceConfig(), N)  # the recent trips confirm it
+    # a refinement still needs the floor: 0.25 > 0.2
+    assert not moved(prev, cand, 0.2, 0.09, False, ToleranceConfig(tolerance_floor_m=0.25), N)
+
+
+def test_explain_distance_m_and_explain_share_decide_what_lies_along_another_element() -> None:
+    published = [_line(0.0)]
+    assert explained_share(_line(0.8), published, PublicationConfig(), N) == 1.0  # 0.8 < 1.0
+    assert explained_share(_line(0.8), published, PublicationConfig(explain_distance_m=0.5), N) == 0.0
+    # Half along: resampled at x = -10 + 20 k / 19; k >= 10 lie on the other line, k = 9
+    # (x = -0.53) is 0.53 m from its end, k = 8 (x = -1.58) too far: 11 of 20 points.
+    half = [_line(0.0, 0.0, 20.0)]
+    x = resampled_stack([_line(0.0)], N)[0][:, 0]
+    assert int((x >= -1.0).sum()) == 11
+    assert explained_share(_line(0.0), half, PublicationConfig(), N) == pytest.approx(0.55)
+    assert explained(_line(0.0), half, PublicationConfig(explain_share=0.55), N)
+    assert not explained(_line(0.0), half, PublicationConfig(explain_share=0.56), N)
+
+
+def test_align_radius_m_and_align_min_points_bound_how_a_trip_is_laid_onto_the_map() -> None:
+    published = [_line(0.0)]
+    pieces = {DIV: resampled_stack([_line(0.3)], N)}  # one piece of 20 points, 0.3 m off
+    # Each round solves (20 u u^T + 0.02 I) t = sum v with u = (0, -1), v = (0, -0.3 + offset):
+    # the offset converges to (0, -0.3) (each round leaves 1/1001 of the rest).
+    offset = trip_offset(pieces, published, EvidenceConfig(), N)
+    assert offset[0] == 0.0 and offset[1] == pytest.approx(-0.3, abs=1e-6)
+    assert trip_offset(pieces, published, EvidenceConfig(align_min_points=21), N).tolist() == [0.0, 0.0]
+    assert trip_offset(pieces, published, EvidenceConfig(align_radius_m=0.3), N).tolist() == [0.0, 0.0]
+    near = trip_offset(pieces, published, EvidenceConfig(align_radius_m=0.31), N)
+    np.testing.assert_allclose(near, offset, atol=1e-6)
