@@ -43,8 +43,9 @@ against the previous version's elements:
       a refinement (``tolerance``, module docstring); modified: new geometry, score and
       support, same id.
    d. An unmatched previous element whose test still accepts it is ``UNCHANGED``, unless
-      it lies along an element kept so far (a ``MERGED`` fragment); one rejected is
-      ``REMOVED``.
+      it lies along an element kept so far (a ``MERGED`` fragment: ``publication.explained``,
+      ``publication.explain_share`` of its points within ``publication.explain_distance_m``);
+      one rejected is ``REMOVED``.
    e. An unmatched candidate lying along an element kept so far is a ``FRAGMENT`` of it;
       otherwise it is ``ADDED`` when its test accepts it or, undecided, leans to
       *exists* (``Existence.addable``), and ``HELD`` with its test while the fuser keeps
