@@ -1,7 +1,7 @@
 """Peak memory and time of one tile fusion whose window holds hostile (valid-looking) elements.
 
 A window of honest simulated trips on a real z19 tile, admitted as a worker admits them
-(``worker.admission.cut_to_tile``, then the window's local frame), plus one of these
+(``admission.cut.cut_to_tile``, then the window's local frame), plus one of these
 cases in two trips (two trips agreeing make a line cluster the fuser densifies):
 
 * ``honest``: nothing added (the baseline);
@@ -36,13 +36,13 @@ import tracemalloc  # noqa: E402
 
 import numpy as np  # noqa: E402
 
+from egcvmap_stream.admission.cut import cut_to_tile  # noqa: E402
 from egcvmap_stream.domain import ElementClass, LocalTrip, MapElement, TripBatch  # noqa: E402
 from egcvmap_stream.fusers import make_fuser  # noqa: E402
 from egcvmap_stream.sim.config import SimConfig  # noqa: E402
 from egcvmap_stream.sim.scene import simulate_scene  # noqa: E402
 from egcvmap_stream.tiles import TileFrame  # noqa: E402
 from egcvmap_stream.updater.window import to_local_trip  # noqa: E402
-from egcvmap_stream.worker.admission import cut_to_tile  # noqa: E402
 
 TILE = "1202300022131233223"
 MARGIN_M = 5.0

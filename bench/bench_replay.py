@@ -29,11 +29,11 @@ from egcvmap_stream.fusers import make_fuser
 from egcvmap_stream.keyexpr import trips_key
 from egcvmap_stream.recording import read_messages
 from egcvmap_stream.replay.runner import check_recording
-from egcvmap_stream.replay.virtual import record_virtual_run
 from egcvmap_stream.sim import DistrictConfig, simulate_district
 from egcvmap_stream.tiles import split_trip
 from egcvmap_stream.updater.config import WindowConfig
 from egcvmap_stream.updater.tile_updater import UpdaterConfig
+from egcvmap_stream.worker.virtual import record_virtual_run
 
 ROOT = Path(__file__).resolve().parent.parent
 #: 100 vehicles x 4 trips per hour x 10 tiles per trip (docs/RECORDING.md, fleet figure).

@@ -16,6 +16,7 @@ coordinates, say). The slow path is the reference; tests check the two agree.
 from __future__ import annotations
 
 import functools
+import hashlib
 import math
 import re
 import struct
@@ -176,6 +177,16 @@ def printable(value: object, max_length: int = 300) -> str:
         return text
     escaped = text[:max_length].encode("unicode_escape").decode("ascii")
     return escaped[:max_length] + ("..." if len(text) > max_length or len(escaped) > max_length else "")
+
+
+def wire_model_id(model_id: str) -> str:
+    """``model_id`` if it fits the wire's limit (printable ASCII, at most 128 characters), else
+    its name part and a SHA-256 digest of the whole (stable, so replay can still compare)."""
+    if len(model_id) <= MAX_MODEL_ID_LENGTH and model_id.isascii() and model_id.isprintable():
+        return model_id
+    digest = hashlib.sha256(model_id.encode("utf-8")).hexdigest()[:32]
+    head = "".join(c for c in model_id.split("(", 1)[0] if c.isascii() and c.isprintable())[:64]
+    return f"{head}#sha256:{digest}"
 
 
 def check_counter(value: object, path: str) -> int:

@@ -23,7 +23,7 @@ from egcvmap_stream.recording.completeness import COMPLETE, CORRUPT, INCOMPLETE,
 from egcvmap_stream.recording.counts import COUNTS
 from egcvmap_stream.recording.recovery import scan_file
 from egcvmap_stream.replay.runner import NotReplayable, check_recording
-from egcvmap_stream.replay.virtual import record_virtual_run
+from egcvmap_stream.worker.virtual import record_virtual_run
 
 STATE = "egcvmap/v1/tiles/120203233230/1202032332303131012/state"
 

@@ -12,21 +12,21 @@ from road_trips import EPOCH_NS, SECOND_NS, RoadTruth, road_batch
 
 from egcvmap_stream import codec
 from egcvmap_stream.cli import main
+from egcvmap_stream.decision_records import FUSION_KIND, CompletionEvent, PollEvent, decode_event
 from egcvmap_stream.domain import LocalTrip, MapElement, TileExtent
 from egcvmap_stream.errors import InvalidMessage
 from egcvmap_stream.fusion.classical import ClassicalFuser
 from egcvmap_stream.fusion.single_trip import SingleTripFuser
 from egcvmap_stream.keyexpr import trips_key
+from egcvmap_stream.limits import wire_model_id
 from egcvmap_stream.recording import read_messages, read_metadata
 from egcvmap_stream.replay.check import ModelMismatch
 from egcvmap_stream.replay.recorder import FUSER, UPDATER, RecordedRun
 from egcvmap_stream.replay.runner import check_recording
-from egcvmap_stream.replay.virtual import record_virtual_run
 from egcvmap_stream.tiles import tile_of
 from egcvmap_stream.updater.config import TriggerConfig, WindowConfig
 from egcvmap_stream.updater.tile_updater import UpdaterConfig
-from egcvmap_stream.worker.decisions import FUSION_KIND, CompletionEvent, PollEvent, decode_event
-from egcvmap_stream.worker.outbox import wire_model_id
+from egcvmap_stream.worker.virtual import record_virtual_run
 
 TILE = tile_of(11.575, 48.137)
 MOVED = RoadTruth(dividers_y_m=(-3.5, 1.0, 3.5), crosswalks_x_m=(-12.0,))

@@ -10,6 +10,7 @@ import pytest
 from road_trips import BEFORE, SECOND_NS, TILE, road_batch
 
 from egcvmap_stream import codec
+from egcvmap_stream.admission.cut import cut_to_tile
 from egcvmap_stream.errors import StateError
 from egcvmap_stream.fusion.classical import ClassicalFuser
 from egcvmap_stream.keyexpr import diff_key, errors_key, trips_key, update_key
@@ -17,7 +18,6 @@ from egcvmap_stream.testing import FakeClock
 from egcvmap_stream.tiles import TileFrame
 from egcvmap_stream.transport.subscribers import Received
 from egcvmap_stream.updater import TriggerConfig, UpdaterConfig, WindowConfig
-from egcvmap_stream.worker.admission import cut_to_tile
 from egcvmap_stream.worker.bounds import OVERFLOW_KEY
 from egcvmap_stream.worker.config import WorkerConfig
 from egcvmap_stream.worker.history import DIFF_KIND, UPDATE_KIND

@@ -11,6 +11,7 @@ from egcvmap_stream import codec
 from egcvmap_stream.errors import InvalidMessage
 from egcvmap_stream.fusion.classical import ClassicalFuser
 from egcvmap_stream.keyexpr import diff_key, errors_key, trips_key, update_key
+from egcvmap_stream.limits import wire_model_id
 from egcvmap_stream.testing import FakeClock
 from egcvmap_stream.transport.subscribers import Received
 from egcvmap_stream.updater.config import TriggerConfig, WindowConfig
@@ -19,7 +20,7 @@ from egcvmap_stream.updater.tile_updater import UpdaterConfig
 from egcvmap_stream.worker.config import WorkerConfig
 from egcvmap_stream.worker.history import DIFF_KIND, UPDATE_KIND, PublishedHistory
 from egcvmap_stream.worker.loop import WorkerLoop
-from egcvmap_stream.worker.outbox import list_outbox, wire_model_id
+from egcvmap_stream.worker.outbox import list_outbox
 
 
 def _loop(clock: FakeClock, capacity: int = 100) -> tuple[WorkerLoop, list[tuple[str, bytes, str]]]:

@@ -12,6 +12,7 @@ import pytest
 from road_trips import BEFORE, SECOND_NS, TILE, road_batch
 
 from egcvmap_stream import codec
+from egcvmap_stream.admission.cut import CUT_SLACK_M, cut_to_tile
 from egcvmap_stream.domain import ElementClass, LocalTrip, MapElement, TileExtent, TripBatch
 from egcvmap_stream.errors import InvalidMessage
 from egcvmap_stream.fusion.classical import ClassicalFuser
@@ -22,7 +23,6 @@ from egcvmap_stream.testing import FakeClock
 from egcvmap_stream.tiles import TileFrame
 from egcvmap_stream.transport.subscribers import Received
 from egcvmap_stream.updater import TriggerConfig, UpdaterConfig, WindowConfig
-from egcvmap_stream.worker.admission import CUT_SLACK_M, cut_to_tile
 from egcvmap_stream.worker.config import WorkerConfig
 from egcvmap_stream.worker.history import UPDATE_KIND
 from egcvmap_stream.worker.loop import WorkerLoop

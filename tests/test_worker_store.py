@@ -11,6 +11,7 @@ from postgres_cluster import StoreOpener
 from updater_scenes import SECOND, MedianFuser, TripMaker, ground_truth, tile_at
 
 from egcvmap_stream import codec
+from egcvmap_stream.admission.cut import CUT_SLACK_M
 from egcvmap_stream.domain import TileExtent, TripBatch
 from egcvmap_stream.geometry import clip_element
 from egcvmap_stream.keyexpr import trips_key
@@ -19,7 +20,6 @@ from egcvmap_stream.testing import FakeClock
 from egcvmap_stream.tiles import TileFrame
 from egcvmap_stream.transport.subscribers import Received
 from egcvmap_stream.updater import TriggerConfig, UpdaterConfig, WindowConfig
-from egcvmap_stream.worker.admission import CUT_SLACK_M
 from egcvmap_stream.worker.config import WorkerConfig
 from egcvmap_stream.worker.history import DIFF_KIND, UPDATE_KIND
 from egcvmap_stream.worker.ingest import IngestRequest, Verdict

@@ -233,7 +233,8 @@ def run(args: argparse.Namespace) -> int:
         from egcvmap_stream.recording import RecordingWriter
         from egcvmap_stream.replay.recorder import WorkerRecording, run_metadata
 
-        metadata = run_metadata(config, updater_config, args.fuser, fuser_options, fuser, rate_limit)
+        metadata = run_metadata(config.to_metadata(), updater_config, args.fuser, fuser_options, fuser,
+                                rate_limit)
         try:
             writer = RecordingWriter(args.record, metadata=metadata, flush_clock=SystemClock())
         except OSError as exc:

@@ -5,10 +5,10 @@ the times it took them, its configuration and its fuser, and the recording holds
 them. The virtual clock is the recorded ``log_time``; messages are taken in log-time order
 (equal times: file order, then write order), and for each:
 
-* a trip payload (``trip_batch``) goes through the loop's admission at its log time: key,
-  served region, decoding, tile, the cut to the tile, rate limit, then
-  ``TileUpdater.on_batch``; a refusal must match the next recorded error report of that
-  key (same reason);
+* a trip payload (``trip_batch``) goes through the worker's own admission step at its log
+  time (``admission.admit``: key, served region, decoding, tile, the cut to the tile, rate
+  limit), then ``TileUpdater.on_batch``; a refusal must match the next recorded error
+  report of that key (same reason);
 * a ``poll`` event calls ``TileUpdater.poll`` at its time; the request it returns (or
   None) must match the recorded one: request id, trigger, base version, trips;
 * a ``fused`` event runs the fuser on that request and calls ``on_fused`` at the event's
@@ -30,19 +30,17 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 
 from egcvmap_stream import codec
+from egcvmap_stream.admission.reasons import INTERNAL, OVERLOADED
+from egcvmap_stream.admission.step import AdmissionRules, Refused, admit, into_window
+from egcvmap_stream.decision_records import FUSION_KIND, QUERY_KIND, CompletionEvent, PollEvent, decode_event
 from egcvmap_stream.errors import InvalidMessage
 from egcvmap_stream.fusion.base import Fuser
-from egcvmap_stream.keyexpr import KeyKind, parse_tile_from_key
-from egcvmap_stream.ratelimit import RATE_LIMITED
+from egcvmap_stream.limits import wire_model_id
 from egcvmap_stream.recording import RecordedMessage
 from egcvmap_stream.replay.compare import Divergence, diff_differences, update_differences
 from egcvmap_stream.replay.recorder import RecordedRun
 from egcvmap_stream.tiles import is_tile_key
 from egcvmap_stream.updater.tile_updater import FusionRequest, TileUpdater
-from egcvmap_stream.worker.admission import cut_to_tile
-from egcvmap_stream.worker.decisions import FUSION_KIND, QUERY_KIND, CompletionEvent, PollEvent, decode_event
-from egcvmap_stream.worker.loop import INTERNAL, NOT_SERVED, OVERLOADED, WRONG_TILE
-from egcvmap_stream.worker.outbox import wire_model_id
 
 log = logging.getLogger(__name__)
 
@@ -100,6 +98,7 @@ class Replayer:
         self.run = run
         self.fuser = fuser
         self._limiter = run.rate_limit.build() if run.rate_limit is not None else None
+        self._rules = AdmissionRules(run.regions, run.updater.window.margin_m)
         self._updaters: dict[str, TileUpdater] = {}
         self._in_flight: dict[str, FusionRequest] = {}
         self._produced: dict[tuple[str, str], deque[tuple[int, bytes]]] = defaultdict(deque)
@@ -174,30 +173,14 @@ class Replayer:
         self._counts["inputs"] += 1
         t = message.log_time_ns
         try:
-            self._admit(message.topic, message.payload, t)
-        except InvalidMessage as exc:
-            self._refusals[message.topic].append((t, exc.reason))
+            admitted = admit(message.topic, message.payload, t, self._rules, self._limiter)
+            outcome = admitted if isinstance(admitted, Refused) else into_window(
+                self._updater(admitted.tile), admitted, t, self._limiter)
         except Exception as exc:  # the live loop reports these as internal errors too
             log.debug("internal error replaying %s: %s", message.topic, exc)
-            self._refusals[message.topic].append((t, INTERNAL))
-
-    def _admit(self, key: str, payload: bytes, now_ns: int) -> None:
-        tile = parse_tile_from_key(key, KeyKind.TRIPS)
-        if not self.run.worker.serves(tile):
-            raise InvalidMessage("key", f"tile {tile} is not served", reason=NOT_SERVED)
-        batch = codec.decode_trip_batch(payload)
-        if batch.tile != tile:
-            raise InvalidMessage("tile", f"payload names tile {batch.tile}", reason=WRONG_TILE)
-        batch = cut_to_tile(batch, self.run.updater.window.margin_m)  # as the loop admits it
-        updater = self._updater(tile)
-        limiter = self._limiter
-        if limiter is not None and limiter.wait_ns(batch.vehicle_id, tile, now_ns) > 0:
-            raise InvalidMessage("trip", "rate limited", reason=RATE_LIMITED)
-        outcome = updater.on_batch(batch, now_ns)
-        if not outcome.accepted:
-            raise InvalidMessage("trip", outcome.detail, reason=outcome.reason or outcome.status)
-        if limiter is not None:
-            limiter.allow(batch.vehicle_id, tile, now_ns)
+            outcome = Refused(INTERNAL, f"{type(exc).__name__}: {exc}")
+        if isinstance(outcome, Refused):
+            self._refusals[message.topic].append((t, outcome.reason))
 
     def _updater(self, tile: str) -> TileUpdater:
         updater = self._updaters.get(tile)

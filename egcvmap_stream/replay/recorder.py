@@ -1,7 +1,7 @@
 """A worker's own recording: its wire traffic, its decisions, and the metadata replay needs.
 
 ``WorkerRecording`` is the worker loop's ``WireRecorder`` over a ``RecordingWriter``: wire
-payloads go to their channels unchanged; decision events (``worker.decisions``) are JSON
+payloads go to their channels unchanged; decision events (``decision_records``) are JSON
 channels with their own JSON Schema. ``run_metadata`` describes the run (configuration,
 fuser, model id, weights hash, software, determinism settings) as MCAP metadata records, and
 ``RecordedRun.from_metadata`` reads it back for replay.
@@ -17,14 +17,14 @@ from dataclasses import asdict, dataclass, replace
 from typing import Any, Final
 
 from egcvmap_stream import __version__
+from egcvmap_stream.admission.step import served_regions
+from egcvmap_stream.decision_records import DECISIONS_FORMAT, EVENT_KINDS
 from egcvmap_stream.errors import InvalidMessage
 from egcvmap_stream.fusion.base import Fuser
+from egcvmap_stream.limits import wire_model_id
 from egcvmap_stream.ratelimit import RateLimitConfig
 from egcvmap_stream.recording import RecordingWriter, SchemaRecord
 from egcvmap_stream.updater.tile_updater import UpdaterConfig
-from egcvmap_stream.worker.config import WorkerConfig
-from egcvmap_stream.worker.decisions import DECISIONS_FORMAT, EVENT_KINDS
-from egcvmap_stream.worker.outbox import wire_model_id
 
 WORKER: Final = "egcvmap.worker"
 UPDATER: Final = "egcvmap.updater"
@@ -41,7 +41,7 @@ _EVENT_SCHEMA: Final = SchemaRecord(
         "$schema": "https://json-schema.org/draft/2020-12/schema",
         "title": "egcvmap.worker_decision/1",
         "description": "A tile worker's poll, fusion completion or answered state query "
-                       "(egcvmap_stream.worker.decisions).",
+                       "(egcvmap_stream.decision_records).",
         "type": "object",
         "required": ["event", "now_ns"],
         "properties": {"event": {"enum": ["poll", "fused", "failed", "state_query"]},
@@ -89,10 +89,11 @@ def fuser_weights_hash(fuser: Fuser) -> str:
     return str(weights_hash(model))
 
 
-def run_metadata(config: WorkerConfig, updater_config: UpdaterConfig, fuser_name: str,
+def run_metadata(worker: Mapping[str, str], updater_config: UpdaterConfig, fuser_name: str,
                  fuser_options: Mapping[str, Any], fuser: Fuser,
                  rate_limit: RateLimitConfig | None) -> dict[str, dict[str, str]]:
-    """Every metadata record a worker's recording starts with."""
+    """Every metadata record a worker's recording starts with; ``worker``: its configuration's
+    record (``WorkerConfig.to_metadata()``: ``worker_id``, ``regions`` as JSON, and settings)."""
     torch_threads = "not loaded"
     torch_version = "not loaded"
     if "torch" in sys.modules:
@@ -101,9 +102,7 @@ def run_metadata(config: WorkerConfig, updater_config: UpdaterConfig, fuser_name
     import numpy
 
     return {
-        WORKER: {"worker_id": config.worker_id, "regions": json.dumps(list(config.regions)),
-                 "queue_capacity": str(config.queue_capacity), "fusion_threads": str(config.fusion_threads),
-                 "history_diffs": str(config.history_diffs), "decisions_format": DECISIONS_FORMAT},
+        WORKER: {**worker, "decisions_format": DECISIONS_FORMAT},
         UPDATER: _flat(updater_config.to_dict()),
         FUSER: {"name": fuser_name, "options": json.dumps(dict(fuser_options), sort_keys=True),
                 "model_id": wire_model_id(fuser.model_id), "fuser_model_id": fuser.model_id,
@@ -128,9 +127,11 @@ def _tuples(value: Any) -> Any:
 
 @dataclass(frozen=True, slots=True)
 class RecordedRun:
-    """What a worker recording says about its run: enough to build the same core again."""
+    """What a worker recording says about its run: enough to build the same core again.
 
-    worker: WorkerConfig
+    ``regions``: the shards the worker served (empty: every region)."""
+
+    regions: tuple[str, ...]
     updater: UpdaterConfig
     fuser_name: str
     fuser_options: dict[str, Any]
@@ -153,11 +154,10 @@ class RecordedRun:
                     raise InvalidMessage(f"metadata.{name}", "the recordings come from workers with "
                                          "different configurations; check them one by one")
         regions: tuple[str, ...] = ()
-        if all(run.worker.regions for run in runs):  # no regions: that worker served every one
-            regions = tuple(sorted({r for run in runs for r in run.worker.regions}))
-        worker = replace(first.worker, regions=regions)
+        if all(run.regions for run in runs):  # no regions: that worker served every one
+            regions = served_regions(tuple(sorted({r for run in runs for r in run.regions})))
         resumed = tuple(sorted({t for run in runs for t in run.resumed_tiles}))
-        return replace(first, worker=worker, resumed_tiles=resumed)
+        return replace(first, regions=regions, resumed_tiles=resumed)
 
     @classmethod
     def from_metadata(cls, metadata: Mapping[str, Mapping[str, str]],
@@ -173,10 +173,7 @@ class RecordedRun:
                                  f"{worker.get('decisions_format')!r}; this replay reads "
                                  f"{DECISIONS_FORMAT!r}")
         try:
-            worker_config = WorkerConfig(
-                worker_id=worker["worker_id"], regions=tuple(json.loads(worker["regions"])),
-                queue_capacity=int(worker["queue_capacity"]), fusion_threads=int(worker["fusion_threads"]),
-                history_diffs=int(worker["history_diffs"]), metrics_interval_s=0.0)
+            regions = served_regions(tuple(json.loads(worker["regions"])))
             nested: dict[str, dict[str, Any]] = {}
             for flat, text in metadata[UPDATER].items():
                 part, _, name = flat.partition(".")
@@ -194,7 +191,7 @@ class RecordedRun:
                 rate_limit = RateLimitConfig(int(limit["max_trips_per_tile_per_hour_per_vehicle"]),
                                              int(limit["burst"]), int(limit["max_keys"]))
             resumed = tuple(json.loads(metadata.get(RESUMED, {}).get("tiles", "[]")))
-            return cls(worker_config, updater, fuser["name"], dict(json.loads(fuser["options"])),
+            return cls(regions, updater, fuser["name"], dict(json.loads(fuser["options"])),
                        fuser["model_id"], fuser.get("fuser_model_id", fuser["model_id"]),
                        fuser.get("weights_sha256", "none"), rate_limit,
                        metadata.get(SOFTWARE, {}).get("egcvmap_stream", "unknown"), resumed)

@@ -13,11 +13,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from egcvmap_stream import codec
+from egcvmap_stream.decision_records import FUSION_KIND, CompletionEvent, PollEvent, decode_event
 from egcvmap_stream.domain import MapElement
 from egcvmap_stream.errors import InvalidMessage
 from egcvmap_stream.recording import RecordedMessage
 from egcvmap_stream.tiles import TileFrame, is_tile_key
-from egcvmap_stream.worker.decisions import FUSION_KIND, CompletionEvent, PollEvent, decode_event
 
 
 @dataclass(slots=True)

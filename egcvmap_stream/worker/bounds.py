@@ -17,12 +17,12 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 
 from egcvmap_stream import codec
+from egcvmap_stream.admission.reasons import OVERLOADED
 from egcvmap_stream.domain import TripKey
 from egcvmap_stream.errors import InvalidMessage
 from egcvmap_stream.keyexpr import PREFIX
 from egcvmap_stream.worker.config import WorkerConfig
 
-OVERLOADED = "overloaded"
 TOO_LARGE = "payload_too_large"
 #: Bytes of a refused payload read for its vehicle and trip ids (they come first in a batch
 #: the codec writes; a padded payload is not read further).

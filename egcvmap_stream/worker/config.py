@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
 
-from egcvmap_stream.errors import InvalidMessage
+from egcvmap_stream.admission.step import in_regions, served_regions
 from egcvmap_stream.keyexpr import validate_worker_id
-from egcvmap_stream.tiles import in_shard, validate_shard
 
 
 @dataclass(frozen=True, slots=True)
@@ -53,14 +53,7 @@ class WorkerConfig:
 
     def __post_init__(self) -> None:
         validate_worker_id(self.worker_id)
-        for region in self.regions:
-            validate_shard(region, "regions[]")
-        for k, region in enumerate(self.regions):
-            # nested or repeated shards would subscribe twice: every batch would arrive twice
-            inner = [other for j, other in enumerate(self.regions) if j != k and in_shard(other, region)]
-            if inner:
-                raise InvalidMessage("regions[]", f"{inner[0]} lies inside {region}: give disjoint shards",
-                                     reason="invalid_config")
+        served_regions(self.regions)
         if self.queue_capacity < 1:
             raise ValueError("queue_capacity must be >= 1")
         for name in ("queue_max_bytes", "ingest_queue_capacity", "ingest_queue_max_bytes",
@@ -73,5 +66,12 @@ class WorkerConfig:
         if self.history_diffs < 0:
             raise ValueError("history_diffs must be >= 0")
 
+    def to_metadata(self) -> dict[str, str]:
+        """What a recording of this worker says of it (``replay.recorder.run_metadata``): replay
+        reads the regions served; the rest describes the run."""
+        return {"worker_id": self.worker_id, "regions": json.dumps(list(self.regions)),
+                "queue_capacity": str(self.queue_capacity), "fusion_threads": str(self.fusion_threads),
+                "history_diffs": str(self.history_diffs)}
+
     def serves(self, tile: str) -> bool:
-        return not self.regions or any(in_shard(tile, shard) for shard in self.regions)
+        return in_regions(tile, self.regions)

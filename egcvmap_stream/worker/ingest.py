@@ -28,6 +28,7 @@ from dataclasses import dataclass
 import zenoh
 
 from egcvmap_stream import codec
+from egcvmap_stream.admission.reasons import OVERLOADED
 from egcvmap_stream.codec import IngestReply, IngestStatus
 from egcvmap_stream.errors import InvalidMessage
 from egcvmap_stream.keyexpr import KeyKind, parse_tile_from_key, trips_key
@@ -38,7 +39,6 @@ from egcvmap_stream.updater.window import DUPLICATE
 log = logging.getLogger(__name__)
 
 INGEST_REPLY_KIND = "ingest_reply"
-OVERLOADED = "overloaded"
 
 
 #: What the loop decided about one batch: exactly the ingest reply it sends.

@@ -1,9 +1,10 @@
 """The worker loop: one thread owns every tile's updater; zenoh threads only enqueue.
 
 Flow per trip payload: zenoh callback -> ``offer`` (bounded inbox; overflow policy in
-``transport.subscribers``) -> loop: parse the key, check the region is served, decode,
-check the payload's tile is the key's tile, ``TileUpdater.on_batch``; every rejection is
-counted by reason, logged, and published as an ``error_report`` on the tile's errors key.
+``transport.subscribers``) -> loop: ``admission.admit`` (key, served region, decoding, the
+payload's tile, the cut to it, what the worker holds, rate limit; replay takes the same step),
+then ``TileUpdater.on_batch``; every rejection is counted by reason, logged, and published as
+an ``error_report`` on the tile's errors key.
 When an updater's deadline comes, its ``FusionRequest`` goes to the fusion executor; the
 result comes back through the inbox's control lane, ``on_fused`` makes the publication,
 and the loop records it in the history (for the state queryable) and then puts the full
@@ -25,27 +26,20 @@ from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, replace
 
 from egcvmap_stream import codec
+from egcvmap_stream.admission.reasons import INTERNAL, OVERLOADED, UNFUSABLE
+from egcvmap_stream.admission.step import AdmissionRules, Admitted, Refused, admit, into_window
 from egcvmap_stream.clock import Clock, SystemClock
 from egcvmap_stream.domain import ErrorReport, MapElement
 from egcvmap_stream.errors import InvalidMessage, LeaseLost, StateError, StorageFull
 from egcvmap_stream.fusion.base import Fuser
-from egcvmap_stream.keyexpr import (
-    PREFIX,
-    KeyKind,
-    diff_key,
-    errors_key,
-    parse_tile_from_key,
-    trips_key,
-    update_key,
-)
-from egcvmap_stream.limits import printable
-from egcvmap_stream.ratelimit import RATE_LIMITED, RateLimiter
+from egcvmap_stream.keyexpr import PREFIX, diff_key, errors_key, trips_key, update_key
+from egcvmap_stream.limits import printable, wire_model_id
+from egcvmap_stream.ratelimit import RateLimiter
 from egcvmap_stream.tiles import is_tile_key
 from egcvmap_stream.transport.subscribers import BoundedInbox, Received
 from egcvmap_stream.updater import UpdaterConfig
-from egcvmap_stream.updater.tile_updater import BatchOutcome, FusionRequest, Publication, TileUpdater
+from egcvmap_stream.updater.tile_updater import FusionRequest, Publication, TileUpdater
 from egcvmap_stream.updater.window import DUPLICATE
-from egcvmap_stream.worker.admission import cut_to_tile
 from egcvmap_stream.worker.bounds import HeldTrips, Refusals
 from egcvmap_stream.worker.config import WorkerConfig
 from egcvmap_stream.worker.decisions import record_completion, record_poll
@@ -54,19 +48,13 @@ from egcvmap_stream.worker.history import DIFF_KIND, UPDATE_KIND, PublishedHisto
 from egcvmap_stream.worker.hooks import NullRecorder, TileStateStore, WireRecorder
 from egcvmap_stream.worker.ingest import IngestRequest, Verdict, accepted_verdict, refused_verdict
 from egcvmap_stream.worker.metrics import WorkerMetrics
-from egcvmap_stream.worker.outbox import Outbox, check_own_tile, wire_model_id, worker_errors_key
+from egcvmap_stream.worker.outbox import Outbox, check_own_tile, worker_errors_key
 from egcvmap_stream.worker.quarantine import fuse_or_quarantine
 
 log = logging.getLogger(__name__)
 
 TRIP_KIND = "trip_batch"
 ERROR_KIND = "error_report"
-#: Rejection reasons the loop itself decides (the updater and codec name theirs).
-NOT_SERVED = "not_served"
-WRONG_TILE = "wrong_tile"
-OVERLOADED = "overloaded"
-INTERNAL = "internal_error"
-UNFUSABLE = "unfusable_trip"
 #: Why a trip is refused while the state store's disk is full (``OVERLOADED``: transient).
 STORAGE_FULL_DETAIL = "the worker's storage is full; the trip was not stored, send it again later"
 #: Most trip payloads handled per loop turn, so fusion results are not starved.
@@ -122,6 +110,7 @@ class WorkerLoop:
         self._recorder = recorder or NullRecorder()
         self._store = store
         self._rate_limiter = rate_limiter
+        self._rules = AdmissionRules(config.regions, updater_config.window.margin_m)
         self._lease_epoch = lease_epoch
         self._acks: list[tuple[IngestRequest, Verdict]] = []
         self._executor = None if inline_fusion else ThreadPoolExecutor(
@@ -272,18 +261,19 @@ class WorkerLoop:
         self.metrics.observe("queue_wait_ms", (now_ns - received.received_at_ns) / 1e6)
         # Logged at the time the updater sees it: replay feeds it at exactly this time.
         self._recorder.record(received.key, TRIP_KIND, received.payload, now_ns, None)
-        verdict = accepted_verdict()
         try:
-            self._admit(received, now_ns)
+            refusal = self._admit(received, now_ns)
         except InvalidMessage as exc:
-            self._reject(received, exc.reason, str(exc), now_ns)
-            verdict = refused_verdict(exc.reason, str(exc))
+            refusal = Refused(exc.reason, str(exc))
         except StateError:  # the store failed: the whole turn is rolled back (``step``)
             raise
         except Exception as exc:  # the edge keeps serving whatever one payload does
             log.exception("unexpected failure on %s", printable(received.key))
-            self._reject(received, INTERNAL, f"{type(exc).__name__}: {exc}", now_ns)
-            verdict = refused_verdict(INTERNAL, f"{type(exc).__name__}: {exc}")
+            refusal = Refused(INTERNAL, f"{type(exc).__name__}: {exc}")
+        verdict = accepted_verdict()
+        if refusal is not None:
+            self._reject(received, refusal.reason, refusal.message, now_ns)
+            verdict = refused_verdict(refusal.reason, refusal.message)
         if isinstance(received, IngestRequest):
             self._acks.append((received, verdict))
 
@@ -324,30 +314,16 @@ class WorkerLoop:
             self.metrics.count(f"ingest_{verdict.status.value}")
             request.respond(verdict)
 
-    def _admit(self, received: Received, now_ns: int) -> None:
-        tile = parse_tile_from_key(received.key, KeyKind.TRIPS)
-        if not self.config.serves(tile):
-            raise InvalidMessage("key", f"tile {tile} is not in this worker's regions", reason=NOT_SERVED)
-        decoded, plain = codec.decode_trip_batch_plain(received.payload)
-        if decoded.tile != tile:
-            raise InvalidMessage("tile", f"payload names tile {decoded.tile} but came on {received.key}",
-                                 reason=WRONG_TILE)
-        batch = cut_to_tile(decoded, self.updater_config.window.margin_m)
-        # What is stored is what was admitted, in the codec's own form: a sender's padding
-        # (unknown fields) or cut-off geometry never reaches the disk or a restart.
-        stored = received.payload if plain and batch is decoded else codec.encode_trip_batch(batch)
-        self._held.check(tile, len(self._updaters), tile not in self._updaters, len(stored))
+    def _admit(self, received: Received, now_ns: int) -> Refused | None:
+        """Admit one trip payload into its tile's window and store it; its refusal, or None."""
+        admitted = admit(received.key, received.payload, now_ns, self._rules, self._rate_limiter, self._hold)
+        if not isinstance(admitted, Admitted):
+            return admitted
+        tile, batch, stored = admitted.tile, admitted.batch, admitted.stored
         updater = self._updater(tile)
-        limiter = self._rate_limiter
-        if limiter is not None and limiter.wait_ns(batch.vehicle_id, tile, now_ns) > 0:
-            raise InvalidMessage("trip", f"vehicle {batch.vehicle_id} exceeds "
-                                 f"{limiter.config.max_trips_per_tile_per_hour_per_vehicle} trips per hour "
-                                 f"on tile {tile}", reason=RATE_LIMITED)
-        outcome: BatchOutcome = updater.on_batch(batch, now_ns)
-        if not outcome.accepted:
-            raise InvalidMessage("trip", outcome.detail, reason=outcome.reason or outcome.status)
-        if limiter is not None:  # only admitted batches use up the vehicle's budget
-            limiter.allow(batch.vehicle_id, tile, now_ns)
+        outcome = into_window(updater, admitted, now_ns, self._rate_limiter)
+        if isinstance(outcome, Refused):
+            return outcome
         self.metrics.count("accepted")
         self._dirty.add(tile)
         pending = self._pending_since.setdefault(tile, {})
@@ -359,6 +335,10 @@ class WorkerLoop:
             self._store.save(tile, updater.snapshot(), now_ns,
                              payloads={batch.key: (stored, received.received_at_ns)})
         self._schedule(tile)
+        return None
+
+    def _hold(self, tile: str, stored_bytes: int) -> None:
+        self._held.check(tile, len(self._updaters), tile not in self._updaters, stored_bytes)
 
     def _reject(self, received: Received, reason: str, detail: str, now_ns: int) -> None:
         self.metrics.reject(reason)

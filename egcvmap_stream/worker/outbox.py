@@ -1,19 +1,17 @@
 """Where the worker loop's outputs go, and what every output must be before it goes.
 
 The loop publishes through an ``Outbox`` (the service's reliable publishers, or a list in
-core tests and benchmarks); ``check_own_tile`` keeps a version on its own tile's keys, and
-``wire_model_id`` keeps a fuser's model id within the wire's limit.
+core tests and benchmarks); ``check_own_tile`` keeps a version on its own tile's keys.
 """
 
 from __future__ import annotations
 
-import hashlib
 from typing import Protocol
 
 from egcvmap_stream import codec
 from egcvmap_stream.errors import InvalidMessage, StateError
 from egcvmap_stream.keyexpr import PREFIX, KeyKind, parse_tile_from_key
-from egcvmap_stream.limits import MAX_MODEL_ID_LENGTH, printable
+from egcvmap_stream.limits import printable
 from egcvmap_stream.worker.history import DIFF_KIND, UPDATE_KIND
 
 
@@ -26,16 +24,6 @@ class Outbox(Protocol):
 def worker_errors_key(worker_id: str) -> str:
     """Error reports about payloads whose key names no valid tile (no tile errors key exists)."""
     return f"{PREFIX}/workers/{worker_id}/errors"
-
-
-def wire_model_id(model_id: str) -> str:
-    """``model_id`` if it fits the wire's limit (printable ASCII, at most 128 characters), else
-    its name part and a SHA-256 digest of the whole (stable, so replay can still compare)."""
-    if len(model_id) <= MAX_MODEL_ID_LENGTH and model_id.isascii() and model_id.isprintable():
-        return model_id
-    digest = hashlib.sha256(model_id.encode("utf-8")).hexdigest()[:32]
-    head = "".join(c for c in model_id.split("(", 1)[0] if c.isascii() and c.isprintable())[:64]
-    return f"{head}#sha256:{digest}"
 
 
 def check_own_tile(key: str, payload: bytes, kind: str) -> None:

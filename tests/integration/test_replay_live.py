@@ -41,7 +41,7 @@ def test_live_worker_recording_replays_exactly(client_session, tmp_path: Path) -
     updater_config = fast_updater_config(window_trips=4)
     fuser = ClassicalFuser()
     path = tmp_path / "live.mcap"
-    metadata = run_metadata(config, updater_config, "classical", {}, fuser, None)
+    metadata = run_metadata(config.to_metadata(), updater_config, "classical", {}, fuser, None)
     recording = WorkerRecording(RecordingWriter(path, metadata=metadata, fsync=False))
     worker = TileWorker(client_session(), config, updater_config, fuser, recorder=recording)
     with recording, worker, VehiclePublisher(client_session()) as vehicle:

@@ -43,7 +43,8 @@ def record_virtual_run(
     After the last input the clock runs on for at most ``drain_ns`` while fusions are due.
     """
     config = WorkerConfig(worker_id=worker_id, metrics_interval_s=0.0)
-    metadata = run_metadata(config, updater_config, fuser_name, fuser_options or {}, fuser, rate_limit)
+    metadata = run_metadata(config.to_metadata(), updater_config, fuser_name, fuser_options or {}, fuser,
+                            rate_limit)
     outbox, sent = list_outbox()
     clock: FakeClock | None = None
     with RecordingWriter(path, metadata=metadata, fsync=False) as writer:
