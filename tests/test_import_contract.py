@@ -18,6 +18,8 @@ ROOT = Path(__file__).resolve().parent.parent
 PACKAGE = ROOT / "egcvmap_stream"
 LAYERS = "Layers: the edge over the codec over the pure core"
 PURE_CORE = "The pure core does no I/O"
+REPLAY = "Replay re-runs the core, never the worker service"
+SHARED = "The worker's decisions shared with replay do no I/O"
 
 pytestmark = pytest.mark.integration  # spawns lint-imports
 
@@ -47,26 +49,28 @@ def append_line(path: Path, line: str) -> None:
 
 def broken_contracts(result: subprocess.CompletedProcess[str]) -> set[str]:
     """The contracts the summary reports BROKEN."""
-    return {name for name in (LAYERS, PURE_CORE) for line in result.stdout.splitlines()
+    return {name for name in (LAYERS, PURE_CORE, REPLAY, SHARED) for line in result.stdout.splitlines()
             if line.startswith(name) and line.endswith(" BROKEN")}
 
 
-def test_the_unmodified_package_keeps_both_contracts(tmp_path: Path) -> None:
+def test_the_unmodified_package_keeps_every_contract(tmp_path: Path) -> None:
     result = lint_imports(copy_package(tmp_path))
     assert result.returncode == 0, result.stdout + result.stderr
-    assert "Contracts: 2 kept, 0 broken." in result.stdout
+    assert "Contracts: 4 kept, 0 broken." in result.stdout
 
 
 @pytest.mark.parametrize(
     ("module", "line", "broken", "reported"),
     [
-        # the standard library's clock and environment: forbidden to the core
-        ("updater/diff.py", "import time", {PURE_CORE}, ["egcvmap_stream.updater.diff -> time"]),
-        ("updater/diff.py", "import os", {PURE_CORE}, ["egcvmap_stream.updater.diff -> os"]),
+        # the standard library's clock and environment: forbidden to the core, and to the
+        # shared admission layer above it (an indirect import)
+        ("updater/diff.py", "import time", {PURE_CORE, SHARED}, ["egcvmap_stream.updater.diff -> time"]),
+        ("updater/diff.py", "import os", {PURE_CORE, SHARED}, ["egcvmap_stream.updater.diff -> os"]),
         ("geometry/points.py", "from pathlib import Path", {PURE_CORE},
          ["egcvmap_stream.geometry.points -> pathlib"]),
-        # an edge module: above the updater, and zenoh through it (an indirect import)
-        ("updater/diff.py", "import egcvmap_stream.worker.service", {LAYERS, PURE_CORE},
+        # an edge module: above the updater, and zenoh through it (an indirect import); replay
+        # and the shared layer, which use the updater, would then import the worker too
+        ("updater/diff.py", "import egcvmap_stream.worker.service", {LAYERS, PURE_CORE, REPLAY, SHARED},
          ["egcvmap_stream.updater is not allowed to import egcvmap_stream.worker",
           "egcvmap_stream.updater is not allowed to import zenoh",
           "egcvmap_stream.worker.service -> zenoh"]),
@@ -76,6 +80,11 @@ def test_the_unmodified_package_keeps_both_contracts(tmp_path: Path) -> None:
         # two modules of one layer are independent
         ("sim/scene.py", "import egcvmap_stream.evaluation", {LAYERS},
      ["egcvmap_stream.sim is not allowed to import egcvmap_stream.evaluation"]),
+        # replay takes admission and the decision format from the shared layer, not the worker
+        ("replay/compare.py", "import egcvmap_stream.worker.outbox", {LAYERS, REPLAY},
+         ["egcvmap_stream.replay.compare -> egcvmap_stream.worker.outbox"]),
+        # the shared admission step reads no clock
+        ("admission/step.py", "import time", {SHARED}, ["egcvmap_stream.admission.step -> time"]),
     ],
 )
 def test_a_forbidden_import_breaks_its_contract(
