@@ -21,11 +21,12 @@ from egcvmap_stream.keyexpr import trips_key
 from egcvmap_stream.limits import wire_model_id
 from egcvmap_stream.recording import read_messages, read_metadata
 from egcvmap_stream.replay.check import ModelMismatch
-from egcvmap_stream.replay.recorder import FUSER, UPDATER, RecordedRun
+from egcvmap_stream.replay.recorder import FUSER, UPDATER, WORKER, RecordedRun
 from egcvmap_stream.replay.runner import check_recording
 from egcvmap_stream.tiles import tile_of
 from egcvmap_stream.updater.config import TriggerConfig, WindowConfig
 from egcvmap_stream.updater.tile_updater import UpdaterConfig
+from egcvmap_stream.worker.config import WorkerConfig
 from egcvmap_stream.worker.virtual import record_virtual_run
 
 TILE = tile_of(11.575, 48.137)
@@ -156,6 +157,20 @@ def test_topic_filter_replays_whole_tiles_and_report_runs(recording: Path,
     assert main(["replay", "--report", str(recording)]) == 0
     out = capsys.readouterr().out
     assert f"tile {TILE}: 16 trip payloads" in out and "invalid_message 1" in out
+
+
+def test_the_served_regions_come_back_from_the_metadata_and_combine(recording: Path) -> None:
+    def run_serving(*regions: str) -> RecordedRun:
+        metadata = {name: dict(values) for name, values in read_metadata([recording]).items()}
+        metadata[WORKER].update(WorkerConfig("w", regions=regions).to_metadata())
+        return RecordedRun.from_metadata(metadata)
+
+    west, east = TILE[:13], TILE[:12] + str((int(TILE[12]) + 1) % 4)
+    assert run_serving(west).regions == (west,)
+    assert RecordedRun.combined([run_serving(west), run_serving(east)]).regions == tuple(sorted((west, east)))
+    assert RecordedRun.combined([run_serving(west), run_serving()]).regions == ()  # one served every region
+    with pytest.raises(InvalidMessage, match="lies inside"):  # nested shards: no one worker served them
+        RecordedRun.combined([run_serving(west), run_serving(TILE[:14])])
 
 
 def test_metadata_without_worker_records_is_refused(tmp_path: Path, recording: Path) -> None:

@@ -6,7 +6,7 @@ them. The virtual clock is the recorded ``log_time``; messages are taken in log-
 (equal times: file order, then write order), and for each:
 
 * a trip payload (``trip_batch``) goes through the worker's own admission step at its log
-  time (``admission.admit``: key, served region, decoding, tile, the cut to the tile, rate
+  time (``admission.step.admit``: key, served region, decoding, tile, the cut to the tile, rate
   limit), then ``TileUpdater.on_batch``; a refusal must match the next recorded error
   report of that key (same reason);
 * a ``poll`` event calls ``TileUpdater.poll`` at its time; the request it returns (or

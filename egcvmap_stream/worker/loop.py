@@ -1,7 +1,7 @@
 """The worker loop: one thread owns every tile's updater; zenoh threads only enqueue.
 
 Flow per trip payload: zenoh callback -> ``offer`` (bounded inbox; overflow policy in
-``transport.subscribers``) -> loop: ``admission.admit`` (key, served region, decoding, the
+``transport.subscribers``) -> loop: ``admission.step.admit`` (key, served region, decoding, the
 payload's tile, the cut to it, what the worker holds, rate limit; replay takes the same step),
 then ``TileUpdater.on_batch``; every rejection is counted by reason, logged, and published as
 an ``error_report`` on the tile's errors key.
