@@ -3,7 +3,7 @@
 A district's trips (``sim.simulate_district``) are split per tile and fed at a fleet's rate
 (``--batches-per-s``; 100 vehicles over 100 tiles, 4 trips per vehicle and hour, each
 crossing 10 tiles, make 4,000 batches per hour, 1.1 per second) into a real worker loop on a
-virtual clock, which records like a live worker (``replay.virtual``). Printed: the size of
+virtual clock, which records like a live worker (``worker.virtual``). Printed: the size of
 that recording (inputs, decisions, outputs) per batch and per fleet hour, and the timed
 check of it (wall time, recorded span, fusions per second). Then the golden recordings
 are checked as they are (bursty: much denser than a fleet).

@@ -15,7 +15,7 @@ import socket
 import sys
 import threading
 import time
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, cast
 
 if TYPE_CHECKING:
     from egcvmap_stream.fusion.base import Fuser
@@ -23,6 +23,7 @@ if TYPE_CHECKING:
     from egcvmap_stream.replay.recorder import WorkerRecording
     from egcvmap_stream.store import TileStore
     from egcvmap_stream.store.lease import ShardLeases
+    from egcvmap_stream.store.postgres import PostgresTileStore
     from egcvmap_stream.transport.session import SessionConfig
     from egcvmap_stream.updater import UpdaterConfig
     from egcvmap_stream.worker.config import WorkerConfig
@@ -187,11 +188,12 @@ def run(args: argparse.Namespace) -> int:
     stop: threading.Event = stop_event_on_signals()
     store: TileStore | None = None
     leases = None
+    take_over = False  # a warm standby: the leases are taken once it is ready to serve
     if args.store is not None:
         opened = _open_postgres(args, config, updater_config, stop)
         if isinstance(opened, int):
             return opened
-        store, leases = opened
+        store, leases, take_over = opened
     elif args.state_dir is not None:
         if args.standby:
             print(f"egcvmap worker {config.worker_id} standby: waiting for the state in {args.state_dir}",
@@ -244,7 +246,9 @@ def run(args: argparse.Namespace) -> int:
     with contextlib.closing(recording) if recording is not None else contextlib.nullcontext():
         while True:
             worker = _serve(args, config, updater_config, fuser, session_config, store, leases,
-                            rate_limiter, recording, stop)
+                            rate_limiter, recording, stop, take_over)
+            if isinstance(worker, int):
+                return worker
             if leases is None or not leases.lost.is_set() or stop.is_set():
                 break
             said = f"egcvmap worker {config.worker_id}: lost the lease: {leases.lost_reason}; stopped serving"
@@ -256,7 +260,7 @@ def run(args: argparse.Namespace) -> int:
             opened = _open_postgres(args, config, updater_config, stop, standby=True)
             if isinstance(opened, int):
                 return opened
-            store, leases = opened
+            store, leases, take_over = opened
     if worker.failure is not None:
         print(f"egcvmap worker: stopped because the worker loop failed: {worker.failure}", file=sys.stderr)
         return 4
@@ -266,8 +270,10 @@ def run(args: argparse.Namespace) -> int:
 def _serve(args: argparse.Namespace, config: WorkerConfig, updater_config: UpdaterConfig, fuser: Fuser,
            session_config: SessionConfig, store: TileStore | None, leases: ShardLeases | None,
            rate_limiter: RateLimiter | None, recording: WorkerRecording | None,
-           stop: threading.Event) -> TileWorker:
-    """Serve until ``stop``, the worker's death or the loss of its lease; returns the stopped worker."""
+           stop: threading.Event, take_over: bool = False) -> TileWorker | int:
+    """Serve until ``stop``, the worker's death or the loss of its lease; returns the stopped worker
+    (or the exit status of a standby that could not take over). ``take_over``: take the leases
+    first, keeping the prepared worker up to date with the store while waiting."""
     import contextlib
 
     from egcvmap_stream.transport.session import listen_endpoints
@@ -276,10 +282,16 @@ def _serve(args: argparse.Namespace, config: WorkerConfig, updater_config: Updat
     with contextlib.closing(leases) if leases is not None else contextlib.nullcontext(), \
             contextlib.closing(store) if store is not None else contextlib.nullcontext(), \
             open_flagged_session(args, lambda: session_config) as session, \
-            TileWorker(session, config, updater_config, fuser, store=store, rate_limiter=rate_limiter,
-                       recorder=recording, on_death=stop.set,
-                       publish_guard=None if leases is None else leases.valid,
-                       lease_epoch=None if leases is None else leases.epoch_of) as worker:
+            contextlib.closing(TileWorker(session, config, updater_config, fuser, store=store,
+                                          rate_limiter=rate_limiter, recorder=recording, on_death=stop.set,
+                                          publish_guard=None if leases is None else leases.valid,
+                                          lease_epoch=None if leases is None else leases.epoch_of)) as worker:
+        if take_over:
+            assert leases is not None
+            status = _take_over(config, worker, cast("PostgresTileStore", store), leases, stop)
+            if status is not None:
+                return status if not stop.is_set() else worker
+        worker.start()
         if recording is not None:
             if worker.loop.tiles():  # resumed from stored state the recording does not hold
                 import json
@@ -309,10 +321,55 @@ def _serve(args: argparse.Namespace, config: WorkerConfig, updater_config: Updat
     return worker
 
 
+def _take_over(config: WorkerConfig, worker: TileWorker, store: PostgresTileStore, leases: ShardLeases,
+               stop: threading.Event) -> int | None:
+    """A warm standby: prepare ``worker``, take the leases while following the holder's writes,
+    then catch up with the last of them; None when it holds them, else the exit status."""
+    from egcvmap_stream.errors import StateError
+
+    worker.prepare()
+    due = [time.monotonic()]
+
+    def follow() -> None:
+        """At most every quarter of the lease's life: the tiles written since, restored anew."""
+        if time.monotonic() < due[0]:
+            return
+        due[0] = time.monotonic() + leases.expiry_s / 4
+        try:
+            worker.catch_up(store.refresh())
+        except StateError as exc:  # the store may come back before the lease is free
+            print(f"egcvmap worker {config.worker_id} standby: {exc}", file=sys.stderr, flush=True)
+
+    try:
+        epochs = leases.acquire(float("inf"), stop=stop, while_waiting=follow)
+        started = time.monotonic()
+        written = store.refresh()
+        worker.catch_up(written)
+    except StateError as exc:
+        if not stop.is_set():
+            print(f"egcvmap worker: cannot serve from {store.where}: {exc}", file=sys.stderr)
+        return 3
+    print(f"egcvmap worker {config.worker_id} caught up with {len(written)} tiles written since its "
+          f"last look in {time.monotonic() - started:.3f} s", flush=True)
+    _say_held(config, epochs)
+    return None
+
+
+def _ready_to_serve() -> None:
+    """Load what serving needs (the worker's modules, the compiled kernels) before a standby
+    waits, so that a takeover does not wait for it (seconds on a loaded machine)."""
+    import egcvmap_stream.worker.service  # noqa: F401  (imported for its loading time)
+    from egcvmap_stream.geometry.kernels import warm_up
+
+    warm_up()
+
+
 def _open_postgres(args: argparse.Namespace, config: WorkerConfig, updater_config: UpdaterConfig,
-                   stop: threading.Event, standby: bool = False) -> tuple[TileStore, ShardLeases] | int:
-    """The leases of the served regions (waited for with --standby or ``standby``), then the store
-    they fence."""
+                   stop: threading.Event, standby: bool = False
+                   ) -> tuple[PostgresTileStore, ShardLeases, bool] | int:
+    """The store and the leases of the served regions, and whether they are still to be taken:
+    without --standby (or ``standby``) they are taken first; a standby opens the store warm
+    and takes them in ``_serve``."""
     from egcvmap_stream.errors import StateError
 
     try:
@@ -334,25 +391,39 @@ def _open_postgres(args: argparse.Namespace, config: WorkerConfig, updater_confi
         print("egcvmap worker: --lease-timeout must be > 0", file=sys.stderr)
         return 2
     where = display_dsn(args.store)
-    leases = None
+    leases = store = None
     try:
         leases = ShardLeases(args.store, config.regions, config.worker_id, timeout_s=args.lease_timeout)
         standby = standby or args.standby
+
+        def open_store() -> PostgresTileStore:
+            return PostgresTileStore(args.store, shards=config.regions, fence=leases,
+                                     seen_capacity=updater_config.window.seen_capacity,
+                                     max_diffs=config.history_diffs, restorable=True)
+
         if standby:
+            _ready_to_serve()
+            # Warm: decode the shard now, acquire in ``_serve`` (following the holder's writes).
+            store = open_store()
             print(f"egcvmap worker {config.worker_id} standby: waiting for the state in {where} "
-                  f"(shards {' '.join(leases.shards)})", flush=True)
-        # Without --standby, wait out one lease: the holder may be this worker's own dead predecessor.
-        epochs = leases.acquire(float("inf") if standby else 2 * args.lease_timeout, stop=stop)
-        store = PostgresTileStore(args.store, shards=config.regions, fence=leases,
-                                  seen_capacity=updater_config.window.seen_capacity,
-                                  max_diffs=config.history_diffs, restorable=True)
+                  f"(shards {' '.join(leases.shards)}, {len(store.tiles())} tiles kept warm)", flush=True)
+            return store, leases, True
+        # Wait out one lease: the holder may be this worker's own dead predecessor.
+        epochs = leases.acquire(2 * args.lease_timeout, stop=stop)
+        store = open_store()
     except StateError as exc:
+        if store is not None:
+            store.close()
         if leases is not None:
             leases.close()
         if stop.is_set():
             return 0
         print(f"egcvmap worker: cannot serve from {where}: {exc}", file=sys.stderr)
         return 3
+    _say_held(config, epochs)
+    return store, leases, False
+
+
+def _say_held(config: WorkerConfig, epochs: dict[str, int]) -> None:
     print(f"egcvmap worker {config.worker_id} holds "
           + ", ".join(f"{shard} at epoch {epoch}" for shard, epoch in epochs.items()), flush=True)
-    return store, leases
