@@ -3,7 +3,7 @@
 A district's trips (``sim.simulate_district``) are split per tile and fed at a fleet's rate
 (``--batches-per-s``; 100 vehicles over 100 tiles, 4 trips per vehicle and hour, each
 crossing 10 tiles, make 4,000 batches per hour, 1.1 per second) into a real worker loop on a
-virtual clock, which records like a live worker (``replay.virtual``). Printed: the size of
+virtual clock, which records like a live worker (``worker.virtual``). Printed: the size of
 that recording (inputs, decisions, outputs) per batch and per fleet hour, and the timed
 check of it (wall time, recorded span, fusions per second). Then the golden recordings
 are checked as they are (bursty: much denser than a fleet).
@@ -29,11 +29,11 @@ from egcvmap_stream.fusers import make_fuser
 from egcvmap_stream.keyexpr import trips_key
 from egcvmap_stream.recording import read_messages
 from egcvmap_stream.replay.runner import check_recording
-from egcvmap_stream.replay.virtual import record_virtual_run
 from egcvmap_stream.sim import DistrictConfig, simulate_district
 from egcvmap_stream.tiles import split_trip
 from egcvmap_stream.updater import WindowConfig
 from egcvmap_stream.updater.tile_updater import UpdaterConfig
+from egcvmap_stream.worker.virtual import record_virtual_run
 
 ROOT = Path(__file__).resolve().parent.parent
 #: 100 vehicles x 4 trips per hour x 10 tiles per trip (docs/RECORDING.md, fleet figure).

@@ -19,6 +19,8 @@ PACKAGE = ROOT / "egcvmap_stream"
 LAYERS = "Layers: the edge over the codec over the pure core"
 PURE_CORE = "The pure core does no I/O"
 UPDATER = "Updater: state machine over rules over parts"
+REPLAY = "Replay re-runs the core, never the worker service"
+SHARED = "The worker's decisions shared with replay do no I/O"
 
 pytestmark = pytest.mark.integration  # spawns lint-imports
 
@@ -48,27 +50,31 @@ def append_line(path: Path, line: str) -> None:
 
 def broken_contracts(result: subprocess.CompletedProcess[str]) -> set[str]:
     """The contracts the summary reports BROKEN."""
-    return {name for name in (LAYERS, PURE_CORE, UPDATER) for line in result.stdout.splitlines()
+    return {name for name in (LAYERS, PURE_CORE, UPDATER, REPLAY, SHARED)
+            for line in result.stdout.splitlines()
             if line.startswith(name) and line.endswith(" BROKEN")}
 
 
 def test_the_unmodified_package_keeps_every_contract(tmp_path: Path) -> None:
     result = lint_imports(copy_package(tmp_path))
     assert result.returncode == 0, result.stdout + result.stderr
-    assert "Contracts: 3 kept, 0 broken." in result.stdout
+    assert "Contracts: 5 kept, 0 broken." in result.stdout
 
 
 @pytest.mark.parametrize(
     ("module", "line", "broken", "reported"),
     [
-        # the standard library's clock and environment: forbidden to the core
-        ("updater/diff.py", "import time", {PURE_CORE}, ["egcvmap_stream.updater.diff -> time"]),
-        ("updater/diff.py", "import os", {PURE_CORE}, ["egcvmap_stream.updater.diff -> os"]),
+        # the standard library's clock and environment: forbidden to the core, and to the
+        # shared admission layer above it (an indirect import)
+        ("updater/diff.py", "import time", {PURE_CORE, SHARED}, ["egcvmap_stream.updater.diff -> time"]),
+        ("updater/diff.py", "import os", {PURE_CORE, SHARED}, ["egcvmap_stream.updater.diff -> os"]),
         ("geometry/points.py", "from pathlib import Path", {PURE_CORE},
          ["egcvmap_stream.geometry.points -> pathlib"]),
         # an edge module: above the updater, and zenoh through it (an indirect import); the
-        # worker uses the updater's state machine, so this also reaches up inside the updater
-        ("updater/diff.py", "import egcvmap_stream.worker.service", {LAYERS, PURE_CORE, UPDATER},
+        # worker uses the updater's state machine, so this also reaches up inside the updater;
+        # replay and the shared layer, which use the updater, would then import the worker too
+        ("updater/diff.py", "import egcvmap_stream.worker.service",
+         {LAYERS, PURE_CORE, UPDATER, REPLAY, SHARED},
          ["egcvmap_stream.updater is not allowed to import egcvmap_stream.worker",
           "egcvmap_stream.updater is not allowed to import zenoh",
           "egcvmap_stream.worker.service -> zenoh"]),
@@ -82,6 +88,11 @@ def test_the_unmodified_package_keeps_every_contract(tmp_path: Path) -> None:
         # the updater's shared configuration helpers import none of its parts back
         ("updater/config.py", "import egcvmap_stream.updater.state", {UPDATER},
          ["egcvmap_stream.updater.config is not allowed to import egcvmap_stream.updater.state"]),
+        # replay takes admission and the decision format from the shared layer, not the worker
+        ("replay/compare.py", "import egcvmap_stream.worker.outbox", {LAYERS, REPLAY},
+         ["egcvmap_stream.replay.compare -> egcvmap_stream.worker.outbox"]),
+        # the shared admission step reads no clock
+        ("admission/step.py", "import time", {SHARED}, ["egcvmap_stream.admission.step -> time"]),
     ],
 )
 def test_a_forbidden_import_breaks_its_contract(
