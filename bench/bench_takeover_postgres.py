@@ -42,7 +42,7 @@ from smoke import add_smoke_flag, parse_args
 
 from egcvmap_stream.fusers import make_fuser
 from egcvmap_stream.services import ChildService
-from egcvmap_stream.store.lease import TAKEOVER_SHARE
+from egcvmap_stream.store.lease import renewal_interval_s
 from egcvmap_stream.store.postgres import PostgresTileStore
 from egcvmap_stream.tiles import quadkey_to_tile_xy, region_of, tile_xy_to_quadkey
 from egcvmap_stream.transport.session import (
@@ -142,7 +142,7 @@ def main() -> None:
     add_smoke_flag(parser, tiles=2, repeats=1, stop=["kill"])
     args = parse_args(parser)
     cluster = None if args.dsn is not None else ScratchCluster.start()
-    renewal_s = args.lease_timeout * (1 - TAKEOVER_SHARE) / 4
+    renewal_s = renewal_interval_s(args.lease_timeout)
     rng = np.random.default_rng(0)
     try:
         with open_session(SessionConfig.router(listen=[ANY_LOOPBACK_PORT])) as router, \

@@ -335,10 +335,10 @@ def _take_over(config: WorkerConfig, worker: TileWorker, store: PostgresTileStor
     due = [time.monotonic()]
 
     def follow() -> None:
-        """At most every quarter of the lease's life: the tiles written since, restored anew."""
+        """At most once per renewal interval: the tiles written since, restored anew."""
         if time.monotonic() < due[0]:
             return
-        due[0] = time.monotonic() + leases.expiry_s / 4
+        due[0] = time.monotonic() + leases.renewal_interval_s
         try:
             worker.catch_up(store.refresh())
         except StateError as exc:  # the store may come back before the lease is free

@@ -62,6 +62,18 @@ DEFAULT_TIMEOUT_S = 5.0
 #: The share of the timeout left to a standby between the lease's expiry and serving (taking
 #: the lease, catching up with the store, restoring, declaring): measured in docs/RESULTS.md.
 TAKEOVER_SHARE = 0.2
+#: Renewals per life of a lease row (so one or two failed renewals do not lose it).
+RENEWALS_PER_LIFE = 4
+
+
+def row_life_s(timeout_s: float) -> float:
+    """How long a lease row lives past each renewal: the timeout less the standby's share."""
+    return timeout_s * (1.0 - TAKEOVER_SHARE)
+
+
+def renewal_interval_s(timeout_s: float) -> float:
+    """How often a holder renews its lease rows (and a warm standby looks at the store)."""
+    return row_life_s(timeout_s) / RENEWALS_PER_LIFE
 ALL_REGIONS = "*"
 __all__ = ["ALL_REGIONS", "DEFAULT_TIMEOUT_S", "LeaseHeld", "LeaseLost", "ShardLeases"]
 #: Any constant: the advisory lock that serialises takes.
@@ -99,7 +111,8 @@ class ShardLeases:
         self.shards = tuple(shards) or (ALL_REGIONS,)
         self.holder = f"{holder}/{uuid.uuid4().hex[:8]}"
         self.timeout_s = timeout_s
-        self.expiry_s = timeout_s * (1.0 - TAKEOVER_SHARE)
+        self.expiry_s = row_life_s(timeout_s)
+        self.renewal_interval_s = renewal_interval_s(timeout_s)
         self.lost = threading.Event()
         self.lost_reason = ""
         self._monotonic = monotonic
@@ -246,8 +259,7 @@ class ShardLeases:
             self.lost.set()
 
     def _renew_loop(self) -> None:
-        interval = self.expiry_s / 4
-        while not self._stop.wait(interval):
+        while not self._stop.wait(self.renewal_interval_s):
             if self.lost.is_set():
                 return
             self.renew()

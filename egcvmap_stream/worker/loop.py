@@ -239,8 +239,7 @@ class WorkerLoop:
             if not self.config.serves(tile):
                 continue
             if tile in self._updaters:
-                del self._updaters[tile]
-                self._scheduled.pop(tile, None)
+                self._drop(tile)
                 self.history.forget(tile)
             updater = self._updater(tile)
             update = updater.latest_update()
@@ -297,15 +296,19 @@ class WorkerLoop:
 
     def _reload(self, tile: str) -> None:
         """Drop the tile's in-memory updater: the next use restores it from the store."""
-        del self._updaters[tile]
-        self._scheduled.pop(tile, None)
-        self._dirty.discard(tile)
-        self._pending_since.pop(tile, None)
+        self._drop(tile)
         if tile in self._fusing:
             self._stale_fusions.add(tile)  # its result belongs to the dropped updater
         elif self._store is not None and self._store.load(tile) is not None:
             self._updater(tile)
             self._schedule(tile)
+
+    def _drop(self, tile: str) -> None:
+        """Forget the tile's updater and what the loop tracks of it (its deadline, pending trips)."""
+        del self._updaters[tile]
+        self._scheduled.pop(tile, None)
+        self._dirty.discard(tile)
+        self._pending_since.pop(tile, None)
 
     def _answer_ingest(self, committed: bool) -> None:
         acks, self._acks = self._acks, []
