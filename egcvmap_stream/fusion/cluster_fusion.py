@@ -14,6 +14,7 @@ from egcvmap_stream.domain import FloatArray
 from egcvmap_stream.fusion.polylines import align_rings, column_median, every_other
 from egcvmap_stream.geometry import dedupe_consecutive, path_length, resample_batch
 from egcvmap_stream.geometry.chamfer import paired_chamfer
+from egcvmap_stream.geometry.fusion_kernels import fuse_lines_compiled
 from egcvmap_stream.geometry.projection import point_at, project_onto
 
 if TYPE_CHECKING:
@@ -139,6 +140,42 @@ def fuse_line(
         for k, pts, fwd in zip(group, stack, forward, strict=True)
     )
     return fused_line, members
+
+
+def fuse_lines(
+    obs: _Observations,
+    groups: list[list[int]],
+    coverage: Coverage,
+    bin_m: float,
+    end_support: int,
+    config: ClusterConfig,
+) -> list[tuple[FloatArray, tuple[Member, ...]] | None]:
+    """:func:`fuse_line` of each of a class's line clusters (two or more members each), bit
+    for bit. Where one trip suffices at the ends (``end_support`` 1, the default) all clusters
+    are fused in one compiled pass (``geometry.fusion_kernels``); otherwise each on its own,
+    as the coverage of every bin is needed.
+    """
+    if end_support > 1 or not groups:
+        return [fuse_line(obs, g, coverage, bin_m, end_support, config) for g in groups]
+    sizes = np.array([len(ln) for ln in obs.polylines], dtype=np.int64)
+    line_start = np.concatenate([[0], np.cumsum(sizes)])
+    ordered = [sorted(g, key=lambda k: int(obs.trip[k])) for g in groups]
+    members = np.fromiter((k for g in ordered for k in g), dtype=np.int64)
+    cluster_start = np.concatenate([[0], np.cumsum([len(g) for g in ordered])]).astype(np.int64)
+    pts = np.ascontiguousarray(np.concatenate(obs.polylines), dtype=np.float64)
+    fused, fused_start, ok, member_pts = fuse_lines_compiled(
+        pts, line_start, np.ascontiguousarray(obs.length, dtype=np.float64), members, cluster_start,
+        float(bin_m), float(config.trim_m), int(config.num_points), MAX_DENSE_POINTS, _REFUSE_EXTENSION_M)
+    trips = obs.trip[members].tolist()
+    out: list[tuple[FloatArray, tuple[Member, ...]] | None] = []
+    for c in range(len(ordered)):
+        a, b = int(cluster_start[c]), int(cluster_start[c + 1])
+        if not ok[c]:
+            out.append(None)
+            continue
+        out.append((fused[fused_start[c] : fused_start[c + 1]],
+                    tuple(Member(trips[k], member_pts[k]) for k in range(a, b))))
+    return out
 
 
 def fuse_ring(

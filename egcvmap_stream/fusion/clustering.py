@@ -42,7 +42,7 @@ from scipy.spatial import cKDTree
 
 from egcvmap_stream.coverage import Coverage
 from egcvmap_stream.domain import ELEMENT_CLASSES, ElementClass, FloatArray, LocalTrip, TileExtent
-from egcvmap_stream.fusion.cluster_fusion import Member, fuse_line, fuse_ring
+from egcvmap_stream.fusion.cluster_fusion import Member, fuse_lines, fuse_ring
 from egcvmap_stream.fusion.polylines import end_tangents
 from egcvmap_stream.geometry import bounding_boxes, boxes_within, dedupe_consecutive
 from egcvmap_stream.geometry.chamfer import paired_chamfer
@@ -136,6 +136,8 @@ def cluster_elements(
             bin_m = config.lane_bin_m if lane else config.stop_bin_m
             end_support = config.lane_end_support if lane else config.stop_end_support
             groups = _link_clusters(obs, _line_links(obs, radius, config))
+            multi = iter(fuse_lines(obs, [g for g in groups if len(g) > 1], coverage, bin_m, end_support,
+                                    config))
             fused_lines: list[FloatArray] = []
             members: list[tuple[Member, ...]] = []
             for g in groups:
@@ -143,7 +145,7 @@ def cluster_elements(
                     fused_lines.append(obs.polylines[g[0]])
                     members.append((Member(int(obs.trip[g[0]]), np.zeros((0, 2))),))
                     continue
-                result = fuse_line(obs, g, coverage, bin_m, end_support, config)
+                result = next(multi)
                 if result is not None:
                     fused_lines.append(result[0])
                     members.append(result[1])
