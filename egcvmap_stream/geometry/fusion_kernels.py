@@ -31,44 +31,71 @@ _DUPLICATE_EPS = 1e-9
 
 @numba.njit(cache=True, nogil=True)
 def pairwise_sum(a: F64) -> float:
-    """``a.sum()`` of a contiguous 1-D array as numpy adds it: the first element plus the
-    pairwise sum of the rest (eight accumulators per block of up to 128, halves beyond)."""
-    n = len(a)
-    if n == 0:
-        return 0.0
-    return a[0] + _pairwise(a, 1, n - 1)
+    """``a.sum()`` of a contiguous 1-D array as numpy adds it (pairwise: eight accumulators
+    per block of up to 128 elements, longer stretches halved)."""
+    return _pairwise(a, 0, len(a))
 
 
 @numba.njit(cache=True, nogil=True)
-def _pairwise(a: F64, first: int, n: int) -> float:
+def _pairwise_block(a: F64, first: int, n: int) -> float:
     if n < 8:
         res = 0.0
         for i in range(first, first + n):
             res += a[i]
         return res
+    r0, r1, r2, r3 = a[first], a[first + 1], a[first + 2], a[first + 3]
+    r4, r5, r6, r7 = a[first + 4], a[first + 5], a[first + 6], a[first + 7]
+    i = 8
+    while i < n - (n % 8):
+        k = first + i
+        r0 += a[k]
+        r1 += a[k + 1]
+        r2 += a[k + 2]
+        r3 += a[k + 3]
+        r4 += a[k + 4]
+        r5 += a[k + 5]
+        r6 += a[k + 6]
+        r7 += a[k + 7]
+        i += 8
+    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while i < n:
+        res += a[first + i]
+        i += 1
+    return res
+
+
+@numba.njit(cache=True, nogil=True)
+def _pairwise(a: F64, first: int, n: int) -> float:
+    """numpy's pairwise sum of ``a[first:first + n]``: blocks of up to 128 summed directly,
+    longer stretches split in halves (multiples of 8) and the halves' sums added. Walked
+    with an explicit stack: numba's on-disk cache cannot hold recursive functions."""
     if n <= 128:
-        r0, r1, r2, r3 = a[first], a[first + 1], a[first + 2], a[first + 3]
-        r4, r5, r6, r7 = a[first + 4], a[first + 5], a[first + 6], a[first + 7]
-        i = 8
-        while i < n - (n % 8):
-            k = first + i
-            r0 += a[k]
-            r1 += a[k + 1]
-            r2 += a[k + 2]
-            r3 += a[k + 3]
-            r4 += a[k + 4]
-            r5 += a[k + 5]
-            r6 += a[k + 6]
-            r7 += a[k + 7]
-            i += 8
-        res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
-        while i < n:
-            res += a[first + i]
-            i += 1
-        return res
-    n2 = n // 2
-    n2 -= n2 % 8
-    return _pairwise(a, first, n2) + _pairwise(a, first + n2, n - n2)
+        return _pairwise_block(a, first, n)
+    depth = 2 * (64 + 1)
+    start, size, stage = np.empty(depth, np.int64), np.empty(depth, np.int64), np.empty(depth, np.int64)
+    sums = np.empty(depth)
+    top, n_sums = 0, 0
+    start[0], size[0], stage[0] = first, n, 0
+    while top >= 0:
+        f, m = start[top], size[top]
+        if m <= 128:
+            sums[n_sums] = _pairwise_block(a, f, m)
+            n_sums += 1
+            top -= 1
+            continue
+        half = m // 2
+        half -= half % 8
+        if stage[top] == 2:
+            sums[n_sums - 2] = sums[n_sums - 2] + sums[n_sums - 1]
+            n_sums -= 1
+            top -= 1
+            continue
+        stage[top] += 1
+        child_first = f if stage[top] == 1 else f + half
+        child_size = half if stage[top] == 1 else m - half
+        top += 1
+        start[top], size[top], stage[top] = child_first, child_size, 0
+    return sums[0]
 
 
 @numba.njit(cache=True, nogil=True)
