@@ -385,3 +385,10 @@ def fuse_lines_compiled(
                     member_pts[cluster_start[c] + k, r, d] = (dense[k, left, d] * (1.0 - frac)
                                                               + dense[k, left + 1, d] * frac)
     return out[:used].copy(), fused_start, ok, member_pts
+
+
+def warm_up() -> None:
+    """Compile (or load from the cache) the fusion kernel with the types fusion passes."""
+    pts = np.array([[0.0, 0.0], [4.0, 0.0], [0.0, 1.0], [4.0, 1.0]])
+    fuse_lines_compiled(pts, np.array([0, 2, 4]), np.array([4.0, 4.0]), np.array([0, 1]), np.array([0, 2]),
+                        1.0, 1.0, 3, 512, 3.0)

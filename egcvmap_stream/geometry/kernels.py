@@ -356,3 +356,7 @@ def warm_up() -> None:
     near_along_compiled(row, row, row, row, one, one, one, one, np.ones((1, 1)), 1.0, 0.5)
     small = np.zeros((1, 1), dtype=np.float32)
     min_distances_f32_compiled(small, small, small, small, small, small, np.ones((1, 1), dtype=np.float32))
+    # imported here: the fusion kernels build on this module's projection
+    from egcvmap_stream.geometry.fusion_kernels import warm_up as warm_up_fusion
+
+    warm_up_fusion()

@@ -1,0 +1,133 @@
+"""The compiled line-cluster fusion against the per-cluster numpy fusion (bit for bit), and its
+pieces against numpy."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from egcvmap_stream.coverage import Coverage
+from egcvmap_stream.domain import ElementClass, LocalTrip, MapElement, TileExtent
+from egcvmap_stream.fusion.cluster_fusion import fuse_line, fuse_lines
+from egcvmap_stream.fusion.clustering import ClusterConfig, _line_links, _link_clusters, _observations
+from egcvmap_stream.geometry import path_length
+from egcvmap_stream.geometry.fusion_kernels import (
+    fuse_lines_compiled,
+    interp_compiled,
+    pairwise_sum,
+    path_length_compiled,
+    warm_up,
+)
+from egcvmap_stream.sim import SimConfig, simulate_scene
+
+LANE = ElementClass.LANE_DIVIDER
+STOP = ElementClass.STOP_LINE
+
+
+@pytest.mark.parametrize("n", [0, 1, 2, 7, 8, 9, 15, 16, 17, 127, 128, 129, 135, 255, 256, 257, 1000, 4099])
+def test_pairwise_sum_adds_as_numpy_does(n: int) -> None:
+    rng = np.random.default_rng(n)
+    a = rng.standard_normal(n) * 10.0 ** rng.uniform(-4, 4, n)
+    assert pairwise_sum(a) == float(a.sum())
+
+
+def test_path_length_equals_the_numpy_one() -> None:
+    rng = np.random.default_rng(1)
+    for n in (1, 2, 3, 9, 130, 300, 700):
+        line = np.cumsum(rng.standard_normal((n, 2)), axis=0)
+        assert path_length_compiled(line[:, 0].copy(), line[:, 1].copy()) == path_length(line)
+
+
+def test_interp_equals_numpy_at_knots_between_and_beyond_them() -> None:
+    rng = np.random.default_rng(2)
+    xp = np.cumsum(rng.uniform(0.0, 2.0, 40))
+    xp[10] = xp[9]  # a repeated knot (a zero-length step)
+    fp = rng.standard_normal(40)
+    at = np.concatenate([xp, rng.uniform(xp[0] - 3.0, xp[-1] + 3.0, 500)])
+    expected = np.interp(at, xp, fp)
+    assert all(interp_compiled(float(x), xp, fp) == e for x, e in zip(at, expected, strict=True))
+
+
+def _trip(k: int, lines: list[np.ndarray]) -> LocalTrip:
+    return LocalTrip(f"v{k}", f"t{k}", k, tuple(MapElement(LANE, ln) for ln in lines))
+
+
+def _classes(trips: list[LocalTrip], config: ClusterConfig) -> list[tuple[object, list[list[int]], float]]:
+    """Per line class with observations: the observations, the multi-member clusters, the bin."""
+    out = []
+    for cls, radius, bin_m in ((LANE, config.lane_link_radius_m, config.lane_bin_m),
+                               (STOP, config.stop_link_radius_m, config.stop_bin_m)):
+        obs = _observations(trips, cls, config)
+        if obs.polylines:
+            groups = [g for g in _link_clusters(obs, _line_links(obs, radius, config)) if len(g) > 1]
+            out.append((obs, groups, bin_m))
+    return out
+
+
+def _assert_fusions_equal(trips: list[LocalTrip]) -> int:
+    config = ClusterConfig()
+    coverage = Coverage.build(trips, [], TileExtent(), config.coverage_cell_m, config.coverage_dilate_m)
+    fused = 0
+    for obs, groups, bin_m in _classes(trips, config):
+        batched = fuse_lines(obs, groups, coverage, bin_m, 1, config)  # type: ignore[arg-type]
+        for g, got in zip(groups, batched, strict=True):
+            expected = fuse_line(obs, g, coverage, bin_m, 1, config)  # type: ignore[arg-type]
+            assert (got is None) == (expected is None)
+            if got is None or expected is None:
+                continue
+            fused += 1
+            assert np.array_equal(got[0], expected[0])
+            assert [m.trip_index for m in got[1]] == [m.trip_index for m in expected[1]]
+            assert all(np.array_equal(a.points, b.points) for a, b in zip(got[1], expected[1], strict=True))
+    return fused
+
+
+def test_compiled_fusion_equals_the_numpy_fusion_on_simulated_tiles() -> None:
+    fused = sum(_assert_fusions_equal(list(simulate_scene(seed, SimConfig(n_trips=8)).trips))
+                for seed in range(910_000, 910_004))
+    assert fused > 40  # the scenes do hold many multi-member line clusters
+
+
+def test_compiled_fusion_equals_the_numpy_fusion_on_awkward_clusters() -> None:
+    """Members reversed, of very different extents, with gaps only some trips saw across,
+    an outlier beyond the trim and one member running past the reference's end."""
+    rng = np.random.default_rng(3)
+    fused = 0
+    for _ in range(12):
+        trips = []
+        for k in range(int(rng.integers(2, 10))):
+            x0, x1 = sorted(rng.uniform(-40.0, 40.0, 2))
+            if x1 - x0 < 6.0:
+                x1 = x0 + 6.0
+            xs = np.linspace(x0, x1, int(rng.integers(2, 30)))
+            ys = 0.02 * xs**2 / 40.0 + rng.normal(0.0, 0.15, len(xs)) + (1.2 if k == 3 else 0.0)
+            line = np.stack([xs, ys], axis=1)
+            pieces = [line[::-1] if rng.random() < 0.5 else line]
+            if len(line) > 8 and rng.random() < 0.4:  # a gap: two fragments
+                pieces = [line[:4], line[6:]]
+            trips.append(_trip(k, pieces))
+        fused += _assert_fusions_equal(trips)
+    assert fused >= 12
+
+
+def test_two_parallel_observations_fuse_halfway_between() -> None:
+    # Two trips saw the same straight line, 0.4 m apart, over x in [-20, 20]: the fusion is
+    # the line between them, ends where they end.
+    xs = np.linspace(-20.0, 20.0, 9)
+    trips = [_trip(0, [np.stack([xs, np.full(9, 0.2)], axis=1)]),
+             _trip(1, [np.stack([xs[::-1], np.full(9, -0.2)], axis=1)])]
+    config = ClusterConfig()
+    ((obs, groups, bin_m),) = _classes(trips, config)
+    coverage = Coverage.build(trips, [], TileExtent(), config.coverage_cell_m, config.coverage_dilate_m)
+    ((line, members),) = fuse_lines(obs, groups, coverage, bin_m, 1, config)  # type: ignore[arg-type, misc]
+    assert np.abs(line[:, 1]).max() < 1e-9
+    assert line[0, 0] == pytest.approx(-20.0, abs=1e-9) and line[-1, 0] == pytest.approx(20.0, abs=1e-9)
+    # both members oriented the same way, 30 points each
+    assert all(m.points.shape == (30, 2) and m.points[0, 0] < m.points[-1, 0] for m in members)
+
+
+def test_warm_up_compiles_the_signature_fusion_uses() -> None:
+    warm_up()
+    before = len(fuse_lines_compiled.signatures)
+    _assert_fusions_equal(list(simulate_scene(910_010, SimConfig(n_trips=4)).trips))
+    assert len(fuse_lines_compiled.signatures) == before
