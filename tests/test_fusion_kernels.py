@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from scipy.spatial import cKDTree
 
 from egcvmap_stream.coverage import Coverage
 from egcvmap_stream.domain import ElementClass, LocalTrip, MapElement, TileExtent
@@ -14,6 +15,7 @@ from egcvmap_stream.geometry import path_length
 from egcvmap_stream.geometry.fusion_kernels import (
     fuse_lines_compiled,
     interp_compiled,
+    near_line_pairs_compiled,
     pairwise_sum,
     path_length_compiled,
     warm_up,
@@ -131,3 +133,31 @@ def test_warm_up_compiles_the_signature_fusion_uses() -> None:
     before = len(fuse_lines_compiled.signatures)
     _assert_fusions_equal(list(simulate_scene(910_010, SimConfig(n_trips=4)).trips))
     assert len(fuse_lines_compiled.signatures) == before
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_near_line_pairs_are_the_k_d_tree_pairs(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    n_lines, per_line = int(rng.integers(2, 60)), 16
+    x = rng.uniform(-40.0, 40.0, n_lines * per_line)
+    y = rng.uniform(-40.0, 40.0, n_lines * per_line)
+    if seed % 2:  # points on a grid of integers: many pairs exactly ``reach`` apart
+        x, y = np.round(x / 4.0) * 3.0, np.round(y / 4.0) * 4.0
+    vertex_line = np.repeat(np.arange(n_lines), per_line)
+    group = rng.integers(0, 5, n_lines)
+    reach = 5.0 if seed % 2 else float(rng.uniform(0.5, 4.0))
+    pairs = cKDTree(np.stack([x, y], axis=1)).query_pairs(reach, output_type="ndarray")
+    a, b = vertex_line[pairs[:, 0]], vertex_line[pairs[:, 1]]
+    keep = (a != b) & (group[a] != group[b])
+    expected = np.zeros((n_lines, n_lines), dtype=bool)
+    expected[np.minimum(a[keep], b[keep]), np.maximum(a[keep], b[keep])] = True
+    got = near_line_pairs_compiled(x, y, vertex_line, group, reach, n_lines)
+    assert np.array_equal(got, expected) and expected.any()
+
+
+def test_near_line_pairs_of_one_column_of_points() -> None:
+    # All vertices on one vertical line: pairs exactly ``reach`` apart count, further ones not.
+    y = np.arange(10.0)
+    got = near_line_pairs_compiled(np.zeros(10), y, np.arange(10), np.arange(10), 2.0, 10)
+    i, j = np.nonzero(got)
+    assert set(zip(i.tolist(), j.tolist(), strict=True)) == {(k, m) for k in range(10) for m in range(k + 1, min(k + 3, 10))}

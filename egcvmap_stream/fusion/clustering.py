@@ -38,7 +38,6 @@ from functools import partial
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.spatial import cKDTree
 
 from egcvmap_stream.coverage import Coverage
 from egcvmap_stream.domain import ELEMENT_CLASSES, ElementClass, FloatArray, LocalTrip, TileExtent
@@ -46,6 +45,7 @@ from egcvmap_stream.fusion.cluster_fusion import Member, fuse_lines, fuse_ring
 from egcvmap_stream.fusion.polylines import end_tangents
 from egcvmap_stream.geometry import bounding_boxes, boxes_within, dedupe_consecutive
 from egcvmap_stream.geometry.chamfer import paired_chamfer
+from egcvmap_stream.geometry.fusion_kernels import near_line_pairs_compiled
 from egcvmap_stream.geometry.resampling import concat_axis, resample_batch
 from egcvmap_stream.geometry.segments import near_and_along, point_segment_distances
 
@@ -345,8 +345,8 @@ def _near_pairs(obs: _Observations, radius: float) -> tuple[NDArray[np.intp], ND
     """Pairs ``i < j`` of different trips where a point of one may lie within ``radius`` of the other.
 
     A point within ``radius`` of a segment is within ``radius`` plus half the segment's
-    length of one of its end vertices, so a k-d tree over all resampled vertices finds
-    every candidate (and few others).
+    length of one of its end vertices, so the vertex pairs that close (a compiled sweep
+    over all resampled vertices) give every candidate (and few others).
     """
     e, n = obs.stack.shape[:2]
     # A line with segments over ``_LONG_HALF_SEGMENT_M`` (no honest line in a tile) would widen
@@ -355,16 +355,16 @@ def _near_pairs(obs: _Observations, radius: float) -> tuple[NDArray[np.intp], ND
     long_lines = np.flatnonzero(half_segs > _LONG_HALF_SEGMENT_M)
     short = np.ones(e, dtype=bool)
     short[long_lines] = False
-    vertex_line = np.repeat(np.arange(e), n)[np.repeat(short, n)]
+    vertex_line = np.repeat(np.arange(e, dtype=np.int64), n)[np.repeat(short, n)]
     half_seg = float(half_segs[short].max()) if short.any() else 0.0
-    pairs = cKDTree(obs.stack[short].reshape(-1, 2)).query_pairs(radius + half_seg, output_type="ndarray")
-    a, b = vertex_line[pairs[:, 0]], vertex_line[pairs[:, 1]]
+    vertices = obs.stack[short].reshape(-1, 2)
+    near = near_line_pairs_compiled(np.ascontiguousarray(vertices[:, 0]), np.ascontiguousarray(vertices[:, 1]),
+                                    vertex_line, obs.trip.astype(np.int64), radius + half_seg, e)
     if len(long_lines):
-        a = np.concatenate([a, np.repeat(long_lines, e)])
-        b = np.concatenate([b, np.tile(np.arange(e), len(long_lines))])
-    keep = (obs.trip[a] != obs.trip[b]) & (a != b)
-    near = np.zeros((e, e), dtype=bool)  # each pair once, in row-major (i, j) order
-    near[np.minimum(a[keep], b[keep]), np.maximum(a[keep], b[keep])] = True
+        a = np.repeat(long_lines, e)
+        b = np.tile(np.arange(e), len(long_lines))
+        keep = (obs.trip[a] != obs.trip[b]) & (a != b)
+        near[np.minimum(a[keep], b[keep]), np.maximum(a[keep], b[keep])] = True  # each pair once
     ii, jj = np.nonzero(near)
     return ii.astype(np.intp), jj.astype(np.intp)
 
