@@ -160,4 +160,5 @@ def test_near_line_pairs_of_one_column_of_points() -> None:
     y = np.arange(10.0)
     got = near_line_pairs_compiled(np.zeros(10), y, np.arange(10), np.arange(10), 2.0, 10)
     i, j = np.nonzero(got)
-    assert set(zip(i.tolist(), j.tolist(), strict=True)) == {(k, m) for k in range(10) for m in range(k + 1, min(k + 3, 10))}
+    expected = {(k, m) for k in range(10) for m in range(k + 1, min(k + 3, 10))}
+    assert set(zip(i.tolist(), j.tolist(), strict=True)) == expected

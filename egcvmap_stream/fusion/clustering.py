@@ -34,7 +34,6 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from functools import partial
 
 import numpy as np
 from numpy.typing import NDArray
@@ -206,16 +205,20 @@ def _observations(trips: Sequence[LocalTrip], cls: ElementClass, config: Cluster
         raw = [p for own in per_trip for p in own]
         raw_trip = np.repeat(np.arange(len(per_trip)), [len(own) for own in per_trip])
         raw_stack = resample_batch(raw, _LINK_POINTS, False)[0]
-        for t, own in enumerate(per_trip):
-            if len(own) > 1:
-                others = raw_stack[raw_trip != t]
-                seen = partial(
-                    _runs_along,
-                    lines=others,
-                    radius=config.fragment_lateral_m,
-                    min_cos=config.fragment_min_cos,
-                )
-                per_trip[t] = join_fragments(own, config, seen)
+        joins = {t: j for t, own in enumerate(per_trip) if (j := fragment_joins(own, config)) is not None}
+        probing = [t for t, j in joins.items() if len(j.probes)]
+        seen: dict[int, NDArray[np.bool_]] = {}
+        if probing:
+            # every trip's long gaps at once, each against the lines of the other trips
+            sizes = [len(joins[t].probes) for t in probing]
+            observed = _runs_along(
+                np.concatenate([joins[t].probes for t in probing]),
+                np.concatenate([joins[t].directions for t in probing]),
+                raw_stack, config.fragment_lateral_m, config.fragment_min_cos,
+                (raw_trip, np.repeat(probing, sizes)))
+            seen = dict(zip(probing, np.split(observed, np.cumsum(sizes)[:-1]), strict=True))
+        for t, j in joins.items():
+            per_trip[t] = join_chains(per_trip[t], j, seen.get(t))
     polylines = [p for own in per_trip for p in own]
     trip_of = [t for t, own in enumerate(per_trip) for _ in own]
     n = config.num_points if cls.is_closed else _LINK_POINTS
@@ -224,11 +227,13 @@ def _observations(trips: Sequence[LocalTrip], cls: ElementClass, config: Cluster
 
 
 def _runs_along(
-    probes: FloatArray, directions: FloatArray, lines: FloatArray, radius: float, min_cos: float
+    probes: FloatArray, directions: FloatArray, lines: FloatArray, radius: float, min_cos: float,
+    trips: tuple[NDArray[np.intp], NDArray[np.intp]] | None = None,
 ) -> NDArray[np.bool_]:
     """``(K,)``: whether one of the ``(E, L, 2)`` lines passes within ``radius`` of all of a
     gap's ``probes`` (``(K, 3, 2)``: inside the first fragment, the gap's middle, inside the
     second), running along the gap's unit direction (``|cos| >= min_cos``) at its middle.
+    ``trips``: the trip of each line and of each gap, when only lines of other trips count.
 
     A line crossing the gap, or one passing it that is not the same line on both sides (a
     ring road beside an entry's kerb), is no evidence that the gap is painted.
@@ -241,15 +246,21 @@ def _runs_along(
     middle_probe = probes[:, 1]
     lo, hi = lines.min(axis=1) - reach, lines.max(axis=1) + reach
     holds = ((middle_probe[None] >= lo[:, None]) & (middle_probe[None] <= hi[:, None])).all(axis=2)
-    lines = lines[holds.any(axis=1)]
+    other_trip = None if trips is None else trips[0][:, None] != trips[1][None, :]  # (E, K)
+    if other_trip is not None:
+        holds &= other_trip
+    candidates = holds.any(axis=1)
+    lines = lines[candidates]
     if len(lines) == 0:
         return np.zeros(len(probes), dtype=bool)
     k = len(probes)
     near, along = near_and_along(probes.reshape(-1, 2), np.repeat(directions, 3, axis=0), lines, radius,
                                  min_cos)  # (E, 3K)
     middle = np.tile([False, True, False], k)
-    ok = np.where(middle[None, :], along, near)
-    return np.asarray(ok.reshape(len(lines), k, 3).all(axis=2).any(axis=0))
+    ok = np.where(middle[None, :], along, near).reshape(len(lines), k, 3).all(axis=2)
+    if other_trip is not None:
+        ok &= other_trip[candidates]
+    return np.asarray(ok.any(axis=0))
 
 
 def join_fragments(
@@ -267,9 +278,36 @@ def join_fragments(
     that another trip saw one line running through them: painted lines do have gaps (at
     crosswalks, junction mouths). Each end joins at most once and no chain closes.
     """
+    joins = fragment_joins(lines, config)
+    if joins is None:
+        return list(lines)
+    seen = None
+    if gap_observed is not None and len(joins.probes):
+        seen = gap_observed(joins.probes, joins.directions)
+    return join_chains(lines, joins, seen)
+
+
+@dataclass(frozen=True, slots=True)
+class FragmentJoins:
+    """The admissible joins of one trip's fragments (:func:`join_fragments`): end pairs
+    ``(a, b)`` (end ``2k`` is line ``k``'s start, ``2k + 1`` its end) and their gaps; for
+    the gaps longer than ``fragment_free_gap_m`` (``long_gap``), the probes ``(K, 3, 2)`` and
+    unit directions ``(K, 2)`` another trip's line must run along."""
+
+    a: NDArray[np.intp]
+    b: NDArray[np.intp]
+    dist: FloatArray
+    long_gap: NDArray[np.bool_]
+    probes: FloatArray
+    directions: FloatArray
+
+
+def fragment_joins(lines: list[FloatArray], config: ClusterConfig) -> FragmentJoins | None:
+    """The joins :func:`join_fragments` may make, before any gap is checked (None: fewer than
+    two lines)."""
     n = len(lines)
     if n < 2:
-        return list(lines)
+        return None
     t = end_tangents(lines).reshape(2 * n, 2)  # end 2k is line k's start, 2k + 1 its end
     p = np.array([[ln[0], ln[-1]] for ln in lines]).reshape(2 * n, 2)
     gap = p[None, :, :] - p[:, None, :]  # from end a to end b
@@ -287,16 +325,26 @@ def join_fragments(
     )
     aa, bb = np.nonzero(np.triu(ok & ok.T, 1))
     long_gap = dist[aa, bb] > config.fragment_free_gap_m
-    if gap_observed is not None and long_gap.any():
+    ea, eb = aa[long_gap], bb[long_gap]
+    a, b = p[ea], p[eb]
+    inside = _FRAGMENT_PROBE_M
+    probes = np.stack([a - inside * t[ea], (a + b) / 2.0, b - inside * t[eb]], axis=1)
+    return FragmentJoins(aa, bb, dist[aa, bb], long_gap, probes, (b - a) / dist[ea, eb, None])
+
+
+def join_chains(
+    lines: list[FloatArray], joins: FragmentJoins, long_gap_seen: NDArray[np.bool_] | None
+) -> list[FloatArray]:
+    """The lines joined along ``joins`` (of the long gaps, those ``long_gap_seen``; all of
+    them when None), closest first."""
+    aa, bb, dist = joins.a, joins.b, joins.dist
+    if long_gap_seen is not None:
         seen = np.ones(len(aa), dtype=bool)
-        ea, eb = aa[long_gap], bb[long_gap]
-        a, b = p[ea], p[eb]
-        inside = _FRAGMENT_PROBE_M
-        probes = np.stack([a - inside * t[ea], (a + b) / 2.0, b - inside * t[eb]], axis=1)
-        seen[long_gap] = gap_observed(probes, (b - a) / dist[ea, eb, None])
-        aa, bb = aa[seen], bb[seen]
+        seen[joins.long_gap] = long_gap_seen
+        aa, bb, dist = aa[seen], bb[seen], dist[seen]
     if len(aa) == 0:
         return list(lines)
+    n = len(lines)
     partner: dict[int, int] = {}
     chain = list(range(n))
 
@@ -305,7 +353,7 @@ def join_fragments(
             x = chain[x]
         return x
 
-    for k in np.lexsort((bb, aa, dist[aa, bb])):
+    for k in np.lexsort((bb, aa, dist)):
         a, b = int(aa[k]), int(bb[k])
         if a in partner or b in partner or root(a // 2) == root(b // 2):
             continue
@@ -358,8 +406,8 @@ def _near_pairs(obs: _Observations, radius: float) -> tuple[NDArray[np.intp], ND
     vertex_line = np.repeat(np.arange(e, dtype=np.int64), n)[np.repeat(short, n)]
     half_seg = float(half_segs[short].max()) if short.any() else 0.0
     vertices = obs.stack[short].reshape(-1, 2)
-    near = near_line_pairs_compiled(np.ascontiguousarray(vertices[:, 0]), np.ascontiguousarray(vertices[:, 1]),
-                                    vertex_line, obs.trip.astype(np.int64), radius + half_seg, e)
+    xs, ys = np.ascontiguousarray(vertices[:, 0]), np.ascontiguousarray(vertices[:, 1])
+    near = near_line_pairs_compiled(xs, ys, vertex_line, obs.trip.astype(np.int64), radius + half_seg, e)
     if len(long_lines):
         a = np.repeat(long_lines, e)
         b = np.tile(np.arange(e), len(long_lines))

@@ -233,7 +233,7 @@ def _fuse_offsets(dense: F64, ref: F64, bin_m: float, trim_m: float) -> tuple[F6
     for k in range(m):
         forward[k] = s[k * n + n - 1] >= s[k * n]
     s0 = math.floor(s.min() / bin_m) * bin_m
-    nb = int(math.floor((s.max() - s0) / bin_m)) + 1
+    nb = math.floor((s.max() - s0) / bin_m) + 1
     b = np.empty(m * n, dtype=np.int64)
     cnt = np.zeros((m, nb), dtype=np.int64)
     tot = np.zeros((m, nb))
@@ -346,7 +346,7 @@ def fuse_lines_compiled(
             if line_length[lines[k]] > longest:
                 longest, longest_at = line_length[lines[k]], k
         bin_c = bin_m if not longest / (max_dense - 1) > bin_m else longest / (max_dense - 1)
-        n = min(max_dense, max(3, int(math.ceil(longest / bin_c)) + 1))
+        n = min(max_dense, max(3, math.ceil(longest / bin_c) + 1))
         dense = _resample_cluster(pts, line_start, lines, n)
         reference = _every_other(dense[longest_at])
         line = np.empty((0, 2))
@@ -442,4 +442,5 @@ def warm_up() -> None:
     pts = np.array([[0.0, 0.0], [4.0, 0.0], [0.0, 1.0], [4.0, 1.0]])
     fuse_lines_compiled(pts, np.array([0, 2, 4]), np.array([4.0, 4.0]), np.array([0, 1]), np.array([0, 2]),
                         1.0, 1.0, 3, 512, 3.0)
-    near_line_pairs_compiled(pts[:, 0].copy(), pts[:, 1].copy(), np.array([0, 0, 1, 1]), np.array([0, 1]), 1.5, 2)
+    near_line_pairs_compiled(pts[:, 0].copy(), pts[:, 1].copy(), np.array([0, 0, 1, 1]), np.array([0, 1]),
+                             1.5, 2)
