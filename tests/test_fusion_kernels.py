@@ -15,6 +15,7 @@ from egcvmap_stream.geometry import path_length
 from egcvmap_stream.geometry.fusion_kernels import (
     fuse_lines_compiled,
     interp_compiled,
+    link_roots_compiled,
     near_line_pairs_compiled,
     pairwise_sum,
     path_length_compiled,
@@ -162,3 +163,38 @@ def test_near_line_pairs_of_one_column_of_points() -> None:
     i, j = np.nonzero(got)
     expected = {(k, m) for k in range(10) for m in range(k + 1, min(k + 3, 10))}
     assert set(zip(i.tolist(), j.tolist(), strict=True)) == expected
+
+
+def _link_roots_reference(order: np.ndarray, ii: np.ndarray, jj: np.ndarray, group: np.ndarray) -> list[int]:
+    """Union-find in plain Python, each cluster's groups a bit set."""
+    parent = list(range(len(group)))
+    held = [1 << int(g) for g in group]
+
+    def root(x: int) -> int:
+        while parent[x] != x:
+            x = parent[x]
+        return x
+
+    for k in order:
+        a, b = root(int(ii[k])), root(int(jj[k]))
+        if a == b or held[a] & held[b]:
+            continue
+        a, b = min(a, b), max(a, b)
+        parent[b] = a
+        held[a] |= held[b]
+    return [root(x) for x in range(len(group))]
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_link_roots_equal_plain_union_find(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    n, n_groups = int(rng.integers(1, 80)), int(rng.integers(1, 12))
+    group = rng.integers(0, n_groups, n)
+    k = int(rng.integers(0, 4 * n))
+    ii, jj = rng.integers(0, n, k), rng.integers(0, n, k)
+    order = rng.permutation(k)
+    got = link_roots_compiled(order, ii, jj, group, n_groups)
+    assert got.tolist() == _link_roots_reference(order, ii, jj, group)
+    for r in set(got.tolist()):  # no cluster holds two items of a group
+        members = group[got == r]
+        assert len(set(members.tolist())) == len(members)

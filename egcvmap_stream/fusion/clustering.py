@@ -44,7 +44,7 @@ from egcvmap_stream.fusion.cluster_fusion import Member, fuse_lines, fuse_ring
 from egcvmap_stream.fusion.polylines import end_tangents
 from egcvmap_stream.geometry import bounding_boxes, boxes_within, dedupe_consecutive
 from egcvmap_stream.geometry.chamfer import paired_chamfer
-from egcvmap_stream.geometry.fusion_kernels import near_line_pairs_compiled
+from egcvmap_stream.geometry.fusion_kernels import link_roots_compiled, near_line_pairs_compiled
 from egcvmap_stream.geometry.resampling import concat_axis, resample_batch
 from egcvmap_stream.geometry.segments import near_and_along, point_segment_distances
 
@@ -474,27 +474,17 @@ def _concat_links(
 def _link_clusters(
     obs: _Observations, links: tuple[FloatArray, NDArray[np.intp], NDArray[np.intp]]
 ) -> list[list[int]]:
-    """Single linkage, shortest link first, never two observations of one trip in a cluster."""
+    """Single linkage, shortest link first, never two observations of one trip in a cluster;
+    the clusters in order of their first observation, each in order."""
     dist, ii, jj = links
     n = len(obs.polylines)
-    parent = list(range(n))
-    trips = [1 << int(t) for t in obs.trip]
-
-    def root(x: int) -> int:
-        while parent[x] != x:
-            parent[x] = parent[parent[x]]
-            x = parent[x]
-        return x
-
-    for k in np.lexsort((jj, ii, dist)):
-        a, b = root(int(ii[k])), root(int(jj[k]))
-        if a == b or trips[a] & trips[b]:
-            continue
-        a, b = min(a, b), max(a, b)
-        parent[b] = a
-        trips[a] |= trips[b]
-    groups: dict[int, list[int]] = {}
-    for x in range(n):
-        groups.setdefault(root(x), []).append(x)
-    return [groups[r] for r in sorted(groups)]
+    if n == 0:
+        return []
+    trips = obs.trip.astype(np.int64)
+    order = np.lexsort((jj, ii, dist)).astype(np.int64)
+    roots = link_roots_compiled(order, ii.astype(np.int64), jj.astype(np.int64), trips,
+                                int(trips.max()) + 1)
+    by_root = np.argsort(roots, kind="stable")
+    firsts = np.flatnonzero(np.diff(roots[by_root], prepend=-1))
+    return [g.tolist() for g in np.split(by_root, firsts[1:])]
 
