@@ -13,8 +13,10 @@ from egcvmap_stream.fusion.cluster_fusion import fuse_line, fuse_lines
 from egcvmap_stream.fusion.clustering import ClusterConfig, _line_links, _link_clusters, _observations
 from egcvmap_stream.geometry import path_length
 from egcvmap_stream.geometry.fusion_kernels import (
+    end_tangents_compiled,
     fuse_lines_compiled,
     interp_compiled,
+    line_lengths_compiled,
     link_roots_compiled,
     near_line_pairs_compiled,
     pairwise_sum,
@@ -198,3 +200,36 @@ def test_link_roots_equal_plain_union_find(seed: int) -> None:
     for r in set(got.tolist()):  # no cluster holds two items of a group
         members = group[got == r]
         assert len(set(members.tolist())) == len(members)
+
+
+def _groups_of_lines(seed: int) -> list[list[np.ndarray]]:
+    rng = np.random.default_rng(seed)
+    groups = []
+    for _ in range(int(rng.integers(1, 8))):
+        lines = []
+        for _ in range(int(rng.integers(0, 6))):
+            n = int(rng.integers(3, 20))
+            line = np.cumsum(rng.normal(0.0, 1.5, (n, 2)), axis=0) + rng.uniform(-30.0, 30.0, 2)
+            if rng.random() < 0.3:
+                line[1] = line[0]  # a repeated point
+            if rng.random() < 0.2:
+                line = line[:3] * 1e-3  # shorter than the tangents' reach
+            lines.append(line)
+        groups.append(lines)
+    return groups
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_lengths_and_end_tangents_by_group_equal_one_concat_axis_per_group(seed: int) -> None:
+    from egcvmap_stream.fusion.clustering import _by_trip
+    from egcvmap_stream.fusion.polylines import end_tangents
+    from egcvmap_stream.geometry.resampling import concat_axis
+
+    for closed in (False, True):
+        groups = _groups_of_lines(seed)
+        lengths = line_lengths_compiled(*_by_trip(groups), closed)
+        expected = [concat_axis(g, closed)[3] for g in groups if g]
+        assert np.array_equal(lengths, np.concatenate(expected))
+    tangents = end_tangents_compiled(*_by_trip(groups), 3.0)
+    expected = [end_tangents(g, 3.0) for g in groups if g]
+    assert np.array_equal(tangents, np.concatenate(expected))

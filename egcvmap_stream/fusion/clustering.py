@@ -44,8 +44,13 @@ from egcvmap_stream.fusion.cluster_fusion import Member, fuse_lines, fuse_ring
 from egcvmap_stream.fusion.polylines import end_tangents
 from egcvmap_stream.geometry import bounding_boxes, boxes_within, dedupe_consecutive
 from egcvmap_stream.geometry.chamfer import paired_chamfer
-from egcvmap_stream.geometry.fusion_kernels import link_roots_compiled, near_line_pairs_compiled
-from egcvmap_stream.geometry.resampling import concat_axis, resample_batch
+from egcvmap_stream.geometry.fusion_kernels import (
+    end_tangents_compiled,
+    line_lengths_compiled,
+    link_roots_compiled,
+    near_line_pairs_compiled,
+)
+from egcvmap_stream.geometry.resampling import resample_batch
 from egcvmap_stream.geometry.segments import near_and_along, point_segment_distances
 
 #: Points per line in the link computation (point-to-segment, so curves are approximated by
@@ -54,6 +59,8 @@ _LINK_POINTS = 16
 #: How far line ends are extrapolated for projection, metres.
 _EXTEND_M = 500.0
 _CHUNK = 256
+#: Over how much of its ends a fragment's direction is taken, metres.
+_TANGENT_REACH_M = 3.0
 #: How far inside each fragment the evidence for joining it across a gap is probed, metres.
 _FRAGMENT_PROBE_M = 3.0
 #: Half a segment of a line resampled for linking beyond which the line is linked by brute
@@ -194,18 +201,22 @@ class _Observations:
 
 
 def _observations(trips: Sequence[LocalTrip], cls: ElementClass, config: ClusterConfig) -> _Observations:
-    per_trip: list[list[FloatArray]] = []
-    for trip in trips:
-        own = [e.points for e in trip.elements if e.cls is cls and len(e.points) >= cls.min_points]
-        if own:
-            lengths = concat_axis(own, cls.is_closed)[3]
-            own = [p for p, n in zip(own, lengths, strict=True) if n > 0.2]
-        per_trip.append(own)
+    min_points = cls.min_points
+    seen_by_trip = [[e.points for e in trip.elements if e.cls is cls and len(e.points) >= min_points]
+                    for trip in trips]
+    # each trip's lines measured together, as one concat_axis of them measures them
+    lengths = line_lengths_compiled(*_by_trip(seen_by_trip), cls.is_closed)
+    starts = np.cumsum([0] + [len(own) for own in seen_by_trip])
+    per_trip = [[p for p, n in zip(own, lengths[a:], strict=False) if n > 0.2]
+                for own, a in zip(seen_by_trip, starts, strict=False)]
     if cls is ElementClass.LANE_DIVIDER:
         raw = [p for own in per_trip for p in own]
         raw_trip = np.repeat(np.arange(len(per_trip)), [len(own) for own in per_trip])
         raw_stack = resample_batch(raw, _LINK_POINTS, False)[0]
-        joins = {t: j for t, own in enumerate(per_trip) if (j := fragment_joins(own, config)) is not None}
+        tangents = end_tangents_compiled(*_by_trip(per_trip), _TANGENT_REACH_M)
+        starts = np.cumsum([0] + [len(own) for own in per_trip])
+        joins = {t: j for t, own in enumerate(per_trip)
+                 if (j := fragment_joins(own, tangents[starts[t] : starts[t + 1]], config)) is not None}
         probing = [t for t, j in joins.items() if len(j.probes)]
         seen: dict[int, NDArray[np.bool_]] = {}
         if probing:
@@ -224,6 +235,16 @@ def _observations(trips: Sequence[LocalTrip], cls: ElementClass, config: Cluster
     n = config.num_points if cls.is_closed else _LINK_POINTS
     stack, length = resample_batch(polylines, n, cls.is_closed)
     return _Observations(cls, polylines, np.asarray(trip_of, dtype=np.intp), stack, length)
+
+
+def _by_trip(per_trip: list[list[FloatArray]]) -> tuple[FloatArray, NDArray[np.int64], NDArray[np.int64]]:
+    """Every trip's lines one after another, as the compiled kernels take them: the points,
+    where each line's begin, where each trip's lines begin."""
+    lines = [ln for own in per_trip for ln in own]
+    pts = np.concatenate(lines) if lines else np.zeros((0, 2))
+    line_start = np.cumsum([0] + [len(ln) for ln in lines], dtype=np.int64)
+    group_start = np.cumsum([0] + [len(own) for own in per_trip], dtype=np.int64)
+    return np.ascontiguousarray(pts, dtype=np.float64), line_start, group_start
 
 
 def _runs_along(
@@ -278,7 +299,9 @@ def join_fragments(
     that another trip saw one line running through them: painted lines do have gaps (at
     crosswalks, junction mouths). Each end joins at most once and no chain closes.
     """
-    joins = fragment_joins(lines, config)
+    if len(lines) < 2:
+        return list(lines)
+    joins = fragment_joins(lines, end_tangents(lines, _TANGENT_REACH_M), config)
     if joins is None:
         return list(lines)
     seen = None
@@ -302,13 +325,15 @@ class FragmentJoins:
     directions: FloatArray
 
 
-def fragment_joins(lines: list[FloatArray], config: ClusterConfig) -> FragmentJoins | None:
+def fragment_joins(
+    lines: list[FloatArray], tangents: FloatArray, config: ClusterConfig
+) -> FragmentJoins | None:
     """The joins :func:`join_fragments` may make, before any gap is checked (None: fewer than
-    two lines)."""
+    two lines); ``tangents``: the lines' :func:`~.polylines.end_tangents`."""
     n = len(lines)
     if n < 2:
         return None
-    t = end_tangents(lines).reshape(2 * n, 2)  # end 2k is line k's start, 2k + 1 its end
+    t = tangents.reshape(2 * n, 2)  # end 2k is line k's start, 2k + 1 its end
     p = np.array([[ln[0], ln[-1]] for ln in lines]).reshape(2 * n, 2)
     gap = p[None, :, :] - p[:, None, :]  # from end a to end b
     dist = np.sqrt((gap**2).sum(axis=2))

@@ -129,22 +129,27 @@ def interp_compiled(at: float, xp: F64, fp: F64) -> float:
 
 
 @numba.njit(cache=True, nogil=True)
-def _resample_cluster(pts: F64, line_start: I64, lines: I64, n: int) -> F64:
-    """``resample_batch`` of the listed lines to ``n`` points each: ``(m, n, 2)``, the lines
-    laid on one arc-length axis (line ``k`` shifted by ``k``) and sampled by ``np.interp``."""
+def _concat_axis(pts: F64, line_start: I64, lines: I64,
+                 closed: bool) -> tuple[F64, F64, F64, F64, I64, I64]:
+    """``resampling.concat_axis`` of the listed lines: their points one after another (rings
+    closed by their first point), the cumulative length (no step between lines), the axis
+    (line ``k`` shifted by ``k``), and where each line's points begin and how many."""
     m = len(lines)
     total = 0
     for k in range(m):
-        total += line_start[lines[k] + 1] - line_start[lines[k]]
+        total += line_start[lines[k] + 1] - line_start[lines[k]] + closed
     xs, ys = np.empty(total), np.empty(total)
     first = np.empty(m, dtype=np.int64)
     size = np.empty(m, dtype=np.int64)
     at = 0
     for k in range(m):
         a, b = line_start[lines[k]], line_start[lines[k] + 1]
-        first[k], size[k] = at, b - a
+        first[k], size[k] = at, b - a + closed
         for i in range(a, b):
             xs[at], ys[at] = pts[i, 0], pts[i, 1]
+            at += 1
+        if closed:
+            xs[at], ys[at] = pts[a, 0], pts[a, 1]
             at += 1
     starts_line = np.zeros(total, dtype=np.bool_)
     starts_line[first] = True
@@ -159,6 +164,15 @@ def _resample_cluster(pts: F64, line_start: I64, lines: I64, n: int) -> F64:
     for k in range(m):
         for i in range(first[k], first[k] + size[k]):
             axis[i] = cum[i] + float(k)
+    return xs, ys, cum, axis, first, size
+
+
+@numba.njit(cache=True, nogil=True)
+def _resample_cluster(pts: F64, line_start: I64, lines: I64, n: int) -> F64:
+    """``resample_batch`` of the listed open lines to ``n`` points each: ``(m, n, 2)``, the
+    lines laid on one arc-length axis and sampled by ``np.interp``."""
+    xs, ys, cum, axis, first, size = _concat_axis(pts, line_start, lines, False)
+    m = len(lines)
     step_frac = 1.0 / (n - 1)
     out = np.empty((m, n, 2))
     for k in range(m):
@@ -169,6 +183,47 @@ def _resample_cluster(pts: F64, line_start: I64, lines: I64, n: int) -> F64:
             target = start + length * frac
             out[k, i, 0] = interp_compiled(target, axis, xs)
             out[k, i, 1] = interp_compiled(target, axis, ys)
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def line_lengths_compiled(pts: F64, line_start: I64, group_start: I64, closed: bool) -> F64:
+    """Each line's length (ring's perimeter) as ``resampling.concat_axis`` of its group's
+    lines measures it: groups are ``group_start[g]:group_start[g + 1]`` of the lines."""
+    out = np.empty(len(line_start) - 1)
+    for g in range(len(group_start) - 1):
+        lines = np.arange(group_start[g], group_start[g + 1])
+        if len(lines) == 0:
+            continue
+        _, _, cum, _, first, size = _concat_axis(pts, line_start, lines, closed)
+        for k in range(len(lines)):
+            out[lines[k]] = cum[first[k] + size[k] - 1] - cum[first[k]]
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def end_tangents_compiled(pts: F64, line_start: I64, group_start: I64, reach_m: float) -> F64:
+    """``(E, 2, 2)``: ``polylines.end_tangents`` of each group's open lines (groups as in
+    :func:`line_lengths_compiled`), bit for bit."""
+    out = np.empty((len(line_start) - 1, 2, 2))
+    for g in range(len(group_start) - 1):
+        lines = np.arange(group_start[g], group_start[g + 1])
+        if len(lines) == 0:
+            continue
+        xs, ys, cum, axis, first, size = _concat_axis(pts, line_start, lines, False)
+        for k in range(len(lines)):
+            start = axis[first[k]]
+            length = cum[first[k] + size[k] - 1] - cum[first[k]]
+            reach = reach_m if reach_m <= length else length
+            ends = (first[k], first[k] + size[k] - 1)
+            targets = (start + reach, start + length - reach)
+            for side in range(2):
+                vx = xs[ends[side]] - interp_compiled(targets[side], axis, xs)
+                vy = ys[ends[side]] - interp_compiled(targets[side], axis, ys)
+                norm = np.sqrt(vx * vx + vy * vy)
+                scale = norm if norm > 1e-9 else 1e-9
+                out[lines[k], side, 0] = vx / scale if norm > 1e-9 else 0.0
+                out[lines[k], side, 1] = vy / scale if norm > 1e-9 else 0.0
     return out
 
 
@@ -483,3 +538,6 @@ def warm_up() -> None:
     near_line_pairs_compiled(pts[:, 0].copy(), pts[:, 1].copy(), np.array([0, 0, 1, 1]), np.array([0, 1]),
                              1.5, 2)
     link_roots_compiled(np.array([0]), np.array([0]), np.array([1]), np.array([0, 1]), 2)
+    for closed in (False, True):
+        line_lengths_compiled(pts, np.array([0, 2, 4]), np.array([0, 2]), closed)
+    end_tangents_compiled(pts, np.array([0, 2, 4]), np.array([0, 2]), 3.0)
