@@ -91,8 +91,10 @@ def lying_on_others(
         for c in clusters
     ]
     r = config.duplicate_radius_m
-    lo = np.stack([o.min(axis=0) for o in outlines])
-    hi = np.stack([o.max(axis=0) for o in outlines])
+    sizes = np.array([len(o) for o in outlines])
+    every = np.concatenate(outlines)
+    firsts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+    lo, hi = np.minimum.reduceat(every, firsts), np.maximum.reduceat(every, firsts)
     cls = np.array([list(ElementClass).index(c.cls) for c in clusters])
     # Which pairs could lie along each other at all: same class, boxes within the radius.
     near = (
@@ -106,7 +108,6 @@ def lying_on_others(
     # order clusters are accepted in, below.
     along = np.zeros((n, n), dtype=bool)
     ii, jj = np.nonzero(near)
-    sizes = np.array([len(o) for o in outlines])
     for size_k, size_o in {(int(sizes[i]), int(sizes[j])) for i, j in zip(ii, jj, strict=True)}:
         sel = (sizes[ii] == size_k) & (sizes[jj] == size_o)
         pts = np.stack([outlines[i] for i in ii[sel]])
