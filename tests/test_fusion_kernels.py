@@ -17,12 +17,11 @@ from egcvmap_stream.geometry.fusion_kernels import (
     fuse_lines_compiled,
     interp_compiled,
     line_lengths_compiled,
-    link_roots_compiled,
-    near_line_pairs_compiled,
     pairwise_sum,
     path_length_compiled,
     warm_up,
 )
+from egcvmap_stream.geometry.link_kernels import link_roots_compiled, near_line_pairs_compiled
 from egcvmap_stream.sim import SimConfig, simulate_scene
 
 LANE = ElementClass.LANE_DIVIDER

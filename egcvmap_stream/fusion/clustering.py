@@ -44,12 +44,8 @@ from egcvmap_stream.fusion.cluster_fusion import Member, fuse_lines, fuse_ring
 from egcvmap_stream.fusion.polylines import end_tangents
 from egcvmap_stream.geometry import bounding_boxes, boxes_within, dedupe_consecutive
 from egcvmap_stream.geometry.chamfer import paired_chamfer
-from egcvmap_stream.geometry.fusion_kernels import (
-    end_tangents_compiled,
-    line_lengths_compiled,
-    link_roots_compiled,
-    near_line_pairs_compiled,
-)
+from egcvmap_stream.geometry.fusion_kernels import end_tangents_compiled, line_lengths_compiled
+from egcvmap_stream.geometry.link_kernels import link_roots_compiled, near_line_pairs_compiled
 from egcvmap_stream.geometry.resampling import resample_batch
 from egcvmap_stream.geometry.segments import near_and_along, point_segment_distances
 

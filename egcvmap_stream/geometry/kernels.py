@@ -357,6 +357,7 @@ def warm_up() -> None:
     small = np.zeros((1, 1), dtype=np.float32)
     min_distances_f32_compiled(small, small, small, small, small, small, np.ones((1, 1), dtype=np.float32))
     # imported here: the fusion kernels build on this module's projection
-    from egcvmap_stream.geometry.fusion_kernels import warm_up as warm_up_fusion
+    from egcvmap_stream.geometry import fusion_kernels, link_kernels
 
-    warm_up_fusion()
+    fusion_kernels.warm_up()
+    link_kernels.warm_up()
