@@ -9,6 +9,7 @@ from scipy.spatial import cKDTree
 
 from egcvmap_stream.coverage import Coverage
 from egcvmap_stream.domain import ElementClass, LocalTrip, MapElement, TileExtent
+from egcvmap_stream.fusion.classical import ClassicalFuser
 from egcvmap_stream.fusion.cluster_fusion import fuse_line, fuse_lines
 from egcvmap_stream.fusion.clustering import ClusterConfig, _line_links, _link_clusters, _observations
 from egcvmap_stream.geometry import path_length
@@ -19,8 +20,8 @@ from egcvmap_stream.geometry.fusion_kernels import (
     line_lengths_compiled,
     pairwise_sum,
     path_length_compiled,
-    warm_up,
 )
+from egcvmap_stream.geometry.kernels import warm_up
 from egcvmap_stream.geometry.link_kernels import link_roots_compiled, near_line_pairs_compiled
 from egcvmap_stream.sim import SimConfig, simulate_scene
 
@@ -130,11 +131,14 @@ def test_two_parallel_observations_fuse_halfway_between() -> None:
     assert all(m.points.shape == (30, 2) and m.points[0, 0] < m.points[-1, 0] for m in members)
 
 
-def test_warm_up_compiles_the_signature_fusion_uses() -> None:
+def test_the_service_warm_up_compiles_every_signature_fusion_uses() -> None:
+    kernels = (fuse_lines_compiled, near_line_pairs_compiled, link_roots_compiled, line_lengths_compiled,
+               end_tangents_compiled)
     warm_up()
-    before = len(fuse_lines_compiled.signatures)
-    _assert_fusions_equal(list(simulate_scene(910_010, SimConfig(n_trips=4)).trips))
-    assert len(fuse_lines_compiled.signatures) == before
+    before = [len(k.signatures) for k in kernels]
+    assert all(before)
+    ClassicalFuser().fuse(simulate_scene(910_010, SimConfig(n_trips=6)).trips, TileExtent())
+    assert [len(k.signatures) for k in kernels] == before
 
 
 @pytest.mark.parametrize("seed", range(6))
