@@ -1,14 +1,17 @@
-"""Codec throughput on a realistic trip batch (30 elements x 20 points, with coverage).
+"""Codec throughput on trip batches: a realistic one (30 elements x 20 points, with coverage)
+and the simulator's, each as the codec writes it and as other conforming encoders may.
 
 Prints messages/s, best of several interleaved repeats, for:
 
 * msgpack's bare ``unpackb`` of the same bytes (the floor), with default options and with
   the codec's options (arrays as tuples, size limits);
 * ``decode_trip_batch`` (decode + full validation into domain values), and its general
-  path alone (what payloads the byte-level fast path steps aside for cost);
+  path alone (what payloads the compiled fast path steps aside for cost);
 * ``encode_trip_batch`` (validation + packing);
 
-and the ratio of decode time to the floor's. Run: ``.venv/bin/python bench/bench_codec.py``.
+and the ratio of decode time to the floor's. Then, for each layout of each batch (the
+codec's; keys in reverse order; float32 coordinates; integer scores), ``decode_trip_batch``
+over ``unpackb`` of the same bytes, summed over the simulator's batches. Run: ``.venv/bin/python bench/bench_codec.py``.
 """
 
 from __future__ import annotations
@@ -23,7 +26,8 @@ from smoke import add_smoke_flag, parse_args
 
 from egcvmap_stream import codec
 from egcvmap_stream.domain import Condition, ElementClass, MapElement, TripBatch
-from egcvmap_stream.tiles import TileFrame, tile_of
+from egcvmap_stream.sim import DistrictConfig, simulate_district
+from egcvmap_stream.tiles import TileFrame, split_trip, tile_of
 
 #: A z19 tile in central Munich.
 TILE = tile_of(11.5755, 48.1372)
@@ -61,6 +65,34 @@ def realistic_batch(seed: int = 0, n_elements: int = 30, n_points: int = 20) -> 
         coverage=frame.to_lonlat(coverage_m),
         sent_at_ns=1_765_522_801_000_000_000,
     )
+
+
+def simulated_batches(seed: int = 100, n_trips: int = 10) -> list[TripBatch]:
+    """The batches of one simulated 3x3-tile district: what a worker typically receives."""
+    district = simulate_district(seed, DistrictConfig(n_trips=n_trips, change_at_fraction=None))
+    return [b for trip in district.trips for b in split_trip(trip)]
+
+
+def _reversed_keys(value: object) -> object:
+    if isinstance(value, dict):
+        return {k: _reversed_keys(value[k]) for k in reversed(list(value))}
+    if isinstance(value, list):
+        return [_reversed_keys(v) for v in value]
+    return value
+
+
+def _integer_scores(doc: dict) -> dict:
+    """Scores of 1 and 0 as integers (allowed where a number is), others kept."""
+    elements = [{**e, "score": int(round(e["score"]))} if "score" in e else e for e in doc["elements"]]
+    return {**doc, "elements": elements}
+
+
+#: Other encoders' layouts of the same batch: name -> (codec payload -> payload).
+OTHER_ENCODERS: dict[str, Callable[[bytes], bytes]] = {
+    "keys in reverse order": lambda p: msgpack.packb(_reversed_keys(msgpack.unpackb(p))),
+    "float32 coordinates": lambda p: msgpack.packb(msgpack.unpackb(p), use_single_float=True),
+    "integer scores, reverse keys": lambda p: msgpack.packb(_reversed_keys(_integer_scores(msgpack.unpackb(p)))),
+}
 
 
 def best_rates(cases: dict[str, Callable[[], object]], number: int, repeats: int) -> dict[str, float]:
@@ -105,7 +137,42 @@ def main() -> int:
     general = seconds["decode, general path only"]
     print(f"decode / floor: {decode / floor:.2f}x  (vs unpackb with the codec's options: "
           f"{decode / floor_options:.2f}x); general path / floor: {general / floor:.2f}x")
+    layouts(batch, args.number, max(2, args.repeats // 4))
     return 0
+
+
+def layouts(realistic: TripBatch, number: int, repeats: int) -> None:
+    """``decode_trip_batch`` over the floor for every layout, realistic and simulated batches."""
+    simulated = simulated_batches()
+    groups = {"realistic": [codec.encode_trip_batch(realistic)],
+              "simulated": [codec.encode_trip_batch(b) for b in simulated]}
+    sizes = [len(p) for p in groups["simulated"]]
+    print(f"simulated district: {len(simulated)} batches, {sum(sizes) / len(sizes):,.0f} bytes mean, "
+          f"{sum(len(b.elements) for b in simulated) / len(simulated):.1f} elements mean")
+    cases: dict[str, Callable[[], object]] = {}
+    for group, payloads in groups.items():
+        variants = {"codec": payloads, **{name: [encode(p) for p in payloads]
+                                          for name, encode in OTHER_ENCODERS.items()}}
+        for name, wire in variants.items():
+            for p in wire:  # every layout decodes to the same batch as the codec's bytes
+                assert codec.decode_trip_batch(p).elements is not None
+            cases[f"{group}|{name}|floor"] = lambda wire=wire: [msgpack.unpackb(p) for p in wire]
+            cases[f"{group}|{name}|decode"] = lambda wire=wire: [codec.decode_trip_batch(p) for p in wire]
+    scale = {"realistic": number, "simulated": max(1, number // 10)}
+    best = {name: float("inf") for name in cases}
+    for _ in range(repeats):
+        for name, fn in cases.items():
+            n = scale[name.split("|")[0]]
+            start = time.perf_counter()
+            for _ in range(n):
+                fn()
+            best[name] = min(best[name], (time.perf_counter() - start) / n)
+    print(f"decode_trip_batch / unpackb by layout (best of {repeats}):")
+    for group, payloads in groups.items():
+        for name in ["codec", *OTHER_ENCODERS]:
+            floor, decode = best[f"{group}|{name}|floor"], best[f"{group}|{name}|decode"]
+            print(f"  {group:9s} {name:30s} {decode / len(payloads) * 1e6:8.1f} us/batch  "
+                  f"{decode / floor:5.2f}x")
 
 
 if __name__ == "__main__":

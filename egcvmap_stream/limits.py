@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from egcvmap_stream.domain import ElementClass, FloatArray, MapElement
+from egcvmap_stream.domain import Condition, ElementClass, FloatArray, MapElement, TripBatch
 from egcvmap_stream.errors import InvalidMessage
 from egcvmap_stream.tiles import MAX_MERCATOR_LAT
 
@@ -365,6 +365,25 @@ def new_elements(
     any(map(_set_id, out, ids))
     any(map(_set_support, out, supports))
     return out
+
+
+#: ``TripBatch``'s fields, set by their slot descriptors (a test checks these are all of them).
+TRIP_BATCH_FIELDS = ("vehicle_id", "trip_id", "tile", "captured_at_ns", "elements", "condition", "coverage",
+                     "sent_at_ns")
+_TRIP_BATCH_SETTERS = tuple(getattr(TripBatch, name).__set__ for name in TRIP_BATCH_FIELDS)
+
+
+def new_trip_batch(
+    vehicle_id: str, trip_id: str, tile: str, captured_at_ns: int, elements: tuple[MapElement, ...],
+    condition: Condition, coverage: FloatArray | None, sent_at_ns: int | None,
+) -> TripBatch:
+    """A decoded batch without ``TripBatch.__post_init__``'s copy: ``coverage`` is already a
+    read-only ``(N, 2)`` float64 array made by the decoder."""
+    batch = _new_object(TripBatch)
+    values = (vehicle_id, trip_id, tile, captured_at_ns, elements, condition, coverage, sent_at_ns)
+    for setter, value in zip(_TRIP_BATCH_SETTERS, values, strict=True):
+        setter(batch, value)
+    return batch
 
 
 
