@@ -11,7 +11,8 @@ Prints messages/s, best of several interleaved repeats, for:
 
 and the ratio of decode time to the floor's. Then, for each layout of each batch (the
 codec's; keys in reverse order; float32 coordinates; integer scores), ``decode_trip_batch``
-over ``unpackb`` of the same bytes, summed over the simulator's batches. Run: ``.venv/bin/python bench/bench_codec.py``.
+over ``unpackb`` of the same bytes, summed over the simulator's batches.
+Run: ``.venv/bin/python bench/bench_codec.py``.
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ from smoke import add_smoke_flag, parse_args
 
 from egcvmap_stream import codec
 from egcvmap_stream.domain import Condition, ElementClass, MapElement, TripBatch
+from egcvmap_stream.errors import InvalidMessage
 from egcvmap_stream.sim import DistrictConfig, simulate_district
 from egcvmap_stream.tiles import TileFrame, split_trip, tile_of
 
@@ -83,7 +85,7 @@ def _reversed_keys(value: object) -> object:
 
 def _integer_scores(doc: dict) -> dict:
     """Scores of 1 and 0 as integers (allowed where a number is), others kept."""
-    elements = [{**e, "score": int(round(e["score"]))} if "score" in e else e for e in doc["elements"]]
+    elements = [{**e, "score": round(e["score"])} if "score" in e else e for e in doc["elements"]]
     return {**doc, "elements": elements}
 
 
@@ -91,8 +93,17 @@ def _integer_scores(doc: dict) -> dict:
 OTHER_ENCODERS: dict[str, Callable[[bytes], bytes]] = {
     "keys in reverse order": lambda p: msgpack.packb(_reversed_keys(msgpack.unpackb(p))),
     "float32 coordinates": lambda p: msgpack.packb(msgpack.unpackb(p), use_single_float=True),
-    "integer scores, reverse keys": lambda p: msgpack.packb(_reversed_keys(_integer_scores(msgpack.unpackb(p)))),
+    "integer scores, reverse keys":
+        lambda p: msgpack.packb(_reversed_keys(_integer_scores(msgpack.unpackb(p)))),
 }
+
+
+def _valid(payload: bytes) -> bool:
+    try:
+        codec.decode_trip_batch(payload)
+    except InvalidMessage:
+        return False
+    return True
 
 
 def best_rates(cases: dict[str, Callable[[], object]], number: int, repeats: int) -> dict[str, float]:
@@ -150,12 +161,15 @@ def layouts(realistic: TripBatch, number: int, repeats: int) -> None:
     print(f"simulated district: {len(simulated)} batches, {sum(sizes) / len(sizes):,.0f} bytes mean, "
           f"{sum(len(b.elements) for b in simulated) / len(simulated):.1f} elements mean")
     cases: dict[str, Callable[[], object]] = {}
+    variants_of: dict[str, dict[str, list[bytes]]] = {}
     for group, payloads in groups.items():
-        variants = {"codec": payloads, **{name: [encode(p) for p in payloads]
+        variants = variants_of[group] = {"codec": payloads, **{name: [encode(p) for p in payloads]
                                           for name, encode in OTHER_ENCODERS.items()}}
         for name, wire in variants.items():
-            for p in wire:  # every layout decodes to the same batch as the codec's bytes
-                assert codec.decode_trip_batch(p).elements is not None
+            valid = [p for p in wire if _valid(p)]
+            if len(valid) < len(wire):  # float32 merges some small rings' points: invalid then
+                print(f"  {group} {name}: {len(wire) - len(valid)} of {len(wire)} batches invalid, left out")
+            wire = variants[name] = valid
             cases[f"{group}|{name}|floor"] = lambda wire=wire: [msgpack.unpackb(p) for p in wire]
             cases[f"{group}|{name}|decode"] = lambda wire=wire: [codec.decode_trip_batch(p) for p in wire]
     scale = {"realistic": number, "simulated": max(1, number // 10)}
@@ -170,6 +184,7 @@ def layouts(realistic: TripBatch, number: int, repeats: int) -> None:
     print(f"decode_trip_batch / unpackb by layout (best of {repeats}):")
     for group, payloads in groups.items():
         for name in ["codec", *OTHER_ENCODERS]:
+            payloads = variants_of[group][name]
             floor, decode = best[f"{group}|{name}|floor"], best[f"{group}|{name}|decode"]
             print(f"  {group:9s} {name:30s} {decode / len(payloads) * 1e6:8.1f} us/batch  "
                   f"{decode / floor:5.2f}x")

@@ -94,7 +94,8 @@ def by_stage(batches: list[tuple[str, bytes]], config: UpdaterConfig, store: Til
         updater = updaters.get(admitted.tile)
         if updater is None:
             updater = updaters[admitted.tile] = config.build(admitted.tile)
-        outcome = _timed(costs["window"], lambda u=updater, a=admitted, now_ns=now_ns: into_window(u, a, now_ns))
+        outcome = _timed(costs["window"],
+                         lambda u=updater, a=admitted, now_ns=now_ns: into_window(u, a, now_ns))
         if getattr(outcome, "reason", None) is not None:
             continue
         snapshot = _timed(costs["snapshot"], updater.snapshot)
@@ -127,7 +128,8 @@ def whole_loop(batches: list[tuple[str, bytes]], config: UpdaterConfig, store: T
 
 
 def _row(name: str, ns: list[int]) -> str:
-    return f"  {name:9s} median {statistics.median(ns) / 1e3:7.1f} us   mean {statistics.mean(ns) / 1e3:7.1f} us"
+    median, mean = statistics.median(ns) / 1e3, statistics.mean(ns) / 1e3
+    return f"  {name:9s} median {median:7.1f} us   mean {mean:7.1f} us"
 
 
 def main() -> int:

@@ -166,3 +166,21 @@ def test_regions_must_be_disjoint_shards() -> None:
     with pytest.raises(InvalidMessage, match="regions"):
         AdmissionRules(regions=("12x",), margin_m=5.0)
     assert in_regions(TILE, ()) and in_regions(TILE, (TILE,)) and not in_regions(TILE, (NEIGHBOUR,))
+
+
+def test_the_lonlat_pre_check_passes_only_points_inside_the_box_in_metres() -> None:
+    from egcvmap_stream.admission.cut import CUT_SLACK_M, _inside, _surely_inside_lonlat
+
+    rng = np.random.default_rng(11)
+    for tile in (TILE, tile_of(-122.4194, 37.7749), tile_of(151.2093, -33.8688), tile_of(0.0005, 0.0005)):
+        frame = TileFrame(tile)
+        bounds = frame.context_bounds_m(5.0 + CUT_SLACK_M)
+        # points on and within a micrometre-scale band around every edge, and a few far out
+        edges_m = np.array([[bounds[0], 0.0], [bounds[2], 0.0], [0.0, bounds[1]], [0.0, bounds[3]]])
+        jitter = rng.uniform(-2e-6, 2e-6, (4000, 2)) * rng.choice([1.0, 1e3, 1e6], (4000, 1))
+        points_m = edges_m[rng.integers(0, 4, 4000)] + jitter
+        lonlat = frame.to_lonlat(points_m)
+        lower, upper = _surely_inside_lonlat(tile, 5.0)
+        passed = ((lonlat >= lower) & (lonlat <= upper)).all(axis=1)
+        assert passed.any() and not passed.all()
+        assert _inside(frame.to_local(lonlat), bounds)[passed].all()  # never a point outside in metres

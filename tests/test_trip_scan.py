@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import msgpack
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from test_codec import assert_same, mutated, sample_batch, trip_batches
@@ -97,3 +98,75 @@ def test_seeded_byte_replacements() -> None:
             damaged[i] = int(rng.integers(0, 256))
         taken += agree(bytes(damaged))
     assert taken > 500  # most replacements land in coordinates and stay valid
+
+
+def reference_decode(payload: bytes) -> TripBatch:
+    """The straightforward decoder: unpack, then every field and every point checked one by one."""
+    from egcvmap_stream import limits
+    from egcvmap_stream.tiles import validate_tile
+
+    m = codec._unpack(payload, MessageKind.TRIP_BATCH)
+    vehicle_id = limits.check_string(limits.require(m, "vehicle_id"), "vehicle_id", limits.ID_RE, "an id")
+    trip_id = limits.check_string(limits.require(m, "trip_id"), "trip_id", limits.ID_RE, "an id")
+    tile = validate_tile(limits.require(m, "tile"), "tile")
+    captured_at_ns = limits.check_counter(limits.require(m, "captured_at_ns"), "captured_at_ns")
+    items = limits.check_array(limits.require(m, "elements"), "elements", limits.MAX_ELEMENTS)
+    elements = tuple(limits.element_slow(item, f"elements[{i}]", False) for i, item in enumerate(items))
+    raw_coverage = m.get("coverage")
+    coverage = None if raw_coverage is None else limits.points_slow(
+        raw_coverage, "coverage", True, limits.MAX_COVERAGE_POINTS)
+    raw_condition = m.get("condition")
+    if raw_condition is not None and raw_condition not in [c.value for c in Condition]:
+        raise InvalidMessage("condition", f"unknown condition {raw_condition!r:.40}")
+    condition = Condition.UNKNOWN if raw_condition is None else Condition(raw_condition)
+    raw_sent = m.get("sent_at_ns")
+    sent_at_ns = None if raw_sent is None else limits.check_counter(raw_sent, "sent_at_ns")
+    return TripBatch(vehicle_id, trip_id, tile, captured_at_ns, elements, condition, coverage, sent_at_ns)
+
+
+def _as_other_encoder(doc: dict, order: list[int], single_float: bool, integers: bool) -> bytes:
+    """``doc`` as another conforming encoder may write it: its keys in another order, floats
+    as float32, integral numbers as integers."""
+    def number(v: object) -> object:
+        return int(v) if integers and isinstance(v, float) and v.is_integer() else v
+
+    def reorder(d: dict) -> dict:
+        keys = list(d)
+        return {keys[i % len(keys)]: d[keys[i % len(keys)]] for i in _permutation(order, len(keys))}
+
+    elements = [reorder({**e, "points": [[number(x), number(y)] for x, y in e["points"]],
+                         **({"score": number(e["score"])} if "score" in e else {})}) for e in doc["elements"]]
+    return msgpack.packb(reorder({**doc, "elements": elements}), use_single_float=single_float)
+
+
+def _permutation(order: list[int], n: int) -> list[int]:
+    indices = list(range(n))
+    for k, j in enumerate(order[:n]):
+        i = k % n
+        indices[i], indices[j % n] = indices[j % n], indices[i]
+    return indices
+
+
+@settings(max_examples=150)
+@given(trip_batches(), st.lists(st.integers(0, 20), max_size=10), st.booleans(), st.booleans(),
+       st.integers(0, 200), st.integers(0, 255))
+def test_decoding_agrees_with_the_reference_for_any_encoder(
+    batch: TripBatch, order: list[int], single_float: bool, integers: bool, at: int, byte: int
+) -> None:
+    """Valid in any layout: the same batch as the reference's; one byte replaced: the same
+    verdict, and a refusal names the same field."""
+    doc = msgpack.unpackb(codec.encode_trip_batch(batch))
+    payload = _as_other_encoder(doc, order, single_float, integers)
+    damaged = bytearray(payload)
+    damaged[at % len(damaged)] = byte
+    for case in (payload, bytes(damaged)):
+        try:
+            expected = reference_decode(case)
+        except InvalidMessage as exc:
+            with pytest.raises(InvalidMessage) as raised:
+                codec.decode_trip_batch(case)
+            assert raised.value.field == exc.field
+            continue
+        assert_same(codec.decode_trip_batch(case), expected)
+    if not single_float:
+        assert scan_trip_batch(payload) is not None  # every valid layout takes the compiled pass

@@ -26,6 +26,9 @@ from egcvmap_stream.tiles import TileFrame
 #: Slack beyond the margin before an element is cut, metres: a vehicle's own cut, converted
 #: to lon/lat and back, lands a hair outside the box, and must not be cut again.
 CUT_SLACK_M = 0.01
+#: How far inside the box, metres, the lon/lat pre-check's box lies: far more than the
+#: rounding of the conversion to metres, so a point it passes is inside the box in metres.
+_SURELY_INSIDE_M = 1e-6
 
 
 @functools.lru_cache(maxsize=1024)
@@ -33,16 +36,31 @@ def _frame(tile: str) -> TileFrame:
     return TileFrame(tile)
 
 
+@functools.lru_cache(maxsize=4096)
+def _surely_inside_lonlat(tile: str, margin_m: float) -> tuple[FloatArray, FloatArray]:
+    """``(lower, upper)`` lon/lat corners of a box just inside the cut's box (the conversion
+    to metres is linear in each coordinate, so its corners are the box's)."""
+    frame = _frame(tile)
+    xmin, ymin, xmax, ymax = frame.context_bounds_m(margin_m + CUT_SLACK_M)
+    corners = frame.to_lonlat(np.array([[xmin + _SURELY_INSIDE_M, ymin + _SURELY_INSIDE_M],
+                                        [xmax - _SURELY_INSIDE_M, ymax - _SURELY_INSIDE_M]]))
+    return corners[0], corners[1]
+
+
 def cut_to_tile(batch: TripBatch, margin_m: float) -> TripBatch:
     """``batch`` with every element cut to its tile grown by ``margin_m``; raises
     ``InvalidMessage`` (``outside_tile``) when nothing is left or too many pieces are."""
     if not batch.elements:
         return batch
+    lonlat = np.concatenate([e.points for e in batch.elements])
+    lower, upper = _surely_inside_lonlat(batch.tile, margin_m)
+    if bool(((lonlat >= lower) & (lonlat <= upper)).all()):  # the common case: one pass, in degrees
+        return batch
     frame = _frame(batch.tile)
     bounds = frame.context_bounds_m(margin_m + CUT_SLACK_M)
-    local = frame.to_local(np.concatenate([e.points for e in batch.elements]))
+    local = frame.to_local(lonlat)
     inside = _inside(local, bounds)
-    if bool(inside.all()):  # the common case: one pass over all points
+    if bool(inside.all()):
         return batch
     out: list[MapElement] = []
     start = 0

@@ -14,7 +14,7 @@ Decoding problems raise ``StateError`` naming what could not be read.
 from __future__ import annotations
 
 import hashlib
-from dataclasses import asdict, fields
+from dataclasses import fields
 from typing import Any
 
 import msgpack
@@ -27,7 +27,8 @@ from egcvmap_stream.updater.state import PublishedState, UpdaterCounters
 from egcvmap_stream.updater.triggers import Pending
 
 _PENDING_FIELDS = tuple(f.name for f in fields(Pending))
-_COUNTER_FIELDS = frozenset(f.name for f in fields(UpdaterCounters))
+_COUNTER_NAMES = tuple(f.name for f in fields(UpdaterCounters))
+_COUNTER_FIELDS = frozenset(_COUNTER_NAMES)
 
 
 def row_checksum(*columns: object) -> bytes:
@@ -119,7 +120,8 @@ def decode_pending(blob: bytes, what: str) -> Pending:
 
 
 def encode_counters(counters: UpdaterCounters) -> bytes:
-    return _pack(asdict(counters))
+    # the map ``dataclasses.asdict`` gives, in field order, without its deep copy of every value
+    return _pack({name: getattr(counters, name) for name in _COUNTER_NAMES})
 
 
 def decode_counters(blob: bytes, what: str) -> UpdaterCounters:
