@@ -11,9 +11,10 @@ the worker's own steps in this process, one batch at a time, with the tile windo
 * ``snapshot``: ``TileUpdater.snapshot()``, what the store saves;
 * ``save``: ``TileStore.save`` of that snapshot with the batch's bytes (SQLite only),
   inside one transaction per batch, its commit included;
-* ``loop``: the whole ``WorkerLoop`` turn per batch (``offer`` + ``step``), the real
-  code path with its metrics, recorder port, held-bytes accounting and commit, measured
-  separately on a fresh loop over the same stream.
+* ``loop/1``, ``loop/16``: whole ``WorkerLoop`` turns (``offer`` + ``step``) of 1 and of 16
+  batches, per batch: the real code path with its metrics, recorder port, held-bytes
+  accounting and one commit per turn (a busy worker takes its queue in turns like the
+  second), each on a fresh loop over the same stream.
 
 Each is CPU time of this thread (``time.thread_time_ns``), in microseconds per batch,
 median and mean; with no store (the worker's in-memory state) and with the SQLite store
@@ -112,17 +113,21 @@ def by_stage(batches: list[tuple[str, bytes]], config: UpdaterConfig, store: Til
     return costs
 
 
-def whole_loop(batches: list[tuple[str, bytes]], config: UpdaterConfig, store: TileStore | None) -> list[int]:
-    """CPU ns of a ``WorkerLoop`` turn (``offer`` + ``step``) per batch."""
+def whole_loop(batches: list[tuple[str, bytes]], config: UpdaterConfig, store: TileStore | None,
+               per_turn: int) -> list[int]:
+    """CPU ns per batch of ``WorkerLoop`` turns (``offer`` of ``per_turn`` batches + ``step``:
+    one commit per turn, as a busy worker takes its queue)."""
     outbox, _ = list_outbox()
     loop = WorkerLoop(WorkerConfig("cost", metrics_interval_s=0.0, queue_capacity=10**6), config,
                       make_fuser("classical"), outbox, store=store, inline_fusion=True)
     costs = []
-    for key, payload in batches:
+    for at in range(0, len(batches), per_turn):
+        turn = batches[at : at + per_turn]
         start = time.thread_time_ns()
-        loop.offer(Received(key, payload, None, time.time_ns()))
+        for key, payload in turn:
+            loop.offer(Received(key, payload, None, time.time_ns()))
         loop.step(0.0)
-        costs.append(time.thread_time_ns() - start)
+        costs.append((time.thread_time_ns() - start) // len(turn))
     loop.close()
     return costs
 
@@ -147,17 +152,21 @@ def main() -> int:
         with tempfile.TemporaryDirectory() as tmp:
             store = TileStore.in_dir(Path(tmp) / "stages") if "SQLite" in label else None
             costs = by_stage(batches, config, store)
-            loop_store = TileStore.in_dir(Path(tmp) / "loop") if store is not None else None
-            loop_costs = whole_loop(batches, config, loop_store)
-            for s in (store, loop_store):
-                if s is not None:
-                    s.close()
+            loop_costs = {}
+            for per_turn in (1, 16):
+                loop_store = TileStore.in_dir(Path(tmp) / f"loop{per_turn}") if store is not None else None
+                loop_costs[per_turn] = whole_loop(batches, config, loop_store, per_turn)
+                if loop_store is not None:
+                    loop_store.close()
+            if store is not None:
+                store.close()
         print(label)
         for name, ns in costs.items():
             print(_row(name, ns))
         print(f"  {'stages':9s} median {sum(statistics.median(ns) for ns in costs.values()) / 1e3:7.1f} us   "
               f"mean {sum(statistics.mean(ns) for ns in costs.values()) / 1e3:7.1f} us (sums)")
-        print(_row("loop", loop_costs))
+        for per_turn, ns in loop_costs.items():
+            print(_row(f"loop/{per_turn}", ns) + f"  (whole loop turns of {per_turn} batch(es))")
     return 0
 
 

@@ -50,7 +50,7 @@ def main() -> int:
     config = UpdaterConfig(window=WindowConfig(max_trips=10), triggers=TriggerConfig(debounce_ns=0))
     gc.collect()
     rss_before = _rss_bytes()
-    tracemalloc.start(8)
+    tracemalloc.start(1)
     before = tracemalloc.take_snapshot()
     loop = WorkerLoop(WorkerConfig("mem", metrics_interval_s=0.0, queue_capacity=10**6), config, fuser,
                       outbox, inline_fusion=True)

@@ -408,16 +408,14 @@ def _scan(data: U8, keys: U8, key_starts: NDArray[np.int64], element_keys: U8,
 
 
 @numba.njit(cache=True, nogil=True)
-def scan_compiled(data: U8, keys: U8, key_starts: NDArray[np.int64], element_keys: U8,
-                  element_key_starts: NDArray[np.int64], class_names: U8, class_starts: NDArray[np.int64],
-                  crosswalk: int, lon_limit: float, lat_limit: float, max_elements: int, max_points: int,
-                  max_coverage_points: int) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
+def scan_compiled(data: U8) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
     """``(ints, floats)``: the fields and then the ``elements`` rows; the scores and then the
-    points, exactly as many as read. Both empty when the pass steps aside (two arrays to
-    box instead of four: each costs a microsecond or two)."""
+    points, exactly as many as read. Both empty when the pass steps aside. (One argument
+    and two results to convert at the call: each costs a microsecond or so; the names and
+    limits are compiled in as constants.)"""
     taken, fields, elements, scores, coords = _scan(
-        data, keys, key_starts, element_keys, element_key_starts, class_names, class_starts, crosswalk,
-        lon_limit, lat_limit, max_elements, max_points, max_coverage_points)
+        data, _KEY_BYTES, _KEY_STARTS, _ELEMENT_KEY_BYTES, _ELEMENT_KEY_STARTS, _CLASS_BYTES, _CLASS_STARTS,
+        _CROSSWALK_CODE, MAX_ABS_LON, MAX_ABS_LAT, MAX_ELEMENTS, MAX_POINTS, MAX_COVERAGE_POINTS)
     if not taken:
         return np.zeros(0, dtype=np.int64), np.zeros(0)
     n_elements, n_points = len(scores), fields[_N_POINTS]
@@ -434,10 +432,7 @@ def scan_trip_batch(data: object) -> TripBatch | None:
     """The trip batch in ``data`` if the compiled pass takes it; None to use the general decoder."""
     if type(data) is not bytes or len(data) > MAX_PAYLOAD_BYTES:
         return None
-    ints, floats = scan_compiled(
-        np.frombuffer(data, np.uint8), _KEY_BYTES, _KEY_STARTS, _ELEMENT_KEY_BYTES, _ELEMENT_KEY_STARTS,
-        _CLASS_BYTES, _CLASS_STARTS, _CROSSWALK_CODE, MAX_ABS_LON, MAX_ABS_LAT, MAX_ELEMENTS, MAX_POINTS,
-        MAX_COVERAGE_POINTS)
+    ints, floats = scan_compiled(np.frombuffer(data, np.uint8))
     if not len(ints):
         return None
     (schema_at, schema_len, vehicle_at, vehicle_len, trip_at, trip_len, tile_at, tile_len, condition_at,

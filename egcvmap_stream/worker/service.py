@@ -28,6 +28,7 @@ from typing import Any
 import msgpack
 import zenoh
 
+from egcvmap_stream import trip_scan
 from egcvmap_stream.clock import Clock, SystemClock
 from egcvmap_stream.errors import InvalidMessage, LeaseLost
 from egcvmap_stream.fusion.base import Fuser
@@ -130,6 +131,7 @@ class TileWorker:
         then ``catch_up``s with what the holder writes."""
         if not self._prepared:
             warm_up()  # compiled geometry kernels ready before the first tile is fused
+            trip_scan.warm_up()  # and the compiled decoding before the first trip batch
             self.loop.restore()  # stored tiles answer state queries from the first one
             self._prepared = True
         return self
