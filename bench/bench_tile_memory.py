@@ -2,10 +2,10 @@
 
 The worker loop runs in this process (inline classical fusion, no zenoh) over simulated
 districts until every tile's window is full (10 trips) and published; then prints the
-Python-allocated memory held per tile (tracemalloc, numpy's buffers included), the
-resident memory added per tile, and the allocation sites holding the most, grouped by
-``file:line`` and by the part of the loop's state they belong to (the window's batches
-and their tile-local copies, the published state and history, the rest).
+Python-allocated memory held per tile (tracemalloc, numpy's buffers included; what
+imports and numba's compiling allocate once per process left out), the resident memory
+added per tile (one-off costs included), and the allocation sites holding the most,
+by ``file:line``.
 
 Run: ``.venv/bin/python bench/bench_tile_memory.py [--districts 2] [--trips 20]``.
 """
@@ -60,7 +60,11 @@ def main() -> int:
             loop.step(0.0)
     sent.clear()  # the published payloads are the network's, not the tile's
     gc.collect()
-    after = tracemalloc.take_snapshot()
+    # What imports and compiling allocate once per process is not the tiles'
+    one_off = [tracemalloc.Filter(False, pattern) for pattern in
+               ("<frozen *>", "*/numba/*", "*/llvmlite/*", "*/linecache.py", "*/importlib/*", "*/abc.py")]
+    after = tracemalloc.take_snapshot().filter_traces(one_off)
+    before = before.filter_traces(one_off)
     rss_held = _rss_bytes() - rss_before
     tiles = len(loop.tiles())
     stats = after.compare_to(before, "lineno")
