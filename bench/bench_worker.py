@@ -9,7 +9,8 @@ Sections (``--only NAME`` runs one):
   simulated districts' batches put as fast as possible; time from the first put to the
   worker's last publication (``last_publish_ns``), so fusion backlog counts.
 * ``memory``: the worker loop in this process (inline fusion, no zenoh) fed the same
-  districts; resident memory added per tile held (window + state), and the encoded state.
+  districts; resident memory added per tile held (window + state), and the encoded state
+  (measured from after the compiled kernels are loaded, as a worker does before serving).
 * ``scaleout``: the same stream over 4 regions served by 1, 2 and 4 worker processes.
 
 Run: ``.venv/bin/python bench/bench_worker.py`` (about 3-5 minutes on 2 busy cores).
@@ -231,12 +232,17 @@ def bench_memory(groups: list[list[Trip]]) -> None:
     config = UpdaterConfig(window=WindowConfig(max_trips=10), triggers=TriggerConfig(debounce_ns=0))
     loop = WorkerLoop(WorkerConfig("mem", metrics_interval_s=0.0, queue_capacity=10**6), config,
                       make_fuser("classical"), outbox, inline_fusion=True)
+    from egcvmap_stream.geometry.kernels import warm_up
     from egcvmap_stream.transport.subscribers import Received
 
+    stream = encoded_batches(interleave(groups))
+    # What a worker loads once before serving (compiled kernels and decoding) is not the tiles'.
+    warm_up()
+    codec.decode_trip_batch(stream[0][1])
     gc.collect()
     before = _rss_bytes()
     n = 0
-    for key, payload, _ in encoded_batches(interleave(groups)):
+    for key, payload, _ in stream:
         loop.offer(Received(key, payload, None, time.time_ns()))
         n += 1
         if n % 500 == 0:

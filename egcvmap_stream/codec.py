@@ -12,8 +12,8 @@ General decoding unpacks the message and checks it field by field, its element l
 vectorised (``limits.elements_fast``: all points converted and range-checked in one
 numpy pass; only when that pass finds anything unusual are the points walked one by
 one, which yields the exact error or accepts, e.g. integers). Trip batches, decoded for
-every trip a worker receives, have one fast path before it: ``trip_scan`` reads plainly
-valid ones straight from the bytes.
+every trip a worker receives, have one fast path before it: ``trip_scan``'s compiled pass
+reads valid ones straight from the bytes, in any conforming encoder's layout.
 """
 
 from __future__ import annotations
@@ -169,13 +169,14 @@ def _unpack(payload: bytes, kind: MessageKind) -> dict[str, Any]:
 
 
 def decode_trip_batch(payload: bytes) -> TripBatch:
-    """A trip batch: the byte-level fast path when it applies, else the general decoder."""
+    """A trip batch: the compiled fast path when it applies, else the general decoder."""
     return decode_trip_batch_plain(payload)[0]
 
 
 def decode_trip_batch_plain(payload: bytes) -> tuple[TripBatch, bool]:
     """A trip batch, and whether its payload is *plain*: the fast path read it, so it holds
-    the contract's fields only, each once, in the codec's encodings (nothing a sender added)."""
+    the contract's fields only, each once (nothing a sender added), and decodes to the batch
+    again; its numbers may be encoded as another conforming encoder writes them."""
     batch = scan_trip_batch(payload)
     return (batch, True) if batch is not None else (_decode_trip_batch(payload), False)
 

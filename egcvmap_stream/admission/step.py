@@ -100,8 +100,8 @@ def admit(key: str, payload: bytes, now_ns: int, rules: AdmissionRules, limiter:
             raise InvalidMessage("tile", f"payload names tile {decoded.tile} but came on {key}",
                                  reason=Reason.WRONG_TILE)
         batch = cut_to_tile(decoded, rules.margin_m)
-        # What is stored is what was admitted, in the codec's own form: a sender's padding
-        # (unknown fields) or cut-off geometry never reaches the disk or a restart.
+        # What is stored is what was admitted: a sender's padding (unknown fields) or cut-off
+        # geometry never reaches the disk or a restart (such a batch is stored re-encoded).
         stored = payload if plain and batch is decoded else codec.encode_trip_batch(batch)
         if hold is not None:
             hold(tile, len(stored))
