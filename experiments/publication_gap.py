@@ -26,6 +26,11 @@ and the held elements with their existence tests):
   because its test has not rejected it;
 * ``other``.
 
+Beside them, **(c)**: published elements matching the truth whose identity the offline
+element has but whose geometry or score differs (the hysteresis keeping the published
+geometry, score and support verbatim), re-scored once with the offline geometry and score
+and once with the offline score alone.
+
 It prints the counts per cause and setting, and the mAP each cause costs: the final maps
 re-scored with that cause's elements fixed (the offline element published in place of its
 counterpart, or the stale element dropped). Validation seeds (900,000+) by default.
@@ -89,7 +94,10 @@ class Final:
     gaps: list[Gap] = field(default_factory=list)
 
 
-def stream(seed: int, trips: int, noise: str, strip: bool) -> tuple[Final, list[tuple[MapElement, Existence]]]:
+Held = list[tuple[MapElement, Existence]]
+
+
+def stream(seed: int, trips: int, noise: str, strip: bool) -> tuple[Final, Held]:
     """One scene streamed through the updater: its final maps and the final version's held elements."""
     frame = TileFrame(TILE)
     scene = simulate_scene(seed, with_noise(SimConfig(n_trips=trips), noise))
@@ -187,8 +195,9 @@ def report(name: str, finals: Sequence[Final], half_range_m: float) -> None:
     every = [g for g in every if g.cause in CAUSES]
     everything = evaluate(truths, [fixed(f, [g for g in f.gaps if g.cause in CAUSES]) for f in finals],
                           cfg).mean_ap
-    print(f"| all of (a), (b) | {sum(g.lost for g in every)} | {sum(not g.lost for g in every)} | {everything:.1f} | "
-          f"{everything - published:+.1f} |")
+    lost = sum(g.lost for g in every)
+    gain = everything - published
+    print(f"| all of (a), (b) | {lost} | {len(every) - lost} | {everything:.1f} | {gain:+.1f} |")
 
 
 def main() -> None:
