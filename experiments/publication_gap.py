@@ -82,6 +82,7 @@ class Gap:
     lost: bool
     element: MapElement
     counterpart: MapElement | None  # the published element a fix replaces or drops
+    test: Existence | None = None  # the existence test of the element behind it, if any
 
 
 @dataclass
@@ -91,6 +92,7 @@ class Final:
     truth: list[MapElement]
     published: list[MapElement]
     offline: list[MapElement]
+    existence: list[Existence]  # of the published elements
     gaps: list[Gap] = field(default_factory=list)
 
 
@@ -116,7 +118,7 @@ def stream(seed: int, trips: int, noise: str, strip: bool) -> tuple[Final, Held]
     latest = updater.snapshot().latest
     assert latest is not None, "a scene publishes"
     held = list(zip(latest.held_m, latest.held_existence, strict=True))
-    return Final(list(scene.ground_truth), list(latest.elements_m), fused), held
+    return Final(list(scene.ground_truth), list(latest.elements_m), fused, list(latest.existence)), held
 
 
 def attribute(final: Final, held: Sequence[tuple[MapElement, Existence]]) -> list[Gap]:
@@ -138,15 +140,15 @@ def attribute(final: Final, held: Sequence[tuple[MapElement, Existence]]) -> lis
         elif explained(o, final.published, pub, n):
             gaps.append(Gap(CAUSES[1], True, o, None))
         elif test is not None and test.decision == REJECTED:
-            gaps.append(Gap(CAUSES[2], True, o, None))
+            gaps.append(Gap(CAUSES[2], True, o, None, test))
         elif test is not None and test.llr <= 0.0:
-            gaps.append(Gap(CAUSES[3], True, o, None))
+            gaps.append(Gap(CAUSES[3], True, o, None, test))
         else:
             gaps.append(Gap(CAUSES[5], True, o, None))
     for i, p in enumerate(final.published):
         if matched_share(final.truth, p, 1.0) >= SHOWN or matched_share(final.offline, p, 1.0) >= SHOWN:
             continue
-        gaps.append(Gap(CAUSES[0] if i in offline_of else CAUSES[4], False, p, p))
+        gaps.append(Gap(CAUSES[0] if i in offline_of else CAUSES[4], False, p, p, final.existence[i]))
     taken = {id(g.counterpart) for g in gaps}
     for i, o in offline_of.items():  # (c): both real, the published one differs from the fused
         p = final.published[i]
@@ -171,6 +173,10 @@ def describe(gap: Gap, final: Final) -> str:
     if gap.lost and gap.counterpart is not None:
         offset, grown, shrunk = displacement(gap.counterpart, gap.element, n)
         what += f" (published offset {offset:.2f} m, fused grows {grown:.1f} m, shrinks {shrunk:.1f} m)"
+    if gap.test is not None:
+        t = gap.test
+        what += f" (test llr {t.llr:+.2f}, seen {t.seen:.1f} of {t.passes:.1f} passes, " \
+            f"decision {t.decision:+d})"
     return what
 
 
