@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import re
 from dataclasses import fields, replace
 from pathlib import Path
@@ -163,11 +164,22 @@ def test_a_field_that_meant_several_things_sets_each_of_them() -> None:
     )
 
 
+def _as_earlier_recording(metadata: dict[str, dict[str, str]]) -> dict[str, dict[str, str]]:
+    """``metadata`` with its updater part written as recordings made before the parts were split:
+    one ``diff`` part holding today's defaults (each field under its earlier name)."""
+    defaults = UpdaterConfig()
+    updater = {k: v for k, v in metadata["egcvmap.updater"].items()
+               if k.split(".")[0] in ("window", "triggers")}
+    for name, targets in LEGACY_DIFF_FIELDS.items():
+        part, _, field_name = targets[0].partition(".")
+        updater[f"diff.{name}"] = json.dumps(getattr(getattr(defaults, part), field_name))
+    return {**metadata, "egcvmap.updater": updater}
+
+
 @pytest.mark.parametrize("path", GOLDEN, ids=lambda p: p.stem)
 def test_an_earlier_recording_reads_as_todays_defaults(path: Path) -> None:
-    """The golden recordings were made with one ``diff`` part; its values are today's defaults."""
-    metadata = read_metadata([path])
-    assert any(k.startswith("diff.") for k in metadata["egcvmap.updater"])
+    """A recording made with one ``diff`` part holding today's defaults reads as them."""
+    metadata = _as_earlier_recording(read_metadata([path]))
     run = RecordedRun.from_metadata(metadata)
     assert replace(run.updater, window=WindowConfig(), triggers=TriggerConfig()) == UpdaterConfig()
     legacy = RecordedRun.from_metadata(metadata, {"diff.observe_share": 0.4}).updater

@@ -153,3 +153,15 @@ def test_a_candidate_the_window_rejects_is_not_added_and_scores_play_no_part() -
     for k in range(1, 6):
         shown = d.trip([_line(3.0), _line(-1.0)], [_line(3.0), _line(-1.0)])
         assert shown == ({3.0, -1.0} if k == 5 else {3.0}), k
+
+
+
+def test_an_accepted_line_the_fuser_drops_stays_until_its_test_rejects_it() -> None:
+    # Accepted (2 ln 9 >= ln 49) before the fuser dropped it; trips then cover it (their
+    # estimated coverage reaches 6 m around the line they see 3 m away) and miss it: it
+    # stays until ln 49 - k ln 9 <= -ln 49, k = 4 covering misses (k >= 2 ln 49 / ln 9 = 3.54).
+    d = Driver(PINNED)
+    for _ in range(2):
+        assert d.trip([_line(0.0), _line(3.0)], [_line(0.0), _line(3.0)]) == {0.0, 3.0}
+    for k in range(1, 6):
+        assert d.trip([_line(3.0)], [_line(3.0)]) == ({3.0} if k >= 4 else {0.0, 3.0}), k
