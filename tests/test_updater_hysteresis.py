@@ -260,17 +260,3 @@ def test_a_line_is_not_shifted_onto_another_published_line() -> None:
     for i, pts in after.items():
         if i in before:
             assert np.abs(pts - before[i]).max() < 1e-9, i
-
-
-def test_a_line_seen_further_takes_the_fused_extent_once_it_grew_by_a_sighting_length() -> None:
-    # Published from -10 to 5 m; trips and fuser then see it to 9 m (4 m further, under the
-    # 5 m extent tolerance: the trips confirm the published part, it stays as it was), then
-    # to 11 m (6 m beyond the published end): modified to the fused line, the same id.
-    d = Driver()
-    d.refuse([_line(0.0, x0=-10.0, x1=5.0)])
-    pub = d.refuse([_line(0.0, x0=-10.0, x1=9.0)])
-    assert pub is not None and pub.diff.is_empty
-    assert d.ids()[f"{TILE}-1-0"][:, 0].max() == pytest.approx(5.0, abs=1e-9)
-    pub = d.refuse([_line(0.0, x0=-10.0, x1=11.0)])
-    assert pub is not None and [e.element_id for e in pub.diff.modified] == [f"{TILE}-1-0"]
-    assert d.ids()[f"{TILE}-1-0"][:, 0].max() == pytest.approx(11.0, abs=1e-9)

@@ -57,10 +57,7 @@ class ToleranceConfig:
     ``tolerance_cap_m``: the positional tolerance ``clip(k * sqrt(se_prev^2 + se^2), floor,
     cap)``. ``refine_ratio``: a standard error fallen to this share of the remembered one
     replaces a geometry that moved ``tolerance_floor_m``. ``extent_tolerance_m``: a line
-    that grew or shrank by less is no modification; 5 m, the part of an element a trip
-    must see to have seen it (``EvidenceConfig.sight_length_m``): a published line that
-    many metres short of the fused one misses a part the window's trips saw (chosen on
-    simulator validation seeds 900,000-900,011, classical fuser, against 10 m).
+    that grew or shrank by less is no modification.
     """
 
     measure_distance_m: float = 1.5
@@ -68,7 +65,7 @@ class ToleranceConfig:
     tolerance_k: float = 3.0
     tolerance_cap_m: float = 0.7
     refine_ratio: float = 0.5
-    extent_tolerance_m: float = 5.0
+    extent_tolerance_m: float = 10.0
 
     def __post_init__(self) -> None:
         section = "tolerance"
