@@ -14,15 +14,18 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from egcvmap_stream.geometry.boxes import points_near_boxes, radius_gap
+from egcvmap_stream.geometry.boxes import bounding_boxes, points_near_boxes, radius_gap
 from egcvmap_stream.geometry.kernels import (
     displaced_compiled,
     min_distances_compiled,
     min_distances_f32_compiled,
     near_along_compiled,
+    near_count_compiled,
     nearest_among_reference,
     nearest_each_compiled,
     nearest_in_units_compiled,
+    nearest_rows_compiled,
+    shift_votes_compiled,
 )
 from egcvmap_stream.geometry.points import FloatArray
 
@@ -44,7 +47,7 @@ Segments = tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], 
                  NDArray[np.float64]]
 
 
-def _segments_of(polylines: NDArray[np.float64], closed: bool) -> Segments:
+def polyline_segments(polylines: NDArray[np.float64], closed: bool) -> Segments:
     """``(sx, sy, vx, vy, den)``, each ``(B, S)``: starts, directions, ``|v|^2`` (1 where 0)."""
     ends = np.roll(polylines, -1, axis=1) if closed else polylines[:, 1:]
     starts = polylines if closed else polylines[:, :-1]
@@ -74,7 +77,7 @@ def point_to_polyline_mean(
         return np.zeros((len(a), len(b)), dtype=np.float64)
     rows = np.repeat(np.arange(len(a)), len(b))
     lines = np.tile(np.arange(len(b)), len(a))
-    dist = min_distances_compiled(*_xy(a[rows]), *_segments_of(b, closed), lines)
+    dist = min_distances_compiled(*_xy(a[rows]), *polyline_segments(b, closed), lines)
     return dist.reshape(len(a), len(b), -1).mean(axis=2)
 
 
@@ -95,7 +98,7 @@ def indexed_polyline_mean(
     if len(point_rows) == 0:
         return np.zeros(0, dtype=np.float64)
     pts = np.asarray(points, dtype=np.float64)[point_rows]
-    dist = min_distances_compiled(*_xy(pts), *_segments_of(polylines, closed),
+    dist = min_distances_compiled(*_xy(pts), *polyline_segments(polylines, closed),
                                   np.asarray(line_rows, dtype=np.intp))
     return dist.mean(axis=1)
 
@@ -129,7 +132,7 @@ def nearest_vectors_each(
 ) -> NDArray[np.float64]:
     """``(P, B, 2)``: from each point to its nearest point on each of ``polylines`` ``(B, Q, 2)``."""
     pts = np.asarray(points, dtype=np.float64)
-    return nearest_each_compiled(*_xy(pts), *_segments_of(polylines, closed))
+    return nearest_each_compiled(*_xy(pts), *polyline_segments(polylines, closed))
 
 
 def displaced_points(
@@ -146,7 +149,7 @@ def displaced_points(
     """
     pts = np.asarray(points, dtype=np.float64)
     return displaced_compiled(*_xy(pts), *_xy(np.asarray(tangents, dtype=np.float64)),
-                              *_segments_of(polylines, closed), near_m, reach_m)
+                              *polyline_segments(polylines, closed), near_m, reach_m)
 
 
 def near_and_along(
@@ -162,6 +165,40 @@ def near_and_along(
     vy = np.ascontiguousarray(lines[:, 1:, 1] - sy)
     len2 = np.maximum(vx * vx + vy * vy, 1e-12)
     return near_along_compiled(*_xy(points), *_xy(directions), sx, sy, vx, vy, len2, radius, min_cos)
+
+
+def indexed_distances(
+    points: NDArray[np.float64], segments: Segments, line_rows: NDArray[np.intp]
+) -> NDArray[np.float64]:
+    """``(K, P)``: distance of each point of ``points[k]`` ``(K, P, 2)`` to polyline ``line_rows[k]``
+    of ``segments`` (``polyline_segments``), as ``point_to_polyline_mean`` measures it."""
+    return min_distances_compiled(*_xy(points), *segments, np.asarray(line_rows, dtype=np.intp))
+
+
+def indexed_nearest_vectors(
+    points: NDArray[np.float64], segments: Segments, line_rows: NDArray[np.intp]
+) -> NDArray[np.float64]:
+    """``(K, P, 2)``: ``nearest_vectors`` of the points of ``points[k]`` to polyline ``line_rows[k]``."""
+    return nearest_rows_compiled(*_xy(points), *segments, np.asarray(line_rows, dtype=np.intp))
+
+
+def count_near(points: NDArray[np.float64], segments: Segments, lines: NDArray[np.intp], radius: float) -> int:
+    """How many of ``points`` ``(P, 2)`` lie closer than ``radius`` to the nearest of the polylines
+    ``lines`` of ``segments``: ``(point_to_polylines_min(points, those) < radius).sum()``, bit for bit."""
+    return int(near_count_compiled(*_xy(points), *segments, np.asarray(lines, dtype=np.intp), radius))
+
+
+def displaced_rows(
+    points: NDArray[np.float64], tangents: NDArray[np.float64], first: NDArray[np.intp], last: NDArray[np.intp],
+    polylines: NDArray[np.float64], closed: bool, near_m: float, reach_m: float,
+) -> tuple[NDArray[np.bool_], NDArray[np.bool_], NDArray[np.float64]]:
+    """``displaced_points`` of each row of ``points`` ``(G, P, 2)`` against its own polylines
+    ``polylines[first[g]:last[g]]``, of those the ones whose box lies within ``reach_m`` of the
+    row's (the others can be neither in place nor displaced): ``(G, P)``, ``(G, P)``, ``(G, P, 2)``."""
+    return shift_votes_compiled(*_xy(points), *_xy(tangents), bounding_boxes(points),
+                                np.asarray(first, dtype=np.intp), np.asarray(last, dtype=np.intp),
+                                bounding_boxes(polylines), radius_gap(reach_m),
+                                *polyline_segments(polylines, closed), near_m, reach_m)
 
 
 #: Segments per unit of a ``SegmentIndex``: a unit's box prunes most of a long line's segments.

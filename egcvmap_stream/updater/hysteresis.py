@@ -85,10 +85,10 @@ from egcvmap_stream.updater.publication import (
     Recent,
     explained,
     observed_recently,
-    recent_shift,
+    recent_shifts,
     recent_verdict,
 )
-from egcvmap_stream.updater.tolerance import ToleranceConfig, moved, standard_errors
+from egcvmap_stream.updater.tolerance import ToleranceConfig, displacements, moved, standard_errors
 
 
 class Rules(Protocol):
@@ -228,10 +228,11 @@ def reconcile(
     def kept() -> list[MapElement]:
         return [f.element for f in fates if f.outcome in PUBLISHED and f.element is not None]
 
+    shifts, moves = _measure_matched(before, m, trips, rules)
     for i in range(len(previous)):  # 4a-4c, in previous order
         j = m.matched_prev.get(i)
         if j is not None:
-            fates.append(_matched(i, j, before, m, tests, trips, rules))
+            fates.append(_matched(i, j, before, m, tests, rules, shifts[i], moves[i]))
     for i, prev in enumerate(previous):  # 4d, in order, each against what was kept before it
         if i in m.matched_prev:
             continue
@@ -305,6 +306,7 @@ def _measure(
     candidates = list(fused)
     cache = ResampleCache()
     n, match_m = rules.identity.resample_points, rules.identity.match_distance_m
+    cache.rows([*previous, *candidates, *(e for e, _ in held)], n)  # every element resampled in one pass
     pairs = match_one_to_one(previous, candidates, match_m, n, cache)
     matched_prev = {i: j for i, j, _ in pairs}
     matched_cur = frozenset(j for _, j, _ in pairs)
@@ -353,18 +355,32 @@ def _existence_tests(
     return _Tests(tested, proposed)
 
 
+def _measure_matched(
+    before: _Previous, m: _Measured, trips: Sequence[TripEvidence], rules: Rules,
+) -> tuple[dict[int, NDArray[np.float64] | None], dict[int, tuple[float, float, float]]]:
+    """For every matched previous element ``i``: its ``recent_shift`` and its candidate's
+    ``displacement``, all pairs measured together (step 4 reads them where it needs them)."""
+    pub, n = rules.publication, rules.identity.resample_points
+    pairs = sorted(m.matched_prev.items())
+    matched = [i for i, _ in pairs]
+    previous = [before.elements[i] for i in matched]
+    shifts = recent_shifts(previous, m.close[matched], trips, m.offsets, pub, n, m.cache)
+    moves = displacements(previous, [m.candidates[j] for _, j in pairs], n, m.cache)
+    return dict(zip(matched, shifts, strict=True)), dict(zip(matched, moves, strict=True))
+
+
 def _matched(
-    i: int, j: int, before: _Previous, m: _Measured, tests: _Tests, trips: Sequence[TripEvidence],
-    rules: Rules,
+    i: int, j: int, before: _Previous, m: _Measured, tests: _Tests, rules: Rules,
+    shift: NDArray[np.float64] | None, measured: tuple[float, float, float],
 ) -> Fate:
-    """Steps 4a-4c: previous element ``i`` matched to candidate ``j``."""
+    """Steps 4a-4c: previous element ``i`` matched to candidate ``j``; ``shift`` and ``measured``
+    from ``_measure_matched``."""
     pub, n = rules.publication, rules.identity.resample_points
     prev, prev_se_m, prev_tested = before.elements[i], before.se_m[i], tests.tested[i]
     cand, cand_se_m, cand_test = m.candidates[j], m.se_m[j], tests.proposed[j]
     close_prev, close_cur = m.close[i], m.close[len(before.elements) + j]
     if recent_verdict(close_prev, pub) is not Recent.OBSERVED_ALL and \
             recent_verdict(close_cur, pub) is not Recent.OBSERVED_ALL:
-        shift = recent_shift(prev, close_prev, trips, m.offsets, pub, n, m.cache)
         if shift is not None and float(np.hypot(*shift)) >= pub.shift_distance_m:
             points = quantise_points_m(prev.points + shift)
             shifted = MapElement(prev.cls, points, prev.score, prev.element_id, prev.support)
@@ -378,7 +394,7 @@ def _matched(
             return Fate(Outcome.MODIFIED, renamed, cand_se_m, cand_test)  # gone from there, seen where fused
         return Fate(Outcome.HELD, prev, prev_se_m, prev_tested)  # the fused element is not what trips see now
     better = observed_recently(close_cur, pub) > observed_recently(close_prev, pub)
-    if moved(prev, cand, prev_se_m, cand_se_m, not better, rules.tolerance, n, m.cache):
+    if moved(prev, cand, prev_se_m, cand_se_m, not better, rules.tolerance, n, m.cache, measured):
         return Fate(Outcome.MODIFIED, renamed, cand_se_m, prev_tested)
     return Fate(Outcome.UNCHANGED, prev, prev_se_m, prev_tested)
 

@@ -19,7 +19,12 @@ from scipy.optimize import linear_sum_assignment
 
 from egcvmap_stream.domain import MapElement
 from egcvmap_stream.geometry import bounding_boxes, boxes_near, resample_many
-from egcvmap_stream.geometry.segments import pairwise_polyline_mean, point_to_polyline_mean
+from egcvmap_stream.geometry.segments import (
+    Segments,
+    pairwise_polyline_mean,
+    point_to_polyline_mean,
+    polyline_segments,
+)
 from egcvmap_stream.updater.config import require
 
 _INFEASIBLE = 1e9
@@ -46,21 +51,51 @@ class IdentityConfig:
 class ResampleCache:
     """Elements resampled once while the cache lives (one reconciliation), by identity.
 
-    The elements are held, so an id is never reused for another element meanwhile.
+    Every element's points are one row of a table per ``n`` (``table``, ``rows``), so a
+    stack of elements is one gather, and the table's segments (``segments``) are set up
+    once for every measurement against them. The elements are held, so an id is never
+    reused for another element meanwhile.
     """
 
-    __slots__ = ("_rows",)
+    __slots__ = ("_at", "_held", "_tables", "_segments")
 
     def __init__(self) -> None:
-        self._rows: dict[tuple[int, int], tuple[MapElement, NDArray[np.float64]]] = {}
+        self._at: dict[tuple[int, int], int] = {}
+        self._held: list[MapElement] = []
+        self._tables: dict[int, NDArray[np.float64]] = {}
+        self._segments: dict[tuple[int, bool], tuple[int, Segments]] = {}
 
-    def stack(self, elements: Sequence[MapElement], n: int) -> NDArray[np.float64]:
-        missing = {id(e): e for e in elements if (id(e), n) not in self._rows}
+    def rows(self, elements: Sequence[MapElement], n: int) -> NDArray[np.intp]:
+        """Each element's row of ``table(n)``, resampling those not seen yet (in one pass)."""
+        missing = {id(e): e for e in elements if (id(e), n) not in self._at}
         if missing:
             fresh = list(missing.values())
-            for e, row in zip(fresh, _resample_all(fresh, n), strict=True):
-                self._rows[(id(e), n)] = (e, row)
-        return np.stack([self._rows[(id(e), n)][1] for e in elements])
+            table = self._tables.get(n)
+            start = 0 if table is None else len(table)
+            rows = _resample_all(fresh, n)
+            self._tables[n] = rows if table is None else np.concatenate([table, rows])
+            for k, e in enumerate(fresh):
+                self._at[(id(e), n)] = start + k
+            self._held.extend(fresh)
+        return np.fromiter((self._at[(id(e), n)] for e in elements), dtype=np.intp, count=len(elements))
+
+    def table(self, n: int) -> NDArray[np.float64]:
+        """``(R, n, 2)``: every element resampled so far, one row each."""
+        return self._tables[n]
+
+    def segments(self, n: int, closed: bool) -> Segments:
+        """The segments of every row of ``table(n)`` as lines (``closed``: as rings)."""
+        table = self._tables[n]
+        known = self._segments.get((n, closed))
+        if known is None or known[0] != len(table):
+            known = (len(table), polyline_segments(table, closed))
+            self._segments[(n, closed)] = known
+        return known[1]
+
+    def stack(self, elements: Sequence[MapElement], n: int) -> NDArray[np.float64]:
+        """``(E, n, 2)``: the elements' rows of ``table(n)``."""
+        rows = self.rows(elements, n)
+        return self.table(n)[rows] if len(rows) else np.zeros((0, n, 2), dtype=np.float64)
 
 
 def resampled_stack(

@@ -16,9 +16,9 @@ from enum import Enum
 import numpy as np
 from numpy.typing import NDArray
 
-from egcvmap_stream.domain import MapElement
-from egcvmap_stream.geometry.boxes import boxes_near
-from egcvmap_stream.geometry.segments import displaced_points, point_to_polylines_min
+from egcvmap_stream.domain import ElementClass, MapElement
+from egcvmap_stream.geometry.kernels import masked_median_compiled
+from egcvmap_stream.geometry.segments import count_near, displaced_rows
 from egcvmap_stream.updater.config import require
 from egcvmap_stream.updater.evidence import MISSED, OBSERVED, UNCOVERED, TripEvidence
 from egcvmap_stream.updater.identity import ResampleCache, resampled_stack
@@ -105,10 +105,11 @@ def explained_share(
     same = [o for o in others if o.cls is element.cls]
     if not same:
         return 0.0
-    pts = resampled_stack([element], n, cache)[0]
-    lines = resampled_stack(same, n, cache)
-    near = point_to_polylines_min(pts, lines, element.cls.is_closed) < config.explain_distance_m
-    return float(near.mean())
+    cache = ResampleCache() if cache is None else cache
+    lines = cache.rows(same, n)
+    own = cache.rows([element], n)[0]
+    segments = cache.segments(n, element.cls.is_closed)
+    return count_near(cache.table(n)[own], segments, lines, config.explain_distance_m) / n
 
 
 def explained(
@@ -143,38 +144,71 @@ def recent_shift(
     ``shift_trips`` trips see it displaced within ``shift_agree_m`` of their median,
     the median of those is returned.
     """
-    covering = np.flatnonzero(row != UNCOVERED)[-config.evidence_trips :]
-    if len(covering) < config.evidence_trips:
-        return None
-    pts = resampled_stack([element], n, cache)[0]
-    closed = element.cls.is_closed
-    tangent = np.roll(pts, -1, axis=0) - np.roll(pts, 1, axis=0) if closed else np.gradient(pts, axis=0)
-    tangent = tangent / np.maximum(np.hypot(*tangent.T), 1e-12)[:, None]
-    need = max(2, int(np.ceil(config.shift_share * len(pts))))
-    shifts = []
-    for t in covering.tolist():
-        pieces = trips[t].observations.get(element.cls)
-        if pieces is None:
+    return recent_shifts([element], row[None], trips, offsets, config, n, cache)[0]
+
+
+def recent_shifts(
+    elements: Sequence[MapElement],
+    rows: NDArray[np.int8],
+    trips: Sequence[TripEvidence],
+    offsets: Sequence[NDArray[np.float64]],
+    config: PublicationConfig,
+    n: int,
+    cache: ResampleCache | None = None,
+) -> list[NDArray[np.float64] | None]:
+    """``recent_shift`` of each element (its evidence row ``rows[k]``), all the pairs of element
+    and recent covering trip of a class read in one pass."""
+    out: list[NDArray[np.float64] | None] = [None] * len(elements)
+    if not elements:
+        return out
+    covered = rows != UNCOVERED
+    later = np.cumsum(covered[:, ::-1], axis=1)[:, ::-1]  # covering trips from each one to the newest
+    recent = covered & (later <= config.evidence_trips) & (covered.sum(axis=1) >= config.evidence_trips)[:, None]
+    cache = ResampleCache() if cache is None else cache
+    shifts: list[list[NDArray[np.float64]]] = [[] for _ in elements]
+    for cls in {e.cls for e in elements}:
+        has = np.array([cls in trip.observations for trip in trips])
+        member = np.array([e.cls is cls for e in elements])
+        pair_element, pair_trip = np.nonzero(recent & member[:, None] & has[None, :])  # trips oldest first
+        if len(pair_element) == 0:
             continue
-        local = pts - offsets[t]
-        # Only pieces within shift_reach_m can be in place or displaced; the others change
-        # nothing (each piece is measured on its own, in order), so they are not measured.
-        box = np.concatenate([local.min(axis=0), local.max(axis=0)])[None]
-        near = boxes_near(box, np.concatenate([pieces.min(axis=1), pieces.max(axis=1)], axis=1),
-                       config.shift_reach_m)[0]
-        if not near.any():
-            continue  # nothing within reach: not seen displaced
-        # Across, not along: a dash ending near a point's gap is not a displaced line.
-        in_place, displaced, vec = displaced_points(local, tangent, pieces[near], closed,
-                                                    config.move_distance_m, config.shift_reach_m)
-        if displaced.sum() < need or in_place.sum() > displaced.sum():
+        _shift_votes(cls, elements, pair_element, pair_trip, trips, offsets, config, n, cache, shifts)
+    for k, seen in enumerate(shifts):
+        if len(seen) < config.shift_trips:
             continue
-        shifts.append(np.median(vec[displaced], axis=0))
-    if len(shifts) < config.shift_trips:
-        return None
-    stacked = np.stack(shifts)
-    middle = np.median(stacked, axis=0)
-    agree = np.hypot(*(stacked - middle).T) < config.shift_agree_m
-    if agree.sum() < config.shift_trips:
-        return None
-    return np.median(stacked[agree], axis=0)
+        stacked = np.stack(seen)
+        middle = np.median(stacked, axis=0)
+        agree = np.hypot(*(stacked - middle).T) < config.shift_agree_m
+        if agree.sum() >= config.shift_trips:
+            out[k] = np.median(stacked[agree], axis=0)
+    return out
+
+
+def _shift_votes(
+    cls: ElementClass, elements: Sequence[MapElement], pair_element: NDArray[np.intp], pair_trip: NDArray[np.intp],
+    trips: Sequence[TripEvidence], offsets: Sequence[NDArray[np.float64]], config: PublicationConfig, n: int,
+    cache: ResampleCache, shifts: list[list[NDArray[np.float64]]],
+) -> None:
+    """Each pair's displacement, when its trip sees the element displaced, appended to ``shifts``."""
+    closed = cls.is_closed
+    used = sorted(set(pair_trip.tolist()))
+    pieces = [trips[t].observations[cls] for t in used]
+    sizes = np.array([len(p) for p in pieces])
+    first = dict(zip(used, (np.cumsum(sizes) - sizes).tolist(), strict=True))
+    lo = np.array([first[t] for t in pair_trip.tolist()], dtype=np.intp)
+    hi = lo + sizes[np.searchsorted(used, pair_trip)]
+    pts = cache.stack([elements[k] for k in pair_element.tolist()], n)  # (G, n, 2)
+    tangent = np.roll(pts, -1, axis=1) - np.roll(pts, 1, axis=1) if closed else np.gradient(pts, axis=1)
+    tangent = tangent / np.maximum(np.hypot(tangent[..., 0], tangent[..., 1]), 1e-12)[..., None]
+    local = pts - np.asarray(offsets, dtype=np.float64)[pair_trip][:, None, :]
+    # Across, not along: a dash ending near a point's gap is not a displaced line.
+    in_place, displaced, vec = displaced_rows(local, tangent, lo, hi, np.concatenate(pieces), closed,
+                                              config.move_distance_m, config.shift_reach_m)
+    need = max(2, int(np.ceil(config.shift_share * n)))
+    count = displaced.sum(axis=1)
+    seen = np.flatnonzero((count >= need) & ~(in_place.sum(axis=1) > count))
+    if len(seen) == 0:
+        return
+    medians = masked_median_compiled(vec[seen], displaced[seen])
+    for g, shift in zip(seen.tolist(), medians, strict=True):
+        shifts[int(pair_element[g])].append(shift)

@@ -38,11 +38,7 @@ import numpy as np
 
 from egcvmap_stream.domain import ElementClass, MapElement
 from egcvmap_stream.geometry import bounding_boxes, boxes_within
-from egcvmap_stream.geometry.segments import (
-    indexed_polyline_mean,
-    point_to_polyline_mean,
-    point_to_polylines_min,
-)
+from egcvmap_stream.geometry.segments import indexed_distances, indexed_nearest_vectors, indexed_polyline_mean
 from egcvmap_stream.updater.config import require
 from egcvmap_stream.updater.evidence import Observations
 from egcvmap_stream.updater.identity import ResampleCache, resampled_stack
@@ -137,14 +133,15 @@ def moved(
     config: ToleranceConfig,
     n: int,
     cache: ResampleCache | None = None,
+    measured: tuple[float, float, float] | None = None,
 ) -> bool:
     """Whether a matched element's new geometry replaces the published one (``hysteresis``, step 5).
 
     ``confirmed``: the recent covering trips observed the fused geometry no more often than
     the published one, so neither a lateral jitter nor a shorter fused line (a fragment)
-    replaces it.
+    replaces it. ``measured``: ``displacement(prev, cand)`` when already measured.
     """
-    offset, grown, shrunk = displacement(prev, cand, n, cache)
+    offset, grown, shrunk = displacement(prev, cand, n, cache) if measured is None else measured
     if grown >= config.extent_tolerance_m:
         return True
     if confirmed:
@@ -166,12 +163,32 @@ def displacement(
     of an end of ``b`` to ``a`` (how far ``b`` extends beyond ``a``), ``shrunk`` the same
     from ``a``'s ends to ``b``; both 0 for rings.
     """
-    stack_a, stack_b = resampled_stack([a], n, cache), resampled_stack([b], n, cache)
-    closed = a.cls.is_closed
-    a_to_b = float(point_to_polyline_mean(stack_a, stack_b, closed)[0, 0])
-    b_to_a = float(point_to_polyline_mean(stack_b, stack_a, closed)[0, 0])
-    if closed:
-        return (a_to_b + b_to_a) / 2.0, 0.0, 0.0
-    grown = float(point_to_polylines_min(stack_b[0, [0, -1]], stack_a, False).max())
-    shrunk = float(point_to_polylines_min(stack_a[0, [0, -1]], stack_b, False).max())
-    return min(a_to_b, b_to_a), grown, shrunk
+    return displacements([a], [b], n, cache)[0]
+
+
+def displacements(
+    a: Sequence[MapElement], b: Sequence[MapElement], n: int, cache: ResampleCache | None = None
+) -> list[tuple[float, float, float]]:
+    """``displacement(a[k], b[k])`` of each pair, all pairs of lines (and of rings) measured at once."""
+    cache = ResampleCache() if cache is None else cache
+    out = [(0.0, 0.0, 0.0)] * len(a)
+    for closed in (False, True):
+        pairs = [k for k, e in enumerate(a) if e.cls.is_closed is closed]
+        if not pairs:
+            continue
+        rows_a = cache.rows([a[k] for k in pairs], n)
+        rows_b = cache.rows([b[k] for k in pairs], n)
+        table, segments = cache.table(n), cache.segments(n, closed)
+        a_to_b = indexed_distances(table[rows_a], segments, rows_b).mean(axis=1)
+        b_to_a = indexed_distances(table[rows_b], segments, rows_a).mean(axis=1)
+        if closed:
+            for k, offset in zip(pairs, ((a_to_b + b_to_a) / 2.0).tolist(), strict=True):
+                out[k] = (offset, 0.0, 0.0)
+            continue
+        ends = [0, n - 1]
+        grown = np.hypot(*np.moveaxis(indexed_nearest_vectors(table[rows_b][:, ends], segments, rows_a), 2, 0))
+        shrunk = np.hypot(*np.moveaxis(indexed_nearest_vectors(table[rows_a][:, ends], segments, rows_b), 2, 0))
+        for k, ab, ba, g, s in zip(pairs, a_to_b.tolist(), b_to_a.tolist(), grown.max(axis=1).tolist(),
+                                   shrunk.max(axis=1).tolist(), strict=True):
+            out[k] = (min(ab, ba), g, s)
+    return out
