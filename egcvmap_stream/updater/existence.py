@@ -125,9 +125,15 @@ def prior_detection_rate(cls: ElementClass, config: ExistenceConfig) -> float:
 
 def detection_rate(state: Existence, cls: ElementClass, config: ExistenceConfig) -> float:
     """``p1``: the element's detection rate, its history shrunk towards the class prior."""
+    return _shrunk_rate(state.seen, state.passes, prior_detection_rate(cls, config), config)
+
+
+def _shrunk_rate(seen: float, passes: float, prior: float, config: ExistenceConfig) -> float:
     w = config.prior_weight
-    p1 = (state.seen + w * prior_detection_rate(cls, config)) / (state.passes + w)
-    return min(max(p1, config.min_detection_rate), config.max_detection_rate)
+    p1 = (seen + w * prior) / (passes + w)
+    low, high = config.min_detection_rate, config.max_detection_rate
+    p1 = low if low > p1 else p1  # max(p1, low), then min(., high), without the calls
+    return high if high < p1 else p1
 
 
 def advance(
@@ -140,13 +146,16 @@ def advance(
     """The test after the passes ``observed[i]`` of weight ``weights[i]`` (zero weights skipped)."""
     lower, upper = thresholds(config)
     p0 = config.removal_rate
+    prior = prior_detection_rate(cls, config)
     llr, passes, seen, decision = state.llr, state.passes, state.seen, state.decision
     for hit, w in zip(observed, weights, strict=True):
         if w <= 0.0:
             continue
-        p1 = detection_rate(Existence(llr, passes, seen), cls, config)
+        p1 = _shrunk_rate(seen, passes, prior, config)
         step = math.log(p1 / p0) if hit else math.log((1.0 - p1) / (1.0 - p0))
-        llr = min(max(llr + w * step, lower), upper)
+        moved = llr + w * step
+        moved = lower if lower > moved else moved  # min(max(moved, lower), upper)
+        llr = upper if upper < moved else moved
         passes += w
         seen += w if hit else 0.0
         if llr >= upper:

@@ -224,36 +224,39 @@ def reconcile(
     tested, proposed = tests.tested, tests.proposed
     n = rules.identity.resample_points
     fates: list[Fate] = []
+    kept: list[MapElement] = []  # the elements published so far, in the order decided
 
-    def kept() -> list[MapElement]:
-        return [f.element for f in fates if f.outcome in PUBLISHED and f.element is not None]
+    def decide(fate: Fate) -> None:
+        fates.append(fate)
+        if fate.outcome in PUBLISHED and fate.element is not None:
+            kept.append(fate.element)
 
     shifts, moves = _measure_matched(before, m, trips, rules)
     for i in range(len(previous)):  # 4a-4c, in previous order
         j = m.matched_prev.get(i)
         if j is not None:
-            fates.append(_matched(i, j, before, m, tests, rules, shifts[i], moves[i]))
+            decide(_matched(i, j, before, m, tests, rules, shifts[i], moves[i]))
     for i, prev in enumerate(previous):  # 4d, in order, each against what was kept before it
         if i in m.matched_prev:
             continue
         if not tested[i].published:
-            fates.append(Fate(Outcome.REMOVED))  # nothing fused there: nothing to remember it against
-        elif explained(prev, kept(), rules.publication, n, m.cache):
-            fates.append(Fate(Outcome.MERGED))
+            decide(Fate(Outcome.REMOVED))  # nothing fused there: nothing to remember it against
+        elif explained(prev, kept, rules.publication, n, m.cache):
+            decide(Fate(Outcome.MERGED))
         else:
-            fates.append(Fate(Outcome.UNCHANGED, prev, previous_se_m[i], tested[i]))
+            decide(Fate(Outcome.UNCHANGED, prev, previous_se_m[i], tested[i]))
     added = 0
     for j, cand in enumerate(m.candidates):  # 4e, in fused order
         if j in m.matched_cur:
             continue
-        if explained(cand, kept(), rules.publication, n, m.cache):
-            fates.append(Fate(Outcome.FRAGMENT))  # a piece of an element in the map (a longer cut)
+        if explained(cand, kept, rules.publication, n, m.cache):
+            decide(Fate(Outcome.FRAGMENT))  # a piece of an element in the map (a longer cut)
         elif not proposed[j].addable:
-            fates.append(Fate(Outcome.HELD, cand, m.se_m[j], proposed[j]))
+            decide(Fate(Outcome.HELD, cand, m.se_m[j], proposed[j]))
         else:
-            born = MapElement(cand.cls, cand.points, cand.score, new_element_id(tile, version, added),
-                              cand.support)
-            fates.append(Fate(Outcome.ADDED, born, m.se_m[j], proposed[j]))
+            born = m.cache.alias(MapElement(cand.cls, cand.points, cand.score,
+                                            new_element_id(tile, version, added), cand.support), cand)
+            decide(Fate(Outcome.ADDED, born, m.se_m[j], proposed[j]))
             added += 1
     return _assemble(fates, previous)
 
@@ -334,24 +337,24 @@ def _existence_tests(
 ) -> _Tests:
     k = len(before.elements)
     r0 = k + len(m.candidates)
-    new = np.asarray(fresh, dtype=bool)
-    every = np.ones(len(new), dtype=bool)
+    # every row's flags and weights as lists once, each test reading its trips from them
+    observed, weights = (m.observed == OBSERVED).tolist(), m.weights.tolist()
+    fresh_trips = [t for t, is_new in enumerate(fresh) if is_new]
+    newest_first = list(range(len(fresh)))[::-1]
 
-    def test(row: int, state: Existence, taken: NDArray[np.bool_], newest_first: bool = False) -> Existence:
-        seen = (m.observed[row, taken] == OBSERVED).tolist()
-        weight = m.weights[row, taken].tolist()
-        if newest_first:
-            seen, weight = seen[::-1], weight[::-1]
-        return advance(state, m.classes[row], seen, weight, rules.existence)
+    def test(row: int, state: Existence, taken: list[int]) -> Existence:
+        seen, weight = observed[row], weights[row]
+        return advance(state, m.classes[row], [seen[t] for t in taken], [weight[t] for t in taken],
+                       rules.existence)
 
-    tested = [test(i, before.existence[i], new) for i in range(k)]
+    tested = [test(i, before.existence[i], fresh_trips) for i in range(k)]
     # A new candidate reads the window newest first: what the latest trips see decides first,
     # so a marking painted since the oldest trips is not held back by their misses.
-    proposed = [test(k + j, Existence(), every, newest_first=True) for j in range(len(m.candidates))]
+    proposed = [test(k + j, Existence(), newest_first) for j in range(len(m.candidates))]
     # Evidence outlives the window: a rejected element comes back only once its test accepts
     # it again, not because the window still holds trips that saw it.
     for j, r in m.held_at.items():
-        proposed[j] = test(r0 + r, held[r][1], new)
+        proposed[j] = test(r0 + r, held[r][1], fresh_trips)
     return _Tests(tested, proposed)
 
 
@@ -388,7 +391,7 @@ def _matched(
             if not explained(shifted, others, pub, n, m.cache):
                 # Seen displaced, not missing: its test goes on where it now is.
                 return Fate(Outcome.SHIFTED, shifted, prev_se_m, before.existence[i])
-    renamed = MapElement(cand.cls, cand.points, cand.score, prev.element_id, cand.support)
+    renamed = m.cache.alias(MapElement(cand.cls, cand.points, cand.score, prev.element_id, cand.support), cand)
     if not prev_tested.published:
         if cand_test.addable and recent_verdict(close_cur, pub) is Recent.OBSERVED_ALL:
             return Fate(Outcome.MODIFIED, renamed, cand_se_m, cand_test)  # gone from there, seen where fused

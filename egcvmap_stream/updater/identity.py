@@ -67,17 +67,27 @@ class ResampleCache:
 
     def rows(self, elements: Sequence[MapElement], n: int) -> NDArray[np.intp]:
         """Each element's row of ``table(n)``, resampling those not seen yet (in one pass)."""
-        missing = {id(e): e for e in elements if (id(e), n) not in self._at}
+        keys = [(id(e), n) for e in elements]
+        at = self._at
+        missing = {key: e for key, e in zip(keys, elements, strict=True) if key not in at}
         if missing:
             fresh = list(missing.values())
             table = self._tables.get(n)
             start = 0 if table is None else len(table)
             rows = _resample_all(fresh, n)
             self._tables[n] = rows if table is None else np.concatenate([table, rows])
-            for k, e in enumerate(fresh):
-                self._at[(id(e), n)] = start + k
+            at.update(zip(missing, range(start, start + len(fresh)), strict=True))
             self._held.extend(fresh)
-        return np.fromiter((self._at[(id(e), n)] for e in elements), dtype=np.intp, count=len(elements))
+        return np.array([at[key] for key in keys], dtype=np.intp)
+
+    def alias(self, element: MapElement, same: MapElement) -> MapElement:
+        """``element``, made on the points and class of ``same``, known by ``same``'s rows."""
+        for n in self._tables:
+            row = self._at.get((id(same), n))
+            if row is not None:
+                self._at[(id(element), n)] = row
+        self._held.append(element)
+        return element
 
     def table(self, n: int) -> NDArray[np.float64]:
         """``(R, n, 2)``: every element resampled so far, one row each."""

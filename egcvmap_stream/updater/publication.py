@@ -167,8 +167,8 @@ def recent_shifts(
     cache = ResampleCache() if cache is None else cache
     shifts: list[list[NDArray[np.float64]]] = [[] for _ in elements]
     for cls in {e.cls for e in elements}:
-        has = np.array([cls in trip.observations for trip in trips])
-        member = np.array([e.cls is cls for e in elements])
+        has = np.array([cls in trip.observations for trip in trips], dtype=bool)
+        member = np.array([e.cls is cls for e in elements], dtype=bool)
         pair_element, pair_trip = np.nonzero(recent & member[:, None] & has[None, :])  # trips oldest first
         if len(pair_element) == 0:
             continue
