@@ -9,7 +9,12 @@ import shapely
 from shapely.geometry import LineString, Polygon, box
 
 from egcvmap_stream.geometry.boxes import Box
-from egcvmap_stream.geometry.points import FloatArray, dedupe_consecutive, dedupe_consecutive_many
+from egcvmap_stream.geometry.points import (
+    FloatArray,
+    dedupe_consecutive,
+    dedupe_consecutive_flat,
+    split_rows,
+)
 
 
 def _lines_of(geom: shapely.Geometry) -> list[FloatArray]:
@@ -47,13 +52,17 @@ def clip_polyline(points: FloatArray, bounds: Box, min_points: int = 2) -> list[
 
 def clip_polylines(lines: Sequence[FloatArray], bounds: Box, min_points: int = 2) -> list[list[FloatArray]]:
     """:func:`clip_polyline` of many polylines, their segments clipped in one pass."""
-    deduped = dedupe_consecutive_many(lines)
     out: list[list[FloatArray]] = [[] for _ in lines]
-    usable = [k for k, p in enumerate(deduped) if len(p) >= 2]
+    if not lines:
+        return out
+    arrays = [np.asarray(p, dtype=np.float64).reshape(-1, 2) for p in lines]
+    flat, counts = dedupe_consecutive_flat(np.concatenate(arrays), np.array([len(p) for p in arrays]))
+    usable_line = counts >= 2
+    usable = np.flatnonzero(usable_line).tolist()
     if not usable:
         return out
-    pts = np.concatenate([deduped[k] for k in usable])
-    sizes = np.array([len(deduped[k]) for k in usable])
+    pts = flat[np.repeat(usable_line, counts)]
+    sizes = counts[usable_line]
     first_point = np.concatenate([[0], np.cumsum(sizes)[:-1]])
     # segment i joins pts[i] and pts[i + 1]; the joins between two lines are not segments
     seg_start = np.ones(len(pts) - 1, dtype=bool)
@@ -93,10 +102,13 @@ def clip_polylines(lines: Sequence[FloatArray], bounds: Box, min_points: int = 2
     is_enter[at_enter] = True
     rows[is_enter] = enter[firsts]
     rows[~is_enter] = leave
-    pieces = dedupe_consecutive_many(np.split(rows, at_enter[1:]))
-    for a, piece in zip(firsts, pieces, strict=True):
+    sizes = np.diff(np.append(at_enter, len(rows)))
+    flat, kept = dedupe_consecutive_flat(rows, sizes)
+    pieces = split_rows(_clamp(flat, bounds), kept)  # clamped row by row: as clamping each piece
+    owners = [usable[k] for k in line_of[shown[firsts]].tolist()]
+    for owner, piece in zip(owners, pieces, strict=True):
         if len(piece) >= min_points:
-            out[usable[line_of[shown[a]]]].append(_clamp(piece, bounds))
+            out[owner].append(piece)
     return out
 
 

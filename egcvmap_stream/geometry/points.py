@@ -38,16 +38,29 @@ def dedupe_consecutive_many(lines: Sequence[FloatArray]) -> list[FloatArray]:
     if not lines:
         return []
     arrays = [np.asarray(p, dtype=np.float64).reshape(-1, 2) for p in lines]
-    sizes = np.fromiter((len(p) for p in arrays), dtype=np.int64, count=len(arrays))
-    pts = np.concatenate(arrays)
+    sizes = np.array([len(p) for p in arrays], dtype=np.int64)
+    pts, kept = dedupe_consecutive_flat(np.concatenate(arrays), sizes)
+    return split_rows(pts, kept)
+
+
+def dedupe_consecutive_flat(
+    pts: FloatArray, sizes: NDArray[np.int64]
+) -> tuple[FloatArray, NDArray[np.int64]]:
+    """:func:`dedupe_consecutive_many` of the open polylines ``pts`` ``(N, 2)`` holds one after
+    another (``sizes`` points each), kept flat: the kept points and each line's count of them."""
     keep = np.ones(len(pts), dtype=bool)
     if len(pts) > 1:
         keep[1:] = np.linalg.norm(pts[1:] - pts[:-1], axis=1) > DUPLICATE_EPS
     ends = np.cumsum(sizes)
     keep[(ends - sizes)[sizes > 0]] = True  # every line keeps its first point
-    line_of = np.repeat(np.arange(len(arrays)), sizes)
-    kept = np.bincount(line_of[keep], minlength=len(arrays))
-    return np.split(pts[keep], np.cumsum(kept)[:-1])
+    line_of = np.repeat(np.arange(len(sizes)), sizes)
+    return pts[keep], np.bincount(line_of[keep], minlength=len(sizes))
+
+
+def split_rows(rows: FloatArray, sizes: NDArray[np.int64]) -> list[FloatArray]:
+    """``rows`` cut into consecutive runs of ``sizes`` rows (views), as ``np.split`` cuts them."""
+    ends = np.cumsum(sizes).tolist()
+    return [rows[a:b] for a, b in zip([0, *ends][:-1], ends, strict=True)]
 
 
 def path_length(points: FloatArray, closed: bool = False) -> float:

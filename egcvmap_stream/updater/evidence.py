@@ -154,8 +154,8 @@ def trip_offsets(
     offsets = [np.zeros(2) for _ in observations]
     if not reference:
         return offsets
-    lines = {cls: SegmentIndex.of(resampled_stack([e for e in reference if e.cls is cls],
-                                                  n, cache), cls.is_closed)
+    every = resampled_stack(reference, n, cache)
+    lines = {cls: SegmentIndex.of(every[[k for k, e in enumerate(reference) if e.cls is cls]], cls.is_closed)
              for cls in {e.cls for e in reference}}
     active = list(range(len(observations)))
     for radius in (config.align_radius_m, config.align_radius_m / 2, config.align_radius_m / 4):
@@ -177,7 +177,7 @@ def trip_offsets(
             bounds = np.cumsum([0] + [len(p) for p in parts])
             for i, a, b in zip(members, bounds[:-1], bounds[1:], strict=True):
                 pulls[i][cls] = vec[a:b][keep[a:b]]
-        still = []
+        still, normals, sums = [], [], []
         for i in active:
             vectors = [pulls[i][cls] for cls in observations[i] if cls in lines]
             v = np.concatenate(vectors) if vectors else np.zeros((0, 2))
@@ -186,9 +186,13 @@ def trip_offsets(
                 continue
             norm = np.hypot(*v.T)
             unit = v / np.where(norm > 0, norm, 1.0)[:, None]
-            normal = unit.T @ unit + 1e-3 * len(v) * np.eye(2)
-            offsets[i] = offsets[i] + np.linalg.solve(normal, v.sum(axis=0))
+            normals.append(unit.T @ unit + 1e-3 * len(v) * np.eye(2))
+            sums.append(v.sum(axis=0))
             still.append(i)
+        if still:  # every trip's step in one solve (each system solved as on its own)
+            steps = np.linalg.solve(np.stack(normals), np.stack(sums)[..., None])[..., 0]
+            for i, step in zip(still, steps, strict=True):
+                offsets[i] = offsets[i] + step
         active = still
     return offsets
 

@@ -24,6 +24,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from egcvmap_stream.domain import FloatArray, MapElement, TileUpdate
+from egcvmap_stream.geometry.points import split_rows
 from egcvmap_stream.tiles import TileFrame
 
 MM_PER_M = 1000
@@ -45,11 +46,11 @@ def quantise_points_m(points_m: NDArray[np.float64]) -> FloatArray:
 
 
 def quantise_score(score: float | None) -> float | None:
-    return None if score is None else float(np.rint(score * SCORE_SCALE)) / SCORE_SCALE
+    return None if score is None else round(score * SCORE_SCALE) / SCORE_SCALE  # round: ties to even, as rint
 
 
 def _score_int(score: float | None) -> int:
-    return -1 if score is None else int(np.rint(score * SCORE_SCALE))
+    return -1 if score is None else round(score * SCORE_SCALE)
 
 
 def _text(value: str) -> bytes:
@@ -74,7 +75,12 @@ def content_hash_mm(elements: Sequence[HashEntry]) -> str:
 
 def content_hash_local(elements_m: Sequence[MapElement]) -> str:
     """Content hash of elements in tile-local metres (each must carry an ``element_id``)."""
-    return content_hash_mm([_entry(e, e.points) for e in elements_m])
+    if not elements_m:
+        return content_hash_mm([])
+    # every element's millimetres in one pass (rounding is point by point)
+    sizes = np.array([len(e.points) for e in elements_m])
+    mm = split_rows(points_mm(np.concatenate([e.points for e in elements_m])), sizes)
+    return content_hash_mm([_entry_mm(e, pts) for e, pts in zip(elements_m, mm, strict=True)])
 
 
 def content_hash_of_update(update: TileUpdate) -> str:
@@ -89,6 +95,10 @@ def content_hash_of_update(update: TileUpdate) -> str:
 
 
 def _entry(element: MapElement, points_m: FloatArray) -> HashEntry:
+    return _entry_mm(element, points_mm(points_m))
+
+
+def _entry_mm(element: MapElement, pts_mm: NDArray[np.int64]) -> HashEntry:
     if element.element_id is None:
         raise ValueError("content hash needs an element_id on every element")
-    return element.element_id, element.cls.value, points_mm(points_m), element.score, element.support
+    return element.element_id, element.cls.value, pts_mm, element.score, element.support

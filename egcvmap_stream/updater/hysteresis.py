@@ -68,6 +68,7 @@ from numpy.typing import NDArray
 from egcvmap_stream.domain import ElementClass, LocalTrip, MapElement, TileExtent
 from egcvmap_stream.errors import InvalidMessage
 from egcvmap_stream.geometry import clip_polygon, clip_polylines, dedupe_consecutive, resample_stack
+from egcvmap_stream.geometry.points import dedupe_consecutive_flat, split_rows
 from egcvmap_stream.updater.evidence import (
     OBSERVED,
     EvidenceConfig,
@@ -176,18 +177,27 @@ def quantise_fused(elements: Sequence[MapElement]) -> list[MapElement]:
     Raises ``InvalidMessage`` (reason ``invalid_fusion``) for anything but finite ``(N, 2)``
     points of a known class with a score in [0, 1] or None.
     """
-    out: list[MapElement] = []
-    for k, e in enumerate(elements):
-        pts = np.asarray(e.points, dtype=np.float64)
+    arrays = [np.asarray(e.points, dtype=np.float64) for e in elements]
+    shaped = [pts.ndim == 2 and pts.shape[1] == 2 for pts in arrays]
+    flat = np.concatenate([pts for pts, ok in zip(arrays, shaped, strict=True) if ok] or [np.zeros((0, 2))])
+    sizes = np.array([len(pts) for pts, ok in zip(arrays, shaped, strict=True) if ok], dtype=np.int64)
+    finite = iter((np.bincount(np.repeat(np.arange(len(sizes)), sizes), ~np.isfinite(flat).all(axis=1),
+                               minlength=len(sizes)) == 0).tolist())  # of the well-shaped, in order
+    for k, (e, pts, ok) in enumerate(zip(elements, arrays, shaped, strict=True)):
         if not isinstance(e.cls, ElementClass):
             raise InvalidMessage(f"elements_m[{k}].cls", "not an element class", reason="invalid_fusion")
-        if pts.ndim != 2 or pts.shape[1] != 2 or not np.isfinite(pts).all():
+        if not ok or not next(finite):
             raise InvalidMessage(f"elements_m[{k}].points", f"not finite (N, 2) points: {pts.shape}",
                                  reason="invalid_fusion")
         if e.score is not None and not 0.0 <= e.score <= 1.0:
             raise InvalidMessage(f"elements_m[{k}].score", f"{e.score!r} not in [0, 1]",
                                  reason="invalid_fusion")
-        q = dedupe_consecutive(quantise_points_m(pts), e.cls.is_closed)
+    # every element's millimetres and consecutive duplicates in one pass (both point by point)
+    mm = quantise_points_m(flat)
+    deduped, kept = dedupe_consecutive_flat(mm, sizes)
+    out: list[MapElement] = []
+    for e, line, raw in zip(elements, split_rows(deduped, kept), split_rows(mm, sizes), strict=True):
+        q = dedupe_consecutive(raw, closed=True) if e.cls.is_closed else line
         if len(q) < e.cls.min_points:
             continue
         out.append(MapElement(e.cls, q, quantise_score(e.score), None, e.support))

@@ -60,32 +60,32 @@ class ResampleCache:
     __slots__ = ("_at", "_held", "_tables", "_segments")
 
     def __init__(self) -> None:
-        self._at: dict[tuple[int, int], int] = {}
+        self._at: dict[int, dict[int, int]] = {}  # n -> element id -> row
         self._held: list[MapElement] = []
         self._tables: dict[int, NDArray[np.float64]] = {}
         self._segments: dict[tuple[int, bool], tuple[int, Segments]] = {}
 
     def rows(self, elements: Sequence[MapElement], n: int) -> NDArray[np.intp]:
         """Each element's row of ``table(n)``, resampling those not seen yet (in one pass)."""
-        keys = [(id(e), n) for e in elements]
-        at = self._at
-        missing = {key: e for key, e in zip(keys, elements, strict=True) if key not in at}
-        if missing:
-            fresh = list(missing.values())
+        at = self._at.setdefault(n, {})
+        ids = list(map(id, elements))
+        by_id = dict(zip(ids, elements, strict=True))
+        if not by_id.keys() <= at.keys():
+            fresh = [e for i, e in by_id.items() if i not in at]
             table = self._tables.get(n)
             start = 0 if table is None else len(table)
             rows = _resample_all(fresh, n)
             self._tables[n] = rows if table is None else np.concatenate([table, rows])
-            at.update(zip(missing, range(start, start + len(fresh)), strict=True))
+            at.update(zip(map(id, fresh), range(start, start + len(fresh)), strict=True))
             self._held.extend(fresh)
-        return np.array([at[key] for key in keys], dtype=np.intp)
+        return np.array(list(map(at.__getitem__, ids)), dtype=np.intp)
 
     def alias(self, element: MapElement, same: MapElement) -> MapElement:
         """``element``, made on the points and class of ``same``, known by ``same``'s rows."""
-        for n in self._tables:
-            row = self._at.get((id(same), n))
+        for at in self._at.values():
+            row = at.get(id(same))
             if row is not None:
-                self._at[(id(element), n)] = row
+                at[id(element)] = row
         self._held.append(element)
         return element
 
@@ -148,11 +148,11 @@ def match_one_to_one(
     """
     pairs: list[tuple[int, int, float]] = []
     classes = sorted({e.cls for e in previous} & {e.cls for e in current}, key=lambda c: c.value)
+    every_prev, every_cur = resampled_stack(previous, n, cache), resampled_stack(current, n, cache)
     for cls in classes:
         idx_prev = [i for i, e in enumerate(previous) if e.cls is cls]
         idx_cur = [j for j, e in enumerate(current) if e.cls is cls]
-        a = resampled_stack([previous[i] for i in idx_prev], n, cache)
-        b = resampled_stack([current[j] for j in idx_cur], n, cache)
+        a, b = every_prev[idx_prev], every_cur[idx_cur]
         # A one-sided mean under the limit needs a point that close, so only pairs whose
         # boxes are that close can pair; the others stay inf (infeasible).
         ia, ib = np.nonzero(boxes_near(bounding_boxes(a), bounding_boxes(b), max_distance_m))

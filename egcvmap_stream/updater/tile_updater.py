@@ -26,8 +26,11 @@ from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field, fields, replace
 from typing import Any
 
+import numpy as np
+
 from egcvmap_stream.domain import LocalTrip, MapElement, TileDiff, TileExtent, TileUpdate, TripBatch, TripKey
 from egcvmap_stream.errors import InvalidMessage, StateError
+from egcvmap_stream.geometry.points import split_rows
 from egcvmap_stream.protocol import IngestStatus, Reason
 from egcvmap_stream.tiles import TileFrame
 from egcvmap_stream.updater.config import part_from_dict
@@ -432,10 +435,12 @@ class TileUpdater:
 
     def _to_update(self, state: PublishedState) -> TileUpdate:
         """WGS84 form of a version (a deterministic function of the local-metre state)."""
-        elements = tuple(
-            MapElement(e.cls, self._frame.to_lonlat(e.points), e.score, e.element_id, e.support)
-            for e in state.elements_m
-        )
+        local = state.elements_m
+        # every element's points converted in one pass (the conversion is point by point)
+        lonlat = split_rows(self._frame.to_lonlat(np.concatenate([e.points for e in local])),
+                            np.array([len(e.points) for e in local])) if local else []
+        elements = tuple(MapElement(e.cls, points, e.score, e.element_id, e.support)
+                         for e, points in zip(local, lonlat, strict=True))
         return TileUpdate(
             tile=self.tile,
             version=state.version,

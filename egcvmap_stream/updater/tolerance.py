@@ -83,12 +83,13 @@ def standard_errors(
 ) -> list[float]:
     """Each fused element's positional standard error ``se`` (module docstring), by class."""
     out = [config.tolerance_cap_m] * len(fused)
+    every = resampled_stack(fused, n, cache)
     for cls in ElementClass:
         idx = [i for i, e in enumerate(fused) if e.cls is cls]
         per_trip = [obs[cls] for obs in observations if cls in obs]
         if not idx or not per_trip:
             continue
-        stack = resampled_stack([fused[i] for i in idx], n, cache)
+        stack = every[idx]
         pieces = np.concatenate(per_trip)
         owner = np.repeat(np.arange(len(per_trip)), [len(p) for p in per_trip])
         # A mean distance under r needs a point within r: only nearby boxes can observe.
