@@ -1,0 +1,195 @@
+"""Rows of points against indexed lines: the compiled kernels against their numpy references
+(bit for bit), and the whole-tile measurements against measuring one element at a time."""
+
+from __future__ import annotations
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
+
+from egcvmap_stream.domain import ElementClass, MapElement
+from egcvmap_stream.geometry.boxes import bounding_boxes, radius_gap
+from egcvmap_stream.geometry.kernels import (
+    masked_median_compiled,
+    masked_median_reference,
+    near_count_compiled,
+    near_count_reference,
+    nearest_rows_compiled,
+    nearest_rows_reference,
+    shift_votes_compiled,
+    shift_votes_reference,
+    warm_up,
+)
+from egcvmap_stream.geometry.points import dedupe_consecutive, dedupe_consecutive_flat, split_rows
+from egcvmap_stream.geometry.segments import (
+    count_near,
+    displaced_points,
+    displaced_rows,
+    indexed_distances,
+    indexed_nearest_vectors,
+    point_to_polyline_mean,
+    point_to_polylines_min,
+    polyline_segments,
+)
+from egcvmap_stream.updater.hashing import quantise_points_m, quantise_score
+from egcvmap_stream.updater.hysteresis import quantise_fused
+from egcvmap_stream.updater.identity import ResampleCache, resampled_stack
+from egcvmap_stream.updater.tolerance import displacement, displacements
+
+coords = st.floats(-50.0, 50.0, allow_nan=False, allow_infinity=False, width=64)
+grid = st.integers(-6, 6).map(float)  # coarse coordinates: exact ties are common
+values = st.one_of(coords, grid)
+
+
+def stacks(count: tuple[int, int], points: tuple[int, int]) -> st.SearchStrategy[np.ndarray]:
+    return st.tuples(st.integers(*count), st.integers(*points)).flatmap(
+        lambda shape: arrays(np.float64, (*shape, 2), elements=values))
+
+
+def _xy(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    return np.ascontiguousarray(points[..., 0]), np.ascontiguousarray(points[..., 1])
+
+
+def _tangents(points: np.ndarray) -> np.ndarray:
+    tangent = np.gradient(points, axis=-2)
+    return tangent / np.maximum(np.hypot(tangent[..., 0], tangent[..., 1]), 1e-12)[..., None]
+
+
+def test_warm_up_compiles_the_row_kernels() -> None:
+    warm_up()
+    for kernel in (nearest_rows_compiled, near_count_compiled, shift_votes_compiled, masked_median_compiled):
+        assert kernel.signatures, kernel
+
+
+@settings(max_examples=150, deadline=None)
+@given(stacks((1, 6), (1, 8)), stacks((1, 5), (2, 7)), st.booleans())
+def test_nearest_rows_kernel_is_its_reference_bit_for_bit(points: np.ndarray, lines: np.ndarray,
+                                                          closed: bool) -> None:
+    line_of = np.array([k * 7 % len(lines) for k in range(len(points))], dtype=np.intp)
+    args = (*_xy(points), *polyline_segments(lines, closed), line_of)
+    np.testing.assert_array_equal(nearest_rows_compiled(*args), nearest_rows_reference(*args), strict=True)
+
+
+@settings(max_examples=150, deadline=None)
+@given(stacks((1, 1), (1, 9)), stacks((1, 5), (2, 7)), st.booleans(), st.floats(0.1, 20.0),
+       st.lists(st.integers(0, 4), max_size=5))
+def test_near_count_kernel_is_its_reference_bit_for_bit(points: np.ndarray, lines: np.ndarray, closed: bool,
+                                                        radius: float, picked: list[int]) -> None:
+    chosen = np.array([k % len(lines) for k in picked], dtype=np.intp)
+    args = (*_xy(points[0]), *polyline_segments(lines, closed), chosen, radius)
+    assert near_count_compiled(*args) == near_count_reference(*args)
+
+
+@settings(max_examples=150, deadline=None)
+@given(stacks((1, 4), (2, 9)), stacks((1, 6), (2, 7)), st.booleans(), st.floats(0.1, 5.0), st.floats(1.0, 4.0),
+       st.data())
+def test_shift_votes_kernel_is_its_reference_bit_for_bit(points: np.ndarray, lines: np.ndarray, closed: bool,
+                                                         near: float, factor: float, data: st.DataObject) -> None:
+    first = np.array([data.draw(st.integers(0, len(lines))) for _ in points], dtype=np.intp)
+    last = np.array([data.draw(st.integers(int(a), len(lines))) for a in first], dtype=np.intp)
+    tangent = _tangents(points)
+    args = (*_xy(points), *_xy(tangent), bounding_boxes(points), first, last, bounding_boxes(lines),
+            radius_gap(near * factor), *polyline_segments(lines, closed), near, near * factor)
+    for got, want in zip(shift_votes_compiled(*args), shift_votes_reference(*args), strict=True):
+        np.testing.assert_array_equal(got, want, strict=True)
+
+
+@settings(max_examples=200, deadline=None)
+@given(stacks((1, 5), (1, 12)), st.data())
+def test_masked_median_kernel_is_numpys_median_bit_for_bit(values: np.ndarray, data: st.DataObject) -> None:
+    mask = np.array(data.draw(st.lists(st.booleans(), min_size=values.size // 2, max_size=values.size // 2)),
+                    dtype=bool).reshape(values.shape[:2])
+    np.testing.assert_array_equal(masked_median_compiled(values, mask), masked_median_reference(values, mask),
+                                  strict=True)
+
+
+def test_masked_median_of_hand_picked_values() -> None:
+    values = np.array([[[3.0, 0.0], [1.0, 5.0], [2.0, 1.0], [9.0, 9.0]]])
+    assert masked_median_compiled(values, np.array([[True, True, True, False]])).tolist() == [[2.0, 1.0]]
+    assert masked_median_compiled(values, np.array([[True, True, False, False]])).tolist() == [[2.0, 2.5]]
+    assert np.isnan(masked_median_compiled(values, np.zeros((1, 4), dtype=bool))).all()
+
+
+@settings(max_examples=100, deadline=None)
+@given(stacks((1, 4), (2, 9)), stacks((1, 6), (2, 7)), st.booleans(), st.floats(0.1, 5.0), st.floats(1.0, 4.0))
+def test_displaced_rows_are_displaced_points_of_each_row(points: np.ndarray, lines: np.ndarray, closed: bool,
+                                                         near: float, factor: float) -> None:
+    """Each row against its own lines, far boxes skipped, is ``displaced_points`` of all of them."""
+    tangent = _tangents(points)
+    first = np.zeros(len(points), dtype=np.intp)
+    last = np.full(len(points), len(lines), dtype=np.intp)
+    got = displaced_rows(points, tangent, first, last, lines, closed, near, near * factor)
+    for g in range(len(points)):
+        want = displaced_points(points[g], tangent[g], lines, closed, near, near * factor)
+        for a, b in zip((x[g] for x in got), want, strict=True):
+            np.testing.assert_array_equal(a, b, strict=True)
+
+
+@settings(max_examples=100, deadline=None)
+@given(stacks((1, 5), (2, 8)), stacks((1, 5), (2, 8)), st.booleans(), st.floats(0.1, 20.0))
+def test_indexed_measurements_are_the_one_by_one_ones(points: np.ndarray, lines: np.ndarray, closed: bool,
+                                                      radius: float) -> None:
+    segments = polyline_segments(lines, closed)
+    line_of = np.array([k % len(lines) for k in range(len(points))], dtype=np.intp)
+    dist = indexed_distances(points, segments, line_of).mean(axis=1)
+    vectors = indexed_nearest_vectors(points, segments, line_of)
+    for k, b in enumerate(line_of.tolist()):
+        assert dist[k] == point_to_polyline_mean(points[k:k + 1], lines[b:b + 1], closed)[0, 0]
+        one = point_to_polylines_min(points[k], lines[b:b + 1], closed)
+        np.testing.assert_array_equal(np.hypot(vectors[k, :, 0], vectors[k, :, 1]), one, strict=True)
+    near = (point_to_polylines_min(points[0], lines, closed) < radius).sum()
+    assert count_near(points[0], segments, np.arange(len(lines)), radius) == near
+
+
+def _element(rng: np.random.Generator, cls: ElementClass) -> MapElement:
+    start = rng.uniform(-40.0, 40.0, 2)
+    if cls.is_closed:
+        corners = np.array([[0.0, 0.0], [4.0, 0.0], [4.0, 3.0], [0.0, 3.0]]) @ np.diag(rng.uniform(0.5, 2.0, 2))
+        return MapElement(cls, start + corners + rng.normal(0.0, 0.05, (4, 2)))
+    steps = np.cumsum(rng.normal([1.0, 0.0], [0.3, 0.4], (int(rng.integers(2, 12)), 2)), axis=0)
+    return MapElement(cls, start + 3.0 * steps)
+
+
+def test_displacements_of_many_pairs_are_each_pairs_displacement() -> None:
+    rng = np.random.default_rng(5)
+    classes = [ElementClass.LANE_DIVIDER, ElementClass.STOP_LINE, ElementClass.CROSSWALK]
+    a = [_element(rng, classes[k % 3]) for k in range(60)]
+    b = [e.with_points(e.points + rng.normal(0.0, 0.4, e.points.shape)) if k % 4 else _element(rng, e.cls)
+         for k, e in enumerate(a)]
+    cache = ResampleCache()
+    got = displacements(a, b, 20, cache)
+    assert got == [displacement(x, y, 20) for x, y in zip(a, b, strict=True)]
+    assert any(g[1] > 0 for g in got) and any(g[1] == 0 for g in got)  # lines and rings both measured
+    # the cache's rows are the elements resampled one by one
+    np.testing.assert_array_equal(cache.stack(a, 20), resampled_stack(a, 20), strict=True)
+    renamed = cache.alias(MapElement(a[3].cls, a[3].points, 0.5, "x"), a[3])
+    assert cache.rows([renamed], 20).tolist() == cache.rows([a[3]], 20).tolist()
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.lists(arrays(np.float64, st.tuples(st.integers(0, 6), st.just(2)), elements=grid), max_size=6))
+def test_flat_deduplication_is_each_lines_deduplication(lines: list[np.ndarray]) -> None:
+    sizes = np.array([len(p) for p in lines], dtype=np.int64)
+    flat = np.concatenate(lines) if lines else np.zeros((0, 2))
+    kept, counts = dedupe_consecutive_flat(flat, sizes)
+    for got, line in zip(split_rows(kept, counts), lines, strict=True):
+        np.testing.assert_array_equal(got, dedupe_consecutive(line), strict=True)
+
+
+def test_quantising_a_fused_map_at_once_is_quantising_each_element() -> None:
+    rng = np.random.default_rng(11)
+    classes = [ElementClass.LANE_DIVIDER, ElementClass.STOP_LINE, ElementClass.CROSSWALK]
+    fused = []
+    for k in range(80):
+        e = _element(rng, classes[k % 3])
+        pts = np.repeat(e.points, rng.integers(1, 3, len(e.points)), axis=0)  # duplicates to drop
+        pts = np.round(pts, int(rng.integers(0, 4))) if k % 5 == 0 else pts  # some collapse to a point
+        fused.append(MapElement(e.cls, pts, float(rng.uniform()) if k % 2 else None, "id", k))
+    want = []
+    for e in fused:
+        q = dedupe_consecutive(quantise_points_m(e.points), e.cls.is_closed)
+        if len(q) >= e.cls.min_points:
+            want.append(MapElement(e.cls, q, quantise_score(e.score), None, e.support))
+    got = quantise_fused(fused)
+    assert len(got) == len(want) and all(a.same_as(b) for a, b in zip(got, want, strict=True))
