@@ -82,10 +82,11 @@ def test_near_count_kernel_is_its_reference_bit_for_bit(points: np.ndarray, line
 
 
 @settings(max_examples=150, deadline=None)
-@given(stacks((1, 4), (2, 9)), stacks((1, 6), (2, 7)), st.booleans(), st.floats(0.1, 5.0), st.floats(1.0, 4.0),
-       st.data())
+@given(stacks((1, 4), (2, 9)), stacks((1, 6), (2, 7)), st.booleans(), st.floats(0.1, 5.0),
+       st.floats(1.0, 4.0), st.data())
 def test_shift_votes_kernel_is_its_reference_bit_for_bit(points: np.ndarray, lines: np.ndarray, closed: bool,
-                                                         near: float, factor: float, data: st.DataObject) -> None:
+                                                         near: float, factor: float,
+                                                         data: st.DataObject) -> None:
     first = np.array([data.draw(st.integers(0, len(lines))) for _ in points], dtype=np.intp)
     last = np.array([data.draw(st.integers(int(a), len(lines))) for a in first], dtype=np.intp)
     tangent = _tangents(points)
@@ -112,7 +113,8 @@ def test_masked_median_of_hand_picked_values() -> None:
 
 
 @settings(max_examples=100, deadline=None)
-@given(stacks((1, 4), (2, 9)), stacks((1, 6), (2, 7)), st.booleans(), st.floats(0.1, 5.0), st.floats(1.0, 4.0))
+@given(stacks((1, 4), (2, 9)), stacks((1, 6), (2, 7)), st.booleans(), st.floats(0.1, 5.0),
+       st.floats(1.0, 4.0))
 def test_displaced_rows_are_displaced_points_of_each_row(points: np.ndarray, lines: np.ndarray, closed: bool,
                                                          near: float, factor: float) -> None:
     """Each row against its own lines, far boxes skipped, is ``displaced_points`` of all of them."""
@@ -145,7 +147,8 @@ def test_indexed_measurements_are_the_one_by_one_ones(points: np.ndarray, lines:
 def _element(rng: np.random.Generator, cls: ElementClass) -> MapElement:
     start = rng.uniform(-40.0, 40.0, 2)
     if cls.is_closed:
-        corners = np.array([[0.0, 0.0], [4.0, 0.0], [4.0, 3.0], [0.0, 3.0]]) @ np.diag(rng.uniform(0.5, 2.0, 2))
+        square = np.array([[0.0, 0.0], [4.0, 0.0], [4.0, 3.0], [0.0, 3.0]])
+        corners = square @ np.diag(rng.uniform(0.5, 2.0, 2))
         return MapElement(cls, start + corners + rng.normal(0.0, 0.05, (4, 2)))
     steps = np.cumsum(rng.normal([1.0, 0.0], [0.3, 0.4], (int(rng.integers(2, 12)), 2)), axis=0)
     return MapElement(cls, start + 3.0 * steps)

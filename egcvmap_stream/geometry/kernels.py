@@ -502,8 +502,9 @@ def shift_votes_reference(px: F64, py: F64, tx: F64, ty: F64, boxes: F64, first:
         lines = first[g] + np.flatnonzero((sep_x <= gap) & (sep_y <= gap))
         if len(lines) == 0:
             continue
-        in_place[g], displaced[g], out[g] = displaced_reference(
-            px[g], py[g], tx[g], ty[g], sx[lines], sy[lines], vx[lines], vy[lines], den[lines], near_m, reach_m)
+        segments = (sx[lines], sy[lines], vx[lines], vy[lines], den[lines])
+        in_place[g], displaced[g], out[g] = displaced_reference(px[g], py[g], tx[g], ty[g], *segments, near_m,
+                                                                reach_m)
     return in_place, displaced, out
 
 

@@ -7,6 +7,7 @@ function that takes ``closed=True`` treats the last point as connected to the fi
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -14,6 +15,8 @@ from numpy.typing import NDArray
 #: Points, lines and stacks of them: float64 arrays whose last axis is (x, y). The same alias
 #: as ``domain.FloatArray``; geometry sits below the domain and imports nothing of the package.
 FloatArray = NDArray[np.float64]
+
+Scalar = TypeVar("Scalar", bound=np.generic)
 
 #: Consecutive points closer than this (metres, or normalised units) count as duplicates.
 DUPLICATE_EPS = 1e-9
@@ -57,7 +60,7 @@ def dedupe_consecutive_flat(
     return pts[keep], np.bincount(line_of[keep], minlength=len(sizes))
 
 
-def split_rows(rows: FloatArray, sizes: NDArray[np.int64]) -> list[FloatArray]:
+def split_rows(rows: NDArray[Scalar], sizes: NDArray[np.int64]) -> list[NDArray[Scalar]]:
     """``rows`` cut into consecutive runs of ``sizes`` rows (views), as ``np.split`` cuts them."""
     ends = np.cumsum(sizes).tolist()
     return [rows[a:b] for a, b in zip([0, *ends][:-1], ends, strict=True)]

@@ -182,15 +182,17 @@ def indexed_nearest_vectors(
     return nearest_rows_compiled(*_xy(points), *segments, np.asarray(line_rows, dtype=np.intp))
 
 
-def count_near(points: NDArray[np.float64], segments: Segments, lines: NDArray[np.intp], radius: float) -> int:
+def count_near(
+    points: NDArray[np.float64], segments: Segments, lines: NDArray[np.intp], radius: float
+) -> int:
     """How many of ``points`` ``(P, 2)`` lie closer than ``radius`` to the nearest of the polylines
     ``lines`` of ``segments``: ``(point_to_polylines_min(points, those) < radius).sum()``, bit for bit."""
     return int(near_count_compiled(*_xy(points), *segments, np.asarray(lines, dtype=np.intp), radius))
 
 
 def displaced_rows(
-    points: NDArray[np.float64], tangents: NDArray[np.float64], first: NDArray[np.intp], last: NDArray[np.intp],
-    polylines: NDArray[np.float64], closed: bool, near_m: float, reach_m: float,
+    points: NDArray[np.float64], tangents: NDArray[np.float64], first: NDArray[np.intp],
+    last: NDArray[np.intp], polylines: NDArray[np.float64], closed: bool, near_m: float, reach_m: float,
 ) -> tuple[NDArray[np.bool_], NDArray[np.bool_], NDArray[np.float64]]:
     """``displaced_points`` of each row of ``points`` ``(G, P, 2)`` against its own polylines
     ``polylines[first[g]:last[g]]``, of those the ones whose box lies within ``reach_m`` of the

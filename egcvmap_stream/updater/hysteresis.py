@@ -393,15 +393,16 @@ def _matched(
     cand, cand_se_m, cand_test = m.candidates[j], m.se_m[j], tests.proposed[j]
     close_prev, close_cur = m.close[i], m.close[len(before.elements) + j]
     if recent_verdict(close_prev, pub) is not Recent.OBSERVED_ALL and \
-            recent_verdict(close_cur, pub) is not Recent.OBSERVED_ALL:
-        if shift is not None and float(np.hypot(*shift)) >= pub.shift_distance_m:
-            points = quantise_points_m(prev.points + shift)
-            shifted = MapElement(prev.cls, points, prev.score, prev.element_id, prev.support)
-            others = [e for k, e in enumerate(before.elements) if k != i]
-            if not explained(shifted, others, pub, n, m.cache):
-                # Seen displaced, not missing: its test goes on where it now is.
-                return Fate(Outcome.SHIFTED, shifted, prev_se_m, before.existence[i])
-    renamed = m.cache.alias(MapElement(cand.cls, cand.points, cand.score, prev.element_id, cand.support), cand)
+            recent_verdict(close_cur, pub) is not Recent.OBSERVED_ALL and \
+            shift is not None and float(np.hypot(*shift)) >= pub.shift_distance_m:
+        points = quantise_points_m(prev.points + shift)
+        shifted = MapElement(prev.cls, points, prev.score, prev.element_id, prev.support)
+        others = [e for k, e in enumerate(before.elements) if k != i]
+        if not explained(shifted, others, pub, n, m.cache):
+            # Seen displaced, not missing: its test goes on where it now is.
+            return Fate(Outcome.SHIFTED, shifted, prev_se_m, before.existence[i])
+    renamed = m.cache.alias(MapElement(cand.cls, cand.points, cand.score, prev.element_id, cand.support),
+                            cand)
     if not prev_tested.published:
         if cand_test.addable and recent_verdict(close_cur, pub) is Recent.OBSERVED_ALL:
             return Fate(Outcome.MODIFIED, renamed, cand_se_m, cand_test)  # gone from there, seen where fused

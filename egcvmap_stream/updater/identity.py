@@ -57,7 +57,7 @@ class ResampleCache:
     reused for another element meanwhile.
     """
 
-    __slots__ = ("_at", "_held", "_tables", "_segments")
+    __slots__ = ("_at", "_held", "_segments", "_tables")
 
     def __init__(self) -> None:
         self._at: dict[int, dict[int, int]] = {}  # n -> element id -> row

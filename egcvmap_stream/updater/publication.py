@@ -21,7 +21,7 @@ from egcvmap_stream.geometry.kernels import masked_median_compiled
 from egcvmap_stream.geometry.segments import count_near, displaced_rows
 from egcvmap_stream.updater.config import require
 from egcvmap_stream.updater.evidence import MISSED, OBSERVED, UNCOVERED, TripEvidence
-from egcvmap_stream.updater.identity import ResampleCache, resampled_stack
+from egcvmap_stream.updater.identity import ResampleCache
 
 
 @dataclass(frozen=True, slots=True)
@@ -163,7 +163,8 @@ def recent_shifts(
         return out
     covered = rows != UNCOVERED
     later = np.cumsum(covered[:, ::-1], axis=1)[:, ::-1]  # covering trips from each one to the newest
-    recent = covered & (later <= config.evidence_trips) & (covered.sum(axis=1) >= config.evidence_trips)[:, None]
+    enough = covered.sum(axis=1) >= config.evidence_trips
+    recent = covered & (later <= config.evidence_trips) & enough[:, None]
     cache = ResampleCache() if cache is None else cache
     shifts: list[list[NDArray[np.float64]]] = [[] for _ in elements]
     for cls in {e.cls for e in elements}:
@@ -185,9 +186,9 @@ def recent_shifts(
 
 
 def _shift_votes(
-    cls: ElementClass, elements: Sequence[MapElement], pair_element: NDArray[np.intp], pair_trip: NDArray[np.intp],
-    trips: Sequence[TripEvidence], offsets: Sequence[NDArray[np.float64]], config: PublicationConfig, n: int,
-    cache: ResampleCache, shifts: list[list[NDArray[np.float64]]],
+    cls: ElementClass, elements: Sequence[MapElement], pair_element: NDArray[np.intp],
+    pair_trip: NDArray[np.intp], trips: Sequence[TripEvidence], offsets: Sequence[NDArray[np.float64]],
+    config: PublicationConfig, n: int, cache: ResampleCache, shifts: list[list[NDArray[np.float64]]],
 ) -> None:
     """Each pair's displacement, when its trip sees the element displaced, appended to ``shifts``."""
     closed = cls.is_closed

@@ -187,8 +187,9 @@ def displacements(
                 out[k] = (offset, 0.0, 0.0)
             continue
         ends = [0, n - 1]
-        grown = np.hypot(*np.moveaxis(indexed_nearest_vectors(table[rows_b][:, ends], segments, rows_a), 2, 0))
-        shrunk = np.hypot(*np.moveaxis(indexed_nearest_vectors(table[rows_a][:, ends], segments, rows_b), 2, 0))
+        to_a = indexed_nearest_vectors(table[rows_b][:, ends], segments, rows_a)  # b's ends to a
+        to_b = indexed_nearest_vectors(table[rows_a][:, ends], segments, rows_b)
+        grown, shrunk = np.hypot(to_a[..., 0], to_a[..., 1]), np.hypot(to_b[..., 0], to_b[..., 1])
         for k, ab, ba, g, s in zip(pairs, a_to_b.tolist(), b_to_a.tolist(), grown.max(axis=1).tolist(),
                                    shrunk.max(axis=1).tolist(), strict=True):
             out[k] = (min(ab, ba), g, s)
