@@ -38,11 +38,12 @@ import contextlib
 import json
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 import numpy as np
 from bench_map_change import GONE, SHOWN, matched_share, observes
+from numpy.typing import NDArray
 from smoke import add_smoke_flag, parse_args
 
 from egcvmap_stream.domain import LocalTrip, MapElement, TripBatch
@@ -51,6 +52,9 @@ from egcvmap_stream.fusion.base import Fuser
 from egcvmap_stream.sim import ChangeConfig, SimConfig, SimScene, simulate_scene
 from egcvmap_stream.tiles import TileFrame, tile_of
 from egcvmap_stream.updater import Publication, UpdaterConfig, hysteresis
+from egcvmap_stream.updater.evidence import TripEvidence
+from egcvmap_stream.updater.identity import ResampleCache
+from egcvmap_stream.updater.publication import PublicationConfig
 
 #: A tile whose side is close to the simulator's 60 m extent.
 TILE = tile_of(-122.42, 37.77)
@@ -175,14 +179,20 @@ def plain_evidence() -> Iterator[None]:
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
     import evidence_reference
 
-    saved = hysteresis.trip_offsets, hysteresis.evidence_matrices, hysteresis.recent_shift
+    def recent_shifts(elements: Sequence[MapElement], rows: NDArray[np.int8], trips: Sequence[TripEvidence],
+                      offsets: Sequence[NDArray[np.float64]], config: PublicationConfig, n: int,
+                      cache: ResampleCache | None = None) -> list[NDArray[np.float64] | None]:
+        return [evidence_reference.recent_shift(e, row, trips, offsets, config, n)
+                for e, row in zip(elements, rows, strict=True)]
+
+    saved = hysteresis.trip_offsets, hysteresis.evidence_matrices, hysteresis.recent_shifts
     hysteresis.trip_offsets = evidence_reference.trip_offsets
     hysteresis.evidence_matrices = evidence_reference.evidence_matrices
-    hysteresis.recent_shift = evidence_reference.recent_shift
+    hysteresis.recent_shifts = recent_shifts
     try:
         yield
     finally:
-        hysteresis.trip_offsets, hysteresis.evidence_matrices, hysteresis.recent_shift = saved
+        hysteresis.trip_offsets, hysteresis.evidence_matrices, hysteresis.recent_shifts = saved
 
 
 def publication_key(pub: Publication | None) -> object:
