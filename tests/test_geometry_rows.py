@@ -9,8 +9,10 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 from egcvmap_stream.domain import ElementClass, MapElement
-from egcvmap_stream.geometry.boxes import bounding_boxes, radius_gap
+from egcvmap_stream.geometry.boxes import bounding_boxes, box_pairs, boxes_within, radius_gap
 from egcvmap_stream.geometry.kernels import (
+    box_pairs_compiled,
+    box_pairs_reference,
     masked_median_compiled,
     masked_median_reference,
     near_count_compiled,
@@ -58,7 +60,8 @@ def _tangents(points: np.ndarray) -> np.ndarray:
 
 def test_warm_up_compiles_the_row_kernels() -> None:
     warm_up()
-    for kernel in (nearest_rows_compiled, near_count_compiled, shift_votes_compiled, masked_median_compiled):
+    for kernel in (nearest_rows_compiled, near_count_compiled, shift_votes_compiled, masked_median_compiled,
+                   box_pairs_compiled):
         assert kernel.signatures, kernel
 
 
@@ -196,3 +199,18 @@ def test_quantising_a_fused_map_at_once_is_quantising_each_element() -> None:
             want.append(MapElement(e.cls, q, quantise_score(e.score), None, e.support))
     got = quantise_fused(fused)
     assert len(got) == len(want) and all(a.same_as(b) for a, b in zip(got, want, strict=True))
+
+
+@settings(max_examples=150, deadline=None)
+@given(stacks((0, 6), (1, 4)), stacks((0, 8), (1, 4)), st.floats(0.0, 3.0), st.data())
+def test_box_pairs_kernel_is_its_reference_and_the_box_filter(a: np.ndarray, b: np.ndarray, gap: float,
+                                                              data: st.DataObject) -> None:
+    boxes, others = bounding_boxes(a), bounding_boxes(b)
+    first = np.array([data.draw(st.integers(0, len(b))) for _ in a], dtype=np.intp)
+    last = np.array([data.draw(st.integers(int(f), len(b))) for f in first], dtype=np.intp)
+    for got, want in zip(box_pairs_compiled(boxes, first, last, others, gap),
+                         box_pairs_reference(boxes, first, last, others, gap), strict=True):
+        np.testing.assert_array_equal(got, want, strict=True)
+    rows, cols = box_pairs(boxes, others, gap)  # every pair: the (A, B) filter's pairs
+    want_rows, want_cols = np.nonzero(boxes_within(boxes, others, gap))
+    assert rows.tolist() == want_rows.tolist() and cols.tolist() == want_cols.tolist()

@@ -5,6 +5,8 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
+from egcvmap_stream.geometry.kernels import box_pairs_compiled
+
 Box = tuple[float, float, float, float]  # (xmin, ymin, xmax, ymax)
 
 
@@ -43,3 +45,17 @@ def points_near_boxes(
     gap = radius_gap(radius)
     return ((x >= boxes[..., 0] - gap) & (x <= boxes[..., 2] + gap)
             & (y >= boxes[..., 1] - gap) & (y <= boxes[..., 3] + gap))
+
+
+def box_pairs(
+    boxes: NDArray[np.float64], others: NDArray[np.float64], gap: float,
+    first: NDArray[np.intp] | None = None, last: NDArray[np.intp] | None = None,
+) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+    """``np.nonzero(boxes_within(boxes, others, gap))``, of box ``a`` only the ``others`` from
+    ``first[a]`` to ``last[a] - 1`` (all of them when not given): compiled, without the ``(A, B)``
+    temporaries (``kernels.box_pairs_compiled``, beside its numpy reference)."""
+    if first is None or last is None:
+        first = np.zeros(len(boxes), dtype=np.intp)
+        last = np.full(len(boxes), len(others), dtype=np.intp)
+    c = np.ascontiguousarray
+    return box_pairs_compiled(c(boxes), c(first, dtype=np.intp), c(last, dtype=np.intp), c(others), gap)

@@ -547,3 +547,36 @@ def _warm_up_row_kernels() -> None:
     shift_votes_compiled(one, one, one, one, np.zeros((1, 4)), index, index + 1, np.zeros((1, 4)), 1.0,
                          one, one, one, one, np.ones((1, 1)), 1.0, 2.0)
     masked_median_compiled(np.zeros((1, 1, 2)), np.ones((1, 1), dtype=np.bool_))
+    box_pairs_compiled(np.zeros((1, 4)), index, index + 1, np.zeros((1, 4)), 1.0)
+
+
+@numba.njit(cache=True, nogil=True)
+def box_pairs_compiled(boxes: F64, first: NDArray[np.intp], last: NDArray[np.intp], others: F64,
+                       gap: float) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+    """The pairs ``(a, b)``, ``b`` in ``first[a] .. last[a] - 1``, of boxes ``[xmin, ymin, xmax, ymax]``
+    whose separation is at most ``gap`` on both axes (``boxes_within``), by ``a`` then ``b``."""
+    count = 0
+    for twice in range(2):
+        if twice:
+            rows, cols = np.empty(count, dtype=np.intp), np.empty(count, dtype=np.intp)
+            count = 0
+        for a in range(boxes.shape[0]):
+            for b in range(first[a], last[a]):
+                sep_x = max(boxes[a, 0] - others[b, 2], others[b, 0] - boxes[a, 2])
+                sep_y = max(boxes[a, 1] - others[b, 3], others[b, 1] - boxes[a, 3])
+                if sep_x <= gap and sep_y <= gap:
+                    if twice:
+                        rows[count], cols[count] = a, b
+                    count += 1
+    return rows, cols
+
+
+def box_pairs_reference(boxes: F64, first: NDArray[np.intp], last: NDArray[np.intp], others: F64,
+                        gap: float) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+    """:func:`box_pairs_compiled` in numpy."""
+    b = np.arange(len(others))
+    in_range = (b[None, :] >= first[:, None]) & (b[None, :] < last[:, None])
+    sep_x = np.maximum(boxes[:, None, 0] - others[None, :, 2], others[None, :, 0] - boxes[:, None, 2])
+    sep_y = np.maximum(boxes[:, None, 1] - others[None, :, 3], others[None, :, 1] - boxes[:, None, 3])
+    rows, cols = np.nonzero(in_range & (sep_x <= gap) & (sep_y <= gap))
+    return rows.astype(np.intp), cols.astype(np.intp)

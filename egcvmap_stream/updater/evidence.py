@@ -36,7 +36,7 @@ from numpy.typing import NDArray
 
 from egcvmap_stream.coverage import Coverage
 from egcvmap_stream.domain import ElementClass, LocalTrip, MapElement, TileExtent
-from egcvmap_stream.geometry.boxes import boxes_near
+from egcvmap_stream.geometry.boxes import box_pairs, radius_gap
 from egcvmap_stream.geometry.segments import SegmentIndex
 from egcvmap_stream.updater.config import require
 from egcvmap_stream.updater.identity import ResampleCache, resampled_stack
@@ -249,11 +249,14 @@ def evidence_matrices(
         if len(tt) == 0:
             continue
         pieces = [trips[t].observations[cls] for t in have]
-        owner = np.repeat(np.array(have), [len(p) for p in pieces])
+        sizes = np.zeros(len(trips), dtype=np.intp)
+        sizes[have] = [len(p) for p in pieces]
+        starts = np.cumsum(sizes) - sizes  # trip t's pieces, in the order of the trips
         seg = SegmentIndex.of(np.concatenate(pieces), cls.is_closed)
         sub = pts[tt, ee]  # (G, n, 2)
         boxes = np.concatenate([sub.min(axis=1), sub.max(axis=1)], axis=1)
-        group, piece = np.nonzero(boxes_near(boxes, seg.boxes, reach) & (owner[None, :] == tt[:, None]))
+        # each pair against its own trip's pieces only
+        group, piece = box_pairs(boxes, seg.boxes, radius_gap(reach), starts[tt], starts[tt] + sizes[tt])
         m = sub.shape[1]
         x, y = sub[..., 0].ravel(), sub[..., 1].ravel()
         point = (group[:, None] * m + np.arange(m)[None, :]).ravel()  # each point of each pair

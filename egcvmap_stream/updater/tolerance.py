@@ -37,7 +37,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from egcvmap_stream.domain import ElementClass, MapElement
-from egcvmap_stream.geometry import bounding_boxes, boxes_within
+from egcvmap_stream.geometry import bounding_boxes
+from egcvmap_stream.geometry.boxes import box_pairs
 from egcvmap_stream.geometry.segments import indexed_distances, indexed_nearest_vectors, indexed_polyline_mean
 from egcvmap_stream.updater.config import require
 from egcvmap_stream.updater.evidence import Observations
@@ -93,8 +94,8 @@ def standard_errors(
         pieces = np.concatenate(per_trip)
         owner = np.repeat(np.arange(len(per_trip)), [len(p) for p in per_trip])
         # A mean distance under r needs a point within r: only nearby boxes can observe.
-        near = boxes_within(bounding_boxes(pieces), bounding_boxes(stack), config.measure_distance_m)
-        cols, rows = np.nonzero(near.T)  # every (element, piece) pair measured in one pass
+        # every (element, piece) pair measured in one pass
+        cols, rows = box_pairs(bounding_boxes(stack), bounding_boxes(pieces), config.measure_distance_m)
         dist = indexed_polyline_mean(pieces, stack, cls.is_closed, rows, cols)
         nearest = np.full((len(idx), len(per_trip)), np.inf)
         np.minimum.at(nearest, (cols, owner[rows]), dist)  # each trip's nearest piece
