@@ -555,20 +555,19 @@ def box_pairs_compiled(boxes: F64, first: NDArray[np.intp], last: NDArray[np.int
                        gap: float) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
     """The pairs ``(a, b)``, ``b`` in ``first[a] .. last[a] - 1``, of boxes ``[xmin, ymin, xmax, ymax]``
     whose separation is at most ``gap`` on both axes (``boxes_within``), by ``a`` then ``b``."""
+    room = 0
+    for a in range(boxes.shape[0]):
+        room += max(last[a] - first[a], 0)
+    rows, cols = np.empty(room, dtype=np.intp), np.empty(room, dtype=np.intp)
     count = 0
-    for twice in range(2):
-        if twice:
-            rows, cols = np.empty(count, dtype=np.intp), np.empty(count, dtype=np.intp)
-            count = 0
-        for a in range(boxes.shape[0]):
-            for b in range(first[a], last[a]):
-                sep_x = max(boxes[a, 0] - others[b, 2], others[b, 0] - boxes[a, 2])
-                sep_y = max(boxes[a, 1] - others[b, 3], others[b, 1] - boxes[a, 3])
-                if sep_x <= gap and sep_y <= gap:
-                    if twice:
-                        rows[count], cols[count] = a, b
-                    count += 1
-    return rows, cols
+    for a in range(boxes.shape[0]):
+        for b in range(first[a], last[a]):
+            sep_x = max(boxes[a, 0] - others[b, 2], others[b, 0] - boxes[a, 2])
+            sep_y = max(boxes[a, 1] - others[b, 3], others[b, 1] - boxes[a, 3])
+            if sep_x <= gap and sep_y <= gap:
+                rows[count], cols[count] = a, b
+                count += 1
+    return rows[:count].copy(), cols[:count].copy()
 
 
 def box_pairs_reference(boxes: F64, first: NDArray[np.intp], last: NDArray[np.intp], others: F64,

@@ -168,9 +168,10 @@ def trip_offsets(
             pts = np.concatenate(parts)
             # A point's nearest segment closer than the radius lies on a line (and in a unit)
             # whose box is that close: the index measures only those; points without pull nothing.
+            # The pairs are pruned first by a looser box test than the index's own, so none it
+            # would measure is left out.
             x, y = pts[:, 0], pts[:, 1]
-            point = np.repeat(np.arange(len(x)), len(seg.boxes))
-            line = np.tile(np.arange(len(seg.boxes)), len(x))
+            point, line = box_pairs(np.stack([x, y, x, y], axis=1), seg.boxes, 2.0 * radius_gap(radius))
             ox, oy, found = seg.nearest(x, y, point, line, radius)
             vec = np.stack([ox, oy], axis=1)
             keep = found & (np.hypot(*vec.T) < radius)
