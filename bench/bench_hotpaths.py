@@ -7,10 +7,10 @@ simulated single-tile scenes trip by trip through a ``TileUpdater`` (default con
 10-trip window) fused by the classical fuser. Once the window is full, every fusion's thread
 CPU time is taken for ``ClassicalFuser.fuse`` and for ``on_fused``; then one more streaming
 pass runs under ``cProfile`` to count the function calls of fuse and ``on_fused`` per fusion
-with the window full (all calls, and those of
-Python functions). The two subprocesses run alternately ``--rounds`` times (medians over all
-rounds). Prints per checkout the medians and call counts, the ratios base / current, and
-whether both published the same versions (content hashes, diffs) fusion by fusion.
+with the window full (all calls, and those of Python functions; and those of ``on_fused``
+alone). The two subprocesses run alternately ``--rounds`` times (medians over all rounds).
+Prints per checkout the medians and call counts, the ratios base / current, and whether
+both published the same versions (content hashes, diffs) fusion by fusion.
 
     .venv/bin/python bench/bench_hotpaths.py --base /tmp/base [--scenes 4] [--trips 24]
         [--seed 1000000] [--rounds 2]
@@ -64,7 +64,7 @@ def measure(scenes: int, trips: int, seed: int) -> dict[str, Any]:
         for w in worlds
     ]
 
-    def stream(timed: bool, profile: cProfile.Profile | None = None
+    def stream(timed: bool, profiles: tuple[cProfile.Profile, cProfile.Profile] | None = None
                ) -> tuple[list[float], list[float], list[Any], int]:
         fuse_ms: list[float] = []
         fused_ms: list[float] = []
@@ -79,16 +79,19 @@ def measure(scenes: int, trips: int, seed: int) -> dict[str, Any]:
                 request = updater.poll(deadline)
                 if request is None:
                     continue
-                profiled = profile is not None and i >= full
-                if profiled:
-                    profile.enable()
+                fuse_profile, fused_profile = (None, None) if profiles is None or i < full else profiles
+                if fuse_profile is not None:
+                    fuse_profile.enable()
                 t0 = time.thread_time()
                 fused = fuser.fuse(request.trips, request.extent)
                 t1 = time.thread_time()
+                if fuse_profile is not None and fused_profile is not None:
+                    fuse_profile.disable()
+                    fused_profile.enable()
                 pub = updater.on_fused(request, fused, deadline, fuser.name, fuser.model_id)
                 t2 = time.thread_time()
-                if profiled:
-                    profile.disable()
+                if fused_profile is not None:
+                    fused_profile.disable()
                 keys.append(None if pub is None else [
                     pub.update.version, pub.update.content_hash, list(pub.update.trip_ids),
                     len(pub.diff.added), len(pub.diff.removed), len(pub.diff.modified)])
@@ -100,14 +103,20 @@ def measure(scenes: int, trips: int, seed: int) -> dict[str, Any]:
 
     stream(False)  # warm: imports, caches, compiled kernels
     fuse_ms, fused_ms, keys, _ = stream(True)
-    profile = cProfile.Profile()
-    _, _, _, counted = stream(False, profile)
-    stats = pstats.Stats(profile)
-    calls = sum(v[1] for v in stats.stats.values())  # type: ignore[attr-defined]
-    python_calls = sum(v[1] for k, v in stats.stats.items() if k[0] != "~")  # type: ignore[attr-defined]
+    profiles = cProfile.Profile(), cProfile.Profile()
+    _, _, _, counted = stream(False, profiles)
+    calls, python_calls = zip(*(_calls(p) for p in profiles), strict=True)
     return {"fuse_ms": fuse_ms, "on_fused_ms": fused_ms, "keys": keys, "fusions": len(keys),
-            "full_fusions": counted, "calls": calls / counted, "python_calls": python_calls / counted,
+            "full_fusions": counted, "calls": sum(calls) / counted,
+            "python_calls": sum(python_calls) / counted,
+            "on_fused_calls": calls[1] / counted, "on_fused_python_calls": python_calls[1] / counted,
             "warm_up": with_warm_up}
+
+
+def _calls(profile: cProfile.Profile) -> tuple[int, int]:
+    """All calls a profile saw, and those of Python functions."""
+    stats = pstats.Stats(profile).stats  # type: ignore[attr-defined]
+    return sum(v[1] for v in stats.values()), sum(v[1] for k, v in stats.items() if k[0] != "~")
 
 
 def _warm_up() -> bool:
@@ -168,6 +177,8 @@ def main() -> None:
         print(f"{name:>8} ({where}): classical fuse {fuse:6.2f} ms, on_fused {fused:6.2f} ms "
               f"(p99 {p99:6.2f}), calls per fusion {rs[0]['calls']:8.0f} "
               f"({rs[0]['python_calls']:7.0f} Python){', kernels warmed first' if rs[0]['warm_up'] else ''}")
+        print(f"{'':>10}of which on_fused {rs[0]['on_fused_calls']:8.0f} "
+              f"({rs[0]['on_fused_python_calls']:7.0f} Python)")
     b, c = medians["base"], medians["current"]
     both = (b["fuse"] + b["on_fused"]) / (c["fuse"] + c["on_fused"])
     print(f"   ratio base/current: classical fuse {b['fuse'] / c['fuse']:.2f}x, on_fused "
