@@ -36,7 +36,7 @@ from numpy.typing import NDArray
 
 from egcvmap_stream.coverage import Coverage
 from egcvmap_stream.domain import ElementClass, LocalTrip, MapElement, TileExtent
-from egcvmap_stream.geometry.boxes import boxes_near
+from egcvmap_stream.geometry.boxes import box_pairs, radius_gap
 from egcvmap_stream.geometry.segments import SegmentIndex
 from egcvmap_stream.updater.config import require
 from egcvmap_stream.updater.identity import ResampleCache, resampled_stack
@@ -154,8 +154,8 @@ def trip_offsets(
     offsets = [np.zeros(2) for _ in observations]
     if not reference:
         return offsets
-    lines = {cls: SegmentIndex.of(resampled_stack([e for e in reference if e.cls is cls],
-                                                  n, cache), cls.is_closed)
+    every = resampled_stack(reference, n, cache)
+    lines = {cls: SegmentIndex.of(every[[k for k, e in enumerate(reference) if e.cls is cls]], cls.is_closed)
              for cls in {e.cls for e in reference}}
     active = list(range(len(observations)))
     for radius in (config.align_radius_m, config.align_radius_m / 2, config.align_radius_m / 4):
@@ -168,16 +168,17 @@ def trip_offsets(
             pts = np.concatenate(parts)
             # A point's nearest segment closer than the radius lies on a line (and in a unit)
             # whose box is that close: the index measures only those; points without pull nothing.
+            # The pairs are pruned first by a looser box test than the index's own, so none it
+            # would measure is left out.
             x, y = pts[:, 0], pts[:, 1]
-            point = np.repeat(np.arange(len(x)), len(seg.boxes))
-            line = np.tile(np.arange(len(seg.boxes)), len(x))
+            point, line = box_pairs(np.stack([x, y, x, y], axis=1), seg.boxes, 2.0 * radius_gap(radius))
             ox, oy, found = seg.nearest(x, y, point, line, radius)
             vec = np.stack([ox, oy], axis=1)
             keep = found & (np.hypot(*vec.T) < radius)
             bounds = np.cumsum([0] + [len(p) for p in parts])
             for i, a, b in zip(members, bounds[:-1], bounds[1:], strict=True):
                 pulls[i][cls] = vec[a:b][keep[a:b]]
-        still = []
+        still, normals, sums = [], [], []
         for i in active:
             vectors = [pulls[i][cls] for cls in observations[i] if cls in lines]
             v = np.concatenate(vectors) if vectors else np.zeros((0, 2))
@@ -186,9 +187,13 @@ def trip_offsets(
                 continue
             norm = np.hypot(*v.T)
             unit = v / np.where(norm > 0, norm, 1.0)[:, None]
-            normal = unit.T @ unit + 1e-3 * len(v) * np.eye(2)
-            offsets[i] = offsets[i] + np.linalg.solve(normal, v.sum(axis=0))
+            normals.append(unit.T @ unit + 1e-3 * len(v) * np.eye(2))
+            sums.append(v.sum(axis=0))
             still.append(i)
+        if still:  # every trip's step in one solve (each system solved as on its own)
+            steps = np.linalg.solve(np.stack(normals), np.stack(sums)[..., None])[..., 0]
+            for i, step in zip(still, steps, strict=True):
+                offsets[i] = offsets[i] + step
         active = still
     return offsets
 
@@ -245,11 +250,14 @@ def evidence_matrices(
         if len(tt) == 0:
             continue
         pieces = [trips[t].observations[cls] for t in have]
-        owner = np.repeat(np.array(have), [len(p) for p in pieces])
+        sizes = np.zeros(len(trips), dtype=np.intp)
+        sizes[have] = [len(p) for p in pieces]
+        starts = np.cumsum(sizes) - sizes  # trip t's pieces, in the order of the trips
         seg = SegmentIndex.of(np.concatenate(pieces), cls.is_closed)
         sub = pts[tt, ee]  # (G, n, 2)
         boxes = np.concatenate([sub.min(axis=1), sub.max(axis=1)], axis=1)
-        group, piece = np.nonzero(boxes_near(boxes, seg.boxes, reach) & (owner[None, :] == tt[:, None]))
+        # each pair against its own trip's pieces only
+        group, piece = box_pairs(boxes, seg.boxes, radius_gap(reach), starts[tt], starts[tt] + sizes[tt])
         m = sub.shape[1]
         x, y = sub[..., 0].ravel(), sub[..., 1].ravel()
         point = (group[:, None] * m + np.arange(m)[None, :]).ravel()  # each point of each pair

@@ -68,6 +68,7 @@ from numpy.typing import NDArray
 from egcvmap_stream.domain import ElementClass, LocalTrip, MapElement, TileExtent
 from egcvmap_stream.errors import InvalidMessage
 from egcvmap_stream.geometry import clip_polygon, clip_polylines, dedupe_consecutive, resample_stack
+from egcvmap_stream.geometry.points import dedupe_consecutive_flat, split_rows
 from egcvmap_stream.updater.evidence import (
     OBSERVED,
     EvidenceConfig,
@@ -85,10 +86,10 @@ from egcvmap_stream.updater.publication import (
     Recent,
     explained,
     observed_recently,
-    recent_shift,
+    recent_shifts,
     recent_verdict,
 )
-from egcvmap_stream.updater.tolerance import ToleranceConfig, moved, standard_errors
+from egcvmap_stream.updater.tolerance import ToleranceConfig, displacements, moved, standard_errors
 
 
 class Rules(Protocol):
@@ -176,18 +177,27 @@ def quantise_fused(elements: Sequence[MapElement]) -> list[MapElement]:
     Raises ``InvalidMessage`` (reason ``invalid_fusion``) for anything but finite ``(N, 2)``
     points of a known class with a score in [0, 1] or None.
     """
-    out: list[MapElement] = []
-    for k, e in enumerate(elements):
-        pts = np.asarray(e.points, dtype=np.float64)
+    arrays = [np.asarray(e.points, dtype=np.float64) for e in elements]
+    shaped = [pts.ndim == 2 and pts.shape[1] == 2 for pts in arrays]
+    flat = np.concatenate([pts for pts, ok in zip(arrays, shaped, strict=True) if ok] or [np.zeros((0, 2))])
+    sizes = np.array([len(pts) for pts, ok in zip(arrays, shaped, strict=True) if ok], dtype=np.int64)
+    finite = iter((np.bincount(np.repeat(np.arange(len(sizes)), sizes), ~np.isfinite(flat).all(axis=1),
+                               minlength=len(sizes)) == 0).tolist())  # of the well-shaped, in order
+    for k, (e, pts, ok) in enumerate(zip(elements, arrays, shaped, strict=True)):
         if not isinstance(e.cls, ElementClass):
             raise InvalidMessage(f"elements_m[{k}].cls", "not an element class", reason="invalid_fusion")
-        if pts.ndim != 2 or pts.shape[1] != 2 or not np.isfinite(pts).all():
+        if not ok or not next(finite):
             raise InvalidMessage(f"elements_m[{k}].points", f"not finite (N, 2) points: {pts.shape}",
                                  reason="invalid_fusion")
         if e.score is not None and not 0.0 <= e.score <= 1.0:
             raise InvalidMessage(f"elements_m[{k}].score", f"{e.score!r} not in [0, 1]",
                                  reason="invalid_fusion")
-        q = dedupe_consecutive(quantise_points_m(pts), e.cls.is_closed)
+    # every element's millimetres and consecutive duplicates in one pass (both point by point)
+    mm = quantise_points_m(flat)
+    deduped, kept = dedupe_consecutive_flat(mm, sizes)
+    out: list[MapElement] = []
+    for e, line, raw in zip(elements, split_rows(deduped, kept), split_rows(mm, sizes), strict=True):
+        q = dedupe_consecutive(raw, closed=True) if e.cls.is_closed else line
         if len(q) < e.cls.min_points:
             continue
         out.append(MapElement(e.cls, q, quantise_score(e.score), None, e.support))
@@ -224,35 +234,39 @@ def reconcile(
     tested, proposed = tests.tested, tests.proposed
     n = rules.identity.resample_points
     fates: list[Fate] = []
+    kept: list[MapElement] = []  # the elements published so far, in the order decided
 
-    def kept() -> list[MapElement]:
-        return [f.element for f in fates if f.outcome in PUBLISHED and f.element is not None]
+    def decide(fate: Fate) -> None:
+        fates.append(fate)
+        if fate.outcome in PUBLISHED and fate.element is not None:
+            kept.append(fate.element)
 
+    shifts, moves = _measure_matched(before, m, trips, rules)
     for i in range(len(previous)):  # 4a-4c, in previous order
         j = m.matched_prev.get(i)
         if j is not None:
-            fates.append(_matched(i, j, before, m, tests, trips, rules))
+            decide(_matched(i, j, before, m, tests, rules, shifts[i], moves[i]))
     for i, prev in enumerate(previous):  # 4d, in order, each against what was kept before it
         if i in m.matched_prev:
             continue
         if not tested[i].published:
-            fates.append(Fate(Outcome.REMOVED))  # nothing fused there: nothing to remember it against
-        elif explained(prev, kept(), rules.publication, n, m.cache):
-            fates.append(Fate(Outcome.MERGED))
+            decide(Fate(Outcome.REMOVED))  # nothing fused there: nothing to remember it against
+        elif explained(prev, kept, rules.publication, n, m.cache):
+            decide(Fate(Outcome.MERGED))
         else:
-            fates.append(Fate(Outcome.UNCHANGED, prev, previous_se_m[i], tested[i]))
+            decide(Fate(Outcome.UNCHANGED, prev, previous_se_m[i], tested[i]))
     added = 0
     for j, cand in enumerate(m.candidates):  # 4e, in fused order
         if j in m.matched_cur:
             continue
-        if explained(cand, kept(), rules.publication, n, m.cache):
-            fates.append(Fate(Outcome.FRAGMENT))  # a piece of an element in the map (a longer cut)
+        if explained(cand, kept, rules.publication, n, m.cache):
+            decide(Fate(Outcome.FRAGMENT))  # a piece of an element in the map (a longer cut)
         elif not proposed[j].addable:
-            fates.append(Fate(Outcome.HELD, cand, m.se_m[j], proposed[j]))
+            decide(Fate(Outcome.HELD, cand, m.se_m[j], proposed[j]))
         else:
-            born = MapElement(cand.cls, cand.points, cand.score, new_element_id(tile, version, added),
-                              cand.support)
-            fates.append(Fate(Outcome.ADDED, born, m.se_m[j], proposed[j]))
+            born = m.cache.alias(MapElement(cand.cls, cand.points, cand.score,
+                                            new_element_id(tile, version, added), cand.support), cand)
+            decide(Fate(Outcome.ADDED, born, m.se_m[j], proposed[j]))
             added += 1
     return _assemble(fates, previous)
 
@@ -305,6 +319,7 @@ def _measure(
     candidates = list(fused)
     cache = ResampleCache()
     n, match_m = rules.identity.resample_points, rules.identity.match_distance_m
+    cache.rows([*previous, *candidates, *(e for e, _ in held)], n)  # every element resampled in one pass
     pairs = match_one_to_one(previous, candidates, match_m, n, cache)
     matched_prev = {i: j for i, j, _ in pairs}
     matched_cur = frozenset(j for _, j, _ in pairs)
@@ -332,53 +347,68 @@ def _existence_tests(
 ) -> _Tests:
     k = len(before.elements)
     r0 = k + len(m.candidates)
-    new = np.asarray(fresh, dtype=bool)
-    every = np.ones(len(new), dtype=bool)
+    # every row's flags and weights as lists once, each test reading its trips from them
+    observed, weights = (m.observed == OBSERVED).tolist(), m.weights.tolist()
+    fresh_trips = [t for t, is_new in enumerate(fresh) if is_new]
+    newest_first = list(range(len(fresh)))[::-1]
 
-    def test(row: int, state: Existence, taken: NDArray[np.bool_], newest_first: bool = False) -> Existence:
-        seen = (m.observed[row, taken] == OBSERVED).tolist()
-        weight = m.weights[row, taken].tolist()
-        if newest_first:
-            seen, weight = seen[::-1], weight[::-1]
-        return advance(state, m.classes[row], seen, weight, rules.existence)
+    def test(row: int, state: Existence, taken: list[int]) -> Existence:
+        seen, weight = observed[row], weights[row]
+        return advance(state, m.classes[row], [seen[t] for t in taken], [weight[t] for t in taken],
+                       rules.existence)
 
-    tested = [test(i, before.existence[i], new) for i in range(k)]
+    tested = [test(i, before.existence[i], fresh_trips) for i in range(k)]
     # A new candidate reads the window newest first: what the latest trips see decides first,
     # so a marking painted since the oldest trips is not held back by their misses.
-    proposed = [test(k + j, Existence(), every, newest_first=True) for j in range(len(m.candidates))]
+    proposed = [test(k + j, Existence(), newest_first) for j in range(len(m.candidates))]
     # Evidence outlives the window: a rejected element comes back only once its test accepts
     # it again, not because the window still holds trips that saw it.
     for j, r in m.held_at.items():
-        proposed[j] = test(r0 + r, held[r][1], new)
+        proposed[j] = test(r0 + r, held[r][1], fresh_trips)
     return _Tests(tested, proposed)
 
 
+def _measure_matched(
+    before: _Previous, m: _Measured, trips: Sequence[TripEvidence], rules: Rules,
+) -> tuple[dict[int, NDArray[np.float64] | None], dict[int, tuple[float, float, float]]]:
+    """For every matched previous element ``i``: its ``recent_shift`` and its candidate's
+    ``displacement``, all pairs measured together (step 4 reads them where it needs them)."""
+    pub, n = rules.publication, rules.identity.resample_points
+    pairs = sorted(m.matched_prev.items())
+    matched = [i for i, _ in pairs]
+    previous = [before.elements[i] for i in matched]
+    shifts = recent_shifts(previous, m.close[matched], trips, m.offsets, pub, n, m.cache)
+    moves = displacements(previous, [m.candidates[j] for _, j in pairs], n, m.cache)
+    return dict(zip(matched, shifts, strict=True)), dict(zip(matched, moves, strict=True))
+
+
 def _matched(
-    i: int, j: int, before: _Previous, m: _Measured, tests: _Tests, trips: Sequence[TripEvidence],
-    rules: Rules,
+    i: int, j: int, before: _Previous, m: _Measured, tests: _Tests, rules: Rules,
+    shift: NDArray[np.float64] | None, measured: tuple[float, float, float],
 ) -> Fate:
-    """Steps 4a-4c: previous element ``i`` matched to candidate ``j``."""
+    """Steps 4a-4c: previous element ``i`` matched to candidate ``j``; ``shift`` and ``measured``
+    from ``_measure_matched``."""
     pub, n = rules.publication, rules.identity.resample_points
     prev, prev_se_m, prev_tested = before.elements[i], before.se_m[i], tests.tested[i]
     cand, cand_se_m, cand_test = m.candidates[j], m.se_m[j], tests.proposed[j]
     close_prev, close_cur = m.close[i], m.close[len(before.elements) + j]
     if recent_verdict(close_prev, pub) is not Recent.OBSERVED_ALL and \
-            recent_verdict(close_cur, pub) is not Recent.OBSERVED_ALL:
-        shift = recent_shift(prev, close_prev, trips, m.offsets, pub, n, m.cache)
-        if shift is not None and float(np.hypot(*shift)) >= pub.shift_distance_m:
-            points = quantise_points_m(prev.points + shift)
-            shifted = MapElement(prev.cls, points, prev.score, prev.element_id, prev.support)
-            others = [e for k, e in enumerate(before.elements) if k != i]
-            if not explained(shifted, others, pub, n, m.cache):
-                # Seen displaced, not missing: its test goes on where it now is.
-                return Fate(Outcome.SHIFTED, shifted, prev_se_m, before.existence[i])
-    renamed = MapElement(cand.cls, cand.points, cand.score, prev.element_id, cand.support)
+            recent_verdict(close_cur, pub) is not Recent.OBSERVED_ALL and \
+            shift is not None and float(np.hypot(*shift)) >= pub.shift_distance_m:
+        points = quantise_points_m(prev.points + shift)
+        shifted = MapElement(prev.cls, points, prev.score, prev.element_id, prev.support)
+        others = [e for k, e in enumerate(before.elements) if k != i]
+        if not explained(shifted, others, pub, n, m.cache):
+            # Seen displaced, not missing: its test goes on where it now is.
+            return Fate(Outcome.SHIFTED, shifted, prev_se_m, before.existence[i])
+    renamed = m.cache.alias(MapElement(cand.cls, cand.points, cand.score, prev.element_id, cand.support),
+                            cand)
     if not prev_tested.published:
         if cand_test.addable and recent_verdict(close_cur, pub) is Recent.OBSERVED_ALL:
             return Fate(Outcome.MODIFIED, renamed, cand_se_m, cand_test)  # gone from there, seen where fused
         return Fate(Outcome.HELD, prev, prev_se_m, prev_tested)  # the fused element is not what trips see now
     better = observed_recently(close_cur, pub) > observed_recently(close_prev, pub)
-    if moved(prev, cand, prev_se_m, cand_se_m, not better, rules.tolerance, n, m.cache):
+    if moved(prev, cand, prev_se_m, cand_se_m, not better, rules.tolerance, n, m.cache, measured):
         return Fate(Outcome.MODIFIED, renamed, cand_se_m, prev_tested)
     return Fate(Outcome.UNCHANGED, prev, prev_se_m, prev_tested)
 

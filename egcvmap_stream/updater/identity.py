@@ -19,7 +19,12 @@ from scipy.optimize import linear_sum_assignment
 
 from egcvmap_stream.domain import MapElement
 from egcvmap_stream.geometry import bounding_boxes, boxes_near, resample_many
-from egcvmap_stream.geometry.segments import pairwise_polyline_mean, point_to_polyline_mean
+from egcvmap_stream.geometry.segments import (
+    Segments,
+    pairwise_polyline_mean,
+    point_to_polyline_mean,
+    polyline_segments,
+)
 from egcvmap_stream.updater.config import require
 
 _INFEASIBLE = 1e9
@@ -46,21 +51,61 @@ class IdentityConfig:
 class ResampleCache:
     """Elements resampled once while the cache lives (one reconciliation), by identity.
 
-    The elements are held, so an id is never reused for another element meanwhile.
+    Every element's points are one row of a table per ``n`` (``table``, ``rows``), so a
+    stack of elements is one gather, and the table's segments (``segments``) are set up
+    once for every measurement against them. The elements are held, so an id is never
+    reused for another element meanwhile.
     """
 
-    __slots__ = ("_rows",)
+    __slots__ = ("_at", "_held", "_segments", "_tables")
 
     def __init__(self) -> None:
-        self._rows: dict[tuple[int, int], tuple[MapElement, NDArray[np.float64]]] = {}
+        self._at: dict[int, dict[int, int]] = {}  # n -> element id -> row
+        self._held: list[MapElement] = []
+        self._tables: dict[int, NDArray[np.float64]] = {}
+        self._segments: dict[tuple[int, bool], tuple[int, Segments]] = {}
+
+    def rows(self, elements: Sequence[MapElement], n: int) -> NDArray[np.intp]:
+        """Each element's row of ``table(n)``, resampling those not seen yet (in one pass)."""
+        at = self._at.setdefault(n, {})
+        ids = list(map(id, elements))
+        by_id = dict(zip(ids, elements, strict=True))
+        if not by_id.keys() <= at.keys():
+            fresh = [e for i, e in by_id.items() if i not in at]
+            table = self._tables.get(n)
+            start = 0 if table is None else len(table)
+            rows = _resample_all(fresh, n)
+            self._tables[n] = rows if table is None else np.concatenate([table, rows])
+            at.update(zip(map(id, fresh), range(start, start + len(fresh)), strict=True))
+            self._held.extend(fresh)
+        return np.array(list(map(at.__getitem__, ids)), dtype=np.intp)
+
+    def alias(self, element: MapElement, same: MapElement) -> MapElement:
+        """``element``, made on the points and class of ``same``, known by ``same``'s rows."""
+        for at in self._at.values():
+            row = at.get(id(same))
+            if row is not None:
+                at[id(element)] = row
+        self._held.append(element)
+        return element
+
+    def table(self, n: int) -> NDArray[np.float64]:
+        """``(R, n, 2)``: every element resampled so far, one row each."""
+        return self._tables[n]
+
+    def segments(self, n: int, closed: bool) -> Segments:
+        """The segments of every row of ``table(n)`` as lines (``closed``: as rings)."""
+        table = self._tables[n]
+        known = self._segments.get((n, closed))
+        if known is None or known[0] != len(table):
+            known = (len(table), polyline_segments(table, closed))
+            self._segments[(n, closed)] = known
+        return known[1]
 
     def stack(self, elements: Sequence[MapElement], n: int) -> NDArray[np.float64]:
-        missing = {id(e): e for e in elements if (id(e), n) not in self._rows}
-        if missing:
-            fresh = list(missing.values())
-            for e, row in zip(fresh, _resample_all(fresh, n), strict=True):
-                self._rows[(id(e), n)] = (e, row)
-        return np.stack([self._rows[(id(e), n)][1] for e in elements])
+        """``(E, n, 2)``: the elements' rows of ``table(n)``."""
+        rows = self.rows(elements, n)
+        return self.table(n)[rows] if len(rows) else np.zeros((0, n, 2), dtype=np.float64)
 
 
 def resampled_stack(
@@ -103,11 +148,11 @@ def match_one_to_one(
     """
     pairs: list[tuple[int, int, float]] = []
     classes = sorted({e.cls for e in previous} & {e.cls for e in current}, key=lambda c: c.value)
+    every_prev, every_cur = resampled_stack(previous, n, cache), resampled_stack(current, n, cache)
     for cls in classes:
         idx_prev = [i for i, e in enumerate(previous) if e.cls is cls]
         idx_cur = [j for j, e in enumerate(current) if e.cls is cls]
-        a = resampled_stack([previous[i] for i in idx_prev], n, cache)
-        b = resampled_stack([current[j] for j in idx_cur], n, cache)
+        a, b = every_prev[idx_prev], every_cur[idx_cur]
         # A one-sided mean under the limit needs a point that close, so only pairs whose
         # boxes are that close can pair; the others stay inf (infeasible).
         ia, ib = np.nonzero(boxes_near(bounding_boxes(a), bounding_boxes(b), max_distance_m))
