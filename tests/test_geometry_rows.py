@@ -10,7 +10,9 @@ from hypothesis.extra.numpy import arrays
 
 from egcvmap_stream.domain import ElementClass, MapElement
 from egcvmap_stream.geometry.boxes import bounding_boxes, box_pairs, boxes_within, radius_gap
-from egcvmap_stream.geometry.kernels import (
+from egcvmap_stream.geometry.kernels import warm_up
+from egcvmap_stream.geometry.points import dedupe_consecutive, dedupe_consecutive_flat, split_rows
+from egcvmap_stream.geometry.row_kernels import (
     box_pairs_compiled,
     box_pairs_reference,
     masked_median_compiled,
@@ -21,9 +23,7 @@ from egcvmap_stream.geometry.kernels import (
     nearest_rows_reference,
     shift_votes_compiled,
     shift_votes_reference,
-    warm_up,
 )
-from egcvmap_stream.geometry.points import dedupe_consecutive, dedupe_consecutive_flat, split_rows
 from egcvmap_stream.geometry.segments import (
     count_near,
     displaced_points,

@@ -7,7 +7,9 @@
 * ``projection``: arc length and signed offset along one polyline;
 * ``clipping``: lines and rings clipped to a box;
 * ``chamfer``: the Chamfer distances of resampled elements;
-* ``kernels``: the compiled loops (numba) of the above, each beside its numpy reference.
+* ``kernels``: the compiled loops (numba) of the above, each beside its numpy reference;
+* ``row_kernels``: many rows of points against indexed lines at once (the updater's passes);
+* ``fusion_kernels``, ``link_kernels``: the classical fuser's line fusion and clustering, compiled.
 
 Closed rings (crosswalks) are stored without repeating the first point at the end; every
 function that takes ``closed=True`` treats the last point as connected to the first.

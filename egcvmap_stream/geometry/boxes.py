@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from egcvmap_stream.geometry.kernels import box_pairs_compiled
+from egcvmap_stream.geometry.row_kernels import box_pairs_compiled
 
 Box = tuple[float, float, float, float]  # (xmin, ymin, xmax, ymax)
 
@@ -53,7 +53,7 @@ def box_pairs(
 ) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
     """``np.nonzero(boxes_within(boxes, others, gap))``, of box ``a`` only the ``others`` from
     ``first[a]`` to ``last[a] - 1`` (all of them when not given): compiled, without the ``(A, B)``
-    temporaries (``kernels.box_pairs_compiled``, beside its numpy reference)."""
+    temporaries (``row_kernels.box_pairs_compiled``, beside its numpy reference)."""
     if first is None or last is None:
         first = np.zeros(len(boxes), dtype=np.intp)
         last = np.full(len(boxes), len(others), dtype=np.intp)

@@ -20,14 +20,16 @@ from egcvmap_stream.geometry.kernels import (
     min_distances_compiled,
     min_distances_f32_compiled,
     near_along_compiled,
-    near_count_compiled,
     nearest_among_reference,
     nearest_each_compiled,
     nearest_in_units_compiled,
+)
+from egcvmap_stream.geometry.points import FloatArray
+from egcvmap_stream.geometry.row_kernels import (
+    near_count_compiled,
     nearest_rows_compiled,
     shift_votes_compiled,
 )
-from egcvmap_stream.geometry.points import FloatArray
 
 
 def point_segment_distances(points: FloatArray, lines: FloatArray) -> FloatArray:

@@ -17,7 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from egcvmap_stream.domain import ElementClass, MapElement
-from egcvmap_stream.geometry.kernels import masked_median_compiled
+from egcvmap_stream.geometry.row_kernels import masked_median_compiled
 from egcvmap_stream.geometry.segments import count_near, displaced_rows
 from egcvmap_stream.updater.config import require
 from egcvmap_stream.updater.evidence import MISSED, OBSERVED, UNCOVERED, TripEvidence

@@ -1,0 +1,238 @@
+"""Many rows of points against indexed lines, compiled with numba, each beside its numpy reference.
+
+The updater measures all elements of a tile against one table of segments (every element
+resampled once), row ``k`` against the line(s) it names, instead of one call per element.
+Same rules as :mod:`egcvmap_stream.geometry.kernels`: each compiled kernel performs exactly
+the float operations of its ``*_reference``, and the property tests assert equality.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+from numpy.typing import NDArray
+
+from egcvmap_stream.geometry.kernels import (
+    F64,
+    _clip_unit,
+    displaced_reference,
+    nearest_each_reference,
+)
+
+
+@numba.njit(cache=True, nogil=True)
+def nearest_rows_compiled(px: F64, py: F64, sx: F64, sy: F64, vx: F64, vy: F64, den: F64,
+                          line_of: NDArray[np.intp]) -> F64:
+    """``(K, P, 2)``: from point ``p`` of row ``k`` (``px[k, p]``) to its nearest point on polyline
+    ``line_of[k]`` of segments ``(B, S)``, the float operations of :func:`nearest_each_compiled`."""
+    n_rows, n_points, n_segments = px.shape[0], px.shape[1], sx.shape[1]
+    out = np.empty((n_rows, n_points, 2))
+    for k in range(n_rows):
+        b = line_of[k]
+        for p in range(n_points):
+            x, y = px[k, p], py[k, p]
+            best, bx, by = np.inf, 0.0, 0.0
+            for s in range(n_segments):
+                rx = x - sx[b, s]
+                ry = y - sy[b, s]
+                t = _clip_unit((rx * vx[b, s] + ry * vy[b, s]) / den[b, s])
+                ox = t * vx[b, s] - rx
+                oy = t * vy[b, s] - ry
+                d2 = ox * ox + oy * oy
+                if d2 < best:
+                    best, bx, by = d2, ox, oy
+            out[k, p, 0] = bx
+            out[k, p, 1] = by
+    return out
+
+
+def nearest_rows_reference(px: F64, py: F64, sx: F64, sy: F64, vx: F64, vy: F64, den: F64,
+                           line_of: NDArray[np.intp]) -> F64:
+    """:func:`nearest_rows_compiled` in numpy."""
+    sx, sy, vx, vy, den = (a[line_of][:, None, :] for a in (sx, sy, vx, vy, den))  # (K, 1, S)
+    rx = px[:, :, None] - sx  # (K, P, S)
+    ry = py[:, :, None] - sy
+    t = np.clip((rx * vx + ry * vy) / den, 0.0, 1.0)
+    ox = t * vx - rx
+    oy = t * vy - ry
+    best = (ox * ox + oy * oy).argmin(axis=2)[..., None]
+    return np.stack([np.take_along_axis(ox, best, axis=2)[..., 0],
+                     np.take_along_axis(oy, best, axis=2)[..., 0]], axis=2)
+
+
+@numba.njit(cache=True, nogil=True)
+def near_count_compiled(px: F64, py: F64, sx: F64, sy: F64, vx: F64, vy: F64, den: F64,
+                        lines: NDArray[np.intp], radius: float) -> int:
+    """How many points ``(x, y)`` have their nearest point on the polylines ``lines`` (rows of
+    segments ``(B, S)``) closer than ``radius``: the vector of :func:`nearest_each_compiled` to
+    the nearest of them (the first of equally near, line by line), measured by ``hypot``."""
+    count = 0
+    for p in range(len(px)):
+        best, bx, by = np.inf, 0.0, 0.0
+        for b in lines:
+            for s in range(sx.shape[1]):
+                rx = px[p] - sx[b, s]
+                ry = py[p] - sy[b, s]
+                t = _clip_unit((rx * vx[b, s] + ry * vy[b, s]) / den[b, s])
+                ox = t * vx[b, s] - rx
+                oy = t * vy[b, s] - ry
+                d2 = ox * ox + oy * oy
+                if d2 < best:
+                    best, bx, by = d2, ox, oy
+        if best < np.inf and np.hypot(bx, by) < radius:
+            count += 1
+    return count
+
+
+def near_count_reference(px: F64, py: F64, sx: F64, sy: F64, vx: F64, vy: F64, den: F64,
+                         lines: NDArray[np.intp], radius: float) -> int:
+    """:func:`near_count_compiled` in numpy."""
+    if len(lines) == 0:
+        return 0
+    each = nearest_each_reference(px, py, sx[lines], sy[lines], vx[lines], vy[lines], den[lines])  # (P, L, 2)
+    best = (each[..., 0] * each[..., 0] + each[..., 1] * each[..., 1]).argmin(axis=1)
+    vec = each[np.arange(len(px)), best]
+    return int((np.hypot(vec[:, 0], vec[:, 1]) < radius).sum())
+
+
+@numba.njit(cache=True, nogil=True)
+def shift_votes_compiled(px: F64, py: F64, tx: F64, ty: F64, boxes: F64, first: NDArray[np.intp],
+                         last: NDArray[np.intp], line_boxes: F64, gap: float, sx: F64, sy: F64, vx: F64,
+                         vy: F64, den: F64, near_m: float,
+                         reach_m: float) -> tuple[NDArray[np.bool_], NDArray[np.bool_], F64]:
+    """:func:`displaced_compiled` of each row ``g`` of points ``(G, P)`` (unit tangents ``tx``,
+    ``ty``) against the polylines ``first[g] .. last[g] - 1`` of segments ``(M, S)``, of those
+    the ones whose box lies within ``gap`` of the row's box ``boxes[g]`` on both axes
+    (``boxes_within``): ``(G, P)`` in place, ``(G, P)`` displaced, ``(G, P, 2)`` vectors."""
+    n_rows, n_points, n_segments = px.shape[0], px.shape[1], sx.shape[1]
+    in_place = np.zeros((n_rows, n_points), dtype=np.bool_)
+    displaced = np.zeros((n_rows, n_points), dtype=np.bool_)
+    out = np.zeros((n_rows, n_points, 2))
+    near = np.zeros(line_boxes.shape[0], dtype=np.bool_)
+    for g in range(n_rows):
+        for b in range(first[g], last[g]):
+            sep_x = max(boxes[g, 0] - line_boxes[b, 2], line_boxes[b, 0] - boxes[g, 2])
+            sep_y = max(boxes[g, 1] - line_boxes[b, 3], line_boxes[b, 1] - boxes[g, 3])
+            near[b] = sep_x <= gap and sep_y <= gap
+        for p in range(n_points):
+            x, y = px[g, p], py[g, p]
+            shortest = np.inf
+            for b in range(first[g], last[g]):
+                if not near[b]:
+                    continue
+                best, bx, by = np.inf, 0.0, 0.0
+                for s in range(n_segments):
+                    rx = x - sx[b, s]
+                    ry = y - sy[b, s]
+                    t = _clip_unit((rx * vx[b, s] + ry * vy[b, s]) / den[b, s])
+                    ox = t * vx[b, s] - rx
+                    oy = t * vy[b, s] - ry
+                    d2 = ox * ox + oy * oy
+                    if d2 < best:
+                        best, bx, by = d2, ox, oy
+                dist = np.hypot(bx, by)
+                if not abs(bx * tx[g, p] + by * ty[g, p]) < near_m:
+                    continue
+                if dist < near_m:
+                    in_place[g, p] = True
+                elif dist < reach_m and dist < shortest:
+                    shortest = dist
+                    displaced[g, p] = True
+                    out[g, p, 0] = bx
+                    out[g, p, 1] = by
+    return in_place, displaced, out
+
+
+def shift_votes_reference(px: F64, py: F64, tx: F64, ty: F64, boxes: F64, first: NDArray[np.intp],
+                          last: NDArray[np.intp], line_boxes: F64, gap: float, sx: F64, sy: F64, vx: F64,
+                          vy: F64, den: F64, near_m: float,
+                          reach_m: float) -> tuple[NDArray[np.bool_], NDArray[np.bool_], F64]:
+    """:func:`shift_votes_compiled` in numpy, row by row through :func:`displaced_reference`."""
+    in_place = np.zeros(px.shape, dtype=bool)
+    displaced = np.zeros(px.shape, dtype=bool)
+    out = np.zeros((*px.shape, 2))
+    for g in range(len(px)):
+        own = line_boxes[first[g]:last[g]]
+        sep_x = np.maximum(boxes[g, 0] - own[:, 2], own[:, 0] - boxes[g, 2])
+        sep_y = np.maximum(boxes[g, 1] - own[:, 3], own[:, 1] - boxes[g, 3])
+        lines = first[g] + np.flatnonzero((sep_x <= gap) & (sep_y <= gap))
+        if len(lines) == 0:
+            continue
+        segments = (sx[lines], sy[lines], vx[lines], vy[lines], den[lines])
+        in_place[g], displaced[g], out[g] = displaced_reference(px[g], py[g], tx[g], ty[g], *segments, near_m,
+                                                                reach_m)
+    return in_place, displaced, out
+
+
+@numba.njit(cache=True, nogil=True)
+def masked_median_compiled(values: F64, mask: NDArray[np.bool_]) -> F64:
+    """``(G, C)``: per row ``g``, the median of ``values[g, mask[g]]`` ``(G, P, C)`` along its
+    points, column by column, as ``np.median`` takes it (the middle value, or the mean of the two
+    middle ones); nan where a row selects nothing."""
+    n_rows, n_points, n_cols = values.shape
+    out = np.full((n_rows, n_cols), np.nan)
+    picked = np.empty(n_points)
+    for g in range(n_rows):
+        for c in range(n_cols):
+            count = 0
+            for p in range(n_points):
+                if mask[g, p]:
+                    picked[count] = values[g, p, c]
+                    count += 1
+            if count == 0:
+                continue
+            ordered = np.sort(picked[:count])
+            half = count // 2
+            out[g, c] = ordered[half] if count % 2 == 1 else (ordered[half - 1] + ordered[half]) / 2.0
+    return out
+
+
+def masked_median_reference(values: F64, mask: NDArray[np.bool_]) -> F64:
+    """:func:`masked_median_compiled` in numpy."""
+    out = np.full((values.shape[0], values.shape[2]), np.nan)
+    for g in range(len(values)):
+        if mask[g].any():
+            out[g] = np.median(values[g][mask[g]], axis=0)
+    return out
+
+
+def warm_up() -> None:
+    """Compile (or load from the cache) every row kernel."""
+    one, row, index = np.zeros((1, 1)), np.zeros(1), np.zeros(1, dtype=np.intp)
+    nearest_rows_compiled(one, one, one, one, one, one, np.ones((1, 1)), index)
+    near_count_compiled(row, row, one, one, one, one, np.ones((1, 1)), index, 1.0)
+    shift_votes_compiled(one, one, one, one, np.zeros((1, 4)), index, index + 1, np.zeros((1, 4)), 1.0,
+                         one, one, one, one, np.ones((1, 1)), 1.0, 2.0)
+    masked_median_compiled(np.zeros((1, 1, 2)), np.ones((1, 1), dtype=np.bool_))
+    box_pairs_compiled(np.zeros((1, 4)), index, index + 1, np.zeros((1, 4)), 1.0)
+
+
+@numba.njit(cache=True, nogil=True)
+def box_pairs_compiled(boxes: F64, first: NDArray[np.intp], last: NDArray[np.intp], others: F64,
+                       gap: float) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+    """The pairs ``(a, b)``, ``b`` in ``first[a] .. last[a] - 1``, of boxes ``[xmin, ymin, xmax, ymax]``
+    whose separation is at most ``gap`` on both axes (``boxes_within``), by ``a`` then ``b``."""
+    room = 0
+    for a in range(boxes.shape[0]):
+        room += max(last[a] - first[a], 0)
+    rows, cols = np.empty(room, dtype=np.intp), np.empty(room, dtype=np.intp)
+    count = 0
+    for a in range(boxes.shape[0]):
+        for b in range(first[a], last[a]):
+            sep_x = max(boxes[a, 0] - others[b, 2], others[b, 0] - boxes[a, 2])
+            sep_y = max(boxes[a, 1] - others[b, 3], others[b, 1] - boxes[a, 3])
+            if sep_x <= gap and sep_y <= gap:
+                rows[count], cols[count] = a, b
+                count += 1
+    return rows[:count].copy(), cols[:count].copy()
+
+
+def box_pairs_reference(boxes: F64, first: NDArray[np.intp], last: NDArray[np.intp], others: F64,
+                        gap: float) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+    """:func:`box_pairs_compiled` in numpy."""
+    b = np.arange(len(others))
+    in_range = (b[None, :] >= first[:, None]) & (b[None, :] < last[:, None])
+    sep_x = np.maximum(boxes[:, None, 0] - others[None, :, 2], others[None, :, 0] - boxes[:, None, 2])
+    sep_y = np.maximum(boxes[:, None, 1] - others[None, :, 3], others[None, :, 1] - boxes[:, None, 3])
+    rows, cols = np.nonzero(in_range & (sep_x <= gap) & (sep_y <= gap))
+    return rows.astype(np.intp), cols.astype(np.intp)
