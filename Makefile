@@ -14,6 +14,8 @@ $(STAMP): pyproject.toml
 	# fetching a multi-GB CUDA build for the project's torch range.
 	$(BIN)/python -m pip install --quiet torch==2.13.0
 	$(BIN)/python -m pip install --quiet -e '.[test]'
+	# numba's compiled kernels into its on-disk cache once, so that no first worker waits a minute
+	$(BIN)/python -m egcvmap_stream.worker.compiled
 	touch $(STAMP)
 
 install: $(STAMP)

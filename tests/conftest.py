@@ -3,8 +3,12 @@
 from __future__ import annotations
 
 import os
+from collections.abc import Iterator
 
+import pytest
 from hypothesis import HealthCheck, settings
+
+from egcvmap_stream.worker.compiled import load_compiled_code
 
 # The scratch PostgreSQL server and the store-parametrised fixtures, for every test module.
 pytest_plugins = ("postgres_cluster",)
@@ -18,3 +22,12 @@ settings.register_profile(
     "explore", max_examples=600, deadline=None, suppress_health_check=[HealthCheck.too_slow]
 )
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
+
+
+@pytest.fixture(scope="session", autouse=True)
+def compiled_code_in_the_cache() -> Iterator[None]:
+    """Compile every kernel into numba's on-disk cache before any test starts a worker process,
+    so that no process's start (timed by the tests that wait for it) includes a compilation
+    after a kernel was edited or in a fresh checkout."""
+    load_compiled_code()
+    yield

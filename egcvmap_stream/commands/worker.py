@@ -363,11 +363,9 @@ def _ready_to_serve() -> None:
     """Load what serving needs (the worker's modules, the compiled kernels) before a standby
     waits, so that a takeover does not wait for it (seconds on a loaded machine)."""
     import egcvmap_stream.worker.service  # noqa: F401  (imported for its loading time)
-    from egcvmap_stream import trip_scan
-    from egcvmap_stream.geometry.kernels import warm_up
+    from egcvmap_stream.worker.compiled import load_compiled_code
 
-    warm_up()
-    trip_scan.warm_up()
+    load_compiled_code()
 
 
 def _open_postgres(args: argparse.Namespace, config: WorkerConfig, updater_config: UpdaterConfig,

@@ -28,11 +28,9 @@ from typing import Any
 import msgpack
 import zenoh
 
-from egcvmap_stream import trip_scan
 from egcvmap_stream.clock import Clock, SystemClock
 from egcvmap_stream.errors import InvalidMessage, LeaseLost
 from egcvmap_stream.fusion.base import Fuser
-from egcvmap_stream.geometry.kernels import warm_up
 from egcvmap_stream.keyexpr import (
     REGION_ALL,
     KeyKind,
@@ -51,6 +49,7 @@ from egcvmap_stream.transport.publishers import KeyedPublisher
 from egcvmap_stream.transport.queries import declare_liveliness, declare_queryable, reply
 from egcvmap_stream.transport.subscribers import subscribe
 from egcvmap_stream.updater.tile_updater import UpdaterConfig
+from egcvmap_stream.worker.compiled import load_compiled_code
 from egcvmap_stream.worker.config import WorkerConfig
 from egcvmap_stream.worker.decisions import record_state_query
 from egcvmap_stream.worker.fencing import FencedOutbox
@@ -130,8 +129,7 @@ class TileWorker:
         restore the stored tiles. A warm standby prepares before it holds the shard's lease,
         then ``catch_up``s with what the holder writes."""
         if not self._prepared:
-            warm_up()  # compiled geometry kernels ready before the first tile is fused
-            trip_scan.warm_up()  # and the compiled decoding before the first trip batch
+            load_compiled_code()  # no tile fused nor batch decoded waits for a compiler
             self.loop.restore()  # stored tiles answer state queries from the first one
             self._prepared = True
         return self
