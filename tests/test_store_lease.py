@@ -72,6 +72,30 @@ def test_a_commit_from_a_superseded_epoch_is_refused_and_writes_nothing(postgres
         new.close()
 
 
+def test_a_superseded_commit_that_collides_with_its_successors_rows_reads_as_the_lost_lease(
+        postgres_dsn: str) -> None:
+    """Both holders took in the same trip (it reached both); the stale one's commit would break
+    the trips table's key, and must be refused as superseded, not fail the store."""
+    old = ShardLeases(postgres_dsn, [SHARD], "old", timeout_s=5.0)
+    new = ShardLeases(postgres_dsn, [SHARD], "new", timeout_s=5.0)
+    old.acquire(wait_s=0.0)
+    stale = PostgresTileStore(postgres_dsn, shards=[SHARD], fence=old)
+    try:
+        window = TileWindow(TILE)
+        window.add(stale, TripKey("v", "before", TILE), b"a", T0, T0)
+        _expire(postgres_dsn, SHARD)
+        assert new.acquire(wait_s=1.0, poll_s=0.05) == {SHARD: 2}
+        with PostgresTileStore(postgres_dsn, shards=[SHARD], fence=new) as current:
+            TileWindow.loaded(current, TILE).add(current, TripKey("v", "both", TILE), b"b", T0, T0)
+        with pytest.raises(LeaseLost, match="epoch 1 is superseded"):
+            window.add(stale, TripKey("v", "both", TILE), b"b", T0, T0)
+        assert old.lost.is_set()
+    finally:
+        stale.close()
+        old.close()
+        new.close()
+
+
 def test_a_lease_not_renewed_in_time_is_no_longer_valid_locally(postgres_dsn: str) -> None:
     now = [100.0]
     leases = ShardLeases(postgres_dsn, [SHARD], "paused", timeout_s=5.0, monotonic=lambda: now[0])

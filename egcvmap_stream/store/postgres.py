@@ -10,7 +10,7 @@ deployment reaches, so a standby anywhere can take a shard over. What differs:
 * scope: a store opened for ``shards`` lists, verifies and restores only their tiles
   (many workers share one database);
 * fencing: a store opened with a ``fence`` (the worker's ``lease.ShardLeases``) checks,
-  inside every transaction just before ``COMMIT``, that each lease it claims still has the
+  inside every transaction before its staged rows and ``COMMIT``, that each lease it claims still has the
   claimed epoch, and takes a share lock on those lease rows (``FOR SHARE``) so a takeover
   cannot slip in between the check and the commit. A commit from a superseded epoch is
   rolled back and raises ``LeaseLost``; nothing a fenced worker writes reaches the store.
@@ -137,8 +137,10 @@ class PostgresTileStore(TileStore):
 
     def _commit(self) -> None:
         try:
-            self._staged.flush(self._pg)
+            # The fence first: a superseded holder's rows may collide with what its successor
+            # wrote (the same trip taken in by both), and that must read as the lost lease.
             self._check_fence()
+            self._staged.flush(self._pg)
             self._pg.execute("COMMIT")
             self._end_pipeline()
         except LeaseLost as lost:
