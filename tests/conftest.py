@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import os
-from collections.abc import Iterator
 
 import pytest
 from hypothesis import HealthCheck, settings
@@ -25,9 +24,8 @@ settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
 
 @pytest.fixture(scope="session", autouse=True)
-def compiled_code_in_the_cache() -> Iterator[None]:
+def compiled_code_in_the_cache() -> None:
     """Compile every kernel into numba's on-disk cache before any test starts a worker process,
     so that no process's start (timed by the tests that wait for it) includes a compilation
     after a kernel was edited or in a fresh checkout."""
     load_compiled_code()
-    yield

@@ -44,16 +44,28 @@ def test_a_held_lease_is_refused_and_a_released_one_is_taken_at_a_newer_epoch(po
         second.close()
 
 
-def test_a_commit_from_a_superseded_epoch_is_refused_and_writes_nothing(postgres_dsn: str) -> None:
-    old = ShardLeases(postgres_dsn, [SHARD], "old", timeout_s=5.0)
-    new = ShardLeases(postgres_dsn, [SHARD], "new", timeout_s=5.0)
+@contextmanager
+def _superseded(dsn: str) -> Iterator[tuple[ShardLeases, ShardLeases, PostgresTileStore, TileWindow]]:
+    """``(old, new, stale, window)``: ``old`` held the shard at epoch 1 and stored trip "before"
+    through ``stale``; its lease ran out and ``new`` holds epoch 2."""
+    old = ShardLeases(dsn, [SHARD], "old", timeout_s=5.0)
+    new = ShardLeases(dsn, [SHARD], "new", timeout_s=5.0)
     old.acquire(wait_s=0.0)
-    stale = PostgresTileStore(postgres_dsn, shards=[SHARD], fence=old)
+    stale = PostgresTileStore(dsn, shards=[SHARD], fence=old)
     try:
         window = TileWindow(TILE)
         window.add(stale, TripKey("v", "before", TILE), b"a", T0, T0)
-        _expire(postgres_dsn, SHARD)
+        _expire(dsn, SHARD)
         assert new.acquire(wait_s=1.0, poll_s=0.05) == {SHARD: 2}
+        yield old, new, stale, window
+    finally:
+        stale.close()
+        old.close()
+        new.close()
+
+
+def test_a_commit_from_a_superseded_epoch_is_refused_and_writes_nothing(postgres_dsn: str) -> None:
+    with _superseded(postgres_dsn) as (old, new, stale, window):
         with pytest.raises(LeaseLost, match="epoch 1 is superseded"):
             window.add(stale, TripKey("v", "after", TILE), b"b", T0, T0)
         assert old.lost.is_set() and not old.valid()
@@ -66,34 +78,18 @@ def test_a_commit_from_a_superseded_epoch_is_refused_and_writes_nothing(postgres
             stored = current.load_tile(TILE)
             assert stored is not None and sorted(t.key.trip_id for t in stored.trips) == ["after", "before"]
         assert not old.renew()  # the renewal finds the newer epoch too
-    finally:
-        stale.close()
-        old.close()
-        new.close()
 
 
 def test_a_superseded_commit_that_collides_with_its_successors_rows_reads_as_the_lost_lease(
         postgres_dsn: str) -> None:
     """Both holders took in the same trip (it reached both); the stale one's commit would break
     the trips table's key, and must be refused as superseded, not fail the store."""
-    old = ShardLeases(postgres_dsn, [SHARD], "old", timeout_s=5.0)
-    new = ShardLeases(postgres_dsn, [SHARD], "new", timeout_s=5.0)
-    old.acquire(wait_s=0.0)
-    stale = PostgresTileStore(postgres_dsn, shards=[SHARD], fence=old)
-    try:
-        window = TileWindow(TILE)
-        window.add(stale, TripKey("v", "before", TILE), b"a", T0, T0)
-        _expire(postgres_dsn, SHARD)
-        assert new.acquire(wait_s=1.0, poll_s=0.05) == {SHARD: 2}
+    with _superseded(postgres_dsn) as (old, new, stale, window):
         with PostgresTileStore(postgres_dsn, shards=[SHARD], fence=new) as current:
             TileWindow.loaded(current, TILE).add(current, TripKey("v", "both", TILE), b"b", T0, T0)
         with pytest.raises(LeaseLost, match="epoch 1 is superseded"):
             window.add(stale, TripKey("v", "both", TILE), b"b", T0, T0)
         assert old.lost.is_set()
-    finally:
-        stale.close()
-        old.close()
-        new.close()
 
 
 def test_a_lease_not_renewed_in_time_is_no_longer_valid_locally(postgres_dsn: str) -> None:

@@ -32,24 +32,34 @@ def _clip_unit_f32(t: np.float32) -> np.float32:
     return low if low < np.float32(1.0) else np.float32(1.0)
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def nearest_on_line(x: float, y: float, sx: F64, sy: F64, vx: F64, vy: F64, den: F64,
+                    b: int) -> tuple[float, float, float]:
+    """``(squared distance, vector x, vector y)`` from ``(x, y)`` to its nearest point on
+    polyline ``b`` of segments ``(B, S)``, the first of equally near segments; ``(inf, 0, 0)``
+    when no distance compares (NaN)."""
+    best, bx, by = np.inf, 0.0, 0.0
+    for s in range(sx.shape[1]):
+        rx = x - sx[b, s]
+        ry = y - sy[b, s]
+        t = _clip_unit((rx * vx[b, s] + ry * vy[b, s]) / den[b, s])
+        ox = t * vx[b, s] - rx
+        oy = t * vy[b, s] - ry
+        d2 = ox * ox + oy * oy
+        if d2 < best:
+            best, bx, by = d2, ox, oy
+    return best, bx, by
+
+
 @numba.njit(cache=True, nogil=True)
 def nearest_each_compiled(px: F64, py: F64, sx: F64, sy: F64, vx: F64, vy: F64, den: F64) -> F64:
     """``(P, B, 2)``: from point ``p`` to its nearest point on polyline ``b`` of segments ``(B, S)``."""
-    n_points, n_lines, n_segments = len(px), sx.shape[0], sx.shape[1]
+    n_points, n_lines = len(px), sx.shape[0]
     out = np.empty((n_points, n_lines, 2))
     for p in range(n_points):
         x, y = px[p], py[p]
         for b in range(n_lines):
-            best, bx, by = np.inf, 0.0, 0.0
-            for s in range(n_segments):
-                rx = x - sx[b, s]
-                ry = y - sy[b, s]
-                t = _clip_unit((rx * vx[b, s] + ry * vy[b, s]) / den[b, s])
-                ox = t * vx[b, s] - rx
-                oy = t * vy[b, s] - ry
-                d2 = ox * ox + oy * oy
-                if d2 < best:
-                    best, bx, by = d2, ox, oy
+            _, bx, by = nearest_on_line(x, y, sx, sy, vx, vy, den, b)
             out[p, b, 0] = bx
             out[p, b, 1] = by
     return out
@@ -159,16 +169,7 @@ def nearest_in_units_compiled(x: F64, y: F64, point: NDArray[np.intp], line: NDA
             if not (x[p] >= unit_boxes[u, 0] - gap and x[p] <= unit_boxes[u, 2] + gap
                     and y[p] >= unit_boxes[u, 1] - gap and y[p] <= unit_boxes[u, 3] + gap):
                 continue
-            best, bx, by = np.inf, 0.0, 0.0
-            for s in range(sx.shape[1]):
-                rx = x[p] - sx[u, s]
-                ry = y[p] - sy[u, s]
-                t = _clip_unit((rx * vx[u, s] + ry * vy[u, s]) / den[u, s])
-                dx = t * vx[u, s] - rx
-                dy = t * vy[u, s] - ry
-                d2 = dx * dx + dy * dy
-                if d2 < best:
-                    best, bx, by = d2, dx, dy
+            best, bx, by = nearest_on_line(x[p], y[p], sx, sy, vx, vy, den, u)
             if best < low[p] or (best == low[p] and u < first[p]):
                 low[p], first[p] = best, u
                 ox[p], oy[p], found[p] = bx, by, True
@@ -257,7 +258,7 @@ def displaced_compiled(px: F64, py: F64, tx: F64, ty: F64, sx: F64, sy: F64, vx:
     ``|v . tangent| < near_m``. Returns whether an across vector is shorter than ``near_m``
     (in place), whether one lies in ``[near_m, reach_m)`` (displaced), and the shortest such
     (the first of equally short ones; 0 if none)."""
-    n_points, n_lines, n_segments = len(px), sx.shape[0], sx.shape[1]
+    n_points, n_lines = len(px), sx.shape[0]
     in_place = np.zeros(n_points, dtype=np.bool_)
     displaced = np.zeros(n_points, dtype=np.bool_)
     out = np.zeros((n_points, 2))
@@ -265,16 +266,7 @@ def displaced_compiled(px: F64, py: F64, tx: F64, ty: F64, sx: F64, sy: F64, vx:
         x, y = px[p], py[p]
         shortest = np.inf
         for b in range(n_lines):
-            best, bx, by = np.inf, 0.0, 0.0
-            for s in range(n_segments):
-                rx = x - sx[b, s]
-                ry = y - sy[b, s]
-                t = _clip_unit((rx * vx[b, s] + ry * vy[b, s]) / den[b, s])
-                ox = t * vx[b, s] - rx
-                oy = t * vy[b, s] - ry
-                d2 = ox * ox + oy * oy
-                if d2 < best:
-                    best, bx, by = d2, ox, oy
+            _, bx, by = nearest_on_line(x, y, sx, sy, vx, vy, den, b)
             dist = np.hypot(bx, by)
             if not abs(bx * tx[p] + by * ty[p]) < near_m:
                 continue

@@ -14,9 +14,9 @@ from numpy.typing import NDArray
 
 from egcvmap_stream.geometry.kernels import (
     F64,
-    _clip_unit,
     displaced_reference,
     nearest_each_reference,
+    nearest_on_line,
 )
 
 
@@ -25,22 +25,13 @@ def nearest_rows_compiled(px: F64, py: F64, sx: F64, sy: F64, vx: F64, vy: F64, 
                           line_of: NDArray[np.intp]) -> F64:
     """``(K, P, 2)``: from point ``p`` of row ``k`` (``px[k, p]``) to its nearest point on polyline
     ``line_of[k]`` of segments ``(B, S)``, the float operations of :func:`nearest_each_compiled`."""
-    n_rows, n_points, n_segments = px.shape[0], px.shape[1], sx.shape[1]
+    n_rows, n_points = px.shape[0], px.shape[1]
     out = np.empty((n_rows, n_points, 2))
     for k in range(n_rows):
         b = line_of[k]
         for p in range(n_points):
             x, y = px[k, p], py[k, p]
-            best, bx, by = np.inf, 0.0, 0.0
-            for s in range(n_segments):
-                rx = x - sx[b, s]
-                ry = y - sy[b, s]
-                t = _clip_unit((rx * vx[b, s] + ry * vy[b, s]) / den[b, s])
-                ox = t * vx[b, s] - rx
-                oy = t * vy[b, s] - ry
-                d2 = ox * ox + oy * oy
-                if d2 < best:
-                    best, bx, by = d2, ox, oy
+            _, bx, by = nearest_on_line(x, y, sx, sy, vx, vy, den, b)
             out[k, p, 0] = bx
             out[k, p, 1] = by
     return out
@@ -70,15 +61,9 @@ def near_count_compiled(px: F64, py: F64, sx: F64, sy: F64, vx: F64, vy: F64, de
     for p in range(len(px)):
         best, bx, by = np.inf, 0.0, 0.0
         for b in lines:
-            for s in range(sx.shape[1]):
-                rx = px[p] - sx[b, s]
-                ry = py[p] - sy[b, s]
-                t = _clip_unit((rx * vx[b, s] + ry * vy[b, s]) / den[b, s])
-                ox = t * vx[b, s] - rx
-                oy = t * vy[b, s] - ry
-                d2 = ox * ox + oy * oy
-                if d2 < best:
-                    best, bx, by = d2, ox, oy
+            d2, ox, oy = nearest_on_line(px[p], py[p], sx, sy, vx, vy, den, b)
+            if d2 < best:  # the first of equally near lines, as one loop over all their segments
+                best, bx, by = d2, ox, oy
         if best < np.inf and np.hypot(bx, by) < radius:
             count += 1
     return count
@@ -104,7 +89,7 @@ def shift_votes_compiled(px: F64, py: F64, tx: F64, ty: F64, boxes: F64, first: 
     ``ty``) against the polylines ``first[g] .. last[g] - 1`` of segments ``(M, S)``, of those
     the ones whose box lies within ``gap`` of the row's box ``boxes[g]`` on both axes
     (``boxes_within``): ``(G, P)`` in place, ``(G, P)`` displaced, ``(G, P, 2)`` vectors."""
-    n_rows, n_points, n_segments = px.shape[0], px.shape[1], sx.shape[1]
+    n_rows, n_points = px.shape[0], px.shape[1]
     in_place = np.zeros((n_rows, n_points), dtype=np.bool_)
     displaced = np.zeros((n_rows, n_points), dtype=np.bool_)
     out = np.zeros((n_rows, n_points, 2))
@@ -120,16 +105,7 @@ def shift_votes_compiled(px: F64, py: F64, tx: F64, ty: F64, boxes: F64, first: 
             for b in range(first[g], last[g]):
                 if not near[b]:
                     continue
-                best, bx, by = np.inf, 0.0, 0.0
-                for s in range(n_segments):
-                    rx = x - sx[b, s]
-                    ry = y - sy[b, s]
-                    t = _clip_unit((rx * vx[b, s] + ry * vy[b, s]) / den[b, s])
-                    ox = t * vx[b, s] - rx
-                    oy = t * vy[b, s] - ry
-                    d2 = ox * ox + oy * oy
-                    if d2 < best:
-                        best, bx, by = d2, ox, oy
+                _, bx, by = nearest_on_line(x, y, sx, sy, vx, vy, den, b)
                 dist = np.hypot(bx, by)
                 if not abs(bx * tx[g, p] + by * ty[g, p]) < near_m:
                     continue
