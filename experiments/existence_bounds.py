@@ -12,13 +12,17 @@ simulated sequences of independent covering passes, seeded:
 * **removal latency**: the same marking, after ``--history`` passes at ``p1``, removed,
   its remnant still seen on a share ``p0`` of the passes; the mean passes until its test
   rejects it, against Wald's expected sample size from ``llr = 0`` and from the opposite
-  threshold (``2 ln 49 / KL(p0 || p1)``) for those rates.
+  threshold (``2 ln 49 / KL(p0 || p1)``) for those rates;
+* **stale elements**: an element seen on its first covering pass (a one-trip false
+  positive of the fuser, published as it leans to *exists*) and then absent, still seen
+  on a share ``p0`` of passes; the mean passes until its test rejects it, per class.
 
 Independent passes are the best case: real passes are correlated (weather, occlusion,
 the coverage estimate), so measured false removals above these floors are not the test's
 statistical limit.
 
     .venv/bin/python experiments/existence_bounds.py [--runs 4000] [--passes 40] [--history 20]
+        [--element-class lane_divider|stop_line|crosswalk]
 """
 
 from __future__ import annotations
@@ -26,6 +30,7 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -34,10 +39,18 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
 from smoke import add_smoke_flag, parse_args
 
 from egcvmap_stream.domain import ElementClass
-from egcvmap_stream.updater.existence import REJECTED, Existence, ExistenceConfig, advance
+from egcvmap_stream.updater.existence import (
+    REJECTED,
+    UNDECIDED,
+    Existence,
+    ExistenceConfig,
+    advance,
+    prior_detection_rate,
+)
 
 DETECTION = (0.3, 0.35, 0.5, 0.7, 0.8, 0.9)
 REMNANT = (0.1, 0.25)
+STALE_REMNANT = (0.0, 0.03, 0.1)
 
 
 def kl(p: float, q: float) -> float:
@@ -62,7 +75,7 @@ def false_removal(p1: float, passes: int, runs: int, cls: ElementClass, config: 
                 rejections += 1
                 hit = True
                 published = False
-                state = Existence(state.llr, state.passes, state.seen)  # it may be proposed again
+                state = replace(state, decision=UNDECIDED)  # it may be proposed again
             elif not published and state.addable:
                 published = True
         removed += hit
@@ -83,6 +96,19 @@ def removal_latency(p1: float, p0: float, history: int, runs: int, cls: ElementC
     return total / runs
 
 
+def stale_rejection(p0: float, runs: int, cls: ElementClass, config: ExistenceConfig,
+                    rng: np.random.Generator, limit: int = 400) -> float:
+    """Mean passes after its one sighting until the test rejects it (``limit`` when it never did)."""
+    total = 0
+    for _ in range(runs):
+        state, n = advance(Existence(), cls, [True], [1.0], config), 0
+        while state.decision != REJECTED and n < limit:
+            state = advance(state, cls, [bool(rng.random() < p0)], [1.0], config)
+            n += 1
+        total += n
+    return total / runs
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=4000)
@@ -90,11 +116,13 @@ def main() -> None:
     parser.add_argument("--history", type=int, default=20)
     parser.add_argument("--seed", type=int, default=0)
     add_smoke_flag(parser, runs=20, passes=10, history=5)
+    parser.add_argument("--element-class", type=ElementClass, default=ElementClass.LANE_DIVIDER,
+                        choices=list(ElementClass), metavar="CLASS", help="whose prior the tests use")
     args = parse_args(parser)
     config = ExistenceConfig()
     rng = np.random.default_rng(args.seed)
-    cls = ElementClass.LANE_DIVIDER
-    print(f"{cls.value} (prior {config.prior_detection_lane_divider}), removal rate {config.removal_rate}, "
+    cls = args.element_class
+    print(f"{cls.value} (prior {prior_detection_rate(cls, config)}), removal rate {config.removal_rate}, "
           f"alpha = beta = {config.existence_alpha}; {args.runs} runs each")
     cells = " | ".join(f"p0 {p0}: the test's mean passes to removal, Wald from 0, from the published start"
                        for p0 in REMNANT)
@@ -107,6 +135,9 @@ def main() -> None:
             mean = removal_latency(p1, p0, args.history, max(args.runs // 4, 1), cls, config, rng)
             cells.append(f"{mean:.1f}, {wald(p0, p1):.1f}, {2 * math.log(49) / kl(p0, p1):.1f}")
         print(f"| {p1} | {100 * share:.2f} % | {100 * rate:.3f} % | " + " | ".join(cells) + " |")
+    stale = ", ".join(f"{stale_rejection(p0, max(args.runs // 4, 1), cls, config, rng):.1f} at p0 {p0}"
+                      for p0 in STALE_REMNANT)
+    print(f"\nseen once, then absent: mean passes to rejection {stale}")
 
 
 if __name__ == "__main__":
