@@ -154,20 +154,16 @@ def test_restore_continues_versions_ids_and_window_exactly(open_store: StoreOpen
     assert ids_before & {e.element_id for e in pubs[-1].update.elements}
 
 
-def _updater_after_four_trips() -> TileUpdater:
+def test_a_published_state_stored_before_the_existence_tests_restores_accepted() -> None:
+    stream = batches(4, seed=3)
     updater = CONFIG.build(TILE)
     fuser = MedianFuser()
-    for batch in batches(4, seed=3):
+    for batch in stream:
         now = batch.captured_at_ns + SECOND
         updater.on_batch(batch, now)
         request = updater.poll(now + 10 * SECOND)
         if request is not None:
             updater.on_fused(request, fuser.fuse(request.trips, request.extent), now, fuser.name, "")
-    return updater
-
-
-def test_a_published_state_stored_before_the_existence_tests_restores_accepted() -> None:
-    updater = _updater_after_four_trips()
     latest = updater.snapshot().latest
     assert latest is not None and latest.elements_m
     record = msgpack.unpackb(encode_published(latest), raw=False)
@@ -178,16 +174,6 @@ def test_a_published_state_stored_before_the_existence_tests_restores_accepted()
     assert old.content_hash == latest.content_hash
     resumed = CONFIG.build(TILE, resume=replace(updater.snapshot(), latest=old))
     assert resumed.latest_update() == updater.latest_update()
-
-
-def test_an_existence_test_stored_without_its_run_of_misses_restores_with_none() -> None:
-    updater = _updater_after_four_trips()
-    latest = updater.snapshot().latest
-    assert latest is not None and latest.existence
-    record = msgpack.unpackb(encode_published(latest), raw=False)
-    record["existence"] = [row[:4] for row in record["existence"]]  # as written before ``missed``
-    old = decode_published(msgpack.packb(record, use_bin_type=True), "old")
-    assert old.existence == tuple(replace(x, missed=0.0) for x in latest.existence)
 
 
 def test_versions_are_never_reused(open_store: StoreOpener) -> None:

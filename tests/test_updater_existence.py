@@ -56,9 +56,7 @@ def test_a_fixed_sequence_gives_the_hand_computed_ratio_and_decisions() -> None:
 def test_partial_passes_weigh_their_covered_share_and_uncovered_ones_nothing() -> None:
     state = advance(Existence(), DIV, [False, True, False, True], [0.25, 0.0, 0.5, 1.0], PINNED)
     assert state.llr == pytest.approx(-0.25 * LN9 - 0.5 * LN9 + LN9, abs=1e-12)
-    assert (state.passes, state.seen, state.missed) == (1.75, 1.0, 0.0)  # the sighting ended the run
-    state = advance(state, DIV, [False, False], [0.5, 0.25], PINNED)
-    assert (state.passes, state.seen, state.missed) == (2.5, 1.0, 0.75)
+    assert (state.passes, state.seen) == (1.75, 1.0)
 
 
 def test_the_detection_rate_is_the_history_shrunk_to_the_class_prior() -> None:
@@ -71,48 +69,6 @@ def test_the_detection_rate_is_the_history_shrunk_to_the_class_prior() -> None:
     state = advance(Existence(), ElementClass.STOP_LINE, [True, False], [1.0, 1.0], config)
     p1 = (1.0 + 3.2) / 5.0
     assert state.llr == pytest.approx(math.log(0.8 / 0.1) + math.log((1 - p1) / 0.9), abs=1e-12)
-
-
-def test_a_run_of_misses_is_weighed_at_the_rate_before_it() -> None:
-    # Stop line, prior 0.3 worth 4 passes, p0 0.1. Seen first at the prior: ln 3. Then its
-    # rate is (1 + 1.2) / (1 + 4) = 0.44 and stays there through the run of misses (they
-    # are the evidence of its removal, not part of the rate it had while there).
-    stop = ElementClass.STOP_LINE
-    config = ExistenceConfig(prior_detection_stop_line=0.3, prior_weight=4.0, removal_rate=0.1)
-    state = advance(Existence(), stop, [True, False, False, False], [1.0] * 4, config)
-    assert state.llr == pytest.approx(math.log(3.0) + 3 * math.log(0.56 / 0.9), abs=1e-12)
-    assert (state.passes, state.seen, state.missed) == (4.0, 1.0, 3.0)
-    assert detection_rate(state, stop, config) == pytest.approx(0.44, abs=1e-12)
-    # A sighting is weighed at the same 0.44, ends the run, and the misses join the rate:
-    # the next miss is weighed at (2 + 1.2) / (5 + 4).
-    after = advance(state, stop, [True, False], [1.0, 1.0], config)
-    expected = state.llr + math.log(0.44 / 0.1) + math.log((1 - 3.2 / 9) / 0.9)
-    assert after.llr == pytest.approx(expected, abs=1e-12)
-    assert (after.passes, after.seen, after.missed) == (6.0, 2.0, 1.0)
-
-
-def test_a_stale_element_seen_once_is_rejected_after_the_hand_computed_misses() -> None:
-    # Divider, default config (prior 0.7 worth 4 passes, p0 0.1): seen once, ln 7; then each
-    # miss weighs ln((1 - 3.8 / 5) / 0.9) = ln(0.24 / 0.9) = -1.32, so rejection once
-    # ln 7 + k ln(0.24 / 0.9) <= -ln 49: k >= 4.42, five misses. (Pooled over the misses,
-    # the rate would sink to the 0.2 floor, each miss weighing ln(0.8 / 0.9) = -0.12.)
-    config = ExistenceConfig()
-    state = advance(Existence(), DIV, [True], [1.0], config)
-    for k in range(1, 6):
-        state = advance(state, DIV, [False], [1.0], config)
-        assert state.llr == pytest.approx(max(math.log(7.0) + k * math.log(0.24 / 0.9), -LN49), abs=1e-12)
-        assert state.decision == (REJECTED if k == 5 else UNDECIDED), k
-
-
-def test_an_element_never_seen_is_weighed_at_its_class_prior() -> None:
-    # Divider prior 0.7: each miss ln(0.3 / 0.9) = -ln 3; rejected once k ln 3 >= ln 49, k = 4.
-    config = ExistenceConfig()
-    state = Existence()
-    for k in range(1, 5):
-        state = advance(state, DIV, [False], [1.0], config)
-        assert state.llr == pytest.approx(max(-k * math.log(3.0), -LN49), abs=1e-12)
-        assert state.decision == (REJECTED if k == 4 else UNDECIDED), k
-    assert detection_rate(state, DIV, config) == pytest.approx(0.7, abs=1e-12)
 
 
 @pytest.mark.parametrize(("p1", "p0", "expected"), [(0.9, 0.1, 2.1), (0.7, 0.15, 5.7), (0.5, 0.1, 10.2),

@@ -71,7 +71,7 @@ def encode_published(state: PublishedState) -> bytes:
                 for e in getattr(state, name)
             ]
         elif name in ("existence", "held_existence"):
-            record[name] = [[x.llr, x.passes, x.seen, x.decision, x.missed] for x in getattr(state, name)]
+            record[name] = [[x.llr, x.passes, x.seen, x.decision] for x in getattr(state, name)]
         elif name == "tested_trips":
             record[name] = [[k.vehicle_id, k.trip_id, k.tile] for k in state.tested_trips]
         else:
@@ -90,10 +90,8 @@ def decode_published(blob: bytes, what: str) -> PublishedState:
         kwargs = {name: _frozen(data[name]) for name in _PUBLISHED_FIELDS
                   if name not in ("elements_m", *_ADDED_FIELDS)}
         for name in ("existence", "held_existence"):
-            # A test stored before ``missed`` was kept restores with no run of misses.
-            kwargs[name] = tuple(Existence(float(llr), float(passes), float(seen), int(decision),
-                                           float(missed[0]) if missed else 0.0)
-                                 for llr, passes, seen, decision, *missed in data.get(name, ()))
+            kwargs[name] = tuple(Existence(float(llr), float(passes), float(seen), int(decision))
+                                 for llr, passes, seen, decision in data.get(name, ()))
         kwargs["tested_trips"] = tuple(TripKey(str(v), str(t), str(q))
                                        for v, t, q in data.get("tested_trips", ()))
         for name in ("elements_m", "held_m"):

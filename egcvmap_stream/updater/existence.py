@@ -10,17 +10,11 @@ looked at part of it is weak evidence). Wald's thresholds for error rates ``alph
 ``beta``: ``upper = ln((1 - beta) / alpha)`` accepts *exists*, ``lower = ln(beta / (1 - alpha))``
 accepts *absent*; between them the test goes on and nothing changes.
 
-``p1`` is the rate the element was seen at while it was there: its history up to its
-last sighting (the current run of misses left out), with a per-class prior worth
-``prior_weight`` passes: ``(seen + prior_weight * prior) / (passes - missed +
-prior_weight)``, ``missed`` the weight of the passes since its last sighting, kept within
-``[min_detection_rate, max_detection_rate]`` (above ``p0``). The misses that are the
-evidence of a removal do not lower the rate they are weighed against, so each weighs
-``ln((1 - p1) / (1 - p0))`` at the element's rate before them (an estimate pooled over
-them sinks towards ``p0`` and lets a stale element stay for tens of passes); a sighting
-ends the run, and the misses before it join the rate. An element never seen is weighed
-at its class prior. Before each pass, ``p1`` is estimated from the passes before it, so
-the ratio depends on the order of passes only through that estimate.
+``p1`` is the element's own detection rate, estimated from its history with a per-class
+prior worth ``prior_weight`` passes: ``(seen + prior_weight * prior) / (passes +
+prior_weight)``, kept within ``[min_detection_rate, max_detection_rate]`` (above ``p0``).
+Before each pass, ``p1`` is estimated from the passes before it, so the ratio depends on
+the order of passes only through that estimate.
 
 The test is never closed: the ratio is kept within ``[lower, upper]`` and ``decision``
 remembers the last threshold reached (``ACCEPTED``, ``REJECTED``, or ``UNDECIDED`` before
@@ -95,15 +89,13 @@ class Existence:
 
     ``passes``: the summed weights of the passes that covered it; ``seen``: of those that
     also observed it (``seen <= passes``); ``decision``: ``ACCEPTED``, ``REJECTED`` or
-    ``UNDECIDED``; ``missed``: the summed weights of the passes since its last sighting
-    (``missed <= passes - seen``).
+    ``UNDECIDED``.
     """
 
     llr: float = 0.0
     passes: float = 0.0
     seen: float = 0.0
     decision: int = UNDECIDED
-    missed: float = 0.0
 
     @property
     def published(self) -> bool:
@@ -132,8 +124,8 @@ def prior_detection_rate(cls: ElementClass, config: ExistenceConfig) -> float:
 
 
 def detection_rate(state: Existence, cls: ElementClass, config: ExistenceConfig) -> float:
-    """``p1``: the element's detection rate up to its last sighting, shrunk towards the class prior."""
-    return _shrunk_rate(state.seen, state.passes - state.missed, prior_detection_rate(cls, config), config)
+    """``p1``: the element's detection rate, its history shrunk towards the class prior."""
+    return _shrunk_rate(state.seen, state.passes, prior_detection_rate(cls, config), config)
 
 
 def _shrunk_rate(seen: float, passes: float, prior: float, config: ExistenceConfig) -> float:
@@ -155,26 +147,22 @@ def advance(
     lower, upper = thresholds(config)
     p0 = config.removal_rate
     prior = prior_detection_rate(cls, config)
-    llr, passes, seen, decision, missed = state.llr, state.passes, state.seen, state.decision, state.missed
+    llr, passes, seen, decision = state.llr, state.passes, state.seen, state.decision
     for hit, w in zip(observed, weights, strict=True):
         if w <= 0.0:
             continue
-        p1 = _shrunk_rate(seen, passes - missed, prior, config)
+        p1 = _shrunk_rate(seen, passes, prior, config)
         step = math.log(p1 / p0) if hit else math.log((1.0 - p1) / (1.0 - p0))
         moved = llr + w * step
         moved = lower if lower > moved else moved  # min(max(moved, lower), upper)
         llr = upper if upper < moved else moved
         passes += w
-        if hit:
-            seen += w
-            missed = 0.0
-        else:
-            missed += w
+        seen += w if hit else 0.0
         if llr >= upper:
             decision = ACCEPTED
         elif llr <= lower:
             decision = REJECTED
-    return Existence(llr, passes, seen, decision, missed)
+    return Existence(llr, passes, seen, decision)
 
 
 def expected_passes_to_removal(p1: float, p0: float, alpha: float, beta: float) -> float:
