@@ -71,6 +71,25 @@ def test_the_detection_rate_is_the_history_shrunk_to_the_class_prior() -> None:
     assert state.llr == pytest.approx(math.log(0.8 / 0.1) + math.log((1 - p1) / 0.9), abs=1e-12)
 
 
+@pytest.mark.parametrize(("cls", "prior", "misses"), [(ElementClass.STOP_LINE, 0.3, 35), (DIV, 0.7, 14)])
+def test_an_element_seen_once_then_missed_is_rejected_after_the_hand_computed_misses(
+        cls: ElementClass, prior: float, misses: int) -> None:
+    # Default config (prior worth 4 passes, p0 0.1, floor 0.2). Seen once at the prior:
+    # ln(prior / 0.1). The k-th miss after it is weighed at the rate pooled over the passes
+    # before it, (1 + 4 prior) / (1 + (k - 1) + 4), until that sinks to the floor 0.2.
+    config = ExistenceConfig()
+    by_hand = [math.log(prior / 0.1)]
+    for k in range(1, misses + 1):
+        p1 = max((1 + 4 * prior) / (4 + k), 0.2)
+        by_hand.append(by_hand[-1] + math.log((1 - p1) / 0.9))
+    assert by_hand[-2] > -LN49 >= by_hand[-1]  # the last miss is the first to reach -ln 49
+    state = advance(Existence(), cls, [True], [1.0], config)
+    for k in range(1, misses + 1):
+        state = advance(state, cls, [False], [1.0], config)
+        assert state.llr == pytest.approx(max(by_hand[k], -LN49), abs=1e-12), k
+        assert state.decision == (REJECTED if k == misses else UNDECIDED), k
+
+
 @pytest.mark.parametrize(("p1", "p0", "expected"), [(0.9, 0.1, 2.1), (0.7, 0.15, 5.7), (0.5, 0.1, 10.2),
                                                     (0.35, 0.1, 22.3)])
 def test_walds_expected_sample_size(p1: float, p0: float, expected: float) -> None:
