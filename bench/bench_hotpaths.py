@@ -80,6 +80,7 @@ def measure(scenes: int, trips: int, seed: int) -> dict[str, Any]:
                 if request is None:
                     continue
                 fuse_profile, fused_profile = (None, None) if profiles is None or i < full else profiles
+                name, model_id = fuser.name, fuser.model_id  # the fuser's, neither timed nor counted
                 if fuse_profile is not None:
                     fuse_profile.enable()
                 t0 = time.thread_time()
@@ -88,7 +89,7 @@ def measure(scenes: int, trips: int, seed: int) -> dict[str, Any]:
                 if fuse_profile is not None and fused_profile is not None:
                     fuse_profile.disable()
                     fused_profile.enable()
-                pub = updater.on_fused(request, fused, deadline, fuser.name, fuser.model_id)
+                pub = updater.on_fused(request, fused, deadline, name, model_id)
                 t2 = time.thread_time()
                 if fused_profile is not None:
                     fused_profile.disable()
