@@ -11,7 +11,13 @@ from hypothesis.extra.numpy import arrays
 from egcvmap_stream.domain import ElementClass, MapElement
 from egcvmap_stream.geometry.boxes import bounding_boxes, box_pairs, boxes_within, radius_gap
 from egcvmap_stream.geometry.kernels import warm_up
-from egcvmap_stream.geometry.points import dedupe_consecutive, dedupe_consecutive_flat, split_rows
+from egcvmap_stream.geometry.points import (
+    DUPLICATE_EPS,
+    dedupe_consecutive,
+    dedupe_consecutive_flat,
+    split_rows,
+)
+from egcvmap_stream.geometry.resampling import resample
 from egcvmap_stream.geometry.row_kernels import (
     box_pairs_compiled,
     box_pairs_reference,
@@ -21,6 +27,9 @@ from egcvmap_stream.geometry.row_kernels import (
     near_count_reference,
     nearest_rows_compiled,
     nearest_rows_reference,
+    resample_rows,
+    resample_rows_compiled,
+    resample_rows_reference,
     shift_votes_compiled,
     shift_votes_reference,
 )
@@ -61,7 +70,7 @@ def _tangents(points: np.ndarray) -> np.ndarray:
 def test_warm_up_compiles_the_row_kernels() -> None:
     warm_up()
     for kernel in (nearest_rows_compiled, near_count_compiled, shift_votes_compiled, masked_median_compiled,
-                   box_pairs_compiled):
+                   box_pairs_compiled, resample_rows_compiled):
         assert kernel.signatures, kernel
 
 
@@ -214,3 +223,33 @@ def test_box_pairs_kernel_is_its_reference_and_the_box_filter(a: np.ndarray, b: 
     rows, cols = box_pairs(boxes, others, gap)  # every pair: the (A, B) filter's pairs
     want_rows, want_cols = np.nonzero(boxes_within(boxes, others, gap))
     assert rows.tolist() == want_rows.tolist() and cols.tolist() == want_cols.tolist()
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.tuples(arrays(np.float64, st.tuples(st.integers(1, 9), st.just(2)), elements=values),
+                          st.booleans()), min_size=1, max_size=6),
+       st.integers(1, 25))
+def test_resample_rows_kernel_is_its_reference_and_resample_bit_for_bit(
+        lines: list[tuple[np.ndarray, bool]], n: int) -> None:
+    points = [p for p, _ in lines]
+    closed = np.array([c for _, c in lines], dtype=np.bool_)
+    sizes = np.array([len(p) for p in points], dtype=np.intp)
+    first = np.cumsum(sizes) - sizes
+    flat = np.concatenate(points)
+    got, distinct = resample_rows_compiled(flat, first, sizes, closed, n, DUPLICATE_EPS)
+    want, want_distinct = resample_rows_reference(flat, first, sizes, closed, n, DUPLICATE_EPS)
+    assert np.array_equal(got, want) and np.array_equal(distinct, want_distinct)
+    wrapped, _ = resample_rows(points, closed.tolist(), n)
+    assert np.array_equal(wrapped, got)
+    for k, (line, ring) in enumerate(lines):  # the independent oracle: one line at a time
+        assert np.array_equal(got[k], resample(line, n, ring))
+        assert distinct[k] == len(dedupe_consecutive(line, ring))
+
+
+def test_resample_rows_of_hand_computed_lines() -> None:
+    square = np.array([[0.0, 0.0], [2.0, 0.0], [2.0, 2.0], [0.0, 2.0], [0.0, 0.0]])  # closing point given
+    line = np.array([[0.0, 0.0], [0.0, 0.0], [3.0, 0.0]])  # a duplicate first point
+    out, distinct = resample_rows([square, line], [True, False], 4)
+    assert np.array_equal(out[0], [[0, 0], [2, 0], [2, 2], [0, 2]])
+    assert np.array_equal(out[1], [[0, 0], [1, 0], [2, 0], [3, 0]])
+    assert distinct.tolist() == [4, 2]

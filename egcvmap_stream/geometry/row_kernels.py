@@ -8,6 +8,8 @@ the float operations of its ``*_reference``, and the property tests assert equal
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numba
 import numpy as np
 from numpy.typing import NDArray
@@ -18,6 +20,8 @@ from egcvmap_stream.geometry.kernels import (
     nearest_each_reference,
     nearest_on_line,
 )
+from egcvmap_stream.geometry.points import DUPLICATE_EPS
+from egcvmap_stream.geometry.resampling import resample_stack_counted
 
 
 @numba.njit(cache=True, nogil=True)
@@ -181,6 +185,7 @@ def warm_up() -> None:
                          one, one, one, one, np.ones((1, 1)), 1.0, 2.0)
     masked_median_compiled(np.zeros((1, 1, 2)), np.ones((1, 1), dtype=np.bool_))
     box_pairs_compiled(np.zeros((1, 4)), index, index + 1, np.zeros((1, 4)), 1.0)
+    resample_rows_compiled(np.zeros((1, 2)), index, index + 1, np.zeros(1, dtype=np.bool_), 2, DUPLICATE_EPS)
 
 
 @numba.njit(cache=True, nogil=True)
@@ -212,3 +217,98 @@ def box_pairs_reference(boxes: F64, first: NDArray[np.intp], last: NDArray[np.in
     sep_y = np.maximum(boxes[:, None, 1] - others[None, :, 3], others[None, :, 1] - boxes[:, None, 3])
     rows, cols = np.nonzero(in_range & (sep_x <= gap) & (sep_y <= gap))
     return rows.astype(np.intp), cols.astype(np.intp)
+
+
+def resample_rows(lines: Sequence[F64], closed: Sequence[bool], n: int) -> tuple[F64, NDArray[np.int64]]:
+    """``geometry.resample_many`` in one compiled pass: ``(E, n, 2)`` and each line's number of
+    distinct points, bit for bit. Empty lines raise ``ValueError``."""
+    sizes = np.array([len(p) for p in lines], dtype=np.intp)
+    if len(sizes) == 0:
+        return np.zeros((0, n, 2)), np.zeros(0, dtype=np.int64)
+    if n < 1 or sizes.min() == 0:
+        raise ValueError("cannot resample an empty point set" if n >= 1 else "n must be >= 1")
+    flat = np.ascontiguousarray(np.concatenate(lines), dtype=np.float64)
+    rings = np.asarray(closed, dtype=np.bool_)
+    return resample_rows_compiled(flat, np.cumsum(sizes) - sizes, sizes, rings, n,
+                                  DUPLICATE_EPS)
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def resample_rows_compiled(flat: F64, first: NDArray[np.intp], sizes: NDArray[np.intp],
+                           closed: NDArray[np.bool_], n: int, eps: float) -> tuple[F64, NDArray[np.int64]]:
+    """Row ``r`` (points ``flat[first[r]:first[r] + sizes[r]]``, a ring when ``closed[r]``) resampled
+    to ``n`` points by arc length with the float operations of ``resample_stack_counted``."""
+    count = len(sizes)
+    out = np.empty((count, n, 2))
+    distinct = np.empty(count, dtype=np.int64)
+    width = 2
+    for r in range(count):
+        width = max(width, sizes[r] + 1)
+    px, py, cum = np.empty(width), np.empty(width), np.empty(width)
+    for r in range(count):
+        base, ring = first[r], closed[r]
+        kept = 0
+        for k in range(sizes[r]):  # consecutive duplicates: within eps of the point before
+            x, y = flat[base + k, 0], flat[base + k, 1]
+            if k > 0:
+                dx, dy = x - flat[base + k - 1, 0], y - flat[base + k - 1, 1]
+                if not np.sqrt(dx * dx + dy * dy) > eps:
+                    continue
+            px[kept], py[kept] = x, y
+            kept += 1
+        if ring:  # and a ring's trailing run of points within eps of its first
+            last_far = -1
+            for k in range(kept):
+                dx, dy = px[k] - px[0], py[k] - py[0]
+                if not np.sqrt(dx * dx + dy * dy) <= eps:
+                    last_far = k
+            kept = max(last_far + 1, min(kept, 1))
+        distinct[r] = kept
+        if kept == 1:
+            for i in range(n):
+                out[r, i, 0], out[r, i, 1] = px[0], py[0]
+            continue
+        if ring:
+            px[kept], py[kept] = px[0], py[0]
+            kept += 1
+        cum[0] = 0.0
+        for k in range(kept - 1):
+            dx, dy = px[k + 1] - px[k], py[k + 1] - py[k]
+            cum[k + 1] = cum[k] + np.sqrt(dx * dx + dy * dy)
+        total = cum[kept - 1]
+        for i in range(n):
+            if ring:
+                t = float(i) * (total / n)
+            elif n > 1:
+                t = total if i == n - 1 else float(i) * (total / (n - 1))
+            else:
+                t = 0.0
+            j = -1  # np.interp: the last knot at or before t
+            for k in range(kept):
+                if cum[k] <= t:
+                    j += 1
+            if j >= kept - 1:
+                out[r, i, 0], out[r, i, 1] = px[kept - 1], py[kept - 1]
+                continue
+            x0, x1 = cum[j], cum[j + 1]
+            for axis in range(2):
+                fp = px if axis == 0 else py
+                y0, y1 = fp[j], fp[j + 1]
+                out[r, i, axis] = y0 if t == x0 else (y1 - y0) / (x1 - x0) * (t - x0) + y0
+        if not ring and n > 1:
+            out[r, n - 1, 0], out[r, n - 1, 1] = px[kept - 1], py[kept - 1]
+    return out, distinct
+
+
+def resample_rows_reference(flat: F64, first: NDArray[np.intp], sizes: NDArray[np.intp],
+                            closed: NDArray[np.bool_], n: int, eps: float) -> tuple[F64, NDArray[np.int64]]:
+    """:func:`resample_rows_compiled` in numpy (``eps`` is ``DUPLICATE_EPS``)."""
+    assert eps == DUPLICATE_EPS, "the numpy resampling deduplicates at DUPLICATE_EPS"
+    out = np.zeros((len(sizes), n, 2))
+    distinct = np.zeros(len(sizes), dtype=np.int64)
+    for ring in (False, True):
+        rows = np.flatnonzero(closed == ring)
+        if len(rows):
+            lines = [flat[first[r]:first[r] + sizes[r]] for r in rows.tolist()]
+            out[rows], distinct[rows] = resample_stack_counted(lines, n, ring)
+    return out, distinct

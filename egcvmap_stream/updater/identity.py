@@ -18,7 +18,8 @@ from numpy.typing import NDArray
 from scipy.optimize import linear_sum_assignment
 
 from egcvmap_stream.domain import MapElement
-from egcvmap_stream.geometry import bounding_boxes, boxes_near, resample_many
+from egcvmap_stream.geometry import bounding_boxes, boxes_near
+from egcvmap_stream.geometry.row_kernels import resample_rows
 from egcvmap_stream.geometry.segments import (
     Segments,
     pairwise_polyline_mean,
@@ -118,7 +119,8 @@ def resampled_stack(
 
 
 def _resample_all(elements: Sequence[MapElement], n: int) -> NDArray[np.float64]:
-    return resample_many([e.points for e in elements], [e.cls.is_closed for e in elements], n)[0]
+    # one compiled pass, bit for bit geometry.resample_many
+    return resample_rows([e.points for e in elements], [e.cls.is_closed for e in elements], n)[0]
 
 
 def polyline_chamfer(a: MapElement, b: MapElement, n: int) -> float:
