@@ -43,6 +43,23 @@ def test_hash_follows_the_documented_encoding() -> None:
     assert content_hash_local(list(reversed(elements))) == expected  # order-free
 
 
+def test_hash_of_many_elements_follows_the_documented_encoding() -> None:
+    rng = np.random.default_rng(7)
+    classes = list(ElementClass)
+    names = ["b", "a", "ä-1", "\u6771-2", "a-10", "a-9", ""]
+    elements, entries = [], []
+    for k, name in enumerate(names):
+        mm = rng.integers(-90_000, 90_000, size=(int(rng.integers(2, 7)), 2))
+        score = None if k % 3 == 0 else float(rng.integers(0, 10_001)) / 10_000
+        support = None if k % 4 == 1 else int(rng.integers(0, 50))
+        elements.append(MapElement(classes[k % 3], mm / 1000.0, score, name, support))
+        entries.append((name, classes[k % 3].value, [tuple(p) for p in mm.tolist()],
+                        -1 if score is None else round(score * 10_000), -1 if support is None else support))
+    assert content_hash_local(elements) == _spec_hash(entries)
+    with pytest.raises(ValueError, match="element_id"):
+        content_hash_local([*elements, MapElement(ElementClass.STOP_LINE, [[0.0, 0.0], [1.0, 0.0]])])
+
+
 def test_hash_changes_with_every_field() -> None:
     base = MapElement(ElementClass.STOP_LINE, [[1.0, 2.0], [3.0, 4.0]], 0.5, "x", 3)
     variants = [

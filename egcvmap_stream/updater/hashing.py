@@ -19,12 +19,12 @@ from __future__ import annotations
 import hashlib
 import struct
 from collections.abc import Sequence
+from typing import cast
 
 import numpy as np
 from numpy.typing import NDArray
 
 from egcvmap_stream.domain import FloatArray, MapElement, TileUpdate
-from egcvmap_stream.geometry.points import split_rows
 from egcvmap_stream.tiles import TileFrame
 
 MM_PER_M = 1000
@@ -77,10 +77,32 @@ def content_hash_local(elements_m: Sequence[MapElement]) -> str:
     """Content hash of elements in tile-local metres (each must carry an ``element_id``)."""
     if not elements_m:
         return content_hash_mm([])
-    # every element's millimetres in one pass (rounding is point by point)
-    sizes = np.array([len(e.points) for e in elements_m])
-    mm = split_rows(points_mm(np.concatenate([e.points for e in elements_m])), sizes)
-    return content_hash_mm([_entry_mm(e, pts) for e, pts in zip(elements_m, mm, strict=True)])
+    ids = [e.element_id for e in elements_m]
+    if None in ids:
+        raise ValueError("content hash needs an element_id on every element")
+    # The whole encoding packed at once: the bytes content_hash_mm writes entry by entry, in
+    # the same order (by id, equal ids as given).
+    order = [k for _, k in sorted(zip(ids, range(len(ids)), strict=True))]
+    ordered = [elements_m[k] for k in order]
+    names = list(map(str.encode, cast("list[str]", [ids[k] for k in order])))  # none is None
+    classes = list(map(str.encode, [e.cls.value for e in ordered]))
+    sizes = np.array(list(map(len, [e.points for e in ordered])), dtype=np.int64)
+    mm = points_mm(np.concatenate([e.points for e in ordered])).ravel().tolist()  # rounding is point by point
+    scores = np.array([np.nan if e.score is None else e.score for e in ordered])
+    score_ints = np.where(np.isnan(scores), -1, np.rint(scores * SCORE_SCALE)).astype(np.int64).tolist()
+    supports = [-1 if e.support is None else e.support for e in ordered]
+    ends = (2 * np.cumsum(sizes)).tolist()
+    starts = [0, *ends[:-1]]
+    fmt = [">I"]
+    values: list[object] = [len(ordered)]
+    for name, cls, name_len, cls_len, count, a, b, score, support in zip(
+            names, classes, list(map(len, names)), list(map(len, classes)), sizes.tolist(), starts, ends,
+            score_ints, supports, strict=True):
+        fmt.append(f"I{name_len}sI{cls_len}sI{2 * count}qqq")
+        values += (name_len, name, cls_len, cls, count)
+        values += mm[a:b]
+        values += (score, support)
+    return hashlib.sha256(_HEADER + struct.pack("".join(fmt), *values)).hexdigest()
 
 
 def content_hash_of_update(update: TileUpdate) -> str:
