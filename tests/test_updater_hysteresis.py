@@ -7,6 +7,8 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from updater_scenes import SECOND, tile_at, to_batch
 
 from egcvmap_stream.domain import ElementClass, LocalTrip, MapElement
@@ -20,10 +22,16 @@ from egcvmap_stream.updater import (
     ToleranceConfig,
     UpdaterConfig,
 )
-from egcvmap_stream.updater.evidence import TripEvidence
+from egcvmap_stream.updater.evidence import MISSED, OBSERVED, UNCOVERED, TripEvidence
 from egcvmap_stream.updater.existence import ACCEPTED, Existence, thresholds
 from egcvmap_stream.updater.hysteresis import reconcile, trip_observations
 from egcvmap_stream.updater.identity import polyline_chamfer
+from egcvmap_stream.updater.publication import (
+    Recent,
+    observed_recently,
+    recent_verdict,
+    recent_verdicts,
+)
 from egcvmap_stream.updater.tolerance import positional_tolerance, standard_errors
 
 TILE = tile_at(40.4, -3.7)
@@ -260,3 +268,24 @@ def test_a_line_is_not_shifted_onto_another_published_line() -> None:
     for i, pts in after.items():
         if i in before:
             assert np.abs(pts - before[i]).max() < 1e-9, i
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.integers(1, 5),
+       st.lists(st.lists(st.sampled_from([OBSERVED, MISSED, UNCOVERED]), min_size=6, max_size=6),
+                min_size=1, max_size=8))
+def test_recent_verdicts_are_each_rows_verdict(evidence_trips: int, rows: list[list[int]]) -> None:
+    config = PublicationConfig(evidence_trips=evidence_trips, shift_trips=1)
+    matrix = np.array(rows, dtype=np.int8)
+    verdicts, seen = recent_verdicts(matrix, config)
+    assert verdicts == [recent_verdict(row, config) for row in matrix]
+    assert seen == [observed_recently(row, config) for row in matrix]
+
+
+def test_recent_verdicts_of_hand_picked_rows() -> None:
+    rows = np.array([[OBSERVED, UNCOVERED, OBSERVED, OBSERVED],  # three covering trips, all observed
+                     [MISSED, OBSERVED, UNCOVERED, OBSERVED],  # the three covering: mixed
+                     [MISSED, UNCOVERED, MISSED, UNCOVERED]], dtype=np.int8)  # two covering: unknown
+    verdicts, seen = recent_verdicts(rows, PublicationConfig(evidence_trips=3, shift_trips=1))
+    assert verdicts == [Recent.OBSERVED_ALL, Recent.MIXED, Recent.UNKNOWN]
+    assert seen == [3, 2, 0]

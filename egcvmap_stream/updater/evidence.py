@@ -151,51 +151,67 @@ def trip_offsets(
     cache: ResampleCache | None = None,
 ) -> list[NDArray[np.float64]]:
     """``trip_offset`` of each trip, all trips' points measured together in each round."""
-    offsets = [np.zeros(2) for _ in observations]
     if not reference:
-        return offsets
+        return [np.zeros(2) for _ in observations]
     every = resampled_stack(reference, n, cache)
     lines = {cls: SegmentIndex.of(every[[k for k, e in enumerate(reference) if e.cls is cls]], cls.is_closed)
              for cls in {e.cls for e in reference}}
-    active = list(range(len(observations)))
+    # Each trip's pull vectors are read class by class in the order of its observations: each
+    # (trip, class) is a slot, numbered in that order, and every point carries its slot.
+    slots = [(i, cls) for i, obs in enumerate(observations) for cls in obs]
+    slot_of = {key: k for k, key in enumerate(slots)}
+    slot_trip = np.array([i for i, _ in slots] or [0], dtype=np.intp)
+    measured = []
+    for cls, seg in lines.items():
+        members = [i for i, obs in enumerate(observations) if cls in obs]
+        if not members:
+            continue
+        parts = [observations[i][cls].reshape(-1, 2) for i in members]
+        sizes = list(map(len, parts))
+        measured.append((seg, np.concatenate(parts), np.repeat(np.array(members, dtype=np.intp), sizes),
+                         np.repeat(np.array([slot_of[i, cls] for i in members], dtype=np.intp), sizes)))
+    offsets = np.zeros((len(observations), 2))
+    active = np.ones(len(observations), dtype=bool)
     for radius in (config.align_radius_m, config.align_radius_m / 2, config.align_radius_m / 4):
-        pulls: list[dict[ElementClass, NDArray[np.float64]]] = [{} for _ in observations]
-        for cls, seg in lines.items():
-            members = [i for i in active if cls in observations[i]]
-            if not members:
-                continue
-            parts = [observations[i][cls].reshape(-1, 2) + offsets[i] for i in members]
-            pts = np.concatenate(parts)
+        pulls_x, pulls_y, pull_slots = [np.zeros(0)], [np.zeros(0)], [np.zeros(0, dtype=np.intp)]
+        for seg, points, owner, slot in measured:
+            taken = active[owner]
+            pts = points[taken] + offsets[owner[taken]]
             # A point's nearest segment closer than the radius lies on a line (and in a unit)
             # whose box is that close: the index measures only those; points without pull nothing.
             # The pairs are pruned first by a looser box test than the index's own, so none it
             # would measure is left out.
-            x, y = pts[:, 0], pts[:, 1]
-            point, line = box_pairs(np.stack([x, y, x, y], axis=1), seg.boxes, 2.0 * radius_gap(radius))
-            ox, oy, found = seg.nearest(x, y, point, line, radius)
-            vec = np.stack([ox, oy], axis=1)
-            keep = found & (np.hypot(*vec.T) < radius)
-            bounds = np.cumsum([0] + [len(p) for p in parts])
-            for i, a, b in zip(members, bounds[:-1], bounds[1:], strict=True):
-                pulls[i][cls] = vec[a:b][keep[a:b]]
-        still, normals, sums = [], [], []
-        for i in active:
-            vectors = [pulls[i][cls] for cls in observations[i] if cls in lines]
-            v = np.concatenate(vectors) if vectors else np.zeros((0, 2))
-            if len(v) < config.align_min_points:
-                offsets[i] = np.zeros(2)
-                continue
-            norm = np.hypot(*v.T)
-            unit = v / np.where(norm > 0, norm, 1.0)[:, None]
-            normals.append(unit.T @ unit + 1e-3 * len(v) * np.eye(2))
-            sums.append(v.sum(axis=0))
-            still.append(i)
+            point, line = box_pairs(pts[:, [0, 1, 0, 1]], seg.boxes, 2.0 * radius_gap(radius))
+            ox, oy, found = seg.nearest(pts[:, 0], pts[:, 1], point, line, radius)
+            keep = found & (np.hypot(ox, oy) < radius)
+            pulls_x.append(ox[keep])
+            pulls_y.append(oy[keep])
+            pull_slots.append(slot[taken][keep])
+        order_slots = np.concatenate(pull_slots)
+        order = np.argsort(order_slots, kind="stable")  # by trip, then class, points in order
+        v_all = np.empty((len(order), 2))
+        v_all[:, 0] = np.concatenate(pulls_x)[order]
+        v_all[:, 1] = np.concatenate(pulls_y)[order]
+        norm = np.hypot(v_all[:, 0], v_all[:, 1])
+        unit_all = v_all / np.where(norm > 0, norm, 1.0)[:, None]
+        counts = np.bincount(slot_trip[order_slots[order]], minlength=len(observations))
+        bounds = np.concatenate([[0], np.cumsum(counts)]).tolist()
+        enough = active & (counts >= config.align_min_points)
+        offsets[active & ~enough] = 0.0  # too few pulls: no offset, and no more rounds
+        active = enough
+        still = np.flatnonzero(active).tolist()
         if still:  # every trip's step in one solve (each system solved as on its own)
-            steps = np.linalg.solve(np.stack(normals), np.stack(sums)[..., None])[..., 0]
-            for i, step in zip(still, steps, strict=True):
-                offsets[i] = offsets[i] + step
-        active = still
-    return offsets
+            # each trip's own array, as BLAS saw it when measured alone
+            units = [unit_all[bounds[i]:bounds[i + 1]].copy() for i in still]
+            normals = np.array([u.T @ u + 1e-3 * (bounds[i + 1] - bounds[i]) * _EYE
+                                for u, i in zip(units, still, strict=True)])
+            sums = np.array([np.add.reduce(v_all[bounds[i]:bounds[i + 1]], axis=0) for i in still])
+            steps = np.linalg.solve(normals, sums[..., None])[..., 0]
+            offsets[still] = offsets[still] + steps
+    return list(offsets)
+
+
+_EYE = np.eye(2)
 
 
 def evidence_matrix(
@@ -227,14 +243,63 @@ def evidence_matrices(
     cache: ResampleCache | None = None,
 ) -> list[NDArray[np.int8]]:
     """``evidence_matrix`` for each radius of ``radii``: all elements and trips measured at once."""
-    out = [np.full((len(elements), len(trips)), UNCOVERED, dtype=np.int8) for _ in radii]
     if not elements or not trips or not radii:
+        return [np.full((len(elements), len(trips)), UNCOVERED, dtype=np.int8) for _ in radii]
+    return _observed(elements, trips, config, radii, _Frames.of(elements, trips, offsets, config, n, cache))
+
+
+def evidence_and_weights(
+    elements: Sequence[MapElement],
+    trips: Sequence[TripEvidence],
+    offsets: Sequence[NDArray[np.float64]],
+    config: EvidenceConfig,
+    n: int,
+    radii: Sequence[float],
+    cache: ResampleCache | None = None,
+) -> tuple[list[NDArray[np.int8]], NDArray[np.float64]]:
+    """``evidence_matrices`` and ``pass_weights`` together, each trip's coverage read once."""
+    if not elements or not trips:
+        none = np.zeros((len(elements), len(trips)))
+        return evidence_matrices(elements, trips, offsets, config, n, radii), none
+    frames = _Frames.of(elements, trips, offsets, config, n, cache)
+    return _observed(elements, trips, config, radii, frames), frames.weights()
+
+
+@dataclass(frozen=True, slots=True)
+class _Frames:
+    """Every element's resampled points in every trip's frame, which the trip looked at, and
+    which passes cover the element (``_covering``)."""
+
+    pts: NDArray[np.float64]  # (T, E, n, 2)
+    inside: NDArray[np.bool_]  # (T, E, n)
+    share: NDArray[np.float64]  # (T, E): the covered share of each element
+    covered: NDArray[np.bool_]  # (T, E)
+
+    @classmethod
+    def of(
+        cls, elements: Sequence[MapElement], trips: Sequence[TripEvidence],
+        offsets: Sequence[NDArray[np.float64]], config: EvidenceConfig, n: int, cache: ResampleCache | None,
+    ) -> _Frames:
+        stack = resampled_stack(elements, n, cache)
+        pts = stack[None] - np.asarray(offsets, dtype=np.float64)[:, None, None, :]  # trip frames
+        inside = _inside(pts, trips)
+        share = inside.mean(axis=2)
+        return cls(pts, inside, share, _covering(share, stack, elements, config))
+
+    def weights(self) -> NDArray[np.float64]:
+        """``pass_weights``."""
+        return np.where(self.covered, self.share, 0.0).T
+
+
+def _observed(
+    elements: Sequence[MapElement], trips: Sequence[TripEvidence], config: EvidenceConfig,
+    radii: Sequence[float], frames: _Frames,
+) -> list[NDArray[np.int8]]:
+    out = [np.full((len(elements), len(trips)), UNCOVERED, dtype=np.int8) for _ in radii]
+    if not radii:
         return out
     reach = max(radii)
-    stack = resampled_stack(elements, n, cache)
-    pts = stack[None] - np.asarray(offsets, dtype=np.float64)[:, None, None, :]  # (T, E, n, 2): trip frames
-    inside = _inside(pts, trips)
-    covered = _covering(inside, stack, elements, config)  # (T, E)
+    pts, inside, covered = frames.pts, frames.inside, frames.covered
     classes = [e.cls for e in elements]
     for cls in set(classes):
         of_cls = np.array([c is cls for c in classes])
@@ -280,13 +345,9 @@ def pass_weights(
     cache: ResampleCache | None = None,
 ) -> NDArray[np.float64]:
     """``(E, T)``: each covering pass's weight, the covered share of the element; 0 if not covering."""
-    out = np.zeros((len(elements), len(trips)))
     if not elements or not trips:
-        return out
-    stack = resampled_stack(elements, n, cache)
-    pts = stack[None] - np.asarray(offsets, dtype=np.float64)[:, None, None, :]
-    inside = _inside(pts, trips)
-    return np.where(_covering(inside, stack, elements, config), inside.mean(axis=2), 0.0).T
+        return np.zeros((len(elements), len(trips)))
+    return _Frames.of(elements, trips, offsets, config, n, cache).weights()
 
 
 def _inside(pts: NDArray[np.float64], trips: Sequence[TripEvidence]) -> NDArray[np.bool_]:
@@ -295,7 +356,7 @@ def _inside(pts: NDArray[np.float64], trips: Sequence[TripEvidence]) -> NDArray[
 
 
 def _covering(
-    inside: NDArray[np.bool_], stack: NDArray[np.float64], elements: Sequence[MapElement],
+    share: NDArray[np.float64], stack: NDArray[np.float64], elements: Sequence[MapElement],
     config: EvidenceConfig,
 ) -> NDArray[np.bool_]:
     """``(T, E)``: passes whose covered part is at least ``min(sight_length_m, cover_share * length)``."""
@@ -303,6 +364,5 @@ def _covering(
     seg = np.hypot(*np.moveaxis(np.diff(stack, axis=1), 2, 0)).sum(axis=1)
     wrap = np.hypot(*(stack[:, 0] - stack[:, -1]).T)
     length = seg + np.where(closed, wrap, 0.0)  # (E,)
-    share = inside.mean(axis=2)
     need = np.minimum(config.sight_length_m, config.cover_share * length)
     return share * length >= need[None, :] - 1e-9

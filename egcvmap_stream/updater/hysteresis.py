@@ -67,15 +67,15 @@ from numpy.typing import NDArray
 
 from egcvmap_stream.domain import ElementClass, LocalTrip, MapElement, TileExtent
 from egcvmap_stream.errors import InvalidMessage
-from egcvmap_stream.geometry import clip_polygon, clip_polylines, dedupe_consecutive, resample_stack
+from egcvmap_stream.geometry import clip_polygon, clip_polylines, dedupe_consecutive
 from egcvmap_stream.geometry.points import dedupe_consecutive_flat, split_rows
+from egcvmap_stream.geometry.row_kernels import resample_rows
 from egcvmap_stream.updater.evidence import (
     OBSERVED,
     EvidenceConfig,
     Observations,
     TripEvidence,
-    evidence_matrices,
-    pass_weights,
+    evidence_and_weights,
     trip_offsets,
 )
 from egcvmap_stream.updater.existence import Existence, ExistenceConfig, advance
@@ -85,9 +85,8 @@ from egcvmap_stream.updater.publication import (
     PublicationConfig,
     Recent,
     explained,
-    observed_recently,
     recent_shifts,
-    recent_verdict,
+    recent_verdicts,
 )
 from egcvmap_stream.updater.tolerance import ToleranceConfig, displacements, moved, standard_errors
 
@@ -167,8 +166,12 @@ def trip_observations(trip: LocalTrip, extent: TileExtent, n: int) -> Observatio
         parts = clip_polygon(e.points, extent.bounds_m) if e.cls.is_closed else clipped[id(e)]
         if parts:  # a class enters when first seen in the tile: the order evidence reads them in
             pieces.setdefault(e.cls, []).extend(parts)
-    # resample_stack is resample bit for bit, one pass per class
-    return {cls: resample_stack(parts, n, cls.is_closed) for cls, parts in pieces.items()}
+    # every piece resampled in one pass, bit for bit as resample_stack per class
+    every = [p for parts in pieces.values() for p in parts]
+    closed = [cls.is_closed for cls, parts in pieces.items() for _ in parts]
+    stack = resample_rows(every, closed, n)[0]
+    bounds = np.cumsum([0, *(len(parts) for parts in pieces.values())]).tolist()
+    return {cls: stack[a:b] for cls, a, b in zip(pieces, bounds[:-1], bounds[1:], strict=True)}
 
 
 def quantise_fused(elements: Sequence[MapElement]) -> list[MapElement]:
@@ -306,6 +309,8 @@ class _Measured:
     observed: NDArray[np.int8]  # (E, T) at evidence.observe_distance_m
     close: NDArray[np.int8]  # (E, T) at publication.move_distance_m
     weights: NDArray[np.float64]  # (E, T)
+    verdicts: list[Recent]  # each row's recent_verdict of ``close``
+    seen: list[int]  # each row's observed_recently of ``close``
     cache: ResampleCache  # every element is resampled once
 
 
@@ -328,14 +333,15 @@ def _measure(
     offsets = trip_offsets(observations, previous, rules.evidence, n, cache)
     radii = (rules.evidence.observe_distance_m, rules.publication.move_distance_m)
     everything = [*previous, *candidates, *(e for e, _ in held)]
-    observed, close = evidence_matrices(everything, trips, offsets, rules.evidence, n, radii, cache)
-    weights = pass_weights(everything, trips, offsets, rules.evidence, n, cache)
+    (observed, close), weights = evidence_and_weights(everything, trips, offsets, rules.evidence, n, radii,
+                                                      cache)
     # A candidate where a held element lies continues that element's test (step 3).
     unmatched = [j for j in range(len(candidates)) if j not in matched_cur]
     held_at = {unmatched[jj]: r for r, jj, _ in match_one_to_one(
         [e for e, _ in held], [candidates[j] for j in unmatched], match_m, n, cache)}
+    verdicts, seen = recent_verdicts(close, rules.publication)
     return _Measured(candidates, [e.cls for e in everything], matched_prev, matched_cur, held_at, se, offsets,
-                     observed, close, weights, cache)
+                     observed, close, weights, verdicts, seen, cache)
 
 
 def _existence_tests(
@@ -391,9 +397,9 @@ def _matched(
     pub, n = rules.publication, rules.identity.resample_points
     prev, prev_se_m, prev_tested = before.elements[i], before.se_m[i], tests.tested[i]
     cand, cand_se_m, cand_test = m.candidates[j], m.se_m[j], tests.proposed[j]
-    close_prev, close_cur = m.close[i], m.close[len(before.elements) + j]
-    if recent_verdict(close_prev, pub) is not Recent.OBSERVED_ALL and \
-            recent_verdict(close_cur, pub) is not Recent.OBSERVED_ALL and \
+    at_cur = len(before.elements) + j
+    cur_seen_all = m.verdicts[at_cur] is Recent.OBSERVED_ALL
+    if m.verdicts[i] is not Recent.OBSERVED_ALL and not cur_seen_all and \
             shift is not None and float(np.hypot(*shift)) >= pub.shift_distance_m:
         points = quantise_points_m(prev.points + shift)
         shifted = MapElement(prev.cls, points, prev.score, prev.element_id, prev.support)
@@ -401,16 +407,20 @@ def _matched(
         if not explained(shifted, others, pub, n, m.cache):
             # Seen displaced, not missing: its test goes on where it now is.
             return Fate(Outcome.SHIFTED, shifted, prev_se_m, before.existence[i])
-    renamed = m.cache.alias(MapElement(cand.cls, cand.points, cand.score, prev.element_id, cand.support),
-                            cand)
     if not prev_tested.published:
-        if cand_test.addable and recent_verdict(close_cur, pub) is Recent.OBSERVED_ALL:
-            return Fate(Outcome.MODIFIED, renamed, cand_se_m, cand_test)  # gone from there, seen where fused
+        if cand_test.addable and cur_seen_all:
+            # gone from there, seen where fused
+            return Fate(Outcome.MODIFIED, _renamed(cand, prev, m.cache), cand_se_m, cand_test)
         return Fate(Outcome.HELD, prev, prev_se_m, prev_tested)  # the fused element is not what trips see now
-    better = observed_recently(close_cur, pub) > observed_recently(close_prev, pub)
+    better = m.seen[at_cur] > m.seen[i]
     if moved(prev, cand, prev_se_m, cand_se_m, not better, rules.tolerance, n, m.cache, measured):
-        return Fate(Outcome.MODIFIED, renamed, cand_se_m, prev_tested)
+        return Fate(Outcome.MODIFIED, _renamed(cand, prev, m.cache), cand_se_m, prev_tested)
     return Fate(Outcome.UNCHANGED, prev, prev_se_m, prev_tested)
+
+
+def _renamed(cand: MapElement, prev: MapElement, cache: ResampleCache) -> MapElement:
+    """The candidate's geometry under the previous element's id."""
+    return cache.alias(MapElement(cand.cls, cand.points, cand.score, prev.element_id, cand.support), cand)
 
 
 def _assemble(fates: Sequence[Fate], previous: Sequence[MapElement]) -> Reconciled:

@@ -97,6 +97,22 @@ def observed_recently(row: NDArray[np.int8], config: PublicationConfig) -> int:
     return int((recent_evidence(row, config) == OBSERVED).sum())
 
 
+def recent_verdicts(rows: NDArray[np.int8], config: PublicationConfig) -> tuple[list[Recent], list[int]]:
+    """``recent_verdict`` and ``observed_recently`` of every row of ``rows`` ``(E, T)`` at once."""
+    covered = rows != UNCOVERED
+    later = np.cumsum(covered[:, ::-1], axis=1)[:, ::-1]  # covering trips from each one to the newest
+    recent = covered & (later <= config.evidence_trips)
+    read = recent.sum(axis=1)
+    observed = (recent & (rows == OBSERVED)).sum(axis=1)
+    missed = (recent & (rows == MISSED)).sum(axis=1)
+    code = np.where(read < config.evidence_trips, 3,
+                    np.where(observed == read, 0, np.where(missed == read, 1, 2)))
+    return [_RECENT[c] for c in code.tolist()], observed.tolist()
+
+
+_RECENT = (Recent.OBSERVED_ALL, Recent.MISSED_ALL, Recent.MIXED, Recent.UNKNOWN)
+
+
 def explained_share(
     element: MapElement, others: Sequence[MapElement], config: PublicationConfig, n: int,
     cache: ResampleCache | None = None,
