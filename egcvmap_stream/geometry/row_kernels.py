@@ -222,7 +222,7 @@ def box_pairs_reference(boxes: F64, first: NDArray[np.intp], last: NDArray[np.in
 def resample_rows(lines: Sequence[F64], closed: Sequence[bool], n: int) -> tuple[F64, NDArray[np.int64]]:
     """``geometry.resample_many`` in one compiled pass: ``(E, n, 2)`` and each line's number of
     distinct points, bit for bit. Empty lines raise ``ValueError``."""
-    sizes = np.array([len(p) for p in lines], dtype=np.intp)
+    sizes = np.array([p.shape[0] for p in lines], dtype=np.intp)
     if len(sizes) == 0:
         return np.zeros((0, n, 2)), np.zeros(0, dtype=np.int64)
     if n < 1 or sizes.min() == 0:

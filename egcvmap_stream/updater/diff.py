@@ -37,11 +37,11 @@ def diff_updates(a: TileUpdate, b: TileUpdate) -> TileDiff:
         raise DiffMismatch(f"diff between tiles {a.tile} and {b.tile}")
     old = _by_id(a, "a")
     new = _by_id(b, "b")
-    added = tuple(e for e in b.elements if e.element_id not in old)
-    removed = tuple(sorted(i for i in old if i not in new))
-    modified = tuple(
-        e for e in b.elements if e.element_id in old and not old[e.element_id].same_as(e)
-    )
+    added = tuple([e for e in b.elements if e.element_id not in old])
+    removed = tuple(sorted([i for i in old if i not in new]))
+    # the same object is the same element (its points are finite: equal to themselves)
+    modified = tuple([e for e in b.elements if e.element_id in old
+                      and old[e.element_id] is not e and not old[e.element_id].same_as(e)])
     return TileDiff(
         tile=b.tile,
         from_version=a.version,

@@ -39,7 +39,7 @@ from egcvmap_stream.domain import ElementClass, LocalTrip, MapElement, TileExten
 from egcvmap_stream.geometry.boxes import box_pairs, radius_gap
 from egcvmap_stream.geometry.segments import SegmentIndex
 from egcvmap_stream.updater.config import require
-from egcvmap_stream.updater.identity import ResampleCache, resampled_stack
+from egcvmap_stream.updater.identity import RINGS, ResampleCache, resampled_stack
 
 Observations = dict[ElementClass, NDArray[np.float64]]  # class -> (M, n, 2) resampled pieces
 
@@ -316,7 +316,7 @@ def _observed(
             continue
         pieces = [trips[t].observations[cls] for t in have]
         sizes = np.zeros(len(trips), dtype=np.intp)
-        sizes[have] = [len(p) for p in pieces]
+        sizes[have] = [p.shape[0] for p in pieces]
         starts = np.cumsum(sizes) - sizes  # trip t's pieces, in the order of the trips
         seg = SegmentIndex.of(np.concatenate(pieces), cls.is_closed)
         sub = pts[tt, ee]  # (G, n, 2)
@@ -360,7 +360,7 @@ def _covering(
     config: EvidenceConfig,
 ) -> NDArray[np.bool_]:
     """``(T, E)``: passes whose covered part is at least ``min(sight_length_m, cover_share * length)``."""
-    closed = np.array([e.cls.is_closed for e in elements])
+    closed = np.array([e.cls in RINGS for e in elements])
     seg = np.hypot(*np.moveaxis(np.diff(stack, axis=1), 2, 0)).sum(axis=1)
     wrap = np.hypot(*(stack[:, 0] - stack[:, -1]).T)
     length = seg + np.where(closed, wrap, 0.0)  # (E,)

@@ -57,6 +57,7 @@ An empty window supports nothing: every element is removed.
 
 from __future__ import annotations
 
+from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass
 from enum import Enum
@@ -79,8 +80,14 @@ from egcvmap_stream.updater.evidence import (
     trip_offsets,
 )
 from egcvmap_stream.updater.existence import Existence, ExistenceConfig, advance
-from egcvmap_stream.updater.hashing import quantise_points_m, quantise_score
-from egcvmap_stream.updater.identity import IdentityConfig, ResampleCache, match_one_to_one, new_element_id
+from egcvmap_stream.updater.hashing import SCORE_SCALE, quantise_points_m, quantise_score
+from egcvmap_stream.updater.identity import (
+    RINGS,
+    IdentityConfig,
+    ResampleCache,
+    match_one_to_one,
+    new_element_id,
+)
 from egcvmap_stream.updater.publication import (
     PublicationConfig,
     Recent,
@@ -124,6 +131,7 @@ class Outcome(Enum):
 
 
 PUBLISHED = frozenset({Outcome.UNCHANGED, Outcome.MODIFIED, Outcome.SHIFTED, Outcome.ADDED})
+_PUBLISHED = tuple(PUBLISHED)  # membership without hashing each outcome
 
 
 @dataclass(frozen=True, slots=True)
@@ -156,19 +164,20 @@ class Reconciled:
 
 def trip_observations(trip: LocalTrip, extent: TileExtent, n: int) -> Observations:
     """A trip's elements clipped to the tile and resampled, by class."""
-    usable = [e for e in trip.elements if len(e.points) >= e.cls.min_points and np.isfinite(e.points).all()]
-    lines = [e for e in usable if not e.cls.is_closed]
+    usable = [e for e in trip.elements
+              if e.points.shape[0] >= e.cls.min_points and np.isfinite(e.points).all()]
+    lines = [e for e in usable if e.cls not in RINGS]
     # all of the trip's lines clipped in one pass (each as clip_polyline clips it alone)
     clips = clip_polylines([e.points for e in lines], extent.bounds_m)
     clipped = dict(zip(map(id, lines), clips, strict=True))
     pieces: dict[ElementClass, list[NDArray[np.float64]]] = {}
     for e in usable:
-        parts = clip_polygon(e.points, extent.bounds_m) if e.cls.is_closed else clipped[id(e)]
+        parts = clip_polygon(e.points, extent.bounds_m) if e.cls in RINGS else clipped[id(e)]
         if parts:  # a class enters when first seen in the tile: the order evidence reads them in
             pieces.setdefault(e.cls, []).extend(parts)
     # every piece resampled in one pass, bit for bit as resample_stack per class
     every = [p for parts in pieces.values() for p in parts]
-    closed = [cls.is_closed for cls, parts in pieces.items() for _ in parts]
+    closed = [cls in RINGS for cls, parts in pieces.items() for _ in parts]
     stack = resample_rows(every, closed, n)[0]
     bounds = np.cumsum([0, *(len(parts) for parts in pieces.values())]).tolist()
     return {cls: stack[a:b] for cls, a, b in zip(pieces, bounds[:-1], bounds[1:], strict=True)}
@@ -183,28 +192,55 @@ def quantise_fused(elements: Sequence[MapElement]) -> list[MapElement]:
     arrays = [np.asarray(e.points, dtype=np.float64) for e in elements]
     shaped = [pts.ndim == 2 and pts.shape[1] == 2 for pts in arrays]
     flat = np.concatenate([pts for pts, ok in zip(arrays, shaped, strict=True) if ok] or [np.zeros((0, 2))])
-    sizes = np.array([len(pts) for pts, ok in zip(arrays, shaped, strict=True) if ok], dtype=np.int64)
-    finite = iter((np.bincount(np.repeat(np.arange(len(sizes)), sizes), ~np.isfinite(flat).all(axis=1),
-                               minlength=len(sizes)) == 0).tolist())  # of the well-shaped, in order
+    sizes = np.array([pts.shape[0] for pts, ok in zip(arrays, shaped, strict=True) if ok], dtype=np.int64)
+    finite = (np.bincount(np.repeat(np.arange(len(sizes)), sizes), ~np.isfinite(flat).all(axis=1),
+                          minlength=len(sizes)) == 0).tolist()  # of the well-shaped, in order
+    scores = _quantised_scores([e.score for e in elements])
+    if scores is None or not (all(shaped) and all(finite)
+                              and set(map(type, [e.cls for e in elements])) <= {ElementClass}):
+        _refuse_invalid(elements, arrays, shaped, finite)
+        scores = list(map(quantise_score, [e.score for e in elements]))
+    # every element's millimetres and consecutive duplicates in one pass (both point by point)
+    mm = quantise_points_m(flat)
+    deduped, kept = dedupe_consecutive_flat(mm, sizes)
+    out: list[MapElement] = []
+    for e, line, raw, score in zip(elements, split_rows(deduped, kept), split_rows(mm, sizes), scores,
+                                   strict=True):
+        q = dedupe_consecutive(raw, closed=True) if e.cls in RINGS else line
+        if q.shape[0] < e.cls.min_points:
+            continue
+        out.append(MapElement(e.cls, q, score, None, e.support))
+    return out
+
+
+_PLAIN_SCORES = {float, np.float64, type(None)}
+
+
+def _quantised_scores(scores: list[float | None]) -> list[float | None] | None:
+    """``quantise_score`` of each, all at once (``rint`` is ``round``: ties to even), when every
+    score is a float or None in [0, 1]; None otherwise."""
+    if not set(map(type, scores)) <= _PLAIN_SCORES:
+        return None
+    given = np.array([0.0 if s is None else s for s in scores], dtype=np.float64)
+    if not ((given >= 0.0) & (given <= 1.0)).all():
+        return None
+    quantised = (np.rint(given * SCORE_SCALE) / SCORE_SCALE).tolist()
+    return [None if s is None else q for s, q in zip(scores, quantised, strict=True)]
+
+
+def _refuse_invalid(elements: Sequence[MapElement], arrays: list[NDArray[np.float64]], shaped: list[bool],
+                    finite: list[bool]) -> None:
+    """Raise ``InvalidMessage`` for the first element that is not valid fuser output."""
+    well_shaped = iter(finite)
     for k, (e, pts, ok) in enumerate(zip(elements, arrays, shaped, strict=True)):
         if not isinstance(e.cls, ElementClass):
             raise InvalidMessage(f"elements_m[{k}].cls", "not an element class", reason="invalid_fusion")
-        if not ok or not next(finite):
+        if not ok or not next(well_shaped):
             raise InvalidMessage(f"elements_m[{k}].points", f"not finite (N, 2) points: {pts.shape}",
                                  reason="invalid_fusion")
         if e.score is not None and not 0.0 <= e.score <= 1.0:
             raise InvalidMessage(f"elements_m[{k}].score", f"{e.score!r} not in [0, 1]",
                                  reason="invalid_fusion")
-    # every element's millimetres and consecutive duplicates in one pass (both point by point)
-    mm = quantise_points_m(flat)
-    deduped, kept = dedupe_consecutive_flat(mm, sizes)
-    out: list[MapElement] = []
-    for e, line, raw in zip(elements, split_rows(deduped, kept), split_rows(mm, sizes), strict=True):
-        q = dedupe_consecutive(raw, closed=True) if e.cls.is_closed else line
-        if len(q) < e.cls.min_points:
-            continue
-        out.append(MapElement(e.cls, q, quantise_score(e.score), None, e.support))
-    return out
 
 
 def reconcile(
@@ -241,7 +277,7 @@ def reconcile(
 
     def decide(fate: Fate) -> None:
         fates.append(fate)
-        if fate.outcome in PUBLISHED and fate.element is not None:
+        if fate.outcome in _PUBLISHED and fate.element is not None:
             kept.append(fate.element)
 
     shifts, moves = _measure_matched(before, m, trips, rules)
@@ -353,24 +389,21 @@ def _existence_tests(
 ) -> _Tests:
     k = len(before.elements)
     r0 = k + len(m.candidates)
-    # every row's flags and weights as lists once, each test reading its trips from them
-    observed, weights = (m.observed == OBSERVED).tolist(), m.weights.tolist()
-    fresh_trips = [t for t, is_new in enumerate(fresh) if is_new]
-    newest_first = list(range(len(fresh)))[::-1]
-
-    def test(row: int, state: Existence, taken: list[int]) -> Existence:
-        seen, weight = observed[row], weights[row]
-        return advance(state, m.classes[row], [seen[t] for t in taken], [weight[t] for t in taken],
-                       rules.existence)
-
-    tested = [test(i, before.existence[i], fresh_trips) for i in range(k)]
+    config, classes = rules.existence, m.classes
+    # every row's flags and weights of the new trips (and, newest first, of all) as lists once
+    observed = m.observed == OBSERVED
+    fresh_trips = np.flatnonzero(np.asarray(fresh, dtype=bool))
+    seen_new, weight_new = observed[:, fresh_trips].tolist(), m.weights[:, fresh_trips].tolist()
+    tested = [advance(before.existence[i], classes[i], seen_new[i], weight_new[i], config) for i in range(k)]
     # A new candidate reads the window newest first: what the latest trips see decides first,
     # so a marking painted since the oldest trips is not held back by their misses.
-    proposed = [test(k + j, Existence(), newest_first) for j in range(len(m.candidates))]
+    seen_all, weight_all = observed[k:r0, ::-1].tolist(), m.weights[k:r0, ::-1].tolist()
+    start = Existence()
+    proposed = [advance(start, classes[k + j], seen_all[j], weight_all[j], config) for j in range(r0 - k)]
     # Evidence outlives the window: a rejected element comes back only once its test accepts
     # it again, not because the window still holds trips that saw it.
     for j, r in m.held_at.items():
-        proposed[j] = test(r0 + r, held[r][1], fresh_trips)
+        proposed[j] = advance(held[r][1], classes[r0 + r], seen_new[r0 + r], weight_new[r0 + r], config)
     return _Tests(tested, proposed)
 
 
@@ -425,16 +458,18 @@ def _renamed(cand: MapElement, prev: MapElement, cache: ResampleCache) -> MapEle
 
 def _assemble(fates: Sequence[Fate], previous: Sequence[MapElement]) -> Reconciled:
     """The next version from the decisions, in the order they were taken (held ones too)."""
-    published = sorted((f for f in fates if f.outcome in PUBLISHED),
-                       key=lambda f: (f.element.element_id if f.element is not None else None) or "")
-    still_held = tuple((f.element, f.existence) for f in fates
-                       if f.outcome is Outcome.HELD and f.element is not None and f.existence is not None)
+    kept = [f for f in fates if f.outcome in _PUBLISHED]
+    ids = [(f.element.element_id if f.element is not None else None) or "" for f in kept]
+    published = [kept[k] for _, k in sorted(zip(ids, range(len(ids)), strict=True))]  # by id, stable
+    still_held = tuple([(f.element, f.existence) for f in fates
+                        if f.outcome is Outcome.HELD and f.element is not None and f.existence is not None])
     previous_ids = {p.element_id for p in previous}
-    elements = tuple(f.element for f in published if f.element is not None)
-    existence = tuple(f.existence for f in published if f.existence is not None)
+    elements = tuple([f.element for f in published if f.element is not None])
+    existence = tuple([f.existence for f in published if f.existence is not None])
     assert len(elements) == len(existence) == len(published), "every published fate keeps its element"
-    count = {o: sum(1 for f in fates if f.outcome is o) for o in Outcome}
-    removed = len(previous) - sum(1 for e in elements if e.element_id in previous_ids)
-    return Reconciled(elements, tuple(f.se_m for f in published), existence, still_held,
-                      count[Outcome.ADDED], removed, count[Outcome.MODIFIED] + count[Outcome.SHIFTED],
-                      count[Outcome.UNCHANGED])
+    count = Counter([f.outcome for f in fates])
+    removed = len(previous) - len([e for e in elements if e.element_id in previous_ids])
+    return Reconciled(elements, tuple([f.se_m for f in published]), existence, still_held,
+                      count.get(Outcome.ADDED, 0), removed,
+                      count.get(Outcome.MODIFIED, 0) + count.get(Outcome.SHIFTED, 0),
+                      count.get(Outcome.UNCHANGED, 0))

@@ -17,7 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.optimize import linear_sum_assignment
 
-from egcvmap_stream.domain import MapElement
+from egcvmap_stream.domain import ElementClass, MapElement
 from egcvmap_stream.geometry import bounding_boxes, boxes_near
 from egcvmap_stream.geometry.row_kernels import resample_rows
 from egcvmap_stream.geometry.segments import (
@@ -29,6 +29,9 @@ from egcvmap_stream.geometry.segments import (
 from egcvmap_stream.updater.config import require
 
 _INFEASIBLE = 1e9
+
+#: The classes whose elements are rings: ``cls in RINGS`` is ``cls.is_closed`` without a call.
+RINGS: tuple[ElementClass, ...] = tuple(cls for cls in ElementClass if cls.is_closed)
 
 
 @dataclass(frozen=True, slots=True)
@@ -120,7 +123,7 @@ def resampled_stack(
 
 def _resample_all(elements: Sequence[MapElement], n: int) -> NDArray[np.float64]:
     # one compiled pass, bit for bit geometry.resample_many
-    return resample_rows([e.points for e in elements], [e.cls.is_closed for e in elements], n)[0]
+    return resample_rows([e.points for e in elements], [e.cls in RINGS for e in elements], n)[0]
 
 
 def polyline_chamfer(a: MapElement, b: MapElement, n: int) -> float:

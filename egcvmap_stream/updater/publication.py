@@ -210,7 +210,7 @@ def _shift_votes(
     closed = cls.is_closed
     used = sorted(set(pair_trip.tolist()))
     pieces = [trips[t].observations[cls] for t in used]
-    sizes = np.array([len(p) for p in pieces])
+    sizes = np.array([p.shape[0] for p in pieces])
     first = dict(zip(used, (np.cumsum(sizes) - sizes).tolist(), strict=True))
     lo = np.array([first[t] for t in pair_trip.tolist()], dtype=np.intp)
     hi = lo + sizes[np.searchsorted(used, pair_trip)]

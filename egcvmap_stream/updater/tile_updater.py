@@ -436,11 +436,18 @@ class TileUpdater:
     def _to_update(self, state: PublishedState) -> TileUpdate:
         """WGS84 form of a version (a deterministic function of the local-metre state)."""
         local = state.elements_m
-        # every element's points converted in one pass (the conversion is point by point)
-        lonlat = split_rows(self._frame.to_lonlat(np.concatenate([e.points for e in local])),
-                            np.array([len(e.points) for e in local])) if local else []
-        elements = tuple(MapElement(e.cls, points, e.score, e.element_id, e.support)
-                         for e, points in zip(local, lonlat, strict=True))
+        # An element the latest version holds as it was keeps its WGS84 form: the same function
+        # of the same element.
+        known: dict[int, MapElement] = {}
+        if self._latest is not None and self._latest_update is not None:
+            known = dict(zip(map(id, self._latest.elements_m), self._latest_update.elements, strict=True))
+        fresh = [e for e in local if id(e) not in known]
+        # every new element's points converted in one pass (the conversion is point by point)
+        lonlat = split_rows(self._frame.to_lonlat(np.concatenate([e.points for e in fresh])),
+                            np.array([e.points.shape[0] for e in fresh])) if fresh else []
+        known.update(zip(map(id, fresh), [MapElement(e.cls, points, e.score, e.element_id, e.support)
+                                          for e, points in zip(fresh, lonlat, strict=True)], strict=True))
+        elements = tuple([known[id(e)] for e in local])
         return TileUpdate(
             tile=self.tile,
             version=state.version,

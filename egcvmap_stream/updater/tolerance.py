@@ -42,7 +42,7 @@ from egcvmap_stream.geometry.boxes import box_pairs
 from egcvmap_stream.geometry.segments import indexed_distances, indexed_nearest_vectors, indexed_polyline_mean
 from egcvmap_stream.updater.config import require
 from egcvmap_stream.updater.evidence import Observations
-from egcvmap_stream.updater.identity import ResampleCache, resampled_stack
+from egcvmap_stream.updater.identity import RINGS, ResampleCache, resampled_stack
 
 
 @dataclass(frozen=True, slots=True)
@@ -92,20 +92,19 @@ def standard_errors(
             continue
         stack = every[idx]
         pieces = np.concatenate(per_trip)
-        owner = np.repeat(np.arange(len(per_trip)), [len(p) for p in per_trip])
+        owner = np.repeat(np.arange(len(per_trip)), [p.shape[0] for p in per_trip])
         # A mean distance under r needs a point within r: only nearby boxes can observe.
         # every (element, piece) pair measured in one pass
         cols, rows = box_pairs(bounding_boxes(stack), bounding_boxes(pieces), config.measure_distance_m)
         dist = indexed_polyline_mean(pieces, stack, cls.is_closed, rows, cols)
         nearest = np.full((len(idx), len(per_trip)), np.inf)
         np.minimum.at(nearest, (cols, owner[rows]), dist)  # each trip's nearest piece
-        for col, i in enumerate(idx):
-            d = nearest[col]
-            seen = d[d < config.measure_distance_m]
-            m = len(seen)
+        within = nearest < config.measure_distance_m
+        for col, i, m in zip(range(len(idx)), idx, within.sum(axis=1).tolist(), strict=True):
             if m < 2:
                 continue  # one observation tells nothing about the spread
-            sigma = math.sqrt(float(np.sum(seen**2)) / max(m - 1, 1))
+            seen = nearest[col][within[col]]
+            sigma = math.sqrt(float(np.add.reduce(seen**2)) / (m - 1))
             support = fused[i].support
             supporting = m if support is None else min(max(support, 1), m)
             out[i] = sigma / math.sqrt(supporting)
@@ -175,7 +174,7 @@ def displacements(
     cache = ResampleCache() if cache is None else cache
     out = [(0.0, 0.0, 0.0)] * len(a)
     for closed in (False, True):
-        pairs = [k for k, e in enumerate(a) if e.cls.is_closed is closed]
+        pairs = [k for k, e in enumerate(a) if (e.cls in RINGS) is closed]
         if not pairs:
             continue
         rows_a = cache.rows([a[k] for k in pairs], n)
