@@ -12,6 +12,7 @@ from hypothesis import strategies as st
 from updater_scenes import SECOND, tile_at, to_batch
 
 from egcvmap_stream.domain import ElementClass, LocalTrip, MapElement
+from egcvmap_stream.errors import InvalidMessage
 from egcvmap_stream.tiles import TileFrame
 from egcvmap_stream.updater import (
     EvidenceConfig,
@@ -24,7 +25,8 @@ from egcvmap_stream.updater import (
 )
 from egcvmap_stream.updater.evidence import MISSED, OBSERVED, UNCOVERED, TripEvidence
 from egcvmap_stream.updater.existence import ACCEPTED, Existence, thresholds
-from egcvmap_stream.updater.hysteresis import reconcile, trip_observations
+from egcvmap_stream.updater.hashing import quantise_score
+from egcvmap_stream.updater.hysteresis import quantise_fused, reconcile, trip_observations
 from egcvmap_stream.updater.identity import polyline_chamfer
 from egcvmap_stream.updater.publication import (
     Recent,
@@ -289,3 +291,30 @@ def test_recent_verdicts_of_hand_picked_rows() -> None:
     verdicts, seen = recent_verdicts(rows, PublicationConfig(evidence_trips=3, shift_trips=1))
     assert verdicts == [Recent.OBSERVED_ALL, Recent.MIXED, Recent.UNKNOWN]
     assert seen == [3, 2, 0]
+
+
+def test_quantise_fused_names_the_first_invalid_element() -> None:
+    line = [[0.0, 0.0], [4.0, 0.0]]
+    good = MapElement(ElementClass.LANE_DIVIDER, line, 0.25)
+    cases = [
+        ([good, MapElement(ElementClass.STOP_LINE, line, 1.5)], "elements_m[1].score"),
+        ([good, MapElement(ElementClass.STOP_LINE, line, float("nan"))], "elements_m[1].score"),
+        ([MapElement(ElementClass.STOP_LINE, [[0.0, 0.0], [np.inf, 1.0]], 2.0), good],
+         "elements_m[0].points"),  # points are checked before the score
+        ([good, MapElement(ElementClass.STOP_LINE, line, -0.1),
+          MapElement(ElementClass.STOP_LINE, line, 7.0)], "elements_m[1].score"),
+    ]
+    for elements, field_name in cases:
+        with pytest.raises(InvalidMessage) as info:
+            quantise_fused(elements)
+        assert info.value.field == field_name and info.value.reason == "invalid_fusion"
+
+
+def test_quantise_fused_scores_are_quantise_score_of_each() -> None:
+    rng = np.random.default_rng(3)
+    raw: list[float | None] = [None, 0.0, 1.0, 0.00005, 0.00015, 0.99995, *rng.uniform(0.0, 1.0, 40).tolist()]
+    line = [[0.0, 0.0], [4.0, 0.0]]
+    for scores in (raw, [np.float64(s) if s is not None else None for s in raw]):
+        got = quantise_fused([MapElement(ElementClass.LANE_DIVIDER, line, s) for s in scores])
+        assert [e.score for e in got] == [quantise_score(s) for s in scores]
+        assert all(type(e.score) is type(quantise_score(s)) for e, s in zip(got, scores, strict=True))
