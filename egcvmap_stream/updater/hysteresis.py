@@ -57,7 +57,6 @@ An empty window supports nothing: every element is removed.
 
 from __future__ import annotations
 
-from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass
 from enum import Enum
@@ -165,7 +164,8 @@ class Reconciled:
 def trip_observations(trip: LocalTrip, extent: TileExtent, n: int) -> Observations:
     """A trip's elements clipped to the tile and resampled, by class."""
     usable = [e for e in trip.elements
-              if e.points.shape[0] >= e.cls.min_points and np.isfinite(e.points).all()]
+              if (e.points.shape[0] >= _MOST_MIN_POINTS or e.points.shape[0] >= e.cls.min_points)
+              and np.isfinite(e.points).all()]
     lines = [e for e in usable if e.cls not in RINGS]
     # all of the trip's lines clipped in one pass (each as clip_polyline clips it alone)
     clips = clip_polylines([e.points for e in lines], extent.bounds_m)
@@ -207,13 +207,14 @@ def quantise_fused(elements: Sequence[MapElement]) -> list[MapElement]:
     for e, line, raw, score in zip(elements, split_rows(deduped, kept), split_rows(mm, sizes), scores,
                                    strict=True):
         q = dedupe_consecutive(raw, closed=True) if e.cls in RINGS else line
-        if q.shape[0] < e.cls.min_points:
+        if q.shape[0] < _MOST_MIN_POINTS and q.shape[0] < e.cls.min_points:
             continue
         out.append(MapElement(e.cls, q, score, None, e.support))
     return out
 
 
 _PLAIN_SCORES = {float, np.float64, type(None)}
+_MOST_MIN_POINTS = max(cls.min_points for cls in ElementClass)  # as many points satisfy every class
 
 
 def _quantised_scores(scores: list[float | None]) -> list[float | None] | None:
@@ -360,21 +361,22 @@ def _measure(
     candidates = list(fused)
     cache = ResampleCache()
     n, match_m = rules.identity.resample_points, rules.identity.match_distance_m
-    cache.rows([*previous, *candidates, *(e for e, _ in held)], n)  # every element resampled in one pass
+    held_elements = [e for e, _ in held]
+    everything = [*previous, *candidates, *held_elements]
+    cache.rows(everything, n)  # every element resampled in one pass
     pairs = match_one_to_one(previous, candidates, match_m, n, cache)
     matched_prev = {i: j for i, j, _ in pairs}
-    matched_cur = frozenset(j for _, j, _ in pairs)
+    matched_cur = frozenset([j for _, j, _ in pairs])
     observations = [t.observations for t in trips]
     se = standard_errors(candidates, observations, rules.tolerance, n, cache)
     offsets = trip_offsets(observations, previous, rules.evidence, n, cache)
     radii = (rules.evidence.observe_distance_m, rules.publication.move_distance_m)
-    everything = [*previous, *candidates, *(e for e, _ in held)]
     (observed, close), weights = evidence_and_weights(everything, trips, offsets, rules.evidence, n, radii,
                                                       cache)
     # A candidate where a held element lies continues that element's test (step 3).
     unmatched = [j for j in range(len(candidates)) if j not in matched_cur]
     held_at = {unmatched[jj]: r for r, jj, _ in match_one_to_one(
-        [e for e, _ in held], [candidates[j] for j in unmatched], match_m, n, cache)}
+        held_elements, [candidates[j] for j in unmatched], match_m, n, cache)}
     verdicts, seen = recent_verdicts(close, rules.publication)
     return _Measured(candidates, [e.cls for e in everything], matched_prev, matched_cur, held_at, se, offsets,
                      observed, close, weights, verdicts, seen, cache)
@@ -467,9 +469,9 @@ def _assemble(fates: Sequence[Fate], previous: Sequence[MapElement]) -> Reconcil
     elements = tuple([f.element for f in published if f.element is not None])
     existence = tuple([f.existence for f in published if f.existence is not None])
     assert len(elements) == len(existence) == len(published), "every published fate keeps its element"
-    count = Counter([f.outcome for f in fates])
+    outcomes = [f.outcome for f in fates]
     removed = len(previous) - len([e for e in elements if e.element_id in previous_ids])
     return Reconciled(elements, tuple([f.se_m for f in published]), existence, still_held,
-                      count.get(Outcome.ADDED, 0), removed,
-                      count.get(Outcome.MODIFIED, 0) + count.get(Outcome.SHIFTED, 0),
-                      count.get(Outcome.UNCHANGED, 0))
+                      outcomes.count(Outcome.ADDED), removed,
+                      outcomes.count(Outcome.MODIFIED) + outcomes.count(Outcome.SHIFTED),
+                      outcomes.count(Outcome.UNCHANGED))

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from operator import itemgetter
 
 import numpy as np
 from numpy.typing import NDArray
@@ -32,6 +33,7 @@ _INFEASIBLE = 1e9
 
 #: The classes whose elements are rings: ``cls in RINGS`` is ``cls.is_closed`` without a call.
 RINGS: tuple[ElementClass, ...] = tuple(cls for cls in ElementClass if cls.is_closed)
+_BY_VALUE = sorted(ElementClass, key=lambda cls: cls.value)  # the order classes are matched in
 
 
 @dataclass(frozen=True, slots=True)
@@ -71,6 +73,12 @@ class ResampleCache:
 
     def rows(self, elements: Sequence[MapElement], n: int) -> NDArray[np.intp]:
         """Each element's row of ``table(n)``, resampling those not seen yet (in one pass)."""
+        at = self._at.get(n)
+        if at is not None:
+            try:  # every element seen already: the usual case
+                return np.array([at[i] for i in map(id, elements)], dtype=np.intp)
+            except KeyError:
+                pass
         at = self._at.setdefault(n, {})
         ids = list(map(id, elements))
         by_id = dict(zip(ids, elements, strict=True))
@@ -152,7 +160,8 @@ def match_one_to_one(
     deterministic). ``chamfer_m`` is that symmetric distance. Sorted by ``j_current``.
     """
     pairs: list[tuple[int, int, float]] = []
-    classes = sorted({e.cls for e in previous} & {e.cls for e in current}, key=lambda c: c.value)
+    in_prev, in_cur = [e.cls for e in previous], [e.cls for e in current]
+    classes = [cls for cls in _BY_VALUE if cls in in_prev and cls in in_cur]
     every_prev, every_cur = resampled_stack(previous, n, cache), resampled_stack(current, n, cache)
     for cls in classes:
         idx_prev = [i for i, e in enumerate(previous) if e.cls is cls]
@@ -163,15 +172,16 @@ def match_one_to_one(
         ia, ib = np.nonzero(boxes_near(bounding_boxes(a), bounding_boxes(b), max_distance_m))
         a_to_b = np.full((len(a), len(b)), np.inf)
         b_to_a = np.full((len(a), len(b)), np.inf)
-        a_to_b[ia, ib] = pairwise_polyline_mean(a[ia], b[ib], cls.is_closed)
-        b_to_a[ia, ib] = pairwise_polyline_mean(b[ib], a[ia], cls.is_closed)
+        closed = cls in RINGS
+        a_to_b[ia, ib] = pairwise_polyline_mean(a[ia], b[ib], closed)
+        b_to_a[ia, ib] = pairwise_polyline_mean(b[ib], a[ia], closed)
         chamfer = (a_to_b + b_to_a) / 2.0
         feasible = np.minimum(a_to_b, b_to_a) < max_distance_m
         rows, cols = linear_sum_assignment(np.where(feasible, chamfer, _INFEASIBLE))
-        for r, c in zip(rows.tolist(), cols.tolist(), strict=True):
-            if feasible[r, c]:
-                pairs.append((idx_prev[r], idx_cur[c], float(chamfer[r, c])))
-    pairs.sort(key=lambda p: p[1])
+        found = zip(rows.tolist(), cols.tolist(), chamfer[rows, cols].tolist(), feasible[rows, cols].tolist(),
+                    strict=True)
+        pairs += [(idx_prev[r], idx_cur[c], d) for r, c, d, ok in found if ok]
+    pairs.sort(key=itemgetter(1))
     return pairs
 
 

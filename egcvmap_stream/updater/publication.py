@@ -21,7 +21,7 @@ from egcvmap_stream.geometry.row_kernels import masked_median_compiled
 from egcvmap_stream.geometry.segments import count_near, displaced_rows
 from egcvmap_stream.updater.config import require
 from egcvmap_stream.updater.evidence import MISSED, OBSERVED, UNCOVERED, TripEvidence
-from egcvmap_stream.updater.identity import ResampleCache
+from egcvmap_stream.updater.identity import RINGS, ResampleCache
 
 
 @dataclass(frozen=True, slots=True)
@@ -124,7 +124,7 @@ def explained_share(
     cache = ResampleCache() if cache is None else cache
     lines = cache.rows(same, n)
     own = cache.rows([element], n)[0]
-    segments = cache.segments(n, element.cls.is_closed)
+    segments = cache.segments(n, element.cls in RINGS)
     return count_near(cache.table(n)[own], segments, lines, config.explain_distance_m) / n
 
 
