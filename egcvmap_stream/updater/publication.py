@@ -16,7 +16,7 @@ from enum import Enum
 import numpy as np
 from numpy.typing import NDArray
 
-from egcvmap_stream.domain import ElementClass, MapElement
+from egcvmap_stream.domain import ELEMENT_CLASSES, ElementClass, MapElement
 from egcvmap_stream.geometry.row_kernels import masked_median_compiled
 from egcvmap_stream.geometry.segments import count_near, displaced_rows
 from egcvmap_stream.updater.config import require
@@ -183,15 +183,17 @@ def recent_shifts(
     recent = covered & (later <= config.evidence_trips) & enough[:, None]
     cache = ResampleCache() if cache is None else cache
     shifts: list[list[NDArray[np.float64]]] = [[] for _ in elements]
-    for cls in {e.cls for e in elements}:
-        has = np.array([cls in trip.observations for trip in trips], dtype=bool)
+    classes = [e.cls for e in elements]
+    reported = [list(trip.observations) for trip in trips]  # each trip's classes, read without hashing
+    for cls in [c for c in ELEMENT_CLASSES if c in classes]:  # each element votes within its class only
+        has = np.array([cls in seen for seen in reported], dtype=bool)
         member = np.array([e.cls is cls for e in elements], dtype=bool)
         pair_element, pair_trip = np.nonzero(recent & member[:, None] & has[None, :])  # trips oldest first
         if len(pair_element) == 0:
             continue
         _shift_votes(cls, elements, pair_element, pair_trip, trips, offsets, config, n, cache, shifts)
     for k, seen in enumerate(shifts):
-        if len(seen) < config.shift_trips:
+        if not seen[config.shift_trips - 1:]:  # fewer than shift_trips votes
             continue
         stacked = np.stack(seen)
         middle = np.median(stacked, axis=0)
