@@ -96,18 +96,24 @@ def standard_errors(
         # A mean distance under r needs a point within r: only nearby boxes can observe.
         # every (element, piece) pair measured in one pass
         cols, rows = box_pairs(bounding_boxes(stack), bounding_boxes(pieces), config.measure_distance_m)
-        dist = indexed_polyline_mean(pieces, stack, cls.is_closed, rows, cols)
+        dist = indexed_polyline_mean(pieces, stack, cls in RINGS, rows, cols)
         nearest = np.full((len(idx), len(per_trip)), np.inf)
         np.minimum.at(nearest, (cols, owner[rows]), dist)  # each trip's nearest piece
         within = nearest < config.measure_distance_m
-        for col, i, m in zip(range(len(idx)), idx, within.sum(axis=1).tolist(), strict=True):
-            if m < 2:
-                continue  # one observation tells nothing about the spread
-            seen = nearest[col][within[col]]
-            sigma = math.sqrt(float(np.add.reduce(seen**2)) / (m - 1))
-            support = fused[i].support
-            supporting = m if support is None else min(max(support, 1), m)
-            out[i] = sigma / math.sqrt(supporting)
+        count = within.sum(axis=1)
+        spread = np.flatnonzero(count >= 2).tolist()  # one observation tells nothing about the spread
+        if not spread:
+            continue
+        # each element's sum of squares as numpy sums it alone; the rest element-wise at once
+        squares = np.array([np.add.reduce(nearest[col][within[col]] ** 2) for col in spread])
+        m = count[spread]
+        sigma = np.sqrt(squares / (m - 1))
+        support = [fused[idx[col]].support for col in spread]
+        unknown = np.array([s is None for s in support])
+        given = np.array([1 if s is None else s for s in support], dtype=np.int64)
+        supporting = np.where(unknown, m, np.minimum(np.maximum(given, 1), m))
+        for col, se in zip(spread, (sigma / np.sqrt(supporting)).tolist(), strict=True):
+            out[idx[col]] = se
     return out
 
 
