@@ -10,10 +10,13 @@ pass runs under ``cProfile`` to count the function calls of fuse and ``on_fused`
 with the window full (all calls, and those of Python functions; and those of ``on_fused``
 alone). The two subprocesses run alternately ``--rounds`` times (medians over all rounds).
 Prints per checkout the medians and call counts, the ratios base / current, and whether
-both published the same versions (content hashes, diffs) fusion by fusion.
+both published the same versions (content hashes, diffs) fusion by fusion. ``--where``: also
+this checkout's ``on_fused`` calls per fusion by the package module that makes them (each
+call counted for the innermost package function on the stack, so numpy's own Python
+helpers count for the module that called numpy).
 
     .venv/bin/python bench/bench_hotpaths.py --base /tmp/base [--scenes 4] [--trips 24]
-        [--seed 1000000] [--rounds 2]
+        [--seed 1000000] [--rounds 2] [--where]
 """
 
 from __future__ import annotations
@@ -32,6 +35,7 @@ import pstats  # noqa: E402
 import subprocess  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
+from collections import Counter  # noqa: E402
 from pathlib import Path  # noqa: E402
 from typing import Any  # noqa: E402
 
@@ -40,14 +44,16 @@ import numpy as np  # noqa: E402
 HERE = Path(__file__).resolve().parents[1]
 
 
-def measure(scenes: int, trips: int, seed: int) -> dict[str, Any]:
+def measure(scenes: int, trips: int, seed: int, where: bool = False) -> dict[str, Any]:
     """One checkout's figures (the package on ``sys.path``): CPU ms, call counts, publications."""
+    import egcvmap_stream
     from egcvmap_stream.domain import MapElement, TripBatch
     from egcvmap_stream.fusers import make_fuser
     from egcvmap_stream.sim import SimConfig, simulate_scene
     from egcvmap_stream.tiles import TileFrame, tile_of
     from egcvmap_stream.updater import UpdaterConfig
 
+    package = str(Path(egcvmap_stream.__file__).resolve().parent) + os.sep
     with_warm_up = _warm_up()
     tile = tile_of(-122.42, 37.77)
     frame = TileFrame(tile)
@@ -64,8 +70,20 @@ def measure(scenes: int, trips: int, seed: int) -> dict[str, Any]:
         for w in worlds
     ]
 
-    def stream(timed: bool, profiles: tuple[cProfile.Profile, cProfile.Profile] | None = None
-               ) -> tuple[list[float], list[float], list[Any], int]:
+    by_module: Counter[str] = Counter()
+
+    def attribute(frame: Any, event: str, arg: Any) -> None:
+        """Count a call for the innermost package frame on the stack (``on_fused`` and below)."""
+        if event not in ("call", "c_call"):
+            return
+        f = frame if event == "c_call" else frame.f_back
+        while f is not None and not f.f_code.co_filename.startswith(package):
+            f = f.f_back
+        if f is not None:
+            by_module[f.f_code.co_filename[len(package):]] += 1
+
+    def stream(timed: bool, profiles: tuple[cProfile.Profile, cProfile.Profile] | None = None,
+               trace: bool = False) -> tuple[list[float], list[float], list[Any], int]:
         fuse_ms: list[float] = []
         fused_ms: list[float] = []
         keys: list[Any] = []
@@ -89,7 +107,10 @@ def measure(scenes: int, trips: int, seed: int) -> dict[str, Any]:
                 if fuse_profile is not None and fused_profile is not None:
                     fuse_profile.disable()
                     fused_profile.enable()
+                if trace and i >= full:
+                    sys.setprofile(attribute)
                 pub = updater.on_fused(request, fused, deadline, name, model_id)
+                sys.setprofile(None)
                 t2 = time.thread_time()
                 if fused_profile is not None:
                     fused_profile.disable()
@@ -107,7 +128,10 @@ def measure(scenes: int, trips: int, seed: int) -> dict[str, Any]:
     profiles = cProfile.Profile(), cProfile.Profile()
     _, _, _, counted = stream(False, profiles)
     calls, python_calls = zip(*(_calls(p) for p in profiles), strict=True)
-    return {"fuse_ms": fuse_ms, "on_fused_ms": fused_ms, "keys": keys, "fusions": len(keys),
+    if where:
+        stream(False, trace=True)
+    return {"where": {k: v / counted for k, v in by_module.most_common()},
+            "fuse_ms": fuse_ms, "on_fused_ms": fused_ms, "keys": keys, "fusions": len(keys),
             "full_fusions": counted, "calls": sum(calls) / counted,
             "python_calls": sum(python_calls) / counted,
             "on_fused_calls": calls[1] / counted, "on_fused_python_calls": python_calls[1] / counted,
@@ -130,10 +154,11 @@ def _warm_up() -> bool:
     return True
 
 
-def run_tree(tree: Path, args: argparse.Namespace) -> dict[str, Any]:
+def run_tree(tree: Path, args: argparse.Namespace, where: bool = False) -> dict[str, Any]:
     env = dict(os.environ, PYTHONPATH=str(tree))
     cmd = [sys.executable, str(Path(__file__).resolve()), "--measure",
-           "--scenes", str(args.scenes), "--trips", str(args.trips), "--seed", str(args.seed)]
+           "--scenes", str(args.scenes), "--trips", str(args.trips), "--seed", str(args.seed),
+           *(["--where"] if where else [])]
     out = subprocess.run(cmd, env=env, capture_output=True, text=True, check=False)
     if out.returncode != 0:
         raise SystemExit(f"error: measuring {tree} failed:\n{out.stderr.strip()}")
@@ -149,11 +174,12 @@ def main() -> None:
     parser.add_argument("--trips", type=int, default=24)
     parser.add_argument("--seed", type=int, default=1_000_000)
     parser.add_argument("--rounds", type=int, default=2, help="alternating runs of each checkout")
+    parser.add_argument("--where", action="store_true", help="this checkout's on_fused calls by module")
     parser.add_argument("--measure", action="store_true", help=argparse.SUPPRESS)
     add_smoke_flag(parser, base=Path(__file__).resolve().parents[1], scenes=1, trips=12, rounds=1)
     args = parse_args(parser)
     if args.measure:
-        print(json.dumps(measure(args.scenes, args.trips, args.seed)))
+        print(json.dumps(measure(args.scenes, args.trips, args.seed, args.where)))
         return
     if args.base is None or not (args.base / "egcvmap_stream").is_dir():
         raise SystemExit("error: --base: a checkout holding egcvmap_stream/ is required")
@@ -161,7 +187,7 @@ def main() -> None:
     runs: dict[str, list[dict[str, Any]]] = {name: [] for name in trees}
     for _ in range(args.rounds):
         for name, tree in trees.items():
-            runs[name].append(run_tree(tree, args))
+            runs[name].append(run_tree(tree, args, args.where and name == "current" and not runs[name]))
     last = args.seed + args.scenes - 1
     print(f"scenes {args.scenes} (seeds {args.seed}..{last}), {args.trips} trips each, "
           f"{runs['current'][0]['full_fusions']} fusions with the window full per round, "
@@ -185,6 +211,11 @@ def main() -> None:
     print(f"   ratio base/current: classical fuse {b['fuse'] / c['fuse']:.2f}x, on_fused "
           f"{b['on_fused'] / c['on_fused']:.2f}x, fuse + on_fused {both:.2f}x, "
           f"calls {b['calls'] / c['calls']:.2f}x ({b['python_calls'] / c['python_calls']:.2f}x Python)")
+    if args.where:
+        where = runs["current"][0]["where"]
+        print(f"on_fused calls per fusion by module (this checkout, {sum(where.values()):.0f} in all):")
+        for module, count in where.items():
+            print(f"{count:9.0f}  {module}")
     same = runs["base"][0]["keys"] == runs["current"][0]["keys"]
     print(f"publications identical (versions, content hashes, diffs) over {runs['base'][0]['fusions']} "
           f"fusions: {'yes' if same else 'NO'}")
