@@ -16,12 +16,12 @@ from enum import Enum
 import numpy as np
 from numpy.typing import NDArray
 
-from egcvmap_stream.domain import ElementClass, MapElement
+from egcvmap_stream.domain import ELEMENT_CLASSES, ElementClass, MapElement
 from egcvmap_stream.geometry.row_kernels import masked_median_compiled
 from egcvmap_stream.geometry.segments import count_near, displaced_rows
 from egcvmap_stream.updater.config import require
 from egcvmap_stream.updater.evidence import MISSED, OBSERVED, UNCOVERED, TripEvidence
-from egcvmap_stream.updater.identity import ResampleCache
+from egcvmap_stream.updater.identity import RINGS, ResampleCache
 
 
 @dataclass(frozen=True, slots=True)
@@ -97,6 +97,22 @@ def observed_recently(row: NDArray[np.int8], config: PublicationConfig) -> int:
     return int((recent_evidence(row, config) == OBSERVED).sum())
 
 
+def recent_verdicts(rows: NDArray[np.int8], config: PublicationConfig) -> tuple[list[Recent], list[int]]:
+    """``recent_verdict`` and ``observed_recently`` of every row of ``rows`` ``(E, T)`` at once."""
+    covered = rows != UNCOVERED
+    later = np.cumsum(covered[:, ::-1], axis=1)[:, ::-1]  # covering trips from each one to the newest
+    recent = covered & (later <= config.evidence_trips)
+    read = recent.sum(axis=1)
+    observed = (recent & (rows == OBSERVED)).sum(axis=1)
+    missed = (recent & (rows == MISSED)).sum(axis=1)
+    code = np.where(read < config.evidence_trips, 3,
+                    np.where(observed == read, 0, np.where(missed == read, 1, 2)))
+    return [_RECENT[c] for c in code.tolist()], observed.tolist()
+
+
+_RECENT = (Recent.OBSERVED_ALL, Recent.MISSED_ALL, Recent.MIXED, Recent.UNKNOWN)
+
+
 def explained_share(
     element: MapElement, others: Sequence[MapElement], config: PublicationConfig, n: int,
     cache: ResampleCache | None = None,
@@ -108,7 +124,7 @@ def explained_share(
     cache = ResampleCache() if cache is None else cache
     lines = cache.rows(same, n)
     own = cache.rows([element], n)[0]
-    segments = cache.segments(n, element.cls.is_closed)
+    segments = cache.segments(n, element.cls in RINGS)
     return count_near(cache.table(n)[own], segments, lines, config.explain_distance_m) / n
 
 
@@ -167,15 +183,17 @@ def recent_shifts(
     recent = covered & (later <= config.evidence_trips) & enough[:, None]
     cache = ResampleCache() if cache is None else cache
     shifts: list[list[NDArray[np.float64]]] = [[] for _ in elements]
-    for cls in {e.cls for e in elements}:
-        has = np.array([cls in trip.observations for trip in trips], dtype=bool)
+    classes = [e.cls for e in elements]
+    reported = [list(trip.observations) for trip in trips]  # each trip's classes, read without hashing
+    for cls in [c for c in ELEMENT_CLASSES if c in classes]:  # each element votes within its class only
+        has = np.array([cls in seen for seen in reported], dtype=bool)
         member = np.array([e.cls is cls for e in elements], dtype=bool)
         pair_element, pair_trip = np.nonzero(recent & member[:, None] & has[None, :])  # trips oldest first
         if len(pair_element) == 0:
             continue
         _shift_votes(cls, elements, pair_element, pair_trip, trips, offsets, config, n, cache, shifts)
     for k, seen in enumerate(shifts):
-        if len(seen) < config.shift_trips:
+        if not seen[config.shift_trips - 1:]:  # fewer than shift_trips votes
             continue
         stacked = np.stack(seen)
         middle = np.median(stacked, axis=0)
@@ -194,7 +212,7 @@ def _shift_votes(
     closed = cls.is_closed
     used = sorted(set(pair_trip.tolist()))
     pieces = [trips[t].observations[cls] for t in used]
-    sizes = np.array([len(p) for p in pieces])
+    sizes = np.array([p.shape[0] for p in pieces])
     first = dict(zip(used, (np.cumsum(sizes) - sizes).tolist(), strict=True))
     lo = np.array([first[t] for t in pair_trip.tolist()], dtype=np.intp)
     hi = lo + sizes[np.searchsorted(used, pair_trip)]
