@@ -9,7 +9,7 @@ import pytest
 import torch
 from model_scenes import sample, tiny
 
-from egcvmap_stream.model.anchors import MEMBER_BUCKETS, MemberAttention, MemberKeys, member_groups
+from egcvmap_stream.model.anchors import MEMBER_BUCKETS, MemberAttention, member_groups, member_keys
 from egcvmap_stream.model.config import ModelConfig
 from egcvmap_stream.model.features import collate
 from egcvmap_stream.model.training import build_model
@@ -97,7 +97,7 @@ def test_member_buckets_match_one_padded_bucket() -> None:
         real, groups = member_groups(points, mask, bounds)
         tokens = torch.randn(int(real.sum()) * k, d, generator=torch.Generator().manual_seed(1))
         tokens.requires_grad_(True)
-        out = attention(q, ref, MemberKeys(tokens, groups))
+        out = attention(q, ref, member_keys(tokens, groups))
         out.sum().backward()
         assert tokens.grad is not None
         outputs.append(out.detach())

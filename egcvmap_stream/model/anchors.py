@@ -22,7 +22,14 @@ from typing import NamedTuple, cast
 import torch
 from torch import nn
 
-from egcvmap_stream.model.blocks import MLP, Attention, FeedForward, sinusoidal
+from egcvmap_stream.model.blocks import (
+    MLP,
+    Attention,
+    FeedForward,
+    StackedLinear,
+    key_padding_mask,
+    sinusoidal,
+)
 from egcvmap_stream.model.config import ModelConfig
 from egcvmap_stream.model.decoder import LayerPrediction
 from egcvmap_stream.model.features import CROSSWALK_INDEX, AnchorTensors, ring_from_corners
@@ -42,20 +49,38 @@ MEMBER_BUCKETS = (2, 5)
 class MemberGroup(NamedTuple):
     """Clusters of one member-count bucket: ``rows`` (G,) into the flattened (B*C) clusters;
     ``key_index`` (G, S) into the packed member tokens; ``mask`` (G, S) real keys (at least one
-    per row); ``points`` (G, S, 2) the keys' points."""
+    per row); ``points`` (G, S, 2) the keys' points; ``far`` (G, 1, S) ``inf`` at padding keys
+    and 0 at real ones, added to their squared distances (``None``: no padding keys)."""
 
     rows: torch.Tensor
     key_index: torch.Tensor
     mask: torch.Tensor
     points: torch.Tensor
+    far: torch.Tensor | None
 
 
 class MemberKeys(NamedTuple):
     """The member points every point query attends to: ``tokens`` (R, d), one per sampled
-    point of every real member (padding members get none), and the buckets that gather them."""
+    point of every real member (padding members get none), and the buckets that gather them;
+    ``rows`` (N,) the buckets' rows one after the other, ``restore`` (N,) the index that puts
+    rows gathered in that order back in cluster order (``None``: they are in order), and
+    ``key_index`` every bucket's ``key_index`` flattened, one after the other (see
+    :func:`member_keys`)."""
 
     tokens: torch.Tensor
     groups: tuple[MemberGroup, ...]
+    rows: torch.Tensor
+    restore: torch.Tensor | None
+    key_index: torch.Tensor
+
+
+def member_keys(tokens: torch.Tensor, groups: tuple[MemberGroup, ...]) -> MemberKeys:
+    """The keys of ``tokens`` bucketed as ``groups``, with the indices every layer uses."""
+    rows = torch.cat([group.rows for group in groups])
+    in_order = len(groups) == 1 and bool((rows == torch.arange(len(rows), device=rows.device)).all())
+    restore = None if in_order else torch.argsort(rows)
+    key_index = torch.cat([group.key_index.reshape(-1) for group in groups])
+    return MemberKeys(tokens, groups, rows, restore, key_index)
 
 
 def member_groups(
@@ -82,12 +107,18 @@ def member_groups(
         mask = real[rows, :width]
         index = (packed[rows, :width].clamp_min(0) * k)[..., None] + point
         index = torch.where(mask[..., None], index, 0)
+        key_mask = mask[..., None].expand(len(rows), width, k).reshape(len(rows), width * k)
+        far = None
+        if not bool(key_mask.all()):
+            far = torch.zeros(key_mask.shape, dtype=member_points.dtype, device=member_points.device)
+            far = far.masked_fill(~key_mask, float("inf"))[:, None]
         groups.append(
             MemberGroup(
                 rows,
                 index.reshape(len(rows), width * k),
-                mask[..., None].expand(len(rows), width, k).reshape(len(rows), width * k),
+                key_mask,
                 member_points[rows, :width].reshape(len(rows), width * k, 2),
+                far,
             )
         )
         if upper >= m:
@@ -156,35 +187,44 @@ class MemberAttention(nn.Module):
         # distance scales from 1 m to 4 m (normalised by the 60 m tile) across heads
         self.log_sigma = nn.Parameter(torch.log(torch.linspace(1.0, 4.0, h) / 60.0))
         self.out = nn.Linear(d + 2 * h, d)
+        self._kv = StackedLinear(self.k, self.v)
 
     def forward(self, q: torch.Tensor, ref: torch.Tensor, keys: MemberKeys) -> torch.Tensor:
         """``q`` (N, P, d), ``ref`` (N, P, 2); each row attends to its cluster's keys only."""
         n, p, d = q.shape
         h, dh = self.h, d // self.h
-        queries = self.q(self.norm(q))
-        k_all = self.k(keys.tokens)
-        v_all = self.v(keys.tokens)
+        # the logits' 1/sqrt(dh) applied to the queries: a power of two for the model's 16
+        # dimensions per head, so every logit is the same
+        queries = self.q(self.norm(q)) / math.sqrt(dh)
         sigma = torch.exp(self.log_sigma)[None, :, None, None]
         sigma2 = torch.exp(2.0 * self.log_sigma)[None, :, None, None]
+        # every bucket's queries, references and keys gathered in one step each
+        sizes = [len(group.rows) for group in keys.groups]
+        key_sizes = [group.key_index.numel() for group in keys.groups]
+        grouped_q = queries.index_select(0, keys.rows).split(sizes)
+        grouped_ref = ref.index_select(0, keys.rows).split(sizes)
+        grouped_kv = self._kv(keys.tokens).index_select(0, keys.key_index).split(key_sizes)
         parts = []
-        for group in keys.groups:
+        for group, qg, r, kv in zip(keys.groups, grouped_q, grouped_ref, grouped_kv, strict=True):
             g, s = group.key_index.shape
-            qh = queries[group.rows].view(g, p, h, dh).transpose(1, 2)
-            kh = k_all[group.key_index].view(g, s, h, dh).transpose(1, 2)
-            vh = v_all[group.key_index].view(g, s, h, dh).transpose(1, 2)
-            r = ref[group.rows]
-            logits = qh @ kh.transpose(-1, -2) / math.sqrt(dh)  # (G, h, P, S)
-            dist2 = ((r[:, :, None, :] - group.points[:, None, :, :]) ** 2).sum(-1)  # (G, P, S)
-            logits = logits - dist2[:, None] / (2.0 * sigma2)
-            logits = logits.masked_fill(~group.mask[:, None, None, :], float("-inf"))
+            qh = qg.view(g, p, h, dh).transpose(1, 2)
+            kv = kv.view(g, s, 2, h, dh)
+            kh, vh = kv[:, :, 0].transpose(1, 2), kv[:, :, 1].transpose(1, 2)
+            dx = r[:, :, None, 0] - group.points[:, None, :, 0]
+            dy = r[:, :, None, 1] - group.points[:, None, :, 1]
+            dist2 = dx * dx + dy * dy  # (G, P, S)
+            if group.far is not None:  # padding keys infinitely far: their weight is 0
+                dist2 = dist2 + group.far
+            logits = qh @ kh.transpose(-1, -2) - dist2[:, None] / (2.0 * sigma2)  # (G, h, P, S)
             weights = logits.softmax(dim=-1)
-            values = (weights @ vh).transpose(1, 2).reshape(g, p, d)
-            pooled = weights @ group.points[:, None].expand(g, h, s, 2)  # (G, h, P, 2)
-            offsets = ((pooled - r[:, None]) / sigma).permute(0, 2, 1, 3).reshape(g, p, 2 * h)
-            parts.append(torch.cat([values, offsets], dim=-1))
-        rows = torch.cat([group.rows for group in keys.groups])
-        stacked = torch.cat(parts)
-        return q + self.out(stacked.new_zeros((n, p, d + 2 * h)).index_copy(0, rows, stacked))
+            # values and the attention-weighted key points in one product
+            parts.append(weights @ torch.cat([vh, group.points[:, None].expand(g, h, s, 2)], dim=-1))
+        pooled = torch.cat(parts)  # (N, h, P, dh + 2), rows in bucket order
+        if keys.restore is not None:
+            pooled = pooled.index_select(0, keys.restore)
+        values = pooled[..., :dh].transpose(1, 2).reshape(n, p, d)
+        offsets = ((pooled[..., dh:] - ref[:, None]) / sigma).permute(0, 2, 1, 3).reshape(n, p, 2 * h)
+        return q + self.out(torch.cat([values, offsets], dim=-1))
 
 
 class AnchoredLayer(nn.Module):
@@ -202,22 +242,22 @@ class AnchoredLayer(nn.Module):
         q: torch.Tensor,
         pos: torch.Tensor,
         ref: torch.Tensor,
-        anchor_mask: torch.Tensor,
+        instance_mask: torch.Tensor | None,
         memory: torch.Tensor,
-        memory_mask: torch.Tensor,
+        memory_mask: torch.Tensor | None,
         keys: MemberKeys,
     ) -> torch.Tensor:
+        """``instance_mask`` / ``memory_mask``: :func:`~egcvmap_stream.model.blocks.key_padding_mask`
+        of the instances (at least one real per row) and of the memory."""
         b, c, p, d = q.shape
         inst = q.mean(dim=2)
         inst_pos = pos.mean(dim=2)
-        # at least one real key per row, so padded instances stay finite (and are ignored)
-        inst_mask = anchor_mask.clone()
-        inst_mask[:, 0] = True
-        delta = self.inter(inst, query_pos=inst_pos, key_pos=inst_pos, key_mask=inst_mask) - inst
+        delta = self.inter(inst, mask=instance_mask, query_pos=inst_pos, key_pos=inst_pos) - inst
         delta = delta + self.context(inst, memory, memory_mask, query_pos=inst_pos) - inst
         q = q + delta[:, :, None]
+        point_pos = pos.reshape(b * c, p, d)
         x = self.members((q + pos).reshape(b * c, p, d), ref.reshape(b * c, p, 2), keys)
-        x = self.intra(x, query_pos=pos.reshape(b * c, p, d), key_pos=pos.reshape(b * c, p, d))
+        x = self.intra(x, query_pos=point_pos, key_pos=point_pos)
         return self.ffn(x).reshape(b, c, p, d)
 
 
@@ -277,13 +317,18 @@ class AnchoredDecoder(nn.Module):
         if self.member_trip is not None:  # which trip each member came from (trip-aware encoding)
             trips = anchors.member_trips.reshape(b * c, m)[real].clamp_max(cfg.max_trips - 1)
             tokens = tokens + self.member_trip(trips)[:, None]
-        keys = MemberKeys(tokens.reshape(-1, tokens.shape[-1]), groups)
+        keys = member_keys(tokens.reshape(-1, tokens.shape[-1]), groups)
+        # at least one real key per row, so padded instances stay finite (and are ignored)
+        instance_real = anchors.mask.clone()
+        instance_real[:, 0] = True
+        instance_mask = key_padding_mask(instance_real, q.dtype)
+        memory_attention_mask = key_padding_mask(memory_mask, memory.dtype)
 
         prior = self.prior(sup).gather(-1, anchors.classes[..., None]).squeeze(-1)
         outputs = []
         for layer in self.layers:
             pos = self.point_pos(sinusoidal(ref.detach(), f))
-            q = layer(q, pos, ref.detach(), anchors.mask, memory, memory_mask, keys)
+            q = layer(q, pos, ref.detach(), instance_mask, memory, memory_attention_mask, keys)
             qn = self.norm(q)
             moved = ref + OFFSET_SCALE * self.point_head(qn)
             corners = torch.where(is_cw, moved[:, :, :: p // 4], corners)

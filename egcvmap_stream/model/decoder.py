@@ -17,7 +17,7 @@ from typing import NamedTuple, cast
 import torch
 from torch import nn
 
-from egcvmap_stream.model.blocks import MLP, Attention, FeedForward, sinusoidal
+from egcvmap_stream.model.blocks import MLP, Attention, FeedForward, key_padding_mask, sinusoidal
 from egcvmap_stream.model.config import ModelConfig
 from egcvmap_stream.model.encoder import EncodedElements
 
@@ -82,11 +82,12 @@ class SegmentationBranch(nn.Module):
         b = memory.tokens.shape[0]
         pos = self.cell_pos(sinusoidal(self.cells, self.frequencies))[None].expand(b, -1, -1)
         x = self.queries[None].expand(b, -1, -1)
+        memory_mask = key_padding_mask(memory.mask, x.dtype)
         for layer in cast(list[nn.ModuleList], self.layers):
             self_attention, cross_attention = cast(Attention, layer[0]), cast(Attention, layer[1])
             ffn = cast(FeedForward, layer[2])
             x = self_attention(x, query_pos=pos, key_pos=pos)
-            x = ffn(cross_attention(x, memory.tokens, memory.mask, query_pos=pos))
+            x = ffn(cross_attention(x, memory.tokens, memory_mask, query_pos=pos))
         x = self.norm(x)
         g, u = self.grid, self.up
         logits = self.head(x).reshape(b, g, g, u, u).permute(0, 1, 3, 2, 4).reshape(b, g * u, g * u)
@@ -103,8 +104,9 @@ class HierarchicalDecoderLayer(nn.Module):
         self.ffn = FeedForward(d, config.ffn_dim, p)
 
     def forward(
-        self, q: torch.Tensor, pos: torch.Tensor, memory: torch.Tensor, memory_mask: torch.Tensor
+        self, q: torch.Tensor, pos: torch.Tensor, memory: torch.Tensor, memory_mask: torch.Tensor | None
     ) -> torch.Tensor:
+        """``memory_mask``: :func:`~egcvmap_stream.model.blocks.key_padding_mask` of the memory."""
         b, n_q, n_p, d = q.shape
         x = q.transpose(1, 2).reshape(b * n_p, n_q, d)
         pos_t = pos.transpose(1, 2).reshape(b * n_p, n_q, d)
@@ -141,11 +143,12 @@ class HierarchicalDecoder(nn.Module):
         b = memory.shape[0]
         q = (self.instance_queries[:, None] + self.point_queries[None])[None].expand(b, -1, -1, -1)
         ref = self.reference(q).sigmoid()
+        attention_mask = key_padding_mask(memory_mask, memory.dtype)
         outputs = []
         for i, layer in enumerate(self.layers):
             base = ref if i == 0 else ref.detach()  # the first layer trains the reference head
             pos = self.point_pos(sinusoidal(ref.detach(), self.config.pe_frequencies))
-            q = layer(q, pos, memory, memory_mask)
+            q = layer(q, pos, memory, attention_mask)
             qn = self.norm(q)
             ref = (inverse_sigmoid(base) + self.point_head(qn)).sigmoid()
             outputs.append(LayerPrediction(ref, self.class_head(qn.mean(dim=2))))

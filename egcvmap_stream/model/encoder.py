@@ -13,7 +13,7 @@ from typing import NamedTuple, cast
 import torch
 from torch import nn
 
-from egcvmap_stream.model.blocks import MLP, Attention, FeedForward, sinusoidal
+from egcvmap_stream.model.blocks import MLP, Attention, FeedForward, key_padding_mask, sinusoidal
 from egcvmap_stream.model.config import ModelConfig
 from egcvmap_stream.model.features import TripTensors
 
@@ -71,7 +71,8 @@ class TripAwareEncoder(nn.Module):
         x = self.project(torch.cat(parts, dim=-1))
         x = torch.cat([self.null.expand(b, 1, -1), x], dim=1)
         mask = torch.cat([torch.ones((b, 1), dtype=torch.bool, device=x.device), mask], dim=1)
+        attention_mask = key_padding_mask(mask, x.dtype)
         for layer in cast(list[nn.ModuleList], self.layers):
             attention, ffn = cast(Attention, layer[0]), cast(FeedForward, layer[1])
-            x = ffn(attention(x, key_mask=mask))
+            x = ffn(attention(x, mask=attention_mask))
         return EncodedElements(self.norm(x), mask)
