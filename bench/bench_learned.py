@@ -26,6 +26,7 @@ import statistics
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -63,7 +64,12 @@ def percentile(values: list[float], q: float) -> float:
     return float(np.percentile(np.asarray(values), q))
 
 
-def time_fuser(fuse, tiles, extent, outputs: list[Any] | None = None) -> list[float]:  # type: ignore[no-untyped-def]
+def time_fuser(
+    fuse: Callable[[Any, TileExtent], Any],
+    tiles: list[Any],
+    extent: TileExtent,
+    outputs: list[Any] | None = None,
+) -> list[float]:
     """Milliseconds of ``fuse(trips, extent)`` per tile; its results appended to ``outputs``."""
     out = []
     for trips in tiles:
