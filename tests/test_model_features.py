@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import torch
 from model_scenes import sample
@@ -77,3 +79,46 @@ def test_collate_pads_with_masks() -> None:
     assert inputs.anchors is not None
     assert inputs.anchors.member_mask[0].sum() == 10 and inputs.anchors.member_mask[1].sum() == 25
     assert torch.equal(inputs.anchors.n_trips, torch.tensor([2.0, 5.0]))
+
+
+def test_collate_places_every_element_and_member_as_one_by_one() -> None:
+    """Every trip element and cluster member at [tile, trip or cluster, slot]: an element-by-
+    element reference, over ragged tiles (an empty trip, clusters of different sizes)."""
+    cfg = ModelConfig.anchored()
+    a = sample(cfg, seed=0, n_trips=2).features
+    b = sample(cfg, seed=1, n_trips=5, shift=2.0).features
+    empty_trip = np.zeros((0, cfg.n_points, 2), np.float32)
+    a = replace(
+        a, trip_points=[*a.trip_points, empty_trip], trip_classes=[*a.trip_classes, np.zeros(0, np.int64)]
+    )
+    b = replace(
+        b,
+        member_points=[m[: 1 + k % 4] for k, m in enumerate(b.member_points)],
+        member_trips=[t[: 1 + k % 4] for k, t in enumerate(b.member_trips)],
+    )
+    inputs = collate([a, b], cfg.n_points, True)
+    assert inputs.anchors is not None
+    points = torch.zeros_like(inputs.trips.points)
+    classes = torch.zeros_like(inputs.trips.classes)
+    element_mask = torch.zeros_like(inputs.trips.element_mask)
+    member_points = torch.zeros_like(inputs.anchors.member_points)
+    member_trips = torch.zeros_like(inputs.anchors.member_trips)
+    member_mask = torch.zeros_like(inputs.anchors.member_mask)
+    for i, f in enumerate((a, b)):
+        for t, (pts, cls) in enumerate(zip(f.trip_points, f.trip_classes, strict=True)):
+            for e in range(len(cls)):
+                points[i, t, e] = torch.from_numpy(pts[e])
+                classes[i, t, e] = int(cls[e])
+                element_mask[i, t, e] = True
+        for k, (pts, trips) in enumerate(zip(f.member_points, f.member_trips, strict=True)):
+            for m in range(len(trips)):
+                member_points[i, k, m] = torch.from_numpy(pts[m])
+                member_trips[i, k, m] = int(trips[m])
+                member_mask[i, k, m] = True
+    assert inputs.trips.points.dtype == torch.float32 and inputs.trips.classes.dtype == torch.long
+    assert torch.equal(inputs.trips.points, points) and torch.equal(inputs.trips.classes, classes)
+    assert torch.equal(inputs.trips.element_mask, element_mask)
+    assert inputs.anchors.member_points.shape[1] == max(len(a.anchor_classes), len(b.anchor_classes))
+    assert torch.equal(inputs.anchors.member_points, member_points)
+    assert torch.equal(inputs.anchors.member_trips, member_trips)
+    assert torch.equal(inputs.anchors.member_mask, member_mask)

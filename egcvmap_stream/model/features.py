@@ -320,32 +320,40 @@ def _pad(arrays: Sequence[NDArray[np.generic]], shape: tuple[int, ...], dtype: t
     return out
 
 
+def _pad_ragged(
+    groups: Sequence[Sequence[NDArray[np.generic]]], width: int, item: tuple[int, ...], dtype: type
+) -> tuple[NDArray[np.generic], NDArray[np.bool_]]:
+    """Per tile a list of arrays (K_j, *item) -> (B, max list length, ``width``, *item) zeros
+    with each array at [tile, j, :K_j], and the mask of the filled slots; one copy per tile."""
+    b = len(groups)
+    rows = max([len(g) for g in groups] + [1])
+    out: NDArray[np.generic] = np.zeros((b, rows, width, *item), dtype=dtype)
+    mask = np.zeros((b, rows, width), dtype=bool)
+    for i, arrays in enumerate(groups):
+        lengths = np.array([len(a) for a in arrays], dtype=np.int64)
+        if not lengths.sum():
+            continue
+        row = np.repeat(np.arange(len(arrays)), lengths)
+        slot = np.arange(len(row)) - np.repeat(np.cumsum(lengths) - lengths, lengths)
+        out[i, row, slot] = np.concatenate([a for a in arrays if len(a)])
+        mask[i, row, slot] = True
+    return out, mask
+
+
 def collate(features: Sequence[TileFeatures], n_points: int, with_anchors: bool) -> ModelInputs:
     """Pad tiles into batched tensors; padded entries are zero and masked out."""
-    b = len(features)
-    t_max = max([len(f.trip_points) for f in features] + [1])
     e_max = max([len(p) for f in features for p in f.trip_points] + [1])
-    points = torch.zeros((b, t_max, e_max, n_points, 2))
-    classes = torch.zeros((b, t_max, e_max), dtype=torch.long)
-    emask = torch.zeros((b, t_max, e_max), dtype=torch.bool)
-    for i, f in enumerate(features):
-        for t, (p, c) in enumerate(zip(f.trip_points, f.trip_classes, strict=True)):
-            points[i, t, : len(p)] = torch.from_numpy(p)
-            classes[i, t, : len(c)] = torch.from_numpy(c)
-            emask[i, t, : len(c)] = True
-    trips = TripTensors(points, classes, emask)
+    points, emask = _pad_ragged([f.trip_points for f in features], e_max, (n_points, 2), np.float32)
+    classes, _ = _pad_ragged([f.trip_classes for f in features], e_max, (), np.int64)
+    trips = TripTensors(torch.from_numpy(points), torch.from_numpy(classes), torch.from_numpy(emask))
     if not with_anchors:
         return ModelInputs(trips, None)
     c_max = max([len(f.anchor_classes) for f in features] + [1])
     m_max = max([len(mt) for f in features for mt in f.member_trips] + [1])
-    member_points = torch.zeros((b, c_max, m_max, n_points, 2))
-    member_trips = torch.zeros((b, c_max, m_max), dtype=torch.long)
-    member_mask = torch.zeros((b, c_max, m_max), dtype=torch.bool)
-    for i, f in enumerate(features):
-        for k, (mp, mt) in enumerate(zip(f.member_points, f.member_trips, strict=True)):
-            member_points[i, k, : len(mp)] = torch.from_numpy(mp)
-            member_trips[i, k, : len(mt)] = torch.from_numpy(mt)
-            member_mask[i, k, : len(mt)] = True
+    member_points, member_mask = _pad_ragged(
+        [f.member_points for f in features], m_max, (n_points, 2), np.float32
+    )
+    member_trips, _ = _pad_ragged([f.member_trips for f in features], m_max, (), np.int64)
     anchors = AnchorTensors(
         points=_pad([f.anchor_points for f in features], (c_max, n_points, 2), torch.float32),
         corners=_pad([f.anchor_corners for f in features], (c_max, 4, 2), torch.float32),
@@ -354,9 +362,9 @@ def collate(features: Sequence[TileFeatures], n_points: int, with_anchors: bool)
         observed=_pad([f.anchor_observed for f in features], (c_max,), torch.float32),
         n_trips=torch.tensor([float(len(f.trip_points)) for f in features]),
         mask=_pad([np.ones(len(f.anchor_classes), bool) for f in features], (c_max,), torch.bool),
-        member_points=member_points,
-        member_trips=member_trips,
-        member_mask=member_mask,
+        member_points=torch.from_numpy(member_points),
+        member_trips=torch.from_numpy(member_trips),
+        member_mask=torch.from_numpy(member_mask),
     )
     return ModelInputs(trips, anchors)
 
