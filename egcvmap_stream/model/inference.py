@@ -91,8 +91,10 @@ _PAIRS = 1024
 
 def _along(a: FloatArray, b: FloatArray) -> FloatArray:
     """Mean distance of the points of each line in ``a`` to the nearest point of its ``b``."""
-    gap = a[:, :, None, :] - b[:, None, :, :]  # (K, P, Q, 2)
-    return np.sqrt(np.einsum("kpqc,kpqc->kpq", gap, gap)).min(axis=2).mean(axis=1)
+    dx = a[:, :, None, 0] - b[:, None, :, 0]  # (K, P, Q)
+    dy = a[:, :, None, 1] - b[:, None, :, 1]
+    # the square root (monotonic) of the nearest squared distance only
+    return np.sqrt((dx * dx + dy * dy).min(axis=2)).mean(axis=1)
 
 
 def suppress_duplicates(
