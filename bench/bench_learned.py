@@ -1,10 +1,11 @@
 """Latency and throughput of the learned fuser, with the classical fuser in the same run.
 
     .venv/bin/python bench/bench_learned.py [--tiles 60] [--seed 1000000] [--trips 10]
-        [--checkpoint PATH] [--batch 16] [--clock wall|cpu] [--base DIR [--rounds 2]]
+        [--checkpoint PATH] [--batch 16] [--clock wall|cpu] [--repeats 1] [--base DIR [--rounds 2]]
 
 Single-tile fusion on one CPU thread, end to end (clustering, features, network,
-decoding) and each part alone: median and p99 over the tiles; batched throughput (tiles/s) with
+decoding) and each part alone: median and p99 over the tiles (per tile the fastest of
+``--repeats`` runs); batched throughput (tiles/s) with
 ``LearnedFuser.fuse_many``; the network's FLOPs per tile (``FlopCounterMode``) and the
 fraction of this machine's measured single-thread matmul GFLOP/s the network reaches.
 
@@ -64,6 +65,20 @@ def percentile(values: list[float], q: float) -> float:
     return float(np.percentile(np.asarray(values), q))
 
 
+#: Runs of each timed call; the fastest counts (``--repeats``).
+REPEATS = [1]
+
+
+def best_ms(call: Callable[[], Any]) -> tuple[float, Any]:
+    """The fastest of ``REPEATS`` runs of ``call`` in milliseconds, and its result."""
+    best = float("inf")
+    for _ in range(REPEATS[0]):
+        start = now()
+        result = call()
+        best = min(best, (now() - start) * 1e3)
+    return best, result
+
+
 def time_fuser(
     fuse: Callable[[Any, TileExtent], Any],
     tiles: list[Any],
@@ -73,9 +88,8 @@ def time_fuser(
     """Milliseconds of ``fuse(trips, extent)`` per tile; its results appended to ``outputs``."""
     out = []
     for trips in tiles:
-        start = now()
-        result = fuse(trips, extent)
-        out.append((now() - start) * 1e3)
+        ms, result = best_ms(lambda: fuse(trips, extent))  # noqa: B023 (called at once)
+        out.append(ms)
         if outputs is not None:
             outputs.append(result)
     return out
@@ -133,28 +147,29 @@ def measure(args: argparse.Namespace) -> dict[str, Any]:
 
     cfg = learned.config
     anchored = cfg.query_mode == "anchored"
-    flops, predictions = [], []
-    for trips in tiles:
-        clusters = cluster_elements(trips, extent, learned.cluster_config) if anchored else []
-        start = now()
+
+    def features_of(trips: Any, clusters: Any) -> tuple[Any, Any]:
         f = tile_features(
             trips, clusters, extent, cfg.n_points, cfg.max_trips, cfg.max_elements, cfg.max_members
         )
-        inputs = collate([f], cfg.n_points, anchored)
-        ms["features"].append((now() - start) * 1e3)
+        return f, collate([f], cfg.n_points, anchored)
+
+    flops, predictions = [], []
+    for trips in tiles:
+        clusters = cluster_elements(trips, extent, learned.cluster_config) if anchored else []
+        t, (f, inputs) = best_ms(lambda: features_of(trips, clusters))  # noqa: B023 (called at once)
+        ms["features"].append(t)
         with torch.inference_mode():
             counter = FlopCounterMode(display=False)
             with counter:
                 learned.model(inputs)
             flops.append(counter.get_total_flops())
-            start = now()
-            preds = learned.model(inputs)
-            ms["network"].append((now() - start) * 1e3)
+            t, preds = best_ms(lambda: learned.model(inputs))  # noqa: B023 (called at once)
+            ms["network"].append(t)
         final = [preds.final.points.numpy(), preds.final.logits.numpy()]
         predictions.append(digest(*final, *([] if preds.corners is None else [preds.corners.numpy()])))
-        start = now()
-        decode_tile(preds, 0, f, extent, learned.score_threshold, learned.top_k)
-        ms["decoding"].append((now() - start) * 1e3)
+        t, _ = best_ms(lambda: decode_tile(preds, 0, f, extent, learned.score_threshold, learned.top_k))  # noqa: B023
+        ms["decoding"].append(t)
     gflops = matmul_gflops()
     achieved = sum(flops) / (sum(ms["network"]) / 1e3) / 1e9
     return {"ms": ms, "batched": batched, "flops": flops, "gflops": gflops, "achieved": achieved,
@@ -185,7 +200,7 @@ def run_tree(tree: Path, args: argparse.Namespace) -> dict[str, Any]:
     env = dict(os.environ, PYTHONPATH=str(tree))
     cmd = [sys.executable, str(Path(__file__).resolve()), "--measure", "--tiles", str(args.tiles),
            "--seed", str(args.seed), "--trips", str(args.trips), "--batch", str(args.batch),
-           "--clock", args.clock]
+           "--clock", args.clock, "--repeats", str(args.repeats)]
     if args.checkpoint is not None:
         cmd += ["--checkpoint", str(args.checkpoint)]
     out = subprocess.run(cmd, env=env, capture_output=True, text=True, check=False)
@@ -238,6 +253,8 @@ def main() -> None:
     parser.add_argument("--batch", type=int, default=16)
     parser.add_argument("--clock", choices=("wall", "cpu"), default="wall",
                         help="wall time, or this thread's CPU time (steadier on a shared machine)")
+    parser.add_argument("--repeats", type=int, default=1,
+                        help="runs of each timed call per tile; the fastest counts")
     parser.add_argument("--base", type=Path, help="a checkout of the commit to compare with")
     parser.add_argument("--rounds", type=int, default=2, help="alternating runs of each checkout (--base)")
     parser.add_argument("--measure", action="store_true", help=argparse.SUPPRESS)
@@ -245,6 +262,7 @@ def main() -> None:
     args = parse_args(parser)
     global now
     now = time.thread_time if args.clock == "cpu" else time.perf_counter
+    REPEATS[0] = args.repeats
     if args.measure:
         print(json.dumps(measure(args)))
     elif args.base is not None:
