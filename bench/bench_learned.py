@@ -154,11 +154,12 @@ def measure(args: argparse.Namespace) -> dict[str, Any]:
         )
         return f, collate([f], cfg.n_points, anchored)
 
-    flops, predictions = [], []
+    flops, predictions, all_inputs = [], [], []
     for trips in tiles:
         clusters = cluster_elements(trips, extent, learned.cluster_config) if anchored else []
         t, (f, inputs) = best_ms(lambda: features_of(trips, clusters))  # noqa: B023 (called at once)
         ms["features"].append(t)
+        all_inputs.append(inputs)
         with torch.inference_mode():
             counter = FlopCounterMode(display=False)
             with counter:
@@ -170,11 +171,31 @@ def measure(args: argparse.Namespace) -> dict[str, Any]:
         predictions.append(digest(*final, *([] if preds.corners is None else [preds.corners.numpy()])))
         t, _ = best_ms(lambda: decode_tile(preds, 0, f, extent, learned.score_threshold, learned.top_k))  # noqa: B023
         ms["decoding"].append(t)
+    if args.profile:
+        profile_network(learned.model, all_inputs)
     gflops = matmul_gflops()
     achieved = sum(flops) / (sum(ms["network"]) / 1e3) / 1e9
     return {"ms": ms, "batched": batched, "flops": flops, "gflops": gflops, "achieved": achieved,
             "model_id": learned.model_id, "predictions": predictions,
             "fused": [elements_digest(elements) for elements in fused]}
+
+
+def profile_network(model: Any, inputs: list[Any], rows: int = 15) -> None:
+    """``torch.profiler`` over one forward per tile: events per forward and self time by op."""
+    from torch.profiler import ProfilerActivity, profile
+
+    with torch.inference_mode(), profile(activities=[ProfilerActivity.CPU]) as prof:
+        for x in inputs:
+            model(x)
+    events = [e for e in prof.key_averages() if e.key.startswith("aten::")]
+    total = sum(e.self_cpu_time_total for e in events)
+    print(f"network profile: {sum(e.count for e in events) / len(inputs):.0f} aten events per forward "
+          f"over {len(inputs)} tiles\n")
+    print("| op | calls per forward | self time share |")
+    print("|---|---|---|")
+    for e in sorted(events, key=lambda e: -e.self_cpu_time_total)[:rows]:
+        print(f"| {e.key} | {e.count / len(inputs):.0f} | {100 * e.self_cpu_time_total / total:.1f} % |")
+    print()
 
 
 def print_table(result: dict[str, Any], args: argparse.Namespace, where: str = "") -> None:
@@ -200,13 +221,15 @@ def run_tree(tree: Path, args: argparse.Namespace) -> dict[str, Any]:
     env = dict(os.environ, PYTHONPATH=str(tree))
     cmd = [sys.executable, str(Path(__file__).resolve()), "--measure", "--tiles", str(args.tiles),
            "--seed", str(args.seed), "--trips", str(args.trips), "--batch", str(args.batch),
-           "--clock", args.clock, "--repeats", str(args.repeats)]
+           "--clock", args.clock, "--repeats", str(args.repeats)] + (["--profile"] if args.profile else [])
     if args.checkpoint is not None:
         cmd += ["--checkpoint", str(args.checkpoint)]
     out = subprocess.run(cmd, env=env, capture_output=True, text=True, check=False)
     if out.returncode != 0:
         raise SystemExit(f"error: measuring {tree} failed:\n{out.stderr.strip()}")
-    result: dict[str, Any] = json.loads(out.stdout.strip().splitlines()[-1])
+    *printed, last = out.stdout.strip().splitlines()
+    result: dict[str, Any] = json.loads(last)
+    result["printed"] = printed  # the profile, where asked for
     return result
 
 
@@ -226,6 +249,7 @@ def compare(args: argparse.Namespace) -> None:
                             batched=statistics.median(r["batched"] for r in rs))
         where = "this checkout" if tree == HERE else str(tree)
         print_table(merged[name], args, f": {name} ({where}), {args.rounds} rounds")
+        print("\n".join(rs[-1]["printed"]))
     b, c = merged["base"], merged["current"]
     print(f"ratio base / current of the medians ({args.rounds} alternating rounds, clock {args.clock}):\n")
     print("| part | base ms | current ms | base / current |")
@@ -255,10 +279,12 @@ def main() -> None:
                         help="wall time, or this thread's CPU time (steadier on a shared machine)")
     parser.add_argument("--repeats", type=int, default=1,
                         help="runs of each timed call per tile; the fastest counts")
+    parser.add_argument("--profile", action="store_true",
+                        help="also profile the network (one forward per tile): op counts, time per op")
     parser.add_argument("--base", type=Path, help="a checkout of the commit to compare with")
     parser.add_argument("--rounds", type=int, default=2, help="alternating runs of each checkout (--base)")
     parser.add_argument("--measure", action="store_true", help=argparse.SUPPRESS)
-    add_smoke_flag(parser, tiles=2, trips=3, batch=2, base=HERE, rounds=1)
+    add_smoke_flag(parser, tiles=2, trips=3, batch=2, base=HERE, rounds=1, profile=True)
     args = parse_args(parser)
     global now
     now = time.thread_time if args.clock == "cpu" else time.perf_counter
