@@ -31,6 +31,7 @@ import numpy as np
 from egcvmap_stream.domain import LocalTrip, MapElement, TileDiff, TileExtent, TileUpdate, TripBatch, TripKey
 from egcvmap_stream.errors import InvalidMessage, StateError
 from egcvmap_stream.geometry.points import split_rows
+from egcvmap_stream.limits import new_elements
 from egcvmap_stream.protocol import IngestStatus, Reason
 from egcvmap_stream.tiles import TileFrame
 from egcvmap_stream.updater.config import part_from_dict
@@ -194,13 +195,13 @@ class TileUpdater:
     def __init__(self, config: UpdaterConfig, tile: str, resume: UpdaterState | None = None) -> None:
         self._config = config
         self._frame = TileFrame(tile)
+        self._lonlat_frame = self._frame.frame  # computed from the quadkey on each access: once
         self._extent = self._frame.extent(config.window.margin_m)
         self._window = TripWindow(config.window, self._frame)
         self._pending = Pending()
         self._in_flight: tuple[FusionRequest, Pending] | None = None
         self._next_request_id = 1
         self._latest: PublishedState | None = None
-        self._latest_update: TileUpdate | None = None
         self._counts: Counter[str] = Counter()
         self._observations: dict[TripKey, TripEvidence] = {}
         if resume is not None:
@@ -226,15 +227,18 @@ class TileUpdater:
     @property
     def window_keys(self) -> tuple[TripKey, ...]:
         """The window's trips, oldest first."""
-        return tuple(e.batch.key for e in self._window.entries)
+        return self._window.keys
 
     @property
     def counters(self) -> UpdaterCounters:
         return UpdaterCounters(**self._counts)
 
     def latest_update(self) -> TileUpdate | None:
-        """The latest published version in WGS84 (what ``.../state`` answers), None before any."""
-        return self._latest_update
+        """The latest published version in WGS84 (what ``.../state`` answers), None before any.
+
+        Made from the local-metre state on each call (``_to_update``, deterministic): a tile
+        holds one form of its latest version, not two."""
+        return None if self._latest is None else self._to_update(self._latest)
 
     def on_batch(self, batch: TripBatch, now_ns: int) -> BatchOutcome:
         """Offer a received batch; admitted trips mark the window changed."""
@@ -281,7 +285,7 @@ class TileUpdater:
         request = FusionRequest(
             request_id=self._next_request_id,
             tile=self.tile,
-            trips=tuple(e.local for e in entries),
+            trips=self._window.local_trips(),
             extent=self._extent,
             trip_keys=tuple(e.batch.key for e in entries),
             trip_ids=tuple(e.batch.trip_id for e in entries),
@@ -358,9 +362,9 @@ class TileUpdater:
             held_m=tuple(e for e, _ in result.held),
             held_existence=tuple(x for _, x in result.held),
         )
-        before = self._latest_update or empty_update(self.tile)
+        before = self.latest_update() or empty_update(self.tile)
         update = self._to_update(published)
-        self._latest, self._latest_update = published, update
+        self._latest = published
         self._counts["published"] += 1
         self._counts["elements_added"] += result.added
         self._counts["elements_removed"] += result.removed
@@ -375,7 +379,7 @@ class TileUpdater:
             pending = self._in_flight[1].merged(pending)
         return UpdaterState(
             tile=self.tile,
-            window=tuple(e.batch for e in self._window.entries),
+            window=self._window.batches,
             seen=self._window.seen_keys,
             latest=self._latest,
             pending=pending,
@@ -392,7 +396,6 @@ class TileUpdater:
         self._counts = Counter({f.name: getattr(state.counters, f.name) for f in fields(UpdaterCounters)})
         if state.latest is not None:
             self._latest = state.latest
-            self._latest_update = self._to_update(state.latest)
 
     def _check_in_flight(self, request: FusionRequest) -> None:
         if self._in_flight is None or self._in_flight[0].request_id != request.request_id:
@@ -436,11 +439,14 @@ class TileUpdater:
     def _to_update(self, state: PublishedState) -> TileUpdate:
         """WGS84 form of a version (a deterministic function of the local-metre state)."""
         local = state.elements_m
-        # every element's points converted in one pass (the conversion is point by point)
-        lonlat = split_rows(self._frame.to_lonlat(np.concatenate([e.points for e in local])),
-                            np.array([len(e.points) for e in local])) if local else []
-        elements = tuple(MapElement(e.cls, points, e.score, e.element_id, e.support)
-                         for e, points in zip(local, lonlat, strict=True))
+        # Every element's points converted in one pass (the conversion is point by point) into
+        # one read-only buffer, each element's points a view of it.
+        lonlat = self._lonlat_frame.to_lonlat(np.concatenate([e.points for e in local])) if local \
+            else np.zeros((0, 2))
+        lonlat.flags.writeable = False
+        views = split_rows(lonlat, np.fromiter(map(len, (e.points for e in local)), np.int64, len(local)))
+        elements = tuple(new_elements([e.cls for e in local], views, [e.score for e in local],
+                                      [e.element_id for e in local], [e.support for e in local]))
         return TileUpdate(
             tile=self.tile,
             version=state.version,

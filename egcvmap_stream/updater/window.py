@@ -20,15 +20,17 @@ from __future__ import annotations
 
 import bisect
 from collections import OrderedDict
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 import shapely
 
-from egcvmap_stream.domain import LocalTrip, MapElement, TripBatch, TripKey
+from egcvmap_stream.domain import FloatArray, LocalTrip, MapElement, TripBatch, TripKey
+from egcvmap_stream.geometry.points import split_rows
+from egcvmap_stream.limits import new_elements
 from egcvmap_stream.protocol import Reason
-from egcvmap_stream.tiles import TileFrame
+from egcvmap_stream.tiles import LocalFrame, TileFrame
 from egcvmap_stream.updater.config import DAY_NS, SECOND_NS, require
 
 OrderKey = tuple[int, str, str]
@@ -62,14 +64,14 @@ class WindowConfig:
 
 @dataclass(frozen=True, slots=True)
 class WindowEntry:
-    """One admitted trip: the batch as received (WGS84) and its tile-local form."""
+    """One admitted trip: the batch as received (WGS84) and its place in the window's order.
+
+    The tile-local form is not kept: ``local_trips`` derives it for each fusion in one pass
+    over the window (what a tile holds is the batches alone).
+    """
 
     batch: TripBatch
-    local: LocalTrip
-
-    @property
-    def order_key(self) -> OrderKey:
-        return order_key(self.batch)
+    order_key: OrderKey
 
 
 @dataclass(frozen=True, slots=True)
@@ -85,23 +87,52 @@ def order_key(batch: TripBatch) -> OrderKey:
     return (batch.captured_at_ns, batch.vehicle_id, batch.trip_id)
 
 
+def local_trips(batches: Sequence[TripBatch], frame: LocalFrame) -> tuple[LocalTrip, ...]:
+    """The batches in tile-local metres (element ids, scores and support kept), in one pass.
+
+    Every vertex of every batch is converted at once (element-wise, so the same numbers as
+    one by one) into one read-only buffer; each element's points and each coverage ring are
+    views of it, and every element is made in one ``new_elements`` call.
+    """
+    source = [e for batch in batches for e in batch.elements]
+    coverages = [batch.coverage for batch in batches if batch.coverage is not None]
+    pieces = [e.points for e in source] + coverages
+    views: list[FloatArray] = []
+    if pieces:
+        points = frame.to_local(np.concatenate(pieces))
+        points.flags.writeable = False
+        views = split_rows(points, np.fromiter(map(len, pieces), np.int64, len(pieces)))
+    elements = new_elements([e.cls for e in source], views[: len(source)], [e.score for e in source],
+                            [e.element_id for e in source], [e.support for e in source])
+    rings = iter(views[len(source) :])
+    out = []
+    at = 0
+    for batch in batches:
+        n = len(batch.elements)
+        coverage = None if batch.coverage is None else next(rings)
+        out.append(_new_local_trip(batch, tuple(elements[at : at + n]), coverage))
+        at += n
+    return tuple(out)
+
+
+_LOCAL_TRIP_SETTERS = tuple(getattr(LocalTrip, name).__set__ for name in (
+    "vehicle_id", "trip_id", "captured_at_ns", "elements", "condition", "coverage_m"))
+
+
+def _new_local_trip(batch: TripBatch, elements: tuple[MapElement, ...], coverage_m: FloatArray | None
+                    ) -> LocalTrip:
+    """``batch``'s ``LocalTrip`` without ``LocalTrip.__post_init__``'s copy: ``coverage_m`` is a
+    read-only view of the buffer ``local_trips`` made (a test checks these are all the fields)."""
+    trip = object.__new__(LocalTrip)
+    values = (batch.vehicle_id, batch.trip_id, batch.captured_at_ns, elements, batch.condition, coverage_m)
+    for setter, value in zip(_LOCAL_TRIP_SETTERS, values, strict=True):
+        setter(trip, value)
+    return trip
+
+
 def to_local_trip(batch: TripBatch, frame: TileFrame) -> LocalTrip:
-    """A batch in the tile's local metres (element ids, scores and support kept)."""
-    local = frame.frame  # computed from the quadkey on each access: once per batch
-    # One conversion of every vertex at once (element-wise, so the same numbers as one by one).
-    points = [e.points for e in batch.elements]
-    if batch.coverage is not None:
-        points.append(batch.coverage)
-    converted = np.split(local.to_local(np.concatenate(points)), np.cumsum([len(p) for p in points[:-1]])) \
-        if points else []
-    elements = tuple(
-        MapElement(e.cls, m, e.score, e.element_id, e.support)
-        for e, m in zip(batch.elements, converted, strict=False)  # the coverage, if any, is last
-    )
-    coverage = None if batch.coverage is None else converted[-1]
-    return LocalTrip(
-        batch.vehicle_id, batch.trip_id, batch.captured_at_ns, elements, batch.condition, coverage
-    )
+    """A batch in the tile's local metres (``local_trips`` of one batch)."""
+    return local_trips((batch,), frame.frame)[0]
 
 
 class TripWindow:
@@ -110,10 +141,13 @@ class TripWindow:
     def __init__(self, config: WindowConfig, frame: TileFrame) -> None:
         self._config = config
         self._frame = frame
+        self._local = frame.frame  # computed from the quadkey on each access: once per tile
         self._bounds = frame.extent(config.margin_m).context_bounds_m
         self._entries: list[WindowEntry] = []
+        self._order: list[OrderKey] = []  # the entries' order keys, for bisecting
         self._keys: set[TripKey] = set()
         self._seen: OrderedDict[TripKey, None] = OrderedDict()
+        self._seen_tuple: tuple[TripKey, ...] | None = ()  # ``seen_keys`` until the next change
 
     @property
     def entries(self) -> tuple[WindowEntry, ...]:
@@ -121,15 +155,31 @@ class TripWindow:
         return tuple(self._entries)
 
     @property
+    def batches(self) -> tuple[TripBatch, ...]:
+        """The window's batches as received, oldest first."""
+        return tuple(e.batch for e in self._entries)
+
+    @property
+    def keys(self) -> tuple[TripKey, ...]:
+        """The window's trip keys, oldest first."""
+        return tuple(e.batch.key for e in self._entries)
+
+    def local_trips(self) -> tuple[LocalTrip, ...]:
+        """The window in tile-local metres, oldest first (``local_trips``)."""
+        return local_trips([e.batch for e in self._entries], self._local)
+
+    @property
     def seen_keys(self) -> tuple[TripKey, ...]:
         """Remembered accepted keys, oldest first (at most ``seen_capacity``)."""
-        return tuple(self._seen)
+        if self._seen_tuple is None:
+            self._seen_tuple = tuple(self._seen)
+        return self._seen_tuple
 
     def restore(self, batches: Iterable[TripBatch], seen: Iterable[TripKey]) -> None:
         for key in seen:
             self._remember(key)
         for batch in sorted(batches, key=order_key):
-            self._insert(WindowEntry(batch, to_local_trip(batch, self._frame)))
+            self._insert(WindowEntry(batch, order_key(batch)))
 
     def offer(self, batch: TripBatch, now_ns: int) -> Admission:
         cfg = self._config
@@ -145,12 +195,12 @@ class TripWindow:
             return Admission(Reason.FUTURE_TRIP, f"captured {ahead_s:.3f} s in the future")
         if now_ns >= batch.captured_at_ns + cfg.max_age_ns:
             return Admission(Reason.STALE_TRIP, "older than the window's maximum age")
-        if len(self._entries) >= cfg.max_trips and order_key(batch) < self._entries[0].order_key:
+        order = order_key(batch)
+        if len(self._entries) >= cfg.max_trips and order < self._order[0]:
             return Admission(Reason.STALE_TRIP, "older than every trip in the full window")
-        local = to_local_trip(batch, self._frame)
-        if local.elements and not any(self._touches(e) for e in local.elements):
+        if batch.elements and not self._touches_any(batch.elements):
             return Admission(Reason.OUTSIDE_TILE, "no element inside the tile and its margin")
-        self._insert(WindowEntry(batch, local))
+        self._insert(WindowEntry(batch, order))
         self._remember(key)
         evicted: list[WindowEntry] = []
         while len(self._entries) > cfg.max_trips:
@@ -168,6 +218,7 @@ class TripWindow:
         """Take trips out of the window; they stay among the remembered keys."""
         gone = set(keys) & self._keys
         self._entries = [e for e in self._entries if e.batch.key not in gone]
+        self._order = [e.order_key for e in self._entries]
         self._keys -= gone
 
     def next_expiry_ns(self) -> int | None:
@@ -177,12 +228,14 @@ class TripWindow:
         return self._entries[0].batch.captured_at_ns + self._config.max_age_ns
 
     def _insert(self, entry: WindowEntry) -> None:
-        keys = [e.order_key for e in self._entries]
-        self._entries.insert(bisect.bisect(keys, entry.order_key), entry)
+        at = bisect.bisect(self._order, entry.order_key)
+        self._entries.insert(at, entry)
+        self._order.insert(at, entry.order_key)
         self._keys.add(entry.batch.key)
 
     def _pop_oldest(self) -> WindowEntry:
         entry = self._entries.pop(0)
+        del self._order[0]
         self._keys.discard(entry.batch.key)
         return entry
 
@@ -191,9 +244,24 @@ class TripWindow:
         self._seen.move_to_end(key)
         while len(self._seen) > self._config.seen_capacity:
             self._seen.popitem(last=False)
+        self._seen_tuple = None
 
-    def _touches(self, element: MapElement) -> bool:
-        pts = element.points
+    def _touches_any(self, elements: Sequence[MapElement]) -> bool:
+        """Whether any element touches the tile and its margin (``_touches``), with every
+        vertex converted and boxed in one pass; only a batch with no vertex in the box, or
+        with a non-finite one, is looked at element by element."""
+        points = self._local.to_local(np.concatenate([e.points for e in elements]))
+        xmin, ymin, xmax, ymax = self._bounds
+        x, y = points[:, 0], points[:, 1]
+        if bool(((x >= xmin) & (x <= xmax) & (y >= ymin) & (y <= ymax)).any()) \
+                and bool(np.isfinite(points).all()):
+            return True
+        ends = np.cumsum([len(e.points) for e in elements]).tolist()
+        return any(self._touches(e, points[end - len(e.points) : end])
+                   for e, end in zip(elements, ends, strict=True))
+
+    def _touches(self, element: MapElement, pts: FloatArray) -> bool:
+        """Whether ``element`` (its points ``pts`` in local metres) touches the tile and its margin."""
         if len(pts) == 0 or not np.isfinite(pts).all():
             return False
         xmin, ymin, xmax, ymax = self._bounds
