@@ -254,7 +254,7 @@ class TileUpdater:
         self._counts["accepted"] += 1
         self._counts["evicted"] += len(verdict.evicted)
         self._pending = self._pending.with_arrival(now_ns)
-        evicted = tuple(e.batch.key for e in verdict.evicted)
+        evicted = tuple(e.key for e in verdict.evicted)
         return BatchOutcome(batch.key, IngestStatus.ACCEPTED, None, "", evicted)
 
     def quarantine(self, keys: Sequence[TripKey]) -> None:
@@ -287,7 +287,7 @@ class TileUpdater:
             tile=self.tile,
             trips=self._window.local_trips(),
             extent=self._extent,
-            trip_keys=tuple(e.batch.key for e in entries),
+            trip_keys=tuple(e.key for e in entries),
             trip_ids=tuple(e.batch.trip_id for e in entries),
             requested_at_ns=now_ns,
             trigger=due[1],

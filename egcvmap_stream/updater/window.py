@@ -19,7 +19,8 @@ makes the window exceed ``max_trips``, the first in that order leaves.
 from __future__ import annotations
 
 import bisect
-from collections import OrderedDict
+import sys
+from collections import deque
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
@@ -72,6 +73,7 @@ class WindowEntry:
 
     batch: TripBatch
     order_key: OrderKey
+    key: TripKey
 
 
 @dataclass(frozen=True, slots=True)
@@ -146,7 +148,10 @@ class TripWindow:
         self._entries: list[WindowEntry] = []
         self._order: list[OrderKey] = []  # the entries' order keys, for bisecting
         self._keys: set[TripKey] = set()
-        self._seen: OrderedDict[TripKey, None] = OrderedDict()
+        # Remembered keys: a set to look them up and their order, oldest first, in a deque
+        # (together under half an OrderedDict's memory per key).
+        self._seen: set[TripKey] = set()
+        self._seen_order: deque[TripKey] = deque()
         self._seen_tuple: tuple[TripKey, ...] | None = ()  # ``seen_keys`` until the next change
 
     @property
@@ -162,7 +167,7 @@ class TripWindow:
     @property
     def keys(self) -> tuple[TripKey, ...]:
         """The window's trip keys, oldest first."""
-        return tuple(e.batch.key for e in self._entries)
+        return tuple(e.key for e in self._entries)
 
     def local_trips(self) -> tuple[LocalTrip, ...]:
         """The window in tile-local metres, oldest first (``local_trips``)."""
@@ -172,21 +177,21 @@ class TripWindow:
     def seen_keys(self) -> tuple[TripKey, ...]:
         """Remembered accepted keys, oldest first (at most ``seen_capacity``)."""
         if self._seen_tuple is None:
-            self._seen_tuple = tuple(self._seen)
+            self._seen_tuple = tuple(self._seen_order)
         return self._seen_tuple
 
     def restore(self, batches: Iterable[TripBatch], seen: Iterable[TripKey]) -> None:
         for key in seen:
             self._remember(key)
         for batch in sorted(batches, key=order_key):
-            self._insert(WindowEntry(batch, order_key(batch)))
+            self._insert(WindowEntry(batch, order_key(batch), self._key_of(batch)))
 
     def offer(self, batch: TripBatch, now_ns: int) -> Admission:
         cfg = self._config
         if batch.tile != self._frame.quadkey:
             return Admission(Reason.OUTSIDE_TILE,
                              f"batch for tile {batch.tile} offered to tile {self._frame.quadkey}")
-        key = batch.key
+        key = self._key_of(batch)
         if key in self._keys or key in self._seen:
             return Admission(Reason.DUPLICATE_TRIP,
                              f"trip {batch.vehicle_id}/{batch.trip_id} already received")
@@ -200,7 +205,7 @@ class TripWindow:
             return Admission(Reason.STALE_TRIP, "older than every trip in the full window")
         if batch.elements and not self._touches_any(batch.elements):
             return Admission(Reason.OUTSIDE_TILE, "no element inside the tile and its margin")
-        self._insert(WindowEntry(batch, order))
+        self._insert(WindowEntry(batch, order, key))
         self._remember(key)
         evicted: list[WindowEntry] = []
         while len(self._entries) > cfg.max_trips:
@@ -217,7 +222,7 @@ class TripWindow:
     def discard(self, keys: Iterable[TripKey]) -> None:
         """Take trips out of the window; they stay among the remembered keys."""
         gone = set(keys) & self._keys
-        self._entries = [e for e in self._entries if e.batch.key not in gone]
+        self._entries = [e for e in self._entries if e.key not in gone]
         self._order = [e.order_key for e in self._entries]
         self._keys -= gone
 
@@ -231,19 +236,27 @@ class TripWindow:
         at = bisect.bisect(self._order, entry.order_key)
         self._entries.insert(at, entry)
         self._order.insert(at, entry.order_key)
-        self._keys.add(entry.batch.key)
+        self._keys.add(entry.key)
 
     def _pop_oldest(self) -> WindowEntry:
         entry = self._entries.pop(0)
         del self._order[0]
-        self._keys.discard(entry.batch.key)
+        self._keys.discard(entry.key)
         return entry
 
+    def _key_of(self, batch: TripBatch) -> TripKey:
+        """``batch.key`` (of this tile's batch) made of strings shared by many keys: the tile's own
+        and the vehicle's interned id. A tile remembers up to ``seen_capacity`` keys, each
+        mostly its strings, and every key of a tile names the same tile and few vehicles."""
+        return TripKey(sys.intern(batch.vehicle_id), batch.trip_id, self._frame.quadkey)
+
     def _remember(self, key: TripKey) -> None:
-        self._seen[key] = None
-        self._seen.move_to_end(key)
-        while len(self._seen) > self._config.seen_capacity:
-            self._seen.popitem(last=False)
+        if key in self._seen:  # remembered again (a restored list that repeats it): the newest
+            self._seen_order.remove(key)
+        self._seen.add(key)
+        self._seen_order.append(key)
+        while len(self._seen_order) > self._config.seen_capacity:
+            self._seen.discard(self._seen_order.popleft())
         self._seen_tuple = None
 
     def _touches_any(self, elements: Sequence[MapElement]) -> bool:
