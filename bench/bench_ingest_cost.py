@@ -11,6 +11,9 @@ the worker's own steps in this process, one batch at a time, with the tile windo
 * ``snapshot``: ``TileUpdater.snapshot()``, what the store saves;
 * ``save``: ``TileStore.save`` of that snapshot with the batch's bytes (SQLite only),
   inside one transaction per batch, its commit included;
+* ``request``: once per tile with a full window after the run, ``TileUpdater.poll`` making
+  a fusion request (the window's trips made tile-local for the fuser): a cost per fusion,
+  not per batch, and not in the sum of the stages;
 * ``loop/1``, ``loop/16``: whole ``WorkerLoop`` turns (``offer`` + ``step``) of 1 and of 16
   batches, per batch: the real code path with its metrics, recorder port, held-bytes
   accounting and one commit per turn (a busy worker takes its queue in turns like the
@@ -110,6 +113,10 @@ def by_stage(batches: list[tuple[str, bytes]], config: UpdaterConfig, store: Til
 
             _timed(costs["save"], save)
     costs["admit"] = [a - d for a, d in zip(costs["admit"], costs["decode"], strict=True)]
+    due_ns = time.time_ns() + NO_FUSION.debounce_ns + 1
+    for updater in updaters.values():
+        if len(updater.window_keys) == config.window.max_trips:
+            _timed(costs["request"], lambda u=updater: u.poll(due_ns))
     return costs
 
 
@@ -161,10 +168,13 @@ def main() -> int:
             if store is not None:
                 store.close()
         print(label)
+        request = costs.pop("request", [])
         for name, ns in costs.items():
             print(_row(name, ns))
         print(f"  {'stages':9s} median {sum(statistics.median(ns) for ns in costs.values()) / 1e3:7.1f} us   "
               f"mean {sum(statistics.mean(ns) for ns in costs.values()) / 1e3:7.1f} us (sums)")
+        if request:
+            print(_row("request", request) + f"  (per fusion request, {len(request)} full windows)")
         for per_turn, ns in loop_costs.items():
             print(_row(f"loop/{per_turn}", ns) + f"  (whole loop turns of {per_turn} batch(es))")
     return 0

@@ -53,7 +53,6 @@ from egcvmap_stream.updater import TriggerConfig, WindowConfig
 from egcvmap_stream.updater.tile_updater import UpdaterConfig
 from egcvmap_stream.worker.config import WorkerConfig
 from egcvmap_stream.worker.loop import WorkerLoop
-from egcvmap_stream.worker.outbox import list_outbox
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 #: Tile column 64 of a z12 region; region j is 128 tiles further east.
@@ -227,8 +226,20 @@ def run_stream(endpoint: str, session, n_workers: int, regions: list[str],
     return len(stream) / seconds
 
 
+class DiffSizes:
+    """An outbox that keeps the size of each published diff only: what was published is the
+    network's, not the tiles' (holding every payload would count them against the tiles)."""
+
+    def __init__(self) -> None:
+        self.diff_bytes: list[int] = []
+
+    def publish(self, key: str, payload: bytes, kind: str) -> None:
+        if kind == MessageKind.TILE_DIFF:
+            self.diff_bytes.append(len(payload))
+
+
 def bench_memory(groups: list[list[Trip]]) -> None:
-    outbox, sent = list_outbox()
+    outbox = DiffSizes()
     config = UpdaterConfig(window=WindowConfig(max_trips=10), triggers=TriggerConfig(debounce_ns=0))
     loop = WorkerLoop(WorkerConfig("mem", metrics_interval_s=0.0, queue_capacity=10**6), config,
                       make_fuser("classical"), outbox, inline_fusion=True)
@@ -254,7 +265,7 @@ def bench_memory(groups: list[list[Trip]]) -> None:
     held = _rss_bytes() - before
     tiles = len(loop.tiles())
     states = [len(loop.history.answer(t, None)[0][1]) for t in loop.tiles()]
-    diffs = [len(p) for _, p, kind in sent if kind == MessageKind.TILE_DIFF]
+    diffs = outbox.diff_bytes
     per_tile = held / tiles
     print(f"memory: {tiles} tiles held ({n} batches, 10-trip windows): +{held / 2**20:.1f} MiB resident = "
           f"{per_tile / 2**10:.0f} KiB per tile -> {per_tile * 10_000 / 2**30:.2f} GiB for 10,000 tiles; "
