@@ -1,4 +1,4 @@
-"""The window's tile-local trips, made in one pass per fusion request, against a batch-by-batch,
+"""The window's tile-local trips, made in one pass over the batches, against a batch-by-batch,
 element-by-element reference; the one-pass admission box test against the element-wise one;
 the remembered keys' order and bound."""
 
@@ -14,7 +14,7 @@ from updater_scenes import SECOND, tile_at
 from egcvmap_stream.domain import Condition, ElementClass, LocalTrip, MapElement, TripBatch, TripKey
 from egcvmap_stream.tiles import TileFrame
 from egcvmap_stream.updater import TriggerConfig, UpdaterConfig, WindowConfig
-from egcvmap_stream.updater.window import _LOCAL_TRIP_SETTERS, TripWindow, local_trips
+from egcvmap_stream.updater.window import _LOCAL_TRIP_SETTERS, TripWindow, converted, local_trips
 
 TILE = tile_at(48.1)
 FRAME = TileFrame(TILE)
@@ -123,7 +123,7 @@ def test_the_one_pass_admission_box_agrees_with_the_element_wise_test() -> None:
     for seed in range(60):
         batch = _random_touch_batch(seed)
         expected = _touches_reference(window, batch)
-        assert window._touches_any(batch.elements) == expected, seed
+        assert window._touches_any(batch.elements, converted((batch,), FRAME.frame)) == expected, seed
         outcomes.append(expected)
     assert 10 < sum(outcomes) < 50  # batches that touch the tile and batches that miss it
 
@@ -132,8 +132,10 @@ def test_a_non_finite_vertex_of_another_element_does_not_hide_a_touching_one() -
     window = TripWindow(WindowConfig(), FRAME)
     inside = MapElement(ElementClass.LANE_DIVIDER, FRAME.to_lonlat(np.array([[0.0, 0.0], [5.0, 0.0]])))
     broken = MapElement(ElementClass.LANE_DIVIDER, FRAME.to_lonlat(np.array([[np.nan, 0.0], [5.0, 1.0]])))
-    assert window._touches_any((broken, inside))
-    assert not window._touches_any((broken,))
+    both = TripBatch("veh", "t", TILE, T0, (broken, inside))
+    assert window._touches_any(both.elements, converted((both,), FRAME.frame))
+    alone = TripBatch("veh", "t", TILE, T0, (broken,))
+    assert not window._touches_any(alone.elements, converted((alone,), FRAME.frame))
 
 
 def _key_batch(trip: str, captured_at_ns: int) -> TripBatch:
@@ -161,3 +163,19 @@ def test_a_restored_list_that_repeats_a_key_remembers_it_as_the_newest() -> None
     keys = [TripKey("veh", t, TILE) for t in ["a", "b", "a", "c", "d"]]
     window.restore((), keys)
     assert [k.trip_id for k in window.seen_keys] == ["a", "c", "d"]
+
+
+def test_a_restored_window_holds_the_same_local_trips_as_one_that_took_its_batches_one_by_one() -> None:
+    rng = np.random.default_rng(11)
+    batches = [dataclasses.replace(_random_batch(rng, f"t{k}", T0 + (k * 7919) % 13), elements=(
+        MapElement(ElementClass.LANE_DIVIDER, FRAME.to_lonlat(np.array([[0.0, k], [4.0, k], [8.0, k]]))),
+        *_random_batch(rng, "x", T0).elements)) for k in range(8)]
+    offered = TripWindow(WindowConfig(max_trips=8), FRAME)
+    for batch in batches:
+        assert offered.offer(batch, T0).reason is None
+    restored = TripWindow(WindowConfig(max_trips=8), FRAME)
+    restored.restore(batches, ())
+    ordered = sorted(batches, key=lambda b: (b.captured_at_ns, b.vehicle_id, b.trip_id))
+    assert [t.trip_id for t in restored.local_trips] == [b.trip_id for b in ordered]
+    for window in (offered, restored):
+        assert all(_same_trip(t, _reference(b)) for t, b in zip(window.local_trips, ordered, strict=True))

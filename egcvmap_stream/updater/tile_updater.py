@@ -285,7 +285,7 @@ class TileUpdater:
         request = FusionRequest(
             request_id=self._next_request_id,
             tile=self.tile,
-            trips=self._window.local_trips(),
+            trips=self._window.local_trips,
             extent=self._extent,
             trip_keys=tuple(e.key for e in entries),
             trip_ids=tuple(e.batch.trip_id for e in entries),

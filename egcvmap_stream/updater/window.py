@@ -65,13 +65,11 @@ class WindowConfig:
 
 @dataclass(frozen=True, slots=True)
 class WindowEntry:
-    """One admitted trip: the batch as received (WGS84) and its place in the window's order.
-
-    The tile-local form is not kept: ``local_trips`` derives it for each fusion in one pass
-    over the window (what a tile holds is the batches alone).
-    """
+    """One admitted trip: the batch as received (WGS84), its tile-local form (every point of
+    it in one read-only buffer), its key and its place in the window's order."""
 
     batch: TripBatch
+    local: LocalTrip
     order_key: OrderKey
     key: TripKey
 
@@ -92,18 +90,28 @@ def order_key(batch: TripBatch) -> OrderKey:
 def local_trips(batches: Sequence[TripBatch], frame: LocalFrame) -> tuple[LocalTrip, ...]:
     """The batches in tile-local metres (element ids, scores and support kept), in one pass.
 
-    Every vertex of every batch is converted at once (element-wise, so the same numbers as
-    one by one) into one read-only buffer; each element's points and each coverage ring are
-    views of it, and every element is made in one ``new_elements`` call.
+    Every vertex of every batch is converted at once (``converted``) into one read-only
+    buffer; each element's points and each coverage ring are views of it, and every element
+    is made in one ``new_elements`` call.
     """
+    return _local_trips(batches, converted(batches, frame))
+
+
+def converted(batches: Sequence[TripBatch], frame: LocalFrame) -> FloatArray:
+    """``(N, 2)`` read-only: every element's points of every batch in tile-local metres, one
+    after another, then every coverage ring (element-wise, so the same numbers as one by one)."""
+    pieces = [e.points for batch in batches for e in batch.elements]
+    pieces += [batch.coverage for batch in batches if batch.coverage is not None]
+    points = frame.to_local(np.concatenate(pieces)) if pieces else np.zeros((0, 2))
+    points.flags.writeable = False
+    return points
+
+
+def _local_trips(batches: Sequence[TripBatch], points: FloatArray) -> tuple[LocalTrip, ...]:
+    """``local_trips`` with the batches' points already ``converted``."""
     source = [e for batch in batches for e in batch.elements]
-    coverages = [batch.coverage for batch in batches if batch.coverage is not None]
-    pieces = [e.points for e in source] + coverages
-    views: list[FloatArray] = []
-    if pieces:
-        points = frame.to_local(np.concatenate(pieces))
-        points.flags.writeable = False
-        views = split_rows(points, np.fromiter(map(len, pieces), np.int64, len(pieces)))
+    sizes = [len(e.points) for e in source] + [len(b.coverage) for b in batches if b.coverage is not None]
+    views = split_rows(points, np.array(sizes, dtype=np.int64))
     elements = new_elements([e.cls for e in source], views[: len(source)], [e.score for e in source],
                             [e.element_id for e in source], [e.support for e in source])
     rings = iter(views[len(source) :])
@@ -169,9 +177,10 @@ class TripWindow:
         """The window's trip keys, oldest first."""
         return tuple(e.key for e in self._entries)
 
+    @property
     def local_trips(self) -> tuple[LocalTrip, ...]:
-        """The window in tile-local metres, oldest first (``local_trips``)."""
-        return local_trips([e.batch for e in self._entries], self._local)
+        """The window in tile-local metres, oldest first."""
+        return tuple(e.local for e in self._entries)
 
     @property
     def seen_keys(self) -> tuple[TripKey, ...]:
@@ -183,8 +192,9 @@ class TripWindow:
     def restore(self, batches: Iterable[TripBatch], seen: Iterable[TripKey]) -> None:
         for key in seen:
             self._remember(key)
-        for batch in sorted(batches, key=order_key):
-            self._insert(WindowEntry(batch, order_key(batch), self._key_of(batch)))
+        ordered = sorted(batches, key=order_key)
+        for batch, local in zip(ordered, local_trips(ordered, self._local), strict=True):
+            self._insert(WindowEntry(batch, local, order_key(batch), self._key_of(batch)))
 
     def offer(self, batch: TripBatch, now_ns: int) -> Admission:
         cfg = self._config
@@ -203,9 +213,11 @@ class TripWindow:
         order = order_key(batch)
         if len(self._entries) >= cfg.max_trips and order < self._order[0]:
             return Admission(Reason.STALE_TRIP, "older than every trip in the full window")
-        if batch.elements and not self._touches_any(batch.elements):
+        # One conversion of the batch: the admission's box test reads it, the window keeps it.
+        points = converted((batch,), self._local)
+        if batch.elements and not self._touches_any(batch.elements, points):
             return Admission(Reason.OUTSIDE_TILE, "no element inside the tile and its margin")
-        self._insert(WindowEntry(batch, order, key))
+        self._insert(WindowEntry(batch, _local_trips((batch,), points)[0], order, key))
         self._remember(key)
         evicted: list[WindowEntry] = []
         while len(self._entries) > cfg.max_trips:
@@ -259,11 +271,12 @@ class TripWindow:
             self._seen.discard(self._seen_order.popleft())
         self._seen_tuple = None
 
-    def _touches_any(self, elements: Sequence[MapElement]) -> bool:
-        """Whether any element touches the tile and its margin (``_touches``), with every
-        vertex converted and boxed in one pass; only a batch with no vertex in the box, or
-        with a non-finite one, is looked at element by element."""
-        points = self._local.to_local(np.concatenate([e.points for e in elements]))
+    def _touches_any(self, elements: Sequence[MapElement], points_m: FloatArray) -> bool:
+        """Whether any element touches the tile and its margin (``_touches``), every vertex
+        boxed in one pass (``points_m``: the elements' points in local metres, one after
+        another, and possibly more after them); only a batch with no vertex in the box, or with
+        a non-finite one, is looked at element by element."""
+        points = points_m[: sum(len(e.points) for e in elements)]
         xmin, ymin, xmax, ymax = self._bounds
         x, y = points[:, 0], points[:, 1]
         if bool(((x >= xmin) & (x <= xmax) & (y >= ymin) & (y <= ymax)).any()) \
