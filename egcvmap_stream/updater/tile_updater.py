@@ -195,7 +195,7 @@ class TileUpdater:
     def __init__(self, config: UpdaterConfig, tile: str, resume: UpdaterState | None = None) -> None:
         self._config = config
         self._frame = TileFrame(tile)
-        self._lonlat_frame = self._frame.frame  # computed from the quadkey on each access: once
+        self._local_frame = self._frame.frame  # computed from the quadkey on each access: once
         self._extent = self._frame.extent(config.window.margin_m)
         self._window = TripWindow(config.window, self._frame)
         self._pending = Pending()
@@ -441,7 +441,7 @@ class TileUpdater:
         local = state.elements_m
         # Every element's points converted in one pass (the conversion is point by point) into
         # one read-only buffer, each element's points a view of it.
-        lonlat = self._lonlat_frame.to_lonlat(np.concatenate([e.points for e in local])) if local \
+        lonlat = self._local_frame.to_lonlat(np.concatenate([e.points for e in local])) if local \
             else np.zeros((0, 2))
         lonlat.flags.writeable = False
         views = split_rows(lonlat, np.fromiter(map(len, (e.points for e in local)), np.int64, len(local)))
