@@ -12,7 +12,7 @@ the worker's own steps in this process, one batch at a time, with the tile windo
 * ``save``: ``TileStore.save`` of that snapshot with the batch's bytes (SQLite only),
   inside one transaction per batch, its commit included;
 * ``request``: once per tile with a full window after the run, ``TileUpdater.poll`` making
-  a fusion request (the window's trips made tile-local for the fuser): a cost per fusion,
+  a fusion request (with the window's tile-local trips for the fuser): a cost per fusion,
   not per batch, and not in the sum of the stages;
 * ``loop/1``, ``loop/16``: whole ``WorkerLoop`` turns (``offer`` + ``step``) of 1 and of 16
   batches, per batch: the real code path with its metrics, recorder port, held-bytes
