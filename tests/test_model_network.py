@@ -105,3 +105,20 @@ def test_member_buckets_match_one_padded_bucket() -> None:
     assert len(member_groups(points, mask)[1]) == 3
     torch.testing.assert_close(outputs[0], outputs[1], atol=1e-5, rtol=1e-5)
     torch.testing.assert_close(grads[0], grads[1], atol=1e-5, rtol=1e-5)
+
+
+def test_member_attention_gradients_are_finite_with_padding_keys() -> None:
+    """Padding keys weigh nothing in training too: every parameter's gradient (the distance
+    scales' included) stays finite when buckets hold clusters with fewer members."""
+    cfg = CONFIGS["anchored"]
+    torch.manual_seed(0)
+    attention = MemberAttention(cfg)
+    n, m, k, p, d = 6, 4, 3, cfg.n_points, cfg.d_model
+    counts = torch.tensor([1, 4, 2, 3, 1, 2])
+    mask = torch.arange(m)[None, :] < counts[:, None]
+    real, groups = member_groups(torch.rand(n, m, k, 2), mask)
+    assert any(not bool(group.mask.all()) for group in groups)  # some bucket is padded
+    tokens = torch.randn(int(real.sum()) * k, d)
+    attention(torch.randn(n, p, d), torch.rand(n, p, 2), member_keys(tokens, groups)).sum().backward()
+    for name, parameter in attention.named_parameters():
+        assert parameter.grad is not None and bool(torch.isfinite(parameter.grad).all()), name

@@ -49,8 +49,8 @@ MEMBER_BUCKETS = (2, 5)
 class MemberGroup(NamedTuple):
     """Clusters of one member-count bucket: ``rows`` (G,) into the flattened (B*C) clusters;
     ``key_index`` (G, S) into the packed member tokens; ``mask`` (G, S) real keys (at least one
-    per row); ``points`` (G, S, 2) the keys' points; ``far`` (G, 1, S) ``inf`` at padding keys
-    and 0 at real ones, added to their squared distances (``None``: no padding keys)."""
+    per row); ``points`` (G, S, 2) the keys' points; ``far`` (G, 1, 1, S) ``-inf`` at padding
+    keys and 0 at real ones, added to the attention logits (``None``: no padding keys)."""
 
     rows: torch.Tensor
     key_index: torch.Tensor
@@ -111,7 +111,7 @@ def member_groups(
         far = None
         if not bool(key_mask.all()):
             far = torch.zeros(key_mask.shape, dtype=member_points.dtype, device=member_points.device)
-            far = far.masked_fill(~key_mask, float("inf"))[:, None]
+            far = far.masked_fill(~key_mask, float("-inf"))[:, None, None]
         groups.append(
             MemberGroup(
                 rows,
@@ -213,9 +213,11 @@ class MemberAttention(nn.Module):
             dx = r[:, :, None, 0] - group.points[:, None, :, 0]
             dy = r[:, :, None, 1] - group.points[:, None, :, 1]
             dist2 = dx * dx + dy * dy  # (G, P, S)
-            if group.far is not None:  # padding keys infinitely far: their weight is 0
-                dist2 = dist2 + group.far
             logits = qh @ kh.transpose(-1, -2) - dist2[:, None] / (2.0 * sigma2)  # (G, h, P, S)
+            if group.far is not None:
+                # padding keys weigh 0; masked on the logits, not the distances, so that no
+                # infinite distance reaches the distance scales' gradient (inf * 0 is NaN)
+                logits = logits + group.far
             weights = logits.softmax(dim=-1)
             # values and the attention-weighted key points in one product
             parts.append(weights @ torch.cat([vh, group.points[:, None].expand(g, h, s, 2)], dim=-1))
