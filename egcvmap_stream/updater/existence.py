@@ -37,7 +37,11 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import numpy as np
+from numpy.typing import NDArray
+
 from egcvmap_stream.domain import ElementClass
+from egcvmap_stream.geometry.sequential_kernels import sequential_test_rows
 from egcvmap_stream.updater.config import require
 
 UNDECIDED = 0
@@ -163,6 +167,38 @@ def advance(
         elif llr <= lower:
             decision = REJECTED
     return Existence(llr, passes, seen, decision)
+
+
+def advance_rows(
+    states: Sequence[Existence],
+    classes: Sequence[ElementClass],
+    observed: NDArray[np.bool_],
+    weights: NDArray[np.float64],
+    config: ExistenceConfig,
+) -> list[Existence]:
+    """``advance(states[r], classes[r], observed[r], weights[r], config)`` of every row of the
+    ``(R, C)`` matrices at once (one compiled pass, bit for bit ``advance``); a row without a
+    pass of positive weight keeps its state object."""
+    if not states:
+        return []
+    lower, upper = thresholds(config)
+    div, stop = config.prior_detection_lane_divider, config.prior_detection_stop_line
+    cross = config.prior_detection_crosswalk
+    prior = [div if c is _DIVIDER else stop if c is _STOP_LINE else cross for c in classes]
+    f64 = np.float64
+    llr, passes, seen, decision = sequential_test_rows(
+        np.array([s.llr for s in states], dtype=f64), np.array([s.passes for s in states], dtype=f64),
+        np.array([s.seen for s in states], dtype=f64), np.array([s.decision for s in states], dtype=np.int64),
+        np.array(prior, dtype=f64), np.ascontiguousarray(observed, dtype=np.bool_),
+        np.ascontiguousarray(weights, dtype=np.float64), config.removal_rate, config.prior_weight,
+        config.min_detection_rate, config.max_detection_rate, lower, upper)
+    moved = (~(weights <= 0.0)).any(axis=1).tolist()  # the passes advance skips: w <= 0
+    return [Existence(*row) if changed else state for state, changed, row in zip(
+        states, moved, zip(llr.tolist(), passes.tolist(), seen.tolist(), decision.tolist(), strict=True),
+        strict=True)]
+
+
+_DIVIDER, _STOP_LINE = ElementClass.LANE_DIVIDER, ElementClass.STOP_LINE
 
 
 def expected_passes_to_removal(p1: float, p0: float, alpha: float, beta: float) -> float:

@@ -78,7 +78,7 @@ from egcvmap_stream.updater.evidence import (
     evidence_and_weights,
     trip_offsets,
 )
-from egcvmap_stream.updater.existence import Existence, ExistenceConfig, advance
+from egcvmap_stream.updater.existence import Existence, ExistenceConfig, advance_rows
 from egcvmap_stream.updater.hashing import SCORE_SCALE, quantise_points_m, quantise_score
 from egcvmap_stream.updater.identity import (
     RINGS,
@@ -391,21 +391,29 @@ def _existence_tests(
 ) -> _Tests:
     k = len(before.elements)
     r0 = k + len(m.candidates)
-    config, classes = rules.existence, m.classes
-    # every row's flags and weights of the new trips (and, newest first, of all) as lists once
-    observed = m.observed == OBSERVED
-    fresh_trips = np.flatnonzero(np.asarray(fresh, dtype=bool))
-    seen_new, weight_new = observed[:, fresh_trips].tolist(), m.weights[:, fresh_trips].tolist()
-    tested = [advance(before.existence[i], classes[i], seen_new[i], weight_new[i], config) for i in range(k)]
-    # A new candidate reads the window newest first: what the latest trips see decides first,
-    # so a marking painted since the oldest trips is not held back by their misses.
-    seen_all, weight_all = observed[k:r0, ::-1].tolist(), m.weights[k:r0, ::-1].tolist()
+    held_rows = list(m.held_at.items())  # (candidate, held element) pairs
+    # One row per test: the previous elements' and the held elements' read the new trips,
+    # oldest first; a new candidate reads the whole window newest first (what the latest
+    # trips see decides first, so a marking painted since the oldest trips is not held back
+    # by their misses).
+    trips = m.observed.shape[1]
+    rows = np.concatenate([np.arange(r0, dtype=np.intp),
+                           np.array([r0 + r for _, r in held_rows], dtype=np.intp)])
+    newest_first = np.zeros(len(rows), dtype=bool)
+    newest_first[k:r0] = True
+    columns = np.where(newest_first[:, None], np.arange(trips)[::-1], np.arange(trips))
+    read = newest_first[:, None] | np.asarray(fresh, dtype=bool)[columns]
+    observed = (m.observed == OBSERVED)[rows[:, None], columns]
+    weights = np.where(read, m.weights[rows[:, None], columns], 0.0)  # an unread pass weighs nothing
     start = Existence()
-    proposed = [advance(start, classes[k + j], seen_all[j], weight_all[j], config) for j in range(r0 - k)]
+    states = [*before.existence[:k], *([start] * (r0 - k)), *[held[r][1] for _, r in held_rows]]
+    classes = [m.classes[r] for r in rows.tolist()]
+    tests = advance_rows(states, classes, observed, weights, rules.existence)
+    tested, proposed = tests[:k], tests[k:r0]
     # Evidence outlives the window: a rejected element comes back only once its test accepts
     # it again, not because the window still holds trips that saw it.
-    for j, r in m.held_at.items():
-        proposed[j] = advance(held[r][1], classes[r0 + r], seen_new[r0 + r], weight_new[r0 + r], config)
+    for (j, _), test in zip(held_rows, tests[r0:], strict=True):
+        proposed[j] = test
     return _Tests(tested, proposed)
 
 
