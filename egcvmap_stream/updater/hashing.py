@@ -85,7 +85,7 @@ def content_hash_local(elements_m: Sequence[MapElement]) -> str:
     order = [k for _, k in sorted(zip(ids, range(len(ids)), strict=True))]
     ordered = [elements_m[k] for k in order]
     names = list(map(str.encode, cast("list[str]", [ids[k] for k in order])))  # none is None
-    classes = list(map(str.encode, [e.cls.value for e in ordered]))
+    classes = list(map(str.encode, [e.cls for e in ordered]))  # a str enum encodes its value
     sizes = np.array(list(map(len, [e.points for e in ordered])), dtype=np.int64)
     mm = points_mm(np.concatenate([e.points for e in ordered])).ravel().tolist()  # rounding is point by point
     scores = np.array([np.nan if e.score is None else e.score for e in ordered])
@@ -93,12 +93,11 @@ def content_hash_local(elements_m: Sequence[MapElement]) -> str:
     supports = [-1 if e.support is None else e.support for e in ordered]
     ends = (2 * np.cumsum(sizes)).tolist()
     starts = [0, *ends[:-1]]
-    fmt = [">I"]
+    name_lens, cls_lens, counts = list(map(len, names)), list(map(len, classes)), sizes.tolist()
+    fmt = [">I", *[f"I{a}sI{b}sI{2 * c}qqq" for a, b, c in zip(name_lens, cls_lens, counts, strict=True)]]
     values: list[object] = [len(ordered)]
     for name, cls, name_len, cls_len, count, a, b, score, support in zip(
-            names, classes, list(map(len, names)), list(map(len, classes)), sizes.tolist(), starts, ends,
-            score_ints, supports, strict=True):
-        fmt.append(f"I{name_len}sI{cls_len}sI{2 * count}qqq")
+            names, classes, name_lens, cls_lens, counts, starts, ends, score_ints, supports, strict=True):
         values += (name_len, name, cls_len, cls, count)
         values += mm[a:b]
         values += (score, support)

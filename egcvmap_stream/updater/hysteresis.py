@@ -70,6 +70,7 @@ from egcvmap_stream.errors import InvalidMessage
 from egcvmap_stream.geometry import clip_polygon, clip_polylines, dedupe_consecutive
 from egcvmap_stream.geometry.points import dedupe_consecutive_flat, split_rows
 from egcvmap_stream.geometry.row_kernels import resample_rows
+from egcvmap_stream.limits import new_elements
 from egcvmap_stream.updater.evidence import (
     OBSERVED,
     EvidenceConfig,
@@ -203,14 +204,18 @@ def quantise_fused(elements: Sequence[MapElement]) -> list[MapElement]:
     # every element's millimetres and consecutive duplicates in one pass (both point by point)
     mm = quantise_points_m(flat)
     deduped, kept = dedupe_consecutive_flat(mm, sizes)
-    out: list[MapElement] = []
-    for e, line, raw, score in zip(elements, split_rows(deduped, kept), split_rows(mm, sizes), scores,
-                                   strict=True):
-        q = dedupe_consecutive(raw, closed=True) if e.cls in RINGS else line
-        if q.shape[0] < _MOST_MIN_POINTS and q.shape[0] < e.cls.min_points:
-            continue
-        out.append(MapElement(e.cls, q, score, None, e.support))
-    return out
+    lines = [dedupe_consecutive(raw, closed=True) if e.cls in RINGS else line
+             for e, line, raw in zip(elements, split_rows(deduped, kept), split_rows(mm, sizes), strict=True)]
+    # (min_points is a property: read only where the fewest points every class takes are not there)
+    chosen = [k for k, (e, q) in enumerate(zip(elements, lines, strict=True))
+              if q.shape[0] >= _MOST_MIN_POINTS or q.shape[0] >= e.cls.min_points]
+    # each element's own read-only copy of its points, as MapElement makes it, without a call each
+    points = list(map(np.array, [lines[k] for k in chosen]))
+    for pts in points:
+        pts.flags.writeable = False
+    picked = [elements[k] for k in chosen]
+    return new_elements([e.cls for e in picked], points, [scores[k] for k in chosen], [None] * len(chosen),
+                        [e.support for e in picked])
 
 
 _PLAIN_SCORES = {float, np.float64, type(None)}

@@ -203,7 +203,7 @@ class TileUpdater:
         self._next_request_id = 1
         self._latest: PublishedState | None = None
         self._counts: Counter[str] = Counter()
-        self._observations: dict[TripKey, TripEvidence] = {}
+        self._observations: dict[tuple[str, str, str], TripEvidence] = {}  # by TripKey's fields
         if resume is not None:
             self._restore(resume)
 
@@ -323,14 +323,15 @@ class TileUpdater:
         fused = quantise_fused(elements_m)
         self._take_in_flight(request)
         self._counts["fusions_completed"] += 1
-        observations = [
-            self._observations_of(k, t) for k, t in zip(request.trip_keys, request.trips, strict=True)
-        ]
+        # Trip keys as tuples of their fields (the same equality), hashed without a Python call each.
+        keys = [(k.vehicle_id, k.trip_id, k.tile) for k in request.trip_keys]
+        observations = list(map(self._observations_of, keys, request.trips))
         self._prune_observations()
         previous = () if self._latest is None else self._latest.elements_m
         previous_se = () if self._latest is None else self._latest.standard_errors_m
-        tested = set() if self._latest is None else set(self._latest.tested_trips)
-        fresh = [k not in tested for k in request.trip_keys]
+        tested = set() if self._latest is None else {(k.vehicle_id, k.trip_id, k.tile)
+                                                     for k in self._latest.tested_trips}
+        fresh = [k not in tested for k in keys]
         version = self.version + 1
         held = () if self._latest is None else tuple(
             zip(self._latest.held_m, self._latest.held_existence, strict=True))
@@ -359,8 +360,8 @@ class TileUpdater:
             standard_errors_m=result.standard_errors_m,
             existence=result.existence,
             tested_trips=request.trip_keys,
-            held_m=tuple(e for e, _ in result.held),
-            held_existence=tuple(x for _, x in result.held),
+            held_m=tuple([e for e, _ in result.held]),
+            held_existence=tuple([x for _, x in result.held]),
         )
         before = self.latest_update() or empty_update(self.tile)
         update = self._to_update(published, None if latest is None else (latest, before))
@@ -423,7 +424,7 @@ class TileUpdater:
         accepted = Existence(llr=thresholds(self._config.existence)[1], decision=ACCEPTED)
         return (accepted,) * len(self._latest.elements_m)
 
-    def _observations_of(self, key: TripKey, trip: LocalTrip) -> TripEvidence:
+    def _observations_of(self, key: tuple[str, str, str], trip: LocalTrip) -> TripEvidence:
         obs = self._observations.get(key)
         if obs is None:
             pieces = trip_observations(trip, self._extent, self._config.identity.resample_points)
@@ -432,7 +433,7 @@ class TileUpdater:
         return obs
 
     def _prune_observations(self) -> None:
-        keep = set(self.window_keys)
+        keep = {(k.vehicle_id, k.trip_id, k.tile) for k in self.window_keys}
         for key in [k for k in self._observations if k not in keep]:
             del self._observations[key]
 
@@ -447,17 +448,18 @@ class TileUpdater:
         known: dict[int, MapElement] = {}
         if previous is not None:
             known = dict(zip(map(id, previous[0].elements_m), previous[1].elements, strict=True))
-        fresh = [e for e in local if id(e) not in known]
+        ids = list(map(id, local))
+        fresh = [e for e, i in zip(local, ids, strict=True) if i not in known]
         # Every new element's points converted in one pass (the conversion is point by point)
         # into one read-only buffer, each element's points a view of it.
-        lonlat = self._local_frame.to_lonlat(np.concatenate([e.points for e in fresh])) if fresh \
-            else np.zeros((0, 2))
+        points = [e.points for e in fresh]
+        lonlat = self._local_frame.to_lonlat(np.concatenate(points)) if fresh else np.zeros((0, 2))
         lonlat.flags.writeable = False
-        views = split_rows(lonlat, np.fromiter(map(len, (e.points for e in fresh)), np.int64, len(fresh)))
+        views = split_rows(lonlat, np.fromiter(map(len, points), np.int64, len(fresh)))
         converted = new_elements([e.cls for e in fresh], views, [e.score for e in fresh],
                                  [e.element_id for e in fresh], [e.support for e in fresh])
         known.update(zip(map(id, fresh), converted, strict=True))
-        elements = tuple([known[id(e)] for e in local])
+        elements = tuple(map(known.__getitem__, ids))
         return TileUpdate(
             tile=self.tile,
             version=state.version,
