@@ -176,6 +176,87 @@ def masked_median_reference(values: F64, mask: NDArray[np.bool_]) -> F64:
     return out
 
 
+#: What :func:`explained_in_order_compiled` decides for each item, in the updater's terms.
+REMOVED, MERGED, UNCHANGED, FRAGMENT, HELD, ADDED = range(6)
+
+
+@numba.njit(cache=True, nogil=True)
+def explained_in_order_compiled(px: F64, py: F64, lines: tuple[F64, F64, F64, F64, F64],
+                                rings: tuple[F64, F64, F64, F64, F64], kept_rows: NDArray[np.intp],
+                                kept_class: NDArray[np.intp], item_rows: NDArray[np.intp],
+                                item_class: NDArray[np.intp], item_ring: NDArray[np.bool_],
+                                item_candidate: NDArray[np.bool_], item_gate: NDArray[np.bool_],
+                                radius: float, share: float) -> NDArray[np.int64]:
+    """The items in order, each against the rows kept before it: a previous element
+    (``item_candidate`` False) is ``REMOVED`` unless ``item_gate`` (its test keeps it), else
+    ``MERGED`` when explained, else ``UNCHANGED`` and kept; a candidate is ``FRAGMENT`` when
+    explained, else ``HELD`` unless ``item_gate`` (its test adds it), else ``ADDED`` and kept.
+    Explained: ``share`` of the row's points (``px[row]``, ``py[row]``) have their nearest point
+    on the kept rows of the item's class (segments ``rings`` or ``lines`` of every row, the
+    first of equally near rows in kept order, as :func:`near_count_compiled`) closer than
+    ``radius``."""
+    n_points = px.shape[1]
+    kept = np.empty(len(kept_rows) + len(item_rows), dtype=np.intp)
+    classes = np.empty(len(kept), dtype=np.intp)
+    n_kept = len(kept_rows)
+    kept[:n_kept] = kept_rows
+    classes[:n_kept] = kept_class
+    out = np.empty(len(item_rows), dtype=np.int64)
+    for k in range(len(item_rows)):
+        if not item_candidate[k] and not item_gate[k]:
+            out[k] = REMOVED
+            continue
+        row, cls = item_rows[k], item_class[k]
+        sx, sy, vx, vy, den = rings if item_ring[k] else lines
+        count = 0
+        for p in range(n_points):
+            best, bx, by = np.inf, 0.0, 0.0
+            for q in range(n_kept):
+                if classes[q] != cls:
+                    continue
+                d2, ox, oy = nearest_on_line(px[row, p], py[row, p], sx, sy, vx, vy, den, kept[q])
+                if d2 < best:
+                    best, bx, by = d2, ox, oy
+            if best < np.inf and np.hypot(bx, by) < radius:
+                count += 1
+        if count / n_points >= share:
+            out[k] = FRAGMENT if item_candidate[k] else MERGED
+        elif item_candidate[k] and not item_gate[k]:
+            out[k] = HELD
+        else:
+            out[k] = ADDED if item_candidate[k] else UNCHANGED
+            kept[n_kept], classes[n_kept] = row, cls
+            n_kept += 1
+    return out
+
+
+def explained_in_order_reference(px: F64, py: F64, lines: tuple[F64, F64, F64, F64, F64],
+                                 rings: tuple[F64, F64, F64, F64, F64], kept_rows: NDArray[np.intp],
+                                 kept_class: NDArray[np.intp], item_rows: NDArray[np.intp],
+                                 item_class: NDArray[np.intp], item_ring: NDArray[np.bool_],
+                                 item_candidate: NDArray[np.bool_], item_gate: NDArray[np.bool_],
+                                 radius: float, share: float) -> NDArray[np.int64]:
+    """:func:`explained_in_order_compiled` item by item through :func:`near_count_reference`."""
+    kept, classes = list(kept_rows.tolist()), list(kept_class.tolist())
+    out = np.empty(len(item_rows), dtype=np.int64)
+    for k, (row, cls) in enumerate(zip(item_rows.tolist(), item_class.tolist(), strict=True)):
+        candidate, gate = bool(item_candidate[k]), bool(item_gate[k])
+        if not candidate and not gate:
+            out[k] = REMOVED
+            continue
+        same = np.array([r for r, c in zip(kept, classes, strict=True) if c == cls], dtype=np.intp)
+        count = near_count_reference(px[row], py[row], *(rings if item_ring[k] else lines), same, radius)
+        if count / px.shape[1] >= share:
+            out[k] = FRAGMENT if candidate else MERGED
+        elif candidate and not gate:
+            out[k] = HELD
+        else:
+            out[k] = ADDED if candidate else UNCHANGED
+            kept.append(row)
+            classes.append(cls)
+    return out
+
+
 def warm_up() -> None:
     """Compile (or load from the cache) every row kernel."""
     one, row, index = np.zeros((1, 1)), np.zeros(1), np.zeros(1, dtype=np.intp)
@@ -184,6 +265,10 @@ def warm_up() -> None:
     shift_votes_compiled(one, one, one, one, np.zeros((1, 4)), index, index + 1, np.zeros((1, 4)), 1.0,
                          one, one, one, one, np.ones((1, 1)), 1.0, 2.0)
     masked_median_compiled(np.zeros((1, 1, 2)), np.ones((1, 1), dtype=np.bool_))
+    segments = (one, one, one, one, np.ones((1, 1)))
+    flag = np.ones(1, dtype=np.bool_)
+    explained_in_order_compiled(one, one, segments, segments, index, index, index, index, flag, flag, flag,
+                                1.0, 0.5)
     box_pairs_compiled(np.zeros((1, 4)), index, index + 1, np.zeros((1, 4)), 1.0)
     resample_rows_compiled(np.zeros((1, 2)), index, index + 1, np.zeros(1, dtype=np.bool_), 2, DUPLICATE_EPS)
 

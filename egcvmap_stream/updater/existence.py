@@ -35,7 +35,8 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
+from itertools import repeat
 
 import numpy as np
 from numpy.typing import NDArray
@@ -193,12 +194,17 @@ def advance_rows(
         np.ascontiguousarray(weights, dtype=np.float64), config.removal_rate, config.prior_weight,
         config.min_detection_rate, config.max_detection_rate, lower, upper)
     moved = (~(weights <= 0.0)).any(axis=1).tolist()  # the passes advance skips: w <= 0
-    return [Existence(*row) if changed else state for state, changed, row in zip(
-        states, moved, zip(llr.tolist(), passes.tolist(), seen.tolist(), decision.tolist(), strict=True),
-        strict=True)]
+    # every new test made field by field (the slots' setters, each a loop in C), not one
+    # dataclass __init__ per row
+    made = list(map(_new_object, repeat(Existence, len(states))))
+    for setter, values in zip(_SETTERS, (llr, passes, seen, decision), strict=True):
+        any(map(setter, made, values.tolist()))  # the setters return None: any() runs them all
+    return [new if changed else state for state, changed, new in zip(states, moved, made, strict=True)]
 
 
 _DIVIDER, _STOP_LINE = ElementClass.LANE_DIVIDER, ElementClass.STOP_LINE
+_new_object = object.__new__
+_SETTERS = tuple(getattr(Existence, f.name).__set__ for f in fields(Existence))  # llr, passes, seen, decision
 
 
 def expected_passes_to_removal(p1: float, p0: float, alpha: float, beta: float) -> float:

@@ -69,7 +69,15 @@ from egcvmap_stream.domain import ElementClass, LocalTrip, MapElement, TileExten
 from egcvmap_stream.errors import InvalidMessage
 from egcvmap_stream.geometry import clip_polygon, clip_polylines, dedupe_consecutive
 from egcvmap_stream.geometry.points import dedupe_consecutive_flat, split_rows
-from egcvmap_stream.geometry.row_kernels import resample_rows
+from egcvmap_stream.geometry.row_kernels import (
+    ADDED,
+    HELD,
+    MERGED,
+    REMOVED,
+    UNCHANGED,
+    explained_in_order_compiled,
+    resample_rows,
+)
 from egcvmap_stream.limits import new_elements
 from egcvmap_stream.updater.evidence import (
     OBSERVED,
@@ -79,7 +87,7 @@ from egcvmap_stream.updater.evidence import (
     evidence_and_weights,
     trip_offsets,
 )
-from egcvmap_stream.updater.existence import Existence, ExistenceConfig, advance_rows
+from egcvmap_stream.updater.existence import REJECTED, Existence, ExistenceConfig, advance_rows
 from egcvmap_stream.updater.hashing import SCORE_SCALE, quantise_points_m, quantise_score
 from egcvmap_stream.updater.identity import (
     RINGS,
@@ -278,42 +286,70 @@ def reconcile(
     tests = _existence_tests(m, before, held, fresh, rules)
     tested, proposed = tests.tested, tests.proposed
     n = rules.identity.resample_points
-    fates: list[Fate] = []
-    kept: list[MapElement] = []  # the elements published so far, in the order decided
-
-    def decide(fate: Fate) -> None:
-        fates.append(fate)
-        if fate.outcome in _PUBLISHED and fate.element is not None:
-            kept.append(fate.element)
-
     shifts, moves = _measure_matched(before, m, trips, rules)
-    for i in range(len(previous)):  # 4a-4c, in previous order
-        j = m.matched_prev.get(i)
-        if j is not None:
-            decide(_matched(i, j, before, m, tests, rules, shifts[i], moves[i]))
-    for i, prev in enumerate(previous):  # 4d, in order, each against what was kept before it
-        if i in m.matched_prev:
+    fates = [_matched(i, j, before, m, tests, rules, shifts[i], moves[i])
+             for i, j in sorted(m.matched_prev.items())]  # 4a-4c, in previous order
+    # the elements published so far, in the order decided
+    kept = [f.element for f in fates if f.outcome in _PUBLISHED and f.element is not None]
+    # 4d for the unmatched previous elements in order, then 4e for the unmatched candidates in
+    # fused order, each against what was kept before it: one compiled pass over them all
+    unmatched_prev = [i for i in range(len(previous)) if i not in m.matched_prev]
+    unmatched_cur = [j for j in range(len(m.candidates)) if j not in m.matched_cur]
+    items = [*[previous[i] for i in unmatched_prev], *[m.candidates[j] for j in unmatched_cur]]
+    gates = [*[tested[i].decision != REJECTED for i in unmatched_prev],  # Existence.published
+             *[proposed[j].addable for j in unmatched_cur]]
+    codes = _explained_in_order(kept, items, len(unmatched_prev), gates, rules.publication, n, m.cache)
+    added, previous_items = 0, len(unmatched_prev)
+    for k, code in enumerate(codes):
+        if k < previous_items:
+            i = unmatched_prev[k]
+            fates.append(Fate(_PREVIOUS_OUTCOMES[code]) if code != UNCHANGED else
+                         Fate(Outcome.UNCHANGED, previous[i], previous_se_m[i], tested[i]))
             continue
-        if not tested[i].published:
-            decide(Fate(Outcome.REMOVED))  # nothing fused there: nothing to remember it against
-        elif explained(prev, kept, rules.publication, n, m.cache):
-            decide(Fate(Outcome.MERGED))
-        else:
-            decide(Fate(Outcome.UNCHANGED, prev, previous_se_m[i], tested[i]))
-    added = 0
-    for j, cand in enumerate(m.candidates):  # 4e, in fused order
-        if j in m.matched_cur:
-            continue
-        if explained(cand, kept, rules.publication, n, m.cache):
-            decide(Fate(Outcome.FRAGMENT))  # a piece of an element in the map (a longer cut)
-        elif not proposed[j].addable:
-            decide(Fate(Outcome.HELD, cand, m.se_m[j], proposed[j]))
-        else:
+        j = unmatched_cur[k - previous_items]
+        cand = m.candidates[j]
+        if code == HELD:
+            fates.append(Fate(Outcome.HELD, cand, m.se_m[j], proposed[j]))
+        elif code == ADDED:
             born = m.cache.alias(MapElement(cand.cls, cand.points, cand.score,
                                             new_element_id(tile, version, added), cand.support), cand)
-            decide(Fate(Outcome.ADDED, born, m.se_m[j], proposed[j]))
+            fates.append(Fate(Outcome.ADDED, born, m.se_m[j], proposed[j]))
             added += 1
+        else:
+            fates.append(Fate(Outcome.FRAGMENT))  # a piece of an element in the map (a longer cut)
     return _assemble(fates, previous)
+
+
+_PREVIOUS_OUTCOMES = {REMOVED: Outcome.REMOVED, MERGED: Outcome.MERGED}
+_DIVIDER, _STOP_LINE = ElementClass.LANE_DIVIDER, ElementClass.STOP_LINE
+
+
+def _explained_in_order(
+    kept: Sequence[MapElement], items: Sequence[MapElement], previous: int, gates: Sequence[bool],
+    config: PublicationConfig, n: int, cache: ResampleCache,
+) -> list[int]:
+    """Steps 4d and 4e: ``row_kernels.explained_in_order_compiled`` of ``items`` (the first
+    ``previous`` of them previous elements, then candidates; ``gates[k]``: the test keeps or
+    adds item ``k``) after the elements ``kept`` so far; what ``explained`` decides per item."""
+    if not items:
+        return []
+    kept_rows = cache.rows(kept, n)
+    item_rows = cache.rows(items, n)
+    table = cache.table(n)
+    px, py = np.ascontiguousarray(table[..., 0]), np.ascontiguousarray(table[..., 1])
+    # classes numbered without a call (an enum's hash is a Python function)
+    kept_class = np.array([0 if e.cls is _DIVIDER else 1 if e.cls is _STOP_LINE else 2 for e in kept],
+                          dtype=np.intp)
+    item_class = np.array([0 if e.cls is _DIVIDER else 1 if e.cls is _STOP_LINE else 2 for e in items],
+                          dtype=np.intp)
+    candidate = np.arange(len(items)) >= previous
+    rings = np.array([e.cls in RINGS for e in items], dtype=np.bool_)
+    codes = explained_in_order_compiled(
+        px, py, cache.segments(n, False), cache.segments(n, True), kept_rows, kept_class, item_rows,
+        item_class, rings, candidate, np.array(gates, dtype=np.bool_), config.explain_distance_m,
+        config.explain_share)
+    result: list[int] = codes.tolist()
+    return result
 
 
 @dataclass(frozen=True, slots=True)
@@ -354,6 +390,7 @@ class _Measured:
     verdicts: list[Recent]  # each row's recent_verdict of ``close``
     seen: list[int]  # each row's observed_recently of ``close``
     cache: ResampleCache  # every element is resampled once
+    candidate_row: int  # the first candidate's evidence row: the number of previous elements
 
 
 def _measure(
@@ -384,7 +421,7 @@ def _measure(
         held_elements, [candidates[j] for j in unmatched], match_m, n, cache)}
     verdicts, seen = recent_verdicts(close, rules.publication)
     return _Measured(candidates, [e.cls for e in everything], matched_prev, matched_cur, held_at, se, offsets,
-                     observed, close, weights, verdicts, seen, cache)
+                     observed, close, weights, verdicts, seen, cache, len(previous))
 
 
 def _existence_tests(
@@ -445,7 +482,7 @@ def _matched(
     pub, n = rules.publication, rules.identity.resample_points
     prev, prev_se_m, prev_tested = before.elements[i], before.se_m[i], tests.tested[i]
     cand, cand_se_m, cand_test = m.candidates[j], m.se_m[j], tests.proposed[j]
-    at_cur = len(before.elements) + j
+    at_cur = m.candidate_row + j
     cur_seen_all = m.verdicts[at_cur] is Recent.OBSERVED_ALL
     if m.verdicts[i] is not Recent.OBSERVED_ALL and not cur_seen_all and \
             shift is not None and float(np.hypot(*shift)) >= pub.shift_distance_m:
@@ -455,7 +492,7 @@ def _matched(
         if not explained(shifted, others, pub, n, m.cache):
             # Seen displaced, not missing: its test goes on where it now is.
             return Fate(Outcome.SHIFTED, shifted, prev_se_m, before.existence[i])
-    if not prev_tested.published:
+    if prev_tested.decision == REJECTED:  # not published
         if cand_test.addable and cur_seen_all:
             # gone from there, seen where fused
             return Fate(Outcome.MODIFIED, _renamed(cand, prev, m.cache), cand_se_m, cand_test)

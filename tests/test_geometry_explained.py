@@ -1,0 +1,116 @@
+"""Steps 4d and 4e of the updater in one compiled pass: the kernel against its numpy reference
+(bit for bit), and against the rule as ``publication.explained`` states it, item by item."""
+
+from __future__ import annotations
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
+
+from egcvmap_stream.domain import ElementClass, MapElement
+from egcvmap_stream.geometry.kernels import warm_up
+from egcvmap_stream.geometry.row_kernels import (
+    ADDED,
+    FRAGMENT,
+    HELD,
+    MERGED,
+    REMOVED,
+    UNCHANGED,
+    explained_in_order_compiled,
+    explained_in_order_reference,
+)
+from egcvmap_stream.geometry.segments import polyline_segments
+from egcvmap_stream.updater.identity import RINGS, ResampleCache
+from egcvmap_stream.updater.publication import PublicationConfig, explained
+
+N = 6  # points per row
+CLASSES = (ElementClass.LANE_DIVIDER, ElementClass.STOP_LINE, ElementClass.CROSSWALK)
+grid = st.integers(-4, 4).map(float)  # coarse coordinates: exact ties between rows are common
+coords = st.one_of(grid, st.floats(-6.0, 6.0, allow_nan=False, width=64))
+
+
+Scene = tuple[np.ndarray, list[int], list[int], list[int], list[bool], int, list[bool]]
+
+
+@st.composite
+def scenes(draw: st.DrawFn) -> Scene:
+    """A table of rows, their classes, the rows kept so far, the items in order, which of them are
+    previous elements (the first ones), and each item's gate."""
+    rows = draw(st.integers(1, 7))
+    table = draw(arrays(np.float64, (rows, N, 2), elements=coords))
+    classes = draw(st.lists(st.integers(0, 2), min_size=rows, max_size=rows))
+    kept = draw(st.lists(st.integers(0, rows - 1), max_size=4))
+    items = draw(st.lists(st.integers(0, rows - 1), max_size=6))
+    previous = draw(st.integers(0, len(items)))
+    gates = draw(st.lists(st.booleans(), min_size=len(items), max_size=len(items)))
+    return table, classes, kept, items, gates, previous, [CLASSES[c] in RINGS for c in classes]
+
+
+def _arguments(table: np.ndarray, classes: list[int], kept: list[int], items: list[int], gates: list[bool],
+               previous: int, ring: list[bool], radius: float, share: float) -> tuple[object, ...]:
+    def index(values: list[int]) -> np.ndarray:
+        return np.array(values, dtype=np.intp)
+
+    px, py = np.ascontiguousarray(table[..., 0]), np.ascontiguousarray(table[..., 1])
+    return (px, py, polyline_segments(table, False), polyline_segments(table, True), index(kept),
+            index([classes[r] for r in kept]), index(items), index([classes[r] for r in items]),
+            np.array([ring[r] for r in items], dtype=bool), np.arange(len(items)) >= previous,
+            np.array(gates, dtype=bool), radius, share)
+
+
+def test_warm_up_compiles_the_sequence() -> None:
+    warm_up()
+    assert explained_in_order_compiled.signatures
+
+
+@settings(max_examples=200, deadline=None)
+@given(scenes(), st.floats(0.05, 4.0), st.sampled_from([0.3, 0.5, 1.0, 1.0 / 6.0]))
+def test_the_kernel_is_its_reference_bit_for_bit(
+        scene: Scene, radius: float, share: float) -> None:
+    table, classes, kept, items, gates, previous, ring = scene
+    args = _arguments(table, classes, kept, items, gates, previous, ring, radius, share)
+    np.testing.assert_array_equal(explained_in_order_compiled(*args), explained_in_order_reference(*args),
+                                  strict=True)
+
+
+@settings(max_examples=100, deadline=None)
+@given(scenes(), st.floats(0.05, 4.0), st.sampled_from([0.3, 0.5, 1.0 / 6.0]))
+def test_each_item_is_what_explained_decides_after_the_items_before_it(
+        scene: Scene, radius: float, share: float) -> None:
+    points, classes, kept, items, gates, previous, ring = scene
+    # Elements of those points, resampled into one table as the updater measures them.
+    elements = [MapElement(CLASSES[c], points[r]) for r, c in enumerate(classes)]
+    cache = ResampleCache()
+    rows = cache.rows(elements, N).tolist()
+    table = cache.table(N)
+    config = PublicationConfig(explain_distance_m=radius, explain_share=share)
+    codes = explained_in_order_compiled(*_arguments(
+        table, [classes[rows.index(r)] for r in range(len(table))], [rows[r] for r in kept],
+        [rows[r] for r in items], gates, previous, [ring[rows.index(r)] for r in range(len(table))], radius,
+        share)).tolist()
+    so_far = [elements[r] for r in kept]
+    for k, (row, gate, code) in enumerate(zip(items, gates, codes, strict=True)):
+        candidate = k >= previous
+        if not candidate and not gate:
+            assert code == REMOVED
+            continue
+        if explained(elements[row], so_far, config, N, cache):
+            assert code == (FRAGMENT if candidate else MERGED)
+        elif candidate and not gate:
+            assert code == HELD
+        else:
+            assert code == (ADDED if candidate else UNCHANGED)
+            so_far.append(elements[row])
+
+
+def test_a_line_along_a_kept_one_is_merged_and_a_parallel_one_far_away_is_kept() -> None:
+    # Three dividers along y = 0, y = 0.5 and y = 3 (hand-picked): with the first kept, the
+    # second lies within 1 m of it on every point (merged); the third on none (unchanged, kept);
+    # a candidate along y = 3 is then a fragment of the third, a stop line there a new element.
+    x = np.linspace(0.0, 10.0, N)
+    table = np.stack([np.stack([x, np.full(N, y)], axis=1) for y in (0.0, 0.5, 3.0, 3.2, 3.0)])
+    classes = [0, 0, 0, 0, 1]
+    ring = [False] * 5
+    args = _arguments(table, classes, [0], [1, 2, 3, 4], [True, True, True, True], 2, ring, 1.0, 0.3)
+    assert explained_in_order_compiled(*args).tolist() == [MERGED, UNCHANGED, FRAGMENT, ADDED]
