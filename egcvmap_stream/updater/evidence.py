@@ -37,6 +37,7 @@ from numpy.typing import NDArray
 from egcvmap_stream.coverage import Coverage
 from egcvmap_stream.domain import ElementClass, LocalTrip, MapElement, TileExtent
 from egcvmap_stream.geometry.boxes import box_pairs, radius_gap
+from egcvmap_stream.geometry.row_kernels import box_pairs_compiled
 from egcvmap_stream.geometry.segments import SegmentIndex
 from egcvmap_stream.updater.config import require
 from egcvmap_stream.updater.identity import RINGS, ResampleCache, resampled_stack
@@ -166,9 +167,10 @@ def trip_offsets(
         members = [i for i, obs in enumerate(observations) if cls in obs]
         if not members:
             continue
-        parts = [observations[i][cls].reshape(-1, 2) for i in members]
-        sizes = list(map(len, parts))
-        measured.append((seg, np.concatenate(parts), np.repeat(np.array(members, dtype=np.intp), sizes),
+        stacks = [observations[i][cls] for i in members]  # (M, n, 2) each: M * n points
+        sizes = [stack.shape[0] * stack.shape[1] for stack in stacks]
+        measured.append((seg, np.concatenate(stacks).reshape(-1, 2),
+                         np.repeat(np.array(members, dtype=np.intp), sizes),
                          np.repeat(np.array([slot_of[i, cls] for i in members], dtype=np.intp), sizes)))
     offsets = np.zeros((len(observations), 2))
     active = np.ones(len(observations), dtype=bool)
@@ -181,7 +183,10 @@ def trip_offsets(
             # whose box is that close: the index measures only those; points without pull nothing.
             # The pairs are pruned first by a looser box test than the index's own, so none it
             # would measure is left out.
-            point, line = box_pairs(pts[:, [0, 1, 0, 1]], seg.boxes, 2.0 * radius_gap(radius))
+            # (box_pairs of every point and line, called without its wrapper: both are contiguous)
+            point, line = box_pairs_compiled(pts[:, [0, 1, 0, 1]], np.zeros(len(pts), dtype=np.intp),
+                                             np.full(len(pts), len(seg.boxes), dtype=np.intp), seg.boxes,
+                                             2.0 * radius_gap(radius))
             ox, oy, found = seg.nearest(pts[:, 0], pts[:, 1], point, line, radius)
             keep = found & (np.hypot(ox, oy) < radius)
             pulls_x.append(ox[keep])

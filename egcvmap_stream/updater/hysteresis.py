@@ -172,9 +172,14 @@ class Reconciled:
 
 def trip_observations(trip: LocalTrip, extent: TileExtent, n: int) -> Observations:
     """A trip's elements clipped to the tile and resampled, by class."""
-    usable = [e for e in trip.elements
-              if (e.points.shape[0] >= _MOST_MIN_POINTS or e.points.shape[0] >= e.cls.min_points)
-              and np.isfinite(e.points).all()]
+    sized = [e for e in trip.elements
+             if e.points.shape[0] >= _MOST_MIN_POINTS or e.points.shape[0] >= e.cls.min_points]
+    # which of them have finite points only, all checked at once
+    sizes = np.array([e.points.shape[0] for e in sized], dtype=np.int64)
+    flat = np.concatenate([e.points for e in sized]) if sized else np.zeros((0, 2))
+    bad = np.bincount(np.repeat(np.arange(len(sized)), sizes), ~np.isfinite(flat).all(axis=1),
+                      minlength=len(sized))
+    usable = [e for e, b in zip(sized, bad.tolist(), strict=True) if not b]
     lines = [e for e in usable if e.cls not in RINGS]
     # all of the trip's lines clipped in one pass (each as clip_polyline clips it alone)
     clips = clip_polylines([e.points for e in lines], extent.bounds_m)
