@@ -37,6 +37,7 @@ from numpy.typing import NDArray
 from egcvmap_stream.coverage import Coverage
 from egcvmap_stream.domain import ElementClass, LocalTrip, MapElement, TileExtent
 from egcvmap_stream.geometry.boxes import box_pairs, radius_gap
+from egcvmap_stream.geometry.kernels import nearest_in_units_compiled
 from egcvmap_stream.geometry.row_kernels import box_pairs_compiled
 from egcvmap_stream.geometry.segments import SegmentIndex
 from egcvmap_stream.updater.config import require
@@ -187,7 +188,10 @@ def trip_offsets(
             point, line = box_pairs_compiled(pts[:, [0, 1, 0, 1]], np.zeros(len(pts), dtype=np.intp),
                                              np.full(len(pts), len(seg.boxes), dtype=np.intp), seg.boxes,
                                              2.0 * radius_gap(radius))
-            ox, oy, found = seg.nearest(pts[:, 0], pts[:, 1], point, line, radius)
+            # (seg.nearest, its kernel called without the wrapper's copies of contiguous arrays)
+            ox, oy, found = nearest_in_units_compiled(
+                np.ascontiguousarray(pts[:, 0]), np.ascontiguousarray(pts[:, 1]), point, line, seg.boxes,
+                seg.units, seg.unit_boxes, radius_gap(radius), seg.sx, seg.sy, seg.vx, seg.vy, seg.den)
             keep = found & (np.hypot(ox, oy) < radius)
             pulls_x.append(ox[keep])
             pulls_y.append(oy[keep])

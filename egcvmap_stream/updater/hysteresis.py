@@ -60,6 +60,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 from enum import Enum
+from functools import partial
 from typing import Protocol
 
 import numpy as np
@@ -203,7 +204,7 @@ def quantise_fused(elements: Sequence[MapElement]) -> list[MapElement]:
     Raises ``InvalidMessage`` (reason ``invalid_fusion``) for anything but finite ``(N, 2)``
     points of a known class with a score in [0, 1] or None.
     """
-    arrays = [np.asarray(e.points, dtype=np.float64) for e in elements]
+    arrays = list(map(_AS_FLOAT64, [e.points for e in elements]))
     shaped = [pts.ndim == 2 and pts.shape[1] == 2 for pts in arrays]
     flat = np.concatenate([pts for pts, ok in zip(arrays, shaped, strict=True) if ok] or [np.zeros((0, 2))])
     sizes = np.array([pts.shape[0] for pts, ok in zip(arrays, shaped, strict=True) if ok], dtype=np.int64)
@@ -232,6 +233,7 @@ def quantise_fused(elements: Sequence[MapElement]) -> list[MapElement]:
 
 
 _PLAIN_SCORES = {float, np.float64, type(None)}
+_AS_FLOAT64 = partial(np.asarray, dtype=np.float64)  # mapped in C: no Python-level call per element
 _MOST_MIN_POINTS = max(cls.min_points for cls in ElementClass)  # as many points satisfy every class
 
 

@@ -196,7 +196,7 @@ def displacements(
         to_a = indexed_nearest_vectors(table[rows_b][:, ends], segments, rows_a)  # b's ends to a
         to_b = indexed_nearest_vectors(table[rows_a][:, ends], segments, rows_b)
         grown, shrunk = np.hypot(to_a[..., 0], to_a[..., 1]), np.hypot(to_b[..., 0], to_b[..., 1])
-        for k, ab, ba, g, s in zip(pairs, a_to_b.tolist(), b_to_a.tolist(), grown.max(axis=1).tolist(),
+        for k, offset, g, s in zip(pairs, np.minimum(a_to_b, b_to_a).tolist(), grown.max(axis=1).tolist(),
                                    shrunk.max(axis=1).tolist(), strict=True):
-            out[k] = (min(ab, ba), g, s)
+            out[k] = (offset, g, s)
     return out
