@@ -193,7 +193,8 @@ def advance_rows(
         np.array(prior, dtype=f64), np.ascontiguousarray(observed, dtype=np.bool_),
         np.ascontiguousarray(weights, dtype=np.float64), config.removal_rate, config.prior_weight,
         config.min_detection_rate, config.max_detection_rate, lower, upper)
-    moved = (~(weights <= 0.0)).any(axis=1).tolist()  # the passes advance skips: w <= 0
+    # a row moved when it has a pass advance does not skip (not w <= 0)
+    moved: list[bool] = np.logical_or.reduce(~(weights <= 0.0), axis=1).tolist()
     # every new test made field by field (the slots' setters, each a loop in C), not one
     # dataclass __init__ per row
     made = list(map(_new_object, repeat(Existence, len(states))))

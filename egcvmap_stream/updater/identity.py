@@ -23,6 +23,7 @@ from egcvmap_stream.geometry import bounding_boxes, boxes_near
 from egcvmap_stream.geometry.row_kernels import resample_rows
 from egcvmap_stream.geometry.segments import (
     Segments,
+    indexed_distances,
     pairwise_polyline_mean,
     point_to_polyline_mean,
     polyline_segments,
@@ -134,6 +135,16 @@ def _resample_all(elements: Sequence[MapElement], n: int) -> NDArray[np.float64]
     return resample_rows([e.points for e in elements], [e.cls in RINGS for e in elements], n)[0]
 
 
+def mean_distances(
+    cache: ResampleCache, n: int, closed: bool, point_rows: NDArray[np.intp], line_rows: NDArray[np.intp],
+) -> NDArray[np.float64]:
+    """``(K,)``: the mean distance of row ``point_rows[k]``'s points to row ``line_rows[k]`` of
+    ``cache.table(n)`` (as a ring when ``closed``): ``pairwise_polyline_mean`` of those rows, bit
+    for bit (the same distances, summed and divided as ``mean`` does), on the table's segments."""
+    distances = indexed_distances(cache.table(n)[point_rows], cache.segments(n, closed), line_rows)
+    return np.add.reduce(distances, axis=1) / distances.shape[1]
+
+
 def polyline_chamfer(a: MapElement, b: MapElement, n: int) -> float:
     """Symmetric polyline Chamfer distance of two elements of one class, resampled to ``n`` points."""
     stack_a, stack_b = resampled_stack([a], n), resampled_stack([b], n)
@@ -163,6 +174,8 @@ def match_one_to_one(
     in_prev, in_cur = [e.cls for e in previous], [e.cls for e in current]
     classes = [cls for cls in _BY_VALUE if cls in in_prev and cls in in_cur]
     every_prev, every_cur = resampled_stack(previous, n, cache), resampled_stack(current, n, cache)
+    if cache is not None:  # both measured against the table's segments, set up once
+        rows_prev, rows_cur = cache.rows(previous, n), cache.rows(current, n)
     for cls in classes:
         idx_prev = [i for i, e in enumerate(previous) if e.cls is cls]
         idx_cur = [j for j, e in enumerate(current) if e.cls is cls]
@@ -173,8 +186,13 @@ def match_one_to_one(
         a_to_b = np.full((len(a), len(b)), np.inf)
         b_to_a = np.full((len(a), len(b)), np.inf)
         closed = cls in RINGS
-        a_to_b[ia, ib] = pairwise_polyline_mean(a[ia], b[ib], closed)
-        b_to_a[ia, ib] = pairwise_polyline_mean(b[ib], a[ia], closed)
+        if cache is None:
+            a_to_b[ia, ib] = pairwise_polyline_mean(a[ia], b[ib], closed)
+            b_to_a[ia, ib] = pairwise_polyline_mean(b[ib], a[ia], closed)
+        elif len(ia):
+            at_a, at_b = rows_prev[idx_prev][ia], rows_cur[idx_cur][ib]
+            a_to_b[ia, ib] = mean_distances(cache, n, closed, at_a, at_b)
+            b_to_a[ia, ib] = mean_distances(cache, n, closed, at_b, at_a)
         chamfer = (a_to_b + b_to_a) / 2.0
         feasible = np.minimum(a_to_b, b_to_a) < max_distance_m
         rows, cols = linear_sum_assignment(np.where(feasible, chamfer, _INFEASIBLE))

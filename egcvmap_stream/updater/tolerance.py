@@ -85,6 +85,7 @@ def standard_errors(
     """Each fused element's positional standard error ``se`` (module docstring), by class."""
     out = [config.tolerance_cap_m] * len(fused)
     every = resampled_stack(fused, n, cache)
+    at = np.zeros(len(fused), dtype=np.intp) if cache is None else cache.rows(fused, n)  # rows of the table
     for cls in ElementClass:
         idx = [i for i, e in enumerate(fused) if e.cls is cls]
         per_trip = [obs[cls] for obs in observations if cls in obs]
@@ -96,7 +97,11 @@ def standard_errors(
         # A mean distance under r needs a point within r: only nearby boxes can observe.
         # every (element, piece) pair measured in one pass
         cols, rows = box_pairs(bounding_boxes(stack), bounding_boxes(pieces), config.measure_distance_m)
-        dist = indexed_polyline_mean(pieces, stack, cls in RINGS, rows, cols)
+        if cache is None:
+            dist = indexed_polyline_mean(pieces, stack, cls in RINGS, rows, cols)
+        else:  # the same distances, measured on the table's segments (set up once), and means
+            measured = indexed_distances(pieces[rows], cache.segments(n, cls in RINGS), at[idx][cols])
+            dist = np.add.reduce(measured, axis=1) / measured.shape[1]
         nearest = np.full((len(idx), len(per_trip)), np.inf)
         np.minimum.at(nearest, (cols, owner[rows]), dist)  # each trip's nearest piece
         within = nearest < config.measure_distance_m
