@@ -148,7 +148,9 @@ def advance(
     weights: Sequence[float],
     config: ExistenceConfig,
 ) -> Existence:
-    """The test after the passes ``observed[i]`` of weight ``weights[i]`` (zero weights skipped)."""
+    """The test after the passes ``observed[i]`` of weight ``weights[i]`` (zero weights skipped).
+
+    The rule, pass by pass; ``advance_rows`` runs it for many elements at once, bit for bit."""
     lower, upper = thresholds(config)
     p0 = config.removal_rate
     prior = prior_detection_rate(cls, config)
