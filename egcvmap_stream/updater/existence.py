@@ -35,9 +35,14 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
+from itertools import repeat
+
+import numpy as np
+from numpy.typing import NDArray
 
 from egcvmap_stream.domain import ElementClass
+from egcvmap_stream.geometry.sequential_kernels import sequential_test_rows
 from egcvmap_stream.updater.config import require
 
 UNDECIDED = 0
@@ -143,7 +148,9 @@ def advance(
     weights: Sequence[float],
     config: ExistenceConfig,
 ) -> Existence:
-    """The test after the passes ``observed[i]`` of weight ``weights[i]`` (zero weights skipped)."""
+    """The test after the passes ``observed[i]`` of weight ``weights[i]`` (zero weights skipped).
+
+    The rule, pass by pass; ``advance_rows`` runs it for many elements at once, bit for bit."""
     lower, upper = thresholds(config)
     p0 = config.removal_rate
     prior = prior_detection_rate(cls, config)
@@ -163,6 +170,44 @@ def advance(
         elif llr <= lower:
             decision = REJECTED
     return Existence(llr, passes, seen, decision)
+
+
+def advance_rows(
+    states: Sequence[Existence],
+    classes: Sequence[ElementClass],
+    observed: NDArray[np.bool_],
+    weights: NDArray[np.float64],
+    config: ExistenceConfig,
+) -> list[Existence]:
+    """``advance(states[r], classes[r], observed[r], weights[r], config)`` of every row of the
+    ``(R, C)`` matrices at once (one compiled pass, bit for bit ``advance``); a row without a
+    pass of positive weight keeps its state object."""
+    if not states:
+        return []
+    lower, upper = thresholds(config)
+    div, stop = config.prior_detection_lane_divider, config.prior_detection_stop_line
+    cross = config.prior_detection_crosswalk
+    prior = [div if c is _DIVIDER else stop if c is _STOP_LINE else cross for c in classes]
+    f64 = np.float64
+    llr, passes, seen, decision = sequential_test_rows(
+        np.array([s.llr for s in states], dtype=f64), np.array([s.passes for s in states], dtype=f64),
+        np.array([s.seen for s in states], dtype=f64), np.array([s.decision for s in states], dtype=np.int64),
+        np.array(prior, dtype=f64), np.ascontiguousarray(observed, dtype=np.bool_),
+        np.ascontiguousarray(weights, dtype=np.float64), config.removal_rate, config.prior_weight,
+        config.min_detection_rate, config.max_detection_rate, lower, upper)
+    # a row moved when it has a pass advance does not skip (not w <= 0)
+    moved: list[bool] = np.logical_or.reduce(~(weights <= 0.0), axis=1).tolist()
+    # every new test made field by field (the slots' setters, each a loop in C), not one
+    # dataclass __init__ per row
+    made = list(map(_new_object, repeat(Existence, len(states))))
+    for setter, values in zip(_SETTERS, (llr, passes, seen, decision), strict=True):
+        any(map(setter, made, values.tolist()))  # the setters return None: any() runs them all
+    return [new if changed else state for state, changed, new in zip(states, moved, made, strict=True)]
+
+
+_DIVIDER, _STOP_LINE = ElementClass.LANE_DIVIDER, ElementClass.STOP_LINE
+_new_object = object.__new__
+_SETTERS = tuple(getattr(Existence, f.name).__set__ for f in fields(Existence))  # llr, passes, seen, decision
 
 
 def expected_passes_to_removal(p1: float, p0: float, alpha: float, beta: float) -> float:

@@ -60,6 +60,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 from enum import Enum
+from functools import partial
 from typing import Protocol
 
 import numpy as np
@@ -69,7 +70,16 @@ from egcvmap_stream.domain import ElementClass, LocalTrip, MapElement, TileExten
 from egcvmap_stream.errors import InvalidMessage
 from egcvmap_stream.geometry import clip_polygon, clip_polylines, dedupe_consecutive
 from egcvmap_stream.geometry.points import dedupe_consecutive_flat, split_rows
-from egcvmap_stream.geometry.row_kernels import resample_rows
+from egcvmap_stream.geometry.row_kernels import (
+    ADDED,
+    HELD,
+    MERGED,
+    REMOVED,
+    UNCHANGED,
+    explained_in_order_compiled,
+    resample_rows,
+)
+from egcvmap_stream.limits import new_elements
 from egcvmap_stream.updater.evidence import (
     OBSERVED,
     EvidenceConfig,
@@ -78,7 +88,7 @@ from egcvmap_stream.updater.evidence import (
     evidence_and_weights,
     trip_offsets,
 )
-from egcvmap_stream.updater.existence import Existence, ExistenceConfig, advance
+from egcvmap_stream.updater.existence import REJECTED, Existence, ExistenceConfig, advance_rows
 from egcvmap_stream.updater.hashing import SCORE_SCALE, quantise_points_m, quantise_score
 from egcvmap_stream.updater.identity import (
     RINGS,
@@ -163,9 +173,14 @@ class Reconciled:
 
 def trip_observations(trip: LocalTrip, extent: TileExtent, n: int) -> Observations:
     """A trip's elements clipped to the tile and resampled, by class."""
-    usable = [e for e in trip.elements
-              if (e.points.shape[0] >= _MOST_MIN_POINTS or e.points.shape[0] >= e.cls.min_points)
-              and np.isfinite(e.points).all()]
+    sized = [e for e in trip.elements
+             if e.points.shape[0] >= _MOST_MIN_POINTS or e.points.shape[0] >= e.cls.min_points]
+    # which of them have finite points only, all checked at once
+    sizes = np.array([e.points.shape[0] for e in sized], dtype=np.int64)
+    flat = np.concatenate([e.points for e in sized]) if sized else np.zeros((0, 2))
+    bad = np.bincount(np.repeat(np.arange(len(sized)), sizes), ~np.isfinite(flat).all(axis=1),
+                      minlength=len(sized))
+    usable = [e for e, b in zip(sized, bad.tolist(), strict=True) if not b]
     lines = [e for e in usable if e.cls not in RINGS]
     # all of the trip's lines clipped in one pass (each as clip_polyline clips it alone)
     clips = clip_polylines([e.points for e in lines], extent.bounds_m)
@@ -189,7 +204,7 @@ def quantise_fused(elements: Sequence[MapElement]) -> list[MapElement]:
     Raises ``InvalidMessage`` (reason ``invalid_fusion``) for anything but finite ``(N, 2)``
     points of a known class with a score in [0, 1] or None.
     """
-    arrays = [np.asarray(e.points, dtype=np.float64) for e in elements]
+    arrays = list(map(_AS_FLOAT64, [e.points for e in elements]))
     shaped = [pts.ndim == 2 and pts.shape[1] == 2 for pts in arrays]
     flat = np.concatenate([pts for pts, ok in zip(arrays, shaped, strict=True) if ok] or [np.zeros((0, 2))])
     sizes = np.array([pts.shape[0] for pts, ok in zip(arrays, shaped, strict=True) if ok], dtype=np.int64)
@@ -203,17 +218,22 @@ def quantise_fused(elements: Sequence[MapElement]) -> list[MapElement]:
     # every element's millimetres and consecutive duplicates in one pass (both point by point)
     mm = quantise_points_m(flat)
     deduped, kept = dedupe_consecutive_flat(mm, sizes)
-    out: list[MapElement] = []
-    for e, line, raw, score in zip(elements, split_rows(deduped, kept), split_rows(mm, sizes), scores,
-                                   strict=True):
-        q = dedupe_consecutive(raw, closed=True) if e.cls in RINGS else line
-        if q.shape[0] < _MOST_MIN_POINTS and q.shape[0] < e.cls.min_points:
-            continue
-        out.append(MapElement(e.cls, q, score, None, e.support))
-    return out
+    lines = [dedupe_consecutive(raw, closed=True) if e.cls in RINGS else line
+             for e, line, raw in zip(elements, split_rows(deduped, kept), split_rows(mm, sizes), strict=True)]
+    # (min_points is a property: read only where the fewest points every class takes are not there)
+    chosen = [k for k, (e, q) in enumerate(zip(elements, lines, strict=True))
+              if q.shape[0] >= _MOST_MIN_POINTS or q.shape[0] >= e.cls.min_points]
+    # each element's own read-only copy of its points, as MapElement makes it, without a call each
+    points = list(map(np.array, [lines[k] for k in chosen]))
+    for pts in points:
+        pts.flags.writeable = False
+    picked = [elements[k] for k in chosen]
+    return new_elements([e.cls for e in picked], points, [scores[k] for k in chosen], [None] * len(chosen),
+                        [e.support for e in picked])
 
 
 _PLAIN_SCORES = {float, np.float64, type(None)}
+_AS_FLOAT64 = partial(np.asarray, dtype=np.float64)  # mapped in C: no Python-level call per element
 _MOST_MIN_POINTS = max(cls.min_points for cls in ElementClass)  # as many points satisfy every class
 
 
@@ -273,42 +293,70 @@ def reconcile(
     tests = _existence_tests(m, before, held, fresh, rules)
     tested, proposed = tests.tested, tests.proposed
     n = rules.identity.resample_points
-    fates: list[Fate] = []
-    kept: list[MapElement] = []  # the elements published so far, in the order decided
-
-    def decide(fate: Fate) -> None:
-        fates.append(fate)
-        if fate.outcome in _PUBLISHED and fate.element is not None:
-            kept.append(fate.element)
-
     shifts, moves = _measure_matched(before, m, trips, rules)
-    for i in range(len(previous)):  # 4a-4c, in previous order
-        j = m.matched_prev.get(i)
-        if j is not None:
-            decide(_matched(i, j, before, m, tests, rules, shifts[i], moves[i]))
-    for i, prev in enumerate(previous):  # 4d, in order, each against what was kept before it
-        if i in m.matched_prev:
+    fates = [_matched(i, j, before, m, tests, rules, shifts[i], moves[i])
+             for i, j in sorted(m.matched_prev.items())]  # 4a-4c, in previous order
+    # the elements published so far, in the order decided
+    kept = [f.element for f in fates if f.outcome in _PUBLISHED and f.element is not None]
+    # 4d for the unmatched previous elements in order, then 4e for the unmatched candidates in
+    # fused order, each against what was kept before it: one compiled pass over them all
+    unmatched_prev = [i for i in range(len(previous)) if i not in m.matched_prev]
+    unmatched_cur = [j for j in range(len(m.candidates)) if j not in m.matched_cur]
+    items = [*[previous[i] for i in unmatched_prev], *[m.candidates[j] for j in unmatched_cur]]
+    gates = [*[tested[i].decision != REJECTED for i in unmatched_prev],  # Existence.published
+             *[proposed[j].addable for j in unmatched_cur]]
+    codes = _explained_in_order(kept, items, len(unmatched_prev), gates, rules.publication, n, m.cache)
+    added, previous_items = 0, len(unmatched_prev)
+    for k, code in enumerate(codes):
+        if k < previous_items:
+            i = unmatched_prev[k]
+            fates.append(Fate(_PREVIOUS_OUTCOMES[code]) if code != UNCHANGED else
+                         Fate(Outcome.UNCHANGED, previous[i], previous_se_m[i], tested[i]))
             continue
-        if not tested[i].published:
-            decide(Fate(Outcome.REMOVED))  # nothing fused there: nothing to remember it against
-        elif explained(prev, kept, rules.publication, n, m.cache):
-            decide(Fate(Outcome.MERGED))
-        else:
-            decide(Fate(Outcome.UNCHANGED, prev, previous_se_m[i], tested[i]))
-    added = 0
-    for j, cand in enumerate(m.candidates):  # 4e, in fused order
-        if j in m.matched_cur:
-            continue
-        if explained(cand, kept, rules.publication, n, m.cache):
-            decide(Fate(Outcome.FRAGMENT))  # a piece of an element in the map (a longer cut)
-        elif not proposed[j].addable:
-            decide(Fate(Outcome.HELD, cand, m.se_m[j], proposed[j]))
-        else:
+        j = unmatched_cur[k - previous_items]
+        cand = m.candidates[j]
+        if code == HELD:
+            fates.append(Fate(Outcome.HELD, cand, m.se_m[j], proposed[j]))
+        elif code == ADDED:
             born = m.cache.alias(MapElement(cand.cls, cand.points, cand.score,
                                             new_element_id(tile, version, added), cand.support), cand)
-            decide(Fate(Outcome.ADDED, born, m.se_m[j], proposed[j]))
+            fates.append(Fate(Outcome.ADDED, born, m.se_m[j], proposed[j]))
             added += 1
+        else:
+            fates.append(Fate(Outcome.FRAGMENT))  # a piece of an element in the map (a longer cut)
     return _assemble(fates, previous)
+
+
+_PREVIOUS_OUTCOMES = {REMOVED: Outcome.REMOVED, MERGED: Outcome.MERGED}
+_DIVIDER, _STOP_LINE = ElementClass.LANE_DIVIDER, ElementClass.STOP_LINE
+
+
+def _explained_in_order(
+    kept: Sequence[MapElement], items: Sequence[MapElement], previous: int, gates: Sequence[bool],
+    config: PublicationConfig, n: int, cache: ResampleCache,
+) -> list[int]:
+    """Steps 4d and 4e: ``row_kernels.explained_in_order_compiled`` of ``items`` (the first
+    ``previous`` of them previous elements, then candidates; ``gates[k]``: the test keeps or
+    adds item ``k``) after the elements ``kept`` so far; what ``explained`` decides per item."""
+    if not items:
+        return []
+    kept_rows = cache.rows(kept, n)
+    item_rows = cache.rows(items, n)
+    table = cache.table(n)
+    px, py = np.ascontiguousarray(table[..., 0]), np.ascontiguousarray(table[..., 1])
+    # classes numbered without a call (an enum's hash is a Python function)
+    kept_class = np.array([0 if e.cls is _DIVIDER else 1 if e.cls is _STOP_LINE else 2 for e in kept],
+                          dtype=np.intp)
+    item_class = np.array([0 if e.cls is _DIVIDER else 1 if e.cls is _STOP_LINE else 2 for e in items],
+                          dtype=np.intp)
+    candidate = np.arange(len(items)) >= previous
+    rings = np.array([e.cls in RINGS for e in items], dtype=np.bool_)
+    codes = explained_in_order_compiled(
+        px, py, cache.segments(n, False), cache.segments(n, True), kept_rows, kept_class, item_rows,
+        item_class, rings, candidate, np.array(gates, dtype=np.bool_), config.explain_distance_m,
+        config.explain_share)
+    result: list[int] = codes.tolist()
+    return result
 
 
 @dataclass(frozen=True, slots=True)
@@ -349,6 +397,7 @@ class _Measured:
     verdicts: list[Recent]  # each row's recent_verdict of ``close``
     seen: list[int]  # each row's observed_recently of ``close``
     cache: ResampleCache  # every element is resampled once
+    candidate_row: int  # the first candidate's evidence row: the number of previous elements
 
 
 def _measure(
@@ -379,7 +428,7 @@ def _measure(
         held_elements, [candidates[j] for j in unmatched], match_m, n, cache)}
     verdicts, seen = recent_verdicts(close, rules.publication)
     return _Measured(candidates, [e.cls for e in everything], matched_prev, matched_cur, held_at, se, offsets,
-                     observed, close, weights, verdicts, seen, cache)
+                     observed, close, weights, verdicts, seen, cache, len(previous))
 
 
 def _existence_tests(
@@ -391,21 +440,29 @@ def _existence_tests(
 ) -> _Tests:
     k = len(before.elements)
     r0 = k + len(m.candidates)
-    config, classes = rules.existence, m.classes
-    # every row's flags and weights of the new trips (and, newest first, of all) as lists once
-    observed = m.observed == OBSERVED
-    fresh_trips = np.flatnonzero(np.asarray(fresh, dtype=bool))
-    seen_new, weight_new = observed[:, fresh_trips].tolist(), m.weights[:, fresh_trips].tolist()
-    tested = [advance(before.existence[i], classes[i], seen_new[i], weight_new[i], config) for i in range(k)]
-    # A new candidate reads the window newest first: what the latest trips see decides first,
-    # so a marking painted since the oldest trips is not held back by their misses.
-    seen_all, weight_all = observed[k:r0, ::-1].tolist(), m.weights[k:r0, ::-1].tolist()
+    held_rows = list(m.held_at.items())  # (candidate, held element) pairs
+    # One row per test: the previous elements' and the held elements' read the new trips,
+    # oldest first; a new candidate reads the whole window newest first (what the latest
+    # trips see decides first, so a marking painted since the oldest trips is not held back
+    # by their misses).
+    trips = m.observed.shape[1]
+    rows = np.concatenate([np.arange(r0, dtype=np.intp),
+                           np.array([r0 + r for _, r in held_rows], dtype=np.intp)])
+    newest_first = np.zeros(len(rows), dtype=bool)
+    newest_first[k:r0] = True
+    columns = np.where(newest_first[:, None], np.arange(trips)[::-1], np.arange(trips))
+    read = newest_first[:, None] | np.asarray(fresh, dtype=bool)[columns]
+    observed = (m.observed == OBSERVED)[rows[:, None], columns]
+    weights = np.where(read, m.weights[rows[:, None], columns], 0.0)  # an unread pass weighs nothing
     start = Existence()
-    proposed = [advance(start, classes[k + j], seen_all[j], weight_all[j], config) for j in range(r0 - k)]
+    states = [*before.existence[:k], *([start] * (r0 - k)), *[held[r][1] for _, r in held_rows]]
+    classes = [m.classes[r] for r in rows.tolist()]
+    tests = advance_rows(states, classes, observed, weights, rules.existence)
+    tested, proposed = tests[:k], tests[k:r0]
     # Evidence outlives the window: a rejected element comes back only once its test accepts
     # it again, not because the window still holds trips that saw it.
-    for j, r in m.held_at.items():
-        proposed[j] = advance(held[r][1], classes[r0 + r], seen_new[r0 + r], weight_new[r0 + r], config)
+    for (j, _), test in zip(held_rows, tests[r0:], strict=True):
+        proposed[j] = test
     return _Tests(tested, proposed)
 
 
@@ -432,7 +489,7 @@ def _matched(
     pub, n = rules.publication, rules.identity.resample_points
     prev, prev_se_m, prev_tested = before.elements[i], before.se_m[i], tests.tested[i]
     cand, cand_se_m, cand_test = m.candidates[j], m.se_m[j], tests.proposed[j]
-    at_cur = len(before.elements) + j
+    at_cur = m.candidate_row + j
     cur_seen_all = m.verdicts[at_cur] is Recent.OBSERVED_ALL
     if m.verdicts[i] is not Recent.OBSERVED_ALL and not cur_seen_all and \
             shift is not None and float(np.hypot(*shift)) >= pub.shift_distance_m:
@@ -442,7 +499,7 @@ def _matched(
         if not explained(shifted, others, pub, n, m.cache):
             # Seen displaced, not missing: its test goes on where it now is.
             return Fate(Outcome.SHIFTED, shifted, prev_se_m, before.existence[i])
-    if not prev_tested.published:
+    if prev_tested.decision == REJECTED:  # not published
         if cand_test.addable and cur_seen_all:
             # gone from there, seen where fused
             return Fate(Outcome.MODIFIED, _renamed(cand, prev, m.cache), cand_se_m, cand_test)

@@ -85,6 +85,7 @@ def standard_errors(
     """Each fused element's positional standard error ``se`` (module docstring), by class."""
     out = [config.tolerance_cap_m] * len(fused)
     every = resampled_stack(fused, n, cache)
+    at = np.zeros(len(fused), dtype=np.intp) if cache is None else cache.rows(fused, n)  # rows of the table
     for cls in ElementClass:
         idx = [i for i, e in enumerate(fused) if e.cls is cls]
         per_trip = [obs[cls] for obs in observations if cls in obs]
@@ -96,7 +97,11 @@ def standard_errors(
         # A mean distance under r needs a point within r: only nearby boxes can observe.
         # every (element, piece) pair measured in one pass
         cols, rows = box_pairs(bounding_boxes(stack), bounding_boxes(pieces), config.measure_distance_m)
-        dist = indexed_polyline_mean(pieces, stack, cls in RINGS, rows, cols)
+        if cache is None:
+            dist = indexed_polyline_mean(pieces, stack, cls in RINGS, rows, cols)
+        else:  # the same distances, measured on the table's segments (set up once), and means
+            measured = indexed_distances(pieces[rows], cache.segments(n, cls in RINGS), at[idx][cols])
+            dist = np.add.reduce(measured, axis=1) / measured.shape[1]
         nearest = np.full((len(idx), len(per_trip)), np.inf)
         np.minimum.at(nearest, (cols, owner[rows]), dist)  # each trip's nearest piece
         within = nearest < config.measure_distance_m
@@ -196,7 +201,7 @@ def displacements(
         to_a = indexed_nearest_vectors(table[rows_b][:, ends], segments, rows_a)  # b's ends to a
         to_b = indexed_nearest_vectors(table[rows_a][:, ends], segments, rows_b)
         grown, shrunk = np.hypot(to_a[..., 0], to_a[..., 1]), np.hypot(to_b[..., 0], to_b[..., 1])
-        for k, ab, ba, g, s in zip(pairs, a_to_b.tolist(), b_to_a.tolist(), grown.max(axis=1).tolist(),
+        for k, offset, g, s in zip(pairs, np.minimum(a_to_b, b_to_a).tolist(), grown.max(axis=1).tolist(),
                                    shrunk.max(axis=1).tolist(), strict=True):
-            out[k] = (min(ab, ba), g, s)
+            out[k] = (offset, g, s)
     return out
