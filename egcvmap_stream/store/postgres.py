@@ -23,23 +23,16 @@ from __future__ import annotations
 
 import contextlib
 import logging
-from collections.abc import Iterable, Iterator, Sequence
+from collections.abc import Iterator, Sequence
 from typing import Any, Protocol
 
 import psycopg
 
-from egcvmap_stream.domain import TripKey
 from egcvmap_stream.errors import StateError
 from egcvmap_stream.store import postgres_database
 from egcvmap_stream.store.lease import LeaseLost
-from egcvmap_stream.store.postgres_writes import StagedWrites
-from egcvmap_stream.store.records import encode_counters, encode_pending, encode_published
-from egcvmap_stream.store.records import row_checksum as checksum_of
 from egcvmap_stream.store.rows import TILE_TABLES
 from egcvmap_stream.store.tile_store import TileStore
-from egcvmap_stream.store.values import StoredTrip
-from egcvmap_stream.updater.state import PublishedState, UpdaterCounters
-from egcvmap_stream.updater.triggers import Pending
 
 log = logging.getLogger(__name__)
 
@@ -68,12 +61,7 @@ class PostgresTileStore(TileStore):
         self.shards = tuple(shards)
         self.moved_aside = None
         self._fence = fence
-        # What this store last wrote or read per tile (window keys, version, row exists), so a
-        # save needs no reads: it is the only writer of its tiles (the lease makes it so).
-        self._window: dict[str, set[TripKey]] = {}
-        self._versions: dict[str, int] = {}
         self._pipeline: contextlib.ExitStack | None = None
-        self._staged = StagedWrites()
         #: tile -> a digest of its rows' versions when last decoded (``refresh``).
         self._fingerprints: dict[str, str] = {}
         opened = postgres_database.open_database(dsn)
@@ -140,7 +128,7 @@ class PostgresTileStore(TileStore):
             # The fence first: a superseded holder's rows may collide with what its successor
             # wrote (the same trip taken in by both), and that must read as the lost lease.
             self._check_fence()
-            self._staged.flush(self._pg)
+            self._send_staged()
             self._pg.execute("COMMIT")
             self._end_pipeline()
         except LeaseLost as lost:
@@ -221,13 +209,6 @@ class PostgresTileStore(TileStore):
         self._restored, self._fingerprints = {}, {}
         self.refresh()
 
-    def _forget_written(self) -> None:
-        """Drop what this store remembered of its own writes (another holder wrote since)."""
-        self._seen_cache.clear()
-        self._seen_order.clear()
-        self._window.clear()
-        self._versions.clear()
-
     def _check_fence(self) -> None:
         if self._fence is None:
             return
@@ -243,13 +224,6 @@ class PostgresTileStore(TileStore):
                                 "commit refused")
 
     # -- writes and reads (the SQL; the rules are TileStore's) --------------------------------
-
-    def _evict_trips(self, tile: str, keys: Iterable[TripKey]) -> None:
-        window = self._window_keys(tile)
-        gone = [k for k in keys if k in window]
-        window.difference_update(gone)
-        for key in gone:
-            self._staged.delete_trip(tile, key)
 
     def tiles(self) -> list[str]:
         with self._lock:
@@ -288,72 +262,12 @@ class PostgresTileStore(TileStore):
         """Rows of ``sql`` (placeholders ``?`` as in ``store.rows``, or ``%s``)."""
         try:
             if self._staged:  # read this transaction's own writes
-                self._staged.flush(self._pg)
+                self._send_staged()
             return self._pg.execute(sql.replace("?", "%s"), params).fetchall()
         except psycopg.Error as exc:
             raise StateError(f"state store {self.where}: {exc}") from exc
 
-    def _window_keys(self, tile: str) -> set[TripKey]:
-        keys = self._window.get(tile)
-        if keys is None:
-            keys = {TripKey(vehicle_id, trip_id, tile) for vehicle_id, trip_id in self._read(
-                "SELECT vehicle_id, trip_id FROM trips WHERE tile = %s", (tile,))}
-            self._window[tile] = keys
-        return keys
-
-    def _write_tile(self, tile: str, pending: Pending, next_request_id: int, counters: UpdaterCounters,
-                    now_ns: int) -> None:
-        p, c = encode_pending(pending), encode_counters(counters)
-        self._staged.upsert_tile(tile, (tile, next_request_id, p, c, now_ns,
-                                        checksum_of(tile, next_request_id, p, c, now_ns)))
-
-    def _insert_trip(self, tile: str, trip: StoredTrip) -> None:
-        k = trip.key
-        cols = (tile, k.vehicle_id, k.trip_id, trip.captured_at_ns, trip.received_at_ns, bytes(trip.payload))
-        self._window_keys(tile).add(k)
-        self._staged.insert_trip(tile, k, (*cols, checksum_of(*cols)))
-
-    def _trips(self, tile: str, with_payloads: bool) -> Iterator[StoredTrip]:
-        if not with_payloads:  # the keys only (``save`` compares windows): from what this store knows
-            for key in self._window_keys(tile):
-                yield StoredTrip(key, b"", 0, 0)
-            return
-        yield from super()._trips(tile, with_payloads)
-
-    def _remember(self, tile: str, keys: Iterable[TripKey]) -> None:
-        seen = self._seen(tile)
-        self._seen_order.pop(tile, None)
-        seq = next(reversed(seen.values()), 0)  # insertion order is age order
-        for key in keys:
-            seq += 1
-            new = seen.pop(key, None) is None
-            seen[key] = seq
-            row = (tile, key.vehicle_id, key.trip_id, seq)
-            self._staged.upsert_seen(tile, key, (*row, checksum_of(*row)), new)
-
-    def _forget(self, tile: str, keys: list[TripKey]) -> None:
-        seen = self._seen(tile)
-        self._seen_order.pop(tile, None)
-        for key in keys:
-            seen.pop(key, None)
-            self._staged.delete_seen(tile, key)
-
-    def _stored_version(self, tile: str) -> int:
-        version = self._versions.get(tile)
-        if version is None:
-            rows = self._read("SELECT version FROM publications WHERE tile = %s", (tile,))
-            version = self._versions[tile] = int(rows[0][0]) if rows else 0
-        return version
-
-    def _write_publication(self, tile: str, published: PublishedState, update_payload: bytes | None,
-                           diff: tuple[int, int, bytes] | None) -> None:
-        state = encode_published(published)
-        cols = (tile, published.version, state, update_payload)
-        diff_row = None
-        if diff is not None and self.max_diffs:
-            from_version, to_version, payload = diff
-            dcols = (tile, from_version, to_version, bytes(payload))
-            diff_row = (*dcols, checksum_of(*dcols))
-        self._staged.upsert_publication(tile, (*cols, checksum_of(*cols)), diff_row, self.max_diffs)
-        self._versions[tile] = published.version
-
+    def _send_staged(self) -> None:
+        with self._pg.cursor() as cursor:
+            for sql, rows in self._staged.take():
+                cursor.executemany(sql.replace("?", "%s"), rows)

@@ -128,15 +128,6 @@ class StoredRows:
         return TileRows(tiles[0], self._of_tile("trips", tile), self._of_tile("seen", tile),
                         publications[0] if publications else None, self._of_tile("diffs", tile))
 
-    def _trips(self, tile: str, with_payloads: bool) -> Iterator[StoredTrip]:
-        """``tile``'s window, in order; without payloads only the keys matter."""
-        if not with_payloads:
-            for vehicle_id, trip_id in self._read(
-                    "SELECT vehicle_id, trip_id FROM trips WHERE tile = ?", (tile,)):
-                yield StoredTrip(TripKey(vehicle_id, trip_id, tile), b"", 0, 0)
-            return
-        yield from map(_trip, self._of_tile("trips", tile))
-
     def _seen(self, tile: str) -> dict[TripKey, int]:
         """The remembered keys of ``tile`` -> their age (seq), oldest first (cached)."""
         cached = self._seen_cache.get(tile)

@@ -14,7 +14,11 @@ Per tile it keeps:
 
 There is one write, ``save(tile, snapshot, now_ns)``: the stored tile becomes the
 updater's snapshot. Every write is one transaction, committed (``synchronous=FULL``:
-fsynced) before the method returns; ``transaction()`` groups several into one commit. Each commit
+fsynced) before the method returns; ``transaction()`` groups several into one commit. A
+transaction's rows are staged in memory and sent as their net effect before its commit
+(``store.staged_writes``), and a save reads nothing: the store is the only writer of its
+database (one worker per state directory), so it keeps each tile's stored window keys,
+remembered keys and version as it wrote or first read them (forgotten on a rollback). Each commit
 counts itself (``meta.commit_seq``) and is recorded in the high-water mark beside the
 database before the method returns, so a later start can tell a database that lost
 commits (``store.high_water``). Every row has a
@@ -38,8 +42,9 @@ from pathlib import Path
 from egcvmap_stream.domain import TripKey
 from egcvmap_stream.errors import StateError, StorageFull
 from egcvmap_stream.store import database
-from egcvmap_stream.store.records import encode_counters, encode_pending, encode_published, row_checksum
+from egcvmap_stream.store.records import encode_published, row_checksum
 from egcvmap_stream.store.rows import RestoredTile, Row, StoredRows
+from egcvmap_stream.store.staged_writes import StagedWrites
 from egcvmap_stream.store.values import StoredTile, StoredTrip, to_updater_state
 from egcvmap_stream.updater.state import PublishedState, UpdaterCounters, UpdaterState
 from egcvmap_stream.updater.triggers import Pending
@@ -93,6 +98,11 @@ class TileStore(StoredRows):
         # The remembered keys as last synced from a snapshot (the updater's own objects), so
         # the next sync finds what changed by identity instead of hashing thousands of keys.
         self._seen_order: dict[str, tuple[TripKey, ...]] = {}
+        # What this store last wrote or read per tile (window keys, version), so a save needs
+        # no reads: it is the only writer of its tiles (the flock, or the shard lease).
+        self._window: dict[str, set[TripKey]] = {}
+        self._versions: dict[str, int] = {}
+        self._staged = StagedWrites()
         self._restored: dict[str, RestoredTile] = {}
         self._closed = False
 
@@ -132,6 +142,7 @@ class TileStore(StoredRows):
                 mark = self._opened.mark
                 commit_seq = mark.commit_seq + 1
                 try:
+                    self._send_staged()
                     self._db.execute("UPDATE meta SET value = ? WHERE key = 'commit_seq'", (str(commit_seq),))
                     self._db.execute("COMMIT")
                 except sqlite3.Error as exc:
@@ -144,11 +155,23 @@ class TileStore(StoredRows):
                                      f"{mark.path}: {exc}") from exc
 
     def _rollback(self) -> None:
-        self._seen_cache.clear()
-        self._seen_order.clear()
+        self._staged.clear()
+        self._forget_written()
         # SQLite may have rolled back by itself already (a full disk, an I/O error).
         with contextlib.suppress(sqlite3.Error):
             self._db.execute("ROLLBACK")
+
+    def _forget_written(self) -> None:
+        """Drop what this store remembered of its own writes (rolled back, or another holder wrote since)."""
+        self._seen_cache.clear()
+        self._seen_order.clear()
+        self._window.clear()
+        self._versions.clear()
+
+    def _send_staged(self) -> None:
+        """Send the transaction's staged writes (before a read or the commit)."""
+        for sql, rows in self._staged.take():
+            self._db.executemany(sql, rows)
 
     def _write_failed(self, exc: sqlite3.Error) -> StateError:
         """``StorageFull`` for a full file system (``SQLITE_FULL``), else a ``StateError``."""
@@ -174,7 +197,7 @@ class TileStore(StoredRows):
             raise ValueError(f"snapshot of tile {snapshot.tile} saved under tile {tile}")
         payloads = payloads or {}
         with self.transaction():
-            stored_keys = {t.key for t in self._trips(tile, with_payloads=False)}
+            stored_keys = self._window_keys(tile)
             window = {b.key: b for b in snapshot.window}
             gone = [k for k in stored_keys if k not in window]
             if gone:
@@ -269,53 +292,60 @@ class TileStore(StoredRows):
         return f"state file {self.path}"
 
     def _read(self, sql: str, params: Sequence[object] = ()) -> list[Row]:
+        if self._staged:  # read this transaction's own writes
+            try:
+                self._send_staged()
+            except sqlite3.Error as exc:
+                raise self._write_failed(exc) from exc
         try:
             return self._db.execute(sql, params).fetchall()
         except sqlite3.DatabaseError as exc:
             raise StateError(f"state file {self.path} is damaged: {exc}") from exc
 
+    def _window_keys(self, tile: str) -> set[TripKey]:
+        """The keys of ``tile``'s stored window (read once, then kept as this store writes them)."""
+        keys = self._window.get(tile)
+        if keys is None:
+            keys = {TripKey(vehicle_id, trip_id, tile) for vehicle_id, trip_id in self._read(
+                "SELECT vehicle_id, trip_id FROM trips WHERE tile = ?", (tile,))}
+            self._window[tile] = keys
+        return keys
+
     def _write_tile(self, tile: str, pending: Pending, next_request_id: int, counters: UpdaterCounters,
                     now_ns: int) -> None:
-        p, c = encode_pending(pending), encode_counters(counters)
-        self._db.execute(
-            "INSERT OR REPLACE INTO tiles "
-            "(tile, next_request_id, pending, counters, updated_at_ns, checksum) VALUES (?, ?, ?, ?, ?, ?)",
-            (tile, next_request_id, p, c, now_ns, row_checksum(tile, next_request_id, p, c, now_ns)))
+        self._staged.upsert_tile(tile, (next_request_id, pending, counters, now_ns))
 
     def _evict_trips(self, tile: str, keys: Iterable[TripKey]) -> None:
         """Remove trips from the window (they stay remembered while the snapshot's seen keeps them)."""
-        self._db.executemany("DELETE FROM trips WHERE tile = ? AND vehicle_id = ? AND trip_id = ?",
-                             [(tile, k.vehicle_id, k.trip_id) for k in keys])
+        window = self._window_keys(tile)
+        gone = [k for k in keys if k in window]
+        window.difference_update(gone)
+        for key in gone:
+            self._staged.delete_trip(tile, key)
 
     def _insert_trip(self, tile: str, trip: StoredTrip) -> None:
         k = trip.key
         cols = (tile, k.vehicle_id, k.trip_id, trip.captured_at_ns, trip.received_at_ns, bytes(trip.payload))
-        self._db.execute(
-            "INSERT INTO trips "
-            "(tile, vehicle_id, trip_id, captured_at_ns, received_at_ns, payload, checksum) "
-            "VALUES (?, ?, ?, ?, ?, ?, ?)", (*cols, row_checksum(*cols)))
+        self._window_keys(tile).add(k)
+        self._staged.insert_trip(tile, k, (*cols, row_checksum(*cols)))
 
     def _remember(self, tile: str, keys: Iterable[TripKey]) -> None:
         seen = self._seen(tile)
         self._seen_order.pop(tile, None)
         seq = next(reversed(seen.values()), 0)  # insertion order is age order
-        rows = []
         for key in keys:
             seq += 1
-            seen.pop(key, None)
+            new = seen.pop(key, None) is None
             seen[key] = seq
-            rows.append((tile, key.vehicle_id, key.trip_id, seq))
-        self._db.executemany(
-            "INSERT OR REPLACE INTO seen (tile, vehicle_id, trip_id, seq, checksum) VALUES (?, ?, ?, ?, ?)",
-            [(*row, row_checksum(*row)) for row in rows])
+            row = (tile, key.vehicle_id, key.trip_id, seq)
+            self._staged.upsert_seen(tile, key, (*row, row_checksum(*row)), new)
 
     def _forget(self, tile: str, keys: list[TripKey]) -> None:
         seen = self._seen(tile)
         self._seen_order.pop(tile, None)
         for key in keys:
             seen.pop(key, None)
-        self._db.executemany("DELETE FROM seen WHERE tile = ? AND vehicle_id = ? AND trip_id = ?",
-                             [(tile, k.vehicle_id, k.trip_id) for k in keys])
+            self._staged.delete_seen(tile, key)
 
     def _sync_seen(self, tile: str, keys: tuple[TripKey, ...]) -> None:
         stale, fresh = self._seen_changes(tile, keys)
@@ -342,24 +372,20 @@ class TileStore(StoredRows):
         return [k for k in seen if k not in wanted], [k for k in keys if k not in seen]
 
     def _stored_version(self, tile: str) -> int:
-        row = self._db.execute("SELECT version FROM publications WHERE tile = ?", (tile,)).fetchone()
-        return 0 if row is None else int(row[0])
+        version = self._versions.get(tile)
+        if version is None:
+            rows = self._read("SELECT version FROM publications WHERE tile = ?", (tile,))
+            version = self._versions[tile] = int(rows[0][0]) if rows else 0
+        return version
 
     def _write_publication(self, tile: str, published: PublishedState, update_payload: bytes | None,
                            diff: tuple[int, int, bytes] | None) -> None:
         state = encode_published(published)
         cols = (tile, published.version, state, update_payload)
-        self._db.execute(
-            "INSERT OR REPLACE INTO publications (tile, version, state, update_payload, checksum) "
-            "VALUES (?, ?, ?, ?, ?)", (*cols, row_checksum(*cols)))
+        diff_row = None
         if diff is not None and self.max_diffs:
             from_version, to_version, payload = diff
             dcols = (tile, from_version, to_version, bytes(payload))
-            self._db.execute(
-                "INSERT OR REPLACE INTO diffs (tile, from_version, to_version, payload, checksum) "
-                "VALUES (?, ?, ?, ?, ?)", (*dcols, row_checksum(*dcols)))
-            self._db.execute(
-                "DELETE FROM diffs WHERE tile = ? AND to_version NOT IN "
-                "(SELECT to_version FROM diffs WHERE tile = ? ORDER BY to_version DESC LIMIT ?)",
-                (tile, tile, self.max_diffs))
-
+            diff_row = (*dcols, row_checksum(*dcols))
+        self._staged.upsert_publication(tile, (*cols, row_checksum(*cols)), diff_row, self.max_diffs)
+        self._versions[tile] = published.version

@@ -1,48 +1,55 @@
-"""A transaction's writes to the PostgreSQL tile tables, staged and sent as their net effect.
+"""A transaction's writes to the tile tables, staged and sent as their net effect (both stores).
 
 The worker loop saves a tile's whole snapshot after every trip of a turn, so within one
 transaction the same tile row is rewritten many times, and a trip inserted early in a
 long turn may leave the window again before the turn ends. ``StagedWrites`` keeps, per
 table, only the last row written under each key and drops an insert that a later delete
-cancels; ``flush`` sends what is left as one batched statement per table, in an order
-that keeps every key's outcome (deletes before inserts). The store flushes before any
-read and before ``COMMIT``, so it always reads its own writes.
+cancels; ``take`` gives what is left as one batch of rows per statement, in an order
+that keeps every key's outcome (deletes before inserts), for the store to send with one
+``executemany`` each. A store sends them before any read and before its commit, so it
+always reads its own writes.
 
-Rows are full column tuples with their checksum, as ``PostgresTileStore`` builds them.
+Rows are full column tuples with their checksum, except a tile's row: it is staged as
+its values and encoded (with its checksum) only when taken, so the many rewrites of a
+turn cost one encoding. The SQL uses ``?`` placeholders (the PostgreSQL store writes
+them as ``%s``); its upserts are the syntax both SQLite and PostgreSQL accept.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-import psycopg
-
 from egcvmap_stream.domain import TripKey
+from egcvmap_stream.store.records import encode_counters, encode_pending, row_checksum
+from egcvmap_stream.updater.state import UpdaterCounters
+from egcvmap_stream.updater.triggers import Pending
 
-_DELETE_TRIP = "DELETE FROM trips WHERE tile = %s AND vehicle_id = %s AND trip_id = %s"
+_DELETE_TRIP = "DELETE FROM trips WHERE tile = ? AND vehicle_id = ? AND trip_id = ?"
 _INSERT_TRIP = ("INSERT INTO trips (tile, vehicle_id, trip_id, captured_at_ns, received_at_ns, payload, "
-                "checksum) VALUES (%s, %s, %s, %s, %s, %s, %s)")
-_DELETE_SEEN = "DELETE FROM seen WHERE tile = %s AND vehicle_id = %s AND trip_id = %s"
-_UPSERT_SEEN = ("INSERT INTO seen (tile, vehicle_id, trip_id, seq, checksum) VALUES (%s, %s, %s, %s, %s) "
+                "checksum) VALUES (?, ?, ?, ?, ?, ?, ?)")
+_DELETE_SEEN = "DELETE FROM seen WHERE tile = ? AND vehicle_id = ? AND trip_id = ?"
+_UPSERT_SEEN = ("INSERT INTO seen (tile, vehicle_id, trip_id, seq, checksum) VALUES (?, ?, ?, ?, ?) "
                 "ON CONFLICT (tile, vehicle_id, trip_id) DO UPDATE SET seq = EXCLUDED.seq, "
                 "checksum = EXCLUDED.checksum")
 _UPSERT_TILE = ("INSERT INTO tiles (tile, next_request_id, pending, counters, updated_at_ns, checksum) "
-                "VALUES (%s, %s, %s, %s, %s, %s) ON CONFLICT (tile) DO UPDATE SET "
+                "VALUES (?, ?, ?, ?, ?, ?) ON CONFLICT (tile) DO UPDATE SET "
                 "next_request_id = EXCLUDED.next_request_id, pending = EXCLUDED.pending, "
                 "counters = EXCLUDED.counters, updated_at_ns = EXCLUDED.updated_at_ns, "
                 "checksum = EXCLUDED.checksum")
 _UPSERT_PUBLICATION = ("INSERT INTO publications (tile, version, state, update_payload, checksum) "
-                       "VALUES (%s, %s, %s, %s, %s) ON CONFLICT (tile) DO UPDATE SET "
+                       "VALUES (?, ?, ?, ?, ?) ON CONFLICT (tile) DO UPDATE SET "
                        "version = EXCLUDED.version, state = EXCLUDED.state, "
                        "update_payload = EXCLUDED.update_payload, checksum = EXCLUDED.checksum")
 _UPSERT_DIFF = ("INSERT INTO diffs (tile, from_version, to_version, payload, checksum) "
-                "VALUES (%s, %s, %s, %s, %s) ON CONFLICT (tile, to_version) DO UPDATE SET "
+                "VALUES (?, ?, ?, ?, ?) ON CONFLICT (tile, to_version) DO UPDATE SET "
                 "from_version = EXCLUDED.from_version, payload = EXCLUDED.payload, "
                 "checksum = EXCLUDED.checksum")
-_TRIM_DIFFS = ("DELETE FROM diffs WHERE tile = %s AND to_version NOT IN "
-               "(SELECT to_version FROM diffs WHERE tile = %s ORDER BY to_version DESC LIMIT %s)")
+_TRIM_DIFFS = ("DELETE FROM diffs WHERE tile = ? AND to_version NOT IN "
+               "(SELECT to_version FROM diffs WHERE tile = ? ORDER BY to_version DESC LIMIT ?)")
 
 Row = tuple[object, ...]
+#: A tile row's values before encoding: next request id, pending state, counters, update time.
+TileValues = tuple[int, Pending, UpdaterCounters, int]
 
 
 @dataclass
@@ -53,7 +60,7 @@ class StagedWrites:
     trip_inserts: dict[tuple[str, TripKey], Row] = field(default_factory=dict)
     seen_deletes: dict[tuple[str, TripKey], Row] = field(default_factory=dict)
     seen_upserts: dict[tuple[str, TripKey], Row] = field(default_factory=dict)
-    tiles: dict[str, Row] = field(default_factory=dict)
+    tiles: dict[str, TileValues] = field(default_factory=dict)
     publications: dict[str, Row] = field(default_factory=dict)
     diffs: dict[tuple[str, int], Row] = field(default_factory=dict)
     diff_trims: dict[str, int] = field(default_factory=dict)
@@ -85,8 +92,8 @@ class StagedWrites:
         if not cancelled:
             self.seen_deletes[(tile, key)] = (tile, key.vehicle_id, key.trip_id)
 
-    def upsert_tile(self, tile: str, row: Row) -> None:
-        self.tiles[tile] = row
+    def upsert_tile(self, tile: str, values: TileValues) -> None:
+        self.tiles[tile] = values
 
     def upsert_publication(self, tile: str, row: Row, diff: Row | None, max_diffs: int) -> None:
         self.publications[tile] = row
@@ -94,25 +101,28 @@ class StagedWrites:
             self.diffs[(tile, int(diff[2]))] = diff  # type: ignore[call-overload]
             self.diff_trims[tile] = max_diffs
 
-    def flush(self, connection: psycopg.Connection) -> None:
-        """Send every staged write (deletes before inserts per table) and forget them."""
-        batches = (
+    def take(self) -> list[tuple[str, list[Row]]]:
+        """Every staged write as ``(sql, rows)`` batches to send in order (none empty); forgets them."""
+        batches: list[tuple[str, list[Row]]] = [
             (_DELETE_TRIP, list(self.trip_deletes.values())),
             (_INSERT_TRIP, list(self.trip_inserts.values())),
             (_DELETE_SEEN, list(self.seen_deletes.values())),
             (_UPSERT_SEEN, list(self.seen_upserts.values())),
-            (_UPSERT_TILE, list(self.tiles.values())),
+            (_UPSERT_TILE, [_tile_row(tile, values) for tile, values in self.tiles.items()]),
             (_UPSERT_PUBLICATION, list(self.publications.values())),
             (_UPSERT_DIFF, list(self.diffs.values())),
             (_TRIM_DIFFS, [(tile, tile, keep) for tile, keep in self.diff_trims.items()]),
-        )
+        ]
         self.clear()
-        with connection.cursor() as cursor:
-            for sql, rows in batches:
-                if rows:
-                    cursor.executemany(sql, rows)
+        return [(sql, rows) for sql, rows in batches if rows]
 
     def clear(self) -> None:
         for staged in (self.trip_deletes, self.trip_inserts, self.seen_deletes, self.seen_upserts, self.tiles,
                        self.publications, self.diffs, self.diff_trims, self.seen_new):
             staged.clear()
+
+
+def _tile_row(tile: str, values: TileValues) -> Row:
+    next_request_id, pending, counters, now_ns = values
+    p, c = encode_pending(pending), encode_counters(counters)
+    return (tile, next_request_id, p, c, now_ns, row_checksum(tile, next_request_id, p, c, now_ns))
