@@ -258,10 +258,11 @@ class PostgresTileStore(TileStore):
     def _label(self) -> str:
         return f"state store {self.where}"
 
-    def _read(self, sql: str, params: Sequence[object] = ()) -> list[tuple[Any, ...]]:
-        """Rows of ``sql`` (placeholders ``?`` as in ``store.rows``, or ``%s``)."""
+    def _read(self, sql: str, params: Sequence[object] = (),
+              tile: str | None = None) -> list[tuple[Any, ...]]:
+        """Rows of ``sql`` (placeholders ``?`` as in ``store.rows``, or ``%s``); ``tile``: see ``rows``."""
         try:
-            if self._staged:  # read this transaction's own writes
+            if self._staged.touches(tile):  # read this transaction's own writes
                 self._send_staged()
             return self._pg.execute(sql.replace("?", "%s"), params).fetchall()
         except psycopg.Error as exc:

@@ -14,6 +14,7 @@ Decoding problems raise ``StateError`` naming what could not be read.
 from __future__ import annotations
 
 import hashlib
+import threading
 from dataclasses import fields
 from typing import Any
 
@@ -31,13 +32,23 @@ _COUNTER_NAMES = tuple(f.name for f in fields(UpdaterCounters))
 _COUNTER_FIELDS = frozenset(_COUNTER_NAMES)
 
 
+class _Packers(threading.local):
+    """One msgpack packer per thread: ``packb`` would make (and allocate) one every call."""
+
+    def __init__(self) -> None:
+        self.packer = msgpack.Packer(use_bin_type=True)
+
+
+_PACKERS = _Packers()
+
+
 def row_checksum(*columns: object) -> bytes:
     """SHA-256 of the msgpack array of ``columns`` (ints, strings, bytes, None)."""
-    return hashlib.sha256(msgpack.packb(list(columns), use_bin_type=True)).digest()
+    return hashlib.sha256(_PACKERS.packer.pack(columns)).digest()
 
 
 def _pack(value: object) -> bytes:
-    return msgpack.packb(value, use_bin_type=True)
+    return _PACKERS.packer.pack(value)
 
 
 def _unpack(blob: bytes, what: str) -> Any:

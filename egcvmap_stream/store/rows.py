@@ -1,6 +1,6 @@
 """Reading and checking stored rows, written once for both tile stores (SQLite and PostgreSQL).
 
-Each store supplies ``_read(sql, params)`` (the SQL here uses ``?`` placeholders; the
+Each store supplies ``_read(sql, params, tile)`` (the SQL here uses ``?`` placeholders; the
 PostgreSQL store writes them as ``%s``), ``_scope()`` (the ``WHERE`` clause of the tiles
 it serves, or nothing) and ``_label`` (how its messages name it). Every row is read with
 its checksum and verified before anything uses it.
@@ -88,7 +88,8 @@ class StoredRows:
     def _label(self) -> str:
         raise NotImplementedError
 
-    def _read(self, sql: str, params: Sequence[object] = ()) -> list[Row]:
+    def _read(self, sql: str, params: Sequence[object] = (), tile: str | None = None) -> list[Row]:
+        """Rows of ``sql``; ``tile``: the query reads only that tile's rows."""
         raise NotImplementedError
 
     def _check_open(self) -> None:
@@ -101,18 +102,19 @@ class StoredRows:
     def _scope_params(self) -> tuple[object, ...]:
         return ()
 
-    def _checked(self, table: str, where: str, params: Sequence[object]) -> list[Row]:
+    def _checked(self, table: str, where: str, params: Sequence[object],
+                 tile: str | None = None) -> list[Row]:
         spec = _TABLES[table]
         rows = []
         for *cols, checksum in self._read(
-                f"SELECT {spec.columns}, checksum FROM {table} {where} ORDER BY {spec.order}", params):
+                f"SELECT {spec.columns}, checksum FROM {table} {where} ORDER BY {spec.order}", params, tile):
             row = tuple(cols)
             self._verify(checksum, spec.what(row), *row)
             rows.append(row)
         return rows
 
     def _of_tile(self, table: str, tile: str) -> list[Row]:
-        return self._checked(table, "WHERE tile = ?", (tile,))
+        return self._checked(table, "WHERE tile = ?", (tile,), tile)
 
     def _verify(self, checksum: bytes, what: str, *columns: object) -> None:
         if row_checksum(*columns) != checksum:

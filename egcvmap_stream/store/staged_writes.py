@@ -66,36 +66,47 @@ class StagedWrites:
     diff_trims: dict[str, int] = field(default_factory=dict)
     #: Remembered keys first written by this transaction (no stored row to delete later).
     seen_new: set[tuple[str, TripKey]] = field(default_factory=set)
+    #: The tiles with a staged write (a read of another tile's rows needs nothing sent first).
+    touched: set[str] = field(default_factory=set)
 
     def __bool__(self) -> bool:
-        return any((self.trip_deletes, self.trip_inserts, self.seen_deletes, self.seen_upserts, self.tiles,
-                    self.publications, self.diffs, self.diff_trims))
+        return bool(self.touched)
+
+    def touches(self, tile: str | None) -> bool:
+        """Whether a read of ``tile``'s rows (None: of any rows) must have the staged writes sent first."""
+        return bool(self.touched) if tile is None else tile in self.touched
 
     def insert_trip(self, tile: str, key: TripKey, row: Row) -> None:
+        self.touched.add(tile)
         self.trip_inserts[(tile, key)] = row
 
     def delete_trip(self, tile: str, key: TripKey) -> None:
         # An insert of this transaction is cancelled; a stored row (deleted before any
         # re-insert, which the store only makes for a key not in the window) is deleted.
+        self.touched.add(tile)
         if self.trip_inserts.pop((tile, key), None) is None:
             self.trip_deletes[(tile, key)] = (tile, key.vehicle_id, key.trip_id)
 
     def upsert_seen(self, tile: str, key: TripKey, row: Row, new: bool) -> None:
         """``new``: the key was not remembered before (so no stored row, or its delete is staged)."""
+        self.touched.add(tile)
         self.seen_upserts[(tile, key)] = row
         if new:
             self.seen_new.add((tile, key))
 
     def delete_seen(self, tile: str, key: TripKey) -> None:
+        self.touched.add(tile)
         cancelled = self.seen_upserts.pop((tile, key), None) is not None and (tile, key) in self.seen_new
         self.seen_new.discard((tile, key))
         if not cancelled:
             self.seen_deletes[(tile, key)] = (tile, key.vehicle_id, key.trip_id)
 
     def upsert_tile(self, tile: str, values: TileValues) -> None:
+        self.touched.add(tile)
         self.tiles[tile] = values
 
     def upsert_publication(self, tile: str, row: Row, diff: Row | None, max_diffs: int) -> None:
+        self.touched.add(tile)
         self.publications[tile] = row
         if diff is not None:
             self.diffs[(tile, int(diff[2]))] = diff  # type: ignore[call-overload]
@@ -118,7 +129,7 @@ class StagedWrites:
 
     def clear(self) -> None:
         for staged in (self.trip_deletes, self.trip_inserts, self.seen_deletes, self.seen_upserts, self.tiles,
-                       self.publications, self.diffs, self.diff_trims, self.seen_new):
+                       self.publications, self.diffs, self.diff_trims, self.seen_new, self.touched):
             staged.clear()
 
 

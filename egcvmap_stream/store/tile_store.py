@@ -39,13 +39,13 @@ import threading
 from collections.abc import Iterable, Iterator, Mapping, Sequence
 from pathlib import Path
 
-from egcvmap_stream.domain import TripKey
+from egcvmap_stream.domain import TripBatch, TripKey
 from egcvmap_stream.errors import StateError, StorageFull
 from egcvmap_stream.store import database
 from egcvmap_stream.store.records import encode_published, row_checksum
 from egcvmap_stream.store.rows import RestoredTile, Row, StoredRows
 from egcvmap_stream.store.staged_writes import StagedWrites
-from egcvmap_stream.store.values import StoredTile, StoredTrip, to_updater_state
+from egcvmap_stream.store.values import StoredTile, to_updater_state
 from egcvmap_stream.updater.state import PublishedState, UpdaterCounters, UpdaterState
 from egcvmap_stream.updater.triggers import Pending
 
@@ -102,6 +102,9 @@ class TileStore(StoredRows):
         # no reads: it is the only writer of its tiles (the flock, or the shard lease).
         self._window: dict[str, set[TripKey]] = {}
         self._versions: dict[str, int] = {}
+        # The snapshot window (its batch objects) whose keys the stored window holds, so a
+        # save finds the few new and gone trips by identity instead of hashing every key.
+        self._synced: dict[str, tuple[TripBatch, ...]] = {}
         self._staged = StagedWrites()
         self._restored: dict[str, RestoredTile] = {}
         self._closed = False
@@ -167,6 +170,7 @@ class TileStore(StoredRows):
         self._seen_order.clear()
         self._window.clear()
         self._versions.clear()
+        self._synced.clear()
 
     def _send_staged(self) -> None:
         """Send the transaction's staged writes (before a read or the commit)."""
@@ -197,30 +201,46 @@ class TileStore(StoredRows):
             raise ValueError(f"snapshot of tile {snapshot.tile} saved under tile {tile}")
         payloads = payloads or {}
         with self.transaction():
-            stored_keys = self._window_keys(tile)
-            window = {b.key: b for b in snapshot.window}
-            gone = [k for k in stored_keys if k not in window]
+            # What the save compares with, read (once per tile) before it stages anything:
+            # a read after would send the staged rows first.
+            self._seen(tile)
+            stored_version = self._stored_version(tile)
+            gone, fresh = self._window_changes(tile, snapshot.window)
             if gone:
                 self._evict_trips(tile, gone)
-            for key, batch in window.items():
-                if key in stored_keys:
-                    continue
+            for key, batch in fresh:
                 if key in payloads:
                     payload, received_at_ns = payloads[key]
                 else:
                     from egcvmap_stream import codec
 
                     payload, received_at_ns = codec.encode_trip_batch(batch), now_ns
-                self._insert_trip(tile, StoredTrip(key, payload, batch.captured_at_ns, received_at_ns))
+                self._insert_trip(tile, key, payload, batch.captured_at_ns, received_at_ns)
             self._sync_seen(tile, snapshot.seen)
             self._write_tile(tile, snapshot.pending, snapshot.next_request_id, snapshot.counters, now_ns)
             latest = snapshot.latest
-            stored_version = self._stored_version(tile)
             if latest is not None and latest.version != stored_version:
                 if latest.version < stored_version:
                     raise StateError(f"tile {tile}: snapshot at version {latest.version} would replace "
                                      f"the stored version {stored_version}")
                 self._write_publication(tile, latest, update_payload, diff)
+            self._synced[tile] = snapshot.window
+
+    def _window_changes(self, tile: str, window: tuple[TripBatch, ...]
+                        ) -> tuple[list[TripKey], list[tuple[TripKey, TripBatch]]]:
+        """``(gone, new)``: the stored trips not in ``window``, the trips of ``window`` not stored."""
+        stored = self._window_keys(tile)
+        synced = self._synced.pop(tile, None)  # back once the save is staged in full
+        if synced is None:
+            keyed = {b.key: b for b in window}
+            return [k for k in stored if k not in keyed], [(k, b) for k, b in keyed.items()
+                                                           if k not in stored]
+        # The usual change: the updater's window holds the very batch objects of the last
+        # save but one or two, so only those need their keys made and compared.
+        synced_ids, window_ids = set(map(id, synced)), set(map(id, window))
+        arrived = {b.key: b for b in window if id(b) not in synced_ids}
+        left = [b.key for b in synced if id(b) not in window_ids]
+        return [k for k in left if k not in arrived], [(k, b) for k, b in arrived.items() if k not in stored]
 
     # -- reads ---------------------------------------------------------------------------------
 
@@ -254,7 +274,7 @@ class TileStore(StoredRows):
             if restored is not None:
                 return dict(restored.trip_sizes)
             return {TripKey(vehicle_id, trip_id, tile): int(size) for vehicle_id, trip_id, size in self._read(
-                "SELECT vehicle_id, trip_id, length(payload) FROM trips WHERE tile = ?", (tile,))}
+                "SELECT vehicle_id, trip_id, length(payload) FROM trips WHERE tile = ?", (tile,), tile)}
 
     def load(self, tile: str) -> UpdaterState | None:
         """The stored tile as an ``UpdaterState`` to resume a ``TileUpdater`` from."""
@@ -291,8 +311,8 @@ class TileStore(StoredRows):
     def _label(self) -> str:
         return f"state file {self.path}"
 
-    def _read(self, sql: str, params: Sequence[object] = ()) -> list[Row]:
-        if self._staged:  # read this transaction's own writes
+    def _read(self, sql: str, params: Sequence[object] = (), tile: str | None = None) -> list[Row]:
+        if self._staged.touches(tile):  # read this transaction's own writes
             try:
                 self._send_staged()
             except sqlite3.Error as exc:
@@ -307,7 +327,7 @@ class TileStore(StoredRows):
         keys = self._window.get(tile)
         if keys is None:
             keys = {TripKey(vehicle_id, trip_id, tile) for vehicle_id, trip_id in self._read(
-                "SELECT vehicle_id, trip_id FROM trips WHERE tile = ?", (tile,))}
+                "SELECT vehicle_id, trip_id FROM trips WHERE tile = ?", (tile,), tile)}
             self._window[tile] = keys
         return keys
 
@@ -323,11 +343,11 @@ class TileStore(StoredRows):
         for key in gone:
             self._staged.delete_trip(tile, key)
 
-    def _insert_trip(self, tile: str, trip: StoredTrip) -> None:
-        k = trip.key
-        cols = (tile, k.vehicle_id, k.trip_id, trip.captured_at_ns, trip.received_at_ns, bytes(trip.payload))
-        self._window_keys(tile).add(k)
-        self._staged.insert_trip(tile, k, (*cols, row_checksum(*cols)))
+    def _insert_trip(self, tile: str, key: TripKey, payload: bytes, captured_at_ns: int,
+                     received_at_ns: int) -> None:
+        cols = (tile, key.vehicle_id, key.trip_id, captured_at_ns, received_at_ns, bytes(payload))
+        self._window_keys(tile).add(key)
+        self._staged.insert_trip(tile, key, (*cols, row_checksum(*cols)))
 
     def _remember(self, tile: str, keys: Iterable[TripKey]) -> None:
         seen = self._seen(tile)
@@ -374,7 +394,7 @@ class TileStore(StoredRows):
     def _stored_version(self, tile: str) -> int:
         version = self._versions.get(tile)
         if version is None:
-            rows = self._read("SELECT version FROM publications WHERE tile = ?", (tile,))
+            rows = self._read("SELECT version FROM publications WHERE tile = ?", (tile,), tile)
             version = self._versions[tile] = int(rows[0][0]) if rows else 0
         return version
 

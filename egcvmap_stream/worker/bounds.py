@@ -35,7 +35,11 @@ class HeldTrips:
 
     def __init__(self, config: WorkerConfig) -> None:
         self._config = config
-        self._sizes: dict[str, dict[TripKey, int]] = {}
+        # Per tile: id of a window key -> (the key, its stored bytes). The updater hands the
+        # same key objects every time, so a sync finds its held trips by identity instead of
+        # hashing every key of the window (the key is kept, so its id is not reused).
+        self._sizes: dict[str, dict[int, tuple[TripKey, int]]] = {}
+        self._tile_bytes: dict[str, int] = {}
         self.total_bytes = 0
 
     def check(self, tile: str, tiles_held: int, is_new_tile: bool, stored_bytes: int) -> None:
@@ -52,12 +56,28 @@ class HeldTrips:
                                  "of trips; retry later", reason=Reason.OVERLOADED)
 
     def sync(self, tile: str, window: Iterable[TripKey], added: dict[TripKey, int] | None = None) -> None:
-        """Make ``tile``'s entry the trips in ``window`` (``added``: sizes of new ones)."""
+        """Make ``tile``'s entry the trips in ``window`` (``added``: sizes of trips new to it; a
+        trip held already keeps its size)."""
         old = self._sizes.get(tile, {})
-        sizes = {**old, **(added or {})}
-        kept = {key: sizes[key] for key in window if key in sizes}
-        self.total_bytes += sum(kept.values()) - sum(old.values())
+        by_value: dict[TripKey, int] | None = None  # made for a key held as another object
+        kept: dict[int, tuple[TripKey, int]] = {}
+        tile_bytes = 0
+        for key in window:
+            entry = old.get(id(key))
+            if entry is None:
+                size = added.get(key) if added else None
+                if size is None:
+                    if by_value is None:
+                        by_value = dict(old.values())
+                    size = by_value.get(key)
+                    if size is None:
+                        continue
+                entry = (key, size)
+            kept[id(key)] = entry
+            tile_bytes += entry[1]
+        self.total_bytes += tile_bytes - self._tile_bytes.get(tile, 0)
         self._sizes[tile] = kept
+        self._tile_bytes[tile] = tile_bytes
 
 
 @dataclass(slots=True)
