@@ -269,3 +269,31 @@ def test_well_formed_msgpack_of_the_wrong_shape_raises_only_state_errors(value: 
     for decode in (decode_published, decode_pending, decode_counters):
         with contextlib.suppress(StateError):
             decode(blob, "record")
+
+
+def test_the_stored_window_follows_snapshots_whatever_their_batch_objects(open_store: StoreOpener) -> None:
+    """Windows drawn at random, each batch handed as the object saved last time or as an equal
+    copy, some saves rolled back: the store holds exactly the window, each trip with the
+    payload it was first saved with since it last entered."""
+    from egcvmap_stream.domain import TripBatch
+
+    rng = np.random.default_rng(3)
+    made = {i: TripBatch("v", f"t{i}", TILE, T0 + i, ()) for i in range(8)}
+    expected: dict[TripKey, bytes] = {}
+    with open_store() as store:
+        for step in range(120):
+            names = sorted(rng.choice(8, size=int(rng.integers(0, 6)), replace=False).tolist())
+            window = tuple(made[i] if rng.random() < 0.7 else replace(made[i]) for i in names)
+            payloads = {b.key: (f"{b.trip_id}@{step}".encode(), T0 + step) for b in window}
+            snapshot = TileWindow(TILE, list(window), [b.key for b in window]).snapshot()
+            if rng.random() < 0.15:
+                with pytest.raises(RuntimeError), store.transaction():
+                    store.save(TILE, snapshot, T0 + step, payloads=payloads)
+                    raise RuntimeError("crash before commit")
+            else:
+                store.save(TILE, snapshot, T0 + step, payloads=payloads)
+                expected = {b.key: expected.get(b.key, payloads[b.key][0]) for b in window}
+                made.update({int(b.trip_id[1:]): b for b in window})
+            stored = store.load_tile(TILE)
+            assert stored is not None or not expected
+            assert {t.key: t.payload for t in (stored.trips if stored else ())} == expected

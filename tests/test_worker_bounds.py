@@ -161,3 +161,34 @@ def test_a_version_is_never_published_on_another_tiles_keys() -> None:
         check_own_tile(diff_key(NEIGHBOUR), diff, MessageKind.TILE_DIFF)
     with pytest.raises(StateError, match="refused"):
         check_own_tile(update_key(TILE), diff, MessageKind.TILE_DIFF)  # a diff on an update key
+
+
+def test_held_bytes_sync_equals_a_by_key_reference_whatever_objects_the_keys_are() -> None:
+    """Random windows over a few keys, handed as the same objects, as equal copies, or new
+    with sizes: the held bytes are always those of a plain by-key recomputation."""
+    import random
+
+    from egcvmap_stream.domain import TripKey
+    from egcvmap_stream.worker.bounds import HeldTrips
+
+    rng = random.Random(7)
+    held = HeldTrips(WorkerConfig("held-1"))
+    reference: dict[str, dict[TripKey, int]] = {}
+    objects: dict[str, dict[TripKey, TripKey]] = {}  # the key objects a tile's window hands now
+    for _ in range(2000):
+        tile = rng.choice(("0", "1"))
+        names = rng.sample(range(8), rng.randint(0, 5))
+        window = []
+        for name in names:
+            key = TripKey("v", f"t{name}", tile)
+            known = objects.setdefault(tile, {}).get(key)
+            fresh = TripKey("v", f"t{name}", tile)
+            window.append(known if known is not None and rng.random() < 0.8 else fresh)
+        added = {TripKey("v", k.trip_id, tile): rng.randint(1, 1000) for k in window
+                 if rng.random() < 0.3 and k not in reference.get(tile, {})}
+        old = reference.get(tile, {})
+        sizes = {**old, **added}
+        reference[tile] = {k: sizes[k] for k in window if k in sizes}
+        objects[tile] = {k: k for k in window}
+        held.sync(tile, window, added)
+        assert held.total_bytes == sum(sum(v.values()) for v in reference.values())
