@@ -139,6 +139,9 @@ class PostgresTileStore(TileStore):
         except psycopg.Error as exc:
             self._rollback()
             raise StateError(f"state store {self.where}: commit failed: {exc}") from exc
+        except BaseException:  # the staged rows failed to encode: nothing may stay half sent
+            self._rollback()
+            raise
 
     def _rollback(self) -> None:
         self._forget_caches()

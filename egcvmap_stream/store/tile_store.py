@@ -151,6 +151,9 @@ class TileStore(StoredRows):
                 except sqlite3.Error as exc:
                     self._rollback()
                     raise self._write_failed(exc) from exc
+                except BaseException:  # the staged rows failed to encode: nothing may stay half sent
+                    self._rollback()
+                    raise
                 try:
                     mark.record(commit_seq)
                 except OSError as exc:  # committed, but not to be acknowledged unrecorded
