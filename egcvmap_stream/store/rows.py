@@ -1,6 +1,6 @@
 """Reading and checking stored rows, written once for both tile stores (SQLite and PostgreSQL).
 
-Each store supplies ``_read(sql, params)`` (the SQL here uses ``?`` placeholders; the
+Each store supplies ``_read(sql, params, tile)`` (the SQL here uses ``?`` placeholders; the
 PostgreSQL store writes them as ``%s``), ``_scope()`` (the ``WHERE`` clause of the tiles
 it serves, or nothing) and ``_label`` (how its messages name it). Every row is read with
 its checksum and verified before anything uses it.
@@ -88,7 +88,8 @@ class StoredRows:
     def _label(self) -> str:
         raise NotImplementedError
 
-    def _read(self, sql: str, params: Sequence[object] = ()) -> list[Row]:
+    def _read(self, sql: str, params: Sequence[object] = (), tile: str | None = None) -> list[Row]:
+        """Rows of ``sql``; ``tile``: the query reads only that tile's rows."""
         raise NotImplementedError
 
     def _check_open(self) -> None:
@@ -101,18 +102,19 @@ class StoredRows:
     def _scope_params(self) -> tuple[object, ...]:
         return ()
 
-    def _checked(self, table: str, where: str, params: Sequence[object]) -> list[Row]:
+    def _checked(self, table: str, where: str, params: Sequence[object],
+                 tile: str | None = None) -> list[Row]:
         spec = _TABLES[table]
         rows = []
         for *cols, checksum in self._read(
-                f"SELECT {spec.columns}, checksum FROM {table} {where} ORDER BY {spec.order}", params):
+                f"SELECT {spec.columns}, checksum FROM {table} {where} ORDER BY {spec.order}", params, tile):
             row = tuple(cols)
             self._verify(checksum, spec.what(row), *row)
             rows.append(row)
         return rows
 
     def _of_tile(self, table: str, tile: str) -> list[Row]:
-        return self._checked(table, "WHERE tile = ?", (tile,))
+        return self._checked(table, "WHERE tile = ?", (tile,), tile)
 
     def _verify(self, checksum: bytes, what: str, *columns: object) -> None:
         if row_checksum(*columns) != checksum:
@@ -127,15 +129,6 @@ class StoredRows:
         publications = self._of_tile("publications", tile)
         return TileRows(tiles[0], self._of_tile("trips", tile), self._of_tile("seen", tile),
                         publications[0] if publications else None, self._of_tile("diffs", tile))
-
-    def _trips(self, tile: str, with_payloads: bool) -> Iterator[StoredTrip]:
-        """``tile``'s window, in order; without payloads only the keys matter."""
-        if not with_payloads:
-            for vehicle_id, trip_id in self._read(
-                    "SELECT vehicle_id, trip_id FROM trips WHERE tile = ?", (tile,)):
-                yield StoredTrip(TripKey(vehicle_id, trip_id, tile), b"", 0, 0)
-            return
-        yield from map(_trip, self._of_tile("trips", tile))
 
     def _seen(self, tile: str) -> dict[TripKey, int]:
         """The remembered keys of ``tile`` -> their age (seq), oldest first (cached)."""
