@@ -179,3 +179,45 @@ def test_a_restored_window_holds_the_same_local_trips_as_one_that_took_its_batch
     assert [t.trip_id for t in restored.local_trips] == [b.trip_id for b in ordered]
     for window in (offered, restored):
         assert all(_same_trip(t, _reference(b)) for t, b in zip(window.local_trips, ordered, strict=True))
+
+
+def _bits(points: np.ndarray | None) -> bytes | None:
+    return None if points is None else np.ascontiguousarray(points).tobytes()
+
+
+def _same_batch(a: TripBatch, b: TripBatch) -> bool:
+    """Field for field, every point bit for bit."""
+    return (
+        (a.vehicle_id, a.trip_id, a.tile, a.captured_at_ns, a.condition, a.sent_at_ns)
+        == (b.vehicle_id, b.trip_id, b.tile, b.captured_at_ns, b.condition, b.sent_at_ns)
+        and [(e.cls, e.score, e.element_id, e.support, _bits(e.points)) for e in a.elements]
+        == [(e.cls, e.score, e.element_id, e.support, _bits(e.points)) for e in b.elements]
+        and _bits(a.coverage) == _bits(b.coverage)
+    )
+
+
+@pytest.mark.parametrize("seed", range(10))
+def test_the_snapshot_gives_back_every_batch_as_offered_bit_for_bit(seed: int) -> None:
+    rng = np.random.default_rng(100 + seed)
+    inside = MapElement(ElementClass.STOP_LINE, FRAME.to_lonlat(np.array([[0.0, 1.0], [3.0, 1.0]])))
+    count = int(rng.integers(1, 9))
+    offered = [dataclasses.replace(_random_batch(rng, f"t{k}", T0 + k), sent_at_ns=None if k % 3 else T0 + k)
+               for k in range(count)]
+    offered = [dataclasses.replace(b, elements=(*b.elements, inside)) for b in offered]
+    offered[0] = dataclasses.replace(offered[0], elements=(MapElement(ElementClass.LANE_DIVIDER, np.array(
+        [[121.5, -0.0], [121.5 + 1e-9, 31.2]])), inside))  # a signed zero kept as it came
+    up = UpdaterConfig(window=WindowConfig(max_trips=8)).build(TILE)
+    for batch in offered:
+        assert up.on_batch(batch, T0).accepted
+    snapshot = up.snapshot()
+    assert len(snapshot.window) == len(offered)
+    assert all(_same_batch(a, b) for a, b in zip(snapshot.window, offered, strict=True))
+    assert snapshot.window_keys == tuple(b.key for b in offered) == tuple(b.key for b in snapshot.window)
+    assert all(_same_batch(a, b) for a, b in zip(snapshot.window[1:], offered[1:], strict=True))
+    # the window holds neither the offered batches nor their points
+    for entry in up._window.entries:
+        assert not any(np.shares_memory(entry.lonlat, e.points) for b in offered for e in b.elements)
+    restored = UpdaterConfig(window=WindowConfig(max_trips=8)).build(TILE, resume=snapshot)
+    again = restored.snapshot()
+    assert all(_same_batch(a, b) for a, b in zip(again.window, offered, strict=True))
+    assert [t.trip_id for t in restored.poll(T0 + 10 * SECOND).trips] == [b.trip_id for b in offered]  # type: ignore[union-attr]

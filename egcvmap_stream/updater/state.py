@@ -8,7 +8,9 @@ as received, local-metre elements), so a store encodes it with the wire codec.
 
 from __future__ import annotations
 
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
+from typing import Protocol, overload
 
 from egcvmap_stream.domain import MapElement, TripBatch, TripKey
 from egcvmap_stream.updater.existence import Existence
@@ -76,11 +78,61 @@ class PublishedState:
             raise ValueError("held_existence must align with held_m")
 
 
+class _HeldTrip(Protocol):
+    """A window entry as a snapshot reads it: its key, and its batch made when read."""
+
+    @property
+    def key(self) -> TripKey: ...
+
+    @property
+    def batch(self) -> TripBatch: ...
+
+
+class WindowBatches(Sequence[TripBatch]):
+    """A window's batches as received, oldest first, each made when read from the window's
+    entry of it (``updater.window.WindowEntry.batch``): a snapshot holds the entries, not a
+    second form of every batch. ``keys``: the batches' trip keys, read without making them.
+    Equal to any sequence of equal batches (a tuple of them, as a store restores)."""
+
+    __slots__ = ("_entries", "keys")
+
+    def __init__(self, entries: tuple[_HeldTrip, ...]) -> None:
+        self._entries = entries
+        self.keys: tuple[TripKey, ...] = tuple(e.key for e in entries)
+
+    def __len__(self) -> int:
+        return len(self._entries)
+
+    @overload
+    def __getitem__(self, at: int) -> TripBatch: ...
+
+    @overload
+    def __getitem__(self, at: slice) -> tuple[TripBatch, ...]: ...
+
+    def __getitem__(self, at: int | slice) -> TripBatch | tuple[TripBatch, ...]:
+        if isinstance(at, slice):
+            return tuple(e.batch for e in self._entries[at])
+        return self._entries[at].batch
+
+    def __iter__(self) -> Iterator[TripBatch]:
+        return (e.batch for e in self._entries)
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, Sequence) and tuple(self) == tuple(other)
+
+    def __hash__(self) -> int:
+        return hash(tuple(self))
+
+    def __repr__(self) -> str:
+        return f"WindowBatches({tuple(self)!r})"
+
+
 @dataclass(frozen=True, slots=True)
 class UpdaterState:
     """A snapshot of one tile's updater (``TileUpdater.snapshot``).
 
-    ``window``: the admitted batches, oldest first, exactly as received (WGS84).
+    ``window``: the admitted batches, oldest first, exactly as received (WGS84); from
+    ``TileUpdater.snapshot`` a ``WindowBatches`` (each made when read), from a store a tuple.
     ``seen``: the remembered accepted trip keys, oldest first. ``latest``: the latest
     published version, None before the first. ``pending``: unfused changes (a fusion in
     flight when the snapshot was taken counts as unfused, so the restored updater asks for
@@ -88,7 +140,7 @@ class UpdaterState:
     """
 
     tile: str
-    window: tuple[TripBatch, ...] = ()
+    window: Sequence[TripBatch] = ()
     seen: tuple[TripKey, ...] = ()
     latest: PublishedState | None = None
     pending: Pending = field(default_factory=Pending)
@@ -99,3 +151,10 @@ class UpdaterState:
     def version(self) -> int:
         """The latest published version, 0 before the first."""
         return 0 if self.latest is None else self.latest.version
+
+    @property
+    def window_keys(self) -> tuple[TripKey, ...]:
+        """The window's trip keys, oldest first (without making its batches)."""
+        if isinstance(self.window, WindowBatches):
+            return self.window.keys
+        return tuple(b.key for b in self.window)

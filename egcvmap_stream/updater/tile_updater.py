@@ -288,7 +288,7 @@ class TileUpdater:
             trips=self._window.local_trips,
             extent=self._extent,
             trip_keys=tuple(e.key for e in entries),
-            trip_ids=tuple(e.batch.trip_id for e in entries),
+            trip_ids=tuple(e.key.trip_id for e in entries),
             requested_at_ns=now_ns,
             trigger=due[1],
             base_version=self.version,

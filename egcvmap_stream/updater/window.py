@@ -29,10 +29,11 @@ import shapely
 
 from egcvmap_stream.domain import FloatArray, LocalTrip, MapElement, TripBatch, TripKey
 from egcvmap_stream.geometry.points import split_rows
-from egcvmap_stream.limits import new_elements
+from egcvmap_stream.limits import new_elements, new_trip_batch
 from egcvmap_stream.protocol import Reason
 from egcvmap_stream.tiles import LocalFrame, TileFrame
 from egcvmap_stream.updater.config import DAY_NS, SECOND_NS, require
+from egcvmap_stream.updater.state import WindowBatches
 
 OrderKey = tuple[int, str, str]
 
@@ -65,13 +66,38 @@ class WindowConfig:
 
 @dataclass(frozen=True, slots=True)
 class WindowEntry:
-    """One admitted trip: the batch as received (WGS84), its tile-local form (every point of
-    it in one read-only buffer), its key and its place in the window's order."""
+    """One admitted trip: its tile-local form (every point of it in one read-only buffer), the
+    WGS84 points as received (``lonlat``: the elements' points one after another, then the
+    coverage ring's, in one read-only buffer), its key and its place in the window's order.
 
-    batch: TripBatch
+    The batch as received is made again from these when read (``batch``): the tile-local
+    elements carry the same class, score, id and support, so the window holds the points of
+    a batch in both frames but its elements once."""
+
     local: LocalTrip
+    lonlat: FloatArray
+    sent_at_ns: int | None
     order_key: OrderKey
     key: TripKey
+
+    @property
+    def batch(self) -> TripBatch:
+        """The batch as received (WGS84), equal field for field and bit for bit."""
+        local = self.local
+        source = local.elements
+        sizes = [len(e.points) for e in source]
+        if local.coverage_m is not None:
+            sizes.append(len(local.coverage_m))
+        views = split_rows(self.lonlat, np.array(sizes, dtype=np.int64))
+        elements = new_elements([e.cls for e in source], views[: len(source)], [e.score for e in source],
+                                [e.element_id for e in source], [e.support for e in source])
+        coverage = None if local.coverage_m is None else views[-1]
+        return new_trip_batch(local.vehicle_id, local.trip_id, self.key.tile, local.captured_at_ns,
+                              tuple(elements), local.condition, coverage, self.sent_at_ns)
+
+    @property
+    def captured_at_ns(self) -> int:
+        return self.order_key[0]
 
 
 @dataclass(frozen=True, slots=True)
@@ -100,9 +126,20 @@ def local_trips(batches: Sequence[TripBatch], frame: LocalFrame) -> tuple[LocalT
 def converted(batches: Sequence[TripBatch], frame: LocalFrame) -> FloatArray:
     """``(N, 2)`` read-only: every element's points of every batch in tile-local metres, one
     after another, then every coverage ring (element-wise, so the same numbers as one by one)."""
+    return _to_local(_lonlat(batches), frame)
+
+
+def _lonlat(batches: Sequence[TripBatch]) -> FloatArray:
+    """``(N, 2)`` read-only: the points ``converted`` converts, as received (WGS84)."""
     pieces = [e.points for batch in batches for e in batch.elements]
     pieces += [batch.coverage for batch in batches if batch.coverage is not None]
-    points = frame.to_local(np.concatenate(pieces)) if pieces else np.zeros((0, 2))
+    lonlat = np.concatenate(pieces) if pieces else np.zeros((0, 2))
+    lonlat.flags.writeable = False
+    return lonlat
+
+
+def _to_local(lonlat: FloatArray, frame: LocalFrame) -> FloatArray:
+    points = frame.to_local(lonlat)
     points.flags.writeable = False
     return points
 
@@ -168,9 +205,9 @@ class TripWindow:
         return tuple(self._entries)
 
     @property
-    def batches(self) -> tuple[TripBatch, ...]:
-        """The window's batches as received, oldest first."""
-        return tuple(e.batch for e in self._entries)
+    def batches(self) -> WindowBatches:
+        """The window's batches as received, oldest first (each made when read)."""
+        return WindowBatches(tuple(self._entries))
 
     @property
     def keys(self) -> tuple[TripKey, ...]:
@@ -192,9 +229,8 @@ class TripWindow:
     def restore(self, batches: Iterable[TripBatch], seen: Iterable[TripKey]) -> None:
         for key in seen:
             self._remember(key)
-        ordered = sorted(batches, key=order_key)
-        for batch, local in zip(ordered, local_trips(ordered, self._local), strict=True):
-            self._insert(WindowEntry(batch, local, order_key(batch), self._key_of(batch)))
+        for batch in sorted(batches, key=order_key):
+            self._insert(self._entry(batch, order_key(batch), self._key_of(batch), _lonlat((batch,))))
 
     def offer(self, batch: TripBatch, now_ns: int) -> Admission:
         cfg = self._config
@@ -214,10 +250,11 @@ class TripWindow:
         if len(self._entries) >= cfg.max_trips and order < self._order[0]:
             return Admission(Reason.STALE_TRIP, "older than every trip in the full window")
         # One conversion of the batch: the admission's box test reads it, the window keeps it.
-        points = converted((batch,), self._local)
+        lonlat = _lonlat((batch,))
+        points = _to_local(lonlat, self._local)
         if batch.elements and not self._touches_any(batch.elements, points):
             return Admission(Reason.OUTSIDE_TILE, "no element inside the tile and its margin")
-        self._insert(WindowEntry(batch, _local_trips((batch,), points)[0], order, key))
+        self._insert(self._entry(batch, order, key, lonlat, points))
         self._remember(key)
         evicted: list[WindowEntry] = []
         while len(self._entries) > cfg.max_trips:
@@ -227,7 +264,7 @@ class TripWindow:
     def expire(self, now_ns: int) -> list[WindowEntry]:
         """Drop the trips expired at ``now_ns``; returns them, oldest first."""
         out: list[WindowEntry] = []
-        while self._entries and now_ns >= self._entries[0].batch.captured_at_ns + self._config.max_age_ns:
+        while self._entries and now_ns >= self._entries[0].captured_at_ns + self._config.max_age_ns:
             out.append(self._pop_oldest())
         return out
 
@@ -242,7 +279,14 @@ class TripWindow:
         """When the oldest trip expires (``captured_at_ns + max_age_ns``); None when empty."""
         if not self._entries:
             return None
-        return self._entries[0].batch.captured_at_ns + self._config.max_age_ns
+        return self._entries[0].captured_at_ns + self._config.max_age_ns
+
+    def _entry(self, batch: TripBatch, order: OrderKey, key: TripKey, lonlat: FloatArray,
+               points: FloatArray | None = None) -> WindowEntry:
+        """The window's entry of ``batch``: ``lonlat`` its points as received (``_lonlat``),
+        ``points`` the same converted (``_to_local``), converted here when not given."""
+        points = _to_local(lonlat, self._local) if points is None else points
+        return WindowEntry(_local_trips((batch,), points)[0], lonlat, batch.sent_at_ns, order, key)
 
     def _insert(self, entry: WindowEntry) -> None:
         at = bisect.bisect(self._order, entry.order_key)
