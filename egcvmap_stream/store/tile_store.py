@@ -175,13 +175,15 @@ class TileStore(StoredRows):
         payloads = payloads or {}
         with self.transaction():
             stored_keys = {t.key for t in self._trips(tile, with_payloads=False)}
-            window = {b.key: b for b in snapshot.window}
-            gone = [k for k in stored_keys if k not in window]
+            window_keys = snapshot.window_keys  # only the new trips' batches are read
+            kept = set(window_keys)
+            gone = [k for k in stored_keys if k not in kept]
             if gone:
                 self._evict_trips(tile, gone)
-            for key, batch in window.items():
+            for at, key in enumerate(window_keys):
                 if key in stored_keys:
                     continue
+                batch = snapshot.window[at]
                 if key in payloads:
                     payload, received_at_ns = payloads[key]
                 else:
