@@ -8,13 +8,13 @@ as received, local-metre elements), so a store encodes it with the wire codec.
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Protocol, overload
 
 from egcvmap_stream.domain import MapElement, TripBatch, TripKey
 from egcvmap_stream.updater.existence import Existence
 from egcvmap_stream.updater.triggers import Pending
+from egcvmap_stream.updater.window import WindowBatches
 
 
 @dataclass(frozen=True, slots=True)
@@ -76,55 +76,6 @@ class PublishedState:
             raise ValueError("existence must align with elements_m")
         if len(self.held_existence) != len(self.held_m):
             raise ValueError("held_existence must align with held_m")
-
-
-class _HeldTrip(Protocol):
-    """A window entry as a snapshot reads it: its key, and its batch made when read."""
-
-    @property
-    def key(self) -> TripKey: ...
-
-    @property
-    def batch(self) -> TripBatch: ...
-
-
-class WindowBatches(Sequence[TripBatch]):
-    """A window's batches as received, oldest first, each made when read from the window's
-    entry of it (``updater.window.WindowEntry.batch``): a snapshot holds the entries, not a
-    second form of every batch. ``keys``: the batches' trip keys, read without making them.
-    Equal to any sequence of equal batches (a tuple of them, as a store restores)."""
-
-    __slots__ = ("_entries", "keys")
-
-    def __init__(self, entries: tuple[_HeldTrip, ...]) -> None:
-        self._entries = entries
-        self.keys: tuple[TripKey, ...] = tuple(e.key for e in entries)
-
-    def __len__(self) -> int:
-        return len(self._entries)
-
-    @overload
-    def __getitem__(self, at: int) -> TripBatch: ...
-
-    @overload
-    def __getitem__(self, at: slice) -> tuple[TripBatch, ...]: ...
-
-    def __getitem__(self, at: int | slice) -> TripBatch | tuple[TripBatch, ...]:
-        if isinstance(at, slice):
-            return tuple(e.batch for e in self._entries[at])
-        return self._entries[at].batch
-
-    def __iter__(self) -> Iterator[TripBatch]:
-        return (e.batch for e in self._entries)
-
-    def __eq__(self, other: object) -> bool:
-        return isinstance(other, Sequence) and tuple(self) == tuple(other)
-
-    def __hash__(self) -> int:
-        return hash(tuple(self))
-
-    def __repr__(self) -> str:
-        return f"WindowBatches({tuple(self)!r})"
 
 
 @dataclass(frozen=True, slots=True)

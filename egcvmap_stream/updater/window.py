@@ -21,8 +21,9 @@ from __future__ import annotations
 import bisect
 import sys
 from collections import deque
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
+from typing import overload
 
 import numpy as np
 import shapely
@@ -33,7 +34,6 @@ from egcvmap_stream.limits import new_elements, new_trip_batch
 from egcvmap_stream.protocol import Reason
 from egcvmap_stream.tiles import LocalFrame, TileFrame
 from egcvmap_stream.updater.config import DAY_NS, SECOND_NS, require
-from egcvmap_stream.updater.state import WindowBatches
 
 OrderKey = tuple[int, str, str]
 
@@ -107,6 +107,45 @@ class Admission:
     reason: Reason | None
     detail: str
     evicted: tuple[WindowEntry, ...] = ()
+
+
+class WindowBatches(Sequence[TripBatch]):
+    """A window's batches as received, oldest first, each made when read from the window's
+    entry of it (``WindowEntry.batch``): a snapshot holds the entries, not a
+    second form of every batch. ``keys``: the batches' trip keys, read without making them.
+    Equal to any sequence of equal batches (a tuple of them, as a store restores)."""
+
+    __slots__ = ("_entries", "keys")
+
+    def __init__(self, entries: tuple[WindowEntry, ...]) -> None:
+        self._entries = entries
+        self.keys: tuple[TripKey, ...] = tuple(e.key for e in entries)
+
+    def __len__(self) -> int:
+        return len(self._entries)
+
+    @overload
+    def __getitem__(self, at: int) -> TripBatch: ...
+
+    @overload
+    def __getitem__(self, at: slice) -> tuple[TripBatch, ...]: ...
+
+    def __getitem__(self, at: int | slice) -> TripBatch | tuple[TripBatch, ...]:
+        if isinstance(at, slice):
+            return tuple(e.batch for e in self._entries[at])
+        return self._entries[at].batch
+
+    def __iter__(self) -> Iterator[TripBatch]:
+        return (e.batch for e in self._entries)
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, Sequence) and tuple(self) == tuple(other)
+
+    def __hash__(self) -> int:
+        return hash(tuple(self))
+
+    def __repr__(self) -> str:
+        return f"WindowBatches({tuple(self)!r})"
 
 
 def order_key(batch: TripBatch) -> OrderKey:
