@@ -84,7 +84,8 @@ class UpdaterState:
 
     ``window``: the admitted batches, oldest first, exactly as received (WGS84); from
     ``TileUpdater.snapshot`` a ``WindowBatches`` (each made when read), from a store a tuple.
-    ``seen``: the remembered accepted trip keys, oldest first. ``latest``: the latest
+    ``seen``: the remembered accepted trip keys, oldest first (from ``TileUpdater.snapshot``
+    a ``RememberedKeys``, packed; from a store a tuple). ``latest``: the latest
     published version, None before the first. ``pending``: unfused changes (a fusion in
     flight when the snapshot was taken counts as unfused, so the restored updater asks for
     it again). ``next_request_id``: the id the next fusion request gets.
@@ -92,7 +93,7 @@ class UpdaterState:
 
     tile: str
     window: Sequence[TripBatch] = ()
-    seen: tuple[TripKey, ...] = ()
+    seen: Sequence[TripKey] = ()
     latest: PublishedState | None = None
     pending: Pending = field(default_factory=Pending)
     next_request_id: int = 1

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import bisect
 import sys
-from collections import deque
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from typing import overload
@@ -34,6 +33,7 @@ from egcvmap_stream.limits import new_elements, new_trip_batch
 from egcvmap_stream.protocol import Reason
 from egcvmap_stream.tiles import LocalFrame, TileFrame
 from egcvmap_stream.updater.config import DAY_NS, SECOND_NS, require
+from egcvmap_stream.updater.remembered import KeyMemory, RememberedKeys
 
 OrderKey = tuple[int, str, str]
 
@@ -232,11 +232,7 @@ class TripWindow:
         self._entries: list[WindowEntry] = []
         self._order: list[OrderKey] = []  # the entries' order keys, for bisecting
         self._keys: set[TripKey] = set()
-        # Remembered keys: a set to look them up and their order, oldest first, in a deque
-        # (together under half an OrderedDict's memory per key).
-        self._seen: set[TripKey] = set()
-        self._seen_order: deque[TripKey] = deque()
-        self._seen_tuple: tuple[TripKey, ...] | None = ()  # ``seen_keys`` until the next change
+        self._seen = KeyMemory(frame.quadkey, config.seen_capacity)  # packed: ``remembered``
 
     @property
     def entries(self) -> tuple[WindowEntry, ...]:
@@ -259,15 +255,12 @@ class TripWindow:
         return tuple(e.local for e in self._entries)
 
     @property
-    def seen_keys(self) -> tuple[TripKey, ...]:
+    def seen_keys(self) -> RememberedKeys:
         """Remembered accepted keys, oldest first (at most ``seen_capacity``)."""
-        if self._seen_tuple is None:
-            self._seen_tuple = tuple(self._seen_order)
-        return self._seen_tuple
+        return self._seen.snapshot()
 
     def restore(self, batches: Iterable[TripBatch], seen: Iterable[TripKey]) -> None:
-        for key in seen:
-            self._remember(key)
+        self._seen.restore(seen)
         for batch in sorted(batches, key=order_key):
             self._insert(self._entry(batch, order_key(batch), self._key_of(batch), _lonlat((batch,))))
 
@@ -294,7 +287,7 @@ class TripWindow:
         if batch.elements and not self._touches_any(batch.elements, points):
             return Admission(Reason.OUTSIDE_TILE, "no element inside the tile and its margin")
         self._insert(self._entry(batch, order, key, lonlat, points))
-        self._remember(key)
+        self._seen.remember(key)
         evicted: list[WindowEntry] = []
         while len(self._entries) > cfg.max_trips:
             evicted.append(self._pop_oldest())
@@ -344,15 +337,6 @@ class TripWindow:
         and the vehicle's interned id. A tile remembers up to ``seen_capacity`` keys, each
         mostly its strings, and every key of a tile names the same tile and few vehicles."""
         return TripKey(sys.intern(batch.vehicle_id), batch.trip_id, self._frame.quadkey)
-
-    def _remember(self, key: TripKey) -> None:
-        if key in self._seen:  # remembered again (a restored list that repeats it): the newest
-            self._seen_order.remove(key)
-        self._seen.add(key)
-        self._seen_order.append(key)
-        while len(self._seen_order) > self._config.seen_capacity:
-            self._seen.discard(self._seen_order.popleft())
-        self._seen_tuple = None
 
     def _touches_any(self, elements: Sequence[MapElement], points_m: FloatArray) -> bool:
         """Whether any element touches the tile and its margin (``_touches``), every vertex
