@@ -41,6 +41,7 @@ from egcvmap_stream.store import database
 from egcvmap_stream.store.records import encode_counters, encode_pending, encode_published, row_checksum
 from egcvmap_stream.store.rows import RestoredTile, Row, StoredRows
 from egcvmap_stream.store.values import StoredTile, StoredTrip, to_updater_state
+from egcvmap_stream.updater.remembered import RememberedKeys
 from egcvmap_stream.updater.state import PublishedState, UpdaterCounters, UpdaterState
 from egcvmap_stream.updater.triggers import Pending
 
@@ -92,7 +93,7 @@ class TileStore(StoredRows):
         self._seen_cache: dict[str, dict[TripKey, int]] = {}
         # The remembered keys as last synced from a snapshot (the updater's own objects), so
         # the next sync finds what changed by identity instead of hashing thousands of keys.
-        self._seen_order: dict[str, tuple[TripKey, ...]] = {}
+        self._seen_order: dict[str, Sequence[TripKey]] = {}
         self._restored: dict[str, RestoredTile] = {}
         self._closed = False
 
@@ -319,7 +320,7 @@ class TileStore(StoredRows):
         self._db.executemany("DELETE FROM seen WHERE tile = ? AND vehicle_id = ? AND trip_id = ?",
                              [(tile, k.vehicle_id, k.trip_id) for k in keys])
 
-    def _sync_seen(self, tile: str, keys: tuple[TripKey, ...]) -> None:
+    def _sync_seen(self, tile: str, keys: Sequence[TripKey]) -> None:
         stale, fresh = self._seen_changes(tile, keys)
         if stale:
             self._forget(tile, stale)
@@ -327,9 +328,13 @@ class TileStore(StoredRows):
             self._remember(tile, fresh)
         self._seen_order[tile] = keys
 
-    def _seen_changes(self, tile: str, keys: tuple[TripKey, ...]) -> tuple[list[TripKey], list[TripKey]]:
+    def _seen_changes(self, tile: str, keys: Sequence[TripKey]) -> tuple[list[TripKey], list[TripKey]]:
         """``(forgotten, new)`` keys of ``keys`` against the stored ones, oldest first."""
         old = self._seen_order.get(tile)
+        if isinstance(keys, RememberedKeys) and isinstance(old, RememberedKeys):
+            changes = keys.changes_since(old)  # two snapshots of one updater's packed keys
+            if changes is not None:
+                return changes
         if old is not None and old and keys:
             # The usual change: the oldest few dropped, the newest appended, the rest the
             # very same objects in the same order.
