@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import sys
 from array import array
-from collections import deque
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from itertools import accumulate, islice
@@ -150,7 +149,7 @@ class KeyMemory:
         self._head = 0
         self._first = 0  # age number of the oldest key held
         self._end = 0  # age number the next key gets
-        self._sealed: deque[_Chunk] = deque()
+        self._sealed: list[_Chunk] = []  # (a list: an empty deque alone holds a 0.5 KiB block)
         self._open: list[TripKey] = []
         self._open_start = 0
         self._lineage = object()  # what tells this table's snapshots from another's
@@ -208,7 +207,7 @@ class KeyMemory:
         self._head = (self._head + 1) % len(self._hashes)
         self._first += 1
         if self._sealed and self._first >= self._sealed[0].start + CHUNK:
-            self._sealed.popleft()
+            del self._sealed[0]
         if self._first > self._open_start:  # a capacity below one chunk: the open keys are the oldest
             del self._open[: self._first - self._open_start]
             self._open_start = self._first
