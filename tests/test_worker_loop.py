@@ -98,24 +98,6 @@ def test_history_holds_at_most_its_bytes_of_diffs_the_oldest_going_first() -> No
     assert history.answer(TILE, 199) == [(MessageKind.TILE_UPDATE, b"u")] and history.diff_bytes == 2
 
 
-def test_history_holds_published_payloads_compressed_and_answers_them_byte_for_byte() -> None:
-    clock = FakeClock(road_batch(TILE, BEFORE, 0).captured_at_ns)
-    loop, sent = _loop(clock)
-    for i in range(4):
-        clock.advance(SECOND_NS)
-        assert loop.offer(_received(i, clock))
-        loop.step()
-    updates = [p for _, p, kind in sent if kind == MessageKind.TILE_UPDATE]
-    diffs = [p for _, p, kind in sent if kind == MessageKind.TILE_DIFF]
-    assert len(updates) >= 2 and loop.history.diff_bytes == sum(map(len, diffs))  # bounds count them as sent
-    assert loop.history.answer(TILE, None) == [(MessageKind.TILE_UPDATE, updates[-1])]
-    assert loop.history.answer(TILE, 0) == [(MessageKind.TILE_DIFF, d) for d in diffs]
-    entry = loop.history._tiles[TILE]
-    assert len(entry.update_payload) < len(updates[-1])
-    assert sum(len(d[2]) for d in entry.diffs) < sum(map(len, diffs))
-    loop.close()
-
-
 def test_history_answers_with_the_diff_chain_or_the_full_state() -> None:
     history = PublishedHistory(max_diffs=2)
     assert history.answer(TILE, None) == []

@@ -6,11 +6,6 @@ tile they belong to): what a resync needs is bounded whatever senders make the t
 publish, and a planner whose diffs are gone gets the full update. Written by the worker
 loop after each publication, read by zenoh's queryable threads; a lock keeps each tile's
 entry consistent (a reader never sees an update without the diffs leading to it).
-
-Every payload is held zstd-compressed (level 1: about half the bytes of a tile's encoded
-update and diffs, which are most of what a worker holds per tile after its windows) and
-answered as it was given; the bounds count the payloads' own sizes, so what is held and
-answered is the same as uncompressed.
 """
 
 from __future__ import annotations
@@ -19,18 +14,14 @@ import threading
 from collections import deque
 from dataclasses import dataclass, field
 
-import zstandard
-
 from egcvmap_stream.protocol import MessageKind
-
-_LEVEL = 1
 
 
 @dataclass(slots=True)
 class _TileHistory:
     version: int
-    update_payload: bytes  # compressed
-    diffs: deque[tuple[int, int, bytes, int]] = field(default_factory=deque)  # (from, to, compressed, size)
+    update_payload: bytes
+    diffs: deque[tuple[int, int, bytes]] = field(default_factory=deque)  # (from, to, payload)
 
 
 class PublishedHistory:
@@ -46,35 +37,31 @@ class PublishedHistory:
         self.diff_bytes = 0
         self._diff_count = 0
         self._order: deque[tuple[str, int]] = deque()  # (tile, to_version) of diffs, oldest first
-        self._compressor = zstandard.ZstdCompressor(level=_LEVEL)
 
     def record(self, tile: str, version: int, update_payload: bytes,
                diff: tuple[int, int, bytes] | None) -> None:
         """Remember ``version`` of ``tile``; ``diff`` is ``(from_version, to_version, payload)``."""
-        with self._lock:  # (the compressor is not for two threads at once)
-            packed_update = self._compressor.compress(update_payload)
-            packed_diff = None if diff is None or not self._max_diffs else (
-                diff[0], diff[1], self._compressor.compress(diff[2]), len(diff[2]))
+        with self._lock:
             entry = self._tiles.get(tile)
             if entry is None:
-                entry = _TileHistory(version, packed_update)
+                entry = _TileHistory(version, update_payload)
                 self._tiles[tile] = entry
             entry.version = version
-            entry.update_payload = packed_update
-            if packed_diff is not None:
-                if entry.diffs and entry.diffs[-1][1] != packed_diff[0]:
+            entry.update_payload = update_payload
+            if diff is not None and self._max_diffs:
+                if entry.diffs and entry.diffs[-1][1] != diff[0]:
                     self._drop_oldest(entry, len(entry.diffs))  # a broken chain is useless to a resync
                 if len(entry.diffs) >= self._max_diffs:
                     self._drop_oldest(entry, 1)
-                entry.diffs.append(packed_diff)
-                self.diff_bytes += packed_diff[3]
+                entry.diffs.append(diff)
+                self.diff_bytes += len(diff[2])
                 self._diff_count += 1
-                self._order.append((tile, packed_diff[1]))
+                self._order.append((tile, diff[1]))
                 self._keep_within_bytes()
 
     def _drop_oldest(self, entry: _TileHistory, n: int) -> None:
         for _ in range(n):
-            self.diff_bytes -= entry.diffs.popleft()[3]
+            self.diff_bytes -= len(entry.diffs.popleft()[2])
             self._diff_count -= 1
 
     def _keep_within_bytes(self) -> None:
@@ -111,13 +98,11 @@ class PublishedHistory:
             entry = self._tiles.get(tile)
             if entry is None:
                 return []
-            answer = [(MessageKind.TILE_UPDATE, entry.update_payload)]
             if since is not None and since < entry.version:
                 chain = [d for d in entry.diffs if d[0] >= since]
                 if chain and chain[0][0] == since and chain[-1][1] == entry.version:
-                    answer = [(MessageKind.TILE_DIFF, packed) for _, _, packed, _ in chain]
-        decompressor = zstandard.ZstdDecompressor()  # outside the lock; one per call: readers are threads
-        return [(kind, decompressor.decompress(packed)) for kind, packed in answer]
+                    return [(MessageKind.TILE_DIFF, payload) for _, _, payload in chain]
+            return [(MessageKind.TILE_UPDATE, entry.update_payload)]
 
     def tiles(self) -> list[str]:
         with self._lock:
