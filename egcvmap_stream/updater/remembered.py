@@ -161,20 +161,20 @@ class KeyMemory:
     def __contains__(self, key: TripKey) -> bool:
         if key.tile != self._tile:
             return False
-        n = len(self)
+        n = self._end - self._first
         head, size = self._head, len(self._hashes)
         live = self._hashes if n == size else self._hashes[:n]  # below capacity the ring has not wrapped
         hit = live == key_hash(key.vehicle_id, key.trip_id)
-        if not hit.any():
+        if not np.count_nonzero(hit):  # (faster than ``any`` on small arrays)
             return False
         snapshot = self.snapshot()
         return any(snapshot._key(self._first + (int(at) - head) % size) == key for at in np.flatnonzero(hit))
 
     def remember(self, key: TripKey) -> None:
         """Remember ``key`` as the newest (it must not be remembered already)."""
-        if len(self) == self._capacity:
+        if self._end - self._first == self._capacity:
             self._forget_oldest()
-        n, size = len(self), len(self._hashes)
+        n, size = self._end - self._first, len(self._hashes)
         if n == size:
             self._grow()
             size = len(self._hashes)
