@@ -23,6 +23,7 @@ from egcvmap_stream.store import StoredDiff, TileStore
 from egcvmap_stream.store.database import StateLocked
 from egcvmap_stream.store.records import decode_counters, decode_pending, decode_published, encode_published
 from egcvmap_stream.updater import PublishedState, TileUpdater, TriggerConfig, UpdaterConfig, WindowConfig
+from egcvmap_stream.updater.remembered import CHUNK
 
 TILE = tile_at(48.137)
 T0 = 1_767_225_600 * SECOND
@@ -227,6 +228,27 @@ def test_a_closed_store_refuses_use(open_store: StoreOpener) -> None:
     store.close()
     with pytest.raises(StateError, match="closed"):
         store.tiles()
+
+
+def test_remembered_keys_beyond_one_packed_chunk_follow_every_snapshot(open_store: StoreOpener) -> None:
+    config = UpdaterConfig(window=WindowConfig(max_trips=3, seen_capacity=2 * CHUNK + 5))
+    base = batches(4, seed=3)
+    rng = np.random.default_rng(2)
+    updater = config.build(TILE)
+    with open_store() as store:
+        for step in range(5 * CHUNK):
+            k = step if rng.random() < 0.8 else int(rng.integers(0, step + 1))  # some sent again
+            batch = replace(base[k % 4], vehicle_id=f"veh{k % 3}", trip_id=f"trip-{k}",
+                            captured_at_ns=T0 + k * SECOND)
+            updater.on_batch(batch, T0 + step * SECOND + 1)
+            store.save(TILE, updater.snapshot(), T0 + step)
+            if step % 37 == 0 or step == 5 * CHUNK - 1:
+                stored = store.load_tile(TILE)
+                assert stored is not None and stored.seen == updater.snapshot().seen
+        assert len(updater.snapshot().seen) == 2 * CHUNK + 5
+    with open_store() as store:
+        restored = config.build(TILE, resume=store.load(TILE))
+        assert restored.snapshot().seen == updater.snapshot().seen
 
 
 def test_remembered_keys_follow_every_snapshot_exactly(open_store: StoreOpener) -> None:
