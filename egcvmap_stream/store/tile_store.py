@@ -39,13 +39,14 @@ import threading
 from collections.abc import Iterable, Iterator, Mapping, Sequence
 from pathlib import Path
 
-from egcvmap_stream.domain import TripBatch, TripKey
+from egcvmap_stream.domain import TripKey
 from egcvmap_stream.errors import StateError, StorageFull
 from egcvmap_stream.store import database
 from egcvmap_stream.store.records import encode_published, row_checksum
 from egcvmap_stream.store.rows import RestoredTile, Row, StoredRows
 from egcvmap_stream.store.staged_writes import StagedWrites
 from egcvmap_stream.store.values import StoredTile, to_updater_state
+from egcvmap_stream.updater.remembered import RememberedKeys
 from egcvmap_stream.updater.state import PublishedState, UpdaterCounters, UpdaterState
 from egcvmap_stream.updater.triggers import Pending
 
@@ -97,14 +98,15 @@ class TileStore(StoredRows):
         self._seen_cache: dict[str, dict[TripKey, int]] = {}
         # The remembered keys as last synced from a snapshot (the updater's own objects), so
         # the next sync finds what changed by identity instead of hashing thousands of keys.
-        self._seen_order: dict[str, tuple[TripKey, ...]] = {}
+        self._seen_order: dict[str, Sequence[TripKey]] = {}
         # What this store last wrote or read per tile (window keys, version), so a save needs
         # no reads: it is the only writer of its tiles (the flock, or the shard lease).
         self._window: dict[str, set[TripKey]] = {}
         self._versions: dict[str, int] = {}
-        # The snapshot window (its batch objects) whose keys the stored window holds, so a
-        # save finds the few new and gone trips by identity instead of hashing every key.
-        self._synced: dict[str, tuple[TripBatch, ...]] = {}
+        # The snapshot's window keys (the updater's own key objects) that the stored window
+        # holds, so a save finds the few new and gone trips by identity instead of hashing
+        # every key.
+        self._synced: dict[str, tuple[TripKey, ...]] = {}
         self._staged = StagedWrites()
         self._restored: dict[str, RestoredTile] = {}
         self._closed = False
@@ -208,10 +210,12 @@ class TileStore(StoredRows):
             # a read after would send the staged rows first.
             self._seen(tile)
             stored_version = self._stored_version(tile)
-            gone, fresh = self._window_changes(tile, snapshot.window)
+            window_keys = snapshot.window_keys  # only the new trips' batches are made
+            gone, fresh = self._window_changes(tile, window_keys)
             if gone:
                 self._evict_trips(tile, gone)
-            for key, batch in fresh:
+            for at, key in fresh:
+                batch = snapshot.window[at]
                 if key in payloads:
                     payload, received_at_ns = payloads[key]
                 else:
@@ -227,23 +231,25 @@ class TileStore(StoredRows):
                     raise StateError(f"tile {tile}: snapshot at version {latest.version} would replace "
                                      f"the stored version {stored_version}")
                 self._write_publication(tile, latest, update_payload, diff)
-            self._synced[tile] = snapshot.window
+            self._synced[tile] = window_keys
 
-    def _window_changes(self, tile: str, window: tuple[TripBatch, ...]
-                        ) -> tuple[list[TripKey], list[tuple[TripKey, TripBatch]]]:
-        """``(gone, new)``: the stored trips not in ``window``, the trips of ``window`` not stored."""
+    def _window_changes(self, tile: str, keys: tuple[TripKey, ...]
+                        ) -> tuple[list[TripKey], list[tuple[int, TripKey]]]:
+        """``(gone, new)``: the stored trips not in ``keys`` (the snapshot's window keys), and
+        the position and key of each one of ``keys`` not stored."""
         stored = self._window_keys(tile)
         synced = self._synced.pop(tile, None)  # back once the save is staged in full
         if synced is None:
-            keyed = {b.key: b for b in window}
-            return [k for k in stored if k not in keyed], [(k, b) for k, b in keyed.items()
-                                                           if k not in stored]
-        # The usual change: the updater's window holds the very batch objects of the last
-        # save but one or two, so only those need their keys made and compared.
-        synced_ids, window_ids = set(map(id, synced)), set(map(id, window))
-        arrived = {b.key: b for b in window if id(b) not in synced_ids}
-        left = [b.key for b in synced if id(b) not in window_ids]
-        return [k for k in left if k not in arrived], [(k, b) for k, b in arrived.items() if k not in stored]
+            kept = set(keys)
+            return [k for k in stored if k not in kept], [(at, k) for at, k in enumerate(keys)
+                                                          if k not in stored]
+        # The usual change: the updater's window holds the very key objects of the last save
+        # but one or two, so only those need hashing and comparing.
+        synced_ids, window_ids = set(map(id, synced)), set(map(id, keys))
+        arrived = {k: at for at, k in enumerate(keys) if id(k) not in synced_ids}
+        left = [k for k in synced if id(k) not in window_ids]
+        new = [(at, k) for k, at in arrived.items() if k not in stored]
+        return [k for k in left if k not in arrived], new
 
     # -- reads ---------------------------------------------------------------------------------
 
@@ -370,7 +376,7 @@ class TileStore(StoredRows):
             seen.pop(key, None)
             self._staged.delete_seen(tile, key)
 
-    def _sync_seen(self, tile: str, keys: tuple[TripKey, ...]) -> None:
+    def _sync_seen(self, tile: str, keys: Sequence[TripKey]) -> None:
         stale, fresh = self._seen_changes(tile, keys)
         if stale:
             self._forget(tile, stale)
@@ -378,9 +384,13 @@ class TileStore(StoredRows):
             self._remember(tile, fresh)
         self._seen_order[tile] = keys
 
-    def _seen_changes(self, tile: str, keys: tuple[TripKey, ...]) -> tuple[list[TripKey], list[TripKey]]:
+    def _seen_changes(self, tile: str, keys: Sequence[TripKey]) -> tuple[list[TripKey], list[TripKey]]:
         """``(forgotten, new)`` keys of ``keys`` against the stored ones, oldest first."""
         old = self._seen_order.get(tile)
+        if isinstance(keys, RememberedKeys) and isinstance(old, RememberedKeys):
+            changes = keys.changes_since(old)  # two snapshots of one updater's packed keys
+            if changes is not None:
+                return changes
         if old is not None and old and keys:
             # The usual change: the oldest few dropped, the newest appended, the rest the
             # very same objects in the same order.

@@ -8,11 +8,13 @@ as received, local-metre elements), so a store encodes it with the wire codec.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 from egcvmap_stream.domain import MapElement, TripBatch, TripKey
 from egcvmap_stream.updater.existence import Existence
 from egcvmap_stream.updater.triggers import Pending
+from egcvmap_stream.updater.window import WindowBatches
 
 
 @dataclass(frozen=True, slots=True)
@@ -80,16 +82,18 @@ class PublishedState:
 class UpdaterState:
     """A snapshot of one tile's updater (``TileUpdater.snapshot``).
 
-    ``window``: the admitted batches, oldest first, exactly as received (WGS84).
-    ``seen``: the remembered accepted trip keys, oldest first. ``latest``: the latest
+    ``window``: the admitted batches, oldest first, exactly as received (WGS84); from
+    ``TileUpdater.snapshot`` a ``WindowBatches`` (each made when read), from a store a tuple.
+    ``seen``: the remembered accepted trip keys, oldest first (from ``TileUpdater.snapshot``
+    a ``RememberedKeys``, packed; from a store a tuple). ``latest``: the latest
     published version, None before the first. ``pending``: unfused changes (a fusion in
     flight when the snapshot was taken counts as unfused, so the restored updater asks for
     it again). ``next_request_id``: the id the next fusion request gets.
     """
 
     tile: str
-    window: tuple[TripBatch, ...] = ()
-    seen: tuple[TripKey, ...] = ()
+    window: Sequence[TripBatch] = ()
+    seen: Sequence[TripKey] = ()
     latest: PublishedState | None = None
     pending: Pending = field(default_factory=Pending)
     next_request_id: int = 1
@@ -99,3 +103,10 @@ class UpdaterState:
     def version(self) -> int:
         """The latest published version, 0 before the first."""
         return 0 if self.latest is None else self.latest.version
+
+    @property
+    def window_keys(self) -> tuple[TripKey, ...]:
+        """The window's trip keys, oldest first (without making its batches)."""
+        if isinstance(self.window, WindowBatches):
+            return self.window.keys
+        return tuple(b.key for b in self.window)
