@@ -46,8 +46,9 @@ from egcvmap_stream.geometry import bounding_boxes, boxes_within, dedupe_consecu
 from egcvmap_stream.geometry.chamfer import paired_chamfer
 from egcvmap_stream.geometry.fusion_kernels import end_tangents_compiled, line_lengths_compiled
 from egcvmap_stream.geometry.link_kernels import link_roots_compiled, near_line_pairs_compiled
+from egcvmap_stream.geometry.overlap_kernels import line_overlaps
 from egcvmap_stream.geometry.resampling import resample_batch
-from egcvmap_stream.geometry.segments import near_and_along, point_segment_distances
+from egcvmap_stream.geometry.segments import near_and_along
 
 #: Points per line in the link computation (point-to-segment, so curves are approximated by
 #: chords of a few metres).
@@ -442,28 +443,9 @@ def _line_links(
     obs: _Observations, radius: float, config: ClusterConfig
 ) -> tuple[FloatArray, NDArray[np.intp], NDArray[np.intp]]:
     ii, jj = _near_pairs(obs, radius)
-    keep_d: list[FloatArray] = []
-    keep_i: list[NDArray[np.intp]] = []
-    keep_j: list[NDArray[np.intp]] = []
-    for start in range(0, len(ii), _CHUNK):
-        i = ii[start : start + _CHUNK]
-        j = jj[start : start + _CHUNK]
-        a, b = obs.stack[i], obs.stack[j]
-        d_ab = point_segment_distances(a, b)
-        d_ba = point_segment_distances(b, a)
-        near_ab = d_ab <= radius
-        near_ba = d_ba <= radius
-        overlap = (near_ab.mean(axis=1) * obs.length[i] + near_ba.mean(axis=1) * obs.length[j]) / 2.0
-        shorter = np.minimum(obs.length[i], obs.length[j])
-        need = np.minimum(config.min_overlap_m, config.min_overlap_fraction * shorter)
-        ok = (overlap >= need) & near_ab.any(axis=1) & near_ba.any(axis=1)
-        mean_ab = np.where(near_ab, d_ab, 0.0).sum(axis=1) / np.maximum(near_ab.sum(axis=1), 1)
-        mean_ba = np.where(near_ba, d_ba, 0.0).sum(axis=1) / np.maximum(near_ba.sum(axis=1), 1)
-        dist = (mean_ab + mean_ba) / 2.0 + 0.01 * (1.0 - overlap / np.maximum(shorter, 1e-9))
-        keep_d.append(dist[ok])
-        keep_i.append(i[ok])
-        keep_j.append(j[ok])
-    return _concat_links(keep_d, keep_i, keep_j)
+    dist, ok = line_overlaps(obs.stack, obs.length, ii, jj, radius, config.min_overlap_m,
+                             config.min_overlap_fraction)
+    return dist[ok], ii[ok], jj[ok]
 
 
 def _ring_links(

@@ -1,0 +1,127 @@
+"""How far two resampled lines run along each other, for every candidate pair at once (numba).
+
+Clustering links two lines of different trips when enough of each lies within a radius of
+the other; their distance is the mean offset over the overlap. In numpy that is a dozen
+array calls per chunk of pairs (point-to-segment distances both ways in float32, then
+counts, shares and masked means); :func:`line_overlaps_compiled` measures every pair in one
+pass, each line's float32 segments set up once. It performs exactly the float operations of
+:func:`line_overlaps_reference` (the numpy code, kept as the reference): float32 distances
+widened to float64, numpy's pairwise summation of each row of masked distances, the same
+divisions; the two agree bit for bit (``tests/test_overlap_kernels.py``). Cached on disk
+(``cache=True``) and compiled by :func:`warm_up` (``kernels.warm_up`` calls it).
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+from numpy.typing import NDArray
+
+from egcvmap_stream.geometry.fusion_kernels import pairwise_sum
+from egcvmap_stream.geometry.kernels import _clip_unit_f32
+from egcvmap_stream.geometry.segments import point_segment_distances
+
+F64 = NDArray[np.float64]
+F32 = NDArray[np.float32]
+I64 = NDArray[np.int64]
+Overlaps = tuple[F64, NDArray[np.bool_]]
+
+
+def line_overlaps(stack: F64, length: F64, ii: I64, jj: I64, radius: float, min_overlap_m: float,
+                  min_overlap_fraction: float) -> Overlaps:
+    """For each pair ``(ii[k], jj[k])`` of the lines ``stack`` ``(E, L, 2)`` (lengths
+    ``length`` ``(E,)``): their link distance and whether they link. They link when each has
+    a point within ``radius`` of the other and the mean of their lengths' shares within it
+    reaches ``min(min_overlap_m, min_overlap_fraction * shorter)``; the distance is the mean
+    of the two mean offsets over the overlap, plus a hundredth of the shorter line's share
+    left out."""
+    if len(ii) == 0:
+        return np.zeros(0), np.zeros(0, dtype=bool)
+    lines = stack.astype(np.float32)  # as ``point_segment_distances`` measures them
+    sx, sy = lines[:, :-1, 0], lines[:, :-1, 1]
+    vx, vy = lines[:, 1:, 0] - sx, lines[:, 1:, 1] - sy
+    inv = 1.0 / np.maximum(vx * vx + vy * vy, 1e-12)
+    c = np.ascontiguousarray
+    return line_overlaps_compiled(c(lines[..., 0]), c(lines[..., 1]), c(sx), c(sy), c(vx), c(vy),
+                                  c(inv, dtype=np.float32), c(length, dtype=np.float64),
+                                  c(ii, dtype=np.int64), c(jj, dtype=np.int64), float(radius),
+                                  float(min_overlap_m), float(min_overlap_fraction))
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _to_line(x: np.float32, y: np.float32, sx: F32, sy: F32, vx: F32, vy: F32, inv: F32, b: int) -> float:
+    """Float32 distance of ``(x, y)`` to line ``b``'s segments, widened to float64."""
+    best = np.float32(np.inf)
+    for s in range(sx.shape[1]):
+        rx = x - sx[b, s]
+        ry = y - sy[b, s]
+        t = _clip_unit_f32((rx * vx[b, s] + ry * vy[b, s]) * inv[b, s])
+        dx = rx - t * vx[b, s]
+        dy = ry - t * vy[b, s]
+        d2 = dx * dx + dy * dy
+        if d2 < best:
+            best = d2
+    return float(np.sqrt(best))
+
+
+@numba.njit(cache=True, nogil=True)
+def _near_side(px: F32, py: F32, sx: F32, sy: F32, vx: F32, vy: F32, inv: F32, a: int, b: int,
+               radius: float, row: F64) -> tuple[int, float]:
+    """How many of line ``a``'s points lie within ``radius`` of line ``b``, and the pairwise
+    sum of their distances (the others counted as 0.0, as ``np.where`` leaves them)."""
+    count = 0
+    for p in range(px.shape[1]):
+        d = _to_line(px[a, p], py[a, p], sx, sy, vx, vy, inv, b)
+        near = d <= radius
+        count += near
+        row[p] = d if near else 0.0
+    return count, pairwise_sum(row)
+
+
+@numba.njit(cache=True, nogil=True)
+def line_overlaps_compiled(px: F32, py: F32, sx: F32, sy: F32, vx: F32, vy: F32, inv: F32, length: F64,
+                           ii: I64, jj: I64, radius: float, min_overlap_m: float,
+                           min_overlap_fraction: float) -> Overlaps:
+    """:func:`line_overlaps` given the lines' float32 points ``(E, L)`` and segments
+    ``(E, L - 1)`` (``inv``: ``1 / max(|v|^2, 1e-12)``)."""
+    n_points = px.shape[1]
+    dist = np.empty(len(ii))
+    ok = np.zeros(len(ii), dtype=np.bool_)
+    row = np.empty(n_points)
+    for k in range(len(ii)):
+        i, j = ii[k], jj[k]
+        n_ab, sum_ab = _near_side(px, py, sx, sy, vx, vy, inv, i, j, radius, row)
+        n_ba, sum_ba = _near_side(px, py, sx, sy, vx, vy, inv, j, i, radius, row)
+        overlap = (n_ab / n_points * length[i] + n_ba / n_points * length[j]) / 2.0
+        shorter = min(length[i], length[j])
+        need = min(min_overlap_m, min_overlap_fraction * shorter)
+        ok[k] = overlap >= need and n_ab > 0 and n_ba > 0
+        mean_ab = sum_ab / max(n_ab, 1)
+        mean_ba = sum_ba / max(n_ba, 1)
+        dist[k] = (mean_ab + mean_ba) / 2.0 + 0.01 * (1.0 - overlap / max(shorter, 1e-9))
+    return dist, ok
+
+
+def line_overlaps_reference(stack: F64, length: F64, ii: I64, jj: I64, radius: float, min_overlap_m: float,
+                            min_overlap_fraction: float) -> Overlaps:
+    """:func:`line_overlaps` in numpy."""
+    a, b = stack[ii], stack[jj]
+    d_ab = point_segment_distances(a, b)
+    d_ba = point_segment_distances(b, a)
+    near_ab = d_ab <= radius
+    near_ba = d_ba <= radius
+    overlap = (near_ab.mean(axis=1) * length[ii] + near_ba.mean(axis=1) * length[jj]) / 2.0
+    shorter = np.minimum(length[ii], length[jj])
+    need = np.minimum(min_overlap_m, min_overlap_fraction * shorter)
+    ok = (overlap >= need) & near_ab.any(axis=1) & near_ba.any(axis=1)
+    mean_ab = np.where(near_ab, d_ab, 0.0).sum(axis=1) / np.maximum(near_ab.sum(axis=1), 1)
+    mean_ba = np.where(near_ba, d_ba, 0.0).sum(axis=1) / np.maximum(near_ba.sum(axis=1), 1)
+    dist = (mean_ab + mean_ba) / 2.0 + 0.01 * (1.0 - overlap / np.maximum(shorter, 1e-9))
+    return dist, ok
+
+
+def warm_up() -> None:
+    """Compile (or load from the cache) the kernel with the types clustering passes."""
+    stack = np.array([[[0.0, 0.0], [4.0, 0.0]], [[0.0, 0.5], [4.0, 0.5]]])
+    pair = np.array([0], dtype=np.int64)
+    line_overlaps(stack, np.array([4.0, 4.0]), pair, pair + 1, 1.0, 3.0, 0.6)

@@ -1,0 +1,47 @@
+"""The compiled line overlaps against their numpy reference, bit for bit."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from egcvmap_stream.domain import ElementClass
+from egcvmap_stream.fusion.clustering import ClusterConfig, _near_pairs, _observations
+from egcvmap_stream.geometry.overlap_kernels import line_overlaps, line_overlaps_reference
+from egcvmap_stream.sim import SimConfig, simulate_scene
+
+
+def _same(a: tuple[np.ndarray, np.ndarray], b: tuple[np.ndarray, np.ndarray]) -> None:
+    assert a[0].tobytes() == b[0].tobytes()
+    assert np.array_equal(a[1], b[1])
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_random_lines_overlap_as_the_reference_measures(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    e, n = 40, int(rng.integers(2, 20))
+    start = rng.uniform(-20.0, 20.0, (e, 1, 2))
+    stack = start + np.cumsum(rng.normal(0.0, 1.0, (e, n, 2)), axis=1)
+    stack[3, 1] = stack[3, 0]  # a zero-length segment
+    length = np.sqrt((np.diff(stack, axis=1) ** 2).sum(axis=2)).sum(axis=1)
+    ii, jj = np.triu_indices(e, 1)
+    for radius in (0.5, 1.0, 3.0):
+        _same(line_overlaps(stack, length, ii, jj, radius, 3.0, 0.6),
+              line_overlaps_reference(stack, length, ii, jj, radius, 3.0, 0.6))
+
+
+def test_no_pairs_measure_nothing() -> None:
+    none = np.zeros(0, dtype=np.int64)
+    dist, ok = line_overlaps(np.zeros((2, 4, 2)), np.ones(2), none, none, 1.0, 3.0, 0.6)
+    assert dist.shape == ok.shape == (0,)
+
+
+@pytest.mark.parametrize("cls", [ElementClass.LANE_DIVIDER, ElementClass.STOP_LINE])
+def test_simulated_candidate_pairs_overlap_as_the_reference_measures(cls: ElementClass) -> None:
+    config = ClusterConfig()
+    for seed in (900000, 900001):
+        obs = _observations(simulate_scene(seed, SimConfig(n_trips=10)).trips, cls, config)
+        ii, jj = _near_pairs(obs, 1.5)
+        assert len(ii) > 0
+        _same(line_overlaps(obs.stack, obs.length, ii, jj, 1.5, 3.0, 0.6),
+              line_overlaps_reference(obs.stack, obs.length, ii, jj, 1.5, 3.0, 0.6))
