@@ -44,6 +44,7 @@ from egcvmap_stream.fusion.cluster_fusion import Member, fuse_lines, fuse_ring
 from egcvmap_stream.fusion.polylines import end_tangents
 from egcvmap_stream.geometry import bounding_boxes, boxes_within, dedupe_consecutive
 from egcvmap_stream.geometry.chamfer import paired_chamfer
+from egcvmap_stream.geometry.fragment_kernels import chain_pieces_compiled, fragment_joins_compiled
 from egcvmap_stream.geometry.fusion_kernels import end_tangents_compiled, line_lengths_compiled
 from egcvmap_stream.geometry.link_kernels import link_roots_compiled, near_line_pairs_compiled
 from egcvmap_stream.geometry.overlap_kernels import line_overlaps
@@ -207,28 +208,10 @@ def _observations(trips: Sequence[LocalTrip], cls: ElementClass, config: Cluster
     per_trip = [[p for p, n in zip(own, lengths[a:], strict=False) if n > 0.2]
                 for own, a in zip(seen_by_trip, starts, strict=False)]
     if cls is ElementClass.LANE_DIVIDER:
-        raw = [p for own in per_trip for p in own]
-        raw_trip = np.repeat(np.arange(len(per_trip)), [len(own) for own in per_trip])
-        raw_stack = resample_batch(raw, _LINK_POINTS, False)[0]
-        tangents = end_tangents_compiled(*_by_trip(per_trip), _TANGENT_REACH_M)
-        starts = np.cumsum([0] + [len(own) for own in per_trip])
-        joins = {t: j for t, own in enumerate(per_trip)
-                 if (j := fragment_joins(own, tangents[starts[t] : starts[t + 1]], config)) is not None}
-        probing = [t for t, j in joins.items() if len(j.probes)]
-        seen: dict[int, NDArray[np.bool_]] = {}
-        if probing:
-            # every trip's long gaps at once, each against the lines of the other trips
-            sizes = [len(joins[t].probes) for t in probing]
-            observed = _runs_along(
-                np.concatenate([joins[t].probes for t in probing]),
-                np.concatenate([joins[t].directions for t in probing]),
-                raw_stack, config.fragment_lateral_m, config.fragment_min_cos,
-                (raw_trip, np.repeat(probing, sizes)))
-            seen = dict(zip(probing, np.split(observed, np.cumsum(sizes)[:-1]), strict=True))
-        for t, j in joins.items():
-            per_trip[t] = join_chains(per_trip[t], j, seen.get(t))
-    polylines = [p for own in per_trip for p in own]
-    trip_of = [t for t, own in enumerate(per_trip) for _ in own]
+        polylines, trip_of = _joined(per_trip, config)
+    else:
+        polylines = [p for own in per_trip for p in own]
+        trip_of = [t for t, own in enumerate(per_trip) for _ in own]
     n = config.num_points if cls.is_closed else _LINK_POINTS
     stack, length = resample_batch(polylines, n, cls.is_closed)
     return _Observations(cls, polylines, np.asarray(trip_of, dtype=np.intp), stack, length)
@@ -242,6 +225,59 @@ def _by_trip(per_trip: list[list[FloatArray]]) -> tuple[FloatArray, NDArray[np.i
     line_start = np.cumsum([0] + [len(ln) for ln in lines], dtype=np.int64)
     group_start = np.cumsum([0] + [len(own) for own in per_trip], dtype=np.int64)
     return np.ascontiguousarray(pts, dtype=np.float64), line_start, group_start
+
+
+def _joined(per_trip: list[list[FloatArray]], config: ClusterConfig) -> tuple[list[FloatArray], list[int]]:
+    """Each trip's lines with its collinear fragments joined (:func:`join_fragments`, the gaps
+    probed against the other trips' lines), one compiled pass over all trips; and the trip
+    of each. Trips whose joins a dot product decides too narrowly are joined in numpy."""
+    raw = [p for own in per_trip for p in own]
+    raw_trip = np.repeat(np.arange(len(per_trip)), [len(own) for own in per_trip])
+    raw_stack = resample_batch(raw, _LINK_POINTS, False)[0]
+    pts, line_start, group_start = _by_trip(per_trip)
+    tangents = end_tangents_compiled(pts, line_start, group_start, _TANGENT_REACH_M)
+    aa, bb, dist, long_gap, probes, directions, pair_start, probe_start, unsure = fragment_joins_compiled(
+        pts, line_start, group_start, tangents, config.fragment_gap_m, config.fragment_min_cos,
+        config.fragment_lateral_m, config.fragment_free_gap_m, _FRAGMENT_PROBE_M)
+    if unsure:
+        return _joined_in_numpy(per_trip, raw_stack, raw_trip, tangents, group_start, config)
+    taken = np.ones(len(aa), dtype=bool)
+    if len(probes):
+        # every trip's long gaps at once, each against the lines of the other trips
+        probe_trip = np.repeat(np.arange(len(per_trip)), np.diff(probe_start))
+        taken[long_gap] = _runs_along(probes, directions, raw_stack, config.fragment_lateral_m,
+                                      config.fragment_min_cos, (raw_trip, probe_trip))
+    piece_line, piece_reversed, chain_start = chain_pieces_compiled(group_start, aa, bb, dist, taken,
+                                                                    pair_start)
+    firsts = piece_line[chain_start[:-1]]
+    polylines = [raw[line] for line in firsts.tolist()]
+    for c in np.flatnonzero(np.diff(chain_start) > 1).tolist():
+        pieces = range(int(chain_start[c]), int(chain_start[c + 1]))
+        polylines[c] = dedupe_consecutive(np.vstack(
+            [raw[piece_line[k]][::-1] if piece_reversed[k] else raw[piece_line[k]] for k in pieces]))
+    return polylines, raw_trip[firsts].tolist()
+
+
+def _joined_in_numpy(
+    per_trip: list[list[FloatArray]], raw_stack: FloatArray, raw_trip: NDArray[np.intp], tangents: FloatArray,
+    group_start: NDArray[np.int64], config: ClusterConfig,
+) -> tuple[list[FloatArray], list[int]]:
+    """:func:`_joined` trip by trip in numpy (:func:`fragment_joins`, :func:`join_chains`)."""
+    joins = {t: j for t, own in enumerate(per_trip)
+             if (j := fragment_joins(own, tangents[group_start[t] : group_start[t + 1]], config)) is not None}
+    probing = [t for t, j in joins.items() if len(j.probes)]
+    seen: dict[int, NDArray[np.bool_]] = {}
+    if probing:
+        sizes = [len(joins[t].probes) for t in probing]
+        observed = _runs_along(
+            np.concatenate([joins[t].probes for t in probing]),
+            np.concatenate([joins[t].directions for t in probing]),
+            raw_stack, config.fragment_lateral_m, config.fragment_min_cos,
+            (raw_trip, np.repeat(probing, sizes)))
+        seen = dict(zip(probing, np.split(observed, np.cumsum(sizes)[:-1]), strict=True))
+    joined = [join_chains(own, joins[t], seen.get(t)) if t in joins else own
+              for t, own in enumerate(per_trip)]
+    return [p for own in joined for p in own], [t for t, own in enumerate(joined) for _ in own]
 
 
 def _runs_along(

@@ -349,9 +349,16 @@ def warm_up() -> None:
     small = np.zeros((1, 1), dtype=np.float32)
     min_distances_f32_compiled(small, small, small, small, small, small, np.ones((1, 1), dtype=np.float32))
     # imported here: the row and fusion kernels build on this module's loops
-    from egcvmap_stream.geometry import fusion_kernels, link_kernels, overlap_kernels, row_kernels
+    from egcvmap_stream.geometry import (
+        fragment_kernels,
+        fusion_kernels,
+        link_kernels,
+        overlap_kernels,
+        row_kernels,
+    )
 
     row_kernels.warm_up()
     fusion_kernels.warm_up()
     link_kernels.warm_up()
     overlap_kernels.warm_up()
+    fragment_kernels.warm_up()
