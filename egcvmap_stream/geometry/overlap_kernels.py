@@ -4,7 +4,8 @@ Clustering links two lines of different trips when enough of each lies within a 
 the other; their distance is the mean offset over the overlap. In numpy that is a dozen
 array calls per chunk of pairs (point-to-segment distances both ways in float32, then
 counts, shares and masked means); :func:`line_overlaps_compiled` measures every pair in one
-pass, each line's float32 segments set up once. It performs exactly the float operations of
+pass, each line's float32 segments set up once and a point further than the radius (and a
+centimetre) from the other line's box left unmeasured, as it cannot count. It performs exactly the float operations of
 :func:`line_overlaps_reference` (the numpy code, kept as the reference): float32 distances
 widened to float64, numpy's pairwise summation of each row of masked distances, the same
 divisions; the two agree bit for bit (``tests/test_overlap_kernels.py``). Cached on disk
@@ -25,6 +26,9 @@ F64 = NDArray[np.float64]
 F32 = NDArray[np.float32]
 I64 = NDArray[np.int64]
 Overlaps = tuple[F64, NDArray[np.bool_]]
+
+#: Slack of the box test that spares measuring far points, metres (float32 errs by microns).
+_BOX_SLACK_M = 0.01
 
 
 def line_overlaps(stack: F64, length: F64, ii: I64, jj: I64, radius: float, min_overlap_m: float,
@@ -70,7 +74,20 @@ def _near_side(px: F32, py: F32, sx: F32, sy: F32, vx: F32, vy: F32, inv: F32, a
     """How many of line ``a``'s points lie within ``radius`` of line ``b``, and the pairwise
     sum of their distances (the others counted as 0.0, as ``np.where`` leaves them)."""
     count = 0
+    # A point further than this from line b's box is further than ``radius`` from every one of
+    # its segments, float32 rounding (microns at tile coordinates) included: it is not measured.
+    far2 = (radius + _BOX_SLACK_M) ** 2
+    lo_x, hi_x, lo_y, hi_y = np.inf, -np.inf, np.inf, -np.inf
+    for v in range(px.shape[1]):
+        lo_x, hi_x = min(lo_x, float(px[b, v])), max(hi_x, float(px[b, v]))
+        lo_y, hi_y = min(lo_y, float(py[b, v])), max(hi_y, float(py[b, v]))
     for p in range(px.shape[1]):
+        x, y = float(px[a, p]), float(py[a, p])
+        gx = max(lo_x - x, 0.0, x - hi_x)
+        gy = max(lo_y - y, 0.0, y - hi_y)
+        if gx * gx + gy * gy > far2:
+            row[p] = 0.0
+            continue
         d = _to_line(px[a, p], py[a, p], sx, sy, vx, vy, inv, b)
         near = d <= radius
         count += near
