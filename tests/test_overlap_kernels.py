@@ -7,7 +7,12 @@ import pytest
 
 from egcvmap_stream.domain import ElementClass
 from egcvmap_stream.fusion.clustering import ClusterConfig, _near_pairs, _observations
-from egcvmap_stream.geometry.overlap_kernels import line_overlaps, line_overlaps_reference
+from egcvmap_stream.geometry.overlap_kernels import (
+    line_overlaps,
+    line_overlaps_reference,
+    lying_along,
+    lying_along_reference,
+)
 from egcvmap_stream.sim import SimConfig, simulate_scene
 
 
@@ -45,3 +50,24 @@ def test_simulated_candidate_pairs_overlap_as_the_reference_measures(cls: Elemen
         assert len(ii) > 0
         _same(line_overlaps(obs.stack, obs.length, ii, jj, 1.5, 3.0, 0.6),
               line_overlaps_reference(obs.stack, obs.length, ii, jj, 1.5, 3.0, 0.6))
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_duplicates_lying_along_others_are_dropped_as_the_reference_drops_them(seed: int) -> None:
+    rng = np.random.default_rng(100 + seed)
+    outlines: list[np.ndarray] = []
+    for _ in range(30):
+        if rng.random() < 0.5 and outlines:  # a copy of an earlier outline, shifted and cut
+            source = outlines[int(rng.integers(len(outlines)))]
+            cut = int(rng.integers(0, len(source) // 2))
+            outlines.append(source[cut:] + rng.normal(0.0, rng.choice([0.1, 0.6, 1.5]), 2))
+        else:
+            start = rng.uniform(-30.0, 30.0, 2)
+            outlines.append(start + np.cumsum(rng.normal(0.0, 1.0, (int(rng.integers(2, 31)), 2)), axis=0))
+    outlines[5] = np.vstack([outlines[5], outlines[5][:1]])  # a ring, closed
+    kind = rng.integers(0, 2, len(outlines)).astype(np.int64)
+    order = rng.permutation(len(outlines)).astype(np.int64)
+    for radius, share in ((1.0, 0.8), (0.5, 0.3), (2.0, 1.0)):
+        kept = lying_along(outlines, kind, order, radius, share)
+        assert np.array_equal(kept, lying_along_reference(outlines, kind, order, radius, share))
+        assert not kept.all()

@@ -15,7 +15,7 @@ import numpy as np
 from egcvmap_stream.domain import ElementClass, LocalTrip, MapElement, TileExtent
 from egcvmap_stream.fusion.clustering import Cluster, ClusterConfig, cluster_elements
 from egcvmap_stream.geometry import clip_elements
-from egcvmap_stream.geometry.segments import point_segment_distances
+from egcvmap_stream.geometry.overlap_kernels import lying_along
 
 
 @dataclass(frozen=True, slots=True)
@@ -82,45 +82,17 @@ def lying_on_others(
     least ``duplicate_overlap`` of its points within ``duplicate_radius_m`` of it) is a
     leftover piece of the same element (a fragment the trip-exclusive clustering could not
     place) and is dropped."""
-    n = len(clusters)
-    keep = [True] * n
-    if n < 2:
-        return keep
+    if len(clusters) < 2:
+        return [True] * len(clusters)
     outlines = [
         np.vstack([c.fused_points, c.fused_points[:1]]) if c.cls.is_closed else c.fused_points
         for c in clusters
     ]
-    r = config.duplicate_radius_m
-    sizes = np.array([len(o) for o in outlines])
-    every = np.concatenate(outlines)
-    firsts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
-    lo, hi = np.minimum.reduceat(every, firsts), np.maximum.reduceat(every, firsts)
-    cls = np.array([list(ElementClass).index(c.cls) for c in clusters])
-    # Which pairs could lie along each other at all: same class, boxes within the radius.
-    near = (
-        (cls[:, None] == cls[None, :])
-        & (lo[None, :, :] <= hi[:, None, :] + r).all(axis=2)
-        & (hi[None, :, :] >= lo[:, None, :] - r).all(axis=2)
-    )
-    np.fill_diagonal(near, False)
-    # Whether cluster k lies along cluster o, for every candidate pair at once (one
-    # point-to-segment pass per pair of outline lengths); which of them count depends on the
-    # order clusters are accepted in, below.
-    along = np.zeros((n, n), dtype=bool)
-    ii, jj = np.nonzero(near)
-    for size_k, size_o in {(int(sizes[i]), int(sizes[j])) for i, j in zip(ii, jj, strict=True)}:
-        sel = (sizes[ii] == size_k) & (sizes[jj] == size_o)
-        pts = np.stack([outlines[i] for i in ii[sel]])
-        lines = np.stack([outlines[j] for j in jj[sel]])
-        share = (point_segment_distances(pts, lines) <= r).mean(axis=1)
-        along[ii[sel], jj[sel]] = share >= config.duplicate_overlap
-    accepted = np.zeros(n, dtype=bool)
-    for k in sorted(range(n), key=lambda i: -scores[i]):
-        if (along[k] & accepted).any():
-            keep[k] = False
-            continue
-        accepted[k] = True
-    return keep
+    kinds = list(ElementClass)
+    kind = np.array([kinds.index(c.cls) for c in clusters], dtype=np.int64)
+    order = np.argsort(-np.asarray(scores, dtype=np.float64), kind="stable").astype(np.int64)
+    keep = lying_along(outlines, kind, order, config.duplicate_radius_m, config.duplicate_overlap)
+    return keep.tolist()
 
 
 def _flat(d: dict[str, object], prefix: str = "") -> dict[str, object]:

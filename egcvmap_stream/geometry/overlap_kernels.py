@@ -1,15 +1,17 @@
-"""How far two resampled lines run along each other, for every candidate pair at once (numba).
+"""How far resampled lines run along each other, for every candidate pair at once (numba).
 
 Clustering links two lines of different trips when enough of each lies within a radius of
 the other; their distance is the mean offset over the overlap. In numpy that is a dozen
 array calls per chunk of pairs (point-to-segment distances both ways in float32, then
 counts, shares and masked means); :func:`line_overlaps_compiled` measures every pair in one
 pass, each line's float32 segments set up once and a point further than the radius (and a
-centimetre) from the other line's box left unmeasured, as it cannot count. It performs exactly the float operations of
-:func:`line_overlaps_reference` (the numpy code, kept as the reference): float32 distances
-widened to float64, numpy's pairwise summation of each row of masked distances, the same
-divisions; the two agree bit for bit (``tests/test_overlap_kernels.py``). Cached on disk
-(``cache=True``) and compiled by :func:`warm_up` (``kernels.warm_up`` calls it).
+centimetre) from the other line's box left unmeasured, as it cannot count. The classical
+fuser drops a fused element lying along a better-scored one of its class;
+:func:`lying_along_compiled` decides it for all elements in one pass. Each performs exactly
+the float operations of its numpy reference (float32 distances widened to float64, numpy's
+pairwise summation of each row of masked distances, the same divisions); they agree bit for
+bit (``tests/test_overlap_kernels.py``). Cached on disk (``cache=True``) and compiled by
+:func:`warm_up` (``kernels.warm_up`` calls it).
 """
 
 from __future__ import annotations
@@ -137,8 +139,101 @@ def line_overlaps_reference(stack: F64, length: F64, ii: I64, jj: I64, radius: f
     return dist, ok
 
 
+def lying_along(outlines: list[F64], kind: I64, order: I64, radius: float,
+                min_share: float) -> NDArray[np.bool_]:
+    """Which of ``outlines`` ``(P_k, 2)`` (rings closed by their first point) to keep: each, taken
+    in ``order``, is dropped when at least ``min_share`` of its points lie within ``radius``
+    of an outline of its ``kind`` kept before it."""
+    every = np.ascontiguousarray(np.concatenate(outlines), dtype=np.float64)
+    start = np.cumsum([0] + [len(o) for o in outlines], dtype=np.int64)
+    # float32, as ``segments.point_segment_distances`` measures (the segments between two
+    # outlines are never read)
+    pts = every.astype(np.float32)
+    vx, vy = pts[1:, 0] - pts[:-1, 0], pts[1:, 1] - pts[:-1, 1]
+    inv = 1.0 / np.maximum(vx * vx + vy * vy, 1e-12)
+    c = np.ascontiguousarray
+    return lying_along_compiled(c(every[:, 0]), c(every[:, 1]), c(pts[:, 0]), c(pts[:, 1]), c(vx), c(vy),
+                                c(inv, dtype=np.float32), start, c(kind, dtype=np.int64),
+                                c(order, dtype=np.int64), float(radius), float(min_share))
+
+
+@numba.njit(cache=True, nogil=True)
+def lying_along_compiled(x: F64, y: F64, px: F32, py: F32, vx: F32, vy: F32, inv: F32, start: I64, kind: I64,
+                         order: I64, radius: float, min_share: float) -> NDArray[np.bool_]:
+    """Which outlines to keep when each, taken in ``order``, is dropped if at least
+    ``min_share`` of its points lie within ``radius`` of an outline of its ``kind`` kept
+    before it (float32 point-to-segment distances, as ``segments.point_segment_distances``
+    measures them). Outline ``k`` is the points ``start[k]:start[k + 1]`` of ``x, y`` (in
+    float32: ``px, py``); segment ``i`` runs from point ``i`` by ``(vx[i], vy[i])`` (``inv``:
+    ``1 / max(|v|^2, 1e-12)``). Only outlines whose boxes, widened by ``radius``, overlap are
+    measured."""
+    n = len(start) - 1
+    lo_x, hi_x, lo_y, hi_y = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
+    for k in range(n):
+        lo_x[k], hi_x[k], lo_y[k], hi_y[k] = np.inf, -np.inf, np.inf, -np.inf
+        for i in range(start[k], start[k + 1]):
+            lo_x[k], hi_x[k] = min(lo_x[k], x[i]), max(hi_x[k], x[i])
+            lo_y[k], hi_y[k] = min(lo_y[k], y[i]), max(hi_y[k], y[i])
+    keep = np.ones(n, dtype=np.bool_)
+    accepted = np.zeros(n, dtype=np.bool_)
+    for k in order:
+        for o in range(n):
+            if not accepted[o] or kind[o] != kind[k]:
+                continue
+            if not (lo_x[o] <= hi_x[k] + radius and lo_y[o] <= hi_y[k] + radius
+                    and hi_x[o] >= lo_x[k] - radius and hi_y[o] >= lo_y[k] - radius):
+                continue
+            near = 0
+            for p in range(start[k], start[k + 1]):
+                best = np.float32(np.inf)
+                for s in range(start[o], start[o + 1] - 1):
+                    rx = px[p] - px[s]
+                    ry = py[p] - py[s]
+                    t = _clip_unit_f32((rx * vx[s] + ry * vy[s]) * inv[s])
+                    dx = rx - t * vx[s]
+                    dy = ry - t * vy[s]
+                    d2 = dx * dx + dy * dy
+                    if d2 < best:
+                        best = d2
+                near += float(np.sqrt(best)) <= radius
+            if near / (start[k + 1] - start[k]) >= min_share:
+                keep[k] = False
+                break
+        accepted[k] = keep[k]
+    return keep
+
+
+def lying_along_reference(outlines: list[F64], kind: I64, order: I64, radius: float,
+                          min_share: float) -> NDArray[np.bool_]:
+    """:func:`lying_along_compiled` of the ``outlines`` ``(P_k, 2)`` in numpy: every pair of
+    one kind whose boxes overlap measured at once, then the outlines taken in ``order``."""
+    n = len(outlines)
+    sizes = np.array([len(o) for o in outlines])
+    every = np.concatenate(outlines)
+    firsts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+    lo, hi = np.minimum.reduceat(every, firsts), np.maximum.reduceat(every, firsts)
+    near = ((kind[:, None] == kind[None, :])
+            & (lo[None, :, :] <= hi[:, None, :] + radius).all(axis=2)
+            & (hi[None, :, :] >= lo[:, None, :] - radius).all(axis=2))
+    np.fill_diagonal(near, False)
+    along = np.zeros((n, n), dtype=bool)
+    ii, jj = np.nonzero(near)
+    for i, j in zip(ii, jj, strict=True):
+        share = (point_segment_distances(outlines[i][None], outlines[j][None])[0] <= radius).mean()
+        along[i, j] = share >= min_share
+    keep = np.ones(n, dtype=bool)
+    accepted = np.zeros(n, dtype=bool)
+    for k in order:
+        keep[k] = not (along[k] & accepted).any()
+        accepted[k] = keep[k]
+    return keep
+
+
 def warm_up() -> None:
     """Compile (or load from the cache) the kernel with the types clustering passes."""
     stack = np.array([[[0.0, 0.0], [4.0, 0.0]], [[0.0, 0.5], [4.0, 0.5]]])
     pair = np.array([0], dtype=np.int64)
     line_overlaps(stack, np.array([4.0, 4.0]), pair, pair + 1, 1.0, 3.0, 0.6)
+    x, x32 = np.zeros(4), np.zeros(4, dtype=np.float32)
+    lying_along_compiled(x, x, x32, x32, x32, x32, x32 + 1.0, np.array([0, 2, 4]), np.array([0, 0]),
+                         np.array([1, 0]), 1.0, 0.8)
