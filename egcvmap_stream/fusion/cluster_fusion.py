@@ -16,6 +16,7 @@ from egcvmap_stream.geometry import dedupe_consecutive, path_length, resample_ba
 from egcvmap_stream.geometry.chamfer import paired_chamfer
 from egcvmap_stream.geometry.fusion_kernels import fuse_lines_compiled
 from egcvmap_stream.geometry.projection import point_at, project_onto
+from egcvmap_stream.geometry.ring_kernels import fuse_rings_compiled
 
 if TYPE_CHECKING:
     from egcvmap_stream.fusion.clustering import ClusterConfig, _Observations
@@ -200,3 +201,21 @@ def fuse_ring(
         inlier = spread <= max(config.crosswalk_trim_m, 2.0 * float(np.median(spread)))
         fused = np.median(aligned[inlier], axis=0)
     return fused, tuple(Member(int(obs.trip[k]), pts) for k, pts in zip(group, aligned, strict=True))
+
+
+def fuse_rings(
+    obs: _Observations, groups: list[list[int]], config: ClusterConfig
+) -> list[tuple[FloatArray, tuple[Member, ...]]]:
+    """:func:`fuse_ring` of each of a class's ring clusters, bit for bit, in one compiled pass
+    (``geometry.ring_kernels``)."""
+    if not groups:
+        return []
+    ordered = [sorted(g, key=lambda k: int(obs.trip[k])) for g in groups]
+    members = np.fromiter((k for g in ordered for k in g), dtype=np.int64)
+    cluster_start = np.cumsum([0] + [len(g) for g in ordered], dtype=np.int64)
+    fused, aligned = fuse_rings_compiled(np.ascontiguousarray(obs.stack, dtype=np.float64), members,
+                                         cluster_start, float(config.crosswalk_trim_m))
+    trips = obs.trip[members].tolist()
+    bounds = cluster_start.tolist()
+    return [(fused[c], tuple(Member(trips[k], aligned[k]) for k in range(bounds[c], bounds[c + 1])))
+            for c in range(len(ordered))]

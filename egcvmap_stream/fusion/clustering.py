@@ -40,7 +40,7 @@ from numpy.typing import NDArray
 
 from egcvmap_stream.coverage import Coverage
 from egcvmap_stream.domain import ELEMENT_CLASSES, ElementClass, FloatArray, LocalTrip, TileExtent
-from egcvmap_stream.fusion.cluster_fusion import Member, fuse_lines, fuse_ring
+from egcvmap_stream.fusion.cluster_fusion import Member, fuse_lines, fuse_rings
 from egcvmap_stream.fusion.polylines import end_tangents
 from egcvmap_stream.geometry import bounding_boxes, boxes_within, dedupe_consecutive
 from egcvmap_stream.geometry.chamfer import paired_chamfer
@@ -130,7 +130,7 @@ def cluster_elements(
             continue
         if cls.is_closed:
             groups = _link_clusters(obs, _ring_links(obs, config.crosswalk_link_m))
-            rings = [fuse_ring(obs, g, config) for g in groups]
+            rings = fuse_rings(obs, groups, config)
             clusters.extend(
                 _with_observers(cls, [f for f, _ in rings], [m for _, m in rings], coverage, config)
             )

@@ -354,6 +354,7 @@ def warm_up() -> None:
         fusion_kernels,
         link_kernels,
         overlap_kernels,
+        ring_kernels,
         row_kernels,
     )
 
@@ -362,3 +363,4 @@ def warm_up() -> None:
     link_kernels.warm_up()
     overlap_kernels.warm_up()
     fragment_kernels.warm_up()
+    ring_kernels.warm_up()
