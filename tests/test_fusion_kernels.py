@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from scipy.spatial import cKDTree
 
 from egcvmap_stream.coverage import Coverage
 from egcvmap_stream.domain import ElementClass, LocalTrip, MapElement, TileExtent
@@ -13,6 +12,7 @@ from egcvmap_stream.fusion.classical import ClassicalFuser
 from egcvmap_stream.fusion.cluster_fusion import fuse_line, fuse_lines
 from egcvmap_stream.fusion.clustering import ClusterConfig, _line_links, _link_clusters, _observations
 from egcvmap_stream.geometry import path_length
+from egcvmap_stream.geometry.fragment_kernels import chain_pieces_compiled, fragment_joins_compiled
 from egcvmap_stream.geometry.fusion_kernels import (
     end_tangents_compiled,
     fuse_lines_compiled,
@@ -22,7 +22,9 @@ from egcvmap_stream.geometry.fusion_kernels import (
     path_length_compiled,
 )
 from egcvmap_stream.geometry.kernels import warm_up
-from egcvmap_stream.geometry.link_kernels import link_roots_compiled, near_line_pairs_compiled
+from egcvmap_stream.geometry.link_kernels import link_roots_compiled
+from egcvmap_stream.geometry.overlap_kernels import line_overlaps_compiled, lying_along_compiled
+from egcvmap_stream.geometry.ring_kernels import fuse_rings_compiled
 from egcvmap_stream.sim import SimConfig, simulate_scene
 
 LANE = ElementClass.LANE_DIVIDER
@@ -132,42 +134,14 @@ def test_two_parallel_observations_fuse_halfway_between() -> None:
 
 
 def test_the_service_warm_up_compiles_every_signature_fusion_uses() -> None:
-    kernels = (fuse_lines_compiled, near_line_pairs_compiled, link_roots_compiled, line_lengths_compiled,
-               end_tangents_compiled)
+    kernels = (fuse_lines_compiled, link_roots_compiled, line_lengths_compiled, end_tangents_compiled,
+               line_overlaps_compiled, lying_along_compiled, fragment_joins_compiled, chain_pieces_compiled,
+               fuse_rings_compiled)
     warm_up()
     before = [len(k.signatures) for k in kernels]
     assert all(before)
     ClassicalFuser().fuse(simulate_scene(910_010, SimConfig(n_trips=6)).trips, TileExtent())
     assert [len(k.signatures) for k in kernels] == before
-
-
-@pytest.mark.parametrize("seed", range(6))
-def test_near_line_pairs_are_the_k_d_tree_pairs(seed: int) -> None:
-    rng = np.random.default_rng(seed)
-    n_lines, per_line = int(rng.integers(2, 60)), 16
-    x = rng.uniform(-40.0, 40.0, n_lines * per_line)
-    y = rng.uniform(-40.0, 40.0, n_lines * per_line)
-    if seed % 2:  # points on a grid of integers: many pairs exactly ``reach`` apart
-        x, y = np.round(x / 4.0) * 3.0, np.round(y / 4.0) * 4.0
-    vertex_line = np.repeat(np.arange(n_lines), per_line)
-    group = rng.integers(0, 5, n_lines)
-    reach = 5.0 if seed % 2 else float(rng.uniform(0.5, 4.0))
-    pairs = cKDTree(np.stack([x, y], axis=1)).query_pairs(reach, output_type="ndarray")
-    a, b = vertex_line[pairs[:, 0]], vertex_line[pairs[:, 1]]
-    keep = (a != b) & (group[a] != group[b])
-    expected = np.zeros((n_lines, n_lines), dtype=bool)
-    expected[np.minimum(a[keep], b[keep]), np.maximum(a[keep], b[keep])] = True
-    got = near_line_pairs_compiled(x, y, vertex_line, group, reach, n_lines)
-    assert np.array_equal(got, expected) and expected.any()
-
-
-def test_near_line_pairs_of_one_column_of_points() -> None:
-    # All vertices on one vertical line: pairs exactly ``reach`` apart count, further ones not.
-    y = np.arange(10.0)
-    got = near_line_pairs_compiled(np.zeros(10), y, np.arange(10), np.arange(10), 2.0, 10)
-    i, j = np.nonzero(got)
-    expected = {(k, m) for k in range(10) for m in range(k + 1, min(k + 3, 10))}
-    assert set(zip(i.tolist(), j.tolist(), strict=True)) == expected
 
 
 def _link_roots_reference(order: np.ndarray, ii: np.ndarray, jj: np.ndarray, group: np.ndarray) -> list[int]:

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from egcvmap_stream.domain import ElementClass
-from egcvmap_stream.fusion.clustering import ClusterConfig, _near_pairs, _observations
+from egcvmap_stream.fusion.clustering import ClusterConfig, _line_links, _near_pairs, _observations
 from egcvmap_stream.geometry.overlap_kernels import (
     line_overlaps,
     line_overlaps_reference,
@@ -71,3 +71,23 @@ def test_duplicates_lying_along_others_are_dropped_as_the_reference_drops_them(s
         kept = lying_along(outlines, kind, order, radius, share)
         assert np.array_equal(kept, lying_along_reference(outlines, kind, order, radius, share))
         assert not kept.all()
+
+
+@pytest.mark.parametrize("cls", [ElementClass.LANE_DIVIDER, ElementClass.STOP_LINE])
+def test_the_box_candidates_link_what_every_pair_of_other_trips_links(cls: ElementClass) -> None:
+    # an independent oracle of the prefilter: no pair it leaves out would have linked
+    config = ClusterConfig()
+    radius = config.lane_link_radius_m if cls is ElementClass.LANE_DIVIDER else config.stop_link_radius_m
+    linked = 0
+    for seed in (900002, 900003, 900004, 900005):
+        obs = _observations(simulate_scene(seed, SimConfig(n_trips=10)).trips, cls, config)
+        dist, ii, jj = _line_links(obs, radius, config)
+        linked += len(ii)
+        every_i, every_j = np.triu_indices(len(obs.polylines), 1)
+        other = obs.trip[every_i] != obs.trip[every_j]
+        every_i, every_j = every_i[other], every_j[other]
+        all_dist, ok = line_overlaps(obs.stack, obs.length, every_i, every_j, radius, config.min_overlap_m,
+                                     config.min_overlap_fraction)
+        assert np.array_equal(ii, every_i[ok]) and np.array_equal(jj, every_j[ok])
+        assert dist.tobytes() == all_dist[ok].tobytes()
+    assert linked > 0

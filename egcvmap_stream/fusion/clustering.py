@@ -46,7 +46,7 @@ from egcvmap_stream.geometry import bounding_boxes, boxes_within, dedupe_consecu
 from egcvmap_stream.geometry.chamfer import paired_chamfer
 from egcvmap_stream.geometry.fragment_kernels import chain_pieces_compiled, fragment_joins_compiled
 from egcvmap_stream.geometry.fusion_kernels import end_tangents_compiled, line_lengths_compiled
-from egcvmap_stream.geometry.link_kernels import link_roots_compiled, near_line_pairs_compiled
+from egcvmap_stream.geometry.link_kernels import link_roots_compiled
 from egcvmap_stream.geometry.overlap_kernels import line_overlaps
 from egcvmap_stream.geometry.resampling import resample_batch
 from egcvmap_stream.geometry.segments import near_and_along
@@ -61,10 +61,8 @@ _CHUNK = 256
 _TANGENT_REACH_M = 3.0
 #: How far inside each fragment the evidence for joining it across a gap is probed, metres.
 _FRAGMENT_PROBE_M = 3.0
-#: Half a segment of a line resampled for linking beyond which the line is linked by brute
-#: force (every other line a candidate) rather than through the k-d tree: 10 m is a line
-#: of 300 m.
-_LONG_HALF_SEGMENT_M = 10.0
+#: More than float32 rounding of a tile's coordinates, metres.
+_FLOAT32_SLACK_M = 0.01
 
 
 @dataclass(frozen=True, slots=True)
@@ -448,31 +446,10 @@ def _candidate_pairs(obs: _Observations, gap: float) -> tuple[NDArray[np.intp], 
 
 
 def _near_pairs(obs: _Observations, radius: float) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
-    """Pairs ``i < j`` of different trips where a point of one may lie within ``radius`` of the other.
-
-    A point within ``radius`` of a segment is within ``radius`` plus half the segment's
-    length of one of its end vertices, so the vertex pairs that close (a compiled sweep
-    over all resampled vertices) give every candidate (and few others).
-    """
-    e, n = obs.stack.shape[:2]
-    # A line with segments over ``_LONG_HALF_SEGMENT_M`` (no honest line in a tile) would widen
-    # the search for every vertex to all others: it is paired with every line instead.
-    half_segs = 0.5 * obs.length / (n - 1)
-    long_lines = np.flatnonzero(half_segs > _LONG_HALF_SEGMENT_M)
-    short = np.ones(e, dtype=bool)
-    short[long_lines] = False
-    vertex_line = np.repeat(np.arange(e, dtype=np.int64), n)[np.repeat(short, n)]
-    half_seg = float(half_segs[short].max()) if short.any() else 0.0
-    vertices = obs.stack[short].reshape(-1, 2)
-    xs, ys = np.ascontiguousarray(vertices[:, 0]), np.ascontiguousarray(vertices[:, 1])
-    near = near_line_pairs_compiled(xs, ys, vertex_line, obs.trip.astype(np.int64), radius + half_seg, e)
-    if len(long_lines):
-        a = np.repeat(long_lines, e)
-        b = np.tile(np.arange(e), len(long_lines))
-        keep = (obs.trip[a] != obs.trip[b]) & (a != b)
-        near[np.minimum(a[keep], b[keep]), np.maximum(a[keep], b[keep])] = True  # each pair once
-    ii, jj = np.nonzero(near)
-    return ii.astype(np.intp), jj.astype(np.intp)
+    """Pairs ``i < j`` of different trips where a point of one may lie within ``radius`` of the
+    other: their boxes are within ``radius`` and a centimetre (the float32 distances of the
+    link test err by microns), as every point of a line lies in its box."""
+    return _candidate_pairs(obs, radius + _FLOAT32_SLACK_M)
 
 
 def _line_links(
