@@ -20,10 +20,12 @@ from egcvmap_stream.geometry.fusion_kernels import (
     line_lengths_compiled,
     pairwise_sum,
     path_length_compiled,
+    resample_lines_compiled,
 )
 from egcvmap_stream.geometry.kernels import warm_up
 from egcvmap_stream.geometry.link_kernels import link_roots_compiled
 from egcvmap_stream.geometry.overlap_kernels import line_overlaps_compiled, lying_along_compiled
+from egcvmap_stream.geometry.resampling import resample_batch
 from egcvmap_stream.geometry.ring_kernels import fuse_rings_compiled
 from egcvmap_stream.sim import SimConfig, simulate_scene
 
@@ -136,7 +138,7 @@ def test_two_parallel_observations_fuse_halfway_between() -> None:
 def test_the_service_warm_up_compiles_every_signature_fusion_uses() -> None:
     kernels = (fuse_lines_compiled, link_roots_compiled, line_lengths_compiled, end_tangents_compiled,
                line_overlaps_compiled, lying_along_compiled, fragment_joins_compiled, chain_pieces_compiled,
-               fuse_rings_compiled)
+               fuse_rings_compiled, resample_lines_compiled)
     warm_up()
     before = [len(k.signatures) for k in kernels]
     assert all(before)
@@ -210,3 +212,18 @@ def test_lengths_and_end_tangents_by_group_equal_one_concat_axis_per_group(seed:
     tangents = end_tangents_compiled(*_by_trip(groups), 3.0)
     expected = [end_tangents(g, 3.0) for g in groups if g]
     assert np.array_equal(tangents, np.concatenate(expected))
+
+
+@pytest.mark.parametrize("closed", [False, True])
+def test_resampling_all_lines_at_once_equals_resample_batch(closed: bool) -> None:
+    rng = np.random.default_rng(7)
+    lines = [np.cumsum(rng.normal(0.0, 3.0, (int(rng.integers(2, 40)), 2)), axis=0) + rng.uniform(-50, 50, 2)
+             for _ in range(60)]
+    lines[4][2] = lines[4][1]  # a repeated point
+    lines[9] = np.vstack([lines[9][:1], lines[9][:1], lines[9][1:]])
+    pts = np.concatenate(lines)
+    line_start = np.cumsum([0] + [len(ln) for ln in lines], dtype=np.int64)
+    for n in (2, 16, 30):
+        stack, length = resample_lines_compiled(pts, line_start, n, closed)
+        ref_stack, ref_length = resample_batch(lines, n, closed)
+        assert stack.tobytes() == ref_stack.tobytes() and length.tobytes() == ref_length.tobytes()

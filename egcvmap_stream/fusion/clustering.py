@@ -45,10 +45,13 @@ from egcvmap_stream.fusion.polylines import end_tangents
 from egcvmap_stream.geometry import bounding_boxes, boxes_within, dedupe_consecutive
 from egcvmap_stream.geometry.chamfer import paired_chamfer
 from egcvmap_stream.geometry.fragment_kernels import chain_pieces_compiled, fragment_joins_compiled
-from egcvmap_stream.geometry.fusion_kernels import end_tangents_compiled, line_lengths_compiled
+from egcvmap_stream.geometry.fusion_kernels import (
+    end_tangents_compiled,
+    line_lengths_compiled,
+    resample_lines_compiled,
+)
 from egcvmap_stream.geometry.link_kernels import link_roots_compiled
 from egcvmap_stream.geometry.overlap_kernels import line_overlaps
-from egcvmap_stream.geometry.resampling import resample_batch
 from egcvmap_stream.geometry.segments import near_and_along
 
 #: Points per line in the link computation (point-to-segment, so curves are approximated by
@@ -151,7 +154,7 @@ def cluster_elements(
                 if result is not None:
                     fused_lines.append(result[0])
                     members.append(result[1])
-            fused = resample_batch(fused_lines, config.num_points, False)[0]
+            fused = _resampled(fused_lines, config.num_points, False)[0]
             members = [
                 (Member(ms[0].trip_index, f),) if len(ms[0].points) == 0 else ms
                 for f, ms in zip(fused, members, strict=True)
@@ -211,7 +214,7 @@ def _observations(trips: Sequence[LocalTrip], cls: ElementClass, config: Cluster
         polylines = [p for own in per_trip for p in own]
         trip_of = [t for t, own in enumerate(per_trip) for _ in own]
     n = config.num_points if cls.is_closed else _LINK_POINTS
-    stack, length = resample_batch(polylines, n, cls.is_closed)
+    stack, length = _resampled(polylines, n, cls.is_closed)
     return _Observations(cls, polylines, np.asarray(trip_of, dtype=np.intp), stack, length)
 
 
@@ -225,14 +228,23 @@ def _by_trip(per_trip: list[list[FloatArray]]) -> tuple[FloatArray, NDArray[np.i
     return np.ascontiguousarray(pts, dtype=np.float64), line_start, group_start
 
 
+def _resampled(lines: list[FloatArray], n: int, closed: bool) -> tuple[FloatArray, FloatArray]:
+    """``resample_batch(lines, n, closed)`` (bit for bit) in one compiled pass."""
+    if not lines:
+        return np.zeros((0, n, 2)), np.zeros(0)
+    pts = np.ascontiguousarray(np.concatenate(lines), dtype=np.float64)
+    line_start = np.cumsum([0] + [len(ln) for ln in lines], dtype=np.int64)
+    return resample_lines_compiled(pts, line_start, n, closed)
+
+
 def _joined(per_trip: list[list[FloatArray]], config: ClusterConfig) -> tuple[list[FloatArray], list[int]]:
     """Each trip's lines with its collinear fragments joined (:func:`join_fragments`, the gaps
     probed against the other trips' lines), one compiled pass over all trips; and the trip
     of each. Trips whose joins a dot product decides too narrowly are joined in numpy."""
     raw = [p for own in per_trip for p in own]
     raw_trip = np.repeat(np.arange(len(per_trip)), [len(own) for own in per_trip])
-    raw_stack = resample_batch(raw, _LINK_POINTS, False)[0]
     pts, line_start, group_start = _by_trip(per_trip)
+    raw_stack = _resampled(raw, _LINK_POINTS, False)[0]
     tangents = end_tangents_compiled(pts, line_start, group_start, _TANGENT_REACH_M)
     aa, bb, dist, long_gap, probes, directions, pair_start, probe_start, unsure = fragment_joins_compiled(
         pts, line_start, group_start, tangents, config.fragment_gap_m, config.fragment_min_cos,

@@ -189,6 +189,27 @@ def _resample_cluster(pts: F64, line_start: I64, lines: I64, n: int) -> F64:
 
 
 @numba.njit(cache=True, nogil=True)
+def resample_lines_compiled(pts: F64, line_start: I64, n: int, closed: bool) -> tuple[F64, F64]:
+    """``resampling.resample_batch`` of all the lines (rings when ``closed``) to ``n >= 2``
+    points each, bit for bit: ``(E, n, 2)`` and the lengths (perimeters) ``(E,)``; the lines
+    laid on one arc-length axis and sampled by ``np.interp``."""
+    m = len(line_start) - 1
+    xs, ys, cum, axis, first, size = _concat_axis(pts, line_start, np.arange(m), closed)
+    out = np.empty((m, n, 2))
+    length = np.empty(m)
+    step_frac = 1.0 / (n - 1)  # ``np.linspace(0, 1, n)``'s step
+    for k in range(m):
+        start = axis[first[k]]
+        length[k] = cum[first[k] + size[k] - 1] - cum[first[k]]
+        for i in range(n):
+            frac = i / n if closed else (1.0 if i == n - 1 else i * step_frac)
+            target = start + length[k] * frac
+            out[k, i, 0] = interp_compiled(target, axis, xs)
+            out[k, i, 1] = interp_compiled(target, axis, ys)
+    return out, length
+
+
+@numba.njit(cache=True, nogil=True)
 def line_lengths_compiled(pts: F64, line_start: I64, group_start: I64, closed: bool) -> F64:
     """Each line's length (ring's perimeter) as ``resampling.concat_axis`` of its group's
     lines measures it: groups are ``group_start[g]:group_start[g + 1]`` of the lines."""
@@ -451,4 +472,5 @@ def warm_up() -> None:
                         1.0, 1.0, 3, 512, 3.0)
     for closed in (False, True):
         line_lengths_compiled(pts, np.array([0, 2, 4]), np.array([0, 2]), closed)
+        resample_lines_compiled(pts, np.array([0, 2, 4]), 3, closed)
     end_tangents_compiled(pts, np.array([0, 2, 4]), np.array([0, 2]), 3.0)
