@@ -40,14 +40,19 @@ from numpy.typing import NDArray
 
 from egcvmap_stream.coverage import Coverage
 from egcvmap_stream.domain import ELEMENT_CLASSES, ElementClass, FloatArray, LocalTrip, TileExtent
-from egcvmap_stream.fusion.cluster_fusion import Member, fuse_lines, fuse_ring
+from egcvmap_stream.fusion.cluster_fusion import Member, fuse_lines, fuse_rings
 from egcvmap_stream.fusion.polylines import end_tangents
 from egcvmap_stream.geometry import bounding_boxes, boxes_within, dedupe_consecutive
 from egcvmap_stream.geometry.chamfer import paired_chamfer
-from egcvmap_stream.geometry.fusion_kernels import end_tangents_compiled, line_lengths_compiled
-from egcvmap_stream.geometry.link_kernels import link_roots_compiled, near_line_pairs_compiled
-from egcvmap_stream.geometry.resampling import resample_batch
-from egcvmap_stream.geometry.segments import near_and_along, point_segment_distances
+from egcvmap_stream.geometry.fragment_kernels import chain_pieces_compiled, fragment_joins_compiled
+from egcvmap_stream.geometry.fusion_kernels import (
+    end_tangents_compiled,
+    line_lengths_compiled,
+    resample_lines_compiled,
+)
+from egcvmap_stream.geometry.link_kernels import link_roots_compiled
+from egcvmap_stream.geometry.overlap_kernels import line_overlaps
+from egcvmap_stream.geometry.segments import near_and_along
 
 #: Points per line in the link computation (point-to-segment, so curves are approximated by
 #: chords of a few metres).
@@ -59,10 +64,8 @@ _CHUNK = 256
 _TANGENT_REACH_M = 3.0
 #: How far inside each fragment the evidence for joining it across a gap is probed, metres.
 _FRAGMENT_PROBE_M = 3.0
-#: Half a segment of a line resampled for linking beyond which the line is linked by brute
-#: force (every other line a candidate) rather than through the k-d tree: 10 m is a line
-#: of 300 m.
-_LONG_HALF_SEGMENT_M = 10.0
+#: More than float32 rounding of a tile's coordinates, metres.
+_FLOAT32_SLACK_M = 0.01
 
 
 @dataclass(frozen=True, slots=True)
@@ -128,7 +131,7 @@ def cluster_elements(
             continue
         if cls.is_closed:
             groups = _link_clusters(obs, _ring_links(obs, config.crosswalk_link_m))
-            rings = [fuse_ring(obs, g, config) for g in groups]
+            rings = fuse_rings(obs, groups, config)
             clusters.extend(
                 _with_observers(cls, [f for f, _ in rings], [m for _, m in rings], coverage, config)
             )
@@ -151,7 +154,7 @@ def cluster_elements(
                 if result is not None:
                     fused_lines.append(result[0])
                     members.append(result[1])
-            fused = resample_batch(fused_lines, config.num_points, False)[0]
+            fused = _resampled(fused_lines, config.num_points, False)[0]
             members = [
                 (Member(ms[0].trip_index, f),) if len(ms[0].points) == 0 else ms
                 for f, ms in zip(fused, members, strict=True)
@@ -206,30 +209,12 @@ def _observations(trips: Sequence[LocalTrip], cls: ElementClass, config: Cluster
     per_trip = [[p for p, n in zip(own, lengths[a:], strict=False) if n > 0.2]
                 for own, a in zip(seen_by_trip, starts, strict=False)]
     if cls is ElementClass.LANE_DIVIDER:
-        raw = [p for own in per_trip for p in own]
-        raw_trip = np.repeat(np.arange(len(per_trip)), [len(own) for own in per_trip])
-        raw_stack = resample_batch(raw, _LINK_POINTS, False)[0]
-        tangents = end_tangents_compiled(*_by_trip(per_trip), _TANGENT_REACH_M)
-        starts = np.cumsum([0] + [len(own) for own in per_trip])
-        joins = {t: j for t, own in enumerate(per_trip)
-                 if (j := fragment_joins(own, tangents[starts[t] : starts[t + 1]], config)) is not None}
-        probing = [t for t, j in joins.items() if len(j.probes)]
-        seen: dict[int, NDArray[np.bool_]] = {}
-        if probing:
-            # every trip's long gaps at once, each against the lines of the other trips
-            sizes = [len(joins[t].probes) for t in probing]
-            observed = _runs_along(
-                np.concatenate([joins[t].probes for t in probing]),
-                np.concatenate([joins[t].directions for t in probing]),
-                raw_stack, config.fragment_lateral_m, config.fragment_min_cos,
-                (raw_trip, np.repeat(probing, sizes)))
-            seen = dict(zip(probing, np.split(observed, np.cumsum(sizes)[:-1]), strict=True))
-        for t, j in joins.items():
-            per_trip[t] = join_chains(per_trip[t], j, seen.get(t))
-    polylines = [p for own in per_trip for p in own]
-    trip_of = [t for t, own in enumerate(per_trip) for _ in own]
+        polylines, trip_of = _joined(per_trip, config)
+    else:
+        polylines = [p for own in per_trip for p in own]
+        trip_of = [t for t, own in enumerate(per_trip) for _ in own]
     n = config.num_points if cls.is_closed else _LINK_POINTS
-    stack, length = resample_batch(polylines, n, cls.is_closed)
+    stack, length = _resampled(polylines, n, cls.is_closed)
     return _Observations(cls, polylines, np.asarray(trip_of, dtype=np.intp), stack, length)
 
 
@@ -241,6 +226,68 @@ def _by_trip(per_trip: list[list[FloatArray]]) -> tuple[FloatArray, NDArray[np.i
     line_start = np.cumsum([0] + [len(ln) for ln in lines], dtype=np.int64)
     group_start = np.cumsum([0] + [len(own) for own in per_trip], dtype=np.int64)
     return np.ascontiguousarray(pts, dtype=np.float64), line_start, group_start
+
+
+def _resampled(lines: list[FloatArray], n: int, closed: bool) -> tuple[FloatArray, FloatArray]:
+    """``resample_batch(lines, n, closed)`` (bit for bit) in one compiled pass."""
+    if not lines:
+        return np.zeros((0, n, 2)), np.zeros(0)
+    pts = np.ascontiguousarray(np.concatenate(lines), dtype=np.float64)
+    line_start = np.cumsum([0] + [len(ln) for ln in lines], dtype=np.int64)
+    return resample_lines_compiled(pts, line_start, n, closed)
+
+
+def _joined(per_trip: list[list[FloatArray]], config: ClusterConfig) -> tuple[list[FloatArray], list[int]]:
+    """Each trip's lines with its collinear fragments joined (:func:`join_fragments`, the gaps
+    probed against the other trips' lines), one compiled pass over all trips; and the trip
+    of each. Trips whose joins a dot product decides too narrowly are joined in numpy."""
+    raw = [p for own in per_trip for p in own]
+    raw_trip = np.repeat(np.arange(len(per_trip)), [len(own) for own in per_trip])
+    pts, line_start, group_start = _by_trip(per_trip)
+    raw_stack = _resampled(raw, _LINK_POINTS, False)[0]
+    tangents = end_tangents_compiled(pts, line_start, group_start, _TANGENT_REACH_M)
+    aa, bb, dist, long_gap, probes, directions, pair_start, probe_start, unsure = fragment_joins_compiled(
+        pts, line_start, group_start, tangents, config.fragment_gap_m, config.fragment_min_cos,
+        config.fragment_lateral_m, config.fragment_free_gap_m, _FRAGMENT_PROBE_M)
+    if unsure:
+        return _joined_in_numpy(per_trip, raw_stack, raw_trip, tangents, group_start, config)
+    taken = np.ones(len(aa), dtype=bool)
+    if len(probes):
+        # every trip's long gaps at once, each against the lines of the other trips
+        probe_trip = np.repeat(np.arange(len(per_trip)), np.diff(probe_start))
+        taken[long_gap] = _runs_along(probes, directions, raw_stack, config.fragment_lateral_m,
+                                      config.fragment_min_cos, (raw_trip, probe_trip))
+    piece_line, piece_reversed, chain_start = chain_pieces_compiled(group_start, aa, bb, dist, taken,
+                                                                    pair_start)
+    firsts = piece_line[chain_start[:-1]]
+    polylines = [raw[line] for line in firsts.tolist()]
+    for c in np.flatnonzero(np.diff(chain_start) > 1).tolist():
+        pieces = range(int(chain_start[c]), int(chain_start[c + 1]))
+        polylines[c] = dedupe_consecutive(np.vstack(
+            [raw[piece_line[k]][::-1] if piece_reversed[k] else raw[piece_line[k]] for k in pieces]))
+    return polylines, raw_trip[firsts].tolist()
+
+
+def _joined_in_numpy(
+    per_trip: list[list[FloatArray]], raw_stack: FloatArray, raw_trip: NDArray[np.intp], tangents: FloatArray,
+    group_start: NDArray[np.int64], config: ClusterConfig,
+) -> tuple[list[FloatArray], list[int]]:
+    """:func:`_joined` trip by trip in numpy (:func:`fragment_joins`, :func:`join_chains`)."""
+    joins = {t: j for t, own in enumerate(per_trip)
+             if (j := fragment_joins(own, tangents[group_start[t] : group_start[t + 1]], config)) is not None}
+    probing = [t for t, j in joins.items() if len(j.probes)]
+    seen: dict[int, NDArray[np.bool_]] = {}
+    if probing:
+        sizes = [len(joins[t].probes) for t in probing]
+        observed = _runs_along(
+            np.concatenate([joins[t].probes for t in probing]),
+            np.concatenate([joins[t].directions for t in probing]),
+            raw_stack, config.fragment_lateral_m, config.fragment_min_cos,
+            (raw_trip, np.repeat(probing, sizes)))
+        seen = dict(zip(probing, np.split(observed, np.cumsum(sizes)[:-1]), strict=True))
+    joined = [join_chains(own, joins[t], seen.get(t)) if t in joins else own
+              for t, own in enumerate(per_trip)]
+    return [p for own in joined for p in own], [t for t, own in enumerate(joined) for _ in own]
 
 
 def _runs_along(
@@ -411,59 +458,19 @@ def _candidate_pairs(obs: _Observations, gap: float) -> tuple[NDArray[np.intp], 
 
 
 def _near_pairs(obs: _Observations, radius: float) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
-    """Pairs ``i < j`` of different trips where a point of one may lie within ``radius`` of the other.
-
-    A point within ``radius`` of a segment is within ``radius`` plus half the segment's
-    length of one of its end vertices, so the vertex pairs that close (a compiled sweep
-    over all resampled vertices) give every candidate (and few others).
-    """
-    e, n = obs.stack.shape[:2]
-    # A line with segments over ``_LONG_HALF_SEGMENT_M`` (no honest line in a tile) would widen
-    # the search for every vertex to all others: it is paired with every line instead.
-    half_segs = 0.5 * obs.length / (n - 1)
-    long_lines = np.flatnonzero(half_segs > _LONG_HALF_SEGMENT_M)
-    short = np.ones(e, dtype=bool)
-    short[long_lines] = False
-    vertex_line = np.repeat(np.arange(e, dtype=np.int64), n)[np.repeat(short, n)]
-    half_seg = float(half_segs[short].max()) if short.any() else 0.0
-    vertices = obs.stack[short].reshape(-1, 2)
-    xs, ys = np.ascontiguousarray(vertices[:, 0]), np.ascontiguousarray(vertices[:, 1])
-    near = near_line_pairs_compiled(xs, ys, vertex_line, obs.trip.astype(np.int64), radius + half_seg, e)
-    if len(long_lines):
-        a = np.repeat(long_lines, e)
-        b = np.tile(np.arange(e), len(long_lines))
-        keep = (obs.trip[a] != obs.trip[b]) & (a != b)
-        near[np.minimum(a[keep], b[keep]), np.maximum(a[keep], b[keep])] = True  # each pair once
-    ii, jj = np.nonzero(near)
-    return ii.astype(np.intp), jj.astype(np.intp)
+    """Pairs ``i < j`` of different trips where a point of one may lie within ``radius`` of the
+    other: their boxes are within ``radius`` and a centimetre (the float32 distances of the
+    link test err by microns), as every point of a line lies in its box."""
+    return _candidate_pairs(obs, radius + _FLOAT32_SLACK_M)
 
 
 def _line_links(
     obs: _Observations, radius: float, config: ClusterConfig
 ) -> tuple[FloatArray, NDArray[np.intp], NDArray[np.intp]]:
     ii, jj = _near_pairs(obs, radius)
-    keep_d: list[FloatArray] = []
-    keep_i: list[NDArray[np.intp]] = []
-    keep_j: list[NDArray[np.intp]] = []
-    for start in range(0, len(ii), _CHUNK):
-        i = ii[start : start + _CHUNK]
-        j = jj[start : start + _CHUNK]
-        a, b = obs.stack[i], obs.stack[j]
-        d_ab = point_segment_distances(a, b)
-        d_ba = point_segment_distances(b, a)
-        near_ab = d_ab <= radius
-        near_ba = d_ba <= radius
-        overlap = (near_ab.mean(axis=1) * obs.length[i] + near_ba.mean(axis=1) * obs.length[j]) / 2.0
-        shorter = np.minimum(obs.length[i], obs.length[j])
-        need = np.minimum(config.min_overlap_m, config.min_overlap_fraction * shorter)
-        ok = (overlap >= need) & near_ab.any(axis=1) & near_ba.any(axis=1)
-        mean_ab = np.where(near_ab, d_ab, 0.0).sum(axis=1) / np.maximum(near_ab.sum(axis=1), 1)
-        mean_ba = np.where(near_ba, d_ba, 0.0).sum(axis=1) / np.maximum(near_ba.sum(axis=1), 1)
-        dist = (mean_ab + mean_ba) / 2.0 + 0.01 * (1.0 - overlap / np.maximum(shorter, 1e-9))
-        keep_d.append(dist[ok])
-        keep_i.append(i[ok])
-        keep_j.append(j[ok])
-    return _concat_links(keep_d, keep_i, keep_j)
+    dist, ok = line_overlaps(obs.stack, obs.length, ii, jj, radius, config.min_overlap_m,
+                             config.min_overlap_fraction)
+    return dist[ok], ii[ok], jj[ok]
 
 
 def _ring_links(
