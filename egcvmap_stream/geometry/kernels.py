@@ -113,26 +113,32 @@ def min_distances_reference(px: F64, py: F64, sx: F64, sy: F64, vx: F64, vy: F64
     return np.sqrt((ox * ox + oy * oy).min(axis=2))
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def nearest_sq_f32(x: np.float32, y: np.float32, sx: F32, sy: F32, vx: F32, vy: F32, inv: F32,
+                   k: int) -> np.float32:
+    """Float32 squared distance of ``(x, y)`` to row ``k``'s segments (the nearest)."""
+    best = np.float32(np.inf)
+    for s in range(sx.shape[1]):
+        rx = x - sx[k, s]
+        ry = y - sy[k, s]
+        t = _clip_unit_f32((rx * vx[k, s] + ry * vy[k, s]) * inv[k, s])
+        dx = rx - t * vx[k, s]
+        dy = ry - t * vy[k, s]
+        d2 = dx * dx + dy * dy
+        if d2 < best:
+            best = d2
+    return best
+
+
 @numba.njit(cache=True, nogil=True)
 def min_distances_f32_compiled(px: F32, py: F32, sx: F32, sy: F32, vx: F32, vy: F32, inv: F32) -> F32:
     """``(K, L)`` in float32: point ``l`` of row ``k`` to the segments ``(K, S)`` of row ``k``
     (``inv``: ``1 / max(|v|^2, 1e-12)``)."""
-    n_rows, n_points, n_segments = px.shape[0], px.shape[1], sx.shape[1]
+    n_rows, n_points = px.shape[0], px.shape[1]
     out = np.empty((n_rows, n_points), dtype=np.float32)
     for k in range(n_rows):
         for p in range(n_points):
-            x, y = px[k, p], py[k, p]
-            best = np.float32(np.inf)
-            for s in range(n_segments):
-                rx = x - sx[k, s]
-                ry = y - sy[k, s]
-                t = _clip_unit_f32((rx * vx[k, s] + ry * vy[k, s]) * inv[k, s])
-                dx = rx - t * vx[k, s]
-                dy = ry - t * vy[k, s]
-                d2 = dx * dx + dy * dy
-                if d2 < best:
-                    best = d2
-            out[k, p] = np.sqrt(best)
+            out[k, p] = np.sqrt(nearest_sq_f32(px[k, p], py[k, p], sx, sy, vx, vy, inv, k))
     return out
 
 

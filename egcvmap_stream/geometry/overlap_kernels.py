@@ -21,7 +21,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from egcvmap_stream.geometry.fusion_kernels import pairwise_sum
-from egcvmap_stream.geometry.kernels import _clip_unit_f32
+from egcvmap_stream.geometry.kernels import _clip_unit_f32, nearest_sq_f32
 from egcvmap_stream.geometry.segments import point_segment_distances
 
 F64 = NDArray[np.float64]
@@ -57,17 +57,7 @@ def line_overlaps(stack: F64, length: F64, ii: I64, jj: I64, radius: float, min_
 @numba.njit(cache=True, nogil=True, inline="always")
 def _to_line(x: np.float32, y: np.float32, sx: F32, sy: F32, vx: F32, vy: F32, inv: F32, b: int) -> float:
     """Float32 distance of ``(x, y)`` to line ``b``'s segments, widened to float64."""
-    best = np.float32(np.inf)
-    for s in range(sx.shape[1]):
-        rx = x - sx[b, s]
-        ry = y - sy[b, s]
-        t = _clip_unit_f32((rx * vx[b, s] + ry * vy[b, s]) * inv[b, s])
-        dx = rx - t * vx[b, s]
-        dy = ry - t * vy[b, s]
-        d2 = dx * dx + dy * dy
-        if d2 < best:
-            best = d2
-    return float(np.sqrt(best))
+    return float(np.sqrt(nearest_sq_f32(x, y, sx, sy, vx, vy, inv, b)))
 
 
 @numba.njit(cache=True, nogil=True)

@@ -34,9 +34,9 @@ def _median_sorted(values: F64) -> float:
     return (ordered[n // 2 - 1] + ordered[n // 2]) / 2.0
 
 
-@numba.njit(cache=True, nogil=True)
-def _chamfer(a: F64, b: F64, row: F64) -> float:
-    """``chamfer.paired_chamfer`` of one pair of rings ``(P, 2)`` (``row``: ``(P,)`` scratch)."""
+@numba.njit(cache=True, nogil=True, inline="always")
+def _mean_nearest(a: F64, b: F64, row: F64) -> float:
+    """The mean over ``a``'s points of the distance to the nearest point of ``b``."""
     p = a.shape[0]
     for i in range(p):
         best = np.inf
@@ -46,16 +46,15 @@ def _chamfer(a: F64, b: F64, row: F64) -> float:
             if d < best:
                 best = d
         row[i] = best
-    to_b = pairwise_sum(row) / p
-    for j in range(p):
-        best = np.inf
-        for i in range(p):
-            dx, dy = a[i, 0] - b[j, 0], a[i, 1] - b[j, 1]
-            d = np.sqrt(dx * dx + dy * dy)
-            if d < best:
-                best = d
-        row[j] = best
-    return (to_b + pairwise_sum(row) / p) / 2.0
+    return pairwise_sum(row) / p
+
+
+@numba.njit(cache=True, nogil=True)
+def _chamfer(a: F64, b: F64, row: F64) -> float:
+    """``chamfer.paired_chamfer`` of one pair of rings ``(P, 2)`` (``row``: ``(P,)`` scratch).
+    (Each direction's differences are negated, which squares to the same bits.)"""
+    to_b = _mean_nearest(a, b, row)
+    return (to_b + _mean_nearest(b, a, row)) / 2.0
 
 
 @numba.njit(cache=True, nogil=True)
