@@ -27,8 +27,9 @@ reading of the most recent covering trips in ``publication``. Elements are resam
 
 from __future__ import annotations
 
+import hashlib
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import shapely
@@ -89,11 +90,14 @@ class TripEvidence:
     """One window trip as evidence: its resampled pieces by class, where it looked.
 
     ``coverage``: the trip's coverage polygon, its estimated coverage raster, or None for
-    evidence built by hand that looked everywhere.
+    evidence built by hand that looked everywhere. ``aligned``: the trip's latest
+    ``trip_offset`` and the reference it was measured against (``remembered_trip_offsets``),
+    32 bytes, empty before the first.
     """
 
     observations: Observations
     coverage: shapely.Polygon | Coverage | None
+    aligned: bytes = field(default=b"", compare=False, repr=False)
 
     @classmethod
     def of(cls, observations: Observations, coverage_m: NDArray[np.float64] | None) -> TripEvidence:
@@ -221,6 +225,50 @@ def trip_offsets(
 
 
 _EYE = np.eye(2)
+
+
+def remembered_trip_offsets(
+    trips: Sequence[TripEvidence],
+    reference: Sequence[MapElement],
+    config: EvidenceConfig,
+    n: int,
+    cache: ResampleCache | None = None,
+) -> list[NDArray[np.float64]]:
+    """``trip_offsets`` of the trips' observations, each remembered with its trip while the
+    reference is the same.
+
+    A trip's offset depends only on its own observations and the reference (each trip's
+    rounds and solve are its own), so a trip measured against the same reference before (the
+    published map unchanged, in a sliding window every trip but the newest) is not measured
+    again. The reference is known by a digest of its resampled points, classes and the
+    alignment's parameters; each trip keeps its latest offset and that digest (32 bytes).
+    """
+    offsets = np.zeros((len(trips), 2))
+    if not reference:
+        return list(offsets)
+    key = _reference_key(reference, config, n, cache)
+    missing = [k for k, trip in enumerate(trips) if trip.aligned[:_KEY_BYTES] != key]
+    if missing:
+        measured = trip_offsets([trips[k].observations for k in missing], reference, config, n, cache)
+        for k, offset in zip(missing, measured, strict=True):
+            object.__setattr__(trips[k], "aligned", key + offset.tobytes())  # the trip's own memo
+    offsets[:] = np.frombuffer(b"".join([trip.aligned[_KEY_BYTES:] for trip in trips]),
+                               dtype=np.float64).reshape(-1, 2)
+    return list(offsets)
+
+
+_KEY_BYTES = 16
+
+
+def _reference_key(
+    reference: Sequence[MapElement], config: EvidenceConfig, n: int, cache: ResampleCache | None,
+) -> bytes:
+    """A digest of everything ``trip_offsets`` reads of the reference and the configuration."""
+    digest = hashlib.blake2b(resampled_stack(reference, n, cache).tobytes(), digest_size=_KEY_BYTES)
+    digest.update("|".join([e.cls for e in reference]).encode())  # the wire names
+    digest.update(np.array([n, config.align_min_points], dtype=np.int64).tobytes())
+    digest.update(np.array([config.align_radius_m], dtype=np.float64).tobytes())
+    return digest.digest()
 
 
 def evidence_matrix(

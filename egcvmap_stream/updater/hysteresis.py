@@ -86,7 +86,7 @@ from egcvmap_stream.updater.evidence import (
     Observations,
     TripEvidence,
     evidence_and_weights,
-    trip_offsets,
+    remembered_trip_offsets,
 )
 from egcvmap_stream.updater.existence import REJECTED, Existence, ExistenceConfig, advance_rows
 from egcvmap_stream.updater.hashing import SCORE_SCALE, quantise_points_m, quantise_score
@@ -418,7 +418,7 @@ def _measure(
     matched_cur = frozenset([j for _, j, _ in pairs])
     observations = [t.observations for t in trips]
     se = standard_errors(candidates, observations, rules.tolerance, n, cache)
-    offsets = trip_offsets(observations, previous, rules.evidence, n, cache)
+    offsets = remembered_trip_offsets(trips, previous, rules.evidence, n, cache)
     radii = (rules.evidence.observe_distance_m, rules.publication.move_distance_m)
     (observed, close), weights = evidence_and_weights(everything, trips, offsets, rules.evidence, n, radii,
                                                       cache)
