@@ -356,6 +356,7 @@ def warm_up() -> None:
     min_distances_f32_compiled(small, small, small, small, small, small, np.ones((1, 1), dtype=np.float32))
     # imported here: the row and fusion kernels build on this module's loops
     from egcvmap_stream.geometry import (
+        alignment_kernels,
         fragment_kernels,
         fusion_kernels,
         link_kernels,
@@ -372,3 +373,4 @@ def warm_up() -> None:
     overlap_kernels.warm_up()
     fragment_kernels.warm_up()
     ring_kernels.warm_up()
+    alignment_kernels.warm_up()

@@ -37,9 +37,8 @@ from numpy.typing import NDArray
 
 from egcvmap_stream.coverage import Coverage
 from egcvmap_stream.domain import ElementClass, LocalTrip, MapElement, TileExtent
+from egcvmap_stream.geometry.alignment_kernels import pieces_nearest_compiled
 from egcvmap_stream.geometry.boxes import box_pairs, radius_gap
-from egcvmap_stream.geometry.kernels import nearest_in_units_compiled
-from egcvmap_stream.geometry.row_kernels import box_pairs_compiled
 from egcvmap_stream.geometry.segments import SegmentIndex
 from egcvmap_stream.updater.config import require
 from egcvmap_stream.updater.identity import RINGS, ResampleCache, resampled_stack
@@ -159,55 +158,45 @@ def trip_offsets(
     """``trip_offset`` of each trip, all trips' points measured together in each round."""
     if not reference:
         return [np.zeros(2) for _ in observations]
-    every = resampled_stack(reference, n, cache)
-    lines = {cls: SegmentIndex.of(every[[k for k, e in enumerate(reference) if e.cls is cls]], cls.is_closed)
-             for cls in {e.cls for e in reference}}
-    # Each trip's pull vectors are read class by class in the order of its observations: each
-    # (trip, class) is a slot, numbered in that order, and every point carries its slot.
-    slots = [(i, cls) for i, obs in enumerate(observations) for cls in obs]
-    slot_of = {key: k for k, key in enumerate(slots)}
-    slot_trip = np.array([i for i, _ in slots] or [0], dtype=np.intp)
-    measured = []
-    for cls, seg in lines.items():
-        members = [i for i, obs in enumerate(observations) if cls in obs]
-        if not members:
-            continue
-        stacks = [observations[i][cls] for i in members]  # (M, n, 2) each: M * n points
-        sizes = [stack.shape[0] * stack.shape[1] for stack in stacks]
-        measured.append((seg, np.concatenate(stacks).reshape(-1, 2),
-                         np.repeat(np.array(members, dtype=np.intp), sizes),
-                         np.repeat(np.array([slot_of[i, cls] for i in members], dtype=np.intp), sizes)))
+    index = _AlignmentIndex.of(reference, n, cache)
+    # Each trip's pull vectors are read class by class in the order of its observations, points
+    # in order: the pieces are gathered in that order, each stack of them with its trip, the
+    # class's place in the index, its pieces and their points.
+    stacks, meta = [], []
+    for i, obs in enumerate(observations):
+        for cls, stack in obs.items():
+            for c, known in enumerate(index.classes):
+                if known is cls and stack.shape[0]:
+                    stacks.append(stack)
+                    meta.append((i, c, stack.shape[0], stack.shape[1]))
+    table = np.array(meta, dtype=np.intp).reshape(-1, 4)
+    points = np.concatenate(stacks, axis=None).reshape(-1, 2) if stacks else np.zeros((0, 2))
+    piece_trip, piece_class = np.repeat(table[:, 0], table[:, 2]), np.repeat(table[:, 1], table[:, 2])
+    piece_points = np.repeat(table[:, 3], table[:, 2])
+    owner = np.repeat(piece_trip, piece_points)
     offsets = np.zeros((len(observations), 2))
     active = np.ones(len(observations), dtype=bool)
     for radius in (config.align_radius_m, config.align_radius_m / 2, config.align_radius_m / 4):
-        pulls_x, pulls_y, pull_slots = [np.zeros(0)], [np.zeros(0)], [np.zeros(0, dtype=np.intp)]
-        for seg, points, owner, slot in measured:
-            taken = active[owner]
-            pts = points[taken] + offsets[owner[taken]]
-            # A point's nearest segment closer than the radius lies on a line (and in a unit)
-            # whose box is that close: the index measures only those; points without pull nothing.
-            # The pairs are pruned first by a looser box test than the index's own, so none it
-            # would measure is left out.
-            # (box_pairs of every point and line, called without its wrapper: both are contiguous)
-            point, line = box_pairs_compiled(pts[:, [0, 1, 0, 1]], np.zeros(len(pts), dtype=np.intp),
-                                             np.full(len(pts), len(seg.boxes), dtype=np.intp), seg.boxes,
-                                             2.0 * radius_gap(radius))
-            # (seg.nearest, its kernel called without the wrapper's copies of contiguous arrays)
-            ox, oy, found = nearest_in_units_compiled(
-                np.ascontiguousarray(pts[:, 0]), np.ascontiguousarray(pts[:, 1]), point, line, seg.boxes,
-                seg.units, seg.unit_boxes, radius_gap(radius), seg.sx, seg.sy, seg.vx, seg.vy, seg.den)
-            keep = found & (np.hypot(ox, oy) < radius)
-            pulls_x.append(ox[keep])
-            pulls_y.append(oy[keep])
-            pull_slots.append(slot[taken][keep])
-        order_slots = np.concatenate(pull_slots)
-        order = np.argsort(order_slots, kind="stable")  # by trip, then class, points in order
-        v_all = np.empty((len(order), 2))
-        v_all[:, 0] = np.concatenate(pulls_x)[order]
-        v_all[:, 1] = np.concatenate(pulls_y)[order]
+        taken_pieces = active[piece_trip]
+        taken = active[owner]
+        pts = points[taken] + offsets[owner[taken]]
+        starts = np.zeros(np.count_nonzero(taken_pieces) + 1, dtype=np.intp)
+        np.cumsum(piece_points[taken_pieces], out=starts[1:])
+        taken_class = piece_class[taken_pieces]
+        # A point's nearest segment closer than the radius lies on a line of its class (and in a
+        # unit) whose box is that close: only those are measured; points without pull nothing.
+        ox, oy, found = pieces_nearest_compiled(
+            np.ascontiguousarray(pts[:, 0]), np.ascontiguousarray(pts[:, 1]), starts,
+            index.first_line[taken_class], index.first_line[taken_class + 1], index.boxes,
+            index.first_unit, index.units, index.unit_boxes, radius_gap(radius), index.sx, index.sy,
+            index.vx, index.vy, index.den)
+        keep = found & (np.hypot(ox, oy) < radius)
+        v_all = np.empty((np.count_nonzero(keep), 2))  # by trip, then class, points in order
+        v_all[:, 0] = ox[keep]
+        v_all[:, 1] = oy[keep]
         norm = np.hypot(v_all[:, 0], v_all[:, 1])
         unit_all = v_all / np.where(norm > 0, norm, 1.0)[:, None]
-        counts = np.bincount(slot_trip[order_slots[order]], minlength=len(observations))
+        counts = np.bincount(owner[taken][keep], minlength=len(observations))
         bounds = np.concatenate([[0], np.cumsum(counts)]).tolist()
         enough = active & (counts >= config.align_min_points)
         offsets[active & ~enough] = 0.0  # too few pulls: no offset, and no more rounds
@@ -225,6 +214,47 @@ def trip_offsets(
 
 
 _EYE = np.eye(2)
+
+
+@dataclass(frozen=True, slots=True)
+class _AlignmentIndex:
+    """The reference's lines of every class as one ``SegmentIndex``-like table of units: class
+    ``c``'s lines are ``first_line[c] .. first_line[c + 1] - 1``, line ``b``'s units
+    ``first_unit[b] ..`` (``units[b]`` of them), each class's index as ``SegmentIndex.of`` makes it."""
+
+    classes: list[ElementClass]
+    first_line: NDArray[np.intp]
+    boxes: NDArray[np.float64]
+    first_unit: NDArray[np.intp]
+    units: NDArray[np.intp]
+    unit_boxes: NDArray[np.float64]
+    sx: NDArray[np.float64]
+    sy: NDArray[np.float64]
+    vx: NDArray[np.float64]
+    vy: NDArray[np.float64]
+    den: NDArray[np.float64]
+
+    @classmethod
+    def of(cls, reference: Sequence[MapElement], n: int, cache: ResampleCache | None) -> _AlignmentIndex:
+        every = resampled_stack(reference, n, cache)
+        present = [e.cls for e in reference]
+        classes = [c for c in _CLASSES if c in present]
+        indexes = [SegmentIndex.of(every[[k for k, e in enumerate(reference) if e.cls is c]], c in RINGS)
+                   for c in classes]
+        lines = np.array([len(seg.boxes) for seg in indexes], dtype=np.intp)
+        per_line = np.repeat(np.array([seg.units for seg in indexes], dtype=np.intp), lines)
+        first_unit = np.cumsum(per_line) - per_line
+        first_line = np.concatenate([[0], np.cumsum(lines)]).astype(np.intp)
+
+        def joined(name: str) -> NDArray[np.float64]:
+            return np.concatenate([getattr(seg, name) for seg in indexes])
+
+        return cls(classes, first_line, joined("boxes"), first_unit.astype(np.intp), per_line,
+                   joined("unit_boxes"), joined("sx"), joined("sy"), joined("vx"), joined("vy"),
+                   joined("den"))
+
+
+_CLASSES = tuple(ElementClass)
 
 
 def remembered_trip_offsets(

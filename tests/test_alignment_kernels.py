@@ -1,0 +1,90 @@
+"""Trip alignment's one-pass nearest segments: the compiled kernel, its numpy reference and the
+per-class segment index agree bit for bit."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from egcvmap_stream.geometry.alignment_kernels import pieces_nearest_compiled, pieces_nearest_reference
+from egcvmap_stream.geometry.boxes import radius_gap
+from egcvmap_stream.geometry.segments import SegmentIndex
+
+
+def _lines(rng: np.random.Generator, count: int, q: int, closed: bool) -> np.ndarray:
+    centre = rng.uniform(-20.0, 20.0, (count, 1, 2))
+    if closed:
+        angle = np.linspace(0.0, 2 * np.pi, q, endpoint=False)[None, :, None]
+        radius = rng.uniform(0.5, 3.0, (count, 1, 1))
+        return centre + radius * np.concatenate([np.cos(angle), np.sin(angle)], axis=2)
+    steps = rng.normal(0.0, 1.5, (count, q, 2))
+    lines = centre + np.cumsum(steps, axis=1)
+    stalled = rng.random(count) < 0.1
+    lines[stalled, 1] = lines[stalled, 0]  # a zero-length segment now and then
+    return lines
+
+
+def _case(seed: int) -> tuple[list[SegmentIndex], list[tuple[np.ndarray, int]], float]:
+    """Indexes of a few classes (open lines, rings), pieces of points near them, a radius."""
+    rng = np.random.default_rng(seed)
+    q = int(rng.integers(2, 22))
+    indexes = [SegmentIndex.of(_lines(rng, int(rng.integers(1, 12)), q, bool(c == 2)), bool(c == 2))
+               for c in range(int(rng.integers(1, 4)))]
+    pieces = []
+    for _ in range(int(rng.integers(0, 30))):
+        c = int(rng.integers(len(indexes)))
+        m = int(rng.integers(1, 25))
+        start = rng.uniform(-25.0, 25.0, 2)
+        pts = start + np.cumsum(rng.normal(0.0, 0.8, (m, 2)), axis=0)
+        if rng.random() < 0.2:  # points on a line's vertices: equally near segments
+            b = int(rng.integers(len(indexes[c].boxes)))
+            pts[: min(m, indexes[c].sx.shape[1])] = np.c_[indexes[c].sx[b * indexes[c].units],
+                                                          indexes[c].sy[b * indexes[c].units]][:m]
+        pieces.append((pts, c))
+    return indexes, pieces, float(rng.choice([0.375, 0.75, 1.5, 6.0]))
+
+
+def _joined(indexes: list[SegmentIndex]) -> dict[str, np.ndarray]:
+    lines = np.array([len(s.boxes) for s in indexes], dtype=np.intp)
+    per_line = np.repeat(np.array([s.units for s in indexes], dtype=np.intp), lines)
+    return {"first_line": np.concatenate([[0], np.cumsum(lines)]).astype(np.intp),
+            "first_unit": (np.cumsum(per_line) - per_line).astype(np.intp), "units": per_line,
+            **{k: np.concatenate([getattr(s, k) for s in indexes])
+               for k in ("boxes", "unit_boxes", "sx", "sy", "vx", "vy", "den")}}
+
+
+def _run(kernel, indexes, pieces, radius):  # type: ignore[no-untyped-def]
+    j = _joined(indexes)
+    pts = np.concatenate([p for p, _ in pieces]) if pieces else np.zeros((0, 2))
+    starts = np.concatenate([[0], np.cumsum([len(p) for p, _ in pieces])]).astype(np.intp)
+    cls = np.array([c for _, c in pieces], dtype=np.intp)
+    return kernel(np.ascontiguousarray(pts[:, 0]), np.ascontiguousarray(pts[:, 1]), starts,
+                  j["first_line"][cls], j["first_line"][cls + 1], j["boxes"], j["first_unit"], j["units"],
+                  j["unit_boxes"], radius_gap(radius), j["sx"], j["sy"], j["vx"], j["vy"], j["den"])
+
+
+@pytest.mark.parametrize("seed", range(80))
+def test_the_kernel_is_its_reference_and_each_class_s_index_bit_for_bit(seed: int) -> None:
+    indexes, pieces, radius = _case(seed)
+    got = _run(pieces_nearest_compiled, indexes, pieces, radius)
+    want = _run(pieces_nearest_reference, indexes, pieces, radius)
+    for a, b in zip(got, want, strict=True):  # (numpy's clip may turn a -0.0 of a point on a vertex to 0.0)
+        assert a.dtype == b.dtype and np.array_equal(a, b)
+    # bit for bit what each class's own index gives, given every (point, line) pair
+    at = 0
+    for pts, c in pieces:
+        seg = indexes[c]
+        point = np.repeat(np.arange(len(pts)), len(seg.boxes))
+        line = np.tile(np.arange(len(seg.boxes)), len(pts))
+        ox, oy, found = seg.nearest(pts[:, 0].copy(), pts[:, 1].copy(), point, line, radius)
+        assert ox.tobytes() == got[0][at:at + len(pts)].tobytes()
+        assert oy.tobytes() == got[1][at:at + len(pts)].tobytes()
+        assert found.tobytes() == got[2][at:at + len(pts)].tobytes()
+        at += len(pts)
+
+
+def test_the_cases_find_and_miss_and_no_pieces_measure_nothing() -> None:
+    found = np.concatenate([_run(pieces_nearest_compiled, *_case(s))[2] for s in range(80)])
+    assert found.any() and not found.all()
+    indexes, _, radius = _case(0)
+    assert all(len(a) == 0 for a in _run(pieces_nearest_compiled, indexes, [], radius))
