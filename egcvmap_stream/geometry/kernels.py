@@ -357,6 +357,7 @@ def warm_up() -> None:
     # imported here: the row and fusion kernels build on this module's loops
     from egcvmap_stream.geometry import (
         alignment_kernels,
+        box_kernels,
         fragment_kernels,
         fusion_kernels,
         link_kernels,
@@ -374,3 +375,4 @@ def warm_up() -> None:
     fragment_kernels.warm_up()
     ring_kernels.warm_up()
     alignment_kernels.warm_up()
+    box_kernels.warm_up()

@@ -38,6 +38,7 @@ from numpy.typing import NDArray
 from egcvmap_stream.coverage import Coverage
 from egcvmap_stream.domain import ElementClass, LocalTrip, MapElement, TileExtent
 from egcvmap_stream.geometry.alignment_kernels import pieces_nearest_compiled
+from egcvmap_stream.geometry.box_kernels import stack_boxes_compiled
 from egcvmap_stream.geometry.boxes import box_pairs, radius_gap
 from egcvmap_stream.geometry.segments import SegmentIndex
 from egcvmap_stream.updater.config import require
@@ -407,7 +408,7 @@ def _observed(
         starts = np.cumsum(sizes) - sizes  # trip t's pieces, in the order of the trips
         seg = SegmentIndex.of(np.concatenate(pieces), cls.is_closed)
         sub = pts[tt, ee]  # (G, n, 2)
-        boxes = np.concatenate([sub.min(axis=1), sub.max(axis=1)], axis=1)
+        boxes = stack_boxes_compiled(sub)  # gathered: contiguous
         # each pair against its own trip's pieces only
         group, piece = box_pairs(boxes, seg.boxes, radius_gap(reach), starts[tt], starts[tt] + sizes[tt])
         m = sub.shape[1]

@@ -19,7 +19,8 @@ from numpy.typing import NDArray
 from scipy.optimize import linear_sum_assignment
 
 from egcvmap_stream.domain import ElementClass, MapElement
-from egcvmap_stream.geometry import bounding_boxes, boxes_near
+from egcvmap_stream.geometry import boxes_near
+from egcvmap_stream.geometry.box_kernels import stack_boxes_compiled
 from egcvmap_stream.geometry.row_kernels import resample_rows
 from egcvmap_stream.geometry.segments import (
     Segments,
@@ -176,13 +177,15 @@ def match_one_to_one(
     every_prev, every_cur = resampled_stack(previous, n, cache), resampled_stack(current, n, cache)
     if cache is not None:  # both measured against the table's segments, set up once
         rows_prev, rows_cur = cache.rows(previous, n), cache.rows(current, n)
+    if classes:  # every element's box at once (stacks are gathered: contiguous)
+        boxes_prev, boxes_cur = stack_boxes_compiled(every_prev), stack_boxes_compiled(every_cur)
     for cls in classes:
         idx_prev = [i for i, e in enumerate(previous) if e.cls is cls]
         idx_cur = [j for j, e in enumerate(current) if e.cls is cls]
         a, b = every_prev[idx_prev], every_cur[idx_cur]
         # A one-sided mean under the limit needs a point that close, so only pairs whose
         # boxes are that close can pair; the others stay inf (infeasible).
-        ia, ib = np.nonzero(boxes_near(bounding_boxes(a), bounding_boxes(b), max_distance_m))
+        ia, ib = np.nonzero(boxes_near(boxes_prev[idx_prev], boxes_cur[idx_cur], max_distance_m))
         a_to_b = np.full((len(a), len(b)), np.inf)
         b_to_a = np.full((len(a), len(b)), np.inf)
         closed = cls in RINGS

@@ -37,7 +37,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from egcvmap_stream.domain import ElementClass, MapElement
-from egcvmap_stream.geometry import bounding_boxes
+from egcvmap_stream.geometry.box_kernels import stack_boxes
 from egcvmap_stream.geometry.boxes import box_pairs
 from egcvmap_stream.geometry.segments import indexed_distances, indexed_nearest_vectors, indexed_polyline_mean
 from egcvmap_stream.updater.config import require
@@ -86,6 +86,7 @@ def standard_errors(
     out = [config.tolerance_cap_m] * len(fused)
     every = resampled_stack(fused, n, cache)
     at = np.zeros(len(fused), dtype=np.intp) if cache is None else cache.rows(fused, n)  # rows of the table
+    boxes = stack_boxes(every) if len(fused) else np.zeros((0, 4))  # every element's at once
     for cls in ElementClass:
         idx = [i for i, e in enumerate(fused) if e.cls is cls]
         per_trip = [obs[cls] for obs in observations if cls in obs]
@@ -96,7 +97,7 @@ def standard_errors(
         owner = np.repeat(np.arange(len(per_trip)), [p.shape[0] for p in per_trip])
         # A mean distance under r needs a point within r: only nearby boxes can observe.
         # every (element, piece) pair measured in one pass
-        cols, rows = box_pairs(bounding_boxes(stack), bounding_boxes(pieces), config.measure_distance_m)
+        cols, rows = box_pairs(boxes[idx], stack_boxes(pieces), config.measure_distance_m)
         if cache is None:
             dist = indexed_polyline_mean(pieces, stack, cls in RINGS, rows, cols)
         else:  # the same distances, measured on the table's segments (set up once), and means
