@@ -6,7 +6,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from egcvmap_stream.geometry.alignment_kernels import pieces_nearest_compiled, pieces_nearest_reference
+from egcvmap_stream.geometry.alignment_kernels import (
+    pieces_nearest_compiled,
+    pieces_nearest_reference,
+    segment_index,
+)
 from egcvmap_stream.geometry.boxes import radius_gap
 from egcvmap_stream.geometry.segments import SegmentIndex
 
@@ -88,3 +92,19 @@ def test_the_cases_find_and_miss_and_no_pieces_measure_nothing() -> None:
     assert found.any() and not found.all()
     indexes, _, radius = _case(0)
     assert all(len(a) == 0 for a in _run(pieces_nearest_compiled, indexes, [], radius))
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_the_compiled_segment_index_is_segment_index_of_array_for_array(seed: int) -> None:
+    rng = np.random.default_rng(2000 + seed)
+    closed = bool(seed % 2)
+    q = int(rng.integers(1 if closed else 2, 24))
+    lines = _lines(rng, int(rng.integers(0, 9)), q, closed) if q >= 2 else rng.normal(0.0, 5.0, (3, q, 2))
+    got, want = segment_index(lines, closed), SegmentIndex.of(lines, closed)
+    assert got.units == want.units
+    for name in ("sx", "sy", "vx", "vy", "den", "unit_boxes", "boxes"):
+        a, b = getattr(got, name), getattr(want, name)
+        assert a.shape == b.shape and a.dtype == b.dtype and a.flags.c_contiguous
+        assert np.array_equal(a, b), name  # equal values (a box may keep a -0.0 for a 0.0)
+        if name not in ("unit_boxes", "boxes"):
+            assert a.tobytes() == b.tobytes(), name

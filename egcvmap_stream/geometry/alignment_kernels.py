@@ -10,6 +10,8 @@ its points are measured against those: the segments, the boxes each point is tes
 against and the choice among equally near segments are ``kernels.nearest_in_units_compiled``'s,
 so each point's vector is the same bit for bit. :func:`pieces_nearest_reference` is the same
 in numpy (``kernels.nearest_among_reference`` on every pair), tested against it.
+:func:`segment_index` builds a ``SegmentIndex`` (whose ``of`` is its numpy reference) in one
+compiled pass instead of some fifteen numpy calls.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from egcvmap_stream.geometry.kernels import nearest_among_reference, nearest_on_line
+from egcvmap_stream.geometry.segments import SEGMENTS_PER_UNIT, SegmentIndex
 
 F64 = NDArray[np.float64]
 Index = NDArray[np.intp]
@@ -98,3 +101,53 @@ def warm_up() -> None:
     one = np.zeros((1, 1))
     pieces_nearest_compiled(row, row, np.array([0, 1], dtype=np.intp), index, index + 1, np.zeros((1, 4)),
                             index, index + 1, np.zeros((1, 4)), 0.0, one, one, one, one, np.ones((1, 1)))
+    segment_index_compiled(np.zeros((1, 2, 2)), False, 1, SEGMENTS_PER_UNIT)
+
+
+def segment_index(polylines: F64, closed: bool) -> SegmentIndex:
+    """``SegmentIndex.of(polylines, closed)`` in one compiled pass, array for array the same."""
+    stack = np.ascontiguousarray(polylines, dtype=np.float64)
+    segments = stack.shape[1] if closed else stack.shape[1] - 1
+    units = -(-segments // SEGMENTS_PER_UNIT)
+    arrays = segment_index_compiled(stack, closed, units, SEGMENTS_PER_UNIT)
+    return SegmentIndex(*arrays, units)
+
+
+@numba.njit(cache=True, nogil=True)
+def segment_index_compiled(polylines: F64, closed: bool, units: int, per_unit: int
+                           ) -> tuple[F64, F64, F64, F64, F64, F64, F64]:
+    """``SegmentIndex.of``'s arrays: per unit ``(B * units, per_unit)`` starts ``sx, sy``,
+    directions ``vx, vy`` and ``|v|^2`` (1 where 0), then ``(B * units, 4)`` unit boxes and
+    ``(B, 4)`` polyline boxes; a last short unit repeats its last segment."""
+    lines, q = polylines.shape[0], polylines.shape[1]
+    segments = q if closed else q - 1
+    rows = lines * units
+    sx, sy = np.empty((rows, per_unit)), np.empty((rows, per_unit))
+    vx, vy, den = np.empty((rows, per_unit)), np.empty((rows, per_unit)), np.empty((rows, per_unit))
+    unit_boxes, boxes = np.empty((rows, 4)), np.empty((lines, 4))
+    for b in range(lines):
+        x0, y0 = polylines[b, 0, 0], polylines[b, 0, 1]
+        x1, y1 = x0, y0
+        for p in range(1, q):
+            x0, x1 = min(x0, polylines[b, p, 0]), max(x1, polylines[b, p, 0])
+            y0, y1 = min(y0, polylines[b, p, 1]), max(y1, polylines[b, p, 1])
+        boxes[b, 0], boxes[b, 1], boxes[b, 2], boxes[b, 3] = x0, y0, x1, y1
+        for u in range(units):
+            r = b * units + u
+            for c in range(per_unit):
+                s = min(u * per_unit + c, segments - 1)
+                e = (s + 1) % q
+                ax, ay = polylines[b, s, 0], polylines[b, s, 1]
+                ex, ey = polylines[b, e, 0], polylines[b, e, 1]
+                dx, dy = ex - ax, ey - ay
+                length2 = dx * dx + dy * dy
+                sx[r, c], sy[r, c], vx[r, c], vy[r, c] = ax, ay, dx, dy
+                den[r, c] = length2 if length2 > 0 else 1.0
+                lo_x, hi_x = min(ax, ex), max(ax, ex)
+                lo_y, hi_y = min(ay, ey), max(ay, ey)
+                if c > 0:  # the unit's box so far
+                    lo_x, lo_y = min(unit_boxes[r, 0], lo_x), min(unit_boxes[r, 1], lo_y)
+                    hi_x, hi_y = max(unit_boxes[r, 2], hi_x), max(unit_boxes[r, 3], hi_y)
+                unit_boxes[r, 0], unit_boxes[r, 1] = lo_x, lo_y
+                unit_boxes[r, 2], unit_boxes[r, 3] = hi_x, hi_y
+    return sx, sy, vx, vy, den, unit_boxes, boxes

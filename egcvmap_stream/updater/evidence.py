@@ -37,10 +37,9 @@ from numpy.typing import NDArray
 
 from egcvmap_stream.coverage import Coverage
 from egcvmap_stream.domain import ElementClass, LocalTrip, MapElement, TileExtent
-from egcvmap_stream.geometry.alignment_kernels import pieces_nearest_compiled
+from egcvmap_stream.geometry.alignment_kernels import pieces_nearest_compiled, segment_index
 from egcvmap_stream.geometry.box_kernels import stack_boxes_compiled
 from egcvmap_stream.geometry.boxes import box_pairs, radius_gap
-from egcvmap_stream.geometry.segments import SegmentIndex
 from egcvmap_stream.updater.config import require
 from egcvmap_stream.updater.identity import RINGS, ResampleCache, resampled_stack
 
@@ -240,7 +239,7 @@ class _AlignmentIndex:
         every = resampled_stack(reference, n, cache)
         present = [e.cls for e in reference]
         classes = [c for c in _CLASSES if c in present]
-        indexes = [SegmentIndex.of(every[[k for k, e in enumerate(reference) if e.cls is c]], c in RINGS)
+        indexes = [segment_index(every[[k for k, e in enumerate(reference) if e.cls is c]], c in RINGS)
                    for c in classes]
         lines = np.array([len(seg.boxes) for seg in indexes], dtype=np.intp)
         per_line = np.repeat(np.array([seg.units for seg in indexes], dtype=np.intp), lines)
@@ -406,7 +405,7 @@ def _observed(
         sizes = np.zeros(len(trips), dtype=np.intp)
         sizes[have] = [p.shape[0] for p in pieces]
         starts = np.cumsum(sizes) - sizes  # trip t's pieces, in the order of the trips
-        seg = SegmentIndex.of(np.concatenate(pieces), cls.is_closed)
+        seg = segment_index(np.concatenate(pieces), cls in RINGS)
         sub = pts[tt, ee]  # (G, n, 2)
         boxes = stack_boxes_compiled(sub)  # gathered: contiguous
         # each pair against its own trip's pieces only
