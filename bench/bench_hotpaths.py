@@ -10,7 +10,9 @@ pass runs under ``cProfile`` to count the function calls of fuse and ``on_fused`
 with the window full (all calls, and those of Python functions; and those of ``on_fused``
 alone). The two subprocesses run alternately ``--rounds`` times (medians over all rounds).
 Prints per checkout the medians and call counts, the ratios base / current, and whether
-both published the same versions (content hashes, diffs) fusion by fusion. ``--where``: also
+both published the same versions (content hashes, diffs) fusion by fusion, and in how many
+fusions the published map was the one the fusion before had (its trips' offsets are then
+read back, ``evidence.remembered_trip_offsets``). ``--where``: also
 this checkout's ``on_fused`` calls per fusion by the package module that makes them (each
 call counted for the innermost package function on the stack, so numpy's own Python
 helpers count for the module that called numpy).
@@ -90,6 +92,7 @@ def measure(scenes: int, trips: int, seed: int, where: bool = False) -> dict[str
         counted = 0
         for scene in batches:
             updater = config.build(tile)
+            same_map = False  # the latest version's elements are the previous version's
             for i, batch in enumerate(scene):
                 now = batch.captured_at_ns
                 updater.on_batch(batch, now)
@@ -118,11 +121,15 @@ def measure(scenes: int, trips: int, seed: int, where: bool = False) -> dict[str
                     pub.update.version, pub.update.content_hash, list(pub.update.trip_ids),
                     len(pub.diff.added), len(pub.diff.removed), len(pub.diff.modified)])
                 if timed and i >= full:
+                    unchanged_map.append(same_map)
+                same_map = pub is None or not (pub.diff.added or pub.diff.removed or pub.diff.modified)
+                if timed and i >= full:
                     fuse_ms.append((t1 - t0) * 1e3)
                     fused_ms.append((t2 - t1) * 1e3)
                 counted += i >= full
         return fuse_ms, fused_ms, keys, counted
 
+    unchanged_map: list[bool] = []  # per timed fusion: fused against the map the one before it had
     stream(False)  # warm: imports, caches, compiled kernels
     fuse_ms, fused_ms, keys, _ = stream(True)
     profiles = cProfile.Profile(), cProfile.Profile()
@@ -132,7 +139,7 @@ def measure(scenes: int, trips: int, seed: int, where: bool = False) -> dict[str
         stream(False, trace=True)
     return {"where": {k: v / counted for k, v in by_module.most_common()},
             "fuse_ms": fuse_ms, "on_fused_ms": fused_ms, "keys": keys, "fusions": len(keys),
-            "full_fusions": counted, "calls": sum(calls) / counted,
+            "full_fusions": counted, "unchanged_map": sum(unchanged_map), "calls": sum(calls) / counted,
             "python_calls": sum(python_calls) / counted,
             "on_fused_calls": calls[1] / counted, "on_fused_python_calls": python_calls[1] / counted,
             "warm_up": with_warm_up}
@@ -216,6 +223,9 @@ def main() -> None:
         print(f"on_fused calls per fusion by module (this checkout, {sum(where.values()):.0f} in all):")
         for module, count in where.items():
             print(f"{count:9.0f}  {module}")
+    print(f"fusions with the window full on the map the fusion before left unchanged (each window trip "
+          f"measured against the same published map again): {runs['current'][0]['unchanged_map']} of "
+          f"{runs['current'][0]['full_fusions']}")
     same = runs["base"][0]["keys"] == runs["current"][0]["keys"]
     print(f"publications identical (versions, content hashes, diffs) over {runs['base'][0]['fusions']} "
           f"fusions: {'yes' if same else 'NO'}")
