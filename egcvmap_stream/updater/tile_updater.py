@@ -36,7 +36,7 @@ from egcvmap_stream.protocol import IngestStatus, Reason
 from egcvmap_stream.tiles import TileFrame
 from egcvmap_stream.updater.config import part_from_dict
 from egcvmap_stream.updater.diff import diff_updates, empty_update
-from egcvmap_stream.updater.evidence import EvidenceConfig, TripEvidence
+from egcvmap_stream.updater.evidence import EvidenceConfig
 from egcvmap_stream.updater.existence import ACCEPTED, Existence, ExistenceConfig, thresholds
 from egcvmap_stream.updater.hashing import content_hash_local
 from egcvmap_stream.updater.hysteresis import quantise_fused, reconcile, trip_observations
@@ -46,6 +46,7 @@ from egcvmap_stream.updater.state import PublishedState, UpdaterCounters, Update
 from egcvmap_stream.updater.tolerance import ToleranceConfig
 from egcvmap_stream.updater.triggers import Pending, TriggerConfig
 from egcvmap_stream.updater.window import TripWindow, WindowConfig
+from egcvmap_stream.updater.window_evidence import KeptEvidence, evidence_of, kept_evidence
 
 log = logging.getLogger(__name__)
 
@@ -203,7 +204,7 @@ class TileUpdater:
         self._next_request_id = 1
         self._latest: PublishedState | None = None
         self._counts: Counter[str] = Counter()
-        self._observations: dict[tuple[str, str, str], TripEvidence] = {}  # by TripKey's fields
+        self._observations: dict[tuple[str, str, str], KeptEvidence] = {}  # by TripKey's fields
         if resume is not None:
             self._restore(resume)
 
@@ -325,7 +326,7 @@ class TileUpdater:
         self._counts["fusions_completed"] += 1
         # Trip keys as tuples of their fields (the same equality), hashed without a Python call each.
         keys = [(k.vehicle_id, k.trip_id, k.tile) for k in request.trip_keys]
-        observations = list(map(self._observations_of, keys, request.trips))
+        observations = evidence_of(list(map(self._observations_of, keys, request.trips)), request.trips)
         self._prune_observations()
         previous = () if self._latest is None else self._latest.elements_m
         previous_se = () if self._latest is None else self._latest.standard_errors_m
@@ -424,12 +425,11 @@ class TileUpdater:
         accepted = Existence(llr=thresholds(self._config.existence)[1], decision=ACCEPTED)
         return (accepted,) * len(self._latest.elements_m)
 
-    def _observations_of(self, key: tuple[str, str, str], trip: LocalTrip) -> TripEvidence:
+    def _observations_of(self, key: tuple[str, str, str], trip: LocalTrip) -> KeptEvidence:
         obs = self._observations.get(key)
         if obs is None:
             pieces = trip_observations(trip, self._extent, self._config.identity.resample_points)
-            obs = TripEvidence.of_trip(pieces, trip.coverage_m, self._extent, self._config.evidence)
-            self._observations[key] = obs
+            obs = self._observations[key] = kept_evidence(pieces, trip, self._extent, self._config.evidence)
         return obs
 
     def _prune_observations(self) -> None:
