@@ -77,37 +77,62 @@ def test_a_full_queue_rejects_with_overloaded_reports() -> None:
 def test_history_holds_at_most_its_bytes_of_diffs_the_oldest_going_first() -> None:
     other = TILE[:-1] + str((int(TILE[-1]) + 1) % 4)
     history = PublishedHistory(max_diffs=3, max_diff_bytes=10)
+    u, o = b"u" * 64, b"o" * 64  # updates larger than any diffs held: their bound is not reached
     for v in (1, 2):
-        history.record(TILE, v, b"u", (v - 1, v, b"aaaa"))  # 4 bytes each
-    history.record(other, 1, b"o", (0, 1, b"bbbb"))  # 12 bytes: TILE's 0->1 goes
+        history.record(TILE, v, u, (v - 1, v, b"aaaa"))  # 4 bytes each
+    history.record(other, 1, o, (0, 1, b"bbbb"))  # 12 bytes: TILE's 0->1 goes
     assert history.diff_bytes == 8
-    assert history.answer(TILE, 0) == [(MessageKind.TILE_UPDATE, b"u")]
+    assert history.answer(TILE, 0) == [(MessageKind.TILE_UPDATE, u)]
     assert history.answer(TILE, 1) == [(MessageKind.TILE_DIFF, b"aaaa")]
     assert history.answer(other, 0) == [(MessageKind.TILE_DIFF, b"bbbb")]
     for v in range(3, 200):  # one tile churning: its own oldest go, memory stays bounded
-        history.record(TILE, v, b"u", (v - 1, v, b"cc"))
+        history.record(TILE, v, u, (v - 1, v, b"cc"))
         assert history.diff_bytes <= 10
     assert history.answer(TILE, 196) == [(MessageKind.TILE_DIFF, b"cc")] * 3  # max_diffs: the last 3 held
     assert history.answer(other, 0) == [(MessageKind.TILE_DIFF, b"bbbb")] and history.diff_bytes == 10
     assert len(history._order) <= 2 * 4 + 64  # what max_diffs dropped is forgotten too
-    history.record(TILE, 200, b"u", (199, 200, b"eeeeee"))  # 14 bytes: the oldest held, other's, goes
-    assert history.answer(other, 0) == [(MessageKind.TILE_UPDATE, b"o")]
+    history.record(TILE, 200, u, (199, 200, b"eeeeee"))  # 14 bytes: the oldest held, other's, goes
+    assert history.answer(other, 0) == [(MessageKind.TILE_UPDATE, o)]
     assert history.answer(TILE, 198) == [(MessageKind.TILE_DIFF, b"cc"), (MessageKind.TILE_DIFF, b"eeeeee")]
     assert history.diff_bytes == 10
-    history.record(TILE, 300, b"u", (250, 300, b"dd"))  # a broken chain: only the new diff is held
-    assert history.answer(TILE, 199) == [(MessageKind.TILE_UPDATE, b"u")] and history.diff_bytes == 2
+    history.record(TILE, 300, u, (250, 300, b"dd"))  # a broken chain: only the new diff is held
+    assert history.answer(TILE, 199) == [(MessageKind.TILE_UPDATE, u)] and history.diff_bytes == 2
 
 
 def test_history_answers_with_the_diff_chain_or_the_full_state() -> None:
     history = PublishedHistory(max_diffs=2)
     assert history.answer(TILE, None) == []
     for v in (1, 2, 3):
-        history.record(TILE, v, f"u{v}".encode(), (v - 1, v, f"d{v}".encode()))
-    assert history.answer(TILE, None) == [(MessageKind.TILE_UPDATE, b"u3")]
+        history.record(TILE, v, f"update {v}".encode(), (v - 1, v, f"d{v}".encode()))
+    assert history.answer(TILE, None) == [(MessageKind.TILE_UPDATE, b"update 3")]
     assert history.answer(TILE, 1) == [(MessageKind.TILE_DIFF, b"d2"), (MessageKind.TILE_DIFF, b"d3")]
-    assert history.answer(TILE, 0) == [(MessageKind.TILE_UPDATE, b"u3")]  # d1 no longer held
-    assert history.answer(TILE, 3) == [(MessageKind.TILE_UPDATE, b"u3")]
-    assert history.answer(TILE, 9) == [(MessageKind.TILE_UPDATE, b"u3")]
+    assert history.answer(TILE, 0) == [(MessageKind.TILE_UPDATE, b"update 3")]  # d1 no longer held
+    assert history.answer(TILE, 3) == [(MessageKind.TILE_UPDATE, b"update 3")]
+    assert history.answer(TILE, 9) == [(MessageKind.TILE_UPDATE, b"update 3")]
+
+
+def test_history_holds_no_more_bytes_of_a_tiles_diffs_than_its_update() -> None:
+    """A longer chain would resync a planner in more bytes than the update: the oldest go."""
+    history = PublishedHistory(max_diffs=32)
+    for v in range(1, 6):
+        history.record(TILE, v, b"u" * 10, (v - 1, v, b"ddd"))  # 3 bytes each: 3 of them fit in 10
+    assert history.diff_bytes == 9
+    assert history.answer(TILE, 2) == [(MessageKind.TILE_DIFF, b"ddd")] * 3
+    assert history.answer(TILE, 1) == [(MessageKind.TILE_UPDATE, b"u" * 10)]
+    history.record(TILE, 6, b"u" * 4, (5, 6, b"ddd"))  # a smaller update: one diff fits
+    assert history.answer(TILE, 5) == [(MessageKind.TILE_DIFF, b"ddd")] and history.diff_bytes == 3
+    assert history.answer(TILE, 4) == [(MessageKind.TILE_UPDATE, b"u" * 4)]
+    history.record(TILE, 7, b"uu", (6, 7, b"ddd"))  # a diff larger than its update is not held
+    assert history.answer(TILE, 6) == [(MessageKind.TILE_UPDATE, b"uu")] and history.diff_bytes == 0
+    # a restore records the stored diffs before their update (empty payloads): bounded by it then
+    history.forget(TILE)
+    for v in range(8, 12):
+        history.record(TILE, v, b"", (v - 1, v, b"ddd"))
+    assert history.diff_bytes == 12
+    history.record(TILE, 11, b"u" * 7, None)
+    assert history.answer(TILE, 9) == [(MessageKind.TILE_DIFF, b"ddd")] * 2 and history.diff_bytes == 6
+    assert history.answer(TILE, 8) == [(MessageKind.TILE_UPDATE, b"u" * 7)]
+
 
 
 def test_long_model_ids_become_wire_safe_digests() -> None:

@@ -30,9 +30,9 @@ class WorkerConfig:
     of every window's trips together (``overloaded`` beyond). The defaults keep one worker
     under 1 GiB resident whatever senders send (docs/SECURITY.md).
     ``fusion_threads``: fusions run on this many executor threads, never on zenoh's.
-    ``history_diffs``: diffs held per tile for ``state?since=`` resyncs, and
-    ``max_history_bytes`` of diffs in all tiles (the oldest go first; a resync beyond them
-    gets the full update).
+    ``history_diffs``: diffs held per tile for ``state?since=`` resyncs, no more bytes of
+    them than the tile's latest update, and ``max_history_bytes`` of diffs in all tiles
+    (the oldest go first; a resync beyond them gets the full update).
     ``metrics_interval_s``: how often the metrics line is logged (0: never).
     """
 

@@ -1,9 +1,14 @@
 """What a worker has published, per tile, for the state queryable to answer from.
 
 Holds the encoded latest ``tile_update`` and the last ``max_diffs`` encoded diffs of each
-tile, and at most ``max_diff_bytes`` of diffs in all (the oldest held go first, whichever
-tile they belong to): what a resync needs is bounded whatever senders make the tiles
-publish, and a planner whose diffs are gone gets the full update. Written by the worker
+tile, no more bytes of a tile's diffs than its latest update has, and at most
+``max_diff_bytes`` of diffs in all (the oldest held go first, whichever tile they belong
+to): what a resync needs is bounded whatever senders make the tiles publish, and a
+planner whose diffs are gone gets the full update. A chain of diffs longer than the
+update would bring a planner to the same version in more bytes than the update does, so
+it is not held. (The bound applies when each update is recorded: a worker restored from
+its store, which bounds the stored diffs by the last update alone, may hold a few more
+than the worker that wrote them, never fewer.) Written by the worker
 loop after each publication, read by zenoh's queryable threads; a lock keeps each tile's
 entry consistent (a reader never sees an update without the diffs leading to it).
 """
@@ -22,6 +27,7 @@ class _TileHistory:
     version: int
     update_payload: bytes
     diffs: deque[tuple[int, int, bytes]] = field(default_factory=deque)  # (from, to, payload)
+    diff_bytes: int = 0  # of ``diffs``
 
 
 class PublishedHistory:
@@ -40,7 +46,10 @@ class PublishedHistory:
 
     def record(self, tile: str, version: int, update_payload: bytes,
                diff: tuple[int, int, bytes] | None) -> None:
-        """Remember ``version`` of ``tile``; ``diff`` is ``(from_version, to_version, payload)``."""
+        """Remember ``version`` of ``tile``; ``diff`` is ``(from_version, to_version, payload)``.
+
+        An empty ``update_payload``: the update is recorded next (a restore records the stored
+        diffs first), so the diffs are not yet bounded by its size."""
         with self._lock:
             entry = self._tiles.get(tile)
             if entry is None:
@@ -54,14 +63,19 @@ class PublishedHistory:
                 if len(entry.diffs) >= self._max_diffs:
                     self._drop_oldest(entry, 1)
                 entry.diffs.append(diff)
+                entry.diff_bytes += len(diff[2])
                 self.diff_bytes += len(diff[2])
                 self._diff_count += 1
                 self._order.append((tile, diff[1]))
-                self._keep_within_bytes()
+            while update_payload and entry.diff_bytes > len(update_payload):
+                self._drop_oldest(entry, 1)
+            self._keep_within_bytes()
 
     def _drop_oldest(self, entry: _TileHistory, n: int) -> None:
         for _ in range(n):
-            self.diff_bytes -= len(entry.diffs.popleft()[2])
+            size = len(entry.diffs.popleft()[2])
+            entry.diff_bytes -= size
+            self.diff_bytes -= size
             self._diff_count -= 1
 
     def _keep_within_bytes(self) -> None:
