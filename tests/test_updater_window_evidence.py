@@ -8,8 +8,13 @@ import numpy as np
 import shapely
 
 from egcvmap_stream.domain import ElementClass, LocalTrip, MapElement, TileExtent
-from egcvmap_stream.updater.evidence import EvidenceConfig, TripEvidence
-from egcvmap_stream.updater.window_evidence import coverage_polygons, evidence_of, kept_evidence
+from egcvmap_stream.updater.evidence import EvidenceConfig, TripEvidence, remembered_trip_offsets
+from egcvmap_stream.updater.window_evidence import (
+    coverage_polygons,
+    evidence_of,
+    keep_alignments,
+    kept_evidence,
+)
 
 EXTENT = TileExtent(60.0, 5.0)
 CONFIG = EvidenceConfig()
@@ -55,3 +60,25 @@ def test_evidence_made_per_fusion_covers_what_each_trip_alone_covers() -> None:
 def test_no_rings_no_polygons() -> None:
     assert coverage_polygons([]) == []
     assert evidence_of([], []) == []
+
+
+def test_alignment_memo_outlives_the_fusion_that_made_it() -> None:
+    """A ringed trip's evidence is made again per fusion; its alignment memo is not lost with it."""
+    rng = np.random.default_rng(9)
+    square = np.array([[-20.0, -20.0], [20.0, -20.0], [20.0, 20.0], [-20.0, 20.0]])
+    trips = [_trip(f"t{i}", square if i % 2 else None, rng) for i in range(4)]
+    published = [MapElement(ElementClass.LANE_DIVIDER, e.points + 0.3) for t in trips for e in t.elements]
+    kept = [kept_evidence(_observations(t), t, EXTENT, CONFIG) for t in trips]
+    first = evidence_of(kept, trips)
+    offsets = remembered_trip_offsets(first, published, CONFIG, 20)
+    keep_alignments(kept, first)
+    again = evidence_of(kept, trips)
+    assert all(len(e.aligned) == 32 for e in again)  # every trip, ringed or not, remembers
+    # a planted memo is what the next fusion reads: it is not measured again
+    planted = again[1].aligned[:16] + np.array([7.0, -2.0]).tobytes()
+    object.__setattr__(again[1], "aligned", planted)
+    keep_alignments(kept, again)
+    read = remembered_trip_offsets(evidence_of(kept, trips), published, CONFIG, 20)
+    assert read[1].tolist() == [7.0, -2.0]
+    others = [k for k in range(len(trips)) if k != 1]
+    assert [read[k].tobytes() for k in others] == [offsets[k].tobytes() for k in others]

@@ -46,7 +46,7 @@ from egcvmap_stream.updater.state import PublishedState, UpdaterCounters, Update
 from egcvmap_stream.updater.tolerance import ToleranceConfig
 from egcvmap_stream.updater.triggers import Pending, TriggerConfig
 from egcvmap_stream.updater.window import TripWindow, WindowConfig
-from egcvmap_stream.updater.window_evidence import KeptEvidence, evidence_of, kept_evidence
+from egcvmap_stream.updater.window_evidence import KeptEvidence, evidence_of, keep_alignments, kept_evidence
 
 log = logging.getLogger(__name__)
 
@@ -326,7 +326,8 @@ class TileUpdater:
         self._counts["fusions_completed"] += 1
         # Trip keys as tuples of their fields (the same equality), hashed without a Python call each.
         keys = [(k.vehicle_id, k.trip_id, k.tile) for k in request.trip_keys]
-        observations = evidence_of(list(map(self._observations_of, keys, request.trips)), request.trips)
+        kept = list(map(self._observations_of, keys, request.trips))
+        observations = evidence_of(kept, request.trips)
         self._prune_observations()
         previous = () if self._latest is None else self._latest.elements_m
         previous_se = () if self._latest is None else self._latest.standard_errors_m
@@ -340,6 +341,7 @@ class TileUpdater:
             previous, previous_se, self._existence_of_latest(), fused, observations, fresh, self.tile,
             version, self._config, held,
         )
+        keep_alignments(kept, observations)
         latest = self._latest
         if (
             latest is not None

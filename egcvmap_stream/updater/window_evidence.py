@@ -12,6 +12,7 @@ trip's own pieces (no ring) is a raster that takes more work to make again: kept
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 import shapely
@@ -19,8 +20,18 @@ import shapely
 from egcvmap_stream.domain import FloatArray, LocalTrip, TileExtent
 from egcvmap_stream.updater.evidence import EvidenceConfig, Observations, TripEvidence
 
+
+@dataclass(slots=True)
+class RingedTrip:
+    """What a trip that sent a ring keeps: its observations and its alignment memo
+    (``TripEvidence.aligned``, carried from one fusion's evidence to the next)."""
+
+    observations: Observations
+    aligned: bytes = b""
+
+
 # What a window trip keeps: its observations when it sent a ring, else its whole evidence.
-KeptEvidence = Observations | TripEvidence
+KeptEvidence = RingedTrip | TripEvidence
 
 
 def has_ring(trip: LocalTrip) -> bool:
@@ -34,7 +45,7 @@ def kept_evidence(
     """What to keep of the evidence of ``trip``, whose ``observations`` these are
     (``TripEvidence.of_trip``; ``evidence_of`` makes the rest per fusion)."""
     if has_ring(trip):
-        return observations
+        return RingedTrip(observations)
     return TripEvidence.of_trip(observations, trip.coverage_m, extent, config)
 
 
@@ -43,7 +54,15 @@ def evidence_of(kept: Sequence[KeptEvidence], trips: Sequence[LocalTrip]) -> lis
     ringed = [i for i, k in enumerate(kept) if not isinstance(k, TripEvidence)]
     rings = [ring for i in ringed if (ring := trips[i].coverage_m) is not None]
     polygons = dict(zip(ringed, coverage_polygons(rings), strict=True))
-    return [k if isinstance(k, TripEvidence) else TripEvidence(k, polygons[i]) for i, k in enumerate(kept)]
+    return [k if isinstance(k, TripEvidence) else TripEvidence(k.observations, polygons[i], k.aligned)
+            for i, k in enumerate(kept)]
+
+
+def keep_alignments(kept: Sequence[KeptEvidence], evidence: Sequence[TripEvidence]) -> None:
+    """Carry each ringed trip's alignment memo from this fusion's ``evidence`` back to ``kept``."""
+    for k, e in zip(kept, evidence, strict=True):
+        if isinstance(k, RingedTrip):
+            k.aligned = e.aligned
 
 
 def coverage_polygons(rings: Sequence[FloatArray]) -> list[shapely.Geometry]:
