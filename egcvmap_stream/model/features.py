@@ -19,9 +19,11 @@ from numpy.typing import NDArray
 
 from egcvmap_stream.domain import ELEMENT_CLASSES, ElementClass, FloatArray, LocalTrip, MapElement, TileExtent
 from egcvmap_stream.geometry import (
+    Box,
     clip_polygon,
     clip_polylines,
     dedupe_consecutive,
+    dedupe_consecutive_many,
     normalise,
     path_length,
     resample,
@@ -151,18 +153,23 @@ def tile_features(
     chosen: list[tuple[AnchorCluster, list[tuple[int, FloatArray]]]] = []
     # (cluster, line piece or None for a ring, corners)
     anchor_specs: list[tuple[int, FloatArray | None, FloatArray]] = []
-    candidates = []
+    seen = []
     for cluster in clusters:
         members = [(m.trip_index - offset, m.points) for m in cluster.members if m.trip_index >= offset]
         if members:
-            fused_m = dedupe_consecutive(cluster.fused_points, closed=cluster.cls.is_closed)
-            candidates.append((cluster, members[:max_members], fused_m))
-    open_lines = [fused for cluster, _, fused in candidates if not cluster.cls.is_closed]
-    clipped = iter(clip_polylines(open_lines, extent.bounds_m))
+            seen.append((cluster, members[:max_members]))
+    # the open lines deduplicated in one pass, the rings one by one (wrap-around duplicates)
+    open_lines = iter(dedupe_consecutive_many([c.fused_points for c, _ in seen if not c.cls.is_closed]))
+    candidates = [
+        (cluster, members, dedupe_consecutive(cluster.fused_points, closed=True) if cluster.cls.is_closed
+         else next(open_lines))
+        for cluster, members in seen
+    ]
+    clipped = iter(clip_polylines([f for c, _, f in candidates if not c.cls.is_closed], extent.bounds_m))
     for cluster, members, fused_m in candidates:
         specs: list[tuple[int, FloatArray | None, FloatArray]]
         if cluster.cls.is_closed:
-            if not clip_polygon(fused_m, extent.bounds_m):
+            if not ring_in_box(fused_m, extent.bounds_m):
                 continue
             # corners from the full-resolution ring: resampling first would cut them
             specs = [(len(chosen), None, ring_corners(fused_m))]
@@ -183,13 +190,16 @@ def tile_features(
     )
     pieces = [piece for _, piece, _ in anchor_specs if piece is not None]
     piece_stack = resample_stack(pieces, n_points, closed=False)
+    ring_corner_stack = np.array([corners for _, piece, corners in anchor_specs if piece is None])
+    ring_stack = ring_from_corners_np(ring_corner_stack.reshape(-1, 4, 2), n_points)  # one batch
     member_start = np.concatenate([[0], np.cumsum([len(m) for _, m in chosen])]).astype(np.int64)
     a_pts, a_corners, a_cls, a_sup, a_obs, m_pts, m_trips = [], [], [], [], [], [], []
-    next_piece = 0
+    next_piece = next_ring = 0
     for k, piece, corners in anchor_specs:
         cluster, members = chosen[k]
         if piece is None:
-            fused = ring_from_corners_np(corners, n_points)
+            fused = ring_stack[next_ring]
+            next_ring += 1
         else:
             fused = piece_stack[next_piece]
             next_piece += 1
@@ -250,8 +260,21 @@ def foreground_mask(points: F32, closed: NDArray[np.bool_], cells: int, radius: 
     return (dist <= radius).astype(np.float32).reshape(cells, cells)
 
 
+def ring_in_box(ring: FloatArray, bounds: Box) -> bool:
+    """Whether :func:`clip_polygon` of ``ring`` keeps any part of it: without clipping where
+    every point lies in the box and the ring encloses area (a shoelace area over 1e-9, so it
+    is a polygon whatever its validity), by clipping otherwise."""
+    pts = np.asarray(ring, dtype=np.float64)
+    x, y = pts[:, 0], pts[:, 1]
+    inside = bool(((x >= bounds[0]) & (x <= bounds[2]) & (y >= bounds[1]) & (y <= bounds[3])).all())
+    if inside and len(pts) >= 3 and abs(float(np.dot(x, np.roll(y, -1)) - np.dot(np.roll(x, -1), y))) > 2e-9:
+        return True
+    return bool(clip_polygon(pts, bounds))
+
+
 def ring_from_corners_np(corners: NDArray[np.float64], n: int) -> NDArray[np.float64]:
-    """The quadrilateral through ``corners`` (4, 2) resampled by arc length to ``n`` points."""
+    """The quadrilateral through ``corners`` (..., 4, 2) resampled by arc length to ``n`` points
+    (a batch of rings at once: the same operations per ring, the same points bit for bit)."""
     return ring_from_corners(torch.as_tensor(corners, dtype=torch.float64), n).numpy()
 
 
