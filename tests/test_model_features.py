@@ -9,10 +9,16 @@ import torch
 from model_scenes import sample
 from numpy.testing import assert_allclose
 
-from egcvmap_stream.geometry import resample
+from egcvmap_stream.geometry import clip_polygon, resample
 from egcvmap_stream.model.anchor_geometry import ring_corners
 from egcvmap_stream.model.config import ModelConfig
-from egcvmap_stream.model.features import collate, dihedral, foreground_mask, ring_from_corners_np
+from egcvmap_stream.model.features import (
+    collate,
+    dihedral,
+    foreground_mask,
+    ring_from_corners_np,
+    ring_in_box,
+)
 from egcvmap_stream.model.training import augment
 
 
@@ -33,6 +39,26 @@ def test_features_are_resampled_and_normalised_by_the_fixed_extent() -> None:
 def test_ring_from_corners_matches_geometry_resample() -> None:
     corners = np.array([[-6.0, 11.0], [6.0, 11.0], [6.0, 15.0], [-6.0, 15.0]])
     assert_allclose(ring_from_corners_np(corners, 20), resample(corners, 20, closed=True), atol=1e-9)
+
+
+def test_ring_from_corners_of_a_batch_is_each_ring_alone_bit_for_bit() -> None:
+    corners = np.random.default_rng(3).normal(0.0, 10.0, (40, 4, 2))
+    batch = ring_from_corners_np(corners, 20)
+    assert all(np.array_equal(batch[i], ring_from_corners_np(corners[i], 20)) for i in range(40))
+    assert ring_from_corners_np(corners[:0], 20).shape == (0, 20, 2)
+
+
+def test_a_ring_is_in_the_box_exactly_where_clipping_keeps_part_of_it() -> None:
+    rng = np.random.default_rng(5)
+    bounds = (-30.0, -30.0, 30.0, 30.0)
+    rings = [rng.uniform(-45.0, 45.0, 2) + rng.normal(0.0, 6.0, (int(rng.integers(3, 9)), 2))
+             for _ in range(300)]
+    rings += [np.array([[0.0, 0.0], [1.0, 1.0], [2.0, 2.0]]),  # no area: clipping keeps nothing
+              np.array([[0.0, 0.0], [2.0, 2.0], [2.0, 0.0], [0.0, 2.0]]),  # a bow tie of zero net area
+              np.array([[29.0, 0.0], [30.0, 0.0], [30.0, 1.0]])]  # touching the edge
+    inside = [ring_in_box(r, bounds) for r in rings]
+    assert inside == [bool(clip_polygon(r, bounds)) for r in rings]
+    assert 0 < sum(inside) < len(rings)
 
 
 def test_ring_corners_recovers_the_corners_of_a_resampled_quadrilateral() -> None:

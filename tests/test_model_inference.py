@@ -71,3 +71,39 @@ def test_the_learned_fuser_down_scores_duplicates_and_names_it_in_its_model_id()
     assert lowered > 0
     with pytest.raises(ValueError, match="duplicate_factor"):
         load_learned_fuser(duplicate_factor=1.5)
+
+
+def _reference_suppression(elements: list[MapElement]) -> list[float]:
+    """Soft NMS written plainly: per open class, best first, each line against every kept one
+    (no box prefilter, no batching), the mean over its resampled points of the nearest distance."""
+    from egcvmap_stream.geometry import resample
+
+    scores = [1.0 if e.score is None else e.score for e in elements]
+    out = list(scores)
+    for cls in {e.cls for e in elements if not e.cls.is_closed}:
+        rows = sorted((i for i, e in enumerate(elements) if e.cls is cls), key=lambda i: -scores[i])
+        kept: list[np.ndarray] = []
+        for i in rows:
+            pts = resample(elements[i].points, 20)
+            along = [np.sqrt(((pts[:, None] - k[None]) ** 2).sum(-1)).min(axis=1).mean() for k in kept]
+            if any(d <= DUPLICATE_RADIUS_M for d in along):
+                out[i] = scores[i] * DUPLICATE_FACTOR
+            else:
+                kept.append(pts)
+    return out
+
+
+def test_random_lines_of_two_open_classes_and_rings_are_suppressed_as_the_plain_rule_does() -> None:
+    rng = np.random.default_rng(7)
+    classes = [DIV, ElementClass.STOP_LINE, ElementClass.CROSSWALK]
+    suppressed = 0
+    for _ in range(40):
+        elements = []
+        for _ in range(int(rng.integers(2, 14))):
+            start = rng.uniform(-25.0, 25.0, 2)
+            pts = start + np.cumsum(rng.normal(0.0, 3.0, (int(rng.integers(3, 6)), 2)), axis=0)
+            elements.append(MapElement(classes[int(rng.integers(0, 3))], pts, float(rng.uniform()), None, 1))
+        got = [e.score for e in suppress_duplicates(elements)]
+        assert got == pytest.approx(_reference_suppression(elements), rel=1e-12)
+        suppressed += sum(g != e.score for g, e in zip(got, elements, strict=True))
+    assert suppressed > 0  # the draws do hold duplicates

@@ -108,26 +108,39 @@ def suppress_duplicates(
     duplicate of it; the longer line is not one of the piece. Crosswalks are left alone.
     """
     out = list(elements)
+    groups = []
     for cls in ELEMENT_CLASSES:
         rows = [i for i, e in enumerate(out) if e.cls is cls]
-        if cls.is_closed or len(rows) < 2:
-            continue
-        rows.sort(key=lambda i: -_score(out[i]))
-        pts = resample_many([out[i].points for i in rows], [False] * len(rows), _DUPLICATE_POINTS)[0]
+        if not cls.is_closed and len(rows) >= 2:
+            rows.sort(key=lambda i: -_score(out[i]))
+            groups.append(rows)
+    if not groups:
+        return out
+    # every class's lines resampled in one batch (row by row the same points) and boxed once
+    order = [i for rows in groups for i in rows]
+    all_pts = resample_many([out[i].points for i in order], [False] * len(order), _DUPLICATE_POINTS)[0]
+    all_boxes = bounding_boxes(all_pts)
+    start = 0
+    for rows in groups:
+        span = slice(start, start + len(rows))
+        start += len(rows)
+        pts, boxes = all_pts[span], all_boxes[span]
         # A mean distance within the radius needs a point within it: only nearby boxes qualify.
-        near = boxes_within(bounding_boxes(pts), bounding_boxes(pts), radius_m)
+        near = boxes_within(boxes, boxes, radius_m)
         np.fill_diagonal(near, False)
         aa, bb = np.nonzero(near)
         along = np.concatenate([np.zeros(0)] + [_along(pts[aa[k : k + _PAIRS]], pts[bb[k : k + _PAIRS]])
                                                 for k in range(0, len(aa), _PAIRS)])
-        copies = {(int(a), int(b)) for a, b, d in zip(aa, bb, along, strict=True) if d <= radius_m}
-        kept: list[int] = []
+        copies_of: dict[int, set[int]] = {}
+        for a, b in zip(aa[along <= radius_m].tolist(), bb[along <= radius_m].tolist(), strict=True):
+            copies_of.setdefault(a, set()).add(b)
+        kept: set[int] = set()
         for a, i in enumerate(rows):
-            if any((a, b) in copies for b in kept):
+            if a in copies_of and not copies_of[a].isdisjoint(kept):
                 e = out[i]
                 out[i] = MapElement(e.cls, e.points, _score(e) * factor, e.element_id, e.support)
             else:
-                kept.append(a)
+                kept.add(a)
     return out
 
 
