@@ -110,6 +110,7 @@ def ring_corners(ring: FloatArray) -> FloatArray:
         inner = span[1:-1] if len(span) > 4 else span
         lines.append(_fit_line(ring[inner]))
     corners = ring[idx].copy()
+    scale = max(float(np.linalg.norm(ring.max(0) - ring.min(0))), 1e-9)
     for k in range(4):
         (p1, d1), (p2, d2) = lines[k - 1], lines[k]
         m = np.array([d1, -d2]).T
@@ -117,7 +118,6 @@ def ring_corners(ring: FloatArray) -> FloatArray:
             continue
         t = np.linalg.solve(m, p2 - p1)
         candidate = p1 + t[0] * d1
-        scale = max(float(np.linalg.norm(ring.max(0) - ring.min(0))), 1e-9)
         if np.linalg.norm(candidate - corners[k]) <= 0.25 * scale:
             corners[k] = candidate
     return corners
