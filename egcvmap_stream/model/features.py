@@ -28,7 +28,6 @@ from egcvmap_stream.geometry import (
     path_length,
     resample,
     resample_many,
-    resample_stack,
 )
 from egcvmap_stream.model.anchor_geometry import AnchorCluster, ring_corners
 
@@ -133,23 +132,9 @@ def tile_features(
     kept = list(trips)[-max_trips:]
     offset = len(trips) - len(kept)
     size = extent.size_m
-    # Every trip's elements resampled in one batch; degenerate ones (under two distinct
-    # points) are dropped before the per-trip cap, as one by one.
     elements = [e for trip in kept for e in trip.elements]
-    stack, distinct = resample_many(
-        [e.points for e in elements], [e.cls.is_closed for e in elements], n_points
-    )
-    trip_points: list[F32] = []
-    trip_classes: list[NDArray[np.int64]] = []
-    start = 0
-    for trip in kept:
-        end = start + len(trip.elements)
-        rows = start + np.flatnonzero(distinct[start:end] >= 2)[:max_elements]
-        trip_points.append(normalise(stack[rows], size).astype(np.float32))
-        trip_classes.append(np.array([CLASS_INDEX[elements[r].cls] for r in rows], dtype=np.int64))
-        start = end
 
-    # Which clusters make anchors, and from which geometry; resampling follows in batches.
+    # Which clusters make anchors, and from which geometry; resampling follows in one batch.
     chosen: list[tuple[AnchorCluster, list[tuple[int, FloatArray]]]] = []
     # (cluster, line piece or None for a ring, corners)
     anchor_specs: list[tuple[int, FloatArray | None, FloatArray]] = []
@@ -185,42 +170,43 @@ def tile_features(
             chosen.append((cluster, members))
     member_lines = [p for _, members in chosen for _, p in members]
     member_closed = [cluster.cls.is_closed for cluster, members in chosen for _ in members]
-    member_stack = normalise(resample_many(member_lines, member_closed, n_points)[0], size).astype(
-        np.float32
-    )
     pieces = [piece for _, piece, _ in anchor_specs if piece is not None]
-    piece_stack = resample_stack(pieces, n_points, closed=False)
-    ring_corner_stack = np.array([corners for _, piece, corners in anchor_specs if piece is None])
-    ring_stack = ring_from_corners_np(ring_corner_stack.reshape(-1, 4, 2), n_points)  # one batch
+    # Trip elements, members and anchor pieces resampled in one batch (each row as alone).
+    stack, distinct = resample_many(
+        [e.points for e in elements] + member_lines + pieces,
+        [e.cls.is_closed for e in elements] + member_closed + [False] * len(pieces),
+        n_points,
+    )
+    n_elements, n_members = len(elements), len(member_lines)
+    # degenerate trip elements (under two distinct points) are dropped before the per-trip
+    # cap, as one by one
+    trip_points: list[F32] = []
+    trip_classes: list[NDArray[np.int64]] = []
+    start = 0
+    for trip in kept:
+        end = start + len(trip.elements)
+        rows = start + np.flatnonzero(distinct[start:end] >= 2)[:max_elements]
+        trip_points.append(normalise(stack[rows], size).astype(np.float32))
+        trip_classes.append(np.array([CLASS_INDEX[elements[r].cls] for r in rows], dtype=np.int64))
+        start = end
+    member_stack = normalise(stack[n_elements : n_elements + n_members], size).astype(np.float32)
+    is_ring = np.array([piece is None for _, piece, _ in anchor_specs], dtype=bool)
+    corner_stack = np.array([corners for _, _, corners in anchor_specs], dtype=np.float64).reshape(-1, 4, 2)
+    fused_stack = np.empty((len(anchor_specs), n_points, 2), dtype=np.float64)
+    fused_stack[~is_ring] = stack[n_elements + n_members :]
+    fused_stack[is_ring] = ring_from_corners_np(corner_stack[is_ring], n_points)  # one batch
     member_start = np.concatenate([[0], np.cumsum([len(m) for _, m in chosen])]).astype(np.int64)
-    a_pts, a_corners, a_cls, a_sup, a_obs, m_pts, m_trips = [], [], [], [], [], [], []
-    next_piece = next_ring = 0
-    for k, piece, corners in anchor_specs:
-        cluster, members = chosen[k]
-        if piece is None:
-            fused = ring_stack[next_ring]
-            next_ring += 1
-        else:
-            fused = piece_stack[next_piece]
-            next_piece += 1
-        a_pts.append(normalise(fused, size))
-        a_corners.append(normalise(corners, size))
-        a_cls.append(CLASS_INDEX[cluster.cls])
-        a_sup.append(float(cluster.support))
-        a_obs.append(float(max(cluster.observed_by, cluster.support)))
-        m_pts.append(member_stack[member_start[k] : member_start[k + 1]])
-        m_trips.append(np.array([t for t, _ in members], dtype=np.int64))
-    c = len(a_pts)
+    clusters_of = [chosen[k] for k, _, _ in anchor_specs]
     return TileFeatures(
         trip_points=trip_points,
         trip_classes=trip_classes,
-        anchor_points=np.array(a_pts, np.float32).reshape(c, n_points, 2),
-        anchor_corners=np.array(a_corners, np.float32).reshape(c, 4, 2),
-        anchor_classes=np.array(a_cls, np.int64),
-        anchor_support=np.array(a_sup, np.float32),
-        anchor_observed=np.array(a_obs, np.float32),
-        member_points=m_pts,
-        member_trips=m_trips,
+        anchor_points=normalise(fused_stack, size).astype(np.float32),
+        anchor_corners=normalise(corner_stack, size).astype(np.float32),
+        anchor_classes=np.array([CLASS_INDEX[c.cls] for c, _ in clusters_of], np.int64),
+        anchor_support=np.array([float(c.support) for c, _ in clusters_of], np.float32),
+        anchor_observed=np.array([float(max(c.observed_by, c.support)) for c, _ in clusters_of], np.float32),
+        member_points=[member_stack[member_start[k] : member_start[k + 1]] for k, _, _ in anchor_specs],
+        member_trips=[np.array([t for t, _ in members], dtype=np.int64) for _, members in clusters_of],
     )
 
 
