@@ -108,7 +108,7 @@ def suppress_duplicates(
     duplicate of it; the longer line is not one of the piece. Crosswalks are left alone.
     """
     out = list(elements)
-    groups = []
+    groups: list[list[int]] = []
     for cls in ELEMENT_CLASSES:
         rows = [i for i, e in enumerate(out) if e.cls is cls]
         if not cls.is_closed and len(rows) >= 2:
@@ -132,7 +132,8 @@ def suppress_duplicates(
         along = np.concatenate([np.zeros(0)] + [_along(pts[aa[k : k + _PAIRS]], pts[bb[k : k + _PAIRS]])
                                                 for k in range(0, len(aa), _PAIRS)])
         copies_of: dict[int, set[int]] = {}
-        for a, b in zip(aa[along <= radius_m].tolist(), bb[along <= radius_m].tolist(), strict=True):
+        close = along <= radius_m
+        for a, b in zip(aa[close].tolist(), bb[close].tolist(), strict=True):
             copies_of.setdefault(a, set()).add(b)
         kept: set[int] = set()
         for a, i in enumerate(rows):
