@@ -19,14 +19,15 @@ from numpy.typing import NDArray
 
 from egcvmap_stream.domain import ELEMENT_CLASSES, ElementClass, FloatArray, LocalTrip, MapElement, TileExtent
 from egcvmap_stream.geometry import (
+    Box,
     clip_polygon,
     clip_polylines,
     dedupe_consecutive,
+    dedupe_consecutive_many,
     normalise,
     path_length,
     resample,
     resample_many,
-    resample_stack,
 )
 from egcvmap_stream.model.anchor_geometry import AnchorCluster, ring_corners
 
@@ -131,38 +132,29 @@ def tile_features(
     kept = list(trips)[-max_trips:]
     offset = len(trips) - len(kept)
     size = extent.size_m
-    # Every trip's elements resampled in one batch; degenerate ones (under two distinct
-    # points) are dropped before the per-trip cap, as one by one.
     elements = [e for trip in kept for e in trip.elements]
-    stack, distinct = resample_many(
-        [e.points for e in elements], [e.cls.is_closed for e in elements], n_points
-    )
-    trip_points: list[F32] = []
-    trip_classes: list[NDArray[np.int64]] = []
-    start = 0
-    for trip in kept:
-        end = start + len(trip.elements)
-        rows = start + np.flatnonzero(distinct[start:end] >= 2)[:max_elements]
-        trip_points.append(normalise(stack[rows], size).astype(np.float32))
-        trip_classes.append(np.array([CLASS_INDEX[elements[r].cls] for r in rows], dtype=np.int64))
-        start = end
 
-    # Which clusters make anchors, and from which geometry; resampling follows in batches.
+    # Which clusters make anchors, and from which geometry; resampling follows in one batch.
     chosen: list[tuple[AnchorCluster, list[tuple[int, FloatArray]]]] = []
     # (cluster, line piece or None for a ring, corners)
     anchor_specs: list[tuple[int, FloatArray | None, FloatArray]] = []
-    candidates = []
+    seen = []
     for cluster in clusters:
         members = [(m.trip_index - offset, m.points) for m in cluster.members if m.trip_index >= offset]
         if members:
-            fused_m = dedupe_consecutive(cluster.fused_points, closed=cluster.cls.is_closed)
-            candidates.append((cluster, members[:max_members], fused_m))
-    open_lines = [fused for cluster, _, fused in candidates if not cluster.cls.is_closed]
-    clipped = iter(clip_polylines(open_lines, extent.bounds_m))
+            seen.append((cluster, members[:max_members]))
+    # the open lines deduplicated in one pass, the rings one by one (wrap-around duplicates)
+    open_lines = iter(dedupe_consecutive_many([c.fused_points for c, _ in seen if not c.cls.is_closed]))
+    candidates = [
+        (cluster, members, dedupe_consecutive(cluster.fused_points, closed=True) if cluster.cls.is_closed
+         else next(open_lines))
+        for cluster, members in seen
+    ]
+    clipped = iter(clip_polylines([f for c, _, f in candidates if not c.cls.is_closed], extent.bounds_m))
     for cluster, members, fused_m in candidates:
         specs: list[tuple[int, FloatArray | None, FloatArray]]
         if cluster.cls.is_closed:
-            if not clip_polygon(fused_m, extent.bounds_m):
+            if not ring_in_box(fused_m, extent.bounds_m):
                 continue
             # corners from the full-resolution ring: resampling first would cut them
             specs = [(len(chosen), None, ring_corners(fused_m))]
@@ -178,39 +170,43 @@ def tile_features(
             chosen.append((cluster, members))
     member_lines = [p for _, members in chosen for _, p in members]
     member_closed = [cluster.cls.is_closed for cluster, members in chosen for _ in members]
-    member_stack = normalise(resample_many(member_lines, member_closed, n_points)[0], size).astype(
-        np.float32
-    )
     pieces = [piece for _, piece, _ in anchor_specs if piece is not None]
-    piece_stack = resample_stack(pieces, n_points, closed=False)
+    # Trip elements, members and anchor pieces resampled in one batch (each row as alone).
+    stack, distinct = resample_many(
+        [e.points for e in elements] + member_lines + pieces,
+        [e.cls.is_closed for e in elements] + member_closed + [False] * len(pieces),
+        n_points,
+    )
+    n_elements, n_members = len(elements), len(member_lines)
+    # degenerate trip elements (under two distinct points) are dropped before the per-trip
+    # cap, as one by one
+    trip_points: list[F32] = []
+    trip_classes: list[NDArray[np.int64]] = []
+    start = 0
+    for trip in kept:
+        end = start + len(trip.elements)
+        rows = start + np.flatnonzero(distinct[start:end] >= 2)[:max_elements]
+        trip_points.append(normalise(stack[rows], size).astype(np.float32))
+        trip_classes.append(np.array([CLASS_INDEX[elements[r].cls] for r in rows], dtype=np.int64))
+        start = end
+    member_stack = normalise(stack[n_elements : n_elements + n_members], size).astype(np.float32)
+    is_ring = np.array([piece is None for _, piece, _ in anchor_specs], dtype=bool)
+    corner_stack = np.array([corners for _, _, corners in anchor_specs], dtype=np.float64).reshape(-1, 4, 2)
+    fused_stack = np.empty((len(anchor_specs), n_points, 2), dtype=np.float64)
+    fused_stack[~is_ring] = stack[n_elements + n_members :]
+    fused_stack[is_ring] = ring_from_corners_np(corner_stack[is_ring], n_points)  # one batch
     member_start = np.concatenate([[0], np.cumsum([len(m) for _, m in chosen])]).astype(np.int64)
-    a_pts, a_corners, a_cls, a_sup, a_obs, m_pts, m_trips = [], [], [], [], [], [], []
-    next_piece = 0
-    for k, piece, corners in anchor_specs:
-        cluster, members = chosen[k]
-        if piece is None:
-            fused = ring_from_corners_np(corners, n_points)
-        else:
-            fused = piece_stack[next_piece]
-            next_piece += 1
-        a_pts.append(normalise(fused, size))
-        a_corners.append(normalise(corners, size))
-        a_cls.append(CLASS_INDEX[cluster.cls])
-        a_sup.append(float(cluster.support))
-        a_obs.append(float(max(cluster.observed_by, cluster.support)))
-        m_pts.append(member_stack[member_start[k] : member_start[k + 1]])
-        m_trips.append(np.array([t for t, _ in members], dtype=np.int64))
-    c = len(a_pts)
+    clusters_of = [chosen[k] for k, _, _ in anchor_specs]
     return TileFeatures(
         trip_points=trip_points,
         trip_classes=trip_classes,
-        anchor_points=np.array(a_pts, np.float32).reshape(c, n_points, 2),
-        anchor_corners=np.array(a_corners, np.float32).reshape(c, 4, 2),
-        anchor_classes=np.array(a_cls, np.int64),
-        anchor_support=np.array(a_sup, np.float32),
-        anchor_observed=np.array(a_obs, np.float32),
-        member_points=m_pts,
-        member_trips=m_trips,
+        anchor_points=normalise(fused_stack, size).astype(np.float32),
+        anchor_corners=normalise(corner_stack, size).astype(np.float32),
+        anchor_classes=np.array([CLASS_INDEX[c.cls] for c, _ in clusters_of], np.int64),
+        anchor_support=np.array([float(c.support) for c, _ in clusters_of], np.float32),
+        anchor_observed=np.array([float(max(c.observed_by, c.support)) for c, _ in clusters_of], np.float32),
+        member_points=[member_stack[member_start[k] : member_start[k + 1]] for k, _, _ in anchor_specs],
+        member_trips=[np.array([t for t, _ in members], dtype=np.int64) for _, members in clusters_of],
     )
 
 
@@ -250,8 +246,21 @@ def foreground_mask(points: F32, closed: NDArray[np.bool_], cells: int, radius: 
     return (dist <= radius).astype(np.float32).reshape(cells, cells)
 
 
+def ring_in_box(ring: FloatArray, bounds: Box) -> bool:
+    """Whether :func:`clip_polygon` of ``ring`` keeps any part of it: without clipping where
+    every point lies in the box and the ring encloses area (a shoelace area over 1e-9, so it
+    is a polygon whatever its validity), by clipping otherwise."""
+    pts = np.asarray(ring, dtype=np.float64)
+    x, y = pts[:, 0], pts[:, 1]
+    inside = bool(((x >= bounds[0]) & (x <= bounds[2]) & (y >= bounds[1]) & (y <= bounds[3])).all())
+    if inside and len(pts) >= 3 and abs(float(np.dot(x, np.roll(y, -1)) - np.dot(np.roll(x, -1), y))) > 2e-9:
+        return True
+    return bool(clip_polygon(pts, bounds))
+
+
 def ring_from_corners_np(corners: NDArray[np.float64], n: int) -> NDArray[np.float64]:
-    """The quadrilateral through ``corners`` (4, 2) resampled by arc length to ``n`` points."""
+    """The quadrilateral through ``corners`` (..., 4, 2) resampled by arc length to ``n`` points
+    (a batch of rings at once: the same operations per ring, the same points bit for bit)."""
     return ring_from_corners(torch.as_tensor(corners, dtype=torch.float64), n).numpy()
 
 
