@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import math
+import threading
+from collections import OrderedDict
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -12,6 +14,56 @@ from numpy.typing import NDArray
 from scipy.ndimage import binary_dilation
 
 from egcvmap_stream.domain import FloatArray, LocalTrip, TileExtent
+
+
+#: What a rasterised ring is keyed by: the grid (origin, cell, size) and the ring's dtype,
+#: shape and bytes, so equal keys mean the same inputs to shapely, bit for bit.
+_RingKey = tuple[float, float, int, str, tuple[int, ...], bytes]
+
+
+class RingRasters:
+    """A bounded memo of rasterised coverage rings (least recently used goes first).
+
+    A trip stays in a tile's window for several fusions and its ring does not change, so
+    its raster is computed once. Keyed by the ring's content, not the array's identity: a
+    hit returns what rasterising the ring again would (``Coverage.build`` with and without
+    the memo agree). Safe to share between threads.
+    """
+
+    def __init__(self, capacity: int = 64) -> None:
+        if capacity < 1:
+            raise ValueError("capacity: must be >= 1")
+        self.capacity = capacity
+        self._grids: OrderedDict[_RingKey, NDArray[np.bool_]] = OrderedDict()
+        self._lock = threading.Lock()
+
+    def __len__(self) -> int:
+        return len(self._grids)
+
+    def raster(self, ring: FloatArray, origin: float, cell: float, size: int) -> NDArray[np.bool_]:
+        """``(size, size)``: the cells whose centres lie inside ``ring`` (read-only)."""
+        key = (origin, cell, size, ring.dtype.str, ring.shape, ring.tobytes())
+        with self._lock:
+            grid = self._grids.get(key)
+            if grid is not None:
+                self._grids.move_to_end(key)
+                return grid
+        grid = _rasterised(ring, origin, cell, size)
+        grid.flags.writeable = False
+        with self._lock:
+            self._grids[key] = grid
+            self._grids.move_to_end(key)
+            while len(self._grids) > self.capacity:
+                self._grids.popitem(last=False)
+        return grid
+
+
+def _rasterised(ring: FloatArray, origin: float, cell: float, size: int) -> NDArray[np.bool_]:
+    """The cells of a ``size`` x ``size`` grid whose centres lie inside ``ring``."""
+    centres = origin + (np.arange(size) + 0.5) * cell
+    xs, ys = np.meshgrid(centres, centres)  # grid[row=y, col=x]
+    polygon = shapely.make_valid(shapely.Polygon(ring))
+    return np.asarray(shapely.contains_xy(polygon, xs, ys))
 
 
 @dataclass(frozen=True, slots=True)
@@ -29,22 +81,23 @@ class Coverage:
         extent: TileExtent,
         cell_m: float,
         dilate_m: float,
+        rasters: RingRasters | None = None,
     ) -> Coverage:
         """Rasterise each trip's ``coverage_m`` ring, or, where a trip has none, estimate it:
         the cells holding its elements' points, dilated by ``dilate_m``. ``samples``: pairs
-        of (trip index of each element ``(E,)``, element points ``(E, P, 2)``)."""
+        of (trip index of each element ``(E,)``, element points ``(E, P, 2)``). ``rasters``:
+        rings rasterised before, kept there for the next fusion."""
         cell = cell_m
         half = extent.size_m / 2.0 + extent.margin_m + dilate_m
         size = math.ceil(2.0 * half / cell)
         origin = -half
         grids = np.zeros((len(trips), size, size), dtype=bool)
-        centres = origin + (np.arange(size) + 0.5) * cell
-        xs, ys = np.meshgrid(centres, centres)  # grid[row=y, col=x]
         estimated = np.zeros(len(trips), dtype=bool)
         for t, trip in enumerate(trips):
             if trip.coverage_m is not None and len(trip.coverage_m) >= 3:
-                ring = shapely.make_valid(shapely.Polygon(trip.coverage_m))
-                grids[t] = shapely.contains_xy(ring, xs, ys)
+                ring = trip.coverage_m
+                grids[t] = (_rasterised(ring, origin, cell, size) if rasters is None
+                            else rasters.raster(ring, origin, cell, size))
             else:
                 estimated[t] = True
         for trip_of, stack in samples:
