@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import threading
 from collections import OrderedDict
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -27,7 +26,9 @@ class RingRasters:
     A trip stays in a tile's window for several fusions and its ring does not change, so
     its raster is computed once. Keyed by the ring's content, not the array's identity: a
     hit returns what rasterising the ring again would (``Coverage.build`` with and without
-    the memo agree). Safe to share between threads.
+    the memo agree). Shared by a fuser's threads without a lock: each step is one operation
+    on the ordered dict, so at worst two threads rasterise the same ring, and the memo holds
+    at most one ring per thread beyond ``capacity`` for a moment.
     """
 
     def __init__(self, capacity: int = 64) -> None:
@@ -35,7 +36,6 @@ class RingRasters:
             raise ValueError("capacity: must be >= 1")
         self.capacity = capacity
         self._grids: OrderedDict[_RingKey, NDArray[np.bool_]] = OrderedDict()
-        self._lock = threading.Lock()
 
     def __len__(self) -> int:
         return len(self._grids)
@@ -43,18 +43,16 @@ class RingRasters:
     def raster(self, ring: FloatArray, origin: float, cell: float, size: int) -> NDArray[np.bool_]:
         """``(size, size)``: the cells whose centres lie inside ``ring`` (read-only)."""
         key = (origin, cell, size, ring.dtype.str, ring.shape, ring.tobytes())
-        with self._lock:
-            grid = self._grids.get(key)
-            if grid is not None:
-                self._grids.move_to_end(key)
-                return grid
-        grid = _rasterised(ring, origin, cell, size)
-        grid.flags.writeable = False
-        with self._lock:
-            self._grids[key] = grid
-            self._grids.move_to_end(key)
-            while len(self._grids) > self.capacity:
+        grid = self._grids.pop(key, None)
+        if grid is None:
+            grid = _rasterised(ring, origin, cell, size)
+            grid.flags.writeable = False
+        self._grids[key] = grid  # the most recently used last
+        while len(self._grids) > self.capacity:
+            try:
                 self._grids.popitem(last=False)
+            except KeyError:  # another thread emptied it meanwhile
+                break
         return grid
 
 
