@@ -42,7 +42,8 @@ from egcvmap_stream.coverage import Coverage, RingRasters
 from egcvmap_stream.domain import ELEMENT_CLASSES, ElementClass, FloatArray, LocalTrip, TileExtent
 from egcvmap_stream.fusion.cluster_fusion import Member, fuse_lines, fuse_rings
 from egcvmap_stream.fusion.polylines import end_tangents
-from egcvmap_stream.geometry import bounding_boxes, boxes_within, dedupe_consecutive
+from egcvmap_stream.geometry import dedupe_consecutive
+from egcvmap_stream.geometry.box_kernels import candidate_pairs
 from egcvmap_stream.geometry.chamfer import paired_chamfer
 from egcvmap_stream.geometry.fragment_kernels import chain_pieces_compiled, fragment_joins_compiled
 from egcvmap_stream.geometry.fusion_kernels import (
@@ -454,10 +455,7 @@ def join_chains(
 
 def _candidate_pairs(obs: _Observations, gap: float) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
     """Pairs ``i < j`` of different trips whose boxes are within ``gap``."""
-    boxes = bounding_boxes(obs.stack)
-    ok = boxes_within(boxes, boxes, gap) & (obs.trip[:, None] != obs.trip[None, :])
-    ii, jj = np.nonzero(np.triu(ok, 1))
-    return ii, jj
+    return candidate_pairs(obs.stack, obs.trip, gap)
 
 
 def _near_pairs(obs: _Observations, radius: float) -> tuple[NDArray[np.intp], NDArray[np.intp]]:

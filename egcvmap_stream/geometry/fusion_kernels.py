@@ -11,7 +11,7 @@ contiguous row, ``np.interp``'s formula, ties broken the same way. The two agree
 bit (``tests/test_fusion_kernels.py``). The lengths and end tangents of many trips' lines
 (each trip measured on its own axis, as ``resampling.concat_axis`` measures it) are made
 the same way. Cached on disk (``cache=True``) and compiled by :func:`warm_up` before a
-service starts (``kernels.warm_up`` calls it).
+service starts (``kernels.warm_up`` calls it; it also warms the clustering's ``box_kernels``).
 """
 
 from __future__ import annotations
@@ -22,6 +22,7 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
+from egcvmap_stream.geometry import box_kernels
 from egcvmap_stream.geometry.kernels import project_compiled
 
 F64 = NDArray[np.float64]
@@ -474,3 +475,4 @@ def warm_up() -> None:
         line_lengths_compiled(pts, np.array([0, 2, 4]), np.array([0, 2]), closed)
         resample_lines_compiled(pts, np.array([0, 2, 4]), 3, closed)
     end_tangents_compiled(pts, np.array([0, 2, 4]), np.array([0, 2]), 3.0)
+    box_kernels.warm_up()  # the clustering's candidate pairs

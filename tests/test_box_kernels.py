@@ -1,0 +1,50 @@
+"""The compiled candidate pairs against their numpy reference, pair for pair."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from egcvmap_stream.geometry.box_kernels import (
+    bounding_boxes_compiled,
+    candidate_pairs,
+    candidate_pairs_reference,
+)
+from egcvmap_stream.geometry.boxes import bounding_boxes
+
+
+def test_boxes_are_numpys_min_and_max() -> None:
+    rng = np.random.default_rng(5)
+    stack = rng.normal(0.0, 20.0, (40, 16, 2))
+    assert np.array_equal(bounding_boxes_compiled(stack), bounding_boxes(stack))
+    stack[3, 7, 0] = np.nan  # a NaN side, as numpy's reductions make it
+    stack[4, 0, 1] = np.nan
+    assert np.array_equal(bounding_boxes_compiled(stack), bounding_boxes(stack), equal_nan=True)
+    assert np.isnan(bounding_boxes_compiled(stack)[[3, 3, 4, 4], [0, 2, 1, 3]]).all()
+
+
+def test_pairs_are_the_references_in_its_order() -> None:
+    rng = np.random.default_rng(11)
+    for n, trips, spread in ((1, 1, 10.0), (2, 2, 1.0), (30, 4, 20.0), (120, 10, 40.0)):
+        starts = rng.uniform(-spread, spread, (n, 1, 2))
+        stack = starts + np.cumsum(rng.normal(0.0, 1.5, (n, 16, 2)), axis=1)
+        trip = rng.integers(0, trips, n).astype(np.intp)
+        for gap in (0.0, 1.01, 3.0):
+            got, want = candidate_pairs(stack, trip, gap), candidate_pairs_reference(stack, trip, gap)
+            assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1])
+            assert got[0].dtype == want[0].dtype == np.intp
+
+
+def test_boxes_exactly_gap_apart_pair_and_a_hair_further_do_not() -> None:
+    # boxes [0, 1] and [1 + gap, 2 + gap] on x, sharing y: separation exactly gap (0.5 is exact)
+    a = np.array([[0.0, 0.0], [1.0, 1.0]])
+    stack = np.stack([a, a + [1.5, 0.0], a + [np.nextafter(1.5, 2.0), 0.0], a])
+    trip = np.array([0, 1, 2, 0], dtype=np.intp)
+    ii, jj = candidate_pairs(stack, trip, 0.5)
+    assert list(zip(ii.tolist(), jj.tolist(), strict=True)) == [(0, 1), (1, 2), (1, 3)]
+    want = candidate_pairs_reference(stack, trip, 0.5)
+    assert np.array_equal(ii, want[0]) and np.array_equal(jj, want[1])
+    # a NaN box pairs with nothing, in both
+    stack[2, 1, 0] = np.nan
+    got, want = candidate_pairs(stack, trip, 0.5), candidate_pairs_reference(stack, trip, 0.5)
+    assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1])
+    assert 2 not in got[0] and 2 not in got[1] and len(got[0]) == 2
