@@ -160,23 +160,19 @@ def fuse_lines(
         return [fuse_line(obs, g, coverage, bin_m, end_support, config) for g in groups]
     sizes = np.array([len(ln) for ln in obs.polylines], dtype=np.int64)
     line_start = np.concatenate([[0], np.cumsum(sizes)])
-    ordered = [sorted(g, key=lambda k: int(obs.trip[k])) for g in groups]
-    members = np.fromiter((k for g in ordered for k in g), dtype=np.int64)
+    trip_of = obs.trip.tolist()
+    ordered = [sorted(g, key=trip_of.__getitem__) for g in groups]
+    members = np.array([k for g in ordered for k in g], dtype=np.int64)
     cluster_start = np.concatenate([[0], np.cumsum([len(g) for g in ordered])]).astype(np.int64)
     pts = np.ascontiguousarray(np.concatenate(obs.polylines), dtype=np.float64)
     fused, fused_start, ok, member_pts = fuse_lines_compiled(
         pts, line_start, np.ascontiguousarray(obs.length, dtype=np.float64), members, cluster_start,
         float(bin_m), float(config.trim_m), int(config.num_points), MAX_DENSE_POINTS, _REFUSE_EXTENSION_M)
     trips = obs.trip[members].tolist()
-    out: list[tuple[FloatArray, tuple[Member, ...]] | None] = []
-    for c in range(len(ordered)):
-        a, b = int(cluster_start[c]), int(cluster_start[c + 1])
-        if not ok[c]:
-            out.append(None)
-            continue
-        out.append((fused[fused_start[c] : fused_start[c + 1]],
-                    tuple(Member(trips[k], member_pts[k]) for k in range(a, b))))
-    return out
+    bounds, fused_bounds = cluster_start.tolist(), fused_start.tolist()
+    return [(fused[fused_bounds[c] : fused_bounds[c + 1]],
+             tuple(Member(trips[k], member_pts[k]) for k in range(bounds[c], bounds[c + 1])))
+            if fused_ok else None for c, fused_ok in enumerate(ok.tolist())]
 
 
 def fuse_ring(
@@ -210,8 +206,9 @@ def fuse_rings(
     (``geometry.ring_kernels``)."""
     if not groups:
         return []
-    ordered = [sorted(g, key=lambda k: int(obs.trip[k])) for g in groups]
-    members = np.fromiter((k for g in ordered for k in g), dtype=np.int64)
+    trip_of = obs.trip.tolist()
+    ordered = [sorted(g, key=trip_of.__getitem__) for g in groups]
+    members = np.array([k for g in ordered for k in g], dtype=np.int64)
     cluster_start = np.cumsum([0] + [len(g) for g in ordered], dtype=np.int64)
     fused, aligned = fuse_rings_compiled(np.ascontiguousarray(obs.stack, dtype=np.float64), members,
                                          cluster_start, float(config.crosswalk_trim_m))

@@ -43,7 +43,7 @@ from egcvmap_stream.domain import ELEMENT_CLASSES, ElementClass, FloatArray, Loc
 from egcvmap_stream.fusion.cluster_fusion import Member, fuse_lines, fuse_rings
 from egcvmap_stream.fusion.polylines import end_tangents
 from egcvmap_stream.geometry import dedupe_consecutive
-from egcvmap_stream.geometry.box_kernels import candidate_pairs
+from egcvmap_stream.geometry.box_kernels import bounding_boxes_compiled, candidate_pairs
 from egcvmap_stream.geometry.chamfer import paired_chamfer
 from egcvmap_stream.geometry.fragment_kernels import chain_pieces_compiled, fragment_joins_compiled
 from egcvmap_stream.geometry.fusion_kernels import (
@@ -136,9 +136,9 @@ def cluster_elements(
         if cls.is_closed:
             groups = _link_clusters(obs, _ring_links(obs, config.crosswalk_link_m))
             rings = fuse_rings(obs, groups, config)
-            clusters.extend(
-                _with_observers(cls, [f for f, _ in rings], [m for _, m in rings], coverage, config)
-            )
+            if rings:
+                clusters.extend(_with_observers(cls, np.stack([f for f, _ in rings]), [m for _, m in rings],
+                                                coverage, config))
         else:
             lane = cls is ElementClass.LANE_DIVIDER
             radius = config.lane_link_radius_m if lane else config.stop_link_radius_m
@@ -163,30 +163,30 @@ def cluster_elements(
                 (Member(ms[0].trip_index, f),) if len(ms[0].points) == 0 else ms
                 for f, ms in zip(fused, members, strict=True)
             ]
-            clusters.extend(_with_observers(cls, list(fused), members, coverage, config))
+            clusters.extend(_with_observers(cls, fused.copy(), members, coverage, config))
     return clusters
 
 
 def _with_observers(
     cls: ElementClass,
-    fused: list[FloatArray],
+    stack: FloatArray,
     members: list[tuple[Member, ...]],
     coverage: Coverage,
     config: ClusterConfig,
 ) -> list[Cluster]:
-    """Clusters with their ``observed_by``: trips covering ``coverage_min_fraction`` of the
-    fused element, and every member's trip; one raster lookup for all of a class."""
-    if not fused:
+    """Clusters of the fused elements ``stack`` ``(C, P, 2)`` with their ``observed_by``: trips
+    covering ``coverage_min_fraction`` of the fused element, and every member's trip; one
+    raster lookup for all of a class."""
+    if not members:
         return []
-    stack = np.stack(fused)
     c, p = stack.shape[:2]
     seen = (
         coverage.covered(stack.reshape(-1, 2)).reshape(-1, c, p).mean(axis=2) >= config.coverage_min_fraction
     )
-    for k, ms in enumerate(members):
-        seen[[m.trip_index for m in ms], k] = True
-    observed = seen.sum(axis=0)
-    return [Cluster(cls, ms, f, len(ms), int(o)) for f, ms, o in zip(stack, members, observed, strict=True)]
+    member_trips = [m.trip_index for ms in members for m in ms]
+    seen[member_trips, np.repeat(np.arange(c), [len(ms) for ms in members])] = True
+    observed = seen.sum(axis=0).tolist()
+    return [Cluster(cls, ms, f, len(ms), o) for f, ms, o in zip(stack, members, observed, strict=True)]
 
 
 # ---------------------------------------------------------------------------- observations
@@ -312,7 +312,8 @@ def _runs_along(
     # near it; the others are dropped before the exact test (a hair of slack for rounding).
     reach = radius + 1e-6
     middle_probe = probes[:, 1]
-    lo, hi = lines.min(axis=1) - reach, lines.max(axis=1) + reach
+    boxes = bounding_boxes_compiled(np.ascontiguousarray(lines, dtype=np.float64))
+    lo, hi = boxes[:, :2] - reach, boxes[:, 2:] + reach
     holds = ((middle_probe[None] >= lo[:, None]) & (middle_probe[None] <= hi[:, None])).all(axis=2)
     other_trip = None if trips is None else trips[0][:, None] != trips[1][None, :]  # (E, K)
     if other_trip is not None:
