@@ -34,6 +34,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from itertools import accumulate
 
 import numpy as np
 from numpy.typing import NDArray
@@ -209,7 +210,7 @@ def _observations(trips: Sequence[LocalTrip], cls: ElementClass, config: Cluster
                     for trip in trips]
     # each trip's lines measured together, as one concat_axis of them measures them
     lengths = line_lengths_compiled(*_by_trip(seen_by_trip), cls.is_closed)
-    starts = np.cumsum([0] + [len(own) for own in seen_by_trip])
+    starts = _starts([len(own) for own in seen_by_trip])
     per_trip = [[p for p, n in zip(own, lengths[a:], strict=False) if n > 0.2]
                 for own, a in zip(seen_by_trip, starts, strict=False)]
     if cls is ElementClass.LANE_DIVIDER:
@@ -227,9 +228,14 @@ def _by_trip(per_trip: list[list[FloatArray]]) -> tuple[FloatArray, NDArray[np.i
     where each line's begin, where each trip's lines begin."""
     lines = [ln for own in per_trip for ln in own]
     pts = np.concatenate(lines) if lines else np.zeros((0, 2))
-    line_start = np.cumsum([0] + [len(ln) for ln in lines], dtype=np.int64)
-    group_start = np.cumsum([0] + [len(own) for own in per_trip], dtype=np.int64)
+    line_start = _starts([len(ln) for ln in lines])
+    group_start = _starts([len(own) for own in per_trip])
     return np.ascontiguousarray(pts, dtype=np.float64), line_start, group_start
+
+
+def _starts(sizes: list[int]) -> NDArray[np.int64]:
+    """Where each of consecutive runs of ``sizes`` begins, and their end: ``[0, *cumsum]``."""
+    return np.fromiter(accumulate(sizes, initial=0), dtype=np.int64)
 
 
 def _resampled(lines: list[FloatArray], n: int, closed: bool) -> tuple[FloatArray, FloatArray]:
@@ -237,7 +243,7 @@ def _resampled(lines: list[FloatArray], n: int, closed: bool) -> tuple[FloatArra
     if not lines:
         return np.zeros((0, n, 2)), np.zeros(0)
     pts = np.ascontiguousarray(np.concatenate(lines), dtype=np.float64)
-    line_start = np.cumsum([0] + [len(ln) for ln in lines], dtype=np.int64)
+    line_start = _starts([len(ln) for ln in lines])
     return resample_lines_compiled(pts, line_start, n, closed)
 
 
@@ -515,6 +521,7 @@ def _link_clusters(
     roots = link_roots_compiled(order, ii.astype(np.int64), jj.astype(np.int64), trips,
                                 int(trips.max()) + 1)
     by_root = np.argsort(roots, kind="stable")
-    firsts = np.flatnonzero(np.diff(roots[by_root], prepend=-1))
-    return [g.tolist() for g in np.split(by_root, firsts[1:])]
+    bounds = np.flatnonzero(np.diff(roots[by_root], prepend=-1)).tolist() + [n]
+    members = by_root.tolist()
+    return [members[a:b] for a, b in zip(bounds[:-1], bounds[1:], strict=True)]
 
