@@ -40,6 +40,12 @@ class ClassicalConfig:
     duplicate_overlap: float = 0.8
 
 
+#: Per class, whether its elements are rings, and its place in ``ElementClass`` (looked up
+#: per cluster).
+_CLOSED = {cls: cls.is_closed for cls in ElementClass}
+_KIND = {cls: k for k, cls in enumerate(ElementClass)}
+
+
 def cluster_score(cluster: Cluster, config: ClassicalConfig) -> float:
     share = cluster.support / (cluster.observed_by + config.score_prior)
     return min(1.0, share * (1.0 - config.few_trips_discount**cluster.support))
@@ -80,7 +86,7 @@ class ClassicalFuser:
         keep = lying_on_others(clusters, scores, self.config) if self.config.drop_duplicates else None
         kept = [(c, s) for k, (c, s) in enumerate(zip(clusters, scores, strict=True))
                 if keep is None or keep[k]]
-        pieces = clip_elements([c.fused_points for c, _ in kept], [c.cls.is_closed for c, _ in kept],
+        pieces = clip_elements([c.fused_points for c, _ in kept], [_CLOSED[c.cls] for c, _ in kept],
                                extent.bounds_m)
         return [MapElement(cluster.cls, piece, score=score, support=cluster.support)
                 for (cluster, score), parts in zip(kept, pieces, strict=True) for piece in parts]
@@ -96,11 +102,10 @@ def lying_on_others(
     if len(clusters) < 2:
         return [True] * len(clusters)
     outlines = [
-        np.vstack([c.fused_points, c.fused_points[:1]]) if c.cls.is_closed else c.fused_points
+        np.vstack([c.fused_points, c.fused_points[:1]]) if _CLOSED[c.cls] else c.fused_points
         for c in clusters
     ]
-    kinds = list(ElementClass)
-    kind = np.array([kinds.index(c.cls) for c in clusters], dtype=np.int64)
+    kind = np.array([_KIND[c.cls] for c in clusters], dtype=np.int64)
     order = np.argsort(-np.asarray(scores, dtype=np.float64), kind="stable").astype(np.int64)
     keep = lying_along(outlines, kind, order, config.duplicate_radius_m, config.duplicate_overlap)
     return keep.tolist()

@@ -171,7 +171,7 @@ def fuse_lines(
     trips = obs.trip[members].tolist()
     bounds, fused_bounds = cluster_start.tolist(), fused_start.tolist()
     return [(fused[fused_bounds[c] : fused_bounds[c + 1]],
-             tuple(Member(trips[k], member_pts[k]) for k in range(bounds[c], bounds[c + 1])))
+             tuple([Member(trips[k], member_pts[k]) for k in range(bounds[c], bounds[c + 1])]))
             if fused_ok else None for c, fused_ok in enumerate(ok.tolist())]
 
 
@@ -214,5 +214,5 @@ def fuse_rings(
                                          cluster_start, float(config.crosswalk_trim_m))
     trips = obs.trip[members].tolist()
     bounds = cluster_start.tolist()
-    return [(fused[c], tuple(Member(trips[k], aligned[k]) for k in range(bounds[c], bounds[c + 1])))
+    return [(fused[c], tuple([Member(trips[k], aligned[k]) for k in range(bounds[c], bounds[c + 1])]))
             for c in range(len(ordered))]
