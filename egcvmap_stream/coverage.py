@@ -14,7 +14,6 @@ from scipy.ndimage import binary_dilation
 
 from egcvmap_stream.domain import FloatArray, LocalTrip, TileExtent
 
-
 #: What a rasterised ring is keyed by: the grid (origin, cell, size) and the ring's dtype,
 #: shape and bytes, so equal keys mean the same inputs to shapely, bit for bit.
 _RingKey = tuple[float, float, int, str, tuple[int, ...], bytes]

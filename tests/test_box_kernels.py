@@ -37,7 +37,7 @@ def test_pairs_are_the_references_in_its_order() -> None:
 def test_boxes_exactly_gap_apart_pair_and_a_hair_further_do_not() -> None:
     # boxes [0, 1] and [1 + gap, 2 + gap] on x, sharing y: separation exactly gap (0.5 is exact)
     a = np.array([[0.0, 0.0], [1.0, 1.0]])
-    stack = np.stack([a, a + [1.5, 0.0], a + [np.nextafter(1.5, 2.0), 0.0], a])
+    stack = np.stack([a, a + np.array([1.5, 0.0]), a + np.array([np.nextafter(1.5, 2.0), 0.0]), a])
     trip = np.array([0, 1, 2, 0], dtype=np.intp)
     ii, jj = candidate_pairs(stack, trip, 0.5)
     assert list(zip(ii.tolist(), jj.tolist(), strict=True)) == [(0, 1), (1, 2), (1, 3)]

@@ -34,7 +34,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from itertools import accumulate
+from itertools import accumulate, pairwise
 
 import numpy as np
 from numpy.typing import NDArray
@@ -318,9 +318,10 @@ def _runs_along(
     # near it; the others are dropped before the exact test (a hair of slack for rounding).
     reach = radius + 1e-6
     middle_probe = probes[:, 1]
-    boxes = bounding_boxes_compiled(np.ascontiguousarray(lines, dtype=np.float64))
+    boxes: FloatArray = bounding_boxes_compiled(np.ascontiguousarray(lines, dtype=np.float64))
     lo, hi = boxes[:, :2] - reach, boxes[:, 2:] + reach
-    holds = ((middle_probe[None] >= lo[:, None]) & (middle_probe[None] <= hi[:, None])).all(axis=2)
+    inside = (middle_probe[None] >= lo[:, None]) & (middle_probe[None] <= hi[:, None])
+    holds = np.asarray(inside.all(axis=2))
     other_trip = None if trips is None else trips[0][:, None] != trips[1][None, :]  # (E, K)
     if other_trip is not None:
         holds &= other_trip
@@ -521,7 +522,7 @@ def _link_clusters(
     roots = link_roots_compiled(order, ii.astype(np.int64), jj.astype(np.int64), trips,
                                 int(trips.max()) + 1)
     by_root = np.argsort(roots, kind="stable")
-    bounds = np.flatnonzero(np.diff(roots[by_root], prepend=-1)).tolist() + [n]
+    bounds = [*np.flatnonzero(np.diff(roots[by_root], prepend=-1)).tolist(), n]
     members = by_root.tolist()
-    return [members[a:b] for a, b in zip(bounds[:-1], bounds[1:], strict=True)]
+    return [members[a:b] for a, b in pairwise(bounds)]
 
