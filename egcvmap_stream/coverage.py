@@ -97,7 +97,7 @@ class Coverage:
                             else rasters.raster(ring, origin, cell, size))
             else:
                 estimated[t] = True
-        for trip_of, stack in samples:
+        for trip_of, stack in samples if estimated.any() else ():  # every trip sent its ring
             for t in np.unique(trip_of):
                 if not estimated[t]:
                     continue
