@@ -12,6 +12,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from egcvmap_stream.coverage import RingRasters
 from egcvmap_stream.domain import ElementClass, LocalTrip, MapElement, TileExtent
 from egcvmap_stream.fusion.clustering import Cluster, ClusterConfig, cluster_elements
 from egcvmap_stream.geometry import clip_elements
@@ -39,16 +40,32 @@ class ClassicalConfig:
     duplicate_overlap: float = 0.8
 
 
+#: Per class, whether its elements are rings, and its place in ``ElementClass`` (looked up
+#: per cluster).
+_CLOSED = {cls: cls.is_closed for cls in ElementClass}
+_KIND = {cls: k for k, cls in enumerate(ElementClass)}
+
+
 def cluster_score(cluster: Cluster, config: ClassicalConfig) -> float:
     share = cluster.support / (cluster.observed_by + config.score_prior)
     return min(1.0, share * (1.0 - config.few_trips_discount**cluster.support))
 
 
+#: Coverage rings whose rasters the fuser keeps (about 2 kB each at the defaults): the
+#: windows of some fifty 10-trip tiles.
+RASTERISED_RINGS = 512
+
+
 class ClassicalFuser:
-    """Cross-trip clustering and robust geometric fusion (no learning)."""
+    """Cross-trip clustering and robust geometric fusion (no learning).
+
+    A trip stays in its tile's window for several fusions: its coverage ring is rasterised
+    once, in a bounded memo of ``RASTERISED_RINGS`` rings, shared by every tile it fuses.
+    """
 
     def __init__(self, config: ClassicalConfig | None = None) -> None:
         self.config = config or ClassicalConfig()
+        self._rasters = RingRasters(RASTERISED_RINGS)
 
     @property
     def name(self) -> str:
@@ -62,14 +79,14 @@ class ClassicalFuser:
     def fuse(self, trips: Sequence[LocalTrip], extent: TileExtent) -> list[MapElement]:
         clusters = [
             c
-            for c in cluster_elements(trips, extent, self.config.cluster)
+            for c in cluster_elements(trips, extent, self.config.cluster, self._rasters)
             if c.support >= min(self.config.min_support, c.observed_by)
         ]
         scores = [cluster_score(c, self.config) for c in clusters]
         keep = lying_on_others(clusters, scores, self.config) if self.config.drop_duplicates else None
         kept = [(c, s) for k, (c, s) in enumerate(zip(clusters, scores, strict=True))
                 if keep is None or keep[k]]
-        pieces = clip_elements([c.fused_points for c, _ in kept], [c.cls.is_closed for c, _ in kept],
+        pieces = clip_elements([c.fused_points for c, _ in kept], [_CLOSED[c.cls] for c, _ in kept],
                                extent.bounds_m)
         return [MapElement(cluster.cls, piece, score=score, support=cluster.support)
                 for (cluster, score), parts in zip(kept, pieces, strict=True) for piece in parts]
@@ -85,11 +102,10 @@ def lying_on_others(
     if len(clusters) < 2:
         return [True] * len(clusters)
     outlines = [
-        np.vstack([c.fused_points, c.fused_points[:1]]) if c.cls.is_closed else c.fused_points
+        np.vstack([c.fused_points, c.fused_points[:1]]) if _CLOSED[c.cls] else c.fused_points
         for c in clusters
     ]
-    kinds = list(ElementClass)
-    kind = np.array([kinds.index(c.cls) for c in clusters], dtype=np.int64)
+    kind = np.array([_KIND[c.cls] for c in clusters], dtype=np.int64)
     order = np.argsort(-np.asarray(scores, dtype=np.float64), kind="stable").astype(np.int64)
     keep = lying_along(outlines, kind, order, config.duplicate_radius_m, config.duplicate_overlap)
     return keep.tolist()

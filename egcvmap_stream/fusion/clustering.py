@@ -34,15 +34,17 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from itertools import accumulate, pairwise
 
 import numpy as np
 from numpy.typing import NDArray
 
-from egcvmap_stream.coverage import Coverage
+from egcvmap_stream.coverage import Coverage, RingRasters
 from egcvmap_stream.domain import ELEMENT_CLASSES, ElementClass, FloatArray, LocalTrip, TileExtent
 from egcvmap_stream.fusion.cluster_fusion import Member, fuse_lines, fuse_rings
 from egcvmap_stream.fusion.polylines import end_tangents
-from egcvmap_stream.geometry import bounding_boxes, boxes_within, dedupe_consecutive
+from egcvmap_stream.geometry import dedupe_consecutive
+from egcvmap_stream.geometry.box_kernels import bounding_boxes_compiled, candidate_pairs
 from egcvmap_stream.geometry.chamfer import paired_chamfer
 from egcvmap_stream.geometry.fragment_kernels import chain_pieces_compiled, fragment_joins_compiled
 from egcvmap_stream.geometry.fusion_kernels import (
@@ -114,17 +116,20 @@ class Cluster:
 
 
 def cluster_elements(
-    trips: Sequence[LocalTrip], extent: TileExtent, config: ClusterConfig = ClusterConfig()
+    trips: Sequence[LocalTrip], extent: TileExtent, config: ClusterConfig = ClusterConfig(),
+    rasters: RingRasters | None = None,
 ) -> list[Cluster]:
     """Cluster the trips' elements per class; deterministic, ordered by class then position.
 
     Elements beyond ``extent.context_bounds_m`` take part as given (they are not clipped).
+    ``rasters``: the coverage rings rasterised in earlier fusions (the same clusters).
     """
     lines: dict[ElementClass, _Observations] = {}
     for cls in ELEMENT_CLASSES:
         lines[cls] = _observations(trips, cls, config)
     samples = [(obs.trip, obs.stack) for obs in lines.values()]
-    coverage = Coverage.build(trips, samples, extent, config.coverage_cell_m, config.coverage_dilate_m)
+    coverage = Coverage.build(trips, samples, extent, config.coverage_cell_m, config.coverage_dilate_m,
+                              rasters)
     clusters: list[Cluster] = []
     for cls, obs in lines.items():
         if not obs.polylines:
@@ -132,9 +137,9 @@ def cluster_elements(
         if cls.is_closed:
             groups = _link_clusters(obs, _ring_links(obs, config.crosswalk_link_m))
             rings = fuse_rings(obs, groups, config)
-            clusters.extend(
-                _with_observers(cls, [f for f, _ in rings], [m for _, m in rings], coverage, config)
-            )
+            if rings:
+                clusters.extend(_with_observers(cls, np.stack([f for f, _ in rings]), [m for _, m in rings],
+                                                coverage, config))
         else:
             lane = cls is ElementClass.LANE_DIVIDER
             radius = config.lane_link_radius_m if lane else config.stop_link_radius_m
@@ -159,30 +164,30 @@ def cluster_elements(
                 (Member(ms[0].trip_index, f),) if len(ms[0].points) == 0 else ms
                 for f, ms in zip(fused, members, strict=True)
             ]
-            clusters.extend(_with_observers(cls, list(fused), members, coverage, config))
+            clusters.extend(_with_observers(cls, fused.copy(), members, coverage, config))
     return clusters
 
 
 def _with_observers(
     cls: ElementClass,
-    fused: list[FloatArray],
+    stack: FloatArray,
     members: list[tuple[Member, ...]],
     coverage: Coverage,
     config: ClusterConfig,
 ) -> list[Cluster]:
-    """Clusters with their ``observed_by``: trips covering ``coverage_min_fraction`` of the
-    fused element, and every member's trip; one raster lookup for all of a class."""
-    if not fused:
+    """Clusters of the fused elements ``stack`` ``(C, P, 2)`` with their ``observed_by``: trips
+    covering ``coverage_min_fraction`` of the fused element, and every member's trip; one
+    raster lookup for all of a class."""
+    if not members:
         return []
-    stack = np.stack(fused)
     c, p = stack.shape[:2]
     seen = (
         coverage.covered(stack.reshape(-1, 2)).reshape(-1, c, p).mean(axis=2) >= config.coverage_min_fraction
     )
-    for k, ms in enumerate(members):
-        seen[[m.trip_index for m in ms], k] = True
-    observed = seen.sum(axis=0)
-    return [Cluster(cls, ms, f, len(ms), int(o)) for f, ms, o in zip(stack, members, observed, strict=True)]
+    member_trips = [m.trip_index for ms in members for m in ms]
+    seen[member_trips, np.repeat(np.arange(c), [len(ms) for ms in members])] = True
+    observed = seen.sum(axis=0).tolist()
+    return [Cluster(cls, ms, f, len(ms), o) for f, ms, o in zip(stack, members, observed, strict=True)]
 
 
 # ---------------------------------------------------------------------------- observations
@@ -205,7 +210,7 @@ def _observations(trips: Sequence[LocalTrip], cls: ElementClass, config: Cluster
                     for trip in trips]
     # each trip's lines measured together, as one concat_axis of them measures them
     lengths = line_lengths_compiled(*_by_trip(seen_by_trip), cls.is_closed)
-    starts = np.cumsum([0] + [len(own) for own in seen_by_trip])
+    starts = _starts([len(own) for own in seen_by_trip])
     per_trip = [[p for p, n in zip(own, lengths[a:], strict=False) if n > 0.2]
                 for own, a in zip(seen_by_trip, starts, strict=False)]
     if cls is ElementClass.LANE_DIVIDER:
@@ -223,9 +228,14 @@ def _by_trip(per_trip: list[list[FloatArray]]) -> tuple[FloatArray, NDArray[np.i
     where each line's begin, where each trip's lines begin."""
     lines = [ln for own in per_trip for ln in own]
     pts = np.concatenate(lines) if lines else np.zeros((0, 2))
-    line_start = np.cumsum([0] + [len(ln) for ln in lines], dtype=np.int64)
-    group_start = np.cumsum([0] + [len(own) for own in per_trip], dtype=np.int64)
+    line_start = _starts([len(ln) for ln in lines])
+    group_start = _starts([len(own) for own in per_trip])
     return np.ascontiguousarray(pts, dtype=np.float64), line_start, group_start
+
+
+def _starts(sizes: list[int]) -> NDArray[np.int64]:
+    """Where each of consecutive runs of ``sizes`` begins, and their end: ``[0, *cumsum]``."""
+    return np.fromiter(accumulate(sizes, initial=0), dtype=np.int64)
 
 
 def _resampled(lines: list[FloatArray], n: int, closed: bool) -> tuple[FloatArray, FloatArray]:
@@ -233,7 +243,7 @@ def _resampled(lines: list[FloatArray], n: int, closed: bool) -> tuple[FloatArra
     if not lines:
         return np.zeros((0, n, 2)), np.zeros(0)
     pts = np.ascontiguousarray(np.concatenate(lines), dtype=np.float64)
-    line_start = np.cumsum([0] + [len(ln) for ln in lines], dtype=np.int64)
+    line_start = _starts([len(ln) for ln in lines])
     return resample_lines_compiled(pts, line_start, n, closed)
 
 
@@ -308,8 +318,10 @@ def _runs_along(
     # near it; the others are dropped before the exact test (a hair of slack for rounding).
     reach = radius + 1e-6
     middle_probe = probes[:, 1]
-    lo, hi = lines.min(axis=1) - reach, lines.max(axis=1) + reach
-    holds = ((middle_probe[None] >= lo[:, None]) & (middle_probe[None] <= hi[:, None])).all(axis=2)
+    boxes: FloatArray = bounding_boxes_compiled(np.ascontiguousarray(lines, dtype=np.float64))
+    lo, hi = boxes[:, :2] - reach, boxes[:, 2:] + reach
+    inside = (middle_probe[None] >= lo[:, None]) & (middle_probe[None] <= hi[:, None])
+    holds = np.asarray(inside.all(axis=2))
     other_trip = None if trips is None else trips[0][:, None] != trips[1][None, :]  # (E, K)
     if other_trip is not None:
         holds &= other_trip
@@ -451,10 +463,7 @@ def join_chains(
 
 def _candidate_pairs(obs: _Observations, gap: float) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
     """Pairs ``i < j`` of different trips whose boxes are within ``gap``."""
-    boxes = bounding_boxes(obs.stack)
-    ok = boxes_within(boxes, boxes, gap) & (obs.trip[:, None] != obs.trip[None, :])
-    ii, jj = np.nonzero(np.triu(ok, 1))
-    return ii, jj
+    return candidate_pairs(obs.stack, obs.trip, gap)
 
 
 def _near_pairs(obs: _Observations, radius: float) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
@@ -513,6 +522,7 @@ def _link_clusters(
     roots = link_roots_compiled(order, ii.astype(np.int64), jj.astype(np.int64), trips,
                                 int(trips.max()) + 1)
     by_root = np.argsort(roots, kind="stable")
-    firsts = np.flatnonzero(np.diff(roots[by_root], prepend=-1))
-    return [g.tolist() for g in np.split(by_root, firsts[1:])]
+    bounds = [*np.flatnonzero(np.diff(roots[by_root], prepend=-1)).tolist(), n]
+    members = by_root.tolist()
+    return [members[a:b] for a, b in pairwise(bounds)]
 

@@ -38,7 +38,7 @@ from numpy.typing import NDArray
 from egcvmap_stream.coverage import Coverage
 from egcvmap_stream.domain import ElementClass, LocalTrip, MapElement, TileExtent
 from egcvmap_stream.geometry.alignment_kernels import pieces_nearest_compiled, segment_index
-from egcvmap_stream.geometry.box_kernels import stack_boxes_compiled
+from egcvmap_stream.geometry.box_kernels import bounding_boxes_compiled
 from egcvmap_stream.geometry.boxes import box_pairs, radius_gap
 from egcvmap_stream.updater.config import require
 from egcvmap_stream.updater.identity import RINGS, ResampleCache, resampled_stack
@@ -407,7 +407,7 @@ def _observed(
         starts = np.cumsum(sizes) - sizes  # trip t's pieces, in the order of the trips
         seg = segment_index(np.concatenate(pieces), cls in RINGS)
         sub = pts[tt, ee]  # (G, n, 2)
-        boxes = stack_boxes_compiled(sub)  # gathered: contiguous
+        boxes = bounding_boxes_compiled(sub)  # gathered: contiguous
         # each pair against its own trip's pieces only
         group, piece = box_pairs(boxes, seg.boxes, radius_gap(reach), starts[tt], starts[tt] + sizes[tt])
         m = sub.shape[1]

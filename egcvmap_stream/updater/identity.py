@@ -20,7 +20,7 @@ from scipy.optimize import linear_sum_assignment
 
 from egcvmap_stream.domain import ElementClass, MapElement
 from egcvmap_stream.geometry import boxes_near
-from egcvmap_stream.geometry.box_kernels import stack_boxes_compiled
+from egcvmap_stream.geometry.box_kernels import bounding_boxes_compiled
 from egcvmap_stream.geometry.row_kernels import resample_rows
 from egcvmap_stream.geometry.segments import (
     Segments,
@@ -178,7 +178,7 @@ def match_one_to_one(
     if cache is not None:  # both measured against the table's segments, set up once
         rows_prev, rows_cur = cache.rows(previous, n), cache.rows(current, n)
     if classes:  # every element's box at once (stacks are gathered: contiguous)
-        boxes_prev, boxes_cur = stack_boxes_compiled(every_prev), stack_boxes_compiled(every_cur)
+        boxes_prev, boxes_cur = bounding_boxes_compiled(every_prev), bounding_boxes_compiled(every_cur)
     for cls in classes:
         idx_prev = [i for i, e in enumerate(previous) if e.cls is cls]
         idx_cur = [j for j, e in enumerate(current) if e.cls is cls]
