@@ -7,6 +7,8 @@ import numpy as np
 import pytest
 
 from egcvmap_stream.geometry.alignment_kernels import (
+    alignment_round_compiled,
+    alignment_round_reference,
     pieces_nearest_compiled,
     pieces_nearest_reference,
     segment_index,
@@ -108,3 +110,43 @@ def test_the_compiled_segment_index_is_segment_index_of_array_for_array(seed: in
         assert np.array_equal(a, b), name  # equal values (a box may keep a -0.0 for a 0.0)
         if name not in ("unit_boxes", "boxes"):
             assert a.tobytes() == b.tobytes(), name
+
+
+def _round(kernel, indexes, pieces, radius, seed):  # type: ignore[no-untyped-def]
+    """One alignment round of ``kernel`` over the pieces, dealt to a few trips (some inactive)."""
+    rng = np.random.default_rng(5000 + seed)
+    trips = int(rng.integers(1, 5))
+    j = _joined(indexes)
+    pts = np.concatenate([p for p, _ in pieces]) if pieces else np.zeros((0, 2))
+    piece_trip = np.sort(rng.integers(0, trips, len(pieces))).astype(np.intp)  # gathered trip by trip
+    active = rng.random(trips) < 0.8
+    offsets = rng.normal(0.0, 0.5, (trips, 2))
+    return kernel(np.ascontiguousarray(pts[:, 0]), np.ascontiguousarray(pts[:, 1]),
+                  np.array([len(p) for p, _ in pieces], dtype=np.intp), piece_trip,
+                  np.array([c for _, c in pieces], dtype=np.intp), active, offsets, j["first_line"],
+                  j["boxes"], j["first_unit"], j["units"], j["unit_boxes"], radius_gap(radius), radius,
+                  j["sx"], j["sy"], j["vx"], j["vy"], j["den"])
+
+
+@pytest.mark.parametrize("seed", range(60))
+def test_the_round_kernel_is_its_reference_bit_for_bit(seed: int) -> None:
+    indexes, pieces, radius = _case(seed)
+    (got, got_counts), (want, want_counts) = (_round(k, indexes, pieces, radius, seed)
+                                              for k in (alignment_round_compiled, alignment_round_reference))
+    assert got.shape == want.shape and got.tobytes() == want.tobytes()
+    assert got_counts.tolist() == want_counts.tolist() and got_counts.sum() == len(got)
+
+
+def test_a_round_keeps_only_pulls_within_the_radius_from_active_trips() -> None:
+    """Hand-placed: a line along x = 0; trip 0 (active, moved by +0.5 m) has points at x = 0.6 and
+    x = 2.0, trip 1 (inactive) one at x = 0.1: only trip 0's first point pulls, by -1.1 m."""
+    seg = SegmentIndex.of(np.array([[[0.0, -10.0], [0.0, 10.0]]]), False)
+    j = _joined([seg])
+    index = np.intp
+    vectors, counts = alignment_round_compiled(
+        np.array([0.6, 2.0, 0.1]), np.zeros(3), np.array([2, 1], dtype=index), np.array([0, 1], dtype=index),
+        np.zeros(2, dtype=index), np.array([True, False]), np.array([[0.5, 0.0], [0.0, 0.0]]),
+        j["first_line"], j["boxes"], j["first_unit"], j["units"], j["unit_boxes"], radius_gap(1.5), 1.5,
+        j["sx"], j["sy"], j["vx"], j["vy"], j["den"])
+    assert counts.tolist() == [1, 0]
+    assert vectors.tolist() == [[-1.1, 0.0]]

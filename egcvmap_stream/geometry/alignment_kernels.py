@@ -10,6 +10,9 @@ its points are measured against those: the segments, the boxes each point is tes
 against and the choice among equally near segments are ``kernels.nearest_in_units_compiled``'s,
 so each point's vector is the same bit for bit. :func:`pieces_nearest_reference` is the same
 in numpy (``kernels.nearest_among_reference`` on every pair), tested against it.
+:func:`alignment_round_compiled` is a whole round over every trip in one call: moving each
+trip's points by its offset, measuring them, and keeping the pulls within the radius, trip by
+trip (``alignment_round_reference`` the same in numpy).
 :func:`segment_index` builds a ``SegmentIndex`` (whose ``of`` is its numpy reference) in one
 compiled pass instead of some fifteen numpy calls.
 """
@@ -95,6 +98,71 @@ def _holds(boxes: F64, x: F64, y: F64, gap: float) -> NDArray[np.bool_]:
             & (y >= boxes[:, 1] - gap) & (y <= boxes[:, 3] + gap))
 
 
+@numba.njit(cache=True, nogil=True)
+def alignment_round_compiled(x: F64, y: F64, piece_points: Index, piece_trip: Index, piece_class: Index,
+                             active: NDArray[np.bool_], offsets: F64, first_line: Index, boxes: F64,
+                             first_unit: Index, units: Index, unit_boxes: F64, gap: float, radius: float,
+                             sx: F64, sy: F64, vx: F64, vy: F64, den: F64) -> tuple[F64, NDArray[np.int64]]:
+    """One round of trip alignment over all trips: the points ``(x, y)`` of the pieces (piece
+    ``g``: ``piece_points[g]`` points of trip ``piece_trip[g]``, class ``piece_class[g]``, whose
+    lines are ``first_line[c] .. first_line[c + 1] - 1``) of the ``active`` trips, each moved by
+    its trip's ``offsets``, measured by :func:`pieces_nearest_compiled`; returns the vectors
+    ``(K, 2)`` of those whose nearest segment lies closer than ``radius`` (``hypot``), in the
+    points' order (by trip, as the pieces are), and how many each trip has."""
+    n_pieces = len(piece_points)
+    taken_pieces = 0
+    n = 0
+    for g in range(n_pieces):
+        if active[piece_trip[g]]:
+            taken_pieces += 1
+            n += piece_points[g]
+    px, py, owner = np.empty(n), np.empty(n), np.empty(n, dtype=np.intp)
+    starts = np.zeros(taken_pieces + 1, dtype=np.intp)
+    lo, hi = np.empty(taken_pieces, dtype=np.intp), np.empty(taken_pieces, dtype=np.intp)
+    at, source, piece = 0, 0, 0
+    for g in range(n_pieces):
+        trip, count = piece_trip[g], piece_points[g]
+        if active[trip]:
+            for k in range(count):
+                px[at] = x[source + k] + offsets[trip, 0]
+                py[at] = y[source + k] + offsets[trip, 1]
+                owner[at] = trip
+                at += 1
+            lo[piece], hi[piece] = first_line[piece_class[g]], first_line[piece_class[g] + 1]
+            starts[piece + 1] = at
+            piece += 1
+        source += count
+    ox, oy, found = pieces_nearest_compiled(px, py, starts, lo, hi, boxes, first_unit, units, unit_boxes,
+                                            gap, sx, sy, vx, vy, den)
+    counts = np.zeros(len(active), dtype=np.int64)
+    vectors = np.empty((n, 2))
+    kept = 0
+    for p in range(n):
+        if found[p] and np.hypot(ox[p], oy[p]) < radius:
+            vectors[kept, 0], vectors[kept, 1] = ox[p], oy[p]
+            counts[owner[p]] += 1
+            kept += 1
+    return vectors[:kept].copy(), counts
+
+
+def alignment_round_reference(x: F64, y: F64, piece_points: Index, piece_trip: Index, piece_class: Index,
+                              active: NDArray[np.bool_], offsets: F64, first_line: Index, boxes: F64,
+                              first_unit: Index, units: Index, unit_boxes: F64, gap: float, radius: float,
+                              sx: F64, sy: F64, vx: F64, vy: F64, den: F64) -> tuple[F64, NDArray[np.int64]]:
+    """:func:`alignment_round_compiled` in numpy."""
+    owner = np.repeat(piece_trip, piece_points)
+    taken_pieces, taken = active[piece_trip], active[owner]
+    px = x[taken] + offsets[owner[taken], 0]
+    py = y[taken] + offsets[owner[taken], 1]
+    starts = np.concatenate([[0], np.cumsum(piece_points[taken_pieces])]).astype(np.intp)
+    cls = piece_class[taken_pieces]
+    ox, oy, found = pieces_nearest_reference(px, py, starts, first_line[cls], first_line[cls + 1], boxes,
+                                             first_unit, units, unit_boxes, gap, sx, sy, vx, vy, den)
+    keep = found & (np.hypot(ox, oy) < radius)
+    counts = np.bincount(owner[taken][keep], minlength=len(active)).astype(np.int64)
+    return np.stack([ox[keep], oy[keep]], axis=1), counts
+
+
 def warm_up() -> None:
     """Compile (or load from the cache) this module's kernel."""
     row, index = np.zeros(1), np.zeros(1, dtype=np.intp)
@@ -102,6 +170,9 @@ def warm_up() -> None:
     pieces_nearest_compiled(row, row, np.array([0, 1], dtype=np.intp), index, index + 1, np.zeros((1, 4)),
                             index, index + 1, np.zeros((1, 4)), 0.0, one, one, one, one, np.ones((1, 1)))
     segment_index_compiled(np.zeros((1, 2, 2)), False, 1, SEGMENTS_PER_UNIT)
+    alignment_round_compiled(row, row, index + 1, index, index, np.ones(1, dtype=np.bool_), np.zeros((1, 2)),
+                             np.array([0, 1], dtype=np.intp), np.zeros((1, 4)), index, index + 1,
+                             np.zeros((1, 4)), 0.0, 1.0, one, one, one, one, np.ones((1, 1)))
 
 
 def segment_index(polylines: F64, closed: bool) -> SegmentIndex:

@@ -37,7 +37,7 @@ from numpy.typing import NDArray
 
 from egcvmap_stream.coverage import Coverage
 from egcvmap_stream.domain import ElementClass, LocalTrip, MapElement, TileExtent
-from egcvmap_stream.geometry.alignment_kernels import pieces_nearest_compiled, segment_index
+from egcvmap_stream.geometry.alignment_kernels import alignment_round_compiled, segment_index
 from egcvmap_stream.geometry.box_kernels import bounding_boxes_compiled
 from egcvmap_stream.geometry.boxes import box_pairs, radius_gap
 from egcvmap_stream.updater.config import require
@@ -171,32 +171,20 @@ def trip_offsets(
                     meta.append((i, c, stack.shape[0], stack.shape[1]))
     table = np.array(meta, dtype=np.intp).reshape(-1, 4)
     points = np.concatenate(stacks, axis=None).reshape(-1, 2) if stacks else np.zeros((0, 2))
+    x, y = np.ascontiguousarray(points[:, 0]), np.ascontiguousarray(points[:, 1])
     piece_trip, piece_class = np.repeat(table[:, 0], table[:, 2]), np.repeat(table[:, 1], table[:, 2])
     piece_points = np.repeat(table[:, 3], table[:, 2])
-    owner = np.repeat(piece_trip, piece_points)
     offsets = np.zeros((len(observations), 2))
     active = np.ones(len(observations), dtype=bool)
     for radius in (config.align_radius_m, config.align_radius_m / 2, config.align_radius_m / 4):
-        taken_pieces = active[piece_trip]
-        taken = active[owner]
-        pts = points[taken] + offsets[owner[taken]]
-        starts = np.zeros(np.count_nonzero(taken_pieces) + 1, dtype=np.intp)
-        np.cumsum(piece_points[taken_pieces], out=starts[1:])
-        taken_class = piece_class[taken_pieces]
         # A point's nearest segment closer than the radius lies on a line of its class (and in a
         # unit) whose box is that close: only those are measured; points without pull nothing.
-        ox, oy, found = pieces_nearest_compiled(
-            np.ascontiguousarray(pts[:, 0]), np.ascontiguousarray(pts[:, 1]), starts,
-            index.first_line[taken_class], index.first_line[taken_class + 1], index.boxes,
-            index.first_unit, index.units, index.unit_boxes, radius_gap(radius), index.sx, index.sy,
-            index.vx, index.vy, index.den)
-        keep = found & (np.hypot(ox, oy) < radius)
-        v_all = np.empty((np.count_nonzero(keep), 2))  # by trip, then class, points in order
-        v_all[:, 0] = ox[keep]
-        v_all[:, 1] = oy[keep]
+        v_all, counts = alignment_round_compiled(
+            x, y, piece_points, piece_trip, piece_class, active, offsets, index.first_line, index.boxes,
+            index.first_unit, index.units, index.unit_boxes, radius_gap(radius), radius, index.sx,
+            index.sy, index.vx, index.vy, index.den)  # by trip, then class, points in order
         norm = np.hypot(v_all[:, 0], v_all[:, 1])
         unit_all = v_all / np.where(norm > 0, norm, 1.0)[:, None]
-        counts = np.bincount(owner[taken][keep], minlength=len(observations))
         bounds = np.concatenate([[0], np.cumsum(counts)]).tolist()
         enough = active & (counts >= config.align_min_points)
         offsets[active & ~enough] = 0.0  # too few pulls: no offset, and no more rounds
