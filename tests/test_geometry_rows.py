@@ -21,6 +21,8 @@ from egcvmap_stream.geometry.resampling import resample
 from egcvmap_stream.geometry.row_kernels import (
     box_pairs_compiled,
     box_pairs_reference,
+    grouped_distances_compiled,
+    grouped_distances_reference,
     masked_median_compiled,
     masked_median_reference,
     near_count_compiled,
@@ -34,6 +36,7 @@ from egcvmap_stream.geometry.row_kernels import (
     shift_votes_reference,
 )
 from egcvmap_stream.geometry.segments import (
+    SegmentIndex,
     count_near,
     displaced_points,
     displaced_rows,
@@ -70,7 +73,7 @@ def _tangents(points: np.ndarray) -> np.ndarray:
 def test_warm_up_compiles_the_row_kernels() -> None:
     warm_up()
     for kernel in (nearest_rows_compiled, near_count_compiled, shift_votes_compiled, masked_median_compiled,
-                   box_pairs_compiled, resample_rows_compiled):
+                   box_pairs_compiled, resample_rows_compiled, grouped_distances_compiled):
         assert kernel.signatures, kernel
 
 
@@ -106,6 +109,40 @@ def test_shift_votes_kernel_is_its_reference_bit_for_bit(points: np.ndarray, lin
             radius_gap(near * factor), *polyline_segments(lines, closed), near, near * factor)
     for got, want in zip(shift_votes_compiled(*args), shift_votes_reference(*args), strict=True):
         np.testing.assert_array_equal(got, want, strict=True)
+
+
+def _grouped_case(points: np.ndarray, lines: np.ndarray, closed: bool, radius: float,
+                  data: st.DataObject) -> tuple[tuple[object, ...], np.ndarray, np.ndarray]:
+    first = np.array([data.draw(st.integers(0, len(lines))) for _ in points], dtype=np.intp)
+    last = np.array([data.draw(st.integers(int(a), len(lines))) for a in first], dtype=np.intp)
+    index = SegmentIndex.of(lines, closed)
+    args = (*_xy(points), bounding_boxes(points), first, last, index.boxes, index.units, index.unit_boxes,
+            radius_gap(radius), index.sx, index.sy, index.vx, index.vy, index.den)
+    return args, first, last
+
+
+@settings(max_examples=150, deadline=None)
+@given(stacks((1, 5), (1, 9)), stacks((1, 6), (2, 13)), st.booleans(), st.floats(0.1, 8.0), st.data())
+def test_grouped_distances_kernel_is_its_reference_bit_for_bit(points: np.ndarray, lines: np.ndarray,
+                                                               closed: bool, radius: float,
+                                                               data: st.DataObject) -> None:
+    args, _, _ = _grouped_case(points, lines, closed, radius, data)
+    np.testing.assert_array_equal(grouped_distances_compiled(*args), grouped_distances_reference(*args),
+                                  strict=True)
+
+
+@settings(max_examples=100, deadline=None)
+@given(stacks((1, 5), (1, 9)), stacks((1, 6), (2, 13)), st.booleans(), st.floats(0.1, 8.0), st.data())
+def test_grouped_distances_within_the_radius_are_those_to_the_nearest_of_the_row_s_lines(
+        points: np.ndarray, lines: np.ndarray, closed: bool, radius: float, data: st.DataObject) -> None:
+    """Brute force: each row's points against all of its own lines, every segment measured."""
+    args, first, last = _grouped_case(points, lines, closed, radius, data)
+    got = grouped_distances_compiled(*args)
+    for g in range(len(points)):
+        want = point_to_polylines_min(points[g], lines[first[g]:last[g]], closed)
+        close = want < radius
+        np.testing.assert_array_equal(got[g][close], want[close], strict=True)
+        assert (got[g][~close] >= radius).all()
 
 
 @settings(max_examples=200, deadline=None)

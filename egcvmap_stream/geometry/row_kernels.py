@@ -17,6 +17,7 @@ from numpy.typing import NDArray
 from egcvmap_stream.geometry.kernels import (
     F64,
     displaced_reference,
+    nearest_among_reference,
     nearest_each_reference,
     nearest_on_line,
 )
@@ -145,6 +146,68 @@ def shift_votes_reference(px: F64, py: F64, tx: F64, ty: F64, boxes: F64, first:
 
 
 @numba.njit(cache=True, nogil=True)
+def grouped_distances_compiled(px: F64, py: F64, row_boxes: F64, first: NDArray[np.intp],
+                               last: NDArray[np.intp], boxes: F64, units: int, unit_boxes: F64, gap: float,
+                               sx: F64, sy: F64, vx: F64, vy: F64, den: F64) -> F64:
+    """``(G, P)``: the distance (``hypot``) of point ``p`` of row ``g`` to its nearest segment among
+    the polylines ``first[g] .. last[g] - 1`` (units ``(U, C)``, polyline ``b`` holding units
+    ``b * units ...``) whose box lies within ``gap`` of the row's box ``row_boxes[g]``
+    (``box_pairs_compiled``), in the units whose box and their polyline's, widened by ``gap``,
+    hold the point (``kernels.nearest_in_units_compiled`` of those pairs); inf where none does."""
+    n_rows, n_points = px.shape[0], px.shape[1]
+    out = np.full((n_rows, n_points), np.inf)
+    near = np.zeros(boxes.shape[0], dtype=np.bool_)
+    last_unit = np.iinfo(np.intp).max
+    for g in range(n_rows):
+        for b in range(first[g], last[g]):
+            sep_x = max(row_boxes[g, 0] - boxes[b, 2], boxes[b, 0] - row_boxes[g, 2])
+            sep_y = max(row_boxes[g, 1] - boxes[b, 3], boxes[b, 1] - row_boxes[g, 3])
+            near[b] = sep_x <= gap and sep_y <= gap
+        for p in range(n_points):
+            x, y = px[g, p], py[g, p]
+            low, pick, ox, oy, found = np.inf, last_unit, 0.0, 0.0, False
+            for b in range(first[g], last[g]):
+                if not (near[b] and x >= boxes[b, 0] - gap and x <= boxes[b, 2] + gap
+                        and y >= boxes[b, 1] - gap and y <= boxes[b, 3] + gap):
+                    continue
+                for u in range(b * units, b * units + units):
+                    if not (x >= unit_boxes[u, 0] - gap and x <= unit_boxes[u, 2] + gap
+                            and y >= unit_boxes[u, 1] - gap and y <= unit_boxes[u, 3] + gap):
+                        continue
+                    best, bx, by = nearest_on_line(x, y, sx, sy, vx, vy, den, u)
+                    if best < low or (best == low and u < pick):  # of equally near, the first unit
+                        low, pick, ox, oy, found = best, u, bx, by, True
+            if found:
+                out[g, p] = np.hypot(ox, oy)
+    return out
+
+
+def grouped_distances_reference(px: F64, py: F64, row_boxes: F64, first: NDArray[np.intp],
+                                last: NDArray[np.intp], boxes: F64, units: int, unit_boxes: F64, gap: float,
+                                sx: F64, sy: F64, vx: F64, vy: F64, den: F64) -> F64:
+    """:func:`grouped_distances_compiled` in numpy: the box pairs, then every point of a pair
+    against the units of its polyline whose boxes hold it (``kernels.nearest_among_reference``)."""
+    group, line = box_pairs_reference(row_boxes, first, last, boxes, gap)
+    m = px.shape[1]
+    point = (group[:, None] * m + np.arange(m)[None, :]).ravel()
+    line = np.repeat(line, m)
+    x, y = px.ravel(), py.ravel()
+    near = _holds(boxes[line], x[point], y[point], gap)
+    point, line = point[near], line[near]
+    unit = (line[:, None] * units + np.arange(units)[None, :]).ravel()
+    point = np.repeat(point, units)
+    near = _holds(unit_boxes[unit], x[point], y[point], gap)
+    ox, oy, found = nearest_among_reference(x, y, point[near], unit[near], sx, sy, vx, vy, den)
+    return np.where(found, np.hypot(ox, oy), np.inf).reshape(px.shape)
+
+
+def _holds(boxes: F64, x: F64, y: F64, gap: float) -> NDArray[np.bool_]:
+    """Whether each box ``[xmin, ymin, xmax, ymax]``, widened by ``gap``, holds its point."""
+    return ((x >= boxes[:, 0] - gap) & (x <= boxes[:, 2] + gap)
+            & (y >= boxes[:, 1] - gap) & (y <= boxes[:, 3] + gap))
+
+
+@numba.njit(cache=True, nogil=True)
 def masked_median_compiled(values: F64, mask: NDArray[np.bool_]) -> F64:
     """``(G, C)``: per row ``g``, the median of ``values[g, mask[g]]`` ``(G, P, C)`` along its
     points, column by column, as ``np.median`` takes it (the middle value, or the mean of the two
@@ -270,6 +333,8 @@ def warm_up() -> None:
     explained_in_order_compiled(one, one, segments, segments, index, index, index, index, flag, flag, flag,
                                 1.0, 0.5)
     box_pairs_compiled(np.zeros((1, 4)), index, index + 1, np.zeros((1, 4)), 1.0)
+    grouped_distances_compiled(one, one, np.zeros((1, 4)), index, index + 1, np.zeros((1, 4)), 1,
+                               np.zeros((1, 4)), 1.0, one, one, one, one, np.ones((1, 1)))
     resample_rows_compiled(np.zeros((1, 2)), index, index + 1, np.zeros(1, dtype=np.bool_), 2, DUPLICATE_EPS)
 
 

@@ -39,7 +39,8 @@ from egcvmap_stream.coverage import Coverage
 from egcvmap_stream.domain import ElementClass, LocalTrip, MapElement, TileExtent
 from egcvmap_stream.geometry.alignment_kernels import alignment_round_compiled, segment_index
 from egcvmap_stream.geometry.box_kernels import bounding_boxes_compiled
-from egcvmap_stream.geometry.boxes import box_pairs, radius_gap
+from egcvmap_stream.geometry.boxes import radius_gap
+from egcvmap_stream.geometry.row_kernels import grouped_distances_compiled
 from egcvmap_stream.updater.config import require
 from egcvmap_stream.updater.identity import RINGS, ResampleCache, resampled_stack
 
@@ -395,15 +396,11 @@ def _observed(
         starts = np.cumsum(sizes) - sizes  # trip t's pieces, in the order of the trips
         seg = segment_index(np.concatenate(pieces), cls in RINGS)
         sub = pts[tt, ee]  # (G, n, 2)
-        boxes = bounding_boxes_compiled(sub)  # gathered: contiguous
-        # each pair against its own trip's pieces only
-        group, piece = box_pairs(boxes, seg.boxes, radius_gap(reach), starts[tt], starts[tt] + sizes[tt])
-        m = sub.shape[1]
-        x, y = sub[..., 0].ravel(), sub[..., 1].ravel()
-        point = (group[:, None] * m + np.arange(m)[None, :]).ravel()  # each point of each pair
-        piece = np.repeat(piece, m)
-        ox, oy, found = seg.nearest(x, y, point, piece, reach)
-        dist = np.where(found, np.hypot(ox, oy), np.inf).reshape(sub.shape[:2])
+        # each element's points against its own trip's pieces only, those whose box is near
+        dist = grouped_distances_compiled(
+            np.ascontiguousarray(sub[..., 0]), np.ascontiguousarray(sub[..., 1]),
+            bounding_boxes_compiled(sub), starts[tt], starts[tt] + sizes[tt], seg.boxes, seg.units,
+            seg.unit_boxes, radius_gap(reach), seg.sx, seg.sy, seg.vx, seg.vy, seg.den)
         ins = inside[tt, ee]
         for o, radius in zip(out, radii, strict=True):
             share = (ins & (dist < radius)).sum(axis=1) / np.maximum(ins.sum(axis=1), 1)
