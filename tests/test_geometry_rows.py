@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
@@ -46,6 +47,7 @@ from egcvmap_stream.geometry.segments import (
     point_to_polylines_min,
     polyline_segments,
 )
+from egcvmap_stream.geometry.shift_kernels import shift_rows_compiled, shift_rows_reference
 from egcvmap_stream.updater.hashing import quantise_points_m, quantise_score
 from egcvmap_stream.updater.hysteresis import quantise_fused
 from egcvmap_stream.updater.identity import ResampleCache, resampled_stack
@@ -163,18 +165,48 @@ def test_masked_median_of_hand_picked_values() -> None:
 
 @settings(max_examples=100, deadline=None)
 @given(stacks((1, 4), (2, 9)), stacks((1, 6), (2, 7)), st.booleans(), st.floats(0.1, 5.0),
-       st.floats(1.0, 4.0))
+       st.floats(1.0, 4.0), st.data())
 def test_displaced_rows_are_displaced_points_of_each_row(points: np.ndarray, lines: np.ndarray, closed: bool,
-                                                         near: float, factor: float) -> None:
-    """Each row against its own lines, far boxes skipped, is ``displaced_points`` of all of them."""
-    tangent = _tangents(points)
+                                                         near: float, factor: float,
+                                                         data: st.DataObject) -> None:
+    """Each row, moved by its offset, against its own lines, far boxes skipped, is ``displaced_points``
+    of all of them with the unmoved row's tangents (a ring's: next minus previous point)."""
+    tangent = _ring_tangents(points) if closed else _tangents(points)
+    offsets = np.array(data.draw(st.lists(st.tuples(grid, grid), min_size=len(points), max_size=len(points))))
     first = np.zeros(len(points), dtype=np.intp)
     last = np.full(len(points), len(lines), dtype=np.intp)
-    got = displaced_rows(points, tangent, first, last, lines, closed, near, near * factor)
+    got = displaced_rows(points, offsets, first, last, lines, closed, near, near * factor)
     for g in range(len(points)):
-        want = displaced_points(points[g], tangent[g], lines, closed, near, near * factor)
+        want = displaced_points(points[g] - offsets[g], tangent[g], lines, closed, near, near * factor)
         for a, b in zip((x[g] for x in got), want, strict=True):
             np.testing.assert_array_equal(a, b, strict=True)
+
+
+def _ring_tangents(points: np.ndarray) -> np.ndarray:
+    tangent = np.roll(points, -1, axis=-2) - np.roll(points, 1, axis=-2)
+    return tangent / np.maximum(np.hypot(tangent[..., 0], tangent[..., 1]), 1e-12)[..., None]
+
+
+@settings(max_examples=150, deadline=None)
+@given(stacks((1, 4), (2, 9)), stacks((1, 6), (2, 7)), st.booleans(), st.floats(0.1, 5.0),
+       st.floats(1.0, 4.0), st.data())
+def test_shift_rows_kernel_is_its_reference_bit_for_bit(points: np.ndarray, lines: np.ndarray, closed: bool,
+                                                        near: float, factor: float,
+                                                        data: st.DataObject) -> None:
+    first = np.array([data.draw(st.integers(0, len(lines))) for _ in points], dtype=np.intp)
+    last = np.array([data.draw(st.integers(int(a), len(lines))) for a in first], dtype=np.intp)
+    offsets = np.array(data.draw(st.lists(st.tuples(values, values), min_size=len(points),
+                                          max_size=len(points))))
+    args = (points, offsets, lines, closed, first, last, radius_gap(near * factor), near, near * factor)
+    for got, want in zip(shift_rows_compiled(*args), shift_rows_reference(*args), strict=True):
+        np.testing.assert_array_equal(got, want, strict=True)
+
+
+def test_rows_of_one_point_have_no_tangent() -> None:
+    index = np.zeros(1, dtype=np.intp)
+    with pytest.raises(ValueError, match="at least 2 points"):
+        displaced_rows(np.zeros((1, 1, 2)), np.zeros((1, 2)), index, index + 1, np.zeros((1, 2, 2)), False,
+                       1.0, 2.0)
 
 
 @settings(max_examples=100, deadline=None)

@@ -365,6 +365,7 @@ def warm_up() -> None:
         ring_kernels,
         row_kernels,
         sequential_kernels,
+        shift_kernels,
     )
 
     row_kernels.warm_up()
@@ -376,3 +377,4 @@ def warm_up() -> None:
     ring_kernels.warm_up()
     alignment_kernels.warm_up()
     box_kernels.warm_up()
+    shift_kernels.warm_up()

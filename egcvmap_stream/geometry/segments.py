@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from egcvmap_stream.geometry.boxes import bounding_boxes, points_near_boxes, radius_gap
+from egcvmap_stream.geometry.boxes import points_near_boxes, radius_gap
 from egcvmap_stream.geometry.kernels import (
     displaced_compiled,
     min_distances_compiled,
@@ -25,11 +25,8 @@ from egcvmap_stream.geometry.kernels import (
     nearest_in_units_compiled,
 )
 from egcvmap_stream.geometry.points import FloatArray
-from egcvmap_stream.geometry.row_kernels import (
-    near_count_compiled,
-    nearest_rows_compiled,
-    shift_votes_compiled,
-)
+from egcvmap_stream.geometry.row_kernels import near_count_compiled, nearest_rows_compiled
+from egcvmap_stream.geometry.shift_kernels import shift_rows_compiled
 
 
 def point_segment_distances(points: FloatArray, lines: FloatArray) -> FloatArray:
@@ -193,16 +190,21 @@ def count_near(
 
 
 def displaced_rows(
-    points: NDArray[np.float64], tangents: NDArray[np.float64], first: NDArray[np.intp],
+    points: NDArray[np.float64], offsets: NDArray[np.float64], first: NDArray[np.intp],
     last: NDArray[np.intp], polylines: NDArray[np.float64], closed: bool, near_m: float, reach_m: float,
 ) -> tuple[NDArray[np.bool_], NDArray[np.bool_], NDArray[np.float64]]:
-    """``displaced_points`` of each row of ``points`` ``(G, P, 2)`` against its own polylines
+    """``displaced_points`` of each row of ``points`` ``(G, P, 2)`` (``P >= 2``), moved by
+    ``-offsets[g]``, with the unit tangents of the unmoved row (a ring's: next minus previous
+    point; a line's: ``np.gradient`` along it), against its own polylines
     ``polylines[first[g]:last[g]]``, of those the ones whose box lies within ``reach_m`` of the
-    row's (the others can be neither in place nor displaced): ``(G, P)``, ``(G, P)``, ``(G, P, 2)``."""
-    return shift_votes_compiled(*_xy(points), *_xy(tangents), bounding_boxes(points),
-                                np.asarray(first, dtype=np.intp), np.asarray(last, dtype=np.intp),
-                                bounding_boxes(polylines), radius_gap(reach_m),
-                                *polyline_segments(polylines, closed), near_m, reach_m)
+    row's (the others can be neither in place nor displaced): ``(G, P)``, ``(G, P)``, ``(G, P, 2)``.
+    One compiled pass (``shift_kernels.shift_rows_compiled``, beside its numpy reference)."""
+    if points.shape[1] < 2:
+        raise ValueError("rows need at least 2 points for their tangents")
+    c = np.ascontiguousarray
+    return shift_rows_compiled(c(points, dtype=np.float64), c(offsets, dtype=np.float64),
+                               c(polylines, dtype=np.float64), closed, c(first, dtype=np.intp),
+                               c(last, dtype=np.intp), radius_gap(reach_m), near_m, reach_m)
 
 
 #: Segments per unit of a ``SegmentIndex``: a unit's box prunes most of a long line's segments.

@@ -217,12 +217,10 @@ def _shift_votes(
     lo = np.array([first[t] for t in pair_trip.tolist()], dtype=np.intp)
     hi = lo + sizes[np.searchsorted(used, pair_trip)]
     pts = cache.stack([elements[k] for k in pair_element.tolist()], n)  # (G, n, 2)
-    tangent = np.roll(pts, -1, axis=1) - np.roll(pts, 1, axis=1) if closed else np.gradient(pts, axis=1)
-    tangent = tangent / np.maximum(np.hypot(tangent[..., 0], tangent[..., 1]), 1e-12)[..., None]
-    local = pts - np.asarray(offsets, dtype=np.float64)[pair_trip][:, None, :]
     # Across, not along: a dash ending near a point's gap is not a displaced line.
-    in_place, displaced, vec = displaced_rows(local, tangent, lo, hi, np.concatenate(pieces), closed,
-                                              config.move_distance_m, config.shift_reach_m)
+    in_place, displaced, vec = displaced_rows(pts, np.asarray(offsets, dtype=np.float64)[pair_trip], lo, hi,
+                                              np.concatenate(pieces), closed, config.move_distance_m,
+                                              config.shift_reach_m)
     need = max(2, int(np.ceil(config.shift_share * n)))
     count = displaced.sum(axis=1)
     seen = np.flatnonzero((count >= need) & ~(in_place.sum(axis=1) > count))
