@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
@@ -114,3 +115,21 @@ def test_a_line_along_a_kept_one_is_merged_and_a_parallel_one_far_away_is_kept()
     ring = [False] * 5
     args = _arguments(table, classes, [0], [1, 2, 3, 4], [True, True, True, True], 2, ring, 1.0, 0.3)
     assert explained_in_order_compiled(*args).tolist() == [MERGED, UNCHANGED, FRAGMENT, ADDED]
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_a_tile_of_far_and_near_rows_is_the_reference_s(seed: int) -> None:
+    """Many rows of 20 points over 200 m, most far from each item (and skipped), some along it."""
+    rng = np.random.default_rng(seed)
+    rows = 40
+    start = rng.uniform(0.0, 200.0, (rows, 1, 2))
+    table = start + np.cumsum(rng.normal(0.0, 2.0, (rows, 20, 2)), axis=1)
+    near = rng.random(rows) < 0.3  # a copy of another row, moved a little
+    table[near] = table[rng.integers(0, rows, near.sum())] + rng.normal(0.0, 0.5, (near.sum(), 1, 2))
+    classes = rng.integers(0, 3, rows).tolist()
+    kept = rng.choice(rows, 15, replace=False).tolist()
+    items = rng.choice(rows, 20).tolist()
+    args = _arguments(table, classes, kept, items, [bool(g) for g in rng.random(20) < 0.7], 8,
+                      [CLASSES[c] in RINGS for c in classes], float(rng.choice([0.5, 1.0, 3.0])), 0.3)
+    got, want = explained_in_order_compiled(*args), explained_in_order_reference(*args)
+    np.testing.assert_array_equal(got, want, strict=True)

@@ -257,8 +257,13 @@ def explained_in_order_compiled(px: F64, py: F64, lines: tuple[F64, F64, F64, F6
     Explained: ``share`` of the row's points (``px[row]``, ``py[row]``) have their nearest point
     on the kept rows of the item's class (segments ``rings`` or ``lines`` of every row, the
     first of equally near rows in kept order, as :func:`near_count_compiled`) closer than
-    ``radius``."""
+    ``radius``. The segments are the rows' own (``px``, ``py``): a kept row whose box lies
+    further than ``radius`` from a point (with ``boxes.radius_gap``'s slack) is not measured, as
+    its every segment is further than any that counts, and so neither the nearest counted nor a
+    tie with it."""
     n_points = px.shape[1]
+    gap = radius * (1.0 + 1e-9) + 1e-9  # boxes.radius_gap(radius)
+    row_boxes = _row_boxes(px, py)
     kept = np.empty(len(kept_rows) + len(item_rows), dtype=np.intp)
     classes = np.empty(len(kept), dtype=np.intp)
     n_kept = len(kept_rows)
@@ -274,10 +279,11 @@ def explained_in_order_compiled(px: F64, py: F64, lines: tuple[F64, F64, F64, F6
         count = 0
         for p in range(n_points):
             best, bx, by = np.inf, 0.0, 0.0
+            x, y = px[row, p], py[row, p]
             for q in range(n_kept):
-                if classes[q] != cls:
+                if classes[q] != cls or not _holds_point(row_boxes, kept[q], x, y, gap):
                     continue
-                d2, ox, oy = nearest_on_line(px[row, p], py[row, p], sx, sy, vx, vy, den, kept[q])
+                d2, ox, oy = nearest_on_line(x, y, sx, sy, vx, vy, den, kept[q])
                 if d2 < best:
                     best, bx, by = d2, ox, oy
             if best < np.inf and np.hypot(bx, by) < radius:
@@ -290,6 +296,31 @@ def explained_in_order_compiled(px: F64, py: F64, lines: tuple[F64, F64, F64, F6
             out[k] = ADDED if item_candidate[k] else UNCHANGED
             kept[n_kept], classes[n_kept] = row, cls
             n_kept += 1
+    return out
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _holds_point(boxes: F64, b: int, x: float, y: float, gap: float) -> bool:
+    """Whether box ``b`` ``[xmin, ymin, xmax, ymax]``, widened by ``gap``, holds ``(x, y)``."""
+    return (x >= boxes[b, 0] - gap and x <= boxes[b, 2] + gap
+            and y >= boxes[b, 1] - gap and y <= boxes[b, 3] + gap)
+
+
+@numba.njit(cache=True, nogil=True)
+def _row_boxes(px: F64, py: F64) -> F64:
+    """``(R, 4)`` boxes ``[xmin, ymin, xmax, ymax]`` of rows of points; a row with a NaN gets a box
+    that holds every point, so nothing is skipped for it."""
+    out = np.empty((px.shape[0], 4))
+    for r in range(px.shape[0]):
+        x0, y0, x1, y1 = np.inf, np.inf, -np.inf, -np.inf
+        for p in range(px.shape[1]):
+            x, y = px[r, p], py[r, p]
+            if x != x or y != y:
+                x0, y0, x1, y1 = -np.inf, -np.inf, np.inf, np.inf
+                break
+            x0, x1 = min(x0, x), max(x1, x)
+            y0, y1 = min(y0, y), max(y1, y)
+        out[r, 0], out[r, 1], out[r, 2], out[r, 3] = x0, y0, x1, y1
     return out
 
 
