@@ -18,6 +18,8 @@ from egcvmap_stream.geometry.kernels import (
     min_distances_f32_compiled,
     min_distances_f32_reference,
     min_distances_reference,
+    min_distances_within_compiled,
+    min_distances_within_reference,
     near_along_compiled,
     near_along_reference,
     nearest_each_compiled,
@@ -101,6 +103,22 @@ def test_min_distances_kernel_is_its_reference_bit_for_bit(points: np.ndarray, l
     args = (np.ascontiguousarray(points[..., 0]), np.ascontiguousarray(points[..., 1]),
             *_segment_arrays(lines, closed), line_of)
     np.testing.assert_array_equal(min_distances_compiled(*args), min_distances_reference(*args), strict=True)
+
+
+@settings(max_examples=150, deadline=None)
+@given(stacks((1, 6), (1, 8)), stacks((1, 5), (2, 7)), st.booleans(), st.floats(0.0, 8.0))
+def test_min_distances_within_kernel_is_its_reference_bit_for_bit(points: np.ndarray, lines: np.ndarray,
+                                                                  closed: bool, limit: float) -> None:
+    line_of = np.array([k % len(lines) for k in range(len(points))], dtype=np.intp)
+    args = (np.ascontiguousarray(points[..., 0]), np.ascontiguousarray(points[..., 1]),
+            *_segment_arrays(lines, closed), line_of)
+    got = min_distances_within_compiled(*args, limit)
+    np.testing.assert_array_equal(got, min_distances_within_reference(*args, limit), strict=True)
+    # rows measured whole are exact; rows given up on lie further than the limit on average
+    full = min_distances_compiled(*args)
+    whole = np.isfinite(got).all(axis=1)
+    np.testing.assert_array_equal(got[whole], full[whole], strict=True)
+    assert (np.isinf(got[~whole]).all() and (full[~whole].mean(axis=1) > limit).all())
 
 
 @settings(max_examples=150, deadline=None)

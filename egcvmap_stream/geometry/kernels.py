@@ -113,6 +113,47 @@ def min_distances_reference(px: F64, py: F64, sx: F64, sy: F64, vx: F64, vy: F64
     return np.sqrt((ox * ox + oy * oy).min(axis=2))
 
 
+@numba.njit(cache=True, nogil=True)
+def min_distances_within_compiled(px: F64, py: F64, sx: F64, sy: F64, vx: F64, vy: F64, den: F64,
+                                  line_of: NDArray[np.intp], limit: float) -> F64:
+    """:func:`min_distances_compiled`, but a row stops being measured (and comes back all inf) once
+    the running sum of its distances, point by point, exceeds ``limit * (1 + 1e-9)`` per point:
+    its mean distance, however summed, is then over ``limit``. Other rows are exact."""
+    n_rows, n_points, n_segments = px.shape[0], px.shape[1], sx.shape[1]
+    out = np.empty((n_rows, n_points))
+    most = limit * (1.0 + 1e-9) * n_points
+    for k in range(n_rows):
+        b = line_of[k]
+        total = 0.0
+        for p in range(n_points):
+            x, y = px[k, p], py[k, p]
+            best = np.inf
+            for s in range(n_segments):
+                rx = x - sx[b, s]
+                ry = y - sy[b, s]
+                t = _clip_unit((rx * vx[b, s] + ry * vy[b, s]) / den[b, s])
+                ox = rx - t * vx[b, s]
+                oy = ry - t * vy[b, s]
+                d2 = ox * ox + oy * oy
+                if d2 < best:
+                    best = d2
+            out[k, p] = np.sqrt(best)
+            total += out[k, p]
+            if total > most:
+                out[k, :] = np.inf
+                break
+    return out
+
+
+def min_distances_within_reference(px: F64, py: F64, sx: F64, sy: F64, vx: F64, vy: F64, den: F64,
+                                   line_of: NDArray[np.intp], limit: float) -> F64:
+    """:func:`min_distances_within_compiled` in numpy."""
+    out = min_distances_reference(px, py, sx, sy, vx, vy, den, line_of)
+    over = (np.cumsum(out, axis=1) > limit * (1.0 + 1e-9) * px.shape[1]).any(axis=1)
+    out[over] = np.inf
+    return out
+
+
 @numba.njit(cache=True, nogil=True, inline="always")
 def nearest_sq_f32(x: np.float32, y: np.float32, sx: F32, sy: F32, vx: F32, vy: F32, inv: F32,
                    k: int) -> np.float32:
@@ -346,6 +387,8 @@ def warm_up() -> None:
     row = np.zeros(1)
     nearest_each_compiled(row, row, one, one, one, one, np.ones((1, 1)))
     min_distances_compiled(one, one, one, one, one, one, np.ones((1, 1)), np.zeros(1, dtype=np.intp))
+    min_distances_within_compiled(one, one, one, one, one, one, np.ones((1, 1)), np.zeros(1, dtype=np.intp),
+                                  1.0)
     index = np.zeros(1, dtype=np.intp)
     nearest_in_units_compiled(row, row, index, index, np.zeros((1, 4)), 1, np.zeros((1, 4)), 0.0,
                               one, one, one, one, np.ones((1, 1)))

@@ -19,6 +19,7 @@ from egcvmap_stream.geometry.kernels import (
     displaced_compiled,
     min_distances_compiled,
     min_distances_f32_compiled,
+    min_distances_within_compiled,
     near_along_compiled,
     nearest_among_reference,
     nearest_each_compiled,
@@ -172,6 +173,15 @@ def indexed_distances(
     """``(K, P)``: distance of each point of ``points[k]`` ``(K, P, 2)`` to polyline ``line_rows[k]``
     of ``segments`` (``polyline_segments``), as ``point_to_polyline_mean`` measures it."""
     return min_distances_compiled(*_xy(points), *segments, np.asarray(line_rows, dtype=np.intp))
+
+
+def indexed_distances_within(
+    points: NDArray[np.float64], segments: Segments, line_rows: NDArray[np.intp], limit_m: float
+) -> NDArray[np.float64]:
+    """``indexed_distances``, except that rows whose mean distance is over ``limit_m`` may come back
+    all inf (those found over it as their points are measured in order: the far ones)."""
+    return min_distances_within_compiled(*_xy(points), *segments, np.asarray(line_rows, dtype=np.intp),
+                                         limit_m)
 
 
 def indexed_nearest_vectors(

@@ -39,7 +39,12 @@ import numpy as np
 from egcvmap_stream.domain import ElementClass, MapElement
 from egcvmap_stream.geometry.box_kernels import stack_boxes
 from egcvmap_stream.geometry.boxes import box_pairs
-from egcvmap_stream.geometry.segments import indexed_distances, indexed_nearest_vectors, indexed_polyline_mean
+from egcvmap_stream.geometry.segments import (
+    indexed_distances,
+    indexed_distances_within,
+    indexed_nearest_vectors,
+    indexed_polyline_mean,
+)
 from egcvmap_stream.updater.config import require
 from egcvmap_stream.updater.evidence import Observations
 from egcvmap_stream.updater.identity import RINGS, ResampleCache, resampled_stack
@@ -100,8 +105,10 @@ def standard_errors(
         cols, rows = box_pairs(boxes[idx], stack_boxes(pieces), config.measure_distance_m)
         if cache is None:
             dist = indexed_polyline_mean(pieces, stack, cls in RINGS, rows, cols)
-        else:  # the same distances, measured on the table's segments (set up once), and means
-            measured = indexed_distances(pieces[rows], cache.segments(n, cls in RINGS), at[idx][cols])
+        else:  # the same distances, measured on the table's segments (set up once), and means; a
+            # pair found beyond the measuring distance (inf) measures nothing either way
+            measured = indexed_distances_within(pieces[rows], cache.segments(n, cls in RINGS), at[idx][cols],
+                                                config.measure_distance_m)
             dist = np.add.reduce(measured, axis=1) / measured.shape[1]
         nearest = np.full((len(idx), len(per_trip)), np.inf)
         np.minimum.at(nearest, (cols, owner[rows]), dist)  # each trip's nearest piece
