@@ -17,6 +17,7 @@ from numpy.typing import NDArray
 from egcvmap_stream.geometry.kernels import (
     F64,
     displaced_reference,
+    nearest_among_reference,
     nearest_each_reference,
     nearest_on_line,
 )
@@ -145,6 +146,68 @@ def shift_votes_reference(px: F64, py: F64, tx: F64, ty: F64, boxes: F64, first:
 
 
 @numba.njit(cache=True, nogil=True)
+def grouped_distances_compiled(px: F64, py: F64, row_boxes: F64, first: NDArray[np.intp],
+                               last: NDArray[np.intp], boxes: F64, units: int, unit_boxes: F64, gap: float,
+                               sx: F64, sy: F64, vx: F64, vy: F64, den: F64) -> F64:
+    """``(G, P)``: the distance (``hypot``) of point ``p`` of row ``g`` to its nearest segment among
+    the polylines ``first[g] .. last[g] - 1`` (units ``(U, C)``, polyline ``b`` holding units
+    ``b * units ...``) whose box lies within ``gap`` of the row's box ``row_boxes[g]``
+    (``box_pairs_compiled``), in the units whose box and their polyline's, widened by ``gap``,
+    hold the point (``kernels.nearest_in_units_compiled`` of those pairs); inf where none does."""
+    n_rows, n_points = px.shape[0], px.shape[1]
+    out = np.full((n_rows, n_points), np.inf)
+    near = np.zeros(boxes.shape[0], dtype=np.bool_)
+    last_unit = np.iinfo(np.intp).max
+    for g in range(n_rows):
+        for b in range(first[g], last[g]):
+            sep_x = max(row_boxes[g, 0] - boxes[b, 2], boxes[b, 0] - row_boxes[g, 2])
+            sep_y = max(row_boxes[g, 1] - boxes[b, 3], boxes[b, 1] - row_boxes[g, 3])
+            near[b] = sep_x <= gap and sep_y <= gap
+        for p in range(n_points):
+            x, y = px[g, p], py[g, p]
+            low, pick, ox, oy, found = np.inf, last_unit, 0.0, 0.0, False
+            for b in range(first[g], last[g]):
+                if not (near[b] and x >= boxes[b, 0] - gap and x <= boxes[b, 2] + gap
+                        and y >= boxes[b, 1] - gap and y <= boxes[b, 3] + gap):
+                    continue
+                for u in range(b * units, b * units + units):
+                    if not (x >= unit_boxes[u, 0] - gap and x <= unit_boxes[u, 2] + gap
+                            and y >= unit_boxes[u, 1] - gap and y <= unit_boxes[u, 3] + gap):
+                        continue
+                    best, bx, by = nearest_on_line(x, y, sx, sy, vx, vy, den, u)
+                    if best < low or (best == low and u < pick):  # of equally near, the first unit
+                        low, pick, ox, oy, found = best, u, bx, by, True
+            if found:
+                out[g, p] = np.hypot(ox, oy)
+    return out
+
+
+def grouped_distances_reference(px: F64, py: F64, row_boxes: F64, first: NDArray[np.intp],
+                                last: NDArray[np.intp], boxes: F64, units: int, unit_boxes: F64, gap: float,
+                                sx: F64, sy: F64, vx: F64, vy: F64, den: F64) -> F64:
+    """:func:`grouped_distances_compiled` in numpy: the box pairs, then every point of a pair
+    against the units of its polyline whose boxes hold it (``kernels.nearest_among_reference``)."""
+    group, line = box_pairs_reference(row_boxes, first, last, boxes, gap)
+    m = px.shape[1]
+    point = (group[:, None] * m + np.arange(m)[None, :]).ravel()
+    line = np.repeat(line, m)
+    x, y = px.ravel(), py.ravel()
+    near = _holds(boxes[line], x[point], y[point], gap)
+    point, line = point[near], line[near]
+    unit = (line[:, None] * units + np.arange(units)[None, :]).ravel()
+    point = np.repeat(point, units)
+    near = _holds(unit_boxes[unit], x[point], y[point], gap)
+    ox, oy, found = nearest_among_reference(x, y, point[near], unit[near], sx, sy, vx, vy, den)
+    return np.where(found, np.hypot(ox, oy), np.inf).reshape(px.shape)
+
+
+def _holds(boxes: F64, x: F64, y: F64, gap: float) -> NDArray[np.bool_]:
+    """Whether each box ``[xmin, ymin, xmax, ymax]``, widened by ``gap``, holds its point."""
+    return ((x >= boxes[:, 0] - gap) & (x <= boxes[:, 2] + gap)
+            & (y >= boxes[:, 1] - gap) & (y <= boxes[:, 3] + gap))
+
+
+@numba.njit(cache=True, nogil=True)
 def masked_median_compiled(values: F64, mask: NDArray[np.bool_]) -> F64:
     """``(G, C)``: per row ``g``, the median of ``values[g, mask[g]]`` ``(G, P, C)`` along its
     points, column by column, as ``np.median`` takes it (the middle value, or the mean of the two
@@ -194,8 +257,13 @@ def explained_in_order_compiled(px: F64, py: F64, lines: tuple[F64, F64, F64, F6
     Explained: ``share`` of the row's points (``px[row]``, ``py[row]``) have their nearest point
     on the kept rows of the item's class (segments ``rings`` or ``lines`` of every row, the
     first of equally near rows in kept order, as :func:`near_count_compiled`) closer than
-    ``radius``."""
+    ``radius``. The segments are the rows' own (``px``, ``py``): a kept row whose box lies
+    further than ``radius`` from a point (with ``boxes.radius_gap``'s slack) is not measured, as
+    its every segment is further than any that counts, and so neither the nearest counted nor a
+    tie with it."""
     n_points = px.shape[1]
+    gap = radius * (1.0 + 1e-9) + 1e-9  # boxes.radius_gap(radius)
+    row_boxes = _row_boxes(px, py)
     kept = np.empty(len(kept_rows) + len(item_rows), dtype=np.intp)
     classes = np.empty(len(kept), dtype=np.intp)
     n_kept = len(kept_rows)
@@ -211,10 +279,11 @@ def explained_in_order_compiled(px: F64, py: F64, lines: tuple[F64, F64, F64, F6
         count = 0
         for p in range(n_points):
             best, bx, by = np.inf, 0.0, 0.0
+            x, y = px[row, p], py[row, p]
             for q in range(n_kept):
-                if classes[q] != cls:
+                if classes[q] != cls or not _holds_point(row_boxes, kept[q], x, y, gap):
                     continue
-                d2, ox, oy = nearest_on_line(px[row, p], py[row, p], sx, sy, vx, vy, den, kept[q])
+                d2, ox, oy = nearest_on_line(x, y, sx, sy, vx, vy, den, kept[q])
                 if d2 < best:
                     best, bx, by = d2, ox, oy
             if best < np.inf and np.hypot(bx, by) < radius:
@@ -227,6 +296,31 @@ def explained_in_order_compiled(px: F64, py: F64, lines: tuple[F64, F64, F64, F6
             out[k] = ADDED if item_candidate[k] else UNCHANGED
             kept[n_kept], classes[n_kept] = row, cls
             n_kept += 1
+    return out
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _holds_point(boxes: F64, b: int, x: float, y: float, gap: float) -> bool:
+    """Whether box ``b`` ``[xmin, ymin, xmax, ymax]``, widened by ``gap``, holds ``(x, y)``."""
+    return (x >= boxes[b, 0] - gap and x <= boxes[b, 2] + gap
+            and y >= boxes[b, 1] - gap and y <= boxes[b, 3] + gap)
+
+
+@numba.njit(cache=True, nogil=True)
+def _row_boxes(px: F64, py: F64) -> F64:
+    """``(R, 4)`` boxes ``[xmin, ymin, xmax, ymax]`` of rows of points; a row with a NaN gets a box
+    that holds every point, so nothing is skipped for it."""
+    out = np.empty((px.shape[0], 4))
+    for r in range(px.shape[0]):
+        x0, y0, x1, y1 = np.inf, np.inf, -np.inf, -np.inf
+        for p in range(px.shape[1]):
+            x, y = px[r, p], py[r, p]
+            if x != x or y != y:
+                x0, y0, x1, y1 = -np.inf, -np.inf, np.inf, np.inf
+                break
+            x0, x1 = min(x0, x), max(x1, x)
+            y0, y1 = min(y0, y), max(y1, y)
+        out[r, 0], out[r, 1], out[r, 2], out[r, 3] = x0, y0, x1, y1
     return out
 
 
@@ -270,6 +364,8 @@ def warm_up() -> None:
     explained_in_order_compiled(one, one, segments, segments, index, index, index, index, flag, flag, flag,
                                 1.0, 0.5)
     box_pairs_compiled(np.zeros((1, 4)), index, index + 1, np.zeros((1, 4)), 1.0)
+    grouped_distances_compiled(one, one, np.zeros((1, 4)), index, index + 1, np.zeros((1, 4)), 1,
+                               np.zeros((1, 4)), 1.0, one, one, one, one, np.ones((1, 1)))
     resample_rows_compiled(np.zeros((1, 2)), index, index + 1, np.zeros(1, dtype=np.bool_), 2, DUPLICATE_EPS)
 
 
