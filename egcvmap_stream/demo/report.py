@@ -67,10 +67,38 @@ def _worker_metrics(worker_lines: Sequence[Sequence[str]]) -> dict[str, str]:
     return found
 
 
+def offline_of_final_windows(recording: Path, district: District, demo_log: DemoLog,
+                             replicas: dict[str, TileUpdate]) -> dict[str, object]:
+    """The final published maps against the offline fusion of each tile's final window
+    (``demo.offline``), fused by the fuser the workers' recording names, with its weights."""
+    from egcvmap_stream.demo.offline import compare_with_offline, final_windows, fuse_windows
+    from egcvmap_stream.recording import read_metadata
+    from egcvmap_stream.replay.recorder import RecordedRun, fuser_weights_hash
+    from egcvmap_stream.replay.runner import build_fuser
+
+    run = RecordedRun.from_metadata(read_metadata([recording]))
+    fuser = build_fuser(run)
+    if fuser_weights_hash(fuser) != run.weights_sha256:
+        raise ValueError(f"{recording}: the workers' weights ({run.weights_sha256}) are not the ones found")
+    windows = final_windows(demo_log.sent, replicas, run.updater.window.margin_m)
+    published = {t: to_local(t, u.elements) for t, u in replicas.items()}
+    final_ns = district.trips[-1].captured_at_ns if district.trips else None
+    return compare_with_offline(district, final_ns, published, fuse_windows(windows, fuser), windows)
+
+
+def _best_snapshot(demo_log: DemoLog) -> dict[str, object] | None:
+    """The progress snapshot with the highest area mAP of the planner's replicas (first of equals)."""
+    if not demo_log.progress:
+        return None
+    trips, _, fused, _ = max(demo_log.progress, key=lambda p: p[2])
+    return {"mAP": round(fused, 2), "trips": trips}
+
+
 def build_summary(config: DemoConfig, district: District, demo_log: DemoLog,
                   replicas: dict[str, TileUpdate], elapsed_s: float,
-                  worker_lines: Sequence[Sequence[str]],
+                  worker_lines: Sequence[Sequence[str]], offline: dict[str, object],
                   say: Callable[[str], None] = lambda line: None) -> dict[str, object]:
+    """The summary; ``offline``: ``offline_of_final_windows``' comparison."""
     change = district.change
     change_tiles = change.tiles if change else ()
     reflect = trips_to_reflect(district, demo_log)
@@ -92,6 +120,9 @@ def build_summary(config: DemoConfig, district: District, demo_log: DemoLog,
         "workers": len(worker_lines),
         "final_mAP_fused": round(fused_map, 2),
         "final_mAP_single_trip": round(single_map, 2),
+        "offline_mAP_final_windows": offline["offline_mAP"],
+        "final_minus_offline_mAP": offline["published_minus_offline_mAP"],
+        "best_snapshot_mAP_fused": _best_snapshot(demo_log),
         "map_change": change.description if change else None,
         "trips_to_reflect_change": reflect,
         "latency_ms_p50": round(percentile(lat, 50), 1),
@@ -112,6 +143,7 @@ def build_summary(config: DemoConfig, district: District, demo_log: DemoLog,
                        "count": len(lat)},
         "diff_churn": {"steady_state_mean_pct": headline["steady_state_diff_churn_pct"],
                        "versions": churn_versions},
+        "offline_fusion_of_final_windows": offline,
         "worker_metrics": _worker_metrics(worker_lines),
         "tiles": tile_timelines(district, demo_log,
                                 lambda done, total: say(f"summary: mAP per version of {done}/{total} tiles")),
@@ -149,13 +181,17 @@ def write_outputs(config: DemoConfig, district: District, demo_log: DemoLog,
                   replicas: dict[str, TileUpdate], out: Path, elapsed_s: float,
                   worker_lines: Sequence[Sequence[str]],
                   say: Callable[[str], None] = lambda line: None) -> dict[str, object]:
-    """Write every output; ``say`` gets one line before each step (some take a while)."""
+    """Write every output; ``say`` gets one line before each step (some take a while).
+
+    ``out / "demo.mcap"`` is the merged recording already (it names the workers' fuser)."""
     from egcvmap_stream.datasets import tile_update_geojson, write_geojson
     from egcvmap_stream.demo.pictures import save_area_png, save_tile_pngs
 
+    say(f"fusing the final windows of {len(replicas)} tiles offline with the workers' fuser")
+    offline = offline_of_final_windows(out / "demo.mcap", district, demo_log, replicas)
     say(f"computing the summary: mAP of {len(demo_log.planner)} versions and {len(demo_log.sent)} "
         "single-trip batches, latency, churn")
-    summary = build_summary(config, district, demo_log, replicas, elapsed_s, worker_lines, say)
+    summary = build_summary(config, district, demo_log, replicas, elapsed_s, worker_lines, offline, say)
     (out / "summary.json").write_text(json.dumps(summary, indent=1, sort_keys=False) + "\n", encoding="utf-8")
     write_ground_truth(district, out)
     say("writing map.geojson and map.png")

@@ -21,9 +21,9 @@ def test_small_demo_writes_everything_and_replays_identically(tmp_path: Path, ca
     # every step after the fleet says what it does; the settled figure is the summary's final one
     after = err[next(i for i, line in enumerate(err) if line.startswith("demo: settled")):]
     steps = [line.split(":")[1].split()[0] for line in after]
-    assert [s for s in steps if s != "summary"] == ["settled", "merging", "computing", "writing",
+    assert [s for s in steps if s != "summary"] == ["settled", "merging", "fusing", "computing", "writing",
                                                     "drawing"], after
-    assert steps[3:11] == ["summary"] * 8  # mAP per version, tile by tile (9 tiles)
+    assert steps[4:12] == ["summary"] * 8  # mAP per version, tile by tile (9 tiles)
     settled = float(after[0].split("mAP fused")[1].split()[0])
 
     summary = json.loads((out / "summary.json").read_text())
