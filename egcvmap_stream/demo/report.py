@@ -80,7 +80,8 @@ def offline_of_final_windows(recording: Path, district: District, demo_log: Demo
     fuser = build_fuser(run)
     if fuser_weights_hash(fuser) != run.weights_sha256:
         raise ValueError(f"{recording}: the workers' weights ({run.weights_sha256}) are not the ones found")
-    windows = final_windows(demo_log.sent, replicas, run.updater.window.margin_m)
+    scored = {t: replicas[t] for t in district.tiles if t in replicas}  # margin-only tiles score nothing
+    windows = final_windows(demo_log.sent, scored, run.updater.window.margin_m)
     published = {t: to_local(t, u.elements) for t, u in replicas.items()}
     final_ns = district.trips[-1].captured_at_ns if district.trips else None
     return compare_with_offline(district, final_ns, published, fuse_windows(windows, fuser), windows)
@@ -187,7 +188,7 @@ def write_outputs(config: DemoConfig, district: District, demo_log: DemoLog,
     from egcvmap_stream.datasets import tile_update_geojson, write_geojson
     from egcvmap_stream.demo.pictures import save_area_png, save_tile_pngs
 
-    say(f"fusing the final windows of {len(replicas)} tiles offline with the workers' fuser")
+    say(f"fusing the final windows of the {len(district.tiles)} tiles offline with the workers' fuser")
     offline = offline_of_final_windows(out / "demo.mcap", district, demo_log, replicas)
     say(f"computing the summary: mAP of {len(demo_log.planner)} versions and {len(demo_log.sent)} "
         "single-trip batches, latency, churn")

@@ -7,9 +7,22 @@ from pathlib import Path
 
 import pytest
 
+from egcvmap_stream import codec
+from egcvmap_stream.admission.step import AdmissionRules, Admitted, admit
 from egcvmap_stream.cli import main
 from egcvmap_stream.datasets import read_element_file
-from egcvmap_stream.recording import read_metadata
+from egcvmap_stream.decision_records import FUSION_KIND, CompletionEvent, PollEvent, decode_event
+from egcvmap_stream.demo.analysis import present_classes_map
+from egcvmap_stream.demo.run import region_corner_centre
+from egcvmap_stream.domain import MapElement, TileUpdate, TripBatch
+from egcvmap_stream.evaluation import evaluate
+from egcvmap_stream.protocol import MessageKind
+from egcvmap_stream.recording import read_messages, read_metadata
+from egcvmap_stream.replay.recorder import RecordedRun
+from egcvmap_stream.replay.runner import build_fuser
+from egcvmap_stream.sim import DistrictConfig, simulate_district
+from egcvmap_stream.tiles import TileFrame
+from egcvmap_stream.updater.window import local_trips
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
@@ -43,6 +56,14 @@ def test_small_demo_writes_everything_and_replays_identically(tmp_path: Path, ca
     assert json.loads(metadata["egcvmap.worker"]["regions"]) == sorted(
         r for regions in json.loads(metadata["egcvmap.demo"]["regions_per_worker"]) for r in regions)
     assert head["final_mAP_fused"] == pytest.approx(settled, abs=0.051)
+    offline = summary["offline_fusion_of_final_windows"]
+    assert head["offline_mAP_final_windows"] == offline["offline_mAP"]
+    assert head["final_mAP_fused"] == offline["published_mAP"]
+    assert head["final_minus_offline_mAP"] == pytest.approx(
+        head["final_mAP_fused"] - head["offline_mAP_final_windows"], abs=0.011)
+    best = head["best_snapshot_mAP_fused"]
+    assert best["mAP"] == max(p["mAP_fused"] for p in summary["progress"])
+    _check_offline_against_the_recording(out / "demo.mcap", summary)
     capsys.readouterr()
     assert main(["replay", str(out / "demo.mcap"), "--check"]) == 0
 
@@ -69,3 +90,50 @@ def test_small_demo_writes_everything_and_replays_identically(tmp_path: Path, ca
         assert scored[tile] and len(scored[tile]) == len(plain[tile]), tile
         for with_truth, without in zip(scored[tile], plain[tile], strict=True):
             assert len(with_truth) == len(without) + 1 and 0.0 <= float(with_truth[-1]) <= 100.0
+
+
+def _check_offline_against_the_recording(recording: Path, summary: dict) -> None:
+    """Each tile's offline figure again, from the workers' own record alone: the window of the
+    fusion behind the tile's last version (its poll's trip keys), the trip payloads as the
+    workers received them, and the fuser their metadata names."""
+    run = RecordedRun.from_metadata(read_metadata([recording]))
+    rules = AdmissionRules((), run.updater.window.margin_m)
+    received: dict[tuple[str, str, str], TripBatch] = {}
+    last_update: dict[str, TileUpdate] = {}
+    polls: dict[tuple[str, int], PollEvent] = {}
+    completions: dict[tuple[str, int], CompletionEvent] = {}
+    for message in read_messages([recording]):
+        if message.kind == MessageKind.TRIP_BATCH:
+            admitted = admit(message.topic, message.payload, 0, rules)
+            if isinstance(admitted, Admitted):
+                b = admitted.batch
+                received[(b.tile, b.vehicle_id, b.trip_id)] = b
+        elif message.kind == MessageKind.TILE_UPDATE:
+            update = codec.decode_tile_update(message.payload)
+            last_update[update.tile] = update
+        elif message.kind == FUSION_KIND:
+            event = decode_event(message.payload)
+            if isinstance(event, PollEvent) and event.request_id is not None:
+                polls[(event.tile, event.request_id)] = event
+            elif isinstance(event, CompletionEvent) and event.version is not None:
+                completions[(event.tile, event.version)] = event
+    config = summary["config"]  # the district again, as the demo made it
+    lon, lat = region_corner_centre(config["centre_lon"], config["centre_lat"])
+    district = simulate_district(config["seed"], DistrictConfig(
+        centre_lon=lon, centre_lat=lat, tiles_x=config["tiles"][0], tiles_y=config["tiles"][1],
+        n_trips=config["trips"], n_vehicles=config["vehicles"]))
+    assert list(district.tiles) == summary["district"]["tiles"]
+    final_ns = district.trips[-1].captured_at_ns
+    fuser = build_fuser(run)
+    for tile, row in summary["offline_fusion_of_final_windows"]["tiles"].items():
+        update = last_update[tile]
+        assert row["version"] == update.version
+        poll = polls[(tile, completions[(tile, update.version)].request_id)]
+        assert tuple(t for _, t in poll.trip_keys) == update.trip_ids
+        assert row["window_trips"] == len(poll.trip_keys)
+        frame = TileFrame(tile)
+        trips = local_trips([received[(tile, v, t)] for v, t in poll.trip_keys], frame.frame)
+        fused: list[MapElement] = list(fuser.fuse(trips, frame.extent(run.updater.window.margin_m)))
+        assert row["offline_elements"] == len(fused), tile
+        value = present_classes_map(evaluate([list(district.ground_truth_tile(tile, final_ns))], [fused]))
+        assert row["offline_mAP"] == pytest.approx(value, abs=0.005), tile
