@@ -78,8 +78,9 @@ def offline_of_final_windows(recording: Path, district: District, demo_log: Demo
 
     run = RecordedRun.from_metadata(read_metadata([recording]))
     fuser = build_fuser(run)
-    if fuser_weights_hash(fuser) != run.weights_sha256:
-        raise ValueError(f"{recording}: the workers' weights ({run.weights_sha256}) are not the ones found")
+    if (found := fuser_weights_hash(fuser)) != run.weights_sha256:
+        raise ValueError(f"{recording}: the workers ran weights {run.weights_sha256}, the fuser made from "
+                         f"its metadata has {found}")
     scored = {t: replicas[t] for t in district.tiles if t in replicas}  # margin-only tiles score nothing
     windows = final_windows(demo_log.sent, scored, run.updater.window.margin_m)
     published = {t: to_local(t, u.elements) for t, u in replicas.items()}
@@ -189,7 +190,11 @@ def write_outputs(config: DemoConfig, district: District, demo_log: DemoLog,
     from egcvmap_stream.demo.pictures import save_area_png, save_tile_pngs
 
     say(f"fusing the final windows of the {len(district.tiles)} tiles offline with the workers' fuser")
-    offline = offline_of_final_windows(out / "demo.mcap", district, demo_log, replicas)
+    try:
+        offline = offline_of_final_windows(out / "demo.mcap", district, demo_log, replicas)
+    except ValueError as exc:  # the run's other outputs are still worth writing
+        say(f"no offline figures: {exc}")
+        offline = {"error": str(exc), "offline_mAP": None, "published_minus_offline_mAP": None}
     say(f"computing the summary: mAP of {len(demo_log.planner)} versions and {len(demo_log.sent)} "
         "single-trip batches, latency, churn")
     summary = build_summary(config, district, demo_log, replicas, elapsed_s, worker_lines, offline, say)
