@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-from collections import OrderedDict
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -13,54 +12,55 @@ from numpy.typing import NDArray
 from scipy.ndimage import binary_dilation
 
 from egcvmap_stream.domain import FloatArray, LocalTrip, TileExtent
+from egcvmap_stream.geometry.ring_inside_kernels import (
+    AMBIGUOUS,
+    INSIDE,
+    inside_grid_compiled,
+    inside_points_compiled,
+    simple_vertices_compiled,
+)
 
-#: What a rasterised ring is keyed by: the grid (origin, cell, size) and the ring's dtype,
-#: shape and bytes, so equal keys mean the same inputs to shapely, bit for bit.
-_RingKey = tuple[float, float, int, str, tuple[int, ...], bytes]
+def ring_polygon(ring: FloatArray) -> shapely.Geometry:
+    """The polygon GEOS makes of ``ring``, repaired where it crosses or touches itself."""
+    return shapely.make_valid(shapely.Polygon(ring))
 
 
-class RingRasters:
-    """A bounded memo of rasterised coverage rings (least recently used goes first).
-
-    A trip stays in a tile's window for several fusions and its ring does not change, so
-    its raster is computed once. Keyed by the ring's content, not the array's identity: a
-    hit returns what rasterising the ring again would (``Coverage.build`` with and without
-    the memo agree). Shared by a fuser's threads without a lock: each step is one operation
-    on the ordered dict, so at worst two threads rasterise the same ring, and the memo holds
-    at most one ring per thread beyond ``capacity`` for a moment.
-    """
-
-    def __init__(self, capacity: int = 64) -> None:
-        if capacity < 1:
-            raise ValueError("capacity: must be >= 1")
-        self.capacity = capacity
-        self._grids: OrderedDict[_RingKey, NDArray[np.bool_]] = OrderedDict()
-
-    def __len__(self) -> int:
-        return len(self._grids)
-
-    def raster(self, ring: FloatArray, origin: float, cell: float, size: int) -> NDArray[np.bool_]:
-        """``(size, size)``: the cells whose centres lie inside ``ring`` (read-only)."""
-        key = (origin, cell, size, ring.dtype.str, ring.shape, ring.tobytes())
-        grid = self._grids.pop(key, None)
-        if grid is None:
-            grid = _rasterised(ring, origin, cell, size)
-            grid.flags.writeable = False
-        self._grids[key] = grid  # the most recently used last
-        while len(self._grids) > self.capacity:
-            try:
-                self._grids.popitem(last=False)
-            except KeyError:  # another thread emptied it meanwhile
-                break
-        return grid
+def ring_contains(ring: FloatArray, xs: FloatArray, ys: FloatArray) -> NDArray[np.bool_]:
+    """Whether each point ``(xs, ys)`` lies strictly inside ``ring``: exactly
+    ``shapely.contains_xy(ring_polygon(ring), xs, ys)``, without making the polygon where the
+    compiled test decides (a simple ring, points off its boundary's rounding)."""
+    vertices = simple_vertices_compiled(ring)
+    if not len(vertices):
+        return np.asarray(shapely.contains_xy(ring_polygon(ring), xs, ys))
+    px, py = np.ravel(xs).astype(np.float64), np.ravel(ys).astype(np.float64)
+    flags = inside_points_compiled(np.ascontiguousarray(vertices[:, 0]),
+                                   np.ascontiguousarray(vertices[:, 1]), px, py)
+    return _decided(flags, ring, px, py).reshape(np.shape(xs))
 
 
 def _rasterised(ring: FloatArray, origin: float, cell: float, size: int) -> NDArray[np.bool_]:
-    """The cells of a ``size`` x ``size`` grid whose centres lie inside ``ring``."""
+    """The cells of a ``size`` x ``size`` grid whose centres lie inside ``ring`` (``ring_contains``)."""
     centres = origin + (np.arange(size) + 0.5) * cell
-    xs, ys = np.meshgrid(centres, centres)  # grid[row=y, col=x]
-    polygon = shapely.make_valid(shapely.Polygon(ring))
-    return np.asarray(shapely.contains_xy(polygon, xs, ys))
+    vertices = simple_vertices_compiled(ring)
+    if not len(vertices):
+        xs, ys = np.meshgrid(centres, centres)  # grid[row=y, col=x]
+        return np.asarray(shapely.contains_xy(ring_polygon(ring), xs, ys))
+    flags = inside_grid_compiled(np.ascontiguousarray(vertices[:, 0]),
+                                 np.ascontiguousarray(vertices[:, 1]), centres)
+    rows, cols = np.nonzero(flags == AMBIGUOUS)
+    grid = flags == INSIDE
+    if len(rows):
+        grid[rows, cols] = shapely.contains_xy(ring_polygon(ring), centres[cols], centres[rows])
+    return grid
+
+
+def _decided(flags: NDArray[np.int8], ring: FloatArray, xs: FloatArray, ys: FloatArray) -> NDArray[np.bool_]:
+    """``flags`` as booleans, the ``AMBIGUOUS`` points asked of GEOS."""
+    inside = flags == INSIDE
+    ask = flags == AMBIGUOUS
+    if ask.any():
+        inside[ask] = shapely.contains_xy(ring_polygon(ring), xs[ask], ys[ask])
+    return inside
 
 
 @dataclass(frozen=True, slots=True)
@@ -78,12 +78,10 @@ class Coverage:
         extent: TileExtent,
         cell_m: float,
         dilate_m: float,
-        rasters: RingRasters | None = None,
     ) -> Coverage:
         """Rasterise each trip's ``coverage_m`` ring, or, where a trip has none, estimate it:
         the cells holding its elements' points, dilated by ``dilate_m``. ``samples``: pairs
-        of (trip index of each element ``(E,)``, element points ``(E, P, 2)``). ``rasters``:
-        rings rasterised before, kept there for the next fusion."""
+        of (trip index of each element ``(E,)``, element points ``(E, P, 2)``)."""
         cell = cell_m
         half = extent.size_m / 2.0 + extent.margin_m + dilate_m
         size = math.ceil(2.0 * half / cell)
@@ -92,9 +90,7 @@ class Coverage:
         estimated = np.zeros(len(trips), dtype=bool)
         for t, trip in enumerate(trips):
             if trip.coverage_m is not None and len(trip.coverage_m) >= 3:
-                ring = trip.coverage_m
-                grids[t] = (_rasterised(ring, origin, cell, size) if rasters is None
-                            else rasters.raster(ring, origin, cell, size))
+                grids[t] = _rasterised(trip.coverage_m, origin, cell, size)
             else:
                 estimated[t] = True
         for trip_of, stack in samples if estimated.any() else ():  # every trip sent its ring

@@ -362,6 +362,7 @@ def warm_up() -> None:
         fusion_kernels,
         link_kernels,
         overlap_kernels,
+        ring_inside_kernels,
         ring_kernels,
         row_kernels,
         sequential_kernels,
@@ -374,5 +375,6 @@ def warm_up() -> None:
     overlap_kernels.warm_up()
     fragment_kernels.warm_up()
     ring_kernels.warm_up()
+    ring_inside_kernels.warm_up()
     alignment_kernels.warm_up()
     box_kernels.warm_up()

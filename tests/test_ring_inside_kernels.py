@@ -1,0 +1,145 @@
+"""The compiled point-in-ring kernels against their numpy references and against GEOS.
+
+GEOS is the oracle: ``shapely.contains_xy(make_valid(Polygon(ring)), x, y)``. The kernels
+must agree with it bit for bit once their ``AMBIGUOUS`` points (and the rings they cannot
+prove simple) are asked of it, on convex, star-shaped, concave, self-crossing and degenerate
+rings, and on points exactly on edges and vertices.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import shapely
+
+from egcvmap_stream.coverage import ring_contains, ring_polygon
+from egcvmap_stream.geometry.ring_inside_kernels import (
+    AMBIGUOUS,
+    inside_grid_compiled,
+    inside_grid_reference,
+    inside_points_compiled,
+    inside_points_reference,
+    simple_vertices_compiled,
+    simple_vertices_reference,
+)
+
+
+def _star(rng: np.random.Generator, n: int, r0: float, r1: float) -> np.ndarray:
+    angles = np.sort(rng.uniform(0.0, 2.0 * np.pi, n))
+    radii = rng.uniform(r0, r1, n)
+    return np.stack([radii * np.cos(angles), radii * np.sin(angles)], axis=1) + rng.uniform(-5, 5, 2)
+
+
+def _convex(rng: np.random.Generator, n: int) -> np.ndarray:
+    return np.asarray(shapely.convex_hull(shapely.multipoints(rng.uniform(-30, 30, (n, 2)))).exterior.coords)[:-1]
+
+
+def _concave(rng: np.random.Generator) -> np.ndarray:
+    """A comb: a rectangle with rectangular notches cut from its top (integer corners)."""
+    teeth = int(rng.integers(2, 6))
+    top: list[tuple[float, float]] = []
+    for k in range(teeth):
+        top += [(4.0 * k, 10.0), (4.0 * k + 2.0, 10.0), (4.0 * k + 2.0, 4.0), (4.0 * k + 4.0, 4.0)]
+    return np.array([(0.0, 0.0), (4.0 * teeth, 0.0), *top[::-1]]) - 7.0
+
+
+def _crossing(rng: np.random.Generator, n: int) -> np.ndarray:
+    return rng.uniform(-30, 30, (n, 2))  # random order: mostly self-crossing
+
+
+def _degenerate(rng: np.random.Generator) -> np.ndarray:
+    base = np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 10.0], [0.0, 10.0]])
+    cases = [
+        np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 0.0]]),  # too few distinct points
+        np.array([[0.0, 0.0], [5.0, 5.0], [10.0, 10.0]]),  # collinear: zero area
+        np.array([[0.0, 0.0], [10.0, 0.0], [5.0, 0.0], [5.0, 8.0]]),  # folds back on itself
+        np.vstack([base, base[:1]]),  # explicitly closed
+        np.repeat(base, 2, axis=0),  # every point twice
+        np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 10.0], [5.0, 0.0], [0.0, 10.0]]),  # touches itself
+        np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 10.0], [0.0, 10.0], [0.0, 0.0], [-5.0, -5.0], [-5.0, 0.0]]),
+        np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 0.0], [10.0, 10.0], [0.0, 10.0], [0.0, 5.0]]),  # collinear run
+        np.array([[0.0, 0.0], [np.nan, 0.0], [10.0, 10.0], [0.0, 10.0]]),
+    ]
+    return cases[int(rng.integers(len(cases)))] + rng.integers(-3, 4, 2)
+
+
+def _rings(seed: int) -> list[np.ndarray]:
+    rng = np.random.default_rng(seed)
+    out = [_convex(rng, int(rng.integers(3, 20))), _star(rng, int(rng.integers(3, 40)), 5.0, 30.0),
+           _concave(rng), _crossing(rng, int(rng.integers(4, 12))), _degenerate(rng)]
+    return out + [np.round(r) for r in out[:3]]  # integer vertices: cell centres on their edges
+
+
+def _points(ring: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """Random points, the vertices, points exactly on edges (halves, integer steps) and a lattice."""
+    finite = ring[np.isfinite(ring).all(axis=1)]
+    nxt = np.roll(finite, -1, axis=0)
+    halves = (finite + nxt) / 2.0
+    grid = np.stack(np.meshgrid(np.arange(-35.0, 36.0, 0.5), np.arange(-35.0, 36.0, 0.5)), axis=-1).reshape(-1, 2)
+    pts = np.concatenate([rng.uniform(-40, 40, (800, 2)), finite, halves, grid])
+    return np.ascontiguousarray(pts[:, 0]), np.ascontiguousarray(pts[:, 1])
+
+
+def _geos(ring: np.ndarray, xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
+    return np.asarray(shapely.contains_xy(shapely.make_valid(shapely.Polygon(ring)), xs, ys))
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_kernels_match_their_references_and_geos(seed: int) -> None:
+    rng = np.random.default_rng(100 + seed)
+    for ring in _rings(seed):
+        vertices = simple_vertices_compiled(ring)
+        assert np.array_equal(vertices, simple_vertices_reference(ring))
+        xs, ys = _points(ring, rng)
+        want = _geos(ring, xs, ys)
+        assert np.array_equal(ring_contains(ring, xs, ys), want)
+        if not len(vertices):
+            continue
+        assert shapely.is_valid(shapely.Polygon(ring))  # proved simple: GEOS agrees it is valid
+        vx, vy = np.ascontiguousarray(vertices[:, 0]), np.ascontiguousarray(vertices[:, 1])
+        flags = inside_points_compiled(vx, vy, xs, ys)
+        assert np.array_equal(flags, inside_points_reference(vx, vy, xs, ys))
+        decided = flags != AMBIGUOUS
+        assert np.array_equal(flags[decided] == 1, want[decided])
+        centres = -30.0 + (np.arange(60) + 0.5) * 1.0  # integer rings put centres on edges
+        grid = inside_grid_compiled(vx, vy, centres)
+        assert np.array_equal(grid, inside_grid_reference(vx, vy, centres))
+        gx, gy = np.meshgrid(centres, centres)
+        geos_grid = _geos(ring, gx, gy)
+        assert np.array_equal((grid == 1)[grid != AMBIGUOUS], geos_grid[grid != AMBIGUOUS])
+
+
+def test_points_on_the_boundary_are_ambiguous_or_outside_never_inside() -> None:
+    square = np.array([[0.0, 0.0], [4.0, 0.0], [4.0, 4.0], [0.0, 4.0]])
+    vx, vy = square[:, 0].copy(), square[:, 1].copy()
+    on_edges = np.array([[2.0, 0.0], [4.0, 2.0], [2.0, 4.0], [0.0, 2.0], [0.0, 0.0], [4.0, 4.0], [4.0, 0.0]])
+    flags = inside_points_compiled(vx, vy, on_edges[:, 0].copy(), on_edges[:, 1].copy())
+    assert flags.tolist() == [AMBIGUOUS] * len(on_edges)
+    inner = np.array([[2.0, 2.0], [1e-3, 1e-3], [3.999, 2.0]])
+    assert inside_points_compiled(vx, vy, inner[:, 0].copy(), inner[:, 1].copy()).tolist() == [1, 1, 1]
+    outer = np.array([[-1e-3, 2.0], [4.001, 2.0], [2.0, 5.0], [5.0, 5.0]])
+    assert inside_points_compiled(vx, vy, outer[:, 0].copy(), outer[:, 1].copy()).tolist() == [0, 0, 0, 0]
+    assert ring_contains(square, on_edges[:, 0], on_edges[:, 1]).tolist() == [False] * len(on_edges)
+    # a grid of unit cells over [0, 4]: centres at .5, none on the boundary; four by four inside
+    grid = inside_grid_compiled(vx, vy, np.arange(-2.0, 6.0) + 0.5)
+    assert grid.sum() == 16 and not (grid == AMBIGUOUS).any()
+    # centres on the edges: the rows and columns 0 and 4 are the boundary
+    on = inside_grid_compiled(vx, vy, np.arange(-1.0, 6.0))
+    assert (on == 1).sum() == 9 and set(np.unique(on[on != 1])) <= {0, AMBIGUOUS}
+
+
+def test_only_rings_proved_simple_get_vertices() -> None:
+    bowtie = np.array([[0.0, 0.0], [2.0, 2.0], [2.0, 0.0], [0.0, 2.0]])
+    spike = np.array([[0.0, 0.0], [4.0, 0.0], [4.0, 4.0], [2.0, 4.0], [2.0, 6.0], [2.0, 4.0], [0.0, 4.0]])
+    triangle = np.array([[0.0, 0.0], [3.0, 0.0], [0.0, 3.0], [0.0, 0.0], [0.0, 0.0]])
+    assert len(simple_vertices_compiled(bowtie)) == 0 and not shapely.is_valid(shapely.Polygon(bowtie))
+    assert len(simple_vertices_compiled(spike)) == 0 and not shapely.is_valid(shapely.Polygon(spike))
+    assert simple_vertices_compiled(triangle).tolist() == [[0.0, 0.0], [3.0, 0.0], [0.0, 3.0]]
+
+
+def test_ring_contains_keeps_the_shape_of_its_points() -> None:
+    ring = np.array([[0.0, 0.0], [4.0, 0.0], [4.0, 4.0], [0.0, 4.0]])
+    pts = np.random.default_rng(3).uniform(-1, 5, (3, 7, 2))
+    got = ring_contains(ring, pts[..., 0], pts[..., 1])
+    assert got.shape == (3, 7)
+    assert np.array_equal(got, shapely.contains_xy(ring_polygon(ring), pts[..., 0], pts[..., 1]))
