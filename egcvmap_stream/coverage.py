@@ -1,4 +1,11 @@
-"""Where each trip looked: per-trip rasters of observed area, known or estimated (pure)."""
+"""Where each trip looked: per-trip rasters of observed area, known or estimated (pure).
+
+A trip's ring is the area GEOS makes of it (``ring_polygon``), tested by the compiled
+point-in-ring kernels (:mod:`egcvmap_stream.geometry.ring_inside_kernels`): each fusion
+rasterises its window's rings afresh, in a row-by-row scan, without a polygon or a memo;
+GEOS decides only the rings the kernels cannot prove simple and the points within rounding
+of a ring's boundary.
+"""
 
 from __future__ import annotations
 
@@ -20,6 +27,7 @@ from egcvmap_stream.geometry.ring_inside_kernels import (
     simple_vertices_compiled,
 )
 
+
 def ring_polygon(ring: FloatArray) -> shapely.Geometry:
     """The polygon GEOS makes of ``ring``, repaired where it crosses or touches itself."""
     return shapely.make_valid(shapely.Polygon(ring))
@@ -29,19 +37,23 @@ def ring_contains(ring: FloatArray, xs: FloatArray, ys: FloatArray) -> NDArray[n
     """Whether each point ``(xs, ys)`` lies strictly inside ``ring``: exactly
     ``shapely.contains_xy(ring_polygon(ring), xs, ys)``, without making the polygon where the
     compiled test decides (a simple ring, points off its boundary's rounding)."""
-    vertices = simple_vertices_compiled(ring)
+    vertices = simple_vertices_compiled(np.ascontiguousarray(ring, dtype=np.float64))
     if not len(vertices):
         return np.asarray(shapely.contains_xy(ring_polygon(ring), xs, ys))
     px, py = np.ravel(xs).astype(np.float64), np.ravel(ys).astype(np.float64)
     flags = inside_points_compiled(np.ascontiguousarray(vertices[:, 0]),
                                    np.ascontiguousarray(vertices[:, 1]), px, py)
-    return _decided(flags, ring, px, py).reshape(np.shape(xs))
+    inside = flags == INSIDE
+    ask = flags == AMBIGUOUS
+    if ask.any():
+        inside[ask] = shapely.contains_xy(ring_polygon(ring), px[ask], py[ask])
+    return inside.reshape(np.shape(xs))
 
 
 def _rasterised(ring: FloatArray, origin: float, cell: float, size: int) -> NDArray[np.bool_]:
     """The cells of a ``size`` x ``size`` grid whose centres lie inside ``ring`` (``ring_contains``)."""
-    centres = origin + (np.arange(size) + 0.5) * cell
-    vertices = simple_vertices_compiled(ring)
+    centres = (origin + (np.arange(size) + 0.5) * cell).astype(np.float64)
+    vertices = simple_vertices_compiled(np.ascontiguousarray(ring, dtype=np.float64))
     if not len(vertices):
         xs, ys = np.meshgrid(centres, centres)  # grid[row=y, col=x]
         return np.asarray(shapely.contains_xy(ring_polygon(ring), xs, ys))
@@ -52,15 +64,6 @@ def _rasterised(ring: FloatArray, origin: float, cell: float, size: int) -> NDAr
     if len(rows):
         grid[rows, cols] = shapely.contains_xy(ring_polygon(ring), centres[cols], centres[rows])
     return grid
-
-
-def _decided(flags: NDArray[np.int8], ring: FloatArray, xs: FloatArray, ys: FloatArray) -> NDArray[np.bool_]:
-    """``flags`` as booleans, the ``AMBIGUOUS`` points asked of GEOS."""
-    inside = flags == INSIDE
-    ask = flags == AMBIGUOUS
-    if ask.any():
-        inside[ask] = shapely.contains_xy(ring_polygon(ring), xs[ask], ys[ask])
-    return inside
 
 
 @dataclass(frozen=True, slots=True)

@@ -31,7 +31,8 @@ def _star(rng: np.random.Generator, n: int, r0: float, r1: float) -> np.ndarray:
 
 
 def _convex(rng: np.random.Generator, n: int) -> np.ndarray:
-    return np.asarray(shapely.convex_hull(shapely.multipoints(rng.uniform(-30, 30, (n, 2)))).exterior.coords)[:-1]
+    hull = shapely.convex_hull(shapely.multipoints(rng.uniform(-30, 30, (n, 2))))
+    return np.asarray(hull.exterior.coords)[:-1]
 
 
 def _concave(rng: np.random.Generator) -> np.ndarray:
@@ -57,7 +58,8 @@ def _degenerate(rng: np.random.Generator) -> np.ndarray:
         np.repeat(base, 2, axis=0),  # every point twice
         np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 10.0], [5.0, 0.0], [0.0, 10.0]]),  # touches itself
         np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 10.0], [0.0, 10.0], [0.0, 0.0], [-5.0, -5.0], [-5.0, 0.0]]),
-        np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 0.0], [10.0, 10.0], [0.0, 10.0], [0.0, 5.0]]),  # collinear run
+        # a repeated point and a straight run
+        np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 0.0], [10.0, 10.0], [0.0, 10.0], [0.0, 5.0]]),
         np.array([[0.0, 0.0], [np.nan, 0.0], [10.0, 10.0], [0.0, 10.0]]),
     ]
     return cases[int(rng.integers(len(cases)))] + rng.integers(-3, 4, 2)
@@ -75,7 +77,8 @@ def _points(ring: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.
     finite = ring[np.isfinite(ring).all(axis=1)]
     nxt = np.roll(finite, -1, axis=0)
     halves = (finite + nxt) / 2.0
-    grid = np.stack(np.meshgrid(np.arange(-35.0, 36.0, 0.5), np.arange(-35.0, 36.0, 0.5)), axis=-1).reshape(-1, 2)
+    steps = np.arange(-35.0, 36.0, 0.5)
+    grid = np.stack(np.meshgrid(steps, steps), axis=-1).reshape(-1, 2)
     pts = np.concatenate([rng.uniform(-40, 40, (800, 2)), finite, halves, grid])
     return np.ascontiguousarray(pts[:, 0]), np.ascontiguousarray(pts[:, 1])
 

@@ -1,6 +1,7 @@
 """The window's evidence made per fusion from what each trip keeps: the same coverage as
 ``TripEvidence.of_trip`` makes of each trip alone (a ring, a self-crossing ring that needs
-repair, a ring of too few points, no ring), point by point over and around the tile."""
+repair, a ring of too few points, no ring), point by point over and around the tile, and
+the same as a prepared GEOS polygon of each ring says (the points on its edges included)."""
 
 from __future__ import annotations
 
@@ -10,7 +11,6 @@ import shapely
 from egcvmap_stream.domain import ElementClass, LocalTrip, MapElement, TileExtent
 from egcvmap_stream.updater.evidence import EvidenceConfig, TripEvidence, remembered_trip_offsets
 from egcvmap_stream.updater.window_evidence import (
-    coverage_polygons,
     evidence_of,
     keep_alignments,
     kept_evidence,
@@ -35,11 +35,13 @@ def test_evidence_made_per_fusion_covers_what_each_trip_alone_covers() -> None:
     bowtie = np.array([[-25.0, -25.0], [25.0, 25.0], [25.0, -25.0], [-25.0, 25.0]])  # crosses itself
     star = np.array([[r * np.cos(a), r * np.sin(a)] for a, r in zip(
         np.linspace(0, 2 * np.pi, 11)[:-1], [35.0, 12.0] * 5, strict=True)])
-    rings = [square, None, bowtie, square[:2], star, rng.uniform(-40.0, 40.0, (7, 2))]
+    closed_bowtie = np.vstack([bowtie, bowtie[:1]])
+    rings = [square, None, bowtie, square[:2], star, rng.uniform(-40.0, 40.0, (7, 2)), closed_bowtie,
+             np.round(star)]
     trips = [_trip(f"t{i}", ring, rng) for i, ring in enumerate(rings)]
     kept = [kept_evidence(_observations(t), t, EXTENT, CONFIG) for t in trips]
     # a ring is not kept as a polygon; a trip without one keeps its estimated raster
-    assert [isinstance(k, TripEvidence) for k in kept] == [False, True, False, True, False, False]
+    assert [isinstance(k, TripEvidence) for k in kept] == [False, True, False, True] + [False] * 4
     made = evidence_of(kept, trips)
     alone = [TripEvidence.of_trip(_observations(t), t.coverage_m, EXTENT, CONFIG) for t in trips]
     grid = np.stack(np.meshgrid(np.linspace(-41, 41, 83), np.linspace(-41, 41, 83)), axis=-1)
@@ -48,17 +50,18 @@ def test_evidence_made_per_fusion_covers_what_each_trip_alone_covers() -> None:
         assert m.observations.keys() == a.observations.keys()
         assert all(np.array_equal(m.observations[c], a.observations[c]) for c in a.observations)
         assert type(m.coverage) is type(a.coverage)
-        if isinstance(a.coverage, shapely.Geometry):
-            assert shapely.equals_exact(m.coverage, a.coverage, 0.0)
-            assert shapely.is_prepared(m.coverage)
         covered = m.covers(points)
         assert np.array_equal(covered, a.covers(points))
         if trip.coverage_m is not None and len(trip.coverage_m) >= 3:
+            assert m.coverage is trip.coverage_m  # the ring is the coverage: no polygon kept or made
+            ring = trip.coverage_m
+            polygon = shapely.make_valid(shapely.polygons(np.vstack([ring, ring[:1]])))
+            shapely.prepare(polygon)
+            assert np.array_equal(covered, shapely.contains_xy(polygon, points[:, 0], points[:, 1]))
             assert 0 < covered.sum() < len(points)  # the check reads inside and outside each ring
 
 
-def test_no_rings_no_polygons() -> None:
-    assert coverage_polygons([]) == []
+def test_no_trips_no_evidence() -> None:
     assert evidence_of([], []) == []
 
 

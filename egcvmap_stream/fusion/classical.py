@@ -12,7 +12,6 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from egcvmap_stream.coverage import RingRasters
 from egcvmap_stream.domain import ElementClass, LocalTrip, MapElement, TileExtent
 from egcvmap_stream.fusion.clustering import Cluster, ClusterConfig, cluster_elements
 from egcvmap_stream.geometry import clip_elements
@@ -51,21 +50,11 @@ def cluster_score(cluster: Cluster, config: ClassicalConfig) -> float:
     return min(1.0, share * (1.0 - config.few_trips_discount**cluster.support))
 
 
-#: Coverage rings whose rasters the fuser keeps (about 2 kB each at the defaults): the
-#: windows of some fifty 10-trip tiles.
-RASTERISED_RINGS = 512
-
-
 class ClassicalFuser:
-    """Cross-trip clustering and robust geometric fusion (no learning).
-
-    A trip stays in its tile's window for several fusions: its coverage ring is rasterised
-    once, in a bounded memo of ``RASTERISED_RINGS`` rings, shared by every tile it fuses.
-    """
+    """Cross-trip clustering and robust geometric fusion (no learning)."""
 
     def __init__(self, config: ClassicalConfig | None = None) -> None:
         self.config = config or ClassicalConfig()
-        self._rasters = RingRasters(RASTERISED_RINGS)
 
     @property
     def name(self) -> str:
@@ -79,7 +68,7 @@ class ClassicalFuser:
     def fuse(self, trips: Sequence[LocalTrip], extent: TileExtent) -> list[MapElement]:
         clusters = [
             c
-            for c in cluster_elements(trips, extent, self.config.cluster, self._rasters)
+            for c in cluster_elements(trips, extent, self.config.cluster)
             if c.support >= min(self.config.min_support, c.observed_by)
         ]
         scores = [cluster_score(c, self.config) for c in clusters]

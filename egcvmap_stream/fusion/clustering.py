@@ -39,7 +39,7 @@ from itertools import accumulate, pairwise
 import numpy as np
 from numpy.typing import NDArray
 
-from egcvmap_stream.coverage import Coverage, RingRasters
+from egcvmap_stream.coverage import Coverage
 from egcvmap_stream.domain import ELEMENT_CLASSES, ElementClass, FloatArray, LocalTrip, TileExtent
 from egcvmap_stream.fusion.cluster_fusion import Member, fuse_lines, fuse_rings
 from egcvmap_stream.fusion.polylines import end_tangents
@@ -117,19 +117,16 @@ class Cluster:
 
 def cluster_elements(
     trips: Sequence[LocalTrip], extent: TileExtent, config: ClusterConfig = ClusterConfig(),
-    rasters: RingRasters | None = None,
 ) -> list[Cluster]:
     """Cluster the trips' elements per class; deterministic, ordered by class then position.
 
     Elements beyond ``extent.context_bounds_m`` take part as given (they are not clipped).
-    ``rasters``: the coverage rings rasterised in earlier fusions (the same clusters).
     """
     lines: dict[ElementClass, _Observations] = {}
     for cls in ELEMENT_CLASSES:
         lines[cls] = _observations(trips, cls, config)
     samples = [(obs.trip, obs.stack) for obs in lines.values()]
-    coverage = Coverage.build(trips, samples, extent, config.coverage_cell_m, config.coverage_dilate_m,
-                              rasters)
+    coverage = Coverage.build(trips, samples, extent, config.coverage_cell_m, config.coverage_dilate_m)
     clusters: list[Cluster] = []
     for cls, obs in lines.items():
         if not obs.polylines:

@@ -32,10 +32,9 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
-import shapely
 from numpy.typing import NDArray
 
-from egcvmap_stream.coverage import Coverage
+from egcvmap_stream.coverage import Coverage, ring_contains
 from egcvmap_stream.domain import ElementClass, LocalTrip, MapElement, TileExtent
 from egcvmap_stream.geometry.alignment_kernels import pieces_nearest_compiled, segment_index
 from egcvmap_stream.geometry.box_kernels import bounding_boxes_compiled
@@ -88,25 +87,22 @@ class EvidenceConfig:
 class TripEvidence:
     """One window trip as evidence: its resampled pieces by class, where it looked.
 
-    ``coverage``: the trip's coverage polygon, its estimated coverage raster, or None for
+    ``coverage``: the trip's coverage ring (``(N, 2)``, at least three points: the area GEOS
+    makes of it, ``coverage.ring_contains``), its estimated coverage raster, or None for
     evidence built by hand that looked everywhere. ``aligned``: the trip's latest
     ``trip_offset`` and the reference it was measured against (``remembered_trip_offsets``),
     32 bytes, empty before the first.
     """
 
     observations: Observations
-    coverage: shapely.Polygon | Coverage | None
+    coverage: NDArray[np.float64] | Coverage | None
     aligned: bytes = field(default=b"", compare=False, repr=False)
 
     @classmethod
     def of(cls, observations: Observations, coverage_m: NDArray[np.float64] | None) -> TripEvidence:
         """``coverage_m``: the trip's coverage ring in tile-local metres (None: everywhere)."""
-        area = None
-        if coverage_m is not None and len(coverage_m) >= 3:
-            polygon = shapely.make_valid(shapely.polygons(np.vstack([coverage_m, coverage_m[:1]])))
-            shapely.prepare(polygon)
-            area = polygon
-        return cls(observations, area)
+        ringed = coverage_m is not None and len(coverage_m) >= 3
+        return cls(observations, coverage_m if ringed else None)
 
     @classmethod
     def of_trip(
@@ -128,7 +124,7 @@ class TripEvidence:
             return np.ones(points.shape[:-1], dtype=bool)
         if isinstance(self.coverage, Coverage):
             return self.coverage.covered(points.reshape(-1, 2))[0].reshape(points.shape[:-1])
-        return shapely.contains_xy(self.coverage, points[..., 0], points[..., 1])
+        return ring_contains(self.coverage, points[..., 0], points[..., 1])
 
 
 def trip_offset(

@@ -1,12 +1,11 @@
 """What the tile updater keeps of each window trip's evidence between fusions.
 
 A trip's observations (its pieces clipped to the tile and resampled) take a clip and a
-resample to make, so they are kept while the trip is in the window. Its coverage polygon
-is not: a prepared GEOS polygon holds one to two KiB outside Python's heap per trip
-(its locator index), about what the observations themselves hold. The trip keeps its ring
-(``LocalTrip.coverage_m``), and per fusion the window's rings become polygons again in one
-pass, the same geometry as ``TripEvidence.of`` makes of each. A coverage estimated from a
-trip's own pieces (no ring) is a raster that takes more work to make again: kept whole.
+resample to make, so they are kept while the trip is in the window. Its coverage is its ring
+(``LocalTrip.coverage_m``), which the trip holds anyway and which is tested as it is
+(``coverage.ring_contains``: no polygon is made unless the ring needs GEOS's repair). A
+coverage estimated from a trip's own pieces (no ring) is a raster that takes more work to
+make again: kept whole.
 """
 
 from __future__ import annotations
@@ -14,10 +13,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-import numpy as np
-import shapely
-
-from egcvmap_stream.domain import FloatArray, LocalTrip, TileExtent
+from egcvmap_stream.domain import LocalTrip, TileExtent
 from egcvmap_stream.updater.evidence import EvidenceConfig, Observations, TripEvidence
 
 
@@ -50,12 +46,9 @@ def kept_evidence(
 
 
 def evidence_of(kept: Sequence[KeptEvidence], trips: Sequence[LocalTrip]) -> list[TripEvidence]:
-    """The window's evidence from what was kept of each of ``trips``, the rings' polygons made at once."""
-    ringed = [i for i, k in enumerate(kept) if not isinstance(k, TripEvidence)]
-    rings = [ring for i in ringed if (ring := trips[i].coverage_m) is not None]
-    polygons = dict(zip(ringed, coverage_polygons(rings), strict=True))
-    return [k if isinstance(k, TripEvidence) else TripEvidence(k.observations, polygons[i], k.aligned)
-            for i, k in enumerate(kept)]
+    """The window's evidence from what was kept of each of ``trips``, each ring its coverage."""
+    return [k if isinstance(k, TripEvidence) else TripEvidence(k.observations, trip.coverage_m, k.aligned)
+            for k, trip in zip(kept, trips, strict=True)]
 
 
 def keep_alignments(kept: Sequence[KeptEvidence], evidence: Sequence[TripEvidence]) -> None:
@@ -64,13 +57,3 @@ def keep_alignments(kept: Sequence[KeptEvidence], evidence: Sequence[TripEvidenc
         if isinstance(k, RingedTrip):
             k.aligned = e.aligned
 
-
-def coverage_polygons(rings: Sequence[FloatArray]) -> list[shapely.Geometry]:
-    """Each ring's valid, prepared polygon, as ``TripEvidence.of`` makes it, all in one pass."""
-    if not rings:
-        return []
-    closed = np.concatenate([np.vstack([r, r[:1]]) for r in rings])
-    ring_of = np.repeat(np.arange(len(rings)), [len(r) + 1 for r in rings])
-    polygons = shapely.make_valid(shapely.polygons(shapely.linearrings(closed, indices=ring_of)))
-    shapely.prepare(polygons)
-    return list(polygons.tolist())
