@@ -1,15 +1,17 @@
-"""What a window trip's coverage polygon costs held, and what making it per fusion costs.
+"""What a window trip's coverage polygon costs held, and what testing its ring costs instead.
 
 Two figures behind the updater keeping its window trips' rings instead of their prepared
-polygons (``updater/window_evidence.py``):
+polygons and testing the rings themselves (``updater/window_evidence.py``,
+``coverage.ring_contains``):
 
 * resident memory per polygon: ``--polygons`` valid polygons made of random star-shaped
   rings of ``--vertices`` points, then prepared and queried once (GEOS builds its locator
   index then), read from ``/proc/self/statm`` (GEOS allocates outside Python's heap, where
   tracemalloc does not look);
 * thread CPU per fusion of a ``--trips``-trip window, each trip's coverage tested at
-  ``--points`` points: held prepared polygons against the polygons made per fusion
-  (``evidence_of``), alternating ``--rounds`` times, ``--repeats`` fusions each.
+  ``--points`` points: held prepared polygons (``shapely.contains_xy``) against the rings
+  tested by the compiled kernel per fusion (``evidence_of``), alternating ``--rounds``
+  times, ``--repeats`` fusions each.
 
 Run: ``.venv/bin/python bench/bench_window_evidence.py [--vertices 12,40] [--trips 10]``.
 """
@@ -26,7 +28,7 @@ import shapely
 from smoke import add_smoke_flag, parse_args
 
 from egcvmap_stream.domain import ElementClass, LocalTrip, MapElement, TileExtent
-from egcvmap_stream.updater.evidence import EvidenceConfig, TripEvidence
+from egcvmap_stream.updater.evidence import EvidenceConfig
 from egcvmap_stream.updater.window_evidence import evidence_of, kept_evidence
 
 
@@ -56,28 +58,30 @@ def polygon_bytes(rng: np.random.Generator, vertices: int, n: int) -> tuple[floa
 
 def fusion_ms(rng: np.random.Generator, vertices: int, trips_n: int, points_n: int, rounds: int,
               repeats: int) -> dict[str, float]:
-    """Median thread CPU ms per fusion: the window's coverage tested, polygons held or made."""
+    """Median thread CPU ms per fusion: the window's coverage tested, polygons held or rings."""
     lines = [MapElement(ElementClass.LANE_DIVIDER, rng.uniform(-30, 30, (4, 2))) for _ in range(trips_n)]
     trips = [LocalTrip("v", f"t{i}", 0, (line,), coverage_m=_ring(rng, vertices))
              for i, line in enumerate(lines)]
     observations = [{ElementClass.LANE_DIVIDER: t.elements[0].points[None]} for t in trips]
     pairs = list(zip(observations, trips, strict=True))
     kept = [kept_evidence(o, t, TileExtent(), EvidenceConfig()) for o, t in pairs]
-    held = [TripEvidence.of(o, t.coverage_m) for o, t in pairs]
+    held = [shapely.make_valid(shapely.polygons(np.vstack([r, r[:1]])))
+            for t in trips if (r := t.coverage_m) is not None]
+    shapely.prepare(held)
     points = rng.uniform(-40.0, 40.0, (points_n, 2))
 
     def with_held() -> None:
-        for evidence in held:
-            evidence.covers(points)
+        for polygon in held:
+            shapely.contains_xy(polygon, points[:, 0], points[:, 1])
 
-    def made_per_fusion() -> None:
+    def rings_per_fusion() -> None:
         for evidence in evidence_of(kept, trips):
             evidence.covers(points)
 
-    cases = {"held": with_held, "made per fusion": made_per_fusion}
+    cases = {"polygons held": with_held, "rings tested": rings_per_fusion}
     times: dict[str, list[float]] = {name: [] for name in cases}
     for case in cases.values():
-        case()  # the held polygons' indexes built before timing
+        case()  # the held polygons' indexes built, the kernel loaded, before timing
     for _ in range(rounds):
         for name, case in cases.items():
             start = time.thread_time()
