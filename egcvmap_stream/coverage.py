@@ -22,9 +22,8 @@ from egcvmap_stream.domain import FloatArray, LocalTrip, TileExtent
 from egcvmap_stream.geometry.ring_inside_kernels import (
     AMBIGUOUS,
     INSIDE,
-    inside_grid_compiled,
-    inside_points_compiled,
-    simple_vertices_compiled,
+    ring_grid_compiled,
+    ring_points_compiled,
 )
 
 
@@ -33,35 +32,26 @@ def ring_polygon(ring: FloatArray) -> shapely.Geometry:
     return shapely.make_valid(shapely.Polygon(ring))
 
 
-def ring_contains(ring: FloatArray, xs: FloatArray, ys: FloatArray) -> NDArray[np.bool_]:
-    """Whether each point ``(xs, ys)`` lies strictly inside ``ring``: exactly
-    ``shapely.contains_xy(ring_polygon(ring), xs, ys)``, without making the polygon where the
+def ring_contains(ring: FloatArray, points: FloatArray) -> NDArray[np.bool_]:
+    """Whether each of ``points`` ``(..., 2)`` lies strictly inside ``ring``: exactly
+    ``shapely.contains_xy(ring_polygon(ring), x, y)``, without making the polygon where the
     compiled test decides (a simple ring, points off its boundary's rounding)."""
-    vertices = simple_vertices_compiled(np.ascontiguousarray(ring, dtype=np.float64))
-    if not len(vertices):
-        return np.asarray(shapely.contains_xy(ring_polygon(ring), xs, ys))
-    px, py = np.ravel(xs).astype(np.float64), np.ravel(ys).astype(np.float64)
-    flags = inside_points_compiled(np.ascontiguousarray(vertices[:, 0]),
-                                   np.ascontiguousarray(vertices[:, 1]), px, py)
+    flat = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 2)
+    flags = ring_points_compiled(np.ascontiguousarray(ring, dtype=np.float64), flat)
     inside = flags == INSIDE
     ask = flags == AMBIGUOUS
     if ask.any():
-        inside[ask] = shapely.contains_xy(ring_polygon(ring), px[ask], py[ask])
-    return inside.reshape(np.shape(xs))
+        inside[ask] = shapely.contains_xy(ring_polygon(ring), flat[ask, 0], flat[ask, 1])
+    return inside.reshape(points.shape[:-1])
 
 
 def _rasterised(ring: FloatArray, origin: float, cell: float, size: int) -> NDArray[np.bool_]:
     """The cells of a ``size`` x ``size`` grid whose centres lie inside ``ring`` (``ring_contains``)."""
     centres = (origin + (np.arange(size) + 0.5) * cell).astype(np.float64)
-    vertices = simple_vertices_compiled(np.ascontiguousarray(ring, dtype=np.float64))
-    if not len(vertices):
-        xs, ys = np.meshgrid(centres, centres)  # grid[row=y, col=x]
-        return np.asarray(shapely.contains_xy(ring_polygon(ring), xs, ys))
-    flags = inside_grid_compiled(np.ascontiguousarray(vertices[:, 0]),
-                                 np.ascontiguousarray(vertices[:, 1]), centres)
-    rows, cols = np.nonzero(flags == AMBIGUOUS)
+    flags = ring_grid_compiled(np.ascontiguousarray(ring, dtype=np.float64), centres)
     grid = flags == INSIDE
-    if len(rows):
+    rows, cols = np.nonzero(flags == AMBIGUOUS)
+    if len(rows):  # grid[row=y, col=x]
         grid[rows, cols] = shapely.contains_xy(ring_polygon(ring), centres[cols], centres[rows])
     return grid
 

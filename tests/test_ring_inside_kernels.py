@@ -19,6 +19,8 @@ from egcvmap_stream.geometry.ring_inside_kernels import (
     inside_grid_reference,
     inside_points_compiled,
     inside_points_reference,
+    ring_grid_compiled,
+    ring_points_compiled,
     simple_vertices_compiled,
     simple_vertices_reference,
 )
@@ -72,19 +74,19 @@ def _rings(seed: int) -> list[np.ndarray]:
     return out + [np.round(r) for r in out[:3]]  # integer vertices: cell centres on their edges
 
 
-def _points(ring: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+def _points(ring: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """Random points, the vertices, points exactly on edges (halves, integer steps) and a lattice."""
     finite = ring[np.isfinite(ring).all(axis=1)]
     nxt = np.roll(finite, -1, axis=0)
     halves = (finite + nxt) / 2.0
     steps = np.arange(-35.0, 36.0, 0.5)
     grid = np.stack(np.meshgrid(steps, steps), axis=-1).reshape(-1, 2)
-    pts = np.concatenate([rng.uniform(-40, 40, (800, 2)), finite, halves, grid])
-    return np.ascontiguousarray(pts[:, 0]), np.ascontiguousarray(pts[:, 1])
+    return np.concatenate([rng.uniform(-40, 40, (800, 2)), finite, halves, grid])
 
 
-def _geos(ring: np.ndarray, xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
-    return np.asarray(shapely.contains_xy(shapely.make_valid(shapely.Polygon(ring)), xs, ys))
+def _geos(ring: np.ndarray, points: np.ndarray) -> np.ndarray:
+    polygon = shapely.make_valid(shapely.Polygon(ring))
+    return np.asarray(shapely.contains_xy(polygon, points[..., 0], points[..., 1]))
 
 
 @pytest.mark.parametrize("seed", range(12))
@@ -93,41 +95,39 @@ def test_kernels_match_their_references_and_geos(seed: int) -> None:
     for ring in _rings(seed):
         vertices = simple_vertices_compiled(ring)
         assert np.array_equal(vertices, simple_vertices_reference(ring))
-        xs, ys = _points(ring, rng)
-        want = _geos(ring, xs, ys)
-        assert np.array_equal(ring_contains(ring, xs, ys), want)
+        points = _points(ring, rng)
+        want = _geos(ring, points)
+        assert np.array_equal(ring_contains(ring, points), want)
+        centres = -30.0 + (np.arange(60) + 0.5) * 1.0  # integer rings put centres on edges
+        flags, grid = ring_points_compiled(ring, points), ring_grid_compiled(ring, centres)
         if not len(vertices):
+            assert (flags == AMBIGUOUS).all() and (grid == AMBIGUOUS).all()  # all asked of GEOS
             continue
         assert shapely.is_valid(shapely.Polygon(ring))  # proved simple: GEOS agrees it is valid
-        vx, vy = np.ascontiguousarray(vertices[:, 0]), np.ascontiguousarray(vertices[:, 1])
-        flags = inside_points_compiled(vx, vy, xs, ys)
-        assert np.array_equal(flags, inside_points_reference(vx, vy, xs, ys))
+        assert np.array_equal(flags, inside_points_compiled(vertices, points))
+        assert np.array_equal(flags, inside_points_reference(vertices, points))
         decided = flags != AMBIGUOUS
         assert np.array_equal(flags[decided] == 1, want[decided])
-        centres = -30.0 + (np.arange(60) + 0.5) * 1.0  # integer rings put centres on edges
-        grid = inside_grid_compiled(vx, vy, centres)
-        assert np.array_equal(grid, inside_grid_reference(vx, vy, centres))
-        gx, gy = np.meshgrid(centres, centres)
-        geos_grid = _geos(ring, gx, gy)
+        assert np.array_equal(grid, inside_grid_compiled(vertices, centres))
+        assert np.array_equal(grid, inside_grid_reference(vertices, centres))
+        geos_grid = _geos(ring, np.stack(np.meshgrid(centres, centres), axis=-1))
         assert np.array_equal((grid == 1)[grid != AMBIGUOUS], geos_grid[grid != AMBIGUOUS])
 
 
 def test_points_on_the_boundary_are_ambiguous_or_outside_never_inside() -> None:
     square = np.array([[0.0, 0.0], [4.0, 0.0], [4.0, 4.0], [0.0, 4.0]])
-    vx, vy = square[:, 0].copy(), square[:, 1].copy()
     on_edges = np.array([[2.0, 0.0], [4.0, 2.0], [2.0, 4.0], [0.0, 2.0], [0.0, 0.0], [4.0, 4.0], [4.0, 0.0]])
-    flags = inside_points_compiled(vx, vy, on_edges[:, 0].copy(), on_edges[:, 1].copy())
-    assert flags.tolist() == [AMBIGUOUS] * len(on_edges)
+    assert inside_points_compiled(square, on_edges).tolist() == [AMBIGUOUS] * len(on_edges)
     inner = np.array([[2.0, 2.0], [1e-3, 1e-3], [3.999, 2.0]])
-    assert inside_points_compiled(vx, vy, inner[:, 0].copy(), inner[:, 1].copy()).tolist() == [1, 1, 1]
+    assert inside_points_compiled(square, inner).tolist() == [1, 1, 1]
     outer = np.array([[-1e-3, 2.0], [4.001, 2.0], [2.0, 5.0], [5.0, 5.0]])
-    assert inside_points_compiled(vx, vy, outer[:, 0].copy(), outer[:, 1].copy()).tolist() == [0, 0, 0, 0]
-    assert ring_contains(square, on_edges[:, 0], on_edges[:, 1]).tolist() == [False] * len(on_edges)
+    assert inside_points_compiled(square, outer).tolist() == [0, 0, 0, 0]
+    assert ring_contains(square, on_edges).tolist() == [False] * len(on_edges)
     # a grid of unit cells over [0, 4]: centres at .5, none on the boundary; four by four inside
-    grid = inside_grid_compiled(vx, vy, np.arange(-2.0, 6.0) + 0.5)
+    grid = inside_grid_compiled(square, np.arange(-2.0, 6.0) + 0.5)
     assert grid.sum() == 16 and not (grid == AMBIGUOUS).any()
     # centres on the edges: the rows and columns 0 and 4 are the boundary
-    on = inside_grid_compiled(vx, vy, np.arange(-1.0, 6.0))
+    on = inside_grid_compiled(square, np.arange(-1.0, 6.0))
     assert (on == 1).sum() == 9 and set(np.unique(on[on != 1])) <= {0, AMBIGUOUS}
 
 
@@ -143,6 +143,6 @@ def test_only_rings_proved_simple_get_vertices() -> None:
 def test_ring_contains_keeps_the_shape_of_its_points() -> None:
     ring = np.array([[0.0, 0.0], [4.0, 0.0], [4.0, 4.0], [0.0, 4.0]])
     pts = np.random.default_rng(3).uniform(-1, 5, (3, 7, 2))
-    got = ring_contains(ring, pts[..., 0], pts[..., 1])
+    got = ring_contains(ring, pts)
     assert got.shape == (3, 7)
     assert np.array_equal(got, shapely.contains_xy(ring_polygon(ring), pts[..., 0], pts[..., 1]))

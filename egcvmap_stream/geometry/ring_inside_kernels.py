@@ -14,9 +14,11 @@ decide with floats and say where floats cannot:
   the one of its float formula (Shewchuk's ``ccwerrboundA``, 3.3e-16): a sign outside the
   bound is the exact sign, and a point whose sign falls inside it, one on or within rounding
   of an edge or vertex, is ``AMBIGUOUS``, for the caller to ask GEOS about that point alone.
-  The grid kernel reads one row at a time: the edges crossing the row's height, each
-  crossing's abscissa computed once, only the cells within rounding of it tested by
-  orientation.
+  The points kernel tests a point against the edges spanning its slab between two vertex
+  heights only; the grid kernel reads one row at a time: the edges crossing the row's
+  height, each crossing's abscissa computed once, only the cells within rounding of it
+  tested by orientation. ``ring_points_compiled`` and ``ring_grid_compiled`` do both steps
+  in one call (every point ``AMBIGUOUS`` for a ring not proved simple).
 
 Pure-numpy references (``*_reference``) take the same decisions, array for array
 (``tests/test_ring_inside_kernels.py`` checks both against each other and against shapely).
@@ -31,6 +33,7 @@ from numpy.typing import NDArray
 
 F64 = NDArray[np.float64]
 I8 = NDArray[np.int8]
+I64 = NDArray[np.int64]
 
 OUTSIDE, INSIDE, AMBIGUOUS = 0, 1, 2
 
@@ -144,22 +147,69 @@ def _point_inside(vx: F64, vy: F64, px: float, py: float) -> int:
 
 
 @numba.njit(cache=True, nogil=True)
-def inside_points_compiled(vx: F64, vy: F64, xs: F64, ys: F64) -> I8:
-    """``(N,)``: ``OUTSIDE``, ``INSIDE`` or ``AMBIGUOUS`` for each point ``(xs, ys)`` against
-    the simple ring of vertices ``(vx, vy)`` (``simple_vertices_compiled``)."""
-    out = np.zeros(xs.shape[0], dtype=np.int8)
+def _slabs(vx: F64, vy: F64) -> tuple[F64, I64, I64]:
+    """The ring's distinct vertex heights, and per slab between two of them the edges that
+    span it (``edges[starts[s]:starts[s + 1]]``): a point strictly inside a slab can meet no
+    other edge's box or cross its height."""
+    levels = np.unique(vy)
+    m = vx.shape[0]
+    counts = np.zeros(max(len(levels) - 1, 0) + 1, dtype=np.int64)
+    for i in range(m):
+        j = i + 1 if i + 1 < m else 0
+        low, high = min(vy[i], vy[j]), max(vy[i], vy[j])
+        for s in range(np.searchsorted(levels, low), np.searchsorted(levels, high)):
+            counts[s + 1] += 1
+    starts = np.cumsum(counts)
+    edges = np.empty(starts[-1], dtype=np.int64)
+    filled = starts[:-1].copy()
+    for i in range(m):
+        j = i + 1 if i + 1 < m else 0
+        low, high = min(vy[i], vy[j]), max(vy[i], vy[j])
+        for s in range(np.searchsorted(levels, low), np.searchsorted(levels, high)):
+            edges[filled[s]] = i
+            filled[s] += 1
+    return levels, starts, edges
+
+
+@numba.njit(cache=True, nogil=True)
+def inside_points_compiled(vertices: F64, points: F64) -> I8:
+    """``(N,)``: ``OUTSIDE``, ``INSIDE`` or ``AMBIGUOUS`` for each of ``points`` ``(N, 2)``
+    against the simple ring of ``vertices`` (``simple_vertices_compiled``). A point at a
+    vertex's height is tested against every edge; any other, against its slab's edges only
+    (``_slabs``): the same decisions."""
+    vx, vy = vertices[:, 0].copy(), vertices[:, 1].copy()
+    m = vx.shape[0]
+    out = np.zeros(points.shape[0], dtype=np.int8)
     x0, x1, y0, y1 = vx.min(), vx.max(), vy.min(), vy.max()
-    for k in range(xs.shape[0]):
-        px, py = xs[k], ys[k]
-        if x0 <= px <= x1 and y0 <= py <= y1:
+    levels, starts, edges = _slabs(vx, vy)
+    for k in range(points.shape[0]):
+        px, py = points[k, 0], points[k, 1]
+        if not (x0 <= px <= x1 and y0 <= py <= y1):
+            continue
+        s = np.searchsorted(levels, py, side="right") - 1
+        if levels[s] == py:
             out[k] = _point_inside(vx, vy, px, py)
+            continue
+        crossings = 0
+        state = 0
+        for e in range(starts[s], starts[s + 1]):
+            i = edges[e]
+            j = i + 1 if i + 1 < m else 0
+            side = _side(vx[i], vy[i], vx[j], vy[j], px, py)
+            if side == 0:
+                state = AMBIGUOUS
+                break
+            if (vy[j] > vy[i]) == (side > 0):
+                crossings += 1
+        out[k] = state if state else crossings & 1
     return out
 
 
 @numba.njit(cache=True, nogil=True)
-def inside_grid_compiled(vx: F64, vy: F64, centres: F64) -> I8:
+def inside_grid_compiled(vertices: F64, centres: F64) -> I8:
     """``(S, S)``: ``inside_points_compiled`` at the cell centres ``(centres[col],
     centres[row])`` of a square grid, one row at a time."""
+    vx, vy = vertices[:, 0].copy(), vertices[:, 1].copy()
     size = centres.shape[0]
     m = vx.shape[0]
     out = np.zeros((size, size), dtype=np.int8)
@@ -209,6 +259,26 @@ def inside_grid_compiled(vx: F64, vy: F64, centres: F64) -> I8:
     return out
 
 
+@numba.njit(cache=True, nogil=True)
+def ring_points_compiled(ring: F64, points: F64) -> I8:
+    """``inside_points_compiled`` for ``ring`` as a trip sent it: every point ``AMBIGUOUS``
+    when the ring is not provably simple."""
+    vertices = simple_vertices_compiled(ring)
+    if vertices.shape[0] == 0:
+        return np.full(points.shape[0], AMBIGUOUS, dtype=np.int8)
+    return inside_points_compiled(vertices, points)
+
+
+@numba.njit(cache=True, nogil=True)
+def ring_grid_compiled(ring: F64, centres: F64) -> I8:
+    """``inside_grid_compiled`` for ``ring`` as a trip sent it: every cell ``AMBIGUOUS`` when
+    the ring is not provably simple."""
+    vertices = simple_vertices_compiled(ring)
+    if vertices.shape[0] == 0:
+        return np.full((centres.shape[0], centres.shape[0]), AMBIGUOUS, dtype=np.int8)
+    return inside_grid_compiled(vertices, centres)
+
+
 # ---- pure-numpy references: the same decisions, array at a time ----
 
 def _side_reference(ax: F64, ay: F64, bx: F64, by: F64, px: F64, py: F64) -> NDArray[np.int64]:
@@ -253,8 +323,9 @@ def simple_vertices_reference(ring: F64) -> F64:
     return v if apart.all() else none
 
 
-def inside_points_reference(vx: F64, vy: F64, xs: F64, ys: F64) -> I8:
+def inside_points_reference(vertices: F64, points: F64) -> I8:
     """``inside_points_compiled`` in numpy: every point against every edge at once."""
+    vx, vy, xs, ys = vertices[:, 0], vertices[:, 1], points[:, 0], points[:, 1]
     ax, ay = vx[None, :], vy[None, :]
     bx, by = np.roll(vx, -1)[None, :], np.roll(vy, -1)[None, :]
     px, py = xs[:, None], ys[:, None]
@@ -269,8 +340,9 @@ def inside_points_reference(vx: F64, vy: F64, xs: F64, ys: F64) -> I8:
     return np.where(within, out, OUTSIDE).astype(np.int8)
 
 
-def inside_grid_reference(vx: F64, vy: F64, centres: F64) -> I8:
+def inside_grid_reference(vertices: F64, centres: F64) -> I8:
     """``inside_grid_compiled`` in numpy: per row, the cells against the row's crossings."""
+    vx, vy = vertices[:, 0], vertices[:, 1]
     size = len(centres)
     out = np.zeros((size, size), dtype=np.int8)
     ax, ay, bx, by = vx, vy, np.roll(vx, -1), np.roll(vy, -1)
@@ -280,7 +352,7 @@ def inside_grid_reference(vx: F64, vy: F64, centres: F64) -> I8:
         if not vy.min() <= y <= vy.max():
             continue
         if np.any(vy == y):
-            out[r] = inside_points_reference(vx, vy, xs, np.full(size, y))
+            out[r] = inside_points_reference(vertices, np.stack([xs, np.full(size, y)], axis=1))
             continue
         band = (ay > y) != (by > y)
         eax, eay, ebx, eby = ax[band], ay[band], bx[band], by[band]
@@ -299,11 +371,14 @@ def inside_grid_reference(vx: F64, vy: F64, centres: F64) -> I8:
 
 
 def warm_up() -> None:
-    """Compile (or load from the cache) the kernels with the types coverage passes."""
-    ring = np.array([[0.0, 0.0], [2.0, 0.0], [2.0, 2.0], [0.0, 2.0]])
-    simple_vertices_compiled(ring)
-    ring.flags.writeable = False  # as a trip's coverage_m comes (domain.frozen_points)
-    v = simple_vertices_compiled(ring)
-    vx, vy = np.ascontiguousarray(v[:, 0]), np.ascontiguousarray(v[:, 1])
-    inside_points_compiled(vx, vy, np.array([1.0]), np.array([1.0]))
-    inside_grid_compiled(vx, vy, np.array([0.5, 1.5]))
+    """Compile (or load from the cache) the kernels with the types coverage passes: rings
+    read-only (as a trip's ``coverage_m`` comes, ``domain.frozen_points``) or not, points
+    read-only or not."""
+    for ring_writeable in (False, True):
+        ring = np.array([[0.0, 0.0], [2.0, 0.0], [2.0, 2.0], [0.0, 2.0]])
+        ring.flags.writeable = ring_writeable
+        ring_grid_compiled(ring, np.array([0.5, 1.5]))
+        for points_writeable in (False, True):
+            points = np.array([[1.0, 1.0]])
+            points.flags.writeable = points_writeable
+            ring_points_compiled(ring, points)

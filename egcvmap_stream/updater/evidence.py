@@ -124,7 +124,7 @@ class TripEvidence:
             return np.ones(points.shape[:-1], dtype=bool)
         if isinstance(self.coverage, Coverage):
             return self.coverage.covered(points.reshape(-1, 2))[0].reshape(points.shape[:-1])
-        return ring_contains(self.coverage, points[..., 0], points[..., 1])
+        return ring_contains(self.coverage, points)
 
 
 def trip_offset(
