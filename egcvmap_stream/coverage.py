@@ -45,9 +45,9 @@ def ring_contains(ring: FloatArray, points: FloatArray) -> NDArray[np.bool_]:
     return inside.reshape(points.shape[:-1])
 
 
-def _rasterised(ring: FloatArray, origin: float, cell: float, size: int) -> NDArray[np.bool_]:
-    """The cells of a ``size`` x ``size`` grid whose centres lie inside ``ring`` (``ring_contains``)."""
-    centres = (origin + (np.arange(size) + 0.5) * cell).astype(np.float64)
+def _rasterised(ring: FloatArray, centres: FloatArray) -> NDArray[np.bool_]:
+    """The cells of the square grid of cell ``centres`` (per row and column) whose centres lie
+    inside ``ring`` (``ring_contains``)."""
     flags = ring_grid_compiled(np.ascontiguousarray(ring, dtype=np.float64), centres)
     grid = flags == INSIDE
     rows, cols = np.nonzero(flags == AMBIGUOUS)
@@ -81,9 +81,10 @@ class Coverage:
         origin = -half
         grids = np.zeros((len(trips), size, size), dtype=bool)
         estimated = np.zeros(len(trips), dtype=bool)
+        centres = (origin + (np.arange(size) + 0.5) * cell).astype(np.float64)
         for t, trip in enumerate(trips):
             if trip.coverage_m is not None and len(trip.coverage_m) >= 3:
-                grids[t] = _rasterised(trip.coverage_m, origin, cell, size)
+                grids[t] = _rasterised(trip.coverage_m, centres)
             else:
                 estimated[t] = True
         for trip_of, stack in samples if estimated.any() else ():  # every trip sent its ring
