@@ -1,9 +1,15 @@
-"""Where each trip looked: per-trip rasters of observed area, known or estimated (pure)."""
+"""Where each trip looked: per-trip rasters of observed area, known or estimated (pure).
+
+A trip's ring is the area GEOS makes of it (``ring_polygon``), tested by the compiled
+point-in-ring kernels (:mod:`egcvmap_stream.geometry.ring_inside_kernels`): each fusion
+rasterises its window's rings afresh, in a row-by-row scan, without a polygon or a memo;
+GEOS decides only the rings the kernels cannot prove simple and the points within rounding
+of a ring's boundary.
+"""
 
 from __future__ import annotations
 
 import math
-from collections import OrderedDict
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -13,54 +19,41 @@ from numpy.typing import NDArray
 from scipy.ndimage import binary_dilation
 
 from egcvmap_stream.domain import FloatArray, LocalTrip, TileExtent
-
-#: What a rasterised ring is keyed by: the grid (origin, cell, size) and the ring's dtype,
-#: shape and bytes, so equal keys mean the same inputs to shapely, bit for bit.
-_RingKey = tuple[float, float, int, str, tuple[int, ...], bytes]
-
-
-class RingRasters:
-    """A bounded memo of rasterised coverage rings (least recently used goes first).
-
-    A trip stays in a tile's window for several fusions and its ring does not change, so
-    its raster is computed once. Keyed by the ring's content, not the array's identity: a
-    hit returns what rasterising the ring again would (``Coverage.build`` with and without
-    the memo agree). Shared by a fuser's threads without a lock: each step is one operation
-    on the ordered dict, so at worst two threads rasterise the same ring, and the memo holds
-    at most one ring per thread beyond ``capacity`` for a moment.
-    """
-
-    def __init__(self, capacity: int = 64) -> None:
-        if capacity < 1:
-            raise ValueError("capacity: must be >= 1")
-        self.capacity = capacity
-        self._grids: OrderedDict[_RingKey, NDArray[np.bool_]] = OrderedDict()
-
-    def __len__(self) -> int:
-        return len(self._grids)
-
-    def raster(self, ring: FloatArray, origin: float, cell: float, size: int) -> NDArray[np.bool_]:
-        """``(size, size)``: the cells whose centres lie inside ``ring`` (read-only)."""
-        key = (origin, cell, size, ring.dtype.str, ring.shape, ring.tobytes())
-        grid = self._grids.pop(key, None)
-        if grid is None:
-            grid = _rasterised(ring, origin, cell, size)
-            grid.flags.writeable = False
-        self._grids[key] = grid  # the most recently used last
-        while len(self._grids) > self.capacity:
-            try:
-                self._grids.popitem(last=False)
-            except KeyError:  # another thread emptied it meanwhile
-                break
-        return grid
+from egcvmap_stream.geometry.ring_inside_kernels import (
+    AMBIGUOUS,
+    INSIDE,
+    ring_grid_compiled,
+    ring_points_compiled,
+)
 
 
-def _rasterised(ring: FloatArray, origin: float, cell: float, size: int) -> NDArray[np.bool_]:
-    """The cells of a ``size`` x ``size`` grid whose centres lie inside ``ring``."""
-    centres = origin + (np.arange(size) + 0.5) * cell
-    xs, ys = np.meshgrid(centres, centres)  # grid[row=y, col=x]
-    polygon = shapely.make_valid(shapely.Polygon(ring))
-    return np.asarray(shapely.contains_xy(polygon, xs, ys))
+def ring_polygon(ring: FloatArray) -> shapely.Geometry:
+    """The polygon GEOS makes of ``ring``, repaired where it crosses or touches itself."""
+    return shapely.make_valid(shapely.Polygon(ring))
+
+
+def ring_contains(ring: FloatArray, points: FloatArray) -> NDArray[np.bool_]:
+    """Whether each of ``points`` ``(..., 2)`` lies strictly inside ``ring``: exactly
+    ``shapely.contains_xy(ring_polygon(ring), x, y)``, without making the polygon where the
+    compiled test decides (a simple ring, points off its boundary's rounding)."""
+    flat = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 2)
+    flags = ring_points_compiled(np.ascontiguousarray(ring, dtype=np.float64), flat)
+    inside = flags == INSIDE
+    ask = flags == AMBIGUOUS
+    if ask.any():
+        inside[ask] = shapely.contains_xy(ring_polygon(ring), flat[ask, 0], flat[ask, 1])
+    return inside.reshape(points.shape[:-1])
+
+
+def _rasterised(ring: FloatArray, centres: FloatArray) -> NDArray[np.bool_]:
+    """The cells of the square grid of cell ``centres`` (per row and column) whose centres lie
+    inside ``ring`` (``ring_contains``)."""
+    flags = ring_grid_compiled(np.ascontiguousarray(ring, dtype=np.float64), centres)
+    grid = flags == INSIDE
+    rows, cols = np.nonzero(flags == AMBIGUOUS)
+    if len(rows):  # grid[row=y, col=x]
+        grid[rows, cols] = shapely.contains_xy(ring_polygon(ring), centres[cols], centres[rows])
+    return grid
 
 
 @dataclass(frozen=True, slots=True)
@@ -78,23 +71,20 @@ class Coverage:
         extent: TileExtent,
         cell_m: float,
         dilate_m: float,
-        rasters: RingRasters | None = None,
     ) -> Coverage:
         """Rasterise each trip's ``coverage_m`` ring, or, where a trip has none, estimate it:
         the cells holding its elements' points, dilated by ``dilate_m``. ``samples``: pairs
-        of (trip index of each element ``(E,)``, element points ``(E, P, 2)``). ``rasters``:
-        rings rasterised before, kept there for the next fusion."""
+        of (trip index of each element ``(E,)``, element points ``(E, P, 2)``)."""
         cell = cell_m
         half = extent.size_m / 2.0 + extent.margin_m + dilate_m
         size = math.ceil(2.0 * half / cell)
         origin = -half
         grids = np.zeros((len(trips), size, size), dtype=bool)
         estimated = np.zeros(len(trips), dtype=bool)
+        centres = (origin + (np.arange(size) + 0.5) * cell).astype(np.float64)
         for t, trip in enumerate(trips):
             if trip.coverage_m is not None and len(trip.coverage_m) >= 3:
-                ring = trip.coverage_m
-                grids[t] = (_rasterised(ring, origin, cell, size) if rasters is None
-                            else rasters.raster(ring, origin, cell, size))
+                grids[t] = _rasterised(trip.coverage_m, centres)
             else:
                 estimated[t] = True
         for trip_of, stack in samples if estimated.any() else ():  # every trip sent its ring

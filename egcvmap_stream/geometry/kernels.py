@@ -405,6 +405,7 @@ def warm_up() -> None:
         fusion_kernels,
         link_kernels,
         overlap_kernels,
+        ring_inside_kernels,
         ring_kernels,
         row_kernels,
         sequential_kernels,
@@ -418,6 +419,7 @@ def warm_up() -> None:
     overlap_kernels.warm_up()
     fragment_kernels.warm_up()
     ring_kernels.warm_up()
+    ring_inside_kernels.warm_up()
     alignment_kernels.warm_up()
     box_kernels.warm_up()
     shift_kernels.warm_up()
