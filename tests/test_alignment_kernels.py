@@ -76,16 +76,16 @@ def test_the_kernel_is_its_reference_and_each_class_s_index_bit_for_bit(seed: in
     want = _run(pieces_nearest_reference, indexes, pieces, radius)
     for a, b in zip(got, want, strict=True):  # (numpy's clip may turn a -0.0 of a point on a vertex to 0.0)
         assert a.dtype == b.dtype and np.array_equal(a, b)
-    # bit for bit what each class's own index gives, given every (point, line) pair
+    # what each class's own index gives (in numpy), given every (point, line) pair
     at = 0
     for pts, c in pieces:
         seg = indexes[c]
         point = np.repeat(np.arange(len(pts)), len(seg.boxes))
         line = np.tile(np.arange(len(seg.boxes)), len(pts))
         ox, oy, found = seg.nearest(pts[:, 0].copy(), pts[:, 1].copy(), point, line, radius)
-        assert ox.tobytes() == got[0][at:at + len(pts)].tobytes()
-        assert oy.tobytes() == got[1][at:at + len(pts)].tobytes()
-        assert found.tobytes() == got[2][at:at + len(pts)].tobytes()
+        assert np.array_equal(ox, got[0][at:at + len(pts)])
+        assert np.array_equal(oy, got[1][at:at + len(pts)])
+        assert np.array_equal(found, got[2][at:at + len(pts)])
         at += len(pts)
 
 

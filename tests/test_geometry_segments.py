@@ -24,7 +24,6 @@ from egcvmap_stream.geometry.kernels import (
     near_along_reference,
     nearest_each_compiled,
     nearest_each_reference,
-    nearest_in_units_compiled,
     project_compiled,
     project_reference,
     warm_up,
@@ -82,7 +81,7 @@ def _segment_arrays(lines: np.ndarray, closed: bool) -> tuple[np.ndarray, ...]:
 def test_warm_up_compiles_every_kernel() -> None:
     warm_up()
     for kernel in (nearest_each_compiled, min_distances_compiled, min_distances_f32_compiled,
-                   nearest_in_units_compiled, project_compiled, displaced_compiled, near_along_compiled):
+                   project_compiled, displaced_compiled, near_along_compiled):
         assert kernel.signatures, kernel
 
 
@@ -132,23 +131,6 @@ def test_float32_kernel_is_its_reference_bit_for_bit(points: np.ndarray, lines: 
     out = min_distances_f32_compiled(*args)
     assert out.dtype == np.float32
     np.testing.assert_array_equal(out, min_distances_f32_reference(*args), strict=True)
-
-
-@settings(max_examples=150, deadline=None)
-@given(stacks((1, 1), (1, 10)), stacks((1, 4), (2, 13)), st.booleans(), st.floats(0.1, 30.0), st.data())
-def test_the_index_kernel_is_its_reference_bit_for_bit(points: np.ndarray, lines: np.ndarray, closed: bool,
-                                                       radius: float, data: st.DataObject) -> None:
-    pts = points[0]
-    index = SegmentIndex.of(lines, closed)
-    pairs = [(p, b) for p in range(len(pts)) for b in range(len(lines))]
-    shuffled = data.draw(st.permutations(pairs))
-    chosen = shuffled[: data.draw(st.integers(0, len(shuffled)))]
-    point = np.array([p for p, _ in chosen], dtype=np.intp)
-    line = np.array([b for _, b in chosen], dtype=np.intp)
-    x, y = pts[:, 0].copy(), pts[:, 1].copy()
-    got = index.nearest(x, y, point, line, radius)
-    for a, b in zip(got, index.nearest_reference(x, y, point, line, radius), strict=True):
-        np.testing.assert_array_equal(a, b, strict=True)
 
 
 @settings(max_examples=150, deadline=None)

@@ -7,7 +7,7 @@ class, pairing every point with every line's box first, made a pair per point an
 are one index of units (each line's units a range of it), each piece (a run of consecutive
 points) is paired with the lines of its class whose box lies near the piece's box, and only
 its points are measured against those: the segments, the boxes each point is tested
-against and the choice among equally near segments are ``kernels.nearest_in_units_compiled``'s,
+against and the choice among equally near segments are ``segments.SegmentIndex.nearest``'s,
 so each point's vector is the same bit for bit. :func:`pieces_nearest_reference` is the same
 in numpy (``kernels.nearest_among_reference`` on every pair), tested against it.
 :func:`alignment_round_compiled` is a whole round over every trip in one call: moving each

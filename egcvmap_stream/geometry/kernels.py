@@ -194,39 +194,12 @@ def min_distances_f32_reference(px: F32, py: F32, sx: F32, sy: F32, vx: F32, vy:
     return out
 
 
-@numba.njit(cache=True, nogil=True)
-def nearest_in_units_compiled(x: F64, y: F64, point: NDArray[np.intp], line: NDArray[np.intp], boxes: F64,
-                              units: int, unit_boxes: F64, gap: float, sx: F64, sy: F64, vx: F64, vy: F64,
-                              den: F64) -> tuple[F64, F64, NDArray[np.bool_]]:
-    """Per point ``(x, y)``: the vector to its nearest segment among the units ``(U, C)`` of the
-    polylines paired with it (``point[k]``, ``line[k]``; polyline ``b`` holds units
-    ``b * units ...``) whose box and the unit's, widened by ``gap``, hold the point; and whether
-    it had any. Of equally near segments the first of the first unit wins."""
-    n = len(x)
-    ox, oy = np.zeros(n), np.zeros(n)
-    found = np.zeros(n, dtype=np.bool_)
-    low = np.full(n, np.inf)
-    first = np.full(n, np.iinfo(np.intp).max)
-    for k in range(len(point)):
-        p, b = point[k], line[k]
-        if not (x[p] >= boxes[b, 0] - gap and x[p] <= boxes[b, 2] + gap
-                and y[p] >= boxes[b, 1] - gap and y[p] <= boxes[b, 3] + gap):
-            continue
-        for u in range(b * units, b * units + units):
-            if not (x[p] >= unit_boxes[u, 0] - gap and x[p] <= unit_boxes[u, 2] + gap
-                    and y[p] >= unit_boxes[u, 1] - gap and y[p] <= unit_boxes[u, 3] + gap):
-                continue
-            best, bx, by = nearest_on_line(x[p], y[p], sx, sy, vx, vy, den, u)
-            if best < low[p] or (best == low[p] and u < first[p]):
-                low[p], first[p] = best, u
-                ox[p], oy[p], found[p] = bx, by, True
-    return ox, oy, found
-
-
 def nearest_among_reference(x: F64, y: F64, point: NDArray[np.intp], unit: NDArray[np.intp], sx: F64, sy: F64,
                             vx: F64, vy: F64, den: F64) -> tuple[F64, F64, NDArray[np.bool_]]:
-    """:func:`nearest_in_units_compiled` in numpy, given the pairs ``(point, unit)`` whose unit
-    box holds the point (``SegmentIndex.near_units``); pairs unique, in any order."""
+    """Per point ``(x, y)``: the vector to its nearest segment among the units paired with it,
+    given the pairs ``(point, unit)`` whose unit box holds the point (``SegmentIndex.near_units``;
+    pairs unique, in any order), and whether it had any. Of equally near segments the first of
+    the first unit wins. The numpy reference of the compiled kernels that search units."""
     n = len(x)
     ox, oy, found = np.zeros(n), np.zeros(n), np.zeros(n, dtype=bool)
     if len(point) == 0:
@@ -389,9 +362,6 @@ def warm_up() -> None:
     min_distances_compiled(one, one, one, one, one, one, np.ones((1, 1)), np.zeros(1, dtype=np.intp))
     min_distances_within_compiled(one, one, one, one, one, one, np.ones((1, 1)), np.zeros(1, dtype=np.intp),
                                   1.0)
-    index = np.zeros(1, dtype=np.intp)
-    nearest_in_units_compiled(row, row, index, index, np.zeros((1, 4)), 1, np.zeros((1, 4)), 0.0,
-                              one, one, one, one, np.ones((1, 1)))
     project_compiled(row, row, row, row, row, row, np.ones(1), np.zeros(2))
     displaced_compiled(row, row, row, row, one, one, one, one, np.ones((1, 1)), 1.0, 2.0)
     near_along_compiled(row, row, row, row, one, one, one, one, np.ones((1, 1)), 1.0, 0.5)

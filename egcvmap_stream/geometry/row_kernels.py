@@ -153,7 +153,7 @@ def grouped_distances_compiled(px: F64, py: F64, row_boxes: F64, first: NDArray[
     the polylines ``first[g] .. last[g] - 1`` (units ``(U, C)``, polyline ``b`` holding units
     ``b * units ...``) whose box lies within ``gap`` of the row's box ``row_boxes[g]``
     (``box_pairs_compiled``), in the units whose box and their polyline's, widened by ``gap``,
-    hold the point (``kernels.nearest_in_units_compiled`` of those pairs); inf where none does."""
+    hold the point (``kernels.nearest_among_reference`` of those pairs); inf where none does."""
     n_rows, n_points = px.shape[0], px.shape[1]
     out = np.full((n_rows, n_points), np.inf)
     near = np.zeros(boxes.shape[0], dtype=np.bool_)

@@ -23,7 +23,6 @@ from egcvmap_stream.geometry.kernels import (
     near_along_compiled,
     nearest_among_reference,
     nearest_each_compiled,
-    nearest_in_units_compiled,
 )
 from egcvmap_stream.geometry.points import FloatArray
 from egcvmap_stream.geometry.row_kernels import near_count_compiled, nearest_rows_compiled
@@ -274,19 +273,9 @@ class SegmentIndex:
         units whose box does too. Among
         equally near segments the first in the index's order wins, as in ``nearest_vectors``:
         where a point's nearest segment lies within ``radius``, its vector is the same, bit for
-        bit. Points without a candidate: ``found`` False, 0. Compiled
-        (``kernels.nearest_in_units_compiled``); :meth:`nearest_reference` is the same in numpy.
+        bit. Points without a candidate: ``found`` False, 0.
+        The numpy reference of ``alignment_kernels.pieces_nearest_compiled``.
         """
-        c = np.ascontiguousarray
-        return nearest_in_units_compiled(c(x), c(y), c(point, dtype=np.intp), c(line, dtype=np.intp),
-                                         self.boxes, self.units, self.unit_boxes, radius_gap(radius),
-                                         self.sx, self.sy, self.vx, self.vy, self.den)
-
-    def nearest_reference(
-        self, x: NDArray[np.float64], y: NDArray[np.float64], point: NDArray[np.intp], line: NDArray[np.intp],
-        radius: float,
-    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:
-        """:meth:`nearest` in numpy."""
         near = points_near_boxes(x[point], y[point], self.boxes[line], radius)
         near_point, unit = self.near_units(x, y, point[near], line[near], radius)
         return nearest_among_reference(x, y, near_point, unit, self.sx, self.sy, self.vx, self.vy, self.den)
