@@ -43,7 +43,7 @@ from __future__ import annotations
 
 import argparse
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -121,10 +121,12 @@ def stream(seed: int, trips: int, noise: str, strip: bool) -> tuple[Final, Held]
     return Final(list(scene.ground_truth), list(latest.elements_m), fused, list(latest.existence)), held
 
 
-def attribute(final: Final, held: Sequence[tuple[MapElement, Existence]]) -> list[Gap]:
-    """Every (a) and (b) difference of one tile with its cause (module docstring)."""
-    pub = CONFIG.publication
-    n, match_m = CONFIG.identity.resample_points, CONFIG.identity.match_distance_m
+def attribute(final: Final, held: Sequence[tuple[MapElement, Existence]],
+              config: UpdaterConfig = CONFIG) -> list[Gap]:
+    """Every (a) and (b) difference of one tile with its cause (module docstring), read by the
+    publication and identity rules of ``config`` (the updater's that published it)."""
+    pub = config.publication
+    n, match_m = config.identity.resample_points, config.identity.match_distance_m
     pairs = match_one_to_one(final.published, final.offline, match_m, n)
     published_of = {j: final.published[i] for i, j, _ in pairs}
     offline_of = {i: final.offline[j] for i, j, _ in pairs}
@@ -167,8 +169,8 @@ def fixed(final: Final, gaps: Sequence[Gap]) -> list[MapElement]:
     return [e for e in final.published if id(e) not in drop] + [g.element for g in gaps if g.lost]
 
 
-def describe(gap: Gap, final: Final) -> str:
-    n = CONFIG.identity.resample_points
+def describe(gap: Gap, config: UpdaterConfig = CONFIG) -> str:
+    n = config.identity.resample_points
     what = f"{gap.element.cls.value} {'lost' if gap.lost else 'stale'}: {gap.cause}"
     if gap.lost and gap.counterpart is not None:
         offset, grown, shrunk = displacement(gap.counterpart, gap.element, n)
@@ -180,11 +182,14 @@ def describe(gap: Gap, final: Final) -> str:
     return what
 
 
-def report(name: str, finals: Sequence[Final], half_range_m: float) -> None:
-    cfg = EvalConfig(half_range_m=half_range_m)
+Score = Callable[[list[list[MapElement]], list[list[MapElement]]], float]
+"""The mAP of maps (one per tile) against their truths."""
+
+
+def report(name: str, finals: Sequence[Final], score_of: Score) -> None:
     truths = [f.truth for f in finals]
-    published = evaluate(truths, [f.published for f in finals], cfg).mean_ap
-    offline = evaluate(truths, [f.offline for f in finals], cfg).mean_ap
+    published = score_of(truths, [f.published for f in finals])
+    offline = score_of(truths, [f.offline for f in finals])
     print(f"{name}: {len(finals)} tiles; published {published:.1f} mAP, offline {offline:.1f} "
           f"({published - offline:+.1f})")
     print("| cause | lost real (a) | stale spurious (b) | mAP with it fixed | gain |")
@@ -195,12 +200,11 @@ def report(name: str, finals: Sequence[Final], half_range_m: float) -> None:
         if not mine:
             continue
         maps = [fixed(f, [g for g in f.gaps if g.cause == cause]) for f in finals]
-        score = evaluate(truths, maps, cfg).mean_ap
+        score = score_of(truths, maps)
         lost = sum(g.lost for g in mine)
         print(f"| {cause} | {lost} | {len(mine) - lost} | {score:.1f} | {score - published:+.1f} |")
     every = [g for g in every if g.cause in CAUSES]
-    everything = evaluate(truths, [fixed(f, [g for g in f.gaps if g.cause in CAUSES]) for f in finals],
-                          cfg).mean_ap
+    everything = score_of(truths, [fixed(f, [g for g in f.gaps if g.cause in CAUSES]) for f in finals])
     lost = sum(g.lost for g in every)
     gain = everything - published
     print(f"| all of (a), (b) | {lost} | {len(every) - lost} | {everything:.1f} | {gain:+.1f} |")
@@ -220,7 +224,11 @@ def main() -> None:
     unknown = [s for s in args.settings if s not in ("contract", "scenes")]
     if unknown:
         parser.error(f"--settings: unknown {', '.join(unknown)}")
-    half_range_m = TileFrame(TILE).extent().size_m / 2
+    cfg = EvalConfig(half_range_m=TileFrame(TILE).extent().size_m / 2)
+
+    def score_of(truths: list[list[MapElement]], maps: list[list[MapElement]]) -> float:
+        return evaluate(truths, maps, cfg).mean_ap
+
     print(f"seeds {args.seed}..{args.seed + args.scenes - 1}, noise {args.noise}, {args.trips} trips")
     for name in args.settings:
         finals = []
@@ -230,8 +238,8 @@ def main() -> None:
             finals.append(final)
             if args.verbose:
                 for gap in final.gaps:
-                    print(f"  {name} {seed}: {describe(gap, final)}")
-        report(name, finals, half_range_m)
+                    print(f"  {name} {seed}: {describe(gap)}")
+        report(name, finals, score_of)
 
 
 if __name__ == "__main__":

@@ -40,6 +40,7 @@ from egcvmap_stream.recording import RecordedMessage
 from egcvmap_stream.replay.compare import Divergence, diff_differences, update_differences
 from egcvmap_stream.replay.recorder import RecordedRun
 from egcvmap_stream.tiles import is_tile_key
+from egcvmap_stream.updater.state import UpdaterState
 from egcvmap_stream.updater.tile_updater import FusionRequest, TileUpdater
 
 log = logging.getLogger(__name__)
@@ -146,6 +147,12 @@ class Replayer:
         return CheckResult(c["messages"], c["inputs"], c["polls"], c["fusions"], c["updates"], c["diffs"],
                            c["error_reports"], c["state_replies"], self._first_ns, self._last_ns,
                            self._divergence, c["cut_off"])
+
+    def updater_state(self, tile: str) -> UpdaterState | None:
+        """The replayed updater's state of ``tile`` so far: its versions with their existence
+        tests and held elements (None before the replay admitted a trip for it)."""
+        updater = self._updaters.get(tile)
+        return None if updater is None else updater.snapshot()
 
     def _dispatch(self, message: RecordedMessage) -> None:
         kind, topic = message.kind, message.topic

@@ -1,0 +1,196 @@
+"""Where a demo's published map differs from the offline fusion of each tile's final window, and why.
+
+Takes a demo's output directory (``egcvmap demo --out DIR``) and replays its recording
+(``DIR/demo.mcap``) through the workers' updater core exactly as ``egcvmap replay --check``
+does, stopping with the divergence if it is not identical. The fuser's output behind each
+tile's last version is the offline fusion of that tile's final window (the figure
+``summary.json`` reports under ``offline_fusion_of_final_windows``); the replayed updater
+holds that version's elements, its held elements and every existence test. Each tile's
+final published map is compared with its offline fusion and each difference attributed to
+the publication rule that caused it by ``publication_gap.attribute`` (read its module
+docstring for the causes), under the recorded updater configuration. The truth is the
+district the demo simulated, made again from the summary's configuration, at its last trip;
+per tile, mAP is the summary's (over the classes the tile's truth holds).
+
+For each tile it prints the published and offline mAP (the summary's figures beside them),
+the table of causes with the mAP each costs, and with ``--verbose`` every difference with
+the existence test behind it (llr, weighted passes seen of covering, the detection rate
+``p1`` it credits now and its class prior) and, for a lost element, how the covering
+trips of the final window saw it (``window_evidence``).
+
+    .venv/bin/python experiments/demo_gap.py DEMO_OUT [--tiles TILE ...] [--verbose]
+
+``--smoke`` first runs a small classical demo into a scratch directory.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
+from publication_gap import Final, Gap, attribute, describe, report
+from smoke import SCRATCH, add_smoke_flag, parse_args
+
+from egcvmap_stream.decision_records import FUSION_KIND, CompletionEvent, decode_event
+from egcvmap_stream.demo.analysis import present_classes_map
+from egcvmap_stream.demo.run import region_corner_centre
+from egcvmap_stream.domain import LocalTrip, MapElement, TileExtent
+from egcvmap_stream.evaluation import evaluate
+from egcvmap_stream.fusion.base import Fuser
+from egcvmap_stream.recording import read_messages, read_metadata
+from egcvmap_stream.replay.check import Replayer
+from egcvmap_stream.replay.recorder import RecordedRun
+from egcvmap_stream.replay.runner import build_fuser
+from egcvmap_stream.sim import DistrictConfig, simulate_district
+from egcvmap_stream.sim.district import District
+from egcvmap_stream.updater import UpdaterConfig
+from egcvmap_stream.updater.existence import detection_rate, prior_detection_rate
+from egcvmap_stream.updater.state import UpdaterState
+
+
+class RememberingFuser:
+    """A fuser that keeps its last output (the replay fuses one request at a time)."""
+
+    def __init__(self, fuser: Fuser) -> None:
+        self._fuser = fuser
+        self.last: list[MapElement] = []
+
+    @property
+    def name(self) -> str:
+        return self._fuser.name
+
+    @property
+    def model_id(self) -> str:
+        return self._fuser.model_id
+
+    def fuse(self, trips: Sequence[LocalTrip], extent: TileExtent) -> list[MapElement]:
+        self.last = list(self._fuser.fuse(trips, extent))
+        return self.last
+
+
+@dataclass(frozen=True, slots=True)
+class Replayed:
+    """Each replayed tile's final updater state and the fuser's output behind its last version."""
+
+    run: RecordedRun
+    states: dict[str, UpdaterState]
+    fused: dict[str, list[MapElement]]
+
+
+def replay(recording: Path, tiles: Sequence[str]) -> Replayed:
+    """``tiles`` of ``recording`` replayed as ``egcvmap replay --check`` replays them; exits
+    with the divergence when the replay is not identical."""
+    run = RecordedRun.from_metadata(read_metadata([recording]))
+    fuser = RememberingFuser(build_fuser(run))
+    replayer = Replayer(run, fuser)
+    topics = [t for tile in tiles for t in (f"**/{tile}", f"**/{tile}/*")]
+    fused: dict[str, list[MapElement]] = {}
+    for message in read_messages([recording], topics=topics):
+        if not replayer.feed(message):
+            break
+        if message.kind == FUSION_KIND:
+            event = decode_event(message.payload)
+            if isinstance(event, CompletionEvent) and event.version is not None:
+                fused[event.tile] = fuser.last  # a later unchanged fusion had the same window
+    result = replayer.finish()
+    if result.divergence is not None:
+        d = result.divergence
+        sys.exit(f"demo_gap: {recording}: the replay diverges at tile {d.tile} version {d.version}: {d.what}")
+    states = {t: s for t in tiles if (s := replayer.updater_state(t)) is not None and s.latest is not None}
+    return Replayed(run, states, fused)
+
+
+def district_of(summary: dict) -> District:
+    """The district the demo simulated, from its summary's configuration."""
+    config = summary["config"]
+    lon, lat = region_corner_centre(config["centre_lon"], config["centre_lat"])
+    return simulate_district(config["seed"], DistrictConfig(
+        centre_lon=lon, centre_lat=lat, tiles_x=config["tiles"][0], tiles_y=config["tiles"][1],
+        n_trips=config["trips"], n_vehicles=config["vehicles"]))
+
+
+def tile_score(truths: list[list[MapElement]], maps: list[list[MapElement]]) -> float:
+    """The summary's per-tile mAP (over the classes the truth holds), averaged over the tiles."""
+    values = [present_classes_map(evaluate([truth], [m])) for truth, m in zip(truths, maps, strict=True)]
+    values = [v for v in values if v == v]
+    return sum(values) / len(values) if values else float("nan")
+
+
+def explain(gap: Gap, config: UpdaterConfig) -> str:
+    """``describe`` with the detection rate the element's test credits and its class prior."""
+    line = describe(gap, config)
+    if gap.test is not None:
+        p1 = detection_rate(gap.test, gap.element.cls, config.existence)
+        line += f" p1 {p1:.2f}, prior {prior_detection_rate(gap.element.cls, config.existence):.2f}"
+    return line
+
+
+def make_small_demo(out: Path) -> None:
+    """A seconds-long classical demo into ``out`` (the smoke run's input)."""
+    from egcvmap_stream.cli import main as cli
+
+    code = cli(["demo", "--out", str(out), "--tiles", "2", "--trips", "8", "--vehicles", "4", "--rate", "8",
+                "--fuser", "classical"])
+    if code != 0:
+        sys.exit(f"demo_gap: --smoke: the demo exited {code}")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("demo_out", type=Path, nargs="?", help="a demo's output directory (--out)")
+    parser.add_argument("--tiles", nargs="+", default=None, metavar="TILE",
+                        help="tiles to replay and compare (default: every tile of the district)")
+    parser.add_argument("--verbose", action="store_true", help="print every difference")
+    add_smoke_flag(parser, demo_out=SCRATCH)
+    args = parse_args(parser)
+    if args.demo_out is None:
+        parser.error("DEMO_OUT: a demo's output directory is required")
+    if args.smoke:
+        make_small_demo(args.demo_out)
+    summary_path, recording = args.demo_out / "summary.json", args.demo_out / "demo.mcap"
+    for path in (summary_path, recording):
+        if not path.is_file():
+            parser.error(f"DEMO_OUT: {path} is missing (not a demo's output directory?)")
+    summary = json.loads(summary_path.read_text())
+    district = district_of(summary)
+    tiles = list(district.tiles) if args.tiles is None else args.tiles
+    unknown = [t for t in tiles if t not in district.tiles]
+    if unknown:
+        parser.error(f"--tiles: not tiles of the demo's district: {', '.join(unknown)}")
+    replayed = replay(recording, tiles)
+    config = replayed.run.updater
+    final_ns = district.trips[-1].captured_at_ns
+    reported = summary.get("offline_fusion_of_final_windows", {}).get("tiles", {})
+    print(f"{recording}: {len(replayed.states)} tiles replayed identically, fuser {replayed.run.fuser_name}")
+    finals: list[Final] = []
+    for tile in tiles:
+        state = replayed.states.get(tile)
+        if state is None or state.latest is None or tile not in replayed.fused:
+            print(f"tile {tile}: never published")
+            continue
+        latest = state.latest
+        final = Final(list(district.ground_truth_tile(tile, final_ns)), list(latest.elements_m),
+                      replayed.fused[tile], list(latest.existence))
+        held = list(zip(latest.held_m, latest.held_existence, strict=True))
+        final.gaps = attribute(final, held, config)
+        finals.append(final)
+        row = reported.get(tile, {})
+        print(f"tile {tile} v{latest.version} ({len(latest.trip_ids)} trips in its window): "
+              f"{len(final.published)} published, {len(final.offline)} offline, {len(final.truth)} true, "
+              f"{len(held)} held; summary: published {row.get('published_mAP')} mAP, offline "
+              f"{row.get('offline_mAP')}")
+        if args.verbose:
+            for gap in final.gaps:
+                print(f"  {explain(gap, config)}")
+        report(f"tile {tile}", [final], tile_score)
+    if len(finals) > 1:
+        report("all tiles (mean of the tiles' mAP)", finals, tile_score)
+
+
+if __name__ == "__main__":
+    main()
