@@ -27,10 +27,13 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+
+import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
 from publication_gap import Final, Gap, attribute, describe, report
@@ -40,17 +43,31 @@ from egcvmap_stream.decision_records import FUSION_KIND, CompletionEvent, decode
 from egcvmap_stream.demo.analysis import present_classes_map
 from egcvmap_stream.demo.run import region_corner_centre
 from egcvmap_stream.domain import LocalTrip, MapElement, TileExtent
-from egcvmap_stream.evaluation import evaluate
+from egcvmap_stream.evaluation import EVAL_POINTS, evaluate
 from egcvmap_stream.fusion.base import Fuser
+from egcvmap_stream.geometry import resample
+from egcvmap_stream.geometry.chamfer import chamfer_distance
 from egcvmap_stream.recording import read_messages, read_metadata
 from egcvmap_stream.replay.check import Replayer
 from egcvmap_stream.replay.recorder import RecordedRun
 from egcvmap_stream.replay.runner import build_fuser
 from egcvmap_stream.sim import DistrictConfig, simulate_district
 from egcvmap_stream.sim.district import District
+from egcvmap_stream.tiles import TileFrame
 from egcvmap_stream.updater import UpdaterConfig
-from egcvmap_stream.updater.existence import detection_rate, prior_detection_rate
+from egcvmap_stream.updater.evidence import (
+    OBSERVED,
+    UNCOVERED,
+    TripEvidence,
+    evidence_and_weights,
+    trip_offsets,
+)
+from egcvmap_stream.updater.existence import Existence, detection_rate, prior_detection_rate
+from egcvmap_stream.updater.hysteresis import trip_observations
+from egcvmap_stream.updater.identity import match_one_to_one
+from egcvmap_stream.updater.publication import recent_verdicts
 from egcvmap_stream.updater.state import UpdaterState
+from egcvmap_stream.updater.window import local_trips
 
 
 class RememberingFuser:
@@ -121,13 +138,98 @@ def tile_score(truths: list[list[MapElement]], maps: list[list[MapElement]]) -> 
     return sum(values) / len(values) if values else float("nan")
 
 
-def explain(gap: Gap, config: UpdaterConfig) -> str:
-    """``describe`` with the detection rate the element's test credits and its class prior."""
+def explain(gap: Gap, truth: Sequence[MapElement], config: UpdaterConfig) -> str:
+    """``describe`` with the detection rate the element's test credits and its class prior, and
+    the distance to the truth and score of the element and of its published counterpart."""
     line = describe(gap, config)
     if gap.test is not None:
         p1 = detection_rate(gap.test, gap.element.cls, config.existence)
         line += f" p1 {p1:.2f}, prior {prior_detection_rate(gap.element.cls, config.existence):.2f}"
+    line += f"; {'fused' if gap.lost else 'published'} {_versus_truth(gap.element, truth)}"
+    if gap.lost and gap.counterpart is not None:
+        line += f", published {_versus_truth(gap.counterpart, truth)}"
     return line
+
+
+def _versus_truth(element: MapElement, truth: Sequence[MapElement]) -> str:
+    score = "-" if element.score is None else f"{element.score:.3f}"
+    return f"{truth_distance(element, truth):.2f} m from the truth ({true_at(element, truth)}), score {score}"
+
+
+def window_evidence(state: UpdaterState, config: UpdaterConfig) -> list[TripEvidence]:
+    """The final version's window trips as the updater reads them (oldest first)."""
+    assert state.latest is not None
+    frame = TileFrame(state.tile)
+    extent = frame.extent(config.window.margin_m)
+    by_id = {b.trip_id: b for b in state.window}
+    trips = local_trips([by_id[t] for t in state.latest.trip_ids if t in by_id], frame.frame)
+    n = config.identity.resample_points
+    return [TripEvidence.of_trip(trip_observations(t, extent, n), t.coverage_m, extent, config.evidence)
+            for t in trips]
+
+
+def recent_sight(elements: Sequence[MapElement], state: UpdaterState, trips: Sequence[TripEvidence],
+                 config: UpdaterConfig) -> str:
+    """How the window's trips see each of ``elements`` within ``publication.move_distance_m``,
+    oldest first (``o`` observed, ``.`` missed, ``-`` not covered), with how many of the
+    most recent ``publication.evidence_trips`` covering trips observed it: the count the
+    geometric hysteresis compares (a fused geometry replaces the published one only when
+    more of them observe it, or it grows beyond it). Read once with each trip laid onto the
+    final published map as the updater lays it onto the previous one (``trip_offsets``),
+    and once as sent (no offset)."""
+    assert state.latest is not None
+    n = config.identity.resample_points
+    offsets = trip_offsets([t.observations for t in trips], state.latest.elements_m, config.evidence, n)
+    radii = (config.publication.move_distance_m,)
+    parts = []
+    for how, laid in (("laid on the map", offsets), ("as sent", [np.zeros(2)] * len(trips))):
+        (close,), _ = evidence_and_weights(list(elements), trips, laid, config.evidence, n, radii)
+        _, seen = recent_verdicts(close, config.publication)
+        rows = ["".join("-" if f == UNCOVERED else "o" if f == OBSERVED else "." for f in row.tolist())
+                for row in close]
+        parts.append(f"{how}: " + ", ".join(f"{r} ({k} recent)" for r, k in zip(rows, seen, strict=True)))
+    return "; ".join(parts)
+
+
+def truth_distance(element: MapElement, truth: Sequence[MapElement]) -> float:
+    """The Chamfer distance (the evaluation's, unclipped) to the nearest same-class truth element."""
+
+    def outline(e: MapElement) -> MapElement:
+        closed = e.cls.is_closed
+        return resample(np.vstack([e.points, e.points[:1]]) if closed else e.points, EVAL_POINTS)
+
+    mine = outline(element)
+    return min((chamfer_distance(mine, outline(t)) for t in truth if t.cls is element.cls), default=math.inf)
+
+
+def true_at(element: MapElement, truth: Sequence[MapElement]) -> str:
+    """The evaluation thresholds at which ``element`` alone is a true positive (clipped and
+    matched as ``evaluate`` does), e.g. ``TP@1.0,1.5``; ``FP`` at none."""
+    ap_at = evaluate([list(truth)], [[element]]).ap_at.get(element.cls.value, {})
+    hits = [f"{t:.1f}" for t, ap in sorted(ap_at.items()) if ap > 0]
+    return f"TP@{','.join(hits)}" if hits else "FP"
+
+
+def existence_text(test: Existence, element: MapElement, config: UpdaterConfig) -> str:
+    p1 = detection_rate(test, element.cls, config.existence)
+    return f"llr {test.llr:+.2f} seen {test.seen:.1f}/{test.passes:.1f} p1 {p1:.2f} " \
+        f"decision {test.decision:+d}"
+
+
+def list_elements(final: Final, held: Sequence[tuple[MapElement, Existence]], config: UpdaterConfig) -> None:
+    """Every published, offline and held element: class, score, support, distance to the truth,
+    its test, and the published element the updater's identity matching pairs it with."""
+    n, match_m = config.identity.resample_points, config.identity.match_distance_m
+    pairs = {j: i for i, j, _ in match_one_to_one(final.published, final.offline, match_m, n)}
+    rows = [("published", p, final.existence[i], f"p{i}") for i, p in enumerate(final.published)]
+    rows += [("offline", o, None, f"pairs p{pairs[j]}" if j in pairs else "unpaired")
+             for j, o in enumerate(final.offline)]
+    rows += [("held", e, x, "") for e, x in held]
+    for what, e, test, note in rows:
+        score = "-" if e.score is None else f"{e.score:.3f}"
+        line = f"    {what:9s} {e.cls.value:12s} score {score} support {e.support} " \
+            f"to truth {truth_distance(e, final.truth):5.2f} m {true_at(e, final.truth):14s} {note}"
+        print(line + ("" if test is None else f" ({existence_text(test, e, config)})"))
 
 
 def make_small_demo(out: Path) -> None:
@@ -146,6 +248,8 @@ def main() -> None:
     parser.add_argument("--tiles", nargs="+", default=None, metavar="TILE",
                         help="tiles to replay and compare (default: every tile of the district)")
     parser.add_argument("--verbose", action="store_true", help="print every difference")
+    parser.add_argument("--elements", action="store_true",
+                        help="list every published, offline and held element of each tile")
     add_smoke_flag(parser, demo_out=SCRATCH)
     args = parse_args(parser)
     if args.demo_out is None:
@@ -185,8 +289,14 @@ def main() -> None:
               f"{len(held)} held; summary: published {row.get('published_mAP')} mAP, offline "
               f"{row.get('offline_mAP')}")
         if args.verbose:
+            trips = window_evidence(state, config)
             for gap in final.gaps:
-                print(f"  {explain(gap, config)}")
+                print(f"  {explain(gap, final.truth, config)}")
+                if gap.lost and gap.counterpart is not None:
+                    sight = recent_sight([gap.counterpart, gap.element], state, trips, config)
+                    print(f"    published, fused: {sight}")
+        if args.elements:
+            list_elements(final, held, config)
         report(f"tile {tile}", [final], tile_score)
     if len(finals) > 1:
         report("all tiles (mean of the tiles' mAP)", finals, tile_score)
