@@ -36,7 +36,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
-from publication_gap import Final, Gap, attribute, describe, report
+from publication_gap import KEPT, Final, Gap, attribute, describe, report
 from smoke import SCRATCH, add_smoke_flag, parse_args
 
 from egcvmap_stream.decision_records import FUSION_KIND, CompletionEvent, decode_event
@@ -292,7 +292,7 @@ def main() -> None:
             trips = window_evidence(state, config)
             for gap in final.gaps:
                 print(f"  {explain(gap, final.truth, config)}")
-                if gap.lost and gap.counterpart is not None:
+                if gap.lost and gap.counterpart is not None and gap.cause != KEPT[1]:  # not its own geometry
                     sight = recent_sight([gap.counterpart, gap.element], state, trips, config)
                     print(f"    published, fused: {sight}")
         if args.elements:
