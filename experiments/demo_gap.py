@@ -12,13 +12,16 @@ docstring for the causes), under the recorded updater configuration. The truth i
 district the demo simulated, made again from the summary's configuration, at its last trip;
 per tile, mAP is the summary's (over the classes the tile's truth holds).
 
-For each tile it prints the published and offline mAP (the summary's figures beside them),
-the table of causes with the mAP each costs, and with ``--verbose`` every difference with
+For each tile it prints the published and offline mAP (the summary's figures beside them)
+and the table of causes with the mAP each costs. ``--verbose`` adds every difference with
 the existence test behind it (llr, weighted passes seen of covering, the detection rate
-``p1`` it credits now and its class prior) and, for a lost element, how the covering
-trips of the final window saw it (``window_evidence``).
+``p1`` it credits now and its class prior), each element's Chamfer distance to the nearest
+truth, the evaluation thresholds at which it alone scores as a true positive, its score,
+and how the final window's trips see it within ``publication.move_distance_m``
+(``recent_sight``: what the geometric hysteresis compares). ``--elements`` lists every
+published, offline and held element so.
 
-    .venv/bin/python experiments/demo_gap.py DEMO_OUT [--tiles TILE ...] [--verbose]
+    .venv/bin/python experiments/demo_gap.py DEMO_OUT [--tiles TILE ...] [--verbose] [--elements]
 
 ``--smoke`` first runs a small classical demo into a scratch directory.
 """
@@ -292,9 +295,12 @@ def main() -> None:
             trips = window_evidence(state, config)
             for gap in final.gaps:
                 print(f"  {explain(gap, final.truth, config)}")
-                if gap.lost and gap.counterpart is not None and gap.cause != KEPT[1]:  # not its own geometry
-                    sight = recent_sight([gap.counterpart, gap.element], state, trips, config)
-                    print(f"    published, fused: {sight}")
+                if gap.cause == KEPT[1]:  # its fused geometry is the published one
+                    continue
+                pair = gap.lost and gap.counterpart is not None
+                shown = [gap.counterpart, gap.element] if pair and gap.counterpart else [gap.element]
+                what = "published, fused" if pair else "fused" if gap.lost else "published"
+                print(f"    {what}: {recent_sight(shown, state, trips, config)}")
         if args.elements:
             list_elements(final, held, config)
         report(f"tile {tile}", [final], tile_score)
