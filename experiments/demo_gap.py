@@ -45,7 +45,7 @@ from smoke import SCRATCH, add_smoke_flag, parse_args
 from egcvmap_stream.decision_records import FUSION_KIND, CompletionEvent, decode_event
 from egcvmap_stream.demo.analysis import present_classes_map
 from egcvmap_stream.demo.run import region_corner_centre
-from egcvmap_stream.domain import LocalTrip, MapElement, TileExtent
+from egcvmap_stream.domain import FloatArray, LocalTrip, MapElement, TileExtent
 from egcvmap_stream.evaluation import EVAL_POINTS, evaluate
 from egcvmap_stream.fusion.base import Fuser
 from egcvmap_stream.geometry import resample
@@ -69,7 +69,7 @@ from egcvmap_stream.updater.existence import Existence, detection_rate, prior_de
 from egcvmap_stream.updater.hysteresis import trip_observations
 from egcvmap_stream.updater.identity import match_one_to_one
 from egcvmap_stream.updater.publication import recent_verdicts
-from egcvmap_stream.updater.state import UpdaterState
+from egcvmap_stream.updater.state import PublishedState, UpdaterState
 from egcvmap_stream.updater.window import local_trips
 
 
@@ -100,6 +100,7 @@ class Replayed:
     run: RecordedRun
     states: dict[str, UpdaterState]
     fused: dict[str, list[MapElement]]
+    versions: dict[str, list[PublishedState]]  # every version of each tile, oldest first
 
 
 def replay(recording: Path, tiles: Sequence[str]) -> Replayed:
@@ -110,6 +111,7 @@ def replay(recording: Path, tiles: Sequence[str]) -> Replayed:
     replayer = Replayer(run, fuser)
     topics = [t for tile in tiles for t in (f"**/{tile}", f"**/{tile}/*")]
     fused: dict[str, list[MapElement]] = {}
+    versions: dict[str, list[PublishedState]] = {t: [] for t in tiles}
     for message in read_messages([recording], topics=topics):
         if not replayer.feed(message):
             break
@@ -117,12 +119,36 @@ def replay(recording: Path, tiles: Sequence[str]) -> Replayed:
             event = decode_event(message.payload)
             if isinstance(event, CompletionEvent) and event.version is not None:
                 fused[event.tile] = fuser.last  # a later unchanged fusion had the same window
+                state = replayer.updater_state(event.tile)
+                if state is not None and state.latest is not None:
+                    versions[event.tile].append(state.latest)
     result = replayer.finish()
     if result.divergence is not None:
         d = result.divergence
         sys.exit(f"demo_gap: {recording}: the replay diverges at tile {d.tile} version {d.version}: {d.what}")
     states = {t: s for t in tiles if (s := replayer.updater_state(t)) is not None and s.latest is not None}
-    return Replayed(run, states, fused)
+    return Replayed(run, states, fused, versions)
+
+
+def history(element: MapElement, versions: Sequence[PublishedState], config: UpdaterConfig) -> str:
+    """Where ``element`` lay in each version: published (``P``), held under test (``H``) or
+    neither (``-``), by the updater's identity matching, with its test's decision whenever
+    that status or decision changed (``v12 P+1 llr +3.89``: version 12, published, accepted)."""
+    n, match_m = config.identity.resample_points, config.identity.match_distance_m
+    steps: list[str] = []
+    last: tuple[str, int] | None = None
+    for version in versions:
+        tests: Sequence[Existence | None] = version.existence or [None] * len(version.elements_m)
+        rows = [("P", e, x) for e, x in zip(version.elements_m, tests, strict=True)]
+        rows += [("H", e, x) for e, x in zip(version.held_m, version.held_existence, strict=True)]
+        pairs = match_one_to_one([element], [e for _, e, _ in rows], match_m, n)
+        status, test = ("-", None) if not pairs else (rows[pairs[0][1]][0], rows[pairs[0][1]][2])
+        now = (status, 0 if test is None else test.decision)
+        if now != last:
+            steps.append(f"v{version.version} {status}" + ("" if test is None else
+                                                          f"{test.decision:+d} llr {test.llr:+.2f}"))
+            last = now
+    return ", ".join(steps)
 
 
 def district_of(summary: dict) -> District:
@@ -139,6 +165,11 @@ def tile_score(truths: list[list[MapElement]], maps: list[list[MapElement]]) -> 
     values = [present_classes_map(evaluate([truth], [m])) for truth, m in zip(truths, maps, strict=True)]
     values = [v for v in values if v == v]
     return sum(values) / len(values) if values else float("nan")
+
+
+def area_score(truths: list[list[MapElement]], maps: list[list[MapElement]]) -> float:
+    """The summary's area mAP: every tile's elements scored together (``analysis.area_map``)."""
+    return evaluate(truths, maps).mean_ap
 
 
 def explain(gap: Gap, truth: Sequence[MapElement], config: UpdaterConfig) -> str:
@@ -197,7 +228,7 @@ def recent_sight(elements: Sequence[MapElement], state: UpdaterState, trips: Seq
 def truth_distance(element: MapElement, truth: Sequence[MapElement]) -> float:
     """The Chamfer distance (the evaluation's, unclipped) to the nearest same-class truth element."""
 
-    def outline(e: MapElement) -> MapElement:
+    def outline(e: MapElement) -> FloatArray:
         closed = e.cls.is_closed
         return resample(np.vstack([e.points, e.points[:1]]) if closed else e.points, EVAL_POINTS)
 
@@ -224,7 +255,8 @@ def list_elements(final: Final, held: Sequence[tuple[MapElement, Existence]], co
     its test, and the published element the updater's identity matching pairs it with."""
     n, match_m = config.identity.resample_points, config.identity.match_distance_m
     pairs = {j: i for i, j, _ in match_one_to_one(final.published, final.offline, match_m, n)}
-    rows = [("published", p, final.existence[i], f"p{i}") for i, p in enumerate(final.published)]
+    rows: list[tuple[str, MapElement, Existence | None, str]] = [
+        ("published", p, final.existence[i], f"p{i}") for i, p in enumerate(final.published)]
     rows += [("offline", o, None, f"pairs p{pairs[j]}" if j in pairs else "unpaired")
              for j, o in enumerate(final.offline)]
     rows += [("held", e, x, "") for e, x in held]
@@ -301,11 +333,12 @@ def main() -> None:
                 shown = [gap.counterpart, gap.element] if pair and gap.counterpart else [gap.element]
                 what = "published, fused" if pair else "fused" if gap.lost else "published"
                 print(f"    {what}: {recent_sight(shown, state, trips, config)}")
+                print(f"    history: {history(gap.element, replayed.versions[tile], config)}")
         if args.elements:
             list_elements(final, held, config)
         report(f"tile {tile}", [final], tile_score)
     if len(finals) > 1:
-        report("all tiles (mean of the tiles' mAP)", finals, tile_score)
+        report("the tiles together (area mAP, the summary's overall scoring)", finals, area_score)
 
 
 if __name__ == "__main__":
