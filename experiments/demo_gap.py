@@ -17,8 +17,9 @@ and the table of causes with the mAP each costs. ``--verbose`` adds every differ
 the existence test behind it (llr, weighted passes seen of covering, the detection rate
 ``p1`` it credits now and its class prior), each element's Chamfer distance to the nearest
 truth, the evaluation thresholds at which it alone scores as a true positive, its score,
-and how the final window's trips see it within ``publication.move_distance_m``
-(``recent_sight``: what the geometric hysteresis compares). ``--elements`` lists every
+how the final window's trips see it (``recent_sight``: what the existence test and the
+geometric hysteresis read), and where it lay in every version (``history``: published,
+held, its test's decisions). ``--elements`` lists every
 published, offline and held element so.
 
     .venv/bin/python experiments/demo_gap.py DEMO_OUT [--tiles TILE ...] [--verbose] [--elements]
@@ -37,6 +38,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from numpy.typing import NDArray
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
 from publication_gap import KEPT, Final, Gap, attribute, describe, report
@@ -204,25 +206,26 @@ def window_evidence(state: UpdaterState, config: UpdaterConfig) -> list[TripEvid
 
 def recent_sight(elements: Sequence[MapElement], state: UpdaterState, trips: Sequence[TripEvidence],
                  config: UpdaterConfig) -> str:
-    """How the window's trips see each of ``elements`` within ``publication.move_distance_m``,
-    oldest first (``o`` observed, ``.`` missed, ``-`` not covered), with how many of the
-    most recent ``publication.evidence_trips`` covering trips observed it: the count the
-    geometric hysteresis compares (a fused geometry replaces the published one only when
-    more of them observe it, or it grows beyond it). Read once with each trip laid onto the
-    final published map as the updater lays it onto the previous one (``trip_offsets``),
-    and once as sent (no offset)."""
+    """How the window's trips see each of ``elements``, oldest first (``o`` observed, ``.``
+    missed, ``-`` not covered): within ``evidence.observe_distance_m`` (what the existence
+    test reads, with the pass weights ``w``: the covered share) and within
+    ``publication.move_distance_m``, with how many of the most recent
+    ``publication.evidence_trips`` covering trips observed it there: the count the geometric
+    hysteresis compares (a fused geometry replaces the published one only when more of them
+    observe it, or it grows beyond it). Each trip is laid onto the final published map as
+    the updater lays it onto the previous one (``trip_offsets``)."""
     assert state.latest is not None
     n = config.identity.resample_points
     offsets = trip_offsets([t.observations for t in trips], state.latest.elements_m, config.evidence, n)
-    radii = (config.publication.move_distance_m,)
-    parts = []
-    for how, laid in (("laid on the map", offsets), ("as sent", [np.zeros(2)] * len(trips))):
-        (close,), _ = evidence_and_weights(list(elements), trips, laid, config.evidence, n, radii)
-        _, seen = recent_verdicts(close, config.publication)
-        rows = ["".join("-" if f == UNCOVERED else "o" if f == OBSERVED else "." for f in row.tolist())
-                for row in close]
-        parts.append(f"{how}: " + ", ".join(f"{r} ({k} recent)" for r, k in zip(rows, seen, strict=True)))
-    return "; ".join(parts)
+    radii = (config.evidence.observe_distance_m, config.publication.move_distance_m)
+    (far, close), weights = evidence_and_weights(list(elements), trips, offsets, config.evidence, n, radii)
+    _, seen = recent_verdicts(close, config.publication)
+
+    def flags(row: NDArray[np.int8]) -> str:
+        return "".join("-" if f == UNCOVERED else "o" if f == OBSERVED else "." for f in row.tolist())
+
+    return ", ".join(f"{flags(a)} (w {' '.join(f'{x:.1f}' for x in w.tolist())}) / {flags(b)} ({k} recent)"
+                     for a, w, b, k in zip(far, weights, close, seen, strict=True))
 
 
 def truth_distance(element: MapElement, truth: Sequence[MapElement]) -> float:
