@@ -135,21 +135,26 @@ def replay(recording: Path, tiles: Sequence[str]) -> Replayed:
 def history(element: MapElement, versions: Sequence[PublishedState], config: UpdaterConfig) -> str:
     """Where ``element`` lay in each version: published (``P``), held under test (``H``) or
     neither (``-``), by the updater's identity matching, with its test's decision whenever
-    that status or decision changed (``v12 P+1 llr +3.89``: version 12, published, accepted)."""
+    that status or decision changed (``v12 P+1 llr +3.89``: version 12, published, accepted),
+    and ``~`` where the published geometry changed (``v30 P+1~``)."""
     n, match_m = config.identity.resample_points, config.identity.match_distance_m
     steps: list[str] = []
     last: tuple[str, int] | None = None
+    shape: MapElement | None = None
     for version in versions:
         tests: Sequence[Existence | None] = version.existence or [None] * len(version.elements_m)
         rows = [("P", e, x) for e, x in zip(version.elements_m, tests, strict=True)]
         rows += [("H", e, x) for e, x in zip(version.held_m, version.held_existence, strict=True)]
         pairs = match_one_to_one([element], [e for _, e, _ in rows], match_m, n)
-        status, test = ("-", None) if not pairs else (rows[pairs[0][1]][0], rows[pairs[0][1]][2])
+        status, found, test = ("-", None, None) if not pairs else rows[pairs[0][1]]
         now = (status, 0 if test is None else test.decision)
-        if now != last:
-            steps.append(f"v{version.version} {status}" + ("" if test is None else
-                                                          f"{test.decision:+d} llr {test.llr:+.2f}"))
+        moved = status == "P" and shape is not None and found is not None and not (
+            found.points.shape == shape.points.shape and bool(np.array_equal(found.points, shape.points)))
+        if now != last or moved:
+            steps.append(f"v{version.version} {status}" + ("" if test is None else f"{test.decision:+d}")
+                         + ("~" if moved else "") + ("" if test is None else f" llr {test.llr:+.2f}"))
             last = now
+        shape = found if status == "P" else shape
     return ", ".join(steps)
 
 
