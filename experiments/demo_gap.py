@@ -293,7 +293,7 @@ def main() -> None:
     parser.add_argument("--verbose", action="store_true", help="print every difference")
     parser.add_argument("--elements", action="store_true",
                         help="list every published, offline and held element of each tile")
-    add_smoke_flag(parser, demo_out=SCRATCH)
+    add_smoke_flag(parser, demo_out=SCRATCH, verbose=True, elements=True)
     args = parse_args(parser)
     if args.demo_out is None:
         parser.error("DEMO_OUT: a demo's output directory is required")
