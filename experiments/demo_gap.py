@@ -48,11 +48,12 @@ from egcvmap_stream.decision_records import FUSION_KIND, CompletionEvent, decode
 from egcvmap_stream.demo.analysis import present_classes_map
 from egcvmap_stream.demo.run import region_corner_centre
 from egcvmap_stream.domain import FloatArray, LocalTrip, MapElement, TileExtent
+from egcvmap_stream.errors import InvalidMessage
 from egcvmap_stream.evaluation import EVAL_POINTS, evaluate
 from egcvmap_stream.fusion.base import Fuser
 from egcvmap_stream.geometry import resample
 from egcvmap_stream.geometry.chamfer import chamfer_distance
-from egcvmap_stream.recording import read_messages, read_metadata
+from egcvmap_stream.recording import RecordingError, read_messages, read_metadata
 from egcvmap_stream.replay.check import Replayer
 from egcvmap_stream.replay.recorder import RecordedRun
 from egcvmap_stream.replay.runner import build_fuser
@@ -303,13 +304,19 @@ def main() -> None:
     for path in (summary_path, recording):
         if not path.is_file():
             parser.error(f"DEMO_OUT: {path} is missing (not a demo's output directory?)")
-    summary = json.loads(summary_path.read_text())
-    district = district_of(summary)
+    try:
+        summary = json.loads(summary_path.read_text())
+        district = district_of(summary)
+    except (ValueError, KeyError, TypeError) as exc:
+        parser.error(f"DEMO_OUT: {summary_path} is no demo summary ({type(exc).__name__}: {exc})")
     tiles = list(district.tiles) if args.tiles is None else args.tiles
     unknown = [t for t in tiles if t not in district.tiles]
     if unknown:
         parser.error(f"--tiles: not tiles of the demo's district: {', '.join(unknown)}")
-    replayed = replay(recording, tiles)
+    try:
+        replayed = replay(recording, tiles)
+    except (InvalidMessage, RecordingError) as exc:  # not replayable here: say why, in one line
+        sys.exit(f"demo_gap: {recording}: {exc}")
     config = replayed.run.updater
     final_ns = district.trips[-1].captured_at_ns
     reported = summary.get("offline_fusion_of_final_windows", {}).get("tiles", {})
