@@ -21,7 +21,7 @@ from egcvmap_stream.keyexpr import trips_key
 from egcvmap_stream.limits import wire_model_id
 from egcvmap_stream.protocol import MessageKind
 from egcvmap_stream.recording import read_messages, read_metadata
-from egcvmap_stream.replay.check import ModelMismatch
+from egcvmap_stream.replay.check import ModelMismatch, Replayer
 from egcvmap_stream.replay.recorder import FUSER, UPDATER, WORKER, RecordedRun
 from egcvmap_stream.replay.runner import check_recording
 from egcvmap_stream.tiles import tile_of
@@ -85,6 +85,22 @@ def test_replay_reproduces_every_output(recording: Path) -> None:
     assert result.updates == result.diffs >= 3
     assert result.error_reports == 2
     assert result.inputs == 16
+
+
+def test_the_replayed_updater_state_is_the_last_recorded_version(recording: Path) -> None:
+    run = RecordedRun.from_metadata(read_metadata([recording]))
+    replayer = Replayer(run, ClassicalFuser())
+    assert replayer.updater_state(TILE) is None  # nothing admitted yet
+    updates = [codec.decode_tile_update(m.payload) for m in read_messages([recording])
+               if m.kind == MessageKind.TILE_UPDATE and m.topic.endswith("/update")]
+    assert replayer.feed_all(read_messages([recording])).identical
+    state = replayer.updater_state(TILE)
+    assert state is not None and state.latest is not None
+    last = updates[-1]
+    assert state.latest.version == last.version and state.latest.trip_ids == last.trip_ids
+    assert [e.element_id for e in state.latest.elements_m] == [e.element_id for e in last.elements]
+    assert len(state.latest.existence) == len(last.elements)
+    assert replayer.updater_state(tile_of(2.35, 48.85)) is None  # a tile the recording never held
 
 
 def test_a_changed_tolerance_diverges_with_a_readable_report(recording: Path) -> None:
