@@ -81,24 +81,7 @@ def nearest_each_reference(px: F64, py: F64, sx: F64, sy: F64, vx: F64, vy: F64,
 def min_distances_compiled(px: F64, py: F64, sx: F64, sy: F64, vx: F64, vy: F64, den: F64,
                            line_of: NDArray[np.intp]) -> F64:
     """``(K, P)``: distance of point ``p`` of row ``k`` (``px[k, p]``) to polyline ``line_of[k]``."""
-    n_rows, n_points, n_segments = px.shape[0], px.shape[1], sx.shape[1]
-    out = np.empty((n_rows, n_points))
-    for k in range(n_rows):
-        b = line_of[k]
-        for p in range(n_points):
-            x, y = px[k, p], py[k, p]
-            best = np.inf
-            for s in range(n_segments):
-                rx = x - sx[b, s]
-                ry = y - sy[b, s]
-                t = _clip_unit((rx * vx[b, s] + ry * vy[b, s]) / den[b, s])
-                ox = rx - t * vx[b, s]
-                oy = ry - t * vy[b, s]
-                d2 = ox * ox + oy * oy
-                if d2 < best:
-                    best = d2
-            out[k, p] = np.sqrt(best)
-    return out
+    return min_distances_within_compiled(px, py, sx, sy, vx, vy, den, line_of, np.inf)  # no row stops
 
 
 def min_distances_reference(px: F64, py: F64, sx: F64, sy: F64, vx: F64, vy: F64, den: F64,
