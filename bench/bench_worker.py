@@ -12,6 +12,11 @@ Sections (``--only NAME`` runs one):
   districts; resident memory added per tile held (window + state), and the encoded state
   (measured from after the compiled kernels are loaded, as a worker does before serving).
 * ``scaleout``: the same stream over 4 regions served by 1, 2 and 4 worker processes.
+* ``sustained``: one worker process as in ``throughput`` (default trigger: debounce 50 ms,
+  fuse after 5 new trips), its tiles' windows filled first with each district's first 10
+  trips (not timed); then the remaining trips as one burst, so that every fusion is of a
+  full window. Reports batches/s of wall clock and per second of the worker's CPU time (all
+  its threads, from ``/proc``), the capacity of one core with full windows.
 
 Run: ``.venv/bin/python bench/bench_worker.py`` (about 3-5 minutes on 2 busy cores).
 """
@@ -226,6 +231,47 @@ def run_stream(endpoint: str, session, n_workers: int, regions: list[str],
     return len(stream) / seconds
 
 
+def process_cpu_s(pid: int) -> float:
+    """User + system CPU seconds of a process, all its threads (Linux ``/proc``)."""
+    with open(f"/proc/{pid}/stat") as f:
+        fields = f.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def run_sustained(endpoint: str, session, groups: list[list[Trip]], fuser: str, checkpoint: str | None,
+                  prefill_trips: int = 10) -> None:
+    """Fill every window, then time a burst in which every fusion is of a full window."""
+    if min(len(g) for g in groups) <= prefill_trips:
+        raise SystemExit(f"error: --trips must exceed --fill-trips ({prefill_trips})")
+    prefill = encoded_batches(interleave([g[:prefill_trips] for g in groups]))
+    burst = encoded_batches(interleave([g[prefill_trips:] for g in groups]))
+    regions = sorted({region_of(b.tile) for _, _, b in prefill + burst})
+    worker = WorkerProcess(endpoint, "sustained", regions, fuser, debounce_ms=50, max_pending=5,
+                           checkpoint=checkpoint)
+    pub = KeyedPublisher(session, match_timeout_s=5.0)
+    for key in sorted({k for k, _, _ in prefill + burst}):
+        pub.publisher(key)
+    for key, payload, _ in prefill:
+        pub.put(key, payload)
+    before = wait_done(session, [worker], len(prefill))[0]
+    cpu0 = process_cpu_s(worker.proc.pid)
+    start_ns = time.time_ns()
+    for key, payload, _ in burst:
+        pub.put(key, payload)
+    after = wait_done(session, [worker], len(prefill) + len(burst))[0]
+    cpu_s = process_cpu_s(worker.proc.pid) - cpu0
+    seconds = (after["gauges"]["last_publish_ns"] - start_ns) / 1e9
+    fused = after["counters"].get("fused", 0) - before["counters"].get("fused", 0)
+    pub.close()
+    worker.stop()
+    print(f"sustained [{fuser}]: windows filled with {prefill_trips} trips per district "
+          f"({len(prefill)} batches), then {len(burst)} batches in {seconds:.2f} s: "
+          f"{len(burst) / seconds:.0f} batches/s of wall clock; worker CPU {cpu_s:.2f} s: "
+          f"{len(burst) / cpu_s:.0f} batches per CPU second; {fused} fusions "
+          f"({len(burst) / max(fused, 1):.1f} batches each, "
+          f"{1e3 * cpu_s / max(fused, 1):.1f} ms of CPU per fusion including its batches' ingest)")
+
+
 class DiffSizes:
     """An outbox that keeps the size of each published diff only: what was published is the
     network's, not the tiles' (holding every payload would count them against the tiles)."""
@@ -281,22 +327,25 @@ def _rss_bytes() -> int:
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--only", choices=("latency", "throughput", "memory", "scaleout"), default=None)
+    parser.add_argument("--only", choices=("latency", "throughput", "memory", "scaleout", "sustained"),
+                        default=None)
     parser.add_argument("--fusers", default="classical,learned")
     parser.add_argument("--checkpoint", default=None, help="weights for the learned fuser (default: shipped)")
     parser.add_argument("--stream-fuser", default="classical", help="fuser of the throughput/scale-out runs")
     parser.add_argument("--latency-trips", type=int, default=40)
     parser.add_argument("--districts", type=int, default=8, help="3x3 districts in the throughput streams")
     parser.add_argument("--trips", type=int, default=40, help="trips per district")
-    add_smoke_flag(parser, fusers="classical", latency_trips=3, districts=1, trips=3)
+    parser.add_argument("--fill-trips", type=int, default=10,
+                        help="trips per district that fill the windows before the sustained burst")
+    add_smoke_flag(parser, fusers="classical", latency_trips=3, districts=1, trips=3, fill_trips=2)
     args = parse_args(parser)
-    wanted = [args.only] if args.only else ["latency", "throughput", "memory", "scaleout"]
+    wanted = [args.only] if args.only else ["latency", "throughput", "memory", "scaleout", "sustained"]
     with open_session(SessionConfig.router(listen=[ANY_LOOPBACK_PORT])) as router:
         endpoint = loopback_endpoint(listen_port(router))
         with open_session(SessionConfig.client([endpoint])) as session:
             if "latency" in wanted:
                 bench_latency(endpoint, session, args.fusers.split(","), args.latency_trips, args.checkpoint)
-            if {"throughput", "memory", "scaleout"} & set(wanted):
+            if {"throughput", "memory", "scaleout", "sustained"} & set(wanted):
                 groups = districts(args.districts, 4, args.trips)
                 regions = sorted({region_of(b.tile) for t in interleave(groups) for b in split_trip(t)})
             if "memory" in wanted:
@@ -311,6 +360,9 @@ def main() -> int:
                 if len(rates) > 1:
                     print("scale-out throughput ratio vs 1 worker: "
                           + ", ".join(f"{n} workers {r / rates[1]:.2f}x" for n, r in rates.items()))
+            if "sustained" in wanted:
+                run_sustained(endpoint, session, groups, args.stream_fuser,
+                              args.checkpoint if args.stream_fuser == "learned" else None, args.fill_trips)
     return 0
 
 
