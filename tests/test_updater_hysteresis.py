@@ -222,6 +222,30 @@ def test_a_line_that_grew_keeps_its_id() -> None:
     assert [e.element_id for e in pub.diff.modified] == [f"{TILE}-1-0"]
 
 
+def test_a_fused_line_that_takes_over_a_published_fragment_publishes_its_whole_extent() -> None:
+    """Two published pieces of one line, then the fuser joins them: no paint leaves the map.
+
+    By hand: ``k`` (x -40..22) and ``x`` (10..30) are published. The joined line (-40..30) is
+    matched to ``k`` (the longer overlap) and grows it by 8 m, under the 10 m extent
+    tolerance; ``x`` is left unmatched with 12 of its 20 m (x 10..23 within 1 m of ``k``)
+    along ``k``, a merged fragment. Kept at its own geometry, ``k`` would end at 22 and leave
+    x 22..30 unpublished though every trip and the fuser see it; taking the joined line over
+    ``x``, ``k`` takes the joined line's geometry.
+    """
+    d = Driver()
+    d.refuse([_line(0.0, x0=-40.0, x1=0.0), _line(0.0, x0=10.0, x1=30.0)])
+    d.refuse([_line(0.0, x0=-40.0, x1=22.0), _line(0.0, x0=10.0, x1=30.0)])  # grown by 22 m: modified
+    ids = d.ids()
+    assert sorted(round(float(p[:, 0].max())) for p in ids.values()) == [22, 30]
+    grown = next(i for i, p in ids.items() if round(float(p[:, 0].max())) == 22)
+    joined = _line(0.0, x0=-40.0, x1=30.0)
+    pub = d.refuse([joined])
+    assert pub is not None
+    ids = d.ids()
+    assert list(ids) == [grown]  # the fragment merged, under the grown line's id
+    assert np.allclose(ids[grown], joined.points, atol=1e-3)
+
+
 def test_trips_that_saw_an_element_keep_it_when_the_fuser_drops_it() -> None:
     d = Driver()
     d.refuse([_line(0.0)])

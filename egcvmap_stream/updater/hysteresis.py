@@ -40,8 +40,11 @@ against the previous version's elements:
       more of those trips observe the candidate than the previous geometry within
       ``publication.move_distance_m`` and it shrank by ``tolerance.extent_tolerance_m``,
       moved its lateral offset on the overlap by at least its positional tolerance, or is
-      a refinement (``tolerance``, module docstring); modified: new geometry, score and
-      support, same id.
+      a refinement (``tolerance``, module docstring), or (iii) the candidate takes over an
+      unmatched previous element that 4d would merge into it (``_taking_over``: the fuser
+      joined them, and more of that element lies along the candidate than along the
+      previous geometry, so the merged element's marking stays published); modified: new
+      geometry, score and support, same id.
    d. An unmatched previous element whose test still accepts it is ``UNCHANGED``, unless
       it lies along an element kept so far (a ``MERGED`` fragment: ``publication.explained``,
       ``publication.explain_share`` of its points within ``publication.explain_distance_m``);
@@ -101,6 +104,7 @@ from egcvmap_stream.updater.publication import (
     PublicationConfig,
     Recent,
     explained,
+    explained_share,
     recent_shifts,
     recent_verdicts,
 )
@@ -294,7 +298,8 @@ def reconcile(
     tested, proposed = tests.tested, tests.proposed
     n = rules.identity.resample_points
     shifts, moves = _measure_matched(before, m, trips, rules)
-    fates = [_matched(i, j, before, m, tests, rules, shifts[i], moves[i])
+    joined = _taking_over(before, m, tests, rules)
+    fates = [_matched(i, j, before, m, tests, rules, shifts[i], moves[i], i in joined)
              for i, j in sorted(m.matched_prev.items())]  # 4a-4c, in previous order
     # the elements published so far, in the order decided
     kept = [f.element for f in fates if f.outcome in _PUBLISHED and f.element is not None]
@@ -480,12 +485,40 @@ def _measure_matched(
     return dict(zip(matched, shifts, strict=True)), dict(zip(matched, moves, strict=True))
 
 
+def _taking_over(before: _Previous, m: _Measured, tests: _Tests, rules: Rules) -> set[int]:
+    """Step 4c (iii): the matched previous elements whose candidate takes over an unmatched one.
+
+    An unmatched previous element its test keeps is a piece of the line the fuser joined it
+    into: the candidate it lies along most (``publication.explained_share``). When it also
+    lies along the previous geometry matched to that candidate (``publication.explained``:
+    4d would merge it into it), but less of it than along the candidate, the previous element
+    takes the candidate's geometry; kept at its own, it would leave out part of the merged
+    element's marking, though the fuser proposes it all."""
+    pub, n = rules.publication, rules.identity.resample_points
+    pairs = sorted(m.matched_prev.items())
+    joined: set[int] = set()
+    for k, element in enumerate(before.elements):
+        if k in m.matched_prev or tests.tested[k].decision == REJECTED:
+            continue
+        same = [(i, j) for i, j in pairs if m.candidates[j].cls is element.cls]
+        if not same:
+            continue
+        shares = [explained_share(element, [m.candidates[j]], pub, n, m.cache) for _, j in same]
+        best = int(np.argmax(shares))
+        i = same[best][0]
+        merged_into = explained_share(element, [before.elements[i]], pub, n, m.cache)
+        if pub.explain_share <= merged_into < shares[best]:
+            joined.add(i)
+    return joined
+
+
 def _matched(
     i: int, j: int, before: _Previous, m: _Measured, tests: _Tests, rules: Rules,
-    shift: NDArray[np.float64] | None, measured: tuple[float, float, float],
+    shift: NDArray[np.float64] | None, measured: tuple[float, float, float], takes_over: bool,
 ) -> Fate:
     """Steps 4a-4c: previous element ``i`` matched to candidate ``j``; ``shift`` and ``measured``
-    from ``_measure_matched``."""
+    from ``_measure_matched``; ``takes_over``: its candidate takes over an unmatched previous
+    element (``_taking_over``)."""
     pub, n = rules.publication, rules.identity.resample_points
     prev, prev_se_m, prev_tested = before.elements[i], before.se_m[i], tests.tested[i]
     cand, cand_se_m, cand_test = m.candidates[j], m.se_m[j], tests.proposed[j]
@@ -505,7 +538,8 @@ def _matched(
             return Fate(Outcome.MODIFIED, _renamed(cand, prev, m.cache), cand_se_m, cand_test)
         return Fate(Outcome.HELD, prev, prev_se_m, prev_tested)  # the fused element is not what trips see now
     better = m.seen[at_cur] > m.seen[i]
-    if moved(prev, cand, prev_se_m, cand_se_m, not better, rules.tolerance, n, m.cache, measured):
+    if takes_over or moved(prev, cand, prev_se_m, cand_se_m, not better, rules.tolerance, n, m.cache,
+                           measured):
         return Fate(Outcome.MODIFIED, _renamed(cand, prev, m.cache), cand_se_m, prev_tested)
     return Fate(Outcome.UNCHANGED, prev, prev_se_m, prev_tested)
 
