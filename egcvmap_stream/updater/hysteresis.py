@@ -71,7 +71,8 @@ from numpy.typing import NDArray
 
 from egcvmap_stream.domain import ElementClass, LocalTrip, MapElement, TileExtent
 from egcvmap_stream.errors import InvalidMessage
-from egcvmap_stream.geometry import clip_polygon, clip_polylines, dedupe_consecutive
+from egcvmap_stream.geometry import boxes_near, clip_polygon, clip_polylines, dedupe_consecutive
+from egcvmap_stream.geometry.box_kernels import bounding_boxes_compiled
 from egcvmap_stream.geometry.points import dedupe_consecutive_flat, split_rows
 from egcvmap_stream.geometry.row_kernels import (
     ADDED,
@@ -82,6 +83,7 @@ from egcvmap_stream.geometry.row_kernels import (
     explained_in_order_compiled,
     resample_rows,
 )
+from egcvmap_stream.geometry.segments import indexed_distances
 from egcvmap_stream.limits import new_elements
 from egcvmap_stream.updater.evidence import (
     OBSERVED,
@@ -104,7 +106,6 @@ from egcvmap_stream.updater.publication import (
     PublicationConfig,
     Recent,
     explained,
-    explained_share,
     recent_shifts,
     recent_verdicts,
 )
@@ -496,19 +497,39 @@ def _taking_over(before: _Previous, m: _Measured, tests: _Tests, rules: Rules) -
     element's marking, though the fuser proposes it all."""
     pub, n = rules.publication, rules.identity.resample_points
     pairs = sorted(m.matched_prev.items())
+    loose = [k for k in range(len(before.elements))
+             if k not in m.matched_prev and tests.tested[k].decision != REJECTED]
+    if not loose or not pairs:
+        return set()
+    cache, table = m.cache, m.cache.table(n)
+    at_loose = cache.rows([before.elements[k] for k in loose], n)
+    at_cand = cache.rows([m.candidates[j] for _, j in pairs], n)
+    at_prev = cache.rows([before.elements[i] for i, _ in pairs], n)
+    loose_class = np.array([before.elements[k].cls.value for k in loose])
+    pair_class = np.array([m.candidates[j].cls.value for _, j in pairs])
+    # A candidate whose box lies further than explain_distance_m holds none of the element's
+    # points that close (share 0): only the pairs of one class whose boxes are near are measured.
+    near = boxes_near(bounding_boxes_compiled(table[at_loose]), bounding_boxes_compiled(table[at_cand]),
+                      pub.explain_distance_m) & (loose_class[:, None] == pair_class[None, :])
+    a, b = np.nonzero(near)
+    if not len(a):
+        return set()
+    along_cand, along_prev = np.zeros(len(a)), np.zeros(len(a))
+    ring = np.array([before.elements[loose[x]].cls in RINGS for x in a.tolist()], dtype=bool)
+    for closed in (False, True):
+        sel = ring == closed
+        if sel.any():
+            points, segments = table[at_loose[a[sel]]], cache.segments(n, closed)
+            along_cand[sel] = (indexed_distances(points, segments, at_cand[b[sel]]) < pub.explain_distance_m
+                               ).sum(axis=1) / n
+            along_prev[sel] = (indexed_distances(points, segments, at_prev[b[sel]]) < pub.explain_distance_m
+                               ).sum(axis=1) / n
     joined: set[int] = set()
-    for k, element in enumerate(before.elements):
-        if k in m.matched_prev or tests.tested[k].decision == REJECTED:
-            continue
-        same = [(i, j) for i, j in pairs if m.candidates[j].cls is element.cls]
-        if not same:
-            continue
-        shares = [explained_share(element, [m.candidates[j]], pub, n, m.cache) for _, j in same]
-        best = int(np.argmax(shares))
-        i = same[best][0]
-        merged_into = explained_share(element, [before.elements[i]], pub, n, m.cache)
-        if pub.explain_share <= merged_into < shares[best]:
-            joined.add(i)
+    for x in np.unique(a).tolist():
+        mine = np.flatnonzero(a == x)
+        best = mine[int(np.argmax(along_cand[mine]))]  # the candidate it lies along most
+        if pub.explain_share <= along_prev[best] < along_cand[best]:
+            joined.add(pairs[int(b[best])][0])
     return joined
 
 
