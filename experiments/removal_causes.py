@@ -102,6 +102,7 @@ class Removal:
     element: MapElement
     cause: str
     on_truth: bool  # its geometry still matched the truth when removed
+    fused_covers: bool  # the fuser's output covered it (SHOWN of it within 1 m) when removed
     test: Existence | None
     llr_history: tuple[float, ...]
     changes: tuple[str, ...]  # its geometry changes before, "<trip>:<outcome>"
@@ -232,7 +233,8 @@ def _removal(seed: int, trip: int, idx: int, element: MapElement, fates: dict[in
              llr_history: tuple[float, ...], changes: tuple[str, ...]) -> Removal:
     on_truth = matched_share(truth, element, 1.0) >= SHOWN
     if not fates:
-        return Removal(seed, trip, element, CAUSES[3], on_truth, None, llr_history, changes, "")
+        return Removal(seed, trip, element, CAUSES[3], on_truth, False, None, llr_history, changes, "")
+    covers = matched_share(decisions.measured.candidates, element, 1.0) >= SHOWN
     fate = fates[idx]
     test = decisions.tests.tested[idx]
     there = fused_there(element, decisions)
@@ -250,7 +252,7 @@ def _removal(seed: int, trip: int, idx: int, element: MapElement, fates: dict[in
         cause = f"{cause} ({kept_kind(element, kept, truth)})"
     else:
         cause, detail = CAUSES[4], f"outcome {fate.outcome.value}; fused there: {there}"
-    return Removal(seed, trip, element, cause, on_truth, test, llr_history, changes, detail)
+    return Removal(seed, trip, element, cause, on_truth, covers, test, llr_history, changes, detail)
 
 
 def describe(r: Removal) -> str:
@@ -258,6 +260,7 @@ def describe(r: Removal) -> str:
     test = "" if t is None else (f"test llr {t.llr:+.2f}, seen {t.seen:.1f} of {t.passes:.1f} passes "
                                  f"({100 * t.seen / max(t.passes, 1e-9):.0f} %), decision {t.decision:+d}; ")
     place = "on the truth" if r.on_truth else "moved off the truth"
+    place += ", the fuser's output covers it" if r.fused_covers else ", the fuser's output does not cover it"
     return (f"{r.seed} trip {r.trip}: {r.element.cls.value} {r.element.element_id} {r.cause}, {place}; {test}"
             f"geometry changes [{' '.join(r.changes)}]; "
             f"llr by version [{' '.join(map(str, r.llr_history))}]; {r.detail}")
@@ -291,15 +294,16 @@ def main() -> None:
                     print(f"  {name} {describe(r)}")
         print(f"{name}: false removals {len(removals)}/{real} real elements "
               f"({100 * len(removals) / max(real, 1):.1f} %)")
-        print("| cause | on the truth | moved off the truth | example |")
-        print("|---|---|---|---|")
+        print("| cause | on the truth | moved off the truth | the fuser's output covers it | example |")
+        print("|---|---|---|---|---|")
         by_cause: dict[str, list[Removal]] = collections.defaultdict(list)
         for r in removals:
             by_cause[r.cause].append(r)
         for cause, rs in sorted(by_cause.items(), key=lambda kv: -len(kv[1])):
             on = sum(r.on_truth for r in rs)
             example = f"{rs[0].seed} trip {rs[0].trip} {rs[0].element.cls.value}"
-            print(f"| {cause} | {on} | {len(rs) - on} | {example} |")
+            covered = sum(r.fused_covers for r in rs)
+            print(f"| {cause} | {on} | {len(rs) - on} | {covered} | {example} |")
 
 
 if __name__ == "__main__":
