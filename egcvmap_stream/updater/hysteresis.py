@@ -40,8 +40,11 @@ against the previous version's elements:
       more of those trips observe the candidate than the previous geometry within
       ``publication.move_distance_m`` and it shrank by ``tolerance.extent_tolerance_m``,
       moved its lateral offset on the overlap by at least its positional tolerance, or is
-      a refinement (``tolerance``, module docstring); modified: new geometry, score and
-      support, same id.
+      a refinement (``tolerance``, module docstring), or (iii) the candidate takes over an
+      unmatched previous element that 4d would merge into it (``_taking_over``: the fuser
+      joined them, and more of that element lies along the candidate than along the
+      previous geometry, so the merged element's marking stays published); modified: new
+      geometry, score and support, same id.
    d. An unmatched previous element whose test still accepts it is ``UNCHANGED``, unless
       it lies along an element kept so far (a ``MERGED`` fragment: ``publication.explained``,
       ``publication.explain_share`` of its points within ``publication.explain_distance_m``);
@@ -68,7 +71,8 @@ from numpy.typing import NDArray
 
 from egcvmap_stream.domain import ElementClass, LocalTrip, MapElement, TileExtent
 from egcvmap_stream.errors import InvalidMessage
-from egcvmap_stream.geometry import clip_polygon, clip_polylines, dedupe_consecutive
+from egcvmap_stream.geometry import boxes_near, clip_polygon, clip_polylines, dedupe_consecutive
+from egcvmap_stream.geometry.box_kernels import bounding_boxes_compiled
 from egcvmap_stream.geometry.points import dedupe_consecutive_flat, split_rows
 from egcvmap_stream.geometry.row_kernels import (
     ADDED,
@@ -79,6 +83,7 @@ from egcvmap_stream.geometry.row_kernels import (
     explained_in_order_compiled,
     resample_rows,
 )
+from egcvmap_stream.geometry.segments import indexed_distances
 from egcvmap_stream.limits import new_elements
 from egcvmap_stream.updater.evidence import (
     OBSERVED,
@@ -294,7 +299,8 @@ def reconcile(
     tested, proposed = tests.tested, tests.proposed
     n = rules.identity.resample_points
     shifts, moves = _measure_matched(before, m, trips, rules)
-    fates = [_matched(i, j, before, m, tests, rules, shifts[i], moves[i])
+    joined = _taking_over(before, m, tests, rules)
+    fates = [_matched(i, j, before, m, tests, rules, shifts[i], moves[i], i in joined)
              for i, j in sorted(m.matched_prev.items())]  # 4a-4c, in previous order
     # the elements published so far, in the order decided
     kept = [f.element for f in fates if f.outcome in _PUBLISHED and f.element is not None]
@@ -480,12 +486,60 @@ def _measure_matched(
     return dict(zip(matched, shifts, strict=True)), dict(zip(matched, moves, strict=True))
 
 
+def _taking_over(before: _Previous, m: _Measured, tests: _Tests, rules: Rules) -> set[int]:
+    """Step 4c (iii): the matched previous elements whose candidate takes over an unmatched one.
+
+    An unmatched previous element its test keeps is a piece of the line the fuser joined it
+    into: the candidate it lies along most (``publication.explained_share``). When it also
+    lies along the previous geometry matched to that candidate (``publication.explained``:
+    4d would merge it into it), but less of it than along the candidate, the previous element
+    takes the candidate's geometry; kept at its own, it would leave out part of the merged
+    element's marking, though the fuser proposes it all."""
+    pub, n = rules.publication, rules.identity.resample_points
+    pairs = sorted(m.matched_prev.items())
+    loose = [k for k in range(len(before.elements))
+             if k not in m.matched_prev and tests.tested[k].decision != REJECTED]
+    if not loose or not pairs:
+        return set()
+    cache, table = m.cache, m.cache.table(n)
+    at_loose = cache.rows([before.elements[k] for k in loose], n)
+    at_cand = cache.rows([m.candidates[j] for _, j in pairs], n)
+    at_prev = cache.rows([before.elements[i] for i, _ in pairs], n)
+    loose_class = np.array([before.elements[k].cls.value for k in loose])
+    pair_class = np.array([m.candidates[j].cls.value for _, j in pairs])
+    # A candidate whose box lies further than explain_distance_m holds none of the element's
+    # points that close (share 0): only the pairs of one class whose boxes are near are measured.
+    near = boxes_near(bounding_boxes_compiled(table[at_loose]), bounding_boxes_compiled(table[at_cand]),
+                      pub.explain_distance_m) & (loose_class[:, None] == pair_class[None, :])
+    a, b = np.nonzero(near)
+    if not len(a):
+        return set()
+    along_cand, along_prev = np.zeros(len(a)), np.zeros(len(a))
+    ring = np.array([before.elements[loose[x]].cls in RINGS for x in a.tolist()], dtype=bool)
+    for closed in (False, True):
+        sel = ring == closed
+        if sel.any():
+            points, segments = table[at_loose[a[sel]]], cache.segments(n, closed)
+            along_cand[sel] = (indexed_distances(points, segments, at_cand[b[sel]]) < pub.explain_distance_m
+                               ).sum(axis=1) / n
+            along_prev[sel] = (indexed_distances(points, segments, at_prev[b[sel]]) < pub.explain_distance_m
+                               ).sum(axis=1) / n
+    joined: set[int] = set()
+    for x in np.unique(a).tolist():
+        mine = np.flatnonzero(a == x)
+        best = mine[int(np.argmax(along_cand[mine]))]  # the candidate it lies along most
+        if pub.explain_share <= along_prev[best] < along_cand[best]:
+            joined.add(pairs[int(b[best])][0])
+    return joined
+
+
 def _matched(
     i: int, j: int, before: _Previous, m: _Measured, tests: _Tests, rules: Rules,
-    shift: NDArray[np.float64] | None, measured: tuple[float, float, float],
+    shift: NDArray[np.float64] | None, measured: tuple[float, float, float], takes_over: bool,
 ) -> Fate:
     """Steps 4a-4c: previous element ``i`` matched to candidate ``j``; ``shift`` and ``measured``
-    from ``_measure_matched``."""
+    from ``_measure_matched``; ``takes_over``: its candidate takes over an unmatched previous
+    element (``_taking_over``)."""
     pub, n = rules.publication, rules.identity.resample_points
     prev, prev_se_m, prev_tested = before.elements[i], before.se_m[i], tests.tested[i]
     cand, cand_se_m, cand_test = m.candidates[j], m.se_m[j], tests.proposed[j]
@@ -505,7 +559,8 @@ def _matched(
             return Fate(Outcome.MODIFIED, _renamed(cand, prev, m.cache), cand_se_m, cand_test)
         return Fate(Outcome.HELD, prev, prev_se_m, prev_tested)  # the fused element is not what trips see now
     better = m.seen[at_cur] > m.seen[i]
-    if moved(prev, cand, prev_se_m, cand_se_m, not better, rules.tolerance, n, m.cache, measured):
+    if takes_over or moved(prev, cand, prev_se_m, cand_se_m, not better, rules.tolerance, n, m.cache,
+                           measured):
         return Fate(Outcome.MODIFIED, _renamed(cand, prev, m.cache), cand_se_m, prev_tested)
     return Fate(Outcome.UNCHANGED, prev, prev_se_m, prev_tested)
 
