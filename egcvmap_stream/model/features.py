@@ -27,8 +27,8 @@ from egcvmap_stream.geometry import (
     normalise,
     path_length,
     resample,
-    resample_many,
 )
+from egcvmap_stream.geometry.row_kernels import resample_rows
 from egcvmap_stream.model.anchor_geometry import AnchorCluster, ring_corners
 
 CLASS_INDEX: dict[ElementClass, int] = {c: i for i, c in enumerate(ELEMENT_CLASSES)}
@@ -172,7 +172,7 @@ def tile_features(
     member_closed = [cluster.cls.is_closed for cluster, members in chosen for _ in members]
     pieces = [piece for _, piece, _ in anchor_specs if piece is not None]
     # Trip elements, members and anchor pieces resampled in one batch (each row as alone).
-    stack, distinct = resample_many(
+    stack, distinct = resample_rows(
         [e.points for e in elements] + member_lines + pieces,
         [e.cls.is_closed for e in elements] + member_closed + [False] * len(pieces),
         n_points,

@@ -15,8 +15,8 @@ from egcvmap_stream.geometry import (
     clip_polygon,
     clip_polylines,
     denormalise,
-    resample_many,
 )
+from egcvmap_stream.geometry.row_kernels import resample_rows
 from egcvmap_stream.model.decoder import Predictions
 from egcvmap_stream.model.features import CROSSWALK_INDEX, TileFeatures
 
@@ -118,7 +118,7 @@ def suppress_duplicates(
         return out
     # every class's lines resampled in one batch (row by row the same points) and boxed once
     order = [i for rows in groups for i in rows]
-    all_pts = resample_many([out[i].points for i in order], [False] * len(order), _DUPLICATE_POINTS)[0]
+    all_pts = resample_rows([out[i].points for i in order], [False] * len(order), _DUPLICATE_POINTS)[0]
     all_boxes = bounding_boxes(all_pts)
     start = 0
     for rows in groups:
