@@ -23,7 +23,11 @@ from egcvmap_stream.geometry import (
     resample_stack_counted,
 )
 from egcvmap_stream.geometry.clipping import _clamp
-from egcvmap_stream.model.anchor_geometry import _triangle_areas, significant_vertices
+from egcvmap_stream.geometry.vertex_kernels import (
+    significant_vertices,
+    significant_vertices_reference,
+    triangle_areas,
+)
 
 BOX = (-10.0, -10.0, 10.0, 10.0)
 
@@ -134,7 +138,7 @@ def test_clip_polylines_of_nothing() -> None:
 def _reference_significant_vertices(ring: np.ndarray, keep: int = 4) -> np.ndarray:
     idx = np.arange(len(ring))
     while len(idx) > keep:
-        idx = np.delete(idx, int(np.argmin(_triangle_areas(ring[idx]))))
+        idx = np.delete(idx, int(np.argmin(triangle_areas(ring[idx]))))
     return idx
 
 
@@ -144,7 +148,28 @@ def test_significant_vertices_equals_full_recomputation() -> None:
         ring = rng.normal(size=(int(rng.integers(1, 60)), 2)) * 5
         if rng.random() < 0.3:
             ring = np.round(ring)  # equal areas: the first smallest must go, as argmin
-        assert np.array_equal(significant_vertices(ring), _reference_significant_vertices(ring))
+        want = _reference_significant_vertices(ring)
+        assert np.array_equal(significant_vertices_reference(ring), want)
+        assert np.array_equal(significant_vertices(ring), want)
+
+
+def test_significant_vertices_of_degenerate_rings() -> None:
+    """Repeated, collinear and square rings (all areas tied or zero) and rings of at most four."""
+    square = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
+    rings = [
+        np.zeros((7, 2)),
+        np.column_stack([np.arange(9.0), np.zeros(9)]),
+        np.repeat(square, 3, axis=0),
+        np.vstack([square, square * 0.5 + 0.25]),
+        square,
+        square[:2],
+        np.zeros((0, 2)),
+    ]
+    for ring in rings:
+        for keep in (1, 3, 4):
+            want = _reference_significant_vertices(ring, keep)
+            assert np.array_equal(significant_vertices_reference(ring, keep), want)
+            assert np.array_equal(significant_vertices(ring, keep), want)
 
 
 def _align_one_reference(ring: np.ndarray, reference: np.ndarray) -> np.ndarray:

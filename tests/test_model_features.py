@@ -10,7 +10,7 @@ from model_scenes import sample
 from numpy.testing import assert_allclose
 
 from egcvmap_stream.geometry import clip_polygon, resample
-from egcvmap_stream.model.anchor_geometry import ring_corners
+from egcvmap_stream.model.anchor_geometry import _fit_line, ring_corners, significant_vertices
 from egcvmap_stream.model.config import ModelConfig
 from egcvmap_stream.model.features import (
     collate,
@@ -67,6 +67,43 @@ def test_ring_corners_recovers_the_corners_of_a_resampled_quadrilateral() -> Non
     corners = ring_corners(ring)
     d = np.linalg.norm(corners[:, None] - quad[None], axis=-1).min(axis=1)
     assert d.max() < 0.05
+
+
+def _ring_corners_one_by_one(ring: np.ndarray) -> np.ndarray:
+    """ring_corners with every corner's system determined and solved alone."""
+    n = len(ring)
+    if n < 4:
+        return np.vstack([ring, np.repeat(ring[-1:], 4 - n, axis=0)])
+    idx = significant_vertices(ring)
+    lines = []
+    for k in range(4):
+        a, b = idx[k], idx[(k + 1) % 4]
+        span = np.arange(a, b + 1) if b > a else np.concatenate([np.arange(a, n), np.arange(0, b + 1)])
+        lines.append(_fit_line(ring[span[1:-1] if len(span) > 4 else span]))
+    corners = ring[idx].copy()
+    scale = max(float(np.linalg.norm(ring.max(0) - ring.min(0))), 1e-9)
+    for k in range(4):
+        (p1, d1), (p2, d2) = lines[k - 1], lines[k]
+        m = np.array([d1, -d2]).T
+        if abs(np.linalg.det(m)) < 0.2:
+            continue
+        candidate = p1 + np.linalg.solve(m, p2 - p1)[0] * d1
+        if np.linalg.norm(candidate - corners[k]) <= 0.25 * scale:
+            corners[k] = candidate
+    return corners
+
+
+def test_ring_corners_solves_the_corners_in_one_batch_as_one_by_one() -> None:
+    """Quadrilaterals resampled and jittered, skewed ones (parallel sides), random rings."""
+    rng = np.random.default_rng(11)
+    for trial in range(300):
+        quad = rng.normal(size=(4, 2)) * 5 + (rng.normal(size=(1, 2)) * 20 if trial % 3 else 0.0)
+        ring = resample(quad, int(rng.integers(5, 40)), closed=True)
+        if trial % 2:
+            ring = ring + rng.normal(size=ring.shape) * 0.05
+        if trial % 5 == 0:
+            ring = rng.normal(size=(int(rng.integers(1, 12)), 2))
+        assert np.array_equal(ring_corners(ring), _ring_corners_one_by_one(ring))
 
 
 def test_foreground_mask_marks_cells_near_elements() -> None:

@@ -363,6 +363,7 @@ def warm_up() -> None:
         row_kernels,
         sequential_kernels,
         shift_kernels,
+        vertex_kernels,
     )
 
     row_kernels.warm_up()
@@ -376,3 +377,4 @@ def warm_up() -> None:
     alignment_kernels.warm_up()
     box_kernels.warm_up()
     shift_kernels.warm_up()
+    vertex_kernels.warm_up()

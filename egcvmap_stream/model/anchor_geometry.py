@@ -11,9 +11,9 @@ from collections.abc import Sequence
 from typing import Protocol
 
 import numpy as np
-from numpy.typing import NDArray
 
 from egcvmap_stream.domain import ElementClass, FloatArray
+from egcvmap_stream.geometry.vertex_kernels import significant_vertices
 
 
 class AnchorMember(Protocol):
@@ -49,43 +49,6 @@ class AnchorCluster(Protocol):
     def observed_by(self) -> int: ...
 
 
-def _triangle_areas(ring: FloatArray) -> NDArray[np.float64]:
-    prev = np.roll(ring, 1, axis=0)
-    nxt = np.roll(ring, -1, axis=0)
-    return 0.5 * np.abs(
-        (prev[:, 0] - ring[:, 0]) * (nxt[:, 1] - ring[:, 1])
-        - (nxt[:, 0] - ring[:, 0]) * (prev[:, 1] - ring[:, 1])
-    )
-
-
-def significant_vertices(ring: FloatArray, keep: int = 4) -> NDArray[np.int64]:
-    """Indices (in ring order) of the ``keep`` vertices Visvalingam's reduction retains.
-
-    Removing a vertex changes only its two neighbours' triangles, so only those are
-    recomputed (with the same arithmetic as :func:`_triangle_areas`, hence the same ties).
-    """
-    idx = list(range(len(ring)))
-    if len(idx) <= keep:
-        return np.asarray(idx, dtype=np.int64)
-    xs = [float(v) for v in ring[:, 0]]
-    ys = [float(v) for v in ring[:, 1]]
-
-    def area(k: int) -> float:
-        n = len(idx)
-        p, c, q = idx[k - 1], idx[k], idx[(k + 1) % n]
-        return 0.5 * abs((xs[p] - xs[c]) * (ys[q] - ys[c]) - (xs[q] - xs[c]) * (ys[p] - ys[c]))
-
-    areas = [float(a) for a in _triangle_areas(ring)]
-    while len(idx) > keep:
-        k = min(range(len(areas)), key=areas.__getitem__)  # the first smallest, as argmin
-        del idx[k]
-        del areas[k]
-        n = len(idx)
-        areas[(k - 1) % n] = area((k - 1) % n)
-        areas[k % n] = area(k % n)
-    return np.asarray(idx, dtype=np.int64)
-
-
 def _fit_line(points: FloatArray) -> tuple[FloatArray, FloatArray]:
     centre = points.mean(axis=0)
     _, _, vt = np.linalg.svd(points - centre)
@@ -111,13 +74,17 @@ def ring_corners(ring: FloatArray) -> FloatArray:
         lines.append(_fit_line(ring[inner]))
     corners = ring[idx].copy()
     scale = max(float(np.linalg.norm(ring.max(0) - ring.min(0))), 1e-9)
-    for k in range(4):
-        (p1, d1), (p2, d2) = lines[k - 1], lines[k]
-        m = np.array([d1, -d2]).T
-        if abs(np.linalg.det(m)) < 0.2:  # sides nearly parallel: keep the vertex
-            continue
-        t = np.linalg.solve(m, p2 - p1)
-        candidate = p1 + t[0] * d1
+    # corner k joins side k - 1 to side k; the four 2x2 systems are determined and solved in
+    # one batch each (LAPACK runs on every matrix as on it alone)
+    centre = np.array([p for p, _ in lines])
+    direction = np.array([d for _, d in lines])
+    p1, d1 = np.roll(centre, 1, axis=0), np.roll(direction, 1, axis=0)
+    systems = np.stack([d1, -direction], axis=-1)  # row k: the matrix [d1, -d2].T
+    solvable = np.flatnonzero(~(np.abs(np.linalg.det(systems)) < 0.2))  # else nearly parallel: the vertex
+    if len(solvable) == 0:
+        return corners
+    t = np.linalg.solve(systems[solvable], (centre - p1)[solvable, :, None])[:, :, 0]
+    for k, candidate in zip(solvable.tolist(), p1[solvable] + t[:, :1] * d1[solvable], strict=True):
         if np.linalg.norm(candidate - corners[k]) <= 0.25 * scale:
             corners[k] = candidate
     return corners
