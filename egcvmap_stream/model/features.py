@@ -23,7 +23,6 @@ from egcvmap_stream.geometry import (
     clip_polygon,
     clip_polylines,
     dedupe_consecutive,
-    dedupe_consecutive_many,
     normalise,
     path_length,
     resample,
@@ -33,6 +32,8 @@ from egcvmap_stream.model.anchor_geometry import AnchorCluster, ring_corners
 
 CLASS_INDEX: dict[ElementClass, int] = {c: i for i, c in enumerate(ELEMENT_CLASSES)}
 CROSSWALK_INDEX = CLASS_INDEX[ElementClass.CROSSWALK]
+#: Whether the class of each index is a closed ring.
+CLOSED_CLASS = np.array([c.is_closed for c in ELEMENT_CLASSES], dtype=bool)
 F32 = NDArray[np.float32]
 #: Pieces of a clipped line anchor shorter than this (metres) are dropped.
 MIN_PIECE_M = 0.5
@@ -143,11 +144,11 @@ def tile_features(
         members = [(m.trip_index - offset, m.points) for m in cluster.members if m.trip_index >= offset]
         if members:
             seen.append((cluster, members[:max_members]))
-    # the open lines deduplicated in one pass, the rings one by one (wrap-around duplicates)
-    open_lines = iter(dedupe_consecutive_many([c.fused_points for c, _ in seen if not c.cls.is_closed]))
+    # the rings deduplicated one by one (wrap-around duplicates); the open lines as they are:
+    # clipping deduplicates them itself
     candidates = [
         (cluster, members, dedupe_consecutive(cluster.fused_points, closed=True) if cluster.cls.is_closed
-         else next(open_lines))
+         else cluster.fused_points)
         for cluster, members in seen
     ]
     clipped = iter(clip_polylines([f for c, _, f in candidates if not c.cls.is_closed], extent.bounds_m))
@@ -172,12 +173,15 @@ def tile_features(
     member_closed = [cluster.cls.is_closed for cluster, members in chosen for _ in members]
     pieces = [piece for _, piece, _ in anchor_specs if piece is not None]
     # Trip elements, members and anchor pieces resampled in one batch (each row as alone).
+    element_classes = np.array([CLASS_INDEX[e.cls] for e in elements], dtype=np.int64)
     stack, distinct = resample_rows(
         [e.points for e in elements] + member_lines + pieces,
-        [e.cls.is_closed for e in elements] + member_closed + [False] * len(pieces),
+        CLOSED_CLASS[element_classes].tolist() + member_closed + [False] * len(pieces),
         n_points,
     )
     n_elements, n_members = len(elements), len(member_lines)
+    # normalised once, element by element the same values as trip by trip
+    unit_stack = normalise(stack[: n_elements + n_members], size).astype(np.float32)
     # degenerate trip elements (under two distinct points) are dropped before the per-trip
     # cap, as one by one
     trip_points: list[F32] = []
@@ -186,10 +190,10 @@ def tile_features(
     for trip in kept:
         end = start + len(trip.elements)
         rows = start + np.flatnonzero(distinct[start:end] >= 2)[:max_elements]
-        trip_points.append(normalise(stack[rows], size).astype(np.float32))
-        trip_classes.append(np.array([CLASS_INDEX[elements[r].cls] for r in rows], dtype=np.int64))
+        trip_points.append(unit_stack[rows])
+        trip_classes.append(element_classes[rows])
         start = end
-    member_stack = normalise(stack[n_elements : n_elements + n_members], size).astype(np.float32)
+    member_stack = unit_stack[n_elements:]
     is_ring = np.array([piece is None for _, piece, _ in anchor_specs], dtype=bool)
     corner_stack = np.array([corners for _, _, corners in anchor_specs], dtype=np.float64).reshape(-1, 4, 2)
     fused_stack = np.empty((len(anchor_specs), n_points, 2), dtype=np.float64)
@@ -323,46 +327,68 @@ def dihedral(
 
 def _pad(arrays: Sequence[NDArray[np.generic]], shape: tuple[int, ...], dtype: torch.dtype) -> torch.Tensor:
     out = torch.zeros((len(arrays), *shape), dtype=dtype)
+    filled = out.numpy()  # the same memory, filled by numpy's cheaper slicing
     for i, a in enumerate(arrays):
         if a.size:
-            out[i][tuple(slice(0, s) for s in a.shape)] = torch.from_numpy(np.ascontiguousarray(a))
+            filled[i][tuple(slice(0, s) for s in a.shape)] = a
     return out
 
 
+RaggedIndex = tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]
+
+
+def _ragged_index(groups: Sequence[Sequence[NDArray[np.generic]]]) -> tuple[RaggedIndex, int]:
+    """Per tile a list of arrays (K_j, ...): where each row lands in a (B, lists, slots, ...)
+    padding, [tile, j, :K_j], as (tile, list, slot) indices for the whole batch, and the
+    largest number of lists a tile has (at least 1)."""
+    lengths = [[len(a) for a in arrays] for arrays in groups]
+    counts = np.array([n for tile in lengths for n in tile], dtype=np.int64)
+    lists = np.array([len(tile) for tile in lengths], dtype=np.int64)
+    tile = np.repeat(np.repeat(np.arange(len(groups), dtype=np.int64), lists), counts)
+    first_list = np.repeat(np.cumsum(lists) - lists, lists)
+    list_index = np.repeat(np.arange(len(counts), dtype=np.int64) - first_list, counts)
+    slot = np.arange(len(tile), dtype=np.int64) - np.repeat(np.cumsum(counts) - counts, counts)
+    return (tile, list_index, slot), max([len(tile) for tile in lengths] + [1])
+
+
 def _pad_ragged(
-    groups: Sequence[Sequence[NDArray[np.generic]]], width: int, item: tuple[int, ...], dtype: type
-) -> tuple[NDArray[np.generic], NDArray[np.bool_]]:
-    """Per tile a list of arrays (K_j, *item) -> (B, max list length, ``width``, *item) zeros
-    with each array at [tile, j, :K_j], and the mask of the filled slots; one copy per tile."""
-    b = len(groups)
-    rows = max([len(g) for g in groups] + [1])
-    out: NDArray[np.generic] = np.zeros((b, rows, width, *item), dtype=dtype)
-    mask = np.zeros((b, rows, width), dtype=bool)
-    for i, arrays in enumerate(groups):
-        lengths = np.array([len(a) for a in arrays], dtype=np.int64)
-        if not lengths.sum():
-            continue
-        row = np.repeat(np.arange(len(arrays)), lengths)
-        slot = np.arange(len(row)) - np.repeat(np.cumsum(lengths) - lengths, lengths)
-        out[i, row, slot] = np.concatenate([a for a in arrays if len(a)])
-        mask[i, row, slot] = True
-    return out, mask
+    groups: Sequence[Sequence[NDArray[np.generic]]], index: RaggedIndex, shape: tuple[int, int, int],
+    item: tuple[int, ...], dtype: type,
+) -> NDArray[np.generic]:
+    """``groups`` (as :func:`_ragged_index` placed them) in zeros of ``shape`` + ``item``:
+    every tile's arrays in one copy for the whole batch."""
+    out: NDArray[np.generic] = np.zeros((*shape, *item), dtype=dtype)
+    parts = [a for arrays in groups for a in arrays if len(a)]
+    if parts:
+        out[index] = np.concatenate(parts)
+    return out
+
+
+def _ragged_mask(index: RaggedIndex, shape: tuple[int, int, int]) -> torch.Tensor:
+    mask = np.zeros(shape, dtype=bool)
+    mask[index] = True
+    return torch.from_numpy(mask)
 
 
 def collate(features: Sequence[TileFeatures], n_points: int, with_anchors: bool) -> ModelInputs:
     """Pad tiles into batched tensors; padded entries are zero and masked out."""
+    b = len(features)
     e_max = max([len(p) for f in features for p in f.trip_points] + [1])
-    points, emask = _pad_ragged([f.trip_points for f in features], e_max, (n_points, 2), np.float32)
-    classes, _ = _pad_ragged([f.trip_classes for f in features], e_max, (), np.int64)
-    trips = TripTensors(torch.from_numpy(points), torch.from_numpy(classes), torch.from_numpy(emask))
+    trip_points = [f.trip_points for f in features]
+    at, trips_max = _ragged_index(trip_points)
+    shape = (b, trips_max, e_max)
+    trips = TripTensors(
+        torch.from_numpy(_pad_ragged(trip_points, at, shape, (n_points, 2), np.float32)),
+        torch.from_numpy(_pad_ragged([f.trip_classes for f in features], at, shape, (), np.int64)),
+        _ragged_mask(at, shape),
+    )
     if not with_anchors:
         return ModelInputs(trips, None)
     c_max = max([len(f.anchor_classes) for f in features] + [1])
     m_max = max([len(mt) for f in features for mt in f.member_trips] + [1])
-    member_points, member_mask = _pad_ragged(
-        [f.member_points for f in features], m_max, (n_points, 2), np.float32
-    )
-    member_trips, _ = _pad_ragged([f.member_trips for f in features], m_max, (), np.int64)
+    member_points = [f.member_points for f in features]
+    at, clusters_max = _ragged_index(member_points)
+    shape = (b, clusters_max, m_max)
     anchors = AnchorTensors(
         points=_pad([f.anchor_points for f in features], (c_max, n_points, 2), torch.float32),
         corners=_pad([f.anchor_corners for f in features], (c_max, 4, 2), torch.float32),
@@ -371,9 +397,11 @@ def collate(features: Sequence[TileFeatures], n_points: int, with_anchors: bool)
         observed=_pad([f.anchor_observed for f in features], (c_max,), torch.float32),
         n_trips=torch.tensor([float(len(f.trip_points)) for f in features]),
         mask=_pad([np.ones(len(f.anchor_classes), bool) for f in features], (c_max,), torch.bool),
-        member_points=torch.from_numpy(member_points),
-        member_trips=torch.from_numpy(member_trips),
-        member_mask=torch.from_numpy(member_mask),
+        member_points=torch.from_numpy(_pad_ragged(member_points, at, shape, (n_points, 2), np.float32)),
+        member_trips=torch.from_numpy(
+            _pad_ragged([f.member_trips for f in features], at, shape, (), np.int64)
+        ),
+        member_mask=_ragged_mask(at, shape),
     )
     return ModelInputs(trips, anchors)
 
