@@ -357,6 +357,7 @@ def warm_up() -> None:
         fragment_kernels,
         fusion_kernels,
         link_kernels,
+        nearest_kernels,
         overlap_kernels,
         ring_inside_kernels,
         ring_kernels,
@@ -378,3 +379,4 @@ def warm_up() -> None:
     box_kernels.warm_up()
     shift_kernels.warm_up()
     vertex_kernels.warm_up()
+    nearest_kernels.warm_up()

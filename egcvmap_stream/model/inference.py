@@ -7,7 +7,7 @@ from collections.abc import Sequence
 import numpy as np
 import torch
 
-from egcvmap_stream.domain import ELEMENT_CLASSES, FloatArray, MapElement, TileExtent
+from egcvmap_stream.domain import ELEMENT_CLASSES, MapElement, TileExtent
 from egcvmap_stream.geometry import (
     bounding_boxes,
     boxes_within,
@@ -16,6 +16,7 @@ from egcvmap_stream.geometry import (
     clip_polylines,
     denormalise,
 )
+from egcvmap_stream.geometry.nearest_kernels import mean_nearest_pairs
 from egcvmap_stream.geometry.row_kernels import resample_rows
 from egcvmap_stream.model.decoder import Predictions
 from egcvmap_stream.model.features import CROSSWALK_INDEX, TileFeatures
@@ -85,18 +86,6 @@ def decode_tile(
     return kept if top_k is None else kept[:top_k]
 
 
-#: Line pairs compared at once (a few MiB), however many overlapping lines a tile has.
-_PAIRS = 1024
-
-
-def _along(a: FloatArray, b: FloatArray) -> FloatArray:
-    """Mean distance of the points of each line in ``a`` to the nearest point of its ``b``."""
-    dx = a[:, :, None, 0] - b[:, None, :, 0]  # (K, P, Q)
-    dy = a[:, :, None, 1] - b[:, None, :, 1]
-    # the square root (monotonic) of the nearest squared distance only
-    return np.sqrt((dx * dx + dy * dy).min(axis=2)).mean(axis=1)
-
-
 def suppress_duplicates(
     elements: Sequence[MapElement], radius_m: float = DUPLICATE_RADIUS_M, factor: float = DUPLICATE_FACTOR
 ) -> list[MapElement]:
@@ -129,8 +118,7 @@ def suppress_duplicates(
         near = boxes_within(boxes, boxes, radius_m)
         np.fill_diagonal(near, False)
         aa, bb = np.nonzero(near)
-        along = np.concatenate([np.zeros(0)] + [_along(pts[aa[k : k + _PAIRS]], pts[bb[k : k + _PAIRS]])
-                                                for k in range(0, len(aa), _PAIRS)])
+        along = mean_nearest_pairs(pts, pts, aa, bb)
         copies_of: dict[int, set[int]] = {}
         close = along <= radius_m
         for a, b in zip(aa[close].tolist(), bb[close].tolist(), strict=True):
