@@ -356,6 +356,7 @@ def warm_up() -> None:
         box_kernels,
         fragment_kernels,
         fusion_kernels,
+        length_kernels,
         link_kernels,
         nearest_kernels,
         overlap_kernels,
@@ -380,3 +381,4 @@ def warm_up() -> None:
     shift_kernels.warm_up()
     vertex_kernels.warm_up()
     nearest_kernels.warm_up()
+    length_kernels.warm_up()

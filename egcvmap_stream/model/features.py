@@ -24,9 +24,9 @@ from egcvmap_stream.geometry import (
     clip_polylines,
     dedupe_consecutive,
     normalise,
-    path_length,
     resample,
 )
+from egcvmap_stream.geometry.length_kernels import path_lengths
 from egcvmap_stream.geometry.row_kernels import resample_rows
 from egcvmap_stream.model.anchor_geometry import AnchorCluster, ring_corners
 
@@ -37,6 +37,9 @@ CLOSED_CLASS = np.array([c.is_closed for c in ELEMENT_CLASSES], dtype=bool)
 F32 = NDArray[np.float32]
 #: Pieces of a clipped line anchor shorter than this (metres) are dropped.
 MIN_PIECE_M = 0.5
+#: The corners of a line anchor (lines have none); read-only, as every line anchor shares it.
+NO_CORNERS = np.zeros((4, 2))
+NO_CORNERS.setflags(write=False)
 
 
 class TripTensors(NamedTuple):
@@ -151,7 +154,10 @@ def tile_features(
          else cluster.fused_points)
         for cluster, members in seen
     ]
-    clipped = iter(clip_polylines([f for c, _, f in candidates if not c.cls.is_closed], extent.bounds_m))
+    # every open line's pieces inside the tile, and their lengths, in one pass each
+    clipped = clip_polylines([f for c, _, f in candidates if not c.cls.is_closed], extent.bounds_m)
+    long_enough = iter(path_lengths([piece for pieces in clipped for piece in pieces]) > MIN_PIECE_M)
+    line_pieces = iter(clipped)
     for cluster, members, fused_m in candidates:
         specs: list[tuple[int, FloatArray | None, FloatArray]]
         if cluster.cls.is_closed:
@@ -162,9 +168,9 @@ def tile_features(
         else:
             # one anchor per piece inside the tile, as the output is clipped to it
             specs = [
-                (len(chosen), piece, np.zeros((4, 2)))
-                for piece in next(clipped)
-                if path_length(piece) > MIN_PIECE_M
+                (len(chosen), piece, NO_CORNERS)
+                for piece in next(line_pieces)
+                if next(long_enough)
             ]
         if specs:
             anchor_specs.extend(specs)
