@@ -22,7 +22,7 @@ from egcvmap_stream.geometry import (
     resample_stack,
     resample_stack_counted,
 )
-from egcvmap_stream.geometry.clipping import _clamp
+from egcvmap_stream.geometry.clipping import _clamp, clip_polylines_reference
 from egcvmap_stream.geometry.vertex_kernels import (
     significant_vertices,
     significant_vertices_reference,
@@ -119,15 +119,47 @@ def _reference_clip(points: np.ndarray, bounds: tuple[float, float, float, float
     return [_clamp(p, bounds) for p in deduped if len(p) >= 2]
 
 
+def _same_pieces(got: list[list[np.ndarray]], want: list[list[np.ndarray]]) -> bool:
+    return len(got) == len(want) and all(
+        len(g) == len(w) and all(np.array_equal(a, b) for a, b in zip(g, w, strict=True))
+        for g, w in zip(got, want, strict=True)
+    )
+
+
 def test_clip_polylines_equals_segment_by_segment_reference() -> None:
     rng = np.random.default_rng(7)
     for _ in range(500):
         lines = _random_lines(rng, int(rng.integers(1, 6)))
-        for line, pieces in zip(lines, clip_polylines(lines, BOX), strict=True):
+        clipped = clip_polylines(lines, BOX)
+        assert _same_pieces(clipped, clip_polylines_reference(lines, BOX))
+        for line, pieces in zip(lines, clipped, strict=True):
             expected = _reference_clip(line, BOX)
             assert len(pieces) == len(expected)
             for got, want in zip(pieces, expected, strict=True):
                 assert np.array_equal(got, want)
+
+
+def test_clip_polylines_compiled_equals_numpy_on_degenerate_lines() -> None:
+    """Points on the box's edges and corners, lines along an edge, through a corner, leaving
+    and re-entering, repeated points, single points, empty lines, a min_points of 1 and 3."""
+    edge = np.array([[-10.0, -10.0], [10.0, -10.0], [10.0, 10.0], [-10.0, 10.0], [-10.0, -10.0]])
+    lines = [
+        edge,
+        np.array([[-20.0, -20.0], [20.0, 20.0]]),
+        np.array([[-20.0, 0.0], [0.0, 0.0], [0.0, 0.0], [20.0, 0.0], [0.0, 15.0], [0.0, 5.0]]),
+        np.array([[-10.0, 5.0], [-10.0, 5.0 + 1e-12], [-15.0, 5.0], [-10.0, 5.0]]),
+        np.array([[3.0, 3.0]]),
+        np.zeros((0, 2)),
+        np.array([[0.0, 0.0], [0.0, 0.0]]),
+        np.array([[-10.0, -20.0], [-10.0, 20.0]]),
+        np.array([[11.0, 0.0], [12.0, 0.0]]),
+        np.array([[-30.0, 10.0], [30.0, 10.0], [30.0, -10.0], [-30.0, -10.0]]),
+    ]
+    rng = np.random.default_rng(13)
+    lines += [np.round(rng.normal(size=(int(rng.integers(1, 12)), 2)) * 6) for _ in range(200)]
+    for min_points in (1, 2, 3):
+        assert _same_pieces(clip_polylines(lines, BOX, min_points),
+                            clip_polylines_reference(lines, BOX, min_points))
 
 
 def test_clip_polylines_of_nothing() -> None:

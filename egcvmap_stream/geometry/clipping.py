@@ -9,7 +9,9 @@ import shapely
 from shapely.geometry import LineString, Polygon, box
 
 from egcvmap_stream.geometry.boxes import Box
+from egcvmap_stream.geometry.clip_kernels import clip_lines_compiled
 from egcvmap_stream.geometry.points import (
+    DUPLICATE_EPS,
     FloatArray,
     dedupe_consecutive,
     dedupe_consecutive_flat,
@@ -51,7 +53,27 @@ def clip_polyline(points: FloatArray, bounds: Box, min_points: int = 2) -> list[
 
 
 def clip_polylines(lines: Sequence[FloatArray], bounds: Box, min_points: int = 2) -> list[list[FloatArray]]:
-    """:func:`clip_polyline` of many polylines, their segments clipped in one pass."""
+    """:func:`clip_polyline` of many polylines, in one compiled pass (the pieces of
+    :func:`clip_polylines_reference`, bit for bit)."""
+    out: list[list[FloatArray]] = [[] for _ in lines]
+    if not lines:
+        return out
+    arrays = [np.asarray(p, dtype=np.float64).reshape(-1, 2) for p in lines]
+    sizes = np.array([len(p) for p in arrays], dtype=np.intp)
+    lo_x, lo_y, hi_x, hi_y = (float(b) for b in bounds)
+    pts, piece_sizes, owners = clip_lines_compiled(
+        np.ascontiguousarray(np.concatenate(arrays)), sizes, lo_x, lo_y, hi_x, hi_y, DUPLICATE_EPS
+    )
+    for owner, piece in zip(owners.tolist(), split_rows(pts, piece_sizes), strict=True):
+        if len(piece) >= min_points:
+            out[owner].append(piece)
+    return out
+
+
+def clip_polylines_reference(
+    lines: Sequence[FloatArray], bounds: Box, min_points: int = 2
+) -> list[list[FloatArray]]:
+    """:func:`clip_polylines` in numpy, every segment of every line clipped at once."""
     out: list[list[FloatArray]] = [[] for _ in lines]
     if not lines:
         return out

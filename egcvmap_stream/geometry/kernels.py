@@ -354,6 +354,7 @@ def warm_up() -> None:
     from egcvmap_stream.geometry import (
         alignment_kernels,
         box_kernels,
+        clip_kernels,
         fragment_kernels,
         fusion_kernels,
         length_kernels,
@@ -382,3 +383,4 @@ def warm_up() -> None:
     vertex_kernels.warm_up()
     nearest_kernels.warm_up()
     length_kernels.warm_up()
+    clip_kernels.warm_up()
