@@ -55,6 +55,11 @@ def _fit_line(points: FloatArray) -> tuple[FloatArray, FloatArray]:
     return centre, vt[0]
 
 
+#: Corner k joins side k - 1 (ending at it) to side k (starting at it).
+_SIDE_BEFORE = np.array([3, 0, 1, 2])
+_NEXT_CORNER = np.array([1, 2, 3, 0])
+
+
 def ring_corners(ring: FloatArray) -> FloatArray:
     """Four corners (4, 2) of a quadrilateral-like ring (P, 2), in the ring's order.
 
@@ -66,19 +71,18 @@ def ring_corners(ring: FloatArray) -> FloatArray:
     if n < 4:
         return np.vstack([ring, np.repeat(ring[-1:], 4 - n, axis=0)])
     idx = significant_vertices(ring)
+    # side k runs from vertex idx[k] to idx[k + 1] around the ring; its interior points
+    # (all of them where it has at most four) fit its line
     lines = []
-    for k in range(4):
-        a, b = idx[k], idx[(k + 1) % 4]
-        span = np.arange(a, b + 1) if b > a else np.concatenate([np.arange(a, n), np.arange(0, b + 1)])
-        inner = span[1:-1] if len(span) > 4 else span
-        lines.append(_fit_line(ring[inner]))
-    corners = ring[idx].copy()
-    scale = max(float(np.linalg.norm(ring.max(0) - ring.min(0))), 1e-9)
-    # corner k joins side k - 1 to side k; the four 2x2 systems are determined and solved in
-    # one batch each (LAPACK runs on every matrix as on it alone)
-    centre = np.array([p for p, _ in lines])
+    for a, b in zip(idx.tolist(), idx[_NEXT_CORNER].tolist(), strict=True):
+        span = (a + np.arange((b - a) % n + 1)) % n
+        lines.append(_fit_line(ring[span[1:-1] if len(span) > 4 else span]))
+    centre = np.array([c for c, _ in lines])
     direction = np.array([d for _, d in lines])
-    p1, d1 = np.roll(centre, 1, axis=0), np.roll(direction, 1, axis=0)
+    corners = ring[idx]
+    scale = max(float(np.linalg.norm(ring.max(0) - ring.min(0))), 1e-9)
+    # the four 2x2 systems determined and solved in one batch each
+    p1, d1 = centre[_SIDE_BEFORE], direction[_SIDE_BEFORE]
     systems = np.stack([d1, -direction], axis=-1)  # row k: the matrix [d1, -d2].T
     solvable = np.flatnonzero(~(np.abs(np.linalg.det(systems)) < 0.2))  # else nearly parallel: the vertex
     if len(solvable) == 0:
