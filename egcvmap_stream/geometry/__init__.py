@@ -21,6 +21,7 @@ from egcvmap_stream.geometry.clipping import (
     clip_element,
     clip_elements,
     clip_polygon,
+    clip_polygons,
     clip_polyline,
     clip_polylines,
 )
@@ -53,6 +54,7 @@ __all__ = [
     "clip_element",
     "clip_elements",
     "clip_polygon",
+    "clip_polygons",
     "clip_polyline",
     "clip_polylines",
     "dedupe_consecutive",

@@ -147,6 +147,28 @@ def clip_polygon(ring: FloatArray, bounds: Box) -> list[FloatArray]:
     return [_clamp(r, bounds) for r in rings if len(r) >= 3]
 
 
+def clip_polygons(rings: Sequence[FloatArray], bounds: Box) -> list[list[FloatArray]]:
+    """:func:`clip_polygon` of many rings: the polygons built, tested, repaired and intersected
+    with the box by one vectorised shapely call each (GEOS runs on every polygon as on it
+    alone, so the pieces are the same)."""
+    distinct = [dedupe_consecutive(ring, closed=True) for ring in rings]
+    usable = [k for k, pts in enumerate(distinct) if len(pts) >= 3]
+    out: list[list[FloatArray]] = [[] for _ in rings]
+    if not usable:
+        return out
+    sizes = np.array([len(distinct[k]) for k in usable])
+    polygons = shapely.polygons(shapely.linearrings(
+        np.concatenate([distinct[k] for k in usable]), indices=np.repeat(np.arange(len(usable)), sizes)
+    ))
+    invalid = ~shapely.is_valid(polygons)
+    if invalid.any():
+        polygons[invalid] = shapely.make_valid(polygons[invalid])
+    for k, clipped in zip(usable, shapely.intersection(polygons, box(*bounds)).tolist(), strict=True):
+        pieces = [dedupe_consecutive(r, closed=True) for r in _rings_of(clipped)]
+        out[k] = [_clamp(r, bounds) for r in pieces if len(r) >= 3]
+    return out
+
+
 def clip_element(points: FloatArray, closed: bool, bounds: Box) -> list[FloatArray]:
     return clip_polygon(points, bounds) if closed else clip_polyline(points, bounds)
 

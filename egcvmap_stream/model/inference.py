@@ -12,7 +12,7 @@ from egcvmap_stream.geometry import (
     bounding_boxes,
     boxes_within,
     chamfer_matrix,
-    clip_polygon,
+    clip_polygons,
     clip_polylines,
     denormalise,
 )
@@ -68,15 +68,18 @@ def decode_tile(
     )
     element_classes = [ELEMENT_CLASSES[int(classes[q])] for q in order]
     lines = [points[q] for q, cls in zip(order, element_classes, strict=True) if not cls.is_closed]
-    clipped_lines = iter(clip_polylines(lines, extent.bounds_m))  # one batch, same pieces
+    rings = [
+        corners[q] if corners is not None and classes[q] == CROSSWALK_INDEX else points[q]
+        for q, cls in zip(order, element_classes, strict=True)
+        if cls.is_closed
+    ]
+    # the lines in one batch and the rings in another, the same pieces as one by one
+    clipped_lines = iter(clip_polylines(lines, extent.bounds_m))
+    clipped_rings = iter(clip_polygons(rings, extent.bounds_m))
     out: list[MapElement] = []
     for rank, (q, cls) in enumerate(zip(order, element_classes, strict=True)):
         sup = int(support[q]) if support is not None else int(trip_support[rank])  # type: ignore[index]
-        if cls.is_closed:
-            ring = corners[q] if corners is not None and classes[q] == CROSSWALK_INDEX else points[q]
-            pieces = clip_polygon(ring, extent.bounds_m)
-        else:
-            pieces = next(clipped_lines)
+        pieces = next(clipped_rings) if cls.is_closed else next(clipped_lines)
         for piece in pieces:
             out.append(MapElement(cls, piece, score=float(scores[q]), support=sup))
     if duplicate_factor != 1.0:
