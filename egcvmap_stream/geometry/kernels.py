@@ -354,15 +354,19 @@ def warm_up() -> None:
     from egcvmap_stream.geometry import (
         alignment_kernels,
         box_kernels,
+        clip_kernels,
         fragment_kernels,
         fusion_kernels,
+        length_kernels,
         link_kernels,
+        nearest_kernels,
         overlap_kernels,
         ring_inside_kernels,
         ring_kernels,
         row_kernels,
         sequential_kernels,
         shift_kernels,
+        vertex_kernels,
     )
 
     row_kernels.warm_up()
@@ -376,3 +380,7 @@ def warm_up() -> None:
     alignment_kernels.warm_up()
     box_kernels.warm_up()
     shift_kernels.warm_up()
+    vertex_kernels.warm_up()
+    nearest_kernels.warm_up()
+    length_kernels.warm_up()
+    clip_kernels.warm_up()

@@ -7,16 +7,17 @@ from collections.abc import Sequence
 import numpy as np
 import torch
 
-from egcvmap_stream.domain import ELEMENT_CLASSES, FloatArray, MapElement, TileExtent
+from egcvmap_stream.domain import ELEMENT_CLASSES, MapElement, TileExtent
 from egcvmap_stream.geometry import (
     bounding_boxes,
     boxes_within,
     chamfer_matrix,
-    clip_polygon,
+    clip_polygons,
     clip_polylines,
     denormalise,
-    resample_many,
 )
+from egcvmap_stream.geometry.nearest_kernels import mean_nearest_pairs
+from egcvmap_stream.geometry.row_kernels import resample_rows
 from egcvmap_stream.model.decoder import Predictions
 from egcvmap_stream.model.features import CROSSWALK_INDEX, TileFeatures
 
@@ -67,15 +68,18 @@ def decode_tile(
     )
     element_classes = [ELEMENT_CLASSES[int(classes[q])] for q in order]
     lines = [points[q] for q, cls in zip(order, element_classes, strict=True) if not cls.is_closed]
-    clipped_lines = iter(clip_polylines(lines, extent.bounds_m))  # one batch, same pieces
+    rings = [
+        corners[q] if corners is not None and classes[q] == CROSSWALK_INDEX else points[q]
+        for q, cls in zip(order, element_classes, strict=True)
+        if cls.is_closed
+    ]
+    # the lines in one batch and the rings in another, the same pieces as one by one
+    clipped_lines = iter(clip_polylines(lines, extent.bounds_m))
+    clipped_rings = iter(clip_polygons(rings, extent.bounds_m))
     out: list[MapElement] = []
     for rank, (q, cls) in enumerate(zip(order, element_classes, strict=True)):
         sup = int(support[q]) if support is not None else int(trip_support[rank])  # type: ignore[index]
-        if cls.is_closed:
-            ring = corners[q] if corners is not None and classes[q] == CROSSWALK_INDEX else points[q]
-            pieces = clip_polygon(ring, extent.bounds_m)
-        else:
-            pieces = next(clipped_lines)
+        pieces = next(clipped_rings) if cls.is_closed else next(clipped_lines)
         for piece in pieces:
             out.append(MapElement(cls, piece, score=float(scores[q]), support=sup))
     if duplicate_factor != 1.0:
@@ -83,18 +87,6 @@ def decode_tile(
     kept = [e for e in out if (e.score or 0.0) >= score_threshold]
     kept.sort(key=lambda e: -(e.score or 0.0))  # stable: equal scores keep the query order
     return kept if top_k is None else kept[:top_k]
-
-
-#: Line pairs compared at once (a few MiB), however many overlapping lines a tile has.
-_PAIRS = 1024
-
-
-def _along(a: FloatArray, b: FloatArray) -> FloatArray:
-    """Mean distance of the points of each line in ``a`` to the nearest point of its ``b``."""
-    dx = a[:, :, None, 0] - b[:, None, :, 0]  # (K, P, Q)
-    dy = a[:, :, None, 1] - b[:, None, :, 1]
-    # the square root (monotonic) of the nearest squared distance only
-    return np.sqrt((dx * dx + dy * dy).min(axis=2)).mean(axis=1)
 
 
 def suppress_duplicates(
@@ -118,7 +110,7 @@ def suppress_duplicates(
         return out
     # every class's lines resampled in one batch (row by row the same points) and boxed once
     order = [i for rows in groups for i in rows]
-    all_pts = resample_many([out[i].points for i in order], [False] * len(order), _DUPLICATE_POINTS)[0]
+    all_pts = resample_rows([out[i].points for i in order], [False] * len(order), _DUPLICATE_POINTS)[0]
     all_boxes = bounding_boxes(all_pts)
     start = 0
     for rows in groups:
@@ -129,8 +121,7 @@ def suppress_duplicates(
         near = boxes_within(boxes, boxes, radius_m)
         np.fill_diagonal(near, False)
         aa, bb = np.nonzero(near)
-        along = np.concatenate([np.zeros(0)] + [_along(pts[aa[k : k + _PAIRS]], pts[bb[k : k + _PAIRS]])
-                                                for k in range(0, len(aa), _PAIRS)])
+        along = mean_nearest_pairs(pts, pts, aa, bb)
         copies_of: dict[int, set[int]] = {}
         close = along <= radius_m
         for a, b in zip(aa[close].tolist(), bb[close].tolist(), strict=True):
