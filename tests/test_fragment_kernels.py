@@ -10,16 +10,33 @@ from egcvmap_stream.fusion.clustering import (
     _LINK_POINTS,
     _TANGENT_REACH_M,
     ClusterConfig,
-    _by_trip,
     _joined,
     _joined_in_numpy,
 )
 from egcvmap_stream.geometry.fragment_kernels import fragment_joins_compiled
 from egcvmap_stream.geometry.fusion_kernels import end_tangents_compiled
+from egcvmap_stream.geometry.points import split_rows
 from egcvmap_stream.geometry.resampling import resample_batch
 from egcvmap_stream.sim import SimConfig, simulate_scene
 
 CONFIG = ClusterConfig()
+
+
+def _by_trip(per_trip: list[list[np.ndarray]]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Every trip's lines one after another: the points, where each line's begin, where each
+    trip's lines begin."""
+    lines = [ln for own in per_trip for ln in own]
+    pts = np.concatenate(lines) if lines else np.zeros((0, 2))
+    return (pts, np.cumsum([0] + [len(ln) for ln in lines], dtype=np.int64),
+            np.cumsum([0] + [len(own) for own in per_trip], dtype=np.int64))
+
+
+def _compiled(per_trip: list[list[np.ndarray]]) -> tuple[list[np.ndarray], list[int]]:
+    """:func:`_joined` of the trips' lines, one by one."""
+    pts, line_start, group_start = _by_trip(per_trip)
+    trip = np.repeat(np.arange(len(per_trip)), [len(own) for own in per_trip])
+    joined, joined_start, joined_trip = _joined(pts, line_start, group_start, trip, CONFIG)
+    return split_rows(joined, np.diff(joined_start)), joined_trip.tolist()
 
 
 def _in_numpy(per_trip: list[list[np.ndarray]]) -> tuple[list[np.ndarray], list[int]]:
@@ -33,7 +50,7 @@ def _in_numpy(per_trip: list[list[np.ndarray]]) -> tuple[list[np.ndarray], list[
 
 def _assert_same(per_trip: list[list[np.ndarray]]) -> int:
     """Both joins agree; returns how many lines the joins removed."""
-    lines, trips = _joined(per_trip, CONFIG)
+    lines, trips = _compiled(per_trip)
     ref_lines, ref_trips = _in_numpy(per_trip)
     assert trips == ref_trips
     assert len(lines) == len(ref_lines)
@@ -81,8 +98,8 @@ def test_simulated_trips_join_as_in_numpy() -> None:
 
 def test_trips_of_one_line_or_none_are_left_as_they_are() -> None:
     line = np.array([[0.0, 0.0], [5.0, 0.0]])
-    lines, trips = _joined([[], [line], []], CONFIG)
-    assert trips == [1] and lines[0] is line
+    lines, trips = _compiled([[], [line], []])
+    assert trips == [1] and lines[0].tobytes() == line.tobytes()
 
 
 def test_a_dot_product_at_its_threshold_is_left_to_numpy() -> None:

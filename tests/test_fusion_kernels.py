@@ -9,7 +9,7 @@ import pytest
 from egcvmap_stream.coverage import Coverage
 from egcvmap_stream.domain import ElementClass, LocalTrip, MapElement, TileExtent
 from egcvmap_stream.fusion.classical import ClassicalFuser
-from egcvmap_stream.fusion.cluster_fusion import fuse_line, fuse_lines
+from egcvmap_stream.fusion.cluster_fusion import Groups, fuse_line, fuse_lines
 from egcvmap_stream.fusion.clustering import ClusterConfig, _line_links, _link_clusters, _observations
 from egcvmap_stream.geometry import path_length
 from egcvmap_stream.geometry.fragment_kernels import chain_pieces_compiled, fragment_joins_compiled
@@ -61,15 +61,17 @@ def _trip(k: int, lines: list[np.ndarray]) -> LocalTrip:
     return LocalTrip(f"v{k}", f"t{k}", k, tuple(MapElement(LANE, ln) for ln in lines))
 
 
-def _classes(trips: list[LocalTrip], config: ClusterConfig) -> list[tuple[object, list[list[int]], float]]:
+def _classes(trips: list[LocalTrip], config: ClusterConfig) -> list[tuple[object, Groups, float]]:
     """Per line class with observations: the observations, the multi-member clusters, the bin."""
     out = []
+    observations = _observations(trips, config)
     for cls, radius, bin_m in ((LANE, config.lane_link_radius_m, config.lane_bin_m),
                                (STOP, config.stop_link_radius_m, config.stop_bin_m)):
-        obs = _observations(trips, cls, config)
+        obs = observations[cls]
         if obs.polylines:
-            groups = [g for g in _link_clusters(obs, _line_links(obs, radius, config)) if len(g) > 1]
-            out.append((obs, groups, bin_m))
+            groups = [g for g in _link_clusters(obs, _line_links(obs, radius, config)).lists() if len(g) > 1]
+            start = np.cumsum([0] + [len(g) for g in groups], dtype=np.int64)
+            out.append((obs, Groups(np.array([k for g in groups for k in g], dtype=np.int64), start), bin_m))
     return out
 
 
@@ -79,15 +81,16 @@ def _assert_fusions_equal(trips: list[LocalTrip]) -> int:
     fused = 0
     for obs, groups, bin_m in _classes(trips, config):
         batched = fuse_lines(obs, groups, coverage, bin_m, 1, config)  # type: ignore[arg-type]
-        for g, got in zip(groups, batched, strict=True):
+        for c, g in enumerate(groups.lists()):
             expected = fuse_line(obs, g, coverage, bin_m, 1, config)  # type: ignore[arg-type]
-            assert (got is None) == (expected is None)
-            if got is None or expected is None:
+            assert batched.ok[c] == (expected is not None)
+            if expected is None:
                 continue
             fused += 1
-            assert np.array_equal(got[0], expected[0])
-            assert [m.trip_index for m in got[1]] == [m.trip_index for m in expected[1]]
-            assert all(np.array_equal(a.points, b.points) for a, b in zip(got[1], expected[1], strict=True))
+            assert np.array_equal(batched.points[batched.start[c] : batched.start[c + 1]], expected[0])
+            assert [int(obs.trip[k]) for k in g] == [m.trip_index for m in expected[1]]  # type: ignore[attr-defined]
+            members = batched.member_points[groups.start[c] : groups.start[c + 1]]
+            assert all(np.array_equal(a, b.points) for a, b in zip(members, expected[1], strict=True))
     return fused
 
 
@@ -128,11 +131,12 @@ def test_two_parallel_observations_fuse_halfway_between() -> None:
     config = ClusterConfig()
     ((obs, groups, bin_m),) = _classes(trips, config)
     coverage = Coverage.build(trips, [], TileExtent(), config.coverage_cell_m, config.coverage_dilate_m)
-    ((line, members),) = fuse_lines(obs, groups, coverage, bin_m, 1, config)  # type: ignore[arg-type, misc]
+    line, start, ok, members = fuse_lines(obs, groups, coverage, bin_m, 1, config)  # type: ignore[arg-type]
+    assert ok.tolist() == [True] and start.tolist() == [0, len(line)]
     assert np.abs(line[:, 1]).max() < 1e-9
     assert line[0, 0] == pytest.approx(-20.0, abs=1e-9) and line[-1, 0] == pytest.approx(20.0, abs=1e-9)
     # both members oriented the same way, 30 points each
-    assert all(m.points.shape == (30, 2) and m.points[0, 0] < m.points[-1, 0] for m in members)
+    assert members.shape == (2, 30, 2) and all(m[0, 0] < m[-1, 0] for m in members)
 
 
 def test_the_service_warm_up_compiles_every_signature_fusion_uses() -> None:
@@ -198,9 +202,17 @@ def _groups_of_lines(seed: int) -> list[list[np.ndarray]]:
     return groups
 
 
+def _by_trip(per_trip: list[list[np.ndarray]]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Every group's lines one after another, as the compiled kernels take them: the points,
+    where each line's begin, where each group's lines begin."""
+    lines = [ln for own in per_trip for ln in own]
+    pts = np.concatenate(lines) if lines else np.zeros((0, 2))
+    return (pts, np.cumsum([0] + [len(ln) for ln in lines], dtype=np.int64),
+            np.cumsum([0] + [len(own) for own in per_trip], dtype=np.int64))
+
+
 @pytest.mark.parametrize("seed", range(5))
 def test_lengths_and_end_tangents_by_group_equal_one_concat_axis_per_group(seed: int) -> None:
-    from egcvmap_stream.fusion.clustering import _by_trip
     from egcvmap_stream.fusion.polylines import end_tangents
     from egcvmap_stream.geometry.resampling import concat_axis
 

@@ -16,6 +16,7 @@ from egcvmap_stream.geometry.points import (
     DUPLICATE_EPS,
     dedupe_consecutive,
     dedupe_consecutive_flat,
+    gather_runs,
     split_rows,
 )
 from egcvmap_stream.geometry.resampling import resample
@@ -259,6 +260,35 @@ def test_flat_deduplication_is_each_lines_deduplication(lines: list[np.ndarray])
     kept, counts = dedupe_consecutive_flat(flat, sizes)
     for got, line in zip(split_rows(kept, counts), lines, strict=True):
         np.testing.assert_array_equal(got, dedupe_consecutive(line), strict=True)
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.lists(arrays(np.float64, st.tuples(st.integers(0, 6), st.just(2)), elements=grid), max_size=6),
+       st.lists(st.booleans(), min_size=6, max_size=6))
+def test_flat_deduplication_of_some_lines_leaves_the_others_as_they_are(
+    lines: list[np.ndarray], only: list[bool]
+) -> None:
+    sizes = np.array([len(p) for p in lines], dtype=np.int64)
+    flat = np.concatenate(lines) if lines else np.zeros((0, 2))
+    kept, counts = dedupe_consecutive_flat(flat, sizes, np.array(only[: len(lines)], dtype=bool))
+    for got, line, dedupe in zip(split_rows(kept, counts), lines, only, strict=False):
+        np.testing.assert_array_equal(got, dedupe_consecutive(line) if dedupe else line, strict=True)
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.lists(st.tuples(st.integers(0, 9), st.integers(0, 4), st.booleans()), max_size=8))
+def test_gathered_runs_are_the_slices_one_after_another(runs: list[tuple[int, int, bool]]) -> None:
+    rows = np.arange(26, dtype=np.float64).reshape(13, 2)
+    begin = np.array([b for b, _, _ in runs], dtype=np.int64)
+    sizes = np.array([n for _, n, _ in runs], dtype=np.int64)
+    reverse = np.array([r for _, _, r in runs], dtype=bool)
+    expected = [rows[b : b + n][::-1] if r else rows[b : b + n] for b, n, r in runs]
+    for backwards in (reverse, None):
+        got, start = gather_runs(rows, begin, sizes, backwards)
+        assert start.tolist() == np.cumsum([0, *sizes.tolist()]).tolist()
+        want = expected if backwards is not None else [rows[b : b + n] for b, n, _ in runs]
+        for piece, ref in zip(split_rows(got, sizes), want, strict=True):
+            np.testing.assert_array_equal(piece, ref, strict=True)
 
 
 def test_quantising_a_fused_map_at_once_is_quantising_each_element() -> None:

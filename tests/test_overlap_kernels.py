@@ -45,7 +45,7 @@ def test_no_pairs_measure_nothing() -> None:
 def test_simulated_candidate_pairs_overlap_as_the_reference_measures(cls: ElementClass) -> None:
     config = ClusterConfig()
     for seed in (900000, 900001):
-        obs = _observations(simulate_scene(seed, SimConfig(n_trips=10)).trips, cls, config)
+        obs = _observations(simulate_scene(seed, SimConfig(n_trips=10)).trips, config)[cls]
         ii, jj = _near_pairs(obs, 1.5)
         assert len(ii) > 0
         _same(line_overlaps(obs.stack, obs.length, ii, jj, 1.5, 3.0, 0.6),
@@ -80,7 +80,7 @@ def test_the_box_candidates_link_what_every_pair_of_other_trips_links(cls: Eleme
     radius = config.lane_link_radius_m if cls is ElementClass.LANE_DIVIDER else config.stop_link_radius_m
     linked = 0
     for seed in (900002, 900003, 900004, 900005):
-        obs = _observations(simulate_scene(seed, SimConfig(n_trips=10)).trips, cls, config)
+        obs = _observations(simulate_scene(seed, SimConfig(n_trips=10)).trips, config)[cls]
         dist, ii, jj = _line_links(obs, radius, config)
         linked += len(ii)
         every_i, every_j = np.triu_indices(len(obs.polylines), 1)

@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 
 from egcvmap_stream.domain import ElementClass
-from egcvmap_stream.fusion.cluster_fusion import fuse_ring, fuse_rings
+from egcvmap_stream.fusion.cluster_fusion import Groups, fuse_ring, fuse_rings
 from egcvmap_stream.fusion.clustering import ClusterConfig, _link_clusters, _observations, _ring_links
+from egcvmap_stream.geometry.points import run_starts
 from egcvmap_stream.geometry.resampling import resample_batch
 from egcvmap_stream.sim import SimConfig, simulate_scene
 
@@ -22,14 +23,19 @@ class _Rings:
 
 
 def _assert_same(obs: object, groups: list[list[int]]) -> None:
-    batched = fuse_rings(obs, groups, CONFIG)  # type: ignore[arg-type]
-    assert len(batched) == len(groups)
-    for group, (fused, members) in zip(groups, batched, strict=True):
+    trip = obs.trip  # type: ignore[attr-defined]
+    ordered = [sorted(g, key=lambda k: int(trip[k])) for g in groups]
+    start = run_starts(np.array([len(g) for g in ordered], dtype=np.int64))
+    fused, aligned = fuse_rings(obs, Groups(np.array([k for g in ordered for k in g], dtype=np.int64), start),  # type: ignore[arg-type]
+                                CONFIG)
+    assert len(fused) == len(groups)
+    for c, group in enumerate(groups):
         ref_fused, ref_members = fuse_ring(obs, group, CONFIG)  # type: ignore[arg-type]
-        assert fused.tobytes() == ref_fused.tobytes()
-        assert [m.trip_index for m in members] == [m.trip_index for m in ref_members]
-        for m, r in zip(members, ref_members, strict=True):
-            assert m.points.tobytes() == r.points.tobytes()
+        assert fused[c].tobytes() == ref_fused.tobytes()
+        assert ordered[c] == sorted(group, key=lambda k: int(trip[k]))
+        assert [int(trip[k]) for k in ordered[c]] == [m.trip_index for m in ref_members]
+        for m, r in zip(aligned[start[c] : start[c + 1]], ref_members, strict=True):
+            assert m.tobytes() == r.points.tobytes()
 
 
 @pytest.mark.parametrize("seed", range(6))
@@ -55,8 +61,8 @@ def test_noisy_rings_fuse_as_in_numpy(seed: int) -> None:
 def test_simulated_crosswalk_clusters_fuse_as_in_numpy() -> None:
     fused = 0
     for seed in range(900000, 900004):
-        obs = _observations(simulate_scene(seed, SimConfig(n_trips=10)).trips, ElementClass.CROSSWALK, CONFIG)
-        groups = _link_clusters(obs, _ring_links(obs, CONFIG.crosswalk_link_m))
+        obs = _observations(simulate_scene(seed, SimConfig(n_trips=10)).trips, CONFIG)[ElementClass.CROSSWALK]
+        groups = _link_clusters(obs, _ring_links(obs, CONFIG.crosswalk_link_m)).lists()
         _assert_same(obs, groups)
         fused += sum(len(g) > 2 for g in groups)
     assert fused > 0

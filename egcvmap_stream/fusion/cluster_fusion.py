@@ -5,9 +5,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from itertools import pairwise
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
+from numpy.typing import NDArray
 
 from egcvmap_stream.coverage import Coverage
 from egcvmap_stream.domain import FloatArray
@@ -15,6 +17,7 @@ from egcvmap_stream.fusion.polylines import align_rings, column_median, every_ot
 from egcvmap_stream.geometry import dedupe_consecutive, path_length, resample_batch
 from egcvmap_stream.geometry.chamfer import paired_chamfer
 from egcvmap_stream.geometry.fusion_kernels import fuse_lines_compiled
+from egcvmap_stream.geometry.points import run_starts
 from egcvmap_stream.geometry.projection import point_at, project_onto
 from egcvmap_stream.geometry.ring_kernels import fuse_rings_compiled
 
@@ -39,6 +42,31 @@ class Member:
 
     trip_index: int
     points: FloatArray
+
+
+class Groups(NamedTuple):
+    """Clusters of a class's observations: cluster ``c``'s members (ordered by trip) are the
+    observations ``members[start[c] : start[c + 1]]``."""
+
+    members: NDArray[np.int64]  # (M,)
+    start: NDArray[np.int64]  # (C + 1,)
+
+    def lists(self) -> list[list[int]]:
+        """Each cluster's members as a list."""
+        members, bounds = self.members.tolist(), self.start.tolist()
+        return [members[a:b] for a, b in pairwise(bounds)]
+
+
+class LineFusion(NamedTuple):
+    """The fusions of a class's line clusters: cluster ``c`` fused to the line
+    ``points[start[c] : start[c + 1]]`` where ``ok[c]`` (else to none, and it is dropped), its
+    members (as :class:`Groups` orders them) resampled and oriented like it in
+    ``member_points`` ``(M, P, 2)``."""
+
+    points: FloatArray  # (F, 2)
+    start: NDArray[np.int64]  # (C + 1,)
+    ok: NDArray[np.bool_]  # (C,)
+    member_points: FloatArray  # (M, P, 2)
 
 
 def _fuse_offsets(
@@ -110,7 +138,8 @@ def fuse_line(
 ) -> tuple[FloatArray, tuple[Member, ...]] | None:
     """Fuse a line cluster of two or more members: the fused polyline and the members."""
     group = sorted(group, key=lambda k: int(obs.trip[k]))
-    lines = [obs.polylines[k] for k in group]
+    polylines = obs.polylines
+    lines = [polylines[k] for k in group]
     p = config.num_points
     # Every member sampled at least every ``bin_m`` (shorter ones denser; bins average per trip).
     lengths = obs.length[group]
@@ -145,34 +174,39 @@ def fuse_line(
 
 def fuse_lines(
     obs: _Observations,
-    groups: list[list[int]],
+    groups: Groups,
     coverage: Coverage,
     bin_m: float,
     end_support: int,
     config: ClusterConfig,
-) -> list[tuple[FloatArray, tuple[Member, ...]] | None]:
+) -> LineFusion:
     """:func:`fuse_line` of each of a class's line clusters (two or more members each), bit
     for bit. Where one trip suffices at the ends (``end_support`` 1, the default) all clusters
     are fused in one compiled pass (``geometry.fusion_kernels``); otherwise each on its own,
     as the coverage of every bin is needed.
     """
-    if end_support > 1 or not groups:
-        return [fuse_line(obs, g, coverage, bin_m, end_support, config) for g in groups]
-    sizes = np.array([len(ln) for ln in obs.polylines], dtype=np.int64)
-    line_start = np.concatenate([[0], np.cumsum(sizes)])
-    trip_of = obs.trip.tolist()
-    ordered = [sorted(g, key=trip_of.__getitem__) for g in groups]
-    members = np.array([k for g in ordered for k in g], dtype=np.int64)
-    cluster_start = np.concatenate([[0], np.cumsum([len(g) for g in ordered])]).astype(np.int64)
-    pts = np.ascontiguousarray(np.concatenate(obs.polylines), dtype=np.float64)
+    if end_support > 1:
+        return _line_fusion([fuse_line(obs, g, coverage, bin_m, end_support, config) for g in groups.lists()],
+                            np.diff(groups.start), config.num_points)
     fused, fused_start, ok, member_pts = fuse_lines_compiled(
-        pts, line_start, np.ascontiguousarray(obs.length, dtype=np.float64), members, cluster_start,
-        float(bin_m), float(config.trim_m), int(config.num_points), MAX_DENSE_POINTS, _REFUSE_EXTENSION_M)
-    trips = obs.trip[members].tolist()
-    bounds, fused_bounds = cluster_start.tolist(), fused_start.tolist()
-    return [(fused[fused_bounds[c] : fused_bounds[c + 1]],
-             tuple([Member(trips[k], member_pts[k]) for k in range(bounds[c], bounds[c + 1])]))
-            if fused_ok else None for c, fused_ok in enumerate(ok.tolist())]
+        obs.points, obs.line_start, np.ascontiguousarray(obs.length, dtype=np.float64), groups.members,
+        groups.start, float(bin_m), float(config.trim_m), int(config.num_points), MAX_DENSE_POINTS,
+        _REFUSE_EXTENSION_M)
+    return LineFusion(fused, fused_start, ok, member_pts)
+
+
+def _line_fusion(
+    results: list[tuple[FloatArray, tuple[Member, ...]] | None], sizes: NDArray[np.int64], num_points: int
+) -> LineFusion:
+    """The per-cluster results of :func:`fuse_line` (clusters of ``sizes`` members) as one
+    :class:`LineFusion`."""
+    lines = [r[0] for r in results if r is not None]
+    members = [np.stack([m.points for m in r[1]]) if r is not None else np.zeros((n, num_points, 2))
+               for r, n in zip(results, sizes.tolist(), strict=True)]
+    lengths = np.array([0 if r is None else len(r[0]) for r in results], dtype=np.int64)
+    return LineFusion(np.concatenate(lines) if lines else np.zeros((0, 2)), run_starts(lengths),
+                      np.array([r is not None for r in results], dtype=bool),
+                      np.concatenate(members) if members else np.zeros((0, num_points, 2)))
 
 
 def fuse_ring(
@@ -199,20 +233,9 @@ def fuse_ring(
     return fused, tuple(Member(int(obs.trip[k]), pts) for k, pts in zip(group, aligned, strict=True))
 
 
-def fuse_rings(
-    obs: _Observations, groups: list[list[int]], config: ClusterConfig
-) -> list[tuple[FloatArray, tuple[Member, ...]]]:
+def fuse_rings(obs: _Observations, groups: Groups, config: ClusterConfig) -> tuple[FloatArray, FloatArray]:
     """:func:`fuse_ring` of each of a class's ring clusters, bit for bit, in one compiled pass
-    (``geometry.ring_kernels``)."""
-    if not groups:
-        return []
-    trip_of = obs.trip.tolist()
-    ordered = [sorted(g, key=trip_of.__getitem__) for g in groups]
-    members = np.array([k for g in ordered for k in g], dtype=np.int64)
-    cluster_start = np.cumsum([0] + [len(g) for g in ordered], dtype=np.int64)
-    fused, aligned = fuse_rings_compiled(np.ascontiguousarray(obs.stack, dtype=np.float64), members,
-                                         cluster_start, float(config.crosswalk_trim_m))
-    trips = obs.trip[members].tolist()
-    bounds = cluster_start.tolist()
-    return [(fused[c], tuple([Member(trips[k], aligned[k]) for k in range(bounds[c], bounds[c + 1])]))
-            for c in range(len(ordered))]
+    (``geometry.ring_kernels``): the fused rings ``(C, P, 2)`` and the members aligned to
+    them, as ``groups`` orders them ``(M, P, 2)``."""
+    stack = np.ascontiguousarray(obs.stack, dtype=np.float64)
+    return fuse_rings_compiled(stack, groups.members, groups.start, float(config.crosswalk_trim_m))

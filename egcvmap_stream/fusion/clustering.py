@@ -34,14 +34,14 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from itertools import accumulate, pairwise
+from itertools import pairwise
 
 import numpy as np
 from numpy.typing import NDArray
 
 from egcvmap_stream.coverage import Coverage
 from egcvmap_stream.domain import ELEMENT_CLASSES, ElementClass, FloatArray, LocalTrip, TileExtent
-from egcvmap_stream.fusion.cluster_fusion import Member, fuse_lines, fuse_rings
+from egcvmap_stream.fusion.cluster_fusion import Groups, Member, fuse_lines, fuse_rings
 from egcvmap_stream.fusion.polylines import end_tangents
 from egcvmap_stream.geometry import dedupe_consecutive
 from egcvmap_stream.geometry.box_kernels import bounding_boxes_compiled, candidate_pairs
@@ -54,6 +54,7 @@ from egcvmap_stream.geometry.fusion_kernels import (
 )
 from egcvmap_stream.geometry.link_kernels import link_roots_compiled
 from egcvmap_stream.geometry.overlap_kernels import line_overlaps
+from egcvmap_stream.geometry.points import dedupe_consecutive_flat, gather_runs, run_starts, split_rows
 from egcvmap_stream.geometry.segments import near_and_along
 
 #: Points per line in the link computation (point-to-segment, so curves are approximated by
@@ -122,69 +123,84 @@ def cluster_elements(
 
     Elements beyond ``extent.context_bounds_m`` take part as given (they are not clipped).
     """
-    lines: dict[ElementClass, _Observations] = {}
-    for cls in ELEMENT_CLASSES:
-        lines[cls] = _observations(trips, cls, config)
+    lines = _observations(trips, config)
     samples = [(obs.trip, obs.stack) for obs in lines.values()]
     coverage = Coverage.build(trips, samples, extent, config.coverage_cell_m, config.coverage_dilate_m)
     clusters: list[Cluster] = []
     for cls, obs in lines.items():
-        if not obs.polylines:
+        if len(obs.trip) == 0:
             continue
         if cls.is_closed:
             groups = _link_clusters(obs, _ring_links(obs, config.crosswalk_link_m))
-            rings = fuse_rings(obs, groups, config)
-            if rings:
-                clusters.extend(_with_observers(cls, np.stack([f for f, _ in rings]), [m for _, m in rings],
-                                                coverage, config))
+            fused, aligned = fuse_rings(obs, groups, config)
+            clusters.extend(_with_observers(cls, fused, obs.trip[groups.members], np.diff(groups.start),
+                                            aligned, coverage, config))
         else:
-            lane = cls is ElementClass.LANE_DIVIDER
-            radius = config.lane_link_radius_m if lane else config.stop_link_radius_m
-            bin_m = config.lane_bin_m if lane else config.stop_bin_m
-            end_support = config.lane_end_support if lane else config.stop_end_support
-            groups = _link_clusters(obs, _line_links(obs, radius, config))
-            multi = iter(fuse_lines(obs, [g for g in groups if len(g) > 1], coverage, bin_m, end_support,
-                                    config))
-            fused_lines: list[FloatArray] = []
-            members: list[tuple[Member, ...]] = []
-            for g in groups:
-                if len(g) == 1:  # nothing to fuse
-                    fused_lines.append(obs.polylines[g[0]])
-                    members.append((Member(int(obs.trip[g[0]]), np.zeros((0, 2))),))
-                    continue
-                result = next(multi)
-                if result is not None:
-                    fused_lines.append(result[0])
-                    members.append(result[1])
-            fused = _resampled(fused_lines, config.num_points, False)[0]
-            members = [
-                (Member(ms[0].trip_index, f),) if len(ms[0].points) == 0 else ms
-                for f, ms in zip(fused, members, strict=True)
-            ]
-            clusters.extend(_with_observers(cls, fused.copy(), members, coverage, config))
+            clusters.extend(_line_clusters(cls, obs, coverage, config))
     return clusters
+
+
+def _line_clusters(cls: ElementClass, obs: _Observations, coverage: Coverage,
+                   config: ClusterConfig) -> list[Cluster]:
+    """A line class's clusters: a lone observation is its own fused element, the others fused
+    in one pass (those that fuse to no line are dropped); every fused line resampled to
+    ``num_points``."""
+    lane = cls is ElementClass.LANE_DIVIDER
+    radius = config.lane_link_radius_m if lane else config.stop_link_radius_m
+    bin_m = config.lane_bin_m if lane else config.stop_bin_m
+    end_support = config.lane_end_support if lane else config.stop_end_support
+    groups = _link_clusters(obs, _line_links(obs, radius, config))
+    sizes = np.diff(groups.start)
+    multi = sizes > 1
+    fusion = fuse_lines(obs, Groups(*gather_runs(groups.members, groups.start[:-1][multi], sizes[multi])),
+                        coverage, bin_m, end_support, config)
+    kept = ~multi
+    kept[multi] = fusion.ok
+    # Each kept cluster's line: a lone member's own rows, or its fusion's (after the class's points).
+    first_member = groups.members[groups.start[:-1]]
+    begin = obs.line_start[first_member]
+    size = obs.line_start[first_member + 1] - begin
+    begin[multi] = len(obs.points) + fusion.start[:-1]
+    size[multi] = np.diff(fusion.start)
+    fused_pts, fused_start = gather_runs(np.concatenate([obs.points, fusion.points]), begin[kept], size[kept])
+    if len(fused_start) == 1:
+        return []
+    fused = resample_lines_compiled(fused_pts, fused_start, config.num_points, False)[0]
+    # A lone member is its fused element; the fused clusters' members come from the fusion.
+    kept_sizes = sizes[kept]
+    member_pts = np.empty((int(kept_sizes.sum()), config.num_points, 2))
+    lone = ~multi[kept]
+    member_pts[run_starts(kept_sizes)[:-1][lone]] = fused[lone]
+    member_pts[np.repeat(~lone, kept_sizes)] = fusion.member_points[np.repeat(fusion.ok, sizes[multi])]
+    member_trip = obs.trip[groups.members[np.repeat(kept, sizes)]]
+    return _with_observers(cls, fused, member_trip, kept_sizes, member_pts, coverage, config)
 
 
 def _with_observers(
     cls: ElementClass,
     stack: FloatArray,
-    members: list[tuple[Member, ...]],
+    member_trip: NDArray[np.intp],
+    sizes: NDArray[np.int64],
+    member_pts: FloatArray,
     coverage: Coverage,
     config: ClusterConfig,
 ) -> list[Cluster]:
     """Clusters of the fused elements ``stack`` ``(C, P, 2)`` with their ``observed_by``: trips
     covering ``coverage_min_fraction`` of the fused element, and every member's trip; one
-    raster lookup for all of a class."""
-    if not members:
+    raster lookup for all of a class. Cluster ``c`` has ``sizes[c]`` members, one after another
+    in ``member_trip`` ``(M,)`` and ``member_pts`` ``(M, P, 2)``."""
+    if len(stack) == 0:
         return []
     c, p = stack.shape[:2]
     seen = (
         coverage.covered(stack.reshape(-1, 2)).reshape(-1, c, p).mean(axis=2) >= config.coverage_min_fraction
     )
-    member_trips = [m.trip_index for ms in members for m in ms]
-    seen[member_trips, np.repeat(np.arange(c), [len(ms) for ms in members])] = True
+    seen[member_trip, np.repeat(np.arange(c), sizes)] = True
     observed = seen.sum(axis=0).tolist()
-    return [Cluster(cls, ms, f, len(ms), o) for f, ms, o in zip(stack, members, observed, strict=True)]
+    trips = member_trip.tolist()
+    bounds = run_starts(sizes).tolist()
+    return [Cluster(cls, tuple(map(Member, trips[a:b], member_pts[a:b])), f, b - a, o)
+            for f, a, b, o in zip(stack, bounds[:-1], bounds[1:], observed, strict=True)]
 
 
 # ---------------------------------------------------------------------------- observations
@@ -192,87 +208,96 @@ def _with_observers(
 
 @dataclass(frozen=True, slots=True)
 class _Observations:
-    """One class's observations: polylines (fragments joined), trip of each, resampled stack."""
+    """One class's observations (fragments joined), one after another: observation ``e`` is
+    ``points[line_start[e] : line_start[e + 1]]``, of trip ``trip[e]``, resampled ``stack[e]``
+    and of length ``length[e]``."""
 
     cls: ElementClass
-    polylines: list[FloatArray]
-    trip: NDArray[np.intp]
+    points: FloatArray  # (N, 2)
+    line_start: NDArray[np.int64]  # (E + 1,)
+    trip: NDArray[np.intp]  # (E,), non-decreasing
     stack: FloatArray  # (E, L, 2): lines by arc length, rings evenly around
     length: FloatArray  # (E,)
 
-
-def _observations(trips: Sequence[LocalTrip], cls: ElementClass, config: ClusterConfig) -> _Observations:
-    min_points = cls.min_points
-    seen_by_trip = [[e.points for e in trip.elements if e.cls is cls and len(e.points) >= min_points]
-                    for trip in trips]
-    # each trip's lines measured together, as one concat_axis of them measures them
-    lengths = line_lengths_compiled(*_by_trip(seen_by_trip), cls.is_closed)
-    starts = _starts([len(own) for own in seen_by_trip])
-    per_trip = [[p for p, n in zip(own, lengths[a:], strict=False) if n > 0.2]
-                for own, a in zip(seen_by_trip, starts, strict=False)]
-    if cls is ElementClass.LANE_DIVIDER:
-        polylines, trip_of = _joined(per_trip, config)
-    else:
-        polylines = [p for own in per_trip for p in own]
-        trip_of = [t for t, own in enumerate(per_trip) for _ in own]
-    n = config.num_points if cls.is_closed else _LINK_POINTS
-    stack, length = _resampled(polylines, n, cls.is_closed)
-    return _Observations(cls, polylines, np.asarray(trip_of, dtype=np.intp), stack, length)
+    @property
+    def polylines(self) -> list[FloatArray]:
+        """The observations one by one (views of ``points``)."""
+        return split_rows(self.points, np.diff(self.line_start))
 
 
-def _by_trip(per_trip: list[list[FloatArray]]) -> tuple[FloatArray, NDArray[np.int64], NDArray[np.int64]]:
-    """Every trip's lines one after another, as the compiled kernels take them: the points,
-    where each line's begin, where each trip's lines begin."""
-    lines = [ln for own in per_trip for ln in own]
-    pts = np.concatenate(lines) if lines else np.zeros((0, 2))
-    line_start = _starts([len(ln) for ln in lines])
-    group_start = _starts([len(own) for own in per_trip])
-    return np.ascontiguousarray(pts, dtype=np.float64), line_start, group_start
+def _observations(trips: Sequence[LocalTrip], config: ClusterConfig) -> dict[ElementClass, _Observations]:
+    """Each class's observations: every element of the trips read once, then each class's
+    taken from them as runs of rows."""
+    elements = [(t, e.cls, e.points) for t, trip in enumerate(trips) for e in trip.elements]
+    element_trip, classes, points = zip(*elements, strict=True) if elements else ((), (), ())
+    n = len(elements)
+    sizes = np.fromiter(map(len, points), np.int64, n)
+    begin = run_starts(sizes)[:-1]
+    kind = np.fromiter(map(ELEMENT_CLASSES.index, classes), np.int64, n)
+    all_pts = np.ascontiguousarray(np.concatenate(points) if n else np.zeros((0, 2)), dtype=np.float64)
+    trip_of = np.fromiter(element_trip, np.intp, n)
+    trip_bounds = np.arange(len(trips) + 1)
+    out = {}
+    for k, cls in enumerate(ELEMENT_CLASSES):
+        closed = cls.is_closed
+        seen = np.flatnonzero((kind == k) & (sizes >= cls.min_points))
+        pts, line_start = gather_runs(all_pts, begin[seen], sizes[seen])
+        # each trip's lines measured together, as one concat_axis of them measures them
+        group_start = np.searchsorted(trip_of[seen], trip_bounds).astype(np.int64)
+        usable = seen[line_lengths_compiled(pts, line_start, group_start, closed) > 0.2]
+        pts, line_start = gather_runs(all_pts, begin[usable], sizes[usable])
+        trip = trip_of[usable]
+        if cls is ElementClass.LANE_DIVIDER:
+            group_start = np.searchsorted(trip, trip_bounds).astype(np.int64)
+            pts, line_start, trip = _joined(pts, line_start, group_start, trip, config)
+        stack, length = _resampled(pts, line_start, config.num_points if closed else _LINK_POINTS, closed)
+        out[cls] = _Observations(cls, pts, line_start, trip, stack, length)
+    return out
 
 
-def _starts(sizes: list[int]) -> NDArray[np.int64]:
-    """Where each of consecutive runs of ``sizes`` begins, and their end: ``[0, *cumsum]``."""
-    return np.fromiter(accumulate(sizes, initial=0), dtype=np.int64)
-
-
-def _resampled(lines: list[FloatArray], n: int, closed: bool) -> tuple[FloatArray, FloatArray]:
-    """``resample_batch(lines, n, closed)`` (bit for bit) in one compiled pass."""
-    if not lines:
+def _resampled(pts: FloatArray, line_start: NDArray[np.int64], n: int,
+               closed: bool) -> tuple[FloatArray, FloatArray]:
+    """``resample_batch`` (bit for bit) of the lines ``pts`` holds one after another, in one
+    compiled pass: ``(E, n, 2)`` and their lengths."""
+    if len(line_start) == 1:
         return np.zeros((0, n, 2)), np.zeros(0)
-    pts = np.ascontiguousarray(np.concatenate(lines), dtype=np.float64)
-    line_start = _starts([len(ln) for ln in lines])
     return resample_lines_compiled(pts, line_start, n, closed)
 
 
-def _joined(per_trip: list[list[FloatArray]], config: ClusterConfig) -> tuple[list[FloatArray], list[int]]:
-    """Each trip's lines with its collinear fragments joined (:func:`join_fragments`, the gaps
-    probed against the other trips' lines), one compiled pass over all trips; and the trip
-    of each. Trips whose joins a dot product decides too narrowly are joined in numpy."""
-    raw = [p for own in per_trip for p in own]
-    raw_trip = np.repeat(np.arange(len(per_trip)), [len(own) for own in per_trip])
-    pts, line_start, group_start = _by_trip(per_trip)
-    raw_stack = _resampled(raw, _LINK_POINTS, False)[0]
+def _joined(
+    pts: FloatArray, line_start: NDArray[np.int64], group_start: NDArray[np.int64], trip: NDArray[np.intp],
+    config: ClusterConfig,
+) -> tuple[FloatArray, NDArray[np.int64], NDArray[np.intp]]:
+    """Each trip's lines (the trips' groups of the lines ``pts`` holds one after another, of
+    trip ``trip``) with its collinear fragments joined (:func:`join_fragments`, the gaps
+    probed against the other trips' lines), one compiled pass over all trips; the joined
+    lines one after another, where each begins, and the trip of each. Trips whose joins a
+    dot product decides too narrowly are joined in numpy."""
+    raw_stack = _resampled(pts, line_start, _LINK_POINTS, False)[0]
     tangents = end_tangents_compiled(pts, line_start, group_start, _TANGENT_REACH_M)
     aa, bb, dist, long_gap, probes, directions, pair_start, probe_start, unsure = fragment_joins_compiled(
         pts, line_start, group_start, tangents, config.fragment_gap_m, config.fragment_min_cos,
         config.fragment_lateral_m, config.fragment_free_gap_m, _FRAGMENT_PROBE_M)
+    sizes = np.diff(line_start)
     if unsure:
-        return _joined_in_numpy(per_trip, raw_stack, raw_trip, tangents, group_start, config)
+        lines = split_rows(pts, sizes)
+        per_trip = [lines[a:b] for a, b in pairwise(group_start.tolist())]
+        joined, joined_trip = _joined_in_numpy(per_trip, raw_stack, trip, tangents, group_start, config)
+        return (np.concatenate(joined), run_starts(np.fromiter(map(len, joined), np.int64, len(joined))),
+                np.asarray(joined_trip, dtype=np.intp))
     taken = np.ones(len(aa), dtype=bool)
     if len(probes):
         # every trip's long gaps at once, each against the lines of the other trips
-        probe_trip = np.repeat(np.arange(len(per_trip)), np.diff(probe_start))
+        probe_trip = np.repeat(np.arange(len(group_start) - 1), np.diff(probe_start))
         taken[long_gap] = _runs_along(probes, directions, raw_stack, config.fragment_lateral_m,
-                                      config.fragment_min_cos, (raw_trip, probe_trip))
+                                      config.fragment_min_cos, (trip, probe_trip))
     piece_line, piece_reversed, chain_start = chain_pieces_compiled(group_start, aa, bb, dist, taken,
                                                                     pair_start)
-    firsts = piece_line[chain_start[:-1]]
-    polylines = [raw[line] for line in firsts.tolist()]
-    for c in np.flatnonzero(np.diff(chain_start) > 1).tolist():
-        pieces = range(int(chain_start[c]), int(chain_start[c + 1]))
-        polylines[c] = dedupe_consecutive(np.vstack(
-            [raw[piece_line[k]][::-1] if piece_reversed[k] else raw[piece_line[k]] for k in pieces]))
-    return polylines, raw_trip[firsts].tolist()
+    rows, piece_start = gather_runs(pts, line_start[piece_line], sizes[piece_line], piece_reversed)
+    chain_rows = piece_start[chain_start]
+    # a chain of one line is that line as it was; joined pieces lose their duplicate seam points
+    joined_pts, joined_sizes = dedupe_consecutive_flat(rows, np.diff(chain_rows), np.diff(chain_start) > 1)
+    return joined_pts, run_starts(joined_sizes), trip[piece_line[chain_start[:-1]]]
 
 
 def _joined_in_numpy(
@@ -507,19 +532,17 @@ def _concat_links(
 
 def _link_clusters(
     obs: _Observations, links: tuple[FloatArray, NDArray[np.intp], NDArray[np.intp]]
-) -> list[list[int]]:
+) -> Groups:
     """Single linkage, shortest link first, never two observations of one trip in a cluster;
-    the clusters in order of their first observation, each in order."""
+    the clusters in order of their first observation, each's members in order of trip."""
     dist, ii, jj = links
-    n = len(obs.polylines)
+    n = len(obs.trip)
     if n == 0:
-        return []
+        return Groups(np.zeros(0, dtype=np.int64), np.zeros(1, dtype=np.int64))
     trips = obs.trip.astype(np.int64)
     order = np.lexsort((jj, ii, dist)).astype(np.int64)
     roots = link_roots_compiled(order, ii.astype(np.int64), jj.astype(np.int64), trips,
                                 int(trips.max()) + 1)
-    by_root = np.argsort(roots, kind="stable")
-    bounds = [*np.flatnonzero(np.diff(roots[by_root], prepend=-1)).tolist(), n]
-    members = by_root.tolist()
-    return [members[a:b] for a, b in pairwise(bounds)]
-
+    by_root = np.lexsort((trips, roots))
+    first = np.flatnonzero(np.diff(roots[by_root], prepend=-1))
+    return Groups(by_root.astype(np.int64), np.append(first, n).astype(np.int64))

@@ -47,13 +47,16 @@ def dedupe_consecutive_many(lines: Sequence[FloatArray]) -> list[FloatArray]:
 
 
 def dedupe_consecutive_flat(
-    pts: FloatArray, sizes: NDArray[np.int64]
+    pts: FloatArray, sizes: NDArray[np.int64], only: NDArray[np.bool_] | None = None
 ) -> tuple[FloatArray, NDArray[np.int64]]:
     """:func:`dedupe_consecutive_many` of the open polylines ``pts`` ``(N, 2)`` holds one after
-    another (``sizes`` points each), kept flat: the kept points and each line's count of them."""
+    another (``sizes`` points each), kept flat: the kept points and each line's count of them.
+    ``only``: which lines are deduplicated (the others keep every point); all when None."""
     keep = np.ones(len(pts), dtype=bool)
     if len(pts) > 1:
         keep[1:] = np.linalg.norm(pts[1:] - pts[:-1], axis=1) > DUPLICATE_EPS
+    if only is not None:
+        keep |= np.repeat(~only, sizes)
     ends = np.cumsum(sizes)
     keep[(ends - sizes)[sizes > 0]] = True  # every line keeps its first point
     line_of = np.repeat(np.arange(len(sizes)), sizes)
@@ -64,6 +67,29 @@ def split_rows(rows: NDArray[Scalar], sizes: NDArray[np.int64]) -> list[NDArray[
     """``rows`` cut into consecutive runs of ``sizes`` rows (views), as ``np.split`` cuts them."""
     ends = np.cumsum(sizes).tolist()
     return [rows[a:b] for a, b in zip([0, *ends][:-1], ends, strict=True)]
+
+
+def run_starts(sizes: NDArray[np.int64]) -> NDArray[np.int64]:
+    """Where each of consecutive runs of ``sizes`` rows begins, and their end: ``[0, *cumsum]``."""
+    starts = np.zeros(len(sizes) + 1, dtype=np.int64)
+    np.cumsum(sizes, out=starts[1:])
+    return starts
+
+
+def gather_runs(
+    rows: NDArray[Scalar], begin: NDArray[np.int64], sizes: NDArray[np.int64],
+    reverse: NDArray[np.bool_] | None = None,
+) -> tuple[NDArray[Scalar], NDArray[np.int64]]:
+    """The runs ``rows[begin[k] : begin[k] + sizes[k]]`` one after another (run ``k`` backwards
+    where ``reverse[k]``), and where each begins in the result (:func:`run_starts`)."""
+    starts = run_starts(sizes)
+    offset = np.repeat(begin - starts[:-1], sizes)
+    at = np.arange(starts[-1], dtype=np.int64)
+    if reverse is not None:
+        # backwards, row j of run k is its row sizes[k] - 1 - j: mirrored about the run's middle
+        mirror = np.repeat(np.where(reverse, 2 * starts[:-1] + sizes - 1, -1), sizes)
+        at = np.where(mirror >= 0, mirror - at, at)
+    return rows[at + offset], starts
 
 
 def path_length(points: FloatArray, closed: bool = False) -> float:
