@@ -9,10 +9,23 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 from egcvmap_stream.geometry import clip_elements, clip_polygon, clip_polyline
+from egcvmap_stream.geometry.points import split_rows
 
 BOX = (-10.0, -10.0, 10.0, 10.0)
 coords = st.floats(-25.0, 25.0, allow_nan=False, allow_infinity=False)
 element = st.integers(2, 9).flatmap(lambda n: arrays(np.float64, (n, 2), elements=coords))
+
+
+def _clipped(points: list[np.ndarray], closed: list[bool]) -> list[list[np.ndarray]]:
+    """``clip_elements`` of the elements laid one after another, its pieces per element."""
+    sizes = np.array([len(p) for p in points], dtype=np.int64)
+    flat = np.concatenate(points) if points else np.zeros((0, 2))
+    pieces, piece_sizes, owner = clip_elements(flat, sizes, np.array(closed, dtype=bool), BOX)
+    assert np.all(np.diff(owner) >= 0)  # the pieces in the elements' order
+    out: list[list[np.ndarray]] = [[] for _ in points]
+    for k, piece in zip(owner.tolist(), split_rows(pieces, piece_sizes), strict=True):
+        out[k].append(piece)
+    return out
 
 
 @settings(max_examples=80, deadline=None)
@@ -20,7 +33,7 @@ element = st.integers(2, 9).flatmap(lambda n: arrays(np.float64, (n, 2), element
 def test_one_pass_clips_each_element_as_alone(elements: list[tuple[np.ndarray, bool]]) -> None:
     points = [p if not closed or len(p) >= 3 else np.vstack([p, p[:1] + 1.0]) for p, closed in elements]
     closed = [c for _, c in elements]
-    got = clip_elements(points, closed, BOX)
+    got = _clipped(points, closed)
     assert len(got) == len(points)
     for pieces, p, c in zip(got, points, closed, strict=True):
         inside = ((p >= [BOX[0], BOX[1]]) & (p <= [BOX[2], BOX[3]])).all()
@@ -34,9 +47,9 @@ def test_hand_clipped_line_and_rings() -> None:
     line = np.array([[-20.0, 0.0], [0.0, 0.0], [0.0, 20.0]])
     ring_inside = np.array([[1.0, 1.0], [2.0, 1.0], [2.0, 2.0]])
     ring_across = np.array([[5.0, 5.0], [15.0, 5.0], [15.0, 8.0], [5.0, 8.0]])
-    line_pieces, inside, across = clip_elements([line, ring_inside, ring_across], [False, True, True], BOX)
+    line_pieces, inside, across = _clipped([line, ring_inside, ring_across], [False, True, True])
     np.testing.assert_array_equal(line_pieces[0], [[-10.0, 0.0], [0.0, 0.0], [0.0, 10.0]])
-    assert inside[0] is ring_inside or np.array_equal(inside[0], ring_inside)
+    np.testing.assert_array_equal(inside[0], ring_inside)
     (ring,) = across
     assert np.isclose(ring[:, 0].max(), 10.0) and np.isclose(ring[:, 0].min(), 5.0)
     assert len(ring) == 4

@@ -68,7 +68,8 @@ def test_duplicates_lying_along_others_are_dropped_as_the_reference_drops_them(s
     kind = rng.integers(0, 2, len(outlines)).astype(np.int64)
     order = rng.permutation(len(outlines)).astype(np.int64)
     for radius, share in ((1.0, 0.8), (0.5, 0.3), (2.0, 1.0)):
-        kept = lying_along(outlines, kind, order, radius, share)
+        start = np.cumsum([0] + [len(o) for o in outlines], dtype=np.int64)
+        kept = lying_along(np.concatenate(outlines), start, kind, order, radius, share)
         assert np.array_equal(kept, lying_along_reference(outlines, kind, order, radius, share))
         assert not kept.all()
 

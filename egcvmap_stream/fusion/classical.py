@@ -11,11 +11,13 @@ from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
+from numpy.typing import NDArray
 
-from egcvmap_stream.domain import ElementClass, LocalTrip, MapElement, TileExtent
-from egcvmap_stream.fusion.clustering import Cluster, ClusterConfig, cluster_elements
+from egcvmap_stream.domain import ElementClass, FloatArray, LocalTrip, MapElement, TileExtent
+from egcvmap_stream.fusion.clustering import ClusterConfig, cluster_elements
 from egcvmap_stream.geometry import clip_elements
 from egcvmap_stream.geometry.overlap_kernels import lying_along
+from egcvmap_stream.geometry.points import gather_runs, run_starts, split_rows
 
 
 @dataclass(frozen=True, slots=True)
@@ -45,9 +47,13 @@ _CLOSED = {cls: cls.is_closed for cls in ElementClass}
 _KIND = {cls: k for k, cls in enumerate(ElementClass)}
 
 
-def cluster_score(cluster: Cluster, config: ClassicalConfig) -> float:
-    share = cluster.support / (cluster.observed_by + config.score_prior)
-    return min(1.0, share * (1.0 - config.few_trips_discount**cluster.support))
+def cluster_scores(support: NDArray[np.int64], observed_by: NDArray[np.int64],
+                   config: ClassicalConfig) -> FloatArray:
+    """The score of each cluster (:class:`ClassicalConfig`) from its ``support`` and
+    ``observed_by``; the discount's powers taken as Python takes them, bit for bit."""
+    share = support / (observed_by + config.score_prior)
+    discount = np.array([config.few_trips_discount**k for k in range(int(support.max(initial=0)) + 1)])
+    return np.minimum(1.0, share * (1.0 - discount[support]))
 
 
 class ClassicalFuser:
@@ -66,38 +72,52 @@ class ClassicalFuser:
         return f"classical/1({params})"
 
     def fuse(self, trips: Sequence[LocalTrip], extent: TileExtent) -> list[MapElement]:
-        clusters = [
-            c
-            for c in cluster_elements(trips, extent, self.config.cluster)
-            if c.support >= min(self.config.min_support, c.observed_by)
-        ]
-        scores = [cluster_score(c, self.config) for c in clusters]
-        keep = lying_on_others(clusters, scores, self.config) if self.config.drop_duplicates else None
-        kept = [(c, s) for k, (c, s) in enumerate(zip(clusters, scores, strict=True))
-                if keep is None or keep[k]]
-        pieces = clip_elements([c.fused_points for c, _ in kept], [_CLOSED[c.cls] for c, _ in kept],
-                               extent.bounds_m)
-        return [MapElement(cluster.cls, piece, score=score, support=cluster.support)
-                for (cluster, score), parts in zip(kept, pieces, strict=True) for piece in parts]
+        config = self.config
+        clusters = cluster_elements(trips, extent, config.cluster)
+        if not clusters:
+            return []
+        n = len(clusters)
+        classes = [c.cls for c in clusters]
+        support = np.array([c.support for c in clusters], dtype=np.int64)
+        observed_by = np.array([c.observed_by for c in clusters], dtype=np.int64)
+        points = [c.fused_points for c in clusters]
+        sizes = np.fromiter(map(len, points), np.int64, n)
+        begin = run_starts(sizes)
+        flat = np.concatenate(points)
+        closed = np.fromiter(map(_CLOSED.__getitem__, classes), bool, n)
+        scores = cluster_scores(support, observed_by, config)
+        kept = np.flatnonzero(support >= np.minimum(config.min_support, observed_by))
+        if config.drop_duplicates:
+            pts, start = gather_runs(flat, begin[kept], sizes[kept])
+            kind = np.fromiter(map(_KIND.__getitem__, classes), np.int64, n)
+            kept = kept[lying_on_others(pts, start, closed[kept], kind[kept], scores[kept], config)]
+        pts, _ = gather_runs(flat, begin[kept], sizes[kept])
+        pieces, piece_sizes, owner = clip_elements(pts, sizes[kept], closed[kept], extent.bounds_m)
+        score_of, support_of = scores.tolist(), support.tolist()
+        return [MapElement(classes[k], piece, score=score_of[k], support=support_of[k])
+                for k, piece in zip(kept[owner].tolist(), split_rows(pieces, piece_sizes), strict=True)]
 
 
 def lying_on_others(
-    clusters: Sequence[Cluster], scores: Sequence[float], config: ClassicalConfig
-) -> list[bool]:
+    points: FloatArray, start: NDArray[np.int64], closed: NDArray[np.bool_], kind: NDArray[np.int64],
+    scores: FloatArray, config: ClassicalConfig,
+) -> NDArray[np.bool_]:
     """Which clusters to keep: a cluster lying along a better-scored one of its class (at
     least ``duplicate_overlap`` of its points within ``duplicate_radius_m`` of it) is a
     leftover piece of the same element (a fragment the trip-exclusive clustering could not
-    place) and is dropped."""
-    if len(clusters) < 2:
-        return [True] * len(clusters)
-    outlines = [
-        np.vstack([c.fused_points, c.fused_points[:1]]) if _CLOSED[c.cls] else c.fused_points
-        for c in clusters
-    ]
-    kind = np.array([_KIND[c.cls] for c in clusters], dtype=np.int64)
-    order = np.argsort(-np.asarray(scores, dtype=np.float64), kind="stable").astype(np.int64)
-    keep = lying_along(outlines, kind, order, config.duplicate_radius_m, config.duplicate_overlap)
-    return keep.tolist()
+    place) and is dropped. Cluster ``k``'s fused points are ``points[start[k] : start[k + 1]]``
+    (a ring where ``closed``), of class ``kind[k]``."""
+    if len(kind) < 2:
+        return np.ones(len(kind), dtype=bool)
+    # the outlines: rings closed by their first point
+    sizes = start[1:] - start[:-1]
+    outline_sizes = sizes + closed
+    outline_start = run_starts(outline_sizes)
+    at = np.arange(outline_start[-1]) + (start[:-1] - outline_start[:-1]).repeat(outline_sizes)
+    at[outline_start[1:][closed] - 1] = start[:-1][closed]
+    order = np.argsort(-scores, kind="stable").astype(np.int64)
+    return lying_along(points[at], outline_start, kind, order, config.duplicate_radius_m,
+                       config.duplicate_overlap)
 
 
 def _flat(d: dict[str, object], prefix: str = "") -> dict[str, object]:

@@ -6,6 +6,7 @@ from collections.abc import Sequence
 
 import numpy as np
 import shapely
+from numpy.typing import NDArray
 from shapely.geometry import LineString, Polygon, box
 
 from egcvmap_stream.geometry.boxes import Box
@@ -13,6 +14,8 @@ from egcvmap_stream.geometry.points import (
     FloatArray,
     dedupe_consecutive,
     dedupe_consecutive_flat,
+    gather_runs,
+    run_starts,
     split_rows,
 )
 
@@ -56,19 +59,33 @@ def clip_polylines(lines: Sequence[FloatArray], bounds: Box, min_points: int = 2
     if not lines:
         return out
     arrays = [np.asarray(p, dtype=np.float64).reshape(-1, 2) for p in lines]
-    flat, counts = dedupe_consecutive_flat(np.concatenate(arrays), np.array([len(p) for p in arrays]))
+    sizes = np.fromiter(map(len, arrays), np.int64, len(arrays))
+    pieces, piece_sizes, owner = clip_polylines_flat(np.concatenate(arrays), sizes, bounds, min_points)
+    for line, piece in zip(owner.tolist(), split_rows(pieces, piece_sizes), strict=True):
+        out[line].append(piece)
+    return out
+
+
+def clip_polylines_flat(
+    pts: FloatArray, sizes: NDArray[np.int64], bounds: Box, min_points: int = 2
+) -> tuple[FloatArray, NDArray[np.int64], NDArray[np.int64]]:
+    """:func:`clip_polylines` of the polylines ``pts`` ``(N, 2)`` holds one after another
+    (``sizes`` points each), kept flat: the pieces one after another, each's count of points
+    and the line it comes from (the lines' pieces in the lines' order)."""
+    none = np.zeros((0, 2)), np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
+    flat, counts = dedupe_consecutive_flat(pts, sizes)
     usable_line = counts >= 2
-    usable = np.flatnonzero(usable_line).tolist()
-    if not usable:
-        return out
-    pts = flat[np.repeat(usable_line, counts)]
+    usable = np.flatnonzero(usable_line)
+    if len(usable) == 0:
+        return none
+    pts = flat[usable_line.repeat(counts)]
     sizes = counts[usable_line]
-    first_point = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+    ends = sizes.cumsum()
     # segment i joins pts[i] and pts[i + 1]; the joins between two lines are not segments
     seg_start = np.ones(len(pts) - 1, dtype=bool)
-    seg_start[(first_point + sizes - 1)[:-1]] = False
+    seg_start[ends[:-1] - 1] = False
     seg = np.flatnonzero(seg_start)
-    line_of = np.repeat(np.arange(len(usable)), sizes - 1)
+    line_of = np.arange(len(usable)).repeat(sizes - 1)
     start, delta = pts[seg], pts[seg + 1] - pts[seg]
     t_in = np.zeros(len(delta))
     t_out = np.ones(len(delta))
@@ -85,7 +102,7 @@ def clip_polylines(lines: Sequence[FloatArray], bounds: Box, min_points: int = 2
     visible &= t_in <= t_out
     shown = np.flatnonzero(visible)
     if len(shown) == 0:
-        return out
+        return none
     t0, t1 = t_in[shown], t_out[shown]
     enter = np.where((t0 == 0)[:, None], start[shown], start[shown] + t0[:, None] * delta[shown])
     leave = np.where((t1 == 1)[:, None], pts[seg[shown] + 1], start[shown] + t1[:, None] * delta[shown])
@@ -102,14 +119,13 @@ def clip_polylines(lines: Sequence[FloatArray], bounds: Box, min_points: int = 2
     is_enter[at_enter] = True
     rows[is_enter] = enter[firsts]
     rows[~is_enter] = leave
-    sizes = np.diff(np.append(at_enter, len(rows)))
-    flat, kept = dedupe_consecutive_flat(rows, sizes)
-    pieces = split_rows(_clamp(flat, bounds), kept)  # clamped row by row: as clamping each piece
-    owners = [usable[k] for k in line_of[shown[firsts]].tolist()]
-    for owner, piece in zip(owners, pieces, strict=True):
-        if len(piece) >= min_points:
-            out[owner].append(piece)
-    return out
+    piece_sizes = np.empty(len(at_enter), dtype=np.int64)
+    piece_sizes[:-1] = at_enter[1:] - at_enter[:-1]
+    piece_sizes[-1] = len(rows) - at_enter[-1]
+    flat, kept = dedupe_consecutive_flat(rows, piece_sizes)
+    clamped = _clamp(flat, bounds)  # row by row: as clamping each piece
+    long_enough = kept >= min_points
+    return clamped[long_enough.repeat(kept)], kept[long_enough], usable[line_of[shown[firsts]]][long_enough]
 
 
 def clip_polygon(ring: FloatArray, bounds: Box) -> list[FloatArray]:
@@ -130,20 +146,38 @@ def clip_element(points: FloatArray, closed: bool, bounds: Box) -> list[FloatArr
 
 
 def clip_elements(
-    elements: Sequence[FloatArray], closed: Sequence[bool], bounds: Box
-) -> list[list[FloatArray]]:
-    """:func:`clip_element` of many lines and rings: the lines in one :func:`clip_polylines` pass;
-    a ring inside the box comes back as it is (not re-noded), the others by :func:`clip_polygon`."""
-    lines = [k for k, c in enumerate(closed) if not c]
-    out: list[list[FloatArray]] = [[] for _ in elements]
-    for k, pieces in zip(lines, clip_polylines([elements[k] for k in lines], bounds), strict=True):
-        out[k] = pieces
-    for k in (k for k, c in enumerate(closed) if c):
-        ring = np.asarray(elements[k], dtype=np.float64)
-        inside = ((ring[:, 0] >= bounds[0]) & (ring[:, 0] <= bounds[2])
-                  & (ring[:, 1] >= bounds[1]) & (ring[:, 1] <= bounds[3]))
-        out[k] = [ring] if inside.all() else clip_polygon(ring, bounds)
-    return out
+    pts: FloatArray, sizes: NDArray[np.int64], closed: NDArray[np.bool_], bounds: Box
+) -> tuple[FloatArray, NDArray[np.int64], NDArray[np.int64]]:
+    """:func:`clip_element` of the lines and rings ``pts`` ``(N, 2)`` holds one after another
+    (``sizes`` points each, rings where ``closed``): the pieces one after another, each's count
+    of points and the element it comes from (the elements' pieces in the elements' order). The
+    lines are clipped in one :func:`clip_polylines_flat` pass; a ring inside the box comes back
+    as it is (not re-noded), the others by :func:`clip_polygon`."""
+    line_rows = (~closed).repeat(sizes)
+    pieces, piece_sizes, owner = clip_polylines_flat(pts[line_rows], sizes[~closed], bounds)
+    owner = np.flatnonzero(~closed)[owner]
+    rings = np.flatnonzero(closed)
+    if len(rings) == 0:
+        return pieces, piece_sizes, owner
+    outside = ~((pts[:, 0] >= bounds[0]) & (pts[:, 0] <= bounds[2])
+                & (pts[:, 1] >= bounds[1]) & (pts[:, 1] <= bounds[3]))
+    element_of_row = np.arange(len(sizes)).repeat(sizes)
+    across = np.bincount(element_of_row[outside], minlength=len(sizes)) > 0
+    begin = run_starts(sizes)
+    ring_pieces = [pieces]
+    ring_owner = [owner]
+    for k in rings.tolist():
+        ring = pts[begin[k] : begin[k + 1]]
+        clipped = clip_polygon(ring, bounds) if across[k] else [ring]
+        ring_pieces.extend(clipped)
+        ring_owner.append(np.full(len(clipped), k, dtype=np.int64))
+    owner = np.concatenate(ring_owner)
+    piece_sizes = np.concatenate([piece_sizes, np.fromiter(map(len, ring_pieces[1:]), np.int64)])
+    # the rings' pieces placed among the lines', in the elements' order
+    order = np.argsort(owner, kind="stable")
+    piece_begin = run_starts(piece_sizes)[:-1]
+    rows, _ = gather_runs(np.concatenate(ring_pieces), piece_begin[order], piece_sizes[order])
+    return rows, piece_sizes[order], owner[order]
 
 
 def _clamp(points: FloatArray, bounds: Box) -> FloatArray:

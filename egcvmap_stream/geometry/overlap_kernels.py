@@ -129,13 +129,13 @@ def line_overlaps_reference(stack: F64, length: F64, ii: I64, jj: I64, radius: f
     return dist, ok
 
 
-def lying_along(outlines: list[F64], kind: I64, order: I64, radius: float,
+def lying_along(points: F64, start: I64, kind: I64, order: I64, radius: float,
                 min_share: float) -> NDArray[np.bool_]:
-    """Which of ``outlines`` ``(P_k, 2)`` (rings closed by their first point) to keep: each, taken
-    in ``order``, is dropped when at least ``min_share`` of its points lie within ``radius``
-    of an outline of its ``kind`` kept before it."""
-    every = np.ascontiguousarray(np.concatenate(outlines), dtype=np.float64)
-    start = np.cumsum([0] + [len(o) for o in outlines], dtype=np.int64)
+    """Which of the outlines (rings closed by their first point; outline ``k`` is
+    ``points[start[k] : start[k + 1]]``) to keep: each, taken in ``order``, is dropped when at
+    least ``min_share`` of its points lie within ``radius`` of an outline of its ``kind`` kept
+    before it."""
+    every = np.ascontiguousarray(points, dtype=np.float64)
     # float32, as ``segments.point_segment_distances`` measures (the segments between two
     # outlines are never read)
     pts = every.astype(np.float32)
