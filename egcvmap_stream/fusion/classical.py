@@ -86,7 +86,7 @@ class ClassicalFuser:
         flat = np.concatenate(points)
         closed = np.fromiter(map(_CLOSED.__getitem__, classes), bool, n)
         scores = cluster_scores(support, observed_by, config)
-        kept = np.flatnonzero(support >= np.minimum(config.min_support, observed_by))
+        kept = (support >= np.minimum(config.min_support, observed_by)).nonzero()[0]
         if config.drop_duplicates:
             pts, start = gather_runs(flat, begin[kept], sizes[kept])
             kind = np.fromiter(map(_KIND.__getitem__, classes), np.int64, n)

@@ -133,8 +133,9 @@ def cluster_elements(
         if cls.is_closed:
             groups = _link_clusters(obs, _ring_links(obs, config.crosswalk_link_m))
             fused, aligned = fuse_rings(obs, groups, config)
-            clusters.extend(_with_observers(cls, fused, obs.trip[groups.members], np.diff(groups.start),
-                                            aligned, coverage, config))
+            sizes = groups.start[1:] - groups.start[:-1]
+            clusters.extend(_with_observers(cls, fused, obs.trip[groups.members], sizes, aligned, coverage,
+                                            config))
         else:
             clusters.extend(_line_clusters(cls, obs, coverage, config))
     return clusters
@@ -150,7 +151,7 @@ def _line_clusters(cls: ElementClass, obs: _Observations, coverage: Coverage,
     bin_m = config.lane_bin_m if lane else config.stop_bin_m
     end_support = config.lane_end_support if lane else config.stop_end_support
     groups = _link_clusters(obs, _line_links(obs, radius, config))
-    sizes = np.diff(groups.start)
+    sizes = groups.start[1:] - groups.start[:-1]
     multi = sizes > 1
     fusion = fuse_lines(obs, Groups(*gather_runs(groups.members, groups.start[:-1][multi], sizes[multi])),
                         coverage, bin_m, end_support, config)
@@ -161,7 +162,7 @@ def _line_clusters(cls: ElementClass, obs: _Observations, coverage: Coverage,
     begin = obs.line_start[first_member]
     size = obs.line_start[first_member + 1] - begin
     begin[multi] = len(obs.points) + fusion.start[:-1]
-    size[multi] = np.diff(fusion.start)
+    size[multi] = fusion.start[1:] - fusion.start[:-1]
     fused_pts, fused_start = gather_runs(np.concatenate([obs.points, fusion.points]), begin[kept], size[kept])
     if len(fused_start) == 1:
         return []
@@ -171,8 +172,8 @@ def _line_clusters(cls: ElementClass, obs: _Observations, coverage: Coverage,
     member_pts = np.empty((int(kept_sizes.sum()), config.num_points, 2))
     lone = ~multi[kept]
     member_pts[run_starts(kept_sizes)[:-1][lone]] = fused[lone]
-    member_pts[np.repeat(~lone, kept_sizes)] = fusion.member_points[np.repeat(fusion.ok, sizes[multi])]
-    member_trip = obs.trip[groups.members[np.repeat(kept, sizes)]]
+    member_pts[(~lone).repeat(kept_sizes)] = fusion.member_points[fusion.ok.repeat(sizes[multi])]
+    member_trip = obs.trip[groups.members[kept.repeat(sizes)]]
     return _with_observers(cls, fused, member_trip, kept_sizes, member_pts, coverage, config)
 
 
@@ -195,7 +196,7 @@ def _with_observers(
     seen = (
         coverage.covered(stack.reshape(-1, 2)).reshape(-1, c, p).mean(axis=2) >= config.coverage_min_fraction
     )
-    seen[member_trip, np.repeat(np.arange(c), sizes)] = True
+    seen[member_trip, np.arange(c).repeat(sizes)] = True
     observed = seen.sum(axis=0).tolist()
     trips = member_trip.tolist()
     bounds = run_starts(sizes).tolist()
@@ -240,15 +241,15 @@ def _observations(trips: Sequence[LocalTrip], config: ClusterConfig) -> dict[Ele
     out = {}
     for k, cls in enumerate(ELEMENT_CLASSES):
         closed = cls.is_closed
-        seen = np.flatnonzero((kind == k) & (sizes >= cls.min_points))
+        seen = ((kind == k) & (sizes >= cls.min_points)).nonzero()[0]
         pts, line_start = gather_runs(all_pts, begin[seen], sizes[seen])
         # each trip's lines measured together, as one concat_axis of them measures them
-        group_start = np.searchsorted(trip_of[seen], trip_bounds).astype(np.int64)
+        group_start = trip_of[seen].searchsorted(trip_bounds).astype(np.int64)
         usable = seen[line_lengths_compiled(pts, line_start, group_start, closed) > 0.2]
         pts, line_start = gather_runs(all_pts, begin[usable], sizes[usable])
         trip = trip_of[usable]
         if cls is ElementClass.LANE_DIVIDER:
-            group_start = np.searchsorted(trip, trip_bounds).astype(np.int64)
+            group_start = trip.searchsorted(trip_bounds).astype(np.int64)
             pts, line_start, trip = _joined(pts, line_start, group_start, trip, config)
         stack, length = _resampled(pts, line_start, config.num_points if closed else _LINK_POINTS, closed)
         out[cls] = _Observations(cls, pts, line_start, trip, stack, length)
@@ -278,7 +279,7 @@ def _joined(
     aa, bb, dist, long_gap, probes, directions, pair_start, probe_start, unsure = fragment_joins_compiled(
         pts, line_start, group_start, tangents, config.fragment_gap_m, config.fragment_min_cos,
         config.fragment_lateral_m, config.fragment_free_gap_m, _FRAGMENT_PROBE_M)
-    sizes = np.diff(line_start)
+    sizes = line_start[1:] - line_start[:-1]
     if unsure:
         lines = split_rows(pts, sizes)
         per_trip = [lines[a:b] for a, b in pairwise(group_start.tolist())]
@@ -288,7 +289,7 @@ def _joined(
     taken = np.ones(len(aa), dtype=bool)
     if len(probes):
         # every trip's long gaps at once, each against the lines of the other trips
-        probe_trip = np.repeat(np.arange(len(group_start) - 1), np.diff(probe_start))
+        probe_trip = np.arange(len(group_start) - 1).repeat(probe_start[1:] - probe_start[:-1])
         taken[long_gap] = _runs_along(probes, directions, raw_stack, config.fragment_lateral_m,
                                       config.fragment_min_cos, (trip, probe_trip))
     piece_line, piece_reversed, chain_start = chain_pieces_compiled(group_start, aa, bb, dist, taken,
@@ -296,7 +297,8 @@ def _joined(
     rows, piece_start = gather_runs(pts, line_start[piece_line], sizes[piece_line], piece_reversed)
     chain_rows = piece_start[chain_start]
     # a chain of one line is that line as it was; joined pieces lose their duplicate seam points
-    joined_pts, joined_sizes = dedupe_consecutive_flat(rows, np.diff(chain_rows), np.diff(chain_start) > 1)
+    joined_pts, joined_sizes = dedupe_consecutive_flat(rows, chain_rows[1:] - chain_rows[:-1],
+                                                       chain_start[1:] - chain_start[:-1] > 1)
     return joined_pts, run_starts(joined_sizes), trip[piece_line[chain_start[:-1]]]
 
 
@@ -544,5 +546,7 @@ def _link_clusters(
     roots = link_roots_compiled(order, ii.astype(np.int64), jj.astype(np.int64), trips,
                                 int(trips.max()) + 1)
     by_root = np.lexsort((trips, roots))
-    first = np.flatnonzero(np.diff(roots[by_root], prepend=-1))
-    return Groups(by_root.astype(np.int64), np.append(first, n).astype(np.int64))
+    in_order = roots[by_root]
+    new_cluster = np.ones(n + 1, dtype=bool)  # and the end
+    new_cluster[1:n] = in_order[1:] != in_order[:-1]
+    return Groups(by_root.astype(np.int64), new_cluster.nonzero()[0].astype(np.int64))

@@ -75,7 +75,7 @@ def clip_polylines_flat(
     none = np.zeros((0, 2)), np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
     flat, counts = dedupe_consecutive_flat(pts, sizes)
     usable_line = counts >= 2
-    usable = np.flatnonzero(usable_line)
+    usable = usable_line.nonzero()[0]
     if len(usable) == 0:
         return none
     pts = flat[usable_line.repeat(counts)]
@@ -84,7 +84,7 @@ def clip_polylines_flat(
     # segment i joins pts[i] and pts[i + 1]; the joins between two lines are not segments
     seg_start = np.ones(len(pts) - 1, dtype=bool)
     seg_start[ends[:-1] - 1] = False
-    seg = np.flatnonzero(seg_start)
+    seg = seg_start.nonzero()[0]
     line_of = np.arange(len(usable)).repeat(sizes - 1)
     start, delta = pts[seg], pts[seg + 1] - pts[seg]
     t_in = np.zeros(len(delta))
@@ -100,7 +100,7 @@ def clip_polylines_flat(
                 t_in = np.where(~parallel & (p < 0), np.maximum(t_in, ratio), t_in)
                 t_out = np.where(~parallel & (p > 0), np.minimum(t_out, ratio), t_out)
     visible &= t_in <= t_out
-    shown = np.flatnonzero(visible)
+    shown = visible.nonzero()[0]
     if len(shown) == 0:
         return none
     t0, t1 = t_in[shown], t_out[shown]
@@ -111,7 +111,7 @@ def clip_polylines_flat(
     before = shown - 1
     continues = (t0 == 0) & visible[before] & (t_out[before] == 1) & (line_of[before] == line_of[shown])
     continues[0] = False
-    firsts = np.flatnonzero(~continues)
+    firsts = (~continues).nonzero()[0]
     # Piece k is enter[firsts[k]] then leave[firsts[k]:firsts[k + 1]]: all of them in one array.
     rows = np.empty((len(shown) + len(firsts), 2))
     at_enter = firsts + np.arange(len(firsts))
@@ -155,8 +155,8 @@ def clip_elements(
     as it is (not re-noded), the others by :func:`clip_polygon`."""
     line_rows = (~closed).repeat(sizes)
     pieces, piece_sizes, owner = clip_polylines_flat(pts[line_rows], sizes[~closed], bounds)
-    owner = np.flatnonzero(~closed)[owner]
-    rings = np.flatnonzero(closed)
+    owner = (~closed).nonzero()[0][owner]
+    rings = closed.nonzero()[0]
     if len(rings) == 0:
         return pieces, piece_sizes, owner
     outside = ~((pts[:, 0] >= bounds[0]) & (pts[:, 0] <= bounds[2])

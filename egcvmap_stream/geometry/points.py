@@ -56,10 +56,10 @@ def dedupe_consecutive_flat(
     if len(pts) > 1:
         keep[1:] = np.linalg.norm(pts[1:] - pts[:-1], axis=1) > DUPLICATE_EPS
     if only is not None:
-        keep |= np.repeat(~only, sizes)
-    ends = np.cumsum(sizes)
+        keep |= (~only).repeat(sizes)
+    ends = sizes.cumsum()
     keep[(ends - sizes)[sizes > 0]] = True  # every line keeps its first point
-    line_of = np.repeat(np.arange(len(sizes)), sizes)
+    line_of = np.arange(len(sizes)).repeat(sizes)
     return pts[keep], np.bincount(line_of[keep], minlength=len(sizes))
 
 
@@ -72,7 +72,7 @@ def split_rows(rows: NDArray[Scalar], sizes: NDArray[np.int64]) -> list[NDArray[
 def run_starts(sizes: NDArray[np.int64]) -> NDArray[np.int64]:
     """Where each of consecutive runs of ``sizes`` rows begins, and their end: ``[0, *cumsum]``."""
     starts = np.zeros(len(sizes) + 1, dtype=np.int64)
-    np.cumsum(sizes, out=starts[1:])
+    sizes.cumsum(out=starts[1:])
     return starts
 
 
@@ -83,11 +83,11 @@ def gather_runs(
     """The runs ``rows[begin[k] : begin[k] + sizes[k]]`` one after another (run ``k`` backwards
     where ``reverse[k]``), and where each begins in the result (:func:`run_starts`)."""
     starts = run_starts(sizes)
-    offset = np.repeat(begin - starts[:-1], sizes)
+    offset = (begin - starts[:-1]).repeat(sizes)
     at = np.arange(starts[-1], dtype=np.int64)
     if reverse is not None:
         # backwards, row j of run k is its row sizes[k] - 1 - j: mirrored about the run's middle
-        mirror = np.repeat(np.where(reverse, 2 * starts[:-1] + sizes - 1, -1), sizes)
+        mirror = np.where(reverse, 2 * starts[:-1] + sizes - 1, -1).repeat(sizes)
         at = np.where(mirror >= 0, mirror - at, at)
     return rows[at + offset], starts
 
