@@ -46,6 +46,7 @@ _KERNELS = {
     "egcvmap_stream.fusion.cluster_fusion": ("fuse_lines_compiled", "fuse_rings_compiled"),
     "egcvmap_stream.geometry.overlap_kernels": ("line_overlaps_compiled", "lying_along_compiled"),
     "egcvmap_stream.geometry.box_kernels": ("candidate_pairs_compiled",),
+    "egcvmap_stream.geometry.clipping": ("clip_lines_compiled",),
 }
 
 

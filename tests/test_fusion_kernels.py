@@ -12,6 +12,7 @@ from egcvmap_stream.fusion.classical import ClassicalFuser
 from egcvmap_stream.fusion.cluster_fusion import Groups, fuse_line, fuse_lines
 from egcvmap_stream.fusion.clustering import ClusterConfig, _line_links, _link_clusters, _observations
 from egcvmap_stream.geometry import path_length
+from egcvmap_stream.geometry.clip_kernels import clip_lines_compiled
 from egcvmap_stream.geometry.fragment_kernels import chain_pieces_compiled, fragment_joins_compiled
 from egcvmap_stream.geometry.fusion_kernels import (
     end_tangents_compiled,
@@ -142,7 +143,7 @@ def test_two_parallel_observations_fuse_halfway_between() -> None:
 def test_the_service_warm_up_compiles_every_signature_fusion_uses() -> None:
     kernels = (fuse_lines_compiled, link_roots_compiled, line_lengths_compiled, end_tangents_compiled,
                line_overlaps_compiled, lying_along_compiled, fragment_joins_compiled, chain_pieces_compiled,
-               fuse_rings_compiled, resample_lines_compiled)
+               fuse_rings_compiled, resample_lines_compiled, clip_lines_compiled)
     warm_up()
     before = [len(k.signatures) for k in kernels]
     assert all(before)

@@ -10,6 +10,7 @@ from numpy.typing import NDArray
 from shapely.geometry import LineString, Polygon, box
 
 from egcvmap_stream.geometry.boxes import Box
+from egcvmap_stream.geometry.clip_kernels import clip_lines_compiled
 from egcvmap_stream.geometry.points import (
     FloatArray,
     dedupe_consecutive,
@@ -71,7 +72,17 @@ def clip_polylines_flat(
 ) -> tuple[FloatArray, NDArray[np.int64], NDArray[np.int64]]:
     """:func:`clip_polylines` of the polylines ``pts`` ``(N, 2)`` holds one after another
     (``sizes`` points each), kept flat: the pieces one after another, each's count of points
-    and the line it comes from (the lines' pieces in the lines' order)."""
+    and the line it comes from (the lines' pieces in the lines' order). One compiled pass
+    (``clip_kernels``), bit for bit :func:`clip_polylines_reference`."""
+    x_lo, y_lo, x_hi, y_hi = bounds
+    return clip_lines_compiled(np.ascontiguousarray(pts, dtype=np.float64), sizes.astype(np.int64),
+                               float(x_lo), float(y_lo), float(x_hi), float(y_hi), int(min_points))
+
+
+def clip_polylines_reference(
+    pts: FloatArray, sizes: NDArray[np.int64], bounds: Box, min_points: int = 2
+) -> tuple[FloatArray, NDArray[np.int64], NDArray[np.int64]]:
+    """:func:`clip_polylines_flat` in numpy, every segment of every line at once (Liang-Barsky)."""
     none = np.zeros((0, 2)), np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
     flat, counts = dedupe_consecutive_flat(pts, sizes)
     usable_line = counts >= 2
