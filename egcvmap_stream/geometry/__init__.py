@@ -5,7 +5,7 @@
 * ``boxes``: axis-aligned boxes and the pre-filters that prune pairs before exact distances;
 * ``segments``: point-to-segment distances and nearest vectors, one box-pruned segment index;
 * ``projection``: arc length and signed offset along one polyline;
-* ``clipping``: lines and rings clipped to a box;
+* ``clipping``: lines and rings clipped to a box (the lines in one compiled pass, ``clip_kernels``);
 * ``chamfer``: the Chamfer distances of resampled elements;
 * ``kernels``: the compiled loops (numba) of the above, each beside its numpy reference;
 * ``row_kernels``: many rows of points against indexed lines at once (the updater's passes);
