@@ -344,8 +344,8 @@ def _runs_along(
     middle_probe = probes[:, 1]
     boxes: FloatArray = bounding_boxes_compiled(np.ascontiguousarray(lines, dtype=np.float64))
     lo, hi = boxes[:, :2] - reach, boxes[:, 2:] + reach
-    inside = (middle_probe[None] >= lo[:, None]) & (middle_probe[None] <= hi[:, None])
-    holds = np.asarray(inside.all(axis=2))
+    x, y = middle_probe[None, :, 0], middle_probe[None, :, 1]
+    holds = (x >= lo[:, :1]) & (x <= hi[:, :1]) & (y >= lo[:, 1:]) & (y <= hi[:, 1:])  # (E, K)
     other_trip = None if trips is None else trips[0][:, None] != trips[1][None, :]  # (E, K)
     if other_trip is not None:
         holds &= other_trip
@@ -356,8 +356,8 @@ def _runs_along(
     k = len(probes)
     near, along = near_and_along(probes.reshape(-1, 2), np.repeat(directions, 3, axis=0), lines, radius,
                                  min_cos)  # (E, 3K)
-    middle = np.tile([False, True, False], k)
-    ok = np.where(middle[None, :], along, near).reshape(len(lines), k, 3).all(axis=2)
+    near, along = near.reshape(len(lines), k, 3), along.reshape(len(lines), k, 3)
+    ok = near[:, :, 0] & along[:, :, 1] & near[:, :, 2]
     if other_trip is not None:
         ok &= other_trip[candidates]
     return np.asarray(ok.any(axis=0))
