@@ -14,8 +14,7 @@ element's ``Outcome``, recorded as ``reconcile`` takes them):
   the fused element's test did not add it in its place);
 * ``rejected, not proposed``: its test rejected it with no fused element matched to it (4d);
 * ``merged into a kept element``: not rejected, no fused element matched to it, and
-  ``publication.explain_share`` of it lies along an element kept before it (4d), which
-  does not cover it;
+  ``publication.merge_share`` of it lies along the elements kept before it (4d);
 * ``empty window``: no trips left;
 
 each also split by whether its geometry still matched the truth when removed (a real

@@ -49,7 +49,8 @@ def scenes(draw: st.DrawFn) -> Scene:
 
 
 def _arguments(table: np.ndarray, classes: list[int], kept: list[int], items: list[int], gates: list[bool],
-               previous: int, ring: list[bool], radius: float, share: float) -> tuple[object, ...]:
+               previous: int, ring: list[bool], radius: float, share: float,
+               merge_share: float | None = None) -> tuple[object, ...]:
     def index(values: list[int]) -> np.ndarray:
         return np.array(values, dtype=np.intp)
 
@@ -57,7 +58,7 @@ def _arguments(table: np.ndarray, classes: list[int], kept: list[int], items: li
     return (px, py, polyline_segments(table, False), polyline_segments(table, True), index(kept),
             index([classes[r] for r in kept]), index(items), index([classes[r] for r in items]),
             np.array([ring[r] for r in items], dtype=bool), np.arange(len(items)) >= previous,
-            np.array(gates, dtype=bool), radius, share)
+            np.array(gates, dtype=bool), radius, share, share if merge_share is None else merge_share)
 
 
 def test_warm_up_compiles_the_sequence() -> None:
@@ -66,19 +67,20 @@ def test_warm_up_compiles_the_sequence() -> None:
 
 
 @settings(max_examples=200, deadline=None)
-@given(scenes(), st.floats(0.05, 4.0), st.sampled_from([0.3, 0.5, 1.0, 1.0 / 6.0]))
+@given(scenes(), st.floats(0.05, 4.0), st.sampled_from([0.3, 0.5, 1.0, 1.0 / 6.0]),
+       st.sampled_from([0.3, 0.8, 1.0, 0.5]))
 def test_the_kernel_is_its_reference_bit_for_bit(
-        scene: Scene, radius: float, share: float) -> None:
+        scene: Scene, radius: float, share: float, merge_share: float) -> None:
     table, classes, kept, items, gates, previous, ring = scene
-    args = _arguments(table, classes, kept, items, gates, previous, ring, radius, share)
+    args = _arguments(table, classes, kept, items, gates, previous, ring, radius, share, merge_share)
     np.testing.assert_array_equal(explained_in_order_compiled(*args), explained_in_order_reference(*args),
                                   strict=True)
 
 
 @settings(max_examples=100, deadline=None)
-@given(scenes(), st.floats(0.05, 4.0), st.sampled_from([0.3, 0.5, 1.0 / 6.0]))
+@given(scenes(), st.floats(0.05, 4.0), st.sampled_from([0.3, 0.5, 1.0 / 6.0]), st.sampled_from([0.5, 0.8]))
 def test_each_item_is_what_explained_decides_after_the_items_before_it(
-        scene: Scene, radius: float, share: float) -> None:
+        scene: Scene, radius: float, share: float, merge_share: float) -> None:
     points, classes, kept, items, gates, previous, ring = scene
     # Elements of those points, resampled into one table as the updater measures them.
     elements = [MapElement(CLASSES[c], points[r]) for r, c in enumerate(classes)]
@@ -86,17 +88,19 @@ def test_each_item_is_what_explained_decides_after_the_items_before_it(
     rows = cache.rows(elements, N).tolist()
     table = cache.table(N)
     config = PublicationConfig(explain_distance_m=radius, explain_share=share)
+    # a previous element merges at merge_share: what ``explained`` decides at that share
+    merging = PublicationConfig(explain_distance_m=radius, explain_share=merge_share)
     codes = explained_in_order_compiled(*_arguments(
         table, [classes[rows.index(r)] for r in range(len(table))], [rows[r] for r in kept],
         [rows[r] for r in items], gates, previous, [ring[rows.index(r)] for r in range(len(table))], radius,
-        share)).tolist()
+        share, merge_share)).tolist()
     so_far = [elements[r] for r in kept]
     for k, (row, gate, code) in enumerate(zip(items, gates, codes, strict=True)):
         candidate = k >= previous
         if not candidate and not gate:
             assert code == REMOVED
             continue
-        if explained(elements[row], so_far, config, N, cache):
+        if explained(elements[row], so_far, config if candidate else merging, N, cache):
             assert code == (FRAGMENT if candidate else MERGED)
         elif candidate and not gate:
             assert code == HELD
@@ -117,6 +121,26 @@ def test_a_line_along_a_kept_one_is_merged_and_a_parallel_one_far_away_is_kept()
     assert explained_in_order_compiled(*args).tolist() == [MERGED, UNCHANGED, FRAGMENT, ADDED]
 
 
+def test_a_published_line_partly_along_a_kept_one_stays_unless_the_kept_one_covers_it() -> None:
+    # Hand-made: the kept divider runs x 0..10 on y = 0 (N points); published divider A runs
+    # x 5..15 on y = 0.2, so 3 of its 6 points (x 5, 7, 9) lie within 1 m of the kept one: a
+    # share of 1/2. Divider B runs x 1..9 on y = 0.4: all 6 of its points within 1 m (share 1).
+    # At merge_share 0.8, A stays (UNCHANGED, kept) and B merges; at 0.5 both merge. A fused
+    # candidate like A is a fragment at explain_share 0.3 either way.
+    table = np.stack([
+        np.stack([np.linspace(0.0, 10.0, N), np.zeros(N)], axis=1),
+        np.stack([np.linspace(5.0, 15.0, N), np.full(N, 0.2)], axis=1),
+        np.stack([np.linspace(1.0, 9.0, N), np.full(N, 0.4)], axis=1),
+        np.stack([np.linspace(5.0, 15.0, N), np.full(N, -0.2)], axis=1),
+    ])
+    classes, ring = [0, 0, 0, 0], [False] * 4
+    strict = _arguments(table, classes, [0], [1, 2, 3], [True, True, True], 2, ring, 1.0, 0.3, 0.8)
+    assert explained_in_order_compiled(*strict).tolist() == [UNCHANGED, MERGED, FRAGMENT]
+    loose = _arguments(table, classes, [0], [1, 2, 3], [True, True, True], 2, ring, 1.0, 0.3, 0.5)
+    assert explained_in_order_compiled(*loose).tolist() == [MERGED, MERGED, FRAGMENT]
+    assert explained_in_order_reference(*strict).tolist() == [UNCHANGED, MERGED, FRAGMENT]
+
+
 @pytest.mark.parametrize("seed", range(20))
 def test_a_tile_of_far_and_near_rows_is_the_reference_s(seed: int) -> None:
     """Many rows of 20 points over 200 m, most far from each item (and skipped), some along it."""
@@ -130,6 +154,6 @@ def test_a_tile_of_far_and_near_rows_is_the_reference_s(seed: int) -> None:
     kept = rng.choice(rows, 15, replace=False).tolist()
     items = rng.choice(rows, 20).tolist()
     args = _arguments(table, classes, kept, items, [bool(g) for g in rng.random(20) < 0.7], 8,
-                      [CLASSES[c] in RINGS for c in classes], float(rng.choice([0.5, 1.0, 3.0])), 0.3)
+                      [CLASSES[c] in RINGS for c in classes], float(rng.choice([0.5, 1.0, 3.0])), 0.3, 0.8)
     got, want = explained_in_order_compiled(*args), explained_in_order_reference(*args)
     np.testing.assert_array_equal(got, want, strict=True)

@@ -23,7 +23,7 @@ from egcvmap_stream.updater import (
     UpdaterConfig,
     WindowConfig,
 )
-from egcvmap_stream.updater.tile_updater import LEGACY_DIFF_FIELDS
+from egcvmap_stream.updater.tile_updater import FIELDS_AFTER_LEGACY_DIFF, LEGACY_DIFF_FIELDS
 
 GOLDEN = sorted((Path(__file__).resolve().parent.parent / "replay" / "golden").glob("*.mcap"))
 
@@ -73,6 +73,7 @@ CASES: dict[str, tuple[Any, Any]] = {
     "publication.shift_agree_m": (0.0, 0.01),
     "publication.explain_distance_m": (0.0, 0.01),
     "publication.explain_share": (-0.3, 0.01),
+    "publication.merge_share": (0.0, 1.0),
 }
 
 
@@ -149,7 +150,8 @@ def test_bad_config_is_an_invalid_message(data: object) -> None:
 def test_every_field_of_the_earlier_diff_part_lands_on_todays_fields() -> None:
     rules = {"identity", "tolerance", "evidence", "existence", "publication"}
     targets = [t for names in LEGACY_DIFF_FIELDS.values() for t in names]
-    assert sorted(targets) == sorted(p for p in _every_field() if p.partition(".")[0] in rules)
+    assert sorted(targets) == sorted(p for p in _every_field()
+                                     if p.partition(".")[0] in rules and p not in FIELDS_AFTER_LEGACY_DIFF)
 
 
 def test_a_field_that_meant_several_things_sets_each_of_them() -> None:

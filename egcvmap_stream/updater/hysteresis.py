@@ -41,14 +41,15 @@ against the previous version's elements:
       ``publication.move_distance_m`` and it shrank by ``tolerance.extent_tolerance_m``,
       moved its lateral offset on the overlap by at least its positional tolerance, or is
       a refinement (``tolerance``, module docstring), or (iii) the candidate takes over an
-      unmatched previous element that 4d would merge into it (``_taking_over``: the fuser
+      unmatched previous element lying along the previous geometry (``_taking_over``: the fuser
       joined them, and more of that element lies along the candidate than along the
       previous geometry, so the merged element's marking stays published); modified: new
       geometry, score and support, same id.
    d. An unmatched previous element whose test still accepts it is ``UNCHANGED``, unless
-      it lies along an element kept so far (a ``MERGED`` fragment: ``publication.explained``,
-      ``publication.explain_share`` of its points within ``publication.explain_distance_m``);
-      one rejected is ``REMOVED``.
+      the elements kept so far cover it (``MERGED``: ``publication.merge_share`` of its
+      points within ``publication.explain_distance_m`` of them; a published marking that
+      lies only partly along a kept line stays, so merging never takes a marking off the
+      map); one rejected is ``REMOVED``.
    e. An unmatched candidate lying along an element kept so far is a ``FRAGMENT`` of it;
       otherwise it is ``ADDED`` when its test accepts it or, undecided, leans to
       *exists* (``Existence.addable``), and ``HELD`` with its test while the fuser keeps
@@ -360,7 +361,7 @@ def _explained_in_order(
     codes = explained_in_order_compiled(
         px, py, cache.segments(n, False), cache.segments(n, True), kept_rows, kept_class, item_rows,
         item_class, rings, candidate, np.array(gates, dtype=np.bool_), config.explain_distance_m,
-        config.explain_share)
+        config.explain_share, config.merge_share)
     result: list[int] = codes.tolist()
     return result
 
@@ -492,9 +493,10 @@ def _taking_over(before: _Previous, m: _Measured, tests: _Tests, rules: Rules) -
     An unmatched previous element its test keeps is a piece of the line the fuser joined it
     into: the candidate it lies along most (``publication.explained_share``). When it also
     lies along the previous geometry matched to that candidate (``publication.explained``:
-    4d would merge it into it), but less of it than along the candidate, the previous element
-    takes the candidate's geometry; kept at its own, it would leave out part of the merged
-    element's marking, though the fuser proposes it all."""
+    a piece of it), but less of it than along the candidate, the previous element takes the
+    candidate's geometry; kept at its own, it would leave out part of the joined marking,
+    though the fuser proposes it all (and 4d then merges the piece once the joined line
+    covers it)."""
     pub, n = rules.publication, rules.identity.resample_points
     pairs = sorted(m.matched_prev.items())
     loose = [k for k in range(len(before.elements))

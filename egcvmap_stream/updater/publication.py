@@ -36,8 +36,11 @@ class PublicationConfig:
     displaced alike, by ``shift_distance_m`` or more, within ``shift_reach_m``, their
     displacements within ``shift_agree_m`` of each other (``recent_shift``).
     ``explain_distance_m``, ``explain_share``: an element with that share of its points
-    that close to another is a piece of it (``explained_share``). Chosen on simulator
-    validation seeds (900,000+), classical fuser.
+    that close to another is a piece of it (``explained_share``). ``merge_share``: a
+    published element the fuser no longer proposes merges into the elements kept before it
+    only when that share of its points lies that close to them (they cover it: the share at
+    which the benchmarks call a marking covered); with less it stays, its own test deciding.
+    Chosen on simulator validation seeds (900,000+), classical fuser.
     """
 
     evidence_trips: int = 4
@@ -49,6 +52,7 @@ class PublicationConfig:
     shift_agree_m: float = 1.0
     explain_distance_m: float = 1.0
     explain_share: float = 0.3
+    merge_share: float = 0.8
 
     def __post_init__(self) -> None:
         section = "publication"
@@ -63,6 +67,7 @@ class PublicationConfig:
         require(self, section, "shift_agree_m", self.shift_agree_m > 0, "must be > 0")
         require(self, section, "explain_distance_m", self.explain_distance_m > 0, "must be > 0")
         require(self, section, "explain_share", 0 < self.explain_share <= 1, "must be in (0, 1]")
+        require(self, section, "merge_share", 0 < self.merge_share <= 1, "must be in (0, 1]")
 
 
 class Recent(Enum):

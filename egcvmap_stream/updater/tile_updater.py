@@ -174,6 +174,10 @@ LEGACY_DIFF_FIELDS: dict[str, tuple[str, ...]] = {
 }
 
 
+#: Fields added since recordings had one ``diff`` section: such a recording takes their defaults.
+FIELDS_AFTER_LEGACY_DIFF = frozenset({"publication.merge_share"})
+
+
 def _merge_legacy_diff(sections: dict[str, Any]) -> None:
     """Spread an earlier recording's ``diff`` section over the parts that hold its fields now."""
     legacy = sections.pop("diff")
