@@ -11,6 +11,8 @@ from egcvmap_stream.geometry.alignment_kernels import (
     alignment_round_reference,
     pieces_nearest_compiled,
     pieces_nearest_reference,
+    run_sums_compiled,
+    run_sums_reference,
     segment_index,
 )
 from egcvmap_stream.geometry.boxes import radius_gap
@@ -150,3 +152,25 @@ def test_a_round_keeps_only_pulls_within_the_radius_from_active_trips() -> None:
         j["sx"], j["sy"], j["vx"], j["vy"], j["den"])
     assert counts.tolist() == [1, 0]
     assert vectors.tolist() == [[-1.1, 0.0]]
+
+
+@pytest.mark.parametrize("seed", range(30))
+def test_run_sums_are_numpys_reductions_bit_for_bit(seed: int) -> None:
+    """Runs of every length (empty, one row, hundreds), values of very different magnitudes
+    (where the order of the additions shows in the last bits)."""
+    rng = np.random.default_rng(7000 + seed)
+    k = int(rng.integers(0, 900))
+    values = rng.normal(0.0, 1.0, (k, 2)) * 10.0 ** rng.integers(-6, 6, (k, 1))
+    cuts = np.sort(rng.integers(0, k + 1, int(rng.integers(0, 12))))
+    starts = np.concatenate([[0], cuts]).astype(np.intp)
+    stops = np.concatenate([cuts, [k]]).astype(np.intp)
+    got, want = run_sums_compiled(values, starts, stops), run_sums_reference(values, starts, stops)
+    assert got.shape == want.shape == (len(starts), 2)
+    assert got.tobytes() == want.tobytes()
+
+
+def test_run_sums_by_hand() -> None:
+    """1e16 + 1 + 1 row after row is 1e16 (each 1 is lost); an empty run sums to 0."""
+    values = np.array([[1e16, 1.0], [1.0, 2.0], [1.0, 3.0], [5.0, 5.0]])
+    sums = run_sums_compiled(values, np.array([0, 3, 4], dtype=np.intp), np.array([3, 4, 4], dtype=np.intp))
+    assert sums.tolist() == [[1e16, 6.0], [5.0, 5.0], [0.0, 0.0]]

@@ -163,6 +163,30 @@ def alignment_round_reference(x: F64, y: F64, piece_points: Index, piece_trip: I
     return np.stack([ox[keep], oy[keep]], axis=1), counts
 
 
+@numba.njit(cache=True, nogil=True)
+def run_sums_compiled(values: F64, starts: Index, stops: Index) -> F64:
+    """``(R, 2)``: the sum of rows ``starts[r] .. stops[r] - 1`` of ``values`` ``(K, 2)`` for each
+    run ``r``, added row after row from the first, as ``np.add.reduce(run, axis=0)`` adds them (a
+    reduction across rows is not pairwise), bit for bit; 0 for an empty run."""
+    out = np.zeros((len(starts), 2))
+    for r in range(len(starts)):
+        a, b = starts[r], stops[r]
+        if b <= a:
+            continue
+        sx, sy = values[a, 0], values[a, 1]
+        for k in range(a + 1, b):
+            sx += values[k, 0]
+            sy += values[k, 1]
+        out[r, 0], out[r, 1] = sx, sy
+    return out
+
+
+def run_sums_reference(values: F64, starts: Index, stops: Index) -> F64:
+    """:func:`run_sums_compiled` in numpy: one reduction per run."""
+    return np.array([np.add.reduce(values[a:b], axis=0) for a, b in zip(starts, stops, strict=True)]
+                    ).reshape(-1, 2)
+
+
 def warm_up() -> None:
     """Compile (or load from the cache) this module's kernel."""
     row, index = np.zeros(1), np.zeros(1, dtype=np.intp)
@@ -173,6 +197,7 @@ def warm_up() -> None:
     alignment_round_compiled(row, row, index + 1, index, index, np.ones(1, dtype=np.bool_), np.zeros((1, 2)),
                              np.array([0, 1], dtype=np.intp), np.zeros((1, 4)), index, index + 1,
                              np.zeros((1, 4)), 0.0, 1.0, one, one, one, one, np.ones((1, 1)))
+    run_sums_compiled(np.zeros((1, 2)), index, index + 1)
 
 
 def segment_index(polylines: F64, closed: bool) -> SegmentIndex:

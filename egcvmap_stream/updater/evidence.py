@@ -36,7 +36,11 @@ from numpy.typing import NDArray
 
 from egcvmap_stream.coverage import Coverage, ring_contains
 from egcvmap_stream.domain import ElementClass, LocalTrip, MapElement, TileExtent
-from egcvmap_stream.geometry.alignment_kernels import alignment_round_compiled, segment_index
+from egcvmap_stream.geometry.alignment_kernels import (
+    alignment_round_compiled,
+    run_sums_compiled,
+    segment_index,
+)
 from egcvmap_stream.geometry.box_kernels import bounding_boxes_compiled
 from egcvmap_stream.geometry.boxes import radius_gap
 from egcvmap_stream.geometry.row_kernels import grouped_distances_compiled
@@ -182,23 +186,25 @@ def trip_offsets(
             index.sy, index.vx, index.vy, index.den)  # by trip, then class, points in order
         norm = np.hypot(v_all[:, 0], v_all[:, 1])
         unit_all = v_all / np.where(norm > 0, norm, 1.0)[:, None]
-        bounds = np.concatenate([[0], np.cumsum(counts)]).tolist()
+        ends = np.cumsum(counts)
+        bounds = [0, *ends.tolist()]
         enough = active & (counts >= config.align_min_points)
         offsets[active & ~enough] = 0.0  # too few pulls: no offset, and no more rounds
         active = enough
-        still = np.flatnonzero(active).tolist()
-        if still:  # every trip's step in one solve (each system solved as on its own)
+        still = np.flatnonzero(active)
+        if len(still):  # every trip's step in one solve (each system solved as on its own)
             # each trip's own array, as BLAS saw it when measured alone
-            units = [unit_all[bounds[i]:bounds[i + 1]].copy() for i in still]
-            normals = np.array([u.T @ u + 1e-3 * (bounds[i + 1] - bounds[i]) * _EYE
-                                for u, i in zip(units, still, strict=True)])
-            sums = np.array([np.add.reduce(v_all[bounds[i]:bounds[i + 1]], axis=0) for i in still])
-            steps = np.linalg.solve(normals, sums[..., None])[..., 0]
-            offsets[still] = offsets[still] + steps
+            units = [unit_all[bounds[i]:bounds[i + 1]].copy() for i in still.tolist()]
+            normals = np.array([u.T @ u + 1e-3 * len(u) * _EYE for u in units])
+            sums = run_sums_compiled(v_all, ends[still] - counts[still], ends[still])  # as np.add.reduce
+            offsets[still] = offsets[still] + _solve(normals, sums[..., None], signature="dd->d")[..., 0]
     return list(offsets)
 
 
 _EYE = np.eye(2)
+# ``np.linalg.solve``'s own gufunc (LAPACK gesv per system), without its two dozen Python checks: the
+# systems are float64 and positive definite (``u^T u + eps I``), so never singular.
+_solve = np.linalg._umath_linalg.solve
 
 
 @dataclass(frozen=True, slots=True)
@@ -355,7 +361,7 @@ class _Frames:
         stack = resampled_stack(elements, n, cache)
         pts = stack[None] - np.asarray(offsets, dtype=np.float64)[:, None, None, :]  # trip frames
         inside = _inside(pts, trips)
-        share = inside.mean(axis=2)
+        share = np.add.reduce(inside, axis=2) / inside.shape[2]  # the mean: whole counts, exact
         return cls(pts, inside, share, _covering(share, stack, elements, config))
 
     def weights(self) -> NDArray[np.float64]:
@@ -398,9 +404,10 @@ def _observed(
             bounding_boxes_compiled(sub), starts[tt], starts[tt] + sizes[tt], seg.boxes, seg.units,
             seg.unit_boxes, radius_gap(reach), seg.sx, seg.sy, seg.vx, seg.vy, seg.den)
         ins = inside[tt, ee]
-        for o, radius in zip(out, radii, strict=True):
-            share = (ins & (dist < radius)).sum(axis=1) / np.maximum(ins.sum(axis=1), 1)
-            o[ee, tt] = np.where(share >= config.observe_share, OBSERVED, MISSED)
+        looked = np.maximum(np.add.reduce(ins, axis=1), 1)
+        near = np.add.reduce(ins & (dist < np.array(radii)[:, None, None]), axis=2)  # every radius at once
+        for o, close in zip(out, near, strict=True):
+            o[ee, tt] = np.where(close / looked >= config.observe_share, OBSERVED, MISSED)
     return out
 
 
