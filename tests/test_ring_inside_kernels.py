@@ -21,6 +21,8 @@ from egcvmap_stream.geometry.ring_inside_kernels import (
     inside_points_reference,
     ring_grid_compiled,
     ring_points_compiled,
+    rings_points_compiled,
+    rings_points_reference,
     simple_vertices_compiled,
     simple_vertices_reference,
 )
@@ -146,3 +148,17 @@ def test_ring_contains_keeps_the_shape_of_its_points() -> None:
     got = ring_contains(ring, pts)
     assert got.shape == (3, 7)
     assert np.array_equal(got, shapely.contains_xy(ring_polygon(ring), pts[..., 0], pts[..., 1]))
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_every_ring_at_once_is_each_ring_alone(seed: int) -> None:
+    """All of a seed's rings (simple, self-crossing, degenerate) in one call, each with its own
+    points: ring by ring ``ring_points_compiled``, and the numpy reference, bit for bit."""
+    rng = np.random.default_rng(300 + seed)
+    rings = [np.ascontiguousarray(r, dtype=np.float64) for r in _rings(seed)]
+    points = np.stack([rng.choice(_points(ring, rng), 500) for ring in rings])
+    flat, ends = np.concatenate(rings), np.cumsum([len(r) for r in rings])
+    got = rings_points_compiled(flat, ends, points)
+    want = np.stack([ring_points_compiled(ring, pts) for ring, pts in zip(rings, points, strict=True)])
+    assert got.dtype == np.int8 and np.array_equal(got, want)
+    assert np.array_equal(rings_points_reference(flat, ends, points), want)

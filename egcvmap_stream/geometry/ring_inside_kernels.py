@@ -279,6 +279,18 @@ def ring_grid_compiled(ring: F64, centres: F64) -> I8:
     return inside_grid_compiled(vertices, centres)
 
 
+@numba.njit(cache=True, nogil=True)
+def rings_points_compiled(rings: F64, ends: I64, points: F64) -> I8:
+    """``(R, N)``: ``ring_points_compiled`` of ring ``r`` (``rings[ends[r - 1]:ends[r]]``, all
+    rings one after another) and its own ``points[r]`` ``(R, N, 2)``, every ring in one call."""
+    out = np.empty((points.shape[0], points.shape[1]), dtype=np.int8)
+    start = 0
+    for r in range(points.shape[0]):
+        out[r] = ring_points_compiled(rings[start:ends[r]], points[r])
+        start = ends[r]
+    return out
+
+
 # ---- pure-numpy references: the same decisions, array at a time ----
 
 def _side_reference(ax: F64, ay: F64, bx: F64, by: F64, px: F64, py: F64) -> NDArray[np.int64]:
@@ -370,6 +382,15 @@ def inside_grid_reference(vertices: F64, centres: F64) -> I8:
     return out
 
 
+def rings_points_reference(rings: F64, ends: I64, points: F64) -> I8:
+    """``rings_points_compiled`` in numpy: each ring proved simple, then its points tested."""
+    out = np.empty(points.shape[:2], dtype=np.int8)
+    for r, (start, stop) in enumerate(zip([0, *ends[:-1].tolist()], ends.tolist(), strict=True)):
+        vertices = simple_vertices_reference(rings[start:stop])
+        out[r] = inside_points_reference(vertices, points[r]) if len(vertices) else AMBIGUOUS
+    return out
+
+
 def warm_up() -> None:
     """Compile (or load from the cache) the kernels with the types coverage passes: rings
     read-only (as a trip's ``coverage_m`` comes, ``domain.frozen_points``) or not, points
@@ -382,3 +403,4 @@ def warm_up() -> None:
             points = np.array([[1.0, 1.0]])
             points.flags.writeable = points_writeable
             ring_points_compiled(ring, points)
+    rings_points_compiled(np.array([[0.0, 0.0], [2.0, 0.0], [2.0, 2.0]]), np.array([3]), np.zeros((1, 1, 2)))

@@ -32,9 +32,10 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
+import shapely
 from numpy.typing import NDArray
 
-from egcvmap_stream.coverage import Coverage, ring_contains
+from egcvmap_stream.coverage import Coverage, ring_contains, ring_polygon
 from egcvmap_stream.domain import ElementClass, LocalTrip, MapElement, TileExtent
 from egcvmap_stream.geometry.alignment_kernels import (
     alignment_round_compiled,
@@ -43,6 +44,7 @@ from egcvmap_stream.geometry.alignment_kernels import (
 )
 from egcvmap_stream.geometry.box_kernels import bounding_boxes_compiled
 from egcvmap_stream.geometry.boxes import radius_gap
+from egcvmap_stream.geometry.ring_inside_kernels import AMBIGUOUS, INSIDE, rings_points_compiled
 from egcvmap_stream.geometry.row_kernels import grouped_distances_compiled
 from egcvmap_stream.updater.config import require
 from egcvmap_stream.updater.identity import RINGS, ResampleCache, resampled_stack
@@ -426,8 +428,18 @@ def pass_weights(
 
 
 def _inside(pts: NDArray[np.float64], trips: Sequence[TripEvidence]) -> NDArray[np.bool_]:
-    """``(T, E, n)``: which of each element's points (in each trip's frame) the trip looked at."""
-    return np.stack([trip.covers(pts[t]) for t, trip in enumerate(trips)])
+    """``(T, E, n)``: which of each element's points (in each trip's frame) the trip looked at
+    (``TripEvidence.covers``); when every trip sent its ring, all of them tested in one call."""
+    rings = [trip.coverage for trip in trips if trip.coverage.__class__ is np.ndarray]
+    if len(rings) < len(trips):
+        return np.stack([trip.covers(pts[t]) for t, trip in enumerate(trips)])
+    flat = pts.reshape(len(trips), -1, 2)
+    flags = rings_points_compiled(np.concatenate(rings), np.cumsum(list(map(len, rings))), flat)
+    inside = flags == INSIDE
+    for t in np.flatnonzero((flags == AMBIGUOUS).any(axis=1)).tolist():  # rounding: GEOS decides
+        ask = flags[t] == AMBIGUOUS
+        inside[t, ask] = shapely.contains_xy(ring_polygon(rings[t]), flat[t, ask, 0], flat[t, ask, 1])
+    return inside.reshape(pts.shape[:-1])
 
 
 def _covering(
