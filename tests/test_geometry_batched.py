@@ -23,6 +23,7 @@ from egcvmap_stream.geometry import (
     resample_stack_counted,
 )
 from egcvmap_stream.geometry.clipping import _clamp
+from egcvmap_stream.geometry.points import DUPLICATE_EPS, dedupe_consecutive_mixed_flat, split_rows
 from egcvmap_stream.model.anchor_geometry import _triangle_areas, significant_vertices
 
 BOX = (-10.0, -10.0, 10.0, 10.0)
@@ -212,3 +213,34 @@ def test_dedupe_consecutive_many_equals_one_by_one() -> None:
         for line, out in zip(lines, got, strict=True):
             assert np.array_equal(out, dedupe_consecutive(line))
     assert dedupe_consecutive_many([]) == []
+
+
+def _closing_duplicates(rng: np.random.Generator, line: np.ndarray) -> np.ndarray:
+    """The line, sometimes ending on points within (or just beyond) DUPLICATE_EPS of its first."""
+    if not len(line) or rng.random() < 0.4:
+        return line
+    steps = rng.choice([0.0, 0.3, 0.9, 1.1, 2.5], (int(rng.integers(1, 4)), 2)) * DUPLICATE_EPS
+    return np.concatenate([line, line[:1] + steps])
+
+
+def test_mixed_flat_dedupe_equals_one_by_one_lines_and_rings() -> None:
+    rng = np.random.default_rng(12)
+    for _ in range(300):
+        lines = [_closing_duplicates(rng, p) for p in _random_lines(rng, int(rng.integers(1, 8)))]
+        lines.insert(int(rng.integers(len(lines) + 1)), np.zeros((0, 2)))
+        lines.insert(int(rng.integers(len(lines) + 1)), np.zeros((1, 2)))
+        closed = rng.random(len(lines)) < 0.5
+        sizes = np.array([len(p) for p in lines], dtype=np.int64)
+        flat, kept = dedupe_consecutive_mixed_flat(np.concatenate(lines), sizes, closed)
+        for line, ring, out in zip(lines, closed.tolist(), split_rows(flat, kept), strict=True):
+            assert out.tobytes() == dedupe_consecutive(line, ring).tobytes()
+
+
+def test_a_ring_closed_within_rounding_drops_its_closing_points() -> None:
+    """The last two points lie within DUPLICATE_EPS of the first: both go, from the ring only."""
+    near = DUPLICATE_EPS / 4
+    ring = np.array([[0.0, 0.0], [4.0, 0.0], [4.0, 4.0], [near, 0.0], [0.0, near]])
+    flat, kept = dedupe_consecutive_mixed_flat(np.concatenate([ring, ring]), np.array([5, 5]),
+                                               np.array([True, False]))
+    assert kept.tolist() == [3, 4]
+    assert flat.tolist() == [*ring[:3].tolist(), *ring[:4].tolist()]

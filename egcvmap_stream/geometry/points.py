@@ -60,6 +60,35 @@ def dedupe_consecutive_flat(
     return pts[keep], np.bincount(line_of[keep], minlength=len(sizes))
 
 
+def dedupe_consecutive_mixed_flat(
+    pts: FloatArray, sizes: NDArray[np.int64], closed: NDArray[np.bool_]
+) -> tuple[FloatArray, NDArray[np.int64]]:
+    """:func:`dedupe_consecutive` of the polylines and rings (``closed[k]``) ``pts`` ``(N, 2)``
+    holds one after another (``sizes`` points each), bit for bit, kept flat as
+    :func:`dedupe_consecutive_flat` keeps them. A ring's wrap-around duplicates are trailing
+    points: only a ring whose last point is not clearly apart from its first
+    (``_WRAP_CHECK_M``, far beyond the rounding of either distance) is deduplicated alone to
+    find how many it drops."""
+    flat, kept = dedupe_consecutive_flat(pts, sizes)
+    ends = np.cumsum(kept)
+    rings = np.flatnonzero(closed & (kept > 1))
+    gap = flat[ends[rings] - 1] - flat[ends[rings] - kept[rings]]
+    close = rings[np.hypot(gap[:, 0], gap[:, 1]) <= _WRAP_CHECK_M].tolist()
+    if not close:
+        return flat, kept
+    keep = np.ones(len(flat), dtype=bool)
+    kept = kept.copy()
+    raw_ends = np.cumsum(sizes)
+    for r in close:
+        trimmed = len(dedupe_consecutive(pts[raw_ends[r] - sizes[r]:raw_ends[r]], closed=True))
+        keep[ends[r] - kept[r] + trimmed:ends[r]] = False
+        kept[r] = trimmed
+    return flat[keep], kept
+
+
+_WRAP_CHECK_M = 2 * DUPLICATE_EPS
+
+
 def split_rows(rows: NDArray[Scalar], sizes: NDArray[np.int64]) -> list[NDArray[Scalar]]:
     """``rows`` cut into consecutive runs of ``sizes`` rows (views), as ``np.split`` cuts them."""
     ends = np.cumsum(sizes).tolist()

@@ -68,8 +68,8 @@ from numpy.typing import NDArray
 
 from egcvmap_stream.domain import ElementClass, LocalTrip, MapElement, TileExtent
 from egcvmap_stream.errors import InvalidMessage
-from egcvmap_stream.geometry import clip_polygon, clip_polylines, dedupe_consecutive
-from egcvmap_stream.geometry.points import dedupe_consecutive_flat, split_rows
+from egcvmap_stream.geometry import clip_polygon, clip_polylines
+from egcvmap_stream.geometry.points import dedupe_consecutive_mixed_flat, split_rows
 from egcvmap_stream.geometry.row_kernels import (
     ADDED,
     HELD,
@@ -216,10 +216,8 @@ def quantise_fused(elements: Sequence[MapElement]) -> list[MapElement]:
         _refuse_invalid(elements, arrays, shaped, finite)
         scores = list(map(quantise_score, [e.score for e in elements]))
     # every element's millimetres and consecutive duplicates in one pass (both point by point)
-    mm = quantise_points_m(flat)
-    deduped, kept = dedupe_consecutive_flat(mm, sizes)
-    lines = [dedupe_consecutive(raw, closed=True) if e.cls in RINGS else line
-             for e, line, raw in zip(elements, split_rows(deduped, kept), split_rows(mm, sizes), strict=True)]
+    closed = np.array([e.cls in RINGS for e in elements], dtype=bool)
+    lines = split_rows(*dedupe_consecutive_mixed_flat(quantise_points_m(flat), sizes, closed))
     # (min_points is a property: read only where the fewest points every class takes are not there)
     chosen = [k for k, (e, q) in enumerate(zip(elements, lines, strict=True))
               if q.shape[0] >= _MOST_MIN_POINTS or q.shape[0] >= e.cls.min_points]
