@@ -36,6 +36,7 @@ _INFEASIBLE = 1e9
 #: The classes whose elements are rings: ``cls in RINGS`` is ``cls.is_closed`` without a call.
 RINGS: tuple[ElementClass, ...] = tuple(cls for cls in ElementClass if cls.is_closed)
 _BY_VALUE = sorted(ElementClass, key=lambda cls: cls.value)  # the order classes are matched in
+_DIVIDER, _STOP_LINE = ElementClass.LANE_DIVIDER, ElementClass.STOP_LINE
 
 
 @dataclass(frozen=True, slots=True)
@@ -174,34 +175,44 @@ def match_one_to_one(
     pairs: list[tuple[int, int, float]] = []
     in_prev, in_cur = [e.cls for e in previous], [e.cls for e in current]
     classes = [cls for cls in _BY_VALUE if cls in in_prev and cls in in_cur]
+    if not classes:
+        return pairs
     every_prev, every_cur = resampled_stack(previous, n, cache), resampled_stack(current, n, cache)
-    if cache is not None:  # both measured against the table's segments, set up once
+    # A one-sided mean under the limit needs a point that close, so only pairs of one class whose
+    # boxes are that close can pair; the others stay inf (infeasible). Every such pair of lines,
+    # then of rings, measured in one pass each way (each pair's distances are its own).
+    # classes numbered without a call (an enum's hash is a Python function)
+    code_prev = np.array([0 if c is _DIVIDER else 1 if c is _STOP_LINE else 2 for c in in_prev])
+    code_cur = np.array([0 if c is _DIVIDER else 1 if c is _STOP_LINE else 2 for c in in_cur])
+    near = boxes_near(bounding_boxes_compiled(every_prev), bounding_boxes_compiled(every_cur), max_distance_m)
+    ia, ib = np.nonzero(near & (code_prev[:, None] == code_cur[None, :]))
+    a_to_b = np.full((len(previous), len(current)), np.inf)
+    b_to_a = np.full((len(previous), len(current)), np.inf)
+    ring_pair = np.array([c in RINGS for c in in_prev], dtype=bool)[ia]
+    if cache is not None:  # measured against the table's segments, set up once
         rows_prev, rows_cur = cache.rows(previous, n), cache.rows(current, n)
-    if classes:  # every element's box at once (stacks are gathered: contiguous)
-        boxes_prev, boxes_cur = bounding_boxes_compiled(every_prev), bounding_boxes_compiled(every_cur)
+    for closed in (False, True):
+        at = (ring_pair == closed).nonzero()[0]
+        if not len(at):
+            continue
+        pa, pb = ia[at], ib[at]
+        if cache is None:
+            a_to_b[pa, pb] = pairwise_polyline_mean(every_prev[pa], every_cur[pb], closed)
+            b_to_a[pa, pb] = pairwise_polyline_mean(every_cur[pb], every_prev[pa], closed)
+        else:
+            both = mean_distances(cache, n, closed, np.concatenate([rows_prev[pa], rows_cur[pb]]),
+                                  np.concatenate([rows_cur[pb], rows_prev[pa]]))
+            a_to_b[pa, pb], b_to_a[pa, pb] = both[:len(at)], both[len(at):]
+    chamfer = (a_to_b + b_to_a) / 2.0
+    feasible = np.minimum(a_to_b, b_to_a) < max_distance_m
     for cls in classes:
         idx_prev = [i for i, e in enumerate(previous) if e.cls is cls]
         idx_cur = [j for j, e in enumerate(current) if e.cls is cls]
-        a, b = every_prev[idx_prev], every_cur[idx_cur]
-        # A one-sided mean under the limit needs a point that close, so only pairs whose
-        # boxes are that close can pair; the others stay inf (infeasible).
-        ia, ib = np.nonzero(boxes_near(boxes_prev[idx_prev], boxes_cur[idx_cur], max_distance_m))
-        a_to_b = np.full((len(a), len(b)), np.inf)
-        b_to_a = np.full((len(a), len(b)), np.inf)
-        closed = cls in RINGS
-        if cache is None:
-            a_to_b[ia, ib] = pairwise_polyline_mean(a[ia], b[ib], closed)
-            b_to_a[ia, ib] = pairwise_polyline_mean(b[ib], a[ia], closed)
-        elif len(ia):
-            at_a, at_b = rows_prev[idx_prev][ia], rows_cur[idx_cur][ib]
-            a_to_b[ia, ib] = mean_distances(cache, n, closed, at_a, at_b)
-            b_to_a[ia, ib] = mean_distances(cache, n, closed, at_b, at_a)
-        chamfer = (a_to_b + b_to_a) / 2.0
-        feasible = np.minimum(a_to_b, b_to_a) < max_distance_m
-        rows, cols = linear_sum_assignment(np.where(feasible, chamfer, _INFEASIBLE))
-        found = zip(rows.tolist(), cols.tolist(), chamfer[rows, cols].tolist(), feasible[rows, cols].tolist(),
+        cost, ok = chamfer[idx_prev][:, idx_cur], feasible[idx_prev][:, idx_cur]
+        rows, cols = linear_sum_assignment(np.where(ok, cost, _INFEASIBLE))
+        found = zip(rows.tolist(), cols.tolist(), cost[rows, cols].tolist(), ok[rows, cols].tolist(),
                     strict=True)
-        pairs += [(idx_prev[r], idx_cur[c], d) for r, c, d, ok in found if ok]
+        pairs += [(idx_prev[r], idx_cur[c], d) for r, c, d, good in found if good]
     pairs.sort(key=itemgetter(1))
     return pairs
 
