@@ -192,14 +192,24 @@ def recent_shifts(
         if len(pair_element) == 0:
             continue
         _shift_votes(cls, elements, pair_element, pair_trip, trips, offsets, config, n, cache, shifts)
-    for k, seen in enumerate(shifts):
-        if not seen[config.shift_trips - 1:]:  # fewer than shift_trips votes
-            continue
-        stacked = np.stack(seen)
-        middle = np.median(stacked, axis=0)
-        agree = np.hypot(*(stacked - middle).T) < config.shift_agree_m
-        if agree.sum() >= config.shift_trips:
-            out[k] = np.median(stacked[agree], axis=0)
+    voted = [k for k, seen in enumerate(shifts) if seen[config.shift_trips - 1:]]  # shift_trips votes or more
+    if not voted:
+        return out
+    # Every such element's votes in one padded (K, V, 2) table: their median, those within
+    # shift_agree_m of it, and the median of these, for all elements at once (as np.median).
+    sizes = np.array(list(map(len, [shifts[k] for k in voted])), dtype=np.intp)
+    owner = np.repeat(np.arange(len(voted)), sizes)
+    slot = np.arange(len(owner)) - np.repeat(np.cumsum(sizes) - sizes, sizes)
+    votes = np.zeros((len(voted), int(sizes.max()), 2))
+    votes[owner, slot] = np.array([vote for k in voted for vote in shifts[k]])
+    present = np.zeros(votes.shape[:2], dtype=bool)
+    present[owner, slot] = True
+    gap = votes - masked_median_compiled(votes, present)[:, None, :]
+    agree = present & (np.hypot(gap[..., 0], gap[..., 1]) < config.shift_agree_m)
+    agreed = masked_median_compiled(votes, agree)
+    for k, count, shift in zip(voted, np.add.reduce(agree, axis=1).tolist(), agreed, strict=True):
+        if count >= config.shift_trips:
+            out[k] = shift
     return out
 
 
