@@ -188,12 +188,12 @@ def trip_offsets(
             index.sy, index.vx, index.vy, index.den)  # by trip, then class, points in order
         norm = np.hypot(v_all[:, 0], v_all[:, 1])
         unit_all = v_all / np.where(norm > 0, norm, 1.0)[:, None]
-        ends = np.cumsum(counts)
+        ends = counts.cumsum()
         bounds = [0, *ends.tolist()]
         enough = active & (counts >= config.align_min_points)
         offsets[active & ~enough] = 0.0  # too few pulls: no offset, and no more rounds
         active = enough
-        still = np.flatnonzero(active)
+        still = active.nonzero()[0]
         if len(still):  # every trip's step in one solve (each system solved as on its own)
             # each trip's own array, as BLAS saw it when measured alone
             units = [unit_all[bounds[i]:bounds[i + 1]].copy() for i in still.tolist()]
@@ -383,7 +383,7 @@ def _observed(
     classes = [e.cls for e in elements]
     for cls in set(classes):
         of_cls = np.array([c is cls for c in classes])
-        tt, ee = np.nonzero(covered & of_cls[None, :])
+        tt, ee = (covered & of_cls[None, :]).nonzero()
         if len(tt) == 0:
             continue
         have = [t for t, trip in enumerate(trips) if cls in trip.observations]
@@ -397,7 +397,7 @@ def _observed(
         pieces = [trips[t].observations[cls] for t in have]
         sizes = np.zeros(len(trips), dtype=np.intp)
         sizes[have] = [p.shape[0] for p in pieces]
-        starts = np.cumsum(sizes) - sizes  # trip t's pieces, in the order of the trips
+        starts = sizes.cumsum() - sizes  # trip t's pieces, in the order of the trips
         seg = segment_index(np.concatenate(pieces), cls in RINGS)
         sub = pts[tt, ee]  # (G, n, 2)
         # each element's points against its own trip's pieces only, those whose box is near
@@ -436,7 +436,7 @@ def _inside(pts: NDArray[np.float64], trips: Sequence[TripEvidence]) -> NDArray[
     flat = pts.reshape(len(trips), -1, 2)
     flags = rings_points_compiled(np.concatenate(rings), np.cumsum(list(map(len, rings))), flat)
     inside = flags == INSIDE
-    for t in np.flatnonzero((flags == AMBIGUOUS).any(axis=1)).tolist():  # rounding: GEOS decides
+    for t in np.logical_or.reduce(flags == AMBIGUOUS, axis=1).nonzero()[0].tolist():  # rounding: GEOS decides
         ask = flags[t] == AMBIGUOUS
         inside[t, ask] = shapely.contains_xy(ring_polygon(rings[t]), flat[t, ask, 0], flat[t, ask, 1])
     return inside.reshape(pts.shape[:-1])
@@ -448,8 +448,9 @@ def _covering(
 ) -> NDArray[np.bool_]:
     """``(T, E)``: passes whose covered part is at least ``min(sight_length_m, cover_share * length)``."""
     closed = np.array([e.cls in RINGS for e in elements])
-    seg = np.hypot(*np.moveaxis(np.diff(stack, axis=1), 2, 0)).sum(axis=1)
-    wrap = np.hypot(*(stack[:, 0] - stack[:, -1]).T)
+    step = stack[:, 1:] - stack[:, :-1]  # np.diff, without its Python calls
+    seg = np.add.reduce(np.hypot(step[..., 0], step[..., 1]), axis=1)
+    wrap = np.hypot(stack[:, 0, 0] - stack[:, -1, 0], stack[:, 0, 1] - stack[:, -1, 1])
     length = seg + np.where(closed, wrap, 0.0)  # (E,)
     need = np.minimum(config.sight_length_m, config.cover_share * length)
     return share * length >= need[None, :] - 1e-9

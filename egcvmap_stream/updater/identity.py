@@ -79,7 +79,7 @@ class ResampleCache:
         at = self._at.get(n)
         if at is not None:
             try:  # every element seen already: the usual case
-                return np.array([at[i] for i in map(id, elements)], dtype=np.intp)
+                return np.array(list(map(at.__getitem__, map(id, elements))), dtype=np.intp)
             except KeyError:
                 pass
         at = self._at.setdefault(n, {})
@@ -185,7 +185,7 @@ def match_one_to_one(
     code_prev = np.array([0 if c is _DIVIDER else 1 if c is _STOP_LINE else 2 for c in in_prev])
     code_cur = np.array([0 if c is _DIVIDER else 1 if c is _STOP_LINE else 2 for c in in_cur])
     near = boxes_near(bounding_boxes_compiled(every_prev), bounding_boxes_compiled(every_cur), max_distance_m)
-    ia, ib = np.nonzero(near & (code_prev[:, None] == code_cur[None, :]))
+    ia, ib = (near & (code_prev[:, None] == code_cur[None, :])).nonzero()
     a_to_b = np.full((len(previous), len(current)), np.inf)
     b_to_a = np.full((len(previous), len(current)), np.inf)
     ring_pair = np.array([c in RINGS for c in in_prev], dtype=bool)[ia]

@@ -100,11 +100,11 @@ def observed_recently(row: NDArray[np.int8], config: PublicationConfig) -> int:
 def recent_verdicts(rows: NDArray[np.int8], config: PublicationConfig) -> tuple[list[Recent], list[int]]:
     """``recent_verdict`` and ``observed_recently`` of every row of ``rows`` ``(E, T)`` at once."""
     covered = rows != UNCOVERED
-    later = np.cumsum(covered[:, ::-1], axis=1)[:, ::-1]  # covering trips from each one to the newest
+    later = covered[:, ::-1].cumsum(axis=1)[:, ::-1]  # covering trips from each one to the newest
     recent = covered & (later <= config.evidence_trips)
-    read = recent.sum(axis=1)
-    observed = (recent & (rows == OBSERVED)).sum(axis=1)
-    missed = (recent & (rows == MISSED)).sum(axis=1)
+    read = np.add.reduce(recent, axis=1)
+    observed = np.add.reduce(recent & (rows == OBSERVED), axis=1)
+    missed = np.add.reduce(recent & (rows == MISSED), axis=1)
     code = np.where(read < config.evidence_trips, 3,
                     np.where(observed == read, 0, np.where(missed == read, 1, 2)))
     return [_RECENT[c] for c in code.tolist()], observed.tolist()
@@ -178,36 +178,46 @@ def recent_shifts(
     if not elements:
         return out
     covered = rows != UNCOVERED
-    later = np.cumsum(covered[:, ::-1], axis=1)[:, ::-1]  # covering trips from each one to the newest
-    enough = covered.sum(axis=1) >= config.evidence_trips
+    later = covered[:, ::-1].cumsum(axis=1)[:, ::-1]  # covering trips from each one to the newest
+    enough = np.add.reduce(covered, axis=1) >= config.evidence_trips
     recent = covered & (later <= config.evidence_trips) & enough[:, None]
     cache = ResampleCache() if cache is None else cache
-    shifts: list[list[NDArray[np.float64]]] = [[] for _ in elements]
+    voters: list[NDArray[np.intp]] = []  # per class: the element of each vote, and the vote
+    votes: list[NDArray[np.float64]] = []
     classes = [e.cls for e in elements]
     reported = [list(trip.observations) for trip in trips]  # each trip's classes, read without hashing
     for cls in [c for c in ELEMENT_CLASSES if c in classes]:  # each element votes within its class only
         has = np.array([cls in seen for seen in reported], dtype=bool)
         member = np.array([e.cls is cls for e in elements], dtype=bool)
-        pair_element, pair_trip = np.nonzero(recent & member[:, None] & has[None, :])  # trips oldest first
+        pair_element, pair_trip = (recent & member[:, None] & has[None, :]).nonzero()  # trips oldest first
         if len(pair_element) == 0:
             continue
-        _shift_votes(cls, elements, pair_element, pair_trip, trips, offsets, config, n, cache, shifts)
-    voted = [k for k, seen in enumerate(shifts) if seen[config.shift_trips - 1:]]  # shift_trips votes or more
-    if not voted:
+        voter, vote = _shift_votes(cls, elements, pair_element, pair_trip, trips, offsets, config, n, cache)
+        voters.append(voter)
+        votes.append(vote)
+    if not voters:
         return out
-    # Every such element's votes in one padded (K, V, 2) table: their median, those within
-    # shift_agree_m of it, and the median of these, for all elements at once (as np.median).
-    sizes = np.array(list(map(len, [shifts[k] for k in voted])), dtype=np.intp)
+    voter, vote = np.concatenate(voters), np.concatenate(votes)
+    counts = np.bincount(voter, minlength=len(elements))
+    voted = (counts >= config.shift_trips).nonzero()[0]
+    if not len(voted):
+        return out
+    # Every voted element's votes in one padded (K, V, 2) table, element by element (a median
+    # takes them in any order): their median, those within shift_agree_m of it, and the median
+    # of these, for all elements at once (as np.median).
+    order = np.argsort(voter, kind="stable")
+    taken = order[counts[voter[order]] >= config.shift_trips]
+    sizes = counts[voted]
+    slot = np.arange(len(taken)) - np.repeat(sizes.cumsum() - sizes, sizes)
     owner = np.repeat(np.arange(len(voted)), sizes)
-    slot = np.arange(len(owner)) - np.repeat(np.cumsum(sizes) - sizes, sizes)
-    votes = np.zeros((len(voted), int(sizes.max()), 2))
-    votes[owner, slot] = np.array([vote for k in voted for vote in shifts[k]])
-    present = np.zeros(votes.shape[:2], dtype=bool)
+    table = np.zeros((len(voted), int(sizes.max()), 2))
+    table[owner, slot] = vote[taken]
+    present = np.zeros(table.shape[:2], dtype=bool)
     present[owner, slot] = True
-    gap = votes - masked_median_compiled(votes, present)[:, None, :]
+    gap = table - masked_median_compiled(table, present)[:, None, :]
     agree = present & (np.hypot(gap[..., 0], gap[..., 1]) < config.shift_agree_m)
-    agreed = masked_median_compiled(votes, agree)
-    for k, count, shift in zip(voted, np.add.reduce(agree, axis=1).tolist(), agreed, strict=True):
+    agreed = masked_median_compiled(table, agree)
+    for k, count, shift in zip(voted.tolist(), np.add.reduce(agree, axis=1).tolist(), agreed, strict=True):
         if count >= config.shift_trips:
             out[k] = shift
     return out
@@ -216,9 +226,10 @@ def recent_shifts(
 def _shift_votes(
     cls: ElementClass, elements: Sequence[MapElement], pair_element: NDArray[np.intp],
     pair_trip: NDArray[np.intp], trips: Sequence[TripEvidence], offsets: Sequence[NDArray[np.float64]],
-    config: PublicationConfig, n: int, cache: ResampleCache, shifts: list[list[NDArray[np.float64]]],
-) -> None:
-    """Each pair's displacement, when its trip sees the element displaced, appended to ``shifts``."""
+    config: PublicationConfig, n: int, cache: ResampleCache,
+) -> tuple[NDArray[np.intp], NDArray[np.float64]]:
+    """The displacement of each pair whose trip sees the element displaced: the pairs' elements
+    ``(V,)`` and their displacements ``(V, 2)``."""
     closed = cls.is_closed
     used = sorted(set(pair_trip.tolist()))
     pieces = [trips[t].observations[cls] for t in used]
@@ -232,10 +243,6 @@ def _shift_votes(
                                               np.concatenate(pieces), closed, config.move_distance_m,
                                               config.shift_reach_m)
     need = max(2, int(np.ceil(config.shift_share * n)))
-    count = displaced.sum(axis=1)
-    seen = np.flatnonzero((count >= need) & ~(in_place.sum(axis=1) > count))
-    if len(seen) == 0:
-        return
-    medians = masked_median_compiled(vec[seen], displaced[seen])
-    for g, shift in zip(seen.tolist(), medians, strict=True):
-        shifts[int(pair_element[g])].append(shift)
+    count = np.add.reduce(displaced, axis=1)
+    seen = ((count >= need) & ~(np.add.reduce(in_place, axis=1) > count)).nonzero()[0]
+    return pair_element[seen], masked_median_compiled(vec[seen], displaced[seen])

@@ -113,8 +113,8 @@ def standard_errors(
         nearest = np.full((len(idx), len(per_trip)), np.inf)
         np.minimum.at(nearest, (cols, owner[rows]), dist)  # each trip's nearest piece
         within = nearest < config.measure_distance_m
-        count = within.sum(axis=1)
-        spread = np.flatnonzero(count >= 2).tolist()  # one observation tells nothing about the spread
+        count = np.add.reduce(within, axis=1)
+        spread = (count >= 2).nonzero()[0].tolist()  # one observation tells nothing about the spread
         if not spread:
             continue
         # each element's sum of squares as numpy sums it alone; the rest element-wise at once
@@ -199,8 +199,8 @@ def displacements(
         rows_a = cache.rows([a[k] for k in pairs], n)
         rows_b = cache.rows([b[k] for k in pairs], n)
         table, segments = cache.table(n), cache.segments(n, closed)
-        a_to_b = indexed_distances(table[rows_a], segments, rows_b).mean(axis=1)
-        b_to_a = indexed_distances(table[rows_b], segments, rows_a).mean(axis=1)
+        a_to_b = np.add.reduce(indexed_distances(table[rows_a], segments, rows_b), axis=1) / n  # the mean
+        b_to_a = np.add.reduce(indexed_distances(table[rows_b], segments, rows_a), axis=1) / n
         if closed:
             for k, offset in zip(pairs, ((a_to_b + b_to_a) / 2.0).tolist(), strict=True):
                 out[k] = (offset, 0.0, 0.0)
