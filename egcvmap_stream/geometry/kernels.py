@@ -354,6 +354,7 @@ def warm_up() -> None:
     from egcvmap_stream.geometry import (
         alignment_kernels,
         box_kernels,
+        clip_kernels,
         fragment_kernels,
         fusion_kernels,
         link_kernels,
@@ -376,3 +377,4 @@ def warm_up() -> None:
     alignment_kernels.warm_up()
     box_kernels.warm_up()
     shift_kernels.warm_up()
+    clip_kernels.warm_up()

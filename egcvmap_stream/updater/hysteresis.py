@@ -68,7 +68,8 @@ from numpy.typing import NDArray
 
 from egcvmap_stream.domain import ElementClass, LocalTrip, MapElement, TileExtent
 from egcvmap_stream.errors import InvalidMessage
-from egcvmap_stream.geometry import clip_polygon, clip_polylines
+from egcvmap_stream.geometry import clip_polygon
+from egcvmap_stream.geometry.clip_kernels import clip_polylines_one_pass
 from egcvmap_stream.geometry.points import dedupe_consecutive_mixed_flat, split_rows
 from egcvmap_stream.geometry.row_kernels import (
     ADDED,
@@ -183,7 +184,7 @@ def trip_observations(trip: LocalTrip, extent: TileExtent, n: int) -> Observatio
     usable = [e for e, b in zip(sized, bad.tolist(), strict=True) if not b]
     lines = [e for e in usable if e.cls not in RINGS]
     # all of the trip's lines clipped in one pass (each as clip_polyline clips it alone)
-    clips = clip_polylines([e.points for e in lines], extent.bounds_m)
+    clips = clip_polylines_one_pass([e.points for e in lines], extent.bounds_m)
     clipped = dict(zip(map(id, lines), clips, strict=True))
     pieces: dict[ElementClass, list[NDArray[np.float64]]] = {}
     for e in usable:
