@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 
 import numpy as np
@@ -32,7 +33,7 @@ def _rings_of(geom: shapely.Geometry) -> list[FloatArray]:
     if geom.is_empty:
         return []
     if isinstance(geom, Polygon):
-        ring = np.asarray(geom.exterior.coords, dtype=np.float64)[:-1, :2]
+        ring = shapely.get_coordinates(shapely.get_exterior_ring(geom))[:-1]
         return [ring] if len(ring) >= 3 else []
     parts: list[FloatArray] = []
     for g in getattr(geom, "geoms", []):
@@ -117,12 +118,18 @@ def clip_polygon(ring: FloatArray, bounds: Box) -> list[FloatArray]:
     pts = dedupe_consecutive(ring, closed=True)
     if len(pts) < 3:
         return []
-    poly = Polygon(pts)
-    if not poly.is_valid:
+    poly = shapely.polygons(pts)  # Polygon(pts), without its Python-level checks
+    if not shapely.is_valid(poly):
         poly = shapely.make_valid(poly)
-    clipped = shapely.intersection(poly, box(*bounds))
+    clipped = shapely.intersection(poly, _box(bounds))
     rings = [dedupe_consecutive(r, closed=True) for r in _rings_of(clipped)]
     return [_clamp(r, bounds) for r in rings if len(r) >= 3]
+
+
+@functools.lru_cache(maxsize=64)
+def _box(bounds: Box) -> shapely.Geometry:
+    """``box(*bounds)``, made once per box (a geometry is immutable)."""
+    return box(*bounds)
 
 
 def clip_element(points: FloatArray, closed: bool, bounds: Box) -> list[FloatArray]:
