@@ -364,6 +364,7 @@ def warm_up() -> None:
         row_kernels,
         sequential_kernels,
         shift_kernels,
+        sum_kernels,
     )
 
     row_kernels.warm_up()
@@ -378,3 +379,4 @@ def warm_up() -> None:
     box_kernels.warm_up()
     shift_kernels.warm_up()
     clip_kernels.warm_up()
+    sum_kernels.warm_up()

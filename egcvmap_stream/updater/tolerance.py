@@ -45,6 +45,7 @@ from egcvmap_stream.geometry.segments import (
     indexed_nearest_vectors,
     indexed_polyline_mean,
 )
+from egcvmap_stream.geometry.sum_kernels import masked_square_sums_compiled
 from egcvmap_stream.updater.config import require
 from egcvmap_stream.updater.evidence import Observations
 from egcvmap_stream.updater.identity import RINGS, ResampleCache, resampled_stack
@@ -118,7 +119,7 @@ def standard_errors(
         if not spread:
             continue
         # each element's sum of squares as numpy sums it alone; the rest element-wise at once
-        squares = np.array([np.add.reduce(nearest[col][within[col]] ** 2) for col in spread])
+        squares = masked_square_sums_compiled(nearest, within, np.array(spread, dtype=np.intp))
         m = count[spread]
         sigma = np.sqrt(squares / (m - 1))
         support = [fused[idx[col]].support for col in spread]
