@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from functools import partial
 
 import numba
 import numpy as np
@@ -22,6 +23,7 @@ from egcvmap_stream.geometry.points import DUPLICATE_EPS, FloatArray, split_rows
 
 F64 = NDArray[np.float64]
 I64 = NDArray[np.int64]
+_AS_FLOAT64 = partial(np.asarray, dtype=np.float64)
 
 
 @numba.njit(cache=True, nogil=True)
@@ -116,16 +118,16 @@ def clip_polylines_compiled(pts: F64, sizes: I64, x_lo: float, y_lo: float, x_hi
 
 def clip_polylines_one_pass(lines: Sequence[FloatArray], bounds: Box, min_points: int = 2
                             ) -> list[list[FloatArray]]:
-    """``clipping.clip_polylines`` in one compiled call, piece for piece and bit for bit (each
-    piece a view of one array, as there)."""
+    """``clipping.clip_polylines`` of polylines ``(N, 2)`` in one compiled call, piece for piece
+    and bit for bit (each piece a view of one array, as there)."""
     out: list[list[FloatArray]] = [[] for _ in lines]
     if not lines:
         return out
-    arrays = [np.asarray(p, dtype=np.float64).reshape(-1, 2) for p in lines]
+    arrays = list(map(_AS_FLOAT64, lines))  # (N, 2) each, read in C: no Python-level call per line
     sizes = np.array(list(map(len, arrays)), dtype=np.int64)
+    x_lo, y_lo, x_hi, y_hi = map(float, bounds)
     rows, piece_sizes, owners = clip_polylines_compiled(
-        np.concatenate(arrays), sizes, float(bounds[0]), float(bounds[1]), float(bounds[2]), float(bounds[3]),
-        min_points, DUPLICATE_EPS)
+        np.concatenate(arrays).reshape(-1, 2), sizes, x_lo, y_lo, x_hi, y_hi, min_points, DUPLICATE_EPS)
     for owner, piece in zip(owners.tolist(), split_rows(rows, piece_sizes), strict=True):
         out[owner].append(piece)
     return out

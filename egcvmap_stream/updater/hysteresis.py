@@ -179,18 +179,29 @@ def trip_observations(trip: LocalTrip, extent: TileExtent, n: int) -> Observatio
     # which of them have finite points only, all checked at once
     sizes = np.array([e.points.shape[0] for e in sized], dtype=np.int64)
     flat = np.concatenate([e.points for e in sized]) if sized else np.zeros((0, 2))
-    bad = np.bincount(np.repeat(np.arange(len(sized)), sizes), ~np.isfinite(flat).all(axis=1),
+    bad = np.bincount(np.arange(len(sized)).repeat(sizes), ~np.logical_and.reduce(np.isfinite(flat), axis=1),
                       minlength=len(sized))
     usable = [e for e, b in zip(sized, bad.tolist(), strict=True) if not b]
     lines = [e for e in usable if e.cls not in RINGS]
     # all of the trip's lines clipped in one pass (each as clip_polyline clips it alone)
     clips = clip_polylines_one_pass([e.points for e in lines], extent.bounds_m)
     clipped = dict(zip(map(id, lines), clips, strict=True))
-    pieces: dict[ElementClass, list[NDArray[np.float64]]] = {}
-    for e in usable:
-        parts = clip_polygon(e.points, extent.bounds_m) if e.cls in RINGS else clipped[id(e)]
-        if parts:  # a class enters when first seen in the tile: the order evidence reads them in
-            pieces.setdefault(e.cls, []).extend(parts)
+    # A class enters when first seen in the tile: the order evidence reads them in. Classes
+    # told apart by identity (an enum's hash is a Python function).
+    order: list[ElementClass] = []
+    groups: list[list[NDArray[np.float64]]] = []
+    for e, key in zip(usable, map(id, usable), strict=True):
+        parts = clip_polygon(e.points, extent.bounds_m) if e.cls in RINGS else clipped[key]
+        if not parts:
+            continue
+        for k, cls in enumerate(order):
+            if cls is e.cls:
+                groups[k] += parts
+                break
+        else:
+            order.append(e.cls)
+            groups.append(list(parts))
+    pieces = dict(zip(order, groups, strict=True))
     # every piece resampled in one pass, bit for bit as resample_stack per class
     every = [p for parts in pieces.values() for p in parts]
     closed = [cls in RINGS for cls, parts in pieces.items() for _ in parts]

@@ -47,8 +47,8 @@ def kept_evidence(
 
 def evidence_of(kept: Sequence[KeptEvidence], trips: Sequence[LocalTrip]) -> list[TripEvidence]:
     """The window's evidence from what was kept of each of ``trips``, each ring its coverage."""
-    return [k if isinstance(k, TripEvidence) else TripEvidence(k.observations, trip.coverage_m, k.aligned)
-            for k, trip in zip(kept, trips, strict=True)]
+    return [k if k.__class__ is TripEvidence else TripEvidence(k.observations, trip.coverage_m, k.aligned)
+            for k, trip in zip(kept, trips, strict=True)]  # (the class read: isinstance is a call)
 
 
 def keep_alignments(kept: Sequence[KeptEvidence], evidence: Sequence[TripEvidence]) -> None:
