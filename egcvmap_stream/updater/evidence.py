@@ -30,6 +30,7 @@ from __future__ import annotations
 import hashlib
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from operator import attrgetter
 
 import numpy as np
 import shapely
@@ -189,16 +190,16 @@ def trip_offsets(
         norm = np.hypot(v_all[:, 0], v_all[:, 1])
         unit_all = v_all / np.where(norm > 0, norm, 1.0)[:, None]
         ends = counts.cumsum()
-        bounds = [0, *ends.tolist()]
         enough = active & (counts >= config.align_min_points)
         offsets[active & ~enough] = 0.0  # too few pulls: no offset, and no more rounds
         active = enough
         still = active.nonzero()[0]
         if len(still):  # every trip's step in one solve (each system solved as on its own)
-            # each trip's own array, as BLAS saw it when measured alone
-            units = [unit_all[bounds[i]:bounds[i + 1]].copy() for i in still.tolist()]
-            normals = np.array([u.T @ u + 1e-3 * len(u) * _EYE for u in units])
-            sums = run_sums_compiled(v_all, ends[still] - counts[still], ends[still])  # as np.add.reduce
+            lo, hi, pulls = ends[still] - counts[still], ends[still], counts[still].tolist()
+            # each trip's own array, as BLAS saw it when measured alone (sliced and copied in C)
+            units = map(np.ndarray.copy, map(unit_all.__getitem__, map(slice, lo.tolist(), hi.tolist())))
+            normals = np.array([u.T @ u + 1e-3 * k * _EYE for u, k in zip(units, pulls, strict=True)])
+            sums = run_sums_compiled(v_all, lo, hi)  # as np.add.reduce
             offsets[still] = offsets[still] + _solve(normals, sums[..., None], signature="dd->d")[..., 0]
     return list(offsets)
 
@@ -234,17 +235,18 @@ class _AlignmentIndex:
         classes = [c for c in _CLASSES if c in present]
         indexes = [segment_index(every[[k for k, e in enumerate(reference) if e.cls is c]], c in RINGS)
                    for c in classes]
-        lines = np.array([len(seg.boxes) for seg in indexes], dtype=np.intp)
-        per_line = np.repeat(np.array([seg.units for seg in indexes], dtype=np.intp), lines)
-        first_unit = np.cumsum(per_line) - per_line
-        first_line = np.concatenate([[0], np.cumsum(lines)]).astype(np.intp)
+        lines = np.array(list(map(len, map(attrgetter("boxes"), indexes))), dtype=np.intp)
+        per_line = np.array([seg.units for seg in indexes], dtype=np.intp).repeat(lines)
+        first_unit = per_line.cumsum() - per_line
+        first_line = np.concatenate([[0], lines.cumsum()]).astype(np.intp)
+        # each array of every class's index, one after another (read in C, no call per class)
+        boxes, unit_boxes, sx, sy, vx, vy, den = [np.concatenate(list(map(attrgetter(name), indexes)))
+                                                  for name in _JOINED]
+        return cls(classes, first_line, boxes, first_unit.astype(np.intp), per_line, unit_boxes, sx, sy, vx,
+                   vy, den)
 
-        def joined(name: str) -> NDArray[np.float64]:
-            return np.concatenate([getattr(seg, name) for seg in indexes])
 
-        return cls(classes, first_line, joined("boxes"), first_unit.astype(np.intp), per_line,
-                   joined("unit_boxes"), joined("sx"), joined("sy"), joined("vx"), joined("vy"),
-                   joined("den"))
+_JOINED = ("boxes", "unit_boxes", "sx", "sy", "vx", "vy", "den")  # the SegmentIndex arrays joined
 
 
 _CLASSES = tuple(ElementClass)
