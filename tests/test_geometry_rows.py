@@ -24,6 +24,8 @@ from egcvmap_stream.geometry.row_kernels import (
     box_pairs_reference,
     grouped_distances_compiled,
     grouped_distances_reference,
+    grouped_near_counts_compiled,
+    grouped_near_counts_reference,
     masked_median_compiled,
     masked_median_reference,
     near_count_compiled,
@@ -131,6 +133,26 @@ def test_grouped_distances_kernel_is_its_reference_bit_for_bit(points: np.ndarra
     args, _, _ = _grouped_case(points, lines, closed, radius, data)
     np.testing.assert_array_equal(grouped_distances_compiled(*args), grouped_distances_reference(*args),
                                   strict=True)
+
+
+@settings(max_examples=150, deadline=None)
+@given(stacks((1, 5), (1, 9)), stacks((1, 6), (2, 13)), st.booleans(), st.floats(0.1, 8.0), st.data())
+def test_grouped_near_counts_kernel_is_its_reference(points: np.ndarray, lines: np.ndarray, closed: bool,
+                                                    radius: float, data: st.DataObject) -> None:
+    """Some points not taken; one to three radii up to the box gap's, distances exactly at them."""
+    args, _, _ = _grouped_case(points, lines, closed, radius, data)
+    size = points.shape[0] * points.shape[1]
+    flags = data.draw(st.lists(st.booleans(), min_size=size, max_size=size))
+    taken = np.array(flags, dtype=bool).reshape(points.shape[:2])
+    distances = grouped_distances_compiled(*args)
+    finite = distances[np.isfinite(distances) & (distances <= radius)]
+    picks = data.draw(st.lists(st.floats(0.01, 1.0), min_size=1, max_size=3))
+    radii = np.array([radius * f for f in picks] + finite[:1].tolist())  # one radius on a distance
+    x, y, *rest = args
+    got = grouped_near_counts_compiled(x, y, taken, radii, *rest)
+    want = grouped_near_counts_reference(x, y, taken, radii, *rest)
+    assert got.dtype == want.dtype and np.array_equal(got, want)
+    assert np.array_equal(want, np.add.reduce(taken[None] & (distances[None] < radii[:, None, None]), axis=2))
 
 
 @settings(max_examples=100, deadline=None)

@@ -46,7 +46,7 @@ from egcvmap_stream.geometry.alignment_kernels import (
 from egcvmap_stream.geometry.box_kernels import bounding_boxes_compiled
 from egcvmap_stream.geometry.boxes import radius_gap
 from egcvmap_stream.geometry.ring_inside_kernels import AMBIGUOUS, INSIDE, rings_points_compiled
-from egcvmap_stream.geometry.row_kernels import grouped_distances_compiled
+from egcvmap_stream.geometry.row_kernels import grouped_near_counts_compiled
 from egcvmap_stream.updater.config import require
 from egcvmap_stream.updater.identity import RINGS, ResampleCache, resampled_stack
 
@@ -402,14 +402,15 @@ def _observed(
         starts = sizes.cumsum() - sizes  # trip t's pieces, in the order of the trips
         seg = segment_index(np.concatenate(pieces), cls in RINGS)
         sub = pts[tt, ee]  # (G, n, 2)
-        # each element's points against its own trip's pieces only, those whose box is near
-        dist = grouped_distances_compiled(
-            np.ascontiguousarray(sub[..., 0]), np.ascontiguousarray(sub[..., 1]),
-            bounding_boxes_compiled(sub), starts[tt], starts[tt] + sizes[tt], seg.boxes, seg.units,
-            seg.unit_boxes, radius_gap(reach), seg.sx, seg.sy, seg.vx, seg.vy, seg.den)
         ins = inside[tt, ee]
         looked = np.maximum(np.add.reduce(ins, axis=1), 1)
-        near = np.add.reduce(ins & (dist < np.array(radii)[:, None, None]), axis=2)  # every radius at once
+        # each element's looked-at points against its own trip's pieces only, those whose box is
+        # near: how many lie within each radius
+        near = grouped_near_counts_compiled(
+            np.ascontiguousarray(sub[..., 0]), np.ascontiguousarray(sub[..., 1]), ins,
+            np.array(radii, dtype=np.float64), bounding_boxes_compiled(sub), starts[tt],
+            starts[tt] + sizes[tt], seg.boxes, seg.units, seg.unit_boxes, radius_gap(reach), seg.sx, seg.sy,
+            seg.vx, seg.vy, seg.den)
         for o, close in zip(out, near, strict=True):
             o[ee, tt] = np.where(close / looked >= config.observe_share, OBSERVED, MISSED)
     return out
