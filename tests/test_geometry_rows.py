@@ -11,6 +11,7 @@ from hypothesis.extra.numpy import arrays
 
 from egcvmap_stream.domain import ElementClass, MapElement
 from egcvmap_stream.geometry.boxes import bounding_boxes, box_pairs, boxes_within, radius_gap
+from egcvmap_stream.geometry.count_kernels import grouped_near_counts_compiled, grouped_near_counts_reference
 from egcvmap_stream.geometry.kernels import warm_up
 from egcvmap_stream.geometry.points import (
     DUPLICATE_EPS,
@@ -24,8 +25,6 @@ from egcvmap_stream.geometry.row_kernels import (
     box_pairs_reference,
     grouped_distances_compiled,
     grouped_distances_reference,
-    grouped_near_counts_compiled,
-    grouped_near_counts_reference,
     masked_median_compiled,
     masked_median_reference,
     near_count_compiled,

@@ -355,6 +355,7 @@ def warm_up() -> None:
         alignment_kernels,
         box_kernels,
         clip_kernels,
+        count_kernels,
         fragment_kernels,
         fusion_kernels,
         link_kernels,
@@ -379,4 +380,5 @@ def warm_up() -> None:
     box_kernels.warm_up()
     shift_kernels.warm_up()
     clip_kernels.warm_up()
+    count_kernels.warm_up()
     sum_kernels.warm_up()

@@ -182,69 +182,6 @@ def grouped_distances_compiled(px: F64, py: F64, row_boxes: F64, first: NDArray[
     return out
 
 
-@numba.njit(cache=True, nogil=True)
-def grouped_near_counts_compiled(px: F64, py: F64, taken: NDArray[np.bool_], radii: F64, row_boxes: F64,
-                                 first: NDArray[np.intp], last: NDArray[np.intp], boxes: F64, units: int,
-                                 unit_boxes: F64, gap: float, sx: F64, sy: F64, vx: F64, vy: F64,
-                                 den: F64) -> NDArray[np.int64]:
-    """``(R, G)``: how many of the points of row ``g`` that ``taken`` selects lie closer than
-    ``radii[r]`` (``hypot``) to their nearest segment as :func:`grouped_distances_compiled`
-    measures it: ``np.add.reduce(taken & (distances < radii[r, None, None]), axis=2)``, exactly.
-    Points not taken are not measured, and a point's search stops at a segment so close that
-    its distance is under every radius whichever segment is the nearest (``stop``: a margin far
-    beyond the rounding of a squared distance)."""
-    n_rows, n_points = px.shape[0], px.shape[1]
-    counts = np.zeros((len(radii), n_rows), dtype=np.int64)
-    stop = (radii.min() * (1.0 - 1e-9)) ** 2 if len(radii) else -1.0
-    near = np.zeros(boxes.shape[0], dtype=np.bool_)
-    last_unit = np.iinfo(np.intp).max
-    for g in range(n_rows):
-        for b in range(first[g], last[g]):
-            sep_x = max(row_boxes[g, 0] - boxes[b, 2], boxes[b, 0] - row_boxes[g, 2])
-            sep_y = max(row_boxes[g, 1] - boxes[b, 3], boxes[b, 1] - row_boxes[g, 3])
-            near[b] = sep_x <= gap and sep_y <= gap
-        for p in range(n_points):
-            if not taken[g, p]:
-                continue
-            x, y = px[g, p], py[g, p]
-            low, pick, ox, oy, found, close = np.inf, last_unit, 0.0, 0.0, False, False
-            for b in range(first[g], last[g]):
-                if not (near[b] and x >= boxes[b, 0] - gap and x <= boxes[b, 2] + gap
-                        and y >= boxes[b, 1] - gap and y <= boxes[b, 3] + gap):
-                    continue
-                for u in range(b * units, b * units + units):
-                    if not (x >= unit_boxes[u, 0] - gap and x <= unit_boxes[u, 2] + gap
-                            and y >= unit_boxes[u, 1] - gap and y <= unit_boxes[u, 3] + gap):
-                        continue
-                    best, bx, by = nearest_on_line(x, y, sx, sy, vx, vy, den, u)
-                    if best < low or (best == low and u < pick):  # of equally near, the first unit
-                        low, pick, ox, oy, found = best, u, bx, by, True
-                    if low < stop:
-                        close = True
-                        break
-                if close:
-                    break
-            if close:
-                for r in range(len(radii)):
-                    counts[r, g] += 1
-            elif found:
-                distance = np.hypot(ox, oy)
-                for r in range(len(radii)):
-                    if distance < radii[r]:
-                        counts[r, g] += 1
-    return counts
-
-
-def grouped_near_counts_reference(px: F64, py: F64, taken: NDArray[np.bool_], radii: F64, row_boxes: F64,
-                                  first: NDArray[np.intp], last: NDArray[np.intp], boxes: F64, units: int,
-                                  unit_boxes: F64, gap: float, sx: F64, sy: F64, vx: F64, vy: F64,
-                                  den: F64) -> NDArray[np.int64]:
-    """:func:`grouped_near_counts_compiled` in numpy: every distance, then the counts."""
-    distances = grouped_distances_reference(px, py, row_boxes, first, last, boxes, units, unit_boxes, gap, sx,
-                                            sy, vx, vy, den)
-    return np.add.reduce(taken[None] & (distances[None] < radii[:, None, None]), axis=2).astype(np.int64)
-
-
 def grouped_distances_reference(px: F64, py: F64, row_boxes: F64, first: NDArray[np.intp],
                                 last: NDArray[np.intp], boxes: F64, units: int, unit_boxes: F64, gap: float,
                                 sx: F64, sy: F64, vx: F64, vy: F64, den: F64) -> F64:
@@ -429,9 +366,6 @@ def warm_up() -> None:
     box_pairs_compiled(np.zeros((1, 4)), index, index + 1, np.zeros((1, 4)), 1.0)
     grouped_distances_compiled(one, one, np.zeros((1, 4)), index, index + 1, np.zeros((1, 4)), 1,
                                np.zeros((1, 4)), 1.0, one, one, one, one, np.ones((1, 1)))
-    grouped_near_counts_compiled(one, one, np.ones((1, 1), dtype=np.bool_), np.ones(1), np.zeros((1, 4)),
-                                 index, index + 1, np.zeros((1, 4)), 1, np.zeros((1, 4)), 0.0, one, one, one,
-                                 one, np.ones((1, 1)))
     resample_rows_compiled(np.zeros((1, 2)), index, index + 1, np.zeros(1, dtype=np.bool_), 2, DUPLICATE_EPS)
 
 

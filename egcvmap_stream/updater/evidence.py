@@ -45,8 +45,8 @@ from egcvmap_stream.geometry.alignment_kernels import (
 )
 from egcvmap_stream.geometry.box_kernels import bounding_boxes_compiled
 from egcvmap_stream.geometry.boxes import radius_gap
+from egcvmap_stream.geometry.count_kernels import grouped_near_counts_compiled
 from egcvmap_stream.geometry.ring_inside_kernels import AMBIGUOUS, INSIDE, rings_points_compiled
-from egcvmap_stream.geometry.row_kernels import grouped_near_counts_compiled
 from egcvmap_stream.updater.config import require
 from egcvmap_stream.updater.identity import RINGS, ResampleCache, resampled_stack
 
