@@ -355,6 +355,7 @@ def warm_up() -> None:
         alignment_kernels,
         box_kernels,
         clip_kernels,
+        count_kernels,
         fragment_kernels,
         fusion_kernels,
         length_kernels,
@@ -366,6 +367,7 @@ def warm_up() -> None:
         row_kernels,
         sequential_kernels,
         shift_kernels,
+        sum_kernels,
         vertex_kernels,
     )
 
@@ -384,3 +386,5 @@ def warm_up() -> None:
     vertex_kernels.warm_up()
     nearest_kernels.warm_up()
     length_kernels.warm_up()
+    count_kernels.warm_up()
+    sum_kernels.warm_up()

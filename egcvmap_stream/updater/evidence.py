@@ -30,16 +30,23 @@ from __future__ import annotations
 import hashlib
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from operator import attrgetter
 
 import numpy as np
+import shapely
 from numpy.typing import NDArray
 
-from egcvmap_stream.coverage import Coverage, ring_contains
+from egcvmap_stream.coverage import Coverage, ring_contains, ring_polygon
 from egcvmap_stream.domain import ElementClass, LocalTrip, MapElement, TileExtent
-from egcvmap_stream.geometry.alignment_kernels import alignment_round_compiled, segment_index
+from egcvmap_stream.geometry.alignment_kernels import (
+    alignment_round_compiled,
+    run_sums_compiled,
+    segment_index,
+)
 from egcvmap_stream.geometry.box_kernels import bounding_boxes_compiled
 from egcvmap_stream.geometry.boxes import radius_gap
-from egcvmap_stream.geometry.row_kernels import grouped_distances_compiled
+from egcvmap_stream.geometry.count_kernels import grouped_near_counts_compiled
+from egcvmap_stream.geometry.ring_inside_kernels import AMBIGUOUS, INSIDE, rings_points_compiled
 from egcvmap_stream.updater.config import require
 from egcvmap_stream.updater.identity import RINGS, ResampleCache, resampled_stack
 
@@ -182,23 +189,25 @@ def trip_offsets(
             index.sy, index.vx, index.vy, index.den)  # by trip, then class, points in order
         norm = np.hypot(v_all[:, 0], v_all[:, 1])
         unit_all = v_all / np.where(norm > 0, norm, 1.0)[:, None]
-        bounds = np.concatenate([[0], np.cumsum(counts)]).tolist()
+        ends = counts.cumsum()
         enough = active & (counts >= config.align_min_points)
         offsets[active & ~enough] = 0.0  # too few pulls: no offset, and no more rounds
         active = enough
-        still = np.flatnonzero(active).tolist()
-        if still:  # every trip's step in one solve (each system solved as on its own)
-            # each trip's own array, as BLAS saw it when measured alone
-            units = [unit_all[bounds[i]:bounds[i + 1]].copy() for i in still]
-            normals = np.array([u.T @ u + 1e-3 * (bounds[i + 1] - bounds[i]) * _EYE
-                                for u, i in zip(units, still, strict=True)])
-            sums = np.array([np.add.reduce(v_all[bounds[i]:bounds[i + 1]], axis=0) for i in still])
-            steps = np.linalg.solve(normals, sums[..., None])[..., 0]
-            offsets[still] = offsets[still] + steps
+        still = active.nonzero()[0]
+        if len(still):  # every trip's step in one solve (each system solved as on its own)
+            lo, hi, pulls = ends[still] - counts[still], ends[still], counts[still].tolist()
+            # each trip's own array, as BLAS saw it when measured alone (sliced and copied in C)
+            units = map(np.ndarray.copy, map(unit_all.__getitem__, map(slice, lo.tolist(), hi.tolist())))
+            normals = np.array([u.T @ u + 1e-3 * k * _EYE for u, k in zip(units, pulls, strict=True)])
+            sums = run_sums_compiled(v_all, lo, hi)  # as np.add.reduce
+            offsets[still] = offsets[still] + _solve(normals, sums[..., None], signature="dd->d")[..., 0]
     return list(offsets)
 
 
 _EYE = np.eye(2)
+# ``np.linalg.solve``'s own gufunc (LAPACK gesv per system), without its two dozen Python checks: the
+# systems are float64 and positive definite (``u^T u + eps I``), so never singular.
+_solve = np.linalg._umath_linalg.solve
 
 
 @dataclass(frozen=True, slots=True)
@@ -226,17 +235,18 @@ class _AlignmentIndex:
         classes = [c for c in _CLASSES if c in present]
         indexes = [segment_index(every[[k for k, e in enumerate(reference) if e.cls is c]], c in RINGS)
                    for c in classes]
-        lines = np.array([len(seg.boxes) for seg in indexes], dtype=np.intp)
-        per_line = np.repeat(np.array([seg.units for seg in indexes], dtype=np.intp), lines)
-        first_unit = np.cumsum(per_line) - per_line
-        first_line = np.concatenate([[0], np.cumsum(lines)]).astype(np.intp)
+        lines = np.array(list(map(len, map(attrgetter("boxes"), indexes))), dtype=np.intp)
+        per_line = np.array([seg.units for seg in indexes], dtype=np.intp).repeat(lines)
+        first_unit = per_line.cumsum() - per_line
+        first_line = np.concatenate([[0], lines.cumsum()]).astype(np.intp)
+        # each array of every class's index, one after another (read in C, no call per class)
+        boxes, unit_boxes, sx, sy, vx, vy, den = [np.concatenate(list(map(attrgetter(name), indexes)))
+                                                  for name in _JOINED]
+        return cls(classes, first_line, boxes, first_unit.astype(np.intp), per_line, unit_boxes, sx, sy, vx,
+                   vy, den)
 
-        def joined(name: str) -> NDArray[np.float64]:
-            return np.concatenate([getattr(seg, name) for seg in indexes])
 
-        return cls(classes, first_line, joined("boxes"), first_unit.astype(np.intp), per_line,
-                   joined("unit_boxes"), joined("sx"), joined("sy"), joined("vx"), joined("vy"),
-                   joined("den"))
+_JOINED = ("boxes", "unit_boxes", "sx", "sy", "vx", "vy", "den")  # the SegmentIndex arrays joined
 
 
 _CLASSES = tuple(ElementClass)
@@ -355,7 +365,7 @@ class _Frames:
         stack = resampled_stack(elements, n, cache)
         pts = stack[None] - np.asarray(offsets, dtype=np.float64)[:, None, None, :]  # trip frames
         inside = _inside(pts, trips)
-        share = inside.mean(axis=2)
+        share = np.add.reduce(inside, axis=2) / inside.shape[2]  # the mean: whole counts, exact
         return cls(pts, inside, share, _covering(share, stack, elements, config))
 
     def weights(self) -> NDArray[np.float64]:
@@ -375,7 +385,7 @@ def _observed(
     classes = [e.cls for e in elements]
     for cls in set(classes):
         of_cls = np.array([c is cls for c in classes])
-        tt, ee = np.nonzero(covered & of_cls[None, :])
+        tt, ee = (covered & of_cls[None, :]).nonzero()
         if len(tt) == 0:
             continue
         have = [t for t, trip in enumerate(trips) if cls in trip.observations]
@@ -389,18 +399,20 @@ def _observed(
         pieces = [trips[t].observations[cls] for t in have]
         sizes = np.zeros(len(trips), dtype=np.intp)
         sizes[have] = [p.shape[0] for p in pieces]
-        starts = np.cumsum(sizes) - sizes  # trip t's pieces, in the order of the trips
+        starts = sizes.cumsum() - sizes  # trip t's pieces, in the order of the trips
         seg = segment_index(np.concatenate(pieces), cls in RINGS)
         sub = pts[tt, ee]  # (G, n, 2)
-        # each element's points against its own trip's pieces only, those whose box is near
-        dist = grouped_distances_compiled(
-            np.ascontiguousarray(sub[..., 0]), np.ascontiguousarray(sub[..., 1]),
-            bounding_boxes_compiled(sub), starts[tt], starts[tt] + sizes[tt], seg.boxes, seg.units,
-            seg.unit_boxes, radius_gap(reach), seg.sx, seg.sy, seg.vx, seg.vy, seg.den)
         ins = inside[tt, ee]
-        for o, radius in zip(out, radii, strict=True):
-            share = (ins & (dist < radius)).sum(axis=1) / np.maximum(ins.sum(axis=1), 1)
-            o[ee, tt] = np.where(share >= config.observe_share, OBSERVED, MISSED)
+        looked = np.maximum(np.add.reduce(ins, axis=1), 1)
+        # each element's looked-at points against its own trip's pieces only, those whose box is
+        # near: how many lie within each radius
+        near = grouped_near_counts_compiled(
+            np.ascontiguousarray(sub[..., 0]), np.ascontiguousarray(sub[..., 1]), ins,
+            np.array(radii, dtype=np.float64), bounding_boxes_compiled(sub), starts[tt],
+            starts[tt] + sizes[tt], seg.boxes, seg.units, seg.unit_boxes, radius_gap(reach), seg.sx, seg.sy,
+            seg.vx, seg.vy, seg.den)
+        for o, close in zip(out, near, strict=True):
+            o[ee, tt] = np.where(close / looked >= config.observe_share, OBSERVED, MISSED)
     return out
 
 
@@ -419,8 +431,18 @@ def pass_weights(
 
 
 def _inside(pts: NDArray[np.float64], trips: Sequence[TripEvidence]) -> NDArray[np.bool_]:
-    """``(T, E, n)``: which of each element's points (in each trip's frame) the trip looked at."""
-    return np.stack([trip.covers(pts[t]) for t, trip in enumerate(trips)])
+    """``(T, E, n)``: which of each element's points (in each trip's frame) the trip looked at
+    (``TripEvidence.covers``); when every trip sent its ring, all of them tested in one call."""
+    rings = [trip.coverage for trip in trips if trip.coverage.__class__ is np.ndarray]
+    if len(rings) < len(trips):
+        return np.stack([trip.covers(pts[t]) for t, trip in enumerate(trips)])
+    flat = pts.reshape(len(trips), -1, 2)
+    flags = rings_points_compiled(np.concatenate(rings), np.cumsum(list(map(len, rings))), flat)
+    inside = flags == INSIDE
+    for t in np.logical_or.reduce(flags == AMBIGUOUS, axis=1).nonzero()[0].tolist():  # rounding: GEOS decides
+        ask = flags[t] == AMBIGUOUS
+        inside[t, ask] = shapely.contains_xy(ring_polygon(rings[t]), flat[t, ask, 0], flat[t, ask, 1])
+    return inside.reshape(pts.shape[:-1])
 
 
 def _covering(
@@ -429,8 +451,9 @@ def _covering(
 ) -> NDArray[np.bool_]:
     """``(T, E)``: passes whose covered part is at least ``min(sight_length_m, cover_share * length)``."""
     closed = np.array([e.cls in RINGS for e in elements])
-    seg = np.hypot(*np.moveaxis(np.diff(stack, axis=1), 2, 0)).sum(axis=1)
-    wrap = np.hypot(*(stack[:, 0] - stack[:, -1]).T)
+    step = stack[:, 1:] - stack[:, :-1]  # np.diff, without its Python calls
+    seg = np.add.reduce(np.hypot(step[..., 0], step[..., 1]), axis=1)
+    wrap = np.hypot(stack[:, 0, 0] - stack[:, -1, 0], stack[:, 0, 1] - stack[:, -1, 1])
     length = seg + np.where(closed, wrap, 0.0)  # (E,)
     need = np.minimum(config.sight_length_m, config.cover_share * length)
     return share * length >= need[None, :] - 1e-9
