@@ -7,12 +7,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from clipping_reference import numpy_clipped
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 from egcvmap_stream.geometry import clip_polylines
-from egcvmap_stream.geometry.clipping import clip_polylines_reference
 from egcvmap_stream.geometry.points import DUPLICATE_EPS
 
 BOX = (-10.0, -10.0, 10.0, 10.0)
@@ -21,20 +21,6 @@ coords = st.floats(-25.0, 25.0, allow_nan=False, allow_infinity=False)
 snapped = st.sampled_from([-25.0, -10.0, -10.0 + 1e-12, -3.0, 0.0, DUPLICATE_EPS / 3, 10.0, 10.0 - 5e-10,
                            17.0])
 line = st.integers(0, 9).flatmap(lambda n: arrays(np.float64, (n, 2), elements=st.one_of(coords, snapped)))
-
-
-def _numpy_clipped(lines: list[np.ndarray], box: tuple[float, float, float, float],
-                   min_points: int = 2) -> list[list[np.ndarray]]:
-    """The numpy clipping's flat pieces, grouped back by line."""
-    arrays_ = [np.asarray(p, dtype=np.float64).reshape(-1, 2) for p in lines]
-    sizes = np.array([len(a) for a in arrays_], dtype=np.int64)
-    flat = np.concatenate(arrays_) if arrays_ else np.zeros((0, 2))
-    pieces, piece_sizes, owner = clip_polylines_reference(flat, sizes, box, min_points)
-    out: list[list[np.ndarray]] = [[] for _ in lines]
-    starts = np.concatenate([[0], np.cumsum(piece_sizes)])
-    for k, line_ in enumerate(owner.tolist()):
-        out[line_].append(pieces[starts[k]:starts[k + 1]])
-    return out
 
 
 def _same(got: list[list[np.ndarray]], want: list[list[np.ndarray]]) -> None:
@@ -48,7 +34,7 @@ def _same(got: list[list[np.ndarray]], want: list[list[np.ndarray]]) -> None:
 @settings(max_examples=300, deadline=None)
 @given(st.lists(line, max_size=8), st.integers(1, 3))
 def test_compiled_is_the_numpy_clipping_bit_for_bit(lines: list[np.ndarray], min_points: int) -> None:
-    _same(clip_polylines(lines, BOX, min_points), _numpy_clipped(lines, BOX, min_points))
+    _same(clip_polylines(lines, BOX, min_points), numpy_clipped(lines, BOX, min_points))
 
 
 @pytest.mark.parametrize("seed", range(20))
@@ -57,7 +43,7 @@ def test_random_walks_through_a_small_box(seed: int) -> None:
     lines = [np.cumsum(rng.normal(0.0, 4.0, (int(rng.integers(1, 40)), 2)), axis=0)
              for _ in range(int(rng.integers(0, 12)))]
     box = (-5.0, -3.0, 4.0, 6.0)
-    _same(clip_polylines(lines, box), _numpy_clipped(lines, box))
+    _same(clip_polylines(lines, box), numpy_clipped(lines, box))
 
 
 def test_a_line_leaving_and_coming_back_by_hand() -> None:

@@ -10,6 +10,7 @@ import itertools
 
 import numpy as np
 import pytest
+from clipping_reference import numpy_clipped
 
 from egcvmap_stream.fusion.clustering import _runs_along
 from egcvmap_stream.fusion.polylines import align_rings
@@ -22,7 +23,7 @@ from egcvmap_stream.geometry import (
     resample_stack,
     resample_stack_counted,
 )
-from egcvmap_stream.geometry.clipping import _clamp, clip_polylines_reference
+from egcvmap_stream.geometry.clipping import _clamp
 from egcvmap_stream.geometry.points import DUPLICATE_EPS, dedupe_consecutive_mixed_flat, split_rows
 from egcvmap_stream.geometry.vertex_kernels import (
     significant_vertices,
@@ -120,20 +121,6 @@ def _reference_clip(points: np.ndarray, bounds: tuple[float, float, float, float
     return [_clamp(p, bounds) for p in deduped if len(p) >= 2]
 
 
-def _numpy_clipped(lines: list[np.ndarray], box: tuple[float, float, float, float],
-                   min_points: int = 2) -> list[list[np.ndarray]]:
-    """The numpy reference clipping, its flat pieces grouped back by line."""
-    arrays = [np.asarray(line, dtype=np.float64).reshape(-1, 2) for line in lines]
-    sizes = np.array([len(a) for a in arrays], dtype=np.int64)
-    flat = np.concatenate(arrays) if arrays else np.zeros((0, 2))
-    pieces, piece_sizes, owner = clip_polylines_reference(flat, sizes, box, min_points)
-    out: list[list[np.ndarray]] = [[] for _ in lines]
-    starts = np.concatenate([[0], np.cumsum(piece_sizes)])
-    for k, line in enumerate(owner.tolist()):
-        out[line].append(pieces[starts[k]:starts[k + 1]])
-    return out
-
-
 def _same_pieces(got: list[list[np.ndarray]], want: list[list[np.ndarray]]) -> bool:
     return len(got) == len(want) and all(
         len(g) == len(w) and all(np.array_equal(a, b) for a, b in zip(g, w, strict=True))
@@ -146,7 +133,7 @@ def test_clip_polylines_equals_segment_by_segment_reference() -> None:
     for _ in range(500):
         lines = _random_lines(rng, int(rng.integers(1, 6)))
         clipped = clip_polylines(lines, BOX)
-        assert _same_pieces(clipped, _numpy_clipped(lines, BOX))
+        assert _same_pieces(clipped, numpy_clipped(lines, BOX))
         for line, pieces in zip(lines, clipped, strict=True):
             expected = _reference_clip(line, BOX)
             assert len(pieces) == len(expected)
@@ -174,7 +161,7 @@ def test_clip_polylines_compiled_equals_numpy_on_degenerate_lines() -> None:
     lines += [np.round(rng.normal(size=(int(rng.integers(1, 12)), 2)) * 6) for _ in range(200)]
     for min_points in (1, 2, 3):
         assert _same_pieces(clip_polylines(lines, BOX, min_points),
-                            _numpy_clipped(lines, BOX, min_points))
+                            numpy_clipped(lines, BOX, min_points))
 
 
 def test_clip_polylines_of_nothing() -> None:

@@ -15,7 +15,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from egcvmap_stream.geometry.kernels import nearest_on_line
-from egcvmap_stream.geometry.row_kernels import grouped_distances_reference
+from egcvmap_stream.geometry.row_kernels import grouped_distances_reference, holds_point, mark_near_lines
 
 F64 = NDArray[np.float64]
 
@@ -37,22 +37,17 @@ def grouped_near_counts_compiled(px: F64, py: F64, taken: NDArray[np.bool_], rad
     near = np.zeros(boxes.shape[0], dtype=np.bool_)
     last_unit = np.iinfo(np.intp).max
     for g in range(n_rows):
-        for b in range(first[g], last[g]):
-            sep_x = max(row_boxes[g, 0] - boxes[b, 2], boxes[b, 0] - row_boxes[g, 2])
-            sep_y = max(row_boxes[g, 1] - boxes[b, 3], boxes[b, 1] - row_boxes[g, 3])
-            near[b] = sep_x <= gap and sep_y <= gap
+        mark_near_lines(row_boxes, g, boxes, first, last, gap, near)
         for p in range(n_points):
             if not taken[g, p]:
                 continue
             x, y = px[g, p], py[g, p]
             low, pick, ox, oy, found, close = np.inf, last_unit, 0.0, 0.0, False, False
             for b in range(first[g], last[g]):
-                if not (near[b] and x >= boxes[b, 0] - gap and x <= boxes[b, 2] + gap
-                        and y >= boxes[b, 1] - gap and y <= boxes[b, 3] + gap):
+                if not (near[b] and holds_point(boxes, b, x, y, gap)):
                     continue
                 for u in range(b * units, b * units + units):
-                    if not (x >= unit_boxes[u, 0] - gap and x <= unit_boxes[u, 2] + gap
-                            and y >= unit_boxes[u, 1] - gap and y <= unit_boxes[u, 3] + gap):
+                    if not holds_point(unit_boxes, u, x, y, gap):
                         continue
                     best, bx, by = nearest_on_line(x, y, sx, sy, vx, vy, den, u)
                     if best < low or (best == low and u < pick):  # of equally near, the first unit

@@ -159,20 +159,15 @@ def grouped_distances_compiled(px: F64, py: F64, row_boxes: F64, first: NDArray[
     near = np.zeros(boxes.shape[0], dtype=np.bool_)
     last_unit = np.iinfo(np.intp).max
     for g in range(n_rows):
-        for b in range(first[g], last[g]):
-            sep_x = max(row_boxes[g, 0] - boxes[b, 2], boxes[b, 0] - row_boxes[g, 2])
-            sep_y = max(row_boxes[g, 1] - boxes[b, 3], boxes[b, 1] - row_boxes[g, 3])
-            near[b] = sep_x <= gap and sep_y <= gap
+        mark_near_lines(row_boxes, g, boxes, first, last, gap, near)
         for p in range(n_points):
             x, y = px[g, p], py[g, p]
             low, pick, ox, oy, found = np.inf, last_unit, 0.0, 0.0, False
             for b in range(first[g], last[g]):
-                if not (near[b] and x >= boxes[b, 0] - gap and x <= boxes[b, 2] + gap
-                        and y >= boxes[b, 1] - gap and y <= boxes[b, 3] + gap):
+                if not (near[b] and holds_point(boxes, b, x, y, gap)):
                     continue
                 for u in range(b * units, b * units + units):
-                    if not (x >= unit_boxes[u, 0] - gap and x <= unit_boxes[u, 2] + gap
-                            and y >= unit_boxes[u, 1] - gap and y <= unit_boxes[u, 3] + gap):
+                    if not holds_point(unit_boxes, u, x, y, gap):
                         continue
                     best, bx, by = nearest_on_line(x, y, sx, sy, vx, vy, den, u)
                     if best < low or (best == low and u < pick):  # of equally near, the first unit
@@ -281,7 +276,7 @@ def explained_in_order_compiled(px: F64, py: F64, lines: tuple[F64, F64, F64, F6
             best, bx, by = np.inf, 0.0, 0.0
             x, y = px[row, p], py[row, p]
             for q in range(n_kept):
-                if classes[q] != cls or not _holds_point(row_boxes, kept[q], x, y, gap):
+                if classes[q] != cls or not holds_point(row_boxes, kept[q], x, y, gap):
                     continue
                 d2, ox, oy = nearest_on_line(x, y, sx, sy, vx, vy, den, kept[q])
                 if d2 < best:
@@ -300,7 +295,18 @@ def explained_in_order_compiled(px: F64, py: F64, lines: tuple[F64, F64, F64, F6
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
-def _holds_point(boxes: F64, b: int, x: float, y: float, gap: float) -> bool:
+def mark_near_lines(row_boxes: F64, g: int, boxes: F64, first: NDArray[np.intp], last: NDArray[np.intp],
+                    gap: float, near: NDArray[np.bool_]) -> None:
+    """``near[b]``, for the polylines ``first[g] .. last[g] - 1``: whether polyline ``b``'s box lies
+    within ``gap`` of row ``g``'s box (both ``[xmin, ymin, xmax, ymax]``)."""
+    for b in range(first[g], last[g]):
+        sep_x = max(row_boxes[g, 0] - boxes[b, 2], boxes[b, 0] - row_boxes[g, 2])
+        sep_y = max(row_boxes[g, 1] - boxes[b, 3], boxes[b, 1] - row_boxes[g, 3])
+        near[b] = sep_x <= gap and sep_y <= gap
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def holds_point(boxes: F64, b: int, x: float, y: float, gap: float) -> bool:
     """Whether box ``b`` ``[xmin, ymin, xmax, ymax]``, widened by ``gap``, holds ``(x, y)``."""
     return (x >= boxes[b, 0] - gap and x <= boxes[b, 2] + gap
             and y >= boxes[b, 1] - gap and y <= boxes[b, 3] + gap)
