@@ -52,7 +52,7 @@ from egcvmap_stream.fusion.base import Fuser
 from egcvmap_stream.sim import ChangeConfig, SimConfig, SimScene, simulate_scene
 from egcvmap_stream.tiles import TileFrame, tile_of
 from egcvmap_stream.updater import Publication, UpdaterConfig, hysteresis
-from egcvmap_stream.updater.evidence import TripEvidence
+from egcvmap_stream.updater.evidence import EvidenceConfig, TripEvidence, pass_weights
 from egcvmap_stream.updater.identity import ResampleCache
 from egcvmap_stream.updater.publication import PublicationConfig
 
@@ -72,7 +72,7 @@ def main() -> None:
                         help="the fuser feeding the updater (learned: the shipped checkpoint)")
     parser.add_argument("--compare", action="store_true",
                         help="also time the plain element-by-trip evidence rule, and check equality")
-    add_smoke_flag(parser, scenes=1, trips=12, change_at=6)
+    add_smoke_flag(parser, scenes=1, trips=12, change_at=6, compare=True)
     args = parse_args(parser)
     frame = TileFrame(TILE)
     fuser = make_fuser(args.fuser)
@@ -185,14 +185,31 @@ def plain_evidence() -> Iterator[None]:
         return [evidence_reference.recent_shift(e, row, trips, offsets, config, n)
                 for e, row in zip(elements, rows, strict=True)]
 
-    saved = hysteresis.trip_offsets, hysteresis.evidence_matrices, hysteresis.recent_shifts
-    hysteresis.trip_offsets = evidence_reference.trip_offsets
-    hysteresis.evidence_matrices = evidence_reference.evidence_matrices
-    hysteresis.recent_shifts = recent_shifts
+    def remembered_trip_offsets(trips: Sequence[TripEvidence], reference: Sequence[MapElement],
+                                config: EvidenceConfig, n: int,
+                                cache: ResampleCache | None = None) -> list[NDArray[np.float64]]:
+        # every trip measured again, one after another: no memo of the offsets
+        if not reference:
+            return list(np.zeros((len(trips), 2)))
+        return evidence_reference.trip_offsets([t.observations for t in trips], reference, config, n)
+
+    def evidence_and_weights(elements: Sequence[MapElement], trips: Sequence[TripEvidence],
+                             offsets: Sequence[NDArray[np.float64]], config: EvidenceConfig, n: int,
+                             radii: Sequence[float], cache: ResampleCache | None = None,
+                             ) -> tuple[list[NDArray[np.int8]], NDArray[np.float64]]:
+        return (evidence_reference.evidence_matrices(elements, trips, offsets, config, n, radii),
+                pass_weights(elements, trips, offsets, config, n))
+
+    names = ("remembered_trip_offsets", "evidence_and_weights", "recent_shifts")
+    saved = [getattr(hysteresis, name) for name in names]
+    plain = (remembered_trip_offsets, evidence_and_weights, recent_shifts)
+    for name, rule in zip(names, plain, strict=True):
+        setattr(hysteresis, name, rule)
     try:
         yield
     finally:
-        hysteresis.trip_offsets, hysteresis.evidence_matrices, hysteresis.recent_shifts = saved
+        for name, original in zip(names, saved, strict=True):
+            setattr(hysteresis, name, original)
 
 
 def publication_key(pub: Publication | None) -> object:
