@@ -76,7 +76,7 @@ def false_removal(p1: float, passes: int, runs: int, cls: ElementClass, config: 
                 hit = True
                 published = False
                 state = replace(state, decision=UNDECIDED)  # it may be proposed again
-            elif not published and state.addable(config.seen_before_adding):
+            elif not published and state.addable:
                 published = True
         removed += hit
     return removed / runs, rejections / (runs * passes)

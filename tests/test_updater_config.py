@@ -74,7 +74,6 @@ CASES: dict[str, tuple[Any, Any]] = {
     "publication.explain_distance_m": (0.0, 0.01),
     "publication.explain_share": (-0.3, 0.01),
     "publication.merge_share": (0.0, 1.0),
-    "existence.seen_before_adding": (-0.5, 0.0),
 }
 
 

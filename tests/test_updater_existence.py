@@ -131,9 +131,9 @@ class Driver:
 
 def test_the_updater_removes_after_the_hand_computed_number_of_covering_misses() -> None:
     d = Driver(PINNED)
-    # One sighting: 0 < ln 9 < ln 49, undecided, leaning to exists but seen once (the mark of
-    # the fuser's one-trip false positive): not published yet; a second accepts it.
-    assert d.trip([_line(0.0), _line(3.0)], [_line(0.0), _line(3.0)]) == set()
+    # One sighting: 0 < ln 9 < ln 49, undecided but leaning to exists: published as the
+    # fuser proposes it; a second accepts it.
+    assert d.trip([_line(0.0), _line(3.0)], [_line(0.0), _line(3.0)]) == {0.0, 3.0}
     assert d.trip([_line(0.0), _line(3.0)], [_line(0.0), _line(3.0)]) == {0.0, 3.0}
     # The fuser still proposes the line at 0; trips see only the one 3 m away, so their
     # estimated coverage (6 m around what they saw) covers it: four misses reject it.
@@ -150,18 +150,15 @@ def test_the_updater_removes_after_the_hand_computed_number_of_covering_misses()
 def test_a_candidate_the_window_rejects_is_not_added_and_scores_play_no_part() -> None:
     # Covered and missed once, then seen once: -ln 9 + ln 9 = 0 is no lean to exists.
     d = Driver(PINNED)
-    assert d.trip([_line(3.0)], [_line(3.0)]) == set()  # seen once
+    d.trip([_line(3.0)], [_line(3.0)])
     assert d.trip([_line(3.0), _line(0.0)], [_line(3.0), _line(0.0)]) == {3.0}
     assert d.trip([_line(3.0), _line(0.0)], [_line(3.0), _line(0.0)]) == {3.0, 0.0}
     d = Driver(PINNED)
     for _ in range(3):
         d.trip([_line(3.0)], [_line(3.0)])
-    # Proposed at score 0.01 and seen by the two trips that looked there (the earlier ones saw
-    # only the line 3 m away: their estimated coverage does not reach it): held after the first
-    # (seen once), accepted and published with that score after the second (a planner filters
-    # by score, the worker does not).
+    # Proposed at score 0.01 and seen by the one trip that looked there: published with
+    # that score (a planner filters by score, the worker does not).
     faint = MapElement(DIV, _line(20.0).points, 0.01, None, 1)
-    assert d.trip([_line(3.0), faint], [_line(20.0), _line(3.0)]) == {3.0}
     assert d.trip([_line(3.0), faint], [_line(20.0), _line(3.0)]) == {3.0, 20.0}
     update = d.updater.latest_update()
     assert update is not None and 0.01 in {e.score for e in update.elements}
@@ -183,24 +180,7 @@ def test_an_accepted_line_the_fuser_drops_stays_until_its_test_rejects_it() -> N
     # estimated coverage reaches 6 m around the line they see 3 m away) and miss it: it
     # stays until ln 49 - k ln 9 <= -ln 49, k = 4 covering misses (k >= 2 ln 49 / ln 9 = 3.54).
     d = Driver(PINNED)
-    for k in range(2):  # published once accepted, on the second sighting
-        assert d.trip([_line(0.0), _line(3.0)], [_line(0.0), _line(3.0)]) == ({0.0, 3.0} if k else set())
+    for _ in range(2):
+        assert d.trip([_line(0.0), _line(3.0)], [_line(0.0), _line(3.0)]) == {0.0, 3.0}
     for k in range(1, 6):
         assert d.trip([_line(3.0)], [_line(3.0)]) == ({3.0} if k >= 4 else {0.0, 3.0}), k
-
-
-def test_an_undecided_element_is_added_only_once_seen_more_than_seen_before_adding() -> None:
-    # By hand, p1 pinned at 0.9 and p0 = 0.1: one sighting is ln 9 (undecided, leaning to
-    # exists, seen 1.0); a partial second sighting of weight 0.5 makes 1.5 ln 9 = 3.30 < ln 49
-    # (still undecided) and seen 1.5 > 1.0.
-    once = advance(Existence(), DIV, [True], [1.0], PINNED)
-    assert once.decision == UNDECIDED and once.llr > 0 and once.seen == 1.0
-    assert not once.addable(1.0) and once.addable(0.0)
-    more = advance(once, DIV, [True], [0.5], PINNED)
-    assert more.decision == UNDECIDED and more.seen == 1.5 and more.addable(1.0)
-    assert not more.addable(1.5)
-    # Accepted is added whatever the sightings; rejected never, undecided at llr <= 0 never.
-    accepted = Existence(llr=LN49, passes=2.0, seen=2.0, decision=ACCEPTED)
-    assert accepted.addable(5.0)
-    assert not Existence(llr=-LN49, passes=9.0, seen=5.0, decision=REJECTED).addable(0.0)
-    assert not Existence(llr=0.0, passes=4.0, seen=2.0, decision=UNDECIDED).addable(0.0)

@@ -22,14 +22,13 @@ either), so a change is decided by the evidence since the last decision, never b
 history on one side. A fused element is added once its test accepts it, or while its
 test is undecided but leans to *exists* (``llr > 0``: what the fuser proposes is published
 unless the trips' evidence is against it; a worn marking seen on a third of its passes
-may need twenty passes to be decided) and more than ``seen_before_adding`` passes saw it
-(one sighting is the signature of the fuser's one-trip false positive, which would come
-and go); one rejected comes back only once its test accepts it (``Existence.addable``). A
-published element stays until its test rejects it (``Existence.published``): an undecided
-test delays a change, it never removes what is there. A published element keeps its test
-across every trip the tile received (persisted with the version); an element the fuser
-proposes is tested from ``llr = 0`` over the window's trips, newest first (the latest trips
-decide first), or continues the test of an element held under test where it lies.
+may need twenty passes to be decided); one rejected comes back only once its test accepts
+it (``Existence.addable``). A published element stays until its test rejects it
+(``Existence.published``): an undecided test delays a change, it never removes what is
+there. A published element keeps its test across every trip the tile received (persisted
+with the version); an element the fuser proposes is tested from ``llr = 0`` over the
+window's trips, newest first (the latest trips decide first), or continues the test of an
+element held under test where it lies.
 """
 
 from __future__ import annotations
@@ -58,9 +57,7 @@ class ExistenceConfig:
     ``existence_alpha``, ``existence_beta``: Wald's error rates. ``removal_rate``: ``p0``,
     how often an absent element is still "seen". ``prior_detection_<class>``: the detection
     rate a new element of that class is credited with, worth ``prior_weight`` passes;
-    ``p1`` stays within ``[min_detection_rate, max_detection_rate]``. ``seen_before_adding``:
-    an undecided element is added only once its passes saw it more than that often (their
-    weights summed; accepted ones are added at once). Chosen on simulator
+    ``p1`` stays within ``[min_detection_rate, max_detection_rate]``. Chosen on simulator
     validation seeds (900,000+), classical fuser: the class priors are the shares of
     covering passes that observed the truth's elements there (seeds 900,000-900,003, 20
     trips each: dividers and crosswalks 0.7, stop lines 0.27).
@@ -75,7 +72,6 @@ class ExistenceConfig:
     prior_weight: float = 4.0
     min_detection_rate: float = 0.2
     max_detection_rate: float = 0.95
-    seen_before_adding: float = 1.0
 
     def __post_init__(self) -> None:
         section = "existence"
@@ -90,7 +86,6 @@ class ExistenceConfig:
                      "prior_detection_crosswalk"):
             require(self, section, name, 0 < getattr(self, name) < 1, "must be in (0, 1)")
         require(self, section, "prior_weight", self.prior_weight > 0, "must be > 0")
-        require(self, section, "seen_before_adding", self.seen_before_adding >= 0, "must be >= 0")
 
 
 @dataclass(frozen=True, slots=True)
@@ -112,11 +107,10 @@ class Existence:
         """Whether a published element stays: not rejected since last accepted."""
         return self.decision != REJECTED
 
-    def addable(self, seen_before_adding: float) -> bool:
-        """Whether a proposed element is added: accepted, or undecided, more likely there and
-        seen more than ``seen_before_adding`` times (``ExistenceConfig.seen_before_adding``)."""
-        return self.decision == ACCEPTED or (
-            self.decision == UNDECIDED and self.llr > 0.0 and self.seen > seen_before_adding)
+    @property
+    def addable(self) -> bool:
+        """Whether a proposed element is added: accepted, or undecided and more likely there."""
+        return self.decision == ACCEPTED or (self.decision == UNDECIDED and self.llr > 0.0)
 
 
 def thresholds(config: ExistenceConfig) -> tuple[float, float]:

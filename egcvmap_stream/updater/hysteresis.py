@@ -52,8 +52,7 @@ against the previous version's elements:
       map); one rejected is ``REMOVED``.
    e. An unmatched candidate lying along an element kept so far is a ``FRAGMENT`` of it;
       otherwise it is ``ADDED`` when its test accepts it or, undecided, leans to
-      *exists* and was seen more than ``existence.seen_before_adding`` times
-      (``Existence.addable``), and ``HELD`` with its test while the fuser keeps
+      *exists* (``Existence.addable``), and ``HELD`` with its test while the fuser keeps
       proposing it. A new element gets the id ``<tile>-<version>-<n>``, ``n`` counting new
       elements in fused order.
 
@@ -321,7 +320,7 @@ def reconcile(
     unmatched_cur = [j for j in range(len(m.candidates)) if j not in m.matched_cur]
     items = [*[previous[i] for i in unmatched_prev], *[m.candidates[j] for j in unmatched_cur]]
     gates = [*[tested[i].decision != REJECTED for i in unmatched_prev],  # Existence.published
-             *[proposed[j].addable(rules.existence.seen_before_adding) for j in unmatched_cur]]
+             *[proposed[j].addable for j in unmatched_cur]]
     codes = _explained_in_order(kept, items, len(unmatched_prev), gates, rules.publication, n, m.cache)
     added, previous_items = 0, len(unmatched_prev)
     for k, code in enumerate(codes):
@@ -566,7 +565,7 @@ def _matched(
             # Seen displaced, not missing: its test goes on where it now is.
             return Fate(Outcome.SHIFTED, shifted, prev_se_m, before.existence[i])
     if prev_tested.decision == REJECTED:  # not published
-        if cand_test.addable(rules.existence.seen_before_adding) and cur_seen_all:
+        if cand_test.addable and cur_seen_all:
             # gone from there, seen where fused
             return Fate(Outcome.MODIFIED, _renamed(cand, prev, m.cache), cand_se_m, cand_test)
         return Fate(Outcome.HELD, prev, prev_se_m, prev_tested)  # the fused element is not what trips see now

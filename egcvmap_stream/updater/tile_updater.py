@@ -175,7 +175,7 @@ LEGACY_DIFF_FIELDS: dict[str, tuple[str, ...]] = {
 
 
 #: Fields added since recordings had one ``diff`` section: such a recording takes their defaults.
-FIELDS_AFTER_LEGACY_DIFF = frozenset({"publication.merge_share", "existence.seen_before_adding"})
+FIELDS_AFTER_LEGACY_DIFF = frozenset({"publication.merge_share"})
 
 
 def _merge_legacy_diff(sections: dict[str, Any]) -> None:
