@@ -7,11 +7,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from egcvmap_stream.geometry.sum_kernels import (
-    masked_square_sums_compiled,
-    masked_square_sums_reference,
-    pairwise_sum,
-)
+from egcvmap_stream.geometry.fusion_kernels import pairwise_sum
+from egcvmap_stream.geometry.sum_kernels import masked_square_sums_compiled, masked_square_sums_reference
 
 
 @pytest.mark.parametrize("n", [*range(0, 40), 63, 64, 65, 127, 128, 129, 130, 255, 256, 257, 300, 1000, 1031])
@@ -19,7 +16,7 @@ def test_pairwise_sum_is_numpys_reduction(n: int) -> None:
     rng = np.random.default_rng(n)
     for _ in range(20):
         a = rng.random(n + 3) * 10.0 ** rng.integers(-8, 8, n + 3)
-        assert (0.0 + pairwise_sum(a, 3, n)) == np.add.reduce(a[3:])
+        assert (0.0 + pairwise_sum(a[3:])) == np.add.reduce(a[3:])
 
 
 @pytest.mark.parametrize("seed", range(20))

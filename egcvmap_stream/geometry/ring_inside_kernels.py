@@ -178,7 +178,6 @@ def inside_points_compiled(vertices: F64, points: F64) -> I8:
     vertex's height is tested against every edge; any other, against its slab's edges only
     (``_slabs``): the same decisions."""
     vx, vy = vertices[:, 0].copy(), vertices[:, 1].copy()
-    m = vx.shape[0]
     out = np.zeros(points.shape[0], dtype=np.int8)
     x0, x1, y0, y1 = vx.min(), vx.max(), vy.min(), vy.max()
     levels, starts, edges = _slabs(vx, vy)
@@ -193,16 +192,25 @@ def inside_points_compiled(vertices: F64, points: F64) -> I8:
         crossings = 0
         state = 0
         for e in range(starts[s], starts[s + 1]):
-            i = edges[e]
-            j = i + 1 if i + 1 < m else 0
-            side = _side(vx[i], vy[i], vx[j], vy[j], px, py)
-            if side == 0:
+            crossing = _crossing(vx, vy, edges[e], px, py)
+            if crossing < 0:
                 state = AMBIGUOUS
                 break
-            if (vy[j] > vy[i]) == (side > 0):
-                crossings += 1
+            crossings += crossing
         out[k] = state if state else crossings & 1
     return out
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _crossing(vx: F64, vy: F64, i: int, px: float, py: float) -> int:
+    """Whether edge ``i`` (to the next vertex, the last to the first) crosses the ray from
+    ``(px, py)`` towards +x, decided exactly by the side the point lies on: 1 or 0, and -1
+    when the point lies on the edge's line (``_side`` 0)."""
+    j = i + 1 if i + 1 < vx.shape[0] else 0
+    side = _side(vx[i], vy[i], vx[j], vy[j], px, py)
+    if side == 0:
+        return -1
+    return 1 if (vy[j] > vy[i]) == (side > 0) else 0
 
 
 @numba.njit(cache=True, nogil=True)
@@ -247,14 +255,11 @@ def inside_grid_compiled(vertices: F64, centres: F64) -> I8:
                 if x < cross[q] - slack[q]:
                     crossings += 1
                 elif x <= cross[q] + slack[q]:
-                    i = edge[q]
-                    j = i + 1 if i + 1 < m else 0
-                    s = _side(vx[i], vy[i], vx[j], vy[j], x, y)
-                    if s == 0:
+                    crossing = _crossing(vx, vy, edge[q], x, y)
+                    if crossing < 0:
                         state = AMBIGUOUS
                         break
-                    if (vy[j] > vy[i]) == (s > 0):
-                        crossings += 1
+                    crossings += crossing
             out[r, c] = state if state else crossings & 1
     return out
 
