@@ -14,8 +14,7 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
-from egcvmap_stream.geometry.kernels import nearest_on_line
-from egcvmap_stream.geometry.row_kernels import grouped_distances_reference, holds_point, mark_near_lines
+from egcvmap_stream.geometry.row_kernels import grouped_distances_reference, mark_near_lines, nearest_in_lines
 
 F64 = NDArray[np.float64]
 
@@ -35,28 +34,13 @@ def grouped_near_counts_compiled(px: F64, py: F64, taken: NDArray[np.bool_], rad
     counts = np.zeros((len(radii), n_rows), dtype=np.int64)
     stop = (radii.min() * (1.0 - 1e-9)) ** 2 if len(radii) else -1.0
     near = np.zeros(boxes.shape[0], dtype=np.bool_)
-    last_unit = np.iinfo(np.intp).max
     for g in range(n_rows):
         mark_near_lines(row_boxes, g, boxes, first, last, gap, near)
         for p in range(n_points):
             if not taken[g, p]:
                 continue
-            x, y = px[g, p], py[g, p]
-            low, pick, ox, oy, found, close = np.inf, last_unit, 0.0, 0.0, False, False
-            for b in range(first[g], last[g]):
-                if not (near[b] and holds_point(boxes, b, x, y, gap)):
-                    continue
-                for u in range(b * units, b * units + units):
-                    if not holds_point(unit_boxes, u, x, y, gap):
-                        continue
-                    best, bx, by = nearest_on_line(x, y, sx, sy, vx, vy, den, u)
-                    if best < low or (best == low and u < pick):  # of equally near, the first unit
-                        low, pick, ox, oy, found = best, u, bx, by, True
-                    if low < stop:
-                        close = True
-                        break
-                if close:
-                    break
+            found, close, ox, oy = nearest_in_lines(px[g, p], py[g, p], first[g], last[g], near, boxes, units,
+                                                    unit_boxes, gap, sx, sy, vx, vy, den, stop)
             if close:
                 for r in range(len(radii)):
                     counts[r, g] += 1

@@ -157,24 +157,37 @@ def grouped_distances_compiled(px: F64, py: F64, row_boxes: F64, first: NDArray[
     n_rows, n_points = px.shape[0], px.shape[1]
     out = np.full((n_rows, n_points), np.inf)
     near = np.zeros(boxes.shape[0], dtype=np.bool_)
-    last_unit = np.iinfo(np.intp).max
     for g in range(n_rows):
         mark_near_lines(row_boxes, g, boxes, first, last, gap, near)
         for p in range(n_points):
-            x, y = px[g, p], py[g, p]
-            low, pick, ox, oy, found = np.inf, last_unit, 0.0, 0.0, False
-            for b in range(first[g], last[g]):
-                if not (near[b] and holds_point(boxes, b, x, y, gap)):
-                    continue
-                for u in range(b * units, b * units + units):
-                    if not holds_point(unit_boxes, u, x, y, gap):
-                        continue
-                    best, bx, by = nearest_on_line(x, y, sx, sy, vx, vy, den, u)
-                    if best < low or (best == low and u < pick):  # of equally near, the first unit
-                        low, pick, ox, oy, found = best, u, bx, by, True
+            found, _, ox, oy = nearest_in_lines(px[g, p], py[g, p], first[g], last[g], near, boxes, units,
+                                                unit_boxes, gap, sx, sy, vx, vy, den, -1.0)
             if found:
                 out[g, p] = np.hypot(ox, oy)
     return out
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def nearest_in_lines(x: float, y: float, lo: int, hi: int, near: NDArray[np.bool_], boxes: F64, units: int,
+                     unit_boxes: F64, gap: float, sx: F64, sy: F64, vx: F64, vy: F64, den: F64,
+                     stop: float) -> tuple[bool, bool, float, float]:
+    """``(found, close, ox, oy)``: the offset of ``(x, y)`` to its nearest segment among the
+    units of the polylines ``lo .. hi - 1`` marked ``near`` whose box, and the unit's, widened
+    by ``gap``, hold the point (of equally near, the first unit); ``close`` when the search
+    stopped at a squared distance under ``stop`` (never for a negative ``stop``)."""
+    low, pick, ox, oy, found = np.inf, np.iinfo(np.intp).max, 0.0, 0.0, False
+    for b in range(lo, hi):
+        if not (near[b] and holds_point(boxes, b, x, y, gap)):
+            continue
+        for u in range(b * units, b * units + units):
+            if not holds_point(unit_boxes, u, x, y, gap):
+                continue
+            best, bx, by = nearest_on_line(x, y, sx, sy, vx, vy, den, u)
+            if best < low or (best == low and u < pick):
+                low, pick, ox, oy, found = best, u, bx, by, True
+            if low < stop:
+                return found, True, ox, oy
+    return found, False, ox, oy
 
 
 def grouped_distances_reference(px: F64, py: F64, row_boxes: F64, first: NDArray[np.intp],
