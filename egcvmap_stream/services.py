@@ -1,6 +1,7 @@
 """Child processes of the ``egcvmap`` CLI whose output lines can be awaited (edge).
 
-Used by the demo to run tile workers as real, separate processes. Children are started
+Used by the demo to run its router and tile workers as real, separate processes (and by
+the tests for their router). Children are started
 with ``subprocess`` (never ``fork`` after a zenoh session exists) and stopped with SIGTERM,
 which the CLI services handle by closing their sessions and finishing their recordings.
 """
@@ -80,3 +81,33 @@ class ChildService:
             code = self.proc.wait()
         self._reader.join(timeout=5.0)
         return code
+
+
+class RouterProcess:
+    """``egcvmap router`` on a free loopback port, as a child process: ``with RouterProcess() as
+    endpoint: ...``.
+
+    A router must not share a process with client sessions of its own under load: zenoh runs
+    every session's receiving tasks on one small per-process pool, a router task that waits
+    for room toward a slow client holds a pool thread, and once all of them wait, nothing
+    reads for that client any more; after ``wait_before_close`` zenoh closes the client's
+    transport and what was queued for it is lost. A router of its own is what production runs.
+    """
+
+    def __init__(self, extra_args: Sequence[str] = (), timeout_s: float = 30.0) -> None:
+        self._args = ["router", "--listen", "tcp/127.0.0.1:0", *extra_args]
+        self._timeout_s = timeout_s
+        self.child: ChildService | None = None
+
+    def __enter__(self) -> str:
+        self.child = ChildService(self._args)
+        try:
+            ready = self.child.wait_line(r"listening on (\S+)", self._timeout_s)
+        except BaseException:
+            self.child.stop()
+            raise
+        return ready.group(1)
+
+    def __exit__(self, *exc: object) -> None:
+        if self.child is not None:
+            self.child.stop()

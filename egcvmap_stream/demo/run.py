@@ -1,6 +1,6 @@
 """The embedded demo: a live city block end to end on one machine (edge: zenoh, processes, files).
 
-One process hosts a zenoh router on loopback, starts tile workers as separate processes
+The demo starts a zenoh router on loopback and tile workers as separate processes
 (each serving its own z12 regions, recording its own inputs, decisions and outputs), streams
 a simulated fleet over a district of z19 tiles (mixed conditions, a real map change half
 way), and replicates every tile in a planner. Afterwards it merges the workers' recordings
@@ -95,8 +95,8 @@ def run_demo(config: DemoConfig, view: ViewModel | None = None) -> dict[str, obj
     """
     from egcvmap_stream.demo import report
     from egcvmap_stream.planner import TileChange, TileSubscriber
-    from egcvmap_stream.services import ChildService
-    from egcvmap_stream.transport.session import SessionConfig, listen_endpoints, open_session
+    from egcvmap_stream.services import ChildService, RouterProcess
+    from egcvmap_stream.transport.session import SessionConfig, open_session
 
     out = config.out_dir
     started = time.monotonic()
@@ -133,8 +133,7 @@ def run_demo(config: DemoConfig, view: ViewModel | None = None) -> dict[str, obj
               f"worker(s) serve it, not {config.workers}", file=sys.stderr, flush=True)
     workers: list[ChildService] = []
     worker_files: list[Path] = []
-    with open_session(SessionConfig.router(listen=("tcp/127.0.0.1:0",))) as router:
-        endpoint = listen_endpoints(router)[0]
+    with RouterProcess() as endpoint:  # not in this process: RouterProcess says why
         try:
             for k, regions in enumerate(region_sets):
                 path = out / "recordings" / f"worker-{k}.mcap"

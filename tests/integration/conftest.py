@@ -9,12 +9,10 @@ import numpy as np
 import pytest
 
 from egcvmap_stream.domain import Condition, ElementClass, MapElement, Trip
+from egcvmap_stream.services import RouterProcess
 from egcvmap_stream.tiles import TileFrame, quadkey_to_tile_xy, tile_xy_to_quadkey
 from egcvmap_stream.transport.session import (
-    ANY_LOOPBACK_PORT,
     SessionConfig,
-    listen_port,
-    loopback_endpoint,
     open_session,
 )
 from egcvmap_stream.updater import TriggerConfig, WindowConfig
@@ -83,8 +81,9 @@ def wait_for(predicate: Callable[[], bool], timeout_s: float, interval_s: float 
 
 @pytest.fixture()
 def router_endpoint() -> Iterator[str]:
-    with open_session(SessionConfig.router(listen=[ANY_LOOPBACK_PORT])) as router:
-        yield loopback_endpoint(listen_port(router))
+    """A router of its own process, as production runs one (``RouterProcess`` says why)."""
+    with RouterProcess() as endpoint:
+        yield endpoint
 
 
 @pytest.fixture()
