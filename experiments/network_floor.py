@@ -1,0 +1,115 @@
+"""How fast the learned fuser's network could be while its outputs stay bit for bit: the time
+of the arithmetic kernels any such forward must still run, on simulated tiles, one thread.
+
+Builds each tile's model inputs as ``LearnedFuser`` does, times the eager forward (per tile
+the fastest of ``--repeats``, thread CPU time), then runs one forward per tile under
+``torch.profiler`` and adds up, per forward, the self time of the kernels that compute (matrix
+products, attention, softmax, layer norm, the residual and bias adds): a forward that gives
+the same bits must run the same kernels on the same operands, so only the rest (copies,
+concatenations, views, indexing, masks, the dispatch of every op) can go. The profiler adds
+a little time to every op, so the kernels' sum is an upper estimate of their own time; the
+FLOP floor at this host's single-thread matmul rate is printed beside it.
+
+    .venv/bin/python experiments/network_floor.py [--tiles 24] [--seed 1000000] [--repeats 3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch.profiler import ProfilerActivity, profile
+from torch.utils.flop_counter import FlopCounterMode
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
+from smoke import add_smoke_flag, parse_args
+
+from egcvmap_stream.domain import TileExtent
+from egcvmap_stream.fusers import load_learned_fuser
+from egcvmap_stream.fusion.clustering import cluster_elements
+from egcvmap_stream.model.features import collate, tile_features
+from egcvmap_stream.sim import SimConfig, simulate_scene
+
+#: The kernels that compute: their operands and order decide the output's bits.
+ARITHMETIC = ("aten::addmm", "aten::mm", "aten::bmm", "aten::_scaled_dot_product_flash_attention_for_cpu",
+              "aten::_softmax", "aten::native_layer_norm", "aten::add", "aten::relu", "aten::clamp_min")
+
+
+def forward_ms(model: Any, inputs: Any, repeats: int) -> float:
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.thread_time()
+        with torch.inference_mode():
+            model(inputs)
+        best = min(best, time.thread_time() - t0)
+    return best * 1e3
+
+
+def matmul_gflops(n: int = 512, repeats: int = 20) -> float:
+    a, b = torch.randn(n, n), torch.randn(n, n)
+    torch.mm(a, b)
+    t0 = time.perf_counter()
+    for _ in range(repeats):
+        torch.mm(a, b)
+    return 2 * n**3 * repeats / (time.perf_counter() - t0) / 1e9
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--tiles", type=int, default=24)
+    parser.add_argument("--seed", type=int, default=1_000_000)
+    parser.add_argument("--repeats", type=int, default=3)
+    add_smoke_flag(parser, tiles=1, repeats=1)
+    args = parse_args(parser)
+    torch.set_num_threads(1)
+    extent = TileExtent()
+    learned = load_learned_fuser(None, num_threads=1)
+    cfg = learned.config
+    inputs = []
+    for i in range(args.tiles):
+        trips = simulate_scene(args.seed + i, SimConfig(n_trips=10)).trips
+        clusters = cluster_elements(trips, extent, learned.cluster_config)
+        f = tile_features(trips, clusters, extent, cfg.n_points, cfg.max_trips, cfg.max_elements,
+                          cfg.max_members)
+        inputs.append(collate([f], cfg.n_points, True))
+    model = learned.model.eval()
+    forward_ms(model, inputs[0], 1)  # warm-up
+    eager = statistics.median(forward_ms(model, x, args.repeats) for x in inputs)
+    flops = []
+    with torch.inference_mode():
+        for x in inputs:
+            counter = FlopCounterMode(display=False)
+            with counter:
+                model(x)
+            flops.append(counter.get_total_flops())
+        with profile(activities=[ProfilerActivity.CPU]) as prof:
+            for x in inputs:
+                model(x)
+    events = [e for e in prof.key_averages() if e.key.startswith("aten::")]
+    per_forward = {e.key: e.self_cpu_time_total / 1e3 / len(inputs) for e in events}
+    calls = {e.key: e.count / len(inputs) for e in events}
+    profiled = sum(per_forward.values())
+    kept = {k: per_forward[k] for k in ARITHMETIC if k in per_forward}
+    gflops = matmul_gflops()
+    print(f"eager forward: median {eager:.2f} ms over {args.tiles} tiles (thread CPU time)")
+    print(f"under the profiler: {profiled:.2f} ms of op self time per forward, "
+          f"{sum(calls.values()):.0f} aten events")
+    print("| kernel that computes | calls per forward | self ms per forward |")
+    print("|---|---|---|")
+    for key, ms in sorted(kept.items(), key=lambda kv: -kv[1]):
+        print(f"| {key} | {calls[key]:.0f} | {ms:.2f} |")
+    print(f"| all of them | {sum(calls[k] for k in kept):.0f} | {sum(kept.values()):.2f} |")
+    floor = statistics.median(flops) / (gflops * 1e9) * 1e3
+    print(f"FLOPs per forward: median {statistics.median(flops) / 1e6:.1f} M; single-thread matmul "
+          f"{gflops:.1f} GFLOP/s, so a floor of {floor:.2f} ms")
+    print(f"everything else (what a bit-identical forward could remove): "
+          f"{profiled - sum(kept.values()):.2f} ms under the profiler")
+
+
+if __name__ == "__main__":
+    main()
