@@ -41,25 +41,36 @@ def best_ms(model: Any, inputs: Any, repeats: int) -> tuple[float, Any]:
     return best * 1e3, out
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--tiles", type=int, default=16)
+def network_args(description: str, tiles: int, repeats: int) -> argparse.Namespace:
+    """The options both network experiments take (``--tiles``, ``--seed``, ``--repeats``, ``--smoke``)."""
+    parser = argparse.ArgumentParser(description=description)
+    parser.add_argument("--tiles", type=int, default=tiles)
     parser.add_argument("--seed", type=int, default=1_000_000)
-    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--repeats", type=int, default=repeats)
     add_smoke_flag(parser, tiles=1, repeats=1)
-    args = parse_args(parser)
+    return parse_args(parser)
+
+
+def simulated_inputs(tiles: int, seed: int) -> tuple[Any, list[Any]]:
+    """The shipped model (eval mode, one thread) and its inputs for ``tiles`` simulated ten-trip
+    tiles from ``seed`` on, built as ``LearnedFuser`` builds them."""
     torch.set_num_threads(1)
     extent = TileExtent()
     learned = load_learned_fuser(None, num_threads=1)
     cfg = learned.config
     inputs = []
-    for i in range(args.tiles):
-        trips = simulate_scene(args.seed + i, SimConfig(n_trips=10)).trips
+    for i in range(tiles):
+        trips = simulate_scene(seed + i, SimConfig(n_trips=10)).trips
         clusters = cluster_elements(trips, extent, learned.cluster_config)
         f = tile_features(trips, clusters, extent, cfg.n_points, cfg.max_trips, cfg.max_elements,
                           cfg.max_members)
         inputs.append(collate([f], cfg.n_points, True))
-    model = learned.model.eval()
+    return learned.model.eval(), inputs
+
+
+def main() -> None:
+    args = network_args(__doc__.splitlines()[0], tiles=16, repeats=5)
+    model, inputs = simulated_inputs(args.tiles, args.seed)
     eager = [best_ms(model, x, args.repeats) for x in inputs]
     print(f"eager forward: median {statistics.median(t for t, _ in eager):.1f} ms over {args.tiles} tiles")
     if args.smoke:

@@ -15,39 +15,21 @@ FLOP floor at this host's single-thread matmul rate is printed beside it.
 
 from __future__ import annotations
 
-import argparse
 import statistics
 import sys
 import time
 from pathlib import Path
-from typing import Any
 
 import torch
 from torch.profiler import ProfilerActivity, profile
 from torch.utils.flop_counter import FlopCounterMode
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
-from smoke import add_smoke_flag, parse_args
-
-from egcvmap_stream.domain import TileExtent
-from egcvmap_stream.fusers import load_learned_fuser
-from egcvmap_stream.fusion.clustering import cluster_elements
-from egcvmap_stream.model.features import collate, tile_features
-from egcvmap_stream.sim import SimConfig, simulate_scene
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from network_compile import best_ms, network_args, simulated_inputs
 
 #: The kernels that compute: their operands and order decide the output's bits.
 ARITHMETIC = ("aten::addmm", "aten::mm", "aten::bmm", "aten::_scaled_dot_product_flash_attention_for_cpu",
               "aten::_softmax", "aten::native_layer_norm", "aten::add", "aten::relu", "aten::clamp_min")
-
-
-def forward_ms(model: Any, inputs: Any, repeats: int) -> float:
-    best = float("inf")
-    for _ in range(repeats):
-        t0 = time.thread_time()
-        with torch.inference_mode():
-            model(inputs)
-        best = min(best, time.thread_time() - t0)
-    return best * 1e3
 
 
 def matmul_gflops(n: int = 512, repeats: int = 20) -> float:
@@ -60,26 +42,10 @@ def matmul_gflops(n: int = 512, repeats: int = 20) -> float:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--tiles", type=int, default=24)
-    parser.add_argument("--seed", type=int, default=1_000_000)
-    parser.add_argument("--repeats", type=int, default=3)
-    add_smoke_flag(parser, tiles=1, repeats=1)
-    args = parse_args(parser)
-    torch.set_num_threads(1)
-    extent = TileExtent()
-    learned = load_learned_fuser(None, num_threads=1)
-    cfg = learned.config
-    inputs = []
-    for i in range(args.tiles):
-        trips = simulate_scene(args.seed + i, SimConfig(n_trips=10)).trips
-        clusters = cluster_elements(trips, extent, learned.cluster_config)
-        f = tile_features(trips, clusters, extent, cfg.n_points, cfg.max_trips, cfg.max_elements,
-                          cfg.max_members)
-        inputs.append(collate([f], cfg.n_points, True))
-    model = learned.model.eval()
-    forward_ms(model, inputs[0], 1)  # warm-up
-    eager = statistics.median(forward_ms(model, x, args.repeats) for x in inputs)
+    args = network_args(__doc__.splitlines()[0], tiles=24, repeats=3)
+    model, inputs = simulated_inputs(args.tiles, args.seed)
+    best_ms(model, inputs[0], 1)  # warm-up
+    eager = statistics.median(best_ms(model, x, args.repeats)[0] for x in inputs)
     flops = []
     with torch.inference_mode():
         for x in inputs:
