@@ -66,10 +66,24 @@ def _stacks_on_sigusr1() -> None:
         faulthandler.register(signal.SIGUSR1, file=stream, all_threads=True)
 
 
+def _zenoh_errors_to_stderr() -> None:
+    """Let zenoh print its own errors (a transport it closes, a listener it cannot open) on
+    standard error, which it otherwise drops unseen; ``RUST_LOG`` sets another level (``warn``,
+    ``zenoh=debug``). Plain text unless standard error is a terminal."""
+    import os
+
+    import zenoh
+
+    if not sys.stderr.isatty():
+        os.environ.setdefault("NO_COLOR", "1")  # read by zenoh's log formatter
+    zenoh.init_log_from_env_or("error")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     _stacks_on_sigusr1()
+    _zenoh_errors_to_stderr()
     level = logging.WARNING - 10 * min(args.verbose, 2)
     logging.basicConfig(level=level, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     if not getattr(args, "func", None):

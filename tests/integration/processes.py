@@ -15,8 +15,9 @@ ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)
 class Service(ChildService):
     """A child ``python -m <module> ...`` (the CLI by default) run from the repository root."""
 
-    def __init__(self, args: Sequence[str], module: str = "egcvmap_stream.cli") -> None:
-        super().__init__(args, module=module, cwd=Path(ROOT))
+    def __init__(self, args: Sequence[str], module: str = "egcvmap_stream.cli",
+                 env: dict[str, str] | None = None) -> None:
+        super().__init__(args, module=module, cwd=Path(ROOT), env=env)
 
 
 def endpoint_from(line_match: re.Match[str]) -> str:

@@ -4,6 +4,7 @@ Ctrl-C: each ends with one line naming what is wrong, never a Python traceback."
 from __future__ import annotations
 
 import contextlib
+import os
 import signal
 import socket
 from collections.abc import Iterator
@@ -51,6 +52,18 @@ def test_listening_on_a_busy_port_is_one_line(command: str, busy_port: int) -> N
     assert code == 1
     assert lines == [f"egcvmap {command}: --listen {endpoint}: address already in use (another router or "
                      "worker listens there? port 0 picks a free one)"]
+
+
+def test_zenoh_messages_reach_standard_error_at_the_rust_log_level(busy_port: int) -> None:
+    """zenoh's errors are printed (its warnings too under ``RUST_LOG=warn``), as plain text."""
+    endpoint = f"tcp/127.0.0.1:{busy_port}"
+    env = {k: v for k, v in os.environ.items() if k not in ("RUST_LOG", "NO_COLOR")}
+    code, lines = ended(Service(["router", "--listen", endpoint], env=dict(env, RUST_LOG="warn")))
+    assert code == 1
+    zenoh_lines = [line for line in lines if " WARN " in line]
+    assert zenoh_lines and all("Unable to open listener" in line for line in zenoh_lines), lines
+    assert not any("\x1b[" in line for line in lines)  # no terminal colours in a pipe
+    assert lines[-1].startswith(f"egcvmap router: --listen {endpoint}: address already in use")
 
 
 @pytest.mark.parametrize("command", ["worker", "fleet"])
