@@ -1,7 +1,7 @@
 """A bounded flood on loopback: is every batch sent either accepted or reported?
 
-A worker process (``egcvmap worker``, classical fuser, no rate limit) behind an in-process
-router; ``--publishers`` processes each put distinct trip batches with BLOCK congestion
+A worker process (``egcvmap worker``, classical fuser, no rate limit) behind a router process
+(``services.RouterProcess``); ``--publishers`` processes each put distinct trip batches with BLOCK congestion
 control, as fast as they can, on ``--tiles`` tiles for ``--seconds``; meanwhile a vehicle
 in this process sends acknowledged batches to its own tile, one after another. An observer
 here counts the error reports on every error key by reason, with the trips they name.
@@ -34,16 +34,11 @@ from egcvmap_stream import codec
 from egcvmap_stream.domain import ElementClass, MapElement, TripBatch
 from egcvmap_stream.keyexpr import PREFIX, ingest_key, metrics_key, trips_key
 from egcvmap_stream.protocol import MessageKind
+from egcvmap_stream.services import RouterProcess
 from egcvmap_stream.tiles import TileFrame, quadkey_to_tile_xy, tile_of, tile_xy_to_quadkey
 from egcvmap_stream.transport.publishers import declare_reliable_publisher, wait_matching
 from egcvmap_stream.transport.queries import URGENT, get_replies, wait_queryable
-from egcvmap_stream.transport.session import (
-    ANY_LOOPBACK_PORT,
-    SessionConfig,
-    listen_port,
-    loopback_endpoint,
-    open_session,
-)
+from egcvmap_stream.transport.session import SessionConfig, open_session
 from egcvmap_stream.vehicle import VehiclePublisher
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
@@ -121,8 +116,8 @@ def main() -> None:
             by_reason.setdefault(r.reason, Counter())[(r.vehicle_id or "").startswith("pub")] += r.count
 
     ctx = multiprocessing.get_context("spawn")
-    with open_session(SessionConfig.router(listen=[ANY_LOOPBACK_PORT])) as router:
-        endpoint = loopback_endpoint(listen_port(router))
+    router = RouterProcess()
+    with router as endpoint:
         worker = Service(["worker", "--connect", endpoint, "--worker-id", WORKER, "--fuser", "classical",
                           "--rate-limit", "0", "--metrics-interval", "0"])
         try:
@@ -201,8 +196,10 @@ def main() -> None:
                   f"worker peak RSS {status_kb(worker.proc.pid, 'VmHWM') / 1024:.0f} MiB")
         finally:
             worker.stop()
-        closing = [line for line in worker.lines if "Closing transport" in line or "Unable to push" in line]
-        print(f"  worker log lines about closed transports: {len(closing)}")
+        # zenoh prints its errors there (the CLI turns its log on): a transport it closed is one
+        for name, lines in (("worker", worker.lines), ("router", router.child.lines if router.child else [])):
+            closing = [line for line in lines if "Closing transport" in line or "Unable to push" in line]
+            print(f"  {name} log lines about closed transports: {len(closing)}")
 
 
 if __name__ == "__main__":

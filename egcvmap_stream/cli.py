@@ -66,14 +66,24 @@ def _stacks_on_sigusr1() -> None:
         faulthandler.register(signal.SIGUSR1, file=stream, all_threads=True)
 
 
-def _zenoh_errors_to_stderr() -> None:
-    """Let zenoh print its own errors (a transport it closes, a listener it cannot open) on
-    standard error, which it otherwise drops unseen; ``RUST_LOG`` sets another level (``warn``,
-    ``zenoh=debug``). Plain text unless standard error is a terminal."""
+#: zenoh's receive pool for this process (its default is 2 threads, for every link together).
+#: A receive task that waits (BLOCK) for room toward a slow destination holds its thread, so
+#: under a flood two flooding links took both and the other links' samples, queries and
+#: replies waited, whatever their priority (``bench/bench_flood.py``: acknowledged batches
+#: and the metrics query timed out at 2, all got through at 8). ``ZENOH_RUNTIME`` overrides it.
+ZENOH_RUNTIME = "(rx: (worker_threads: 8))"
+
+
+def _zenoh_process_settings() -> None:
+    """Before any session opens: zenoh's receive pool (``ZENOH_RUNTIME``), and its own errors
+    (a transport it closes, a listener it cannot open) printed on standard error, which it
+    otherwise drops unseen; ``RUST_LOG`` sets another level (``warn``, ``zenoh=debug``). Plain
+    text unless standard error is a terminal."""
     import os
 
     import zenoh
 
+    os.environ.setdefault("ZENOH_RUNTIME", ZENOH_RUNTIME)  # read when zenoh's runtime starts
     if not sys.stderr.isatty():
         os.environ.setdefault("NO_COLOR", "1")  # read by zenoh's log formatter
     zenoh.init_log_from_env_or("error")
@@ -83,7 +93,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     _stacks_on_sigusr1()
-    _zenoh_errors_to_stderr()
+    _zenoh_process_settings()
     level = logging.WARNING - 10 * min(args.verbose, 2)
     logging.basicConfig(level=level, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     if not getattr(args, "func", None):
