@@ -38,6 +38,7 @@ import subprocess  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
 from collections import Counter  # noqa: E402
+from collections.abc import Iterator  # noqa: E402
 from pathlib import Path  # noqa: E402
 from typing import Any  # noqa: E402
 
@@ -49,28 +50,17 @@ HERE = Path(__file__).resolve().parents[1]
 def measure(scenes: int, trips: int, seed: int, where: bool = False) -> dict[str, Any]:
     """One checkout's figures (the package on ``sys.path``): CPU ms, call counts, publications."""
     import egcvmap_stream
-    from egcvmap_stream.domain import MapElement, TripBatch
     from egcvmap_stream.fusers import make_fuser
-    from egcvmap_stream.sim import SimConfig, simulate_scene
-    from egcvmap_stream.tiles import TileFrame, tile_of
+    from egcvmap_stream.tiles import tile_of
     from egcvmap_stream.updater import UpdaterConfig
 
     package = str(Path(egcvmap_stream.__file__).resolve().parent) + os.sep
     with_warm_up = _warm_up()
     tile = tile_of(-122.42, 37.77)
-    frame = TileFrame(tile)
     config = UpdaterConfig()
     fuser = make_fuser("classical")
     full = config.window.max_trips
-    worlds = [simulate_scene(s, SimConfig(n_trips=trips)) for s in range(seed, seed + scenes)]
-    batches = [
-        [TripBatch(t.vehicle_id, t.trip_id, tile, t.captured_at_ns,
-                   tuple(MapElement(e.cls, frame.to_lonlat(e.points), e.score) for e in t.elements),
-                   condition=t.condition,
-                   coverage=None if t.coverage_m is None else frame.to_lonlat(t.coverage_m))
-         for t in w.trips]
-        for w in worlds
-    ]
+    batches = scene_batches(tile, scenes, trips, seed)
 
     by_module: Counter[str] = Counter()
 
@@ -93,13 +83,7 @@ def measure(scenes: int, trips: int, seed: int, where: bool = False) -> dict[str
         for scene in batches:
             updater = config.build(tile)
             same_map = False  # the latest version's elements are the previous version's
-            for i, batch in enumerate(scene):
-                now = batch.captured_at_ns
-                updater.on_batch(batch, now)
-                deadline = updater.next_deadline_ns() or now
-                request = updater.poll(deadline)
-                if request is None:
-                    continue
+            for i, request, deadline in fusion_requests(updater, scene):
                 fuse_profile, fused_profile = (None, None) if profiles is None or i < full else profiles
                 name, model_id = fuser.name, fuser.model_id  # the fuser's, neither timed nor counted
                 if fuse_profile is not None:
@@ -143,6 +127,36 @@ def measure(scenes: int, trips: int, seed: int, where: bool = False) -> dict[str
             "python_calls": sum(python_calls) / counted,
             "on_fused_calls": calls[1] / counted, "on_fused_python_calls": python_calls[1] / counted,
             "warm_up": with_warm_up}
+
+
+def scene_batches(tile: str, scenes: int, trips: int, seed: int) -> list[list[Any]]:
+    """The trips of simulated single-tile scenes ``seed ..`` as the batches a vehicle sends for ``tile``."""
+    from egcvmap_stream.domain import MapElement, TripBatch
+    from egcvmap_stream.sim import SimConfig, simulate_scene
+    from egcvmap_stream.tiles import TileFrame
+
+    frame = TileFrame(tile)
+    worlds = [simulate_scene(s, SimConfig(n_trips=trips)) for s in range(seed, seed + scenes)]
+    return [
+        [TripBatch(t.vehicle_id, t.trip_id, tile, t.captured_at_ns,
+                   tuple(MapElement(e.cls, frame.to_lonlat(e.points), e.score) for e in t.elements),
+                   condition=t.condition,
+                   coverage=None if t.coverage_m is None else frame.to_lonlat(t.coverage_m))
+         for t in w.trips]
+        for w in worlds
+    ]
+
+
+def fusion_requests(updater: Any, scene: list[Any]) -> Iterator[tuple[int, Any, int]]:
+    """Each batch of ``scene`` into ``updater`` at its capture time: ``(index, request, deadline)``
+    for every trip after which the updater asks for a fusion (polled at its next deadline)."""
+    for i, batch in enumerate(scene):
+        now = batch.captured_at_ns
+        updater.on_batch(batch, now)
+        deadline = updater.next_deadline_ns() or now
+        request = updater.poll(deadline)
+        if request is not None:
+            yield i, request, deadline
 
 
 def _calls(profile: cProfile.Profile) -> tuple[int, int]:

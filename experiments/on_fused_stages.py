@@ -28,13 +28,12 @@ from pathlib import Path  # noqa: E402
 from typing import Any  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
+from bench_hotpaths import fusion_requests, scene_batches  # noqa: E402
 from smoke import add_smoke_flag, parse_args  # noqa: E402
 
-from egcvmap_stream.domain import MapElement, TripBatch  # noqa: E402
 from egcvmap_stream.fusers import make_fuser  # noqa: E402
 from egcvmap_stream.geometry.kernels import warm_up  # noqa: E402
-from egcvmap_stream.sim import SimConfig, simulate_scene  # noqa: E402
-from egcvmap_stream.tiles import TileFrame, tile_of  # noqa: E402
+from egcvmap_stream.tiles import tile_of  # noqa: E402
 from egcvmap_stream.updater import UpdaterConfig, evidence, hysteresis  # noqa: E402
 
 #: The stages of ``reconcile`` timed, as ``hysteresis`` names them.
@@ -78,29 +77,16 @@ def main() -> None:
     evidence.trip_offsets = counted_offsets  # type: ignore[assignment]
 
     tile = tile_of(-122.42, 37.77)
-    frame = TileFrame(tile)
     config = UpdaterConfig()
     fuser = make_fuser("classical")
     full = config.window.max_trips
-    seeds = range(args.seed, args.seed + args.scenes)
-    scenes = [simulate_scene(s, SimConfig(n_trips=args.trips)) for s in seeds]
-    streams = [[TripBatch(t.vehicle_id, t.trip_id, tile, t.captured_at_ns,
-                          tuple(MapElement(e.cls, frame.to_lonlat(e.points), e.score) for e in t.elements),
-                          condition=t.condition,
-                          coverage=None if t.coverage_m is None else frame.to_lonlat(t.coverage_m))
-                for t in scene.trips] for scene in scenes]
+    streams = scene_batches(tile, args.scenes, args.trips, args.seed)
 
     def stream(timed_run: bool) -> list[float]:
         ms = []
         for batches in streams:
             updater = config.build(tile)
-            for i, batch in enumerate(batches):
-                now = batch.captured_at_ns
-                updater.on_batch(batch, now)
-                deadline = updater.next_deadline_ns() or now
-                request = updater.poll(deadline)
-                if request is None:
-                    continue
+            for i, request, deadline in fusion_requests(updater, batches):
                 fused = fuser.fuse(request.trips, request.extent)
                 name, model_id = fuser.name, fuser.model_id
                 timing[0] = timed_run and i >= full
