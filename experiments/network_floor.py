@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import statistics
 import sys
-import time
 from pathlib import Path
 
 import torch
@@ -25,20 +24,13 @@ from torch.profiler import ProfilerActivity, profile
 from torch.utils.flop_counter import FlopCounterMode
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
+from bench_learned import matmul_gflops
 from network_compile import best_ms, network_args, simulated_inputs
 
 #: The kernels that compute: their operands and order decide the output's bits.
 ARITHMETIC = ("aten::addmm", "aten::mm", "aten::bmm", "aten::_scaled_dot_product_flash_attention_for_cpu",
               "aten::_softmax", "aten::native_layer_norm", "aten::add", "aten::relu", "aten::clamp_min")
-
-
-def matmul_gflops(n: int = 512, repeats: int = 20) -> float:
-    a, b = torch.randn(n, n), torch.randn(n, n)
-    torch.mm(a, b)
-    t0 = time.perf_counter()
-    for _ in range(repeats):
-        torch.mm(a, b)
-    return 2 * n**3 * repeats / (time.perf_counter() - t0) / 1e9
 
 
 def main() -> None:

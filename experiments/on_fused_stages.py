@@ -13,28 +13,24 @@ trip's alone (``evidence.remembered_trip_offsets``).
 
 from __future__ import annotations
 
-import os
-
-for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
-    os.environ.setdefault(_var, "1")
-
-import argparse  # noqa: E402
-import collections  # noqa: E402
-import functools  # noqa: E402
-import statistics  # noqa: E402
-import sys  # noqa: E402
-import time  # noqa: E402
-from pathlib import Path  # noqa: E402
-from typing import Any  # noqa: E402
+import argparse
+import collections
+import functools
+import statistics
+import sys
+import time
+from pathlib import Path
+from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
-from bench_hotpaths import fusion_requests, scene_batches  # noqa: E402
-from smoke import add_smoke_flag, parse_args  # noqa: E402
+# first: it pins numpy's and numba's thread pools to one thread before numpy is imported
+from bench_hotpaths import fusion_requests, scene_batches  # isort: skip
+from smoke import add_smoke_flag, parse_args
 
-from egcvmap_stream.fusers import make_fuser  # noqa: E402
-from egcvmap_stream.geometry.kernels import warm_up  # noqa: E402
-from egcvmap_stream.tiles import tile_of  # noqa: E402
-from egcvmap_stream.updater import UpdaterConfig, evidence, hysteresis  # noqa: E402
+from egcvmap_stream.fusers import make_fuser
+from egcvmap_stream.geometry.kernels import warm_up
+from egcvmap_stream.tiles import tile_of
+from egcvmap_stream.updater import UpdaterConfig, evidence, hysteresis
 
 #: The stages of ``reconcile`` timed, as ``hysteresis`` names them.
 STAGES = ("_measure", "evidence_and_weights", "remembered_trip_offsets", "standard_errors",
