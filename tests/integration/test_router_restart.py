@@ -27,6 +27,11 @@ from .conftest import fast_updater_config, row_of_tiles, synthetic_trip, wait_fo
 
 pytestmark = pytest.mark.integration
 
+#: Put by the worker's own session after the restart: once the observer hears it, the new
+#: router routes that session's tile keys to the observer's subscription. Clients reconnect
+#: on their own backoff, so without it the worker can publish before the observer is back.
+PROBE_KEY = f"{PREFIX}/tiles/restart-probe"
+
 
 class Versions:
     """Updates and diffs seen on the wire: per key's tile, the versions whose payload names it,
@@ -36,9 +41,13 @@ class Versions:
         self.lock = threading.Lock()
         self.by_tile: dict[str, set[int]] = {}
         self.misplaced: list[tuple[str, str | None]] = []
+        self.probed = threading.Event()
 
     def on_sample(self, sample) -> None:  # type: ignore[no-untyped-def]
         key = str(sample.key_expr)
+        if key == PROBE_KEY:
+            self.probed.set()
+            return
         kind = KeyKind.UPDATE if key.endswith("/update") else KeyKind.DIFF
         tile = parse_tile_from_key(key, kind)
         payload = sample.payload.to_bytes()
@@ -75,6 +84,9 @@ def test_a_client_worker_publishes_on_its_own_tiles_keys_across_a_router_restart
             before = {t: versions.latest(t) for t in tiles}
             router.close()
             router = open_session(SessionConfig.router(listen=[endpoint]))
+            versions.probed.clear()
+            assert wait_for(lambda: worker_session.put(PROBE_KEY, b"") or versions.probed.is_set(),
+                            30.0, interval_s=0.1), "the observer never heard the worker again"
             # Each send is retried until the worker, reconnected, answers it.
             acks = [vehicle.publish_batch_acked(b, retries=10, timeout_s=3.0) for b in second]
             assert all(a.delivered for a in acks), [(a.status, a.reason) for a in acks]
