@@ -13,6 +13,10 @@ A resync that does not reach the newest version a diff announced (its query time
 found no worker yet) is tried again every ``retry_s``, so the last diffs of a burst are not
 lost with no later diff to reveal the gap; a tile whose diffs were dropped (the inbox full,
 or paused) is resynced once the subscriber takes diffs again.
+Whenever a worker's liveliness token appears to the session (a worker started, or this
+session reconnected to a router and heard the tokens again), every replicated tile is
+resynced (``worker_appearances``): diffs published while the planner was cut off reveal no
+gap if no later diff comes.
 A live diff whose ``lease_epoch`` is below the highest one seen for its tile (in a diff
 or a state reply) is dropped (``stale_epoch_diffs``): it comes from a worker that lost
 the shard's lease to a standby and sent it before noticing (schemas/README.md, Lease
@@ -45,6 +49,7 @@ from egcvmap_stream.clock import Clock, SystemClock
 from egcvmap_stream.domain import MapElement, TileDiff, TileUpdate
 from egcvmap_stream.errors import EgcvmapError
 from egcvmap_stream.keyexpr import (
+    WORKERS_ALL_KEY,
     KeyKind,
     diff_key,
     diffs_region_key,
@@ -54,7 +59,7 @@ from egcvmap_stream.keyexpr import (
 )
 from egcvmap_stream.protocol import MessageKind
 from egcvmap_stream.tiles import validate_shard, validate_tile
-from egcvmap_stream.transport.queries import get_replies
+from egcvmap_stream.transport.queries import get_replies, on_liveliness_appearing
 from egcvmap_stream.transport.subscribers import BoundedInbox, Received, subscribe
 from egcvmap_stream.updater.diff import apply_diff, diff_updates, empty_update
 from egcvmap_stream.updater.hashing import content_hash_of_update
@@ -118,6 +123,7 @@ class TileSubscriber:
         self._last_try_ns: dict[str, int] = {}
         self._dropped: set[str] = set()  # tiles whose diffs the zenoh thread dropped
         self._dropped_lock = threading.Lock()
+        self._worker_appeared = threading.Event()
         self._cond = threading.Condition()
         self._stop = threading.Event()
         self._paused = threading.Event()
@@ -128,6 +134,7 @@ class TileSubscriber:
         self.missed_diffs = 0
         self.hash_mismatches = 0
         self.stale_epoch_diffs = 0
+        self.worker_appearances = 0
 
     # -- lifecycle -----------------------------------------------------------------------------
 
@@ -135,6 +142,8 @@ class TileSubscriber:
         keys = [diff_key(t) for t in self._tiles] if self._tiles else [diffs_region_key(str(self._region))]
         for key in keys:
             self._subscribers.append(subscribe(self._session, key, self._on_diff_sample, self._clock.now_ns))
+        self._subscribers.append(on_liveliness_appearing(self._session, WORKERS_ALL_KEY,
+                                                         lambda _key: self._worker_appeared.set()))
         self._thread.start()
         return self
 
@@ -203,6 +212,10 @@ class TileSubscriber:
             _, items = self._inbox.drain(0.2)
             for received in items:
                 self._handle_diff(received)
+            if self._worker_appeared.is_set():
+                self._worker_appeared.clear()  # tokens heard together resync once
+                self.worker_appearances += 1
+                self._resync_everything()
             self._schedule_retries()
             for tile in sorted(self._needs_resync):
                 self._resync(tile)
@@ -227,6 +240,17 @@ class TileSubscriber:
             for tile in self._tiles:
                 self._resync(tile, initial=True)
             return
+        self._fetch_region()
+
+    def _resync_everything(self) -> None:
+        """Every tile of the subscription brought up to what its worker holds now."""
+        if self._tiles:
+            self._needs_resync.update(self._tiles)
+            return
+        self.resyncs += 1
+        self._fetch_region()
+
+    def _fetch_region(self) -> None:
         result = get_replies(self._session, state_region_key(str(self._region)), self._query_timeout_s)
         for message in result.replies:
             if message.kind == MessageKind.TILE_UPDATE:

@@ -84,8 +84,8 @@ class ChildService:
 
 
 class RouterProcess:
-    """``egcvmap router`` on a free loopback port, as a child process: ``with RouterProcess() as
-    endpoint: ...``.
+    """``egcvmap router`` on a free loopback port (or on ``listen``: the same one again, to
+    restart a router), as a child process: ``with RouterProcess() as endpoint: ...``.
 
     A router must not share a process with client sessions of its own under load: zenoh runs
     every session's receiving tasks on one small per-process pool, a router task that waits
@@ -94,8 +94,9 @@ class RouterProcess:
     transport and what was queued for it is lost. A router of its own is what production runs.
     """
 
-    def __init__(self, extra_args: Sequence[str] = (), timeout_s: float = 30.0) -> None:
-        self._args = ["router", "--listen", "tcp/127.0.0.1:0", *extra_args]
+    def __init__(self, extra_args: Sequence[str] = (), timeout_s: float = 30.0,
+                 listen: str = "tcp/127.0.0.1:0") -> None:
+        self._args = ["router", "--listen", listen, *extra_args]
         self._timeout_s = timeout_s
         self.child: ChildService | None = None
 

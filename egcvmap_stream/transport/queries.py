@@ -109,6 +109,18 @@ def declare_liveliness(session: zenoh.Session, key: str) -> zenoh.LivelinessToke
     return session.liveliness().declare_token(key)
 
 
+def on_liveliness_appearing(session: zenoh.Session, key_expr: str,
+                            on_appeared: Callable[[str], object]) -> zenoh.Subscriber[None]:
+    """Call ``on_appeared(key)`` on a zenoh thread whenever a token under ``key_expr`` appears
+    to this session: newly declared, or announced again once the session has reconnected."""
+
+    def callback(sample: zenoh.Sample) -> None:
+        if sample.kind == zenoh.SampleKind.PUT:
+            on_appeared(str(sample.key_expr))
+
+    return session.liveliness().declare_subscriber(key_expr, callback)
+
+
 def alive_keys(session: zenoh.Session, key_expr: str, timeout_s: float = 2.0) -> list[str]:
     """The liveliness tokens currently declared under ``key_expr``."""
     keys = [str(reply.ok.key_expr) for reply in session.liveliness().get(key_expr, timeout=timeout_s)
