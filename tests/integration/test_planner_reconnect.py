@@ -24,13 +24,13 @@ def test_a_planner_whose_router_restarts_gets_the_versions_it_missed(by_region: 
     tile = row_of_tiles(1)[0]
     trips: list[str] = []
     with RouterProcess() as a, open_session(SessionConfig.client([a])) as worker_session, \
-                open_session(SessionConfig.client([a])) as vehicle_session, \
-                _worker(worker_session) as worker, VehiclePublisher(vehicle_session) as vehicle:
+            open_session(SessionConfig.client([a])) as vehicle_session, \
+            _worker(worker_session) as worker, VehiclePublisher(vehicle_session) as vehicle:
         b_router = RouterProcess(["--connect", a])
         b = b_router.__enter__()
         try:
             with open_session(SessionConfig.client([b], lease_ms=1000)) as planner_session, \
-                        (TileSubscriber(planner_session, region=tile[:12]) if by_region
+                    (TileSubscriber(planner_session, region=tile[:12]) if by_region
                      else TileSubscriber(planner_session, tiles=[tile])) as planner:
                 _send_one_by_one(worker, vehicle, tile, trips, range(4), seed=3)
                 assert wait_for(lambda: _settled(worker, planner, [tile], trips), 20.0)
