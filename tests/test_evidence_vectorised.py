@@ -11,7 +11,7 @@ from evidence_reference import trip_offset as reference_offset
 
 from egcvmap_stream.domain import ElementClass, MapElement
 from egcvmap_stream.geometry import resample
-from egcvmap_stream.updater import EvidenceConfig, IdentityConfig, PublicationConfig
+from egcvmap_stream.updater import EvidenceConfig, IdentityConfig, PublicationConfig, evidence
 from egcvmap_stream.updater.evidence import (
     MISSED,
     OBSERVED,
@@ -185,3 +185,15 @@ def test_recent_shift_measures_only_pieces_within_reach_and_matches_measuring_al
                     assert got.tobytes() == expected.tobytes()
                     found += 1
     assert found >= 300, found  # the cases do reach a shift, not only None
+
+
+def test_the_offset_solver_is_numpys_solve_bit_for_bit_with_or_without_its_private_gufunc(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    rng = np.random.default_rng(7)
+    u = rng.normal(size=(40, 6, 2))
+    normals = np.einsum("kni,knj->kij", u, u) + 1e-9 * np.eye(2)
+    sums = rng.normal(size=(40, 2, 1))
+    expected = np.linalg.solve(normals, sums)
+    assert np.array_equal(evidence._solve(normals, sums), expected)
+    monkeypatch.setattr(evidence, "_gesv", None)  # a numpy without the private name
+    assert np.array_equal(evidence._solve(normals, sums), expected)

@@ -200,14 +200,23 @@ def trip_offsets(
             units = map(np.ndarray.copy, map(unit_all.__getitem__, map(slice, lo.tolist(), hi.tolist())))
             normals = np.array([u.T @ u + 1e-3 * k * _EYE for u, k in zip(units, pulls, strict=True)])
             sums = run_sums_compiled(v_all, lo, hi)  # as np.add.reduce
-            offsets[still] = offsets[still] + _solve(normals, sums[..., None], signature="dd->d")[..., 0]
+            offsets[still] = offsets[still] + _solve(normals, sums[..., None])[..., 0]
     return list(offsets)
 
 
 _EYE = np.eye(2)
 # ``np.linalg.solve``'s own gufunc (LAPACK gesv per system), without its two dozen Python checks: the
 # systems are float64 and positive definite (``u^T u + eps I``), so never singular.
-_solve = np.linalg._umath_linalg.solve
+_gesv = getattr(getattr(np.linalg, "_umath_linalg", None), "solve", None)
+
+
+def _solve(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``np.linalg.solve(a, b)`` for stacks of 2x2 systems and 2x1 right-hand sides; its gufunc
+    directly where this numpy has it under that private name (the same LAPACK call)."""
+    if _gesv is None:
+        return np.asarray(np.linalg.solve(a, b), dtype=np.float64)
+    solved: NDArray[np.float64] = _gesv(a, b, signature="dd->d")
+    return solved
 
 
 @dataclass(frozen=True, slots=True)
