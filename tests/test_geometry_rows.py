@@ -156,6 +156,43 @@ def test_grouped_near_counts_kernel_is_its_reference(points: np.ndarray, lines: 
 
 
 @settings(max_examples=100, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(1, 6), st.integers(2, 40), st.booleans(),
+       st.floats(0.05, 1.5), st.floats(0.0, 1.0))
+def test_grouped_near_counts_on_rows_that_run_along_the_lines_is_its_reference(
+        seed: int, n_lines: int, n_points: int, closed: bool, noise: float, crossing: float) -> None:
+    """Rows as an observed element's are: points along one of the lines (its segments' ends, so
+    distances tie), scattered off it, some jumping to another line or far away; the search that
+    starts where the previous point's ended must count what the full one counts."""
+    rng = np.random.default_rng(seed)
+    turns = rng.normal(scale=0.6, size=(n_lines, 12)).cumsum(axis=1)
+    steps = rng.uniform(0.5, 4.0, size=(n_lines, 12, 1)) * np.stack([np.cos(turns), np.sin(turns)], axis=2)
+    lines = rng.uniform(-10.0, 10.0, size=(n_lines, 1, 2)) + steps.cumsum(axis=1)
+    n_rows = 2 * n_lines
+    along = rng.integers(0, n_lines, size=n_rows)
+    where = rng.uniform(0.0, 11.0, size=n_rows)[:, None] + np.linspace(0.0, rng.uniform(0.5, 8.0), n_points)
+    points = np.empty((n_rows, n_points, 2))
+    for g in range(n_rows):
+        k = np.minimum(where[g].astype(int), 10)
+        t = (where[g] - k)[:, None]
+        line = lines[along[g]]
+        points[g] = line[k] + t * (line[k + 1] - line[k])
+    points += rng.normal(scale=noise, size=points.shape)
+    jumps = rng.random((n_rows, n_points)) < 0.2 * crossing
+    points[jumps] = lines[rng.integers(0, n_lines, size=jumps.sum()), rng.integers(0, 12, size=jumps.sum())]
+    points[rng.random((n_rows, n_points)) < 0.1 * crossing] += 30.0
+    first = np.zeros(n_rows, dtype=np.intp)
+    last = np.full(n_rows, n_lines, dtype=np.intp)
+    radii = np.array([0.3, 1.0, 2.0])
+    index = SegmentIndex.of(lines, closed)
+    taken = rng.random((n_rows, n_points)) < 0.9
+    args = (*_xy(points), taken, radii, bounding_boxes(points), first, last, index.boxes, index.units,
+            index.unit_boxes, radius_gap(2.0), index.sx, index.sy, index.vx, index.vy, index.den)
+    got = grouped_near_counts_compiled(*args)
+    assert np.array_equal(got, grouped_near_counts_reference(*args))
+    assert got[0].sum() > 0 or noise > 0.3  # the early stop (and so the hint) was exercised
+
+
+@settings(max_examples=100, deadline=None)
 @given(stacks((1, 5), (1, 9)), stacks((1, 6), (2, 13)), st.booleans(), st.floats(0.1, 8.0), st.data())
 def test_grouped_distances_within_the_radius_are_those_to_the_nearest_of_the_row_s_lines(
         points: np.ndarray, lines: np.ndarray, closed: bool, radius: float, data: st.DataObject) -> None:

@@ -14,7 +14,13 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
-from egcvmap_stream.geometry.row_kernels import grouped_distances_reference, mark_near_lines, nearest_in_lines
+from egcvmap_stream.geometry.kernels import nearest_on_line
+from egcvmap_stream.geometry.row_kernels import (
+    grouped_distances_reference,
+    holds_point,
+    mark_near_lines,
+    nearest_unit_in_lines,
+)
 
 F64 = NDArray[np.float64]
 
@@ -29,18 +35,31 @@ def grouped_near_counts_compiled(px: F64, py: F64, taken: NDArray[np.bool_], rad
     measures it: ``np.add.reduce(taken & (distances < radii[r, None, None]), axis=2)``, exactly.
     Points not taken are not measured, and a point's search stops at a segment so close that
     its distance is under every radius whichever segment is the nearest (``stop``: a margin far
-    beyond the rounding of a squared distance)."""
+    beyond the rounding of a squared distance).
+
+    A row's points run along one element, so the unit where the previous point's search ended
+    is tried first (if its box and its polyline's hold the point, as the full search demands):
+    a squared distance under ``stop`` there settles the point as the full search would, since
+    its nearest is at least that close."""
     n_rows, n_points = px.shape[0], px.shape[1]
     counts = np.zeros((len(radii), n_rows), dtype=np.int64)
     stop = (radii.min() * (1.0 - 1e-9)) ** 2 if len(radii) else -1.0
     near = np.zeros(boxes.shape[0], dtype=np.bool_)
     for g in range(n_rows):
         mark_near_lines(row_boxes, g, boxes, first, last, gap, near)
+        hint = -1
         for p in range(n_points):
             if not taken[g, p]:
                 continue
-            found, close, ox, oy = nearest_in_lines(px[g, p], py[g, p], first[g], last[g], near, boxes, units,
-                                                    unit_boxes, gap, sx, sy, vx, vy, den, stop)
+            x, y = px[g, p], py[g, p]
+            if (hint >= 0 and holds_point(boxes, hint // units, x, y, gap)
+                    and holds_point(unit_boxes, hint, x, y, gap)
+                    and nearest_on_line(x, y, sx, sy, vx, vy, den, hint)[0] < stop):
+                for r in range(len(radii)):
+                    counts[r, g] += 1
+                continue
+            found, close, ox, oy, hint = nearest_unit_in_lines(x, y, first[g], last[g], near, boxes, units,
+                                                               unit_boxes, gap, sx, sy, vx, vy, den, stop)
             if close:
                 for r in range(len(radii)):
                     counts[r, g] += 1

@@ -171,11 +171,22 @@ def grouped_distances_compiled(px: F64, py: F64, row_boxes: F64, first: NDArray[
 def nearest_in_lines(x: float, y: float, lo: int, hi: int, near: NDArray[np.bool_], boxes: F64, units: int,
                      unit_boxes: F64, gap: float, sx: F64, sy: F64, vx: F64, vy: F64, den: F64,
                      stop: float) -> tuple[bool, bool, float, float]:
-    """``(found, close, ox, oy)``: the offset of ``(x, y)`` to its nearest segment among the
+    """``(found, close, ox, oy)`` of :func:`nearest_unit_in_lines`."""
+    found, close, ox, oy, _ = nearest_unit_in_lines(x, y, lo, hi, near, boxes, units, unit_boxes, gap, sx, sy,
+                                                    vx, vy, den, stop)
+    return found, close, ox, oy
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def nearest_unit_in_lines(x: float, y: float, lo: int, hi: int, near: NDArray[np.bool_], boxes: F64,
+                          units: int, unit_boxes: F64, gap: float, sx: F64, sy: F64, vx: F64, vy: F64,
+                          den: F64, stop: float) -> tuple[bool, bool, float, float, int]:
+    """``(found, close, ox, oy, unit)``: the offset of ``(x, y)`` to its nearest segment among the
     units of the polylines ``lo .. hi - 1`` marked ``near`` whose box, and the unit's, widened
-    by ``gap``, hold the point (of equally near, the first unit); ``close`` when the search
-    stopped at a squared distance under ``stop`` (never for a negative ``stop``)."""
-    low, pick, ox, oy, found = np.inf, np.iinfo(np.intp).max, 0.0, 0.0, False
+    by ``gap``, hold the point (of equally near, the first unit), and that unit (-1 if none);
+    ``close`` when the search stopped at a squared distance under ``stop`` (never for a negative
+    ``stop``), at ``unit``."""
+    low, pick, ox, oy, found = np.inf, -1, 0.0, 0.0, False
     for b in range(lo, hi):
         if not (near[b] and holds_point(boxes, b, x, y, gap)):
             continue
@@ -183,11 +194,11 @@ def nearest_in_lines(x: float, y: float, lo: int, hi: int, near: NDArray[np.bool
             if not holds_point(unit_boxes, u, x, y, gap):
                 continue
             best, bx, by = nearest_on_line(x, y, sx, sy, vx, vy, den, u)
-            if best < low or (best == low and u < pick):
+            if best < low or (best == low and not found):
                 low, pick, ox, oy, found = best, u, bx, by, True
             if low < stop:
-                return found, True, ox, oy
-    return found, False, ox, oy
+                return found, True, ox, oy, pick
+    return found, False, ox, oy, pick
 
 
 def grouped_distances_reference(px: F64, py: F64, row_boxes: F64, first: NDArray[np.intp],
