@@ -7,7 +7,12 @@ import os
 import pytest
 from hypothesis import HealthCheck, settings
 
+from egcvmap_stream.cli import ZENOH_RUNTIME
 from egcvmap_stream.worker.compiled import load_compiled_code
+
+# The tests embed workers, vehicles and planners in this process, so it takes the receive
+# pool every egcvmap command takes (docs/zenoh/README.md says why); read at the first session.
+os.environ.setdefault("ZENOH_RUNTIME", ZENOH_RUNTIME)
 
 # The scratch PostgreSQL server and the store-parametrised fixtures, for every test module.
 pytest_plugins = ("postgres_cluster",)

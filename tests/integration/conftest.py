@@ -9,8 +9,10 @@ import numpy as np
 import pytest
 
 from egcvmap_stream.domain import Condition, ElementClass, MapElement, Trip
+from egcvmap_stream.protocol import IngestStatus
 from egcvmap_stream.services import RouterProcess
 from egcvmap_stream.tiles import TileFrame, quadkey_to_tile_xy, tile_xy_to_quadkey
+from egcvmap_stream.transport.ingest import IngestAck
 from egcvmap_stream.transport.session import (
     SessionConfig,
     open_session,
@@ -67,6 +69,16 @@ def synthetic_trip(tiles: Sequence[str], index: int, seed: int = 0, vehicle: str
         condition=Condition.NORMAL,
         coverage=frame.to_lonlat(coverage),
     )
+
+
+def accepted_once(ack: IngestAck) -> bool:
+    """The batch was accepted: answered so, or answered "duplicate" to a retry (the try before
+    was accepted but its answer came after the per-try timeout, as under load it may)."""
+    return ack.status is IngestStatus.ACCEPTED or (ack.status is IngestStatus.DUPLICATE and ack.attempts > 1)
+
+
+def all_accepted_once(acks: Sequence[IngestAck]) -> bool:
+    return bool(acks) and all(accepted_once(a) for a in acks)
 
 
 def wait_for(predicate: Callable[[], bool], timeout_s: float, interval_s: float = 0.01) -> bool:

@@ -28,7 +28,7 @@ from egcvmap_stream.updater.config import SECOND_NS
 from egcvmap_stream.updater.tile_updater import UpdaterConfig
 from egcvmap_stream.vehicle import VehiclePublisher
 
-from .conftest import row_of_tiles, synthetic_trip, wait_for
+from .conftest import accepted_once, row_of_tiles, synthetic_trip, wait_for
 from .worker_stores import WorkerStore
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
@@ -117,7 +117,7 @@ def test_kill_9_at_several_points_loses_nothing_and_changes_nothing(
                     assert ack.status in (IngestStatus.ACCEPTED, IngestStatus.DUPLICATE), ack
                 else:
                     ack = vehicle.publish_batch_acked(batch, retries=20, timeout_s=1.0)
-                    assert ack.status is IngestStatus.ACCEPTED, ack
+                    assert accepted_once(ack), ack
                 acknowledged.append(ack)
                 if KILLS.get(i) == "acked":
                     _kill(worker)

@@ -16,13 +16,13 @@ import pytest
 from egcvmap_stream import codec
 from egcvmap_stream.keyexpr import WORKERS_ALL_KEY, state_key
 from egcvmap_stream.planner import TileChange, TileSubscriber
-from egcvmap_stream.protocol import IngestStatus, MessageKind
+from egcvmap_stream.protocol import MessageKind
 from egcvmap_stream.store import STATE_FILE
 from egcvmap_stream.tiles import region_of, split_trip
 from egcvmap_stream.transport.queries import get_replies
 from egcvmap_stream.vehicle import VehiclePublisher
 
-from .conftest import row_of_tiles, synthetic_trip, wait_for
+from .conftest import accepted_once, row_of_tiles, synthetic_trip, wait_for
 from .processes import Service
 from .worker_stores import WorkerStore, stored_worker
 
@@ -68,7 +68,7 @@ def test_a_standby_takes_over_when_the_worker_dies_without_version_regression(
                     os.kill(primary.proc.pid, signal.SIGKILL)
                     primary.proc.wait(timeout=30)
                 ack = vehicle.publish_batch_acked(batch, retries=30, timeout_s=1.0)
-                assert ack.status is IngestStatus.ACCEPTED, (i, ack)
+                assert accepted_once(ack), (i, ack)
                 acknowledged.append(batch.key)
                 assert wait_for(lambda i=i: _version(checker, tile) == i + 1, 60.0), \
                     (i, _version(checker, tile), primary.lines[-5:])
@@ -125,15 +125,14 @@ def test_acknowledged_ingestion_survives_a_router_restart(tmp_path: Path) -> Non
         worker = _worker(endpoint, tmp_path / "state", "w1")
         worker.wait_line(r"egcvmap worker w1 .* serving", 60.0)
         with open_session(SessionConfig.client([endpoint])) as session, VehiclePublisher(session) as vehicle:
-            assert vehicle.publish_batch_acked(batches[0], retries=10, timeout_s=1.0).status \
-                is IngestStatus.ACCEPTED
+            assert accepted_once(vehicle.publish_batch_acked(batches[0], retries=10, timeout_s=1.0))
             os.kill(router.proc.pid, signal.SIGKILL)  # the link drops for worker and vehicle alike
             router.proc.wait(timeout=30)
             router = Service(["router", "--listen", endpoint])
             router.wait_line(r"listening on", 60.0)
             for batch in batches[1:]:  # both clients reconnect; retries cover the gap
                 ack = vehicle.publish_batch_acked(batch, retries=30, timeout_s=1.0)
-                assert ack.status is IngestStatus.ACCEPTED, ack
+                assert accepted_once(ack), ack
             assert wait_for(lambda: _version(session, tile) == len(batches), 60.0)
     finally:
         if worker is not None:

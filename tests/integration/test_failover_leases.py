@@ -17,13 +17,13 @@ import psycopg
 import pytest
 
 from egcvmap_stream import codec
-from egcvmap_stream.keyexpr import update_key
-from egcvmap_stream.protocol import IngestStatus
+from egcvmap_stream.keyexpr import metrics_key, update_key
 from egcvmap_stream.services import ChildService
 from egcvmap_stream.tiles import region_of, split_trip
+from egcvmap_stream.transport.queries import get_replies
 from egcvmap_stream.vehicle import VehiclePublisher
 
-from .conftest import row_of_tiles, synthetic_trip, wait_for
+from .conftest import accepted_once, row_of_tiles, synthetic_trip, wait_for
 from .worker_stores import TEST_LEASE_TIMEOUT_S, WorkerStore, stored_worker
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
@@ -78,29 +78,33 @@ def test_a_holder_paused_past_its_lease_publishes_and_commits_nothing_after_the_
         holder.wait_line(r"egcvmap worker holder .* serving", 60.0)
         standby = stored_worker(pg_store, router_endpoint, "standby", region, "--standby")
         standby.wait_line(r"standby: waiting for the state", 60.0)
-        with VehiclePublisher(client_session()) as vehicle:
+        vehicle_session = client_session()
+        with VehiclePublisher(vehicle_session) as vehicle:
             for i, batch in enumerate(batches[:3]):
-                assert vehicle.publish_batch_acked(batch, retries=10, timeout_s=2.0).status \
-                    is IngestStatus.ACCEPTED
+                assert accepted_once(vehicle.publish_batch_acked(batch, retries=10, timeout_s=2.0))
                 assert wait_for(lambda i=i: i + 1 in updates.snapshot(), 60.0), updates.snapshot()
             os.kill(holder.proc.pid, signal.SIGSTOP)
             paused_at = time.monotonic()
             standby.wait_line(r"egcvmap worker standby .* serving", 60.0)
             takeover_s = time.monotonic() - paused_at
+            # The standby answers this session once it has declared its inputs (it prints
+            # "serving" after them), so the router knows its trips subscriber by then.
+            assert wait_for(lambda: bool(get_replies(vehicle_session, metrics_key("standby"), 1.0).replies),
+                            30.0)
             # Unacknowledged puts reach both processes: the paused holder finds this one in its
             # socket when it wakes, and tries to take it in and fuse it.
             vehicle.publish_batch(batches[3])
             assert wait_for(lambda: 4 in updates.snapshot(), 60.0), updates.snapshot()
             for batch in batches[4:6]:
                 ack = vehicle.publish_batch_acked(batch, retries=10, timeout_s=2.0)
-                assert ack.status is IngestStatus.ACCEPTED, ack
+                assert accepted_once(ack), ack
             os.kill(holder.proc.pid, signal.SIGCONT)
             # It notices, says so in one line, and waits for the shard again as a standby.
             holder.wait_line(r"lost the lease: .*; stopped serving, waiting for it again as a standby", 60.0)
             holder.wait_line(r"egcvmap worker holder standby: waiting for the state", 60.0)
             assert holder.proc.poll() is None
             ack = vehicle.publish_batch_acked(batches[6], retries=10, timeout_s=2.0)
-            assert ack.status is IngestStatus.ACCEPTED, ack
+            assert accepted_once(ack), ack
             assert wait_for(lambda: 7 in updates.snapshot(), 60.0), updates.snapshot()
     finally:
         if holder.proc.poll() is None:
@@ -133,8 +137,7 @@ def test_of_two_standbys_exactly_one_takes_over_and_the_other_takes_over_from_it
             workers[name] = stored_worker(pg_store, router_endpoint, name, region, "--standby")
             workers[name].wait_line(r"standby: waiting for the state", 60.0)
         with VehiclePublisher(client_session()) as vehicle:
-            assert vehicle.publish_batch_acked(batches[0], retries=10, timeout_s=2.0).status \
-                is IngestStatus.ACCEPTED
+            assert accepted_once(vehicle.publish_batch_acked(batches[0], retries=10, timeout_s=2.0))
             assert wait_for(lambda: 1 in updates.snapshot(), 60.0)
 
             def serving() -> list[str]:
@@ -151,14 +154,12 @@ def test_of_two_standbys_exactly_one_takes_over_and_the_other_takes_over_from_it
             loser = "standby-b" if winner == "standby-a" else "standby-a"
             holder, epoch = _holder(pg_store.dsn, region)
             assert holder.startswith(f"{winner}/") and epoch == 2
-            assert vehicle.publish_batch_acked(batches[1], retries=30, timeout_s=1.0).status \
-                is IngestStatus.ACCEPTED
+            assert accepted_once(vehicle.publish_batch_acked(batches[1], retries=30, timeout_s=1.0))
             assert wait_for(lambda: 2 in updates.snapshot(), 60.0)
             os.kill(workers[winner].proc.pid, signal.SIGKILL)
             workers[winner].proc.wait(timeout=30)
             workers[loser].wait_line(rf"egcvmap worker {loser} .* serving", 60.0)
-            assert vehicle.publish_batch_acked(batches[2], retries=30, timeout_s=1.0).status \
-                is IngestStatus.ACCEPTED
+            assert accepted_once(vehicle.publish_batch_acked(batches[2], retries=30, timeout_s=1.0))
             assert wait_for(lambda: 3 in updates.snapshot(), 60.0)
             assert _holder(pg_store.dsn, region)[0].startswith(f"{loser}/")
     finally:

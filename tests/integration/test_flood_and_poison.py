@@ -16,7 +16,6 @@ from egcvmap_stream.domain import ElementClass, MapElement
 from egcvmap_stream.fusion.classical import ClassicalFuser
 from egcvmap_stream.keyexpr import PREFIX, metrics_key, trips_key
 from egcvmap_stream.planner import TileSubscriber
-from egcvmap_stream.protocol import IngestStatus
 from egcvmap_stream.tiles import split_trip
 from egcvmap_stream.transport.publishers import declare_reliable_publisher, wait_matching
 from egcvmap_stream.transport.queries import URGENT, get_replies
@@ -24,7 +23,7 @@ from egcvmap_stream.vehicle import VehiclePublisher
 from egcvmap_stream.worker.config import WorkerConfig
 from egcvmap_stream.worker.service import TileWorker
 
-from .conftest import fast_updater_config, row_of_tiles, synthetic_trip, wait_for
+from .conftest import all_accepted_once, fast_updater_config, row_of_tiles, synthetic_trip, wait_for
 
 pytestmark = pytest.mark.integration
 
@@ -141,7 +140,8 @@ def test_acknowledged_batches_and_the_metrics_query_get_through_a_flood(client_s
         metrics_s = time.monotonic() - started
         refused_meanwhile = worker.metrics.counter("rejected.overloaded")
         sent_meanwhile = flood.sent
-    assert [(a.status, a.reason) for a in acks] == [(IngestStatus.ACCEPTED, None)] * len(acked)
+    assert all_accepted_once(acks) and len(acks) == len(acked), \
+        [(a.status, a.reason, a.attempts) for a in acks]
     assert len(answer.replies) == 1, (answer.errors, metrics_s)
     assert msgpack.unpackb(answer.replies[0].payload)["worker_id"] == "flood-ack"
     assert refused_meanwhile > len(acked) and sent_meanwhile > refused_meanwhile  # it was a flood

@@ -19,7 +19,14 @@ from egcvmap_stream.vehicle import VehiclePublisher
 from egcvmap_stream.worker.config import WorkerConfig
 from egcvmap_stream.worker.service import TileWorker
 
-from .conftest import fast_updater_config, row_of_tiles, synthetic_trip, wait_for
+from .conftest import (
+    accepted_once,
+    all_accepted_once,
+    fast_updater_config,
+    row_of_tiles,
+    synthetic_trip,
+    wait_for,
+)
 
 pytestmark = pytest.mark.integration
 
@@ -60,7 +67,7 @@ def test_acknowledged_ingestion_is_durable_idempotent_and_survives_a_restart(
             for trip in trips[:4]:
                 acks = vehicle.publish_trip(trip, ack=True)
                 assert {a.tile for a in (ack.batch for ack in acks)} >= {tile}
-                assert [a.status for a in acks] == [IngestStatus.ACCEPTED] * len(acks), acks
+                assert all_accepted_once(acks), acks
                 # Durable when acknowledged: the store already holds the trip.
                 stored = store.load_tile(tile)
                 assert stored is not None
@@ -94,7 +101,7 @@ def test_acknowledged_ingestion_is_durable_idempotent_and_survives_a_restart(
             checker = client_session()
             assert _state_version(checker, tile) == version_before  # restored before any input
             assert {a.status for a in vehicle.publish_trip(trips[1], ack=True)} == {IngestStatus.DUPLICATE}
-            assert {a.status for a in vehicle.publish_trip(trips[4], ack=True)} == {IngestStatus.ACCEPTED}
+            assert all_accepted_once(vehicle.publish_trip(trips[4], ack=True))
             assert wait_for(lambda: (worker.loop.history.latest_version(tile) or 0) > version_before, 30.0)
     finally:
         store.close()
@@ -107,12 +114,13 @@ def test_the_rate_limit_refuses_a_vehicle_flooding_a_tile(client_session) -> Non
         statuses = []
         for i in range(4):
             trip = dataclasses.replace(synthetic_trip(tiles, i, seed=5), vehicle_id="flooder")
-            statuses.append([(a.status, a.reason) for a in vehicle.publish_trip(trip, ack=True)
-                             if a.batch.tile == tiles[0]])
-        assert statuses[:2] == [[(IngestStatus.ACCEPTED, None)]] * 2
-        assert statuses[2:] == [[(IngestStatus.REJECTED, "rate_limited")]] * 2
+            statuses.append([a for a in vehicle.publish_trip(trip, ack=True) if a.batch.tile == tiles[0]])
+        assert [len(s) for s in statuses] == [1] * 4
+        assert all(accepted_once(s[0]) and s[0].reason is None for s in statuses[:2]), statuses
+        refused = [(s[0].status, s[0].reason) for s in statuses[2:]]
+        assert refused == [(IngestStatus.REJECTED, "rate_limited")] * 2
         other = dataclasses.replace(synthetic_trip(tiles, 9, seed=5), vehicle_id="someone-else")
-        assert {a.status for a in vehicle.publish_trip(other, ack=True)} == {IngestStatus.ACCEPTED}
+        assert all_accepted_once(vehicle.publish_trip(other, ack=True))
 
 
 def test_no_worker_means_no_acknowledgement_after_the_retries(client_session) -> None:

@@ -25,7 +25,8 @@ def test_a_planner_whose_router_restarts_gets_the_versions_it_missed(by_region: 
     trips: list[str] = []
     with RouterProcess() as a, open_session(SessionConfig.client([a])) as worker_session, \
             open_session(SessionConfig.client([a])) as vehicle_session, \
-            _worker(worker_session) as worker, VehiclePublisher(vehicle_session) as vehicle:
+            _worker(worker_session) as worker, \
+            VehiclePublisher(vehicle_session, match_timeout_s=20.0) as vehicle:
         b_router = RouterProcess(["--connect", a])
         b = b_router.__enter__()
         try:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import threading
+from collections import Counter
 from pathlib import Path
 
 import pytest
@@ -13,7 +14,7 @@ from egcvmap_stream import codec
 from egcvmap_stream.fusion.classical import ClassicalFuser
 from egcvmap_stream.keyexpr import KeyKind, ingest_key, tile_key, trips_key
 from egcvmap_stream.planner import TileSubscriber
-from egcvmap_stream.protocol import IngestStatus, MessageKind
+from egcvmap_stream.protocol import MessageKind
 from egcvmap_stream.recording import RecordingWriter, read_messages, read_metadata
 from egcvmap_stream.recording.recovery import scan_file
 from egcvmap_stream.replay.recorder import FUSER, UPDATER, WORKER, WorkerRecording, run_metadata
@@ -25,7 +26,7 @@ from egcvmap_stream.vehicle import VehiclePublisher
 from egcvmap_stream.worker.config import WorkerConfig
 from egcvmap_stream.worker.service import TileWorker
 
-from .conftest import fast_updater_config, row_of_tiles, synthetic_trip, wait_for
+from .conftest import all_accepted_once, fast_updater_config, row_of_tiles, synthetic_trip, wait_for
 from .processes import Service, endpoint_from
 
 pytestmark = pytest.mark.integration
@@ -182,6 +183,7 @@ def test_record_keeps_acknowledged_batches_and_replay_publishes_them(client_sess
     out = tmp_path / "wire.mcap"
     recorder = Service(["record", "--connect", router_endpoint, "--out", str(out), "--stats-every", "0"])
     sent: list[bytes] = []
+    tries: Counter[bytes] = Counter()
     try:
         recorder.wait_line("recording egcvmap/v1/", 30.0)
         vehicle_session = client_session()
@@ -191,16 +193,20 @@ def test_record_keeps_acknowledged_batches_and_replay_publishes_them(client_sess
                 VehiclePublisher(vehicle_session) as vehicle:
             for i in range(3):
                 acks = vehicle.publish_trip(synthetic_trip(tiles, i, seed=4), ack=True)
-                assert all(ack.status is IngestStatus.ACCEPTED for ack in acks), acks
+                assert all_accepted_once(acks), acks
                 sent.extend(f"{ack.batch.trip_id}@{ack.batch.tile}".encode() for ack in acks)
+                # every try is a query on the wire, recorded: a retry (the worker's queryable not
+                # known yet, or its answer late) records the batch again
+                tries.update({f"{ack.batch.trip_id}@{ack.batch.tile}".encode(): ack.attempts for ack in acks})
             assert wait_for(lambda: worker.metrics.counter("accepted") == len(sent), 20.0)
-        assert wait_for(lambda: ingest_messages(out) >= len(sent), 20.0)
+        assert wait_for(lambda: ingest_messages(out) >= sum(tries.values()), 20.0)
     finally:
         assert recorder.stop() == 0, recorder.lines[-10:]
     recorded = [m for m in read_messages([out]) if "/ingest/" in m.topic]
     assert all(m.kind == MessageKind.TRIP_BATCH for m in recorded)
     batches = [codec.decode_trip_batch(m.payload) for m in recorded]
-    assert sorted(f"{b.trip_id}@{b.tile}".encode() for b in batches) == sorted(sent)
+    assert Counter(f"{b.trip_id}@{b.tile}".encode() for b in batches) == tries
+    assert set(tries) == set(sent)
     assert all(m.topic == ingest_key(b.tile) for m, b in zip(recorded, batches, strict=True))
 
     received: list[str] = []

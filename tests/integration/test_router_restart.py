@@ -11,14 +11,9 @@ import pytest
 from egcvmap_stream import codec
 from egcvmap_stream.fusion.classical import ClassicalFuser
 from egcvmap_stream.keyexpr import PREFIX, KeyKind, parse_tile_from_key
+from egcvmap_stream.services import RouterProcess
 from egcvmap_stream.tiles import split_trip
-from egcvmap_stream.transport.session import (
-    ANY_LOOPBACK_PORT,
-    SessionConfig,
-    listen_port,
-    loopback_endpoint,
-    open_session,
-)
+from egcvmap_stream.transport.session import SessionConfig, open_session
 from egcvmap_stream.vehicle import VehiclePublisher
 from egcvmap_stream.worker.config import WorkerConfig
 from egcvmap_stream.worker.service import TileWorker
@@ -67,8 +62,8 @@ def test_a_client_worker_publishes_on_its_own_tiles_keys_across_a_router_restart
     tiles = row_of_tiles(4)
     batches = [dataclasses.replace(b, trip_id=f"r{i}") for i in range(6)
                for b in split_trip(synthetic_trip(tiles, i)) if b.tile in tiles]
-    router = open_session(SessionConfig.router(listen=[ANY_LOOPBACK_PORT]))
-    endpoint = loopback_endpoint(listen_port(router))
+    router = RouterProcess()
+    endpoint = router.__enter__()
     client = SessionConfig.client([endpoint], lease_ms=1000)
     sessions = [open_session(client) for _ in range(3)]
     versions = Versions()
@@ -82,8 +77,9 @@ def test_a_client_worker_publishes_on_its_own_tiles_keys_across_a_router_restart
             assert all(vehicle.publish_batch_acked(b, timeout_s=5.0).delivered for b in first)
             assert wait_for(lambda: all(versions.latest(t) >= 1 for t in tiles), 30.0)
             before = {t: versions.latest(t) for t in tiles}
-            router.close()
-            router = open_session(SessionConfig.router(listen=[endpoint]))
+            router.__exit__(None, None, None)
+            router = RouterProcess(listen=endpoint)
+            router.__enter__()
             versions.probed.clear()
             assert wait_for(lambda: worker_session.put(PROBE_KEY, b"") or versions.probed.is_set(),
                             30.0, interval_s=0.1), "the observer never heard the worker again"
@@ -99,4 +95,4 @@ def test_a_client_worker_publishes_on_its_own_tiles_keys_across_a_router_restart
     finally:
         for session in reversed(sessions):
             session.close()
-        router.close()
+        router.__exit__(None, None, None)

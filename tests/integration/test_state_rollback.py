@@ -22,13 +22,13 @@ import pytest
 from egcvmap_stream import codec
 from egcvmap_stream.domain import TileUpdate
 from egcvmap_stream.keyexpr import state_key
-from egcvmap_stream.protocol import IngestStatus, MessageKind
+from egcvmap_stream.protocol import MessageKind
 from egcvmap_stream.store import STATE_FILE
 from egcvmap_stream.tiles import split_trip
 from egcvmap_stream.transport.queries import get_replies
 from egcvmap_stream.vehicle import VehiclePublisher
 
-from .conftest import row_of_tiles, synthetic_trip, wait_for
+from .conftest import accepted_once, row_of_tiles, synthetic_trip, wait_for
 from .processes import ROOT, Service
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
@@ -59,7 +59,7 @@ def _stream(endpoint: str, state_dir: Path, session, tile: str, trips: range) ->
             for i in trips:
                 batch = next(b for b in split_trip(synthetic_trip([tile], i, seed=22)) if b.tile == tile)
                 ack = vehicle.publish_batch_acked(batch, retries=20, timeout_s=1.0)
-                assert ack.status is IngestStatus.ACCEPTED, ack
+                assert accepted_once(ack), ack
                 assert wait_for(lambda t=batch.trip_id: (u := _state(session, tile)) is not None
                                 and t in u.trip_ids, 60.0)
         latest = _state(session, tile)
@@ -122,6 +122,8 @@ def test_a_state_that_lost_commits_is_refused_until_the_operator_accepts_it(
     try:
         accepted.wait_line(r"egcvmap worker rolled .* serving", 60.0)
         assert any("state rollback accepted" in line for line in accepted.lines), accepted.lines[-10:]
+        # the state queryable reaches this session's router shortly after "serving"
+        assert wait_for(lambda: _state(session, tile) is not None, 30.0)
         served = _state(session, tile)
         assert served is not None and served.version < last_version
     finally:

@@ -27,7 +27,7 @@ from egcvmap_stream.transport.queries import get_replies
 from egcvmap_stream.vehicle import VehiclePublisher
 from egcvmap_stream.worker.loop import STORAGE_FULL_DETAIL
 
-from .conftest import row_of_tiles, synthetic_trip, wait_for
+from .conftest import accepted_once, row_of_tiles, synthetic_trip, wait_for
 from .processes import ROOT, Service
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
@@ -93,7 +93,7 @@ def test_a_full_disk_refuses_at_once_as_transient_and_the_worker_resumes(
             worker.wait_line(r"egcvmap worker fullish .* serving", 60.0)
             with VehiclePublisher(client_session()) as vehicle:
                 ack = vehicle.publish_batch_acked(batches[0], retries=20, timeout_s=1.0)
-                assert ack.status is IngestStatus.ACCEPTED, ack
+                assert accepted_once(ack), ack
                 filler = _fill(disk)
                 for batch in batches[1:3]:
                     started = time.monotonic()
@@ -105,7 +105,7 @@ def test_a_full_disk_refuses_at_once_as_transient_and_the_worker_resumes(
                 filler.unlink()
                 for batch in batches[1:]:  # the refused ones sent again, and a new one
                     ack = vehicle.publish_batch_acked(batch, retries=5, timeout_s=2.0)
-                    assert ack.status is IngestStatus.ACCEPTED, ack
+                    assert accepted_once(ack), ack
             assert wait_for(lambda: (u := _state(session, tile)) is not None
                             and batches[-1].trip_id in u.trip_ids, 60.0)
             assert set(_state(session, tile).trip_ids) >= {b.trip_id for b in batches[-3:]}  # type: ignore[union-attr]

@@ -184,6 +184,9 @@ def _exchange(pki: Path, opened: list[zenoh.Session], acl: bool) -> dict[str, li
 
     trips = vehicle.declare_publisher(TRIPS_KEY, congestion_control=zenoh.CongestionControl.BLOCK)
     _wait_matching(trips)
+    if not acl:  # the planner's subscription known here first, or the forgery reaches no one
+        forger = vehicle.declare_publisher(UPDATE_KEY, congestion_control=zenoh.CongestionControl.BLOCK)
+        _wait_matching(forger)
     vehicle.put(UPDATE_KEY, b"forged update", congestion_control=zenoh.CongestionControl.BLOCK)
     trips.put(b"trip")
     while take("egcvmap-worker") != (TRIPS_KEY, b"trip"):
@@ -240,11 +243,10 @@ def _client_file(pki: Path, endpoint: str, role: str, path: Path) -> Path:
 def test_a_worker_process_serves_vehicles_and_planners_over_tls_with_access_control(
         tmp_path: Path, opened: list[zenoh.Session]) -> None:
     from egcvmap_stream.codec import decode_tile_update
-    from egcvmap_stream.protocol import IngestStatus
     from egcvmap_stream.tiles import split_trip
     from egcvmap_stream.vehicle import VehiclePublisher
 
-    from .conftest import row_of_tiles, synthetic_trip, wait_for
+    from .conftest import accepted_once, row_of_tiles, synthetic_trip, wait_for
     from .processes import Service
 
     pki = make_pki(tmp_path / "pki")
@@ -262,7 +264,7 @@ def test_a_worker_process_serves_vehicles_and_planners_over_tls_with_access_cont
         planner = _open(opened, client_config(pki, endpoint, "egcvmap-planner"))
         with VehiclePublisher(vehicle_session) as vehicle:
             ack = vehicle.publish_batch_acked(batch, retries=20, timeout_s=1.0)
-        assert ack.status is IngestStatus.ACCEPTED, ack
+        assert accepted_once(ack), ack
         state_key = f"egcvmap/v1/tiles/{tile[:12]}/{tile}/state"
 
         def state_from(session: zenoh.Session) -> list:

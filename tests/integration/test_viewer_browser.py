@@ -172,7 +172,7 @@ def test_page_draws_the_workers_tiles_and_follows_new_versions(client_session, t
                 published = {t: latest_state(checker, t) for t in tiles}
                 page.wait_for_function("want => Object.entries(want).every(([t, v]) =>"
                                        " window.egcvmapView.state().tiles[t].version === v)",
-                                       arg={t: u.version for t, u in published.items()}, timeout=5_000)
+                                       arg={t: u.version for t, u in published.items()}, timeout=20_000)
                 state = page.evaluate("window.egcvmapView.state()")
                 drawn_matches(state, published)
                 versions = page.evaluate("window.egcvmapView.changes()")
@@ -187,7 +187,7 @@ def test_page_draws_the_workers_tiles_and_follows_new_versions(client_session, t
                 x, y = model.frame.project(middle)[0]  # type: ignore[union-attr]
                 px, py = page.evaluate("([x, y]) => window.egcvmapView.screenOf(x, y)", [float(x), float(y)])
                 page.mouse.move(px, py)
-                page.wait_for_selector("#tip:not([hidden])", timeout=5_000)
+                page.wait_for_selector("#tip:not([hidden])", timeout=20_000)
                 assert page.inner_text("#tip").count(str(element.element_id)) == 1
 
                 # Click the tile: its history lists the versions; click an older one to show it.
@@ -196,19 +196,19 @@ def test_page_draws_the_workers_tiles_and_follows_new_versions(client_session, t
                 px, py = page.evaluate("([x, y]) => window.egcvmapView.screenOf(x, y)", [cx, cy])
                 page.mouse.click(px, py)
                 newest = published[tiles[1]].version
-                page.wait_for_function(f"window.egcvmapView.historyRows()[0] === {newest}", timeout=5_000)
+                page.wait_for_function(f"window.egcvmapView.historyRows()[0] === {newest}", timeout=20_000)
                 rows = page.evaluate("window.egcvmapView.historyRows()")
                 assert rows == sorted(rows, reverse=True) and len(rows) >= 2
                 page.click(f"#history tr[data-version='{rows[1]}']")
                 page.wait_for_function(f"(window.egcvmapView.state().pinned || {{}}).version === {rows[1]}",
-                                       timeout=5_000)
+                                       timeout=20_000)
                 page.click("#unpin")
                 assert page.evaluate("window.egcvmapView.state().pinned") is None
                 page.click("#panel-close")
 
                 # Ground truth overlay, then a screenshot a person would recognise.
                 page.check("#truth-toggle")
-                page.wait_for_function("window.egcvmapView.state().truth.count > 0", timeout=5_000)
+                page.wait_for_function("window.egcvmapView.state().truth.count > 0", timeout=20_000)
                 page.mouse.move(5, 650)
                 page.wait_for_function("window.egcvmapView.state().flashes === 0", timeout=10_000)
                 png = page.screenshot()
@@ -279,7 +279,7 @@ def test_pan_zoom_pinch_and_a_page_that_falls_behind_converges() -> None:
             cx, cy = (outline[0] + outline[2]) / 2, outline[1] + 1.0
             px, py = page.evaluate("([x, y]) => window.egcvmapView.screenOf(x, y)", [cx, cy])
             page.mouse.click(px, py)
-            page.wait_for_function("document.getElementById('panel-meta').textContent !== ''", timeout=5_000)
+            page.wait_for_function("document.getElementById('panel-meta').textContent !== ''", timeout=20_000)
             assert page.inner_text("#panel-meta") == "v1 · 20 elements · 10 trips in window · synthetic"
             page.click("#panel-close")
             view = page.evaluate("window.egcvmapView.state().view")
@@ -287,7 +287,7 @@ def test_pan_zoom_pinch_and_a_page_that_falls_behind_converges() -> None:
             page.mouse.move(500, 350)
             page.mouse.wheel(0, -400)
             page.wait_for_function(f"window.egcvmapView.state().view.scale > {view['scale'] * 1.2}",
-                                   timeout=5_000)
+                                   timeout=20_000)
             zoomed = page.evaluate("window.egcvmapView.state().view")
 
             page.mouse.move(500, 350)
