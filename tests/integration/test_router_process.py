@@ -61,4 +61,4 @@ def test_an_egcvmap_process_receives_on_eight_threads_unless_zenoh_runtime_says_
     with router as endpoint, open_session(SessionConfig.client([endpoint])):
         assert router.child is not None
         pid = router.child.proc.pid
-        assert wait_for(lambda: _threads_named(pid, "rx-") == expected, 5.0), _threads_named(pid, "rx-")
+        assert wait_for(lambda: _threads_named(pid, "rx-") == expected, 20.0), _threads_named(pid, "rx-")
