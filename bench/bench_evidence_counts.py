@@ -25,13 +25,12 @@ import argparse  # noqa: E402
 import hashlib  # noqa: E402
 import json  # noqa: E402
 import pickle  # noqa: E402
-import subprocess  # noqa: E402
-import sys  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 from typing import Any  # noqa: E402
 
+from checkouts import add_comparison_options, base_checkout, measure_in  # noqa: E402
 from smoke import add_smoke_flag, parse_args  # noqa: E402
 
 HERE = Path(__file__).resolve().parents[1]
@@ -83,24 +82,13 @@ def measure(calls_file: Path, repeats: int) -> dict[str, Any]:
 
 
 def run_tree(tree: Path, calls_file: Path, repeats: int) -> dict[str, Any]:
-    env = dict(os.environ, PYTHONPATH=str(tree))
-    cmd = [sys.executable, str(Path(__file__).resolve()), "--measure", str(calls_file),
-           "--repeats", str(repeats)]
-    out = subprocess.run(cmd, env=env, capture_output=True, text=True, check=False)
-    if out.returncode != 0:
-        raise SystemExit(f"error: measuring {tree} failed:\n{out.stderr.strip()}")
-    result: dict[str, Any] = json.loads(out.stdout.strip().splitlines()[-1])
-    return result
+    return measure_in(tree, Path(__file__).resolve(), [str(calls_file), "--repeats", str(repeats)])
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--base", type=Path, help="a checkout of the commit to compare with")
-    parser.add_argument("--scenes", type=int, default=4)
-    parser.add_argument("--trips", type=int, default=24)
-    parser.add_argument("--seed", type=int, default=1_000_000)
-    parser.add_argument("--rounds", type=int, default=3, help="alternating runs of each checkout")
+    add_comparison_options(parser, rounds=3)
     parser.add_argument("--repeats", type=int, default=5, help="runs of all calls per round (best taken)")
     parser.add_argument("--measure", type=Path, help=argparse.SUPPRESS)
     add_smoke_flag(parser, base=HERE, scenes=1, trips=12, rounds=1, repeats=1)
@@ -108,12 +96,11 @@ def main() -> None:
     if args.measure is not None:
         print(json.dumps(measure(args.measure, args.repeats)))
         return
-    if args.base is None or not (args.base / "egcvmap_stream").is_dir():
-        raise SystemExit("error: --base: a checkout holding egcvmap_stream/ is required")
+    base = base_checkout(args)
     with tempfile.TemporaryDirectory(prefix="egcvmap-counts-") as scratch:
         calls_file = Path(scratch) / "calls.pkl"
         n = capture(args.scenes, args.trips, args.seed, calls_file)
-        trees = {"base": args.base.resolve(), "current": HERE}
+        trees = {"base": base, "current": HERE}
         runs: dict[str, list[dict[str, Any]]] = {name: [] for name in trees}
         for _ in range(args.rounds):
             for name, tree in trees.items():

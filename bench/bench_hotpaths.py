@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import os
 
+from checkouts import add_comparison_options, base_checkout, measure_in
 from smoke import add_smoke_flag, parse_args
 
 for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
@@ -34,7 +35,6 @@ import argparse  # noqa: E402
 import cProfile  # noqa: E402
 import json  # noqa: E402
 import pstats  # noqa: E402
-import subprocess  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
 from collections import Counter  # noqa: E402
@@ -176,25 +176,15 @@ def _warm_up() -> bool:
 
 
 def run_tree(tree: Path, args: argparse.Namespace, where: bool = False) -> dict[str, Any]:
-    env = dict(os.environ, PYTHONPATH=str(tree))
-    cmd = [sys.executable, str(Path(__file__).resolve()), "--measure",
-           "--scenes", str(args.scenes), "--trips", str(args.trips), "--seed", str(args.seed),
-           *(["--where"] if where else [])]
-    out = subprocess.run(cmd, env=env, capture_output=True, text=True, check=False)
-    if out.returncode != 0:
-        raise SystemExit(f"error: measuring {tree} failed:\n{out.stderr.strip()}")
-    result: dict[str, Any] = json.loads(out.stdout.strip().splitlines()[-1])
-    return result
+    return measure_in(tree, Path(__file__).resolve(),
+                      ["--scenes", str(args.scenes), "--trips", str(args.trips), "--seed", str(args.seed),
+                       *(["--where"] if where else [])])
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--base", type=Path, help="a checkout of the commit to compare with")
-    parser.add_argument("--scenes", type=int, default=4)
-    parser.add_argument("--trips", type=int, default=24)
-    parser.add_argument("--seed", type=int, default=1_000_000)
-    parser.add_argument("--rounds", type=int, default=2, help="alternating runs of each checkout")
+    add_comparison_options(parser, rounds=2)
     parser.add_argument("--where", action="store_true", help="this checkout's on_fused calls by module")
     parser.add_argument("--measure", action="store_true", help=argparse.SUPPRESS)
     add_smoke_flag(parser, base=Path(__file__).resolve().parents[1], scenes=1, trips=12, rounds=1)
@@ -202,9 +192,8 @@ def main() -> None:
     if args.measure:
         print(json.dumps(measure(args.scenes, args.trips, args.seed, args.where)))
         return
-    if args.base is None or not (args.base / "egcvmap_stream").is_dir():
-        raise SystemExit("error: --base: a checkout holding egcvmap_stream/ is required")
-    trees = {"base": args.base.resolve(), "current": HERE}
+    base = base_checkout(args)
+    trees = {"base": base, "current": HERE}
     runs: dict[str, list[dict[str, Any]]] = {name: [] for name in trees}
     for _ in range(args.rounds):
         for name, tree in trees.items():
