@@ -100,7 +100,8 @@ class RouterProcess:
         self._timeout_s = timeout_s
         self.child: ChildService | None = None
 
-    def __enter__(self) -> str:
+    def start(self) -> str:
+        """Start the child; its endpoint once it listens."""
         self.child = ChildService(self._args)
         try:
             ready = self.child.wait_line(r"listening on (\S+)", self._timeout_s)
@@ -109,6 +110,12 @@ class RouterProcess:
             raise
         return ready.group(1)
 
-    def __exit__(self, *exc: object) -> None:
+    def stop(self) -> None:
         if self.child is not None:
             self.child.stop()
+
+    def __enter__(self) -> str:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()

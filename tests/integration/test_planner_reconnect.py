@@ -28,7 +28,7 @@ def test_a_planner_whose_router_restarts_gets_the_versions_it_missed(by_region: 
             _worker(worker_session) as worker, \
             VehiclePublisher(vehicle_session, match_timeout_s=20.0) as vehicle:
         b_router = RouterProcess(["--connect", a])
-        b = b_router.__enter__()
+        b = b_router.start()
         try:
             with open_session(SessionConfig.client([b], lease_ms=1000)) as planner_session, \
                     (TileSubscriber(planner_session, region=tile[:12]) if by_region
@@ -37,15 +37,15 @@ def test_a_planner_whose_router_restarts_gets_the_versions_it_missed(by_region: 
                 assert wait_for(lambda: _settled(worker, planner, [tile], trips), 20.0)
                 cut_off_at = planner.replica(tile)
                 assert cut_off_at is not None
-                b_router.__exit__(None, None, None)
+                b_router.stop()
                 _send_one_by_one(worker, vehicle, tile, trips, range(4, 7), seed=3)
                 latest = worker.loop.history.latest_version(tile)
                 assert latest is not None and latest >= cut_off_at.version + 3
                 assert planner.replica(tile) == cut_off_at  # nothing reached it meanwhile
                 b_router = RouterProcess(["--connect", a], listen=b)
-                b_router.__enter__()
+                b_router.start()
                 assert planner.wait_version(tile, latest, 30.0), (planner.versions(), latest)
                 assert _settled(worker, planner, [tile], trips)
                 assert planner.worker_appearances >= 1 and planner.hash_mismatches == 0
         finally:
-            b_router.__exit__(None, None, None)
+            b_router.stop()

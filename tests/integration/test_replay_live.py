@@ -182,8 +182,7 @@ def test_record_keeps_acknowledged_batches_and_replay_publishes_them(client_sess
     tiles = row_of_tiles(2)
     out = tmp_path / "wire.mcap"
     recorder = Service(["record", "--connect", router_endpoint, "--out", str(out), "--stats-every", "0"])
-    sent: list[bytes] = []
-    tries: Counter[bytes] = Counter()
+    tries: Counter[bytes] = Counter()  # per batch sent, its tries
     try:
         recorder.wait_line("recording egcvmap/v1/", 30.0)
         vehicle_session = client_session()
@@ -194,11 +193,10 @@ def test_record_keeps_acknowledged_batches_and_replay_publishes_them(client_sess
             for i in range(3):
                 acks = vehicle.publish_trip(synthetic_trip(tiles, i, seed=4), ack=True)
                 assert all_accepted_once(acks), acks
-                sent.extend(f"{ack.batch.trip_id}@{ack.batch.tile}".encode() for ack in acks)
                 # every try is a query on the wire, recorded: a retry (the worker's queryable not
                 # known yet, or its answer late) records the batch again
                 tries.update({f"{ack.batch.trip_id}@{ack.batch.tile}".encode(): ack.attempts for ack in acks})
-            assert wait_for(lambda: worker.metrics.counter("accepted") == len(sent), 20.0)
+            assert wait_for(lambda: worker.metrics.counter("accepted") == len(tries), 20.0)
         assert wait_for(lambda: ingest_messages(out) >= sum(tries.values()), 20.0)
     finally:
         assert recorder.stop() == 0, recorder.lines[-10:]
@@ -206,7 +204,6 @@ def test_record_keeps_acknowledged_batches_and_replay_publishes_them(client_sess
     assert all(m.kind == MessageKind.TRIP_BATCH for m in recorded)
     batches = [codec.decode_trip_batch(m.payload) for m in recorded]
     assert Counter(f"{b.trip_id}@{b.tile}".encode() for b in batches) == tries
-    assert set(tries) == set(sent)
     assert all(m.topic == ingest_key(b.tile) for m, b in zip(recorded, batches, strict=True))
 
     received: list[str] = []
@@ -216,9 +213,9 @@ def test_record_keeps_acknowledged_batches_and_replay_publishes_them(client_sess
         try:
             publish = Service(["replay", "--publish", str(out), "--connect", router_endpoint, "--fast",
                                "--no-progress"])
-            publish.wait_line(rf"republished {len(sent)} trip payloads", 30.0)
+            publish.wait_line(rf"republished {len(batches)} trip payloads", 30.0)  # every try recorded
             assert publish.proc.wait(timeout=30) == 0
-            assert wait_for(lambda: len(received) >= len(sent), 10.0)
+            assert wait_for(lambda: len(received) >= len(batches), 10.0)
         finally:
             subscriber.undeclare()
     assert sorted(received) == sorted(trips_key(b.tile) for b in batches)

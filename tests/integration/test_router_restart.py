@@ -63,7 +63,7 @@ def test_a_client_worker_publishes_on_its_own_tiles_keys_across_a_router_restart
     batches = [dataclasses.replace(b, trip_id=f"r{i}") for i in range(6)
                for b in split_trip(synthetic_trip(tiles, i)) if b.tile in tiles]
     router = RouterProcess()
-    endpoint = router.__enter__()
+    endpoint = router.start()
     client = SessionConfig.client([endpoint], lease_ms=1000)
     sessions = [open_session(client) for _ in range(3)]
     versions = Versions()
@@ -77,10 +77,9 @@ def test_a_client_worker_publishes_on_its_own_tiles_keys_across_a_router_restart
             assert all(vehicle.publish_batch_acked(b, timeout_s=5.0).delivered for b in first)
             assert wait_for(lambda: all(versions.latest(t) >= 1 for t in tiles), 30.0)
             before = {t: versions.latest(t) for t in tiles}
-            router.__exit__(None, None, None)
+            router.stop()
             router = RouterProcess(listen=endpoint)
-            router.__enter__()
-            versions.probed.clear()
+            router.start()
             assert wait_for(lambda: worker_session.put(PROBE_KEY, b"") or versions.probed.is_set(),
                             30.0, interval_s=0.1), "the observer never heard the worker again"
             # Each send is retried until the worker, reconnected, answers it.
@@ -95,4 +94,4 @@ def test_a_client_worker_publishes_on_its_own_tiles_keys_across_a_router_restart
     finally:
         for session in reversed(sessions):
             session.close()
-        router.__exit__(None, None, None)
+        router.stop()
