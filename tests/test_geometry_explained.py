@@ -50,7 +50,7 @@ def scenes(draw: st.DrawFn) -> Scene:
 
 def _arguments(table: np.ndarray, classes: list[int], kept: list[int], items: list[int], gates: list[bool],
                previous: int, ring: list[bool], radius: float, share: float,
-               merge_share: float | None = None) -> tuple[object, ...]:
+               merge_share: float | None = None, candidate_radius: float | None = None) -> tuple[object, ...]:
     def index(values: list[int]) -> np.ndarray:
         return np.array(values, dtype=np.intp)
 
@@ -58,7 +58,8 @@ def _arguments(table: np.ndarray, classes: list[int], kept: list[int], items: li
     return (px, py, polyline_segments(table, False), polyline_segments(table, True), index(kept),
             index([classes[r] for r in kept]), index(items), index([classes[r] for r in items]),
             np.array([ring[r] for r in items], dtype=bool), np.arange(len(items)) >= previous,
-            np.array(gates, dtype=bool), radius, share, share if merge_share is None else merge_share)
+            np.array(gates, dtype=bool), radius, radius if candidate_radius is None else candidate_radius,
+            share, share if merge_share is None else merge_share)
 
 
 def test_warm_up_compiles_the_sequence() -> None:
@@ -68,32 +69,35 @@ def test_warm_up_compiles_the_sequence() -> None:
 
 @settings(max_examples=200, deadline=None)
 @given(scenes(), st.floats(0.05, 4.0), st.sampled_from([0.3, 0.5, 1.0, 1.0 / 6.0]),
-       st.sampled_from([0.3, 0.8, 1.0, 0.5]))
+       st.sampled_from([0.3, 0.8, 1.0, 0.5]), st.sampled_from([1.0, 2.0, 0.5]))
 def test_the_kernel_is_its_reference_bit_for_bit(
-        scene: Scene, radius: float, share: float, merge_share: float) -> None:
+        scene: Scene, radius: float, share: float, merge_share: float, widen: float) -> None:
     table, classes, kept, items, gates, previous, ring = scene
-    args = _arguments(table, classes, kept, items, gates, previous, ring, radius, share, merge_share)
+    args = _arguments(table, classes, kept, items, gates, previous, ring, radius, share, merge_share,
+                      radius * widen)
     np.testing.assert_array_equal(explained_in_order_compiled(*args), explained_in_order_reference(*args),
                                   strict=True)
 
 
 @settings(max_examples=100, deadline=None)
-@given(scenes(), st.floats(0.05, 4.0), st.sampled_from([0.3, 0.5, 1.0 / 6.0]), st.sampled_from([0.5, 0.8]))
+@given(scenes(), st.floats(0.05, 4.0), st.sampled_from([0.3, 0.5, 1.0 / 6.0]), st.sampled_from([0.5, 0.8]),
+       st.sampled_from([1.0, 2.0]))
 def test_each_item_is_what_explained_decides_after_the_items_before_it(
-        scene: Scene, radius: float, share: float, merge_share: float) -> None:
+        scene: Scene, radius: float, share: float, merge_share: float, widen: float) -> None:
     points, classes, kept, items, gates, previous, ring = scene
     # Elements of those points, resampled into one table as the updater measures them.
     elements = [MapElement(CLASSES[c], points[r]) for r, c in enumerate(classes)]
     cache = ResampleCache()
     rows = cache.rows(elements, N).tolist()
     table = cache.table(N)
-    config = PublicationConfig(explain_distance_m=radius, explain_share=share)
+    # a candidate is a fragment at share within the candidates' radius
+    config = PublicationConfig(explain_distance_m=radius * widen, explain_share=share)
     # a previous element merges at merge_share: what ``explained`` decides at that share
     merging = PublicationConfig(explain_distance_m=radius, explain_share=merge_share)
     codes = explained_in_order_compiled(*_arguments(
         table, [classes[rows.index(r)] for r in range(len(table))], [rows[r] for r in kept],
         [rows[r] for r in items], gates, previous, [ring[rows.index(r)] for r in range(len(table))], radius,
-        share, merge_share)).tolist()
+        share, merge_share, radius * widen)).tolist()
     so_far = [elements[r] for r in kept]
     for k, (row, gate, code) in enumerate(zip(items, gates, codes, strict=True)):
         candidate = k >= previous
@@ -153,7 +157,27 @@ def test_a_tile_of_far_and_near_rows_is_the_reference_s(seed: int) -> None:
     classes = rng.integers(0, 3, rows).tolist()
     kept = rng.choice(rows, 15, replace=False).tolist()
     items = rng.choice(rows, 20).tolist()
+    radius = float(rng.choice([0.5, 1.0, 3.0]))
     args = _arguments(table, classes, kept, items, [bool(g) for g in rng.random(20) < 0.7], 8,
-                      [CLASSES[c] in RINGS for c in classes], float(rng.choice([0.5, 1.0, 3.0])), 0.3, 0.8)
+                      [CLASSES[c] in RINGS for c in classes], radius, 0.3, 0.8, 2.0 * radius)
     got, want = explained_in_order_compiled(*args), explained_in_order_reference(*args)
     np.testing.assert_array_equal(got, want, strict=True)
+
+
+def test_a_parallel_candidate_is_a_fragment_within_the_candidates_radius_alone() -> None:
+    # Hand-made: a kept divider on y = 0 (x 0..10) and a fused candidate on y = 1.5 along it: no
+    # point within 1 m (explain radius), every point within 2 m. A published line on y = 1.5 is
+    # a previous element: it merges only within the previous elements' radius, so it stays.
+    x = np.linspace(0.0, 10.0, N)
+    table = np.stack([np.stack([x, np.full(N, y)], axis=1) for y in (0.0, 1.5, 1.5)])
+    classes, ring = [0, 0, 0], [False] * 3
+    narrow = _arguments(table, classes, [0], [1, 2], [True, True], 1, ring, 1.0, 0.3, 0.8, 1.0)
+    assert explained_in_order_compiled(*narrow).tolist() == [UNCHANGED, FRAGMENT]  # along the kept y = 1.5
+    table = np.stack([np.stack([x, np.full(N, y)], axis=1) for y in (0.0, 1.5)])
+    alone = _arguments(table, [0, 0], [0], [1], [True], 0, [False] * 2, 1.0, 0.3, 0.8, 1.0)
+    assert explained_in_order_compiled(*alone).tolist() == [ADDED]
+    wide = _arguments(table, [0, 0], [0], [1], [True], 0, [False] * 2, 1.0, 0.3, 0.8, 2.0)
+    assert explained_in_order_compiled(*wide).tolist() == [FRAGMENT]
+    assert explained_in_order_reference(*wide).tolist() == [FRAGMENT]
+    previous = _arguments(table, [0, 0], [0], [1], [True], 1, [False] * 2, 1.0, 0.3, 0.8, 2.0)
+    assert explained_in_order_compiled(*previous).tolist() == [UNCHANGED]

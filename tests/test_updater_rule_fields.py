@@ -34,6 +34,19 @@ def test_refine_ratio_replaces_a_geometry_whose_standard_error_fell_that_far() -
     assert not moved(prev, cand, 0.2, 0.09, False, ToleranceConfig(tolerance_floor_m=0.25), N)
 
 
+def test_a_geometry_one_trip_set_is_refined_even_when_the_recent_trips_confirm_it() -> None:
+    prev, cand = _line(0.0), _line(0.2)  # 0.2 m apart, same extent
+    # se_prev at the cap (0.7: one trip set it): se 0.3 <= 0.5 * 0.7 and 0.2 >= the floor, so it
+    # is refined, confirmed or not; at se_prev 0.69 (several trips) confirmation holds it.
+    assert moved(prev, cand, 0.7, 0.3, True, ToleranceConfig(), N)
+    assert not moved(prev, cand, 0.69, 0.3, True, ToleranceConfig(), N)
+    assert moved(prev, cand, 0.69, 0.3, False, ToleranceConfig(), N)  # 0.3 <= 0.345: refined
+    assert not moved(prev, cand, 0.7, 0.36, True, ToleranceConfig(), N)  # 0.36 > 0.35: no refinement
+    # ...and never by a fragment: x -10..-1 shrank by 11 m >= extent_tolerance_m (10 m)
+    assert not moved(prev, _line(0.2, -10.0, -1.0), 0.7, 0.3, True, ToleranceConfig(), N)
+    assert moved(prev, _line(0.2, -10.0, -1.0), 0.7, 0.3, True, ToleranceConfig(extent_tolerance_m=12.0), N)
+
+
 def test_explain_distance_m_and_explain_share_decide_what_lies_along_another_element() -> None:
     published = [_line(0.0)]
     assert explained_share(_line(0.8), published, PublicationConfig(), N) == 1.0  # 0.8 < 1.0

@@ -268,20 +268,23 @@ def explained_in_order_compiled(px: F64, py: F64, lines: tuple[F64, F64, F64, F6
                                 kept_class: NDArray[np.intp], item_rows: NDArray[np.intp],
                                 item_class: NDArray[np.intp], item_ring: NDArray[np.bool_],
                                 item_candidate: NDArray[np.bool_], item_gate: NDArray[np.bool_],
-                                radius: float, share: float, merge_share: float) -> NDArray[np.int64]:
+                                radius: float, candidate_radius: float, share: float,
+                                merge_share: float) -> NDArray[np.int64]:
     """The items in order, each against the rows kept before it: a previous element
     (``item_candidate`` False) is ``REMOVED`` unless ``item_gate`` (its test keeps it), else
-    ``MERGED`` when explained at ``merge_share``, else ``UNCHANGED`` and kept; a candidate is
-    ``FRAGMENT`` when explained at ``share``, else ``HELD`` unless ``item_gate`` (its test adds
-    it), else ``ADDED`` and kept. Explained at a share: that share of the row's points
-    (``px[row]``, ``py[row]``) have their nearest point on the kept rows of the item's class
-    (segments ``rings`` or ``lines`` of every row, the first of equally near rows in kept
-    order, as :func:`near_count_compiled`) closer than ``radius``. The segments are the rows'
-    own (``px``, ``py``): a kept row whose box lies further than ``radius`` from a point (with
-    ``boxes.radius_gap``'s slack) is not measured, as its every segment is further than any
-    that counts, and so neither the nearest counted nor a tie with it."""
+    ``MERGED`` when explained at ``merge_share`` within ``radius``, else ``UNCHANGED`` and kept;
+    a candidate is ``FRAGMENT`` when explained at ``share`` within ``candidate_radius``, else
+    ``HELD`` unless ``item_gate`` (its test adds it), else ``ADDED`` and kept. Explained at a
+    share within a radius: that share of the row's points (``px[row]``, ``py[row]``) have their
+    nearest point on the kept rows of the item's class (segments ``rings`` or ``lines`` of
+    every row, the first of equally near rows in kept order, as :func:`near_count_compiled`)
+    closer than the radius. The segments are the rows' own (``px``, ``py``): a kept row whose
+    box lies further than the larger radius from a point (with ``boxes.radius_gap``'s slack)
+    is not measured, as its every segment is further than any that counts, and so neither the
+    nearest counted nor a tie with it."""
     n_points = px.shape[1]
-    gap = radius * (1.0 + 1e-9) + 1e-9  # boxes.radius_gap(radius)
+    reach = max(radius, candidate_radius)
+    gap = reach * (1.0 + 1e-9) + 1e-9  # boxes.radius_gap(reach)
     row_boxes = _row_boxes(px, py)
     kept = np.empty(len(kept_rows) + len(item_rows), dtype=np.intp)
     classes = np.empty(len(kept), dtype=np.intp)
@@ -295,6 +298,7 @@ def explained_in_order_compiled(px: F64, py: F64, lines: tuple[F64, F64, F64, F6
             continue
         row, cls = item_rows[k], item_class[k]
         sx, sy, vx, vy, den = rings if item_ring[k] else lines
+        within = candidate_radius if item_candidate[k] else radius
         count = 0
         for p in range(n_points):
             best, bx, by = np.inf, 0.0, 0.0
@@ -305,7 +309,7 @@ def explained_in_order_compiled(px: F64, py: F64, lines: tuple[F64, F64, F64, F6
                 d2, ox, oy = nearest_on_line(x, y, sx, sy, vx, vy, den, kept[q])
                 if d2 < best:
                     best, bx, by = d2, ox, oy
-            if best < np.inf and np.hypot(bx, by) < radius:
+            if best < np.inf and np.hypot(bx, by) < within:
                 count += 1
         if count / n_points >= (share if item_candidate[k] else merge_share):
             out[k] = FRAGMENT if item_candidate[k] else MERGED
@@ -359,7 +363,8 @@ def explained_in_order_reference(px: F64, py: F64, lines: tuple[F64, F64, F64, F
                                  kept_class: NDArray[np.intp], item_rows: NDArray[np.intp],
                                  item_class: NDArray[np.intp], item_ring: NDArray[np.bool_],
                                  item_candidate: NDArray[np.bool_], item_gate: NDArray[np.bool_],
-                                 radius: float, share: float, merge_share: float) -> NDArray[np.int64]:
+                                 radius: float, candidate_radius: float, share: float,
+                                 merge_share: float) -> NDArray[np.int64]:
     """:func:`explained_in_order_compiled` item by item through :func:`near_count_reference`."""
     kept, classes = list(kept_rows.tolist()), list(kept_class.tolist())
     out = np.empty(len(item_rows), dtype=np.int64)
@@ -369,7 +374,8 @@ def explained_in_order_reference(px: F64, py: F64, lines: tuple[F64, F64, F64, F
             out[k] = REMOVED
             continue
         same = np.array([r for r, c in zip(kept, classes, strict=True) if c == cls], dtype=np.intp)
-        count = near_count_reference(px[row], py[row], *(rings if item_ring[k] else lines), same, radius)
+        count = near_count_reference(px[row], py[row], *(rings if item_ring[k] else lines), same,
+                                     candidate_radius if candidate else radius)
         if count / px.shape[1] >= (share if candidate else merge_share):
             out[k] = FRAGMENT if candidate else MERGED
         elif candidate and not gate:
@@ -392,7 +398,7 @@ def warm_up() -> None:
     segments = (one, one, one, one, np.ones((1, 1)))
     flag = np.ones(1, dtype=np.bool_)
     explained_in_order_compiled(one, one, segments, segments, index, index, index, index, flag, flag, flag,
-                                1.0, 0.5, 0.8)
+                                1.0, 2.0, 0.5, 0.8)
     box_pairs_compiled(np.zeros((1, 4)), index, index + 1, np.zeros((1, 4)), 1.0)
     grouped_distances_compiled(one, one, np.zeros((1, 4)), index, index + 1, np.zeros((1, 4)), 1,
                                np.zeros((1, 4)), 1.0, one, one, one, one, np.ones((1, 1)))

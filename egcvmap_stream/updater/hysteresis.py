@@ -40,7 +40,11 @@ against the previous version's elements:
       more of those trips observe the candidate than the previous geometry within
       ``publication.move_distance_m`` and it shrank by ``tolerance.extent_tolerance_m``,
       moved its lateral offset on the overlap by at least its positional tolerance, or is
-      a refinement (``tolerance``, module docstring), or (iii) the candidate takes over an
+      a refinement (``tolerance``, module docstring), or (iii) the previous geometry was set
+      from a single trip (its standard error at ``tolerance.tolerance_cap_m``) and the
+      candidate refines it without shrinking by ``tolerance.extent_tolerance_m``, however
+      many trips observe each (the trips were laid onto that very geometry, so they confirm
+      it whatever its error), or (iv) the candidate takes over an
       unmatched previous element lying along the previous geometry (``_taking_over``: the fuser
       joined them, and more of that element lies along the candidate than along the
       previous geometry, so the merged element's marking stays published); modified: new
@@ -50,11 +54,13 @@ against the previous version's elements:
       points within ``publication.explain_distance_m`` of them; a published marking that
       lies only partly along a kept line stays, so merging never takes a marking off the
       map); one rejected is ``REMOVED``.
-   e. An unmatched candidate lying along an element kept so far is a ``FRAGMENT`` of it;
-      otherwise it is ``ADDED`` when its test accepts it or, undecided, leans to
-      *exists* (``Existence.addable``), and ``HELD`` with its test while the fuser keeps
-      proposing it. A new element gets the id ``<tile>-<version>-<n>``, ``n`` counting new
-      elements in fused order.
+   e. An unmatched candidate lying along an element kept so far is a ``FRAGMENT`` of it
+      (``publication.explain_share`` of it within ``duplicate_distance_m``: twice
+      ``evidence.observe_distance_m``, since the evidence cannot tell two lines that close
+      apart, or ``publication.explain_distance_m`` if wider); otherwise it is ``ADDED``
+      when its test accepts it or, undecided, leans to *exists* (``Existence.addable``),
+      and ``HELD`` with its test while the fuser keeps proposing it. A new element gets
+      the id ``<tile>-<version>-<n>``, ``n`` counting new elements in fused order.
 
 An empty window supports nothing: every element is removed.
 """
@@ -321,7 +327,8 @@ def reconcile(
     items = [*[previous[i] for i in unmatched_prev], *[m.candidates[j] for j in unmatched_cur]]
     gates = [*[tested[i].decision != REJECTED for i in unmatched_prev],  # Existence.published
              *[proposed[j].addable for j in unmatched_cur]]
-    codes = _explained_in_order(kept, items, len(unmatched_prev), gates, rules.publication, n, m.cache)
+    codes = _explained_in_order(kept, items, len(unmatched_prev), gates, rules.publication,
+                                duplicate_distance_m(rules), n, m.cache)
     added, previous_items = 0, len(unmatched_prev)
     for k, code in enumerate(codes):
         if k < previous_items:
@@ -347,13 +354,23 @@ _PREVIOUS_OUTCOMES = {REMOVED: Outcome.REMOVED, MERGED: Outcome.MERGED}
 _DIVIDER, _STOP_LINE = ElementClass.LANE_DIVIDER, ElementClass.STOP_LINE
 
 
+def duplicate_distance_m(rules: Rules) -> float:
+    """How near a kept element an unmatched candidate lies along it as its ``FRAGMENT`` (step
+    4e): ``publication.explain_distance_m``, or twice ``evidence.observe_distance_m`` when that
+    is wider. Closer than that, a trip's piece may lie within the observation distance of both
+    lines, so every trip that observes one may observe the other: their existence tests could
+    never tell them apart, and a second line published there would stay for good."""
+    return max(rules.publication.explain_distance_m, 2.0 * rules.evidence.observe_distance_m)
+
+
 def _explained_in_order(
     kept: Sequence[MapElement], items: Sequence[MapElement], previous: int, gates: Sequence[bool],
-    config: PublicationConfig, n: int, cache: ResampleCache,
+    config: PublicationConfig, candidate_distance_m: float, n: int, cache: ResampleCache,
 ) -> list[int]:
     """Steps 4d and 4e: ``row_kernels.explained_in_order_compiled`` of ``items`` (the first
     ``previous`` of them previous elements, then candidates; ``gates[k]``: the test keeps or
-    adds item ``k``) after the elements ``kept`` so far; what ``explained`` decides per item."""
+    adds item ``k``) after the elements ``kept`` so far; what ``explained`` decides per item,
+    for a candidate within ``candidate_distance_m`` (``duplicate_distance_m``)."""
     if not items:
         return []
     kept_rows = cache.rows(kept, n)
@@ -370,7 +387,7 @@ def _explained_in_order(
     codes = explained_in_order_compiled(
         px, py, cache.segments(n, False), cache.segments(n, True), kept_rows, kept_class, item_rows,
         item_class, rings, candidate, np.array(gates, dtype=np.bool_), config.explain_distance_m,
-        config.explain_share, config.merge_share)
+        candidate_distance_m, config.explain_share, config.merge_share)
     result: list[int] = codes.tolist()
     return result
 
@@ -497,7 +514,7 @@ def _measure_matched(
 
 
 def _taking_over(before: _Previous, m: _Measured, tests: _Tests, rules: Rules) -> set[int]:
-    """Step 4c (iii): the matched previous elements whose candidate takes over an unmatched one.
+    """Step 4c (iv): the matched previous elements whose candidate takes over an unmatched one.
 
     An unmatched previous element its test keeps is a piece of the line the fuser joined it
     into: the candidate it lies along most (``publication.explained_share``). When it also

@@ -18,14 +18,16 @@ estimates. The cap bounds how far the published map may lag the fused one.
 Refinement: a matched element is also modified when its ``se <= refine_ratio * se_prev``
 and it moved at least ``tolerance_floor_m``: a geometry set from few or scattered trips is
 replaced once the evidence is markedly better (at most a few times while a window fills),
-instead of lingering anywhere within the tolerance.
+instead of lingering anywhere within the tolerance. A geometry set from a single trip
+(``se_prev`` at ``tolerance_cap_m``) is refined even when the recent trips confirm it, since
+they were laid onto it (``hysteresis``, step 4c).
 
 The distance of a matched pair (``displacement``) is the *lateral offset on the overlap*:
 the smaller of the two one-sided mean point-to-polyline distances, so a line whose ends
 grew or shrank has not moved. For open lines the *extent change* is the largest distance
 of an end of either line to the other; one under ``extent_tolerance_m`` alone is no
 modification. Which of these replace a geometry, and when the recent trips must confirm
-it, is step 5 of ``hysteresis``.
+it, is step 4c of ``hysteresis``.
 """
 
 from __future__ import annotations
@@ -156,20 +158,25 @@ def moved(
     cache: ResampleCache | None = None,
     measured: tuple[float, float, float] | None = None,
 ) -> bool:
-    """Whether a matched element's new geometry replaces the published one (``hysteresis``, step 5).
+    """Whether a matched element's new geometry replaces the published one (``hysteresis``, step 4c).
 
     ``confirmed``: the recent covering trips observed the fused geometry no more often than
     the published one, so neither a lateral jitter nor a shorter fused line (a fragment)
-    replaces it. ``measured``: ``displacement(prev, cand)`` when already measured.
+    replaces it; only a refinement of a geometry set from a single trip (``previous_se_m``
+    at ``tolerance_cap_m``) that does not shrink it does. ``measured``:
+    ``displacement(prev, cand)`` when already measured.
     """
     offset, grown, shrunk = displacement(prev, cand, n, cache) if measured is None else measured
     if grown >= config.extent_tolerance_m:
         return True
+    refined = se_m <= config.refine_ratio * previous_se_m and offset >= config.tolerance_floor_m
     if confirmed:
-        return False  # the recent trips all see the published geometry where it is
+        # The recent trips all see the published geometry where it is; but they were laid onto
+        # it (``evidence.trip_offset``), so for a geometry one trip set they confirm it whatever
+        # its error: a refinement that does not shrink it replaces it still.
+        return refined and shrunk < config.extent_tolerance_m and previous_se_m >= config.tolerance_cap_m
     if shrunk >= config.extent_tolerance_m:
         return True
-    refined = se_m <= config.refine_ratio * previous_se_m and offset >= config.tolerance_floor_m
     return refined or offset >= tolerance(previous_se_m, se_m, config)
 
 
