@@ -123,8 +123,11 @@ def test_ids_survive_small_and_moderate_moves() -> None:
 
 
 def test_matching_is_one_to_one_and_by_class() -> None:
-    d = Driver()
-    d.refuse([_line(-0.6), _line(0.6)])
+    # 2.4 m apart: beyond twice the observation distance, so two markings (closer, the second
+    # would be a fragment of the first: the evidence could not tell them apart); the trips'
+    # offsets not undone, as the fused line between them would pull every trip onto one
+    d = Driver(replace(ONE_SIGHTING, evidence=EvidenceConfig(align_min_points=10**6)))
+    d.refuse([_line(-1.2), _line(1.2)])
     added: list[MapElement] = []
     for _ in range(2):  # the first trip missed the stop line: two sightings accept it
         pub = d.refuse([_line(0.0), _line(0.0, ElementClass.STOP_LINE)])
@@ -283,11 +286,13 @@ def test_a_repainted_line_follows_the_recent_trips_despite_faint_old_paint() -> 
 
 
 def test_a_line_is_not_shifted_onto_another_published_line() -> None:
-    d = Driver()
+    # observed within 0.7 m, so lines 1.5 m apart are told apart (twice 0.7 is less) and both publish
+    d = Driver(replace(ONE_SIGHTING, evidence=EvidenceConfig(observe_distance_m=0.7)))
     lanes = [_line(0.0), _line(1.5), _line(8.0)]
     for _ in range(PublicationConfig().evidence_trips):
         d.refuse(lanes)
     before = d.ids()
+    assert len(before) == 3
     for _ in range(PublicationConfig().evidence_trips):  # trips see only the line at 1.5 m
         d.refuse(lanes, trip_elements=[_line(1.5), _line(8.0)])
     after = d.ids()
