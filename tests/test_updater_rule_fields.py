@@ -35,16 +35,24 @@ def test_refine_ratio_replaces_a_geometry_whose_standard_error_fell_that_far() -
 
 
 def test_a_geometry_one_trip_set_is_refined_even_when_the_recent_trips_confirm_it() -> None:
-    prev, cand = _line(0.0), _line(0.2)  # 0.2 m apart, same extent
+    prev, cand = _line(0.0), _line(0.2)  # 0.2 m apart, same extent; the candidate built from 3 trips
+    tol = ToleranceConfig()
     # se_prev at the cap (0.7: one trip set it): se 0.3 <= 0.5 * 0.7 and 0.2 >= the floor, so it
-    # is refined, confirmed or not; at se_prev 0.69 (several trips) confirmation holds it.
-    assert moved(prev, cand, 0.7, 0.3, True, ToleranceConfig(), N)
-    assert not moved(prev, cand, 0.69, 0.3, True, ToleranceConfig(), N)
-    assert moved(prev, cand, 0.69, 0.3, False, ToleranceConfig(), N)  # 0.3 <= 0.345: refined
-    assert not moved(prev, cand, 0.7, 0.36, True, ToleranceConfig(), N)  # 0.36 > 0.35: no refinement
+    # is refined although confirmed, by a candidate of 3 trips when 3 are asked, not when 4 are
+    assert moved(prev, cand, 0.7, 0.3, True, tol, N, confirmed_refine_support=3)
+    assert not moved(prev, cand, 0.7, 0.3, True, tol, N, confirmed_refine_support=4)
+    assert not moved(prev, cand, 0.7, 0.3, True, tol, N)  # no support asked: never under confirmation
+    unknown = MapElement(DIV, [[-10.0, 0.2], [10.0, 0.2]], 0.9, "e", None)
+    assert not moved(prev, unknown, 0.7, 0.3, True, tol, N, confirmed_refine_support=1)
+    # at se_prev 0.69 (several trips) confirmation holds it; unconfirmed, 0.3 <= 0.345 refines it
+    assert not moved(prev, cand, 0.69, 0.3, True, tol, N, confirmed_refine_support=3)
+    assert moved(prev, cand, 0.69, 0.3, False, tol, N)
+    assert not moved(prev, cand, 0.7, 0.36, True, tol, N, confirmed_refine_support=3)  # 0.36 > 0.35
     # ...and never by a fragment: x -10..-1 shrank by 11 m >= extent_tolerance_m (10 m)
-    assert not moved(prev, _line(0.2, -10.0, -1.0), 0.7, 0.3, True, ToleranceConfig(), N)
-    assert moved(prev, _line(0.2, -10.0, -1.0), 0.7, 0.3, True, ToleranceConfig(extent_tolerance_m=12.0), N)
+    short = _line(0.2, -10.0, -1.0)
+    assert not moved(prev, short, 0.7, 0.3, True, tol, N, confirmed_refine_support=3)
+    assert moved(prev, short, 0.7, 0.3, True, ToleranceConfig(extent_tolerance_m=12.0), N,
+                 confirmed_refine_support=3)
 
 
 def test_explain_distance_m_and_explain_share_decide_what_lies_along_another_element() -> None:

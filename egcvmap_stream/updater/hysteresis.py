@@ -42,9 +42,10 @@ against the previous version's elements:
       moved its lateral offset on the overlap by at least its positional tolerance, or is
       a refinement (``tolerance``, module docstring), or (iii) the previous geometry was set
       from a single trip (its standard error at ``tolerance.tolerance_cap_m``) and the
-      candidate refines it without shrinking by ``tolerance.extent_tolerance_m``, however
-      many trips observe each (the trips were laid onto that very geometry, so they confirm
-      it whatever its error), or (iv) the candidate takes over an
+      candidate, built from at least ``publication.evidence_trips`` trips (its support),
+      refines it without shrinking by ``tolerance.extent_tolerance_m``, however many trips
+      observe each (the trips were laid onto that very geometry, so they confirm it
+      whatever its error), or (iv) the candidate takes over an
       unmatched previous element lying along the previous geometry (``_taking_over``: the fuser
       joined them, and more of that element lies along the candidate than along the
       previous geometry, so the merged element's marking stays published); modified: new
@@ -588,7 +589,7 @@ def _matched(
         return Fate(Outcome.HELD, prev, prev_se_m, prev_tested)  # the fused element is not what trips see now
     better = m.seen[at_cur] > m.seen[i]
     if takes_over or moved(prev, cand, prev_se_m, cand_se_m, not better, rules.tolerance, n, m.cache,
-                           measured):
+                           measured, pub.evidence_trips):
         return Fate(Outcome.MODIFIED, _renamed(cand, prev, m.cache), cand_se_m, prev_tested)
     return Fate(Outcome.UNCHANGED, prev, prev_se_m, prev_tested)
 

@@ -20,7 +20,8 @@ and it moved at least ``tolerance_floor_m``: a geometry set from few or scattere
 replaced once the evidence is markedly better (at most a few times while a window fills),
 instead of lingering anywhere within the tolerance. A geometry set from a single trip
 (``se_prev`` at ``tolerance_cap_m``) is refined even when the recent trips confirm it, since
-they were laid onto it (``hysteresis``, step 4c).
+they were laid onto it, by a fused element built from ``publication.evidence_trips`` trips
+or more (``hysteresis``, step 4c).
 
 The distance of a matched pair (``displacement``) is the *lateral offset on the overlap*:
 the smaller of the two one-sided mean point-to-polyline distances, so a line whose ends
@@ -157,14 +158,16 @@ def moved(
     n: int,
     cache: ResampleCache | None = None,
     measured: tuple[float, float, float] | None = None,
+    confirmed_refine_support: int | None = None,
 ) -> bool:
     """Whether a matched element's new geometry replaces the published one (``hysteresis``, step 4c).
 
     ``confirmed``: the recent covering trips observed the fused geometry no more often than
     the published one, so neither a lateral jitter nor a shorter fused line (a fragment)
     replaces it; only a refinement of a geometry set from a single trip (``previous_se_m``
-    at ``tolerance_cap_m``) that does not shrink it does. ``measured``:
-    ``displacement(prev, cand)`` when already measured.
+    at ``tolerance_cap_m``) that does not shrink it, by a candidate the fuser built from at
+    least ``confirmed_refine_support`` trips (its ``support``; never when None or unknown),
+    does. ``measured``: ``displacement(prev, cand)`` when already measured.
     """
     offset, grown, shrunk = displacement(prev, cand, n, cache) if measured is None else measured
     if grown >= config.extent_tolerance_m:
@@ -173,8 +176,12 @@ def moved(
     if confirmed:
         # The recent trips all see the published geometry where it is; but they were laid onto
         # it (``evidence.trip_offset``), so for a geometry one trip set they confirm it whatever
-        # its error: a refinement that does not shrink it replaces it still.
-        return refined and shrunk < config.extent_tolerance_m and previous_se_m >= config.tolerance_cap_m
+        # its error: a refinement that does not shrink it replaces it still, once enough trips
+        # built it (a standard error from two or three trips is itself too loose to lock in).
+        well_built = (confirmed_refine_support is not None and cand.support is not None
+                      and cand.support >= confirmed_refine_support)
+        return (refined and well_built and shrunk < config.extent_tolerance_m
+                and previous_se_m >= config.tolerance_cap_m)
     if shrunk >= config.extent_tolerance_m:
         return True
     return refined or offset >= tolerance(previous_se_m, se_m, config)
