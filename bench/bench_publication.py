@@ -1,7 +1,7 @@
 """The published map against the fuser's own: quality, churn, flicker, false removals, change latency.
 
 Streams tiles trip by trip through ``TileUpdater`` (default configuration, 10-trip window,
-each trip fused at once) with the classical fuser, in three settings:
+each trip fused at once) with the classical fuser (``--fuser`` another), in three settings:
 
 * ``contract``: simulator single-tile scenes sent as a client written from the contract
   alone would send them: no coverage, no scores, no condition;
@@ -28,7 +28,7 @@ detection rate ``p1`` and removal rate ``p0`` (``change_latency.py``).
 setting; ``--only publication|changes`` runs one part, ``--settings`` and ``--kinds`` some
 settings and change kinds (to run them side by side as separate processes).
 
-    .venv/bin/python bench/bench_publication.py [--scenes 4] [--trips 40] [--seed 900000]
+    .venv/bin/python bench/bench_publication.py [--scenes 4] [--trips 40] [--seed 900000] [--fuser learned]
         [--districts 1] [--district-trips 80] [--changes 4] [--noise standard] [--only changes]
 """
 
@@ -46,7 +46,7 @@ from smoke import add_smoke_flag, parse_args
 
 from egcvmap_stream.domain import MapElement, TripBatch
 from egcvmap_stream.evaluation import EvalConfig, evaluate
-from egcvmap_stream.fusers import make_fuser
+from egcvmap_stream.fusers import FUSER_NAMES, make_fuser
 from egcvmap_stream.sim import CHANGE_KINDS, DistrictConfig, SimConfig, simulate_district, simulate_scene
 from egcvmap_stream.sim.noise import MIXTURE, NOISE_CHOICES, NOISE_MODELS, TRAINING_NOISE, with_noise
 from egcvmap_stream.tiles import TileFrame, split_trip
@@ -72,10 +72,12 @@ class Tally:
     falsely_removed: int = 0
 
 
-def run_tile(tile: str, batches: Iterable[TripBatch], truth: Sequence[MapElement], tally: Tally) -> None:
-    """Stream ``batches`` (capture order) through one updater; add the tile's figures to ``tally``."""
+def run_tile(tile: str, batches: Iterable[TripBatch], truth: Sequence[MapElement], tally: Tally,
+             fuser_name: str = "classical") -> None:
+    """Stream ``batches`` (capture order) through one updater, fusing with ``fuser_name`` (the
+    offline fusion too); add the tile's figures to ``tally``."""
     frame = TileFrame(tile)
-    updater, fuser = CONFIG.build(tile), make_fuser("classical")
+    updater, fuser = CONFIG.build(tile), make_fuser(fuser_name)
     fused: list[MapElement] = []
     history: list[tuple[list[MapElement], list[MapElement]]] = []  # per version: added, removed
     real_ids: set[str] = set()
@@ -166,7 +168,8 @@ def publication(args: argparse.Namespace) -> None:
         for seed in seeds:
             scene = simulate_scene(seed, with_noise(SimConfig(n_trips=args.trips), args.noise))
             batches = [to_batch(t, frame) for t in scene.trips]
-            run_tile(TILE, [contract_only(b) if strip else b for b in batches], scene.ground_truth, tally)
+            run_tile(TILE, [contract_only(b) if strip else b for b in batches], scene.ground_truth, tally,
+                     args.fuser)
         report(name, tally, frame.extent().size_m)
     tally = Tally()
     for seed in range(args.seed, args.seed + (args.districts if "districts" in args.settings else 0)):
@@ -177,7 +180,7 @@ def publication(args: argparse.Namespace) -> None:
                 by_tile.setdefault(batch.tile, []).append(batch)
         for tile in district.tiles:
             if len(by_tile.get(tile, ())) >= CONFIG.window.max_trips:
-                run_tile(tile, by_tile[tile], district.ground_truth_tile(tile), tally)
+                run_tile(tile, by_tile[tile], district.ground_truth_tile(tile), tally, args.fuser)
     if tally.truths:
         report("districts", tally, TileFrame(district.tiles[0]).extent().size_m)
 
@@ -208,6 +211,8 @@ def main() -> None:
     parser.add_argument("--changes", type=int, default=4, help="scenes per change kind")
     parser.add_argument("--change-at", type=int, default=20)
     parser.add_argument("--noise", choices=NOISE_CHOICES, default="standard", help="perception-noise model")
+    parser.add_argument("--fuser", choices=FUSER_NAMES, default="classical",
+                        help="the fuser of the streams and of the offline fusion (publication part)")
     parser.add_argument("--only", choices=("publication", "changes"), help="run one part only")
     parser.add_argument("--settings", type=lambda t: t.split(","), default=list(SETTINGS),
                         help=f"comma-separated, of {','.join(SETTINGS)} (changes: the first two)")
