@@ -65,7 +65,10 @@ class EvidenceConfig:
     ``min(sight_length_m, cover_share * length)`` of it. ``coverage_cell_m``,
     ``coverage_dilate_m``: the raster of a trip's estimated coverage when it sent no ring.
     ``observe_share``, ``observe_distance_m``: a covering trip observes an element when
-    that share of its covered points lies that close to the trip's same-class pieces.
+    that share of its covered points lies that close to the trip's same-class pieces (twice
+    ``observe_distance_m`` is also how close a fused line may lie along a kept one before it
+    is a piece of it: ``hysteresis.duplicate_distance_m``; keep it under half the spacing of
+    parallel markings).
     ``align_radius_m``, ``align_min_points``: how a trip is laid onto the published map
     (``trip_offset``). Chosen on simulator validation seeds (900,000+), classical fuser.
     """
