@@ -36,7 +36,8 @@ class PublicationConfig:
     displaced alike, by ``shift_distance_m`` or more, within ``shift_reach_m``, their
     displacements within ``shift_agree_m`` of each other (``recent_shift``).
     ``explain_distance_m``, ``explain_share``: an element with that share of its points
-    that close to another is a piece of it (``explained_share``). ``merge_share``: a
+    that close to another is a piece of it (``explained_share``; a new fused candidate
+    within ``hysteresis.duplicate_distance_m`` when that is wider). ``merge_share``: a
     published element the fuser no longer proposes merges into the elements kept before it
     only when that share of its points lies that close to them (they cover it: the share at
     which the benchmarks call a marking covered); with less it stays, its own test deciding.
