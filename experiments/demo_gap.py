@@ -69,8 +69,8 @@ from egcvmap_stream.updater.evidence import (
     trip_offsets,
 )
 from egcvmap_stream.updater.existence import Existence, detection_rate, prior_detection_rate
-from egcvmap_stream.updater.hysteresis import trip_observations
 from egcvmap_stream.updater.identity import match_one_to_one
+from egcvmap_stream.updater.inputs import trip_observations
 from egcvmap_stream.updater.publication import recent_verdicts
 from egcvmap_stream.updater.state import PublishedState, UpdaterState
 from egcvmap_stream.updater.window import local_trips

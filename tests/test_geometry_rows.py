@@ -51,8 +51,8 @@ from egcvmap_stream.geometry.segments import (
 )
 from egcvmap_stream.geometry.shift_kernels import shift_rows_compiled, shift_rows_reference
 from egcvmap_stream.updater.hashing import quantise_points_m, quantise_score
-from egcvmap_stream.updater.hysteresis import quantise_fused
 from egcvmap_stream.updater.identity import ResampleCache, resampled_stack
+from egcvmap_stream.updater.inputs import quantise_fused
 from egcvmap_stream.updater.tolerance import displacement, displacements
 
 coords = st.floats(-50.0, 50.0, allow_nan=False, allow_infinity=False, width=64)

@@ -26,8 +26,9 @@ from egcvmap_stream.updater import (
 from egcvmap_stream.updater.evidence import MISSED, OBSERVED, UNCOVERED, TripEvidence
 from egcvmap_stream.updater.existence import ACCEPTED, Existence, thresholds
 from egcvmap_stream.updater.hashing import quantise_score
-from egcvmap_stream.updater.hysteresis import quantise_fused, reconcile, trip_observations
+from egcvmap_stream.updater.hysteresis import reconcile
 from egcvmap_stream.updater.identity import polyline_chamfer
+from egcvmap_stream.updater.inputs import quantise_fused, trip_observations
 from egcvmap_stream.updater.publication import (
     Recent,
     observed_recently,

@@ -39,8 +39,9 @@ from egcvmap_stream.updater.diff import diff_updates, empty_update
 from egcvmap_stream.updater.evidence import EvidenceConfig
 from egcvmap_stream.updater.existence import ACCEPTED, Existence, ExistenceConfig, thresholds
 from egcvmap_stream.updater.hashing import content_hash_local
-from egcvmap_stream.updater.hysteresis import quantise_fused, reconcile, trip_observations
+from egcvmap_stream.updater.hysteresis import reconcile
 from egcvmap_stream.updater.identity import IdentityConfig
+from egcvmap_stream.updater.inputs import quantise_fused, trip_observations
 from egcvmap_stream.updater.publication import PublicationConfig
 from egcvmap_stream.updater.state import PublishedState, UpdaterCounters, UpdaterState
 from egcvmap_stream.updater.tolerance import ToleranceConfig
