@@ -160,21 +160,11 @@ def grouped_distances_compiled(px: F64, py: F64, row_boxes: F64, first: NDArray[
     for g in range(n_rows):
         mark_near_lines(row_boxes, g, boxes, first, last, gap, near)
         for p in range(n_points):
-            found, _, ox, oy = nearest_in_lines(px[g, p], py[g, p], first[g], last[g], near, boxes, units,
-                                                unit_boxes, gap, sx, sy, vx, vy, den, -1.0)
+            found, _, ox, oy, _ = nearest_unit_in_lines(px[g, p], py[g, p], first[g], last[g], near, boxes,
+                                                        units, unit_boxes, gap, sx, sy, vx, vy, den, -1.0)
             if found:
                 out[g, p] = np.hypot(ox, oy)
     return out
-
-
-@numba.njit(cache=True, nogil=True, inline="always")
-def nearest_in_lines(x: float, y: float, lo: int, hi: int, near: NDArray[np.bool_], boxes: F64, units: int,
-                     unit_boxes: F64, gap: float, sx: F64, sy: F64, vx: F64, vy: F64, den: F64,
-                     stop: float) -> tuple[bool, bool, float, float]:
-    """``(found, close, ox, oy)`` of :func:`nearest_unit_in_lines`."""
-    found, close, ox, oy, _ = nearest_unit_in_lines(x, y, lo, hi, near, boxes, units, unit_boxes, gap, sx, sy,
-                                                    vx, vy, den, stop)
-    return found, close, ox, oy
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
