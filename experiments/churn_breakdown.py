@@ -48,8 +48,8 @@ from egcvmap_stream.sim import SimConfig, simulate_scene
 from egcvmap_stream.tiles import TileFrame
 from egcvmap_stream.updater import UpdaterConfig
 from egcvmap_stream.updater.evidence import MISSED, OBSERVED, TripEvidence, evidence_matrices, trip_offsets
-from egcvmap_stream.updater.hysteresis import trip_observations
 from egcvmap_stream.updater.identity import ResampleCache
+from egcvmap_stream.updater.inputs import trip_observations
 from egcvmap_stream.updater.tolerance import displacement
 
 REAL_M = 1.0  # a point of an element lies along a truth element within this
