@@ -8,11 +8,12 @@ Conventions, each with where it comes from (StreamMapNet, ``plugin/datasets/eval
 
 * **Range.** Ground truth is clipped to x, y in [-30, 30] m around the scene centre
   (StreamMapNet's 60 m ROI, applied when its dataset builds the local map; the paper
-  uses a square one). A piece of an element inside the box stays, an element wholly
-  outside is dropped; an element the box cuts into several pieces contributes each
-  piece. Predictions are scored as given, unclipped (``vector_eval.py`` resamples them
-  directly): geometry a method draws beyond the area counts against it, so a fuser clips
-  its own output to its tile.
+  uses a square one); a map tile's figures clip it to the tile's own bounds instead
+  (``EvalConfig.for_tiles``), the area its fuser fills. A piece of an element inside
+  the box stays, an element wholly outside is dropped; an element the box cuts into
+  several pieces contributes each piece. Predictions are scored as given, unclipped
+  (``vector_eval.py`` resamples them directly): geometry a method draws beyond the area
+  counts against it, so a fuser clips its own output to its tile.
 * **Resampling.** Every element is resampled uniformly by arc length to 200 points,
   both ends included (``INTERP_NUM = 200``, ``interp_fixed_num``). Crosswalk rings are
   resampled as their closed outline, first point repeated at the end, as StreamMapNet
@@ -61,19 +62,38 @@ _EPS = float(np.finfo(np.float32).eps)
 
 @dataclass(frozen=True, slots=True)
 class EvalConfig:
-    """What is evaluated: the box half-size around ``centre_m``, points, thresholds, classes."""
+    """What is evaluated: the box ground truth is clipped to, points, thresholds, classes.
+
+    The box is ``half_range_m`` around ``centre_m`` (a simulator scene's 60 m square), or
+    ``bounds_m`` where given: a map tile's own bounds in its frame (``for_tiles``), since a
+    tile's fuser fills that tile, which is not 60 m across.
+    """
 
     half_range_m: float = 30.0
     centre_m: tuple[float, float] = (0.0, 0.0)
     num_points: int = EVAL_POINTS
     thresholds_m: tuple[float, ...] = EVAL_THRESHOLDS_M
     classes: tuple[ElementClass, ...] = ELEMENT_CLASSES
+    bounds_m: Box | None = None
 
     @property
     def box(self) -> Box:
+        if self.bounds_m is not None:
+            return self.bounds_m
         cx, cy = self.centre_m
         h = self.half_range_m
         return (cx - h, cy - h, cx + h, cy + h)
+
+    @classmethod
+    def for_tiles(cls, bounds_m: Sequence[Box]) -> EvalConfig:
+        """The box holding every one of ``bounds_m`` (each tile's bounds in its own frame,
+        ``TileFrame.bounds_m``): the tile's own box for one tile. For several tiles scored
+        together, each tile's ground truth must already be clipped to its own tile
+        (``District.ground_truth_tile`` does), so that this box clips none of it further."""
+        if not bounds_m:
+            raise ValueError("for_tiles: no tile bounds")
+        return cls(bounds_m=(min(b[0] for b in bounds_m), min(b[1] for b in bounds_m),
+                             max(b[2] for b in bounds_m), max(b[3] for b in bounds_m)))
 
 
 @dataclass(frozen=True, slots=True)

@@ -30,6 +30,7 @@ published, offline and held element so.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import math
 import sys
@@ -45,11 +46,11 @@ from publication_gap import KEPT, Final, Gap, attribute, describe, report
 from smoke import SCRATCH, add_smoke_flag, parse_args
 
 from egcvmap_stream.decision_records import FUSION_KIND, CompletionEvent, decode_event
-from egcvmap_stream.demo.analysis import present_classes_map
+from egcvmap_stream.demo.analysis import present_classes_map, tiles_eval_config
 from egcvmap_stream.demo.run import region_corner_centre
 from egcvmap_stream.domain import FloatArray, LocalTrip, MapElement, TileExtent
 from egcvmap_stream.errors import InvalidMessage
-from egcvmap_stream.evaluation import EVAL_POINTS, evaluate
+from egcvmap_stream.evaluation import EVAL_POINTS, EvalConfig, evaluate
 from egcvmap_stream.fusion.base import Fuser
 from egcvmap_stream.geometry import resample
 from egcvmap_stream.geometry.chamfer import chamfer_distance
@@ -168,34 +169,36 @@ def district_of(summary: dict) -> District:
         n_trips=config["trips"], n_vehicles=config["vehicles"]))
 
 
-def tile_score(truths: list[list[MapElement]], maps: list[list[MapElement]]) -> float:
+def tile_score(truths: list[list[MapElement]], maps: list[list[MapElement]], scoring: EvalConfig) -> float:
     """The summary's per-tile mAP (over the classes the truth holds), averaged over the tiles."""
-    values = [present_classes_map(evaluate([truth], [m])) for truth, m in zip(truths, maps, strict=True)]
+    values = [present_classes_map(evaluate([truth], [m], scoring))
+              for truth, m in zip(truths, maps, strict=True)]
     values = [v for v in values if v == v]
     return sum(values) / len(values) if values else float("nan")
 
 
-def area_score(truths: list[list[MapElement]], maps: list[list[MapElement]]) -> float:
+def area_score(truths: list[list[MapElement]], maps: list[list[MapElement]], scoring: EvalConfig) -> float:
     """The summary's area mAP: every tile's elements scored together (``analysis.area_map``)."""
-    return evaluate(truths, maps).mean_ap
+    return evaluate(truths, maps, scoring).mean_ap
 
 
-def explain(gap: Gap, truth: Sequence[MapElement], config: UpdaterConfig) -> str:
+def explain(gap: Gap, truth: Sequence[MapElement], config: UpdaterConfig, scoring: EvalConfig) -> str:
     """``describe`` with the detection rate the element's test credits and its class prior, and
     the distance to the truth and score of the element and of its published counterpart."""
     line = describe(gap, config)
     if gap.test is not None:
         p1 = detection_rate(gap.test, gap.element.cls, config.existence)
         line += f" p1 {p1:.2f}, prior {prior_detection_rate(gap.element.cls, config.existence):.2f}"
-    line += f"; {'fused' if gap.lost else 'published'} {_versus_truth(gap.element, truth)}"
+    line += f"; {'fused' if gap.lost else 'published'} {_versus_truth(gap.element, truth, scoring)}"
     if gap.lost and gap.counterpart is not None:
-        line += f", published {_versus_truth(gap.counterpart, truth)}"
+        line += f", published {_versus_truth(gap.counterpart, truth, scoring)}"
     return line
 
 
-def _versus_truth(element: MapElement, truth: Sequence[MapElement]) -> str:
+def _versus_truth(element: MapElement, truth: Sequence[MapElement], scoring: EvalConfig) -> str:
     score = "-" if element.score is None else f"{element.score:.3f}"
-    return f"{truth_distance(element, truth):.2f} m from the truth ({true_at(element, truth)}), score {score}"
+    return f"{truth_distance(element, truth):.2f} m from the truth ({true_at(element, truth, scoring)}), " \
+        f"score {score}"
 
 
 def window_evidence(state: UpdaterState, config: UpdaterConfig) -> list[TripEvidence]:
@@ -245,10 +248,10 @@ def truth_distance(element: MapElement, truth: Sequence[MapElement]) -> float:
     return min((chamfer_distance(mine, outline(t)) for t in truth if t.cls is element.cls), default=math.inf)
 
 
-def true_at(element: MapElement, truth: Sequence[MapElement]) -> str:
+def true_at(element: MapElement, truth: Sequence[MapElement], scoring: EvalConfig) -> str:
     """The evaluation thresholds at which ``element`` alone is a true positive (clipped and
     matched as ``evaluate`` does), e.g. ``TP@1.0,1.5``; ``FP`` at none."""
-    ap_at = evaluate([list(truth)], [[element]]).ap_at.get(element.cls.value, {})
+    ap_at = evaluate([list(truth)], [[element]], scoring).ap_at.get(element.cls.value, {})
     hits = [f"{t:.1f}" for t, ap in sorted(ap_at.items()) if ap > 0]
     return f"TP@{','.join(hits)}" if hits else "FP"
 
@@ -259,7 +262,8 @@ def existence_text(test: Existence, element: MapElement, config: UpdaterConfig) 
         f"decision {test.decision:+d}"
 
 
-def list_elements(final: Final, held: Sequence[tuple[MapElement, Existence]], config: UpdaterConfig) -> None:
+def list_elements(final: Final, held: Sequence[tuple[MapElement, Existence]], config: UpdaterConfig,
+                  scoring: EvalConfig) -> None:
     """Every published, offline and held element: class, score, support, distance to the truth,
     its test, and the published element the updater's identity matching pairs it with."""
     n, match_m = config.identity.resample_points, config.identity.match_distance_m
@@ -272,7 +276,7 @@ def list_elements(final: Final, held: Sequence[tuple[MapElement, Existence]], co
     for what, e, test, note in rows:
         score = "-" if e.score is None else f"{e.score:.3f}"
         line = f"    {what:9s} {e.cls.value:12s} score {score} support {e.support} " \
-            f"to truth {truth_distance(e, final.truth):5.2f} m {true_at(e, final.truth):14s} {note}"
+            f"to truth {truth_distance(e, final.truth):5.2f} m {true_at(e, final.truth, scoring):14s} {note}"
         print(line + ("" if test is None else f" ({existence_text(test, e, config)})"))
 
 
@@ -318,6 +322,7 @@ def main() -> None:
     except (InvalidMessage, RecordingError) as exc:  # not replayable here: say why, in one line
         sys.exit(f"demo_gap: {recording}: {exc}")
     config = replayed.run.updater
+    scoring = tiles_eval_config(district.tiles)  # each tile's truth is cut to that tile
     final_ns = district.trips[-1].captured_at_ns
     reported = summary.get("offline_fusion_of_final_windows", {}).get("tiles", {})
     print(f"{recording}: {len(replayed.states)} tiles replayed identically, fuser {replayed.run.fuser_name}")
@@ -341,7 +346,7 @@ def main() -> None:
         if args.verbose:
             trips = window_evidence(state, config)
             for gap in final.gaps:
-                print(f"  {explain(gap, final.truth, config)}")
+                print(f"  {explain(gap, final.truth, config, scoring)}")
                 if gap.cause == KEPT[1]:  # its fused geometry is the published one
                     continue
                 pair = gap.lost and gap.counterpart is not None
@@ -350,10 +355,11 @@ def main() -> None:
                 print(f"    {what}: {recent_sight(shown, state, trips, config)}")
                 print(f"    history: {history(gap.element, replayed.versions[tile], config)}")
         if args.elements:
-            list_elements(final, held, config)
-        report(f"tile {tile}", [final], tile_score)
+            list_elements(final, held, config, scoring)
+        report(f"tile {tile}", [final], functools.partial(tile_score, scoring=scoring))
     if len(finals) > 1:
-        report("the tiles together (area mAP, the summary's overall scoring)", finals, area_score)
+        report("the tiles together (area mAP, the summary's overall scoring)", finals,
+               functools.partial(area_score, scoring=scoring))
 
 
 if __name__ == "__main__":

@@ -130,8 +130,9 @@ def test_nothing_published_against_the_truth_offline_scores_0_and_minus_the_trut
     truth = {tile: list(district.ground_truth_tile(tile, at_ns)) for tile in district.tiles}
     nothing: dict[str, list[MapElement]] = {tile: [] for tile in district.tiles}
     figures = compare_with_offline(district, at_ns, nothing, truth, windows)
-    # The truth scores under 100 here: the evaluator clips only the truth to its 60 m box.
-    assert figures["published_mAP"] == 0.0 and 50.0 < figures["offline_mAP"] < 100.0
+    # The truth, offered as the map, is the perfect map: each tile is scored within its own
+    # bounds (a z19 tile here is about 65 m across, not the simulator's 60 m scene).
+    assert figures["published_mAP"] == 0.0 and figures["offline_mAP"] == 100.0
     assert figures["published_minus_offline_mAP"] == -figures["offline_mAP"]
     classes = sorted({e.cls.value for elements in truth.values() for e in elements})
     assert figures["published_AP"] == dict.fromkeys(classes, 0.0)
@@ -142,7 +143,7 @@ def test_nothing_published_against_the_truth_offline_scores_0_and_minus_the_trut
     tiles = figures["tiles"]
     assert isinstance(tiles, dict) and set(tiles) == set(district.tiles)
     for tile, row in tiles.items():
-        assert row["published_mAP"] == 0.0 and row["offline_mAP"] > 50.0, tile
+        assert row["published_mAP"] == 0.0 and row["offline_mAP"] == 100.0, tile
         assert row["published_minus_offline_mAP"] == -row["offline_mAP"]
         assert row["truth_elements"] == row["offline_elements"] == len(truth[tile])
         assert row["published_elements"] == 0 and row["window_trips"] == CONFIG.window.max_trips

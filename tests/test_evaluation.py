@@ -141,6 +141,26 @@ def test_a_prediction_crossing_the_range_is_scored_as_given() -> None:
     assert evaluate(gt, clipped, EvalConfig(classes=(LANE,))).ap["lane_divider"] == pytest.approx(100.0)
 
 
+def test_a_tile_is_scored_within_its_own_bounds() -> None:
+    # A z19 tile is about 65 m across. A divider along x = 31.5 lies in the tile but outside
+    # the simulator's 60 m box: there its truth is cut away and the exact prediction is a
+    # false positive (AP 0, no truth); within the tile's bounds it is a true positive.
+    tile = (-32.7, -32.6, 32.7, 32.6)
+    edge = MapElement(LANE, [[31.5, -20.0], [31.5, 20.0]])
+    only_lanes = EvalConfig(classes=(LANE,))
+    assert evaluate([[edge]], [[edge]], only_lanes).num_gt["lane_divider"] == 0
+    own = EvalConfig.for_tiles([tile])
+    assert own.box == tile
+    result = evaluate([[edge]], [[edge]], own)
+    assert result.num_gt["lane_divider"] == 1 and result.ap["lane_divider"] == pytest.approx(100.0)
+    # Several tiles, each in its own frame: a box that holds each (the truth is cut to each
+    # tile beforehand), so none of it is cut further.
+    wide = EvalConfig.for_tiles([tile, (-32.8, -32.5, 32.6, 32.5)])
+    assert wide.box == (-32.8, -32.6, 32.7, 32.6)
+    with pytest.raises(ValueError, match="no tile bounds"):
+        EvalConfig.for_tiles([])
+
+
 def test_a_prediction_wholly_outside_the_range_is_a_false_positive() -> None:
     # Ranked first with no truth near it: PR points (recall 0, precision 0) then (1, 1/2),
     # so AP = 1 * 1/2.

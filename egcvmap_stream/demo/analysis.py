@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from egcvmap_stream.domain import MapElement, TileUpdate, TripBatch
-from egcvmap_stream.evaluation import EvalResult, evaluate
+from egcvmap_stream.evaluation import EvalConfig, EvalResult, evaluate
 from egcvmap_stream.geometry import chamfer_distance, resample
 from egcvmap_stream.sim.district import District
 from egcvmap_stream.tiles import TileFrame
@@ -69,11 +69,17 @@ def present_classes_map(result: EvalResult) -> float:
     return float(np.mean(present)) if present else float("nan")
 
 
+def tiles_eval_config(tiles: Sequence[str]) -> EvalConfig:
+    """The evaluation of these tiles' maps, each in its own frame: ground truth clipped to each
+    tile's own bounds (a z19 tile is not the simulator's 60 m scene), predictions as given."""
+    return EvalConfig.for_tiles([TileFrame(t).bounds_m for t in tiles])
+
+
 def area_map(district: District, at_ns: int | None, maps_local: dict[str, list[MapElement]]) -> float:
     """Dataset-level mAP over every tile of the district (tiles without a map count as empty)."""
     gts = [list(district.ground_truth_tile(t, at_ns)) for t in district.tiles]
     preds = [maps_local.get(t, []) for t in district.tiles]
-    return evaluate(gts, preds).mean_ap
+    return evaluate(gts, preds, tiles_eval_config(district.tiles)).mean_ap
 
 
 def _shows(replica: Sequence[MapElement], element: MapElement) -> bool:
@@ -174,17 +180,18 @@ def tile_timelines(district: District, log: DemoLog,
     for index, tile in enumerate(district.tiles):
         if index:
             on_tile(index, len(district.tiles))
+        config = tiles_eval_config([tile])
         fused: list[dict[str, object]] = []
         for event in (e for e in log.planner if e.tile == tile):
             newest = max((sim_time_of.get(t, 0) for t in event.update.trip_ids), default=0)
             gt = district.ground_truth_tile(tile, newest)
-            value = present_classes_map(evaluate([list(gt)], [to_local(tile, event.update.elements)]))
+            value = present_classes_map(evaluate([list(gt)], [to_local(tile, event.update.elements)], config))
             fused.append({"version": event.version, "trips": len(event.update.trip_ids),
                           "elements": len(event.update.elements), "mAP": _round(value)})
         single: list[dict[str, object]] = []
         for sent in (s for s in log.sent if s.batch.tile == tile):
             gt = district.ground_truth_tile(tile, sent.sim_time_ns)
-            value = present_classes_map(evaluate([list(gt)], [to_local(tile, sent.batch.elements)]))
+            value = present_classes_map(evaluate([list(gt)], [to_local(tile, sent.batch.elements)], config))
             single.append({"trip_index": sent.trip_index, "mAP": _round(value)})
         out[tile] = {
             "versions": len(fused),

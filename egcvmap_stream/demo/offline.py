@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 from egcvmap_stream import codec
 from egcvmap_stream.admission.step import AdmissionRules, Refused, admit
-from egcvmap_stream.demo.analysis import SentBatch, present_classes_map
+from egcvmap_stream.demo.analysis import SentBatch, present_classes_map, tiles_eval_config
 from egcvmap_stream.domain import LocalTrip, MapElement, TileExtent, TileUpdate, TripBatch
 from egcvmap_stream.evaluation import evaluate
 from egcvmap_stream.fusion.base import Fuser
@@ -106,15 +106,17 @@ def compare_with_offline(district: District, at_ns: int | None, published: Mappi
     gts = {t: list(district.ground_truth_tile(t, at_ns)) for t in district.tiles}
     area_gts = [gts[t] for t in district.tiles]
     # area_map's scoring, kept whole for the AP per class
-    area_published = evaluate(area_gts, [published.get(t, []) for t in district.tiles])
-    area_offline = evaluate(area_gts, [offline.get(t, []) for t in district.tiles])
+    area = tiles_eval_config(district.tiles)
+    area_published = evaluate(area_gts, [published.get(t, []) for t in district.tiles], area)
+    area_offline = evaluate(area_gts, [offline.get(t, []) for t in district.tiles], area)
     pub_map, off_map = area_published.mean_ap, area_offline.mean_ap
     pub_ap = _class_aps(area_published.ap, area_published.num_gt)
     off_ap = _class_aps(area_offline.ap, area_offline.num_gt)
     tiles: dict[str, dict[str, object]] = {}
     for tile in district.tiles:
-        pub = evaluate([gts[tile]], [published.get(tile, [])])
-        off = evaluate([gts[tile]], [offline.get(tile, [])])
+        own = tiles_eval_config([tile])
+        pub = evaluate([gts[tile]], [published.get(tile, [])], own)
+        off = evaluate([gts[tile]], [offline.get(tile, [])], own)
         tile_pub, tile_off = present_classes_map(pub), present_classes_map(off)
         window = windows.get(tile)
         tile_pub_ap, tile_off_ap = _class_aps(pub.ap, pub.num_gt), _class_aps(off.ap, off.num_gt)

@@ -89,7 +89,7 @@ def build_timelines(messages: Iterable[RecordedMessage],
                     row.trigger = poll.trigger
                     row.fusion_latency_ms = (event.now_ns - poll.now_ns) / 1e6
             if ground_truth_lonlat is not None:
-                row.map_percent = _map_of(update.tile, update.elements, ground_truth_lonlat)
+                row.map_percent = version_map_percent(update.tile, update.elements, ground_truth_lonlat)
             timeline(update.tile).versions.append(row)
         elif kind == MessageKind.TILE_DIFF and topic.endswith("/diff"):
             diff = codec.decode_tile_diff(message.payload)
@@ -100,14 +100,17 @@ def build_timelines(messages: Iterable[RecordedMessage],
     return dict(sorted(timelines.items()))
 
 
-def _map_of(tile: str, elements: Sequence[MapElement], truth_lonlat: Sequence[MapElement]) -> float | None:
-    """Chamfer mAP (percent) in the tile's frame; None where the tile holds no ground truth."""
-    from egcvmap_stream.evaluation import evaluate
+def version_map_percent(
+    tile: str, elements: Sequence[MapElement], truth_lonlat: Sequence[MapElement]
+) -> float | None:
+    """Chamfer mAP (percent) in the tile's frame, the truth clipped to the tile; None where the
+    tile holds no ground truth."""
+    from egcvmap_stream.evaluation import EvalConfig, evaluate
 
     frame = TileFrame(tile)
     truth = [e.with_points(frame.to_local(e.points)) for e in truth_lonlat]
     predicted = [e.with_points(frame.to_local(e.points)) for e in elements]
-    result = evaluate([truth], [predicted])
+    result = evaluate([truth], [predicted], EvalConfig.for_tiles([frame.bounds_m]))
     return result.mean_ap if sum(result.num_gt.values()) else None
 
 

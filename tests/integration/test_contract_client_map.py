@@ -92,7 +92,7 @@ def test_a_contract_only_client_gets_the_offline_fusion_of_its_window(client_ses
             # The planner's cut: elements() filters by score, the replica stays what was published.
             assert all((e.score or 1.0) >= 0.5 for e in planner.elements(tile))
             assert len(planner.elements(tile)) <= len(replica.elements)
-        config = EvalConfig(half_range_m=TileFrame(tiles[0]).extent().size_m / 2)
+        config = EvalConfig.for_tiles([TileFrame(t).bounds_m for t in tiles])  # each truth cut to its tile
         published_map = evaluate(truths, published, config).mean_ap
         offline_map = evaluate(truths, offline, config).mean_ap
         assert offline_map > 30.0, offline_map  # a scene with a map worth keeping

@@ -15,7 +15,7 @@ from egcvmap_stream.decision_records import FUSION_KIND, CompletionEvent, PollEv
 from egcvmap_stream.demo.analysis import present_classes_map
 from egcvmap_stream.demo.run import region_corner_centre
 from egcvmap_stream.domain import MapElement, TileUpdate, TripBatch
-from egcvmap_stream.evaluation import evaluate
+from egcvmap_stream.evaluation import EvalConfig, evaluate
 from egcvmap_stream.protocol import MessageKind
 from egcvmap_stream.recording import read_messages, read_metadata
 from egcvmap_stream.replay.recorder import RecordedRun
@@ -135,5 +135,6 @@ def _check_offline_against_the_recording(recording: Path, summary: dict) -> None
         trips = local_trips([received[(tile, v, t)] for v, t in poll.trip_keys], frame.frame)
         fused: list[MapElement] = list(fuser.fuse(trips, frame.extent(run.updater.window.margin_m)))
         assert row["offline_elements"] == len(fused), tile
-        value = present_classes_map(evaluate([list(district.ground_truth_tile(tile, final_ns))], [fused]))
+        truth = list(district.ground_truth_tile(tile, final_ns))
+        value = present_classes_map(evaluate([truth], [fused], EvalConfig(bounds_m=frame.bounds_m)))
         assert row["offline_mAP"] == pytest.approx(value, abs=0.005), tile
