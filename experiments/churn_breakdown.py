@@ -14,7 +14,8 @@ simulator's ground truth:
   (observed / covering, the most recent covering trips last), from the updater's own
   evidence rule (``updater.evidence``), so a worn marking that most trips see but four in
   a row missed shows as such;
-* **modified**: the extent grew or shrank by ``extent_tolerance_m`` or more
+* **modified**: the extent grew or shrank by ``extent_tolerance_m`` or more (a ring:
+  ``ring_extent_tolerance_m``)
   (``tolerance.displacement``), the published geometry was translated as a whole (the
   shift rule: the recent trips see it displaced alike), or it moved to the fused geometry
   (the tolerance or refinement rule); for the moves, whether they brought the element
@@ -167,8 +168,9 @@ def main() -> None:
             for e in pub.diff.modified:
                 el, old = local[e.element_id or ""], previous[e.element_id or ""]
                 offset, grown, shrunk = displacement(old, el, config.identity.resample_points)
-                why = ("extent grew" if grown >= config.tolerance.extent_tolerance_m
-                       else "extent shrank" if shrunk >= config.tolerance.extent_tolerance_m
+                limit = (config.tolerance.ring_extent_tolerance_m if el.cls.is_closed
+                         else config.tolerance.extent_tolerance_m)
+                why = ("extent grew" if grown >= limit else "extent shrank" if shrunk >= limit
                        else "shifted" if shifted(old, el) else "moved")
                 if steady:
                     counts[("modified", el.cls.value, why)] += 1

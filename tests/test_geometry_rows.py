@@ -303,7 +303,10 @@ def test_displacements_of_many_pairs_are_each_pairs_displacement() -> None:
     cache = ResampleCache()
     got = displacements(a, b, 20, cache)
     assert got == [displacement(x, y, 20) for x, y in zip(a, b, strict=True)]
-    assert any(g[1] > 0 for g in got) and any(g[1] == 0 for g in got)  # lines and rings both measured
+    rings = [g for g, e in zip(got, a, strict=True) if e.cls.is_closed]
+    lines = [g for g, e in zip(got, a, strict=True) if not e.cls.is_closed]
+    assert rings and lines and all(g[1] >= 0 and g[2] >= 0 for g in got)
+    assert any(g[1] > 0 for g in rings) and any(g[1] > 0 for g in lines)  # both grow and shrink
     # the cache's rows are the elements resampled one by one
     np.testing.assert_array_equal(cache.stack(a, 20), resampled_stack(a, 20), strict=True)
     renamed = cache.alias(MapElement(a[3].cls, a[3].points, 0.5, "x"), a[3])

@@ -47,6 +47,7 @@ CASES: dict[str, tuple[Any, Any]] = {
     "tolerance.tolerance_cap_m": (0.1, 0.15),  # not below the floor (0.15)
     "tolerance.refine_ratio": (1.0, 0.0),
     "tolerance.extent_tolerance_m": (-1.0, 0.0),
+    "tolerance.ring_extent_tolerance_m": (-1.0, 0.0),
     "evidence.cover_share": (0.0, 1.0),
     "evidence.sight_length_m": (0.0, 0.01),
     "evidence.coverage_cell_m": (0.0, 0.5),

@@ -13,7 +13,7 @@ from egcvmap_stream.updater import EvidenceConfig, IdentityConfig, PublicationCo
 from egcvmap_stream.updater.evidence import trip_offset
 from egcvmap_stream.updater.identity import resampled_stack
 from egcvmap_stream.updater.publication import explained, explained_share
-from egcvmap_stream.updater.tolerance import moved
+from egcvmap_stream.updater.tolerance import displacement, moved
 
 DIV = ElementClass.LANE_DIVIDER
 N = IdentityConfig().resample_points  # 20
@@ -80,3 +80,27 @@ def test_align_radius_m_and_align_min_points_bound_how_a_trip_is_laid_onto_the_m
     assert trip_offset(pieces, published, EvidenceConfig(align_radius_m=0.3), N).tolist() == [0.0, 0.0]
     near = trip_offset(pieces, published, EvidenceConfig(align_radius_m=0.31), N)
     np.testing.assert_allclose(near, offset, atol=1e-6)
+
+
+def _crosswalk(x0: float, x1: float, y0: float = 0.0, y1: float = 3.0) -> MapElement:
+    return MapElement(ElementClass.CROSSWALK, [[x0, y0], [x1, y0], [x1, y1], [x0, y1]], 0.9, "c", 3)
+
+
+def test_a_ring_grows_to_the_whole_crosswalk_by_ring_extent_tolerance_m() -> None:
+    # A crosswalk first seen in part (x 0..2 of 0..7, 3 m deep), then fused whole. Both rings
+    # are resampled to 20 points through their corners (perimeters 10 and 20 m, every 0.5 and
+    # 1 m from (0, 0)). The whole ring's far edge (x = 7) lies 5 m beyond the partial ring;
+    # the partial ring lies within the whole one (its cut edge inside, the rest on its outline).
+    partial, whole = _crosswalk(0.0, 2.0), _crosswalk(0.0, 7.0)
+    _, grown, shrunk = displacement(partial, whole, N)
+    assert grown == pytest.approx(5.0) and shrunk == pytest.approx(0.0, abs=1e-9)
+    assert displacement(whole, partial, N)[1:] == pytest.approx((0.0, 5.0), abs=1e-9)  # the other way
+    tol = ToleranceConfig()  # ring_extent_tolerance_m 2.0
+    # however many recent trips confirm the partial geometry, the whole one replaces it...
+    assert moved(partial, whole, 0.3, 0.3, True, tol, N)
+    assert not moved(partial, whole, 0.3, 0.3, True, ToleranceConfig(ring_extent_tolerance_m=5.5), N)
+    # ...while an outline 0.3 m wider is no growth, and a line keeps its 10 m extent tolerance
+    wider = _crosswalk(0.0, 7.3, 0.0, 3.3)
+    assert 0.2 < displacement(whole, wider, N)[1] < 0.5
+    assert not moved(whole, wider, 0.3, 0.3, True, tol, N)
+    assert not moved(_line(0.0, -10.0, 0.0), _line(0.0, -10.0, 7.0), 0.3, 0.3, True, tol, N)

@@ -36,14 +36,16 @@ against the previous version's elements:
       the candidate within ``publication.move_distance_m``: then it is ``MODIFIED`` to it.
    c. Any other matched previous element is ``UNCHANGED`` or ``MODIFIED`` by the geometric
       hysteresis: it keeps its previous geometry (score and support verbatim) unless (i)
-      the candidate's line extends beyond it by ``tolerance.extent_tolerance_m``, or (ii)
+      the candidate's line extends beyond it by ``tolerance.extent_tolerance_m`` (a ring:
+      its outline beyond the previous ring by ``tolerance.ring_extent_tolerance_m``, so a
+      crosswalk published from a partial view takes the whole one), or (ii)
       more of those trips observe the candidate than the previous geometry within
-      ``publication.move_distance_m`` and it shrank by ``tolerance.extent_tolerance_m``,
+      ``publication.move_distance_m`` and it shrank by that extent tolerance,
       moved its lateral offset on the overlap by at least its positional tolerance, or is
       a refinement (``tolerance``, module docstring), or (iii) the previous geometry was set
       from a single trip (its standard error at ``tolerance.tolerance_cap_m``) and the
       candidate, built from at least ``publication.evidence_trips`` trips (its support),
-      refines it without shrinking by ``tolerance.extent_tolerance_m``, however many trips
+      refines it without shrinking by that extent tolerance, however many trips
       observe each (the trips were laid onto that very geometry, so they confirm it
       whatever its error), or (iv) the candidate takes over an
       unmatched previous element lying along the previous geometry (``_taking_over``: the fuser

@@ -176,7 +176,7 @@ LEGACY_DIFF_FIELDS: dict[str, tuple[str, ...]] = {
 
 
 #: Fields added since recordings had one ``diff`` section: such a recording takes their defaults.
-FIELDS_AFTER_LEGACY_DIFF = frozenset({"publication.merge_share"})
+FIELDS_AFTER_LEGACY_DIFF = frozenset({"publication.merge_share", "tolerance.ring_extent_tolerance_m"})
 
 
 def _merge_legacy_diff(sections: dict[str, Any]) -> None:

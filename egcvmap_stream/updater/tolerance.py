@@ -27,8 +27,11 @@ The distance of a matched pair (``displacement``) is the *lateral offset on the 
 the smaller of the two one-sided mean point-to-polyline distances, so a line whose ends
 grew or shrank has not moved. For open lines the *extent change* is the largest distance
 of an end of either line to the other; one under ``extent_tolerance_m`` alone is no
-modification. Which of these replace a geometry, and when the recent trips must confirm
-it, is step 4c of ``hysteresis``.
+modification. For rings (crosswalks) it is the largest distance of a point of either
+outline lying outside the other ring to that ring, so a crosswalk first published from a
+partial view grows to the whole one the fuser later proposes; one under
+``ring_extent_tolerance_m`` alone is no modification. Which of these replace a geometry,
+and when the recent trips must confirm it, is step 4c of ``hysteresis``.
 """
 
 from __future__ import annotations
@@ -38,6 +41,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+import shapely
+from numpy.typing import NDArray
 
 from egcvmap_stream.domain import ElementClass, MapElement
 from egcvmap_stream.geometry.box_kernels import stack_boxes
@@ -63,7 +68,8 @@ class ToleranceConfig:
     ``tolerance_cap_m``: the positional tolerance ``clip(k * sqrt(se_prev^2 + se^2), floor,
     cap)``. ``refine_ratio``: a standard error fallen to this share of the remembered one
     replaces a geometry that moved ``tolerance_floor_m``. ``extent_tolerance_m``: a line
-    that grew or shrank by less is no modification.
+    that grew or shrank by less is no modification; ``ring_extent_tolerance_m`` the same
+    for a ring (chosen on simulator validation seeds, 900,000+).
     """
 
     measure_distance_m: float = 1.5
@@ -72,6 +78,7 @@ class ToleranceConfig:
     tolerance_cap_m: float = 0.7
     refine_ratio: float = 0.5
     extent_tolerance_m: float = 10.0
+    ring_extent_tolerance_m: float = 2.0
 
     def __post_init__(self) -> None:
         section = "tolerance"
@@ -82,6 +89,7 @@ class ToleranceConfig:
                 "must be >= tolerance_floor_m")
         require(self, section, "refine_ratio", 0 <= self.refine_ratio < 1, "must be in [0, 1)")
         require(self, section, "extent_tolerance_m", self.extent_tolerance_m >= 0, "must be >= 0")
+        require(self, section, "ring_extent_tolerance_m", self.ring_extent_tolerance_m >= 0, "must be >= 0")
 
 
 def standard_errors(
@@ -170,7 +178,8 @@ def moved(
     does. ``measured``: ``displacement(prev, cand)`` when already measured.
     """
     offset, grown, shrunk = displacement(prev, cand, n, cache) if measured is None else measured
-    if grown >= config.extent_tolerance_m:
+    extent_tolerance = config.ring_extent_tolerance_m if prev.cls in RINGS else config.extent_tolerance_m
+    if grown >= extent_tolerance:
         return True
     refined = se_m <= config.refine_ratio * previous_se_m and offset >= config.tolerance_floor_m
     if confirmed:
@@ -180,9 +189,9 @@ def moved(
         # built it (a standard error from two or three trips is itself too loose to lock in).
         well_built = (confirmed_refine_support is not None and cand.support is not None
                       and cand.support >= confirmed_refine_support)
-        return (refined and well_built and shrunk < config.extent_tolerance_m
+        return (refined and well_built and shrunk < extent_tolerance
                 and previous_se_m >= config.tolerance_cap_m)
-    if shrunk >= config.extent_tolerance_m:
+    if shrunk >= extent_tolerance:
         return True
     return refined or offset >= tolerance(previous_se_m, se_m, config)
 
@@ -196,7 +205,9 @@ def displacement(
     point-to-polyline distance of the two resampled elements (for rings the symmetric
     mean: their outline is all overlap). For open lines, ``grown`` is the largest distance
     of an end of ``b`` to ``a`` (how far ``b`` extends beyond ``a``), ``shrunk`` the same
-    from ``a``'s ends to ``b``; both 0 for rings.
+    from ``a``'s ends to ``b``. For rings, ``grown`` is the largest distance to ``a``'s
+    outline of a point of ``b``'s outline outside ``a`` (0 when ``b`` lies within ``a``),
+    ``shrunk`` the same from ``a`` to ``b``.
     """
     return displacements([a], [b], n, cache)[0]
 
@@ -214,11 +225,16 @@ def displacements(
         rows_a = cache.rows([a[k] for k in pairs], n)
         rows_b = cache.rows([b[k] for k in pairs], n)
         table, segments = cache.table(n), cache.segments(n, closed)
-        a_to_b = np.add.reduce(indexed_distances(table[rows_a], segments, rows_b), axis=1) / n  # the mean
-        b_to_a = np.add.reduce(indexed_distances(table[rows_b], segments, rows_a), axis=1) / n
+        a_points_to_b = indexed_distances(table[rows_a], segments, rows_b)
+        b_points_to_a = indexed_distances(table[rows_b], segments, rows_a)
+        a_to_b = np.add.reduce(a_points_to_b, axis=1) / n  # the mean
+        b_to_a = np.add.reduce(b_points_to_a, axis=1) / n
         if closed:
-            for k, offset in zip(pairs, ((a_to_b + b_to_a) / 2.0).tolist(), strict=True):
-                out[k] = (offset, 0.0, 0.0)
+            beyond = _farthest_outside(table[rows_b], table[rows_a], b_points_to_a)  # b beyond a
+            within = _farthest_outside(table[rows_a], table[rows_b], a_points_to_b)  # a beyond b
+            offsets = ((a_to_b + b_to_a) / 2.0).tolist()
+            for k, offset, g, s in zip(pairs, offsets, beyond, within, strict=True):
+                out[k] = (offset, g, s)
             continue
         ends = [0, n - 1]
         to_a = indexed_nearest_vectors(table[rows_b][:, ends], segments, rows_a)  # b's ends to a
@@ -227,4 +243,15 @@ def displacements(
         for k, offset, g, s in zip(pairs, np.minimum(a_to_b, b_to_a).tolist(), grown.max(axis=1).tolist(),
                                    shrunk.max(axis=1).tolist(), strict=True):
             out[k] = (offset, g, s)
+    return out
+
+
+def _farthest_outside(points: NDArray[np.float64], rings: NDArray[np.float64],
+                      distances: NDArray[np.float64]) -> list[float]:
+    """Per pair ``k``: the largest of ``distances[k]`` (each point of ``points[k]`` to the
+    outline of ring ``rings[k]``) over the points outside that ring; 0 when none is."""
+    out = []
+    for pts, ring, dist in zip(points, rings, distances, strict=True):
+        outside = ~shapely.contains_xy(shapely.polygons(ring), pts[:, 0], pts[:, 1])
+        out.append(float(dist[outside].max()) if outside.any() else 0.0)
     return out
