@@ -230,10 +230,10 @@ def displacements(
         a_to_b = np.add.reduce(a_points_to_b, axis=1) / n  # the mean
         b_to_a = np.add.reduce(b_points_to_a, axis=1) / n
         if closed:
-            beyond = _farthest_outside(table[rows_b], table[rows_a], b_points_to_a)  # b beyond a
-            within = _farthest_outside(table[rows_a], table[rows_b], a_points_to_b)  # a beyond b
+            b_beyond_a = _farthest_outside(table[rows_b], table[rows_a], b_points_to_a)  # grown
+            a_beyond_b = _farthest_outside(table[rows_a], table[rows_b], a_points_to_b)  # shrunk
             offsets = ((a_to_b + b_to_a) / 2.0).tolist()
-            for k, offset, g, s in zip(pairs, offsets, beyond, within, strict=True):
+            for k, offset, g, s in zip(pairs, offsets, b_beyond_a, a_beyond_b, strict=True):
                 out[k] = (offset, g, s)
             continue
         ends = [0, n - 1]
