@@ -168,8 +168,7 @@ def main() -> None:
             for e in pub.diff.modified:
                 el, old = local[e.element_id or ""], previous[e.element_id or ""]
                 offset, grown, shrunk = displacement(old, el, config.identity.resample_points)
-                limit = (config.tolerance.ring_extent_tolerance_m if el.cls.is_closed
-                         else config.tolerance.extent_tolerance_m)
+                limit = config.tolerance.extent_tolerance_of(el.cls)
                 why = ("extent grew" if grown >= limit else "extent shrank" if shrunk >= limit
                        else "shifted" if shifted(old, el) else "moved")
                 if steady:

@@ -91,6 +91,10 @@ class ToleranceConfig:
         require(self, section, "extent_tolerance_m", self.extent_tolerance_m >= 0, "must be >= 0")
         require(self, section, "ring_extent_tolerance_m", self.ring_extent_tolerance_m >= 0, "must be >= 0")
 
+    def extent_tolerance_of(self, cls: ElementClass) -> float:
+        """How far an element of ``cls`` must grow or shrink to be modified by it alone."""
+        return self.ring_extent_tolerance_m if cls in RINGS else self.extent_tolerance_m
+
 
 def standard_errors(
     fused: Sequence[MapElement],
@@ -178,7 +182,7 @@ def moved(
     does. ``measured``: ``displacement(prev, cand)`` when already measured.
     """
     offset, grown, shrunk = displacement(prev, cand, n, cache) if measured is None else measured
-    extent_tolerance = config.ring_extent_tolerance_m if prev.cls in RINGS else config.extent_tolerance_m
+    extent_tolerance = config.extent_tolerance_of(prev.cls)
     if grown >= extent_tolerance:
         return True
     refined = se_m <= config.refine_ratio * previous_se_m and offset >= config.tolerance_floor_m
@@ -250,8 +254,6 @@ def _farthest_outside(points: NDArray[np.float64], rings: NDArray[np.float64],
                       distances: NDArray[np.float64]) -> list[float]:
     """Per pair ``k``: the largest of ``distances[k]`` (each point of ``points[k]`` to the
     outline of ring ``rings[k]``) over the points outside that ring; 0 when none is."""
-    out = []
-    for pts, ring, dist in zip(points, rings, distances, strict=True):
-        outside = ~shapely.contains_xy(shapely.polygons(ring), pts[:, 0], pts[:, 1])
-        out.append(float(dist[outside].max()) if outside.any() else 0.0)
-    return out
+    inside = shapely.contains_xy(shapely.polygons(rings)[:, None], points[..., 0], points[..., 1])
+    result: list[float] = np.where(inside, 0.0, distances).max(axis=1).tolist()  # distances are >= 0
+    return result
