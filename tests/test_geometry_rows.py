@@ -11,7 +11,12 @@ from hypothesis.extra.numpy import arrays
 
 from egcvmap_stream.domain import ElementClass, MapElement
 from egcvmap_stream.geometry.boxes import bounding_boxes, box_pairs, boxes_within, radius_gap
-from egcvmap_stream.geometry.count_kernels import grouped_near_counts_compiled, grouped_near_counts_reference
+from egcvmap_stream.geometry.count_kernels import (
+    grouped_near_counts_compiled,
+    grouped_near_counts_reference,
+    grouped_near_shares_compiled,
+    grouped_near_shares_reference,
+)
 from egcvmap_stream.geometry.kernels import warm_up
 from egcvmap_stream.geometry.points import (
     DUPLICATE_EPS,
@@ -153,6 +158,11 @@ def test_grouped_near_counts_kernel_is_its_reference(points: np.ndarray, lines: 
     want = grouped_near_counts_reference(x, y, taken, radii, *rest)
     assert got.dtype == want.dtype and np.array_equal(got, want)
     assert np.array_equal(want, np.add.reduce(taken[None] & (distances[None] < radii[:, None, None]), axis=2))
+    share = data.draw(st.sampled_from([0.05, 0.3, 1 / 3, 0.5, 0.7, 1.0]))
+    answers = grouped_near_shares_compiled(x, y, taken, radii, share, *rest)
+    looked = np.maximum(taken.sum(axis=1), 1)
+    assert answers.dtype == np.bool_ and np.array_equal(answers, want / looked >= share)
+    assert np.array_equal(answers, grouped_near_shares_reference(x, y, taken, radii, share, *rest))
 
 
 @settings(max_examples=100, deadline=None)
@@ -190,6 +200,33 @@ def test_grouped_near_counts_on_rows_that_run_along_the_lines_is_its_reference(
     got = grouped_near_counts_compiled(*args)
     assert np.array_equal(got, grouped_near_counts_reference(*args))
     assert got[0].sum() > 0 or noise > 0.3  # the early stop (and so the hint) was exercised
+    looked = np.maximum(taken.sum(axis=1), 1)
+    for share in (0.1, 0.3, 0.5, 0.9, 1.0):  # rows settled early both ways, and some never
+        answers = grouped_near_shares_compiled(*args[:4], share, *args[4:])
+        assert np.array_equal(answers, got / looked >= share)
+
+
+def test_grouped_near_shares_by_hand() -> None:
+    """One line along y = 0; a row of ten points at heights 0.2, 0.2, 0.2, then 3, and a row
+    whose box is far from the line. With share 0.3 the first row needs three of its ten
+    points within a radius: within 0.5 it has exactly three (yes), within 0.1 none (no); the
+    far row none; a row whose points are not taken has no count and answers no."""
+    lines = np.array([[[0.0, 0.0], [5.0, 0.0], [10.0, 0.0]]])
+    index = SegmentIndex.of(lines, False)
+    points = np.zeros((3, 10, 2))
+    points[:, :, 0] = np.linspace(0.5, 9.5, 10)
+    points[0, :, 1] = [0.2, 0.2, 0.2] + [3.0] * 7
+    points[1, :, 1] = 40.0
+    taken = np.ones((3, 10), dtype=bool)
+    taken[2] = False
+    first, last = np.zeros(3, dtype=np.intp), np.ones(3, dtype=np.intp)
+    radii = np.array([0.5, 0.1])
+    rest = (bounding_boxes(points), first, last, index.boxes, index.units, index.unit_boxes, radius_gap(0.5),
+            index.sx, index.sy, index.vx, index.vy, index.den)
+    answers = grouped_near_shares_compiled(*_xy(points), taken, radii, 0.3, *rest)
+    assert answers.tolist() == [[True, False, False], [False, False, False]]
+    answers = grouped_near_shares_compiled(*_xy(points), taken, radii, 0.31, *rest)
+    assert answers.tolist() == [[False, False, False], [False, False, False]]  # 3 / 10 < 0.31
 
 
 @settings(max_examples=100, deadline=None)

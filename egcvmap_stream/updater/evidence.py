@@ -45,7 +45,7 @@ from egcvmap_stream.geometry.alignment_kernels import (
 )
 from egcvmap_stream.geometry.box_kernels import bounding_boxes_compiled
 from egcvmap_stream.geometry.boxes import radius_gap
-from egcvmap_stream.geometry.count_kernels import grouped_near_counts_compiled
+from egcvmap_stream.geometry.count_kernels import grouped_near_shares_compiled
 from egcvmap_stream.geometry.ring_inside_kernels import AMBIGUOUS, INSIDE, rings_points_compiled
 from egcvmap_stream.updater.config import require
 from egcvmap_stream.updater.identity import RINGS, ResampleCache, resampled_stack
@@ -414,17 +414,15 @@ def _observed(
         starts = sizes.cumsum() - sizes  # trip t's pieces, in the order of the trips
         seg = segment_index(np.concatenate(pieces), cls in RINGS)
         sub = pts[tt, ee]  # (G, n, 2)
-        ins = inside[tt, ee]
-        looked = np.maximum(np.add.reduce(ins, axis=1), 1)
         # each element's looked-at points against its own trip's pieces only, those whose box is
-        # near: how many lie within each radius
-        near = grouped_near_counts_compiled(
-            np.ascontiguousarray(sub[..., 0]), np.ascontiguousarray(sub[..., 1]), ins,
-            np.array(radii, dtype=np.float64), bounding_boxes_compiled(sub), starts[tt],
+        # near: whether at least observe_share of them lie within each radius
+        seen = grouped_near_shares_compiled(
+            np.ascontiguousarray(sub[..., 0]), np.ascontiguousarray(sub[..., 1]), inside[tt, ee],
+            np.array(radii, dtype=np.float64), config.observe_share, bounding_boxes_compiled(sub), starts[tt],
             starts[tt] + sizes[tt], seg.boxes, seg.units, seg.unit_boxes, radius_gap(reach), seg.sx, seg.sy,
             seg.vx, seg.vy, seg.den)
-        for o, close in zip(out, near, strict=True):
-            o[ee, tt] = np.where(close / looked >= config.observe_share, OBSERVED, MISSED)
+        for o, observed in zip(out, seen, strict=True):
+            o[ee, tt] = np.where(observed, OBSERVED, MISSED)
     return out
 
 
