@@ -120,6 +120,28 @@ def test_min_distances_within_kernel_is_its_reference_bit_for_bit(points: np.nda
     assert (np.isinf(got[~whole]).all() and (full[~whole].mean(axis=1) > limit).all())
 
 
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(2, 40), st.booleans(), st.floats(0.0, 3.0))
+def test_min_distances_on_long_lines_is_its_reference_bit_for_bit(seed: int, n_vertices: int, closed: bool,
+                                                                  noise: float) -> None:
+    """Rows running along long polylines (many runs of segments, so runs are passed over), some
+    points off to the side or on a vertex (ties), as the updater's rows are."""
+    rng = np.random.default_rng(seed)
+    turns = rng.normal(scale=0.8, size=(4, n_vertices)).cumsum(axis=1)
+    steps = rng.uniform(0.0, 3.0, size=(4, n_vertices, 1)) * np.stack([np.cos(turns), np.sin(turns)], axis=2)
+    lines = rng.uniform(-20.0, 20.0, size=(4, 1, 2)) + steps.cumsum(axis=1)
+    line_of = rng.integers(0, 4, size=9).astype(np.intp)
+    picks = rng.integers(0, n_vertices, size=(9, 20))
+    points = lines[line_of[:, None], picks] + rng.normal(scale=noise, size=(9, 20, 2))
+    points[rng.random((9, 20)) < 0.1] += 25.0
+    args = (np.ascontiguousarray(points[..., 0]), np.ascontiguousarray(points[..., 1]),
+            *_segment_arrays(lines, closed), line_of)
+    np.testing.assert_array_equal(min_distances_compiled(*args), min_distances_reference(*args), strict=True)
+    limit = float(rng.uniform(0.0, 4.0))
+    np.testing.assert_array_equal(min_distances_within_compiled(*args, limit),
+                                  min_distances_within_reference(*args, limit), strict=True)
+
+
 @settings(max_examples=150, deadline=None)
 @given(stacks((3, 3), (1, 8)), stacks((3, 3), (2, 7)))
 def test_float32_kernel_is_its_reference_bit_for_bit(points: np.ndarray, lines: np.ndarray) -> None:

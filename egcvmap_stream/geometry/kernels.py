@@ -101,31 +101,100 @@ def min_distances_within_compiled(px: F64, py: F64, sx: F64, sy: F64, vx: F64, v
                                   line_of: NDArray[np.intp], limit: float) -> F64:
     """:func:`min_distances_compiled`, but a row stops being measured (and comes back all inf) once
     the running sum of its distances, point by point, exceeds ``limit * (1 + 1e-9)`` per point:
-    its mean distance, however summed, is then over ``limit``. Other rows are exact."""
+    its mean distance, however summed, is then over ``limit``. Other rows are exact.
+
+    A polyline's segments are taken in runs of ``_RUN`` (the run where the previous point's
+    nearest lay first), and a run whose box lies farther than the nearest so far, beyond any
+    rounding, is not measured: none of its segments could be nearer, so each distance is the
+    minimum over every segment, bit for bit."""
     n_rows, n_points, n_segments = px.shape[0], px.shape[1], sx.shape[1]
     out = np.empty((n_rows, n_points))
     most = limit * (1.0 + 1e-9) * n_points
+    n_runs = -(-n_segments // _RUN)
+    run_boxes = np.empty((sx.shape[0], n_runs, 4))
+    boxed = np.zeros(sx.shape[0], dtype=np.bool_)
     for k in range(n_rows):
         b = line_of[k]
+        if not boxed[b]:
+            _run_boxes(sx, sy, vx, vy, b, run_boxes[b])
+            boxed[b] = True
         total = 0.0
+        hint = 0
         for p in range(n_points):
             x, y = px[k, p], py[k, p]
-            best = np.inf
-            for s in range(n_segments):
-                rx = x - sx[b, s]
-                ry = y - sy[b, s]
-                t = _clip_unit((rx * vx[b, s] + ry * vy[b, s]) / den[b, s])
-                ox = rx - t * vx[b, s]
-                oy = ry - t * vy[b, s]
-                d2 = ox * ox + oy * oy
+            best = _run_min(x, y, sx, sy, vx, vy, den, b, hint, np.inf)
+            bar = _beyond(best)
+            for r in range(n_runs):
+                if r == hint:
+                    continue
+                if _box_d2(run_boxes[b, r], x, y) > bar:
+                    continue
+                d2 = _run_min(x, y, sx, sy, vx, vy, den, b, r, best)
                 if d2 < best:
-                    best = d2
+                    best, hint = d2, r
+                    bar = _beyond(best)
             out[k, p] = np.sqrt(best)
             total += out[k, p]
             if total > most:
                 out[k, :] = np.inf
                 break
     return out
+
+
+#: Segments per run of :func:`min_distances_within_compiled`'s pruning.
+_RUN = 5
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _run_boxes(sx: F64, sy: F64, vx: F64, vy: F64, b: int, out: F64) -> None:
+    """The boxes ``[xmin, ymin, xmax, ymax]`` of polyline ``b``'s runs of ``_RUN`` segments (each
+    segment's start and start plus direction), NaN kept (its box then prunes nothing)."""
+    n_segments = sx.shape[1]
+    for r in range(out.shape[0]):
+        x0, y0, x1, y1 = np.inf, np.inf, -np.inf, -np.inf
+        for s in range(r * _RUN, min(r * _RUN + _RUN, n_segments)):
+            ax, ay = sx[b, s], sy[b, s]
+            ex, ey = ax + vx[b, s], ay + vy[b, s]
+            if ax != ax or ay != ay or ex != ex or ey != ey:
+                x0, y0, x1, y1 = -np.inf, -np.inf, np.inf, np.inf
+                break
+            x0, x1 = min(x0, ax, ex), max(x1, ax, ex)
+            y0, y1 = min(y0, ay, ey), max(y1, ay, ey)
+        out[r, 0], out[r, 1], out[r, 2], out[r, 3] = x0, y0, x1, y1
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _run_min(x: float, y: float, sx: F64, sy: F64, vx: F64, vy: F64, den: F64, b: int, r: int,
+             best: float) -> float:
+    """The least squared distance from ``(x, y)`` to run ``r``'s segments of polyline ``b``, or
+    ``best`` if none is less."""
+    for s in range(r * _RUN, min(r * _RUN + _RUN, sx.shape[1])):
+        rx = x - sx[b, s]
+        ry = y - sy[b, s]
+        t = _clip_unit((rx * vx[b, s] + ry * vy[b, s]) / den[b, s])
+        ox = rx - t * vx[b, s]
+        oy = ry - t * vy[b, s]
+        d2 = ox * ox + oy * oy
+        if d2 < best:
+            best = d2
+    return best
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _beyond(best: float) -> float:
+    """A squared box distance past which no segment can measure under ``best`` (a squared
+    distance), rounding included: a millionth of a millimetre and a billionth beyond it."""
+    reach = np.sqrt(best) * (1.0 + 1e-9) + 1e-9
+    return reach * reach
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _box_d2(box: F64, x: float, y: float) -> float:
+    """The squared distance from ``(x, y)`` to ``box`` ``[xmin, ymin, xmax, ymax]`` (0 inside;
+    NaN compares as inside, so prunes nothing)."""
+    dx = max(box[0] - x, x - box[2], 0.0)
+    dy = max(box[1] - y, y - box[3], 0.0)
+    return dx * dx + dy * dy
 
 
 def min_distances_within_reference(px: F64, py: F64, sx: F64, sy: F64, vx: F64, vy: F64, den: F64,
