@@ -1,5 +1,5 @@
-"""The evidence's point count (``count_kernels.grouped_near_counts_compiled``), two checkouts
-side by side on the same inputs.
+"""The evidence's point test (``count_kernels.grouped_near_shares_compiled``: whether enough of
+an element's points lie near a trip's pieces), two checkouts side by side on the same inputs.
 
 Streams simulated single-tile scenes trip by trip through a ``TileUpdater`` (default
 configuration, classical fuser) as ``bench/bench_hotpaths.py`` does, in this checkout,
@@ -7,8 +7,10 @@ keeping the arguments of every call the updater's evidence makes to the kernel. 
 checkout (``--base``: a directory holding another commit of the package, unpacked with
 ``git archive``; and this one) loads the kernel in its own subprocess (``PYTHONPATH`` set to
 it, one thread) and runs all the kept calls ``--repeats`` times; the subprocesses alternate
-``--rounds`` times. Prints each checkout's best time for all calls, the ratio base /
-current, and whether both counted the same, call by call.
+``--rounds`` times. A checkout from before that kernel answers with what its evidence did:
+``grouped_near_counts_compiled``, then each count's share against ``observe_share``. Prints
+each checkout's best time for all calls, the ratio base / current, and whether both answered
+the same, call by call.
 
     .venv/bin/python bench/bench_evidence_counts.py --base /tmp/base [--scenes 4] [--trips 24]
         [--rounds 3] [--repeats 5]
@@ -45,13 +47,13 @@ def capture(scenes: int, trips: int, seed: int, out: Path) -> int:
     from egcvmap_stream.updater import UpdaterConfig, evidence
 
     kept: list[tuple[Any, ...]] = []
-    kernel = evidence.grouped_near_counts_compiled
+    kernel = evidence.grouped_near_shares_compiled
 
     def keeping(*args: Any) -> Any:
         kept.append(args)
         return kernel(*args)
 
-    evidence.grouped_near_counts_compiled = keeping  # type: ignore[assignment]
+    evidence.grouped_near_shares_compiled = keeping  # type: ignore[assignment]
     tile = tile_of(-122.42, 37.77)
     config = UpdaterConfig()
     fuser = make_fuser("classical")
@@ -66,17 +68,26 @@ def capture(scenes: int, trips: int, seed: int, out: Path) -> int:
 
 def measure(calls_file: Path, repeats: int) -> dict[str, Any]:
     """In the checkout on ``PYTHONPATH``: the best time over ``repeats`` runs of every call."""
-    from egcvmap_stream.geometry.count_kernels import grouped_near_counts_compiled as kernel
-    from egcvmap_stream.geometry.count_kernels import warm_up
+    import numpy as np
 
-    warm_up()
+    from egcvmap_stream.geometry import count_kernels
+
+    count_kernels.warm_up()
     calls = pickle.loads(calls_file.read_bytes())
-    digest = hashlib.sha256(b"".join(kernel(*c).tobytes() for c in calls)).hexdigest()
+    shares = getattr(count_kernels, "grouped_near_shares_compiled", None)
+
+    def answer(px: Any, py: Any, taken: Any, radii: Any, share: float, *index: Any) -> Any:
+        if shares is not None:
+            return shares(px, py, taken, radii, share, *index)
+        counts = count_kernels.grouped_near_counts_compiled(px, py, taken, radii, *index)
+        return counts / np.maximum(np.add.reduce(taken, axis=1), 1) >= share  # as its evidence compared
+
+    digest = hashlib.sha256(b"".join(answer(*c).tobytes() for c in calls)).hexdigest()
     best = float("inf")
     for _ in range(repeats):
         started = time.thread_time()
         for c in calls:
-            kernel(*c)
+            answer(*c)
         best = min(best, time.thread_time() - started)
     return {"ms": best * 1e3, "digest": digest}
 
@@ -115,7 +126,7 @@ def main() -> None:
         print(f"{name:>8} ({where}): best {best[name]:.1f} ms (rounds: {rounds})")
     print(f"   ratio base/current: {best['base'] / best['current']:.2f}x")
     same = runs["base"][0]["digest"] == runs["current"][0]["digest"]
-    print(f"counts identical, call by call: {'yes' if same else 'NO'}")
+    print(f"answers identical, call by call: {'yes' if same else 'NO'}")
 
 
 if __name__ == "__main__":
