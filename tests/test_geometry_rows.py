@@ -12,7 +12,6 @@ from hypothesis.extra.numpy import arrays
 from egcvmap_stream.domain import ElementClass, MapElement
 from egcvmap_stream.geometry.boxes import bounding_boxes, box_pairs, boxes_within, radius_gap
 from egcvmap_stream.geometry.count_kernels import (
-    grouped_near_counts_compiled,
     grouped_near_counts_reference,
     grouped_near_shares_compiled,
     grouped_near_shares_reference,
@@ -142,9 +141,10 @@ def test_grouped_distances_kernel_is_its_reference_bit_for_bit(points: np.ndarra
 
 @settings(max_examples=150, deadline=None)
 @given(stacks((1, 5), (1, 9)), stacks((1, 6), (2, 13)), st.booleans(), st.floats(0.1, 8.0), st.data())
-def test_grouped_near_counts_kernel_is_its_reference(points: np.ndarray, lines: np.ndarray, closed: bool,
+def test_grouped_near_shares_kernel_is_its_reference(points: np.ndarray, lines: np.ndarray, closed: bool,
                                                     radius: float, data: st.DataObject) -> None:
-    """Some points not taken; one to three radii up to the box gap's, distances exactly at them."""
+    """Some points not taken; one to three radii up to the box gap's, distances exactly at them;
+    the answers against the counts of every distance."""
     args, _, _ = _grouped_case(points, lines, closed, radius, data)
     size = points.shape[0] * points.shape[1]
     flags = data.draw(st.lists(st.booleans(), min_size=size, max_size=size))
@@ -154,9 +154,7 @@ def test_grouped_near_counts_kernel_is_its_reference(points: np.ndarray, lines: 
     picks = data.draw(st.lists(st.floats(0.01, 1.0), min_size=1, max_size=3))
     radii = np.array([radius * f for f in picks] + finite[:1].tolist())  # one radius on a distance
     x, y, *rest = args
-    got = grouped_near_counts_compiled(x, y, taken, radii, *rest)
     want = grouped_near_counts_reference(x, y, taken, radii, *rest)
-    assert got.dtype == want.dtype and np.array_equal(got, want)
     assert np.array_equal(want, np.add.reduce(taken[None] & (distances[None] < radii[:, None, None]), axis=2))
     share = data.draw(st.sampled_from([0.05, 0.3, 1 / 3, 0.5, 0.7, 1.0]))
     answers = grouped_near_shares_compiled(x, y, taken, radii, share, *rest)
@@ -168,11 +166,12 @@ def test_grouped_near_counts_kernel_is_its_reference(points: np.ndarray, lines: 
 @settings(max_examples=100, deadline=None)
 @given(st.integers(0, 2**32 - 1), st.integers(1, 6), st.integers(2, 40), st.booleans(),
        st.floats(0.05, 1.5), st.floats(0.0, 1.0))
-def test_grouped_near_counts_on_rows_that_run_along_the_lines_is_its_reference(
+def test_grouped_near_shares_on_rows_that_run_along_the_lines_is_its_reference(
         seed: int, n_lines: int, n_points: int, closed: bool, noise: float, crossing: float) -> None:
     """Rows as an observed element's are: points along one of the lines (its segments' ends, so
     distances tie), scattered off it, some jumping to another line or far away; the search that
-    starts where the previous point's ended must count what the full one counts."""
+    starts where the previous point's ended, and the row that stops once settled, must answer
+    what counting every distance answers."""
     rng = np.random.default_rng(seed)
     turns = rng.normal(scale=0.6, size=(n_lines, 12)).cumsum(axis=1)
     steps = rng.uniform(0.5, 4.0, size=(n_lines, 12, 1)) * np.stack([np.cos(turns), np.sin(turns)], axis=2)
@@ -197,9 +196,8 @@ def test_grouped_near_counts_on_rows_that_run_along_the_lines_is_its_reference(
     taken = rng.random((n_rows, n_points)) < 0.9
     args = (*_xy(points), taken, radii, bounding_boxes(points), first, last, index.boxes, index.units,
             index.unit_boxes, radius_gap(2.0), index.sx, index.sy, index.vx, index.vy, index.den)
-    got = grouped_near_counts_compiled(*args)
-    assert np.array_equal(got, grouped_near_counts_reference(*args))
-    assert got[0].sum() > 0 or noise > 0.3  # the early stop (and so the hint) was exercised
+    got = grouped_near_counts_reference(*args)
+    assert got[0].sum() > 0 or noise > 0.3  # points close enough to stop a search (and so the hint)
     looked = np.maximum(taken.sum(axis=1), 1)
     for share in (0.1, 0.3, 0.5, 0.9, 1.0):  # rows settled early both ways, and some never
         answers = grouped_near_shares_compiled(*args[:4], share, *args[4:])

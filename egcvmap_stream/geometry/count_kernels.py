@@ -1,14 +1,14 @@
-"""Counting the points of rows near their polylines, compiled (numba).
+"""Whether enough of a row's points lie near its polylines, compiled (numba).
 
-:func:`grouped_near_counts_compiled` is ``row_kernels.grouped_distances_compiled`` for a
-caller that only compares the distances with a few radii (the evidence's observation test):
-it measures only the points it is asked about, and stops a point's search once a segment is
-surely within every radius, so it counts exactly what comparing the distances counts
-(``grouped_near_counts_reference``, tested against it).
-:func:`grouped_near_shares_compiled` answers only what the evidence asks of those counts
-(whether each is at least a share of the row's points) and so stops a row once every answer
-is settled. Cached on disk (``cache=True``) and compiled by :func:`warm_up` (``kernels.warm_up``
-calls it).
+The evidence's observation test asks, of each row (an element's points against one trip's
+pieces), whether at least a share of the points it looked at lie within each of a few radii
+of their nearest segment, as ``row_kernels.grouped_distances_compiled`` measures it.
+:func:`grouped_near_shares_compiled` answers that without every distance: it measures only
+the points it is asked about, stops a point's search once a segment is surely within every
+radius, and stops a row once every answer is settled, so it answers exactly what comparing
+every distance answers (``grouped_near_shares_reference``, on the counts of
+``grouped_near_counts_reference``, tested against it). Cached on disk (``cache=True``) and
+compiled by :func:`warm_up` (``kernels.warm_up`` calls it).
 """
 
 from __future__ import annotations
@@ -29,63 +29,25 @@ F64 = NDArray[np.float64]
 
 
 @numba.njit(cache=True, nogil=True)
-def grouped_near_counts_compiled(px: F64, py: F64, taken: NDArray[np.bool_], radii: F64, row_boxes: F64,
-                                 first: NDArray[np.intp], last: NDArray[np.intp], boxes: F64, units: int,
-                                 unit_boxes: F64, gap: float, sx: F64, sy: F64, vx: F64, vy: F64,
-                                 den: F64) -> NDArray[np.int64]:
-    """``(R, G)``: how many of the points of row ``g`` that ``taken`` selects lie closer than
-    ``radii[r]`` (``hypot``) to their nearest segment as ``row_kernels.grouped_distances_compiled``
-    measures it: ``np.add.reduce(taken & (distances < radii[r, None, None]), axis=2)``, exactly.
-    Points not taken are not measured, and a point's search stops at a segment so close that
-    its distance is under every radius whichever segment is the nearest (``stop``: a margin far
-    beyond the rounding of a squared distance).
-
-    A row's points run along one element, so the unit where the previous point's search ended
-    is tried first (if its box and its polyline's hold the point, as the full search demands):
-    a squared distance under ``stop`` there settles the point as the full search would, since
-    its nearest is at least that close."""
-    n_rows, n_points = px.shape[0], px.shape[1]
-    counts = np.zeros((len(radii), n_rows), dtype=np.int64)
-    stop = (radii.min() * (1.0 - 1e-9)) ** 2 if len(radii) else -1.0
-    near = np.zeros(boxes.shape[0], dtype=np.bool_)
-    for g in range(n_rows):
-        mark_near_lines(row_boxes, g, boxes, first, last, gap, near)
-        hint = -1
-        for p in range(n_points):
-            if not taken[g, p]:
-                continue
-            x, y = px[g, p], py[g, p]
-            if (hint >= 0 and holds_point(boxes, hint // units, x, y, gap)
-                    and holds_point(unit_boxes, hint, x, y, gap)
-                    and nearest_on_line(x, y, sx, sy, vx, vy, den, hint)[0] < stop):
-                for r in range(len(radii)):
-                    counts[r, g] += 1
-                continue
-            found, close, ox, oy, hint = nearest_unit_in_lines(x, y, first[g], last[g], near, boxes, units,
-                                                               unit_boxes, gap, sx, sy, vx, vy, den, stop)
-            if close:
-                for r in range(len(radii)):
-                    counts[r, g] += 1
-            elif found:
-                distance = np.hypot(ox, oy)
-                for r in range(len(radii)):
-                    if distance < radii[r]:
-                        counts[r, g] += 1
-    return counts
-
-
-@numba.njit(cache=True, nogil=True)
 def grouped_near_shares_compiled(px: F64, py: F64, taken: NDArray[np.bool_], radii: F64, share: float,
                                  row_boxes: F64, first: NDArray[np.intp], last: NDArray[np.intp], boxes: F64,
                                  units: int, unit_boxes: F64, gap: float, sx: F64, sy: F64, vx: F64, vy: F64,
                                  den: F64) -> NDArray[np.bool_]:
-    """``(R, G)``: whether ``counts[r, g] / max(taken[g].sum(), 1) >= share`` for the counts of
-    :func:`grouped_near_counts_compiled` (float division, as numpy divides them), exactly.
+    """``(R, G)``: whether ``counts[r, g] / max(taken[g].sum(), 1) >= share`` (float division, as
+    numpy divides them), ``counts[r, g]`` the points of row ``g`` that ``taken`` selects lying
+    closer than ``radii[r]`` (``hypot``) to their nearest segment as
+    ``row_kernels.grouped_distances_compiled`` measures it: ``grouped_near_shares_reference``,
+    exactly.
 
     A row's answers depend only on whether each count reaches ``need``, the least whole count
     whose share is ``share`` or more, so a row stops once every radius's count has reached it
-    or can no longer reach it with the points left; the points it measures are measured as
-    :func:`grouped_near_counts_compiled` measures them."""
+    or can no longer reach it with the points left. A point's search stops at a segment so
+    close that its distance is under every radius whichever segment is the nearest (``stop``:
+    a margin far beyond the rounding of a squared distance). A row's points run along one
+    element, so the unit where the previous point's search ended is tried first (if its box
+    and its polyline's hold the point, as the full search demands): a squared distance under
+    ``stop`` there settles the point as the full search would, since its nearest is at least
+    that close."""
     n_rows, n_points, n_radii = px.shape[0], px.shape[1], len(radii)
     answers = np.zeros((n_radii, n_rows), dtype=np.bool_)
     counts = np.zeros(n_radii, dtype=np.int64)
@@ -155,7 +117,8 @@ def grouped_near_counts_reference(px: F64, py: F64, taken: NDArray[np.bool_], ra
                                   first: NDArray[np.intp], last: NDArray[np.intp], boxes: F64, units: int,
                                   unit_boxes: F64, gap: float, sx: F64, sy: F64, vx: F64, vy: F64,
                                   den: F64) -> NDArray[np.int64]:
-    """:func:`grouped_near_counts_compiled` in numpy: every distance
+    """``(R, G)``: how many of the points of row ``g`` that ``taken`` selects lie closer than
+    ``radii[r]`` to their nearest segment, in numpy: every distance
     (``row_kernels.grouped_distances_reference``), then the counts."""
     distances = grouped_distances_reference(px, py, row_boxes, first, last, boxes, units, unit_boxes, gap, sx,
                                             sy, vx, vy, den)
@@ -172,11 +135,8 @@ def grouped_near_shares_reference(px: F64, py: F64, taken: NDArray[np.bool_], ra
 
 
 def warm_up() -> None:
-    """Compile (or load from the cache) this module's kernels."""
+    """Compile (or load from the cache) this module's kernel."""
     one, index = np.zeros((1, 1)), np.zeros(1, dtype=np.intp)
-    grouped_near_counts_compiled(one, one, np.ones((1, 1), dtype=np.bool_), np.ones(1), np.zeros((1, 4)),
-                                 index, index + 1, np.zeros((1, 4)), 1, np.zeros((1, 4)), 0.0, one, one, one,
-                                 one, np.ones((1, 1)))
     grouped_near_shares_compiled(one, one, np.ones((1, 1), dtype=np.bool_), np.ones(1), 0.5, np.zeros((1, 4)),
                                  index, index + 1, np.zeros((1, 4)), 1, np.zeros((1, 4)), 0.0, one, one, one,
                                  one, np.ones((1, 1)))
