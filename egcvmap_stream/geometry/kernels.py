@@ -183,7 +183,7 @@ def _run_min(x: float, y: float, sx: F64, sy: F64, vx: F64, vy: F64, den: F64, b
 @numba.njit(cache=True, nogil=True, inline="always")
 def _beyond(best: float) -> float:
     """A squared box distance past which no segment can measure under ``best`` (a squared
-    distance), rounding included: a millionth of a millimetre and a billionth beyond it."""
+    distance), rounding included: a billionth of the distance and a nanometre beyond it."""
     reach = np.sqrt(best) * (1.0 + 1e-9) + 1e-9
     return reach * reach
 
