@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import shlex
 import sys
 import time
@@ -78,6 +79,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--no-segmentation", action="store_true", help="ablation: no segmentation branch")
     p.add_argument("--segmentation", action="store_true", help="add the segmentation branch (anchored)")
     p.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
+    p.add_argument("--d-model", type=int, default=None, metavar="WIDTH",
+                   help="token width of a fresh model (default: the configuration's, 64)")
+    p.add_argument("--ffn-dim", type=int, default=None,
+                   help="feed-forward width of a fresh model (default 128)")
+    p.add_argument("--encoder-layers", type=int, default=None,
+                   help="encoder layers of a fresh model (default 2)")
+    p.add_argument("--decoder-layers", type=int, default=None,
+                   help="decoder layers of a fresh model (default: 2 anchored, 6 paper)")
     p.add_argument(
         "--noise",
         choices=("standard", "whole-line", "fragmented", "mixture"),
@@ -131,6 +140,27 @@ def run(args: argparse.Namespace) -> int:
             model_cfg = replace(model_cfg, segmentation=False)
         if args.segmentation:
             model_cfg = replace(model_cfg, segmentation=True)
+        sizes = {
+            "d_model": args.d_model,
+            "ffn_dim": args.ffn_dim,
+            "encoder_layers": args.encoder_layers,
+            "decoder_layers": args.decoder_layers,
+        }
+        sizes = {name: value for name, value in sizes.items() if value is not None}
+        if sizes and initial is not None:
+            print("egcvmap train: --d-model, --ffn-dim, --encoder-layers and --decoder-layers size a fresh "
+                  "model; --init-from keeps its checkpoint's sizes", file=sys.stderr)
+            return 2
+        if any(value < 1 for value in sizes.values()):
+            print("egcvmap train: --d-model, --ffn-dim, --encoder-layers and --decoder-layers must be at "
+                  "least 1", file=sys.stderr)
+            return 2
+        multiple = math.lcm(4, model_cfg.n_heads)
+        if sizes.get("d_model", multiple) % multiple:
+            print(f"egcvmap train: --d-model must be a multiple of {multiple} (its {model_cfg.n_heads} heads "
+                  "share it; the trip and element embeddings take a quarter)", file=sys.stderr)
+            return 2
+        model_cfg = replace(model_cfg, **sizes)
         loss_cfg = _anchored_loss() if model_cfg.query_mode == "anchored" else LossConfig()
         lr = args.lr if args.lr is not None else 5e-4
         train_cfg = TrainConfig(lr=lr, batch_size=args.batch_size, steps=args.steps or 0)
