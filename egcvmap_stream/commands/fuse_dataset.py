@@ -15,7 +15,12 @@ import sys
 from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
-from egcvmap_stream.weights import DEFAULT_CHECKPOINT, PACKAGE_PREFIX, SIMULATOR_NOISE_CHECKPOINT
+from egcvmap_stream.weights import (
+    DEFAULT_CHECKPOINT,
+    PACKAGE_PREFIX,
+    SIMULATOR_NOISE_CHECKPOINT,
+    SMALL_CHECKPOINT,
+)
 
 if TYPE_CHECKING:
     from egcvmap_stream.domain import LocalTrip, MapElement
@@ -57,7 +62,8 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         metavar="FILE.pt",
         help="weights for --fuser learned: a file, or package:NAME for a shipped one "
         f"(default: {PACKAGE_PREFIX}{DEFAULT_CHECKPOINT}, trained on the mixture of noise models; "
-        f"{PACKAGE_PREFIX}{SIMULATOR_NOISE_CHECKPOINT}: the standard model only)",
+        f"{PACKAGE_PREFIX}{SIMULATOR_NOISE_CHECKPOINT}: the standard model only; "
+        f"{PACKAGE_PREFIX}{SMALL_CHECKPOINT}: a smaller, faster network trained on the mixture)",
     )
     parser.set_defaults(func=run)
 

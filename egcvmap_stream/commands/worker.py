@@ -31,7 +31,12 @@ if TYPE_CHECKING:
 
 from egcvmap_stream.commands.options import byte_size, positive_int
 from egcvmap_stream.commands.session_flags import add_session_flags, open_flagged_session
-from egcvmap_stream.weights import DEFAULT_CHECKPOINT, PACKAGE_PREFIX, SIMULATOR_NOISE_CHECKPOINT
+from egcvmap_stream.weights import (
+    DEFAULT_CHECKPOINT,
+    PACKAGE_PREFIX,
+    SIMULATOR_NOISE_CHECKPOINT,
+    SMALL_CHECKPOINT,
+)
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -53,7 +58,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="weights for --fuser learned: a file, or package:NAME for a shipped one "
                              f"(default: {PACKAGE_PREFIX}{DEFAULT_CHECKPOINT}, trained on the mixture of "
                              f"noise models; {PACKAGE_PREFIX}{SIMULATOR_NOISE_CHECKPOINT}: the standard "
-                             "model only)")
+                             f"model only; {PACKAGE_PREFIX}{SMALL_CHECKPOINT}: a smaller, faster network "
+                             "trained on the mixture)")
     parser.add_argument("--worker-id", default=None, help="liveliness/metrics id (default host-pid)")
     parser.add_argument("--window-trips", type=int, default=10, help="trips per tile window")
     parser.add_argument("--debounce-ms", type=float, default=500.0, help="quiet period before fusing")

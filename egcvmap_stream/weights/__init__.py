@@ -16,8 +16,11 @@ from egcvmap_stream.errors import ModelError
 DEFAULT_CHECKPOINT = "trip_aware_anchored_mixture.pt"
 #: The anchored model trained on the standard noise model only (the default before the mixture one).
 SIMULATOR_NOISE_CHECKPOINT = "trip_aware_anchored.pt"
+#: A network of a quarter of the default's weights (width 32, one decoder layer) trained on the
+#: same mixture, for workers that must fuse a tile in less time.
+SMALL_CHECKPOINT = "trip_aware_small.pt"
 #: Every checkpoint shipped inside this package; ``package:NAME`` names one as a path.
-SHIPPED_CHECKPOINTS = (DEFAULT_CHECKPOINT, SIMULATOR_NOISE_CHECKPOINT)
+SHIPPED_CHECKPOINTS = (DEFAULT_CHECKPOINT, SIMULATOR_NOISE_CHECKPOINT, SMALL_CHECKPOINT)
 PACKAGE_PREFIX = "package:"
 
 
