@@ -28,8 +28,9 @@ detection rate ``p1`` and removal rate ``p0`` (``change_latency.py``).
 setting; ``--only publication|changes`` runs one part, ``--settings`` and ``--kinds`` some
 settings and change kinds (to run them side by side as separate processes).
 
-    .venv/bin/python bench/bench_publication.py [--scenes 4] [--trips 40] [--seed 900000] [--fuser learned]
-        [--districts 1] [--district-trips 80] [--changes 4] [--noise standard] [--only changes]
+    .venv/bin/python bench/bench_publication.py [--scenes 4] [--trips 40] [--seed 900000]
+        [--fuser learned [--checkpoint C]] [--districts 1] [--district-trips 80] [--changes 4]
+        [--noise standard] [--only changes]
 """
 
 from __future__ import annotations
@@ -73,11 +74,13 @@ class Tally:
 
 
 def run_tile(tile: str, batches: Iterable[TripBatch], truth: Sequence[MapElement], tally: Tally,
-             fuser_name: str = "classical") -> None:
+             fuser_name: str = "classical", checkpoint: str | None = None) -> None:
     """Stream ``batches`` (capture order) through one updater, fusing with ``fuser_name`` (the
-    offline fusion too); add the tile's figures to ``tally``."""
+    offline fusion too; ``checkpoint``: the learned fuser's weights, default the default
+    shipped ones); add the tile's figures to ``tally``."""
     frame = TileFrame(tile)
-    updater, fuser = CONFIG.build(tile), make_fuser(fuser_name)
+    options = {} if checkpoint is None else {"checkpoint_path": checkpoint}
+    updater, fuser = CONFIG.build(tile), make_fuser(fuser_name, **options)
     fused: list[MapElement] = []
     history: list[tuple[list[MapElement], list[MapElement]]] = []  # per version: added, removed
     real_ids: set[str] = set()
@@ -169,7 +172,7 @@ def publication(args: argparse.Namespace) -> None:
             scene = simulate_scene(seed, with_noise(SimConfig(n_trips=args.trips), args.noise))
             batches = [to_batch(t, frame) for t in scene.trips]
             run_tile(TILE, [contract_only(b) if strip else b for b in batches], scene.ground_truth, tally,
-                     args.fuser)
+                     args.fuser, args.checkpoint)
         report(name, tally, frame.extent().size_m)
     tally = Tally()
     for seed in range(args.seed, args.seed + (args.districts if "districts" in args.settings else 0)):
@@ -180,7 +183,8 @@ def publication(args: argparse.Namespace) -> None:
                 by_tile.setdefault(batch.tile, []).append(batch)
         for tile in district.tiles:
             if len(by_tile.get(tile, ())) >= CONFIG.window.max_trips:
-                run_tile(tile, by_tile[tile], district.ground_truth_tile(tile), tally, args.fuser)
+                run_tile(tile, by_tile[tile], district.ground_truth_tile(tile), tally, args.fuser,
+                         args.checkpoint)
     if tally.truths:
         report("districts", tally, TileFrame(district.tiles[0]).extent().size_m)
 
@@ -213,6 +217,8 @@ def main() -> None:
     parser.add_argument("--noise", choices=NOISE_CHOICES, default="standard", help="perception-noise model")
     parser.add_argument("--fuser", choices=FUSER_NAMES, default="classical",
                         help="the fuser of the streams and of the offline fusion (publication part)")
+    parser.add_argument("--checkpoint", default=None, metavar="FILE.pt",
+                        help="weights for --fuser learned: a file, or package:NAME for a shipped one")
     parser.add_argument("--only", choices=("publication", "changes"), help="run one part only")
     parser.add_argument("--settings", type=lambda t: t.split(","), default=list(SETTINGS),
                         help=f"comma-separated, of {','.join(SETTINGS)} (changes: the first two)")
@@ -223,6 +229,8 @@ def main() -> None:
     unknown = [v for v in (*args.settings, *args.kinds) if v not in (*SETTINGS, *CHANGE_KINDS)]
     if unknown:
         parser.error(f"--settings/--kinds: unknown {', '.join(unknown)}")
+    if args.checkpoint is not None and args.fuser != "learned":
+        parser.error("--checkpoint is for --fuser learned")
     print(f"seeds {args.seed}.., noise {args.noise}: {args.scenes} scenes of {args.trips} trips, "
           f"{args.districts} districts of {args.district_trips} trips, {args.changes} scenes per change kind")
     if args.only != "changes":
