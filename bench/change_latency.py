@@ -167,8 +167,8 @@ def measure_change(seed: int, kind: str, trips: int, at: int, config: UpdaterCon
 
 def describe(r: ElementLatency) -> str:
     when = "never" if r.covering is None else f"{r.covering} covering ({r.new_trips} new) trips"
-    shown = r.covering is not None and r.covering > 0 and math.isfinite(r.wald_from_threshold)
-    ratio = r.covering / r.wald_from_threshold if r.covering and shown else math.nan
+    wald = r.wald_from_threshold
+    ratio = r.covering / wald if r.covering and math.isfinite(wald) else math.nan
     return (f"{r.kind} seed {r.seed} {r.role}: shown after {when} of {r.covering_after} covering; "
             f"p1 {r.p1:.2f} p0 {r.p0:.2f}; Wald from 0 {r.wald_from_zero:.1f}, from the published start "
             f"{r.wald_from_threshold:.1f} (ratio {ratio:.2f}); the configured test {r.configured:.1f}")
